@@ -1,0 +1,43 @@
+"""servocon: inverse dynamics of underactuated mechanical systems.
+
+A model ``M(q) q'' + k(q, q') = g(q, q') + B(q) u`` with ``m < f`` inputs,
+``m`` outputs ``y = Phi(q)`` and their prescribed histories (the
+servo-constraints) form a :class:`ServoConstraintProblem`.  servocon tells how
+the constraints are realized, the index and flatness of the problem, the
+stability of its internal dynamics, and computes the states and feedforward
+inputs that realize the motion.
+
+>>> import servocon
+>>> problem = servocon.load("two-mass")
+>>> problem.analyze().realization
+'tangential'
+"""
+
+from servocon.exceptions import (
+    ConvergenceError,
+    ModelError,
+    RealizationError,
+    ServoconError,
+    TrajectoryError,
+)
+from servocon.model import MechanicalModel
+from servocon.problem import ServoConstraintProblem
+from servocon.trajectory import RestToRest, Trajectory
+from servocon.models import available_models, load
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ConvergenceError",
+    "MechanicalModel",
+    "ModelError",
+    "RealizationError",
+    "RestToRest",
+    "ServoConstraintProblem",
+    "ServoconError",
+    "Trajectory",
+    "TrajectoryError",
+    "available_models",
+    "load",
+    "__version__",
+]

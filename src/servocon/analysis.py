@@ -1,0 +1,374 @@
+"""Structural analysis of a servo-constraint problem.
+
+What :func:`analyze` computes, and how:
+
+* **Realization** (eq. 9-10): ``p = rank(Y)``, ``Y = H M^-1 B``, by SVD
+  (relative tolerance :data:`servocon.problem.RANK_RTOL`) at configurations on
+  the servo-constraint manifold along the prescribed motion and at random
+  perturbations of them; for small models (f <= 4) also symbolically, as the
+  rank of the numerator ``H adj(M) B`` simplified by sympy.  ``p = m``:
+  orthogonal, ``0 < p < m``: mixed, ``p = 0``: tangential.  The necessary
+  condition ``m <= (f + p) / 2`` (Sect. 3.3) is checked.
+* **Index, flatness, internal dynamics** by rank tests on the derivative
+  array of DAE (11) (Campbell & Gear 1995, the paper's ref. [24]) with exact
+  AD Jacobians.  The tests are made at a *consistent* point of the array at a
+  time inside the maneuver, found by Gauss-Newton from the configuration on
+  the servo-constraint manifold, and after row/column equilibration of the
+  Jacobian (at inconsistent points, or without equilibration, the ranks are
+  wrong for nonlinear models such as the crane).  At level ``j``, with
+  ``J = dF_j/dz`` split into the columns of ``x`` and of ``w = (x', ...)``:
+
+  - the number of free states is ``d_j = n - (rank J - rank J_w)``;
+  - the array determines ``x'`` (is *1-full*) iff
+    ``rank J_w - rank J_(w without x') = n``; the least such ``j`` is the
+    differentiation index;
+  - the problem is flat of order ``r`` iff ``d_r = 0`` (all of ``q, v, u`` are
+    fixed by ``y~ ... y~^(r)``, eq. 21); then index = ``r + 1``.
+
+  Limits: the result holds at the tested point; singular configurations
+  (e.g. a crane rope exactly vertical at rest) can show other ranks, which is
+  why the test point lies inside the maneuver.  Levels are tried up to
+  ``2 f + 2``.
+* **Stability of the internal dynamics**: the DAE (11) is linearised at the
+  static equilibrium with the outputs at rest at their final values; the
+  finite generalized eigenvalues of the pencil ``(A, E)`` are the invariant
+  zeros of the linearised system, i.e. the eigenvalues of its zero dynamics.
+  All with negative real part: ``stable``; some on the imaginary axis:
+  ``marginal``; some positive: ``unstable`` (non-minimum phase).  Their number
+  is checked against ``d``.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import asdict, dataclass, field
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+import sympy as sp
+
+from servocon.derivative_array import DerivativeArray
+from servocon.exceptions import ConvergenceError, RealizationError, ServoconError
+from servocon.problem import RANK_RTOL, numerical_rank
+from servocon.solvers.newton import gauss_newton, ruiz_scaling
+
+# Relative singular-value threshold of the rank tests on the equilibrated
+# derivative-array Jacobian.  On the shipped models the gap lies between
+# ~1e-4 (smallest true singular value) and ~1e-15 (rounding); 1e-8 splits it.
+ARRAY_RANK_RTOL = 1e-8
+# Gauss-Newton tolerance for a consistent point of the array: max-norm of the
+# equilibrated residual, i.e. roughly the relative change of the unknowns
+# still needed; rank tests need the point accurate well beyond ARRAY_RANK_RTOL.
+CONSISTENCY_TOL = 1e-11
+# Relative tolerance for "on the imaginary axis" of zero-dynamics eigenvalues.
+STABILITY_RTOL = 1e-8
+# Configurations along the maneuver at which rank(Y) is sampled.
+RANK_SAMPLES_ALONG_MOTION = 9
+RANDOM_RANK_SAMPLES = 8
+# Where inside the maneuver the derivative-array test is made (fraction of tau).
+TEST_POINT_FRACTION = 0.4
+# Largest f for which rank(Y) is also computed symbolically.
+SYMBOLIC_RANK_MAX_DOF = 4
+
+
+class ServoconWarning(UserWarning):
+    """A warning about the physics of a problem (e.g. non-minimum phase)."""
+
+
+@dataclass
+class Analysis:
+    """Result of :func:`analyze`; ``str()`` prints it as a table, ``to_json()`` serialises it."""
+
+    model: str
+    f: int
+    m: int
+    p: int
+    realization: str
+    index: int | None
+    flat: bool
+    flatness_order: int | None
+    internal_dynamics_dim: int
+    internal_dynamics: str
+    zero_dynamics_eigenvalues: list[complex] = field(default_factory=list)
+    p_symbolic: int | None = None
+    p_range: tuple[int, int] = (0, 0)
+    test_time: float = 0.0
+    free_states_by_level: list[int] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["zero_dynamics_eigenvalues"] = [[float(z.real), float(z.imag)] for z in self.zero_dynamics_eigenvalues]
+        data["p_range"] = list(self.p_range)
+        return data
+
+    def to_json(self, **kwargs) -> str:
+        return json.dumps(self.to_dict(), **kwargs)
+
+    def __str__(self) -> str:
+        eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in self.zero_dynamics_eigenvalues) or "-"
+        rows = [
+            ("model", self.model),
+            ("degrees of freedom f", self.f),
+            ("inputs / outputs m", self.m),
+            ("p = rank(H M^-1 B)", f"{self.p}" + (f" (symbolic: {self.p_symbolic})" if self.p_symbolic is not None else "")),
+            ("realization", self.realization),
+            ("index of DAE (11)", self.index if self.index is not None else "not found"),
+            ("differentially flat", "yes" if self.flat else "no"),
+            ("flatness order r", self.flatness_order if self.flatness_order is not None else "-"),
+            ("internal dynamics dimension", self.internal_dynamics_dim),
+            ("internal dynamics", self.internal_dynamics),
+            ("zero-dynamics eigenvalues", eig),
+        ]
+        width = max(len(r[0]) for r in rows)
+        lines = [f"{k:<{width}}  {v}" for k, v in rows]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+def _realization(p: int, m: int) -> str:
+    if p == m:
+        return "orthogonal"
+    return "tangential" if p == 0 else "mixed"
+
+
+def _symbolic_rank(problem) -> int | None:
+    model = problem.model
+    if model.n_coordinates > SYMBOLIC_RANK_MAX_DOF:
+        return None
+    values = {s: sp.nsimplify(v) for s, v in model.parameters.items()}
+    numerator = problem.output_jacobian_symbolic * model.mass_matrix.adjugate() * model.input_matrix
+    numerator = numerator.subs(values).applyfunc(sp.simplify)
+    return int(numerator.rank(simplify=True))
+
+
+def _motion_configurations(problem) -> tuple[np.ndarray, list[np.ndarray]]:
+    traj = problem.trajectory
+    times = np.linspace(traj.t_start, traj.t_end, RANK_SAMPLES_ALONG_MOTION)
+    configurations = []
+    guess = None
+    for y in traj(times):
+        guess = problem.configuration_for_output(y, guess)
+        configurations.append(guess)
+    return times, configurations
+
+
+def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], list[str]]:
+    rng = np.random.default_rng(0)  # fixed seed: the analysis is reproducible
+    samples = list(configurations)
+    for _ in range(RANDOM_RANK_SAMPLES):
+        base = samples[rng.integers(len(configurations))]
+        samples.append(base + 0.1 * (1 + np.abs(base)) * rng.standard_normal(base.shape))
+    ranks = []
+    for q in samples:
+        M = problem.mass_matrix(q)
+        if numerical_rank(M, RANK_RTOL) < problem.n_coordinates:
+            continue  # random sample hit a singular configuration; not informative
+        ranks.append(numerical_rank(problem.decoupling_matrix(q), RANK_RTOL))
+    notes = []
+    on_motion = ranks[: len(configurations)]
+    if min(on_motion) != max(ranks):
+        notes.append(
+            f"rank(H M^-1 B) varies between {min(ranks)} and {max(ranks)} over the sampled configurations; "
+            f"the realization changes along the motion (control singularity)."
+        )
+    return max(ranks), (min(ranks), max(ranks)), notes
+
+
+def _rank(J: np.ndarray, scale: float) -> int:
+    if J.size == 0:
+        return 0
+    s = np.linalg.svd(J, compute_uv=False)
+    return int(np.sum(s > ARRAY_RANK_RTOL * scale))
+
+
+@dataclass
+class _LevelRanks:
+    free_states: int
+    one_full: bool
+
+
+def _level_ranks(J: np.ndarray, n: int) -> _LevelRanks:
+    rows, cols = ruiz_scaling(J)
+    Je = rows[:, None] * J * cols[None, :]
+    scale = float(np.linalg.norm(Je, 2))
+    r_all = _rank(Je, scale)
+    r_w = _rank(Je[:, n:], scale)
+    r_w2 = _rank(Je[:, 2 * n :], scale)
+    return _LevelRanks(free_states=n - (r_all - r_w), one_full=(r_w - r_w2 == n))
+
+
+def _derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level: int):
+    """Index, flatness order and free states from the derivative array."""
+    f, m = problem.n_coordinates, problem.n_inputs
+    array = DerivativeArray(problem.compiled, m)
+    n = array.n
+    p = problem.parameter_vector
+    z = np.concatenate([q_test, np.zeros(n - f), np.zeros(n)])
+    free_by_level = []
+    flat_order = None
+    for j in range(max_level + 1):
+        residual, jacobian = array.functions(j)
+        Y = problem.trajectory.derivatives(t_test, j)[:, 0, :].ravel()
+        outcome = gauss_newton(
+            lambda zz: np.array(residual(zz, Y, p)).ravel(),
+            lambda zz: np.array(jacobian(zz, Y, p)),
+            z,
+            tol=CONSISTENCY_TOL,
+        )
+        if not outcome.converged:
+            raise RealizationError(
+                f"The servo-constraints of '{problem.name}' cannot be realized: the derivative array of DAE (11) "
+                f"at level {j} has no consistent solution at t = {t_test:.4g} s (residual "
+                f"{outcome.residual_norm:.3e} after {outcome.iterations} Gauss-Newton iterations). The inputs do "
+                f"not reach the outputs, or reach them only for special trajectories; choose outputs that the "
+                f"inputs influence (directly or through the couplings of the system)."
+            )
+        ranks = _level_ranks(np.array(jacobian(outcome.x, Y, p)), n)
+        free_by_level.append(ranks.free_states)
+        if flat_order is None and ranks.free_states == 0:
+            flat_order = j
+        if ranks.one_full:
+            return j, flat_order, ranks.free_states, free_by_level
+        z = np.concatenate([outcome.x, np.zeros(n)])
+    return None, flat_order, free_by_level[-1], free_by_level
+
+
+def _zero_dynamics(problem) -> tuple[np.ndarray | None, str | None]:
+    """Eigenvalues of the linearised zero dynamics at rest at the final outputs."""
+    compiled = problem.compiled
+    f, m = problem.n_coordinates, problem.n_inputs
+    p = problem.parameter_vector
+    q, v, pp = compiled.q, compiled.v, compiled.p
+    u = ca.SX.sym("u", m)
+    M, k, g, B = compiled.dynamics(q, v, pp)
+    Phi, H, _ = compiled.outputs(q, v, pp)
+    force = g - k + ca.mtimes(B, u)  # = M v' (eq. 1)
+    y_rest = problem.trajectory(problem.trajectory.t_end)
+    static = ca.Function("static", [q, u, pp], [ca.vertcat(Phi - y_rest, ca.substitute(force, v, ca.DM.zeros(f)))])
+    static_jac = ca.Function("static_jac", [q, u, pp], [ca.jacobian(static(q, u, pp), ca.vertcat(q, u))])
+    q_rest = problem.configuration_for_output(y_rest)
+    outcome = gauss_newton(
+        lambda x: np.array(static(x[:f], x[f:], p)).ravel(),
+        lambda x: np.array(static_jac(x[:f], x[f:], p)),
+        np.concatenate([q_rest, np.zeros(m)]),
+    )
+    if not outcome.converged:
+        return None, (
+            f"no static equilibrium with the outputs at rest at {np.round(y_rest, 6).tolist()} was found; "
+            f"the stability of the internal dynamics is undetermined."
+        )
+    q_e, u_e = outcome.x[:f], outcome.x[f:]
+    linear = ca.Function(
+        "linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H]
+    )
+    dFq, dFv, Bn, Mn, Hn = (np.array(a) for a in linear(q_e, np.zeros(f), u_e, p))
+    n = 2 * f + m
+    A = np.zeros((n, n))
+    E = np.zeros((n, n))
+    A[:f, f : 2 * f] = np.eye(f)
+    E[:f, :f] = np.eye(f)
+    A[f : 2 * f, :f], A[f : 2 * f, f : 2 * f], A[f : 2 * f, 2 * f :] = dFq, dFv, Bn
+    E[f : 2 * f, f : 2 * f] = Mn
+    A[2 * f :, :f] = Hn
+    alpha_beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
+    alpha, beta = alpha_beta
+    finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
+    return alpha[finite] / beta[finite], None
+
+
+def _classify(eigenvalues: np.ndarray) -> str:
+    if eigenvalues.size == 0:
+        return "none"
+    scale = max(1.0, float(np.max(np.abs(eigenvalues))))
+    real = eigenvalues.real / scale
+    if np.any(real > STABILITY_RTOL):
+        return "unstable"
+    if np.all(real < -STABILITY_RTOL):
+        return "stable"
+    return "marginal"
+
+
+def analyze(problem, max_level: int | None = None) -> Analysis:
+    """Classify the servo-constraint problem (see the module docstring).
+
+    Raises :class:`RealizationError` when the servo-constraints cannot be
+    realized by the inputs.  Emits :class:`ServoconWarning` for non-minimum
+    phase (unstable internal dynamics) and control singularities.
+    """
+    f, m = problem.n_coordinates, problem.n_inputs
+    notes: list[str] = []
+    times, configurations = _motion_configurations(problem)
+    p, p_range, rank_notes = _decoupling_rank(problem, configurations)
+    notes += rank_notes
+    p_symbolic = _symbolic_rank(problem)
+    if p_symbolic is not None and p_symbolic != p:
+        notes.append(f"symbolic rank(H M^-1 B) = {p_symbolic} differs from the numerical rank {p} at the samples.")
+    if 2 * m > f + p:
+        raise RealizationError(
+            f"The servo-constraints of '{problem.name}' cannot be realized: with f = {f}, m = {m} and "
+            f"p = rank(H M^-1 B) = {p}, the {m - p} tangentially realized outputs need at least as many "
+            f"unspecified directions (f - m = {f - m}), i.e. m <= (f + p)/2 (Sect. 3.3). Use fewer outputs, "
+            f"outputs the inputs act on directly, or more degrees of freedom."
+        )
+    traj = problem.trajectory
+    t_test = traj.t_start + TEST_POINT_FRACTION * (traj.t_end - traj.t_start)
+    q_test = configurations[int(round(TEST_POINT_FRACTION * (len(configurations) - 1)))]
+    max_level = 2 * f + 2 if max_level is None else max_level
+    try:
+        index, order, free, free_by_level = _derivative_array_test(problem, q_test, t_test, max_level)
+    except ServoconError:
+        raise
+    except RuntimeError as exc:  # CasADi evaluation failures
+        raise ConvergenceError(f"The derivative-array test of '{problem.name}' failed: {exc}") from exc
+    if index is None:
+        raise RealizationError(
+            f"The servo-constraints of '{problem.name}' cannot be realized: the derivative array of DAE (11) "
+            f"does not determine the inputs up to level {max_level} (index > {max_level}). The inputs do not "
+            f"influence the outputs; choose other outputs or inputs."
+        )
+    flat = free == 0
+    if flat and order is not None and index != order + 1:
+        notes.append(f"flatness order r = {order} but index {index} != r + 1; the test point may be singular.")
+    eigenvalues, eig_note = _zero_dynamics(problem)
+    if eigenvalues is None:
+        stability = "undetermined" if not flat else "none"
+        eigenvalues = np.zeros(0)
+        if not flat:
+            notes.append(eig_note)
+    else:
+        stability = _classify(eigenvalues) if not flat else "none"
+        if eigenvalues.size != free:
+            notes.append(
+                f"the linearised zero dynamics has {eigenvalues.size} eigenvalues but the derivative array "
+                f"leaves {free} free states; the rest configuration may be singular."
+            )
+    if stability == "unstable":
+        notes.append(
+            "the internal dynamics is unstable: the problem is non-minimum phase. The feedforward computed by "
+            "forward integration (ODE 13 or DAEs 15/18) grows without bound; change the outputs (e.g. a point "
+            "nearer the actuated joint) or the design of the system."
+        )
+    analysis = Analysis(
+        model=problem.name,
+        f=f,
+        m=m,
+        p=p,
+        realization=_realization(p, m),
+        index=index,
+        flat=flat,
+        flatness_order=order if flat else None,
+        internal_dynamics_dim=free,
+        internal_dynamics=stability,
+        zero_dynamics_eigenvalues=[complex(z) for z in np.sort_complex(eigenvalues)],
+        p_symbolic=p_symbolic,
+        p_range=p_range,
+        test_time=float(t_test),
+        free_states_by_level=free_by_level,
+        warnings=notes,
+    )
+    for note in notes:
+        warnings.warn(note, ServoconWarning, stacklevel=2)
+    return analysis

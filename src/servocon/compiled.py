@@ -1,0 +1,57 @@
+"""The compile step: symbolic model and outputs -> CasADi functions.
+
+Everything numeric in servocon goes through these functions; no sympy call
+happens after this step.  Parameters are an input ``p`` of every function, so
+changing a parameter value never recompiles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import sympy as sp
+
+from servocon.model import MechanicalModel
+from servocon.symbolic import to_casadi
+
+
+@dataclass(frozen=True)
+class CompiledProblem:
+    """CasADi functions of one model with its outputs.
+
+    ``dynamics(q, v, p) -> (M, k, g, B)`` of eq. (1) and
+    ``outputs(q, v, p) -> (Phi, H, h)`` of eqs. (2)-(4), with the SX symbols
+    they were built from, so formulations can build larger graphs on them.
+    """
+
+    q: ca.SX
+    v: ca.SX
+    p: ca.SX
+    M: ca.SX
+    k: ca.SX
+    g: ca.SX
+    B: ca.SX
+    Phi: ca.SX
+    H: ca.SX
+    h: ca.SX
+    dynamics: ca.Function
+    outputs: ca.Function
+
+    @classmethod
+    def build(cls, model: MechanicalModel, Phi: sp.Matrix, H: sp.Matrix, h: sp.Matrix) -> CompiledProblem:
+        f = model.n_coordinates
+        q = ca.SX.sym("q", f)
+        v = ca.SX.sym("v", f)
+        p = ca.SX.sym("p", len(model.parameters))
+        symbols = {s: q[i] for i, s in enumerate(model.coordinates)}
+        symbols.update({s: v[i] for i, s in enumerate(model.velocities)})
+        symbols.update({s: p[i] for i, s in enumerate(model.parameters)})
+        M = to_casadi(model.mass_matrix, symbols)
+        k = to_casadi(model.dynamic_forces, symbols)
+        g = to_casadi(model.applied_forces, symbols)
+        B = to_casadi(model.input_matrix, symbols)
+        Phi_x, H_x, h_x = (to_casadi(e, symbols) for e in (Phi, H, h))
+        dynamics = ca.Function("dynamics", [q, v, p], [M, k, g, B], ["q", "v", "p"], ["M", "k", "g", "B"])
+        outputs = ca.Function("outputs", [q, v, p], [Phi_x, H_x, h_x], ["q", "v", "p"], ["Phi", "H", "h"])
+        return cls(q, v, p, M, k, g, B, Phi_x, H_x, h_x, dynamics, outputs)

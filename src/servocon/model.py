@@ -1,0 +1,292 @@
+"""Symbolic mechanical models ``M(q) q'' + k(q, q') = g(q, q') + B(q) u`` (eq. 1).
+
+A :class:`MechanicalModel` holds the four sympy matrices of eq. (1) in named
+coordinates ``q``, velocities ``v = q'``, inputs ``u`` and named parameters
+with SI defaults.  It is built either directly from the matrices or, more
+safely, from a Lagrangian description (kinetic energy, potential energy,
+Rayleigh dissipation and the generalized forces of the inputs), from which the
+matrices are derived, never typed in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import sympy as sp
+
+from servocon.exceptions import ModelError
+
+
+def make_symbols(coordinates: Sequence[str]) -> tuple[list[sp.Symbol], list[sp.Symbol]]:
+    """Return the coordinate symbols and their velocity symbols ``<name>_dot``.
+
+    >>> q, v = make_symbols(["x1", "x2"])
+    >>> v
+    [x1_dot, x2_dot]
+    """
+    names = [str(c) for c in coordinates]
+    return [sp.Symbol(n, real=True) for n in names], [sp.Symbol(f"{n}_dot", real=True) for n in names]
+
+
+def _as_symbols(items: Sequence[str | sp.Symbol], what: str) -> list[sp.Symbol]:
+    symbols = [sp.Symbol(i, real=True) if isinstance(i, str) else i for i in items]
+    for s in symbols:
+        if not isinstance(s, sp.Symbol):
+            raise ModelError(f"{what} must be names or sympy Symbols, got {s!r}.")
+    names = [s.name for s in symbols]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise ModelError(f"{what} names must be unique; repeated: {', '.join(duplicates)}.")
+    return symbols
+
+
+def _as_matrix(value, rows: int, cols: int, what: str) -> sp.Matrix:
+    try:
+        matrix = sp.Matrix(value)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{what} could not be read as a sympy matrix: {exc}") from exc
+    if cols == 1 and matrix.shape == (1, rows):
+        matrix = matrix.T
+    if matrix.shape != (rows, cols):
+        raise ModelError(
+            f"{what} has shape {matrix.shape[0]}x{matrix.shape[1]}; it must be {rows}x{cols} "
+            f"for a model with {rows} coordinates" + (f" and {cols} inputs." if what.startswith("B") else ".")
+        )
+    return matrix
+
+
+@dataclass(frozen=True)
+class MechanicalModel:
+    """The equations of motion ``M(q) v' + k(q, v) = g(q, v) + B(q) u`` (eq. 1).
+
+    Attributes
+    ----------
+    coordinates, velocities, inputs:
+        sympy Symbols of ``q``, ``v = q'`` and ``u``.
+    mass_matrix:
+        ``M(q)``, f x f, symmetric.
+    dynamic_forces:
+        ``k(q, v)``: centrifugal, Coriolis and gyroscopic terms (f x 1).
+    applied_forces:
+        ``g(q, v)``: springs, dampers, gravity (f x 1).
+    input_matrix:
+        ``B(q)``, the control distribution matrix (f x m), ``m < f``.
+    parameters:
+        default value (SI) of every parameter symbol, by symbol.
+    nominal_configuration:
+        a physically sensible configuration used as the starting guess when
+        servocon searches for consistent states (e.g. a rope length > 0).
+    """
+
+    name: str
+    coordinates: tuple[sp.Symbol, ...]
+    velocities: tuple[sp.Symbol, ...]
+    inputs: tuple[sp.Symbol, ...]
+    mass_matrix: sp.Matrix
+    dynamic_forces: sp.Matrix
+    applied_forces: sp.Matrix
+    input_matrix: sp.Matrix
+    parameters: Mapping[sp.Symbol, float] = field(default_factory=dict)
+    nominal_configuration: tuple[float, ...] = ()
+    description: str = ""
+
+    @classmethod
+    def from_matrices(
+        cls,
+        coordinates: Sequence[str | sp.Symbol],
+        inputs: Sequence[str | sp.Symbol],
+        mass_matrix,
+        dynamic_forces,
+        applied_forces,
+        input_matrix,
+        parameters: Mapping[str | sp.Symbol, float] | None = None,
+        velocities: Sequence[str | sp.Symbol] | None = None,
+        nominal_configuration: Sequence[float] | None = None,
+        name: str = "model",
+        description: str = "",
+    ) -> MechanicalModel:
+        """Build a model from the matrices of eq. (1), validating them.
+
+        Raises :class:`ModelError` for wrong shapes, ``m >= f``, a mass matrix
+        that is not symmetric or depends on velocities, unknown symbols, or an
+        input matrix that depends on velocities.
+        """
+        q = _as_symbols(coordinates, "coordinates")
+        f = len(q)
+        if velocities is None:
+            v = [sp.Symbol(f"{s.name}_dot", real=True) for s in q]
+        else:
+            v = _as_symbols(velocities, "velocities")
+        u = _as_symbols(inputs, "inputs")
+        m = len(u)
+        if f == 0:
+            raise ModelError("A model needs at least one coordinate.")
+        if len(v) != f:
+            raise ModelError(f"{len(v)} velocities given for {f} coordinates; give one velocity per coordinate.")
+        if m == 0:
+            raise ModelError("A model needs at least one input.")
+        if m >= f:
+            raise ModelError(
+                f"The model has m = {m} inputs and f = {f} coordinates; servocon is for underactuated "
+                f"systems (m < f). A fully actuated system needs no servo-constraint solver: "
+                f"use computed-torque inverse dynamics (eq. 7), or remove inputs."
+            )
+        params = {(_as_symbols([k], "parameters")[0]): float(val) for k, val in (parameters or {}).items()}
+        M = _as_matrix(mass_matrix, f, f, "M (mass matrix)")
+        k = _as_matrix(dynamic_forces, f, 1, "k (dynamic forces)")
+        g = _as_matrix(applied_forces, f, 1, "g (applied forces)")
+        B = _as_matrix(input_matrix, f, m, "B (input matrix)")
+
+        known_q = set(q) | set(params)
+        known_qv = known_q | set(v)
+        for matrix, allowed, what in (
+            (M, known_q, "M (mass matrix)"),
+            (k, known_qv, "k (dynamic forces)"),
+            (g, known_qv, "g (applied forces)"),
+            (B, known_q, "B (input matrix)"),
+        ):
+            unknown = sorted(str(s) for s in matrix.free_symbols - allowed)
+            if unknown:
+                hint = (
+                    " It may depend on the coordinates and parameters only."
+                    if allowed is known_q
+                    else " It may depend on coordinates, velocities and parameters."
+                )
+                raise ModelError(
+                    f"{what} contains unknown symbols {', '.join(unknown)}.{hint} "
+                    f"Declare physical constants as parameters with default values."
+                )
+        asymmetric = (M - M.T).applyfunc(sp.simplify)
+        if any(e != 0 for e in asymmetric):
+            raise ModelError("M (mass matrix) is not symmetric; M must equal its transpose.")
+        if all(e == 0 for e in B):
+            raise ModelError("B (input matrix) is zero: the inputs do not act on the system.")
+        if nominal_configuration is None:
+            nominal = (0.0,) * f
+        else:
+            nominal = tuple(float(x) for x in nominal_configuration)
+            if len(nominal) != f:
+                raise ModelError(f"nominal_configuration has {len(nominal)} values; the model has {f} coordinates.")
+        return cls(
+            name=name,
+            coordinates=tuple(q),
+            velocities=tuple(v),
+            inputs=tuple(u),
+            mass_matrix=M,
+            dynamic_forces=k,
+            applied_forces=g,
+            input_matrix=B,
+            parameters=params,
+            nominal_configuration=nominal,
+            description=description,
+        )
+
+    @classmethod
+    def from_lagrangian(
+        cls,
+        coordinates: Sequence[sp.Symbol],
+        velocities: Sequence[sp.Symbol],
+        inputs: Sequence[str | sp.Symbol],
+        kinetic_energy,
+        potential_energy=0,
+        dissipation=0,
+        input_forces=None,
+        parameters: Mapping[str | sp.Symbol, float] | None = None,
+        nominal_configuration: Sequence[float] | None = None,
+        name: str = "model",
+        description: str = "",
+    ) -> MechanicalModel:
+        """Derive eq. (1) from Lagrange's equations of the second kind.
+
+        ``d/dt(dT/dv) - dT/dq + dV/dq + dD/dv = Q(q, u)`` with the kinetic
+        energy ``T(q, v)`` (at most quadratic in ``v``), the potential energy
+        ``V(q)``, Rayleigh's dissipation function ``D(q, v)`` and the
+        generalized forces of the inputs ``Q = B(q) u`` (the coefficients of
+        ``dq`` in the virtual work of the inputs).  Then
+
+        * ``M = d^2 T / dv^2``,
+        * ``k = d(dT/dv)/dq v - dT/dq``,
+        * ``g = -dV/dq - dD/dv``,
+        * ``B = dQ/du``, and ``Q`` must be linear in ``u``.
+        """
+        q = list(coordinates)
+        v = list(velocities)
+        u = _as_symbols(inputs, "inputs")
+        if len(q) != len(v):
+            raise ModelError(f"{len(v)} velocities given for {len(q)} coordinates; give one velocity per coordinate.")
+        qv, vv = sp.Matrix(q), sp.Matrix(v)
+        T = sp.sympify(kinetic_energy)
+        V = sp.sympify(potential_energy)
+        D = sp.sympify(dissipation)
+        if set(v) & V.free_symbols:
+            raise ModelError("The potential energy V may depend on the coordinates only, not on velocities.")
+        if input_forces is None:
+            raise ModelError("Give input_forces: the generalized forces Q = B(q) u of the inputs, one per coordinate.")
+        Q = _as_matrix(input_forces, len(q), 1, "input_forces")
+        momentum = sp.Matrix([T]).jacobian(vv).T
+        M = momentum.jacobian(vv).applyfunc(sp.simplify)
+        if M.free_symbols & set(v):
+            raise ModelError(
+                "The kinetic energy is more than quadratic in the velocities (M depends on v); "
+                "check T: it must be of the form 1/2 v^T M(q) v + b(q)^T v + T0(q)."
+            )
+        k = (momentum.jacobian(qv) * vv - sp.Matrix([T]).jacobian(qv).T).applyfunc(sp.simplify)
+        g = (-sp.Matrix([V]).jacobian(qv).T - sp.Matrix([D]).jacobian(vv).T).applyfunc(sp.simplify)
+        B = Q.jacobian(sp.Matrix(u)).applyfunc(sp.simplify)
+        if any(sp.simplify(e) != 0 for e in Q - B * sp.Matrix(u)):
+            raise ModelError("input_forces must be linear in the inputs (Q = B(q) u), with no input-free terms.")
+        return cls.from_matrices(
+            coordinates=q,
+            velocities=v,
+            inputs=u,
+            mass_matrix=M,
+            dynamic_forces=k,
+            applied_forces=g,
+            input_matrix=B,
+            parameters=parameters,
+            nominal_configuration=nominal_configuration,
+            name=name,
+            description=description,
+        )
+
+    @property
+    def n_coordinates(self) -> int:
+        """``f``, the number of degrees of freedom."""
+        return len(self.coordinates)
+
+    @property
+    def n_inputs(self) -> int:
+        """``m``, the number of inputs (and of servo-constraints)."""
+        return len(self.inputs)
+
+    @property
+    def coordinate_names(self) -> list[str]:
+        return [s.name for s in self.coordinates]
+
+    @property
+    def input_names(self) -> list[str]:
+        return [s.name for s in self.inputs]
+
+    @property
+    def parameter_names(self) -> list[str]:
+        return [s.name for s in self.parameters]
+
+    def parameter_values(self, overrides: Mapping[str, float] | None = None) -> dict[str, float]:
+        """The defaults with ``overrides`` applied; unknown names raise ModelError."""
+        values = {s.name: v for s, v in self.parameters.items()}
+        for key, value in (overrides or {}).items():
+            if key not in values:
+                valid = ", ".join(sorted(values)) or "(none)"
+                raise ModelError(f"Model '{self.name}' has no parameter '{key}'. Valid parameters: {valid}.")
+            try:
+                values[key] = float(value)
+            except (TypeError, ValueError) as exc:
+                raise ModelError(f"Parameter '{key}' must be a number, got {value!r}.") from exc
+        return values
+
+    def __repr__(self) -> str:
+        return (
+            f"MechanicalModel({self.name!r}, f={self.n_coordinates}, m={self.n_inputs}, "
+            f"coordinates={self.coordinate_names}, inputs={self.input_names})"
+        )

@@ -1,0 +1,96 @@
+"""The paper's case studies as built-in servo-constraint problems.
+
+Each model is derived from its Lagrangian (never typed in as matrices), carries
+the paper's data as parameter defaults and its maneuver as default trajectory.
+``load(NAME, **parameters)`` returns the :class:`ServoConstraintProblem`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+
+from servocon.exceptions import ModelError
+from servocon.problem import ServoConstraintProblem
+from servocon.trajectory import RestToRest
+
+
+@dataclass(frozen=True)
+class BuiltinModel:
+    name: str
+    description: str
+    build: Callable[[], ServoConstraintProblem]
+
+
+def _arm() -> ServoConstraintProblem:
+    from servocon.models import arm
+
+    model = arm.build_model()
+    # gamma from 0 to 180 deg in tau = 6 s, eq. (26).
+    trajectory = RestToRest([0.0], [math.pi], duration=6.0, smoothness=4)
+    return ServoConstraintProblem(model, arm.outputs(model), trajectory, output_names=["gamma"])
+
+
+def _crane2d() -> ServoConstraintProblem:
+    from servocon.models import crane2d
+
+    model = crane2d.build_model()
+    # Load from (0, 4) m to (5, 1.5) m in tau = 3 s, eq. (26).
+    trajectory = RestToRest([0.0, 4.0], [5.0, 1.5], duration=3.0, smoothness=4)
+    return ServoConstraintProblem(model, crane2d.outputs(model), trajectory, output_names=["x", "z"])
+
+
+def _two_mass() -> ServoConstraintProblem:
+    from servocon.models.chains import build_chain, last_mass
+
+    model = build_chain(2, [1.0, 2.0], [10.0], [0.0], 0.5, "two-mass", TWO_MASS)
+    # x2 from 0.5 m to 3 m in tau = 6 s, eq. (26).
+    trajectory = RestToRest([0.5], [3.0], duration=6.0, smoothness=4)
+    return ServoConstraintProblem(model, last_mass(model), trajectory, output_names=["s"])
+
+
+def _three_mass() -> ServoConstraintProblem:
+    from servocon.models.chains import build_chain, last_mass
+
+    model = build_chain(3, [1.0, 2.0, 2.0], [10.0, 10.0], [0.0, 0.0], 0.5, "three-mass", THREE_MASS)
+    # Flat of order r = 6: the input needs 6 continuous derivatives of the
+    # output, so the rest-to-rest polynomial has smoothness 6 (degree 13).
+    trajectory = RestToRest([1.0], [3.5], duration=6.0, smoothness=6)
+    return ServoConstraintProblem(model, last_mass(model), trajectory, output_names=["s"])
+
+
+TWO_MASS = "two masses, spring-damper, force on m1, output x2 (tangential, flat r = 4 if d = 0, Sect. 4.3)"
+THREE_MASS = "three-mass chain m1-c1-m2-c2-m3, force on m1, output x3 (tangential, flat r = 6, Sect. 5)"
+
+_BUILTINS = {
+    "arm": BuiltinModel("arm", "two-link arm, passive elastic joint, output: azimuth of a point on link 2 "
+                        "(orthogonal, Sect. 4.1)", _arm),
+    "crane2d": BuiltinModel("crane2d", "2D overhead crane, outputs: load position x, z "
+                            "(mixed orthogonal-tangential, flat r = 4, Sect. 4.2)", _crane2d),
+    "two-mass": BuiltinModel("two-mass", TWO_MASS, _two_mass),
+    "three-mass": BuiltinModel("three-mass", THREE_MASS, _three_mass),
+}
+
+
+def available_models() -> dict[str, str]:
+    """Names of the built-in models with a one-line description each."""
+    return {name: entry.description for name, entry in _BUILTINS.items()}
+
+
+@lru_cache(maxsize=None)
+def _base_problem(name: str) -> ServoConstraintProblem:
+    return _BUILTINS[name].build()
+
+
+def load(name: str, **parameters: float) -> ServoConstraintProblem:
+    """The servo-constraint problem of a built-in model, with parameters overridden.
+
+    >>> load("arm", kappa=0.5).parameters["kappa"]
+    0.5
+    """
+    if name not in _BUILTINS:
+        raise ModelError(f"Unknown model '{name}'. Built-in models: {', '.join(_BUILTINS)}.")
+    base = _base_problem(name)
+    return base.with_parameters(**parameters) if parameters else base

@@ -1,0 +1,50 @@
+"""Two-link planar arm with a passive spring-damper joint (Sect. 4.1, Fig. 4).
+
+Link 1 turns about the fixed joint O (absolute angle ``theta1``) driven by
+the torque ``T``; link 2 turns about the passive joint A (absolute angle
+``theta2``) where a torsion spring ``c`` and damper ``d`` act on
+``theta2 - theta1``.  The arm moves in the horizontal plane (no gravity).
+The output is the linearised azimuth of a point P on link 2 (eq. 23),
+``gamma = (1 - kappa) theta1 + kappa theta2`` with ``kappa = s_P / (l1 + s_P)``.
+"""
+
+import sympy as sp
+
+from servocon.model import MechanicalModel, make_symbols
+
+DESCRIPTION = "two-link arm, passive elastic joint, output: azimuth of a point on link 2 (orthogonal, Sect. 4.1)"
+
+
+def build_model() -> MechanicalModel:
+    (th1, th2), (w1, w2) = make_symbols(["theta1", "theta2"])
+    l1, m1, m2, s1, s2, J1, J2, c, d = sp.symbols("l1 m1 m2 s1 s2 JC1 JC2 c d", real=True)
+    # Velocity of the mass centre C2 = l1 e(theta1) + s2 e(theta2), e(a) = (cos a, sin a).
+    vC2x = -l1 * sp.sin(th1) * w1 - s2 * sp.sin(th2) * w2
+    vC2y = l1 * sp.cos(th1) * w1 + s2 * sp.cos(th2) * w2
+    T = (J1 + m1 * s1**2) * w1**2 / 2 + m2 * (vC2x**2 + vC2y**2) / 2 + J2 * w2**2 / 2
+    V = c * (th2 - th1) ** 2 / 2
+    D = d * (w2 - w1) ** 2 / 2
+    torque = sp.Symbol("T", real=True)
+    # Identical homogeneous links of the paper: l = 1 m, m = 2 kg, s = l/2, J_C = m l^2 / 12.
+    parameters = {
+        "l1": 1.0, "l2": 1.0, "m1": 2.0, "m2": 2.0, "s1": 0.5, "s2": 0.5,
+        "JC1": 2.0 / 12, "JC2": 2.0 / 12, "c": 1.0, "d": 0.0, "kappa": 1.0 / 3,
+    }
+    return MechanicalModel.from_lagrangian(
+        coordinates=[th1, th2],
+        velocities=[w1, w2],
+        inputs=[torque],
+        kinetic_energy=T,
+        potential_energy=V,
+        dissipation=D,
+        input_forces=[torque, 0],
+        parameters=parameters,
+        name="arm",
+        description=DESCRIPTION,
+    )
+
+
+def outputs(model: MechanicalModel):
+    th1, th2 = model.coordinates
+    kappa = sp.Symbol("kappa", real=True)
+    return [(1 - kappa) * th1 + kappa * th2]

@@ -1,0 +1,246 @@
+"""The servo-constraint problem: a model, its outputs and their prescribed motion."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from functools import cached_property
+
+import numpy as np
+import sympy as sp
+
+from servocon.compiled import CompiledProblem
+from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
+from servocon.model import MechanicalModel
+from servocon.solvers.newton import gauss_newton
+from servocon.trajectory import Trajectory
+
+# Relative singular-value threshold for numerical ranks of M, B, H and Y at a
+# configuration.  Entries of these matrices are O(1)-scaled physical
+# quantities; 1e-9 leaves room for rounding of O(1e-16) relative amplified by
+# condition numbers up to 1e6 while still seeing a true rank drop.
+RANK_RTOL = 1e-9
+
+
+def numerical_rank(matrix: np.ndarray, rtol: float = RANK_RTOL) -> int:
+    """Rank by SVD: singular values above ``rtol * sigma_max`` count."""
+    matrix = np.atleast_2d(np.asarray(matrix, dtype=float))
+    if matrix.size == 0:
+        return 0
+    s = np.linalg.svd(matrix, compute_uv=False)
+    if s[0] == 0:
+        return 0
+    return int(np.sum(s > rtol * s[0]))
+
+
+class ServoConstraintProblem:
+    """A model with ``m`` outputs ``y = Phi(q)`` that must follow ``y~(t)``.
+
+    The servo-constraints at position, velocity and acceleration level are
+    ``Phi(q) - y~ = 0`` (eq. 2), ``H v - y~' = 0`` (eq. 3) and
+    ``H v' + h - y~'' = 0`` (eq. 4), with ``H = dPhi/dq`` and ``h = H' v``
+    derived symbolically here.
+    """
+
+    def __init__(
+        self,
+        model: MechanicalModel,
+        outputs: Sequence,
+        trajectory: Trajectory,
+        parameters: Mapping[str, float] | None = None,
+        output_names: Sequence[str] | None = None,
+        name: str | None = None,
+        _compiled: CompiledProblem | None = None,
+    ):
+        self.model = model
+        self.name = name or model.name
+        m, f = model.n_inputs, model.n_coordinates
+        Phi = sp.Matrix(list(outputs)) if not isinstance(outputs, sp.MatrixBase) else sp.Matrix(outputs)
+        if Phi.shape[1] != 1 and Phi.shape[0] == 1:
+            Phi = Phi.T
+        if Phi.shape != (m, 1):
+            raise ModelError(
+                f"{Phi.shape[0] * Phi.shape[1]} outputs given for a model with m = {m} inputs; "
+                f"a servo-constraint problem needs exactly one output per input."
+            )
+        allowed = set(model.coordinates) | set(model.parameters)
+        unknown = sorted(str(s) for s in Phi.free_symbols - allowed)
+        if unknown:
+            raise ModelError(
+                f"The outputs contain symbols {', '.join(unknown)} that are neither coordinates nor parameters; "
+                f"outputs y = Phi(q) may depend on the coordinates and parameters only."
+            )
+        self.output_function = Phi
+        q = sp.Matrix(model.coordinates)
+        v = sp.Matrix(model.velocities)
+        self.output_jacobian_symbolic = Phi.jacobian(q).applyfunc(sp.simplify)
+        self.output_bias_symbolic = ((self.output_jacobian_symbolic * v).jacobian(q) * v).applyfunc(sp.simplify)
+        self.output_names = list(output_names) if output_names else [f"y{i + 1}" for i in range(m)]
+        if len(self.output_names) != m:
+            raise ModelError(f"{len(self.output_names)} output names given for {m} outputs.")
+        if not isinstance(trajectory, Trajectory):
+            raise TrajectoryError(f"trajectory must be a servocon Trajectory, got {type(trajectory).__name__}.")
+        if trajectory.n_outputs != m:
+            raise TrajectoryError(
+                f"The trajectory has {trajectory.n_outputs} components; the problem has m = {m} outputs."
+            )
+        self.trajectory = trajectory
+        self.parameters = model.parameter_values(parameters)
+        self.parameter_vector = np.array([self.parameters[s.name] for s in model.parameters], dtype=float)
+        self._compiled = _compiled
+        self._check_configuration(np.array(model.nominal_configuration, dtype=float) if f else np.zeros(0))
+
+    # -- construction helpers -------------------------------------------------
+    def with_parameters(self, **overrides: float) -> ServoConstraintProblem:
+        """The same problem with some parameter values changed (no recompilation)."""
+        values = {**self.parameters, **overrides}
+        return ServoConstraintProblem(
+            self.model, self.output_function, self.trajectory, values, self.output_names, self.name, self.compiled
+        )
+
+    def with_trajectory(self, trajectory: Trajectory) -> ServoConstraintProblem:
+        """The same problem with another prescribed motion."""
+        return ServoConstraintProblem(
+            self.model,
+            self.output_function,
+            trajectory,
+            self.parameters,
+            self.output_names,
+            self.name,
+            self.compiled,
+        )
+
+    @property
+    def compiled(self) -> CompiledProblem:
+        """The CasADi functions of the problem, built once on first use."""
+        if self._compiled is None:
+            self._compiled = CompiledProblem.build(
+                self.model, self.output_function, self.output_jacobian_symbolic, self.output_bias_symbolic
+            )
+        return self._compiled
+
+    # -- sizes -----------------------------------------------------------------
+    @property
+    def n_coordinates(self) -> int:
+        return self.model.n_coordinates
+
+    @property
+    def n_inputs(self) -> int:
+        return self.model.n_inputs
+
+    # -- numeric model -------------------------------------------------------------
+    def _q(self, q) -> np.ndarray:
+        q = np.asarray(q, dtype=float).ravel()
+        if q.shape != (self.n_coordinates,):
+            raise ModelError(
+                f"A configuration of '{self.name}' has {self.n_coordinates} values "
+                f"({', '.join(self.model.coordinate_names)}); got {q.size}."
+            )
+        return q
+
+    def _v(self, v) -> np.ndarray:
+        if v is None:
+            return np.zeros(self.n_coordinates)
+        v = np.asarray(v, dtype=float).ravel()
+        if v.shape != (self.n_coordinates,):
+            raise ModelError(f"A velocity of '{self.name}' has {self.n_coordinates} values; got {v.size}.")
+        return v
+
+    def _dynamics(self, q, v=None):
+        M, k, g, B = self.compiled.dynamics(self._q(q), self._v(v), self.parameter_vector)
+        return np.array(M), np.array(k).ravel(), np.array(g).ravel(), np.array(B)
+
+    def _outputs(self, q, v=None):
+        Phi, H, h = self.compiled.outputs(self._q(q), self._v(v), self.parameter_vector)
+        return np.array(Phi).ravel(), np.array(H), np.array(h).ravel()
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """``M(q)`` of eq. (1)."""
+        return self._dynamics(q)[0]
+
+    def dynamic_forces(self, q, v) -> np.ndarray:
+        """``k(q, v)`` of eq. (1): centrifugal, Coriolis and gyroscopic terms."""
+        return self._dynamics(q, v)[1]
+
+    def applied_forces(self, q, v) -> np.ndarray:
+        """``g(q, v)`` of eq. (1): springs, dampers, gravity."""
+        return self._dynamics(q, v)[2]
+
+    def input_matrix(self, q) -> np.ndarray:
+        """``B(q)`` of eq. (1)."""
+        return self._dynamics(q)[3]
+
+    def output(self, q) -> np.ndarray:
+        """``y = Phi(q)``."""
+        return self._outputs(q)[0]
+
+    def output_jacobian(self, q) -> np.ndarray:
+        """``H(q) = dPhi/dq`` of eq. (3)."""
+        return self._outputs(q)[1]
+
+    def output_bias(self, q, v) -> np.ndarray:
+        """``h(q, v) = H' v`` of eq. (4)."""
+        return self._outputs(q, v)[2]
+
+    def decoupling_matrix(self, q) -> np.ndarray:
+        """``Y(q) = H M^-1 B`` (eq. 9), m x m, as a numpy array."""
+        M, _, _, B = self._dynamics(q)
+        H = self.output_jacobian(q)
+        return H @ np.linalg.solve(M, B)
+
+    # -- configurations --------------------------------------------------------
+    def configuration_for_output(self, y, guess=None) -> np.ndarray:
+        """A configuration ``q`` with ``Phi(q) = y``, nearest (Gauss-Newton) to ``guess``.
+
+        ``guess`` defaults to the model's nominal configuration.
+        """
+        y = np.asarray(y, dtype=float).ravel()
+        q0 = self._q(self.model.nominal_configuration if guess is None else guess)
+        outcome = gauss_newton(lambda q: self.output(q) - y, self.output_jacobian, q0)
+        if not outcome.converged:
+            raise ConvergenceError(
+                f"No configuration of '{self.name}' has the outputs y = {y.tolist()} near q = {q0.tolist()} "
+                f"(Gauss-Newton stopped after {outcome.iterations} iterations with residual "
+                f"{outcome.residual_norm:.3e}). Check the trajectory's end points, or set the model's "
+                f"nominal_configuration closer to the motion."
+            )
+        return outcome.x
+
+    def _check_configuration(self, q: np.ndarray) -> None:
+        """Numeric checks of M, B and H at the nominal configuration."""
+        M, _, _, B = self._dynamics(q)
+        H = self.output_jacobian(q)
+        for name, value in (("M", M), ("B", B), ("H", H)):
+            if not np.all(np.isfinite(value)):
+                raise ModelError(
+                    f"{name} is not finite at the nominal configuration q = {q.tolist()}; "
+                    f"check the model's nominal_configuration and parameters."
+                )
+        if numerical_rank(M) < self.n_coordinates:
+            raise ModelError(
+                f"The mass matrix M is singular at the nominal configuration q = {q.tolist()} "
+                f"(rank {numerical_rank(M)} < f = {self.n_coordinates}). Every coordinate needs inertia: "
+                f"check the kinetic energy, the mass parameters, or choose a regular nominal configuration."
+            )
+        if numerical_rank(B) < self.n_inputs:
+            raise ModelError(
+                f"The input matrix B has rank {numerical_rank(B)} < m = {self.n_inputs} at q = {q.tolist()}: "
+                f"some inputs act in the same direction. Remove redundant inputs."
+            )
+        if numerical_rank(H) < self.n_inputs:
+            raise ModelError(
+                f"The output Jacobian H = dPhi/dq has rank {numerical_rank(H)} < m = {self.n_inputs} at "
+                f"q = {q.tolist()}: the outputs are not independent. Choose independent outputs."
+            )
+
+    # -- analysis and solution ---------------------------------------------------
+    def analyze(self, **options):
+        """Realization, index, flatness and internal dynamics: see :func:`servocon.analysis.analyze`."""
+        from servocon.analysis import analyze
+
+        return analyze(self, **options)
+
+    def __repr__(self) -> str:
+        return (
+            f"ServoConstraintProblem({self.name!r}, f={self.n_coordinates}, m={self.n_inputs}, "
+            f"outputs={self.output_names}, trajectory={self.trajectory!r})"
+        )

@@ -1,0 +1,1 @@
+"""Numerical solvers.  This layer sees numeric systems only, never mechanics."""
