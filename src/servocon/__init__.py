@@ -21,9 +21,9 @@ from servocon.exceptions import (
     TrajectoryError,
 )
 from servocon.model import MechanicalModel
+from servocon.models import available_models, load
 from servocon.problem import ServoConstraintProblem
 from servocon.trajectory import RestToRest, Trajectory
-from servocon.models import available_models, load
 
 __version__ = "0.1.0"
 

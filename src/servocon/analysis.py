@@ -113,7 +113,10 @@ class Analysis:
             ("model", self.model),
             ("degrees of freedom f", self.f),
             ("inputs / outputs m", self.m),
-            ("p = rank(H M^-1 B)", f"{self.p}" + (f" (symbolic: {self.p_symbolic})" if self.p_symbolic is not None else "")),
+            (
+                "p = rank(H M^-1 B)",
+                f"{self.p}" + (f" (symbolic: {self.p_symbolic})" if self.p_symbolic is not None else ""),
+            ),
             ("realization", self.realization),
             ("index of DAE (11)", self.index if self.index is not None else "not found"),
             ("differentially flat", "yes" if self.flat else "no"),
@@ -213,8 +216,8 @@ def _derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level
         residual, jacobian = array.functions(j)
         Y = problem.trajectory.derivatives(t_test, j)[:, 0, :].ravel()
         outcome = gauss_newton(
-            lambda zz: np.array(residual(zz, Y, p)).ravel(),
-            lambda zz: np.array(jacobian(zz, Y, p)),
+            lambda zz, R=residual, Y=Y: np.array(R(zz, Y, p)).ravel(),
+            lambda zz, J=jacobian, Y=Y: np.array(J(zz, Y, p)),
             z,
             tol=CONSISTENCY_TOL,
         )
@@ -261,9 +264,7 @@ def _zero_dynamics(problem) -> tuple[np.ndarray | None, str | None]:
             f"the stability of the internal dynamics is undetermined."
         )
     q_e, u_e = outcome.x[:f], outcome.x[f:]
-    linear = ca.Function(
-        "linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H]
-    )
+    linear = ca.Function("linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H])
     dFq, dFv, Bn, Mn, Hn = (np.array(a) for a in linear(q_e, np.zeros(f), u_e, p))
     n = 2 * f + m
     A = np.zeros((n, n))

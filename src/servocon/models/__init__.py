@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 from servocon.exceptions import ModelError
 from servocon.problem import ServoConstraintProblem
@@ -65,10 +65,14 @@ TWO_MASS = "two masses, spring-damper, force on m1, output x2 (tangential, flat 
 THREE_MASS = "three-mass chain m1-c1-m2-c2-m3, force on m1, output x3 (tangential, flat r = 6, Sect. 5)"
 
 _BUILTINS = {
-    "arm": BuiltinModel("arm", "two-link arm, passive elastic joint, output: azimuth of a point on link 2 "
-                        "(orthogonal, Sect. 4.1)", _arm),
-    "crane2d": BuiltinModel("crane2d", "2D overhead crane, outputs: load position x, z "
-                            "(mixed orthogonal-tangential, flat r = 4, Sect. 4.2)", _crane2d),
+    "arm": BuiltinModel(
+        "arm", "two-link arm, passive elastic joint, output: azimuth of a point on link 2 (orthogonal, Sect. 4.1)", _arm
+    ),
+    "crane2d": BuiltinModel(
+        "crane2d",
+        "2D overhead crane, outputs: load position x, z (mixed orthogonal-tangential, flat r = 4, Sect. 4.2)",
+        _crane2d,
+    ),
     "two-mass": BuiltinModel("two-mass", TWO_MASS, _two_mass),
     "three-mass": BuiltinModel("three-mass", THREE_MASS, _three_mass),
 }
@@ -79,7 +83,7 @@ def available_models() -> dict[str, str]:
     return {name: entry.description for name, entry in _BUILTINS.items()}
 
 
-@lru_cache(maxsize=None)
+@cache
 def _base_problem(name: str) -> ServoConstraintProblem:
     return _BUILTINS[name].build()
 

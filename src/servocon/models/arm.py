@@ -25,10 +25,19 @@ def build_model() -> MechanicalModel:
     V = c * (th2 - th1) ** 2 / 2
     D = d * (w2 - w1) ** 2 / 2
     torque = sp.Symbol("T", real=True)
-    # Identical homogeneous links of the paper: l = 1 m, m = 2 kg, s = l/2, J_C = m l^2 / 12.
+    # Identical homogeneous links of the paper: l = 1 m, m = 2 kg, s = l/2, J_C = m l^2 / 12;
+    # kappa = s_P / (l1 + s_P) = 1/3 puts P at the mass centre of link 2 (Fig. 5).
     parameters = {
-        "l1": 1.0, "l2": 1.0, "m1": 2.0, "m2": 2.0, "s1": 0.5, "s2": 0.5,
-        "JC1": 2.0 / 12, "JC2": 2.0 / 12, "c": 1.0, "d": 0.0, "kappa": 1.0 / 3,
+        "l1": 1.0,
+        "m1": 2.0,
+        "m2": 2.0,
+        "s1": 0.5,
+        "s2": 0.5,
+        "JC1": 2.0 / 12,
+        "JC2": 2.0 / 12,
+        "c": 1.0,
+        "d": 0.0,
+        "kappa": 1.0 / 3,
     }
     return MechanicalModel.from_lagrangian(
         coordinates=[th1, th2],

@@ -20,13 +20,13 @@ def build_chain(n: int, masses, springs, dampers, l0: float, name: str, descript
     else:
         m_s, c_s, d_s = names("m", n), names("c", n - 1), names("d", n - 1)
     rest = sp.Symbol("l0", real=True)
-    T = sum(mi * vi**2 for mi, vi in zip(m_s, v)) / 2
+    T = sum(mi * vi**2 for mi, vi in zip(m_s, v, strict=True)) / 2
     V = sum(ci * (x[i + 1] - x[i] - rest) ** 2 for i, ci in enumerate(c_s)) / 2
     D = sum(di * (v[i + 1] - v[i]) ** 2 for i, di in enumerate(d_s)) / 2
     F = sp.Symbol("F", real=True)
-    parameters = {s.name: val for s, val in zip(m_s, masses)}
-    parameters.update({s.name: val for s, val in zip(c_s, springs)})
-    parameters.update({s.name: val for s, val in zip(d_s, dampers)})
+    parameters = {s.name: val for s, val in zip(m_s, masses, strict=True)}
+    parameters.update({s.name: val for s, val in zip(c_s, springs, strict=True)})
+    parameters.update({s.name: val for s, val in zip(d_s, dampers, strict=True)})
     parameters["l0"] = l0
     return MechanicalModel.from_lagrangian(
         coordinates=x,

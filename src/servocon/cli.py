@@ -1,0 +1,83 @@
+"""The ``servocon`` command.  No mathematics here: it parses, calls the library, prints."""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from typing import Annotated
+
+import typer
+
+from servocon.exceptions import ServoconError
+
+app = typer.Typer(
+    help="Inverse dynamics of underactuated mechanical systems with servo-constraints.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
+]
+
+
+def _fail(message: str) -> None:
+    typer.echo(f"servocon: error: {message}", err=True)
+    raise typer.Exit(code=2)
+
+
+def _parse_settings(settings: list[str] | None) -> dict[str, float]:
+    values: dict[str, float] = {}
+    for item in settings or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            _fail(f"--set expects NAME=VALUE, got '{item}'.")
+        try:
+            values[name.strip()] = float(value)
+        except ValueError:
+            _fail(f"--set {name.strip()}: '{value}' is not a number.")
+    return values
+
+
+def _load(model: str, settings: list[str] | None):
+    from servocon.models import load
+
+    return load(model, **_parse_settings(settings))
+
+
+@app.command()
+def models() -> None:
+    """List the built-in models."""
+    from servocon.models import available_models
+
+    entries = available_models()
+    width = max(len(n) for n in entries)
+    for name, description in entries.items():
+        typer.echo(f"{name:<{width}}  {description}")
+
+
+@app.command()
+def analyze(
+    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
+    set_: SetOption = None,
+    json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.")] = False,
+) -> None:
+    """Realization, index, flatness and internal dynamics of a servo-constraint problem."""
+    try:
+        problem = _load(model, set_)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the warnings are part of the printed analysis
+            result = problem.analyze()
+    except ServoconError as exc:
+        _fail(str(exc))
+    typer.echo(result.to_json(indent=2) if json else str(result))
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    app(prog_name="servocon")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,13 @@
+import warnings
+
+import pytest
+
+from servocon.analysis import ServoconWarning
+
+
+@pytest.fixture(autouse=True)
+def _quiet_physics_warnings():
+    """Physics warnings are asserted where they matter; elsewhere they are noise."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ServoconWarning)
+        yield
