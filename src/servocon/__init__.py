@@ -16,6 +16,7 @@ inputs that realize the motion.
 from servocon.exceptions import (
     ConvergenceError,
     ModelError,
+    OptionError,
     RealizationError,
     ServoconError,
     TrajectoryError,
@@ -31,6 +32,7 @@ __all__ = [
     "ConvergenceError",
     "MechanicalModel",
     "ModelError",
+    "OptionError",
     "RealizationError",
     "RestToRest",
     "ServoConstraintProblem",

@@ -24,3 +24,7 @@ class RealizationError(ServoconError, ValueError):
 
 class ConvergenceError(ServoconError, RuntimeError):
     """A Newton iteration (or another iterative solve) did not converge."""
+
+
+class OptionError(ServoconError, ValueError):
+    """An option of a servocon call is not valid (unknown name, bad value)."""

@@ -48,6 +48,7 @@ class ServoConstraintProblem:
         parameters: Mapping[str, float] | None = None,
         output_names: Sequence[str] | None = None,
         name: str | None = None,
+        default_t_end: float | None = None,
         _compiled: CompiledProblem | None = None,
     ):
         self.model = model
@@ -83,6 +84,10 @@ class ServoConstraintProblem:
                 f"The trajectory has {trajectory.n_outputs} components; the problem has m = {m} outputs."
             )
         self.trajectory = trajectory
+        # Long enough after the maneuver to show what the internal dynamics does.
+        duration = trajectory.t_end - trajectory.t_start
+        self.default_t_end = float(default_t_end) if default_t_end is not None else trajectory.t_end + 0.5 * duration
+        self._analysis = None
         self.parameters = model.parameter_values(parameters)
         self.parameter_vector = np.array([self.parameters[s.name] for s in model.parameters], dtype=float)
         self._compiled = _compiled
@@ -93,10 +98,17 @@ class ServoConstraintProblem:
         """The same problem with some parameter values changed (no recompilation)."""
         values = {**self.parameters, **overrides}
         return ServoConstraintProblem(
-            self.model, self.output_function, self.trajectory, values, self.output_names, self.name, self.compiled
+            self.model,
+            self.output_function,
+            self.trajectory,
+            values,
+            self.output_names,
+            self.name,
+            self.default_t_end,
+            self.compiled,
         )
 
-    def with_trajectory(self, trajectory: Trajectory) -> ServoConstraintProblem:
+    def with_trajectory(self, trajectory: Trajectory, default_t_end: float | None = None) -> ServoConstraintProblem:
         """The same problem with another prescribed motion."""
         return ServoConstraintProblem(
             self.model,
@@ -105,6 +117,7 @@ class ServoConstraintProblem:
             self.parameters,
             self.output_names,
             self.name,
+            default_t_end,
             self.compiled,
         )
 
@@ -236,7 +249,26 @@ class ServoConstraintProblem:
         """Realization, index, flatness and internal dynamics: see :func:`servocon.analysis.analyze`."""
         from servocon.analysis import analyze
 
-        return analyze(self, **options)
+        result = analyze(self, **options)
+        if not options:
+            self._analysis = result
+        return result
+
+    def analysis(self):
+        """The result of :meth:`analyze` with default options, computed once."""
+        if self._analysis is None:
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # warned once by analyze() when the user calls it
+                self.analyze()
+        return self._analysis
+
+    def solve(self, **options):
+        """States, velocities and feedforward inputs: see :func:`servocon.solve.solve`."""
+        from servocon.solve import solve
+
+        return solve(self, **options)
 
     def __repr__(self) -> str:
         return (

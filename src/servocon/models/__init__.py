@@ -30,7 +30,7 @@ def _arm() -> ServoConstraintProblem:
     model = arm.build_model()
     # gamma from 0 to 180 deg in tau = 6 s, eq. (26).
     trajectory = RestToRest([0.0], [math.pi], duration=6.0, smoothness=4)
-    return ServoConstraintProblem(model, arm.outputs(model), trajectory, output_names=["gamma"])
+    return ServoConstraintProblem(model, arm.outputs(model), trajectory, output_names=["gamma"], default_t_end=12.0)
 
 
 def _crane2d() -> ServoConstraintProblem:
@@ -39,7 +39,7 @@ def _crane2d() -> ServoConstraintProblem:
     model = crane2d.build_model()
     # Load from (0, 4) m to (5, 1.5) m in tau = 3 s, eq. (26).
     trajectory = RestToRest([0.0, 4.0], [5.0, 1.5], duration=3.0, smoothness=4)
-    return ServoConstraintProblem(model, crane2d.outputs(model), trajectory, output_names=["x", "z"])
+    return ServoConstraintProblem(model, crane2d.outputs(model), trajectory, output_names=["x", "z"], default_t_end=4.5)
 
 
 def _two_mass() -> ServoConstraintProblem:
@@ -48,7 +48,7 @@ def _two_mass() -> ServoConstraintProblem:
     model = build_chain(2, [1.0, 2.0], [10.0], [0.0], 0.5, "two-mass", TWO_MASS)
     # x2 from 0.5 m to 3 m in tau = 6 s, eq. (26).
     trajectory = RestToRest([0.5], [3.0], duration=6.0, smoothness=4)
-    return ServoConstraintProblem(model, last_mass(model), trajectory, output_names=["s"])
+    return ServoConstraintProblem(model, last_mass(model), trajectory, output_names=["s"], default_t_end=10.0)
 
 
 def _three_mass() -> ServoConstraintProblem:
@@ -58,7 +58,7 @@ def _three_mass() -> ServoConstraintProblem:
     # Flat of order r = 6: the input needs 6 continuous derivatives of the
     # output, so the rest-to-rest polynomial has smoothness 6 (degree 13).
     trajectory = RestToRest([1.0], [3.5], duration=6.0, smoothness=6)
-    return ServoConstraintProblem(model, last_mass(model), trajectory, output_names=["s"])
+    return ServoConstraintProblem(model, last_mass(model), trajectory, output_names=["s"], default_t_end=10.0)
 
 
 TWO_MASS = "two masses, spring-damper, force on m1, output x2 (tangential, flat r = 4 if d = 0, Sect. 4.3)"

@@ -92,3 +92,89 @@ def gauss_newton(
             return NewtonOutcome(False, iteration, x, norm)
         x, r = x + dx, r_new
     return NewtonOutcome(False, max_iterations, x, norm)
+
+
+# -- Newton for the square systems of the time-stepping methods ---------------
+
+# Componentwise backward error (Oettli & Prager 1964) below which an iterate
+# solves the step equations as well as double precision allows (~500 ulps).
+# High-index systems have Jacobians with condition numbers ~ dt^-(index-1), so
+# their increments stagnate at rounding noise long before they are small; the
+# residual of a (row-equilibrated) backward-stable LU solve stays at rounding
+# level whatever the conditioning, so this is the test that always terminates.
+NEWTON_BACKWARD_ERROR = 1e-13
+# Increment test: |dx_i| <= rtol * scale_i.
+NEWTON_RTOL = 1e-10
+# The Jacobian is exact and the predictor is O(dt^k) accurate, so Newton
+# converges quadratically in a few iterations; needing more than this means
+# the step is too large or the problem singular.
+NEWTON_MAX_ITERATIONS = 12
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    """Convergence test and iteration limit of the step Newton solves."""
+
+    rtol: float = NEWTON_RTOL
+    backward_error: float = NEWTON_BACKWARD_ERROR
+    max_iterations: int = NEWTON_MAX_ITERATIONS
+
+
+def backward_error(J: np.ndarray, r: np.ndarray, scale: np.ndarray) -> float:
+    """``max_i |r_i| / (|J| scale)_i``: the residual relative to the size of each equation's terms.
+
+    ``scale`` holds the magnitudes of the unknowns (positive), so the
+    denominator is the magnitude the terms of each equation have.
+    """
+    denominator = np.abs(J) @ scale
+    return float(np.max(np.abs(r) / np.maximum(denominator, np.finfo(float).tiny)))
+
+
+def newton_solve(
+    fun_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    x0: np.ndarray,
+    scale: np.ndarray,
+    options: NewtonOptions = NewtonOptions(),
+) -> tuple[bool, int, np.ndarray, float, int]:
+    """Newton's method with the exact Jacobian for a square system.
+
+    ``scale`` (positive, same shape as ``x``) holds the magnitudes of the
+    unknowns.  Each linear system is row-equilibrated before its LU solve so
+    that equations of very different size (constraints next to equations of
+    motion) are all solved to rounding accuracy.  Converged when
+    ``|dx_i| <= rtol * scale_i`` for all ``i`` or the backward error
+    (:func:`backward_error`) is below ``options.backward_error``.  Returns
+    ``(converged, iterations, x, residual max-norm, index of the largest residual)``.
+    """
+    x = np.array(x0, dtype=float)
+    r, J = fun_and_jacobian(x)
+    for iteration in range(1, options.max_iterations + 1):
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+            break
+        rows = np.max(np.abs(J), axis=1)
+        rows[rows == 0] = 1.0
+        try:
+            dx = np.linalg.solve(J / rows[:, None], -r / rows)
+        except np.linalg.LinAlgError:
+            break
+        x = x + dx
+        r, J = fun_and_jacobian(x)
+        if not np.all(np.isfinite(r)):
+            break
+        if np.all(np.abs(dx) <= options.rtol * scale) or backward_error(J, r, scale) <= options.backward_error:
+            return True, iteration, x, float(np.max(np.abs(r))), int(np.argmax(np.abs(r)))
+    finite = np.all(np.isfinite(r))
+    worst = int(np.argmax(np.abs(r))) if finite else int(np.argmax(~np.isfinite(r)))
+    return False, options.max_iterations, x, float(np.max(np.abs(r))) if finite else float("inf"), worst
+
+
+# Floor of the magnitude of an unknown, as a fraction of the largest (and of
+# one SI unit when the whole state is zero, e.g. at rest at the origin):
+# components passing through zero are measured against the size of the state.
+SCALE_FLOOR = 1e-3
+
+
+def state_scale(*states: np.ndarray) -> np.ndarray:
+    """Magnitudes of the unknowns from states near the step: ``max |x| + floor``."""
+    magnitude = np.max(np.abs(np.vstack(states)), axis=0)
+    return magnitude + SCALE_FLOOR * max(float(np.max(magnitude)), 1.0)

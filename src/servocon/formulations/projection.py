@@ -1,0 +1,48 @@
+"""DAE (15): the equations of motion projected on the tangent space G and
+on the constraint directions H (Blajer 2001; Sect. 3.3)::
+
+    q' = v
+    G^T M (v' - a) = 0                      (= G^T M v' - G^T (g - k + B u))
+    M a + k - g - B u = 0                   (a = M^-1 (g - k + B u))
+    H a + h - y~'' = 0                      (eq. 15_3)
+    Phi(q) - y~ = 0                         (eq. 15_4)
+
+``G = [-H_a^-1 H_u; I]`` (in the partition ``q = [q_a, q_u]``) is a smooth
+orthogonal complement of ``H`` (``H G = 0``) that cannot flip sign between
+steps as an SVD basis can.  The accelerations are unknowns so that no
+symbolic ``M^-1`` enters the residual.  Index: that of DAE (11) minus two.
+"""
+
+import casadi as ca
+
+from servocon.formulations.base import Formulation, equation_labels, make_symbols, make_system, unactuated
+
+
+def build(problem, index: int, partition) -> Formulation:
+    s = make_symbols(problem)
+    f, m = problem.n_coordinates, problem.n_inputs
+    act, una = list(partition), unactuated(f, partition)
+    x = ca.vertcat(s.q, s.v, s.u, s.a)
+    xdot = ca.vertcat(s.qd, s.vd, ca.SX.sym("ud", m), ca.SX.sym("ad", f))
+    w = ca.mtimes(s.M, s.vd - s.a)
+    Ha, Hu = s.H[:, act], s.H[:, una]
+    # G^T w = w_u - H_u^T H_a^-T w_a
+    tangential = w[una] - ca.mtimes(Hu.T, ca.solve(Ha.T, w[act]))
+    F = ca.vertcat(
+        s.qd - s.v,
+        tangential,
+        s.equations_of_motion_residual(s.a),
+        ca.mtimes(s.H, s.a) + s.h - s.ydd,
+        s.Phi - s.y,
+    )
+    labels = equation_labels(
+        problem,
+        ("q' = v", list(range(f))),
+        ("tangential dynamics G^T M (v' - a)", una),
+        ("equation of motion", list(range(f))),
+        ("acceleration constraint", None),
+        ("position constraint", None),
+    )
+    differential = [True] * (2 * f) + [False] * (m + f)
+    system = make_system(problem, s, F, x, xdot, differential, max(index - 2, 0), accelerations=True, equations=labels)
+    return Formulation("projection", system, f, m, carries_accelerations=True, actuated=tuple(act))

@@ -1,0 +1,216 @@
+"""``problem.solve(...)``: formulation -> solver -> Result."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from servocon.exceptions import ConvergenceError, OptionError, RealizationError
+from servocon.formulations import BUILDERS, choose_partition
+from servocon.initial import consistent_initial_state
+from servocon.result import Result, SolverStats
+from servocon.solvers.bdf import BDF
+from servocon.solvers.newton import NewtonOptions
+from servocon.solvers.radau import RadauIIA
+
+METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau"]
+FORMULATIONS = list(BUILDERS)
+# Relative smallest singular value of Y (ode) or H_a (partitioned formulations)
+# below which the formulation is singular along the computed motion.
+SINGULARITY_RTOL = 1e-8
+
+
+def _solver_class(method: str):
+    if method == "radau":
+        return RadauIIA, {}
+    if method == "euler":
+        return BDF, {"order": 1}
+    if method.startswith("bdf") and method[3:].isdigit() and 2 <= int(method[3:]) <= 6:
+        return BDF, {"order": int(method[3:])}
+    raise OptionError(f"Unknown method '{method}'. Methods: {', '.join(METHODS)}.")
+
+
+def _progress_bar(enabled, t0, t_end):
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    if not enabled:
+        return None, None
+    from tqdm import tqdm
+
+    bar = tqdm(total=t_end - t0, unit="s", unit_scale=True, desc="servocon solve", leave=False)
+    state = {"t": t0}
+
+    def update(t):
+        bar.update(t - state["t"])
+        state["t"] = t
+
+    return bar, update
+
+
+def _batched(problem, Q, V, U):
+    """Outputs, constraint terms and accelerations at every row, one CasADi call each."""
+    compiled = problem.compiled
+    N = Q.shape[0]
+    P = np.repeat(problem.parameter_vector[:, None], N, axis=1)
+    Phi, H, h = compiled.outputs.map(N)(Q.T, V.T, P)
+    M, k, g, B = compiled.dynamics.map(N)(Q.T, V.T, P)
+    f, m = problem.n_coordinates, problem.n_inputs
+    Phi = np.array(Phi).T
+    H = np.array(H).reshape(m, N, f).transpose(1, 0, 2)
+    h = np.array(h).T
+    M = np.array(M).reshape(f, N, f).transpose(1, 0, 2)
+    B = np.array(B).reshape(f, N, m).transpose(1, 0, 2)
+    rhs = np.array(g).T - np.array(k).T + np.einsum("nij,nj->ni", B, U)
+    A = np.linalg.solve(M, rhs[..., None])[..., 0]
+    return Phi, H, h, A, M, B
+
+
+def _check_singularity(problem, formulation, t, Q, H, M, B):
+    """Raise where Y (ode) or H_a (partitioned formulations) becomes singular along the motion."""
+    if formulation.name == "ode":
+        Y = np.einsum("nij,njk->nik", H, np.linalg.solve(M, B))
+        matrices, what = Y, "Y = H M^-1 B"
+        advice = "the realization is not orthogonal there; use formulation='projection' or 'coordinates'."
+    elif formulation.actuated:
+        matrices, what = H[:, :, list(formulation.actuated)], "H_a"
+        names = [problem.model.coordinate_names[i] for i in formulation.actuated]
+        advice = f"the partition q_a = {names} is not valid there; give another partition."
+    else:
+        return
+    s = np.linalg.svd(matrices, compute_uv=False)
+    scale = np.maximum(s[:, 0], np.finfo(float).tiny)
+    bad = np.nonzero(s[:, -1] / scale <= SINGULARITY_RTOL)[0]
+    if bad.size:
+        i = bad[0]
+        raise RealizationError(f"{what} is singular at t = {t[i]:.6g} s (q = {np.round(Q[i], 6).tolist()}): {advice}")
+
+
+def solve(
+    problem,
+    formulation: str = "projection",
+    method: str = "euler",
+    dt: float = 1e-3,
+    t_end: float | None = None,
+    partition=None,
+    initial_state=None,
+    adaptive: bool = False,
+    rtol: float = 1e-6,
+    atol: float = 1e-8,
+    newton: NewtonOptions | None = None,
+    progress: bool | None = None,
+) -> Result:
+    """Compute ``q(t)``, ``v(t)`` and the feedforward ``u(t)`` realizing the servo-constraints.
+
+    Parameters
+    ----------
+    formulation:
+        ``"projection"`` (DAE 15, any realization; default), ``"coordinates"``
+        (DAE 18), ``"ode"`` (eq. 13, orthogonal realization only) or
+        ``"index3"`` (the initial DAE 11, for comparison).
+    method:
+        ``"euler"`` (backward Euler, schemes 19/20), ``"bdf2"`` ... ``"bdf6"``,
+        ``"radau"`` (Radau IIA, order 5).
+    dt:
+        the step (the initial step if ``adaptive``).
+    t_end:
+        end time; default: the problem's ``default_t_end``.
+    partition:
+        names of the ``m`` actuated coordinates ``q_a`` for ``projection``
+        and ``coordinates``; chosen automatically if None.
+    initial_state:
+        ``(q0, v0)`` of a non-flat problem's internal state; default: rest.
+    adaptive, rtol, atol:
+        error-controlled steps (``method="radau"``), tolerances on the
+        differential components.
+    newton:
+        :class:`~servocon.solvers.newton.NewtonOptions`.
+    progress:
+        show a progress bar; default: when standard error is a terminal.
+    """
+    if formulation not in BUILDERS:
+        raise OptionError(f"Unknown formulation '{formulation}'. Formulations: {', '.join(FORMULATIONS)}.")
+    solver_class, solver_options = _solver_class(method)
+    start = time.perf_counter()
+    analysis = problem.analysis()
+    if formulation == "ode" and analysis.realization != "orthogonal":
+        raise RealizationError(
+            f"formulation='ode' (eq. 13) needs orthogonal realization (rank Y = m), but '{problem.name}' has "
+            f"{analysis.realization} realization (p = {analysis.p} < m = {analysis.m}): Y = H M^-1 B is singular. "
+            f"Use formulation='projection' (DAE 15) or 'coordinates' (DAE 18)."
+        )
+    t0 = problem.trajectory.t_start
+    t_end = problem.default_t_end if t_end is None else float(t_end)
+    if not t_end > t0:
+        raise OptionError(f"t_end = {t_end} s must be after the start of the trajectory, t0 = {t0} s.")
+    if not (np.isfinite(dt) and dt > 0):
+        raise OptionError(f"dt must be a positive number of seconds, got {dt!r}.")
+    q_init, v_init = (None, None) if initial_state is None else initial_state
+    init = consistent_initial_state(problem, t0, analysis.index, q_init, v_init)
+    actuated = choose_partition(problem, init.q, partition) if formulation in ("projection", "coordinates") else ()
+    form = BUILDERS[formulation](problem, analysis.index or 0, actuated)
+    x0 = form.assemble(init.q, init.v, init.u, init.a)
+    solver = solver_class(
+        form.system, t0, x0, t_end, dt, newton=newton, adaptive=adaptive, rtol=rtol, atol=atol, **solver_options
+    )
+    bar, update = _progress_bar(progress, t0, t_end)
+    try:
+        output = solver.run(progress=update)
+    finally:
+        if bar is not None:
+            bar.close()
+    t, X = output.t, output.x
+    Q, V, U = form.split(X)
+    Phi, H, h, A, M, B = _batched(problem, Q, V, U)
+    _check_singularity(problem, form, t, Q, H, M, B)
+    d = problem.trajectory.derivatives(t, 2)
+    result = Result(
+        t=t,
+        q=Q,
+        v=V,
+        u=U,
+        y=Phi,
+        y_ref=d[0],
+        position_residual=Phi - d[0],
+        velocity_residual=np.einsum("nij,nj->ni", H, V) - d[1],
+        acceleration_residual=np.einsum("nij,nj->ni", H, A) + h - d[2],
+        coordinate_names=problem.model.coordinate_names,
+        input_names=problem.model.input_names,
+        output_names=problem.output_names,
+        stats=SolverStats(
+            steps=output.steps,
+            rejected_steps=output.rejected_steps,
+            newton_iterations=output.newton_iterations,
+            newton_failures=output.newton_failures,
+            jacobian_evaluations=output.jacobian_evaluations,
+            wall_time=time.perf_counter() - start,
+        ),
+        provenance=_provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end),
+    )
+    if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
+        raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
+    return result
+
+
+def _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end) -> dict:
+    from servocon import __version__
+
+    info = {
+        "model": problem.name,
+        "parameters": dict(problem.parameters),
+        "formulation": form.name,
+        "method": method,
+        "dt": dt,
+        "adaptive": adaptive,
+        "t0": t0,
+        "t_end": t_end,
+        "maneuver_end": problem.trajectory.t_end,
+        "index": form.system.index,
+        "servocon": __version__,
+    }
+    if adaptive:
+        info.update(rtol=rtol, atol=atol)
+    if form.actuated:
+        info["partition"] = [problem.model.coordinate_names[i] for i in form.actuated]
+    return info

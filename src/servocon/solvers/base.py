@@ -1,0 +1,172 @@
+"""The solver base class: it owns the time loop, the counters and the
+accept/reject logic; each method implements only its step (as scipy's
+``integrate/_ivp/base.py`` does)."""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from servocon.exceptions import ConvergenceError
+from servocon.solvers.newton import NewtonOptions
+from servocon.solvers.system import ImplicitSystem
+
+# Adaptive step control (Hairer, Norsett & Wanner, *Solving ODEs I*, II.4):
+# safety factor and bounds of the step-size ratio per step.
+SAFETY = 0.9
+MIN_FACTOR = 0.2
+MAX_FACTOR = 4.0
+# Step-size reduction after a Newton failure in adaptive mode.
+NEWTON_FAILURE_FACTOR = 0.25
+
+
+class StepFailure(Exception):
+    """Raised by a method's step when Newton does not converge."""
+
+    def __init__(self, iterations: int, residual: float, worst: int):
+        super().__init__(f"Newton failed after {iterations} iterations, residual {residual:.3e}")
+        self.iterations = iterations
+        self.residual = residual
+        self.worst = worst
+
+
+@dataclass
+class SolverOutput:
+    t: np.ndarray
+    x: np.ndarray
+    steps: int
+    rejected_steps: int
+    newton_iterations: int
+    newton_failures: int
+    jacobian_evaluations: int
+    wall_time: float
+
+
+class Solver(ABC):
+    """Integrates ``F(x, x', w(t)) = 0`` from consistent ``x0`` at ``t0`` to ``t_end``.
+
+    Fixed step (default): ``dt`` is the step; a Newton failure is a
+    :class:`ConvergenceError` naming the time and the residual.  Adaptive
+    (``adaptive=True``, methods with an error estimate): ``dt`` is the
+    initial step, the local error of the differential components is kept
+    below ``atol + rtol |x|``.
+    """
+
+    order: int = 1
+    name: str = "solver"
+    supports_adaptive: bool = False
+
+    def __init__(
+        self,
+        system: ImplicitSystem,
+        t0: float,
+        x0: np.ndarray,
+        t_end: float,
+        dt: float,
+        newton: NewtonOptions | None = None,
+        adaptive: bool = False,
+        rtol: float = 1e-6,
+        atol: float = 1e-8,
+        max_steps: int = 10_000_000,
+    ):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"The step dt must be a positive number, got {dt!r}.")
+        if t_end <= t0:
+            raise ValueError(f"t_end = {t_end} must be after the start time {t0}.")
+        if adaptive and not self.supports_adaptive:
+            raise ValueError(f"Method '{self.name}' has no error estimate; use method='radau' for adaptive steps.")
+        self.system = system
+        self.newton = newton or NewtonOptions()
+        self.t0, self.t_end, self.dt = float(t0), float(t_end), float(dt)
+        self.adaptive = adaptive
+        self.rtol, self.atol = rtol, atol
+        self.max_steps = max_steps
+        self.times = [self.t0]
+        self.states = [np.asarray(x0, dtype=float)]
+        self.steps = self.rejected = self.newton_iterations = self.newton_failures = self.jacobians = 0
+        self._differential = np.asarray(system.differential, dtype=bool)
+
+    @property
+    def t(self) -> float:
+        return self.times[-1]
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.states[-1]
+
+    @abstractmethod
+    def _step(self, dt: float) -> tuple[np.ndarray, float | None]:
+        """One step of size ``dt`` from the current state.
+
+        Returns the new state and, where the method has one, a scaled
+        local error estimate (``<= 1`` is acceptable).  Raises
+        :class:`StepFailure` when Newton does not converge.
+        """
+
+    def _count_newton(self, iterations: int) -> None:
+        self.newton_iterations += iterations
+        self.jacobians += iterations
+
+    def step(self) -> None:
+        """Advance by one accepted step."""
+        remaining = self.t_end - self.t
+        dt = min(self.dt, remaining)
+        if not self.adaptive and remaining - dt < 1e-9 * self.dt:
+            dt = remaining
+        while True:
+            try:
+                x_new, error = self._step(dt)
+            except StepFailure as failure:
+                self.newton_failures += 1
+                if not self.adaptive or dt < 1e-12 * max(1.0, abs(self.t)):
+                    equations = self.system.equations
+                    name = equations[failure.worst] if failure.worst < len(equations) else "?"
+                    raise ConvergenceError(
+                        f"Newton did not converge at t = {self.t + dt:.6g} s (step {self.steps + 1}, dt = {dt:.3g} s): "
+                        f"residual {failure.residual:.3e} after {failure.iterations} iterations, largest in the "
+                        f"equation '{name}'. Try a smaller dt, a lower-index formulation, or check that the "
+                        f"trajectory is smooth enough for the problem's flatness order."
+                    ) from None
+                self.rejected += 1
+                dt *= NEWTON_FAILURE_FACTOR
+                continue
+            if not np.all(np.isfinite(x_new)):
+                raise ConvergenceError(f"The solution became non-finite at t = {self.t + dt:.6g} s.")
+            if self.adaptive:
+                factor = SAFETY * (max(error, 1e-10) ** (-1.0 / (self.order + 1)))
+                factor = min(MAX_FACTOR, max(MIN_FACTOR, factor))
+                if error > 1.0:
+                    self.rejected += 1
+                    dt *= factor
+                    continue
+                self.dt = dt * factor
+            self.times.append(self.t + dt)
+            self.states.append(x_new)
+            self.steps += 1
+            return
+
+    def run(self, progress=None) -> SolverOutput:
+        """Integrate to ``t_end``; ``progress(t)`` is called after each step if given."""
+        start = time.perf_counter()
+        while self.t < self.t_end - 1e-12 * max(1.0, abs(self.t_end)):
+            if self.steps >= self.max_steps:
+                raise ConvergenceError(
+                    f"More than {self.max_steps} steps before t_end = {self.t_end} s (at t = {self.t:.6g} s); "
+                    f"loosen rtol/atol or increase max_steps."
+                )
+            self.step()
+            if progress is not None:
+                progress(self.t)
+        return SolverOutput(
+            t=np.array(self.times),
+            x=np.array(self.states),
+            steps=self.steps,
+            rejected_steps=self.rejected,
+            newton_iterations=self.newton_iterations,
+            newton_failures=self.newton_failures,
+            jacobian_evaluations=self.jacobians,
+            wall_time=time.perf_counter() - start,
+        )
