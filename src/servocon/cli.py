@@ -75,6 +75,42 @@ def analyze(
     typer.echo(result.to_json(indent=2) if json else str(result))
 
 
+@app.command()
+def solve(
+    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
+    set_: SetOption = None,
+    formulation: Annotated[
+        str, typer.Option(help="ode (eq. 13) | projection (DAE 15) | coordinates (DAE 18) | index3 (DAE 11).")
+    ] = "projection",
+    method: Annotated[str, typer.Option(help="euler | bdf2 ... bdf6 | radau.")] = "euler",
+    dt: Annotated[float, typer.Option(help="Time step [s].")] = 1e-3,
+    t_end: Annotated[float | None, typer.Option(help="End time [s]; default: the model's, after the maneuver.")] = None,
+    out: Annotated[str | None, typer.Option("--out", help="Write t, q, q_dot, u, y to this CSV file.")] = None,
+    plot: Annotated[str | None, typer.Option("--plot", help="Save the figure of q, q_dot, u to this file.")] = None,
+    progress: Annotated[
+        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
+    ] = None,
+) -> None:
+    """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t)."""
+    try:
+        problem = _load(model, set_)
+        result = problem.solve(formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress)
+        if out:
+            result.to_csv(out)
+        if plot:
+            from servocon.io import save_figure_atomic
+
+            save_figure_atomic(result.plot(), plot, dpi=120)
+    except ServoconError as exc:
+        _fail(str(exc))
+    except OSError as exc:
+        _fail(f"cannot write output: {exc}")
+    typer.echo(repr(result))
+    for path, what in ((out, "table"), (plot, "figure")):
+        if path:
+            typer.echo(f"{what} written to {path}")
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app(prog_name="servocon")
 

@@ -164,8 +164,26 @@ def solve(
     Q, V, U = form.split(X)
     Phi, H, h, A, M, B = _batched(problem, Q, V, U)
     _check_singularity(problem, form, t, Q, H, M, B)
+    stats = SolverStats(
+        steps=output.steps,
+        rejected_steps=output.rejected_steps,
+        newton_iterations=output.newton_iterations,
+        newton_failures=output.newton_failures,
+        jacobian_evaluations=output.jacobian_evaluations,
+        wall_time=time.perf_counter() - start,
+    )
+    provenance = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
+    result = build_result(problem, t, Q, V, U, stats, provenance, batched=(Phi, H, h, A))
+    if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
+        raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
+    return result
+
+
+def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None) -> Result:
+    """A :class:`Result` with the servo-constraint residuals of the motion ``(t, Q, V, U)``."""
+    Phi, H, h, A = batched if batched is not None else _batched(problem, Q, V, U)[:4]
     d = problem.trajectory.derivatives(t, 2)
-    result = Result(
+    return Result(
         t=t,
         q=Q,
         v=V,
@@ -178,19 +196,9 @@ def solve(
         coordinate_names=problem.model.coordinate_names,
         input_names=problem.model.input_names,
         output_names=problem.output_names,
-        stats=SolverStats(
-            steps=output.steps,
-            rejected_steps=output.rejected_steps,
-            newton_iterations=output.newton_iterations,
-            newton_failures=output.newton_failures,
-            jacobian_evaluations=output.jacobian_evaluations,
-            wall_time=time.perf_counter() - start,
-        ),
-        provenance=_provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end),
+        stats=stats,
+        provenance=provenance,
     )
-    if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
-        raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
-    return result
 
 
 def _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end) -> dict:

@@ -19,6 +19,8 @@ from servocon.solvers.system import ImplicitSystem
 SAFETY = 0.9
 MIN_FACTOR = 0.2
 MAX_FACTOR = 4.0
+# Fixed-grid steps whose exogenous data are evaluated in one call.
+EXOGENOUS_BLOCK = 2048
 # Step-size reduction after a Newton failure in adaptive mode.
 NEWTON_FAILURE_FACTOR = 0.25
 
@@ -88,6 +90,39 @@ class Solver(ABC):
         self.states = [np.asarray(x0, dtype=float)]
         self.steps = self.rejected = self.newton_iterations = self.newton_failures = self.jacobians = 0
         self._differential = np.asarray(system.differential, dtype=bool)
+        self._block_start, self._block_times, self._block_values = 0, None, None
+
+    def exogenous_at(self, times):
+        """``w`` at one time (shape ``(n_w,)``) or several (``(len, n_w)``).
+
+        On fixed grids the values for the next block of steps are computed
+        in one vectorised trajectory evaluation instead of one per step.
+        """
+        scalar = np.ndim(times) == 0
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        if not self.adaptive:
+            i = self.steps - self._block_start
+            block = self._block_times
+            if block is None or not (0 <= i < len(block)) or block.shape[1] != times.size:
+                self._fill_block(times)
+                i, block = 0, self._block_times
+            # Equal up to rounding of the grid arithmetic (the trajectory does not
+            # change in the last bits of t).
+            if np.all(np.abs(block[i] - times) <= 1e-12 * (self.dt + abs(self.t))):
+                values = self._block_values[i]
+                return values[0] if scalar else values
+        values = self.system.exogenous(times)
+        return values[0] if scalar else values
+
+    def _fill_block(self, times: np.ndarray) -> None:
+        # The same relative offsets within the step on the next block of grid steps.
+        offsets = (times - self.t) / self.dt
+        n = self.steps + np.arange(EXOGENOUS_BLOCK)
+        starts = self.t0 + n * self.dt
+        grid = np.minimum(starts[:, None] + offsets[None, :] * self.dt, self.t_end)
+        self._block_start = self.steps
+        self._block_times = grid
+        self._block_values = self.system.exogenous(grid.ravel()).reshape(EXOGENOUS_BLOCK, times.size, -1)
 
     @property
     def t(self) -> float:
@@ -112,10 +147,14 @@ class Solver(ABC):
 
     def step(self) -> None:
         """Advance by one accepted step."""
-        remaining = self.t_end - self.t
-        dt = min(self.dt, remaining)
-        if not self.adaptive and remaining - dt < 1e-9 * self.dt:
-            dt = remaining
+        if self.adaptive:
+            dt = min(self.dt, self.t_end - self.t)
+        else:
+            # Grid points t0 + n dt computed by index, never accumulated.
+            t_next = self.t0 + (self.steps + 1) * self.dt
+            if self.t_end - t_next < 1e-9 * self.dt:
+                t_next = self.t_end
+            dt = t_next - self.t
         while True:
             try:
                 x_new, error = self._step(dt)
@@ -143,7 +182,7 @@ class Solver(ABC):
                     dt *= factor
                     continue
                 self.dt = dt * factor
-            self.times.append(self.t + dt)
+            self.times.append(self.t + dt if self.adaptive else t_next)
             self.states.append(x_new)
             self.steps += 1
             return

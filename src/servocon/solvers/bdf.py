@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from servocon.solvers.base import Solver, StepFailure
+from servocon.solvers.buffered import BufferedFunction
 from servocon.solvers.newton import newton_solve, state_scale
 from servocon.solvers.radau import RadauIIA
 
@@ -55,7 +56,7 @@ class BDF(Solver):
         self.name = "euler" if order == 1 else f"bdf{order}"
         super().__init__(system, t0, x0, t_end, dt, **kwargs)
         self.alpha = bdf_coefficients(order)
-        self._function = bdf_step_function(system)
+        self._function = BufferedFunction(bdf_step_function(system))
         self._starter = None
         if order > 1:
             self._starter = RadauIIA(system, t0, x0, t_end, dt, newton=self.newton)
@@ -73,13 +74,13 @@ class BDF(Solver):
         past = self.states[-1 : -k - 1 : -1]  # x_n, x_{n-1}, ..., x_{n+1-k}
         b = sum(a * xp for a, xp in zip(self.alpha[1:], past, strict=True)) / dt
         a0 = self.alpha[0] / dt
-        w = self.system.exogenous(np.array([self.t + dt]))[0]
+        w = self.exogenous_at(self.t + dt)
         # Predictor: linear extrapolation through the last two points.
         guess = 2 * self.states[-1] - self.states[-2] if len(self.states) > 1 else self.states[-1]
 
         def fun(x):
             G, J = self._function(x, a0, b, w)
-            return np.array(G).ravel(), np.array(J)
+            return G[:, 0], J
 
         converged, iterations, x, residual, worst = newton_solve(fun, guess, state_scale(past[0], guess), self.newton)
         self._count_newton(iterations)

@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 
 from servocon.solvers.base import Solver, StepFailure
+from servocon.solvers.buffered import BufferedFunction
 from servocon.solvers.newton import newton_solve, state_scale
 
 SQ6 = np.sqrt(6.0)
@@ -58,15 +59,15 @@ class RadauIIA(Solver):
 
     def __init__(self, system, t0, x0, t_end, dt, **kwargs):
         super().__init__(system, t0, x0, t_end, dt, **kwargs)
-        self._function = radau_step_function(system)
+        self._function = BufferedFunction(radau_step_function(system))
         self._K = np.zeros(3 * system.n)
 
     def _single(self, t, x, dt, K_guess):
-        w = self.system.exogenous(t + C * dt)
+        w = self.exogenous_at(t + C * dt)
 
         def fun(K):
             G, J = self._function(K, x, dt, w[0], w[1], w[2])
-            return np.array(G).ravel(), np.array(J)
+            return G[:, 0], J
 
         # Rounding in the stage values x_n + dt A K is relative to x_n, i.e. of
         # size |x_n| / dt in K.

@@ -1,0 +1,88 @@
+"""Forward simulation of the plant, eq. (1), driven by given inputs.
+
+Used to check a feedforward: the inputs ``u(t)`` computed by
+:func:`servocon.solve.solve`, fed into the equations of motion from the
+computed initial state, must reproduce ``y~(t)`` up to the accuracy of the
+inverse solution and the forward integration, and up to what the internal
+dynamics does with those errors (open-loop: a marginally stable internal
+dynamics lets errors persist, an unstable one amplifies them).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicSpline
+
+from servocon.exceptions import ConvergenceError, OptionError
+from servocon.result import Result, SolverStats
+from servocon.solve import build_result
+from servocon.solvers.buffered import BufferedFunction
+
+
+def input_interpolant(result: Result) -> Callable[[float], np.ndarray]:
+    """``u(t)`` between the points of a Result: a cubic spline, constant outside."""
+    spline = CubicSpline(result.t, result.u, axis=0)
+    t0, t1 = result.t[0], result.t[-1]
+    return lambda t: spline(min(max(t, t0), t1))
+
+
+def simulate(
+    problem,
+    inputs: Result | Callable[[float], np.ndarray],
+    t_span: tuple[float, float] | None = None,
+    initial_state: tuple | None = None,
+    t_eval: np.ndarray | None = None,
+    method: str = "DOP853",
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+) -> Result:
+    """Integrate ``M(q) v' = g - k + B(q) u(t)``, ``q' = v`` with scipy's ``solve_ivp``.
+
+    ``inputs`` is a Result (its inputs are interpolated with a cubic
+    spline, and its first state is the default initial state and its grid
+    the default output grid) or a function ``u(t)``.  Returns a Result whose
+    residuals are the tracking errors of the outputs at position, velocity
+    and acceleration level.
+    """
+    f = problem.n_coordinates
+    if isinstance(inputs, Result):
+        u_of_t = input_interpolant(inputs)
+        t_span = t_span or (inputs.t[0], inputs.t[-1])
+        t_eval = inputs.t if t_eval is None else t_eval
+        if initial_state is None:
+            initial_state = (inputs.q[0], inputs.v[0])
+    else:
+        u_of_t = inputs
+        if t_span is None or initial_state is None:
+            raise OptionError("simulate() with an input function needs t_span and initial_state=(q0, v0).")
+    q0, v0 = (np.asarray(x, dtype=float) for x in initial_state)
+    dynamics = BufferedFunction(problem.compiled.dynamics)
+    p = problem.parameter_vector
+
+    def rhs(t, x):
+        q, v = x[:f], x[f:]
+        M, k, g, B = dynamics(q, v, p)
+        return np.concatenate([v, np.linalg.solve(M, g[:, 0] - k[:, 0] + B @ u_of_t(t))])
+
+    start = time.perf_counter()
+    solution = solve_ivp(rhs, t_span, np.concatenate([q0, v0]), method=method, rtol=rtol, atol=atol, t_eval=t_eval)
+    if not solution.success:
+        raise ConvergenceError(f"The forward simulation failed at t = {solution.t[-1]:.6g} s: {solution.message}")
+    X = solution.y.T
+    U = np.array([u_of_t(t) for t in solution.t])
+    stats = SolverStats(steps=int(solution.t.size), wall_time=time.perf_counter() - start)
+    provenance = {
+        "model": problem.name,
+        "parameters": dict(problem.parameters),
+        "formulation": "forward simulation",
+        "method": method,
+        "dt": None,
+        "rtol": rtol,
+        "atol": atol,
+        "maneuver_end": problem.trajectory.t_end,
+    }
+    return build_result(problem, solution.t, X[:, :f], X[:, f:], U, stats, provenance)
