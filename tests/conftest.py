@@ -2,7 +2,7 @@ import warnings
 
 import pytest
 
-from servocon.analysis import ServoconWarning
+from servocon.exceptions import ServoconWarning
 
 
 @pytest.fixture(autouse=True)

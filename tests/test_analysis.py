@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 import servocon
-from servocon.analysis import ServoconWarning
+from servocon.exceptions import ServoconWarning
 
 
 @pytest.mark.parametrize(

@@ -19,6 +19,7 @@ from servocon.exceptions import (
     OptionError,
     RealizationError,
     ServoconError,
+    ServoconWarning,
     TrajectoryError,
 )
 from servocon.model import MechanicalModel
@@ -37,6 +38,7 @@ __all__ = [
     "RestToRest",
     "ServoConstraintProblem",
     "ServoconError",
+    "ServoconWarning",
     "Trajectory",
     "TrajectoryError",
     "available_models",

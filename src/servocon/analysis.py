@@ -50,7 +50,8 @@ import scipy.linalg
 import sympy as sp
 
 from servocon.derivative_array import DerivativeArray
-from servocon.exceptions import ConvergenceError, RealizationError, ServoconError
+from servocon.exceptions import ConvergenceError, RealizationError, ServoconError, ServoconWarning
+from servocon.initial import static_equilibrium
 from servocon.problem import RANK_RTOL, numerical_rank
 from servocon.solvers.newton import gauss_newton, ruiz_scaling
 
@@ -71,10 +72,6 @@ RANDOM_RANK_SAMPLES = 8
 TEST_POINT_FRACTION = 0.4
 # Largest f for which rank(Y) is also computed symbolically.
 SYMBOLIC_RANK_MAX_DOF = 4
-
-
-class ServoconWarning(UserWarning):
-    """A warning about the physics of a problem (e.g. non-minimum phase)."""
 
 
 @dataclass
@@ -250,20 +247,13 @@ def _zero_dynamics(problem) -> tuple[np.ndarray | None, str | None]:
     Phi, H, _ = compiled.outputs(q, v, pp)
     force = g - k + ca.mtimes(B, u)  # = M v' (eq. 1)
     y_rest = problem.trajectory(problem.trajectory.t_end)
-    static = ca.Function("static", [q, u, pp], [ca.vertcat(Phi - y_rest, ca.substitute(force, v, ca.DM.zeros(f)))])
-    static_jac = ca.Function("static_jac", [q, u, pp], [ca.jacobian(static(q, u, pp), ca.vertcat(q, u))])
-    q_rest = problem.configuration_for_output(y_rest)
-    outcome = gauss_newton(
-        lambda x: np.array(static(x[:f], x[f:], p)).ravel(),
-        lambda x: np.array(static_jac(x[:f], x[f:], p)),
-        np.concatenate([q_rest, np.zeros(m)]),
-    )
-    if not outcome.converged:
+    equilibrium = static_equilibrium(problem, y_rest)
+    if equilibrium is None:
         return None, (
             f"no static equilibrium with the outputs at rest at {np.round(y_rest, 6).tolist()} was found; "
             f"the stability of the internal dynamics is undetermined."
         )
-    q_e, u_e = outcome.x[:f], outcome.x[f:]
+    q_e, u_e = equilibrium
     linear = ca.Function("linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H])
     dFq, dFv, Bn, Mn, Hn = (np.array(a) for a in linear(q_e, np.zeros(f), u_e, p))
     n = 2 * f + m

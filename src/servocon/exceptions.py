@@ -28,3 +28,7 @@ class ConvergenceError(ServoconError, RuntimeError):
 
 class OptionError(ServoconError, ValueError):
     """An option of a servocon call is not valid (unknown name, bad value)."""
+
+
+class ServoconWarning(UserWarning):
+    """A warning about the physics or numerics of a problem (non-minimum phase, high index)."""

@@ -96,27 +96,37 @@ def consistent_initial_state(problem, t0: float, index: int | None, q=None, v=No
     Y = problem.trajectory.derivatives(t0, level)[:, 0, :].ravel()
     p = problem.parameter_vector
     z0 = np.concatenate([q_guess, v_guess, u_guess, np.zeros(n * (level + 1))])
+    # A given state is kept: only u and the derivatives are unknown.  Otherwise
+    # the whole point moves (minimum-norm) to the nearest consistent one.
+    free = slice(2 * f, None) if user_given else slice(0, None)
+
+    def full(z_free):
+        z = z0.copy()
+        z[free] = z_free
+        return z
+
     outcome = gauss_newton(
-        lambda z: np.array(residual(z, Y, p)).ravel(), lambda z: np.array(jacobian(z, Y, p)), z0, tol=1e-13
+        lambda zf: np.array(residual(full(zf), Y, p)).ravel(),
+        lambda zf: np.array(jacobian(full(zf), Y, p))[:, free],
+        z0[free],
+        tol=1e-13,
     )
     if not outcome.converged:
+        if user_given:
+            given = constraint_residuals(problem, t0, q_guess, v_guess, u_guess)
+            raise ModelError(
+                f"The given initial state violates the servo-constraints or their hidden consequences at "
+                f"t0 = {t0} s (relative residuals {', '.join(f'{k} {r:.2e}' for k, r in given.items())}). "
+                f"Give q0, v0 with Phi(q0) = y~(t0), H v0 = y~'(t0) and, for tangential realizations, the "
+                f"hidden constraints; or leave initial_state unset to start from rest."
+            )
         raise ConvergenceError(
             f"No consistent initial state of '{problem.name}' at t0 = {t0} s was found (Gauss-Newton on the "
             f"derivative array stopped with residual {outcome.residual_norm:.3e}). Give initial_state=(q, v) "
             f"nearer to the prescribed motion, or check the trajectory's start."
         )
-    x0 = outcome.x[:n]
+    x0 = full(outcome.x)[:n]
     q0, v0, u0 = x0[:f], x0[f : 2 * f], x0[2 * f :]
-    if user_given:
-        moved = np.max(np.abs(np.concatenate([q0 - q_guess, v0 - v_guess])) / (1 + np.abs(np.concatenate([q0, v0]))))
-        if moved > CONSISTENCY_RTOL:
-            given = constraint_residuals(problem, t0, q_guess, v_guess, u0)
-            raise ModelError(
-                f"The given initial state violates the servo-constraints or their hidden consequences at "
-                f"t0 = {t0} s (relative residuals {', '.join(f'{k} {r:.2e}' for k, r in given.items())}). "
-                f"A consistent state near it is q = {np.round(q0, 12).tolist()}, v = {np.round(v0, 12).tolist()}; "
-                f"give that, or leave initial_state unset to start from rest."
-            )
     residuals = constraint_residuals(problem, t0, q0, v0, u0)
     worst = max(residuals, key=residuals.get)
     if residuals[worst] > CONSISTENCY_RTOL:

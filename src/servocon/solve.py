@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import sys
 import time
+import warnings
 
 import numpy as np
 
-from servocon.exceptions import ConvergenceError, OptionError, RealizationError
+from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.initial import consistent_initial_state
 from servocon.result import Result, SolverStats
@@ -20,6 +21,9 @@ FORMULATIONS = list(BUILDERS)
 # Relative smallest singular value of Y (ode) or H_a (partitioned formulations)
 # below which the formulation is singular along the computed motion.
 SINGULARITY_RTOL = 1e-8
+# From this index on, BDF-k (k > 1) and Radau IIA are dominated by rounding
+# noise amplified like dt^-(index-1) (measured on the two-mass system, DAE 11).
+HIGH_INDEX = 5
 
 
 def _solver_class(method: str):
@@ -151,6 +155,14 @@ def solve(
     actuated = choose_partition(problem, init.q, partition) if formulation in ("projection", "coordinates") else ()
     form = BUILDERS[formulation](problem, analysis.index or 0, actuated)
     x0 = form.assemble(init.q, init.v, init.u, init.a)
+    if form.system.index >= HIGH_INDEX and method != "euler":
+        warnings.warn(
+            f"The {formulation} system of '{problem.name}' has index {form.system.index}: rounding errors in the "
+            f"step equations are amplified like dt^-{form.system.index - 1}, and multistep/Runge-Kutta methods "
+            f"above order 1 lose their order or fail on such systems. Use a lower-index formulation.",
+            ServoconWarning,
+            stacklevel=3,
+        )
     solver = solver_class(
         form.system, t0, x0, t_end, dt, newton=newton, adaptive=adaptive, rtol=rtol, atol=atol, **solver_options
     )

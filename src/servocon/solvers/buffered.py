@@ -26,9 +26,7 @@ class BufferedFunction:
         dense = ca.Function(function.name() + "_dense", inputs, [ca.densify(o) for o in outputs])
         self.function = dense
         self._inputs = [np.zeros(dense.numel_in(i)) for i in range(dense.n_in())]
-        self._outputs = [
-            np.zeros((dense.size1_out(i), dense.size2_out(i)), order="F") for i in range(dense.n_out())
-        ]
+        self._outputs = [np.zeros((dense.size1_out(i), dense.size2_out(i)), order="F") for i in range(dense.n_out())]
         self._buffer, self._eval = dense.buffer()
         for i, array in enumerate(self._inputs):
             self._buffer.set_arg(i, memoryview(array))
