@@ -42,3 +42,30 @@ def test_unknown_names_give_one_line_errors():
         assert result.exit_code == 2
         lines = result.output.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0] and "Traceback" not in result.output
+
+
+def test_solve_writes_table_and_figure(tmp_path):
+    csv, png = tmp_path / "c.csv", tmp_path / "c.png"
+    result = runner.invoke(app, ["solve", "crane2d", "--out", str(csv), "--plot", str(png), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "final q: xT=5, l=1.5, theta=" in result.output
+    lines = csv.read_text().splitlines()
+    assert lines[0] == "t,xT,l,theta,xT_dot,l_dot,theta_dot,F,Mw,x,z"
+    assert len(lines) == 1 + 4501  # 0 ... 4.5 s at 1 ms
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp files left
+
+
+def test_solve_options_and_errors():
+    result = runner.invoke(app, ["solve", "two-mass", "--method", "bdf2", "--dt", "0.01", "--t-end", "7"])
+    assert result.exit_code == 0 and "0, 7] s" in result.output
+    for args, expected in [
+        (["solve", "arm", "--method", "rk4"], "Unknown method 'rk4'"),
+        (["solve", "crane2d", "--formulation", "ode"], "needs orthogonal realization"),
+        (["solve", "crane2d", "--dt", "-1"], "dt must be a positive"),
+        (["solve", "crane2d", "--out", "/nonexistent-dir/x.csv", "--t-end", "0.1"], "cannot write output"),
+    ]:
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, (args, result.output)
+        lines = result.output.strip().splitlines()
+        assert len(lines) == 1 and expected in lines[0]
