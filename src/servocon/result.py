@@ -7,23 +7,12 @@ from typing import Any
 
 import numpy as np
 
+from servocon.solvers.base import SolverStats
 
-@dataclass(frozen=True)
-class SolverStats:
-    """Counters of a solve."""
-
-    steps: int = 0
-    rejected_steps: int = 0
-    newton_iterations: int = 0
-    newton_failures: int = 0
-    jacobian_evaluations: int = 0
-    wall_time: float = 0.0
-
-    def as_dict(self) -> dict[str, float]:
-        return dict(self.__dict__)
+__all__ = ["Result", "SolverStats"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Result:
     """States ``q(t)``, ``v(t)``, feedforward inputs ``u(t)`` realizing ``y~(t)``.
 

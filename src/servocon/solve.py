@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 import warnings
@@ -176,14 +177,7 @@ def solve(
     Q, V, U = form.split(X)
     Phi, H, h, A, M, B = _batched(problem, Q, V, U)
     _check_singularity(problem, form, t, Q, H, M, B)
-    stats = SolverStats(
-        steps=output.steps,
-        rejected_steps=output.rejected_steps,
-        newton_iterations=output.newton_iterations,
-        newton_failures=output.newton_failures,
-        jacobian_evaluations=output.jacobian_evaluations,
-        wall_time=time.perf_counter() - start,
-    )
+    stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     provenance = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
     result = build_result(problem, t, Q, V, U, stats, provenance, batched=(Phi, H, h, A))
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):

@@ -35,16 +35,26 @@ class StepFailure(Exception):
         self.worst = worst
 
 
+@dataclass(frozen=True)
+class SolverStats:
+    """Counters of a solve."""
+
+    steps: int = 0
+    rejected_steps: int = 0
+    newton_iterations: int = 0
+    newton_failures: int = 0
+    jacobian_evaluations: int = 0
+    wall_time: float = 0.0
+
+    def as_dict(self) -> dict[str, int | float]:
+        return dict(self.__dict__)
+
+
 @dataclass
 class SolverOutput:
     t: np.ndarray
     x: np.ndarray
-    steps: int
-    rejected_steps: int
-    newton_iterations: int
-    newton_failures: int
-    jacobian_evaluations: int
-    wall_time: float
+    stats: SolverStats
 
 
 class Solver(ABC):
@@ -199,9 +209,7 @@ class Solver(ABC):
             self.step()
             if progress is not None:
                 progress(self.t)
-        return SolverOutput(
-            t=np.array(self.times),
-            x=np.array(self.states),
+        stats = SolverStats(
             steps=self.steps,
             rejected_steps=self.rejected,
             newton_iterations=self.newton_iterations,
@@ -209,3 +217,4 @@ class Solver(ABC):
             jacobian_evaluations=self.jacobians,
             wall_time=time.perf_counter() - start,
         )
+        return SolverOutput(t=np.array(self.times), x=np.array(self.states), stats=stats)
