@@ -343,3 +343,13 @@ def test_result_table_and_provenance(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert np.all(np.isfinite(r.as_array()))
+
+
+def test_non_minimum_phase_arm_fails_loudly_at_the_control_singularity():
+    """kappa = 0.5: the unstable internal dynamics carries the elbow to ~46 deg, where
+    Y = m l^2 (1 - 1.5 cos beta) / (6 det M) -> 0 (the 48 deg limit): a RealizationError
+    that names the time, not NaNs."""
+    arm = servocon.load("arm", kappa=0.5)
+    for formulation in ("ode", "projection"):
+        with pytest.raises(RealizationError, match=r"Y = H M\^-1 B becomes singular at t = 1\.14\d+ s"):
+            arm.solve(formulation=formulation, method="euler")

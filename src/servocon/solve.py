@@ -22,6 +22,10 @@ FORMULATIONS = list(BUILDERS)
 # Relative smallest singular value of Y (ode) or H_a (partitioned formulations)
 # below which the formulation is singular along the computed motion.
 SINGULARITY_RTOL = 1e-8
+# sigma_min of Y at a Newton failure, relative to its initial value, below
+# which the failure is attributed to a control singularity (Y -> singular makes
+# the step equations singular well before Y reaches zero).
+NEAR_SINGULAR_RTOL = 0.1
 # From this index on, BDF-k (k > 1) and Radau IIA are dominated by rounding
 # noise amplified like dt^-(index-1) (measured on the two-mass system, DAE 11).
 HIGH_INDEX = 5
@@ -170,6 +174,9 @@ def solve(
     bar, update = _progress_bar(progress, t0, t_end)
     try:
         output = solver.run(progress=update)
+    except ConvergenceError as failure:
+        _explain_failure(problem, analysis, form, solver, failure)
+        raise
     finally:
         if bar is not None:
             bar.close()
@@ -183,6 +190,24 @@ def solve(
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
     return result
+
+
+def _explain_failure(problem, analysis, form, solver, failure) -> None:
+    """Turn a Newton failure at a control singularity into the RealizationError it is."""
+    q = form.split(solver.x)[0]
+    if analysis.realization == "orthogonal":
+        sigma = np.linalg.svd(problem.decoupling_matrix(q), compute_uv=False)
+        initial = np.linalg.svd(problem.decoupling_matrix(form.split(solver.states[0])[0]), compute_uv=False)
+        ratio = sigma[-1] / max(initial[-1], np.finfo(float).tiny)
+        if ratio < NEAR_SINGULAR_RTOL:
+            raise RealizationError(
+                f"Y = H M^-1 B becomes singular at t = {solver.t:.6g} s (its smallest singular value has fallen "
+                f"to {ratio:.1e} of its initial value, at "
+                f"q = {np.round(q, 6).tolist()}): the inputs lose their direct action on the outputs and the "
+                f"realization stops being orthogonal. This is where the internal dynamics has carried the system "
+                f"(see the analysis: internal dynamics {analysis.internal_dynamics}); change the outputs or the "
+                f"design so that Y keeps its sign along the motion. [{failure}]"
+            ) from failure
 
 
 def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None) -> Result:
