@@ -56,13 +56,19 @@ from servocon.problem import RANK_RTOL, numerical_rank
 from servocon.solvers.newton import gauss_newton, ruiz_scaling
 
 # Relative singular-value threshold of the rank tests on the equilibrated
-# derivative-array Jacobian.  On the shipped models the gap lies between
-# ~1e-4 (smallest true singular value) and ~1e-15 (rounding); 1e-8 splits it.
-ARRAY_RANK_RTOL = 1e-8
+# derivative-array Jacobian, in units of max(rows, cols) * eps (numpy's
+# matrix_rank default is 1): rounding sits at ~1-3 of these units.  The
+# smallest true singular values shrink with the level -- ~1e-4 for the crane
+# (level 5), ~4e-9 for the 8-mass chain (level 16) -- so a fixed threshold
+# such as 1e-8 mis-ranks long chains, while this one sits in every gap seen.
+ARRAY_RANK_EPS_UNITS = 100.0
 # Gauss-Newton tolerance for a consistent point of the array: max-norm of the
 # equilibrated residual, i.e. roughly the relative change of the unknowns
-# still needed; rank tests need the point accurate well beyond ARRAY_RANK_RTOL.
+# still needed; rank tests need the point accurate well beyond the rank threshold.
 CONSISTENCY_TOL = 1e-11
+# ... and the rounding floor accepted when Gauss-Newton stagnates above it
+# (arrays of level ~10 and more); still far above the rounding level of the rank tests.
+CONSISTENCY_FLOOR = 1e-9
 # Relative tolerance for "on the imaginary axis" of zero-dynamics eigenvalues.
 STABILITY_RTOL = 1e-8
 # Configurations along the maneuver at which rank(Y) is sampled.
@@ -181,7 +187,7 @@ def _rank(J: np.ndarray, scale: float) -> int:
     if J.size == 0:
         return 0
     s = np.linalg.svd(J, compute_uv=False)
-    return int(np.sum(s > ARRAY_RANK_RTOL * scale))
+    return int(np.sum(s > ARRAY_RANK_EPS_UNITS * max(J.shape) * np.finfo(float).eps * scale))
 
 
 @dataclass
@@ -217,6 +223,7 @@ def _derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level
             lambda zz, J=jacobian, Y=Y: np.array(J(zz, Y, p)),
             z,
             tol=CONSISTENCY_TOL,
+            acceptable=CONSISTENCY_FLOOR,
         )
         if not outcome.converged:
             raise RealizationError(

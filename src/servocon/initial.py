@@ -110,6 +110,7 @@ def consistent_initial_state(problem, t0: float, index: int | None, q=None, v=No
         lambda zf: np.array(jacobian(full(zf), Y, p))[:, free],
         z0[free],
         tol=1e-13,
+        acceptable=1e-10,  # rounding floor of high-level arrays; the result is checked below
     )
     if not outcome.converged:
         if user_given:

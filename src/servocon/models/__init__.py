@@ -1,15 +1,17 @@
-"""The paper's case studies as built-in servo-constraint problems.
+"""The paper's case studies, and their generalisations, as built-in servo-constraint problems.
 
 Each model is derived from its Lagrangian (never typed in as matrices), carries
 the paper's data as parameter defaults and its maneuver as default trajectory.
-``load(NAME, **parameters)`` returns the :class:`ServoConstraintProblem`.
+``load(NAME, **parameters)`` returns the :class:`ServoConstraintProblem`;
+structural parameters (such as the number of masses ``n`` of ``chain``)
+select the model, the others override parameter values.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 
 from servocon.exceptions import ModelError
@@ -21,7 +23,8 @@ from servocon.trajectory import RestToRest
 class BuiltinModel:
     name: str
     description: str
-    build: Callable[[], ServoConstraintProblem]
+    build: Callable[..., ServoConstraintProblem]
+    structure: dict[str, int] = field(default_factory=dict)  # structural parameters and defaults
 
 
 def _arm() -> ServoConstraintProblem:
@@ -43,22 +46,33 @@ def _crane2d() -> ServoConstraintProblem:
 
 
 def _two_mass() -> ServoConstraintProblem:
-    from servocon.models.chains import build_chain, last_mass
+    from servocon.models import chains
 
-    model = build_chain(2, [1.0, 2.0], [10.0], [0.0], 0.5, "two-mass", TWO_MASS)
+    model = chains.two_mass(TWO_MASS)
     # x2 from 0.5 m to 3 m in tau = 6 s, eq. (26).
     trajectory = RestToRest([0.5], [3.0], duration=6.0, smoothness=4)
-    return ServoConstraintProblem(model, last_mass(model), trajectory, output_names=["s"], default_t_end=10.0)
+    return ServoConstraintProblem(model, chains.last_mass(model), trajectory, output_names=["s"], default_t_end=10.0)
 
 
 def _three_mass() -> ServoConstraintProblem:
-    from servocon.models.chains import build_chain, last_mass
+    from servocon.models import chains
 
-    model = build_chain(3, [1.0, 2.0, 2.0], [10.0, 10.0], [0.0, 0.0], 0.5, "three-mass", THREE_MASS)
+    model = chains.three_mass(THREE_MASS)
     # Flat of order r = 6: the input needs 6 continuous derivatives of the
     # output, so the rest-to-rest polynomial has smoothness 6 (degree 13).
     trajectory = RestToRest([1.0], [3.5], duration=6.0, smoothness=6)
-    return ServoConstraintProblem(model, last_mass(model), trajectory, output_names=["s"], default_t_end=10.0)
+    return ServoConstraintProblem(model, chains.last_mass(model), trajectory, output_names=["s"], default_t_end=10.0)
+
+
+def _chain(n: int) -> ServoConstraintProblem:
+    from servocon.models import chains
+
+    model = chains.uniform_chain(n)
+    l0 = model.parameter_values()["l0"]
+    # The last mass moves by 2.5 m in 6 s; smoothness 2n = r of the undamped chain.
+    start = (n - 1) * l0
+    trajectory = RestToRest([start], [start + 2.5], duration=6.0, smoothness=2 * n)
+    return ServoConstraintProblem(model, chains.last_mass(model), trajectory, output_names=["s"], default_t_end=10.0)
 
 
 TWO_MASS = "two masses, spring-damper, force on m1, output x2 (tangential, flat r = 4 if d = 0, Sect. 4.3)"
@@ -75,6 +89,13 @@ _BUILTINS = {
     ),
     "two-mass": BuiltinModel("two-mass", TWO_MASS, _two_mass),
     "three-mass": BuiltinModel("three-mass", THREE_MASS, _three_mass),
+    "chain": BuiltinModel(
+        "chain",
+        "n masses in series (--set n=N), springs c, dampers d, force on mass 1, output x_n "
+        "(tangential, flat r = 2n if d = 0)",
+        _chain,
+        {"n": 4},
+    ),
 }
 
 
@@ -84,8 +105,18 @@ def available_models() -> dict[str, str]:
 
 
 @cache
-def _base_problem(name: str) -> ServoConstraintProblem:
-    return _BUILTINS[name].build()
+def _base_problem(name: str, structure: tuple[tuple[str, int], ...]) -> ServoConstraintProblem:
+    return _BUILTINS[name].build(**dict(structure))
+
+
+def _structural_value(model: str, key: str, value) -> int:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not number.is_integer() or number < 1:
+        raise ModelError(f"Model '{model}': '{key}' selects the model's structure and must be a positive integer.")
+    return int(number)
 
 
 def load(name: str, **parameters: float) -> ServoConstraintProblem:
@@ -93,8 +124,20 @@ def load(name: str, **parameters: float) -> ServoConstraintProblem:
 
     >>> load("arm", kappa=0.5).parameters["kappa"]
     0.5
+    >>> load("chain", n=8).n_coordinates
+    8
     """
     if name not in _BUILTINS:
         raise ModelError(f"Unknown model '{name}'. Built-in models: {', '.join(_BUILTINS)}.")
-    base = _base_problem(name)
+    entry = _BUILTINS[name]
+    structure = dict(entry.structure)
+    for key in entry.structure:
+        if key in parameters:
+            structure[key] = _structural_value(name, key, parameters.pop(key))
+    try:
+        base = _base_problem(name, tuple(sorted(structure.items())))
+    except ValueError as exc:
+        if isinstance(exc, ModelError):
+            raise
+        raise ModelError(f"Model '{name}': {exc}.") from exc
     return base.with_parameters(**parameters) if parameters else base

@@ -12,7 +12,6 @@ import sympy as sp
 
 from servocon.model import MechanicalModel, make_symbols
 
-DESCRIPTION = "two-link arm, passive elastic joint, output: azimuth of a point on link 2 (orthogonal, Sect. 4.1)"
 
 
 def build_model() -> MechanicalModel:
@@ -49,7 +48,6 @@ def build_model() -> MechanicalModel:
         input_forces=[torque, 0],
         parameters=parameters,
         name="arm",
-        description=DESCRIPTION,
     )
 
 

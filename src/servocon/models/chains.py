@@ -1,33 +1,27 @@
 """Chains of point masses joined by linear springs and dampers (Sect. 4.3, 5).
 
-Masses ``m1 ... mn`` on a line at positions ``x1 ... xn``; spring ``ci`` and
-damper ``di`` between mass ``i`` and ``i + 1`` with rest length ``l0``; the
-force ``F`` acts on mass 1 and the output is the position of the last mass.
-Without damping the problem is flat of order ``r = 2n`` (tangential
-realization); with damping internal dynamics remains.
+Masses on a line at positions ``x1 ... xn``; a spring and a damper between
+mass ``i`` and ``i + 1`` with rest length ``l0``; the force ``F`` acts on
+mass 1 and the output is the position of the last mass.  Without damping the
+problem is flat of order ``r = 2n`` (tangential realization); with damping
+internal dynamics remains.
 """
 
 import sympy as sp
 
 from servocon.model import MechanicalModel, make_symbols
 
+CHAIN = "n masses in series, springs c and dampers d, force on mass 1, output x_n (tangential, flat r = 2n if d = 0)"
 
-def build_chain(n: int, masses, springs, dampers, l0: float, name: str, description: str) -> MechanicalModel:
+
+def build_chain(n: int, mass_symbols, spring_symbols, damper_symbols, defaults: dict, name: str, description: str):
+    """The chain with the given parameter symbol for each mass, spring and damper."""
     x, v = make_symbols([f"x{i + 1}" for i in range(n)])
-    names = lambda prefix, count: [sp.Symbol(f"{prefix}{i + 1}", real=True) for i in range(count)]  # noqa: E731
-    if n == 2:  # the paper's names for the two-mass system: c, d (eq. 30)
-        m_s, c_s, d_s = names("m", 2), [sp.Symbol("c", real=True)], [sp.Symbol("d", real=True)]
-    else:
-        m_s, c_s, d_s = names("m", n), names("c", n - 1), names("d", n - 1)
     rest = sp.Symbol("l0", real=True)
-    T = sum(mi * vi**2 for mi, vi in zip(m_s, v, strict=True)) / 2
-    V = sum(ci * (x[i + 1] - x[i] - rest) ** 2 for i, ci in enumerate(c_s)) / 2
-    D = sum(di * (v[i + 1] - v[i]) ** 2 for i, di in enumerate(d_s)) / 2
+    T = sum(mi * vi**2 for mi, vi in zip(mass_symbols, v, strict=True)) / 2
+    V = sum(ci * (x[i + 1] - x[i] - rest) ** 2 for i, ci in enumerate(spring_symbols)) / 2
+    D = sum(di * (v[i + 1] - v[i]) ** 2 for i, di in enumerate(damper_symbols)) / 2
     F = sp.Symbol("F", real=True)
-    parameters = {s.name: val for s, val in zip(m_s, masses, strict=True)}
-    parameters.update({s.name: val for s, val in zip(c_s, springs, strict=True)})
-    parameters.update({s.name: val for s, val in zip(d_s, dampers, strict=True)})
-    parameters["l0"] = l0
     return MechanicalModel.from_lagrangian(
         coordinates=x,
         velocities=v,
@@ -36,11 +30,36 @@ def build_chain(n: int, masses, springs, dampers, l0: float, name: str, descript
         potential_energy=V,
         dissipation=D,
         input_forces=[F] + [0] * (n - 1),
-        parameters=parameters,
-        nominal_configuration=[i * l0 for i in range(n)],
+        parameters=defaults,
+        nominal_configuration=[i * defaults["l0"] for i in range(n)],
         name=name,
         description=description,
     )
+
+
+def two_mass(description: str) -> MechanicalModel:
+    """Eq. (30), with the paper's names m1, m2, c, d and data."""
+    m1, m2, c, d = sp.symbols("m1 m2 c d", real=True)
+    defaults = {"m1": 1.0, "m2": 2.0, "c": 10.0, "d": 0.0, "l0": 0.5}
+    return build_chain(2, [m1, m2], [c], [d], defaults, "two-mass", description)
+
+
+def three_mass(description: str) -> MechanicalModel:
+    """Fig. 11: m1-c1-m2-c2-m3 with dampers d1, d2 (0 by default)."""
+    masses = sp.symbols("m1 m2 m3", real=True)
+    springs = sp.symbols("c1 c2", real=True)
+    dampers = sp.symbols("d1 d2", real=True)
+    defaults = {"m1": 1.0, "m2": 2.0, "m3": 2.0, "c1": 10.0, "c2": 10.0, "d1": 0.0, "d2": 0.0, "l0": 0.5}
+    return build_chain(3, masses, springs, dampers, defaults, "three-mass", description)
+
+
+def uniform_chain(n: int) -> MechanicalModel:
+    """``n`` equal masses ``m``, springs ``c`` and dampers ``d``."""
+    if int(n) != n or n < 2:
+        raise ValueError(f"a chain needs n >= 2 masses, got n = {n}")
+    m, c, d = sp.symbols("m c d", real=True)
+    defaults = {"m": 1.0, "c": 10.0, "d": 0.0, "l0": 0.5}
+    return build_chain(int(n), [m] * n, [c] * (n - 1), [d] * (n - 1), defaults, "chain", CHAIN)
 
 
 def last_mass(model: MechanicalModel):

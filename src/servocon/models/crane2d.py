@@ -17,7 +17,6 @@ import sympy as sp
 
 from servocon.model import MechanicalModel, make_symbols
 
-DESCRIPTION = "2D overhead crane, outputs: load position (x, z) (mixed orthogonal-tangential, flat r = 4, Sect. 4.2)"
 
 
 def build_model() -> MechanicalModel:
@@ -41,7 +40,6 @@ def build_model() -> MechanicalModel:
         parameters=parameters,
         nominal_configuration=[0.0, 4.0, 0.0],
         name="crane2d",
-        description=DESCRIPTION,
     )
 
 

@@ -41,6 +41,15 @@ def ruiz_scaling(J: np.ndarray, sweeps: int = EQUILIBRATION_SWEEPS) -> tuple[np.
     return rows, cols
 
 
+# Componentwise backward error at which a Gauss-Newton iterate is exact to
+# rounding: ~5000 ulps of the terms of each equation.
+GN_BACKWARD_ERROR = 1e-12
+
+
+def _componentwise_backward_error(J: np.ndarray, x: np.ndarray, r: np.ndarray) -> float:
+    return float(np.max(np.abs(r) / np.maximum(np.abs(J) @ np.abs(x), np.finfo(float).tiny)))
+
+
 @dataclass(frozen=True)
 class NewtonOutcome:
     converged: bool
@@ -55,6 +64,7 @@ def gauss_newton(
     x0: np.ndarray,
     tol: float = 1e-12,
     max_iterations: int = 100,
+    acceptable: float | None = None,
 ) -> NewtonOutcome:
     """Solve ``residual(x) = 0`` (square, over- or underdetermined).
 
@@ -76,7 +86,7 @@ def gauss_newton(
         norm = float(np.max(np.abs(scaled))) if r.size else 0.0
         if not np.isfinite(norm):
             return NewtonOutcome(False, iteration, x, norm)
-        if norm <= tol:
+        if norm <= tol or (r.size and _componentwise_backward_error(J, x, r) <= GN_BACKWARD_ERROR):
             return NewtonOutcome(True, iteration, x, norm)
         if iteration == max_iterations:
             break
@@ -89,9 +99,9 @@ def gauss_newton(
                 break
             dx = 0.5 * dx
         else:
-            return NewtonOutcome(False, iteration, x, norm)
+            return NewtonOutcome(acceptable is not None and norm <= acceptable, iteration, x, norm)
         x, r = x + dx, r_new
-    return NewtonOutcome(False, max_iterations, x, norm)
+    return NewtonOutcome(acceptable is not None and norm <= acceptable, max_iterations, x, norm)
 
 
 # -- Newton for the square systems of the time-stepping methods ---------------
