@@ -69,12 +69,17 @@ class DerivativeArray:
             self._blocks.append(ca.jtimes(block, z, z_dot) + ca.jtimes(block, Y, Y_dot))
         return self._blocks[j]
 
+    def expression(self, j: int) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        """``(F, z, Y, p)``: the SX of level ``j`` and the symbols it depends on."""
+        F = ca.vertcat(*[self._block(i) for i in range(j + 1)])
+        z = ca.vertcat(*[self._x_sym(r) for r in range(j + 2)])
+        Y = ca.vertcat(*[self._y_sym(r) for r in range(j + 1)])
+        return F, z, Y, self._p
+
     def functions(self, j: int) -> tuple[ca.Function, ca.Function]:
         """(residual, jacobian) of level ``j`` as functions of ``(z, Y, p)``."""
         if j not in self._functions:
-            F = ca.vertcat(*[self._block(i) for i in range(j + 1)])
-            z = ca.vertcat(*[self._x_sym(r) for r in range(j + 2)])
-            Y = ca.vertcat(*[self._y_sym(r) for r in range(j + 1)])
+            F, z, Y, _ = self.expression(j)
             residual = ca.Function(f"F{j}", [z, Y, self._p], [F])
             jacobian = ca.Function(f"J{j}", [z, Y, self._p], [ca.jacobian(F, z)])
             self._functions[j] = (residual, jacobian)

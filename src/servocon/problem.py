@@ -49,6 +49,7 @@ class ServoConstraintProblem:
         output_names: Sequence[str] | None = None,
         name: str | None = None,
         default_t_end: float | None = None,
+        default_formulation: str = "auto",
         _compiled: CompiledProblem | None = None,
     ):
         self.model = model
@@ -87,6 +88,7 @@ class ServoConstraintProblem:
         # Long enough after the maneuver to show what the internal dynamics does.
         duration = trajectory.t_end - trajectory.t_start
         self.default_t_end = float(default_t_end) if default_t_end is not None else trajectory.t_end + 0.5 * duration
+        self.default_formulation = default_formulation
         self._analysis = None
         self.parameters = model.parameter_values(parameters)
         self.parameter_vector = np.array([self.parameters[s.name] for s in model.parameters], dtype=float)
@@ -94,32 +96,28 @@ class ServoConstraintProblem:
         self._check_configuration(np.array(model.nominal_configuration, dtype=float) if f else np.zeros(0))
 
     # -- construction helpers -------------------------------------------------
+    def _replace(self, **changes) -> ServoConstraintProblem:
+        arguments = {
+            "model": self.model,
+            "outputs": self.output_function,
+            "trajectory": self.trajectory,
+            "parameters": self.parameters,
+            "output_names": self.output_names,
+            "name": self.name,
+            "default_t_end": self.default_t_end,
+            "default_formulation": self.default_formulation,
+            "_compiled": self.compiled,
+        }
+        arguments.update(changes)
+        return ServoConstraintProblem(**arguments)
+
     def with_parameters(self, **overrides: float) -> ServoConstraintProblem:
         """The same problem with some parameter values changed (no recompilation)."""
-        values = {**self.parameters, **overrides}
-        return ServoConstraintProblem(
-            self.model,
-            self.output_function,
-            self.trajectory,
-            values,
-            self.output_names,
-            self.name,
-            self.default_t_end,
-            self.compiled,
-        )
+        return self._replace(parameters={**self.parameters, **overrides})
 
     def with_trajectory(self, trajectory: Trajectory, default_t_end: float | None = None) -> ServoConstraintProblem:
         """The same problem with another prescribed motion."""
-        return ServoConstraintProblem(
-            self.model,
-            self.output_function,
-            trajectory,
-            self.parameters,
-            self.output_names,
-            self.name,
-            default_t_end,
-            self.compiled,
-        )
+        return self._replace(trajectory=trajectory, default_t_end=default_t_end)
 
     @property
     def compiled(self) -> CompiledProblem:
@@ -252,6 +250,9 @@ class ServoConstraintProblem:
         result = analyze(self, **options)
         if not options:
             self._analysis = result
+            if getattr(self.trajectory, "auto_smoothness", False) and result.index is not None:
+                # The smallest smoothness that keeps the inputs continuous: y~ in C^(index - 1).
+                self.trajectory = self.trajectory.with_smoothness(max(4, result.index - 1))
         return result
 
     def analysis(self):

@@ -7,18 +7,22 @@ import sys
 import time
 import warnings
 
+import casadi as ca
 import numpy as np
 
-from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning
+from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, TrajectoryError
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.initial import consistent_initial_state
 from servocon.result import Result, SolverStats
 from servocon.solvers.bdf import BDF
-from servocon.solvers.newton import NewtonOptions
+from servocon.solvers.newton import NewtonOptions, gauss_newton
 from servocon.solvers.radau import RadauIIA
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau"]
-FORMULATIONS = list(BUILDERS)
+FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
+# "auto" uses DAE (15) while its index (that of DAE 11 minus two) is at most
+# this: BDF and Radau keep (or nearly keep) their orders there.
+AUTO_PROJECTION_MAX_INDEX = 2
 # Relative smallest singular value of Y (ode) or H_a (partitioned formulations)
 # below which the formulation is singular along the computed motion.
 SINGULARITY_RTOL = 1e-8
@@ -98,8 +102,8 @@ def _check_singularity(problem, formulation, t, Q, H, M, B):
 
 def solve(
     problem,
-    formulation: str = "projection",
-    method: str = "euler",
+    formulation: str | None = None,
+    method: str | None = None,
     dt: float = 1e-3,
     t_end: float | None = None,
     partition=None,
@@ -115,12 +119,20 @@ def solve(
     Parameters
     ----------
     formulation:
-        ``"projection"`` (DAE 15, any realization; default), ``"coordinates"``
-        (DAE 18), ``"ode"`` (eq. 13, orthogonal realization only) or
-        ``"index3"`` (the initial DAE 11, for comparison).
+        ``"projection"`` (DAE 15, any realization), ``"coordinates"``
+        (DAE 18), ``"ode"`` (eq. 13, orthogonal realization only),
+        ``"index3"`` (the initial DAE 11, for comparison), ``"flat"`` (the
+        flat parametrisation (21), computed pointwise from the derivative
+        array; flat problems), ``"reduced"`` (the reduced derivative array:
+        hidden constraints exact, internal dynamics by BDF; any index) or
+        ``"auto"``: ``flat`` for flat problems, ``projection`` when DAE (15)
+        has index <= 2, ``reduced`` otherwise.  Default: the problem's
+        ``default_formulation`` (``projection`` for the paper's case studies,
+        ``auto`` otherwise).
     method:
-        ``"euler"`` (backward Euler, schemes 19/20), ``"bdf2"`` ... ``"bdf6"``,
-        ``"radau"`` (Radau IIA, order 5).
+        ``"euler"`` (backward Euler, schemes 19/20; default), ``"bdf2"`` ...
+        ``"bdf6"``, ``"radau"`` (Radau IIA, order 5; not for ``reduced``).
+        ``flat`` takes no method: it is a pointwise solve.
     dt:
         the step (the initial step if ``adaptive``).
     t_end:
@@ -138,11 +150,24 @@ def solve(
     progress:
         show a progress bar; default: when standard error is a terminal.
     """
-    if formulation not in BUILDERS:
+    formulation = problem.default_formulation if formulation is None else formulation
+    if formulation not in FORMULATIONS:
         raise OptionError(f"Unknown formulation '{formulation}'. Formulations: {', '.join(FORMULATIONS)}.")
-    solver_class, solver_options = _solver_class(method)
     start = time.perf_counter()
     analysis = problem.analysis()
+    if formulation == "auto":
+        formulation = _automatic_formulation(analysis, method)
+    _check_smoothness(problem, analysis)
+    if formulation in ("flat", "reduced"):
+        if formulation == "flat" and method is not None:
+            raise OptionError("formulation='flat' is a pointwise solve of eq. (21) and takes no method.")
+        if adaptive:
+            raise OptionError(f"formulation='{formulation}' runs on a fixed grid; adaptive steps are not available.")
+        return _solve_derivative_array(
+            problem, analysis, formulation, method or "euler", dt, t_end, initial_state, start
+        )
+    method = method or "euler"
+    solver_class, solver_options = _solver_class(method)
     if formulation == "ode" and analysis.realization != "orthogonal":
         raise RealizationError(
             f"formulation='ode' (eq. 13) needs orthogonal realization (rank Y = m), but '{problem.name}' has "
@@ -192,6 +217,133 @@ def solve(
     return result
 
 
+def _automatic_formulation(analysis, method: str | None) -> str:
+    """``flat`` for flat problems (unless a time-stepping method is asked for), ``projection`` while DAE (15)
+    has a low index, ``reduced`` beyond (with BDF; Radau IIA stays on ``projection``)."""
+    if analysis.flat and method is None:
+        return "flat"
+    if analysis.index is not None and analysis.index - 2 <= AUTO_PROJECTION_MAX_INDEX:
+        return "projection"
+    return "projection" if method == "radau" else "reduced"
+
+
+def _check_smoothness(problem, analysis) -> None:
+    """The inputs depend on y~^(index - 1) (y~^(r) for flat problems): that many derivatives must be continuous."""
+    smoothness = problem.trajectory.smoothness
+    if analysis.index is None or smoothness is None:
+        return
+    required = analysis.index - 1
+    if smoothness < required:
+        what = f"flat of order r = {required}" if analysis.flat else f"of index {analysis.index}"
+        raise TrajectoryError(
+            f"The trajectory of '{problem.name}' has {smoothness} continuous derivatives, but the problem is {what}: "
+            f"the inputs depend on y~^({required}), which would jump at the ends of the maneuver. Use a "
+            f"trajectory with at least {required} continuous derivatives, e.g. RestToRest(..., "
+            f"smoothness={required}) or smoothness='auto'."
+        )
+
+
+def _array_level(analysis, formulation: str) -> int:
+    """The derivative-array level that holds every hidden constraint."""
+    if formulation == "flat":
+        if not analysis.flat:
+            raise RealizationError(
+                f"formulation='flat' needs a differentially flat problem, but '{analysis.model}' has "
+                f"{analysis.internal_dynamics_dim}-dimensional internal dynamics. Use 'reduced' or 'projection'."
+            )
+        return analysis.flatness_order
+    levels = analysis.free_states_by_level
+    return next(j for j, free in enumerate(levels) if free == levels[-1])
+
+
+def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, initial_state, start) -> Result:
+    from servocon.derivative_array import DerivativeArray
+    from servocon.solvers.array import DerivativeArraySolver
+
+    solver_class, options = _solver_class(method)
+    if solver_class is not BDF:
+        raise OptionError(f"formulation='{formulation}' integrates with BDF: use method='euler' or 'bdf2' ... 'bdf6'.")
+    if not (np.isfinite(dt) and dt > 0):
+        raise OptionError(f"dt must be a positive number of seconds, got {dt!r}.")
+    t0 = problem.trajectory.t_start
+    t_end = problem.default_t_end if t_end is None else float(t_end)
+    if not t_end > t0:
+        raise OptionError(f"t_end = {t_end} s must be after the start of the trajectory, t0 = {t0} s.")
+    f, m = problem.n_coordinates, problem.n_inputs
+    level = _array_level(analysis, formulation)
+    d = analysis.internal_dynamics_dim if formulation == "reduced" else 0
+    array = DerivativeArray(problem.compiled, m)
+    F, z, Y, p = array.expression(level)
+    F = ca.substitute(F, p, ca.DM(problem.parameter_vector))
+    trajectory = problem.trajectory
+
+    def exogenous(times):
+        return (
+            trajectory.derivatives(np.atleast_1d(times), level)
+            .transpose(1, 0, 2)
+            .reshape(len(np.atleast_1d(times)), -1)
+        )
+
+    q_init, v_init = (None, None) if initial_state is None else initial_state
+    init = consistent_initial_state(problem, t0, analysis.index, q_init, v_init)
+    z0 = _consistent_array_point(F, z, Y, exogenous(t0)[0], np.concatenate([init.q, init.v, init.u]))
+    steps = int(np.floor((t_end - t0) / dt + 1e-9))
+    times = t0 + dt * np.arange(steps + 1)
+    if t_end - times[-1] > 1e-9 * dt:
+        times = np.append(times, t_end)
+    order = options["order"]
+    solver = DerivativeArraySolver((F, z, Y), 2 * f + m, d, exogenous, z0, order=order)
+    X, stats = solver.run(times)
+    stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
+    provenance = {
+        "model": problem.name,
+        "parameters": dict(problem.parameters),
+        "formulation": formulation,
+        "method": "pointwise Newton" if formulation == "flat" else method,
+        "dt": dt,
+        "adaptive": False,
+        "t0": t0,
+        "t_end": t_end,
+        "maneuver_end": trajectory.t_end,
+        "index": analysis.index,
+        "array_level": level,
+        "internal_dynamics_dim": d,
+        "servocon": _version(),
+    }
+    return build_result(problem, times, X[:, :f], X[:, f : 2 * f], X[:, 2 * f :], stats, provenance)
+
+
+def _consistent_array_point(F, z, Y, Y0, x0) -> np.ndarray:
+    """A point of the array with the state ``x0`` (already consistent), by Gauss-Newton on the derivatives."""
+    n = x0.size
+    fun = ca.Function("array", [z, Y], [F, ca.jacobian(F, z)])
+    z_full = np.concatenate([x0, np.zeros(z.numel() - n)])
+
+    def full(w):
+        out = z_full.copy()
+        out[n:] = w
+        return out
+
+    outcome = gauss_newton(
+        lambda w: np.array(fun(full(w), Y0)[0]).ravel(),
+        lambda w: np.array(fun(full(w), Y0)[1])[:, n:],
+        z_full[n:],
+        tol=1e-13,
+        acceptable=1e-10,
+    )
+    if not outcome.converged:
+        raise ConvergenceError(
+            f"The derivative array has no consistent point at the initial state (residual {outcome.residual_norm:.2e})."
+        )
+    return full(outcome.x)
+
+
+def _version() -> str:
+    from servocon import __version__
+
+    return __version__
+
+
 def _explain_failure(problem, analysis, form, solver, failure) -> None:
     """Turn a Newton failure at a control singularity into the RealizationError it is."""
     q = form.split(solver.x)[0]
@@ -233,8 +385,6 @@ def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batc
 
 
 def _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end) -> dict:
-    from servocon import __version__
-
     info = {
         "model": problem.name,
         "parameters": dict(problem.parameters),
@@ -246,7 +396,7 @@ def _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end) -> d
         "t_end": t_end,
         "maneuver_end": problem.trajectory.t_end,
         "index": form.system.index,
-        "servocon": __version__,
+        "servocon": _version(),
     }
     if adaptive:
         info.update(rtol=rtol, atol=atol)

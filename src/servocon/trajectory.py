@@ -58,9 +58,14 @@ class RestToRest(Trajectory):
     every term is positive, so ``S`` is evaluated without cancellation.
     Before ``t0`` the output rests at ``start``, after ``t0 + duration`` at
     ``end``; the trajectory has ``k`` continuous derivatives.
+
+    ``smoothness="auto"`` (the default) lets the problem that uses the
+    trajectory choose the smallest sufficient ``k`` (at least 4, and at least
+    the flatness order, so that the inputs are continuous) when it is
+    analysed; until then it evaluates as ``k = 4``.
     """
 
-    def __init__(self, start, end, duration: float, t0: float = 0.0, smoothness: int = 4):
+    def __init__(self, start, end, duration: float, t0: float = 0.0, smoothness: int | str = "auto"):
         start = np.atleast_1d(np.asarray(start, dtype=float))
         end = np.atleast_1d(np.asarray(end, dtype=float))
         if start.shape != end.shape or start.ndim != 1:
@@ -71,8 +76,11 @@ class RestToRest(Trajectory):
             raise TrajectoryError("start and end must be finite numbers.")
         if not (np.isfinite(duration) and duration > 0):
             raise TrajectoryError(f"duration must be a positive number of seconds, got {duration!r}.")
-        if int(smoothness) != smoothness or smoothness < 1:
-            raise TrajectoryError(f"smoothness must be a positive integer, got {smoothness!r}.")
+        self.auto_smoothness = smoothness == "auto"
+        if self.auto_smoothness:
+            smoothness = 4
+        if isinstance(smoothness, str) or int(smoothness) != smoothness or smoothness < 1:
+            raise TrajectoryError(f"smoothness must be a positive integer or 'auto', got {smoothness!r}.")
         self.start = start
         self.end = end
         self.duration = float(duration)
@@ -80,6 +88,10 @@ class RestToRest(Trajectory):
         self.t_end = float(t0) + self.duration
         self.smoothness = int(smoothness)
         self.n_outputs = start.size
+
+    def with_smoothness(self, smoothness: int) -> RestToRest:
+        """The same maneuver with another smoothness."""
+        return RestToRest(self.start, self.end, self.duration, self.t_start, smoothness)
 
     @cached_property
     def _polynomial(self) -> BPoly:

@@ -1,7 +1,9 @@
 """The paper's case studies, and their generalisations, as built-in servo-constraint problems.
 
 Each model is derived from its Lagrangian (never typed in as matrices), carries
-the paper's data as parameter defaults and its maneuver as default trajectory.
+the paper's data as parameter defaults and its maneuver as default trajectory;
+the paper's three simulated case studies also default to its formulation
+(DAE 15), so that ``solve()`` with defaults reproduces the paper's runs.
 ``load(NAME, **parameters)`` returns the :class:`ServoConstraintProblem`;
 structural parameters (such as the number of masses ``n`` of ``chain``)
 select the model, the others override parameter values.
@@ -33,7 +35,14 @@ def _arm() -> ServoConstraintProblem:
     model = arm.build_model()
     # gamma from 0 to 180 deg in tau = 6 s, eq. (26).
     trajectory = RestToRest([0.0], [math.pi], duration=6.0, smoothness=4)
-    return ServoConstraintProblem(model, arm.outputs(model), trajectory, output_names=["gamma"], default_t_end=12.0)
+    return ServoConstraintProblem(
+        model,
+        arm.outputs(model),
+        trajectory,
+        output_names=["gamma"],
+        default_t_end=12.0,
+        default_formulation="projection",
+    )
 
 
 def _crane2d() -> ServoConstraintProblem:
@@ -42,7 +51,14 @@ def _crane2d() -> ServoConstraintProblem:
     model = crane2d.build_model()
     # Load from (0, 4) m to (5, 1.5) m in tau = 3 s, eq. (26).
     trajectory = RestToRest([0.0, 4.0], [5.0, 1.5], duration=3.0, smoothness=4)
-    return ServoConstraintProblem(model, crane2d.outputs(model), trajectory, output_names=["x", "z"], default_t_end=4.5)
+    return ServoConstraintProblem(
+        model,
+        crane2d.outputs(model),
+        trajectory,
+        output_names=["x", "z"],
+        default_t_end=4.5,
+        default_formulation="projection",
+    )
 
 
 def _two_mass() -> ServoConstraintProblem:
@@ -51,7 +67,14 @@ def _two_mass() -> ServoConstraintProblem:
     model = chains.two_mass(TWO_MASS)
     # x2 from 0.5 m to 3 m in tau = 6 s, eq. (26).
     trajectory = RestToRest([0.5], [3.0], duration=6.0, smoothness=4)
-    return ServoConstraintProblem(model, chains.last_mass(model), trajectory, output_names=["s"], default_t_end=10.0)
+    return ServoConstraintProblem(
+        model,
+        chains.last_mass(model),
+        trajectory,
+        output_names=["s"],
+        default_t_end=10.0,
+        default_formulation="projection",
+    )
 
 
 def _three_mass() -> ServoConstraintProblem:
@@ -75,6 +98,12 @@ def _chain(n: int) -> ServoConstraintProblem:
     return ServoConstraintProblem(model, chains.last_mass(model), trajectory, output_names=["s"], default_t_end=10.0)
 
 
+def _flexible_joint(n: int, endpoint: int) -> ServoConstraintProblem:
+    from servocon.models import flexible_joint
+
+    return flexible_joint.build(n, endpoint)
+
+
 TWO_MASS = "two masses, spring-damper, force on m1, output x2 (tangential, flat r = 4 if d = 0, Sect. 4.3)"
 THREE_MASS = "three-mass chain m1-c1-m2-c2-m3, force on m1, output x3 (tangential, flat r = 6, Sect. 5)"
 
@@ -96,6 +125,13 @@ _BUILTINS = {
         _chain,
         {"n": 4},
     ),
+    "flexible-joint": BuiltinModel(
+        "flexible-joint",
+        "n-link planar arm with elastic joints driven through motor inertias (--set n=N), output: link angles "
+        "(--set endpoint=1: end point, n = 2) (tangential, flat r = 4)",
+        _flexible_joint,
+        {"n": 2, "endpoint": 0},
+    ),
 }
 
 
@@ -114,8 +150,8 @@ def _structural_value(model: str, key: str, value) -> int:
         number = float(value)
     except (TypeError, ValueError):
         number = math.nan
-    if not number.is_integer() or number < 1:
-        raise ModelError(f"Model '{model}': '{key}' selects the model's structure and must be a positive integer.")
+    if not number.is_integer() or number < 0:
+        raise ModelError(f"Model '{model}': '{key}' selects the model's structure and must be a whole number >= 0.")
     return int(number)
 
 

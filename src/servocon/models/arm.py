@@ -13,7 +13,6 @@ import sympy as sp
 from servocon.model import MechanicalModel, make_symbols
 
 
-
 def build_model() -> MechanicalModel:
     (th1, th2), (w1, w2) = make_symbols(["theta1", "theta2"])
     l1, m1, m2, s1, s2, J1, J2, c, d = sp.symbols("l1 m1 m2 s1 s2 JC1 JC2 c d", real=True)

@@ -18,7 +18,6 @@ import sympy as sp
 from servocon.model import MechanicalModel, make_symbols
 
 
-
 def build_model() -> MechanicalModel:
     (xT, l, th), (vT, vl, w) = make_symbols(["xT", "l", "theta"])
     mT, mL, JW, rW, grav, ds, dl = sp.symbols("mT mL JW rW g ds dl", real=True)

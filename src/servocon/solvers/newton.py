@@ -47,7 +47,11 @@ GN_BACKWARD_ERROR = 1e-12
 
 
 def _componentwise_backward_error(J: np.ndarray, x: np.ndarray, r: np.ndarray) -> float:
-    return float(np.max(np.abs(r) / np.maximum(np.abs(J) @ np.abs(x), np.finfo(float).tiny)))
+    """``max_i |r_i| / (|J| |x|)_i``, the denominators floored at 1e-3 of the largest so that equations
+    whose terms all vanish (rest, zero outputs) do not hold the test at 1."""
+    terms = np.abs(J) @ np.abs(x)
+    floor = 1e-3 * float(np.max(terms)) if terms.size else 0.0
+    return float(np.max(np.abs(r) / np.maximum(terms, max(floor, np.finfo(float).tiny))))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,215 @@
+"""Solving a derivative array along a time grid: flat problems and index reduction.
+
+The derivative array ``F(z, Y(t)) = 0`` of a DAE at a level at which it fixes
+all hidden constraints determines the state ``x`` (the first ``n`` entries of
+``z = (x, x', x'', ...)``) up to ``d`` free directions, the internal states.
+
+* ``d = 0`` (a *flat* problem): ``x(t)`` follows pointwise from ``Y(t)``
+  (eq. 21 of the paper, computed numerically).  Each time point is one
+  Newton solve, warm-started from the previous point, on a square subsystem
+  chosen once by pivoted QR; the LU factors are reused while Newton
+  converges fast (simplified Newton), so a linear problem is factorised once.
+* ``d > 0``: the ``d`` free directions are integrated with BDF-k.  With ``T``
+  an orthonormal basis of the tangent space of the constraint manifold at
+  the last point, the equations ``T^T (x' - BDF(x)) = 0`` are appended to the
+  array, where ``x'`` is the array's own derivative unknown: the hidden
+  constraints hold exactly at every step and the internal dynamics is
+  discretised by BDF-k, which keeps order k on the resulting index-1 system.
+  This is the reduced derivative array of Kunkel & Mehrmann (*Differential-
+  Algebraic Equations*, EMS 2006, ch. 4 and 6) with the derivative unknowns
+  kept, as in their code GENDA.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from servocon.exceptions import ConvergenceError
+from servocon.solvers.base import SolverStats
+from servocon.solvers.bdf import bdf_coefficients
+from servocon.solvers.buffered import BufferedFunction
+from servocon.solvers.newton import ruiz_scaling, state_scale
+
+# Rank threshold in units of max(shape) * eps, as in the structural analysis.
+RANK_EPS_UNITS = 100.0
+# Newton on the square subsystem: increment test and iteration limit; a
+# contraction slower than SLOW_RATE triggers a fresh factorisation.
+NEWTON_RTOL = 1e-11
+BACKWARD_ERROR = 1e-12
+MAX_ITERATIONS = 10
+SLOW_RATE = 0.2
+# Relative increment at which a stalled Newton iteration is accepted as having
+# reached the rounding floor (conditioning ~1e7 of arrays of level ~20).
+NOISE_FLOOR = 1e-7
+
+
+def numerical_rank(A: np.ndarray) -> int:
+    s = np.linalg.svd(A, compute_uv=False)
+    return int(np.sum(s > RANK_EPS_UNITS * max(A.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)))
+
+
+def independent_columns(A: np.ndarray, forced: list[int], rank: int) -> list[int]:
+    """``forced`` plus columns chosen by pivoted QR so that ``A[:, cols]`` has ``rank`` independent columns."""
+    rest = [j for j in range(A.shape[1]) if j not in set(forced)]
+    if forced:
+        Q, _ = np.linalg.qr(A[:, forced])
+        residual = A[:, rest] - Q @ (Q.T @ A[:, rest])
+    else:
+        residual = A[:, rest]
+    _, _, pivots = scipy.linalg.qr(residual, mode="economic", pivoting=True)
+    return list(forced) + [rest[j] for j in pivots[: rank - len(forced)]]
+
+
+def tangent_basis(J: np.ndarray, n: int, d: int) -> np.ndarray:
+    """Orthonormal basis (n x d) of the x-projection of the null space of ``J``."""
+    rows, cols = ruiz_scaling(J)
+    _, s, Vt = np.linalg.svd(rows[:, None] * J * cols[None, :])
+    rank = int(np.sum(s > RANK_EPS_UNITS * max(J.shape) * np.finfo(float).eps * s[0]))
+    null = cols[:, None] * Vt[rank:].T  # null space of J, unscaled
+    U, _, _ = np.linalg.svd(null[:n], full_matrices=False)
+    return U[:, :d]
+
+
+class DerivativeArraySolver:
+    """Integrates a derivative array from a consistent ``z0`` over a fixed grid (see the module docstring).
+
+    ``array`` is ``(F, z, Y)``: SX of the array, its unknowns and its
+    exogenous inputs; ``exogenous(times) -> (N, len(Y))``.
+    """
+
+    def __init__(self, array, n: int, d: int, exogenous: Callable, z0: np.ndarray, order: int = 1):
+        F, z, Y = array
+        self.n, self.d, self.order = n, d, order
+        self.exogenous = exogenous
+        self.z0 = np.asarray(z0, dtype=float)
+        self._F, self._z, self._Y = F, z, Y
+        self._jacobian = BufferedFunction(ca.Function("array_jacobian", [z, Y], [ca.jacobian(F, z)]))
+        self.alpha = bdf_coefficients(order) if d else None
+        # Symbols of the BDF rows T^T (x' - a0 x - b) = 0.
+        self._T = ca.SX.sym("T", n, max(d, 1))
+        self._a0 = ca.SX.sym("a0")
+        self._b = ca.SX.sym("b", n)
+        self.iterations = self.factorizations = 0
+
+    # -- the square subsystem -----------------------------------------------------
+    def _extra_rows(self) -> ca.SX:
+        if not self.d:
+            return ca.SX(0, 1)
+        x, xdot = self._z[: self.n], self._z[self.n : 2 * self.n]
+        return ca.mtimes(self._T[:, : self.d].T, xdot - self._a0 * x - self._b)
+
+    def _select(self, z: np.ndarray, Yt: np.ndarray, T: np.ndarray | None, a0: float) -> None:
+        """Choose rows and columns of a square, nonsingular subsystem at the point ``z``."""
+        (J,) = self._jacobian(z, Yt)
+        J = np.array(J)
+        if self.d:
+            extra = np.zeros((self.d, J.shape[1]))
+            extra[:, self.n : 2 * self.n] = T.T
+            extra[:, : self.n] = -a0 * T.T
+            J_all = np.vstack([J, extra])
+        else:
+            J_all = J
+        rows_s, cols_s = ruiz_scaling(J_all)
+        Je = rows_s[:, None] * J_all * cols_s[None, :]
+        rank = numerical_rank(Je)
+        columns = independent_columns(Je, list(range(self.n)), rank)
+        extra_rows = list(range(J.shape[0], J_all.shape[0]))
+        rows = independent_columns(Je[:, columns].T, extra_rows, rank)
+        array_rows = sorted(r for r in rows if r < J.shape[0])
+        self.columns = np.array(columns)
+        G = ca.vertcat(self._F[array_rows], self._extra_rows())
+        zS = self._z[self.columns.tolist()]
+        inputs = [self._z, self._Y, self._T, self._a0, self._b]
+        self._system = BufferedFunction(ca.Function("square", inputs, [G, ca.jacobian(G, zS)]))
+        # Equilibration of the square system, fixed while the subsystem is: the
+        # unknowns range from positions to 2n-th derivatives, and a scaled LU
+        # keeps every component accurate relative to its own size.
+        _, Jsq = self._system(z, Yt, (np.zeros((self.n, 1)) if T is None else T).ravel(order="F"), a0, np.zeros(self.n))
+        self._row_scale, self._col_scale = ruiz_scaling(np.array(Jsq))
+        self._lu = None
+
+    # -- Newton ---------------------------------------------------------------------
+    def _newton(self, z: np.ndarray, Yt, T, a0, b, reuse: bool) -> tuple[bool, np.ndarray, float]:
+        S = self.columns
+        scale = state_scale(z[S])
+        T = np.zeros((self.n, 1)) if T is None else T
+        G, J = self._system(z, Yt, T.ravel(order="F"), a0, b)
+        previous = None
+        for _ in range(MAX_ITERATIONS):
+            rs, cs = self._row_scale, self._col_scale
+            if self._lu is None or not reuse:
+                self._lu = scipy.linalg.lu_factor(rs[:, None] * J * cs[None, :])
+                self.factorizations += 1
+                reuse = True
+            dz = cs * scipy.linalg.lu_solve(self._lu, -rs * G[:, 0])
+            z = z.copy()
+            z[S] += dz
+            self.iterations += 1
+            G, J = self._system(z, Yt, T.ravel(order="F"), a0, b)
+            size = float(np.max(np.abs(dz) / scale))
+            terms = np.abs(J) @ np.abs(z[S])
+            backward = float(np.max(np.abs(G[:, 0]) / np.maximum(terms, 1e-3 * np.max(terms) + 1e-300)))
+            if size <= NEWTON_RTOL or backward <= BACKWARD_ERROR:
+                return True, z, float(np.max(np.abs(G)))
+            if not np.all(np.isfinite(G)):
+                break
+            if previous is not None and size > 0.5 * previous and size <= NOISE_FLOOR:
+                # No more contraction at a tiny increment: rounding noise amplified by the
+                # conditioning of high derivative arrays; the iterate is as good as it gets.
+                return True, z, float(np.max(np.abs(G)))
+            if previous is not None and size > SLOW_RATE * previous:
+                self._lu = None  # slow contraction: refactorise at the current iterate
+            previous = size
+        return False, z, float(np.max(np.abs(G))) if np.all(np.isfinite(G)) else float("inf")
+
+    def run(self, times: np.ndarray) -> tuple[np.ndarray, SolverStats]:
+        """The states ``x`` at ``times`` (``times[0]`` is the time of ``z0``)."""
+        start = time.perf_counter()
+        Ys = self.exogenous(times)
+        n, k = self.n, self.order
+        z = self.z0.copy()
+        X = np.empty((len(times), n))
+        X[0] = z[:n]
+        history = [z[:n].copy()]
+        T, a0, b = None, 0.0, np.zeros(n)
+        if self.d:
+            (J,) = self._jacobian(z, Ys[0])
+            T = tangent_basis(np.array(J), n, self.d)
+        self._select(z, Ys[0], T, self.alpha[0] / (times[1] - times[0]) if self.d else 0.0)
+        for i in range(1, len(times)):
+            dt = times[i] - times[i - 1]
+            if self.d:
+                # Constant history before t0: the servo-constraint problem starts from rest.
+                past = [history[-1 - j] if j < len(history) else history[0] for j in range(k)]
+                a0 = self.alpha[0] / dt
+                b = sum(a * xp for a, xp in zip(self.alpha[1:], past, strict=True)) / dt
+                (J,) = self._jacobian(z, Ys[i - 1])
+                T = tangent_basis(np.array(J), n, self.d)
+            guess = z
+            converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=not self.d)
+            if not converged:
+                self._select(z, Ys[i - 1], T, a0)  # the subsystem may have become singular here
+                converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=False)
+            if not converged:
+                raise ConvergenceError(
+                    f"Newton on the derivative array did not converge at t = {times[i]:.6g} s (residual "
+                    f"{residual:.3e}). The trajectory may pass a singular configuration, or be too fast or not "
+                    f"smooth enough for the problem's flatness order."
+                )
+            z = z_new
+            X[i] = z[:n]
+            history.append(z[:n].copy())
+            if len(history) > k:
+                history.pop(0)
+        stats = SolverStats(
+            steps=len(times) - 1,
+            newton_iterations=self.iterations,
+            jacobian_evaluations=self.factorizations,
+            wall_time=time.perf_counter() - start,
+        )
+        return X, stats
