@@ -40,7 +40,6 @@ RANK_EPS_UNITS = 100.0
 # Newton on the square subsystem: increment test and iteration limit; a
 # contraction slower than SLOW_RATE triggers a fresh factorisation.
 NEWTON_RTOL = 1e-11
-BACKWARD_ERROR = 1e-12
 MAX_ITERATIONS = 10
 SLOW_RATE = 0.2
 # Relative increment at which a stalled Newton iteration is accepted as having
@@ -126,6 +125,7 @@ class DerivativeArraySolver:
         zS = self._z[self.columns.tolist()]
         inputs = [self._z, self._Y, self._T, self._a0, self._b]
         self._system = BufferedFunction(ca.Function("square", inputs, [G, ca.jacobian(G, zS)]))
+        self._residual = BufferedFunction(ca.Function("square_residual", inputs, [G]))
         # Equilibration of the square system, fixed while the subsystem is: the
         # unknowns range from positions to 2n-th derivatives, and a scaled LU
         # keeps every component accurate relative to its own size.
@@ -136,28 +136,30 @@ class DerivativeArraySolver:
     # -- Newton ---------------------------------------------------------------------
     def _newton(self, z: np.ndarray, Yt, T, a0, b, reuse: bool) -> tuple[bool, np.ndarray, float]:
         S = self.columns
-        scale = state_scale(z[S])
-        T = np.zeros((self.n, 1)) if T is None else T
-        G, J = self._system(z, Yt, T.ravel(order="F"), a0, b)
+        T = (np.zeros((self.n, 1)) if T is None else T).ravel(order="F")
+        rs, cs = self._row_scale, self._col_scale
+        if not reuse:
+            self._lu = None
+        (G,) = self._residual(z, Yt, T, a0, b)
         previous = None
         for _ in range(MAX_ITERATIONS):
-            rs, cs = self._row_scale, self._col_scale
-            if self._lu is None or not reuse:
+            if self._lu is None:
+                G, J = self._system(z, Yt, T, a0, b)
                 self._lu = scipy.linalg.lu_factor(rs[:, None] * J * cs[None, :])
                 self.factorizations += 1
-                reuse = True
             dz = cs * scipy.linalg.lu_solve(self._lu, -rs * G[:, 0])
             z = z.copy()
             z[S] += dz
             self.iterations += 1
-            G, J = self._system(z, Yt, T.ravel(order="F"), a0, b)
-            size = float(np.max(np.abs(dz) / scale))
-            terms = np.abs(J) @ np.abs(z[S])
-            backward = float(np.max(np.abs(G[:, 0]) / np.maximum(terms, 1e-3 * np.max(terms) + 1e-300)))
-            if size <= NEWTON_RTOL or backward <= BACKWARD_ERROR:
-                return True, z, float(np.max(np.abs(G)))
+            (G,) = self._residual(z, Yt, T, a0, b)
             if not np.all(np.isfinite(G)):
                 break
+            # Only a small increment proves convergence: after a large first step the residual is
+            # small relative to the largest terms while the small components still carry that
+            # step's rounding (the 10-mass chain's x1 was off by 1e-5 after one step, exact after two).
+            size = float(np.max(np.abs(dz) / state_scale(z[S])))
+            if size <= NEWTON_RTOL:
+                return True, z, float(np.max(np.abs(G)))
             if previous is not None and size > 0.5 * previous and size <= NOISE_FLOOR:
                 # No more contraction at a tiny increment: rounding noise amplified by the
                 # conditioning of high derivative arrays; the iterate is as good as it gets.
@@ -177,6 +179,7 @@ class DerivativeArraySolver:
         X[0] = z[:n]
         history = [z[:n].copy()]
         T, a0, b = None, 0.0, np.zeros(n)
+        previous_z = None
         if self.d:
             (J,) = self._jacobian(z, Ys[0])
             T = tangent_basis(np.array(J), n, self.d)
@@ -190,18 +193,19 @@ class DerivativeArraySolver:
                 b = sum(a * xp for a, xp in zip(self.alpha[1:], past, strict=True)) / dt
                 (J,) = self._jacobian(z, Ys[i - 1])
                 T = tangent_basis(np.array(J), n, self.d)
-            guess = z
+            # Predictor: linear extrapolation of the whole array point.
+            guess = 2 * z - previous_z if previous_z is not None else z
             converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=not self.d)
             if not converged:
                 self._select(z, Ys[i - 1], T, a0)  # the subsystem may have become singular here
-                converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=False)
+                converged, z_new, residual = self._newton(z, Ys[i], T, a0, b, reuse=False)
             if not converged:
                 raise ConvergenceError(
                     f"Newton on the derivative array did not converge at t = {times[i]:.6g} s (residual "
                     f"{residual:.3e}). The trajectory may pass a singular configuration, or be too fast or not "
                     f"smooth enough for the problem's flatness order."
                 )
-            z = z_new
+            previous_z, z = z, z_new
             X[i] = z[:n]
             history.append(z[:n].copy())
             if len(history) > k:
