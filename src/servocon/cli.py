@@ -80,9 +80,16 @@ def solve(
     model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
     set_: SetOption = None,
     formulation: Annotated[
-        str, typer.Option(help="ode (eq. 13) | projection (DAE 15) | coordinates (DAE 18) | index3 (DAE 11).")
-    ] = "projection",
-    method: Annotated[str, typer.Option(help="euler | bdf2 ... bdf6 | radau.")] = "euler",
+        str | None,
+        typer.Option(
+            help="ode (eq. 13) | projection (DAE 15) | coordinates (DAE 18) | index3 (DAE 11) | flat (eq. 21) | "
+            "reduced (reduced derivative array) | auto; default: the model's (the paper's DAE 15 for its case "
+            "studies, auto otherwise)."
+        ),
+    ] = None,
+    method: Annotated[
+        str | None, typer.Option(help="euler | bdf2 ... bdf6 | radau; default: euler (flat takes none).")
+    ] = None,
     dt: Annotated[float, typer.Option(help="Time step [s].")] = 1e-3,
     t_end: Annotated[float | None, typer.Option(help="End time [s]; default: the model's, after the maneuver.")] = None,
     out: Annotated[str | None, typer.Option("--out", help="Write t, q, q_dot, u, y to this CSV file.")] = None,

@@ -244,7 +244,8 @@ def _check_smoothness(problem, analysis) -> None:
 
 
 def _array_level(analysis, formulation: str) -> int:
-    """The derivative-array level that holds every hidden constraint."""
+    """The derivative-array level to solve: the flatness order r (it fixes x), or the index (it fixes x
+    and x', so the BDF rows on x' constrain the internal state)."""
     if formulation == "flat":
         if not analysis.flat:
             raise RealizationError(
@@ -252,8 +253,7 @@ def _array_level(analysis, formulation: str) -> int:
                 f"{analysis.internal_dynamics_dim}-dimensional internal dynamics. Use 'reduced' or 'projection'."
             )
         return analysis.flatness_order
-    levels = analysis.free_states_by_level
-    return next(j for j, free in enumerate(levels) if free == levels[-1])
+    return analysis.index
 
 
 def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, initial_state, start) -> Result:

@@ -42,9 +42,13 @@ RANK_EPS_UNITS = 100.0
 NEWTON_RTOL = 1e-11
 MAX_ITERATIONS = 10
 SLOW_RATE = 0.2
-# Relative increment at which a stalled Newton iteration is accepted as having
-# reached the rounding floor (conditioning ~1e7 of arrays of level ~20).
-NOISE_FLOOR = 1e-7
+# Relative increment at which a stalled Newton iteration (no contraction) is
+# accepted as having reached the rounding floor; measured floors: ~1e-9 for the
+# 10-mass chain's level-20 array, 1.3e-7 for the damped 6-mass chain (level 8).
+NOISE_FLOOR = 1e-6
+# ... or at a residual this small relative to the largest term of the equations
+# (at rest after a maneuver the increments of vanishing derivatives are all noise).
+STALL_BACKWARD_ERROR = 1e-13
 
 
 def numerical_rank(A: np.ndarray) -> int:
@@ -145,6 +149,7 @@ class DerivativeArraySolver:
         for _ in range(MAX_ITERATIONS):
             if self._lu is None:
                 G, J = self._system(z, Yt, T, a0, b)
+                self._terms = float(np.max(np.abs(J) @ np.abs(z[S])))  # size of the equations' terms
                 self._lu = scipy.linalg.lu_factor(rs[:, None] * J * cs[None, :])
                 self.factorizations += 1
             dz = cs * scipy.linalg.lu_solve(self._lu, -rs * G[:, 0])
@@ -160,9 +165,10 @@ class DerivativeArraySolver:
             size = float(np.max(np.abs(dz) / state_scale(z[S])))
             if size <= NEWTON_RTOL:
                 return True, z, float(np.max(np.abs(G)))
-            if previous is not None and size > 0.5 * previous and size <= NOISE_FLOOR:
-                # No more contraction at a tiny increment: rounding noise amplified by the
-                # conditioning of high derivative arrays; the iterate is as good as it gets.
+            stalled = previous is not None and size > 0.5 * previous
+            if stalled and (size <= NOISE_FLOOR or np.max(np.abs(G)) <= STALL_BACKWARD_ERROR * self._terms):
+                # No more contraction at a tiny increment or residual: rounding noise amplified by
+                # the conditioning of high derivative arrays; the iterate is as good as it gets.
                 return True, z, float(np.max(np.abs(G)))
             if previous is not None and size > SLOW_RATE * previous:
                 self._lu = None  # slow contraction: refactorise at the current iterate
