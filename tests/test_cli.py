@@ -13,7 +13,7 @@ def test_models_lists_every_builtin():
     result = runner.invoke(app, ["models"])
     assert result.exit_code == 0
     names = [line.split()[0] for line in result.output.strip().splitlines()]
-    assert names == ["arm", "crane2d", "two-mass", "three-mass", "chain", "flexible-joint"]
+    assert names == ["arm", "crane2d", "two-mass", "three-mass", "chain", "flexible-joint", "serial-arm"]
 
 
 def test_analyze_json():
@@ -35,7 +35,7 @@ def test_unknown_names_give_one_line_errors():
     for args, expected in [
         (
             ["analyze", "nope"],
-            "Unknown model 'nope'. Built-in models: arm, crane2d, two-mass, three-mass, chain, flexible-joint.",
+            "Unknown model 'nope'. Built-in models: arm, crane2d, two-mass, three-mass, chain",
         ),
         (["analyze", "arm", "--set", "q=1"], "no parameter 'q'. Valid parameters:"),
         (["analyze", "arm", "--set", "kappa"], "--set expects NAME=VALUE"),

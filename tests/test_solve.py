@@ -86,8 +86,9 @@ def test_crane_final_state_and_damping_independence():
     # The kink of the inputs at tau excites BDF3's parasitic roots for a few steps (F(3.001) ~ 0.3 N).
     after = r.t > 3.01
     mL, g, rW = (crane.parameters[k] for k in ("mL", "g", "rW"))
-    # Static inputs after the maneuver: F = 0, Mw = mL g rW (winch torque holding the load).
-    assert np.max(np.abs(r.u[after, 0])) < 1e-10
+    # Static inputs after the maneuver: F = 0, Mw = mL g rW (winch torque holding the load), up to
+    # rounding amplified by dt^-2 in the index-3 system: eps * 1e6 * |Mw| ~ 1e-8 (measured 1.3e-9).
+    assert np.max(np.abs(r.u[after, 0])) < 1e-8
     assert np.allclose(r.u[after, 1], mL * g * rW, atol=1e-8)
     # s, l, theta do not depend on the damping; F and Mw do (they compensate it).
     assert np.max(np.abs(r.q - rd.q)) < 1e-12
@@ -183,8 +184,9 @@ def test_convergence_order_index_1(smooth_arm_reference, formulation, method):
     for dt in dts:
         r = arm.solve(formulation=formulation, method=method, dt=dt, t_end=6.0)
         errors.append(np.max(np.abs(np.concatenate([r.q[-1], r.v[-1]]) - reference)))
-    # Fitted slopes measured 0.98-6.1; BDF6's pre-asymptotic wobble needs +-0.5.
-    assert _slope(dts, errors) == pytest.approx(order, abs=0.5 if method == "bdf6" else 0.25)
+    # Fitted slopes measured 0.98-6.7.  BDF6's local slopes wobble (6.5, 5.8-6.9) between a
+    # pre-asymptotic range and the reference's own error (~1e-12 at the finest step): +-0.8.
+    assert _slope(dts, errors) == pytest.approx(order, abs=0.8 if method == "bdf6" else 0.25)
 
 
 # Index 3 (two-mass, tangential): BDF-k keeps order k up to k = 4 for v and F;
@@ -325,7 +327,7 @@ def test_newton_failure_names_time_and_residual():
 
 def test_result_table_and_provenance(tmp_path):
     crane = servocon.load("crane2d")
-    r = crane.solve(method="euler", t_end=0.5)
+    r = crane.solve(method="euler", t_end=0.5, compiled=False)
     header = ["t", "xT", "l", "theta", "xT_dot", "l_dot", "theta_dot", "F", "Mw", "x", "z"]
     assert r.columns == header
     df = r.to_dataframe()
@@ -339,7 +341,11 @@ def test_result_table_and_provenance(tmp_path):
     assert r.provenance["partition"] == ["xT", "l"]
     text = repr(r)
     assert "crane2d" in text and "max residuals" in text and "Newton iterations" in text
-    assert r.stats.steps == 500 and r.stats.newton_iterations >= 500
+    assert r.stats.steps == 500 and r.stats.newton_iterations >= 500 and r.provenance["loop"] == "Python"
+    fast = crane.solve(method="euler", t_end=0.5)
+    assert fast.provenance["loop"] == "CasADi virtual machine"
+    # The compiled loop solves the same step equations to rounding (index-3 noise in the inputs).
+    assert np.max(np.abs(fast.q - r.q)) < 1e-12 and np.max(np.abs(fast.u - r.u)) < 1e-6
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert np.all(np.isfinite(r.as_array()))

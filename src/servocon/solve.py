@@ -33,6 +33,56 @@ NEAR_SINGULAR_RTOL = 0.1
 # From this index on, BDF-k (k > 1) and Radau IIA are dominated by rounding
 # noise amplified like dt^-(index-1) (measured on the two-mass system, DAE 11).
 HIGH_INDEX = 5
+# Largest index of a system that runs in compiled blocks by default.
+COMPILED_MAX_INDEX = 3
+# Steps from which compiling to machine code (0.5-2 s) pays off by default.
+JIT_MIN_STEPS = 200_000
+
+
+def _run_compiled(solver, progress, jit: bool | None):
+    """The fixed-step BDF solve in compiled blocks, or None where it cannot run or a step failed
+    (the Python loop then runs, and explains a failure).  ``jit=None``: machine code when it pays
+    (many steps) or is already cached."""
+    from servocon.solvers import compiled as blocks
+    from servocon.solvers.base import SolverOutput, SolverStats
+    from servocon.solvers.bdf import bdf_step_function
+
+    start = time.perf_counter()
+    t0, t_end, dt, k = solver.t0, solver.t_end, solver.dt, solver.order
+    steps = int(round((t_end - t0) / dt))
+    if abs(t0 + steps * dt - t_end) > 1e-9 * dt or steps < k:
+        return None  # t_end off the grid: the Python loop handles the short last step
+    # Starting steps as the Python method takes them (Radau IIA for BDF-k, k > 1).
+    for _ in range(k - 1):
+        solver.step()
+    history = np.array(solver.states[::-1][:k])
+    x = history[0]
+    _, J = bdf_step_function(solver.system)(
+        x, bdf_coefficients_leading(k) / dt, np.zeros_like(x), np.zeros(solver.system.n_exogenous)
+    )
+    rows = np.max(np.abs(np.array(J)), axis=1)
+    rows[rows == 0] = 1.0
+    scale = 1.0 / rows
+    if jit is None:
+        jit = steps >= JIT_MIN_STEPS or blocks.is_cached(solver.system, k, scale)
+    block = blocks.compiled_block(solver.system, k, scale, jit=jit and blocks.compiler_available())
+    times = t0 + dt * np.arange(k, steps + 1)
+    exogenous = solver.system.exogenous(times)
+    X, R = blocks.run_blocks(
+        block, history, exogenous, dt, None if progress is None else (lambda done: progress(times[done - 1]))
+    )
+    if not np.all(R <= blocks.FAILURE_RESIDUAL):
+        return None
+    t = np.concatenate([solver.times, times])
+    x = np.vstack([np.array(solver.states), X])
+    stats = SolverStats(steps=steps, wall_time=time.perf_counter() - start)  # compiled Newton is not counted
+    return SolverOutput(t=t, x=x, stats=stats, compiled="machine code" if jit else "CasADi virtual machine")
+
+
+def bdf_coefficients_leading(order: int) -> float:
+    from servocon.solvers.bdf import bdf_coefficients
+
+    return float(bdf_coefficients(order)[0])
 
 
 def _solver_class(method: str):
@@ -113,6 +163,7 @@ def solve(
     atol: float = 1e-8,
     newton: NewtonOptions | None = None,
     progress: bool | None = None,
+    compiled: bool | None = None,
 ) -> Result:
     """Compute ``q(t)``, ``v(t)`` and the feedforward ``u(t)`` realizing the servo-constraints.
 
@@ -149,6 +200,11 @@ def solve(
         :class:`~servocon.solvers.newton.NewtonOptions`.
     progress:
         show a progress bar; default: when standard error is a terminal.
+    compiled:
+        run fixed-step BDF in compiled blocks of steps (default for BDF
+        methods; see :mod:`servocon.solvers.compiled`); ``False`` runs the
+        Python loop.  A compiled step that fails is re-run by the Python loop,
+        which reports where and why.
     """
     formulation = problem.default_formulation if formulation is None else formulation
     if formulation not in FORMULATIONS:
@@ -197,8 +253,19 @@ def solve(
         form.system, t0, x0, t_end, dt, newton=newton, adaptive=adaptive, rtol=rtol, atol=atol, **solver_options
     )
     bar, update = _progress_bar(progress, t0, t_end)
+    output = None
+    if compiled not in (None, True, False, "jit"):
+        raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
+    if compiled and (solver_class is not BDF or adaptive or newton is not None):
+        raise OptionError("compiled runs fixed-step BDF methods (euler, bdf2 ... bdf6) with the built-in Newton only.")
+    automatic = compiled is None and solver_class is BDF and not adaptive and newton is None
+    # The compiled step tests convergence on the residual, which cannot see the
+    # dt^(index-1)-scaled components of index >= 4 systems: those keep the Python loop.
+    if compiled or (automatic and form.system.index <= COMPILED_MAX_INDEX):
+        output = _run_compiled(solver, update, jit=compiled == "jit" or None)
     try:
-        output = solver.run(progress=update)
+        if output is None:
+            output = solver.run(progress=update)
     except ConvergenceError as failure:
         _explain_failure(problem, analysis, form, solver, failure)
         raise
@@ -211,6 +278,7 @@ def solve(
     _check_singularity(problem, form, t, Q, H, M, B)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     provenance = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
+    provenance["loop"] = getattr(output, "compiled", "Python")
     result = build_result(problem, t, Q, V, U, stats, provenance, batched=(Phi, H, h, A))
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs

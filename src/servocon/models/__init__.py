@@ -104,6 +104,12 @@ def _flexible_joint(n: int, endpoint: int) -> ServoConstraintProblem:
     return flexible_joint.build(n, endpoint)
 
 
+def _serial_arm(n: int) -> ServoConstraintProblem:
+    from servocon.models import serial_arm
+
+    return serial_arm.build(n)
+
+
 TWO_MASS = "two masses, spring-damper, force on m1, output x2 (tangential, flat r = 4 if d = 0, Sect. 4.3)"
 THREE_MASS = "three-mass chain m1-c1-m2-c2-m3, force on m1, output x3 (tangential, flat r = 6, Sect. 5)"
 
@@ -131,6 +137,13 @@ _BUILTINS = {
         "(--set endpoint=1: end point, n = 2) (tangential, flat r = 4)",
         _flexible_joint,
         {"n": 2, "endpoint": 0},
+    ),
+    "serial-arm": BuiltinModel(
+        "serial-arm",
+        "n-link planar arm (--set n=N, 2..40), last joint passive with spring-damper, outputs: the actuated "
+        "joints (orthogonal, stable internal dynamics)",
+        _serial_arm,
+        {"n": 3},
     ),
 }
 

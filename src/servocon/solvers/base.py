@@ -55,6 +55,7 @@ class SolverOutput:
     t: np.ndarray
     x: np.ndarray
     stats: SolverStats
+    compiled: str = "Python"  # where the time loop ran
 
 
 class Solver(ABC):
