@@ -182,7 +182,7 @@ def test_forty_links_construction_and_limits():
     built = time.perf_counter()
     problem = serial_arm.build(40)  # ... with the outputs, H, h and the CasADi compile
     compiled = time.perf_counter()
-    print(f"\nserial-arm n = 40: build_model {built - start:.3f} s, build (model, outputs, CasADi compile) {compiled - built:.3f} s")
+    print(f"\nserial-arm n = 40: build_model {built - start:.3f} s, build(40) {compiled - built:.3f} s (with compile)")
     assert (model.n_coordinates, model.n_inputs) == (40, 39)
     assert (problem.n_coordinates, problem.n_inputs, len(problem.output_names)) == (40, 39, 39)
     assert model.input_names[-1] == "T39" and problem.output_names[-1] == "gamma"

@@ -118,6 +118,29 @@ def solve(
             typer.echo(f"{what} written to {path}")
 
 
+@app.command("export-c")
+def export_c(
+    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
+    out: Annotated[str, typer.Option("-o", "--out", help="Directory for the C files.")],
+    set_: SetOption = None,
+    formulation: Annotated[str, typer.Option(help="projection (scheme 19) | coordinates (scheme 20).")] = "projection",
+    dt: Annotated[float, typer.Option(help="Time step [s].")] = 1e-3,
+    t_end: Annotated[float | None, typer.Option(help="End time of the harness's run [s].")] = None,
+) -> None:
+    """Write a dependency-free C step function (state, time -> next state, input) and a test harness."""
+    from servocon.export import export_c as export
+
+    try:
+        paths = export(_load(model, set_), out, formulation=formulation, dt=dt, t_end=t_end)
+    except ServoconError as exc:
+        _fail(str(exc))
+    except OSError as exc:
+        _fail(f"cannot write output: {exc}")
+    for path in paths:
+        typer.echo(f"written {path}")
+    typer.echo(f"build and run: make -C {out} && {out}/harness > run.csv")
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app(prog_name="servocon")
 

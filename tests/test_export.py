@@ -1,0 +1,55 @@
+"""The exported C step function, compiled with the system compiler, against the Python solution."""
+
+import io
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import servocon
+from servocon.cli import app
+
+compiler = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
+
+
+def _build_and_run(directory):
+    subprocess.run(["make", "-s", "-C", str(directory)], check=True, capture_output=True)
+    out = subprocess.run([str(directory / "harness")], check=True, capture_output=True, text=True).stdout
+    header = out.splitlines()[0].split(",")
+    return header, np.loadtxt(io.StringIO(out), delimiter=",", skiprows=1)
+
+
+@compiler
+@pytest.mark.parametrize("name", ["two-mass", "crane2d"])
+def test_exported_step_reproduces_the_python_solution(name, tmp_path):
+    problem = servocon.load(name)
+    result = runner_export(name, tmp_path)
+    header, table = _build_and_run(tmp_path)
+    reference = problem.solve(method="euler", compiled=False)
+    assert header == reference.columns[: len(header)]
+    f, m = problem.n_coordinates, problem.n_inputs
+    assert table.shape == (len(reference.t), 1 + 2 * f + m)
+    assert np.allclose(table[:, 0], reference.t, atol=1e-12)
+    # The same scheme (19) solved in C: positions to rounding; inputs up to the index-3
+    # rounding noise of the Newton solves (eps * dt^-2 * |u| ~ 1e-8 relative).
+    assert np.max(np.abs(table[:, 1 : 1 + f] - reference.q)) < 1e-10
+    assert np.max(np.abs(table[:, 1 + f : 1 + 2 * f] - reference.v)) < 1e-8
+    assert np.max(np.abs(table[:, 1 + 2 * f :] - reference.u)) < 1e-6 * np.max(np.abs(reference.u))
+    assert "written" in result
+
+
+def runner_export(name, directory):
+    result = CliRunner().invoke(app, ["export-c", name, "-o", str(directory)])
+    assert result.exit_code == 0, result.output
+    for file in ("servocon_step.c", "servocon_step.h", "main.c", "Makefile"):
+        assert (directory / file).exists()
+    source = (directory / "servocon_step.c").read_text()
+    assert "#include <casadi" not in source  # dependency-free: libc and libm only
+    return result.output
+
+
+def test_export_refuses_what_it_cannot_do(tmp_path):
+    result = CliRunner().invoke(app, ["export-c", "arm", "-o", str(tmp_path), "--formulation", "flat"])
+    assert result.exit_code == 2 and "supports formulation='projection'" in result.output
