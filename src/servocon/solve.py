@@ -18,7 +18,7 @@ from servocon.solvers.bdf import BDF
 from servocon.solvers.newton import NewtonOptions, gauss_newton
 from servocon.solvers.radau import RadauIIA
 
-METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau"]
+METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
 FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
 # "auto" uses DAE (15) while its index (that of DAE 11 minus two) is at most
 # this: BDF and Radau keep (or nearly keep) their orders there.
@@ -182,7 +182,9 @@ def solve(
         ``auto`` otherwise).
     method:
         ``"euler"`` (backward Euler, schemes 19/20; default), ``"bdf2"`` ...
-        ``"bdf6"``, ``"radau"`` (Radau IIA, order 5; not for ``reduced``).
+        ``"bdf6"``, ``"radau"`` (Radau IIA, order 5; not for ``reduced``),
+        ``"cvodes"`` (``formulation="ode"`` only: SUNDIALS CVODES with error
+        control at ``rtol``/``atol``, output every ``dt``).
         ``flat`` takes no method: it is a pointwise solve.
     dt:
         the step (the initial step if ``adaptive``).
@@ -223,6 +225,8 @@ def solve(
             problem, analysis, formulation, method or "euler", dt, t_end, initial_state, start
         )
     method = method or "euler"
+    if method == "cvodes":
+        return _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start)
     solver_class, solver_options = _solver_class(method)
     if formulation == "ode" and analysis.realization != "orthogonal":
         raise RealizationError(
@@ -283,6 +287,52 @@ def solve(
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
     return result
+
+
+def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start) -> Result:
+    """ODE (13) by CVODES with error control; output on the grid t0 + i dt."""
+    from servocon.solvers.sundials import integrate_ode
+
+    if formulation != "ode":
+        raise OptionError("method='cvodes' integrates ODE (13): use formulation='ode' (orthogonal realization).")
+    if analysis.realization != "orthogonal":
+        raise RealizationError(
+            f"method='cvodes' integrates ODE (13), which needs orthogonal realization; '{problem.name}' has "
+            f"{analysis.realization} realization. Use formulation='projection' or 'flat'."
+        )
+    t0 = problem.trajectory.t_start
+    t_end = problem.default_t_end if t_end is None else float(t_end)
+    times = t0 + dt * np.arange(int(np.floor((t_end - t0) / dt + 1e-9)) + 1)
+    if t_end - times[-1] > 1e-9 * dt:
+        times = np.append(times, t_end)
+    q_init, v_init = (None, None) if initial_state is None else initial_state
+    init = consistent_initial_state(problem, t0, analysis.index, q_init, v_init)
+    X, U, info = integrate_ode(problem, times, np.concatenate([init.q, init.v]), rtol, atol)
+    f = problem.n_coordinates
+    stats = SolverStats(
+        steps=int(info.get("nsteps", 0)),
+        rejected_steps=int(info.get("netfails", 0)),
+        newton_iterations=int(info.get("nniters", 0)),
+        newton_failures=int(info.get("nncfails", 0)),
+        jacobian_evaluations=int(info.get("n_call_jacF", 0)),
+        wall_time=time.perf_counter() - start,
+    )
+    provenance = {
+        "model": problem.name,
+        "parameters": dict(problem.parameters),
+        "formulation": "ode",
+        "method": "cvodes",
+        "dt": dt,
+        "adaptive": True,
+        "rtol": rtol,
+        "atol": atol,
+        "t0": t0,
+        "t_end": t_end,
+        "maneuver_end": problem.trajectory.t_end,
+        "index": 1,
+        "servocon": _version(),
+    }
+    return build_result(problem, times, X[:, :f], X[:, f:], U, stats, provenance)
 
 
 def _automatic_formulation(analysis, method: str | None) -> str:

@@ -61,34 +61,52 @@ the angles of the actuated links, which fix the actuated joint angles).  For
 ``n = 2`` with ``m = 2``, ``l = 1``, ``c = 1``, ``d = 0``, ``kappa = 1/3`` the
 problem is the paper's arm (``servocon.load("arm")``).
 
-Why orthogonal.  ``H = [I_(n-2), 0, 0; 0, 1 - kappa, kappa]`` and ``B = [B'; 0]``
-with ``B'`` unit upper bidiagonal (invertible).  For ``kappa = 0``,
-``Y = H M^-1 B = (M^-1)_(11) B'`` with ``(M^-1)_(11)`` the leading
-``(n-1) x (n-1)`` block of the positive definite ``M^-1``: invertible in every
-configuration, ``p = m = n - 1``.  For ``kappa > 0`` the same holds while the
-effective inertia below is positive (everywhere for ``kappa < 2/5``).
+Why orthogonal.  The columns of ``B`` span the directions of ``theta_1 ...
+theta_(n-1)`` (``B = [B'; 0]``, ``B'`` unit upper bidiagonal), and ``H`` has
+the null vector ``w = (0, ..., 0, -kappa, 1 - kappa)``.  So ``Y = H M^-1 B`` is
+invertible exactly when the saddle-point matrix ``[M, B; H, 0]`` is, i.e. when
+``e_n^T M w = (1 - kappa) (a_nn - rho a_(n-1,n) cos(beta)) != 0`` with
+``rho = kappa / (1 - kappa)``, ``a_nn = m l^2/3``, ``a_(n-1,n) = m l^2/2``:
+
+    det Y != 0   <=>   1/3 - (rho/2) cos(beta) != 0,
+
+for every ``n`` (for ``n = 2`` this is the paper's eq. 25,
+``2 (1 - kappa) - 3 kappa cos(beta)``).  For ``kappa < 2/5`` (``rho < 2/3``)
+it holds in every configuration: ``p = m = n - 1``, orthogonal realization; for
+``kappa = 1/2`` (P at the end point) only for ``|beta| < 48 deg``, as in the paper.
 
 Why minimum phase.  Holding the outputs fixes joint ``n - 1`` in space and ties
 ``theta_(n-1) = (gamma - kappa theta_n)/(1 - kappa)``; the last row of the
-equations of motion (no input in it) is then the internal dynamics, a single
-link about a moving pivot: with ``rho = kappa / (1 - kappa)``, linearised at
-rest,
+equations of motion (no input in it) is then the internal dynamics, the passive
+link about a pivot held still, linearised at rest
 
     (a_nn - rho a_(n-1,n)) x'' + (1 + rho) (d x' + c x) = 0,    x = delta theta_n,
 
-``a_nn = m l^2/3``, ``a_(n-1,n) = m l^2/2``, independent of ``n`` and of the
-other links.  Internal dynamics of dimension 2, stable for ``d > 0`` as long as
-``rho < 2/3`` (``kappa < 2/5``; also nonlinearly, ``a_nn - rho a_(n-1,n)
-cos(beta) > 0``), marginal for ``d = 0``, non-minimum phase beyond.
-Default ``kappa = 0``, ``c = 5``, ``d = 0.5``, ``m = 1``, ``l = 0.5``:
-``(1/12) x'' + 0.5 x' + 5 x = 0``, eigenvalues ``-3 +- 7.14j``;
-``kappa = 1/3``: ``-18 +- 6j``.  The outputs involve ``y~`` up to ``y~''``
-in the inputs: index 3, not flat.
+independent of ``n`` and of the other links.  Internal dynamics of dimension 2;
+its effective inertia is the factor of ``det Y`` above, positive for
+``kappa < 2/5``: stable for ``d > 0``, marginal for ``d = 0``, non-minimum
+phase (a real zero in the right half plane) for ``kappa > 2/5``.  Defaults
+``kappa = 0``, ``c = 5``, ``d = 0.5``, ``m = 1``, ``l = 0.5``:
+``(1/12) x'' + 0.5 x' + 5 x = 0``, eigenvalues ``-3 +- 7.14j`` (``-3 +- sqrt(51) j``);
+``kappa = 1/3``: ``-18 +- 6j``.  The inputs need ``y~''``: index 3, not flat.
 
-Default maneuver: rest-to-rest (eq. 26, smoothness 4) in 3 s from the stretched
-arm, ``theta = 0``, to an arc: output ``i`` ends at ``(pi/2) i / (n - 1)``, so
-every actuated joint turns by ``(pi/2)/(n - 1)`` and the last actuated link by
-90 deg; the passive link swings and settles within the 5 s shown.
+Default maneuver: rest-to-rest (eq. 26, smoothness 4) in 3 s, every output from
+0 to 90 deg: the stretched arm turns by 90 deg about joint 1 while the passive
+link lags behind and then settles (time constant 1/3 s) within the 5 s shown.
+A staggered maneuver (output ``i`` to ``90 deg i/(n - 1)``, curling the arm
+into an arc) is just as valid, but on it the consistency test of
+:func:`servocon.analysis.analyze` (Gauss-Newton on the level-2 derivative
+array, started with zero higher derivatives) needs more and more iterations as
+``n`` grows (4 at ``n = 20``, 16 at ``n = 30``) and does not converge at
+``n = 40``; the rigid 90 deg turn analyses for every ``n = 2 ... 40``.
+
+Cost (measured on a loaded 2-core machine): ``build_model`` 0.02 s (n = 10),
+0.1 s (20), 0.3-0.8 s (40); the whole ``build`` with the CasADi compile
+0.65-1.8 s at n = 40.  ``analyze()`` dominates: 0.35 s (n = 10), 1.6 s (20),
+16 s (40) with single-threaded BLAS (several times more when BLAS threads
+oversubscribe the cores).  For ``n = 3, 4`` the analysis also computes
+``rank(Y)`` symbolically (``SYMBOLIC_RANK_MAX_DOF = 4``): ~3.5 s for n = 3 and
+many minutes for n = 4.
 """
 
 from __future__ import annotations
