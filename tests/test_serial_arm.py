@@ -121,6 +121,25 @@ def test_kappa_moves_the_zero_dynamics_and_beyond_two_fifths_is_non_minimum_phas
     assert np.allclose(_zero_dynamics_roots({**serial_arm.PARAMETERS, "kappa": 1 / 3}), [-18 - 6j, -18 + 6j])
 
 
+def test_decoupling_matrix_singular_where_the_effective_inertia_vanishes():
+    """det Y is proportional to 1/3 - (rho/2) cos(beta) (docstring), whatever the other links do: for P at the end
+    point (kappa = 1/2, rho = 1) Y is singular at beta = arccos(2/3) = 48 deg, as for the paper's arm (eq. 25),
+    and det Y changes sign there; kappa = 0 keeps sigma_min(Y) away from 0 at every beta."""
+    rng = np.random.default_rng(5)
+    end_point, joint = servocon.load("serial-arm", n=5, kappa=0.5), servocon.load("serial-arm", n=5)
+    for _ in range(3):
+        q = rng.uniform(-np.pi, np.pi, 5)
+        dets = []
+        for beta in (np.arccos(2 / 3) - 0.1, np.arccos(2 / 3), np.arccos(2 / 3) + 0.1):
+            q[4] = q[3] + beta
+            Y = end_point.decoupling_matrix(q)
+            dets.append(np.linalg.det(Y))
+            s = np.linalg.svd(joint.decoupling_matrix(q), compute_uv=False)
+            assert s[-1] > 1e-3 * s[0]
+        # Y is O(1) (sigma_max ~ 1-10 1/(kg m^2)): at the root rounding leaves ~1e-15.
+        assert dets[0] < 0 < dets[2] and abs(dets[1]) < 1e-12 * (abs(dets[0]) + abs(dets[2]))
+
+
 @pytest.fixture(scope="module")
 def five_links():
     problem = servocon.load("serial-arm", n=5)

@@ -369,7 +369,8 @@ def test_cvodes_route_for_orthogonal_realization():
     assert np.allclose(r.t, reference.t[::10])
     # Local tolerance 1e-10 over 12 s of lightly damped motion: measured 3.4e-9.
     assert np.max(np.abs(r.q - reference.q[::10])) < 3e-8
-    assert np.max(np.abs(r.position_residual)) < 1e-9
+    # ODE (13) enforces the acceleration level only: the position level drifts ~ rtol * t (measured 2e-9).
+    assert np.max(np.abs(r.position_residual)) < 2e-8
     assert r.stats.steps > 0 and r.provenance["method"] == "cvodes"
     with pytest.raises(RealizationError, match="orthogonal realization"):
         servocon.load("crane2d").solve(formulation="ode", method="cvodes")
