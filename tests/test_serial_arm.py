@@ -135,8 +135,8 @@ def test_decoupling_matrix_singular_where_the_effective_inertia_vanishes():
             Y = end_point.decoupling_matrix(q)
             dets.append(np.linalg.det(Y))
             s = np.linalg.svd(joint.decoupling_matrix(q), compute_uv=False)
-            assert s[-1] > 1e-3 * s[0]
-        # Y is O(1) (sigma_max ~ 1-10 1/(kg m^2)): at the root rounding leaves ~1e-15.
+            assert s[-1] > 1e-3 * s[0]  # measured sigma_min / sigma_max = 0.017 ... 0.035
+        # det Y ~ 10 at 0.1 rad from the root (sigma_max(Y) ~ 25 1/(kg m^2)); at it rounding leaves <= 3.5e-14.
         assert dets[0] < 0 < dets[2] and abs(dets[1]) < 1e-12 * (abs(dets[0]) + abs(dets[2]))
 
 

@@ -126,7 +126,7 @@ MIN_LINKS = 2
 MAX_LINKS = 40
 DURATION = 3.0
 T_END = 5.0
-# Final angle of the last actuated output; output i ends at FINAL_ANGLE * i / (n - 1).
+# Every output (link angle, or gamma) moves from 0 to FINAL_ANGLE.
 FINAL_ANGLE = math.pi / 2
 
 

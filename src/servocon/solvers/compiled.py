@@ -111,25 +111,43 @@ def compiled_block(system: ImplicitSystem, order: int, row_scale: np.ndarray, ji
     W = ca.MX.sym("W", system.n_exogenous, BLOCK)
     inv_dt = ca.MX.sym("inv_dt")
     options = {}
+    scratch = None
     if jit and compiler_available():
+        # CasADi writes the generated C and the object files to the working directory
+        # unless told otherwise: keep them in a scratch directory that is removed.
+        scratch = tempfile.mkdtemp(prefix="servocon-jit-")
         options = {
             "jit": True,
             "compiler": "shell",
-            "jit_options": {"compiler": os.environ.get("CC", "gcc"), "flags": ["-O2"], "verbose": False},
+            "jit_options": {
+                "compiler": os.environ.get("CC", "gcc"),
+                "flags": ["-O2"],
+                "verbose": False,
+                "directory": scratch + os.sep,
+            },
+            "jit_name": "bdf_block",
             "jit_serialize": "embed",
             "jit_temp_suffix": True,
+            "jit_cleanup": False,  # the scratch directory is removed below
         }
     Hs, residuals = chain(H, W, ca.repmat(inv_dt, 1, BLOCK))
-    block = ca.Function("bdf_block", [H, W, inv_dt], [Hs, residuals], options)
-    if options:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
-            temporary = Path(handle.name)
-        try:
-            block.save(str(temporary))
-            os.replace(temporary, path)  # atomic: a reader never sees half a file
-        finally:
-            temporary.unlink(missing_ok=True)
+    try:
+        block = ca.Function("bdf_block", [H, W, inv_dt], [Hs, residuals], options)
+        if options:
+            # Serialize with the machine code embedded, then load that copy: it no longer
+            # needs the scratch files, and the disk cache holds the same bytes.
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
+                temporary = Path(handle.name)
+            try:
+                block.save(str(temporary))
+                os.replace(temporary, path)  # atomic: a reader never sees half a file
+            finally:
+                temporary.unlink(missing_ok=True)
+            block = ca.Function.load(str(path))
+    finally:
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
     _MEMORY[key] = block
     return block
 
