@@ -76,8 +76,11 @@ RANK_SAMPLES_ALONG_MOTION = 9
 RANDOM_RANK_SAMPLES = 8
 # Where inside the maneuver the derivative-array test is made (fraction of tau).
 TEST_POINT_FRACTION = 0.4
-# Largest f for which rank(Y) is also computed symbolically.
+# Largest f, and largest size (sympy count_ops of H adj(M) B), for which
+# rank(Y) is also computed symbolically: the crane (122 operations) takes 0.3 s,
+# a 3-link arm (170) 3.5 s, a 4-link arm more than 20 minutes.
 SYMBOLIC_RANK_MAX_DOF = 4
+SYMBOLIC_RANK_MAX_OPS = 150
 
 
 @dataclass
@@ -144,8 +147,10 @@ def _symbolic_rank(problem) -> int | None:
     model = problem.model
     if model.n_coordinates > SYMBOLIC_RANK_MAX_DOF:
         return None
-    values = {s: sp.nsimplify(v) for s, v in model.parameters.items()}
     numerator = problem.output_jacobian_symbolic * model.mass_matrix.adjugate() * model.input_matrix
+    if sp.count_ops(numerator) > SYMBOLIC_RANK_MAX_OPS:
+        return None  # sympy's simplification-based rank takes minutes on larger trig matrices
+    values = {s: sp.nsimplify(v) for s, v in model.parameters.items()}
     numerator = numerator.subs(values).applyfunc(sp.simplify)
     return int(numerator.rank(simplify=True))
 

@@ -37,15 +37,17 @@ theta_j) theta_j'^2``).  For ``n = 2`` these are the paper's eq. (22).  The
 last row of ``B`` is zero: no torque acts on the passive last link directly.
 
 Construction.  The matrices are built directly with
-:meth:`MechanicalModel.from_matrices`, NOT from the Lagrangian: ``from_lagrangian``
-runs ``sp.simplify`` on every entry of ``M``, ``k`` and ``g``, which at
-``n = 20 ... 40`` takes minutes to hours (``k_i`` of the expanded Lagrangian has
-``O(n^2)`` trigonometric products before simplification), while the closed form
-above is exact for the planar chain of rods and keeps the model at ``O(n^2)``
-compact terms (``n^2`` entries of ``M``, ``n (n - 1)`` terms of ``k``; no
-expand/simplify of large sums).  Building the ``n = 40`` model takes well under
-a second (see the tests; the CasADi compile and the analysis cost more).  The
-closed form is checked against ``from_lagrangian`` for ``n = 3`` in the tests.
+:meth:`MechanicalModel.from_matrices`, NOT from the Lagrangian:
+``from_lagrangian`` runs ``sp.simplify`` on every entry of ``M``, ``k``, ``g``
+and ``B``, whose cost grows like ``n^4`` for this chain (measured: 3 s at
+``n = 4``, 45 s at ``n = 8``, 99 s at ``n = 10``, 6 min at ``n = 14``;
+extrapolated ~25 min at ``n = 20`` and ~6 h at ``n = 40``).  The closed form
+above is exact for a planar chain of rods and keeps the model small: ``n^2``
+entries of ``M``, ``n (n - 1)`` terms of ``k``, each one product, with the
+``n (n - 1)/2`` cosines and sines built once (no expand or simplify of large
+sums).  ``build_model(40)`` takes 0.3-0.8 s.  The closed form is checked
+symbolically against ``from_lagrangian`` for ``n = 3`` in the tests, and
+against the kinetic energy of the link-by-link kinematics for ``n = 40``.
 For spatial arms, or chains with general link geometry, a recursive
 Newton-Euler formulation (or a library such as Pinocchio) is the tool; this
 closed form is specific to planar chains of revolute joints.
@@ -58,8 +60,8 @@ output, the linearised azimuth of a point P on the last link seen from joint
 
 with the parameter ``kappa`` (default 0: ``gamma = theta_(n-1)``, the outputs are
 the angles of the actuated links, which fix the actuated joint angles).  For
-``n = 2`` with ``m = 2``, ``l = 1``, ``c = 1``, ``d = 0``, ``kappa = 1/3`` the
-problem is the paper's arm (``servocon.load("arm")``).
+``n = 2`` with ``m = 2``, ``l = 1``, ``c = 1``, ``kappa = 1/3`` (and the same ``d``)
+the problem is the paper's arm (``servocon.load("arm")``).
 
 Why orthogonal.  The columns of ``B`` span the directions of ``theta_1 ...
 theta_(n-1)`` (``B = [B'; 0]``, ``B'`` unit upper bidiagonal), and ``H`` has
@@ -105,8 +107,9 @@ Cost (measured on a loaded 2-core machine): ``build_model`` 0.02 s (n = 10),
 0.65-1.8 s at n = 40.  ``analyze()`` dominates: 0.35 s (n = 10), 1.6 s (20),
 16 s (40) with single-threaded BLAS (several times more when BLAS threads
 oversubscribe the cores).  For ``n = 3, 4`` the analysis also computes
-``rank(Y)`` symbolically (``SYMBOLIC_RANK_MAX_DOF = 4``): ~3.5 s for n = 3 and
-many minutes for n = 4.
+``rank(Y)`` symbolically (``SYMBOLIC_RANK_MAX_DOF = 4``): ~3.5 s for n = 3, and for n = 4 it
+did not finish within 20 min (sympy's ``rank(simplify=True)`` of a 3 x 3
+trigonometric matrix).
 """
 
 from __future__ import annotations

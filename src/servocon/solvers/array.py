@@ -69,11 +69,16 @@ def independent_columns(A: np.ndarray, forced: list[int], rank: int) -> list[int
 
 
 def tangent_basis(J: np.ndarray, n: int, d: int) -> np.ndarray:
-    """Orthonormal basis (n x d) of the x-projection of the null space of ``J``."""
+    """Orthonormal basis (n x d) of the x-projection of the null space of ``J``.
+
+    The null space comes from a pivoted QR of the equilibrated ``J^T`` (about
+    3x cheaper than an SVD, and this runs at every step).
+    """
     rows, cols = ruiz_scaling(J)
-    _, s, Vt = np.linalg.svd(rows[:, None] * J * cols[None, :])
-    rank = int(np.sum(s > RANK_EPS_UNITS * max(J.shape) * np.finfo(float).eps * s[0]))
-    null = cols[:, None] * Vt[rank:].T  # null space of J, unscaled
+    Q, R, _ = scipy.linalg.qr((rows[:, None] * J * cols[None, :]).T, pivoting=True)
+    diagonal = np.abs(np.diag(R))
+    rank = int(np.sum(diagonal > RANK_EPS_UNITS * max(J.shape) * np.finfo(float).eps * diagonal[0]))
+    null = cols[:, None] * Q[:, rank:]  # null space of J, unscaled
     U, _, _ = np.linalg.svd(null[:n], full_matrices=False)
     return U[:, :d]
 

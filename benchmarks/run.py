@@ -1,0 +1,938 @@
+#!/usr/bin/env python
+"""servocon benchmarks: time per step, setup, accuracy and memory, against baselines measured in the same run.
+
+    python benchmarks/run.py [--quick] [--out benchmarks/results.md] [--repeats N]
+
+Writes the markdown table to ``--out`` and the cost-per-step plot next to it
+(same name, ``.png``), both atomically (temporary file + ``os.replace``), and
+prints the table.  Every timing is the best of N repeats (N = 3 with
+``--quick``, 5 otherwise).  See ``benchmarks/README.md`` for what is measured.
+
+Sections:
+
+1. the paper's models with backward Euler (scheme 19 on DAE 15), dt = 1 ms:
+   servocon's machine-code, virtual-machine and Python loops against the
+   baselines of ``benchmarks/baselines.py``;
+2. serial-arm n = 2, 5, 10, 20 (40 unless ``--quick``): cost per step against f;
+3. peak memory of a 10^6-step run.
+
+Exit status 1 if a row is flagged (methods that solve the same scheme disagree
+by more than 1e-6 relative, or a loop other than the requested one ran).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import gc
+import json
+import os
+import platform
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+AGREEMENT_RTOL = 1e-6  # methods solving the same scheme (19) must agree to this, relative
+DT = 1e-3
+PAPER_ROWS = [  # (model, t_end): two-mass with its default d = 0
+    ("two-mass", 6.0),
+    ("crane2d", 3.0),
+    ("arm", 6.0),
+]
+SCALING_N_QUICK = [2, 5, 10, 20]
+SCALING_N_FULL = [2, 5, 10, 20, 40]
+# Steps of the scaling runs: one compiled block of servocon (BLOCK = 1024 steps).  Fewer steps
+# would still cost a whole block (the padding steps are computed and discarded).
+SCALING_STEPS = 1024
+MEMORY_STEPS = 1_000_000
+MEMORY_DT = 1e-5
+EXPECTED_LOOPS = {"jit": "machine code", "vm": "CasADi virtual machine", "python": "Python"}
+
+
+def log(message: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------
+# Timing of servocon's loop inside a solve() call
+# ---------------------------------------------------------------------------
+
+
+class LoopTimer:
+    """Wraps servocon's loop functions (compiled ``run_blocks`` and the Python ``Solver.run``) with a clock,
+    so a solve() call splits into loop time and everything else (setup: initial values, formulation,
+    step-function build, compile or cache load, post-processing of the result)."""
+
+    def __init__(self):
+        self.loop = 0.0
+        self.residuals = None
+        self.available = True
+        timer = self
+        try:
+            import servocon.solvers.base as base
+            import servocon.solvers.compiled as blocks
+
+            run_blocks, run = blocks.run_blocks, base.Solver.run
+
+            def timed_run_blocks(*args, **kwargs):
+                start = time.perf_counter()
+                try:
+                    output = run_blocks(*args, **kwargs)
+                    timer.residuals = np.asarray(output[1])  # scaled residual of each step after Newton
+                    return output
+                finally:
+                    timer.loop += time.perf_counter() - start
+
+            def timed_run(self_, *args, **kwargs):
+                start = time.perf_counter()
+                try:
+                    return run(self_, *args, **kwargs)
+                finally:
+                    timer.loop += time.perf_counter() - start
+
+            blocks.run_blocks = timed_run_blocks
+            base.Solver.run = timed_run
+        except (ImportError, AttributeError):  # servocon refactored: total time only
+            self.available = False
+
+    def solve(self, problem, **kwargs):
+        """``(result, total seconds, loop seconds)`` of one ``problem.solve(**kwargs)``."""
+        self.loop = 0.0
+        self.residuals = None
+        gc.collect()
+        start = time.perf_counter()
+        result = problem.solve(**kwargs)
+        total = time.perf_counter() - start
+        return result, total, (self.loop if self.available else total)
+
+
+def repeat_solve(timer, problem, repeats, **kwargs):
+    """Best-of-``repeats`` loop and total time; the first call's numbers are returned too."""
+    runs = [timer.solve(problem, **kwargs) for _ in range(repeats)]
+    result = runs[0][0]
+    return {
+        "result": result,
+        "loop": min(r[2] for r in runs),
+        "total": min(r[1] for r in runs),
+        "overhead": min(r[1] - r[2] for r in runs),
+        "first_total": runs[0][1],
+        "first_loop": runs[0][2],
+        "loop_kind": result.provenance.get("loop", "?"),
+        "steps": len(result.t) - 1,
+    }
+
+
+# ---------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------
+
+
+def relative_difference(a, b) -> float:
+    """max over q, v, u of max|a - b| / max|b| (b: servocon's machine-code result)."""
+    worst = 0.0
+    for x, y in ((a.q, b.q), (a.v, b.v), (a.u, b.u)):
+        if x.shape != y.shape:
+            return float("inf")
+        worst = max(worst, float(np.max(np.abs(x - y)) / max(float(np.max(np.abs(y))), 1e-300)))
+    return worst
+
+
+def fmt_time(seconds: float) -> str:
+    if seconds is None or not np.isfinite(seconds):
+        return "n/a"
+    if seconds >= 10:
+        return f"{seconds:.0f} s"
+    if seconds >= 1:
+        return f"{seconds:.1f} s"
+    if seconds >= 1e-3:
+        return f"{seconds * 1e3:.0f} ms" if seconds >= 0.1 else f"{seconds * 1e3:.1f} ms"
+    return f"{seconds * 1e6:.0f} µs"
+
+
+def fmt_us(seconds_per_step: float) -> str:
+    us = seconds_per_step * 1e6
+    if us >= 100:
+        return f"{us:.0f}"
+    if us >= 10:
+        return f"{us:.1f}"
+    return f"{us:.2f}"
+
+
+def machine_info() -> list[str]:
+    import casadi
+    import scipy
+
+    import servocon
+
+    cpu = platform.processor() or "(empty)"
+    model_name = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                model_name = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        gcc = subprocess.run(
+            [os.environ.get("CC", "gcc"), "--version"], capture_output=True, text=True, timeout=10
+        ).stdout.splitlines()[0]
+    except (OSError, IndexError, subprocess.SubprocessError):
+        gcc = "not found"
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(HERE.parent), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(HERE.parent), "status", "--porcelain", "--untracked-files=no", "src"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+        commit = f"{commit}" + (" + uncommitted changes in src/" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        commit = "?"
+    try:
+        load = " / ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        load = "?"
+    return [
+        f"- machine: `platform.processor()` = {cpu}; CPU: {model_name or '?'}; `os.cpu_count()` = {os.cpu_count()}; "
+        f"{platform.system()} {platform.release()} {platform.machine()}; load average at start {load}",
+        f"- Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"casadi {casadi.__version__}, servocon {servocon.__version__} (git {commit}), C compiler: {gcc}",
+    ]
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+
+
+def run_child(spec: dict, work: Path) -> dict:
+    """Run ``spec`` in a fresh Python process (same cache directory); the child prints one JSON line."""
+    completed = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), "--_child", json.dumps(spec)],
+        capture_output=True,
+        text=True,
+        cwd=work,
+        env=os.environ.copy(),
+        timeout=1800,
+    )
+    lines = [line for line in completed.stdout.splitlines() if line.startswith("{")]
+    if completed.returncode != 0 or not lines:
+        raise RuntimeError(f"child {spec['kind']} failed: {completed.stderr.strip()[-2000:]}")
+    return json.loads(lines[-1])
+
+
+# ---------------------------------------------------------------------------
+# Children (fresh processes)
+# ---------------------------------------------------------------------------
+
+
+def child_main(spec: dict) -> None:
+    import servocon
+
+    timer = LoopTimer()
+    start = time.perf_counter()
+    problem = servocon.load(spec["model"], **spec.get("load", {}))
+    problem.compiled
+    problem.analysis()
+    build = time.perf_counter() - start
+    if spec["kind"] == "warm-jit":
+        result, total, loop = timer.solve(problem, **spec["solve"])
+        print(
+            json.dumps(
+                {
+                    "build": build,
+                    "total": total,
+                    "loop": loop,
+                    "loop_kind": result.provenance.get("loop"),
+                    "u_max": float(np.max(np.abs(result.u))),
+                }
+            )
+        )
+    elif spec["kind"] == "memory":
+        import resource
+        import tracemalloc
+
+        kwargs = dict(spec["solve"])
+        # Compile (or load) the block first with a short run on the same dt, so that only the
+        # long run is measured.
+        warm = dict(kwargs, t_end=kwargs["dt"] * 2048)
+        problem.solve(**warm)
+        gc.collect()
+        # Run A: time and peak RSS, without tracemalloc (it slows the loop: CasADi's DM -> numpy
+        # conversion allocates one Python float per number).
+        rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        result, total, loop = timer.solve(problem, **kwargs)
+        rss_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        del result
+        gc.collect()
+        # Run B: Python/numpy allocations with tracemalloc.
+        tracemalloc.start()
+        base_current, _ = tracemalloc.get_traced_memory()
+        result, total_traced, _ = timer.solve(problem, **kwargs)
+        current, peak = tracemalloc.get_traced_memory()
+        names = (
+            "t",
+            "q",
+            "v",
+            "u",
+            "y",
+            "y_ref",
+            "position_residual",
+            "velocity_residual",
+            "acceleration_residual",
+        )
+        arrays = {name: getattr(result, name).nbytes for name in names}
+        # The buffers the arrays keep alive (a view keeps its whole base array).
+        bases, views = {}, []
+        for name in names:
+            array = getattr(result, name)
+            root = array
+            while isinstance(root.base, np.ndarray):
+                root = root.base
+            bases[id(root)] = root.nbytes
+            if root is not array:
+                views.append(f"{name} {array.shape} is a view of a {root.shape} array")
+        steps = len(result.t) - 1
+        loop_kind = result.provenance.get("loop")
+        f, m = problem.n_coordinates, problem.n_inputs
+        del result, root, array
+        gc.collect()
+        after_delete, _ = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        print(
+            json.dumps(
+                {
+                    "steps": steps,
+                    "f": f,
+                    "m": m,
+                    "total": total,
+                    "loop": loop,
+                    "total_traced": total_traced,
+                    "loop_kind": loop_kind,
+                    "traced_retained": current - base_current,
+                    "traced_peak": peak - base_current,
+                    "traced_after_delete": after_delete - base_current,
+                    "rss_before": rss_before,
+                    "rss_after": rss_after,
+                    "arrays": arrays,
+                    "bases": sum(bases.values()),
+                    "views": views,
+                }
+            )
+        )
+    else:
+        raise SystemExit(f"unknown child kind {spec['kind']}")
+
+
+# ---------------------------------------------------------------------------
+# 1. Paper models
+# ---------------------------------------------------------------------------
+
+
+def reference_for(name, problem, result, baselines_module, idas):
+    """(label, reference u on the grid, reference q or None)."""
+    t = result.t
+    if name == "two-mass" and problem.parameters.get("d", 0.0) == 0.0:
+        model = baselines_module.TwoMass(problem.parameters)
+        q, _, F = model.closed_form(problem.trajectory.derivatives(t, 4))
+        return "closed form eq. (32)", F, q
+    if name == "crane2d":
+        flat = problem.solve(formulation="flat", dt=DT, t_end=float(t[-1]))
+        if flat.t.shape == t.shape and np.allclose(flat.t, t, rtol=0, atol=1e-12):
+            return "servocon formulation='flat' (eq. 21, no discretization error)", flat.u, flat.q
+    if idas is not None:
+        return f"CasADi IDAS, rtol {idas.info['rtol']:g}, atol {idas.info['atol']:g}", idas.u, idas.q
+    return None, None, None
+
+
+def paper_rows(timer, repeats, work: Path, flags: list[str]):
+    import servocon
+    import servocon.solvers.compiled as blocks
+
+    import baselines as bl
+
+    rows, baseline_rows, notes = [], [], []
+    for name, t_end in PAPER_ROWS:
+        log(f"paper model {name}: build")
+        start = time.perf_counter()
+        problem = servocon.load(name)
+        problem.compiled
+        analysis = problem.analysis()
+        build = time.perf_counter() - start
+        kwargs = {"formulation": "projection", "method": "euler", "dt": DT, "t_end": t_end}
+
+        log(f"{name}: servocon Python loop (x{repeats})")
+        python = repeat_solve(timer, problem, repeats, compiled=False, **kwargs)
+        cache_files = list(blocks.cache_directory().glob("*")) if blocks.cache_directory().exists() else []
+        log(f"{name}: servocon virtual machine (x{repeats}, disk cache holds {len(cache_files)} files)")
+        vm = repeat_solve(timer, problem, repeats, compiled=None, **kwargs)
+        log(f"{name}: servocon machine code, cold (empty cache) then x{repeats} warm in memory")
+        cold_result, cold_total, cold_loop = timer.solve(problem, compiled="jit", **kwargs)
+        jit = repeat_solve(timer, problem, repeats, compiled="jit", **kwargs)
+        jit["loop"] = min(jit["loop"], cold_loop)
+        log(f"{name}: servocon machine code, warm from the disk cache (fresh process)")
+        try:
+            disk = run_child({"kind": "warm-jit", "model": name, "solve": dict(kwargs, compiled="jit")}, work)
+        except Exception as exc:  # noqa: BLE001 - reported in the table
+            disk = None
+            notes.append(f"{name}: warm-from-disk child failed: {exc}")
+        reference = jit["result"]
+        steps = jit["steps"]
+        q0, v0, u0 = reference.q[0], reference.v[0], reference.u[0]
+        actuated = [problem.model.coordinate_names.index(c) for c in reference.provenance["partition"]]
+
+        model = bl.model_for(problem)
+        model_error = bl.check_model(model, problem)
+        if model_error > 1e-12:
+            flags.append(f"{name}: hand-written numpy model differs from servocon's by {model_error:.1e}")
+        results = {}
+        for key, function in (("fsolve", bl.fsolve_euler), ("newton", bl.newton_euler)):
+            log(f"{name}: baseline {key} (x{repeats})")
+            runs = [function(model, problem, actuated, DT, steps, q0, v0, u0) for _ in range(repeats)]
+            best = min(runs, key=lambda r: r.loop_time)
+            results[key] = best
+        idas, idas_note = None, None
+        if analysis.realization == "orthogonal" and hasattr(model, "casadi_terms"):
+            log(f"{name}: baseline CasADi IDAS (x{repeats})")
+            try:
+                runs = [bl.idas_index1(model, problem, DT, steps, q0, v0, u0) for _ in range(repeats)]
+                idas = min(runs, key=lambda r: r.loop_time)
+                results["idas"] = idas
+            except Exception as exc:  # noqa: BLE001 - IDAS failure is reported, not fatal
+                idas_note = f"IDAS failed: {str(exc).splitlines()[0][:120]}"
+        else:
+            idas_note = f"n/a ({analysis.realization} realization: no index-1 form)"
+
+        label, u_ref, q_ref = reference_for(name, problem, reference, bl, idas)
+        u_scale = max(float(np.max(np.abs(u_ref))), 1e-300) if u_ref is not None else None
+
+        def accuracy(u):
+            if u_ref is None:
+                return "n/a"
+            err = float(np.max(np.abs(u - u_ref)))
+            return f"{err:.2e} ({err / u_scale:.1e} rel.)"
+
+        variants = [
+            ("jit", 'machine code (`compiled="jit"`)', jit, reference),
+            ("vm", "CasADi VM (`compiled=None`)", vm, vm["result"]),
+            ("python", "Python loop (`compiled=False`)", python, python["result"]),
+        ]
+        for key, label_method, data, result in variants:
+            agree = relative_difference(result, reference)
+            row_flags = []
+            if agree > AGREEMENT_RTOL:
+                row_flags.append(f"differs from machine code by {agree:.1e}")
+            if data["loop_kind"] != EXPECTED_LOOPS[key]:
+                row_flags.append(f"ran the {data['loop_kind']} loop")
+            per_step = data["loop"] / data["steps"]
+            if key == "jit":
+                setup = f"cold {fmt_time(cold_total - cold_loop)}"
+                if disk is not None:
+                    kind = "" if disk["loop_kind"] == "machine code" else f" ({disk['loop_kind']}!)"
+                    setup += f", disk {fmt_time(disk['total'] - disk['loop'])}{kind}"
+                setup += f", memory {fmt_time(data['overhead'])}"
+            else:
+                setup = f"{fmt_time(data['overhead'])}"
+            cells = {}
+            for bkey in ("fsolve", "newton", "idas"):
+                if bkey in results:
+                    b = results[bkey]
+                    cells[bkey] = f"{fmt_us(b.time_per_step)} (×{b.time_per_step / per_step:.3g})"
+                else:
+                    cells[bkey] = idas_note if bkey == "idas" else "n/a"
+            if row_flags:
+                flags.append(f"{name} / {key}: " + "; ".join(row_flags))
+            rows.append(
+                {
+                    "problem": f"{name} (f={problem.n_coordinates}, m={problem.n_inputs}, {analysis.realization})",
+                    "method": f"BE/DAE 15, {label_method}",
+                    "dt": f"{DT:g}",
+                    "steps": data["steps"],
+                    "accuracy": accuracy(result.u),
+                    "agree": f"{agree:.1e}" + (" **FLAGGED**" if row_flags else ""),
+                    "per_step": fmt_us(per_step),
+                    "per_step_raw": per_step,
+                    "call_per_step": fmt_us(data["total"] / data["steps"]),
+                    "build": fmt_time(build),
+                    "setup": setup,
+                    **cells,
+                }
+            )
+        for bkey, b in results.items():
+            same_scheme = bkey != "idas"
+            if b.t.shape != reference.t.shape or np.max(np.abs(b.t - reference.t)) > 1e-12:
+                flags.append(f"{name} / {b.name}: time grid differs from servocon's")
+            agree = relative_difference(b, reference)
+            flagged = same_scheme and agree > AGREEMENT_RTOL
+            if flagged:
+                flags.append(f"{name} / {b.name}: differs from servocon by {agree:.1e}")
+            info = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in b.info.items())
+            baseline_rows.append(
+                {
+                    "problem": name,
+                    "baseline": b.name,
+                    "per_step": fmt_us(b.time_per_step),
+                    "loop": fmt_time(b.loop_time),
+                    "accuracy": "(is the reference)"
+                    if (bkey == "idas" and label.startswith("CasADi IDAS"))
+                    else accuracy(b.u),
+                    "agree": f"{agree:.1e}"
+                    + (" **FLAGGED**" if flagged else "" if same_scheme else " (different scheme: exact DAE)"),
+                    "info": info,
+                }
+            )
+        notes.append(
+            f"{name}: reference = {label}; partition q_a = {reference.provenance['partition']}; "
+            f"DAE (15) index {reference.provenance['index']}; hand-written numpy model matches servocon's "
+            f"M, k, g, B, Phi, H, h to {model_error:.1e}"
+            + (f"; disk-cache child: model build {fmt_time(disk['build'])}" if disk else "")
+        )
+    return rows, baseline_rows, notes
+
+
+# ---------------------------------------------------------------------------
+# 2. Scaling
+# ---------------------------------------------------------------------------
+
+
+def scaling_rows(timer, repeats, sizes, flags):
+    import servocon
+
+    rows, skipped = [], []
+    kwargs = {"formulation": "projection", "method": "euler", "dt": DT, "t_end": SCALING_STEPS * DT}
+    for n in sizes:
+        log(f"serial-arm n = {n}: build")
+        try:
+            start = time.perf_counter()
+            problem = servocon.load("serial-arm", n=n)
+            problem.compiled
+            problem.analysis()
+            build = time.perf_counter() - start
+        except Exception as exc:  # noqa: BLE001 - the model may still be in progress
+            skipped.append(f"serial-arm n = {n} skipped: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}")
+            log(skipped[-1])
+            continue
+        n_rep = repeats if n <= 20 else min(repeats, 3)
+        try:
+            log(f"serial-arm n = {n}: virtual machine (x{n_rep})")
+            vm = repeat_solve(timer, problem, n_rep, compiled=None, **kwargs)
+            log(f"serial-arm n = {n}: machine code, cold compile + x{n_rep} warm")
+            cold_result, cold_total, cold_loop = timer.solve(problem, compiled="jit", **kwargs)
+            jit = repeat_solve(timer, problem, n_rep, compiled="jit", **kwargs)
+            residual = float(np.median(timer.residuals)) if timer.residuals is not None else float("nan")
+        except Exception as exc:  # noqa: BLE001
+            skipped.append(
+                f"serial-arm n = {n} failed in solve: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
+            )
+            log(skipped[-1])
+            continue
+        jit["loop"] = min(jit["loop"], cold_loop)
+        agree = relative_difference(vm["result"], jit["result"])
+        row_flags = []
+        if agree > AGREEMENT_RTOL:
+            row_flags.append(f"VM differs from machine code by {agree:.1e}")
+        for key, data in (("vm", vm), ("jit", jit)):
+            if data["loop_kind"] != EXPECTED_LOOPS[key]:
+                row_flags.append(f"{key} ran the {data['loop_kind']} loop")
+        if row_flags:
+            flags.append(f"serial-arm n = {n}: " + "; ".join(row_flags))
+        rows.append(
+            {
+                "n": n,
+                "f": problem.n_coordinates,
+                "m": problem.n_inputs,
+                "steps": jit["steps"],
+                "build": build,
+                "vm_step": vm["loop"] / vm["steps"],
+                "vm_setup_first": vm["first_total"] - vm["first_loop"],
+                "vm_call": vm["overhead"],
+                "jit_step": jit["loop"] / jit["steps"],
+                "jit_setup_cold": cold_total - cold_loop,
+                "jit_call": jit["overhead"],
+                "agree": agree,
+                "residual": residual,
+                "flagged": bool(row_flags),
+            }
+        )
+    return rows, skipped
+
+
+def fit_exponent(f, y):
+    f, y = np.asarray(f, float), np.asarray(y, float)
+    if f.size < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(f), np.log(y), 1)[0])
+
+
+def plot_scaling(rows, paper, path: Path, repeats: int) -> bool:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    fig, ax = plt.subplots(figsize=(6.4, 4.6), dpi=120)
+    if rows:
+        f = np.array([r["f"] for r in rows], float)
+        for key, label, marker in (("jit_step", "machine code (jit)", "o"), ("vm_step", "CasADi VM", "s")):
+            y = np.array([r[key] for r in rows]) * 1e6
+            slope = fit_exponent(f[f >= 5], y[f >= 5]) if np.sum(f >= 5) >= 2 else fit_exponent(f, y)
+            ax.loglog(f, y, marker + "-", label=f"serial-arm, {label} (slope {slope:.2f} for f ≥ 5)")
+        title = f"servocon, backward Euler on DAE (15), dt = 1 ms, {rows[0]['steps']} steps"
+    else:
+        title = "servocon, backward Euler on DAE (15), dt = 1 ms (serial-arm unavailable)"
+    for p in paper:
+        ax.loglog([p["f"]], [p["per_step"] * 1e6], "k^", ms=7)
+        ax.annotate(p["name"], (p["f"], p["per_step"] * 1e6), textcoords="offset points", xytext=(5, -10), fontsize=8)
+    ax.set_xlabel("degrees of freedom f")
+    ax.set_ylabel("loop time per step [µs] (best of %d)" % repeats)
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, title="▲: paper models, machine code", title_fontsize=8)
+    fig.tight_layout()
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        fig.savefig(temporary, format="png")
+        os.replace(temporary, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+    return True
+
+
+# ---------------------------------------------------------------------------
+# Report
+# ---------------------------------------------------------------------------
+
+
+def table(header: list[str], rows: list[list]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def render(args, repeats, info, paper, baseline_rows, paper_notes, scaling, skipped, memory, flags, elapsed, png):
+    lines = [
+        "# servocon benchmarks",
+        "",
+        f"Generated {datetime.datetime.now().isoformat(timespec='seconds')} by `python benchmarks/run.py"
+        + (" --quick" if args.quick else "")
+        + f"` in {elapsed:.0f} s. **Every timing is the best of {repeats} repeats** (serial-arm n > 20: best of "
+        f"{min(repeats, 3)}); the machine is shared, so single numbers can be off by tens of percent.",
+        "",
+        *info,
+        "",
+        "Definitions: *µs/step* is the time of the time-stepping loop divided by the steps (servocon: "
+        "`run_blocks` of the compiled loop or `Solver.run` of the Python loop, timed by wrapping them; "
+        "baselines: their loop). *call µs/step* is the whole `problem.solve()` call per step. *setup* is the "
+        "call minus the loop (initial values, formulation, step function, compile/cache load, result "
+        "post-processing); for machine code: *cold* = first call with an empty `SERVOCON_CACHE`, *disk* = a "
+        "fresh process loading the block from that cache, *memory* = later calls in the same process. "
+        "*model build* = `servocon.load` + CasADi functions + `analysis()`, once per problem. *× n* = "
+        "baseline µs/step / servocon µs/step of the row (> 1: servocon is faster). "
+        "The VM rows are measured before the machine-code block of the problem exists: once it is cached "
+        "(in memory or on disk), `compiled=None` (and `True`) run the machine code instead.",
+        "",
+        "## 1. Paper models: backward Euler (scheme 19) on DAE (15), dt = 1 ms",
+        "",
+    ]
+    lines += table(
+        [
+            "problem",
+            "method",
+            "dt",
+            "steps",
+            "max |u − u_ref| (ref. below)",
+            "rel. diff. to machine code (q, v, u)",
+            "servocon µs/step",
+            "call µs/step",
+            "model build",
+            "servocon setup",
+            "fsolve script µs/step (×)",
+            "numpy Newton µs/step (×)",
+            "CasADi IDAS µs/step (×)",
+        ],
+        [
+            [
+                r["problem"],
+                r["method"],
+                r["dt"],
+                r["steps"],
+                r["accuracy"],
+                r["agree"],
+                r["per_step"],
+                r["call_per_step"],
+                r["build"],
+                r["setup"],
+                r["fsolve"],
+                r["newton"],
+                r["idas"],
+            ]
+            for r in paper
+        ],
+    )
+    lines += ["", "Baselines (`benchmarks/baselines.py`, same grid and initial state as servocon):", ""]
+    lines += table(
+        ["problem", "baseline", "µs/step", "loop", "max |u − u_ref|", "rel. diff. to servocon (q, v, u)", "work"],
+        [
+            [r["problem"], r["baseline"], r["per_step"], r["loop"], r["accuracy"], r["agree"], r["info"]]
+            for r in baseline_rows
+        ],
+    )
+    lines += ["", "References and checks:", ""] + [f"- {n}" for n in paper_notes]
+    lines += [
+        "",
+        f"## 2. Scaling: serial-arm, backward Euler on DAE (15), dt = 1 ms, {SCALING_STEPS} steps (one compiled block)",
+        "",
+    ]
+    if scaling:
+        lines += table(
+            [
+                "n",
+                "f",
+                "m",
+                "steps",
+                "model build",
+                "VM µs/step",
+                "VM setup (first call / later)",
+                "machine code µs/step",
+                "jit setup cold (compile)",
+                "jit setup warm",
+                "build + compile",
+                "median scaled residual after Newton",
+                "VM vs machine code",
+            ],
+            [
+                [
+                    r["n"],
+                    r["f"],
+                    r["m"],
+                    r["steps"],
+                    fmt_time(r["build"]),
+                    fmt_us(r["vm_step"]),
+                    f"{fmt_time(r['vm_setup_first'])} / {fmt_time(r['vm_call'])}",
+                    fmt_us(r["jit_step"]),
+                    fmt_time(r["jit_setup_cold"]),
+                    fmt_time(r["jit_call"]),
+                    fmt_time(r["build"] + r["jit_setup_cold"]),
+                    f"{r['residual']:.1e}",
+                    f"{r['agree']:.1e}" + (" **FLAGGED**" if r["flagged"] else ""),
+                ]
+                for r in scaling
+            ],
+        )
+        f = np.array([r["f"] for r in scaling], float)
+        big = f >= 5
+        lines.append("")
+        for key, label in (("jit_step", "machine code"), ("vm_step", "CasADi VM")):
+            y = np.array([r[key] for r in scaling])
+            lines.append(
+                f"Fitted cost exponent (log-log slope of µs/step vs f), {label}: {fit_exponent(f, y):.2f} over "
+                f"f = {', '.join(str(int(x)) for x in f)}"
+                + (f"; {fit_exponent(f[big], y[big]):.2f} over f ≥ 5" if big.sum() >= 2 else "")
+                + "."
+            )
+            lines.append("")
+        y = np.array([r["build"] + r["jit_setup_cold"] for r in scaling])
+        lines.append(f"Fitted exponent of build + compile: {fit_exponent(f, y):.2f}.")
+        try:
+            import servocon.solvers.compiled as blocks
+
+            abstol, max_iter = blocks.ABSTOL, blocks.MAX_ITERATIONS
+            stuck = [str(r["n"]) for r in scaling if r["residual"] > abstol]
+            lines += [
+                "",
+                f"The compiled Newton (`fast_newton`) stops at a scaled residual below abstol = {abstol:g} or after "
+                f"{max_iter} iterations. "
+                + (
+                    f"For n = {', '.join(stuck)} the median residual after Newton is above abstol (rounding "
+                    f"floor), so those steps run all {max_iter} iterations: part of the growth in f is that."
+                    if stuck
+                    else "Every size reaches it."
+                ),
+            ]
+        except (ImportError, AttributeError):
+            pass
+    for s in skipped:
+        lines += ["", f"- {s}"]
+    if png:
+        lines += ["", f"![cost per step vs f]({png.name})"]
+    lines += ["", f"## 3. Memory of a {MEMORY_STEPS:,}-step run (two-mass, machine code, dt = {MEMORY_DT:g} s)", ""]
+    if isinstance(memory, dict):
+        steps = memory["steps"]
+        f, m = memory["f"], memory["m"]
+        arrays = sum(memory["arrays"].values())
+        rss = memory["rss_after"] - memory["rss_before"]
+        lines += table(
+            ["quantity", "bytes", "bytes/step"],
+            [
+                [
+                    f"(1 + 2f + m + m) · 8: t, q, v, u, y (f = {f}, m = {m})",
+                    f"{(1 + 2 * f + 2 * m) * 8 * (steps + 1):,}",
+                    f"{(1 + 2 * f + 2 * m) * 8}",
+                ],
+                [
+                    "(1 + 2f + 6m) · 8: what Result exposes (also y_ref and 3 residual levels), `nbytes`",
+                    f"{arrays:,}",
+                    f"{arrays / steps:.0f}",
+                ],
+                [
+                    "buffers those arrays keep alive (views keep their base arrays)",
+                    f"{memory['bases']:,}",
+                    f"{memory['bases'] / steps:.0f}",
+                ],
+                [
+                    "retained after solve() with the Result alive (tracemalloc)",
+                    f"{memory['traced_retained']:,}",
+                    f"{memory['traced_retained'] / steps:.0f}",
+                ],
+                [
+                    "retained after `del result` (tracemalloc)",
+                    f"{memory['traced_after_delete']:,}",
+                    f"{memory['traced_after_delete'] / steps:.2f}",
+                ],
+                [
+                    "peak during solve() (tracemalloc: Python and numpy allocations)",
+                    f"{memory['traced_peak']:,}",
+                    f"{memory['traced_peak'] / steps:.0f}",
+                ],
+                [
+                    "peak RSS growth (ru_maxrss after − before; also CasADi's C++ buffers)",
+                    f"{rss:,}",
+                    f"{rss / steps:.0f}",
+                ],
+            ],
+        )
+        extra = memory["traced_retained"] - arrays
+        lines += [
+            "",
+            f"Beyond the exposed arrays the Result keeps {extra:,} bytes ({extra / steps:.0f} B/step): "
+            + ("; ".join(memory["views"]) if memory["views"] else "no views")
+            + ". Nothing else survives `del result`.",
+            "",
+            f"Run: {steps:,} steps, loop `{memory['loop_kind']}`, solve() {memory['total']:.1f} s of which loop "
+            f"{memory['loop']:.1f} s ({memory['loop'] / steps * 1e6:.2f} µs/step loop, "
+            f"{memory['total'] / steps * 1e6:.2f} µs/step call; one run in a fresh process, without tracemalloc; "
+            f"the tracemalloc run took {memory['total_traced']:.1f} s).",
+        ]
+    else:
+        lines.append(f"Memory run failed: {memory}")
+    lines += ["", "## Flags", ""]
+    lines += (
+        [f"- **{f}**" for f in flags]
+        if flags
+        else [
+            "None: every method agrees with servocon's machine code to 1e-6 relative, and every loop was the one requested."
+        ]
+    )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="serial-arm up to n = 20, best of 3")
+    parser.add_argument("--out", default=str(HERE / "results.md"), help="markdown output (plot: same name, .png)")
+    parser.add_argument("--repeats", type=int, default=None, help="best of N (default 3 with --quick, else 5)")
+    parser.add_argument("--_child", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args._child is not None:
+        child_main(json.loads(args._child))
+        return 0
+    repeats = args.repeats or (3 if args.quick else 5)
+    out = Path(args.out).resolve()
+    png = out.with_suffix(".png")
+    started = time.perf_counter()
+    origin = os.getcwd()
+    work = Path(tempfile.mkdtemp(prefix="servocon-bench-"))
+    # A fresh, empty compile cache (cold machine-code setup); CasADi's compiler temporaries go to the
+    # working directory, so run in the scratch directory.
+    os.environ["SERVOCON_CACHE"] = str(work / "cache")
+    os.chdir(work)
+    flags: list[str] = []
+    try:
+        info = machine_info()
+        timer = LoopTimer()
+        if not timer.available:
+            flags.append("servocon's loop functions were not found: µs/step are whole calls")
+        paper, baseline_rows, paper_notes = paper_rows(timer, repeats, work, flags)
+        sizes = SCALING_N_QUICK if args.quick else SCALING_N_FULL
+        scaling, skipped = scaling_rows(timer, repeats, sizes, flags)
+        log("memory: 10^6-step run in a fresh process")
+        try:
+            memory = run_child(
+                {
+                    "kind": "memory",
+                    "model": "two-mass",
+                    "solve": {
+                        "formulation": "projection",
+                        "method": "euler",
+                        "dt": MEMORY_DT,
+                        "t_end": MEMORY_STEPS * MEMORY_DT,
+                        "compiled": "jit",
+                    },
+                },
+                work,
+            )
+            if memory["loop_kind"] != "machine code":
+                flags.append(f"memory run ran the {memory['loop_kind']} loop")
+        except Exception as exc:  # noqa: BLE001
+            memory = f"{type(exc).__name__}: {exc}"
+        paper_points = []
+        for r in paper:
+            if "machine code" in r["method"]:
+                match = re.match(r"(\S+) \(f=(\d+)", r["problem"])
+                paper_points.append({"name": match.group(1), "f": int(match.group(2)), "per_step": r["per_step_raw"]})
+        out.parent.mkdir(parents=True, exist_ok=True)
+        plotted = plot_scaling(scaling, paper_points, png, repeats)
+        text = render(
+            args,
+            repeats,
+            info,
+            paper,
+            baseline_rows,
+            paper_notes,
+            scaling,
+            skipped,
+            memory,
+            flags,
+            time.perf_counter() - started,
+            png if plotted else None,
+        )
+        atomic_write_text(out, text)
+        print(text)
+        log(f"wrote {out}" + (f" and {png}" if plotted else ""))
+    except Exception:
+        traceback.print_exc()
+        return 2
+    finally:
+        os.chdir(origin)
+        shutil.rmtree(work, ignore_errors=True)
+    return 1 if flags else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
