@@ -209,7 +209,7 @@ class Scheme19:
         self.una = [i for i in range(f) if i not in self.act]
 
     def residual(self, z, q_n, v_n, y, ydd):
-        f, m, dt = self.f, self.m, self.dt
+        f, dt = self.f, self.dt
         q, v, u = z[:f], z[f : 2 * f], z[2 * f :]
         M, k, g, B, Phi, H, h = self.model.eval(q, v)
         rhs = g - k + B @ u
@@ -283,6 +283,7 @@ def newton_euler(model, problem, actuated, dt, steps, q0, v0, u0, tol=1e-10, max
         z = Z[n].copy()
         args = (Z[n, :f], Z[n, f : 2 * f], d[0, n + 1], d[2, n + 1])
         r = residual(z, *args)
+        previous = np.inf
         for it in range(max_iter):
             for j in range(n_z):
                 hj = eps * max(1.0, abs(z[j]))
@@ -295,7 +296,7 @@ def newton_euler(model, problem, actuated, dt, steps, q0, v0, u0, tol=1e-10, max
             size = np.max(np.abs(dz))
             if size <= tol * (1.0 + np.max(np.abs(z))):
                 break
-            if it > 0 and size > 0.5 * previous and size <= 1e3 * tol * (1.0 + np.max(np.abs(z))):
+            if size > 0.5 * previous and size <= 1e3 * tol * (1.0 + np.max(np.abs(z))):
                 break  # stagnating at rounding level
             previous = size
         else:

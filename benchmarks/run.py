@@ -253,7 +253,7 @@ def child_main(spec: dict) -> None:
     timer = LoopTimer()
     start = time.perf_counter()
     problem = servocon.load(spec["model"], **spec.get("load", {}))
-    problem.compiled
+    _ = problem.compiled  # build the CasADi functions
     problem.analysis()
     build = time.perf_counter() - start
     if spec["kind"] == "warm-jit":
@@ -290,6 +290,7 @@ def child_main(spec: dict) -> None:
         tracemalloc.start()
         base_current, _ = tracemalloc.get_traced_memory()
         result, total_traced, _ = timer.solve(problem, **kwargs)
+        timer.residuals = None  # the benchmark's own copy of the per-step residuals: not servocon's
         current, peak = tracemalloc.get_traced_memory()
         names = (
             "t",
@@ -311,7 +312,7 @@ def child_main(spec: dict) -> None:
             while isinstance(root.base, np.ndarray):
                 root = root.base
             bases[id(root)] = root.nbytes
-            if root is not array:
+            if root is not array and root.nbytes > array.nbytes:
                 views.append(f"{name} {array.shape} is a view of a {root.shape} array")
         steps = len(result.t) - 1
         loop_kind = result.provenance.get("loop")
@@ -367,17 +368,17 @@ def reference_for(name, problem, result, baselines_module, idas):
 
 
 def paper_rows(timer, repeats, work: Path, flags: list[str]):
+    import baselines as bl
+
     import servocon
     import servocon.solvers.compiled as blocks
-
-    import baselines as bl
 
     rows, baseline_rows, notes = [], [], []
     for name, t_end in PAPER_ROWS:
         log(f"paper model {name}: build")
         start = time.perf_counter()
         problem = servocon.load(name)
-        problem.compiled
+        _ = problem.compiled  # build the CasADi functions
         analysis = problem.analysis()
         build = time.perf_counter() - start
         kwargs = {"formulation": "projection", "method": "euler", "dt": DT, "t_end": t_end}
@@ -427,7 +428,7 @@ def paper_rows(timer, repeats, work: Path, flags: list[str]):
         label, u_ref, q_ref = reference_for(name, problem, reference, bl, idas)
         u_scale = max(float(np.max(np.abs(u_ref))), 1e-300) if u_ref is not None else None
 
-        def accuracy(u):
+        def accuracy(u, u_ref=u_ref, u_scale=u_scale):
             if u_ref is None:
                 return "n/a"
             err = float(np.max(np.abs(u - u_ref)))
@@ -526,7 +527,7 @@ def scaling_rows(timer, repeats, sizes, flags):
         try:
             start = time.perf_counter()
             problem = servocon.load("serial-arm", n=n)
-            problem.compiled
+            _ = problem.compiled  # build the CasADi functions
             problem.analysis()
             build = time.perf_counter() - start
         except Exception as exc:  # noqa: BLE001 - the model may still be in progress
@@ -606,8 +607,12 @@ def plot_scaling(rows, paper, path: Path, repeats: int) -> bool:
     for p in paper:
         ax.loglog([p["f"]], [p["per_step"] * 1e6], "k^", ms=7)
         ax.annotate(p["name"], (p["f"], p["per_step"] * 1e6), textcoords="offset points", xytext=(5, -10), fontsize=8)
+    if rows:
+        ax.set_xticks([r["f"] for r in rows])
+        ax.set_xticklabels([str(r["f"]) for r in rows])
+        ax.minorticks_off()
     ax.set_xlabel("degrees of freedom f")
-    ax.set_ylabel("loop time per step [µs] (best of %d)" % repeats)
+    ax.set_ylabel(f"loop time per step [µs] (best of {repeats})")
     ax.set_title(title, fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, title="▲: paper models, machine code", title_fontsize=8)
@@ -641,8 +646,10 @@ def render(args, repeats, info, paper, baseline_rows, paper_notes, scaling, skip
         "",
         f"Generated {datetime.datetime.now().isoformat(timespec='seconds')} by `python benchmarks/run.py"
         + (" --quick" if args.quick else "")
-        + f"` in {elapsed:.0f} s. **Every timing is the best of {repeats} repeats** (serial-arm n > 20: best of "
-        f"{min(repeats, 3)}); the machine is shared, so single numbers can be off by tens of percent.",
+        + f"` in {elapsed:.0f} s. **Every timing is the best of {repeats} repeats**"
+        + (f" (serial-arm n > 20: best of {min(repeats, 3)})" if repeats > 3 and not args.quick else "")
+        + "; the machine is shared, so single numbers can be off by tens of percent. The 10^6-step memory run "
+        "is a single run.",
         "",
         *info,
         "",
@@ -769,8 +776,9 @@ def render(args, repeats, info, paper, baseline_rows, paper_notes, scaling, skip
                 f"The compiled Newton (`fast_newton`) stops at a scaled residual below abstol = {abstol:g} or after "
                 f"{max_iter} iterations. "
                 + (
-                    f"For n = {', '.join(stuck)} the median residual after Newton is above abstol (rounding "
-                    f"floor), so those steps run all {max_iter} iterations: part of the growth in f is that."
+                    f"For n = {', '.join(stuck)} the median residual after Newton is above abstol (a rounding "
+                    f"floor): those steps stop only at the iteration limit or on the step tolerance, which "
+                    f"inflates the cost per step and the fitted exponent."
                     if stuck
                     else "Every size reaches it."
                 ),

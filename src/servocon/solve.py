@@ -15,7 +15,7 @@ from servocon.formulations import BUILDERS, choose_partition
 from servocon.initial import consistent_initial_state
 from servocon.result import Result, SolverStats
 from servocon.solvers.bdf import BDF
-from servocon.solvers.newton import NewtonOptions, gauss_newton
+from servocon.solvers.newton import NewtonOptions, gauss_newton, state_scale
 from servocon.solvers.radau import RadauIIA
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
@@ -63,9 +63,10 @@ def _run_compiled(solver, progress, jit: bool | None):
     rows = np.max(np.abs(np.array(J)), axis=1)
     rows[rows == 0] = 1.0
     scale = 1.0 / rows
+    columns = state_scale(*history)
     if jit is None:
-        jit = steps >= JIT_MIN_STEPS or blocks.is_cached(solver.system, k, scale)
-    block = blocks.compiled_block(solver.system, k, scale, jit=jit and blocks.compiler_available())
+        jit = steps >= JIT_MIN_STEPS or blocks.is_cached(solver.system, k, scale, columns)
+    block = blocks.compiled_block(solver.system, k, scale, columns, jit=jit and blocks.compiler_available())
     times = t0 + dt * np.arange(k, steps + 1)
     exogenous = solver.system.exogenous(times)
     X, R = blocks.run_blocks(
@@ -266,7 +267,8 @@ def solve(
     # The compiled step tests convergence on the residual, which cannot see the
     # dt^(index-1)-scaled components of index >= 4 systems: those keep the Python loop.
     if compiled or (automatic and form.system.index <= COMPILED_MAX_INDEX):
-        output = _run_compiled(solver, update, jit=compiled == "jit" or None)
+        # True: CasADi's virtual machine; "jit": machine code; None: machine code when it pays or is cached.
+        output = _run_compiled(solver, update, jit={"jit": True, True: False}.get(compiled))
     try:
         if output is None:
             output = solver.run(progress=update)

@@ -39,7 +39,7 @@ BLOCK = 1024
 # iteration limit (the predictor is O(dt^2) accurate; 2-3 iterations are
 # typical, linear problems need one or two).
 ABSTOL = 1e-15
-ABSTOL_STEP = 1e-15
+ABSTOL_STEP = 1e-13
 MAX_ITERATIONS = 12
 # A step whose scaled residual after Newton exceeds this has failed.
 FAILURE_RESIDUAL = 1e-8
@@ -55,14 +55,21 @@ def compiler_available() -> bool:
     return shutil.which(os.environ.get("CC", "gcc")) is not None
 
 
-def _step_function(system: ImplicitSystem, order: int, row_scale: np.ndarray) -> ca.Function:
-    """``(H, w, inv_dt) -> (H_next, residual)``; ``H`` stacks ``x_n, x_{n-1}, ...`` (``order`` states)."""
+def _step_function(system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray) -> ca.Function:
+    """``(H, w, inv_dt) -> (H_next, residual)``; ``H`` stacks ``x_n, x_{n-1}, ...`` (``order`` states).
+
+    Newton works on ``xi = x / column_scale`` with the rows scaled by ``row_scale``, so its absolute
+    tolerances are relative ones: the step test stops at the rounding floor after 2-3 iterations
+    instead of running into the iteration limit on large systems.
+    """
     n, nw = system.n, system.n_exogenous
     alpha = bdf_coefficients(order)
     H = ca.MX.sym("H", n * order)
     w = ca.MX.sym("w", nw)
     inv_dt = ca.MX.sym("inv_dt")
-    x = ca.MX.sym("x", n)
+    xi = ca.MX.sym("xi", n)
+    D = ca.DM(column_scale)
+    x = D * xi
     history = [H[j * n : (j + 1) * n] for j in range(order)]
     xdot = inv_dt * (alpha[0] * x + sum(a * h for a, h in zip(alpha[1:], history, strict=True)))
     G = ca.DM(row_scale) * system.residual(x, xdot, w)
@@ -70,21 +77,21 @@ def _step_function(system: ImplicitSystem, order: int, row_scale: np.ndarray) ->
     rootfinder = ca.rootfinder(
         "newton",
         "fast_newton",
-        {"x": x, "p": parameters, "g": G},
+        {"x": xi, "p": parameters, "g": G},
         # Failures are detected from the returned residual (and reported by the Python loop).
         {"abstol": ABSTOL, "abstolStep": ABSTOL_STEP, "max_iter": MAX_ITERATIONS, "error_on_fail": False},
     )
     guess = 2 * history[0] - history[1] if order > 1 else history[0]
-    x_new = rootfinder(guess, parameters)
-    residual_fn = ca.Function("g", [x, parameters], [G])
-    residual = ca.norm_inf(residual_fn(x_new, parameters))
+    xi_new = rootfinder(guess / D, parameters)
+    residual = ca.norm_inf(ca.Function("g", [xi, parameters], [G])(xi_new, parameters))
+    x_new = D * xi_new
     H_next = ca.vertcat(x_new, H[: n * (order - 1)]) if order > 1 else x_new
     return ca.Function("bdf_step", [H, w, inv_dt], [H_next, residual])
 
 
-def is_cached(system: ImplicitSystem, order: int, row_scale: np.ndarray) -> bool:
+def is_cached(system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray) -> bool:
     """Whether a machine-code block of this system is in the memory or disk cache."""
-    key = _key(_step_function(system, order, row_scale), order, True)
+    key = _key(_step_function(system, order, row_scale, column_scale), order, True)
     return key in _MEMORY or (cache_directory() / f"bdf-{key}.casadi").exists()
 
 
@@ -92,9 +99,11 @@ def _key(step: ca.Function, order: int, jit: bool) -> str:
     return hashlib.sha256((step.serialize() + f"|{order}|{BLOCK}|{jit}").encode()).hexdigest()[:24]
 
 
-def compiled_block(system: ImplicitSystem, order: int, row_scale: np.ndarray, jit: bool = True) -> ca.Function:
+def compiled_block(
+    system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray, jit: bool = True
+) -> ca.Function:
     """``(H0, W, inv_dt) -> (H, residuals)`` over ``BLOCK`` steps; ``W`` is ``n_w x BLOCK``."""
-    step = _step_function(system, order, row_scale)
+    step = _step_function(system, order, row_scale, column_scale)
     key = _key(step, order, jit)
     if key in _MEMORY:
         return _MEMORY[key]
