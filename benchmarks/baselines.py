@@ -284,7 +284,7 @@ def newton_euler(model, problem, actuated, dt, steps, q0, v0, u0, tol=1e-10, max
         args = (Z[n, :f], Z[n, f : 2 * f], d[0, n + 1], d[2, n + 1])
         r = residual(z, *args)
         previous = np.inf
-        for it in range(max_iter):
+        for it in range(max_iter):  # noqa: B007 - the count is used after the loop
             for j in range(n_z):
                 hj = eps * max(1.0, abs(z[j]))
                 zj = z.copy()

@@ -854,7 +854,8 @@ def render(args, repeats, info, paper, baseline_rows, paper_notes, scaling, skip
         [f"- **{f}**" for f in flags]
         if flags
         else [
-            "None: every method agrees with servocon's machine code to 1e-6 relative, and every loop was the one requested."
+            "None: every method agrees with servocon's machine code to 1e-6 relative, "
+            "and every loop was the one requested."
         ]
     )
     return "\n".join(lines) + "\n"
