@@ -19,7 +19,7 @@ from scipy.interpolate import CubicSpline
 
 from servocon.exceptions import ConvergenceError, OptionError
 from servocon.result import Result, SolverStats
-from servocon.solve import build_result
+from servocon.solve import build_result, provenance
 from servocon.solvers.buffered import BufferedFunction
 
 
@@ -75,14 +75,5 @@ def simulate(
     X = solution.y.T
     U = np.array([u_of_t(t) for t in solution.t])
     stats = SolverStats(steps=int(solution.t.size), wall_time=time.perf_counter() - start)
-    provenance = {
-        "model": problem.name,
-        "parameters": dict(problem.parameters),
-        "formulation": "forward simulation",
-        "method": method,
-        "dt": None,
-        "rtol": rtol,
-        "atol": atol,
-        "maneuver_end": problem.trajectory.t_end,
-    }
-    return build_result(problem, solution.t, X[:, :f], X[:, f:], U, stats, provenance)
+    info = provenance(problem, "forward simulation", method, None, t_span[0], t_span[1], rtol=rtol, atol=atol)
+    return build_result(problem, solution.t, X[:, :f], X[:, f:], U, stats, info)

@@ -283,9 +283,9 @@ def solve(
     Phi, H, h, A, M, B = _batched(problem, Q, V, U)
     _check_singularity(problem, form, t, Q, H, M, B)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
-    provenance = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
-    provenance["loop"] = getattr(output, "compiled", "Python")
-    result = build_result(problem, t, Q, V, U, stats, provenance, batched=(Phi, H, h, A))
+    info = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
+    info["loop"] = output.compiled
+    result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A))
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
     return result
@@ -319,22 +319,8 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
         jacobian_evaluations=int(info.get("n_call_jacF", 0)),
         wall_time=time.perf_counter() - start,
     )
-    provenance = {
-        "model": problem.name,
-        "parameters": dict(problem.parameters),
-        "formulation": "ode",
-        "method": "cvodes",
-        "dt": dt,
-        "adaptive": True,
-        "rtol": rtol,
-        "atol": atol,
-        "t0": t0,
-        "t_end": t_end,
-        "maneuver_end": problem.trajectory.t_end,
-        "index": 1,
-        "servocon": _version(),
-    }
-    return build_result(problem, times, X[:, :f], X[:, f:], U, stats, provenance)
+    info = provenance(problem, "ode", "cvodes", dt, t0, t_end, adaptive=True, rtol=rtol, atol=atol, index=1)
+    return build_result(problem, times, X[:, :f], X[:, f:], U, stats, info)
 
 
 def _automatic_formulation(analysis, method: str | None) -> str:
@@ -415,22 +401,19 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
     solver = DerivativeArraySolver((F, z, Y), 2 * f + m, d, exogenous, z0, order=order)
     X, stats = solver.run(times)
     stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
-    provenance = {
-        "model": problem.name,
-        "parameters": dict(problem.parameters),
-        "formulation": formulation,
-        "method": "pointwise Newton" if formulation == "flat" else method,
-        "dt": dt,
-        "adaptive": False,
-        "t0": t0,
-        "t_end": t_end,
-        "maneuver_end": trajectory.t_end,
-        "index": analysis.index,
-        "array_level": level,
-        "internal_dynamics_dim": d,
-        "servocon": _version(),
-    }
-    return build_result(problem, times, X[:, :f], X[:, f : 2 * f], X[:, 2 * f :], stats, provenance)
+    info = provenance(
+        problem,
+        formulation,
+        "pointwise Newton" if formulation == "flat" else method,
+        dt,
+        t0,
+        t_end,
+        adaptive=False,
+        index=analysis.index,
+        array_level=level,
+        internal_dynamics_dim=d,
+    )
+    return build_result(problem, times, X[:, :f], X[:, f : 2 * f], X[:, 2 * f :], stats, info)
 
 
 def _consistent_array_point(F, z, Y, Y0, x0) -> np.ndarray:
@@ -504,22 +487,26 @@ def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batc
     )
 
 
-def _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end) -> dict:
-    info = {
+def provenance(problem, formulation: str, method: str | None, dt, t0: float, t_end: float, **details) -> dict:
+    """What produced a Result: model, parameters, formulation, method, step, times, version, and details."""
+    return {
         "model": problem.name,
         "parameters": dict(problem.parameters),
-        "formulation": form.name,
+        "formulation": formulation,
         "method": method,
         "dt": dt,
-        "adaptive": adaptive,
         "t0": t0,
         "t_end": t_end,
         "maneuver_end": problem.trajectory.t_end,
-        "index": form.system.index,
         "servocon": _version(),
+        **details,
     }
+
+
+def _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end) -> dict:
+    details = {"adaptive": adaptive, "index": form.system.index}
     if adaptive:
-        info.update(rtol=rtol, atol=atol)
+        details.update(rtol=rtol, atol=atol)
     if form.actuated:
-        info["partition"] = [problem.model.coordinate_names[i] for i in form.actuated]
-    return info
+        details["partition"] = [problem.model.coordinate_names[i] for i in form.actuated]
+    return provenance(problem, form.name, method, dt, t0, t_end, **details)
