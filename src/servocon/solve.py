@@ -64,9 +64,9 @@ def _run_compiled(solver, progress, jit: bool | None):
     rows[rows == 0] = 1.0
     scale = 1.0 / rows
     columns = state_scale(*history)
-    if jit is None:
-        jit = steps >= JIT_MIN_STEPS or blocks.is_cached(solver.system, k, scale, columns)
-    block = blocks.compiled_block(solver.system, k, scale, columns, jit=jit and blocks.compiler_available())
+    if jit is None and steps >= JIT_MIN_STEPS:
+        jit = True
+    block, jit = blocks.compiled_block(solver.system, k, scale, columns, jit=jit)
     times = t0 + dt * np.arange(k, steps + 1)
     exogenous = solver.system.exogenous(times)
     X, R = blocks.run_blocks(

@@ -89,30 +89,29 @@ def _step_function(system: ImplicitSystem, order: int, row_scale: np.ndarray, co
     return ca.Function("bdf_step", [H, w, inv_dt], [H_next, residual])
 
 
-def is_cached(system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray) -> bool:
-    """Whether a machine-code block of this system is in the memory or disk cache."""
-    key = _key(_step_function(system, order, row_scale, column_scale), order, True)
-    return key in _MEMORY or (cache_directory() / f"bdf-{key}.casadi").exists()
-
-
 def _key(step: ca.Function, order: int, jit: bool) -> str:
     return hashlib.sha256((step.serialize() + f"|{order}|{BLOCK}|{jit}").encode()).hexdigest()[:24]
 
 
 def compiled_block(
-    system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray, jit: bool = True
-) -> ca.Function:
-    """``(H0, W, inv_dt) -> (H, residuals)`` over ``BLOCK`` steps; ``W`` is ``n_w x BLOCK``."""
+    system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray, jit: bool | None = True
+) -> tuple[ca.Function, bool]:
+    """``(H0, W, inv_dt) -> (H, residuals)`` over ``BLOCK`` steps (``W`` is ``n_w x BLOCK``), and whether
+    it is machine code.  ``jit=None``: machine code if it is already cached, else the virtual machine."""
     step = _step_function(system, order, row_scale, column_scale)
+    if jit is None:
+        machine = _key(step, order, True)
+        jit = machine in _MEMORY or (cache_directory() / f"bdf-{machine}.casadi").exists()
+    jit = bool(jit) and compiler_available()
     key = _key(step, order, jit)
     if key in _MEMORY:
-        return _MEMORY[key]
+        return _MEMORY[key], jit
     path = cache_directory() / f"bdf-{key}.casadi"
     if jit and path.exists():
         try:
             block = ca.Function.load(str(path))
             _MEMORY[key] = block
-            return block
+            return block, jit
         except RuntimeError:
             path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
     chain = step.mapaccum("bdf_block", BLOCK, [0], [0])
@@ -158,7 +157,7 @@ def compiled_block(
         if scratch is not None:
             shutil.rmtree(scratch, ignore_errors=True)
     _MEMORY[key] = block
-    return block
+    return block, jit
 
 
 def run_blocks(
