@@ -36,13 +36,16 @@ from servocon.solvers.system import ImplicitSystem
 BLOCK = 1024
 # Newton inside the compiled step: scaled residual and step tolerances (at
 # rounding level: the compiled loop must give the Python loop's answer) and the
-# iteration limit (the predictor is O(dt^2) accurate; 2-3 iterations are
-# typical, linear problems need one or two).
+# iteration limit.  The predictor is O(dt^2) accurate and Newton quadratic, so
+# 2-3 iterations reach rounding; a 4th only re-measures noise (the crane: 7.6 ->
+# 4.4 us/step from 12 to 3-4 iterations, same solution).  A step that needs more
+# fails the residual test below and the Python loop takes over.
 ABSTOL = 1e-15
 ABSTOL_STEP = 1e-13
-MAX_ITERATIONS = 12
-# A step whose scaled residual after Newton exceeds this has failed.
-FAILURE_RESIDUAL = 1e-8
+MAX_ITERATIONS = 4
+# A step whose scaled residual after Newton exceeds this has failed (rounding
+# leaves 1e-17 .. 1e-14, from the two-mass system to the 20-link arm).
+FAILURE_RESIDUAL = 1e-10
 
 _MEMORY: dict[str, ca.Function] = {}
 
