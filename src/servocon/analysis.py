@@ -49,7 +49,6 @@ import numpy as np
 import scipy.linalg
 import sympy as sp
 
-from servocon.derivative_array import DerivativeArray
 from servocon.exceptions import ConvergenceError, RealizationError, ServoconError, ServoconWarning
 from servocon.initial import static_equilibrium
 from servocon.problem import RANK_RTOL, numerical_rank
@@ -213,8 +212,8 @@ def _level_ranks(J: np.ndarray, n: int) -> _LevelRanks:
 
 def _derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level: int):
     """Index, flatness order and free states from the derivative array."""
-    f, m = problem.n_coordinates, problem.n_inputs
-    array = DerivativeArray(problem.compiled, m)
+    f = problem.n_coordinates
+    array = problem.compiled.derivative_array
     n = array.n
     p = problem.parameter_vector
     z = np.concatenate([q_test, np.zeros(n - f), np.zeros(n)])

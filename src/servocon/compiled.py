@@ -8,6 +8,7 @@ changing a parameter value never recompiles.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import sympy as sp
@@ -37,6 +38,14 @@ class CompiledProblem:
     h: ca.SX
     dynamics: ca.Function
     outputs: ca.Function
+
+    @cached_property
+    def derivative_array(self):
+        """The derivative array of DAE (11), built once and shared by analysis, initial values and solvers
+        (its levels are compiled lazily and kept; parameters are an input, so it serves every parameter set)."""
+        from servocon.derivative_array import DerivativeArray
+
+        return DerivativeArray(self, self.B.size2())
 
     @classmethod
     def build(cls, model: MechanicalModel, Phi: sp.Matrix, H: sp.Matrix, h: sp.Matrix) -> CompiledProblem:

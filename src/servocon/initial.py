@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from servocon.derivative_array import DerivativeArray
 from servocon.exceptions import ConvergenceError, ModelError
 from servocon.solvers.newton import gauss_newton
 
@@ -34,6 +33,7 @@ class InitialState:
     u: np.ndarray
     a: np.ndarray
     residuals: dict[str, float]
+    array_point: np.ndarray  # consistent (x, x', ..., x^(level+1)) of the derivative array at the index level
 
 
 def static_equilibrium(problem, y: np.ndarray, q_guess=None) -> tuple[np.ndarray, np.ndarray] | None:
@@ -90,7 +90,7 @@ def consistent_initial_state(problem, t0: float, index: int | None, q=None, v=No
     v_guess = np.zeros(f) if v is None else problem._v(v)
     u_guess = np.zeros(m) if u_guess is None else u_guess
     level = index if index is not None else 2 * f + 2
-    array = DerivativeArray(problem.compiled, m)
+    array = problem.compiled.derivative_array
     n = array.n
     residual, jacobian = array.functions(level)
     Y = problem.trajectory.derivatives(t0, level)[:, 0, :].ravel()
@@ -135,4 +135,4 @@ def consistent_initial_state(problem, t0: float, index: int | None, q=None, v=No
             f"The computed initial state of '{problem.name}' violates the {worst}-level servo-constraint by "
             f"{residuals[worst]:.2e} (relative); the derivative array is ill-conditioned at t0 = {t0} s."
         )
-    return InitialState(float(t0), q0, v0, u0, accelerations(problem, q0, v0, u0), residuals)
+    return InitialState(float(t0), q0, v0, u0, accelerations(problem, q0, v0, u0), residuals, full(outcome.x))

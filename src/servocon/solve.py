@@ -15,7 +15,7 @@ from servocon.formulations import BUILDERS, choose_partition
 from servocon.initial import consistent_initial_state
 from servocon.result import Result, SolverStats
 from servocon.solvers.bdf import BDF
-from servocon.solvers.newton import NewtonOptions, gauss_newton, state_scale
+from servocon.solvers.newton import NewtonOptions, state_scale
 from servocon.solvers.radau import RadauIIA
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
@@ -363,7 +363,6 @@ def _array_level(analysis, formulation: str) -> int:
 
 
 def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, initial_state, start) -> Result:
-    from servocon.derivative_array import DerivativeArray
     from servocon.solvers.array import DerivativeArraySolver
 
     solver_class, options = _solver_class(method)
@@ -378,8 +377,7 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
     f, m = problem.n_coordinates, problem.n_inputs
     level = _array_level(analysis, formulation)
     d = analysis.internal_dynamics_dim if formulation == "reduced" else 0
-    array = DerivativeArray(problem.compiled, m)
-    F, z, Y, p = array.expression(level)
+    F, z, Y, p = problem.compiled.derivative_array.expression(level)
     F = ca.substitute(F, p, ca.DM(problem.parameter_vector))
     trajectory = problem.trajectory
 
@@ -392,7 +390,8 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
 
     q_init, v_init = (None, None) if initial_state is None else initial_state
     init = consistent_initial_state(problem, t0, analysis.index, q_init, v_init)
-    z0 = _consistent_array_point(F, z, Y, exogenous(t0)[0], np.concatenate([init.q, init.v, init.u]))
+    # The level-`level` array is a prefix (rows and unknowns) of the index-level one the initial state solved.
+    z0 = init.array_point[: z.numel()]
     steps = int(np.floor((t_end - t0) / dt + 1e-9))
     times = t0 + dt * np.arange(steps + 1)
     if t_end - times[-1] > 1e-9 * dt:
@@ -414,31 +413,6 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
         internal_dynamics_dim=d,
     )
     return build_result(problem, times, X[:, :f], X[:, f : 2 * f], X[:, 2 * f :], stats, info)
-
-
-def _consistent_array_point(F, z, Y, Y0, x0) -> np.ndarray:
-    """A point of the array with the state ``x0`` (already consistent), by Gauss-Newton on the derivatives."""
-    n = x0.size
-    fun = ca.Function("array", [z, Y], [F, ca.jacobian(F, z)])
-    z_full = np.concatenate([x0, np.zeros(z.numel() - n)])
-
-    def full(w):
-        out = z_full.copy()
-        out[n:] = w
-        return out
-
-    outcome = gauss_newton(
-        lambda w: np.array(fun(full(w), Y0)[0]).ravel(),
-        lambda w: np.array(fun(full(w), Y0)[1])[:, n:],
-        z_full[n:],
-        tol=1e-13,
-        acceptable=1e-10,
-    )
-    if not outcome.converged:
-        raise ConvergenceError(
-            f"The derivative array has no consistent point at the initial state (residual {outcome.residual_norm:.2e})."
-        )
-    return full(outcome.x)
 
 
 def _version() -> str:
