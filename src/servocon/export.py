@@ -31,7 +31,7 @@ from servocon.exceptions import OptionError
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.initial import consistent_initial_state
 from servocon.io import write_text_atomic
-from servocon.solvers.compiled import ABSTOL, ABSTOL_STEP, MAX_ITERATIONS
+from servocon.solvers import compiled as blocks
 from servocon.trajectory import RestToRest
 
 STEP_NAME = "servocon_step"
@@ -74,27 +74,15 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
     actuated = choose_partition(problem, init.q, partition)
     form = BUILDERS[formulation](problem, analysis.index or 0, actuated)
     system = form.system
-    n = system.n
-    x_prev = ca.SX.sym("x_n", n)
-    t_next = ca.SX.sym("t_next")
-    x = ca.SX.sym("x", n)
-    w = ca.vertcat(*trajectory_expression(problem.trajectory, t_next, 2))
-    G = system.residual(x, (x - x_prev) / dt, w)
-    # Rows scaled like the compiled loop's, so the tolerances mean the same.
-    J = ca.Function("J", [x, x_prev, t_next], [ca.jacobian(G, x)])(x_prev, x_prev, t_next)
     x0 = form.assemble(init.q, init.v, init.u, init.a)
-    rows = np.max(np.abs(np.array(ca.Function("J0", [x_prev, t_next], [J])(x0, 0.0))), axis=1)
-    rows[rows == 0] = 1.0
-    G = ca.DM(1.0 / rows) * G
-    p = ca.vertcat(x_prev, t_next)
-    rootfinder = ca.rootfinder(
-        "newton",
-        "fast_newton",
-        {"x": x, "p": p, "g": G},
-        {"abstol": ABSTOL, "abstolStep": ABSTOL_STEP, "max_iter": MAX_ITERATIONS, "error_on_fail": False},
-    )
-    x_next = rootfinder(x_prev, p)
-    residual = ca.norm_inf(ca.Function("g", [x, p], [G])(x_next, p))
+    # The compiled loop's backward-Euler step (same scaling and tolerances), fed with y~(t) in C.
+    rows, columns = blocks.step_scales(system, 1, x0[None, :], dt)
+    bdf_step = blocks.step_function(system, 1, rows, columns)
+    t = ca.SX.sym("t")
+    exogenous = ca.Function("y_ref", [t], [ca.vertcat(*trajectory_expression(problem.trajectory, t, 2))])
+    x_prev = ca.MX.sym("x_n", system.n)
+    t_next = ca.MX.sym("t_next")
+    x_next, residual = bdf_step(x_prev, exogenous(t_next), 1.0 / dt)
     f, m = problem.n_coordinates, problem.n_inputs
     step = ca.Function(
         STEP_NAME,

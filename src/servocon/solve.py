@@ -15,7 +15,7 @@ from servocon.formulations import BUILDERS, choose_partition
 from servocon.initial import consistent_initial_state
 from servocon.result import Result, SolverStats
 from servocon.solvers.bdf import BDF
-from servocon.solvers.newton import NewtonOptions, state_scale
+from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.radau import RadauIIA
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
@@ -45,7 +45,6 @@ def _run_compiled(solver, progress, jit: bool | None):
     (many steps) or is already cached."""
     from servocon.solvers import compiled as blocks
     from servocon.solvers.base import SolverOutput, SolverStats
-    from servocon.solvers.bdf import bdf_step_function
 
     start = time.perf_counter()
     t0, t_end, dt, k = solver.t0, solver.t_end, solver.dt, solver.order
@@ -56,14 +55,7 @@ def _run_compiled(solver, progress, jit: bool | None):
     for _ in range(k - 1):
         solver.step()
     history = np.array(solver.states[::-1][:k])
-    x = history[0]
-    _, J = bdf_step_function(solver.system)(
-        x, bdf_coefficients_leading(k) / dt, np.zeros_like(x), np.zeros(solver.system.n_exogenous)
-    )
-    rows = np.max(np.abs(np.array(J)), axis=1)
-    rows[rows == 0] = 1.0
-    scale = 1.0 / rows
-    columns = state_scale(*history)
+    scale, columns = blocks.step_scales(solver.system, k, history, dt)
     if jit is None and steps >= JIT_MIN_STEPS:
         jit = True
     block, jit = blocks.compiled_block(solver.system, k, scale, columns, jit=jit)
@@ -78,12 +70,6 @@ def _run_compiled(solver, progress, jit: bool | None):
     x = np.vstack([np.array(solver.states), X])
     stats = SolverStats(steps=steps, wall_time=time.perf_counter() - start)  # compiled Newton is not counted
     return SolverOutput(t=t, x=x, stats=stats, compiled="machine code" if jit else "CasADi virtual machine")
-
-
-def bdf_coefficients_leading(order: int) -> float:
-    from servocon.solvers.bdf import bdf_coefficients
-
-    return float(bdf_coefficients(order)[0])
 
 
 def _solver_class(method: str):

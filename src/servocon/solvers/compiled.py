@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from servocon.solvers.bdf import bdf_coefficients
+from servocon.solvers.newton import state_scale
 from servocon.solvers.system import ImplicitSystem
 
 # Steps per compiled call: large enough that the call overhead vanishes
@@ -58,7 +59,7 @@ def compiler_available() -> bool:
     return shutil.which(os.environ.get("CC", "gcc")) is not None
 
 
-def _step_function(system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray) -> ca.Function:
+def step_function(system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray) -> ca.Function:
     """``(H, w, inv_dt) -> (H_next, residual)``; ``H`` stacks ``x_n, x_{n-1}, ...`` (``order`` states).
 
     Newton works on ``xi = x / column_scale`` with the rows scaled by ``row_scale``, so its absolute
@@ -92,6 +93,19 @@ def _step_function(system: ImplicitSystem, order: int, row_scale: np.ndarray, co
     return ca.Function("bdf_step", [H, w, inv_dt], [H_next, residual])
 
 
+def step_scales(system: ImplicitSystem, order: int, history: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Row scales (inverse row max-norms of the step Jacobian) and column scales (state magnitudes)
+    at the start, for :func:`step_function`."""
+    from servocon.solvers.bdf import bdf_step_function
+
+    x = history[0]
+    alpha0 = float(bdf_coefficients(order)[0])
+    _, J = bdf_step_function(system)(x, alpha0 / dt, np.zeros_like(x), np.zeros(system.n_exogenous))
+    rows = np.max(np.abs(np.array(J)), axis=1)
+    rows[rows == 0] = 1.0
+    return 1.0 / rows, state_scale(*history)
+
+
 def _key(step: ca.Function, order: int, jit: bool) -> str:
     return hashlib.sha256((step.serialize() + f"|{order}|{BLOCK}|{jit}").encode()).hexdigest()[:24]
 
@@ -101,7 +115,7 @@ def compiled_block(
 ) -> tuple[ca.Function, bool]:
     """``(H0, W, inv_dt) -> (H, residuals)`` over ``BLOCK`` steps (``W`` is ``n_w x BLOCK``), and whether
     it is machine code.  ``jit=None``: machine code if it is already cached, else the virtual machine."""
-    step = _step_function(system, order, row_scale, column_scale)
+    step = step_function(system, order, row_scale, column_scale)
     if jit is None:
         machine = _key(step, order, True)
         jit = machine in _MEMORY or (cache_directory() / f"bdf-{machine}.casadi").exists()
