@@ -11,3 +11,14 @@ def _quiet_physics_warnings():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ServoconWarning)
         yield
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _session_compile_cache(tmp_path_factory):
+    """Machine-code blocks go to a cache of this test session, not the user's ``~/.cache/servocon``:
+    whether a solve finds a block cached (``compiled=None`` then runs machine code) must not depend on
+    what ran on the machine before."""
+    patch = pytest.MonkeyPatch()
+    patch.setenv("SERVOCON_CACHE", str(tmp_path_factory.mktemp("servocon-cache")))
+    yield
+    patch.undo()

@@ -374,3 +374,21 @@ def test_cvodes_route_for_orthogonal_realization():
     assert r.stats.steps > 0 and r.provenance["method"] == "cvodes"
     with pytest.raises(RealizationError, match="orthogonal realization"):
         servocon.load("crane2d").solve(formulation="ode", method="cvodes")
+
+
+def test_compiled_loop_reuses_the_jacobian_and_matches_the_python_loop():
+    """Simplified Newton in the compiled loop: a linear model (two-mass) never re-evaluates its step
+    Jacobian after the first; the arm (index 1) reuses it on most steps; the crane (index 3, nonlinear)
+    needs it nearly every step.  All give the Python loop's solution (exact Newton) to rounding."""
+    counts = {}
+    for name, t_end in (("two-mass", 2.0), ("arm", 2.0), ("crane2d", 1.0)):
+        problem = servocon.load(name)
+        fast = problem.solve(method="euler", t_end=t_end, compiled=True)
+        slow = problem.solve(method="euler", t_end=t_end, compiled=False)
+        assert fast.provenance["loop"] == "CasADi virtual machine"
+        counts[name] = fast.stats.jacobian_evaluations / fast.stats.steps
+        # Both stop at the same backward error (1e-13); the inputs of index-3 systems carry
+        # rounding noise ~eps dt^-2 |u| (1e-9 relative at dt = 1 ms).
+        assert np.max(np.abs(fast.q - slow.q)) < 1e-10 * max(1.0, np.max(np.abs(slow.q)))
+        assert np.max(np.abs(fast.u - slow.u)) < 1e-7 * np.max(np.abs(slow.u))
+    assert counts["two-mass"] < 0.01 and counts["arm"] < 0.5 and counts["crane2d"] > 0.5

@@ -75,9 +75,10 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
     form = BUILDERS[formulation](problem, analysis.index or 0, actuated)
     system = form.system
     x0 = form.assemble(init.q, init.v, init.u, init.a)
-    # The compiled loop's backward-Euler step (same scaling and tolerances), fed with y~(t) in C.
+    # The compiled loop's backward-Euler Newton (same scaling and tests), from the given state alone, fed with
+    # y~(t) in C.
     rows, columns = blocks.step_scales(system, 1, x0[None, :], dt)
-    bdf_step = blocks.step_function(system, 1, rows, columns)
+    bdf_step = blocks.stateless_step_function(system, rows, columns)
     t = ca.SX.sym("t")
     exogenous = ca.Function("y_ref", [t], [ca.vertcat(*trajectory_expression(problem.trajectory, t, 2))])
     x_prev = ca.MX.sym("x_n", system.n)

@@ -48,27 +48,39 @@ def _run_compiled(solver, progress, jit: bool | None):
 
     start = time.perf_counter()
     t0, t_end, dt, k = solver.t0, solver.t_end, solver.dt, solver.order
+    depth = blocks.history_depth(k)
     steps = int(round((t_end - t0) / dt))
-    if abs(t0 + steps * dt - t_end) > 1e-9 * dt or steps < k:
+    if abs(t0 + steps * dt - t_end) > 1e-9 * dt or steps < depth:
         return None  # t_end off the grid: the Python loop handles the short last step
-    # Starting steps as the Python method takes them (Radau IIA for BDF-k, k > 1).
-    for _ in range(k - 1):
+    # Starting steps as the Python method takes them (Radau IIA for BDF-k, k > 1), until the
+    # compiled predictor has its history.
+    for _ in range(depth - 1):
         solver.step()
-    history = np.array(solver.states[::-1][:k])
+    history = np.array(solver.states[::-1][:depth])
     scale, columns = blocks.step_scales(solver.system, k, history, dt)
     if jit is None and steps >= JIT_MIN_STEPS:
         jit = True
     block, jit = blocks.compiled_block(solver.system, k, scale, columns, jit=jit)
-    times = t0 + dt * np.arange(k, steps + 1)
-    exogenous = solver.system.exogenous(times)
-    X, R = blocks.run_blocks(
-        block, history, exogenous, dt, None if progress is None else (lambda done: progress(times[done - 1]))
+    times = t0 + dt * np.arange(depth, steps + 1)
+    inverse = blocks.initial_inverse(solver.system, k, scale, columns)
+    run = blocks.run_blocks(
+        block,
+        inverse,
+        history,
+        times,
+        dt,
+        solver.system.exogenous,
+        None if progress is None else (lambda done: progress(times[done - 1])),
     )
-    if not np.all(R <= blocks.FAILURE_RESIDUAL):
+    if not np.all(run.errors <= blocks.FAILURE_RESIDUAL):
         return None
     t = np.concatenate([solver.times, times])
-    x = np.vstack([np.array(solver.states), X])
-    stats = SolverStats(steps=steps, wall_time=time.perf_counter() - start)  # compiled Newton is not counted
+    x = np.vstack([np.array(solver.states), run.x])
+    stats = SolverStats(
+        steps=steps,
+        jacobian_evaluations=solver.jacobians + int(run.jacobians.sum()),
+        wall_time=time.perf_counter() - start,
+    )  # compiled Newton iterations are not counted
     return SolverOutput(t=t, x=x, stats=stats, compiled="machine code" if jit else "CasADi virtual machine")
 
 

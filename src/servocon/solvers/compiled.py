@@ -1,51 +1,78 @@
 """Fixed-step BDF over whole blocks of steps in one compiled call.
 
 The step equations ``F(x, (alpha_0 x + sum_j alpha_j x_{n+1-j}) / dt, w) = 0``
-are solved by CasADi's ``fast_newton`` rootfinder (exact Jacobian, dense QR,
-code-generation ready); ``mapaccum`` chains ``BLOCK`` steps, and the chain is
-compiled to machine code with the system C compiler (CasADi ``jit``), so a
-block of steps costs one call with no Python in the loop.  Each step also
-returns its scaled residual after Newton, so a failure is reported with its
-time, as in the Python loop.
+are solved in the scaled unknowns ``xi = x / column_scale`` with the rows
+scaled by ``row_scale``.  Newton is *simplified*: the inverse of the step
+Jacobian is carried from step to step and reused while it converges within
+``STALE_ITERATIONS`` iterations; when it does not, the Jacobian is evaluated at
+the current iterate, inverted, and Newton goes on with it (the new inverse is
+carried on).  Where the Jacobian changes too fast for reuse (index-3 systems
+with a nonlinear model: a one-step-old inverse measured ``||J^-1 (J - J_old)||
+~ 7e3`` on the crane), the next ``FRESH_AFTER_FAILURE`` steps evaluate it at
+the predictor straight away, and one Newton iteration usually suffices there.
+The linear algebra is CasADi's (``inv`` by sparse QR); every branch is a
+short-circuit ``if_else``, so a converged step costs only its residual
+evaluations and matrix-vector products.
 
-Without ``jit`` the chain runs in CasADi's virtual machine (no compile time;
-about 10x faster than the Python loop); with ``jit`` it is machine code
-(another ~5x; about 0.5-2 s of compiling).  Machine-code blocks are cached in
-memory and on disk (``$SERVOCON_CACHE`` or ``~/.cache/servocon``), keyed by
-a hash of the serialized step function, so a second run of the same problem
-starts without compiling.
+A step has converged when the componentwise backward error of its residual
+(Oettli & Prager: ``|G_i| / (|J| s)_i`` with ``s`` the magnitudes of the
+unknowns) is at the Python loop's threshold, or the last increment is below its
+relative tolerance (:mod:`servocon.solvers.newton`); each step returns the
+backward error at its solution, so a failure is reported with its time, as in
+the Python loop.
+
+``CHUNK`` steps are unrolled into one function and ``mapaccum`` chains
+``BLOCK / CHUNK`` chunks, so only one carried inverse per chunk is stored.  The
+chain is compiled to machine code with the system C compiler (CasADi ``jit``);
+without ``jit`` it runs in CasADi's virtual machine.  Inputs and outputs go
+through ``Function.buffer`` into preallocated arrays (converting numpy arrays
+to CasADi matrices cost ~1 us per step, more than the step).  Machine-code
+blocks are cached in memory and on disk (``$SERVOCON_CACHE`` or
+``~/.cache/servocon``), keyed by a hash of the serialized chunk, so a second
+run of the same problem starts without compiling.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from servocon.solvers.bdf import bdf_coefficients
-from servocon.solvers.newton import state_scale
+from servocon.solvers.bdf import bdf_coefficients, bdf_step_function
+from servocon.solvers.newton import NEWTON_BACKWARD_ERROR, NEWTON_RTOL, SCALE_FLOOR, state_scale
 from servocon.solvers.system import ImplicitSystem
 
 # Steps per compiled call: large enough that the call overhead vanishes
 # (~1 us per call against ~0.3-2 us per step), small enough that the last,
 # partly used block wastes little.
 BLOCK = 1024
-# Newton inside the compiled step: scaled residual and step tolerances (at
-# rounding level: the compiled loop must give the Python loop's answer) and the
-# iteration limit.  The predictor is O(dt^2) accurate and Newton quadratic, so
-# 2-3 iterations reach rounding; a 4th only re-measures noise (the crane: 7.6 ->
-# 4.4 us/step from 12 to 3-4 iterations, same solution).  A step that needs more
-# fails the residual test below and the Python loop takes over.
-ABSTOL = 1e-15
-ABSTOL_STEP = 1e-13
-MAX_ITERATIONS = 4
-# A step whose scaled residual after Newton exceeds this has failed (rounding
-# leaves 1e-17 .. 1e-14, from the two-mass system to the 20-link arm).
+# Steps unrolled per chunk: the carried inverse Jacobian (n^2 numbers) is
+# stored once per chunk, not once per step.
+CHUNK = 32
+# The predictor extrapolates the last PREDICTOR_POINTS states (quadratic:
+# O(dt^3) accurate), so one or two Newton iterations reach rounding level.
+PREDICTOR_POINTS = 3
+# Simplified-Newton iterations with the carried inverse before the Jacobian is
+# refreshed, and iterations with a fresh one before the step is declared failed.
+STALE_ITERATIONS = 3
+FRESH_ITERATIONS = 4
+# Increment test of the iterations with a reused inverse: they converge linearly (rate theta ~ 0.01-0.1),
+# so the error left after an increment d is ~theta |d|, not ~|d|^2 as with the exact Jacobian; at the
+# exact-Newton test's 1e-10 that left 1e-11 errors, the size of BDF6's at dt = 2.5 ms.
+STALE_RTOL = 1e-2 * NEWTON_RTOL
+# After the carried inverse failed, this many steps refresh it at the predictor
+# directly (not wasting STALE_ITERATIONS residual evaluations each), then reuse
+# is tried again.
+FRESH_AFTER_FAILURE = 8
+# A step whose backward error after Newton exceeds this has failed: the Python
+# loop takes over and reports it.
 FAILURE_RESIDUAL = 1e-10
 
 _MEMORY: dict[str, ca.Function] = {}
@@ -59,45 +86,214 @@ def compiler_available() -> bool:
     return shutil.which(os.environ.get("CC", "gcc")) is not None
 
 
-def step_function(system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray) -> ca.Function:
-    """``(H, w, inv_dt) -> (H_next, residual)``; ``H`` stacks ``x_n, x_{n-1}, ...`` (``order`` states).
+def history_depth(order: int) -> int:
+    """States carried from step to step: the ``order`` of BDF-k, at least the predictor's points."""
+    return max(order, PREDICTOR_POINTS)
 
-    Newton works on ``xi = x / column_scale`` with the rows scaled by ``row_scale``, so its absolute
-    tolerances are relative ones: the step test stops at the rounding floor after 2-3 iterations
-    instead of running into the iteration limit on large systems.
+
+def _extrapolation(points: int) -> list[float]:
+    """Weights of ``x_n, x_{n-1}, ...`` in the polynomial through ``points`` equidistant states, at ``t_{n+1}``."""
+    weights = []
+    for j in range(points):
+        w = 1.0
+        for i in range(points):
+            if i != j:
+                w *= (1 + i) / (i - j)
+        weights.append(w)
+    return weights
+
+
+@dataclass(frozen=True)
+class _StepEquations:
+    """Scaled step residual ``G(xi, p)`` and its Jacobian, ``p = (H, w, inv_dt)``."""
+
+    G: ca.Function
+    J: ca.Function
+    n: int
+    n_parameters: int
+
+    @classmethod
+    def build(cls, system: ImplicitSystem, order: int, depth: int, row_scale, column_scale) -> _StepEquations:
+        # In SX, so that the Jacobian is one sparse expression (~2x the residual's operations at n = 20),
+        # not reverse-mode sweeps through a called function (a 114,000-line C function at n = 20).
+        n = system.n
+        alpha = bdf_coefficients(order)
+        H = ca.SX.sym("H", n * depth)
+        w = ca.SX.sym("w", system.n_exogenous)
+        inv_dt = ca.SX.sym("inv_dt")
+        xi = ca.SX.sym("xi", n)
+        x = ca.DM(column_scale) * xi
+        history = [H[j * n : (j + 1) * n] for j in range(order)]
+        xdot = inv_dt * (alpha[0] * x + sum(a * h for a, h in zip(alpha[1:], history, strict=True)))
+        G = ca.DM(row_scale) * system.residual(x, xdot, w)
+        p = ca.vertcat(H, w, inv_dt)
+        return cls(
+            G=ca.Function("G", [xi, p], [G]),
+            J=ca.Function("J", [xi, p], [ca.jacobian(G, xi)]),
+            n=n,
+            n_parameters=p.numel(),
+        )
+
+    def predictor(self, H, column_scale):
+        """The scaled predictor: the polynomial through the last ``PREDICTOR_POINTS`` states of ``H``."""
+        n = self.n
+        weights = _extrapolation(PREDICTOR_POINTS)
+        return sum(c * H[j * n : (j + 1) * n] for j, c in enumerate(weights)) / ca.DM(column_scale)
+
+
+def _backward_error(g, denominators):
+    return ca.norm_inf(g / denominators)
+
+
+def _denominators(J_abs, s):
+    """``(|J| s)_i``, the size of the terms of each step equation (floored: never zero)."""
+    return ca.fmax(ca.mtimes(J_abs, s), np.finfo(float).tiny)
+
+
+def _magnitudes(xi):
+    """Magnitudes of the scaled unknowns for the backward error (as :func:`state_scale`)."""
+    return ca.fabs(xi) + SCALE_FLOOR * ca.fmax(ca.norm_inf(xi), 1.0)
+
+
+class _Newton:
+    """Newton iterations on the step equations with early exit.
+
+    Each level is a short-circuit ``if_else``, so a converged step runs no further iteration.  A chain
+    maps ``(xi, g, s, denominators, p, matrix) -> (xi, backward error, flag)``: ``g = G(xi)``, ``s``
+    the magnitudes of the unknowns, ``denominators = |J| s``; ``flag`` is 0 when it converged, else
+    that of ``on_failure``.
     """
-    n, nw = system.n, system.n_exogenous
-    alpha = bdf_coefficients(order)
-    H = ca.MX.sym("H", n * order)
-    w = ca.MX.sym("w", nw)
-    inv_dt = ca.MX.sym("inv_dt")
-    xi = ca.MX.sym("xi", n)
-    D = ca.DM(column_scale)
-    x = D * xi
-    history = [H[j * n : (j + 1) * n] for j in range(order)]
-    xdot = inv_dt * (alpha[0] * x + sum(a * h for a, h in zip(alpha[1:], history, strict=True)))
-    G = ca.DM(row_scale) * system.residual(x, xdot, w)
-    parameters = ca.vertcat(H, w, inv_dt)
-    rootfinder = ca.rootfinder(
-        "newton",
-        "fast_newton",
-        {"x": xi, "p": parameters, "g": G},
-        # Failures are detected from the returned residual (and reported by the Python loop).
-        {"abstol": ABSTOL, "abstolStep": ABSTOL_STEP, "max_iter": MAX_ITERATIONS, "error_on_fail": False},
+
+    def __init__(self, eq: _StepEquations):
+        self.eq = eq
+        n = eq.n
+        self.xi, self.g, self.s = ca.MX.sym("xi", n), ca.MX.sym("g", n), ca.MX.sym("s", n)
+        self.denominators = ca.MX.sym("denominators", n)
+        self.p = ca.MX.sym("p", eq.n_parameters)
+
+    def chain(
+        self, name: str, iterations: int, matrix: ca.MX, correction, on_failure: ca.Function, rtol: float
+    ) -> ca.Function:
+        """``correction(xi, g, matrix, p)`` is the Newton increment (``-J^-1 g``); ``rtol`` that of the
+        increment test."""
+        xi, g, s, den, p = self.xi, self.g, self.s, self.denominators, self.p
+        inputs = [xi, g, s, den, p, matrix]
+        done = ca.Function(f"{name}_done", inputs, [xi, _backward_error(g, den), ca.MX(0)])
+        level = on_failure
+        for k in range(iterations, 0, -1):
+            d = correction(xi, g, matrix, p)
+            xi_new = xi + d
+            g_new = self.eq.G(xi_new, p)
+            converged = ca.logic_or(_backward_error(g_new, den) <= NEWTON_BACKWARD_ERROR, ca.norm_inf(d / s) <= rtol)
+            branch = ca.Function.if_else(f"{name}_test{k}", done, level)
+            level = ca.Function(f"{name}{k}", inputs, branch(converged, xi_new, g_new, s, den, p, matrix))
+        return level
+
+    def fresh(self, name: str, iterations: int, exact: bool = False) -> ca.Function:
+        """``(xi, s, p) -> (xi, backward error)``: Newton with the Jacobian evaluated at ``xi`` (and, if
+        ``exact``, again at every iterate).  Each iteration is one sparse QR solve: for the one or two
+        iterations it takes, cheaper than an inverse."""
+        xi, g, s, den, p = self.xi, self.g, self.s, self.denominators, self.p
+        J = ca.MX.sym("J", self.eq.J.sparsity_out(0))
+        give_up = ca.Function(f"{name}_failed", [xi, g, s, den, p, J], [xi, _backward_error(g, den), ca.MX(1)])
+        if exact:
+
+            def correction(xi, g, J, p):
+                return -ca.solve(self.eq.J(xi, p), g)
+        else:
+
+            def correction(xi, g, J, p):
+                return -ca.solve(J, g)
+
+        chain = self.chain(name, iterations, J, correction, give_up, NEWTON_RTOL)
+        J_value = self.eq.J(xi, p)
+        xi_new, error, _ = chain(xi, self.eq.G(xi, p), s, _denominators(ca.fabs(J_value), s), p, J_value)
+        return ca.Function(name, [xi, s, p], [xi_new, error])
+
+
+def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, column_scale: np.ndarray) -> ca.Function:
+    """``(H, fresh, J_inv, J_abs, w, inv_dt) -> (H, fresh, x, backward error, Jacobian evaluations)``.
+
+    ``H`` stacks ``x_n, x_{n-1}, ...`` (:func:`history_depth` states).  ``J_inv`` and ``J_abs`` are the
+    inverse and the absolute value of a recent scaled step Jacobian; they are read only (they are
+    replaced between chunks, see :func:`_chunk`), so no step copies ``n^2`` numbers.  ``fresh > 0``
+    makes the step evaluate the Jacobian at its predictor instead of trying ``J_inv`` first; a step
+    whose ``J_inv`` iterations fail sets it to ``FRESH_AFTER_FAILURE``, and it counts down.
+    """
+    n = system.n
+    newton = _Newton(eq)
+    refresh = newton.fresh("refresh", FRESH_ITERATIONS)
+
+    # Simplified Newton with the given inverse; if it fails, fresh Newton from the predictor (not from
+    # where the failed iterations went).
+    xi, g, s, den, p = newton.xi, newton.g, newton.s, newton.denominators, newton.p
+    J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
+    give_up = ca.Function("reuse_failed", [xi, g, s, den, p, J_inv], [xi, _backward_error(g, den), ca.MX(1)])
+    chain = newton.chain("reuse", STALE_ITERATIONS, J_inv, lambda xi, g, J, p: -ca.mtimes(J, g), give_up, STALE_RTOL)
+    inputs = [xi, s, p, J_inv, J_abs]
+    at_predictor = ca.Function("at_predictor", inputs, [*refresh(xi, s, p), ca.MX(1)])
+    xi_r, error_r, failed = chain(xi, eq.G(xi, p), s, _denominators(J_abs, s), p, J_inv)
+    xi_c, error_c = ca.MX.sym("xi", n), ca.MX.sym("error")
+    converged = ca.Function("reuse_converged", [xi_c, error_c, *inputs], [xi_c, error_c, ca.MX(0)])
+    retry = ca.Function("reuse_retry", [xi_c, error_c, *inputs], at_predictor(*inputs))
+    reuse = ca.Function(
+        "reuse", inputs, ca.Function.if_else("reuse_or_retry", retry, converged)(failed, xi_r, error_r, *inputs)
     )
-    guess = 2 * history[0] - history[1] if order > 1 else history[0]
-    xi_new = rootfinder(guess / D, parameters)
-    residual = ca.norm_inf(ca.Function("g", [xi, parameters], [G])(xi_new, parameters))
+    solve_step = ca.Function.if_else("solve_step", at_predictor, reuse)
+
+    H = ca.MX.sym("H", n * depth)
+    w = ca.MX.sym("w", system.n_exogenous)
+    inv_dt = ca.MX.sym("inv_dt")
+    fresh = ca.MX.sym("fresh")
+    D = ca.DM(column_scale)
+    guess = eq.predictor(H, column_scale)
+    xi_new, error, jacobians = solve_step(fresh > 0, guess, _magnitudes(guess), ca.vertcat(H, w, inv_dt), J_inv, J_abs)
+    fresh_next = ca.if_else(fresh > 0, fresh - 1, jacobians * FRESH_AFTER_FAILURE)
     x_new = D * xi_new
-    H_next = ca.vertcat(x_new, H[: n * (order - 1)]) if order > 1 else x_new
-    return ca.Function("bdf_step", [H, w, inv_dt], [H_next, residual])
+    H_next = ca.vertcat(x_new, H[: n * (depth - 1)])
+    return ca.Function("bdf_step", [H, fresh, J_inv, J_abs, w, inv_dt], [H_next, fresh_next, x_new, error, jacobians])
+
+
+def inverse_jacobian(eq: _StepEquations, depth: int, n_exogenous: int, column_scale) -> ca.Function:
+    """``(H, w, inv_dt) -> (J_inv, J_abs)`` of the scaled step Jacobian at the predictor of ``H``."""
+    H = ca.MX.sym("H", eq.n * depth)
+    w = ca.MX.sym("w", n_exogenous)
+    inv_dt = ca.MX.sym("inv_dt")
+    J = ca.densify(eq.J(eq.predictor(H, column_scale), ca.vertcat(H, w, inv_dt)))
+    return ca.Function("inverse_jacobian", [H, w, inv_dt], [ca.inv(J), ca.fabs(J)])
+
+
+def initial_inverse(system: ImplicitSystem, order: int, row_scale, column_scale) -> ca.Function:
+    """:func:`inverse_jacobian` of the step equations, for the first step of :func:`run_blocks`."""
+    depth = history_depth(order)
+    eq = _StepEquations.build(system, order, depth, row_scale, column_scale)
+    return inverse_jacobian(eq, depth, system.n_exogenous, column_scale)
+
+
+# Newton iterations of the stateless step (C export): its guess is the previous state, O(dt) off.
+STATELESS_ITERATIONS = 8
+
+
+def stateless_step_function(system: ImplicitSystem, row_scale: np.ndarray, column_scale: np.ndarray) -> ca.Function:
+    """``(x_n, w, inv_dt) -> (x_next, backward error)``: one backward-Euler step from ``x_n`` alone
+    (the Jacobian evaluated at ``x_n``), for controllers that feed back a measured state."""
+    n = system.n
+    eq = _StepEquations.build(system, 1, 1, row_scale, column_scale)
+    x_n = ca.MX.sym("x_n", n)
+    w = ca.MX.sym("w", system.n_exogenous)
+    inv_dt = ca.MX.sym("inv_dt")
+    D = ca.DM(column_scale)
+    xi = x_n / D
+    # Exact Newton: from a guess O(dt) off, a Jacobian fixed at the guess converges too slowly on
+    # index-3 systems (the crane stalled at a backward error of 1e-8).
+    newton = _Newton(eq).fresh("newton", STATELESS_ITERATIONS, exact=True)
+    xi_new, error = newton(xi, _magnitudes(xi), ca.vertcat(x_n, w, inv_dt))
+    return ca.Function("bdf_step", [x_n, w, inv_dt], [D * xi_new, error])
 
 
 def step_scales(system: ImplicitSystem, order: int, history: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Row scales (inverse row max-norms of the step Jacobian) and column scales (state magnitudes)
     at the start, for :func:`step_function`."""
-    from servocon.solvers.bdf import bdf_step_function
-
     x = history[0]
     alpha0 = float(bdf_coefficients(order)[0])
     _, J = bdf_step_function(system)(x, alpha0 / dt, np.zeros_like(x), np.zeros(system.n_exogenous))
@@ -106,21 +302,93 @@ def step_scales(system: ImplicitSystem, order: int, history: np.ndarray, dt: flo
     return 1.0 / rows, state_scale(*history)
 
 
-def _key(step: ca.Function, order: int, jit: bool) -> str:
-    return hashlib.sha256((step.serialize() + f"|{order}|{BLOCK}|{jit}").encode()).hexdigest()[:24]
+def _chunk(system: ImplicitSystem, order: int, row_scale, column_scale) -> ca.Function:
+    """``CHUNK`` steps unrolled: ``(H, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)``.
+
+    The steps share ``J_inv`` and ``J_abs``; if any of them had to evaluate its Jacobian, they are
+    replaced at the end of the chunk by those at the predictor of the next step."""
+    n, depth = system.n, history_depth(order)
+    eq = _StepEquations.build(system, order, depth, row_scale, column_scale)
+    step = step_function(system, eq, depth, column_scale)
+    H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh"), ca.MX.sym("inv_dt")
+    J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
+    W = ca.MX.sym("W", system.n_exogenous, CHUNK)
+    H_j, fresh_j = H, fresh
+    X, E, K = [], [], []
+    for j in range(CHUNK):
+        H_j, fresh_j, x, error, jacobians = step(H_j, fresh_j, J_inv, J_abs, W[:, j], inv_dt)
+        X.append(x)
+        E.append(error)
+        K.append(jacobians)
+    K = ca.horzcat(*K)
+    H_, w_, inv_dt_ = ca.MX.sym("H", n * depth), ca.MX.sym("w", system.n_exogenous), ca.MX.sym("inv_dt")
+    J_inv_, J_abs_ = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
+    inputs = [H_, w_, inv_dt_, J_inv_, J_abs_]
+    keep = ca.Function("keep", inputs, [J_inv_, J_abs_])
+    renew = ca.Function("renew", inputs, inverse_jacobian(eq, depth, system.n_exogenous, column_scale)(H_, w_, inv_dt_))
+    J_inv_next, J_abs_next = ca.Function.if_else("renew_if_used", renew, keep)(
+        ca.sum2(K) > 0, H_j, W[:, CHUNK - 1], inv_dt, J_inv, J_abs
+    )
+    return ca.Function(
+        "bdf_chunk",
+        [H, fresh, J_inv, J_abs, W, inv_dt],
+        [H_j, fresh_j, J_inv_next, J_abs_next, ca.horzcat(*X), ca.horzcat(*E), K],
+    )
+
+
+# Machine code for this processor: -march=native vectorizes the dense matrix-vector products (measured
+# 15-20 % less time per step than -O2 on the paper's models, the same compile time at n = 20).  The
+# disk cache key holds the processor, so a cache shared between machines never runs foreign code.
+FLAGS = ["-O3", "-march=native"]
+
+
+def _processor() -> str:
+    try:
+        with open("/proc/cpuinfo") as handle:
+            for line in handle:
+                if line.startswith(("model name", "flags")):
+                    return line
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _key(chunk: ca.Function, jit: bool) -> str:
+    text = chunk.serialize() + f"|{BLOCK}|{CHUNK}|{jit}|{FLAGS}|{_processor() if jit else ''}"
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _jit_options(scratch: str) -> dict:
+    return {
+        "jit": True,
+        "compiler": "shell",
+        "jit_options": {
+            "compiler": os.environ.get("CC", "gcc"),
+            "flags": FLAGS,
+            "verbose": False,
+            "directory": scratch + os.sep,
+        },
+        "jit_name": "bdf_block",
+        "jit_serialize": "embed",
+        "jit_temp_suffix": True,
+        "jit_cleanup": False,  # the scratch directory is removed by the caller
+    }
 
 
 def compiled_block(
     system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray, jit: bool | None = True
 ) -> tuple[ca.Function, bool]:
-    """``(H0, W, inv_dt) -> (H, residuals)`` over ``BLOCK`` steps (``W`` is ``n_w x BLOCK``), and whether
-    it is machine code.  ``jit=None``: machine code if it is already cached, else the virtual machine."""
-    step = step_function(system, order, row_scale, column_scale)
+    """``(H0, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)`` over ``BLOCK`` steps
+    (``W`` is ``n_w x BLOCK``; ``X``, ``E``, ``K``: states, backward errors and Jacobian evaluations of each
+    step), and whether it is machine code.  ``jit=None``: machine code if it is already cached, else the
+    virtual machine."""
+    n, depth = system.n, history_depth(order)
+    chunk = _chunk(system, order, row_scale, column_scale)
     if jit is None:
-        machine = _key(step, order, True)
+        machine = _key(chunk, True)
         jit = machine in _MEMORY or (cache_directory() / f"bdf-{machine}.casadi").exists()
     jit = bool(jit) and compiler_available()
-    key = _key(step, order, jit)
+    key = _key(chunk, jit)
     if key in _MEMORY:
         return _MEMORY[key], jit
     path = cache_directory() / f"bdf-{key}.casadi"
@@ -131,34 +399,20 @@ def compiled_block(
             return block, jit
         except RuntimeError:
             path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
-    chain = step.mapaccum("bdf_block", BLOCK, [0], [0])
-    H = ca.MX.sym("H", system.n * order)
+    chunks = BLOCK // CHUNK
+    chain = chunk.mapaccum("bdf_chain", chunks, [0, 1, 2, 3], [0, 1, 2, 3])
+    H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh"), ca.MX.sym("inv_dt")
+    J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
     W = ca.MX.sym("W", system.n_exogenous, BLOCK)
-    inv_dt = ca.MX.sym("inv_dt")
-    options = {}
-    scratch = None
-    if jit and compiler_available():
+    Hs, freshs, J_invs, J_abss, X, E, K = chain(H, fresh, J_inv, J_abs, W, ca.repmat(inv_dt, 1, chunks))
+    outputs = [Hs[:, -1], freshs[:, -1], J_invs[:, -n:], J_abss[:, -n:], X, E, K]
+    inputs = [H, fresh, J_inv, J_abs, W, inv_dt]
+    scratch = tempfile.mkdtemp(prefix="servocon-jit-") if jit else None
+    try:
         # CasADi writes the generated C and the object files to the working directory
         # unless told otherwise: keep them in a scratch directory that is removed.
-        scratch = tempfile.mkdtemp(prefix="servocon-jit-")
-        options = {
-            "jit": True,
-            "compiler": "shell",
-            "jit_options": {
-                "compiler": os.environ.get("CC", "gcc"),
-                "flags": ["-O2"],
-                "verbose": False,
-                "directory": scratch + os.sep,
-            },
-            "jit_name": "bdf_block",
-            "jit_serialize": "embed",
-            "jit_temp_suffix": True,
-            "jit_cleanup": False,  # the scratch directory is removed below
-        }
-    Hs, residuals = chain(H, W, ca.repmat(inv_dt, 1, BLOCK))
-    try:
-        block = ca.Function("bdf_block", [H, W, inv_dt], [Hs, residuals], options)
-        if options:
+        block = ca.Function("bdf_block", inputs, outputs, _jit_options(scratch) if jit else {})
+        if jit:
             # Serialize with the machine code embedded, then load that copy: it no longer
             # needs the scratch files, and the disk cache holds the same bytes.
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -177,27 +431,78 @@ def compiled_block(
     return block, jit
 
 
+@dataclass
+class BlockRun:
+    """States, backward errors and Jacobian evaluations of the steps run by :func:`run_blocks`."""
+
+    x: np.ndarray
+    errors: np.ndarray
+    jacobians: np.ndarray
+
+
 def run_blocks(
-    block: ca.Function, history: np.ndarray, exogenous: np.ndarray, dt: float, progress=None
-) -> tuple[np.ndarray, np.ndarray]:
-    """States and scaled residuals of ``len(exogenous)`` steps from ``history`` (``order x n``)."""
-    order, n = history.shape
-    steps = exogenous.shape[0]
+    block: ca.Function,
+    inverse: ca.Function,
+    history: np.ndarray,
+    times: np.ndarray,
+    dt: float,
+    exogenous,
+    progress=None,
+) -> BlockRun:
+    """The steps to ``times`` (spaced by ``dt``) from ``history`` (``depth x n``: ``x_n, x_{n-1}, ...``),
+    stopping after the block with the first failed step; ``inverse`` is :func:`initial_inverse`,
+    ``exogenous(t)`` the system's.
+
+    The last block is filled up with steps beyond ``times[-1]`` on the continued grid (the prescribed
+    motion goes on there; held values would be inconsistent and fail), and discarded.  The block's inputs
+    and outputs are numpy arrays bound once to a CasADi function buffer (column-major, as CasADi stores
+    dense matrices), so a block costs no conversions.
+    """
+    depth, n = history.shape
+    steps = len(times)
+    w0 = exogenous(times[:1])
+    n_w = w0.shape[1]
+    J_inv, J_abs = inverse(history.ravel(), w0[0], 1.0 / dt)
+    arguments = [
+        history.ravel().copy(),
+        np.zeros(1),
+        np.asfortranarray(np.array(J_inv)),
+        np.asfortranarray(np.array(J_abs)),
+        np.zeros((n_w, BLOCK), order="F"),
+        np.array([1.0 / dt]),
+    ]
+    results = [
+        np.zeros(n * depth),
+        np.zeros(1),
+        np.zeros((n, n), order="F"),
+        np.zeros((n, n), order="F"),
+        np.zeros((n, BLOCK), order="F"),
+        np.zeros(BLOCK),
+        np.zeros(BLOCK),
+    ]
+    buffer, evaluate = block.buffer()
+    for i, array in enumerate(arguments):
+        buffer.set_arg(i, memoryview(array.reshape(-1, order="F")))
+    for i, array in enumerate(results):
+        buffer.set_res(i, memoryview(array.reshape(-1, order="F")))
     X = np.empty((steps, n))
-    R = np.empty(steps)
-    H = history.ravel()
+    errors = np.full(steps, np.inf)
+    jacobians = np.zeros(steps)
     for start in range(0, steps, BLOCK):
         stop = min(start + BLOCK, steps)
-        W = np.zeros((exogenous.shape[1], BLOCK))
-        W[:, : stop - start] = exogenous[start:stop].T
-        W[:, stop - start :] = exogenous[stop - 1][:, None]  # padding steps, discarded
-        Hs, residuals = block(H, W, 1.0 / dt)
-        Hs = np.array(Hs)
-        X[start:stop] = Hs[:n, : stop - start].T
-        R[start:stop] = np.array(residuals).ravel()[: stop - start]
-        H = Hs[:, stop - start - 1]
-        if not np.all(R[start:stop] <= FAILURE_RESIDUAL):
+        grid = times[start] + dt * np.arange(BLOCK)
+        grid[: stop - start] = times[start:stop]
+        arguments[4][:] = exogenous(grid).T
+        evaluate()
+        if buffer.ret() != 0:
+            break  # the virtual machine raised (e.g. a singular Jacobian): these steps failed
+        X[start:stop] = results[4][:, : stop - start].T
+        errors[start:stop] = results[5][: stop - start]
+        jacobians[start:stop] = results[6][: stop - start]
+        if not np.all(errors[start:stop] <= FAILURE_RESIDUAL):
             break
+        for carried, result in zip(arguments[:4], results[:4], strict=True):
+            carried[...] = result
         if progress is not None:
             progress(stop)
-    return X, R
+    return BlockRun(X, errors, jacobians)
