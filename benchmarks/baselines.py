@@ -343,6 +343,19 @@ def rest_to_rest_casadi(trajectory, t, order: int):
     return ca.if_else(sigma <= 0, 0, ca.if_else(sigma >= 1, 0, 1)) * delta * value
 
 
+def index1_dae(q, v, u, a, t, M, k, g, B, H, h, ydd) -> dict:
+    """The index-1 DAE of eq. (12)-(13) for ``casadi.integrator``: x = (q, v), z = (u, a)."""
+    import casadi as ca
+
+    return {
+        "x": ca.vertcat(q, v),
+        "z": ca.vertcat(u, a),
+        "t": t,
+        "ode": ca.vertcat(v, a),
+        "alg": ca.vertcat(ca.mtimes(M, a) + k - g - ca.mtimes(B, u), ca.mtimes(H, a) + h - ydd),
+    }
+
+
 def idas_index1(model, problem, dt, steps, q0, v0, u0, rtol=1e-8, atol=1e-10) -> BaselineResult:
     """``casadi.integrator('idas')`` on x = (q, v), z = (u, a): M a + k - g - B u = 0, H a + h - y~''(t) = 0."""
     import casadi as ca
@@ -354,14 +367,7 @@ def idas_index1(model, problem, dt, steps, q0, v0, u0, rtol=1e-8, atol=1e-10) ->
     a = ca.SX.sym("a", f)
     t = ca.SX.sym("t")
     M, k, g, B, H, h = model.casadi_terms(q, v)
-    ydd = rest_to_rest_casadi(problem.trajectory, t, 2)
-    dae = {
-        "x": ca.vertcat(q, v),
-        "z": ca.vertcat(u, a),
-        "t": t,
-        "ode": ca.vertcat(v, a),
-        "alg": ca.vertcat(ca.mtimes(M, a) + k - g - ca.mtimes(B, u), ca.mtimes(H, a) + h - ydd),
-    }
+    dae = index1_dae(q, v, u, a, t, M, k, g, B, H, h, rest_to_rest_casadi(problem.trajectory, t, 2))
     grid = _grid(problem.trajectory.t_start, dt, steps)
     Mn, kn, gn, Bn, *_ = model.eval(q0, v0)
     a0 = np.linalg.solve(Mn, gn - kn + Bn @ u0)

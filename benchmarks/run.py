@@ -76,6 +76,7 @@ class LoopTimer:
     def __init__(self):
         self.loop = 0.0
         self.residuals = None
+        self.jacobians = float("nan")
         self.available = True
         timer = self
         try:
@@ -88,7 +89,8 @@ class LoopTimer:
                 start = time.perf_counter()
                 try:
                     output = run_blocks(*args, **kwargs)
-                    timer.residuals = np.asarray(output[1])  # scaled residual of each step after Newton
+                    timer.residuals = np.asarray(output.errors)  # backward error of each step after Newton
+                    timer.jacobians = float(np.mean(output.jacobians))  # Jacobian evaluations per step
                     return output
                 finally:
                     timer.loop += time.perf_counter() - start
@@ -542,6 +544,7 @@ def scaling_rows(timer, repeats, sizes, flags):
             cold_result, cold_total, cold_loop = timer.solve(problem, compiled="jit", **kwargs)
             jit = repeat_solve(timer, problem, n_rep, compiled="jit", **kwargs)
             residual = float(np.median(timer.residuals)) if timer.residuals is not None else float("nan")
+            jacobians = timer.jacobians
         except Exception as exc:  # noqa: BLE001
             skipped.append(
                 f"serial-arm n = {n} failed in solve: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
@@ -573,10 +576,83 @@ def scaling_rows(timer, repeats, sizes, flags):
                 "jit_call": jit["overhead"],
                 "agree": agree,
                 "residual": residual,
+                "jacobians": jacobians,
                 "flagged": bool(row_flags),
             }
         )
     return rows, skipped
+
+
+# ---------------------------------------------------------------------------
+# 4. Adaptive orthogonal route: CVODES on ODE (13) against CasADi IDAS on the index-1 DAE
+# ---------------------------------------------------------------------------
+
+ADAPTIVE_N = [3, 10, 20]
+ADAPTIVE_RTOL, ADAPTIVE_ATOL = 1e-8, 1e-10
+ADAPTIVE_DT = 0.01  # output grid
+
+
+def adaptive_rows(repeats, flags):
+    """servocon ``method="cvodes"`` and IDAS on ``x = (q, v), z = (u, a)`` (the same equations, from servocon's
+    CasADi model functions), both at rtol 1e-8; accuracy against CVODES at rtol 1e-12 on the output grid."""
+    import baselines as bl
+    import casadi as ca
+
+    import servocon
+    from servocon.export import trajectory_expression
+
+    rows = []
+    for n in ADAPTIVE_N:
+        log(f"adaptive: serial-arm n = {n}")
+        problem = servocon.load("serial-arm", n=n)
+        problem.analysis()
+        kwargs = {"formulation": "ode", "method": "cvodes", "dt": ADAPTIVE_DT}
+        reference = problem.solve(rtol=1e-12, atol=1e-14, **kwargs)
+        best, result = float("inf"), None
+        for _ in range(repeats):
+            start = time.perf_counter()
+            result = problem.solve(rtol=ADAPTIVE_RTOL, atol=ADAPTIVE_ATOL, **kwargs)
+            best = min(best, time.perf_counter() - start)
+        f, m = problem.n_coordinates, problem.n_inputs
+        q, v, u, a, t = ca.SX.sym("q", f), ca.SX.sym("v", f), ca.SX.sym("u", m), ca.SX.sym("a", f), ca.SX.sym("t")
+        pv = ca.DM(problem.parameter_vector)
+        M, k, g, B = problem.compiled.dynamics(q, v, pv)
+        _, H, h = problem.compiled.outputs(q, v, pv)
+        ydd = trajectory_expression(problem.trajectory, t, 2)[2]
+        dae = bl.index1_dae(q, v, u, a, t, M, k, g, B, H, h, ydd)
+        grid = reference.t
+        options = {"reltol": ADAPTIVE_RTOL, "abstol": ADAPTIVE_ATOL, "max_num_steps": 1_000_000}
+        z0 = np.concatenate([reference.u[0], np.zeros(f)])
+        idas_best, idas_out, idas_stats = float("inf"), None, None
+        for _ in range(repeats):
+            start = time.perf_counter()
+            integrator = ca.integrator("idas_serial_arm", "idas", dae, float(grid[0]), list(grid[1:]), options)
+            idas_out = integrator(x0=np.concatenate([reference.q[0], reference.v[0]]), z0=z0)
+            idas_best = min(idas_best, time.perf_counter() - start)
+            idas_stats = integrator.stats()
+        idas_q = np.array(idas_out["xf"])[:f].T
+        idas_u = np.array(idas_out["zf"])[:m].T
+        scale_q, scale_u = np.max(np.abs(reference.q)), np.max(np.abs(reference.u))
+        error = max(np.max(np.abs(result.q - reference.q)) / scale_q, np.max(np.abs(result.u - reference.u)) / scale_u)
+        idas_error = max(
+            np.max(np.abs(idas_q - reference.q[1:])) / scale_q, np.max(np.abs(idas_u - reference.u[1:])) / scale_u
+        )
+        ratio = idas_best / best
+        if ratio < 1:
+            flags.append(f"adaptive route slower than IDAS on serial-arm n = {n} ({ratio:.2f}x)")
+        rows.append(
+            {
+                "n": n,
+                "servocon": best,
+                "servocon_error": error,
+                "steps": result.stats.steps,
+                "idas": idas_best,
+                "idas_error": idas_error,
+                "idas_steps": int(idas_stats.get("nsteps", -1)),
+                "ratio": ratio,
+            }
+        )
+    return rows
 
 
 def fit_exponent(f, y):
@@ -640,7 +716,9 @@ def table(header: list[str], rows: list[list]) -> list[str]:
     return lines
 
 
-def render(args, repeats, info, paper, baseline_rows, paper_notes, scaling, skipped, memory, flags, elapsed, png):
+def render(
+    args, repeats, info, paper, baseline_rows, paper_notes, scaling, skipped, memory, flags, elapsed, adaptive, png
+):
     lines = [
         "# servocon benchmarks",
         "",
@@ -730,7 +808,8 @@ def render(args, repeats, info, paper, baseline_rows, paper_notes, scaling, skip
                 "jit setup cold (compile)",
                 "jit setup warm",
                 "build + compile",
-                "median scaled residual after Newton",
+                "median backward error after Newton",
+                "Jacobians/step",
                 "VM vs machine code",
             ],
             [
@@ -747,6 +826,7 @@ def render(args, repeats, info, paper, baseline_rows, paper_notes, scaling, skip
                     fmt_time(r["jit_call"]),
                     fmt_time(r["build"] + r["jit_setup_cold"]),
                     f"{r['residual']:.1e}",
+                    f"{r['jacobians']:.3f}",
                     f"{r['agree']:.1e}" + (" **FLAGGED**" if r["flagged"] else ""),
                 ]
                 for r in scaling
@@ -769,19 +849,12 @@ def render(args, repeats, info, paper, baseline_rows, paper_notes, scaling, skip
         try:
             import servocon.solvers.compiled as blocks
 
-            abstol, max_iter = blocks.ABSTOL, blocks.MAX_ITERATIONS
-            stuck = [str(r["n"]) for r in scaling if r["residual"] > abstol]
             lines += [
                 "",
-                f"The compiled Newton (`fast_newton`) stops at a scaled residual below abstol = {abstol:g} or after "
-                f"{max_iter} iterations. "
-                + (
-                    f"For n = {', '.join(stuck)} the median residual after Newton is above abstol (a rounding "
-                    f"floor): those steps stop only at the iteration limit or on the step tolerance, which "
-                    f"inflates the cost per step and the fitted exponent."
-                    if stuck
-                    else "Every size reaches it."
-                ),
+                f"The compiled Newton is simplified Newton: the inverse step Jacobian is reused across steps while "
+                f"{blocks.STALE_ITERATIONS} iterations converge, else evaluated at the predictor; a step stops at a "
+                f"backward error of 1e-13 or a relative increment of {blocks.STALE_RTOL:g}. *Jacobians/step* is the "
+                f"fraction of steps that evaluated the Jacobian.",
             ]
         except (ImportError, AttributeError):
             pass
@@ -789,6 +862,42 @@ def render(args, repeats, info, paper, baseline_rows, paper_notes, scaling, skip
         lines += ["", f"- {s}"]
     if png:
         lines += ["", f"![cost per step vs f]({png.name})"]
+    lines += [
+        "",
+        f"## 4. Adaptive orthogonal route: serial-arm, rtol {ADAPTIVE_RTOL:g}, atol {ADAPTIVE_ATOL:g}, "
+        f"output every {ADAPTIVE_DT:g} s",
+        "",
+        "servocon: `solve(formulation='ode', method='cvodes')` (ODE 13 by CVODES, whole call incl. setup). "
+        "IDAS: `casadi.integrator('idas')` on the index-1 DAE x = (q, v), z = (u, a) from servocon's CasADi model "
+        "functions (build + run). Error: max over the grid of |q - q_ref| / max|q_ref| and |u - u_ref| / max|u_ref|, "
+        "reference: servocon CVODES at rtol 1e-12.",
+        "",
+    ]
+    lines += table(
+        [
+            "n",
+            "servocon s",
+            "servocon error",
+            "CVODES steps",
+            "IDAS s",
+            "IDAS error",
+            "IDAS steps",
+            "IDAS time / servocon time",
+        ],
+        [
+            [
+                r["n"],
+                fmt_time(r["servocon"]),
+                f"{r['servocon_error']:.1e}",
+                r["steps"],
+                fmt_time(r["idas"]),
+                f"{r['idas_error']:.1e}",
+                r["idas_steps"],
+                f"{r['ratio']:.2f}",
+            ]
+            for r in adaptive
+        ],
+    )
     lines += ["", f"## 3. Memory of a {MEMORY_STEPS:,}-step run (two-mass, machine code, dt = {MEMORY_DT:g} s)", ""]
     if isinstance(memory, dict):
         steps = memory["steps"]
@@ -890,6 +999,7 @@ def main() -> int:
         paper, baseline_rows, paper_notes = paper_rows(timer, repeats, work, flags)
         sizes = SCALING_N_QUICK if args.quick else SCALING_N_FULL
         scaling, skipped = scaling_rows(timer, repeats, sizes, flags)
+        adaptive = adaptive_rows(repeats, flags)
         log("memory: 10^6-step run in a fresh process")
         try:
             memory = run_child(
@@ -929,6 +1039,7 @@ def main() -> int:
             memory,
             flags,
             time.perf_counter() - started,
+            adaptive,
             png if plotted else None,
         )
         atomic_write_text(out, text)
