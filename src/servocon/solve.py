@@ -62,10 +62,10 @@ def _run_compiled(solver, progress, jit: bool | None):
         jit = True
     block, jit = blocks.compiled_block(solver.system, k, scale, columns, jit=jit)
     times = t0 + dt * np.arange(depth, steps + 1)
-    inverse = blocks.initial_inverse(solver.system, k, scale, columns)
+    jacobian = blocks.initial_jacobian(solver.system, k, scale, columns)
     run = blocks.run_blocks(
         block,
-        inverse,
+        jacobian,
         history,
         times,
         dt,

@@ -263,11 +263,16 @@ def inverse_jacobian(eq: _StepEquations, depth: int, n_exogenous: int, column_sc
     return ca.Function("inverse_jacobian", [H, w, inv_dt], [ca.inv(J), ca.fabs(J)])
 
 
-def initial_inverse(system: ImplicitSystem, order: int, row_scale, column_scale) -> ca.Function:
-    """:func:`inverse_jacobian` of the step equations, for the first step of :func:`run_blocks`."""
+def initial_jacobian(system: ImplicitSystem, order: int, row_scale, column_scale) -> ca.Function:
+    """``(H, w, inv_dt) -> J``: the dense scaled step Jacobian at the predictor, for the first step of
+    :func:`run_blocks` (inverted there by LAPACK)."""
     depth = history_depth(order)
     eq = _StepEquations.build(system, order, depth, row_scale, column_scale)
-    return inverse_jacobian(eq, depth, system.n_exogenous, column_scale)
+    H = ca.MX.sym("H", eq.n * depth)
+    w = ca.MX.sym("w", system.n_exogenous)
+    inv_dt = ca.MX.sym("inv_dt")
+    J = ca.densify(eq.J(eq.predictor(H, column_scale), ca.vertcat(H, w, inv_dt)))
+    return ca.Function("initial_jacobian", [H, w, inv_dt], [J])
 
 
 # Newton iterations of the stateless step (C export): its guess is the previous state, O(dt) off.
@@ -442,7 +447,7 @@ class BlockRun:
 
 def run_blocks(
     block: ca.Function,
-    inverse: ca.Function,
+    jacobian: ca.Function,
     history: np.ndarray,
     times: np.ndarray,
     dt: float,
@@ -450,7 +455,7 @@ def run_blocks(
     progress=None,
 ) -> BlockRun:
     """The steps to ``times`` (spaced by ``dt``) from ``history`` (``depth x n``: ``x_n, x_{n-1}, ...``),
-    stopping after the block with the first failed step; ``inverse`` is :func:`initial_inverse`,
+    stopping after the block with the first failed step; ``jacobian`` is :func:`initial_jacobian`,
     ``exogenous(t)`` the system's.
 
     The last block is filled up with steps beyond ``times[-1]`` on the continued grid (the prescribed
@@ -462,7 +467,12 @@ def run_blocks(
     steps = len(times)
     w0 = exogenous(times[:1])
     n_w = w0.shape[1]
-    J_inv, J_abs = inverse(history.ravel(), w0[0], 1.0 / dt)
+    J = np.array(jacobian(history.ravel(), w0[0], 1.0 / dt))
+    try:
+        J_inv = np.linalg.inv(J)
+    except np.linalg.LinAlgError:
+        return BlockRun(np.empty((steps, n)), np.full(steps, np.inf), np.zeros(steps))  # singular: failed
+    J_abs = np.abs(J)
     arguments = [
         history.ravel().copy(),
         np.zeros(1),
