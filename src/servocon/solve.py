@@ -60,12 +60,10 @@ def _run_compiled(solver, progress, jit: bool | None):
     scale, columns = blocks.step_scales(solver.system, k, history, dt)
     if jit is None and steps >= JIT_MIN_STEPS:
         jit = True
-    block, jit = blocks.compiled_block(solver.system, k, scale, columns, jit=jit)
+    loop = blocks.compiled_block(solver.system, k, scale, columns, jit=jit)
     times = t0 + dt * np.arange(depth, steps + 1)
-    jacobian = blocks.initial_jacobian(solver.system, k, scale, columns)
     run = blocks.run_blocks(
-        block,
-        jacobian,
+        loop,
         history,
         times,
         dt,
@@ -81,7 +79,9 @@ def _run_compiled(solver, progress, jit: bool | None):
         jacobian_evaluations=solver.jacobians + int(run.jacobians.sum()),
         wall_time=time.perf_counter() - start,
     )  # compiled Newton iterations are not counted
-    return SolverOutput(t=t, x=x, stats=stats, compiled="machine code" if jit else "CasADi virtual machine")
+    return SolverOutput(
+        t=t, x=x, stats=stats, compiled="machine code" if loop.machine_code else "CasADi virtual machine"
+    )
 
 
 def _solver_class(method: str):

@@ -111,6 +111,7 @@ class _StepEquations:
     J: ca.Function
     n: int
     n_parameters: int
+    column_scale: np.ndarray  # x = column_scale * xi
 
     @classmethod
     def build(cls, system: ImplicitSystem, order: int, depth: int, row_scale, column_scale) -> _StepEquations:
@@ -132,13 +133,14 @@ class _StepEquations:
             J=ca.Function("J", [xi, p], [ca.jacobian(G, xi)]),
             n=n,
             n_parameters=p.numel(),
+            column_scale=np.asarray(column_scale, dtype=float),
         )
 
-    def predictor(self, H, column_scale):
+    def predictor(self, H):
         """The scaled predictor: the polynomial through the last ``PREDICTOR_POINTS`` states of ``H``."""
         n = self.n
         weights = _extrapolation(PREDICTOR_POINTS)
-        return sum(c * H[j * n : (j + 1) * n] for j, c in enumerate(weights)) / ca.DM(column_scale)
+        return sum(c * H[j * n : (j + 1) * n] for j, c in enumerate(weights)) / ca.DM(self.column_scale)
 
 
 def _backward_error(g, denominators):
@@ -171,6 +173,11 @@ class _Newton:
         self.denominators = ca.MX.sym("denominators", n)
         self.p = ca.MX.sym("p", eq.n_parameters)
 
+    def give_up(self, name: str, matrix: ca.MX) -> ca.Function:
+        """The end of a chain that did not converge: its iterate, backward error and flag 1."""
+        xi, g, s, den, p = self.xi, self.g, self.s, self.denominators, self.p
+        return ca.Function(f"{name}_failed", [xi, g, s, den, p, matrix], [xi, _backward_error(g, den), ca.MX(1)])
+
     def chain(
         self, name: str, iterations: int, matrix: ca.MX, correction, on_failure: ca.Function, rtol: float
     ) -> ca.Function:
@@ -193,9 +200,8 @@ class _Newton:
         """``(xi, s, p) -> (xi, backward error)``: Newton with the Jacobian evaluated at ``xi`` (and, if
         ``exact``, again at every iterate).  Each iteration is one sparse QR solve: for the one or two
         iterations it takes, cheaper than an inverse."""
-        xi, g, s, den, p = self.xi, self.g, self.s, self.denominators, self.p
+        xi, s, p = self.xi, self.s, self.p
         J = ca.MX.sym("J", self.eq.J.sparsity_out(0))
-        give_up = ca.Function(f"{name}_failed", [xi, g, s, den, p, J], [xi, _backward_error(g, den), ca.MX(1)])
         if exact:
 
             def correction(xi, g, J, p):
@@ -205,13 +211,13 @@ class _Newton:
             def correction(xi, g, J, p):
                 return -ca.solve(J, g)
 
-        chain = self.chain(name, iterations, J, correction, give_up, NEWTON_RTOL)
+        chain = self.chain(name, iterations, J, correction, self.give_up(name, J), NEWTON_RTOL)
         J_value = self.eq.J(xi, p)
         xi_new, error, _ = chain(xi, self.eq.G(xi, p), s, _denominators(ca.fabs(J_value), s), p, J_value)
         return ca.Function(name, [xi, s, p], [xi_new, error])
 
 
-def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, column_scale: np.ndarray) -> ca.Function:
+def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int) -> ca.Function:
     """``(H, fresh, J_inv, J_abs, w, inv_dt) -> (H, fresh, x, backward error, Jacobian evaluations)``.
 
     ``H`` stacks ``x_n, x_{n-1}, ...`` (:func:`history_depth` states).  ``J_inv`` and ``J_abs`` are the
@@ -226,10 +232,12 @@ def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, column
 
     # Simplified Newton with the given inverse; if it fails, fresh Newton from the predictor (not from
     # where the failed iterations went).
-    xi, g, s, den, p = newton.xi, newton.g, newton.s, newton.denominators, newton.p
+    xi, s, p = newton.xi, newton.s, newton.p
     J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
-    give_up = ca.Function("reuse_failed", [xi, g, s, den, p, J_inv], [xi, _backward_error(g, den), ca.MX(1)])
-    chain = newton.chain("reuse", STALE_ITERATIONS, J_inv, lambda xi, g, J, p: -ca.mtimes(J, g), give_up, STALE_RTOL)
+    reuse_failed = newton.give_up("reuse", J_inv)
+    chain = newton.chain(
+        "reuse", STALE_ITERATIONS, J_inv, lambda xi, g, J, p: -ca.mtimes(J, g), reuse_failed, STALE_RTOL
+    )
     inputs = [xi, s, p, J_inv, J_abs]
     at_predictor = ca.Function("at_predictor", inputs, [*refresh(xi, s, p), ca.MX(1)])
     xi_r, error_r, failed = chain(xi, eq.G(xi, p), s, _denominators(J_abs, s), p, J_inv)
@@ -245,8 +253,8 @@ def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, column
     w = ca.MX.sym("w", system.n_exogenous)
     inv_dt = ca.MX.sym("inv_dt")
     fresh = ca.MX.sym("fresh")
-    D = ca.DM(column_scale)
-    guess = eq.predictor(H, column_scale)
+    D = ca.DM(eq.column_scale)
+    guess = eq.predictor(H)
     xi_new, error, jacobians = solve_step(fresh > 0, guess, _magnitudes(guess), ca.vertcat(H, w, inv_dt), J_inv, J_abs)
     fresh_next = ca.if_else(fresh > 0, fresh - 1, jacobians * FRESH_AFTER_FAILURE)
     x_new = D * xi_new
@@ -254,25 +262,13 @@ def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, column
     return ca.Function("bdf_step", [H, fresh, J_inv, J_abs, w, inv_dt], [H_next, fresh_next, x_new, error, jacobians])
 
 
-def inverse_jacobian(eq: _StepEquations, depth: int, n_exogenous: int, column_scale) -> ca.Function:
-    """``(H, w, inv_dt) -> (J_inv, J_abs)`` of the scaled step Jacobian at the predictor of ``H``."""
+def predictor_jacobian(eq: _StepEquations, depth: int, n_exogenous: int) -> ca.Function:
+    """``(H, w, inv_dt) -> J``: the dense scaled step Jacobian at the predictor of ``H``."""
     H = ca.MX.sym("H", eq.n * depth)
     w = ca.MX.sym("w", n_exogenous)
     inv_dt = ca.MX.sym("inv_dt")
-    J = ca.densify(eq.J(eq.predictor(H, column_scale), ca.vertcat(H, w, inv_dt)))
-    return ca.Function("inverse_jacobian", [H, w, inv_dt], [ca.inv(J), ca.fabs(J)])
-
-
-def initial_jacobian(system: ImplicitSystem, order: int, row_scale, column_scale) -> ca.Function:
-    """``(H, w, inv_dt) -> J``: the dense scaled step Jacobian at the predictor, for the first step of
-    :func:`run_blocks` (inverted there by LAPACK)."""
-    depth = history_depth(order)
-    eq = _StepEquations.build(system, order, depth, row_scale, column_scale)
-    H = ca.MX.sym("H", eq.n * depth)
-    w = ca.MX.sym("w", system.n_exogenous)
-    inv_dt = ca.MX.sym("inv_dt")
-    J = ca.densify(eq.J(eq.predictor(H, column_scale), ca.vertcat(H, w, inv_dt)))
-    return ca.Function("initial_jacobian", [H, w, inv_dt], [J])
+    J = ca.densify(eq.J(eq.predictor(H), ca.vertcat(H, w, inv_dt)))
+    return ca.Function("predictor_jacobian", [H, w, inv_dt], [J])
 
 
 # Newton iterations of the stateless step (C export): its guess is the previous state, O(dt) off.
@@ -307,14 +303,13 @@ def step_scales(system: ImplicitSystem, order: int, history: np.ndarray, dt: flo
     return 1.0 / rows, state_scale(*history)
 
 
-def _chunk(system: ImplicitSystem, order: int, row_scale, column_scale) -> ca.Function:
+def _chunk(system: ImplicitSystem, eq: _StepEquations, jacobian: ca.Function, depth: int) -> ca.Function:
     """``CHUNK`` steps unrolled: ``(H, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)``.
 
     The steps share ``J_inv`` and ``J_abs``; if any of them had to evaluate its Jacobian, they are
     replaced at the end of the chunk by those at the predictor of the next step."""
-    n, depth = system.n, history_depth(order)
-    eq = _StepEquations.build(system, order, depth, row_scale, column_scale)
-    step = step_function(system, eq, depth, column_scale)
+    n = system.n
+    step = step_function(system, eq, depth)
     H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh"), ca.MX.sym("inv_dt")
     J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
     W = ca.MX.sym("W", system.n_exogenous, CHUNK)
@@ -330,7 +325,8 @@ def _chunk(system: ImplicitSystem, order: int, row_scale, column_scale) -> ca.Fu
     J_inv_, J_abs_ = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
     inputs = [H_, w_, inv_dt_, J_inv_, J_abs_]
     keep = ca.Function("keep", inputs, [J_inv_, J_abs_])
-    renew = ca.Function("renew", inputs, inverse_jacobian(eq, depth, system.n_exogenous, column_scale)(H_, w_, inv_dt_))
+    J = jacobian(H_, w_, inv_dt_)
+    renew = ca.Function("renew", inputs, [ca.inv(J), ca.fabs(J)])
     J_inv_next, J_abs_next = ca.Function.if_else("renew_if_used", renew, keep)(
         ca.sum2(K) > 0, H_j, W[:, CHUNK - 1], inv_dt, J_inv, J_abs
     )
@@ -380,28 +376,43 @@ def _jit_options(scratch: str) -> dict:
     }
 
 
+@dataclass(frozen=True)
+class CompiledLoop:
+    """A compiled block of ``BLOCK`` steps, the Jacobian function that starts it, and whether the block is
+    machine code.
+
+    ``block``: ``(H0, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)`` (``W`` is
+    ``n_w x BLOCK``; ``X``, ``E``, ``K``: states, backward errors and Jacobian evaluations of each step);
+    ``jacobian``: :func:`predictor_jacobian` of the same step equations.
+    """
+
+    block: ca.Function
+    jacobian: ca.Function
+    machine_code: bool
+
+
 def compiled_block(
     system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray, jit: bool | None = True
-) -> tuple[ca.Function, bool]:
-    """``(H0, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)`` over ``BLOCK`` steps
-    (``W`` is ``n_w x BLOCK``; ``X``, ``E``, ``K``: states, backward errors and Jacobian evaluations of each
-    step), and whether it is machine code.  ``jit=None``: machine code if it is already cached, else the
-    virtual machine."""
+) -> CompiledLoop:
+    """The compiled loop of BDF-``order`` on ``system``.  ``jit=None``: machine code if it is already
+    cached, else the virtual machine."""
     n, depth = system.n, history_depth(order)
-    chunk = _chunk(system, order, row_scale, column_scale)
+    eq = _StepEquations.build(system, order, depth, row_scale, column_scale)
+    jacobian = predictor_jacobian(eq, depth, system.n_exogenous)
+    chunk = _chunk(system, eq, jacobian, depth)
     if jit is None:
         machine = _key(chunk, True)
         jit = machine in _MEMORY or (cache_directory() / f"bdf-{machine}.casadi").exists()
     jit = bool(jit) and compiler_available()
     key = _key(chunk, jit)
     if key in _MEMORY:
-        return _MEMORY[key], jit
+        return CompiledLoop(_MEMORY[key], jacobian, jit)
     path = cache_directory() / f"bdf-{key}.casadi"
     if jit and path.exists():
         try:
             block = ca.Function.load(str(path))
             _MEMORY[key] = block
-            return block, jit
+            return CompiledLoop(block, jacobian, jit)
         except RuntimeError:
             path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
     chunks = BLOCK // CHUNK
@@ -433,7 +444,7 @@ def compiled_block(
         if scratch is not None:
             shutil.rmtree(scratch, ignore_errors=True)
     _MEMORY[key] = block
-    return block, jit
+    return CompiledLoop(block, jacobian, jit)
 
 
 @dataclass
@@ -446,39 +457,32 @@ class BlockRun:
 
 
 def run_blocks(
-    block: ca.Function,
-    jacobian: ca.Function,
-    history: np.ndarray,
-    times: np.ndarray,
-    dt: float,
-    exogenous,
-    progress=None,
+    loop: CompiledLoop, history: np.ndarray, times: np.ndarray, dt: float, exogenous, progress=None
 ) -> BlockRun:
     """The steps to ``times`` (spaced by ``dt``) from ``history`` (``depth x n``: ``x_n, x_{n-1}, ...``),
-    stopping after the block with the first failed step; ``jacobian`` is :func:`initial_jacobian`,
-    ``exogenous(t)`` the system's.
+    stopping after the block with the first failed step; ``exogenous(t)`` is the system's.
 
-    The last block is filled up with steps beyond ``times[-1]`` on the continued grid (the prescribed
-    motion goes on there; held values would be inconsistent and fail), and discarded.  The block's inputs
-    and outputs are numpy arrays bound once to a CasADi function buffer (column-major, as CasADi stores
-    dense matrices), so a block costs no conversions.
+    The first step starts from the inverse (by LAPACK: CasADi's QR refuses the badly conditioned step
+    Jacobians of small ``dt`` as singular) of the Jacobian at its predictor.  The last block is filled up
+    with steps beyond ``times[-1]`` on the continued grid (the prescribed motion goes on there; held values
+    would be inconsistent and fail), and discarded.  The block's inputs and outputs are numpy arrays bound
+    once to a CasADi function buffer (column-major, as CasADi stores dense matrices), so a block costs no
+    conversions.
     """
     depth, n = history.shape
     steps = len(times)
-    w0 = exogenous(times[:1])
-    n_w = w0.shape[1]
-    J = np.array(jacobian(history.ravel(), w0[0], 1.0 / dt))
+    W = np.zeros((loop.block.size1_in(4), BLOCK), order="F")
+    J = np.array(loop.jacobian(history.ravel(), exogenous(times[:1])[0], 1.0 / dt))
     try:
         J_inv = np.linalg.inv(J)
     except np.linalg.LinAlgError:
         return BlockRun(np.empty((steps, n)), np.full(steps, np.inf), np.zeros(steps))  # singular: failed
-    J_abs = np.abs(J)
     arguments = [
         history.ravel().copy(),
         np.zeros(1),
-        np.asfortranarray(np.array(J_inv)),
-        np.asfortranarray(np.array(J_abs)),
-        np.zeros((n_w, BLOCK), order="F"),
+        np.asfortranarray(J_inv),
+        np.asfortranarray(np.abs(J)),
+        W,
         np.array([1.0 / dt]),
     ]
     results = [
@@ -490,7 +494,7 @@ def run_blocks(
         np.zeros(BLOCK),
         np.zeros(BLOCK),
     ]
-    buffer, evaluate = block.buffer()
+    buffer, evaluate = loop.block.buffer()
     for i, array in enumerate(arguments):
         buffer.set_arg(i, memoryview(array.reshape(-1, order="F")))
     for i, array in enumerate(results):
@@ -502,7 +506,7 @@ def run_blocks(
         stop = min(start + BLOCK, steps)
         grid = times[start] + dt * np.arange(BLOCK)
         grid[: stop - start] = times[start:stop]
-        arguments[4][:] = exogenous(grid).T
+        W[:] = exogenous(grid).T
         evaluate()
         if buffer.ret() != 0:
             break  # the virtual machine raised (e.g. a singular Jacobian): these steps failed
