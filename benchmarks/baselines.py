@@ -26,6 +26,7 @@ Baselines:
   ``H a + h - y~''(t) = 0``) for orthogonal realizations (the arm); this is
   the exact DAE, not scheme (19), so it differs from backward Euler by the
   O(dt) discretization error of scheme (19) and serves as an accurate reference.
+  Its y~''(t) is servocon's trajectory expression (:func:`servocon.export.trajectory_expression`).
 """
 
 from __future__ import annotations
@@ -33,7 +34,6 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass, field
-from math import comb
 
 import numpy as np
 import scipy.optimize
@@ -133,33 +133,26 @@ class Arm:
         return M, k, g, ca.DM(self.B), ca.DM(self.H), ca.DM(self.h)
 
 
-class ApiModel:
-    """Any servocon problem through its public numeric model API (slower: one CasADi call per term)."""
-
-    def __init__(self, problem):
-        self.p = problem
-
-    def eval(self, q, v):
-        p = self.p
-        return (
-            p.mass_matrix(q),
-            p.dynamic_forces(q, v),
-            p.applied_forces(q, v),
-            p.input_matrix(q),
-            p.output(q),
-            p.output_jacobian(q),
-            p.output_bias(q, v),
-        )
+def servocon_terms(problem, q, v):
+    """M, k, g, B, Phi, H, h of a servocon problem through its public numeric model API (each accessor
+    is exercised: this is the reference the hand-written models are checked against)."""
+    return (
+        problem.mass_matrix(q),
+        problem.dynamic_forces(q, v),
+        problem.applied_forces(q, v),
+        problem.input_matrix(q),
+        problem.output(q),
+        problem.output_jacobian(q),
+        problem.output_bias(q, v),
+    )
 
 
 HAND_WRITTEN = {"two-mass": TwoMass, "crane2d": Crane2D, "arm": Arm}
 
 
 def model_for(problem):
-    """The hand-written numpy model of a paper problem (checked against servocon), else the API wrapper."""
-    cls = HAND_WRITTEN.get(problem.name)
-    model = cls(problem.parameters) if cls is not None else ApiModel(problem)
-    return model
+    """The hand-written numpy model of a paper problem (checked against servocon by :func:`check_model`)."""
+    return HAND_WRITTEN[problem.name](problem.parameters)
 
 
 def check_model(model, problem, samples: int = 20, seed: int = 0) -> float:
@@ -171,9 +164,7 @@ def check_model(model, problem, samples: int = 20, seed: int = 0) -> float:
     for _ in range(samples):
         q = q0 + rng.uniform(-0.5, 0.5, f)
         v = rng.uniform(-1.0, 1.0, f)
-        mine = model.eval(q, v)
-        ref = ApiModel(problem).eval(q, v)
-        for a, b in zip(mine, ref, strict=True):
+        for a, b in zip(model.eval(q, v), servocon_terms(problem, q, v), strict=True):
             a, b = np.atleast_1d(np.asarray(a, float)), np.atleast_1d(np.asarray(b, float))
             worst = max(worst, float(np.max(np.abs(a.reshape(b.shape) - b)) / max(1.0, float(np.max(np.abs(b))))))
     return worst
@@ -321,28 +312,6 @@ def newton_euler(model, problem, actuated, dt, steps, q0, v0, u0, tol=1e-10, max
 # ---------------------------------------------------------------------------
 
 
-def rest_to_rest_casadi(trajectory, t, order: int):
-    """The ``order``-th derivative of a RestToRest trajectory as a CasADi expression of ``t``
-    (Bernstein form of eq. 26; zero outside the maneuver for order >= 1)."""
-    import casadi as ca
-
-    k = trajectory.smoothness
-    n = 2 * k + 1
-    T = trajectory.duration
-    s = ca.SX.sym("s")
-    S = sum(comb(n, j) * s**j * (1 - s) ** (n - j) for j in range(k + 1, n + 1))
-    for _ in range(order):
-        S = ca.gradient(S, s)
-    S_fun = ca.Function("S", [s], [S])
-    sigma = (t - trajectory.t_start) / T
-    value = S_fun(sigma) / T**order
-    delta = ca.DM(trajectory.end - trajectory.start)
-    if order == 0:
-        inside = ca.DM(trajectory.start) + delta * value
-        return ca.if_else(sigma <= 0, ca.DM(trajectory.start), ca.if_else(sigma >= 1, ca.DM(trajectory.end), inside))
-    return ca.if_else(sigma <= 0, 0, ca.if_else(sigma >= 1, 0, 1)) * delta * value
-
-
 def index1_dae(q, v, u, a, t, M, k, g, B, H, h, ydd) -> dict:
     """The index-1 DAE of eq. (12)-(13) for ``casadi.integrator``: x = (q, v), z = (u, a)."""
     import casadi as ca
@@ -360,6 +329,8 @@ def idas_index1(model, problem, dt, steps, q0, v0, u0, rtol=1e-8, atol=1e-10) ->
     """``casadi.integrator('idas')`` on x = (q, v), z = (u, a): M a + k - g - B u = 0, H a + h - y~''(t) = 0."""
     import casadi as ca
 
+    from servocon.export import trajectory_expression
+
     f, m = problem.n_coordinates, problem.n_inputs
     q = ca.SX.sym("q", f)
     v = ca.SX.sym("v", f)
@@ -367,7 +338,7 @@ def idas_index1(model, problem, dt, steps, q0, v0, u0, rtol=1e-8, atol=1e-10) ->
     a = ca.SX.sym("a", f)
     t = ca.SX.sym("t")
     M, k, g, B, H, h = model.casadi_terms(q, v)
-    dae = index1_dae(q, v, u, a, t, M, k, g, B, H, h, rest_to_rest_casadi(problem.trajectory, t, 2))
+    dae = index1_dae(q, v, u, a, t, M, k, g, B, H, h, trajectory_expression(problem.trajectory, t, 2)[2])
     grid = _grid(problem.trajectory.t_start, dt, steps)
     Mn, kn, gn, Bn, *_ = model.eval(q0, v0)
     a0 = np.linalg.solve(Mn, gn - kn + Bn @ u0)

@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from servocon.io import save_figure_atomic, write_text_atomic
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
@@ -216,18 +218,6 @@ def machine_info() -> list[str]:
     ]
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(temporary, path)
-    finally:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-
-
 def run_child(spec: dict, work: Path) -> dict:
     """Run ``spec`` in a fresh Python process (same cache directory); the child prints one JSON line."""
     completed = subprocess.run(
@@ -391,7 +381,7 @@ def paper_rows(timer, repeats, work: Path, flags: list[str]):
         log(f"{name}: servocon virtual machine (x{repeats}, disk cache holds {len(cache_files)} files)")
         vm = repeat_solve(timer, problem, repeats, compiled=None, **kwargs)
         log(f"{name}: servocon machine code, cold (empty cache) then x{repeats} warm in memory")
-        cold_result, cold_total, cold_loop = timer.solve(problem, compiled="jit", **kwargs)
+        _, cold_total, cold_loop = timer.solve(problem, compiled="jit", **kwargs)
         jit = repeat_solve(timer, problem, repeats, compiled="jit", **kwargs)
         jit["loop"] = min(jit["loop"], cold_loop)
         log(f"{name}: servocon machine code, warm from the disk cache (fresh process)")
@@ -541,7 +531,7 @@ def scaling_rows(timer, repeats, sizes, flags):
             log(f"serial-arm n = {n}: virtual machine (x{n_rep})")
             vm = repeat_solve(timer, problem, n_rep, compiled=None, **kwargs)
             log(f"serial-arm n = {n}: machine code, cold compile + x{n_rep} warm")
-            cold_result, cold_total, cold_loop = timer.solve(problem, compiled="jit", **kwargs)
+            _, cold_total, cold_loop = timer.solve(problem, compiled="jit", **kwargs)
             jit = repeat_solve(timer, problem, n_rep, compiled="jit", **kwargs)
             residual = float(np.median(timer.residuals)) if timer.residuals is not None else float("nan")
             jacobians = timer.jacobians
@@ -693,15 +683,10 @@ def plot_scaling(rows, paper, path: Path, repeats: int) -> bool:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, title="▲: paper models, machine code", title_fontsize=8)
     fig.tight_layout()
-    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
     try:
-        fig.savefig(temporary, format="png")
-        os.replace(temporary, path)
+        save_figure_atomic(fig, path, format="png")
     finally:
         plt.close(fig)
-        if os.path.exists(temporary):
-            os.unlink(temporary)
     return True
 
 
@@ -1042,7 +1027,7 @@ def main() -> int:
             adaptive,
             png if plotted else None,
         )
-        atomic_write_text(out, text)
+        write_text_atomic(out, text)
         print(text)
         log(f"wrote {out}" + (f" and {png}" if plotted else ""))
     except Exception:

@@ -24,10 +24,10 @@ from servocon.solvers.buffered import BufferedFunction
 
 
 def input_interpolant(result: Result) -> Callable[[float], np.ndarray]:
-    """``u(t)`` between the points of a Result: a cubic spline, constant outside."""
+    """``u(t)`` between the points of a Result: a cubic spline, constant outside (``t`` a scalar or an array)."""
     spline = CubicSpline(result.t, result.u, axis=0)
     t0, t1 = result.t[0], result.t[-1]
-    return lambda t: spline(min(max(t, t0), t1))
+    return lambda t: spline(np.clip(t, t0, t1))
 
 
 def simulate(
@@ -73,7 +73,8 @@ def simulate(
     if not solution.success:
         raise ConvergenceError(f"The forward simulation failed at t = {solution.t[-1]:.6g} s: {solution.message}")
     X = solution.y.T
-    U = np.array([u_of_t(t) for t in solution.t])
+    # The spline takes the whole grid at once; a user's function is called point by point.
+    U = u_of_t(solution.t) if isinstance(inputs, Result) else np.array([u_of_t(t) for t in solution.t])
     stats = SolverStats(steps=int(solution.t.size), wall_time=time.perf_counter() - start)
     info = provenance(problem, "forward simulation", method, None, t_span[0], t_span[1], rtol=rtol, atol=atol)
     return build_result(problem, solution.t, X[:, :f], X[:, f:], U, stats, info)

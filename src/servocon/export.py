@@ -19,7 +19,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import tempfile
 from math import comb, factorial
 from pathlib import Path
@@ -69,8 +68,6 @@ def trajectory_expression(trajectory, t: ca.SX, order: int) -> list[ca.SX]:
 def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.Function, object, np.ndarray]:
     analysis = problem.analysis()
     init = consistent_initial_state(problem, problem.trajectory.t_start, analysis.index)
-    if formulation not in ("projection", "coordinates"):
-        raise OptionError("C export supports formulation='projection' (scheme 19) or 'coordinates' (scheme 20).")
     actuated = choose_partition(problem, init.q, partition)
     form = BUILDERS[formulation](problem, analysis.index or 0, actuated)
     system = form.system
@@ -95,10 +92,9 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
     return step, form, x0
 
 
-def _harness(problem, n: int, x0: np.ndarray, dt: float, steps: int) -> str:
-    f, m = problem.n_coordinates, problem.n_inputs
-    names = problem.model.coordinate_names
-    header = ",".join(["t", *names, *[f"{c}_dot" for c in names], *problem.model.input_names])
+def _harness(problem, system, x0: np.ndarray, dt: float, steps: int) -> str:
+    f, m, n = problem.n_coordinates, problem.n_inputs, system.n
+    header = ",".join(["t", *system.names[: 2 * f + m]])  # the columns of q, q_dot, u
     x0_text = ", ".join(repr(float(v)) for v in x0)
     return f"""/* Harness of {STEP_NAME}: the maneuver of '{problem.name}' by backward Euler, dt = {dt} s.
    Prints t, q, q_dot, u as CSV; exits with status 1 if a Newton step fails. */
@@ -146,6 +142,8 @@ def export_c(
     """Write the C step function, a harness and a Makefile to ``directory``; return the paths."""
     if not (np.isfinite(dt) and dt > 0):
         raise OptionError(f"dt must be a positive number of seconds, got {dt!r}.")
+    if formulation not in ("projection", "coordinates"):
+        raise OptionError("C export supports formulation='projection' (scheme 19) or 'coordinates' (scheme 20).")
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     step, form, x0 = _step_function(problem, formulation, dt, partition)
@@ -158,11 +156,10 @@ def export_c(
         paths = []
         for name in (f"{STEP_NAME}.c", f"{STEP_NAME}.h"):
             target = directory / name
-            shutil.move(os.path.join(scratch, name), target.with_suffix(target.suffix + ".part"))
-            os.replace(target.with_suffix(target.suffix + ".part"), target)  # atomic on the same file system
+            os.replace(Path(scratch, name), target)  # the scratch directory is in ``directory``: atomic
             paths.append(target)
     harness = directory / "main.c"
-    write_text_atomic(harness, _harness(problem, form.system.n, x0, dt, steps))
+    write_text_atomic(harness, _harness(problem, form.system, x0, dt, steps))
     makefile = directory / "Makefile"
     write_text_atomic(
         makefile,

@@ -132,17 +132,17 @@ def plot_result(
     grid = fig.add_gridspec(len(rows), ncols)
     first = None
     for r, (attr, row_names) in enumerate(rows):
+        tables = [
+            _table(
+                getattr(res, attr), len(res.t), counts[r], f"{attr} of " + ("result" if i == 0 else f"others[{i - 1}]")
+            )
+            for i, res in enumerate(results)
+        ]
         for c, ylabel in enumerate(row_names):
             ax = fig.add_subplot(grid[r, c], sharex=first)
             if first is None:
                 first = ax
-            for i, res in enumerate(results):
-                data = _table(
-                    getattr(res, attr),
-                    len(res.t),
-                    counts[r],
-                    f"{attr} of " + ("result" if i == 0 else f"others[{i - 1}]"),
-                )
+            for i, (res, data) in enumerate(zip(results, tables, strict=True)):
                 ax.plot(
                     res.t,
                     data[:, c],

@@ -81,11 +81,6 @@ class Result:
             "acceleration": float(np.max(np.abs(self.acceleration_residual))),
         }
 
-    def at(self, time: float) -> dict[str, np.ndarray]:
-        """``q``, ``v``, ``u`` at the grid point nearest to ``time``."""
-        i = int(np.argmin(np.abs(self.t - time)))
-        return {"t": self.t[i], "q": self.q[i], "v": self.v[i], "u": self.u[i]}
-
     def __repr__(self) -> str:
         p = self.provenance
         res = self.max_residuals()

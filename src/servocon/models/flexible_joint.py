@@ -111,15 +111,14 @@ def _check_structure(n: int, endpoint: int) -> None:
 
 
 def _link_geometry(theta, length):
-    """Absolute angles, centres and end point of the links (joint angles ``theta``)."""
-    absolute = [sum(theta[: i + 1]) for i in range(len(theta))]
+    """Centres and end point of the links (joint angles ``theta``)."""
     joint = sp.Matrix([0, 0])
     centres = []
-    for a in absolute:
+    for a in (sum(theta[: i + 1]) for i in range(len(theta))):
         direction = sp.Matrix([sp.cos(a), sp.sin(a)])
         centres.append(joint + length / 2 * direction)
         joint = joint + length * direction
-    return absolute, centres, joint
+    return centres, joint
 
 
 def _link_kinetic_energy(theta, rates, m, length):
@@ -150,7 +149,7 @@ def build_model(n: int, nominal_theta=None) -> MechanicalModel:
     theta, phi = q[:n], q[n:]
     w, phi_dot = v[:n], v[n:]
     m, length, Jm, k, d, grav = sp.symbols("m l Jm k d g", real=True)
-    _, centres, _ = _link_geometry(theta, length)
+    centres, _ = _link_geometry(theta, length)
     T = _link_kinetic_energy(theta, w, m, length) + Jm * sum(p**2 for p in phi_dot) / 2
     V = k * sum((p - t) ** 2 for p, t in zip(phi, theta, strict=True)) / 2
     D = d * sum((p - t) ** 2 for p, t in zip(phi_dot, w, strict=True)) / 2
@@ -181,7 +180,7 @@ def joint_angles(model: MechanicalModel):
 def end_point(model: MechanicalModel):
     n = model.n_inputs
     length = sp.Symbol("l", real=True)
-    _, _, tip = _link_geometry(list(model.coordinates[:n]), length)
+    _, tip = _link_geometry(list(model.coordinates[:n]), length)
     return [tip[0], tip[1]]
 
 

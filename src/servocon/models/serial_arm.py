@@ -213,7 +213,7 @@ def output_names(n: int) -> list[str]:
 
 def build(n: int = 3) -> ServoConstraintProblem:
     """The servo-constraint problem of the ``n``-link arm (``n = 2 ... 40``, see the module docstring)."""
-    n = _check_structure(n)
-    model = build_model(n)
+    model = build_model(n)  # checks n
+    n = model.n_coordinates
     trajectory = RestToRest([0.0] * (n - 1), [FINAL_ANGLE] * (n - 1), duration=DURATION, smoothness=4)
     return ServoConstraintProblem(model, outputs(model), trajectory, output_names=output_names(n), default_t_end=T_END)
