@@ -52,15 +52,9 @@ import sympy as sp
 from servocon.exceptions import ConvergenceError, RealizationError, ServoconError, ServoconWarning
 from servocon.initial import static_equilibrium
 from servocon.problem import RANK_RTOL, numerical_rank
+from servocon.solvers.array import array_rank
 from servocon.solvers.newton import gauss_newton, ruiz_scaling
 
-# Relative singular-value threshold of the rank tests on the equilibrated
-# derivative-array Jacobian, in units of max(rows, cols) * eps (numpy's
-# matrix_rank default is 1): rounding sits at ~1-3 of these units.  The
-# smallest true singular values shrink with the level -- ~1e-4 for the crane
-# (level 5), ~4e-9 for the 8-mass chain (level 16) -- so a fixed threshold
-# such as 1e-8 mis-ranks long chains, while this one sits in every gap seen.
-ARRAY_RANK_EPS_UNITS = 100.0
 # Gauss-Newton tolerance for a consistent point of the array: max-norm of the
 # equilibrated residual, i.e. roughly the relative change of the unknowns
 # still needed; rank tests need the point accurate well beyond the rank threshold.
@@ -187,13 +181,6 @@ def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], lis
     return max(ranks), (min(ranks), max(ranks)), notes
 
 
-def _rank(J: np.ndarray, scale: float) -> int:
-    if J.size == 0:
-        return 0
-    s = np.linalg.svd(J, compute_uv=False)
-    return int(np.sum(s > ARRAY_RANK_EPS_UNITS * max(J.shape) * np.finfo(float).eps * scale))
-
-
 @dataclass
 class _LevelRanks:
     free_states: int
@@ -204,9 +191,9 @@ def _level_ranks(J: np.ndarray, n: int) -> _LevelRanks:
     rows, cols = ruiz_scaling(J)
     Je = rows[:, None] * J * cols[None, :]
     scale = float(np.linalg.norm(Je, 2))
-    r_all = _rank(Je, scale)
-    r_w = _rank(Je[:, n:], scale)
-    r_w2 = _rank(Je[:, 2 * n :], scale)
+    r_all = array_rank(Je, scale)
+    r_w = array_rank(Je[:, n:], scale)
+    r_w2 = array_rank(Je[:, 2 * n :], scale)
     return _LevelRanks(free_states=n - (r_all - r_w), one_full=(r_w - r_w2 == n))
 
 

@@ -23,19 +23,13 @@ class CompiledProblem:
 
     ``dynamics(q, v, p) -> (M, k, g, B)`` of eq. (1) and
     ``outputs(q, v, p) -> (Phi, H, h)`` of eqs. (2)-(4), with the SX symbols
-    they were built from, so formulations can build larger graphs on them.
+    they were built from (call the functions on them, or on any SX or MX, to
+    build larger graphs).
     """
 
     q: ca.SX
     v: ca.SX
     p: ca.SX
-    M: ca.SX
-    k: ca.SX
-    g: ca.SX
-    B: ca.SX
-    Phi: ca.SX
-    H: ca.SX
-    h: ca.SX
     dynamics: ca.Function
     outputs: ca.Function
 
@@ -45,7 +39,7 @@ class CompiledProblem:
         (its levels are compiled lazily and kept; parameters are an input, so it serves every parameter set)."""
         from servocon.derivative_array import DerivativeArray
 
-        return DerivativeArray(self, self.B.size2())
+        return DerivativeArray(self)
 
     @classmethod
     def build(cls, model: MechanicalModel, Phi: sp.Matrix, H: sp.Matrix, h: sp.Matrix) -> CompiledProblem:
@@ -63,4 +57,4 @@ class CompiledProblem:
         Phi_x, H_x, h_x = (to_casadi(e, symbols) for e in (Phi, H, h))
         dynamics = ca.Function("dynamics", [q, v, p], [M, k, g, B], ["q", "v", "p"], ["M", "k", "g", "B"])
         outputs = ca.Function("outputs", [q, v, p], [Phi_x, H_x, h_x], ["q", "v", "p"], ["Phi", "H", "h"])
-        return cls(q, v, p, M, k, g, B, Phi_x, H_x, h_x, dynamics, outputs)
+        return cls(q, v, p, dynamics, outputs)

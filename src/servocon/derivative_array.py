@@ -28,16 +28,16 @@ class DerivativeArray:
     ``y~^(0..j)``; the jacobian is ``dF/dz``.
     """
 
-    def __init__(self, compiled: CompiledProblem, n_inputs: int):
+    def __init__(self, compiled: CompiledProblem):
         self.f = compiled.q.numel()
-        self.m = n_inputs
+        self.m = compiled.dynamics.size2_out(3)  # columns of B
         self.n = 2 * self.f + self.m
         self._compiled = compiled
         self._x: list[ca.SX] = []
         self._y: list[ca.SX] = []
         self._blocks: list[ca.SX] = []
         self._functions: dict[int, tuple[ca.Function, ca.Function]] = {}
-        self._p = ca.SX.sym("p", compiled.p.numel())
+        self._p = compiled.p
 
     def _x_sym(self, i: int) -> ca.SX:
         while len(self._x) <= i:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from functools import cached_property
 
 import numpy as np
 import sympy as sp
@@ -71,10 +72,6 @@ class ServoConstraintProblem:
                 f"outputs y = Phi(q) may depend on the coordinates and parameters only."
             )
         self.output_function = Phi
-        q = sp.Matrix(model.coordinates)
-        v = sp.Matrix(model.velocities)
-        self.output_jacobian_symbolic = Phi.jacobian(q).applyfunc(sp.simplify)
-        self.output_bias_symbolic = ((self.output_jacobian_symbolic * v).jacobian(q) * v).applyfunc(sp.simplify)
         self.output_names = list(output_names) if output_names else [f"y{i + 1}" for i in range(m)]
         if len(self.output_names) != m:
             raise ModelError(f"{len(self.output_names)} output names given for {m} outputs.")
@@ -94,6 +91,19 @@ class ServoConstraintProblem:
         self.parameter_vector = np.array([self.parameters[s.name] for s in model.parameters], dtype=float)
         self._compiled = _compiled
         self._check_configuration(np.array(model.nominal_configuration, dtype=float) if f else np.zeros(0))
+
+    # Symbolic H and h, derived on first use (by the CasADi build only): problems made by with_parameters or
+    # with_trajectory share the compiled functions and never need them (simplify was ~0.24 s of such a call).
+    @cached_property
+    def output_jacobian_symbolic(self) -> sp.Matrix:
+        """``H = dPhi/dq`` (eq. 3)."""
+        return self.output_function.jacobian(sp.Matrix(self.model.coordinates)).applyfunc(sp.simplify)
+
+    @cached_property
+    def output_bias_symbolic(self) -> sp.Matrix:
+        """``h = (H v)_q v`` (eq. 4)."""
+        q, v = sp.Matrix(self.model.coordinates), sp.Matrix(self.model.velocities)
+        return ((self.output_jacobian_symbolic * v).jacobian(q) * v).applyfunc(sp.simplify)
 
     # -- construction helpers -------------------------------------------------
     def _replace(self, **changes) -> ServoConstraintProblem:

@@ -53,6 +53,8 @@ class Symbols:
     a: ca.SX
     qd: ca.SX
     vd: ca.SX
+    ud: ca.SX
+    ad: ca.SX
     y: ca.SX
     yd: ca.SX
     ydd: ca.SX
@@ -68,17 +70,21 @@ class Symbols:
         """``M a + k - g - B u`` (eq. 1)."""
         return ca.mtimes(self.M, acceleration) + self.k - self.g - ca.mtimes(self.B, self.u)
 
+    def acceleration_constraint(self) -> ca.SX:
+        """``H a + h - y~''`` (eq. 15_3)."""
+        return ca.mtimes(self.H, self.a) + self.h - self.ydd
+
 
 def make_symbols(problem) -> Symbols:
     compiled = problem.compiled
     f, m = problem.n_coordinates, problem.n_inputs
     q, v, u, a = (ca.SX.sym(n, size) for n, size in (("q", f), ("v", f), ("u", m), ("a", f)))
-    qd, vd = ca.SX.sym("qd", f), ca.SX.sym("vd", f)
+    qd, vd, ud, ad = ca.SX.sym("qd", f), ca.SX.sym("vd", f), ca.SX.sym("ud", m), ca.SX.sym("ad", f)
     y, yd, ydd = ca.SX.sym("y", m), ca.SX.sym("yd", m), ca.SX.sym("ydd", m)
     p = ca.DM(problem.parameter_vector)
     M, k, g, B = compiled.dynamics(q, v, p)
     Phi, H, h = compiled.outputs(q, v, p)
-    return Symbols(q, v, u, a, qd, vd, y, yd, ydd, M, k, g, B, Phi, H, h)
+    return Symbols(q, v, u, a, qd, vd, ud, ad, y, yd, ydd, M, k, g, B, Phi, H, h)
 
 
 def exogenous_function(problem):
@@ -111,19 +117,31 @@ def equation_labels(problem, *blocks: tuple[str, list[int] | None]) -> tuple[str
     return tuple(labels)
 
 
-def make_system(
-    problem, sym: Symbols, F: ca.SX, x: ca.SX, xdot: ca.SX, differential, index: int, accelerations, equations
-):
+def make_formulation(
+    name: str,
+    problem,
+    sym: Symbols,
+    F: ca.SX,
+    differential,
+    index: int,
+    equations,
+    accelerations: bool = True,
+    actuated: tuple[int, ...] = (),
+) -> Formulation:
+    """The formulation ``name`` with residual ``F`` of ``x = [q, v, u(, a)]``, ``x'`` and ``w = [y~, y~', y~'']``."""
+    parts = [(sym.q, sym.qd), (sym.v, sym.vd), (sym.u, sym.ud)] + ([(sym.a, sym.ad)] if accelerations else [])
+    x, xdot = (ca.vertcat(*column) for column in zip(*parts, strict=True))
     w = ca.vertcat(sym.y, sym.yd, sym.ydd)
-    residual = ca.Function("F", [x, xdot, w], [F], ["x", "xdot", "w"], ["F"])
-    return ImplicitSystem(
-        residual=residual,
+    system = ImplicitSystem(
+        residual=ca.Function("F", [x, xdot, w], [F], ["x", "xdot", "w"], ["F"]),
         exogenous=exogenous_function(problem),
         differential=np.asarray(differential, dtype=bool),
         index=index,
         names=state_names(problem, accelerations),
         equations=equations,
     )
+    f, m = problem.n_coordinates, problem.n_inputs
+    return Formulation(name, system, f, m, carries_accelerations=accelerations, actuated=tuple(actuated))
 
 
 def _smallest_relative_singular_value(A: np.ndarray, scale: float) -> float:

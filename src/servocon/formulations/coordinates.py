@@ -14,20 +14,18 @@ Index: that of DAE (11) minus two; same solution as DAE (15).
 
 import casadi as ca
 
-from servocon.formulations.base import Formulation, equation_labels, make_symbols, make_system, unactuated
+from servocon.formulations.base import Formulation, equation_labels, make_formulation, make_symbols, unactuated
 
 
 def build(problem, index: int, partition) -> Formulation:
     s = make_symbols(problem)
     f, m = problem.n_coordinates, problem.n_inputs
     una = unactuated(f, partition)
-    x = ca.vertcat(s.q, s.v, s.u, s.a)
-    xdot = ca.vertcat(s.qd, s.vd, ca.SX.sym("ud", m), ca.SX.sym("ad", f))
     F = ca.vertcat(
         s.qd[una] - s.v[una],
         s.vd[una] - s.a[una],
         s.equations_of_motion_residual(s.a),
-        ca.mtimes(s.H, s.a) + s.h - s.ydd,
+        s.acceleration_constraint(),
         ca.mtimes(s.H, s.v) - s.yd,
         s.Phi - s.y,
     )
@@ -43,5 +41,4 @@ def build(problem, index: int, partition) -> Formulation:
     differential = [False] * (2 * f + m + f)
     for i in una:
         differential[i] = differential[f + i] = True
-    system = make_system(problem, s, F, x, xdot, differential, max(index - 2, 0), accelerations=True, equations=labels)
-    return Formulation("coordinates", system, f, m, carries_accelerations=True, actuated=tuple(partition))
+    return make_formulation("coordinates", problem, s, F, differential, max(index - 2, 0), labels, actuated=partition)

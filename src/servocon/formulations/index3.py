@@ -6,18 +6,15 @@ comparison studies; the reduced formulations are the ones to use.
 
 import casadi as ca
 
-from servocon.formulations.base import Formulation, equation_labels, make_symbols, make_system
+from servocon.formulations.base import Formulation, equation_labels, make_formulation, make_symbols
 
 
 def build(problem, index: int, partition=None) -> Formulation:
     s = make_symbols(problem)
     f, m = problem.n_coordinates, problem.n_inputs
-    x = ca.vertcat(s.q, s.v, s.u)
-    xdot = ca.vertcat(s.qd, s.vd, ca.SX.sym("ud", m))
     F = ca.vertcat(s.qd - s.v, s.equations_of_motion_residual(s.vd), s.Phi - s.y)
     labels = equation_labels(
         problem, ("q' = v", list(range(f))), ("equation of motion", list(range(f))), ("position constraint", None)
     )
     differential = [True] * (2 * f) + [False] * m
-    system = make_system(problem, s, F, x, xdot, differential, index, accelerations=False, equations=labels)
-    return Formulation("index3", system, f, m, carries_accelerations=False)
+    return make_formulation("index3", problem, s, F, differential, index, labels, accelerations=False)

@@ -9,19 +9,17 @@ uniquely solvable exactly when ``Y = H M^-1 B`` is invertible).
 
 import casadi as ca
 
-from servocon.formulations.base import Formulation, equation_labels, make_symbols, make_system
+from servocon.formulations.base import Formulation, equation_labels, make_formulation, make_symbols
 
 
 def build(problem, index: int, partition=None) -> Formulation:
     s = make_symbols(problem)
     f, m = problem.n_coordinates, problem.n_inputs
-    x = ca.vertcat(s.q, s.v, s.u, s.a)
-    xdot = ca.vertcat(s.qd, s.vd, ca.SX.sym("ud", m), ca.SX.sym("ad", f))
     F = ca.vertcat(
         s.qd - s.v,
         s.vd - s.a,
         s.equations_of_motion_residual(s.a),
-        ca.mtimes(s.H, s.a) + s.h - s.ydd,
+        s.acceleration_constraint(),
     )
     labels = equation_labels(
         problem,
@@ -31,5 +29,4 @@ def build(problem, index: int, partition=None) -> Formulation:
         ("acceleration constraint", None),
     )
     differential = [True] * (2 * f) + [False] * (m + f)
-    system = make_system(problem, s, F, x, xdot, differential, 0, accelerations=True, equations=labels)
-    return Formulation("ode", system, f, m, carries_accelerations=True)
+    return make_formulation("ode", problem, s, F, differential, 0, labels)

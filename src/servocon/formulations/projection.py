@@ -15,15 +15,13 @@ symbolic ``M^-1`` enters the residual.  Index: that of DAE (11) minus two.
 
 import casadi as ca
 
-from servocon.formulations.base import Formulation, equation_labels, make_symbols, make_system, unactuated
+from servocon.formulations.base import Formulation, equation_labels, make_formulation, make_symbols, unactuated
 
 
 def build(problem, index: int, partition) -> Formulation:
     s = make_symbols(problem)
     f, m = problem.n_coordinates, problem.n_inputs
     act, una = list(partition), unactuated(f, partition)
-    x = ca.vertcat(s.q, s.v, s.u, s.a)
-    xdot = ca.vertcat(s.qd, s.vd, ca.SX.sym("ud", m), ca.SX.sym("ad", f))
     w = ca.mtimes(s.M, s.vd - s.a)
     Ha, Hu = s.H[:, act], s.H[:, una]
     # G^T w = w_u - H_u^T H_a^-T w_a
@@ -32,7 +30,7 @@ def build(problem, index: int, partition) -> Formulation:
         s.qd - s.v,
         tangential,
         s.equations_of_motion_residual(s.a),
-        ca.mtimes(s.H, s.a) + s.h - s.ydd,
+        s.acceleration_constraint(),
         s.Phi - s.y,
     )
     labels = equation_labels(
@@ -44,5 +42,4 @@ def build(problem, index: int, partition) -> Formulation:
         ("position constraint", None),
     )
     differential = [True] * (2 * f) + [False] * (m + f)
-    system = make_system(problem, s, F, x, xdot, differential, max(index - 2, 0), accelerations=True, equations=labels)
-    return Formulation("projection", system, f, m, carries_accelerations=True, actuated=tuple(act))
+    return make_formulation("projection", problem, s, F, differential, max(index - 2, 0), labels, actuated=act)

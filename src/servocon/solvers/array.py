@@ -35,7 +35,12 @@ from servocon.solvers.bdf import bdf_coefficients
 from servocon.solvers.buffered import BufferedFunction
 from servocon.solvers.newton import ruiz_scaling, state_scale
 
-# Rank threshold in units of max(shape) * eps, as in the structural analysis.
+# Relative singular-value threshold of the rank tests on the equilibrated
+# derivative-array Jacobian, in units of max(rows, cols) * eps (numpy's
+# matrix_rank default is 1): rounding sits at ~1-3 of these units.  The
+# smallest true singular values shrink with the level -- ~1e-4 for the crane
+# (level 5), ~4e-9 for the 8-mass chain (level 16) -- so a fixed threshold
+# such as 1e-8 mis-ranks long chains, while this one sits in every gap seen.
 RANK_EPS_UNITS = 100.0
 # Newton on the square subsystem: increment test and iteration limit; a
 # contraction slower than SLOW_RATE triggers a fresh factorisation.
@@ -51,9 +56,17 @@ NOISE_FLOOR = 1e-6
 STALL_BACKWARD_ERROR = 1e-13
 
 
-def numerical_rank(A: np.ndarray) -> int:
+def rank_threshold(shape: tuple[int, ...], scale: float) -> float:
+    """Singular values (or pivots) above this count towards the rank of a matrix of ``shape`` and size ``scale``."""
+    return RANK_EPS_UNITS * max(shape) * np.finfo(float).eps * scale
+
+
+def array_rank(A: np.ndarray, scale: float | None = None) -> int:
+    """Numerical rank of an equilibrated derivative-array matrix; ``scale`` defaults to its largest singular value."""
+    if A.size == 0:
+        return 0
     s = np.linalg.svd(A, compute_uv=False)
-    return int(np.sum(s > RANK_EPS_UNITS * max(A.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)))
+    return int(np.sum(s > rank_threshold(A.shape, s[0] if scale is None else scale)))
 
 
 def independent_columns(A: np.ndarray, forced: list[int], rank: int) -> list[int]:
@@ -77,7 +90,7 @@ def tangent_basis(J: np.ndarray, n: int, d: int) -> np.ndarray:
     rows, cols = ruiz_scaling(J)
     Q, R, _ = scipy.linalg.qr((rows[:, None] * J * cols[None, :]).T, pivoting=True)
     diagonal = np.abs(np.diag(R))
-    rank = int(np.sum(diagonal > RANK_EPS_UNITS * max(J.shape) * np.finfo(float).eps * diagonal[0]))
+    rank = int(np.sum(diagonal > rank_threshold(J.shape, diagonal[0])))
     null = cols[:, None] * Q[:, rank:]  # null space of J, unscaled
     U, _, _ = np.linalg.svd(null[:n], full_matrices=False)
     return U[:, :d]
@@ -124,7 +137,7 @@ class DerivativeArraySolver:
             J_all = J
         rows_s, cols_s = ruiz_scaling(J_all)
         Je = rows_s[:, None] * J_all * cols_s[None, :]
-        rank = numerical_rank(Je)
+        rank = array_rank(Je)
         columns = independent_columns(Je, list(range(self.n)), rank)
         extra_rows = list(range(J.shape[0], J_all.shape[0]))
         rows = independent_columns(Je[:, columns].T, extra_rows, rank)
