@@ -85,7 +85,7 @@ class Analysis:
     m: int
     p: int
     realization: str
-    index: int | None
+    index: int
     flat: bool
     flatness_order: int | None
     internal_dynamics_dim: int
@@ -117,7 +117,7 @@ class Analysis:
                 f"{self.p}" + (f" (symbolic: {self.p_symbolic})" if self.p_symbolic is not None else ""),
             ),
             ("realization", self.realization),
-            ("index of DAE (11)", self.index if self.index is not None else "not found"),
+            ("index of DAE (11)", self.index),
             ("differentially flat", "yes" if self.flat else "no"),
             ("flatness order r", self.flatness_order if self.flatness_order is not None else "-"),
             ("internal dynamics dimension", self.internal_dynamics_dim),
@@ -148,15 +148,14 @@ def _symbolic_rank(problem) -> int | None:
     return int(numerator.rank(simplify=True))
 
 
-def _motion_configurations(problem) -> tuple[np.ndarray, list[np.ndarray]]:
+def _motion_configurations(problem) -> list[np.ndarray]:
     traj = problem.trajectory
-    times = np.linspace(traj.t_start, traj.t_end, RANK_SAMPLES_ALONG_MOTION)
     configurations = []
     guess = None
-    for y in traj(times):
+    for y in traj(np.linspace(traj.t_start, traj.t_end, RANK_SAMPLES_ALONG_MOTION)):
         guess = problem.configuration_for_output(y, guess)
         configurations.append(guess)
-    return times, configurations
+    return configurations
 
 
 def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], list[str]]:
@@ -167,10 +166,10 @@ def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], lis
         samples.append(base + 0.1 * (1 + np.abs(base)) * rng.standard_normal(base.shape))
     ranks = []
     for q in samples:
-        M = problem.mass_matrix(q)
+        M, _, _, B = problem._dynamics(q)
         if numerical_rank(M, RANK_RTOL) < problem.n_coordinates:
             continue  # random sample hit a singular configuration; not informative
-        ranks.append(numerical_rank(problem.decoupling_matrix(q), RANK_RTOL))
+        ranks.append(numerical_rank(problem.output_jacobian(q) @ np.linalg.solve(M, B), RANK_RTOL))  # Y, eq. (9)
     notes = []
     on_motion = ranks[: len(configurations)]
     if min(on_motion) != max(ranks):
@@ -242,7 +241,7 @@ def _zero_dynamics(problem) -> tuple[np.ndarray | None, str | None]:
     q, v, pp = compiled.q, compiled.v, compiled.p
     u = ca.SX.sym("u", m)
     M, k, g, B = compiled.dynamics(q, v, pp)
-    Phi, H, _ = compiled.outputs(q, v, pp)
+    _, H, _ = compiled.outputs(q, v, pp)
     force = g - k + ca.mtimes(B, u)  # = M v' (eq. 1)
     y_rest = problem.trajectory(problem.trajectory.t_end)
     equilibrium = static_equilibrium(problem, y_rest)
@@ -289,7 +288,7 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
     """
     f, m = problem.n_coordinates, problem.n_inputs
     notes: list[str] = []
-    times, configurations = _motion_configurations(problem)
+    configurations = _motion_configurations(problem)
     p, p_range, rank_notes = _decoupling_rank(problem, configurations)
     notes += rank_notes
     p_symbolic = _symbolic_rank(problem)

@@ -41,6 +41,20 @@ class CompiledProblem:
 
         return DerivativeArray(self)
 
+    @cached_property
+    def static_equations(self) -> tuple[ca.Function, ca.Function]:
+        """``(x, y, p) -> F`` and ``-> dF/dx`` of the static equilibrium ``Phi(q) = y``,
+        ``g(q, 0) - k(q, 0) + B(q) u = 0`` with ``x = (q, u)`` (built once, for every ``y`` and ``p``)."""
+        f, m = self.q.numel(), self.dynamics.size2_out(3)
+        u, y = ca.SX.sym("u", m), ca.SX.sym("y", m)
+        _, k, g, B = self.dynamics(self.q, ca.DM.zeros(f), self.p)
+        Phi, _, _ = self.outputs(self.q, ca.DM.zeros(f), self.p)
+        F = ca.vertcat(Phi - y, g - k + ca.mtimes(B, u))
+        x = ca.vertcat(self.q, u)
+        return ca.Function("static", [x, y, self.p], [F]), ca.Function(
+            "static_jacobian", [x, y, self.p], [ca.jacobian(F, x)]
+        )
+
     @classmethod
     def build(cls, model: MechanicalModel, Phi: sp.Matrix, H: sp.Matrix, h: sp.Matrix) -> CompiledProblem:
         f = model.n_coordinates

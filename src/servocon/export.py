@@ -69,7 +69,7 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
     analysis = problem.analysis()
     init = consistent_initial_state(problem, problem.trajectory.t_start, analysis.index)
     actuated = choose_partition(problem, init.q, partition)
-    form = BUILDERS[formulation](problem, analysis.index or 0, actuated)
+    form = BUILDERS[formulation](problem, analysis.index, actuated)
     system = form.system
     x0 = form.assemble(init.q, init.v, init.u, init.a)
     # The compiled loop's backward-Euler Newton (same scaling and tests), from the given state alone, fed with

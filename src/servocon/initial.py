@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 from servocon.exceptions import ConvergenceError, ModelError
@@ -38,19 +37,14 @@ class InitialState:
 
 def static_equilibrium(problem, y: np.ndarray, q_guess=None) -> tuple[np.ndarray, np.ndarray] | None:
     """``(q, u)`` with ``Phi(q) = y`` and ``g(q, 0) - k(q, 0) + B(q) u = 0``, or None if there is none nearby."""
-    compiled = problem.compiled
     f, m = problem.n_coordinates, problem.n_inputs
-    q, pp = compiled.q, compiled.p
-    u = ca.SX.sym("u", m)
-    M, k, g, B = compiled.dynamics(q, ca.DM.zeros(f), pp)
-    Phi, _, _ = compiled.outputs(q, ca.DM.zeros(f), pp)
-    F = ca.vertcat(Phi - ca.DM(y), g - k + ca.mtimes(B, u))
-    x = ca.vertcat(q, u)
-    fun = ca.Function("static", [x, pp], [F, ca.jacobian(F, x)])
+    residual, jacobian = problem.compiled.static_equations
     p = problem.parameter_vector
     q0 = problem.configuration_for_output(y, q_guess)
     outcome = gauss_newton(
-        lambda z: np.array(fun(z, p)[0]).ravel(), lambda z: np.array(fun(z, p)[1]), np.concatenate([q0, np.zeros(m)])
+        lambda z: np.array(residual(z, y, p)).ravel(),
+        lambda z: np.array(jacobian(z, y, p)),
+        np.concatenate([q0, np.zeros(m)]),
     )
     if not outcome.converged:
         return None
@@ -72,7 +66,7 @@ def constraint_residuals(problem, t: float, q, v, u) -> dict[str, float]:
     return {k: float(np.max(np.abs(r) / (1 + np.abs(d[j])))) for j, (k, r) in enumerate(levels.items())}
 
 
-def consistent_initial_state(problem, t0: float, index: int | None, q=None, v=None) -> InitialState:
+def consistent_initial_state(problem, t0: float, index: int, q=None, v=None) -> InitialState:
     """Consistent ``(q, v, u, a)`` at ``t0``; see the module docstring.
 
     ``q`` and ``v`` (optional) give the starting guess of the internal state
@@ -89,13 +83,12 @@ def consistent_initial_state(problem, t0: float, index: int | None, q=None, v=No
         q_guess, u_guess = problem._q(q), None
     v_guess = np.zeros(f) if v is None else problem._v(v)
     u_guess = np.zeros(m) if u_guess is None else u_guess
-    level = index if index is not None else 2 * f + 2
     array = problem.compiled.derivative_array
     n = array.n
-    residual, jacobian = array.functions(level)
-    Y = problem.trajectory.derivatives(t0, level)[:, 0, :].ravel()
+    residual, jacobian = array.functions(index)
+    Y = problem.trajectory.derivatives(t0, index)[:, 0, :].ravel()
     p = problem.parameter_vector
-    z0 = np.concatenate([q_guess, v_guess, u_guess, np.zeros(n * (level + 1))])
+    z0 = np.concatenate([q_guess, v_guess, u_guess, np.zeros(n * (index + 1))])
     # A given state is kept: only u and the derivatives are unknown.  Otherwise
     # the whole point moves (minimum-norm) to the nearest consistent one.
     free = slice(2 * f, None) if user_given else slice(0, None)

@@ -115,7 +115,7 @@ class MechanicalModel:
         q = _as_symbols(coordinates, "coordinates")
         f = len(q)
         if velocities is None:
-            v = [sp.Symbol(f"{s.name}_dot", real=True) for s in q]
+            v = make_symbols([s.name for s in q])[1]
         else:
             v = _as_symbols(velocities, "velocities")
         u = _as_symbols(inputs, "inputs")

@@ -260,7 +260,7 @@ class ServoConstraintProblem:
         result = analyze(self, **options)
         if not options:
             self._analysis = result
-            if getattr(self.trajectory, "auto_smoothness", False) and result.index is not None:
+            if self.trajectory.auto_smoothness:
                 # The smallest smoothness that keeps the inputs continuous: y~ in C^(index - 1).
                 self.trajectory = self.trajectory.with_smoothness(max(4, result.index - 1))
         return result

@@ -242,7 +242,7 @@ def solve(
     q_init, v_init = (None, None) if initial_state is None else initial_state
     init = consistent_initial_state(problem, t0, analysis.index, q_init, v_init)
     actuated = choose_partition(problem, init.q, partition) if formulation in ("projection", "coordinates") else ()
-    form = BUILDERS[formulation](problem, analysis.index or 0, actuated)
+    form = BUILDERS[formulation](problem, analysis.index, actuated)
     x0 = form.assemble(init.q, init.v, init.u, init.a)
     if form.system.index >= HIGH_INDEX and method != "euler":
         warnings.warn(
@@ -326,7 +326,7 @@ def _automatic_formulation(analysis, method: str | None) -> str:
     has a low index, ``reduced`` beyond (with BDF; Radau IIA stays on ``projection``)."""
     if analysis.flat and method is None:
         return "flat"
-    if analysis.index is not None and analysis.index - 2 <= AUTO_PROJECTION_MAX_INDEX:
+    if analysis.index - 2 <= AUTO_PROJECTION_MAX_INDEX:
         return "projection"
     return "projection" if method == "radau" else "reduced"
 
@@ -334,7 +334,7 @@ def _automatic_formulation(analysis, method: str | None) -> str:
 def _check_smoothness(problem, analysis) -> None:
     """The inputs depend on y~^(index - 1) (y~^(r) for flat problems): that many derivatives must be continuous."""
     smoothness = problem.trajectory.smoothness
-    if analysis.index is None or smoothness is None:
+    if smoothness is None:
         return
     required = analysis.index - 1
     if smoothness < required:

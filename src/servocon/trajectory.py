@@ -28,6 +28,8 @@ class Trajectory(ABC):
 
     n_outputs: int
     smoothness: int | None = None
+    # True: the smoothness follows the problem's index when it is analysed (servocon sets it).
+    auto_smoothness: bool = False
     t_start: float = 0.0
     t_end: float = 0.0
 
