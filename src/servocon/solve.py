@@ -12,6 +12,7 @@ import numpy as np
 
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, TrajectoryError
 from servocon.formulations import BUILDERS, choose_partition
+from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
 from servocon.result import Result, SolverStats
 from servocon.solvers.bdf import BDF
@@ -44,7 +45,7 @@ def _run_compiled(solver, progress, jit: bool | None):
     (the Python loop then runs, and explains a failure).  ``jit=None``: machine code when it pays
     (many steps) or is already cached."""
     from servocon.solvers import compiled as blocks
-    from servocon.solvers.base import SolverOutput, SolverStats
+    from servocon.solvers.base import SolverOutput
 
     start = time.perf_counter()
     t0, t_end, dt, k = solver.t0, solver.t_end, solver.dt, solver.order
@@ -57,7 +58,7 @@ def _run_compiled(solver, progress, jit: bool | None):
     for _ in range(depth - 1):
         solver.step()
     history = np.array(solver.states[::-1][:depth])
-    scale, columns = blocks.step_scales(solver.system, k, history, dt)
+    scale, columns = blocks.step_scales(solver.system, k, history, dt, solver.step_equations)
     if jit is None and steps >= JIT_MIN_STEPS:
         jit = True
     loop = blocks.compiled_block(solver.system, k, scale, columns, jit=jit)
@@ -227,20 +228,19 @@ def solve(
     if method == "cvodes":
         return _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start)
     solver_class, solver_options = _solver_class(method)
+    if compiled not in (None, True, False, "jit"):
+        raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
+    compilable = solver_class is BDF and not adaptive and newton is None
+    if compiled and not compilable:
+        raise OptionError("compiled runs fixed-step BDF methods (euler, bdf2 ... bdf6) with the built-in Newton only.")
     if formulation == "ode" and analysis.realization != "orthogonal":
         raise RealizationError(
             f"formulation='ode' (eq. 13) needs orthogonal realization (rank Y = m), but '{problem.name}' has "
             f"{analysis.realization} realization (p = {analysis.p} < m = {analysis.m}): Y = H M^-1 B is singular. "
             f"Use formulation='projection' (DAE 15) or 'coordinates' (DAE 18)."
         )
-    t0 = problem.trajectory.t_start
-    t_end = problem.default_t_end if t_end is None else float(t_end)
-    if not t_end > t0:
-        raise OptionError(f"t_end = {t_end} s must be after the start of the trajectory, t0 = {t0} s.")
-    if not (np.isfinite(dt) and dt > 0):
-        raise OptionError(f"dt must be a positive number of seconds, got {dt!r}.")
-    q_init, v_init = (None, None) if initial_state is None else initial_state
-    init = consistent_initial_state(problem, t0, analysis.index, q_init, v_init)
+    t0, t_end = _time_span(problem, t_end, dt)
+    init = _initial_state(problem, analysis, t0, initial_state)
     actuated = choose_partition(problem, init.q, partition) if formulation in ("projection", "coordinates") else ()
     form = BUILDERS[formulation](problem, analysis.index, actuated)
     x0 = form.assemble(init.q, init.v, init.u, init.a)
@@ -257,11 +257,7 @@ def solve(
     )
     bar, update = _progress_bar(progress, t0, t_end)
     output = None
-    if compiled not in (None, True, False, "jit"):
-        raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
-    if compiled and (solver_class is not BDF or adaptive or newton is not None):
-        raise OptionError("compiled runs fixed-step BDF methods (euler, bdf2 ... bdf6) with the built-in Newton only.")
-    automatic = compiled is None and solver_class is BDF and not adaptive and newton is None
+    automatic = compiled is None and compilable
     # The compiled step tests convergence on the residual, which cannot see the
     # dt^(index-1)-scaled components of index >= 4 systems: those keep the Python loop.
     if compiled or (automatic and form.system.index <= COMPILED_MAX_INDEX):
@@ -289,6 +285,28 @@ def solve(
     return result
 
 
+def _time_span(problem, t_end: float | None, dt: float) -> tuple[float, float]:
+    """``(t0, t_end)`` of a solve (``t_end`` defaults to the problem's), after checking them and ``dt``."""
+    t0 = problem.trajectory.t_start
+    t_end = problem.default_t_end if t_end is None else float(t_end)
+    if not t_end > t0:
+        raise OptionError(f"t_end = {t_end} s must be after the start of the trajectory, t0 = {t0} s.")
+    if not (np.isfinite(dt) and dt > 0):
+        raise OptionError(f"dt must be a positive number of seconds, got {dt!r}.")
+    return t0, t_end
+
+
+def _output_grid(t0: float, t_end: float, dt: float) -> np.ndarray:
+    """``t0 + i dt`` up to ``t_end``, and ``t_end`` itself when it is off that grid."""
+    times = t0 + dt * np.arange(int(np.floor((t_end - t0) / dt + 1e-9)) + 1)
+    return np.append(times, t_end) if t_end - times[-1] > 1e-9 * dt else times
+
+
+def _initial_state(problem, analysis, t0: float, initial_state):
+    q, v = (None, None) if initial_state is None else initial_state
+    return consistent_initial_state(problem, t0, analysis.index, q, v)
+
+
 def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start) -> Result:
     """ODE (13) by CVODES with error control; output on the grid t0 + i dt."""
     from servocon.solvers.sundials import integrate_ode
@@ -300,13 +318,9 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
             f"method='cvodes' integrates ODE (13), which needs orthogonal realization; '{problem.name}' has "
             f"{analysis.realization} realization. Use formulation='projection' or 'flat'."
         )
-    t0 = problem.trajectory.t_start
-    t_end = problem.default_t_end if t_end is None else float(t_end)
-    times = t0 + dt * np.arange(int(np.floor((t_end - t0) / dt + 1e-9)) + 1)
-    if t_end - times[-1] > 1e-9 * dt:
-        times = np.append(times, t_end)
-    q_init, v_init = (None, None) if initial_state is None else initial_state
-    init = consistent_initial_state(problem, t0, analysis.index, q_init, v_init)
+    t0, t_end = _time_span(problem, t_end, dt)
+    times = _output_grid(t0, t_end, dt)
+    init = _initial_state(problem, analysis, t0, initial_state)
     X, U, info = integrate_ode(problem, times, np.concatenate([init.q, init.v]), rtol, atol)
     f = problem.n_coordinates
     stats = SolverStats(
@@ -366,36 +380,19 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
     solver_class, options = _solver_class(method)
     if solver_class is not BDF:
         raise OptionError(f"formulation='{formulation}' integrates with BDF: use method='euler' or 'bdf2' ... 'bdf6'.")
-    if not (np.isfinite(dt) and dt > 0):
-        raise OptionError(f"dt must be a positive number of seconds, got {dt!r}.")
-    t0 = problem.trajectory.t_start
-    t_end = problem.default_t_end if t_end is None else float(t_end)
-    if not t_end > t0:
-        raise OptionError(f"t_end = {t_end} s must be after the start of the trajectory, t0 = {t0} s.")
+    t0, t_end = _time_span(problem, t_end, dt)
     f, m = problem.n_coordinates, problem.n_inputs
     level = _array_level(analysis, formulation)
     d = analysis.internal_dynamics_dim if formulation == "reduced" else 0
     F, z, Y, p = problem.compiled.derivative_array.expression(level)
     F = ca.substitute(F, p, ca.DM(problem.parameter_vector))
-    trajectory = problem.trajectory
-
-    def exogenous(times):
-        return (
-            trajectory.derivatives(np.atleast_1d(times), level)
-            .transpose(1, 0, 2)
-            .reshape(len(np.atleast_1d(times)), -1)
-        )
-
-    q_init, v_init = (None, None) if initial_state is None else initial_state
-    init = consistent_initial_state(problem, t0, analysis.index, q_init, v_init)
+    init = _initial_state(problem, analysis, t0, initial_state)
     # The level-`level` array is a prefix (rows and unknowns) of the index-level one the initial state solved.
     z0 = init.array_point[: z.numel()]
-    steps = int(np.floor((t_end - t0) / dt + 1e-9))
-    times = t0 + dt * np.arange(steps + 1)
-    if t_end - times[-1] > 1e-9 * dt:
-        times = np.append(times, t_end)
-    order = options["order"]
-    solver = DerivativeArraySolver((F, z, Y), 2 * f + m, d, exogenous, z0, order=order)
+    times = _output_grid(t0, t_end, dt)
+    solver = DerivativeArraySolver(
+        (F, z, Y), 2 * f + m, d, exogenous_function(problem, level), z0, order=options["order"]
+    )
     X, stats = solver.run(times)
     stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
     info = provenance(

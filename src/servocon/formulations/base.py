@@ -87,13 +87,13 @@ def make_symbols(problem) -> Symbols:
     return Symbols(q, v, u, a, qd, vd, ud, ad, y, yd, ydd, M, k, g, B, Phi, H, h)
 
 
-def exogenous_function(problem):
-    """``t -> [y~, y~', y~'']`` stacked, shape ``(N, 3m)``."""
+def exogenous_function(problem, order: int = 2):
+    """``t -> [y~, y~', ..., y~^(order)]`` stacked, shape ``(N, (order + 1) m)``."""
     trajectory = problem.trajectory
 
     def exogenous(t: np.ndarray) -> np.ndarray:
-        d = trajectory.derivatives(np.atleast_1d(t), 2)  # (3, N, m)
-        return np.concatenate([d[0], d[1], d[2]], axis=1)
+        d = trajectory.derivatives(np.atleast_1d(t), order)  # (order + 1, N, m)
+        return np.concatenate(list(d), axis=1)
 
     return exogenous
 

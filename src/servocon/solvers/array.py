@@ -81,13 +81,15 @@ def independent_columns(A: np.ndarray, forced: list[int], rank: int) -> list[int
     return list(forced) + [rest[j] for j in pivots[: rank - len(forced)]]
 
 
-def tangent_basis(J: np.ndarray, n: int, d: int) -> np.ndarray:
+def tangent_basis(J: np.ndarray, n: int, d: int, scales: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """Orthonormal basis (n x d) of the x-projection of the null space of ``J``.
 
     The null space comes from a pivoted QR of the equilibrated ``J^T`` (about
-    3x cheaper than an SVD, and this runs at every step).
+    3x cheaper than an SVD, and this runs at every step).  ``scales`` are Ruiz scales of ``J`` (of a
+    nearby ``J``: positive row and column scales leave the null space as it is, and 10 Ruiz sweeps per
+    step were ~40 % of a solve).
     """
-    rows, cols = ruiz_scaling(J)
+    rows, cols = scales
     Q, R, _ = scipy.linalg.qr((rows[:, None] * J * cols[None, :]).T, pivoting=True)
     diagonal = np.abs(np.diag(R))
     rank = int(np.sum(diagonal > rank_threshold(J.shape, diagonal[0])))
@@ -124,10 +126,9 @@ class DerivativeArraySolver:
         x, xdot = self._z[: self.n], self._z[self.n : 2 * self.n]
         return ca.mtimes(self._T[:, : self.d].T, xdot - self._a0 * x - self._b)
 
-    def _select(self, z: np.ndarray, Yt: np.ndarray, T: np.ndarray | None, a0: float) -> None:
-        """Choose rows and columns of a square, nonsingular subsystem at the point ``z``."""
-        (J,) = self._jacobian(z, Yt)
-        J = np.array(J)
+    def _select(self, J: np.ndarray, z: np.ndarray, Yt: np.ndarray, T: np.ndarray | None, a0: float) -> None:
+        """Choose rows and columns of a square, nonsingular subsystem at the point ``z`` (``J`` the array
+        Jacobian there)."""
         if self.d:
             extra = np.zeros((self.d, J.shape[1]))
             extra[:, self.n : 2 * self.n] = T.T
@@ -162,7 +163,7 @@ class DerivativeArraySolver:
         rs, cs = self._row_scale, self._col_scale
         if not reuse:
             self._lu = None
-        (G,) = self._residual(z, Yt, T, a0, b)
+        G = None if self._lu is None else self._residual(z, Yt, T, a0, b)[0]  # else the first _system gives it
         previous = None
         for _ in range(MAX_ITERATIONS):
             if self._lu is None:
@@ -201,27 +202,32 @@ class DerivativeArraySolver:
         z = self.z0.copy()
         X = np.empty((len(times), n))
         X[0] = z[:n]
-        history = [z[:n].copy()]
         T, a0, b = None, 0.0, np.zeros(n)
         previous_z = None
+        J = np.array(self._jacobian(z, Ys[0])[0])
         if self.d:
-            (J,) = self._jacobian(z, Ys[0])
-            T = tangent_basis(np.array(J), n, self.d)
-        self._select(z, Ys[0], T, self.alpha[0] / (times[1] - times[0]) if self.d else 0.0)
+            scales = ruiz_scaling(J)
+            T = tangent_basis(J, n, self.d, scales)
+        self._select(J, z, Ys[0], T, self.alpha[0] / (times[1] - times[0]) if self.d else 0.0)
         for i in range(1, len(times)):
             dt = times[i] - times[i - 1]
             if self.d:
                 # Constant history before t0: the servo-constraint problem starts from rest.
-                past = [history[-1 - j] if j < len(history) else history[0] for j in range(k)]
+                past = [X[max(i - 1 - j, 0)] for j in range(k)]
                 a0 = self.alpha[0] / dt
                 b = sum(a * xp for a, xp in zip(self.alpha[1:], past, strict=True)) / dt
-                (J,) = self._jacobian(z, Ys[i - 1])
-                T = tangent_basis(np.array(J), n, self.d)
+                if i > 1:  # at i = 1, J and T are those of the start
+                    J = np.array(self._jacobian(z, Ys[i - 1])[0])
+                    T = tangent_basis(J, n, self.d, scales)
             # Predictor: linear extrapolation of the whole array point.
             guess = 2 * z - previous_z if previous_z is not None else z
             converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=not self.d)
             if not converged:
-                self._select(z, Ys[i - 1], T, a0)  # the subsystem may have become singular here
+                if self.d:
+                    scales = ruiz_scaling(J)  # re-equilibrate with the subsystem
+                else:
+                    J = np.array(self._jacobian(z, Ys[i - 1])[0])
+                self._select(J, z, Ys[i - 1], T, a0)  # the subsystem may have become singular here
                 converged, z_new, residual = self._newton(z, Ys[i], T, a0, b, reuse=False)
             if not converged:
                 raise ConvergenceError(
@@ -231,9 +237,6 @@ class DerivativeArraySolver:
                 )
             previous_z, z = z, z_new
             X[i] = z[:n]
-            history.append(z[:n].copy())
-            if len(history) > k:
-                history.pop(0)
         stats = SolverStats(
             steps=len(times) - 1,
             newton_iterations=self.iterations,

@@ -46,9 +46,6 @@ class SolverStats:
     jacobian_evaluations: int = 0
     wall_time: float = 0.0
 
-    def as_dict(self) -> dict[str, int | float]:
-        return dict(self.__dict__)
-
 
 @dataclass
 class SolverOutput:

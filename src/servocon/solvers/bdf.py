@@ -56,7 +56,8 @@ class BDF(Solver):
         self.name = "euler" if order == 1 else f"bdf{order}"
         super().__init__(system, t0, x0, t_end, dt, **kwargs)
         self.alpha = bdf_coefficients(order)
-        self._function = BufferedFunction(bdf_step_function(system))
+        # (x, a0, b, w) -> (G, dG/dx), also used to scale the compiled loop
+        self.step_equations = BufferedFunction(bdf_step_function(system))
         self._starter = None
         if order > 1:
             self._starter = RadauIIA(system, t0, x0, t_end, dt, newton=self.newton)
@@ -79,7 +80,7 @@ class BDF(Solver):
         guess = 2 * self.states[-1] - self.states[-2] if len(self.states) > 1 else self.states[-1]
 
         def fun(x):
-            G, J = self._function(x, a0, b, w)
+            G, J = self.step_equations(x, a0, b, w)
             return G[:, 0], J
 
         converged, iterations, x, residual, worst = newton_solve(fun, guess, state_scale(past[0], guess), self.newton)

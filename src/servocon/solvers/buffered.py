@@ -24,7 +24,6 @@ class BufferedFunction:
         inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
         outputs = function.call(inputs)
         dense = ca.Function(function.name() + "_dense", inputs, [ca.densify(o) for o in outputs])
-        self.function = dense
         self._inputs = [np.zeros(dense.numel_in(i)) for i in range(dense.n_in())]
         self._outputs = [np.zeros((dense.size1_out(i), dense.size2_out(i)), order="F") for i in range(dense.n_out())]
         self._buffer, self._eval = dense.buffer()

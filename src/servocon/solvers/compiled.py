@@ -292,12 +292,16 @@ def stateless_step_function(system: ImplicitSystem, row_scale: np.ndarray, colum
     return ca.Function("bdf_step", [x_n, w, inv_dt], [D * xi_new, error])
 
 
-def step_scales(system: ImplicitSystem, order: int, history: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def step_scales(
+    system: ImplicitSystem, order: int, history: np.ndarray, dt: float, step_equations=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Row scales (inverse row max-norms of the step Jacobian) and column scales (state magnitudes)
-    at the start, for :func:`step_function`."""
+    at the start, for :func:`step_function`.  ``step_equations``: :func:`bdf_step_function` of
+    ``system`` if already built (the Python BDF solver holds one)."""
     x = history[0]
     alpha0 = float(bdf_coefficients(order)[0])
-    _, J = bdf_step_function(system)(x, alpha0 / dt, np.zeros_like(x), np.zeros(system.n_exogenous))
+    step_equations = step_equations or bdf_step_function(system)
+    _, J = step_equations(x, alpha0 / dt, np.zeros_like(x), np.zeros(system.n_exogenous))
     rows = np.max(np.abs(np.array(J)), axis=1)
     rows[rows == 0] = 1.0
     return 1.0 / rows, state_scale(*history)

@@ -46,14 +46,6 @@ def ruiz_scaling(J: np.ndarray, sweeps: int = EQUILIBRATION_SWEEPS) -> tuple[np.
 GN_BACKWARD_ERROR = 1e-12
 
 
-def _componentwise_backward_error(J: np.ndarray, x: np.ndarray, r: np.ndarray) -> float:
-    """``max_i |r_i| / (|J| |x|)_i``, the denominators floored at 1e-3 of the largest so that equations
-    whose terms all vanish (rest, zero outputs) do not hold the test at 1."""
-    terms = np.abs(J) @ np.abs(x)
-    floor = 1e-3 * float(np.max(terms)) if terms.size else 0.0
-    return float(np.max(np.abs(r) / np.maximum(terms, max(floor, np.finfo(float).tiny))))
-
-
 @dataclass(frozen=True)
 class NewtonOutcome:
     converged: bool
@@ -90,7 +82,7 @@ def gauss_newton(
         norm = float(np.max(np.abs(scaled))) if r.size else 0.0
         if not np.isfinite(norm):
             return NewtonOutcome(False, iteration, x, norm)
-        if norm <= tol or (r.size and _componentwise_backward_error(J, x, r) <= GN_BACKWARD_ERROR):
+        if norm <= tol or (r.size and backward_error(J, r, np.abs(x), floor_fraction=1e-3) <= GN_BACKWARD_ERROR):
             return NewtonOutcome(True, iteration, x, norm)
         if iteration == max_iterations:
             break
@@ -134,14 +126,18 @@ class NewtonOptions:
     max_iterations: int = NEWTON_MAX_ITERATIONS
 
 
-def backward_error(J: np.ndarray, r: np.ndarray, scale: np.ndarray) -> float:
+def backward_error(J: np.ndarray, r: np.ndarray, scale: np.ndarray, floor_fraction: float = 0.0) -> float:
     """``max_i |r_i| / (|J| scale)_i``: the residual relative to the size of each equation's terms.
 
-    ``scale`` holds the magnitudes of the unknowns (positive), so the
-    denominator is the magnitude the terms of each equation have.
+    ``scale`` holds the magnitudes of the unknowns (non-negative), so the
+    denominator is the magnitude the terms of each equation have.  With
+    ``floor_fraction`` the denominators are floored at that fraction of the
+    largest, so that equations whose terms all vanish (rest, zero outputs) do
+    not hold the test at 1.
     """
-    denominator = np.abs(J) @ scale
-    return float(np.max(np.abs(r) / np.maximum(denominator, np.finfo(float).tiny)))
+    terms = np.abs(J) @ scale
+    floor = floor_fraction * float(np.max(terms)) if terms.size else 0.0
+    return float(np.max(np.abs(r) / np.maximum(terms, max(floor, np.finfo(float).tiny))))
 
 
 def newton_solve(
