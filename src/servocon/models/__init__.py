@@ -29,20 +29,20 @@ class BuiltinModel:
     structure: dict[str, int] = field(default_factory=dict)  # structural parameters and defaults
 
 
+def _case_study(model, outputs, trajectory, output_names, t_end: float) -> ServoConstraintProblem:
+    """A case study of the paper (Sect. 4): solved by default as the paper does, DAE (15) with scheme (19)."""
+    return ServoConstraintProblem(
+        model, outputs, trajectory, output_names=output_names, default_t_end=t_end, default_formulation="projection"
+    )
+
+
 def _arm() -> ServoConstraintProblem:
     from servocon.models import arm
 
     model = arm.build_model()
     # gamma from 0 to 180 deg in tau = 6 s, eq. (26).
     trajectory = RestToRest([0.0], [math.pi], duration=6.0, smoothness=4)
-    return ServoConstraintProblem(
-        model,
-        arm.outputs(model),
-        trajectory,
-        output_names=["gamma"],
-        default_t_end=12.0,
-        default_formulation="projection",
-    )
+    return _case_study(model, arm.outputs(model), trajectory, ["gamma"], t_end=12.0)
 
 
 def _crane2d() -> ServoConstraintProblem:
@@ -51,14 +51,7 @@ def _crane2d() -> ServoConstraintProblem:
     model = crane2d.build_model()
     # Load from (0, 4) m to (5, 1.5) m in tau = 3 s, eq. (26).
     trajectory = RestToRest([0.0, 4.0], [5.0, 1.5], duration=3.0, smoothness=4)
-    return ServoConstraintProblem(
-        model,
-        crane2d.outputs(model),
-        trajectory,
-        output_names=["x", "z"],
-        default_t_end=4.5,
-        default_formulation="projection",
-    )
+    return _case_study(model, crane2d.outputs(model), trajectory, ["x", "z"], t_end=4.5)
 
 
 def _two_mass() -> ServoConstraintProblem:
@@ -67,14 +60,7 @@ def _two_mass() -> ServoConstraintProblem:
     model = chains.two_mass(TWO_MASS)
     # x2 from 0.5 m to 3 m in tau = 6 s, eq. (26).
     trajectory = RestToRest([0.5], [3.0], duration=6.0, smoothness=4)
-    return ServoConstraintProblem(
-        model,
-        chains.last_mass(model),
-        trajectory,
-        output_names=["s"],
-        default_t_end=10.0,
-        default_formulation="projection",
-    )
+    return _case_study(model, chains.last_mass(model), trajectory, ["s"], t_end=10.0)
 
 
 def _three_mass() -> ServoConstraintProblem:
