@@ -11,10 +11,14 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import casadi as ca
+import numpy as np
 import sympy as sp
 
 from servocon.model import MechanicalModel
 from servocon.symbolic import to_casadi
+
+
+ALONG_CACHE = 8  # mapped evaluators kept per problem (one per number of rows)
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,35 @@ class CompiledProblem:
         x = ca.vertcat(self.q, u)
         return ca.Function("static", [x, y, self.p], [F]), ca.Function(
             "static_jacobian", [x, y, self.p], [ca.jacobian(F, x)]
+        )
+
+    @cached_property
+    def _along(self) -> dict:
+        return {}
+
+    def along(self, Q: np.ndarray, V: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``Phi, H, h, M, k, g, B`` at every row of ``Q, V`` (shape ``(N, f)``), each as an array ``(N, rows,
+        cols)``, in one compiled call.
+
+        The mapped function is built once per ``N`` and evaluated through a buffer: building a map and
+        converting its sparse outputs cost ~50 ms per result at f = 20, more than the integration itself.
+        """
+        from servocon.solvers.buffered import BufferedFunction
+
+        N = Q.shape[0]
+        if N not in self._along:
+            if len(self._along) >= ALONG_CACHE:
+                self._along.pop(next(iter(self._along)))
+            outputs = [*self.outputs(self.q, self.v, self.p), *self.dynamics(self.q, self.v, self.p)]
+            pointwise = ca.Function("along", [self.q, self.v, self.p], outputs)
+            self._along[N] = (BufferedFunction(pointwise.map(N)), [o.shape for o in outputs])
+        function, shapes = self._along[N]
+        P = np.broadcast_to(np.asarray(p, float)[None, :], (N, self.p.numel()))
+        values = function(Q.ravel(), V.ravel(), P.ravel())
+        # A mapped (r, c) output is r x (c N), column-major: row-major (N, c, r) on the same memory.
+        return tuple(
+            value.ravel(order="F").reshape(N, c, r).transpose(0, 2, 1).copy()
+            for value, (r, c) in zip(values, shapes, strict=True)
         )
 
     @classmethod

@@ -113,32 +113,23 @@ def _progress_bar(enabled, t0, t_end):
 
 
 def _batched(problem, Q, V, U):
-    """Outputs, constraint terms and accelerations at every row, one CasADi call each."""
-    compiled = problem.compiled
-    N = Q.shape[0]
-    P = np.repeat(problem.parameter_vector[:, None], N, axis=1)
-    Phi, H, h = compiled.outputs.map(N)(Q.T, V.T, P)
-    M, k, g, B = compiled.dynamics.map(N)(Q.T, V.T, P)
-    f, m = problem.n_coordinates, problem.n_inputs
-    Phi = np.array(Phi).T
-    H = np.array(H).reshape(m, N, f).transpose(1, 0, 2)
-    h = np.array(h).T
-    M = np.array(M).reshape(f, N, f).transpose(1, 0, 2)
-    B = np.array(B).reshape(f, N, m).transpose(1, 0, 2)
-    rhs = np.array(g).T - np.array(k).T + np.einsum("nij,nj->ni", B, U)
+    """Outputs, constraint terms and accelerations at every row, in one compiled call."""
+    Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
+    rhs = g[..., 0] - k[..., 0] + np.einsum("nij,nj->ni", B, U)
     A = np.linalg.solve(M, rhs[..., None])[..., 0]
-    return Phi, H, h, A, M, B
+    return Phi[..., 0], H, h[..., 0], A, M, B
 
 
-def _check_singularity(problem, formulation, t, Q, H, M, B):
-    """Raise where Y (ode) or H_a (partitioned formulations) becomes singular along the motion."""
-    if formulation.name == "ode":
+def _check_singularity(problem, formulation: str, actuated, t, Q, H, M, B):
+    """Raise where Y (``formulation="ode"``) or H_a (partitioned formulations: ``actuated`` coordinates) becomes
+    singular along the motion."""
+    if formulation == "ode":
         Y = np.einsum("nij,njk->nik", H, np.linalg.solve(M, B))
         matrices, what = Y, "Y = H M^-1 B"
         advice = "the realization is not orthogonal there; use formulation='projection' or 'coordinates'."
-    elif formulation.actuated:
-        matrices, what = H[:, :, list(formulation.actuated)], "H_a"
-        names = [problem.model.coordinate_names[i] for i in formulation.actuated]
+    elif actuated:
+        matrices, what = H[:, :, list(actuated)], "H_a"
+        names = [problem.model.coordinate_names[i] for i in actuated]
         advice = f"the partition q_a = {names} is not valid there; give another partition."
     else:
         return
@@ -275,7 +266,7 @@ def solve(
     t, X = output.t, output.x
     Q, V, U = form.split(X)
     Phi, H, h, A, M, B = _batched(problem, Q, V, U)
-    _check_singularity(problem, form, t, Q, H, M, B)
+    _check_singularity(problem, form.name, form.actuated, t, Q, H, M, B)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     info = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
     info["loop"] = output.compiled
@@ -309,7 +300,7 @@ def _initial_state(problem, analysis, t0: float, initial_state):
 
 def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start) -> Result:
     """ODE (13) by CVODES with error control; output on the grid t0 + i dt."""
-    from servocon.solvers.sundials import integrate_ode
+    from servocon.solvers.sundials import integrate_ode, saddle_point_solution
 
     if formulation != "ode":
         raise OptionError("method='cvodes' integrates ODE (13): use formulation='ode' (orthogonal realization).")
@@ -321,18 +312,36 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
     t0, t_end = _time_span(problem, t_end, dt)
     times = _output_grid(t0, t_end, dt)
     init = _initial_state(problem, analysis, t0, initial_state)
-    X, U, info = integrate_ode(problem, times, np.concatenate([init.q, init.v]), rtol, atol)
+    X, cvodes = integrate_ode(problem, times, np.concatenate([init.q, init.v]), rtol, atol)
     f = problem.n_coordinates
+    Q, V = X[:, :f], X[:, f:]
+    Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
+    _check_singularity(problem, "ode", (), times, Q, H, M, B)
+    A, U = saddle_point_solution(M, k, g, B, H, h, problem.trajectory.derivatives(times, 2)[2])
+    if not all(np.all(np.isfinite(a)) for a in (Q, V, U)):
+        raise ConvergenceError("CVODES returned non-finite values; tighten rtol/atol or check the model.")
     stats = SolverStats(
-        steps=int(info.get("nsteps", 0)),
-        rejected_steps=int(info.get("netfails", 0)),
-        newton_iterations=int(info.get("nniters", 0)),
-        newton_failures=int(info.get("nncfails", 0)),
-        jacobian_evaluations=int(info.get("n_call_jacF", 0)),
+        steps=int(cvodes.get("nsteps", 0)),
+        rejected_steps=int(cvodes.get("netfails", 0)),
+        newton_iterations=int(cvodes.get("nniters", 0)),
+        newton_failures=int(cvodes.get("nncfails", 0)),
+        jacobian_evaluations=int(cvodes.get("n_call_jacF", 0)),
         wall_time=time.perf_counter() - start,
     )
-    info = provenance(problem, "ode", "cvodes", dt, t0, t_end, adaptive=True, rtol=rtol, atol=atol, index=1)
-    return build_result(problem, times, X[:, :f], X[:, f:], U, stats, info)
+    info = provenance(
+        problem,
+        "ode",
+        "cvodes",
+        dt,
+        t0,
+        t_end,
+        adaptive=True,
+        rtol=rtol,
+        atol=atol,
+        index=1,
+        integration_seconds=cvodes["integration_seconds"],
+    )
+    return build_result(problem, times, Q, V, U, stats, info, batched=(Phi[..., 0], H, h[..., 0], A))
 
 
 def _automatic_formulation(analysis, method: str | None) -> str:

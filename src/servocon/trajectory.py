@@ -97,10 +97,10 @@ class RestToRest(Trajectory):
 
     @cached_property
     def _polynomial(self) -> BPoly:
+        """The scalar profile ``S`` on the maneuver's interval (every output is ``start + S (end - start)``)."""
         k = self.smoothness
         step = (np.arange(2 * k + 2) > k).astype(float)  # Bernstein coefficients of S
-        coefficients = self.start[None, :] + step[:, None] * (self.end - self.start)[None, :]
-        return BPoly(coefficients[:, None, :], [self.t_start, self.t_end], extrapolate=False)
+        return BPoly(step[:, None], [self.t_start, self.t_end], extrapolate=False)
 
     def _derivative_polynomial(self, order: int) -> BPoly:
         cache = self.__dict__.setdefault("_derivative_cache", {0: self._polynomial})
@@ -118,10 +118,12 @@ class RestToRest(Trajectory):
         inside = ~(before | after)
         out[0, before] = self.start
         out[0, after] = self.end
+        change = self.end - self.start
         degree = 2 * self.smoothness + 1
-        for j in range(min(order, degree) + 1):
-            if inside.any():
-                out[j, inside] = self._derivative_polynomial(j)(t[inside])
+        if inside.any():
+            for j in range(min(order, degree) + 1):
+                out[j, inside] = self._derivative_polynomial(j)(t[inside])[:, None] * change
+            out[0, inside] += self.start
         return out
 
     def __repr__(self) -> str:

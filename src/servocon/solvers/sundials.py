@@ -2,15 +2,23 @@
 
 For orthogonal realization (``Y`` invertible) the accelerations and the
 inputs of eq. (12) follow from the linear saddle-point system
-``[M -B; H 0] [a; u] = [g - k; y~'' - h]``, solved numerically inside the
-CasADi graph (no symbolic ``M^-1``), so ``q' = v, v' = a(q, v, t)`` is an
-ODE with exact AD Jacobians.  CVODES (variable-order BDF, Newton with the
-exact Jacobian, local error control on all of ``q, v``) integrates it; the
-trajectory is evaluated inside the graph (Bernstein form), so the whole run
-is one compiled call.
+``[M -B; H 0] [a; u] = [g - k; y~'' - h]``, so ``q' = v, v' = a(q, v, t)`` is
+an ODE.  The solve is part of one SX graph with the model and the
+trajectory (Bernstein form): CasADi eliminates it on the sparsity of the
+saddle-point matrix, and CVODES gets exact AD Jacobians of that graph.
+Measured on ``serial-arm`` (f = 20): the SX right-hand side costs 3,100
+operations and its Jacobian 9,300, and one CVODES run at rtol 1e-8 took
+2.5 ms; the same ODE with the solve as a numeric MX node (LU per call,
+Jacobian by AD through the solve) took 59-71 ms.  The expression grows like
+a dense LU, O(f^3), which stays cheap for the model sizes servocon targets.
+CVODES (variable-order BDF, Newton with the exact Jacobian, local error
+control on all of ``q, v``) integrates it in one compiled call; ``u`` is
+evaluated from the states afterwards, on the output grid.
 """
 
 from __future__ import annotations
+
+import time
 
 import casadi as ca
 import numpy as np
@@ -18,38 +26,48 @@ import numpy as np
 from servocon.exceptions import ConvergenceError
 
 
-def ode_right_hand_side(problem, y_expressions, t: ca.SX):
-    """``(x, t) -> [v; a]`` and the inputs ``u(x, t)`` of eq. (12)-(13)."""
+def ode_right_hand_side(problem):
+    """``x, t`` and the SX expressions ``[v; a]`` and ``u`` of eq. (12)-(13) at ``(x, t)``."""
+    from servocon.export import trajectory_expression
+
     compiled = problem.compiled
     f, m = problem.n_coordinates, problem.n_inputs
-    x = ca.MX.sym("x", 2 * f)
-    tm = ca.MX.sym("t")
+    x = ca.SX.sym("x", 2 * f)
+    t = ca.SX.sym("t")
     q, v = x[:f], x[f:]
     p = ca.DM(problem.parameter_vector)
     M, k, g, B = compiled.dynamics(q, v, p)
     _, H, h = compiled.outputs(q, v, p)
-    ydd = ca.Function("ydd", [t], [y_expressions[2]])(tm)
-    K = ca.blockcat([[M, -B], [H, ca.MX.zeros(m, m)]])
+    ydd = trajectory_expression(problem.trajectory, t, 2)[2]
+    K = ca.blockcat([[M, -B], [H, ca.SX.zeros(m, m)]])
     solution = ca.solve(K, ca.vertcat(g - k, ydd - h))
     a, u = solution[:f], solution[f:]
-    return x, tm, ca.vertcat(v, a), u
+    return x, t, ca.vertcat(v, a), u
 
 
 def integrate_ode(problem, times: np.ndarray, x0: np.ndarray, rtol: float, atol: float):
-    """States and inputs of ODE (13) at ``times`` by CVODES; returns ``(X, U, stats)``."""
-    from servocon.export import trajectory_expression
-
-    t = ca.SX.sym("t")
-    y_expressions = trajectory_expression(problem.trajectory, t, 2)
-    x, tm, rhs, u = ode_right_hand_side(problem, y_expressions, t)
-    dae = {"x": x, "t": tm, "ode": rhs}
+    """States of ODE (13) at ``times`` by CVODES; returns ``(X, stats)`` (``stats["integration_seconds"]``: the
+    CVODES run alone)."""
+    x, t, rhs, _ = ode_right_hand_side(problem)
+    dae = {"x": x, "t": t, "ode": rhs}
     options = {"abstol": atol, "reltol": rtol, "max_num_steps": 10_000_000}
     integrator = ca.integrator("ode13", "cvodes", dae, float(times[0]), list(times[1:]), options)
+    start = time.perf_counter()
     try:
         out = integrator(x0=x0)
     except RuntimeError as exc:
         raise ConvergenceError(f"CVODES failed on ODE (13): {exc}") from exc
-    X = np.column_stack([x0, np.array(out["xf"])]).T
-    inputs = ca.Function("u", [x, tm], [u]).map(len(times))
-    U = np.array(inputs(X.T, times)).T
-    return X, U, integrator.stats()
+    elapsed = time.perf_counter() - start
+    X = np.vstack([x0[None, :], np.array(out["xf"]).T])
+    return X, {**integrator.stats(), "integration_seconds": elapsed}
+
+
+def saddle_point_solution(M, k, g, B, H, h, ydd) -> tuple[np.ndarray, np.ndarray]:
+    """Accelerations and inputs of eq. (12) at every row: ``[M -B; H 0] [a; u] = [g - k; y~'' - h]``,
+    for arrays ``(N, ...)`` as returned by :meth:`CompiledProblem.along` (``ydd``: ``(N, m)``)."""
+    N, f, m = M.shape[0], M.shape[1], B.shape[2]
+    K = np.zeros((N, f + m, f + m))
+    K[:, :f, :f], K[:, :f, f:], K[:, f:, :f] = M, -B, H
+    rhs = np.concatenate([g[..., 0] - k[..., 0], ydd - h[..., 0]], axis=1)
+    solution = np.linalg.solve(K, rhs[..., None])[..., 0]
+    return solution[:, :f], solution[:, f:]
