@@ -17,7 +17,6 @@ import sympy as sp
 from servocon.model import MechanicalModel
 from servocon.symbolic import to_casadi
 
-
 ALONG_CACHE = 8  # mapped evaluators kept per problem (one per number of rows)
 
 
