@@ -3,8 +3,9 @@
 
     python benchmarks/run.py [--quick] [--out benchmarks/results.md] [--repeats N]
 
-Writes the markdown table to ``--out`` and the cost-per-step plot next to it
-(same name, ``.png``), both atomically (temporary file + ``os.replace``), and
+Writes the markdown table to ``--out``, the cost-per-step plot next to it
+(same name, ``.png``) and the adaptive route's work-precision plot
+(``-adaptive.png``), all atomically (temporary file + ``os.replace``), and
 prints the table.  Every timing is the best of N repeats (N = 3 with
 ``--quick``, 5 otherwise).  See ``benchmarks/README.md`` for what is measured.
 
@@ -14,10 +15,13 @@ Sections:
    servocon's machine-code, virtual-machine and Python loops against the
    baselines of ``benchmarks/baselines.py``;
 2. serial-arm n = 2, 5, 10, 20 (40 unless ``--quick``): cost per step against f;
-3. peak memory of a 10^6-step run.
+3. peak memory of a 10^6-step run;
+4. the adaptive orthogonal route (CVODES on ODE 13) against CasADi IDAS on the
+   index-1 DAE, work-precision on serial-arm n = 3, 10, 20.
 
 Exit status 1 if a row is flagged (methods that solve the same scheme disagree
-by more than 1e-6 relative, or a loop other than the requested one ran).
+by more than 1e-6 relative, a loop other than the requested one ran, or the
+adaptive route is slower than IDAS at equal accuracy).
 """
 
 from __future__ import annotations
@@ -578,18 +582,61 @@ def scaling_rows(timer, repeats, sizes, flags):
 # ---------------------------------------------------------------------------
 
 ADAPTIVE_N = [3, 10, 20]
-ADAPTIVE_RTOL, ADAPTIVE_ATOL = 1e-8, 1e-10
+ADAPTIVE_RTOL = 1e-8  # the target's tolerance
+ADAPTIVE_RTOLS = [1e-6, 1e-7, 1e-8, 1e-9, 1e-10]  # work-precision sweep; atol = rtol / 100 throughout
 ADAPTIVE_DT = 0.01  # output grid
 
 
-def adaptive_rows(repeats, flags):
-    """servocon ``method="cvodes"`` and IDAS on ``x = (q, v), z = (u, a)`` (the same equations, from servocon's
-    CasADi model functions), both at rtol 1e-8; accuracy against CVODES at rtol 1e-12 on the output grid."""
+def _relative_error(q, u, reference) -> float:
+    """max over the grid of |q - q_ref| / max|q_ref| and |u - u_ref| / max|u_ref|."""
+    scale_q, scale_u = np.max(np.abs(reference.q)), np.max(np.abs(reference.u))
+    return float(max(np.max(np.abs(q - reference.q)) / scale_q, np.max(np.abs(u - reference.u)) / scale_u))
+
+
+def _idas_serial_arm(problem, reference):
+    """``rtol -> (build s, best run s, error, steps)`` of ``casadi.integrator('idas')`` on the index-1 DAE
+    x = (q, v), z = (u, a), built from servocon's CasADi model functions, started where servocon starts."""
     import baselines as bl
     import casadi as ca
 
-    import servocon
     from servocon.export import trajectory_expression
+
+    f, m = problem.n_coordinates, problem.n_inputs
+    q, v, u, a, t = ca.SX.sym("q", f), ca.SX.sym("v", f), ca.SX.sym("u", m), ca.SX.sym("a", f), ca.SX.sym("t")
+    pv = ca.DM(problem.parameter_vector)
+    M, k, g, B = problem.compiled.dynamics(q, v, pv)
+    _, H, h = problem.compiled.outputs(q, v, pv)
+    ydd = trajectory_expression(problem.trajectory, t, 2)[2]
+    dae = bl.index1_dae(q, v, u, a, t, M, k, g, B, H, h, ydd)
+    grid = reference.t
+    x0 = np.concatenate([reference.q[0], reference.v[0]])
+    z0 = np.concatenate([reference.u[0], np.zeros(f)])  # IDAS computes the consistent a0 (calc_ic)
+
+    def run(rtol, repeats):
+        options = {"reltol": rtol, "abstol": rtol / 100, "max_num_steps": 1_000_000}
+        start = time.perf_counter()
+        integrator = ca.integrator("idas_serial_arm", "idas", dae, float(grid[0]), list(grid[1:]), options)
+        build = time.perf_counter() - start
+        best, out = float("inf"), None
+        for _ in range(repeats):
+            start = time.perf_counter()
+            out = integrator(x0=x0, z0=z0)
+            best = min(best, time.perf_counter() - start)
+        X = np.vstack([x0[None, :], np.array(out["xf"]).T])
+        U = np.vstack([reference.u[:1], np.array(out["zf"])[:m].T])
+        return build, best, X, U, int(integrator.stats().get("nsteps", -1))
+
+    return run
+
+
+def adaptive_rows(repeats, flags):
+    """Work-precision of servocon ``method="cvodes"`` and of IDAS on serial-arm n = 3, 10, 20.
+
+    Both run at rtol 1e-6 .. 1e-10 (atol = rtol / 100); accuracy is against servocon's CVODES at rtol 1e-12,
+    itself checked against IDAS at rtol 1e-12.  The target's comparison: IDAS at rtol 1e-8 reaches some
+    error; servocon at the loosest rtol of the sweep that is at least as accurate must not take longer.
+    """
+    import servocon
 
     rows = []
     for n in ADAPTIVE_N:
@@ -598,51 +645,97 @@ def adaptive_rows(repeats, flags):
         problem.analysis()
         kwargs = {"formulation": "ode", "method": "cvodes", "dt": ADAPTIVE_DT}
         reference = problem.solve(rtol=1e-12, atol=1e-14, **kwargs)
-        best, result = float("inf"), None
-        for _ in range(repeats):
-            start = time.perf_counter()
-            result = problem.solve(rtol=ADAPTIVE_RTOL, atol=ADAPTIVE_ATOL, **kwargs)
-            best = min(best, time.perf_counter() - start)
-        f, m = problem.n_coordinates, problem.n_inputs
-        q, v, u, a, t = ca.SX.sym("q", f), ca.SX.sym("v", f), ca.SX.sym("u", m), ca.SX.sym("a", f), ca.SX.sym("t")
-        pv = ca.DM(problem.parameter_vector)
-        M, k, g, B = problem.compiled.dynamics(q, v, pv)
-        _, H, h = problem.compiled.outputs(q, v, pv)
-        ydd = trajectory_expression(problem.trajectory, t, 2)[2]
-        dae = bl.index1_dae(q, v, u, a, t, M, k, g, B, H, h, ydd)
-        grid = reference.t
-        options = {"reltol": ADAPTIVE_RTOL, "abstol": ADAPTIVE_ATOL, "max_num_steps": 1_000_000}
-        z0 = np.concatenate([reference.u[0], np.zeros(f)])
-        idas_best, idas_out, idas_stats = float("inf"), None, None
-        for _ in range(repeats):
-            start = time.perf_counter()
-            integrator = ca.integrator("idas_serial_arm", "idas", dae, float(grid[0]), list(grid[1:]), options)
-            idas_out = integrator(x0=np.concatenate([reference.q[0], reference.v[0]]), z0=z0)
-            idas_best = min(idas_best, time.perf_counter() - start)
-            idas_stats = integrator.stats()
-        idas_q = np.array(idas_out["xf"])[:f].T
-        idas_u = np.array(idas_out["zf"])[:m].T
-        scale_q, scale_u = np.max(np.abs(reference.q)), np.max(np.abs(reference.u))
-        error = max(np.max(np.abs(result.q - reference.q)) / scale_q, np.max(np.abs(result.u - reference.u)) / scale_u)
-        idas_error = max(
-            np.max(np.abs(idas_q - reference.q[1:])) / scale_q, np.max(np.abs(idas_u - reference.u[1:])) / scale_u
-        )
-        ratio = idas_best / best
-        if ratio < 1:
-            flags.append(f"adaptive route slower than IDAS on serial-arm n = {n} ({ratio:.2f}x)")
-        rows.append(
-            {
-                "n": n,
-                "servocon": best,
-                "servocon_error": error,
-                "steps": result.stats.steps,
-                "idas": idas_best,
-                "idas_error": idas_error,
-                "idas_steps": int(idas_stats.get("nsteps", -1)),
-                "ratio": ratio,
-            }
-        )
+        idas = _idas_serial_arm(problem, reference)
+        _, _, X, U, _ = idas(1e-12, 1)
+        reference_check = _relative_error(X[:, :n], U, reference)
+        sweep = []
+        for rtol in ADAPTIVE_RTOLS:
+            call, run, result = float("inf"), float("inf"), None
+            for _ in range(repeats):
+                start = time.perf_counter()
+                result = problem.solve(rtol=rtol, atol=rtol / 100, **kwargs)
+                call = min(call, time.perf_counter() - start)
+                run = min(run, result.provenance["integration_seconds"])
+            build, idas_run, X, U, idas_steps = idas(rtol, repeats)
+            sweep.append(
+                {
+                    "rtol": rtol,
+                    "call": call,
+                    "run": run,
+                    "error": _relative_error(result.q, result.u, reference),
+                    "steps": result.stats.steps,
+                    "idas_build": build,
+                    "idas_run": idas_run,
+                    "idas_error": _relative_error(X[:, :n], U, reference),
+                    "idas_steps": idas_steps,
+                }
+            )
+        target = next(p for p in sweep if p["rtol"] == ADAPTIVE_RTOL)
+        matching = [p for p in sweep if p["error"] <= target["idas_error"]]
+        match = max(matching, key=lambda p: p["rtol"]) if matching else None
+        row = {"n": n, "sweep": sweep, "target": target, "match": match, "reference_check": reference_check}
+        if match is None:
+            flags.append(f"adaptive route: no rtol of the sweep reaches IDAS's accuracy on serial-arm n = {n}")
+        else:
+            row["run_ratio"] = target["idas_run"] / match["run"]
+            row["call_ratio"] = (target["idas_build"] + target["idas_run"]) / match["call"]
+            if row["run_ratio"] < 1:
+                flags.append(
+                    f"adaptive route slower than IDAS at equal accuracy on serial-arm n = {n} ({row['run_ratio']:.2f}x)"
+                )
+        rows.append(row)
     return rows
+
+
+def plot_work_precision(rows, path: Path, repeats: int) -> bool:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    from matplotlib.ticker import NullFormatter
+
+    fig, axes = plt.subplots(1, len(rows), figsize=(4.2 * len(rows), 4.0), dpi=120, squeeze=False)
+    for ax, row in zip(axes[0], rows, strict=True):
+        sweep = row["sweep"]
+        error = [p["error"] for p in sweep]
+        idas_error = [p["idas_error"] for p in sweep]
+        ax.loglog([p["run"] * 1e3 for p in sweep], error, "o-", label="servocon: CVODES run")
+        ax.loglog([p["call"] * 1e3 for p in sweep], error, "o--", label="servocon: whole solve()")
+        ax.loglog([p["idas_run"] * 1e3 for p in sweep], idas_error, "s-", label="IDAS: run")
+        ax.loglog(
+            [(p["idas_build"] + p["idas_run"]) * 1e3 for p in sweep], idas_error, "s--", label="IDAS: build + run"
+        )
+        target = row["target"]
+        ax.annotate(
+            "IDAS rtol 1e-8",
+            (target["idas_run"] * 1e3, target["idas_error"]),
+            fontsize=7,
+            textcoords="offset points",
+            xytext=(4, 4),
+        )
+        match = row["match"]
+        if match is not None:
+            ax.loglog([match["run"] * 1e3], [match["error"]], "k*", ms=10)
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_title(f"serial-arm n = {row['n']}", fontsize=9)
+        ax.set_xlabel(f"time [ms] (best of {repeats})")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("max relative error of q and u")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(
+        "Work-precision, rtol 1e-6 .. 1e-10 (atol = rtol / 100), output every 0.01 s; "
+        "★: servocon's point compared with IDAS at rtol 1e-8",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    try:
+        save_figure_atomic(fig, path, format="png")
+    finally:
+        plt.close(fig)
+    return True
 
 
 def fit_exponent(f, y):
@@ -701,8 +794,131 @@ def table(header: list[str], rows: list[list]) -> list[str]:
     return lines
 
 
+def render_adaptive(adaptive, png) -> list[str]:
+    lines = [
+        "",
+        f"## 4. Adaptive orthogonal route: serial-arm, work-precision at rtol {ADAPTIVE_RTOLS[0]:g} .. "
+        f"{ADAPTIVE_RTOLS[-1]:g} (atol = rtol / 100), output every {ADAPTIVE_DT:g} s",
+        "",
+        "servocon: `solve(formulation='ode', method='cvodes')`, ODE (13) by CVODES; *run* is the CVODES call "
+        "(`result.provenance['integration_seconds']`), *solve()* the whole call (initial state, graph, "
+        "integrator, inputs and residuals on the grid). IDAS: `casadi.integrator('idas')` on the index-1 DAE "
+        "x = (q, v), z = (u, a) built from servocon's CasADi model functions; *run* is the integrator call, "
+        "*build + run* adds its construction. Error: max over the grid of |q - q_ref| / max|q_ref| and "
+        "|u - u_ref| / max|u_ref|; reference: servocon's CVODES at rtol 1e-12 (its distance to IDAS at rtol "
+        "1e-12 is in the last column). **Equal accuracy**: IDAS at rtol 1e-8 reaches some error; servocon runs at "
+        "the loosest rtol of the sweep that is at least as accurate, and the ratios are IDAS time / servocon time "
+        "there.",
+        "",
+    ]
+    body = []
+    for r in adaptive:
+        t, m = r["target"], r["match"]
+        if m is None:
+            body.append(
+                [
+                    r["n"],
+                    f"{t['idas_error']:.1e}",
+                    t["idas_steps"],
+                    fmt_time(t["idas_run"]),
+                    "—",
+                    "—",
+                    "—",
+                    "—",
+                    "—",
+                    "—",
+                    "—",
+                    "—",
+                    f"{r['reference_check']:.0e}",
+                ]
+            )
+            continue
+        body.append(
+            [
+                r["n"],
+                f"{t['idas_error']:.1e}",
+                t["idas_steps"],
+                fmt_time(t["idas_run"]),
+                fmt_time(t["idas_build"] + t["idas_run"]),
+                f"{m['rtol']:g}",
+                f"{m['error']:.1e}",
+                m["steps"],
+                fmt_time(m["run"]),
+                fmt_time(m["call"]),
+                f"**{r['run_ratio']:.1f}**",
+                f"{r['call_ratio']:.1f}",
+                f"{r['reference_check']:.0e}",
+            ]
+        )
+    lines += table(
+        [
+            "n",
+            "IDAS error (rtol 1e-8)",
+            "IDAS steps",
+            "IDAS run",
+            "IDAS build + run",
+            "servocon rtol",
+            "servocon error",
+            "CVODES steps",
+            "servocon run",
+            "servocon solve()",
+            "run / run",
+            "build + run / solve()",
+            "reference vs IDAS 1e-12",
+        ],
+        body,
+    )
+    lines += ["", "All points of the sweep (time: best of the repeats):", ""]
+    lines += table(
+        [
+            "n",
+            "rtol",
+            "servocon error",
+            "CVODES steps",
+            "servocon run",
+            "servocon solve()",
+            "IDAS error",
+            "IDAS steps",
+            "IDAS run",
+            "IDAS build",
+        ],
+        [
+            [
+                r["n"],
+                f"{p['rtol']:g}",
+                f"{p['error']:.1e}",
+                p["steps"],
+                fmt_time(p["run"]),
+                fmt_time(p["call"]),
+                f"{p['idas_error']:.1e}",
+                p["idas_steps"],
+                fmt_time(p["idas_run"]),
+                fmt_time(p["idas_build"]),
+            ]
+            for r in adaptive
+            for p in r["sweep"]
+        ],
+    )
+    if png:
+        lines += ["", f"![work-precision of the adaptive route]({png.name})"]
+    return lines
+
+
 def render(
-    args, repeats, info, paper, baseline_rows, paper_notes, scaling, skipped, memory, flags, elapsed, adaptive, png
+    args,
+    repeats,
+    info,
+    paper,
+    baseline_rows,
+    paper_notes,
+    scaling,
+    skipped,
+    memory,
+    flags,
+    elapsed,
+    adaptive,
+    png,
+    adaptive_png,
 ):
     lines = [
         "# servocon benchmarks",
@@ -847,42 +1063,6 @@ def render(
         lines += ["", f"- {s}"]
     if png:
         lines += ["", f"![cost per step vs f]({png.name})"]
-    lines += [
-        "",
-        f"## 4. Adaptive orthogonal route: serial-arm, rtol {ADAPTIVE_RTOL:g}, atol {ADAPTIVE_ATOL:g}, "
-        f"output every {ADAPTIVE_DT:g} s",
-        "",
-        "servocon: `solve(formulation='ode', method='cvodes')` (ODE 13 by CVODES, whole call incl. setup). "
-        "IDAS: `casadi.integrator('idas')` on the index-1 DAE x = (q, v), z = (u, a) from servocon's CasADi model "
-        "functions (build + run). Error: max over the grid of |q - q_ref| / max|q_ref| and |u - u_ref| / max|u_ref|, "
-        "reference: servocon CVODES at rtol 1e-12.",
-        "",
-    ]
-    lines += table(
-        [
-            "n",
-            "servocon s",
-            "servocon error",
-            "CVODES steps",
-            "IDAS s",
-            "IDAS error",
-            "IDAS steps",
-            "IDAS time / servocon time",
-        ],
-        [
-            [
-                r["n"],
-                fmt_time(r["servocon"]),
-                f"{r['servocon_error']:.1e}",
-                r["steps"],
-                fmt_time(r["idas"]),
-                f"{r['idas_error']:.1e}",
-                r["idas_steps"],
-                f"{r['ratio']:.2f}",
-            ]
-            for r in adaptive
-        ],
-    )
     lines += ["", f"## 3. Memory of a {MEMORY_STEPS:,}-step run (two-mass, machine code, dt = {MEMORY_DT:g} s)", ""]
     if isinstance(memory, dict):
         steps = memory["steps"]
@@ -943,6 +1123,7 @@ def render(
         ]
     else:
         lines.append(f"Memory run failed: {memory}")
+    lines += render_adaptive(adaptive, adaptive_png)
     lines += ["", "## Flags", ""]
     lines += (
         [f"- **{f}**" for f in flags]
@@ -1012,6 +1193,8 @@ def main() -> int:
                 paper_points.append({"name": match.group(1), "f": int(match.group(2)), "per_step": r["per_step_raw"]})
         out.parent.mkdir(parents=True, exist_ok=True)
         plotted = plot_scaling(scaling, paper_points, png, repeats)
+        adaptive_png = out.with_name(out.stem + "-adaptive.png")
+        adaptive_plotted = plot_work_precision(adaptive, adaptive_png, repeats)
         text = render(
             args,
             repeats,
@@ -1026,10 +1209,11 @@ def main() -> int:
             time.perf_counter() - started,
             adaptive,
             png if plotted else None,
+            adaptive_png if adaptive_plotted else None,
         )
         write_text_atomic(out, text)
         print(text)
-        log(f"wrote {out}" + (f" and {png}" if plotted else ""))
+        log(f"wrote {out}" + (f", {png}" if plotted else "") + (f", {adaptive_png}" if adaptive_plotted else ""))
     except Exception:
         traceback.print_exc()
         return 2
