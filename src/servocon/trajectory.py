@@ -2,18 +2,17 @@
 
 High-index servo-constraint problems amplify rounding noise in ``y~`` and its
 derivatives, so trajectories are evaluated in the numerically stable
-Bernstein basis on normalised time ``s = (t - t0) / tau`` (scipy's
-:class:`~scipy.interpolate.BPoly`), never as expanded monomials, whose
-coefficients grow like ``C(2k, k)``.
+Bernstein basis on normalised time ``s = (t - t0) / tau``, never as expanded
+monomials, whose coefficients grow like ``C(2k, k)``.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from functools import cached_property
+from math import comb, factorial
 
 import numpy as np
-from scipy.interpolate import BPoly
 
 from servocon.exceptions import TrajectoryError
 
@@ -96,34 +95,54 @@ class RestToRest(Trajectory):
         return RestToRest(self.start, self.end, self.duration, self.t_start, smoothness)
 
     @cached_property
-    def _polynomial(self) -> BPoly:
-        """The scalar profile ``S`` on the maneuver's interval (every output is ``start + S (end - start)``)."""
-        k = self.smoothness
-        step = (np.arange(2 * k + 2) > k).astype(float)  # Bernstein coefficients of S
-        return BPoly(step[:, None], [self.t_start, self.t_end], extrapolate=False)
+    def profile_weights(self) -> list[np.ndarray]:
+        """``w[j]``: the weights of ``S^(j)(s) = sum_i w[j][i] s^i (1 - s)^(d - i)``, ``d = 2k + 1 - j``.
 
-    def _derivative_polynomial(self, order: int) -> BPoly:
-        cache = self.__dict__.setdefault("_derivative_cache", {0: self._polynomial})
-        if order not in cache:
-            cache[order] = self._derivative_polynomial(order - 1).derivative()
-        return cache[order]
+        ``w[j][i] = (2k+1)! / d! C(d, i) (Delta^j b)_i`` with the exact integer forward differences of the
+        Bernstein coefficients ``b`` of ``S`` (``b_i = 1`` for ``i > k``, else 0).
+        """
+        N = 2 * self.smoothness + 1
+        b = (np.arange(N + 1) > self.smoothness).astype(float)
+        weights = []
+        for j in range(N + 1):
+            d = N - j
+            binomials = np.array([comb(d, i) for i in range(d + 1)], dtype=float)
+            weights.append(np.diff(b, n=j) * binomials * (factorial(N) // factorial(d)))
+        return weights
 
     def derivatives(self, t, order: int) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         if int(order) != order or order < 0:
             raise TrajectoryError(f"order must be a non-negative integer, got {order!r}.")
-        out = np.zeros((order + 1, t.size, self.n_outputs))
-        before = t <= self.t_start
-        after = t >= self.t_end
-        inside = ~(before | after)
-        out[0, before] = self.start
-        out[0, after] = self.end
+        out = np.empty((order + 1, t.size, self.n_outputs))
+        # The Bernstein sums directly, with the powers of s and 1 - s by repeated products: scipy's BPoly
+        # took 0.25 us per time point (its piecewise machinery), the per-step cost of a compiled step.
+        # s is clamped to [0, 1]: the first k derivatives of S vanish at both ends, so the rests need no
+        # masks below order k + 1.  S is symmetric, S(s) = 1 - S(1 - s) (b_i = 1 - b_{N-i}), so the second
+        # half is evaluated from the end as y = end - (end - start) S(1 - s): a sum of small positive terms,
+        # rounding-level accurate and monotone up to y = end; S^(j)(s) = (-1)^(j+1) S^(j)(1 - s).
+        N = 2 * self.smoothness + 1
+        s = np.clip((t - self.t_start) / self.duration, 0.0, 1.0)
+        mirrored = s > 0.5
+        sign = np.where(mirrored, -1.0, 1.0)
+        s = np.minimum(s, 1.0 - s)
+        powers = np.ones((2, N + 1, s.size))
+        base = np.stack([s, 1.0 - s])
+        for i in range(N):  # row by row: np.cumprod along this axis was 3x slower
+            np.multiply(powers[:, i], base, out=powers[:, i + 1])
         change = self.end - self.start
-        degree = 2 * self.smoothness + 1
-        if inside.any():
-            for j in range(min(order, degree) + 1):
-                out[j, inside] = self._derivative_polynomial(j)(t[inside])[:, None] * change
-            out[0, inside] += self.start
+        for j in range(order + 1):
+            d = N - j
+            if d < 0:
+                out[j] = 0.0
+                continue
+            profile = self.profile_weights[j] @ (powers[0, : d + 1] * powers[1, d::-1])
+            if j % 2 == 0:
+                profile *= sign
+            if j > self.smoothness:  # S^(j) does not vanish at the ends: zero at rest
+                profile[(t <= self.t_start) | (t >= self.t_end)] = 0.0
+            np.multiply((profile / self.duration**j)[:, None], change, out=out[j])
+        out[0] += np.where(mirrored[:, None], self.end, self.start)
         return out
 
     def __repr__(self) -> str:
