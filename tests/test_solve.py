@@ -181,8 +181,13 @@ def test_convergence_order_index_1(smooth_arm_reference, formulation, method):
     arm, reference = smooth_arm_reference
     order, dts = ORDER_WINDOWS[method]
     errors = []
+    # BDF6's finest step would reach the compiled loop's Newton floor (its steps stop at a backward error
+    # of 1e-13: 1.7e-11 here, against 3.6e-12 with the Python loop's exact Newton), so BDF6 runs on the
+    # Python loop; the compiled loop's agreement with it is tested by
+    # test_compiled_loop_reuses_the_jacobian_and_matches_the_python_loop.
+    compiled = False if method == "bdf6" else None
     for dt in dts:
-        r = arm.solve(formulation=formulation, method=method, dt=dt, t_end=6.0)
+        r = arm.solve(formulation=formulation, method=method, dt=dt, t_end=6.0, compiled=compiled)
         errors.append(np.max(np.abs(np.concatenate([r.q[-1], r.v[-1]]) - reference)))
     # Fitted slopes measured 0.98-6.7.  BDF6's local slopes wobble (6.5, 5.8-6.9) between a
     # pre-asymptotic range and the reference's own error (~1e-12 at the finest step): +-0.8.
@@ -392,3 +397,16 @@ def test_compiled_loop_reuses_the_jacobian_and_matches_the_python_loop():
         assert np.max(np.abs(fast.q - slow.q)) < 1e-10 * max(1.0, np.max(np.abs(slow.q)))
         assert np.max(np.abs(fast.u - slow.u)) < 1e-7 * np.max(np.abs(slow.u))
     assert counts["two-mass"] < 0.01 and counts["arm"] < 0.5 and counts["crane2d"] > 0.5
+
+
+def test_compiled_loop_evaluates_the_maneuver_itself():
+    """The block evaluates y~(t) in compiled code (RestToRest.symbolic): on another maneuver, started
+    later, it still matches the Python loop, which evaluates y~(t) in numpy."""
+    problem = servocon.load("two-mass").with_trajectory(RestToRest([0.5], [1.5], duration=1.5, t0=0.2))
+    fast = problem.solve(method="euler", t_end=2.0, compiled=True)
+    slow = problem.solve(method="euler", t_end=2.0, compiled=False)
+    assert fast.provenance["loop"] == "CasADi virtual machine"
+    # Same scheme, same Newton tests (backward error 1e-13): rounding-level agreement.
+    assert np.max(np.abs(fast.q - slow.q)) < 1e-10 * np.max(np.abs(slow.q))
+    assert np.max(np.abs(fast.u - slow.u)) < 1e-7 * np.max(np.abs(slow.u))
+    assert np.max(np.abs(fast.y - fast.y_ref)) < 1e-10

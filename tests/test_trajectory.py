@@ -92,3 +92,21 @@ def test_symmetry_and_range(k, s, y0, dy):
 def test_bad_trajectories(kwargs, match):
     with pytest.raises(TrajectoryError, match=match):
         RestToRest(**kwargs)
+
+
+@pytest.mark.parametrize("k", [4, 8])
+def test_symbolic_form_matches_the_numeric_one(k):
+    """The CasADi expressions compiled loops evaluate equal derivatives() to rounding."""
+    import casadi as ca
+
+    traj = RestToRest([0.5, -1.0], [3.0, 2.0], duration=2.0, t0=0.5, smoothness=k)
+    t = ca.SX.sym("t")
+    order = k + 2  # beyond k the derivatives jump at the rests: the masks are exercised
+    function = ca.Function("y", [t], [ca.horzcat(*traj.symbolic(t, order))])
+    times = np.concatenate([[0.0, 0.5, 1.5, 2.5, 3.0], np.linspace(0.3, 2.7, 301)])
+    numeric = traj.derivatives(times, order)
+    values = np.stack([np.array(function(ti)).T for ti in times], axis=1)
+    # The same sums in another order: rounding of the alternating high-order weights, ~1e-15 at k = 4
+    # and ~2e-14 at k = 8, relative to each derivative's peak.
+    scale = np.max(np.abs(numeric), axis=(1, 2), keepdims=True)
+    assert np.max(np.abs(values - numeric) / scale) < 1e-13

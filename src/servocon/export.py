@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import os
 import tempfile
-from math import comb, factorial
 from pathlib import Path
 
 import casadi as ca
@@ -31,37 +30,18 @@ from servocon.formulations import BUILDERS, choose_partition
 from servocon.initial import consistent_initial_state
 from servocon.io import write_text_atomic
 from servocon.solvers import compiled as blocks
-from servocon.trajectory import RestToRest
 
 STEP_NAME = "servocon_step"
 
 
 def trajectory_expression(trajectory, t: ca.SX, order: int) -> list[ca.SX]:
-    """``y~, y~', ..., y~^(order)`` at the symbolic time ``t`` (a rest-to-rest maneuver).
-
-    ``S^(j)(s) = N!/(N-j)! sum_i (Delta^j b)_i B_{i,N-j}(s)`` with the exact
-    integer forward differences of the Bernstein coefficients ``b`` of ``S``;
-    ``s`` is clamped to [0, 1] and the derivatives vanish outside the maneuver.
-    """
-    if not isinstance(trajectory, RestToRest):
-        raise OptionError("C export supports rest-to-rest trajectories (servocon.RestToRest) only.")
-    k, tau = trajectory.smoothness, trajectory.duration
-    N = 2 * k + 1
-    s = ca.fmin(ca.fmax((t - trajectory.t_start) / tau, 0.0), 1.0)
-    inside = ca.logic_and(t > trajectory.t_start, t < trajectory.t_end)
-    b = [1 if i > k else 0 for i in range(N + 1)]
-    start, change = ca.DM(trajectory.start), ca.DM(trajectory.end - trajectory.start)
-    values = []
-    for j in range(order + 1):
-        coefficients = [sum((-1) ** (j - r) * comb(j, r) * b[i + r] for r in range(j + 1)) for i in range(N - j + 1)]
-        degree = N - j
-        S = sum(c * comb(degree, i) * s**i * (1 - s) ** (degree - i) for i, c in enumerate(coefficients) if c != 0) * (
-            factorial(N) // factorial(degree)
+    """``y~, y~', ..., y~^(order)`` at the symbolic time ``t`` (:meth:`Trajectory.symbolic`)."""
+    values = trajectory.symbolic(t, order)
+    if values is None:
+        raise OptionError(
+            f"{type(trajectory).__name__} has no closed form for compiled code; C export and the CVODES route "
+            f"support rest-to-rest trajectories (servocon.RestToRest)."
         )
-        if j == 0:
-            values.append(start + change * S)
-        else:
-            values.append(ca.if_else(inside, change * S / tau**j, ca.DM.zeros(trajectory.n_outputs)))
     return values
 
 
@@ -74,8 +54,10 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
     x0 = form.assemble(init.q, init.v, init.u, init.a)
     # The compiled loop's backward-Euler Newton (same scaling and tests), from the given state alone, fed with
     # y~(t) in C.
-    rows, columns = blocks.step_scales(system, 1, x0[None, :], dt)
-    bdf_step = blocks.stateless_step_function(system, rows, columns)
+    scaling = blocks.step_scales(
+        system, 1, x0[None, :], dt, system.exogenous(np.array([problem.trajectory.t_start]))[0]
+    )
+    bdf_step = blocks.stateless_step_function(system, scaling.rows, scaling.columns)
     t = ca.SX.sym("t")
     exogenous = ca.Function("y_ref", [t], [ca.vertcat(*trajectory_expression(problem.trajectory, t, 2))])
     x_prev = ca.MX.sym("x_n", system.n)

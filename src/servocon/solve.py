@@ -58,11 +58,13 @@ def _run_compiled(solver, progress, jit: bool | None):
     for _ in range(depth - 1):
         solver.step()
     history = np.array(solver.states[::-1][:depth])
-    scale, columns = blocks.step_scales(solver.system, k, history, dt, solver.step_equations)
+    times = t0 + dt * np.arange(depth, steps + 1)
+    scaling = blocks.step_scales(
+        solver.system, k, history, dt, solver.system.exogenous(times[:1])[0], solver.step_equations
+    )
     if jit is None and steps >= JIT_MIN_STEPS:
         jit = True
-    loop = blocks.compiled_block(solver.system, k, scale, columns, jit=jit)
-    times = t0 + dt * np.arange(depth, steps + 1)
+    loop = blocks.compiled_block(solver.system, k, scaling, jit=jit)
     run = blocks.run_blocks(
         loop,
         history,

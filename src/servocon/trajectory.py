@@ -40,6 +40,12 @@ class Trajectory(ABC):
         ``[j, i]`` is the ``j``-th derivative at ``t[i]``.
         """
 
+    def symbolic(self, t, order: int):
+        """``[y~, y~', ..., y~^(order)]`` as CasADi expressions of the symbol ``t`` (columns of
+        ``n_outputs``), for compiled code; None where the trajectory has no closed form (the default:
+        servocon then evaluates :meth:`derivatives` in numpy)."""
+        return None
+
     def __call__(self, t) -> np.ndarray:
         """``y~(t)``: shape ``(len(t), n_outputs)``, or ``(n_outputs,)`` for a scalar ``t``."""
         scalar = np.ndim(t) == 0
@@ -144,6 +150,41 @@ class RestToRest(Trajectory):
             np.multiply((profile / self.duration**j)[:, None], change, out=out[j])
         out[0] += np.where(mirrored[:, None], self.end, self.start)
         return out
+
+    def symbolic(self, t, order: int):
+        """The sums of :meth:`derivatives` (the same clamping, mirroring and rest masks) at the CasADi
+        symbol ``t``; powers by repeated products, never ``pow``."""
+        import casadi as ca
+
+        m, N = self.n_outputs, 2 * self.smoothness + 1
+        start, end, t0, duration = ca.DM(self.start), ca.DM(self.end), self.t_start, self.duration
+        s = ca.fmin(ca.fmax((t - t0) / duration, 0.0), 1.0)
+        mirrored = s > 0.5
+        s = ca.fmin(s, 1.0 - s)
+        r = 1.0 - s
+        s_powers, r_powers = [1.0], [1.0]
+        for _ in range(N):
+            s_powers.append(s_powers[-1] * s)
+            r_powers.append(r_powers[-1] * r)
+        change = end - start
+        inside = ca.logic_and(t > t0, t < t0 + duration)
+        values = []
+        for j in range(order + 1):
+            d = N - j
+            if d < 0:
+                values.append(ca.DM.zeros(m))
+                continue
+            weights = self.profile_weights[j]
+            profile = sum(w * s_powers[i] * r_powers[d - i] for i, w in enumerate(weights) if w != 0)
+            if j == 0:
+                values.append(ca.if_else(mirrored, end - change * profile, start + change * profile))
+                continue
+            if j % 2 == 0:
+                profile = ca.if_else(mirrored, -profile, profile)
+            if j > self.smoothness:
+                profile = ca.if_else(inside, profile, 0.0)
+            values.append(change * (profile / duration**j))
+        return values
 
     def __repr__(self) -> str:
         return (

@@ -10,9 +10,12 @@ carried on).  Where the Jacobian changes too fast for reuse (index-3 systems
 with a nonlinear model: a one-step-old inverse measured ``||J^-1 (J - J_old)||
 ~ 7e3`` on the crane), the next ``FRESH_AFTER_FAILURE`` steps evaluate it at
 the predictor straight away, and one Newton iteration usually suffices there.
-The linear algebra is CasADi's (``inv`` by sparse QR); every branch is a
-short-circuit ``if_else``, so a converged step costs only its residual
-evaluations and matrix-vector products.
+A fresh Jacobian is factorized by a sparse LU whose row order is fixed when
+the loop is built (partial pivoting on the step Jacobian at the start),
+unrolled into straight-line code (:class:`StaticLU`); if its iterations fail
+(the fixed pivots went bad), the step is redone from the predictor with
+CasADi's sparse QR.  Every branch is a short-circuit ``if_else``, so a
+converged step costs only its residual evaluations and matrix-vector products.
 
 A step has converged when the componentwise backward error of its residual
 (Oettli & Prager: ``|G_i| / (|J| s)_i`` with ``s`` the magnitudes of the
@@ -44,6 +47,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from scipy.linalg import lu_factor
 
 from servocon.solvers.bdf import bdf_coefficients, bdf_step_function
 from servocon.solvers.newton import NEWTON_BACKWARD_ERROR, NEWTON_RTOL, SCALE_FLOOR, state_scale
@@ -75,6 +79,12 @@ FRESH_AFTER_FAILURE = 8
 # loop takes over and reports it.
 FAILURE_RESIDUAL = 1e-10
 
+# The unrolled LU is used while its factorization and one solve take at most this many operations;
+# beyond, the straight-line code costs more to compile than it saves (CasADi's sparse QR is used).
+# Measured on the crane (n = 11, 52 nonzeros): 330 operations; a fresh Newton step took 0.36 us
+# against 1.03 us with the sparse QR, which refactorizes at every iteration.
+LU_MAX_OPERATIONS = 20_000
+
 _MEMORY: dict[str, ca.Function] = {}
 
 
@@ -101,6 +111,107 @@ def _extrapolation(points: int) -> list[float]:
                 w *= (1 + i) / (i - j)
         weights.append(w)
     return weights
+
+
+class StaticLU:
+    """LU factorization of matrices of one sparsity pattern with a fixed row order, as SX expressions.
+
+    ``factor(A) -> F`` (the nonzeros of ``L`` and ``U`` of ``A[pivots, :]``, one vector), ``solve(F, b)``
+    and ``inverse(F)``.  Elimination follows the sparsity, so the code has the operations of a sparse
+    LU and no index arithmetic.  The row order is chosen once (see :func:`static_pivots`); no pivot is
+    checked at run time: callers test the result (backward error) and fall back to a pivoting solver.
+    """
+
+    def __init__(self, sparsity: ca.Sparsity, pivots):
+        n = sparsity.size1()
+        A = ca.SX.sym("A", sparsity)
+        rows_of = [dict() for _ in range(n)]
+        for r, c in zip(*sparsity.get_triplet(), strict=True):
+            rows_of[r][c] = A[r, c]
+        rows = [rows_of[r] for r in pivots]  # row k of the permuted matrix: {column: value}
+        lower = [dict() for _ in range(n)]
+        for k in range(n):
+            if k not in rows[k]:
+                raise ValueError(f"structurally zero pivot in column {k} for this row order")
+            pivot_row = [(j, a) for j, a in rows[k].items() if j > k]
+            for i in range(k + 1, n):
+                if k in rows[i]:
+                    factor = rows[i].pop(k) / rows[k][k]
+                    lower[i][k] = factor
+                    for j, a in pivot_row:
+                        rows[i][j] = rows[i][j] - factor * a if j in rows[i] else -factor * a
+        self.n = n
+        self._lower = [sorted(row) for row in lower]
+        self._upper = [sorted(row) for row in rows]
+        values = [lower[i][k] for i in range(n) for k in self._lower[i]]
+        values += [rows[i][j] for i in range(n) for j in self._upper[i]]
+        self.size = len(values)
+        self._pivots = list(pivots)
+        self.factor = ca.Function("lu_factor", [A], ca.cse([ca.vertcat(*values)]))
+        F, b = ca.SX.sym("F", self.size), ca.SX.sym("b", n)
+        self.solve = ca.Function("lu_solve", [F, b], ca.cse([self._substitute(F, b)]))
+        self.inverse = ca.Function(
+            "lu_inverse", [F], ca.cse([ca.horzcat(*(self._substitute(F, ca.DM.eye(n)[:, j]) for j in range(n)))])
+        )
+
+    def _substitute(self, F, b):
+        n, position = self.n, 0
+        lower = []
+        for i in range(n):
+            lower.append({k: F[position + t] for t, k in enumerate(self._lower[i])})
+            position += len(self._lower[i])
+        upper = []
+        for i in range(n):
+            upper.append({j: F[position + t] for t, j in enumerate(self._upper[i])})
+            position += len(self._upper[i])
+        y = [b[r] for r in self._pivots]
+        for i in range(n):
+            for k, factor in lower[i].items():
+                y[i] = y[i] - factor * y[k]
+        x = [None] * n
+        for i in range(n - 1, -1, -1):
+            total = y[i]
+            for j, u in upper[i].items():
+                if j != i:
+                    total = total - u * x[j]
+            x[i] = total / upper[i][i]
+        return ca.vertcat(*x)
+
+    @property
+    def operations(self) -> int:
+        return self.factor.n_instructions() + self.solve.n_instructions()
+
+    @classmethod
+    def maybe(cls, sparsity: ca.Sparsity, pivots) -> StaticLU | None:
+        """The LU, or None where it does not pay (too many operations) or this row order has a
+        structurally zero pivot."""
+        if pivots is None:
+            return None
+        try:
+            lu = cls(sparsity, pivots)
+        except ValueError:
+            return None
+        return lu if lu.operations <= LU_MAX_OPERATIONS else None
+
+
+def static_pivots(J: np.ndarray) -> tuple[int, ...]:
+    """The row order of LU with partial pivoting of ``J`` (``J[order] = L U``)."""
+    n = J.shape[0]
+    _, swaps = lu_factor(J, check_finite=False)
+    order = list(range(n))
+    for i, j in enumerate(swaps):
+        order[i], order[j] = order[j], order[i]
+    return tuple(order)
+
+
+@dataclass(frozen=True)
+class StepScaling:
+    """How the compiled loop scales its step equations and factorizes their Jacobian: row scales, column
+    scales (``x = columns * xi``) and the row order of the static-pivot LU (:func:`step_scales`)."""
+
+    rows: np.ndarray
+    columns: np.ndarray
+    pivots: tuple[int, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -143,8 +254,14 @@ class _StepEquations:
         return sum(c * H[j * n : (j + 1) * n] for j, c in enumerate(weights)) / ca.DM(self.column_scale)
 
 
+def _max_norm(v):
+    """The max-norm, and inf where ``v`` holds a NaN or inf: CasADi's ``norm_inf`` is a chain of ``fmax``,
+    which skips NaN, so a NaN iterate would pass the convergence tests (``norm_1`` propagates it)."""
+    return ca.if_else(ca.norm_1(v) < np.inf, ca.norm_inf(v), np.inf)
+
+
 def _backward_error(g, denominators):
-    return ca.norm_inf(g / denominators)
+    return _max_norm(g / denominators)
 
 
 def _denominators(J_abs, s):
@@ -191,33 +308,53 @@ class _Newton:
             d = correction(xi, g, matrix, p)
             xi_new = xi + d
             g_new = self.eq.G(xi_new, p)
-            converged = ca.logic_or(_backward_error(g_new, den) <= NEWTON_BACKWARD_ERROR, ca.norm_inf(d / s) <= rtol)
+            small = ca.logic_or(ca.norm_inf(g_new / den) <= NEWTON_BACKWARD_ERROR, ca.norm_inf(d / s) <= rtol)
+            # norm_inf skips NaN (see _max_norm); a NaN or inf iterate shows in G, whose 1-norm propagates it.
+            converged = ca.logic_and(ca.norm_1(g_new) < np.inf, small)
             branch = ca.Function.if_else(f"{name}_test{k}", done, level)
             level = ca.Function(f"{name}{k}", inputs, branch(converged, xi_new, g_new, s, den, p, matrix))
         return level
 
-    def fresh(self, name: str, iterations: int, exact: bool = False) -> ca.Function:
+    def fresh(self, name: str, iterations: int, exact: bool = False, lu: StaticLU | None = None) -> ca.Function:
         """``(xi, s, p) -> (xi, backward error)``: Newton with the Jacobian evaluated at ``xi`` (and, if
-        ``exact``, again at every iterate).  Each iteration is one sparse QR solve: for the one or two
-        iterations it takes, cheaper than an inverse."""
+        ``exact``, again at every iterate).  With ``lu``, the Jacobian is factorized once by it and the
+        iterations reuse the factors; if they fail, the step is redone from ``xi`` with the sparse QR.
+        Otherwise each iteration is one sparse QR solve: for the one or two iterations it takes, cheaper
+        than an inverse."""
         xi, s, p = self.xi, self.s, self.p
-        J = ca.MX.sym("J", self.eq.J.sparsity_out(0))
-        if exact:
-
-            def correction(xi, g, J, p):
-                return -ca.solve(self.eq.J(xi, p), g)
-        else:
-
-            def correction(xi, g, J, p):
-                return -ca.solve(J, g)
-
-        chain = self.chain(name, iterations, J, correction, self.give_up(name, J), NEWTON_RTOL)
         J_value = self.eq.J(xi, p)
-        xi_new, error, _ = chain(xi, self.eq.G(xi, p), s, _denominators(ca.fabs(J_value), s), p, J_value)
+        if lu is not None:
+            matrix = ca.MX.sym("LU", lu.size)
+            value = lu.factor(J_value)
+
+            def correction(xi, g, F, p):
+                return -lu.solve(F, g)
+        else:
+            matrix, value = ca.MX.sym("J", self.eq.J.sparsity_out(0)), J_value
+            if exact:
+
+                def correction(xi, g, J, p):
+                    return -ca.solve(self.eq.J(xi, p), g)
+            else:
+
+                def correction(xi, g, J, p):
+                    return -ca.solve(J, g)
+
+        # Without ``exact`` the iterations keep the Jacobian of their start: they converge linearly, so
+        # they stop at the increment test of the reused inverse (see STALE_RTOL).
+        rtol = NEWTON_RTOL if exact else STALE_RTOL
+        chain = self.chain(name, iterations, matrix, correction, self.give_up(name, matrix), rtol)
+        xi_new, error, failed = chain(xi, self.eq.G(xi, p), s, _denominators(ca.fabs(J_value), s), p, value)
+        if lu is not None:
+            xi_c, error_c = ca.MX.sym("xi", self.eq.n), ca.MX.sym("error")
+            inputs = [xi_c, error_c, xi, s, p]
+            keep = ca.Function(f"{name}_kept", inputs, [xi_c, error_c])
+            redo = ca.Function(f"{name}_by_qr", inputs, self.fresh(f"{name}_qr", iterations)(xi, s, p))
+            xi_new, error = ca.Function.if_else(f"{name}_or_qr", redo, keep)(failed, xi_new, error, xi, s, p)
         return ca.Function(name, [xi, s, p], [xi_new, error])
 
 
-def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int) -> ca.Function:
+def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: StaticLU | None = None) -> ca.Function:
     """``(H, fresh, J_inv, J_abs, w, inv_dt) -> (H, fresh, x, backward error, Jacobian evaluations)``.
 
     ``H`` stacks ``x_n, x_{n-1}, ...`` (:func:`history_depth` states).  ``J_inv`` and ``J_abs`` are the
@@ -228,7 +365,7 @@ def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int) -> ca.
     """
     n = system.n
     newton = _Newton(eq)
-    refresh = newton.fresh("refresh", FRESH_ITERATIONS)
+    refresh = newton.fresh("refresh", FRESH_ITERATIONS, lu=lu)
 
     # Simplified Newton with the given inverse; if it fails, fresh Newton from the predictor (not from
     # where the failed iterations went).
@@ -293,27 +430,37 @@ def stateless_step_function(system: ImplicitSystem, row_scale: np.ndarray, colum
 
 
 def step_scales(
-    system: ImplicitSystem, order: int, history: np.ndarray, dt: float, step_equations=None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Row scales (inverse row max-norms of the step Jacobian) and column scales (state magnitudes)
-    at the start, for :func:`step_function`.  ``step_equations``: :func:`bdf_step_function` of
-    ``system`` if already built (the Python BDF solver holds one)."""
+    system: ImplicitSystem, order: int, history: np.ndarray, dt: float, w: np.ndarray, step_equations=None
+) -> StepScaling:
+    """Row scales (inverse row max-norms of the step Jacobian), column scales (state magnitudes) and the
+    static LU row order (partial pivoting on the scaled Jacobian) at the first step, for
+    :func:`compiled_block`; ``w``: the exogenous data of that step.  ``step_equations``:
+    :func:`bdf_step_function` of ``system`` if already built (the Python BDF solver holds one)."""
     x = history[0]
     alpha0 = float(bdf_coefficients(order)[0])
     step_equations = step_equations or bdf_step_function(system)
-    _, J = step_equations(x, alpha0 / dt, np.zeros_like(x), np.zeros(system.n_exogenous))
-    rows = np.max(np.abs(np.array(J)), axis=1)
+    _, J = step_equations(x, alpha0 / dt, np.zeros_like(x), np.asarray(w, dtype=float))
+    J = np.array(J)
+    rows = np.max(np.abs(J), axis=1)
     rows[rows == 0] = 1.0
-    return 1.0 / rows, state_scale(*history)
+    # Powers of two: scaling is then exact in floating point.
+    rows, columns = _power_of_two(1.0 / rows), _power_of_two(state_scale(*history))
+    scaled = rows[:, None] * J * columns[None, :]
+    pivots = static_pivots(scaled) if np.all(np.isfinite(scaled)) else None
+    return StepScaling(rows, columns, pivots)
 
 
-def _chunk(system: ImplicitSystem, eq: _StepEquations, jacobian: ca.Function, depth: int) -> ca.Function:
+def _power_of_two(x: np.ndarray) -> np.ndarray:
+    return np.exp2(np.round(np.log2(x)))
+
+
+def _chunk(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: StaticLU | None) -> ca.Function:
     """``CHUNK`` steps unrolled: ``(H, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)``.
 
     The steps share ``J_inv`` and ``J_abs``; if any of them had to evaluate its Jacobian, they are
     replaced at the end of the chunk by those at the predictor of the next step."""
     n = system.n
-    step = step_function(system, eq, depth)
+    step = step_function(system, eq, depth, lu)
     H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh"), ca.MX.sym("inv_dt")
     J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
     W = ca.MX.sym("W", system.n_exogenous, CHUNK)
@@ -329,8 +476,9 @@ def _chunk(system: ImplicitSystem, eq: _StepEquations, jacobian: ca.Function, de
     J_inv_, J_abs_ = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
     inputs = [H_, w_, inv_dt_, J_inv_, J_abs_]
     keep = ca.Function("keep", inputs, [J_inv_, J_abs_])
-    J = jacobian(H_, w_, inv_dt_)
-    renew = ca.Function("renew", inputs, [ca.inv(J), ca.fabs(J)])
+    J = eq.J(eq.predictor(H_), ca.vertcat(H_, w_, inv_dt_))
+    inverse = ca.inv(ca.densify(J)) if lu is None else lu.inverse(lu.factor(J))
+    renew = ca.Function("renew", inputs, [ca.densify(inverse), ca.densify(ca.fabs(J))])
     J_inv_next, J_abs_next = ca.Function.if_else("renew_if_used", renew, keep)(
         ca.sum2(K) > 0, H_j, W[:, CHUNK - 1], inv_dt, J_inv, J_abs
     )
@@ -358,8 +506,9 @@ def _processor() -> str:
     return platform.processor() or platform.machine()
 
 
-def _key(chunk: ca.Function, jit: bool) -> str:
-    text = chunk.serialize() + f"|{BLOCK}|{CHUNK}|{jit}|{FLAGS}|{_processor() if jit else ''}"
+def _key(chunk: ca.Function, exogenous: ca.Function | None, jit: bool) -> str:
+    text = chunk.serialize() + (exogenous.serialize() if exogenous is not None else "")
+    text += f"|{BLOCK}|{CHUNK}|{jit}|{FLAGS}|{_processor() if jit else ''}"
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
@@ -385,46 +534,55 @@ class CompiledLoop:
     """A compiled block of ``BLOCK`` steps, the Jacobian function that starts it, and whether the block is
     machine code.
 
-    ``block``: ``(H0, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)`` (``W`` is
-    ``n_w x BLOCK``; ``X``, ``E``, ``K``: states, backward errors and Jacobian evaluations of each step);
+    ``block``: ``(H0, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)`` (``X``,
+    ``E``, ``K``: states, backward errors and Jacobian evaluations of each step).  With
+    ``exogenous_inside``, ``W`` is the ``1 x BLOCK`` row of step times and the block evaluates the
+    system's ``exogenous_symbolic`` at them; otherwise ``W`` holds the ``n_w x BLOCK`` exogenous data.
     ``jacobian``: :func:`predictor_jacobian` of the same step equations.
     """
 
     block: ca.Function
     jacobian: ca.Function
     machine_code: bool
+    exogenous_inside: bool
 
 
-def compiled_block(
-    system: ImplicitSystem, order: int, row_scale: np.ndarray, column_scale: np.ndarray, jit: bool | None = True
-) -> CompiledLoop:
+def compiled_block(system: ImplicitSystem, order: int, scaling: StepScaling, jit: bool | None = True) -> CompiledLoop:
     """The compiled loop of BDF-``order`` on ``system``.  ``jit=None``: machine code if it is already
     cached, else the virtual machine."""
     n, depth = system.n, history_depth(order)
-    eq = _StepEquations.build(system, order, depth, row_scale, column_scale)
+    eq = _StepEquations.build(system, order, depth, scaling.rows, scaling.columns)
     jacobian = predictor_jacobian(eq, depth, system.n_exogenous)
-    chunk = _chunk(system, eq, jacobian, depth)
+    chunk = _chunk(system, eq, depth, StaticLU.maybe(eq.J.sparsity_out(0), scaling.pivots))
+    # The prescribed motion evaluated in the block: numpy's evaluation cost 0.1-0.2 us per step, a
+    # quarter of a step on the paper's models.
+    exogenous = system.exogenous_symbolic
     if jit is None:
-        machine = _key(chunk, True)
+        machine = _key(chunk, exogenous, True)
         jit = machine in _MEMORY or (cache_directory() / f"bdf-{machine}.casadi").exists()
     jit = bool(jit) and compiler_available()
-    key = _key(chunk, jit)
+    key = _key(chunk, exogenous, jit)
+    inside = exogenous is not None
     if key in _MEMORY:
-        return CompiledLoop(_MEMORY[key], jacobian, jit)
+        return CompiledLoop(_MEMORY[key], jacobian, jit, inside)
     path = cache_directory() / f"bdf-{key}.casadi"
     if jit and path.exists():
         try:
             block = ca.Function.load(str(path))
             _MEMORY[key] = block
-            return CompiledLoop(block, jacobian, jit)
+            return CompiledLoop(block, jacobian, jit, inside)
         except RuntimeError:
             path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
     chunks = BLOCK // CHUNK
     chain = chunk.mapaccum("bdf_chain", chunks, [0, 1, 2, 3], [0, 1, 2, 3])
     H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh"), ca.MX.sym("inv_dt")
     J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
-    W = ca.MX.sym("W", system.n_exogenous, BLOCK)
-    Hs, freshs, J_invs, J_abss, X, E, K = chain(H, fresh, J_inv, J_abs, W, ca.repmat(inv_dt, 1, chunks))
+    if inside:
+        W = ca.MX.sym("T", 1, BLOCK)
+        values = exogenous.map(BLOCK)(W)
+    else:
+        W = values = ca.MX.sym("W", system.n_exogenous, BLOCK)
+    Hs, freshs, J_invs, J_abss, X, E, K = chain(H, fresh, J_inv, J_abs, values, ca.repmat(inv_dt, 1, chunks))
     outputs = [Hs[:, -1], freshs[:, -1], J_invs[:, -n:], J_abss[:, -n:], X, E, K]
     inputs = [H, fresh, J_inv, J_abs, W, inv_dt]
     scratch = tempfile.mkdtemp(prefix="servocon-jit-") if jit else None
@@ -448,7 +606,7 @@ def compiled_block(
         if scratch is not None:
             shutil.rmtree(scratch, ignore_errors=True)
     _MEMORY[key] = block
-    return CompiledLoop(block, jacobian, jit)
+    return CompiledLoop(block, jacobian, jit, inside)
 
 
 @dataclass
@@ -461,7 +619,12 @@ class BlockRun:
 
 
 def run_blocks(
-    loop: CompiledLoop, history: np.ndarray, times: np.ndarray, dt: float, exogenous, progress=None
+    loop: CompiledLoop,
+    history: np.ndarray,
+    times: np.ndarray,
+    dt: float,
+    exogenous,
+    progress=None,
 ) -> BlockRun:
     """The steps to ``times`` (spaced by ``dt``) from ``history`` (``depth x n``: ``x_n, x_{n-1}, ...``),
     stopping after the block with the first failed step; ``exogenous(t)`` is the system's.
@@ -510,7 +673,7 @@ def run_blocks(
         stop = min(start + BLOCK, steps)
         grid = times[start] + dt * np.arange(BLOCK)
         grid[: stop - start] = times[start:stop]
-        W[:] = exogenous(grid).T
+        W[:] = grid if loop.exogenous_inside else exogenous(grid).T
         evaluate()
         if buffer.ret() != 0:
             break  # the virtual machine raised (e.g. a singular Jacobian): these steps failed

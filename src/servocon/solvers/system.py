@@ -37,6 +37,9 @@ class ImplicitSystem:
         a name for each component of ``x``.
     equations:
         a label for each component of ``F``, for error messages.
+    exogenous_symbolic:
+        optional CasADi function ``t -> w`` equal to ``exogenous``, so that
+        compiled loops evaluate ``w`` themselves.
     """
 
     residual: ca.Function
@@ -45,6 +48,7 @@ class ImplicitSystem:
     index: int
     names: tuple[str, ...]
     equations: tuple[str, ...]
+    exogenous_symbolic: ca.Function | None = None
 
     @property
     def n(self) -> int:
