@@ -79,11 +79,12 @@ FRESH_AFTER_FAILURE = 8
 # loop takes over and reports it.
 FAILURE_RESIDUAL = 1e-10
 
-# The unrolled LU is used while its factorization and one solve take at most this many operations;
-# beyond, the straight-line code costs more to compile than it saves (CasADi's sparse QR is used).
-# Measured on the crane (n = 11, 52 nonzeros): 330 operations; a fresh Newton step took 0.36 us
-# against 1.03 us with the sparse QR, which refactorizes at every iteration.
-LU_MAX_OPERATIONS = 20_000
+# The unrolled LU is used while a factorization, an inverse and two solves take at most this many
+# multiply-adds (StaticLU.count); beyond, building the straight-line code (in Python, at every solve: it
+# is part of the cache key) and compiling it cost more than it saves (serial-arm n = 10: 27,000, 0.7 s).
+# Measured on the crane (n = 11, 52 nonzeros, 1,100): a fresh Newton step took 0.36 us against 1.03 us
+# with the sparse QR, which refactorizes at every iteration.
+LU_MAX_OPERATIONS = 5_000
 
 _MEMORY: dict[str, ca.Function] = {}
 
@@ -181,17 +182,37 @@ class StaticLU:
     def operations(self) -> int:
         return self.factor.n_instructions() + self.solve.n_instructions()
 
+    @staticmethod
+    def count(sparsity: ca.Sparsity, pivots) -> int | None:
+        """Multiply-adds of one factorization, an inverse and two solves, from the sparsity alone
+        (elimination on index sets); None for a structurally zero pivot."""
+        n = sparsity.size1()
+        pattern = [set() for _ in range(n)]
+        for r, c in zip(*sparsity.get_triplet(), strict=True):
+            pattern[r].add(c)
+        rows = [set(pattern[r]) for r in pivots]
+        factor, lower = 0, 0
+        for k in range(n):
+            if k not in rows[k]:
+                return None
+            right = {j for j in rows[k] if j > k}
+            for i in range(k + 1, n):
+                if k in rows[i]:
+                    rows[i].discard(k)
+                    rows[i] |= right
+                    factor += 1 + len(right)
+                    lower += 1
+        solve = lower + sum(len(row) for row in rows)
+        return factor + (n + 2) * solve
+
     @classmethod
     def maybe(cls, sparsity: ca.Sparsity, pivots) -> StaticLU | None:
-        """The LU, or None where it does not pay (too many operations) or this row order has a
-        structurally zero pivot."""
+        """The LU, or None where it does not pay (too many operations: see LU_MAX_OPERATIONS) or this
+        row order has a structurally zero pivot."""
         if pivots is None:
             return None
-        try:
-            lu = cls(sparsity, pivots)
-        except ValueError:
-            return None
-        return lu if lu.operations <= LU_MAX_OPERATIONS else None
+        operations = cls.count(sparsity, pivots)
+        return None if operations is None or operations > LU_MAX_OPERATIONS else cls(sparsity, pivots)
 
 
 def static_pivots(J: np.ndarray) -> tuple[int, ...]:
