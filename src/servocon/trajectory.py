@@ -53,6 +53,32 @@ class Trajectory(ABC):
         return values[0] if scalar else values
 
 
+def _powers(s: np.ndarray, N: int) -> np.ndarray:
+    """``[s^i; (1 - s)^i]`` for ``i = 0..N``, shape ``(2, N + 1, len(s))``, by repeated products
+    (``np.cumprod`` along this axis was 3x slower)."""
+    powers = np.ones((2, N + 1, s.size))
+    base = np.stack([s, 1.0 - s])
+    for i in range(N):
+        np.multiply(powers[:, i], base, out=powers[:, i + 1])
+    return powers
+
+
+def _support(weights: np.ndarray) -> tuple[int, int]:
+    nonzero = np.flatnonzero(weights)
+    return int(nonzero[0]), int(nonzero[-1])
+
+
+def _profile(weights: np.ndarray, powers: np.ndarray) -> np.ndarray:
+    """``sum_i w_i s^i (1 - s)^(d - i)`` (``d = len(w) - 1``) as ``s^lo (1 - s)^(d - hi)`` times the sum
+    over the nonzero weights ``lo..hi`` of the rest: the common factor carries no rounding into the
+    cancellation (S'' = 72 s^3 (1 - s)^3 (35 (1 - s) - 35 s) at k = 4, zero at s = 1/2), which is then
+    ~10x smaller than with the full terms."""
+    lo, hi = _support(weights)
+    d, width = len(weights) - 1, hi - lo
+    inner = weights[lo : hi + 1] @ (powers[0, : width + 1] * powers[1, width::-1])
+    return powers[0, lo] * powers[1, d - hi] * inner
+
+
 class RestToRest(Trajectory):
     """Rest-to-rest motion from ``start`` to ``end`` in ``duration`` seconds.
 
@@ -124,66 +150,65 @@ class RestToRest(Trajectory):
         # The Bernstein sums directly, with the powers of s and 1 - s by repeated products: scipy's BPoly
         # took 0.25 us per time point (its piecewise machinery), the per-step cost of a compiled step.
         # s is clamped to [0, 1]: the first k derivatives of S vanish at both ends, so the rests need no
-        # masks below order k + 1.  S is symmetric, S(s) = 1 - S(1 - s) (b_i = 1 - b_{N-i}), so the second
-        # half is evaluated from the end as y = end - (end - start) S(1 - s): a sum of small positive terms,
-        # rounding-level accurate and monotone up to y = end; S^(j)(s) = (-1)^(j+1) S^(j)(1 - s).
+        # masks below order k + 1.  The value itself is evaluated from the nearer end: S is symmetric,
+        # S(s) = 1 - S(1 - s), and y = end - (end - start) S(1 - s) is a sum of small positive terms,
+        # rounding-level accurate and monotone up to y = end.  The derivatives are not mirrored: the two
+        # halves would round differently and leave a jump of ~1e-15 at s = 1/2, where y~'' crosses zero,
+        # which stalled IDAS at rtol 1e-12.
         N = 2 * self.smoothness + 1
         s = np.clip((t - self.t_start) / self.duration, 0.0, 1.0)
         mirrored = s > 0.5
-        sign = np.where(mirrored, -1.0, 1.0)
-        s = np.minimum(s, 1.0 - s)
-        powers = np.ones((2, N + 1, s.size))
-        base = np.stack([s, 1.0 - s])
-        for i in range(N):  # row by row: np.cumprod along this axis was 3x slower
-            np.multiply(powers[:, i], base, out=powers[:, i + 1])
         change = self.end - self.start
-        for j in range(order + 1):
-            d = N - j
-            if d < 0:
+        profile = _profile(self.profile_weights[0], _powers(np.minimum(s, 1.0 - s), N))
+        out[0] = np.where(mirrored, -profile, profile)[:, None] * change
+        out[0] += np.where(mirrored[:, None], self.end, self.start)
+        if order == 0:
+            return out
+        powers = _powers(s, N)
+        rest = (t <= self.t_start) | (t >= self.t_end)
+        for j in range(1, order + 1):
+            if j > N:
                 out[j] = 0.0
                 continue
-            profile = self.profile_weights[j] @ (powers[0, : d + 1] * powers[1, d::-1])
-            if j % 2 == 0:
-                profile *= sign
+            profile = _profile(self.profile_weights[j], powers)
             if j > self.smoothness:  # S^(j) does not vanish at the ends: zero at rest
-                profile[(t <= self.t_start) | (t >= self.t_end)] = 0.0
+                profile[rest] = 0.0
             np.multiply((profile / self.duration**j)[:, None], change, out=out[j])
-        out[0] += np.where(mirrored[:, None], self.end, self.start)
         return out
 
     def symbolic(self, t, order: int):
-        """The sums of :meth:`derivatives` (the same clamping, mirroring and rest masks) at the CasADi
-        symbol ``t``; powers by repeated products, never ``pow``."""
+        """The sums of :meth:`derivatives` (the same clamping, mirroring of the value and rest masks) at
+        the CasADi symbol ``t``; powers by repeated products, never ``pow``."""
         import casadi as ca
 
         m, N = self.n_outputs, 2 * self.smoothness + 1
         start, end, t0, duration = ca.DM(self.start), ca.DM(self.end), self.t_start, self.duration
         s = ca.fmin(ca.fmax((t - t0) / duration, 0.0), 1.0)
         mirrored = s > 0.5
-        s = ca.fmin(s, 1.0 - s)
-        r = 1.0 - s
-        s_powers, r_powers = [1.0], [1.0]
-        for _ in range(N):
-            s_powers.append(s_powers[-1] * s)
-            r_powers.append(r_powers[-1] * r)
         change = end - start
         inside = ca.logic_and(t > t0, t < t0 + duration)
-        values = []
-        for j in range(order + 1):
-            d = N - j
-            if d < 0:
+
+        def profile(j, x):  # as _profile
+            weights = self.profile_weights[j]
+            lo, hi = _support(weights)
+            s_powers, r_powers = [1.0], [1.0]
+            for _ in range(N - j):
+                s_powers.append(s_powers[-1] * x)
+                r_powers.append(r_powers[-1] * (1.0 - x))
+            width = hi - lo
+            inner = sum(weights[lo + i] * s_powers[i] * r_powers[width - i] for i in range(width + 1))
+            return s_powers[lo] * r_powers[N - j - hi] * inner
+
+        near = profile(0, ca.fmin(s, 1.0 - s))
+        values = [ca.if_else(mirrored, end - change * near, start + change * near)]
+        for j in range(1, order + 1):
+            if j > N:
                 values.append(ca.DM.zeros(m))
                 continue
-            weights = self.profile_weights[j]
-            profile = sum(w * s_powers[i] * r_powers[d - i] for i, w in enumerate(weights) if w != 0)
-            if j == 0:
-                values.append(ca.if_else(mirrored, end - change * profile, start + change * profile))
-                continue
-            if j % 2 == 0:
-                profile = ca.if_else(mirrored, -profile, profile)
+            value = profile(j, s) / duration**j
             if j > self.smoothness:
-                profile = ca.if_else(inside, profile, 0.0)
-            values.append(change * (profile / duration**j))
+                value = ca.if_else(inside, value, 0.0)
+            values.append(change * value)
         return values
 
     def __repr__(self) -> str:
