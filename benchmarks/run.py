@@ -585,6 +585,9 @@ ADAPTIVE_N = [3, 10, 20]
 ADAPTIVE_RTOL = 1e-8  # the target's tolerance
 ADAPTIVE_RTOLS = [1e-6, 1e-7, 1e-8, 1e-9, 1e-10]  # work-precision sweep; atol = rtol / 100 throughout
 ADAPTIVE_DT = 0.01  # output grid
+# IDAS checks the reference at this rtol: at 1e-12 (atol 1e-14) it stalls at the maneuver's midpoint,
+# where the accelerations, algebraic in its DAE, cross zero and atol is below their rounding noise.
+REFERENCE_CHECK_RTOL = 1e-11
 
 
 def _relative_error(q, u, reference) -> float:
@@ -613,6 +616,7 @@ def _idas_serial_arm(problem, reference):
     z0 = np.concatenate([reference.u[0], np.zeros(f)])  # IDAS computes the consistent a0 (calc_ic)
 
     def run(rtol, repeats):
+        """``(build, run, X, U, steps)``, or None where IDAS fails (reported, not fatal)."""
         options = {"reltol": rtol, "abstol": rtol / 100, "max_num_steps": 1_000_000}
         start = time.perf_counter()
         integrator = ca.integrator("idas_serial_arm", "idas", dae, float(grid[0]), list(grid[1:]), options)
@@ -620,7 +624,11 @@ def _idas_serial_arm(problem, reference):
         best, out = float("inf"), None
         for _ in range(repeats):
             start = time.perf_counter()
-            out = integrator(x0=x0, z0=z0)
+            try:
+                out = integrator(x0=x0, z0=z0)
+            except RuntimeError as exc:
+                log(f"IDAS failed at rtol {rtol:g}: {str(exc).splitlines()[-1][:120]}")
+                return None
             best = min(best, time.perf_counter() - start)
         X = np.vstack([x0[None, :], np.array(out["xf"]).T])
         U = np.vstack([reference.u[:1], np.array(out["zf"])[:m].T])
@@ -633,11 +641,12 @@ def adaptive_rows(repeats, flags):
     """Work-precision of servocon ``method="cvodes"`` and of IDAS on serial-arm n = 3, 10, 20.
 
     Both run at rtol 1e-6 .. 1e-10 (atol = rtol / 100); accuracy is against servocon's CVODES at rtol 1e-12,
-    itself checked against IDAS at rtol 1e-12.  The target's comparison: IDAS at rtol 1e-8 reaches some
-    error; servocon at the loosest rtol of the sweep that is at least as accurate must not take longer.
+    itself checked against IDAS at REFERENCE_CHECK_RTOL.  The target's comparison: IDAS at rtol 1e-8 reaches
+    some error; servocon at the loosest rtol of the sweep that is at least as accurate must not take longer.
     """
     import servocon
 
+    nan = float("nan")
     rows = []
     for n in ADAPTIVE_N:
         log(f"adaptive: serial-arm n = {n}")
@@ -646,8 +655,8 @@ def adaptive_rows(repeats, flags):
         kwargs = {"formulation": "ode", "method": "cvodes", "dt": ADAPTIVE_DT}
         reference = problem.solve(rtol=1e-12, atol=1e-14, **kwargs)
         idas = _idas_serial_arm(problem, reference)
-        _, _, X, U, _ = idas(1e-12, 1)
-        reference_check = _relative_error(X[:, :n], U, reference)
+        check = idas(REFERENCE_CHECK_RTOL, 1)
+        reference_check = nan if check is None else _relative_error(check[2][:, :n], check[3], reference)
         sweep = []
         for rtol in ADAPTIVE_RTOLS:
             call, run, result = float("inf"), float("inf"), None
@@ -656,26 +665,33 @@ def adaptive_rows(repeats, flags):
                 result = problem.solve(rtol=rtol, atol=rtol / 100, **kwargs)
                 call = min(call, time.perf_counter() - start)
                 run = min(run, result.provenance["integration_seconds"])
-            build, idas_run, X, U, idas_steps = idas(rtol, repeats)
-            sweep.append(
-                {
-                    "rtol": rtol,
-                    "call": call,
-                    "run": run,
-                    "error": _relative_error(result.q, result.u, reference),
-                    "steps": result.stats.steps,
-                    "idas_build": build,
-                    "idas_run": idas_run,
-                    "idas_error": _relative_error(X[:, :n], U, reference),
-                    "idas_steps": idas_steps,
-                }
-            )
+            point = {
+                "rtol": rtol,
+                "call": call,
+                "run": run,
+                "error": _relative_error(result.q, result.u, reference),
+                "steps": result.stats.steps,
+                "idas_build": nan,
+                "idas_run": nan,
+                "idas_error": nan,
+                "idas_steps": -1,
+            }
+            measured = idas(rtol, repeats)
+            if measured is not None:
+                build, idas_run, X, U, idas_steps = measured
+                point.update(
+                    idas_build=build,
+                    idas_run=idas_run,
+                    idas_error=_relative_error(X[:, :n], U, reference),
+                    idas_steps=idas_steps,
+                )
+            sweep.append(point)
         target = next(p for p in sweep if p["rtol"] == ADAPTIVE_RTOL)
-        matching = [p for p in sweep if p["error"] <= target["idas_error"]]
+        matching = [p for p in sweep if p["error"] <= target["idas_error"]]  # none if IDAS failed (NaN)
         match = max(matching, key=lambda p: p["rtol"]) if matching else None
         row = {"n": n, "sweep": sweep, "target": target, "match": match, "reference_check": reference_check}
         if match is None:
-            flags.append(f"adaptive route: no rtol of the sweep reaches IDAS's accuracy on serial-arm n = {n}")
+            flags.append(f"adaptive route: no comparison at IDAS's accuracy on serial-arm n = {n} (see section 4)")
         else:
             row["run_ratio"] = target["idas_run"] / match["run"]
             row["call_ratio"] = (target["idas_build"] + target["idas_run"]) / match["call"]
@@ -806,9 +822,9 @@ def render_adaptive(adaptive, png) -> list[str]:
         "x = (q, v), z = (u, a) built from servocon's CasADi model functions; *run* is the integrator call, "
         "*build + run* adds its construction. Error: max over the grid of |q - q_ref| / max|q_ref| and "
         "|u - u_ref| / max|u_ref|; reference: servocon's CVODES at rtol 1e-12 (its distance to IDAS at rtol "
-        "1e-12 is in the last column). **Equal accuracy**: IDAS at rtol 1e-8 reaches some error; servocon runs at "
-        "the loosest rtol of the sweep that is at least as accurate, and the ratios are IDAS time / servocon time "
-        "there.",
+        f"{REFERENCE_CHECK_RTOL:g} is in the last column). **Equal accuracy**: IDAS at rtol 1e-8 reaches some "
+        "error; servocon runs at the loosest rtol of the sweep that is at least as accurate, and the ratios are "
+        "IDAS time / servocon time there. A failed IDAS run shows as n/a.",
         "",
     ]
     body = []
@@ -864,7 +880,7 @@ def render_adaptive(adaptive, png) -> list[str]:
             "servocon solve()",
             "run / run",
             "build + run / solve()",
-            "reference vs IDAS 1e-12",
+            f"reference vs IDAS {REFERENCE_CHECK_RTOL:g}",
         ],
         body,
     )

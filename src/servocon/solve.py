@@ -117,7 +117,7 @@ def _progress_bar(enabled, t0, t_end):
 def _batched(problem, Q, V, U):
     """Outputs, constraint terms and accelerations at every row, in one compiled call."""
     Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
-    rhs = g[..., 0] - k[..., 0] + np.einsum("nij,nj->ni", B, U)
+    rhs = g[..., 0] - k[..., 0] + (B @ U[..., None])[..., 0]
     A = np.linalg.solve(M, rhs[..., None])[..., 0]
     return Phi[..., 0], H, h[..., 0], A, M, B
 
@@ -126,7 +126,7 @@ def _check_singularity(problem, formulation: str, actuated, t, Q, H, M, B):
     """Raise where Y (``formulation="ode"``) or H_a (partitioned formulations: ``actuated`` coordinates) becomes
     singular along the motion."""
     if formulation == "ode":
-        Y = np.einsum("nij,njk->nik", H, np.linalg.solve(M, B))
+        Y = H @ np.linalg.solve(M, B)
         matrices, what = Y, "Y = H M^-1 B"
         advice = "the realization is not orthogonal there; use formulation='projection' or 'coordinates'."
     elif actuated:
@@ -457,8 +457,8 @@ def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batc
         y=Phi,
         y_ref=d[0],
         position_residual=Phi - d[0],
-        velocity_residual=np.einsum("nij,nj->ni", H, V) - d[1],
-        acceleration_residual=np.einsum("nij,nj->ni", H, A) + h - d[2],
+        velocity_residual=(H @ V[..., None])[..., 0] - d[1],
+        acceleration_residual=(H @ A[..., None])[..., 0] + h - d[2],
         coordinate_names=problem.model.coordinate_names,
         input_names=problem.model.input_names,
         output_names=problem.output_names,
