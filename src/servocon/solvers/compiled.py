@@ -73,8 +73,11 @@ FRESH_ITERATIONS = 4
 STALE_RTOL = 1e-2 * NEWTON_RTOL
 # After the carried inverse failed, this many steps refresh it at the predictor
 # directly (not wasting STALE_ITERATIONS residual evaluations each), then reuse
-# is tried again.
+# is tried again; where the static LU makes fresh steps cheap, each further failure
+# in a row doubles the wait, up to FRESH_AFTER_FAILURE_MAX steps (the crane, whose
+# reuse always fails, then tries it every 256 steps), and a success resets it.
 FRESH_AFTER_FAILURE = 8
+FRESH_AFTER_FAILURE_MAX = 256
 # A step whose backward error after Newton exceeds this has failed: the Python
 # loop takes over and reports it.
 FAILURE_RESIDUAL = 1e-10
@@ -380,9 +383,10 @@ def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: St
 
     ``H`` stacks ``x_n, x_{n-1}, ...`` (:func:`history_depth` states).  ``J_inv`` and ``J_abs`` are the
     inverse and the absolute value of a recent scaled step Jacobian; they are read only (they are
-    replaced between chunks, see :func:`_chunk`), so no step copies ``n^2`` numbers.  ``fresh > 0``
-    makes the step evaluate the Jacobian at its predictor instead of trying ``J_inv`` first; a step
-    whose ``J_inv`` iterations fail sets it to ``FRESH_AFTER_FAILURE``, and it counts down.
+    replaced between chunks, see :func:`_chunk`), so no step copies ``n^2`` numbers.  ``fresh`` is
+    ``(countdown, wait)``: ``countdown > 0`` makes the step evaluate the Jacobian at its predictor
+    instead of trying ``J_inv`` first, and counts down; a step whose ``J_inv`` iterations fail sets it
+    to the doubled ``wait`` (see ``FRESH_AFTER_FAILURE``).
     """
     n = system.n
     newton = _Newton(eq)
@@ -410,11 +414,19 @@ def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: St
     H = ca.MX.sym("H", n * depth)
     w = ca.MX.sym("w", system.n_exogenous)
     inv_dt = ca.MX.sym("inv_dt")
-    fresh = ca.MX.sym("fresh")
+    fresh = ca.MX.sym("fresh", 2)
+    countdown, wait = fresh[0], fresh[1]
     D = ca.DM(eq.column_scale)
     guess = eq.predictor(H)
-    xi_new, error, jacobians = solve_step(fresh > 0, guess, _magnitudes(guess), ca.vertcat(H, w, inv_dt), J_inv, J_abs)
-    fresh_next = ca.if_else(fresh > 0, fresh - 1, jacobians * FRESH_AFTER_FAILURE)
+    p = ca.vertcat(H, w, inv_dt)
+    xi_new, error, jacobians = solve_step(countdown > 0, guess, _magnitudes(guess), p, J_inv, J_abs)
+    # Counting down: one step less.  Reuse tried: failed -> wait twice as long, succeeded -> reset.  Only
+    # where fresh steps are cheap (the unrolled LU): with the sparse QR (serial-arm n = 20) the longer
+    # waits doubled the fresh Jacobians (2.6 -> 4.9 % of the steps) and cost 8 % of the time.
+    longer = ca.fmin(2 * wait, FRESH_AFTER_FAILURE_MAX if lu is not None else FRESH_AFTER_FAILURE)
+    wait_next = ca.if_else(countdown > 0, wait, ca.if_else(jacobians > 0, longer, FRESH_AFTER_FAILURE))
+    countdown_next = ca.if_else(countdown > 0, countdown - 1, jacobians * wait_next)
+    fresh_next = ca.vertcat(countdown_next, wait_next)
     x_new = D * xi_new
     H_next = ca.vertcat(x_new, H[: n * (depth - 1)])
     return ca.Function("bdf_step", [H, fresh, J_inv, J_abs, w, inv_dt], [H_next, fresh_next, x_new, error, jacobians])
@@ -479,10 +491,11 @@ def _chunk(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: StaticLU 
     """``CHUNK`` steps unrolled: ``(H, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)``.
 
     The steps share ``J_inv`` and ``J_abs``; if any of them had to evaluate its Jacobian, they are
-    replaced at the end of the chunk by those at the predictor of the next step."""
+    replaced at the end of the chunk by those at the predictor of the next step (unless no step of the
+    next chunk will use them)."""
     n = system.n
     step = step_function(system, eq, depth, lu)
-    H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh"), ca.MX.sym("inv_dt")
+    H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh", 2), ca.MX.sym("inv_dt")
     J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
     W = ca.MX.sym("W", system.n_exogenous, CHUNK)
     H_j, fresh_j = H, fresh
@@ -500,8 +513,10 @@ def _chunk(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: StaticLU 
     J = eq.J(eq.predictor(H_), ca.vertcat(H_, w_, inv_dt_))
     inverse = ca.inv(ca.densify(J)) if lu is None else lu.inverse(lu.factor(J))
     renew = ca.Function("renew", inputs, [ca.densify(inverse), ca.densify(ca.fabs(J))])
+    # Renewed if a step of this chunk evaluated its Jacobian and the next chunk will try the inverse.
+    needed = ca.logic_and(ca.sum2(K) > 0, fresh_j[0] < CHUNK)
     J_inv_next, J_abs_next = ca.Function.if_else("renew_if_used", renew, keep)(
-        ca.sum2(K) > 0, H_j, W[:, CHUNK - 1], inv_dt, J_inv, J_abs
+        needed, H_j, W[:, CHUNK - 1], inv_dt, J_inv, J_abs
     )
     return ca.Function(
         "bdf_chunk",
@@ -556,16 +571,16 @@ class CompiledLoop:
     machine code.
 
     ``block``: ``(H0, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)`` (``X``,
-    ``E``, ``K``: states, backward errors and Jacobian evaluations of each step).  With
-    ``exogenous_inside``, ``W`` is the ``1 x BLOCK`` row of step times and the block evaluates the
-    system's ``exogenous_symbolic`` at them; otherwise ``W`` holds the ``n_w x BLOCK`` exogenous data.
+    ``E``, ``K``: states, backward errors and Jacobian evaluations of each step).  With ``exogenous``
+    (the system's ``exogenous_symbolic``), ``W`` is the ``1 x BLOCK`` row of step times and the block
+    evaluates ``exogenous`` at them; otherwise ``W`` holds the ``n_w x BLOCK`` exogenous data.
     ``jacobian``: :func:`predictor_jacobian` of the same step equations.
     """
 
     block: ca.Function
     jacobian: ca.Function
     machine_code: bool
-    exogenous_inside: bool
+    exogenous: ca.Function | None
 
 
 def compiled_block(system: ImplicitSystem, order: int, scaling: StepScaling, jit: bool | None = True) -> CompiledLoop:
@@ -585,18 +600,18 @@ def compiled_block(system: ImplicitSystem, order: int, scaling: StepScaling, jit
     key = _key(chunk, exogenous, jit)
     inside = exogenous is not None
     if key in _MEMORY:
-        return CompiledLoop(_MEMORY[key], jacobian, jit, inside)
+        return CompiledLoop(_MEMORY[key], jacobian, jit, exogenous)
     path = cache_directory() / f"bdf-{key}.casadi"
     if jit and path.exists():
         try:
             block = ca.Function.load(str(path))
             _MEMORY[key] = block
-            return CompiledLoop(block, jacobian, jit, inside)
+            return CompiledLoop(block, jacobian, jit, exogenous)
         except RuntimeError:
             path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
     chunks = BLOCK // CHUNK
     chain = chunk.mapaccum("bdf_chain", chunks, [0, 1, 2, 3], [0, 1, 2, 3])
-    H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh"), ca.MX.sym("inv_dt")
+    H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh", 2), ca.MX.sym("inv_dt")
     J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
     if inside:
         W = ca.MX.sym("T", 1, BLOCK)
@@ -627,7 +642,7 @@ def compiled_block(system: ImplicitSystem, order: int, scaling: StepScaling, jit
         if scratch is not None:
             shutil.rmtree(scratch, ignore_errors=True)
     _MEMORY[key] = block
-    return CompiledLoop(block, jacobian, jit, inside)
+    return CompiledLoop(block, jacobian, jit, exogenous)
 
 
 @dataclass
@@ -660,14 +675,15 @@ def run_blocks(
     depth, n = history.shape
     steps = len(times)
     W = np.zeros((loop.block.size1_in(4), BLOCK), order="F")
-    J = np.array(loop.jacobian(history.ravel(), exogenous(times[:1])[0], 1.0 / dt))
+    w0 = exogenous(times[:1])[0] if loop.exogenous is None else np.array(loop.exogenous(times[0])).ravel()
+    J = np.array(loop.jacobian(history.ravel(), w0, 1.0 / dt))
     try:
         J_inv = np.linalg.inv(J)
     except np.linalg.LinAlgError:
         return BlockRun(np.empty((steps, n)), np.full(steps, np.inf), np.zeros(steps))  # singular: failed
     arguments = [
         history.ravel().copy(),
-        np.zeros(1),
+        np.array([0.0, FRESH_AFTER_FAILURE]),  # (countdown, wait): see step_function
         np.asfortranarray(J_inv),
         np.asfortranarray(np.abs(J)),
         W,
@@ -675,7 +691,7 @@ def run_blocks(
     ]
     results = [
         np.zeros(n * depth),
-        np.zeros(1),
+        np.zeros(2),
         np.zeros((n, n), order="F"),
         np.zeros((n, n), order="F"),
         np.zeros((n, BLOCK), order="F"),
@@ -694,7 +710,7 @@ def run_blocks(
         stop = min(start + BLOCK, steps)
         grid = times[start] + dt * np.arange(BLOCK)
         grid[: stop - start] = times[start:stop]
-        W[:] = grid if loop.exogenous_inside else exogenous(grid).T
+        W[:] = grid if loop.exogenous is not None else exogenous(grid).T
         evaluate()
         if buffer.ret() != 0:
             break  # the virtual machine raised (e.g. a singular Jacobian): these steps failed
