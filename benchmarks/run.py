@@ -703,13 +703,29 @@ def adaptive_rows(repeats, flags):
     return rows
 
 
-def plot_work_precision(rows, path: Path, repeats: int) -> bool:
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend, or None without matplotlib (the plots are skipped)."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
+        return None
+    return plt
+
+
+def _save(plt, fig, path: Path) -> None:
+    fig.tight_layout()
+    try:
+        save_figure_atomic(fig, path, format="png")
+    finally:
+        plt.close(fig)
+
+
+def plot_work_precision(rows, path: Path, repeats: int) -> bool:
+    plt = _pyplot()
+    if plt is None:
         return False
     from matplotlib.ticker import NullFormatter
 
@@ -746,11 +762,7 @@ def plot_work_precision(rows, path: Path, repeats: int) -> bool:
         "★: servocon's point compared with IDAS at rtol 1e-8",
         fontsize=9,
     )
-    fig.tight_layout()
-    try:
-        save_figure_atomic(fig, path, format="png")
-    finally:
-        plt.close(fig)
+    _save(plt, fig, path)
     return True
 
 
@@ -762,12 +774,8 @@ def fit_exponent(f, y):
 
 
 def plot_scaling(rows, paper, path: Path, repeats: int) -> bool:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = _pyplot()
+    if plt is None:
         return False
     fig, ax = plt.subplots(figsize=(6.4, 4.6), dpi=120)
     if rows:
@@ -791,11 +799,7 @@ def plot_scaling(rows, paper, path: Path, repeats: int) -> bool:
     ax.set_title(title, fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, title="▲: paper models, machine code", title_fontsize=8)
-    fig.tight_layout()
-    try:
-        save_figure_atomic(fig, path, format="png")
-    finally:
-        plt.close(fig)
+    _save(plt, fig, path)
     return True
 
 
@@ -808,6 +812,17 @@ def table(header: list[str], rows: list[list]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return lines
+
+
+def _servocon_cells(point) -> list:
+    """rtol, error, CVODES steps, run and solve() time of one point of the sweep."""
+    return [
+        f"{point['rtol']:g}",
+        f"{point['error']:.1e}",
+        point["steps"],
+        fmt_time(point["run"]),
+        fmt_time(point["call"]),
+    ]
 
 
 def render_adaptive(adaptive, png) -> list[str]:
@@ -856,11 +871,7 @@ def render_adaptive(adaptive, png) -> list[str]:
                 t["idas_steps"],
                 fmt_time(t["idas_run"]),
                 fmt_time(t["idas_build"] + t["idas_run"]),
-                f"{m['rtol']:g}",
-                f"{m['error']:.1e}",
-                m["steps"],
-                fmt_time(m["run"]),
-                fmt_time(m["call"]),
+                *_servocon_cells(m),
                 f"**{r['run_ratio']:.1f}**",
                 f"{r['call_ratio']:.1f}",
                 f"{r['reference_check']:.0e}",
@@ -901,11 +912,7 @@ def render_adaptive(adaptive, png) -> list[str]:
         [
             [
                 r["n"],
-                f"{p['rtol']:g}",
-                f"{p['error']:.1e}",
-                p["steps"],
-                fmt_time(p["run"]),
-                fmt_time(p["call"]),
+                *_servocon_cells(p),
                 f"{p['idas_error']:.1e}",
                 p["idas_steps"],
                 fmt_time(p["idas_run"]),
@@ -921,6 +928,7 @@ def render_adaptive(adaptive, png) -> list[str]:
 
 
 def render(
+    *,
     args,
     repeats,
     info,
@@ -1212,20 +1220,20 @@ def main() -> int:
         adaptive_png = out.with_name(out.stem + "-adaptive.png")
         adaptive_plotted = plot_work_precision(adaptive, adaptive_png, repeats)
         text = render(
-            args,
-            repeats,
-            info,
-            paper,
-            baseline_rows,
-            paper_notes,
-            scaling,
-            skipped,
-            memory,
-            flags,
-            time.perf_counter() - started,
-            adaptive,
-            png if plotted else None,
-            adaptive_png if adaptive_plotted else None,
+            args=args,
+            repeats=repeats,
+            info=info,
+            paper=paper,
+            baseline_rows=baseline_rows,
+            paper_notes=paper_notes,
+            scaling=scaling,
+            skipped=skipped,
+            memory=memory,
+            flags=flags,
+            elapsed=time.perf_counter() - started,
+            adaptive=adaptive,
+            png=png if plotted else None,
+            adaptive_png=adaptive_png if adaptive_plotted else None,
         )
         write_text_atomic(out, text)
         print(text)
