@@ -27,7 +27,6 @@ import numpy as np
 
 from servocon.exceptions import OptionError
 from servocon.formulations import BUILDERS, choose_partition
-from servocon.initial import consistent_initial_state
 from servocon.io import write_text_atomic
 from servocon.solvers import compiled as blocks
 
@@ -36,18 +35,19 @@ STEP_NAME = "servocon_step"
 
 def trajectory_expression(trajectory, t: ca.SX, order: int) -> list[ca.SX]:
     """``y~, y~', ..., y~^(order)`` at the symbolic time ``t`` (:meth:`Trajectory.symbolic`)."""
-    values = trajectory.symbolic(t, order)
-    if values is None:
+    function = trajectory.symbolic_function(order)
+    if function is None:
         raise OptionError(
             f"{type(trajectory).__name__} has no closed form for compiled code; C export and the CVODES route "
             f"support rest-to-rest trajectories (servocon.RestToRest)."
         )
-    return values
+    stacked, m = function(t), trajectory.n_outputs
+    return [stacked[j * m : (j + 1) * m] for j in range(order + 1)]
 
 
 def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.Function, object, np.ndarray]:
     analysis = problem.analysis()
-    init = consistent_initial_state(problem, problem.trajectory.t_start, analysis.index)
+    init = problem.consistent_start(problem.trajectory.t_start, analysis.index)
     actuated = choose_partition(problem, init.q, partition)
     form = BUILDERS[formulation](problem, analysis.index, actuated)
     system = form.system

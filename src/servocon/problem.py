@@ -87,6 +87,7 @@ class ServoConstraintProblem:
         self.default_t_end = float(default_t_end) if default_t_end is not None else trajectory.t_end + 0.5 * duration
         self.default_formulation = default_formulation
         self._analysis = None
+        self._starts: dict = {}
         self.parameters = model.parameter_values(parameters)
         self.parameter_vector = np.array([self.parameters[s.name] for s in model.parameters], dtype=float)
         self._compiled = _compiled
@@ -274,6 +275,20 @@ class ServoConstraintProblem:
                 warnings.simplefilter("ignore")  # warned once by analyze() when the user calls it
                 self.analyze()
         return self._analysis
+
+    def consistent_start(self, t0: float, index: int):
+        """The consistent initial state at ``t0`` from rest (:func:`servocon.initial.consistent_initial_state`),
+        computed once per ``t0`` and index: every solve that starts there shares it (its arrays are
+        read-only).  It took 1-6 ms per solve, more than some integrations."""
+        from servocon.initial import consistent_initial_state
+
+        key = (float(t0), int(index))
+        if key not in self._starts:
+            state = consistent_initial_state(self, t0, index)
+            for array in (state.q, state.v, state.u, state.a, state.array_point):
+                array.setflags(write=False)
+            self._starts[key] = state
+        return self._starts[key]
 
     def solve(self, **options):
         """States, velocities and feedforward inputs: see :func:`servocon.solve.solve`."""

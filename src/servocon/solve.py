@@ -296,7 +296,9 @@ def _output_grid(t0: float, t_end: float, dt: float) -> np.ndarray:
 
 
 def _initial_state(problem, analysis, t0: float, initial_state):
-    q, v = (None, None) if initial_state is None else initial_state
+    if initial_state is None:
+        return problem.consistent_start(t0, analysis.index)
+    q, v = initial_state
     return consistent_initial_state(problem, t0, analysis.index, q, v)
 
 

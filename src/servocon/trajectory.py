@@ -46,6 +46,19 @@ class Trajectory(ABC):
         servocon then evaluates :meth:`derivatives` in numpy)."""
         return None
 
+    def symbolic_function(self, order: int):
+        """``t -> [y~; y~'; ...; y~^(order)]`` (stacked) as a CasADi function, built once per order, or
+        None where :meth:`symbolic` has no closed form.  Calling it on a symbol gives the expressions of
+        :meth:`symbolic` without building them again in Python (~2.5 ms per call at m = 2)."""
+        import casadi as ca
+
+        cache = self.__dict__.setdefault("_symbolic_functions", {})
+        if order not in cache:
+            t = ca.SX.sym("t")
+            values = self.symbolic(t, order)
+            cache[order] = None if values is None else ca.Function("y_ref", [t], [ca.vertcat(*values)])
+        return cache[order]
+
     def __call__(self, t) -> np.ndarray:
         """``y~(t)``: shape ``(len(t), n_outputs)``, or ``(n_outputs,)`` for a scalar ``t``."""
         scalar = np.ndim(t) == 0

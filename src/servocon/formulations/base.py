@@ -98,14 +98,6 @@ def exogenous_function(problem, order: int = 2):
     return exogenous
 
 
-def exogenous_symbolic(problem, order: int = 2) -> ca.Function | None:
-    """``t -> [y~; y~'; ...; y~^(order)]`` as a CasADi function, or None where the trajectory has no
-    closed form."""
-    t = ca.SX.sym("t")
-    values = problem.trajectory.symbolic(t, order)
-    return None if values is None else ca.Function("exogenous", [t], [ca.vertcat(*values)])
-
-
 def state_names(problem, accelerations: bool) -> tuple[str, ...]:
     names = problem.model.coordinate_names
     parts = names + [f"{c}_dot" for c in names] + problem.model.input_names
@@ -147,7 +139,7 @@ def make_formulation(
         index=index,
         names=state_names(problem, accelerations),
         equations=equations,
-        exogenous_symbolic=exogenous_symbolic(problem),
+        exogenous_symbolic=problem.trajectory.symbolic_function(2),
     )
     f, m = problem.n_coordinates, problem.n_inputs
     return Formulation(name, system, f, m, carries_accelerations=accelerations, actuated=tuple(actuated))
