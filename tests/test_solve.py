@@ -410,3 +410,16 @@ def test_compiled_loop_evaluates_the_maneuver_itself():
     assert np.max(np.abs(fast.q - slow.q)) < 1e-10 * np.max(np.abs(slow.q))
     assert np.max(np.abs(fast.u - slow.u)) < 1e-7 * np.max(np.abs(slow.u))
     assert np.max(np.abs(fast.y - fast.y_ref)) < 1e-10
+
+
+def test_consistent_start_is_computed_once_and_shared_read_only():
+    problem = servocon.load("arm")
+    index = problem.analysis().index
+    first = problem.consistent_start(0.0, index)
+    assert problem.consistent_start(0.0, index) is first
+    with pytest.raises(ValueError):
+        first.q[0] = 1.0  # shared by every solve from rest: never modified in place
+    again = problem.solve(method="euler", t_end=0.1, compiled=False)
+    assert np.array_equal(again.q[0], first.q)
+    # Another problem (other parameters) has its own start.
+    assert problem.with_parameters(m2=3.0).consistent_start(0.0, index) is not first
