@@ -19,36 +19,42 @@ evaluated from the states afterwards, on the output grid.
 from __future__ import annotations
 
 import time
+import weakref
 
 import casadi as ca
 import numpy as np
 
 from servocon.exceptions import ConvergenceError
 
+# ODE (13) of each problem, built once (1-4 ms at f = 3..20): problems are immutable, and the graph
+# serves every grid and tolerance.
+_GRAPHS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
-def ode_right_hand_side(problem):
-    """``x, t`` and the SX expressions ``[v; a]`` and ``u`` of eq. (12)-(13) at ``(x, t)``."""
-    from servocon.export import trajectory_expression
 
-    compiled = problem.compiled
-    f, m = problem.n_coordinates, problem.n_inputs
-    x = ca.SX.sym("x", 2 * f)
-    t = ca.SX.sym("t")
-    q, v = x[:f], x[f:]
-    p = ca.DM(problem.parameter_vector)
-    M, k, g, B = compiled.dynamics(q, v, p)
-    _, H, h = compiled.outputs(q, v, p)
-    ydd = trajectory_expression(problem.trajectory, t, 2)[2]
-    K = ca.blockcat([[M, -B], [H, ca.SX.zeros(m, m)]])
-    solution = ca.solve(K, ca.vertcat(g - k, ydd - h))
-    a, u = solution[:f], solution[f:]
-    return x, t, ca.vertcat(v, a), u
+def ode_right_hand_side(problem) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """``x, t`` and the SX expression ``[v; a]`` of eq. (12)-(13) at ``(x, t)``."""
+    if problem not in _GRAPHS:
+        from servocon.export import trajectory_expression
+
+        compiled = problem.compiled
+        f, m = problem.n_coordinates, problem.n_inputs
+        x = ca.SX.sym("x", 2 * f)
+        t = ca.SX.sym("t")
+        q, v = x[:f], x[f:]
+        p = ca.DM(problem.parameter_vector)
+        M, k, g, B = compiled.dynamics(q, v, p)
+        _, H, h = compiled.outputs(q, v, p)
+        ydd = trajectory_expression(problem.trajectory, t, 2)[2]
+        K = ca.blockcat([[M, -B], [H, ca.SX.zeros(m, m)]])
+        a = ca.solve(K, ca.vertcat(g - k, ydd - h))[:f]
+        _GRAPHS[problem] = (x, t, ca.vertcat(v, a))
+    return _GRAPHS[problem]
 
 
 def integrate_ode(problem, times: np.ndarray, x0: np.ndarray, rtol: float, atol: float):
     """States of ODE (13) at ``times`` by CVODES; returns ``(X, stats)`` (``stats["integration_seconds"]``: the
     CVODES run alone)."""
-    x, t, rhs, _ = ode_right_hand_side(problem)
+    x, t, rhs = ode_right_hand_side(problem)
     dae = {"x": x, "t": t, "ode": rhs}
     options = {"abstol": atol, "reltol": rtol, "max_num_steps": 10_000_000}
     integrator = ca.integrator("ode13", "cvodes", dae, float(times[0]), list(times[1:]), options)
