@@ -9,7 +9,8 @@ the current iterate, inverted, and Newton goes on with it (the new inverse is
 carried on).  Where the Jacobian changes too fast for reuse (index-3 systems
 with a nonlinear model: a one-step-old inverse measured ``||J^-1 (J - J_old)||
 ~ 7e3`` on the crane), the next ``FRESH_AFTER_FAILURE`` steps evaluate it at
-the predictor straight away, and one Newton iteration usually suffices there.
+the predictor straight away (twice as many after each further failure in a
+row, where fresh steps are cheap), and one or two iterations suffice there.
 A fresh Jacobian is factorized by a sparse LU whose row order is fixed when
 the loop is built (partial pivoting on the step Jacobian at the start),
 unrolled into straight-line code (:class:`StaticLU`); if its iterations fail
@@ -25,14 +26,18 @@ backward error at its solution, so a failure is reported with its time, as in
 the Python loop.
 
 ``CHUNK`` steps are unrolled into one function and ``mapaccum`` chains
-``BLOCK / CHUNK`` chunks, so only one carried inverse per chunk is stored.  The
+``BLOCK / CHUNK`` chunks, so only one carried inverse per chunk is stored.
+Where the system has ``exogenous_symbolic`` (rest-to-rest maneuvers), the block
+evaluates ``w(t)`` itself and takes only the step times.  The
 chain is compiled to machine code with the system C compiler (CasADi ``jit``);
 without ``jit`` it runs in CasADi's virtual machine.  Inputs and outputs go
 through ``Function.buffer`` into preallocated arrays (converting numpy arrays
 to CasADi matrices cost ~1 us per step, more than the step).  Machine-code
 blocks are cached in memory and on disk (``$SERVOCON_CACHE`` or
-``~/.cache/servocon``), keyed by a hash of the serialized chunk, so a second
-run of the same problem starts without compiling.
+``~/.cache/servocon``), keyed by a hash of the serialized chunk (and ``w(t)``),
+so a second run of the same problem starts without compiling.  Scales, row
+order and parameter values are part of the chunk: another parameter set or
+start compiles another block.
 """
 
 from __future__ import annotations
