@@ -307,22 +307,25 @@ class _Newton:
     """Newton iterations on the step equations with early exit.
 
     Each level is a short-circuit ``if_else``, so a converged step runs no further iteration.  A chain
-    maps ``(xi, g, s, denominators, p, matrix) -> (xi, backward error, flag)``: ``g = G(xi)``, ``s``
-    the magnitudes of the unknowns, ``denominators = |J| s``; ``flag`` is 0 when it converged, else
-    that of ``on_failure``.
+    maps ``(xi, g, e, s, denominators, p, matrix) -> (xi, backward error, flag)``: ``g = G(xi)``, ``e``
+    its backward error (only passed on; inf at the start), ``s`` the magnitudes of the unknowns,
+    ``denominators = |J| s``; ``flag`` is 0 when it converged, else that of ``on_failure``.
     """
 
     def __init__(self, eq: _StepEquations):
         self.eq = eq
         n = eq.n
         self.xi, self.g, self.s = ca.MX.sym("xi", n), ca.MX.sym("g", n), ca.MX.sym("s", n)
+        self.e = ca.MX.sym("e")
         self.denominators = ca.MX.sym("denominators", n)
         self.p = ca.MX.sym("p", eq.n_parameters)
 
+    def _inputs(self, matrix: ca.MX) -> list[ca.MX]:
+        return [self.xi, self.g, self.e, self.s, self.denominators, self.p, matrix]
+
     def give_up(self, name: str, matrix: ca.MX) -> ca.Function:
         """The end of a chain that did not converge: its iterate, backward error and flag 1."""
-        xi, g, s, den, p = self.xi, self.g, self.s, self.denominators, self.p
-        return ca.Function(f"{name}_failed", [xi, g, s, den, p, matrix], [xi, _backward_error(g, den), ca.MX(1)])
+        return ca.Function(f"{name}_failed", self._inputs(matrix), [self.xi, self.e, ca.MX(1)])
 
     def chain(
         self, name: str, iterations: int, matrix: ca.MX, correction, on_failure: ca.Function, rtol: float
@@ -330,18 +333,18 @@ class _Newton:
         """``correction(xi, g, matrix, p)`` is the Newton increment (``-J^-1 g``); ``rtol`` that of the
         increment test."""
         xi, g, s, den, p = self.xi, self.g, self.s, self.denominators, self.p
-        inputs = [xi, g, s, den, p, matrix]
-        done = ca.Function(f"{name}_done", inputs, [xi, _backward_error(g, den), ca.MX(0)])
+        inputs = self._inputs(matrix)
+        done = ca.Function(f"{name}_done", inputs, [xi, self.e, ca.MX(0)])
         level = on_failure
         for k in range(iterations, 0, -1):
             d = correction(xi, g, matrix, p)
             xi_new = xi + d
             g_new = self.eq.G(xi_new, p)
-            small = ca.logic_or(ca.norm_inf(g_new / den) <= NEWTON_BACKWARD_ERROR, ca.norm_inf(d / s) <= rtol)
-            # norm_inf skips NaN (see _max_norm); a NaN or inf iterate shows in G, whose 1-norm propagates it.
-            converged = ca.logic_and(ca.norm_1(g_new) < np.inf, small)
+            error = _backward_error(g_new, den)  # inf for a NaN or inf iterate: it never passes
+            small = ca.logic_or(error <= NEWTON_BACKWARD_ERROR, ca.norm_inf(d / s) <= rtol)
+            converged = ca.logic_and(error < np.inf, small)
             branch = ca.Function.if_else(f"{name}_test{k}", done, level)
-            level = ca.Function(f"{name}{k}", inputs, branch(converged, xi_new, g_new, s, den, p, matrix))
+            level = ca.Function(f"{name}{k}", inputs, branch(converged, xi_new, g_new, error, s, den, p, matrix))
         return level
 
     def fresh(self, name: str, iterations: int, exact: bool = False, lu: StaticLU | None = None) -> ca.Function:
@@ -373,7 +376,8 @@ class _Newton:
         # they stop at the increment test of the reused inverse (see STALE_RTOL).
         rtol = NEWTON_RTOL if exact else STALE_RTOL
         chain = self.chain(name, iterations, matrix, correction, self.give_up(name, matrix), rtol)
-        xi_new, error, failed = chain(xi, self.eq.G(xi, p), s, _denominators(ca.fabs(J_value), s), p, value)
+        den = _denominators(ca.fabs(J_value), s)
+        xi_new, error, failed = chain(xi, self.eq.G(xi, p), np.inf, s, den, p, value)
         if lu is not None:
             xi_c, error_c = ca.MX.sym("xi", self.eq.n), ca.MX.sym("error")
             inputs = [xi_c, error_c, xi, s, p]
@@ -407,7 +411,7 @@ def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: St
     )
     inputs = [xi, s, p, J_inv, J_abs]
     at_predictor = ca.Function("at_predictor", inputs, [*refresh(xi, s, p), ca.MX(1)])
-    xi_r, error_r, failed = chain(xi, eq.G(xi, p), s, _denominators(J_abs, s), p, J_inv)
+    xi_r, error_r, failed = chain(xi, eq.G(xi, p), np.inf, s, _denominators(J_abs, s), p, J_inv)
     xi_c, error_c = ca.MX.sym("xi", n), ca.MX.sym("error")
     converged = ca.Function("reuse_converged", [xi_c, error_c, *inputs], [xi_c, error_c, ca.MX(0)])
     retry = ca.Function("reuse_retry", [xi_c, error_c, *inputs], at_predictor(*inputs))
