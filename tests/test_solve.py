@@ -423,3 +423,29 @@ def test_consistent_start_is_computed_once_and_shared_read_only():
     assert np.array_equal(again.q[0], first.q)
     # Another problem (other parameters) has its own start.
     assert problem.with_parameters(m2=3.0).consistent_start(0.0, index) is not first
+
+
+class _NumericOnly(servocon.Trajectory):
+    """A trajectory without a closed form for compiled code: the compiled loop takes y~(t) from numpy."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.n_outputs, self.smoothness = inner.n_outputs, inner.smoothness
+        self.t_start, self.t_end = inner.t_start, inner.t_end
+
+    def derivatives(self, t, order):
+        return self.inner.derivatives(t, order)
+
+
+def test_compiled_loop_takes_numeric_trajectories_too():
+    """Without Trajectory.symbolic the block is fed y~(t) evaluated in numpy, block by block; both
+    ways give the same motion (the sums are the same up to their order)."""
+    problem = servocon.load("crane2d")
+    numeric = problem.with_trajectory(_NumericOnly(problem.trajectory), default_t_end=problem.default_t_end)
+    assert numeric.trajectory.symbolic_function(2) is None
+    inside = problem.solve(method="euler", t_end=1.5, compiled=True)
+    fed = numeric.solve(method="euler", t_end=1.5, compiled=True)
+    assert fed.provenance["loop"] == inside.provenance["loop"] == "CasADi virtual machine"
+    # Index 3: the inputs carry rounding noise ~eps dt^-2 |u| (1e-9 relative at dt = 1 ms).
+    assert np.max(np.abs(fed.q - inside.q)) < 1e-12 * np.max(np.abs(inside.q))
+    assert np.max(np.abs(fed.u - inside.u)) < 1e-7 * np.max(np.abs(inside.u))
