@@ -95,6 +95,7 @@ FAILURE_RESIDUAL = 1e-10
 LU_MAX_OPERATIONS = 5_000
 
 _MEMORY: dict[str, ca.Function] = {}
+_FACTORIZATIONS: dict[tuple, StaticLU | None] = {}
 
 
 def cache_directory() -> Path:
@@ -216,11 +217,16 @@ class StaticLU:
     @classmethod
     def maybe(cls, sparsity: ca.Sparsity, pivots) -> StaticLU | None:
         """The LU, or None where it does not pay (too many operations: see LU_MAX_OPERATIONS) or this
-        row order has a structurally zero pivot."""
+        row order has a structurally zero pivot.  Built once per pattern and row order (building the
+        crane's took 36 ms, most of a warm solve's setup)."""
         if pivots is None:
             return None
-        operations = cls.count(sparsity, pivots)
-        return None if operations is None or operations > LU_MAX_OPERATIONS else cls(sparsity, pivots)
+        key = (sparsity.size1(), tuple(sparsity.colind()), tuple(sparsity.row()), tuple(pivots))
+        if key not in _FACTORIZATIONS:
+            operations = cls.count(sparsity, pivots)
+            usable = operations is not None and operations <= LU_MAX_OPERATIONS
+            _FACTORIZATIONS[key] = cls(sparsity, pivots) if usable else None
+        return _FACTORIZATIONS[key]
 
 
 def static_pivots(J: np.ndarray) -> tuple[int, ...]:
