@@ -321,7 +321,8 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
     Q, V = X[:, :f], X[:, f:]
     Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
     _check_singularity(problem, "ode", (), times, Q, H, M, B)
-    A, U = saddle_point_solution(M, k, g, B, H, h, problem.trajectory.derivatives(times, 2)[2])
+    reference = problem.trajectory.derivatives(times, 2)
+    A, U = saddle_point_solution(M, k, g, B, H, h, reference[2])
     if not all(np.all(np.isfinite(a)) for a in (Q, V, U)):
         raise ConvergenceError("CVODES returned non-finite values; tighten rtol/atol or check the model.")
     stats = SolverStats(
@@ -345,7 +346,7 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
         index=1,
         integration_seconds=cvodes["integration_seconds"],
     )
-    return build_result(problem, times, Q, V, U, stats, info, batched=(Phi[..., 0], H, h[..., 0], A))
+    return build_result(problem, times, Q, V, U, stats, info, (Phi[..., 0], H, h[..., 0], A), reference)
 
 
 def _automatic_formulation(analysis, method: str | None) -> str:
@@ -447,10 +448,11 @@ def _explain_failure(problem, analysis, form, solver, failure) -> None:
             ) from failure
 
 
-def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None) -> Result:
-    """A :class:`Result` with the servo-constraint residuals of the motion ``(t, Q, V, U)``."""
+def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None, reference=None) -> Result:
+    """A :class:`Result` with the servo-constraint residuals of the motion ``(t, Q, V, U)``; ``batched``
+    and ``reference`` (``trajectory.derivatives(t, 2)``) where the caller has them already."""
     Phi, H, h, A = batched if batched is not None else _batched(problem, Q, V, U)[:4]
-    d = problem.trajectory.derivatives(t, 2)
+    d = problem.trajectory.derivatives(t, 2) if reference is None else reference
     return Result(
         t=t,
         q=Q,

@@ -123,6 +123,29 @@ def _extrapolation(points: int) -> list[float]:
     return weights
 
 
+def _elimination(sparsity: ca.Sparsity, pivots) -> tuple[list[tuple[int, int, tuple[int, ...]]], int] | None:
+    """Gaussian elimination of ``A[pivots, :]`` on index sets: ``(k, i, columns)`` for each row ``i``
+    that pivot row ``k`` eliminates, with the columns ``j > k`` it updates, and the nonzeros of ``L`` and
+    ``U``; None for a structurally zero pivot.  Both the operation count and the SX factorization of
+    :class:`StaticLU` replay it."""
+    n = sparsity.size1()
+    pattern = [set() for _ in range(n)]
+    for r, c in zip(*sparsity.get_triplet(), strict=True):
+        pattern[r].add(c)
+    rows = [set(pattern[r]) for r in pivots]
+    schedule = []
+    for k in range(n):
+        if k not in rows[k]:
+            return None
+        right = tuple(sorted(j for j in rows[k] if j > k))
+        for i in range(k + 1, n):
+            if k in rows[i]:
+                rows[i].discard(k)
+                rows[i].update(right)
+                schedule.append((k, i, right))
+    return schedule, len(schedule) + sum(len(row) for row in rows)
+
+
 class StaticLU:
     """LU factorization of matrices of one sparsity pattern with a fixed row order, as SX expressions.
 
@@ -133,6 +156,10 @@ class StaticLU:
     """
 
     def __init__(self, sparsity: ca.Sparsity, pivots):
+        elimination = _elimination(sparsity, pivots)
+        if elimination is None:
+            raise ValueError("structurally zero pivot for this row order")
+        schedule, _ = elimination
         n = sparsity.size1()
         A = ca.SX.sym("A", sparsity)
         rows_of = [dict() for _ in range(n)]
@@ -140,16 +167,11 @@ class StaticLU:
             rows_of[r][c] = A[r, c]
         rows = [rows_of[r] for r in pivots]  # row k of the permuted matrix: {column: value}
         lower = [dict() for _ in range(n)]
-        for k in range(n):
-            if k not in rows[k]:
-                raise ValueError(f"structurally zero pivot in column {k} for this row order")
-            pivot_row = [(j, a) for j, a in rows[k].items() if j > k]
-            for i in range(k + 1, n):
-                if k in rows[i]:
-                    factor = rows[i].pop(k) / rows[k][k]
-                    lower[i][k] = factor
-                    for j, a in pivot_row:
-                        rows[i][j] = rows[i][j] - factor * a if j in rows[i] else -factor * a
+        for k, i, right in schedule:
+            factor = rows[i].pop(k) / rows[k][k]
+            lower[i][k] = factor
+            for j in right:
+                rows[i][j] = rows[i][j] - factor * rows[k][j] if j in rows[i] else -factor * rows[k][j]
         self.n = n
         self._lower = [sorted(row) for row in lower]
         self._upper = [sorted(row) for row in rows]
@@ -193,26 +215,14 @@ class StaticLU:
 
     @staticmethod
     def count(sparsity: ca.Sparsity, pivots) -> int | None:
-        """Multiply-adds of one factorization, an inverse and two solves, from the sparsity alone
-        (elimination on index sets); None for a structurally zero pivot."""
-        n = sparsity.size1()
-        pattern = [set() for _ in range(n)]
-        for r, c in zip(*sparsity.get_triplet(), strict=True):
-            pattern[r].add(c)
-        rows = [set(pattern[r]) for r in pivots]
-        factor, lower = 0, 0
-        for k in range(n):
-            if k not in rows[k]:
-                return None
-            right = {j for j in rows[k] if j > k}
-            for i in range(k + 1, n):
-                if k in rows[i]:
-                    rows[i].discard(k)
-                    rows[i] |= right
-                    factor += 1 + len(right)
-                    lower += 1
-        solve = lower + sum(len(row) for row in rows)
-        return factor + (n + 2) * solve
+        """Multiply-adds of one factorization, an inverse and two solves, from the sparsity alone;
+        None for a structurally zero pivot."""
+        elimination = _elimination(sparsity, pivots)
+        if elimination is None:
+            return None
+        schedule, solve = elimination  # a solve takes one multiply-add per nonzero of L and U
+        factor = sum(1 + len(right) for _, _, right in schedule)
+        return factor + (sparsity.size1() + 2) * solve
 
     @classmethod
     def maybe(cls, sparsity: ca.Sparsity, pivots) -> StaticLU | None:
@@ -448,12 +458,11 @@ def step_function(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: St
 
 
 def predictor_jacobian(eq: _StepEquations, depth: int, n_exogenous: int) -> ca.Function:
-    """``(H, w, inv_dt) -> J``: the dense scaled step Jacobian at the predictor of ``H``."""
+    """``(H, w, inv_dt) -> J``: the (sparse) scaled step Jacobian at the predictor of ``H``."""
     H = ca.MX.sym("H", eq.n * depth)
     w = ca.MX.sym("w", n_exogenous)
     inv_dt = ca.MX.sym("inv_dt")
-    J = ca.densify(eq.J(eq.predictor(H), ca.vertcat(H, w, inv_dt)))
-    return ca.Function("predictor_jacobian", [H, w, inv_dt], [J])
+    return ca.Function("predictor_jacobian", [H, w, inv_dt], [eq.J(eq.predictor(H), ca.vertcat(H, w, inv_dt))])
 
 
 # Newton iterations of the stateless step (C export): its guess is the previous state, O(dt) off.
@@ -502,7 +511,9 @@ def _power_of_two(x: np.ndarray) -> np.ndarray:
     return np.exp2(np.round(np.log2(x)))
 
 
-def _chunk(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: StaticLU | None) -> ca.Function:
+def _chunk(
+    system: ImplicitSystem, eq: _StepEquations, jacobian: ca.Function, depth: int, lu: StaticLU | None
+) -> ca.Function:
     """``CHUNK`` steps unrolled: ``(H, fresh, J_inv, J_abs, W, inv_dt) -> (H, fresh, J_inv, J_abs, X, E, K)``.
 
     The steps share ``J_inv`` and ``J_abs``; if any of them had to evaluate its Jacobian, they are
@@ -525,7 +536,7 @@ def _chunk(system: ImplicitSystem, eq: _StepEquations, depth: int, lu: StaticLU 
     J_inv_, J_abs_ = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
     inputs = [H_, w_, inv_dt_, J_inv_, J_abs_]
     keep = ca.Function("keep", inputs, [J_inv_, J_abs_])
-    J = eq.J(eq.predictor(H_), ca.vertcat(H_, w_, inv_dt_))
+    J = jacobian(H_, w_, inv_dt_)
     inverse = ca.inv(ca.densify(J)) if lu is None else lu.inverse(lu.factor(J))
     renew = ca.Function("renew", inputs, [ca.densify(inverse), ca.densify(ca.fabs(J))])
     # Renewed if a step of this chunk evaluated its Jacobian and the next chunk will try the inverse.
@@ -604,7 +615,7 @@ def compiled_block(system: ImplicitSystem, order: int, scaling: StepScaling, jit
     n, depth = system.n, history_depth(order)
     eq = _StepEquations.build(system, order, depth, scaling.rows, scaling.columns)
     jacobian = predictor_jacobian(eq, depth, system.n_exogenous)
-    chunk = _chunk(system, eq, depth, StaticLU.maybe(eq.J.sparsity_out(0), scaling.pivots))
+    chunk = _chunk(system, eq, jacobian, depth, StaticLU.maybe(eq.J.sparsity_out(0), scaling.pivots))
     # The prescribed motion evaluated in the block: numpy's evaluation cost 0.1-0.2 us per step, a
     # quarter of a step on the paper's models.
     exogenous = system.exogenous_symbolic
@@ -691,7 +702,7 @@ def run_blocks(
     steps = len(times)
     W = np.zeros((loop.block.size1_in(4), BLOCK), order="F")
     w0 = exogenous(times[:1])[0] if loop.exogenous is None else np.array(loop.exogenous(times[0])).ravel()
-    J = np.array(loop.jacobian(history.ravel(), w0, 1.0 / dt))
+    J = np.array(loop.jacobian(history.ravel(), w0, 1.0 / dt))  # dense
     try:
         J_inv = np.linalg.inv(J)
     except np.linalg.LinAlgError:
