@@ -312,10 +312,17 @@ def newton_euler(model, problem, actuated, dt, steps, q0, v0, u0, tol=1e-10, max
 # ---------------------------------------------------------------------------
 
 
-def index1_dae(q, v, u, a, t, M, k, g, B, H, h, ydd) -> dict:
-    """The index-1 DAE of eq. (12)-(13) for ``casadi.integrator``: x = (q, v), z = (u, a)."""
+def index1_dae(problem, terms) -> dict:
+    """The index-1 DAE of eq. (12)-(13) for ``casadi.integrator``: x = (q, v), z = (u, a), with
+    ``terms(q, v) -> (M, k, g, B, H, h)`` as CasADi expressions and servocon's y~''(t)."""
     import casadi as ca
 
+    from servocon.export import trajectory_expression
+
+    f, m = problem.n_coordinates, problem.n_inputs
+    q, v, u, a, t = ca.SX.sym("q", f), ca.SX.sym("v", f), ca.SX.sym("u", m), ca.SX.sym("a", f), ca.SX.sym("t")
+    M, k, g, B, H, h = terms(q, v)
+    ydd = trajectory_expression(problem.trajectory, t, 2)[2]
     return {
         "x": ca.vertcat(q, v),
         "z": ca.vertcat(u, a),
@@ -329,16 +336,8 @@ def idas_index1(model, problem, dt, steps, q0, v0, u0, rtol=1e-8, atol=1e-10) ->
     """``casadi.integrator('idas')`` on x = (q, v), z = (u, a): M a + k - g - B u = 0, H a + h - y~''(t) = 0."""
     import casadi as ca
 
-    from servocon.export import trajectory_expression
-
     f, m = problem.n_coordinates, problem.n_inputs
-    q = ca.SX.sym("q", f)
-    v = ca.SX.sym("v", f)
-    u = ca.SX.sym("u", m)
-    a = ca.SX.sym("a", f)
-    t = ca.SX.sym("t")
-    M, k, g, B, H, h = model.casadi_terms(q, v)
-    dae = index1_dae(q, v, u, a, t, M, k, g, B, H, h, trajectory_expression(problem.trajectory, t, 2)[2])
+    dae = index1_dae(problem, model.casadi_terms)
     grid = _grid(problem.trajectory.t_start, dt, steps)
     Mn, kn, gn, Bn, *_ = model.eval(q0, v0)
     a0 = np.linalg.solve(Mn, gn - kn + Bn @ u0)

@@ -602,15 +602,15 @@ def _idas_serial_arm(problem, reference):
     import baselines as bl
     import casadi as ca
 
-    from servocon.export import trajectory_expression
-
     f, m = problem.n_coordinates, problem.n_inputs
-    q, v, u, a, t = ca.SX.sym("q", f), ca.SX.sym("v", f), ca.SX.sym("u", m), ca.SX.sym("a", f), ca.SX.sym("t")
     pv = ca.DM(problem.parameter_vector)
-    M, k, g, B = problem.compiled.dynamics(q, v, pv)
-    _, H, h = problem.compiled.outputs(q, v, pv)
-    ydd = trajectory_expression(problem.trajectory, t, 2)[2]
-    dae = bl.index1_dae(q, v, u, a, t, M, k, g, B, H, h, ydd)
+
+    def terms(q, v):
+        M, k, g, B = problem.compiled.dynamics(q, v, pv)
+        _, H, h = problem.compiled.outputs(q, v, pv)
+        return M, k, g, B, H, h
+
+    dae = bl.index1_dae(problem, terms)
     grid = reference.t
     x0 = np.concatenate([reference.q[0], reference.v[0]])
     z0 = np.concatenate([reference.u[0], np.zeros(f)])  # IDAS computes the consistent a0 (calc_ic)
