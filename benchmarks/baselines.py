@@ -216,6 +216,11 @@ def _grid(t0: float, dt: float, steps: int) -> np.ndarray:
     return t0 + dt * np.arange(steps + 1)  # by index, as servocon does
 
 
+def _scheme19_result(name, t, Z, f, loop, steps, work) -> BaselineResult:
+    """The run of a scheme-(19) baseline with unknowns ``z = (q, v, u)`` at every step (rows of ``Z``)."""
+    return BaselineResult(name, t, Z[:, :f], Z[:, f : 2 * f], Z[:, 2 * f :], loop, steps, work)
+
+
 def fsolve_euler(model, problem, actuated, dt, steps, q0, v0, u0, xtol: float = 1e-10) -> BaselineResult:
     """Scheme (19) with ``scipy.optimize.fsolve`` per step, warm-started from the previous step."""
     f, m = problem.n_coordinates, problem.n_inputs
@@ -239,16 +244,8 @@ def fsolve_euler(model, problem, actuated, dt, steps, q0, v0, u0, xtol: float = 
                 not_converged += 1
             Z[n + 1] = z
     loop = time.perf_counter() - start
-    return BaselineResult(
-        "fsolve script",
-        t,
-        Z[:, :f],
-        Z[:, f : 2 * f],
-        Z[:, 2 * f :],
-        loop,
-        steps,
-        {"residual evaluations/step": nfev / steps, "steps with ier != 1": not_converged},
-    )
+    work = {"residual evaluations/step": nfev / steps, "steps with ier != 1": not_converged}
+    return _scheme19_result("fsolve script", t, Z, f, loop, steps, work)
 
 
 def newton_euler(model, problem, actuated, dt, steps, q0, v0, u0, tol=1e-10, max_iter=20) -> BaselineResult:
@@ -295,16 +292,8 @@ def newton_euler(model, problem, actuated, dt, steps, q0, v0, u0, tol=1e-10, max
         iterations += it + 1
         Z[n + 1] = z
     loop = time.perf_counter() - start
-    return BaselineResult(
-        "numpy Newton (FD Jacobian)",
-        t,
-        Z[:, :f],
-        Z[:, f : 2 * f],
-        Z[:, 2 * f :],
-        loop,
-        steps,
-        {"Newton iterations/step": iterations / steps, "steps not converged": not_converged},
-    )
+    work = {"Newton iterations/step": iterations / steps, "steps not converged": not_converged}
+    return _scheme19_result("numpy Newton (FD Jacobian)", t, Z, f, loop, steps, work)
 
 
 # ---------------------------------------------------------------------------
