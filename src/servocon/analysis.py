@@ -96,6 +96,16 @@ class Analysis:
     test_time: float = 0.0
     free_states_by_level: list[int] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    # False when a rank decision was too close to call (see ``rank_gaps``); solve() then refuses to act on it.
+    certain: bool = True
+    # Why the analysis is uncertain, one line per doubtful decision.
+    uncertainty: list[str] = field(default_factory=list)
+    # The singular-value gap (ratio of the last kept to the first dropped singular value) of each rank
+    # decision, by name ("Y", "array level 3", ...).
+    rank_gaps: dict[str, float] = field(default_factory=dict)
+    # The rest configuration (and inputs) at which the zero dynamics was linearised.
+    rest_configuration: list[float] | None = None
+    rest_inputs: list[float] | None = None
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -123,6 +133,11 @@ class Analysis:
             ("internal dynamics dimension", self.internal_dynamics_dim),
             ("internal dynamics", self.internal_dynamics),
             ("zero-dynamics eigenvalues", eig),
+            (
+                "linearised at rest at q",
+                "-" if self.rest_configuration is None else ", ".join(f"{x:.6g}" for x in self.rest_configuration),
+            ),
+            ("certain", "yes" if self.certain else "NO: " + "; ".join(self.uncertainty)),
         ]
         width = max(len(r[0]) for r in rows)
         lines = [f"{k:<{width}}  {v}" for k, v in rows]

@@ -1,4 +1,4 @@
-"""The exceptions servocon raises.
+"""The exceptions and warnings servocon raises.
 
 Every servocon error derives from :class:`ServoconError` and from the builtin
 that best describes it, so ``except ValueError`` keeps working for callers
@@ -11,7 +11,8 @@ class ServoconError(Exception):
 
 
 class ModelError(ServoconError, ValueError):
-    """The mechanical model, its outputs or its parameters are not usable."""
+    """The mechanical model, its outputs or its parameters are not usable (including text that is not an
+    allowed expression, and parameter values outside the model's bounds)."""
 
 
 class TrajectoryError(ServoconError, ValueError):
@@ -22,13 +23,43 @@ class RealizationError(ServoconError, ValueError):
     """The servo-constraints cannot be realized the way that was asked for."""
 
 
+class ControlSingularityError(RealizationError):
+    """``Y = H M^-1 B`` (or the ``H_a`` of a partition) is singular where the inputs are needed: at rest or
+    along the motion, the inputs lose their action on the outputs."""
+
+
 class ConvergenceError(ServoconError, RuntimeError):
     """A Newton iteration (or another iterative solve) did not converge."""
 
 
-class OptionError(ServoconError, ValueError):
-    """An option of a servocon call is not valid (unknown name, bad value)."""
+class OptionError(ServoconError, ValueError, TypeError):
+    """An option of a servocon call is not valid: unknown name, wrong type, or a value out of range."""
+
+
+class ResourceLimitError(ServoconError, MemoryError):
+    """A request would need more memory, steps or time than servocon allows or the machine has; refused
+    before any work is done."""
+
+
+class PhysicalValidityError(ServoconError, ValueError):
+    """The computed motion violates a condition the model declares (a rope length or a cable tension
+    that must stay positive, ...)."""
+
+
+class UncertainAnalysisError(ServoconError, RuntimeError):
+    """The numerical rank decisions of the analysis are too close to call, so its verdict cannot be
+    trusted; servocon refuses to act on it unless told to."""
 
 
 class ServoconWarning(UserWarning):
     """A warning about the physics or numerics of a problem (non-minimum phase, high index)."""
+
+
+class VerificationWarning(ServoconWarning):
+    """The independent check of a Result failed: the returned motion and inputs do not satisfy the
+    equations of motion or the servo-constraints to the accuracy the method promises."""
+
+
+class PhysicalValidityWarning(ServoconWarning):
+    """The computed motion violates a condition the model declares, where that is a warning rather than
+    an error."""

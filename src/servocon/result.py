@@ -37,6 +37,9 @@ class Result:
     output_names: list[str]
     stats: SolverStats = field(default_factory=SolverStats)
     provenance: dict[str, Any] = field(default_factory=dict)
+    # The independent a-posteriori check of this Result (servocon.verification.Verification), or None where
+    # none was made.
+    verification: Any = None
 
     # -- tables ------------------------------------------------------------------
     @property
