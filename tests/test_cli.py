@@ -32,17 +32,19 @@ def test_analyze_with_settings_and_table():
 
 
 def test_unknown_names_give_one_line_errors():
-    for args, expected in [
+    # Model errors exit with 3, malformed --set text (a usage error) with 2: see servocon.cli_errors.EXIT_CODES.
+    for args, code, expected in [
         (
             ["analyze", "nope"],
+            3,
             "Unknown model 'nope'. Built-in models: arm, crane2d, two-mass, three-mass, chain",
         ),
-        (["analyze", "arm", "--set", "q=1"], "no parameter 'q'. Valid parameters:"),
-        (["analyze", "arm", "--set", "kappa"], "--set expects NAME=VALUE"),
-        (["analyze", "arm", "--set", "kappa=x"], "is not a number"),
+        (["analyze", "arm", "--set", "q=1"], 3, "no parameter 'q'. Valid parameters:"),
+        (["analyze", "arm", "--set", "kappa"], 2, "--set expects NAME=VALUE"),
+        (["analyze", "arm", "--set", "kappa=x"], 2, "is not a number"),
     ]:
         result = runner.invoke(app, args)
-        assert result.exit_code == 2
+        assert result.exit_code == code, (args, result.output)
         lines = result.output.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0] and "Traceback" not in result.output
 
@@ -62,13 +64,18 @@ def test_solve_writes_table_and_figure(tmp_path):
 def test_solve_options_and_errors():
     result = runner.invoke(app, ["solve", "two-mass", "--method", "bdf2", "--dt", "0.01", "--t-end", "7"])
     assert result.exit_code == 0 and "0, 7] s" in result.output
-    for args, expected in [
-        (["solve", "arm", "--method", "rk4"], "Unknown method 'rk4'"),
-        (["solve", "crane2d", "--formulation", "ode"], "needs orthogonal realization"),
-        (["solve", "crane2d", "--dt", "-1"], "dt must be a positive"),
-        (["solve", "crane2d", "--out", "/nonexistent-dir/x.csv", "--t-end", "0.1"], "cannot write output"),
+    # Each kind of failure has its own exit code (servocon.cli_errors.EXIT_CODES): option 2, realization 5, file 12.
+    for args, code, expected in [
+        (["solve", "arm", "--method", "rk4"], 2, "Unknown method 'rk4'"),
+        (["solve", "crane2d", "--formulation", "ode"], 5, "needs orthogonal realization"),
+        (["solve", "crane2d", "--dt", "-1"], 2, "dt must be a positive"),
+        (
+            ["solve", "crane2d", "--out", "/nonexistent-dir/x.csv", "--t-end", "0.1"],
+            12,
+            "cannot write --out '/nonexistent-dir/x.csv'",
+        ),
     ]:
         result = runner.invoke(app, args)
-        assert result.exit_code == 2, (args, result.output)
+        assert result.exit_code == code, (args, result.output)
         lines = result.output.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0]

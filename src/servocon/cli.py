@@ -8,10 +8,12 @@ from typing import Annotated
 
 import typer
 
-from servocon.exceptions import ServoconError
+from servocon.cli_errors import EXIT_CODES_HELP, reporting_errors, settings
+from servocon.exceptions import OptionError
 
 app = typer.Typer(
     help="Inverse dynamics of underactuated mechanical systems with servo-constraints.",
+    epilog=EXIT_CODES_HELP,
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -47,7 +49,37 @@ def _load(model: str, settings: list[str] | None):
     return load(model, **_parse_settings(settings))
 
 
+def _check_outputs(out: str | None, plot: str | None) -> None:
+    """Refuse unwritable --out / --plot paths before any work (an empty name is refused, not skipped)."""
+    from servocon.output_paths import check_output_path
+
+    paths = {}
+    for option, path, kind in (("--out", out, "table"), ("--plot", plot, "figure")):
+        if path is not None:
+            paths[option] = check_output_path(path, kind, option=option).resolve()
+    if len(paths) == 2 and len(set(paths.values())) == 1:
+        raise OptionError(f"--out and --plot name the same file '{out}'; give each its own path.")
+
+
+def _check_columns(problem) -> None:
+    """The CSV header of the problem's result must be writable, which is known before the solve."""
+    from servocon.output_paths import check_column_names
+    from servocon.result import table_columns
+
+    check_column_names(table_columns(problem.model.coordinate_names, problem.model.input_names, problem.output_names))
+
+
+@app.callback()
+def main_options(
+    debug: Annotated[
+        bool, typer.Option("--debug", help="On an error, print the full traceback instead of one line.")
+    ] = False,
+) -> None:
+    settings.debug = debug
+
+
 @app.command()
+@reporting_errors
 def models() -> None:
     """List the built-in models."""
     from servocon.models import available_models
@@ -59,23 +91,22 @@ def models() -> None:
 
 
 @app.command()
+@reporting_errors
 def analyze(
     model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
     set_: SetOption = None,
     json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.")] = False,
 ) -> None:
     """Realization, index, flatness and internal dynamics of a servo-constraint problem."""
-    try:
-        problem = _load(model, set_)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the warnings are part of the printed analysis
-            result = problem.analyze()
-    except ServoconError as exc:
-        _fail(str(exc))
+    problem = _load(model, set_)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the warnings are part of the printed analysis
+        result = problem.analyze()
     typer.echo(result.to_json(indent=2) if json else str(result))
 
 
 @app.command()
+@reporting_errors
 def solve(
     model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
     set_: SetOption = None,
@@ -99,26 +130,25 @@ def solve(
     ] = None,
 ) -> None:
     """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t)."""
-    try:
-        problem = _load(model, set_)
-        result = problem.solve(formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress)
-        if out:
-            result.to_csv(out)
-        if plot:
-            from servocon.io import save_figure_atomic
+    _check_outputs(out, plot)
+    problem = _load(model, set_)
+    if out is not None:
+        _check_columns(problem)
+    result = problem.solve(formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress)
+    if out is not None:
+        result.to_csv(out)
+    if plot is not None:
+        from servocon.io import save_figure_atomic
 
-            save_figure_atomic(result.plot(), plot, dpi=120)
-    except ServoconError as exc:
-        _fail(str(exc))
-    except OSError as exc:
-        _fail(f"cannot write output: {exc}")
+        save_figure_atomic(result.plot(), plot, dpi=120)
     typer.echo(repr(result))
     for path, what in ((out, "table"), (plot, "figure")):
-        if path:
+        if path is not None:
             typer.echo(f"{what} written to {path}")
 
 
 @app.command("export-c")
+@reporting_errors
 def export_c(
     model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
     out: Annotated[str, typer.Option("-o", "--out", help="Directory for the C files.")],
@@ -129,13 +159,10 @@ def export_c(
 ) -> None:
     """Write a dependency-free C step function (state, time -> next state, input) and a test harness."""
     from servocon.export import export_c as export
+    from servocon.output_paths import check_output_path
 
-    try:
-        paths = export(_load(model, set_), out, formulation=formulation, dt=dt, t_end=t_end)
-    except ServoconError as exc:
-        _fail(str(exc))
-    except OSError as exc:
-        _fail(f"cannot write output: {exc}")
+    check_output_path(out, "directory", option="--out")
+    paths = export(_load(model, set_), out, formulation=formulation, dt=dt, t_end=t_end)
     for path in paths:
         typer.echo(f"written {path}")
     typer.echo(f"build and run: make -C {out} && {out}/harness > run.csv")

@@ -51,6 +51,11 @@ class UncertainAnalysisError(ServoconError, RuntimeError):
     trusted; servocon refuses to act on it unless told to."""
 
 
+class OutputPathError(ServoconError, OSError):
+    """A path given for an output cannot be written: its directory is missing or not writable, or a
+    directory stands where the file should go; refused before any work is done."""
+
+
 class ServoconWarning(UserWarning):
     """A warning about the physics or numerics of a problem (non-minimum phase, high index)."""
 

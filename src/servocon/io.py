@@ -4,15 +4,29 @@ Every file servocon writes is written atomically: the content goes to a
 temporary file in the target's directory, is flushed and fsynced, and only then
 renamed onto the target with :func:`os.replace`.  A crashed or interrupted run
 therefore never leaves a half-written file that looks valid -- the target holds
-either its previous content or the complete new one.  Failures of the file
-system are raised as the :class:`OSError` the operating system reported.
+either its previous content or the complete new one.
+
+A Python exception (KeyboardInterrupt included) removes the temporary file on
+its way out.  SIGTERM and SIGINT are handled too: while a write runs in the main
+thread, a handler removes every live temporary file and then lets the signal
+take the effect it had before (the previous Python handler is called; a default
+disposition is restored and the signal re-raised, so the process still dies of
+it; an ignored signal stays ignored).  Writes in other threads register their
+temporary files, which that handler also removes, but Python lets only the main
+thread install handlers.  A SIGKILL or a power cut can still leave a hidden
+``.NAME.tmp-*`` file -- never a partial target.
+
+Failures of the file system are raised as the :class:`OSError` the operating
+system reported, naming the target path rather than the temporary file.
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import stat
 import tempfile
+import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -20,7 +34,19 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["save_figure_atomic", "write_csv", "write_text_atomic"]
+from servocon.output_paths import check_column_names, check_output_path
+
+__all__ = ["check_output_path", "save_figure_atomic", "write_csv", "write_text_atomic"]
+
+# The signals that end a run from outside and must not leave a temporary file behind.  SIGKILL cannot be caught.
+CLEANUP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+# Blocked while a temporary file is created and registered, so no signal sees it unregistered.
+_CAN_BLOCK_SIGNALS = hasattr(signal, "pthread_sigmask")
+
+_live_temporaries: set[Path] = set()  # temporary files of the writes in progress, in every thread
+_registry_lock = threading.Lock()
+_previous_handlers: dict[int, Any] = {}  # the handlers replaced while main-thread writes run
+_main_thread_writes = 0  # nesting depth of the writes in progress in the main thread
 
 
 def _new_file_mode(target: Path) -> int:
@@ -34,35 +60,121 @@ def _new_file_mode(target: Path) -> int:
         return 0o666 & ~umask
 
 
+def _remove_live_temporaries() -> None:
+    """Unlink every registered temporary file (called from a signal handler: no locks, no exceptions)."""
+    for tmp in list(_live_temporaries):
+        try:
+            tmp.unlink()
+        except OSError:
+            pass  # already renamed onto its target or removed
+
+
+def _on_signal(signum: int, frame: Any) -> None:
+    """Remove the temporary files, then give the signal the effect it had before the write began."""
+    previous = _previous_handlers.get(signum, signal.SIG_DFL)
+    if previous == signal.SIG_IGN:
+        return  # the signal was ignored: the write goes on, its temporary file is still needed
+    if callable(previous):
+        # E.g. Python's default SIGINT handler: it raises KeyboardInterrupt here, inside the write, and the
+        # write's own cleanup removes the file.  A handler that returns lets the write complete.
+        previous(signum, frame)
+        return
+    # The default disposition (or one not set from Python): clean up and die of the signal, as without us.
+    _remove_live_temporaries()
+    signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+    os.kill(os.getpid(), signum)
+
+
+def _install_signal_handlers() -> None:
+    global _main_thread_writes
+    if threading.current_thread() is not threading.main_thread():
+        return  # signal.signal works only in the main thread
+    if _main_thread_writes == 0:
+        for signum in CLEANUP_SIGNALS:
+            _previous_handlers[signum] = signal.signal(signum, _on_signal)
+    _main_thread_writes += 1
+
+
+def _restore_signal_handlers() -> None:
+    global _main_thread_writes
+    if threading.current_thread() is not threading.main_thread():
+        return
+    _main_thread_writes -= 1
+    if _main_thread_writes == 0:
+        for signum, previous in _previous_handlers.items():
+            signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+        _previous_handlers.clear()
+
+
+@contextmanager
+def _signals_blocked() -> Iterator[None]:
+    """Hold SIGTERM and SIGINT back (POSIX) for the few statements inside; they are delivered afterwards."""
+    if not _CAN_BLOCK_SIGNALS:
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, CLEANUP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _naming_target(exc: OSError, target: Path) -> OSError | None:
+    """The same OS error naming the user's ``target`` instead of the temporary file (None: no errno to copy)."""
+    if exc.errno is None:
+        return None
+    return type(exc)(exc.errno, exc.strerror, str(target))
+
+
 @contextmanager
 def _atomic_file(path: str | os.PathLike[str], mode: str, **open_kwargs: Any) -> Iterator[IO[Any]]:
     """Yield a temporary file next to ``path`` that replaces ``path`` when the block completes.
 
-    On any exception (including KeyboardInterrupt) the temporary file is
-    removed, ``path`` is left untouched and the exception propagates.
+    On any exception (including KeyboardInterrupt), SIGTERM or SIGINT the
+    temporary file is removed and ``path`` is left untouched; the exception
+    propagates (an OSError naming ``path``), the signal takes its usual effect.
     """
     target = Path(path)
-    fh = tempfile.NamedTemporaryFile(
-        mode=mode,
-        dir=target.parent,
-        prefix=f".{target.name}.tmp-",
-        # Same suffix as the target, so tools keyed on the extension see the right type.
-        suffix=target.suffix,
-        delete=False,
-        **open_kwargs,
-    )
-    tmp = Path(fh.name)
+    _install_signal_handlers()
     try:
-        with fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        # NamedTemporaryFile creates 0600; the result should be as readable as any other output.
-        os.chmod(tmp, _new_file_mode(target))
-        os.replace(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        with _signals_blocked():
+            try:
+                fh = tempfile.NamedTemporaryFile(
+                    mode=mode,
+                    dir=target.parent,
+                    prefix=f".{target.name}.tmp-",
+                    # Same suffix as the target, so tools keyed on the extension see the right type.
+                    suffix=target.suffix,
+                    delete=False,
+                    **open_kwargs,
+                )
+            except OSError as exc:
+                renamed = _naming_target(exc, target)
+                if renamed is None:
+                    raise
+                raise renamed from exc
+            tmp = Path(fh.name)
+            with _registry_lock:
+                _live_temporaries.add(tmp)
+        try:
+            with fh:
+                yield fh
+                fh.flush()
+                os.fsync(fh.fileno())
+            # NamedTemporaryFile creates 0600; the result should be as readable as any other output.
+            os.chmod(tmp, _new_file_mode(target))
+            os.replace(tmp, target)
+        except BaseException as exc:
+            tmp.unlink(missing_ok=True)
+            renamed = _naming_target(exc, target) if isinstance(exc, OSError) else None
+            if renamed is None:
+                raise
+            raise renamed from exc
+        finally:
+            with _registry_lock:
+                _live_temporaries.discard(tmp)
+    finally:
+        _restore_signal_handlers()
 
 
 def write_csv(path: str | os.PathLike[str], columns: Sequence[str], array: np.ndarray) -> None:
@@ -83,9 +195,7 @@ def write_csv(path: str | os.PathLike[str], columns: Sequence[str], array: np.nd
         raise ValueError(
             f"write_csv got {len(columns)} column names for an array with {table.shape[1]} columns; names: {columns}."
         )
-    bad = [c for c in columns if any(ch in c for ch in ',"\r\n')]
-    if bad:
-        raise ValueError(f"column names must not contain commas, quotes or line breaks: {bad}.")
+    check_column_names(columns)
     with _atomic_file(path, "w", encoding="utf-8", newline="") as fh:
         np.savetxt(fh, table, delimiter=",", header=",".join(columns), comments="", fmt="%.17g")
 

@@ -9,7 +9,14 @@ import numpy as np
 
 from servocon.solvers.base import SolverStats
 
-__all__ = ["Result", "SolverStats"]
+__all__ = ["Result", "SolverStats", "table_columns"]
+
+
+def table_columns(coordinate_names, input_names, output_names) -> list[str]:
+    """``t``, coordinates, ``<coordinate>_dot``, inputs, outputs: the columns of a Result's table (CSV header),
+    known before the solve."""
+    coordinates = [str(c) for c in coordinate_names]
+    return ["t", *coordinates, *(f"{c}_dot" for c in coordinates), *map(str, input_names), *map(str, output_names)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,13 +52,7 @@ class Result:
     @property
     def columns(self) -> list[str]:
         """``t``, coordinates, ``<coordinate>_dot``, inputs, outputs: the CSV header."""
-        return (
-            ["t"]
-            + list(self.coordinate_names)
-            + [f"{c}_dot" for c in self.coordinate_names]
-            + list(self.input_names)
-            + list(self.output_names)
-        )
+        return table_columns(self.coordinate_names, self.input_names, self.output_names)
 
     def as_array(self) -> np.ndarray:
         """The table of :attr:`columns` as one array."""
