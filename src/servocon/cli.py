@@ -9,7 +9,6 @@ from typing import Annotated
 import typer
 
 from servocon.cli_errors import EXIT_CODES_HELP, reporting_errors, settings
-from servocon.exceptions import OptionError
 
 app = typer.Typer(
     help="Inverse dynamics of underactuated mechanical systems with servo-constraints.",
@@ -53,12 +52,10 @@ def _check_outputs(out: str | None, plot: str | None) -> None:
     """Refuse unwritable --out / --plot paths before any work (an empty name is refused, not skipped)."""
     from servocon.output_paths import check_output_path
 
-    paths = {}
-    for option, path, kind in (("--out", out, "table"), ("--plot", plot, "figure")):
-        if path is not None:
-            paths[option] = check_output_path(path, kind, option=option).resolve()
-    if len(paths) == 2 and len(set(paths.values())) == 1:
-        raise OptionError(f"--out and --plot name the same file '{out}'; give each its own path.")
+    if out is not None:
+        check_output_path(out, "table", option="--out")
+    if plot is not None:
+        check_output_path(plot, "figure", option="--plot")
 
 
 def _check_columns(problem) -> None:

@@ -135,46 +135,55 @@ def _atomic_file(path: str | os.PathLike[str], mode: str, **open_kwargs: Any) ->
     propagates (an OSError naming ``path``), the signal takes its usual effect.
     """
     target = Path(path)
-    _install_signal_handlers()
-    try:
-        with _signals_blocked():
-            try:
-                fh = tempfile.NamedTemporaryFile(
-                    mode=mode,
-                    dir=target.parent,
-                    prefix=f".{target.name}.tmp-",
-                    # Same suffix as the target, so tools keyed on the extension see the right type.
-                    suffix=target.suffix,
-                    delete=False,
-                    **open_kwargs,
-                )
-            except OSError as exc:
-                renamed = _naming_target(exc, target)
-                if renamed is None:
-                    raise
-                raise renamed from exc
-            tmp = Path(fh.name)
-            with _registry_lock:
-                _live_temporaries.add(tmp)
+    # Signals wait while the handlers go in and the temporary file is created and registered: no signal can
+    # find a temporary file its handler does not know, or leave the handlers installed.
+    with _signals_blocked():
+        _install_signal_handlers()
         try:
-            with fh:
-                yield fh
-                fh.flush()
-                os.fsync(fh.fileno())
-            # NamedTemporaryFile creates 0600; the result should be as readable as any other output.
-            os.chmod(tmp, _new_file_mode(target))
-            os.replace(tmp, target)
-        except BaseException as exc:
-            tmp.unlink(missing_ok=True)
-            renamed = _naming_target(exc, target) if isinstance(exc, OSError) else None
-            if renamed is None:
-                raise
-            raise renamed from exc
-        finally:
-            with _registry_lock:
-                _live_temporaries.discard(tmp)
+            fh = _create_temporary(target, mode, **open_kwargs)
+        except BaseException:
+            _restore_signal_handlers()
+            raise
+        tmp = Path(fh.name)
+        with _registry_lock:
+            _live_temporaries.add(tmp)
+    try:
+        with fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        # NamedTemporaryFile creates 0600; the result should be as readable as any other output.
+        os.chmod(tmp, _new_file_mode(target))
+        os.replace(tmp, target)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        renamed = _naming_target(exc, target) if isinstance(exc, OSError) else None
+        if renamed is None:
+            raise
+        raise renamed from exc
     finally:
+        with _registry_lock:
+            _live_temporaries.discard(tmp)
         _restore_signal_handlers()
+
+
+def _create_temporary(target: Path, mode: str, **open_kwargs: Any) -> IO[Any]:
+    """A new hidden file ``.NAME.tmp-XXXX.SUFFIX`` next to ``target``; an OSError names ``target``."""
+    try:
+        return tempfile.NamedTemporaryFile(
+            mode=mode,
+            dir=target.parent,
+            prefix=f".{target.name}.tmp-",
+            # Same suffix as the target, so tools keyed on the extension see the right type.
+            suffix=target.suffix,
+            delete=False,
+            **open_kwargs,
+        )
+    except OSError as exc:
+        renamed = _naming_target(exc, target)
+        if renamed is None:
+            raise
+        raise renamed from exc
 
 
 def write_csv(path: str | os.PathLike[str], columns: Sequence[str], array: np.ndarray) -> None:
