@@ -50,7 +50,20 @@ def blocking_savetxt(fh, table, **kwargs):
     fh.write("1\n")
 
 np.savetxt = blocking_savetxt
-if entry == "io":
+if entry == "export-c":  # block after CasADi has written the C files into the scratch directory
+    import casadi as ca
+    generate = ca.CodeGenerator.generate
+
+    def blocking_generate(self, prefix):
+        generate(self, prefix)
+        print("writing", flush=True)
+        sys.stdin.readline()
+
+    ca.CodeGenerator.generate = blocking_generate
+    from servocon.cli import main
+    sys.argv = ["servocon", "export-c", "two-mass", "-o", target]
+    main()
+elif entry == "io":
     from servocon.io import write_csv
     write_csv(target, ["t", "x"], np.zeros((1, 2)))
 else:
@@ -124,6 +137,16 @@ def test_cli_interrupted_while_writing_out(tmp_path, signum, status):
         assert err.strip().splitlines() == ["servocon: error: interrupted"]
     assert temporaries(tmp_path) == []
     assert target.read_bytes() == PREVIOUS
+
+
+def test_export_c_terminated_leaves_no_scratch_directory(tmp_path):
+    child = start_blocked_writer(tmp_path, "python", entry="export-c")
+    (scratch,) = temporaries(tmp_path)  # the generated C files wait in a hidden scratch directory
+    assert scratch.startswith(".servocon-scratch-") and os.listdir(tmp_path / scratch)
+    child.send_signal(signal.SIGTERM)
+    child.communicate(timeout=CHILD_TIMEOUT)
+    assert child.returncode == -signal.SIGTERM
+    assert os.listdir(tmp_path) == []
 
 
 def test_handlers_are_restored_after_a_write(tmp_path):

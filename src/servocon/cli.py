@@ -8,7 +8,8 @@ from typing import Annotated
 
 import typer
 
-from servocon.cli_errors import EXIT_CODES_HELP, reporting_errors, settings
+from servocon import cli_errors
+from servocon.cli_errors import EXIT_CODES_HELP, reporting_errors
 
 app = typer.Typer(
     help="Inverse dynamics of underactuated mechanical systems with servo-constraints.",
@@ -72,7 +73,7 @@ def main_options(
         bool, typer.Option("--debug", help="On an error, print the full traceback instead of one line.")
     ] = False,
 ) -> None:
-    settings.debug = debug
+    cli_errors.settings.debug = debug
 
 
 @app.command()

@@ -19,7 +19,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -27,7 +26,7 @@ import numpy as np
 
 from servocon.exceptions import OptionError
 from servocon.formulations import BUILDERS, choose_partition
-from servocon.io import write_text_atomic
+from servocon.io import scratch_directory, write_text_atomic
 from servocon.solvers import compiled as blocks
 
 STEP_NAME = "servocon_step"
@@ -131,10 +130,10 @@ def export_c(
     step, form, x0 = _step_function(problem, formulation, dt, partition)
     t_end = problem.default_t_end if t_end is None else float(t_end)
     steps = int(round((t_end - problem.trajectory.t_start) / dt))
-    with tempfile.TemporaryDirectory(dir=directory) as scratch:
+    with scratch_directory(directory) as scratch:
         generator = ca.CodeGenerator(f"{STEP_NAME}.c", {"with_header": True})
         generator.add(step)
-        generator.generate(scratch + os.sep)
+        generator.generate(str(scratch) + os.sep)
         paths = []
         for name in (f"{STEP_NAME}.c", f"{STEP_NAME}.h"):
             target = directory / name

@@ -23,6 +23,7 @@ system reported, naming the target path rather than the temporary file.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import stat
 import tempfile
@@ -36,14 +37,14 @@ import numpy as np
 
 from servocon.output_paths import check_column_names, check_output_path
 
-__all__ = ["check_output_path", "save_figure_atomic", "write_csv", "write_text_atomic"]
+__all__ = ["check_output_path", "save_figure_atomic", "scratch_directory", "write_csv", "write_text_atomic"]
 
 # The signals that end a run from outside and must not leave a temporary file behind.  SIGKILL cannot be caught.
 CLEANUP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 # Blocked while a temporary file is created and registered, so no signal sees it unregistered.
 _CAN_BLOCK_SIGNALS = hasattr(signal, "pthread_sigmask")
 
-_live_temporaries: set[Path] = set()  # temporary files of the writes in progress, in every thread
+_live_temporaries: set[Path] = set()  # temporary files and scratch directories in use, in every thread
 _registry_lock = threading.Lock()
 _previous_handlers: dict[int, Any] = {}  # the handlers replaced while main-thread writes run
 _main_thread_writes = 0  # nesting depth of the writes in progress in the main thread
@@ -61,10 +62,13 @@ def _new_file_mode(target: Path) -> int:
 
 
 def _remove_live_temporaries() -> None:
-    """Unlink every registered temporary file (called from a signal handler: no locks, no exceptions)."""
+    """Remove every registered temporary file and directory (called from a signal handler: no locks, no raising)."""
     for tmp in list(_live_temporaries):
         try:
-            tmp.unlink()
+            if tmp.is_dir():
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                tmp.unlink()
         except OSError:
             pass  # already renamed onto its target or removed
 
@@ -164,6 +168,30 @@ def _atomic_file(path: str | os.PathLike[str], mode: str, **open_kwargs: Any) ->
     finally:
         with _registry_lock:
             _live_temporaries.discard(tmp)
+        _restore_signal_handlers()
+
+
+@contextmanager
+def scratch_directory(parent: str | os.PathLike[str]) -> Iterator[Path]:
+    """A hidden directory ``.servocon-scratch-*`` in ``parent`` for files that are moved into place one by one
+    (same file system, so :func:`os.replace` is atomic); removed with what is left in it on leaving the block,
+    on any exception, and on SIGTERM or SIGINT like the temporary files of the writers."""
+    parent = Path(parent)
+    with _signals_blocked():
+        _install_signal_handlers()
+        try:
+            scratch = Path(tempfile.mkdtemp(dir=parent, prefix=".servocon-scratch-"))
+        except BaseException:
+            _restore_signal_handlers()
+            raise
+        with _registry_lock:
+            _live_temporaries.add(scratch)
+    try:
+        yield scratch
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+        with _registry_lock:
+            _live_temporaries.discard(scratch)
         _restore_signal_handlers()
 
 
