@@ -220,4 +220,4 @@ def test_cli_chain_of_eight():
     assert result.exit_code == 0, result.output
     assert "formulation=flat" in result.output
     result = runner.invoke(app, ["solve", "chain", "--set", "n=2.5"])
-    assert result.exit_code == 2 and "whole number" in result.output
+    assert result.exit_code == 3 and "whole number" in result.output  # a ModelError: exit code 3
