@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import sympy as sp
 
 from servocon.exceptions import ModelError
+from servocon.expressions import declared_symbols, parse_expression, parse_matrix
 
 
 def make_symbols(coordinates: Sequence[str]) -> tuple[list[sp.Symbol], list[sp.Symbol]]:
@@ -41,11 +42,9 @@ def _as_symbols(items: Sequence[str | sp.Symbol], what: str) -> list[sp.Symbol]:
     return symbols
 
 
-def _as_matrix(value, rows: int, cols: int, what: str) -> sp.Matrix:
-    try:
-        matrix = sp.Matrix(value)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{what} could not be read as a sympy matrix: {exc}") from exc
+def _as_matrix(value, rows: int, cols: int, what: str, names: Mapping[str, sp.Symbol]) -> sp.Matrix:
+    """``value`` as a rows x cols matrix; text entries may use ``names`` (never sympified)."""
+    matrix = parse_matrix(value, names, what=what)
     if cols == 1 and matrix.shape == (1, rows):
         matrix = matrix.T
     if matrix.shape != (rows, cols):
@@ -133,10 +132,11 @@ class MechanicalModel:
                 f"use computed-torque inverse dynamics (eq. 7), or remove inputs."
             )
         params = {(_as_symbols([k], "parameters")[0]): float(val) for k, val in (parameters or {}).items()}
-        M = _as_matrix(mass_matrix, f, f, "M (mass matrix)")
-        k = _as_matrix(dynamic_forces, f, 1, "k (dynamic forces)")
-        g = _as_matrix(applied_forces, f, 1, "g (applied forces)")
-        B = _as_matrix(input_matrix, f, m, "B (input matrix)")
+        names_q, names_qv = declared_symbols(q, params), declared_symbols(q, v, params)
+        M = _as_matrix(mass_matrix, f, f, "M (mass matrix)", names_q)
+        k = _as_matrix(dynamic_forces, f, 1, "k (dynamic forces)", names_qv)
+        g = _as_matrix(applied_forces, f, 1, "g (applied forces)", names_qv)
+        B = _as_matrix(input_matrix, f, m, "B (input matrix)", names_q)
 
         known_q = set(q) | set(params)
         known_qv = known_q | set(v)
@@ -185,8 +185,8 @@ class MechanicalModel:
     @classmethod
     def from_lagrangian(
         cls,
-        coordinates: Sequence[sp.Symbol],
-        velocities: Sequence[sp.Symbol],
+        coordinates: Sequence[str | sp.Symbol],
+        velocities: Sequence[str | sp.Symbol],
         inputs: Sequence[str | sp.Symbol],
         kinetic_energy,
         potential_energy=0,
@@ -209,21 +209,28 @@ class MechanicalModel:
         * ``k = d(dT/dv)/dq v - dT/dq``,
         * ``g = -dV/dq - dD/dv``,
         * ``B = dQ/du``, and ``Q`` must be linear in ``u``.
+
+        The energies and forces may be sympy expressions or text (read by
+        :mod:`servocon.expressions`, never evaluated) in the names of the
+        coordinates, velocities and parameters; ``input_forces`` also in the
+        inputs.
         """
-        q = list(coordinates)
-        v = list(velocities)
+        q = _as_symbols(coordinates, "coordinates")
+        v = _as_symbols(velocities, "velocities")
         u = _as_symbols(inputs, "inputs")
         if len(q) != len(v):
             raise ModelError(f"{len(v)} velocities given for {len(q)} coordinates; give one velocity per coordinate.")
         qv, vv = sp.Matrix(q), sp.Matrix(v)
-        T = sp.sympify(kinetic_energy)
-        V = sp.sympify(potential_energy)
-        D = sp.sympify(dissipation)
+        p = _as_symbols(list(parameters or {}), "parameters")
+        names = declared_symbols(q, v, p)  # V may name velocities only to get the message below
+        T = parse_expression(kinetic_energy, names, what="kinetic_energy")
+        V = parse_expression(potential_energy, names, what="potential_energy")
+        D = parse_expression(dissipation, names, what="dissipation")
         if set(v) & V.free_symbols:
             raise ModelError("The potential energy V may depend on the coordinates only, not on velocities.")
         if input_forces is None:
             raise ModelError("Give input_forces: the generalized forces Q = B(q) u of the inputs, one per coordinate.")
-        Q = _as_matrix(input_forces, len(q), 1, "input_forces")
+        Q = _as_matrix(input_forces, len(q), 1, "input_forces", declared_symbols(q, v, u, p))
         momentum = sp.Matrix([T]).jacobian(vv).T
         M = momentum.jacobian(vv).applyfunc(sp.simplify)
         if M.free_symbols & set(v):

@@ -10,6 +10,7 @@ import sympy as sp
 
 from servocon.compiled import CompiledProblem
 from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
+from servocon.expressions import declared_symbols, parse_matrix
 from servocon.model import MechanicalModel
 from servocon.solvers.newton import gauss_newton
 from servocon.trajectory import Trajectory
@@ -56,7 +57,7 @@ class ServoConstraintProblem:
         self.model = model
         self.name = name or model.name
         m, f = model.n_inputs, model.n_coordinates
-        Phi = sp.Matrix(list(outputs)) if not isinstance(outputs, sp.MatrixBase) else sp.Matrix(outputs)
+        Phi = parse_matrix(outputs, declared_symbols(model.coordinates, model.parameters), what="outputs")
         if Phi.shape[1] != 1 and Phi.shape[0] == 1:
             Phi = Phi.T
         if Phi.shape != (m, 1):

@@ -14,6 +14,7 @@ import casadi as ca
 import sympy as sp
 
 from servocon.exceptions import ModelError
+from servocon.expressions import parse_expression
 
 _FUNCTIONS = {
     sp.sin: ca.sin,
@@ -93,6 +94,7 @@ def to_casadi(expr: sp.Basic | sp.MatrixBase, symbols: Mapping[sp.Symbol, ca.SX]
         out = ca.SX.zeros(rows, cols)
         for i in range(rows):
             for j in range(cols):
-                out[i, j] = walk(sp.sympify(expr[i, j]))
+                out[i, j] = walk(expr[i, j])  # entries of a sympy matrix are sympy objects already
         return out
-    return walk(sp.sympify(expr))
+    names = {s.name: s for s in symbols if isinstance(s, sp.Symbol)}
+    return walk(parse_expression(expr, names))  # text is parsed, never sympified
