@@ -119,7 +119,7 @@ class _Parser:
         )
 
     def allowed(self) -> str:
-        names = sorted(self.symbols)
+        names = sorted(name for name in self.symbols if _NAME.fullmatch(name))  # the others cannot be written
         listed = ", ".join(names[:_NAMES_LISTED]) + (
             f" and {len(names) - _NAMES_LISTED} more" if len(names) > _NAMES_LISTED else ""
         )
@@ -287,7 +287,7 @@ class _Parser:
             self.fail(token.position, f"'{token.text}' is not a function one may call")
         if token.text in FUNCTIONS:
             self.fail(token.position, f"the function '{token.text}' needs its argument in parentheses")
-        kind = "the Python keyword" if keyword.iskeyword(token.text) else "the unknown name"
+        kind = "Python keyword" if keyword.iskeyword(token.text) else "unknown name"
         self.fail(token.position, f"{kind} '{token.text}'")
 
     def call(self, token: _Token) -> sp.Expr:

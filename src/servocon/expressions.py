@@ -135,9 +135,10 @@ def parse_matrix(value, symbols: Mapping[str, sp.Symbol], *, what: str = "matrix
     a list of equally long rows, or one entry (a 1x1 matrix).  Entries may be text.
     """
     if isinstance(value, sp.MatrixBase):
-        for i in range(value.rows):
-            for j in range(value.cols):
-                parse_expression(value[i, j], symbols, what=f"{what}, entry ({i + 1}, {j + 1})")
+        if value.has(*_NON_FINITE) or not all(isinstance(e, sp.Expr) for e in value):  # one pass; entries if bad
+            for i in range(value.rows):
+                for j in range(value.cols):
+                    parse_expression(value[i, j], symbols, what=f"{what}, entry ({i + 1}, {j + 1})")
         return sp.Matrix(value)
     if isinstance(value, np.ndarray):
         value = value.tolist()
