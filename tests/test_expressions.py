@@ -145,6 +145,12 @@ def test_hostile_text_is_refused_at_every_entry_point(entry, attack, tmp_path, i
     assert max(integer_sizes) <= MAX_POWER_BITS
 
 
+def test_integer_size_probe_sees_big_numbers(integer_sizes):
+    """The probe of the test above is not blind: sympy's Integer**Integer passes through it."""
+    sp.Integer(2) ** 5000
+    assert max(integer_sizes) == 5001
+
+
 def test_hostile_coordinate_names_stay_names(tmp_path):
     """Names of coordinates, velocities and inputs become Symbols as they are; they are never parsed or run."""
     sentinel = tmp_path / "x"
@@ -243,7 +249,7 @@ def test_text_models_equal_sympy_models():
     for name in ("mass_matrix", "dynamic_forces", "applied_forces", "input_matrix"):
         assert getattr(text, name) == getattr(reference, name)
     matrices = _matrices(
-        mass_matrix="m1, 0; 0, m2".split(";") and [["m1", 0], [0, "m2"]],
+        mass_matrix=[["m1", 0], [0, "m2"]],
         applied_forces=["c*(x2 - x1)", "-c*(x2 - x1)"],
         input_matrix=[["1"], ["0"]],
     )
@@ -298,6 +304,17 @@ class _Executed(BaseException):
 
 def _executed(*args, **kwargs):
     raise _Executed(args)
+
+
+_IMPORT = builtins.__import__
+_DANGEROUS_MODULES = {"os", "subprocess", "shutil", "socket", "pty", "ctypes", "importlib", "builtins"}
+
+
+def _import_refusing_dangerous_modules(name, *args, **kwargs):
+    """sympy imports its own modules lazily inside functions; only what text could use to act is refused."""
+    if name.split(".")[0] in _DANGEROUS_MODULES:
+        raise _Executed(name)
+    return _IMPORT(name, *args, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -481,6 +498,7 @@ def test_random_text_returns_an_expression_or_model_error(sentinel, pieces, payl
         mock.patch.object(builtins, "exec", _executed),
         mock.patch.object(builtins, "compile", _executed),
         mock.patch.object(os, "system", _executed),
+        mock.patch.object(builtins, "__import__", _import_refusing_dangerous_modules),
         mock.patch.object(sympy.parsing.sympy_parser, "parse_expr", _executed),
     ):
         try:
