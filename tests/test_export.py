@@ -53,3 +53,32 @@ def runner_export(name, directory):
 def test_export_refuses_what_it_cannot_do(tmp_path):
     result = CliRunner().invoke(app, ["export-c", "arm", "-o", str(tmp_path), "--formulation", "flat"])
     assert result.exit_code == 2 and "supports formulation='projection'" in result.output
+
+
+@compiler
+def test_names_cannot_inject_c_code(tmp_path):
+    """Coordinate, input and problem names are pasted into the harness: quotes, comment ends, printf
+    conversions and backslashes in them must come out of the harness as the same characters."""
+    import sympy as sp
+
+    from servocon.export import export_c
+
+    names = ['x"1', "x*/2%n"]
+    q = [sp.Symbol(n, real=True) for n in names]
+    v = [sp.Symbol(n + "\\v", real=True) for n in names]
+    force = sp.Symbol('F"); system("touch pwned', real=True)
+    model = servocon.MechanicalModel.from_lagrangian(
+        q,
+        v,
+        [force],
+        kinetic_energy=(v[0] ** 2 + 2 * v[1] ** 2) / 2,
+        potential_energy=10 * (q[1] - q[0]) ** 2 / 2,
+        input_forces=[force, 0],
+        name="evil */ name",
+    )
+    problem = servocon.ServoConstraintProblem(model, [q[1]], servocon.RestToRest([0.0], [1.0], duration=1.0))
+    export_c(problem, tmp_path, t_end=1.0)
+    header, table = _build_and_run(tmp_path)
+    # The table names velocities <coordinate>_dot, whatever the velocity symbols are called.
+    assert header == ["t", *names, *(n + "_dot" for n in names), 'F"); system("touch pwned']
+    assert not (tmp_path / "pwned").exists() and np.all(np.isfinite(table))

@@ -73,11 +73,23 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
     return step, form, x0
 
 
+def _c_text(text: str) -> str:
+    """``text`` as the inside of a C string literal that is also a printf format: every character that
+    outside a small safe set of ASCII characters is written as an octal escape, so a user's names can never end the
+    literal, start a comment or add a conversion."""
+    plain = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_,.+-:;()[]{}<>=!@#^&|~ ")
+    out = []
+    for byte in text.encode("utf-8"):
+        char = chr(byte)
+        out.append("%%" if char == "%" else char if char in plain else f"\\{byte:03o}")
+    return "".join(out)
+
+
 def _harness(problem, system, x0: np.ndarray, dt: float, steps: int) -> str:
     f, m, n = problem.n_coordinates, problem.n_inputs, system.n
-    header = ",".join(["t", *system.names[: 2 * f + m]])  # the columns of q, q_dot, u
+    header = _c_text(",".join(["t", *system.names[: 2 * f + m]]))  # the columns of q, q_dot, u
     x0_text = ", ".join(repr(float(v)) for v in x0)
-    return f"""/* Harness of {STEP_NAME}: the maneuver of '{problem.name}' by backward Euler, dt = {dt} s.
+    return f"""/* Harness of {STEP_NAME}: the maneuver of '{_c_text(problem.name)}' by backward Euler, dt = {dt} s.
    Prints t, q, q_dot, u as CSV; exits with status 1 if a Newton step fails. */
 #include <stdio.h>
 #include <stdlib.h>
