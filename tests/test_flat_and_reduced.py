@@ -151,8 +151,10 @@ def test_automatic_smoothness_and_formulation():
     base = servocon.load("chain", n=5)
     problem = base.with_trajectory(RestToRest([2.0], [4.5], 6.0))  # smoothness "auto"
     assert problem.analyze().flatness_order == 10
-    assert problem.trajectory.smoothness == 10
-    assert problem.solve(dt=0.05).provenance["formulation"] == "flat"
+    solution = problem.solve(dt=0.05)
+    assert solution.provenance["formulation"] == "flat"
+    # The pointwise flat solve needs y~ in C^r, r = 10: the solve's trajectory; the problem's own is unchanged.
+    assert solution.provenance["smoothness"]["value"] == 10 and problem.trajectory.auto_smoothness
     assert (
         servocon.load("arm").with_parameters().solve(formulation="auto", t_end=1.0).provenance["formulation"]
         == "projection"

@@ -11,6 +11,7 @@ matrices are derived, never typed in.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+import dataclasses
 from dataclasses import dataclass, field
 
 import sympy as sp
@@ -90,6 +91,8 @@ class MechanicalModel:
     parameters: Mapping[sp.Symbol, float] = field(default_factory=dict)
     nominal_configuration: tuple[float, ...] = ()
     description: str = ""
+    # Physical validity conditions along the motion (servocon.validity.Condition), checked after every solve.
+    conditions: tuple = ()
 
     @classmethod
     def from_matrices(
@@ -284,6 +287,15 @@ class MechanicalModel:
             except (TypeError, ValueError) as exc:
                 raise ModelError(f"Parameter '{key}' must be a number, got {value!r}.") from exc
         return values
+
+    def with_conditions(self, *conditions) -> MechanicalModel:
+        """The same model declaring physical validity conditions (:class:`servocon.validity.Condition`,
+        ``expression > 0`` in q, v, u, the accelerations ``<coordinate>_ddot`` and the parameters) that every
+        computed motion must satisfy; they replace the model's conditions."""
+        from servocon.validity import check_symbols
+
+        check_symbols(self, conditions)
+        return dataclasses.replace(self, conditions=tuple(conditions))
 
     def __repr__(self) -> str:
         return (

@@ -130,6 +130,18 @@ class ServoConstraintProblem:
         """The same problem with another prescribed motion."""
         return self._replace(trajectory=trajectory, default_t_end=default_t_end)
 
+    def _with_smoothness(self, smoothness: int) -> ServoConstraintProblem:
+        """This problem on its own maneuver at another smoothness, for a solve: it shares the compiled
+        functions and the analysis (the same model and outputs on the same maneuver) and is kept per smoothness,
+        so that repeated solves reuse its consistent start and compiled trajectory (~1 ms to build)."""
+        views = self.__dict__.setdefault("_smoothness_views", {})
+        key = (id(self.trajectory), smoothness)
+        if key not in views:
+            view = self._replace(trajectory=self.trajectory.with_smoothness(smoothness))
+            view._analysis = self.analysis()
+            views[key] = (self.trajectory, view)  # the trajectory is kept so that its id is not reused
+        return views[key][1]
+
     @property
     def compiled(self) -> CompiledProblem:
         """The CasADi functions of the problem, built once on first use."""
@@ -260,10 +272,7 @@ class ServoConstraintProblem:
 
         result = analyze(self, **options)
         if not options:
-            self._analysis = result
-            if self.trajectory.auto_smoothness:
-                # The smallest smoothness that keeps the inputs continuous: y~ in C^(index - 1).
-                self.trajectory = self.trajectory.with_smoothness(max(4, result.index - 1))
+            self._analysis = result  # a cache: the problem itself (its trajectory included) stays as it is
         return result
 
     def analysis(self):

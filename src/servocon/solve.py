@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, TrajectoryError
+from servocon import smoothness
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
@@ -18,6 +19,7 @@ from servocon.result import Result, SolverStats
 from servocon.solvers.bdf import BDF
 from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.radau import RadauIIA
+from servocon.validity import check_conditions, check_prescribed_conditions
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
 FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
@@ -208,18 +210,23 @@ def solve(
     analysis = problem.analysis()
     if formulation == "auto":
         formulation = _automatic_formulation(analysis, method)
+    # The problem solved: on a trajectory of the smoothness chosen for the method where it is "auto".
+    problem, smoothness_record = smoothness.for_solve(problem, analysis, formulation, method, adaptive)
     _check_smoothness(problem, analysis)
+    check_prescribed_conditions(problem)  # conditions that the outputs fix, on y~ before any work
     if formulation in ("flat", "reduced"):
         if formulation == "flat" and method is not None:
             raise OptionError("formulation='flat' is a pointwise solve of eq. (21) and takes no method.")
         if adaptive:
             raise OptionError(f"formulation='{formulation}' runs on a fixed grid; adaptive steps are not available.")
-        return _solve_derivative_array(
+        result = _solve_derivative_array(
             problem, analysis, formulation, method or "euler", dt, t_end, initial_state, start
         )
+        return _recorded(result, smoothness_record)
     method = method or "euler"
     if method == "cvodes":
-        return _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start)
+        result = _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start)
+        return _recorded(result, smoothness_record)
     solver_class, solver_options = _solver_class(method)
     if compiled not in (None, True, False, "jit"):
         raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
@@ -275,6 +282,12 @@ def solve(
     result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A))
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
+    return _recorded(result, smoothness_record)
+
+
+def _recorded(result: Result, smoothness_record: dict) -> Result:
+    """The result with the trajectory smoothness it was computed with, and why, in its provenance."""
+    result.provenance["smoothness"] = smoothness_record
     return result
 
 
@@ -453,6 +466,9 @@ def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batc
     and ``reference`` (``trajectory.derivatives(t, 2)``) where the caller has them already."""
     Phi, H, h, A = batched if batched is not None else _batched(problem, Q, V, U)[:4]
     d = problem.trajectory.derivatives(t, 2) if reference is None else reference
+    conditions = check_conditions(problem, t, Q, V, U, A)  # the model's physical validity: raises or warns
+    if conditions:
+        provenance["conditions"] = conditions
     return Result(
         t=t,
         q=Q,

@@ -39,7 +39,49 @@ def build_model() -> MechanicalModel:
         parameters=parameters,
         nominal_configuration=[0.0, 4.0, 0.0],
         name="crane2d",
-    )
+    ).with_conditions(*rope_conditions(l, th, w, mL, grav))
+
+
+def rope_conditions(l, theta, theta_dot, mL, g):
+    """The load must hang below the trolley, and the rope's length and its tension must stay positive.
+
+    The tension follows from the load's equation of motion along the rope.  The load at
+    ``r = (xT + l sin(theta), l cos(theta))`` (z downward) feels gravity ``mL g`` along +z and the tension ``T``
+    towards the trolley, along ``-e`` with ``e = (sin(theta), cos(theta))``:
+    ``mL r'' . e = mL g cos(theta) - T``, and ``r'' . e = xT'' sin(theta) + l'' - l theta'^2``, so
+    ``T = mL (g cos(theta) - xT'' sin(theta) - l'' + l theta'^2)`` (``mL g`` at rest).  A load at or above
+    the trolley (the output z <= 0, checked on the prescribed motion before solving) or a length <= 0 is outside
+    the model's domain: an error.  A tension <= 0 is computed right for the
+    model, whose rope is a rigid link, but a real rope would go slack there: a warning.
+    """
+    from servocon.validity import Condition, acceleration_symbols
+
+    xT_ddot, l_ddot, _ = acceleration_symbols(["xT", "l", "theta"])
+    tension = mL * (g * sp.cos(theta) - xT_ddot * sp.sin(theta) - l_ddot + l * theta_dot**2)
+    return [
+        Condition(
+            "load depth below the trolley",
+            l * sp.cos(theta),
+            "error",
+            "m",
+            "the load would be level with or above the trolley, where a rope cannot hold it",
+        ),
+        Condition(
+            "rope length",
+            l,
+            "error",
+            "m",
+            "the load would pass through the trolley, where the rope angle is undefined",
+        ),
+        Condition(
+            "cable tension",
+            tension,
+            "warning",
+            "N",
+            "the rope would have to push the load (it accelerates downward along the rope faster than gravity "
+            "alone can make it); a real rope goes slack there and the load leaves the prescribed path",
+        ),
+    ]
 
 
 def outputs(model: MechanicalModel):
