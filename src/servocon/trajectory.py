@@ -27,7 +27,7 @@ class Trajectory(ABC):
 
     n_outputs: int
     smoothness: int | None = None
-    # True: the smoothness follows the problem's index when it is analysed (servocon sets it).
+    # True: each solve picks the smoothness its method needs on the problem (servocon.smoothness), on a copy.
     auto_smoothness: bool = False
     t_start: float = 0.0
     t_end: float = 0.0
@@ -105,10 +105,11 @@ class RestToRest(Trajectory):
     Before ``t0`` the output rests at ``start``, after ``t0 + duration`` at
     ``end``; the trajectory has ``k`` continuous derivatives.
 
-    ``smoothness="auto"`` (the default) lets the problem that uses the
-    trajectory choose the smallest sufficient ``k`` (at least 4, and at least
-    the flatness order, so that the inputs are continuous) when it is
-    analysed; until then it evaluates as ``k = 4``.
+    ``smoothness="auto"`` (the default) lets each solve choose the smallest
+    ``k`` with which its method keeps its order on the problem (see
+    :mod:`servocon.smoothness`; at least ``index - 1``, so that the inputs
+    are continuous), on a copy made by :meth:`with_smoothness`: the
+    trajectory itself is never changed and evaluates as ``k = 4``.
     """
 
     def __init__(self, start, end, duration: float, t0: float = 0.0, smoothness: int | str = "auto"):
