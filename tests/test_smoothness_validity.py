@@ -218,8 +218,11 @@ def test_lowering_faster_than_gravity_reports_negative_tension():
 
 def test_hoisting_the_load_through_the_trolley_is_refused_before_solving():
     crane = crane_with([0.0, 1.5], [0.0, -1.5], 3.0, 4.0)
-    with pytest.raises(PhysicalValidityError, match=r"prescribed motion .* 'load depth below the trolley > 0' first "
-                       r"at t = 1\.5 s"):
+    with pytest.raises(
+        PhysicalValidityError,
+        match=r"prescribed motion .* 'load depth below the trolley > 0' first "
+        r"at t = 1\.5 s",
+    ):
         crane.solve()
 
 
@@ -310,7 +313,8 @@ def test_the_smoothness_rule_keeps_the_order(name, formulation, k):
         warnings.simplefilter("ignore")  # high-index warnings: the orders are what is measured here
         runs = [problem.solve(formulation=formulation, method=f"bdf{k}", dt=dt) for dt in dts]
     for part in ("u", "q"):
-        differences = [np.max(np.abs(getattr(a, part) - getattr(b, part)[::2])) for a, b in zip(runs, runs[1:])]
+        pairs = zip(runs[:-1], runs[1:], strict=True)
+        differences = [np.max(np.abs(getattr(a, part) - getattr(b, part)[::2])) for a, b in pairs]
         if max(differences) < 1e-11:
             continue  # exact to rounding (the two-mass positions): no order to measure
         slope = np.polyfit(np.log(dts[:-1]), np.log(differences), 1)[0]
