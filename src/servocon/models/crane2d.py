@@ -51,8 +51,8 @@ def rope_conditions(l, theta, theta_dot, mL, g):
     ``mL r'' . e = mL g cos(theta) - T``, and ``r'' . e = xT'' sin(theta) + l'' - l theta'^2``, so
     ``T = mL (g cos(theta) - xT'' sin(theta) - l'' + l theta'^2)`` (``mL g`` at rest).  A load at or above
     the trolley (the output z <= 0, checked on the prescribed motion before solving) or a length <= 0 is outside
-    the model's domain: an error.  A tension <= 0 is computed right for the
-    model, whose rope is a rigid link, but a real rope would go slack there: a warning.
+    the model's domain: an error.  A tension <= 0 is computed right for the model, whose rope is a rigid link,
+    but a real rope would go slack there: a warning.
     """
     from servocon.validity import Condition, acceleration_symbols
 
