@@ -315,7 +315,7 @@ def test_the_smoothness_rule_keeps_the_order(name, formulation, k):
     for part in ("u", "q"):
         pairs = zip(runs[:-1], runs[1:], strict=True)
         differences = [np.max(np.abs(getattr(a, part) - getattr(b, part)[::2])) for a, b in pairs]
-        if max(differences) < 1e-11:
-            continue  # exact to rounding (the two-mass positions): no order to measure
+        if max(differences) < 1e-9:
+            continue  # exact to rounding (two-mass and crane positions: 1e-13 ... 3e-11): no order to measure
         slope = np.polyfit(np.log(dts[:-1]), np.log(differences), 1)[0]
         assert slope >= k - 0.35, (part, slope, differences)
