@@ -26,10 +26,12 @@ from servocon.model import MechanicalModel
 from servocon.models import available_models, load
 from servocon.problem import ServoConstraintProblem
 from servocon.trajectory import RestToRest, Trajectory
+from servocon.validity import Condition
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Condition",
     "ConvergenceError",
     "MechanicalModel",
     "ModelError",

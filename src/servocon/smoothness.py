@@ -105,7 +105,7 @@ def for_solve(problem, analysis, formulation: str, method: str | None, adaptive:
     """
     trajectory = problem.trajectory
     need, why = required_smoothness(analysis, formulation, method, adaptive)
-    if getattr(trajectory, "auto_smoothness", False):
+    if getattr(trajectory, "auto_smoothness", False) and hasattr(trajectory, "with_smoothness"):
         solved = problem._with_smoothness(need)
         return solved, {"value": need, "chosen": "auto", "reason": why}
     s = trajectory.smoothness
