@@ -319,3 +319,14 @@ def test_the_smoothness_rule_keeps_the_order(name, formulation, k):
             continue  # exact to rounding (two-mass and crane positions: 1e-13 ... 3e-11): no order to measure
         slope = np.polyfit(np.log(dts[:-1]), np.log(differences), 1)[0]
         assert slope >= k - 0.35, (part, slope, differences)
+
+
+def test_higher_order_methods_on_the_papers_trajectory_warn():
+    """Eq. (26) on the crane (flat, index 5) with BDF3: guaranteed first order only (measured 1.0 in the study:
+    the README's 'largest error O(dt) for every method'); smoothness 6 keeps order 3 (measured 3.0)."""
+    crane = servocon.load("crane2d")
+    with pytest.warns(
+        ServoconWarning, match=r"BDF3 \(order 3\) is guaranteed order 1 only.*Smoothness 6 keeps order 3"
+    ):
+        r = crane.solve(method="bdf3", t_end=0.2)
+    assert r.provenance["smoothness"]["guaranteed order"] == 1
