@@ -406,7 +406,9 @@ def test_warning_printed_as_one_line_on_stderr():
         result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     lines = result.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("servocon: warning: The index3 system of 'two-mass' has index 5")
+    # Two warnings (the trajectory caps BDF2's order; index 5), one line each.
+    assert len(lines) == 2 and all(line.startswith("servocon: warning: ") for line in lines)
+    assert any(line.startswith("servocon: warning: The index3 system of 'two-mass' has index 5") for line in lines)
     assert "Result(two-mass" in result.stdout and "warning" not in result.stdout
     assert warnings.showwarning is original  # the hook is the command's, not left to the library
 
