@@ -2,8 +2,9 @@
 
 What :func:`analyze` computes, and how:
 
-* **Realization** (eq. 9-10): ``p = rank(Y)``, ``Y = H M^-1 B``, by SVD
-  (relative tolerance :data:`servocon.problem.RANK_RTOL`) at configurations on
+* **Realization** (eq. 9-10): ``p = rank(Y)``, ``Y = H M^-1 B``, by SVD, with
+  singular values measured against the sizes of Y's factors (tolerance
+  :data:`servocon.singularity.RANK_RTOL`, see :mod:`servocon.singularity`) at configurations on
   the servo-constraint manifold along the prescribed motion and at random
   perturbations of them; for small models (f <= 4) also symbolically, as the
   rank of the numerator ``H adj(M) B`` simplified by sympy.  ``p = m``:
@@ -29,8 +30,13 @@ What :func:`analyze` computes, and how:
   (e.g. a crane rope exactly vertical at rest) can show other ranks, which is
   why the test point lies inside the maneuver.  Levels are tried up to
   ``2 f + 2``.
+* **Control singularities at rest**: ``rank Y`` at the static equilibria at
+  the start and the end of the motion; below ``p`` it is noted and warned
+  (solve() refuses such problems).
 * **Stability of the internal dynamics**: the DAE (11) is linearised at the
-  static equilibrium with the outputs at rest at their final values; the
+  static equilibrium with the outputs at rest at their final values, on the
+  branch of equilibria followed from the start of the motion through its
+  outputs (``Analysis.rest_configuration``, ``rest_inputs``); the
   finite generalized eigenvalues of the pencil ``(A, E)`` are the invariant
   zeros of the linearised system, i.e. the eigenvalues of its zero dynamics.
   All with negative real part: ``stable``; some on the imaginary axis:
@@ -50,8 +56,16 @@ import scipy.linalg
 import sympy as sp
 
 from servocon.exceptions import ConvergenceError, RealizationError, ServoconError, ServoconWarning
-from servocon.initial import static_equilibrium
-from servocon.problem import RANK_RTOL, numerical_rank
+from servocon.initial import nearest_equilibrium, static_equilibrium
+from servocon.problem import numerical_rank
+from servocon.singularity import (
+    RANK_RTOL,
+    decoupling_rank,
+    decoupling_singular_values,
+    mass_matrix_rank,
+    rank_from_values,
+    scaled_output_jacobian,
+)
 from servocon.solvers.array import array_rank
 from servocon.solvers.newton import gauss_newton, ruiz_scaling
 
@@ -173,18 +187,23 @@ def _motion_configurations(problem) -> list[np.ndarray]:
     return configurations
 
 
-def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], list[str]]:
+def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], list[str], float]:
+    """``p = rank Y`` (the largest rank seen), its range, notes, and the singular-value gap of the sample
+    that decided ``p`` (the clearest one).  Ranks are scaled by the sizes of Y's factors
+    (:mod:`servocon.singularity`), so a Y that vanishes is seen even when it is 1 x 1."""
     rng = np.random.default_rng(0)  # fixed seed: the analysis is reproducible
     samples = list(configurations)
     for _ in range(RANDOM_RANK_SAMPLES):
         base = samples[rng.integers(len(configurations))]
         samples.append(base + 0.1 * (1 + np.abs(base)) * rng.standard_normal(base.shape))
-    ranks = []
+    ranks, gaps = [], []
     for q in samples:
         M, _, _, B = problem._dynamics(q)
-        if numerical_rank(M, RANK_RTOL) < problem.n_coordinates:
+        if mass_matrix_rank(M) < problem.n_coordinates:
             continue  # random sample hit a singular configuration; not informative
-        ranks.append(numerical_rank(problem.output_jacobian(q) @ np.linalg.solve(M, B), RANK_RTOL))  # Y, eq. (9)
+        rank, gap = decoupling_rank(problem.output_jacobian(q), M, B, RANK_RTOL)  # Y, eq. (9)
+        ranks.append(rank)
+        gaps.append(gap)
     notes = []
     on_motion = ranks[: len(configurations)]
     if min(on_motion) != max(ranks):
@@ -192,7 +211,34 @@ def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], lis
             f"rank(H M^-1 B) varies between {min(ranks)} and {max(ranks)} over the sampled configurations; "
             f"the realization changes along the motion (control singularity)."
         )
-    return max(ranks), (min(ranks), max(ranks)), notes
+    p = max(ranks)
+    return p, (min(ranks), p), notes, max(g for r, g in zip(ranks, gaps) if r == p)
+
+
+def _rest_singularity_notes(problem, p: int, rests: dict) -> tuple[list[str], dict[str, float]]:
+    """Notes on control singularities at the rest configurations ``rests`` ({label: q}): Y of rank below
+    ``p`` (the inputs lose their action on the outputs there), or H of rank below m; and the gap of
+    each rest's rank of Y (keys "Y at <label>")."""
+    notes, gaps = [], {}
+    for label, q in rests.items():
+        M, _, _, B = problem._dynamics(q)
+        H = problem.output_jacobian(q)
+        values = decoupling_singular_values(H, M, B).singular_values
+        rank, gaps[f"Y at {label}"] = rank_from_values(values, RANK_RTOL)
+        where = f"at rest at the {label} of the motion (q = {np.round(q, 6).tolist()})"
+        if rank < p:
+            notes.append(
+                f"control singularity {where}: rank(H M^-1 B) = {rank} < p = {p} (singular value {p} is "
+                f"{values[p - 1]:.1e} of the size of its factors). Y is singular where the motion rests, so the "
+                f"inputs there are not determined by the outputs; solve() refuses with ControlSingularityError. "
+                f"Choose another output point (one for which Y does not vanish at rest)."
+            )
+        if numerical_rank(scaled_output_jacobian(H, M), RANK_RTOL, scale=1.0) < problem.n_inputs:
+            notes.append(
+                f"control singularity {where}: H = dPhi/dq loses rank, so no partition q_a has det(H_a) != 0; "
+                f"choose other outputs."
+            )
+    return notes, gaps
 
 
 @dataclass
@@ -248,8 +294,22 @@ def _derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level
     return None, flat_order, free_by_level[-1], free_by_level
 
 
-def _zero_dynamics(problem) -> tuple[np.ndarray | None, str | None]:
-    """Eigenvalues of the linearised zero dynamics at rest at the final outputs."""
+def _rest_equilibria(problem):
+    """The static equilibria at the start and at the end of the motion, ``((q, u) | None, (q, u) | None)``.
+
+    The start is followed from the nominal configuration (as the consistent start of solve() is); the end
+    from the start through the outputs along the prescribed motion, so that it lies on the branch of
+    equilibria the motion stays on (a hanging pendulum stays hanging) -- where the motion actually ends."""
+    traj = problem.trajectory
+    path = traj(np.linspace(traj.t_start, traj.t_end, RANK_SAMPLES_ALONG_MOTION))
+    start = static_equilibrium(problem, path[0])
+    if start is None:
+        return None, None
+    return start, static_equilibrium(problem, path[-1], q_guess=start[0], path=path[1:-1])
+
+
+def _zero_dynamics(problem, equilibrium) -> tuple[np.ndarray | None, str | None]:
+    """Eigenvalues of the zero dynamics linearised at the rest ``equilibrium = (q, u)`` at the final outputs."""
     compiled = problem.compiled
     f, m = problem.n_coordinates, problem.n_inputs
     p = problem.parameter_vector
@@ -258,12 +318,12 @@ def _zero_dynamics(problem) -> tuple[np.ndarray | None, str | None]:
     M, k, g, B = compiled.dynamics(q, v, pp)
     _, H, _ = compiled.outputs(q, v, pp)
     force = g - k + ca.mtimes(B, u)  # = M v' (eq. 1)
-    y_rest = problem.trajectory(problem.trajectory.t_end)
-    equilibrium = static_equilibrium(problem, y_rest)
     if equilibrium is None:
+        y_rest = problem.trajectory(problem.trajectory.t_end)
         return None, (
-            f"no static equilibrium with the outputs at rest at {np.round(y_rest, 6).tolist()} was found; "
-            f"the stability of the internal dynamics is undetermined."
+            f"no static equilibrium with the outputs at rest at {np.round(y_rest, 6).tolist()} was found on the "
+            f"branch the motion starts on (it folds or ends on the way); the stability of the internal dynamics "
+            f"is undetermined."
         )
     q_e, u_e = equilibrium
     linear = ca.Function("linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H])
@@ -280,6 +340,28 @@ def _zero_dynamics(problem) -> tuple[np.ndarray | None, str | None]:
     alpha, beta = alpha_beta
     finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
     return alpha[finite] / beta[finite], None
+
+
+def _far_rest_note(problem, rest, q_motion_end) -> list[str]:
+    """A note when a plain Newton search for the rest, started where the motion's sampled configurations
+    end, lands more than a half turn (pi) from the followed rest: there is another branch of equilibria
+    there, and the user learns which one the zero dynamics is linearised at."""
+    if rest is None:
+        return []
+    y_rest = problem.trajectory(problem.trajectory.t_end)
+    try:
+        other = nearest_equilibrium(problem, y_rest, q_motion_end)
+    except ConvergenceError:
+        return []
+    if other is None or np.all(np.abs(other[0] - rest[0]) <= np.pi):
+        return []
+    return [
+        f"the zero dynamics is linearised at the rest configuration q = {np.round(rest[0], 6).tolist()} "
+        f"(inputs {np.round(rest[1], 6).tolist()}), the equilibrium followed from the start of the motion; a "
+        f"Newton search from q = {np.round(q_motion_end, 6).tolist()} finds another one far from it, "
+        f"q = {np.round(other[0], 6).tolist()}. If the motion ends on that branch, set the model's "
+        f"nominal_configuration there."
+    ]
 
 
 def _classify(eigenvalues: np.ndarray) -> str:
@@ -304,8 +386,14 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
     f, m = problem.n_coordinates, problem.n_inputs
     notes: list[str] = []
     configurations = _motion_configurations(problem)
-    p, p_range, rank_notes = _decoupling_rank(problem, configurations)
+    p, p_range, rank_notes, gap_Y = _decoupling_rank(problem, configurations)
     notes += rank_notes
+    rank_gaps = {"Y": gap_Y}
+    start, rest = _rest_equilibria(problem)
+    rests = {label: e[0] for label, e in (("start", start), ("end", rest)) if e is not None}
+    rest_notes, rest_gaps = _rest_singularity_notes(problem, p, rests)
+    notes += rest_notes
+    rank_gaps.update(rest_gaps)
     p_symbolic = _symbolic_rank(problem)
     if p_symbolic is not None and p_symbolic != p:
         notes.append(f"symbolic rank(H M^-1 B) = {p_symbolic} differs from the numerical rank {p} at the samples.")
@@ -335,7 +423,8 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
     flat = free == 0
     if flat and order is not None and index != order + 1:
         notes.append(f"flatness order r = {order} but index {index} != r + 1; the test point may be singular.")
-    eigenvalues, eig_note = _zero_dynamics(problem)
+    eigenvalues, eig_note = _zero_dynamics(problem, rest)
+    notes += _far_rest_note(problem, rest, configurations[-1])
     if eigenvalues is None:
         stability = "undetermined" if not flat else "none"
         eigenvalues = np.zeros(0)
@@ -371,6 +460,9 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
         test_time=float(t_test),
         free_states_by_level=free_by_level,
         warnings=notes,
+        rank_gaps=rank_gaps,
+        rest_configuration=None if rest is None else [float(x) for x in rest[0]],
+        rest_inputs=None if rest is None else [float(x) for x in rest[1]],
     )
     for note in notes:
         warnings.warn(note, ServoconWarning, stacklevel=2)

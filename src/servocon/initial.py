@@ -35,20 +35,118 @@ class InitialState:
     array_point: np.ndarray  # consistent (x, x', ..., x^(level+1)) of the derivative array at the index level
 
 
-def static_equilibrium(problem, y: np.ndarray, q_guess=None) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(q, u)`` with ``Phi(q) = y`` and ``g(q, 0) - k(q, 0) + B(q) u = 0``, or None if there is none nearby."""
-    f, m = problem.n_coordinates, problem.n_inputs
+def static_equilibrium(problem, y: np.ndarray, q_guess=None, path=()) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(q, u)`` with ``Phi(q) = y`` and ``g(q, 0) - k(q, 0) + B(q) u = 0`` on the branch of equilibria
+    connected to ``q_guess`` (default: the model's nominal configuration), or None if that branch does not
+    reach ``y``.
+
+    Static equilibria have branches (a pendulum hangs or stands), and a Newton search started far from
+    one may land on another (a hanging pendulum was found at phi = 59 pi, inverted).  So the equilibrium
+    is *followed* instead: first from ``q_guess`` to the outputs it has, then through the outputs ``path``
+    (e.g. samples of the prescribed motion) to ``y``, by :func:`_continue`.  The result is reported as
+    found (angles are not wrapped).
+    """
+    residual, jacobian = problem.compiled.static_equations
+    p = problem.parameter_vector
+    q0 = problem._q(problem.model.nominal_configuration if q_guess is None else q_guess)
+    z = np.concatenate([q0, _balancing_inputs(problem, q0)])
+    outputs = [problem.output(q0), *(np.asarray(w, dtype=float).ravel() for w in path), np.asarray(y, float).ravel()]
+    f = problem.n_coordinates
+    for target in outputs:
+        z = _continue(
+            lambda zz, yy=target: np.array(residual(zz, yy, p)).ravel(),
+            lambda zz, yy=target: np.array(jacobian(zz, yy, p)),
+            z,
+            f,
+        )
+        if z is None:
+            return None
+    return z[:f], z[f:]
+
+
+def nearest_equilibrium(problem, y: np.ndarray, q_guess) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(q, u)`` of a static equilibrium at outputs ``y`` by Gauss-Newton from the configuration nearest
+    ``q_guess`` with those outputs: whichever branch the iteration lands on (compare
+    :func:`static_equilibrium`, which follows one)."""
     residual, jacobian = problem.compiled.static_equations
     p = problem.parameter_vector
     q0 = problem.configuration_for_output(y, q_guess)
     outcome = gauss_newton(
         lambda z: np.array(residual(z, y, p)).ravel(),
         lambda z: np.array(jacobian(z, y, p)),
-        np.concatenate([q0, np.zeros(m)]),
+        np.concatenate([q0, np.zeros(problem.n_inputs)]),
     )
-    if not outcome.converged:
-        return None
-    return outcome.x[:f], outcome.x[f:]
+    f = problem.n_coordinates
+    return (outcome.x[:f], outcome.x[f:]) if outcome.converged else None
+
+
+def _balancing_inputs(problem, q: np.ndarray) -> np.ndarray:
+    """The inputs that balance as much of the static force at ``q`` as they can (least squares)."""
+    _, k, g, B = problem._dynamics(q)
+    return np.linalg.lstsq(B, k - g, rcond=None)[0]
+
+
+# Continuation of static equilibria: first step, smallest step and the growth after an easy step, as
+# fractions of the homotopy parameter mu in [0, 1].
+CONTINUATION_FIRST_STEP = 0.125
+CONTINUATION_MIN_STEP = 2.0**-14
+# Corrector: Newton iterations allowed per step (more means the step left the branch's neighbourhood),
+# and the largest correction accepted, relative to the predictor's move (a larger one is a jump to
+# another branch) and absolutely (pi: half a turn of an angle).
+CORRECTOR_MAX_ITERATIONS = 8
+CORRECTOR_RATIO = 0.5
+CORRECTOR_MAX_MOVE = np.pi
+# Converged: max-norm of the correction relative to 1 + |z|.
+CORRECTOR_TOL = 1e-12
+
+
+def _continue(residual, jacobian, z0: np.ndarray, f: int) -> np.ndarray | None:
+    """A zero of ``residual`` connected to ``z0``: the Newton homotopy ``R(z) - (1 - mu) R(z0) = 0`` followed
+    from ``mu = 0`` (``z = z0``) to ``mu = 1`` with a tangent predictor and a Newton corrector (minimum-norm
+    least-squares steps, so that a family of neutral equilibria does not stop it).  A step whose corrector
+    needs many iterations or moves far from the predictor is halved; None when the step gets too small
+    (a fold of the branch: the equilibrium disappears on the way).  ``z = (q, u)``, ``q`` of size ``f``: the
+    moves of ``q`` and of ``u`` are judged separately (their units differ)."""
+    groups = (slice(0, f), slice(f, None))
+    r0 = residual(z0)
+    z, mu, step = np.array(z0, dtype=float), 0.0, CONTINUATION_FIRST_STEP
+    while mu < 1.0:
+        step = min(step, 1.0 - mu)
+        tangent = np.linalg.lstsq(jacobian(z), -r0, rcond=None)[0]
+        predicted = z + step * tangent
+        corrected = _correct(residual, jacobian, predicted, r0, 1.0 - (mu + step))
+        if corrected is not None and _near_predictor(corrected, predicted, step * tangent, groups):
+            z, mu, step = corrected, mu + step, 2 * step
+        elif step <= CONTINUATION_MIN_STEP:
+            return None
+        else:
+            step /= 2
+    return z
+
+
+def _near_predictor(corrected, predicted, predictor_move, groups) -> bool:
+    """The corrector stayed on the followed branch: in each group its move is at most
+    ``CORRECTOR_RATIO`` of the predictor's (plus rounding), and no coordinate moved by ``CORRECTOR_MAX_MOVE``."""
+    move = np.abs(corrected - predicted)
+    for group in groups:
+        floor = 1e-9 * (1 + np.abs(predicted[group]))  # a predictor already on the branch
+        limit = CORRECTOR_RATIO * np.max(np.abs(predictor_move[group]), initial=0.0) + floor
+        if np.any(move[group] > limit):
+            return False
+    return bool(np.all(move[groups[0]] < CORRECTOR_MAX_MOVE))
+
+
+def _correct(residual, jacobian, z, r0, weight) -> np.ndarray | None:
+    """Newton on ``R(z) - weight R(z0) = 0`` from the predictor ``z``."""
+    for _ in range(CORRECTOR_MAX_ITERATIONS):
+        r = residual(z) - weight * r0
+        if not np.all(np.isfinite(r)):
+            return None
+        dz = np.linalg.lstsq(jacobian(z), -r, rcond=None)[0]
+        z = z + dz
+        if np.max(np.abs(dz) / (1 + np.abs(z))) <= CORRECTOR_TOL:
+            return z
+    return None
 
 
 def accelerations(problem, q, v, u) -> np.ndarray:

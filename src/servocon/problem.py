@@ -11,25 +11,29 @@ import sympy as sp
 from servocon.compiled import CompiledProblem
 from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
 from servocon.model import MechanicalModel
+from servocon.singularity import (
+    RANK_RTOL,
+    mass_matrix_rank,
+    scaled_input_matrix,
+    scaled_output_jacobian,
+)
 from servocon.solvers.newton import gauss_newton
 from servocon.trajectory import Trajectory
 
-# Relative singular-value threshold for numerical ranks of M, B, H and Y at a
-# configuration.  Entries of these matrices are O(1)-scaled physical
-# quantities; 1e-9 leaves room for rounding of O(1e-16) relative amplified by
-# condition numbers up to 1e6 while still seeing a true rank drop.
-RANK_RTOL = 1e-9
 
+def numerical_rank(matrix: np.ndarray, rtol: float = RANK_RTOL, scale: float | None = None) -> int:
+    """Rank by SVD: singular values above ``rtol * scale`` count, ``scale`` defaulting to ``sigma_max``.
 
-def numerical_rank(matrix: np.ndarray, rtol: float = RANK_RTOL) -> int:
-    """Rank by SVD: singular values above ``rtol * sigma_max`` count."""
+    A default (relative) scale cannot see a 1 x 1 matrix vanish; give the size the matrix would have from
+    its factors (see :mod:`servocon.singularity`, which does so for ``M``, ``H`` and ``Y``)."""
     matrix = np.atleast_2d(np.asarray(matrix, dtype=float))
     if matrix.size == 0:
         return 0
     s = np.linalg.svd(matrix, compute_uv=False)
-    if s[0] == 0:
+    scale = s[0] if scale is None else scale
+    if scale == 0:
         return 0
-    return int(np.sum(s > rtol * s[0]))
+    return int(np.sum(s > rtol * scale))
 
 
 class ServoConstraintProblem:
@@ -236,20 +240,25 @@ class ServoConstraintProblem:
                     f"{name} is not finite at the nominal configuration q = {q.tolist()}; "
                     f"check the model's nominal_configuration and parameters."
                 )
-        if numerical_rank(M) < self.n_coordinates:
+        # Ranks in inertia-scaled coordinates, with unit-size outputs and inputs (servocon.singularity): a
+        # heavy and a light body, an angle and a length, a force and a torque do not look rank deficient.
+        rank_M = mass_matrix_rank(M)
+        if rank_M < self.n_coordinates:
             raise ModelError(
                 f"The mass matrix M is singular at the nominal configuration q = {q.tolist()} "
-                f"(rank {numerical_rank(M)} < f = {self.n_coordinates}). Every coordinate needs inertia: "
+                f"(rank {rank_M} < f = {self.n_coordinates}). Every coordinate needs inertia: "
                 f"check the kinetic energy, the mass parameters, or choose a regular nominal configuration."
             )
-        if numerical_rank(B) < self.n_inputs:
+        rank_B = numerical_rank(scaled_input_matrix(B, M), scale=1.0)
+        if rank_B < self.n_inputs:
             raise ModelError(
-                f"The input matrix B has rank {numerical_rank(B)} < m = {self.n_inputs} at q = {q.tolist()}: "
+                f"The input matrix B has rank {rank_B} < m = {self.n_inputs} at q = {q.tolist()}: "
                 f"some inputs act in the same direction. Remove redundant inputs."
             )
-        if numerical_rank(H) < self.n_inputs:
+        rank_H = numerical_rank(scaled_output_jacobian(H, M), scale=1.0)
+        if rank_H < self.n_inputs:
             raise ModelError(
-                f"The output Jacobian H = dPhi/dq has rank {numerical_rank(H)} < m = {self.n_inputs} at "
+                f"The output Jacobian H = dPhi/dq has rank {rank_H} < m = {self.n_inputs} at "
                 f"q = {q.tolist()}: the outputs are not independent. Choose independent outputs."
             )
 

@@ -1,0 +1,166 @@
+"""Scaled rank tests of ``M``, ``H`` and ``Y = H M^-1 B``, and control singularities along a motion.
+
+A singular value compared with the largest one cannot see a 1 x 1 matrix
+vanish: ``Y = 1e-16`` has "rank 1".  Here each matrix is measured against the
+sizes of its factors instead, in units set by the physics of each row and
+column:
+
+* coordinates are scaled by their inertia, ``D = diag(M)^-1/2``, so that
+  ``M^ = D M D`` has a unit diagonal (an angle and a length, a heavy and a
+  light body become comparable);
+* each output (row of ``H D``) and each input (column of ``D B``) is scaled
+  to unit norm.
+
+Then ``Y^ = H^ M^^-1 B^`` is ``Y`` with rescaled inputs and outputs (same
+rank), and its singular values are divided by ``||H^|| ||M^^-1|| ||B^||``,
+the largest value ``Y^`` can have.  The rounding error of ``Y^`` is about
+``eps cond(M^)`` on that scale, so a threshold of :data:`RANK_RTOL` leaves
+room for condition numbers up to ~1e6 and still sees a true rank drop.
+All functions take single matrices or stacks ``(N, rows, cols)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from servocon.exceptions import ControlSingularityError
+
+# Scaled singular values above this count for the rank (see the module docstring).
+RANK_RTOL = 1e-9
+# ... and along a computed motion, where the factors come from integrated states (a little noisier).
+SINGULARITY_RTOL = 1e-8
+# Floor of a "dropped" singular value in a rank gap: rounding of a unit-scaled matrix.
+GAP_FLOOR = np.finfo(float).eps
+
+
+def _unit_columns(A: np.ndarray) -> np.ndarray:
+    norms = np.linalg.norm(A, axis=-2, keepdims=True)
+    return A / np.where(norms > 0, norms, 1.0)
+
+
+def inertia_scales(M: np.ndarray) -> np.ndarray:
+    """``diag(M)^-1/2`` (coordinates without inertia get 0: their rows and columns vanish)."""
+    d = np.diagonal(M, axis1=-2, axis2=-1)
+    return np.where(d > 0, 1.0 / np.sqrt(np.where(d > 0, d, 1.0)), 0.0)
+
+
+def scaled_mass_eigenvalues(M: np.ndarray) -> np.ndarray:
+    """Eigenvalues (ascending) of ``D M D``, ``D = diag(M)^-1/2``: 1 on average, 0 where M is singular."""
+    D = inertia_scales(M)
+    return np.linalg.eigvalsh(D[..., :, None] * M * D[..., None, :])
+
+
+def scaled_output_jacobian(H: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``H D`` with unit rows: each output per unit of each coordinate's inertia-scaled motion."""
+    return np.swapaxes(_unit_columns(np.swapaxes(H * inertia_scales(M)[..., None, :], -1, -2)), -1, -2)
+
+
+def scaled_input_matrix(B: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``D B`` with unit columns."""
+    return _unit_columns(inertia_scales(M)[..., :, None] * B)
+
+
+@dataclass(frozen=True)
+class DecouplingValues:
+    """Scaled singular values of ``Y`` (descending) and the sign of ``det Y^`` (square ``Y`` only, else 0)."""
+
+    singular_values: np.ndarray
+    det_sign: np.ndarray
+
+
+def decoupling_singular_values(H: np.ndarray, M: np.ndarray, B: np.ndarray) -> DecouplingValues:
+    """Singular values of ``Y = H M^-1 B`` divided by ``||H^|| ||M^^-1|| ||B^||`` (module docstring)."""
+    D = inertia_scales(M)
+    Ms = D[..., :, None] * M * D[..., None, :]
+    Hs, Bs = scaled_output_jacobian(H, M), scaled_input_matrix(B, M)
+    lowest = np.linalg.eigvalsh(Ms)[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Y = Hs @ np.linalg.solve(Ms, Bs)
+        scale = np.linalg.norm(Hs, 2, axis=(-2, -1)) * np.linalg.norm(Bs, 2, axis=(-2, -1)) / lowest
+        s = np.linalg.svd(Y, compute_uv=False) / scale[..., None]
+    sign = np.sign(np.linalg.det(Y)) if Y.shape[-1] == Y.shape[-2] else np.zeros(Y.shape[:-2])
+    return DecouplingValues(np.where(np.isfinite(s), s, 0.0), sign)
+
+
+def rank_from_values(s: np.ndarray, rtol: float = RANK_RTOL) -> tuple[int, float]:
+    """``(rank, gap)`` from scaled singular values (descending, largest possible 1): the values above
+    ``rtol`` count; the gap is the last kept value over the first dropped one (1 and :data:`GAP_FLOOR`
+    stand in where there is none)."""
+    s = np.asarray(s, dtype=float)
+    rank = int(np.sum(s > rtol))
+    kept = s[rank - 1] if rank else 1.0
+    dropped = s[rank] if rank < s.size else 0.0
+    return rank, float(kept / max(dropped, GAP_FLOOR))
+
+
+def decoupling_rank(H: np.ndarray, M: np.ndarray, B: np.ndarray, rtol: float = RANK_RTOL) -> tuple[int, float]:
+    """``(rank Y, gap)`` at one configuration (:func:`decoupling_singular_values`, :func:`rank_from_values`)."""
+    return rank_from_values(decoupling_singular_values(H, M, B).singular_values, rtol)
+
+
+def mass_matrix_rank(M: np.ndarray, rtol: float = RANK_RTOL) -> int:
+    """Rank of ``M`` from the eigenvalues of ``D M D`` (whose largest is at least 1)."""
+    e = scaled_mass_eigenvalues(M)
+    return int(np.sum(e > rtol * max(float(e[-1]), 1.0))) if e.size else 0
+
+
+def singular_crossing(t: np.ndarray, signed: np.ndarray, tol: float) -> tuple[int, float] | None:
+    """``(i, t*)``: where the signed smallest singular value ``signed`` (sampled at ``t``) reaches zero
+    between samples: a sign change between ``i`` and ``i + 1``, or a parabola through three samples
+    around a local minimum of ``|signed|`` whose vertex reaches ``tol`` (a double root, ``Y ~ (t - t*)^2``,
+    that no sample hits).  None if neither happens."""
+    change = np.nonzero(signed[:-1] * signed[1:] < 0)[0]
+    first = (int(change[0]), float(t[change[0]])) if change.size else None
+    a = np.abs(signed)
+    minima = np.nonzero((a[1:-1] <= a[:-2]) & (a[1:-1] <= a[2:]))[0] + 1
+    for i in minima:
+        if first is not None and i > first[0]:
+            break
+        c2, c1, c0 = np.polyfit(t[i - 1 : i + 2] - t[i], signed[i - 1 : i + 2], 2)
+        if c2 * c0 <= 0:  # opens away from zero: no root near this minimum
+            continue
+        vertex = -c1 / (2 * c2)
+        if abs(vertex) <= t[i + 1] - t[i - 1] and abs(c0 - c1**2 / (4 * c2)) <= tol:
+            return int(i), float(t[i] + vertex)
+    return first
+
+
+def check_along(problem, t, Q, H, M, B, p: int, actuated=(), rtol: float = SINGULARITY_RTOL) -> None:
+    """Raise :class:`ControlSingularityError` where, along ``(t, Q)``, ``rank Y`` falls below ``p`` (the
+    rank the solution's structure is built on) or the ``H_a`` of the partition ``actuated`` is singular."""
+    names = problem.model.coordinate_names
+    if p > 0:
+        values = decoupling_singular_values(H, M, B)
+        s = values.singular_values[:, p - 1]
+        bad = np.nonzero(s <= rtol)[0]
+        crossing = singular_crossing(t, values.det_sign * s, rtol) if p == H.shape[1] else None
+        if bad.size and (crossing is None or bad[0] <= crossing[0]):
+            raise _decoupling_error(problem, t[bad[0]], Q[bad[0]], s[bad[0]], p)
+        if crossing is not None:
+            i, when = crossing
+            raise _decoupling_error(problem, when, Q[i], s[i], p, between=(t[i], t[min(i + 1, len(t) - 1)]))
+    if actuated:
+        Ha = H[:, :, list(actuated)]
+        s = np.linalg.svd(Ha, compute_uv=False)[:, -1] / np.maximum(np.linalg.norm(H, 2, axis=(1, 2)), 1e-300)
+        bad = np.nonzero(s <= rtol)[0]
+        if bad.size:
+            i = bad[0]
+            raise ControlSingularityError(
+                f"H_a of the partition q_a = {[names[j] for j in actuated]} is singular at t = {t[i]:.6g} s "
+                f"(q = {np.round(Q[i], 6).tolist()}; smallest singular value {s[i]:.2e} of ||H||): the outputs no "
+                f"longer determine these coordinates. Give another partition (partition=[...])."
+            )
+
+
+def _decoupling_error(problem, t, q, s, p, between=None) -> ControlSingularityError:
+    where = f"t = {t:.6g} s" if between is None else f"t = {t:.6g} s (between the samples {between[0]:.6g} and " \
+        f"{between[1]:.6g} s)"
+    return ControlSingularityError(
+        f"Y = H M^-1 B of '{problem.name}' becomes singular at {where}, q = {np.round(q, 6).tolist()}: its "
+        f"singular value {p} has fallen to {s:.2e} of the size of its factors ||H|| ||M^-1|| ||B|| (rank "
+        f"{p} is needed). The inputs lose their action on the outputs there (a control singularity), and "
+        f"the computed inputs would be unbounded. Choose another output point (one whose Y keeps its sign "
+        f"along the motion, e.g. nearer the actuated coordinates), another trajectory, or change the design."
+    )
