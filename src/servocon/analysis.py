@@ -212,7 +212,7 @@ def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], lis
             f"the realization changes along the motion (control singularity)."
         )
     p = max(ranks)
-    return p, (min(ranks), p), notes, max(g for r, g in zip(ranks, gaps) if r == p)
+    return p, (min(ranks), p), notes, max(g for r, g in zip(ranks, gaps, strict=True) if r == p)
 
 
 def _rest_singularity_notes(problem, p: int, rests: dict) -> tuple[list[str], dict[str, float]]:

@@ -31,6 +31,9 @@ from servocon.exceptions import ControlSingularityError
 RANK_RTOL = 1e-9
 # ... and along a computed motion, where the factors come from integrated states (a little noisier).
 SINGULARITY_RTOL = 1e-8
+# Singular value of Y at a solver failure, relative to its value at the start, below which the failure is
+# attributed to a control singularity (Y -> singular makes the step equations singular before Y reaches 0).
+NEAR_SINGULAR_RTOL = 0.1
 # Floor of a "dropped" singular value in a rank gap: rounding of a unit-scaled matrix.
 GAP_FLOOR = np.finfo(float).eps
 
@@ -164,3 +167,27 @@ def _decoupling_error(problem, t, q, s, p, between=None) -> ControlSingularityEr
         f"the computed inputs would be unbounded. Choose another output point (one whose Y keeps its sign "
         f"along the motion, e.g. nearer the actuated coordinates), another trajectory, or change the design."
     )
+
+
+def decoupling_value(problem, q: np.ndarray, p: int) -> float:
+    """Singular value ``p`` of ``Y(q)``, scaled (:func:`decoupling_singular_values`)."""
+    M, _, _, B = problem._dynamics(q)
+    return float(decoupling_singular_values(problem.output_jacobian(q), M, B).singular_values[p - 1])
+
+
+def explain_failure(problem, p: int, t: float, q: np.ndarray, q_start: np.ndarray, stability: str, failure) -> None:
+    """Raise :class:`ControlSingularityError` from ``failure`` (a solver that stopped at ``t``, ``q``) when
+    singular value ``p`` of ``Y`` has fallen there below :data:`NEAR_SINGULAR_RTOL` of its value at the
+    start ``q_start``: ``Y`` -> singular makes the step equations singular well before ``Y`` reaches zero."""
+    if p == 0:
+        return
+    now, start = decoupling_value(problem, q, p), decoupling_value(problem, q_start, p)
+    ratio = now / max(start, np.finfo(float).tiny)
+    if ratio < NEAR_SINGULAR_RTOL or now <= SINGULARITY_RTOL:
+        raise ControlSingularityError(
+            f"Y = H M^-1 B becomes singular at t = {t:.6g} s (its singular value {p} has fallen to {ratio:.1e} "
+            f"of its initial value, {now:.1e} of the size of its factors, at q = {np.round(q, 6).tolist()}): the "
+            f"inputs lose their direct action on the outputs and the realization changes. This is where the "
+            f"internal dynamics has carried the system (see the analysis: internal dynamics {stability}); choose "
+            f"another output point, or change the design, so that Y keeps its sign along the motion. [{failure}]"
+        ) from failure

@@ -10,11 +10,19 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, TrajectoryError
+from servocon.exceptions import (
+    ControlSingularityError,
+    ConvergenceError,
+    OptionError,
+    RealizationError,
+    ServoconWarning,
+    TrajectoryError,
+)
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
 from servocon.result import Result, SolverStats
+from servocon.singularity import check_along, explain_failure
 from servocon.solvers.bdf import BDF
 from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.radau import RadauIIA
@@ -24,13 +32,6 @@ FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
 # "auto" uses DAE (15) while its index (that of DAE 11 minus two) is at most
 # this: BDF and Radau keep (or nearly keep) their orders there.
 AUTO_PROJECTION_MAX_INDEX = 2
-# Relative smallest singular value of Y (ode) or H_a (partitioned formulations)
-# below which the formulation is singular along the computed motion.
-SINGULARITY_RTOL = 1e-8
-# sigma_min of Y at a Newton failure, relative to its initial value, below
-# which the failure is attributed to a control singularity (Y -> singular makes
-# the step equations singular well before Y reaches zero).
-NEAR_SINGULAR_RTOL = 0.1
 # From this index on, BDF-k (k > 1) and Radau IIA are dominated by rounding
 # noise amplified like dt^-(index-1) (measured on the two-mass system, DAE 11).
 HIGH_INDEX = 5
@@ -122,25 +123,24 @@ def _batched(problem, Q, V, U):
     return Phi[..., 0], H, h[..., 0], A, M, B
 
 
-def _check_singularity(problem, formulation: str, actuated, t, Q, H, M, B):
-    """Raise where Y (``formulation="ode"``) or H_a (partitioned formulations: ``actuated`` coordinates) becomes
-    singular along the motion."""
-    if formulation == "ode":
-        Y = H @ np.linalg.solve(M, B)
-        matrices, what = Y, "Y = H M^-1 B"
-        advice = "the realization is not orthogonal there; use formulation='projection' or 'coordinates'."
-    elif actuated:
-        matrices, what = H[:, :, list(actuated)], "H_a"
-        names = [problem.model.coordinate_names[i] for i in actuated]
-        advice = f"the partition q_a = {names} is not valid there; give another partition."
-    else:
-        return
-    s = np.linalg.svd(matrices, compute_uv=False)
-    scale = np.maximum(s[:, 0], np.finfo(float).tiny)
-    bad = np.nonzero(s[:, -1] / scale <= SINGULARITY_RTOL)[0]
-    if bad.size:
-        i = bad[0]
-        raise RealizationError(f"{what} is singular at t = {t[i]:.6g} s (q = {np.round(Q[i], 6).tolist()}): {advice}")
+def _needed_rank(analysis, formulation: str) -> int:
+    """The rank of Y the route's structure is built on: m for ODE (13), else the analysed p (index and
+    internal dynamics change where rank Y drops below it)."""
+    return analysis.m if formulation == "ode" else analysis.p
+
+
+def _check_singularity(problem, p: int, actuated, t, Q, H, M, B):
+    """Raise :class:`ControlSingularityError` where, along the motion, rank Y falls below ``p`` or the ``H_a``
+    of the partition (``actuated`` coordinates) is singular (:func:`servocon.singularity.check_along`)."""
+    check_along(problem, t, Q, H, M, B, p, actuated)
+
+
+def _check_start(problem, p: int, t0: float, q0, actuated=()) -> None:
+    """The same check at the consistent start, before integrating: a Y that vanishes at rest (an output
+    point at the centre of percussion of a hanging pendulum) is refused there, naming t0."""
+    M, _, _, B = problem._dynamics(q0)
+    H = problem.output_jacobian(q0)
+    check_along(problem, np.array([t0]), np.array([q0]), H[None], M[None], B[None], p, actuated)
 
 
 def solve(
@@ -235,6 +235,7 @@ def solve(
     t0, t_end = _time_span(problem, t_end, dt)
     init = _initial_state(problem, analysis, t0, initial_state)
     actuated = choose_partition(problem, init.q, partition) if formulation in ("projection", "coordinates") else ()
+    _check_start(problem, _needed_rank(analysis, formulation), t0, init.q, actuated)
     form = BUILDERS[formulation](problem, analysis.index, actuated)
     x0 = form.assemble(init.q, init.v, init.u, init.a)
     if form.system.index >= HIGH_INDEX and method != "euler":
@@ -268,7 +269,7 @@ def solve(
     t, X = output.t, output.x
     Q, V, U = form.split(X)
     Phi, H, h, A, M, B = _batched(problem, Q, V, U)
-    _check_singularity(problem, form.name, form.actuated, t, Q, H, M, B)
+    _check_singularity(problem, _needed_rank(analysis, form.name), form.actuated, t, Q, H, M, B)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     info = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
     info["loop"] = output.compiled
@@ -316,11 +317,17 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
     t0, t_end = _time_span(problem, t_end, dt)
     times = _output_grid(t0, t_end, dt)
     init = _initial_state(problem, analysis, t0, initial_state)
-    X, cvodes = integrate_ode(problem, times, np.concatenate([init.q, init.v]), rtol, atol)
+    _check_start(problem, analysis.m, t0, init.q)  # a singular Y at t0 would make CVODES fail with a NaN
+    x0 = np.concatenate([init.q, init.v])
+    try:
+        X, cvodes = integrate_ode(problem, times, x0, rtol, atol)
+    except ConvergenceError as failure:
+        _explain_cvodes_failure(problem, analysis, times, x0, rtol, atol, failure)
+        raise
     f = problem.n_coordinates
     Q, V = X[:, :f], X[:, f:]
     Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
-    _check_singularity(problem, "ode", (), times, Q, H, M, B)
+    _check_singularity(problem, analysis.m, (), times, Q, H, M, B)
     reference = problem.trajectory.derivatives(times, 2)
     A, U = saddle_point_solution(M, k, g, B, H, h, reference[2])
     if not all(np.all(np.isfinite(a)) for a in (Q, V, U)):
@@ -347,6 +354,30 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
         integration_seconds=cvodes["integration_seconds"],
     )
     return build_result(problem, times, Q, V, U, stats, info, (Phi[..., 0], H, h[..., 0], A), reference)
+
+
+def _explain_cvodes_failure(problem, analysis, times, x0, rtol, atol, failure) -> None:
+    """CVODES returns nothing when it fails; integrate again up to the output point before the time it
+    reached (``failure.t_failed``) and attribute the failure to Y where Y is singular along that motion,
+    or near singular at its end (:func:`servocon.singularity.explain_failure`)."""
+    from servocon.solvers.sundials import integrate_ode
+
+    t_failed = getattr(failure, "t_failed", None)
+    before = times[times < t_failed] if t_failed is not None else times[:0]
+    if before.size < 2:
+        return
+    try:
+        X = integrate_ode(problem, before, x0, rtol, atol)[0]
+    except ConvergenceError:
+        return
+    f = problem.n_coordinates
+    Q, V = X[:, :f], X[:, f:]
+    _, H, _, M, _, _, B = problem.compiled.along(Q, V, problem.parameter_vector)
+    try:
+        _check_singularity(problem, analysis.m, (), before, Q, H, M, B)
+    except ControlSingularityError as singular:
+        raise singular from failure
+    explain_failure(problem, analysis.m, before[-1], Q[-1], Q[0], analysis.internal_dynamics, failure)
 
 
 def _automatic_formulation(analysis, method: str | None) -> str:
@@ -401,6 +432,7 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
     F, z, Y, p = problem.compiled.derivative_array.expression(level)
     F = ca.substitute(F, p, ca.DM(problem.parameter_vector))
     init = _initial_state(problem, analysis, t0, initial_state)
+    _check_start(problem, analysis.p, t0, init.q)
     # The level-`level` array is a prefix (rows and unknowns) of the index-level one the initial state solved.
     z0 = init.array_point[: z.numel()]
     times = _output_grid(t0, t_end, dt)
@@ -408,6 +440,9 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
         (F, z, Y), 2 * f + m, d, exogenous_function(problem, level), z0, order=options["order"]
     )
     X, stats = solver.run(times)
+    Q, V = X[:, :f], X[:, f : 2 * f]
+    _, H, _, M, _, _, B = problem.compiled.along(Q, V, problem.parameter_vector)
+    _check_singularity(problem, analysis.p, (), times, Q, H, M, B)  # the array's structure needs rank Y = p
     stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
     info = provenance(
         problem,
@@ -431,21 +466,11 @@ def _version() -> str:
 
 
 def _explain_failure(problem, analysis, form, solver, failure) -> None:
-    """Turn a Newton failure at a control singularity into the RealizationError it is."""
+    """Turn a Newton failure at a control singularity into the :class:`ControlSingularityError` it is."""
     q = form.split(solver.x)[0]
-    if analysis.realization == "orthogonal":
-        sigma = np.linalg.svd(problem.decoupling_matrix(q), compute_uv=False)
-        initial = np.linalg.svd(problem.decoupling_matrix(form.split(solver.states[0])[0]), compute_uv=False)
-        ratio = sigma[-1] / max(initial[-1], np.finfo(float).tiny)
-        if ratio < NEAR_SINGULAR_RTOL:
-            raise RealizationError(
-                f"Y = H M^-1 B becomes singular at t = {solver.t:.6g} s (its smallest singular value has fallen "
-                f"to {ratio:.1e} of its initial value, at "
-                f"q = {np.round(q, 6).tolist()}): the inputs lose their direct action on the outputs and the "
-                f"realization stops being orthogonal. This is where the internal dynamics has carried the system "
-                f"(see the analysis: internal dynamics {analysis.internal_dynamics}); change the outputs or the "
-                f"design so that Y keeps its sign along the motion. [{failure}]"
-            ) from failure
+    q_start = form.split(solver.states[0])[0]
+    p = _needed_rank(analysis, form.name)
+    explain_failure(problem, p, solver.t, q, q_start, analysis.internal_dynamics, failure)
 
 
 def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None, reference=None) -> Result:

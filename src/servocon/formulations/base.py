@@ -8,7 +8,7 @@ from itertools import combinations
 import casadi as ca
 import numpy as np
 
-from servocon.exceptions import ModelError, RealizationError
+from servocon.exceptions import ControlSingularityError, ModelError
 from servocon.solvers.system import ImplicitSystem
 
 # A partition is usable when the smallest singular value of H_a (and B_a)
@@ -173,7 +173,7 @@ def choose_partition(problem, q0: np.ndarray, given=None) -> tuple[int, ...]:
             raise ModelError(f"partition must name {m} of the coordinates {', '.join(names)}; got {given}.")
         chosen = tuple(names.index(g) for g in given)
         if _smallest_relative_singular_value(H[:, chosen], h_scale) <= PARTITION_RTOL:
-            raise RealizationError(
+            raise ControlSingularityError(
                 f"The partition q_a = {given} has det(H_a) = 0 at the initial configuration: the outputs do not "
                 f"determine these coordinates, so H' of eq. (16) is singular. Choose other actuated coordinates "
                 f"or leave partition=None to choose automatically."
@@ -189,7 +189,10 @@ def choose_partition(problem, q0: np.ndarray, given=None) -> tuple[int, ...]:
         if best_score is None or score > best_score:
             best, best_score = chosen, score
     if best is None:
-        raise RealizationError("No m coordinates have det(H_a) != 0 at the initial configuration; H is singular.")
+        raise ControlSingularityError(
+            "No m coordinates have det(H_a) != 0 at the initial configuration: H is singular there (the outputs "
+            "are not independent at rest); choose other outputs."
+        )
     return best
 
 

@@ -29,6 +29,11 @@ from servocon.exceptions import ConvergenceError
 # ODE (13) of each problem, built once (1-4 ms at f = 3..20): problems are immutable, and the graph
 # serves every grid and tolerance.
 _GRAPHS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# CVODES steps allowed between two output points.  At a control singularity (Y -> 0) the step size falls
+# to ~1e-17 s and every further step is spent there: 10 million of them took 70 s on the arm (kappa = 0.5)
+# before the failure was reported; 100,000 (~1 s) are still far more than a smooth motion needs
+# between outputs (the arm's 12 s at rtol 1e-10 take ~10^4 steps in all).
+MAX_STEPS_PER_OUTPUT = 100_000
 
 
 def ode_right_hand_side(problem) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -56,13 +61,19 @@ def integrate_ode(problem, times: np.ndarray, x0: np.ndarray, rtol: float, atol:
     CVODES run alone)."""
     x, t, rhs = ode_right_hand_side(problem)
     dae = {"x": x, "t": t, "ode": rhs}
-    options = {"abstol": atol, "reltol": rtol, "max_num_steps": 10_000_000}
+    options = {"abstol": atol, "reltol": rtol, "max_num_steps": MAX_STEPS_PER_OUTPUT}
     integrator = ca.integrator("ode13", "cvodes", dae, float(times[0]), list(times[1:]), options)
     start = time.perf_counter()
     try:
         out = integrator(x0=x0)
     except RuntimeError as exc:
-        raise ConvergenceError(f"CVODES failed on ODE (13): {exc}") from exc
+        t_failed = float(integrator.stats().get("tcur", np.nan))
+        failure = ConvergenceError(
+            f"CVODES failed on ODE (13) at t = {t_failed:.6g} s: {exc}. Tighten rtol/atol, or check the model "
+            f"near that time."
+        )
+        failure.t_failed = t_failed  # where CVODES stopped: solve() looks for a singular Y there
+        raise failure from exc
     elapsed = time.perf_counter() - start
     X = np.vstack([x0[None, :], np.array(out["xf"]).T])
     return X, {**integrator.stats(), "integration_seconds": elapsed}
