@@ -12,10 +12,12 @@ column:
   to unit norm.
 
 Then ``Y^ = H^ M^^-1 B^`` is ``Y`` with rescaled inputs and outputs (same
-rank), and its singular values are divided by ``||H^|| ||M^^-1|| ||B^||``,
-the largest value ``Y^`` can have.  The rounding error of ``Y^`` is about
-``eps cond(M^)`` on that scale, so a threshold of :data:`RANK_RTOL` leaves
-room for condition numbers up to ~1e6 and still sees a true rank drop.
+rank), and its singular values are divided by ``||H^|| ||M^^-1 B^||``
+(Frobenius norms), a bound of the largest value ``Y^`` can have (it is
+tighter and cheaper than ``||H^|| ||M^^-1|| ||B^||``).  The rounding error of
+``Y^`` is about ``eps cond(M^)`` on that scale, so a threshold of
+:data:`RANK_RTOL` leaves room for condition numbers up to ~1e6 and still sees
+a true rank drop.
 All functions take single matrices or stacks ``(N, rows, cols)``.
 """
 
@@ -34,6 +36,11 @@ SINGULARITY_RTOL = 1e-8
 # Singular value of Y at a solver failure, relative to its value at the start, below which the failure is
 # attributed to a control singularity (Y -> singular makes the step equations singular before Y reaches 0).
 NEAR_SINGULAR_RTOL = 0.1
+# ... or when, extrapolated from the last two accepted points, it would reach zero within this fraction of
+# the time elapsed since the start (the pointwise Newton of the derivative array fails earlier than BDF).
+NEAR_SINGULAR_HORIZON = 0.05
+# ... provided it has at least halved (a Y that merely oscillates fast is not a singularity).
+HEADING_RTOL = 0.5
 # Floor of a "dropped" singular value in a rank gap: rounding of a unit-scaled matrix.
 GAP_FLOOR = np.finfo(float).eps
 
@@ -74,14 +81,15 @@ class DecouplingValues:
 
 
 def decoupling_singular_values(H: np.ndarray, M: np.ndarray, B: np.ndarray) -> DecouplingValues:
-    """Singular values of ``Y = H M^-1 B`` divided by ``||H^|| ||M^^-1|| ||B^||`` (module docstring)."""
+    """Singular values of ``Y^ = H^ M^^-1 B^`` divided by ``||H^|| ||M^^-1 B^||`` (Frobenius norms; module
+    docstring): at most 1, and rounding of ``Y^`` is ``eps cond(M^)`` of that."""
     D = inertia_scales(M)
     Ms = D[..., :, None] * M * D[..., None, :]
     Hs, Bs = scaled_output_jacobian(H, M), scaled_input_matrix(B, M)
-    lowest = np.linalg.eigvalsh(Ms)[..., 0]
     with np.errstate(divide="ignore", invalid="ignore"):
-        Y = Hs @ np.linalg.solve(Ms, Bs)
-        scale = np.linalg.norm(Hs, 2, axis=(-2, -1)) * np.linalg.norm(Bs, 2, axis=(-2, -1)) / lowest
+        X = np.linalg.solve(Ms, Bs)
+        Y = Hs @ X
+        scale = np.linalg.norm(Hs, axis=(-2, -1)) * np.linalg.norm(X, axis=(-2, -1))
         s = np.linalg.svd(Y, compute_uv=False) / scale[..., None]
     sign = np.sign(np.linalg.det(Y)) if Y.shape[-1] == Y.shape[-2] else np.zeros(Y.shape[:-2])
     return DecouplingValues(np.where(np.isfinite(s), s, 0.0), sign)
@@ -115,7 +123,10 @@ def singular_crossing(t: np.ndarray, signed: np.ndarray, tol: float) -> tuple[in
     around a local minimum of ``|signed|`` whose vertex reaches ``tol`` (a double root, ``Y ~ (t - t*)^2``,
     that no sample hits).  None if neither happens."""
     change = np.nonzero(signed[:-1] * signed[1:] < 0)[0]
-    first = (int(change[0]), float(t[change[0]])) if change.size else None
+    first = None
+    if change.size:  # the linearly interpolated zero
+        i = int(change[0])
+        first = (i, float(t[i] - signed[i] * (t[i + 1] - t[i]) / (signed[i + 1] - signed[i])))
     a = np.abs(signed)
     minima = np.nonzero((a[1:-1] <= a[:-2]) & (a[1:-1] <= a[2:]))[0] + 1
     for i in minima:
@@ -146,23 +157,26 @@ def check_along(problem, t, Q, H, M, B, p: int, actuated=(), rtol: float = SINGU
             raise _decoupling_error(problem, when, Q[i], s[i], p, between=(t[i], t[min(i + 1, len(t) - 1)]))
     if actuated:
         Ha = H[:, :, list(actuated)]
-        s = np.linalg.svd(Ha, compute_uv=False)[:, -1] / np.maximum(np.linalg.norm(H, 2, axis=(1, 2)), 1e-300)
+        s = np.linalg.svd(Ha, compute_uv=False)[:, -1] / np.maximum(np.linalg.norm(H, axis=(1, 2)), 1e-300)
         bad = np.nonzero(s <= rtol)[0]
         if bad.size:
             i = bad[0]
             raise ControlSingularityError(
                 f"H_a of the partition q_a = {[names[j] for j in actuated]} is singular at t = {t[i]:.6g} s "
-                f"(q = {np.round(Q[i], 6).tolist()}; smallest singular value {s[i]:.2e} of ||H||): the outputs no "
+                f"(q = {np.round(Q[i], 6).tolist()}; smallest singular value {s[i]:.2e} of ||H||_F): the outputs no "
                 f"longer determine these coordinates. Give another partition (partition=[...])."
             )
 
 
 def _decoupling_error(problem, t, q, s, p, between=None) -> ControlSingularityError:
-    where = f"t = {t:.6g} s" if between is None else f"t = {t:.6g} s (between the samples {between[0]:.6g} and " \
-        f"{between[1]:.6g} s)"
+    where = (
+        f"t = {t:.6g} s"
+        if between is None
+        else f"t = {t:.6g} s (between the samples {between[0]:.6g} and {between[1]:.6g} s)"
+    )
     return ControlSingularityError(
         f"Y = H M^-1 B of '{problem.name}' becomes singular at {where}, q = {np.round(q, 6).tolist()}: its "
-        f"singular value {p} has fallen to {s:.2e} of the size of its factors ||H|| ||M^-1|| ||B|| (rank "
+        f"singular value {p} has fallen to {s:.2e} of the size of its factors ||H|| ||M^-1 B|| (rank "
         f"{p} is needed). The inputs lose their action on the outputs there (a control singularity), and "
         f"the computed inputs would be unbounded. Choose another output point (one whose Y keeps its sign "
         f"along the motion, e.g. nearer the actuated coordinates), another trajectory, or change the design."
@@ -175,19 +189,29 @@ def decoupling_value(problem, q: np.ndarray, p: int) -> float:
     return float(decoupling_singular_values(problem.output_jacobian(q), M, B).singular_values[p - 1])
 
 
-def explain_failure(problem, p: int, t: float, q: np.ndarray, q_start: np.ndarray, stability: str, failure) -> None:
-    """Raise :class:`ControlSingularityError` from ``failure`` (a solver that stopped at ``t``, ``q``) when
-    singular value ``p`` of ``Y`` has fallen there below :data:`NEAR_SINGULAR_RTOL` of its value at the
-    start ``q_start``: ``Y`` -> singular makes the step equations singular well before ``Y`` reaches zero."""
+def explain_failure(problem, p: int, times, Q, stability: str, failure) -> None:
+    """Raise :class:`ControlSingularityError` from ``failure``, a solver that started at ``times[0], Q[0]``
+    and stopped after the accepted points ``times[1:], Q[1:]`` (the last one or two), when singular value
+    ``p`` of ``Y`` is nearly gone there: below :data:`NEAR_SINGULAR_RTOL` of its value at the start, or heading
+    for zero within
+    :data:`NEAR_SINGULAR_HORIZON` of the time elapsed (linear extrapolation of the last two points).
+    ``Y`` -> singular makes the step equations singular well before ``Y`` reaches zero."""
     if p == 0:
         return
-    now, start = decoupling_value(problem, q, p), decoupling_value(problem, q_start, p)
+    times, Q = np.atleast_1d(np.asarray(times, dtype=float)), np.atleast_2d(Q)
+    values = [decoupling_value(problem, q, p) for q in Q[1:][-2:]]
+    now, start = values[-1], decoupling_value(problem, Q[0], p)
     ratio = now / max(start, np.finfo(float).tiny)
-    if ratio < NEAR_SINGULAR_RTOL or now <= SINGULARITY_RTOL:
+    heading = False
+    if len(values) == 2 and values[0] > now:
+        to_zero = now * (times[-1] - times[-2]) / (values[0] - now)
+        heading = to_zero <= NEAR_SINGULAR_HORIZON * (times[-1] - times[0])
+    if ratio < NEAR_SINGULAR_RTOL or now <= SINGULARITY_RTOL or (heading and ratio < HEADING_RTOL):
         raise ControlSingularityError(
-            f"Y = H M^-1 B becomes singular at t = {t:.6g} s (its singular value {p} has fallen to {ratio:.1e} "
-            f"of its initial value, {now:.1e} of the size of its factors, at q = {np.round(q, 6).tolist()}): the "
-            f"inputs lose their direct action on the outputs and the realization changes. This is where the "
-            f"internal dynamics has carried the system (see the analysis: internal dynamics {stability}); choose "
-            f"another output point, or change the design, so that Y keeps its sign along the motion. [{failure}]"
+            f"Y = H M^-1 B becomes singular at t = {times[-1]:.6g} s (its singular value {p} has fallen to "
+            f"{ratio:.1e} of its initial value, {now:.1e} of the size of its factors, at "
+            f"q = {np.round(Q[-1], 6).tolist()}): the inputs lose their direct action on the outputs and the "
+            f"realization changes. This is where the internal dynamics has carried the system (see the "
+            f"analysis: internal dynamics {stability}); choose another output point, or change the design, so "
+            f"that Y keeps its sign along the motion. [{failure}]"
         ) from failure

@@ -377,7 +377,7 @@ def _explain_cvodes_failure(problem, analysis, times, x0, rtol, atol, failure) -
         _check_singularity(problem, analysis.m, (), before, Q, H, M, B)
     except ControlSingularityError as singular:
         raise singular from failure
-    explain_failure(problem, analysis.m, before[-1], Q[-1], Q[0], analysis.internal_dynamics, failure)
+    explain_failure(problem, analysis.m, before[[0, -2, -1]], Q[[0, -2, -1]], analysis.internal_dynamics, failure)
 
 
 def _automatic_formulation(analysis, method: str | None) -> str:
@@ -439,7 +439,14 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
     solver = DerivativeArraySolver(
         (F, z, Y), 2 * f + m, d, exogenous_function(problem, level), z0, order=options["order"]
     )
-    X, stats = solver.run(times)
+    try:
+        X, stats = solver.run(times)
+    except ConvergenceError as failure:
+        if hasattr(failure, "x_last"):  # Y near singular where the pointwise Newton stopped?
+            times_last = np.concatenate([[t0], failure.t_failed])
+            Q_last = np.vstack([init.q, failure.x_last[:, :f]])
+            explain_failure(problem, analysis.p, times_last, Q_last, analysis.internal_dynamics, failure)
+        raise
     Q, V = X[:, :f], X[:, f : 2 * f]
     _, H, _, M, _, _, B = problem.compiled.along(Q, V, problem.parameter_vector)
     _check_singularity(problem, analysis.p, (), times, Q, H, M, B)  # the array's structure needs rank Y = p
@@ -467,10 +474,11 @@ def _version() -> str:
 
 def _explain_failure(problem, analysis, form, solver, failure) -> None:
     """Turn a Newton failure at a control singularity into the :class:`ControlSingularityError` it is."""
-    q = form.split(solver.x)[0]
     q_start = form.split(solver.states[0])[0]
     p = _needed_rank(analysis, form.name)
-    explain_failure(problem, p, solver.t, q, q_start, analysis.internal_dynamics, failure)
+    times = [solver.times[0], *solver.times[-2:]]
+    Q = [q_start, *(form.split(x)[0] for x in solver.states[-2:])]
+    explain_failure(problem, p, times, Q, analysis.internal_dynamics, failure)
 
 
 def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None, reference=None) -> Result:

@@ -230,11 +230,14 @@ class DerivativeArraySolver:
                 self._select(J, z, Ys[i - 1], T, a0)  # the subsystem may have become singular here
                 converged, z_new, residual = self._newton(z, Ys[i], T, a0, b, reuse=False)
             if not converged:
-                raise ConvergenceError(
+                failure = ConvergenceError(
                     f"Newton on the derivative array did not converge at t = {times[i]:.6g} s (residual "
                     f"{residual:.3e}). The trajectory may pass a singular configuration, or be too fast or not "
                     f"smooth enough for the problem's flatness order."
                 )
+                # The accepted points before the failure, for the caller's diagnosis (a singular Y?).
+                failure.t_failed, failure.x_last = times[max(i - 2, 0) : i].copy(), X[max(i - 2, 0) : i].copy()
+                raise failure
             previous_z, z = z, z_new
             X[i] = z[:n]
         stats = SolverStats(
