@@ -224,6 +224,7 @@ def _synthetic(values):
     [
         (lambda t: t - 0.5005, True),  # a simple zero between two samples: sign change
         (lambda t: 50 * (t - 0.5005) ** 2, True),  # a double zero no sample hits (Y ~ sin^2 phi of a bob)
+        (lambda t: 50 * (t - 0.5005) ** 2 - 1e-6, True),  # two zeros between the same two samples, both > 0
         (lambda t: 50 * (t - 0.5005) ** 2 + 0.05, False),  # a minimum well above zero
         (lambda t: 1.0 + t, False),
     ],
@@ -238,3 +239,18 @@ def test_singularity_between_samples_is_found(shape, singular):
             check_along(problem, t, Q, H, M, B, p=1)
     else:
         check_along(problem, t, Q, H, M, B, p=1)
+
+
+def test_a_nominal_configuration_on_the_inverted_branch_is_followed_there():
+    """The rest is the equilibrium connected to the nominal configuration: started near the top (phi = 3),
+    the continuation ends at the inverted rest phi = pi (reported as found, not wrapped), where the zero
+    dynamics is the closed form with gravity reversed: lambda^2 = +g s / (J_O / m - s a), unstable."""
+    problem = cart_pendulum("bob", 0.3, nominal=[0.0, 3.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ServoconWarning)
+        analysis = problem.analyze()
+    assert analysis.rest_configuration[1] == pytest.approx(np.pi, abs=1e-12)
+    lam = np.sqrt(-closed_form_lambda_squared("bob", 0.3))  # sqrt(g / (L - a)), now real
+    assert analysis.internal_dynamics == "unstable"
+    # Same 5 x 5 pencil as above: rounding of a few ulps (measured ~1e-16).
+    assert np.allclose(sorted(z.real for z in analysis.zero_dynamics_eigenvalues), [-lam, lam], rtol=1e-10)

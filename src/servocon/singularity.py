@@ -128,16 +128,22 @@ def singular_crossing(t: np.ndarray, signed: np.ndarray, tol: float) -> tuple[in
         i = int(change[0])
         first = (i, float(t[i] - signed[i] * (t[i + 1] - t[i]) / (signed[i + 1] - signed[i])))
     a = np.abs(signed)
-    minima = np.nonzero((a[1:-1] <= a[:-2]) & (a[1:-1] <= a[2:]))[0] + 1
-    for i in minima:
-        if first is not None and i > first[0]:
-            break
-        c2, c1, c0 = np.polyfit(t[i - 1 : i + 2] - t[i], signed[i - 1 : i + 2], 2)
-        if c2 * c0 <= 0:  # opens away from zero: no root near this minimum
-            continue
-        vertex = -c1 / (2 * c2)
-        if abs(vertex) <= t[i + 1] - t[i - 1] and abs(c0 - c1**2 / (4 * c2)) <= tol:
-            return int(i), float(t[i] + vertex)
+    i = np.nonzero((a[1:-1] <= a[:-2]) & (a[1:-1] <= a[2:]))[0] + 1  # local minima of |signed|
+    if first is not None:
+        i = i[i <= first[0]]
+    # The parabola through (t[i-1], t[i], t[i+1]) by divided differences: p(x) = b + d1 x + d2 x^2, x = t - t[i].
+    h1, h2 = t[i] - t[i - 1], t[i + 1] - t[i]
+    b, left, right = signed[i], (signed[i] - signed[i - 1]) / h1, (signed[i + 1] - signed[i]) / h2
+    d2 = (right - left) / (h1 + h2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d1 = right - d2 * h2
+        vertex = -d1 / (2 * d2)
+        lowest = np.sign(b) * (b - d1**2 / (4 * d2))  # the vertex's value, positive on the samples' side
+    # Opening towards zero, vertex between the outer samples, and reaching zero (or beyond: two zeros).
+    hit = np.nonzero((d2 * b > 0) & (np.abs(vertex) <= h1 + h2) & (lowest <= tol))[0]
+    if hit.size:
+        j = i[hit[0]]
+        return int(j), float(t[j] + vertex[hit[0]])
     return first
 
 
