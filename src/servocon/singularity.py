@@ -19,6 +19,17 @@ tighter and cheaper than ``||H^|| ||M^^-1|| ||B^||``).  The rounding error of
 :data:`RANK_RTOL` leaves room for condition numbers up to ~1e6 and still sees
 a true rank drop.
 All functions take single matrices or stacks ``(N, rows, cols)``.
+
+What solve() does with it (:func:`check_along`): every route is built on
+``rank Y = p`` (``p = m`` for ODE 13) and, for DAEs (15)/(18), on
+``det H_a != 0``; both are checked at the consistent start before integrating
+and along the computed motion, and a violation raises
+:class:`ControlSingularityError` with the time, the configuration and the
+scaled singular value.  A ``Y`` that vanishes only at rest (the bob of a
+hanging pendulum as output: ``Y ~ sin^2 phi``, so the analysis finds ``p = 1``
+along the motion) is refused at ``t0``: the inputs do not act on the output
+there at all, so no formulation determines them, and a solver that starts
+anyway returns unbounded inputs.  The fix is another output point.
 """
 
 from __future__ import annotations
@@ -82,17 +93,25 @@ class DecouplingValues:
 
 def decoupling_singular_values(H: np.ndarray, M: np.ndarray, B: np.ndarray) -> DecouplingValues:
     """Singular values of ``Y^ = H^ M^^-1 B^`` divided by ``||H^|| ||M^^-1 B^||`` (Frobenius norms; module
-    docstring): at most 1, and rounding of ``Y^`` is ``eps cond(M^)`` of that."""
+    docstring): at most 1, and rounding of ``Y^`` is ``eps cond(M^)`` of that.  Rows with non-finite
+    entries (a diverged state) get NaN: they are no evidence of a singular Y."""
     D = inertia_scales(M)
     Ms = D[..., :, None] * M * D[..., None, :]
     Hs, Bs = scaled_output_jacobian(H, M), scaled_input_matrix(B, M)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    finite = np.all(np.isfinite(Ms), axis=(-2, -1)) & np.all(np.isfinite(Hs), axis=(-2, -1))
+    finite &= np.all(np.isfinite(Bs), axis=(-2, -1))
+    mask = finite[..., None, None]
+    Ms, Hs, Bs = np.where(mask, Ms, np.eye(Ms.shape[-1])), np.where(mask, Hs, 0.0), np.where(mask, Bs, 0.0)
+    try:
         X = np.linalg.solve(Ms, Bs)
-        Y = Hs @ X
-        scale = np.linalg.norm(Hs, axis=(-2, -1)) * np.linalg.norm(X, axis=(-2, -1))
-        s = np.linalg.svd(Y, compute_uv=False) / scale[..., None]
+    except np.linalg.LinAlgError:  # M exactly singular somewhere: least squares there
+        X = np.linalg.pinv(Ms) @ Bs
+    Y = Hs @ X
+    scale = (np.linalg.norm(Hs, axis=(-2, -1)) * np.linalg.norm(X, axis=(-2, -1)))[..., None]
+    values = np.linalg.svd(Y, compute_uv=False)
+    s = np.where(scale > 0, values / np.where(scale > 0, scale, 1.0), 0.0)  # zero factors: Y = 0
     sign = np.sign(np.linalg.det(Y)) if Y.shape[-1] == Y.shape[-2] else np.zeros(Y.shape[:-2])
-    return DecouplingValues(np.where(np.isfinite(s), s, 0.0), sign)
+    return DecouplingValues(np.where(finite[..., None], s, np.nan), np.where(finite, sign, np.nan))
 
 
 def rank_from_values(s: np.ndarray, rtol: float = RANK_RTOL) -> tuple[int, float]:
@@ -162,8 +181,12 @@ def check_along(problem, t, Q, H, M, B, p: int, actuated=(), rtol: float = SINGU
             i, when = crossing
             raise _decoupling_error(problem, when, Q[i], s[i], p, between=(t[i], t[min(i + 1, len(t) - 1)]))
     if actuated:
-        Ha = H[:, :, list(actuated)]
-        s = np.linalg.svd(Ha, compute_uv=False)[:, -1] / np.maximum(np.linalg.norm(H, axis=(1, 2)), 1e-300)
+        finite = np.all(np.isfinite(H), axis=(1, 2))  # diverged rows are no evidence of a singular H_a
+        s = np.full(len(t), np.nan)
+        Ha = H[finite][:, :, list(actuated)]
+        s[finite] = np.linalg.svd(Ha, compute_uv=False)[:, -1] / np.maximum(
+            np.linalg.norm(H[finite], axis=(1, 2)), 1e-300
+        )
         bad = np.nonzero(s <= rtol)[0]
         if bad.size:
             i = bad[0]
