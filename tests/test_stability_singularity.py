@@ -192,6 +192,12 @@ def test_bob_output_singular_at_rest_is_warned_and_refused_by_every_route():
     for route in routes:
         with pytest.raises(ControlSingularityError, match=r"singular at t = 0 s.*Choose another output point"):
             problem.solve(**route)
+    # A 3 s maneuver, on which Radau IIA used to return F up to 312 N (a spike: (mc + m) max|y~''| = 1.6 N
+    # is the scale of this motion) with residuals <= 4e-9: the residuals cannot tell, so the start is refused.
+    slower = problem.with_trajectory(RestToRest([0.0], [1.0], duration=3.0))
+    for method in ("radau", "cvodes"):
+        with pytest.raises(ControlSingularityError, match=r"singular at t = 0 s"):
+            slower.solve(formulation="ode", method=method)
 
 
 def test_arm_control_singularity_along_the_motion_by_every_route():
