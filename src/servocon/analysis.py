@@ -50,22 +50,12 @@ import json
 import warnings
 from dataclasses import asdict, dataclass, field
 
-import casadi as ca
 import numpy as np
-import scipy.linalg
 import sympy as sp
 
 from servocon.exceptions import ConvergenceError, RealizationError, ServoconError, ServoconWarning
-from servocon.initial import nearest_equilibrium, static_equilibrium
-from servocon.problem import numerical_rank
-from servocon.singularity import (
-    RANK_RTOL,
-    decoupling_rank,
-    decoupling_singular_values,
-    mass_matrix_rank,
-    rank_from_values,
-    scaled_output_jacobian,
-)
+from servocon.rest import far_rest_note, rest_equilibria, rest_singularity_notes, zero_dynamics
+from servocon.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
 from servocon.solvers.array import array_rank
 from servocon.solvers.newton import gauss_newton, ruiz_scaling
 
@@ -215,32 +205,6 @@ def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], lis
     return p, (min(ranks), p), notes, max(g for r, g in zip(ranks, gaps, strict=True) if r == p)
 
 
-def _rest_singularity_notes(problem, p: int, rests: dict) -> tuple[list[str], dict[str, float]]:
-    """Notes on control singularities at the rest configurations ``rests`` ({label: q}): Y of rank below
-    ``p`` (the inputs lose their action on the outputs there), or H of rank below m; and the gap of
-    each rest's rank of Y (keys "Y at <label>")."""
-    notes, gaps = [], {}
-    for label, q in rests.items():
-        M, _, _, B = problem._dynamics(q)
-        H = problem.output_jacobian(q)
-        values = decoupling_singular_values(H, M, B).singular_values
-        rank, gaps[f"Y at {label}"] = rank_from_values(values, RANK_RTOL)
-        where = f"at rest at the {label} of the motion (q = {np.round(q, 6).tolist()})"
-        if rank < p:
-            notes.append(
-                f"control singularity {where}: rank(H M^-1 B) = {rank} < p = {p} (singular value {p} is "
-                f"{values[p - 1]:.1e} of the size of its factors). Y is singular where the motion rests, so the "
-                f"inputs there are not determined by the outputs; solve() refuses with ControlSingularityError. "
-                f"Choose another output point (one for which Y does not vanish at rest)."
-            )
-        if numerical_rank(scaled_output_jacobian(H, M), RANK_RTOL, scale=1.0) < problem.n_inputs:
-            notes.append(
-                f"control singularity {where}: H = dPhi/dq loses rank, so no partition q_a has det(H_a) != 0; "
-                f"choose other outputs."
-            )
-    return notes, gaps
-
-
 @dataclass
 class _LevelRanks:
     free_states: int
@@ -294,76 +258,6 @@ def _derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level
     return None, flat_order, free_by_level[-1], free_by_level
 
 
-def _rest_equilibria(problem):
-    """The static equilibria at the start and at the end of the motion, ``((q, u) | None, (q, u) | None)``.
-
-    The start is followed from the nominal configuration (as the consistent start of solve() is); the end
-    from the start through the outputs along the prescribed motion, so that it lies on the branch of
-    equilibria the motion stays on (a hanging pendulum stays hanging) -- where the motion actually ends."""
-    traj = problem.trajectory
-    path = traj(np.linspace(traj.t_start, traj.t_end, RANK_SAMPLES_ALONG_MOTION))
-    start = static_equilibrium(problem, path[0])
-    if start is None:
-        return None, None
-    return start, static_equilibrium(problem, path[-1], q_guess=start[0], path=path[1:-1])
-
-
-def _zero_dynamics(problem, equilibrium) -> tuple[np.ndarray | None, str | None]:
-    """Eigenvalues of the zero dynamics linearised at the rest ``equilibrium = (q, u)`` at the final outputs."""
-    compiled = problem.compiled
-    f, m = problem.n_coordinates, problem.n_inputs
-    p = problem.parameter_vector
-    q, v, pp = compiled.q, compiled.v, compiled.p
-    u = ca.SX.sym("u", m)
-    M, k, g, B = compiled.dynamics(q, v, pp)
-    _, H, _ = compiled.outputs(q, v, pp)
-    force = g - k + ca.mtimes(B, u)  # = M v' (eq. 1)
-    if equilibrium is None:
-        y_rest = problem.trajectory(problem.trajectory.t_end)
-        return None, (
-            f"no static equilibrium with the outputs at rest at {np.round(y_rest, 6).tolist()} was found on the "
-            f"branch the motion starts on (it folds or ends on the way); the stability of the internal dynamics "
-            f"is undetermined."
-        )
-    q_e, u_e = equilibrium
-    linear = ca.Function("linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H])
-    dFq, dFv, Bn, Mn, Hn = (np.array(a) for a in linear(q_e, np.zeros(f), u_e, p))
-    n = 2 * f + m
-    A = np.zeros((n, n))
-    E = np.zeros((n, n))
-    A[:f, f : 2 * f] = np.eye(f)
-    E[:f, :f] = np.eye(f)
-    A[f : 2 * f, :f], A[f : 2 * f, f : 2 * f], A[f : 2 * f, 2 * f :] = dFq, dFv, Bn
-    E[f : 2 * f, f : 2 * f] = Mn
-    A[2 * f :, :f] = Hn
-    alpha_beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
-    alpha, beta = alpha_beta
-    finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
-    return alpha[finite] / beta[finite], None
-
-
-def _far_rest_note(problem, rest, q_motion_end) -> list[str]:
-    """A note when a plain Newton search for the rest, started where the motion's sampled configurations
-    end, lands more than a half turn (pi) from the followed rest: there is another branch of equilibria
-    there, and the user learns which one the zero dynamics is linearised at."""
-    if rest is None:
-        return []
-    y_rest = problem.trajectory(problem.trajectory.t_end)
-    try:
-        other = nearest_equilibrium(problem, y_rest, q_motion_end)
-    except ConvergenceError:
-        return []
-    if other is None or np.all(np.abs(other[0] - rest[0]) <= np.pi):
-        return []
-    return [
-        f"the zero dynamics is linearised at the rest configuration q = {np.round(rest[0], 6).tolist()} "
-        f"(inputs {np.round(rest[1], 6).tolist()}), the equilibrium followed from the start of the motion; a "
-        f"Newton search from q = {np.round(q_motion_end, 6).tolist()} finds another one far from it, "
-        f"q = {np.round(other[0], 6).tolist()}. If the motion ends on that branch, set the model's "
-        f"nominal_configuration there."
-    ]
-
-
 def _classify(eigenvalues: np.ndarray) -> str:
     if eigenvalues.size == 0:
         return "none"
@@ -389,9 +283,9 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
     p, p_range, rank_notes, gap_Y = _decoupling_rank(problem, configurations)
     notes += rank_notes
     rank_gaps = {"Y": gap_Y}
-    start, rest = _rest_equilibria(problem)
+    start, rest = rest_equilibria(problem, RANK_SAMPLES_ALONG_MOTION)
     rests = {label: e[0] for label, e in (("start", start), ("end", rest)) if e is not None}
-    rest_notes, rest_gaps = _rest_singularity_notes(problem, p, rests)
+    rest_notes, rest_gaps = rest_singularity_notes(problem, p, rests)
     notes += rest_notes
     rank_gaps.update(rest_gaps)
     p_symbolic = _symbolic_rank(problem)
@@ -423,8 +317,8 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
     flat = free == 0
     if flat and order is not None and index != order + 1:
         notes.append(f"flatness order r = {order} but index {index} != r + 1; the test point may be singular.")
-    eigenvalues, eig_note = _zero_dynamics(problem, rest)
-    notes += _far_rest_note(problem, rest, configurations[-1])
+    eigenvalues, eig_note = zero_dynamics(problem, rest)
+    notes += far_rest_note(problem, rest, configurations[-1])
     if eigenvalues is None:
         stability = "undetermined" if not flat else "none"
         eigenvalues = np.zeros(0)

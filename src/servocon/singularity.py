@@ -197,6 +197,14 @@ def check_along(problem, t, Q, H, M, B, p: int, actuated=(), rtol: float = SINGU
             )
 
 
+def check_start(problem, p: int, t0: float, q0, actuated=()) -> None:
+    """:func:`check_along` at the consistent start, before integrating: a Y that vanishes at rest (an output
+    point at the centre of percussion of a hanging pendulum) is refused there, naming t0."""
+    M, _, _, B = problem._dynamics(q0)
+    H = problem.output_jacobian(q0)
+    check_along(problem, np.array([t0]), np.array([q0]), H[None], M[None], B[None], p, actuated)
+
+
 def _decoupling_error(problem, t, q, s, p, between=None) -> ControlSingularityError:
     where = (
         f"t = {t:.6g} s"

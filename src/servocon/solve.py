@@ -10,19 +10,12 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from servocon.exceptions import (
-    ControlSingularityError,
-    ConvergenceError,
-    OptionError,
-    RealizationError,
-    ServoconWarning,
-    TrajectoryError,
-)
+from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, TrajectoryError
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
 from servocon.result import Result, SolverStats
-from servocon.singularity import check_along, explain_failure
+from servocon.singularity import check_along, check_start, explain_failure
 from servocon.solvers.bdf import BDF
 from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.radau import RadauIIA
@@ -135,14 +128,6 @@ def _check_singularity(problem, p: int, actuated, t, Q, H, M, B):
     check_along(problem, t, Q, H, M, B, p, actuated)
 
 
-def _check_start(problem, p: int, t0: float, q0, actuated=()) -> None:
-    """The same check at the consistent start, before integrating: a Y that vanishes at rest (an output
-    point at the centre of percussion of a hanging pendulum) is refused there, naming t0."""
-    M, _, _, B = problem._dynamics(q0)
-    H = problem.output_jacobian(q0)
-    check_along(problem, np.array([t0]), np.array([q0]), H[None], M[None], B[None], p, actuated)
-
-
 def solve(
     problem,
     formulation: str | None = None,
@@ -235,7 +220,7 @@ def solve(
     t0, t_end = _time_span(problem, t_end, dt)
     init = _initial_state(problem, analysis, t0, initial_state)
     actuated = choose_partition(problem, init.q, partition) if formulation in ("projection", "coordinates") else ()
-    _check_start(problem, _needed_rank(analysis, formulation), t0, init.q, actuated)
+    check_start(problem, _needed_rank(analysis, formulation), t0, init.q, actuated)
     form = BUILDERS[formulation](problem, analysis.index, actuated)
     x0 = form.assemble(init.q, init.v, init.u, init.a)
     if form.system.index >= HIGH_INDEX and method != "euler":
@@ -305,7 +290,7 @@ def _initial_state(problem, analysis, t0: float, initial_state):
 
 def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start) -> Result:
     """ODE (13) by CVODES with error control; output on the grid t0 + i dt."""
-    from servocon.solvers.sundials import integrate_ode, saddle_point_solution
+    from servocon.solvers.sundials import explain_cvodes_failure, integrate_ode, saddle_point_solution
 
     if formulation != "ode":
         raise OptionError("method='cvodes' integrates ODE (13): use formulation='ode' (orthogonal realization).")
@@ -317,12 +302,12 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
     t0, t_end = _time_span(problem, t_end, dt)
     times = _output_grid(t0, t_end, dt)
     init = _initial_state(problem, analysis, t0, initial_state)
-    _check_start(problem, analysis.m, t0, init.q)  # a singular Y at t0 would make CVODES fail with a NaN
+    check_start(problem, analysis.m, t0, init.q)  # a singular Y at t0 would make CVODES fail with a NaN
     x0 = np.concatenate([init.q, init.v])
     try:
         X, cvodes = integrate_ode(problem, times, x0, rtol, atol)
     except ConvergenceError as failure:
-        _explain_cvodes_failure(problem, analysis, times, x0, rtol, atol, failure)
+        explain_cvodes_failure(problem, analysis.m, analysis.internal_dynamics, times, x0, rtol, atol, failure)
         raise
     f = problem.n_coordinates
     Q, V = X[:, :f], X[:, f:]
@@ -354,30 +339,6 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
         integration_seconds=cvodes["integration_seconds"],
     )
     return build_result(problem, times, Q, V, U, stats, info, (Phi[..., 0], H, h[..., 0], A), reference)
-
-
-def _explain_cvodes_failure(problem, analysis, times, x0, rtol, atol, failure) -> None:
-    """CVODES returns nothing when it fails; integrate again up to the output point before the time it
-    reached (``failure.t_failed``) and attribute the failure to Y where Y is singular along that motion,
-    or near singular at its end (:func:`servocon.singularity.explain_failure`)."""
-    from servocon.solvers.sundials import integrate_ode
-
-    t_failed = getattr(failure, "t_failed", None)
-    before = times[times < t_failed] if t_failed is not None else times[:0]
-    if before.size < 2:
-        return
-    try:
-        X = integrate_ode(problem, before, x0, rtol, atol)[0]
-    except ConvergenceError:
-        return
-    f = problem.n_coordinates
-    Q, V = X[:, :f], X[:, f:]
-    _, H, _, M, _, _, B = problem.compiled.along(Q, V, problem.parameter_vector)
-    try:
-        _check_singularity(problem, analysis.m, (), before, Q, H, M, B)
-    except ControlSingularityError as singular:
-        raise singular from failure
-    explain_failure(problem, analysis.m, before[[0, -2, -1]], Q[[0, -2, -1]], analysis.internal_dynamics, failure)
 
 
 def _automatic_formulation(analysis, method: str | None) -> str:
@@ -432,7 +393,7 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
     F, z, Y, p = problem.compiled.derivative_array.expression(level)
     F = ca.substitute(F, p, ca.DM(problem.parameter_vector))
     init = _initial_state(problem, analysis, t0, initial_state)
-    _check_start(problem, analysis.p, t0, init.q)
+    check_start(problem, analysis.p, t0, init.q)
     # The level-`level` array is a prefix (rows and unknowns) of the index-level one the initial state solved.
     z0 = init.array_point[: z.numel()]
     times = _output_grid(t0, t_end, dt)

@@ -24,7 +24,7 @@ import weakref
 import casadi as ca
 import numpy as np
 
-from servocon.exceptions import ConvergenceError
+from servocon.exceptions import ControlSingularityError, ConvergenceError
 
 # ODE (13) of each problem, built once (1-4 ms at f = 3..20): problems are immutable, and the graph
 # serves every grid and tolerance.
@@ -32,7 +32,7 @@ _GRAPHS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # CVODES steps allowed between two output points.  At a control singularity (Y -> 0) the step size falls
 # to ~1e-17 s and every further step is spent there: 10 million of them took 70 s on the arm (kappa = 0.5)
 # before the failure was reported; 100,000 (~1 s) are still far more than a smooth motion needs
-# between outputs (the arm's 12 s at rtol 1e-10 take ~10^4 steps in all).
+# between outputs (the arm's 12 s at rtol 1e-10 take 1,474 steps in all, even with one output interval).
 MAX_STEPS_PER_OUTPUT = 100_000
 
 
@@ -88,3 +88,27 @@ def saddle_point_solution(M, k, g, B, H, h, ydd) -> tuple[np.ndarray, np.ndarray
     rhs = np.concatenate([g[..., 0] - k[..., 0], ydd - h[..., 0]], axis=1)
     solution = np.linalg.solve(K, rhs[..., None])[..., 0]
     return solution[:, :f], solution[:, f:]
+
+
+def explain_cvodes_failure(problem, p: int, stability: str, times, x0, rtol, atol, failure) -> None:
+    """CVODES returns nothing when it fails: integrate again up to the output point before the time it
+    reached (``failure.t_failed``), and raise :class:`ControlSingularityError` where Y (rank ``p``) is
+    singular along that motion or nearly singular at its end (:mod:`servocon.singularity`)."""
+    from servocon.singularity import check_along, explain_failure
+
+    t_failed = getattr(failure, "t_failed", None)
+    before = times[times < t_failed] if t_failed is not None else times[:0]
+    if before.size < 2:
+        return
+    try:
+        X = integrate_ode(problem, before, x0, rtol, atol)[0]
+    except ConvergenceError:
+        return
+    f = problem.n_coordinates
+    Q, V = X[:, :f], X[:, f:]
+    _, H, _, M, _, _, B = problem.compiled.along(Q, V, problem.parameter_vector)
+    try:
+        check_along(problem, before, Q, H, M, B, p)
+    except ControlSingularityError as singular:
+        raise singular from failure
+    explain_failure(problem, p, before[[0, -2, -1]], Q[[0, -2, -1]], stability, failure)
