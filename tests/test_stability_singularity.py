@@ -90,6 +90,8 @@ def test_verdicts_on_both_sides_of_the_centre_of_percussion(geometry):
         q_rest = np.array(analysis.rest_configuration)
         assert abs(q_rest[1]) < 1e-12 and q_rest[0] == pytest.approx(1.0, abs=1e-12), a
         assert analysis.rest_inputs == [pytest.approx(0.0, abs=1e-12)]
+        # p = 1 decided by a clear gap (the scaled singular value against rounding), recorded for the user.
+        assert analysis.p == 1 and analysis.rank_gaps["Y"] > 1e10
 
 
 def test_the_59_pi_start_is_noted_and_not_used():

@@ -90,6 +90,8 @@ def _balancing_inputs(problem, q: np.ndarray) -> np.ndarray:
 # fractions of the homotopy parameter mu in [0, 1].
 CONTINUATION_FIRST_STEP = 0.125
 CONTINUATION_MIN_STEP = 2.0**-14
+# Accepted plus rejected steps before the continuation gives up (a smooth branch takes ~10).
+CONTINUATION_MAX_STEPS = 500
 # Corrector: Newton iterations allowed per step (more means the step left the branch's neighbourhood),
 # and the largest correction accepted, relative to the predictor's move (a larger one is a jump to
 # another branch) and absolutely (pi: half a turn of an angle).
@@ -110,18 +112,20 @@ def _continue(residual, jacobian, z0: np.ndarray, f: int) -> np.ndarray | None:
     groups = (slice(0, f), slice(f, None))
     r0 = residual(z0)
     z, mu, step = np.array(z0, dtype=float), 0.0, CONTINUATION_FIRST_STEP
-    while mu < 1.0:
+    for _ in range(CONTINUATION_MAX_STEPS):
+        if mu >= 1.0:
+            return z
         step = min(step, 1.0 - mu)
         tangent = np.linalg.lstsq(jacobian(z), -r0, rcond=None)[0]
         predicted = z + step * tangent
         corrected = _correct(residual, jacobian, predicted, r0, 1.0 - (mu + step))
         if corrected is not None and _near_predictor(corrected, predicted, step * tangent, groups):
-            z, mu, step = corrected, mu + step, 2 * step
+            z, mu, step = corrected, (1.0 if step >= 1.0 - mu else mu + step), 2 * step
         elif step <= CONTINUATION_MIN_STEP:
             return None
         else:
             step /= 2
-    return z
+    return z if mu >= 1.0 else None
 
 
 def _near_predictor(corrected, predicted, predictor_move, groups) -> bool:
@@ -175,7 +179,9 @@ def consistent_initial_state(problem, t0: float, index: int, q=None, v=None) -> 
     y0 = problem.trajectory(t0)
     user_given = q is not None or v is not None
     if q is None:
-        equilibrium = static_equilibrium(problem, y0)
+        # The branch connected to the nominal configuration; where it folds away, whichever equilibrium a
+        # Newton search finds (the start only needs to be consistent, the analysis reports the branch).
+        equilibrium = static_equilibrium(problem, y0) or nearest_equilibrium(problem, y0, None)
         q_guess, u_guess = equilibrium if equilibrium is not None else (problem.configuration_for_output(y0), None)
     else:
         q_guess, u_guess = problem._q(q), None
