@@ -2,8 +2,9 @@
 
 What :func:`analyze` computes, and how:
 
-* **Realization** (eq. 9-10): ``p = rank(Y)``, ``Y = H M^-1 B``, by SVD
-  (relative tolerance :data:`servocon.problem.RANK_RTOL`) at configurations on
+* **Realization** (eq. 9-10): ``p = rank(Y)``, ``Y = H M^-1 B``, by SVD, with
+  singular values measured against the sizes of Y's factors (tolerance
+  :data:`servocon.singularity.RANK_RTOL`, see :mod:`servocon.singularity`) at configurations on
   the servo-constraint manifold along the prescribed motion and at random
   perturbations of them; for small models (f <= 4) also symbolically, as the
   rank of the numerator ``H adj(M) B`` simplified by sympy.  ``p = m``:
@@ -29,8 +30,13 @@ What :func:`analyze` computes, and how:
   (e.g. a crane rope exactly vertical at rest) can show other ranks, which is
   why the test point lies inside the maneuver.  Levels are tried up to
   ``2 f + 2``.
+* **Control singularities at rest**: ``rank Y`` at the static equilibria at
+  the start and the end of the motion; below ``p`` it is noted and warned
+  (solve() refuses such problems).
 * **Stability of the internal dynamics**: the DAE (11) is linearised at the
-  static equilibrium with the outputs at rest at their final values; the
+  static equilibrium with the outputs at rest at their final values, on the
+  branch of equilibria followed from the start of the motion through its
+  outputs (``Analysis.rest_configuration``, ``rest_inputs``); the
   finite generalized eigenvalues of the pencil ``(A, E)`` are the invariant
   zeros of the linearised system, i.e. the eigenvalues of its zero dynamics.
   All with negative real part: ``stable``; some on the imaginary axis:
@@ -44,14 +50,12 @@ import json
 import warnings
 from dataclasses import asdict, dataclass, field
 
-import casadi as ca
 import numpy as np
-import scipy.linalg
 import sympy as sp
 
 from servocon.exceptions import ConvergenceError, RealizationError, ServoconError, ServoconWarning
-from servocon.initial import static_equilibrium
-from servocon.problem import RANK_RTOL, numerical_rank
+from servocon.rest import far_rest_note, rest_equilibria, rest_singularity_notes, zero_dynamics
+from servocon.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
 from servocon.solvers.array import array_rank
 from servocon.solvers.newton import gauss_newton, ruiz_scaling
 
@@ -173,18 +177,23 @@ def _motion_configurations(problem) -> list[np.ndarray]:
     return configurations
 
 
-def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], list[str]]:
+def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], list[str], float]:
+    """``p = rank Y`` (the largest rank seen), its range, notes, and the singular-value gap of the sample
+    that decided ``p`` (the clearest one).  Ranks are scaled by the sizes of Y's factors
+    (:mod:`servocon.singularity`), so a Y that vanishes is seen even when it is 1 x 1."""
     rng = np.random.default_rng(0)  # fixed seed: the analysis is reproducible
     samples = list(configurations)
     for _ in range(RANDOM_RANK_SAMPLES):
         base = samples[rng.integers(len(configurations))]
         samples.append(base + 0.1 * (1 + np.abs(base)) * rng.standard_normal(base.shape))
-    ranks = []
+    ranks, gaps = [], []
     for q in samples:
         M, _, _, B = problem._dynamics(q)
-        if numerical_rank(M, RANK_RTOL) < problem.n_coordinates:
+        if mass_matrix_rank(M) < problem.n_coordinates:
             continue  # random sample hit a singular configuration; not informative
-        ranks.append(numerical_rank(problem.output_jacobian(q) @ np.linalg.solve(M, B), RANK_RTOL))  # Y, eq. (9)
+        rank, gap = decoupling_rank(problem.output_jacobian(q), M, B, RANK_RTOL)  # Y, eq. (9)
+        ranks.append(rank)
+        gaps.append(gap)
     notes = []
     on_motion = ranks[: len(configurations)]
     if min(on_motion) != max(ranks):
@@ -192,7 +201,8 @@ def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], lis
             f"rank(H M^-1 B) varies between {min(ranks)} and {max(ranks)} over the sampled configurations; "
             f"the realization changes along the motion (control singularity)."
         )
-    return max(ranks), (min(ranks), max(ranks)), notes
+    p = max(ranks)
+    return p, (min(ranks), p), notes, max(g for r, g in zip(ranks, gaps, strict=True) if r == p)
 
 
 @dataclass
@@ -248,40 +258,6 @@ def _derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level
     return None, flat_order, free_by_level[-1], free_by_level
 
 
-def _zero_dynamics(problem) -> tuple[np.ndarray | None, str | None]:
-    """Eigenvalues of the linearised zero dynamics at rest at the final outputs."""
-    compiled = problem.compiled
-    f, m = problem.n_coordinates, problem.n_inputs
-    p = problem.parameter_vector
-    q, v, pp = compiled.q, compiled.v, compiled.p
-    u = ca.SX.sym("u", m)
-    M, k, g, B = compiled.dynamics(q, v, pp)
-    _, H, _ = compiled.outputs(q, v, pp)
-    force = g - k + ca.mtimes(B, u)  # = M v' (eq. 1)
-    y_rest = problem.trajectory(problem.trajectory.t_end)
-    equilibrium = static_equilibrium(problem, y_rest)
-    if equilibrium is None:
-        return None, (
-            f"no static equilibrium with the outputs at rest at {np.round(y_rest, 6).tolist()} was found; "
-            f"the stability of the internal dynamics is undetermined."
-        )
-    q_e, u_e = equilibrium
-    linear = ca.Function("linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H])
-    dFq, dFv, Bn, Mn, Hn = (np.array(a) for a in linear(q_e, np.zeros(f), u_e, p))
-    n = 2 * f + m
-    A = np.zeros((n, n))
-    E = np.zeros((n, n))
-    A[:f, f : 2 * f] = np.eye(f)
-    E[:f, :f] = np.eye(f)
-    A[f : 2 * f, :f], A[f : 2 * f, f : 2 * f], A[f : 2 * f, 2 * f :] = dFq, dFv, Bn
-    E[f : 2 * f, f : 2 * f] = Mn
-    A[2 * f :, :f] = Hn
-    alpha_beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
-    alpha, beta = alpha_beta
-    finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
-    return alpha[finite] / beta[finite], None
-
-
 def _classify(eigenvalues: np.ndarray) -> str:
     if eigenvalues.size == 0:
         return "none"
@@ -304,8 +280,14 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
     f, m = problem.n_coordinates, problem.n_inputs
     notes: list[str] = []
     configurations = _motion_configurations(problem)
-    p, p_range, rank_notes = _decoupling_rank(problem, configurations)
+    p, p_range, rank_notes, gap_Y = _decoupling_rank(problem, configurations)
     notes += rank_notes
+    rank_gaps = {"Y": gap_Y}
+    start, rest = rest_equilibria(problem, RANK_SAMPLES_ALONG_MOTION)
+    rests = {label: e[0] for label, e in (("start", start), ("end", rest)) if e is not None}
+    rest_notes, rest_gaps = rest_singularity_notes(problem, p, rests)
+    notes += rest_notes
+    rank_gaps.update(rest_gaps)
     p_symbolic = _symbolic_rank(problem)
     if p_symbolic is not None and p_symbolic != p:
         notes.append(f"symbolic rank(H M^-1 B) = {p_symbolic} differs from the numerical rank {p} at the samples.")
@@ -335,7 +317,8 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
     flat = free == 0
     if flat and order is not None and index != order + 1:
         notes.append(f"flatness order r = {order} but index {index} != r + 1; the test point may be singular.")
-    eigenvalues, eig_note = _zero_dynamics(problem)
+    eigenvalues, eig_note = zero_dynamics(problem, rest)
+    notes += far_rest_note(problem, rest, configurations[-1])
     if eigenvalues is None:
         stability = "undetermined" if not flat else "none"
         eigenvalues = np.zeros(0)
@@ -371,6 +354,9 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
         test_time=float(t_test),
         free_states_by_level=free_by_level,
         warnings=notes,
+        rank_gaps=rank_gaps,
+        rest_configuration=None if rest is None else [float(x) for x in rest[0]],
+        rest_inputs=None if rest is None else [float(x) for x in rest[1]],
     )
     for note in notes:
         warnings.warn(note, ServoconWarning, stacklevel=2)

@@ -16,6 +16,7 @@ from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
 from servocon.result import Result, SolverStats
+from servocon.singularity import check_along, check_start, explain_failure
 from servocon.solvers.bdf import BDF
 from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.radau import RadauIIA
@@ -26,13 +27,6 @@ FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
 # "auto" uses DAE (15) while its index (that of DAE 11 minus two) is at most
 # this: BDF and Radau keep (or nearly keep) their orders there.
 AUTO_PROJECTION_MAX_INDEX = 2
-# Relative smallest singular value of Y (ode) or H_a (partitioned formulations)
-# below which the formulation is singular along the computed motion.
-SINGULARITY_RTOL = 1e-8
-# sigma_min of Y at a Newton failure, relative to its initial value, below
-# which the failure is attributed to a control singularity (Y -> singular makes
-# the step equations singular well before Y reaches zero).
-NEAR_SINGULAR_RTOL = 0.1
 # From this index on, BDF-k (k > 1) and Radau IIA are dominated by rounding
 # noise amplified like dt^-(index-1) (measured on the two-mass system, DAE 11).
 HIGH_INDEX = 5
@@ -124,25 +118,16 @@ def _batched(problem, Q, V, U):
     return Phi[..., 0], H, h[..., 0], A, M, B
 
 
-def _check_singularity(problem, formulation: str, actuated, t, Q, H, M, B):
-    """Raise where Y (``formulation="ode"``) or H_a (partitioned formulations: ``actuated`` coordinates) becomes
-    singular along the motion."""
-    if formulation == "ode":
-        Y = H @ np.linalg.solve(M, B)
-        matrices, what = Y, "Y = H M^-1 B"
-        advice = "the realization is not orthogonal there; use formulation='projection' or 'coordinates'."
-    elif actuated:
-        matrices, what = H[:, :, list(actuated)], "H_a"
-        names = [problem.model.coordinate_names[i] for i in actuated]
-        advice = f"the partition q_a = {names} is not valid there; give another partition."
-    else:
-        return
-    s = np.linalg.svd(matrices, compute_uv=False)
-    scale = np.maximum(s[:, 0], np.finfo(float).tiny)
-    bad = np.nonzero(s[:, -1] / scale <= SINGULARITY_RTOL)[0]
-    if bad.size:
-        i = bad[0]
-        raise RealizationError(f"{what} is singular at t = {t[i]:.6g} s (q = {np.round(Q[i], 6).tolist()}): {advice}")
+def _needed_rank(analysis, formulation: str) -> int:
+    """The rank of Y the route's structure is built on: m for ODE (13), else the analysed p (index and
+    internal dynamics change where rank Y drops below it)."""
+    return analysis.m if formulation == "ode" else analysis.p
+
+
+def _check_singularity(problem, p: int, actuated, t, Q, H, M, B):
+    """Raise :class:`ControlSingularityError` where, along the motion, rank Y falls below ``p`` or the ``H_a``
+    of the partition (``actuated`` coordinates) is singular (:func:`servocon.singularity.check_along`)."""
+    check_along(problem, t, Q, H, M, B, p, actuated)
 
 
 def solve(
@@ -242,6 +227,7 @@ def solve(
     t0, t_end = _time_span(problem, t_end, dt)
     init = _initial_state(problem, analysis, t0, initial_state)
     actuated = choose_partition(problem, init.q, partition) if formulation in ("projection", "coordinates") else ()
+    check_start(problem, _needed_rank(analysis, formulation), t0, init.q, actuated)
     form = BUILDERS[formulation](problem, analysis.index, actuated)
     x0 = form.assemble(init.q, init.v, init.u, init.a)
     if form.system.index >= HIGH_INDEX and method != "euler":
@@ -275,7 +261,7 @@ def solve(
     t, X = output.t, output.x
     Q, V, U = form.split(X)
     Phi, H, h, A, M, B = _batched(problem, Q, V, U)
-    _check_singularity(problem, form.name, form.actuated, t, Q, H, M, B)
+    _check_singularity(problem, _needed_rank(analysis, form.name), form.actuated, t, Q, H, M, B)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     info = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
     info["loop"] = output.compiled
@@ -317,7 +303,7 @@ def _initial_state(problem, analysis, t0: float, initial_state):
 
 def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start) -> Result:
     """ODE (13) by CVODES with error control; output on the grid t0 + i dt."""
-    from servocon.solvers.sundials import integrate_ode, saddle_point_solution
+    from servocon.solvers.sundials import explain_cvodes_failure, integrate_ode, saddle_point_solution
 
     if formulation != "ode":
         raise OptionError("method='cvodes' integrates ODE (13): use formulation='ode' (orthogonal realization).")
@@ -329,11 +315,17 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
     t0, t_end = _time_span(problem, t_end, dt)
     times = _output_grid(t0, t_end, dt)
     init = _initial_state(problem, analysis, t0, initial_state)
-    X, cvodes = integrate_ode(problem, times, np.concatenate([init.q, init.v]), rtol, atol)
+    check_start(problem, analysis.m, t0, init.q)  # a singular Y at t0 would make CVODES fail with a NaN
+    x0 = np.concatenate([init.q, init.v])
+    try:
+        X, cvodes = integrate_ode(problem, times, x0, rtol, atol)
+    except ConvergenceError as failure:
+        explain_cvodes_failure(problem, analysis.m, analysis.internal_dynamics, times, x0, rtol, atol, failure)
+        raise
     f = problem.n_coordinates
     Q, V = X[:, :f], X[:, f:]
     Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
-    _check_singularity(problem, "ode", (), times, Q, H, M, B)
+    _check_singularity(problem, analysis.m, (), times, Q, H, M, B)
     reference = problem.trajectory.derivatives(times, 2)
     A, U = saddle_point_solution(M, k, g, B, H, h, reference[2])
     if not all(np.all(np.isfinite(a)) for a in (Q, V, U)):
@@ -414,13 +406,24 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
     F, z, Y, p = problem.compiled.derivative_array.expression(level)
     F = ca.substitute(F, p, ca.DM(problem.parameter_vector))
     init = _initial_state(problem, analysis, t0, initial_state)
+    check_start(problem, analysis.p, t0, init.q)
     # The level-`level` array is a prefix (rows and unknowns) of the index-level one the initial state solved.
     z0 = init.array_point[: z.numel()]
     times = _output_grid(t0, t_end, dt)
     solver = DerivativeArraySolver(
         (F, z, Y), 2 * f + m, d, exogenous_function(problem, level), z0, order=options["order"]
     )
-    X, stats = solver.run(times)
+    try:
+        X, stats = solver.run(times)
+    except ConvergenceError as failure:
+        if hasattr(failure, "x_last"):  # Y near singular where the pointwise Newton stopped?
+            times_last = np.concatenate([[t0], failure.t_failed])
+            Q_last = np.vstack([init.q, failure.x_last[:, :f]])
+            explain_failure(problem, analysis.p, times_last, Q_last, analysis.internal_dynamics, failure)
+        raise
+    Q, V = X[:, :f], X[:, f : 2 * f]
+    _, H, _, M, _, _, B = problem.compiled.along(Q, V, problem.parameter_vector)
+    _check_singularity(problem, analysis.p, (), times, Q, H, M, B)  # the array's structure needs rank Y = p
     stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
     info = provenance(
         problem,
@@ -444,21 +447,12 @@ def _version() -> str:
 
 
 def _explain_failure(problem, analysis, form, solver, failure) -> None:
-    """Turn a Newton failure at a control singularity into the RealizationError it is."""
-    q = form.split(solver.x)[0]
-    if analysis.realization == "orthogonal":
-        sigma = np.linalg.svd(problem.decoupling_matrix(q), compute_uv=False)
-        initial = np.linalg.svd(problem.decoupling_matrix(form.split(solver.states[0])[0]), compute_uv=False)
-        ratio = sigma[-1] / max(initial[-1], np.finfo(float).tiny)
-        if ratio < NEAR_SINGULAR_RTOL:
-            raise RealizationError(
-                f"Y = H M^-1 B becomes singular at t = {solver.t:.6g} s (its smallest singular value has fallen "
-                f"to {ratio:.1e} of its initial value, at "
-                f"q = {np.round(q, 6).tolist()}): the inputs lose their direct action on the outputs and the "
-                f"realization stops being orthogonal. This is where the internal dynamics has carried the system "
-                f"(see the analysis: internal dynamics {analysis.internal_dynamics}); change the outputs or the "
-                f"design so that Y keeps its sign along the motion. [{failure}]"
-            ) from failure
+    """Turn a Newton failure at a control singularity into the :class:`ControlSingularityError` it is."""
+    q_start = form.split(solver.states[0])[0]
+    p = _needed_rank(analysis, form.name)
+    times = [solver.times[0], *solver.times[-2:]]
+    Q = [q_start, *(form.split(x)[0] for x in solver.states[-2:])]
+    explain_failure(problem, p, times, Q, analysis.internal_dynamics, failure)
 
 
 def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None, reference=None) -> Result:
