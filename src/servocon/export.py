@@ -29,6 +29,7 @@ from servocon.exceptions import OptionError
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.io import write_text_atomic
 from servocon.solvers import compiled as blocks
+from servocon.validation import check_partition, keyword_options, time_grid
 
 STEP_NAME = "servocon_step"
 
@@ -118,19 +119,20 @@ int main(void) {{
 """
 
 
+@keyword_options
 def export_c(
     problem, directory, formulation: str = "projection", dt: float = 1e-3, t_end: float | None = None, partition=None
 ) -> list[Path]:
     """Write the C step function, a harness and a Makefile to ``directory``; return the paths."""
-    if not (np.isfinite(dt) and dt > 0):
-        raise OptionError(f"dt must be a positive number of seconds, got {dt!r}.")
-    if formulation not in ("projection", "coordinates"):
+    if not isinstance(formulation, str) or formulation not in ("projection", "coordinates"):
         raise OptionError("C export supports formulation='projection' (scheme 19) or 'coordinates' (scheme 20).")
+    # The harness keeps no history: the step count is limited, the memory of a solve is not needed.
+    t0, t_end, steps = time_grid(problem, t_end, dt, keep_history=False)
+    check_partition(problem, partition)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     step, form, x0 = _step_function(problem, formulation, dt, partition)
-    t_end = problem.default_t_end if t_end is None else float(t_end)
-    steps = int(round((t_end - problem.trajectory.t_start) / dt))
+    steps = int(round((t_end - t0) / dt))  # the harness runs whole steps
     with tempfile.TemporaryDirectory(dir=directory) as scratch:
         generator = ca.CodeGenerator(f"{STEP_NAME}.c", {"with_header": True})
         generator.add(step)

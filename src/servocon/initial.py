@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from servocon.exceptions import ConvergenceError, ModelError
+from servocon.mass import solve_mass_matrix
 from servocon.solvers.newton import gauss_newton
 
 # Largest accepted residual of a consistent initial state at each constraint
@@ -54,7 +55,7 @@ def static_equilibrium(problem, y: np.ndarray, q_guess=None) -> tuple[np.ndarray
 def accelerations(problem, q, v, u) -> np.ndarray:
     """``a = M^-1 (g - k + B u)`` of eq. (1)."""
     M, k, g, B = problem._dynamics(q, v)
-    return np.linalg.solve(M, g - k + B @ u)
+    return solve_mass_matrix(problem, M, g - k + B @ u, q)
 
 
 def constraint_residuals(problem, t: float, q, v, u) -> dict[str, float]:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import sympy as sp
 
+from servocon.bounds import Bound, checked_bounds, parameter_value
 from servocon.exceptions import ModelError
 
 
@@ -77,6 +78,9 @@ class MechanicalModel:
     nominal_configuration:
         a physically sensible configuration used as the starting guess when
         servocon searches for consistent states (e.g. a rope length > 0).
+    parameter_bounds:
+        the range of each parameter's values, by name (:class:`servocon.bounds.Bound`);
+        a parameter without one must be a real, finite number.
     """
 
     name: str
@@ -90,6 +94,7 @@ class MechanicalModel:
     parameters: Mapping[sp.Symbol, float] = field(default_factory=dict)
     nominal_configuration: tuple[float, ...] = ()
     description: str = ""
+    parameter_bounds: Mapping[str, Bound] = field(default_factory=dict)
 
     @classmethod
     def from_matrices(
@@ -105,6 +110,7 @@ class MechanicalModel:
         nominal_configuration: Sequence[float] | None = None,
         name: str = "model",
         description: str = "",
+        parameter_bounds: Mapping[str, object] | None = None,
     ) -> MechanicalModel:
         """Build a model from the matrices of eq. (1), validating them.
 
@@ -132,7 +138,9 @@ class MechanicalModel:
                 f"systems (m < f). A fully actuated system needs no servo-constraint solver: "
                 f"use computed-torque inverse dynamics (eq. 7), or remove inputs."
             )
-        params = {(_as_symbols([k], "parameters")[0]): float(val) for k, val in (parameters or {}).items()}
+        params = {_as_symbols([k], "parameters")[0]: val for k, val in (parameters or {}).items()}
+        bounds = checked_bounds([s.name for s in params], parameter_bounds)
+        params = {s: parameter_value(name, s.name, val, bounds.get(s.name, Bound())) for s, val in params.items()}
         M = _as_matrix(mass_matrix, f, f, "M (mass matrix)")
         k = _as_matrix(dynamic_forces, f, 1, "k (dynamic forces)")
         g = _as_matrix(applied_forces, f, 1, "g (applied forces)")
@@ -180,6 +188,7 @@ class MechanicalModel:
             parameters=params,
             nominal_configuration=nominal,
             description=description,
+            parameter_bounds=bounds,
         )
 
     @classmethod
@@ -196,6 +205,7 @@ class MechanicalModel:
         nominal_configuration: Sequence[float] | None = None,
         name: str = "model",
         description: str = "",
+        parameter_bounds: Mapping[str, object] | None = None,
     ) -> MechanicalModel:
         """Derive eq. (1) from Lagrange's equations of the second kind.
 
@@ -248,6 +258,7 @@ class MechanicalModel:
             nominal_configuration=nominal_configuration,
             name=name,
             description=description,
+            parameter_bounds=parameter_bounds,
         )
 
     @property
@@ -273,16 +284,14 @@ class MechanicalModel:
         return [s.name for s in self.parameters]
 
     def parameter_values(self, overrides: Mapping[str, float] | None = None) -> dict[str, float]:
-        """The defaults with ``overrides`` applied; unknown names raise ModelError."""
+        """The defaults with ``overrides`` applied; unknown names, and values that are not real finite
+        numbers within the parameter's bound (``parameter_bounds``), raise ModelError."""
         values = {s.name: v for s, v in self.parameters.items()}
         for key, value in (overrides or {}).items():
             if key not in values:
                 valid = ", ".join(sorted(values)) or "(none)"
                 raise ModelError(f"Model '{self.name}' has no parameter '{key}'. Valid parameters: {valid}.")
-            try:
-                values[key] = float(value)
-            except (TypeError, ValueError) as exc:
-                raise ModelError(f"Parameter '{key}' must be a number, got {value!r}.") from exc
+            values[key] = parameter_value(self.name, key, value, self.parameter_bounds.get(key, Bound()))
         return values
 
     def __repr__(self) -> str:

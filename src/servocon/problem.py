@@ -8,11 +8,14 @@ from functools import cached_property
 import numpy as np
 import sympy as sp
 
+from servocon.bounds import check_finite_matrices, check_mass_matrix_scale
 from servocon.compiled import CompiledProblem
 from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
+from servocon.mass import solve_mass_matrix
 from servocon.model import MechanicalModel
 from servocon.solvers.newton import gauss_newton
 from servocon.trajectory import Trajectory
+from servocon.validation import check_keywords, integer, real, real_vector
 
 # Relative singular-value threshold for numerical ranks of M, B, H and Y at a
 # configuration.  Entries of these matrices are O(1)-scaled physical
@@ -84,7 +87,14 @@ class ServoConstraintProblem:
         self.trajectory = trajectory
         # Long enough after the maneuver to show what the internal dynamics does.
         duration = trajectory.t_end - trajectory.t_start
-        self.default_t_end = float(default_t_end) if default_t_end is not None else trajectory.t_end + 0.5 * duration
+        self.default_t_end = trajectory.t_end + 0.5 * duration
+        if default_t_end is not None:
+            self.default_t_end = real("default_t_end", default_t_end, error=TrajectoryError)
+            if not self.default_t_end > trajectory.t_start:
+                raise TrajectoryError(
+                    f"default_t_end = {default_t_end:g} s must be after the start of the trajectory, "
+                    f"t0 = {trajectory.t_start:g} s."
+                )
         self.default_formulation = default_formulation
         self._analysis = None
         self._starts: dict = {}
@@ -150,7 +160,7 @@ class ServoConstraintProblem:
 
     # -- numeric model -------------------------------------------------------------
     def _q(self, q) -> np.ndarray:
-        q = np.asarray(q, dtype=float).ravel()
+        q = real_vector(f"A configuration of '{self.name}'", q, None)
         if q.shape != (self.n_coordinates,):
             raise ModelError(
                 f"A configuration of '{self.name}' has {self.n_coordinates} values "
@@ -161,7 +171,7 @@ class ServoConstraintProblem:
     def _v(self, v) -> np.ndarray:
         if v is None:
             return np.zeros(self.n_coordinates)
-        v = np.asarray(v, dtype=float).ravel()
+        v = real_vector(f"A velocity of '{self.name}'", v, None)
         if v.shape != (self.n_coordinates,):
             raise ModelError(f"A velocity of '{self.name}' has {self.n_coordinates} values; got {v.size}.")
         return v
@@ -204,9 +214,10 @@ class ServoConstraintProblem:
 
     def decoupling_matrix(self, q) -> np.ndarray:
         """``Y(q) = H M^-1 B`` (eq. 9), m x m, as a numpy array."""
+        q = self._q(q)
         M, _, _, B = self._dynamics(q)
         H = self.output_jacobian(q)
-        return H @ np.linalg.solve(M, B)
+        return H @ solve_mass_matrix(self, M, B, q)
 
     # -- configurations --------------------------------------------------------
     def configuration_for_output(self, y, guess=None) -> np.ndarray:
@@ -214,7 +225,7 @@ class ServoConstraintProblem:
 
         ``guess`` defaults to the model's nominal configuration.
         """
-        y = np.asarray(y, dtype=float).ravel()
+        y = real_vector(f"The outputs y of '{self.name}'", y, self.n_inputs)
         q0 = self._q(self.model.nominal_configuration if guess is None else guess)
         outcome = gauss_newton(lambda q: self.output(q) - y, self.output_jacobian, q0)
         if not outcome.converged:
@@ -230,12 +241,8 @@ class ServoConstraintProblem:
         """Numeric checks of M, B and H at the nominal configuration."""
         M, _, _, B = self._dynamics(q)
         H = self.output_jacobian(q)
-        for name, value in (("M", M), ("B", B), ("H", H)):
-            if not np.all(np.isfinite(value)):
-                raise ModelError(
-                    f"{name} is not finite at the nominal configuration q = {q.tolist()}; "
-                    f"check the model's nominal_configuration and parameters."
-                )
+        check_finite_matrices(self, {"M": M, "B": B, "H": H}, q)
+        check_mass_matrix_scale(self, M, q, RANK_RTOL)
         if numerical_rank(M) < self.n_coordinates:
             raise ModelError(
                 f"The mass matrix M is singular at the nominal configuration q = {q.tolist()} "
@@ -258,6 +265,11 @@ class ServoConstraintProblem:
         """Realization, index, flatness and internal dynamics: see :func:`servocon.analysis.analyze`."""
         from servocon.analysis import analyze
 
+        check_keywords("analyze", options, analyze)
+        if options.get("max_level") is not None:
+            # The index of DAE (11) is at most 2f + 1: the relative degree of an output of a mechanical system
+            # is at most its state dimension 2f.
+            integer("max_level", options["max_level"], 0, 2 * self.n_coordinates + 2)
         result = analyze(self, **options)
         if not options:
             self._analysis = result
@@ -282,7 +294,7 @@ class ServoConstraintProblem:
         read-only).  It took 1-6 ms per solve, more than some integrations."""
         from servocon.initial import consistent_initial_state
 
-        key = (float(t0), int(index))
+        key = (real("t0", t0), integer("index", index, 0, 2 * self.n_coordinates + 2))
         if key not in self._starts:
             state = consistent_initial_state(self, t0, index)
             for array in (state.q, state.v, state.u, state.a, state.array_point):

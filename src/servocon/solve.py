@@ -14,10 +14,13 @@ from servocon.exceptions import ConvergenceError, OptionError, RealizationError,
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
+from servocon.problem import numerical_rank
+from servocon.mass import singular_mass_matrix, solve_mass_matrix
 from servocon.result import Result, SolverStats
 from servocon.solvers.bdf import BDF
 from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.radau import RadauIIA
+from servocon.validation import check_solve_options, keyword_options, time_grid
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
 FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
@@ -114,11 +117,11 @@ def _progress_bar(enabled, t0, t_end):
     return bar, update
 
 
-def _batched(problem, Q, V, U):
-    """Outputs, constraint terms and accelerations at every row, in one compiled call."""
+def _batched(problem, Q, V, U, t=None):
+    """Outputs, constraint terms and accelerations at every row (times ``t``), in one compiled call."""
     Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
     rhs = g[..., 0] - k[..., 0] + (B @ U[..., None])[..., 0]
-    A = np.linalg.solve(M, rhs[..., None])[..., 0]
+    A = solve_mass_matrix(problem, M, rhs[..., None], Q, t)[..., 0]
     return Phi[..., 0], H, h[..., 0], A, M, B
 
 
@@ -126,7 +129,7 @@ def _check_singularity(problem, formulation: str, actuated, t, Q, H, M, B):
     """Raise where Y (``formulation="ode"``) or H_a (partitioned formulations: ``actuated`` coordinates) becomes
     singular along the motion."""
     if formulation == "ode":
-        Y = H @ np.linalg.solve(M, B)
+        Y = H @ solve_mass_matrix(problem, M, B, Q, t)
         matrices, what = Y, "Y = H M^-1 B"
         advice = "the realization is not orthogonal there; use formulation='projection' or 'coordinates'."
     elif actuated:
@@ -143,6 +146,7 @@ def _check_singularity(problem, formulation: str, actuated, t, Q, H, M, B):
         raise RealizationError(f"{what} is singular at t = {t[i]:.6g} s (q = {np.round(Q[i], 6).tolist()}): {advice}")
 
 
+@keyword_options
 def solve(
     problem,
     formulation: str | None = None,
@@ -201,6 +205,11 @@ def solve(
         Python loop.  A compiled step that fails is re-run by the Python loop,
         which reports where and why.
     """
+    check_solve_options(
+        problem, FORMULATIONS, METHODS, formulation=formulation, method=method, dt=dt, t_end=t_end,
+        partition=partition, initial_state=initial_state, adaptive=adaptive, rtol=rtol, atol=atol, newton=newton,
+        progress=progress, compiled=compiled,
+    )  # fmt: skip
     formulation = problem.default_formulation if formulation is None else formulation
     if formulation not in FORMULATIONS:
         raise OptionError(f"Unknown formulation '{formulation}'. Formulations: {', '.join(FORMULATIONS)}.")
@@ -267,7 +276,7 @@ def solve(
             bar.close()
     t, X = output.t, output.x
     Q, V, U = form.split(X)
-    Phi, H, h, A, M, B = _batched(problem, Q, V, U)
+    Phi, H, h, A, M, B = _batched(problem, Q, V, U, t)
     _check_singularity(problem, form.name, form.actuated, t, Q, H, M, B)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     info = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
@@ -280,12 +289,7 @@ def solve(
 
 def _time_span(problem, t_end: float | None, dt: float) -> tuple[float, float]:
     """``(t0, t_end)`` of a solve (``t_end`` defaults to the problem's), after checking them and ``dt``."""
-    t0 = problem.trajectory.t_start
-    t_end = problem.default_t_end if t_end is None else float(t_end)
-    if not t_end > t0:
-        raise OptionError(f"t_end = {t_end} s must be after the start of the trajectory, t0 = {t0} s.")
-    if not (np.isfinite(dt) and dt > 0):
-        raise OptionError(f"dt must be a positive number of seconds, got {dt!r}.")
+    t0, t_end, _ = time_grid(problem, t_end, dt, keep_history=False, fixed_steps=False)  # solve() checked the rest
     return t0, t_end
 
 
@@ -433,6 +437,11 @@ def _version() -> str:
 def _explain_failure(problem, analysis, form, solver, failure) -> None:
     """Turn a Newton failure at a control singularity into the RealizationError it is."""
     q = form.split(solver.x)[0]
+    if not np.all(np.isfinite(q)):
+        return
+    M = problem.mass_matrix(q)
+    if numerical_rank(M) < problem.n_coordinates:  # Newton failed where the model itself is singular
+        raise singular_mass_matrix(problem, M, q, solver.t) from failure
     if analysis.realization == "orthogonal":
         sigma = np.linalg.svd(problem.decoupling_matrix(q), compute_uv=False)
         initial = np.linalg.svd(problem.decoupling_matrix(form.split(solver.states[0])[0]), compute_uv=False)

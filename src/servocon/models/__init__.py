@@ -19,6 +19,18 @@ from functools import cache
 from servocon.exceptions import ModelError
 from servocon.problem import ServoConstraintProblem
 from servocon.trajectory import RestToRest
+from servocon.validation import integer
+
+# Largest chain: its analysis classifies chains correctly up to n = 10 (derivative-array level 21); beyond,
+# the smallest true singular values reach rounding and the verdicts go wrong, and the analysis takes
+# minutes (measured: 21 s at n = 10, over 120 s at n = 20, on the 2-core machine of the tests).
+CHAIN_MAX_MASSES = 10
+# Largest flexible-joint arm: from_lagrangian's simplify grows steeply with n (measured load + compile:
+# 1.5 s at n = 2, 5.7 s at n = 3, 21 s at n = 4, over 4 min at n = 6).
+FLEXIBLE_JOINT_MAX_LINKS = 4
+# Bound of the other structural parameters, which the models check themselves: enough to hold any of their
+# values, small enough that a value such as 1e30 is refused before it is turned into an int.
+STRUCTURE_MAX = 10**6
 
 
 @dataclass(frozen=True)
@@ -27,6 +39,8 @@ class BuiltinModel:
     description: str
     build: Callable[..., ServoConstraintProblem]
     structure: dict[str, int] = field(default_factory=dict)  # structural parameters and defaults
+    # The smallest and largest value of structural parameters, where the model does not check them itself.
+    limits: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
 def _case_study(model, outputs, trajectory, output_names, t_end: float) -> ServoConstraintProblem:
@@ -116,6 +130,7 @@ _BUILTINS = {
         "(tangential, flat r = 2n if d = 0)",
         _chain,
         {"n": 4},
+        {"n": (2, CHAIN_MAX_MASSES)},
     ),
     "flexible-joint": BuiltinModel(
         "flexible-joint",
@@ -123,13 +138,14 @@ _BUILTINS = {
         "(--set endpoint=1: end point, n = 2) (tangential, flat r = 4)",
         _flexible_joint,
         {"n": 2, "endpoint": 0},
+        {"n": (0, FLEXIBLE_JOINT_MAX_LINKS)},  # the model explains n = 0 and endpoint itself
     ),
     "serial-arm": BuiltinModel(
         "serial-arm",
         "n-link planar arm (--set n=N, 2..40), last joint passive with spring-damper, outputs: the actuated "
         "joints (orthogonal, stable internal dynamics)",
         _serial_arm,
-        {"n": 3},
+        {"n": 3},  # the model checks n = 2 ... 40 itself
     ),
 }
 
@@ -145,13 +161,8 @@ def _base_problem(name: str, structure: tuple[tuple[str, int], ...]) -> ServoCon
 
 
 def _structural_value(model: str, key: str, value) -> int:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        number = math.nan
-    if not number.is_integer() or number < 0:
-        raise ModelError(f"Model '{model}': '{key}' selects the model's structure and must be a whole number >= 0.")
-    return int(number)
+    low, high = _BUILTINS[model].limits.get(key, (0, STRUCTURE_MAX))
+    return integer(f"Model '{model}': '{key}' selects the model's structure and", value, low, high, ModelError)
 
 
 def load(name: str, **parameters: float) -> ServoConstraintProblem:

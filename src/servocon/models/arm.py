@@ -10,7 +10,15 @@ The output is the linearised azimuth of a point P on link 2 (eq. 23),
 
 import sympy as sp
 
+from servocon.bounds import NONNEGATIVE, POSITIVE, Bound
 from servocon.model import MechanicalModel, make_symbols
+
+# Link 1's length, the masses and the spring positive (c = 0 uncouples the passive link); the centre
+# offsets, central inertias and the damper may vanish.  kappa = s_P / (l1 + s_P) with s_P >= 0 (P on
+# link 2, beyond the joint A) lies in [0, 1).
+BOUNDS = {"l1": POSITIVE, "m1": POSITIVE, "m2": POSITIVE, "c": POSITIVE, "d": NONNEGATIVE}
+BOUNDS.update({name: NONNEGATIVE for name in ("s1", "s2", "JC1", "JC2")})
+BOUNDS["kappa"] = Bound(0.0, 1.0, high_inclusive=False)
 
 
 def build_model() -> MechanicalModel:
@@ -46,6 +54,7 @@ def build_model() -> MechanicalModel:
         dissipation=D,
         input_forces=[torque, 0],
         parameters=parameters,
+        parameter_bounds=BOUNDS,
         name="arm",
     )
 

@@ -9,9 +9,18 @@ internal dynamics remains.
 
 import sympy as sp
 
+from servocon.bounds import NONNEGATIVE, POSITIVE
 from servocon.model import MechanicalModel, make_symbols
 
 CHAIN = "n masses in series, springs c and dampers d, force on mass 1, output x_n (tangential, flat r = 2n if d = 0)"
+
+
+def chain_bounds(mass_symbols, spring_symbols, damper_symbols) -> dict:
+    """Masses and springs positive (a zero spring uncouples the chain), dampers and the rest length >= 0."""
+    bounds = {"l0": NONNEGATIVE}
+    bounds.update({s.name: POSITIVE for s in [*mass_symbols, *spring_symbols]})
+    bounds.update({s.name: NONNEGATIVE for s in damper_symbols})
+    return bounds
 
 
 def build_chain(n: int, mass_symbols, spring_symbols, damper_symbols, defaults: dict, name: str, description: str):
@@ -31,6 +40,7 @@ def build_chain(n: int, mass_symbols, spring_symbols, damper_symbols, defaults: 
         dissipation=D,
         input_forces=[F] + [0] * (n - 1),
         parameters=defaults,
+        parameter_bounds=chain_bounds(mass_symbols, spring_symbols, damper_symbols),
         nominal_configuration=[i * defaults["l0"] for i in range(n)],
         name=name,
         description=description,

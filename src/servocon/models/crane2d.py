@@ -15,7 +15,12 @@ and the static winch torque holding the load is ``Mw = mL g rW`` (> 0).
 
 import sympy as sp
 
+from servocon.bounds import NONNEGATIVE, POSITIVE
 from servocon.model import MechanicalModel, make_symbols
+
+# Trolley and load masses and the winch radius positive; the winch inertia, gravity and the dampers may vanish.
+BOUNDS = {"mT": POSITIVE, "mL": POSITIVE, "JW": NONNEGATIVE, "rW": POSITIVE, "g": NONNEGATIVE}
+BOUNDS.update(ds=NONNEGATIVE, dl=NONNEGATIVE)
 
 
 def build_model() -> MechanicalModel:
@@ -37,6 +42,7 @@ def build_model() -> MechanicalModel:
         dissipation=D,
         input_forces=[F, -Mw / rW, 0],
         parameters=parameters,
+        parameter_bounds=BOUNDS,
         nominal_configuration=[0.0, 4.0, 0.0],
         name="crane2d",
     )

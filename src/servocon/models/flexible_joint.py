@@ -68,6 +68,7 @@ import math
 
 import sympy as sp
 
+from servocon.bounds import NONNEGATIVE, POSITIVE
 from servocon.exceptions import ModelError
 from servocon.model import MechanicalModel, make_symbols
 from servocon.problem import ServoConstraintProblem
@@ -75,6 +76,8 @@ from servocon.trajectory import RestToRest
 
 DESCRIPTION = "n-link planar arm, elastic joints driven through motor inertias (Spong's reduced model)"
 PARAMETERS = {"m": 1.0, "l": 0.5, "Jm": 0.05, "k": 100.0, "d": 0.0, "g": 9.81}
+# Link mass and length, rotor inertia and joint stiffness positive (k = 0 cuts the motors off the links).
+BOUNDS = {"m": POSITIVE, "l": POSITIVE, "Jm": POSITIVE, "k": POSITIVE, "d": NONNEGATIVE, "g": NONNEGATIVE}
 # Maneuver duration tau and the time shown afterwards.
 DURATION = 3.0
 T_END = 4.5
@@ -165,6 +168,7 @@ def build_model(n: int, nominal_theta=None) -> MechanicalModel:
         dissipation=D,
         input_forces=[0] * n + list(tau),
         parameters=PARAMETERS,
+        parameter_bounds=BOUNDS,
         # Motors aligned with their links (springs relaxed).
         nominal_configuration=theta0 + theta0,
         name="flexible-joint",

@@ -118,6 +118,7 @@ import math
 
 import sympy as sp
 
+from servocon.bounds import NONNEGATIVE, POSITIVE, Bound
 from servocon.exceptions import ModelError
 from servocon.model import MechanicalModel, make_symbols
 from servocon.problem import ServoConstraintProblem
@@ -125,6 +126,8 @@ from servocon.trajectory import RestToRest
 
 DESCRIPTION = "n-link planar arm, last joint passive with spring-damper (closed-form chain dynamics)"
 PARAMETERS = {"m": 1.0, "l": 0.5, "c": 5.0, "d": 0.5, "kappa": 0.0}
+# Mass, length and the passive joint's spring positive, its damper >= 0; kappa = s_P / (l + s_P), s_P >= 0.
+BOUNDS = {"m": POSITIVE, "l": POSITIVE, "c": POSITIVE, "d": NONNEGATIVE, "kappa": Bound(0.0, 1.0, high_inclusive=False)}
 MIN_LINKS = 2
 MAX_LINKS = 40
 DURATION = 3.0
@@ -195,6 +198,7 @@ def build_model(n: int) -> MechanicalModel:
         applied_forces=g,
         input_matrix=B,
         parameters=PARAMETERS,
+        parameter_bounds=BOUNDS,
         name="serial-arm",
         description=DESCRIPTION,
     )
