@@ -34,7 +34,7 @@ class Bound:
 
     def __str__(self) -> str:
         if self.high == math.inf:
-            return ("finite" if self.low == -math.inf else f"{'>=' if self.low_inclusive else '>'} {self.low:g}")
+            return "finite" if self.low == -math.inf else f"{'>=' if self.low_inclusive else '>'} {self.low:g}"
         if self.low == -math.inf:
             return f"{'<=' if self.high_inclusive else '<'} {self.high:g}"
         left, right = "[" if self.low_inclusive else "(", "]" if self.high_inclusive else ")"

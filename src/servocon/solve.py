@@ -14,8 +14,8 @@ from servocon.exceptions import ConvergenceError, OptionError, RealizationError,
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
-from servocon.problem import numerical_rank
 from servocon.mass import singular_mass_matrix, solve_mass_matrix
+from servocon.problem import numerical_rank
 from servocon.result import Result, SolverStats
 from servocon.solvers.bdf import BDF
 from servocon.solvers.newton import NewtonOptions

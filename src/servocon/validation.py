@@ -132,7 +132,9 @@ def check_keywords(what: str, options: dict, function, skip: int = 1) -> None:
     parameters = list(inspect.signature(function).parameters)[skip:]
     unknown = sorted(set(options) - set(parameters))
     if unknown:
-        raise OptionError(f"{what}() got unknown option(s) {', '.join(unknown)}. Valid options: {', '.join(parameters)}.")
+        raise OptionError(
+            f"{what}() got unknown option(s) {', '.join(unknown)}. Valid options: {', '.join(parameters)}."
+        )
 
 
 def valid_names(signature: inspect.Signature) -> str:
@@ -218,8 +220,24 @@ def time_grid(problem, t_end, dt, *, keep_history: bool = True, fixed_steps: boo
 
 
 # -- the options of solve() ---------------------------------------------------------------------------------------
-def check_solve_options(problem, formulations, methods, *, formulation, method, dt, t_end, partition, initial_state,
-                        adaptive, rtol, atol, newton, progress, compiled) -> None:
+def check_solve_options(
+    problem,
+    formulations,
+    methods,
+    *,
+    formulation,
+    method,
+    dt,
+    t_end,
+    partition,
+    initial_state,
+    adaptive,
+    rtol,
+    atol,
+    newton,
+    progress,
+    compiled,
+) -> None:
     """Every option of :func:`servocon.solve.solve`, checked before the analysis or any allocation."""
     choice("formulation", formulation, formulations)
     choice("method", method, methods)
@@ -262,7 +280,9 @@ def check_partition(problem, partition) -> None:
     names, m = problem.model.coordinate_names, problem.n_inputs
     items = _items(partition)
     if isinstance(partition, str) or items is None or not all(isinstance(p, str) for p in items):
-        raise OptionError(f"partition must be a list of {m} coordinate names out of {', '.join(names)}, got {partition!r}.")
+        raise OptionError(
+            f"partition must be a list of {m} coordinate names out of {', '.join(names)}, got {partition!r}."
+        )
     given = items
     if len(given) != m or len(set(given)) != m or not set(given) <= set(names):
         raise OptionError(f"partition must name {m} distinct coordinates out of {', '.join(names)}; got {given}.")
