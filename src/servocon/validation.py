@@ -85,10 +85,17 @@ def choice(name: str, value, choices, allow_none: bool = True):
 
 def integer(name: str, value, low: int, high: int, error=OptionError) -> int:
     """``value`` as an int in ``[low, high]``; whole floats (``4.0``, as from the command line) are accepted."""
-    whole = is_real(value) and math.isfinite(float(value)) and float(value).is_integer()
-    if not whole or not low <= int(value) <= high:
+    if not _whole(value) or not low <= int(value) <= high:
         raise error(f"{name} must be a whole number from {low} to {high}, got {value!r}.")
     return int(value)
+
+
+def _whole(value) -> bool:
+    """A real number without fractional part (ints beyond the float range are out of every bound anyway)."""
+    try:
+        return is_real(value) and math.isfinite(float(value)) and float(value).is_integer()
+    except OverflowError:
+        return False
 
 
 def real_vector(name: str, value, size: int | None, error=ModelError) -> np.ndarray:
@@ -99,7 +106,10 @@ def real_vector(name: str, value, size: int | None, error=ModelError) -> np.ndar
     except (TypeError, ValueError) as exc:
         raise error(f"{name} must be {what}, got {value!r}: {exc}") from exc
     if array.dtype == object and all(is_real(x) for x in array.ravel()):
-        array = array.astype(float)
+        try:
+            array = array.astype(float)
+        except OverflowError as exc:
+            raise error(f"{name} must be finite, got {value!r} (beyond the double range).") from exc
     if array.dtype.kind not in "iuf":
         raise error(f"{name} must be {what}, got {value!r} (entries of type {array.dtype}).")
     array = array.astype(float).ravel()

@@ -173,7 +173,7 @@ def load(name: str, **parameters: float) -> ServoConstraintProblem:
     >>> load("chain", n=8).n_coordinates
     8
     """
-    if name not in _BUILTINS:
+    if not isinstance(name, str) or name not in _BUILTINS:
         raise ModelError(f"Unknown model '{name}'. Built-in models: {', '.join(_BUILTINS)}.")
     entry = _BUILTINS[name]
     structure = dict(entry.structure)
