@@ -45,22 +45,25 @@ def test_a_billion_steps_are_refused_in_under_a_second_without_allocating():
     """t_end = 1e6 s at dt = 1 ms (1e9 steps) once took 8 GB and ended in a MemoryError traceback."""
     measured = _run_python(
         """
-        import json, resource, time, servocon
+        import json, resource, time, tracemalloc, servocon, servocon.solve  # imported before measuring
         problem = servocon.load("two-mass")
         before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        tracemalloc.start()
         start = time.perf_counter()
         try:
             problem.solve(t_end=1e6)
         except servocon.exceptions.ResourceLimitError as exc:
             message = str(exc)
         elapsed = time.perf_counter() - start
+        peak = tracemalloc.get_traced_memory()[1]
         growth = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024
-        print(json.dumps({"elapsed": elapsed, "growth": growth, "message": message}))
+        print(json.dumps({"elapsed": elapsed, "peak": peak, "growth": growth, "message": message}))
         """
     )
-    assert measured["elapsed"] < 1.0
-    # The peak RSS may not grow by more than 20 MB: the smallest array of the run (its 1e9 times) is 8 GB.
-    assert measured["growth"] < 20e6
+    assert measured["elapsed"] < 1.0  # measured 0.3 ms
+    # The smallest array of the run (its 1e9 times) is 8 GB: the arrays allocated while refusing stay below 1 MB
+    # (measured 3 kB), and the peak RSS (imports included) grows by less than 20 MB.
+    assert measured["peak"] < 1e6 and measured["growth"] < 20e6
     for words in ("1e+09 steps", "limit of 1e+08", "bytes", "Use dt >= 0.01 s or a shorter t_end"):
         assert words in measured["message"]
 
@@ -126,22 +129,25 @@ def test_memory_estimate_refuses_what_does_not_fit(two_mass, monkeypatch):
 
 
 def test_memory_estimate_is_near_the_measured_peak():
-    """The estimate (bytes_per_step) against the peak RSS growth of a real 50 000-step solve: the growth measured
-    0.73-0.9 of the estimate on two-mass; the ratio must stay below 1.5 (an estimate that undercounts lets a
-    solve run out of memory) and above 0.3 (one that overstates by more than ~3 refuses solves that fit)."""
+    """The estimate (bytes_per_step) against the peak of the numpy arrays (tracemalloc) of a real 50 000-step solve:
+    measured 0.44 of the estimate on two-mass (0.34 on crane2d); the estimate also covers what tracemalloc does not
+    see (CasADi's buffers, allocator overhead): the peak RSS growth measured 0.73-0.9 of it.  Above 1 the estimate
+    would undercount the arrays alone and let a solve run out of memory; below 0.2 it would overstate by more
+    than 5 and refuse solves that fit.  (The peak RSS is a high-water mark that an earlier, larger peak of the
+    process can hide, so the suite measures the arrays.)"""
     measured = _run_python(
         """
-        import json, resource, servocon
+        import json, tracemalloc, servocon
         from servocon.validation import bytes_per_step
         problem = servocon.load("two-mass")
         problem.solve(dt=1e-3, t_end=0.05)  # analysis, compiled functions, consistent start
-        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        tracemalloc.start()
         problem.solve(dt=1e-4, t_end=5.0)
-        growth = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024
-        print(json.dumps({"growth": growth, "estimate": 50_000 * bytes_per_step(2, 1)}))
+        peak = tracemalloc.get_traced_memory()[1]
+        print(json.dumps({"peak": peak, "estimate": 50_000 * bytes_per_step(2, 1)}))
         """
     )
-    assert 0.3 < measured["growth"] / measured["estimate"] < 1.5
+    assert 0.2 < measured["peak"] / measured["estimate"] < 1.0
 
 
 # -- options of solve, analyze, export_c ------------------------------------------------------------------------------
@@ -389,3 +395,14 @@ def test_other_problem_methods_check_their_numbers(two_mass):
 def test_every_new_error_is_a_servocon_error():
     for error in (OptionError, ResourceLimitError, ModelError):
         assert issubclass(error, ServoconError)
+
+
+def test_a_singular_row_of_a_batch_is_named_with_its_time(two_mass):
+    """The batched solve of the result's accelerations (and the forward simulation's) names the first singular row."""
+    from servocon.mass import solve_mass_matrix
+
+    M = np.stack([np.eye(2), np.diag([1.0, 0.0]), np.eye(2)])
+    Q = np.array([[0.0, 0.5], [1.0, 1.5], [2.0, 2.5]])
+    with pytest.raises(ModelError, match=r"singular at t = 0.2 s, q = \[1.0, 1.5\]: the direction of x2 carries"):
+        solve_mass_matrix(two_mass, M, np.ones((3, 2, 1)), Q, np.array([0.1, 0.2, 0.3]))
+    assert np.allclose(solve_mass_matrix(two_mass, 2 * M[[0, 2]], np.ones((2, 2, 1)), Q[[0, 2]]), 0.5)

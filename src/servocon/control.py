@@ -18,6 +18,7 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
 from servocon.exceptions import ConvergenceError, OptionError
+from servocon.mass import solve_mass_matrix
 from servocon.result import Result, SolverStats
 from servocon.solve import build_result, provenance
 from servocon.solvers.buffered import BufferedFunction
@@ -66,7 +67,7 @@ def simulate(
     def rhs(t, x):
         q, v = x[:f], x[f:]
         M, k, g, B = dynamics(q, v, p)
-        return np.concatenate([v, np.linalg.solve(M, g[:, 0] - k[:, 0] + B @ u_of_t(t))])
+        return np.concatenate([v, solve_mass_matrix(problem, M, g[:, 0] - k[:, 0] + B @ u_of_t(t), q, t)])
 
     start = time.perf_counter()
     solution = solve_ivp(rhs, t_span, np.concatenate([q0, v0]), method=method, rtol=rtol, atol=atol, t_eval=t_eval)

@@ -17,15 +17,15 @@ NULL_COMPONENT = 0.3
 
 
 def solve_mass_matrix(problem, M: np.ndarray, rhs: np.ndarray, Q: np.ndarray, t=None) -> np.ndarray:
-    """``M^-1 rhs`` for one configuration ``Q`` (``M`` f x f) or a batch (``M`` N x f x f, ``Q`` N x f,
-    times ``t``); ModelError where some ``M`` is singular."""
+    """``M^-1 rhs`` for one configuration ``Q`` (``M`` f x f, time ``t``) or a batch (``M`` N x f x f, ``Q``
+    N x f, times ``t``); ModelError where some ``M`` is singular."""
     try:
         return np.linalg.solve(M, rhs)
     except np.linalg.LinAlgError:
         pass
     M, Q = np.asarray(M), np.asarray(Q)
     if M.ndim == 2:
-        raise singular_mass_matrix(problem, M, Q, None)
+        raise singular_mass_matrix(problem, M, Q, None if t is None else float(t))
     row = next(i for i in range(len(M)) if _singular(M[i]))
     raise singular_mass_matrix(problem, M[row], Q[row], None if t is None else float(np.asarray(t)[row]))
 
