@@ -406,3 +406,26 @@ def test_a_singular_row_of_a_batch_is_named_with_its_time(two_mass):
     with pytest.raises(ModelError, match=r"singular at t = 0.2 s, q = \[1.0, 1.5\]: the direction of x2 carries"):
         solve_mass_matrix(two_mass, M, np.ones((3, 2, 1)), Q, np.array([0.1, 0.2, 0.3]))
     assert np.allclose(solve_mass_matrix(two_mass, 2 * M[[0, 2]], np.ones((2, 2, 1)), Q[[0, 2]]), 0.5)
+
+
+@pytest.mark.parametrize(
+    "options, words",
+    [
+        ({"inputs": 5}, "inputs must be a servocon Result or a function u(t), got 5"),
+        ({"method": "rk4"}, "Unknown method 'rk4'. Methods: RK45, RK23, DOP853"),
+        ({"rtol": 0.0}, "rtol must be a positive number"),
+        ({"t_span": (1.0, 0.0)}, "t_span = (1.0, 0.0) must end after it starts"),
+        ({"t_span": "ab"}, "t_span must be a pair (t0, t1)"),
+        ({"t_span": (0.0, math.inf)}, "t_span[1] must be a finite number"),
+        ({"initial_state": ([0.0], [0.0])}, "initial_state q0 has 2 values; got 1"),
+        ({"t_eval": ["a"]}, "t_eval must be real numbers"),
+        ({"max_step": 0.1}, "unexpected keyword argument 'max_step'"),
+    ],
+)
+def test_bad_simulation_options(two_mass, options, words):
+    from servocon.control import simulate
+
+    call = {"inputs": lambda t: np.zeros(1), "t_span": (0.0, 1.0), "initial_state": ([0.0, 0.5], [0.0, 0.0])}
+    with pytest.raises(OptionError) as caught:
+        simulate(two_mass, **{**call, **options})
+    assert words in str(caught.value)

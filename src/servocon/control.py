@@ -22,6 +22,7 @@ from servocon.mass import solve_mass_matrix
 from servocon.result import Result, SolverStats
 from servocon.solve import build_result, provenance
 from servocon.solvers.buffered import BufferedFunction
+from servocon.validation import check_simulate_options, keyword_options
 
 
 def input_interpolant(result: Result) -> Callable[[float], np.ndarray]:
@@ -31,6 +32,7 @@ def input_interpolant(result: Result) -> Callable[[float], np.ndarray]:
     return lambda t: spline(np.clip(t, t0, t1))
 
 
+@keyword_options
 def simulate(
     problem,
     inputs: Result | Callable[[float], np.ndarray],
@@ -49,6 +51,10 @@ def simulate(
     residuals are the tracking errors of the outputs at position, velocity
     and acceleration level.
     """
+    check_simulate_options(
+        problem, inputs=inputs, t_span=t_span, initial_state=initial_state, t_eval=t_eval, method=method, rtol=rtol,
+        atol=atol,
+    )  # fmt: skip
     f = problem.n_coordinates
     if isinstance(inputs, Result):
         u_of_t = input_interpolant(inputs)

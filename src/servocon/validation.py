@@ -314,3 +314,29 @@ def _items(value) -> list | None:
         return list(value)
     except TypeError:
         return None
+
+
+# -- the options of simulate() ----------------------------------------------------------------------------------
+# The integrators of scipy's solve_ivp.
+SIMULATION_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+
+
+def check_simulate_options(problem, *, inputs, t_span, initial_state, t_eval, method, rtol, atol) -> None:
+    """The options of :func:`servocon.control.simulate`, checked before scipy sees them."""
+    from servocon.result import Result
+
+    if not (isinstance(inputs, Result) or callable(inputs)):
+        raise OptionError(f"inputs must be a servocon Result or a function u(t), got {inputs!r} ({_kind(inputs)}).")
+    choice("method", method, SIMULATION_METHODS, allow_none=False)
+    real("rtol", rtol, positive=True)
+    real("atol", atol, positive=True)
+    if t_span is not None:
+        span = _items(t_span)
+        if span is None or len(span) != 2 or isinstance(t_span, str):
+            raise OptionError(f"t_span must be a pair (t0, t1) of times, got {t_span!r}.")
+        if not real("t_span[0]", span[0]) < real("t_span[1]", span[1]):
+            raise OptionError(f"t_span = {tuple(span)} must end after it starts.")
+    if initial_state is not None:
+        check_initial_state(problem, initial_state)
+    if t_eval is not None:
+        real_vector("t_eval", t_eval, None, OptionError)
