@@ -429,3 +429,25 @@ def test_bad_simulation_options(two_mass, options, words):
     with pytest.raises(OptionError) as caught:
         simulate(two_mass, **{**call, **options})
     assert words in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    "arguments, words",
+    [
+        (["solve", "two-mass", "--set", "m1=-1"], "Parameter 'm1' of model 'two-mass' must be > 0, got m1 = -1"),
+        (["solve", "two-mass", "--set", "c=nan"], "Parameter 'c' of model 'two-mass' must be a finite number"),
+        (["solve", "chain", "--set", "n=1e30"], "whole number from 2 to 10"),
+        (["solve", "two-mass", "--dt", "5", "--t-end", "1"], "dt = 5 s is longer than the time span"),
+        (["export-c", "two-mass", "-o", "unused", "--t-end", "-5"], "t_end = -5 s must be after"),
+    ],
+)
+def test_the_cli_reports_refusals_from_the_library(arguments, words, tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from servocon.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(app, [*arguments, "--no-progress"] if arguments[0] == "solve" else arguments)
+    assert result.exit_code != 0 and words in result.output
+    assert isinstance(result.exception, SystemExit)  # the CLI's own exit, not an exception escaping it
+    assert not (tmp_path / "unused").exists()
