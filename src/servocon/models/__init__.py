@@ -26,7 +26,7 @@ from servocon.validation import integer
 # minutes (measured: 21 s at n = 10, over 120 s at n = 20, on the 2-core machine of the tests).
 CHAIN_MAX_MASSES = 10
 # Largest flexible-joint arm: from_lagrangian's simplify grows steeply with n (measured load + compile:
-# 1.5 s at n = 2, 5.7 s at n = 3, 21 s at n = 4, over 4 min at n = 6).
+# 1.5 s at n = 2, 5.7 s at n = 3, 21 s at n = 4; n = 6 had not finished after 3.5 min).
 FLEXIBLE_JOINT_MAX_LINKS = 4
 # Bound of the other structural parameters, which the models check themselves: enough to hold any of their
 # values, small enough that a value such as 1e30 is refused before it is turned into an int.
