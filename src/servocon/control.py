@@ -18,9 +18,11 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
 from servocon.exceptions import ConvergenceError, OptionError
+from servocon.mass import solve_mass_matrix
 from servocon.result import Result, SolverStats
 from servocon.solve import build_result, provenance
 from servocon.solvers.buffered import BufferedFunction
+from servocon.validation import check_simulate_options, keyword_options
 
 
 def input_interpolant(result: Result) -> Callable[[float], np.ndarray]:
@@ -30,6 +32,7 @@ def input_interpolant(result: Result) -> Callable[[float], np.ndarray]:
     return lambda t: spline(np.clip(t, t0, t1))
 
 
+@keyword_options
 def simulate(
     problem,
     inputs: Result | Callable[[float], np.ndarray],
@@ -48,6 +51,10 @@ def simulate(
     residuals are the tracking errors of the outputs at position, velocity
     and acceleration level.
     """
+    check_simulate_options(
+        problem, inputs=inputs, t_span=t_span, initial_state=initial_state, t_eval=t_eval, method=method, rtol=rtol,
+        atol=atol,
+    )  # fmt: skip
     f = problem.n_coordinates
     if isinstance(inputs, Result):
         u_of_t = input_interpolant(inputs)
@@ -66,7 +73,7 @@ def simulate(
     def rhs(t, x):
         q, v = x[:f], x[f:]
         M, k, g, B = dynamics(q, v, p)
-        return np.concatenate([v, np.linalg.solve(M, g[:, 0] - k[:, 0] + B @ u_of_t(t))])
+        return np.concatenate([v, solve_mass_matrix(problem, M, g[:, 0] - k[:, 0] + B @ u_of_t(t), q, t)])
 
     start = time.perf_counter()
     solution = solve_ivp(rhs, t_span, np.concatenate([q0, v0]), method=method, rtol=rtol, atol=atol, t_eval=t_eval)

@@ -15,11 +15,13 @@ from servocon.exceptions import ConvergenceError, OptionError, RealizationError,
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
+from servocon.mass import singular_mass_matrix, solve_mass_matrix
 from servocon.result import Result, SolverStats
-from servocon.singularity import check_along, check_start, explain_failure
+from servocon.singularity import check_along, check_start, explain_failure, mass_matrix_rank
 from servocon.solvers.bdf import BDF
 from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.radau import RadauIIA
+from servocon.validation import check_solve_options, keyword_options, time_grid
 from servocon.validity import check_conditions, check_prescribed_conditions
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
@@ -110,11 +112,11 @@ def _progress_bar(enabled, t0, t_end):
     return bar, update
 
 
-def _batched(problem, Q, V, U):
-    """Outputs, constraint terms and accelerations at every row, in one compiled call."""
+def _batched(problem, Q, V, U, t=None):
+    """Outputs, constraint terms and accelerations at every row (times ``t``), in one compiled call."""
     Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
     rhs = g[..., 0] - k[..., 0] + (B @ U[..., None])[..., 0]
-    A = np.linalg.solve(M, rhs[..., None])[..., 0]
+    A = solve_mass_matrix(problem, M, rhs[..., None], Q, t)[..., 0]
     return Phi[..., 0], H, h[..., 0], A, M, B
 
 
@@ -130,6 +132,7 @@ def _check_singularity(problem, p: int, actuated, t, Q, H, M, B):
     check_along(problem, t, Q, H, M, B, p, actuated)
 
 
+@keyword_options
 def solve(
     problem,
     formulation: str | None = None,
@@ -188,6 +191,11 @@ def solve(
         Python loop.  A compiled step that fails is re-run by the Python loop,
         which reports where and why.
     """
+    check_solve_options(
+        problem, FORMULATIONS, METHODS, formulation=formulation, method=method, dt=dt, t_end=t_end,
+        partition=partition, initial_state=initial_state, adaptive=adaptive, rtol=rtol, atol=atol, newton=newton,
+        progress=progress, compiled=compiled,
+    )  # fmt: skip
     formulation = problem.default_formulation if formulation is None else formulation
     if formulation not in FORMULATIONS:
         raise OptionError(f"Unknown formulation '{formulation}'. Formulations: {', '.join(FORMULATIONS)}.")
@@ -260,7 +268,7 @@ def solve(
             bar.close()
     t, X = output.t, output.x
     Q, V, U = form.split(X)
-    Phi, H, h, A, M, B = _batched(problem, Q, V, U)
+    Phi, H, h, A, M, B = _batched(problem, Q, V, U, t)
     _check_singularity(problem, _needed_rank(analysis, form.name), form.actuated, t, Q, H, M, B)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     info = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
@@ -279,12 +287,7 @@ def _recorded(result: Result, smoothness_record: dict) -> Result:
 
 def _time_span(problem, t_end: float | None, dt: float) -> tuple[float, float]:
     """``(t0, t_end)`` of a solve (``t_end`` defaults to the problem's), after checking them and ``dt``."""
-    t0 = problem.trajectory.t_start
-    t_end = problem.default_t_end if t_end is None else float(t_end)
-    if not t_end > t0:
-        raise OptionError(f"t_end = {t_end} s must be after the start of the trajectory, t0 = {t0} s.")
-    if not (np.isfinite(dt) and dt > 0):
-        raise OptionError(f"dt must be a positive number of seconds, got {dt!r}.")
+    t0, t_end, _ = time_grid(problem, t_end, dt, keep_history=False, fixed_steps=False)  # solve() checked the rest
     return t0, t_end
 
 
@@ -447,7 +450,13 @@ def _version() -> str:
 
 
 def _explain_failure(problem, analysis, form, solver, failure) -> None:
-    """Turn a Newton failure at a control singularity into the :class:`ControlSingularityError` it is."""
+    """Turn a Newton failure at a control singularity (or where M itself is singular) into the servocon
+    error it is: :class:`ControlSingularityError` or a ModelError naming the singular mass matrix."""
+    q = form.split(solver.x)[0]
+    if np.all(np.isfinite(q)):
+        M = problem.mass_matrix(q)
+        if mass_matrix_rank(M) < problem.n_coordinates:  # Newton failed where the model itself is singular
+            raise singular_mass_matrix(problem, M, q, solver.t) from failure
     q_start = form.split(solver.states[0])[0]
     p = _needed_rank(analysis, form.name)
     times = [solver.times[0], *solver.times[-2:]]
