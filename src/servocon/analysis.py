@@ -49,19 +49,19 @@ import numpy as np
 import scipy.linalg
 import sympy as sp
 
-from servocon.exceptions import ConvergenceError, RealizationError, ServoconError, ServoconWarning
+from servocon import certainty
+from servocon.analysis_array import derivative_array_test
+from servocon.analysis_linear import linear_structure
+from servocon.exceptions import (
+    ConvergenceError,
+    RealizationError,
+    ServoconError,
+    ServoconWarning,
+    UncertainAnalysisError,
+)
 from servocon.initial import static_equilibrium
 from servocon.problem import RANK_RTOL, numerical_rank
-from servocon.solvers.array import array_rank
-from servocon.solvers.newton import gauss_newton, ruiz_scaling
 
-# Gauss-Newton tolerance for a consistent point of the array: max-norm of the
-# equilibrated residual, i.e. roughly the relative change of the unknowns
-# still needed; rank tests need the point accurate well beyond the rank threshold.
-CONSISTENCY_TOL = 1e-11
-# ... and the rounding floor accepted when Gauss-Newton stagnates above it
-# (arrays of level ~10 and more); still far above the rounding level of the rank tests.
-CONSISTENCY_FLOOR = 1e-9
 # Relative tolerance for "on the imaginary axis" of zero-dynamics eigenvalues.
 STABILITY_RTOL = 1e-8
 # Configurations along the maneuver at which rank(Y) is sampled.
@@ -195,59 +195,6 @@ def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], lis
     return max(ranks), (min(ranks), max(ranks)), notes
 
 
-@dataclass
-class _LevelRanks:
-    free_states: int
-    one_full: bool
-
-
-def _level_ranks(J: np.ndarray, n: int) -> _LevelRanks:
-    rows, cols = ruiz_scaling(J)
-    Je = rows[:, None] * J * cols[None, :]
-    scale = float(np.linalg.norm(Je, 2))
-    r_all = array_rank(Je, scale)
-    r_w = array_rank(Je[:, n:], scale)
-    r_w2 = array_rank(Je[:, 2 * n :], scale)
-    return _LevelRanks(free_states=n - (r_all - r_w), one_full=(r_w - r_w2 == n))
-
-
-def _derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level: int):
-    """Index, flatness order and free states from the derivative array."""
-    f = problem.n_coordinates
-    array = problem.compiled.derivative_array
-    n = array.n
-    p = problem.parameter_vector
-    z = np.concatenate([q_test, np.zeros(n - f), np.zeros(n)])
-    free_by_level = []
-    flat_order = None
-    for j in range(max_level + 1):
-        residual, jacobian = array.functions(j)
-        Y = problem.trajectory.derivatives(t_test, j)[:, 0, :].ravel()
-        outcome = gauss_newton(
-            lambda zz, R=residual, Y=Y: np.array(R(zz, Y, p)).ravel(),
-            lambda zz, J=jacobian, Y=Y: np.array(J(zz, Y, p)),
-            z,
-            tol=CONSISTENCY_TOL,
-            acceptable=CONSISTENCY_FLOOR,
-        )
-        if not outcome.converged:
-            raise RealizationError(
-                f"The servo-constraints of '{problem.name}' cannot be realized: the derivative array of DAE (11) "
-                f"at level {j} has no consistent solution at t = {t_test:.4g} s (residual "
-                f"{outcome.residual_norm:.3e} after {outcome.iterations} Gauss-Newton iterations). The inputs do "
-                f"not reach the outputs, or reach them only for special trajectories; choose outputs that the "
-                f"inputs influence (directly or through the couplings of the system)."
-            )
-        ranks = _level_ranks(np.array(jacobian(outcome.x, Y, p)), n)
-        free_by_level.append(ranks.free_states)
-        if flat_order is None and ranks.free_states == 0:
-            flat_order = j
-        if ranks.one_full:
-            return j, flat_order, ranks.free_states, free_by_level
-        z = np.concatenate([outcome.x, np.zeros(n)])
-    return None, flat_order, free_by_level[-1], free_by_level
-
-
 def _zero_dynamics(problem) -> tuple[np.ndarray | None, str | None]:
     """Eigenvalues of the linearised zero dynamics at rest at the final outputs."""
     compiled = problem.compiled
@@ -294,8 +241,12 @@ def _classify(eigenvalues: np.ndarray) -> str:
     return "marginal"
 
 
-def analyze(problem, max_level: int | None = None) -> Analysis:
+def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analysis:
     """Classify the servo-constraint problem (see the module docstring).
+
+    Linear time-invariant problems are analysed in exact arithmetic (:mod:`servocon.analysis_linear`)
+    unless ``exact=False``; the others by the derivative-array rank tests, whose verdict is marked
+    ``certain = False`` when a rank decision is too close to call (:mod:`servocon.certainty`).
 
     Raises :class:`RealizationError` when the servo-constraints cannot be
     realized by the inputs.  Emits :class:`ServoconWarning` for non-minimum
@@ -320,12 +271,24 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
     t_test = traj.t_start + TEST_POINT_FRACTION * (traj.t_end - traj.t_start)
     q_test = configurations[int(round(TEST_POINT_FRACTION * (len(configurations) - 1)))]
     max_level = 2 * f + 2 if max_level is None else max_level
-    try:
-        index, order, free, free_by_level = _derivative_array_test(problem, q_test, t_test, max_level)
-    except ServoconError:
-        raise
-    except RuntimeError as exc:  # CasADi evaluation failures
-        raise ConvergenceError(f"The derivative-array test of '{problem.name}' failed: {exc}") from exc
+    linear = linear_structure(problem, max_level) if exact else None
+    gaps, doubts = {}, []
+    if linear is not None:
+        index, order, free = linear.index, linear.flatness_order, linear.internal_dynamics_dim
+        free_by_level = linear.free_states_by_level
+    else:
+        try:
+            index, order, free, free_by_level, levels = derivative_array_test(problem, q_test, t_test, max_level)
+        except ServoconError:
+            raise
+        except RuntimeError as exc:  # CasADi evaluation failures
+            raise ConvergenceError(f"The derivative-array test of '{problem.name}' failed: {exc}") from exc
+        gaps, doubts = certainty.assess(levels)
+    if index is None and doubts:
+        raise UncertainAnalysisError(
+            f"The derivative-array test of '{problem.name}' found no index up to level {max_level}, but its rank "
+            f"decisions are too close to call in double precision: {'; '.join(certainty.summary(doubts))}."
+        )
     if index is None:
         raise RealizationError(
             f"The servo-constraints of '{problem.name}' cannot be realized: the derivative array of DAE (11) "
@@ -335,7 +298,7 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
     flat = free == 0
     if flat and order is not None and index != order + 1:
         notes.append(f"flatness order r = {order} but index {index} != r + 1; the test point may be singular.")
-    eigenvalues, eig_note = _zero_dynamics(problem)
+    eigenvalues, eig_note = (linear.zeros, None) if linear is not None else _zero_dynamics(problem)
     if eigenvalues is None:
         stability = "undetermined" if not flat else "none"
         eigenvalues = np.zeros(0)
@@ -348,6 +311,9 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
                 f"the linearised zero dynamics has {eigenvalues.size} eigenvalues but the derivative array "
                 f"leaves {free} free states; the rest configuration may be singular."
             )
+    stability = linear.stability if linear is not None else stability  # exact on the imaginary axis
+    if doubts:
+        notes.append(f"the analysis is uncertain (solve() refuses it): {'; '.join(certainty.summary(doubts))}.")
     if stability == "unstable":
         notes.append(
             "the internal dynamics is unstable: the problem is non-minimum phase. The feedforward computed by "
@@ -371,6 +337,9 @@ def analyze(problem, max_level: int | None = None) -> Analysis:
         test_time=float(t_test),
         free_states_by_level=free_by_level,
         warnings=notes,
+        certain=not doubts,
+        uncertainty=certainty.summary(doubts),
+        rank_gaps=gaps,
     )
     for note in notes:
         warnings.warn(note, ServoconWarning, stacklevel=2)

@@ -10,6 +10,7 @@ import warnings
 import casadi as ca
 import numpy as np
 
+from servocon.certainty import require_certain
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, TrajectoryError
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
@@ -157,6 +158,7 @@ def solve(
     newton: NewtonOptions | None = None,
     progress: bool | None = None,
     compiled: bool | None = None,
+    trust_analysis: bool = False,
 ) -> Result:
     """Compute ``q(t)``, ``v(t)`` and the feedforward ``u(t)`` realizing the servo-constraints.
 
@@ -200,12 +202,16 @@ def solve(
         methods; see :mod:`servocon.solvers.compiled`); ``False`` runs the
         Python loop.  A compiled step that fails is re-run by the Python loop,
         which reports where and why.
+    trust_analysis:
+        act on an analysis whose rank decisions were too close to call (``Analysis.certain`` is False);
+        without it such a solve raises :class:`~servocon.exceptions.UncertainAnalysisError`.
     """
     formulation = problem.default_formulation if formulation is None else formulation
     if formulation not in FORMULATIONS:
         raise OptionError(f"Unknown formulation '{formulation}'. Formulations: {', '.join(FORMULATIONS)}.")
     start = time.perf_counter()
     analysis = problem.analysis()
+    require_certain(analysis, trust_analysis)
     if formulation == "auto":
         formulation = _automatic_formulation(analysis, method)
     _check_smoothness(problem, analysis)

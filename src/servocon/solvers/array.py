@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -61,12 +62,42 @@ def rank_threshold(shape: tuple[int, ...], scale: float) -> float:
     return RANK_EPS_UNITS * max(shape) * np.finfo(float).eps * scale
 
 
+@dataclass(frozen=True)
+class RankDecision:
+    """A numerical rank and the singular values that decided it.
+
+    ``kept`` is the smallest singular value counted (``inf`` when none is), ``dropped`` the largest one not
+    counted (0 when none is), both in units of ``threshold``; the decision is as safe as these are far from 1.
+    """
+
+    rank: int
+    kept: float
+    dropped: float
+    threshold: float
+    scale: float  # the size of the matrix the threshold is relative to
+
+    @property
+    def gap(self) -> float:
+        """Ratio of the last kept to the first dropped singular value (inf when nothing was dropped or kept)."""
+        return self.kept / self.dropped if self.dropped > 0 else float("inf")
+
+
+def rank_decision(A: np.ndarray, scale: float | None = None) -> RankDecision:
+    """:func:`array_rank` with the singular values next to its threshold (see :class:`RankDecision`)."""
+    if A.size == 0:
+        return RankDecision(0, float("inf"), 0.0, 0.0, 0.0)
+    s = np.linalg.svd(A, compute_uv=False)
+    scale = s[0] if scale is None else scale
+    threshold = rank_threshold(A.shape, scale)
+    rank = int(np.sum(s > threshold))
+    kept = s[rank - 1] / threshold if rank > 0 else float("inf")
+    dropped = s[rank] / threshold if rank < min(A.shape) else 0.0
+    return RankDecision(rank, float(kept), float(dropped), float(threshold), float(scale))
+
+
 def array_rank(A: np.ndarray, scale: float | None = None) -> int:
     """Numerical rank of an equilibrated derivative-array matrix; ``scale`` defaults to its largest singular value."""
-    if A.size == 0:
-        return 0
-    s = np.linalg.svd(A, compute_uv=False)
-    return int(np.sum(s > rank_threshold(A.shape, s[0] if scale is None else scale)))
+    return rank_decision(A, scale).rank
 
 
 def independent_columns(A: np.ndarray, forced: list[int], rank: int) -> list[int]:
