@@ -23,18 +23,20 @@ Everything the analysis reports follows from it in exact rational arithmetic
   the internal dynamics.  The problem is flat (of order ``r = index - 1``) iff ``d = 0``.
 
 Parameters are floats; they enter as the rational numbers they print as
-(``sympy.nsimplify(x, rational=True)``: 0.1 -> 1/10), so "exact" means exact for
-the decimal values the user wrote.  Numeric constants that are not rational
-(``pi``, ``sqrt(2)``) are rounded to double precision the same way.
+(``Rational(repr(x))``: 0.1 -> 1/10, what ``sympy.nsimplify(x, rational=True)``
+gives), so "exact" means exact for the decimal values the user wrote.  Numeric
+constants that are not rational (``pi``, ``sqrt(2)``) become their double the same way.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
 from sympy.polys.matrices import DomainMatrix
+from sympy.solvers.solveset import NonlinearError
 
 from servocon.exceptions import RealizationError
 
@@ -70,36 +72,35 @@ class LinearStructure:
         """``none``, ``stable``, ``marginal`` or ``unstable``, decided exactly on the imaginary axis."""
         if self.flat:
             return "none"
-        if np.sum(self.zeros.real > 0) > self.imaginary_axis_zeros:
-            return "unstable"  # roots computed to ROOT_DIGITS digits: a positive real part is not rounding
+        if np.any(self.zeros.real > 0):
+            return "unstable"  # roots off the axis, to ROOT_DIGITS digits: a positive real part is not rounding
         return "marginal" if self.imaginary_axis_zeros else "stable"
 
 
 def _rational(value) -> sp.Rational:
-    value = sp.nsimplify(value, rational=True) if not value.is_Rational else value
-    if not value.is_Rational:  # pi, sqrt(2), ...: the double the numeric path sees
-        value = sp.nsimplify(float(value), rational=True)
-    return value
+    """``value`` itself if rational, else the decimal its double prints as (0.1 -> 1/10; pi -> 3.141592653589793)."""
+    return value if value.is_Rational else sp.Rational(repr(float(value)))
 
 
 def linear_matrices(problem) -> tuple[sp.Matrix, ...] | None:
     """``(M, D, K, B, C)`` with rational entries if the problem is linear time-invariant, else None."""
     model = problem.model
-    values = {s: sp.nsimplify(problem.parameters[s.name], rational=True) for s in model.parameters}
-    q, v = sp.Matrix(model.coordinates), sp.Matrix(model.velocities)
-    force = (model.applied_forces - model.dynamic_forces).subs(values)
-    matrices = (
-        model.mass_matrix.subs(values),
-        -force.jacobian(v),
-        -force.jacobian(q),
-        model.input_matrix.subs(values),
-        problem.output_function.subs(values).jacobian(q),
-    )
-    states = set(q) | set(v)
-    if any(matrix.free_symbols & states for matrix in matrices):
+    values = {s: _rational(sp.Float(problem.parameters[s.name])) for s in model.parameters}
+
+    def exact(matrix: sp.Matrix) -> sp.Matrix:  # parameters and floats as rationals: sympy is fast on those
+        matrix = matrix.xreplace(values)
+        return matrix.xreplace({x: _rational(x) for x in matrix.atoms(sp.Float)})
+
+    q, v = list(model.coordinates), list(model.velocities)
+    try:  # A x - b = expressions; NonlinearError for any term not affine in x
+        force, _ = sp.linear_eq_to_matrix(list(exact(model.applied_forces - model.dynamic_forces)), v + q)
+        C, _ = sp.linear_eq_to_matrix(list(exact(problem.output_function)), q)
+    except NonlinearError:
         return None
+    f = len(q)
+    matrices = (exact(model.mass_matrix), -force[:, :f], -force[:, f:], exact(model.input_matrix), C)
     if any(matrix.free_symbols for matrix in matrices):
-        return None  # a symbol without a value; the numeric path reports it
+        return None  # depends on the state (or on a symbol without a value, which the numeric path reports)
     return tuple(matrix.applyfunc(_rational) for matrix in matrices)
 
 
@@ -136,30 +137,41 @@ def _zero_polynomial(M, D, K, B, C) -> sp.Poly:
     R[:f, :f] = M * s**2 + D * s + K
     R[:f, f:] = -B
     R[f:, :f] = C
-    domain = sp.QQ[s]
-    det = DomainMatrix.from_Matrix(R).convert_to(domain).det()
-    return sp.Poly(domain.to_sympy(det), s, domain=sp.QQ)
+    # Rows scaled to integer coefficients: fraction-free elimination over ZZ[s] is ~3x faster than over QQ[s]
+    # (the damped 20-mass chain: 2.5 s against 7 s).
+    rows = DomainMatrix.from_Matrix(R).convert_to(sp.QQ[s]).to_list()
+    scales = [math.lcm(1, *(c.denominator for e in row for c in e.coeffs())) for row in rows]
+    integer = DomainMatrix(
+        [[sp.QQ[s](scale) * e for e in row] for row, scale in zip(rows, scales, strict=True)], R.shape, sp.QQ[s]
+    )
+    det = integer.convert_to(sp.ZZ[s]).det()
+    return sp.Poly(sp.ZZ[s].to_sympy(det), s, domain=sp.QQ) * sp.Rational(1, math.prod(scales))
+
+
+def _imaginary_axis_roots(factor: sp.Poly) -> int:
+    """Distinct roots ``s = i w`` of ``factor``: common real roots of the real and imaginary parts of factor(i w)."""
+    coeffs = factor.all_coeffs()[::-1]  # a_k of s^k; (i w)^k = i^k w^k
+    real = [c * (-1) ** (k // 2) if k % 2 == 0 else 0 for k, c in enumerate(coeffs)]
+    imaginary = [c * (-1) ** (k // 2) if k % 2 == 1 else 0 for k, c in enumerate(coeffs)]
+    w = sp.Symbol("w")
+    common = sp.Poly(real[::-1], w, domain=sp.QQ).gcd(sp.Poly(imaginary[::-1], w, domain=sp.QQ))
+    return common.count_roots() if common.degree() > 0 else 0
 
 
 def _zeros(poly: sp.Poly) -> tuple[np.ndarray, int]:
     """Roots of ``poly`` with multiplicity, and how many lie exactly on the imaginary axis."""
     zeros: list[complex] = []
     on_axis = 0
-    s = poly.gen
-    w = sp.Symbol("w", real=True)
     for factor, multiplicity in poly.sqf_list()[1]:
-        if factor.degree() == 0:
-            continue
         try:
             roots = [complex(r) for r in factor.nroots(n=ROOT_DIGITS, maxsteps=500)]
         except sp.polys.polyerrors.NoConvergence:
             roots = list(np.roots([float(c) for c in factor.all_coeffs()]))
+        axis = _imaginary_axis_roots(factor)
+        for i in sorted(range(len(roots)), key=lambda i: abs(roots[i].real))[:axis]:
+            roots[i] = complex(0.0, roots[i].imag)  # exactly on the axis (the 30-digit root is within 1e-30)
         zeros += roots * multiplicity
-        # Roots s = i w: common real roots of the real and imaginary parts of factor(i w).
-        re, im = sp.expand(factor.as_expr().subs(s, sp.I * w)).as_real_imag()
-        common = sp.gcd(sp.Poly(re, w), sp.Poly(im, w))
-        if common.degree() > 0:
-            on_axis += common.count_roots() * multiplicity
+        on_axis += axis * multiplicity
     return np.array(zeros, dtype=complex), on_axis
 
 
@@ -194,5 +206,5 @@ def linear_structure(problem, max_level: int) -> LinearStructure | None:
             f"The servo-constraints of '{problem.name}' have index {index} (orders of the zeros at infinity "
             f"{list(orders)}), beyond the requested max_level = {max_level}. Raise max_level."
         )
-    free = [d + sum(max(0, rho - j) for rho in orders) for j in range(index)]
+    free = [d + sum(max(0, rho - j) for rho in orders) for j in range(index + 1)]
     return LinearStructure(orders, index, d, zeros, on_axis, free)

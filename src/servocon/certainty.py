@@ -9,6 +9,10 @@ the equilibrated Jacobian above ``threshold = 100 max(rows, cols) eps ||J||``
   the remaining inconsistency of the test point (the Gauss-Newton residual, relative to ``||J||``) could
   lift a vanishing singular value to.
 
+What "certain" cannot mean: a true singular value far below rounding (a structure that differs from the
+computed one by 1e-20) is invisible to any double-precision test; certain says the decision has margins
+far beyond the rounding level measured on this project's models, not that the model is generic.
+
 Measured (equilibrated arrays at the consistent test point; units of the threshold): the dropped singular
 values of every correctly classified model lie at <= 2.5e-4 (crane, arm, two-mass, three-mass,
 flexible-joint, chains n <= 10, damped chains), i.e. at rounding; the smallest kept ones at 9e7 (crane),
@@ -32,8 +36,10 @@ KEPT_MIN = 1e2
 # A dropped singular value must be this far below it (measured <= 2.5e-4: rounding; 0.5-0.99 on the wrong ones).
 DROPPED_MAX = 1e-2
 # A kept singular value must exceed the point's relative Gauss-Newton residual x ||J|| by this factor: off
-# the consistent manifold, singular values that vanish on it grow in proportion to the distance.
-RESIDUAL_MARGIN = 1e2
+# the consistent manifold, singular values that vanish on it grow in proportion to the distance.  Measured
+# ratios on right verdicts: >= 40 (flexible-joint n = 3, level 4: residual 1.3e-9 at the rounding floor of
+# the high derivatives; 7-mass chain, level 11); 5.6 on the 8-mass chain (exact=False), which is refused.
+RESIDUAL_MARGIN = 1e1
 # Doubtful decisions listed by name in the messages (the rest are counted).
 LISTED_DOUBTS = 4
 
