@@ -15,7 +15,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 import sympy as sp
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -192,10 +192,12 @@ def test_exact_structure_matches_the_transfer_function(case):
     reference = transfer_reference(*matrices)
     problem = linear_problem(*matrices)
     if reference.singular:
+        event("G(s) singular")
         with pytest.raises(RealizationError, match="singular"):
             linear_structure(problem, 2 * f + 2)
         return
     structure = linear_structure(problem, 2 * f + 2)
+    event(f"m = {m}, relative degree {reference.max_order}, {_deg(reference.zero_polynomial)} zeros")
     assert structure.index == reference.max_order + 1  # index of DAE (11) = (largest) relative degree + 1
     assert structure.internal_dynamics_dim == _deg(reference.zero_polynomial)
     assert structure.flat == (_deg(reference.zero_polynomial) == 0)
@@ -228,6 +230,7 @@ def test_numeric_path_agrees_with_exact_path_when_certain(case):
             return
         numeric = analyze(problem, exact=False)
     assert exact.certain and not exact.rank_gaps  # nothing was decided by a singular value
+    event(f"numeric path certain: {numeric.certain}")
     if not numeric.certain:
         return
     assert (numeric.index, numeric.flat, numeric.flatness_order) == (exact.index, exact.flat, exact.flatness_order)
@@ -284,20 +287,33 @@ def test_damped_chain_index_and_zero_dynamics(n):
         assert (numeric.index, numeric.internal_dynamics_dim) == (n + 2, n - 1)
 
 
-@pytest.mark.parametrize("n", [2, 4, 6])
+@pytest.mark.parametrize("n", [2, 4])
 def test_numeric_chain_verdicts_are_certain_and_right(n):
     a = analyze(servocon.load("chain", n=n), exact=False)
     assert a.certain and a.rank_gaps and min(a.rank_gaps.values()) >= 1e4  # KEPT_MIN / DROPPED_MAX
     assert (a.flat, a.flatness_order, a.index) == (True, 2 * n, 2 * n + 1)
 
 
-def test_numeric_verdict_on_the_11_mass_chain_is_refused():
-    """The derivative-array test alone says 'not flat, 2 internal states' for n = 11 (wrong): it must not be certain."""
+def test_numeric_verdict_too_close_to_call_is_refused():
+    """8 masses, derivative-array test only: right (flat, r = 16), but a kept singular value lies within 6x of what
+    the point's residual could produce, so the verdict is not certain and solve() would refuse it."""
+    a = analyze(servocon.load("chain", n=8), exact=False)
+    assert (a.flat, a.flatness_order) == (True, 16)
+    assert not a.certain and a.uncertainty and "residual" in a.uncertainty[0]
+    assert any("uncertain" in w for w in a.warnings)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", range(2, 15))
+def test_numeric_chain_verdicts_are_right_or_uncertain(n):
+    """The derivative-array test alone: n = 11 and 13 give wrong verdicts ('not flat, 2 / 4 internal states'),
+    n = 12, 14 wrong orders; none of them may be certain.  Measured: certain for n <= 6, uncertain from 7."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        a = analyze(servocon.load("chain", n=11), exact=False)
-    assert not a.certain
-    assert a.uncertainty and "threshold" in a.uncertainty[0]
+        a = analyze(servocon.load("chain", n=n), exact=False)
+    right = (a.flat, a.flatness_order, a.index, a.internal_dynamics_dim) == (True, 2 * n, 2 * n + 1, 0)
+    assert right or not a.certain
+    assert a.certain == (n <= 6)
 
 
 # -- nonlinear models and the refusal -------------------------------------------------------------------------
@@ -327,3 +343,22 @@ def test_certain_is_in_the_json_of_the_cli():
     data = json.loads(result.output)
     assert data["certain"] is True and data["uncertainty"] == []
     assert (data["index"], data["flatness_order"], data["internal_dynamics_dim"]) == (25, 24, 0)
+
+
+def test_uncertain_levels_without_an_index_are_not_called_unrealizable():
+    """Stopping below the index with doubtful rank decisions: 'cannot tell', not 'cannot be realized'."""
+    with pytest.raises(UncertainAnalysisError, match="no index up to level 12.*too close to call"):
+        analyze(servocon.load("chain", n=8), max_level=12, exact=False)
+
+
+def test_exact_path_reports_an_index_beyond_max_level():
+    with pytest.raises(RealizationError, match=r"index 11 .*max_level = 4"):
+        analyze(servocon.load("chain", n=5), max_level=4)
+
+
+def test_exact_path_rejects_a_singular_transfer_matrix():
+    """Three uncoupled masses, forces on 1 and 2, outputs x3 and x2: x3 is reached by no input, G = diag(0, 1/p2)."""
+    M, D, K = np.eye(3), np.zeros((3, 3)), np.diag([1.0, 2.0, 3.0])
+    B, C = np.eye(3)[:, :2], np.eye(3)[[2, 1]]
+    with pytest.raises(RealizationError, match="singular"):
+        linear_problem(M, D, K, B, C).analyze()

@@ -9,6 +9,9 @@ What :func:`analyze` computes, and how:
   rank of the numerator ``H adj(M) B`` simplified by sympy.  ``p = m``:
   orthogonal, ``0 < p < m``: mixed, ``p = 0``: tangential.  The necessary
   condition ``m <= (f + p) / 2`` (Sect. 3.3) is checked.
+* **Linear time-invariant problems** (constant ``M``, ``B``, ``H``, affine forces) are classified
+  exactly from their transfer function instead (:mod:`servocon.analysis_linear`); the rest of this
+  list describes the numeric path for all other problems.
 * **Index, flatness, internal dynamics** by rank tests on the derivative
   array of DAE (11) (Campbell & Gear 1995, the paper's ref. [24]) with exact
   AD Jacobians.  The tests are made at a *consistent* point of the array at a
@@ -25,6 +28,8 @@ What :func:`analyze` computes, and how:
   - the problem is flat of order ``r`` iff ``d_r = 0`` (all of ``q, v, u`` are
     fixed by ``y~ ... y~^(r)``, eq. 21); then index = ``r + 1``.
 
+  Each rank decision keeps its singular values; :mod:`servocon.certainty` marks the verdict
+  ``certain = False`` when one is too close to the threshold to trust.
   Limits: the result holds at the tested point; singular configurations
   (e.g. a crane rope exactly vertical at rest) can show other ranks, which is
   why the test point lies inside the maneuver.  Levels are tried up to
