@@ -236,7 +236,8 @@ def test_numeric_path_agrees_with_exact_path_when_certain(case):
     assert (numeric.index, numeric.flat, numeric.flatness_order) == (exact.index, exact.flat, exact.flatness_order)
     assert numeric.internal_dynamics_dim == exact.internal_dynamics_dim
     assert numeric.free_states_by_level == exact.free_states_by_level  # d_j = d + sum max(0, rho_i - j)
-    assert_zeros_match(numeric.zero_dynamics_eigenvalues, transfer_reference(*matrices).zero_polynomial, 1e-6)
+    reference = transfer_reference(*matrices).zero_polynomial
+    assert_zeros_match(numeric.zero_dynamics_eigenvalues, reference, NUMERIC_ZERO_POLY_RTOL)
 
 
 # -- chains ---------------------------------------------------------------------------------------------------

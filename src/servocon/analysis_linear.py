@@ -40,9 +40,9 @@ from sympy.solvers.solveset import NonlinearError
 
 from servocon.exceptions import RealizationError
 
-# Largest f + m for which the exact path runs: det R(s) of the 20-mass chain (21 x 21) takes ~0.1 s, and the
-# Markov-parameter Toeplitz ranks grow like (2 f m)^3 rational operations.
-LINEAR_MAX_SIZE = 60
+# Largest f + m for which the exact path runs: det R(s) of the 20-mass chain (21 x 21) takes ~0.3 s, growing like
+# (f + m)^4 or faster with the coefficient sizes; larger models fall back to the numeric path (and its certainty).
+LINEAR_MAX_SIZE = 41
 # Digits of the zeros computed from the exact polynomial (each square-free factor separately, so multiple
 # zeros such as (d s + c)^(n-1) of a damped chain are exact in number and well conditioned in value).
 ROOT_DIGITS = 30
@@ -101,7 +101,8 @@ def linear_matrices(problem) -> tuple[sp.Matrix, ...] | None:
     matrices = (exact(model.mass_matrix), -force[:, :f], -force[:, f:], exact(model.input_matrix), C)
     if any(matrix.free_symbols for matrix in matrices):
         return None  # depends on the state (or on a symbol without a value, which the numeric path reports)
-    return tuple(matrix.applyfunc(_rational) for matrix in matrices)
+    matrices = tuple(matrix.applyfunc(_rational) for matrix in matrices)
+    return matrices if matrices[0].det() != 0 else None  # a singular M: the numeric path reports it
 
 
 def _markov_orders(M, D, K, B, C) -> tuple[int, ...]:
@@ -179,7 +180,7 @@ def linear_structure(problem, max_level: int) -> LinearStructure | None:
     """The exact structure of a linear time-invariant problem; None for other (or too large) problems.
 
     Raises :class:`RealizationError` when ``det R(s)`` vanishes identically (``G(s)`` is not invertible:
-    no level of the derivative array determines the inputs) or the index exceeds ``max_level + 1``.
+    no level of the derivative array determines the inputs) or the index exceeds ``max_level``.
     """
     f, m = problem.n_coordinates, problem.n_inputs
     if f + m > LINEAR_MAX_SIZE:

@@ -16,13 +16,13 @@ far beyond the rounding level measured on this project's models, not that the mo
 Measured (equilibrated arrays at the consistent test point; units of the threshold): the dropped singular
 values of every correctly classified model lie at <= 2.5e-4 (crane, arm, two-mass, three-mass,
 flexible-joint, chains n <= 10, damped chains), i.e. at rounding; the smallest kept ones at 9e7 (crane),
-7.7e9 (arm), 2.1e5 (flexible-joint), 567 (8-mass chain, level 16), 35 (n = 9), 2.2 (n = 10).  The wrong
-verdicts (chains n >= 11) all have singular values within a factor 2 of the threshold on both sides
-(kept 1.0-1.1, dropped 0.5-0.99).  The bounds below therefore keep two decades on each side of the
-threshold (a gap of >= 1e4 between kept and dropped) and four decades above the rounding level seen:
-everything measured as right is certain up to the 8-mass chain, the 9- and 10-mass chains (right, but
-by a factor 35 and 2.2) and everything beyond are refused.  Linear models do not depend on this: they
-are analysed exactly (:mod:`servocon.analysis_linear`).
+7.7e9 (arm), 5.6e4 (flexible-joint, 3 links), 567 (8-mass chain, level 16), 35 (n = 9), 2.2 (n = 10).
+The wrong verdicts (chains n >= 11) all have singular values within a factor 2 of the threshold on both
+sides (kept 1.0-1.1, dropped 0.5-0.99).  The bounds below therefore keep two decades on each side of the
+threshold (a gap of >= 1e4 between kept and dropped) and four decades above the rounding level seen.
+With them the derivative-array test alone (``analyze(..., exact=False)``) is certain on the chains up to
+n = 6 and refuses n = 7 ... 14 (right up to n = 10, wrong beyond); the shipped nonlinear models are
+certain.  Linear models do not depend on this: they are analysed exactly (:mod:`servocon.analysis_linear`).
 """
 
 from __future__ import annotations
