@@ -295,6 +295,7 @@ def test_numeric_chain_verdicts_are_certain_and_right(n):
     assert (a.flat, a.flatness_order, a.index) == (True, 2 * n, 2 * n + 1)
 
 
+@pytest.mark.slow  # 7 s of CPU; test_uncertain_levels_without_an_index_are_not_called_unrealizable is the CI case
 def test_numeric_verdict_too_close_to_call_is_refused():
     """8 masses, derivative-array test only: right (flat, r = 16), but a kept singular value lies within 6x of what
     the point's residual could produce, so the verdict is not certain and solve() would refuse it."""
@@ -328,7 +329,7 @@ def test_nonlinear_case_studies_are_certain(name, params):
 
 
 def test_solve_refuses_an_uncertain_analysis_unless_trusted():
-    problem = servocon.load("two-mass")
+    problem = servocon.load("two-mass").with_parameters()  # a copy: load() hands out a shared problem
     problem._analysis = dataclasses.replace(
         problem.analysis(), certain=False, uncertainty=["array level 3 rank(J): kept 1.1 x threshold"]
     )
@@ -348,8 +349,8 @@ def test_certain_is_in_the_json_of_the_cli():
 
 def test_uncertain_levels_without_an_index_are_not_called_unrealizable():
     """Stopping below the index with doubtful rank decisions: 'cannot tell', not 'cannot be realized'."""
-    with pytest.raises(UncertainAnalysisError, match="no index up to level 12.*too close to call"):
-        analyze(servocon.load("chain", n=8), max_level=12, exact=False)
+    with pytest.raises(UncertainAnalysisError, match="no index up to level 11.*array level 11 rank"):
+        analyze(servocon.load("chain", n=8), max_level=11, exact=False)  # the first doubtful level of n = 8
 
 
 def test_exact_path_reports_an_index_beyond_max_level():

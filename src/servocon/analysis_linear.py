@@ -193,8 +193,9 @@ def linear_structure(problem, max_level: int) -> LinearStructure | None:
         raise RealizationError(
             f"The servo-constraints of '{problem.name}' cannot be realized: the model is linear and its transfer "
             f"matrix G(s) = C (M s^2 + D s + K)^-1 B is singular (det [[M s^2 + D s + K, -B], [C, 0]] = 0 "
-            f"identically), so no derivative of the outputs determines the inputs. Choose outputs that the "
-            f"inputs influence independently."
+            f"identically): the inputs do not reach the outputs, or not independently, and no derivative of the "
+            f"outputs determines the inputs. Choose outputs that the inputs influence (directly or through the "
+            f"couplings of the system), each through its own input."
         )
     orders = _markov_orders(*matrices)
     d = poly.degree()
