@@ -323,9 +323,9 @@ def test_user_models_declare_bounds_and_default_to_finite():
 @pytest.mark.parametrize(
     "model, structure, words",
     [
-        ("chain", {"n": 1e30}, "'n' selects the model's structure and must be a whole number from 2 to 10, got 1e+30"),
-        ("chain", {"n": 1000}, "whole number from 2 to 10, got 1000"),
-        ("chain", {"n": 11}, "from 2 to 10"),
+        ("chain", {"n": 1e30}, "'n' selects the model's structure and must be a whole number from 2 to 20, got 1e+30"),
+        ("chain", {"n": 1000}, "whole number from 2 to 20, got 1000"),
+        ("chain", {"n": 21}, "from 2 to 20"),
         ("chain", {"n": "4"}, "got '4'"),
         ("flexible-joint", {"n": 5}, "whole number from 0 to 4, got 5"),
         ("serial-arm", {"n": 1e30}, "whole number from 0 to 1000000, got 1e+30"),
@@ -449,7 +449,7 @@ def test_bad_simulation_options(two_mass, options, words):
     [
         (["solve", "two-mass", "--set", "m1=-1"], "Parameter 'm1' of model 'two-mass' must be > 0, got m1 = -1"),
         (["solve", "two-mass", "--set", "c=nan"], "Parameter 'c' of model 'two-mass' must be a finite number"),
-        (["solve", "chain", "--set", "n=1e30"], "whole number from 2 to 10"),
+        (["solve", "chain", "--set", "n=1e30"], "whole number from 2 to 20"),
         (["solve", "two-mass", "--dt", "5", "--t-end", "1"], "dt = 5 s is longer than the time span"),
         (["export-c", "two-mass", "-o", "unused", "--t-end", "-5"], "t_end = -5 s must be after"),
     ],

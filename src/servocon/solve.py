@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 
 from servocon import smoothness
+from servocon.certainty import require_certain
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, TrajectoryError
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
@@ -147,6 +148,7 @@ def solve(
     newton: NewtonOptions | None = None,
     progress: bool | None = None,
     compiled: bool | None = None,
+    trust_analysis: bool = False,
 ) -> Result:
     """Compute ``q(t)``, ``v(t)`` and the feedforward ``u(t)`` realizing the servo-constraints.
 
@@ -190,6 +192,9 @@ def solve(
         methods; see :mod:`servocon.solvers.compiled`); ``False`` runs the
         Python loop.  A compiled step that fails is re-run by the Python loop,
         which reports where and why.
+    trust_analysis:
+        act on an analysis whose rank decisions were too close to call (``Analysis.certain`` is False);
+        without it such a solve raises :class:`~servocon.exceptions.UncertainAnalysisError`.
     """
     check_solve_options(
         problem, FORMULATIONS, METHODS, formulation=formulation, method=method, dt=dt, t_end=t_end,
@@ -201,6 +206,7 @@ def solve(
         raise OptionError(f"Unknown formulation '{formulation}'. Formulations: {', '.join(FORMULATIONS)}.")
     start = time.perf_counter()
     analysis = problem.analysis()
+    require_certain(analysis, trust_analysis)
     if formulation == "auto":
         formulation = _automatic_formulation(analysis, method)
     # The problem solved: on a trajectory of the smoothness chosen for the method where it is "auto".

@@ -21,10 +21,10 @@ from servocon.problem import ServoConstraintProblem
 from servocon.trajectory import RestToRest
 from servocon.validation import integer
 
-# Largest chain: its analysis classifies chains correctly up to n = 10 (derivative-array level 21); beyond,
-# the smallest true singular values reach rounding and the verdicts go wrong, and the analysis takes
-# minutes (measured: 21 s at n = 10, over 120 s at n = 20, on the 2-core machine of the tests).
-CHAIN_MAX_MASSES = 10
+# Largest chain: its exact (rational) analysis takes about 1 s at n = 20 (r = 40, index 41) on the 2-core
+# machine of the tests; the solve of such a chain needs the level-2n derivative array, whose size grows
+# like n^2 and whose rounding grows with the index, so the study stops at the size that was measured.
+CHAIN_MAX_MASSES = 20
 # Largest flexible-joint arm: from_lagrangian's simplify grows steeply with n (measured load + compile:
 # 1.5 s at n = 2, 5.7 s at n = 3, 21 s at n = 4; n = 6 had not finished after 3.5 min).
 FLEXIBLE_JOINT_MAX_LINKS = 4
