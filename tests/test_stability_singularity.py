@@ -94,22 +94,19 @@ def test_verdicts_on_both_sides_of_the_centre_of_percussion(geometry):
         assert analysis.p == 1 and analysis.rank_gaps["Y"] > 1e10
 
 
-def test_the_59_pi_start_is_noted_and_not_used():
-    """From the motion's last sampled configuration a plain Newton search for the rest lands on an inverted
-    equilibrium, phi = 59 pi (the old verdict "unstable +-3.744"); the followed rest is the hanging one and
-    the analysis notes the other branch."""
+def test_the_59_pi_branch_is_not_used():
+    """From the configuration a plain Gauss-Newton search for Phi(q) = y~ reaches, a plain Newton search for
+    the rest lands on an inverted equilibrium, phi = 59 pi (the old verdict "unstable +-3.744"); the analysis
+    follows the equilibria along the motion instead and linearises at the hanging rest."""
     problem = cart_pendulum("bob", 0.3)
     q_guess = problem.configuration_for_output([1.0])  # the old search's start (from the nominal (0, 0))
     q_far, _ = nearest_equilibrium(problem, np.array([1.0]), q_guess)
     assert q_far[1] == pytest.approx(59 * np.pi, abs=1e-9)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        analysis = problem.analyze()
+    analysis = problem.analyze()
     assert analysis.internal_dynamics == "marginal"
+    assert abs(analysis.rest_configuration[1]) < 1e-9  # hanging: phi = 0, not 59 pi
     omega = np.sqrt(PARAMETERS["g"] / (0.7 * PARAMETERS["L"]))  # 3.7436: g / (L - a)
     assert np.allclose(sorted(z.imag for z in analysis.zero_dynamics_eigenvalues), [-omega, omega], rtol=1e-10)
-    assert any("finds another one far from it" in w for w in analysis.warnings)
-    assert any("finds another one far from it" in str(w.message) for w in caught)
 
 
 def _swing_after_the_maneuver(problem, rest_angle):

@@ -68,7 +68,7 @@ from servocon.exceptions import (
     ServoconWarning,
     UncertainAnalysisError,
 )
-from servocon.rest import far_rest_note, rest_equilibria, rest_singularity_notes, zero_dynamics
+from servocon.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
 from servocon.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
 
 # Relative tolerance for "on the imaginary axis" of zero-dynamics eigenvalues.
@@ -172,12 +172,16 @@ def _symbolic_rank(problem) -> int | None:
     return int(numerator.rank(simplify=True))
 
 
-def _motion_configurations(problem) -> list[np.ndarray]:
+def _motion_configurations(problem, equilibria) -> list[np.ndarray]:
+    """Configurations with the outputs on the prescribed motion at the samples: the static equilibria
+    followed along it where they exist (physical ones: a Gauss-Newton search for Phi(q) = y~ alone moves
+    a pendulum's angle by many turns over a cart's maneuver), else the configuration with those outputs
+    nearest the previous sample."""
     traj = problem.trajectory
     configurations = []
     guess = None
-    for y in traj(np.linspace(traj.t_start, traj.t_end, RANK_SAMPLES_ALONG_MOTION)):
-        guess = problem.configuration_for_output(y, guess)
+    for y, equilibrium in zip(traj(np.linspace(traj.t_start, traj.t_end, len(equilibria))), equilibria, strict=True):
+        guess = equilibrium[0] if equilibrium is not None else problem.configuration_for_output(y, guess)
         configurations.append(guess)
     return configurations
 
@@ -210,8 +214,6 @@ def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], lis
     return p, (min(ranks), p), notes, max(g for r, g in zip(ranks, gaps, strict=True) if r == p)
 
 
-
-
 def _classify(eigenvalues: np.ndarray) -> str:
     if eigenvalues.size == 0:
         return "none"
@@ -237,11 +239,12 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
     """
     f, m = problem.n_coordinates, problem.n_inputs
     notes: list[str] = []
-    configurations = _motion_configurations(problem)
+    equilibria = equilibria_along_motion(problem, RANK_SAMPLES_ALONG_MOTION)
+    configurations = _motion_configurations(problem, equilibria)
     p, p_range, rank_notes, gap_Y = _decoupling_rank(problem, configurations)
     notes += rank_notes
     rank_gaps = {"Y": gap_Y}
-    start, rest = rest_equilibria(problem, RANK_SAMPLES_ALONG_MOTION)
+    start, rest = rest_equilibria(equilibria)
     rests = {label: e[0] for label, e in (("start", start), ("end", rest)) if e is not None}
     rest_notes, rest_gaps = rest_singularity_notes(problem, p, rests)
     notes += rest_notes
@@ -288,7 +291,6 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
     if flat and order is not None and index != order + 1:
         notes.append(f"flatness order r = {order} but index {index} != r + 1; the test point may be singular.")
     eigenvalues, eig_note = (linear.zeros, None) if linear is not None else zero_dynamics(problem, rest)
-    notes += far_rest_note(problem, rest, configurations[-1])
     if eigenvalues is None:
         stability = "undetermined" if not flat else "none"
         eigenvalues = np.zeros(0)

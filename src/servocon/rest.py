@@ -7,8 +7,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from servocon.exceptions import ConvergenceError
-from servocon.initial import nearest_equilibrium, static_equilibrium
+from servocon.initial import static_equilibrium
 from servocon.problem import numerical_rank
 from servocon.singularity import RANK_RTOL, decoupling_singular_values, rank_from_values, scaled_output_jacobian
 
@@ -39,18 +38,25 @@ def rest_singularity_notes(problem, p: int, rests: dict) -> tuple[list[str], dic
     return notes, gaps
 
 
-def rest_equilibria(problem, samples: int):
-    """The static equilibria at the start and at the end of the motion, ``((q, u) | None, (q, u) | None)``.
-
-    The start is followed from the nominal configuration (as the consistent start of solve() is); the end
-    from the start through the outputs along the prescribed motion, so that it lies on the branch of
-    equilibria the motion stays on (a hanging pendulum stays hanging) -- where the motion actually ends."""
+def equilibria_along_motion(problem, samples: int) -> list:
+    """The static equilibria ``(q, u)`` with the outputs at ``samples`` points of the prescribed motion,
+    followed from the nominal configuration and then from sample to sample, so that all lie on the branch
+    of equilibria the motion stays on (a hanging pendulum stays hanging); None from the first sample the
+    branch does not reach."""
     traj = problem.trajectory
-    path = traj(np.linspace(traj.t_start, traj.t_end, samples))
-    start = static_equilibrium(problem, path[0])
-    if start is None:
-        return None, None
-    return start, static_equilibrium(problem, path[-1], q_guess=start[0], path=path[1:-1])
+    outputs = traj(np.linspace(traj.t_start, traj.t_end, samples))
+    equilibria = [static_equilibrium(problem, outputs[0])]
+    for y in outputs[1:]:
+        previous = equilibria[-1]
+        equilibria.append(None if previous is None else static_equilibrium(problem, y, q_guess=previous[0]))
+    return equilibria
+
+
+def rest_equilibria(equilibria: list):
+    """The static equilibria at the start and at the end of the motion, ``((q, u) | None, (q, u) | None)``,
+    from :func:`equilibria_along_motion`: the start followed from the nominal configuration (as the
+    consistent start of solve() is), the end through the motion -- where the motion actually ends."""
+    return equilibria[0], equilibria[-1]
 
 
 def zero_dynamics(problem, equilibrium) -> tuple[np.ndarray | None, str | None]:
@@ -85,25 +91,3 @@ def zero_dynamics(problem, equilibrium) -> tuple[np.ndarray | None, str | None]:
     alpha, beta = alpha_beta
     finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
     return alpha[finite] / beta[finite], None
-
-
-def far_rest_note(problem, rest, q_motion_end) -> list[str]:
-    """A note when a plain Newton search for the rest, started where the motion's sampled configurations
-    end, lands more than a half turn (pi) from the followed rest: there is another branch of equilibria
-    there, and the user learns which one the zero dynamics is linearised at."""
-    if rest is None:
-        return []
-    y_rest = problem.trajectory(problem.trajectory.t_end)
-    try:
-        other = nearest_equilibrium(problem, y_rest, q_motion_end)
-    except ConvergenceError:
-        return []
-    if other is None or np.all(np.abs(other[0] - rest[0]) <= np.pi):
-        return []
-    return [
-        f"the zero dynamics is linearised at the rest configuration q = {np.round(rest[0], 6).tolist()} "
-        f"(inputs {np.round(rest[1], 6).tolist()}), the equilibrium followed from the start of the motion; a "
-        f"Newton search from q = {np.round(q_motion_end, 6).tolist()} finds another one far from it, "
-        f"q = {np.round(other[0], 6).tolist()}. If the motion ends on that branch, set the model's "
-        f"nominal_configuration there."
-    ]
