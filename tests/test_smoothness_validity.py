@@ -203,8 +203,12 @@ def test_lowering_faster_than_gravity_reports_negative_tension():
     """z from 1.5 m to 4 m in 0.5 s: the load must accelerate downward at up to ~70 m/s^2 > g, which the rope
     would have to push: PhysicalValidityWarning with the first time and the value."""
     crane = crane_with([0.0, 1.5], [0.0, 4.0], 0.5, 1.0)
+    # A purely vertical maneuver keeps the rope exactly vertical (theta = 0), a singular configuration of the
+    # derivative-array test: the analysis is uncertain there and says so.  The crane's structure (flat, r = 4)
+    # is known from the maneuvers of the paper, so the solve is told to trust it.
+    assert not crane.analysis().certain
     with pytest.warns(PhysicalValidityWarning, match=r"'cable tension > 0' first at t = 0\.0\d+ s \(cable tension = -"):
-        r = crane.solve()
+        r = crane.solve(trust_analysis=True)
     tension = winch_tension(crane, r)
     first = np.flatnonzero(tension <= 0)[0]
     # The time and the minimum agree with the winch equation's tension (computed independently above).
