@@ -1,0 +1,148 @@
+"""Forward simulation of the plant, eq. (1), driven by a Result's inputs, in compiled code: the last stage of
+:func:`servocon.verification.verify`.
+
+Classical RK4 on the Result's own grid: one RK4 step over every two intervals where the plant is slow (its
+midpoint is then a grid point, so the inputs are used exactly where they were computed), ``substeps`` per
+interval where it is fast, with ``u`` between grid points from cubic Lagrange polynomials on each smooth piece
+of the motion (error O(dt^4), as RK4's).  The steps run in blocks through CasADi's ``mapaccum`` (no Python
+inside a block); the step function is built once per compiled problem and number of substeps.  A Python
+right-hand side through ``solve_ivp`` costs ~30 us per call, more than the solve being checked.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+BLOCK = 512  # steps per compiled call: the per-call overhead (~50 us) is then negligible
+# Largest h * omega of one RK4 step: RK4's relative error per unit time is then ~(h omega)^4 / 120 <= 5e-4,
+# and it is stable (its stability limit on oscillations is h omega = 2.8).
+SUBSTEP_OMEGA = 0.5
+MAX_SUBSTEPS = 64  # beyond this the plant is too stiff for an explicit check at this grid: skipped, said so
+# Symbolic M^-1 in the RK4 step grows like f^3 operations: beyond this many coordinates the simulation is skipped.
+MAX_COORDINATES = 12
+# Bound on the simulation error in units of the equation + tracking tolerances: an O((dt omega)^k) force defect
+# displaces the outputs by as much.  Measured on the paper's BE runs: simulation error / (dt omega) <= 0.65,
+# against (equation + tracking) tolerance / (dt omega) = 8.5, so the constant 1 leaves a factor 13.
+SIMULATION_CONSTANT = 1.0
+RK4_CONSTANT = 1.0 / 120  # leading error of RK4 per unit (h omega)^4 omega t
+
+
+def _step_block(compiled, substeps: int) -> ca.Function:
+    """``(x, U, h, p) -> (x, Phi)`` after each of ``BLOCK`` steps; ``U`` holds ``2 substeps + 1`` input columns
+    per step (at the substep points and midpoints)."""
+    cache = compiled.__dict__.setdefault("_verification", {})
+    key = ("plant", substeps)
+    if key not in cache:
+        f = compiled.q.numel()
+        m = compiled.dynamics.size2_out(3)
+        x, h, p = ca.SX.sym("x", 2 * f), ca.SX.sym("h"), ca.SX.sym("p", compiled.p.numel())
+        U = ca.SX.sym("U", m, 2 * substeps + 1)
+
+        def rhs(state, u):
+            q, v = state[:f], state[f:]
+            M, k, g, B = compiled.dynamics(q, v, p)
+            return ca.vertcat(v, ca.solve(M, g - k + ca.mtimes(B, u)))
+
+        state, dh = x, h / substeps
+        for j in range(substeps):
+            u0, um, u1 = U[:, 2 * j], U[:, 2 * j + 1], U[:, 2 * j + 2]
+            k1 = rhs(state, u0)
+            k2 = rhs(state + dh / 2 * k1, um)
+            k3 = rhs(state + dh / 2 * k2, um)
+            k4 = rhs(state + dh * k3, u1)
+            state = state + dh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        Phi = compiled.outputs(state[:f], state[f:], p)[0]
+        step = ca.Function("plant_step", [x, U, h, p], [state, Phi])
+        cache[key] = step.mapaccum("plant_block", BLOCK)
+    return cache[key]
+
+
+def _lagrange_inputs(t: np.ndarray, U: np.ndarray, pieces: list[slice], times: np.ndarray) -> np.ndarray:
+    """``u`` at ``times`` (sorted, within ``t``), shape ``(len(times), m)``: cubic Lagrange interpolation on
+    the 4 grid nodes around each time within its smooth piece (exact at the nodes themselves)."""
+    values = np.empty((times.size, U.shape[1]))
+    at = np.clip(np.searchsorted(t, times), 0, t.size - 1)
+    done = np.abs(t[at] - times) <= 1e-12 * np.maximum(np.abs(times), 1.0)  # at a grid point: its own input
+    values[done] = U[at[done]]
+    for piece in pieces:
+        lo, hi = piece.start, piece.stop - 1
+        inside = ~done & (times >= t[lo]) & (times <= t[hi])
+        if not np.any(inside):
+            continue
+        done |= inside
+        width = min(4, hi - lo + 1)
+        interval = np.clip(np.searchsorted(t, times[inside], side="right") - 1, lo, hi - 1)
+        first = np.clip(interval - 1, lo, hi - width + 1)
+        nodes = first[:, None] + np.arange(width)[None, :]
+        tn, x = t[nodes], times[inside][:, None]
+        weights = np.ones(nodes.shape)
+        for a in range(width):
+            for b in range(width):
+                if a != b:
+                    weights[:, a] *= (x[:, 0] - tn[:, b]) / (tn[:, a] - tn[:, b])
+        values[inside] = np.einsum("ia,iam->im", weights, U[nodes])
+    return values
+
+
+def substeps_for(dt: float, omega: float) -> int:
+    """RK4 substeps per interval of length ``dt`` for a plant of rate ``omega``."""
+    return max(1, math.ceil(dt * omega / SUBSTEP_OMEGA))
+
+
+def simulate_plant(problem, t, U, x0, pieces, stride: int, substeps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Outputs ``Phi(q)`` of eq. (1) from ``x0`` driven by the inputs ``U`` on the grid ``t``, at the nodes
+    ``t[::stride]`` (and ``t[-1]``): ``(node indices, outputs)``."""
+    nodes = np.arange(0, t.size, stride)
+    if nodes[-1] != t.size - 1:
+        nodes = np.append(nodes, t.size - 1)
+    h = np.diff(t[nodes])
+    theta = np.arange(2 * substeps + 1) / (2 * substeps)
+    times = np.minimum(t[nodes[:-1], None] + theta[None, :] * h[:, None], t[-1])
+    inputs = _lagrange_inputs(t, U, pieces, times.ravel()).reshape(h.size, theta.size, U.shape[1])
+    block = _step_block(problem.compiled, substeps)
+    padded = -(-h.size // BLOCK) * BLOCK
+    steps = np.zeros(padded)
+    steps[: h.size] = h
+    stacked = np.empty((padded, theta.size, U.shape[1]))
+    stacked[: h.size] = inputs
+    stacked[h.size :] = inputs[-1]  # h = 0 there: the state does not move
+    P = np.repeat(problem.parameter_vector[:, None], BLOCK, axis=1)
+    x, outputs = ca.DM(x0), []
+    for start in range(0, padded, BLOCK):
+        chunk = stacked[start : start + BLOCK].transpose(2, 0, 1).reshape(U.shape[1], -1)
+        X, Y = block(x, chunk, steps[start : start + BLOCK][None, :], P)
+        x = X[:, -1]
+        outputs.append(np.array(Y).T)
+    return nodes, np.vstack(outputs)[: h.size]
+
+
+def simulation_error(problem, result, reference, limits) -> tuple[float | None, float, str | int]:
+    """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and the substeps used (or None and
+    why the simulation was skipped)."""
+    from servocon.verification import _output_scales, _pieces, _uniform
+
+    f = problem.n_coordinates
+    if f > MAX_COORDINATES:
+        return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
+    t = result.t
+    dt = float(np.max(np.diff(t)))
+    stride = 2 if _uniform(t) and t.size > 2 and 2 * dt * limits.plant_omega <= SUBSTEP_OMEGA else 1
+    substeps = substeps_for(stride * dt, limits.plant_omega)
+    if substeps > MAX_SUBSTEPS:
+        return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
+    trajectory = problem.trajectory
+    pieces = _pieces(t, [trajectory.t_start, trajectory.t_end])
+    x0 = np.concatenate([result.q[0], result.v[0]])
+    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps)
+    if not np.all(np.isfinite(Phi)):
+        return np.inf, 0.0, substeps
+    position_scale, _ = _output_scales(reference)
+    error = float(np.max(np.abs(Phi - reference[0][nodes[1:]]) / position_scale))
+    duration = float(t[-1] - t[0])
+    h = stride * dt / substeps
+    rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * duration)
+    bound = SIMULATION_CONSTANT * (limits.equation + limits.tracking) + rk4
+    return error, bound, substeps

@@ -1,0 +1,290 @@
+"""The independent check of a Result: does the returned motion satisfy the equations of motion and the
+servo-constraints to the accuracy the method promises?
+
+A scheme can satisfy its own discrete equations and still return inputs that are wrong by orders of magnitude
+(backward Euler on the index-9 chain: residuals <= 6e-4, F wrong by 354 N).  So the check shares nothing with
+the scheme but the model functions:
+
+- **equations of motion**: ``q' = v`` and ``M(q) v' + k(q, v) - g(q, v) - B(q) u = 0``, with ``q'`` and ``v'``
+  from quintic interpolating splines of the returned ``q`` and ``v``, built on each smooth piece of the motion
+  (the grid is split at the ends of the maneuver, where the inputs have kinks);
+- **tracking**: ``Phi(q) - y~`` and ``H v - y~'`` against the prescribed motion;
+- **plant**: for stable, marginal or absent internal dynamics, a forward simulation of eq. (1) driven by the
+  returned inputs (:mod:`servocon.plant_simulation`), whose outputs are compared with ``y~``.
+
+Every defect is dimensionless (relative to the size of the terms it is a defect of), and every tolerance is
+derived from the method's order and step and from the check's own error (see :func:`tolerances`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import make_interp_spline
+
+from servocon.tolerances import MAX_TOLERANCE, method_tolerances
+
+__all__ = ["Verification", "verify"]
+
+DIFFERENCE_POINTS = 7  # finite differences of order 6 on uniform grids (error ~ dt^6 x^(7) / 140)
+SPLINE_DEGREE = 5  # quintic splines elsewhere: derivative error O(dt^5) on smooth pieces
+UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floating point)
+# The check's own error is estimated by differentiating the prescribed motion y~, y~', y~'' (known exactly) the
+# same way, on the same pieces, and taken as this multiple of the largest relative error found.  It is not
+# estimated from the returned data: noise in a wrong result would loosen its own tolerance.
+SPLINE_ERROR_FACTOR = 10.0
+# Internal dynamics for which the open-loop plant is simulated by default.
+SIMULATED_INTERNAL_DYNAMICS = ("none", "stable", "marginal")
+REFERENCE_LEVELS = 3  # y~ .. y~'' are differentiated: the states of a flat problem are built from such levels
+# Relative noise the solvers leave in q and v: Newton stops at an increment of 1e-10 relative (README).
+CONVERGENCE_NOISE = 1e-10
+# Units-free floor of a per-coordinate scale, relative to the largest scale of its kind: a coordinate that does
+# not move (or feels no force) would otherwise divide by zero.  Mixing units here is only a floor.
+SCALE_FLOOR = 1e-3
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Outcome of :func:`verify`.  Defects are dimensionless maxima over the returned interval:
+
+    - ``equation_defect``: ``|M a + k - g - B u|_j`` over the force scale ``max_t (|g - k|_j + |B u|_j)`` of
+      each coordinate, and ``|q' - v|_j`` over ``max_t |v_j|``, the larger of the two;
+    - ``tracking_error``: ``|Phi(q) - y~|`` over the range of ``y~``, and ``|H v - y~'|`` over ``max |y~'|``;
+    - ``simulation_error``: ``|y_plant - y~|`` over the range of ``y~`` when the plant, eq. (1), is driven by
+      the returned inputs from the returned initial state (None where not computed: see ``reasons``).
+
+    ``tolerance`` holds the bound of each; ``ok`` is True when every defect is within its bound.
+    """
+
+    ok: bool
+    equation_defect: float
+    tracking_error: float
+    simulation_error: float | None
+    tolerance: dict[str, float]
+    reasons: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    details: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def advice(self) -> str:
+        """What to do when the check fails."""
+        if self.ok:
+            return ""
+        return (
+            "Do not use these inputs. Try formulation='flat' (exact pointwise, flat problems) or 'reduced' "
+            "(hidden constraints exact, any index), a smaller dt, or method='euler' on a high-index system; "
+            "see result.verification.reasons."
+        )
+
+    def __str__(self) -> str:
+        simulation = "-" if self.simulation_error is None else f"{self.simulation_error:.1e}"
+        simulation_tol = self.tolerance.get("simulation")
+        simulation += "" if simulation_tol is None else f" (tol {simulation_tol:.1e})"
+        return (
+            f"verification {'ok' if self.ok else 'FAILED'}: equation defect {self.equation_defect:.1e} "
+            f"(tol {self.tolerance['equation']:.1e}), tracking {self.tracking_error:.1e} "
+            f"(tol {self.tolerance['tracking']:.1e}), simulation {simulation}, {self.seconds * 1e3:.1f} ms"
+        )
+
+
+def _pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
+    """Index ranges of the grid between the kinks (a grid point at a kink belongs to both sides), so that no
+    spline straddles a kink of the inputs."""
+    cuts = [0]
+    for kink in kinks:
+        i = int(np.searchsorted(t, kink))
+        if 0 < i < t.size - 1:
+            cuts.append(i)
+    cuts.append(t.size - 1)
+    cuts = sorted(set(cuts))
+    return [slice(a, b + 1) for a, b in zip(cuts[:-1], cuts[1:], strict=False) if b > a]
+
+
+def _difference_weights(offsets: np.ndarray) -> np.ndarray:
+    """Weights ``w`` with ``sum_j w_j x(o_j h) = h x'(0) + O(h^(n+1))`` for the ``n`` offsets ``o_j``."""
+    powers = offsets[None, :] ** np.arange(offsets.size)[:, None]
+    return np.linalg.solve(powers, np.eye(offsets.size)[1])
+
+
+def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
+    """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
+    within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
+    n, half = X.shape[0], DIFFERENCE_POINTS // 2
+    offsets = np.arange(DIFFERENCE_POINTS) - half
+    central = _difference_weights(offsets.astype(float))
+    derivative = sum(w * X[half + o : n - half + o] for w, o in zip(central, offsets, strict=True))
+    head, tail = [], []
+    for i in range(half):
+        head.append(_difference_weights((np.arange(DIFFERENCE_POINTS) - i).astype(float)) @ X[:DIFFERENCE_POINTS])
+        tail.append(
+            _difference_weights((np.arange(DIFFERENCE_POINTS) - (DIFFERENCE_POINTS - half + i)).astype(float))
+            @ X[n - DIFFERENCE_POINTS :]
+        )
+    return np.vstack([np.array(head), derivative, np.array(tail)]) / h
+
+
+def _uniform(t: np.ndarray) -> bool:
+    h = np.diff(t)
+    return bool(h.size and np.all(np.abs(h - h[0]) <= UNIFORM_RTOL * h[0]))
+
+
+def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray:
+    """``X'`` at the grid points, on each piece separately: finite differences of order 6 where the piece is a
+    uniform grid of at least 7 points, else an interpolating spline of degree 5 (lower on pieces too short)."""
+    derivative = np.zeros_like(X)
+    for piece in pieces:
+        tp = t[piece]
+        if tp.size < 2:
+            continue
+        if tp.size >= DIFFERENCE_POINTS and _uniform(tp):
+            derivative[piece] = _finite_difference(X[piece], (tp[-1] - tp[0]) / (tp.size - 1))
+            continue
+        degree = min(SPLINE_DEGREE, tp.size - 1)
+        derivative[piece] = make_interp_spline(tp, X[piece], k=degree, axis=0).derivative()(tp)
+    return derivative
+
+
+def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray) -> float:
+    """The spline differentiation's own relative error on this grid: the largest ``|D y~^(j) - y~^(j+1)|`` over
+    ``max |y~^(j+1)|`` for ``j < REFERENCE_LEVELS``, times ``SPLINE_ERROR_FACTOR`` (``reference``: y~ and its
+    derivatives up to ``REFERENCE_LEVELS`` on the grid)."""
+    levels = REFERENCE_LEVELS
+    stacked = np.concatenate(list(reference[:levels]), axis=1)
+    derivative = _derivative(t, stacked, pieces)
+    exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
+    scale = np.max(np.abs(exact), axis=0)
+    moving = scale > 0
+    if not np.any(moving):
+        return 0.0
+    error = np.max(np.abs(derivative - exact)[:, moving] / scale[moving])
+    return SPLINE_ERROR_FACTOR * float(error)
+
+
+def _scales(values: np.ndarray) -> np.ndarray:
+    """Per-column maximum magnitude, floored at ``SCALE_FLOOR`` of the largest (and at the smallest normal)."""
+    scale = np.max(np.abs(values), axis=0)
+    return np.maximum(scale, max(SCALE_FLOOR * float(scale.max(initial=0.0)), np.finfo(float).tiny))
+
+
+def _noise_gain() -> float:
+    """The largest sum of |weights| of the difference stencils: noise of size e in the data gives derivative
+    errors up to this times e / h (the one-sided stencil at the ends of a piece)."""
+    offsets = np.arange(DIFFERENCE_POINTS, dtype=float)
+    return float(np.abs(_difference_weights(offsets)).sum())
+
+
+def _equation_defects(problem, t, Q, V, U, pieces) -> dict[str, float]:
+    """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
+    differences or splines, and the part of them that the solvers' convergence tolerance alone can cause."""
+    _, _, _, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
+    f = Q.shape[1]
+    derivative = _derivative(t, np.hstack([Q, V]), pieces)
+    dQ, dV = derivative[:, :f], derivative[:, f:]
+    forces = g[..., 0] - k[..., 0]
+    actuation = (B @ U[..., None])[..., 0]
+    defect = (M @ dV[..., None])[..., 0] - forces - actuation
+    force_scale, velocity_scale = _scales(np.abs(forces) + np.abs(actuation)), _scales(V)
+    # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
+    amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
+    kinematic_noise = amplification * np.max(np.abs(Q), axis=0) / velocity_scale
+    dynamic_noise = amplification * np.max(np.abs(M) @ np.max(np.abs(V), axis=0), axis=0) / force_scale
+    return {
+        "kinematic_defect": float(np.max(np.abs(dQ - V) / velocity_scale)),
+        "dynamic_defect": float(np.max(np.abs(defect) / force_scale)),
+        "noise": float(max(kinematic_noise.max(), dynamic_noise.max())),
+    }
+
+
+def _output_scales(reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The range of ``y~`` and the largest ``|y~'|`` of each output (floored like the other scales)."""
+    position = np.ptp(reference[0], axis=0)
+    position = np.where(position > 0, position, np.max(np.abs(reference[0]), axis=0))
+    floor = max(SCALE_FLOOR * float(position.max(initial=0.0)), np.finfo(float).tiny)
+    return np.maximum(position, floor), _scales(reference[1])
+
+
+def _tracking_errors(result, reference) -> tuple[float, float]:
+    position_scale, velocity_scale = _output_scales(reference)
+    position = np.max(np.abs(result.y - reference[0]) / position_scale)
+    velocity = np.max(np.abs(result.velocity_residual) / velocity_scale)
+    return float(position), float(velocity)
+
+
+def _all_finite(result) -> bool:
+    return all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u, result.y))
+
+
+def _simulation(problem, result, reference, limits, analysis, simulate):
+    """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``."""
+    from servocon.plant_simulation import simulation_error
+
+    if simulate is None:
+        simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
+        if not simulate:
+            why = (
+                f"the internal dynamics is {analysis.internal_dynamics}, so the open-loop plant diverges from any error"
+            )
+            return None, None, why
+    if not simulate:
+        return None, None, "not asked for"
+    return simulation_error(problem, result, reference, limits)
+
+
+def verify(problem, result, simulate: bool | None = None) -> Verification:
+    """Check ``result`` (a solution of ``problem``) independently of the scheme that produced it.
+
+    ``simulate``: run the forward simulation of the plant (default: where the internal dynamics is stable,
+    marginal or absent; an unstable one diverges from any error and is skipped).
+    """
+    start = time.perf_counter()
+    t = result.t
+    if not _all_finite(result):
+        tolerance = {"equation": 0.0, "tracking": 0.0}
+        return Verification(False, np.inf, np.inf, None, tolerance, ["the result has non-finite values"])
+    trajectory = problem.trajectory
+    reference = trajectory.derivatives(t, REFERENCE_LEVELS)
+    pieces = _pieces(t, [trajectory.t_start, trajectory.t_end])
+    defects = _equation_defects(problem, t, result.q, result.v, result.u, pieces)
+    position, velocity = _tracking_errors(result, reference)
+    analysis = problem.analysis()
+    limits = method_tolerances(problem, analysis, result, reference)
+    check_error = _check_error(t, pieces, reference)
+    details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
+    details.update(limits.details)
+    equation_defect = max(defects["kinematic_defect"], defects["dynamic_defect"])
+    tracking = max(position, velocity)
+    tolerance = {"equation": limits.equation + check_error + defects["noise"], "tracking": limits.tracking}
+    failures, notes = [], []
+    if equation_defect > tolerance["equation"]:
+        which = "M a + k - g - B u" if defects["dynamic_defect"] >= defects["kinematic_defect"] else "q' - v"
+        failures.append(
+            f"the equations of motion are violated: |{which}| reaches {equation_defect:.2e} of its scale "
+            f"(tolerance {tolerance['equation']:.1e} for {limits.description})"
+        )
+    if tracking > tolerance["tracking"]:
+        failures.append(
+            f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
+            f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
+        )
+    if max(tolerance.values()) > MAX_TOLERANCE:
+        failures.append(
+            f"the step is too coarse for the motion ({limits.description}): the tolerance "
+            f"{max(tolerance.values()):.1e} cannot tell a correct result from a wrong one"
+        )
+    simulated, bound, note = _simulation(problem, result, reference, limits, analysis, simulate)
+    if simulated is None:
+        notes.append(f"no forward simulation: {note}")
+    else:
+        tolerance["simulation"] = bound
+        details["simulation_substeps"] = float(note)
+        if not simulated <= bound:
+            failures.append(
+                f"the plant driven by these inputs misses the prescribed motion by {simulated:.2e} of the "
+                f"output range (tolerance {bound:.1e})"
+            )
+    seconds = time.perf_counter() - start
+    return Verification(
+        not failures, equation_defect, tracking, simulated, tolerance, failures + notes, seconds, details
+    )
