@@ -17,6 +17,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+EXIT_VERIFICATION_FAILED = 11  # `solve --strict`: the result failed its independent check
+
 SetOption = Annotated[
     list[str] | None,
     typer.Option("--set", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
@@ -97,8 +99,13 @@ def solve(
     progress: Annotated[
         bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
     ] = None,
+    strict: Annotated[
+        bool,
+        typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check."),
+    ] = False,
 ) -> None:
-    """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t)."""
+    """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t); the result is checked
+    independently (equations of motion, tracking, forward simulation) and the check printed."""
     try:
         problem = _load(model, set_)
         result = problem.solve(formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress)
@@ -116,6 +123,10 @@ def solve(
     for path, what in ((out, "table"), (plot, "figure")):
         if path:
             typer.echo(f"{what} written to {path}")
+    verification = result.verification
+    if strict and verification is not None and not verification.ok:
+        typer.echo(f"servocon: error: {verification}: {'; '.join(verification.reasons)}", err=True)
+        raise typer.Exit(code=EXIT_VERIFICATION_FAILED)
 
 
 @app.command("export-c")

@@ -96,5 +96,7 @@ class Result:
             f"  max residuals: position {res['position']:.2e}, velocity {res['velocity']:.2e}, "
             f"acceleration {res['acceleration']:.2e}\n"
             f"  steps {self.stats.steps}, rejected {self.stats.rejected_steps}, "
-            f"Newton iterations {self.stats.newton_iterations}, wall time {self.stats.wall_time:.3f} s)"
+            f"Newton iterations {self.stats.newton_iterations}, wall time {self.stats.wall_time:.3f} s"
+            + ("" if self.verification is None else f"\n  {self.verification}")
+            + ")"
         )

@@ -10,7 +10,14 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, TrajectoryError
+from servocon.exceptions import (
+    ConvergenceError,
+    OptionError,
+    RealizationError,
+    ServoconWarning,
+    TrajectoryError,
+    VerificationWarning,
+)
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
@@ -157,6 +164,7 @@ def solve(
     newton: NewtonOptions | None = None,
     progress: bool | None = None,
     compiled: bool | None = None,
+    verify: bool = True,
 ) -> Result:
     """Compute ``q(t)``, ``v(t)`` and the feedforward ``u(t)`` realizing the servo-constraints.
 
@@ -200,6 +208,11 @@ def solve(
         methods; see :mod:`servocon.solvers.compiled`); ``False`` runs the
         Python loop.  A compiled step that fails is re-run by the Python loop,
         which reports where and why.
+    verify:
+        check the Result independently of the scheme (:func:`servocon.verification.verify`: equations of
+        motion with independently computed derivatives, tracking, forward simulation of the plant) and store
+        the outcome in ``result.verification``; a failed check warns with a
+        :class:`~servocon.exceptions.VerificationWarning`.  ``False`` skips it.
     """
     formulation = problem.default_formulation if formulation is None else formulation
     if formulation not in FORMULATIONS:
@@ -214,12 +227,14 @@ def solve(
             raise OptionError("formulation='flat' is a pointwise solve of eq. (21) and takes no method.")
         if adaptive:
             raise OptionError(f"formulation='{formulation}' runs on a fixed grid; adaptive steps are not available.")
-        return _solve_derivative_array(
+        result = _solve_derivative_array(
             problem, analysis, formulation, method or "euler", dt, t_end, initial_state, start
         )
+        return _verified(problem, result, verify)
     method = method or "euler"
     if method == "cvodes":
-        return _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start)
+        result = _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start)
+        return _verified(problem, result, verify)
     solver_class, solver_options = _solver_class(method)
     if compiled not in (None, True, False, "jit"):
         raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
@@ -237,11 +252,13 @@ def solve(
     actuated = choose_partition(problem, init.q, partition) if formulation in ("projection", "coordinates") else ()
     form = BUILDERS[formulation](problem, analysis.index, actuated)
     x0 = form.assemble(init.q, init.v, init.u, init.a)
-    if form.system.index >= HIGH_INDEX and method != "euler":
+    if form.system.index >= HIGH_INDEX:
         warnings.warn(
             f"The {formulation} system of '{problem.name}' has index {form.system.index}: rounding errors in the "
-            f"step equations are amplified like dt^-{form.system.index - 1}, and multistep/Runge-Kutta methods "
-            f"above order 1 lose their order or fail on such systems. Use a lower-index formulation.",
+            f"step equations are amplified like dt^-{form.system.index - 1}, so every method, backward Euler "
+            f"included, can return inputs that are wrong by orders of magnitude while the step residuals stay "
+            f"small. Use formulation='flat' (flat problems) or 'reduced' (any index), which keep the hidden "
+            f"constraints exact.",
             ServoconWarning,
             stacklevel=3,
         )
@@ -275,7 +292,27 @@ def solve(
     result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A))
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
-    return result
+    return _verified(problem, result, verify)
+
+
+def _verified(problem, result: Result, verify: bool) -> Result:
+    """``result`` with its independent check (:mod:`servocon.verification`), warning when it fails."""
+    if verify is False:
+        return result
+    if verify is not True:
+        raise OptionError(f"verify must be True or False, got {verify!r}.")
+    from servocon.verification import verify as check
+
+    verification = check(problem, result)
+    if not verification.ok:
+        warnings.warn(
+            f"The result of '{problem.name}' ({result.provenance.get('formulation')}, "
+            f"{result.provenance.get('method')}, dt = {result.provenance.get('dt')}) failed its independent check: "
+            f"{'; '.join(verification.reasons)}. {verification.advice}",
+            VerificationWarning,
+            stacklevel=4,  # the caller of problem.solve()
+        )
+    return dataclasses.replace(result, verification=verification)
 
 
 def _time_span(problem, t_end: float | None, dt: float) -> tuple[float, float]:

@@ -35,6 +35,8 @@ UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floa
 # same way, on the same pieces, and taken as this multiple of the largest relative error found.  It is not
 # estimated from the returned data: noise in a wrong result would loosen its own tolerance.
 SPLINE_ERROR_FACTOR = 10.0
+# Index of the stepped system from which rounding is amplified like dt^-(index - 1) (solve.HIGH_INDEX).
+HIGH_INDEX_ADVICE = 5
 # Internal dynamics for which the open-loop plant is simulated by default.
 SIMULATED_INTERNAL_DYNAMICS = ("none", "stable", "marginal")
 REFERENCE_LEVELS = 3  # y~ .. y~'' are differentiated: the states of a flat problem are built from such levels
@@ -66,17 +68,8 @@ class Verification:
     reasons: list[str] = field(default_factory=list)
     seconds: float = 0.0
     details: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def advice(self) -> str:
-        """What to do when the check fails."""
-        if self.ok:
-            return ""
-        return (
-            "Do not use these inputs. Try formulation='flat' (exact pointwise, flat problems) or 'reduced' "
-            "(hidden constraints exact, any index), a smaller dt, or method='euler' on a high-index system; "
-            "see result.verification.reasons."
-        )
+    # What to do when the check fails ("" when it passed).
+    advice: str = ""
 
     def __str__(self) -> str:
         simulation = "-" if self.simulation_error is None else f"{self.simulation_error:.1e}"
@@ -216,6 +209,27 @@ def _all_finite(result) -> bool:
     return all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u, result.y))
 
 
+def _advice(result, analysis, coarse: bool) -> str:
+    """What to try instead of the route that produced a failed ``result``."""
+    info = result.provenance
+    formulation, method = info.get("formulation"), info.get("method")
+    # The index of the system the method stepped (provenance), or of DAE (11) for the array routes.
+    high_index = int(info.get("index", analysis.index)) >= HIGH_INDEX_ADVICE
+    steps = []
+    if formulation not in ("flat", "reduced"):
+        steps.append(
+            "formulation='flat' (pointwise, exact)"
+            if analysis.flat
+            else "formulation='reduced' (hidden constraints exact)"
+        )
+        if method not in ("euler", "cvodes") and high_index:
+            steps.append("method='euler' (higher orders amplify rounding at this index)")
+    if coarse or not high_index:  # at a high index a smaller dt amplifies the rounding further
+        steps.append(f"a smaller dt (now {info.get('dt')} s)")
+    steps = steps or ["another formulation"]
+    return "Do not use these inputs. Try " + ", or ".join(steps) + "; see result.verification.reasons."
+
+
 def _simulation(problem, result, reference, limits, analysis, simulate):
     """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``."""
     from servocon.plant_simulation import simulation_error
@@ -268,7 +282,8 @@ def verify(problem, result, simulate: bool | None = None) -> Verification:
             f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
-    if max(tolerance.values()) > MAX_TOLERANCE:
+    coarse = max(tolerance.values()) > MAX_TOLERANCE
+    if coarse:
         failures.append(
             f"the step is too coarse for the motion ({limits.description}): the tolerance "
             f"{max(tolerance.values()):.1e} cannot tell a correct result from a wrong one"
@@ -285,6 +300,8 @@ def verify(problem, result, simulate: bool | None = None) -> Verification:
                 f"output range (tolerance {bound:.1e})"
             )
     seconds = time.perf_counter() - start
+    advice = _advice(result, analysis, coarse) if failures else ""
+    reasons = failures + notes
     return Verification(
-        not failures, equation_defect, tracking, simulated, tolerance, failures + notes, seconds, details
+        not failures, equation_defect, tracking, simulated, tolerance, reasons, seconds, details, advice
     )
