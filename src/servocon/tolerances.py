@@ -17,13 +17,13 @@ import casadi as ca
 import numpy as np
 
 # Bound on the defect of a fixed-step solution of (check) order k, in units of (dt omega)^k:
-# ORDER_CONSTANT * ORDER_GROWTH^(k - 1).  Largest ratios measured on correct runs (arm, crane2d, two-mass,
-# three-mass, chains n = 2 and damped n = 3; projection and reduced; dt = 1 and 4 ms): 0.35 at k = 1 (arm,
-# BE), 1.04 at k = 2 (arm, reduced BDF2), 2.3 at k = 3 (arm, projection BDF3); the ratio grows by at most 3 per
-# order.  The constant leaves a factor 10 at k = 1 (13 at k = 3) for models not seen; the failures this check
-# exists for are 1e2-1e15 above the bound.  The tracking errors measured are below the same bound (0.32 at
-# k = 1, 0.04 at k = 2), so it serves both.
-ORDER_CONSTANT = 3.5
+# ORDER_CONSTANT * ORDER_GROWTH^(k - 1).  Largest ratios measured on correct runs: the paper's (arm, crane2d,
+# two-mass, three-mass, chains n = 2 and damped n = 3; projection; dt = 1 and 4 ms) 0.35 at k = 1, 1.04 at
+# k = 2, 2.3 at k = 3 (the ratio grows by at most 3 per order); 40 random linear systems (f = 2..4, BE on
+# DAEs 15 and 18, dt omega ~ 0.01) 2.1 at k = 1.  The constant leaves a factor ~5 above the largest for models
+# not seen; the failures this check exists for are 1e2-1e15 above the bound.  The tracking errors measured are
+# below the same bound (0.32 at k = 1, 0.04 at k = 2), so it serves both.
+ORDER_CONSTANT = 10.0
 ORDER_GROWTH = 3.0
 # Adaptive routes (CVODES, adaptive Radau IIA) control the local error to rtol: largest equation defect
 # measured 68 rtol (arm, serial-arm n = 3, rtol 1e-4 .. 1e-8, output every 1 or 10 ms), tracking 9 rtol.
@@ -34,9 +34,10 @@ ROUNDING = 1e-9
 # Order of Radau IIA's solution as the check sees it: its inputs converge at order 2 at index 3 (measured,
 # README), below its order 5.
 RADAU_CHECK_ORDER = 2
-# The reduced derivative array's q' = v holds to order 2 with BDF3-5 (measured on the arm: the defect falls 4x
-# when dt halves, at BDF3, 4 and 5): the internal states' derivatives come from the BDF rows.
-REDUCED_CHECK_ORDER = 2
+# The reduced derivative array's q' = v holds to order 2 with BDF3-5 on the arm (the defect falls 4x when dt
+# halves) and only to first order with BDF2 on random orthogonal linear systems: the internal states'
+# derivatives come from the BDF rows.
+REDUCED_CHECK_ORDER = 1
 # A tolerance above this (10 % of the scale) cannot tell a correct result from a wrong one: the step is too
 # coarse for the motion, and the check fails rather than pass anything.
 MAX_TOLERANCE = 0.1
@@ -75,21 +76,20 @@ def _linearisation(compiled) -> ca.Function:
 
 
 def plant_rate(problem, q0, v0, u0) -> float:
-    """The fastest rate of the plant linearised at ``(q0, v0, u0)``: ``sqrt|lambda|`` of ``M^-1 dF/dq`` and
-    ``|lambda|`` of ``M^-1 dF/dv`` (free frequencies and damping rates, [1/s])."""
-    M, Fq, Fv = (np.array(x) for x in _linearisation(problem.compiled)(q0, v0, u0, problem.parameter_vector))
-    stiffness = np.linalg.eigvals(np.linalg.solve(M, Fq))
-    damping = np.linalg.eigvals(np.linalg.solve(M, Fv))
-    rates = np.concatenate([np.sqrt(np.abs(stiffness)), np.abs(damping)])
+    """The plant's fastest free frequency [1/s] linearised at ``(q0, v0, u0)``: ``sqrt|lambda|`` of
+    ``M^-1 dF/dq`` (the damping rates are left out: a damper slows a motion, it does not make it faster)."""
+    M, Fq, _ = (np.array(x) for x in _linearisation(problem.compiled)(q0, v0, u0, problem.parameter_vector))
+    rates = np.sqrt(np.abs(np.linalg.eigvals(np.linalg.solve(M, Fq))))
     return float(np.max(rates[np.isfinite(rates)], initial=0.0))
 
 
 def trajectory_rate(reference: np.ndarray) -> float:
-    """``max |y~''| / max |y~'|`` over the outputs that move (the prescribed motion's rate, [1/s])."""
-    speed = np.max(np.abs(reference[1]), axis=0)
-    acceleration = np.max(np.abs(reference[2]), axis=0)
-    moving = speed > 0
-    return float(np.max(acceleration[moving] / speed[moving], initial=0.0))
+    """The prescribed motion's rate [1/s]: the largest ``max |y~^(j+1)| / max |y~^(j)|`` over the levels
+    ``j >= 1`` given and the outputs that move (a BDF-k defect scales with ``x^(k+1) / x'``, and the ratio grows
+    with the level for a rest-to-rest polynomial)."""
+    peaks = np.max(np.abs(reference), axis=1)  # (levels, outputs)
+    rates = [peaks[j + 1][peaks[j] > 0] / peaks[j][peaks[j] > 0] for j in range(1, peaks.shape[0] - 1)]
+    return float(max((np.max(r, initial=0.0) for r in rates), default=0.0))
 
 
 def method_order(provenance: dict) -> int | None:

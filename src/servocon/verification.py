@@ -51,8 +51,9 @@ SCALE_FLOOR = 1e-3
 class Verification:
     """Outcome of :func:`verify`.  Defects are dimensionless maxima over the returned interval:
 
-    - ``equation_defect``: ``|M a + k - g - B u|_j`` over the force scale ``max_t (|g - k|_j + |B u|_j)`` of
-      each coordinate, and ``|q' - v|_j`` over ``max_t |v_j|``, the larger of the two;
+    - ``equation_defect``: ``|M a + k - g - B u|_j`` over the force scale ``max_t (|M| |a| + |k| + |g| +
+      |B u|)_j`` of each coordinate (the size of the terms of its equation), and ``|q' - v|_j`` over
+      ``max_t |v_j|``, the larger of the two;
     - ``tracking_error``: ``|Phi(q) - y~|`` over the range of ``y~``, and ``|H v - y~'|`` over ``max |y~'|``;
     - ``simulation_error``: ``|y_plant - y~|`` over the range of ``y~`` when the plant, eq. (1), is driven by
       the returned inputs from the returned initial state (None where not computed: see ``reasons``).
@@ -175,10 +176,13 @@ def _equation_defects(problem, t, Q, V, U, pieces) -> dict[str, float]:
     f = Q.shape[1]
     derivative = _derivative(t, np.hstack([Q, V]), pieces)
     dQ, dV = derivative[:, :f], derivative[:, f:]
-    forces = g[..., 0] - k[..., 0]
+    inertia = (M @ dV[..., None])[..., 0]
     actuation = (B @ U[..., None])[..., 0]
-    defect = (M @ dV[..., None])[..., 0] - forces - actuation
-    force_scale, velocity_scale = _scales(np.abs(forces) + np.abs(actuation)), _scales(V)
+    defect = inertia + k[..., 0] - g[..., 0] - actuation
+    # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
+    # terms cancel to a small net force must not magnify the truncation error of the accelerations.
+    terms = (np.abs(M) @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
+    force_scale, velocity_scale = _scales(terms), _scales(V)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
     amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
     kinematic_noise = amplification * np.max(np.abs(Q), axis=0) / velocity_scale
