@@ -1,0 +1,277 @@
+"""The independent check of every Result (servocon.verification): wrong results are flagged, correct ones pass,
+and the check depends on the returned motion, not on the scheme."""
+
+import dataclasses
+import warnings
+
+import numpy as np
+import pytest
+import sympy as sp
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+import servocon
+from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
+from servocon.cli import EXIT_VERIFICATION_FAILED, app
+from servocon.exceptions import ConvergenceError, RealizationError, ServoconWarning, VerificationWarning
+from servocon.model import make_symbols
+from servocon.tolerances import order_constant, trajectory_rate
+from servocon.verification import verify
+
+
+def _solve_flagged(problem, **options):
+    """Solve, asserting that the check fails with a VerificationWarning; returns the Result."""
+    with pytest.warns(VerificationWarning, match="failed its independent check"):
+        result = problem.solve(**options)
+    assert result.verification is not None and result.verification.ok is False
+    assert result.verification.advice.startswith("Do not use these inputs")
+    return result
+
+
+@pytest.fixture(scope="module")
+def chain4():
+    return servocon.load("chain", n=4)
+
+
+def test_chain_projection_euler_is_flagged_and_warned_as_high_index(chain4):
+    """Index 9: backward Euler on DAE (15) returns F wrong by ~354 N with residuals <= 6e-4."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = chain4.solve(formulation="projection", method="euler")
+    categories = [w.category for w in caught]
+    assert VerificationWarning in categories
+    high_index = [str(w.message) for w in caught if w.category is ServoconWarning]
+    assert high_index and "backward Euler included" in high_index[0] and "'flat'" in high_index[0]
+    check = result.verification
+    assert not check.ok
+    # The exact (flat) inputs are independent evidence that this result is wrong.
+    exact = chain4.solve(formulation="flat")
+    assert np.max(np.abs(result.u - exact.u)) > 100 * np.max(np.abs(exact.u))
+    # The scheme's own residuals are small; the check's defect is of order one (measured 0.86).
+    assert max(result.max_residuals().values()) < 1e-3 and check.equation_defect > 0.3
+    assert "verification FAILED" in repr(result)
+
+
+def test_chain_projection_euler_small_step_is_flagged(chain4):
+    # dt = 1e-4 amplifies the rounding further (|F| reaches 1e9 N over the full run); 1 s of it suffices.
+    _solve_flagged(chain4, formulation="projection", method="euler", dt=1e-4, t_end=1.0)
+
+
+def test_chain_index3_bdf5_is_flagged(chain4):
+    result = _solve_flagged(chain4, formulation="index3", method="bdf5", t_end=3.0)
+    assert result.verification.equation_defect > 0.3  # measured 0.99
+
+
+def test_maneuver_shorter_than_a_few_steps_is_flagged():
+    problem = servocon.load("two-mass").with_trajectory(RestToRest([0.5], [3.0], duration=1e-6))
+    result = _solve_flagged(problem, dt=1e-7)
+    assert result.verification.tracking_error > 1.0  # the position residual reaches 8.7e7
+
+
+def _cart_with_hanging_bob():
+    """Cart (mass mc, force F) with a pendulum of length L and bob mass mb; output: the bob's abscissa."""
+    (x, phi), (vx, vphi) = make_symbols(["x", "phi"])
+    mc, mb, L, g, F = sp.symbols("mc mb L g F", real=True)
+    kinetic = mc * vx**2 / 2 + mb * ((vx + L * sp.cos(phi) * vphi) ** 2 + (L * sp.sin(phi) * vphi) ** 2) / 2
+    model = MechanicalModel.from_lagrangian(
+        [x, phi],
+        [vx, vphi],
+        [F],
+        kinetic_energy=kinetic,
+        potential_energy=-mb * g * L * sp.cos(phi),
+        input_forces=[F, 0],
+        parameters={"mc": 2.0, "mb": 1.0, "L": 1.0, "g": 9.81},
+    )
+    return ServoConstraintProblem(model, [x + L * sp.sin(phi)], RestToRest([0.0], [1.0], duration=3.0), name="bob")
+
+
+def test_cart_pendulum_bob_output_is_refused_or_flagged():
+    """Y = H M^-1 B = mb L^2 sin^2(phi) / det M vanishes at rest: Radau returns an input spike (measured 626 N)
+    that drives the plant off the prescribed motion (measured 0.84 of the output range)."""
+    problem = _cart_with_hanging_bob()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = problem.solve(formulation="projection", method="radau")
+    except (RealizationError, ConvergenceError):
+        return  # refused: as good as flagged
+    assert any(w.category is VerificationWarning for w in caught)
+    check = result.verification
+    assert not check.ok
+    assert check.simulation_error is None or check.simulation_error > check.tolerance["simulation"]
+
+
+PAPER_RUNS = [("arm", {}), ("arm", {"d": 0.2}), ("crane2d", {}), ("crane2d", {"ds": 50, "dl": 50})]
+PAPER_RUNS += [("two-mass", {}), ("two-mass", {"d": 10})]
+
+
+@pytest.mark.parametrize("name, parameters", PAPER_RUNS)
+def test_paper_backward_euler_runs_pass(name, parameters):
+    problem = servocon.load(name, **parameters)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", VerificationWarning)
+        result = problem.solve()  # DAE (15), backward Euler, dt = 1 ms
+    check = result.verification
+    assert check.ok, check.reasons
+    # Measured defects 3.5e-4 .. 1.6e-3 against bounds 2.6e-2 .. 5.2e-2: the check is not vacuous.
+    assert check.equation_defect > 1e-5 and check.tolerance["equation"] < 0.1
+    assert check.simulation_error is not None  # stable, marginal or no internal dynamics: simulated
+    assert check.seconds > 0 and "verification ok" in repr(result)
+
+
+@pytest.mark.parametrize(
+    "name, parameters, options",
+    [
+        ("two-mass", {}, {"formulation": "flat"}),
+        ("crane2d", {}, {"formulation": "flat"}),
+        ("two-mass", {"d": 10}, {"formulation": "reduced", "method": "bdf2"}),
+        ("arm", {}, {"formulation": "ode", "method": "cvodes"}),
+        ("chain", {"n": 3, "d": 0.1}, {"formulation": "reduced", "method": "bdf2", "t_end": 4.0}),
+    ],
+)
+def test_other_routes_pass(name, parameters, options):
+    result = servocon.load(name, **parameters).solve(**options)
+    assert result.verification.ok, result.verification.reasons
+    if options["formulation"] == "flat":
+        # Pointwise routes are exact up to rounding: measured 5e-12 .. 2e-10.
+        assert result.verification.equation_defect < 1e-8
+
+
+@pytest.fixture(scope="module")
+def two_mass_exact():
+    problem = servocon.load("two-mass")
+    return problem, problem.solve(formulation="flat")
+
+
+def test_a_small_bump_in_the_inputs_is_caught(two_mass_exact):
+    """+1 % of max |u| over 50 ms in the middle of the maneuver: the scheme's residuals do not see it (they
+    are computed from q and v), the check does."""
+    problem, result = two_mass_exact
+    assert result.verification.ok
+    u = result.u.copy()
+    window = (result.t > 2.0) & (result.t < 2.05)
+    u[window] += 0.01 * np.max(np.abs(u))
+    corrupted = dataclasses.replace(result, u=u, verification=None)
+    check = verify(problem, corrupted)
+    assert not check.ok
+    # The defect is the bump over the force scale of its row (the row's terms sum to several |u|).
+    assert 1e-3 < check.equation_defect < 1e-2
+
+
+def test_a_perturbation_of_q_below_the_tolerance_passes(two_mass_exact):
+    problem, result = two_mass_exact
+    tolerance = result.verification.tolerance["equation"]
+    duration = result.t[-1] - result.t[0]
+    velocity_scale = np.max(np.abs(result.v), axis=0)
+    for fraction, expected in ((0.1, True), (10.0, False)):
+        # delta q_j = eps_j sin^2(pi t / T): |delta q_j'| <= eps_j pi / T, i.e. `fraction` of the tolerance in
+        # q' - v relative to max |v_j|; the outputs move by eps_j too (far below the tracking tolerance).
+        amplitude = fraction * tolerance * velocity_scale * duration / np.pi
+        bump = np.sin(np.pi * (result.t - result.t[0]) / duration)[:, None] ** 2 * amplitude
+        check = verify(problem, dataclasses.replace(result, q=result.q + bump, verification=None))
+        assert check.ok is expected, (fraction, check.reasons)
+
+
+def test_verify_false_skips_the_check():
+    result = servocon.load("two-mass").solve(formulation="flat", verify=False)
+    assert result.verification is None and "verification" not in repr(result)
+
+
+def test_cli_strict_exits_11_on_a_failed_check():
+    runner = CliRunner()
+    args = ["solve", "chain", "--set", "n=4", "--formulation", "projection", "--method", "euler", "--t-end", "2"]
+    result = runner.invoke(app, [*args, "--no-progress", "--strict"])
+    assert result.exit_code == EXIT_VERIFICATION_FAILED, result.output
+    assert "verification FAILED" in result.output
+    relaxed = runner.invoke(app, [*args, "--no-progress"])
+    assert relaxed.exit_code == 0 and "verification FAILED" in relaxed.output
+
+
+# -- property test: random well-posed linear systems -------------------------------------------------------------
+
+SHAPES = [(2, 1), (3, 1), (3, 2), (4, 1), (4, 2)]
+# Projection and coordinates are compared only while DAE (15)/(18) stays below the index at which rounding
+# dominates (solve.HIGH_INDEX = 5, i.e. DAE (11) of index <= 6).
+LOW_INDEX = 6
+# ~0.5 s per example on the shared 2-core machine: 25 keep this file near 40 s; the 500-example study is
+# test_random_linear_systems_500_examples (marked slow).
+PROPERTY_EXAMPLES = 25
+
+
+def _integer_matrix(draw, shape, low=-2, high=2):
+    return np.array(draw(st.lists(st.integers(low, high), min_size=shape[0] * shape[1], max_size=shape[0] * shape[1])))
+
+
+@st.composite
+def linear_systems(draw):
+    """M = A A^T + I, K = S S^T + I (SPD), D = R R^T (PSD, zero in about half the cases), B and C of full
+    rank, y = C q; integer entries keep the symbolic rank test of the analysis fast."""
+    f, m = draw(st.sampled_from(SHAPES))
+    A, S = (_integer_matrix(draw, (f * f, 1)).reshape(f, f) for _ in range(2))
+    R = _integer_matrix(draw, (f * f, 1), -1, 1).reshape(f, f) * draw(st.integers(0, 1))
+    B = _integer_matrix(draw, (f * m, 1)).reshape(f, m)
+    C = _integer_matrix(draw, (m * f, 1)).reshape(m, f)
+    assume(np.linalg.matrix_rank(B) == m and np.linalg.matrix_rank(C) == m)
+    M, K, D = A @ A.T + np.eye(f, dtype=int), S @ S.T + np.eye(f, dtype=int), R @ R.T
+    return M, K, D, B, C
+
+
+def _problem(M, K, D, B, C):
+    f, m = B.shape
+    names = [f"x{i + 1}" for i in range(f)]
+    q, v = (sp.Matrix(s) for s in make_symbols(names))
+    model = MechanicalModel.from_matrices(
+        names,
+        [f"u{j + 1}" for j in range(m)],
+        sp.Matrix(M),
+        sp.zeros(f, 1),
+        -sp.Matrix(K) * q - sp.Matrix(D) * v,
+        sp.Matrix(B),
+    )
+    return ServoConstraintProblem(model, list(sp.Matrix(C) * q), RestToRest([0.0] * m, [1.0] * m, duration=1.0))
+
+
+def _check_linear_system(system):
+    """The check passes on every route the analysis allows, and the routes agree."""
+    M, K, D, B, C = system
+    problem = _problem(M, K, D, B, C)
+    try:
+        analysis = problem.analysis()
+    except RealizationError:
+        assume(False)  # not realizable with these outputs
+    assume(analysis.internal_dynamics not in ("unstable", "undetermined"))  # non-minimum phase: not simulated
+    # A grid that divides the run (1.5 s) with dt omega <= 0.005 for the check's rate omega (the plant's fastest
+    # free frequency or the prescribed motion's rate, whichever is larger): tolerances ~ 0.05.
+    plant = np.sqrt(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, K)))))
+    omega = max(plant, trajectory_rate(problem.trajectory.derivatives(np.linspace(0.0, 1.5, 301), 3)))
+    dt = 1.5 / int(np.ceil(1.5 * omega / 0.005))
+    routes = [("projection", "euler"), ("coordinates", "euler")] if analysis.index <= LOW_INDEX else []
+    routes += [("flat", None)] if analysis.flat else []
+    assume(routes)
+    results = {}
+    for formulation, method in routes:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", VerificationWarning)
+            results[formulation] = problem.solve(formulation=formulation, method=method, dt=dt)
+        assert results[formulation].verification.ok, results[formulation].verification.reasons
+    # Agreement: two first-order results each within order_constant(1) (dt omega') of the truth, omega' the
+    # check's rate (measured differences up to 3.4e-3 of max |u| at dt omega' ~ 0.01).
+    reference = results.get("flat", results.get("projection"))
+    scale = np.max(np.abs(reference.u))
+    for formulation, result in results.items():
+        bound = 2 * order_constant(1) * result.verification.details.get("dt_omega", 0.0) + 1e-8
+        assert np.max(np.abs(result.u - reference.u)) <= bound * scale, formulation
+
+
+@settings(max_examples=PROPERTY_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(linear_systems())
+def test_random_linear_systems_pass_and_formulations_agree(system):
+    _check_linear_system(system)
+
+
+@pytest.mark.slow
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(linear_systems())
+def test_random_linear_systems_500_examples(system):
+    _check_linear_system(system)
