@@ -27,6 +27,11 @@ MAX_COORDINATES = 12
 # displaces the outputs by as much.  Measured on the paper's BE runs: simulation error / (dt omega) <= 0.65,
 # against (equation + tracking) tolerance / (dt omega) = 8.5, so the constant 1 leaves a factor 13.
 SIMULATION_CONSTANT = 1.0
+# Strided RK4 steps (over several grid intervals) keep h omega below this: RK4's relative error per unit time
+# ~(h omega)^4 / 120 <= 5e-8.  MAX_STRIDE bounds how many of the returned inputs the step skips between its
+# nodes and midpoint.
+STRIDE_OMEGA = 0.05
+MAX_STRIDE = 8
 RK4_CONSTANT = 1.0 / 120  # leading error of RK4 per unit (h omega)^4 omega t
 
 
@@ -60,6 +65,12 @@ def _step_block(compiled, substeps: int) -> ca.Function:
     return cache[key]
 
 
+def _uniform_grid(t: np.ndarray) -> bool:
+    from servocon.verification import _uniform
+
+    return _uniform(t)
+
+
 def _lagrange_inputs(t: np.ndarray, U: np.ndarray, pieces: list[slice], times: np.ndarray) -> np.ndarray:
     """``u`` at ``times`` (sorted, within ``t``), shape ``(len(times), m)``: cubic Lagrange interpolation on
     the 4 grid nodes around each time within its smooth piece (exact at the nodes themselves)."""
@@ -85,6 +96,16 @@ def _lagrange_inputs(t: np.ndarray, U: np.ndarray, pieces: list[slice], times: n
                     weights[:, a] *= (x[:, 0] - tn[:, b]) / (tn[:, a] - tn[:, b])
         values[inside] = np.einsum("ia,iam->im", weights, U[nodes])
     return values
+
+
+def _stride(t: np.ndarray, dt_omega: float) -> int:
+    """Grid intervals per RK4 step: the largest even number up to MAX_STRIDE with ``h omega <= STRIDE_OMEGA``
+    on a uniform grid (the midpoints are then grid points: the inputs are used where they were computed), else 1."""
+    if not _uniform_grid(t) or t.size < 3:
+        return 1
+    stride = min(MAX_STRIDE, int(STRIDE_OMEGA / max(dt_omega, np.finfo(float).tiny)))
+    stride -= stride % 2
+    return max(stride, 1)
 
 
 def substeps_for(dt: float, omega: float) -> int:
@@ -122,14 +143,14 @@ def simulate_plant(problem, t, U, x0, pieces, stride: int, substeps: int) -> tup
 def simulation_error(problem, result, reference, limits) -> tuple[float | None, float, str | int]:
     """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and the substeps used (or None and
     why the simulation was skipped)."""
-    from servocon.verification import _output_scales, _pieces, _uniform
+    from servocon.verification import _output_scales, _pieces
 
     f = problem.n_coordinates
     if f > MAX_COORDINATES:
         return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
     t = result.t
     dt = float(np.max(np.diff(t)))
-    stride = 2 if _uniform(t) and t.size > 2 and 2 * dt * limits.plant_omega <= SUBSTEP_OMEGA else 1
+    stride = _stride(t, dt * max(limits.plant_omega, limits.omega))
     substeps = substeps_for(stride * dt, limits.plant_omega)
     if substeps > MAX_SUBSTEPS:
         return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cache
 
 import numpy as np
 from scipy.interpolate import make_interp_spline
@@ -96,26 +97,22 @@ def _pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
     return [slice(a, b + 1) for a, b in zip(cuts[:-1], cuts[1:], strict=False) if b > a]
 
 
-def _difference_weights(offsets: np.ndarray) -> np.ndarray:
+@cache
+def _difference_weights(offsets: tuple[int, ...]) -> np.ndarray:
     """Weights ``w`` with ``sum_j w_j x(o_j h) = h x'(0) + O(h^(n+1))`` for the ``n`` offsets ``o_j``."""
-    powers = offsets[None, :] ** np.arange(offsets.size)[:, None]
-    return np.linalg.solve(powers, np.eye(offsets.size)[1])
+    o = np.array(offsets, dtype=float)
+    return np.linalg.solve(o[None, :] ** np.arange(o.size)[:, None], np.eye(o.size)[1])
 
 
 def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
     """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
     within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
-    n, half = X.shape[0], DIFFERENCE_POINTS // 2
-    offsets = np.arange(DIFFERENCE_POINTS) - half
-    central = _difference_weights(offsets.astype(float))
+    n, half, width = X.shape[0], DIFFERENCE_POINTS // 2, DIFFERENCE_POINTS
+    offsets = tuple(range(-half, half + 1))
+    central = _difference_weights(offsets)
     derivative = sum(w * X[half + o : n - half + o] for w, o in zip(central, offsets, strict=True))
-    head, tail = [], []
-    for i in range(half):
-        head.append(_difference_weights((np.arange(DIFFERENCE_POINTS) - i).astype(float)) @ X[:DIFFERENCE_POINTS])
-        tail.append(
-            _difference_weights((np.arange(DIFFERENCE_POINTS) - (DIFFERENCE_POINTS - half + i)).astype(float))
-            @ X[n - DIFFERENCE_POINTS :]
-        )
+    head = [_difference_weights(tuple(range(-i, width - i))) @ X[:width] for i in range(half)]
+    tail = [_difference_weights(tuple(range(-(width - half + i), half - i))) @ X[n - width :] for i in range(half)]
     return np.vstack([np.array(head), derivative, np.array(tail)]) / h
 
 
@@ -165,8 +162,7 @@ def _scales(values: np.ndarray) -> np.ndarray:
 def _noise_gain() -> float:
     """The largest sum of |weights| of the difference stencils: noise of size e in the data gives derivative
     errors up to this times e / h (the one-sided stencil at the ends of a piece)."""
-    offsets = np.arange(DIFFERENCE_POINTS, dtype=float)
-    return float(np.abs(_difference_weights(offsets)).sum())
+    return float(np.abs(_difference_weights(tuple(range(DIFFERENCE_POINTS)))).sum())
 
 
 def _equation_defects(problem, t, Q, V, U, pieces) -> dict[str, float]:
