@@ -194,9 +194,10 @@ SHAPES = [(2, 1), (3, 1), (3, 2), (4, 1), (4, 2)]
 # Projection and coordinates are compared only while DAE (15)/(18) stays below the index at which rounding
 # dominates (solve.HIGH_INDEX = 5, i.e. DAE (11) of index <= 6).
 LOW_INDEX = 6
-# ~0.5 s per example on the shared 2-core machine: 25 keep this file near 40 s; the 500-example study is
+# ~0.27 s per example (measured 25 in 6.8 s; hypothesis also draws rejected ones): 60 keep this file below 40 s;
+# the 500-example study is
 # test_random_linear_systems_500_examples (marked slow).
-PROPERTY_EXAMPLES = 25
+PROPERTY_EXAMPLES = 60
 
 
 def _integer_matrix(draw, shape, low=-2, high=2):

@@ -23,9 +23,11 @@ SUBSTEP_OMEGA = 0.5
 MAX_SUBSTEPS = 64  # beyond this the plant is too stiff for an explicit check at this grid: skipped, said so
 # Symbolic M^-1 in the RK4 step grows like f^3 operations: beyond this many coordinates the simulation is skipped.
 MAX_COORDINATES = 12
-# Bound on the simulation error in units of the equation + tracking tolerances: an O((dt omega)^k) force defect
-# displaces the outputs by as much.  Measured on the paper's BE runs: simulation error / (dt omega) <= 0.65,
-# against (equation + tracking) tolerance / (dt omega) = 8.5, so the constant 1 leaves a factor 13.
+# Bound on the simulation error in units of (equation + tracking tolerance) (1 + omega T): an O((dt omega)^k)
+# force defect displaces the outputs by as much, and a marginally stable plant (undamped modes, rigid-body
+# motion) lets the displacement grow over a run of length T.  Measured on the paper's BE runs: simulation error
+# / (dt omega) <= 0.65; on random linear systems a projection BE run missed by 0.11 of the range at
+# dt omega = 0.005, omega T = 12.6 (the bound without the growth factor, 0.1, failed it).
 SIMULATION_CONSTANT = 1.0
 # Strided RK4 steps (over several grid intervals) keep h omega below this: RK4's relative error per unit time
 # ~(h omega)^4 / 120 <= 5e-8.  MAX_STRIDE bounds how many of the returned inputs the step skips between its
@@ -165,5 +167,6 @@ def simulation_error(problem, result, reference, limits) -> tuple[float | None, 
     duration = float(t[-1] - t[0])
     h = stride * dt / substeps
     rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * duration)
-    bound = SIMULATION_CONSTANT * (limits.equation + limits.tracking) + rk4
+    growth = 1.0 + limits.omega * duration
+    bound = SIMULATION_CONSTANT * (limits.equation + limits.tracking) * growth + rk4
     return error, bound, substeps

@@ -38,8 +38,8 @@ RADAU_CHECK_ORDER = 2
 # halves) and only to first order with BDF2 on random orthogonal linear systems: the internal states'
 # derivatives come from the BDF rows.
 REDUCED_CHECK_ORDER = 1
-# A tolerance above this (10 % of the scale) cannot tell a correct result from a wrong one: the step is too
-# coarse for the motion, and the check fails rather than pass anything.
+# A tolerance above this (10 % of the scale) cannot tell a correct result from a wrong one: where the step is
+# too coarse for the motion, the bounds are capped here (and the reasons say so) rather than pass anything.
 MAX_TOLERANCE = 0.1
 # Smallest rate accepted for omega: a problem with no dynamics would give omega = 0.
 RATE_FLOOR = 1e-300

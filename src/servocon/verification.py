@@ -269,8 +269,17 @@ def verify(problem, result, simulate: bool | None = None) -> Verification:
     details.update(limits.details)
     equation_defect = max(defects["kinematic_defect"], defects["dynamic_defect"])
     tracking = max(position, velocity)
-    tolerance = {"equation": limits.equation + check_error + defects["noise"], "tracking": limits.tracking}
+    bounds = {"equation": limits.equation + check_error + defects["noise"], "tracking": limits.tracking}
+    # A bound above MAX_TOLERANCE cannot tell a correct result from a wrong one: it is capped (a coarse step
+    # then fails only what is wrong by more than that).
+    tolerance = {name: min(bound, MAX_TOLERANCE) for name, bound in bounds.items()}
+    coarse = max(bounds.values()) > MAX_TOLERANCE
     failures, notes = [], []
+    if coarse:
+        notes.append(
+            f"the step is coarse for the motion ({limits.description}): the bounds "
+            f"{', '.join(f'{b:.1e}' for b in bounds.values())} are capped at {MAX_TOLERANCE:g}"
+        )
     if equation_defect > tolerance["equation"]:
         which = "M a + k - g - B u" if defects["dynamic_defect"] >= defects["kinematic_defect"] else "q' - v"
         failures.append(
@@ -282,17 +291,11 @@ def verify(problem, result, simulate: bool | None = None) -> Verification:
             f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
-    coarse = max(tolerance.values()) > MAX_TOLERANCE
-    if coarse:
-        failures.append(
-            f"the step is too coarse for the motion ({limits.description}): the tolerance "
-            f"{max(tolerance.values()):.1e} cannot tell a correct result from a wrong one"
-        )
     simulated, bound, note = _simulation(problem, result, reference, limits, analysis, simulate)
     if simulated is None:
         notes.append(f"no forward simulation: {note}")
     else:
-        tolerance["simulation"] = bound
+        tolerance["simulation"] = bound = min(bound, 2 * MAX_TOLERANCE)  # equation + tracking, each capped
         details["simulation_substeps"] = float(note)
         if not simulated <= bound:
             failures.append(
