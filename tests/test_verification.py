@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 import sympy as sp
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -194,10 +194,11 @@ SHAPES = [(2, 1), (3, 1), (3, 2), (4, 1), (4, 2)]
 # Projection and coordinates are compared only while DAE (15)/(18) stays below the index at which rounding
 # dominates (solve.HIGH_INDEX = 5, i.e. DAE (11) of index <= 6).
 LOW_INDEX = 6
-# ~0.27 s per example (measured 25 in 6.8 s; hypothesis also draws rejected ones): 60 keep this file below 40 s;
+# ~0.3-0.4 s per example (measured 60 + 2 explicit in 22 s on the loaded machine; hypothesis also draws
+# rejected ones): 50 keep this file below 40 s;
 # the 500-example study is
 # test_random_linear_systems_500_examples (marked slow).
-PROPERTY_EXAMPLES = 60
+PROPERTY_EXAMPLES = 50
 
 
 def _integer_matrix(draw, shape, low=-2, high=2):
@@ -247,7 +248,7 @@ def _check_linear_system(system):
     plant = np.sqrt(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, K)))))
     omega = max(plant, trajectory_rate(problem.trajectory.derivatives(np.linspace(0.0, 1.5, 301), 3)))
     dt = 1.5 / int(np.ceil(1.5 * omega / 0.005))
-    routes = [("projection", "euler"), ("coordinates", "euler")] if analysis.index <= LOW_INDEX else []
+    routes = [("projection", "bdf2"), ("coordinates", "bdf2")] if analysis.index <= LOW_INDEX else []
     routes += [("flat", None)] if analysis.flat else []
     assume(routes)
     results = {}
@@ -256,16 +257,38 @@ def _check_linear_system(system):
             warnings.simplefilter("error", VerificationWarning)
             results[formulation] = problem.solve(formulation=formulation, method=method, dt=dt)
         assert results[formulation].verification.ok, results[formulation].verification.reasons
-    # Agreement: two first-order results each within order_constant(1) (dt omega') of the truth, omega' the
-    # check's rate (measured differences up to 3.4e-3 of max |u| at dt omega' ~ 0.01).
+    # Agreement: each BDF2 result is within order_constant(k) (dt omega)^k of the truth, k its check order (1 where
+    # the trajectory's kinks cap it, else 2) and omega the check's rate; flat is exact.
     reference = results.get("flat", results.get("projection"))
     scale = np.max(np.abs(reference.u))
     for formulation, result in results.items():
-        bound = 2 * order_constant(1) * result.verification.details.get("dt_omega", 0.0) + 1e-8
+        details = result.verification.details
+        k = int(details.get("order", 1))
+        bound = 2 * order_constant(k) * details.get("dt_omega", 0.0) ** k + 1e-8
         assert np.max(np.abs(result.u - reference.u)) <= bound * scale, formulation
 
 
+# Two systems that failed earlier versions: a coordinate the input does not excite (x1 stays 0), and an undamped
+# 4-mass system whose first-order inputs missed open-loop by 0.4 of the range.
+DECOUPLED = (
+    np.eye(2, dtype=int),
+    np.eye(2, dtype=int),
+    np.zeros((2, 2), int),
+    np.array([[0], [1]]),
+    np.array([[1, 1]]),
+)
+UNDAMPED = (
+    np.array([[8, -5, -4, -2], [-5, 8, 2, -2], [-4, 2, 7, 3], [-2, -2, 3, 7]]),
+    np.array([[5, 0, 0, 0], [0, 9, 0, 2], [0, 0, 1, 0], [0, 2, 0, 2]]),
+    np.zeros((4, 4), int),
+    np.array([[-2, 0], [0, 1], [-2, 1], [0, 2]]),
+    np.array([[1, -2, 2, -2], [2, -2, -2, 1]]),
+)
+
+
 @settings(max_examples=PROPERTY_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example(DECOUPLED)
+@example(UNDAMPED)
 @given(linear_systems())
 def test_random_linear_systems_pass_and_formulations_agree(system):
     _check_linear_system(system)

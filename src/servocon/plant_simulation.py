@@ -73,16 +73,33 @@ def _uniform_grid(t: np.ndarray) -> bool:
     return _uniform(t)
 
 
-def _lagrange_inputs(t: np.ndarray, U: np.ndarray, pieces: list[slice], times: np.ndarray) -> np.ndarray:
+def _domain(t: np.ndarray, piece: slice, kinks: list[float]) -> tuple[float, float]:
+    """The times a piece's polynomials serve: its grid span, extended to a kink that lies in the grid interval
+    next to it (that interval belongs to no piece; each side of the kink is served by its own piece)."""
+    lo, hi = piece.start, piece.stop - 1
+    a, b = t[lo], t[hi]
+    for kink in kinks:
+        if lo > 0 and t[lo - 1] < kink < t[lo]:
+            a = kink
+        if hi < t.size - 1 and t[hi] < kink < t[hi + 1]:
+            b = kink
+    return a, b
+
+
+def _lagrange_inputs(
+    t: np.ndarray, U: np.ndarray, pieces: list[slice], times: np.ndarray, kinks: list[float] = ()
+) -> np.ndarray:
     """``u`` at ``times`` (sorted, within ``t``), shape ``(len(times), m)``: cubic Lagrange interpolation on
     the 4 grid nodes around each time within its smooth piece (exact at the nodes themselves)."""
-    values = np.empty((times.size, U.shape[1]))
+    # Linear interpolation where no piece applies (an interval that straddles a kink between grid points).
+    values = np.column_stack([np.interp(times, t, U[:, j]) for j in range(U.shape[1])])
     at = np.clip(np.searchsorted(t, times), 0, t.size - 1)
     done = np.abs(t[at] - times) <= 1e-12 * np.maximum(np.abs(times), 1.0)  # at a grid point: its own input
     values[done] = U[at[done]]
     for piece in pieces:
         lo, hi = piece.start, piece.stop - 1
-        inside = ~done & (times >= t[lo]) & (times <= t[hi])
+        a, b = _domain(t, piece, kinks)
+        inside = ~done & (times >= a) & (times <= b)
         if not np.any(inside):
             continue
         done |= inside
@@ -115,16 +132,16 @@ def substeps_for(dt: float, omega: float) -> int:
     return max(1, math.ceil(dt * omega / SUBSTEP_OMEGA))
 
 
-def simulate_plant(problem, t, U, x0, pieces, stride: int, substeps: int) -> tuple[np.ndarray, np.ndarray]:
+def simulate_plant(problem, t, U, x0, pieces, stride: int, substeps: int, kinks=()) -> tuple[np.ndarray, np.ndarray]:
     """Outputs ``Phi(q)`` of eq. (1) from ``x0`` driven by the inputs ``U`` on the grid ``t``, at the nodes
     ``t[::stride]`` (and ``t[-1]``): ``(node indices, outputs)``."""
-    nodes = np.arange(0, t.size, stride)
-    if nodes[-1] != t.size - 1:
-        nodes = np.append(nodes, t.size - 1)
+    # Every piece's ends are nodes: no RK4 step spans a kink of the inputs by more than one grid interval.
+    ends = [[piece.start, piece.stop - 1] for piece in pieces]
+    nodes = np.unique(np.concatenate([np.arange(0, t.size, stride), np.ravel(ends), [t.size - 1]]).astype(int))
     h = np.diff(t[nodes])
     theta = np.arange(2 * substeps + 1) / (2 * substeps)
     times = np.minimum(t[nodes[:-1], None] + theta[None, :] * h[:, None], t[-1])
-    inputs = _lagrange_inputs(t, U, pieces, times.ravel()).reshape(h.size, theta.size, U.shape[1])
+    inputs = _lagrange_inputs(t, U, pieces, times.ravel(), kinks).reshape(h.size, theta.size, U.shape[1])
     block = _step_block(problem.compiled, substeps)
     padded = -(-h.size // BLOCK) * BLOCK
     steps = np.zeros(padded)
@@ -157,9 +174,10 @@ def simulation_error(problem, result, reference, limits) -> tuple[float | None, 
     if substeps > MAX_SUBSTEPS:
         return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
     trajectory = problem.trajectory
-    pieces = _pieces(t, [trajectory.t_start, trajectory.t_end])
+    kinks = [trajectory.t_start, trajectory.t_end]
+    pieces = _pieces(t, kinks)
     x0 = np.concatenate([result.q[0], result.v[0]])
-    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps)
+    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks)
     if not np.all(np.isfinite(Phi)):
         return np.inf, 0.0, substeps
     position_scale, _ = _output_scales(reference)

@@ -46,6 +46,10 @@ CONVERGENCE_NOISE = 1e-10
 # Units-free floor of a per-coordinate scale, relative to the largest scale of its kind: a coordinate that does
 # not move (or feels no force) would otherwise divide by zero.  Mixing units here is only a floor.
 SCALE_FLOOR = 1e-3
+# Floor of the per-coordinate scales of the equations of motion, relative to the largest in mass-normalised
+# coordinates (see _mass_weighted_scales): a coordinate with terms below a tenth of the largest is measured
+# against that tenth.
+MASS_WEIGHTED_FLOOR = 0.1
 
 
 @dataclass(frozen=True)
@@ -85,16 +89,19 @@ class Verification:
 
 
 def _pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
-    """Index ranges of the grid between the kinks (a grid point at a kink belongs to both sides), so that no
-    spline straddles a kink of the inputs."""
-    cuts = [0]
-    for kink in kinks:
+    """Index ranges of the grid between the kinks, so that no derivative stencil straddles a kink of the inputs:
+    a grid point at a kink belongs to both sides; a kink between two grid points ends the left piece before it
+    and starts the right one after it."""
+    bounds = [(0, 0)]  # (last index of the left piece, first index of the right piece) at each cut
+    h = float(np.min(np.diff(t))) if t.size > 1 else 0.0
+    for kink in sorted(kinks):
         i = int(np.searchsorted(t, kink))
-        if 0 < i < t.size - 1:
-            cuts.append(i)
-    cuts.append(t.size - 1)
-    cuts = sorted(set(cuts))
-    return [slice(a, b + 1) for a, b in zip(cuts[:-1], cuts[1:], strict=False) if b > a]
+        if i >= t.size or i == 0:
+            continue
+        bounds.append((i, i) if abs(t[i] - kink) <= UNIFORM_RTOL * max(h, abs(kink)) else (i - 1, i))
+    bounds.append((t.size - 1, t.size - 1))
+    pieces = [slice(start, end + 1) for (_, start), (end, _) in zip(bounds[:-1], bounds[1:], strict=True)]
+    return [piece for piece in pieces if piece.stop - piece.start >= 1]
 
 
 @cache
@@ -165,6 +172,19 @@ def _noise_gain() -> float:
     return float(np.abs(_difference_weights(tuple(range(DIFFERENCE_POINTS)))).sum())
 
 
+def _mass_weighted_scales(terms: np.ndarray, V: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-coordinate force and velocity scales, floored at ``MASS_WEIGHTED_FLOOR`` of the largest in
+    mass-normalised coordinates (force_j / sqrt(M_jj), velocity_j sqrt(M_jj): one unit for every coordinate).
+    A coordinate that barely moves (one the inputs do not excite) would otherwise measure the others' truncation
+    errors against its own near-zero terms."""
+    root = np.sqrt(np.max(np.abs(np.diagonal(M, axis1=1, axis2=2)), axis=0))
+    force, velocity = np.max(np.abs(terms), axis=0), np.max(np.abs(V), axis=0)
+    tiny = np.finfo(float).tiny
+    force_floor = MASS_WEIGHTED_FLOOR * root * np.max(force / np.maximum(root, tiny), initial=0.0)
+    velocity_floor = MASS_WEIGHTED_FLOOR * np.max(velocity * root, initial=0.0) / np.maximum(root, tiny)
+    return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
+
+
 def _equation_defects(problem, t, Q, V, U, pieces) -> dict[str, float]:
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause."""
@@ -178,7 +198,7 @@ def _equation_defects(problem, t, Q, V, U, pieces) -> dict[str, float]:
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.
     terms = (np.abs(M) @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
-    force_scale, velocity_scale = _scales(terms), _scales(V)
+    force_scale, velocity_scale = _mass_weighted_scales(terms, V, M)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
     amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
     kinematic_noise = amplification * np.max(np.abs(Q), axis=0) / velocity_scale
