@@ -10,7 +10,8 @@ REFERENCE = re.compile(r"(tests/test_[\w]+\.py)::(test_\w+)")
 
 
 def _rows() -> list[str]:
-    return [line for line in DOC.read_text(encoding="utf-8").splitlines() if line.startswith("| ") and "---" not in line]
+    lines = DOC.read_text(encoding="utf-8").splitlines()
+    return [line for line in lines if line.startswith("| ") and "---" not in line]
 
 
 def test_the_table_has_at_least_sixty_distinct_cases():

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from servocon import cli_errors
-from servocon.cli_errors import EXIT_CODES_HELP, reporting_errors
+from servocon.cli_errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, reporting_errors
 
 app = typer.Typer(
     help="Inverse dynamics of underactuated mechanical systems with servo-constraints.",
@@ -126,8 +126,13 @@ def solve(
     progress: Annotated[
         bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
     ] = None,
+    strict: Annotated[
+        bool,
+        typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check."),
+    ] = False,
 ) -> None:
-    """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t)."""
+    """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t); the result is checked
+    independently (equations of motion, tracking, forward simulation) and the check printed."""
     _check_outputs(out, plot)
     problem = _load(model, set_)
     if out is not None:
@@ -143,6 +148,10 @@ def solve(
     for path, what in ((out, "table"), (plot, "figure")):
         if path is not None:
             typer.echo(f"{what} written to {path}")
+    verification = result.verification
+    if strict and verification is not None and not verification.ok:
+        typer.echo(f"servocon: error: {verification}: {'; '.join(verification.reasons)}", err=True)
+        raise typer.Exit(code=EXIT_VERIFICATION_FAILED)
 
 
 @app.command("export-c")
