@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 import servocon
 from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
 from servocon.cli import EXIT_VERIFICATION_FAILED, app
-from servocon.exceptions import ConvergenceError, RealizationError, ServoconWarning, VerificationWarning
+from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, VerificationWarning
 from servocon.model import make_symbols
 from servocon.tolerances import order_constant, trajectory_rate
 from servocon.verification import verify
@@ -304,3 +304,21 @@ def test_random_linear_systems_pass_and_formulations_agree(system):
 @given(linear_systems())
 def test_random_linear_systems_500_examples(system):
     _check_linear_system(system)
+
+
+def test_unstable_internal_dynamics_is_not_simulated_and_says_so():
+    """Two-mass system with a damper and the output x1 - 2 x2: zeros of m2 s^2 - d s - c, one in the right
+    half plane.  The open-loop plant diverges from any error, so the check skips the simulation and says why."""
+    base = servocon.load("two-mass", d=10.0)
+    x1, x2 = base.model.coordinates
+    trajectory = servocon.RestToRest([-5.5], [-5.0], duration=2.0)
+    problem = servocon.ServoConstraintProblem(base.model, [x1 - 2 * x2], trajectory, default_t_end=2.0)
+    assert problem.analyze().internal_dynamics == "unstable"
+    check = problem.solve().verification
+    assert check.simulation_error is None
+    assert any("no forward simulation: the internal dynamics is unstable" in reason for reason in check.reasons)
+
+
+def test_verify_must_be_a_bool():
+    with pytest.raises(OptionError, match="verify must be True or False"):
+        servocon.load("two-mass").solve(verify="yes", t_end=1.0)
