@@ -79,3 +79,20 @@ def test_solve_options_and_errors():
         assert result.exit_code == code, (args, result.output)
         lines = result.output.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0]
+
+
+def test_trust_analysis_reaches_the_solve(monkeypatch):
+    """`--trust-analysis` is the command's way to the library's override of an uncertain analysis."""
+    from servocon.exceptions import UncertainAnalysisError
+    from servocon.problem import ServoConstraintProblem
+
+    def solve(self, **options):
+        if not options["trust_analysis"]:
+            raise UncertainAnalysisError("uncertain: pass trust_analysis=True")
+        raise UncertainAnalysisError("trusted")  # stop before any work; the message tells the flag arrived
+
+    monkeypatch.setattr(ServoConstraintProblem, "solve", solve)
+    plain = runner.invoke(app, ["solve", "two-mass"])
+    trusted = runner.invoke(app, ["solve", "two-mass", "--trust-analysis"])
+    assert plain.exit_code == trusted.exit_code == 10  # uncertain analysis
+    assert "pass trust_analysis" in plain.output and "trusted" in trusted.output

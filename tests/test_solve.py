@@ -449,3 +449,16 @@ def test_compiled_loop_takes_numeric_trajectories_too():
     # Index 3: the inputs carry rounding noise ~eps dt^-2 |u| (1e-9 relative at dt = 1 ms).
     assert np.max(np.abs(fed.q - inside.q)) < 1e-12 * np.max(np.abs(inside.q))
     assert np.max(np.abs(fed.u - inside.u)) < 1e-7 * np.max(np.abs(inside.u))
+
+
+def test_simulation_compares_with_the_trajectory_the_solve_followed():
+    """An "auto" trajectory gets its smoothness from the solve (BDF2 here needs more than 4); simulating the
+    result must compare the plant with that y~, not with the problem's trajectory at another smoothness."""
+    base = servocon.load("two-mass")
+    problem = servocon.ServoConstraintProblem(base.model, base.output_function, servocon.RestToRest([0.5], [3.0], 6.0))
+    r = problem.solve(formulation="projection", method="bdf2", t_end=8.0)
+    assert r.provenance["smoothness"]["value"] != problem.trajectory.smoothness  # the solve chose another one
+    sim = simulate(problem, r)
+    assert np.array_equal(sim.y_ref, r.y_ref)
+    # BDF2 at dt = 1 ms on the flat two-mass system, inputs interpolated by a cubic spline: O(dt^2) ~ 1e-6.
+    assert np.max(np.abs(sim.position_residual)) < 1e-4

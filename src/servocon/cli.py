@@ -130,6 +130,14 @@ def solve(
         bool,
         typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check."),
     ] = False,
+    trust_analysis: Annotated[
+        bool,
+        typer.Option(
+            "--trust-analysis",
+            help="Solve even when the analysis is uncertain (its rank decisions too close to call); only when "
+            "the structure is known otherwise.",
+        ),
+    ] = False,
 ) -> None:
     """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t); the result is checked
     independently (equations of motion, tracking, forward simulation) and the check printed."""
@@ -137,7 +145,9 @@ def solve(
     problem = _load(model, set_)
     if out is not None:
         _check_columns(problem)
-    result = problem.solve(formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress)
+    result = problem.solve(
+        formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress, trust_analysis=trust_analysis
+    )
     if out is not None:
         result.to_csv(out)
     if plot is not None:

@@ -33,6 +33,16 @@ def input_interpolant(result: Result) -> Callable[[float], np.ndarray]:
 
 
 @keyword_options
+def _followed_problem(problem, result: Result):
+    """The problem with the trajectory ``result`` followed: a solve on an ``"auto"`` trajectory chooses its
+    smoothness (``result.provenance["smoothness"]``), and the simulation must be compared with that y~."""
+    value = (result.provenance.get("smoothness") or {}).get("value")
+    trajectory = problem.trajectory
+    if getattr(trajectory, "auto_smoothness", False) and value is not None and value != trajectory.smoothness:
+        return problem._with_smoothness(value)
+    return problem
+
+
 def simulate(
     problem,
     inputs: Result | Callable[[float], np.ndarray],
@@ -57,6 +67,7 @@ def simulate(
     )  # fmt: skip
     f = problem.n_coordinates
     if isinstance(inputs, Result):
+        problem = _followed_problem(problem, inputs)
         u_of_t = input_interpolant(inputs)
         t_span = t_span or (inputs.t[0], inputs.t[-1])
         t_eval = inputs.t if t_eval is None else t_eval
