@@ -194,11 +194,9 @@ SHAPES = [(2, 1), (3, 1), (3, 2), (4, 1), (4, 2)]
 # Projection and coordinates are compared only while DAE (15)/(18) stays below the index at which rounding
 # dominates (solve.HIGH_INDEX = 5, i.e. DAE (11) of index <= 6).
 LOW_INDEX = 6
-# ~0.3-0.4 s per example (measured 60 + 2 explicit in 22 s on the loaded machine; hypothesis also draws
-# rejected ones): 50 keep this file below 40 s;
-# the 500-example study is
-# test_random_linear_systems_500_examples (marked slow).
-PROPERTY_EXAMPLES = 50
+# ~0.2-0.3 s per example (500 in 116 s; hypothesis also draws rejected ones).  Derandomized, so that CI runs
+# the examples that were measured, the same ones every time.
+PROPERTY_EXAMPLES = 500
 
 
 def _integer_matrix(draw, shape, low=-2, high=2):
@@ -243,6 +241,11 @@ def _check_linear_system(system):
     except RealizationError:
         assume(False)  # not realizable with these outputs
     assume(analysis.internal_dynamics not in ("unstable", "undetermined"))  # non-minimum phase: not simulated
+    # One y~ for every route: an "auto" trajectory would get its smoothness per method (flat needs index - 1,
+    # BDF2 up to index + 1), and the inputs of different y~ differ.
+    start, end = problem.trajectory(np.array([0.0, 1.0]))
+    problem = problem.with_trajectory(RestToRest(start, end, duration=1.0, smoothness=analysis.index + 1))
+    problem._analysis = analysis  # the same model, outputs and maneuver: the analysis holds
     # A grid that divides the run (1.5 s) with dt omega <= 0.005 for the check's rate omega (the plant's fastest
     # free frequency or the prescribed motion's rate, whichever is larger): tolerances ~ 0.05.
     plant = np.sqrt(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, K)))))
@@ -291,18 +294,11 @@ UNDAMPED = (
 )
 
 
-@settings(max_examples=PROPERTY_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=PROPERTY_EXAMPLES, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @example(DECOUPLED)
 @example(UNDAMPED)
 @given(linear_systems())
 def test_random_linear_systems_pass_and_formulations_agree(system):
-    _check_linear_system(system)
-
-
-@pytest.mark.slow
-@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(linear_systems())
-def test_random_linear_systems_500_examples(system):
     _check_linear_system(system)
 
 

@@ -32,7 +32,6 @@ def input_interpolant(result: Result) -> Callable[[float], np.ndarray]:
     return lambda t: spline(np.clip(t, t0, t1))
 
 
-@keyword_options
 def _followed_problem(problem, result: Result):
     """The problem with the trajectory ``result`` followed: a solve on an ``"auto"`` trajectory chooses its
     smoothness (``result.provenance["smoothness"]``), and the simulation must be compared with that y~."""
@@ -43,6 +42,7 @@ def _followed_problem(problem, result: Result):
     return problem
 
 
+@keyword_options
 def simulate(
     problem,
     inputs: Result | Callable[[float], np.ndarray],

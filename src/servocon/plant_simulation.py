@@ -34,7 +34,10 @@ SIMULATION_CONSTANT = 1.0
 # nodes and midpoint.
 STRIDE_OMEGA = 0.05
 MAX_STRIDE = 8
-RK4_CONSTANT = 1.0 / 120  # leading error of RK4 per unit (h omega)^4 omega t
+# Error of the simulation itself per unit (h omega)^4 (1 + omega T): RK4's leading constant is 1/120, but the
+# inputs between grid points are interpolated and their derivatives exceed omega^k |u|; measured on an exact
+# (flat) result of a random linear system, 2 dof, omega = 10.7 1/s: 11 x 1/120, at dt = 5 and 2.5 ms alike.
+RK4_CONSTANT = 1.0
 
 
 def _step_block(compiled, substeps: int) -> ca.Function:
