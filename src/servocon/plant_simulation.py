@@ -16,6 +16,7 @@ import math
 import casadi as ca
 import numpy as np
 
+UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floating point)
 BLOCK = 512  # steps per compiled call: the per-call overhead (~50 us) is then negligible
 # Largest h * omega of one RK4 step: RK4's relative error per unit time is then ~(h omega)^4 / 120 <= 5e-4,
 # and it is stable (its stability limit on oscillations is h omega = 2.8).
@@ -70,10 +71,10 @@ def _step_block(compiled, substeps: int) -> ca.Function:
     return cache[key]
 
 
-def _uniform_grid(t: np.ndarray) -> bool:
-    from servocon.verification import _uniform
-
-    return _uniform(t)
+def uniform_grid(t: np.ndarray) -> bool:
+    """Whether ``t`` is a uniform grid (``t0 + i dt`` in floating point)."""
+    h = np.diff(t)
+    return bool(h.size and np.all(np.abs(h - h[0]) <= UNIFORM_RTOL * h[0]))
 
 
 def _domain(t: np.ndarray, piece: slice, kinks: list[float]) -> tuple[float, float]:
@@ -120,10 +121,10 @@ def _lagrange_inputs(
     return values
 
 
-def _stride(t: np.ndarray, dt_omega: float) -> int:
+def stride_for(t: np.ndarray, dt_omega: float) -> int:
     """Grid intervals per RK4 step: the largest even number up to MAX_STRIDE with ``h omega <= STRIDE_OMEGA``
     on a uniform grid (the midpoints are then grid points: the inputs are used where they were computed), else 1."""
-    if not _uniform_grid(t) or t.size < 3:
+    if not uniform_grid(t) or t.size < 3:
         return 1
     stride = min(MAX_STRIDE, int(STRIDE_OMEGA / max(dt_omega, np.finfo(float).tiny)))
     stride -= stride % 2
@@ -160,34 +161,3 @@ def simulate_plant(problem, t, U, x0, pieces, stride: int, substeps: int, kinks=
         x = X[:, -1]
         outputs.append(np.array(Y).T)
     return nodes, np.vstack(outputs)[: h.size]
-
-
-def simulation_error(problem, result, reference, limits) -> tuple[float | None, float, str | int]:
-    """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and the substeps used (or None and
-    why the simulation was skipped)."""
-    from servocon.verification import _output_scales, _pieces
-
-    f = problem.n_coordinates
-    if f > MAX_COORDINATES:
-        return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
-    t = result.t
-    dt = float(np.max(np.diff(t)))
-    stride = _stride(t, dt * max(limits.plant_omega, limits.omega))
-    substeps = substeps_for(stride * dt, limits.plant_omega)
-    if substeps > MAX_SUBSTEPS:
-        return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
-    trajectory = problem.trajectory
-    kinks = [trajectory.t_start, trajectory.t_end]
-    pieces = _pieces(t, kinks)
-    x0 = np.concatenate([result.q[0], result.v[0]])
-    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks)
-    if not np.all(np.isfinite(Phi)):
-        return np.inf, 0.0, substeps
-    position_scale, _ = _output_scales(reference)
-    error = float(np.max(np.abs(Phi - reference[0][nodes[1:]]) / position_scale))
-    duration = float(t[-1] - t[0])
-    h = stride * dt / substeps
-    rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * duration)
-    growth = 1.0 + limits.omega * duration
-    bound = SIMULATION_CONSTANT * (limits.equation + limits.tracking) * growth + rk4
-    return error, bound, substeps

@@ -25,13 +25,23 @@ from functools import cache
 import numpy as np
 from scipy.interpolate import make_interp_spline
 
+from servocon.plant_simulation import (
+    MAX_COORDINATES,
+    MAX_SUBSTEPS,
+    RK4_CONSTANT,
+    SIMULATION_CONSTANT,
+    UNIFORM_RTOL,
+    simulate_plant,
+    stride_for,
+    substeps_for,
+    uniform_grid,
+)
 from servocon.tolerances import MAX_TOLERANCE, method_tolerances
 
 __all__ = ["Verification", "verify"]
 
 DIFFERENCE_POINTS = 7  # finite differences of order 6 on uniform grids (error ~ dt^6 x^(7) / 140)
 SPLINE_DEGREE = 5  # quintic splines elsewhere: derivative error O(dt^5) on smooth pieces
-UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floating point)
 # The check's own error is estimated by differentiating the prescribed motion y~, y~', y~'' (known exactly) the
 # same way, on the same pieces, and taken as this multiple of the largest relative error found.  It is not
 # estimated from the returned data: noise in a wrong result would loosen its own tolerance.
@@ -123,11 +133,6 @@ def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
     return np.vstack([np.array(head), derivative, np.array(tail)]) / h
 
 
-def _uniform(t: np.ndarray) -> bool:
-    h = np.diff(t)
-    return bool(h.size and np.all(np.abs(h - h[0]) <= UNIFORM_RTOL * h[0]))
-
-
 def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray:
     """``X'`` at the grid points, on each piece separately: finite differences of order 6 where the piece is a
     uniform grid of at least 7 points, else an interpolating spline of degree 5 (lower on pieces too short)."""
@@ -136,7 +141,7 @@ def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray
         tp = t[piece]
         if tp.size < 2:
             continue
-        if tp.size >= DIFFERENCE_POINTS and _uniform(tp):
+        if tp.size >= DIFFERENCE_POINTS and uniform_grid(tp):
             derivative[piece] = _finite_difference(X[piece], (tp[-1] - tp[0]) / (tp.size - 1))
             continue
         degree = min(SPLINE_DEGREE, tp.size - 1)
@@ -252,7 +257,6 @@ def _advice(result, analysis, coarse: bool) -> str:
 
 def _simulation(problem, result, reference, limits, analysis, simulate):
     """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``."""
-    from servocon.plant_simulation import simulation_error
 
     if simulate is None:
         simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
@@ -263,7 +267,7 @@ def _simulation(problem, result, reference, limits, analysis, simulate):
             return None, None, why
     if not simulate:
         return None, None, "not asked for"
-    return simulation_error(problem, result, reference, limits)
+    return _simulation_error(problem, result, reference, limits)
 
 
 def verify(problem, result, simulate: bool | None = None) -> Verification:
@@ -328,3 +332,32 @@ def verify(problem, result, simulate: bool | None = None) -> Verification:
     return Verification(
         not failures, equation_defect, tracking, simulated, tolerance, reasons, seconds, details, advice
     )
+
+
+def _simulation_error(problem, result, reference, limits) -> tuple[float | None, float, str | int]:
+    """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and the substeps used (or None and
+    why the simulation was skipped)."""
+    f = problem.n_coordinates
+    if f > MAX_COORDINATES:
+        return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
+    t = result.t
+    dt = float(np.max(np.diff(t)))
+    stride = stride_for(t, dt * max(limits.plant_omega, limits.omega))
+    substeps = substeps_for(stride * dt, limits.plant_omega)
+    if substeps > MAX_SUBSTEPS:
+        return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
+    trajectory = problem.trajectory
+    kinks = [trajectory.t_start, trajectory.t_end]
+    pieces = _pieces(t, kinks)
+    x0 = np.concatenate([result.q[0], result.v[0]])
+    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks)
+    if not np.all(np.isfinite(Phi)):
+        return np.inf, 0.0, substeps
+    position_scale, _ = _output_scales(reference)
+    error = float(np.max(np.abs(Phi - reference[0][nodes[1:]]) / position_scale))
+    duration = float(t[-1] - t[0])
+    h = stride * dt / substeps
+    rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * duration)
+    growth = 1.0 + limits.omega * duration
+    bound = SIMULATION_CONSTANT * (limits.equation + limits.tracking) * growth + rk4
+    return error, bound, substeps
