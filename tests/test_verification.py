@@ -318,3 +318,12 @@ def test_unstable_internal_dynamics_is_not_simulated_and_says_so():
 def test_verify_must_be_a_bool():
     with pytest.raises(OptionError, match="verify must be True or False"):
         servocon.load("two-mass").solve(verify="yes", t_end=1.0)
+
+
+def test_long_chain_beyond_double_precision_is_flagged():
+    """The 12-mass chain is analysed exactly (flat, r = 24), but its flat solve at level 24 of the derivative
+    array loses the inputs to rounding (|F| ~ 7e6 N for a 2.5 m move); the check says so."""
+    problem = servocon.load("chain", n=12)
+    with pytest.warns(VerificationWarning, match="failed its independent check"):
+        result = problem.solve()
+    assert result.provenance["formulation"] == "flat" and not result.verification.ok
