@@ -121,23 +121,18 @@ def _progress_bar(enabled, t0, t_end):
 
 
 def _batched(problem, Q, V, U, t=None):
-    """Outputs, constraint terms and accelerations at every row (times ``t``), in one compiled call."""
+    """Outputs, constraint terms, accelerations and the terms ``(M, k, g, B)`` of eq. (1) at every row (times
+    ``t``), in one compiled call: ``(Phi, H, h, A, (M, k, g, B))``."""
     Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
     rhs = g[..., 0] - k[..., 0] + (B @ U[..., None])[..., 0]
     A = solve_mass_matrix(problem, M, rhs[..., None], Q, t)[..., 0]
-    return Phi[..., 0], H, h[..., 0], A, M, B
+    return Phi[..., 0], H, h[..., 0], A, (M, k, g, B)
 
 
 def _needed_rank(analysis, formulation: str) -> int:
     """The rank of Y the route's structure is built on: m for ODE (13), else the analysed p (index and
     internal dynamics change where rank Y drops below it)."""
     return analysis.m if formulation == "ode" else analysis.p
-
-
-def _check_singularity(problem, p: int, actuated, t, Q, H, M, B):
-    """Raise :class:`ControlSingularityError` where, along the motion, rank Y falls below ``p`` or the ``H_a``
-    of the partition (``actuated`` coordinates) is singular (:func:`servocon.singularity.check_along`)."""
-    check_along(problem, t, Q, H, M, B, p, actuated)
 
 
 @keyword_options
@@ -231,14 +226,14 @@ def solve(
             raise OptionError("formulation='flat' is a pointwise solve of eq. (21) and takes no method.")
         if adaptive:
             raise OptionError(f"formulation='{formulation}' runs on a fixed grid; adaptive steps are not available.")
-        result = _solve_derivative_array(
+        result, terms = _solve_derivative_array(
             problem, analysis, formulation, method or "euler", dt, t_end, initial_state, start
         )
-        return _verified(problem, _recorded(result, smoothness_record), verify)
+        return _verified(problem, _recorded(result, smoothness_record), verify, terms)
     method = method or "euler"
     if method == "cvodes":
-        result = _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start)
-        return _verified(problem, _recorded(result, smoothness_record), verify)
+        result, terms = _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start)
+        return _verified(problem, _recorded(result, smoothness_record), verify, terms)
     solver_class, solver_options = _solver_class(method)
     if compiled not in (None, True, False, "jit"):
         raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
@@ -289,15 +284,16 @@ def solve(
             bar.close()
     t, X = output.t, output.x
     Q, V, U = form.split(X)
-    Phi, H, h, A, M, B = _batched(problem, Q, V, U, t)
-    _check_singularity(problem, _needed_rank(analysis, form.name), form.actuated, t, Q, H, M, B)
+    Phi, H, h, A, terms = _batched(problem, Q, V, U, t)
+    M, _, _, B = terms
+    check_along(problem, t, Q, H, M, B, _needed_rank(analysis, form.name), form.actuated)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     info = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
     info["loop"] = output.compiled
     result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A))
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
-    return _verified(problem, _recorded(result, smoothness_record), verify)
+    return _verified(problem, _recorded(result, smoothness_record), verify, terms)
 
 
 def _recorded(result: Result, smoothness_record: dict) -> Result:
@@ -306,15 +302,16 @@ def _recorded(result: Result, smoothness_record: dict) -> Result:
     return result
 
 
-def _verified(problem, result: Result, verify: bool) -> Result:
-    """``result`` with its independent check (:mod:`servocon.verification`), warning when it fails."""
+def _verified(problem, result: Result, verify: bool, terms) -> Result:
+    """``result`` with its independent check (:mod:`servocon.verification`), warning when it fails; ``terms``
+    are ``(M, k, g, B)`` along the result, as the route evaluated them."""
     if verify is False:
         return result
     if verify is not True:
         raise OptionError(f"verify must be True or False, got {verify!r}.")
     from servocon.verification import verify as check
 
-    verification = check(problem, result)
+    verification = check(problem, result, terms=terms)
     if not verification.ok:
         warnings.warn(
             f"The result of '{problem.name}' ({result.provenance.get('formulation')}, "
@@ -345,8 +342,9 @@ def _initial_state(problem, analysis, t0: float, initial_state):
     return consistent_initial_state(problem, t0, analysis.index, q, v)
 
 
-def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start) -> Result:
-    """ODE (13) by CVODES with error control; output on the grid t0 + i dt."""
+def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start):
+    """ODE (13) by CVODES with error control; output on the grid t0 + i dt.  Returns the Result and the terms
+    ``(M, k, g, B)`` of eq. (1) along it."""
     from servocon.solvers.sundials import explain_cvodes_failure, integrate_ode, saddle_point_solution
 
     if formulation != "ode":
@@ -369,7 +367,7 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
     f = problem.n_coordinates
     Q, V = X[:, :f], X[:, f:]
     Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
-    _check_singularity(problem, analysis.m, (), times, Q, H, M, B)
+    check_along(problem, times, Q, H, M, B, analysis.m, ())
     reference = problem.trajectory.derivatives(times, 2)
     A, U = saddle_point_solution(M, k, g, B, H, h, reference[2])
     if not all(np.all(np.isfinite(a)) for a in (Q, V, U)):
@@ -395,7 +393,8 @@ def _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol
         index=1,
         integration_seconds=cvodes["integration_seconds"],
     )
-    return build_result(problem, times, Q, V, U, stats, info, (Phi[..., 0], H, h[..., 0], A), reference)
+    result = build_result(problem, times, Q, V, U, stats, info, (Phi[..., 0], H, h[..., 0], A), reference)
+    return result, (M, k, g, B)
 
 
 def _automatic_formulation(analysis, method: str | None) -> str:
@@ -437,7 +436,8 @@ def _array_level(analysis, formulation: str) -> int:
     return analysis.index
 
 
-def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, initial_state, start) -> Result:
+def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, initial_state, start):
+    """The flat or reduced route; returns the Result and the terms ``(M, k, g, B)`` of eq. (1) along it."""
     from servocon.solvers.array import DerivativeArraySolver
 
     solver_class, options = _solver_class(method)
@@ -465,9 +465,9 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
             Q_last = np.vstack([init.q, failure.x_last[:, :f]])
             explain_failure(problem, analysis.p, times_last, Q_last, analysis.internal_dynamics, failure)
         raise
-    Q, V = X[:, :f], X[:, f : 2 * f]
-    _, H, _, M, _, _, B = problem.compiled.along(Q, V, problem.parameter_vector)
-    _check_singularity(problem, analysis.p, (), times, Q, H, M, B)  # the array's structure needs rank Y = p
+    Q, V, U = X[:, :f], X[:, f : 2 * f], X[:, 2 * f :]
+    Phi, H, h, A, terms = _batched(problem, Q, V, U, times)
+    check_along(problem, times, Q, H, terms[0], terms[3], analysis.p, ())  # the array's structure needs rank Y = p
     stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
     info = provenance(
         problem,
@@ -481,7 +481,7 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
         array_level=level,
         internal_dynamics_dim=d,
     )
-    return build_result(problem, times, X[:, :f], X[:, f : 2 * f], X[:, 2 * f :], stats, info)
+    return build_result(problem, times, Q, V, U, stats, info, batched=(Phi, H, h, A)), terms
 
 
 def _version() -> str:

@@ -190,10 +190,11 @@ def _mass_weighted_scales(terms: np.ndarray, V: np.ndarray, M: np.ndarray) -> tu
     return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
 
 
-def _equation_defects(problem, t, Q, V, U, pieces) -> dict[str, float]:
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None) -> dict[str, float]:
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
-    differences or splines, and the part of them that the solvers' convergence tolerance alone can cause."""
-    _, _, _, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
+    differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
+    ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already."""
+    M, k, g, B = terms if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     f = Q.shape[1]
     derivative = _derivative(t, np.hstack([Q, V]), pieces)
     dQ, dV = derivative[:, :f], derivative[:, f:]
@@ -270,11 +271,13 @@ def _simulation(problem, result, reference, limits, analysis, simulate):
     return _simulation_error(problem, result, reference, limits)
 
 
-def verify(problem, result, simulate: bool | None = None) -> Verification:
+def verify(problem, result, simulate: bool | None = None, terms=None) -> Verification:
     """Check ``result`` (a solution of ``problem``) independently of the scheme that produced it.
 
     ``simulate``: run the forward simulation of the plant (default: where the internal dynamics is stable,
-    marginal or absent; an unstable one diverges from any error and is skipped).
+    marginal or absent; an unstable one diverges from any error and is skipped).  ``terms``: the model's
+    ``(M, k, g, B)`` evaluated at the result's ``(q, v)``, where the caller has them (a model evaluation,
+    not a product of the scheme: they do not weaken the check).
     """
     start = time.perf_counter()
     t = result.t
@@ -284,7 +287,7 @@ def verify(problem, result, simulate: bool | None = None) -> Verification:
     trajectory = problem.trajectory
     reference = trajectory.derivatives(t, REFERENCE_LEVELS)
     pieces = _pieces(t, [trajectory.t_start, trajectory.t_end])
-    defects = _equation_defects(problem, t, result.q, result.v, result.u, pieces)
+    defects = _equation_defects(problem, t, result.q, result.v, result.u, pieces, terms)
     position, velocity = _tracking_errors(result, reference)
     analysis = problem.analysis()
     limits = method_tolerances(problem, analysis, result, reference)
