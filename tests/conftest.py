@@ -1,8 +1,16 @@
+import os
 import warnings
 
 import pytest
+from hypothesis import settings
 
 from servocon.exceptions import ServoconWarning
+
+# In CI the property suites run the same examples every time (derandomized): a failure is then a change in
+# servocon, never a new draw.  Locally they draw new examples on every run and keep searching.
+settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 
 @pytest.fixture(autouse=True)

@@ -183,12 +183,18 @@ def assert_zeros_match(zeros, zero_polynomial, rtol):
     assert np.allclose(computed, exact, rtol=0, atol=rtol * max(1.0, np.max(np.abs(exact))))
 
 
-@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(systems)
-def test_exact_structure_matches_the_transfer_function(case):
+def _drawn_system(case):
+    """The matrices of a drawn case, ``(f, m, matrices)``; cases without a well-posed system are skipped."""
     seed, f, m, sparse, damping = case
     matrices = random_system(seed, f, m, sparse, damping)
     assume(matrices is not None)
+    return f, m, matrices
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(systems)
+def test_exact_structure_matches_the_transfer_function(case):
+    f, m, matrices = _drawn_system(case)
     reference = transfer_reference(*matrices)
     problem = linear_problem(*matrices)
     if reference.singular:
@@ -216,9 +222,7 @@ NUMERIC_ZERO_POLY_RTOL = 1e-6
 @given(systems)
 def test_numeric_path_agrees_with_exact_path_when_certain(case):
     """The exact path and the derivative-array test give the same verdict wherever the latter is certain."""
-    seed, f, m, sparse, damping = case
-    matrices = random_system(seed, f, m, sparse, damping)
-    assume(matrices is not None)
+    f, m, matrices = _drawn_system(case)
     problem = linear_problem(*matrices)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -235,8 +235,6 @@ def solve(
         result, terms = _solve_cvodes(problem, analysis, formulation, t_end, dt, initial_state, rtol, atol, start)
         return _verified(problem, _recorded(result, smoothness_record), verify, terms)
     solver_class, solver_options = _solver_class(method)
-    if compiled not in (None, True, False, "jit"):
-        raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
     compilable = solver_class is BDF and not adaptive and newton is None
     if compiled and not compilable:
         raise OptionError("compiled runs fixed-step BDF methods (euler, bdf2 ... bdf6) with the built-in Newton only.")

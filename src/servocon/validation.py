@@ -253,7 +253,11 @@ def check_solve_options(
     choice("method", method, methods)
     adaptive = flag("adaptive", adaptive)
     flag("progress", progress, allow_none=True)
-    if compiled is not None and not isinstance(compiled, (bool, np.bool_)) and compiled != "jit":
+    if (
+        compiled is not None
+        and not isinstance(compiled, (bool, np.bool_))
+        and not (isinstance(compiled, str) and compiled == "jit")
+    ):
         raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
     real("atol", atol, positive=True)
     if not MIN_TOLERANCE <= real("rtol", rtol, positive=True) < 1:
