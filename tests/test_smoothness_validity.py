@@ -12,7 +12,7 @@ from scipy.integrate import solve_ivp
 import servocon
 from servocon import RestToRest, ServoConstraintProblem
 from servocon.exceptions import ModelError, PhysicalValidityError, PhysicalValidityWarning, ServoconWarning
-from servocon.solve import _batched
+from servocon.postprocess import motion_terms as _batched
 from servocon.validity import Condition, check_conditions, condition_values
 
 # The three-mass chain with the middle mass as output: m3 hangs on it through c2, d2 (internal dynamics, 2

@@ -19,8 +19,8 @@ from scipy.interpolate import CubicSpline
 
 from servocon.exceptions import ConvergenceError, OptionError
 from servocon.mass import solve_mass_matrix
+from servocon.postprocess import build_result, provenance
 from servocon.result import Result, SolverStats
-from servocon.solve import build_result, provenance
 from servocon.solvers.buffered import BufferedFunction
 from servocon.validation import check_simulate_options, keyword_options
 

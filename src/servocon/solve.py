@@ -23,14 +23,15 @@ from servocon.exceptions import (
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.formulations.base import exogenous_function
 from servocon.initial import consistent_initial_state
-from servocon.mass import singular_mass_matrix, solve_mass_matrix
+from servocon.mass import singular_mass_matrix
+from servocon.postprocess import build_result, motion_terms, provenance
 from servocon.result import Result, SolverStats
 from servocon.singularity import check_along, check_start, explain_failure, mass_matrix_rank
 from servocon.solvers.bdf import BDF
 from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.radau import RadauIIA
 from servocon.validation import check_solve_options, keyword_options, time_grid
-from servocon.validity import check_conditions, check_prescribed_conditions
+from servocon.validity import check_prescribed_conditions
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
 FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
@@ -118,15 +119,6 @@ def _progress_bar(enabled, t0, t_end):
         state["t"] = t
 
     return bar, update
-
-
-def _batched(problem, Q, V, U, t=None):
-    """Outputs, constraint terms, accelerations and the terms ``(M, k, g, B)`` of eq. (1) at every row (times
-    ``t``), in one compiled call: ``(Phi, H, h, A, (M, k, g, B))``."""
-    Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
-    rhs = g[..., 0] - k[..., 0] + (B @ U[..., None])[..., 0]
-    A = solve_mass_matrix(problem, M, rhs[..., None], Q, t)[..., 0]
-    return Phi[..., 0], H, h[..., 0], A, (M, k, g, B)
 
 
 def _needed_rank(analysis, formulation: str) -> int:
@@ -282,7 +274,7 @@ def solve(
             bar.close()
     t, X = output.t, output.x
     Q, V, U = form.split(X)
-    Phi, H, h, A, terms = _batched(problem, Q, V, U, t)
+    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t)
     M, _, _, B = terms
     check_along(problem, t, Q, H, M, B, _needed_rank(analysis, form.name), form.actuated)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
@@ -464,7 +456,7 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
             explain_failure(problem, analysis.p, times_last, Q_last, analysis.internal_dynamics, failure)
         raise
     Q, V, U = X[:, :f], X[:, f : 2 * f], X[:, 2 * f :]
-    Phi, H, h, A, terms = _batched(problem, Q, V, U, times)
+    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, times)
     check_along(problem, times, Q, H, terms[0], terms[3], analysis.p, ())  # the array's structure needs rank Y = p
     stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
     info = provenance(
@@ -482,12 +474,6 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
     return build_result(problem, times, Q, V, U, stats, info, batched=(Phi, H, h, A)), terms
 
 
-def _version() -> str:
-    from servocon import __version__
-
-    return __version__
-
-
 def _explain_failure(problem, analysis, form, solver, failure) -> None:
     """Turn a Newton failure at a control singularity (or where M itself is singular) into the servocon
     error it is: :class:`ControlSingularityError` or a ModelError naming the singular mass matrix."""
@@ -501,48 +487,6 @@ def _explain_failure(problem, analysis, form, solver, failure) -> None:
     times = [solver.times[0], *solver.times[-2:]]
     Q = [q_start, *(form.split(x)[0] for x in solver.states[-2:])]
     explain_failure(problem, p, times, Q, analysis.internal_dynamics, failure)
-
-
-def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None, reference=None) -> Result:
-    """A :class:`Result` with the servo-constraint residuals of the motion ``(t, Q, V, U)``; ``batched``
-    and ``reference`` (``trajectory.derivatives(t, 2)``) where the caller has them already."""
-    Phi, H, h, A = batched if batched is not None else _batched(problem, Q, V, U)[:4]
-    d = problem.trajectory.derivatives(t, 2) if reference is None else reference
-    conditions = check_conditions(problem, t, Q, V, U, A)  # the model's physical validity: raises or warns
-    if conditions:
-        provenance["conditions"] = conditions
-    return Result(
-        t=t,
-        q=Q,
-        v=V,
-        u=U,
-        y=Phi,
-        y_ref=d[0],
-        position_residual=Phi - d[0],
-        velocity_residual=(H @ V[..., None])[..., 0] - d[1],
-        acceleration_residual=(H @ A[..., None])[..., 0] + h - d[2],
-        coordinate_names=problem.model.coordinate_names,
-        input_names=problem.model.input_names,
-        output_names=problem.output_names,
-        stats=stats,
-        provenance=provenance,
-    )
-
-
-def provenance(problem, formulation: str, method: str | None, dt, t0: float, t_end: float, **details) -> dict:
-    """What produced a Result: model, parameters, formulation, method, step, times, version, and details."""
-    return {
-        "model": problem.name,
-        "parameters": dict(problem.parameters),
-        "formulation": formulation,
-        "method": method,
-        "dt": dt,
-        "t0": t0,
-        "t_end": t_end,
-        "maneuver_end": problem.trajectory.t_end,
-        "servocon": _version(),
-        **details,
-    }
 
 
 def _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end) -> dict:
