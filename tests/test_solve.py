@@ -196,7 +196,8 @@ def test_convergence_order_index_1(smooth_arm_reference, formulation, method):
 
 # Index 3 (two-mass, tangential): BDF-k keeps order k up to k = 4 for v and F;
 # beyond, and for Radau IIA, the order drops.  Measured slopes (v1, F):
-# BDF5 (5.0, 4.7), BDF6 (5.6, 4.6), Radau IIA (3.0, 2.0) -- Radau IIA on an
+# BDF5 (5.0, 4.7), BDF6 (5.6, 5.0; 4.6 when its first steps were Radau IIA steps:
+# from rest BDF-k now takes the exact past states), Radau IIA (3.0, 2.0) -- Radau IIA on an
 # index-3 system: order s for velocities, s - 1 for the algebraic inputs
 # (Hairer & Wanner II, VII.4).
 INDEX3_ORDERS = {
@@ -205,7 +206,7 @@ INDEX3_ORDERS = {
     "bdf3": (3, 3),
     "bdf4": (4, 4),
     "bdf5": (5, 4.7),
-    "bdf6": (5.6, 4.6),
+    "bdf6": (5.6, 5.0),
     "radau": (3, 2),
 }
 

@@ -63,11 +63,12 @@ def test_compiled_loop_falls_back_to_qr_where_the_static_pivot_vanishes():
     )
     dt = 0.01
     history = exact(np.array([0.0, -dt, -2 * dt]))
-    scaling = blocks.step_scales(system, 1, history, dt, exogenous(np.array([dt]))[0])
+    scaling = blocks.system_scales(system, 1, history, dt, exogenous(np.array([dt]))[0])
     assert scaling.pivots == (0, 1)
-    loop = blocks.compiled_block(system, 1, scaling, jit=False)
+    loop = blocks.system_block(system, 1, scaling.pivots, jit=False)
     times = dt * np.arange(1, 301)
     assert np.count_nonzero(exogenous(times) == 0.0) == 1  # the vanishing pivot is on the grid
-    run = blocks.run_blocks(loop, history, times, dt, exogenous)
+    data = np.concatenate([scaling.rows, scaling.columns])
+    run = blocks.run_blocks(loop, history, times, dt, data, np.zeros(0), exogenous)
     assert np.all(run.errors <= blocks.FAILURE_RESIDUAL)
     assert np.max(np.abs(run.x - exact(times))) < 1e-12

@@ -28,21 +28,10 @@ from servocon.exceptions import OptionError
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.io import scratch_directory, write_text_atomic
 from servocon.solvers import compiled as blocks
+from servocon.trajectory import trajectory_expression
 from servocon.validation import check_partition, keyword_options, time_grid
 
 STEP_NAME = "servocon_step"
-
-
-def trajectory_expression(trajectory, t: ca.SX, order: int) -> list[ca.SX]:
-    """``y~, y~', ..., y~^(order)`` at the symbolic time ``t`` (:meth:`Trajectory.symbolic`)."""
-    function = trajectory.symbolic_function(order)
-    if function is None:
-        raise OptionError(
-            f"{type(trajectory).__name__} has no closed form for compiled code; C export and the CVODES route "
-            f"support rest-to-rest trajectories (servocon.RestToRest)."
-        )
-    stacked, m = function(t), trajectory.n_outputs
-    return [stacked[j * m : (j + 1) * m] for j in range(order + 1)]
 
 
 def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.Function, object, np.ndarray]:
@@ -54,7 +43,7 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
     x0 = form.assemble(init.q, init.v, init.u, init.a)
     # The compiled loop's backward-Euler Newton (same scaling and tests), from the given state alone, fed with
     # y~(t) in C.
-    scaling = blocks.step_scales(
+    scaling = blocks.system_scales(
         system, 1, x0[None, :], dt, system.exogenous(np.array([problem.trajectory.t_start]))[0]
     )
     bdf_step = blocks.stateless_step_function(system, scaling.rows, scaling.columns)

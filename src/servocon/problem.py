@@ -60,6 +60,7 @@ class ServoConstraintProblem:
         default_t_end: float | None = None,
         default_formulation: str = "auto",
         _compiled: CompiledProblem | None = None,
+        _plans: dict | None = None,
     ):
         self.model = model
         self.name = name or model.name
@@ -106,6 +107,9 @@ class ServoConstraintProblem:
         self.parameters = model.parameter_values(parameters)
         self.parameter_vector = np.array([self.parameters[s.name] for s in model.parameters], dtype=float)
         self._compiled = _compiled
+        # Prepared solves (servocon.solve.prepare), shared with the problems derived by with_parameters and
+        # with_trajectory: the same structure with other data.
+        self._plans = {} if _plans is None else _plans
         self._check_configuration(np.array(model.nominal_configuration, dtype=float) if f else np.zeros(0))
 
     # Symbolic H and h, derived on first use (by the CasADi build only): problems made by with_parameters or
@@ -133,6 +137,7 @@ class ServoConstraintProblem:
             "default_t_end": self.default_t_end,
             "default_formulation": self.default_formulation,
             "_compiled": self.compiled,
+            "_plans": self._plans,
         }
         arguments.update(changes)
         return ServoConstraintProblem(**arguments)
@@ -326,6 +331,12 @@ class ServoConstraintProblem:
         from servocon.solve import solve
 
         return solve(self, **options)
+
+    def prepare(self, **options):
+        """A plan of the solve, built once and run with data: see :func:`servocon.solve.prepare`."""
+        from servocon.solve import prepare
+
+        return prepare(self, **options)
 
     def __repr__(self) -> str:
         return (

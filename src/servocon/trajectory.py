@@ -46,6 +46,20 @@ class Trajectory(ABC):
         servocon then evaluates :meth:`derivatives` in numpy)."""
         return None
 
+    @property
+    def structure(self) -> tuple:
+        """What compiled code depends on: the kind, size and smoothness; the numbers are :meth:`data`."""
+        return (type(self).__name__, self.n_outputs, self.smoothness)
+
+    def data(self) -> np.ndarray:
+        """The numbers that :meth:`symbolic_template` takes (none by default)."""
+        return np.zeros(0)
+
+    def symbolic_template(self, order: int):
+        """``(t, data) -> [y~; y~'; ...; y~^(order)]`` as a CasADi function of the time and of :meth:`data`,
+        the same for every trajectory of this :attr:`structure`, or None without a closed form."""
+        return None
+
     def symbolic_function(self, order: int):
         """``t -> [y~; y~'; ...; y~^(order)]`` (stacked) as a CasADi function, built once per order, or
         None where :meth:`symbolic` has no closed form.  Calling it on a symbol gives the expressions of
@@ -74,6 +88,14 @@ def _powers(s: np.ndarray, N: int) -> np.ndarray:
     for i in range(N):
         np.multiply(powers[:, i], base, out=powers[:, i + 1])
     return powers
+
+
+def _product(factors):
+    """The product of CasADi expressions by repeated multiplication (no ``pow`` in compiled code)."""
+    result = factors[0]
+    for factor in factors[1:]:
+        result = result * factor
+    return result
 
 
 def _support(weights: np.ndarray) -> tuple[int, int]:
@@ -190,13 +212,34 @@ class RestToRest(Trajectory):
             np.multiply((profile / self.duration**j)[:, None], change, out=out[j])
         return out
 
-    def symbolic(self, t, order: int):
+    @property
+    def structure(self) -> tuple:
+        return ("RestToRest", self.n_outputs, self.smoothness)
+
+    def data(self) -> np.ndarray:
+        """``[start, end, t0, duration]``: what a compiled block takes of this maneuver."""
+        return np.concatenate([self.start, self.end, [self.t_start, self.duration]])
+
+    def symbolic_template(self, order: int):
+        import casadi as ca
+
+        cache = self.__dict__.setdefault("_symbolic_templates", {})
+        if order not in cache:
+            t, data = ca.SX.sym("t"), ca.SX.sym("trajectory", 2 * self.n_outputs + 2)
+            cache[order] = ca.Function("y_ref", [t, data], [ca.vertcat(*self.symbolic(t, order, data))])
+        return cache[order]
+
+    def symbolic(self, t, order: int, data=None):
         """The sums of :meth:`derivatives` (the same clamping, mirroring of the value and rest masks) at
-        the CasADi symbol ``t``; powers by repeated products, never ``pow``."""
+        the CasADi symbol ``t``; powers by repeated products, never ``pow``.  ``data``: :meth:`data` as a
+        CasADi symbol (default: this maneuver's numbers)."""
         import casadi as ca
 
         m, N = self.n_outputs, 2 * self.smoothness + 1
-        start, end, t0, duration = ca.DM(self.start), ca.DM(self.end), self.t_start, self.duration
+        if data is None:
+            start, end, t0, duration = ca.DM(self.start), ca.DM(self.end), self.t_start, self.duration
+        else:
+            start, end, t0, duration = data[:m], data[m : 2 * m], data[2 * m], data[2 * m + 1]
         s = ca.fmin(ca.fmax((t - t0) / duration, 0.0), 1.0)
         mirrored = s > 0.5
         change = end - start
@@ -219,7 +262,7 @@ class RestToRest(Trajectory):
             if j > N:
                 values.append(ca.DM.zeros(m))
                 continue
-            value = profile(j, s) / duration**j
+            value = profile(j, s) / (duration**j if data is None else _product([duration] * j))
             if j > self.smoothness:
                 value = ca.if_else(inside, value, 0.0)
             values.append(change * value)
@@ -230,3 +273,15 @@ class RestToRest(Trajectory):
             f"RestToRest(start={self.start.tolist()}, end={self.end.tolist()}, duration={self.duration}, "
             f"t0={self.t_start}, smoothness={self.smoothness})"
         )
+
+
+def trajectory_expression(trajectory, t, order: int) -> list:
+    """``y~, y~', ..., y~^(order)`` at the symbolic time ``t`` (:meth:`Trajectory.symbolic`)."""
+    function = trajectory.symbolic_function(order)
+    if function is None:
+        raise TrajectoryError(
+            f"{type(trajectory).__name__} has no closed form for compiled code; C export and the CVODES route "
+            f"support rest-to-rest trajectories (servocon.RestToRest)."
+        )
+    stacked, m = function(t), trajectory.n_outputs
+    return [stacked[j * m : (j + 1) * m] for j in range(order + 1)]

@@ -153,10 +153,11 @@ def check_conditions(problem, t, Q, V, U, A) -> dict:
 
 def _output_conditions(problem) -> list[tuple[Condition, int]]:
     """The conditions that are one of the outputs, ``expression = Phi_j(q)``: the prescribed motion fixes them
-    (found once per compiled problem, by sympy)."""
+    (found once per compiled problem, by sympy: the problems derived by with_parameters and with_trajectory
+    share it, the same model and outputs; their output matrices are copies, so it is not keyed by them)."""
     cache = problem.compiled.__dict__.setdefault("_output_conditions", {})
     conditions = getattr(problem.model, "conditions", ())
-    key = (id(conditions), id(problem.output_function))
+    key = id(conditions)
     if key not in cache:
         found = []
         for condition in conditions:

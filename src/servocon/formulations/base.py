@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from itertools import combinations
 
@@ -9,7 +10,7 @@ import casadi as ca
 import numpy as np
 
 from servocon.exceptions import ControlSingularityError, ModelError
-from servocon.solvers.system import ImplicitSystem
+from servocon.solvers.system import ImplicitSystem, SystemTemplate
 
 # A partition is usable when the smallest singular value of H_a (and B_a)
 # relative to the norm of H (B) exceeds this; below it H' of eq. (16) is
@@ -33,6 +34,13 @@ class Formulation:
     m: int
     carries_accelerations: bool
     actuated: tuple[int, ...] = ()
+    template: SystemTemplate | None = None
+
+    def bind(self, problem) -> Formulation:
+        """The same formulation on the parameter values and the trajectory of ``problem`` (a problem of the
+        same model and outputs): only the data change, nothing is derived again."""
+        system = bind_system(self.template, problem)
+        return dataclasses.replace(self, system=system)
 
     def split(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         f, m = self.f, self.m
@@ -45,12 +53,13 @@ class Formulation:
 
 @dataclass
 class Symbols:
-    """SX of the unknowns and of the model terms with numeric parameters."""
+    """SX of the unknowns, the parameters ``p`` and the model terms (functions of them)."""
 
     q: ca.SX
     v: ca.SX
     u: ca.SX
     a: ca.SX
+    p: ca.SX
     qd: ca.SX
     vd: ca.SX
     ud: ca.SX
@@ -81,10 +90,11 @@ def make_symbols(problem) -> Symbols:
     q, v, u, a = (ca.SX.sym(n, size) for n, size in (("q", f), ("v", f), ("u", m), ("a", f)))
     qd, vd, ud, ad = ca.SX.sym("qd", f), ca.SX.sym("vd", f), ca.SX.sym("ud", m), ca.SX.sym("ad", f)
     y, yd, ydd = ca.SX.sym("y", m), ca.SX.sym("yd", m), ca.SX.sym("ydd", m)
-    p = ca.DM(problem.parameter_vector)
+    # The parameters stay symbols: a formulation is built once and serves every parameter set (bind).
+    p = ca.SX.sym("p", problem.parameter_vector.size)
     M, k, g, B = compiled.dynamics(q, v, p)
     Phi, H, h = compiled.outputs(q, v, p)
-    return Symbols(q, v, u, a, qd, vd, ud, ad, y, yd, ydd, M, k, g, B, Phi, H, h)
+    return Symbols(q, v, u, a, p, qd, vd, ud, ad, y, yd, ydd, M, k, g, B, Phi, H, h)
 
 
 def exogenous_function(problem, order: int = 2):
@@ -132,17 +142,23 @@ def make_formulation(
     parts = [(sym.q, sym.qd), (sym.v, sym.vd), (sym.u, sym.ud)] + ([(sym.a, sym.ad)] if accelerations else [])
     x, xdot = (ca.vertcat(*column) for column in zip(*parts, strict=True))
     w = ca.vertcat(sym.y, sym.yd, sym.ydd)
-    system = ImplicitSystem(
-        residual=ca.Function("F", [x, xdot, w], [F], ["x", "xdot", "w"], ["F"]),
-        exogenous=exogenous_function(problem),
+    template = SystemTemplate(
+        residual=ca.Function("F", [x, xdot, w, sym.p], [F], ["x", "xdot", "w", "p"], ["F"]),
+        exogenous=problem.trajectory.symbolic_template(2),
         differential=np.asarray(differential, dtype=bool),
         index=index,
         names=state_names(problem, accelerations),
         equations=equations,
-        exogenous_symbolic=problem.trajectory.symbolic_function(2),
     )
     f, m = problem.n_coordinates, problem.n_inputs
-    return Formulation(name, system, f, m, carries_accelerations=accelerations, actuated=tuple(actuated))
+    system = bind_system(template, problem)
+    return Formulation(name, system, f, m, accelerations, tuple(actuated), template)
+
+
+def bind_system(template: SystemTemplate, problem) -> ImplicitSystem:
+    """``template`` on the parameter values and the trajectory of ``problem``."""
+    trajectory = problem.trajectory
+    return template.bind(problem.parameter_vector, exogenous_function(problem), trajectory.symbolic_function(2))
 
 
 def _smallest_relative_singular_value(A: np.ndarray, scale: float) -> float:

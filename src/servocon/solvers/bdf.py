@@ -5,7 +5,8 @@
 Brenan, Campbell & Petzold 1996, ch. 3).  Order 1 is backward Euler, which
 applied to DAEs (15) and (18) is exactly the paper's schemes (19) and (20).
 The first ``k - 1`` steps of BDF-k are taken with Radau IIA (order 5), so
-the start does not lower the order.
+the start does not lower the order, unless the states before ``t0`` are known
+(``past``: a start from rest).
 
 Convergence for DAEs: constant-step BDF-k (k <= 6) converges with order k
 for index-1 systems and for index-2 and index-3 Hessenberg systems after the
@@ -49,7 +50,7 @@ def bdf_step_function(system) -> ca.Function:
 class BDF(Solver):
     """Fixed-step BDF of order 1-6."""
 
-    def __init__(self, system, t0, x0, t_end, dt, order: int = 1, **kwargs):
+    def __init__(self, system, t0, x0, t_end, dt, order: int = 1, past=None, **kwargs):
         if order not in range(1, 7):
             raise ValueError(f"BDF order must be 1 to 6 (BDF >= 7 is not zero-stable), got {order}.")
         self.order = order
@@ -58,13 +59,17 @@ class BDF(Solver):
         self.alpha = bdf_coefficients(order)
         # (x, a0, b, w) -> (G, dG/dx), also used to scale the compiled loop
         self.step_equations = BufferedFunction(bdf_step_function(system))
+        # States before t0, newest first (``x_{-1}, x_{-2}, ...``): where known (a start from rest), BDF-k
+        # takes no starting steps.
+        self.past = [np.asarray(x, dtype=float) for x in (past or [])]
         self._starter = None
-        if order > 1:
+        if order > 1 and len(self.past) < order - 1:
             self._starter = RadauIIA(system, t0, x0, t_end, dt, newton=self.newton)
 
     def _step(self, dt):
         k = self.order
-        if len(self.states) < k:
+        recent = self.states[-1 : -k - 1 : -1] + self.past  # x_n, x_{n-1}, ...
+        if len(recent) < k:
             # Starting steps with Radau IIA on the same grid.
             starter = self._starter
             starter.times, starter.states = list(self.times), list(self.states)
@@ -72,12 +77,12 @@ class BDF(Solver):
             self._count_newton(starter.newton_iterations)
             starter.newton_iterations = 0
             return x_new, None
-        past = self.states[-1 : -k - 1 : -1]  # x_n, x_{n-1}, ..., x_{n+1-k}
+        past = recent[:k]  # x_n, x_{n-1}, ..., x_{n+1-k}
         b = sum(a * xp for a, xp in zip(self.alpha[1:], past, strict=True)) / dt
         a0 = self.alpha[0] / dt
         w = self.exogenous_at(self.t + dt)
         # Predictor: linear extrapolation through the last two points.
-        guess = 2 * self.states[-1] - self.states[-2] if len(self.states) > 1 else self.states[-1]
+        guess = 2 * recent[0] - recent[1] if len(recent) > 1 else recent[0]
 
         def fun(x):
             G, J = self.step_equations(x, a0, b, w)

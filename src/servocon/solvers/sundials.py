@@ -39,7 +39,7 @@ MAX_STEPS_PER_OUTPUT = 100_000
 def ode_right_hand_side(problem) -> tuple[ca.SX, ca.SX, ca.SX]:
     """``x, t`` and the SX expression ``[v; a]`` of eq. (12)-(13) at ``(x, t)``."""
     if problem not in _GRAPHS:
-        from servocon.export import trajectory_expression
+        from servocon.trajectory import trajectory_expression
 
         compiled = problem.compiled
         f, m = problem.n_coordinates, problem.n_inputs

@@ -57,3 +57,48 @@ class ImplicitSystem:
     @property
     def n_exogenous(self) -> int:
         return int(self.residual.size1_in(2))
+
+
+@dataclass(frozen=True)
+class SystemTemplate:
+    """``F(x, x', w, parameters) = 0`` of one structure, for every parameter set and maneuver.
+
+    ``residual``: ``(x, xdot, w, parameters) -> F``; ``exogenous``: ``(t, trajectory data) -> w`` where the
+    trajectory has a closed form (else None: ``w`` is evaluated in numpy).  :meth:`bind` fixes the data and
+    gives the :class:`ImplicitSystem` the solvers see.
+    """
+
+    residual: ca.Function
+    exogenous: ca.Function | None
+    differential: np.ndarray
+    index: int
+    names: tuple[str, ...]
+    equations: tuple[str, ...]
+
+    @property
+    def n(self) -> int:
+        return int(self.residual.size1_in(0))
+
+    @property
+    def n_exogenous(self) -> int:
+        return int(self.residual.size1_in(2))
+
+    @property
+    def n_parameters(self) -> int:
+        return int(self.residual.size1_in(3))
+
+    def bind(self, parameters: np.ndarray, exogenous, exogenous_symbolic=None) -> ImplicitSystem:
+        """The system with these parameter values; ``exogenous(t) -> w`` in numpy and, optionally, the same as a
+        CasADi function of ``t``."""
+        n, n_w = self.n, self.n_exogenous
+        x, xdot, w = ca.SX.sym("x", n), ca.SX.sym("xdot", n), ca.SX.sym("w", n_w)
+        F = self.residual(x, xdot, w, ca.DM(np.asarray(parameters, dtype=float)))
+        return ImplicitSystem(
+            residual=ca.Function("F", [x, xdot, w], [F], ["x", "xdot", "w"], ["F"]),
+            exogenous=exogenous,
+            differential=self.differential,
+            index=self.index,
+            names=self.names,
+            equations=self.equations,
+            exogenous_symbolic=exogenous_symbolic,
+        )

@@ -1,0 +1,271 @@
+"""A plan: what a solve builds once (formulation, compiled code, the analysis it rests on), run on data.
+
+``plan = problem.prepare(...)`` chooses a route (:mod:`servocon.solve`) and builds its plan; ``plan.run(
+parameters=..., trajectory=..., initial_state=...)`` solves for those data and returns a :class:`Result`.
+Every route is a :class:`Plan` subclass in its own module and implements :meth:`Plan._solve` only; what all
+of them share (the data of a run, initial values, checks, verification, summaries) is here.
+
+A plan rests on the analysis of the problem it was prepared on: realization, index, flatness and the
+internal dynamics are properties of the model's structure, so runs with other parameter values or maneuvers
+reuse them, while the rank of ``Y`` is checked along every run (:func:`servocon.singularity.check_along`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+import warnings
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from servocon import smoothness
+from servocon.exceptions import OptionError, ServoconError, TrajectoryError, VerificationWarning
+from servocon.initial import consistent_initial_state
+from servocon.result import Result
+from servocon.validation import time_grid
+from servocon.validity import check_prescribed_conditions
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """The options of a solve that a plan is built for (see :func:`servocon.solve.solve`)."""
+
+    formulation: str
+    method: str | None
+    dt: float
+    t_end: float | None
+    partition: tuple[str, ...] | None
+    adaptive: bool
+    rtol: float
+    atol: float
+    newton: object
+    compiled: bool | str | None
+    verify: bool
+
+
+@dataclass
+class RunSummary:
+    """What :meth:`Plan.run_many` keeps of a run: the largest ``|u|`` of each input, the final tracking
+    error ``max |y - y~|`` at ``t_end``, the verification's verdict (None where not verified), the wall
+    time, the data of the run and, for a failed run, the error (then the other fields are empty)."""
+
+    parameters: dict
+    peak_inputs: dict = field(default_factory=dict)
+    final_error: float = float("nan")
+    verified: bool | None = None
+    wall_time: float = 0.0
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+class Plan(ABC):
+    """A prepared solve of one problem structure.  Subclasses implement :meth:`_solve`."""
+
+    route: str = "plan"
+
+    def __init__(self, problem, analysis, options: SolveOptions):
+        self.problem = problem
+        self.analysis = analysis
+        self.options = options
+        self.formulation = options.formulation
+        self.loop_seconds = 0.0  # the time-stepping loop of the last run
+
+    # -- running ---------------------------------------------------------------------------------------
+    def run(self, parameters=None, trajectory=None, initial_state=None, verify=None, progress=None) -> Result:
+        """Solve for the given data: ``parameters`` (a dict of some parameter values; the rest as prepared),
+        ``trajectory`` (another :class:`~servocon.trajectory.Trajectory` of the same outputs) and
+        ``initial_state`` (``(q0, v0)``, non-flat problems; default: rest).  ``verify``: check the result
+        independently (default: as prepared)."""
+        return self.run_on(self.data_problem(parameters, trajectory), initial_state, verify, progress)
+
+    def run_on(self, problem, initial_state=None, verify=None, progress=None) -> Result:
+        """Solve ``problem`` (this plan's problem with other data: see :meth:`data_problem`)."""
+        start = time.perf_counter()
+        problem, record = self._smoothness(problem)
+        check_prescribed_conditions(problem)  # conditions that the outputs fix, on y~ before any work
+        result, terms = self._solve(problem, initial_state, progress, start)
+        result.provenance["smoothness"] = record
+        verify = self.options.verify if verify is None else verify
+        return verified(problem, result, verify, terms)
+
+    def run_many(self, parameter_sets=None, trajectories=None, summary: bool = True, verify=None) -> list:
+        """Many runs of this plan: ``parameter_sets`` (dicts) and/or ``trajectories`` (lists of equal length,
+        or one of them None).  With ``summary`` (default) each run gives a :class:`RunSummary` and a failed
+        run is a summary with its error; otherwise the Results (a failure raises)."""
+        sets, maneuvers = _pair(parameter_sets, trajectories)
+        out = []
+        for parameters, trajectory in zip(sets, maneuvers, strict=True):
+            start = time.perf_counter()
+            if not summary:
+                out.append(self.run(parameters, trajectory, verify=verify))
+                continue
+            try:
+                result = self.run(parameters, trajectory, verify=verify)
+            except ServoconError as error:
+                out.append(RunSummary(dict(parameters or {}), error=f"{type(error).__name__}: {error}"))
+                continue
+            out.append(summarize(result, parameters, time.perf_counter() - start))
+        return out
+
+    @abstractmethod
+    def _solve(self, problem, initial_state, progress, start: float) -> tuple[Result, tuple]:
+        """The Result for ``problem`` and the model's terms ``(M, k, g, B)`` along it."""
+
+    # -- data -------------------------------------------------------------------------------------------
+    def data_problem(self, parameters=None, trajectory=None):
+        """This plan's problem with other parameter values and/or another trajectory, sharing its compiled
+        functions and its analysis (nothing is derived again)."""
+        problem = self.problem
+        if parameters:
+            if not isinstance(parameters, dict):
+                raise OptionError(f"parameters must be a dict of parameter values, got {type(parameters).__name__}.")
+            problem = problem.with_parameters(**parameters)
+        if trajectory is not None:
+            problem = problem.with_trajectory(trajectory)
+        if problem is not self.problem:
+            problem._analysis = self.analysis  # the structure is the plan's (see the module docstring)
+        return problem
+
+    def adopt(self, problem):
+        """``problem`` (this plan's, or one derived from it with other data) on this plan's analysis."""
+        if problem is not self.problem and problem._analysis is None:
+            problem._analysis = self.analysis
+        return problem
+
+    def _smoothness(self, problem):
+        """The problem on a trajectory of the smoothness the method needs (where it is "auto"), and why."""
+        solved, record = smoothness.for_solve(
+            problem, self.analysis, self.formulation, self.options.method, self.options.adaptive
+        )
+        check_smoothness(solved, self.analysis)
+        return solved, record
+
+    def time_span(self, problem) -> tuple[float, float]:
+        """``(t0, t_end)`` of a run (``t_end``: the plan's, else the problem's default)."""
+        t0, t_end, _ = time_grid(problem, self.options.t_end, self.options.dt, keep_history=False, fixed_steps=False)
+        return t0, t_end
+
+    def initial_state(self, problem, t0: float, initial_state):
+        if initial_state is None:
+            return problem.consistent_start(t0, self.analysis.index)
+        q, v = initial_state
+        return consistent_initial_state(problem, t0, self.analysis.index, q, v)
+
+    def provenance(self, problem, method, t0: float, t_end: float, **details) -> dict:
+        from servocon.postprocess import provenance
+
+        details.setdefault("route", self.route)
+        return provenance(problem, self.formulation, method, self.options.dt, t0, t_end, **details)
+
+
+def _pair(parameter_sets, trajectories) -> tuple[list, list]:
+    if parameter_sets is None and trajectories is None:
+        raise OptionError("run_many needs parameter_sets, trajectories or both.")
+    sets = list(parameter_sets) if parameter_sets is not None else None
+    maneuvers = list(trajectories) if trajectories is not None else None
+    if sets is not None and maneuvers is not None and len(sets) != len(maneuvers):
+        raise OptionError(f"{len(sets)} parameter sets but {len(maneuvers)} trajectories: give as many of each.")
+    count = len(sets if sets is not None else maneuvers)
+    return sets or [None] * count, maneuvers or [None] * count
+
+
+def summarize(result: Result, parameters, wall_time: float) -> RunSummary:
+    """The :class:`RunSummary` of a Result."""
+    peaks = np.max(np.abs(result.u), axis=0)
+    verification = result.verification
+    return RunSummary(
+        parameters=dict(parameters or {}),
+        peak_inputs={name: float(peak) for name, peak in zip(result.input_names, peaks, strict=True)},
+        final_error=float(np.max(np.abs(result.position_residual[-1]))),
+        verified=None if verification is None else bool(verification.ok),
+        wall_time=wall_time,
+    )
+
+
+def output_grid(t0: float, t_end: float, dt: float) -> np.ndarray:
+    """``t0 + i dt`` up to ``t_end``, and ``t_end`` itself when it is off that grid."""
+    times = t0 + dt * np.arange(int(np.floor((t_end - t0) / dt + 1e-9)) + 1)
+    return np.append(times, t_end) if t_end - times[-1] > 1e-9 * dt else times
+
+
+def needed_rank(analysis, formulation: str) -> int:
+    """The rank of Y the route's structure is built on: m for ODE (13), else the analysed p (index and
+    internal dynamics change where rank Y drops below it)."""
+    return analysis.m if formulation == "ode" else analysis.p
+
+
+def check_smoothness(problem, analysis) -> None:
+    """The inputs depend on y~^(index - 1) (y~^(r) for flat problems): that many derivatives must be continuous."""
+    value = problem.trajectory.smoothness
+    if value is None:
+        return
+    required = analysis.index - 1
+    if value < required:
+        what = f"flat of order r = {required}" if analysis.flat else f"of index {analysis.index}"
+        raise TrajectoryError(
+            f"The trajectory of '{problem.name}' has {value} continuous derivatives, but the problem is {what}: "
+            f"the inputs depend on y~^({required}), which would jump at the ends of the maneuver. Use a "
+            f"trajectory with at least {required} continuous derivatives, e.g. RestToRest(..., "
+            f"smoothness={required}) or smoothness='auto'."
+        )
+
+
+def verified(problem, result: Result, verify: bool, terms) -> Result:
+    """``result`` with its independent check (:mod:`servocon.verification`), warning when it fails; ``terms``
+    are ``(M, k, g, B)`` along the result, as the route evaluated them."""
+    if verify is False:
+        return result
+    if verify is not True:
+        raise OptionError(f"verify must be True or False, got {verify!r}.")
+    from servocon.verification import verify as check
+
+    verification = check(problem, result, terms=terms)
+    if not verification.ok:
+        warnings.warn(
+            f"The result of '{problem.name}' ({result.provenance.get('formulation')}, "
+            f"{result.provenance.get('method')}, dt = {result.provenance.get('dt')}) failed its independent check: "
+            f"{'; '.join(verification.reasons)}. {verification.advice}",
+            VerificationWarning,
+            stacklevel=_caller_level(),
+        )
+    return dataclasses.replace(result, verification=verification)
+
+
+def _caller_level() -> int:
+    """The stack level of the first frame outside servocon, for warnings that point at the user's line."""
+    frame, level = sys._getframe(1), 1
+    while frame is not None and "servocon" in frame.f_globals.get("__name__", ""):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+def finite_or_raise(result: Result) -> None:
+    """Never hand out NaNs."""
+    from servocon.exceptions import ConvergenceError
+
+    if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
+        raise ConvergenceError("The solution contains non-finite values; reduce dt.")
+
+
+def progress_bar(enabled, t0, t_end):
+    """A tqdm bar over the simulated time and its update function, or ``(None, None)``."""
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    if not enabled:
+        return None, None
+    from tqdm import tqdm
+
+    bar = tqdm(total=t_end - t0, unit="s", unit_scale=True, desc="servocon solve", leave=False)
+    state = {"t": t0}
+
+    def update(t):
+        bar.update(t - state["t"])
+        state["t"] = t
+
+    return bar, update

@@ -1,0 +1,183 @@
+"""The compiled route: fixed-step BDF-k in compiled blocks of steps (:mod:`servocon.solvers.compiled`).
+
+The plan builds the formulation and its block once, for the structure of the problem; parameter values, the
+maneuver, the step, the start and the scales are inputs of the block, so a run with new data compiles
+nothing.  A block is built again only when the structure changes, and the provenance says when and why:
+another partition, another trajectory kind or smoothness, or a static-LU row order that does not serve the
+new data (its growth factor exceeds ``MAX_GROWTH``).  A step that fails in the block is re-run by the
+fallback plan (the Python loop), which reports where and why.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from servocon.formulations.base import exogenous_function
+from servocon.routes.base import Plan, needed_rank, progress_bar
+from servocon.routes.stepping import FormulationCache, finish, rest_history, warn_high_index
+from servocon.singularity import check_start
+from servocon.solvers import compiled as blocks
+from servocon.solvers.base import SolverOutput, SolverStats
+from servocon.solvers.bdf import BDF, bdf_coefficients
+from servocon.solvers.compiled_step import StepEquations, history_depth
+from servocon.solvers.static_lu import MAX_GROWTH, growth_factor
+
+# Steps from which compiling to machine code (0.5-2 s) pays off by default.
+JIT_MIN_STEPS = 200_000
+
+
+class CompiledStepFailure(Exception):
+    """A step in a compiled block did not converge (the fallback plan re-runs and explains it)."""
+
+
+class CompiledPlan(Plan):
+    """Fixed-step BDF-k in compiled blocks; ``fallback``: the plan that re-runs a failed or off-grid solve."""
+
+    route = "compiled"
+
+    def __init__(self, problem, analysis, options, fallback: Plan):
+        super().__init__(problem, analysis, options)
+        self.method = options.method or "euler"
+        self.order = 1 if self.method == "euler" else int(self.method[3:])
+        self.depth = history_depth(self.order)
+        self.fallback = fallback
+        # True: CasADi's virtual machine; "jit": machine code; None: machine code when it pays or is cached.
+        self.jit = {"jit": True, True: False}.get(options.compiled)
+        self.formulations = FormulationCache(problem, analysis, options.formulation, options.partition)
+        self._equations: dict = {}  # partition -> (StepEquations, step Jacobian)
+        self._loops: dict = {}  # (partition, trajectory structure) -> CompiledLoop
+        self.last_block = None  # what the last run did with its block, for the provenance
+        # Build the block for the prepared data now: runs then only fill in data.
+        solved, _ = self._smoothness(problem)
+        self._setup(solved, None, *self.time_span(solved))
+
+    # -- structure ------------------------------------------------------------------------------------
+    def _step_equations(self, form):
+        key = form.actuated
+        if key not in self._equations:
+            template = form.template
+            eq = StepEquations.build(
+                template.residual, template.n, template.n_exogenous, template.n_parameters, self.order, self.depth
+            )
+            self._equations[key] = (eq, _step_jacobian(template))
+        return self._equations[key]
+
+    def _loop(self, form, trajectory, eq, pivots, scaled_jacobian, steps: int):
+        """The block of this structure, built on first use or when its row order does not serve these data."""
+        key = (form.actuated, trajectory.structure)
+        loop = self._loops.get(key)
+        if loop is not None:
+            if loop.pivots is None or loop.pivots == pivots:
+                return loop, "reused"
+            growth = growth_factor(scaled_jacobian, loop.pivots)
+            if growth <= MAX_GROWTH:
+                return loop, "reused"
+            why = (
+                f"rebuilt: the static-LU row order {list(loop.pivots)} has growth factor {growth:.1e} > "
+                f"{MAX_GROWTH:.0e} on these data; new row order {list(pivots)}"
+            )
+        else:
+            why = "built for this structure (formulation, partition, trajectory kind and smoothness)"
+        jit = self.jit
+        if jit is None and steps >= JIT_MIN_STEPS:
+            jit = True
+        exogenous = trajectory.symbolic_template(2)  # (t, trajectory data) -> w, or None: w given
+        n_trajectory = exogenous.size1_in(1) if exogenous is not None else 0
+        before = blocks.compilations()
+        loop = blocks.compiled_block(eq, pivots, exogenous, n_trajectory, jit=jit)
+        if blocks.compilations() == before:
+            why += " (from the cache)"
+        self._loops[key] = loop
+        return loop, why
+
+    # -- a run ------------------------------------------------------------------------------------------
+    def _setup(self, problem, initial_state, t0, t_end):
+        """Everything before the block runs: start, formulation, history, scales and the block."""
+        dt, k = self.options.dt, self.order
+        steps = int(round((t_end - t0) / dt))
+        if abs(t0 + steps * dt - t_end) > 1e-9 * dt or steps < self.depth:
+            return None  # t_end off the grid: the Python loop handles the short last step
+        init = self.initial_state(problem, t0, initial_state)
+        form = self.formulations.for_run(problem, init.q, bind=False)
+        check_start(problem, needed_rank(self.analysis, form.name), t0, init.q, form.actuated)
+        warn_high_index(problem, form)
+        x0 = form.assemble(init.q, init.v, init.u, init.a)
+        head_t, head_x = [t0], [x0]
+        if initial_state is None and t0 <= problem.trajectory.t_start:
+            history = np.array([x0] * self.depth)  # at rest before t0: the exact past (see rest_history)
+        else:
+            # Starting steps as the Python method takes them, until the predictor has its history.
+            form = form.bind(problem)
+            solver = BDF(form.system, t0, x0, t_end, dt, order=k, past=rest_history(x0, 0))
+            for _ in range(self.depth - 1):
+                solver.step()
+            head_t, head_x = list(solver.times), list(solver.states)
+            history = np.array(head_x[::-1][: self.depth])
+        start_index = len(head_t)
+        times = t0 + dt * np.arange(start_index, steps + 1)
+        trajectory = problem.trajectory
+        eq, jacobian = self._step_equations(form)
+        w1 = exogenous_function(problem)(times[:1])[0]
+        alpha0 = float(bdf_coefficients(k)[0])
+        J = np.array(jacobian(history[0], alpha0 / dt, w1, problem.parameter_vector))
+        scaling = blocks.step_scales(J, history)
+        scaled = scaling.rows[:, None] * J * scaling.columns[None, :]
+        loop, block = self._loop(form, trajectory, eq, scaling.pivots, scaled, steps)
+        data = np.concatenate([problem.parameter_vector, scaling.rows, scaling.columns])
+        return form, loop, block, history, times, data, (head_t, head_x)
+
+    def _solve(self, problem, initial_state, progress, start):
+        t0, t_end = self.time_span(problem)
+        setup = self._setup(problem, initial_state, t0, t_end)
+        if setup is None:
+            return self.fallback._solve(problem, initial_state, progress, start)
+        form, loop, block, history, times, data, (head_t, head_x) = setup
+        bar, update = progress_bar(progress, t0, t_end)
+        loop_start = time.perf_counter()
+        try:
+            run = blocks.run_blocks(
+                loop,
+                history,
+                times,
+                self.options.dt,
+                data,
+                problem.trajectory.data(),
+                exogenous_function(problem),
+                None if update is None else (lambda done: update(times[done - 1])),
+            )
+        finally:
+            if bar is not None:
+                bar.close()
+        self.loop_seconds = time.perf_counter() - loop_start
+        if not np.all(run.errors <= blocks.FAILURE_RESIDUAL):
+            failed = int(np.argmax(~(run.errors <= blocks.FAILURE_RESIDUAL)))
+            result, terms = self.fallback._solve(problem, initial_state, progress, start)
+            result.provenance["compiled"] = (
+                f"a compiled step failed at t = {times[failed]:.6g} s (backward error {run.errors[failed]:.1e}); "
+                f"the Python loop re-ran the solve"
+            )
+            return result, terms
+        output = SolverOutput(
+            t=np.concatenate([head_t, times]),
+            x=np.vstack([np.array(head_x), run.x]),
+            stats=SolverStats(
+                steps=len(times) + len(head_t) - 1,
+                jacobian_evaluations=int(run.jacobians.sum()),
+                wall_time=self.loop_seconds,
+            ),  # compiled Newton iterations are not counted
+            compiled="machine code" if loop.machine_code else "CasADi virtual machine",
+        )
+        output.details = {"block": block}
+        return finish(self, problem, form, output, start, t0, t_end)
+
+
+def _step_jacobian(template) -> ca.Function:
+    """``(x, a0, w, p) -> dF(x, a0 x, w, p)/dx``: the unscaled step Jacobian the scales are taken from."""
+    n, n_w = template.n, template.n_exogenous
+    x, a0, w = ca.SX.sym("x", n), ca.SX.sym("a0"), ca.SX.sym("w", n_w)
+    p = ca.SX.sym("p", template.n_parameters)
+    G = template.residual(x, a0 * x, w, p)
+    return ca.Function("step_jacobian", [x, a0, w, p], [ca.jacobian(G, x)])

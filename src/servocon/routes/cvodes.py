@@ -1,0 +1,70 @@
+"""The adaptive orthogonal route: ODE (13) integrated by SUNDIALS CVODES with error control
+(:mod:`servocon.solvers.sundials`), output every ``dt``; orthogonal realization only."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from servocon.exceptions import ConvergenceError, OptionError, RealizationError
+from servocon.postprocess import build_result
+from servocon.routes.base import Plan, output_grid
+from servocon.singularity import check_along, check_start
+from servocon.solvers.base import SolverStats
+
+
+class CvodesPlan(Plan):
+    """ODE (13) by CVODES."""
+
+    route = "cvodes"
+
+    def __init__(self, problem, analysis, options):
+        super().__init__(problem, analysis, options)
+        if options.formulation != "ode":
+            raise OptionError("method='cvodes' integrates ODE (13): use formulation='ode' (orthogonal realization).")
+        if analysis.realization != "orthogonal":
+            raise RealizationError(
+                f"method='cvodes' integrates ODE (13), which needs orthogonal realization; '{problem.name}' has "
+                f"{analysis.realization} realization. Use formulation='projection' or 'flat'."
+            )
+
+    def _solve(self, problem, initial_state, progress, start):
+        from servocon.solvers.sundials import explain_cvodes_failure, integrate_ode, saddle_point_solution
+
+        analysis, options = self.analysis, self.options
+        t0, t_end = self.time_span(problem)
+        times = output_grid(t0, t_end, options.dt)
+        init = self.initial_state(problem, t0, initial_state)
+        check_start(problem, analysis.m, t0, init.q)  # a singular Y at t0 would make CVODES fail with a NaN
+        x0 = np.concatenate([init.q, init.v])
+        try:
+            X, cvodes = integrate_ode(problem, times, x0, options.rtol, options.atol)
+        except ConvergenceError as failure:
+            explain_cvodes_failure(
+                problem, analysis.m, analysis.internal_dynamics, times, x0, options.rtol, options.atol, failure
+            )
+            raise
+        self.loop_seconds = cvodes["integration_seconds"]
+        f = problem.n_coordinates
+        Q, V = X[:, :f], X[:, f:]
+        Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
+        check_along(problem, times, Q, H, M, B, analysis.m, ())
+        reference = problem.trajectory.derivatives(times, 2)
+        A, U = saddle_point_solution(M, k, g, B, H, h, reference[2])
+        if not all(np.all(np.isfinite(a)) for a in (Q, V, U)):
+            raise ConvergenceError("CVODES returned non-finite values; tighten rtol/atol or check the model.")
+        stats = SolverStats(
+            steps=int(cvodes.get("nsteps", 0)),
+            rejected_steps=int(cvodes.get("netfails", 0)),
+            newton_iterations=int(cvodes.get("nniters", 0)),
+            newton_failures=int(cvodes.get("nncfails", 0)),
+            jacobian_evaluations=int(cvodes.get("n_call_jacF", 0)),
+            wall_time=time.perf_counter() - start,
+        )
+        info = self.provenance(
+            problem, "cvodes", t0, t_end, adaptive=True, rtol=options.rtol, atol=options.atol, index=1,
+            integration_seconds=cvodes["integration_seconds"],
+        )  # fmt: skip
+        result = build_result(problem, times, Q, V, U, stats, info, (Phi[..., 0], H, h[..., 0], A), reference)
+        return result, (M, k, g, B)

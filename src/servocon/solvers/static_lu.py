@@ -1,0 +1,172 @@
+"""LU factorization with a row order fixed in advance, unrolled into straight-line CasADi code.
+
+A fresh Newton step of the compiled loop factorizes its step Jacobian; with a sparse LU whose row order
+(partial pivoting on the Jacobian at the first step) is fixed when the loop is built, the factorization has
+no index arithmetic and no branches, and CasADi compiles it to straight-line code.  No pivot is checked at
+run time: callers test the result (backward error) and fall back to a pivoting solver.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+from scipy.linalg import lu_factor
+
+# The unrolled LU is used while a factorization, an inverse and two solves take at most this many
+# multiply-adds (StaticLU.count); beyond, building the straight-line code (in Python, at every solve: it
+# is part of the cache key) and compiling it cost more than it saves (serial-arm n = 10: 27,000, 0.7 s).
+# Measured on the crane (n = 11, 52 nonzeros, 1,100): a fresh Newton step took 0.36 us against 1.03 us
+# with the sparse QR, which refactorizes at every iteration.
+LU_MAX_OPERATIONS = 5_000
+
+_FACTORIZATIONS: dict[tuple, StaticLU | None] = {}
+
+
+def _elimination(sparsity: ca.Sparsity, pivots) -> tuple[list[tuple[int, int, tuple[int, ...]]], int] | None:
+    """Gaussian elimination of ``A[pivots, :]`` on index sets: ``(k, i, columns)`` for each row ``i``
+    that pivot row ``k`` eliminates, with the columns ``j > k`` it updates, and the nonzeros of ``L`` and
+    ``U``; None for a structurally zero pivot.  Both the operation count and the SX factorization of
+    :class:`StaticLU` replay it."""
+    n = sparsity.size1()
+    pattern = [set() for _ in range(n)]
+    for r, c in zip(*sparsity.get_triplet(), strict=True):
+        pattern[r].add(c)
+    rows = [set(pattern[r]) for r in pivots]
+    schedule = []
+    for k in range(n):
+        if k not in rows[k]:
+            return None
+        right = tuple(sorted(j for j in rows[k] if j > k))
+        for i in range(k + 1, n):
+            if k in rows[i]:
+                rows[i].discard(k)
+                rows[i].update(right)
+                schedule.append((k, i, right))
+    return schedule, len(schedule) + sum(len(row) for row in rows)
+
+
+class StaticLU:
+    """LU factorization of matrices of one sparsity pattern with a fixed row order, as SX expressions.
+
+    ``factor(A) -> F`` (the nonzeros of ``L`` and ``U`` of ``A[pivots, :]``, one vector), ``solve(F, b)``
+    and ``inverse(F)``.  Elimination follows the sparsity, so the code has the operations of a sparse
+    LU and no index arithmetic.  The row order is chosen once (see :func:`static_pivots`); no pivot is
+    checked at run time: callers test the result (backward error) and fall back to a pivoting solver.
+    """
+
+    def __init__(self, sparsity: ca.Sparsity, pivots):
+        elimination = _elimination(sparsity, pivots)
+        if elimination is None:
+            raise ValueError("structurally zero pivot for this row order")
+        schedule, _ = elimination
+        n = sparsity.size1()
+        A = ca.SX.sym("A", sparsity)
+        rows_of = [dict() for _ in range(n)]
+        for r, c in zip(*sparsity.get_triplet(), strict=True):
+            rows_of[r][c] = A[r, c]
+        rows = [rows_of[r] for r in pivots]  # row k of the permuted matrix: {column: value}
+        lower = [dict() for _ in range(n)]
+        for k, i, right in schedule:
+            factor = rows[i].pop(k) / rows[k][k]
+            lower[i][k] = factor
+            for j in right:
+                rows[i][j] = rows[i][j] - factor * rows[k][j] if j in rows[i] else -factor * rows[k][j]
+        self.n = n
+        self._lower = [sorted(row) for row in lower]
+        self._upper = [sorted(row) for row in rows]
+        values = [lower[i][k] for i in range(n) for k in self._lower[i]]
+        values += [rows[i][j] for i in range(n) for j in self._upper[i]]
+        self.size = len(values)
+        self._pivots = list(pivots)
+        self.factor = ca.Function("lu_factor", [A], ca.cse([ca.vertcat(*values)]))
+        F, b = ca.SX.sym("F", self.size), ca.SX.sym("b", n)
+        self.solve = ca.Function("lu_solve", [F, b], ca.cse([self._substitute(F, b)]))
+        self.inverse = ca.Function(
+            "lu_inverse", [F], ca.cse([ca.horzcat(*(self._substitute(F, ca.DM.eye(n)[:, j]) for j in range(n)))])
+        )
+
+    def _substitute(self, F, b):
+        n, position = self.n, 0
+        lower = []
+        for i in range(n):
+            lower.append({k: F[position + t] for t, k in enumerate(self._lower[i])})
+            position += len(self._lower[i])
+        upper = []
+        for i in range(n):
+            upper.append({j: F[position + t] for t, j in enumerate(self._upper[i])})
+            position += len(self._upper[i])
+        y = [b[r] for r in self._pivots]
+        for i in range(n):
+            for k, factor in lower[i].items():
+                y[i] = y[i] - factor * y[k]
+        x = [None] * n
+        for i in range(n - 1, -1, -1):
+            total = y[i]
+            for j, u in upper[i].items():
+                if j != i:
+                    total = total - u * x[j]
+            x[i] = total / upper[i][i]
+        return ca.vertcat(*x)
+
+    @property
+    def operations(self) -> int:
+        return self.factor.n_instructions() + self.solve.n_instructions()
+
+    @staticmethod
+    def count(sparsity: ca.Sparsity, pivots) -> int | None:
+        """Multiply-adds of one factorization, an inverse and two solves, from the sparsity alone;
+        None for a structurally zero pivot."""
+        elimination = _elimination(sparsity, pivots)
+        if elimination is None:
+            return None
+        schedule, solve = elimination  # a solve takes one multiply-add per nonzero of L and U
+        factor = sum(1 + len(right) for _, _, right in schedule)
+        return factor + (sparsity.size1() + 2) * solve
+
+    @classmethod
+    def maybe(cls, sparsity: ca.Sparsity, pivots) -> StaticLU | None:
+        """The LU, or None where it does not pay (too many operations: see LU_MAX_OPERATIONS) or this
+        row order has a structurally zero pivot.  Built once per pattern and row order (building the
+        crane's took 36 ms, most of a warm solve's setup)."""
+        if pivots is None:
+            return None
+        key = (sparsity.size1(), tuple(sparsity.colind()), tuple(sparsity.row()), tuple(pivots))
+        if key not in _FACTORIZATIONS:
+            operations = cls.count(sparsity, pivots)
+            usable = operations is not None and operations <= LU_MAX_OPERATIONS
+            _FACTORIZATIONS[key] = cls(sparsity, pivots) if usable else None
+        return _FACTORIZATIONS[key]
+
+
+def static_pivots(J: np.ndarray) -> tuple[int, ...]:
+    """The row order of LU with partial pivoting of ``J`` (``J[order] = L U``)."""
+    n = J.shape[0]
+    _, swaps = lu_factor(J, check_finite=False)
+    order = list(range(n))
+    for i, j in enumerate(swaps):
+        order[i], order[j] = order[j], order[i]
+    return tuple(order)
+
+
+# A fixed row order is kept for new data while the LU it gives grows the entries by at most this much (the
+# growth factor max |U| / max |A| of partial pivoting is <= 2^(n-1) in theory and small in practice; beyond
+# this the factors lose more digits than the Newton tests allow).
+MAX_GROWTH = 1e6
+
+
+def growth_factor(A: np.ndarray, pivots) -> float:
+    """``max |U| / max |A|`` of Gaussian elimination on ``A[pivots, :]`` without further pivoting; inf for
+    a zero or non-finite pivot.  Tells whether a row order chosen on other data still serves ``A``."""
+    U = np.array(A, dtype=float)[list(pivots), :]
+    scale = np.max(np.abs(U))
+    if not np.isfinite(scale) or scale == 0:
+        return np.inf
+    n = U.shape[0]
+    for k in range(n - 1):
+        pivot = U[k, k]
+        if pivot == 0 or not np.isfinite(pivot):
+            return np.inf
+        U[k + 1 :, k:] -= np.outer(U[k + 1 :, k] / pivot, U[k, k:])
+    if U[n - 1, n - 1] == 0 or not np.all(np.isfinite(U)):
+        return np.inf
+    return float(np.max(np.abs(U)) / scale)
