@@ -330,7 +330,8 @@ def three_mass_too_rough():
         (["solve", "arm", "--method", "rk4"], 2, "Unknown method 'rk4'"),  # OptionError
         (["analyze", "nope"], 3, "Unknown model 'nope'"),  # ModelError
         (["solve", "crane2d", "--formulation", "ode"], 5, "needs orthogonal realization"),  # RealizationError
-        (["solve", "crane2d", "--dt", "0.5", "--no-progress"], 7, "Newton did not converge"),  # ConvergenceError
+        # ConvergenceError: BDF2 at dt = 0.5 s (backward Euler converges there, to a result its check fails)
+        (["solve", "crane2d", "--dt", "0.5", "--method", "bdf2", "--no-progress"], 7, "Newton did not converge"),
     ],
 )
 def test_real_failures_exit_with_their_codes(args, code, expected):

@@ -373,7 +373,7 @@ def test_crane_rope_reaching_zero_length_names_time_and_configuration():
     with pytest.raises(ModelError) as caught:
         undeclared.solve(formulation="coordinates")
     message = str(caught.value)
-    assert "mass matrix M of 'crane2d' is singular at t = 3.0" in message
+    assert "mass matrix M of 'crane2d' is singular at t = 3" in message
     assert "the direction of theta carries no inertia" in message and "q = [5.0, 0.0, " in message
 
 

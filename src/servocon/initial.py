@@ -234,3 +234,51 @@ def consistent_initial_state(problem, t0: float, index: int, q=None, v=None) -> 
             f"{residuals[worst]:.2e} (relative); the derivative array is ill-conditioned at t0 = {t0} s."
         )
     return InitialState(float(t0), q0, v0, u0, accelerations(problem, q0, v0, u0), residuals, full(outcome.x))
+
+
+# Newton iterations of a rest start from a nearby equilibrium (quadratic convergence: 3-5 suffice), and its
+# stopping test: the increment at rounding level, relative to 1 + |z|.
+REST_ITERATIONS = 12
+REST_TOL = 4 * np.finfo(float).eps
+
+
+def at_rest(problem, t0: float, index: int) -> bool:
+    """The prescribed motion rests at ``t0`` (``y~`` constant there up to the ``index``-th derivative, as before a
+    rest-to-rest maneuver): a start from rest is then a static equilibrium, at rest before ``t0`` too."""
+    d = problem.trajectory.derivatives(np.array([float(t0)]), max(index, 1))
+    return bool(np.all(d[1:] == 0.0))
+
+
+def rest_start(problem, t0: float, q_guess, u_guess) -> InitialState | None:
+    """The consistent state at ``t0`` of a motion that rests there: the static equilibrium ``Phi(q) = y~(t0)``,
+    ``g(q, 0) - k(q, 0) + B(q) u = 0``, ``v = 0``, by Newton from the nearby equilibrium ``(q_guess, u_guess)``
+    to rounding level; None where Newton does not converge or leaves the guess's branch (the caller then
+    computes :func:`consistent_initial_state`).  Every start from rest goes through this last Newton, so
+    that starts computed from different guesses agree to rounding."""
+    residual, jacobian = problem.compiled.static_equations
+    p = problem.parameter_vector
+    y0 = problem.trajectory(np.array([float(t0)]))[0]
+    f = problem.n_coordinates
+    z = np.concatenate([q_guess, u_guess]).astype(float)
+    start = z.copy()
+    for _ in range(REST_ITERATIONS):
+        F = np.array(residual(z, y0, p)).ravel()
+        try:
+            dz = np.linalg.solve(np.array(jacobian(z, y0, p)), -F)
+        except np.linalg.LinAlgError:
+            return None
+        z = z + dz
+        if not np.all(np.isfinite(z)):
+            return None
+        if np.max(np.abs(dz) / (1 + np.abs(z))) <= REST_TOL:
+            break
+    else:
+        return None
+    if np.max(np.abs(z[:f] - start[:f])) >= CORRECTOR_MAX_MOVE:
+        return None  # another branch of equilibria: the full search decides
+    q, u = z[:f], z[f:]
+    v = np.zeros(f)
+    residuals = constraint_residuals(problem, t0, q, v, u)
+    if max(residuals.values()) > CONSISTENCY_RTOL:
+        return None
+    return InitialState(float(t0), q, v, u, accelerations(problem, q, v, u), residuals, np.zeros(0))

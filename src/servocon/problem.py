@@ -150,6 +150,23 @@ class ServoConstraintProblem:
         """The same problem with another prescribed motion."""
         return self._replace(trajectory=trajectory, default_t_end=default_t_end)
 
+    def _with_data(self, parameters=None, trajectory=None) -> ServoConstraintProblem:
+        """This problem with other parameter values (checked against the model's names and bounds) and/or
+        another trajectory, made without the checks of a new problem at the nominal configuration (those of
+        :meth:`with_parameters`): for many runs of one plan, whose every run checks its start and its motion."""
+        view = object.__new__(ServoConstraintProblem)
+        view.__dict__.update({k: v for k, v in self.__dict__.items() if k not in ("_smoothness_views", "_validated")})
+        view._analysis, view._starts = None, {}
+        if parameters:
+            view.parameters = self.model.parameter_values({**self.parameters, **parameters})
+            view.parameter_vector = np.array([view.parameters[s.name] for s in self.model.parameters], dtype=float)
+        if trajectory is not None:
+            if not isinstance(trajectory, Trajectory) or trajectory.n_outputs != self.n_inputs:
+                return self._replace(trajectory=trajectory, parameters=view.parameters)  # its errors
+            view.trajectory = trajectory
+            view.default_t_end = trajectory.t_end + 0.5 * (trajectory.t_end - trajectory.t_start)
+        return view
+
     def _with_smoothness(self, smoothness: int) -> ServoConstraintProblem:
         """This problem on its own maneuver at another smoothness, for a solve: it shares the compiled
         functions and the analysis (the same model and outputs on the same maneuver) and is kept per smoothness,
@@ -157,7 +174,9 @@ class ServoConstraintProblem:
         views = self.__dict__.setdefault("_smoothness_views", {})
         key = (id(self.trajectory), smoothness)
         if key not in views:
-            view = self._replace(trajectory=self.trajectory.with_smoothness(smoothness))
+            # The same maneuver and data: the checks of a new problem would repeat this one's (0.8 ms per view).
+            view = self._with_data(trajectory=self.trajectory.with_smoothness(smoothness))
+            view.default_t_end = self.default_t_end
             view._analysis = self.analysis()
             views[key] = (self.trajectory, view)  # the trajectory is kept so that its id is not reused
         return views[key][1]

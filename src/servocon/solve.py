@@ -18,7 +18,7 @@ from servocon.routes.cvodes import CvodesPlan
 from servocon.routes.derivative_array import DerivativeArrayPlan
 from servocon.routes.python_steps import PythonStepPlan
 from servocon.solvers.newton import NewtonOptions
-from servocon.validation import check_solve_options, keyword_options
+from servocon.validation import check_initial_state, check_solve_options, flag, keyword_options
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
 FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
@@ -70,11 +70,10 @@ def _prepare(
         raise OptionError(f"verify must be True or False, got {verify!r}.")
     formulation = problem.default_formulation if formulation is None else formulation
     partition = None if partition is None else tuple(partition)
-    key = (formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis,
-           verify)  # fmt: skip
+    key = (formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis)
     plans = problem._plans
     if key in plans:
-        return plans[key]
+        return plans[key] if plans[key].options.verify == verify else plans[key].with_verify(verify)
     analysis = problem.analysis()
     require_certain(analysis, trust_analysis)
     if formulation == "auto":
@@ -208,13 +207,36 @@ def solve(
         the outcome in ``result.verification``; a failed check warns with a
         :class:`~servocon.exceptions.VerificationWarning`.  ``False`` skips it.
     """
-    check_solve_options(
-        problem, FORMULATIONS, METHODS, formulation=formulation, method=method, dt=dt, t_end=t_end,
-        partition=partition, initial_state=initial_state, adaptive=adaptive, rtol=rtol, atol=atol, newton=newton,
-        progress=progress, compiled=compiled,
-    )  # fmt: skip
+    options = (formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled)
+    if not _validated(problem, options):
+        check_solve_options(
+            problem, FORMULATIONS, METHODS, formulation=formulation, method=method, dt=dt, t_end=t_end,
+            partition=partition, initial_state=initial_state, adaptive=adaptive, rtol=rtol, atol=atol,
+            newton=newton, progress=progress, compiled=compiled,
+        )  # fmt: skip
+        try:
+            problem.__dict__.setdefault("_validated", set()).add(_hashable(options))
+        except TypeError:
+            pass  # an unhashable option that passed the checks is checked again next time
+    else:
+        flag("progress", progress, allow_none=True)
+        if initial_state is not None:
+            check_initial_state(problem, initial_state)
     plan = _prepare(
         problem, formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis,
         verify,
     )  # fmt: skip
     return plan.run_on(plan.adopt(problem), initial_state, verify, progress)
+
+
+def _hashable(options: tuple):
+    """The options as a set key: exact types and values (``1`` and ``True`` are different options here)."""
+    return tuple((type(value).__name__, tuple(value) if isinstance(value, list) else value) for value in options)
+
+
+def _validated(problem, options: tuple) -> bool:
+    """These options were checked for this problem already (a warm solve skips the checks: ~1 ms)."""
+    try:
+        return _hashable(options) in problem.__dict__.get("_validated", ())
+    except TypeError:  # unhashable: not seen; the checks explain what is wrong with it
+        return False

@@ -12,6 +12,7 @@ reuse them, while the rank of ``Y`` is checked along every run (:func:`servocon.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import sys
 import time
@@ -23,7 +24,7 @@ import numpy as np
 
 from servocon import smoothness
 from servocon.exceptions import OptionError, ServoconError, TrajectoryError, VerificationWarning
-from servocon.initial import consistent_initial_state
+from servocon.initial import at_rest, consistent_initial_state, rest_start
 from servocon.result import Result
 from servocon.validation import time_grid
 from servocon.validity import check_prescribed_conditions
@@ -68,6 +69,7 @@ class Plan(ABC):
     """A prepared solve of one problem structure.  Subclasses implement :meth:`_solve`."""
 
     route: str = "plan"
+    rest_starts: bool = False  # see initial_state
 
     def __init__(self, problem, analysis, options: SolveOptions):
         self.problem = problem
@@ -75,6 +77,12 @@ class Plan(ABC):
         self.options = options
         self.formulation = options.formulation
         self.loop_seconds = 0.0  # the time-stepping loop of the last run
+
+    def with_verify(self, verify: bool) -> Plan:
+        """This plan (sharing everything it built) with another default for ``run(verify=...)``."""
+        other = copy.copy(self)
+        other.options = dataclasses.replace(self.options, verify=verify)
+        return other
 
     # -- running ---------------------------------------------------------------------------------------
     def run(self, parameters=None, trajectory=None, initial_state=None, verify=None, progress=None) -> Result:
@@ -98,7 +106,7 @@ class Plan(ABC):
         """Many runs of this plan: ``parameter_sets`` (dicts) and/or ``trajectories`` (lists of equal length,
         or one of them None).  With ``summary`` (default) each run gives a :class:`RunSummary` and a failed
         run is a summary with its error; otherwise the Results (a failure raises)."""
-        sets, maneuvers = _pair(parameter_sets, trajectories)
+        sets, maneuvers = pair_runs(parameter_sets, trajectories)
         out = []
         for parameters, trajectory in zip(sets, maneuvers, strict=True):
             start = time.perf_counter()
@@ -152,10 +160,20 @@ class Plan(ABC):
         return t0, t_end
 
     def initial_state(self, problem, t0: float, initial_state):
-        if initial_state is None:
-            return problem.consistent_start(t0, self.analysis.index)
-        q, v = initial_state
-        return consistent_initial_state(problem, t0, self.analysis.index, q, v)
+        """The consistent state at ``t0``: from ``initial_state`` (``(q0, v0)``), else from rest.  Routes that
+        step from the state alone (:attr:`rest_starts`) take a start from rest as the static equilibrium, by
+        Newton from the prepared problem's (:func:`~servocon.initial.rest_start`): a new parameter set then
+        costs a few Newton iterations, not the search on the derivative array."""
+        index = self.analysis.index
+        if initial_state is not None:
+            q, v = initial_state
+            return consistent_initial_state(problem, t0, index, q, v)
+        if self.rest_starts and at_rest(problem, t0, index):
+            guess = self.problem.consistent_start(t0, index)  # computed once (per t0) for the plan's problem
+            state = rest_start(problem, t0, guess.q, guess.u)
+            if state is not None:
+                return state
+        return problem.consistent_start(t0, index)
 
     def provenance(self, problem, method, t0: float, t_end: float, **details) -> dict:
         from servocon.postprocess import provenance
@@ -164,7 +182,7 @@ class Plan(ABC):
         return provenance(problem, self.formulation, method, self.options.dt, t0, t_end, **details)
 
 
-def _pair(parameter_sets, trajectories) -> tuple[list, list]:
+def pair_runs(parameter_sets, trajectories) -> tuple[list, list]:
     if parameter_sets is None and trajectories is None:
         raise OptionError("run_many needs parameter_sets, trajectories or both.")
     sets = list(parameter_sets) if parameter_sets is not None else None

@@ -16,7 +16,9 @@ import casadi as ca
 import numpy as np
 
 from servocon.formulations.base import exogenous_function
+from servocon.initial import at_rest
 from servocon.routes.base import Plan, needed_rank, progress_bar
+from servocon.routes.many import run_many_compiled
 from servocon.routes.stepping import FormulationCache, finish, rest_history, warn_high_index
 from servocon.singularity import check_start
 from servocon.solvers import compiled as blocks
@@ -27,6 +29,8 @@ from servocon.solvers.static_lu import MAX_GROWTH, growth_factor
 
 # Steps from which compiling to machine code (0.5-2 s) pays off by default.
 JIT_MIN_STEPS = 200_000
+# Data sets whose setup (start, scales, history) a plan keeps.
+KEPT_SETUPS = 8
 
 
 class CompiledStepFailure(Exception):
@@ -37,6 +41,7 @@ class CompiledPlan(Plan):
     """Fixed-step BDF-k in compiled blocks; ``fallback``: the plan that re-runs a failed or off-grid solve."""
 
     route = "compiled"
+    rest_starts = True
 
     def __init__(self, problem, analysis, options, fallback: Plan):
         super().__init__(problem, analysis, options)
@@ -49,9 +54,11 @@ class CompiledPlan(Plan):
         self.formulations = FormulationCache(problem, analysis, options.formulation, options.partition)
         self._equations: dict = {}  # partition -> (StepEquations, step Jacobian)
         self._loops: dict = {}  # (partition, trajectory structure) -> CompiledLoop
+        self._setups: dict = {}  # (problem, t0, t_end) -> what _setup computed for those data
         self.last_block = None  # what the last run did with its block, for the provenance
         # Build the block for the prepared data now: runs then only fill in data.
         solved, _ = self._smoothness(problem)
+        self.problem_trajectory_structure = solved.trajectory.structure
         self._setup(solved, None, *self.time_span(solved))
 
     # -- structure ------------------------------------------------------------------------------------
@@ -106,7 +113,7 @@ class CompiledPlan(Plan):
         warn_high_index(problem, form)
         x0 = form.assemble(init.q, init.v, init.u, init.a)
         head_t, head_x = [t0], [x0]
-        if initial_state is None and t0 <= problem.trajectory.t_start:
+        if initial_state is None and at_rest(problem, t0, self.analysis.index):
             history = np.array([x0] * self.depth)  # at rest before t0: the exact past (see rest_history)
         else:
             # Starting steps as the Python method takes them, until the predictor has its history.
@@ -129,9 +136,23 @@ class CompiledPlan(Plan):
         data = np.concatenate([problem.parameter_vector, scaling.rows, scaling.columns])
         return form, loop, block, history, times, data, (head_t, head_x)
 
+    def _cached_setup(self, problem, initial_state, t0, t_end):
+        """:meth:`_setup`, kept for the last few data sets started from rest (a warm call repeats nothing)."""
+        if initial_state is not None:
+            return self._setup(problem, initial_state, t0, t_end)
+        key = (id(problem), t0, t_end)
+        kept = self._setups.get(key)
+        if kept is not None and kept[0] is problem:
+            return kept[1]
+        setup = self._setup(problem, initial_state, t0, t_end)
+        if len(self._setups) >= KEPT_SETUPS:
+            self._setups.pop(next(iter(self._setups)))
+        self._setups[key] = (problem, setup)  # the problem is kept so that its id is not reused
+        return setup
+
     def _solve(self, problem, initial_state, progress, start):
         t0, t_end = self.time_span(problem)
-        setup = self._setup(problem, initial_state, t0, t_end)
+        setup = self._cached_setup(problem, initial_state, t0, t_end)
         if setup is None:
             return self.fallback._solve(problem, initial_state, progress, start)
         form, loop, block, history, times, data, (head_t, head_x) = setup
@@ -172,6 +193,13 @@ class CompiledPlan(Plan):
         )
         output.details = {"block": block}
         return finish(self, problem, form, output, start, t0, t_end)
+
+    def run_many(self, parameter_sets=None, trajectories=None, summary: bool = True, verify=None) -> list:
+        """As :meth:`Plan.run_many`; with summaries and without verification the runs go through the block
+        mapped over batches of data sets (:mod:`servocon.routes.many`)."""
+        if not summary:
+            return super().run_many(parameter_sets, trajectories, summary, verify)
+        return run_many_compiled(self, parameter_sets, trajectories, verify)
 
 
 def _step_jacobian(template) -> ca.Function:

@@ -9,6 +9,7 @@ run binds it to its data.
 from __future__ import annotations
 
 from servocon.exceptions import ConvergenceError
+from servocon.initial import at_rest
 from servocon.routes.base import Plan, needed_rank, progress_bar
 from servocon.routes.stepping import (
     FormulationCache,
@@ -26,6 +27,7 @@ class PythonStepPlan(Plan):
     """BDF-k or Radau IIA in a Python loop over the steps."""
 
     route = "python"
+    rest_starts = True
 
     def __init__(self, problem, analysis, options):
         super().__init__(problem, analysis, options)
@@ -42,7 +44,7 @@ class PythonStepPlan(Plan):
         warn_high_index(problem, form)
         x0 = form.assemble(init.q, init.v, init.u, init.a)
         extra = {}
-        if self.solver_class is BDF and initial_state is None and t0 <= problem.trajectory.t_start:
+        if self.solver_class is BDF and initial_state is None and at_rest(problem, t0, analysis.index):
             extra["past"] = rest_history(x0, self.solver_options["order"])
         solver = self.solver_class(
             form.system, t0, x0, t_end, options.dt, newton=options.newton, adaptive=options.adaptive,

@@ -1,0 +1,286 @@
+"""Many runs of one compiled plan at once (:meth:`CompiledPlan.run_many`): the block of steps mapped over a
+batch of data sets (CasADi ``map`` with threads), and compact summaries instead of full Results.
+
+Each batch shares the plan's block and partition; what differs per run (parameter values, maneuver, scales,
+start) are columns of the mapped block's inputs.  The starts from rest are found by one batched Newton on the
+static equilibrium, from the prepared problem's start, as :meth:`Plan.initial_state` does for one run.  A run
+that does not fit the batch (another trajectory kind or length, a start not at rest, a partition or static-LU
+row order that does not serve its data, a failed step) is run on its own by :meth:`Plan.run`, which reports
+its errors; a failed run is a summary with its error, never a lost batch.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from servocon.exceptions import ServoconError
+from servocon.formulations.base import PARTITION_RTOL
+from servocon.initial import REST_ITERATIONS, REST_TOL, at_rest
+from servocon.routes.base import RunSummary, pair_runs, summarize
+from servocon.solvers import compiled as blocks
+from servocon.solvers.bdf import bdf_coefficients
+from servocon.solvers.buffered import BufferedFunction
+from servocon.solvers.compiled_step import FRESH_AFTER_FAILURE
+from servocon.solvers.static_lu import MAX_GROWTH
+
+# Runs per mapped call: enough to share the call overhead and feed two threads, few enough that a batch's
+# arrays stay in cache (crane: 32 x 11 x 1024 states, 2.9 MB per block).
+BATCH = 32
+THREADS = 2
+
+
+@dataclass
+class _Run:
+    index: int
+    parameters: dict | None
+    trajectory: object
+    problem: object
+    t0: float
+    t_end: float
+    steps: int
+    started: float
+
+
+def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
+    """Summaries of the runs of ``plan`` (a :class:`~servocon.routes.compiled_bdf.CompiledPlan`) on the data
+    sets; see the module docstring."""
+    verify = plan.options.verify if verify is None else verify
+    sets, maneuvers = pair_runs(parameter_sets, trajectories)
+    out: list = [None] * len(sets)
+    nominal = plan._cached_setup(*_nominal(plan))
+    alone, batchable = [], []
+    for i, (parameters, trajectory) in enumerate(zip(sets, maneuvers, strict=True)):
+        started = time.perf_counter()
+        try:
+            problem = plan.problem._with_data(parameters, trajectory)
+            problem._analysis = plan.analysis
+            problem, _ = plan._smoothness(problem)
+            t0, t_end = plan.time_span(problem)
+        except ServoconError as error:
+            out[i] = RunSummary(dict(parameters or {}), error=f"{type(error).__name__}: {error}")
+            continue
+        steps = int(round((t_end - t0) / plan.options.dt))
+        run = _Run(i, parameters, trajectory, problem, t0, t_end, steps, started)
+        fits = (
+            nominal is not None
+            and not verify
+            and problem.trajectory.structure == plan.problem_trajectory_structure
+            and abs(t0 + steps * plan.options.dt - t_end) <= 1e-9 * plan.options.dt
+            and steps >= plan.depth
+            and at_rest(problem, t0, plan.analysis.index)
+        )
+        (batchable if fits else alone).append(run)
+    for start in range(0, len(batchable), BATCH):
+        alone += _run_batch(plan, nominal, batchable[start : start + BATCH], out)
+    for run in alone:
+        out[run.index] = _run_alone(plan, run, verify)
+    return out
+
+
+def _nominal(plan):
+    solved, _ = plan._smoothness(plan.problem)
+    return (solved, None, *plan.time_span(solved))
+
+
+def _run_alone(plan, run: _Run, verify) -> RunSummary:
+    try:
+        result = plan.run(run.parameters, run.trajectory, verify=verify)
+    except ServoconError as error:
+        return RunSummary(dict(run.parameters or {}), error=f"{type(error).__name__}: {error}")
+    return summarize(result, run.parameters, time.perf_counter() - run.started)
+
+
+def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
+    """Run ``runs`` through the mapped block; returns the runs that must run alone."""
+    form, loop, _, _, _, _, _ = nominal
+    S, n, depth, dt, order = len(runs), form.system.n, plan.depth, plan.options.dt, plan.order
+    f, m = form.f, form.m
+    P = np.array([run.problem.parameter_vector for run in runs])
+    start = _rest_starts(plan, runs, P)
+    if start is None:
+        return runs
+    Q0, U0 = start
+    x0 = np.array([form.assemble(q, np.zeros(f), u, np.zeros(f)) for q, u in zip(Q0, U0, strict=True)])
+    if not _partition_serves(plan, form, runs, Q0, P):
+        return runs
+    trajectories = np.array([run.problem.trajectory.data() for run in runs])
+    t1 = np.array([run.t0 + dt for run in runs])
+    w1 = np.array(_mapped(plan, "exogenous", loop.exogenous, S)(t1[None, :], trajectories.T)).T
+    alpha0 = float(bdf_coefficients(order)[0])
+    _, step_jacobian = plan._step_equations(form)
+    J = _mapped(plan, "jacobian", step_jacobian, S)(x0.T, np.full((1, S), alpha0 / dt), w1.T, P.T)
+    J = np.array(J).reshape(n, S, n).transpose(1, 0, 2)  # (S, n, n)
+    history = np.repeat(x0[:, None, :], depth, axis=1)  # at rest before t0
+    rows = np.max(np.abs(J), axis=2)
+    rows[rows == 0] = 1.0
+    rows = np.exp2(np.round(np.log2(1.0 / rows)))
+    columns = np.exp2(np.round(np.log2(_state_scales(history))))
+    scaled = rows[:, :, None] * J * columns[:, None, :]
+    if loop.pivots is not None and not np.all(_growth(scaled, loop.pivots) <= MAX_GROWTH):
+        return runs  # a row order that does not serve some run: each runs alone (and rebuilds if it must)
+    data = np.concatenate([P, rows, columns], axis=1)
+    steps = np.array([run.steps for run in runs])
+    peaks, final, failed = _march(
+        loop, history, np.array([run.t0 for run in runs]), steps, dt, data, trajectories, f, m
+    )
+    t_ends = np.array([run.t_end for run in runs])
+    Phi = np.array(_mapped(plan, "outputs", _output_function(plan), S)(final[:, :f].T, P.T)).T
+    reference = np.array([run.problem.trajectory(np.array([t]))[0] for run, t in zip(runs, t_ends, strict=True)])
+    errors = np.max(np.abs(Phi - reference), axis=1)
+    names = plan.problem.model.input_names
+    rerun = []
+    now = time.perf_counter()
+    for j, run in enumerate(runs):
+        if failed[j]:
+            rerun.append(run)  # the Python loop re-runs it and reports where and why
+            continue
+        out[run.index] = RunSummary(
+            parameters=dict(run.parameters or {}),
+            peak_inputs={name: float(peak) for name, peak in zip(names, peaks[j], strict=True)},
+            final_error=float(errors[j]),
+            verified=None,
+            wall_time=(now - runs[0].started) / S,  # the batch's time, shared
+        )
+    return rerun
+
+
+def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
+    """The mapped block from ``history`` (``S x depth x n``) over ``steps`` steps of each run: the largest
+    ``|u|`` of each run, its state after its last step and whether a step failed."""
+    S, depth, n = history.shape
+    block = _mapped_block(loop, S)
+    w0 = np.array(loop.exogenous.map(S)((t0 + dt)[None, :], trajectories.T)).T
+    H = np.ascontiguousarray(history.reshape(S, depth * n).T)
+    J = np.array(loop.jacobian.map(S)(H, w0.T, np.full((1, S), 1.0 / dt), data.T)).reshape(n, S, n).transpose(1, 0, 2)
+    try:
+        J_inv = np.linalg.inv(J)
+    except np.linalg.LinAlgError:
+        return np.zeros((S, m)), np.zeros((S, n)), np.ones(S, dtype=bool)
+    arguments = [
+        np.asfortranarray(H),
+        np.asfortranarray(np.tile(np.array([[0.0], [FRESH_AFTER_FAILURE]]), S)),
+        np.asfortranarray(J_inv.transpose(1, 0, 2).reshape(n, S * n)),
+        np.asfortranarray(np.abs(J).transpose(1, 0, 2).reshape(n, S * n)),
+        np.zeros((1, blocks.BLOCK * S), order="F"),
+        np.full((1, S), 1.0 / dt, order="F"),
+        np.asfortranarray(data.T),
+        np.asfortranarray(trajectories.T),
+    ]
+    outputs = [block.size_out(i) for i in range(block.n_out())]
+    results = [np.zeros(shape, order="F") for shape in outputs]
+    buffer, evaluate = block.buffer()
+    for i, array in enumerate(arguments):
+        buffer.set_arg(i, memoryview(array.reshape(-1, order="F")))
+    for i, array in enumerate(results):
+        buffer.set_res(i, memoryview(array.reshape(-1, order="F")))
+    peaks = np.zeros((S, m))
+    final = np.zeros((S, n))
+    failed = np.zeros(S, dtype=bool)
+    longest = int(steps.max())
+    for first in range(0, longest, blocks.BLOCK):
+        index = first + 1 + np.arange(blocks.BLOCK)  # step numbers of this block
+        arguments[4][...] = (t0[:, None] + dt * index[None, :]).reshape(1, -1)
+        evaluate()
+        if buffer.ret() != 0:
+            return peaks, final, np.ones(S, dtype=bool)
+        X = results[4].reshape(n, S, blocks.BLOCK)  # columns: run-major, then steps
+        errors = results[5].reshape(S, blocks.BLOCK)
+        used = index[None, :] <= steps[:, None]  # (S, BLOCK): the steps within each run
+        failed |= np.any(used & ~(errors <= blocks.FAILURE_RESIDUAL), axis=1)
+        U = np.abs(X[2 * f : 2 * f + m])  # (m, S, BLOCK)
+        peaks = np.maximum(peaks, np.max(np.where(used[None], U, 0.0), axis=2).T)
+        last = steps - 1 - first
+        ends = (last >= 0) & (last < blocks.BLOCK)
+        final[ends] = X[:, ends, last[ends]].T
+        for carried, result in zip(arguments[:4], results[:4], strict=True):
+            carried[...] = result
+    return peaks, final, failed
+
+
+def _rest_starts(plan, runs, P):
+    """``(Q0, U0)`` of the batch's starts from rest by batched Newton on the static equilibrium from the prepared
+    problem's start (as :func:`~servocon.initial.rest_start`), or None where one does not converge."""
+    residual, jacobian = plan.problem.compiled.static_equations
+    S, f = len(runs), plan.problem.n_coordinates
+    guess = plan.problem.consistent_start(runs[0].t0, plan.analysis.index)
+    z = np.tile(np.concatenate([guess.q, guess.u]), (S, 1))
+    y0 = np.array([run.problem.trajectory(np.array([run.t0]))[0] for run in runs])
+    F_map, J_map = _mapped(plan, "static", residual, S), _mapped(plan, "static_jacobian", jacobian, S)
+    k = z.shape[1]
+    for _ in range(REST_ITERATIONS):
+        F = np.array(F_map(z.T, y0.T, P.T)).T
+        J = np.array(J_map(z.T, y0.T, P.T)).reshape(k, S, k).transpose(1, 0, 2)
+        try:
+            dz = np.linalg.solve(J, -F[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return None
+        z = z + dz
+        if not np.all(np.isfinite(z)):
+            return None
+        if np.max(np.abs(dz) / (1 + np.abs(z))) <= REST_TOL:
+            return z[:, :f], z[:, f:]
+    return None
+
+
+def _partition_serves(plan, form, runs, Q0, P) -> bool:
+    """The prepared partition has ``det H_a != 0`` at every start (see
+    :func:`~servocon.formulations.base.choose_partition`)."""
+    if not form.actuated:
+        return True
+    outputs = _mapped(plan, "outputs_jacobian", plan.problem.compiled.outputs, len(runs))
+    H = np.array(outputs(Q0.T, np.zeros_like(Q0).T, P.T)[1])
+    m, f = form.m, form.f
+    H = H.reshape(m, len(runs), f).transpose(1, 0, 2)
+    s = np.linalg.svd(H, compute_uv=False)
+    sa = np.linalg.svd(H[:, :, list(form.actuated)], compute_uv=False)
+    return bool(np.all(sa[:, -1] > PARTITION_RTOL * s[:, 0]))
+
+
+def _growth(A: np.ndarray, pivots) -> np.ndarray:
+    """Growth factors of elimination without pivoting on each ``A[s][pivots]`` (as
+    :func:`~servocon.solvers.static_lu.growth_factor`, batched)."""
+    U = np.array(A[:, list(pivots), :], dtype=float)
+    scale = np.max(np.abs(U), axis=(1, 2))
+    n = U.shape[1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for k in range(n - 1):
+            factor = U[:, k + 1 :, k] / U[:, k, k][:, None]
+            U[:, k + 1 :, k:] -= factor[:, :, None] * U[:, k, None, k:]
+        growth = np.max(np.abs(U), axis=(1, 2)) / scale
+    return np.where(np.isfinite(growth), growth, np.inf)
+
+
+def _state_scales(history: np.ndarray) -> np.ndarray:
+    """:func:`~servocon.solvers.newton.state_scale` of each run's history, batched (``S x depth x n``)."""
+    from servocon.solvers.newton import state_scale
+
+    return np.array([state_scale(*h) for h in history])
+
+
+def _output_function(plan) -> ca.Function:
+    compiled = plan.problem.compiled
+    Phi, _, _ = compiled.outputs(compiled.q, ca.DM.zeros(compiled.q.numel()), compiled.p)
+    return ca.Function("output", [compiled.q, compiled.p], [Phi])
+
+
+def _mapped(plan, name: str, function: ca.Function, S: int):
+    """``function.map(S)``, built once per plan and size."""
+    cache = plan.__dict__.setdefault("_mapped", {})
+    key = (name, S)
+    if key not in cache:
+        cache[key] = function.map(S)
+    return cache[key]
+
+
+def _mapped_block(loop, S: int) -> ca.Function:
+    cache = loop.__dict__.setdefault("_maps", {}) if hasattr(loop, "__dict__") else {}
+    if S not in cache:
+        cache[S] = loop.block.map(S, "thread", THREADS)
+    return cache[S]
+
+
+__all__ = ["BufferedFunction", "run_many_compiled"]
