@@ -18,7 +18,9 @@ Sections, one module each (``measure(bench)`` and ``render(data, bench)``):
    step against f;
 3. ``memory.py``: peak memory of a 10^6-step run;
 4. ``adaptive.py``: the adaptive orthogonal route (CVODES on ODE 13) against
-   CasADi IDAS on the index-1 DAE, work-precision on serial-arm n = 3, 10, 20.
+   CasADi IDAS on the index-1 DAE, work-precision on serial-arm n = 3, 10, 20;
+5. ``plans.py``: prepare once, solve many (skipped, with a note in the report,
+   while servocon has no ``ServoConstraintProblem.prepare``).
 
 ``common.py`` holds what they share.  This file is the command line and the order.
 
@@ -46,6 +48,7 @@ sys.path.insert(0, str(HERE))  # the section modules are siblings of this script
 import adaptive  # noqa: E402
 import memory  # noqa: E402
 import paper  # noqa: E402
+import plans  # noqa: E402
 import scaling  # noqa: E402
 from common import Bench, LoopTimer, build_problem, log, machine_info  # noqa: E402
 
@@ -53,8 +56,8 @@ from servocon.io import write_text_atomic  # noqa: E402
 
 # The sections in the order they run (memory, in a fresh process, after the in-process ones) and in the order
 # of the report; each is a module with measure(bench) and render(data, bench), its results kept by name.
-RUN_ORDER = (paper, scaling, adaptive, memory)
-REPORT_ORDER = (paper, scaling, memory, adaptive)
+RUN_ORDER = (paper, scaling, adaptive, memory, plans)
+REPORT_ORDER = (paper, scaling, memory, adaptive, plans)
 CHILDREN = {"warm-jit": paper.disk_child, "memory": memory.child}  # fresh processes: run_child(spec, work)
 
 
