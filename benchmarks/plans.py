@@ -39,7 +39,8 @@ MANEUVERS = 1000
 SEED = 20261216
 THROUGHPUT_BUDGET = 120.0  # s: the throughput is repeated (up to N times) only while it has taken less than this
 LOAD_MASS = (80.0, 120.0)  # kg, drawn uniformly
-DAMPING_SPREAD = 0.2  # ds, dl within ±20 % of the model's values
+DAMPING = (0.0, 100.0)  # N s/m: ds and dl drawn uniformly (the model has 0; the README's example 50)
+VERIFIED_MANEUVERS = 100  # the verified throughput: each run builds its Result and checks it
 X_END = (3.0, 5.0)  # m, the load's horizontal end point
 Z_SPREAD = 0.1  # the load's depth at the end within ±10 % of the model's
 
@@ -151,7 +152,7 @@ def draw_maneuvers(problem, count: int, seed: int):
     import servocon
 
     rng = np.random.default_rng(seed)
-    values, trajectory = problem.parameters, problem.trajectory
+    trajectory = problem.trajectory
     x, z = problem.output_names.index("x"), problem.output_names.index("z")
     smoothness = "auto" if getattr(trajectory, "auto_smoothness", False) else trajectory.smoothness
     parameter_sets, trajectories = [], []
@@ -159,8 +160,8 @@ def draw_maneuvers(problem, count: int, seed: int):
         parameter_sets.append(
             {
                 "mL": float(rng.uniform(*LOAD_MASS)),
-                "ds": values["ds"] * float(rng.uniform(1 - DAMPING_SPREAD, 1 + DAMPING_SPREAD)),
-                "dl": values["dl"] * float(rng.uniform(1 - DAMPING_SPREAD, 1 + DAMPING_SPREAD)),
+                "ds": float(rng.uniform(*DAMPING)),
+                "dl": float(rng.uniform(*DAMPING)),
             }
         )
         end = np.array(trajectory.end, dtype=float)
@@ -174,28 +175,31 @@ def draw_maneuvers(problem, count: int, seed: int):
     return parameter_sets, trajectories
 
 
-def _throughput(bench, problem, plan, crane_loop: float) -> dict:
-    """``MANEUVERS`` random crane maneuvers through ``plan.run_many`` with summaries, against the loop floor."""
+def _throughput(bench, problem, plan, crane_loop: float, verify: bool) -> dict:
+    """Random crane maneuvers through ``plan.run_many`` with summaries, against the loop floor: ``MANEUVERS``
+    unverified (the batched route), ``VERIFIED_MANEUVERS`` verified (each run alone, with its Result checked)."""
     repeats = bench.repeats
-    parameter_sets, trajectories = draw_maneuvers(problem, MANEUVERS, SEED)
-    log(f"prepare once: {MANEUVERS} {CRANE} maneuvers by run_many (x{repeats})")
+    count = VERIFIED_MANEUVERS if verify else MANEUVERS
+    parameter_sets, trajectories = draw_maneuvers(problem, count, SEED)
+    log(f"prepare once: {count} {CRANE} maneuvers by run_many, verify={verify} (x{repeats})")
     total, summaries, calls = _best(
-        lambda: plan.run_many(parameter_sets, trajectories, summary=True, verify=True), repeats, THROUGHPUT_BUDGET
+        lambda: plan.run_many(parameter_sets, trajectories, summary=True, verify=verify), repeats, THROUGHPUT_BUDGET
     )
     failed = [s for s in summaries if s.error is not None]
     cores = os.cpu_count() or 1
-    floor = MANEUVERS * crane_loop / cores
+    floor = count * crane_loop / cores
     return {
+        "count": count,
+        "verify": verify,
         "total": total,
         "repeats": calls,
-        "per_maneuver": total / MANEUVERS,
+        "per_maneuver": total / count,
         "median_wall": float(np.median([s.wall_time for s in summaries])),
         "cores": cores,
         "floor": floor,
         "failed": len(failed),
         "first_error": failed[0].error if failed else None,
         "unverified": sum(1 for s in summaries if s.verified is False),
-        "damping": {k: problem.parameters[k] for k in ("ds", "dl")},
     }
 
 
@@ -214,7 +218,7 @@ def measure(bench) -> dict:
                 crane = (row, problem, plan, _options(t_end))
         row, problem, plan, options = crane
         change = _parameter_change(bench, problem, plan, options, row["solve_checked"])
-        throughput = _throughput(bench, problem, plan, row["loop"])
+        throughput = [_throughput(bench, problem, plan, row["loop"], verify) for verify in (False, True)]
     except Exception as exc:  # noqa: BLE001 - the plan API is new: a failure is reported and flagged
         traceback.print_exc()  # to stderr, for whoever fixes it; the report keeps the first line
         bench.flags.append(f"prepare once: the section failed: {first_line(exc)}")
@@ -297,22 +301,22 @@ def render(data, bench) -> list[str]:
     return lines
 
 
-def _render_throughput(t: dict) -> list[str]:
-    damping = ", ".join(f"{k} = {v:g}" for k, v in t["damping"].items())
-    zero = any(v == 0 for v in t["damping"].values())
+def _render_throughput(runs: list[dict]) -> list[str]:
     lines = [
         "",
-        f"Throughput: {MANEUVERS} {CRANE} maneuvers by `plan.run_many(..., summary=True, verify=True)`, seed {SEED}: "
-        f"mL in [{LOAD_MASS[0]:g}, {LOAD_MASS[1]:g}] kg, ds and dl within ±{DAMPING_SPREAD:.0%} of the model's "
-        f"({damping}" + ("; a value of 0 stays 0" if zero else "") + "), RestToRest from the model's "
-        f"start to x in [{X_END[0]:g}, {X_END[1]:g}] m and z within ±{Z_SPREAD:.0%} of the model's end. "
-        f"*Floor*: {MANEUVERS} × the crane's loop time / {t['cores']} cores. Best of {t['repeats']} (fewer than the "
-        f"other repeats where one took over {THROUGHPUT_BUDGET:g} s).",
+        f"Throughput: {CRANE} maneuvers by `plan.run_many(..., summary=True, verify=...)`, seed {SEED}: "
+        f"mL in [{LOAD_MASS[0]:g}, {LOAD_MASS[1]:g}] kg, ds and dl in [{DAMPING[0]:g}, {DAMPING[1]:g}] N s/m, "
+        f"RestToRest from the model's start to x in [{X_END[0]:g}, {X_END[1]:g}] m and z within ±{Z_SPREAD:.0%} "
+        f"of the model's end. Unverified, the runs go through the block mapped over batches of data sets (threads); "
+        f"verified, each run builds its Result and checks it. *Floor*: maneuvers × the crane's loop time / cores. "
+        f"Best of the repeats shown (fewer where one took over {THROUGHPUT_BUDGET:g} s).",
         "",
     ]
     lines += table(
         [
             "maneuvers",
+            "verify",
+            "repeats",
             "wall time",
             "per maneuver",
             "median summary wall_time",
@@ -323,17 +327,21 @@ def _render_throughput(t: dict) -> list[str]:
         ],
         [
             [
-                MANEUVERS,
+                t["count"],
+                t["verify"],
+                t["repeats"],
                 fmt_time(t["total"]),
                 fmt_time(t["per_maneuver"]),
                 fmt_time(t["median_wall"]),
-                fmt_time(t["floor"]),
+                f"{fmt_time(t['floor'])} ({t['cores']} cores)",
                 f"{t['total'] / t['floor']:.2f}",
                 t["failed"],
                 t["unverified"],
             ]
+            for t in runs
         ],
     )
-    if t["first_error"]:
-        lines += ["", f"First failure: {t['first_error']}"]
+    for t in runs:
+        if t["first_error"]:
+            lines += ["", f"First failure (verify={t['verify']}): {t['first_error']}"]
     return lines

@@ -87,6 +87,7 @@ def _nominal(plan):
 
 
 def _run_alone(plan, run: _Run, verify) -> RunSummary:
+    run.started = time.perf_counter()
     try:
         result = plan.run(run.parameters, run.trajectory, verify=verify)
     except ServoconError as error:
