@@ -26,6 +26,7 @@ from servocon.solvers.bdf import bdf_coefficients
 from servocon.solvers.buffered import BufferedFunction
 from servocon.solvers.compiled_step import FRESH_AFTER_FAILURE
 from servocon.solvers.static_lu import MAX_GROWTH
+from servocon.validity import check_prescribed_conditions, compiled_conditions
 
 # Runs per mapped call: enough to share the call overhead and feed two threads, few enough that a batch's
 # arrays stay in cache (crane: 32 x 11 x 1024 states, 2.9 MB per block).
@@ -59,6 +60,7 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
             problem = plan.problem._with_data(parameters, trajectory)
             problem._analysis = plan.analysis
             problem, _ = plan._smoothness(problem)
+            check_prescribed_conditions(problem)
             t0, t_end = plan.time_span(problem)
         except ServoconError as error:
             out[i] = RunSummary(dict(parameters or {}), error=f"{type(error).__name__}: {error}")
@@ -68,6 +70,7 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
         fits = (
             nominal is not None
             and not verify
+            and (nominal[0].carries_accelerations or compiled_conditions(plan.problem) is None)
             and problem.trajectory.structure == plan.problem_trajectory_structure
             and abs(t0 + steps * plan.options.dt - t_end) <= 1e-9 * plan.options.dt
             and steps >= plan.depth
@@ -149,9 +152,20 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
     return rerun
 
 
-def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
+def _conditions(plan, form, S: int):
+    """The model's validity conditions mapped over a block of the batch (``q, v, u, a, p`` per row), or None
+    where the model declares none."""
+    function = compiled_conditions(plan.problem)
+    if function is None:
+        return None
+    return _mapped(plan, "conditions", function, S * blocks.BLOCK)
+
+
+def _march(loop, history, t0, steps, dt, data, trajectories, f, m, conditions=None):
     """The mapped block from ``history`` (``S x depth x n``) over ``steps`` steps of each run: the largest
-    ``|u|`` of each run, its state after its last step and whether a step failed."""
+    ``|u|`` of each run, its state after its last step and whether a step failed, or (``conditions``: see
+    :func:`_conditions`; the states must carry the accelerations) a validity condition fails: such a run is
+    re-run alone, which reports it as a single run would."""
     S, depth, n = history.shape
     block = _mapped_block(loop, S)
     w0 = np.array(loop.exogenous.map(S)((t0 + dt)[None, :], trajectories.T)).T
@@ -197,6 +211,12 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
         last = steps - 1 - first
         ends = (last >= 0) & (last < blocks.BLOCK)
         final[ends] = X[:, ends, last[ends]].T
+        if conditions is not None:
+            P = np.repeat(data[:, : data.shape[1] - 2 * n], blocks.BLOCK, axis=0).T
+            Xr = X.reshape(n, -1)
+            values = np.array(conditions(Xr[:f], Xr[f : 2 * f], Xr[2 * f : 2 * f + m], Xr[2 * f + m : 3 * f + m], P))
+            values = values.reshape(-1, S, blocks.BLOCK)
+            failed |= np.any(used[None] & ~(values > 0), axis=(0, 2))  # NaN violates too
         for carried, result in zip(arguments[:4], results[:4], strict=True):
             carried[...] = result
     return peaks, final, failed
