@@ -162,11 +162,26 @@ def _output_conditions(problem) -> list[tuple[Condition, int]]:
         found = []
         for condition in conditions:
             for j, output in enumerate(problem.output_function):
-                if sp.simplify(condition.expression - output) == 0:
+                if _same_expression(condition.expression - output):
                     found.append((condition, j))
                     break
         cache[key] = (conditions, problem.output_function, found)
     return cache[key][2]
+
+
+def _same_expression(difference) -> bool:
+    """``difference == 0`` identically: a cheap numeric screen at two seeded points first (a nonzero value
+    settles it; simplify took ~0.9 s for the crane's conditions, where none equal an output but the depth),
+    then sympy's simplify."""
+    difference = sp.sympify(difference)
+    symbols = sorted(difference.free_symbols, key=str)
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        point = {s: sp.Float(float(rng.uniform(0.3, 1.7))) for s in symbols}
+        value = complex(difference.evalf(subs=point))
+        if abs(value) > 1e-9:  # the points are of order 1: a zero difference evaluates to rounding
+            return False
+    return sp.simplify(difference) == 0
 
 
 def check_prescribed_conditions(problem, samples: int = PRESCRIBED_SAMPLES) -> None:
