@@ -27,6 +27,22 @@ def _states(result):
     return result.q, result.v, result.u
 
 
+def fresh(name, trajectory=None, **parameters):
+    """A problem built anew from the built-in model's parts: its own compiled functions, analysis and plans
+    (``servocon.load`` derives problems from one kept per model, which share their plans)."""
+    base = servocon.load(name)
+    return servocon.ServoConstraintProblem(
+        base.model,
+        base.output_function,
+        base.trajectory if trajectory is None else trajectory,
+        parameters={**base.parameters, **parameters},
+        output_names=base.output_names,
+        name=base.name,
+        default_t_end=None if trajectory is not None else base.default_t_end,
+        default_formulation=base.default_formulation,
+    )
+
+
 ROUTES = [
     ("crane2d", {"mL": 110.0, "dl": 40.0}, {}),  # compiled blocks (the default), DAE 15
     ("crane2d", {"mL": 90.0}, {"formulation": "coordinates", "method": "bdf2"}),
@@ -44,8 +60,8 @@ def test_plan_run_with_new_parameters_equals_a_fresh_solve(name, changed, option
     plan = servocon.load(name).prepare(**options)
     prepared = plan.run(verify=False)
     run = plan.run(parameters=changed, verify=False)
-    fresh = servocon.load(name, **changed).solve(**options, verify=False)
-    assert _relative(_states(run), _states(fresh)) <= SAME
+    new = fresh(name, **changed).solve(**options, verify=False)
+    assert _relative(_states(run), _states(new)) <= SAME
     assert _relative(_states(run), _states(prepared)) > 1e-6  # the new data did change the motion
     assert run.provenance["parameters"] == {**plan.problem.parameters, **changed}
 
@@ -58,9 +74,9 @@ def test_plan_run_with_another_maneuver_equals_a_fresh_solve(name, options):
     other = RestToRest(start, start + 0.7 * (end - start), duration=0.8 * trajectory.duration)
     plan = problem.prepare(**options)
     run = plan.run(trajectory=other, verify=False)
-    fresh = servocon.load(name).with_trajectory(other).solve(**options, verify=False)
-    assert _relative(_states(run), _states(fresh)) <= SAME
-    assert run.t[-1] == pytest.approx(fresh.t[-1])  # the default end follows the maneuver's duration
+    new = fresh(name, trajectory=other).solve(**options, verify=False)
+    assert _relative(_states(run), _states(new)) <= SAME
+    assert run.t[-1] == pytest.approx(new.t[-1])  # the default end follows the maneuver's duration
     assert np.allclose(run.y[-1], other.end, atol=1e-8)  # the outputs reach the new end point
 
 
@@ -75,7 +91,8 @@ def test_new_data_compile_nothing_and_derived_problems_share_the_plan():
     plan.run(parameters={"ds": 30.0}, verify=False)
     plan.run(trajectory=RestToRest([0.0, 4.0], [4.0, 2.0], duration=2.5), verify=False)
     assert compilations() == before
-    assert derived.prepare() is plan
+    assert derived.prepare().problem is derived  # the same plan, on the derived problem's data
+    assert derived.prepare().run(verify=False).provenance["parameters"]["mL"] == 120.0
     result = plan.run(parameters={"mL": 105.0})
     assert result.provenance["block"] == "reused"
     assert result.provenance["smoothness"]["value"] == 4  # the paper's maneuver, eq. (26)
@@ -90,8 +107,8 @@ def test_a_row_order_that_fails_for_new_data_rebuilds_the_block_and_says_why(mon
     plan._loops[key] = dataclasses.replace(loop, pivots=tuple(reversed(loop.pivots)))
     result = plan.run(parameters={"mL": 111.0}, verify=False)
     assert result.provenance["block"].startswith("rebuilt: the static-LU row order")
-    fresh = servocon.load("crane2d", mL=111.0).solve(verify=False)
-    assert _relative(_states(result), _states(fresh)) <= SAME
+    new = fresh("crane2d", mL=111.0).solve(verify=False)
+    assert _relative(_states(result), _states(new)) <= SAME
 
 
 def test_run_many_summaries_match_single_runs():
@@ -146,3 +163,17 @@ def test_prepare_and_analyze_leave_the_problem_unchanged():
     plan.run(parameters={"mL": 130.0}, verify=False)
     assert crane.trajectory is trajectory and crane.trajectory.smoothness == 4
     assert crane.parameters == parameters
+
+
+def test_parameters_that_change_the_structure_get_their_own_plan():
+    """The undamped chain is flat (index 9); with dampers it has internal dynamics (index 6).  A plan prepared
+    undamped prepares anew for d != 0, says so, and gives the fresh problem's solution."""
+    plan = servocon.load("chain").prepare(dt=0.01)
+    damped = plan.run(parameters={"d": 0.8}, verify=False)
+    assert "d != 0" in damped.provenance["plan"]
+    assert damped.provenance["formulation"] == fresh("chain", d=0.8).solve(dt=0.01).provenance["formulation"]
+    new = fresh("chain", d=0.8).solve(dt=0.01, verify=False)
+    assert _relative(_states(damped), _states(new)) <= SAME
+    summaries = plan.run_many([{"d": 0.0}, {"d": 0.8}], verify=False)
+    assert all(s.ok for s in summaries)
+    assert summaries[1].peak_inputs["F"] == pytest.approx(np.max(np.abs(new.u)), rel=1e-12)

@@ -8,11 +8,13 @@ the same structure, reuses everything built for the first.
 
 from __future__ import annotations
 
+import functools
+
 from servocon.certainty import require_certain
 from servocon.exceptions import OptionError, RealizationError
 from servocon.formulations import BUILDERS
 from servocon.result import Result
-from servocon.routes.base import Plan, SolveOptions
+from servocon.routes.base import Plan, SolveOptions, zero_pattern
 from servocon.routes.compiled_bdf import CompiledPlan
 from servocon.routes.cvodes import CvodesPlan
 from servocon.routes.derivative_array import DerivativeArrayPlan
@@ -68,12 +70,15 @@ def _prepare(
     """:func:`prepare` after the option checks."""
     if verify is not True and verify is not False:
         raise OptionError(f"verify must be True or False, got {verify!r}.")
+    requested = formulation  # "auto" and None choose again for another structure (see Plan.replan)
     formulation = problem.default_formulation if formulation is None else formulation
     partition = None if partition is None else tuple(partition)
-    key = (formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis)
+    key = (formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis,
+           zero_pattern(problem))  # fmt: skip
     plans = problem._plans
     if key in plans:
-        return plans[key] if plans[key].options.verify == verify else plans[key].with_verify(verify)
+        plan = plans[key].on(problem)  # built for a problem of this structure: this problem's data
+        return plan if plan.options.verify == verify else plan.with_verify(verify)
     analysis = problem.analysis()
     require_certain(analysis, trust_analysis)
     if formulation == "auto":
@@ -82,6 +87,10 @@ def _prepare(
         formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, verify
     )
     plan = _plan(problem, analysis, options)
+    plan.replan = functools.partial(
+        _prepare, formulation=requested, method=method, dt=dt, t_end=t_end, partition=partition, adaptive=adaptive,
+        rtol=rtol, atol=atol, newton=newton, compiled=compiled, trust_analysis=trust_analysis, verify=verify,
+    )  # fmt: skip
     if len(plans) >= MAX_PLANS:
         plans.pop(next(iter(plans)))
     plans[key] = plan

@@ -191,8 +191,14 @@ def check_prescribed_conditions(problem, samples: int = PRESCRIBED_SAMPLES) -> N
     if not found:
         return
     trajectory = problem.trajectory
+    # A trajectory is never changed: a maneuver that met these conditions for these outputs meets them again.
+    passed = trajectory.__dict__.setdefault("_conditions_passed", {})
+    key = (id(problem.model.conditions), id(problem.compiled))
+    if passed.get(key) == (problem.model.conditions, problem.compiled):
+        return
     t = np.linspace(trajectory.t_start, trajectory.t_end, samples)
     y = trajectory(t)
+    warned = False
     for condition, j in found:
         column = y[:, j]
         bad = np.flatnonzero(~(column > 0))
@@ -203,6 +209,9 @@ def check_prescribed_conditions(problem, samples: int = PRESCRIBED_SAMPLES) -> N
         if condition.severity == "error":
             raise PhysicalValidityError(message)
         warnings.warn(message, PhysicalValidityWarning, stacklevel=4)
+        warned = True
+    if not warned:  # a warning is given again at the next solve
+        passed[key] = (problem.model.conditions, problem.compiled)
 
 
 def _violation_message(problem, condition: Condition, t, column, bad, worst, what="The motion") -> str:

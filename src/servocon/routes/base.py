@@ -77,6 +77,21 @@ class Plan(ABC):
         self.options = options
         self.formulation = options.formulation
         self.loop_seconds = 0.0  # the time-stepping loop of the last run
+        # Which parameters are zero: a damper or an offset that vanishes can change the index and the internal
+        # dynamics (the chain: index 9 undamped, 6 with dampers), so runs with another pattern are prepared anew.
+        self.pattern = zero_pattern(problem)
+        self.parameter_names = [s.name for s in problem.model.parameters]
+        self.replan = None  # set by servocon.solve: prepares the same options for another structure
+        self.note = None  # why this plan was prepared for a run, in the provenance
+
+    def on(self, problem) -> Plan:
+        """This plan (sharing everything it built) with ``problem`` as its data: a problem of the same
+        structure, e.g. one derived by ``with_parameters`` (derived problems share their plans)."""
+        if problem is self.problem:
+            return self
+        other = copy.copy(self)
+        other.problem = self.adopt(problem)
+        return other
 
     def with_verify(self, verify: bool) -> Plan:
         """This plan (sharing everything it built) with another default for ``run(verify=...)``."""
@@ -94,11 +109,15 @@ class Plan(ABC):
 
     def run_on(self, problem, initial_state=None, verify=None, progress=None) -> Result:
         """Solve ``problem`` (this plan's problem with other data: see :meth:`data_problem`)."""
+        if zero_pattern(problem) != self.pattern:
+            return self._replanned(problem).run_on(problem, initial_state, verify, progress)
         start = time.perf_counter()
         problem, record = self._smoothness(problem)
         check_prescribed_conditions(problem)  # conditions that the outputs fix, on y~ before any work
         result, terms = self._solve(problem, initial_state, progress, start)
         result.provenance["smoothness"] = record
+        if self.note:
+            result.provenance["plan"] = self.note
         verify = self.options.verify if verify is None else verify
         return verified(problem, result, verify, terms)
 
@@ -136,15 +155,31 @@ class Plan(ABC):
             problem = problem.with_parameters(**parameters)
         if trajectory is not None:
             problem = problem.with_trajectory(trajectory)
-        if problem is not self.problem:
-            problem._analysis = self.analysis  # the structure is the plan's (see the module docstring)
-        return problem
+        return self.adopt(problem)
 
     def adopt(self, problem):
-        """``problem`` (this plan's, or one derived from it with other data) on this plan's analysis."""
-        if problem is not self.problem and problem._analysis is None:
+        """``problem`` (this plan's, or one derived from it with other data) on this plan's analysis, where its
+        parameters have the plan's structure (see :func:`zero_pattern`)."""
+        if problem is not self.problem and problem._analysis is None and zero_pattern(problem) == self.pattern:
             problem._analysis = self.analysis
         return problem
+
+    def _replanned(self, problem) -> Plan:
+        """The plan of ``problem``, whose parameters change the structure: its own analysis and route (kept
+        with the problem's plans), with a note in the provenance of its results."""
+        if self.replan is None:
+            raise OptionError("This plan cannot be prepared again for parameters of another structure.")
+        plan = self.replan(problem)
+        changes = [
+            f"{name} {'= 0' if now else '!= 0'}"
+            for name, before, now in zip(self.parameter_names, self.pattern, plan.pattern, strict=True)
+            if before != now
+        ]
+        plan.note = (
+            f"prepared for these parameters: {', '.join(changes)} can change the structure (index "
+            f"{self.analysis.index} there, {plan.analysis.index} here)"
+        )
+        return plan
 
     def _smoothness(self, problem):
         """The problem on a trajectory of the smoothness the method needs (where it is "auto"), and why."""
@@ -180,6 +215,12 @@ class Plan(ABC):
 
         details.setdefault("route", self.route)
         return provenance(problem, self.formulation, method, self.options.dt, t0, t_end, **details)
+
+
+def zero_pattern(problem) -> tuple[bool, ...]:
+    """Which of the problem's parameters are zero: the part of the parameter values that a plan's structure
+    (the analysis it rests on) depends on."""
+    return tuple(bool(v == 0.0) for v in problem.parameter_vector)
 
 
 def pair_runs(parameter_sets, trajectories) -> tuple[list, list]:

@@ -132,7 +132,13 @@ class CompiledPlan(Plan):
         J = np.array(jacobian(history[0], alpha0 / dt, w1, problem.parameter_vector))
         scaling = blocks.step_scales(J, history)
         scaled = scaling.rows[:, None] * J * scaling.columns[None, :]
-        loop, block = self._loop(form, trajectory, eq, scaling.pivots, scaled, steps)
+        # The row order is chosen at the model's default parameter values (the run's start and step): a plan
+        # run with new parameters then uses the block a fresh problem with those parameters would build, and
+        # gives the same numbers (index-3 inputs amplify any other rounding like eps / dt^2, ~1e-10 at 1 ms).
+        defaults = np.array([float(v) for v in problem.model.parameters.values()])
+        J_defaults = np.array(jacobian(history[0], alpha0 / dt, w1, defaults))
+        pivots = blocks.step_scales(J_defaults, history).pivots if np.all(np.isfinite(J_defaults)) else None
+        loop, block = self._loop(form, trajectory, eq, pivots or scaling.pivots, scaled, steps)
         data = np.concatenate([problem.parameter_vector, scaling.rows, scaling.columns])
         return form, loop, block, history, times, data, (head_t, head_x)
 

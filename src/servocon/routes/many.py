@@ -20,7 +20,7 @@ import numpy as np
 from servocon.exceptions import ServoconError
 from servocon.formulations.base import PARTITION_RTOL
 from servocon.initial import REST_ITERATIONS, REST_TOL, at_rest
-from servocon.routes.base import RunSummary, pair_runs, summarize
+from servocon.routes.base import RunSummary, pair_runs, summarize, zero_pattern
 from servocon.solvers import compiled as blocks
 from servocon.solvers.bdf import bdf_coefficients
 from servocon.solvers.buffered import BufferedFunction
@@ -58,6 +58,9 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
         started = time.perf_counter()
         try:
             problem = plan.problem._with_data(parameters, trajectory)
+            if zero_pattern(problem) != plan.pattern:  # another structure: prepared anew, alone
+                alone.append(_Run(i, parameters, trajectory, problem, 0.0, 0.0, 0, started))
+                continue
             problem._analysis = plan.analysis
             problem, _ = plan._smoothness(problem)
             check_prescribed_conditions(problem)
