@@ -28,8 +28,13 @@ from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
 from servocon.exceptions import ControlSingularityError, ServoconWarning
 from servocon.initial import nearest_equilibrium
 from servocon.model import make_symbols
-from servocon.problem import numerical_rank
-from servocon.singularity import check_along, decoupling_rank, decoupling_singular_values, mass_matrix_rank
+from servocon.singularity import (
+    check_along,
+    decoupling_rank,
+    decoupling_singular_values,
+    mass_matrix_rank,
+    numerical_rank,
+)
 
 PARAMETERS = {"mc": 1.0, "m": 0.5, "L": 1.0, "g": 9.81}
 

@@ -27,8 +27,7 @@ from servocon.models import available_models, load
 from servocon.problem import ServoConstraintProblem
 from servocon.trajectory import RestToRest, Trajectory
 from servocon.validity import Condition
-
-__version__ = "0.1.0"
+from servocon.version import __version__
 
 __all__ = [
     "Condition",

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import casadi as ca
 
-from servocon.compiled import CompiledProblem
-
 
 class DerivativeArray:
     """Levels of the derivative array of DAE (11), built lazily with AD.
@@ -28,7 +26,9 @@ class DerivativeArray:
     ``y~^(0..j)``; the jacobian is ``dF/dz``.
     """
 
-    def __init__(self, compiled: CompiledProblem):
+    def __init__(self, compiled):
+        """``compiled``: a :class:`servocon.compiled.CompiledProblem` (its ``q``, ``p``, ``dynamics`` and
+        ``outputs``); not imported here, because the CompiledProblem builds its derivative array from this module."""
         self.f = compiled.q.numel()
         self.m = compiled.dynamics.size2_out(3)  # columns of B
         self.n = 2 * self.f + self.m

@@ -12,15 +12,33 @@ several threads.  Save them with :func:`servocon.io.save_figure_atomic`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from servocon.result import Result
+
+class PlottedResult(Protocol):
+    """What the figures read of a :class:`servocon.result.Result`.
+
+    Not the class itself: servocon.result imports this module (``Result.plot``), and an import back, even for
+    type checking only, would make an import circle."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    position_residual: np.ndarray
+    velocity_residual: np.ndarray
+    acceleration_residual: np.ndarray
+    coordinate_names: Sequence[str]
+    input_names: Sequence[str]
+    output_names: Sequence[str]
+    provenance: Mapping
+
 
 __all__ = ["plot_residuals", "plot_result"]
 
@@ -66,7 +84,7 @@ def _figure_legend(fig, handles, labels, outside: str, inside: str, **kwargs) ->
     fig.legend(handles, labels, loc=f"outside {outside}" if constrained else inside, frameon=False, **kwargs)
 
 
-def _set_time_limits(ax, results: Sequence[Result]) -> None:
+def _set_time_limits(ax, results: Sequence[PlottedResult]) -> None:
     start = min(float(r.t[0]) for r in results)
     stop = max(float(r.t[-1]) for r in results)
     if stop > start:
@@ -74,8 +92,8 @@ def _set_time_limits(ax, results: Sequence[Result]) -> None:
 
 
 def plot_result(
-    result: Result,
-    others: Sequence[Result] = (),
+    result: PlottedResult,
+    others: Sequence[PlottedResult] = (),
     labels: Sequence[str] | None = None,
     fig: Figure | None = None,
     title: str | None = None,
@@ -172,7 +190,7 @@ def plot_result(
     return fig
 
 
-def plot_residuals(result: Result, fig: Figure | None = None, title: str | None = None) -> Figure:
+def plot_residuals(result: PlottedResult, fig: Figure | None = None, title: str | None = None) -> Figure:
     """Draw the servo-constraint residuals of ``result`` over time on a log scale; return the Figure.
 
     One subplot per level -- position ``|Phi(q) - y~|``, velocity

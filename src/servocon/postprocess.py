@@ -6,6 +6,7 @@ from __future__ import annotations
 from servocon.mass import solve_mass_matrix
 from servocon.result import Result, SolverStats
 from servocon.validity import check_conditions
+from servocon.version import __version__
 
 
 def motion_terms(problem, Q, V, U, t=None):
@@ -43,12 +44,6 @@ def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batc
     )
 
 
-def _version() -> str:
-    from servocon import __version__
-
-    return __version__
-
-
 def provenance(problem, formulation: str, method: str | None, dt, t0: float, t_end: float, **details) -> dict:
     """What produced a Result: model, parameters, formulation, method, step, times, version, and details."""
     return {
@@ -60,6 +55,6 @@ def provenance(problem, formulation: str, method: str | None, dt, t0: float, t_e
         "t0": t0,
         "t_end": t_end,
         "maneuver_end": problem.trajectory.t_end,
-        "servocon": _version(),
+        "servocon": __version__,
         **details,
     }

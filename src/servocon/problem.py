@@ -17,27 +17,13 @@ from servocon.model import MechanicalModel
 from servocon.singularity import (
     RANK_RTOL,
     mass_matrix_rank,
+    numerical_rank,
     scaled_input_matrix,
     scaled_output_jacobian,
 )
 from servocon.solvers.newton import gauss_newton
 from servocon.trajectory import Trajectory
 from servocon.validation import check_keywords, integer, real, real_vector
-
-
-def numerical_rank(matrix: np.ndarray, rtol: float = RANK_RTOL, scale: float | None = None) -> int:
-    """Rank by SVD: singular values above ``rtol * scale`` count, ``scale`` defaulting to ``sigma_max``.
-
-    A default (relative) scale cannot see a 1 x 1 matrix vanish; give the size the matrix would have from
-    its factors (see :mod:`servocon.singularity`, which does so for ``M``, ``H`` and ``Y``)."""
-    matrix = np.atleast_2d(np.asarray(matrix, dtype=float))
-    if matrix.size == 0:
-        return 0
-    s = np.linalg.svd(matrix, compute_uv=False)
-    scale = s[0] if scale is None else scale
-    if scale == 0:
-        return 0
-    return int(np.sum(s > rtol * scale))
 
 
 class ServoConstraintProblem:

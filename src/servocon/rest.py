@@ -8,8 +8,13 @@ import numpy as np
 import scipy.linalg
 
 from servocon.initial import static_equilibrium
-from servocon.problem import numerical_rank
-from servocon.singularity import RANK_RTOL, decoupling_singular_values, rank_from_values, scaled_output_jacobian
+from servocon.singularity import (
+    RANK_RTOL,
+    decoupling_singular_values,
+    numerical_rank,
+    rank_from_values,
+    scaled_output_jacobian,
+)
 
 
 def rest_singularity_notes(problem, p: int, rests: dict) -> tuple[list[str], dict[str, float]]:

@@ -114,6 +114,21 @@ def decoupling_singular_values(H: np.ndarray, M: np.ndarray, B: np.ndarray) -> D
     return DecouplingValues(np.where(finite[..., None], s, np.nan), np.where(finite, sign, np.nan))
 
 
+def numerical_rank(matrix: np.ndarray, rtol: float = RANK_RTOL, scale: float | None = None) -> int:
+    """Rank by SVD: singular values above ``rtol * scale`` count, ``scale`` defaulting to ``sigma_max``.
+
+    A default (relative) scale cannot see a 1 x 1 matrix vanish; give the size the matrix would have from
+    its factors (see :mod:`servocon.singularity`, which does so for ``M``, ``H`` and ``Y``)."""
+    matrix = np.atleast_2d(np.asarray(matrix, dtype=float))
+    if matrix.size == 0:
+        return 0
+    s = np.linalg.svd(matrix, compute_uv=False)
+    scale = s[0] if scale is None else scale
+    if scale == 0:
+        return 0
+    return int(np.sum(s > rtol * scale))
+
+
 def rank_from_values(s: np.ndarray, rtol: float = RANK_RTOL) -> tuple[int, float]:
     """``(rank, gap)`` from scaled singular values (descending, largest possible 1): the values above
     ``rtol`` count; the gap is the last kept value over the first dropped one (1 and :data:`GAP_FLOOR`

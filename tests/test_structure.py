@@ -1,0 +1,155 @@
+"""The structure of the package: no import circles, small modules, and an analysis that changes nothing."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+import servocon
+from servocon import RestToRest
+
+PACKAGE = Path(servocon.__file__).resolve().parent
+MAX_LINES = 400
+# Modules allowed over MAX_LINES while they are being split. This list must become empty.
+OVER_LONG_ALLOWED = {"servocon/solve.py", "servocon/solvers/compiled.py"}
+
+
+def _modules() -> dict[str, tuple[Path, bool]]:
+    """``{dotted name: (file, is a package)}`` of every module of servocon."""
+    modules = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+        is_package = parts[-1] == "__init__"
+        modules[".".join(parts[:-1] if is_package else parts)] = (path, is_package)
+    return modules
+
+
+def _resolve(name: str, modules) -> str | None:
+    """The servocon module that ``import name`` runs (the longest prefix that is a module), or None."""
+    while name:
+        if name in modules:
+            return name
+        name = name.rpartition(".")[0]
+    return None
+
+
+def import_graph() -> dict[str, set[str]]:
+    """``{module: modules it imports}`` within servocon, from every ``import`` and ``from ... import`` of
+    the source: at module level, inside functions and in ``if TYPE_CHECKING:`` blocks alike (a lazy import
+    only hides a circle until it runs)."""
+    modules = _modules()
+    graph: dict[str, set[str]] = {name: set() for name in modules}
+    for name, (path, is_package) in modules.items():
+        package = name if is_package else name.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parents = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                    base = ".".join([*parents, *([node.module] if node.module else [])])
+                # ``from a import b`` imports the module a.b if there is one, else the name b of module a.
+                targets = [
+                    f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base for alias in node.names
+                ]
+            else:
+                continue
+            for target in targets:
+                resolved = _resolve(target, modules)
+                if resolved is not None and resolved != name:
+                    graph[name].add(resolved)
+    return graph
+
+
+def import_circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    circles = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, successors = work[-1]
+            for successor in successors:
+                if successor not in index:
+                    index[successor] = low[successor] = len(index)
+                    stack.append(successor)
+                    on_stack.add(successor)
+                    work.append((successor, iter(sorted(graph[successor]))))
+                    break
+                if successor in on_stack:
+                    low[node] = min(low[node], index[successor])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[node])
+                if low[node] == index[node]:
+                    component = []
+                    while True:
+                        member = stack.pop()
+                        on_stack.discard(member)
+                        component.append(member)
+                        if member == node:
+                            break
+                    if len(component) > 1:
+                        circles.append(sorted(component))
+    return circles
+
+
+def test_the_circle_finder_finds_circles():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a", "e"}, "e": {"d"}, "f": set()}
+    assert sorted(import_circles(graph)) == [["a", "b", "c"], ["d", "e"]]
+
+
+def test_the_import_graph_sees_lazy_and_type_checking_imports():
+    graph = import_graph()
+    assert "servocon.analysis" in graph["servocon.problem"]  # imported inside ServoConstraintProblem.analyze
+    assert "servocon.exceptions" in graph["servocon"]
+
+
+def test_no_import_circles():
+    assert import_circles(import_graph()) == []
+
+
+def test_no_module_over_400_lines():
+    lengths = {
+        path.relative_to(PACKAGE.parent).as_posix(): len(path.read_text(encoding="utf-8").splitlines())
+        for path, _ in _modules().values()
+    }
+    too_long = {name: n for name, n in lengths.items() if n > MAX_LINES and name not in OVER_LONG_ALLOWED}
+    assert too_long == {}
+    assert OVER_LONG_ALLOWED <= set(lengths)  # an allowed module that is gone must leave the list
+
+
+def _auto_smoothness(problem):
+    """The problem on its own maneuver with ``smoothness="auto"``."""
+    tr = problem.trajectory
+    return problem.with_trajectory(RestToRest(tr.start, tr.end, tr.duration, tr.t_start, smoothness="auto"))
+
+
+def _state(problem):
+    tr = problem.trajectory
+    return (id(tr), tr.smoothness, tr.auto_smoothness, dict(problem.parameters), problem.parameter_vector.tolist())
+
+
+@pytest.mark.parametrize("name", ["crane2d", "two-mass"])
+def test_analyze_and_solve_leave_the_problem_unchanged(name):
+    problem = _auto_smoothness(servocon.load(name))
+    trajectory = problem.trajectory
+    before = _state(problem)
+    problem.analyze()
+    assert problem.trajectory is trajectory
+    assert _state(problem) == before
+    problem.solve()
+    assert problem.trajectory is trajectory
+    assert _state(problem) == before
