@@ -70,6 +70,7 @@ from servocon.exceptions import (
 )
 from servocon.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
 from servocon.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
+from servocon.symbolic_cache import cached_value
 
 # Relative tolerance for "on the imaginary axis" of zero-dynamics eigenvalues.
 STABILITY_RTOL = 1e-8
@@ -164,10 +165,24 @@ def _symbolic_rank(problem) -> int | None:
     model = problem.model
     if model.n_coordinates > SYMBOLIC_RANK_MAX_DOF:
         return None
-    numerator = problem.output_jacobian_symbolic * model.mass_matrix.adjugate() * model.input_matrix
+    H, M, B = problem.output_jacobian_symbolic, model.mass_matrix, model.input_matrix
+    # Deterministic in H, M, B and the default parameter values, and slow (sympy's simplify): kept on disk.
+    values = repr([(sp.srepr(s), float(v).hex()) for s, v in model.parameters.items()])
+
+    def valid(rank) -> bool:
+        return rank is None or (type(rank) is int and 0 <= rank <= model.n_inputs)
+
+    inputs = [H, M, B, values, str(SYMBOLIC_RANK_MAX_OPS)]
+    return cached_value("symbolic-rank", inputs, _numerator_rank, valid, H, M, B, model.parameters)
+
+
+def _numerator_rank(H, M, B, parameters) -> int | None:
+    """The rank of ``H adj(M) B`` with the parameters at their values, simplified by sympy; None where that
+    would take too long."""
+    numerator = H * M.adjugate() * B
     if sp.count_ops(numerator) > SYMBOLIC_RANK_MAX_OPS:
         return None  # sympy's simplification-based rank takes minutes on larger trig matrices
-    values = {s: sp.nsimplify(v) for s, v in model.parameters.items()}
+    values = {s: sp.nsimplify(v) for s, v in parameters.items()}
     numerator = numerator.subs(values).applyfunc(sp.simplify)
     return int(numerator.rank(simplify=True))
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import sympy as sp
 
 from servocon.bounds import Bound, checked_bounds, parameter_value
+from servocon.derivation import lagrange_terms
 from servocon.exceptions import ModelError
 from servocon.expressions import declared_symbols, parse_expression, parse_matrix
 
@@ -233,7 +234,6 @@ class MechanicalModel:
         u = _as_symbols(inputs, "inputs")
         if len(q) != len(v):
             raise ModelError(f"{len(v)} velocities given for {len(q)} coordinates; give one velocity per coordinate.")
-        qv, vv = sp.Matrix(q), sp.Matrix(v)
         p = _as_symbols(list(parameters or {}), "parameters")
         names = declared_symbols(q, v, p)  # V may name velocities only to get the message below
         T = parse_expression(kinetic_energy, names, what="kinetic_energy")
@@ -244,18 +244,7 @@ class MechanicalModel:
         if input_forces is None:
             raise ModelError("Give input_forces: the generalized forces Q = B(q) u of the inputs, one per coordinate.")
         Q = _as_matrix(input_forces, len(q), 1, "input_forces", declared_symbols(q, v, u, p))
-        momentum = sp.Matrix([T]).jacobian(vv).T
-        M = momentum.jacobian(vv).applyfunc(sp.simplify)
-        if M.free_symbols & set(v):
-            raise ModelError(
-                "The kinetic energy is more than quadratic in the velocities (M depends on v); "
-                "check T: it must be of the form 1/2 v^T M(q) v + b(q)^T v + T0(q)."
-            )
-        k = (momentum.jacobian(qv) * vv - sp.Matrix([T]).jacobian(qv).T).applyfunc(sp.simplify)
-        g = (-sp.Matrix([V]).jacobian(qv).T - sp.Matrix([D]).jacobian(vv).T).applyfunc(sp.simplify)
-        B = Q.jacobian(sp.Matrix(u)).applyfunc(sp.simplify)
-        if any(sp.simplify(e) != 0 for e in Q - B * sp.Matrix(u)):
-            raise ModelError("input_forces must be linear in the inputs (Q = B(q) u), with no input-free terms.")
+        M, k, g, B = lagrange_terms(T, V, D, Q, q, v, u)  # cached on disk: sympy's simplify is slow
         return cls.from_matrices(
             coordinates=q,
             velocities=v,

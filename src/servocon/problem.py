@@ -10,6 +10,7 @@ import sympy as sp
 
 from servocon.bounds import check_finite_matrices, check_mass_matrix_scale
 from servocon.compiled import CompiledProblem
+from servocon.derivation import output_terms
 from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
 from servocon.expressions import declared_symbols, parse_matrix
 from servocon.mass import solve_mass_matrix
@@ -99,13 +100,12 @@ class ServoConstraintProblem:
     @cached_property
     def output_jacobian_symbolic(self) -> sp.Matrix:
         """``H = dPhi/dq`` (eq. 3)."""
-        return self.output_function.jacobian(sp.Matrix(self.model.coordinates)).applyfunc(sp.simplify)
+        return output_terms(self.output_function, self.model.coordinates, self.model.velocities)[0]
 
     @cached_property
     def output_bias_symbolic(self) -> sp.Matrix:
         """``h = (H v)_q v`` (eq. 4)."""
-        q, v = sp.Matrix(self.model.coordinates), sp.Matrix(self.model.velocities)
-        return ((self.output_jacobian_symbolic * v).jacobian(q) * v).applyfunc(sp.simplify)
+        return output_terms(self.output_function, self.model.coordinates, self.model.velocities)[1]
 
     # -- construction helpers -------------------------------------------------
     def _replace(self, **changes) -> ServoConstraintProblem:

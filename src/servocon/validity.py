@@ -19,6 +19,7 @@ import numpy as np
 import sympy as sp
 
 from servocon.exceptions import ModelError, PhysicalValidityError, PhysicalValidityWarning
+from servocon.symbolic_cache import cached_value
 
 SEVERITIES = ("error", "warning")
 # Time points on which conditions fixed by the outputs are checked before a solve: a maneuver's y~ is a
@@ -159,13 +160,32 @@ def _output_conditions(problem) -> list[tuple[Condition, int]]:
     key = (id(conditions), id(problem.output_function))
     if key not in cache:
         found = []
-        for condition in conditions:
-            for j, output in enumerate(problem.output_function):
-                if sp.simplify(condition.expression - output) == 0:
-                    found.append((condition, j))
-                    break
+        if conditions:
+            matches = _cached_matches(sp.Matrix([c.expression for c in conditions]), problem.output_function)
+            found = [(c, j) for c, j in zip(conditions, matches, strict=True) if j is not None]
         cache[key] = (conditions, problem.output_function, found)
     return cache[key][2]
+
+
+def _cached_matches(expressions: sp.Matrix, outputs: sp.Matrix) -> list[int | None]:
+    """:func:`_matching_outputs`, deterministic and slow (sympy's simplify, 0.6 s for the crane): kept on disk."""
+
+    def valid(data) -> bool:
+        return (
+            isinstance(data, list)
+            and len(data) == len(expressions)
+            and all(j is None or (type(j) is int and 0 <= j < len(outputs)) for j in data)
+        )
+
+    return cached_value("output-conditions", [expressions, outputs], _matching_outputs, valid, expressions, outputs)
+
+
+def _matching_outputs(expressions: sp.Matrix, outputs: sp.Matrix) -> list[int | None]:
+    """For each expression, the index of the first output it equals (by sympy's simplify), or None."""
+    matches = []
+    for expression in expressions:
+        matches.append(next((j for j, output in enumerate(outputs) if sp.simplify(expression - output) == 0), None))
+    return matches
 
 
 def check_prescribed_conditions(problem, samples: int = PRESCRIBED_SAMPLES) -> None:
