@@ -54,6 +54,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import lu_factor
 
+from servocon.cache import cache_directory
 from servocon.solvers.bdf import bdf_coefficients, bdf_step_function
 from servocon.solvers.newton import NEWTON_BACKWARD_ERROR, NEWTON_RTOL, SCALE_FLOOR, state_scale
 from servocon.solvers.system import ImplicitSystem
@@ -96,10 +97,6 @@ LU_MAX_OPERATIONS = 5_000
 
 _MEMORY: dict[str, ca.Function] = {}
 _FACTORIZATIONS: dict[tuple, StaticLU | None] = {}
-
-
-def cache_directory() -> Path:
-    return Path(os.environ.get("SERVOCON_CACHE", Path.home() / ".cache" / "servocon"))
 
 
 def compiler_available() -> bool:
