@@ -128,7 +128,8 @@ def test_no_module_over_400_lines():
     }
     too_long = {name: n for name, n in lengths.items() if n > MAX_LINES and name not in OVER_LONG_ALLOWED}
     assert too_long == {}
-    assert OVER_LONG_ALLOWED <= set(lengths)  # an allowed module that is gone must leave the list
+    # An allowed module that is gone or has been split below the limit must leave the list.
+    assert {name for name in OVER_LONG_ALLOWED if lengths.get(name, 0) <= MAX_LINES} == set()
 
 
 def _auto_smoothness(problem):

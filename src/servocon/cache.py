@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
+import marshal
 import os
 import tempfile
 from collections.abc import Callable, Sequence
@@ -38,10 +39,17 @@ def entry_key(kind: str, parts: Sequence[str], compute: Callable) -> str:
     source of ``compute``, the function that computes it (so that an edit of it within a version never reads
     an entry it would no longer compute)."""
     digest = hashlib.sha256()
-    for text in (kind, _library_versions(), inspect.getsource(compute), *parts):
+    for text in (kind, _library_versions(), _code(compute), *parts):
         digest.update(text.encode("utf-8"))
         digest.update(b"\x00")  # a separator that none of the texts contains
     return digest.hexdigest()[:32]
+
+
+def _code(compute: Callable) -> str:
+    try:
+        return inspect.getsource(compute)
+    except (OSError, TypeError):  # installed without its sources: the bytecode stands for them
+        return marshal.dumps(compute.__code__).hex()
 
 
 def _path(kind: str, key: str) -> Path:
