@@ -16,11 +16,11 @@ MAX_LINES = 400
 OVER_LONG_ALLOWED = {"servocon/solve.py", "servocon/solvers/compiled.py"}
 
 
-def _modules() -> dict[str, tuple[Path, bool]]:
-    """``{dotted name: (file, is a package)}`` of every module of servocon."""
+def _modules(package: Path = PACKAGE) -> dict[str, tuple[Path, bool]]:
+    """``{dotted name: (file, is a package)}`` of every module of the package in the directory ``package``."""
     modules = {}
-    for path in PACKAGE.rglob("*.py"):
-        parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    for path in package.rglob("*.py"):
+        parts = list(path.relative_to(package.parent).with_suffix("").parts)
         is_package = parts[-1] == "__init__"
         modules[".".join(parts[:-1] if is_package else parts)] = (path, is_package)
     return modules
@@ -35,11 +35,11 @@ def _resolve(name: str, modules) -> str | None:
     return None
 
 
-def import_graph() -> dict[str, set[str]]:
-    """``{module: modules it imports}`` within servocon, from every ``import`` and ``from ... import`` of
+def import_graph(package: Path = PACKAGE) -> dict[str, set[str]]:
+    """``{module: modules it imports}`` within the package, from every ``import`` and ``from ... import`` of
     the source: at module level, inside functions and in ``if TYPE_CHECKING:`` blocks alike (a lazy import
     only hides a circle until it runs)."""
-    modules = _modules()
+    modules = _modules(package)
     graph: dict[str, set[str]] = {name: set() for name in modules}
     for name, (path, is_package) in modules.items():
         package = name if is_package else name.rpartition(".")[0]
@@ -111,10 +111,27 @@ def test_the_circle_finder_finds_circles():
     assert sorted(import_circles(graph)) == [["a", "b", "c"], ["d", "e"]]
 
 
-def test_the_import_graph_sees_lazy_and_type_checking_imports():
-    graph = import_graph()
-    assert "servocon.analysis" in graph["servocon.problem"]  # imported inside ServoConstraintProblem.analyze
-    assert "servocon.exceptions" in graph["servocon"]
+def test_the_import_graph_sees_lazy_relative_and_type_checking_imports(tmp_path):
+    sources = {
+        "__init__.py": "from pkg.a import f\n",
+        "a.py": "def f():\n    from pkg import b\n",
+        "b.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .sub.c import C\n",
+        "sub/__init__.py": "",
+        "sub/c.py": "import numpy\nfrom .. import a\nfrom pkg.sub import d\n",
+        "sub/d.py": "import pkg.a.f\n",
+    }
+    for name, text in sources.items():
+        (tmp_path / "pkg" / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / "pkg" / name).write_text(text)
+    assert import_graph(tmp_path / "pkg") == {
+        "pkg": {"pkg.a"},
+        "pkg.a": {"pkg.b"},
+        "pkg.b": {"pkg.sub.c"},
+        "pkg.sub": set(),
+        "pkg.sub.c": {"pkg.a", "pkg.sub.d"},
+        "pkg.sub.d": {"pkg.a"},
+    }
+    assert import_circles(import_graph(tmp_path / "pkg")) == [["pkg.a", "pkg.b", "pkg.sub.c", "pkg.sub.d"]]
 
 
 def test_no_import_circles():
