@@ -4,6 +4,7 @@ import casadi as ca
 import numpy as np
 
 from servocon.solvers import compiled as blocks
+from servocon.solvers import system_block
 from servocon.solvers.system import ImplicitSystem
 
 
@@ -63,9 +64,9 @@ def test_compiled_loop_falls_back_to_qr_where_the_static_pivot_vanishes():
     )
     dt = 0.01
     history = exact(np.array([0.0, -dt, -2 * dt]))
-    scaling = blocks.system_scales(system, 1, history, dt, exogenous(np.array([dt]))[0])
+    scaling = system_block.system_scales(system, 1, history, dt, exogenous(np.array([dt]))[0])
     assert scaling.pivots == (0, 1)
-    loop = blocks.system_block(system, 1, scaling.pivots, jit=False)
+    loop = system_block.system_block(system, 1, scaling.pivots, jit=False)
     times = dt * np.arange(1, 301)
     assert np.count_nonzero(exogenous(times) == 0.0) == 1  # the vanishing pivot is on the grid
     data = np.concatenate([scaling.rows, scaling.columns])

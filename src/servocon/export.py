@@ -28,6 +28,7 @@ from servocon.exceptions import OptionError
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.io import scratch_directory, write_text_atomic
 from servocon.solvers import compiled as blocks
+from servocon.solvers import system_block
 from servocon.trajectory import trajectory_expression
 from servocon.validation import check_partition, keyword_options, time_grid
 
@@ -43,7 +44,7 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
     x0 = form.assemble(init.q, init.v, init.u, init.a)
     # The compiled loop's backward-Euler Newton (same scaling and tests), from the given state alone, fed with
     # y~(t) in C.
-    scaling = blocks.system_scales(
+    scaling = system_block.system_scales(
         system, 1, x0[None, :], dt, system.exogenous(np.array([problem.trajectory.t_start]))[0]
     )
     bdf_step = blocks.stateless_step_function(system, scaling.rows, scaling.columns)

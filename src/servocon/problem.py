@@ -10,6 +10,7 @@ import sympy as sp
 
 from servocon.bounds import check_finite_matrices, check_mass_matrix_scale
 from servocon.compiled import CompiledProblem
+from servocon.derivation import output_terms
 from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
 from servocon.expressions import declared_symbols, parse_matrix
 from servocon.mass import solve_mass_matrix
@@ -17,27 +18,13 @@ from servocon.model import MechanicalModel
 from servocon.singularity import (
     RANK_RTOL,
     mass_matrix_rank,
+    numerical_rank,
     scaled_input_matrix,
     scaled_output_jacobian,
 )
 from servocon.solvers.newton import gauss_newton
 from servocon.trajectory import Trajectory
 from servocon.validation import check_keywords, integer, real, real_vector
-
-
-def numerical_rank(matrix: np.ndarray, rtol: float = RANK_RTOL, scale: float | None = None) -> int:
-    """Rank by SVD: singular values above ``rtol * scale`` count, ``scale`` defaulting to ``sigma_max``.
-
-    A default (relative) scale cannot see a 1 x 1 matrix vanish; give the size the matrix would have from
-    its factors (see :mod:`servocon.singularity`, which does so for ``M``, ``H`` and ``Y``)."""
-    matrix = np.atleast_2d(np.asarray(matrix, dtype=float))
-    if matrix.size == 0:
-        return 0
-    s = np.linalg.svd(matrix, compute_uv=False)
-    scale = s[0] if scale is None else scale
-    if scale == 0:
-        return 0
-    return int(np.sum(s > rtol * scale))
 
 
 class ServoConstraintProblem:
@@ -117,13 +104,12 @@ class ServoConstraintProblem:
     @cached_property
     def output_jacobian_symbolic(self) -> sp.Matrix:
         """``H = dPhi/dq`` (eq. 3)."""
-        return self.output_function.jacobian(sp.Matrix(self.model.coordinates)).applyfunc(sp.simplify)
+        return output_terms(self.output_function, self.model.coordinates, self.model.velocities)[0]
 
     @cached_property
     def output_bias_symbolic(self) -> sp.Matrix:
         """``h = (H v)_q v`` (eq. 4)."""
-        q, v = sp.Matrix(self.model.coordinates), sp.Matrix(self.model.velocities)
-        return ((self.output_jacobian_symbolic * v).jacobian(q) * v).applyfunc(sp.simplify)
+        return output_terms(self.output_function, self.model.coordinates, self.model.velocities)[1]
 
     # -- construction helpers -------------------------------------------------
     def _replace(self, **changes) -> ServoConstraintProblem:

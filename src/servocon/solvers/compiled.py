@@ -31,6 +31,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from servocon.cache import cache_directory
 from servocon.solvers.compiled_step import (
     FRESH_AFTER_FAILURE,
     STALE_ITERATIONS,
@@ -83,10 +84,6 @@ _BUILT = {"blocks": 0}
 def compilations() -> int:
     """The number of compiled blocks built in this process so far (cache hits excluded)."""
     return _BUILT["blocks"]
-
-
-def cache_directory() -> Path:
-    return Path(os.environ.get("SERVOCON_CACHE", Path.home() / ".cache" / "servocon"))
 
 
 def compiler_available() -> bool:
@@ -389,23 +386,3 @@ def run_blocks(
         if progress is not None:
             progress(stop)
     return BlockRun(X, errors, jacobians)
-
-
-def system_scales(system, order: int, history: np.ndarray, dt: float, w: np.ndarray) -> StepScaling:
-    """:func:`step_scales` of an :class:`~servocon.solvers.system.ImplicitSystem` with its data bound, at the
-    step after ``history`` (``w``: the exogenous data there)."""
-    from servocon.solvers.bdf import bdf_coefficients, bdf_step_function
-
-    alpha0 = float(bdf_coefficients(order)[0])
-    x = np.asarray(history[0], dtype=float)
-    _, J = bdf_step_function(system)(x, alpha0 / dt, np.zeros_like(x), np.asarray(w, dtype=float))
-    return step_scales(np.array(J), history)
-
-
-def system_block(system, order: int, pivots, jit: bool | None = True) -> CompiledLoop:
-    """The compiled loop of an :class:`~servocon.solvers.system.ImplicitSystem` with its data bound (no model
-    parameters; ``w`` given as data): run it with ``data = (row scales, column scales)``."""
-    eq = StepEquations.build(
-        lambda x, xdot, w, _: system.residual(x, xdot, w), system.n, system.n_exogenous, 0, order, history_depth(order)
-    )
-    return compiled_block(eq, pivots, None, 0, jit=jit)
