@@ -9,7 +9,7 @@ monomials, whose coefficients grow like ``C(2k, k)``.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from functools import cached_property
+from functools import cache
 from math import comb, factorial
 
 import numpy as np
@@ -90,6 +90,21 @@ def _powers(s: np.ndarray, N: int) -> np.ndarray:
     return powers
 
 
+@cache
+def _profile_weights(smoothness: int) -> list[np.ndarray]:
+    """:attr:`RestToRest.profile_weights`, once per smoothness (0.2 ms each: many maneuvers share them)."""
+    N = 2 * smoothness + 1
+    b = (np.arange(N + 1) > smoothness).astype(float)
+    weights = []
+    for j in range(N + 1):
+        d = N - j
+        binomials = np.array([comb(d, i) for i in range(d + 1)], dtype=float)
+        weight = np.diff(b, n=j) * binomials * (factorial(N) // factorial(d))
+        weight.setflags(write=False)  # shared by every trajectory of this smoothness
+        weights.append(weight)
+    return weights
+
+
 def _product(factors):
     """The product of CasADi expressions by repeated multiplication (no ``pow`` in compiled code)."""
     result = factors[0]
@@ -162,21 +177,14 @@ class RestToRest(Trajectory):
         """The same maneuver with another smoothness."""
         return RestToRest(self.start, self.end, self.duration, self.t_start, smoothness)
 
-    @cached_property
+    @property
     def profile_weights(self) -> list[np.ndarray]:
         """``w[j]``: the weights of ``S^(j)(s) = sum_i w[j][i] s^i (1 - s)^(d - i)``, ``d = 2k + 1 - j``.
 
         ``w[j][i] = (2k+1)! / d! C(d, i) (Delta^j b)_i`` with the exact integer forward differences of the
         Bernstein coefficients ``b`` of ``S`` (``b_i = 1`` for ``i > k``, else 0).
         """
-        N = 2 * self.smoothness + 1
-        b = (np.arange(N + 1) > self.smoothness).astype(float)
-        weights = []
-        for j in range(N + 1):
-            d = N - j
-            binomials = np.array([comb(d, i) for i in range(d + 1)], dtype=float)
-            weights.append(np.diff(b, n=j) * binomials * (factorial(N) // factorial(d)))
-        return weights
+        return _profile_weights(self.smoothness)
 
     def derivatives(self, t, order: int) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t, dtype=float))

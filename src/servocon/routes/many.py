@@ -53,13 +53,14 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
     sets, maneuvers = pair_runs(parameter_sets, trajectories)
     out: list = [None] * len(sets)
     nominal = plan._cached_setup(*_nominal(plan))
-    alone, batchable = [], []
+    alone, batchable, others = [], [], {}
     for i, (parameters, trajectory) in enumerate(zip(sets, maneuvers, strict=True)):
         started = time.perf_counter()
         try:
             problem = plan.problem._with_data(parameters, trajectory)
-            if zero_pattern(problem) != plan.pattern:  # another structure: prepared anew, alone
-                alone.append(_Run(i, parameters, trajectory, problem, 0.0, 0.0, 0, started))
+            pattern = zero_pattern(problem)
+            if pattern != plan.pattern:  # another structure: the runs of its own plan, batched there
+                others.setdefault(pattern, (problem, []))[1].append(i)
                 continue
             problem._analysis = plan.analysis
             problem, _ = plan._smoothness(problem)
@@ -84,6 +85,16 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
         alone += _run_batch(plan, nominal, batchable[start : start + BATCH], out)
     for run in alone:
         out[run.index] = _run_alone(plan, run, verify)
+    for problem, indices in others.values():
+        try:
+            other = plan._replanned(problem)
+        except ServoconError as error:
+            for i in indices:
+                out[i] = RunSummary(dict(sets[i] or {}), error=f"{type(error).__name__}: {error}")
+            continue
+        summaries = other.run_many([sets[i] for i in indices], [maneuvers[i] for i in indices], True, verify)
+        for i, summary in zip(indices, summaries, strict=True):
+            out[i] = summary
     return out
 
 
