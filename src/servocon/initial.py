@@ -242,6 +242,23 @@ REST_ITERATIONS = 12
 REST_TOL = 4 * np.finfo(float).eps
 
 
+def rest_newton(evaluate, z: np.ndarray) -> np.ndarray | None:
+    """Newton on the rows of ``z`` (``S x k``, one system each) to rounding level: ``evaluate(z) -> (F, J)``
+    of shapes ``S x k`` and ``S x k x k``; None where it does not converge."""
+    for _ in range(REST_ITERATIONS):
+        F, J = evaluate(z)
+        try:
+            dz = np.linalg.solve(J, -F[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return None
+        z = z + dz
+        if not np.all(np.isfinite(z)):
+            return None
+        if np.max(np.abs(dz) / (1 + np.abs(z))) <= REST_TOL:
+            return z
+    return None
+
+
 def at_rest(problem, t0: float, index: int) -> bool:
     """The prescribed motion rests at ``t0`` (``y~`` constant there up to the ``index``-th derivative, as before a
     rest-to-rest maneuver): a start from rest is then a static equilibrium, at rest before ``t0`` too."""
@@ -259,21 +276,15 @@ def rest_start(problem, t0: float, q_guess, u_guess) -> InitialState | None:
     p = problem.parameter_vector
     y0 = problem.trajectory(np.array([float(t0)]))[0]
     f = problem.n_coordinates
-    z = np.concatenate([q_guess, u_guess]).astype(float)
-    start = z.copy()
-    for _ in range(REST_ITERATIONS):
-        F = np.array(residual(z, y0, p)).ravel()
-        try:
-            dz = np.linalg.solve(np.array(jacobian(z, y0, p)), -F)
-        except np.linalg.LinAlgError:
-            return None
-        z = z + dz
-        if not np.all(np.isfinite(z)):
-            return None
-        if np.max(np.abs(dz) / (1 + np.abs(z))) <= REST_TOL:
-            break
-    else:
+    start = np.concatenate([q_guess, u_guess]).astype(float)
+
+    def evaluate(z):
+        return np.array(residual(z[0], y0, p)).T, np.array(jacobian(z[0], y0, p))[None]
+
+    z = rest_newton(evaluate, start[None])
+    if z is None:
         return None
+    z = z[0]
     if np.max(np.abs(z[:f] - start[:f])) >= CORRECTOR_MAX_MOVE:
         return None  # another branch of equilibria: the full search decides
     q, u = z[:f], z[f:]

@@ -19,7 +19,7 @@ import numpy as np
 
 from servocon.exceptions import ServoconError
 from servocon.formulations.base import PARTITION_RTOL
-from servocon.initial import REST_ITERATIONS, REST_TOL, at_rest
+from servocon.initial import at_rest, rest_newton
 from servocon.routes.base import RunSummary, pair_runs, summarize, zero_pattern
 from servocon.solvers import compiled as blocks
 from servocon.solvers.bdf import bdf_coefficients
@@ -246,19 +246,13 @@ def _rest_starts(plan, runs, P):
     y0 = np.array([run.problem.trajectory(np.array([run.t0]))[0] for run in runs])
     F_map, J_map = _mapped(plan, "static", residual, S), _mapped(plan, "static_jacobian", jacobian, S)
     k = z.shape[1]
-    for _ in range(REST_ITERATIONS):
+
+    def evaluate(z):
         F = np.array(F_map(z.T, y0.T, P.T)).T
-        J = np.array(J_map(z.T, y0.T, P.T)).reshape(k, S, k).transpose(1, 0, 2)
-        try:
-            dz = np.linalg.solve(J, -F[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            return None
-        z = z + dz
-        if not np.all(np.isfinite(z)):
-            return None
-        if np.max(np.abs(dz) / (1 + np.abs(z))) <= REST_TOL:
-            return z[:, :f], z[:, f:]
-    return None
+        return F, np.array(J_map(z.T, y0.T, P.T)).reshape(k, S, k).transpose(1, 0, 2)
+
+    z = rest_newton(evaluate, z)
+    return None if z is None else (z[:, :f], z[:, f:])
 
 
 def _partition_serves(plan, form, runs, Q0, P) -> bool:
