@@ -3,26 +3,93 @@ servo-constraint residuals, the physical validity checks and the provenance.  Ev
 
 from __future__ import annotations
 
+import numpy as np
+
+from servocon.along import evaluate
 from servocon.mass import solve_mass_matrix
 from servocon.result import Result, SolverStats
 from servocon.validity import check_conditions
 
+# y~ and its derivatives evaluated once per grid, for the residuals (two) and the independent check (three).
+REFERENCE_LEVELS = 3
 
-def motion_terms(problem, Q, V, U, t=None):
+
+class ModelTerms(tuple):
+    """``(M, k, g, B)`` of eq. (1) along a motion, with what the same compiled call gave: ``decoupling`` (the
+    scaled ``Y`` of :mod:`servocon.singularity`), ``conditions`` (the values of the model's conditions, None
+    without conditions), ``reference`` (``y~`` and its first :data:`REFERENCE_LEVELS` derivatives at the
+    motion's times) and ``residuals`` (position, velocity, acceleration), the last two None without times."""
+
+    def __new__(cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None):
+        terms = super().__new__(cls, (M, k, g, B))
+        terms.decoupling, terms.conditions, terms.reference, terms.residuals = (
+            decoupling,
+            conditions,
+            reference,
+            residuals,
+        )
+        return terms
+
+
+def _accelerations(problem, values, U, Q, t) -> tuple[np.ndarray, bool]:
+    """The compiled call's accelerations, with numpy's solve (and its ModelError naming a singular ``M``)
+    at finite rows where the compiled solve gave no finite value; and whether numpy solved any."""
+    A = values.A[..., 0]
+    rows = ~np.isfinite(A).all(axis=1)
+    if rows.any():
+        rows &= np.isfinite(values.M).all(axis=(1, 2)) & np.isfinite(U).all(axis=1)
+    if not rows.any():
+        return A, False
+    rhs = values.g[rows] - values.k[rows] + values.B[rows] @ U[rows][..., None]
+    times = None if t is None else np.asarray(t)[rows]
+    A[rows] = solve_mass_matrix(problem, values.M[rows], rhs, Q[rows], times)[..., 0]
+    return A, True
+
+
+def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None):
     """Outputs, constraint terms, accelerations and the terms ``(M, k, g, B)`` of eq. (1) at every row (times
-    ``t``), in one compiled call: ``(Phi, H, h, A, (M, k, g, B))``."""
-    Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
-    rhs = g[..., 0] - k[..., 0] + (B @ U[..., None])[..., 0]
-    A = solve_mass_matrix(problem, M, rhs[..., None], Q, t)[..., 0]
-    return Phi[..., 0], H, h[..., 0], A, (M, k, g, B)
+    ``t``), in one compiled call (machine code where cached or ``jit``): ``(Phi, H, h, A, terms)``, ``terms``
+    a :class:`ModelTerms` (with the residuals against the prescribed motion where ``t`` is given)."""
+    reference = None if t is None else problem.trajectory.derivatives(t, REFERENCE_LEVELS)
+    values = evaluate(problem, Q, V, U, None if reference is None else reference[2], jit)
+    A, patched = _accelerations(problem, values, U, Q, t)
+    residuals = None
+    if reference is not None:
+        Phi, H = values.Phi[..., 0], values.H
+        # Position and velocity residuals as numpy rounds them (they are rounding-level for most routes, and
+        # the check's tracking error is their maximum); the acceleration residual from the compiled call.
+        acceleration = values.acceleration_residual[..., 0]
+        if patched:
+            acceleration = (H @ A[..., None])[..., 0] + values.h[..., 0] - reference[2]
+        residuals = (Phi - reference[0], (H @ V[..., None])[..., 0] - reference[1], acceleration)
+    terms = ModelTerms(
+        values.M, values.k, values.g, values.B, values.decoupling, values.conditions, reference, residuals
+    )
+    return values.Phi[..., 0], values.H, values.h[..., 0], A, terms
 
 
-def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None, reference=None) -> Result:
+def build_result(
+    problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None, reference=None, terms=None
+) -> Result:
     """A :class:`Result` with the servo-constraint residuals of the motion ``(t, Q, V, U)``; ``batched``
-    and ``reference`` (``trajectory.derivatives(t, 2)``) where the caller has them already."""
-    Phi, H, h, A = batched if batched is not None else motion_terms(problem, Q, V, U)[:4]
-    d = problem.trajectory.derivatives(t, 2) if reference is None else reference
-    conditions = check_conditions(problem, t, Q, V, U, A)  # the model's physical validity: raises or warns
+    (``(Phi, H, h, A)``), ``reference`` (``trajectory.derivatives(t, 2)``) and ``terms`` (the
+    :class:`ModelTerms` of :func:`motion_terms`, with the residuals and condition values) where the caller
+    has them already."""
+    if batched is None:
+        Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t)
+    else:
+        Phi, H, h, A = batched
+    residuals = getattr(terms, "residuals", None)
+    if reference is None:
+        known = getattr(terms, "reference", None)
+        reference = known if known is not None else problem.trajectory.derivatives(t, 2)
+    elif residuals is not None:
+        residuals = None  # the caller's reference wins
+    d = reference
+    if residuals is None:
+        residuals = (Phi - d[0], (H @ V[..., None])[..., 0] - d[1], (H @ A[..., None])[..., 0] + h - d[2])
+    # The model's physical validity: raises or warns.
+    conditions = check_conditions(problem, t, Q, V, U, A, getattr(terms, "conditions", None))
     if conditions:
         provenance["conditions"] = conditions
     return Result(
@@ -32,9 +99,9 @@ def build_result(problem, t, Q, V, U, stats: SolverStats, provenance: dict, batc
         u=U,
         y=Phi,
         y_ref=d[0],
-        position_residual=Phi - d[0],
-        velocity_residual=(H @ V[..., None])[..., 0] - d[1],
-        acceleration_residual=(H @ A[..., None])[..., 0] + h - d[2],
+        position_residual=residuals[0],
+        velocity_residual=residuals[1],
+        acceleration_residual=residuals[2],
         coordinate_names=problem.model.coordinate_names,
         input_names=problem.model.input_names,
         output_names=problem.output_names,

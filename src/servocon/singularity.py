@@ -166,27 +166,107 @@ def singular_crossing(t: np.ndarray, signed: np.ndarray, tol: float) -> tuple[in
     return first
 
 
-def check_along(problem, t, Q, H, M, B, p: int, actuated=(), rtol: float = SINGULARITY_RTOL) -> None:
+# Scaled singular values below this are computed as before, by LAPACK's SVD (decoupling_singular_values);
+# above it the closed forms below are accurate to ~1e-12 relative (a 2 x 2 smallest value |det| / largest
+# loses eps / GUARD, the eigenvalues of a Gram matrix n eps / GUARD^2), far from any threshold they meet.
+SCREEN_GUARD = 1e-2
+
+
+def _screened_values(A: np.ndarray, index: int) -> np.ndarray:
+    """Singular value ``index`` (descending) of each ``A`` (``(N, r, c)``, largest singular value at most 1):
+    a vector's norm, the 2 x 2 closed form, or the root of an eigenvalue of the smaller Gram matrix."""
+    r, c = A.shape[-2:]
+    if min(r, c) == 1:
+        return np.sqrt(np.sum(A * A, axis=(-2, -1)))
+    if r == c == 2:
+        a, b, c_, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1]
+        largest = 0.5 * (np.hypot(a + d, c_ - b) + np.hypot(a - d, b + c_))
+        if index == 0:
+            return largest
+        return np.abs(a * d - b * c_) / np.where(largest > 0, largest, 1.0)
+    gram = np.swapaxes(A, -1, -2) @ A if c <= r else A @ np.swapaxes(A, -1, -2)
+    return np.sqrt(np.maximum(np.linalg.eigvalsh(gram)[:, -1 - index], 0.0))
+
+
+def _determinant_signs(A: np.ndarray) -> np.ndarray:
+    """``sign(det A)`` of square matrices ``(N, n, n)`` (closed forms for n <= 2)."""
+    n = A.shape[-1]
+    if n == 1:
+        return np.sign(A[:, 0, 0])
+    if n == 2:
+        return np.sign(A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0])
+    return np.sign(np.linalg.det(A))
+
+
+def _along_values(H, M, B, decoupling: np.ndarray, p: int, signed: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """Scaled singular value ``p`` of ``Y`` at every row and, if ``signed``, the sign of ``det Y`` (0 for a
+    non-square ``Y``), from the scaled ``Y`` evaluated with the model (``decoupling``, :mod:`servocon.along`);
+    rows below :data:`SCREEN_GUARD` (and any non-finite ones) as :func:`decoupling_singular_values` gives them."""
+    s = _screened_values(decoupling, p - 1)
+    sign = None
+    if signed:
+        square = decoupling.shape[-1] == decoupling.shape[-2]
+        sign = _determinant_signs(decoupling) if square else np.zeros(len(s))
+    exact = np.flatnonzero(~(s >= SCREEN_GUARD))  # NaN included
+    if exact.size:
+        values = decoupling_singular_values(H[exact], M[exact], B[exact])
+        s[exact] = values.singular_values[:, p - 1]
+        if signed:
+            sign[exact] = values.det_sign
+    return s, sign
+
+
+def _exact_value(H, M, B, i: int, p: int) -> float:
+    """Singular value ``p`` at row ``i`` as :func:`decoupling_singular_values` gives it (for a message)."""
+    return float(decoupling_singular_values(H[i : i + 1], M[i : i + 1], B[i : i + 1]).singular_values[0, p - 1])
+
+
+def _partition_values(H: np.ndarray, actuated) -> np.ndarray:
+    """Smallest singular value of ``H_a`` over ``||H||_F`` at every row (NaN where H is not finite)."""
+    finite = np.all(np.isfinite(H), axis=(1, 2))  # diverged rows are no evidence of a singular H_a
+    s = np.full(len(H), np.nan)
+    Ha = H[finite][:, :, list(actuated)]
+    s[finite] = np.linalg.svd(Ha, compute_uv=False)[:, -1] / np.maximum(np.linalg.norm(H[finite], axis=(1, 2)), 1e-300)
+    return s
+
+
+def _screened_partition_values(H: np.ndarray, actuated) -> np.ndarray:
+    """:func:`_partition_values`, by the closed forms where they are far from zero."""
+    norm = np.maximum(np.sqrt(np.sum(H * H, axis=(1, 2))), 1e-300)
+    Ha = H[:, :, list(actuated)] / norm[:, None, None]
+    s = _screened_values(Ha, min(Ha.shape[-2:]) - 1)
+    exact = np.flatnonzero(~(s >= SCREEN_GUARD))
+    if exact.size:
+        s[exact] = _partition_values(H[exact], actuated)
+    return s
+
+
+def check_along(
+    problem, t, Q, H, M, B, p: int, actuated=(), rtol: float = SINGULARITY_RTOL, decoupling=None
+) -> None:
     """Raise :class:`ControlSingularityError` where, along ``(t, Q)``, ``rank Y`` falls below ``p`` (the
-    rank the solution's structure is built on) or the ``H_a`` of the partition ``actuated`` is singular."""
+    rank the solution's structure is built on) or the ``H_a`` of the partition ``actuated`` is singular.
+    ``decoupling``: the scaled ``Y`` at every row (:func:`servocon.along.scaled_decoupling`), where the caller
+    evaluated it with the model; the rows far from singular are then measured in closed form, the others
+    (and any message) as without it."""
     names = problem.model.coordinate_names
     if p > 0:
-        values = decoupling_singular_values(H, M, B)
-        s = values.singular_values[:, p - 1]
+        signed = p == H.shape[1]  # full row rank needed: Y changes sign where it crosses a singularity
+        if decoupling is None:
+            values = decoupling_singular_values(H, M, B)
+            s, sign = values.singular_values[:, p - 1], values.det_sign
+        else:
+            s, sign = _along_values(H, M, B, decoupling, p, signed)
         bad = np.nonzero(s <= rtol)[0]
-        crossing = singular_crossing(t, values.det_sign * s, rtol) if p == H.shape[1] else None
+        crossing = singular_crossing(t, sign * s, rtol) if signed else None
         if bad.size and (crossing is None or bad[0] <= crossing[0]):
             raise _decoupling_error(problem, t[bad[0]], Q[bad[0]], s[bad[0]], p)
         if crossing is not None:
             i, when = crossing
-            raise _decoupling_error(problem, when, Q[i], s[i], p, between=(t[i], t[min(i + 1, len(t) - 1)]))
+            value = s[i] if decoupling is None else _exact_value(H, M, B, i, p)
+            raise _decoupling_error(problem, when, Q[i], value, p, between=(t[i], t[min(i + 1, len(t) - 1)]))
     if actuated:
-        finite = np.all(np.isfinite(H), axis=(1, 2))  # diverged rows are no evidence of a singular H_a
-        s = np.full(len(t), np.nan)
-        Ha = H[finite][:, :, list(actuated)]
-        s[finite] = np.linalg.svd(Ha, compute_uv=False)[:, -1] / np.maximum(
-            np.linalg.norm(H[finite], axis=(1, 2)), 1e-300
-        )
+        s = _partition_values(H, actuated) if decoupling is None else _screened_partition_values(H, actuated)
         bad = np.nonzero(s <= rtol)[0]
         if bad.size:
             i = bad[0]

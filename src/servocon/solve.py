@@ -274,13 +274,15 @@ def solve(
             bar.close()
     t, X = output.t, output.x
     Q, V, U = form.split(X)
-    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t)
+    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t, jit=output.compiled == "machine code")
     M, _, _, B = terms
-    check_along(problem, t, Q, H, M, B, _needed_rank(analysis, form.name), form.actuated)
+    check_along(
+        problem, t, Q, H, M, B, _needed_rank(analysis, form.name), form.actuated, decoupling=terms.decoupling
+    )
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     info = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
     info["loop"] = output.compiled
-    result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A))
+    result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A), terms=terms)
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")  # never hand out NaNs
     return _verified(problem, _recorded(result, smoothness_record), verify, terms)
@@ -457,7 +459,8 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
         raise
     Q, V, U = X[:, :f], X[:, f : 2 * f], X[:, 2 * f :]
     Phi, H, h, A, terms = motion_terms(problem, Q, V, U, times)
-    check_along(problem, times, Q, H, terms[0], terms[3], analysis.p, ())  # the array's structure needs rank Y = p
+    # The array's structure needs rank Y = p.
+    check_along(problem, times, Q, H, terms[0], terms[3], analysis.p, (), decoupling=terms.decoupling)
     stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
     info = provenance(
         problem,
@@ -471,7 +474,7 @@ def _solve_derivative_array(problem, analysis, formulation, method, dt, t_end, i
         array_level=level,
         internal_dynamics_dim=d,
     )
-    return build_result(problem, times, Q, V, U, stats, info, batched=(Phi, H, h, A)), terms
+    return build_result(problem, times, Q, V, U, stats, info, batched=(Phi, H, h, A), terms=terms), terms
 
 
 def _explain_failure(problem, analysis, form, solver, failure) -> None:

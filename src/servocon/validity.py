@@ -124,15 +124,19 @@ def condition_values(problem, Q, V, U, A) -> np.ndarray:
     return values.ravel(order="F").reshape(N, -1).copy()
 
 
-def check_conditions(problem, t, Q, V, U, A) -> dict:
+def check_conditions(problem, t, Q, V, U, A, values=None) -> dict:
     """Evaluate the model's conditions along the motion; raise or warn at a violation (see the module docstring).
+    ``values``: :func:`condition_values` where the caller evaluated them already (with the model's other terms).
 
     Returns ``{name: {"minimum": value, "at": time}}`` for the provenance of the result.
     """
     conditions = getattr(problem.model, "conditions", ())
     if not conditions:
         return {}
-    values = condition_values(problem, Q, V, U, A)
+    if values is None:
+        values = condition_values(problem, Q, V, U, A)
+    else:
+        values = values.reshape(len(t), -1)
     summary, errors = {}, []
     for j, condition in enumerate(conditions):
         column = values[:, j]
