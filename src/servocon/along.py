@@ -23,6 +23,14 @@ BLOCK = 1024  # rows per compiled call: the per-call overhead (~1 us) is then ne
 # of a function in machine code costs ~0.5 us per row in calls, four times the crane's row itself.
 
 
+def without_subnormals(x: np.ndarray) -> np.ndarray:
+    """``x`` with its subnormal numbers (below 2.2e-308, e.g. the velocities a BDF loop leaves at rest, ~1e-320)
+    replaced by zeros: each operation on one costs ~100 cycles on x86 (they made the crane's call 10x slower),
+    and a term changes by less than 1e-308 of its size."""
+    subnormal = (np.abs(x) < np.finfo(float).tiny) & (x != 0)
+    return np.where(subnormal, 0.0, x) if subnormal.any() else x
+
+
 class Rows:
     """A pointwise CasADi function of ``(x_1, ..., x_n, p)`` evaluated at every row of arrays ``(N, n_i)``
     with the same ``p``; each output (``rows x cols``) as a C-contiguous array ``(N, rows, cols)``.
@@ -36,7 +44,7 @@ class Rows:
         self.shapes = [o.shape for o in outputs]
         self.n_rows = len(inputs) - 1
         # Transposed and dense: a mapped c x r output is c x (r N), column-major, i.e. row-major (N, r, c).
-        row = ca.Function(pointwise.name(), inputs, [ca.densify(o.T) for o in outputs])
+        row = ca.Function(pointwise.name(), inputs, [ca.densify(o.T) for o in outputs], {"cse": True})
         mapped = row.map(f"{pointwise.name()}_block", "serial", BLOCK, [self.n_rows], [])
         arguments = mapped.mx_in()
         self.block = ca.Function(mapped.name(), arguments, mapped.call(arguments))
@@ -52,7 +60,7 @@ class Rows:
         buffer, evaluate = self._buffer(jit)
         N = rows[0].shape[0]
         # Every bound array is held by a local until the last evaluation: the buffer keeps only pointers.
-        rows = [np.ascontiguousarray(x, dtype=float) for x in rows]
+        rows = [without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in rows]
         p = np.ascontiguousarray(p, dtype=float).reshape(-1)
         buffer.set_arg(self.n_rows, memoryview(p))
         results = [np.empty((N, r, c)) for r, c in self.shapes]
@@ -82,17 +90,21 @@ def _unit_rows(A):
     return A / ca.repmat(ca.if_else(norms > 0, norms, 1), 1, A.shape[1])
 
 
-def scaled_decoupling(H, M, B):
-    """``Y^ / (||H^|| ||M^^-1 B^||)`` (:func:`servocon.singularity.decoupling_singular_values`: its singular
-    values are the scaled ones) as a CasADi expression."""
+def accelerations_and_decoupling(M, rhs, H, B):
+    """``a = M^-1 rhs`` and ``Y^ / (||H^|| ||M^^-1 B^||)`` (:func:`servocon.singularity.
+    decoupling_singular_values`: its singular values are the scaled ones) as CasADi expressions, with one
+    factorization of the scaled ``M^ = D M D`` (``a = D M^^-1 D rhs``).  NaN where a diagonal entry of ``M``
+    is not positive (then ``M`` is singular: the caller's numpy fallbacks report it)."""
     d = ca.diag(M)
-    D = ca.if_else(d > 0, 1 / ca.sqrt(ca.if_else(d > 0, d, 1)), 0)
-    Ms = M * ca.mtimes(D, D.T)
+    positive = ca.mmin(d) > 0
+    D = 1 / ca.sqrt(ca.if_else(d > 0, d, 1))
     Hs = _unit_rows(H * ca.repmat(D.T, H.shape[0], 1))
     Bs = _unit_rows((ca.repmat(D, 1, B.shape[1]) * B).T).T
-    X = ca.solve(Ms, Bs)
+    Z = ca.solve(M * ca.mtimes(D, D.T), ca.horzcat(D * rhs, Bs))
+    X = Z[:, 1:]
     scale = ca.norm_fro(Hs) * ca.norm_fro(X)
-    return ca.if_else(scale > 0, ca.mtimes(Hs, X) / ca.if_else(scale > 0, scale, 1), 0)
+    Y = ca.if_else(scale > 0, ca.mtimes(Hs, X) / ca.if_else(scale > 0, scale, 1), 0)
+    return ca.if_else(positive, D * Z[:, 0], np.nan), ca.if_else(positive, Y, np.nan)
 
 
 @dataclass(frozen=True)
@@ -126,8 +138,8 @@ def _rows(problem) -> tuple[Rows, bool]:
         Phi, H, h = compiled.outputs(q, v, p)
         u = ca.SX.sym("u", B.shape[1])
         y = ca.SX.sym("y", Phi.shape[0])  # y~'' at the row's time
-        A = ca.solve(M, g - k + ca.mtimes(B, u))
-        outputs = [Phi, H, h, A, M, k, g, B, scaled_decoupling(H, M, B), ca.mtimes(H, A) + h - y]
+        A, decoupling = accelerations_and_decoupling(M, g - k + ca.mtimes(B, u), H, B)
+        outputs = [Phi, H, h, A, M, k, g, B, decoupling, ca.mtimes(H, A) + h - y]
         if conditions is not None:
             outputs.append(conditions(q, v, u, A, p))
         cache[key] = (conditions, Rows(ca.Function("motion_terms", [q, v, u, y, p], outputs)))

@@ -16,6 +16,8 @@ import math
 import casadi as ca
 import numpy as np
 
+from servocon.jit import machine_code
+
 UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floating point)
 BLOCK = 512  # steps per compiled call: the per-call overhead (~50 us) is then negligible
 # Largest h * omega of one RK4 step: RK4's relative error per unit time is then ~(h omega)^4 / 120 <= 5e-4,
@@ -41,9 +43,18 @@ MAX_STRIDE = 8
 RK4_CONSTANT = 1.0
 
 
-def _step_block(compiled, substeps: int) -> ca.Function:
+def _step_block(compiled, substeps: int, jit: bool | None = None) -> ca.Function:
     """``(x, U, h, p) -> (x, Phi)`` after each of ``BLOCK`` steps; ``U`` holds ``2 substeps + 1`` input columns
-    per step (at the substep points and midpoints)."""
+    per step (at the substep points and midpoints).  Machine code where cached or ``jit``
+    (:func:`servocon.jit.machine_code`: it rounds as the virtual machine does)."""
+    cache = compiled.__dict__.setdefault("_verification", {})
+    key = ("plant", substeps)
+    if (key, jit) not in cache:
+        cache[(key, jit)] = machine_code(_virtual_step_block(compiled, substeps), jit)
+    return cache[(key, jit)]
+
+
+def _virtual_step_block(compiled, substeps: int) -> ca.Function:
     cache = compiled.__dict__.setdefault("_verification", {})
     key = ("plant", substeps)
     if key not in cache:
@@ -95,8 +106,7 @@ def _lagrange_inputs(
 ) -> np.ndarray:
     """``u`` at ``times`` (sorted, within ``t``), shape ``(len(times), m)``: cubic Lagrange interpolation on
     the 4 grid nodes around each time within its smooth piece (exact at the nodes themselves)."""
-    # Linear interpolation where no piece applies (an interval that straddles a kink between grid points).
-    values = np.column_stack([np.interp(times, t, U[:, j]) for j in range(U.shape[1])])
+    values = np.empty((times.size, U.shape[1]))
     at = np.clip(np.searchsorted(t, times), 0, t.size - 1)
     done = np.abs(t[at] - times) <= 1e-12 * np.maximum(np.abs(times), 1.0)  # at a grid point: its own input
     values[done] = U[at[done]]
@@ -118,6 +128,10 @@ def _lagrange_inputs(
                 if a != b:
                     weights[:, a] *= (x[:, 0] - tn[:, b]) / (tn[:, a] - tn[:, b])
         values[inside] = np.einsum("ia,iam->im", weights, U[nodes])
+    # Linear interpolation where no piece applies (an interval that straddles a kink between grid points).
+    rest = ~done
+    if np.any(rest):
+        values[rest] = np.column_stack([np.interp(times[rest], t, U[:, j]) for j in range(U.shape[1])])
     return values
 
 
@@ -136,9 +150,12 @@ def substeps_for(dt: float, omega: float) -> int:
     return max(1, math.ceil(dt * omega / SUBSTEP_OMEGA))
 
 
-def simulate_plant(problem, t, U, x0, pieces, stride: int, substeps: int, kinks=()) -> tuple[np.ndarray, np.ndarray]:
+def simulate_plant(
+    problem, t, U, x0, pieces, stride: int, substeps: int, kinks=(), jit: bool | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Outputs ``Phi(q)`` of eq. (1) from ``x0`` driven by the inputs ``U`` on the grid ``t``, at the nodes
-    ``t[::stride]`` (and ``t[-1]``): ``(node indices, outputs)``."""
+    ``t[::stride]`` (and ``t[-1]``): ``(node indices, outputs)``; the steps in machine code where cached or
+    ``jit``."""
     # Every piece's ends are nodes: no RK4 step spans a kink of the inputs by more than one grid interval.
     ends = [[piece.start, piece.stop - 1] for piece in pieces]
     nodes = np.unique(np.concatenate([np.arange(0, t.size, stride), np.ravel(ends), [t.size - 1]]).astype(int))
@@ -146,18 +163,28 @@ def simulate_plant(problem, t, U, x0, pieces, stride: int, substeps: int, kinks=
     theta = np.arange(2 * substeps + 1) / (2 * substeps)
     times = np.minimum(t[nodes[:-1], None] + theta[None, :] * h[:, None], t[-1])
     inputs = _lagrange_inputs(t, U, pieces, times.ravel(), kinks).reshape(h.size, theta.size, U.shape[1])
-    block = _step_block(problem.compiled, substeps)
+    block = _step_block(problem.compiled, substeps, jit)
     padded = -(-h.size // BLOCK) * BLOCK
     steps = np.zeros(padded)
     steps[: h.size] = h
-    stacked = np.empty((padded, theta.size, U.shape[1]))
+    m = U.shape[1]
+    # Inputs as the block reads them: m x (columns of all steps), column-major, i.e. row-major (steps, columns, m).
+    stacked = np.empty((padded, theta.size, m))
     stacked[: h.size] = inputs
     stacked[h.size :] = inputs[-1]  # h = 0 there: the state does not move
-    P = np.repeat(problem.parameter_vector[:, None], BLOCK, axis=1)
-    x, outputs = ca.DM(x0), []
+    P = np.asfortranarray(np.repeat(problem.parameter_vector[:, None], BLOCK, axis=1))
+    n, k = block.size1_out(0), block.size1_out(1)
+    x = np.array(x0, dtype=float)
+    X, outputs = np.zeros((BLOCK, n)), np.zeros((padded, k))
+    # Bound once to numpy arrays (column-major matrices are row-major arrays of their columns): no conversions.
+    buffer, evaluate = block.buffer()
+    buffer.set_arg(0, memoryview(x))
+    buffer.set_arg(3, memoryview(P.reshape(-1, order="F")))
+    buffer.set_res(0, memoryview(X.reshape(-1)))
     for start in range(0, padded, BLOCK):
-        chunk = stacked[start : start + BLOCK].transpose(2, 0, 1).reshape(U.shape[1], -1)
-        X, Y = block(x, chunk, steps[start : start + BLOCK][None, :], P)
-        x = X[:, -1]
-        outputs.append(np.array(Y).T)
-    return nodes, np.vstack(outputs)[: h.size]
+        buffer.set_arg(1, memoryview(stacked[start : start + BLOCK].reshape(-1)))
+        buffer.set_arg(2, memoryview(steps[start : start + BLOCK]))
+        buffer.set_res(1, memoryview(outputs[start : start + BLOCK].reshape(-1)))
+        evaluate()
+        x[:] = X[-1]
+    return nodes, outputs[: h.size]

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from servocon.solvers.buffered import BufferedFunction
+
 # Bound on the defect of a fixed-step solution of (check) order k, in units of (dt omega)^k:
 # ORDER_CONSTANT * ORDER_GROWTH^(k - 1).  Largest ratios measured on correct runs: the paper's (arm, crane2d,
 # two-mass, three-mass, chains n = 2 and damped n = 3; projection; dt = 1 and 4 ms) 0.35 at k = 1, 1.04 at
@@ -71,14 +73,15 @@ def _linearisation(compiled) -> ca.Function:
         M, k, g, B = compiled.dynamics(q, v, p)
         u = ca.SX.sym("u", B.shape[1])
         F = g - k + ca.mtimes(B, u)
-        cache["linearisation"] = ca.Function("linearisation", [q, v, u, p], [M, ca.jacobian(F, q), ca.jacobian(F, v)])
+        function = ca.Function("linearisation", [q, v, u, p], [M, ca.jacobian(F, q), ca.jacobian(F, v)])
+        cache["linearisation"] = BufferedFunction(function)  # no conversions (~0.1 ms per call with them)
     return cache["linearisation"]
 
 
 def plant_rate(problem, q0, v0, u0) -> float:
     """The plant's fastest free frequency [1/s] linearised at ``(q0, v0, u0)``: ``sqrt|lambda|`` of
     ``M^-1 dF/dq`` (the damping rates are left out: a damper slows a motion, it does not make it faster)."""
-    M, Fq, _ = (np.array(x) for x in _linearisation(problem.compiled)(q0, v0, u0, problem.parameter_vector))
+    M, Fq, _ = _linearisation(problem.compiled)(q0, v0, u0, problem.parameter_vector)
     rates = np.sqrt(np.abs(np.linalg.eigvals(np.linalg.solve(M, Fq))))
     return float(np.max(rates[np.isfinite(rates)], initial=0.0))
 
@@ -87,7 +90,9 @@ def trajectory_rate(reference: np.ndarray) -> float:
     """The prescribed motion's rate [1/s]: the largest ``max |y~^(j+1)| / max |y~^(j)|`` over the levels
     ``j >= 1`` given and the outputs that move (a BDF-k defect scales with ``x^(k+1) / x'``, and the ratio grows
     with the level for a rest-to-rest polynomial)."""
-    peaks = np.max(np.abs(reference), axis=1)  # (levels, outputs)
+    # (levels, outputs), reduced along contiguous memory (numpy's reduction over the rows of a narrow array is
+    # ~10x slower; the maxima are the same).
+    peaks = np.ascontiguousarray(np.abs(reference).transpose(0, 2, 1)).max(axis=2)
     rates = [peaks[j + 1][peaks[j] > 0] / peaks[j][peaks[j] > 0] for j in range(1, peaks.shape[0] - 1)]
     return float(max((np.max(r, initial=0.0) for r in rates), default=0.0))
 

@@ -25,6 +25,7 @@ from functools import cache
 import numpy as np
 from scipy.interpolate import make_interp_spline
 
+from servocon.along import without_subnormals
 from servocon.plant_simulation import (
     MAX_COORDINATES,
     MAX_SUBSTEPS,
@@ -121,13 +122,25 @@ def _difference_weights(offsets: tuple[int, ...]) -> np.ndarray:
     return np.linalg.solve(o[None, :] ** np.arange(o.size)[:, None], np.eye(o.size)[1])
 
 
+def column_max(x: np.ndarray) -> np.ndarray:
+    """``np.max(x, axis=0)`` (the same numbers), over a transposed copy: numpy's reduction over the rows of a
+    narrow array costs ~10x the copy and a reduction along contiguous memory (90 vs 9 us at 4501 x 3)."""
+    x = np.asarray(x)
+    return np.ascontiguousarray(x.reshape(x.shape[0], -1).T).max(axis=1).reshape(x.shape[1:])
+
+
 def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
     """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
     within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
     n, half, width = X.shape[0], DIFFERENCE_POINTS // 2, DIFFERENCE_POINTS
     offsets = tuple(range(-half, half + 1))
     central = _difference_weights(offsets)
-    derivative = sum(w * X[half + o : n - half + o] for w, o in zip(central, offsets, strict=True))
+    # Accumulated in place, in the order of the stencil (the same sums as a running total, fewer temporaries).
+    derivative = central[0] * X[: n - 2 * half]
+    scratch = np.empty_like(derivative)
+    for w, o in zip(central[1:], offsets[1:], strict=True):
+        np.multiply(X[half + o : n - half + o], w, out=scratch)
+        derivative += scratch
     head = [_difference_weights(tuple(range(-i, width - i))) @ X[:width] for i in range(half)]
     tail = [_difference_weights(tuple(range(-(width - half + i), half - i))) @ X[n - width :] for i in range(half)]
     return np.vstack([np.array(head), derivative, np.array(tail)]) / h
@@ -154,10 +167,9 @@ def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray) -> f
     ``max |y~^(j+1)|`` for ``j < REFERENCE_LEVELS``, times ``SPLINE_ERROR_FACTOR`` (``reference``: y~ and its
     derivatives up to ``REFERENCE_LEVELS`` on the grid)."""
     levels = REFERENCE_LEVELS
-    stacked = np.concatenate(list(reference[:levels]), axis=1)
-    derivative = _derivative(t, stacked, pieces)
+    derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
     exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
-    scale = np.max(np.abs(exact), axis=0)
+    scale = column_max(np.abs(exact))
     moving = scale > 0
     if not np.any(moving):
         return 0.0
@@ -167,7 +179,7 @@ def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray) -> f
 
 def _scales(values: np.ndarray) -> np.ndarray:
     """Per-column maximum magnitude, floored at ``SCALE_FLOOR`` of the largest (and at the smallest normal)."""
-    scale = np.max(np.abs(values), axis=0)
+    scale = column_max(np.abs(values))
     return np.maximum(scale, max(SCALE_FLOOR * float(scale.max(initial=0.0)), np.finfo(float).tiny))
 
 
@@ -182,33 +194,37 @@ def _mass_weighted_scales(terms: np.ndarray, V: np.ndarray, M: np.ndarray) -> tu
     mass-normalised coordinates (force_j / sqrt(M_jj), velocity_j sqrt(M_jj): one unit for every coordinate).
     A coordinate that barely moves (one the inputs do not excite) would otherwise measure the others' truncation
     errors against its own near-zero terms."""
-    root = np.sqrt(np.max(np.abs(np.diagonal(M, axis1=1, axis2=2)), axis=0))
-    force, velocity = np.max(np.abs(terms), axis=0), np.max(np.abs(V), axis=0)
+    root = np.sqrt(column_max(np.abs(np.diagonal(M, axis1=1, axis2=2))))
+    force, velocity = column_max(np.abs(terms)), column_max(np.abs(V))
     tiny = np.finfo(float).tiny
     force_floor = MASS_WEIGHTED_FLOOR * root * np.max(force / np.maximum(root, tiny), initial=0.0)
     velocity_floor = MASS_WEIGHTED_FLOOR * np.max(velocity * root, initial=0.0) / np.maximum(root, tiny)
     return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
 
 
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None) -> dict[str, float]:
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None) -> dict[str, float]:
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
-    ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already."""
-    M, k, g, B = terms if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
+    ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``derivative``:
+    ``(q', v')`` side by side where the caller differentiated them already."""
+    M, k, g, B = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     f = Q.shape[1]
-    derivative = _derivative(t, np.hstack([Q, V]), pieces)
-    dQ, dV = derivative[:, :f], derivative[:, f:]
+    if derivative is None:
+        derivative = _derivative(t, np.hstack([Q, V]), pieces)
+    dQ, dV = derivative[:, :f], np.ascontiguousarray(derivative[:, f : 2 * f])
     inertia = (M @ dV[..., None])[..., 0]
     actuation = (B @ U[..., None])[..., 0]
     defect = inertia + k[..., 0] - g[..., 0] - actuation
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.
-    terms = (np.abs(M) @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
+    magnitude = np.abs(M)
+    terms = (magnitude @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
     force_scale, velocity_scale = _mass_weighted_scales(terms, V, M)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
     amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
-    kinematic_noise = amplification * np.max(np.abs(Q), axis=0) / velocity_scale
-    dynamic_noise = amplification * np.max(np.abs(M) @ np.max(np.abs(V), axis=0), axis=0) / force_scale
+    kinematic_noise = amplification * column_max(np.abs(Q)) / velocity_scale
+    forces = np.einsum("nij,j->ni", magnitude, column_max(np.abs(V)))  # |M| max|v|, row by row
+    dynamic_noise = amplification * column_max(forces) / force_scale
     return {
         "kinematic_defect": float(np.max(np.abs(dQ - V) / velocity_scale)),
         "dynamic_defect": float(np.max(np.abs(defect) / force_scale)),
@@ -218,8 +234,9 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None) -> dict[str, floa
 
 def _output_scales(reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The range of ``y~`` and the largest ``|y~'|`` of each output (floored like the other scales)."""
-    position = np.ptp(reference[0], axis=0)
-    position = np.where(position > 0, position, np.max(np.abs(reference[0]), axis=0))
+    transposed = np.ascontiguousarray(reference[0].T)  # reductions along contiguous rows (see column_max)
+    position = np.ptp(transposed, axis=1)
+    position = np.where(position > 0, position, np.max(np.abs(transposed), axis=1))
     floor = max(SCALE_FLOOR * float(position.max(initial=0.0)), np.finfo(float).tiny)
     return np.maximum(position, floor), _scales(reference[1])
 
@@ -285,9 +302,16 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
         tolerance = {"equation": 0.0, "tracking": 0.0}
         return Verification(False, np.inf, np.inf, None, tolerance, ["the result has non-finite values"])
     trajectory = problem.trajectory
-    reference = trajectory.derivatives(t, REFERENCE_LEVELS)
+    reference = getattr(terms, "reference", None)  # as the solve evaluated it on this grid
+    if reference is None or reference.shape[:2] != (REFERENCE_LEVELS + 1, t.size):
+        reference = trajectory.derivatives(t, REFERENCE_LEVELS)
     pieces = _pieces(t, [trajectory.t_start, trajectory.t_end])
-    defects = _equation_defects(problem, t, result.q, result.v, result.u, pieces, terms)
+    # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
+    # change no defect: zeros instead.
+    Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
+    # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
+    # matrix products, whose rounding depends on the number of columns.
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms)
     position, velocity = _tracking_errors(result, reference)
     analysis = problem.analysis()
     limits = method_tolerances(problem, analysis, result, reference)
@@ -353,7 +377,9 @@ def _simulation_error(problem, result, reference, limits) -> tuple[float | None,
     kinks = [trajectory.t_start, trajectory.t_end]
     pieces = _pieces(t, kinks)
     x0 = np.concatenate([result.q[0], result.v[0]])
-    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks)
+    # Machine code where it is cached, or where the solve's own loop ran as machine code (compiled="jit").
+    jit = True if result.provenance.get("loop") == "machine code" else None
+    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks, jit)
     if not np.all(np.isfinite(Phi)):
         return np.inf, 0.0, substeps
     position_scale, _ = _output_scales(reference)
