@@ -36,7 +36,7 @@ class Rows:
     with the same ``p``; each output (``rows x cols``) as a C-contiguous array ``(N, rows, cols)``.
 
     The function is mapped over ``BLOCK`` rows (in machine code where cached or asked for) and called on
-    consecutive blocks of the caller's arrays; the last, partial block goes through a padded copy."""
+    consecutive blocks of the caller's arrays; fewer than ``BLOCK`` rows go through a padded copy."""
 
     def __init__(self, pointwise: ca.Function):
         inputs = pointwise.sx_in()
@@ -56,32 +56,36 @@ class Rows:
             self._buffers[jit] = (function, *function.buffer())  # the function is kept alive with its buffer
         return self._buffers[jit][1:]
 
+    @staticmethod
+    def _evaluate(buffer, evaluate, arguments, results) -> None:
+        for i, x in enumerate(arguments):
+            buffer.set_arg(i, memoryview(x.reshape(-1)))
+        for i, x in enumerate(results):
+            buffer.set_res(i, memoryview(x.reshape(-1)))
+        evaluate()
+
     def __call__(self, *rows: np.ndarray, p: np.ndarray, jit: bool | None = None) -> list[np.ndarray]:
         buffer, evaluate = self._buffer(jit)
         N = rows[0].shape[0]
         # Every bound array is held by a local until the last evaluation: the buffer keeps only pointers.
-        rows = [without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in rows]
+        rows = [np.ascontiguousarray(x, dtype=float) for x in rows]
         p = np.ascontiguousarray(p, dtype=float).reshape(-1)
         buffer.set_arg(self.n_rows, memoryview(p))
         results = [np.empty((N, r, c)) for r, c in self.shapes]
-        full = N - N % BLOCK
-        for start in range(0, full, BLOCK):
-            block = slice(start, start + BLOCK)
-            for i, x in enumerate(rows):
-                buffer.set_arg(i, memoryview(x[block].reshape(-1)))
-            for i, x in enumerate(results):
-                buffer.set_res(i, memoryview(x[block].reshape(-1)))
-            evaluate()
-        if full < N:  # the rest, padded with copies of the last row
-            padded = [np.concatenate([x[full:], np.repeat(x[-1:], BLOCK - (N - full), axis=0)]) for x in rows]
+        if N == 0:
+            return results
+        if N < BLOCK:  # one block, padded with copies of the last row
+            padded = [np.concatenate([x, np.repeat(x[-1:], BLOCK - N, axis=0)]) for x in rows]
             tails = [np.empty((BLOCK, r, c)) for r, c in self.shapes]
-            for i, x in enumerate(padded):
-                buffer.set_arg(i, memoryview(x.reshape(-1)))
-            for i, x in enumerate(tails):
-                buffer.set_res(i, memoryview(x.reshape(-1)))
-            evaluate()
+            self._evaluate(buffer, evaluate, padded, tails)
             for result, tail in zip(results, tails, strict=True):
-                result[full:] = tail[: N - full]
+                result[:] = tail[:N]
+            return results
+        # Whole blocks; the last one ends at row N and overlaps the one before (its rows are evaluated twice,
+        # to the same numbers), so that no row is copied.
+        for start in [*range(0, N - BLOCK, BLOCK), N - BLOCK]:
+            block = slice(start, start + BLOCK)
+            self._evaluate(buffer, evaluate, [x[block] for x in rows], [x[block] for x in results])
         return results
 
 
@@ -148,7 +152,8 @@ def _rows(problem) -> tuple[Rows, bool]:
 
 def evaluate(problem, Q, V, U, acceleration=None, jit: bool | None = None) -> MotionValues:
     """:class:`MotionValues` at every row of ``(Q, V, U)``, with the acceleration residual against
-    ``acceleration`` (``y~''`` at the rows; where None, against zero); machine code where cached or ``jit``."""
+    ``acceleration`` (``y~''`` at the rows; where None, against zero); machine code where cached or ``jit``.
+    Give the rows :func:`without_subnormals`: the call is ~10x slower on a motion at rest otherwise."""
     rows, has_conditions = _rows(problem)
     if acceleration is None:
         acceleration = np.zeros((Q.shape[0], problem.compiled.outputs.size1_out(0)))

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from servocon.along import evaluate
+from servocon.along import evaluate, without_subnormals
 from servocon.mass import solve_mass_matrix
 from servocon.result import Result, SolverStats
 from servocon.validity import check_conditions
@@ -35,9 +35,9 @@ def _accelerations(problem, values, U, Q, t) -> tuple[np.ndarray, bool]:
     """The compiled call's accelerations, with numpy's solve (and its ModelError naming a singular ``M``)
     at finite rows where the compiled solve gave no finite value; and whether numpy solved any."""
     A = values.A[..., 0]
-    rows = ~np.isfinite(A).all(axis=1)
-    if rows.any():
-        rows &= np.isfinite(values.M).all(axis=(1, 2)) & np.isfinite(U).all(axis=1)
+    if np.isfinite(A).all():
+        return A, False
+    rows = ~np.isfinite(A).all(axis=1) & np.isfinite(values.M).all(axis=(1, 2)) & np.isfinite(U).all(axis=1)
     if not rows.any():
         return A, False
     rhs = values.g[rows] - values.k[rows] + values.B[rows] @ U[rows][..., None]
@@ -51,6 +51,9 @@ def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None):
     ``t``), in one compiled call (machine code where cached or ``jit``): ``(Phi, H, h, A, terms)``, ``terms``
     a :class:`ModelTerms` (with the residuals against the prescribed motion where ``t`` is given)."""
     reference = None if t is None else problem.trajectory.derivatives(t, REFERENCE_LEVELS)
+    # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation; as
+    # zeros they change no term by more than 1e-308.
+    Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (Q, V, U))
     values = evaluate(problem, Q, V, U, None if reference is None else reference[2], jit)
     A, patched = _accelerations(problem, values, U, Q, t)
     residuals = None

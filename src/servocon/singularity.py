@@ -172,18 +172,23 @@ def singular_crossing(t: np.ndarray, signed: np.ndarray, tol: float) -> tuple[in
 SCREEN_GUARD = 1e-2
 
 
+def _two_by_two(a, b, c, d, index: int) -> np.ndarray:
+    """Singular value ``index`` of the 2 x 2 matrices ``[[a, b], [c, d]]`` (arrays): the largest from the
+    sums of squares, the smallest as ``|det|`` over the largest."""
+    largest = 0.5 * (np.hypot(a + d, c - b) + np.hypot(a - d, b + c))
+    if index == 0:
+        return largest
+    return np.abs(a * d - b * c) / np.where(largest > 0, largest, 1.0)
+
+
 def _screened_values(A: np.ndarray, index: int) -> np.ndarray:
     """Singular value ``index`` (descending) of each ``A`` (``(N, r, c)``, largest singular value at most 1):
     a vector's norm, the 2 x 2 closed form, or the root of an eigenvalue of the smaller Gram matrix."""
     r, c = A.shape[-2:]
     if min(r, c) == 1:
-        return np.sqrt(np.sum(A * A, axis=(-2, -1)))
+        return np.sqrt(np.einsum("nij,nij->n", A, A))
     if r == c == 2:
-        a, b, c_, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1]
-        largest = 0.5 * (np.hypot(a + d, c_ - b) + np.hypot(a - d, b + c_))
-        if index == 0:
-            return largest
-        return np.abs(a * d - b * c_) / np.where(largest > 0, largest, 1.0)
+        return _two_by_two(A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1], index)
     gram = np.swapaxes(A, -1, -2) @ A if c <= r else A @ np.swapaxes(A, -1, -2)
     return np.sqrt(np.maximum(np.linalg.eigvalsh(gram)[:, -1 - index], 0.0))
 
@@ -232,18 +237,21 @@ def _partition_values(H: np.ndarray, actuated) -> np.ndarray:
 
 def _screened_partition_values(H: np.ndarray, actuated) -> np.ndarray:
     """:func:`_partition_values`, by the closed forms where they are far from zero."""
-    norm = np.maximum(np.sqrt(np.sum(H * H, axis=(1, 2))), 1e-300)
-    Ha = H[:, :, list(actuated)] / norm[:, None, None]
-    s = _screened_values(Ha, min(Ha.shape[-2:]) - 1)
+    norm = np.maximum(np.sqrt(np.einsum("nij,nij->n", H, H)), 1e-300)
+    columns = list(actuated)
+    if H.shape[1] == len(columns) == 2:  # the 2 x 2 closed form on views of H
+        i, j = columns
+        s = _two_by_two(H[:, 0, i], H[:, 0, j], H[:, 1, i], H[:, 1, j], 1) / norm
+    else:
+        Ha = H[:, :, columns] / norm[:, None, None]
+        s = _screened_values(Ha, min(Ha.shape[-2:]) - 1)
     exact = np.flatnonzero(~(s >= SCREEN_GUARD))
     if exact.size:
         s[exact] = _partition_values(H[exact], actuated)
     return s
 
 
-def check_along(
-    problem, t, Q, H, M, B, p: int, actuated=(), rtol: float = SINGULARITY_RTOL, decoupling=None
-) -> None:
+def check_along(problem, t, Q, H, M, B, p: int, actuated=(), rtol: float = SINGULARITY_RTOL, decoupling=None) -> None:
     """Raise :class:`ControlSingularityError` where, along ``(t, Q)``, ``rank Y`` falls below ``p`` (the
     rank the solution's structure is built on) or the ``H_a`` of the partition ``actuated`` is singular.
     ``decoupling``: the scaled ``Y`` at every row (:func:`servocon.along.scaled_decoupling`), where the caller

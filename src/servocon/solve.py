@@ -276,9 +276,7 @@ def solve(
     Q, V, U = form.split(X)
     Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t, jit=output.compiled == "machine code")
     M, _, _, B = terms
-    check_along(
-        problem, t, Q, H, M, B, _needed_rank(analysis, form.name), form.actuated, decoupling=terms.decoupling
-    )
+    check_along(problem, t, Q, H, M, B, _needed_rank(analysis, form.name), form.actuated, decoupling=terms.decoupling)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     info = _provenance(problem, form, method, dt, adaptive, rtol, atol, t0, t_end)
     info["loop"] = output.compiled
