@@ -3,9 +3,9 @@ call: outputs ``Phi, H, h``, the terms ``M, k, g, B`` of eq. (1), the accelerati
 the scaled decoupling matrix of :mod:`servocon.singularity` and the values of the model's conditions
 (:mod:`servocon.validity`).
 
-Evaluated row by row in numpy these cost ~20 ms for the crane's 4501 rows (batched LAPACK calls on 2 x 2 and
-3 x 3 matrices are dominated by their per-matrix overhead); the pointwise CasADi function mapped over the rows
-costs ~3 ms in CasADi's virtual machine and ~0.3 ms in machine code (:mod:`servocon.jit`).  Inputs are bound
+Evaluated in numpy (batched LAPACK calls on 2 x 2 and 3 x 3 matrices, dominated by their per-matrix overhead)
+these cost ~15 ms for the crane's 4501 rows; the pointwise CasADi function mapped over the rows costs ~8 ms in
+CasADi's virtual machine and ~0.5 ms in machine code (:mod:`servocon.jit`; 95 ns per row).  Inputs are bound
 to the callers' row-major arrays and every output is written, transposed, straight into a fresh row-major
 array: no conversion and no copy.
 """
