@@ -246,6 +246,45 @@ def test_singularity_between_samples_is_found(shape, singular):
         check_along(problem, t, Q, H, M, B, p=1)
 
 
+def _scaled_decoupling(H, M, B):
+    """The scaled Y of every row as the compiled post-processing evaluates it (servocon.along)."""
+    import casadi as ca
+
+    from servocon.along import accelerations_and_decoupling
+
+    h, m, b = (ca.SX.sym(name, *x.shape[1:]) for name, x in (("H", H), ("M", M), ("B", B)))
+    function = ca.Function("Y", [h, m, b], [accelerations_and_decoupling(m, ca.DM.zeros(m.shape[0]), h, b)[1]])
+    return np.array([np.array(function(*rows)) for rows in zip(H, M, B, strict=True)])
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [
+        lambda t: t - 0.5005,
+        lambda t: 50 * (t - 0.5005) ** 2,
+        lambda t: 50 * (t - 0.5005) ** 2 - 1e-6,
+        lambda t: 50 * (t - 0.5005) ** 2 + 0.05,
+        lambda t: 1.0 + t,
+        lambda t: np.where(np.abs(t - 0.3) < 1e-9, 0.0, t - 0.3),  # exactly singular at a sample
+    ],
+)
+def test_the_screened_check_along_a_motion_decides_and_reports_as_the_exact_one(shape):
+    """With the scaled Y of the compiled call, check_along measures the rows far from singular in closed form
+    and the others as before: the same rows are flagged, with the same message."""
+    problem = cart_pendulum("bob", 0.3)
+    t = np.linspace(0.0, 1.0, 1001)
+    H, M, B = _synthetic(shape(t))
+    Q = np.zeros((len(t), 2))
+    outcomes = []
+    for decoupling in (None, _scaled_decoupling(H, M, B)):
+        try:
+            check_along(problem, t, Q, H, M, B, p=1, decoupling=decoupling)
+            outcomes.append(None)
+        except ControlSingularityError as error:
+            outcomes.append(str(error))
+    assert outcomes[0] == outcomes[1]
+
+
 def test_a_nominal_configuration_on_the_inverted_branch_is_followed_there():
     """The rest is the equilibrium connected to the nominal configuration: started near the top (phi = 3),
     the continuation ends at the inverted rest phi = pi (reported as found, not wrapped), where the zero

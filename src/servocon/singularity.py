@@ -166,10 +166,12 @@ def singular_crossing(t: np.ndarray, signed: np.ndarray, tol: float) -> tuple[in
     return first
 
 
-# Scaled singular values below this are computed as before, by LAPACK's SVD (decoupling_singular_values);
-# above it the closed forms below are accurate to ~1e-12 relative (a 2 x 2 smallest value |det| / largest
-# loses eps / GUARD, the eigenvalues of a Gram matrix n eps / GUARD^2), far from any threshold they meet.
-SCREEN_GUARD = 1e-2
+# Along a motion, the scaled singular values come from the scaled Y the compiled call evaluated with the model:
+# closed forms for vectors and 2 x 2 matrices, LAPACK's SVD of that Y otherwise; each is within eps ||Y|| of
+# the singular value, as the SVD of decoupling_singular_values is.  Rows below this floor (and non-finite
+# ones) are computed by decoupling_singular_values itself, so that every value near a threshold, and every
+# value a message reports, is the one the check always computed.
+SCREEN_FLOOR = 1e-6
 
 
 def _two_by_two(a, b, c, d, index: int) -> np.ndarray:
@@ -182,15 +184,17 @@ def _two_by_two(a, b, c, d, index: int) -> np.ndarray:
 
 
 def _screened_values(A: np.ndarray, index: int) -> np.ndarray:
-    """Singular value ``index`` (descending) of each ``A`` (``(N, r, c)``, largest singular value at most 1):
-    a vector's norm, the 2 x 2 closed form, or the root of an eigenvalue of the smaller Gram matrix."""
+    """Singular value ``index`` (descending) of each ``A`` (``(N, r, c)``): a vector's norm, the 2 x 2 closed
+    form, or LAPACK's SVD (NaN where ``A`` is not finite)."""
     r, c = A.shape[-2:]
     if min(r, c) == 1:
         return np.sqrt(np.einsum("nij,nij->n", A, A))
     if r == c == 2:
         return _two_by_two(A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1], index)
-    gram = np.swapaxes(A, -1, -2) @ A if c <= r else A @ np.swapaxes(A, -1, -2)
-    return np.sqrt(np.maximum(np.linalg.eigvalsh(gram)[:, -1 - index], 0.0))
+    s = np.full(len(A), np.nan)
+    finite = np.isfinite(A).all(axis=(1, 2))
+    s[finite] = np.linalg.svd(A[finite], compute_uv=False)[:, index]
+    return s
 
 
 def _determinant_signs(A: np.ndarray) -> np.ndarray:
@@ -206,13 +210,13 @@ def _determinant_signs(A: np.ndarray) -> np.ndarray:
 def _along_values(H, M, B, decoupling: np.ndarray, p: int, signed: bool) -> tuple[np.ndarray, np.ndarray | None]:
     """Scaled singular value ``p`` of ``Y`` at every row and, if ``signed``, the sign of ``det Y`` (0 for a
     non-square ``Y``), from the scaled ``Y`` evaluated with the model (``decoupling``, :mod:`servocon.along`);
-    rows below :data:`SCREEN_GUARD` (and any non-finite ones) as :func:`decoupling_singular_values` gives them."""
+    rows below :data:`SCREEN_FLOOR` (and any non-finite ones) as :func:`decoupling_singular_values` gives them."""
     s = _screened_values(decoupling, p - 1)
     sign = None
     if signed:
         square = decoupling.shape[-1] == decoupling.shape[-2]
         sign = _determinant_signs(decoupling) if square else np.zeros(len(s))
-    exact = np.flatnonzero(~(s >= SCREEN_GUARD))  # NaN included
+    exact = np.flatnonzero(~(s >= SCREEN_FLOOR))  # NaN included
     if exact.size:
         values = decoupling_singular_values(H[exact], M[exact], B[exact])
         s[exact] = values.singular_values[:, p - 1]
@@ -236,16 +240,17 @@ def _partition_values(H: np.ndarray, actuated) -> np.ndarray:
 
 
 def _screened_partition_values(H: np.ndarray, actuated) -> np.ndarray:
-    """:func:`_partition_values`, by the closed forms where they are far from zero."""
-    norm = np.maximum(np.sqrt(np.einsum("nij,nij->n", H, H)), 1e-300)
+    """:func:`_partition_values`, by the closed forms of 1 x 1 and 2 x 2 ``H_a`` where they are far from zero."""
     columns = list(actuated)
-    if H.shape[1] == len(columns) == 2:  # the 2 x 2 closed form on views of H
+    if H.shape[1] != len(columns) or len(columns) > 2:
+        return _partition_values(H, actuated)
+    norm = np.maximum(np.sqrt(np.einsum("nij,nij->n", H, H)), 1e-300)
+    if len(columns) == 1:
+        s = np.abs(H[:, 0, columns[0]]) / norm
+    else:  # the 2 x 2 closed form on views of H
         i, j = columns
         s = _two_by_two(H[:, 0, i], H[:, 0, j], H[:, 1, i], H[:, 1, j], 1) / norm
-    else:
-        Ha = H[:, :, columns] / norm[:, None, None]
-        s = _screened_values(Ha, min(Ha.shape[-2:]) - 1)
-    exact = np.flatnonzero(~(s >= SCREEN_GUARD))
+    exact = np.flatnonzero(~(s >= SCREEN_FLOOR))
     if exact.size:
         s[exact] = _partition_values(H[exact], actuated)
     return s
