@@ -51,6 +51,8 @@ class Rows:
         self._buffers: dict[bool | None, tuple] = {}
 
     def _buffer(self, jit: bool | None):
+        if jit is None and True in self._buffers:  # compiled since: machine code from now on
+            jit = True
         if jit not in self._buffers:
             function = machine_code(self.block, jit)
             self._buffers[jit] = (function, *function.buffer())  # the function is kept alive with its buffer

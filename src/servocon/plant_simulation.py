@@ -49,6 +49,8 @@ def _step_block(compiled, substeps: int, jit: bool | None = None) -> ca.Function
     (:func:`servocon.jit.machine_code`: it rounds as the virtual machine does)."""
     cache = compiled.__dict__.setdefault("_verification", {})
     key = ("plant", substeps)
+    if jit is None and (key, True) in cache:  # compiled since: machine code from now on
+        jit = True
     if (key, jit) not in cache:
         cache[(key, jit)] = machine_code(_virtual_step_block(compiled, substeps), jit)
     return cache[(key, jit)]
