@@ -262,8 +262,7 @@ def rest_newton(evaluate, z: np.ndarray) -> np.ndarray | None:
 def at_rest(problem, t0: float, index: int) -> bool:
     """The prescribed motion rests at ``t0`` (``y~`` constant there up to the ``index``-th derivative, as before a
     rest-to-rest maneuver): a start from rest is then a static equilibrium, at rest before ``t0`` too."""
-    d = problem.trajectory.derivatives(np.array([float(t0)]), max(index, 1))
-    return bool(np.all(d[1:] == 0.0))
+    return problem.trajectory.rests_at(t0, index)
 
 
 def rest_start(problem, t0: float, q_guess, u_guess) -> InitialState | None:

@@ -51,6 +51,11 @@ class Trajectory(ABC):
         """What compiled code depends on: the kind, size and smoothness; the numbers are :meth:`data`."""
         return (type(self).__name__, self.n_outputs, self.smoothness)
 
+    def rests_at(self, t: float, order: int) -> bool:
+        """``y~`` is constant at ``t`` up to the ``order``-th derivative (as before a rest-to-rest maneuver)."""
+        d = self.derivatives(np.array([float(t)]), max(int(order), 1))
+        return bool(np.all(d[1:] == 0.0))
+
     def data(self) -> np.ndarray:
         """The numbers that :meth:`symbolic_template` takes (none by default)."""
         return np.zeros(0)
@@ -223,6 +228,10 @@ class RestToRest(Trajectory):
     @property
     def structure(self) -> tuple:
         return ("RestToRest", self.n_outputs, self.smoothness)
+
+    def rests_at(self, t: float, order: int) -> bool:
+        # Before and after the maneuver every derivative is zero by construction (see derivatives).
+        return bool(t <= self.t_start or t >= self.t_end) or super().rests_at(t, order)
 
     def data(self) -> np.ndarray:
         """``[start, end, t0, duration]``: what a compiled block takes of this maneuver."""

@@ -72,7 +72,8 @@ class DerivativeArrayPlan(Plan):
         self.loop_seconds = stats.wall_time
         Q, V, U = X[:, :f], X[:, f : 2 * f], X[:, 2 * f :]
         Phi, H, h, A, terms = motion_terms(problem, Q, V, U, times)
-        check_along(problem, times, Q, H, terms[0], terms[3], analysis.p, ())  # the array's structure: rank Y = p
+        # The array's structure needs rank Y = p.
+        check_along(problem, times, Q, H, terms[0], terms[3], analysis.p, (), decoupling=terms.decoupling)
         stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
         info = self.provenance(
             problem,
@@ -84,7 +85,7 @@ class DerivativeArrayPlan(Plan):
             array_level=self.level,
             internal_dynamics_dim=self.internal_dimension,
         )
-        return build_result(problem, times, Q, V, U, stats, info, batched=(Phi, H, h, A)), terms
+        return build_result(problem, times, Q, V, U, stats, info, batched=(Phi, H, h, A), terms=terms), terms
 
 
 def _array_level(analysis, formulation: str) -> int:

@@ -77,9 +77,10 @@ def finish(plan, problem, form, output, start, t0, t_end):
     """The Result of a time-stepping run (``output``: the solver's), with the singularity check along it."""
     t, X = output.t, output.x
     Q, V, U = form.split(X)
-    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t)
+    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t, jit=output.compiled == "machine code")
     M, _, _, B = terms
-    check_along(problem, t, Q, H, M, B, needed_rank(plan.analysis, form.name), form.actuated)
+    rank = needed_rank(plan.analysis, form.name)
+    check_along(problem, t, Q, H, M, B, rank, form.actuated, decoupling=terms.decoupling)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
     options = plan.options
     details = {"adaptive": options.adaptive, "index": form.system.index, "loop": output.compiled}
@@ -89,7 +90,7 @@ def finish(plan, problem, form, output, start, t0, t_end):
         details["partition"] = [problem.model.coordinate_names[i] for i in form.actuated]
     details.update(getattr(output, "details", {}))
     info = plan.provenance(problem, getattr(plan, "method", None) or "euler", t0, t_end, **details)
-    result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A))
+    result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A), terms=terms)
     finite_or_raise(result)
     return result, terms
 
