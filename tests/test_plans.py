@@ -141,6 +141,12 @@ def test_run_many_keeps_every_point_and_reports_failures():
         plan.run_many(sets, [lowered])
     verified = plan.run_many([{"mL": 95.0}], verify=True)
     assert verified[0].verified is True
+    # The load lowered from z = 1.5 m to 4 m in 0.5 s, faster than gravity: the rope would have to push.  The
+    # batch sees the cable tension fall below 0 and runs the point alone, which warns as a single run does.
+    falling = RestToRest([0.0, 1.5], [0.0, 4.0], duration=0.5)
+    with pytest.warns(servocon.exceptions.PhysicalValidityWarning, match="cable tension > 0"):
+        summaries = plan.run_many([{"mL": 100.0}] * 2, [falling, None], verify=False)
+    assert summaries[0].ok and summaries[1].ok
 
 
 def test_plan_run_refuses_bad_data():

@@ -26,6 +26,7 @@ from servocon.solvers.base import SolverOutput, SolverStats
 from servocon.solvers.bdf import BDF, bdf_coefficients
 from servocon.solvers.compiled_step import StepEquations, history_depth
 from servocon.solvers.static_lu import MAX_GROWTH, growth_factor
+from servocon.validity import compiled_conditions
 
 # Steps from which compiling to machine code (0.5-2 s) pays off by default.
 JIT_MIN_STEPS = 200_000
@@ -94,7 +95,8 @@ class CompiledPlan(Plan):
         exogenous = trajectory.symbolic_template(2)  # (t, trajectory data) -> w, or None: w given
         n_trajectory = exogenous.size1_in(1) if exogenous is not None else 0
         before = blocks.compilations()
-        loop = blocks.compiled_block(eq, pivots, exogenous, n_trajectory, jit=jit)
+        conditions = _step_conditions(self.problem, form, eq)
+        loop = blocks.compiled_block(eq, pivots, exogenous, n_trajectory, jit=jit, conditions=conditions)
         if blocks.compilations() == before:
             why += " (from the cache)"
         self._loops[key] = loop
@@ -215,3 +217,17 @@ def _step_jacobian(template) -> ca.Function:
     p = ca.SX.sym("p", template.n_parameters)
     G = template.residual(x, a0 * x, w, p)
     return ca.Function("step_jacobian", [x, a0, w, p], [ca.jacobian(G, x)])
+
+
+def _step_conditions(problem, form, eq) -> ca.Function | None:
+    """``(x, data) -> values`` of the model's validity conditions at a step (for :meth:`CompiledPlan.run_many`,
+    which keeps no states), where the formulation carries the accelerations they may depend on."""
+    function = compiled_conditions(problem)
+    if function is None or not form.carries_accelerations:
+        return None
+    f, m = form.f, form.m
+    x, data = ca.MX.sym("x", eq.n), ca.MX.sym("data", eq.n_data)
+    values = function(
+        x[:f], x[f : 2 * f], x[2 * f : 2 * f + m], x[2 * f + m : 3 * f + m], data[: eq.n_model_parameters]
+    )
+    return ca.Function("step_conditions", [x, data], [values])

@@ -23,7 +23,6 @@ from servocon.initial import at_rest, rest_newton
 from servocon.routes.base import RunSummary, pair_runs, summarize, zero_pattern
 from servocon.solvers import compiled as blocks
 from servocon.solvers.bdf import bdf_coefficients
-from servocon.solvers.buffered import BufferedFunction
 from servocon.solvers.compiled_step import FRESH_AFTER_FAILURE
 from servocon.solvers.static_lu import MAX_GROWTH
 from servocon.validity import check_prescribed_conditions, compiled_conditions
@@ -74,7 +73,7 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
         fits = (
             nominal is not None
             and not verify
-            and (nominal[0].carries_accelerations or compiled_conditions(plan.problem) is None)
+            and (nominal[0].carries_accelerations or compiled_conditions(plan.problem) is None)  # see _march
             and problem.trajectory.structure == plan.problem_trajectory_structure
             and abs(t0 + steps * plan.options.dt - t_end) <= 1e-9 * plan.options.dt
             and steps >= plan.depth
@@ -118,16 +117,21 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
     S, n, depth, dt, order = len(runs), form.system.n, plan.depth, plan.options.dt, plan.order
     f, m = form.f, form.m
     P = np.array([run.problem.parameter_vector for run in runs])
-    start = _rest_starts(plan, runs, P)
+    trajectories = np.array([run.problem.trajectory.data() for run in runs])
+    t0 = np.array([run.t0 for run in runs])
+    exogenous = _mapped(plan, "exogenous", loop.exogenous, S)
+
+    def prescribed(times):  # y~, y~', y~'' of every run, each at its own time
+        return np.array(exogenous(times[None, :], trajectories.T)).T
+
+    start = _rest_starts(plan, runs, P, prescribed(t0)[:, :m])
     if start is None:
         return runs
     Q0, U0 = start
     x0 = np.array([form.assemble(q, np.zeros(f), u, np.zeros(f)) for q, u in zip(Q0, U0, strict=True)])
     if not _partition_serves(plan, form, runs, Q0, P):
         return runs
-    trajectories = np.array([run.problem.trajectory.data() for run in runs])
-    t1 = np.array([run.t0 + dt for run in runs])
-    w1 = np.array(_mapped(plan, "exogenous", loop.exogenous, S)(t1[None, :], trajectories.T)).T
+    w1 = prescribed(t0 + dt)
     alpha0 = float(bdf_coefficients(order)[0])
     _, step_jacobian = plan._step_equations(form)
     J = _mapped(plan, "jacobian", step_jacobian, S)(x0.T, np.full((1, S), alpha0 / dt), w1.T, P.T)
@@ -142,12 +146,10 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
         return runs  # a row order that does not serve some run: each runs alone (and rebuilds if it must)
     data = np.concatenate([P, rows, columns], axis=1)
     steps = np.array([run.steps for run in runs])
-    peaks, final, failed = _march(
-        loop, history, np.array([run.t0 for run in runs]), steps, dt, data, trajectories, f, m
-    )
+    peaks, final, failed = _march(loop, history, t0, steps, dt, data, trajectories, f, m)
     t_ends = np.array([run.t_end for run in runs])
     Phi = np.array(_mapped(plan, "outputs", _output_function(plan), S)(final[:, :f].T, P.T)).T
-    reference = np.array([run.problem.trajectory(np.array([t]))[0] for run, t in zip(runs, t_ends, strict=True)])
+    reference = prescribed(t_ends)[:, :m]
     errors = np.max(np.abs(Phi - reference), axis=1)
     names = plan.problem.model.input_names
     rerun = []
@@ -166,20 +168,10 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
     return rerun
 
 
-def _conditions(plan, form, S: int):
-    """The model's validity conditions mapped over a block of the batch (``q, v, u, a, p`` per row), or None
-    where the model declares none."""
-    function = compiled_conditions(plan.problem)
-    if function is None:
-        return None
-    return _mapped(plan, "conditions", function, S * blocks.BLOCK)
-
-
-def _march(loop, history, t0, steps, dt, data, trajectories, f, m, conditions=None):
+def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
     """The mapped block from ``history`` (``S x depth x n``) over ``steps`` steps of each run: the largest
-    ``|u|`` of each run, its state after its last step and whether a step failed, or (``conditions``: see
-    :func:`_conditions`; the states must carry the accelerations) a validity condition fails: such a run is
-    re-run alone, which reports it as a single run would."""
+    ``|u|`` of each run, its state after its last step and whether a step failed or a validity condition
+    (evaluated by the block) fails: such a run is re-run alone, which reports it as a single run would."""
     S, depth, n = history.shape
     block = _mapped_block(loop, S)
     w0 = np.array(loop.exogenous.map(S)((t0 + dt)[None, :], trajectories.T)).T
@@ -225,25 +217,20 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, conditions=No
         last = steps - 1 - first
         ends = (last >= 0) & (last < blocks.BLOCK)
         final[ends] = X[:, ends, last[ends]].T
-        if conditions is not None:
-            P = np.repeat(data[:, : data.shape[1] - 2 * n], blocks.BLOCK, axis=0).T
-            Xr = X.reshape(n, -1)
-            values = np.array(conditions(Xr[:f], Xr[f : 2 * f], Xr[2 * f : 2 * f + m], Xr[2 * f + m : 3 * f + m], P))
-            values = values.reshape(-1, S, blocks.BLOCK)
-            failed |= np.any(used[None] & ~(values > 0), axis=(0, 2))  # NaN violates too
+        values = results[7].reshape(-1, S, blocks.BLOCK)  # the validity conditions at each step
+        failed |= np.any(used[None] & ~(values > 0), axis=(0, 2))  # NaN violates too
         for carried, result in zip(arguments[:4], results[:4], strict=True):
             carried[...] = result
     return peaks, final, failed
 
 
-def _rest_starts(plan, runs, P):
+def _rest_starts(plan, runs, P, y0):
     """``(Q0, U0)`` of the batch's starts from rest by batched Newton on the static equilibrium from the prepared
     problem's start (as :func:`~servocon.initial.rest_start`), or None where one does not converge."""
     residual, jacobian = plan.problem.compiled.static_equations
     S, f = len(runs), plan.problem.n_coordinates
     guess = plan.problem.consistent_start(runs[0].t0, plan.analysis.index)
     z = np.tile(np.concatenate([guess.q, guess.u]), (S, 1))
-    y0 = np.array([run.problem.trajectory(np.array([run.t0]))[0] for run in runs])
     F_map, J_map = _mapped(plan, "static", residual, S), _mapped(plan, "static_jacobian", jacobian, S)
     k = z.shape[1]
 
@@ -312,4 +299,4 @@ def _mapped_block(loop, S: int) -> ca.Function:
     return cache[S]
 
 
-__all__ = ["BufferedFunction", "run_many_compiled"]
+__all__ = ["run_many_compiled"]

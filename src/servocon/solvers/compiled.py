@@ -118,9 +118,9 @@ def _power_of_two(x: np.ndarray) -> np.ndarray:
     return np.exp2(np.round(np.log2(x)))
 
 
-def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None) -> ca.Function:
+def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None, conditions=None) -> ca.Function:
     """``CHUNK`` steps unrolled: ``(H, fresh, J_inv, J_abs, W, inv_dt, data) -> (H, fresh, J_inv, J_abs, X, E,
-    K)``.
+    K, C)`` (``C``: the values of ``conditions(x, data)`` at each step, none without ``conditions``).
 
     The steps share ``J_inv`` and ``J_abs``; if any of them had to evaluate its Jacobian, they are
     replaced at the end of the chunk by those at the predictor of the next step (unless no step of the
@@ -132,12 +132,13 @@ def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None) -> ca.
     J_inv, J_abs = ca.MX.sym("J_inv", n, n), ca.MX.sym("J_abs", n, n)
     W = ca.MX.sym("W", n_w, CHUNK)
     H_j, fresh_j = H, fresh
-    X, E, K = [], [], []
+    X, E, K, C = [], [], [], []
     for j in range(CHUNK):
         H_j, fresh_j, x, error, jacobians = step(H_j, fresh_j, J_inv, J_abs, W[:, j], inv_dt, data)
         X.append(x)
         E.append(error)
         K.append(jacobians)
+        C.append(conditions(x, data) if conditions is not None else ca.MX(0, 1))
     K = ca.horzcat(*K)
     H_, w_, inv_dt_ = ca.MX.sym("H", n * depth), ca.MX.sym("w", n_w), ca.MX.sym("inv_dt")
     data_ = ca.MX.sym("data", eq.n_data)
@@ -155,7 +156,7 @@ def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None) -> ca.
     return ca.Function(
         "bdf_chunk",
         [H, fresh, J_inv, J_abs, W, inv_dt, data],
-        [H_j, fresh_j, J_inv_next, J_abs_next, ca.horzcat(*X), ca.horzcat(*E), K],
+        [H_j, fresh_j, J_inv_next, J_abs_next, ca.horzcat(*X), ca.horzcat(*E), K, ca.horzcat(*C)],
     )
 
 
@@ -204,8 +205,9 @@ class CompiledLoop:
     """A compiled block of ``BLOCK`` steps, the Jacobian function that starts it, and whether the block is
     machine code.
 
-    ``block``: ``(H0, fresh, J_inv, J_abs, W, inv_dt, data, trajectory) -> (H, fresh, J_inv, J_abs, X, E, K)``
-    (``X``, ``E``, ``K``: states, backward errors and Jacobian evaluations of each step; ``data``: the model
+    ``block``: ``(H0, fresh, J_inv, J_abs, W, inv_dt, data, trajectory) -> (H, fresh, J_inv, J_abs, X, E, K,
+    C)`` (``X``, ``E``, ``K``, ``C``: states, backward errors, Jacobian evaluations and the values of the model's
+    validity conditions at each step; ``data``: the model
     parameters, row and column scales; ``trajectory``: the trajectory's data).  With ``exogenous`` (the
     template ``(t, trajectory) -> w``), ``W`` is the ``1 x BLOCK`` row of step times and the block evaluates
     ``exogenous`` at them; otherwise ``W`` holds the ``n_w x BLOCK`` exogenous data.  ``jacobian``:
@@ -227,14 +229,16 @@ def compiled_block(
     exogenous: ca.Function | None = None,
     n_trajectory: int = 0,
     jit: bool | None = True,
+    conditions: ca.Function | None = None,
 ) -> CompiledLoop:
     """The compiled loop of the step equations ``eq`` with the static LU's row order ``pivots``;
-    ``exogenous``: ``(t, trajectory data) -> w``, evaluated in the block, of ``n_trajectory`` data.
+    ``exogenous``: ``(t, trajectory data) -> w``, evaluated in the block, of ``n_trajectory`` data;
+    ``conditions``: ``(x, data) -> values`` evaluated at every step (the block's last output).
     ``jit=None``: machine code if it is already cached, else the virtual machine."""
     n, depth = eq.n, eq.depth
     jacobian = predictor_jacobian(eq)
     lu = StaticLU.maybe(eq.J.sparsity_out(0), pivots)
-    chunk = _chunk(eq, jacobian, lu)
+    chunk = _chunk(eq, jacobian, lu, conditions)
     pivots = pivots if lu is not None else None
 
     def loop(block, machine_code):
@@ -266,10 +270,10 @@ def compiled_block(
         values = exogenous.map(BLOCK)(W, ca.repmat(trajectory, 1, BLOCK))
     else:
         W = values = ca.MX.sym("W", eq.n_exogenous, BLOCK)
-    Hs, freshs, J_invs, J_abss, X, E, K = chain(
+    Hs, freshs, J_invs, J_abss, X, E, K, C = chain(
         H, fresh, J_inv, J_abs, values, ca.repmat(inv_dt, 1, chunks), ca.repmat(data, 1, chunks)
     )
-    outputs = [Hs[:, -1], freshs[:, -1], J_invs[:, -n:], J_abss[:, -n:], X, E, K]
+    outputs = [Hs[:, -1], freshs[:, -1], J_invs[:, -n:], J_abss[:, -n:], X, E, K, C]
     inputs = [H, fresh, J_inv, J_abs, W, inv_dt, data, trajectory]
     scratch = tempfile.mkdtemp(prefix="servocon-jit-") if jit else None
     try:
@@ -359,6 +363,7 @@ def run_blocks(
         np.zeros((n, BLOCK), order="F"),
         np.zeros(BLOCK),
         np.zeros(BLOCK),
+        np.zeros(loop.block.size_out(7), order="F"),  # condition values (unused here: see postprocess)
     ]
     buffer, evaluate = loop.block.buffer()
     for i, array in enumerate(arguments):
