@@ -437,7 +437,9 @@ def _check_tree(tree, minimal):
     assume(_depth(tree) <= 12)  # 12 rendered levels stay below the parser's nesting limit of 100
     expected, division_by_zero = reference(tree)
     text = render(tree, minimal)
-    if division_by_zero:
+    # A constant subexpression without a finite real value (tan(atan2(1, 0)) = tan(pi/2) = zoo) is refused
+    # like a division by zero.
+    if division_by_zero or any(a.is_finite is False or a.is_real is False for a in sp.preorder_traversal(expected)):
         with pytest.raises(ModelError, match="division by zero|not a finite real number"):
             parse_expression(text, NAMES)
         return None, expected
