@@ -11,13 +11,53 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 import tempfile
 from pathlib import Path
 
 import casadi as ca
 
-from servocon.solvers.compiled import FLAGS, _jit_options, _processor, cache_directory, compiler_available
+from servocon.cache import cache_directory
+
+
+def compiler_available() -> bool:
+    return shutil.which(os.environ.get("CC", "gcc")) is not None
+
+
+# Machine code for this processor: -march=native vectorizes the dense matrix-vector products (measured
+# 15-20 % less time per step than -O2 on the paper's models, the same compile time at n = 20).  The
+# disk cache key holds the processor, so a cache shared between machines never runs foreign code.
+FLAGS = ["-O3", "-march=native"]
+
+
+def processor() -> str:
+    try:
+        with open("/proc/cpuinfo") as handle:
+            for line in handle:
+                if line.startswith(("model name", "flags")):
+                    return line
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def jit_options(scratch: str) -> dict:
+    return {
+        "jit": True,
+        "compiler": "shell",
+        "jit_options": {
+            "compiler": os.environ.get("CC", "gcc"),
+            "flags": FLAGS,
+            "verbose": False,
+            "directory": scratch + os.sep,
+        },
+        "jit_name": "bdf_block",
+        "jit_serialize": "embed",
+        "jit_temp_suffix": True,
+        "jit_cleanup": False,  # the scratch directory is removed by the caller
+    }
+
 
 # The BDF blocks' flags, without contracting a * b + c into fused multiply-adds: the machine code then rounds
 # exactly as CasADi's virtual machine does (every operation in double precision, in the same order), so a
@@ -28,7 +68,7 @@ _MEMORY: dict[str, ca.Function] = {}
 
 
 def _key(function: ca.Function) -> str:
-    text = f"{function.serialize()}|{EXACT_FLAGS}|{_processor()}"
+    text = f"{function.serialize()}|{EXACT_FLAGS}|{processor()}"
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
@@ -50,7 +90,7 @@ def _compile(function: ca.Function, path: Path) -> ca.Function:
     scratch = tempfile.mkdtemp(prefix="servocon-jit-")
     try:
         inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
-        options = _jit_options(scratch)
+        options = jit_options(scratch)
         options.update(jit_name=function.name(), jit_options={**options["jit_options"], "flags": EXACT_FLAGS})
         compiled = ca.Function(function.name(), inputs, function.call(inputs), options)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from servocon.along import evaluate, without_subnormals
+from servocon.along import Rows, evaluate, without_subnormals
 from servocon.mass import solve_mass_matrix
 from servocon.result import Result, SolverStats
 from servocon.validity import check_conditions
@@ -47,11 +47,28 @@ def _accelerations(problem, values, U, Q, t) -> tuple[np.ndarray, bool]:
     return A, True
 
 
+_PRESCRIBED: dict = {}  # (trajectory structure, order) -> Rows of its template
+
+
+def prescribed_motion(trajectory, t: np.ndarray, order: int, jit: bool | None) -> np.ndarray:
+    """``trajectory.derivatives(t, order)``; in machine code (the trajectory's template mapped over rows) when
+    ``jit`` and the trajectory has one: 0.05 ms instead of numpy's 0.7 ms on 6000 points, equal to rounding."""
+    template = trajectory.symbolic_template(order) if jit else None
+    if template is None:
+        return trajectory.derivatives(t, order)
+    key = (trajectory.structure, order)
+    if key not in _PRESCRIBED:
+        _PRESCRIBED[key] = Rows(template)
+    (stacked,) = _PRESCRIBED[key](np.asarray(t, dtype=float)[:, None], p=trajectory.data(), jit=True)
+    m = trajectory.n_outputs
+    return stacked[:, :, 0].reshape(len(t), order + 1, m).transpose(1, 0, 2)
+
+
 def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None):
     """Outputs, constraint terms, accelerations and the terms ``(M, k, g, B)`` of eq. (1) at every row (times
     ``t``), in one compiled call (machine code where cached or ``jit``): ``(Phi, H, h, A, terms)``, ``terms``
     a :class:`ModelTerms` (with the residuals against the prescribed motion where ``t`` is given)."""
-    reference = None if t is None else problem.trajectory.derivatives(t, REFERENCE_LEVELS)
+    reference = None if t is None else prescribed_motion(problem.trajectory, t, REFERENCE_LEVELS, jit)
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation; as
     # zeros they change no term by more than 1e-308.
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (Q, V, U))

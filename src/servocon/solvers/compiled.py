@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import platform
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -32,6 +31,8 @@ import casadi as ca
 import numpy as np
 
 from servocon.cache import cache_directory
+from servocon.jit import FLAGS, compiler_available, jit_options, processor
+from servocon.solvers.buffered import BufferedFunction
 from servocon.solvers.compiled_step import (
     FRESH_AFTER_FAILURE,
     STALE_ITERATIONS,
@@ -84,10 +85,6 @@ _BUILT = {"blocks": 0}
 def compilations() -> int:
     """The number of compiled blocks built in this process so far (cache hits excluded)."""
     return _BUILT["blocks"]
-
-
-def compiler_available() -> bool:
-    return shutil.which(os.environ.get("CC", "gcc")) is not None
 
 
 @dataclass(frozen=True)
@@ -160,44 +157,10 @@ def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None, condit
     )
 
 
-# Machine code for this processor: -march=native vectorizes the dense matrix-vector products (measured
-# 15-20 % less time per step than -O2 on the paper's models, the same compile time at n = 20).  The
-# disk cache key holds the processor, so a cache shared between machines never runs foreign code.
-FLAGS = ["-O3", "-march=native"]
-
-
-def _processor() -> str:
-    try:
-        with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith(("model name", "flags")):
-                    return line
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _key(chunk: ca.Function, exogenous: ca.Function | None, jit: bool) -> str:
     text = chunk.serialize() + (exogenous.serialize() if exogenous is not None else "")
-    text += f"|{BLOCK}|{CHUNK}|{jit}|{FLAGS}|{_processor() if jit else ''}"
+    text += f"|{BLOCK}|{CHUNK}|{jit}|{FLAGS}|{processor() if jit else ''}"
     return hashlib.sha256(text.encode()).hexdigest()[:24]
-
-
-def _jit_options(scratch: str) -> dict:
-    return {
-        "jit": True,
-        "compiler": "shell",
-        "jit_options": {
-            "compiler": os.environ.get("CC", "gcc"),
-            "flags": FLAGS,
-            "verbose": False,
-            "directory": scratch + os.sep,
-        },
-        "jit_name": "bdf_block",
-        "jit_serialize": "embed",
-        "jit_temp_suffix": True,
-        "jit_cleanup": False,  # the scratch directory is removed by the caller
-    }
 
 
 @dataclass(frozen=True)
@@ -279,7 +242,7 @@ def compiled_block(
     try:
         # CasADi writes the generated C and the object files to the working directory
         # unless told otherwise: keep them in a scratch directory that is removed.
-        block = ca.Function("bdf_block", inputs, outputs, _jit_options(scratch) if jit else {})
+        block = ca.Function("bdf_block", inputs, outputs, jit_options(scratch) if jit else {})
         if jit:
             # Serialize with the machine code embedded, then load that copy: it no longer
             # needs the scratch files, and the disk cache holds the same bytes.
@@ -298,6 +261,21 @@ def compiled_block(
     _BUILT["blocks"] += 1
     _MEMORY[key] = block
     return loop(block, jit)
+
+
+_BUFFERED: dict[int, tuple] = {}
+
+
+def _buffered(loop: CompiledLoop) -> dict:
+    """The loop's Jacobian and exogenous template called through buffers (~0.1 ms of conversions per run),
+    built once per loop."""
+    key = id(loop.block)
+    if key not in _BUFFERED or _BUFFERED[key][0] is not loop.block:
+        functions = {"jacobian": BufferedFunction(loop.jacobian)}
+        if loop.exogenous is not None:
+            functions["exogenous"] = BufferedFunction(loop.exogenous)
+        _BUFFERED[key] = (loop.block, functions)  # the block is kept so that its id is not reused
+    return _BUFFERED[key][1]
 
 
 @dataclass
@@ -336,11 +314,12 @@ def run_blocks(
     data = np.ascontiguousarray(data, dtype=float)
     trajectory = np.ascontiguousarray(trajectory, dtype=float)
     W = np.zeros((loop.block.size1_in(4), BLOCK), order="F")
+    buffered = _buffered(loop)
     if loop.exogenous is None:
         w0 = exogenous(times[:1])[0]
     else:
-        w0 = np.array(loop.exogenous(times[0], trajectory)).ravel()
-    J = np.array(loop.jacobian(history.ravel(), w0, 1.0 / dt, data))  # dense
+        w0 = buffered["exogenous"](times[0], trajectory)[0].ravel().copy()
+    J = buffered["jacobian"](history.ravel(), w0, 1.0 / dt, data)[0].copy()  # dense
     try:
         J_inv = np.linalg.inv(J)
     except np.linalg.LinAlgError:
