@@ -141,7 +141,8 @@ class ServoConstraintProblem:
         another trajectory, made without the checks of a new problem at the nominal configuration (those of
         :meth:`with_parameters`): for many runs of one plan, whose every run checks its start and its motion."""
         view = object.__new__(ServoConstraintProblem)
-        view.__dict__.update({k: v for k, v in self.__dict__.items() if k not in ("_smoothness_views", "_validated")})
+        kept = ("_smoothness_views", "_validated", "_plan_views")  # caches of this problem's own data
+        view.__dict__.update({k: v for k, v in self.__dict__.items() if k not in kept})
         view._analysis, view._starts = None, {}
         if parameters:
             view.parameters = self.model.parameter_values({**self.parameters, **parameters})

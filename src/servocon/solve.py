@@ -77,8 +77,10 @@ def _prepare(
            zero_pattern(problem))  # fmt: skip
     plans = problem._plans
     if key in plans:
-        plan = plans[key].on(problem)  # built for a problem of this structure: this problem's data
-        return plan if plan.options.verify == verify else plan.with_verify(verify)
+        plan = plans[key]
+        if plan.options.verify != verify:  # the same plan with the other default, kept too
+            plan = plans.setdefault(("verify", verify, key), plan.with_verify(verify))
+        return plan.on(problem)  # built for a problem of this structure: this problem's data
     analysis = problem.analysis()
     require_certain(analysis, trust_analysis)
     if formulation == "auto":

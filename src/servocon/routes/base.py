@@ -89,9 +89,13 @@ class Plan(ABC):
         structure, e.g. one derived by ``with_parameters`` (derived problems share their plans)."""
         if problem is self.problem:
             return self
-        other = copy.copy(self)
-        other.problem = self.adopt(problem)
-        return other
+        views = problem.__dict__.setdefault("_plan_views", {})  # one view per plan and problem
+        kept = views.get(id(self))
+        if kept is None or kept[0] is not self:
+            other = copy.copy(self)
+            other.problem = self.adopt(problem)
+            views[id(self)] = kept = (self, other)  # the plan is kept so that its id is not reused
+        return kept[1]
 
     def with_verify(self, verify: bool) -> Plan:
         """This plan (sharing everything it built) with another default for ``run(verify=...)``."""
