@@ -73,6 +73,7 @@ class Plan(ABC):
 
     def __init__(self, problem, analysis, options: SolveOptions):
         self.problem = problem
+        self.prepared = problem  # the problem it was prepared on (its start guides the starts of other data)
         self.analysis = analysis
         self.options = options
         self.formulation = options.formulation
@@ -208,7 +209,7 @@ class Plan(ABC):
             q, v = initial_state
             return consistent_initial_state(problem, t0, index, q, v)
         if self.rest_starts and at_rest(problem, t0, index):
-            guess = self.problem.consistent_start(t0, index)  # computed once (per t0) for the plan's problem
+            guess = self.prepared.consistent_start(t0, index)  # computed once (per t0) for the prepared data
             state = rest_start(problem, t0, guess.q, guess.u)
             if state is not None:
                 return state

@@ -229,7 +229,7 @@ def _rest_starts(plan, runs, P, y0):
     problem's start (as :func:`~servocon.initial.rest_start`), or None where one does not converge."""
     residual, jacobian = plan.problem.compiled.static_equations
     S, f = len(runs), plan.problem.n_coordinates
-    guess = plan.problem.consistent_start(runs[0].t0, plan.analysis.index)
+    guess = plan.prepared.consistent_start(runs[0].t0, plan.analysis.index)
     z = np.tile(np.concatenate([guess.q, guess.u]), (S, 1))
     F_map, J_map = _mapped(plan, "static", residual, S), _mapped(plan, "static_jacobian", jacobian, S)
     k = z.shape[1]
