@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from servocon.exceptions import ConvergenceError
 from servocon.solvers.base import SolverStats
@@ -202,7 +203,9 @@ class DerivativeArraySolver:
                 self._terms = float(np.max(np.abs(J) @ np.abs(z[S])))  # size of the equations' terms
                 self._lu = scipy.linalg.lu_factor(rs[:, None] * J * cs[None, :])
                 self.factorizations += 1
-            dz = cs * scipy.linalg.lu_solve(self._lu, -rs * G[:, 0])
+            # LAPACK's getrs directly: what lu_solve calls, without its wrappers' checks (a third of the
+            # pointwise route's time on the 10,000 points of the chain).
+            dz = cs * scipy.linalg.lapack.dgetrs(*self._lu, -rs * G[:, 0])[0]
             z = z.copy()
             z[S] += dz
             self.iterations += 1

@@ -186,5 +186,5 @@ SCALE_FLOOR = 1e-3
 
 def state_scale(*states: np.ndarray) -> np.ndarray:
     """Magnitudes of the unknowns from states near the step: ``max |x| + floor``."""
-    magnitude = np.max(np.abs(np.vstack(states)), axis=0)
-    return magnitude + SCALE_FLOOR * max(float(np.max(magnitude)), 1.0)
+    magnitude = np.abs(states[0]) if len(states) == 1 else np.max(np.abs(np.vstack(states)), axis=0)
+    return magnitude + SCALE_FLOOR * max(float(magnitude.max(initial=0.0)), 1.0)
