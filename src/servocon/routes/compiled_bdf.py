@@ -198,8 +198,8 @@ class CompiledPlan(Plan):
                 wall_time=self.loop_seconds,
             ),  # compiled Newton iterations are not counted
             compiled="machine code" if loop.machine_code else "CasADi virtual machine",
+            details={"block": block},
         )
-        output.details = {"block": block}
         return finish(self, problem, form, output, start, t0, t_end)
 
     def run_many(self, parameter_sets=None, trajectories=None, summary: bool = True, verify=None) -> list:

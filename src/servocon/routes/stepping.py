@@ -88,8 +88,8 @@ def finish(plan, problem, form, output, start, t0, t_end):
         details.update(rtol=options.rtol, atol=options.atol)
     if form.actuated:
         details["partition"] = [problem.model.coordinate_names[i] for i in form.actuated]
-    details.update(getattr(output, "details", {}))
-    info = plan.provenance(problem, getattr(plan, "method", None) or "euler", t0, t_end, **details)
+    details.update(output.details)
+    info = plan.provenance(problem, plan.method, t0, t_end, **details)
     result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A), terms=terms)
     finite_or_raise(result)
     return result, terms

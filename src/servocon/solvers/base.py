@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -53,6 +53,7 @@ class SolverOutput:
     x: np.ndarray
     stats: SolverStats
     compiled: str = "Python"  # where the time loop ran
+    details: dict = field(default_factory=dict)  # for the provenance (e.g. what a compiled route did with its block)
 
 
 class Solver(ABC):
