@@ -19,7 +19,7 @@ from servocon.formulations.base import exogenous_function
 from servocon.initial import at_rest
 from servocon.routes.base import Plan, needed_rank, progress_bar
 from servocon.routes.many import run_many_compiled
-from servocon.routes.stepping import FormulationCache, finish, rest_history, warn_high_index
+from servocon.routes.stepping import FormulationCache, finish, warn_high_index
 from servocon.singularity import check_start
 from servocon.solvers import compiled as blocks
 from servocon.solvers.base import SolverOutput, SolverStats
@@ -32,10 +32,6 @@ from servocon.validity import compiled_conditions
 JIT_MIN_STEPS = 200_000
 # Data sets whose setup (start, scales, history) a plan keeps.
 KEPT_SETUPS = 8
-
-
-class CompiledStepFailure(Exception):
-    """A step in a compiled block did not converge (the fallback plan re-runs and explains it)."""
 
 
 class CompiledPlan(Plan):
@@ -120,7 +116,7 @@ class CompiledPlan(Plan):
         else:
             # Starting steps as the Python method takes them, until the predictor has its history.
             form = form.bind(problem)
-            solver = BDF(form.system, t0, x0, t_end, dt, order=k, past=rest_history(x0, 0))
+            solver = BDF(form.system, t0, x0, t_end, dt, order=k)  # not at rest: no known past
             for _ in range(self.depth - 1):
                 solver.step()
             head_t, head_x = list(solver.times), list(solver.states)
