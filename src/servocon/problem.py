@@ -27,6 +27,11 @@ from servocon.trajectory import Trajectory
 from servocon.validation import check_keywords, integer, real, real_vector
 
 
+def _default_end(trajectory: Trajectory) -> float:
+    """Half the maneuver's duration after its end: long enough to show what the internal dynamics does."""
+    return trajectory.t_end + 0.5 * (trajectory.t_end - trajectory.t_start)
+
+
 class ServoConstraintProblem:
     """A model with ``m`` outputs ``y = Phi(q)`` that must follow ``y~(t)``.
 
@@ -78,9 +83,7 @@ class ServoConstraintProblem:
                 f"The trajectory has {trajectory.n_outputs} components; the problem has m = {m} outputs."
             )
         self.trajectory = trajectory
-        # Long enough after the maneuver to show what the internal dynamics does.
-        duration = trajectory.t_end - trajectory.t_start
-        self.default_t_end = trajectory.t_end + 0.5 * duration
+        self.default_t_end = _default_end(trajectory)
         if default_t_end is not None:
             self.default_t_end = real("default_t_end", default_t_end, error=TrajectoryError)
             if not self.default_t_end > trajectory.t_start:
@@ -151,7 +154,7 @@ class ServoConstraintProblem:
             if not isinstance(trajectory, Trajectory) or trajectory.n_outputs != self.n_inputs:
                 return self._replace(trajectory=trajectory, parameters=view.parameters)  # its errors
             view.trajectory = trajectory
-            view.default_t_end = trajectory.t_end + 0.5 * (trajectory.t_end - trajectory.t_start)
+            view.default_t_end = _default_end(trajectory)
         return view
 
     def _with_smoothness(self, smoothness: int) -> ServoConstraintProblem:

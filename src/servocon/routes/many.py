@@ -24,7 +24,7 @@ from servocon.routes.base import RunSummary, pair_runs, summarize, zero_pattern
 from servocon.solvers import compiled as blocks
 from servocon.solvers.bdf import bdf_coefficients
 from servocon.solvers.compiled_step import FRESH_AFTER_FAILURE
-from servocon.solvers.static_lu import MAX_GROWTH
+from servocon.solvers.static_lu import MAX_GROWTH, growth_factors
 from servocon.validity import check_prescribed_conditions, compiled_conditions
 
 # Runs per mapped call: enough to share the call overhead and feed two threads, few enough that a batch's
@@ -137,12 +137,8 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
     J = _mapped(plan, "jacobian", step_jacobian, S)(x0.T, np.full((1, S), alpha0 / dt), w1.T, P.T)
     J = np.array(J).reshape(n, S, n).transpose(1, 0, 2)  # (S, n, n)
     history = np.repeat(x0[:, None, :], depth, axis=1)  # at rest before t0
-    rows = np.max(np.abs(J), axis=2)
-    rows[rows == 0] = 1.0
-    rows = np.exp2(np.round(np.log2(1.0 / rows)))
-    columns = np.exp2(np.round(np.log2(_state_scales(history))))
-    scaled = rows[:, :, None] * J * columns[:, None, :]
-    if loop.pivots is not None and not np.all(_growth(scaled, loop.pivots) <= MAX_GROWTH):
+    rows, columns, scaled = blocks.batch_scales(J, history)
+    if loop.pivots is not None and not np.all(growth_factors(scaled, loop.pivots) <= MAX_GROWTH):
         return runs  # a row order that does not serve some run: each runs alone (and rebuilds if it must)
     data = np.concatenate([P, rows, columns], axis=1)
     steps = np.array([run.steps for run in runs])
@@ -254,27 +250,6 @@ def _partition_serves(plan, form, runs, Q0, P) -> bool:
     s = np.linalg.svd(H, compute_uv=False)
     sa = np.linalg.svd(H[:, :, list(form.actuated)], compute_uv=False)
     return bool(np.all(sa[:, -1] > PARTITION_RTOL * s[:, 0]))
-
-
-def _growth(A: np.ndarray, pivots) -> np.ndarray:
-    """Growth factors of elimination without pivoting on each ``A[s][pivots]`` (as
-    :func:`~servocon.solvers.static_lu.growth_factor`, batched)."""
-    U = np.array(A[:, list(pivots), :], dtype=float)
-    scale = np.max(np.abs(U), axis=(1, 2))
-    n = U.shape[1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for k in range(n - 1):
-            factor = U[:, k + 1 :, k] / U[:, k, k][:, None]
-            U[:, k + 1 :, k:] -= factor[:, :, None] * U[:, k, None, k:]
-        growth = np.max(np.abs(U), axis=(1, 2)) / scale
-    return np.where(np.isfinite(growth), growth, np.inf)
-
-
-def _state_scales(history: np.ndarray) -> np.ndarray:
-    """:func:`~servocon.solvers.newton.state_scale` of each run's history, batched (``S x depth x n``)."""
-    from servocon.solvers.newton import state_scale
-
-    return np.array([state_scale(*h) for h in history])
 
 
 def _output_function(plan) -> ca.Function:

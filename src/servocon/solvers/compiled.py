@@ -62,6 +62,7 @@ __all__ = [
     "run_blocks",
     "static_pivots",
     "stateless_step_function",
+    "batch_scales",
     "step_scales",
 ]
 
@@ -101,14 +102,20 @@ def step_scales(J: np.ndarray, history: np.ndarray) -> StepScaling:
     """Row scales (inverse row max-norms of the unscaled step Jacobian ``J`` at the first step), column
     scales (state magnitudes of ``history``) and the static LU row order (partial pivoting on the scaled
     Jacobian)."""
-    J = np.asarray(J, dtype=float)
-    rows = np.max(np.abs(J), axis=1)
+    rows, columns, scaled = batch_scales(np.asarray(J, dtype=float)[None], np.asarray(history)[None])
+    pivots = static_pivots(scaled[0]) if np.all(np.isfinite(scaled)) else None
+    return StepScaling(rows[0], columns[0], pivots)
+
+
+def batch_scales(J: np.ndarray, history: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(rows, columns, scaled J)`` of :func:`step_scales` for each of ``S`` runs (``J``: ``S x n x n``,
+    ``history``: ``S x depth x n``)."""
+    rows = np.max(np.abs(J), axis=2)
     rows[rows == 0] = 1.0
     # Powers of two: scaling is then exact in floating point.
-    rows, columns = _power_of_two(1.0 / rows), _power_of_two(state_scale(*history))
-    scaled = rows[:, None] * J * columns[None, :]
-    pivots = static_pivots(scaled) if np.all(np.isfinite(scaled)) else None
-    return StepScaling(rows, columns, pivots)
+    rows = _power_of_two(1.0 / rows)
+    columns = _power_of_two(np.array([state_scale(*h) for h in history]))
+    return rows, columns, rows[:, :, None] * J * columns[:, None, :]
 
 
 def _power_of_two(x: np.ndarray) -> np.ndarray:

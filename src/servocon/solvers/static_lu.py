@@ -154,19 +154,21 @@ def static_pivots(J: np.ndarray) -> tuple[int, ...]:
 MAX_GROWTH = 1e6
 
 
+def growth_factors(A: np.ndarray, pivots) -> np.ndarray:
+    """``max |U| / max |A|`` of Gaussian elimination on each ``A[s][pivots, :]`` (``A``: ``S x n x n``) without
+    further pivoting; inf for a zero or non-finite pivot.  Tells whether a row order chosen on other data still
+    serves these matrices."""
+    U = np.array(np.asarray(A, dtype=float)[:, list(pivots), :])
+    scale = np.max(np.abs(U), axis=(1, 2))
+    n = U.shape[1]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for k in range(n - 1):
+            U[:, k + 1 :, k:] -= (U[:, k + 1 :, k] / U[:, k, k][:, None])[:, :, None] * U[:, k, None, k:]
+        growth = np.max(np.abs(U), axis=(1, 2)) / scale
+    growth[(U[:, n - 1, n - 1] == 0) | ~np.all(np.isfinite(U), axis=(1, 2))] = np.inf
+    return np.where(np.isfinite(growth), growth, np.inf)
+
+
 def growth_factor(A: np.ndarray, pivots) -> float:
-    """``max |U| / max |A|`` of Gaussian elimination on ``A[pivots, :]`` without further pivoting; inf for
-    a zero or non-finite pivot.  Tells whether a row order chosen on other data still serves ``A``."""
-    U = np.array(A, dtype=float)[list(pivots), :]
-    scale = np.max(np.abs(U))
-    if not np.isfinite(scale) or scale == 0:
-        return np.inf
-    n = U.shape[0]
-    for k in range(n - 1):
-        pivot = U[k, k]
-        if pivot == 0 or not np.isfinite(pivot):
-            return np.inf
-        U[k + 1 :, k:] -= np.outer(U[k + 1 :, k] / pivot, U[k, k:])
-    if U[n - 1, n - 1] == 0 or not np.all(np.isfinite(U)):
-        return np.inf
-    return float(np.max(np.abs(U)) / scale)
+    """:func:`growth_factors` of one matrix."""
+    return float(growth_factors(np.asarray(A, dtype=float)[None], pivots)[0])

@@ -15,8 +15,22 @@ import casadi as ca
 import numpy as np
 
 
+class _Sizes:
+    """The sizes of ``x`` and ``w`` read from ``residual(x, xdot, w, ...)``."""
+
+    residual: ca.Function
+
+    @property
+    def n(self) -> int:
+        return int(self.residual.size1_in(0))
+
+    @property
+    def n_exogenous(self) -> int:
+        return int(self.residual.size1_in(2))
+
+
 @dataclass(frozen=True)
-class ImplicitSystem:
+class ImplicitSystem(_Sizes):
     """``F(x, x', w) = 0`` with ``w = exogenous(t)``.
 
     Attributes
@@ -50,17 +64,9 @@ class ImplicitSystem:
     equations: tuple[str, ...]
     exogenous_symbolic: ca.Function | None = None
 
-    @property
-    def n(self) -> int:
-        return int(self.residual.size1_in(0))
-
-    @property
-    def n_exogenous(self) -> int:
-        return int(self.residual.size1_in(2))
-
 
 @dataclass(frozen=True)
-class SystemTemplate:
+class SystemTemplate(_Sizes):
     """``F(x, x', w, parameters) = 0`` of one structure, for every parameter set and maneuver.
 
     ``residual``: ``(x, xdot, w, parameters) -> F``; ``exogenous``: ``(t, trajectory data) -> w`` where the
@@ -74,14 +80,6 @@ class SystemTemplate:
     index: int
     names: tuple[str, ...]
     equations: tuple[str, ...]
-
-    @property
-    def n(self) -> int:
-        return int(self.residual.size1_in(0))
-
-    @property
-    def n_exogenous(self) -> int:
-        return int(self.residual.size1_in(2))
 
     @property
     def n_parameters(self) -> int:
