@@ -44,5 +44,19 @@ __all__ = [
     "TrajectoryError",
     "available_models",
     "load",
+    "track",
+    "Plant",
     "__version__",
 ]
+
+# The closed loop imports scipy.signal and the controllers: loaded when first used, so ``import servocon``
+# stays light.
+_TRACKING = {"track", "Plant", "Step", "BandLimitedNoise", "TrackingResult"}
+
+
+def __getattr__(name):
+    if name in _TRACKING:
+        import servocon.tracking
+
+        return getattr(servocon.tracking, name)
+    raise AttributeError(f"module 'servocon' has no attribute '{name}'")

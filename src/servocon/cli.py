@@ -185,6 +185,11 @@ def export_c(
     typer.echo(f"build and run: make -C {out} && {out}/harness > run.csv")
 
 
+from servocon.cli_track import track_command  # noqa: E402 (the command needs the helpers above)
+
+app.command("track")(reporting_errors(track_command))
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app(prog_name="servocon")
 

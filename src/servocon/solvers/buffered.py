@@ -21,9 +21,12 @@ class BufferedFunction:
     """
 
     def __init__(self, function: ca.Function):
-        inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
-        outputs = function.call(inputs)
-        dense = ca.Function(function.name() + "_dense", inputs, [ca.densify(o) for o in outputs])
+        if all(function.sparsity_out(i).is_dense() for i in range(function.n_out())):
+            dense = function  # as it is: a wrapper would inline machine code back into the virtual machine
+        else:
+            inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
+            outputs = function.call(inputs)
+            dense = ca.Function(function.name() + "_dense", inputs, [ca.densify(o) for o in outputs])
         self._inputs = [np.zeros(dense.numel_in(i)) for i in range(dense.n_in())]
         self._outputs = [np.zeros((dense.size1_out(i), dense.size2_out(i)), order="F") for i in range(dense.n_out())]
         self._buffer, self._eval = dense.buffer()

@@ -1,0 +1,134 @@
+"""The ``servocon track`` command: parse, call :func:`servocon.tracking.track` (or ``compare`` for several
+controllers), print, write."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+ControllerOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--controller",
+        help="feedforward | computed-input | dae | flat-feedback | auto (default); repeat it to compare "
+        "controllers on the same scenario.",
+    ),
+]
+
+
+def _pairs(items: list[str] | None, option: str) -> dict[str, float]:
+    from servocon.cli import _fail
+
+    values: dict[str, float] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            _fail(f"{option} expects NAME=VALUE, got '{item}'.")
+        try:
+            values[name.strip()] = float(value)
+        except ValueError:
+            _fail(f"{option} {name.strip()}: '{value}' is not a number.")
+    return values
+
+
+def _poles(text: str | None) -> list[complex] | None:
+    from servocon.cli import _fail
+
+    if text is None:
+        return None
+    try:
+        return [complex(p.strip().replace("i", "j")) for p in text.split(",") if p.strip()]
+    except ValueError:
+        _fail(f"--poles expects comma-separated numbers such as -3,-4,-2+1j,-2-1j; got '{text}'.")
+
+
+def _steps(items: list[str] | None) -> list:
+    """``INPUT=MAGNITUDE@TIME`` (time default 0) as Step disturbances."""
+    from servocon.cli import _fail
+    from servocon.tracking import Step
+
+    steps = []
+    for item in items or []:
+        name, sep, rest = item.partition("=")
+        magnitude, _, at = rest.partition("@")
+        try:
+            steps.append(Step(float(magnitude), float(at) if at else 0.0, name.strip() or None))
+        except ValueError:
+            _fail(f"--step expects INPUT=MAGNITUDE[@TIME], got '{item}'.")
+        if not sep:
+            _fail(f"--step expects INPUT=MAGNITUDE[@TIME], got '{item}'.")
+    return steps
+
+
+def track_command(
+    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`) or a model file.")],
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a parameter of the model, NAME=VALUE; repeatable.")
+    ] = None,
+    plant: Annotated[
+        list[str] | None,
+        typer.Option("--plant", help="A parameter of the plant that differs from the model, NAME=VALUE."),
+    ] = None,
+    controller: ControllerOption = None,
+    poles: Annotated[
+        str | None, typer.Option(help="Closed-loop poles of the error dynamics, comma-separated, 1/s.")
+    ] = None,
+    bandwidth: Annotated[
+        float | None, typer.Option(help="A multiple pole at -BANDWIDTH instead of --poles, 1/s.")
+    ] = None,
+    rate: Annotated[float | None, typer.Option(help="Sample rate of the controller, Hz (input held).")] = None,
+    offset: Annotated[
+        list[str] | None, typer.Option("--offset", help="Initial offset of the plant, COORD=VALUE (or COORD_dot).")
+    ] = None,
+    noise: Annotated[
+        float, typer.Option(help="Standard deviation of the measurement noise on every state, SI units.")
+    ] = 0.0,
+    step: Annotated[
+        list[str] | None, typer.Option("--step", help="Input disturbance step, INPUT=MAGNITUDE[@TIME s].")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
+    dt: Annotated[float, typer.Option(help="Step of the feedforward solve, s.")] = 1e-3,
+    t_end: Annotated[float | None, typer.Option(help="End of the run, s; default: the model's.")] = None,
+    out: Annotated[str | None, typer.Option("--out", help="Write the closed-loop run to this CSV file.")] = None,
+    plot: Annotated[str | None, typer.Option("--plot", help="Save the figure (y~ vs y, error, u) here.")] = None,
+    progress: Annotated[
+        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
+    ] = None,
+) -> None:
+    """Close the loop: feedforward plus feedback on a (perturbed) plant; print the tracking metrics."""
+    from servocon.cli import _check_outputs, _load
+    from servocon.tracking import Plant
+    from servocon.tracking.compare import compare
+    from servocon.tracking.loop import track
+
+    _check_outputs(out, plot)
+    problem = _load(model, set_)
+    the_plant = Plant(
+        parameters=_pairs(plant, "--plant"), offset=_pairs(offset, "--offset"), disturbances=tuple(_steps(step)),
+        noise=noise, seed=seed,
+    )  # fmt: skip
+    options = dict(plant=the_plant, poles=_poles(poles), bandwidth=bandwidth, rate=rate, dt=dt, t_end=t_end)
+    names = controller or ["auto"]
+    if len(names) == 1:
+        results = [track(problem, controller=names[0], progress=progress, **options)]
+        typer.echo(repr(results[0]))
+    else:
+        results, table = compare(problem, names, progress=progress, **options)
+        for name, reason in table.attrs["refused"].items():
+            typer.echo(f"{name}: not admitted: {reason}")
+        typer.echo(table.T.to_string(float_format=lambda x: f"{x:.4g}"))
+    if out is not None:
+        results[0].to_csv(out)
+        typer.echo(f"table written to {out}")
+    if plot is not None:
+        from servocon.io import save_figure_atomic
+
+        save_figure_atomic(results[0].plot() if len(results) == 1 else _figure(results), plot, dpi=120)
+        typer.echo(f"figure written to {plot}")
+
+
+def _figure(results):
+    from servocon.tracking.plot import plot_tracking
+
+    return plot_tracking(results)

@@ -1,0 +1,168 @@
+"""The plant a controller acts on: eq. (1) with its own parameter values, an initial offset, input
+disturbances and measurement noise, integrated adaptively.
+
+* Between the samples of a sampled controller the input is held (sample and hold) and the plant runs on
+  CVODES (CasADi's SUNDIALS interface: variable-order BDF, so stiff plants cost no more than soft ones) with
+  the tolerances :attr:`Plant.rtol` and :attr:`Plant.atol`; an input disturbance is held with it, at its
+  value in the middle of the sample interval.
+* A continuous controller (a static law of the measured state) is evaluated inside the right-hand side of
+  scipy's ``solve_ivp`` (``DOP853`` unless told otherwise), integrated piecewise between the jumps of the
+  disturbances.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from servocon.exceptions import ConvergenceError, OptionError
+from servocon.mass import solve_mass_matrix
+from servocon.tracking.disturbances import BandLimitedNoise, Step, combined
+
+__all__ = ["Plant", "Step", "BandLimitedNoise"]
+
+
+@dataclass(frozen=True)
+class Plant:
+    """What differs between the real plant and the controller's model.
+
+    Parameters
+    ----------
+    parameters:
+        Parameter values of the plant that differ from the model's (``{"mL": 110}``).
+    offset:
+        Initial offset from the feedforward's start, per coordinate name or velocity name
+        (``{"xT": 0.05, "theta_dot": 0.01}``), in SI units.
+    disturbances:
+        Input disturbances (:class:`Step`, :class:`BandLimitedNoise`) added to the inputs.
+    noise:
+        Standard deviation of the measurement noise, one value for every measured coordinate and velocity
+        (SI units of each), or a mapping per coordinate / velocity name.  Drawn independently at each sample.
+    seed:
+        Seed of the random draws (noise and band-limited disturbances): a run is reproducible.
+    rtol, atol:
+        Tolerances of the adaptive integration of the plant.
+    method:
+        ``solve_ivp`` method of the continuous loop (the sampled loop runs on CVODES).
+    """
+
+    parameters: Mapping[str, float] = field(default_factory=dict)
+    offset: Mapping[str, float] = field(default_factory=dict)
+    disturbances: tuple = ()
+    noise: float | Mapping[str, float] = 0.0
+    seed: int = 0
+    rtol: float = 1e-9
+    atol: float = 1e-11
+    method: str = "DOP853"
+
+    @classmethod
+    def coerce(cls, plant) -> Plant:
+        """``plant`` as a Plant: None (the model itself) or a mapping of the fields."""
+        if plant is None:
+            return cls()
+        if isinstance(plant, cls):
+            return plant
+        if isinstance(plant, Mapping):
+            unknown = sorted(set(plant) - set(cls.__dataclass_fields__))
+            if unknown:
+                fields = ", ".join(cls.__dataclass_fields__)
+                raise OptionError(f"Unknown plant option(s) {', '.join(unknown)}; a plant has {fields}.")
+            return cls(**plant)
+        raise OptionError(f"plant must be a servocon.tracking.Plant, a mapping or None, got {type(plant).__name__}.")
+
+    def bind(self, problem, x0: np.ndarray, t0: float, t_end: float) -> BoundPlant:
+        return BoundPlant(self, problem, x0, t0, t_end)
+
+
+def _state_vector(problem, values, what: str) -> np.ndarray:
+    names = [*problem.model.coordinate_names, *(f"{c}_dot" for c in problem.model.coordinate_names)]
+    out = np.zeros(len(names))
+    if isinstance(values, Mapping):
+        for name, value in values.items():
+            if name not in names:
+                raise OptionError(f"Unknown state '{name}' in the plant's {what}; the states are {', '.join(names)}.")
+            out[names.index(name)] = float(value)
+    else:
+        out[:] = float(values)
+    if not np.all(np.isfinite(out)) or (what == "noise" and np.any(out < 0)):
+        raise OptionError(f"The plant's {what} must be finite{' and non-negative' if what == 'noise' else ''}.")
+    return out
+
+
+def _sample_integrator(compiled, h: float, rtol: float, atol: float) -> ca.Function:
+    """CVODES over one sample interval ``h`` with the input held: ``(x0, [u; p]) -> x(h)``; built once per
+    compiled model, interval and tolerances."""
+    cache = compiled.__dict__.setdefault("_tracking", {})
+    key = ("sample", h, rtol, atol)
+    if key not in cache:
+        f, m = compiled.q.numel(), compiled.dynamics.size2_out(3)
+        x, u, p = ca.SX.sym("x", 2 * f), ca.SX.sym("u", m), ca.SX.sym("p", compiled.p.numel())
+        M, k, g, B = compiled.dynamics(x[:f], x[f:], p)
+        ode = ca.vertcat(x[f:], ca.solve(M, g - k + ca.mtimes(B, u)))
+        options = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
+        cache[key] = ca.integrator("plant", "cvodes", {"x": x, "p": ca.vertcat(u, p), "ode": ode}, 0.0, h, options)
+    return cache[key]
+
+
+class BoundPlant:
+    """A :class:`Plant` on a problem: its parameter vector, start, disturbance signal and noise generator."""
+
+    def __init__(self, plant: Plant, problem, x0: np.ndarray, t0: float, t_end: float):
+        self.spec = plant
+        self.problem = problem.with_parameters(**dict(plant.parameters)) if plant.parameters else problem
+        self.x0 = np.asarray(x0, dtype=float) + _state_vector(problem, plant.offset, "offset")
+        self.sigma = _state_vector(problem, plant.noise, "noise")
+        self.rng = np.random.default_rng(plant.seed)
+        self.disturbance, self.jumps = combined(tuple(plant.disturbances), problem, t0, t_end, self.rng)
+        self.f = problem.n_coordinates
+
+    @property
+    def noisy(self) -> bool:
+        return bool(np.any(self.sigma > 0))
+
+    def measure(self, x: np.ndarray) -> np.ndarray:
+        """The measured state: ``x`` plus a fresh draw of the measurement noise."""
+        return x + self.sigma * self.rng.standard_normal(x.size) if self.noisy else x
+
+    def sample_step(self, x: np.ndarray, u: np.ndarray, t: float, h: float) -> np.ndarray:
+        """The state after ``h`` seconds from ``x`` at ``t`` with ``u`` held."""
+        integrator = _sample_integrator(self.problem.compiled, h, self.spec.rtol, self.spec.atol)
+        held = u + self.disturbance(t + 0.5 * h)[0]
+        try:
+            x_next = integrator(x0=x, p=np.concatenate([held, self.problem.parameter_vector]))["xf"].full().ravel()
+        except RuntimeError as exc:
+            raise ConvergenceError(f"The plant's integration failed at t = {t:.6g} s: {exc}") from None
+        if not np.all(np.isfinite(x_next)):
+            raise ConvergenceError(f"The plant's state is not finite at t = {t + h:.6g} s: the closed loop diverged.")
+        return x_next
+
+    def run_continuous(self, law, times: np.ndarray) -> np.ndarray:
+        """States at ``times`` with ``u = law(t, measured x)`` evaluated in the right-hand side."""
+        problem, f, p = self.problem, self.f, self.problem.parameter_vector
+        dynamics = problem.compiled.dynamics
+
+        def rhs(t, x):
+            M, k, g, B = (a.full() for a in dynamics(x[:f], x[f:], p))
+            u = law(t, x) + self.disturbance(t)[0]
+            return np.concatenate([x[f:], solve_mass_matrix(problem, M, g[:, 0] - k[:, 0] + B @ u, x[:f], t)])
+
+        edges = [times[0], *[t for t in self.jumps if times[0] < t < times[-1]], times[-1]]
+        X, x = [], self.x0
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            last = b == times[-1]
+            inside = times[(times >= a) & ((times < b) | last)]
+            grid = inside if last else np.append(inside, b)  # b itself: the start of the next piece
+            solution = solve_ivp(
+                rhs, (a, b), x, method=self.spec.method, rtol=self.spec.rtol, atol=self.spec.atol, t_eval=grid
+            )
+            if not solution.success:
+                raise ConvergenceError(
+                    f"The plant's integration failed at t = {solution.t[-1]:.6g} s: {solution.message}"
+                )
+            X.append(solution.y.T[: inside.size])
+            x = solution.y[:, -1]
+        return np.vstack(X)
