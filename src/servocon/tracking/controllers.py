@@ -159,7 +159,7 @@ class DAEControl(JetController):
     def _command(self, t: float, h: float) -> np.ndarray:
         """``[y_c, y_c', y_c'']`` at ``t + h``: the reference minus the prescribed error dynamics, started
         from the estimated error jet at ``t``."""
-        r, m = self.level, self.m
+        r = self.level
         error = self.reference(t, r)[:r] - self.jet.outputs()[:r]  # e^(0..r-1), rows
         if h not in self._propagators:
             self._propagators[h] = self.dynamics.propagator(h)

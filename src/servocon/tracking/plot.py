@@ -65,5 +65,8 @@ def comparison_table(results: Sequence, labels: Sequence[str] | None = None):
     import pandas as pd
 
     labels = list(labels) if labels is not None else [r.controller for r in results]
-    rows = [{"controller": label, **r.metrics, "wall_time": r.stats.wall_time} for r, label in zip(results, labels)]
+    rows = [
+        {"controller": label, **r.metrics, "wall_time": r.stats.wall_time}
+        for r, label in zip(results, labels, strict=True)
+    ]
     return pd.DataFrame(rows).set_index("controller")
