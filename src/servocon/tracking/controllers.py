@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from servocon.exceptions import ConvergenceError
+from servocon.solvers.buffered import BufferedFunction
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.tracking.jet import OutputJet
 
@@ -47,7 +48,17 @@ class Controller:
             k = min(int(np.searchsorted(times, t)), times.size - 1)
             if abs(times[k] - t) <= 1e-12 * max(1.0, abs(t)) and order < self._references.shape[0]:
                 return self._references[: order + 1, k, :]
-        return self.problem.trajectory.derivatives(np.array([t]), order)[:, 0, :]
+        return self._reference_at(t, order)
+
+    def _reference_at(self, t: float, order: int) -> np.ndarray:
+        """One point off the grid (a continuous loop): the trajectory's compiled closed form where it has one."""
+        cache = self.__dict__.setdefault("_reference_functions", {})
+        if order not in cache:
+            function = self.problem.trajectory.symbolic_function(order)
+            cache[order] = None if function is None else BufferedFunction(function)
+        if cache[order] is None:
+            return self.problem.trajectory.derivatives(np.array([t]), order)[:, 0, :]
+        return cache[order](t)[0][:, 0].reshape(order + 1, self.m).copy()
 
     def input(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
         raise NotImplementedError
@@ -66,23 +77,40 @@ class Feedforward(Controller):
         return np.asarray(self.u_of_t(t + 0.5 * h), dtype=float)
 
 
+def _computed_input_law(compiled) -> ca.Function:
+    """``(q, v, [y~; y~'; y~''], [a_0, a_1], p) -> u`` of law (12) with (8), in SX, built once per model."""
+    cache = compiled.__dict__.setdefault("_tracking", {})
+    if "computed_input" not in cache:
+        f, m = compiled.q.numel(), compiled.dynamics.size2_out(3)
+        q, v, p = compiled.q, compiled.v, compiled.p
+        d, a = ca.SX.sym("reference", 3 * m), ca.SX.sym("gains", 2)
+        M, k, g, B = compiled.dynamics(q, v, p)
+        Phi, H, h = compiled.outputs(q, v, p)
+        stabilised = d[2 * m :] + a[1] * (d[m : 2 * m] - ca.mtimes(H, v)) + a[0] * (d[:m] - Phi)
+        Y = ca.mtimes(H, ca.solve(M, B))
+        u = ca.solve(Y, stabilised - h - ca.mtimes(H, ca.solve(M, g - k)))
+        cache["computed_input"] = ca.Function("computed_input", [q, v, d, a, p], [u])
+    return cache["computed_input"]
+
+
 class ComputedInput(Controller):
     """Law (12) with (8): ``u = Y^-1 (y''_stab - h - H M^-1 (g - k))``, ``Y = H M^-1 B``, on the measured
     state, ``y''_stab = y~'' + a_1 (y~' - H v) + a_0 (y~ - Phi(q))``."""
 
     name = "computed-input"
 
+    def __init__(self, problem, feedforward, dynamics=None):
+        super().__init__(problem, feedforward, dynamics)
+        self.law = BufferedFunction(_computed_input_law(problem.compiled))
+
     def input(self, t, x, h):
-        f, p = self.f, self.problem.parameter_vector
-        q, v = x[:f], x[f:]
-        M, k, g, B = (a.full() for a in self.problem.compiled.dynamics(q, v, p))
-        Phi, H, hb = (a.full() for a in self.problem.compiled.outputs(q, v, p))
-        d = self.reference(t, 2)
-        a0, a1 = self.dynamics.gains
-        stabilised = d[2] + a1 * (d[1] - H @ v) + a0 * (d[0] - Phi[:, 0])
-        MinvB = np.linalg.solve(M, B)
-        drift = np.linalg.solve(M, g[:, 0] - k[:, 0])
-        return np.linalg.solve(H @ MinvB, stabilised - hb[:, 0] - H @ drift)
+        d = self.reference(t, 2).reshape(-1)
+        u = self.law(x[: self.f], x[self.f :], d, self.dynamics.gains, self.problem.parameter_vector)[0][:, 0]
+        if not np.all(np.isfinite(u)):
+            raise ConvergenceError(
+                f"Law (12) has no finite input at t = {t:.6g} s: Y = H M^-1 B is singular at the measured state."
+            )
+        return u.copy()
 
 
 class JetController(Controller):

@@ -25,21 +25,25 @@ from servocon.validation import keyword_options
 
 # The closed loop has diverged when a state leaves this many times the feedforward's largest excursion.
 DIVERGENCE_FACTOR = 1e3
+# DAE (11) of this index (orthogonal realization) gives DAE (15) of index 1, where BDF4 keeps its order.
+ORTHOGONAL_INDEX = 3
 
 
 def _feedforward(problem, analysis, feedforward, dt: float, t_end: float | None, exact: bool) -> Result:
     """The servo-constraint solution the controllers start from: given, or solved here.  Where its inputs
     are what the plant gets (``exact``: the feedforward controller) a flat problem takes the flat
-    parametrisation (exact up to its Newton tolerance); the feedback controllers take only its start and
-    its magnitudes from it, and the problem's default (compiled) route."""
+    parametrisation (exact up to its Newton tolerance) and one of orthogonal realization (DAE (15) of index
+    1) BDF4; the feedback controllers take only its start and its magnitudes from it, and the problem's
+    default (compiled) route."""
     if feedforward is not None:
         if not isinstance(feedforward, Result):
             raise OptionError(f"feedforward must be a servocon Result, got {type(feedforward).__name__}.")
         return feedforward
     formulation = "flat" if analysis.flat and exact else None
+    method = "bdf4" if exact and not analysis.flat and analysis.index <= ORTHOGONAL_INDEX else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the analysis' warnings were decided on already
-        return problem.solve(formulation=formulation, dt=dt, t_end=t_end, progress=False)
+        return problem.solve(formulation=formulation, method=method, dt=dt, t_end=t_end, progress=False)
 
 
 def _initial_jet(problem, analysis, level: int) -> np.ndarray:

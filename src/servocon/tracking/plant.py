@@ -20,7 +20,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from servocon.exceptions import ConvergenceError, OptionError
-from servocon.mass import solve_mass_matrix
+from servocon.solvers.buffered import BufferedFunction
 from servocon.tracking.disturbances import BandLimitedNoise, Step, combined
 
 __all__ = ["Plant", "Step", "BandLimitedNoise"]
@@ -93,18 +93,34 @@ def _state_vector(problem, values, what: str) -> np.ndarray:
     return out
 
 
+def _ode(compiled) -> tuple:
+    """``x' = [v; M^-1 (g - k + B u)]`` as SX ``(x, u, p, x')``, built once per compiled model."""
+    cache = compiled.__dict__.setdefault("_tracking", {})
+    if "ode" not in cache:
+        f, m = compiled.q.numel(), compiled.dynamics.size2_out(3)
+        x, u, p = ca.SX.sym("x", 2 * f), ca.SX.sym("u", m), ca.SX.sym("p", compiled.p.numel())
+        M, k, g, B = compiled.dynamics(x[:f], x[f:], p)
+        cache["ode"] = (x, u, p, ca.vertcat(x[f:], ca.solve(M, g - k + ca.mtimes(B, u))))
+    return cache["ode"]
+
+
+def _rhs(compiled) -> BufferedFunction:
+    cache = compiled.__dict__.setdefault("_tracking", {})
+    if "rhs" not in cache:
+        x, u, p, xdot = _ode(compiled)
+        cache["rhs"] = BufferedFunction(ca.Function("plant_rhs", [x, u, p], [xdot]))
+    return cache["rhs"]
+
+
 def _sample_integrator(compiled, h: float, rtol: float, atol: float) -> ca.Function:
     """CVODES over one sample interval ``h`` with the input held: ``(x0, [u; p]) -> x(h)``; built once per
     compiled model, interval and tolerances."""
     cache = compiled.__dict__.setdefault("_tracking", {})
     key = ("sample", h, rtol, atol)
     if key not in cache:
-        f, m = compiled.q.numel(), compiled.dynamics.size2_out(3)
-        x, u, p = ca.SX.sym("x", 2 * f), ca.SX.sym("u", m), ca.SX.sym("p", compiled.p.numel())
-        M, k, g, B = compiled.dynamics(x[:f], x[f:], p)
-        ode = ca.vertcat(x[f:], ca.solve(M, g - k + ca.mtimes(B, u)))
+        x, u, p, xdot = _ode(compiled)
         options = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
-        cache[key] = ca.integrator("plant", "cvodes", {"x": x, "p": ca.vertcat(u, p), "ode": ode}, 0.0, h, options)
+        cache[key] = ca.integrator("plant", "cvodes", {"x": x, "p": ca.vertcat(u, p), "ode": xdot}, 0.0, h, options)
     return cache[key]
 
 
@@ -142,13 +158,17 @@ class BoundPlant:
 
     def run_continuous(self, law, times: np.ndarray) -> np.ndarray:
         """States at ``times`` with ``u = law(t, measured x)`` evaluated in the right-hand side."""
-        problem, f, p = self.problem, self.f, self.problem.parameter_vector
-        dynamics = problem.compiled.dynamics
+        p = self.problem.parameter_vector
+        plant_rhs = _rhs(self.problem.compiled)
 
         def rhs(t, x):
-            M, k, g, B = (a.full() for a in dynamics(x[:f], x[f:], p))
-            u = law(t, x) + self.disturbance(t)[0]
-            return np.concatenate([x[f:], solve_mass_matrix(problem, M, g[:, 0] - k[:, 0] + B @ u, x[:f], t)])
+            xdot = plant_rhs(x, law(t, x) + self.disturbance(t)[0], p)[0][:, 0].copy()
+            if not np.all(np.isfinite(xdot)):
+                raise ConvergenceError(
+                    f"The plant's accelerations are not finite at t = {t:.6g} s: its mass matrix is singular "
+                    "there or the closed loop diverged."
+                )
+            return xdot
 
         edges = [times[0], *[t for t in self.jumps if times[0] < t < times[-1]], times[-1]]
         X, x = [], self.x0

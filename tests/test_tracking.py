@@ -1,0 +1,259 @@
+"""Closing the loop (servocon.track): every controller against a plant, checked against references nobody
+tuned: the integration accuracy on a perfect model, the error dynamics fitted to the requested poles
+(Prony's method, no poles assumed), the feedforward alone on a perturbed plant, and the refusals."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+import servocon
+from servocon.exceptions import OptionError, RealizationError
+from servocon.result import Result
+from servocon.tracking import BandLimitedNoise, Plant, Step
+from servocon.tracking.gains import error_dynamics
+
+warnings.filterwarnings("ignore", category=servocon.ServoconWarning)
+
+
+@pytest.fixture(scope="module")
+def crane():
+    return servocon.load("crane2d")
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return servocon.load("arm")
+
+
+@pytest.fixture(scope="module")
+def two_mass():
+    return servocon.load("two-mass")
+
+
+def fitted_characteristic_polynomial(t, e, order: int, step: float) -> np.ndarray:
+    """Prony's method: the linear recurrence ``e_(k+order) = sum c_j e_(k+j)`` of the samples of ``e`` every
+    ``step`` seconds, by least squares, mapped back to the monic continuous-time characteristic polynomial
+    ``s^order + ...`` (its roots are log(z) / step).  Nothing about the requested poles goes in."""
+    stride = int(round(step / (t[1] - t[0])))
+    samples = e[::stride]
+    A = np.column_stack([samples[j : samples.size - order + j] for j in range(order)])
+    c = np.linalg.lstsq(A, samples[order:], rcond=None)[0]
+    z = np.roots(np.concatenate([[1.0], -c[::-1]]))
+    return np.real(np.poly(np.log(z.astype(complex)) / step))
+
+
+def requested_polynomial(poles) -> np.ndarray:
+    return np.real(np.poly(poles))
+
+
+# -- perfect model, exact start ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "model, controller, bound",
+    [
+        # Flat parametrisation (exact to its Newton tolerance 1e-10) as input, cubic spline between the 1 ms
+        # points (O(dt^4 u'''') ~ 1e-8 of u), DOP853 at rtol 1e-9: measured 5.3e-7 (x), 3.8e-10 (z).
+        ("crane2d", "feedforward", 1e-5),
+        # BDF4 on DAE (15) of index 1 as input: its verification error 3e-10; measured 4.5e-9.
+        ("arm", "feedforward", 1e-6),
+        # Law (12) inside the right-hand side: exact up to the integration tolerance (measured 7.6e-11).
+        ("arm", "computed-input", 1e-8),
+        # Sampled at 1 kHz with the input held: O(h) per sample, corrected by the law at the next one.
+        # Measured 9.1e-5 (crane flat), 6.8e-4 (crane dae: backward Euler's O(h) on top), 1.3e-4 (arm dae),
+        # 2.3e-6 / 7.6e-5 (two-mass flat / dae); the bound is 3x the measured value, the O(h) is tested below.
+        ("crane2d", "flat-feedback", 3e-4),
+        ("crane2d", "dae", 2e-3),
+        ("arm", "dae", 4e-4),
+        ("two-mass", "flat-feedback", 1e-5),
+        ("two-mass", "dae", 3e-4),
+    ],
+)
+def test_every_controller_tracks_a_perfect_model_to_the_integration_accuracy(model, controller, bound):
+    problem = servocon.load(model)
+    result = servocon.track(problem, controller=controller, t_end=problem.trajectory.t_end)
+    for name in result.output_names:
+        assert result.metrics[f"max_error_{name}"] <= bound, (name, result.metrics)
+    assert isinstance(result, Result) and result.controller == controller
+    assert np.all(np.isfinite(result.u))
+
+
+def test_the_sampled_loop_converges_at_first_order_in_the_sample_interval(crane):
+    # Sample and hold delays the input by about h / 2: the error of a perfect-model run is O(h).
+    errors = [
+        max(servocon.track(crane, controller="flat-feedback", rate=rate, t_end=3.0).metrics[k] for k in
+            ("max_error_x", "max_error_z"))
+        for rate in (500.0, 1000.0, 2000.0)
+    ]  # fmt: skip
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((orders > 0.8) & (orders < 1.3)), (errors, orders)
+
+
+# -- the crane with a heavier load and an offset ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def perturbed_crane_runs(crane):
+    plant = Plant(parameters={"mL": 110.0}, offset={"xT": 0.05})
+    feedforward = crane.solve(formulation="flat", progress=False)
+    runs = {"feedforward": servocon.track(crane, controller="feedforward", plant=plant, feedforward=feedforward)}
+    for name in ("flat-feedback", "dae"):
+        runs[name] = servocon.track(crane, controller=name, plant=plant, bandwidth=10.0, feedforward=feedforward)
+    return runs
+
+
+def test_feedforward_alone_leaves_an_error_that_feedback_removes_tenfold(perturbed_crane_runs):
+    ff = perturbed_crane_runs["feedforward"].metrics
+    # The 10 % heavier load is not held by the model's winch torque: metres, not millimetres.
+    assert ff["end_error_z"] > 1.0 and ff["end_error_x"] > 0.1
+    for name in ("flat-feedback", "dae"):
+        closed = perturbed_crane_runs[name].metrics
+        for output in ("x", "z"):
+            assert closed[f"end_error_{output}"] * 10 <= ff[f"end_error_{output}"], (name, output, closed)
+
+
+@pytest.mark.parametrize("controller", ["flat-feedback", "dae"])
+def test_the_crane_error_decays_with_the_requested_poles(crane, controller):
+    poles = [-3.0, -4.0, -5.0, -6.0]
+    offset = servocon.track(crane, controller=controller, poles=poles, plant={"offset": {"xT": 0.05}}, t_end=1.5)
+    nominal = servocon.track(crane, controller=controller, poles=poles, t_end=1.5)
+    # The response to the offset alone: the difference removes the O(h) floor of sampling, common to both.
+    e = offset.error[:, 0] - nominal.error[:, 0]
+    fitted = fitted_characteristic_polynomial(offset.t, e, 4, 0.02)
+    # Coefficients, not roots: four close roots are ill-conditioned, the polynomial is not.  Measured within
+    # 0.3 % (flat) and 0.6 % (dae, its backward Euler step).
+    assert np.allclose(fitted, requested_polynomial(poles), rtol=0.05), fitted
+
+
+# -- the two-mass system: order-4 feedback (33) -------------------------------------------------------------
+
+
+def test_two_mass_order_four_error_dynamics_match_the_requested_poles(two_mass):
+    poles = [-1.0, -1.5, -2.0, -2.5]
+    result = servocon.track(two_mass, controller="flat-feedback", poles=poles, plant=Plant(offset={"x1": 0.05}))
+    window = result.t <= 6.0
+    fitted_roots = np.sort(
+        np.roots(fitted_characteristic_polynomial(result.t[window], result.error[window, 0], 4, 0.1))
+    )
+    # Distinct real poles: compare the roots themselves (measured within 0.6 %).
+    assert np.allclose(np.real(fitted_roots), np.sort(poles), rtol=0.05), fitted_roots
+    assert np.max(np.abs(np.imag(fitted_roots))) < 0.05
+
+
+# -- the arm: computed input (8) and unstable internal dynamics ------------------------------------------------
+
+
+def test_arm_computed_input_converges_from_a_one_degree_error(arm):
+    result = servocon.track(arm, controller="computed-input", plant=Plant(offset={"theta2": np.radians(1.0)}))
+    # Error dynamics e'' + a1 e' + a0 e = 0 with a double pole at -4 pi / 6 s: the 1 deg (0.0175 rad) error is
+    # ~1e-5 of itself after the 6 s maneuver; the internal (elastic) motion stays bounded (marginal).
+    assert result.metrics["max_error_gamma"] <= np.radians(1.0) * 1.01
+    assert result.metrics["end_error_gamma"] < 1e-5
+    assert np.max(np.abs(result.q)) < 2 * np.pi
+
+
+@pytest.mark.parametrize("controller", ["computed-input", "dae"])
+def test_arm_with_unstable_internal_dynamics_is_refused(controller):
+    problem = servocon.load("arm", kappa=0.5)
+    with pytest.raises(RealizationError, match="unstable internal dynamics"):
+        servocon.track(problem, controller=controller)
+
+
+# -- measurement noise, disturbances -----------------------------------------------------------------------
+
+
+def test_measurement_noise_keeps_the_loop_bounded_and_the_error_scales_with_it(crane):
+    rms = []
+    for sigma in (0.0, 1e-4, 1e-3):
+        result = servocon.track(crane, controller="flat-feedback", bandwidth=5.0, plant=Plant(noise=sigma, seed=1))
+        rms.append(max(result.metrics["rms_error_x"], result.metrics["rms_error_z"]))
+        assert np.all(np.isfinite(result.q)) and np.all(np.isfinite(result.u))
+        # The loop filters the noise (bandwidth 5 1/s against white noise at 1 kHz): the output error stays
+        # below the noise itself (measured RMS 1.2e-5 at 1e-4, 1.9e-4 at 1e-3, over the 2.3e-5 floor).
+        assert rms[-1] <= max(sigma, 3e-5)
+    assert rms[0] < rms[2] and rms[1] < rms[2]
+    assert rms[2] > 3 * rms[0]  # noise of 1e-3 is seen above the sampling floor
+
+
+def test_a_step_disturbance_is_rejected_by_feedback_but_not_by_feedforward(arm):
+    plant = Plant(disturbances=(Step(0.2, time=2.0),))
+    ff = servocon.track(arm, controller="feedforward", plant=plant)
+    closed = servocon.track(arm, controller="computed-input", plant=plant)
+    assert closed.metrics["final_error_gamma"] * 10 < ff.metrics["final_error_gamma"]
+    assert np.allclose(closed.disturbance[closed.t >= 2.0], 0.2)
+
+
+def test_seeded_noise_is_reproducible(two_mass):
+    plant = Plant(noise=1e-4, seed=7, disturbances=(BandLimitedNoise(0.1, bandwidth=2.0),))
+    a = servocon.track(two_mass, controller="flat-feedback", plant=plant, t_end=3.0)
+    b = servocon.track(two_mass, controller="flat-feedback", plant=plant, t_end=3.0)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.u, b.u)
+
+
+# -- gains and refusals --------------------------------------------------------------------------------------
+
+
+def test_gains_are_the_coefficients_of_the_requested_poles():
+    dynamics = error_dynamics(2, poles=[-2.0, -3.0])
+    assert np.allclose(dynamics.gains, [6.0, 5.0])  # s^2 + 5 s + 6
+    assert np.allclose(error_dynamics(4, bandwidth=2.0).gains, [16.0, 32.0, 24.0, 8.0])  # (s + 2)^4
+    complex_pair = error_dynamics(2, poles=[-1 + 2j, -1 - 2j])
+    assert np.allclose(complex_pair.gains, [5.0, 2.0])
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        ({"poles": [-1.0, 2.0]}, "left half plane"),
+        ({"poles": [-1.0, -2.0, -3.0]}, "order 2"),
+        ({"poles": [-1 + 1j, -2.0]}, "conjugate pairs"),
+        ({"poles": [-1.0, -2.0], "bandwidth": 3.0}, "not both"),
+        ({"bandwidth": -1.0}, "positive"),
+        ({"controller": "pid"}, "Unknown controller"),
+        ({"rate": 0.0}, "sample rate"),
+        ({"poles": [-500.0, -600.0], "rate": 1000.0}, "too fast for the sample interval"),
+        ({"plant": {"mass": 3}}, "Unknown plant option"),
+        ({"plant": Plant(offset={"phi": 0.1})}, "Unknown state 'phi'"),
+        ({"plant": Plant(noise=-1.0)}, "non-negative"),
+        ({"plant": Plant(disturbances=(Step(1.0, input="Mw"),))}, "Unknown input 'Mw'"),
+        ({"colour": "red"}, "unknown|unexpected"),
+    ],
+)
+def test_bad_tracking_options_are_refused(arm, options, match):
+    options = {"controller": "computed-input", **options}
+    with pytest.raises(OptionError, match=match):
+        servocon.track(arm, **options)
+
+
+def test_controllers_the_structure_does_not_admit_are_refused_with_the_alternative(crane, arm):
+    with pytest.raises(RealizationError, match="orthogonal realization.*Use controller='dae'"):
+        servocon.track(crane, controller="computed-input")
+    with pytest.raises(RealizationError, match="differentially flat.*Use controller='dae' or 'computed-input'"):
+        servocon.track(arm, controller="flat-feedback")
+    with pytest.raises(OptionError, match="no feedback"):
+        servocon.track(arm, controller="feedforward", poles=[-1.0, -2.0])
+
+
+def test_auto_chooses_by_the_realization(crane, arm):
+    assert servocon.track(arm, t_end=1.0).controller == "computed-input"
+    assert servocon.track(crane, t_end=0.5).controller == "flat-feedback"
+
+
+def test_tracking_result_has_the_result_interface_metrics_table_and_figure(crane, tmp_path):
+    from servocon.tracking.compare import compare
+
+    results, table = compare(crane, ["feedforward", "computed-input", "flat-feedback"], t_end=1.0)
+    assert list(table.index) == ["feedforward", "flat-feedback"]
+    assert "computed-input" in table.attrs["refused"]
+    assert {"max_error_x", "rms_error_z", "end_error_x", "peak_F", "peak_rate_Mw", "internal_settling"} <= set(
+        table.columns
+    )
+    result = results[1]
+    frame = result.to_dataframe()
+    assert list(frame.columns) == result.columns and len(frame) == result.t.size
+    result.to_csv(tmp_path / "run.csv")
+    fig = result.plot()
+    labels = [ax.get_ylabel() for ax in fig.axes if ax.get_visible()]
+    assert labels[:2] == ["x", "z"] and "error x" in labels[2] and "F" in labels
+    assert "TrackingResult(crane2d: controller=flat-feedback" in repr(result)
