@@ -15,6 +15,12 @@ class ModelError(ServoconError, ValueError):
     allowed expression, and parameter values outside the model's bounds)."""
 
 
+class ModelFileError(ModelError):
+    """A model file cannot be read: not UTF-8, not valid YAML/TOML, a refused construct (aliases, tags), a key
+    the format does not know, or a value or expression that is not allowed; the message names the file, the
+    line and the key."""
+
+
 class TrajectoryError(ServoconError, ValueError):
     """The prescribed output trajectory is malformed or not smooth enough."""
 

@@ -58,6 +58,17 @@ def _as_matrix(value, rows: int, cols: int, what: str, names: Mapping[str, sp.Sy
     return matrix
 
 
+def _checked_units(units: Mapping[str, str] | None) -> dict[str, str]:
+    """``units`` as a name -> text dict; every value must be text.  Names that are not symbols of the model
+    are kept (the outputs' names), so that one table serves the whole problem."""
+    checked = {}
+    for key, unit in dict(units or {}).items():
+        if not isinstance(key, str) or not isinstance(unit, str):
+            raise ModelError(f"units must map names to unit text such as 'm' or 'N m', got {key!r}: {unit!r}.")
+        checked[key] = unit
+    return checked
+
+
 @dataclass(frozen=True)
 class MechanicalModel:
     """The equations of motion ``M(q) v' + k(q, v) = g(q, v) + B(q) u`` (eq. 1).
@@ -82,6 +93,11 @@ class MechanicalModel:
     parameter_bounds:
         the range of each parameter's values, by name (:class:`servocon.bounds.Bound`);
         a parameter without one must be a real, finite number.
+    units:
+        the unit of coordinates, inputs and parameters (and of outputs, where the problem's output names are
+        given), name -> unit text such as ``"m"``, ``"rad"``, ``"N m"``, ``"kg m^2"`` (SI; ``"1"`` for
+        dimensionless); a name that is missing has an unknown unit.  Velocities have the unit of their
+        coordinate per second.
     """
 
     name: str
@@ -98,6 +114,7 @@ class MechanicalModel:
     # Physical validity conditions along the motion (servocon.validity.Condition), checked after every solve.
     conditions: tuple = ()
     parameter_bounds: Mapping[str, Bound] = field(default_factory=dict)
+    units: Mapping[str, str] = field(default_factory=dict)
 
     @classmethod
     def from_matrices(
@@ -114,6 +131,7 @@ class MechanicalModel:
         name: str = "model",
         description: str = "",
         parameter_bounds: Mapping[str, object] | None = None,
+        units: Mapping[str, str] | None = None,
     ) -> MechanicalModel:
         """Build a model from the matrices of eq. (1), validating them.
 
@@ -193,6 +211,7 @@ class MechanicalModel:
             nominal_configuration=nominal,
             description=description,
             parameter_bounds=bounds,
+            units=_checked_units(units),
         )
 
     @classmethod
@@ -210,6 +229,7 @@ class MechanicalModel:
         name: str = "model",
         description: str = "",
         parameter_bounds: Mapping[str, object] | None = None,
+        units: Mapping[str, str] | None = None,
     ) -> MechanicalModel:
         """Derive eq. (1) from Lagrange's equations of the second kind.
 
@@ -258,6 +278,47 @@ class MechanicalModel:
             name=name,
             description=description,
             parameter_bounds=parameter_bounds,
+            units=units,
+        )
+
+    @classmethod
+    def from_mechanics(
+        cls,
+        method,
+        inputs: Sequence,
+        parameters: Mapping | None = None,
+        nominal_configuration: Sequence[float] | None = None,
+        name: str = "model",
+        description: str = "",
+        parameter_bounds: Mapping[str, object] | None = None,
+        units: Mapping[str, str] | None = None,
+    ) -> MechanicalModel:
+        """The model of a ``sympy.physics.mechanics`` ``LagrangesMethod`` or ``KanesMethod`` whose equations
+        have been formed (``form_lagranges_equations()`` / ``kanes_equations(...)``).
+
+        The dynamicsymbols ``q(t)`` become the coordinates ``q``, their derivatives (and Kane's speeds ``u``,
+        which must be ``q'``) the velocities ``q_dot``, and the ``inputs`` (dynamicsymbols or Symbols
+        appearing linearly in the forcing) the inputs; see :mod:`servocon.mechanics`.  ``parameters`` maps
+        the remaining symbols (or their names) to default values.  Outputs written in dynamicsymbols are
+        turned into the model's symbols by :func:`servocon.mechanics.plain_symbols`.
+        """
+        from servocon.mechanics import equations_of_motion
+
+        eom = equations_of_motion(method, inputs)
+        return cls.from_matrices(
+            coordinates=eom.coordinates,
+            velocities=eom.velocities,
+            inputs=eom.inputs,
+            mass_matrix=eom.mass_matrix,
+            dynamic_forces=eom.dynamic_forces,
+            applied_forces=eom.applied_forces,
+            input_matrix=eom.input_matrix,
+            parameters={str(k): v for k, v in (parameters or {}).items()},
+            nominal_configuration=nominal_configuration,
+            name=name,
+            description=description,
+            parameter_bounds=parameter_bounds,
+            units=units,
         )
 
     @property
