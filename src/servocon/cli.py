@@ -19,6 +19,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+MODEL_HELP = "Built-in model name (see `servocon models`) or model file (.yaml, .yml, .toml; see docs/model-files.md)."
 SetOption = Annotated[
     list[str] | None,
     typer.Option("--set", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
@@ -78,10 +79,26 @@ def main_options(
 
 @app.command()
 @reporting_errors
-def models() -> None:
-    """List the built-in models."""
+def models(
+    describe: Annotated[
+        str | None,
+        typer.Option(
+            "--describe",
+            metavar="NAME",
+            help="Describe one model (built-in name or model file): its parameters with units, defaults and "
+            "bounds, its coordinates, inputs and outputs.",
+        ),
+    ] = None,
+    set_: SetOption = None,
+) -> None:
+    """List the built-in models, or describe one."""
     from servocon.models import available_models
 
+    if describe is not None:
+        from servocon.models.describe import describe as describe_model
+
+        typer.echo(describe_model(describe, **_parse_settings(set_)))
+        return
     entries = available_models()
     width = max(len(n) for n in entries)
     for name, description in entries.items():
@@ -91,7 +108,7 @@ def models() -> None:
 @app.command()
 @reporting_errors
 def analyze(
-    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
+    model: Annotated[str, typer.Argument(help=MODEL_HELP)],
     set_: SetOption = None,
     json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.")] = False,
 ) -> None:
@@ -106,7 +123,7 @@ def analyze(
 @app.command()
 @reporting_errors
 def solve(
-    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
+    model: Annotated[str, typer.Argument(help=MODEL_HELP)],
     set_: SetOption = None,
     formulation: Annotated[
         str | None,
@@ -167,7 +184,7 @@ def solve(
 @app.command("export-c")
 @reporting_errors
 def export_c(
-    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
+    model: Annotated[str, typer.Argument(help=MODEL_HELP)],
     out: Annotated[str, typer.Option("-o", "--out", help="Directory for the C files.")],
     set_: SetOption = None,
     formulation: Annotated[str, typer.Option(help="projection (scheme 19) | coordinates (scheme 20).")] = "projection",

@@ -12,6 +12,7 @@ select the model, the others override parameter values.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cache
@@ -31,6 +32,8 @@ FLEXIBLE_JOINT_MAX_LINKS = 4
 # Bound of the other structural parameters, which the models check themselves: enough to hold any of their
 # values, small enough that a value such as 1e30 is refused before it is turned into an int.
 STRUCTURE_MAX = 10**6
+# The endings of model file names (servocon.model_file_reader.SUFFIXES, which imports yaml: not imported here).
+MODEL_FILE_SUFFIXES = (".yaml", ".yml", ".toml")
 
 
 @dataclass(frozen=True)
@@ -165,16 +168,36 @@ def _structural_value(model: str, key: str, value) -> int:
     return integer(f"Model '{model}': '{key}' selects the model's structure and", value, low, high, ModelError)
 
 
-def load(name: str, **parameters: float) -> ServoConstraintProblem:
-    """The servo-constraint problem of a built-in model, with parameters overridden.
+def is_model_file(name) -> bool:
+    """Whether ``name`` names a model file (a path ending in .yaml, .yml or .toml) rather than a built-in."""
+    if isinstance(name, os.PathLike):
+        return True
+    return isinstance(name, str) and name not in _BUILTINS and name.lower().endswith(MODEL_FILE_SUFFIXES)
+
+
+def load(name, **parameters: float) -> ServoConstraintProblem:
+    """The servo-constraint problem of a built-in model or of a model file, with parameters overridden.
+
+    ``name`` is a built-in model (:func:`available_models`: arm, crane2d, two-mass, three-mass, chain,
+    flexible-joint, serial-arm) or the path of a model file ending in .yaml, .yml or .toml (see
+    docs/model-files.md).  ``parameters`` override the model's parameter values (SI units); structural
+    parameters (``n`` of ``chain``, ``flexible-joint`` and ``serial-arm``, ``endpoint`` of ``flexible-joint``)
+    select the model itself.
 
     >>> load("arm", kappa=0.5).parameters["kappa"]
     0.5
     >>> load("chain", n=8).n_coordinates
     8
     """
+    if is_model_file(name):
+        from servocon.model_file import load_model_file
+
+        return load_model_file(name, **parameters)
     if not isinstance(name, str) or name not in _BUILTINS:
-        raise ModelError(f"Unknown model '{name}'. Built-in models: {', '.join(_BUILTINS)}.")
+        raise ModelError(
+            f"Unknown model '{name}'. Built-in models: {', '.join(_BUILTINS)}; or give the path of a model file "
+            f"ending in {', '.join(MODEL_FILE_SUFFIXES)}."
+        )
     entry = _BUILTINS[name]
     structure = dict(entry.structure)
     for key in entry.structure:

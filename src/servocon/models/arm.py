@@ -19,6 +19,9 @@ from servocon.model import MechanicalModel, make_symbols
 BOUNDS = {"l1": POSITIVE, "m1": POSITIVE, "m2": POSITIVE, "c": POSITIVE, "d": NONNEGATIVE}
 BOUNDS.update({name: NONNEGATIVE for name in ("s1", "s2", "JC1", "JC2")})
 BOUNDS["kappa"] = Bound(0.0, 1.0, high_inclusive=False)
+# SI units of the coordinates, the input, the parameters and the output gamma (kappa is a ratio).
+UNITS = {"theta1": "rad", "theta2": "rad", "T": "N m", "l1": "m", "m1": "kg", "m2": "kg", "s1": "m", "s2": "m"}
+UNITS.update(JC1="kg m^2", JC2="kg m^2", c="N m/rad", d="N m s/rad", kappa="1", gamma="rad")
 
 
 def build_model() -> MechanicalModel:
@@ -55,6 +58,7 @@ def build_model() -> MechanicalModel:
         input_forces=[torque, 0],
         parameters=parameters,
         parameter_bounds=BOUNDS,
+        units=UNITS,
         name="arm",
     )
 

@@ -23,6 +23,16 @@ def chain_bounds(mass_symbols, spring_symbols, damper_symbols) -> dict:
     return bounds
 
 
+def chain_units(coordinates, mass_symbols, spring_symbols, damper_symbols) -> dict[str, str]:
+    """SI units of the positions, the force, the parameters and the output ``s`` (the last mass's position)."""
+    units = {c.name: "m" for c in coordinates}
+    units.update({s.name: "kg" for s in mass_symbols})
+    units.update({s.name: "N/m" for s in spring_symbols})
+    units.update({s.name: "N s/m" for s in damper_symbols})
+    units.update(F="N", l0="m", s="m")
+    return units
+
+
 def build_chain(n: int, mass_symbols, spring_symbols, damper_symbols, defaults: dict, name: str, description: str):
     """The chain with the given parameter symbol for each mass, spring and damper."""
     x, v = make_symbols([f"x{i + 1}" for i in range(n)])
@@ -41,6 +51,7 @@ def build_chain(n: int, mass_symbols, spring_symbols, damper_symbols, defaults: 
         input_forces=[F] + [0] * (n - 1),
         parameters=defaults,
         parameter_bounds=chain_bounds(mass_symbols, spring_symbols, damper_symbols),
+        units=chain_units(x, mass_symbols, spring_symbols, damper_symbols),
         nominal_configuration=[i * defaults["l0"] for i in range(n)],
         name=name,
         description=description,

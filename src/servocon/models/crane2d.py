@@ -21,6 +21,9 @@ from servocon.model import MechanicalModel, make_symbols
 # Trolley and load masses and the winch radius positive; the winch inertia, gravity and the dampers may vanish.
 BOUNDS = {"mT": POSITIVE, "mL": POSITIVE, "JW": NONNEGATIVE, "rW": POSITIVE, "g": NONNEGATIVE}
 BOUNDS.update(ds=NONNEGATIVE, dl=NONNEGATIVE)
+# SI units of the coordinates, inputs, parameters and the outputs x, z (the load position).
+UNITS = {"xT": "m", "l": "m", "theta": "rad", "F": "N", "Mw": "N m", "mT": "kg", "mL": "kg", "JW": "kg m^2"}
+UNITS.update(rW="m", g="m/s^2", ds="N s/m", dl="N s/m", x="m", z="m")
 
 
 def build_model() -> MechanicalModel:
@@ -43,6 +46,7 @@ def build_model() -> MechanicalModel:
         input_forces=[F, -Mw / rW, 0],
         parameters=parameters,
         parameter_bounds=BOUNDS,
+        units=UNITS,
         nominal_configuration=[0.0, 4.0, 0.0],
         name="crane2d",
     ).with_conditions(*rope_conditions(l, th, w, mL, grav))

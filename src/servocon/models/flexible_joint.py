@@ -78,6 +78,8 @@ DESCRIPTION = "n-link planar arm, elastic joints driven through motor inertias (
 PARAMETERS = {"m": 1.0, "l": 0.5, "Jm": 0.05, "k": 100.0, "d": 0.0, "g": 9.81}
 # Link mass and length, rotor inertia and joint stiffness positive (k = 0 cuts the motors off the links).
 BOUNDS = {"m": POSITIVE, "l": POSITIVE, "Jm": POSITIVE, "k": POSITIVE, "d": NONNEGATIVE, "g": NONNEGATIVE}
+# SI units of the parameters; the angles, torques and outputs are added per n (see units).
+PARAMETER_UNITS = {"m": "kg", "l": "m", "Jm": "kg m^2", "k": "N m/rad", "d": "N m s/rad", "g": "m/s^2"}
 # Maneuver duration tau and the time shown afterwards.
 DURATION = 3.0
 T_END = 4.5
@@ -96,6 +98,16 @@ ENDPOINT_START = (0.0, -math.sqrt(3.0) * PARAMETERS["l"])
 ENDPOINT_END = (math.sqrt(3.0) * PARAMETERS["l"], 0.0)
 # theta at ENDPOINT_START on the elbow branch theta2 > 0: link 1 at -120 deg, link 2 at -60 deg.
 ENDPOINT_NOMINAL_THETA = (-2.0 * math.pi / 3.0, math.pi / 3.0)
+
+
+def units(n: int) -> dict[str, str]:
+    """SI units of the ``n``-link arm: angles (and the joint-angle outputs) in rad, torques in N m, the end
+    point x, y in m, and the parameters."""
+    table = dict(PARAMETER_UNITS)
+    for i in range(1, n + 1):
+        table.update({f"theta{i}": "rad", f"phi{i}": "rad", f"tau{i}": "N m", f"y_theta{i}": "rad"})
+    table.update(x="m", y="m")
+    return table
 
 
 def _check_structure(n: int, endpoint: int) -> None:
@@ -169,6 +181,7 @@ def build_model(n: int, nominal_theta=None) -> MechanicalModel:
         input_forces=[0] * n + list(tau),
         parameters=PARAMETERS,
         parameter_bounds=BOUNDS,
+        units=units(n),
         # Motors aligned with their links (springs relaxed).
         nominal_configuration=theta0 + theta0,
         name="flexible-joint",

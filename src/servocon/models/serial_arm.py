@@ -127,6 +127,8 @@ from servocon.trajectory import RestToRest
 DESCRIPTION = "n-link planar arm, last joint passive with spring-damper (closed-form chain dynamics)"
 PARAMETERS = {"m": 1.0, "l": 0.5, "c": 5.0, "d": 0.5, "kappa": 0.0}
 # Mass, length and the passive joint's spring positive, its damper >= 0; kappa = s_P / (l + s_P), s_P >= 0.
+# SI units of the parameters (kappa is a ratio); the angles, torques and outputs are added per n.
+PARAMETER_UNITS = {"m": "kg", "l": "m", "c": "N m/rad", "d": "N m s/rad", "kappa": "1"}
 BOUNDS = {"m": POSITIVE, "l": POSITIVE, "c": POSITIVE, "d": NONNEGATIVE, "kappa": Bound(0.0, 1.0, high_inclusive=False)}
 MIN_LINKS = 2
 MAX_LINKS = 40
@@ -154,6 +156,15 @@ def inertia_constants(n: int, m, length) -> list[list]:
         for j in range(i + 1, n):
             a[i][j] = a[j][i] = m * length**2 * (sp.Rational(1, 2) + (n - 1 - j))
     return a
+
+
+def units(n: int) -> dict[str, str]:
+    """SI units of the ``n``-link arm: angles and the angle outputs in rad, torques in N m, the parameters."""
+    table = dict(PARAMETER_UNITS)
+    table.update({f"theta{i + 1}": "rad" for i in range(n)})
+    table.update({f"T{i + 1}": "N m" for i in range(n - 1)})
+    table.update({name: "rad" for name in output_names(n)})
+    return table
 
 
 def build_model(n: int) -> MechanicalModel:
@@ -199,6 +210,7 @@ def build_model(n: int) -> MechanicalModel:
         input_matrix=B,
         parameters=PARAMETERS,
         parameter_bounds=BOUNDS,
+        units=units(n),
         name="serial-arm",
         description=DESCRIPTION,
     )

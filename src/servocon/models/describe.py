@@ -1,0 +1,50 @@
+"""``servocon models --describe NAME``: the parameters (defaults, units, bounds), coordinates, inputs and outputs
+of a built-in model or a model file, as text."""
+
+from __future__ import annotations
+
+from servocon.bounds import FINITE
+from servocon.models import _BUILTINS, is_model_file, load
+
+
+def _unit(units, name: str) -> str:
+    unit = units.get(name, "")
+    return f"[{unit}]" if unit else "[?]"
+
+
+def _table(rows: list[tuple[str, ...]]) -> list[str]:
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    return ["  " + "  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip() for row in rows]
+
+
+def describe(name, **parameters: float) -> str:
+    """The model ``name`` (built-in or a model file) described in a few lines of text."""
+    problem = load(name, **parameters)
+    model = problem.model
+    units = model.units
+    entry = None if is_model_file(name) else _BUILTINS[name]
+    description = entry.description if entry else model.description
+    lines = [f"{problem.name}: {description}" if description else problem.name]
+    if entry is not None and entry.structure:
+        structure = ", ".join(f"{k} = {parameters.get(k, v)}" for k, v in entry.structure.items())
+        lines.append(f"structure: {structure} (--set {'/'.join(entry.structure)}=... selects another)")
+    lines.append(f"coordinates (f = {model.n_coordinates}; velocities <name>_dot):")
+    nominal = model.nominal_configuration or (0.0,) * model.n_coordinates
+    lines += _table(
+        [(c, _unit(units, c), f"nominal {x:g}") for c, x in zip(model.coordinate_names, nominal, strict=True)]
+    )
+    lines.append(f"inputs (m = {model.n_inputs}):")
+    lines += _table([(u, _unit(units, u)) for u in model.input_names])
+    lines.append("outputs:")
+    lines += _table(
+        [(y, _unit(units, y), str(e)) for y, e in zip(problem.output_names, problem.output_function, strict=True)]
+    )
+    lines.append("parameters (--set NAME=VALUE):")
+    rows = [("name", "default", "unit", "bounds")]
+    for key, value in problem.parameters.items():
+        bound = model.parameter_bounds.get(key, FINITE)
+        rows.append((key, f"{value:g}", _unit(units, key), str(bound)))
+    lines += _table(rows) if len(rows) > 1 else ["  (none)"]
+    lines.append(f"trajectory: {problem.trajectory!r}")
+    lines.append(f"defaults: formulation {problem.default_formulation}, t_end {problem.default_t_end:g} s")
+    return "\n".join(lines)
