@@ -25,6 +25,7 @@ from servocon.exceptions import (
     ControlSingularityError,
     ConvergenceError,
     ModelError,
+    ModelFileError,
     OptionError,
     OutputPathError,
     PhysicalValidityError,
@@ -49,6 +50,7 @@ EXIT_INTERRUPTED = 130  # 128 + SIGINT, what shells report for Ctrl-C
 EXIT_CODES: dict[type[BaseException], tuple[int, str]] = {
     OptionError: (EXIT_USAGE, "usage or option error"),
     ModelError: (3, "model error"),
+    ModelFileError: (13, "model file error"),
     TrajectoryError: (4, "trajectory error"),
     RealizationError: (5, "realization error"),
     ControlSingularityError: (6, "control singularity"),

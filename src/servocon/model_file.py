@@ -81,7 +81,8 @@ def _validated(content: FileContent) -> ModelFile:
 
 def _schema_error(content: FileContent, exc: ValidationError) -> ModelFileError:
     """The first problem pydantic found, at its key in the file, with what the key's section allows."""
-    errors = exc.errors(include_url=False)
+    # An unknown key is most often a misspelt one: reported before the key it leaves missing.
+    errors = sorted(exc.errors(include_url=False), key=lambda e: e["type"] != "extra_forbidden")
     located = [(_data_location(content.data, e), e) for e in errors]
     location = located[0][0]
     messages = []

@@ -27,6 +27,8 @@ MAX_FILE_BYTES = 1_000_000
 # Nesting of YAML collections: a model file needs 4 (trajectory -> start -> list); 50 leaves room and stays
 # far below Python's recursion limit in PyYAML's composer.
 MAX_NESTING = 50
+# Characters of an integer: more digits than any measured constant carries (as servocon.expressions allows).
+MAX_INTEGER_DIGITS = 40
 YAML_SUFFIXES = (".yaml", ".yml")
 TOML_SUFFIXES = (".toml",)
 SUFFIXES = YAML_SUFFIXES + TOML_SUFFIXES
@@ -41,8 +43,8 @@ class FileContent:
     lines: dict[tuple, int] = field(default_factory=dict)
 
     def line_of(self, location: tuple) -> int | None:
-        """The line of the longest prefix of ``location`` that has one."""
-        for end in range(len(location), -1, -1):
+        """The line of the longest prefix of ``location`` that has one (None for the whole file)."""
+        for end in range(len(location), 0, -1):
             if location[:end] in self.lines:
                 return self.lines[location[:end]]
         return None
@@ -80,6 +82,16 @@ class _RefusingLoader(yaml.SafeLoader):
             return super().compose_node(parent, index)
         finally:
             self.depth -= 1
+
+
+def _construct_integer(loader: _RefusingLoader, node) -> int:
+    """YAML integers up to :data:`MAX_INTEGER_DIGITS` characters (Python refuses 4300 digits without a line)."""
+    if len(node.value) > MAX_INTEGER_DIGITS:
+        raise _Refused(node.start_mark, f"an integer of {len(node.value)} characters (at most {MAX_INTEGER_DIGITS}).")
+    return yaml.SafeLoader.construct_yaml_int(loader, node)
+
+
+_RefusingLoader.add_constructor("tag:yaml.org,2002:int", _construct_integer)
 
 
 class _Refused(Exception):
@@ -136,6 +148,8 @@ def _read_yaml(path: Path, text: str) -> FileContent:
         lines: dict[tuple, int] = {}
         _collect_lines(path, node, (), lines)
         data = loader.construct_document(node)
+    except ModelFileError:
+        raise
     except _Refused as exc:
         raise ModelFileError(f"{path}, line {exc.mark.line + 1}: {exc.message}") from None
     except yaml.MarkedYAMLError as exc:
