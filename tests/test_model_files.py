@@ -73,7 +73,9 @@ def test_cart_pendulum_against_its_hand_derivation():
     x, phi = problem.model.coordinates
     mc, mp, L = sp.symbols("mc mp L", real=True)
     # Bob at (x + L sin(phi), -L cos(phi)): T = mc x'^2/2 + mp (x'^2 + 2 L cos(phi) x' phi' + L^2 phi'^2)/2.
-    assert sp.simplify(problem.model.mass_matrix - sp.Matrix([[mc + mp, mp * L * sp.cos(phi)], [mp * L * sp.cos(phi), mp * L**2]])) == sp.zeros(2)  # fmt: skip
+    coupling = mp * L * sp.cos(phi)
+    expected_mass = sp.Matrix([[mc + mp, coupling], [coupling, mp * L**2]])
+    assert sp.simplify(problem.model.mass_matrix - expected_mass) == sp.zeros(2)
     assert problem.model.input_matrix == sp.Matrix([1, 0])
     analysis = problem.analyze()
     # Y = H M^-1 B = mp L^2 / det M > 0: orthogonal, index 3; the held cart leaves the damped pendulum swinging.
@@ -214,13 +216,13 @@ def _line_of(text: str, fragment: str) -> int:
     [
         ("  ds: {value: 0,", "  ds: {valu: 0,", "  ds:", r"key 'parameters\.ds\.valu': unknown key 'valu'\. Allowed here: a mapping parameter name"),  # noqa: E501
         ("potential_energy: -mL*g*l*cos(theta)", "potential_energy: -mL*g*l*cos(theta) + omega", "potential_energy:", r"(?s)key 'potential_energy': the expression: unknown name 'omega' at column 22.*Allowed: numbers, the declared names \(JW, dl, ds, g, l, mL, mT, rW, theta, xT\)"),  # noqa: E501
-        ("  l: -Mw/rW", "  l: -Mw/rW*l_dot**x", "  l: -Mw", r"key 'generalized_forces\.l': the expression: unknown name 'x'"),
+        ("  l: -Mw/rW", "  l: -Mw/rW*l_dot**x", "  l: -Mw", r"key 'generalized_forces\.l': the expression: unknown name 'x'"),  # noqa: E501
         ("bounds: positive, description: winch radius", "bounds: big, description: winch radius", "  rW:", r"key 'parameters\.rW\.bounds': input should be 'positive', 'nonnegative' or 'finite'"),  # noqa: E501
         ("  end: {x: 5, z: 1.5}", "  end: [5]", "  end:", r"key 'trajectory\.end': 1 values for 2 outputs \(x, z\)"),
         ("  xT: F\n", "  xT: F\n  q: F\n", "  q: F", r"key 'generalized_forces\.q': 'q' is not a coordinate; the coordinates are xT, l, theta"),  # noqa: E501
         ("  formulation: projection", "  formulation: fast", "  formulation:", r"unknown formulation 'fast'\. Formulations: ode, projection"),  # noqa: E501
         ("  xT: F\n", "  xT: F\n  xT: F\n", "  xT: F\n  xT", r"the key 'xT' appears twice"),
-        ("  smoothness: 4", "  smoothness: 0", "trajectory:", r"key 'trajectory': smoothness must be a positive integer"),
+        ("  smoothness: 4", "  smoothness: 0", "trajectory:", r"key 'trajectory': smoothness must be a positive integer"),  # noqa: E501
         ("  g: {value: 9.81,", "  sin: {value: 9.81,", "  sin:", r"key 'parameters\.sin': 'sin' is not a usable name"),
         ("  F: {unit: N, description: force on the trolley}", "  xT_dot: {unit: N}", "  xT_dot", r"the name 'xT_dot' is also declared at coordinates\.xT"),  # noqa: E501
         ("kinetic_energy: >-", "kinetic_energies: >-", "kinetic_energies", r"line \d+, key 'kinetic_energies': unknown key 'kinetic_energies'\. Allowed here: the keys coordinates, parameters"),  # noqa: E501
@@ -368,7 +370,7 @@ def test_the_refusals_say_what_was_refused(hostile_files):
         "deep-yaml-nesting": r"nested deeper than 50 levels",
         "deep-expression-nesting": r"nesting deeper than 100 levels",
         "very-long-expression": r"the expression is 10001 characters long; at most 10000 are read",
-        "non-utf8-bytes": rf"line {_line_of(CRANE.read_text(encoding='utf-8'), 'mT*xT_dot')}: the byte b'\\xff' at offset \d+ is not UTF-8",
+        "non-utf8-bytes": rf"line {_line_of(CRANE.read_text(encoding='utf-8'), 'mT*xT_dot')}: the byte b'\\xff' at offset \d+ is not UTF-8",  # noqa: E501
         "huge-exponent": r"key 'potential_energy'.*(too large|bits)",
         "attribute-access": r"attribute access and methods are not expressions",
         "hostile-key": r"is not a usable name",
