@@ -421,3 +421,28 @@ def test_files_are_read_once_per_content(tmp_path):
     path.write_text(_crane_with("value: 100,", "value: 120,"), encoding="utf-8")
     assert load_model_file(path).parameters["mL"] == 120.0  # a changed file is read again
     assert math.isclose(servocon.load(str(path), mL=80.0).parameters["mL"], 80.0)
+
+
+@pytest.mark.parametrize(
+    ("name", "data", "pattern"),
+    [
+        ("empty.yaml", b"# nothing\n", r"empty\.yaml: the file is empty"),
+        ("list.yaml", b"- a\n- b\n", r"list\.yaml: a model file is a mapping of keys, got list"),
+        ("key.yaml", b"coordinates:\n  1: {unit: m}\n", r"key\.yaml, line 2: keys must be plain text, got '1'"),
+        ("syntax.yaml", b"coordinates: [x\n", r"syntax\.yaml, line 2: not valid YAML"),
+        ("syntax.toml", b"coordinates = [\n", r"syntax\.toml: not valid TOML"),
+        ("big.yaml", b"#" * 1_000_001, r"big\.yaml: the file has 1000001 bytes; model files are read up to 1000000"),
+    ],
+)
+def test_files_that_are_not_model_files_are_refused(tmp_path, name, data, pattern):
+    path = tmp_path / name
+    path.write_bytes(data)
+    with pytest.raises(ModelFileError, match=pattern):
+        load_model_file(path)
+
+
+def test_only_model_file_suffixes_are_read_as_files(tmp_path):
+    with pytest.raises(ModelFileError, match=r"model\.json: a model file must end in \.yaml, \.yml, \.toml"):
+        load_model_file(tmp_path / "model.json")
+    with pytest.raises(ModelError, match=r"Unknown model 'model\.json'.*or give the path of a model file ending in"):
+        servocon.load("model.json")

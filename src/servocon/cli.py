@@ -94,6 +94,8 @@ def models(
     """List the built-in models, or describe one."""
     from servocon.models import available_models
 
+    if set_ and describe is None:
+        _fail("--set applies to a described model: servocon models --describe NAME --set NAME=VALUE.")
     if describe is not None:
         from servocon.models.describe import describe as describe_model
 

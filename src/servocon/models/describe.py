@@ -40,7 +40,7 @@ def describe(name, **parameters: float) -> str:
         [(y, _unit(units, y), str(e)) for y, e in zip(problem.output_names, problem.output_function, strict=True)]
     )
     lines.append("parameters (--set NAME=VALUE):")
-    rows = [("name", "default", "unit", "bounds")]
+    rows = [("name", "value" if parameters else "default", "unit", "bounds")]
     for key, value in problem.parameters.items():
         bound = model.parameter_bounds.get(key, FINITE)
         rows.append((key, f"{value:g}", _unit(units, key), str(bound)))
