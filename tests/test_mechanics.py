@@ -117,6 +117,20 @@ def test_plain_symbols_replaces_dynamicsymbols_and_their_derivatives():
         plain_symbols(x.diff(me.dynamicsymbols._t, 2))
 
 
+def test_text_is_never_evaluated(tmp_path):
+    """Text given to plain_symbols or as an input stays text: sp.Matrix would have sympified (eval'd) it."""
+    sentinel = tmp_path / "sentinel"
+    hostile = f"__import__('os').system('touch {sentinel}')"
+    with pytest.raises(ModelError, match="takes sympy expressions, got str"):
+        plain_symbols([hostile])
+    method, _ = _pendulum_on_cart()
+    method.form_lagranges_equations()
+    # The name becomes a Symbol of that name, absent from the forcing, whose real input F is then undeclared.
+    with pytest.raises(ModelError, match="contains unknown symbols F"):
+        MechanicalModel.from_mechanics(method, inputs=[hostile], parameters={"m": 1, "L": 1, "g": 9.81})
+    assert not sentinel.exists()
+
+
 def _pendulum_on_cart(force_term=None):
     """A one-input cart pendulum by Lagrange's method, with the force ``force_term(F)`` on the cart."""
     x, phi = me.dynamicsymbols("x phi")

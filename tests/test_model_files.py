@@ -446,3 +446,14 @@ def test_only_model_file_suffixes_are_read_as_files(tmp_path):
         load_model_file(tmp_path / "model.json")
     with pytest.raises(ModelError, match=r"Unknown model 'model\.json'.*or give the path of a model file ending in"):
         servocon.load("model.json")
+
+
+def test_units_are_text_by_name():
+    arguments = {"kinetic_energy": "x_dot**2/2", "potential_energy": "x**2/2", "input_forces": ["F", 0]}
+    model = servocon.MechanicalModel.from_lagrangian(
+        ["x", "y"], ["x_dot", "y_dot"], ["F"], units={"x": "m", "F": "N"}, **arguments
+    )
+    assert model.units == {"x": "m", "F": "N"}  # y is missing: its unit is unknown
+    assert servocon.MechanicalModel.from_lagrangian(["x", "y"], ["x_dot", "y_dot"], ["F"], **arguments).units == {}
+    with pytest.raises(ModelError, match=r"units must map names to unit text such as 'm' or 'N m', got 'x': 1"):
+        servocon.MechanicalModel.from_lagrangian(["x", "y"], ["x_dot", "y_dot"], ["F"], units={"x": 1}, **arguments)

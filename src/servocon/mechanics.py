@@ -58,7 +58,6 @@ def _replacements(expressions: Iterable, speeds: dict | None = None) -> dict:
     t = _time()
     mapping: dict = {}
     for expression in expressions:
-        expression = sp.sympify(expression) if not isinstance(expression, sp.Basic) else expression
         for dynamic in find_dynamicsymbols(expression):
             if isinstance(dynamic, sp.Derivative):
                 function, order = dynamic.expr, dynamic.derivative_count
@@ -102,9 +101,29 @@ def plain_symbols(expressions, speeds: dict | None = None):
     [x + sin(phi)]
     """
     single = not isinstance(expressions, list | tuple | sp.MatrixBase)
-    matrix = sp.Matrix([expressions] if single else list(expressions))
+    matrix = _sympy_matrix([expressions] if single else list(expressions), "plain_symbols")
     result = _substituted(matrix, _replacements(matrix, speeds), "An output")
     return result[0] if single else list(result)
+
+
+def _sympy_matrix(entries: list, what: str) -> sp.Matrix:
+    """A column of sympy expressions; text is refused (``sp.Matrix`` would hand it to ``sympify``, i.e. eval)."""
+    for entry in entries:
+        if not isinstance(entry, sp.Basic | int | float):
+            raise ModelError(
+                f"{what} takes sympy expressions, got {type(entry).__name__} {entry!r:.60}; text is never "
+                f"evaluated (servocon.expressions reads text in declared names)."
+            )
+    return sp.Matrix(entries)
+
+
+def _as_input(value):
+    """An input: a dynamicsymbol ``F(t)``, a Symbol, or a name (which becomes a real Symbol, never parsed)."""
+    if isinstance(value, str):
+        return sp.Symbol(value, real=True)
+    if isinstance(value, sp.Basic):
+        return value
+    raise ModelError(f"An input must be a dynamicsymbol, a Symbol or a name, got {type(value).__name__} {value!r:.60}.")
 
 
 def _speeds(method) -> dict | None:
@@ -144,6 +163,7 @@ def equations_of_motion(method, inputs: Sequence) -> EquationsOfMotion:
         raise ModelError(f"The equations of motion have not been formed yet: call {step} first ({exc}).") from exc
     if not inputs:
         raise ModelError("Give the inputs: the dynamicsymbols (or Symbols) of the forces and torques that act.")
+    inputs = [_as_input(u) for u in inputs]
     speeds = _speeds(method)
     mapping = _replacements([*method.q, *inputs, mass_matrix, forcing], speeds)
     coordinates = [mapping[q] for q in method.q]
