@@ -428,7 +428,11 @@ def test_files_are_read_once_per_content(tmp_path):
     [
         ("empty.yaml", b"# nothing\n", r"empty\.yaml: the file is empty"),
         ("list.yaml", b"- a\n- b\n", r"list\.yaml: a model file is a mapping of keys, got list"),
-        ("key.yaml", b"coordinates:\n  1: {unit: m}\n", r"key\.yaml, line 2: keys must be plain text, got '1'"),
+        (
+            "key.yaml",
+            b"coordinates:\n  1: {unit: m}\n",
+            r"key\.yaml, line 2: keys must be plain text, got '1', which YAML reads as int; write it in quotes",
+        ),
         ("syntax.yaml", b"coordinates: [x\n", r"syntax\.yaml, line 2: not valid YAML"),
         ("syntax.toml", b"coordinates = [\n", r"syntax\.toml: not valid TOML"),
         ("big.yaml", b"#" * 1_000_001, r"big\.yaml: the file has 1000001 bytes; model files are read up to 1000000"),

@@ -174,7 +174,10 @@ def _collect_lines(path: Path, node, location: tuple, lines: dict) -> None:
         for key, value in node.value:
             where = f"{path}, line {key.start_mark.line + 1}"
             if not isinstance(key, yaml.ScalarNode) or key.tag != "tag:yaml.org,2002:str":
-                raise ModelFileError(f"{where}: keys must be plain text, got {key.value!r}.")
+                raise ModelFileError(
+                    f"{where}: keys must be plain text, got {key.value!r}, which YAML reads as "
+                    f'{key.tag.rsplit(":", 1)[-1]}; write it in quotes ("{key.value}":) if it is a name.'
+                )
             if key.value in seen:
                 raise ModelFileError(f"{where}: the key '{key.value}' appears twice; give each key once.")
             seen.add(key.value)
