@@ -461,3 +461,13 @@ def test_units_are_text_by_name():
     assert servocon.MechanicalModel.from_lagrangian(["x", "y"], ["x_dot", "y_dot"], ["F"], **arguments).units == {}
     with pytest.raises(ModelError, match=r"units must map names to unit text such as 'm' or 'N m', got 'x': 1"):
         servocon.MechanicalModel.from_lagrangian(["x", "y"], ["x_dot", "y_dot"], ["F"], units={"x": 1}, **arguments)
+
+
+def test_the_example_in_the_docs_is_the_belt_drive_file(tmp_path):
+    text = (ROOT / "docs" / "model-files.md").read_text(encoding="utf-8")
+    example = text.split("```yaml\n", 1)[1].split("```", 1)[0]
+    documented, shipped = load_model_file(_write(tmp_path, example)), servocon.load(str(BELT_DRIVE))
+    for attribute in ("mass_matrix", "dynamic_forces", "applied_forces", "input_matrix", "units"):
+        assert getattr(documented.model, attribute) == getattr(shipped.model, attribute), attribute
+    assert documented.parameters == shipped.parameters
+    assert repr(documented.trajectory) == repr(shipped.trajectory)
