@@ -257,3 +257,55 @@ def test_tracking_result_has_the_result_interface_metrics_table_and_figure(crane
     labels = [ax.get_ylabel() for ax in fig.axes if ax.get_visible()]
     assert labels[:2] == ["x", "z"] and "error x" in labels[2] and "F" in labels
     assert "TrackingResult(crane2d: controller=flat-feedback" in repr(result)
+
+
+# -- the command ------------------------------------------------------------------------------------------------
+
+
+def test_track_command_runs_a_perturbed_crane_and_writes_the_run(tmp_path):
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from servocon.cli import app
+
+    out, fig = tmp_path / "run.csv", tmp_path / "run.png"
+    args = ["track", "crane2d", "--plant", "mL=110", "--offset", "xT=0.05", "--bandwidth", "10", "--t-end", "3"]
+    result = CliRunner().invoke(app, [*args, "--out", str(out), "--plot", str(fig), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "controller=flat-feedback" in result.output and "tracking error: x: max" in result.output
+    table = pd.read_csv(out, comment="#")
+    assert {"t", "xT", "F", "x", "z"} <= set(table.columns) and table["t"].iloc[-1] == pytest.approx(3.0)
+    assert fig.stat().st_size > 10_000
+
+
+def test_track_command_compares_controllers_and_reports_the_refused():
+    from typer.testing import CliRunner
+
+    from servocon.cli import app
+
+    args = ["track", "crane2d", "--t-end", "0.5", "--no-progress", "--controller", "feedforward"]
+    result = CliRunner().invoke(app, [*args, "--controller", "computed-input", "--controller", "dae"])
+    assert result.exit_code == 0, result.output
+    assert "computed-input: not admitted" in result.output
+    assert "max_error_x" in result.output and "feedforward" in result.output and "dae" in result.output
+
+
+@pytest.mark.parametrize(
+    "args, code, text",
+    [
+        (["--poles", "-1,x"], 2, "--poles expects comma-separated numbers"),
+        (["--poles", "-1,-2"], 2, "2 pole(s) given"),
+        (["--plant", "mL"], 2, "--plant expects NAME=VALUE"),
+        (["--offset", "phi=1"], 2, "Unknown state 'phi'"),
+        (["--step", "Q=1@2"], 2, "Unknown input 'Q'"),
+        (["--controller", "computed-input"], 5, "orthogonal realization"),  # RealizationError
+    ],
+)
+def test_track_command_errors_are_one_line(args, code, text):
+    from typer.testing import CliRunner
+
+    from servocon.cli import app
+
+    result = CliRunner().invoke(app, ["track", "crane2d", "--t-end", "0.2", "--no-progress", *args])
+    assert result.exit_code == code, result.output
+    assert text in result.output
