@@ -185,6 +185,33 @@ def export_c(
     typer.echo(f"build and run: make -C {out} && {out}/harness > run.csv")
 
 
+@app.command()
+@reporting_errors
+def reproduce(
+    out: Annotated[
+        str, typer.Option("--out", help="Directory for report.md, report.html (self-contained) and figures/.")
+    ] = "servocon-reproduce",
+    progress: Annotated[
+        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
+    ] = None,
+    strict: Annotated[
+        bool,
+        typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when a number or a check disagrees."),
+    ] = False,
+) -> None:
+    """Reproduce the paper: run every case study, compare each number it states, draw Figs. 5, 7, 8 and 10, and
+    write the report as Markdown and as a self-contained HTML page."""
+    from servocon.reproduce import run
+
+    reproduction = run(out, progress=progress)
+    for path in (reproduction.markdown, reproduction.html, *reproduction.figures):
+        typer.echo(f"written {path}")
+    typer.echo(reproduction.summary())
+    if strict and not reproduction.ok:
+        typer.echo("servocon: error: the reproduction disagrees with the paper; see the report.", err=True)
+        raise typer.Exit(code=EXIT_VERIFICATION_FAILED)
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app(prog_name="servocon")
 

@@ -30,6 +30,7 @@ class PaperFigure:
 
     name: str
     paper_figure: str
+    title: str
     caption: str
     figure: object
 
@@ -133,7 +134,7 @@ def fig5_arm(runs) -> PaperFigure:
         "The arm of Sect. 4.1 (P at the mass centre of link 2, κ = 1/3). Left: d = 0, the internal dynamics stays "
         "bounded; right: d = 0.2 N m s/rad, the arm settles towards its final position after τ = 6 s."
     )
-    return PaperFigure("fig5_arm", "Fig. 5", caption, fig)
+    return PaperFigure("fig5_arm", "Fig. 5", "Fig. 5: the arm (Sect. 4.1)", caption, fig)
 
 
 def fig7_crane_load(runs) -> PaperFigure:
@@ -170,7 +171,7 @@ def fig7_crane_load(runs) -> PaperFigure:
         "The crane's prescribed load motion (Sect. 4.2): from (0, 4) m to (5, 1.5) m in τ = 3 s (eq. 26), and the "
         "path it follows, with the trolley and the rope every 0.5 s (d_s = d_l = 0)."
     )
-    return PaperFigure("fig7_crane_load", "Fig. 7", caption, fig)
+    return PaperFigure("fig7_crane_load", "Fig. 7", "Fig. 7: the crane's load motion (Sect. 4.2)", caption, fig)
 
 
 def fig8_crane(runs) -> PaperFigure:
@@ -200,7 +201,7 @@ def fig8_crane(runs) -> PaperFigure:
         "dashed: no damping. xT, l and θ do not depend on the damping (bottom right: their difference is "
         "rounding); F and Mw compensate it. The rest state is reached exactly at τ = 3 s (flat, r = 4)."
     )
-    return PaperFigure("fig8_crane", "Fig. 8", caption, fig)
+    return PaperFigure("fig8_crane", "Fig. 8", "Fig. 8: the crane (Sect. 4.2)", caption, fig)
 
 
 def _chain_figure(runs, keys, title: str, styles: dict[str, str]):
@@ -229,7 +230,7 @@ def fig10_two_mass(runs) -> PaperFigure:
         "right: the error against eq. (32) (d = 0) and against the internal dynamics integrated by DOP853 "
         "(d = 10)."
     )
-    return PaperFigure("fig10_two_mass", "Fig. 10", caption, fig)
+    return PaperFigure("fig10_two_mass", "Fig. 10", "Fig. 10: the two-mass system (Sect. 4.3)", caption, fig)
 
 
 def sect5_three_mass(runs) -> PaperFigure:
@@ -241,7 +242,9 @@ def sect5_three_mass(runs) -> PaperFigure:
         "r = 6, so F needs the sixth derivative of x3~ (a rest-to-rest polynomial of smoothness 6). Bottom right: "
         "the error against the closed form derived from Newton's laws."
     )
-    return PaperFigure("sect5_three_mass", "Sect. 5 (Fig. 11)", caption, fig)
+    return PaperFigure(
+        "sect5_three_mass", "Sect. 5 (Fig. 11)", "Sect. 5: the three-mass chain (no figure in the paper)", caption, fig
+    )
 
 
 FIGURES = (fig5_arm, fig7_crane_load, fig8_crane, fig10_two_mass, sect5_three_mass)
