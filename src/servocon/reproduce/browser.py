@@ -21,6 +21,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from servocon.exceptions import ServoconError
 from servocon.io import scratch_directory
 
 #: Debian's package installs the browser here; ``chromium`` on the PATH is tried first.
@@ -67,7 +68,10 @@ def find_chromium() -> str | None:
 def _run(arguments: list[str], profile: Path) -> subprocess.CompletedProcess:
     chromium = find_chromium()
     if chromium is None:
-        raise FileNotFoundError("Chromium is not installed: apt-get install chromium (Debian) or put it on PATH.")
+        raise ServoconError(
+            "Chromium is not installed: install it (Debian: apt-get install --no-install-recommends chromium) or "
+            "put a 'chromium' executable on PATH."
+        )
     command = [chromium, *HEADLESS_FLAGS, f"--user-data-dir={profile}", *arguments]
     return subprocess.run(command, capture_output=True, text=True, timeout=TIMEOUT_S, check=False)
 
@@ -84,7 +88,10 @@ def screenshot(page: str | os.PathLike[str], png: str | os.PathLike[str], window
         done = _run([f"--screenshot={shot}", f"--window-size={window[0]},{window[1]}",
                      Path(page).resolve().as_uri()], scratch / "profile")  # fmt: skip
         if not shot.exists():
-            raise RuntimeError(f"Chromium wrote no screenshot (exit {done.returncode}): {done.stderr[-2000:]}")
+            raise ServoconError(
+                f"Chromium wrote no screenshot of {page} (exit {done.returncode}); its last messages: "
+                f"{done.stderr[-2000:]}"
+            )
         os.replace(shot, png)
     return png
 
@@ -93,7 +100,7 @@ def rendered_images(page: str | os.PathLike[str]) -> list[dict]:
     """``[{alt, complete, width, height}]`` of every image of ``page`` as Chromium decoded it."""
     text = Path(page).read_text(encoding="utf-8")
     if "</body>" not in text:
-        raise ValueError(f"{page} has no </body>: not an HTML page servocon wrote.")
+        raise ServoconError(f"{page} has no </body>: not an HTML page; give the report.html servocon reproduce wrote.")
     with tempfile.TemporaryDirectory(prefix="servocon-browser-") as scratch:
         copy = Path(scratch) / "checked.html"
         copy.write_text(text.replace("</body>", _CHECKER + "\n</body>", 1), encoding="utf-8")
@@ -101,7 +108,10 @@ def rendered_images(page: str | os.PathLike[str]) -> list[dict]:
                     Path(scratch) / "profile")  # fmt: skip
     match = re.search(rf'<pre id="{IMAGES_MARKER}">(.*?)</pre>', done.stdout, re.S)
     if match is None:
-        raise RuntimeError(f"Chromium did not report the images (exit {done.returncode}): {done.stderr[-2000:]}")
+        raise ServoconError(
+            f"Chromium did not report the images of {page} (exit {done.returncode}); its last messages: "
+            f"{done.stderr[-2000:]}"
+        )
     return json.loads(html.unescape(match.group(1)))  # the DOM dump escapes the text of the <pre>
 
 
