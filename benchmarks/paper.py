@@ -47,13 +47,14 @@ def disk_child(problem, spec, timer, build) -> dict:
     }
 
 
-def reference_for(name, problem, result, baselines_module, idas):
+def reference_for(name, problem, result, idas):
     """(label, reference u on the grid, reference q or None)."""
     t = result.t
     if name == "two-mass" and problem.parameters.get("d", 0.0) == 0.0:
-        model = baselines_module.TwoMass(problem.parameters)
-        q, _, F = model.closed_form(problem.trajectory.derivatives(t, 4))
-        return "closed form eq. (32)", F, q
+        from servocon.reproduce.closed_forms import chain_flat
+
+        closed = chain_flat(problem, t)  # the report of `servocon reproduce` checks the same closed form
+        return "closed form eq. (32)", closed.u, closed.q
     if name == "crane2d":
         flat = problem.solve(formulation="flat", dt=DT, t_end=float(t[-1]))
         if flat.t.shape == t.shape and np.allclose(flat.t, t, rtol=0, atol=1e-12):
@@ -126,8 +127,6 @@ def _accuracy(u, u_ref) -> str:
 
 def measure(bench) -> dict:
     """Every paper model: servocon's rows, the baselines' rows and the notes on references and checks."""
-    import baselines as bl
-
     rows, baseline_rows, notes = [], [], []
     for name, t_end in PAPER_ROWS:
         log(f"paper model {name}: build")
@@ -137,7 +136,7 @@ def measure(bench) -> dict:
         runs, (cold_total, cold_loop), disk = _servocon_runs(bench, name, problem, kwargs, notes)
         reference = runs["jit"]["result"]
         _, model_error, results, idas, idas_note = _baselines(bench, name, problem, analysis, reference)
-        label, u_ref, _ = reference_for(name, problem, reference, bl, idas)
+        label, u_ref, _ = reference_for(name, problem, reference, idas)
 
         for key, label_method in VARIANTS:
             data = runs[key]
