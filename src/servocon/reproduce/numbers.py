@@ -106,8 +106,9 @@ def _at(run, time: float) -> int:
     return int(np.argmin(np.abs(run.result.t - time)))
 
 
-def final_state(run, label: str, q_f, v_f, u_f, source: str) -> list[Comparison]:
-    """q, v and u at t = tau against the rest state the paper states, within the scheme's O(dt) error."""
+def final_state(run, label: str, q_f, v_f, u_f, source: str, printed_u: str = "") -> list[Comparison]:
+    """q, v and u at t = tau against the rest state the paper states, within the scheme's O(dt) error
+    (``printed_u``: how the paper prints ``u_f`` where that differs from what is compared)."""
     result = run.result
     i = _at(run, run.tau)
     dt = float(result.provenance.get("dt") or paper.PAPER_DT)
@@ -123,6 +124,8 @@ def final_state(run, label: str, q_f, v_f, u_f, source: str) -> list[Comparison]
         note = "" if exact is None else f"closed form at tau: {_vector(exact, 4)}"
         if name != "q":
             note += f"; tolerance {EULER_ERROR_CONSTANT:g} dt max|{name}| (backward Euler, O(dt) at the kink)"
+        if name == "u" and printed_u:
+            note += f"; printed as {printed_u}"
         rows.append(
             Comparison(
                 f"{label}: {name}(tau = {run.tau:g} s)",
@@ -234,7 +237,7 @@ def paper_comparisons(runs) -> list[Comparison]:
     for key in ("crane", "crane-damped"):
         run = runs[key]
         rows += final_state(run, f"crane, {run.case.label}", paper.CRANE_FINAL_Q, paper.CRANE_FINAL_V, crane_u,
-                            "Sect. 4.2")  # fmt: skip
+                            "Sect. 4.2", paper.CRANE_FINAL_U_PRINTED)  # fmt: skip
     rows.append(crane_damping_independence(runs))
     rows += final_state(runs["two-mass"], "two-mass, d = 0", paper.TWO_MASS_FINAL_Q, paper.TWO_MASS_FINAL_V,
                         paper.TWO_MASS_FINAL_U, "Sect. 4.3")  # fmt: skip

@@ -32,6 +32,7 @@ CRANE_FINAL_Q = (5.0, 1.5, 0.0)
 CRANE_FINAL_V = (0.0, 0.0, 0.0)
 #: u_f = [0 N, m_L g] as printed; for a winch torque the static value is m_L g r_W (NOTES.md), 98.1 N m.
 CRANE_FINAL_U = (0.0, 100.0 * 9.81 * 0.1)
+CRANE_FINAL_U_PRINTED = "[0 N, m_L g], a force: the winch torque holding the load is m_L g r_W"
 
 #: Sect. 4.3: undamped two-mass system at t = tau = 6 s: q_f = [2.5 m, 3 m], v_f = 0, F_f = 0.
 TWO_MASS_TAU = 6.0
