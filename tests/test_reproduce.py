@@ -90,6 +90,19 @@ def test_48_degree_limit_in_the_report(tables):
     assert numbers_in(cells[3].split()[0])[0] > 0  # "Y > 0 is assured"
 
 
+def test_arm_internal_dynamics_in_the_report(tables):
+    """Sect. 4.1: bounded internal dynamics without damping; with d = 0.2 N m s/rad the arm settles."""
+    undamped = numbers_in(row(tables, "arm, d = 0: internal dynamics beta = theta2 - theta1")[3])
+    damped = numbers_in(row(tables, "arm, d = 0.2 N m s/rad: internal dynamics beta = theta2 - theta1")[3])
+    largest, early, late = undamped
+    # Undamped (marginal, zero dynamics on the imaginary axis): the swing of beta after tau keeps its size
+    # (backward Euler's numerical damping shrinks it by 1.3 % over 6 s) and stays below the 90 deg where the
+    # links would fold.
+    assert late == pytest.approx(early, rel=0.05) and largest < 90.0
+    early, late = damped
+    assert late < 0.1 * early  # measured 20 deg -> 0.6 deg in 6 s
+
+
 @pytest.mark.parametrize("label", ["d_s = d_l = 0", "d_s = d_l = 50 N s/m"])
 def test_crane_final_state_in_the_report(tables, label):
     """Sect. 4.2: q_f = [5 m, 1.5 m, 0], v_f = 0, u_f = [0 N, m_L g r_W = 98.1 N m] at t = tau = 3 s."""

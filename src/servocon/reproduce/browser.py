@@ -73,7 +73,13 @@ def _run(arguments: list[str], profile: Path) -> subprocess.CompletedProcess:
             "put a 'chromium' executable on PATH."
         )
     command = [chromium, *HEADLESS_FLAGS, f"--user-data-dir={profile}", *arguments]
-    return subprocess.run(command, capture_output=True, text=True, timeout=TIMEOUT_S, check=False)
+    try:
+        return subprocess.run(command, capture_output=True, text=True, timeout=TIMEOUT_S, check=False)
+    except subprocess.TimeoutExpired as exc:
+        raise ServoconError(
+            f"Chromium did not finish within {TIMEOUT_S} s ({' '.join(arguments)}); is another instance using "
+            f"the profile, or the machine overloaded?"
+        ) from exc
 
 
 def screenshot(page: str | os.PathLike[str], png: str | os.PathLike[str], window: tuple[int, int] = WINDOW) -> Path:

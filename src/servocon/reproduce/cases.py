@@ -13,6 +13,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import servocon
@@ -56,6 +57,14 @@ class CaseRun:
     def tau(self) -> float:
         """End of the maneuver [s]."""
         return self.problem.trajectory.t_end
+
+    @cached_property
+    def reference(self):
+        """The closed form on the result's grid (:func:`servocon.reproduce.closed_forms.reference_for`), computed
+        once: the comparisons, the figures and the report all read it."""
+        from servocon.reproduce.closed_forms import reference_for
+
+        return reference_for(self)
 
 
 def run_case(case: Case, dt: float = PAPER_DT) -> CaseRun:

@@ -17,6 +17,7 @@ functions once and evaluated on a result's time grid.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from functools import cache
 
@@ -204,8 +205,8 @@ def reference_for(run) -> ClosedForm | None:
     if run.case.model == "crane2d":
         return crane_flat(problem, t)
     if run.case.model in ("two-mass", "three-mass"):
-        damping = [v for k, v in problem.parameters.items() if k.startswith("d")]
-        if not any(damping):
+        dampers = [value for name, value in problem.parameters.items() if re.fullmatch(r"d\d*", name)]
+        if not any(dampers):
             return chain_flat(problem, t)
         if run.case.model == "two-mass":
             return two_mass_damped(problem, t)

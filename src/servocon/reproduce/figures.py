@@ -11,8 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servocon.reproduce.closed_forms import reference_for
-
 #: Errors below this are drawn at this value: a logarithmic axis has no zero.
 ERROR_FLOOR = 1e-17
 #: Error curves are drawn as the envelope (maximum) over this many windows: rounding noise that alternates
@@ -99,7 +97,7 @@ def _log_error(ax, t, error, **style) -> None:
 def _error_panel(ax, runs, styles) -> None:
     """``max |u - u_closed|`` and ``max |q - q_closed|`` of each run against its closed form, over time."""
     for run, style in zip(runs, styles, strict=True):
-        closed = reference_for(run)
+        closed = run.reference
         if closed is None:
             continue
         result = run.result

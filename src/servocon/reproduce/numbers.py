@@ -14,7 +14,7 @@ from scipy.optimize import brentq
 
 import servocon
 from servocon.reproduce import paper
-from servocon.reproduce.closed_forms import eq_32_agrees_with_derivation, reference_for
+from servocon.reproduce.closed_forms import eq_32_agrees_with_derivation
 
 # A first-order scheme (backward Euler, the paper's) reaches the rest state at t = tau only up to its
 # discretization error, O(dt) relative to the signal where the inputs have kinks (the ends of the maneuver):
@@ -25,6 +25,10 @@ POSITION_TOLERANCE = 1e-9
 # The damped two-mass system does not reach rest at tau (Sect. 4.3): its distance from rest must be at least
 # this many times the error of the undamped one, which does.
 NOT_AT_REST_FACTOR = 10.0
+# Sect. 4.1: the undamped arm's swing of beta after tau may not grow beyond this factor (bounded); the damped
+# arm's must fall below this fraction of its swing just after tau by the end of the run (settled).
+NO_GROWTH = 1.05
+SETTLED = 0.5
 
 
 @dataclass
@@ -112,7 +116,7 @@ def final_state(run, label: str, q_f, v_f, u_f, source: str, printed_u: str = ""
     result = run.result
     i = _at(run, run.tau)
     dt = float(result.provenance.get("dt") or paper.PAPER_DT)
-    closed = reference_for(run)
+    closed = run.reference
     rows = []
     for name, value, stated, tolerance in (
         ("q", result.q[i], q_f, np.full(len(q_f), POSITION_TOLERANCE)),
@@ -178,12 +182,14 @@ def arm_internal_dynamics(runs) -> list[Comparison]:
         early = after & (t <= run.tau + 2.0)
         late = t >= t[-1] - 2.0
         early_amplitude, late_amplitude = np.ptp(beta[early]), np.ptp(beta[late])
+        text = f"swing of beta: {early_amplitude:.3g} deg just after tau, {late_amplitude:.3g} deg at the end"
         if key == "arm":
-            ok = bool(np.isfinite(beta).all() and np.max(np.abs(beta)) < 90.0)
-            text = f"max |beta| = {np.max(np.abs(beta)):.3g} deg"
+            # Marginal internal dynamics (undamped): the swing neither grows nor dies out physically (backward
+            # Euler damps it a little numerically); bounded means it does not grow.
+            ok = bool(np.isfinite(beta).all() and late_amplitude <= NO_GROWTH * early_amplitude)
+            text = f"max |beta| = {np.max(np.abs(beta)):.3g} deg; " + text
         else:
-            ok = bool(late_amplitude < 0.5 * early_amplitude)
-            text = f"swing of beta: {early_amplitude:.3g} deg just after tau, {late_amplitude:.3g} deg at the end"
+            ok = bool(late_amplitude < SETTLED * early_amplitude)
         rows.append(
             Comparison(
                 f"arm, {run.case.label}: internal dynamics beta = theta2 - theta1",

@@ -12,7 +12,6 @@ from pathlib import Path
 
 from servocon.io import check_output_path, save_figure_atomic, write_text_atomic
 from servocon.reproduce import cases, figures, numbers, report
-from servocon.reproduce.closed_forms import reference_for
 from servocon.reproduce.paper import PAPER_DT
 from servocon.version import __version__
 
@@ -132,7 +131,7 @@ def run(out: str | os.PathLike[str] = DEFAULT_OUT, progress: bool | None = None,
                                               path.read_bytes()))  # fmt: skip
             _step(bar, f"drew {drawn.paper_figure}")
         figure_seconds = time.perf_counter() - figure_start
-        references = {key: reference_for(r) for key, r in runs.items()}
+        references = {key: r.reference for key, r in runs.items()}
         reproduction = Reproduction(out, out / MARKDOWN_NAME, out / HTML_NAME, paths, comparisons, classes, runs)
         seconds = time.perf_counter() - start
         document = report.Document(
