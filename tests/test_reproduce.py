@@ -96,8 +96,7 @@ def test_arm_internal_dynamics_in_the_report(tables):
     damped = numbers_in(row(tables, "arm, d = 0.2 N m s/rad: internal dynamics beta = theta2 - theta1")[3])
     largest, early, late = undamped
     # Undamped (marginal, zero dynamics on the imaginary axis): the swing of beta after tau keeps its size
-    # (backward Euler's numerical damping shrinks it by 1.3 % over 6 s) and stays below the 90 deg where the
-    # links would fold.
+    # (backward Euler's numerical damping shrinks it by 1.3 % over 6 s); bounded, below 90 deg (measured 67).
     assert late == pytest.approx(early, rel=0.05) and largest < 90.0
     early, late = damped
     assert late < 0.1 * early  # measured 20 deg -> 0.6 deg in 6 s

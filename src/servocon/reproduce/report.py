@@ -144,7 +144,9 @@ def _md_cell(text: str) -> str:
 
 
 def markdown(document: Document) -> str:
-    lines = [f"# {document.title}", "", *document.summary, ""]
+    lines = [f"# {document.title}", ""]
+    for paragraph in document.summary:
+        lines += [paragraph, ""]
     for table in document.tables:
         lines += [f"## {table.title}", "", table.intro, ""]
         lines.append("| " + " | ".join(_md_cell(h) for h in table.header) + " |")
