@@ -208,9 +208,22 @@ def test_files_and_embedded_figures(reproduction):
     assert not [p for p in out.rglob(".*")]
 
 
+# The labels each figure must carry (a subset; every labelled axis is checked for a unit as well).
+EXPECTED_LABELS = {
+    "fig5_arm": {"angle [deg]", "β = θ2 - θ1 [deg]", "angular velocity [deg/s]", "torque T [N m]", "t [s]"},
+    "fig7_crane_load": {"load position [m]", "x [m]", "z [m] (downward from the trolley)", "t [s]"},
+    "fig8_crane": {"xT [m]", "l [m]", "θ [deg]", "xT' [m/s]", "θ' [deg/s]", "trolley force F [N]",
+                   "winch torque Mw [N m]", "t [s]"},
+    "fig10_two_mass": {"position [m]", "velocity [m/s]", "force F on m1 [N]", "error [m, N]", "t [s]"},
+    "sect5_three_mass": {"position [m]", "velocity [m/s]", "force F on m1 [N]", "error [m, N]", "t [s]"},
+}  # fmt: skip
+
+
 def test_figures_label_every_axis_with_its_unit(reproduction):
     for draw in figures.FIGURES:
         drawn = draw(reproduction.runs)
+        labels = {ax.get_ylabel() for ax in drawn.figure.axes} | {ax.get_xlabel() for ax in drawn.figure.axes}
+        assert EXPECTED_LABELS[drawn.name] <= labels, (drawn.name, EXPECTED_LABELS[drawn.name] - labels)
         for ax in drawn.figure.axes:
             if not ax.get_lines():
                 continue
