@@ -102,6 +102,17 @@ def test_arm_internal_dynamics_in_the_report(tables):
     assert late < 0.1 * early  # measured 20 deg -> 0.6 deg in 6 s
 
 
+def test_formulations_agree_as_the_paper_says(tables):
+    """Sect. 4.1: the arm's results "are the same using any of the formulations" (ODE 13, DAE 15, DAE 18);
+    Sect. 4.3: DAE (18) with scheme (20) gives "exactly the same" as eq. (32)."""
+    dq, dT = numbers_in(row(tables, "arm, d = 0: ODE (13), DAE (15) and DAE (18) give the same results")[3])
+    # Backward Euler at dt = 1 ms discretizes the internal dynamics differently in each formulation: they agree
+    # to its global O(dt) error (measured 6.3e-3 rad of 3.3 rad, 1.3e-2 N m of 4.7 N m).
+    assert dq < 0.02 and dT < 0.03
+    dq, dF = numbers_in(row(tables, "two-mass, d = 0: DAE (18), scheme (20) against eq. (32)")[3])
+    assert dq < 1e-12 and dF < 1.5e-3  # positions exact; F: the O(dt) kink error (test_solve.py)
+
+
 @pytest.mark.parametrize("label", ["d_s = d_l = 0", "d_s = d_l = 50 N s/m"])
 def test_crane_final_state_in_the_report(tables, label):
     """Sect. 4.2: q_f = [5 m, 1.5 m, 0], v_f = 0, u_f = [0 N, m_L g r_W = 98.1 N m] at t = tau = 3 s."""
@@ -171,7 +182,7 @@ def test_classification_in_the_report(tables, case, realization, flat):
 
 def test_every_stated_number_agrees_and_every_solve_is_verified(reproduction, tables):
     assert reproduction.ok, reproduction.summary()
-    assert "22 of 22 stated numbers agree" in reproduction.summary()
+    assert "24 of 24 stated numbers agree" in reproduction.summary()
     accuracy = tables[ACCURACY]
     assert len(accuracy) == 1 + 7  # the header and one row per case
     assert all(cells[7] == "ok" for name, cells in accuracy.items() if name != "case")
@@ -280,7 +291,7 @@ def test_cli_reproduce_prints_the_files_and_the_summary(monkeypatch, reproductio
     result = CliRunner().invoke(app, ["reproduce", "--out", str(tmp_path / "x"), "--no-progress"])
     assert result.exit_code == 0, result.output
     assert calls == [(str(tmp_path / "x"), False)]
-    assert f"written {reproduction.html}" in result.output and "22 of 22 stated numbers agree" in result.output
+    assert f"written {reproduction.html}" in result.output and "24 of 24 stated numbers agree" in result.output
 
 
 def test_cli_reproduce_strict_fails_on_a_disagreement(monkeypatch, reproduction):

@@ -14,7 +14,7 @@ from scipy.optimize import brentq
 
 import servocon
 from servocon.reproduce import paper
-from servocon.reproduce.closed_forms import eq_32_agrees_with_derivation
+from servocon.reproduce.closed_forms import chain_flat, eq_32_agrees_with_derivation
 
 # A first-order scheme (backward Euler, the paper's) reaches the rest state at t = tau only up to its
 # discretization error, O(dt) relative to the signal where the inputs have kinks (the ends of the maneuver):
@@ -228,6 +228,43 @@ def flatness_orders(runs) -> list[Comparison]:
     return rows
 
 
+def arm_formulations(runs) -> Comparison:
+    """Sect. 4.1: "the results are the same using any of the formulations described in Sects. 3.2 and 3.3":
+    ODE (13), DAE (15) and DAE (18), each with backward Euler at the paper's step."""
+    run = runs["arm"]
+    dt = float(run.result.provenance.get("dt") or paper.PAPER_DT)
+    base = run.result
+    others = [run.problem.solve(formulation=f, dt=dt, progress=False) for f in ("ode", "coordinates")]
+    dq = max(float(np.max(np.abs(r.q - base.q))) for r in others)
+    du = max(float(np.max(np.abs(r.u - base.u))) for r in others)
+    # Three discretizations of the same motion by a first-order scheme agree to its global O(dt) error.
+    tolerance = EULER_ERROR_CONSTANT * dt * float(np.max(np.abs(base.q)))
+    torque_tolerance = EULER_ERROR_CONSTANT * dt * float(np.max(np.abs(base.u)))
+    return Comparison(
+        "arm, d = 0: ODE (13), DAE (15) and DAE (18) give the same results", "Sect. 4.1", "the same",
+        f"max |dq| = {dq:.2e} rad, max |dT| = {du:.2e} N m", dq, tolerance, dq <= tolerance and du <= torque_tolerance,
+        f"backward Euler, dt = {dt:g} s; tolerance {EULER_ERROR_CONSTANT:g} dt max|q| (and {torque_tolerance:.1e} "
+        "N m for T): the scheme's global O(dt) error", {"dq": dq, "du": du},
+    )  # fmt: skip
+
+
+def two_mass_scheme_20(runs) -> Comparison:
+    """Sect. 4.3: with DAE (18) and scheme (20) the undamped solution "was exactly the same as" eq. (32)."""
+    run = runs["two-mass"]
+    dt = float(run.result.provenance.get("dt") or paper.PAPER_DT)
+    result = run.problem.solve(formulation="coordinates", dt=dt, progress=False)
+    closed = chain_flat(run.problem, result.t)
+    dq = float(np.max(np.abs(result.q - closed.q)))
+    dF = float(np.max(np.abs(result.u - closed.u)))
+    tolerance = EULER_ERROR_CONSTANT * dt * float(np.max(np.abs(closed.u)))
+    return Comparison(
+        "two-mass, d = 0: DAE (18), scheme (20) against eq. (32)", "Sect. 4.3", "exactly the same",
+        f"max |dq| = {dq:.2e} m, max |dF| = {dF:.2e} N", dF, tolerance, dq <= POSITION_TOLERANCE and dF <= tolerance,
+        f"positions exact; F within {EULER_ERROR_CONSTANT:g} dt max|F|: backward Euler's O(dt) error at the kinks "
+        "of F at t = 0 and tau", {"dq": dq, "dF": dF},
+    )  # fmt: skip
+
+
 def eq_32() -> Comparison:
     agrees = eq_32_agrees_with_derivation()
     return Comparison(
@@ -239,7 +276,7 @@ def eq_32() -> Comparison:
 def paper_comparisons(runs) -> list[Comparison]:
     """Every number the paper states, with servocon's value (``runs``: :func:`~servocon.reproduce.cases.run_cases`)."""
     crane_u = paper.CRANE_FINAL_U
-    rows = [*eq_29(), *arm_limit(), *arm_internal_dynamics(runs)]
+    rows = [*eq_29(), *arm_limit(), *arm_internal_dynamics(runs), arm_formulations(runs)]
     for key in ("crane", "crane-damped"):
         run = runs[key]
         rows += final_state(run, f"crane, {run.case.label}", paper.CRANE_FINAL_Q, paper.CRANE_FINAL_V, crane_u,
@@ -247,7 +284,7 @@ def paper_comparisons(runs) -> list[Comparison]:
     rows.append(crane_damping_independence(runs))
     rows += final_state(runs["two-mass"], "two-mass, d = 0", paper.TWO_MASS_FINAL_Q, paper.TWO_MASS_FINAL_V,
                         paper.TWO_MASS_FINAL_U, "Sect. 4.3")  # fmt: skip
-    rows += [two_mass_damped_not_at_rest(runs), eq_32(), *flatness_orders(runs)]
+    rows += [two_mass_damped_not_at_rest(runs), two_mass_scheme_20(runs), eq_32(), *flatness_orders(runs)]
     return rows
 
 
