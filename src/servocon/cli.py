@@ -9,7 +9,9 @@ from typing import Annotated
 import typer
 
 from servocon import cli_errors
+from servocon.cli_common import check_columns, check_outputs, fail, load_model, parse_settings
 from servocon.cli_errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, reporting_errors
+from servocon.cli_track import track_command
 
 app = typer.Typer(
     help="Inverse dynamics of underactuated mechanical systems with servo-constraints.",
@@ -24,48 +26,6 @@ SetOption = Annotated[
     list[str] | None,
     typer.Option("--set", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
 ]
-
-
-def _fail(message: str) -> None:
-    typer.echo(f"servocon: error: {message}", err=True)
-    raise typer.Exit(code=2)
-
-
-def _parse_settings(settings: list[str] | None) -> dict[str, float]:
-    values: dict[str, float] = {}
-    for item in settings or []:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip():
-            _fail(f"--set expects NAME=VALUE, got '{item}'.")
-        try:
-            values[name.strip()] = float(value)
-        except ValueError:
-            _fail(f"--set {name.strip()}: '{value}' is not a number.")
-    return values
-
-
-def _load(model: str, settings: list[str] | None):
-    from servocon.models import load
-
-    return load(model, **_parse_settings(settings))
-
-
-def _check_outputs(out: str | None, plot: str | None) -> None:
-    """Refuse unwritable --out / --plot paths before any work (an empty name is refused, not skipped)."""
-    from servocon.output_paths import check_output_path
-
-    if out is not None:
-        check_output_path(out, "table", option="--out")
-    if plot is not None:
-        check_output_path(plot, "figure", option="--plot")
-
-
-def _check_columns(problem) -> None:
-    """The CSV header of the problem's result must be writable, which is known before the solve."""
-    from servocon.output_paths import check_column_names
-    from servocon.result import table_columns
-
-    check_column_names(table_columns(problem.model.coordinate_names, problem.model.input_names, problem.output_names))
 
 
 @app.callback()
@@ -95,11 +55,11 @@ def models(
     from servocon.models import available_models
 
     if set_ and describe is None:
-        _fail("--set applies to a described model: servocon models --describe NAME --set NAME=VALUE.")
+        fail("--set applies to a described model: servocon models --describe NAME --set NAME=VALUE.")
     if describe is not None:
         from servocon.models.describe import describe as describe_model
 
-        typer.echo(describe_model(describe, **_parse_settings(set_)))
+        typer.echo(describe_model(describe, **parse_settings(set_)))
         return
     entries = available_models()
     width = max(len(n) for n in entries)
@@ -115,7 +75,7 @@ def analyze(
     json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.")] = False,
 ) -> None:
     """Realization, index, flatness and internal dynamics of a servo-constraint problem."""
-    problem = _load(model, set_)
+    problem = load_model(model, set_)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the warnings are part of the printed analysis
         result = problem.analyze()
@@ -160,10 +120,10 @@ def solve(
 ) -> None:
     """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t); the result is checked
     independently (equations of motion, tracking, forward simulation) and the check printed."""
-    _check_outputs(out, plot)
-    problem = _load(model, set_)
+    check_outputs(out, plot)
+    problem = load_model(model, set_)
     if out is not None:
-        _check_columns(problem)
+        check_columns(problem)
     result = problem.solve(
         formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress, trust_analysis=trust_analysis
     )
@@ -198,13 +158,38 @@ def export_c(
     from servocon.output_paths import check_output_path
 
     check_output_path(out, "directory", option="--out")
-    paths = export(_load(model, set_), out, formulation=formulation, dt=dt, t_end=t_end)
+    paths = export(load_model(model, set_), out, formulation=formulation, dt=dt, t_end=t_end)
     for path in paths:
         typer.echo(f"written {path}")
     typer.echo(f"build and run: make -C {out} && {out}/harness > run.csv")
 
 
-from servocon.cli_track import track_command  # noqa: E402 (the command needs the helpers above)
+@app.command()
+@reporting_errors
+def reproduce(
+    out: Annotated[
+        str, typer.Option("--out", help="Directory for report.md, report.html (self-contained) and figures/.")
+    ] = "servocon-reproduce",
+    progress: Annotated[
+        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
+    ] = None,
+    strict: Annotated[
+        bool,
+        typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when a number or a check disagrees."),
+    ] = False,
+) -> None:
+    """Reproduce the paper: run every case study, compare each number it states, draw Figs. 5, 7, 8 and 10, and
+    write the report as Markdown and as a self-contained HTML page."""
+    from servocon.reproduce import run
+
+    reproduction = run(out, progress=progress)
+    for path in (reproduction.markdown, reproduction.html, *reproduction.figures):
+        typer.echo(f"written {path}")
+    typer.echo(reproduction.summary())
+    if strict and not reproduction.ok:
+        typer.echo("servocon: error: the reproduction disagrees with the paper; see the report.", err=True)
+        raise typer.Exit(code=EXIT_VERIFICATION_FAILED)
+
 
 app.command("track")(reporting_errors(track_command))
 

@@ -18,34 +18,34 @@ ControllerOption = Annotated[
 
 
 def _pairs(items: list[str] | None, option: str) -> dict[str, float]:
-    from servocon.cli import _fail
+    from servocon.cli_common import fail
 
     values: dict[str, float] = {}
     for item in items or []:
         name, sep, value = item.partition("=")
         if not sep or not name.strip():
-            _fail(f"{option} expects NAME=VALUE, got '{item}'.")
+            fail(f"{option} expects NAME=VALUE, got '{item}'.")
         try:
             values[name.strip()] = float(value)
         except ValueError:
-            _fail(f"{option} {name.strip()}: '{value}' is not a number.")
+            fail(f"{option} {name.strip()}: '{value}' is not a number.")
     return values
 
 
 def _poles(text: str | None) -> list[complex] | None:
-    from servocon.cli import _fail
+    from servocon.cli_common import fail
 
     if text is None:
         return None
     try:
         return [complex(p.strip().replace("i", "j")) for p in text.split(",") if p.strip()]
     except ValueError:
-        _fail(f"--poles expects comma-separated numbers such as -3,-4,-2+1j,-2-1j; got '{text}'.")
+        fail(f"--poles expects comma-separated numbers such as -3,-4,-2+1j,-2-1j; got '{text}'.")
 
 
 def _steps(items: list[str] | None) -> list:
     """``INPUT=MAGNITUDE@TIME`` (time default 0) as Step disturbances."""
-    from servocon.cli import _fail
+    from servocon.cli_common import fail
     from servocon.tracking import Step
 
     steps = []
@@ -55,9 +55,9 @@ def _steps(items: list[str] | None) -> list:
         try:
             steps.append(Step(float(magnitude), float(at) if at else 0.0, name.strip() or None))
         except ValueError:
-            _fail(f"--step expects INPUT=MAGNITUDE[@TIME], got '{item}'.")
+            fail(f"--step expects INPUT=MAGNITUDE[@TIME], got '{item}'.")
         if not sep:
-            _fail(f"--step expects INPUT=MAGNITUDE[@TIME], got '{item}'.")
+            fail(f"--step expects INPUT=MAGNITUDE[@TIME], got '{item}'.")
     return steps
 
 
@@ -97,13 +97,13 @@ def track_command(
     ] = None,
 ) -> None:
     """Close the loop: feedforward plus feedback on a (perturbed) plant; print the tracking metrics."""
-    from servocon.cli import _check_outputs, _load
+    from servocon.cli_common import check_outputs, load_model
     from servocon.tracking import Plant
     from servocon.tracking.compare import compare
     from servocon.tracking.loop import track
 
-    _check_outputs(out, plot)
-    problem = _load(model, set_)
+    check_outputs(out, plot)
+    problem = load_model(model, set_)
     the_plant = Plant(
         parameters=_pairs(plant, "--plant"), offset=_pairs(offset, "--offset"), disturbances=tuple(_steps(step)),
         noise=noise, seed=seed,

@@ -19,8 +19,8 @@ import casadi as ca
 import numpy as np
 
 from servocon.exceptions import ConvergenceError
-from servocon.solvers.buffered import BufferedFunction
 from servocon.formulations import BUILDERS, choose_partition
+from servocon.solvers.buffered import BufferedFunction
 from servocon.tracking.jet import OutputJet
 
 
@@ -81,7 +81,7 @@ def _computed_input_law(compiled) -> ca.Function:
     """``(q, v, [y~; y~'; y~''], [a_0, a_1], p) -> u`` of law (12) with (8), in SX, built once per model."""
     cache = compiled.__dict__.setdefault("_tracking", {})
     if "computed_input" not in cache:
-        f, m = compiled.q.numel(), compiled.dynamics.size2_out(3)
+        m = compiled.dynamics.size2_out(3)
         q, v, p = compiled.q, compiled.v, compiled.p
         d, a = ca.SX.sym("reference", 3 * m), ca.SX.sym("gains", 2)
         M, k, g, B = compiled.dynamics(q, v, p)

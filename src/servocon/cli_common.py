@@ -1,0 +1,47 @@
+"""What the ``servocon`` commands share: parsing ``--set``, loading a model, checking output paths first."""
+
+from __future__ import annotations
+
+import typer
+
+
+def fail(message: str) -> None:
+    typer.echo(f"servocon: error: {message}", err=True)
+    raise typer.Exit(code=2)
+
+
+def parse_settings(settings: list[str] | None) -> dict[str, float]:
+    values: dict[str, float] = {}
+    for item in settings or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            fail(f"--set expects NAME=VALUE, got '{item}'.")
+        try:
+            values[name.strip()] = float(value)
+        except ValueError:
+            fail(f"--set {name.strip()}: '{value}' is not a number.")
+    return values
+
+
+def load_model(model: str, settings: list[str] | None):
+    from servocon.models import load
+
+    return load(model, **parse_settings(settings))
+
+
+def check_outputs(out: str | None, plot: str | None) -> None:
+    """Refuse unwritable --out / --plot paths before any work (an empty name is refused, not skipped)."""
+    from servocon.output_paths import check_output_path
+
+    if out is not None:
+        check_output_path(out, "table", option="--out")
+    if plot is not None:
+        check_output_path(plot, "figure", option="--plot")
+
+
+def check_columns(problem) -> None:
+    """The CSV header of the problem's result must be writable, which is known before the solve."""
+    from servocon.output_paths import check_column_names
+    from servocon.result import table_columns
+
+    check_column_names(table_columns(problem.model.coordinate_names, problem.model.input_names, problem.output_names))
