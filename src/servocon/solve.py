@@ -21,6 +21,7 @@ from servocon.routes.derivative_array import DerivativeArrayPlan
 from servocon.routes.python_steps import PythonStepPlan
 from servocon.solvers.newton import NewtonOptions
 from servocon.validation import check_initial_state, check_solve_options, flag, keyword_options
+from servocon.validity import check_prescribed_conditions
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
 FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
@@ -101,6 +102,9 @@ def _prepare(
 
 def _plan(problem, analysis, options: SolveOptions) -> Plan:
     """The route for these options: the derivative array, CVODES, compiled blocks or the Python loop."""
+    # Before a route solves anything at t0 (the compiled one takes its consistent start while it is built):
+    # a prescribed motion outside the model's declared conditions is that error, not a singular M there.
+    check_prescribed_conditions(problem)
     formulation, method = options.formulation, options.method
     if formulation in ("flat", "reduced"):
         return DerivativeArrayPlan(problem, analysis, options)
