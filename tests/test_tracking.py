@@ -200,6 +200,9 @@ def test_gains_are_the_coefficients_of_the_requested_poles():
     assert np.allclose(error_dynamics(4, bandwidth=2.0).gains, [16.0, 32.0, 24.0, 8.0])  # (s + 2)^4
     complex_pair = error_dynamics(2, poles=[-1 + 2j, -1 - 2j])
     assert np.allclose(complex_pair.gains, [5.0, 2.0])
+    with_integral = error_dynamics(2, poles=[-1.0, -2.0, -3.0], integral=True)  # s^3 + 6 s^2 + 11 s + 6
+    assert np.allclose(with_integral.gains, [11.0, 6.0]) and with_integral.integral_gain == 6.0
+    assert with_integral.order == 2
 
 
 @pytest.mark.parametrize(
@@ -218,6 +221,7 @@ def test_gains_are_the_coefficients_of_the_requested_poles():
         ({"plant": Plant(noise=-1.0)}, "non-negative"),
         ({"plant": Plant(disturbances=(Step(1.0, input="Mw"),))}, "Unknown input 'Mw'"),
         ({"colour": "red"}, "unknown|unexpected"),
+        ({"controller": "feedforward", "integral": True}, "no feedback"),
     ],
 )
 def test_bad_tracking_options_are_refused(arm, options, match):
@@ -309,3 +313,20 @@ def test_track_command_errors_are_one_line(args, code, text):
     result = CliRunner().invoke(app, ["track", "crane2d", "--t-end", "0.2", "--no-progress", *args])
     assert result.exit_code == code, result.output
     assert text in result.output
+
+
+def test_integral_action_removes_the_steady_error_of_a_wrong_load_mass(crane):
+    plant = Plant(parameters={"mL": 110.0})
+    runs = {
+        integral: servocon.track(
+            crane, controller="flat-feedback", plant=plant, bandwidth=10.0, integral=integral, t_end=6.0
+        )
+        for integral in (False, True)
+    }
+    # Without it the law (33) settles where a_0 e balances a_2 times the acceleration the model believes
+    # (the cable force of 110 kg on 100 kg): centimetres.  With it the integral takes that up: a 5-fold pole
+    # at -10 1/s leaves ~1e-6 of the 5 cm 3 s after the maneuver (measured 8.4e-8).
+    assert runs[False].metrics["final_error_z"] > 0.01
+    assert runs[True].metrics["final_error_z"] < 1e-6
+    assert "integral action" in runs[True].provenance["error_dynamics"]
+    assert len(error_dynamics(4, bandwidth=10.0, integral=True).poles) == 5

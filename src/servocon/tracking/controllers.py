@@ -33,6 +33,16 @@ class Controller:
     def __init__(self, problem, feedforward, dynamics=None):
         self.problem, self.feedforward, self.dynamics = problem, feedforward, dynamics
         self.f, self.m = problem.n_coordinates, problem.n_inputs
+        self.integral_state = np.zeros(self.m)  # xi = integral of e = y~ - y (integral action only)
+
+    def integral_term(self, error: np.ndarray, h: float) -> np.ndarray:
+        """``a_I xi`` of the law with integral action (zero without), ``xi`` the integral of ``error`` up to
+        this sample (rectangle rule, the error held like the input); then ``xi`` takes this interval."""
+        if self.dynamics is None or not self.dynamics.integral:
+            return np.zeros(self.m)
+        term = self.dynamics.integral_gain * self.integral_state
+        self.integral_state = self.integral_state + h * error
+        return term
 
     def start(self, times: np.ndarray) -> None:
         """Called once with the sample times of a sampled loop: what depends on time only is computed here,
@@ -40,6 +50,12 @@ class Controller:
         order = max(self.dynamics.order if self.dynamics else 0, 2)
         self._times = np.asarray(times, dtype=float)
         self._references = self.problem.trajectory.derivatives(self._times, order)  # (order + 1, N, m)
+
+    def output(self, x: np.ndarray) -> np.ndarray:
+        """``y = Phi(q)`` of the measured state."""
+        if not hasattr(self, "_outputs"):
+            self._outputs = BufferedFunction(self.problem.compiled.outputs)
+        return self._outputs(x[: self.f], x[self.f :], self.problem.parameter_vector)[0][:, 0].copy()
 
     def reference(self, t: float, order: int) -> np.ndarray:
         """``y~^(0..order)`` at ``t``, shape ``(order + 1, m)``: from the sample grid where ``t`` is on it."""
@@ -104,8 +120,11 @@ class ComputedInput(Controller):
         self.law = BufferedFunction(_computed_input_law(problem.compiled))
 
     def input(self, t, x, h):
-        d = self.reference(t, 2).reshape(-1)
-        u = self.law(x[: self.f], x[self.f :], d, self.dynamics.gains, self.problem.parameter_vector)[0][:, 0]
+        d = self.reference(t, 2).copy()
+        if self.dynamics.integral:
+            d[2] += self.integral_term(d[0] - self.output(x), h)
+        u = self.law(x[: self.f], x[self.f :], d.reshape(-1), self.dynamics.gains, self.problem.parameter_vector)
+        u = u[0][:, 0]
         if not np.all(np.isfinite(u)):
             raise ConvergenceError(
                 f"Law (12) has no finite input at t = {t:.6g} s: Y = H M^-1 B is singular at the measured state."
@@ -124,11 +143,14 @@ class JetController(Controller):
         self.level = dynamics.order
         self._last_t = None
 
-    def estimate(self, t: float, x: np.ndarray) -> None:
+    def estimate(self, t: float, x: np.ndarray, h: float) -> None:
         if self._last_t is not None:
             self.jet.predict(t - self._last_t)
         self._last_t = t
-        self.jet.correct(t, x[: self.f], x[self.f :], self.reference(t, self.level).reshape(-1))
+        reference = self.reference(t, self.level).copy()
+        if self.dynamics.integral:
+            reference[-1] += self.integral_term(reference[0] - self.output(x), h)
+        self.jet.correct(t, x[: self.f], x[self.f :], reference.reshape(-1))
 
 
 class FlatFeedback(JetController):
@@ -143,7 +165,7 @@ class FlatFeedback(JetController):
         self._last = None
 
     def input(self, t, x, h):
-        self.estimate(t, x)
+        self.estimate(t, x, h)
         f, m = self.f, self.m
         u = self.jet.block(0)[2 * f : 2 * f + m].copy()
         held = u if self._last is None or h == 0 else u + 0.5 * h * (u - self._last[1]) / (t - self._last[0])
@@ -187,17 +209,23 @@ class DAEControl(JetController):
     def _command(self, t: float, h: float) -> np.ndarray:
         """``[y_c, y_c', y_c'']`` at ``t + h``: the reference minus the prescribed error dynamics, started
         from the estimated error jet at ``t``."""
-        r = self.level
-        error = self.reference(t, r)[:r] - self.jet.outputs()[:r]  # e^(0..r-1), rows
+        r, dynamics = self.level, self.dynamics
+        state = self.reference(t, r)[:r] - self.jet.outputs()[:r]  # e^(0..r-1), rows
+        if dynamics.integral:  # xi after this interval's integral_term; at t: one interval back
+            state = np.vstack([self.integral_state - h * state[0], state])
         if h not in self._propagators:
-            self._propagators[h] = self.dynamics.propagator(h)
-        e = self._propagators[h] @ error  # e^(0..r-1) at t + h
+            self._propagators[h] = dynamics.propagator(h)
+        state = self._propagators[h] @ state  # [xi,] e^(0..r-1) at t + h
+        e = state[int(dynamics.integral) :]
         if r == 2:
-            e = np.vstack([e, -(self.dynamics.gains[:, None] * e).sum(axis=0)])
+            top = -(dynamics.gains[:, None] * e).sum(axis=0)
+            if dynamics.integral:
+                top -= dynamics.integral_gain * state[0]
+            e = np.vstack([e, top])
         return (self.reference(t + h, 2) - e[:3]).reshape(-1)
 
     def input(self, t, x, h):
-        self.estimate(t, x)
+        self.estimate(t, x, h)
         f, m = self.f, self.m
         jet = [self.jet.block(i) for i in range(self.level + 2)]
         q_before = sum(block[:f] * (-h) ** i / np.prod(np.arange(1, i + 1)) for i, block in enumerate(jet))

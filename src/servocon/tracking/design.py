@@ -59,16 +59,16 @@ def error_order(name: str, analysis) -> int:
     return analysis.flatness_order if analysis.flat else analysis.index - 1
 
 
-def design(name: str, analysis, trajectory, poles=None, bandwidth=None, interval: float | None = None):
+def design(name: str, analysis, trajectory, poles=None, bandwidth=None, interval: float | None = None, integral=False):
     """The :class:`~servocon.tracking.gains.ErrorDynamics` of controller ``name`` (None for feedforward)."""
     order = error_order(name, analysis)
     if order == 0:
-        if poles is not None or bandwidth is not None:
-            raise OptionError("controller='feedforward' has no feedback: poles and bandwidth do not apply.")
+        if poles is not None or bandwidth is not None or integral:
+            raise OptionError("controller='feedforward' has no feedback: poles, bandwidth and integral do not apply.")
         return None
     if poles is None and bandwidth is None:
         bandwidth = BANDWIDTH_PER_MANEUVER / (trajectory.t_end - trajectory.t_start)
-    dynamics = error_dynamics(order, poles, bandwidth)
+    dynamics = error_dynamics(order, poles, bandwidth, integral=bool(integral))
     fastest = max(abs(p) for p in dynamics.poles)
     if interval is not None and fastest * interval > MAX_POLE_INTERVAL:
         raise OptionError(

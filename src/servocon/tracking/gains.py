@@ -23,25 +23,31 @@ CONJUGATE_RTOL = 1e-9
 
 @dataclass(frozen=True)
 class ErrorDynamics:
-    """``e^(r) = -sum_j a_j e^(j)``: the requested poles and the gains ``a_0 ... a_(r-1)``."""
+    """``e^(r) = -sum_j a_j e^(j) - a_I xi``, ``xi' = e``: the requested poles, the gains ``a_0 ... a_(r-1)``
+    and, with integral action, ``a_I`` (zero without)."""
 
     poles: tuple[complex, ...]
     gains: np.ndarray  # a_0 ... a_(r-1)
+    integral_gain: float = 0.0
+    integral: bool = False
 
     @property
     def order(self) -> int:
-        return len(self.poles)
+        """``r``: the highest output derivative the law sets (the poles are ``r``, one more with integral)."""
+        return len(self.poles) - int(self.integral)
 
     def companion(self) -> np.ndarray:
-        """The matrix ``A`` of ``d/dt [e, e', ..., e^(r-1)] = A [e, ..., e^(r-1)]``."""
-        r = self.order
-        A = np.zeros((r, r))
-        A[:-1, 1:] = np.eye(r - 1)
-        A[-1] = -self.gains
+        """The matrix ``A`` of ``d/dt s = A s``, ``s = [xi,] e, e', ..., e^(r-1)`` (``xi`` with integral)."""
+        n, k = len(self.poles), int(self.integral)
+        A = np.zeros((n, n))
+        A[:-1, 1:] = np.eye(n - 1)
+        A[-1, k:] = -self.gains
+        if self.integral:
+            A[-1, 0] = -self.integral_gain
         return A
 
     def propagator(self, h: float) -> np.ndarray:
-        """``exp(A h)``: the error jet after ``h`` seconds of the prescribed error dynamics."""
+        """``exp(A h)``: the state of the prescribed error dynamics after ``h`` seconds."""
         return expm(self.companion() * h)
 
     def slowest_rate(self) -> float:
@@ -50,16 +56,19 @@ class ErrorDynamics:
 
     def __str__(self) -> str:
         poles = ", ".join(_format_pole(p) for p in self.poles)
-        return f"error dynamics of order {self.order}, poles {poles} 1/s"
+        kind = " with integral action" if self.integral else ""
+        return f"error dynamics of order {self.order}{kind}, poles {poles} 1/s"
 
 
 def _format_pole(p: complex) -> str:
     return f"{p.real:.4g}" if p.imag == 0 else f"{p.real:.4g}{p.imag:+.4g}j"
 
 
-def error_dynamics(order: int, poles=None, bandwidth: float | None = None) -> ErrorDynamics:
-    """The error dynamics of ``order`` with the given ``poles`` (``order`` numbers, complex ones in conjugate
-    pairs, all with negative real part) or an ``order``-fold pole at ``-bandwidth``."""
+def error_dynamics(order: int, poles=None, bandwidth: float | None = None, integral: bool = False) -> ErrorDynamics:
+    """The error dynamics of ``order`` with the given ``poles`` (``order`` numbers, one more with ``integral``
+    action; complex ones in conjugate pairs, all with negative real part) or a multiple pole at
+    ``-bandwidth``."""
+    order += int(integral)
     if (poles is None) == (bandwidth is None):
         raise OptionError("Give the closed-loop error dynamics as poles=[...] or as bandwidth=OMEGA (1/s), not both.")
     if bandwidth is not None:
@@ -88,5 +97,7 @@ def error_dynamics(order: int, poles=None, bandwidth: float | None = None) -> Er
     scale = np.maximum(np.abs(coefficients), 1.0)
     if np.max(np.abs(coefficients.imag) / scale) > CONJUGATE_RTOL:
         raise OptionError(f"poles = {poles!r}: complex poles must come in conjugate pairs (real gains).")
-    gains = coefficients.real[1:][::-1]  # a_0 ... a_(r-1)
+    gains = coefficients.real[1:][::-1]  # [a_I,] a_0 ... a_(r-1)
+    if integral:
+        return ErrorDynamics(tuple(complex(p) for p in values), gains[1:], float(gains[0]), True)
     return ErrorDynamics(tuple(complex(p) for p in values), gains)

@@ -111,6 +111,7 @@ def track(
     plant: Plant | dict | None = None,
     poles=None,
     bandwidth: float | None = None,
+    integral: bool = False,
     rate: float | None = None,
     feedforward: Result | None = None,
     dt: float = 1e-3,
@@ -136,6 +137,10 @@ def track(
         The closed-loop error dynamics: its poles (as many as its order: 2 for computed input, r for flat
         feedback) or a bandwidth ``omega`` for a multiple pole at ``-omega`` [1/s].  Default: a bandwidth of
         ``4 pi / duration`` of the maneuver.
+    integral:
+        Integral action: the law adds ``a_I`` times the integral of the output error, one more pole; it
+        removes the steady error that a wrong model parameter or a constant disturbance leaves.  The loop
+        is then sampled.
     rate:
         Sample rate of the controller [Hz]: the input is computed from the measured state at each sample and
         held.  Default: continuous for the feedforward and computed-input laws (unless there is measurement
@@ -163,9 +168,9 @@ def track(
         raise OptionError(f"rate = {rate!r}: give the controller's sample rate as a positive number of Hz.")
     ff = _feedforward(problem, analysis, feedforward, dt, t_end, exact=name == "feedforward")
     t0, t1 = ff.t[0], ff.t[-1] if t_end is None else float(t_end)
-    sampled = rate is not None or name in ("dae", "flat-feedback") or plant.noise not in (0, 0.0, {})
+    sampled = rate is not None or name in ("dae", "flat-feedback") or plant.noise not in (0, 0.0, {}) or integral
     interval = (1.0 / rate if rate is not None else dt) if sampled else None
-    dynamics = design(name, analysis, problem.trajectory, poles, bandwidth, interval)
+    dynamics = design(name, analysis, problem.trajectory, poles, bandwidth, interval, integral)
     law = _make_controller(name, problem, analysis, ff, dynamics)
     bound = plant.bind(problem, np.concatenate([ff.q[0], ff.v[0]]), t0, t1)
     scale = DIVERGENCE_FACTOR * max(float(np.max(np.abs(np.hstack([ff.q, ff.v])))), 1.0)
