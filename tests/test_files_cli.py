@@ -219,7 +219,7 @@ def one_error_line(result) -> str:
     ("option", "name", "code", "expected"),
     [
         ("--plot", "x.xyz", 2, "servocon writes figures as: " + ", ".join(figure_suffixes()) + "."),
-        ("--out", "x.mat", 2, "servocon writes tables as: .csv."),
+        ("--out", "x.xlsx", 2, "servocon writes tables as: .csv, .mat, .nc, .parquet."),
         ("--out", "x", 2, "has no extension"),
         ("--out", "no/such/dir/x.csv", 12, "the directory '"),
         ("--plot", "no/such/dir/x.png", 12, "does not exist"),

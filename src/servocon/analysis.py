@@ -127,6 +127,19 @@ class Analysis:
         return json.dumps(self.to_dict(), **kwargs)
 
     def __str__(self) -> str:
+        rows = self._rows()
+        width = max(len(r[0]) for r in rows)
+        lines = [f"{k:<{width}}  {v}" for k, v in rows]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        """The rows of ``str()`` as an HTML table, for Jupyter."""
+        from servocon.html_tables import html_table
+
+        return html_table("Analysis", [*self._rows(), *(("warning", w) for w in self.warnings)])
+
+    def _rows(self) -> list[tuple[str, object]]:
         eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in self.zero_dynamics_eigenvalues) or "-"
         rows = [
             ("model", self.model),
@@ -149,10 +162,7 @@ class Analysis:
             ),
             ("certain", "yes" if self.certain else "NO: " + "; ".join(self.uncertainty)),
         ]
-        width = max(len(r[0]) for r in rows)
-        lines = [f"{k:<{width}}  {v}" for k, v in rows]
-        lines += [f"warning: {w}" for w in self.warnings]
-        return "\n".join(lines)
+        return rows
 
 
 def _realization(p: int, m: int) -> str:

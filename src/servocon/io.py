@@ -214,8 +214,13 @@ def _create_temporary(target: Path, mode: str, **open_kwargs: Any) -> IO[Any]:
         raise renamed from exc
 
 
-def write_csv(path: str | os.PathLike[str], columns: Sequence[str], array: np.ndarray) -> None:
+def write_csv(
+    path: str | os.PathLike[str], columns: Sequence[str], array: np.ndarray, comments: Sequence[str] = ()
+) -> None:
     """Write ``array`` to ``path`` as CSV: a header line of ``columns``, then one row per line.
+
+    ``comments`` are written after the header as lines ``# <comment>`` (units, provenance): numpy's
+    ``loadtxt`` skips them by itself, pandas with ``read_csv(path, comment="#")``.
 
     Values are written with 17 significant digits, so reading the file back
     (e.g. ``np.loadtxt(path, delimiter=",", skiprows=1)``) gives exactly the
@@ -233,8 +238,12 @@ def write_csv(path: str | os.PathLike[str], columns: Sequence[str], array: np.nd
             f"write_csv got {len(columns)} column names for an array with {table.shape[1]} columns; names: {columns}."
         )
     check_column_names(columns)
+    lines = [str(c) for c in comments]
+    if any("\n" in line or "\r" in line for line in lines):
+        raise ValueError("write_csv comments must be single lines.")
+    header = "\n".join([",".join(columns), *(f"# {line}" for line in lines)])
     with _atomic_file(path, "w", encoding="utf-8", newline="") as fh:
-        np.savetxt(fh, table, delimiter=",", header=",".join(columns), comments="", fmt="%.17g")
+        np.savetxt(fh, table, delimiter=",", header=header, comments="", fmt="%.17g")
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:

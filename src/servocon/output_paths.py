@@ -19,8 +19,8 @@ from servocon.exceptions import ModelError, OptionError, OutputPathError
 
 __all__ = ["OUTPUT_KINDS", "TABLE_SUFFIXES", "check_column_names", "check_output_path", "figure_suffixes"]
 
-# The table formats servocon writes; .mat and .nc are added here together with their writers.
-TABLE_SUFFIXES = (".csv",)
+# The table formats servocon writes (servocon.result_files: CSV, MATLAB, netCDF, Parquet).
+TABLE_SUFFIXES = (".csv", ".mat", ".nc", ".parquet")
 OUTPUT_KINDS = ("table", "figure", "directory")
 # Characters that a CSV header written without quoting cannot hold.
 CSV_FORBIDDEN = (",", '"', "\r", "\n")

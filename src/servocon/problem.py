@@ -352,3 +352,19 @@ class ServoConstraintProblem:
             f"ServoConstraintProblem({self.name!r}, f={self.n_coordinates}, m={self.n_inputs}, "
             f"outputs={self.output_names}, trajectory={self.trajectory!r})"
         )
+
+    def _repr_html_(self) -> str:
+        """Coordinates, inputs, outputs and parameters with their units, as HTML tables for Jupyter."""
+        from servocon.html_tables import html_table
+        from servocon.units import model_units, with_unit
+
+        units = model_units(self)
+        model = self.model
+        rows = [
+            ("coordinates", ", ".join(with_unit(c, units.get(str(c), "")) for c in model.coordinate_names)),
+            ("inputs", ", ".join(with_unit(u, units.get(str(u), "")) for u in model.input_names)),
+            ("outputs", ", ".join(f"{n} = {e}" for n, e in zip(self.output_names, self.output_function, strict=True))),
+            ("trajectory", repr(self.trajectory)),
+        ]
+        parameters = [(with_unit(name, units.get(name, "")), f"{value:.6g}") for name, value in self.parameters.items()]
+        return html_table(f"ServoConstraintProblem '{self.name}'", rows) + html_table("parameters", parameters)

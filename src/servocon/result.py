@@ -47,6 +47,8 @@ class Result:
     # The independent a-posteriori check of this Result (servocon.verification.Verification), or None where
     # none was made.
     verification: Any = None
+    # The unit of each column of :attr:`columns` (servocon.units.unit_of); empty where the model gives none.
+    units: dict[str, str] = field(default_factory=dict)
 
     # -- tables ------------------------------------------------------------------
     @property
@@ -65,13 +67,32 @@ class Result:
         return pd.DataFrame(self.as_array(), columns=self.columns)
 
     def to_csv(self, path) -> None:
-        """Write the table to ``path`` atomically (a partial file never appears)."""
-        from servocon.io import write_csv
+        """Write the table to ``path`` as CSV whatever its extension, atomically (a partial file never appears);
+        units and provenance go into ``#`` comment lines after the header (see :meth:`save`)."""
+        from servocon.result_files import write_table
 
-        write_csv(path, self.columns, self.as_array())
+        write_table(path, self.columns, self.as_array(), self.units, self.provenance, suffix=".csv")
+
+    def save(self, path) -> None:
+        """Write the table, its units and provenance to ``path`` in the format of its extension.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            ``.csv`` (units and provenance in ``#`` comment lines after the header: read it with
+            ``pandas.read_csv(path, comment="#")``), ``.mat`` (MATLAB: one column vector per column, structs
+            ``units`` and ``provenance``), ``.nc`` (netCDF by xarray, dimension ``t``, units and provenance as
+            attributes) or ``.parquet``.  ``.nc`` and ``.parquet`` need the ``servocon[files]`` extra.
+
+        The file is replaced atomically; see :mod:`servocon.result_files`.
+        """
+        from servocon.result_files import write_table
+
+        write_table(path, self.columns, self.as_array(), self.units, self.provenance)
 
     def plot(self, **kwargs):
-        """Figure of states, velocities and inputs over time; see :func:`servocon.plotting.plot_result`."""
+        """Figure of coordinates, velocities, inputs and outputs over time, managed by pyplot (``plt.show()``
+        shows it, Jupyter displays it); see :func:`servocon.plotting.plot_result` for the options."""
         from servocon.plotting import plot_result
 
         return plot_result(self, **kwargs)
@@ -88,16 +109,67 @@ class Result:
     def __repr__(self) -> str:
         p = self.provenance
         res = self.max_residuals()
-        final = ", ".join(f"{n}={x:.6g}" for n, x in zip(self.coordinate_names, self.q[-1], strict=True))
-        inputs = ", ".join(f"{n}={x:.6g}" for n, x in zip(self.input_names, self.u[-1], strict=True))
+        final = _named_values(self.coordinate_names, self.q)
+        inputs = _named_values(self.input_names, self.u)
         return (
             f"Result({p.get('model', '?')}: formulation={p.get('formulation', '?')}, method={p.get('method', '?')}, "
             f"dt={p.get('dt', '?')}, {len(self.t)} points on [{self.t[0]:.6g}, {self.t[-1]:.6g}] s\n"
             f"  final q: {final}\n  final u: {inputs}\n"
             f"  max residuals: position {res['position']:.2e}, velocity {res['velocity']:.2e}, "
             f"acceleration {res['acceleration']:.2e}\n"
-            f"  steps {self.stats.steps}, rejected {self.stats.rejected_steps}, "
-            f"Newton iterations {self.stats.newton_iterations}, wall time {self.stats.wall_time:.3f} s"
+            f"  steps {self.stats.steps}, rejected {self.stats.rejected_steps}, {_newton_text(self)}, "
+            f"wall time {self.stats.wall_time:.3f} s"
             + ("" if self.verification is None else f"\n  {self.verification}")
             + ")"
         )
+
+    def _repr_html_(self) -> str:
+        """A small HTML table for Jupyter: the run, the final values with units, the residuals."""
+        from servocon.html_tables import html_table
+
+        p = self.provenance
+        run = [
+            ("model", p.get("model", "?")),
+            ("formulation, method", f"{p.get('formulation', '?')}, {p.get('method', '?')}"),
+            ("time", f"{len(self.t)} points on [{self.t[0]:.6g}, {self.t[-1]:.6g}] s, dt = {p.get('dt', '?')} s"),
+            *((f"max residual, {level}", f"{value:.2e}") for level, value in self.max_residuals().items()),
+            ("verification", "not made" if self.verification is None else str(self.verification)),
+        ]
+        final = [
+            (self._labelled(name), f"{value:.6g}")
+            for names, table in ((self.coordinate_names, self.q), (self.input_names, self.u))
+            for name, value in zip(names, _final_values(table), strict=True)
+        ]
+        return html_table("Result", run) + html_table("final values", final)
+
+    def _labelled(self, name: str) -> str:
+        unit = self.units.get(name, "")
+        return f"{name} [{unit}]" if unit else name
+
+
+# Final values below this fraction of their column's largest magnitude are rounding noise (a few units in the
+# last place of the scale, or a denormal such as 4.94e-324 left by a decaying swing) and are printed as 0.
+NOISE_FRACTION = 1e-14
+# Magnitudes below this are printed as 0 even in a column that is zero throughout.
+NOISE_FLOOR = 1e-300
+
+
+def _final_values(table: np.ndarray) -> np.ndarray:
+    """The last row of ``table`` (rows x columns) with rounding noise relative to each column set to 0."""
+    table = np.asarray(table, dtype=float).reshape(len(table), -1)
+    final = table[-1].copy()
+    scale = np.max(np.abs(table), axis=0)
+    final[(np.abs(final) <= NOISE_FRACTION * scale) | (np.abs(final) < NOISE_FLOOR)] = 0.0
+    return final
+
+
+def _named_values(names, table) -> str:
+    return ", ".join(f"{n}={x:.6g}" for n, x in zip(names, _final_values(table), strict=True))
+
+
+def _newton_text(result: Result) -> str:
+    """What is known of the Newton iterations: a count, or that the compiled loop does not count them."""
+    stats = result.stats
+    if stats.newton_iterations == 0 and result.provenance.get("loop") == "machine code":
+        return f"Newton iterations not counted by the compiled loop, Jacobian evaluations {stats.jacobian_evaluations}"
+    return f"Newton iterations {stats.newton_iterations}"

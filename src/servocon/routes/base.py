@@ -26,6 +26,7 @@ from servocon import smoothness
 from servocon.exceptions import OptionError, ServoconError, TrajectoryError, VerificationWarning
 from servocon.initial import at_rest, consistent_initial_state, rest_start
 from servocon.result import Result
+from servocon.units import column_units
 from servocon.validation import time_grid
 from servocon.validity import check_prescribed_conditions
 
@@ -120,6 +121,7 @@ class Plan(ABC):
         problem, record = self._smoothness(problem)
         check_prescribed_conditions(problem)  # conditions that the outputs fix, on y~ before any work
         result, terms = self._solve(problem, initial_state, progress, start)
+        result = dataclasses.replace(result, units=column_units(problem, result.columns))
         result.provenance["smoothness"] = record
         if self.note:
             result.provenance["plan"] = self.note
