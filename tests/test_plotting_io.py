@@ -15,6 +15,10 @@ from servocon.plotting import RESIDUAL_FLOOR, plot_residuals, plot_result
 from servocon.result import Result, SolverStats
 
 PROVENANCE = {"model": "crane2d", "formulation": "projection", "method": "euler", "dt": 0.001, "maneuver_end": 3.0}
+UNITS = {
+    "t": "s", "xT": "m", "l": "m", "theta": "rad", "xT_dot": "m/s", "l_dot": "m/s", "theta_dot": "rad/s",
+    "F": "N", "Mw": "N m", "x": "m", "z": "m",
+}  # fmt: skip
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
@@ -33,7 +37,7 @@ def make_result(scale: float = 1.0, provenance: dict | None = None) -> Result:
         v=v,
         u=u,
         y=y,
-        y_ref=y.copy(),
+        y_ref=y - residual,
         position_residual=residual,
         velocity_residual=10 * residual,
         acceleration_residual=100 * residual,
@@ -42,6 +46,7 @@ def make_result(scale: float = 1.0, provenance: dict | None = None) -> Result:
         output_names=["x", "z"],
         stats=SolverStats(steps=100),
         provenance=dict(PROVENANCE if provenance is None else provenance),
+        units=dict(UNITS),
     )
 
 
@@ -50,9 +55,17 @@ def result() -> Result:
     return make_result()
 
 
+@pytest.fixture(autouse=True)
+def close_figures():
+    """Figures are pyplot-managed by default: close them, so that tests do not pile up open figures."""
+    yield
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close("all")
+
+
 def data_lines(ax):
-    """The curves of an axes, without the maneuver-end marker."""
-    return [line for line in ax.get_lines() if line.get_label() != "_maneuver_end"]
+    """The curves of an axes, without the maneuver-end marker and the prescribed y~."""
+    return [line for line in ax.get_lines() if line.get_label() not in ("_maneuver_end", "_reference")]
 
 
 # -- CSV ---------------------------------------------------------------------------
@@ -159,15 +172,16 @@ def test_atomic_file_gets_ordinary_permissions(tmp_path):
 
 def test_plot_result_grid_and_labels(result):
     fig = result.plot()
-    assert len(fig.axes) == 3 + 3 + 2
+    assert len(fig.axes) == 3 + 3 + 2 + 2 + 1
     assert [ax.get_ylabel() for ax in fig.axes] == [
-        "xT", "l", "theta", "xT_dot", "l_dot", "theta_dot", "F", "Mw",
+        "xT [m]", "l [m]", "theta [rad]", "xT_dot [m/s]", "l_dot [m/s]", "theta_dot [rad/s]", "F [N]", "Mw [N m]",
+        "x [m]", "z [m]", "y - y~ [m]",
     ]  # fmt: skip
-    # The time label sits at the bottom of each column: under F, Mw and, with no third input, theta_dot.
-    assert [ax.get_xlabel() for ax in fig.axes] == ["", "", "", "", "", "t [s]", "t [s]", "t [s]"]
+    # The time label sits at the bottom of each column: under the outputs and the tracking error.
+    assert [ax.get_xlabel() for ax in fig.axes] == [""] * 8 + ["t [s]"] * 3
     assert fig.get_suptitle() == "crane2d — projection, euler, dt = 0.001 s"
-    expected = [*result.q.T, *result.v.T, *result.u.T]
-    for ax, column in zip(fig.axes, expected, strict=True):
+    expected = [*result.q.T, *result.v.T, *result.u.T, *result.y.T]
+    for ax, column in zip(fig.axes[:10], expected, strict=True):
         (line,) = data_lines(ax)
         assert line.get_linestyle() == "-"
         assert_array_equal(line.get_xdata(), result.t)
@@ -176,29 +190,68 @@ def test_plot_result_grid_and_labels(result):
         assert len(markers) == 1
         assert markers[0].get_linestyle() == ":"
         assert_array_equal(markers[0].get_xdata(), [3.0, 3.0])
+    for ax, reference in zip(fig.axes[8:10], result.y_ref.T, strict=True):
+        (line,) = [line for line in ax.get_lines() if line.get_label() == "_reference"]
+        assert line.get_linestyle() == "--"
+        assert_array_equal(line.get_ydata(), reference)
+    errors = data_lines(fig.axes[10])
+    assert [line.get_label() for line in errors] == ["x", "z"]
+    for line, column in zip(errors, (result.y - result.y_ref).T, strict=True):
+        assert_array_equal(line.get_ydata(), column)
     assert fig.axes[0].get_xlim() == (0.0, 4.0)
-    assert not fig.legends
+    (legend,) = fig.legends
+    assert [text.get_text() for text in legend.get_texts()] == ["prescribed y~", "end of maneuver (t = 3 s)"]
 
 
 def test_plot_result_draws_others_dashed_with_legend(result):
     undamped = make_result(scale=0.9)
     fig = plot_result(result, others=[undamped], labels=["damped", "undamped"])
-    assert len(fig.axes) == 8
-    expected = [*undamped.q.T, *undamped.v.T, *undamped.u.T]
-    for ax, column in zip(fig.axes, expected, strict=True):
+    assert len(fig.axes) == 11
+    expected = [*undamped.q.T, *undamped.v.T, *undamped.u.T, *undamped.y.T]
+    for ax, column in zip(fig.axes[:10], expected, strict=True):
         solid, dashed = data_lines(ax)
         assert solid.get_linestyle() == "-"
         assert dashed.get_linestyle() == "--"
         assert_array_equal(dashed.get_ydata(), column)
     (legend,) = fig.legends
-    assert [text.get_text() for text in legend.get_texts()] == ["damped", "undamped"]
+    assert [text.get_text() for text in legend.get_texts()] == [
+        "damped", "undamped", "prescribed y~", "end of maneuver (t = 3 s)",
+    ]  # fmt: skip
+
+
+def _wide_result(f: int, m: int) -> Result:
+    """A Result with f coordinates and m inputs/outputs (the shape of serial-arm n = 10: f = 10, m = 9)."""
+    t = np.linspace(0.0, 1.0, 11)
+    ones = np.ones((len(t), 1))
+    return Result(
+        t=t, q=t[:, None] * np.ones((1, f)), v=np.ones((len(t), f)), u=ones * np.arange(m), y=ones * np.arange(m),
+        y_ref=ones * np.arange(m), position_residual=np.zeros((len(t), m)), velocity_residual=np.zeros((len(t), m)),
+        acceleration_residual=np.zeros((len(t), m)), coordinate_names=[f"theta{i + 1}" for i in range(f)],
+        input_names=[f"T{i + 1}" for i in range(m)], output_names=[f"y{i + 1}" for i in range(m)],
+    )  # fmt: skip
+
+
+def test_many_components_wrap_into_rows_of_at_most_four_panels():
+    fig = plot_result(_wide_result(10, 9), managed=False)
+    # Rows: 10 coordinates -> 3, 10 velocities -> 3, 9 inputs -> 3, 9 outputs + the error panel -> 3.
+    assert len(fig.axes) == 10 + 10 + 9 + 10
+    grid = fig.axes[0].get_subplotspec().get_gridspec()
+    assert grid.get_geometry() == (12, 4)
+    width, height = fig.get_size_inches()
+    # 4 panels of 3.0 in (+ 0.6 in margin), 12 rows of 1.8 in (+ 1.2 in title and legend): never a strip.
+    assert (width, height) == pytest.approx((4 * 3.0 + 0.6, 12 * 1.8 + 1.2))
+    assert width * 120 < 1600  # at the command's dpi of 120
+    # A small model keeps one row per group: crane2d's three coordinates in three columns.
+    assert make_result().plot(managed=False).axes[0].get_subplotspec().get_gridspec().get_geometry() == (4, 3)
 
 
 def test_plot_result_without_provenance_has_no_title_or_marker():
     bare = make_result(provenance={})
     fig = plot_result(bare)
     assert fig.get_suptitle() == ""
-    assert all(len(ax.get_lines()) == 1 for ax in fig.axes)
+    assert not [line for ax in fig.axes for line in ax.get_lines() if line.get_label() == "_maneuver_end"]
+    (legend,) = fig.legends
+    assert [text.get_text() for text in legend.get_texts()] == ["prescribed y~"]
     assert plot_result(make_result(), title="").get_suptitle() == ""
     assert plot_result(make_result(), title="Fig. 5").get_suptitle() == "Fig. 5"
 
@@ -216,7 +269,7 @@ def test_plot_result_into_given_figure(result):
 
     fig = Figure()  # no layout engine: the legend must still be placed
     assert plot_result(result, others=[result], labels=["a", "b"], fig=fig) is fig
-    assert len(fig.axes) == 8
+    assert len(fig.axes) == 11
     assert len(fig.legends) == 1
 
 
@@ -231,6 +284,11 @@ def test_plot_residuals_floors_zeros_on_log_scale(result):
         for line, column in zip(lines, residual.T, strict=True):
             assert_array_equal(line.get_ydata(), np.maximum(np.abs(column), RESIDUAL_FLOOR))
     assert fig.axes[-1].get_xlabel() == "t [s]"
+    assert [ax.get_ylabel().splitlines()[0] for ax in fig.axes] == [
+        "position [m]", "velocity [m/s]", "acceleration [m/s^2]",
+    ]  # fmt: skip
+    (legend,) = fig.legends
+    assert [text.get_text() for text in legend.get_texts()] == ["x", "z", "end of maneuver (t = 3 s)"]
 
 
 @pytest.mark.parametrize(
@@ -265,7 +323,7 @@ def test_import_servocon_loads_neither_matplotlib_nor_pandas():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_plotting_does_not_use_pyplot(tmp_path):
+def test_unmanaged_figures_do_not_use_pyplot(tmp_path):
     code = (
         "import sys\n"
         "sys.path.insert(0, sys.argv[1])\n"
@@ -273,8 +331,55 @@ def test_plotting_does_not_use_pyplot(tmp_path):
         "from servocon.io import save_figure_atomic\n"
         "from servocon.plotting import plot_residuals\n"
         "r = make_result()\n"
-        "save_figure_atomic(r.plot(others=[r], labels=['a', 'b']), sys.argv[2] + '/a.png', dpi=30)\n"
-        "save_figure_atomic(plot_residuals(r), sys.argv[2] + '/b.png', dpi=30)\n"
+        "save_figure_atomic(r.plot(others=[r], labels=['a', 'b'], managed=False), sys.argv[2] + '/a.png', dpi=30)\n"
+        "save_figure_atomic(plot_residuals(r, managed=False), sys.argv[2] + '/b.png', dpi=30)\n"
         "assert 'matplotlib.pyplot' not in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code, os.path.dirname(__file__), str(tmp_path)], check=True)
+
+
+def test_plot_returns_a_pyplot_figure_that_plt_show_displays(result):
+    import matplotlib.pyplot as plt
+
+    fig = result.plot()
+    # plt.show() and Jupyter's inline backend show the figures pyplot manages: this one is among them.
+    assert fig.number in plt.get_fignums()
+    assert plt.gcf() is fig
+    residuals = plot_residuals(result)
+    assert residuals.number in plt.get_fignums()
+
+
+# -- a real result -----------------------------------------------------------------------------------------
+
+# The crane's SI units, as MechanicalModel.units of the built-in crane2d declares them.
+CRANE_UNITS = {"xT": "m", "l": "m", "theta": "rad", "F": "N", "Mw": "N m", "x": "m", "z": "m"}
+
+
+def test_crane2d_figure_labels_every_axis_with_its_unit(monkeypatch):
+    import servocon
+    import servocon.units
+
+    problem = servocon.load("crane2d")
+    if not getattr(problem.model, "units", None):
+        # A model without declared units gives empty ones; this test is about the figure, so give the crane's.
+        monkeypatch.setattr(servocon.units, "model_units", lambda p: dict(CRANE_UNITS))
+    result = problem.solve(dt=0.01)
+    fig = result.plot(managed=False)
+    assert [ax.get_ylabel() for ax in fig.axes] == [
+        "xT [m]", "l [m]", "theta [rad]", "xT_dot [m/s]", "l_dot [m/s]", "theta_dot [rad/s]", "F [N]", "Mw [N m]",
+        "x [m]", "z [m]", "y - y~ [m]",
+    ]  # fmt: skip
+    assert sorted({ax.get_xlabel() for ax in fig.axes}) == ["", "t [s]"]
+    assert [ax.get_xlabel() for ax in fig.axes][-3:] == ["t [s]"] * 3
+    # The outputs panels draw y and the prescribed y~ of the solve, the error panel their difference.
+    x_panel, error_panel = fig.axes[8], fig.axes[10]
+    (y_line,) = [line for line in x_panel.get_lines() if line.get_label() == "_result0"]
+    (reference,) = [line for line in x_panel.get_lines() if line.get_label() == "_reference"]
+    assert_array_equal(y_line.get_ydata(), result.y[:, 0])
+    assert_array_equal(reference.get_ydata(), result.y_ref[:, 0])
+    x_error = data_lines(error_panel)[0]
+    assert_array_equal(x_error.get_ydata(), result.y[:, 0] - result.y_ref[:, 0])
+    (legend,) = fig.legends
+    assert [text.get_text() for text in legend.get_texts()] == ["prescribed y~", "end of maneuver (t = 3 s)"]
+    residuals = plot_residuals(result, managed=False)
+    assert residuals.axes[0].get_ylabel().startswith("position [m]")

@@ -17,12 +17,19 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Plain help text: rich markup would read "[s]" in "Time step [s]" as a style tag and drop it.
+    rich_markup_mode=None,
 )
 
 SetOption = Annotated[
     list[str] | None,
-    typer.Option("--set", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
+    typer.Option("--set", metavar="NAME=VALUE", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
 ]
+ModelArgument = Annotated[
+    str, typer.Argument(metavar="MODEL", help="Name of a built-in model (see `servocon models`).", show_default=False)
+]
+# Flags show no type column ("<bool>"): an empty metavar.
+FLAG = {"metavar": ""}
 
 
 def _fail(message: str) -> None:
@@ -67,11 +74,33 @@ def _check_columns(problem) -> None:
     check_column_names(table_columns(problem.model.coordinate_names, problem.model.input_names, problem.output_names))
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"servocon {installed_version()}")
+        raise typer.Exit()
+
+
+def installed_version() -> str:
+    """The version of the installed distribution (importlib.metadata), else the source tree's."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("servocon")
+    except PackageNotFoundError:
+        from servocon.version import __version__
+
+        return __version__
+
+
 @app.callback()
 def main_options(
     debug: Annotated[
-        bool, typer.Option("--debug", help="On an error, print the full traceback instead of one line.")
+        bool, typer.Option("--debug", help="On an error, print the full traceback instead of one line.", **FLAG)
     ] = False,
+    version: Annotated[
+        bool | None,
+        typer.Option("--version", help="Print the version and exit.", callback=_print_version, is_eager=True, **FLAG),
+    ] = None,
 ) -> None:
     cli_errors.settings.debug = debug
 
@@ -91,9 +120,9 @@ def models() -> None:
 @app.command()
 @reporting_errors
 def analyze(
-    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
+    model: ModelArgument,
     set_: SetOption = None,
-    json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.")] = False,
+    json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.", **FLAG)] = False,
 ) -> None:
     """Realization, index, flatness and internal dynamics of a servo-constraint problem."""
     problem = _load(model, set_)
@@ -106,34 +135,59 @@ def analyze(
 @app.command()
 @reporting_errors
 def solve(
-    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
+    model: ModelArgument,
     set_: SetOption = None,
     formulation: Annotated[
         str | None,
         typer.Option(
+            metavar="NAME",
             help="ode (eq. 13) | projection (DAE 15) | coordinates (DAE 18) | index3 (DAE 11) | flat (eq. 21) | "
             "reduced (reduced derivative array) | auto; default: the model's (the paper's DAE 15 for its case "
-            "studies, auto otherwise)."
+            "studies, auto otherwise).",
         ),
     ] = None,
     method: Annotated[
-        str | None, typer.Option(help="euler | bdf2 ... bdf6 | radau; default: euler (flat takes none).")
+        str | None,
+        typer.Option(
+            metavar="NAME",
+            help="euler | bdf2 ... bdf6 | radau | cvodes (SUNDIALS, adaptive; with --formulation ode); default: "
+            "euler (flat takes none).",
+        ),
     ] = None,
-    dt: Annotated[float, typer.Option(help="Time step [s].")] = 1e-3,
-    t_end: Annotated[float | None, typer.Option(help="End time [s]; default: the model's, after the maneuver.")] = None,
-    out: Annotated[str | None, typer.Option("--out", help="Write t, q, q_dot, u, y to this CSV file.")] = None,
-    plot: Annotated[str | None, typer.Option("--plot", help="Save the figure of q, q_dot, u to this file.")] = None,
+    dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = 1e-3,
+    t_end: Annotated[
+        float | None,
+        typer.Option(metavar="SECONDS", help="End time [s]; default: the model's, after the maneuver."),
+    ] = None,
+    out: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            metavar="FILE",
+            help="Write t, q, q_dot, u, y with units and provenance; the format by extension: .csv, .mat "
+            "(MATLAB), .nc (netCDF), .parquet.",
+        ),
+    ] = None,
+    plot: Annotated[
+        str | None,
+        typer.Option(
+            "--plot", metavar="FILE", help="Save the figure of q, q_dot, u, y to this file (.png, .pdf, .svg, ...)."
+        ),
+    ] = None,
     progress: Annotated[
-        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
+        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.", **FLAG)
     ] = None,
     strict: Annotated[
         bool,
-        typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check."),
+        typer.Option(
+            "--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check.", **FLAG
+        ),
     ] = False,
     trust_analysis: Annotated[
         bool,
         typer.Option(
             "--trust-analysis",
+            metavar="",
             help="Solve even when the analysis is uncertain (its rank decisions too close to call); only when "
             "the structure is known otherwise.",
         ),
@@ -149,11 +203,11 @@ def solve(
         formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress, trust_analysis=trust_analysis
     )
     if out is not None:
-        result.to_csv(out)
+        result.save(out)
     if plot is not None:
         from servocon.io import save_figure_atomic
 
-        save_figure_atomic(result.plot(), plot, dpi=120)
+        save_figure_atomic(result.plot(managed=False), plot, dpi=120)
     typer.echo(repr(result))
     for path, what in ((out, "table"), (plot, "figure")):
         if path is not None:
@@ -167,12 +221,14 @@ def solve(
 @app.command("export-c")
 @reporting_errors
 def export_c(
-    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`).")],
-    out: Annotated[str, typer.Option("-o", "--out", help="Directory for the C files.")],
+    model: ModelArgument,
+    out: Annotated[str, typer.Option("-o", "--out", metavar="DIRECTORY", help="Directory for the C files.")],
     set_: SetOption = None,
-    formulation: Annotated[str, typer.Option(help="projection (scheme 19) | coordinates (scheme 20).")] = "projection",
-    dt: Annotated[float, typer.Option(help="Time step [s].")] = 1e-3,
-    t_end: Annotated[float | None, typer.Option(help="End time of the harness's run [s].")] = None,
+    formulation: Annotated[
+        str, typer.Option(metavar="NAME", help="projection (scheme 19) | coordinates (scheme 20).")
+    ] = "projection",
+    dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = 1e-3,
+    t_end: Annotated[float | None, typer.Option(metavar="SECONDS", help="End time of the harness's run [s].")] = None,
 ) -> None:
     """Write a dependency-free C step function (state, time -> next state, input) and a test harness."""
     from servocon.export import export_c as export
@@ -183,6 +239,36 @@ def export_c(
     for path in paths:
         typer.echo(f"written {path}")
     typer.echo(f"build and run: make -C {out} && {out}/harness > run.csv")
+
+
+@app.command()
+@reporting_errors
+def show(
+    file: Annotated[
+        str,
+        typer.Argument(
+            metavar="FILE",
+            help="A result written by `servocon solve --out` (.csv, .mat, .nc, .parquet).",
+            show_default=False,
+        ),
+    ],
+    plot: Annotated[
+        str | None, typer.Option("--plot", metavar="FIGURE", help="Also plot the saved result to this file.")
+    ] = None,
+) -> None:
+    """Print the summary of a saved result: columns with units and ranges, time span, provenance."""
+    from servocon.result_files import describe, read_table
+
+    if plot is not None:
+        _check_outputs(None, plot)
+    saved = read_table(file)
+    typer.echo(describe(saved))
+    if plot is not None:
+        from servocon.io import save_figure_atomic
+        from servocon.plotting import plot_result
+
+        save_figure_atomic(plot_result(saved.as_plotted(), managed=False), plot, dpi=120)
+        typer.echo(f"figure written to {plot}")
 
 
 def main() -> None:  # pragma: no cover - console entry point

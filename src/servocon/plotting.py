@@ -136,7 +136,9 @@ def _panels(result) -> list[list[tuple[str, str, int]]]:
     ]
     outputs = list(result.output_names)
     if outputs and getattr(result, "y", None) is not None:
-        groups.append([("y", name, j) for j, name in enumerate(outputs)] + [("error", "y - y~", -1)])
+        # A saved table has no y~: no error panel then.
+        error = [("error", "y - y~", -1)] if getattr(result, "y_ref", None) is not None else []
+        groups.append([("y", name, j) for j, name in enumerate(outputs)] + error)
     return [g for g in groups if g]
 
 

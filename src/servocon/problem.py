@@ -8,6 +8,7 @@ from functools import cached_property
 import numpy as np
 import sympy as sp
 
+from servocon import options_doc
 from servocon.bounds import check_finite_matrices, check_mass_matrix_scale
 from servocon.compiled import CompiledProblem
 from servocon.derivation import output_terms
@@ -336,16 +337,20 @@ class ServoConstraintProblem:
         return self._starts[key]
 
     def solve(self, **options):
-        """States, velocities and feedforward inputs: see :func:`servocon.solve.solve`."""
         from servocon.solve import solve
 
         return solve(self, **options)
 
     def prepare(self, **options):
-        """A plan of the solve, built once and run with data: see :func:`servocon.solve.prepare`."""
         from servocon.solve import prepare
 
         return prepare(self, **options)
+
+    # help(problem.solve) shows the options of servocon.solve.solve and their documentation, not **options.
+    solve.__doc__ = options_doc.method_doc("solve", "States, velocities and feedforward inputs of this problem.")
+    solve.__signature__ = options_doc.method_signature("solve")
+    prepare.__doc__ = options_doc.method_doc("prepare", "A plan of the solve, built once and run with data.")
+    prepare.__signature__ = options_doc.method_signature("prepare")
 
     def __repr__(self) -> str:
         return (

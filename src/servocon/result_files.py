@@ -59,6 +59,50 @@ class SavedTable:
     def column(self, name: str) -> np.ndarray:
         return self.values[:, self.columns.index(name)]
 
+    def as_plotted(self) -> PlottedTable:
+        """The table split as a Result's (``t``, coordinates, their ``_dot``, inputs, outputs) for
+        :func:`servocon.plotting.plot_result`; the columns must be in the order servocon writes them."""
+        names = self.columns
+        coordinates = [c for c in names if f"{c}_dot" in names]
+        f = len(coordinates)
+        rest = len(names) - 1 - 2 * f
+        if names[:1] != ["t"] or rest < 0 or rest % 2 or names[1 : 1 + f] != coordinates:
+            raise OptionError(
+                f"{self.path} does not hold a servocon result table (t, coordinates, their _dot, inputs, outputs): "
+                f"its columns are {names}."
+            )
+        m = rest // 2
+        table = self.values
+        return PlottedTable(
+            t=table[:, 0],
+            q=table[:, 1 : 1 + f],
+            v=table[:, 1 + f : 1 + 2 * f],
+            u=table[:, 1 + 2 * f : 1 + 2 * f + m],
+            y=table[:, 1 + 2 * f + m :],
+            coordinate_names=coordinates,
+            input_names=names[1 + 2 * f : 1 + 2 * f + m],
+            output_names=names[1 + 2 * f + m :],
+            units=self.units,
+            provenance=self.provenance,
+        )
+
+
+@dataclass
+class PlottedTable:
+    """A saved table in the shape :func:`servocon.plotting.plot_result` reads (no prescribed ``y~`` saved)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    coordinate_names: list[str]
+    input_names: list[str]
+    output_names: list[str]
+    units: dict[str, str]
+    provenance: dict[str, Any]
+    y_ref: None = None
+
 
 def _suffix(path) -> str:
     suffix = Path(path).suffix.lower()
@@ -200,7 +244,9 @@ def _write_mat(path, columns, values, units, provenance) -> None:
     content["units"] = {c: units[c] for c in columns}
     content["provenance"] = _matlab_struct(provenance)
     with _atomic_file(path, "wb") as fh:
-        savemat(getattr(fh, "file", fh), content, format="5", long_field_names=True, do_compression=False, oned_as="column")
+        savemat(
+            getattr(fh, "file", fh), content, format="5", long_field_names=True, do_compression=False, oned_as="column"
+        )
 
 
 def _read_mat(path: Path) -> SavedTable:

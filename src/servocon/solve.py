@@ -171,7 +171,7 @@ def solve(
 
     Parameters
     ----------
-    formulation:
+    formulation : str, optional
         ``"projection"`` (DAE 15, any realization), ``"coordinates"``
         (DAE 18), ``"ode"`` (eq. 13, orthogonal realization only),
         ``"index3"`` (the initial DAE 11, for comparison), ``"flat"`` (the
@@ -182,41 +182,47 @@ def solve(
         has index <= 2, ``reduced`` otherwise.  Default: the problem's
         ``default_formulation`` (``projection`` for the paper's case studies,
         ``auto`` otherwise).
-    method:
+    method : str, optional
         ``"euler"`` (backward Euler, schemes 19/20; default), ``"bdf2"`` ...
         ``"bdf6"``, ``"radau"`` (Radau IIA, order 5; not for ``reduced``),
         ``"cvodes"`` (``formulation="ode"`` only: SUNDIALS CVODES with error
         control at ``rtol``/``atol``, output every ``dt``).
         ``flat`` takes no method: it is a pointwise solve.
-    dt:
+    dt : float, default 1e-3
         the step (the initial step if ``adaptive``).
-    t_end:
+    t_end : float, optional
         end time; default: the problem's ``default_t_end``.
-    partition:
+    partition : sequence of str, optional
         names of the ``m`` actuated coordinates ``q_a`` for ``projection``
         and ``coordinates``; chosen automatically if None.
-    initial_state:
+    initial_state : (q0, v0), optional
         ``(q0, v0)`` of a non-flat problem's internal state; default: rest.
-    adaptive, rtol, atol:
-        error-controlled steps (``method="radau"``), tolerances on the
-        differential components.
-    newton:
+    adaptive : bool, default False
+        error-controlled steps (``method="radau"``).
+    rtol, atol : float, default 1e-6, 1e-8
+        tolerances on the differential components (adaptive steps, ``cvodes``).
+    newton : NewtonOptions, optional
         :class:`~servocon.solvers.newton.NewtonOptions`.
-    progress:
+    progress : bool, optional
         show a progress bar; default: when standard error is a terminal.
-    compiled:
+    compiled : bool or "jit", optional
         run fixed-step BDF in compiled blocks of steps (default for BDF
         methods; see :mod:`servocon.solvers.compiled`); ``False`` runs the
         Python loop; ``"jit"`` compiles the blocks to machine code.  A compiled
         step that fails is re-run by the Python loop, which reports where and why.
-    trust_analysis:
+    trust_analysis : bool, default False
         act on an analysis whose rank decisions were too close to call (``Analysis.certain`` is False);
         without it such a solve raises :class:`~servocon.exceptions.UncertainAnalysisError`.
-    verify:
+    verify : bool, default True
         check the Result independently of the scheme (:func:`servocon.verification.verify`: equations of
         motion with independently computed derivatives, tracking, forward simulation of the plant) and store
         the outcome in ``result.verification``; a failed check warns with a
         :class:`~servocon.exceptions.VerificationWarning`.  ``False`` skips it.
+
+    Returns
+    -------
+    Result
+        States, velocities, inputs, outputs and residuals at every time point, with provenance and units.
     """
     options = (formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled)
     if not _validated(problem, options):

@@ -3,10 +3,11 @@
 One place answers "in what unit is this column?" for result files, summaries and figures.  The units of
 coordinates, parameters and inputs come from the model (``model.units``: name -> unit text such as ``"m"``,
 ``"rad"``, ``"N"``); a model without them gives empty units, never wrong ones.  A velocity has its
-coordinate's unit per second.  An output's unit is the problem's ``output_units`` where it gives one,
-else that of the coordinate the output is, else the one unit shared by the factors of its terms outside
-any function (``l*sin(theta) + xT`` is in metres because ``l`` and ``xT`` are; ``kappa*theta2 + ...`` in
-radians because ``kappa`` is dimensionless); where the factors disagree the unit is left empty.
+coordinate's unit per second.  An output's unit is the problem's ``output_units`` where it gives one, else
+the model's unit of that name, else that of the coordinate the output is, else the one unit shared by the
+factors of its terms outside any function (``l*sin(theta) + xT`` is in metres because ``l`` and ``xT`` are;
+``kappa*theta2 + ...`` in radians because ``kappa`` is dimensionless); where the factors disagree the unit
+is left empty.
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def unit_of(problem, column: str) -> str:
         given = getattr(problem, "output_units", None) or {}
         if column in given:
             return str(given[column])
+        if column in units:  # models may declare their outputs' units with the others
+            return units[column]
         return _expression_unit(problem.output_function[names.index(column)], units)
     return units.get(column, "")
 

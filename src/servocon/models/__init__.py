@@ -110,23 +110,25 @@ def _serial_arm(n: int) -> ServoConstraintProblem:
     return serial_arm.build(n)
 
 
-TWO_MASS = "two masses, spring-damper, force on m1, output x2 (tangential, flat r = 4 if d = 0, Sect. 4.3)"
-THREE_MASS = "three-mass chain m1-c1-m2-c2-m3, force on m1, output x3 (tangential, flat r = 6, Sect. 5)"
+TWO_MASS = "two masses, spring-damper, force on m1, output s = x2 (tangential, flat r = 4 if d = 0, Sect. 4.3)"
+THREE_MASS = "three-mass chain m1-c1-m2-c2-m3, force on m1, output s = x3 (tangential, flat r = 6, Sect. 5)"
 
 _BUILTINS = {
     "arm": BuiltinModel(
-        "arm", "two-link arm, passive elastic joint, output: azimuth of a point on link 2 (orthogonal, Sect. 4.1)", _arm
+        "arm",
+        "two-link arm, passive elastic joint, output gamma: azimuth of a point on link 2 (orthogonal, Sect. 4.1)",
+        _arm,
     ),
     "crane2d": BuiltinModel(
         "crane2d",
-        "2D overhead crane, outputs: load position x, z (mixed orthogonal-tangential, flat r = 4, Sect. 4.2)",
+        "2D overhead crane, outputs x, z: load position (mixed orthogonal-tangential, flat r = 4, Sect. 4.2)",
         _crane2d,
     ),
     "two-mass": BuiltinModel("two-mass", TWO_MASS, _two_mass),
     "three-mass": BuiltinModel("three-mass", THREE_MASS, _three_mass),
     "chain": BuiltinModel(
         "chain",
-        "n masses in series (--set n=N), springs c, dampers d, force on mass 1, output x_n "
+        "n masses in series (--set n=N), springs c, dampers d, force on mass 1, output s = x_n "
         "(tangential, flat r = 2n if d = 0)",
         _chain,
         {"n": 4},
@@ -134,16 +136,16 @@ _BUILTINS = {
     ),
     "flexible-joint": BuiltinModel(
         "flexible-joint",
-        "n-link planar arm with elastic joints driven through motor inertias (--set n=N), output: link angles "
-        "(--set endpoint=1: end point, n = 2) (tangential, flat r = 4)",
+        "n-link planar arm with elastic joints driven through motor inertias (--set n=N), outputs y_theta1 ... "
+        "y_thetan: link angles (--set endpoint=1: x, y of the end point, n = 2) (tangential, flat r = 4)",
         _flexible_joint,
         {"n": 2, "endpoint": 0},
         {"n": (0, FLEXIBLE_JOINT_MAX_LINKS)},  # the model explains n = 0 and endpoint itself
     ),
     "serial-arm": BuiltinModel(
         "serial-arm",
-        "n-link planar arm (--set n=N, 2..40), last joint passive with spring-damper, outputs: the actuated "
-        "joints (orthogonal, stable internal dynamics)",
+        "n-link planar arm (--set n=N, 2..40), last joint passive with spring-damper, outputs y_theta1 ... "
+        "y_theta(n-2) and gamma: the actuated joints (orthogonal, stable internal dynamics)",
         _serial_arm,
         {"n": 3},  # the model checks n = 2 ... 40 itself
     ),
@@ -166,8 +168,43 @@ def _structural_value(model: str, key: str, value) -> int:
 
 
 def load(name: str, **parameters: float) -> ServoConstraintProblem:
-    """The servo-constraint problem of a built-in model, with parameters overridden.
+    """The servo-constraint problem of a built-in model or of a model file, with parameters overridden.
 
+    Parameters
+    ----------
+    name : str or os.PathLike
+        A built-in model (``servocon models`` lists them with a description), or the path of a model file
+        ending in .yaml, .yml or .toml (see docs/model-files.md).  The built-in models:
+
+        ==============  ====================================================================================
+        model           parameters (defaults, SI units)
+        ==============  ====================================================================================
+        arm             l1=1, m1=2, m2=2, s1=0.5, s2=0.5, JC1=1/6, JC2=1/6, c=1, d=0, kappa=1/3 (Sect. 4.1)
+        crane2d         mT=10, mL=100, JW=0.1, rW=0.1, g=9.81, ds=0, dl=0 (Sect. 4.2)
+        two-mass        m1=1, m2=2, c=10, d=0, l0=0.5 (Sect. 4.3)
+        three-mass      m1=1, m2=2, m3=2, c1=10, c2=10, d1=0, d2=0, l0=0.5 (Sect. 5)
+        chain           structure n=4 (2 ... 20 masses); m=1, c=10, d=0, l0=0.5
+        flexible-joint  structure n=2 (1 ... 4 links), endpoint=0 (1: the end point as output, n = 2);
+                        m=1, l=0.5, Jm=0.05, k=100, d=0, g=9.81
+        serial-arm      structure n=3 (2 ... 40 links); m=1, l=0.5, c=5, d=0.5, kappa=0
+        ==============  ====================================================================================
+
+    **parameters : float
+        New values of the model's parameters (SI units, e.g. ``d=0.5``); structural parameters (``n`` of
+        chain, flexible-joint and serial-arm, ``endpoint`` of flexible-joint) select the model itself.  The
+        problem's ``parameters`` attribute lists every parameter with its value, ``model.units`` their units.
+
+    Returns
+    -------
+    ServoConstraintProblem
+
+    Raises
+    ------
+    ModelError
+        For an unknown model or parameter, or a structural value out of range.
+
+    Examples
+    --------
     >>> load("arm", kappa=0.5).parameters["kappa"]
     0.5
     >>> load("chain", n=8).n_coordinates

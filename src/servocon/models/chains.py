@@ -12,7 +12,9 @@ import sympy as sp
 from servocon.bounds import NONNEGATIVE, POSITIVE
 from servocon.model import MechanicalModel, make_symbols
 
-CHAIN = "n masses in series, springs c and dampers d, force on mass 1, output x_n (tangential, flat r = 2n if d = 0)"
+CHAIN = (
+    "n masses in series, springs c and dampers d, force on mass 1, output s = x_n (tangential, flat r = 2n if d = 0)"
+)
 
 
 def chain_bounds(mass_symbols, spring_symbols, damper_symbols) -> dict:

@@ -9,7 +9,7 @@ import numpy as np
 
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError
 from servocon.postprocess import build_result
-from servocon.routes.base import Plan, output_grid
+from servocon.routes.base import Plan, output_grid, progress_bar
 from servocon.singularity import check_along, check_start
 from servocon.solvers.base import SolverStats
 
@@ -38,13 +38,21 @@ class CvodesPlan(Plan):
         init = self.initial_state(problem, t0, initial_state)
         check_start(problem, analysis.m, t0, init.q)  # a singular Y at t0 would make CVODES fail with a NaN
         x0 = np.concatenate([init.q, init.v])
+        # CVODES integrates the whole grid in one call without callbacks: the bar shows that it runs and
+        # completes when it returns (the integration itself took milliseconds in the models measured).
+        bar, update = progress_bar(progress, t0, t_end)
         try:
             X, cvodes = integrate_ode(problem, times, x0, options.rtol, options.atol)
+            if update is not None:
+                update(t_end)
         except ConvergenceError as failure:
             explain_cvodes_failure(
                 problem, analysis.m, analysis.internal_dynamics, times, x0, options.rtol, options.atol, failure
             )
             raise
+        finally:
+            if bar is not None:
+                bar.close()
         self.loop_seconds = cvodes["integration_seconds"]
         f = problem.n_coordinates
         Q, V = X[:, :f], X[:, f:]

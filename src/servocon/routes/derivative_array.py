@@ -17,7 +17,7 @@ import numpy as np
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError
 from servocon.formulations.base import exogenous_function
 from servocon.postprocess import build_result, motion_terms
-from servocon.routes.base import Plan, output_grid
+from servocon.routes.base import Plan, output_grid, progress_bar
 from servocon.singularity import check_along, check_start, explain_failure
 
 
@@ -61,14 +61,18 @@ class DerivativeArrayPlan(Plan):
         solver = DerivativeArraySolver(
             (F, z, Y), 2 * f + m, self.internal_dimension, exogenous_function(problem, self.level), z0, self.order
         )
+        bar, update = progress_bar(progress, t0, t_end)
         try:
-            X, stats = solver.run(times)
+            X, stats = solver.run(times, progress=update)
         except ConvergenceError as failure:
             if hasattr(failure, "x_last"):  # Y near singular where the pointwise Newton stopped?
                 times_last = np.concatenate([[t0], failure.t_failed])
                 Q_last = np.vstack([init.q, failure.x_last[:, :f]])
                 explain_failure(problem, analysis.p, times_last, Q_last, analysis.internal_dynamics, failure)
             raise
+        finally:
+            if bar is not None:
+                bar.close()
         self.loop_seconds = stats.wall_time
         Q, V, U = X[:, :f], X[:, f : 2 * f], X[:, 2 * f :]
         Phi, H, h, A, terms = motion_terms(problem, Q, V, U, times)

@@ -228,8 +228,9 @@ class DerivativeArraySolver:
             previous = size
         return False, z, float(np.max(np.abs(G))) if np.all(np.isfinite(G)) else float("inf")
 
-    def run(self, times: np.ndarray) -> tuple[np.ndarray, SolverStats]:
-        """The states ``x`` at ``times`` (``times[0]`` is the time of ``z0``)."""
+    def run(self, times: np.ndarray, progress=None) -> tuple[np.ndarray, SolverStats]:
+        """The states ``x`` at ``times`` (``times[0]`` is the time of ``z0``); ``progress(t)`` is called after
+        each point where given (a progress bar)."""
         start = time.perf_counter()
         Ys = self.exogenous(times)
         n, k = self.n, self.order
@@ -274,6 +275,8 @@ class DerivativeArraySolver:
                 raise failure
             previous_z, z = z, z_new
             X[i] = z[:n]
+            if progress is not None:
+                progress(times[i])
         stats = SolverStats(
             steps=len(times) - 1,
             newton_iterations=self.iterations,
