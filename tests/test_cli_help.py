@@ -112,3 +112,22 @@ def test_html_tables_for_jupyter():
     result = problem.solve(dt=0.01)._repr_html_()
     assert "final values" in result and "max residual, position" in result
     assert "<script" not in result  # cells are escaped text
+
+
+@pytest.mark.parametrize(
+    ("name", "options"),
+    [
+        ("two-mass", {"formulation": "flat"}),
+        ("chain", {"formulation": "reduced", "parameters": {"n": 2, "d": 0.5}}),
+        ("arm", {"formulation": "ode", "method": "cvodes"}),
+    ],
+)
+def test_derivative_array_and_cvodes_routes_show_a_progress_bar(capsys, name, options):
+    options = dict(options)
+    problem = servocon.load(name, **options.pop("parameters", {}))
+    result = problem.solve(dt=0.05, progress=True, **options)
+    assert result.provenance["route"] in ("derivative array", "cvodes")
+    err = capsys.readouterr().err
+    assert "servocon solve" in err  # the tqdm bar's description, on stderr
+    problem.solve(dt=0.05, progress=False, **options)
+    assert "servocon solve" not in capsys.readouterr().err

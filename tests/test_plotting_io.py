@@ -262,6 +262,8 @@ def test_plot_result_rejects_mismatched_labels_and_others(result):
     other = dataclasses.replace(result, coordinate_names=["x1", "x2", "x3"])
     with pytest.raises(ValueError, match="same model"):
         plot_result(result, others=[other])
+    with pytest.raises(ValueError, match="max_columns must be at least 1"):
+        plot_result(result, max_columns=0)
 
 
 def test_plot_result_into_given_figure(result):

@@ -1,8 +1,8 @@
 """Result files by extension: CSV with units, MATLAB .mat, netCDF .nc and Parquet round-trip the same numbers
 (exactly), units and provenance; writes are atomic; `servocon show` summarises and plots a saved result."""
 
-import builtins
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -140,19 +140,15 @@ def test_columns_that_are_not_matlab_names_are_refused(tmp_path):
 
 
 def test_missing_netcdf_library_names_the_extra(tmp_path, result, monkeypatch):
-    real_import = builtins.__import__
-
-    def no_xarray(name, *args, **kwargs):
-        if name == "xarray" or name.startswith("xarray."):
-            raise ImportError("No module named 'xarray'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.delitem(__import__("sys").modules, "xarray", raising=False)
-    monkeypatch.setattr(builtins, "__import__", no_xarray)
-    monkeypatch.setattr("importlib.import_module", lambda name: no_xarray(name))
+    # A None entry in sys.modules makes "import xarray" raise ImportError, as when it is not installed.
+    monkeypatch.setitem(sys.modules, "xarray", None)
     with pytest.raises(OptionError, match=r"pip install 'servocon\[files\]'"):
         result.save(tmp_path / "result.nc")
     assert list(tmp_path.iterdir()) == []
+    # The command refuses it before the solve.
+    monkeypatch.setattr(servocon.ServoConstraintProblem, "solve", lambda *a, **k: pytest.fail("solved"))
+    refused = runner.invoke(app, ["solve", "two-mass", "--out", str(tmp_path / "result.nc")])
+    assert refused.exit_code == 2 and "servocon[files]" in refused.stderr
 
 
 def test_unknown_extension_is_refused(tmp_path, result):
@@ -198,3 +194,11 @@ def test_show_refuses_a_missing_file_and_a_foreign_table(tmp_path):
     foreign.write_text("a,b\n1,2\n", encoding="utf-8")
     plotted = runner.invoke(app, ["show", str(foreign), "--plot", str(tmp_path / "f.png")])
     assert plotted.exit_code == 2 and "does not hold a servocon result table" in plotted.stderr
+
+
+def test_csv_comments_must_be_single_lines(tmp_path):
+    from servocon.io import write_csv
+
+    with pytest.raises(ValueError, match="single lines"):
+        write_csv(tmp_path / "x.csv", ["t"], np.zeros((1, 1)), comments=["a\nb"])
+    assert list(tmp_path.iterdir()) == []

@@ -61,7 +61,10 @@ def _check_outputs(out: str | None, plot: str | None) -> None:
     from servocon.output_paths import check_output_path
 
     if out is not None:
+        from servocon.result_files import check_format_available
+
         check_output_path(out, "table", option="--out")
+        check_format_available(out)  # .nc and .parquet need the servocon[files] extra
     if plot is not None:
         check_output_path(plot, "figure", option="--plot")
 

@@ -33,7 +33,7 @@ import numpy as np
 from servocon.exceptions import OptionError
 from servocon.io import _atomic_file, _new_file_mode, scratch_directory, write_csv
 
-__all__ = ["FORMATS", "SavedTable", "flat_provenance", "read_table", "write_table"]
+__all__ = ["FORMATS", "SavedTable", "check_format_available", "flat_provenance", "read_table", "write_table"]
 
 #: Extension -> what the file is.
 FORMATS = {
@@ -126,6 +126,18 @@ def _need(module: str, suffix: str):
             f"writing and reading {suffix} files needs the Python package '{module}', which is not installed: "
             f"pip install 'servocon[files]' (or pip install {module}), or choose a .csv or .mat file."
         ) from exc
+
+
+#: The packages each format needs beyond servocon's core dependencies.
+_PACKAGES = {".nc": "xarray", ".parquet": "pyarrow.parquet"}
+
+
+def check_format_available(path) -> None:
+    """Refuse, before any work, a table format whose library is not installed (an OptionError naming the
+    ``servocon[files]`` extra)."""
+    suffix = _suffix(path)
+    if suffix in _PACKAGES:
+        _need(_PACKAGES[suffix], suffix)
 
 
 def write_table(
