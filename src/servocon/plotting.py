@@ -270,7 +270,8 @@ def _draw_errors(ax, results, n_out: int) -> None:
                 label=str(name) if i == 0 else f"_{name}{i}",
             )
     if n_out > 1 and ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize="small", frameon=False)
+        # Many outputs (serial-arm n = 10 has 9): a smaller legend in columns, so that the curves stay visible.
+        ax.legend(fontsize="small" if n_out <= 4 else "x-small", ncols=1 if n_out <= 4 else 3, frameon=False)
 
 
 def _legend(fig, first, results, labels, result) -> None:
