@@ -21,13 +21,12 @@ app = typer.Typer(
     rich_markup_mode=None,
 )
 
+MODEL_HELP = "Name of a built-in model (see `servocon models`)."
 SetOption = Annotated[
     list[str] | None,
     typer.Option("--set", metavar="NAME=VALUE", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
 ]
-ModelArgument = Annotated[
-    str, typer.Argument(metavar="MODEL", help="Name of a built-in model (see `servocon models`).", show_default=False)
-]
+ModelArgument = Annotated[str, typer.Argument(metavar="MODEL", help=MODEL_HELP, show_default=False)]
 # Flags show no type column ("<bool>"): an empty metavar.
 FLAG = {"metavar": ""}
 
