@@ -273,6 +273,11 @@ def show(
         typer.echo(f"figure written to {plot}")
 
 
+from servocon.cli_track import track_command  # noqa: E402 (the command needs the helpers above)
+
+app.command("track")(reporting_errors(track_command))
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app(prog_name="servocon")
 
