@@ -15,7 +15,7 @@ from servocon.models import available_models
 from servocon.result import NOISE_FRACTION, Result, SolverStats
 
 runner = CliRunner()
-COMMANDS = ["models", "analyze", "solve", "export-c", "show"]
+COMMANDS = ["models", "analyze", "solve", "export-c", "show", "track"]
 
 
 def help_text(*command: str) -> str:

@@ -7,11 +7,27 @@ import warnings
 from typing import Annotated
 
 import typer
+from typer.core import TyperGroup
 
 from servocon import cli_errors
 from servocon.cli_errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, reporting_errors
 
+
+class _PlainHelpGroup(TyperGroup):
+    """The command group whose options without a metavar show their name (``--poles POLES``) and flags
+    nothing, instead of typer's type tags (``<list[str]>``, ``<bool>``), in every command's help."""
+
+    def get_command(self, ctx, cmd_name):
+        command = super().get_command(ctx, cmd_name)
+        for param in getattr(command, "params", ()):
+            if param.param_type_name == "option" and param.metavar is None:
+                flag = getattr(param, "is_flag", False) or param.secondary_opts
+                param.metavar = "" if flag else max(param.opts, key=len).lstrip("-").replace("-", "_").upper()
+        return command
+
+
 app = typer.Typer(
+    cls=_PlainHelpGroup,
     help="Inverse dynamics of underactuated mechanical systems with servo-constraints.",
     epilog=EXIT_CODES_HELP,
     no_args_is_help=True,
