@@ -27,7 +27,7 @@ def help_text(*command: str) -> str:
 @pytest.mark.parametrize("command", COMMANDS)
 def test_help_has_no_type_tags(command):
     text = help_text(command)
-    for tag in ("<bool>", "<list[str]>", "<float>", "<str>]"):
+    for tag in ("<bool>", "<list[str]>", "<float>", "<str>", "<int>"):
         assert tag not in text, f"{command} --help shows {tag}"
 
 

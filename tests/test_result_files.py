@@ -74,6 +74,7 @@ def test_csv_carries_units_and_provenance_in_comment_lines(tmp_path, result):
     frame = pd.read_csv(path, comment="#")
     assert list(frame.columns) == result.columns
     assert_array_equal(frame.to_numpy(), result.as_array())
+    assert result.to_dataframe().attrs["units"] == UNITS
     assert_array_equal(np.loadtxt(path, delimiter=",", skiprows=1), result.as_array())
 
 

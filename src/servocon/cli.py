@@ -14,8 +14,9 @@ from servocon.cli_errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, repor
 
 
 class _PlainHelpGroup(TyperGroup):
-    """The command group whose options without a metavar show their name (``--poles POLES``) and flags
-    nothing, instead of typer's type tags (``<list[str]>``, ``<bool>``), in every command's help."""
+    """The command group whose options without a metavar show their name (``--poles POLES``), flags and
+    arguments nothing, instead of typer's type tags (``<list[str]>``, ``<bool>``, ``<str>``), in every
+    command's help."""
 
     def get_command(self, ctx, cmd_name):
         command = super().get_command(ctx, cmd_name)
@@ -23,6 +24,9 @@ class _PlainHelpGroup(TyperGroup):
             if param.param_type_name == "option" and param.metavar is None:
                 flag = getattr(param, "is_flag", False) or param.secondary_opts
                 param.metavar = "" if flag else max(param.opts, key=len).lstrip("-").replace("-", "_").upper()
+            elif param.param_type_name == "argument":
+                # Typer prints "MODEL <str>" for arguments whatever their metavar: the name says enough.
+                param.display_type_rich = lambda ctx: None
         return command
 
 

@@ -61,10 +61,12 @@ class Result:
         return np.column_stack([self.t, self.q, self.v, self.u, self.y])
 
     def to_dataframe(self):
-        """A pandas DataFrame with the columns of :attr:`columns`."""
+        """A pandas DataFrame with the columns of :attr:`columns`; ``frame.attrs["units"]`` holds their units."""
         import pandas as pd
 
-        return pd.DataFrame(self.as_array(), columns=self.columns)
+        frame = pd.DataFrame(self.as_array(), columns=self.columns)
+        frame.attrs["units"] = dict(self.units)
+        return frame
 
     def to_csv(self, path) -> None:
         """Write the table to ``path`` as CSV whatever its extension, atomically (a partial file never appears);
