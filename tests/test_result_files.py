@@ -62,6 +62,19 @@ def test_netcdf_round_trips_through_xarray_with_units_and_provenance(tmp_path, r
     assert os.listdir(tmp_path) == ["result.nc"]
 
 
+def test_netcdf3_through_scipy_where_no_netcdf4_library_is_installed(tmp_path, result, monkeypatch):
+    xr = pytest.importorskip("xarray")
+    monkeypatch.setattr("servocon.result_files._netcdf_engine", lambda: "scipy")
+    path = tmp_path / "result.nc"
+    result.save(path)
+    assert path.read_bytes()[:3] == b"CDF"  # the classic netCDF format
+    with xr.open_dataset(path, engine="scipy") as dataset:
+        for name, column in columns_of(result).items():
+            assert_array_equal(dataset[name].values, column)
+            assert dataset[name].attrs["units"] == UNITS[name]
+        assert dataset.attrs["model"] == "crane2d"
+
+
 def test_csv_carries_units_and_provenance_in_comment_lines(tmp_path, result):
     pd = pytest.importorskip("pandas")
     path = tmp_path / "result.csv"

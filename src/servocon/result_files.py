@@ -288,7 +288,8 @@ def _write_netcdf(path, columns, values, units, provenance) -> None:
     time = values[:, columns.index("t")] if "t" in columns else np.arange(len(values), dtype=float)
     data = {c: ("t", values[:, j], {"units": units[c]}) for j, c in enumerate(columns) if c != "t"}
     dataset = xr.Dataset(data, coords={"t": ("t", time, {"units": units.get("t", "s")})})
-    dataset.attrs = {key: value for key, value in flat_provenance(provenance).items()}
+    # Attribute names of word characters and dots, as every netCDF library (netCDF-3 included) accepts them.
+    dataset.attrs = {re.sub(r"[^\w.]", "_", key): value for key, value in flat_provenance(provenance).items()}
     # netCDF libraries write to a path: write into a scratch directory next to the target, then rename.
     with scratch_directory(target.parent) as scratch:
         temporary = scratch / target.name
