@@ -11,8 +11,9 @@ from typer.testing import CliRunner
 
 import servocon
 from servocon.cli import app
+from servocon.display import NOISE_FRACTION
 from servocon.models import available_models
-from servocon.result import NOISE_FRACTION, Result, SolverStats
+from servocon.result import Result, SolverStats
 
 runner = CliRunner()
 COMMANDS = ["models", "analyze", "solve", "export-c", "show", "track"]
@@ -101,6 +102,12 @@ def test_summary_says_that_compiled_runs_do_not_count_newton_iterations():
     assert "Newton iterations not counted by the compiled loop, Jacobian evaluations 2" in repr(compiled)
     python = _result(1.0, 1.0, {}, SolverStats(steps=2, newton_iterations=0))
     assert "Newton iterations 0" in repr(python)  # a count that was made is printed, zero or not
+
+
+def test_analysis_summary_prints_rounding_noise_as_zero():
+    text = str(servocon.load("crane2d").analyze())
+    (line,) = [line for line in text.splitlines() if line.startswith("linearised at rest")]
+    assert line.split()[-3:] == ["5,", "1.5,", "0"]  # theta at rest came out as -1.3e-82
 
 
 def test_html_tables_for_jupyter():

@@ -135,7 +135,7 @@ class Analysis:
 
     def _repr_html_(self) -> str:
         """The rows of ``str()`` as an HTML table, for Jupyter."""
-        from servocon.html_tables import html_table
+        from servocon.display import html_table
 
         return html_table("Analysis", [*self._rows(), *(("warning", w) for w in self.warnings)])
 
@@ -158,11 +158,20 @@ class Analysis:
             ("zero-dynamics eigenvalues", eig),
             (
                 "linearised at rest at q",
-                "-" if self.rest_configuration is None else ", ".join(f"{x:.6g}" for x in self.rest_configuration),
+                "-" if self.rest_configuration is None else ", ".join(f"{x:.6g}" for x in _rest_shown(self)),
             ),
             ("certain", "yes" if self.certain else "NO: " + "; ".join(self.uncertainty)),
         ]
         return rows
+
+
+def _rest_shown(analysis: Analysis) -> list[float]:
+    """The rest configuration without rounding noise relative to its largest entry (crane2d's theta came out
+    as -1.3e-82)."""
+    from servocon.display import without_noise
+
+    q = analysis.rest_configuration
+    return list(without_noise(q, max((abs(x) for x in q), default=0.0)))
 
 
 def _realization(p: int, m: int) -> str:

@@ -360,7 +360,7 @@ class ServoConstraintProblem:
 
     def _repr_html_(self) -> str:
         """Coordinates, inputs, outputs and parameters with their units, as HTML tables for Jupyter."""
-        from servocon.html_tables import html_table
+        from servocon.display import html_table
         from servocon.units import model_units, with_unit
 
         units = model_units(self)

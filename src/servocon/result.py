@@ -127,7 +127,7 @@ class Result:
 
     def _repr_html_(self) -> str:
         """A small HTML table for Jupyter: the run, the final values with units, the residuals."""
-        from servocon.html_tables import html_table
+        from servocon.display import html_table
 
         p = self.provenance
         run = [
@@ -149,20 +149,13 @@ class Result:
         return f"{name} [{unit}]" if unit else name
 
 
-# Final values below this fraction of their column's largest magnitude are rounding noise (a few units in the
-# last place of the scale, or a denormal such as 4.94e-324 left by a decaying swing) and are printed as 0.
-NOISE_FRACTION = 1e-14
-# Magnitudes below this are printed as 0 even in a column that is zero throughout.
-NOISE_FLOOR = 1e-300
-
-
 def _final_values(table: np.ndarray) -> np.ndarray:
-    """The last row of ``table`` (rows x columns) with rounding noise relative to each column set to 0."""
+    """The last row of ``table`` (rows x columns) with rounding noise relative to each column's largest
+    magnitude set to 0 (:func:`servocon.display.without_noise`)."""
+    from servocon.display import without_noise
+
     table = np.asarray(table, dtype=float).reshape(len(table), -1)
-    final = table[-1].copy()
-    scale = np.max(np.abs(table), axis=0)
-    final[(np.abs(final) <= NOISE_FRACTION * scale) | (np.abs(final) < NOISE_FLOOR)] = 0.0
-    return final
+    return without_noise(table[-1], np.max(np.abs(table), axis=0))
 
 
 def _named_values(names, table) -> str:
