@@ -41,7 +41,7 @@ app = typer.Typer(
     rich_markup_mode=None,
 )
 
-MODEL_HELP = "Name of a built-in model (see `servocon models`)."
+MODEL_HELP = "Built-in model name (see `servocon models`) or model file (.yaml, .yml, .toml; see docs/model-files.md)."
 SetOption = Annotated[
     list[str] | None,
     typer.Option("--set", metavar="NAME=VALUE", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
@@ -129,10 +129,28 @@ def main_options(
 
 @app.command()
 @reporting_errors
-def models() -> None:
-    """List the built-in models."""
+def models(
+    describe: Annotated[
+        str | None,
+        typer.Option(
+            "--describe",
+            metavar="NAME",
+            help="Describe one model (built-in name or model file): its parameters with units, defaults and "
+            "bounds, its coordinates, inputs and outputs.",
+        ),
+    ] = None,
+    set_: SetOption = None,
+) -> None:
+    """List the built-in models, or describe one."""
     from servocon.models import available_models
 
+    if set_ and describe is None:
+        _fail("--set applies to a described model: servocon models --describe NAME --set NAME=VALUE.")
+    if describe is not None:
+        from servocon.models.describe import describe as describe_model
+
+        typer.echo(describe_model(describe, **_parse_settings(set_)))
+        return
     entries = available_models()
     width = max(len(n) for n in entries)
     for name, description in entries.items():
