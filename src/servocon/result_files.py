@@ -340,12 +340,13 @@ def describe(saved: SavedTable) -> str:
     if t is not None and len(t):
         lines.append(f"time span: {t[0]:.6g} s to {t[-1]:.6g} s")
     width = max(len(c) for c in saved.columns)
+    units = {name: f"[{saved.units.get(name, '') or '-'}]" for name in saved.columns}
+    unit_width = max(len(u) for u in units.values())
     lines.append("columns:")
     for j, name in enumerate(saved.columns):
         column = saved.values[:, j]
-        unit = saved.units.get(name, "") or "-"
         span = f"{np.min(column):.6g} .. {np.max(column):.6g}" if len(column) else "empty"
-        lines.append(f"  {name:<{width}}  [{unit}]  {span}")
+        lines.append(f"  {name:<{width}}  {units[name]:<{unit_width}}  {span}")
     flat = flat_provenance(saved.provenance)
     if flat:
         lines.append("provenance:")
