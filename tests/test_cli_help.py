@@ -25,9 +25,9 @@ def help_text(*command: str) -> str:
     return outcome.stdout
 
 
-@pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.parametrize("command", [None, *COMMANDS])
 def test_help_has_no_type_tags(command):
-    text = help_text(command)
+    text = help_text(*([command] if command else []))
     for tag in ("<bool>", "<list[str]>", "<float>", "<str>", "<int>"):
         assert tag not in text, f"{command} --help shows {tag}"
 

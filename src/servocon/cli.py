@@ -47,8 +47,6 @@ SetOption = Annotated[
     typer.Option("--set", metavar="NAME=VALUE", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
 ]
 ModelArgument = Annotated[str, typer.Argument(metavar="MODEL", help=MODEL_HELP, show_default=False)]
-# Flags show no type column ("<bool>"): an empty metavar.
-FLAG = {"metavar": ""}
 
 
 def _fail(message: str) -> None:
@@ -117,11 +115,11 @@ def installed_version() -> str:
 @app.callback()
 def main_options(
     debug: Annotated[
-        bool, typer.Option("--debug", help="On an error, print the full traceback instead of one line.", **FLAG)
+        bool, typer.Option("--debug", help="On an error, print the full traceback instead of one line.")
     ] = False,
     version: Annotated[
         bool | None,
-        typer.Option("--version", help="Print the version and exit.", callback=_print_version, is_eager=True, **FLAG),
+        typer.Option("--version", help="Print the version and exit.", callback=_print_version, is_eager=True),
     ] = None,
 ) -> None:
     cli_errors.settings.debug = debug
@@ -162,7 +160,7 @@ def models(
 def analyze(
     model: ModelArgument,
     set_: SetOption = None,
-    json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.", **FLAG)] = False,
+    json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.")] = False,
 ) -> None:
     """Realization, index, flatness and internal dynamics of a servo-constraint problem."""
     problem = _load(model, set_)
@@ -215,19 +213,16 @@ def solve(
         ),
     ] = None,
     progress: Annotated[
-        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.", **FLAG)
+        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
     ] = None,
     strict: Annotated[
         bool,
-        typer.Option(
-            "--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check.", **FLAG
-        ),
+        typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check."),
     ] = False,
     trust_analysis: Annotated[
         bool,
         typer.Option(
             "--trust-analysis",
-            metavar="",
             help="Solve even when the analysis is uncertain (its rank decisions too close to call); only when "
             "the structure is known otherwise.",
         ),
