@@ -127,6 +127,19 @@ class Analysis:
         return json.dumps(self.to_dict(), **kwargs)
 
     def __str__(self) -> str:
+        rows = self._rows()
+        width = max(len(r[0]) for r in rows)
+        lines = [f"{k:<{width}}  {v}" for k, v in rows]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        """The rows of ``str()`` as an HTML table, for Jupyter."""
+        from servocon.display import html_table
+
+        return html_table("Analysis", [*self._rows(), *(("warning", w) for w in self.warnings)])
+
+    def _rows(self) -> list[tuple[str, object]]:
         eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in self.zero_dynamics_eigenvalues) or "-"
         rows = [
             ("model", self.model),
@@ -145,14 +158,20 @@ class Analysis:
             ("zero-dynamics eigenvalues", eig),
             (
                 "linearised at rest at q",
-                "-" if self.rest_configuration is None else ", ".join(f"{x:.6g}" for x in self.rest_configuration),
+                "-" if self.rest_configuration is None else ", ".join(f"{x:.6g}" for x in _rest_shown(self)),
             ),
             ("certain", "yes" if self.certain else "NO: " + "; ".join(self.uncertainty)),
         ]
-        width = max(len(r[0]) for r in rows)
-        lines = [f"{k:<{width}}  {v}" for k, v in rows]
-        lines += [f"warning: {w}" for w in self.warnings]
-        return "\n".join(lines)
+        return rows
+
+
+def _rest_shown(analysis: Analysis) -> list[float]:
+    """The rest configuration without rounding noise relative to its largest entry (crane2d's theta came out
+    as -1.3e-82)."""
+    from servocon.display import without_noise
+
+    q = analysis.rest_configuration
+    return list(without_noise(q, max((abs(x) for x in q), default=0.0)))
 
 
 def _realization(p: int, m: int) -> str:

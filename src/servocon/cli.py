@@ -7,25 +7,66 @@ import warnings
 from typing import Annotated
 
 import typer
+from typer.core import TyperGroup
 
 from servocon import cli_errors
 from servocon.cli_common import check_columns, check_outputs, fail, load_model, parse_settings
 from servocon.cli_errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, reporting_errors
 from servocon.cli_track import track_command
 
+
+class _PlainHelpGroup(TyperGroup):
+    """The command group whose options without a metavar show their name (``--poles POLES``), flags and
+    arguments nothing, instead of typer's type tags (``<list[str]>``, ``<bool>``, ``<str>``), in every
+    command's help."""
+
+    def get_command(self, ctx, cmd_name):
+        command = super().get_command(ctx, cmd_name)
+        for param in getattr(command, "params", ()):
+            if param.param_type_name == "option" and param.metavar is None:
+                flag = getattr(param, "is_flag", False) or param.secondary_opts
+                param.metavar = "" if flag else max(param.opts, key=len).lstrip("-").replace("-", "_").upper()
+            elif param.param_type_name == "argument":
+                # Typer prints "MODEL <str>" for arguments whatever their metavar: the name says enough.
+                param.display_type_rich = lambda ctx: None
+        return command
+
+
 app = typer.Typer(
+    cls=_PlainHelpGroup,
     help="Inverse dynamics of underactuated mechanical systems with servo-constraints.",
     epilog=EXIT_CODES_HELP,
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Plain help text: rich markup would read "[s]" in "Time step [s]" as a style tag and drop it.
+    rich_markup_mode=None,
 )
 
 MODEL_HELP = "Built-in model name (see `servocon models`) or model file (.yaml, .yml, .toml; see docs/model-files.md)."
 SetOption = Annotated[
     list[str] | None,
-    typer.Option("--set", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
+    typer.Option("--set", metavar="NAME=VALUE", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
 ]
+ModelArgument = Annotated[str, typer.Argument(metavar="MODEL", help=MODEL_HELP, show_default=False)]
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"servocon {installed_version()}")
+        raise typer.Exit()
+
+
+def installed_version() -> str:
+    """The version of the installed distribution (importlib.metadata), else the source tree's."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("servocon")
+    except PackageNotFoundError:
+        from servocon.version import __version__
+
+        return __version__
 
 
 @app.callback()
@@ -33,6 +74,10 @@ def main_options(
     debug: Annotated[
         bool, typer.Option("--debug", help="On an error, print the full traceback instead of one line.")
     ] = False,
+    version: Annotated[
+        bool | None,
+        typer.Option("--version", help="Print the version and exit.", callback=_print_version, is_eager=True),
+    ] = None,
 ) -> None:
     cli_errors.settings.debug = debug
 
@@ -70,7 +115,7 @@ def models(
 @app.command()
 @reporting_errors
 def analyze(
-    model: Annotated[str, typer.Argument(help=MODEL_HELP)],
+    model: ModelArgument,
     set_: SetOption = None,
     json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.")] = False,
 ) -> None:
@@ -85,23 +130,45 @@ def analyze(
 @app.command()
 @reporting_errors
 def solve(
-    model: Annotated[str, typer.Argument(help=MODEL_HELP)],
+    model: ModelArgument,
     set_: SetOption = None,
     formulation: Annotated[
         str | None,
         typer.Option(
+            metavar="NAME",
             help="ode (eq. 13) | projection (DAE 15) | coordinates (DAE 18) | index3 (DAE 11) | flat (eq. 21) | "
             "reduced (reduced derivative array) | auto; default: the model's (the paper's DAE 15 for its case "
-            "studies, auto otherwise)."
+            "studies, auto otherwise).",
         ),
     ] = None,
     method: Annotated[
-        str | None, typer.Option(help="euler | bdf2 ... bdf6 | radau; default: euler (flat takes none).")
+        str | None,
+        typer.Option(
+            metavar="NAME",
+            help="euler | bdf2 ... bdf6 | radau | cvodes (SUNDIALS, adaptive; with --formulation ode); default: "
+            "euler (flat takes none).",
+        ),
     ] = None,
-    dt: Annotated[float, typer.Option(help="Time step [s].")] = 1e-3,
-    t_end: Annotated[float | None, typer.Option(help="End time [s]; default: the model's, after the maneuver.")] = None,
-    out: Annotated[str | None, typer.Option("--out", help="Write t, q, q_dot, u, y to this CSV file.")] = None,
-    plot: Annotated[str | None, typer.Option("--plot", help="Save the figure of q, q_dot, u to this file.")] = None,
+    dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = 1e-3,
+    t_end: Annotated[
+        float | None,
+        typer.Option(metavar="SECONDS", help="End time [s]; default: the model's, after the maneuver."),
+    ] = None,
+    out: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            metavar="FILE",
+            help="Write t, q, q_dot, u, y with units and provenance; the format by extension: .csv, .mat "
+            "(MATLAB), .nc (netCDF), .parquet.",
+        ),
+    ] = None,
+    plot: Annotated[
+        str | None,
+        typer.Option(
+            "--plot", metavar="FILE", help="Save the figure of q, q_dot, u, y to this file (.png, .pdf, .svg, ...)."
+        ),
+    ] = None,
     progress: Annotated[
         bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
     ] = None,
@@ -128,11 +195,11 @@ def solve(
         formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress, trust_analysis=trust_analysis
     )
     if out is not None:
-        result.to_csv(out)
+        result.save(out)
     if plot is not None:
         from servocon.io import save_figure_atomic
 
-        save_figure_atomic(result.plot(), plot, dpi=120)
+        save_figure_atomic(result.plot(managed=False), plot, dpi=120)
     typer.echo(repr(result))
     for path, what in ((out, "table"), (plot, "figure")):
         if path is not None:
@@ -146,12 +213,14 @@ def solve(
 @app.command("export-c")
 @reporting_errors
 def export_c(
-    model: Annotated[str, typer.Argument(help=MODEL_HELP)],
-    out: Annotated[str, typer.Option("-o", "--out", help="Directory for the C files.")],
+    model: ModelArgument,
+    out: Annotated[str, typer.Option("-o", "--out", metavar="DIRECTORY", help="Directory for the C files.")],
     set_: SetOption = None,
-    formulation: Annotated[str, typer.Option(help="projection (scheme 19) | coordinates (scheme 20).")] = "projection",
-    dt: Annotated[float, typer.Option(help="Time step [s].")] = 1e-3,
-    t_end: Annotated[float | None, typer.Option(help="End time of the harness's run [s].")] = None,
+    formulation: Annotated[
+        str, typer.Option(metavar="NAME", help="projection (scheme 19) | coordinates (scheme 20).")
+    ] = "projection",
+    dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = 1e-3,
+    t_end: Annotated[float | None, typer.Option(metavar="SECONDS", help="End time of the harness's run [s].")] = None,
 ) -> None:
     """Write a dependency-free C step function (state, time -> next state, input) and a test harness."""
     from servocon.export import export_c as export
@@ -189,6 +258,36 @@ def reproduce(
     if strict and not reproduction.ok:
         typer.echo("servocon: error: the reproduction disagrees with the paper; see the report.", err=True)
         raise typer.Exit(code=EXIT_VERIFICATION_FAILED)
+
+
+@app.command()
+@reporting_errors
+def show(
+    file: Annotated[
+        str,
+        typer.Argument(
+            metavar="FILE",
+            help="A result written by `servocon solve --out` (.csv, .mat, .nc, .parquet).",
+            show_default=False,
+        ),
+    ],
+    plot: Annotated[
+        str | None, typer.Option("--plot", metavar="FIGURE", help="Also plot the saved result to this file.")
+    ] = None,
+) -> None:
+    """Print the summary of a saved result: columns with units and ranges, time span, provenance."""
+    from servocon.result_files import describe, read_table
+
+    if plot is not None:
+        check_outputs(None, plot)
+    saved = read_table(file)
+    typer.echo(describe(saved))
+    if plot is not None:
+        from servocon.io import save_figure_atomic
+        from servocon.plotting import plot_result
+
+        save_figure_atomic(plot_result(saved.as_plotted(), managed=False), plot, dpi=120)
+        typer.echo(f"figure written to {plot}")
 
 
 app.command("track")(reporting_errors(track_command))

@@ -8,6 +8,7 @@ from functools import cached_property
 import numpy as np
 import sympy as sp
 
+from servocon import options_doc
 from servocon.bounds import check_finite_matrices, check_mass_matrix_scale
 from servocon.compiled import CompiledProblem
 from servocon.derivation import output_terms
@@ -336,19 +337,39 @@ class ServoConstraintProblem:
         return self._starts[key]
 
     def solve(self, **options):
-        """States, velocities and feedforward inputs: see :func:`servocon.solve.solve`."""
         from servocon.solve import solve
 
         return solve(self, **options)
 
     def prepare(self, **options):
-        """A plan of the solve, built once and run with data: see :func:`servocon.solve.prepare`."""
         from servocon.solve import prepare
 
         return prepare(self, **options)
+
+    # help(problem.solve) shows the options of servocon.solve.solve and their documentation, not **options.
+    solve.__doc__ = options_doc.method_doc("solve", "States, velocities and feedforward inputs of this problem.")
+    solve.__signature__ = options_doc.method_signature("solve")
+    prepare.__doc__ = options_doc.method_doc("prepare", "A plan of the solve, built once and run with data.")
+    prepare.__signature__ = options_doc.method_signature("prepare")
 
     def __repr__(self) -> str:
         return (
             f"ServoConstraintProblem({self.name!r}, f={self.n_coordinates}, m={self.n_inputs}, "
             f"outputs={self.output_names}, trajectory={self.trajectory!r})"
         )
+
+    def _repr_html_(self) -> str:
+        """Coordinates, inputs, outputs and parameters with their units, as HTML tables for Jupyter."""
+        from servocon.display import html_table
+        from servocon.units import model_units, with_unit
+
+        units = model_units(self)
+        model = self.model
+        rows = [
+            ("coordinates", ", ".join(with_unit(c, units.get(str(c), "")) for c in model.coordinate_names)),
+            ("inputs", ", ".join(with_unit(u, units.get(str(u), "")) for u in model.input_names)),
+            ("outputs", ", ".join(f"{n} = {e}" for n, e in zip(self.output_names, self.output_function, strict=True))),
+            ("trajectory", repr(self.trajectory)),
+        ]
+        parameters = [(with_unit(name, units.get(name, "")), f"{value:.6g}") for name, value in self.parameters.items()]
+        return html_table(f"ServoConstraintProblem '{self.name}'", rows) + html_table("parameters", parameters)
