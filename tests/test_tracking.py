@@ -259,7 +259,14 @@ def test_tracking_result_has_the_result_interface_metrics_table_and_figure(crane
     result.to_csv(tmp_path / "run.csv")
     fig = result.plot()
     labels = [ax.get_ylabel() for ax in fig.axes if ax.get_visible()]
-    assert labels[:2] == ["x", "z"] and "error x" in labels[2] and "F" in labels
+    assert (
+        labels[:2] == ["x [m]", "z [m]"] and labels[2] == "error x [m]" and "F [N]" in labels and "Mw [N m]" in labels
+    )
+    assert result.units["theta"] == "rad" and result.units["xT_dot"] == "m/s"
+    result.save(tmp_path / "run.mat")
+    from scipy.io import loadmat
+
+    assert np.array_equal(loadmat(tmp_path / "run.mat")["x"].ravel(), result.y[:, 0])
     assert "TrackingResult(crane2d: controller=flat-feedback" in repr(result)
 
 

@@ -90,7 +90,9 @@ def track_command(
     seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
     dt: Annotated[float, typer.Option(help="Step of the feedforward solve, s.")] = 1e-3,
     t_end: Annotated[float | None, typer.Option(help="End of the run, s; default: the model's.")] = None,
-    out: Annotated[str | None, typer.Option("--out", help="Write the closed-loop run to this CSV file.")] = None,
+    out: Annotated[
+        str | None, typer.Option("--out", help="Write the closed-loop run here (.csv, .mat, .nc, .parquet).")
+    ] = None,
     plot: Annotated[str | None, typer.Option("--plot", help="Save the figure (y~ vs y, error, u) here.")] = None,
     progress: Annotated[
         bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
@@ -119,16 +121,11 @@ def track_command(
             typer.echo(f"{name}: not admitted: {reason}")
         typer.echo(table.T.to_string(float_format=lambda x: f"{x:.4g}"))
     if out is not None:
-        results[0].to_csv(out)
+        results[0].save(out)
         typer.echo(f"table written to {out}")
     if plot is not None:
         from servocon.io import save_figure_atomic
+        from servocon.tracking.plot import plot_tracking
 
-        save_figure_atomic(results[0].plot() if len(results) == 1 else _figure(results), plot, dpi=120)
+        save_figure_atomic(plot_tracking(results, managed=False), plot, dpi=120)
         typer.echo(f"figure written to {plot}")
-
-
-def _figure(results):
-    from servocon.tracking.plot import plot_tracking
-
-    return plot_tracking(results)

@@ -87,7 +87,7 @@ def _mark_maneuver_end(ax, provenance: dict) -> None:
         ax.axvline(float(end), color="0.45", linestyle=":", linewidth=0.9, label="_maneuver_end")
 
 
-def _new_figure(figsize, managed: bool) -> Figure:
+def new_figure(figsize, managed: bool) -> Figure:
     """A constrained-layout figure: through pyplot (``plt.show()``, Jupyter) or a bare one outside it."""
     if managed:
         import matplotlib.pyplot as plt
@@ -210,7 +210,7 @@ def plot_result(
         row += math.ceil(len(group) / ncols)
     nrows = row
     if fig is None:
-        fig = _new_figure((PANEL_SIZE[0] * ncols + 0.6, PANEL_SIZE[1] * nrows + FRAME_HEIGHT), managed)
+        fig = new_figure((PANEL_SIZE[0] * ncols + 0.6, PANEL_SIZE[1] * nrows + FRAME_HEIGHT), managed)
     grid = fig.add_gridspec(nrows, ncols)
     bottom = {c: max(r for r, cc, _ in places if cc == c) for c in range(ncols)}
     units = _units(result)
@@ -317,7 +317,7 @@ def plot_residuals(
     ]  # fmt: skip
 
     if fig is None:
-        fig = _new_figure((6.4, 6.5), managed)
+        fig = new_figure((6.4, 6.5), managed)
     axes = fig.subplots(len(levels), 1, sharex=True, squeeze=False)[:, 0]
     for ax, (level, values, ylabel) in zip(axes, levels, strict=True):
         residual = np.abs(_table(values, n, len(outputs), f"{level} residual"))

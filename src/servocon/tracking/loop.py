@@ -21,6 +21,7 @@ from servocon.tracking.jet import OutputJet, jet_scales
 from servocon.tracking.metrics import tracking_metrics
 from servocon.tracking.plant import Plant
 from servocon.tracking.result import TrackingResult
+from servocon.units import column_units
 from servocon.validation import keyword_options
 
 # The closed loop has diverged when a state leaves this many times the feedforward's largest excursion.
@@ -201,6 +202,7 @@ def track(
         times, base.y, base.y_ref, base.v, U, base.output_names, base.input_names, trajectory.t_end, travel
     )
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Result)}
+    fields["units"] = column_units(bound.problem, base.columns)
     return TrackingResult(
         **fields, metrics=metrics, controller=name, u_feedforward=input_interpolant(ff)(times),
         disturbance=bound.disturbance(times), feedforward=ff,

@@ -5,26 +5,27 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-
-def _label(name: str, unit: str | None) -> str:
-    return f"{name} [{unit}]" if unit else name
+from servocon.units import with_unit
 
 
-def plot_tracking(results: Sequence, labels: Sequence[str] | None = None, units=None, title: str | None = None):
+def plot_tracking(
+    results: Sequence, labels: Sequence[str] | None = None, title: str | None = None, managed: bool = True
+):
     """Three rows of panels, one column per output / input: ``y~`` (dashed) and ``y`` of each run, the
-    error ``y~ - y``, and the inputs with the feedforward ``u~`` (dotted).  A dotted vertical line marks the
-    end of the maneuver.  ``units`` maps output and input names to unit strings."""
-    from matplotlib.figure import Figure
+    error ``y~ - y``, and the inputs with the feedforward ``u~`` (dotted); axes in the units of the model.  A
+    dotted vertical line marks the end of the maneuver.  ``managed``: through pyplot (``plt.show()``,
+    Jupyter), else a bare Figure (as :func:`servocon.plotting.plot_result`)."""
+    from servocon.plotting import new_figure
 
     results = list(results)
     labels = list(labels) if labels is not None else [r.controller for r in results]
     if len(labels) != len(results):
         raise ValueError(f"got {len(labels)} labels for {len(results)} runs.")
     first = results[0]
-    units = dict(units or {})
+    units = dict(first.units)
     outputs, inputs = list(first.output_names), list(first.input_names)
     columns = max(len(outputs), len(inputs))
-    fig = Figure(figsize=(4.2 * columns, 7.5), layout="constrained")
+    fig = new_figure((4.2 * columns, 7.5), managed)
     axes = fig.subplots(3, columns, sharex=True, squeeze=False)
     end = first.provenance.get("maneuver_end")
     for j, name in enumerate(outputs):
@@ -33,15 +34,15 @@ def plot_tracking(results: Sequence, labels: Sequence[str] | None = None, units=
         for r, label in zip(results, labels, strict=True):
             ax.plot(r.t, r.y[:, j], lw=1.0, label=label)
             axes[1, j].plot(r.t, r.error[:, j], lw=1.0, label=label)
-        ax.set_ylabel(_label(name, units.get(name)))
-        axes[1, j].set_ylabel(_label(f"error {name}", units.get(name)))
+        ax.set_ylabel(with_unit(name, units.get(name, "")))
+        axes[1, j].set_ylabel(with_unit(f"error {name}", units.get(name, "")))
         axes[1, j].axhline(0.0, color="0.6", lw=0.6)
     for j, name in enumerate(inputs):
         ax = axes[2, j]
         ax.plot(first.t, first.u_feedforward[:, j], ":", color="0.3", lw=1.2, label="feedforward u~")
         for r, label in zip(results, labels, strict=True):
             ax.plot(r.t, r.u[:, j], lw=1.0, label=label)
-        ax.set_ylabel(_label(name, units.get(name)))
+        ax.set_ylabel(with_unit(name, units.get(name, "")))
     for row in range(3):
         for j in range(columns):
             ax = axes[row, j]
