@@ -337,3 +337,50 @@ def test_integral_action_removes_the_steady_error_of_a_wrong_load_mass(crane):
     assert runs[True].metrics["final_error_z"] < 1e-6
     assert "integral action" in runs[True].provenance["error_dynamics"]
     assert len(error_dynamics(4, bandwidth=10.0, integral=True).poles) == 5
+
+
+def test_a_model_written_by_the_user_gets_the_requested_error_dynamics():
+    """A single elastic joint (motor inertia Jm driving a link through a spring c, gravity on the link; output
+    the link angle): tangential, flat with r = 4, never seen by the controllers before."""
+    import sympy as sp
+
+    from servocon.model import make_symbols
+
+    (qm, ql), (vm, vl) = make_symbols(["qm", "ql"])
+    Jm, Jl, c, mgl, T = sp.symbols("Jm Jl c mgl T", real=True)
+    model = servocon.MechanicalModel.from_lagrangian(
+        [qm, ql], [vm, vl], [T],
+        kinetic_energy=(Jm * vm**2 + Jl * vl**2) / 2,
+        potential_energy=c * (qm - ql) ** 2 / 2 - mgl * sp.cos(ql),
+        input_forces=[T, 0],
+        parameters={"Jm": 0.5, "Jl": 1.0, "c": 50.0, "mgl": 2.0},
+        name="elastic-joint",
+    )  # fmt: skip
+    problem = servocon.ServoConstraintProblem(model, [ql], servocon.RestToRest([0.0], [1.0], duration=2.0))
+    analysis = problem.analyze()
+    assert (analysis.realization, analysis.flat, analysis.flatness_order) == ("tangential", True, 4)
+    poles = [-4.0, -5.0, -6.0, -7.0]
+    offset = servocon.track(problem, controller="flat-feedback", poles=poles, plant={"offset": {"ql": 0.02}}, t_end=2.0)
+    nominal = servocon.track(problem, controller="flat-feedback", poles=poles, t_end=2.0)
+    fitted = fitted_characteristic_polynomial(offset.t, offset.error[:, 0] - nominal.error[:, 0], 4, 0.02)
+    # The model is nonlinear (cos ql) but the law linearizes it exactly: the fitted polynomial is the requested one.
+    assert np.allclose(fitted, requested_polynomial(poles), rtol=0.05), fitted
+
+
+def test_track_command_takes_a_model_file(tmp_path):
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from servocon.cli import app
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "models" / "cart_pendulum.yaml"
+    out = tmp_path / "run.nc"
+    args = ["track", str(path), "--offset", "x=0.02", "--t-end", "2", "--no-progress", "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "TrackingResult(cart-pendulum: controller=computed-input" in result.output
+    import xarray
+
+    with xarray.open_dataset(out) as saved:
+        assert saved["x"].attrs["units"] == "m" and saved["t"].values[-1] == pytest.approx(2.0)
