@@ -369,3 +369,15 @@ def test_exact_path_rejects_a_singular_transfer_matrix():
     B, C = np.eye(3)[:, :2], np.eye(3)[[2, 1]]
     with pytest.raises(RealizationError, match="singular"):
         linear_problem(M, D, K, B, C).analyze()
+
+
+def test_infinite_eigenvalues_made_finite_by_rounding_are_not_zeros():
+    """A random 5-dof, 2-input system (seed 5) whose pencil gave two eigenvalues of +-6.9e7, infinite ones that
+    rounding made finite, beside the six zeros of magnitude <= 2: the numeric path keeps the six."""
+    matrices = random_system(5, 5, 2, False, "proportional")
+    problem = linear_problem(*matrices)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        numeric = analyze(problem, exact=False)
+    assert numeric.internal_dynamics_dim == 6 and len(numeric.zero_dynamics_eigenvalues) == 6
+    assert_zeros_match(numeric.zero_dynamics_eigenvalues, transfer_reference(*matrices).zero_polynomial, 1e-6)

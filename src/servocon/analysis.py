@@ -174,6 +174,25 @@ def _rest_shown(analysis: Analysis) -> list[float]:
     return list(without_noise(q, max((abs(x) for x in q), default=0.0)))
 
 
+# An eigenvalue of the pencil this many times larger than every other is an infinite one that rounding made
+# finite (beta ~ 1e-8 alpha instead of 0): seen at 6.9e7 beside zeros of magnitude <= 2 on a random 5-dof system.
+SPURIOUS_EIGENVALUE_GAP = 1e4
+
+
+def _without_spurious_infinite(eigenvalues: np.ndarray, free: int) -> np.ndarray:
+    """The ``free`` eigenvalues of smallest magnitude where the pencil gave more and the surplus lies beyond
+    :data:`SPURIOUS_EIGENVALUE_GAP` times the rest (infinite eigenvalues perturbed by rounding); unchanged
+    otherwise (the analysis then notes the mismatch)."""
+    if free < 0 or eigenvalues.size <= free:
+        return eigenvalues
+    ordered = eigenvalues[np.argsort(np.abs(eigenvalues))]
+    kept, dropped = ordered[:free], ordered[free:]
+    largest_kept = float(np.max(np.abs(kept))) if kept.size else 1.0
+    if float(np.min(np.abs(dropped))) > SPURIOUS_EIGENVALUE_GAP * max(largest_kept, 1.0):
+        return kept
+    return eigenvalues
+
+
 def _realization(p: int, m: int) -> str:
     if p == m:
         return "orthogonal"
@@ -331,6 +350,7 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
         if not flat:
             notes.append(eig_note)
     else:
+        eigenvalues = _without_spurious_infinite(eigenvalues, free)
         stability = _classify(eigenvalues) if not flat else "none"
         if eigenvalues.size != free:
             notes.append(

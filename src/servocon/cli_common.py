@@ -10,16 +10,17 @@ def fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
-def parse_settings(settings: list[str] | None) -> dict[str, float]:
+def parse_settings(settings: list[str] | None, option: str = "--set") -> dict[str, float]:
+    """``NAME=VALUE`` items of a repeatable ``option`` as ``{name: value}``; a usage error otherwise."""
     values: dict[str, float] = {}
     for item in settings or []:
         name, sep, value = item.partition("=")
         if not sep or not name.strip():
-            fail(f"--set expects NAME=VALUE, got '{item}'.")
+            fail(f"{option} expects NAME=VALUE, got '{item}'.")
         try:
             values[name.strip()] = float(value)
         except ValueError:
-            fail(f"--set {name.strip()}: '{value}' is not a number.")
+            fail(f"{option} {name.strip()}: '{value}' is not a number.")
     return values
 
 

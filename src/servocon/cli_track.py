@@ -17,21 +17,6 @@ ControllerOption = Annotated[
 ]
 
 
-def _pairs(items: list[str] | None, option: str) -> dict[str, float]:
-    from servocon.cli_common import fail
-
-    values: dict[str, float] = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip():
-            fail(f"{option} expects NAME=VALUE, got '{item}'.")
-        try:
-            values[name.strip()] = float(value)
-        except ValueError:
-            fail(f"{option} {name.strip()}: '{value}' is not a number.")
-    return values
-
-
 def _poles(text: str | None) -> list[complex] | None:
     from servocon.cli_common import fail
 
@@ -99,7 +84,7 @@ def track_command(
     ] = None,
 ) -> None:
     """Close the loop: feedforward plus feedback on a (perturbed) plant; print the tracking metrics."""
-    from servocon.cli_common import check_outputs, load_model
+    from servocon.cli_common import check_outputs, load_model, parse_settings
     from servocon.tracking import Plant
     from servocon.tracking.compare import compare
     from servocon.tracking.loop import track
@@ -107,8 +92,8 @@ def track_command(
     check_outputs(out, plot)
     problem = load_model(model, set_)
     the_plant = Plant(
-        parameters=_pairs(plant, "--plant"), offset=_pairs(offset, "--offset"), disturbances=tuple(_steps(step)),
-        noise=noise, seed=seed,
+        parameters=parse_settings(plant, "--plant"), offset=parse_settings(offset, "--offset"),
+        disturbances=tuple(_steps(step)), noise=noise, seed=seed,
     )  # fmt: skip
     options = dict(plant=the_plant, poles=_poles(poles), bandwidth=bandwidth, rate=rate, dt=dt, t_end=t_end)
     names = controller or ["auto"]
