@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import CubicSpline
-from scipy.signal import butter, sosfiltfilt
 
 from servocon.exceptions import OptionError
 
@@ -60,6 +59,8 @@ class BandLimitedNoise:
     input: str | None = None
 
     def signal(self, problem, t0: float, t_end: float, rng: np.random.Generator):
+        from scipy.signal import butter, sosfiltfilt  # 1.7 s to import: only where band-limited noise is asked for
+
         if not (self.bandwidth > 0 and np.isfinite(self.bandwidth)):
             raise OptionError(f"BandLimitedNoise bandwidth = {self.bandwidth!r} Hz: give a positive rate.")
         j, m = _input_index(problem, self.input), problem.n_inputs
