@@ -10,7 +10,15 @@ import typer
 from typer.core import TyperGroup
 
 from servocon import cli_errors
-from servocon.cli_common import check_columns, check_outputs, fail, load_model, parse_settings
+from servocon.cli_common import (
+    ModelArgument,
+    SetOption,
+    check_columns,
+    check_outputs,
+    fail,
+    load_model,
+    parse_settings,
+)
 from servocon.cli_errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, reporting_errors
 from servocon.cli_track import track_command
 
@@ -42,13 +50,6 @@ app = typer.Typer(
     # Plain help text: rich markup would read "[s]" in "Time step [s]" as a style tag and drop it.
     rich_markup_mode=None,
 )
-
-MODEL_HELP = "Built-in model name (see `servocon models`) or model file (.yaml, .yml, .toml; see docs/model-files.md)."
-SetOption = Annotated[
-    list[str] | None,
-    typer.Option("--set", metavar="NAME=VALUE", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
-]
-ModelArgument = Annotated[str, typer.Argument(metavar="MODEL", help=MODEL_HELP, show_default=False)]
 
 
 def _print_version(value: bool) -> None:

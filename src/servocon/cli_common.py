@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import typer
+
+MODEL_HELP = "Built-in model name (see `servocon models`) or model file (.yaml, .yml, .toml; see docs/model-files.md)."
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", metavar="NAME=VALUE", help="Override a model parameter, NAME=VALUE (SI units); repeatable."),
+]
+ModelArgument = Annotated[str, typer.Argument(metavar="MODEL", help=MODEL_HELP, show_default=False)]
 
 
 def fail(message: str) -> None:

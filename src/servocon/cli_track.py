@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from servocon.cli_common import ModelArgument, SetOption
+
 ControllerOption = Annotated[
     list[str] | None,
     typer.Option(
@@ -47,38 +49,50 @@ def _steps(items: list[str] | None) -> list:
 
 
 def track_command(
-    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`) or a model file.")],
-    set_: Annotated[
-        list[str] | None, typer.Option("--set", help="Override a parameter of the model, NAME=VALUE; repeatable.")
-    ] = None,
+    model: ModelArgument,
+    set_: SetOption = None,
     plant: Annotated[
         list[str] | None,
-        typer.Option("--plant", help="A parameter of the plant that differs from the model, NAME=VALUE."),
+        typer.Option(
+            "--plant", metavar="NAME=VALUE", help="A parameter of the plant that differs from the model; repeatable."
+        ),
     ] = None,
     controller: ControllerOption = None,
     poles: Annotated[
-        str | None, typer.Option(help="Closed-loop poles of the error dynamics, comma-separated, 1/s.")
+        str | None,
+        typer.Option(
+            metavar="P1,P2,...", help="Closed-loop poles of the error dynamics [1/s], e.g. -3,-4,-2+1j,-2-1j."
+        ),
     ] = None,
     bandwidth: Annotated[
-        float | None, typer.Option(help="A multiple pole at -BANDWIDTH instead of --poles, 1/s.")
+        float | None, typer.Option(help="A multiple pole at -BANDWIDTH [1/s] instead of --poles.")
     ] = None,
-    rate: Annotated[float | None, typer.Option(help="Sample rate of the controller, Hz (input held).")] = None,
+    rate: Annotated[
+        float | None, typer.Option(metavar="HZ", help="Sample rate of the controller [Hz], input held.")
+    ] = None,
     offset: Annotated[
-        list[str] | None, typer.Option("--offset", help="Initial offset of the plant, COORD=VALUE (or COORD_dot).")
+        list[str] | None,
+        typer.Option(
+            "--offset", metavar="STATE=VALUE", help="Initial offset of the plant (a coordinate or COORD_dot)."
+        ),
     ] = None,
     noise: Annotated[
-        float, typer.Option(help="Standard deviation of the measurement noise on every state, SI units.")
+        float,
+        typer.Option(metavar="SIGMA", help="Standard deviation of the measurement noise on every state, SI units."),
     ] = 0.0,
     step: Annotated[
-        list[str] | None, typer.Option("--step", help="Input disturbance step, INPUT=MAGNITUDE[@TIME s].")
+        list[str] | None,
+        typer.Option("--step", metavar="INPUT=VALUE[@T]", help="A step disturbance on an input from T [s] on."),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
-    dt: Annotated[float, typer.Option(help="Step of the feedforward solve, s.")] = 1e-3,
-    t_end: Annotated[float | None, typer.Option(help="End of the run, s; default: the model's.")] = None,
+    dt: Annotated[float, typer.Option(help="Step of the feedforward solve [s].")] = 1e-3,
+    t_end: Annotated[float | None, typer.Option(help="End of the run [s]; default: the model's.")] = None,
     out: Annotated[
         str | None, typer.Option("--out", help="Write the closed-loop run here (.csv, .mat, .nc, .parquet).")
     ] = None,
-    plot: Annotated[str | None, typer.Option("--plot", help="Save the figure (y~ vs y, error, u) here.")] = None,
+    plot: Annotated[
+        str | None, typer.Option("--plot", metavar="FIGURE", help="Save the figure (y~ vs y, error, u) here.")
+    ] = None,
     progress: Annotated[
         bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
     ] = None,
