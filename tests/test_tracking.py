@@ -384,3 +384,12 @@ def test_track_command_takes_a_model_file(tmp_path):
 
     with xarray.open_dataset(out) as saved:
         assert saved["x"].attrs["units"] == "m" and saved["t"].values[-1] == pytest.approx(2.0)
+
+
+def test_the_jet_converges_from_a_start_the_prediction_is_far_from():
+    """Two elastic joints, 0.01 rad offset on a motor: the measured jet (the spring twists the links) is far
+    from the predicted rest; the normal equations alone stagnate there at a scaled residual of 2.5e-3."""
+    problem = servocon.load("flexible-joint", n=2)
+    offset = {problem.model.coordinate_names[0]: 0.01}
+    result = servocon.track(problem, controller="flat-feedback", plant={"offset": offset}, t_end=0.1)
+    assert np.all(np.isfinite(result.u)) and result.t[-1] == pytest.approx(0.1)

@@ -67,11 +67,11 @@ def taylor_matrix(blocks: int, size: int, h: float) -> np.ndarray:
     return np.kron(T, np.eye(size))
 
 
-def minimum_norm_step(J: np.ndarray, residual: np.ndarray) -> np.ndarray:
+def minimum_norm_step(J: np.ndarray, residual: np.ndarray, accurate: bool = False) -> np.ndarray:
     """The least-norm ``d`` with ``J d = -residual`` for a ``J`` of full row rank (least squares where the rows
-    are more than the unknowns)."""
+    are more than the unknowns); ``accurate``: by an SVD-based lstsq instead of the normal equations."""
     rows, cols = J.shape
-    if rows > cols:
+    if rows > cols or accurate:
         return np.linalg.lstsq(J, -residual, rcond=None)[0]
     # J J^T squares the condition number, but its rows are scaled to unit norm and the iteration evaluates the
     # residual exactly: an inaccurate step costs an iteration, never accuracy.  A fifth of the cost of a QR.
@@ -126,7 +126,7 @@ class OutputJet:
         stacked), by minimum-norm Gauss-Newton steps from the prediction."""
         p = self.problem.parameter_vector
         w, scales = self.w, self.scales
-        row_scale = None
+        row_scale, last, accurate = None, np.inf, False
         for iteration in range(MAX_ITERATIONS + 1):
             E, J = self.function(w, q, v, reference, self.gains, p)
             if row_scale is None:
@@ -141,7 +141,12 @@ class OutputJet:
                 return
             if iteration == MAX_ITERATIONS:
                 break
-            w = w + scales * minimum_norm_step(row_scale[:, None] * J * scales[None, :], residual)
+            # Normal equations square the condition number: where they stop converging (an ill-conditioned
+            # jet, far from the prediction), the steps are taken by the SVD from then on.
+            size = np.max(np.abs(residual))
+            accurate = accurate or size > 0.5 * last
+            last = size
+            w = w + scales * minimum_norm_step(row_scale[:, None] * J * scales[None, :], residual, accurate)
         raise ConvergenceError(
             f"The output jet at the measured state did not converge at t = {t:.6g} s (scaled residual "
             f"{np.max(np.abs(residual)):.3g} after {iteration} Gauss-Newton steps): the measured state is "
