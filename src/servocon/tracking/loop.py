@@ -167,8 +167,12 @@ def track(
     plant = Plant.coerce(plant)
     if rate is not None and not (np.isfinite(rate) and rate > 0):
         raise OptionError(f"rate = {rate!r}: give the controller's sample rate as a positive number of Hz.")
-    ff = _feedforward(problem, analysis, feedforward, dt, t_end, exact=name == "feedforward")
+    # The feedforward covers the maneuver whatever the run's end: the jet's scales are its magnitudes.
+    ff_end = None if t_end is None else max(float(t_end), problem.trajectory.t_end)
+    ff = _feedforward(problem, analysis, feedforward, dt, ff_end, exact=name == "feedforward")
     t0, t1 = ff.t[0], ff.t[-1] if t_end is None else float(t_end)
+    if t1 > ff.t[-1] + 1e-12:
+        raise OptionError(f"t_end = {t1:g} s is after the end of the given feedforward ({ff.t[-1]:g} s).")
     sampled = rate is not None or name in ("dae", "flat-feedback") or plant.noise not in (0, 0.0, {}) or integral
     interval = (1.0 / rate if rate is not None else dt) if sampled else None
     dynamics = design(name, analysis, problem.trajectory, poles, bandwidth, interval, integral)
