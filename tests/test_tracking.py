@@ -393,3 +393,11 @@ def test_the_jet_converges_from_a_start_the_prediction_is_far_from():
     offset = {problem.model.coordinate_names[0]: 0.01}
     result = servocon.track(problem, controller="flat-feedback", plant={"offset": offset}, t_end=0.1)
     assert np.all(np.isfinite(result.u)) and result.t[-1] == pytest.approx(0.1)
+
+
+def test_a_run_past_its_given_feedforward_is_refused(arm):
+    feedforward = arm.solve(t_end=2.0, progress=False)
+    with pytest.raises(OptionError, match="after the end of the given feedforward"):
+        servocon.track(arm, controller="computed-input", feedforward=feedforward, t_end=3.0)
+    with pytest.raises(OptionError, match="must be a servocon Result"):
+        servocon.track(arm, controller="computed-input", feedforward=np.zeros(3))
