@@ -44,6 +44,7 @@ __all__ = [
     "TrajectoryError",
     "available_models",
     "load",
+    "sweep",
     "track",
     "Plant",
     "__version__",
@@ -52,6 +53,8 @@ __all__ = [
 # The closed loop imports scipy.signal and the controllers: loaded when first used, so ``import servocon``
 # stays light.
 _TRACKING = {"track", "Plant", "Step", "BandLimitedNoise", "TrackingResult"}
+# Sweeps import pandas and the executors: loaded when first used, like the closed loop.
+_SWEEPS = {"sweep"}
 
 
 def __getattr__(name):
@@ -59,4 +62,8 @@ def __getattr__(name):
         import servocon.tracking
 
         return getattr(servocon.tracking, name)
+    if name in _SWEEPS:
+        import servocon.sweeps
+
+        return getattr(servocon.sweeps, name)
     raise AttributeError(f"module 'servocon' has no attribute '{name}'")

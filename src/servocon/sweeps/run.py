@@ -1,0 +1,148 @@
+"""``servocon.sweep``: many servo-constraint problems of one structure, solved through one plan per worker."""
+
+from __future__ import annotations
+
+import sys
+
+from servocon.exceptions import OptionError
+from servocon.sweeps import executors, table, worker
+from servocon.sweeps.metrics import metric_columns, metric_set
+from servocon.sweeps.points import check_names, grid_points, sample_points
+
+# Points per task: enough that a task is many runs through plan.run_many (batches of 32 there) and that the
+# per-task overhead of a Dask scheduler (~1 ms) is small against its ~0.3 s of work; few enough that a sweep
+# of some hundred points still feeds two workers and that an interrupted task loses little.
+CHUNK = 128
+
+
+def sweep(
+    problem,
+    grid: dict | None = None,
+    samples: dict | None = None,
+    count: int | None = None,
+    seed: int = 0,
+    design: str = "lhs",
+    metrics=None,
+    executor=None,
+    workers: int | None = None,
+    chunk_size: int = CHUNK,
+    out=None,
+    progress: bool | None = None,
+    verify: bool = False,
+    **prepare_options,
+):
+    """Solve ``problem`` at every point of a grid or of seeded samples; one row per point.
+
+    Parameters
+    ----------
+    problem : ServoConstraintProblem, str, tuple or callable
+        The problem; a built-in model's name or a model file (``"crane2d"``), ``(name, {parameter: value})``,
+        or a module-level function returning the problem.  Other processes need one of the last three
+        where they are not forked from this one (Dask, spawned processes).
+    grid : dict, optional
+        Names and their values, ``{"kappa": [1/3, 0.5], "s2": np.linspace(0.1, 0.9, 9)}``: every
+        combination (the first name varies slowest).  A name is a model parameter, ``tau`` (the duration of
+        the rest-to-rest maneuver), ``start_<output>`` or ``end_<output>``.
+    samples, count, seed, design : optional
+        Instead of a grid: ``count`` points in the box ``samples`` (names to ``(low, high)``), a Latin
+        hypercube (``design="lhs"``) or uniform draws (``"random"``), reproducible from ``seed``.
+    metrics : list, optional
+        Built-in metric names (:mod:`servocon.sweeps.metrics`) and functions of the Result; default:
+        realization, p, internal_dynamics, peak, final_error (and verified with ``verify``).
+    executor : None, "processes", "serial", concurrent.futures.Executor, dask.distributed.Client or str
+        Where the chunks run: local processes (default, ``workers`` of them, default one per core), this
+        process, the given executor, or a Dask cluster (a Client or a scheduler address).
+    chunk_size : int
+        Points per task (every task is one ``plan.run_many`` of that many points).
+    out : path, optional
+        The table's file (.parquet or .csv), rewritten atomically as chunks finish; when it exists, the sweep
+        resumes from it and computes only its missing points.
+    progress : bool, optional
+        A progress bar over the points (default: on a terminal).
+    verify : bool
+        Check every run independently (slower: each point then builds its Result).
+    **prepare_options
+        Options of ``problem.prepare`` (formulation, method, dt, t_end, compiled, ...).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns: the swept names, the metrics, ``ok``, ``error``, ``solve_time``; one row per point, in point
+        order (index ``point``).  ``attrs["computed"]``: the points computed by this call (the others were
+        read from ``out``).
+    """
+    names, values = _points(grid, samples, count, seed, design)
+    check_chunk(chunk_size)
+    table.check_format(out)
+    chosen = metric_set(metrics, verify)
+    source = _source(problem)
+    base = worker.problem_of(source)
+    check_names(base, names)
+    job = worker.Job(source, dict(prepare_options), tuple(names), chosen, bool(verify), tuple(base.model.input_names))
+    worker.prepared(job)  # the options checked here, once; forked workers inherit the plan
+    columns = metric_columns(chosen, base.model.input_names)
+    rows = table.read_done(out, names, values)
+    done = {int(row["point"]) for row in rows}
+    todo = [(i, [float(v) for v in values[i]]) for i in range(len(values)) if i not in done]
+    chunks = [todo[k : k + chunk_size] for k in range(0, len(todo), chunk_size)]
+    writer = table.PartialWriter(out, names, columns)
+    bar = _bar(progress, len(values), len(done))
+    try:
+        for finished in executors.run_chunks(job, chunks, executor, workers):
+            rows += finished
+            writer.maybe_write(rows)
+            if bar is not None:
+                bar.update(len(finished))
+    finally:
+        if bar is not None:
+            bar.close()
+        if chunks:
+            result = writer.write(rows)  # the partial table of whatever finished, on any way out
+    if not chunks:
+        result = table.frame(rows, names, columns)
+    result = result.set_index("point")
+    result.attrs["computed"] = len(todo)
+    return result
+
+
+def check_chunk(chunk_size) -> None:
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise OptionError(f"chunk_size must be a positive number of points, got {chunk_size!r}.")
+
+
+def _points(grid, samples, count, seed, design):
+    if (grid is None) == (samples is None):
+        raise OptionError("Give either grid={name: values} or samples={name: (low, high)} with count=N.")
+    if grid is not None:
+        if count is not None:
+            raise OptionError("count goes with samples=..., not with grid=... (a grid has all its points).")
+        return grid_points(grid)
+    if count is None:
+        raise OptionError("samples=... needs count=N, the number of points to draw.")
+    return sample_points(samples, count, seed, design)
+
+
+def _source(problem):
+    """What workers build the problem from: the problem, ``(name, overrides)`` or a function."""
+    from servocon.problem import ServoConstraintProblem
+
+    if isinstance(problem, ServoConstraintProblem) or callable(problem):
+        return problem
+    if isinstance(problem, str) or hasattr(problem, "__fspath__"):
+        return (str(problem), {})
+    if isinstance(problem, tuple) and len(problem) == 2 and isinstance(problem[1], dict):
+        return (str(problem[0]), dict(problem[1]))
+    raise OptionError(
+        f"problem must be a ServoConstraintProblem, a model name or file, (name, parameters) or a function "
+        f"returning the problem; got {type(problem).__name__}."
+    )
+
+
+def _bar(enabled, total: int, done: int):
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=done, unit="point", desc="servocon sweep")
