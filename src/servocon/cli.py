@@ -12,6 +12,7 @@ from typer.core import TyperGroup
 from servocon import cli_errors
 from servocon.cli_common import check_columns, check_outputs, fail, load_model, parse_settings
 from servocon.cli_errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, reporting_errors
+from servocon.cli_sweep import sweep_command
 from servocon.cli_track import track_command
 
 
@@ -291,6 +292,7 @@ def show(
 
 
 app.command("track")(reporting_errors(track_command))
+app.command("sweep")(reporting_errors(sweep_command))
 
 
 def main() -> None:  # pragma: no cover - console entry point
