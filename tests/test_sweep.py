@@ -86,6 +86,8 @@ def test_the_same_table_on_one_and_two_processes_threads_and_a_dask_local_cluste
         )
         client = distributed.Client(cluster)
         dask = servocon.sweep("crane2d", executor=client, **options)
+        with pytest.raises(OptionError, match="cannot be sent to other processes"):
+            servocon.sweep(servocon.load("crane2d"), executor=client, **options)  # CasADi functions do not pickle
     finally:
         if client is not None:
             client.close()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+import numpy as np
+
 from servocon.exceptions import OptionError
 from servocon.sweeps import executors, table, worker
 from servocon.sweeps.metrics import metric_columns, metric_set
@@ -13,6 +15,7 @@ from servocon.sweeps.points import check_names, grid_points, sample_points
 # per-task overhead of a Dask scheduler (~1 ms) is small against its ~0.3 s of work; few enough that a sweep
 # of some hundred points still feeds two workers and that an interrupted task loses little.
 CHUNK = 128
+DEFAULT_DT = 1e-3  # the default step of problem.prepare
 
 
 def sweep(
@@ -62,7 +65,9 @@ def sweep(
     verify : bool
         Check every run independently (slower: each point then builds its Result).
     **prepare_options
-        Options of ``problem.prepare`` (formulation, method, dt, t_end, compiled, ...).
+        Options of ``problem.prepare`` (formulation, method, dt, t_end, compiled, ...).  Where ``tau`` is
+        swept and ``t_end`` not given, every point runs to the longest point's default end (its maneuver's
+        end plus half its duration), so that every run stays on the batched machine-code route.
 
     Returns
     -------
@@ -78,7 +83,8 @@ def sweep(
     source = _source(problem)
     base = worker.problem_of(source)
     check_names(base, names)
-    job = worker.Job(source, dict(prepare_options), tuple(names), chosen, bool(verify), tuple(base.model.input_names))
+    prepare_options = _common_end(base, names, values, dict(prepare_options))
+    job = worker.Job(source, prepare_options, tuple(names), chosen, bool(verify), tuple(base.model.input_names))
     worker.prepared(job)  # the options checked here, once; forked workers inherit the plan
     columns = metric_columns(chosen, base.model.input_names)
     rows = table.read_done(out, names, values)
@@ -103,6 +109,23 @@ def sweep(
     result = result.set_index("point")
     result.attrs["computed"] = len(todo)
     return result
+
+
+def _common_end(problem, names: list[str], values, options: dict) -> dict:
+    """Where ``tau`` is swept and no ``t_end`` given: one end for every point, the longest point's default
+    (the maneuver's end plus half its duration) rounded up to the step.  Each point's own default would end
+    most runs off the step grid, which the machine-code route of ``run_many`` does not batch (such a run goes
+    through the Python loop, ~100 times slower); after its maneuver a point only rests a little longer."""
+    if "tau" not in names or options.get("t_end") is not None:
+        return options
+    durations = values[:, names.index("tau")]
+    durations = durations[np.isfinite(durations) & (durations > 0)]
+    if durations.size == 0:
+        return options
+    dt = float(options.get("dt", DEFAULT_DT))
+    t0 = float(problem.trajectory.t_start)
+    options["t_end"] = t0 + dt * np.ceil(1.5 * float(durations.max()) / dt - 1e-9)
+    return options
 
 
 def check_chunk(chunk_size) -> None:
