@@ -5,10 +5,13 @@ the local executor on the same sweep); and the cost of the per-point analysis.
 
     python benchmarks/sweep.py [--points N] [--out benchmarks/results-sweep.md]
 
-The sweep: crane2d (Sect. 4.2) over the load mass mL in [80, 120] kg and the maneuver's duration tau in
-[2.5, 4] s (t_end = 1.5 tau), backward Euler on DAE (15), dt = 1 ms, machine code, metrics peak |u| and the
-final error (``plan.run_many`` summaries).  Each executor runs the sweep once warm-up (plans prepared, the
-disk cache filled) and then timed; the time includes starting the workers, which is part of what a sweep costs.
+The sweep: crane2d (Sect. 4.2) over the load mass mL in [80, 120] kg and the load's end point x in [3, 5] m,
+the paper's tau = 3 s run to t_end = tau (as benchmarks/plans.py: the crane is flat, after the maneuver it
+rests exactly), backward Euler on DAE (15), dt = 1 ms, machine code, metrics peak |u| and the final error
+(``plan.run_many`` summaries).  A second table: the same on the model's default t_end = 4.5 s, whose
+1.5 s of rest cost more per step than the maneuver (measured and reported, not hidden).  A warm-up sweep
+first (plans prepared, the disk cache filled), then each executor timed once; the time includes starting
+the workers, which is part of what a sweep costs.
 Writes the markdown atomically and prints it.
 """
 
@@ -26,18 +29,19 @@ import servocon
 from servocon.io import write_text_atomic
 
 HERE = Path(__file__).resolve().parent
-OPTIONS = {"formulation": "projection", "method": "euler", "dt": 1e-3, "compiled": "jit"}
+OPTIONS = {"formulation": "projection", "method": "euler", "dt": 1e-3, "compiled": "jit", "t_end": 3.0}
 METRICS = ["peak", "final_error"]
 
 
 def grid(points: int) -> dict:
     side = max(int(round(np.sqrt(points))), 1)
-    return {"mL": np.linspace(80.0, 120.0, side), "tau": np.linspace(2.5, 4.0, max(points // side, 1))}
+    return {"mL": np.linspace(80.0, 120.0, side), "end_x": np.linspace(3.0, 5.0, max(points // side, 1))}
 
 
-def timed(executor, workers, axes) -> tuple[float, object]:
+def timed(executor, workers, axes, **changes) -> tuple[float, object]:
     start = time.perf_counter()
-    table = servocon.sweep("crane2d", grid=axes, metrics=METRICS, executor=executor, workers=workers, **OPTIONS)
+    options = {**OPTIONS, **changes}
+    table = servocon.sweep("crane2d", grid=axes, metrics=METRICS, executor=executor, workers=workers, **options)
     return time.perf_counter() - start, table
 
 
@@ -46,6 +50,8 @@ def measure(points: int) -> dict:
     count = int(np.prod([len(v) for v in axes.values()]))
     rows = []
     timed("serial", None, grid(64))  # warm: the disk cache of derivations and machine code
+    rows.append(_direct(axes, count))
+    print(rows[-1], flush=True)
     for label, executor, workers in (
         ("this process (serial)", "serial", None),
         ("local processes, 1 worker", "processes", 1),
@@ -53,6 +59,7 @@ def measure(points: int) -> dict:
     ):
         seconds, table = timed(executor, workers, axes)
         rows.append(_row(label, seconds, table, count))
+        print(rows[-1], flush=True)
     try:
         import distributed
     except ImportError:
@@ -69,12 +76,37 @@ def measure(points: int) -> dict:
             timed(client, None, grid(16))  # the workers prepare their plans
             seconds, table = timed(client, None, axes)
         rows.append(_row("Dask LocalCluster, 2 workers (plans prepared)", seconds, table, count, started))
+    tail_axes = grid(points // 4)
+    seconds, table = timed("processes", 2, tail_axes, t_end=4.5)
+    tail = _row("local processes, 2 workers, t_end = 4.5 s", seconds, table, len(table))
     analysis = _analysis_cost()
-    return {"count": count, "rows": rows, "analysis": analysis, "cores": os.cpu_count()}
+    return {"count": count, "rows": rows, "analysis": analysis, "cores": os.cpu_count(), "tail": tail}
+
+
+def _direct(axes: dict, count: int) -> dict:
+    """The floor: the same points through one ``plan.run_many`` call in this process, no sweep around it."""
+    from servocon.sweeps.points import grid_points, point_data
+
+    crane = servocon.load("crane2d")
+    plan = crane.prepare(**OPTIONS, verify=False)
+    names, values = grid_points(axes)
+    data = [point_data(crane, names, v) for v in values]
+    start = time.perf_counter()
+    summaries = plan.run_many([d[0] for d in data], [d[1] for d in data], summary=True, verify=False)
+    seconds = time.perf_counter() - start
+    failed = sum(1 for s in summaries if s.error is not None)
+    median = float(np.median([s.wall_time for s in summaries]))
+    return {"count": count, "label": "plan.run_many in this process (no sweep)", "seconds": seconds,
+            "rate": count / seconds, "failed": failed, "median": median, "started": None}  # fmt: skip
+
+
+def len_points(row: dict) -> int:
+    return row["count"]
 
 
 def _row(label, seconds, table, count, started=None) -> dict:
     return {
+        "count": count,
         "label": label,
         "seconds": seconds,
         "rate": count / seconds,
@@ -101,8 +133,9 @@ def render(data: dict) -> str:
     lines = [
         "# Sweep throughput",
         "",
-        f"`python benchmarks/sweep.py` on {data['cores']} cores: crane2d over mL in [80, 120] kg and tau in "
-        f"[2.5, 4] s, {data['count']} points, backward Euler on DAE (15), dt = 1 ms, machine code, metrics "
+        f"`python benchmarks/sweep.py` on {data['cores']} cores (shared with other jobs while measured): crane2d "
+        f"over mL in [80, 120] kg and the end point x in [3, 5] m, tau = 3 s, t_end = 3 s, {data['count']} points, "
+        "backward Euler on DAE (15), dt = 1 ms, machine code, metrics "
         "peak |u| and final error (summaries of `plan.run_many`). Wall time of the whole `servocon.sweep` call, "
         "worker start included (the Dask row: on a running cluster whose workers have prepared their plans).",
         "",
@@ -127,6 +160,14 @@ def render(data: dict) -> str:
             f"Dask against the local executor (2 workers each): {dask['seconds'] / local['seconds']:.2f} × the "
             f"wall time; the LocalCluster itself took {dask['started']:.1f} s to start.",
         ]
+    tail = data["tail"]
+    lines += [
+        "",
+        f"To the model's default t_end = 4.5 s (1.5 s of rest after the maneuver), 2 local workers: "
+        f"{tail['rate']:.0f} maneuvers/s ({len_points(tail)} points, median solve_time "
+        f"{tail['median'] * 1e3:.1f} ms): the steps at rest with the rope vertical cost several times the "
+        "steps of the maneuver.",
+    ]
     analysis = data["analysis"]
     lines += [
         "",

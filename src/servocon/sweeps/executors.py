@@ -135,7 +135,7 @@ def _dask(job, chunks: list, client, owned: bool) -> Iterator[list[dict]]:
 
     _check_picklable(job)
     try:
-        shared = client.scatter(job, broadcast=True)
+        shared = client.scatter(job, broadcast=True, hash=False)  # a key of its own: a finished sweep releases it
         futures = [client.submit(worker.evaluate_chunk, shared, chunk, pure=False) for chunk in chunks]
         try:
             yield from _finished(futures, dask_completed)
