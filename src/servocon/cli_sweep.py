@@ -57,6 +57,9 @@ def sweep_command(
         str | None, typer.Option(help="Run on this Dask scheduler (tcp://HOST:PORT) instead; servocon[dask].")
     ] = None,
     dt: Annotated[float, typer.Option(help="Time step of every solve, s.")] = 1e-3,
+    t_end: Annotated[
+        float | None, typer.Option(help="End of every run, s; default: the model's (the longest when tau is swept).")
+    ] = None,
     verify: Annotated[bool, typer.Option("--verify", help="Check every solve independently (slower).")] = False,
     plot: Annotated[
         str | None, typer.Option("--plot", help="Save a map of --plot-metric over the two swept names here.")
@@ -82,7 +85,7 @@ def sweep_command(
     ranges = parse_grid(grid)
     if plot is not None and len(ranges) != 2:
         fail(f"--plot draws a map over two swept names; this sweep has {len(ranges)}.")
-    options = dict(metrics=metric or None, verify=verify, dt=dt, out=out, progress=progress)
+    options = dict(metrics=metric or None, verify=verify, dt=dt, t_end=t_end, out=out, progress=progress)
     options.update(executor=scheduler, workers=workers)
     source = (model, parse_settings(set_))
     if samples is None:

@@ -35,7 +35,13 @@ def plot_map(table, x: str, y: str, metric: str, ax=None, managed: bool = True, 
     values, labels = _values(rows[metric])
     grid = np.full((len(ys), len(xs)), np.nan)
     grid[np.searchsorted(ys, rows[y].to_numpy(float)), np.searchsorted(xs, rows[x].to_numpy(float))] = values
-    mesh = ax.pcolormesh(xs, ys, grid, shading="nearest", cmap="viridis" if labels is None else "Pastel1")
+    if labels is None:
+        mesh = ax.pcolormesh(xs, ys, grid, shading="nearest", cmap="viridis")
+    else:  # one colour per category, the colour bar's ticks at their middles
+        import matplotlib
+
+        colours = matplotlib.colormaps["Set2"].resampled(max(len(labels), 2))
+        mesh = ax.pcolormesh(xs, ys, grid, shading="nearest", cmap=colours, vmin=-0.5, vmax=len(labels) - 0.5)
     colorbar = fig.colorbar(mesh, ax=ax, label=metric)
     if labels is not None:
         colorbar.set_ticks(range(len(labels)), labels=labels)
