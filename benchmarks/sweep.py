@@ -91,6 +91,7 @@ def _direct(axes: dict, count: int) -> dict:
     plan = crane.prepare(**OPTIONS, verify=False)
     names, values = grid_points(axes)
     data = [point_data(crane, names, v) for v in values]
+    plan.run_many([d[0] for d in data[:64]], [d[1] for d in data[:64]], summary=True, verify=False)  # warm
     start = time.perf_counter()
     summaries = plan.run_many([d[0] for d in data], [d[1] for d in data], summary=True, verify=False)
     seconds = time.perf_counter() - start
