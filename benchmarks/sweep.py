@@ -80,7 +80,8 @@ def measure(points: int) -> dict:
     seconds, table = timed("processes", 2, tail_axes, t_end=4.5)
     tail = _row("local processes, 2 workers, t_end = 4.5 s", seconds, table, len(table))
     analysis = _analysis_cost()
-    return {"count": count, "rows": rows, "analysis": analysis, "cores": os.cpu_count(), "tail": tail}
+    memory = _worker_memory()
+    return {"count": count, "rows": rows, "analysis": analysis, "cores": os.cpu_count(), "tail": tail, "memory": memory}
 
 
 def _direct(axes: dict, count: int) -> dict:
@@ -115,6 +116,38 @@ def _row(label, seconds, table, count, started=None) -> dict:
         "median": float(np.median(table["solve_time"])),
         "started": started,
     }
+
+
+WORKER_MEMORY = """
+import json, resource, sys, time
+import numpy as np
+from servocon.sweeps import worker
+from servocon.sweeps.metrics import metric_set
+options = json.loads(sys.argv[1])
+job = worker.Job(("crane2d", {}), options, ("mL", "end_x"), metric_set(["peak", "final_error"], False), False,
+                 ("F", "Mw"))
+worker.prepared(job)
+prepared = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+rng = np.random.default_rng(0)
+chunk = [(i, [float(rng.uniform(80, 120)), float(rng.uniform(3, 5))]) for i in range(1000)]
+start = time.perf_counter()
+worker.evaluate_chunk(job, chunk)
+seconds = time.perf_counter() - start
+print(json.dumps([prepared / 1024, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, seconds]))
+"""
+
+
+def _worker_memory() -> dict:
+    """Peak RSS (MB) of a fresh worker process after preparing the crane's plan and after a 1000-point chunk."""
+    import json
+    import subprocess
+    import sys
+
+    output = subprocess.run(
+        [sys.executable, "-c", WORKER_MEMORY, json.dumps(OPTIONS)], capture_output=True, text=True, check=True
+    ).stdout
+    prepared, after, seconds = json.loads(output.strip().splitlines()[-1])
+    return {"prepared": prepared, "after": after, "chunk_seconds": seconds}
 
 
 def _analysis_cost() -> dict:
@@ -169,11 +202,15 @@ def render(data: dict) -> str:
         f"{tail['median'] * 1e3:.1f} ms): the steps at rest with the rope vertical cost several times the "
         "steps of the maneuver.",
     ]
-    analysis = data["analysis"]
+    analysis, memory = data["analysis"], data["memory"]
     lines += [
         "",
         f"The analysis metrics (realization, p, internal dynamics) cost {analysis['per_point'] * 1e3:.0f} ms per "
         f"point on top (crane2d, {analysis['points']} points, one process): they are made per point.",
+        "",
+        f"A fresh worker process: {memory['prepared']:.0f} MB peak RSS after preparing the crane's plan, "
+        f"{memory['after']:.0f} MB after a 1000-point chunk, which took {memory['chunk_seconds']:.2f} s "
+        f"({memory['chunk_seconds']:.2f} ms per point).",
         "",
     ]
     return "\n".join(lines)

@@ -226,3 +226,14 @@ def test_the_sweep_command_writes_the_table_and_the_map(tmp_path):
     assert "0 computed, 4 resumed" in again.output
     bad = CliRunner().invoke(app, ["sweep", "arm", "--grid", "s2=0.3:0.7", "--out", str(out)])
     assert bad.exit_code == 2 and "START:STOP:COUNT" in bad.output
+
+
+def test_maneuver_data_need_a_rest_to_rest_maneuver():
+    from types import SimpleNamespace
+
+    from servocon.sweeps.points import check_names
+
+    other = SimpleNamespace(name="stub", parameters={"a": 1.0}, output_names=["y"], trajectory=object())
+    check_names(other, ["a"])  # a parameter is fine whatever the maneuver
+    with pytest.raises(OptionError, match="only a RestToRest maneuver"):
+        check_names(other, ["tau"])
