@@ -119,21 +119,23 @@ def _row(label, seconds, table, count, started=None) -> dict:
 
 
 WORKER_MEMORY = """
-import json, resource, sys, time
+import json, sys, time
 import numpy as np
 from servocon.sweeps import worker
 from servocon.sweeps.metrics import metric_set
 options = json.loads(sys.argv[1])
 job = worker.Job(("crane2d", {}), options, ("mL", "end_x"), metric_set(["peak", "final_error"], False), False,
                  ("F", "Mw"))
+def peak():  # VmHWM (kB): the peak RSS of this program (ru_maxrss would keep the forking parent's across exec)
+    return next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM"))
 worker.prepared(job)
-prepared = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+prepared = peak()
 rng = np.random.default_rng(0)
 chunk = [(i, [float(rng.uniform(80, 120)), float(rng.uniform(3, 5))]) for i in range(1000)]
 start = time.perf_counter()
 worker.evaluate_chunk(job, chunk)
 seconds = time.perf_counter() - start
-print(json.dumps([prepared / 1024, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, seconds]))
+print(json.dumps([prepared / 1024, peak() / 1024, seconds]))
 """
 
 
