@@ -86,6 +86,7 @@ def test_the_same_table_on_one_and_two_processes_threads_and_a_dask_local_cluste
         )
         client = distributed.Client(cluster)
         dask = servocon.sweep("crane2d", executor=client, **options)
+        by_address = servocon.sweep("crane2d", executor=cluster.scheduler_address, **options)  # its own Client
         with pytest.raises(OptionError, match="cannot be sent to other processes"):
             servocon.sweep(servocon.load("crane2d"), executor=client, **options)  # CasADi functions do not pickle
     finally:
@@ -95,7 +96,7 @@ def test_the_same_table_on_one_and_two_processes_threads_and_a_dask_local_cluste
             cluster.close()
     assert len(one) == 6 and one["ok"].all()
     assert (one["peak_F"] > 0).all()
-    for other in (two, threads, dask):
+    for other in (two, threads, dask, by_address):
         pd.testing.assert_frame_equal(one.drop(columns=TIMES), other.drop(columns=TIMES))
 
 
@@ -237,3 +238,9 @@ def test_maneuver_data_need_a_rest_to_rest_maneuver():
     check_names(other, ["a"])  # a parameter is fine whatever the maneuver
     with pytest.raises(OptionError, match="only a RestToRest maneuver"):
         check_names(other, ["tau"])
+
+
+def test_verified_points_carry_the_verdict_of_the_independent_check():
+    table = servocon.sweep("two-mass", grid={"d": [0.0, 10.0]}, verify=True, executor="serial")
+    assert "verified" in table.columns and table["verified"].tolist() == [True, True]
+    assert table["ok"].all()
