@@ -66,6 +66,24 @@ def rest_equilibria(equilibria: list):
 
 def zero_dynamics(problem, equilibrium) -> tuple[np.ndarray | None, str | None]:
     """Eigenvalues of the zero dynamics linearised at the rest ``equilibrium = (q, u)`` at the final outputs."""
+    if equilibrium is None:
+        y_rest = problem.trajectory(problem.trajectory.t_end)
+        return None, (
+            f"no static equilibrium with the outputs at rest at {np.round(y_rest, 6).tolist()} was found on the "
+            f"branch the motion starts on (it folds or ends on the way); the stability of the internal dynamics "
+            f"is undetermined."
+        )
+    A, E = zero_dynamics_pencil(problem, equilibrium)
+    alpha_beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
+    alpha, beta = alpha_beta
+    finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
+    return alpha[finite] / beta[finite], None
+
+
+def zero_dynamics_pencil(problem, equilibrium) -> tuple[np.ndarray, np.ndarray]:
+    """The pencil ``(A, E)`` of the motion linearised at the rest ``equilibrium = (q, u)`` with the outputs held,
+    ``E z' = A z`` over ``z = (dq, dv, du)``: ``dq' = dv``, ``M dv' = dF/dq dq + dF/dv dv + B du`` (``F = g - k``)
+    and ``H dq = 0``.  Its finite eigenvalues are the zero dynamics'."""
     compiled = problem.compiled
     f, m = problem.n_coordinates, problem.n_inputs
     p = problem.parameter_vector
@@ -74,13 +92,6 @@ def zero_dynamics(problem, equilibrium) -> tuple[np.ndarray | None, str | None]:
     M, k, g, B = compiled.dynamics(q, v, pp)
     _, H, _ = compiled.outputs(q, v, pp)
     force = g - k + ca.mtimes(B, u)  # = M v' (eq. 1)
-    if equilibrium is None:
-        y_rest = problem.trajectory(problem.trajectory.t_end)
-        return None, (
-            f"no static equilibrium with the outputs at rest at {np.round(y_rest, 6).tolist()} was found on the "
-            f"branch the motion starts on (it folds or ends on the way); the stability of the internal dynamics "
-            f"is undetermined."
-        )
     q_e, u_e = equilibrium
     linear = ca.Function("linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H])
     dFq, dFv, Bn, Mn, Hn = (np.array(a) for a in linear(q_e, np.zeros(f), u_e, p))
@@ -92,7 +103,4 @@ def zero_dynamics(problem, equilibrium) -> tuple[np.ndarray | None, str | None]:
     A[f : 2 * f, :f], A[f : 2 * f, f : 2 * f], A[f : 2 * f, 2 * f :] = dFq, dFv, Bn
     E[f : 2 * f, f : 2 * f] = Mn
     A[2 * f :, :f] = Hn
-    alpha_beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
-    alpha, beta = alpha_beta
-    finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
-    return alpha[finite] / beta[finite], None
+    return A, E

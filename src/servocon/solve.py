@@ -9,6 +9,7 @@ the same structure, reuses everything built for the first.
 from __future__ import annotations
 
 import functools
+import warnings
 
 from servocon.certainty import require_certain
 from servocon.exceptions import OptionError, RealizationError
@@ -19,17 +20,23 @@ from servocon.routes.compiled_bdf import CompiledPlan
 from servocon.routes.cvodes import CvodesPlan
 from servocon.routes.derivative_array import DerivativeArrayPlan
 from servocon.routes.python_steps import PythonStepPlan
+from servocon.routes.stable_inversion import StableInversionPlan
 from servocon.solvers.newton import NewtonOptions
 from servocon.validation import check_initial_state, check_solve_options, flag, keyword_options
 from servocon.validity import check_prescribed_conditions
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
-FORMULATIONS = [*BUILDERS, "flat", "reduced", "auto"]
+FORMULATIONS = [*BUILDERS, "flat", "reduced", "stable-inversion", "auto"]
 # "auto" uses DAE (15) while its index (that of DAE 11 minus two) is at most
 # this: BDF and Radau keep (or nearly keep) their orders there.
 AUTO_PROJECTION_MAX_INDEX = 2
 # Largest index of a system that runs in compiled blocks by default.
 COMPILED_MAX_INDEX = 3
+# What "auto" says when it chooses stable inversion (warning and provenance).
+AUTO_STABLE_INVERSION_NOTE = (
+    "formulation='auto' chose 'stable-inversion': the internal dynamics is unstable, so a causal inverse grows "
+    "without bound; the result spans the maneuver extended by pre- and post-actuation"
+)
 # Plans kept per problem (and the problems derived from it by with_parameters / with_trajectory).
 MAX_PLANS = 32
 
@@ -49,6 +56,9 @@ def prepare(
     compiled: bool | str | None = None,
     trust_analysis: bool = False,
     verify: bool = True,
+    pre: float | None = None,
+    post: float | None = None,
+    tolerance: float | None = None,
 ) -> Plan:
     """The plan of a solve: everything that does not depend on the data (parameter values, maneuver, initial
     state), built once; ``plan.run(parameters=..., trajectory=..., initial_state=...)`` solves for data and
@@ -59,15 +69,17 @@ def prepare(
         partition=partition, initial_state=None, adaptive=adaptive, rtol=rtol, atol=atol, newton=newton,
         progress=None, compiled=compiled,
     )  # fmt: skip
+    inversion = check_stable_inversion_options(formulation or problem.default_formulation, pre, post, tolerance)
     return _prepare(
         problem, formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis,
-        verify,
+        verify, inversion,
     )  # fmt: skip
 
 
 def _prepare(
-    problem, formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis, verify
-) -> Plan:
+    problem, formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis, verify,
+    inversion=(None, None, None),
+) -> Plan:  # fmt: skip
     """:func:`prepare` after the option checks."""
     if verify is not True and verify is not False:
         raise OptionError(f"verify must be True or False, got {verify!r}.")
@@ -75,7 +87,7 @@ def _prepare(
     formulation = problem.default_formulation if formulation is None else formulation
     partition = None if partition is None else tuple(partition)
     key = (formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis,
-           zero_pattern(problem))  # fmt: skip
+           zero_pattern(problem), inversion)  # fmt: skip
     plans = problem._plans
     if key in plans:
         plan = plans[key]
@@ -89,10 +101,13 @@ def _prepare(
     options = SolveOptions(
         formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, verify
     )
-    plan = _plan(problem, analysis, options)
+    plan = _plan(problem, analysis, options, inversion)
+    if requested == "auto" and formulation == "stable-inversion":
+        plan.note = AUTO_STABLE_INVERSION_NOTE
     plan.replan = functools.partial(
         _prepare, formulation=requested, method=method, dt=dt, t_end=t_end, partition=partition, adaptive=adaptive,
         rtol=rtol, atol=atol, newton=newton, compiled=compiled, trust_analysis=trust_analysis, verify=verify,
+        inversion=inversion,
     )  # fmt: skip
     if len(plans) >= MAX_PLANS:
         plans.pop(next(iter(plans)))
@@ -100,12 +115,20 @@ def _prepare(
     return plan
 
 
-def _plan(problem, analysis, options: SolveOptions) -> Plan:
-    """The route for these options: the derivative array, CVODES, compiled blocks or the Python loop."""
+def _plan(problem, analysis, options: SolveOptions, inversion=(None, None, None)) -> Plan:
+    """The route for these options: stable inversion, the derivative array, CVODES, compiled blocks or the
+    Python loop."""
     # Before a route solves anything at t0 (the compiled one takes its consistent start while it is built):
     # a prescribed motion outside the model's declared conditions is that error, not a singular M there.
     check_prescribed_conditions(problem)
     formulation, method = options.formulation, options.method
+    if formulation == "stable-inversion":
+        if method is not None or options.adaptive or options.newton is not None or options.compiled:
+            raise OptionError(
+                "formulation='stable-inversion' solves its boundary value problem by the trapezoidal rule and its "
+                "own sparse Newton: it takes no method, adaptive, newton or compiled option."
+            )
+        return StableInversionPlan(problem, analysis, options, *inversion)
     if formulation in ("flat", "reduced"):
         return DerivativeArrayPlan(problem, analysis, options)
     if method == "cvodes":
@@ -140,10 +163,13 @@ def _system_index(formulation: str, analysis) -> int:
 
 
 def _automatic_formulation(analysis, method: str | None) -> str:
-    """``flat`` for flat problems (unless a time-stepping method is asked for), ``projection`` while DAE (15)
-    has a low index, ``reduced`` beyond (with BDF; Radau IIA stays on ``projection``)."""
+    """``flat`` for flat problems (unless a time-stepping method is asked for), ``stable-inversion`` for unstable
+    internal dynamics (unless a method is asked for), ``projection`` while DAE (15) has a low index, ``reduced``
+    beyond (with BDF; Radau IIA stays on ``projection``)."""
     if analysis.flat and method is None:
         return "flat"
+    if analysis.internal_dynamics == "unstable" and method is None:
+        return "stable-inversion"
     if analysis.index - 2 <= AUTO_PROJECTION_MAX_INDEX:
         return "projection"
     return "projection" if method == "radau" else "reduced"
@@ -166,6 +192,9 @@ def solve(
     compiled: bool | str | None = None,
     trust_analysis: bool = False,
     verify: bool = True,
+    pre: float | None = None,
+    post: float | None = None,
+    tolerance: float | None = None,
 ) -> Result:
     """Compute ``q(t)``, ``v(t)`` and the feedforward ``u(t)`` realizing the servo-constraints.
 
@@ -182,8 +211,12 @@ def solve(
         flat parametrisation (21), computed pointwise from the derivative
         array; flat problems), ``"reduced"`` (the reduced derivative array:
         hidden constraints exact, internal dynamics by BDF; any index) or
-        ``"auto"``: ``flat`` for flat problems, ``projection`` when DAE (15)
-        has index <= 2, ``reduced`` otherwise.  Default: the problem's
+        ``"stable-inversion"`` (DAE 15 as a boundary value problem on the
+        interval extended by ``pre`` and ``post``: the bounded, non-causal
+        inverse of unstable internal dynamics; see
+        :mod:`servocon.stable_inversion`) or ``"auto"``: ``flat`` for flat
+        problems, ``stable-inversion`` for unstable internal dynamics,
+        ``projection`` when DAE (15) has index <= 2, ``reduced`` otherwise.  Default: the problem's
         ``default_formulation`` (``projection`` for the paper's case studies,
         ``auto`` otherwise).
     method : str, optional
@@ -222,6 +255,13 @@ def solve(
         motion with independently computed derivatives, tracking, forward simulation of the plant) and store
         the outcome in ``result.verification``; a failed check warns with a
         :class:`~servocon.exceptions.VerificationWarning`.  ``False`` skips it.
+    pre, post : float, optional
+        ``formulation="stable-inversion"``: the pre- and post-actuation times [s] before and after the
+        maneuver; default: ``ln(1 / tolerance) / min |Re lambda|`` over the unstable (pre) and the stable
+        (post) zero-dynamics eigenvalues at the rests.
+    tolerance : float, optional
+        ``formulation="stable-inversion"``: how far the free internal modes may be from rest at the ends of
+        the extended interval, relative to their size during the maneuver; default 1e-8.
 
     Returns
     -------
@@ -243,10 +283,13 @@ def solve(
         flag("progress", progress, allow_none=True)
         if initial_state is not None:
             check_initial_state(problem, initial_state)
+    inversion = check_stable_inversion_options(formulation or problem.default_formulation, pre, post, tolerance)
     plan = _prepare(
         problem, formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis,
-        verify,
+        verify, inversion,
     )  # fmt: skip
+    if plan.note == AUTO_STABLE_INVERSION_NOTE:
+        warnings.warn(f"'{problem.name}': {AUTO_STABLE_INVERSION_NOTE}.", UserWarning, stacklevel=3)
     return plan.run_on(plan.adopt(problem), initial_state, verify, progress)
 
 
@@ -261,3 +304,24 @@ def _validated(problem, options: tuple) -> bool:
         return _hashable(options) in problem.__dict__.get("_validated", ())
     except TypeError:  # unhashable: not seen; the checks explain what is wrong with it
         return False
+
+
+def check_stable_inversion_options(formulation, pre, post, tolerance) -> tuple:
+    """``(pre, post, tolerance)`` as floats (or None), after checking them; only stable inversion takes them."""
+    from servocon.validation import real
+
+    options = (("pre", pre), ("post", post), ("tolerance", tolerance))
+    given = {name: value for name, value in options if value is not None}
+    if given and formulation not in ("stable-inversion", "auto"):
+        raise OptionError(
+            f"{', '.join(given)} {'is an option' if len(given) == 1 else 'are options'} of "
+            f"formulation='stable-inversion' only; got formulation={formulation!r}."
+        )
+    pre = None if pre is None else real("pre", pre)
+    post = None if post is None else real("post", post)
+    for name, value in (("pre", pre), ("post", post)):
+        if value is not None and value < 0:
+            raise OptionError(f"{name} must be a time >= 0 [s], got {value!r}.")
+    if tolerance is not None and not 0 < real("tolerance", tolerance, positive=True) < 1:
+        raise OptionError(f"tolerance must be between 0 and 1 (e.g. 1e-8), got {tolerance!r}.")
+    return pre, post, None if tolerance is None else float(tolerance)

@@ -105,6 +105,8 @@ def method_order(provenance: dict) -> int | None:
         return None
     if method == "euler":
         return 1
+    if method == "trapezoid":  # stable inversion's boundary value problem (servocon.stable_inversion)
+        return 2
     if method == "radau":
         return RADAU_CHECK_ORDER
     if isinstance(method, str) and method.startswith("bdf") and method[3:].isdigit():

@@ -1,0 +1,189 @@
+"""Stable inversion (formulation="stable-inversion"): the bounded, non-causal inverse of non-minimum-phase
+problems, checked against references nobody tuned: the causal inverse of the same problem failing, the
+classical frequency-domain stable inverse of a linear system (computed here by FFT from the system's matrices),
+the method's order under mesh refinement, and the plant driven open-loop by the result."""
+
+import warnings
+
+import numpy as np
+import pytest
+import sympy as sp
+
+import servocon
+from servocon.control import simulate
+from servocon.exceptions import ControlSingularityError, ConvergenceError, OptionError, RealizationError
+from servocon.model import MechanicalModel, make_symbols
+from servocon.problem import ServoConstraintProblem
+from servocon.trajectory import RestToRest
+
+warnings.filterwarnings("ignore", category=servocon.ServoconWarning)
+
+# The arm's point P at the end of link 2 (Sect. 4.1): unstable internal dynamics.
+END_POINT = 0.5
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return servocon.load("arm", kappa=END_POINT)
+
+
+@pytest.fixture(scope="module")
+def arm_inverse(arm):
+    return arm.solve(formulation="stable-inversion", dt=1e-3)
+
+
+# -- the arm, kappa = 0.5: the paper's 180 deg maneuver in 6 s ------------------------------------------------
+def test_the_causal_inverse_of_the_end_point_fails(arm):
+    # The paper (Sect. 4.1): forward-in-time inversion "leads to unbounded control inputs"; servocon stops where
+    # the internal motion has driven beta to the singular configuration of eq. (25).
+    with pytest.raises(ControlSingularityError, match="becomes singular at t = 1.1"):
+        arm.solve(formulation="projection", method="euler")
+
+
+def test_the_stable_inverse_tracks_the_end_point_with_bounded_torque(arm_inverse):
+    r = arm_inverse
+    info = r.provenance
+    # ln(1e8) / 2.449 = 7.52 s of pre- and post-actuation (zero dynamics +-sqrt(6) at d = 0), on the 1 ms grid.
+    assert info["pre_actuation"] == pytest.approx(np.log(1e8) / np.sqrt(6), abs=1e-3)
+    assert info["post_actuation"] == pytest.approx(np.log(1e8) / np.sqrt(6), abs=1e-3)
+    assert sorted(z.real for z in info["eigenvalues_start"]) == pytest.approx([-np.sqrt(6), np.sqrt(6)], rel=1e-9)
+    assert r.t[0] < -7.5 and r.t[-1] > 13.5
+    # gamma at the grid points: the position constraint holds to Newton's tolerance (1e-6 rad asked).
+    assert np.max(np.abs(r.position_residual)) <= 1e-6
+    # Bounded torque: below 5 N m, about the peak of the paper's minimum-phase run (kappa = 1/3: 4.69 N m), and
+    # non-zero before the maneuver (pre-actuation).
+    assert np.max(np.abs(r.u)) < 5.0
+    before = r.t < -0.5
+    assert np.max(np.abs(r.u[before])) > 1e-3
+    # At rest at both ends: the free modes are exp(-|lambda| T) = 1e-8 of their size during the maneuver (beta
+    # reaches 0.8 rad there), so the states deviate from the rests by ~1e-8; 1e-7 leaves rounding a factor 10.
+    assert np.max(np.abs(r.q[0])) < 1e-7 and np.max(np.abs(r.v[0])) < 1e-7
+    assert np.max(np.abs(r.q[-1] - np.pi)) < 1e-7 and np.max(np.abs(r.v[-1])) < 1e-7
+    assert max(info["boundary_residuals"]) < 1e-12
+    # beta = theta2 - theta1 stays inside the 48.2 deg of eq. (25) (Y changes sign there); measured 46.1 deg.
+    beta = np.degrees(np.max(np.abs(r.q[:, 1] - r.q[:, 0])))
+    assert beta < 48.0
+    assert r.verification.ok
+
+
+def test_the_stable_inverse_converges_at_second_order(arm):
+    # The trapezoidal rule is second order: the inputs on the 4, 2 and 1 ms grids approach each other by 4x.
+    # The same horizons on every grid (4 s: a multiple of each step) so that only the grid changes; shorter than
+    # the default to keep the test fast (they change the problem, not the order).
+    runs = {
+        dt: arm.solve(formulation="stable-inversion", dt=dt, pre=4.0, post=4.0, verify=False)
+        for dt in (4e-3, 2e-3, 1e-3)
+    }
+    coarse = runs[4e-3].t
+
+    def on_coarse(r):
+        index = np.searchsorted(r.t, coarse - 1e-9)
+        assert np.allclose(r.t[index], coarse, atol=1e-9)
+        return r.u[index, 0]
+
+    u4, u2, u1 = (on_coarse(runs[dt]) for dt in (4e-3, 2e-3, 1e-3))
+    order = np.log2(np.max(np.abs(u4 - u2)) / np.max(np.abs(u2 - u1)))
+    assert order == pytest.approx(2.0, abs=0.15)
+
+
+def test_the_stable_inverse_drives_the_plant_along_the_maneuver(arm, arm_inverse):
+    # Open loop from the computed state at the start of the maneuver, over the maneuver.  The plant's unstable
+    # mode amplifies any error like exp(2.45 t); what is left is the discretisation error of the inverse, which
+    # falls like dt^2 (measured 9.0e-7 rad at 2 ms, 2.2e-7 at 1 ms): 1e-6 rad at 1 ms.
+    errors = {}
+    for dt in (2e-3, 1e-3):
+        r = arm_inverse if dt == 1e-3 else arm.solve(formulation="stable-inversion", dt=dt, verify=False)
+        i0, i1 = np.searchsorted(r.t, [-1e-9, 6.0 - 1e-9])
+        sim = simulate(arm, r, t_span=(r.t[i0], r.t[i1]), initial_state=(r.q[i0], r.v[i0]), t_eval=r.t[i0 : i1 + 1])
+        errors[dt] = np.max(np.abs(sim.position_residual))
+    assert errors[1e-3] < 1e-6
+    assert errors[2e-3] / errors[1e-3] > 3.0  # second order: the error is the inverse's, not growth
+
+
+def test_auto_chooses_stable_inversion_for_unstable_internal_dynamics(arm):
+    with pytest.warns(UserWarning, match="chose 'stable-inversion'"):
+        r = arm.solve(formulation="auto", dt=4e-3, tolerance=1e-4, verify=False)
+    assert r.provenance["formulation"] == "stable-inversion"
+    assert "chose 'stable-inversion'" in r.provenance["plan"]
+
+
+def test_a_maneuver_beyond_the_limit_of_eq_25_names_it(arm):
+    # 180 deg in 3 s needs more swing of the passive link than Y < 0 allows.
+    fast = arm.with_trajectory(RestToRest([0.0], [np.pi], duration=3.0, smoothness=4))
+    with pytest.raises((ControlSingularityError, ConvergenceError), match=r"limit of eq. \(25\).*48.2 deg"):
+        fast.solve(formulation="stable-inversion", dt=2e-3, verify=False)
+
+
+def test_stable_inversion_options_are_checked(arm):
+    with pytest.raises(OptionError, match="stable-inversion"):
+        arm.solve(formulation="projection", pre=3.0)
+    with pytest.raises(OptionError, match="tolerance"):
+        arm.solve(formulation="stable-inversion", tolerance=2.0)
+    with pytest.raises(OptionError, match="no method"):
+        arm.solve(formulation="stable-inversion", method="bdf2")
+    with pytest.raises(OptionError, match="initial state"):
+        arm.solve(formulation="stable-inversion", initial_state=([0.0, 0.0], [0.0, 0.0]))
+
+
+def test_marginal_internal_dynamics_is_refused():
+    # d = 0 and P at link 2's centre (kappa = 1/3): zero dynamics on the imaginary axis, no dichotomy.
+    with pytest.raises(RealizationError, match="imaginary axis"):
+        servocon.load("arm").solve(formulation="stable-inversion", dt=4e-3)
+
+
+# -- a linear non-minimum-phase system against the frequency-domain stable inverse ------------------------------
+M1, M2, C, D, LEVER = 1.0, 2.0, 10.0, 1.0, 2.0
+
+
+def lever_problem() -> ServoConstraintProblem:
+    """Two masses, spring c and damper d between them, force on mass 1; output y = (1 - a) x1 + a x2, a point
+    on the line through both beyond mass 2 (a = 2).  Transmission zeros: (1 - a) m2 s^2 + d s + c = 0, i.e.
+    -2 s^2 + s + 10 = 0: s = 2.5 and -2 (non-minimum phase)."""
+    (x1, x2), (v1, v2) = make_symbols(["x1", "x2"])
+    m1, m2, c, d, a = sp.symbols("m1 m2 c d a", real=True)
+    F = sp.Symbol("F", real=True)
+    model = MechanicalModel.from_lagrangian(
+        coordinates=[x1, x2], velocities=[v1, v2], inputs=[F],
+        kinetic_energy=(m1 * v1**2 + m2 * v2**2) / 2, potential_energy=c * (x2 - x1) ** 2 / 2,
+        dissipation=d * (v2 - v1) ** 2 / 2, input_forces=[F, 0],
+        parameters={"m1": M1, "m2": M2, "c": C, "d": D, "a": LEVER}, name="lever",
+    )  # fmt: skip
+    output = [(1 - a) * x1 + a * x2]
+    return ServoConstraintProblem(model, output, RestToRest([0.0], [1.0], duration=3.0, smoothness=4))
+
+
+def frequency_domain_inverse(trajectory, t: np.ndarray) -> np.ndarray:
+    """u(t) = IFFT(Y''(jw) / ((jw)^2 G(jw))) on the uniform grid t (long, zero-padded by the rests), with
+    G(s) = H (s^2 M + s D + K)^-1 B from the matrices of the system (Devasia, Chen & Paden 1996)."""
+    M = np.diag([M1, M2])
+    K = C * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    Dm = D * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    B = np.array([1.0, 0.0])
+    H = np.array([1 - LEVER, LEVER])
+    dt = t[1] - t[0]
+    acceleration = trajectory.derivatives(t, 2)[2][:, 0]
+    s = 2j * np.pi * np.fft.fftfreq(t.size, dt)
+    U = np.zeros(t.size, dtype=complex)
+    spectrum = np.fft.fft(acceleration)
+    for k in range(1, t.size):  # s^2 G(s) = H (M + D/s + K/s^2)^-1 B
+        U[k] = spectrum[k] / (H @ np.linalg.solve(M + Dm / s[k] + K / s[k] ** 2, B))
+    # w = 0: the mean input is the momentum change of a rest-to-rest motion, zero (and so is the mean of y'').
+    return np.fft.ifft(U).real
+
+
+def test_the_linear_stable_inverse_matches_the_frequency_domain_one():
+    problem = lever_problem()
+    analysis = problem.analysis()
+    assert analysis.internal_dynamics == "unstable"
+    errors = {}
+    for dt in (2e-3, 1e-3):
+        r = problem.solve(formulation="stable-inversion", dt=dt, verify=False)
+        assert sorted(z.real for z in r.provenance["eigenvalues_start"]) == pytest.approx([-2.0, 2.5], rel=1e-9)
+        # The FFT window: 40 s of rest on either side, where exp(-2 * 40) leaves nothing to wrap around.
+        window = dt * np.arange(round(-40 / dt), round(43 / dt) + 1)
+        reference = frequency_domain_inverse(problem.trajectory, window)
+        inside = np.searchsorted(window, r.t - 1e-9)
+        errors[dt] = np.max(np.abs(r.u[:, 0] - reference[inside])) / np.max(np.abs(reference))
+    # Agreement to the discretisation accuracy: second order (the trapezoidal rule), 4x per halving of dt.
+    assert errors[1e-3] < 1e-5
+    assert np.log2(errors[2e-3] / errors[1e-3]) == pytest.approx(2.0, abs=0.2)
