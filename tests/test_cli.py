@@ -13,7 +13,16 @@ def test_models_lists_every_builtin():
     result = runner.invoke(app, ["models"])
     assert result.exit_code == 0
     names = [line.split()[0] for line in result.output.strip().splitlines()]
-    assert names == ["arm", "crane2d", "two-mass", "three-mass", "chain", "flexible-joint", "serial-arm"]
+    assert names == [
+        "arm",
+        "crane2d",
+        "two-mass",
+        "three-mass",
+        "chain",
+        "flexible-joint",
+        "serial-arm",
+        "cart-pendulum",
+    ]
 
 
 def test_analyze_json():

@@ -66,6 +66,21 @@ def test_the_stable_inverse_tracks_the_end_point_with_bounded_torque(arm_inverse
     assert r.verification.ok
 
 
+def test_the_damped_end_point_is_inverted_within_the_limit_of_eq_25(arm):
+    # d = 0.2 N m s/rad: zero dynamics -1.92 and +3.12 1/s, so T_pre = ln(1e8)/3.12 = 5.90 s and T_post =
+    # ln(1e8)/1.92 = 9.59 s.  Its inverse passes within 0.3 deg of the singular beta; Newton from the quasi-static
+    # guess fails there and the continuation in the amplitude of the maneuver finds it.
+    r = arm.with_parameters(d=0.2).solve(formulation="stable-inversion", dt=4e-3)
+    info = r.provenance
+    assert sorted(z.real for z in info["eigenvalues_start"]) == pytest.approx([-1.92190404, 3.12190404], rel=1e-7)
+    assert info["pre_actuation"] == pytest.approx(np.log(1e8) / 3.12190404, abs=4e-3)
+    assert info["post_actuation"] == pytest.approx(np.log(1e8) / 1.92190404, abs=4e-3)
+    beta = np.degrees(np.max(np.abs(r.q[:, 1] - r.q[:, 0])))
+    assert 47.0 < beta < 48.2  # measured 47.96 deg; Y = 0 at 48.19 deg
+    assert np.max(np.abs(r.q[0])) < 1e-7 and np.max(np.abs(r.q[-1] - np.pi)) < 1e-7
+    assert r.verification.ok
+
+
 def test_the_stable_inverse_converges_at_second_order(arm):
     # The trapezoidal rule is second order: the inputs on the 4, 2 and 1 ms grids approach each other by 4x.
     # The same horizons on every grid (4 s: a multiple of each step) so that only the grid changes; shorter than
@@ -111,7 +126,7 @@ def test_a_maneuver_beyond_the_limit_of_eq_25_names_it(arm):
     # 180 deg in 3 s needs more swing of the passive link than Y < 0 allows.
     fast = arm.with_trajectory(RestToRest([0.0], [np.pi], duration=3.0, smoothness=4))
     with pytest.raises((ControlSingularityError, ConvergenceError), match=r"limit of eq. \(25\).*48.2 deg"):
-        fast.solve(formulation="stable-inversion", dt=2e-3, verify=False)
+        fast.solve(formulation="stable-inversion", dt=4e-3, tolerance=1e-4, verify=False)
 
 
 def test_stable_inversion_options_are_checked(arm):
@@ -187,3 +202,54 @@ def test_the_linear_stable_inverse_matches_the_frequency_domain_one():
     # Agreement to the discretisation accuracy: second order (the trapezoidal rule), 4x per halving of dt.
     assert errors[1e-3] < 1e-5
     assert np.log2(errors[2e-3] / errors[1e-3]) == pytest.approx(2.0, abs=0.2)
+
+
+# -- the built-in cart-pendulum: both sides of the centre of percussion -----------------------------------------
+def centre_of_percussion(L: float) -> float:
+    """a_P = J_O / (m s) of a uniform rod pivoted at one end, from the integrals over its length."""
+    r, length = sp.symbols("r length", positive=True)
+    inertia_per_mass = sp.integrate(r**2, (r, 0, length)) / length  # J_O / m
+    centre = sp.integrate(r, (r, 0, length)) / length  # s
+    return float((inertia_per_mass / centre).subs(length, L))
+
+
+def test_the_cart_pendulum_is_marginal_short_of_the_centre_of_percussion_and_unstable_beyond():
+    base = servocon.load("cart-pendulum")
+    L, g = base.parameters["L"], base.parameters["g"]
+    a_P = centre_of_percussion(L)
+    assert a_P == pytest.approx(2 * L / 3)
+    for fraction in (0.5, 0.95):
+        assert base.with_parameters(a=fraction * a_P).analysis().internal_dynamics == "marginal"
+    for fraction in (1.05, 1.35):
+        analysis = base.with_parameters(a=fraction * a_P).analysis()
+        assert analysis.internal_dynamics == "unstable"
+        # Linearised at the hanging rest: lambda^2 = g / (a - a_P) (module docstring of the model).
+        expected = np.sqrt(g / ((fraction - 1) * a_P))
+        assert sorted(z.real for z in analysis.zero_dynamics_eigenvalues) == pytest.approx([-expected, expected])
+
+
+def test_the_cart_pendulum_beyond_the_centre_of_percussion_is_inverted_stably_by_default():
+    problem = servocon.load("cart-pendulum")  # a = 0.9 L, beyond a_P = 2L/3
+    with pytest.warns(UserWarning, match="chose 'stable-inversion'"):
+        r = problem.solve(dt=2e-3)
+    assert r.provenance["formulation"] == "stable-inversion"
+    assert r.verification.ok
+    assert np.max(np.abs(r.position_residual)) < 1e-9  # the position constraint at every point, to Newton's
+    # At rest at both ends to the default tolerance (1e-8 of the motion; the rod swings ~0.1 rad).
+    assert np.max(np.abs(r.q[0])) < 1e-7 and np.max(np.abs(r.q[-1] - [0.5, 0.0])) < 1e-7
+
+
+def test_the_figure_marks_pre_and_post_actuation_and_the_causal_failure(arm, arm_inverse):
+    from servocon.stable_inversion.plot import causal_until_failure, plot_stable_inversion
+
+    causal, failure = causal_until_failure(arm, dt=4e-3)
+    assert "becomes singular" in failure
+    assert causal is not None and causal.t[-1] < 1.2  # it ran up to the singularity, not beyond
+    fig = plot_stable_inversion(arm_inverse, causal, managed=False)
+    axes = fig.axes
+    shaded = [patch for patch in axes[1].patches]  # the two spans of pre- and post-actuation
+    assert len(shaded) == 2
+    assert shaded[0].get_x() == pytest.approx(arm_inverse.t[0]) and shaded[1].get_x() == pytest.approx(6.0, abs=1e-9)
+    assert axes[1].get_ylabel() == "T [N m]"
+    texts = [t.get_text() for t in axes[1].texts]
+    assert any("pre-actuation" in t for t in texts) and any("post-actuation" in t for t in texts)

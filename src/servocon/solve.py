@@ -96,13 +96,14 @@ def _prepare(
         return plan.on(problem)  # built for a problem of this structure: this problem's data
     analysis = problem.analysis()
     require_certain(analysis, trust_analysis)
-    if formulation == "auto":
+    automatic = formulation == "auto"
+    if automatic:
         formulation = _automatic_formulation(analysis, method)
     options = SolveOptions(
         formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, verify
     )
     plan = _plan(problem, analysis, options, inversion)
-    if requested == "auto" and formulation == "stable-inversion":
+    if automatic and formulation == "stable-inversion":
         plan.note = AUTO_STABLE_INVERSION_NOTE
     plan.replan = functools.partial(
         _prepare, formulation=requested, method=method, dt=dt, t_end=t_end, partition=partition, adaptive=adaptive,

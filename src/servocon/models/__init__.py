@@ -113,6 +113,17 @@ def _serial_arm(n: int) -> ServoConstraintProblem:
     return serial_arm.build(n)
 
 
+def _cart_pendulum() -> ServoConstraintProblem:
+    from servocon.models import cart_pendulum
+
+    model = cart_pendulum.build_model()
+    # The point moves 0.5 m rest-to-rest in 2 s.
+    trajectory = RestToRest([0.0], [0.5], duration=2.0, smoothness=4)
+    return ServoConstraintProblem(
+        model, cart_pendulum.outputs(model), trajectory, output_names=["y"], default_t_end=4.0
+    )
+
+
 TWO_MASS = "two masses, spring-damper, force on m1, output s = x2 (tangential, flat r = 4 if d = 0, Sect. 4.3)"
 THREE_MASS = "three-mass chain m1-c1-m2-c2-m3, force on m1, output s = x3 (tangential, flat r = 6, Sect. 5)"
 
@@ -151,6 +162,12 @@ _BUILTINS = {
         "y_theta(n-2) and gamma: the actuated joints (orthogonal, stable internal dynamics)",
         _serial_arm,
         {"n": 3},  # the model checks n = 2 ... 40 itself
+    ),
+    "cart-pendulum": BuiltinModel(
+        "cart-pendulum",
+        "cart driven by a force, hanging uniform rod, output y: the point at distance a along the rod (orthogonal; "
+        "marginal zero dynamics short of the centre of percussion 2L/3, unstable beyond)",
+        _cart_pendulum,
     ),
 }
 
@@ -197,6 +214,7 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
         flexible-joint  structure n=2 (1 ... 4 links), endpoint=0 (1: the end point as output, n = 2);
                         m=1, l=0.5, Jm=0.05, k=100, d=0, g=9.81
         serial-arm      structure n=3 (2 ... 40 links); m=1, l=0.5, c=5, d=0.5, kappa=0
+        cart-pendulum   M=1, m=0.5, L=1, g=9.81, a=0.9 (beyond the centre of percussion 2L/3: unstable)
         ==============  ====================================================================================
 
     **parameters : float

@@ -9,6 +9,8 @@ the maneuver (pre-actuation) and after it (post-actuation).
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
 import time
 
@@ -17,6 +19,7 @@ import numpy as np
 from servocon.exceptions import ControlSingularityError, ConvergenceError, ModelError, OptionError
 from servocon.formulations import BUILDERS
 from servocon.formulations.base import choose_partition, exogenous_function
+from servocon.initial import static_equilibrium
 from servocon.postprocess import build_result, motion_terms
 from servocon.rest import equilibria_along_motion
 from servocon.routes.base import Plan, finite_or_raise, needed_rank
@@ -29,6 +32,12 @@ METHOD = "trapezoid"
 # Static equilibria followed along the maneuver for Newton's first guess (and the rests at its ends): enough
 # that each is a small step from the last (as servocon.analysis follows them).
 GUESS_SAMPLES = 41
+# Continuation in the maneuver's amplitude (where Newton from the quasi-static guess fails): the first step,
+# and the smallest before giving up (halved at each failure, grown by 1.5 after each success).
+CONTINUATION_FIRST_STEP = 0.5
+# Newton iterations from the quasi-static guess before the continuation takes over (converging runs took 5-8).
+DIRECT_ITERATIONS = 12
+CONTINUATION_SMALLEST_STEP = 1.0 / 16
 
 
 def limit_note(problem) -> str:
@@ -117,7 +126,10 @@ class StableInversionPlan(Plan):
         )
         system = collocation.TrapezoidSystem(disc, t, W, problem.parameter_vector, boundary)
         try:
-            solution = system.solve(self._guess(problem, t, equilibria))
+            try:
+                solution = system.solve(self._guess(problem, t, equilibria), DIRECT_ITERATIONS)
+            except ConvergenceError:
+                solution = self._continued(problem, system, rest_start, rest_state)
         except ConvergenceError as error:
             crossing = _sign_change_of_Y(problem, t, form.split(error.iterate)[0])
             if crossing is None:
@@ -138,6 +150,38 @@ class StableInversionPlan(Plan):
             newton_residual=solution.residual,
         )
         return result, terms
+
+    def _continued(self, problem, system, rest_start, rest_state):
+        """Newton along the maneuver scaled by ``s`` from 0 (rest: solved exactly by the start's rest state) to 1,
+        each solution the guess of the next, where Newton from the quasi-static guess fails (the arm with d = 0.2
+        N m s/rad, whose inverse passes within 0.3 deg of the singular beta, needs it).  The boundary rows stay
+        those of the full maneuver: the intermediate solutions are only guesses."""
+        m = problem.n_inputs
+        W, boundary = system.W, system.bc
+        y0 = W[0, :m]
+        # Each solution is the next guess as it is: a linear predictor from the last two was tried and led the arm
+        # at d = 0.2 to a second solution, through Y = 0 (beta beyond 48 deg).
+        X = np.tile(boundary.start, (system.t.size, 1))
+        q_end = rest_start[0]
+        done, step = 0.0, CONTINUATION_FIRST_STEP
+        while True:
+            s = min(1.0, done + step)
+            scaled = copy.copy(system)
+            scaled.W = np.hstack([y0 + s * (W[:, :m] - y0), s * W[:, m:]])
+            rest = None if s == 1.0 else static_equilibrium(problem, scaled.W[-1, :m], q_guess=q_end)
+            if rest is not None:
+                scaled.bc = dataclasses.replace(boundary, end=rest_state(rest))
+            try:
+                solution = scaled.solve(X)
+            except ConvergenceError:
+                step /= 2
+                if step < CONTINUATION_SMALLEST_STEP:
+                    raise
+                continue
+            if s == 1.0:
+                return solution
+            done, X, step = s, solution.X, 1.5 * step
+            q_end = q_end if rest is None else rest[0]
 
     def _guess(self, problem, t, equilibria) -> np.ndarray:
         """Newton's first guess: the static equilibria along the maneuver, interpolated in time (the rest states

@@ -187,13 +187,13 @@ class TrapezoidSystem:
         J = scipy.sparse.csc_matrix((data, (self.rows, self.cols)), shape=(self.size, self.size))
         return r, J
 
-    def solve(self, X: np.ndarray) -> Solution:
+    def solve(self, X: np.ndarray, max_iterations: int = MAX_ITERATIONS) -> Solution:
         """Newton from ``X`` with backtracking on ``|r|``; a :class:`ConvergenceError` names where the residual
-        is worst when it does not converge."""
+        is worst when it does not converge in ``max_iterations``."""
         n = self.disc.n
         scale = np.maximum(1.0, np.max(np.abs(X), axis=0))
         r, J = self.evaluate(X)
-        for iteration in range(1, MAX_ITERATIONS + 1):
+        for iteration in range(1, max_iterations + 1):
             try:
                 step = scipy.sparse.linalg.splu(J).solve(-r).reshape(-1, n)
             except RuntimeError as exc:  # "Factor is exactly singular"
@@ -217,7 +217,7 @@ class TrapezoidSystem:
             r, J = self.evaluate(X, jacobian=not small)
             if small:
                 return self._solution(X, r, iteration)
-        raise self._failure(X, r, f"Newton did not converge in {MAX_ITERATIONS} iterations")
+        raise self._failure(X, r, f"Newton did not converge in {max_iterations} iterations")
 
     def _solution(self, X, r, iterations) -> Solution:
         bc = self.bc
