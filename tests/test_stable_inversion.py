@@ -102,9 +102,11 @@ def test_the_stable_inverse_converges_at_second_order(arm):
 
 
 def test_the_stable_inverse_drives_the_plant_along_the_maneuver(arm, arm_inverse):
-    # Open loop from the computed state at the start of the maneuver, over the maneuver.  The plant's unstable
-    # mode amplifies any error like exp(2.45 t); what is left is the discretisation error of the inverse, which
-    # falls like dt^2 (measured 9.0e-7 rad at 2 ms, 2.2e-7 at 1 ms): 1e-6 rad at 1 ms.
+    # Open loop from the computed state at the start of the maneuver, over the maneuver.  The zero dynamics is
+    # unstable, but the plant itself is not: undamped, it is a free rotation plus an undamped swing (eigenvalues 0,
+    # 0 and +-i omega), so an error in the state or the inputs grows at most linearly over the 6 s.  What is left
+    # is the discretisation error of the inverse, which falls like dt^2 (measured 9.0e-7 rad at 2 ms, 2.2e-7 at
+    # 1 ms): 1e-6 rad at 1 ms.
     errors = {}
     for dt in (2e-3, 1e-3):
         r = arm_inverse if dt == 1e-3 else arm.solve(formulation="stable-inversion", dt=dt, verify=False)
@@ -113,6 +115,55 @@ def test_the_stable_inverse_drives_the_plant_along_the_maneuver(arm, arm_inverse
         errors[dt] = np.max(np.abs(sim.position_residual))
     assert errors[1e-3] < 1e-6
     assert errors[2e-3] / errors[1e-3] > 3.0  # second order: the error is the inverse's, not growth
+
+
+def _plant_rates(problem, q, v, u):
+    """The right-hand side of the plant, eq. (1): (q', v') = (v, M^-1 (g - k + B u))."""
+    force = problem.applied_forces(q, v) - problem.dynamic_forces(q, v) + problem.input_matrix(q) @ u
+    return np.concatenate([v, np.linalg.solve(problem.mass_matrix(q), force)])
+
+
+def test_a_state_feedback_around_the_stable_inverse_rejects_a_perturbation(arm, arm_inverse):
+    # The stable inverse as feedforward and a state feedback around its trajectory, u = u~ + K (x~ - x), with the
+    # LQR gain of the plant linearised at rest (computed here by central differences of the model's terms; the
+    # arm's dynamics depends on beta only, so the rest linearisation holds at both ends).  Output feedback would
+    # destabilise the internal motion (servocon.track refuses it); a state feedback does not.
+    from scipy.integrate import solve_ivp
+    from scipy.interpolate import CubicSpline
+    from scipy.linalg import solve_continuous_are
+
+    r, f, h = arm_inverse, 2, 1e-6
+
+    def rates(x, u):
+        return _plant_rates(arm, x[:f], x[f:], u)
+
+    rest, no_input = np.zeros(2 * f), np.zeros(1)
+    A = np.column_stack(
+        [(rates(rest + h * e, no_input) - rates(rest - h * e, no_input)) / (2 * h) for e in np.eye(2 * f)]
+    )
+    B = ((rates(rest, no_input + h) - rates(rest, no_input - h)) / (2 * h))[:, None]
+    K = B.T @ solve_continuous_are(A, B, np.diag([100.0, 100.0, 1.0, 1.0]), np.eye(1))
+    assert np.all(np.linalg.eigvals(A - B @ K).real < -0.5)  # measured -0.80 and -2.36
+    start = np.searchsorted(r.t, -1e-9)
+    reference = CubicSpline(r.t[start:], np.hstack([r.q[start:], r.v[start:]]))
+    feedforward = CubicSpline(r.t[start:], r.u[start:])
+
+    def plant(t, x, gain):
+        return _plant_rates(arm, x[:f], x[f:], feedforward(t) + gain @ (reference(t) - x))
+
+    # 0.01 rad on the passive link at the start of the maneuver: 0.005 rad of gamma.
+    x0 = np.concatenate([r.q[start], r.v[start]]) + [0.0, 0.01, 0.0, 0.0]
+    times = np.linspace(0.0, 10.0, 501)
+    errors = {}
+    for name, gain in (("open", np.zeros((1, 2 * f))), ("closed", K)):
+        run = solve_ivp(plant, (0.0, 10.0), x0, t_eval=times, args=(gain,), method="DOP853", rtol=1e-9, atol=1e-11)
+        gamma = (1 - END_POINT) * run.y[0] + END_POINT * run.y[1]
+        errors[name] = np.abs(gamma - arm.trajectory(times)[:, 0])
+    # Open loop the offset stays (the undamped plant keeps it: 3.7e-3 rad at 10 s); closed loop it decays at the
+    # slowest closed-loop rate 0.80 1/s: 0.005 exp(-8) = 1.7e-6 rad by 10 s (measured 2.4e-7); 1e-4 is far from both.
+    assert errors["open"][-1] > 1e-3
+    assert errors["closed"][-1] < 1e-4
+    assert np.max(errors["closed"]) <= 0.0051  # never beyond the initial offset
 
 
 def test_auto_chooses_stable_inversion_for_unstable_internal_dynamics(arm):
