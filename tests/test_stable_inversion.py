@@ -189,6 +189,19 @@ def test_stable_inversion_options_are_checked(arm):
         arm.solve(formulation="stable-inversion", method="bdf2")
     with pytest.raises(OptionError, match="initial state"):
         arm.solve(formulation="stable-inversion", initial_state=([0.0, 0.0], [0.0, 0.0]))
+    with pytest.raises(OptionError, match="instead of t_end"):
+        arm.solve(formulation="stable-inversion", t_end=10.0)
+
+
+def test_a_maneuver_off_the_branch_of_equilibria_is_refused(arm, monkeypatch):
+    # Where the static equilibria followed along the maneuver end (a branch that folds), there is no rest to
+    # linearise at; the followed equilibria are replaced here by such a branch.
+    from servocon.routes import stable_inversion
+
+    plan = arm.prepare(formulation="stable-inversion", dt=4e-3)
+    monkeypatch.setattr(stable_inversion, "equilibria_along_motion", lambda problem, samples: [None] * samples)
+    with pytest.raises(servocon.exceptions.ModelError, match="branch of equilibria"):
+        plan.run()
 
 
 def test_marginal_internal_dynamics_is_refused():

@@ -129,6 +129,11 @@ def _plan(problem, analysis, options: SolveOptions, inversion=(None, None, None)
                 "formulation='stable-inversion' solves its boundary value problem by the trapezoidal rule and its "
                 "own sparse Newton: it takes no method, adaptive, newton or compiled option."
             )
+        if options.t_end is not None:
+            raise OptionError(
+                "formulation='stable-inversion' solves on the maneuver extended by the pre- and post-actuation: give "
+                "pre= and post= (seconds before and after it) instead of t_end."
+            )
         return StableInversionPlan(problem, analysis, options, *inversion)
     if formulation in ("flat", "reduced"):
         return DerivativeArrayPlan(problem, analysis, options)
