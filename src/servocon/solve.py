@@ -15,7 +15,7 @@ from servocon.certainty import require_certain
 from servocon.exceptions import OptionError, RealizationError
 from servocon.formulations import BUILDERS
 from servocon.result import Result
-from servocon.routes.base import Plan, SolveOptions, zero_pattern
+from servocon.routes.base import Plan, SolveOptions, _caller_level, zero_pattern
 from servocon.routes.compiled_bdf import CompiledPlan
 from servocon.routes.cvodes import CvodesPlan
 from servocon.routes.derivative_array import DerivativeArrayPlan
@@ -295,7 +295,7 @@ def solve(
         verify, inversion,
     )  # fmt: skip
     if plan.note == AUTO_STABLE_INVERSION_NOTE:
-        warnings.warn(f"'{problem.name}': {AUTO_STABLE_INVERSION_NOTE}.", UserWarning, stacklevel=3)
+        warnings.warn(f"'{problem.name}': {AUTO_STABLE_INVERSION_NOTE}.", UserWarning, stacklevel=_caller_level())
     return plan.run_on(plan.adopt(problem), initial_state, verify, progress)
 
 

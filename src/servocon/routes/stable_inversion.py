@@ -35,13 +35,13 @@ GUESS_SAMPLES = 41
 # Continuation in the maneuver's amplitude (where Newton from the quasi-static guess fails): the first step,
 # and the smallest before giving up (halved at each failure, grown by 1.5 after each success).
 CONTINUATION_FIRST_STEP = 0.5
+CONTINUATION_SMALLEST_STEP = 1.0 / 16
 # Newton iterations from the quasi-static guess before the continuation takes over (converging runs took 5-8).
 DIRECT_ITERATIONS = 12
-CONTINUATION_SMALLEST_STEP = 1.0 / 16
 
 
 def limit_note(problem) -> str:
-    """What a singular ``Y`` means for the built-in models that state it (the arm: eq. 25)."""
+    """What a singular ``Y`` means for the built-in models that state it (the arm, by its name: eq. 25)."""
     if problem.name != "arm":
         return ""
     kappa = problem.parameters.get("kappa", 0.0)
