@@ -51,8 +51,8 @@ def limit_note(problem) -> str:
     limit = math.degrees(math.acos(ratio))
     return (
         f" For the arm this is the limit of eq. (25): Y = 0 where 2 (1 - kappa) = 3 kappa cos(beta), i.e. "
-        f"|beta| = |theta2 - theta1| = {limit:.1f} deg at kappa = {kappa:g}; the stable inverse of this maneuver "
-        f"needs beta beyond it. Use a slower or smaller maneuver, or a point P nearer the joint (kappa < 0.4)."
+        f"|beta| = |theta2 - theta1| = {limit:.1f} deg at kappa = {kappa:g}. Use a slower or smaller maneuver, or "
+        f"a point P nearer the joint (kappa < 0.4: no limit)."
     )
 
 
@@ -136,7 +136,7 @@ class StableInversionPlan(Plan):
                 raise
             raise ConvergenceError(
                 f"{error} The last iterate passes through Y = H M^-1 B = 0 at t = {crossing:.4g} s: the inverse of "
-                f"this maneuver would need the control singularity.{limit_note(problem)}"
+                f"this maneuver probably needs the control singularity.{limit_note(problem)}"
             ) from error
         Q, V, U = form.split(solution.X)
         result, terms = self._result(problem, t, Q, V, U, solution, start)
