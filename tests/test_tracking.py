@@ -401,3 +401,37 @@ def test_a_run_past_its_given_feedforward_is_refused(arm):
         servocon.track(arm, controller="computed-input", feedforward=feedforward, t_end=3.0)
     with pytest.raises(OptionError, match="must be a servocon Result"):
         servocon.track(arm, controller="computed-input", feedforward=np.zeros(3))
+
+
+# -- state feedback around the stable inverse (unstable internal dynamics) ---------------------------------------
+
+
+@pytest.fixture(scope="module")
+def arm_end_point_runs():
+    problem = servocon.load("arm", kappa=0.5)
+    feedforward = problem.solve(formulation="stable-inversion", progress=False)
+    plant = Plant(offset={"theta2": 0.01})
+    runs = {name: servocon.track(problem, controller=name, plant=plant, feedforward=feedforward)
+            for name in ("feedforward", "state-feedback")}  # fmt: skip
+    return problem, feedforward, runs
+
+
+def test_state_feedback_keeps_the_stable_inverse_of_the_arm_end_point_under_a_perturbation(arm_end_point_runs):
+    problem, feedforward, runs = arm_end_point_runs
+    assert feedforward.t[0] < problem.trajectory.t_start  # pre-actuation: the stable inverse starts early
+    open_loop, closed = runs["feedforward"].metrics, runs["state-feedback"].metrics
+    # Open loop the 0.01 rad error in theta2 stays (the plant is marginally stable): ~3e-3 rad in gamma.
+    assert open_loop["end_error_gamma"] > 1e-3 and open_loop["final_error_gamma"] > 1e-3
+    # Four Butterworth poles at the default bandwidth (4 pi / 6 s = 2.1 1/s) over the 13.5 s from the start to
+    # the end of the maneuver: ~exp(-0.8 * 13.5) ~ 2e-5 of the offset is left (measured 5.3e-7 rad).
+    assert closed["end_error_gamma"] < 1e-5 and closed["final_error_gamma"] < 1e-7
+    assert closed["peak_T"] < 5.0  # bounded: the stable inverse peaks at 3.1 N m
+
+
+def test_auto_chooses_state_feedback_where_the_internal_dynamics_is_unstable_and_refuses_what_cannot_work():
+    problem = servocon.load("arm", kappa=0.5)
+    assert servocon.track(problem, t_end=-7.0).controller == "state-feedback"
+    with pytest.raises(OptionError, match="no integral action"):
+        servocon.track(problem, controller="state-feedback", integral=True)
+    with pytest.raises(RealizationError, match="cannot be given the requested poles"):
+        servocon.track(problem, controller="state-feedback", poles=[-1.0, -1.0, -1.0, -1.0], t_end=-7.0)

@@ -13,8 +13,8 @@ ControllerOption = Annotated[
     list[str] | None,
     typer.Option(
         "--controller",
-        help="feedforward | computed-input | dae | flat-feedback | auto (default); repeat it to compare "
-        "controllers on the same scenario.",
+        help="feedforward | computed-input | dae | flat-feedback | state-feedback | auto (default); repeat it to "
+        "compare controllers on the same scenario.",
     ),
 ]
 

@@ -6,8 +6,9 @@ import numpy as np
 
 from servocon.exceptions import OptionError, RealizationError
 from servocon.tracking.gains import error_dynamics
+from servocon.tracking.state_feedback import butterworth_poles
 
-CONTROLLERS = ("feedforward", "computed-input", "dae", "flat-feedback")
+CONTROLLERS = ("feedforward", "computed-input", "dae", "flat-feedback", "state-feedback")
 # Default error dynamics: an order-fold pole at -BANDWIDTH_PER_MANEUVER / duration: about two periods of the
 # closed-loop error per maneuver, fast against the maneuver, slow against a 1 kHz sample rate.
 BANDWIDTH_PER_MANEUVER = 4 * np.pi
@@ -17,8 +18,10 @@ MAX_POLE_INTERVAL = 0.2
 
 
 def choose_controller(analysis) -> str:
-    """``"auto"``: computed input (8) for orthogonal realization, flat feedback (33) for flat problems, else
-    the DAE controller."""
+    """``"auto"``: state feedback around the stable inverse for unstable internal dynamics, computed input (8)
+    for orthogonal realization, flat feedback (33) for flat problems, else the DAE controller."""
+    if analysis.internal_dynamics == "unstable":
+        return "state-feedback"
     if analysis.p == analysis.m:
         return "computed-input"
     return "flat-feedback" if analysis.flat else "dae"
@@ -28,11 +31,12 @@ def check_admissible(name: str, analysis) -> None:
     """Refuse a controller the problem's structure does not admit, saying which one does."""
     if name not in CONTROLLERS:
         raise OptionError(f"Unknown controller '{name}'. Choose one of: {', '.join(CONTROLLERS)} (or 'auto').")
-    if name != "feedforward" and analysis.internal_dynamics == "unstable":
+    if name not in ("feedforward", "state-feedback") and analysis.internal_dynamics == "unstable":
         raise RealizationError(
             f"'{analysis.model}' has unstable internal dynamics (zero-dynamics eigenvalues with positive real "
             f"part): a causal controller that makes the outputs follow y~ drives the unobserved motion away, so "
-            f"the closed loop diverges whatever the poles. Choose another output (for the arm, kappa < 0.5) or "
+            f"the closed loop diverges whatever the poles. Use controller='state-feedback' around the stable inverse "
+            f"(formulation='stable-inversion'), choose another output (for the arm, kappa < 0.5) or "
             f"redesign the system; servocon refuses to return a diverging result."
         )
     if name == "computed-input" and analysis.p < analysis.m:
@@ -54,6 +58,8 @@ def error_order(name: str, analysis) -> int:
     else the index of DAE (11) minus one (the highest output derivative the inputs reach)."""
     if name == "feedforward":
         return 0
+    if name == "state-feedback":
+        return 2 * analysis.f  # the whole state (q, v)
     if name == "computed-input" or analysis.p == analysis.m and name == "dae":
         return 2
     return analysis.flatness_order if analysis.flat else analysis.index - 1
@@ -68,6 +74,12 @@ def design(name: str, analysis, trajectory, poles=None, bandwidth=None, interval
         return None
     if poles is None and bandwidth is None:
         bandwidth = BANDWIDTH_PER_MANEUVER / (trajectory.t_end - trajectory.t_start)
+    if name == "state-feedback":
+        if integral:
+            raise OptionError("controller='state-feedback' has no integral action; use an output controller for it.")
+        if poles is None:
+            poles = butterworth_poles(order, float(bandwidth)) if np.isfinite(bandwidth) and bandwidth > 0 else [-1.0]
+            bandwidth = None
     dynamics = error_dynamics(order, poles, bandwidth, integral=bool(integral))
     fastest = max(abs(p) for p in dynamics.poles)
     if interval is not None and fastest * interval > MAX_POLE_INTERVAL:

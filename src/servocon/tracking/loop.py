@@ -21,6 +21,7 @@ from servocon.tracking.jet import OutputJet, jet_scales
 from servocon.tracking.metrics import tracking_metrics
 from servocon.tracking.plant import Plant
 from servocon.tracking.result import TrackingResult
+from servocon.tracking.state_feedback import StateFeedback
 from servocon.units import column_units
 from servocon.validation import keyword_options
 
@@ -40,6 +41,10 @@ def _feedforward(problem, analysis, feedforward, dt: float, t_end: float | None,
         if not isinstance(feedforward, Result):
             raise OptionError(f"feedforward must be a servocon Result, got {type(feedforward).__name__}.")
         return feedforward
+    if analysis.internal_dynamics == "unstable":  # the bounded, non-causal inverse over its extended interval
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return problem.solve(formulation="stable-inversion", dt=dt, progress=False)
     formulation = "flat" if analysis.flat and exact else None
     method = "bdf4" if exact and not analysis.flat and analysis.index <= ORTHOGONAL_INDEX else None
     with warnings.catch_warnings():
@@ -63,6 +68,8 @@ def _make_controller(name, problem, analysis, ff: Result, dynamics):
         return controllers.Feedforward(problem, ff, dynamics, input_interpolant(ff))
     if name == "computed-input":
         return controllers.ComputedInput(problem, ff, dynamics)
+    if name == "state-feedback":
+        return StateFeedback(problem, ff, dynamics)
     rate = max(abs(p) for p in dynamics.poles)
     rate = max(rate, 2 * np.pi / (problem.trajectory.t_end - problem.trajectory.t_start))
     w0 = _initial_jet(problem, analysis, dynamics.order)
@@ -128,8 +135,11 @@ def track(
     controller:
         ``"feedforward"`` (``u = u~(t)``), ``"computed-input"`` (law (12) with (8), orthogonal realization),
         ``"dae"`` (Fig. 3: one DAE (15) step per sample from the measured state, any realization),
-        ``"flat-feedback"`` (law (33), flat problems), or ``"auto"`` (computed input where the realization is
-        orthogonal, flat feedback where the problem is flat, else the DAE controller).
+        ``"flat-feedback"`` (law (33), flat problems), ``"state-feedback"`` (``u~ + K (x~ - x)`` with ``K``
+        placing ``2 f`` poles for the model linearised along the feedforward: any problem, unstable internal
+        dynamics included, where the feedforward is the stable inverse), or ``"auto"`` (computed input where
+        the realization is orthogonal, flat feedback where the problem is flat, state feedback where the
+        internal dynamics is unstable, else the DAE controller).
     plant:
         A :class:`~servocon.tracking.Plant` (or a mapping of its fields): parameter values that differ from the
         model's, the initial offset, input disturbances, measurement noise, seed and integration tolerances.
@@ -173,7 +183,8 @@ def track(
     t0, t1 = ff.t[0], ff.t[-1] if t_end is None else float(t_end)
     if t1 > ff.t[-1] + 1e-12:
         raise OptionError(f"t_end = {t1:g} s is after the end of the given feedforward ({ff.t[-1]:g} s).")
-    sampled = rate is not None or name in ("dae", "flat-feedback") or plant.noise not in (0, 0.0, {}) or integral
+    sampled = rate is not None or name in ("dae", "flat-feedback", "state-feedback") or plant.noise not in (0, 0.0, {})
+    sampled = sampled or integral
     interval = (1.0 / rate if rate is not None else dt) if sampled else None
     dynamics = design(name, analysis, problem.trajectory, poles, bandwidth, interval, integral)
     law = _make_controller(name, problem, analysis, ff, dynamics)

@@ -93,7 +93,7 @@ def _state_vector(problem, values, what: str) -> np.ndarray:
     return out
 
 
-def _ode(compiled) -> tuple:
+def plant_ode(compiled) -> tuple:
     """``x' = [v; M^-1 (g - k + B u)]`` as SX ``(x, u, p, x')``, built once per compiled model."""
     cache = compiled.__dict__.setdefault("_tracking", {})
     if "ode" not in cache:
@@ -107,7 +107,7 @@ def _ode(compiled) -> tuple:
 def _rhs(compiled) -> BufferedFunction:
     cache = compiled.__dict__.setdefault("_tracking", {})
     if "rhs" not in cache:
-        x, u, p, xdot = _ode(compiled)
+        x, u, p, xdot = plant_ode(compiled)
         cache["rhs"] = BufferedFunction(ca.Function("plant_rhs", [x, u, p], [xdot]))
     return cache["rhs"]
 
@@ -118,7 +118,7 @@ def _sample_integrator(compiled, h: float, rtol: float, atol: float) -> ca.Funct
     cache = compiled.__dict__.setdefault("_tracking", {})
     key = ("sample", h, rtol, atol)
     if key not in cache:
-        x, u, p, xdot = _ode(compiled)
+        x, u, p, xdot = plant_ode(compiled)
         options = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
         cache[key] = ca.integrator("plant", "cvodes", {"x": x, "p": ca.vertcat(u, p), "ode": xdot}, 0.0, h, options)
     return cache[key]
