@@ -12,6 +12,7 @@ from typer.core import TyperGroup
 from servocon import cli_errors
 from servocon.cli_common import (
     ModelArgument,
+    ProgressOption,
     SetOption,
     check_columns,
     check_outputs,
@@ -171,9 +172,7 @@ def solve(
             "--plot", metavar="FILE", help="Save the figure of q, q_dot, u, y to this file (.png, .pdf, .svg, ...)."
         ),
     ] = None,
-    progress: Annotated[
-        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
-    ] = None,
+    progress: ProgressOption = None,
     strict: Annotated[
         bool,
         typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check."),
@@ -241,9 +240,7 @@ def reproduce(
     out: Annotated[
         str, typer.Option("--out", help="Directory for report.md, report.html (self-contained) and figures/.")
     ] = "servocon-reproduce",
-    progress: Annotated[
-        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
-    ] = None,
+    progress: ProgressOption = None,
     strict: Annotated[
         bool,
         typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when a number or a check disagrees."),

@@ -6,6 +6,8 @@ from typing import Annotated
 
 import typer
 
+from servocon.cli_common import ModelArgument, ProgressOption, SetOption
+
 GRID_HELP = (
     "A swept name and its values, NAME=START:STOP:COUNT (COUNT evenly spaced values; with --samples the range "
     "START:STOP); NAME is a parameter, tau (the maneuver's duration), start_OUTPUT or end_OUTPUT. Repeatable."
@@ -34,12 +36,10 @@ def parse_grid(items: list[str]) -> dict[str, tuple[float, float, int | None]]:
 
 
 def sweep_command(
-    model: Annotated[str, typer.Argument(help="Name of a built-in model (see `servocon models`) or a model file.")],
+    model: ModelArgument,
     grid: Annotated[list[str], typer.Option("--grid", help=GRID_HELP)],
     out: Annotated[str, typer.Option("--out", help="The table (.parquet or .csv); an existing one is resumed.")],
-    set_: Annotated[
-        list[str] | None, typer.Option("--set", help="Override a parameter of the model, NAME=VALUE; repeatable.")
-    ] = None,
+    set_: SetOption = None,
     samples: Annotated[
         int | None, typer.Option(help="Draw this many Latin-hypercube points in the --grid ranges instead.")
     ] = None,
@@ -67,9 +67,7 @@ def sweep_command(
     plot_metric: Annotated[
         str | None, typer.Option(help="The metric of --plot (default: the first metric column).")
     ] = None,
-    progress: Annotated[
-        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
-    ] = None,
+    progress: ProgressOption = None,
 ) -> None:
     """Solve the model at every point of a grid (or of samples); write one row per point."""
     import numpy as np

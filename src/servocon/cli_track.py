@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from servocon.cli_common import ModelArgument, SetOption
+from servocon.cli_common import ModelArgument, ProgressOption, SetOption
 
 ControllerOption = Annotated[
     list[str] | None,
@@ -93,9 +93,7 @@ def track_command(
     plot: Annotated[
         str | None, typer.Option("--plot", metavar="FIGURE", help="Save the figure (y~ vs y, error, u) here.")
     ] = None,
-    progress: Annotated[
-        bool | None, typer.Option("--progress/--no-progress", help="Progress bar; default: on a terminal.")
-    ] = None,
+    progress: ProgressOption = None,
 ) -> None:
     """Close the loop: feedforward plus feedback on a (perturbed) plant; print the tracking metrics."""
     from servocon.cli_common import check_outputs, load_model, parse_settings
