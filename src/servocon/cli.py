@@ -140,8 +140,8 @@ def solve(
         typer.Option(
             metavar="NAME",
             help="ode (eq. 13) | projection (DAE 15) | coordinates (DAE 18) | index3 (DAE 11) | flat (eq. 21) | "
-            "reduced (reduced derivative array) | auto; default: the model's (the paper's DAE 15 for its case "
-            "studies, auto otherwise).",
+            "reduced (reduced derivative array) | stable-inversion (non-causal, for unstable internal dynamics) | "
+            "auto; default: the model's (the paper's DAE 15 for its case studies, auto otherwise).",
         ),
     ] = None,
     method: Annotated[
