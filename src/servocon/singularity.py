@@ -357,6 +357,12 @@ def explain_failure(problem, p: int, times, Q, stability: str, failure) -> None:
             f"{ratio:.1e} of its initial value, {now:.1e} of the size of its factors, at "
             f"q = {np.round(Q[-1], 6).tolist()}): the inputs lose their direct action on the outputs and the "
             f"realization changes. This is where the internal dynamics has carried the system (see the "
-            f"analysis: internal dynamics {stability}); choose another output point, or change the design, so "
+            f"analysis: internal dynamics {stability}); "
+            + (
+                "formulation='stable-inversion' gives the bounded, non-causal inverse that keeps it near rest, or "
+                if stability == "unstable"
+                else ""
+            )
+            + "choose another output point, or change the design, so "
             f"that Y keeps its sign along the motion. [{failure}]"
         ) from failure
