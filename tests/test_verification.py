@@ -195,8 +195,10 @@ SHAPES = [(2, 1), (3, 1), (3, 2), (4, 1), (4, 2)]
 # dominates (solve.HIGH_INDEX = 5, i.e. DAE (11) of index <= 6).
 LOW_INDEX = 6
 # ~0.2-0.3 s per example (500 in 116 s; hypothesis also draws rejected ones).  Derandomized, so that CI runs
-# the examples that were measured, the same ones every time.
+# the examples that were measured, the same ones every time: the first 150 in the suite, all 500 as a slow
+# study (`pytest -m slow`), which keeps the suite well under its 10 minutes on 2 cores.
 PROPERTY_EXAMPLES = 500
+SUITE_EXAMPLES = 150
 
 
 def _integer_matrix(draw, shape, low=-2, high=2):
@@ -294,11 +296,18 @@ UNDAMPED = (
 )
 
 
-@settings(max_examples=PROPERTY_EXAMPLES, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=SUITE_EXAMPLES, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @example(DECOUPLED)
 @example(UNDAMPED)
 @given(linear_systems())
 def test_random_linear_systems_pass_and_formulations_agree(system):
+    _check_linear_system(system)
+
+
+@pytest.mark.slow
+@settings(max_examples=PROPERTY_EXAMPLES, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(linear_systems())
+def test_five_hundred_random_linear_systems_pass_and_formulations_agree(system):
     _check_linear_system(system)
 
 
