@@ -50,10 +50,6 @@ class ErrorDynamics:
         """``exp(A h)``: the state of the prescribed error dynamics after ``h`` seconds."""
         return expm(self.companion() * h)
 
-    def slowest_rate(self) -> float:
-        """The decay rate of the slowest pole, ``min -Re p`` [1/s]."""
-        return float(min(-p.real for p in self.poles))
-
     def __str__(self) -> str:
         poles = ", ".join(_format_pole(p) for p in self.poles)
         kind = " with integral action" if self.integral else ""

@@ -63,6 +63,15 @@ def _initial_jet(problem, analysis, level: int) -> np.ndarray:
     return np.concatenate([z, Y])
 
 
+_CLASSES = {
+    "feedforward": controllers.Feedforward,
+    "computed-input": controllers.ComputedInput,
+    "flat-feedback": controllers.FlatFeedback,
+    "dae": controllers.DAEControl,
+    "state-feedback": StateFeedback,
+}
+
+
 def _make_controller(name, problem, analysis, ff: Result, dynamics):
     if name == "feedforward":
         return controllers.Feedforward(problem, ff, dynamics, input_interpolant(ff))
@@ -183,8 +192,7 @@ def track(
     t0, t1 = ff.t[0], ff.t[-1] if t_end is None else float(t_end)
     if t1 > ff.t[-1] + 1e-12:
         raise OptionError(f"t_end = {t1:g} s is after the end of the given feedforward ({ff.t[-1]:g} s).")
-    sampled = rate is not None or name in ("dae", "flat-feedback", "state-feedback") or plant.noise not in (0, 0.0, {})
-    sampled = sampled or integral
+    sampled = rate is not None or _CLASSES[name].sampled_only or plant.noise not in (0, 0.0, {}) or integral
     interval = (1.0 / rate if rate is not None else dt) if sampled else None
     dynamics = design(name, analysis, problem.trajectory, poles, bandwidth, interval, integral)
     law = _make_controller(name, problem, analysis, ff, dynamics)
