@@ -319,7 +319,7 @@ def finite_or_raise(result: Result) -> None:
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")
 
 
-def progress_bar(enabled, t0, t_end):
+def progress_bar(enabled, t0, t_end, desc: str = "servocon solve"):
     """A tqdm bar over the simulated time and its update function, or ``(None, None)``."""
     if enabled is None:
         enabled = sys.stderr.isatty()
@@ -327,7 +327,7 @@ def progress_bar(enabled, t0, t_end):
         return None, None
     from tqdm import tqdm
 
-    bar = tqdm(total=t_end - t0, unit="s", unit_scale=True, desc="servocon solve", leave=False)
+    bar = tqdm(total=t_end - t0, unit="s", unit_scale=True, desc=desc, leave=False)
     state = {"t": t0}
 
     def update(t):

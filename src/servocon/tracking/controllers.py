@@ -15,6 +15,8 @@ measured state ``x = (q, v)``.
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -228,7 +230,7 @@ class DAEControl(JetController):
         self.estimate(t, x, h)
         f, m = self.f, self.m
         jet = [self.jet.block(i) for i in range(self.level + 2)]
-        q_before = sum(block[:f] * (-h) ** i / np.prod(np.arange(1, i + 1)) for i, block in enumerate(jet))
+        q_before = sum(block[:f] * (-h) ** i / math.factorial(i) for i, block in enumerate(jet))
         x_now = np.concatenate([x[:f], (x[:f] - q_before) / h, jet[0][2 * f : 2 * f + m], jet[1][f : 2 * f]])
         if self.x_guess is None:
             self.x_guess = x_now

@@ -4,7 +4,6 @@ states, and the plant it acts on, simulated together (the paper's Figs. 2 and 3)
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 import warnings
 
@@ -14,7 +13,7 @@ from servocon.control import input_interpolant
 from servocon.exceptions import ConvergenceError, OptionError
 from servocon.postprocess import build_result, provenance
 from servocon.result import Result, SolverStats
-from servocon.routes.base import output_grid
+from servocon.routes.base import output_grid, progress_bar
 from servocon.tracking import controllers
 from servocon.tracking.design import check_admissible, choose_controller, design
 from servocon.tracking.jet import OutputJet, jet_scales
@@ -88,17 +87,7 @@ def _make_controller(name, problem, analysis, ff: Result, dynamics):
     return controllers.DAEControl(problem, ff, dynamics, jet, analysis)
 
 
-def _progress(enabled, t0, t_end):
-    if enabled is None:
-        enabled = sys.stderr.isatty()
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=t_end - t0, unit="s", unit_scale=True, desc="servocon track", leave=False)
-
-
-def _run_sampled(plant, controller, times, bound, bar):
+def _run_sampled(plant, controller, times, bound, update):
     X = np.empty((times.size, plant.x0.size))
     U = np.empty((times.size, controller.m))
     x = plant.x0
@@ -116,8 +105,8 @@ def _run_sampled(plant, controller, times, bound, bar):
                 f"The closed loop diverged at t = {times[k + 1]:.6g} s: a state left {DIVERGENCE_FACTOR:g} times the "
                 "feedforward's largest excursion. Use slower poles, a higher rate or a smaller perturbation."
             )
-        if bar is not None and k % 50 == 0:
-            bar.update(times[k + 1] - bar.n - times[0])
+        if update is not None and k % 50 == 0:
+            update(times[k + 1])
     return X, U
 
 
@@ -198,11 +187,11 @@ def track(
     law = _make_controller(name, problem, analysis, ff, dynamics)
     bound = plant.bind(problem, np.concatenate([ff.q[0], ff.v[0]]), t0, t1)
     scale = DIVERGENCE_FACTOR * max(float(np.max(np.abs(np.hstack([ff.q, ff.v])))), 1.0)
-    bar = _progress(progress, t0, t1)
+    bar, update = progress_bar(progress, t0, t1, desc="servocon track")
     try:
         if sampled:
             times = output_grid(t0, t1, interval)
-            X, U = _run_sampled(bound, law, times, scale, bar)
+            X, U = _run_sampled(bound, law, times, scale, update)
         else:
             times = output_grid(t0, t1, dt)
             X = bound.run_continuous(lambda t, x: law.input(t, x, 0.0), times)

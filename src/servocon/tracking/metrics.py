@@ -29,7 +29,7 @@ def tracking_metrics(t, y, y_ref, v, u, output_names, input_names, maneuver_end:
     metrics: dict[str, float] = {}
     for j, name in enumerate(output_names):
         e = error[:, j]
-        band = SETTLING_FRACTION * max(float(travel[j]), 1.0 if travel[j] == 0 else float(travel[j]))
+        band = SETTLING_FRACTION * (float(travel[j]) or 1.0)
         metrics[f"max_error_{name}"] = float(np.max(np.abs(e)))
         metrics[f"rms_error_{name}"] = float(np.sqrt(np.mean(e**2)))
         metrics[f"end_error_{name}"] = float(abs(e[end]))
