@@ -1,0 +1,145 @@
+"""The kinematic tree of a URDF file, read by yourdfpy (never parsed by hand).
+
+:func:`read_tree` returns the moving joints in tree order (parents before children), the links with their
+inertial data, and for every link the chain of joints (moving and fixed) from the root.  Fixed joints carry
+no coordinate: their child link moves with the parent, so its inertia adds to the parent's body and its
+frame (``tool0``) is a frame of the parent.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from servocon.exceptions import ModelError
+
+MOVING_JOINT_TYPES = ("revolute", "continuous", "prismatic")
+SUPPORTED_JOINT_TYPES = (*MOVING_JOINT_TYPES, "fixed")
+# Joint names become coordinate names read by the allow-list parser: ASCII identifiers only.
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z", re.ASCII)
+
+
+@dataclass(frozen=True)
+class TreeJoint:
+    """One joint: its type, the parent and child links, the origin (4x4) and the unit axis in the joint frame."""
+
+    name: str
+    type: str
+    parent: str
+    child: str
+    origin: np.ndarray
+    axis: np.ndarray
+    damping: float
+
+
+@dataclass(frozen=True)
+class TreeLink:
+    """One link with its inertial data (``mass`` 0 and no ``origin`` when the URDF gives no <inertial>)."""
+
+    name: str
+    mass: float
+    origin: np.ndarray  # pose of the centre of mass frame in the link frame
+    inertia: np.ndarray  # 3x3 about the centre of mass, in the centre-of-mass frame
+
+
+@dataclass(frozen=True)
+class KinematicTree:
+    root: str
+    joints: tuple[TreeJoint, ...]  # every joint, parents before children
+    links: dict[str, TreeLink]
+
+    @property
+    def moving_joints(self) -> list[TreeJoint]:
+        return [j for j in self.joints if j.type in MOVING_JOINT_TYPES]
+
+
+def _load(path: str | Path):
+    try:
+        import yourdfpy
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise ModelError(
+            "Reading URDF files needs yourdfpy: install servocon[robotics] (pip install 'servocon[robotics]')."
+        ) from exc
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"URDF file '{path}' does not exist; give the path of a .urdf file.")
+    try:
+        return yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False)
+    except Exception as exc:  # yourdfpy raises lxml, ValueError and its own errors for malformed files
+        raise ModelError(f"URDF file '{path}' could not be read: {exc}. Check that it is a well-formed URDF.") from exc
+
+
+def _checked_joint(joint) -> TreeJoint:
+    if joint.type not in SUPPORTED_JOINT_TYPES:
+        raise ModelError(
+            f"Joint '{joint.name}' has type '{joint.type}'; servocon supports {', '.join(SUPPORTED_JOINT_TYPES)} "
+            f"joints. Replace it by a chain of those joints or make it fixed."
+        )
+    if joint.mimic is not None:
+        raise ModelError(f"Joint '{joint.name}' mimics '{joint.mimic.joint}'; mimic joints are not supported yet.")
+    if joint.type in MOVING_JOINT_TYPES and not _IDENTIFIER.match(joint.name):
+        raise ModelError(
+            f"Joint name '{joint.name}' is not an identifier (letters, digits, _); servocon uses joint names as "
+            f"coordinate names. Rename the joint."
+        )
+    origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, dtype=float)
+    axis = np.array([1.0, 0.0, 0.0]) if joint.axis is None else np.asarray(joint.axis, dtype=float)
+    norm = float(np.linalg.norm(axis))
+    if joint.type in MOVING_JOINT_TYPES and not (np.isfinite(norm) and norm > 0):
+        raise ModelError(f"Joint '{joint.name}' has the axis {axis.tolist()}; give a nonzero axis.")
+    damping = 0.0
+    if joint.dynamics is not None and joint.dynamics.damping is not None:
+        damping = float(joint.dynamics.damping)
+    return TreeJoint(joint.name, joint.type, joint.parent, joint.child, origin, axis / norm, damping)
+
+
+def _checked_link(link) -> TreeLink:
+    inertial = link.inertial
+    if inertial is None:
+        return TreeLink(link.name, 0.0, np.eye(4), np.zeros((3, 3)))
+    mass = 0.0 if inertial.mass is None else float(inertial.mass)
+    if not (np.isfinite(mass) and mass >= 0):
+        raise ModelError(f"Link '{link.name}' has the mass {mass}; give a nonnegative finite <mass value>.")
+    if inertial.inertia is None:
+        raise ModelError(f"Link '{link.name}' has an <inertial> without <inertia>; give ixx ... izz.")
+    origin = np.eye(4) if inertial.origin is None else np.asarray(inertial.origin, dtype=float)
+    return TreeLink(link.name, mass, origin, np.asarray(inertial.inertia, dtype=float))
+
+
+def read_tree(path: str | Path) -> KinematicTree:
+    """The kinematic tree of the URDF file ``path``; ModelError names the element for unsupported content."""
+    robot = _load(path).robot
+    joints = [_checked_joint(j) for j in robot.joints]
+    links = {link.name: _checked_link(link) for link in robot.links}
+    by_child: dict[str, TreeJoint] = {}
+    for joint in joints:
+        for end in (joint.parent, joint.child):
+            if end not in links:
+                raise ModelError(f"Joint '{joint.name}' names the link '{end}', which the URDF does not define.")
+        if joint.child in by_child:
+            raise ModelError(
+                f"Link '{joint.child}' is the child of joints '{by_child[joint.child].name}' and '{joint.name}'; "
+                f"a URDF must be a tree (closed loops are not supported)."
+            )
+        by_child[joint.child] = joint
+    roots = [name for name in links if name not in by_child]
+    if len(roots) != 1:
+        raise ModelError(
+            f"The URDF has {len(roots)} root links ({', '.join(roots) or 'none: the joints form a loop'}); "
+            f"it must have exactly one."
+        )
+    ordered: list[TreeJoint] = []
+    frontier = [roots[0]]
+    while frontier:
+        parent = frontier.pop(0)
+        for joint in joints:
+            if joint.parent == parent:
+                ordered.append(joint)
+                frontier.append(joint.child)
+    if len(ordered) != len(joints):
+        unreached = sorted({j.name for j in joints} - {j.name for j in ordered})
+        raise ModelError(f"Joints {', '.join(unreached)} are not connected to the root link '{roots[0]}' (a loop).")
+    return KinematicTree(roots[0], tuple(ordered), links)
