@@ -47,6 +47,7 @@ __all__ = [
     "sweep",
     "track",
     "Plant",
+    "from_urdf",
     "__version__",
 ]
 
@@ -55,6 +56,8 @@ __all__ = [
 _TRACKING = {"track", "Plant", "Step", "BandLimitedNoise", "TrackingResult"}
 # Sweeps import pandas and the executors: loaded when first used, like the closed loop.
 _SWEEPS = {"sweep"}
+# URDF robots import yourdfpy (an optional extra): loaded when first used.
+_URDF = {"from_urdf"}
 
 
 def __getattr__(name):
@@ -66,4 +69,8 @@ def __getattr__(name):
         import servocon.sweeps
 
         return getattr(servocon.sweeps, name)
+    if name in _URDF:
+        import servocon.urdf
+
+        return getattr(servocon.urdf, name)
     raise AttributeError(f"module 'servocon' has no attribute '{name}'")

@@ -31,16 +31,20 @@ def _split(names: list[str], actuated, passive) -> list[str]:
     unknown = [j for j in given if j not in names]
     if unknown:
         raise ModelError(
-            f"Joints {', '.join(map(str, unknown))} are no moving joints of the URDF. Moving joints: {', '.join(names)}."
+            f"Joints {', '.join(map(str, unknown))} are no moving joints of the URDF; "
+            f"its moving joints: {', '.join(names)}."
         )
-    return [j for j in names if (j in given) == (actuated is not None)]
+    listed_are_actuated = actuated is not None
+    return [j for j in names if (j in given) == listed_are_actuated]
 
 
 def _per_joint(values: Mapping | None, names: list[str], what: str) -> dict:
     values = dict(values or {})
     unknown = [j for j in values if j not in names]
     if unknown:
-        raise ModelError(f"{what} names {', '.join(map(str, unknown))}, which are no moving joints: {', '.join(names)}.")
+        raise ModelError(
+            f"{what} names {', '.join(map(str, unknown))}, which are no moving joints: {', '.join(names)}."
+        )
     return values
 
 

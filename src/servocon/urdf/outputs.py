@@ -28,7 +28,11 @@ def _rewritten(text: str, links: Sequence[str]) -> str:
     text = _FRAME_CALL.sub(lambda m: _placeholder(m.group(2), m.group(3)), text)
     # Longest names first, so that a link 'tool' does not take the text of 'tool0.x'.
     for link in sorted(links, key=len, reverse=True):
-        text = re.sub(rf"(?<![A-Za-z0-9_.]){re.escape(link)}\.([xyz])\b", lambda m: _placeholder(link, m.group(1)), text)
+        text = re.sub(
+            rf"(?<![A-Za-z0-9_.]){re.escape(link)}\.([xyz])\b",
+            lambda m, link=link: _placeholder(link, m.group(1)),
+            text,
+        )
     return text
 
 
@@ -56,6 +60,9 @@ def output_expressions(
                     f"Links: {', '.join(frames)}."
                 )
         expression = parse_expression(text, names, what=f"output {i + 1} ({output!r})")
-        expressions.append(expression.subs({placeholders[s.name]: components[s.name] for s in expression.free_symbols
-                                            if s.name in components}))
+        expressions.append(
+            expression.subs(
+                {placeholders[s.name]: components[s.name] for s in expression.free_symbols if s.name in components}
+            )
+        )
     return expressions

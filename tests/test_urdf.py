@@ -1,0 +1,209 @@
+"""URDF robots (servocon.urdf) cross-checked against Pinocchio, and their analyses derived by hand."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sympy as sp
+
+pytest.importorskip(
+    "yourdfpy", reason="servocon.urdf reads URDF files with yourdfpy (pip install 'servocon[robotics]')"
+)
+pin = pytest.importorskip("pinocchio", reason="the cross-check needs Pinocchio (pip install 'servocon[robotics]')")
+
+from servocon import ModelError  # noqa: E402
+from servocon.urdf import frame_positions, from_urdf  # noqa: E402
+
+ROBOTS = Path(__file__).resolve().parents[1] / "examples" / "robots"
+# Both sides evaluate the same rigid-body dynamics in double precision in a few dozen operations on O(1)
+# numbers; 1e-12 of the largest entry leaves room for rounding, but not for any modelling difference.
+RTOL = 1e-12
+STATES = 100
+
+# A spatial test robot that uses what the planar examples do not: rpy origins, an axis that is not a coordinate
+# axis, a prismatic joint, a rotated centre-of-mass frame with products of inertia and a fixed tool frame.
+SPATIAL = """<?xml version="1.0"?>
+<robot name="spatial">
+  <link name="base"/>
+  <link name="a">
+    <inertial><origin xyz="0.1 -0.2 0.3" rpy="0.3 -0.2 0.5"/><mass value="1.3"/>
+      <inertia ixx="0.05" ixy="0.004" ixz="-0.003" iyy="0.07" iyz="0.002" izz="0.04"/></inertial>
+  </link>
+  <link name="b">
+    <inertial><origin xyz="0 0.1 -0.25" rpy="0 0 0"/><mass value="0.7"/>
+      <inertia ixx="0.02" ixy="0" ixz="0" iyy="0.03" iyz="0" izz="0.01"/></inertial>
+  </link>
+  <link name="c">
+    <inertial><origin xyz="0.2 0 0" rpy="0.1 0.2 0.3"/><mass value="0.4"/>
+      <inertia ixx="0.01" ixy="0.001" ixz="0" iyy="0.012" iyz="0" izz="0.008"/></inertial>
+  </link>
+  <link name="tool0"/>
+  <joint name="j1" type="revolute">
+    <parent link="base"/><child link="a"/><origin xyz="0 0 0.4" rpy="0.2 0.1 -0.3"/>
+    <axis xyz="0.2 0.3 0.9"/><limit lower="-3" upper="3" effort="10" velocity="5"/>
+  </joint>
+  <joint name="j2" type="prismatic">
+    <parent link="a"/><child link="b"/><origin xyz="0.3 0 0.1" rpy="0 0.4 0"/>
+    <axis xyz="1 0 0"/><limit lower="-1" upper="1" effort="10" velocity="5"/>
+  </joint>
+  <joint name="j3" type="continuous">
+    <parent link="b"/><child link="c"/><origin xyz="0 0 -0.5" rpy="-0.5 0 0.2"/><axis xyz="0 1 0"/>
+  </joint>
+  <joint name="tool_joint" type="fixed">
+    <parent link="c"/><child link="tool0"/><origin xyz="0.4 0.05 0" rpy="0 0 0.7"/>
+  </joint>
+</robot>
+"""
+
+
+@pytest.fixture(scope="module")
+def spatial_urdf(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("urdf") / "spatial.urdf"
+    path.write_text(SPATIAL)
+    return path
+
+
+def _robots(spatial_urdf):
+    return [
+        (ROBOTS / "acrobot.urdf", ["elbow"], "tip"),
+        (ROBOTS / "pendubot.urdf", ["shoulder"], "tip"),
+        (spatial_urdf, ["j1", "j3"], "tool0"),
+    ]
+
+
+def _pinocchio_state(model, names, q, v):
+    """Pinocchio's configuration and velocity vectors of the joint values q, v (continuous joints: cos, sin)."""
+    q_pin, v_pin = np.zeros(model.nq), np.zeros(model.nv)
+    for name, qi, vi in zip(names, q, v, strict=True):
+        joint = model.joints[model.getJointId(name)]
+        if joint.nq == 2:
+            q_pin[joint.idx_q : joint.idx_q + 2] = np.cos(qi), np.sin(qi)
+        else:
+            q_pin[joint.idx_q] = qi
+        v_pin[joint.idx_v] = vi
+    return q_pin, v_pin
+
+
+def _pinocchio_order(model, names):
+    return [model.joints[model.getJointId(n)].idx_v for n in names]
+
+
+def _close(actual, expected):
+    scale = max(1.0, float(np.max(np.abs(expected))))
+    np.testing.assert_allclose(actual, expected, rtol=RTOL, atol=RTOL * scale)
+
+
+@pytest.mark.parametrize("index", [0, 1, 2], ids=["acrobot", "pendubot", "spatial"])
+def test_dynamics_and_frames_agree_with_pinocchio(index, spatial_urdf):
+    path, actuated, tool = _robots(spatial_urdf)[index]
+    model = from_urdf(path, actuated=actuated, dampers={})
+    q, v = list(model.coordinates), list(model.velocities)
+    names = model.coordinate_names
+    mass = sp.lambdify(q, model.mass_matrix, "numpy")
+    # Pinocchio's nonlinear effects C(q, v) v + g(q) are servocon's k - g (g holds the applied forces).
+    effects = sp.lambdify(q + v, model.dynamic_forces - model.applied_forces, "numpy")
+    _, positions = frame_positions(path)
+    position = sp.lambdify(q, positions[tool], "numpy")
+
+    reference = pin.buildModelFromUrdf(str(path))
+    data = reference.createData()
+    order = _pinocchio_order(reference, names)
+    tool_frame = reference.getFrameId(tool)
+    rng = np.random.default_rng(17 + index)
+    for _ in range(STATES):
+        qs, vs = rng.uniform(-np.pi, np.pi, len(q)), rng.uniform(-3, 3, len(q))
+        q_pin, v_pin = _pinocchio_state(reference, names, qs, vs)
+        M_pin = pin.crba(reference, data, q_pin)
+        M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T  # crba fills the upper triangle
+        _close(np.asarray(mass(*qs), dtype=float), M_pin[np.ix_(order, order)])
+        nle = pin.rnea(reference, data, q_pin, v_pin, np.zeros(reference.nv))
+        _close(np.asarray(effects(*qs, *vs), dtype=float).ravel(), nle[order])
+        pin.framesForwardKinematics(reference, data, q_pin)
+        _close(np.asarray(position(*qs), dtype=float).ravel(), data.oMf[tool_frame].translation)
+
+
+def _link_data():
+    """Mass, length, centre offset and inertia about the centre (joint axis) of both links of the examples."""
+    return 1.0, 1.0, 0.5, 1.0 / 12
+
+
+def test_acrobot_absolute_angle_of_link_2_is_marginal():
+    problem = from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"], outputs=["shoulder + elbow"])
+    analysis = problem.analyze()
+    m, l, s, J = _link_data()
+    g = 9.81
+    # H M^-1 B = (M11 - M12) / det M with M11 - M12 = J1 + m1 s1^2 + m2 l1^2 + m2 l1 s2 cos(elbow) > 0: p = m = 1.
+    assert (analysis.p, analysis.realization, analysis.index) == (1, "orthogonal", 3)
+    assert analysis.internal_dynamics_dim == 2
+    # Link 2 held: (M11 - M12) shoulder'' = -(m1 s1 + m2 l1) g shoulder, an undamped oscillation.
+    omega = np.sqrt((m * s + m * l) * g / (J + m * s**2 + m * l**2 + m * l * s))
+    eigenvalues = sorted(analysis.zero_dynamics_eigenvalues, key=lambda z: z.imag)
+    np.testing.assert_allclose(eigenvalues, [-1j * omega, 1j * omega], atol=1e-8)
+    assert analysis.internal_dynamics == "marginal"
+
+
+def test_pendubot_end_point_angle_is_non_minimum_phase():
+    with pytest.warns(Warning, match="non-minimum phase"):
+        problem = from_urdf(
+            ROBOTS / "pendubot.urdf", actuated=["shoulder"], outputs=['atan2(-frame("tip").x, -frame("tip").z)']
+        )
+        analysis = problem.analyze()
+    m, l, s, J = _link_data()
+    g, kappa = 9.81, 0.5  # to first order the end-point angle is shoulder + kappa elbow, kappa = l2 / (l1 + l2)
+    assert (analysis.p, analysis.realization, analysis.index) == (1, "orthogonal", 3)
+    assert analysis.internal_dynamics_dim == 2
+    # End point held: (M22 - kappa M21) elbow'' = -m2 s2 g (1 - kappa) elbow, and M22 - kappa M21 < 0 at rest.
+    M22, M21 = J + m * s**2, J + m * s**2 + m * l * s
+    assert M22 - kappa * M21 < 0
+    rate = np.sqrt(m * s * g * (1 - kappa) / (kappa * M21 - M22))
+    eigenvalues = sorted(analysis.zero_dynamics_eigenvalues, key=lambda z: z.real)
+    np.testing.assert_allclose(eigenvalues, [-rate, rate], atol=1e-8)
+    assert analysis.internal_dynamics == "unstable"
+
+
+def test_outputs_name_joints_and_frame_components():
+    problem = from_urdf(ROBOTS / "acrobot.urdf", passive=["shoulder"], outputs=["tip.x"])
+    shoulder, elbow = problem.model.coordinates
+    # Rotations about +y take the hanging point (0, 0, -l) to (-l sin, 0, -l cos).
+    assert sp.simplify(problem.output_function[0] - (-sp.sin(shoulder) - sp.sin(shoulder + elbow))) == 0
+
+
+@pytest.mark.parametrize("joint_type", ["floating", "planar"])
+def test_unsupported_joint_types_are_refused_by_name(tmp_path, joint_type):
+    text = (
+        (ROBOTS / "acrobot.urdf")
+        .read_text()
+        .replace('name="elbow" type="continuous"', f'name="elbow" type="{joint_type}"')
+    )
+    path = tmp_path / "bad.urdf"
+    path.write_text(text)
+    with pytest.raises(ModelError, match=f"Joint 'elbow' has type '{joint_type}'"):
+        from_urdf(path, actuated=["shoulder"])
+
+
+def test_actuated_and_passive_are_checked():
+    with pytest.raises(ModelError, match="either actuated"):
+        from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"], passive=["shoulder"])
+    with pytest.raises(ModelError, match="wrist"):
+        from_urdf(ROBOTS / "acrobot.urdf", actuated=["wrist"])
+
+
+def test_missing_files_unknown_frames_and_massless_inertia_are_refused(tmp_path):
+    with pytest.raises(ModelError, match="does not exist"):
+        from_urdf(tmp_path / "none.urdf", actuated=["elbow"])
+    with pytest.raises(ModelError, match="names the frame 'gripper'"):
+        from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"], outputs=['frame("gripper").x'])
+    text = (ROBOTS / "acrobot.urdf").read_text().replace('<mass value="1.0"/>', '<mass value="0"/>', 1)
+    path = tmp_path / "massless.urdf"
+    path.write_text(text)
+    with pytest.raises(ModelError, match="Link 'link1' has zero mass but a nonzero inertia"):
+        from_urdf(path, actuated=["elbow"])
+
+
+def test_from_urdf_is_a_lazy_attribute_of_servocon():
+    import servocon
+
+    model = servocon.from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"])
+    assert (model.coordinate_names, model.input_names) == (["shoulder", "elbow"], ["tau_elbow"])
