@@ -66,11 +66,13 @@ def spatial_urdf(tmp_path_factory) -> Path:
 
 
 def _robots(spatial_urdf):
-    return [
-        (ROBOTS / "acrobot.urdf", ["elbow"], "tip"),
-        (ROBOTS / "pendubot.urdf", ["shoulder"], "tip"),
-        (spatial_urdf, ["j1", "j3"], "tool0"),
-    ]
+    return {
+        "acrobot": (ROBOTS / "acrobot.urdf", ["elbow"], "tip"),
+        "pendubot": (ROBOTS / "pendubot.urdf", ["shoulder"], "tip"),
+        "cartpole": (ROBOTS / "cartpole.urdf", ["cart"], "tip"),
+        "elastic_arm3": (ROBOTS / "elastic_arm3.urdf", ["j1", "j2"], "tool0"),
+        "spatial": (spatial_urdf, ["j1", "j3"], "tool0"),
+    }
 
 
 def _pinocchio_state(model, names, q, v):
@@ -95,9 +97,20 @@ def _close(actual, expected):
     np.testing.assert_allclose(actual, expected, rtol=RTOL, atol=RTOL * scale)
 
 
-@pytest.mark.parametrize("index", [0, 1, 2], ids=["acrobot", "pendubot", "spatial"])
-def test_dynamics_and_frames_agree_with_pinocchio(index, spatial_urdf):
-    path, actuated, tool = _robots(spatial_urdf)[index]
+@pytest.mark.parametrize(
+    "robot",
+    [
+        "acrobot",
+        "pendubot",
+        "cartpole",
+        "elastic_arm3",
+        # The only check of rpy origins, unaligned axes and rotated inertias, but sympy's simplify in
+        # from_lagrangian takes ~95 s on its messy rationals (docs/urdf.md): run with -m slow until the build is fast.
+        pytest.param("spatial", marks=pytest.mark.slow),
+    ],
+)
+def test_dynamics_and_frames_agree_with_pinocchio(robot, spatial_urdf):
+    path, actuated, tool = _robots(spatial_urdf)[robot]
     model = from_urdf(path, actuated=actuated, dampers={})
     q, v = list(model.coordinates), list(model.velocities)
     names = model.coordinate_names
@@ -111,7 +124,7 @@ def test_dynamics_and_frames_agree_with_pinocchio(index, spatial_urdf):
     data = reference.createData()
     order = _pinocchio_order(reference, names)
     tool_frame = reference.getFrameId(tool)
-    rng = np.random.default_rng(17 + index)
+    rng = np.random.default_rng(17 + len(robot))
     for _ in range(STATES):
         qs, vs = rng.uniform(-np.pi, np.pi, len(q)), rng.uniform(-3, 3, len(q))
         q_pin, v_pin = _pinocchio_state(reference, names, qs, vs)
@@ -161,6 +174,34 @@ def test_pendubot_end_point_angle_is_non_minimum_phase():
     eigenvalues = sorted(analysis.zero_dynamics_eigenvalues, key=lambda z: z.real)
     np.testing.assert_allclose(eigenvalues, [-rate, rate], atol=1e-8)
     assert analysis.internal_dynamics == "unstable"
+
+
+def test_cartpole_cart_position_leaves_a_marginal_pendulum():
+    analysis = from_urdf(ROBOTS / "cartpole.urdf", actuated=["cart"], outputs=["cart"]).analyze()
+    m, l, s, g = 0.5, 1.0, 0.5, 9.81
+    # H M^-1 B = (M^-1)_11 > 0 (M is positive definite): p = m = 1.
+    assert (analysis.p, analysis.realization, analysis.index, analysis.internal_dynamics_dim) == (1, "orthogonal", 3, 2)
+    # Cart held: the pole is a physical pendulum about its pivot, J_pivot = m l^2 / 3.
+    omega = np.sqrt(m * g * s / (m * l**2 / 3))
+    eigenvalues = sorted(analysis.zero_dynamics_eigenvalues, key=lambda z: z.imag)
+    np.testing.assert_allclose(eigenvalues, [-1j * omega, 1j * omega], atol=1e-8)
+    assert analysis.internal_dynamics == "marginal"
+
+
+def test_elastic_arm_with_driven_joints_as_outputs_leaves_the_elastic_link_swinging():
+    stiffness = 10.0
+    problem = from_urdf(
+        ROBOTS / "elastic_arm3.urdf", passive=["j3"], springs={"j3": (stiffness, 0.0)}, outputs=["j1", "j2"]
+    )
+    analysis = problem.analyze()
+    m, l, s, g = 1.0, 0.5, 0.25, 9.81
+    # H = [I 0]: H M^-1 B is the upper 2x2 block of M^-1, positive definite: p = m = 2.
+    assert (analysis.p, analysis.realization, analysis.index, analysis.internal_dynamics_dim) == (2, "orthogonal", 3, 2)
+    # j1, j2 held: link 3 swings about j3 against the spring and gravity, J_pivot = m l^2 / 3.
+    omega = np.sqrt((stiffness + m * g * s) / (m * l**2 / 3))
+    eigenvalues = sorted(analysis.zero_dynamics_eigenvalues, key=lambda z: z.imag)
+    np.testing.assert_allclose(eigenvalues, [-1j * omega, 1j * omega], atol=1e-8)
+    assert analysis.internal_dynamics == "marginal"
 
 
 def test_outputs_name_joints_and_frame_components():
