@@ -248,3 +248,59 @@ def test_from_urdf_is_a_lazy_attribute_of_servocon():
 
     model = servocon.from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"])
     assert (model.coordinate_names, model.input_names) == (["shoulder", "elbow"], ["tau_elbow"])
+
+
+def test_a_urdf_model_solves_a_rest_to_rest_motion_and_passes_verification():
+    from servocon import RestToRest
+
+    problem = from_urdf(
+        ROBOTS / "acrobot.urdf",
+        actuated=["elbow"],
+        outputs=["shoulder + elbow"],
+        trajectory=RestToRest([0.0], [0.5], 2.0),
+    )
+    result = problem.solve(t_end=3.0)
+    assert result.verification.ok, result.verification.reasons
+    # The servo-constraint holds along the solution: link 2's absolute angle follows the reference.
+    shoulder, elbow = result.q[:, 0], result.q[:, 1]
+    np.testing.assert_allclose(shoulder + elbow, result.y_ref[:, 0], atol=1e-9)
+    assert abs(result.y_ref[-1, 0] - 0.5) < 1e-12
+
+
+def _bad_urdf(tmp_path, old: str, new: str, count: int = 1) -> Path:
+    path = tmp_path / "bad.urdf"
+    path.write_text((ROBOTS / "acrobot.urdf").read_text().replace(old, new, count))
+    return path
+
+
+def test_malformed_urdfs_are_refused_naming_the_element(tmp_path):
+    inertia = '<inertia ixx="0.08333333333333333" ixy="0" ixz="0" iyy="0.08333333333333333" iyz="0" izz="0.001"/>'
+    with pytest.raises(ModelError, match="Link 'link1' has an <inertial> without <inertia>"):
+        from_urdf(_bad_urdf(tmp_path, inertia, ""), actuated=["elbow"])
+    # Link 2 (the only link beyond the elbow) without mass and inertia: M would be singular.
+    text = (ROBOTS / "acrobot.urdf").read_text()
+    head, link2 = text.split('<link name="link2">')
+    massless = inertia.replace("0.08333333333333333", "0").replace("0.001", "0")
+    link2 = link2.replace('<mass value="1.0"/>', '<mass value="0"/>', 1).replace(inertia, massless, 1)
+    no_mass = tmp_path / "massless.urdf"
+    no_mass.write_text(head + '<link name="link2">' + link2)
+    with pytest.raises(ModelError, match="Joint 'elbow' moves the link 'link2', which with the links beyond"):
+        from_urdf(no_mass, actuated=["elbow"])
+    with pytest.raises(ModelError, match="Link 'link1' is the child of joints 'shoulder' and 'elbow'"):
+        from_urdf(_bad_urdf(tmp_path, '<child link="link2"/>', '<child link="link1"/>'), actuated=["elbow"])
+
+
+def test_xml_entities_are_refused_before_they_are_expanded(tmp_path):
+    laughs = "".join(f'<!ENTITY e{i} "{f"&e{i - 1};" * 10 if i else "ha"}">' for i in range(9))
+    text = (ROBOTS / "acrobot.urdf").read_text().replace("<robot ", f"<!DOCTYPE robot [{laughs}]>\n<robot ", 1)
+    path = tmp_path / "laughs.urdf"
+    path.write_text(text.replace('name="acrobot"', 'name="&e8;"'))
+    # libxml2 stops the amplification itself, or servocon refuses the declarations: ModelError either way.
+    with pytest.raises(ModelError, match="laughs.urdf.*(entity amplification|declares the XML entities)"):
+        from_urdf(path, actuated=["elbow"])
+    # One small entity is not amplified, but is refused all the same (yourdfpy would expand it).
+    path.write_text(
+        text.replace(f"[{laughs}]", '[<!ENTITY name "acrobot">]').replace('name="acrobot"', 'name="&name;"')
+    )
+    with pytest.raises(ModelError, match="declares the XML entities name"):
+        from_urdf(path, actuated=["elbow"])

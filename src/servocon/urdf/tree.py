@@ -56,6 +56,26 @@ class KinematicTree:
         return [j for j in self.joints if j.type in MOVING_JOINT_TYPES]
 
 
+def _refuse_entities(path: Path) -> None:
+    """Refuse XML entity declarations before yourdfpy reads the file: its lxml parser expands them, so a
+    "billion laughs" file would take the memory of the machine.  lxml reads the document here without
+    resolving entities, loading DTDs or using the network."""
+    from lxml import etree
+
+    parser = etree.XMLParser(resolve_entities=False, load_dtd=False, no_network=True, huge_tree=False)
+    try:
+        document = etree.parse(str(path), parser=parser)
+    except etree.XMLSyntaxError as exc:
+        raise ModelError(f"URDF file '{path}' is not well-formed XML: {exc}.") from exc
+    dtd = document.docinfo.internalDTD
+    entities = [] if dtd is None else [e.name for e in dtd.iterentities()]
+    if entities:
+        raise ModelError(
+            f"URDF file '{path}' declares the XML entities {', '.join(entities)} (<!ENTITY ...>); servocon does not "
+            f"expand entities (they can blow up to gigabytes). Write their text out."
+        )
+
+
 def _load(path: str | Path):
     try:
         import yourdfpy
@@ -66,6 +86,7 @@ def _load(path: str | Path):
     path = Path(path)
     if not path.is_file():
         raise ModelError(f"URDF file '{path}' does not exist; give the path of a .urdf file.")
+    _refuse_entities(path)
     try:
         return yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False)
     except Exception as exc:  # yourdfpy raises lxml, ValueError and its own errors for malformed files
@@ -142,4 +163,20 @@ def read_tree(path: str | Path) -> KinematicTree:
     if len(ordered) != len(joints):
         unreached = sorted({j.name for j in joints} - {j.name for j in ordered})
         raise ModelError(f"Joints {', '.join(unreached)} are not connected to the root link '{roots[0]}' (a loop).")
-    return KinematicTree(roots[0], tuple(ordered), links)
+    tree = KinematicTree(roots[0], tuple(ordered), links)
+    _refuse_massless_motion(tree)
+    return tree
+
+
+def _refuse_massless_motion(tree: KinematicTree) -> None:
+    """A moving joint whose child link carries no mass, with everything beyond it, makes M singular."""
+    subtree_mass = {name: link.mass for name, link in tree.links.items()}
+    for joint in reversed(tree.joints):  # children before parents
+        subtree_mass[joint.parent] += subtree_mass[joint.child]
+    for joint in tree.moving_joints:
+        if subtree_mass[joint.child] == 0:
+            raise ModelError(
+                f"Joint '{joint.name}' moves the link '{joint.child}', which with the links beyond it has zero mass: "
+                f"the mass matrix would be singular. Give the link an <inertial> with a positive mass, or make the "
+                f"joint fixed."
+            )
