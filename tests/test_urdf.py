@@ -304,3 +304,16 @@ def test_xml_entities_are_refused_before_they_are_expanded(tmp_path):
     )
     with pytest.raises(ModelError, match="declares the XML entities name"):
         from_urdf(path, actuated=["elbow"])
+
+
+def test_joint_limits_that_exclude_zero_move_the_nominal_configuration(tmp_path):
+    text = (
+        (ROBOTS / "elastic_arm3.urdf").read_text().replace('lower="-3.14" upper="3.14"', 'lower="0.5" upper="1.5"', 1)
+    )
+    path = tmp_path / "limited.urdf"
+    path.write_text(text)
+    model = from_urdf(path, passive=["j3"], springs={"j3": (10.0, 0.0)})
+    assert model.nominal_configuration == (1.0, 0.0, 0.0)  # the middle of j1's limits, zero for the others
+    path.write_text(text.replace('lower="0.5" upper="1.5"', 'lower="1.5" upper="0.5"'))
+    with pytest.raises(ModelError, match=r"Joint 'j1' has the limits \[1.5, 0.5\]"):
+        from_urdf(path, passive=["j3"])

@@ -123,6 +123,7 @@ def from_urdf(
         potential_energy=V,
         dissipation=D,
         input_forces=forces,
+        nominal_configuration=nominal_configuration(moving),
         name=name or Path(path).stem,
         description=f"URDF robot {Path(path).name}: actuated {', '.join(driven)}",
         units=units,
@@ -130,6 +131,16 @@ def from_urdf(
     if outputs is None:
         return model
     return problem_of(model, outputs, by_name_q, frames, trajectory)
+
+
+def nominal_configuration(joints) -> list[float]:
+    """q = 0 where the joint limits allow it, else the middle of the limits: the starting guess of servocon's
+    searches for consistent states (the limits are not yet enforced as configuration bounds)."""
+    nominal = []
+    for joint in joints:
+        lower, upper = joint.limits or (-np.inf, np.inf)
+        nominal.append(0.0 if lower <= 0.0 <= upper else (lower + upper) / 2)
+    return nominal
 
 
 def frame_positions(path: str | Path) -> tuple[list[sp.Symbol], dict[str, sp.Matrix]]:

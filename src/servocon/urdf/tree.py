@@ -33,6 +33,7 @@ class TreeJoint:
     origin: np.ndarray
     axis: np.ndarray
     damping: float
+    limits: tuple[float, float] | None = None  # <limit lower upper> of revolute and prismatic joints
 
 
 @dataclass(frozen=True)
@@ -114,7 +115,14 @@ def _checked_joint(joint) -> TreeJoint:
     damping = 0.0
     if joint.dynamics is not None and joint.dynamics.damping is not None:
         damping = float(joint.dynamics.damping)
-    return TreeJoint(joint.name, joint.type, joint.parent, joint.child, origin, axis / norm, damping)
+    limits = None
+    if joint.type in ("revolute", "prismatic") and joint.limit is not None:
+        lower, upper = joint.limit.lower, joint.limit.upper
+        if lower is not None and upper is not None:
+            if not (np.isfinite(lower) and np.isfinite(upper) and lower <= upper):
+                raise ModelError(f"Joint '{joint.name}' has the limits [{lower}, {upper}]; give lower <= upper.")
+            limits = (float(lower), float(upper))
+    return TreeJoint(joint.name, joint.type, joint.parent, joint.child, origin, axis / norm, damping, limits)
 
 
 def _checked_link(link) -> TreeLink:
