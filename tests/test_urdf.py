@@ -317,3 +317,12 @@ def test_joint_limits_that_exclude_zero_move_the_nominal_configuration(tmp_path)
     path.write_text(text.replace('lower="0.5" upper="1.5"', 'lower="1.5" upper="0.5"'))
     with pytest.raises(ModelError, match=r"Joint 'j1' has the limits \[1.5, 0.5\]"):
         from_urdf(path, passive=["j3"])
+
+
+def test_import_servocon_does_not_import_yourdfpy_or_pinocchio():
+    import subprocess
+    import sys
+
+    code = "import servocon, sys; print(sorted(m for m in ('yourdfpy', 'pinocchio', 'lxml') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
