@@ -80,7 +80,8 @@ def from_urdf(
         One output per input: joint names, frame position components (``frame("tool0").x`` or ``tool0.x``)
         or expressions in them (allow-list parser).  Without outputs the :class:`MechanicalModel` is returned.
     trajectory : servocon.Trajectory, optional
-        The outputs' motion; default: rest at the outputs' values at q = 0 for 1 s.
+        The outputs' motion; default: rest at the outputs' values at the nominal configuration (q = 0
+        within the joint limits) for 1 s.
 
     Returns
     -------
@@ -159,7 +160,8 @@ def problem_of(model: MechanicalModel, outputs, coordinates, frames, trajectory)
     outputs = [outputs] if isinstance(outputs, str) else list(outputs)
     Phi = output_expressions(outputs, coordinates, frames)
     if trajectory is None:
-        at_zero = [float(e.subs({s: 0 for s in model.coordinates})) for e in Phi]
-        trajectory = RestToRest(at_zero, at_zero, 1.0)
+        nominal = dict(zip(model.coordinates, model.nominal_configuration, strict=True))
+        at_rest = [float(e.subs(nominal)) for e in Phi]
+        trajectory = RestToRest(at_rest, at_rest, 1.0)
     output_names = [o if isinstance(o, str) and o.isidentifier() else f"y{i + 1}" for i, o in enumerate(outputs)]
     return ServoConstraintProblem(model, Phi, trajectory, output_names=output_names)
