@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 import sympy as sp
@@ -14,6 +15,7 @@ pytest.importorskip(
 pin = pytest.importorskip("pinocchio", reason="the cross-check needs Pinocchio (pip install 'servocon[robotics]')")
 
 from servocon import ModelError  # noqa: E402
+from servocon.symbolic import to_casadi  # noqa: E402
 from servocon.urdf import frame_positions, from_urdf  # noqa: E402
 
 ROBOTS = Path(__file__).resolve().parents[1] / "examples" / "robots"
@@ -104,9 +106,8 @@ def _close(actual, expected):
         "pendubot",
         "cartpole",
         "elastic_arm3",
-        # The only check of rpy origins, unaligned axes and rotated inertias, but sympy's simplify in
-        # from_lagrangian takes ~95 s on its messy rationals (docs/urdf.md): run with -m slow until the build is fast.
-        pytest.param("spatial", marks=pytest.mark.slow),
+        # rpy origins, an unaligned axis, a prismatic joint and rotated inertias with products of inertia.
+        "spatial",
     ],
 )
 def test_dynamics_and_frames_agree_with_pinocchio(robot, spatial_urdf):
@@ -114,11 +115,14 @@ def test_dynamics_and_frames_agree_with_pinocchio(robot, spatial_urdf):
     model = from_urdf(path, actuated=actuated, dampers={})
     q, v = list(model.coordinates), list(model.velocities)
     names = model.coordinate_names
-    mass = sp.lambdify(q, model.mass_matrix, "numpy")
-    # Pinocchio's nonlinear effects C(q, v) v + g(q) are servocon's k - g (g holds the applied forces).
-    effects = sp.lambdify(q + v, model.dynamic_forces - model.applied_forces, "numpy")
+    # Evaluated through servocon's translation to CasADi, as every solve does (the expressions are graphs that
+    # sympy's printers, hence lambdify, would write out as trees).
     _, positions = frame_positions(path)
-    position = sp.lambdify(q, positions[tool], "numpy")
+    qx, vx = ca.SX.sym("q", len(q)), ca.SX.sym("v", len(q))
+    symbols = dict(zip(q + v, ca.vertsplit(ca.vertcat(qx, vx)), strict=True))
+    # Pinocchio's nonlinear effects C(q, v) v + g(q) are servocon's k - g (g holds the applied forces).
+    terms = [model.mass_matrix, model.dynamic_forces - model.applied_forces, positions[tool]]
+    numeric = ca.Function("terms", [qx, vx], [to_casadi(t, symbols) for t in terms])
 
     reference = pin.buildModelFromUrdf(str(path))
     data = reference.createData()
@@ -130,11 +134,12 @@ def test_dynamics_and_frames_agree_with_pinocchio(robot, spatial_urdf):
         q_pin, v_pin = _pinocchio_state(reference, names, qs, vs)
         M_pin = pin.crba(reference, data, q_pin)
         M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T  # crba fills the upper triangle
-        _close(np.asarray(mass(*qs), dtype=float), M_pin[np.ix_(order, order)])
+        M, effects, position = (np.array(x) for x in numeric(qs, vs))
+        _close(M, M_pin[np.ix_(order, order)])
         nle = pin.rnea(reference, data, q_pin, v_pin, np.zeros(reference.nv))
-        _close(np.asarray(effects(*qs, *vs), dtype=float).ravel(), nle[order])
+        _close(effects.ravel(), nle[order])
         pin.framesForwardKinematics(reference, data, q_pin)
-        _close(np.asarray(position(*qs), dtype=float).ravel(), data.oMf[tool_frame].translation)
+        _close(position.ravel(), data.oMf[tool_frame].translation)
 
 
 def _link_data():

@@ -68,6 +68,7 @@ from servocon.exceptions import (
     ServoconWarning,
     UncertainAnalysisError,
 )
+from servocon.expression_graph import tree_size
 from servocon.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
 from servocon.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
 from servocon.symbolic_cache import cached_value
@@ -84,6 +85,9 @@ TEST_POINT_FRACTION = 0.4
 # a 3-link arm (170) 3.5 s, a 4-link arm more than 20 minutes.
 SYMBOLIC_RANK_MAX_DOF = 4
 SYMBOLIC_RANK_MAX_OPS = 150
+# Before H adj(M) B is formed: M written out as a tree (a robot's kinematics shares sub-expressions that
+# sympy's algorithms walk once per use; the crane's and the arms' H and M have fewer than 200 nodes).
+SYMBOLIC_RANK_MAX_NODES = 2000
 
 
 @dataclass
@@ -203,6 +207,8 @@ def _symbolic_rank(problem) -> int | None:
     model = problem.model
     if model.n_coordinates > SYMBOLIC_RANK_MAX_DOF:
         return None
+    if not problem.outputs_are_small or tree_size(model.mass_matrix, SYMBOLIC_RANK_MAX_NODES) > SYMBOLIC_RANK_MAX_NODES:
+        return None  # too large to form H adj(M) B, or even to write it as the cache key (srepr)
     H, M, B = problem.output_jacobian_symbolic, model.mass_matrix, model.input_matrix
     # Deterministic in H, M, B and the default parameter values, and slow (sympy's simplify): kept on disk.
     values = repr([(sp.srepr(s), float(v).hex()) for s, v in model.parameters.items()])

@@ -39,6 +39,7 @@ from sympy.polys.matrices import DomainMatrix
 from sympy.solvers.solveset import NonlinearError
 
 from servocon.exceptions import RealizationError
+from servocon.expression_graph import tree_size
 
 # Largest f + m for which the exact path runs: det R(s) of the 20-mass chain (21 x 21) takes ~0.3 s, growing like
 # (f + m)^4 or faster with the coefficient sizes; larger models fall back to the numeric path (and its certainty).
@@ -82,9 +83,16 @@ def _rational(value) -> sp.Rational:
     return value if value.is_Rational else sp.Rational(repr(float(value)))
 
 
+# Linear models are small: a model written out larger than this is analysed numerically (a robot's kinematics).
+LINEAR_MAX_NODES = 20_000
+
+
 def linear_matrices(problem) -> tuple[sp.Matrix, ...] | None:
     """``(M, D, K, B, C)`` with rational entries if the problem is linear time-invariant, else None."""
     model = problem.model
+    expressions = [*model.mass_matrix, *model.dynamic_forces, *model.applied_forces, *problem.output_function]
+    if tree_size(expressions, LINEAR_MAX_NODES) > LINEAR_MAX_NODES:
+        return None  # too large for sympy's tree algorithms; the numeric analysis serves, linear or not
     values = {s: _rational(sp.Float(problem.parameters[s.name])) for s in model.parameters}
 
     def exact(matrix: sp.Matrix) -> sp.Matrix:  # parameters and floats as rationals: sympy is fast on those

@@ -88,7 +88,9 @@ class CompiledProblem:
         )
 
     @classmethod
-    def build(cls, model: MechanicalModel, Phi: sp.Matrix, H: sp.Matrix, h: sp.Matrix) -> CompiledProblem:
+    def build(cls, model: MechanicalModel, Phi: sp.Matrix, H: sp.Matrix | None, h: sp.Matrix | None) -> CompiledProblem:
+        """The functions of ``model`` with outputs ``Phi`` and their ``H``, ``h``; where ``H`` and ``h`` are None
+        (outputs too large for sympy's differentiation) CasADi derives them from ``Phi``."""
         f = model.n_coordinates
         q = ca.SX.sym("q", f)
         v = ca.SX.sym("v", f)
@@ -100,7 +102,12 @@ class CompiledProblem:
         k = to_casadi(model.dynamic_forces, symbols)
         g = to_casadi(model.applied_forces, symbols)
         B = to_casadi(model.input_matrix, symbols)
-        Phi_x, H_x, h_x = (to_casadi(e, symbols) for e in (Phi, H, h))
+        Phi_x = to_casadi(Phi, symbols)
+        if H is None:
+            H_x = ca.jacobian(Phi_x, q)
+            h_x = ca.jtimes(ca.mtimes(H_x, v), q, v)  # (H v)_q v, eq. (4)
+        else:
+            H_x, h_x = to_casadi(H, symbols), to_casadi(h, symbols)
         dynamics = ca.Function("dynamics", [q, v, p], [M, k, g, B], ["q", "v", "p"], ["M", "k", "g", "B"])
         outputs = ca.Function("outputs", [q, v, p], [Phi_x, H_x, h_x], ["q", "v", "p"], ["Phi", "H", "h"])
         return cls(q, v, p, dynamics, outputs)

@@ -51,6 +51,7 @@ import numpy as np
 import sympy as sp
 
 from servocon.exceptions import ModelError
+from servocon.expression_graph import atoms
 from servocon.expression_parser import (
     CONSTANTS,
     FUNCTIONS,
@@ -78,7 +79,7 @@ __all__ = [
 ]
 
 # What sympy values a model may not contain: they become inf, NaN or complex numbers in the numerics.
-_NON_FINITE = (sp.S.ComplexInfinity, sp.S.NaN, sp.S.Infinity, sp.S.NegativeInfinity, sp.S.ImaginaryUnit)
+_NON_FINITE = {sp.S.ComplexInfinity, sp.S.NaN, sp.S.Infinity, sp.S.NegativeInfinity, sp.S.ImaginaryUnit}
 
 
 def declared_symbols(*groups: Iterable[sp.Symbol]) -> dict[str, sp.Symbol]:
@@ -109,7 +110,7 @@ def parse_expression(value, symbols: Mapping[str, sp.Symbol], *, what: str = "ex
     if isinstance(value, sp.Basic):
         if not isinstance(value, sp.Expr):
             raise ModelError(f"{what} must be a scalar expression, got the sympy {type(value).__name__} {value}.")
-        if value.has(*_NON_FINITE):
+        if atoms([value]) & _NON_FINITE:
             raise ModelError(f"{what} = {value} is not a finite real expression (it contains zoo, nan, oo or I).")
         return value
     if isinstance(value, bool | np.bool_):
@@ -135,7 +136,7 @@ def parse_matrix(value, symbols: Mapping[str, sp.Symbol], *, what: str = "matrix
     a list of equally long rows, or one entry (a 1x1 matrix).  Entries may be text.
     """
     if isinstance(value, sp.MatrixBase):
-        if value.has(*_NON_FINITE) or not all(isinstance(e, sp.Expr) for e in value):  # one pass; entries if bad
+        if atoms(value) & _NON_FINITE or not all(isinstance(e, sp.Expr) for e in value):  # one pass; entries if bad
             for i in range(value.rows):
                 for j in range(value.cols):
                     parse_expression(value[i, j], symbols, what=f"{what}, entry ({i + 1}, {j + 1})")

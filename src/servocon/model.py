@@ -19,6 +19,7 @@ import sympy as sp
 from servocon.bounds import Bound, checked_bounds, parameter_value
 from servocon.derivation import lagrange_terms
 from servocon.exceptions import ModelError
+from servocon.expression_graph import free_symbols
 from servocon.expressions import declared_symbols, parse_expression, parse_matrix
 
 
@@ -176,7 +177,7 @@ class MechanicalModel:
             (g, known_qv, "g (applied forces)"),
             (B, known_q, "B (input matrix)"),
         ):
-            unknown = sorted(str(s) for s in matrix.free_symbols - allowed)
+            unknown = sorted(str(s) for s in free_symbols(matrix) - allowed)
             if unknown:
                 hint = (
                     " It may depend on the coordinates and parameters only."

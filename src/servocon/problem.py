@@ -13,6 +13,7 @@ from servocon.bounds import check_finite_matrices, check_mass_matrix_scale
 from servocon.compiled import CompiledProblem
 from servocon.derivation import output_terms
 from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
+from servocon.expression_graph import free_symbols, tree_size
 from servocon.expressions import declared_symbols, parse_matrix
 from servocon.mass import solve_mass_matrix
 from servocon.model import MechanicalModel
@@ -31,6 +32,10 @@ from servocon.validation import check_keywords, integer, real, real_vector
 def _default_end(trajectory: Trajectory) -> float:
     """Half the maneuver's duration after its end: long enough to show what the internal dynamics does."""
     return trajectory.t_end + 0.5 * (trajectory.t_end - trajectory.t_start)
+
+
+# Outputs larger than this written out as trees are differentiated by CasADi, not sympy (see outputs_are_small).
+SYMBOLIC_OUTPUT_NODES = 5_000
 
 
 class ServoConstraintProblem:
@@ -67,7 +72,7 @@ class ServoConstraintProblem:
                 f"a servo-constraint problem needs exactly one output per input."
             )
         allowed = set(model.coordinates) | set(model.parameters)
-        unknown = sorted(str(s) for s in Phi.free_symbols - allowed)
+        unknown = sorted(str(s) for s in free_symbols(Phi) - allowed)
         if unknown:
             raise ModelError(
                 f"The outputs contain symbols {', '.join(unknown)} that are neither coordinates nor parameters; "
@@ -105,6 +110,12 @@ class ServoConstraintProblem:
 
     # Symbolic H and h, derived on first use (by the CasADi build only): problems made by with_parameters or
     # with_trajectory share the compiled functions and never need them (simplify was ~0.24 s of such a call).
+    @cached_property
+    def outputs_are_small(self) -> bool:
+        """Whether sympy can differentiate the outputs: at most SYMBOLIC_OUTPUT_NODES nodes written out as trees
+        (a robot's tool position is a graph whose tree is far larger)."""
+        return tree_size(self.output_function, SYMBOLIC_OUTPUT_NODES) <= SYMBOLIC_OUTPUT_NODES
+
     @cached_property
     def output_jacobian_symbolic(self) -> sp.Matrix:
         """``H = dPhi/dq`` (eq. 3)."""
@@ -176,9 +187,11 @@ class ServoConstraintProblem:
     def compiled(self) -> CompiledProblem:
         """The CasADi functions of the problem, built once on first use."""
         if self._compiled is None:
-            self._compiled = CompiledProblem.build(
-                self.model, self.output_function, self.output_jacobian_symbolic, self.output_bias_symbolic
-            )
+            if self.outputs_are_small:
+                H, h = self.output_jacobian_symbolic, self.output_bias_symbolic
+            else:
+                H = h = None  # CasADi differentiates the outputs' graph
+            self._compiled = CompiledProblem.build(self.model, self.output_function, H, h)
         return self._compiled
 
     # -- sizes -----------------------------------------------------------------

@@ -11,16 +11,25 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import sympy as sp
 
+from servocon.bounds import NONNEGATIVE
 from servocon.exceptions import ModelError
+from servocon.expression_graph import evaluated, tree_size
 from servocon.model import MechanicalModel, make_symbols
-from servocon.urdf.kinematics import energies, exact, link_frames
+from servocon.symbolic import to_casadi
+from servocon.urdf.dynamics import bodies, rigid_body_terms
+from servocon.urdf.kinematics import exact
 from servocon.urdf.outputs import output_expressions
 from servocon.urdf.tree import KinematicTree, read_tree
 
 __all__ = ["from_urdf", "read_tree", "KinematicTree"]
+
+# A robot whose M, k and g written out as trees have at most this many nodes is rebuilt in sympy's evaluated
+# form (the acrobot: ~300); larger ones (a spatial 3-joint arm: 10^7) stay graphs, read by CasADi only.
+SMALL_MODEL_NODES = 20_000
 
 
 def _split(names: list[str], actuated, passive) -> list[str]:
@@ -94,7 +103,9 @@ def from_urdf(
         raise ModelError(f"URDF file '{path}' has no revolute, continuous or prismatic joint: nothing moves.")
     driven = _split(names, actuated, passive)
     springs = _per_joint(springs, names, "springs")
-    dampers = {j.name: j.damping for j in moving} | _per_joint(dampers, names, "dampers")
+    explicit_dampers = _per_joint(dampers, names, "dampers")
+    dampers = {j.name: j.damping for j in moving} | explicit_dampers
+    units_of = {j.name: ("m" if j.type == "prismatic" else "rad") for j in moving}
     gravity = np.asarray(gravity, dtype=float)
     if gravity.shape != (3,) or not np.all(np.isfinite(gravity)):
         raise ModelError(f"gravity must be 3 finite numbers (m/s^2), got {gravity.tolist()}.")
@@ -104,26 +115,43 @@ def from_urdf(
 
     q, v = make_symbols(names)
     by_name_q, by_name_v = dict(zip(names, q, strict=True)), dict(zip(names, v, strict=True))
-    frames = link_frames(tree, by_name_q, by_name_v)
-    T, V = energies(tree, frames, q, v, gravity)
-    D = sp.Integer(0)
-    for joint, spec in springs.items():
-        stiffness, rest = spec
-        V += exact(stiffness) * (by_name_q[joint] - exact(rest)) ** 2 / 2
-    for joint, d in dampers.items():
-        D += exact(d) * by_name_v[joint] ** 2 / 2
+    # Built unevaluated: sympy's automatic evaluation asks assumptions (is_zero, ...) of every new sum and
+    # product, which walks the shared kinematics once per use (4 s for 3 joints; minutes for 6).  CasADi
+    # removes the structural zeros when the model is compiled.
+    with sp.evaluate(False):
+        links = bodies(tree, by_name_q, by_name_v)
+        M, k, applied = rigid_body_terms(tree, links, len(names), gravity)
+    if tree_size([*M, *k, *applied], SMALL_MODEL_NODES) <= SMALL_MODEL_NODES:
+        # Small (planar) robots in sympy's usual form: readable, and open to its symbolic analysis.
+        M, k, applied = (matrix.applyfunc(evaluated) for matrix in (M, k, applied))
+    parameters, parameter_units = {}, {}
+    for joint, (stiffness, rest) in springs.items():
+        c = sp.Symbol(f"c_{joint}", real=True)
+        parameters[c], parameter_units[c.name] = float(stiffness), _per_unit(units_of[joint], "")
+        applied[names.index(joint)] += -c * (by_name_q[joint] - exact(rest))
+    for joint, damping in dampers.items():
+        if damping == 0 and joint not in explicit_dampers:
+            continue
+        d = sp.Symbol(f"d_{joint}", real=True)
+        parameters[d], parameter_units[d.name] = float(damping), _per_unit(units_of[joint], " s")
+        applied[names.index(joint)] += -d * by_name_v[joint]
     inputs = [sp.Symbol(f"tau_{j}", real=True) for j in driven]
-    forces = [inputs[driven.index(j)] if j in driven else sp.Integer(0) for j in names]
-    units = {j.name: ("m" if j.type == "prismatic" else "rad") for j in moving}
+    B = sp.zeros(len(names), len(driven))
+    for column, joint in enumerate(driven):
+        B[names.index(joint), column] = 1
+    units = dict(units_of)
     units.update({f"tau_{j.name}": ("N" if j.type == "prismatic" else "N m") for j in moving if j.name in driven})
-    model = MechanicalModel.from_lagrangian(
+    units.update(parameter_units)
+    model = MechanicalModel.from_matrices(
         coordinates=q,
         velocities=v,
         inputs=inputs,
-        kinetic_energy=T,
-        potential_energy=V,
-        dissipation=D,
-        input_forces=forces,
+        mass_matrix=M,
+        dynamic_forces=k,
+        applied_forces=applied,
+        input_matrix=B,
+        parameters=parameters,
+        parameter_bounds={s.name: NONNEGATIVE for s in parameters},
         nominal_configuration=nominal_configuration(moving),
         name=name or Path(path).stem,
         description=f"URDF robot {Path(path).name}: actuated {', '.join(driven)}",
@@ -131,7 +159,12 @@ def from_urdf(
     )
     if outputs is None:
         return model
-    return problem_of(model, outputs, by_name_q, frames, trajectory)
+    return problem_of(model, outputs, by_name_q, links, trajectory)
+
+
+def _per_unit(coordinate_unit: str, extra: str) -> str:
+    """The unit of a spring (``extra`` "") or damper (" s") constant on a joint with ``coordinate_unit``."""
+    return f"N{extra}/m" if coordinate_unit == "m" else f"N m{extra}/rad"
 
 
 def nominal_configuration(joints) -> list[float]:
@@ -149,8 +182,9 @@ def frame_positions(path: str | Path) -> tuple[list[sp.Symbol], dict[str, sp.Mat
     tree = read_tree(path)
     names = [j.name for j in tree.moving_joints]
     q, v = make_symbols(names)
-    frames = link_frames(tree, dict(zip(names, q, strict=True)), dict(zip(names, v, strict=True)))
-    return q, {link: frame.position for link, frame in frames.items()}
+    with sp.evaluate(False):
+        links = bodies(tree, dict(zip(names, q, strict=True)), dict(zip(names, v, strict=True)))
+    return q, {link: body.position for link, body in links.items()}
 
 
 def problem_of(model: MechanicalModel, outputs, coordinates, frames, trajectory):
@@ -160,8 +194,21 @@ def problem_of(model: MechanicalModel, outputs, coordinates, frames, trajectory)
     outputs = [outputs] if isinstance(outputs, str) else list(outputs)
     Phi = output_expressions(outputs, coordinates, frames)
     if trajectory is None:
-        nominal = dict(zip(model.coordinates, model.nominal_configuration, strict=True))
-        at_rest = [float(e.subs(nominal)) for e in Phi]
-        trajectory = RestToRest(at_rest, at_rest, 1.0)
-    output_names = [o if isinstance(o, str) and o.isidentifier() else f"y{i + 1}" for i, o in enumerate(outputs)]
-    return ServoConstraintProblem(model, Phi, trajectory, output_names=output_names)
+        trajectory = RestToRest(*2 * [_values(Phi, model.coordinates, model.nominal_configuration)], 1.0)
+    return ServoConstraintProblem(
+        model, Phi, trajectory, output_names=[_output_name(o, i) for i, o in enumerate(outputs)]
+    )
+
+
+def _output_name(output, index: int) -> str:
+    """``tool0.x`` is named ``tool0_x``, a joint its name; other expressions ``y<i>``."""
+    name = output.replace(".", "_") if isinstance(output, str) else ""
+    return name if name.isidentifier() else f"y{index + 1}"
+
+
+def _values(expressions, coordinates, configuration) -> list[float]:
+    """The expressions' values at a configuration, through CasADi (they are graphs: sympy's subs walks trees)."""
+    q = ca.SX.sym("q", len(coordinates))
+    symbols = dict(zip(coordinates, ca.vertsplit(q), strict=True))
+    values = ca.Function("values", [q], [to_casadi(sp.Matrix(expressions), symbols)])(configuration)
+    return np.array(values, dtype=float).ravel().tolist()

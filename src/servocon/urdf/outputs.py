@@ -13,11 +13,15 @@ from collections.abc import Mapping, Sequence
 import sympy as sp
 
 from servocon.exceptions import ModelError
+from servocon.expression_graph import evaluated, tree_size
 from servocon.expressions import parse_expression
-from servocon.urdf.kinematics import Frame
+from servocon.urdf.dynamics import Body
 
 _FRAME_CALL = re.compile(r"""frame\(\s*(["'])([A-Za-z_][A-Za-z0-9_]*)\1\s*\)\.([xyz])\b""", re.ASCII)
 _AXES = {"x": 0, "y": 1, "z": 2}
+# Outputs at most this large as trees are rebuilt in sympy's evaluated form (H and h are then derived by
+# sympy); larger ones stay graphs, differentiated by CasADi (servocon.compiled).
+SMALL_OUTPUT_NODES = 5_000
 
 
 def _placeholder(link: str, component: str) -> str:
@@ -37,11 +41,11 @@ def _rewritten(text: str, links: Sequence[str]) -> str:
 
 
 def output_expressions(
-    outputs: Sequence, coordinates: Mapping[str, sp.Symbol], frames: Mapping[str, Frame]
+    outputs: Sequence, coordinates: Mapping[str, sp.Symbol], frames: Mapping[str, Body]
 ) -> list[sp.Expr]:
     """The sympy expressions ``Phi(q)`` of ``outputs`` (text or sympy expressions in the coordinates)."""
     components = {
-        _placeholder(link, axis): frame.position[index].expand()
+        _placeholder(link, axis): frame.position[index]
         for link, frame in frames.items()
         for axis, index in _AXES.items()
     }
@@ -60,9 +64,10 @@ def output_expressions(
                     f"Links: {', '.join(frames)}."
                 )
         expression = parse_expression(text, names, what=f"output {i + 1} ({output!r})")
-        expressions.append(
-            expression.subs(
+        with sp.evaluate(False):  # the components are graphs: put them in without re-evaluating them
+            expression = expression.xreplace(
                 {placeholders[s.name]: components[s.name] for s in expression.free_symbols if s.name in components}
             )
-        )
+        small = tree_size([expression], SMALL_OUTPUT_NODES) <= SMALL_OUTPUT_NODES
+        expressions.append(evaluated(expression) if small else expression)
     return expressions
