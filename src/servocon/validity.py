@@ -19,12 +19,15 @@ import numpy as np
 import sympy as sp
 
 from servocon.exceptions import ModelError, PhysicalValidityError, PhysicalValidityWarning
+from servocon.expression_graph import tree_size
 from servocon.symbolic_cache import cached_value
 
 SEVERITIES = ("error", "warning")
 # Time points on which conditions fixed by the outputs are checked before a solve: a maneuver's y~ is a
 # polynomial of degree 2s + 1, so 2001 points see any sign change lasting more than 1/2000 of the maneuver.
 PRESCRIBED_SAMPLES = 2001
+# Outputs compared with the conditions (sympy's simplify) only up to this size written out as a tree.
+MATCH_MAX_NODES = 2_000
 MAPPED_CACHE = 8  # mapped condition evaluators kept per compiled problem (one per number of time points)
 
 
@@ -165,9 +168,12 @@ def _output_conditions(problem) -> list[tuple[Condition, int]]:
     key = id(conditions)
     if key not in cache:
         found = []
-        if conditions:
-            matches = _cached_matches(sp.Matrix([c.expression for c in conditions]), problem.output_function)
-            found = [(c, j) for c, j in zip(conditions, matches, strict=True) if j is not None]
+        # Only outputs small enough for sympy's comparison (a robot's tool position is a graph, no joint limit).
+        small = [j for j, e in enumerate(problem.output_function) if tree_size([e], MATCH_MAX_NODES) <= MATCH_MAX_NODES]
+        if conditions and small:
+            outputs = sp.Matrix([problem.output_function[j] for j in small])
+            matches = _cached_matches(sp.Matrix([c.expression for c in conditions]), outputs)
+            found = [(c, small[j]) for c, j in zip(conditions, matches, strict=True) if j is not None]
         cache[key] = (conditions, problem.output_function, found)
     return cache[key][2]
 

@@ -24,6 +24,7 @@ from servocon.urdf.dynamics import bodies, rigid_body_terms
 from servocon.urdf.kinematics import exact
 from servocon.urdf.outputs import output_expressions
 from servocon.urdf.tree import KinematicTree, read_tree
+from servocon.validity import Condition
 
 __all__ = ["from_urdf", "read_tree", "KinematicTree"]
 
@@ -66,6 +67,7 @@ def from_urdf(
     gravity: Sequence[float] = (0.0, 0.0, -9.81),
     outputs: Sequence | None = None,
     trajectory=None,
+    configuration: Mapping[str, float] | None = None,
     name: str | None = None,
 ):
     """The servocon model of the robot in the URDF file ``path``.
@@ -89,8 +91,15 @@ def from_urdf(
         One output per input: joint names, frame position components (``frame("tool0").x`` or ``tool0.x``)
         or expressions in them (allow-list parser).  Without outputs the :class:`MechanicalModel` is returned.
     trajectory : servocon.Trajectory, optional
-        The outputs' motion; default: rest at the outputs' values at the nominal configuration (q = 0
-        within the joint limits) for 1 s.
+        The outputs' motion; default: rest at the outputs' values at the nominal configuration for 1 s.
+    configuration : dict, optional
+        ``{joint: value}`` of the nominal configuration, the starting guess of servocon's searches for
+        consistent states (choose one away from singular configurations of the outputs, such as a stretched
+        arm); other joints are at 0, or in the middle of their limits where 0 is not strictly inside them.
+
+    The URDF's joint limits become conditions of the model (:class:`servocon.validity.Condition`): a computed
+    motion that leaves them raises :class:`servocon.PhysicalValidityError` naming the joint, the limit and
+    the time; on joints that are outputs the prescribed motion is checked before the solve.
 
     Returns
     -------
@@ -152,11 +161,12 @@ def from_urdf(
         input_matrix=B,
         parameters=parameters,
         parameter_bounds={s.name: NONNEGATIVE for s in parameters},
-        nominal_configuration=nominal_configuration(moving),
+        nominal_configuration=nominal_configuration(moving, configuration or {}),
         name=name or Path(path).stem,
         description=f"URDF robot {Path(path).name}: actuated {', '.join(driven)}",
         units=units,
     )
+    model = model.with_conditions(*limit_conditions(moving, by_name_q))
     if outputs is None:
         return model
     return problem_of(model, outputs, by_name_q, links, trajectory)
@@ -167,14 +177,43 @@ def _per_unit(coordinate_unit: str, extra: str) -> str:
     return f"N{extra}/m" if coordinate_unit == "m" else f"N m{extra}/rad"
 
 
-def nominal_configuration(joints) -> list[float]:
-    """q = 0 where the joint limits allow it, else the middle of the limits: the starting guess of servocon's
-    searches for consistent states (the limits are not yet enforced as configuration bounds)."""
+def nominal_configuration(joints, given: Mapping[str, float]) -> list[float]:
+    """The ``given`` joint values, else q = 0 where it is strictly inside the joint limits, else the middle of
+    the limits: the starting guess of servocon's searches for consistent states."""
+    unknown = sorted(set(given) - {j.name for j in joints})
+    if unknown:
+        raise ModelError(f"configuration names {', '.join(unknown)}, which are no moving joints of the URDF.")
     nominal = []
     for joint in joints:
         lower, upper = joint.limits or (-np.inf, np.inf)
-        nominal.append(0.0 if lower <= 0.0 <= upper else (lower + upper) / 2)
+        if joint.name in given:
+            value = float(given[joint.name])
+            if not lower < value < upper:
+                raise ModelError(
+                    f"configuration gives joint '{joint.name}' the value {value}, outside its URDF limits "
+                    f"[{lower}, {upper}]; give a value strictly inside them."
+                )
+            nominal.append(value)
+        else:
+            nominal.append(0.0 if lower < 0.0 < upper else (lower + upper) / 2)
     return nominal
+
+
+def limit_conditions(joints, coordinates: Mapping[str, sp.Symbol]) -> list[Condition]:
+    """The URDF joint limits as conditions on every computed motion: ``q - lower > 0`` and ``upper - q > 0``
+    (a joint on its limit counts as beyond it).  Those on output joints are checked on the prescribed motion
+    before a solve, the others on the solved motion."""
+    conditions = []
+    for joint in joints:
+        if joint.limits is None:
+            continue
+        lower, upper = joint.limits
+        unit = "m" if joint.type == "prismatic" else "rad"
+        q = coordinates[joint.name]
+        for side, value, margin in (("lower", lower, q - exact(lower)), ("upper", upper, exact(upper) - q)):
+            meaning = f"joint '{joint.name}' is beyond its URDF {side} limit {value:g} {unit}"
+            conditions.append(Condition(f"{joint.name} {side} limit", margin, "error", unit, meaning))
+    return conditions
 
 
 def frame_positions(path: str | Path) -> tuple[list[sp.Symbol], dict[str, sp.Matrix]]:
