@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import casadi as ca
@@ -67,8 +68,25 @@ def spatial_urdf(tmp_path_factory) -> Path:
     return path
 
 
-def _robots(spatial_urdf):
+def _chain(n: int) -> str:
+    """The spatial n-joint chain of examples/robots/chain.py (the size study's robot)."""
+    spec = importlib.util.spec_from_file_location("chain", ROBOTS / "chain.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.chain_urdf(n)
+
+
+@pytest.fixture(scope="module")
+def chain12_urdf(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("urdf") / "chain12.urdf"
+    path.write_text(_chain(12))
+    return path
+
+
+def _robots(spatial_urdf, chain12_urdf):
     return {
+        "arm6": (ROBOTS / "arm6.urdf", ["j1", "j3", "j4", "j5", "j6"], "tool0"),
+        "chain12": (chain12_urdf, [f"j{i}" for i in range(1, 12)], "tool0"),
         "acrobot": (ROBOTS / "acrobot.urdf", ["elbow"], "tip"),
         "pendubot": (ROBOTS / "pendubot.urdf", ["shoulder"], "tip"),
         "cartpole": (ROBOTS / "cartpole.urdf", ["cart"], "tip"),
@@ -106,12 +124,14 @@ def _close(actual, expected):
         "pendubot",
         "cartpole",
         "elastic_arm3",
+        "arm6",
+        "chain12",
         # rpy origins, an unaligned axis, a prismatic joint and rotated inertias with products of inertia.
         "spatial",
     ],
 )
-def test_dynamics_and_frames_agree_with_pinocchio(robot, spatial_urdf):
-    path, actuated, tool = _robots(spatial_urdf)[robot]
+def test_dynamics_and_frames_agree_with_pinocchio(robot, spatial_urdf, chain12_urdf):
+    path, actuated, tool = _robots(spatial_urdf, chain12_urdf)[robot]
     model = from_urdf(path, actuated=actuated, dampers={})
     q, v = list(model.coordinates), list(model.velocities)
     names = model.coordinate_names
@@ -120,6 +140,8 @@ def test_dynamics_and_frames_agree_with_pinocchio(robot, spatial_urdf):
     _, positions = frame_positions(path)
     qx, vx = ca.SX.sym("q", len(q)), ca.SX.sym("v", len(q))
     symbols = dict(zip(q + v, ca.vertsplit(ca.vertcat(qx, vx)), strict=True))
+    # The URDF's <dynamics damping> (parameters d_<joint>) at 0: Pinocchio's RNEA has no joint friction.
+    symbols.update({s: ca.SX(0) for s in model.parameters})
     # Pinocchio's nonlinear effects C(q, v) v + g(q) are servocon's k - g (g holds the applied forces).
     terms = [model.mass_matrix, model.dynamic_forces - model.applied_forces, positions[tool]]
     numeric = ca.Function("terms", [qx, vx], [to_casadi(t, symbols) for t in terms])
@@ -331,3 +353,72 @@ def test_import_servocon_does_not_import_yourdfpy_or_pinocchio():
     code = "import servocon, sys; print(sorted(m for m in ('yourdfpy', 'pinocchio', 'lxml') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+ARM6 = {
+    "passive": ["j2"],
+    "springs": {"j2": (50.0, 0.0)},
+    "dampers": {"j2": 1.0},
+    "configuration": {"j1": 0.3, "j2": 0.4, "j3": -0.9, "j4": 0.6, "j5": 0.2},
+    "outputs": ["tool0.x", "tool0.y", "tool0.z", "j5", "j6"],
+}
+
+
+def test_the_spatial_arm_with_an_elastic_shoulder_moves_its_tool_and_passes_verification():
+    from servocon import RestToRest
+
+    problem = from_urdf(ROBOTS / "arm6.urdf", **ARM6)
+    assert problem.output_names == ["tool0_x", "tool0_y", "tool0_z", "j5", "j6"]
+    start = np.array(problem.trajectory.start)
+    problem = problem.with_trajectory(RestToRest(start, start + [0.05, 0.03, 0.03, 0.2, -0.2], 2.0))
+    analysis = problem.analyze()
+    # The expected analysis documented in arm6.urdf: orthogonal, index 3, one swinging passive coordinate.
+    assert (analysis.p, analysis.realization, analysis.index, analysis.internal_dynamics_dim) == (5, "orthogonal", 3, 2)
+    assert analysis.internal_dynamics == "stable"
+    result = problem.solve(t_end=3.0)
+    assert result.verification.ok, result.verification.reasons
+    # The tool reaches the end point and stays there (the maneuver is over at 2 s), and the passive shoulder
+    # is held by its spring alone: no input acts on it.
+    np.testing.assert_allclose(result.y[-1], start + [0.05, 0.03, 0.03, 0.2, -0.2], atol=1e-9)
+    np.testing.assert_allclose(result.y[:, :3], result.y_ref[:, :3], atol=1e-9)
+
+
+def test_spring_and_damper_constants_are_parameters_of_the_model():
+    problem = from_urdf(
+        ROBOTS / "elastic_arm3.urdf",
+        passive=["j3"],
+        springs={"j3": (10.0, 0.0)},
+        dampers={"j3": 0.0},
+        outputs=["j1", "j2"],
+    )
+    assert problem.model.parameter_names == ["c_j3", "d_j3"]
+    assert problem.model.units["c_j3"] == "N m/rad" and problem.model.units["d_j3"] == "N m s/rad"
+    m, l, s, g = 1.0, 0.5, 0.25, 9.81
+    stiffer = problem.with_parameters(c_j3=30.0).analyze()
+    # j1, j2 held: link 3 swings about j3, J_pivot omega^2 = c + m g s (as in the test above, another c).
+    omega = np.sqrt((30.0 + m * g * s) / (m * l**2 / 3))
+    np.testing.assert_allclose(sorted(np.imag(stiffer.zero_dynamics_eigenvalues)), [-omega, omega], atol=1e-8)
+    with pytest.raises(ModelError, match="c_j3"):
+        problem.with_parameters(c_j3=-1.0)
+
+
+def test_joint_limits_are_enforced_on_prescribed_and_computed_motions(tmp_path):
+    from servocon import RestToRest
+    from servocon.exceptions import PhysicalValidityError
+
+    text = (ROBOTS / "elastic_arm3.urdf").read_text()
+    limits = 'lower="-3.14" upper="3.14"'
+    text = text.replace(limits, 'lower="-0.3" upper="0.3"', 2).replace(limits, 'lower="-0.1" upper="0.1"')
+    path = tmp_path / "limited.urdf"
+    path.write_text(text)
+    options = {"passive": ["j3"], "springs": {"j3": (10.0, 0.0)}, "dampers": {"j3": 0.5}, "outputs": ["j1", "j2"]}
+    # Within the limits the motion solves (j3 swings to 0.05 rad); j1 prescribed to 0.4 rad is refused.
+    inside = from_urdf(path, trajectory=RestToRest([0.0, 0.0], [0.2, -0.1], 1.0), **options)
+    assert inside.solve(t_end=1.5).verification.ok
+    with pytest.raises(PhysicalValidityError, match="j1 upper limit.*joint 'j1' is beyond its URDF upper limit 0.3"):
+        from_urdf(path, trajectory=RestToRest([0.0, 0.0], [0.4, 0.0], 1.0), **options).solve(t_end=1.5)
+    # j3 is not an output: j2 swung by 0.25 rad in 0.5 s throws it past its 0.1 rad limit.
+    with pytest.raises(PhysicalValidityError, match="j3 lower limit"):
+        from_urdf(path, trajectory=RestToRest([0.0, 0.0], [0.1, 0.25], 0.5), **options).solve(t_end=1.0)
+    with pytest.raises(ModelError, match="joint 'j1' the value 0.5, outside its URDF limits"):
+        from_urdf(path, configuration={"j1": 0.5}, **options)

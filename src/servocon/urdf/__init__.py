@@ -98,8 +98,8 @@ def from_urdf(
         arm); other joints are at 0, or in the middle of their limits where 0 is not strictly inside them.
 
     The URDF's joint limits become conditions of the model (:class:`servocon.validity.Condition`): a computed
-    motion that leaves them raises :class:`servocon.PhysicalValidityError` naming the joint, the limit and
-    the time; on joints that are outputs the prescribed motion is checked before the solve.
+    motion that leaves them raises :class:`servocon.exceptions.PhysicalValidityError` naming the joint, the
+    limit and the first time.
 
     Returns
     -------
@@ -201,8 +201,7 @@ def nominal_configuration(joints, given: Mapping[str, float]) -> list[float]:
 
 def limit_conditions(joints, coordinates: Mapping[str, sp.Symbol]) -> list[Condition]:
     """The URDF joint limits as conditions on every computed motion: ``q - lower > 0`` and ``upper - q > 0``
-    (a joint on its limit counts as beyond it).  Those on output joints are checked on the prescribed motion
-    before a solve, the others on the solved motion."""
+    (a joint on its limit counts as beyond it), checked on the solved motion like every condition."""
     conditions = []
     for joint in joints:
         if joint.limits is None:
