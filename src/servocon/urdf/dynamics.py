@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from servocon.urdf.kinematics import exact_matrix, joint_motion
+from servocon.urdf.kinematics import exact, exact_matrix, joint_rotation
 from servocon.urdf.tree import KinematicTree
 
 
@@ -67,7 +67,7 @@ def bodies(tree: KinematicTree, coordinates: dict[str, sp.Symbol], velocities: d
                 # d/dt (axis q) = w x (axis q) + axis v: its rate adds the Coriolis term 2 w x axis v.
                 velocity_terms = 2 * _cross(w, axis) * v
             else:  # a revolute joint turns the child about the joint origin
-                rotation = fixed_rotation * joint_motion(joint.type, local_axis, q)[0]
+                rotation = fixed_rotation * joint_rotation(local_axis, q)
                 angular_velocity = w + axis * v
                 angular_bias = alpha + _cross(w, axis) * v  # the axis turns with the parent
         position = parent.position + offset
@@ -89,7 +89,7 @@ def rigid_body_terms(tree: KinematicTree, links: dict[str, Body], n: int, gravit
         if link.mass == 0 and not np.any(link.inertia):
             continue
         body = links[name]
-        mass = sp.Rational(repr(float(link.mass)))
+        mass = exact(link.mass)
         arm = body.rotation * exact_matrix(link.origin[:3, 3:4])  # link origin -> centre of mass, world
         centre = body.position + arm
         w, alpha = body.angular_velocity, body.angular_bias

@@ -24,9 +24,6 @@ def _skew(a: sp.Matrix) -> sp.Matrix:
     return sp.Matrix([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
 
 
-def joint_motion(joint_type: str, axis: sp.Matrix, q: sp.Symbol) -> tuple[sp.Matrix, sp.Matrix]:
-    """Rotation and translation of a joint at coordinate ``q`` (Rodrigues' formula for the rotation)."""
-    if joint_type == "prismatic":
-        return sp.eye(3), axis * q
-    rotation = sp.cos(q) * sp.eye(3) + sp.sin(q) * _skew(axis) + (1 - sp.cos(q)) * axis * axis.T
-    return rotation, sp.zeros(3, 1)
+def joint_rotation(axis: sp.Matrix, q: sp.Symbol) -> sp.Matrix:
+    """The rotation of a revolute joint at angle ``q`` about its unit ``axis`` (Rodrigues' formula)."""
+    return sp.cos(q) * sp.eye(3) + sp.sin(q) * _skew(axis) + (1 - sp.cos(q)) * axis * axis.T
