@@ -24,6 +24,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from servocon import smoothness
 from servocon.exceptions import OptionError
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.io import scratch_directory, write_text_atomic
@@ -127,6 +128,10 @@ def export_c(
     """Write the C step function, a harness and a Makefile to ``directory``; return the paths."""
     if not isinstance(formulation, str) or formulation not in ("projection", "coordinates"):
         raise OptionError("C export supports formulation='projection' (scheme 19) or 'coordinates' (scheme 20).")
+    # The exported step is backward Euler: on a trajectory of smoothness "auto" the one that
+    # ``problem.solve(formulation=..., method="euler")`` chooses, so the C gives the numbers of that solve (the
+    # trajectory itself evaluates as smoothness 4).
+    problem, _ = smoothness.for_solve(problem, problem.analysis(), formulation, "euler", False)
     # The harness keeps no history: the step count is limited, the memory of a solve is not needed.
     t0, t_end, steps = time_grid(problem, t_end, dt, keep_history=False)
     check_partition(problem, partition)
