@@ -147,7 +147,6 @@ ROUTES = [
     ("projection", "bdf3", {}, 1e-7),  # 3.3e-8 / 2.4e-9
     ("coordinates", "bdf3", {}, 1e-7),  # 2.3e-8 / 4.2e-9
     ("projection", "bdf3", {"compiled": False}, 1e-7),  # the Python loop: the compiled numbers, 3.3e-8 / 2.4e-9
-    pytest.param("projection", "bdf3", {"compiled": "jit"}, 1e-7, marks=compiler),  # machine code: the same
     ("reduced", "bdf3", {}, 1e-7),  # hidden constraints exact, the internal motion by BDF3: 2.3e-8 / 8.0e-9
     ("projection", "euler", {}, 5e-3),  # scheme (19): 1.2e-3 / 4.0e-4
     ("coordinates", "euler", {}, 5e-3),  # scheme (20): 4.1e-4 / 7.6e-4
@@ -179,6 +178,17 @@ def test_every_route_agrees_with_radau_and_passes_verification(references, robot
     # Positions are one integration (two for index 3) smoother than the inputs: within the same bound, in rad.
     assert np.max(np.abs(r.q - reference.q[::stride])) <= bound
     assert r.verification.ok, r.verification
+
+
+@compiler
+def test_machine_code_gives_the_numbers_of_the_compiled_blocks(acrobot):
+    interpreted = acrobot.solve(formulation="projection", method="bdf3", t_end=T_END, compiled=True)
+    jit = acrobot.solve(formulation="projection", method="bdf3", t_end=T_END, compiled="jit")
+    # The same CasADi functions, interpreted or compiled by the C compiler: rounding only (measured 1.0e-13 N m,
+    # 2.7e-14 rad).
+    assert np.max(np.abs(jit.u - interpreted.u)) < 1e-10
+    assert np.max(np.abs(jit.q - interpreted.q)) < 1e-12
+    assert jit.verification.ok, jit.verification
 
 
 @pytest.mark.parametrize("method, order", [("euler", 1), ("bdf3", 3)])
@@ -366,7 +376,8 @@ def test_a_sweep_takes_a_function_returning_the_urdf_problem_and_its_unnamed_out
 # -- tracking ------------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("controller", ["computed-input", "dae"])
+# The sampled DAE loop (4-5 s here; tested on the built-in models in tests/test_tracking.py) only with -m slow.
+@pytest.mark.parametrize("controller", ["computed-input", pytest.param("dae", marks=pytest.mark.slow)])
 def test_feedback_removes_the_error_of_a_plant_offset_that_feedforward_keeps(elastic_arm, controller):
     plant = Plant(offset={"j1": 0.02, "j3": 0.05})
     ff = servocon.track(elastic_arm, controller="feedforward", plant=plant).metrics
@@ -386,11 +397,34 @@ def test_feedback_removes_the_error_of_a_plant_offset_that_feedforward_keeps(ela
         ("feedforward", 1e-8),
         # Law (12) inside the right-hand side: exact up to the integration tolerance (measured 1.9e-11).
         ("computed-input", 1e-8),
-        # Sampled at 1 kHz with the input held: O(h) per sample, measured 9.7e-4 rad (j2); 3x.
-        ("dae", 3e-3),
+        # (The sampled "dae" loop: with a plant offset above.)
     ],
 )
 def test_every_controller_tracks_the_perfect_urdf_model_to_the_integration_accuracy(elastic_arm, controller, bound):
     result = servocon.track(elastic_arm, controller=controller, t_end=T_END)
     for name in result.output_names:
         assert result.metrics[f"max_error_{name}"] <= bound, result.metrics
+
+
+def test_state_feedback_keeps_the_stable_inverse_of_the_pendubot_under_a_perturbation(pendubot, pendubot_inverse):
+    plant = Plant(offset={"elbow": 0.01})
+    runs = {
+        name: servocon.track(pendubot, controller=name, plant=plant, feedforward=pendubot_inverse).metrics
+        for name in ("feedforward", "state-feedback")
+    }
+    # Open loop the 0.01 rad swing of the passive link stays (the hanging plant is undamped): measured 6.5e-4 rad
+    # at the end of the maneuver.  The LQR state feedback around the inverse removes it over the 5.4 s from the
+    # start of the pre-actuation (measured 4.8e-8 rad).
+    assert runs["feedforward"]["end_error_y1"] > 1e-4
+    assert runs["state-feedback"]["end_error_y1"] < 1e-6
+    assert runs["state-feedback"]["peak_tau_shoulder"] < 10.0  # bounded: the inverse peaks at 8.3 N m
+
+
+def test_flat_feedback_on_the_flat_urdf_chain_removes_an_offset_that_feedforward_keeps(two_mass):
+    plant = Plant(offset={"x1": 0.01})
+    ff = servocon.track(two_mass, controller="feedforward", plant=plant).metrics
+    closed = servocon.track(two_mass, controller="flat-feedback", plant=plant).metrics
+    # Undamped, the 1 cm offset of body1 keeps body2 swinging by 1 cm (measured 0.0100 at the end); the loop with
+    # poles at the default bandwidth leaves 1.5e-5 m at the end of the maneuver, 1.3e-7 m at the end of the run.
+    assert ff["end_error_y1"] > 5e-3 and ff["final_error_y1"] > 5e-3
+    assert closed["end_error_y1"] < 1e-4 and closed["final_error_y1"] < 1e-5
