@@ -366,8 +366,13 @@ def test_a_sweep_over_the_maneuver_of_a_urdf_problem_gives_the_single_solves(ela
 
 
 def test_a_sweep_takes_a_function_returning_the_urdf_problem_and_its_unnamed_output(acrobot):
-    table = servocon.sweep(acrobot_problem, grid={"end_y1": [0.25, 0.5]}, executor="serial", progress=False)
+    table = servocon.sweep(
+        acrobot_problem, grid={"end_y1": [0.25, 0.5]}, metrics=["Y_start", "peak"], executor="serial", progress=False
+    )
     assert table["ok"].all(), table["error"].tolist()
+    # Y = H M^-1 B at rest hanging down, by hand: link inertias 1/12 about the centres at 1/2, so M11 = 8/3,
+    # M12 = 5/6, M22 = 1/3 (det 7/36); H = [1, 1], B = [0, 1]: Y = (M11 - M12) / det = 66/7.
+    assert table["Y_start"].tolist() == pytest.approx([66 / 7, 66 / 7], rel=1e-12)
     single = acrobot.solve(verify=False)  # end_y1 = 0.5 is the problem's own maneuver, to its default end
     assert table.loc[1, "peak_tau_elbow"] == pytest.approx(np.max(np.abs(single.u)), rel=1e-8)
     assert table.loc[0, "peak_tau_elbow"] < table.loc[1, "peak_tau_elbow"]

@@ -8,7 +8,8 @@
   scheme (19) (backward Euler on DAE 15) or (20) (DAE 18), Newton with the
   exact Jacobian inside, the prescribed outputs ``y~(t)`` and their
   derivatives evaluated in C from the rest-to-rest polynomial in Bernstein
-  form.  ``x`` is the formulation's state ``[q, v, u, a]``: feed back the
+  form (of the smoothness ``problem.solve(method="euler")`` would use, where
+  the trajectory's is "auto").  ``x`` is the formulation's state ``[q, v, u, a]``: feed back the
   measured or predicted ``q, v`` and the previous ``u, a`` as initial guess.
 * ``main.c``: a harness that runs the maneuver from the consistent initial
   state and prints ``t, q, q_dot, u`` as CSV (the header of ``servocon
