@@ -82,3 +82,20 @@ def test_names_cannot_inject_c_code(tmp_path):
     # The table names velocities <coordinate>_dot, whatever the velocity symbols are called.
     assert header == ["t", *names, *(n + "_dot" for n in names), 'F"); system("touch pwned']
     assert not (tmp_path / "pwned").exists() and np.all(np.isfinite(table))
+
+
+@compiler
+def test_a_trajectory_of_automatic_smoothness_is_exported_as_the_euler_solve_uses_it(tmp_path):
+    from servocon.export import export_c
+
+    problem = servocon.load("arm")
+    maneuver = problem.trajectory
+    auto = problem.with_trajectory(servocon.RestToRest(maneuver.start, maneuver.end, maneuver.duration))
+    export_c(auto, tmp_path)
+    header, table = _build_and_run(tmp_path)
+    reference = auto.solve(method="euler", compiled=False)
+    # The solve chooses smoothness index - 1 = 2 for backward Euler; the trajectory itself evaluates as 4.
+    assert reference.provenance["smoothness"]["value"] == 2
+    f = auto.n_coordinates
+    assert np.max(np.abs(table[:, 1 : 1 + f] - reference.q)) < 1e-10
+    assert np.max(np.abs(table[:, 1 + 2 * f :] - reference.u)) < 1e-6 * np.max(np.abs(reference.u))
