@@ -171,12 +171,11 @@ ROUTES = [
 def test_every_route_agrees_with_radau_and_passes_verification(references, robot, formulation, method, options, bound):
     problem, reference = references[robot]
     r = problem.solve(formulation=formulation, method=method, t_end=T_END, **options)
-    stride = int(round((r.t[1] - r.t[0]) / (reference.t[1] - reference.t[0])))
-    assert np.allclose(r.t, reference.t[::stride], atol=1e-12)
+    assert np.allclose(r.t, reference.t, atol=1e-12)  # every route reports on the 1 ms grid
     scale = np.max(np.abs(reference.u))
-    assert np.max(np.abs(r.u - reference.u[::stride])) <= bound * scale, r.provenance["route"]
+    assert np.max(np.abs(r.u - reference.u)) <= bound * scale, r.provenance["route"]
     # Positions are one integration (two for index 3) smoother than the inputs: within the same bound, in rad.
-    assert np.max(np.abs(r.q - reference.q[::stride])) <= bound
+    assert np.max(np.abs(r.q - reference.q)) <= bound
     assert r.verification.ok, r.verification
 
 
@@ -433,3 +432,35 @@ def test_flat_feedback_on_the_flat_urdf_chain_removes_an_offset_that_feedforward
     # poles at the default bandwidth leaves 1.5e-5 m at the end of the maneuver, 1.3e-7 m at the end of the run.
     assert ff["end_error_y1"] > 5e-3 and ff["final_error_y1"] > 5e-3
     assert closed["end_error_y1"] < 1e-4 and closed["final_error_y1"] < 1e-5
+
+
+# -- the spatial test robot: the messy rationals of rpy origins and an unaligned axis -----------------------------
+
+
+@pytest.mark.slow  # from_urdf takes 95-140 s on this robot (sympy's simplify, see docs/urdf.md)
+@compiler
+def test_the_spatial_test_robot_solves_verifies_and_exports(tmp_path):
+    from test_urdf import SPATIAL  # the robot of the Pinocchio cross-check (skips without Pinocchio)
+
+    path = tmp_path / "spatial.urdf"
+    path.write_text(SPATIAL)
+    at_rest = from_urdf(
+        path, actuated=["j1", "j3"], springs={"j2": (50.0, 0.0)}, dampers={"j2": 1.0}, outputs=["tool0.x", "tool0.z"]
+    )
+    assert at_rest.analysis().internal_dynamics == "stable"  # the damped prismatic joint (measured -0.65 +- 8.1j)
+    start = at_rest.trajectory.start  # the tool at the nominal configuration
+    problem = at_rest.with_trajectory(RestToRest(start, start + [0.05, 0.02], 2.0, smoothness=5))
+    reference = _references(problem)
+    r = problem.solve(formulation="projection", method="bdf3", t_end=T_END)
+    # As for the planar robots above (BDF3 against Radau IIA at 1 ms): measured 1.4e-10 in the peak torque.
+    assert np.max(np.abs(r.u - reference.u)) <= 1e-7 * np.max(np.abs(reference.u))
+    assert r.verification.ok and reference.verification.ok, (r.verification, reference.verification)
+    export_c(problem, tmp_path / "c", t_end=T_END)
+    subprocess.run(["make", "-s", "-C", str(tmp_path / "c")], check=True, capture_output=True)
+    out = subprocess.run([str(tmp_path / "c" / "harness")], check=True, capture_output=True, text=True).stdout
+    table = np.loadtxt(io.StringIO(out), delimiter=",", skiprows=1)
+    euler = problem.solve(formulation="projection", method="euler", t_end=T_END, compiled=False)
+    f = problem.n_coordinates
+    # Measured 2.0e-15 m / rad and 3.4e-13 N m.
+    assert np.max(np.abs(table[:, 1 : 1 + f] - euler.q)) < 1e-10
+    assert np.max(np.abs(table[:, 1 + 2 * f :] - euler.u)) < 1e-6 * np.max(np.abs(euler.u))
