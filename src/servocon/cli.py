@@ -13,12 +13,14 @@ from servocon import cli_errors
 from servocon.cli_common import (
     ModelArgument,
     ProgressOption,
+    RobotOptions,
     SetOption,
     check_columns,
     check_outputs,
     fail,
     load_model,
     parse_settings,
+    robot_options,
 )
 from servocon.cli_errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, reporting_errors
 from servocon.cli_sweep import sweep_command
@@ -87,6 +89,7 @@ def main_options(
 
 @app.command()
 @reporting_errors
+@robot_options
 def models(
     describe: Annotated[
         str | None,
@@ -98,16 +101,20 @@ def models(
         ),
     ] = None,
     set_: SetOption = None,
+    robot: RobotOptions = None,
 ) -> None:
     """List the built-in models, or describe one."""
     from servocon.models import available_models
 
-    if set_ and describe is None:
-        fail("--set applies to a described model: servocon models --describe NAME --set NAME=VALUE.")
+    if (set_ or robot.given()) and describe is None:
+        fail("--set and the URDF options apply to a described model: servocon models --describe NAME --set ...")
     if describe is not None:
         from servocon.models.describe import describe as describe_model
 
-        typer.echo(describe_model(describe, **parse_settings(set_)))
+        arguments = robot.load_arguments(describe)
+        if robot.given_maneuver():
+            fail("--start, --end and --tau apply to the commands that solve; --describe shows the default maneuver.")
+        typer.echo(describe_model(describe, **parse_settings(set_), **arguments))
         return
     entries = available_models()
     width = max(len(n) for n in entries)
@@ -117,13 +124,15 @@ def models(
 
 @app.command()
 @reporting_errors
+@robot_options
 def analyze(
     model: ModelArgument,
     set_: SetOption = None,
     json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.")] = False,
+    robot: RobotOptions = None,
 ) -> None:
     """Realization, index, flatness and internal dynamics of a servo-constraint problem."""
-    problem = load_model(model, set_)
+    problem = load_model(model, set_, robot)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the warnings are part of the printed analysis
         result = problem.analyze()
@@ -132,6 +141,7 @@ def analyze(
 
 @app.command()
 @reporting_errors
+@robot_options
 def solve(
     model: ModelArgument,
     set_: SetOption = None,
@@ -185,11 +195,12 @@ def solve(
             "the structure is known otherwise.",
         ),
     ] = False,
+    robot: RobotOptions = None,
 ) -> None:
     """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t); the result is checked
     independently (equations of motion, tracking, forward simulation) and the check printed."""
     check_outputs(out, plot)
-    problem = load_model(model, set_)
+    problem = load_model(model, set_, robot)
     if out is not None:
         check_columns(problem)
     result = problem.solve(
@@ -213,6 +224,7 @@ def solve(
 
 @app.command("export-c")
 @reporting_errors
+@robot_options
 def export_c(
     model: ModelArgument,
     out: Annotated[str, typer.Option("-o", "--out", metavar="DIRECTORY", help="Directory for the C files.")],
@@ -222,13 +234,14 @@ def export_c(
     ] = "projection",
     dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = 1e-3,
     t_end: Annotated[float | None, typer.Option(metavar="SECONDS", help="End time of the harness's run [s].")] = None,
+    robot: RobotOptions = None,
 ) -> None:
     """Write a dependency-free C step function (state, time -> next state, input) and a test harness."""
     from servocon.export import export_c as export
     from servocon.output_paths import check_output_path
 
     check_output_path(out, "directory", option="--out")
-    paths = export(load_model(model, set_), out, formulation=formulation, dt=dt, t_end=t_end)
+    paths = export(load_model(model, set_, robot), out, formulation=formulation, dt=dt, t_end=t_end)
     for path in paths:
         typer.echo(f"written {path}")
     typer.echo(f"build and run: make -C {out} && {out}/harness > run.csv")

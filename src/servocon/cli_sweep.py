@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from servocon.cli_common import ModelArgument, ProgressOption, SetOption
+from servocon.cli_common import ModelArgument, ProgressOption, RobotOptions, SetOption, robot_options
 
 GRID_HELP = (
     "A swept name and its values, NAME=START:STOP:COUNT (COUNT evenly spaced values; with --samples the range "
@@ -35,6 +35,7 @@ def parse_grid(items: list[str]) -> dict[str, tuple[float, float, int | None]]:
     return grid
 
 
+@robot_options
 def sweep_command(
     model: ModelArgument,
     grid: Annotated[list[str], typer.Option("--grid", help=GRID_HELP)],
@@ -68,6 +69,7 @@ def sweep_command(
         str | None, typer.Option(help="The metric of --plot (default: the first metric column).")
     ] = None,
     progress: ProgressOption = None,
+    robot: RobotOptions = None,
 ) -> None:
     """Solve the model at every point of a grid (or of samples); write one row per point."""
     import numpy as np
@@ -85,7 +87,7 @@ def sweep_command(
         fail(f"--plot draws a map over two swept names; this sweep has {len(ranges)}.")
     options = dict(metrics=metric or None, verify=verify, dt=dt, t_end=t_end, out=out, progress=progress)
     options.update(executor=scheduler, workers=workers)
-    source = (model, parse_settings(set_))
+    source = robot.sweep_source(model, parse_settings(set_))
     if samples is None:
         missing = [name for name, (_, _, count) in ranges.items() if count is None]
         if missing:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from servocon.cli_common import ModelArgument, ProgressOption, SetOption
+from servocon.cli_common import ModelArgument, ProgressOption, RobotOptions, SetOption, robot_options
 
 ControllerOption = Annotated[
     list[str] | None,
@@ -48,6 +48,7 @@ def _steps(items: list[str] | None) -> list:
     return steps
 
 
+@robot_options
 def track_command(
     model: ModelArgument,
     set_: SetOption = None,
@@ -94,6 +95,7 @@ def track_command(
         str | None, typer.Option("--plot", metavar="FIGURE", help="Save the figure (y~ vs y, error, u) here.")
     ] = None,
     progress: ProgressOption = None,
+    robot: RobotOptions = None,
 ) -> None:
     """Close the loop: feedforward plus feedback on a (perturbed) plant; print the tracking metrics."""
     from servocon.cli_common import check_outputs, load_model, parse_settings
@@ -102,7 +104,7 @@ def track_command(
     from servocon.tracking.loop import track
 
     check_outputs(out, plot)
-    problem = load_model(model, set_)
+    problem = load_model(model, set_, robot)
     the_plant = Plant(
         parameters=parse_settings(plant, "--plant"), offset=parse_settings(offset, "--offset"),
         disturbances=tuple(_steps(step)), noise=noise, seed=seed,

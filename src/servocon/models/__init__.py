@@ -34,6 +34,9 @@ FLEXIBLE_JOINT_MAX_LINKS = 4
 STRUCTURE_MAX = 10**6
 # The endings of model file names (servocon.model_file_reader.SUFFIXES, which imports yaml: not imported here).
 MODEL_FILE_SUFFIXES = (".yaml", ".yml", ".toml")
+URDF_SUFFIX = ".urdf"
+# The keyword arguments of load that go to servocon.urdf.from_urdf for a .urdf path (docs/urdf.md).
+URDF_OPTIONS = ("actuated", "passive", "springs", "dampers", "gravity", "outputs", "trajectory")
 
 
 @dataclass(frozen=True)
@@ -188,10 +191,38 @@ def _structural_value(model: str, key: str, value) -> int:
 
 
 def is_model_file(name) -> bool:
-    """Whether ``name`` names a model file (a path ending in .yaml, .yml or .toml) rather than a built-in."""
+    """Whether ``name`` names a file (a model file ending in .yaml, .yml or .toml, or a URDF robot ending in
+    .urdf) rather than a built-in."""
     if isinstance(name, os.PathLike):
         return True
-    return isinstance(name, str) and name not in _BUILTINS and name.lower().endswith(MODEL_FILE_SUFFIXES)
+    suffixes = (*MODEL_FILE_SUFFIXES, URDF_SUFFIX)
+    return isinstance(name, str) and name not in _BUILTINS and name.lower().endswith(suffixes)
+
+
+def is_urdf_file(name) -> bool:
+    """Whether ``name`` names a URDF robot: a path (text or os.PathLike) ending in .urdf."""
+    if isinstance(name, os.PathLike):
+        name = os.fspath(name)
+    return isinstance(name, str) and name not in _BUILTINS and name.lower().endswith(URDF_SUFFIX)
+
+
+def _urdf_problem(path, options: dict) -> ServoConstraintProblem:
+    """The problem of the URDF robot at ``path``: ``options`` go to :func:`servocon.urdf.from_urdf`."""
+    others = [key for key in options if key not in URDF_OPTIONS]
+    if others:
+        raise ModelError(
+            f"URDF robot '{path}' has no parameter {', '.join(map(repr, others))}: the numbers of a URDF file are "
+            f"constants. Its options: {', '.join(URDF_OPTIONS)}."
+        )
+    if options.get("outputs") is None:
+        raise ModelError(
+            f"a URDF model needs outputs: load('{path}', actuated=[...], outputs=['tool0.x', ...]) (on the command "
+            "line --output), one per actuated joint: joint names, frame components link.x|y|z or expressions in "
+            "them. servocon.from_urdf without outputs gives the MechanicalModel."
+        )
+    from servocon.urdf import from_urdf
+
+    return from_urdf(path, **options)
 
 
 def load(name, **parameters: float) -> ServoConstraintProblem:
@@ -200,8 +231,9 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
     Parameters
     ----------
     name : str or os.PathLike
-        A built-in model (``servocon models`` lists them with a description), or the path of a model file
-        ending in .yaml, .yml or .toml (see docs/model-files.md).  The built-in models:
+        A built-in model (``servocon models`` lists them with a description), the path of a model file
+        ending in .yaml, .yml or .toml (see docs/model-files.md), or of a URDF robot ending in .urdf (see
+        docs/urdf.md; needs the servocon[robotics] extra).  The built-in models:
 
         ==============  ====================================================================================
         model           parameters (defaults, SI units)
@@ -221,6 +253,8 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
         New values of the model's parameters (SI units, e.g. ``d=0.5``); structural parameters (``n`` of
         chain, flexible-joint and serial-arm, ``endpoint`` of flexible-joint) select the model itself.  The
         problem's ``parameters`` attribute lists every parameter with its value, ``model.units`` their units.
+        For a URDF robot these are instead the keyword arguments of :func:`servocon.urdf.from_urdf`:
+        ``actuated`` or ``passive``, ``outputs`` (required), ``springs``, ``dampers``, ``gravity``, ``trajectory``.
 
     Returns
     -------
@@ -229,7 +263,8 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
     Raises
     ------
     ModelError
-        For an unknown model or parameter, or a structural value out of range.
+        For an unknown model or parameter, or a structural value out of range; for a URDF robot without
+        outputs, and whatever :func:`servocon.urdf.from_urdf` refuses.
 
     Examples
     --------
@@ -238,6 +273,14 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
     >>> load("chain", n=8).n_coordinates
     8
     """
+    if is_urdf_file(name):
+        return _urdf_problem(name, parameters)
+    robot_options = [key for key in URDF_OPTIONS if key in parameters]
+    if robot_options:
+        raise ModelError(
+            f"{', '.join(robot_options)} {'applies' if len(robot_options) == 1 else 'apply'} to URDF robots only "
+            f"(a path ending in {URDF_SUFFIX}); '{name}' is not one."
+        )
     if is_model_file(name):
         from servocon.model_file import load_model_file
 
@@ -245,7 +288,7 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
     if not isinstance(name, str) or name not in _BUILTINS:
         raise ModelError(
             f"Unknown model '{name}'. Built-in models: {', '.join(_BUILTINS)}; or give the path of a model file "
-            f"ending in {', '.join(MODEL_FILE_SUFFIXES)}."
+            f"ending in {', '.join(MODEL_FILE_SUFFIXES)}, or of a URDF robot ending in {URDF_SUFFIX}."
         )
     entry = _BUILTINS[name]
     structure = dict(entry.structure)
