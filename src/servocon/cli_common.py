@@ -97,7 +97,12 @@ _ROBOT_OPTIONS = {
         _LIST,
         "URDF robot: a damper on a joint [N m s/rad or N s/m], instead of the URDF's <dynamics damping>; repeatable.",
     ),
-    "gravity": ("--gravity", "GX,GY,GZ", str | None, "URDF robot: gravity in the root frame [m/s^2]; default 0,0,-9.81."),
+    "gravity": (
+        "--gravity",
+        "GX,GY,GZ",
+        str | None,
+        "URDF robot: gravity in the root frame, default 0,0,-9.81 [m/s^2].",
+    ),
     "start": (
         "--start",
         "Y1,Y2,...",
@@ -153,9 +158,9 @@ class RobotOptions:
         driven = "actuated" if self.actuated is not None else "passive"
         arguments = {driven: split_items(getattr(self, driven), f"--{driven}"), "outputs": split_items(self.output)}
         if self.spring:
-            arguments["springs"] = {joint: _stiffness_and_rest(joint, text) for joint, text in _pairs(self.spring, "--spring")}
+            arguments["springs"] = {j: _stiffness_and_rest(j, text) for j, text in _pairs(self.spring, "--spring")}
         if self.damper:
-            arguments["dampers"] = {joint: _number(text, "--damper", joint) for joint, text in _pairs(self.damper, "--damper")}
+            arguments["dampers"] = {j: _number(text, "--damper", j) for j, text in _pairs(self.damper, "--damper")}
         if self.gravity is not None:
             arguments["gravity"] = numbers(self.gravity, "--gravity", 3)
         return arguments
