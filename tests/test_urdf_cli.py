@@ -152,6 +152,7 @@ def test_refusals_name_the_missing_or_wrong_option(tmp_path):
         (["analyze", *robot, "--output", "elbow", "--set", "m=1"], 3, "has no parameter 'm'"),
         (["analyze", *robot, "--output", "elbow", "--spring", "shoulder"], 2, "--spring expects JOINT=K[:REST]"),
         (["analyze", *robot, "--output", "elbow", "--damper", "shoulder=x"], 2, "--damper shoulder: 'x' is not"),
+        (["analyze", *robot, "--output", "elbow", "--spring", "shoulder=1:inf"], 2, "'inf' is not a finite number"),
         (["analyze", *robot, "--output", "elbow", "--gravity", "0,-9.81"], 2, "--gravity expects 3 comma-separated"),
         (["analyze", *robot, "--output", "elbow,,shoulder"], 2, "--output has an empty item"),
         (["solve", *robot, "--output", "elbow", "--end", "1,2"], 2, "--end expects 1 comma-separated number, one"),

@@ -96,8 +96,8 @@ def models(
         typer.Option(
             "--describe",
             metavar="NAME",
-            help="Describe one model (built-in name or model file): its parameters with units, defaults and "
-            "bounds, its coordinates, inputs and outputs.",
+            help="Describe one model (built-in name, model file, or URDF robot with --actuated and --output): its "
+            "parameters with units, defaults and bounds, its coordinates, inputs and outputs.",
         ),
     ] = None,
     set_: SetOption = None,
@@ -106,8 +106,13 @@ def models(
     """List the built-in models, or describe one."""
     from servocon.models import available_models
 
-    if (set_ or robot.given()) and describe is None:
-        fail("--set and the URDF options apply to a described model: servocon models --describe NAME --set ...")
+    if set_ and describe is None:
+        fail("--set applies to a described model: servocon models --describe NAME --set NAME=VALUE.")
+    if robot.given() and describe is None:
+        fail(
+            f"{', '.join(robot.given())}: the URDF options apply to a described model: servocon models --describe "
+            "ROBOT.urdf --actuated ... --output ..."
+        )
     if describe is not None:
         from servocon.models.describe import describe as describe_model
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import math
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -273,6 +274,9 @@ def _stiffness_and_rest(joint: str, text: str) -> tuple[float, float]:
 
 def _number(text: str, option: str, name: str = "") -> float:
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
-        fail(f"{option} {name + ': ' if name else ''}'{text}' is not a number.")
+        value = math.nan
+    if not math.isfinite(value):
+        fail(f"{option} {name + ': ' if name else ''}'{text}' is not a finite number.")
+    return value
