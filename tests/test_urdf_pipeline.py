@@ -430,8 +430,8 @@ def test_flat_feedback_on_the_flat_urdf_chain_removes_an_offset_that_feedforward
     closed = servocon.track(two_mass, controller="flat-feedback", plant=plant).metrics
     # Undamped, the 1 cm offset of body1 keeps body2 swinging by 1 cm (measured 0.0100 at the end); the loop with
     # poles at the default bandwidth leaves 1.5e-5 m at the end of the maneuver, 1.3e-7 m at the end of the run.
-    assert ff["end_error_y1"] > 5e-3 and ff["final_error_y1"] > 5e-3
-    assert closed["end_error_y1"] < 1e-4 and closed["final_error_y1"] < 1e-5
+    assert ff["end_error_body2_x"] > 5e-3 and ff["final_error_body2_x"] > 5e-3
+    assert closed["end_error_body2_x"] < 1e-4 and closed["final_error_body2_x"] < 1e-5
 
 
 # -- the spatial test robot: the messy rationals of rpy origins and an unaligned axis -----------------------------

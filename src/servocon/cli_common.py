@@ -98,6 +98,13 @@ _ROBOT_OPTIONS = {
         _LIST,
         "URDF robot: a damper on a joint [N m s/rad or N s/m], instead of the URDF's <dynamics damping>; repeatable.",
     ),
+    "configuration": (
+        "--configuration",
+        "JOINT=VALUE",
+        _LIST,
+        "URDF robot: joint values of the nominal configuration (the start of searches; keep it off singular "
+        "configurations such as a stretched arm), comma-separated or repeated; other joints at 0.",
+    ),
     "gravity": (
         "--gravity",
         "GX,GY,GZ",
@@ -125,6 +132,7 @@ class RobotOptions:
     output: list[str] | None = None
     spring: list[str] | None = None
     damper: list[str] | None = None
+    configuration: list[str] | None = None
     gravity: str | None = None
     start: str | None = None
     end: str | None = None
@@ -162,6 +170,10 @@ class RobotOptions:
             arguments["springs"] = {j: _stiffness_and_rest(j, text) for j, text in _pairs(self.spring, "--spring")}
         if self.damper:
             arguments["dampers"] = {j: _number(text, "--damper", j) for j, text in _pairs(self.damper, "--damper")}
+        if self.configuration:
+            arguments["configuration"] = {
+                j: _number(text, "--configuration", j) for j, text in _pairs(self.configuration, "--configuration")
+            }
         if self.gravity is not None:
             arguments["gravity"] = numbers(self.gravity, "--gravity", 3)
         return arguments

@@ -36,7 +36,7 @@ STRUCTURE_MAX = 10**6
 MODEL_FILE_SUFFIXES = (".yaml", ".yml", ".toml")
 URDF_SUFFIX = ".urdf"
 # The keyword arguments of load that go to servocon.urdf.from_urdf for a .urdf path (docs/urdf.md).
-URDF_OPTIONS = ("actuated", "passive", "springs", "dampers", "gravity", "outputs", "trajectory")
+URDF_OPTIONS = ("actuated", "passive", "springs", "dampers", "gravity", "outputs", "trajectory", "configuration")
 
 
 @dataclass(frozen=True)
@@ -207,13 +207,11 @@ def is_urdf_file(name) -> bool:
 
 
 def _urdf_problem(path, options: dict) -> ServoConstraintProblem:
-    """The problem of the URDF robot at ``path``: ``options`` go to :func:`servocon.urdf.from_urdf`."""
-    others = [key for key in options if key not in URDF_OPTIONS]
-    if others:
-        raise ModelError(
-            f"URDF robot '{path}' has no parameter {', '.join(map(repr, others))}: the numbers of a URDF file are "
-            f"constants. Its options: {', '.join(URDF_OPTIONS)}."
-        )
+    """The problem of the URDF robot at ``path``: ``options`` named in URDF_OPTIONS go to
+    :func:`servocon.urdf.from_urdf`, the others are values of its parameters (the spring and damper constants
+    ``c_<joint>``, ``d_<joint>``)."""
+    values = {key: value for key, value in options.items() if key not in URDF_OPTIONS}
+    options = {key: value for key, value in options.items() if key in URDF_OPTIONS}
     if options.get("outputs") is None:
         raise ModelError(
             f"a URDF model needs outputs: load('{path}', actuated=[...], outputs=['tool0.x', ...]) (on the command "
@@ -222,7 +220,16 @@ def _urdf_problem(path, options: dict) -> ServoConstraintProblem:
         )
     from servocon.urdf import from_urdf
 
-    return from_urdf(path, **options)
+    problem = from_urdf(path, **options)
+    unknown = sorted(set(values) - set(problem.model.parameter_names))
+    if unknown:
+        names = ", ".join(problem.model.parameter_names) or "none"
+        raise ModelError(
+            f"URDF robot '{path}' has no parameter {', '.join(map(repr, unknown))}: its parameters are the spring "
+            f"and damper constants c_<joint>, d_<joint> ({names}); its other numbers are constants of the file. "
+            f"Options of load: {', '.join(URDF_OPTIONS)}."
+        )
+    return problem.with_parameters(**values) if values else problem
 
 
 def load(name, **parameters: float) -> ServoConstraintProblem:

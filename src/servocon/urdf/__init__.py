@@ -8,6 +8,8 @@ docs/urdf.md for what is supported.
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -46,6 +48,10 @@ def _split(names: list[str], actuated, passive) -> list[str]:
         )
     listed_are_actuated = actuated is not None
     return [j for j in names if (j in given) == listed_are_actuated]
+
+
+def _finite(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _per_joint(values: Mapping | None, names: list[str], what: str) -> dict:
@@ -112,7 +118,13 @@ def from_urdf(
         raise ModelError(f"URDF file '{path}' has no revolute, continuous or prismatic joint: nothing moves.")
     driven = _split(names, actuated, passive)
     springs = _per_joint(springs, names, "springs")
+    for joint, spec in springs.items():
+        if not (isinstance(spec, tuple | list) and len(spec) == 2 and all(_finite(x) for x in spec)):
+            raise ModelError(f"springs['{joint}'] must be (stiffness, rest), two finite numbers; got {spec!r}.")
     explicit_dampers = _per_joint(dampers, names, "dampers")
+    for joint, d in explicit_dampers.items():
+        if not _finite(d):
+            raise ModelError(f"dampers['{joint}'] must be a finite number (N m s/rad or N s/m); got {d!r}.")
     dampers = {j.name: j.damping for j in moving} | explicit_dampers
     units_of = {j.name: ("m" if j.type == "prismatic" else "rad") for j in moving}
     gravity = np.asarray(gravity, dtype=float)

@@ -57,6 +57,12 @@ def output_expressions(
             expressions.append(parse_expression(output, coordinates, what=f"output {i + 1}"))
             continue
         text = _rewritten(output, list(frames))
+        unknown = re.search(r"(?<![A-Za-z0-9_.])([A-Za-z_][A-Za-z0-9_]*)\.[xyz]\b", text)
+        if unknown:
+            raise ModelError(
+                f"Output {output!r} names the frame '{unknown.group(1)}', which is no link of the URDF. "
+                f"Links: {', '.join(frames)}."
+            )
         for match in re.finditer(r"frame__([A-Za-z0-9_]+?)__[xyz]", text):
             if match.group(0) not in components:
                 raise ModelError(
