@@ -509,3 +509,10 @@ def test_random_text_returns_an_expression_or_model_error(sentinel, pieces, payl
             result = None
     assert result is None or isinstance(result, sp.Expr)
     assert not sentinel.exists()
+
+
+def test_an_infinity_times_a_symbol_is_refused_though_sympy_cannot_call_it_infinite():
+    # atan2(c, 0) = pi sign(c) / 2 and tan of it is zoo*c, whose is_finite is None (c might be 0).
+    c = sp.Symbol("c", real=True)
+    with pytest.raises(ModelError, match="'zoo\\*c' is not a finite real number"):
+        parse_expression("tan(atan2(c, 0))", {"c": c})

@@ -315,13 +315,21 @@ class _Parser:
 
     def checked(self, value: sp.Expr, token: _Token) -> sp.Expr:
         """Refuse a power or function value that is not a finite real number (1/0, log(0), sqrt(-1), ...)."""
-        if value is sp.S.NaN or value.is_finite is False or value.is_extended_real is False:
+        if (
+            value is sp.S.NaN
+            or value.is_finite is False
+            or value.is_extended_real is False
+            or value.has(*_INFINITIES)  # zoo*c: not known to be infinite (c may be 0), but no finite value
+        ):
             self.fail(token.position, f"the value {_brief(value)} is not a finite real number")
         return value
 
     @staticmethod
     def describe(token: _Token) -> str:
         return "end of text" if token.kind == "end" else f"{token.kind} '{token.text}'"
+
+
+_INFINITIES = (sp.S.ComplexInfinity, sp.S.NaN, sp.S.Infinity, sp.S.NegativeInfinity)
 
 
 def _hint(text: str | None) -> str:
