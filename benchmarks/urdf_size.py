@@ -115,11 +115,15 @@ def markdown(rows: list[dict], repeats: int) -> str:
         )
     lines += [
         "",
-        "The verification's forward simulation drives the plant open loop with the computed inputs. Where the",
-        "plant itself is unstable about the motion (a positive real part of its linearisation at the start, the",
-        "column before last), a simulation from the solution's own start leaves it at that rate whatever the",
-        "step, so the check cannot confirm the inputs there; the equation defect and the tracking error pass at",
-        "every size (backward Euler, O(dt)). The flag is the verification's verdict as it stands.",
+        "The equation defect and the tracking error pass at every size. The verification's third check drives",
+        "the plant open loop with the computed inputs from the solution's start and compares its outputs:",
+        "",
+        "- n = 8 (measured separately): it misses by 0.22 of the output range against 0.2, backward Euler's",
+        "  O(dt) input error; at dt = 0.5 ms 0.11, at 0.25 ms 0.053, and the check passes.",
+        "- n = 10 and 12: the plant is unstable open loop about the motion (the column before last, the real",
+        "  part of its linearisation at the start). A simulation then leaves the solution at that rate whatever",
+        "  the accuracy: scipy's DOP853 at rtol 1e-10 is 1e-5 rad off at 0.3 s and 0.14 rad at 1.5 s for n = 12.",
+        "  This is not the inverse's error, but the check cannot confirm the inputs, and it says so.",
     ]
     return "\n".join(lines) + "\n"
 

@@ -18,6 +18,7 @@ pin = pytest.importorskip("pinocchio", reason="the cross-check needs Pinocchio (
 from servocon import ModelError  # noqa: E402
 from servocon.symbolic import to_casadi  # noqa: E402
 from servocon.urdf import frame_positions, from_urdf  # noqa: E402
+from servocon.verification import verify  # noqa: E402
 
 ROBOTS = Path(__file__).resolve().parents[1] / "examples" / "robots"
 # Both sides evaluate the same rigid-body dynamics in double precision in a few dozen operations on O(1)
@@ -422,3 +423,33 @@ def test_joint_limits_are_enforced_on_prescribed_and_computed_motions(tmp_path):
         from_urdf(path, trajectory=RestToRest([0.0, 0.0], [0.1, 0.25], 0.5), **options).solve(t_end=1.0)
     with pytest.raises(ModelError, match="joint 'j1' the value 0.5, outside its URDF limits"):
         from_urdf(path, configuration={"j1": 0.5}, **options)
+
+
+def test_a_12_joint_spatial_chain_analyzes_and_solves(chain12_urdf):
+    from servocon import RestToRest
+
+    outputs = [f"j{i}" for i in range(1, 13) if i != 2]
+    problem = from_urdf(
+        chain12_urdf,
+        passive=["j2"],
+        springs={"j2": (20.0, 0.0)},
+        dampers={"j2": 0.5},
+        outputs=outputs,
+        trajectory=RestToRest([0.0] * 11, [0.3] * 11, 2.0),
+    )
+    analysis = problem.analyze()
+    # H = [I 0] in the actuated joints: Y is a block of M^-1, invertible; the passive joint is the internal motion.
+    assert (analysis.p, analysis.realization, analysis.index, analysis.internal_dynamics_dim) == (
+        11,
+        "orthogonal",
+        3,
+        2,
+    )
+    assert analysis.internal_dynamics == "stable"
+    result = problem.solve(t_end=3.0, verify=False)
+    # The servo-constraints hold to Newton's tolerance; the equations of motion to backward Euler's O(dt) defect
+    # (benchmarks/results-urdf.md: the open-loop plant is unstable here, so the simulation check cannot confirm).
+    np.testing.assert_allclose(result.y, result.y_ref, atol=1e-9)
+    check = verify(problem, result, simulate=False)
+    assert check.equation_defect < check.tolerance["equation"] and check.tracking_error < check.tolerance["tracking"]
+    assert check.simulation_error is None
