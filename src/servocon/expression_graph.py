@@ -13,58 +13,11 @@ from collections.abc import Iterable
 import sympy as sp
 
 
-def atoms(expressions: Iterable[sp.Basic]) -> set[sp.Basic]:
-    """Every atom (symbol, number, constant such as ``oo``) of the expressions."""
-    seen: set[sp.Basic] = set()
-    found: set[sp.Basic] = set()
+def post_order(expressions: Iterable[sp.Basic]):
+    """Every node of the expressions once, each after its arguments (iteratively: the graphs can be deeper than
+    Python's stack)."""
+    done: set[sp.Basic] = set()
     stack = list(expressions)
-    while stack:
-        node = stack.pop()
-        if node in seen:
-            continue
-        seen.add(node)
-        if node.args:
-            stack.extend(node.args)
-        else:
-            found.add(node)
-    return found
-
-
-def free_symbols(expressions: Iterable[sp.Basic]) -> set[sp.Symbol]:
-    """The symbols of the expressions (``free_symbols``, on the graph)."""
-    return {a for a in atoms(expressions) if a.is_Symbol}
-
-
-def tree_size(expressions: Iterable[sp.Basic], limit: int) -> int:
-    """The number of nodes of the expressions written out as trees, counted up to a little over ``limit``:
-    whether one of sympy's tree algorithms can run on them at all."""
-    sizes: dict[sp.Basic, int] = {}
-    total = 0
-    for expression in expressions:
-        stack = [expression]
-        while stack:  # post-order without recursion: the graphs can be deeper than Python's stack
-            node = stack[-1]
-            if node in sizes:
-                stack.pop()
-                continue
-            pending = [a for a in node.args if a not in sizes]
-            if pending:
-                stack.extend(pending)
-                continue
-            stack.pop()
-            sizes[node] = min(limit + 1, 1 + sum(sizes[a] for a in node.args))
-        total += sizes[expression]
-        if total > limit:
-            return limit + 1
-    return total
-
-
-def evaluated(expression: sp.Basic) -> sp.Basic:
-    """``expression`` (built with ``sympy.evaluate(False)``) rebuilt with sympy's automatic evaluation: sums
-    flattened, zeros and ones dropped, numbers combined.  Each shared node is rebuilt once; the result is
-    only as large as sympy's evaluated form, so call it on expressions that are small as trees."""
-    done: dict[sp.Basic, sp.Basic] = {}
-    stack = [expression]
     while stack:
         node = stack[-1]
         if node in done:
@@ -75,5 +28,35 @@ def evaluated(expression: sp.Basic) -> sp.Basic:
             stack.extend(pending)
             continue
         stack.pop()
-        done[node] = node.func(*(done[a] for a in node.args)) if node.args else node
-    return done[expression]
+        done.add(node)
+        yield node
+
+
+def atoms(expressions: Iterable[sp.Basic]) -> set[sp.Basic]:
+    """Every atom (symbol, number, constant such as ``oo``) of the expressions."""
+    return {node for node in post_order(expressions) if not node.args}
+
+
+def free_symbols(expressions: Iterable[sp.Basic]) -> set[sp.Symbol]:
+    """The symbols of the expressions (``free_symbols``, on the graph)."""
+    return {a for a in atoms(expressions) if a.is_Symbol}
+
+
+def tree_size(expressions: Iterable[sp.Basic], limit: int) -> int:
+    """The number of nodes of the expressions written out as trees, counted up to a little over ``limit``:
+    whether one of sympy's tree algorithms can run on them at all."""
+    expressions = list(expressions)
+    sizes: dict[sp.Basic, int] = {}
+    for node in post_order(expressions):
+        sizes[node] = min(limit + 1, 1 + sum(sizes[a] for a in node.args))
+    return min(limit + 1, sum(sizes[e] for e in expressions))
+
+
+def evaluated(expression: sp.Basic) -> sp.Basic:
+    """``expression`` (built with ``sympy.evaluate(False)``) rebuilt with sympy's automatic evaluation: sums
+    flattened, zeros and ones dropped, numbers combined.  Each shared node is rebuilt once; the result is
+    only as large as sympy's evaluated form, so call it on expressions that are small as trees."""
+    rebuilt: dict[sp.Basic, sp.Basic] = {}
+    for node in post_order([expression]):
+        rebuilt[node] = node.func(*(rebuilt[a] for a in node.args)) if node.args else node
+    return rebuilt[expression]
