@@ -369,7 +369,7 @@ def test_the_spatial_arm_with_an_elastic_shoulder_moves_its_tool_and_passes_veri
     from servocon import RestToRest
 
     problem = from_urdf(ROBOTS / "arm6.urdf", **ARM6)
-    assert problem.output_names == ["tool0_x", "tool0_y", "tool0_z", "j5", "j6"]
+    assert problem.output_names == ["tool0_x", "tool0_y", "tool0_z", "y_j5", "y_j6"]
     start = np.array(problem.trajectory.start)
     problem = problem.with_trajectory(RestToRest(start, start + [0.05, 0.03, 0.03, 0.2, -0.2], 2.0))
     analysis = problem.analyze()
@@ -453,3 +453,14 @@ def test_a_12_joint_spatial_chain_analyzes_and_solves(chain12_urdf):
     check = verify(problem, result, simulate=False)
     assert check.equation_defect < check.tolerance["equation"] and check.tracking_error < check.tolerance["tracking"]
     assert check.simulation_error is None
+
+
+def test_outputs_have_names_and_units_of_their_own():
+    problem = from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"], outputs=["tip.x"])
+    assert problem.output_names == ["tip_x"] and problem.model.units["tip_x"] == "m"
+    problem = from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"], outputs=["shoulder"])
+    # The joint's own name is the coordinate's column: the output is y_shoulder, in the joint's unit.
+    assert problem.output_names == ["y_shoulder"]
+    from servocon.units import unit_of
+
+    assert unit_of(problem, "y_shoulder") == "rad"

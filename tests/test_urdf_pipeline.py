@@ -347,20 +347,20 @@ def test_the_exported_c_step_reproduces_the_python_solution(
 
 
 def test_a_sweep_over_the_maneuver_of_a_urdf_problem_gives_the_single_solves(elastic_arm):
-    grid = {"tau": [1.5, 2.0, 3.0], "end_j1": [0.3, 0.5]}
+    grid = {"tau": [1.5, 2.0, 3.0], "end_y_j1": [0.3, 0.5]}
     table = servocon.sweep(elastic_arm, grid=grid, workers=2, progress=False)  # forked: the problem object
     assert table["ok"].all(), table["error"].tolist()
     assert (table["realization"] == "orthogonal").all() and (table["internal_dynamics"] == "stable").all()
     t_end = 3.0 * 1.5  # every point runs to the longest maneuver's default end (docs/sweeps.md)
     for row in table.itertuples():
-        maneuver = RestToRest([0.0, 0.0], [row.end_j1, -0.3], row.tau, smoothness=5)
+        maneuver = RestToRest([0.0, 0.0], [row.end_y_j1, -0.3], row.tau, smoothness=5)
         single = elastic_arm.with_trajectory(maneuver).solve(t_end=t_end, verify=False)
         peaks = np.max(np.abs(single.u), axis=0)
         # The same plan on the same data, batched or not: the same numbers up to the Newton tolerance.
         assert [row.peak_tau_j1, row.peak_tau_j2] == pytest.approx(peaks, rel=1e-8)
         assert row.final_error < 1e-9
     # Plausible: a faster or larger maneuver needs more torque at the driven shoulder.
-    peak = table.set_index(["tau", "end_j1"])["peak_tau_j1"]
+    peak = table.set_index(["tau", "end_y_j1"])["peak_tau_j1"]
     assert peak[1.5, 0.5] > peak[2.0, 0.5] > peak[3.0, 0.5] and peak[2.0, 0.5] > peak[2.0, 0.3]
 
 
@@ -388,8 +388,8 @@ def test_feedback_removes_the_error_of_a_plant_offset_that_feedforward_keeps(ela
     closed = servocon.track(elastic_arm, controller=controller, plant=plant).metrics
     # Feedforward keeps the 0.02 rad offset of j1 (measured 0.023 at the end of the maneuver) and the swing of
     # the elastic link disturbs j2 (0.0095 rad); the loop removes both (measured <= 9e-5).
-    assert ff["end_error_j1"] > 0.01 and ff["end_error_j2"] > 0.005
-    for output in ("j1", "j2"):
+    assert ff["end_error_y_j1"] > 0.01 and ff["end_error_y_j2"] > 0.005
+    for output in ("y_j1", "y_j2"):
         assert closed[f"end_error_{output}"] * 10 <= ff[f"end_error_{output}"], (output, closed)
 
 

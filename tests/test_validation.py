@@ -464,3 +464,14 @@ def test_the_cli_reports_refusals_from_the_library(arguments, words, tmp_path, m
     assert result.exit_code != 0 and words in result.output
     assert isinstance(result.exception, SystemExit)  # the CLI's own exit, not an exception escaping it
     assert not (tmp_path / "unused").exists()
+
+
+def test_output_names_that_take_a_column_of_the_result_table_are_refused():
+    crane = servocon.load("crane2d")
+    trajectory = servocon.RestToRest([0, 0], [1, 1], 1.0)
+    for names, taken in ((["xT", "z"], "xT"), (["x", "x"], "x"), (["x", "tau_dot"], None)):
+        if taken is None:  # a name like a velocity of no coordinate is free
+            servocon.ServoConstraintProblem(crane.model, crane.output_function, trajectory, output_names=names)
+            continue
+        with pytest.raises(ModelError, match=f"Output names {taken} are taken"):
+            servocon.ServoConstraintProblem(crane.model, crane.output_function, trajectory, output_names=names)

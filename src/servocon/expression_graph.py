@@ -60,3 +60,13 @@ def evaluated(expression: sp.Basic) -> sp.Basic:
     for node in post_order([expression]):
         rebuilt[node] = node.func(*(rebuilt[a] for a in node.args)) if node.args else node
     return rebuilt[expression]
+
+
+PRINTABLE_NODES = 2_000
+
+
+def readable(expression: sp.Basic) -> str:
+    """``str(expression)``, or for an expression too large to print as a tree, how large it is as a graph."""
+    if tree_size([expression], PRINTABLE_NODES) <= PRINTABLE_NODES:
+        return str(expression)
+    return f"<an expression of {sum(1 for _ in post_order([expression]))} shared nodes, too large to print>"

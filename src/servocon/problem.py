@@ -13,10 +13,11 @@ from servocon.bounds import check_finite_matrices, check_mass_matrix_scale
 from servocon.compiled import CompiledProblem
 from servocon.derivation import output_terms
 from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
-from servocon.expression_graph import free_symbols, tree_size
+from servocon.expression_graph import free_symbols, readable, tree_size
 from servocon.expressions import declared_symbols, parse_matrix
 from servocon.mass import solve_mass_matrix
 from servocon.model import MechanicalModel
+from servocon.result import table_columns
 from servocon.singularity import (
     RANK_RTOL,
     mass_matrix_rank,
@@ -82,6 +83,14 @@ class ServoConstraintProblem:
         self.output_names = list(output_names) if output_names else [f"y{i + 1}" for i in range(m)]
         if len(self.output_names) != m:
             raise ModelError(f"{len(self.output_names)} output names given for {m} outputs.")
+        others = set(table_columns(model.coordinate_names, model.input_names, []))
+        taken = [str(n) for i, n in enumerate(self.output_names) if str(n) in others or n in self.output_names[:i]]
+        if taken:
+            raise ModelError(
+                f"Output names {', '.join(taken)} are taken (by a coordinate, a velocity, an input or another "
+                f"output): a result's table would have two columns of that name. Name the outputs apart (e.g. "
+                f"'y_{taken[0]}')."
+            )
         if not isinstance(trajectory, Trajectory):
             raise TrajectoryError(f"trajectory must be a servocon Trajectory, got {type(trajectory).__name__}.")
         if trajectory.n_outputs != m:
@@ -108,14 +117,14 @@ class ServoConstraintProblem:
         self._plans = {} if _plans is None else _plans
         self._check_configuration(np.array(model.nominal_configuration, dtype=float) if f else np.zeros(0))
 
-    # Symbolic H and h, derived on first use (by the CasADi build only): problems made by with_parameters or
-    # with_trajectory share the compiled functions and never need them (simplify was ~0.24 s of such a call).
     @cached_property
     def outputs_are_small(self) -> bool:
         """Whether sympy can differentiate the outputs: at most SYMBOLIC_OUTPUT_NODES nodes written out as trees
         (a robot's tool position is a graph whose tree is far larger)."""
         return tree_size(self.output_function, SYMBOLIC_OUTPUT_NODES) <= SYMBOLIC_OUTPUT_NODES
 
+    # Symbolic H and h, derived on first use (by the CasADi build only): problems made by with_parameters or
+    # with_trajectory share the compiled functions and never need them (simplify was ~0.24 s of such a call).
     @cached_property
     def output_jacobian_symbolic(self) -> sp.Matrix:
         """``H = dPhi/dq`` (eq. 3)."""
@@ -381,7 +390,10 @@ class ServoConstraintProblem:
         rows = [
             ("coordinates", ", ".join(with_unit(c, units.get(str(c), "")) for c in model.coordinate_names)),
             ("inputs", ", ".join(with_unit(u, units.get(str(u), "")) for u in model.input_names)),
-            ("outputs", ", ".join(f"{n} = {e}" for n, e in zip(self.output_names, self.output_function, strict=True))),
+            (
+                "outputs",
+                ", ".join(f"{n} = {readable(e)}" for n, e in zip(self.output_names, self.output_function, strict=True)),
+            ),
             ("trajectory", repr(self.trajectory)),
         ]
         parameters = [(with_unit(name, units.get(name, "")), f"{value:.6g}") for name, value in self.parameters.items()]

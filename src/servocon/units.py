@@ -16,6 +16,8 @@ from collections.abc import Mapping
 
 import sympy as sp
 
+from servocon.expression_graph import free_symbols
+
 __all__ = ["DIMENSIONLESS", "column_units", "unit_of", "velocity_unit", "with_unit"]
 
 #: Unit texts that mean "no unit".
@@ -88,7 +90,7 @@ def _expression_unit(expression, units: Mapping[str, str]) -> str:
                     found.add(unit)
             elif isinstance(base, sp.Function | sp.Number):
                 continue  # functions of angles and numbers are dimensionless factors here
-            elif all(units.get(s.name) in DIMENSIONLESS for s in base.free_symbols):
+            elif all(units.get(s.name) in DIMENSIONLESS for s in free_symbols([base])):
                 continue  # (1 - kappa): a dimensionless sum
             else:
                 return ""  # other sums inside a product: ask no more of a heuristic

@@ -4,6 +4,7 @@ of a built-in model or a model file, as text."""
 from __future__ import annotations
 
 from servocon.bounds import FINITE
+from servocon.expression_graph import readable
 from servocon.models import _BUILTINS, is_model_file, load
 
 
@@ -37,7 +38,7 @@ def describe(name, **parameters: float) -> str:
     lines += _table([(u, _unit(units, u)) for u in model.input_names])
     lines.append("outputs:")
     lines += _table(
-        [(y, _unit(units, y), str(e)) for y, e in zip(problem.output_names, problem.output_function, strict=True)]
+        [(y, _unit(units, y), readable(e)) for y, e in zip(problem.output_names, problem.output_function, strict=True)]
     )
     lines.append("parameters (--set NAME=VALUE):")
     rows = [("name", "value" if parameters else "default", "unit", "bounds")]

@@ -8,8 +8,10 @@ docs/urdf.md for what is supported.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -24,7 +26,7 @@ from servocon.model import MechanicalModel, make_symbols
 from servocon.symbolic import to_casadi
 from servocon.urdf.dynamics import bodies, rigid_body_terms
 from servocon.urdf.kinematics import exact
-from servocon.urdf.outputs import output_expressions
+from servocon.urdf.outputs import FRAME_COMPONENT, output_expressions
 from servocon.urdf.tree import KinematicTree, read_tree
 from servocon.validity import Condition
 
@@ -245,14 +247,23 @@ def problem_of(model: MechanicalModel, outputs, coordinates, frames, trajectory)
     Phi = output_expressions(outputs, coordinates, frames)
     if trajectory is None:
         trajectory = RestToRest(*2 * [_values(Phi, model.coordinates, model.nominal_configuration)], 1.0)
-    return ServoConstraintProblem(
-        model, Phi, trajectory, output_names=[_output_name(o, i) for i, o in enumerate(outputs)]
-    )
+    names = [_output_name(o, i, coordinates) for i, o in enumerate(outputs)]
+    # A frame component is a length; a joint output has its joint's unit; other expressions are left to units.
+    lengths = {name: "m" for name, output in zip(names, outputs, strict=True) if _is_frame_component(output)}
+    model = dataclasses.replace(model, units={**model.units, **lengths})
+    return ServoConstraintProblem(model, Phi, trajectory, output_names=names)
 
 
-def _output_name(output, index: int) -> str:
-    """``tool0.x`` is named ``tool0_x``, a joint its name; other expressions ``y<i>``."""
-    name = output.replace(".", "_") if isinstance(output, str) else ""
+def _is_frame_component(output) -> bool:
+    return isinstance(output, str) and re.fullmatch(FRAME_COMPONENT, output.strip()) is not None
+
+
+def _output_name(output, index: int, joints) -> str:
+    """A joint's output is named ``y_<joint>`` (the joint's own name is its column), ``tool0.x`` ``tool0_x``;
+    other expressions ``y<i>``."""
+    name = output.strip().replace(".", "_") if isinstance(output, str) else ""
+    if name in joints:
+        return f"y_{name}"
     return name if name.isidentifier() else f"y{index + 1}"
 
 

@@ -15,13 +15,13 @@ import sympy as sp
 from servocon.exceptions import ModelError
 from servocon.expression_graph import evaluated, tree_size
 from servocon.expressions import parse_expression
+from servocon.problem import SYMBOLIC_OUTPUT_NODES
 from servocon.urdf.dynamics import Body
 
 _FRAME_CALL = re.compile(r"""frame\(\s*(["'])([A-Za-z_][A-Za-z0-9_]*)\1\s*\)\.([xyz])\b""", re.ASCII)
 _AXES = {"x": 0, "y": 1, "z": 2}
-# Outputs at most this large as trees are rebuilt in sympy's evaluated form (H and h are then derived by
-# sympy); larger ones stay graphs, differentiated by CasADi (servocon.compiled).
-SMALL_OUTPUT_NODES = 5_000
+# One frame component alone, long or short form: its unit is m.
+FRAME_COMPONENT = r"""frame\(\s*(["'])[A-Za-z_][A-Za-z0-9_]*\1\s*\)\.[xyz]|[A-Za-z_][A-Za-z0-9_]*\.[xyz]"""
 
 
 def _placeholder(link: str, component: str) -> str:
@@ -74,6 +74,7 @@ def output_expressions(
             expression = expression.xreplace(
                 {placeholders[s.name]: components[s.name] for s in expression.free_symbols if s.name in components}
             )
-        small = tree_size([expression], SMALL_OUTPUT_NODES) <= SMALL_OUTPUT_NODES
+        # Small enough for sympy to differentiate: in its evaluated form; larger ones stay graphs (CasADi's).
+        small = tree_size([expression], SYMBOLIC_OUTPUT_NODES) <= SYMBOLIC_OUTPUT_NODES
         expressions.append(evaluated(expression) if small else expression)
     return expressions
