@@ -464,3 +464,16 @@ def test_outputs_have_names_and_units_of_their_own():
     from servocon.units import unit_of
 
     assert unit_of(problem, "y_shoulder") == "rad"
+
+
+def test_springs_and_dampers_must_be_finite_numbers():
+    for springs, dampers, message in (
+        ({"j3": (float("nan"), 0.0)}, {}, r"springs\['j3'\] must be \(stiffness, rest\), two finite numbers"),
+        ({"j3": 10.0}, {}, r"springs\['j3'\] must be \(stiffness, rest\)"),
+        ({"j3": (10.0, float("inf"))}, {}, r"springs\['j3'\] must be"),
+        ({}, {"j3": float("inf")}, r"dampers\['j3'\] must be a finite number"),
+    ):
+        with pytest.raises(ModelError, match=message):
+            from_urdf(ROBOTS / "elastic_arm3.urdf", passive=["j3"], springs=springs, dampers=dampers)
+    with pytest.raises(ModelError, match="Output 'nosuch.x' names the frame 'nosuch', which is no link"):
+        from_urdf(ROBOTS / "elastic_arm3.urdf", passive=["j3"], outputs=["nosuch.x", "j1"])
