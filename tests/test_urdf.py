@@ -413,10 +413,14 @@ def test_joint_limits_are_enforced_on_prescribed_and_computed_motions(tmp_path):
     path = tmp_path / "limited.urdf"
     path.write_text(text)
     options = {"passive": ["j3"], "springs": {"j3": (10.0, 0.0)}, "dampers": {"j3": 0.5}, "outputs": ["j1", "j2"]}
-    # Within the limits the motion solves (j3 swings to 0.05 rad); j1 prescribed to 0.4 rad is refused.
+    # Within the limits the motion solves (j3 swings to 0.05 rad); j1, an output, prescribed to 0.4 rad is refused
+    # before any solve (its limit q - 0.3 is the output minus a number).
     inside = from_urdf(path, trajectory=RestToRest([0.0, 0.0], [0.2, -0.1], 1.0), **options)
     assert inside.solve(t_end=1.5).verification.ok
-    with pytest.raises(PhysicalValidityError, match="j1 upper limit.*joint 'j1' is beyond its URDF upper limit 0.3"):
+    with pytest.raises(
+        PhysicalValidityError,
+        match="The prescribed motion .* violates 'j1 upper limit > 0'.*joint 'j1' is beyond its URDF upper limit 0.3",
+    ):
         from_urdf(path, trajectory=RestToRest([0.0, 0.0], [0.4, 0.0], 1.0), **options).solve(t_end=1.5)
     # j3 is not an output: j2 swung by 0.25 rad in 0.5 s throws it past its 0.1 rad limit.
     with pytest.raises(PhysicalValidityError, match="j3 lower limit"):
@@ -477,3 +481,14 @@ def test_springs_and_dampers_must_be_finite_numbers():
             from_urdf(ROBOTS / "elastic_arm3.urdf", passive=["j3"], springs=springs, dampers=dampers)
     with pytest.raises(ModelError, match="Output 'nosuch.x' names the frame 'nosuch', which is no link"):
         from_urdf(ROBOTS / "elastic_arm3.urdf", passive=["j3"], outputs=["nosuch.x", "j1"])
+
+
+def test_conditions_fixed_by_an_output_up_to_a_sign_and_a_number_are_found():
+    from servocon.validity import _matching_outputs
+
+    q, p = sp.symbols("q p", real=True)
+    outputs = sp.Matrix([p, q])
+    expressions = sp.Matrix([sp.Rational(3, 10) - q, q + sp.Rational(1, 10), q**2 - 1, 2 * q, p * q])
+    # upper - q = -Phi_2 + 0.3; q - lower = Phi_2 + 0.1; a square, a scaled output and a product are not affine
+    # in one output with sign +-1.
+    assert _matching_outputs(expressions, outputs) == [[1, -1, 0.3], [1, 1, 0.1], None, None, None]

@@ -159,10 +159,12 @@ def check_conditions(problem, t, Q, V, U, A, values=None) -> dict:
     return summary
 
 
-def _output_conditions(problem) -> list[tuple[Condition, int]]:
-    """The conditions that are one of the outputs, ``expression = Phi_j(q)``: the prescribed motion fixes them
-    (found once per compiled problem, by sympy: the problems derived by with_parameters and with_trajectory
-    share it, the same model and outputs; their output matrices are copies, so it is not keyed by them)."""
+def _output_conditions(problem) -> list[tuple[Condition, int, int, float]]:
+    """The conditions that the outputs fix, ``expression = sign Phi_j(q) + offset`` with ``sign = +-1`` and a
+    number ``offset`` (a rope length that is an output; a joint limit ``q - lower`` of an output joint), as
+    ``(condition, j, sign, offset)``: the prescribed motion fixes them.  Found once per compiled problem, by
+    sympy: the problems derived by with_parameters and with_trajectory share it, the same model and outputs;
+    their output matrices are copies, so it is not keyed by them."""
     cache = problem.compiled.__dict__.setdefault("_output_conditions", {})
     conditions = getattr(problem.model, "conditions", ())
     key = id(conditions)
@@ -173,50 +175,70 @@ def _output_conditions(problem) -> list[tuple[Condition, int]]:
         if conditions and small:
             outputs = sp.Matrix([problem.output_function[j] for j in small])
             matches = _cached_matches(sp.Matrix([c.expression for c in conditions]), outputs)
-            found = [(c, small[j]) for c, j in zip(conditions, matches, strict=True) if j is not None]
+            found = [(c, small[m[0]], m[1], m[2]) for c, m in zip(conditions, matches, strict=True) if m is not None]
         cache[key] = (conditions, problem.output_function, found)
     return cache[key][2]
 
 
-def _cached_matches(expressions: sp.Matrix, outputs: sp.Matrix) -> list[int | None]:
+def _cached_matches(expressions: sp.Matrix, outputs: sp.Matrix) -> list[list | None]:
     """:func:`_matching_outputs`, deterministic and slow (sympy's simplify, 0.6 s for the crane): kept on disk."""
 
     def valid(data) -> bool:
         return (
             isinstance(data, list)
             and len(data) == len(expressions)
-            and all(j is None or (type(j) is int and 0 <= j < len(outputs)) for j in data)
+            and all(m is None or _valid_match(m, len(outputs)) for m in data)
         )
 
-    return cached_value("output-conditions", [expressions, outputs], _matching_outputs, valid, expressions, outputs)
+    inputs = [expressions, outputs]
+    return cached_value("output-conditions-affine", inputs, _matching_outputs, valid, expressions, outputs)
 
 
-def _matching_outputs(expressions: sp.Matrix, outputs: sp.Matrix) -> list[int | None]:
-    """For each expression, the index of the first output it equals (a numeric screen, then simplify), or None."""
+def _valid_match(match, n_outputs: int) -> bool:
+    return (
+        isinstance(match, list)
+        and len(match) == 3
+        and type(match[0]) is int
+        and 0 <= match[0] < n_outputs
+        and match[1] in (1, -1)
+        and isinstance(match[2], float)
+        and np.isfinite(match[2])
+    )
+
+
+def _matching_outputs(expressions: sp.Matrix, outputs: sp.Matrix) -> list[list | None]:
+    """For each expression ``[j, sign, offset]`` of the first output with ``expression = sign Phi_j + offset``,
+    or None."""
     matches = []
     for expression in expressions:
-        matches.append(next((j for j, output in enumerate(outputs) if _same_expression(expression - output)), None))
+        candidates = (
+            [j, sign, _constant(expression - sign * output)] for j, output in enumerate(outputs) for sign in (1, -1)
+        )
+        matches.append(next((m for m in candidates if m[2] is not None), None))
     return matches
 
 
-def _same_expression(difference) -> bool:
-    """``difference == 0`` identically: a cheap numeric screen at two seeded points first (a nonzero value
-    settles it; simplify took ~0.9 s for the crane's conditions, where none equal an output but the depth),
-    then sympy's simplify."""
+def _constant(difference) -> float | None:
+    """The value of ``difference`` where it is one number identically, else None: a cheap numeric screen at two
+    seeded points first (different values settle it; simplify took ~0.9 s for the crane's conditions, where none
+    is fixed by an output but the depth), then sympy's simplify."""
     difference = sp.sympify(difference)
     symbols = sorted(difference.free_symbols, key=str)
     rng = np.random.default_rng(0)
+    values = []
     for _ in range(2):
         point = {s: sp.Float(float(rng.uniform(0.3, 1.7))) for s in symbols}
-        value = complex(difference.evalf(subs=point))
-        if abs(value) > 1e-9:  # the points are of order 1: a zero difference evaluates to rounding
-            return False
-    return sp.simplify(difference) == 0
+        values.append(complex(difference.evalf(subs=point)))
+    # The points are of order 1: a constant difference evaluates to the same number up to rounding.
+    if abs(values[0] - values[1]) > 1e-9 or abs(values[0].imag) > 1e-9:
+        return None
+    simplified = sp.simplify(difference)
+    return float(simplified) if simplified.is_number and simplified.is_real else None
 
 
 def check_prescribed_conditions(problem, samples: int = PRESCRIBED_SAMPLES) -> None:
-    """Before solving: the conditions that equal an output, checked on ``y~(t)`` over the maneuver (and the rest
-    after it); raises or warns as :func:`check_conditions` does."""
+    """Before solving: the conditions that the outputs fix (:func:`_output_conditions`), checked on ``y~(t)`` over
+    the maneuver (and the rest after it); raises or warns as :func:`check_conditions` does."""
     found = _output_conditions(problem)
     if not found:
         return
@@ -229,8 +251,8 @@ def check_prescribed_conditions(problem, samples: int = PRESCRIBED_SAMPLES) -> N
     t = np.linspace(trajectory.t_start, trajectory.t_end, samples)
     y = trajectory(t)
     warned = False
-    for condition, j in found:
-        column = y[:, j]
+    for condition, j, sign, offset in found:
+        column = sign * y[:, j] + offset
         bad = np.flatnonzero(~(column > 0))
         if bad.size == 0:
             continue

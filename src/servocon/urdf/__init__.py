@@ -107,7 +107,7 @@ def from_urdf(
 
     The URDF's joint limits become conditions of the model (:class:`servocon.validity.Condition`): a computed
     motion that leaves them raises :class:`servocon.exceptions.PhysicalValidityError` naming the joint, the
-    limit and the first time.
+    limit and the first time; a prescribed motion of an output joint beyond them is refused before the solve.
 
     Returns
     -------
@@ -215,7 +215,8 @@ def nominal_configuration(joints, given: Mapping[str, float]) -> list[float]:
 
 def limit_conditions(joints, coordinates: Mapping[str, sp.Symbol]) -> list[Condition]:
     """The URDF joint limits as conditions on every computed motion: ``q - lower > 0`` and ``upper - q > 0``
-    (a joint on its limit counts as beyond it), checked on the solved motion like every condition."""
+    (a joint on its limit counts as beyond it), checked on every solved motion, and on the prescribed motion
+    before a solve where the joint is an output."""
     conditions = []
     for joint in joints:
         if joint.limits is None:
