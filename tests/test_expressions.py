@@ -423,7 +423,9 @@ def reference(tree):
         return SYMPY_FUNCTION[kind](values[0]), bad
     a, b = values
     if kind == "atan2":
-        return sp.atan2(a, b), bad or (a == 0 and b == 0)
+        if bad:  # a child divides by zero: the parser refuses the text, and sympy's atan2(0, zoo) raises TypeError
+            return sp.S.NaN, True
+        return sp.atan2(a, b), a == 0 and b == 0
     if kind == "/":
         return a / b, bad or b == 0
     return {"+": a + b, "-": a - b, "*": a * b}[kind], bad

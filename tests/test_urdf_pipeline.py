@@ -201,7 +201,6 @@ def test_the_fixed_step_methods_converge_at_their_order_on_a_urdf_model(referenc
     assert np.log2(errors[0] / errors[1]) == pytest.approx(order, abs=0.25)
 
 
-@pytest.mark.xfail(strict=True, reason="verification's equation defect on adaptive Radau steps (built-in arm too)")
 def test_adaptive_radau_is_accurate_and_passes_verification(references):
     problem, reference = references["acrobot"]
     r = problem.solve(formulation="projection", method="radau", adaptive=True, rtol=1e-8, atol=1e-10, t_end=T_END)
@@ -211,8 +210,10 @@ def test_adaptive_radau_is_accurate_and_passes_verification(references):
     index = np.searchsorted(reference.t, r.t - 1e-9)
     exact = np.abs(reference.t[index] - r.t) < 1e-12
     assert np.max(np.abs(r.q[exact] - reference.q[index[exact]])) < 1e-7
-    # Measured: |q' - v| 2.4e-5 of its scale against the tolerance 1.5e-5 (the arm of servocon.load: 6e-4).
+    # The check's own differentiation error on steps of 0.12 s is estimated on the internal oscillation too
+    # (+-2.83i): |q' - v| 2.4e-5 of its scale was over the 1.5e-5 estimated from y~ alone.
     assert r.verification.ok, r.verification
+    assert r.verification.equation_defect > 1e-5  # the check's error on this grid is real, not a rounding floor
 
 
 # -- the flat case: closed form ------------------------------------------------------------------------------------

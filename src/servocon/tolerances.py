@@ -149,3 +149,16 @@ def method_tolerances(problem, analysis, result, reference: np.ndarray) -> Limit
     details.update(order=float(k), dt_omega=dt * omega)
     description = f"order {k} at dt = {dt:g} s (dt omega = {dt * omega:.1e})"
     return Limits(bound + ROUNDING, bound * growth + ROUNDING, description, k, omega, omega_plant, details)
+
+
+def free_oscillation(t: np.ndarray, analysis, levels: int) -> np.ndarray:
+    """``sin(w t)``, ``cos(w t)`` and their derivatives up to ``levels`` on the grid (shaped like a reference y~,
+    y~', ...), at the fastest oscillation ``w`` of the internal dynamics; zeros without one."""
+    rates = [abs(complex(z).imag) for z in getattr(analysis, "zero_dynamics_eigenvalues", None) or ()]
+    w = max((r for r in rates if np.isfinite(r)), default=0.0)
+    signals = np.zeros((levels + 1, t.size, 2))
+    if w > 0:
+        for j in range(levels + 1):  # d^j/dt^j sin(w t) = w^j sin(w t + j pi/2), and cos likewise
+            signals[j, :, 0] = w**j * np.sin(w * t + j * np.pi / 2)
+            signals[j, :, 1] = w**j * np.cos(w * t + j * np.pi / 2)
+    return signals

@@ -36,7 +36,7 @@ from servocon.plant_simulation import (
     substeps_for,
     uniform_grid,
 )
-from servocon.tolerances import MAX_TOLERANCE, method_tolerances
+from servocon.tolerances import MAX_TOLERANCE, free_oscillation, method_tolerances
 
 __all__ = ["Verification", "verify"]
 
@@ -318,7 +318,11 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     position, velocity = _tracking_errors(result, reference)
     analysis = problem.analysis()
     limits = method_tolerances(problem, analysis, result, reference)
-    check_error = _check_error(t, pieces, reference)
+    # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
+    # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).
+    check_error = max(
+        _check_error(t, pieces, reference), _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS))
+    )
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
     equation_defect = max(defects["kinematic_defect"], defects["dynamic_defect"])
