@@ -492,3 +492,14 @@ def test_conditions_fixed_by_an_output_up_to_a_sign_and_a_number_are_found():
     # upper - q = -Phi_2 + 0.3; q - lower = Phi_2 + 0.1; a square, a scaled output and a product are not affine
     # in one output with sign +-1.
     assert _matching_outputs(expressions, outputs) == [[1, -1, 0.3], [1, 1, 0.1], None, None, None]
+
+
+def test_load_sets_the_spring_and_damper_constants_of_a_urdf_robot():
+    import servocon
+
+    problem = servocon.load(
+        str(ROBOTS / "elastic_arm3.urdf"), passive=["j3"], springs={"j3": (10.0, 0.0)}, outputs=["j1", "j2"], c_j3=30.0
+    )
+    assert problem.parameters["c_j3"] == 30.0
+    with pytest.raises(ModelError, match="has no parameter 'm1': its parameters are the spring and damper constants"):
+        servocon.load(str(ROBOTS / "elastic_arm3.urdf"), passive=["j3"], outputs=["j1", "j2"], m1=2.0)

@@ -347,6 +347,19 @@ def test_the_exported_c_step_reproduces_the_python_solution(
 # -- sweeps --------------------------------------------------------------------------------------------------------
 
 
+def test_a_sweep_over_the_spring_and_damper_constants_gives_the_single_solves(elastic_arm):
+    # c_j3 and d_j3 are parameters of the URDF model: each point is the problem with those values.
+    grid = {"c_j3": [5.0, 10.0, 40.0], "d_j3": [0.2, 1.0]}
+    table = servocon.sweep(elastic_arm, grid=grid, metrics=["peak"], executor="serial", progress=False)
+    assert table["ok"].all(), table["error"].tolist()
+    for row in table.itertuples():
+        single = elastic_arm.with_parameters(c_j3=row.c_j3, d_j3=row.d_j3).solve(verify=False)
+        # The same plan and data: equal up to the rounding of the batched route (measured 0).
+        assert row.peak_tau_j1 == pytest.approx(np.max(np.abs(single.u[:, 0])), rel=1e-8)
+    # A stiffer spring holds the elastic link closer to the arm: the peaks differ from point to point.
+    assert table["peak_tau_j2"].nunique() == len(table)
+
+
 def test_a_sweep_over_the_maneuver_of_a_urdf_problem_gives_the_single_solves(elastic_arm):
     grid = {"tau": [1.5, 2.0, 3.0], "end_y_j1": [0.3, 0.5]}
     table = servocon.sweep(elastic_arm, grid=grid, workers=2, progress=False)  # forked: the problem object
