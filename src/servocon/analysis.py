@@ -68,7 +68,7 @@ from servocon.exceptions import (
     ServoconWarning,
     UncertainAnalysisError,
 )
-from servocon.expression_graph import tree_size
+from servocon.expression_graph import small_as_tree
 from servocon.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
 from servocon.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
 from servocon.symbolic_cache import cached_value
@@ -207,7 +207,7 @@ def _symbolic_rank(problem) -> int | None:
     model = problem.model
     if model.n_coordinates > SYMBOLIC_RANK_MAX_DOF:
         return None
-    if not problem.outputs_are_small or tree_size(model.mass_matrix, SYMBOLIC_RANK_MAX_NODES) > SYMBOLIC_RANK_MAX_NODES:
+    if not (problem.outputs_are_small and small_as_tree(model.mass_matrix, SYMBOLIC_RANK_MAX_NODES)):
         return None  # too large to form H adj(M) B, or even to write it as the cache key (srepr)
     H, M, B = problem.output_jacobian_symbolic, model.mass_matrix, model.input_matrix
     # Deterministic in H, M, B and the default parameter values, and slow (sympy's simplify): kept on disk.

@@ -39,7 +39,7 @@ from sympy.polys.matrices import DomainMatrix
 from sympy.solvers.solveset import NonlinearError
 
 from servocon.exceptions import RealizationError
-from servocon.expression_graph import tree_size
+from servocon.expression_graph import small_as_tree
 
 # Largest f + m for which the exact path runs: det R(s) of the 20-mass chain (21 x 21) takes ~0.3 s, growing like
 # (f + m)^4 or faster with the coefficient sizes; larger models fall back to the numeric path (and its certainty).
@@ -91,7 +91,7 @@ def linear_matrices(problem) -> tuple[sp.Matrix, ...] | None:
     """``(M, D, K, B, C)`` with rational entries if the problem is linear time-invariant, else None."""
     model = problem.model
     expressions = [*model.mass_matrix, *model.dynamic_forces, *model.applied_forces, *problem.output_function]
-    if tree_size(expressions, LINEAR_MAX_NODES) > LINEAR_MAX_NODES:
+    if not small_as_tree(expressions, LINEAR_MAX_NODES):
         return None  # too large for sympy's tree algorithms; the numeric analysis serves, linear or not
     values = {s: _rational(sp.Float(problem.parameters[s.name])) for s in model.parameters}
 

@@ -29,18 +29,26 @@ def fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
-def parse_settings(settings: list[str] | None, option: str = "--set") -> dict[str, float]:
-    """``NAME=VALUE`` items of a repeatable ``option`` as ``{name: value}``; a usage error otherwise."""
-    values: dict[str, float] = {}
+def parse_settings(settings: list[str] | None, option: str = "--set", metavar: str = "NAME=VALUE", value=None) -> dict:
+    """``NAME=VALUE`` items of a repeatable ``option`` as ``{name: value}``; a usage error otherwise.  ``value(text,
+    name)`` reads a value (default: any float, which the library then checks)."""
+    values: dict = {}
     for item in settings or []:
-        name, sep, value = item.partition("=")
+        name, sep, text = item.partition("=")
         if not sep or not name.strip():
-            fail(f"{option} expects NAME=VALUE, got '{item}'.")
-        try:
-            values[name.strip()] = float(value)
-        except ValueError:
-            fail(f"{option} {name.strip()}: '{value}' is not a number.")
+            fail(f"{option} expects {metavar}, got '{item}'.")
+        values[name.strip()] = (value or _float(option))(text, name.strip())
     return values
+
+
+def _float(option: str):
+    def read(text: str, name: str) -> float:
+        try:
+            return float(text)
+        except ValueError:
+            fail(f"{option} {name}: '{text}' is not a number.")
+
+    return read
 
 
 def load_model(model: str, settings: list[str] | None, robot: RobotOptions | None = None):
@@ -167,16 +175,21 @@ class RobotOptions:
         driven = "actuated" if self.actuated is not None else "passive"
         arguments = {driven: split_items(getattr(self, driven), f"--{driven}"), "outputs": split_items(self.output)}
         if self.spring:
-            arguments["springs"] = {j: _stiffness_and_rest(j, text) for j, text in _pairs(self.spring, "--spring")}
+            arguments["springs"] = self._settings("spring", lambda text, joint: _stiffness_and_rest(joint, text))
         if self.damper:
-            arguments["dampers"] = {j: _number(text, "--damper", j) for j, text in _pairs(self.damper, "--damper")}
+            arguments["dampers"] = self._settings("damper", lambda text, joint: _number(text, "--damper", joint))
         if self.configuration:
-            arguments["configuration"] = {
-                j: _number(text, "--configuration", j) for j, text in _pairs(self.configuration, "--configuration")
-            }
+            arguments["configuration"] = self._settings(
+                "configuration", lambda text, joint: _number(text, "--configuration", joint)
+            )
         if self.gravity is not None:
             arguments["gravity"] = numbers(self.gravity, "--gravity", 3)
         return arguments
+
+    def _settings(self, name: str, value) -> dict:
+        """The JOINT=... items of option ``name`` (comma-separated or repeated), each read by ``value``."""
+        flag, metavar, *_ = _ROBOT_OPTIONS[name]
+        return parse_settings(split_items(getattr(self, name), flag), flag, metavar, value)
 
     def given_maneuver(self) -> bool:
         return any(value is not None for value in (self.start, self.end, self.tau))
@@ -267,16 +280,6 @@ def numbers(text: str, option: str, count: int, what: str = "") -> list[float]:
     if len(values) != count:
         fail(f"{option} expects {count} comma-separated number{'s' if count > 1 else ''}{what}, got '{text}'.")
     return values
-
-
-def _pairs(items: list[str], option: str) -> list[tuple[str, str]]:
-    pairs = []
-    for item in split_items(items, option):
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip():
-            fail(f"{option} expects {_ROBOT_OPTIONS[option[2:]][1]}, got '{item}'.")
-        pairs.append((name.strip(), value))
-    return pairs
 
 
 def _stiffness_and_rest(joint: str, text: str) -> tuple[float, float]:

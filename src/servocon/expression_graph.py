@@ -52,6 +52,12 @@ def tree_size(expressions: Iterable[sp.Basic], limit: int) -> int:
     return min(limit + 1, sum(sizes[e] for e in expressions))
 
 
+def small_as_tree(expressions: Iterable[sp.Basic], limit: int) -> bool:
+    """Whether the expressions written out as trees have at most ``limit`` nodes: whether one of sympy's tree
+    algorithms (``simplify``, ``srepr``, printing, ``subs``) may run on them."""
+    return tree_size(expressions, limit) <= limit
+
+
 def evaluated(expression: sp.Basic) -> sp.Basic:
     """``expression`` (built with ``sympy.evaluate(False)``) rebuilt with sympy's automatic evaluation: sums
     flattened, zeros and ones dropped, numbers combined.  Each shared node is rebuilt once; the result is
@@ -67,6 +73,6 @@ PRINTABLE_NODES = 2_000
 
 def readable(expression: sp.Basic) -> str:
     """``str(expression)``, or for an expression too large to print as a tree, how large it is as a graph."""
-    if tree_size([expression], PRINTABLE_NODES) <= PRINTABLE_NODES:
+    if small_as_tree([expression], PRINTABLE_NODES):
         return str(expression)
     return f"<an expression of {sum(1 for _ in post_order([expression]))} shared nodes, too large to print>"

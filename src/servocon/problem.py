@@ -13,7 +13,7 @@ from servocon.bounds import check_finite_matrices, check_mass_matrix_scale
 from servocon.compiled import CompiledProblem
 from servocon.derivation import output_terms
 from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
-from servocon.expression_graph import free_symbols, readable, tree_size
+from servocon.expression_graph import free_symbols, readable, small_as_tree
 from servocon.expressions import declared_symbols, parse_matrix
 from servocon.mass import solve_mass_matrix
 from servocon.model import MechanicalModel
@@ -121,7 +121,7 @@ class ServoConstraintProblem:
     def outputs_are_small(self) -> bool:
         """Whether sympy can differentiate the outputs: at most SYMBOLIC_OUTPUT_NODES nodes written out as trees
         (a robot's tool position is a graph whose tree is far larger)."""
-        return tree_size(self.output_function, SYMBOLIC_OUTPUT_NODES) <= SYMBOLIC_OUTPUT_NODES
+        return small_as_tree(self.output_function, SYMBOLIC_OUTPUT_NODES)
 
     # Symbolic H and h, derived on first use (by the CasADi build only): problems made by with_parameters or
     # with_trajectory share the compiled functions and never need them (simplify was ~0.24 s of such a call).

@@ -19,7 +19,7 @@ import numpy as np
 import sympy as sp
 
 from servocon.exceptions import ModelError, PhysicalValidityError, PhysicalValidityWarning
-from servocon.expression_graph import tree_size
+from servocon.expression_graph import small_as_tree
 from servocon.symbolic_cache import cached_value
 
 SEVERITIES = ("error", "warning")
@@ -171,7 +171,7 @@ def _output_conditions(problem) -> list[tuple[Condition, int, int, float]]:
     if key not in cache:
         found = []
         # Only outputs small enough for sympy's comparison (a robot's tool position is a graph, no joint limit).
-        small = [j for j, e in enumerate(problem.output_function) if tree_size([e], MATCH_MAX_NODES) <= MATCH_MAX_NODES]
+        small = [j for j, e in enumerate(problem.output_function) if small_as_tree([e], MATCH_MAX_NODES)]
         if conditions and small:
             outputs = sp.Matrix([problem.output_function[j] for j in small])
             matches = _cached_matches(sp.Matrix([c.expression for c in conditions]), outputs)

@@ -10,24 +10,22 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 import sympy as sp
 
 from servocon.bounds import NONNEGATIVE
 from servocon.exceptions import ModelError
-from servocon.expression_graph import evaluated, tree_size
+from servocon.expression_graph import evaluated, small_as_tree
 from servocon.model import MechanicalModel, make_symbols
-from servocon.symbolic import to_casadi
 from servocon.urdf.dynamics import bodies, rigid_body_terms
 from servocon.urdf.kinematics import exact
 from servocon.urdf.outputs import FRAME_COMPONENT, output_expressions
 from servocon.urdf.tree import KinematicTree, read_tree
+from servocon.validation import is_real, real
 from servocon.validity import Condition
 
 __all__ = ["from_urdf", "read_tree", "KinematicTree"]
@@ -50,10 +48,6 @@ def _split(names: list[str], actuated, passive) -> list[str]:
         )
     listed_are_actuated = actuated is not None
     return [j for j in names if (j in given) == listed_are_actuated]
-
-
-def _finite(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _per_joint(values: Mapping | None, names: list[str], what: str) -> dict:
@@ -121,14 +115,15 @@ def from_urdf(
     driven = _split(names, actuated, passive)
     springs = _per_joint(springs, names, "springs")
     for joint, spec in springs.items():
-        if not (isinstance(spec, tuple | list) and len(spec) == 2 and all(_finite(x) for x in spec)):
+        if not (
+            isinstance(spec, tuple | list) and len(spec) == 2 and all(is_real(x) and math.isfinite(x) for x in spec)
+        ):
             raise ModelError(f"springs['{joint}'] must be (stiffness, rest), two finite numbers; got {spec!r}.")
     explicit_dampers = _per_joint(dampers, names, "dampers")
     for joint, d in explicit_dampers.items():
-        if not _finite(d):
-            raise ModelError(f"dampers['{joint}'] must be a finite number (N m s/rad or N s/m); got {d!r}.")
+        real(f"dampers['{joint}']", d, error=ModelError)
     dampers = {j.name: j.damping for j in moving} | explicit_dampers
-    units_of = {j.name: ("m" if j.type == "prismatic" else "rad") for j in moving}
+    units_of = {j.name: _coordinate_unit(j) for j in moving}
     gravity = np.asarray(gravity, dtype=float)
     if gravity.shape != (3,) or not np.all(np.isfinite(gravity)):
         raise ModelError(f"gravity must be 3 finite numbers (m/s^2), got {gravity.tolist()}.")
@@ -136,15 +131,10 @@ def from_urdf(
         if link.mass == 0 and np.any(link.inertia):
             raise ModelError(f"Link '{link.name}' has zero mass but a nonzero inertia; give its mass.")
 
-    q, v = make_symbols(names)
-    by_name_q, by_name_v = dict(zip(names, q, strict=True)), dict(zip(names, v, strict=True))
-    # Built unevaluated: sympy's automatic evaluation asks assumptions (is_zero, ...) of every new sum and
-    # product, which walks the shared kinematics once per use (4 s for 3 joints; minutes for 6).  CasADi
-    # removes the structural zeros when the model is compiled.
+    q, v, by_name_q, by_name_v, links = _kinematics(tree)
     with sp.evaluate(False):
-        links = bodies(tree, by_name_q, by_name_v)
         M, k, applied = rigid_body_terms(tree, links, len(names), gravity)
-    if tree_size([*M, *k, *applied], SMALL_MODEL_NODES) <= SMALL_MODEL_NODES:
+    if small_as_tree([*M, *k, *applied], SMALL_MODEL_NODES):
         # Small (planar) robots in sympy's usual form: readable, and open to its symbolic analysis.
         M, k, applied = (matrix.applyfunc(evaluated) for matrix in (M, k, applied))
     parameters, parameter_units = {}, {}
@@ -163,7 +153,7 @@ def from_urdf(
     for column, joint in enumerate(driven):
         B[names.index(joint), column] = 1
     units = dict(units_of)
-    units.update({f"tau_{j.name}": ("N" if j.type == "prismatic" else "N m") for j in moving if j.name in driven})
+    units.update({f"tau_{j.name}": ("N" if _coordinate_unit(j) == "m" else "N m") for j in moving if j.name in driven})
     units.update(parameter_units)
     model = MechanicalModel.from_matrices(
         coordinates=q,
@@ -186,6 +176,11 @@ def from_urdf(
     return problem_of(model, outputs, by_name_q, links, trajectory)
 
 
+def _coordinate_unit(joint) -> str:
+    """A prismatic joint's coordinate is a length (m), a revolute or continuous joint's an angle (rad)."""
+    return "m" if joint.type == "prismatic" else "rad"
+
+
 def _per_unit(coordinate_unit: str, extra: str) -> str:
     """The unit of a spring (``extra`` "") or damper (" s") constant on a joint with ``coordinate_unit``."""
     return f"N{extra}/m" if coordinate_unit == "m" else f"N m{extra}/rad"
@@ -194,14 +189,12 @@ def _per_unit(coordinate_unit: str, extra: str) -> str:
 def nominal_configuration(joints, given: Mapping[str, float]) -> list[float]:
     """The ``given`` joint values, else q = 0 where it is strictly inside the joint limits, else the middle of
     the limits: the starting guess of servocon's searches for consistent states."""
-    unknown = sorted(set(given) - {j.name for j in joints})
-    if unknown:
-        raise ModelError(f"configuration names {', '.join(unknown)}, which are no moving joints of the URDF.")
+    given = _per_joint(given, [j.name for j in joints], "configuration")
     nominal = []
     for joint in joints:
         lower, upper = joint.limits or (-np.inf, np.inf)
         if joint.name in given:
-            value = float(given[joint.name])
+            value = real(f"configuration['{joint.name}']", given[joint.name], error=ModelError)
             if not lower < value < upper:
                 raise ModelError(
                     f"configuration gives joint '{joint.name}' the value {value}, outside its URDF limits "
@@ -222,7 +215,7 @@ def limit_conditions(joints, coordinates: Mapping[str, sp.Symbol]) -> list[Condi
         if joint.limits is None:
             continue
         lower, upper = joint.limits
-        unit = "m" if joint.type == "prismatic" else "rad"
+        unit = _coordinate_unit(joint)
         q = coordinates[joint.name]
         for side, value, margin in (("lower", lower, q - exact(lower)), ("upper", upper, exact(upper) - q)):
             meaning = f"joint '{joint.name}' is beyond its URDF {side} limit {value:g} {unit}"
@@ -230,13 +223,22 @@ def limit_conditions(joints, coordinates: Mapping[str, sp.Symbol]) -> list[Condi
     return conditions
 
 
-def frame_positions(path: str | Path) -> tuple[list[sp.Symbol], dict[str, sp.Matrix]]:
-    """The coordinates and the world position (3x1, in the coordinates) of every link frame of ``path``."""
-    tree = read_tree(path)
+def _kinematics(tree: KinematicTree):
+    """The coordinates and velocities of the tree's moving joints (lists, and by joint name) and the
+    :class:`~servocon.urdf.dynamics.Body` of every link.  Built unevaluated: sympy's automatic evaluation asks
+    assumptions (is_zero, ...) of every new sum and product, which walks the shared kinematics once per use
+    (4 s for 3 joints; minutes for 6).  CasADi removes the structural zeros when the model is compiled."""
     names = [j.name for j in tree.moving_joints]
     q, v = make_symbols(names)
+    by_name_q, by_name_v = dict(zip(names, q, strict=True)), dict(zip(names, v, strict=True))
     with sp.evaluate(False):
-        links = bodies(tree, dict(zip(names, q, strict=True)), dict(zip(names, v, strict=True)))
+        links = bodies(tree, by_name_q, by_name_v)
+    return q, v, by_name_q, by_name_v, links
+
+
+def frame_positions(path: str | Path) -> tuple[list[sp.Symbol], dict[str, sp.Matrix]]:
+    """The coordinates and the world position (3x1, in the coordinates) of every link frame of ``path``."""
+    q, _, _, _, links = _kinematics(read_tree(path))
     return q, {link: body.position for link, body in links.items()}
 
 
@@ -246,13 +248,16 @@ def problem_of(model: MechanicalModel, outputs, coordinates, frames, trajectory)
 
     outputs = [outputs] if isinstance(outputs, str) else list(outputs)
     Phi = output_expressions(outputs, coordinates, frames)
-    if trajectory is None:
-        trajectory = RestToRest(*2 * [_values(Phi, model.coordinates, model.nominal_configuration)], 1.0)
     names = [_output_name(o, i, coordinates) for i, o in enumerate(outputs)]
     # A frame component is a length; a joint output has its joint's unit; other expressions are left to units.
     lengths = {name: "m" for name, output in zip(names, outputs, strict=True) if _is_frame_component(output)}
     model = dataclasses.replace(model, units={**model.units, **lengths})
-    return ServoConstraintProblem(model, Phi, trajectory, output_names=names)
+    rest = RestToRest([0.0] * len(outputs), [0.0] * len(outputs), 1.0)  # replaced below when none is given
+    problem = ServoConstraintProblem(model, Phi, trajectory or rest, output_names=names)
+    if trajectory is not None:
+        return problem
+    at_nominal = problem.output(model.nominal_configuration).tolist()
+    return problem.with_trajectory(RestToRest(at_nominal, at_nominal, 1.0))
 
 
 def _is_frame_component(output) -> bool:
@@ -266,11 +271,3 @@ def _output_name(output, index: int, joints) -> str:
     if name in joints:
         return f"y_{name}"
     return name if name.isidentifier() else f"y{index + 1}"
-
-
-def _values(expressions, coordinates, configuration) -> list[float]:
-    """The expressions' values at a configuration, through CasADi (they are graphs: sympy's subs walks trees)."""
-    q = ca.SX.sym("q", len(coordinates))
-    symbols = dict(zip(coordinates, ca.vertsplit(q), strict=True))
-    values = ca.Function("values", [q], [to_casadi(sp.Matrix(expressions), symbols)])(configuration)
-    return np.array(values, dtype=float).ravel().tolist()

@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 import sympy as sp
 
 from servocon.exceptions import ModelError
-from servocon.expression_graph import evaluated, tree_size
+from servocon.expression_graph import evaluated, small_as_tree
 from servocon.expressions import parse_expression
 from servocon.problem import SYMBOLIC_OUTPUT_NODES
 from servocon.urdf.dynamics import Body
@@ -75,6 +75,5 @@ def output_expressions(
                 {placeholders[s.name]: components[s.name] for s in expression.free_symbols if s.name in components}
             )
         # Small enough for sympy to differentiate: in its evaluated form; larger ones stay graphs (CasADi's).
-        small = tree_size([expression], SYMBOLIC_OUTPUT_NODES) <= SYMBOLIC_OUTPUT_NODES
-        expressions.append(evaluated(expression) if small else expression)
+        expressions.append(evaluated(expression) if small_as_tree([expression], SYMBOLIC_OUTPUT_NODES) else expression)
     return expressions
