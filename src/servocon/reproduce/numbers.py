@@ -115,7 +115,7 @@ def final_state(run, label: str, q_f, v_f, u_f, source: str, printed_u: str = ""
     (``printed_u``: how the paper prints ``u_f`` where that differs from what is compared)."""
     result = run.result
     i = _at(run, run.tau)
-    dt = float(result.provenance.get("dt") or paper.PAPER_DT)
+    dt = _step(result)
     closed = run.reference
     rows = []
     for name, value, stated, tolerance in (
@@ -228,11 +228,16 @@ def flatness_orders(runs) -> list[Comparison]:
     return rows
 
 
+def _step(result) -> float:
+    """The fixed step a case study's solve used (the paper's where the result records none)."""
+    return float(result.provenance.get("dt") or paper.PAPER_DT)
+
+
 def arm_formulations(runs) -> Comparison:
     """Sect. 4.1: "the results are the same using any of the formulations described in Sects. 3.2 and 3.3":
     ODE (13), DAE (15) and DAE (18), each with backward Euler at the paper's step."""
     run = runs["arm"]
-    dt = float(run.result.provenance.get("dt") or paper.PAPER_DT)
+    dt = _step(run.result)
     base = run.result
     others = [run.problem.solve(formulation=f, dt=dt, progress=False) for f in ("ode", "coordinates")]
     dq = max(float(np.max(np.abs(r.q - base.q))) for r in others)
@@ -251,7 +256,7 @@ def arm_formulations(runs) -> Comparison:
 def two_mass_scheme_20(runs) -> Comparison:
     """Sect. 4.3: with DAE (18) and scheme (20) the undamped solution "was exactly the same as" eq. (32)."""
     run = runs["two-mass"]
-    dt = float(run.result.provenance.get("dt") or paper.PAPER_DT)
+    dt = _step(run.result)
     result = run.problem.solve(formulation="coordinates", dt=dt, progress=False)
     closed = chain_flat(run.problem, result.t)
     dq = float(np.max(np.abs(result.q - closed.q)))
