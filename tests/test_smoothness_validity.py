@@ -203,12 +203,15 @@ def test_lowering_faster_than_gravity_reports_negative_tension():
     """z from 1.5 m to 4 m in 0.5 s: the load must accelerate downward at up to ~70 m/s^2 > g, which the rope
     would have to push: PhysicalValidityWarning with the first time and the value."""
     crane = crane_with([0.0, 1.5], [0.0, 4.0], 0.5, 1.0)
-    # A purely vertical maneuver keeps the rope exactly vertical (theta = 0), a singular configuration of the
-    # derivative-array test: the analysis is uncertain there and says so.  The crane's structure (flat, r = 4)
-    # is known from the maneuvers of the paper, so the solve is told to trust it.
-    assert not crane.analysis().certain
+    # A purely vertical maneuver keeps the rope vertical (theta = 0), which is a regular point of the derivative
+    # array: there T sin(theta) = -mL x'' and T cos(theta) = mL (g - z''), whose Jacobian in (theta, T) has
+    # determinant -T, vanishes only where z'' = g (t = 0.042 s), and the test point t = 0.2 s has z'' = 69.7 m/s^2.
+    # The verdict is therefore certain and is the crane's structure for any maneuver (mixed, index 5, flat, r = 4).
+    analysis = crane.analysis()
+    assert analysis.certain, analysis.uncertainty
+    assert (analysis.p, analysis.index, analysis.flat, analysis.flatness_order) == (1, 5, True, 4)
     with pytest.warns(PhysicalValidityWarning, match=r"'cable tension > 0' first at t = 0\.0\d+ s \(cable tension = -"):
-        r = crane.solve(trust_analysis=True)
+        r = crane.solve()
     tension = winch_tension(crane, r)
     first = np.flatnonzero(tension <= 0)[0]
     # The time and the minimum agree with the winch equation's tension (computed independently above).

@@ -24,6 +24,10 @@ CONSISTENCY_TOL = 1e-11
 # ... and the rounding floor accepted when Gauss-Newton stagnates above it
 # (arrays of level ~10 and more); still far above the rounding level of the rank tests.
 CONSISTENCY_FLOOR = 1e-9
+# Corrections past the backward-error test, kept while they reduce the residual: the certainty of the rank
+# decisions (:mod:`servocon.certainty`) is judged against the point's residual, which must therefore sit at
+# the rounding floor of the equations rather than wherever the last BLAS kernel's rounding left it.
+CONSISTENCY_POLISH = 3
 
 
 @dataclass
@@ -65,6 +69,7 @@ def derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level:
             z,
             tol=CONSISTENCY_TOL,
             acceptable=CONSISTENCY_FLOOR,
+            polish=CONSISTENCY_POLISH,
         )
         if not outcome.converged:
             raise RealizationError(

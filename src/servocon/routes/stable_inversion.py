@@ -127,7 +127,7 @@ class StableInversionPlan(Plan):
         system = collocation.TrapezoidSystem(disc, t, W, problem.parameter_vector, boundary)
         try:
             try:
-                solution = system.solve(self._guess(problem, t, equilibria), DIRECT_ITERATIONS)
+                solution = self._on_branch(problem, t, system.solve(self._guess(problem, t, equilibria), DIRECT_ITERATIONS))
             except ConvergenceError:
                 solution = self._continued(problem, system, rest_start, rest_state)
         except ConvergenceError as error:
@@ -172,7 +172,7 @@ class StableInversionPlan(Plan):
             if rest is not None:
                 scaled.bc = dataclasses.replace(boundary, end=rest_state(rest))
             try:
-                solution = scaled.solve(X)
+                solution = self._on_branch(problem, system.t, scaled.solve(X))
             except ConvergenceError:
                 step /= 2
                 if step < CONTINUATION_SMALLEST_STEP:
@@ -182,6 +182,21 @@ class StableInversionPlan(Plan):
                 return solution
             done, X, step = s, solution.X, 1.5 * step
             q_end = q_end if rest is None else rest[0]
+
+    def _on_branch(self, problem, t, solution):
+        """``solution``, unless it passes through ``Y = 0``: the discrete BVP has further solutions beyond the
+        control singularity (the arm at d = 0.2 N m s/rad has one with beta up to 63 deg), and a Newton step that
+        lands there has left the branch of the stable inverse.  Such a solution raises :class:`ConvergenceError`,
+        so that the continuation takes a smaller step, whatever the rounding that led Newton there."""
+        crossing = _sign_change_of_Y(problem, t, self.form.split(solution.X)[0])
+        if crossing is not None:
+            error = ConvergenceError(
+                f"Stable inversion left the branch of the bounded inverse: its solution passes through "
+                f"Y = H M^-1 B = 0 at t = {crossing:.4g} s."
+            )
+            error.iterate = solution.X
+            raise error
+        return solution
 
     def _guess(self, problem, t, equilibria) -> np.ndarray:
         """Newton's first guess: the static equilibria along the maneuver, interpolated in time (the rest states

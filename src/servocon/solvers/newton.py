@@ -61,6 +61,7 @@ def gauss_newton(
     tol: float = 1e-12,
     max_iterations: int = 100,
     acceptable: float | None = None,
+    polish: int = 0,
 ) -> NewtonOutcome:
     """Solve ``residual(x) = 0`` (square, over- or underdetermined).
 
@@ -70,6 +71,9 @@ def gauss_newton(
     max-norm of the *row-scaled* residual (the residual in units of the
     unknowns' changes) is below ``tol``; stops when no step reduces it
     (stagnation, as on an inconsistent system).
+    With ``polish``, an iterate accepted by the backward-error test but above ``tol`` takes up to that many
+    further corrections, each kept only while it reduces the scaled residual: the backward error can pass at a
+    point whose scaled residual still depends on the BLAS kernel's rounding, which a rank test then reads.
     Returns ``NewtonOutcome(converged, iterations, x, scaled ||r||_inf)``.
     """
     x = np.array(x0, dtype=float)
@@ -83,6 +87,8 @@ def gauss_newton(
         if not np.isfinite(norm):
             return NewtonOutcome(False, iteration, x, norm)
         if norm <= tol or (r.size and backward_error(J, r, np.abs(x), floor_fraction=1e-3) <= GN_BACKWARD_ERROR):
+            if norm > tol and polish:
+                return _polished(residual, jacobian, x, r, norm, iteration, tol, polish)
             return NewtonOutcome(True, iteration, x, norm)
         if iteration == max_iterations:
             break
@@ -98,6 +104,23 @@ def gauss_newton(
             return NewtonOutcome(acceptable is not None and norm <= acceptable, iteration, x, norm)
         x, r = x + dx, r_new
     return NewtonOutcome(acceptable is not None and norm <= acceptable, max_iterations, x, norm)
+
+
+def _polished(residual, jacobian, x, r, norm, iteration, tol, steps) -> NewtonOutcome:
+    """Further full Gauss-Newton corrections of a converged iterate while they reduce the scaled residual."""
+    for _ in range(steps):
+        J = np.asarray(jacobian(x), dtype=float)
+        rows, cols = ruiz_scaling(J)
+        dx = cols * np.linalg.lstsq(rows[:, None] * J * cols[None, :], -(rows * r), rcond=LSTSQ_RCOND)[0]
+        r_new = np.asarray(residual(x + dx), dtype=float).ravel()
+        J_new = np.asarray(jacobian(x + dx), dtype=float)
+        new_norm = float(np.max(np.abs(ruiz_scaling(J_new)[0] * r_new)))
+        if not np.isfinite(new_norm) or new_norm >= norm:
+            break
+        x, r, norm, iteration = x + dx, r_new, new_norm, iteration + 1
+        if norm <= tol:
+            break
+    return NewtonOutcome(True, iteration, x, norm)
 
 
 # -- Newton for the square systems of the time-stepping methods ---------------
