@@ -26,7 +26,7 @@ Baselines:
   ``H a + h - y~''(t) = 0``) for orthogonal realizations (the arm); this is
   the exact DAE, not scheme (19), so it differs from backward Euler by the
   O(dt) discretization error of scheme (19) and serves as an accurate reference.
-  Its y~''(t) is servocon's trajectory expression (:func:`servocon.export.trajectory_expression`).
+  Its y~''(t) is servocon's trajectory expression (:func:`servocon.routes.c_export.trajectory_expression`).
 """
 
 from __future__ import annotations
@@ -306,7 +306,7 @@ def index1_dae(problem, terms) -> dict:
     ``terms(q, v) -> (M, k, g, B, H, h)`` as CasADi expressions and servocon's y~''(t)."""
     import casadi as ca
 
-    from servocon.export import trajectory_expression
+    from servocon.routes.c_export import trajectory_expression
 
     f, m = problem.n_coordinates, problem.n_inputs
     q, v, u, a, t = ca.SX.sym("q", f), ca.SX.sym("v", f), ca.SX.sym("u", m), ca.SX.sym("a", f), ca.SX.sym("t")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from servocon.io import save_figure_atomic
+from servocon.files.atomic import save_figure_atomic
 
 HERE = Path(__file__).resolve().parent
 

@@ -124,16 +124,16 @@ def _model_row(bench, name: str, t_end: float):
 
 def _parameter_change(bench, problem, plan, options: dict, warm_call: float) -> list[dict]:
     """The crane with ``CHANGED``: a new problem's solve() and the plan's run, against the warm call."""
-    import servocon.plans
+    import servocon.routes.plans
 
     repeats = bench.repeats
     log(f"prepare once: {CRANE} with {CHANGED} (x{repeats} each)")
-    before = servocon.plans.compilations()
+    before = servocon.routes.plans.compilations()
     changed, solved, _ = _best(lambda: problem.with_parameters(**CHANGED).solve(**options), repeats)
-    solve_compilations = servocon.plans.compilations() - before
-    before = servocon.plans.compilations()
+    solve_compilations = servocon.routes.plans.compilations() - before
+    before = servocon.routes.plans.compilations()
     run, ran, _ = _best(lambda: plan.run(parameters=dict(CHANGED)), repeats)
-    run_compilations = servocon.plans.compilations() - before
+    run_compilations = servocon.routes.plans.compilations() - before
     _check(bench, f"{CRANE} plan.run(parameters={CHANGED})", ran, solved)
     changes = ", ".join(f"{k}={v:g}" for k, v in CHANGED.items())
     return [
@@ -282,7 +282,7 @@ def render(data, bench) -> list[str]:
     lines += [
         "",
         f"A changed parameter on {CRANE} (verify=True; target ≤ {CHANGE_TARGET:g} × the warm call, 0 compilations; "
-        "compilations: `servocon.plans.compilations()` after − before, over all repeats):",
+        "compilations: `servocon.routes.plans.compilations()` after − before, over all repeats):",
         "",
     ]
     lines += table(

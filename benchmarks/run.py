@@ -52,7 +52,7 @@ import plans  # noqa: E402
 import scaling  # noqa: E402
 from common import Bench, LoopTimer, build_problem, log, machine_info  # noqa: E402
 
-from servocon.io import write_text_atomic  # noqa: E402
+from servocon.files.atomic import write_text_atomic  # noqa: E402
 
 # The sections in the order they run (memory, in a fresh process, after the in-process ones) and in the order
 # of the report; each is a module with measure(bench) and render(data, bench), its results kept by name.

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 import servocon
-from servocon.io import write_text_atomic
+from servocon.files.atomic import write_text_atomic
 
 HERE = Path(__file__).resolve().parent
 STEPS = (2e-3, 1e-3)

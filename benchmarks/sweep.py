@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 import servocon
-from servocon.io import write_text_atomic
+from servocon.files.atomic import write_text_atomic
 
 HERE = Path(__file__).resolve().parent
 OPTIONS = {"formulation": "projection", "method": "euler", "dt": 1e-3, "compiled": "jit", "t_end": 3.0}

@@ -7,7 +7,7 @@ measured in the same run, and what the loop does with a perturbed plant and with
 * Cost: each controller on the paper's crane maneuver (4.5 s, a 10 % heavier load and a 5 cm trolley offset),
   warm (the compiled functions built by a first run), best of N; the baselines are the warm inverse solve
   ``crane.solve()`` (what the feedforward costs) and the open-loop plant simulation of that feedforward
-  (``servocon.control.simulate``, the same plant without a controller).
+  (``servocon.verification.simulate.simulate``, the same plant without a controller).
 * Tracking: the metrics of each controller on that scenario.
 * Noise: the RMS tracking error of the flat feedback against the standard deviation of the measurement noise.
 
@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 
 import servocon
-from servocon.control import simulate
-from servocon.io import write_text_atomic
+from servocon.files.atomic import write_text_atomic
 from servocon.tracking.compare import compare
+from servocon.verification.simulate import simulate
 
 HERE = Path(__file__).resolve().parent
 PLANT = {"parameters": {"mL": 110.0}, "offset": {"xT": 0.05}}
@@ -86,7 +86,8 @@ def render(data: dict, repeats: int) -> str:
         f"bandwidth {BANDWIDTH:g} 1/s.",
         "",
         f"Baselines in the same run: warm `crane.solve()` {data['solve'] * 1e3:.1f} ms; open-loop plant "
-        f"simulation of the feedforward (`servocon.control.simulate`, DOP853) {data['simulate'] * 1e3:.1f} ms.",
+        f"simulation of the feedforward (`servocon.verification.simulate.simulate`, DOP853) "
+        f" {data['simulate'] * 1e3:.1f} ms.",
         "",
         "| controller | loop | points | wall time | per point | vs simulate |",
         "|---|---|---|---|---|---|",

@@ -22,7 +22,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from servocon.io import write_text_atomic
+from servocon.files.atomic import write_text_atomic
 
 HERE = Path(__file__).resolve().parent
 CHAIN = HERE.parent / "examples" / "robots" / "chain.py"
@@ -32,7 +32,7 @@ import numpy as np
 warnings.simplefilter("ignore")
 import servocon, yourdfpy
 from servocon import RestToRest
-from servocon.urdf import from_urdf
+from servocon.models.urdf import from_urdf
 n, repeats = {n}, {repeats}
 spec = importlib.util.spec_from_file_location("chain", {chain!r})
 chain = importlib.util.module_from_spec(spec)
@@ -62,7 +62,7 @@ for _ in range(repeats):
     base_result = base_plan.run()
     base_best = min(base_best, time.perf_counter() - t0)
 steps = len(result.t) - 1
-from servocon.tolerances import _linearisation
+from servocon.verification.tolerances import _linearisation
 f = problem.n_coordinates
 M, Fq, Fv = (np.array(a) for a in _linearisation(problem.compiled)(result.q[0], result.v[0], result.u[0],
                                                                    problem.parameter_vector))

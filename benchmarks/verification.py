@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Cost of the independent check of a Result (servocon.verification) relative to the warm solve it checks.
+"""Cost of the independent check of a Result (servocon.verification.checks) relative to the warm solve it checks.
 
     python benchmarks/verification.py [--repeats N] [--out benchmarks/verification.md]
 
@@ -23,7 +23,7 @@ import time
 import warnings
 
 import servocon
-from servocon.verification import verify
+from servocon.verification.checks import verify
 
 MODELS = ["arm", "crane2d", "two-mass"]
 TARGET = 0.20  # the check may cost at most this fraction of a warm solve

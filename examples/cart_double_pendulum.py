@@ -16,7 +16,7 @@ import sympy as sp
 from sympy.physics import mechanics as me
 
 import servocon
-from servocon.mechanics import plain_symbols
+from servocon.model.mechanics import plain_symbols
 
 PARAMETERS = {"mc": 2.0, "m1": 1.0, "m2": 0.5, "l1": 0.6, "l2": 0.4, "g": 9.81, "d1": 0.05, "d2": 0.05}
 UNITS = {"x": "m", "phi1": "rad", "phi2": "rad", "F": "N", "mc": "kg", "m1": "kg", "m2": "kg", "l1": "m"}

@@ -96,7 +96,7 @@ def test_eq_29_magnitudes_and_rank(theta):
     Y = 1e3 * crane.decoupling_matrix([0.0, 3.0, np.radians(theta)])
     # Printed to five decimals: agreement to half a unit in the last digit.
     assert np.abs(np.abs(Y) - np.abs(EQ_29[theta])).max() < 5e-6
-    assert servocon.singularity.numerical_rank(Y) == 1
+    assert servocon.analysis.singularity.numerical_rank(Y) == 1
     assert abs(np.linalg.det(Y)) < 1e-10 * np.abs(Y).max() ** 2
 
 

@@ -14,10 +14,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import servocon
+from servocon.checks import is_real
 from servocon.exceptions import ServoconError
-from servocon.export import export_c
+from servocon.routes.c_export import export_c
 from servocon.solvers.newton import NewtonOptions
-from servocon.validation import is_real
 
 PROBLEM = servocon.load("two-mass")
 SOLVE_OPTIONS = ["formulation", "method", "dt", "t_end", "partition", "initial_state", "adaptive", "rtol", "atol"]

@@ -1,4 +1,4 @@
-"""The on-disk cache of the symbolic derivations (servocon.cache, servocon.symbolic_cache)."""
+"""The on-disk cache of the symbolic derivations (servocon.symbolic.cache, servocon.symbolic.stored)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import pytest
 import sympy as sp
 
 import servocon
-import servocon.cache
+import servocon.symbolic.cache
 from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
-from servocon.analysis import _symbolic_rank
+from servocon.analysis.structure import _symbolic_rank
 from servocon.models import _base_problem
-from servocon.symbolic_cache import expression_from_srepr
+from servocon.symbolic.stored import expression_from_srepr
 
 # Every model term and constraint term of a problem, as a function of (q, v, p): the values compared.
 TERMS = ("M", "k", "g", "B", "Phi", "H", "h")
@@ -32,13 +32,13 @@ def cache(tmp_path, monkeypatch):
 def writes(monkeypatch):
     """The (kind, key) of every entry written from now on."""
     written = []
-    write = servocon.cache.write_entry
+    write = servocon.symbolic.cache.write_entry
 
     def recording(kind, key, value):
         written.append((kind, key))
         write(kind, key, value)
 
-    monkeypatch.setattr(servocon.cache, "write_entry", recording)
+    monkeypatch.setattr(servocon.symbolic.cache, "write_entry", recording)
     return written
 
 
@@ -129,7 +129,7 @@ def test_another_model_does_not_hit_an_entry(cache, writes):
 def _lever(a: float) -> ServoConstraintProblem:
     """Two masses on a spring; the force on mass 1 acts on mass 2 with the lever ``a`` (a default parameter
     value): ``Y = H M^-1 B = a / m2`` has rank 1, or 0 where ``a = 0``."""
-    (x1, x2), (v1, v2) = servocon.model.make_symbols(["x1", "x2"])
+    (x1, x2), (v1, v2) = servocon.model.mechanical.make_symbols(["x1", "x2"])
     m1, m2, c, lever, u = sp.symbols("m1 m2 c a u", real=True)
     model = MechanicalModel.from_lagrangian(
         coordinates=[x1, x2],

@@ -21,11 +21,11 @@ from typer.testing import CliRunner
 
 import servocon
 from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
-from servocon.analysis import analyze
-from servocon.analysis_linear import linear_structure
-from servocon.cli import app
+from servocon.analysis.linear import linear_structure
+from servocon.analysis.structure import analyze
+from servocon.cli.app import app
 from servocon.exceptions import RealizationError, ServoconError, UncertainAnalysisError
-from servocon.model import make_symbols
+from servocon.model.mechanical import make_symbols
 
 # -- exact polynomial algebra for the references (coefficient lists, lowest degree first) -------------------
 
@@ -330,7 +330,7 @@ def test_numeric_chain_verdicts_are_right_or_uncertain(n):
 def test_nonlinear_case_studies_are_certain(name, params):
     a = servocon.load(name, **params).analyze()
     assert a.certain and not a.uncertainty
-    assert a.rank_gaps and min(a.rank_gaps.values()) >= 1e4  # measured >= 1e9 (see servocon.certainty)
+    assert a.rank_gaps and min(a.rank_gaps.values()) >= 1e4  # measured >= 1e9 (see servocon.analysis.certainty)
 
 
 def test_solve_refuses_an_uncertain_analysis_unless_trusted():

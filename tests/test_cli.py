@@ -4,7 +4,7 @@ import json
 
 from typer.testing import CliRunner
 
-from servocon.cli import app
+from servocon.cli.app import app
 
 runner = CliRunner()
 
@@ -41,7 +41,7 @@ def test_analyze_with_settings_and_table():
 
 
 def test_unknown_names_give_one_line_errors():
-    # Model errors exit with 3, malformed --set text (a usage error) with 2: see servocon.cli_errors.EXIT_CODES.
+    # Model errors exit with 3, malformed --set text (a usage error) with 2: see servocon.cli.errors.EXIT_CODES.
     for args, code, expected in [
         (
             ["analyze", "nope"],
@@ -74,7 +74,7 @@ def test_solve_writes_table_and_figure(tmp_path):
 def test_solve_options_and_errors():
     result = runner.invoke(app, ["solve", "two-mass", "--method", "bdf2", "--dt", "0.01", "--t-end", "7"])
     assert result.exit_code == 0 and "0, 7] s" in result.output
-    # Each kind of failure has its own exit code (servocon.cli_errors.EXIT_CODES): option 2, realization 5, file 12.
+    # Each kind of failure has its own exit code (servocon.cli.errors.EXIT_CODES): option 2, realization 5, file 12.
     for args, code, expected in [
         (["solve", "arm", "--method", "rk4"], 2, "Unknown method 'rk4'"),
         (["solve", "crane2d", "--formulation", "ode"], 5, "needs orthogonal realization"),
@@ -94,7 +94,7 @@ def test_solve_options_and_errors():
 def test_trust_analysis_reaches_the_solve(monkeypatch):
     """`--trust-analysis` is the command's way to the library's override of an uncertain analysis."""
     from servocon.exceptions import UncertainAnalysisError
-    from servocon.problem import ServoConstraintProblem
+    from servocon.problem.definition import ServoConstraintProblem
 
     def solve(self, **options):
         if not options["trust_analysis"]:

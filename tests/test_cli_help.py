@@ -10,10 +10,10 @@ import pytest
 from typer.testing import CliRunner
 
 import servocon
-from servocon.cli import app
-from servocon.display import NOISE_FRACTION
+from servocon.cli.app import app
 from servocon.models import available_models
-from servocon.result import Result, SolverStats
+from servocon.results.display import NOISE_FRACTION
+from servocon.results.result import Result, SolverStats
 
 runner = CliRunner()
 COMMANDS = ["models", "analyze", "solve", "export-c", "show", "track"]

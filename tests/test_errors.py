@@ -6,7 +6,7 @@ import sympy as sp
 
 import servocon
 from servocon import MechanicalModel, ModelError, RealizationError, RestToRest, ServoConstraintProblem, TrajectoryError
-from servocon.model import make_symbols
+from servocon.model.mechanical import make_symbols
 
 q2, v2 = make_symbols(["x1", "x2"])
 q3, v3 = make_symbols(["a", "b", "c"])

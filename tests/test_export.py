@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 import servocon
-from servocon.cli import app
+from servocon.cli.app import app
 
 compiler = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 
@@ -61,7 +61,7 @@ def test_names_cannot_inject_c_code(tmp_path):
     conversions and backslashes in them must come out of the harness as the same characters."""
     import sympy as sp
 
-    from servocon.export import export_c
+    from servocon.routes.c_export import export_c
 
     names = ['x"1', "x*/2%n"]
     q = [sp.Symbol(n, real=True) for n in names]
@@ -86,7 +86,7 @@ def test_names_cannot_inject_c_code(tmp_path):
 
 @compiler
 def test_a_trajectory_of_automatic_smoothness_is_exported_as_the_euler_solve_uses_it(tmp_path):
-    from servocon.export import export_c
+    from servocon.routes.c_export import export_c
 
     problem = servocon.load("arm")
     maneuver = problem.trajectory

@@ -1,11 +1,11 @@
-"""servocon.expression_graph: questions about shared (graph-shaped) sympy expressions, answered without writing
+"""servocon.symbolic.graph: questions about shared (graph-shaped) sympy expressions, answered without writing
 them out as trees, against sympy's own tree algorithms where those can run."""
 
 from __future__ import annotations
 
 import sympy as sp
 
-from servocon.expression_graph import atoms, evaluated, free_symbols, tree_size
+from servocon.symbolic.graph import atoms, evaluated, free_symbols, tree_size
 
 
 def _doubling(depth: int) -> tuple[sp.Expr, sp.Symbol, sp.Symbol]:

@@ -19,10 +19,10 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from servocon import MechanicalModel, ModelError, RestToRest, ServoConstraintProblem
-from servocon.expression_parser import MAX_POWER_BITS
-from servocon.expressions import FUNCTIONS, declared_symbols, parse_expression, parse_matrix
-from servocon.model import make_symbols
-from servocon.symbolic import to_casadi
+from servocon.model.mechanical import make_symbols
+from servocon.symbolic.expressions import FUNCTIONS, declared_symbols, parse_expression, parse_matrix
+from servocon.symbolic.parser import MAX_POWER_BITS
+from servocon.symbolic.to_casadi import to_casadi
 
 (x1, x2), (v1, v2) = make_symbols(["x1", "x2"])
 m1, m2, c, d = sp.symbols("m1 m2 c d", real=True)

@@ -16,10 +16,10 @@ from typer.testing import CliRunner
 import servocon.exceptions as exc
 import servocon.models
 from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
-from servocon.cli import app
-from servocon.cli_errors import EXIT_BUG, EXIT_CODES, EXIT_CODES_HELP, exit_code
-from servocon.io import write_csv
-from servocon.output_paths import check_output_path, figure_suffixes
+from servocon.cli.app import app
+from servocon.cli.errors import EXIT_BUG, EXIT_CODES, EXIT_CODES_HELP, exit_code
+from servocon.files.atomic import write_csv
+from servocon.files.output_paths import check_output_path, figure_suffixes
 
 runner = CliRunner()
 LOAD = servocon.models.load  # the real loader, for tests that monkeypatch servocon.models.load
@@ -60,14 +60,14 @@ if entry == "export-c":  # block after CasADi has written the C files into the s
         sys.stdin.readline()
 
     ca.CodeGenerator.generate = blocking_generate
-    from servocon.cli import main
+    from servocon.cli.app import main
     sys.argv = ["servocon", "export-c", "two-mass", "-o", target]
     main()
 elif entry == "io":
-    from servocon.io import write_csv
+    from servocon.files.atomic import write_csv
     write_csv(target, ["t", "x"], np.zeros((1, 2)))
 else:
-    from servocon.cli import main
+    from servocon.cli.app import main
     sys.argv = ["servocon", "solve", "two-mass", "--dt", "0.01", "--no-progress", "--out", target]
     main()
 print("finished", flush=True)

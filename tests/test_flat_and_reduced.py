@@ -9,8 +9,8 @@ from typer.testing import CliRunner
 
 import servocon
 from servocon import RestToRest, TrajectoryError
-from servocon.cli import app
-from servocon.control import simulate
+from servocon.cli.app import app
+from servocon.verification.simulate import simulate
 
 
 def relative_error(computed, exact):

@@ -6,7 +6,7 @@ import sympy as sp
 
 import servocon
 from servocon import ModelError
-from servocon.control import simulate
+from servocon.verification.simulate import simulate
 
 
 def _equal(a, b):

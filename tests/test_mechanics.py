@@ -13,7 +13,7 @@ from sympy.physics import mechanics as me
 
 import servocon
 from servocon import MechanicalModel, ModelError
-from servocon.mechanics import plain_symbols
+from servocon.model.mechanics import plain_symbols
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -20,9 +20,9 @@ import yaml
 from typer.testing import CliRunner
 
 import servocon
-from servocon.cli import app
+from servocon.cli.app import app
 from servocon.exceptions import ModelError, ModelFileError
-from servocon.model_file import load_model_file, read_model_file
+from servocon.models.files.problem import load_model_file, read_model_file
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "examples" / "models"
@@ -396,7 +396,7 @@ def test_the_recorders_see_what_they_guard():
 
 def test_the_loader_refuses_aliases_before_expanding_them():
     # PyYAML's own safe_load would build the 10^9-element structure; the model-file reader stops at the first alias.
-    from servocon.model_file_reader import parse_file_text
+    from servocon.models.files.reader import parse_file_text
 
     with pytest.raises(ModelFileError, match="alias"):
         parse_file_text("x.yaml", _billion_laughs())
@@ -406,7 +406,7 @@ def test_the_loader_refuses_aliases_before_expanding_them():
 def test_importing_servocon_imports_no_yaml_pydantic_or_mechanics():
     code = (
         "import sys, servocon; servocon.load('two-mass');"
-        "print(sorted(m for m in ('yaml', 'pydantic', 'sympy.physics.mechanics', 'servocon.model_file') "
+        "print(sorted(m for m in ('yaml', 'pydantic', 'sympy.physics.mechanics', 'servocon.models.files.problem') "
         "if m in sys.modules))"
     )
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}

@@ -119,7 +119,7 @@ def test_parameter_override_reuses_compiled_functions():
 
 def test_from_matrices_matches_from_lagrangian():
     """The two construction routes give the same model (two-mass)."""
-    q, v = servocon.model.make_symbols(["x1", "x2"])
+    q, v = servocon.model.mechanical.make_symbols(["x1", "x2"])
     m1, m2, c = sp.symbols("m1 m2 c", real=True)
     direct = servocon.MechanicalModel.from_matrices(
         q,

@@ -10,8 +10,8 @@ import pytest
 import servocon
 from servocon import RestToRest
 from servocon.exceptions import ModelError, OptionError
-from servocon.plans import compilations
 from servocon.routes import compiled_bdf
+from servocon.routes.plans import compilations
 
 # Both sides run the same code on the same numbers (a plan's run is exactly what a fresh solve does after its
 # own preparation), so they agree to rounding; 1e-12 relative leaves room for a static-LU row order chosen

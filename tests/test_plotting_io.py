@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-import servocon.io
-from servocon.io import save_figure_atomic, write_csv, write_text_atomic
-from servocon.plotting import RESIDUAL_FLOOR, plot_residuals, plot_result
-from servocon.result import Result, SolverStats
+import servocon.files.atomic
+from servocon.files.atomic import save_figure_atomic, write_csv, write_text_atomic
+from servocon.results.plotting import RESIDUAL_FLOOR, plot_residuals, plot_result
+from servocon.results.result import Result, SolverStats
 
 PROVENANCE = {"model": "crane2d", "formulation": "projection", "method": "euler", "dt": 0.001, "maneuver_end": 3.0}
 UNITS = {
@@ -131,7 +131,7 @@ def test_failed_csv_write_keeps_previous_file(tmp_path, result, monkeypatch):
         fh.write("t,xT\n0.5,")  # a partial row, as if the process died mid-write
         raise RuntimeError("disk on fire")
 
-    monkeypatch.setattr(servocon.io.np, "savetxt", broken_savetxt)
+    monkeypatch.setattr(servocon.files.atomic.np, "savetxt", broken_savetxt)
     with pytest.raises(RuntimeError, match="disk on fire"):
         result.to_csv(path)
     assert path.read_text(encoding="utf-8") == "previous,content\n1,2\n"
@@ -318,7 +318,7 @@ def test_save_figure_atomic_explicit_format_appends_no_extension(tmp_path, resul
 
 def test_import_servocon_loads_neither_matplotlib_nor_pandas():
     code = (
-        "import sys, servocon, servocon.result, servocon.io, servocon.plotting; "
+        "import sys, servocon, servocon.results.result, servocon.files.atomic, servocon.results.plotting; "
         "heavy = [m for m in ('matplotlib', 'pandas') if m in sys.modules]; "
         "assert not heavy, heavy"
     )
@@ -330,8 +330,8 @@ def test_unmanaged_figures_do_not_use_pyplot(tmp_path):
         "import sys\n"
         "sys.path.insert(0, sys.argv[1])\n"
         "from test_plotting_io import make_result\n"
-        "from servocon.io import save_figure_atomic\n"
-        "from servocon.plotting import plot_residuals\n"
+        "from servocon.files.atomic import save_figure_atomic\n"
+        "from servocon.results.plotting import plot_residuals\n"
         "r = make_result()\n"
         "save_figure_atomic(r.plot(others=[r], labels=['a', 'b'], managed=False), sys.argv[2] + '/a.png', dpi=30)\n"
         "save_figure_atomic(plot_residuals(r, managed=False), sys.argv[2] + '/b.png', dpi=30)\n"
@@ -359,12 +359,12 @@ CRANE_UNITS = {"xT": "m", "l": "m", "theta": "rad", "F": "N", "Mw": "N m", "x": 
 
 def test_crane2d_figure_labels_every_axis_with_its_unit(monkeypatch):
     import servocon
-    import servocon.units
+    import servocon.model.units
 
     problem = servocon.load("crane2d")
     if not getattr(problem.model, "units", None):
         # A model without declared units gives empty ones; this test is about the figure, so give the crane's.
-        monkeypatch.setattr(servocon.units, "model_units", lambda p: dict(CRANE_UNITS))
+        monkeypatch.setattr(servocon.model.units, "model_units", lambda p: dict(CRANE_UNITS))
     result = problem.solve(dt=0.01)
     fig = result.plot(managed=False)
     assert [ax.get_ylabel() for ax in fig.axes] == [

@@ -18,7 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 import servocon.reproduce
-from servocon.cli import app
+from servocon.cli.app import app
 from servocon.exceptions import ServoconError
 from servocon.reproduce import browser, figures
 

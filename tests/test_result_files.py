@@ -10,9 +10,9 @@ from numpy.testing import assert_array_equal
 from typer.testing import CliRunner
 
 import servocon
-from servocon.cli import app
+from servocon.cli.app import app
 from servocon.exceptions import OptionError
-from servocon.result_files import read_table
+from servocon.files.tables import read_table
 from test_plotting_io import UNITS, make_result
 
 runner = CliRunner()
@@ -64,7 +64,7 @@ def test_netcdf_round_trips_through_xarray_with_units_and_provenance(tmp_path, r
 
 def test_netcdf3_through_scipy_where_no_netcdf4_library_is_installed(tmp_path, result, monkeypatch):
     xr = pytest.importorskip("xarray")
-    monkeypatch.setattr("servocon.result_files._netcdf_engine", lambda: "scipy")
+    monkeypatch.setattr("servocon.files.tables._netcdf_engine", lambda: "scipy")
     path = tmp_path / "result.nc"
     result.save(path)
     assert path.read_bytes()[:3] == b"CDF"  # the classic netCDF format
@@ -211,7 +211,7 @@ def test_show_refuses_a_missing_file_and_a_foreign_table(tmp_path):
 
 
 def test_csv_comments_must_be_single_lines(tmp_path):
-    from servocon.io import write_csv
+    from servocon.files.atomic import write_csv
 
     with pytest.raises(ValueError, match="single lines"):
         write_csv(tmp_path / "x.csv", ["t"], np.zeros((1, 1)), comments=["a\nb"])

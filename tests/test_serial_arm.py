@@ -9,9 +9,9 @@ import sympy as sp
 
 import servocon
 from servocon import ModelError
-from servocon.control import simulate
-from servocon.model import MechanicalModel, make_symbols
+from servocon.model.mechanical import MechanicalModel, make_symbols
 from servocon.models import serial_arm
+from servocon.verification.simulate import simulate
 
 # The paper's arm (Sect. 4.1): l = 1 m, m = 2 kg, c = 1 N m/rad, kappa = 1/3; d = 0.2 as in Fig. 5 right.
 PAPER = {"m": 2.0, "l": 1.0, "c": 1.0, "d": 0.2, "kappa": 1.0 / 3.0}

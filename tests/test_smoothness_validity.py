@@ -12,8 +12,8 @@ from scipy.integrate import solve_ivp
 import servocon
 from servocon import RestToRest, ServoConstraintProblem
 from servocon.exceptions import ModelError, PhysicalValidityError, PhysicalValidityWarning, ServoconWarning
-from servocon.postprocess import motion_terms as _batched
-from servocon.validity import Condition, check_conditions, condition_values
+from servocon.model.conditions import Condition, check_conditions, condition_values
+from servocon.results.postprocess import motion_terms as _batched
 
 # The three-mass chain with the middle mass as output: m3 hangs on it through c2, d2 (internal dynamics, 2
 # states), m1 follows algebraically.  d2 > 0 so that the internal dynamics is driven by y~ and y~'.
@@ -277,7 +277,7 @@ def test_conditions_are_checked_when_declared():
         assert abs(reported - expected) <= 2e-3
 
 
-# -- the study behind servocon.smoothness (slow: ~10 min on 2 cores) ---------------------------------------------
+# -- the study behind servocon.routes.smoothness (slow: run in benchmarks) ---------------------------------------------
 
 
 def _study_problem(name):
@@ -308,7 +308,7 @@ def _study_problem(name):
 def test_the_smoothness_rule_keeps_the_order(name, formulation, k):
     """Self-convergence of u and q (dt = 40 ... 5 ms) at the smoothness the rule picks: order k (within 0.35,
     the pre-asymptotic spread measured: 3.7-4.3 for BDF4)."""
-    from servocon.smoothness import required_smoothness
+    from servocon.routes.smoothness import required_smoothness
 
     base = _study_problem(name)
     analysis = base.analyze()

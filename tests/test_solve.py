@@ -7,8 +7,8 @@ import pytest
 
 import servocon
 from servocon import ConvergenceError, ModelError, OptionError, RealizationError, RestToRest, ServoconWarning
-from servocon.control import simulate
 from servocon.solvers.newton import NewtonOptions
+from servocon.verification.simulate import simulate
 
 METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau"]
 

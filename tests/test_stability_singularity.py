@@ -25,16 +25,16 @@ import sympy as sp
 
 import servocon
 from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
-from servocon.exceptions import ControlSingularityError, ServoconWarning
-from servocon.initial import nearest_equilibrium
-from servocon.model import make_symbols
-from servocon.singularity import (
+from servocon.analysis.initial import nearest_equilibrium
+from servocon.analysis.singularity import (
     check_along,
     decoupling_rank,
     decoupling_singular_values,
     mass_matrix_rank,
     numerical_rank,
 )
+from servocon.exceptions import ControlSingularityError, ServoconWarning
+from servocon.model.mechanical import make_symbols
 
 PARAMETERS = {"mc": 1.0, "m": 0.5, "L": 1.0, "g": 9.81}
 
@@ -252,10 +252,10 @@ def test_singularity_between_samples_is_found(shape, singular):
 
 
 def _scaled_decoupling(H, M, B):
-    """The scaled Y of every row as the compiled post-processing evaluates it (servocon.along)."""
+    """The scaled Y of every row as the compiled post-processing evaluates it (servocon.results.along)."""
     import casadi as ca
 
-    from servocon.along import accelerations_and_decoupling
+    from servocon.results.along import accelerations_and_decoupling
 
     h, m, b = (ca.SX.sym(name, *x.shape[1:]) for name, x in (("H", H), ("M", M), ("B", B)))
     function = ca.Function("Y", [h, m, b], [accelerations_and_decoupling(m, ca.DM.zeros(m.shape[0]), h, b)[1]])

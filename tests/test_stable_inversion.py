@@ -10,11 +10,11 @@ import pytest
 import sympy as sp
 
 import servocon
-from servocon.control import simulate
 from servocon.exceptions import ControlSingularityError, ConvergenceError, OptionError, RealizationError
-from servocon.model import MechanicalModel, make_symbols
-from servocon.problem import ServoConstraintProblem
-from servocon.trajectory import RestToRest
+from servocon.model.mechanical import MechanicalModel, make_symbols
+from servocon.model.trajectory import RestToRest
+from servocon.problem.definition import ServoConstraintProblem
+from servocon.verification.simulate import simulate
 
 warnings.filterwarnings("ignore", category=servocon.ServoconWarning)
 
@@ -304,7 +304,7 @@ def test_the_cart_pendulum_beyond_the_centre_of_percussion_is_inverted_stably_by
 
 
 def test_the_figure_marks_pre_and_post_actuation_and_the_causal_failure(arm, arm_inverse):
-    from servocon.stable_inversion.plot import causal_until_failure, plot_stable_inversion
+    from servocon.routes.stable_inversion.plot import causal_until_failure, plot_stable_inversion
 
     causal, failure = causal_until_failure(arm, dt=4e-3)
     assert "becomes singular" in failure

@@ -213,7 +213,7 @@ def test_a_partial_file_of_another_sweep_is_refused(tmp_path):
 
 
 def test_the_sweep_command_writes_the_table_and_the_map(tmp_path):
-    from servocon.cli import app
+    from servocon.cli.app import app
 
     out, figure = tmp_path / "arm.csv", tmp_path / "map.png"
     arguments = ["sweep", "arm", "--grid", "s2=0.3:0.7:2", "--grid", "JC2=0.1:0.3:2", "--metric", "Y_start"]

@@ -9,7 +9,7 @@ import pytest
 
 import servocon
 from servocon.exceptions import OptionError, RealizationError
-from servocon.result import Result
+from servocon.results.result import Result
 from servocon.tracking import BandLimitedNoise, Plant, Step
 from servocon.tracking.gains import error_dynamics
 
@@ -277,7 +277,7 @@ def test_track_command_runs_a_perturbed_crane_and_writes_the_run(tmp_path):
     import pandas as pd
     from typer.testing import CliRunner
 
-    from servocon.cli import app
+    from servocon.cli.app import app
 
     out, fig = tmp_path / "run.csv", tmp_path / "run.png"
     args = ["track", "crane2d", "--plant", "mL=110", "--offset", "xT=0.05", "--bandwidth", "10", "--t-end", "3"]
@@ -292,7 +292,7 @@ def test_track_command_runs_a_perturbed_crane_and_writes_the_run(tmp_path):
 def test_track_command_compares_controllers_and_reports_the_refused():
     from typer.testing import CliRunner
 
-    from servocon.cli import app
+    from servocon.cli.app import app
 
     args = ["track", "crane2d", "--t-end", "0.5", "--no-progress", "--controller", "feedforward"]
     result = CliRunner().invoke(app, [*args, "--controller", "computed-input", "--controller", "dae"])
@@ -315,7 +315,7 @@ def test_track_command_compares_controllers_and_reports_the_refused():
 def test_track_command_errors_are_one_line(args, code, text):
     from typer.testing import CliRunner
 
-    from servocon.cli import app
+    from servocon.cli.app import app
 
     result = CliRunner().invoke(app, ["track", "crane2d", "--t-end", "0.2", "--no-progress", *args])
     assert result.exit_code == code, result.output
@@ -344,7 +344,7 @@ def test_a_model_written_by_the_user_gets_the_requested_error_dynamics():
     the link angle): tangential, flat with r = 4, never seen by the controllers before."""
     import sympy as sp
 
-    from servocon.model import make_symbols
+    from servocon.model.mechanical import make_symbols
 
     (qm, ql), (vm, vl) = make_symbols(["qm", "ql"])
     Jm, Jl, c, mgl, T = sp.symbols("Jm Jl c mgl T", real=True)
@@ -372,7 +372,7 @@ def test_track_command_takes_a_model_file(tmp_path):
 
     from typer.testing import CliRunner
 
-    from servocon.cli import app
+    from servocon.cli.app import app
 
     path = Path(__file__).resolve().parents[1] / "examples" / "models" / "cart_pendulum.yaml"
     out = tmp_path / "run.nc"

@@ -1,4 +1,4 @@
-"""URDF robots (servocon.urdf) cross-checked against Pinocchio, and their analyses derived by hand."""
+"""URDF robots (servocon.models.urdf) cross-checked against Pinocchio, and their analyses derived by hand."""
 
 from __future__ import annotations
 
@@ -11,14 +11,14 @@ import pytest
 import sympy as sp
 
 pytest.importorskip(
-    "yourdfpy", reason="servocon.urdf reads URDF files with yourdfpy (pip install 'servocon[robotics]')"
+    "yourdfpy", reason="servocon.models.urdf reads URDF files with yourdfpy (pip install 'servocon[robotics]')"
 )
 pin = pytest.importorskip("pinocchio", reason="the cross-check needs Pinocchio (pip install 'servocon[robotics]')")
 
 from servocon import ModelError  # noqa: E402
-from servocon.symbolic import to_casadi  # noqa: E402
-from servocon.urdf import frame_positions, from_urdf  # noqa: E402
-from servocon.verification import verify  # noqa: E402
+from servocon.models.urdf import frame_positions, from_urdf  # noqa: E402
+from servocon.symbolic.to_casadi import to_casadi  # noqa: E402
+from servocon.verification.checks import verify  # noqa: E402
 
 ROBOTS = Path(__file__).resolve().parents[1] / "examples" / "robots"
 # Both sides evaluate the same rigid-body dynamics in double precision in a few dozen operations on O(1)
@@ -465,7 +465,7 @@ def test_outputs_have_names_and_units_of_their_own():
     problem = from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"], outputs=["shoulder"])
     # The joint's own name is the coordinate's column: the output is y_shoulder, in the joint's unit.
     assert problem.output_names == ["y_shoulder"]
-    from servocon.units import unit_of
+    from servocon.model.units import unit_of
 
     assert unit_of(problem, "y_shoulder") == "rad"
 
@@ -484,7 +484,7 @@ def test_springs_and_dampers_must_be_finite_numbers():
 
 
 def test_conditions_fixed_by_an_output_up_to_a_sign_and_a_number_are_found():
-    from servocon.validity import _matching_outputs
+    from servocon.model.conditions import _matching_outputs
 
     q, p = sp.symbols("q p", real=True)
     outputs = sp.Matrix([p, q])

@@ -12,13 +12,13 @@ import pytest
 from typer.testing import CliRunner
 
 pytest.importorskip(
-    "yourdfpy", reason="servocon.urdf reads URDF files with yourdfpy (pip install 'servocon[robotics]')"
+    "yourdfpy", reason="servocon.models.urdf reads URDF files with yourdfpy (pip install 'servocon[robotics]')"
 )
 
 import servocon  # noqa: E402
 from servocon import ModelError, ServoConstraintProblem  # noqa: E402
-from servocon.cli import app  # noqa: E402
-from servocon.cli_common import split_items  # noqa: E402
+from servocon.cli.app import app  # noqa: E402
+from servocon.cli.common import split_items  # noqa: E402
 
 ROBOTS = Path(__file__).resolve().parents[1] / "examples" / "robots"
 ACROBOT = str(ROBOTS / "acrobot.urdf")
@@ -180,7 +180,7 @@ def test_load_takes_a_urdf_path_with_the_arguments_of_from_urdf():
 def test_a_maneuver_option_refuses_a_trajectory_that_is_not_rest_to_rest(capsys):
     import typer
 
-    from servocon.cli_common import RobotOptions
+    from servocon.cli.common import RobotOptions
 
     other = SimpleNamespace(name="robot", trajectory=object())  # a problem whose motion has no start, end or tau
     with pytest.raises(typer.Exit) as exit_:

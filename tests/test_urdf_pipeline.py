@@ -19,16 +19,16 @@ import numpy as np
 import pytest
 
 pytest.importorskip(
-    "yourdfpy", reason="servocon.urdf reads URDF files with yourdfpy (pip install 'servocon[robotics]')"
+    "yourdfpy", reason="servocon.models.urdf reads URDF files with yourdfpy (pip install 'servocon[robotics]')"
 )
 
 import servocon  # noqa: E402
 from servocon import RestToRest  # noqa: E402
-from servocon.control import simulate  # noqa: E402
 from servocon.exceptions import ControlSingularityError  # noqa: E402
-from servocon.export import export_c  # noqa: E402
+from servocon.models.urdf import from_urdf  # noqa: E402
+from servocon.routes.c_export import export_c  # noqa: E402
 from servocon.tracking import Plant  # noqa: E402
-from servocon.urdf import from_urdf  # noqa: E402
+from servocon.verification.simulate import simulate  # noqa: E402
 
 warnings.filterwarnings("ignore", category=servocon.ServoconWarning)
 
@@ -65,7 +65,7 @@ M1, M2, STIFFNESS, OFFSET = 1.0, 2.0, 50.0, 0.5
 def elastic_arm_problem(smoothness=5):
     """elastic_arm3.urdf, j1 and j2 driven to 0.5 and -0.3 rad in 2 s; the damper at j3 makes the internal
     dynamics (the elastic link's swing) stable.  Smoothness 5 lets every method up to Radau IIA keep its order
-    (orthogonal realization: smoothness >= order, servocon.smoothness)."""
+    (orthogonal realization: smoothness >= order, servocon.routes.smoothness)."""
     return from_urdf(
         ROBOTS / "elastic_arm3.urdf",
         actuated=["j1", "j2"],

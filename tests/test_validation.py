@@ -15,11 +15,11 @@ import pytest
 import sympy as sp
 
 import servocon
-from servocon import validation
-from servocon.bounds import POSITIVE, Bound
 from servocon.exceptions import ModelError, OptionError, PhysicalValidityError, ResourceLimitError, ServoconError
-from servocon.export import export_c
-from servocon.model import MechanicalModel, make_symbols
+from servocon.model.bounds import POSITIVE, Bound
+from servocon.model.mechanical import MechanicalModel, make_symbols
+from servocon.routes import options as validation
+from servocon.routes.c_export import export_c
 from servocon.solvers.newton import NewtonOptions
 
 SRC = str(Path(servocon.__file__).resolve().parents[1])
@@ -45,7 +45,7 @@ def test_a_billion_steps_are_refused_in_under_a_second_without_allocating():
     """t_end = 1e6 s at dt = 1 ms (1e9 steps) once took 8 GB and ended in a MemoryError traceback."""
     measured = _run_python(
         """
-        import json, resource, time, tracemalloc, servocon, servocon.solve  # imported before measuring
+        import json, resource, time, tracemalloc, servocon, servocon.routes.choose  # imported before measuring
         problem = servocon.load("two-mass")
         before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         tracemalloc.start()
@@ -71,7 +71,7 @@ def test_a_billion_steps_are_refused_in_under_a_second_without_allocating():
 def test_the_cli_refuses_a_billion_steps_without_a_traceback():
     env = {**os.environ, "PYTHONPATH": SRC}
     done = subprocess.run(
-        [sys.executable, "-m", "servocon.cli", "solve", "two-mass", "--t-end", "1e6", "--no-progress"],
+        [sys.executable, "-m", "servocon.cli.app", "solve", "two-mass", "--t-end", "1e6", "--no-progress"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -138,7 +138,7 @@ def test_memory_estimate_is_near_the_measured_peak():
     measured = _run_python(
         """
         import json, tracemalloc, servocon
-        from servocon.validation import bytes_per_step
+        from servocon.routes.options import bytes_per_step
         problem = servocon.load("two-mass")
         problem.solve(dt=1e-3, t_end=0.05)  # analysis, compiled functions, consistent start
         tracemalloc.start()
@@ -412,7 +412,7 @@ def test_every_new_error_is_a_servocon_error():
 
 def test_a_singular_row_of_a_batch_is_named_with_its_time(two_mass):
     """The batched solve of the result's accelerations (and the forward simulation's) names the first singular row."""
-    from servocon.mass import solve_mass_matrix
+    from servocon.model.mass import solve_mass_matrix
 
     M = np.stack([np.eye(2), np.diag([1.0, 0.0]), np.eye(2)])
     Q = np.array([[0.0, 0.5], [1.0, 1.5], [2.0, 2.5]])
@@ -436,7 +436,7 @@ def test_a_singular_row_of_a_batch_is_named_with_its_time(two_mass):
     ],
 )
 def test_bad_simulation_options(two_mass, options, words):
-    from servocon.control import simulate
+    from servocon.verification.simulate import simulate
 
     call = {"inputs": lambda t: np.zeros(1), "t_span": (0.0, 1.0), "initial_state": ([0.0, 0.5], [0.0, 0.0])}
     with pytest.raises(OptionError) as caught:
@@ -457,7 +457,7 @@ def test_bad_simulation_options(two_mass, options, words):
 def test_the_cli_reports_refusals_from_the_library(arguments, words, tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
-    from servocon.cli import app
+    from servocon.cli.app import app
 
     monkeypatch.chdir(tmp_path)
     result = CliRunner().invoke(app, [*arguments, "--no-progress"] if arguments[0] == "solve" else arguments)

@@ -1,4 +1,4 @@
-"""The independent check of every Result (servocon.verification): wrong results are flagged, correct ones pass,
+"""The independent check of every Result (servocon.verification.checks): wrong results are flagged, correct ones pass,
 and the check depends on the returned motion, not on the scheme."""
 
 import dataclasses
@@ -13,11 +13,11 @@ from typer.testing import CliRunner
 
 import servocon
 from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
-from servocon.cli import EXIT_VERIFICATION_FAILED, app
+from servocon.cli.app import EXIT_VERIFICATION_FAILED, app
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError, ServoconWarning, VerificationWarning
-from servocon.model import make_symbols
-from servocon.tolerances import order_constant, trajectory_rate
-from servocon.verification import verify
+from servocon.model.mechanical import make_symbols
+from servocon.verification.checks import verify
+from servocon.verification.tolerances import order_constant, trajectory_rate
 
 
 def _solve_flagged(problem, **options):

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import servocon
-from servocon.io import save_figure_atomic
+from servocon.files.atomic import save_figure_atomic
 from servocon.sweeps import plot_map
 
 LENGTH, MASS = 1.0, 2.0  # l1 (link 1) and m2 of the arm model

@@ -22,11 +22,11 @@ from servocon.exceptions import (
     ServoconWarning,
     TrajectoryError,
 )
-from servocon.model import MechanicalModel
+from servocon.model.conditions import Condition
+from servocon.model.mechanical import MechanicalModel
+from servocon.model.trajectory import RestToRest, Trajectory
 from servocon.models import available_models, load
-from servocon.problem import ServoConstraintProblem
-from servocon.trajectory import RestToRest, Trajectory
-from servocon.validity import Condition
+from servocon.problem.definition import ServoConstraintProblem
 from servocon.version import __version__
 
 __all__ = [
@@ -70,7 +70,7 @@ def __getattr__(name):
 
         return getattr(servocon.sweeps, name)
     if name in _URDF:
-        import servocon.urdf
+        import servocon.models.urdf
 
-        return getattr(servocon.urdf, name)
+        return getattr(servocon.models.urdf, name)
     raise AttributeError(f"module 'servocon' has no attribute '{name}'")

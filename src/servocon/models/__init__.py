@@ -17,10 +17,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cache
 
+from servocon.checks import integer
 from servocon.exceptions import ModelError
-from servocon.problem import ServoConstraintProblem
-from servocon.trajectory import RestToRest
-from servocon.validation import integer
+from servocon.model.trajectory import RestToRest
+from servocon.problem.definition import ServoConstraintProblem
 
 # Largest chain: its exact (rational) analysis takes about 1 s at n = 20 (r = 40, index 41) on the 2-core
 # machine of the tests; the solve of such a chain needs the level-2n derivative array, whose size grows
@@ -32,10 +32,10 @@ FLEXIBLE_JOINT_MAX_LINKS = 4
 # Bound of the other structural parameters, which the models check themselves: enough to hold any of their
 # values, small enough that a value such as 1e30 is refused before it is turned into an int.
 STRUCTURE_MAX = 10**6
-# The endings of model file names (servocon.model_file_reader.SUFFIXES, which imports yaml: not imported here).
+# The endings of model file names (servocon.models.files.reader.SUFFIXES, which imports yaml: not imported here).
 MODEL_FILE_SUFFIXES = (".yaml", ".yml", ".toml")
 URDF_SUFFIX = ".urdf"
-# The keyword arguments of load that go to servocon.urdf.from_urdf for a .urdf path (docs/urdf.md).
+# The keyword arguments of load that go to servocon.models.urdf.from_urdf for a .urdf path (docs/urdf.md).
 URDF_OPTIONS = ("actuated", "passive", "springs", "dampers", "gravity", "outputs", "trajectory", "configuration")
 
 
@@ -208,7 +208,7 @@ def is_urdf_file(name) -> bool:
 
 def _urdf_problem(path, options: dict) -> ServoConstraintProblem:
     """The problem of the URDF robot at ``path``: ``options`` named in URDF_OPTIONS go to
-    :func:`servocon.urdf.from_urdf`, the others are values of its parameters (the spring and damper constants
+    :func:`servocon.models.urdf.from_urdf`, the others are values of its parameters (the spring and damper constants
     ``c_<joint>``, ``d_<joint>``)."""
     values = {key: value for key, value in options.items() if key not in URDF_OPTIONS}
     options = {key: value for key, value in options.items() if key in URDF_OPTIONS}
@@ -218,7 +218,7 @@ def _urdf_problem(path, options: dict) -> ServoConstraintProblem:
             "line --output), one per actuated joint: joint names, frame components link.x|y|z or expressions in "
             "them. servocon.from_urdf without outputs gives the MechanicalModel."
         )
-    from servocon.urdf import from_urdf
+    from servocon.models.urdf import from_urdf
 
     problem = from_urdf(path, **options)
     unknown = sorted(set(values) - set(problem.model.parameter_names))
@@ -260,7 +260,7 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
         New values of the model's parameters (SI units, e.g. ``d=0.5``); structural parameters (``n`` of
         chain, flexible-joint and serial-arm, ``endpoint`` of flexible-joint) select the model itself.  The
         problem's ``parameters`` attribute lists every parameter with its value, ``model.units`` their units.
-        For a URDF robot these are instead the keyword arguments of :func:`servocon.urdf.from_urdf`:
+        For a URDF robot these are instead the keyword arguments of :func:`servocon.models.urdf.from_urdf`:
         ``actuated`` or ``passive``, ``outputs`` (required), ``springs``, ``dampers``, ``gravity``, ``trajectory``.
 
     Returns
@@ -271,7 +271,7 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
     ------
     ModelError
         For an unknown model or parameter, or a structural value out of range; for a URDF robot without
-        outputs, and whatever :func:`servocon.urdf.from_urdf` refuses.
+        outputs, and whatever :func:`servocon.models.urdf.from_urdf` refuses.
 
     Examples
     --------
@@ -289,7 +289,7 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
             f"(a path ending in {URDF_SUFFIX}); '{name}' is not one."
         )
     if is_model_file(name):
-        from servocon.model_file import load_model_file
+        from servocon.models.files.problem import load_model_file
 
         return load_model_file(name, **parameters)
     if not isinstance(name, str) or name not in _BUILTINS:

@@ -10,8 +10,8 @@ The output is the linearised azimuth of a point P on link 2 (eq. 23),
 
 import sympy as sp
 
-from servocon.bounds import NONNEGATIVE, POSITIVE, Bound
-from servocon.model import MechanicalModel, make_symbols
+from servocon.model.bounds import NONNEGATIVE, POSITIVE, Bound
+from servocon.model.mechanical import MechanicalModel, make_symbols
 
 # Link 1's length, the masses and the spring positive (c = 0 uncouples the passive link); the centre
 # offsets, central inertias and the damper may vanish.  kappa = s_P / (l1 + s_P) with s_P >= 0 (P on

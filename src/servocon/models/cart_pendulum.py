@@ -18,8 +18,8 @@ Default: ``a = 0.9 L``, beyond ``a_P``: eigenvalues ``+-sqrt(g / (a - 2 L / 3))`
 
 import sympy as sp
 
-from servocon.bounds import NONNEGATIVE, POSITIVE
-from servocon.model import MechanicalModel, make_symbols
+from servocon.model.bounds import NONNEGATIVE, POSITIVE
+from servocon.model.mechanical import MechanicalModel, make_symbols
 
 BOUNDS = {"M": POSITIVE, "m": POSITIVE, "L": POSITIVE, "g": NONNEGATIVE, "a": NONNEGATIVE}
 UNITS = {"x": "m", "phi": "rad", "F": "N", "M": "kg", "m": "kg", "L": "m", "g": "m/s^2", "a": "m", "y": "m"}

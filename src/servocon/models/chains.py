@@ -9,8 +9,8 @@ internal dynamics remains.
 
 import sympy as sp
 
-from servocon.bounds import NONNEGATIVE, POSITIVE
-from servocon.model import MechanicalModel, make_symbols
+from servocon.model.bounds import NONNEGATIVE, POSITIVE
+from servocon.model.mechanical import MechanicalModel, make_symbols
 
 CHAIN = (
     "n masses in series, springs c and dampers d, force on mass 1, output s = x_n (tangential, flat r = 2n if d = 0)"

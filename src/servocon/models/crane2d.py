@@ -15,8 +15,8 @@ and the static winch torque holding the load is ``Mw = mL g rW`` (> 0).
 
 import sympy as sp
 
-from servocon.bounds import NONNEGATIVE, POSITIVE
-from servocon.model import MechanicalModel, make_symbols
+from servocon.model.bounds import NONNEGATIVE, POSITIVE
+from servocon.model.mechanical import MechanicalModel, make_symbols
 
 # Trolley and load masses and the winch radius positive; the winch inertia, gravity and the dampers may vanish.
 BOUNDS = {"mT": POSITIVE, "mL": POSITIVE, "JW": NONNEGATIVE, "rW": POSITIVE, "g": NONNEGATIVE}
@@ -64,7 +64,7 @@ def rope_conditions(l, theta, theta_dot, mL, g):
     the model's domain: an error.  A tension <= 0 is computed right for the model, whose rope is a rigid link,
     but a real rope would go slack there: a warning.
     """
-    from servocon.validity import Condition, acceleration_symbols
+    from servocon.model.conditions import Condition, acceleration_symbols
 
     xT_ddot, l_ddot, _ = acceleration_symbols(["xT", "l", "theta"])
     tension = mL * (g * sp.cos(theta) - xT_ddot * sp.sin(theta) - l_ddot + l * theta_dot**2)

@@ -3,9 +3,9 @@ of a built-in model or a model file, as text."""
 
 from __future__ import annotations
 
-from servocon.bounds import FINITE
-from servocon.expression_graph import readable
+from servocon.model.bounds import FINITE
 from servocon.models import _BUILTINS, is_model_file, load
+from servocon.symbolic.graph import readable
 
 
 def _unit(units, name: str) -> str:

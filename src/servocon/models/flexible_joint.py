@@ -68,11 +68,11 @@ import math
 
 import sympy as sp
 
-from servocon.bounds import NONNEGATIVE, POSITIVE
 from servocon.exceptions import ModelError
-from servocon.model import MechanicalModel, make_symbols
-from servocon.problem import ServoConstraintProblem
-from servocon.trajectory import RestToRest
+from servocon.model.bounds import NONNEGATIVE, POSITIVE
+from servocon.model.mechanical import MechanicalModel, make_symbols
+from servocon.model.trajectory import RestToRest
+from servocon.problem.definition import ServoConstraintProblem
 
 DESCRIPTION = "n-link planar arm, elastic joints driven through motor inertias (Spong's reduced model)"
 PARAMETERS = {"m": 1.0, "l": 0.5, "Jm": 0.05, "k": 100.0, "d": 0.0, "g": 9.81}
@@ -85,7 +85,7 @@ DURATION = 3.0
 T_END = 4.5
 # Joint-angle maneuver: from hanging straight down to link 1 horizontal with every further link raised by
 # 30 deg against the one before.  Every joint moves: with an output that stays at 0 throughout (e.g. ending
-# stretched out horizontally), the Gauss-Newton consistency test of servocon.analysis stagnates just above
+# stretched out horizontally), the Gauss-Newton consistency test of servocon.analysis.structure stagnates just above
 # its tolerance for stiff joints (k >= 500 N m/rad for n = 3, k >= 1000 for n = 2) and reports a false
 # RealizationError.
 HANGING = -math.pi / 2

@@ -97,7 +97,7 @@ Default maneuver: rest-to-rest (eq. 26, smoothness 4) in 3 s, every output from
 link lags behind and then settles (time constant 1/3 s) within the 5 s shown.
 A staggered maneuver (output ``i`` to ``90 deg i/(n - 1)``, curling the arm
 into an arc) is just as valid, but on it the consistency test of
-:func:`servocon.analysis.analyze` (Gauss-Newton on the level-2 derivative
+:func:`servocon.analysis.structure.analyze` (Gauss-Newton on the level-2 derivative
 array, started with zero higher derivatives) needs more and more iterations as
 ``n`` grows (4 at ``n = 20``, 16 at ``n = 30``) and does not converge at
 ``n = 40``; the rigid 90 deg turn analyses for every ``n = 2 ... 40``.
@@ -118,11 +118,11 @@ import math
 
 import sympy as sp
 
-from servocon.bounds import NONNEGATIVE, POSITIVE, Bound
 from servocon.exceptions import ModelError
-from servocon.model import MechanicalModel, make_symbols
-from servocon.problem import ServoConstraintProblem
-from servocon.trajectory import RestToRest
+from servocon.model.bounds import NONNEGATIVE, POSITIVE, Bound
+from servocon.model.mechanical import MechanicalModel, make_symbols
+from servocon.model.trajectory import RestToRest
+from servocon.problem.definition import ServoConstraintProblem
 
 DESCRIPTION = "n-link planar arm, last joint passive with spring-damper (closed-form chain dynamics)"
 PARAMETERS = {"m": 1.0, "l": 0.5, "c": 5.0, "d": 0.5, "kappa": 0.0}

@@ -22,7 +22,7 @@ import tempfile
 from pathlib import Path
 
 from servocon.exceptions import ServoconError
-from servocon.io import scratch_directory
+from servocon.files.atomic import scratch_directory
 
 #: Debian's package installs the browser here; ``chromium`` on the PATH is tried first.
 DEBIAN_CHROMIUM = "/usr/bin/chromium"

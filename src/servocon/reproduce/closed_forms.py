@@ -1,7 +1,7 @@
 """Closed-form solutions of the flat case studies, derived here from Newton's laws of each body.
 
 They share nothing with servocon's models (which are derived from Lagrangians by
-:meth:`~servocon.model.MechanicalModel.from_lagrangian`) or with its solvers, so they check both:
+:meth:`~servocon.model.mechanical.MechanicalModel.from_lagrangian`) or with its solvers, so they check both:
 
 - **mass chains** (Sect. 4.3, eq. 32, and Sect. 5): the last mass follows ``s(t)``; each mass's equation of
   motion gives the position of the mass before it, and the first mass's gives ``F``;

@@ -1,7 +1,7 @@
 """The case studies in the layout of the paper's Figs. 5, 7, 8 and 10, and the chain of Sect. 5.
 
 Built with matplotlib's object interface (:class:`matplotlib.figure.Figure`, no pyplot state), so they draw
-headless and are saved with :func:`servocon.io.save_figure_atomic`.  Every axis carries its unit; every
+headless and are saved with :func:`servocon.files.atomic.save_figure_atomic`.  Every axis carries its unit; every
 figure explains its line styles and the dotted end-of-maneuver line in a legend.
 """
 

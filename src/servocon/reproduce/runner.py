@@ -10,7 +10,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from servocon.io import check_output_path, save_figure_atomic, write_text_atomic
+from servocon.files.atomic import check_output_path, save_figure_atomic, write_text_atomic
 from servocon.reproduce import cases, figures, numbers, report
 from servocon.reproduce.paper import PAPER_DT
 from servocon.version import __version__

@@ -1,13 +1,13 @@
 """A plan: what a solve builds once (formulation, compiled code, the analysis it rests on), run on data.
 
-``plan = problem.prepare(...)`` chooses a route (:mod:`servocon.solve`) and builds its plan; ``plan.run(
+``plan = problem.prepare(...)`` chooses a route (:mod:`servocon.routes.choose`) and builds its plan; ``plan.run(
 parameters=..., trajectory=..., initial_state=...)`` solves for those data and returns a :class:`Result`.
 Every route is a :class:`Plan` subclass in its own module and implements :meth:`Plan._solve` only; what all
 of them share (the data of a run, initial values, checks, verification, summaries) is here.
 
 A plan rests on the analysis of the problem it was prepared on: realization, index, flatness and the
 internal dynamics are properties of the model's structure, so runs with other parameter values or maneuvers
-reuse them, while the rank of ``Y`` is checked along every run (:func:`servocon.singularity.check_along`).
+reuse them, while the rank of ``Y`` is checked along every run (:func:`servocon.analysis.singularity.check_along`).
 """
 
 from __future__ import annotations
@@ -22,18 +22,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from servocon import smoothness
+from servocon.analysis.initial import at_rest, consistent_initial_state, rest_start
 from servocon.exceptions import OptionError, ServoconError, TrajectoryError, VerificationWarning
-from servocon.initial import at_rest, consistent_initial_state, rest_start
-from servocon.result import Result
-from servocon.units import column_units
-from servocon.validation import time_grid
-from servocon.validity import check_prescribed_conditions
+from servocon.model.conditions import check_prescribed_conditions
+from servocon.model.units import column_units
+from servocon.results.result import Result
+from servocon.routes import smoothness
+from servocon.routes.options import time_grid
 
 
 @dataclass(frozen=True)
 class SolveOptions:
-    """The options of a solve that a plan is built for (see :func:`servocon.solve.solve`)."""
+    """The options of a solve that a plan is built for (see :func:`servocon.routes.choose.solve`)."""
 
     formulation: str
     method: str | None
@@ -83,7 +83,7 @@ class Plan(ABC):
         # dynamics (the chain: index 9 undamped, 6 with dampers), so runs with another pattern are prepared anew.
         self.pattern = zero_pattern(problem)
         self.parameter_names = [s.name for s in problem.model.parameters]
-        self.replan = None  # set by servocon.solve: prepares the same options for another structure
+        self.replan = None  # set by servocon.routes.choose: prepares the same options for another structure
         self.note = None  # why this plan was prepared for a run, in the provenance
 
     def on(self, problem) -> Plan:
@@ -108,7 +108,7 @@ class Plan(ABC):
     # -- running ---------------------------------------------------------------------------------------
     def run(self, parameters=None, trajectory=None, initial_state=None, verify=None, progress=None) -> Result:
         """Solve for the given data: ``parameters`` (a dict of some parameter values; the rest as prepared),
-        ``trajectory`` (another :class:`~servocon.trajectory.Trajectory` of the same outputs) and
+        ``trajectory`` (another :class:`~servocon.model.trajectory.Trajectory` of the same outputs) and
         ``initial_state`` (``(q0, v0)``, non-flat problems; default: rest).  ``verify``: check the result
         independently (default: as prepared)."""
         return self.run_on(self.data_problem(parameters, trajectory), initial_state, verify, progress)
@@ -204,7 +204,7 @@ class Plan(ABC):
     def initial_state(self, problem, t0: float, initial_state):
         """The consistent state at ``t0``: from ``initial_state`` (``(q0, v0)``), else from rest.  Routes that
         step from the state alone (:attr:`rest_starts`) take a start from rest as the static equilibrium, by
-        Newton from the prepared problem's (:func:`~servocon.initial.rest_start`): a new parameter set then
+        Newton from the prepared problem's (:func:`~servocon.analysis.initial.rest_start`): a new parameter set then
         costs a few Newton iterations, not the search on the derivative array."""
         index = self.analysis.index
         if initial_state is not None:
@@ -218,7 +218,7 @@ class Plan(ABC):
         return problem.consistent_start(t0, index)
 
     def provenance(self, problem, method, t0: float, t_end: float, **details) -> dict:
-        from servocon.postprocess import provenance
+        from servocon.results.postprocess import provenance
 
         details.setdefault("route", self.route)
         return provenance(problem, self.formulation, method, self.options.dt, t0, t_end, **details)
@@ -283,13 +283,13 @@ def check_smoothness(problem, analysis) -> None:
 
 
 def verified(problem, result: Result, verify: bool, terms) -> Result:
-    """``result`` with its independent check (:mod:`servocon.verification`), warning when it fails; ``terms``
+    """``result`` with its independent check (:mod:`servocon.verification.checks`), warning when it fails; ``terms``
     are ``(M, k, g, B)`` along the result, as the route evaluated them."""
     if verify is False:
         return result
     if verify is not True:
         raise OptionError(f"verify must be True or False, got {verify!r}.")
-    from servocon.verification import verify as check
+    from servocon.verification.checks import verify as check
 
     verification = check(problem, result, terms=terms)
     if not verification.ok:

@@ -15,18 +15,18 @@ import time
 import casadi as ca
 import numpy as np
 
+from servocon.analysis.initial import at_rest
+from servocon.analysis.singularity import check_start
 from servocon.formulations.base import exogenous_function
-from servocon.initial import at_rest
+from servocon.model.conditions import compiled_conditions
 from servocon.routes.base import Plan, needed_rank, progress_bar
 from servocon.routes.many import run_many_compiled
 from servocon.routes.stepping import FormulationCache, finish, warn_high_index
-from servocon.singularity import check_start
 from servocon.solvers import compiled as blocks
 from servocon.solvers.base import SolverOutput, SolverStats
 from servocon.solvers.bdf import BDF, bdf_coefficients
 from servocon.solvers.compiled_step import StepEquations, history_depth
 from servocon.solvers.static_lu import MAX_GROWTH, growth_factor
-from servocon.validity import compiled_conditions
 
 # Steps from which compiling to machine code (0.5-2 s) pays off by default.
 JIT_MIN_STEPS = 200_000

@@ -1,5 +1,5 @@
 """The adaptive orthogonal route: ODE (13) integrated by SUNDIALS CVODES with error control
-(:mod:`servocon.solvers.sundials`), output every ``dt``; orthogonal realization only."""
+(:mod:`servocon.routes.sundials`), output every ``dt``; orthogonal realization only."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import time
 
 import numpy as np
 
+from servocon.analysis.singularity import check_along, check_start
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError
-from servocon.postprocess import build_result
+from servocon.results.postprocess import build_result
 from servocon.routes.base import Plan, output_grid, progress_bar
-from servocon.singularity import check_along, check_start
 from servocon.solvers.base import SolverStats
 
 
@@ -30,7 +30,7 @@ class CvodesPlan(Plan):
             )
 
     def _solve(self, problem, initial_state, progress, start):
-        from servocon.solvers.sundials import explain_cvodes_failure, integrate_ode, saddle_point_solution
+        from servocon.routes.sundials import explain_cvodes_failure, integrate_ode, saddle_point_solution
 
         analysis, options = self.analysis, self.options
         t0, t_end = self.time_span(problem)

@@ -14,11 +14,11 @@ import time
 import casadi as ca
 import numpy as np
 
+from servocon.analysis.singularity import check_along, check_start, explain_failure
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError
 from servocon.formulations.base import exogenous_function
-from servocon.postprocess import build_result, motion_terms
+from servocon.results.postprocess import build_result, motion_terms
 from servocon.routes.base import Plan, output_grid, progress_bar
-from servocon.singularity import check_along, check_start, explain_failure
 
 
 class DerivativeArrayPlan(Plan):

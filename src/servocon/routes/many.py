@@ -17,15 +17,15 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from servocon.analysis.initial import at_rest, rest_newton
 from servocon.exceptions import ServoconError
 from servocon.formulations.base import PARTITION_RTOL
-from servocon.initial import at_rest, rest_newton
+from servocon.model.conditions import check_prescribed_conditions, compiled_conditions
 from servocon.routes.base import RunSummary, pair_runs, summarize, zero_pattern
 from servocon.solvers import compiled as blocks
 from servocon.solvers.bdf import bdf_coefficients
 from servocon.solvers.compiled_step import FRESH_AFTER_FAILURE
 from servocon.solvers.static_lu import MAX_GROWTH, growth_factors
-from servocon.validity import check_prescribed_conditions, compiled_conditions
 
 # Runs per mapped call: enough to share the call overhead and feed two threads, few enough that a batch's
 # arrays stay in cache (crane: 32 x 11 x 1024 states, 2.9 MB per block).
@@ -222,7 +222,7 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
 
 def _rest_starts(plan, runs, P, y0):
     """``(Q0, U0)`` of the batch's starts from rest by batched Newton on the static equilibrium from the prepared
-    problem's start (as :func:`~servocon.initial.rest_start`), or None where one does not converge."""
+    problem's start (as :func:`~servocon.analysis.initial.rest_start`), or None where one does not converge."""
     residual, jacobian = plan.problem.compiled.static_equations
     S, f = len(runs), plan.problem.n_coordinates
     guess = plan.prepared.consistent_start(runs[0].t0, plan.analysis.index)

@@ -8,8 +8,9 @@ run binds it to its data.
 
 from __future__ import annotations
 
+from servocon.analysis.initial import at_rest
+from servocon.analysis.singularity import check_start
 from servocon.exceptions import ConvergenceError
-from servocon.initial import at_rest
 from servocon.routes.base import Plan, needed_rank, progress_bar
 from servocon.routes.stepping import (
     FormulationCache,
@@ -19,7 +20,6 @@ from servocon.routes.stepping import (
     solver_class,
     warn_high_index,
 )
-from servocon.singularity import check_start
 from servocon.solvers.bdf import BDF
 
 

@@ -9,12 +9,12 @@ import warnings
 
 import numpy as np
 
+from servocon.analysis.singularity import check_along, explain_failure, mass_matrix_rank
 from servocon.exceptions import OptionError, ServoconWarning
 from servocon.formulations import BUILDERS, choose_partition
-from servocon.mass import singular_mass_matrix
-from servocon.postprocess import build_result, motion_terms
+from servocon.model.mass import singular_mass_matrix
+from servocon.results.postprocess import build_result, motion_terms
 from servocon.routes.base import finite_or_raise, needed_rank
-from servocon.singularity import check_along, explain_failure, mass_matrix_rank
 from servocon.solvers.bdf import BDF
 from servocon.solvers.radau import RadauIIA
 

@@ -30,8 +30,6 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from servocon.cache import cache_directory
-from servocon.jit import FLAGS, compiler_available, jit_options, processor
 from servocon.solvers.buffered import BufferedFunction
 from servocon.solvers.compiled_step import (
     FRESH_AFTER_FAILURE,
@@ -45,6 +43,8 @@ from servocon.solvers.compiled_step import (
 )
 from servocon.solvers.newton import state_scale
 from servocon.solvers.static_lu import StaticLU, static_pivots
+from servocon.symbolic.cache import cache_directory
+from servocon.symbolic.jit import FLAGS, compiler_available, jit_options, processor
 
 __all__ = [
     "BLOCK",

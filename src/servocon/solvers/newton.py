@@ -13,6 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from servocon.checks import _kind, integer, real
+from servocon.exceptions import OptionError
+
 # Relative singular-value cut-off for the least-squares corrections: the
 # equilibrated Jacobians have entries O(1), so directions below 1e-12 are
 # rounding noise (amplified by derivative arrays) and must not be followed.
@@ -211,3 +214,17 @@ def state_scale(*states: np.ndarray) -> np.ndarray:
     """Magnitudes of the unknowns from states near the step: ``max |x| + floor``."""
     magnitude = np.abs(states[0]) if len(states) == 1 else np.max(np.abs(np.vstack(states)), axis=0)
     return magnitude + SCALE_FLOOR * max(float(magnitude.max(initial=0.0)), 1.0)
+
+
+def check_newton_options(newton) -> None:
+    """``newton``: None, or :class:`NewtonOptions` with non-negative tolerances and 1 to 1000 iterations."""
+    if newton is None:
+        return
+    if not isinstance(newton, NewtonOptions):
+        raise OptionError(
+            f"newton must be a servocon.solvers.newton.NewtonOptions or None, got {newton!r} ({_kind(newton)})."
+        )
+    for name in ("rtol", "backward_error"):  # 0 is allowed: that test then never declares convergence
+        if real(f"NewtonOptions.{name}", getattr(newton, name)) < 0:
+            raise OptionError(f"NewtonOptions.{name} must be >= 0, got {getattr(newton, name)!r}.")
+    integer("NewtonOptions.max_iterations", newton.max_iterations, 1, 1000)

@@ -3,7 +3,7 @@
 Built-in metrics (names for ``metrics=[...]``):
 
 * ``realization``, ``p``, ``index``, ``internal_dynamics``: from the analysis of the point's problem
-  (:func:`servocon.analysis.analyze`), which depends on the parameters, so it is made per point (and
+  (:func:`servocon.analysis.structure.analyze`), which depends on the parameters, so it is made per point (and
   kept per worker for points with the same data).
 * ``Y_start``: ``det Y`` (``Y = H M^-1 B``, eq. 9; ``Y`` itself for one output) at rest at the start of the
   maneuver, where its sign decides the realization's side of a singular ``Y`` (the arm's eq. 24).
@@ -15,7 +15,7 @@ Built-in metrics (names for ``metrics=[...]``):
 
 Every table also has ``ok`` (the point solved, and its metrics could be computed), ``error`` (why not, as
 ``ErrorType: message``; empty when ok) and ``solve_time`` (seconds).  A user metric is a function of the
-:class:`~servocon.result.Result` returning a number (or a string, or a bool); its points then run alone
+:class:`~servocon.results.result.Result` returning a number (or a string, or a bool); its points then run alone
 through ``plan.run`` (a Result each) instead of ``plan.run_many``'s summaries.
 """
 

@@ -13,7 +13,7 @@ import itertools
 import numpy as np
 
 from servocon.exceptions import OptionError
-from servocon.trajectory import RestToRest
+from servocon.model.trajectory import RestToRest
 
 TRAJECTORY_NAMES = ("tau",)  # and start_<output>, end_<output>
 DESIGNS = ("lhs", "random")

@@ -147,7 +147,7 @@ def _points(grid, samples, count, seed, design):
 
 def _source(problem):
     """What workers build the problem from: the problem, ``(name, overrides)`` or a function."""
-    from servocon.problem import ServoConstraintProblem
+    from servocon.problem.definition import ServoConstraintProblem
 
     if isinstance(problem, ServoConstraintProblem) or callable(problem):
         return problem

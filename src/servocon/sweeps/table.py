@@ -1,7 +1,7 @@
 """The table of a sweep: its columns and types, its partial file, and resuming from that file.
 
 The partial file (``.parquet`` or ``.csv``) is rewritten atomically (a temporary beside it, then
-``os.replace``, :mod:`servocon.io`) as chunks finish, so whatever stops the sweep leaves a valid table of the
+``os.replace``, :mod:`servocon.files.atomic`) as chunks finish, so whatever stops the sweep leaves a valid table of the
 points done.  A sweep given the same file again reads it, checks that its points are points of this sweep,
 and computes only the others.
 """
@@ -109,7 +109,7 @@ class PartialWriter:
 
 def write_table(table, path) -> None:
     """``table`` to ``path`` (.parquet or .csv) through a temporary in the same directory and ``os.replace``."""
-    from servocon.io import scratch_directory
+    from servocon.files.atomic import scratch_directory
 
     target = Path(path)
     with scratch_directory(target.parent if str(target.parent) else ".") as scratch:

@@ -2,7 +2,7 @@
 
 A worker (a local process, a thread of any executor, a Dask worker) keeps the problem and plan of each job it
 has seen in :data:`_PREPARED`: the first chunk of a sweep prepares the plan (from the disk cache of the
-derivations and machine code, :mod:`servocon.cache`), every later chunk only runs it.  A failed point is a
+derivations and machine code, :mod:`servocon.symbolic.cache`), every later chunk only runs it.  A failed point is a
 row with its error; only an interruption (``KeyboardInterrupt``) or a broken worker loses a chunk, which a
 resumed sweep computes again.
 """
@@ -45,7 +45,7 @@ class Job:
 
 def problem_of(source):
     """The problem a job's source names."""
-    from servocon.problem import ServoConstraintProblem
+    from servocon.problem.definition import ServoConstraintProblem
 
     if isinstance(source, ServoConstraintProblem):
         return source

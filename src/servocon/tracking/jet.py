@@ -1,7 +1,7 @@
 """The output jet at the measured state: what the higher-order feedback (33) needs.
 
 The law (33) acts on ``y, y', ..., y^(r-1)``, but a sensor gives ``q`` and ``v`` only.  The derivative array
-of DAE (11) at level ``r`` (:mod:`servocon.derivative_array`) ties the state jet ``z = (x, x', ..., x^(r+1))``,
+of DAE (11) at level ``r`` (:mod:`servocon.problem.array_functions`) ties the state jet ``z = (x, x', ..., x^(r+1))``,
 ``x = (q, v, u)``, to the output jet ``Y = (y, ..., y^(r))`` by ``F_r(z, Y) = 0``.  At each sample the
 estimator solves
 
@@ -24,8 +24,8 @@ import casadi as ca
 import numpy as np
 
 from servocon.exceptions import ConvergenceError
-from servocon.jit import machine_code
 from servocon.solvers.buffered import BufferedFunction
+from servocon.symbolic.jit import machine_code
 
 # Gauss-Newton stops when the scaled residual is below this (the equations are rows of a derivative array,
 # scaled to unit row norm: 1e-10 is ~1e6 roundings).

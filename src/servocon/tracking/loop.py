@@ -9,10 +9,11 @@ import warnings
 
 import numpy as np
 
-from servocon.control import input_interpolant
+from servocon.checks import keyword_options
 from servocon.exceptions import ConvergenceError, OptionError
-from servocon.postprocess import build_result, provenance
-from servocon.result import Result, SolverStats
+from servocon.model.units import column_units
+from servocon.results.postprocess import build_result, provenance
+from servocon.results.result import Result, SolverStats
 from servocon.routes.base import output_grid, progress_bar
 from servocon.tracking import controllers
 from servocon.tracking.design import check_admissible, choose_controller, design
@@ -21,8 +22,7 @@ from servocon.tracking.metrics import tracking_metrics
 from servocon.tracking.plant import Plant
 from servocon.tracking.result import TrackingResult
 from servocon.tracking.state_feedback import StateFeedback
-from servocon.units import column_units
-from servocon.validation import keyword_options
+from servocon.verification.simulate import input_interpolant
 
 # The closed loop has diverged when a state leaves this many times the feedforward's largest excursion.
 DIVERGENCE_FACTOR = 1e3

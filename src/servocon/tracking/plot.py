@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from servocon.units import with_unit
+from servocon.model.units import with_unit
 
 
 def plot_tracking(
@@ -14,8 +14,8 @@ def plot_tracking(
     """Three rows of panels, one column per output / input: ``y~`` (dashed) and ``y`` of each run, the
     error ``y~ - y``, and the inputs with the feedforward ``u~`` (dotted); axes in the units of the model.  A
     dotted vertical line marks the end of the maneuver.  ``managed``: through pyplot (``plt.show()``,
-    Jupyter), else a bare Figure (as :func:`servocon.plotting.plot_result`)."""
-    from servocon.plotting import new_figure
+    Jupyter), else a bare Figure (as :func:`servocon.results.plotting.plot_result`)."""
+    from servocon.results.plotting import new_figure
 
     results = list(results)
     labels = list(labels) if labels is not None else [r.controller for r in results]

@@ -8,12 +8,12 @@ from typing import Any
 
 import numpy as np
 
-from servocon.result import Result
+from servocon.results.result import Result
 
 
 @dataclass(frozen=True, eq=False)
 class TrackingResult(Result):
-    """A :class:`~servocon.result.Result` of the plant under a controller.
+    """A :class:`~servocon.results.result.Result` of the plant under a controller.
 
     ``q``, ``v`` are the plant's true states, ``u`` the controller's inputs (the disturbances come on top:
     :attr:`disturbance`), ``y`` the plant's outputs, ``y_ref`` the prescribed ``y~``; the residuals are the

@@ -13,11 +13,11 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.signal import place_poles
 
-from servocon.control import input_interpolant
 from servocon.exceptions import RealizationError
 from servocon.solvers.buffered import BufferedFunction
 from servocon.tracking.controllers import Controller
 from servocon.tracking.plant import plant_ode
+from servocon.verification.simulate import input_interpolant
 
 # The linearisation changes with the configuration on the time scale of the maneuver: a gain every 10 ms of
 # trajectory is ~600 placements for the arm's 21 s extended interval (~0.3 ms each).

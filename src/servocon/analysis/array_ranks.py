@@ -1,0 +1,90 @@
+"""The derivative-array rank tests of :func:`servocon.analysis.structure.analyze` (index, flatness, free states).
+
+At level ``j`` of the derivative array of DAE (11), with ``J = dF_j/dz`` equilibrated (Ruiz) at a
+consistent point and split into the columns of ``x`` and of ``w = (x', ...)``: the free states are
+``d_j = n - (rank J - rank J_w)``, and the array is 1-full iff ``rank J_w - rank J_(w without x') = n``
+(Campbell & Gear 1995).  Each rank comes with the singular values that decided it
+(:class:`servocon.solvers.array.RankDecision`), which :mod:`servocon.analysis.certainty` judges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from servocon.exceptions import RealizationError
+from servocon.solvers.array import RankDecision, rank_decision
+from servocon.solvers.newton import gauss_newton, ruiz_scaling
+
+# Gauss-Newton tolerance for a consistent point of the array: max-norm of the
+# equilibrated residual, i.e. roughly the relative change of the unknowns
+# still needed; rank tests need the point accurate well beyond the rank threshold.
+CONSISTENCY_TOL = 1e-11
+# ... and the rounding floor accepted when Gauss-Newton stagnates above it
+# (arrays of level ~10 and more); still far above the rounding level of the rank tests.
+CONSISTENCY_FLOOR = 1e-9
+# Corrections past the backward-error test, kept while they reduce the residual: the certainty of the rank
+# decisions (:mod:`servocon.analysis.certainty`) is judged against the point's residual, which must therefore sit at
+# the rounding floor of the equations rather than wherever the last BLAS kernel's rounding left it.
+CONSISTENCY_POLISH = 3
+
+
+@dataclass
+class _LevelRanks:
+    free_states: int
+    one_full: bool
+    decisions: dict[str, RankDecision]  # the three rank decisions of the level, by the columns they rank
+
+
+def _level_ranks(J: np.ndarray, n: int) -> _LevelRanks:
+    rows, cols = ruiz_scaling(J)
+    Je = rows[:, None] * J * cols[None, :]
+    scale = float(np.linalg.norm(Je, 2))
+    decisions = {
+        "J": rank_decision(Je, scale),
+        "J_w": rank_decision(Je[:, n:], scale),
+        "J_w2": rank_decision(Je[:, 2 * n :], scale),
+    }
+    r_all, r_w, r_w2 = (d.rank for d in decisions.values())
+    return _LevelRanks(free_states=n - (r_all - r_w), one_full=(r_w - r_w2 == n), decisions=decisions)
+
+
+def derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level: int):
+    """Index, flatness order, free states (last level and by level) and the rank decisions of each level."""
+    f = problem.n_coordinates
+    array = problem.compiled.derivative_array
+    n = array.n
+    p = problem.parameter_vector
+    z = np.concatenate([q_test, np.zeros(n - f), np.zeros(n)])
+    free_by_level = []
+    levels = []  # (level, rank decisions, residual of the point) for the certainty of the verdict
+    flat_order = None
+    for j in range(max_level + 1):
+        residual, jacobian = array.functions(j)
+        Y = problem.trajectory.derivatives(t_test, j)[:, 0, :].ravel()
+        outcome = gauss_newton(
+            lambda zz, R=residual, Y=Y: np.array(R(zz, Y, p)).ravel(),
+            lambda zz, J=jacobian, Y=Y: np.array(J(zz, Y, p)),
+            z,
+            tol=CONSISTENCY_TOL,
+            acceptable=CONSISTENCY_FLOOR,
+            polish=CONSISTENCY_POLISH,
+        )
+        if not outcome.converged:
+            raise RealizationError(
+                f"The servo-constraints of '{problem.name}' cannot be realized: the derivative array of DAE (11) "
+                f"at level {j} has no consistent solution at t = {t_test:.4g} s (residual "
+                f"{outcome.residual_norm:.3e} after {outcome.iterations} Gauss-Newton iterations). The inputs do "
+                f"not reach the outputs, or reach them only for special trajectories; choose outputs that the "
+                f"inputs influence (directly or through the couplings of the system)."
+            )
+        ranks = _level_ranks(np.array(jacobian(outcome.x, Y, p)), n)
+        free_by_level.append(ranks.free_states)
+        levels.append((j, ranks.decisions, outcome.residual_norm))
+        if flat_order is None and ranks.free_states == 0:
+            flat_order = j
+        if ranks.one_full:
+            return j, flat_order, ranks.free_states, free_by_level, levels
+        z = np.concatenate([outcome.x, np.zeros(n)])
+    return None, flat_order, free_by_level[-1], free_by_level, levels

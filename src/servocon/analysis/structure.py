@@ -1,0 +1,400 @@
+"""Structural analysis of a servo-constraint problem.
+
+What :func:`analyze` computes, and how:
+
+* **Realization** (eq. 9-10): ``p = rank(Y)``, ``Y = H M^-1 B``, by SVD, with
+  singular values measured against the sizes of Y's factors (tolerance
+  :data:`servocon.analysis.singularity.RANK_RTOL`, see :mod:`servocon.analysis.singularity`) at configurations on
+  the servo-constraint manifold along the prescribed motion and at random
+  perturbations of them; for small models (f <= 4) also symbolically, as the
+  rank of the numerator ``H adj(M) B`` simplified by sympy.  ``p = m``:
+  orthogonal, ``0 < p < m``: mixed, ``p = 0``: tangential.  The necessary
+  condition ``m <= (f + p) / 2`` (Sect. 3.3) is checked.
+* **Linear time-invariant problems** (constant ``M``, ``B``, ``H``, affine forces) are classified
+  exactly from their transfer function instead (:mod:`servocon.analysis.linear`); the rest of this
+  list describes the numeric path for all other problems.
+* **Index, flatness, internal dynamics** by rank tests on the derivative
+  array of DAE (11) (Campbell & Gear 1995, the paper's ref. [24]) with exact
+  AD Jacobians.  The tests are made at a *consistent* point of the array at a
+  time inside the maneuver, found by Gauss-Newton from the configuration on
+  the servo-constraint manifold, and after row/column equilibration of the
+  Jacobian (at inconsistent points, or without equilibration, the ranks are
+  wrong for nonlinear models such as the crane).  At level ``j``, with
+  ``J = dF_j/dz`` split into the columns of ``x`` and of ``w = (x', ...)``:
+
+  - the number of free states is ``d_j = n - (rank J - rank J_w)``;
+  - the array determines ``x'`` (is *1-full*) iff
+    ``rank J_w - rank J_(w without x') = n``; the least such ``j`` is the
+    differentiation index;
+  - the problem is flat of order ``r`` iff ``d_r = 0`` (all of ``q, v, u`` are
+    fixed by ``y~ ... y~^(r)``, eq. 21); then index = ``r + 1``.
+
+  Each rank decision keeps its singular values; :mod:`servocon.analysis.certainty` marks the verdict
+  ``certain = False`` when one is too close to the threshold to trust.
+  Limits: the result holds at the tested point; singular configurations
+  (e.g. a crane rope exactly vertical at rest) can show other ranks, which is
+  why the test point lies inside the maneuver.  Levels are tried up to
+  ``2 f + 2``.
+* **Control singularities at rest**: ``rank Y`` at the static equilibria at
+  the start and the end of the motion; below ``p`` it is noted and warned
+  (solve() refuses such problems).
+* **Stability of the internal dynamics**: the DAE (11) is linearised at the
+  static equilibrium with the outputs at rest at their final values, on the
+  branch of equilibria followed from the start of the motion through its
+  outputs (``Analysis.rest_configuration``, ``rest_inputs``); the
+  finite generalized eigenvalues of the pencil ``(A, E)`` are the invariant
+  zeros of the linearised system, i.e. the eigenvalues of its zero dynamics.
+  All with negative real part: ``stable``; some on the imaginary axis:
+  ``marginal``; some positive: ``unstable`` (non-minimum phase).  Their number
+  is checked against ``d``.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import sympy as sp
+
+from servocon.analysis import certainty
+from servocon.analysis.array_ranks import derivative_array_test
+from servocon.analysis.linear import linear_structure
+from servocon.analysis.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
+from servocon.analysis.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
+from servocon.exceptions import (
+    ConvergenceError,
+    RealizationError,
+    ServoconError,
+    ServoconWarning,
+    UncertainAnalysisError,
+)
+from servocon.symbolic.graph import small_as_tree
+from servocon.symbolic.stored import cached_value
+
+# Relative tolerance for "on the imaginary axis" of zero-dynamics eigenvalues.
+STABILITY_RTOL = 1e-8
+# Configurations along the maneuver at which rank(Y) is sampled.
+RANK_SAMPLES_ALONG_MOTION = 9
+RANDOM_RANK_SAMPLES = 8
+# Where inside the maneuver the derivative-array test is made (fraction of tau).
+TEST_POINT_FRACTION = 0.4
+# Largest f, and largest size (sympy count_ops of H adj(M) B), for which
+# rank(Y) is also computed symbolically: the crane (122 operations) takes 0.3 s,
+# a 3-link arm (170) 3.5 s, a 4-link arm more than 20 minutes.
+SYMBOLIC_RANK_MAX_DOF = 4
+SYMBOLIC_RANK_MAX_OPS = 150
+# Before H adj(M) B is formed: M written out as a tree (a robot's kinematics shares sub-expressions that
+# sympy's algorithms walk once per use; the crane's and the arms' H and M have fewer than 200 nodes).
+SYMBOLIC_RANK_MAX_NODES = 2000
+
+
+@dataclass
+class Analysis:
+    """Result of :func:`analyze`; ``str()`` prints it as a table, ``to_json()`` serialises it."""
+
+    model: str
+    f: int
+    m: int
+    p: int
+    realization: str
+    index: int
+    flat: bool
+    flatness_order: int | None
+    internal_dynamics_dim: int
+    internal_dynamics: str
+    zero_dynamics_eigenvalues: list[complex] = field(default_factory=list)
+    p_symbolic: int | None = None
+    p_range: tuple[int, int] = (0, 0)
+    test_time: float = 0.0
+    free_states_by_level: list[int] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    # False when a rank decision was too close to call (see ``rank_gaps``); solve() then refuses to act on it.
+    certain: bool = True
+    # Why the analysis is uncertain, one line per doubtful decision.
+    uncertainty: list[str] = field(default_factory=list)
+    # The singular-value gap (ratio of the last kept to the first dropped singular value) of each rank
+    # decision, by name ("Y", "array level 3", ...).
+    rank_gaps: dict[str, float] = field(default_factory=dict)
+    # The rest configuration (and inputs) at which the zero dynamics was linearised.
+    rest_configuration: list[float] | None = None
+    rest_inputs: list[float] | None = None
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["zero_dynamics_eigenvalues"] = [[float(z.real), float(z.imag)] for z in self.zero_dynamics_eigenvalues]
+        data["p_range"] = list(self.p_range)
+        return data
+
+    def to_json(self, **kwargs) -> str:
+        return json.dumps(self.to_dict(), **kwargs)
+
+    def __str__(self) -> str:
+        rows = self._rows()
+        width = max(len(r[0]) for r in rows)
+        lines = [f"{k:<{width}}  {v}" for k, v in rows]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        """The rows of ``str()`` as an HTML table, for Jupyter."""
+        from servocon.results.display import html_table
+
+        return html_table("Analysis", [*self._rows(), *(("warning", w) for w in self.warnings)])
+
+    def _rows(self) -> list[tuple[str, object]]:
+        eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in self.zero_dynamics_eigenvalues) or "-"
+        rows = [
+            ("model", self.model),
+            ("degrees of freedom f", self.f),
+            ("inputs / outputs m", self.m),
+            (
+                "p = rank(H M^-1 B)",
+                f"{self.p}" + (f" (symbolic: {self.p_symbolic})" if self.p_symbolic is not None else ""),
+            ),
+            ("realization", self.realization),
+            ("index of DAE (11)", self.index),
+            ("differentially flat", "yes" if self.flat else "no"),
+            ("flatness order r", self.flatness_order if self.flatness_order is not None else "-"),
+            ("internal dynamics dimension", self.internal_dynamics_dim),
+            ("internal dynamics", self.internal_dynamics),
+            ("zero-dynamics eigenvalues", eig),
+            (
+                "linearised at rest at q",
+                "-" if self.rest_configuration is None else ", ".join(f"{x:.6g}" for x in _rest_shown(self)),
+            ),
+            ("certain", "yes" if self.certain else "NO: " + "; ".join(self.uncertainty)),
+        ]
+        return rows
+
+
+def _rest_shown(analysis: Analysis) -> list[float]:
+    """The rest configuration without rounding noise relative to its largest entry (crane2d's theta came out
+    as -1.3e-82)."""
+    from servocon.results.display import without_noise
+
+    q = analysis.rest_configuration
+    return list(without_noise(q, max((abs(x) for x in q), default=0.0)))
+
+
+# An eigenvalue of the pencil this many times larger than every other is an infinite one that rounding made
+# finite (beta ~ 1e-8 alpha instead of 0): seen at 6.9e7 beside zeros of magnitude <= 2 on a random 5-dof system.
+SPURIOUS_EIGENVALUE_GAP = 1e4
+
+
+def _without_spurious_infinite(eigenvalues: np.ndarray, free: int) -> np.ndarray:
+    """The ``free`` eigenvalues of smallest magnitude where the pencil gave more and the surplus lies beyond
+    :data:`SPURIOUS_EIGENVALUE_GAP` times the rest (infinite eigenvalues perturbed by rounding); unchanged
+    otherwise (the analysis then notes the mismatch)."""
+    if free < 0 or eigenvalues.size <= free:
+        return eigenvalues
+    ordered = eigenvalues[np.argsort(np.abs(eigenvalues))]
+    kept, dropped = ordered[:free], ordered[free:]
+    largest_kept = float(np.max(np.abs(kept))) if kept.size else 1.0
+    if float(np.min(np.abs(dropped))) > SPURIOUS_EIGENVALUE_GAP * max(largest_kept, 1.0):
+        return kept
+    return eigenvalues
+
+
+def _realization(p: int, m: int) -> str:
+    if p == m:
+        return "orthogonal"
+    return "tangential" if p == 0 else "mixed"
+
+
+def _symbolic_rank(problem) -> int | None:
+    model = problem.model
+    if model.n_coordinates > SYMBOLIC_RANK_MAX_DOF:
+        return None
+    if not (problem.outputs_are_small and small_as_tree(model.mass_matrix, SYMBOLIC_RANK_MAX_NODES)):
+        return None  # too large to form H adj(M) B, or even to write it as the cache key (srepr)
+    H, M, B = problem.output_jacobian_symbolic, model.mass_matrix, model.input_matrix
+    # Deterministic in H, M, B and the default parameter values, and slow (sympy's simplify): kept on disk.
+    values = repr([(sp.srepr(s), float(v).hex()) for s, v in model.parameters.items()])
+
+    def valid(rank) -> bool:
+        return rank is None or (type(rank) is int and 0 <= rank <= model.n_inputs)
+
+    inputs = [H, M, B, values, str(SYMBOLIC_RANK_MAX_OPS)]
+    return cached_value("symbolic-rank", inputs, _numerator_rank, valid, H, M, B, model.parameters)
+
+
+def _numerator_rank(H, M, B, parameters) -> int | None:
+    """The rank of ``H adj(M) B`` with the parameters at their values, simplified by sympy; None where that
+    would take too long."""
+    numerator = H * M.adjugate() * B
+    if sp.count_ops(numerator) > SYMBOLIC_RANK_MAX_OPS:
+        return None  # sympy's simplification-based rank takes minutes on larger trig matrices
+    values = {s: sp.nsimplify(v) for s, v in parameters.items()}
+    numerator = numerator.subs(values).applyfunc(sp.simplify)
+    return int(numerator.rank(simplify=True))
+
+
+def _motion_configurations(problem, equilibria) -> list[np.ndarray]:
+    """Configurations with the outputs on the prescribed motion at the samples: the static equilibria
+    followed along it where they exist (physical ones: a Gauss-Newton search for Phi(q) = y~ alone moves
+    a pendulum's angle by many turns over a cart's maneuver), else the configuration with those outputs
+    nearest the previous sample."""
+    traj = problem.trajectory
+    configurations = []
+    guess = None
+    for y, equilibrium in zip(traj(np.linspace(traj.t_start, traj.t_end, len(equilibria))), equilibria, strict=True):
+        guess = equilibrium[0] if equilibrium is not None else problem.configuration_for_output(y, guess)
+        configurations.append(guess)
+    return configurations
+
+
+def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], list[str], float]:
+    """``p = rank Y`` (the largest rank seen), its range, notes, and the singular-value gap of the sample
+    that decided ``p`` (the clearest one).  Ranks are scaled by the sizes of Y's factors
+    (:mod:`servocon.analysis.singularity`), so a Y that vanishes is seen even when it is 1 x 1."""
+    rng = np.random.default_rng(0)  # fixed seed: the analysis is reproducible
+    samples = list(configurations)
+    for _ in range(RANDOM_RANK_SAMPLES):
+        base = samples[rng.integers(len(configurations))]
+        samples.append(base + 0.1 * (1 + np.abs(base)) * rng.standard_normal(base.shape))
+    ranks, gaps = [], []
+    for q in samples:
+        M, _, _, B = problem._dynamics(q)
+        if mass_matrix_rank(M) < problem.n_coordinates:
+            continue  # random sample hit a singular configuration; not informative
+        rank, gap = decoupling_rank(problem.output_jacobian(q), M, B, RANK_RTOL)  # Y, eq. (9)
+        ranks.append(rank)
+        gaps.append(gap)
+    notes = []
+    on_motion = ranks[: len(configurations)]
+    if min(on_motion) != max(ranks):
+        notes.append(
+            f"rank(H M^-1 B) varies between {min(ranks)} and {max(ranks)} over the sampled configurations; "
+            f"the realization changes along the motion (control singularity)."
+        )
+    p = max(ranks)
+    return p, (min(ranks), p), notes, max(g for r, g in zip(ranks, gaps, strict=True) if r == p)
+
+
+def _classify(eigenvalues: np.ndarray) -> str:
+    if eigenvalues.size == 0:
+        return "none"
+    scale = max(1.0, float(np.max(np.abs(eigenvalues))))
+    real = eigenvalues.real / scale
+    if np.any(real > STABILITY_RTOL):
+        return "unstable"
+    if np.all(real < -STABILITY_RTOL):
+        return "stable"
+    return "marginal"
+
+
+def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analysis:
+    """Classify the servo-constraint problem (see the module docstring).
+
+    Linear time-invariant problems are analysed in exact arithmetic (:mod:`servocon.analysis.linear`)
+    unless ``exact=False``; the others by the derivative-array rank tests, whose verdict is marked
+    ``certain = False`` when a rank decision is too close to call (:mod:`servocon.analysis.certainty`).
+
+    Raises :class:`RealizationError` when the servo-constraints cannot be
+    realized by the inputs.  Emits :class:`ServoconWarning` for non-minimum
+    phase (unstable internal dynamics) and control singularities.
+    """
+    f, m = problem.n_coordinates, problem.n_inputs
+    notes: list[str] = []
+    equilibria = equilibria_along_motion(problem, RANK_SAMPLES_ALONG_MOTION)
+    configurations = _motion_configurations(problem, equilibria)
+    p, p_range, rank_notes, gap_Y = _decoupling_rank(problem, configurations)
+    notes += rank_notes
+    rank_gaps = {"Y": gap_Y}
+    start, rest = rest_equilibria(equilibria)
+    rests = {label: e[0] for label, e in (("start", start), ("end", rest)) if e is not None}
+    rest_notes, rest_gaps = rest_singularity_notes(problem, p, rests)
+    notes += rest_notes
+    rank_gaps.update(rest_gaps)
+    p_symbolic = _symbolic_rank(problem)
+    if p_symbolic is not None and p_symbolic != p:
+        notes.append(f"symbolic rank(H M^-1 B) = {p_symbolic} differs from the numerical rank {p} at the samples.")
+    if 2 * m > f + p:
+        raise RealizationError(
+            f"The servo-constraints of '{problem.name}' cannot be realized: with f = {f}, m = {m} and "
+            f"p = rank(H M^-1 B) = {p}, the {m - p} tangentially realized outputs need at least as many "
+            f"unspecified directions (f - m = {f - m}), i.e. m <= (f + p)/2 (Sect. 3.3). Use fewer outputs, "
+            f"outputs the inputs act on directly, or more degrees of freedom."
+        )
+    traj = problem.trajectory
+    t_test = traj.t_start + TEST_POINT_FRACTION * (traj.t_end - traj.t_start)
+    q_test = configurations[int(round(TEST_POINT_FRACTION * (len(configurations) - 1)))]
+    max_level = 2 * f + 2 if max_level is None else max_level
+    linear = linear_structure(problem, max_level) if exact else None
+    gaps, doubts = {}, []
+    if linear is not None:
+        index, order, free = linear.index, linear.flatness_order, linear.internal_dynamics_dim
+        free_by_level = linear.free_states_by_level
+    else:
+        try:
+            index, order, free, free_by_level, levels = derivative_array_test(problem, q_test, t_test, max_level)
+        except ServoconError:
+            raise
+        except RuntimeError as exc:  # CasADi evaluation failures
+            raise ConvergenceError(f"The derivative-array test of '{problem.name}' failed: {exc}") from exc
+        gaps, doubts = certainty.assess(levels)
+    if index is None and doubts:
+        raise UncertainAnalysisError(
+            f"The derivative-array test of '{problem.name}' found no index up to level {max_level}, but its rank "
+            f"decisions are too close to call in double precision: {'; '.join(certainty.summary(doubts))}."
+        )
+    if index is None:
+        raise RealizationError(
+            f"The servo-constraints of '{problem.name}' cannot be realized: the derivative array of DAE (11) "
+            f"does not determine the inputs up to level {max_level} (index > {max_level}). The inputs do not "
+            f"influence the outputs; choose other outputs or inputs."
+        )
+    flat = free == 0
+    if flat and order is not None and index != order + 1:
+        notes.append(f"flatness order r = {order} but index {index} != r + 1; the test point may be singular.")
+    eigenvalues, eig_note = (linear.zeros, None) if linear is not None else zero_dynamics(problem, rest)
+    if eigenvalues is None:
+        stability = "undetermined" if not flat else "none"
+        eigenvalues = np.zeros(0)
+        if not flat:
+            notes.append(eig_note)
+    else:
+        eigenvalues = _without_spurious_infinite(eigenvalues, free)
+        stability = _classify(eigenvalues) if not flat else "none"
+        if eigenvalues.size != free:
+            notes.append(
+                f"the linearised zero dynamics has {eigenvalues.size} eigenvalues but the derivative array "
+                f"leaves {free} free states; the rest configuration may be singular."
+            )
+    stability = linear.stability if linear is not None else stability  # exact on the imaginary axis
+    if doubts:
+        notes.append(f"the analysis is uncertain (solve() refuses it): {'; '.join(certainty.summary(doubts))}.")
+    if stability == "unstable":
+        notes.append(
+            "the internal dynamics is unstable: the problem is non-minimum phase. The feedforward computed by "
+            "forward integration (ODE 13 or DAEs 15/18) grows without bound; change the outputs (e.g. a point "
+            "nearer the actuated joint) or the design of the system."
+        )
+    analysis = Analysis(
+        model=problem.name,
+        f=f,
+        m=m,
+        p=p,
+        realization=_realization(p, m),
+        index=index,
+        flat=flat,
+        flatness_order=order if flat else None,
+        internal_dynamics_dim=free,
+        internal_dynamics=stability,
+        zero_dynamics_eigenvalues=[complex(z) for z in np.sort_complex(eigenvalues)],
+        p_symbolic=p_symbolic,
+        p_range=p_range,
+        test_time=float(t_test),
+        free_states_by_level=free_by_level,
+        warnings=notes,
+        certain=not doubts,
+        uncertainty=certainty.summary(doubts),
+        rank_gaps={**rank_gaps, **gaps},
+        rest_configuration=None if rest is None else [float(x) for x in rest[0]],
+        rest_inputs=None if rest is None else [float(x) for x in rest[1]],
+    )
+    for note in notes:
+        warnings.warn(note, ServoconWarning, stacklevel=2)
+    return analysis

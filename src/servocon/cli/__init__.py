@@ -1,0 +1,1 @@
+"""The ``servocon`` command (:mod:`servocon.cli.app`), its shared options and its report of failures."""

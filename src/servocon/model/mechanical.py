@@ -1,0 +1,371 @@
+"""Symbolic mechanical models ``M(q) q'' + k(q, q') = g(q, q') + B(q) u`` (eq. 1).
+
+A :class:`MechanicalModel` holds the four sympy matrices of eq. (1) in named
+coordinates ``q``, velocities ``v = q'``, inputs ``u`` and named parameters
+with SI defaults.  It is built either directly from the matrices or, more
+safely, from a Lagrangian description (kinetic energy, potential energy,
+Rayleigh dissipation and the generalized forces of the inputs), from which the
+matrices are derived, never typed in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import sympy as sp
+
+from servocon.exceptions import ModelError
+from servocon.model.bounds import Bound, checked_bounds, parameter_value
+from servocon.symbolic.derivation import lagrange_terms
+from servocon.symbolic.expressions import declared_symbols, parse_expression, parse_matrix
+from servocon.symbolic.graph import free_symbols
+
+
+def make_symbols(coordinates: Sequence[str]) -> tuple[list[sp.Symbol], list[sp.Symbol]]:
+    """Return the coordinate symbols and their velocity symbols ``<name>_dot``.
+
+    >>> q, v = make_symbols(["x1", "x2"])
+    >>> v
+    [x1_dot, x2_dot]
+    """
+    names = [str(c) for c in coordinates]
+    return [sp.Symbol(n, real=True) for n in names], [sp.Symbol(f"{n}_dot", real=True) for n in names]
+
+
+def _as_symbols(items: Sequence[str | sp.Symbol], what: str) -> list[sp.Symbol]:
+    symbols = [sp.Symbol(i, real=True) if isinstance(i, str) else i for i in items]
+    for s in symbols:
+        if not isinstance(s, sp.Symbol):
+            raise ModelError(f"{what} must be names or sympy Symbols, got {s!r}.")
+    names = [s.name for s in symbols]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise ModelError(f"{what} names must be unique; repeated: {', '.join(duplicates)}.")
+    return symbols
+
+
+def _as_matrix(value, rows: int, cols: int, what: str, names: Mapping[str, sp.Symbol]) -> sp.Matrix:
+    """``value`` as a rows x cols matrix; text entries may use ``names`` (never sympified)."""
+    matrix = parse_matrix(value, names, what=what)
+    if cols == 1 and matrix.shape == (1, rows):
+        matrix = matrix.T
+    if matrix.shape != (rows, cols):
+        raise ModelError(
+            f"{what} has shape {matrix.shape[0]}x{matrix.shape[1]}; it must be {rows}x{cols} "
+            f"for a model with {rows} coordinates" + (f" and {cols} inputs." if what.startswith("B") else ".")
+        )
+    return matrix
+
+
+def _checked_units(units: Mapping[str, str] | None) -> dict[str, str]:
+    """``units`` as a name -> text dict; every value must be text.  Names that are not symbols of the model
+    are kept (the outputs' names), so that one table serves the whole problem."""
+    checked = {}
+    for key, unit in dict(units or {}).items():
+        if not isinstance(key, str) or not isinstance(unit, str):
+            raise ModelError(f"units must map names to unit text such as 'm' or 'N m', got {key!r}: {unit!r}.")
+        checked[key] = unit
+    return checked
+
+
+@dataclass(frozen=True)
+class MechanicalModel:
+    """The equations of motion ``M(q) v' + k(q, v) = g(q, v) + B(q) u`` (eq. 1).
+
+    Attributes
+    ----------
+    coordinates, velocities, inputs:
+        sympy Symbols of ``q``, ``v = q'`` and ``u``.
+    mass_matrix:
+        ``M(q)``, f x f, symmetric.
+    dynamic_forces:
+        ``k(q, v)``: centrifugal, Coriolis and gyroscopic terms (f x 1).
+    applied_forces:
+        ``g(q, v)``: springs, dampers, gravity (f x 1).
+    input_matrix:
+        ``B(q)``, the control distribution matrix (f x m), ``m < f``.
+    parameters:
+        default value (SI) of every parameter symbol, by symbol.
+    nominal_configuration:
+        a physically sensible configuration used as the starting guess when
+        servocon searches for consistent states (e.g. a rope length > 0).
+    parameter_bounds:
+        the range of each parameter's values, by name (:class:`servocon.model.bounds.Bound`);
+        a parameter without one must be a real, finite number.
+    units:
+        the unit of coordinates, inputs and parameters (and of outputs, where the problem's output names are
+        given), name -> unit text such as ``"m"``, ``"rad"``, ``"N m"``, ``"kg m^2"`` (SI; ``"1"`` for
+        dimensionless); a name that is missing has an unknown unit.  Velocities have the unit of their
+        coordinate per second.
+    """
+
+    name: str
+    coordinates: tuple[sp.Symbol, ...]
+    velocities: tuple[sp.Symbol, ...]
+    inputs: tuple[sp.Symbol, ...]
+    mass_matrix: sp.Matrix
+    dynamic_forces: sp.Matrix
+    applied_forces: sp.Matrix
+    input_matrix: sp.Matrix
+    parameters: Mapping[sp.Symbol, float] = field(default_factory=dict)
+    nominal_configuration: tuple[float, ...] = ()
+    description: str = ""
+    # Physical validity conditions along the motion (servocon.model.conditions.Condition), checked after every solve.
+    conditions: tuple = ()
+    parameter_bounds: Mapping[str, Bound] = field(default_factory=dict)
+    units: Mapping[str, str] = field(default_factory=dict)
+
+    @classmethod
+    def from_matrices(
+        cls,
+        coordinates: Sequence[str | sp.Symbol],
+        inputs: Sequence[str | sp.Symbol],
+        mass_matrix,
+        dynamic_forces,
+        applied_forces,
+        input_matrix,
+        parameters: Mapping[str | sp.Symbol, float] | None = None,
+        velocities: Sequence[str | sp.Symbol] | None = None,
+        nominal_configuration: Sequence[float] | None = None,
+        name: str = "model",
+        description: str = "",
+        parameter_bounds: Mapping[str, object] | None = None,
+        units: Mapping[str, str] | None = None,
+    ) -> MechanicalModel:
+        """Build a model from the matrices of eq. (1), validating them.
+
+        Raises :class:`ModelError` for wrong shapes, ``m >= f``, a mass matrix
+        that is not symmetric or depends on velocities, unknown symbols, or an
+        input matrix that depends on velocities.
+        """
+        q = _as_symbols(coordinates, "coordinates")
+        f = len(q)
+        if velocities is None:
+            v = make_symbols([s.name for s in q])[1]
+        else:
+            v = _as_symbols(velocities, "velocities")
+        u = _as_symbols(inputs, "inputs")
+        m = len(u)
+        if f == 0:
+            raise ModelError("A model needs at least one coordinate.")
+        if len(v) != f:
+            raise ModelError(f"{len(v)} velocities given for {f} coordinates; give one velocity per coordinate.")
+        if m == 0:
+            raise ModelError("A model needs at least one input.")
+        if m >= f:
+            raise ModelError(
+                f"The model has m = {m} inputs and f = {f} coordinates; servocon is for underactuated "
+                f"systems (m < f). A fully actuated system needs no servo-constraint solver: "
+                f"use computed-torque inverse dynamics (eq. 7), or remove inputs."
+            )
+        params = {_as_symbols([k], "parameters")[0]: val for k, val in (parameters or {}).items()}
+        bounds = checked_bounds([s.name for s in params], parameter_bounds)
+        params = {s: parameter_value(name, s.name, val, bounds.get(s.name, Bound())) for s, val in params.items()}
+        names_q, names_qv = declared_symbols(q, params), declared_symbols(q, v, params)
+        M = _as_matrix(mass_matrix, f, f, "M (mass matrix)", names_q)
+        k = _as_matrix(dynamic_forces, f, 1, "k (dynamic forces)", names_qv)
+        g = _as_matrix(applied_forces, f, 1, "g (applied forces)", names_qv)
+        B = _as_matrix(input_matrix, f, m, "B (input matrix)", names_q)
+
+        known_q = set(q) | set(params)
+        known_qv = known_q | set(v)
+        for matrix, allowed, what in (
+            (M, known_q, "M (mass matrix)"),
+            (k, known_qv, "k (dynamic forces)"),
+            (g, known_qv, "g (applied forces)"),
+            (B, known_q, "B (input matrix)"),
+        ):
+            unknown = sorted(str(s) for s in free_symbols(matrix) - allowed)
+            if unknown:
+                hint = (
+                    " It may depend on the coordinates and parameters only."
+                    if allowed is known_q
+                    else " It may depend on coordinates, velocities and parameters."
+                )
+                raise ModelError(
+                    f"{what} contains unknown symbols {', '.join(unknown)}.{hint} "
+                    f"Declare physical constants as parameters with default values."
+                )
+        asymmetric = (M - M.T).applyfunc(sp.simplify)
+        if any(e != 0 for e in asymmetric):
+            raise ModelError("M (mass matrix) is not symmetric; M must equal its transpose.")
+        if all(e == 0 for e in B):
+            raise ModelError("B (input matrix) is zero: the inputs do not act on the system.")
+        if nominal_configuration is None:
+            nominal = (0.0,) * f
+        else:
+            nominal = tuple(float(x) for x in nominal_configuration)
+            if len(nominal) != f:
+                raise ModelError(f"nominal_configuration has {len(nominal)} values; the model has {f} coordinates.")
+        return cls(
+            name=name,
+            coordinates=tuple(q),
+            velocities=tuple(v),
+            inputs=tuple(u),
+            mass_matrix=M,
+            dynamic_forces=k,
+            applied_forces=g,
+            input_matrix=B,
+            parameters=params,
+            nominal_configuration=nominal,
+            description=description,
+            parameter_bounds=bounds,
+            units=_checked_units(units),
+        )
+
+    @classmethod
+    def from_lagrangian(
+        cls,
+        coordinates: Sequence[str | sp.Symbol],
+        velocities: Sequence[str | sp.Symbol],
+        inputs: Sequence[str | sp.Symbol],
+        kinetic_energy,
+        potential_energy=0,
+        dissipation=0,
+        input_forces=None,
+        parameters: Mapping[str | sp.Symbol, float] | None = None,
+        nominal_configuration: Sequence[float] | None = None,
+        name: str = "model",
+        description: str = "",
+        parameter_bounds: Mapping[str, object] | None = None,
+        units: Mapping[str, str] | None = None,
+    ) -> MechanicalModel:
+        """Derive eq. (1) from Lagrange's equations of the second kind.
+
+        ``d/dt(dT/dv) - dT/dq + dV/dq + dD/dv = Q(q, u)`` with the kinetic
+        energy ``T(q, v)`` (at most quadratic in ``v``), the potential energy
+        ``V(q)``, Rayleigh's dissipation function ``D(q, v)`` and the
+        generalized forces of the inputs ``Q = B(q) u`` (the coefficients of
+        ``dq`` in the virtual work of the inputs).  Then
+
+        * ``M = d^2 T / dv^2``,
+        * ``k = d(dT/dv)/dq v - dT/dq``,
+        * ``g = -dV/dq - dD/dv``,
+        * ``B = dQ/du``, and ``Q`` must be linear in ``u``.
+
+        The energies and forces may be sympy expressions or text (read by
+        :mod:`servocon.symbolic.expressions`, never evaluated) in the names of the
+        coordinates, velocities and parameters; ``input_forces`` also in the
+        inputs.
+        """
+        q = _as_symbols(coordinates, "coordinates")
+        v = _as_symbols(velocities, "velocities")
+        u = _as_symbols(inputs, "inputs")
+        if len(q) != len(v):
+            raise ModelError(f"{len(v)} velocities given for {len(q)} coordinates; give one velocity per coordinate.")
+        p = _as_symbols(list(parameters or {}), "parameters")
+        names = declared_symbols(q, v, p)  # V may name velocities only to get the message below
+        T = parse_expression(kinetic_energy, names, what="kinetic_energy")
+        V = parse_expression(potential_energy, names, what="potential_energy")
+        D = parse_expression(dissipation, names, what="dissipation")
+        if set(v) & V.free_symbols:
+            raise ModelError("The potential energy V may depend on the coordinates only, not on velocities.")
+        if input_forces is None:
+            raise ModelError("Give input_forces: the generalized forces Q = B(q) u of the inputs, one per coordinate.")
+        Q = _as_matrix(input_forces, len(q), 1, "input_forces", declared_symbols(q, v, u, p))
+        M, k, g, B = lagrange_terms(T, V, D, Q, q, v, u)  # cached on disk: sympy's simplify is slow
+        return cls.from_matrices(
+            coordinates=q,
+            velocities=v,
+            inputs=u,
+            mass_matrix=M,
+            dynamic_forces=k,
+            applied_forces=g,
+            input_matrix=B,
+            parameters=parameters,
+            nominal_configuration=nominal_configuration,
+            name=name,
+            description=description,
+            parameter_bounds=parameter_bounds,
+            units=units,
+        )
+
+    @classmethod
+    def from_mechanics(
+        cls,
+        method,
+        inputs: Sequence,
+        parameters: Mapping | None = None,
+        nominal_configuration: Sequence[float] | None = None,
+        name: str = "model",
+        description: str = "",
+        parameter_bounds: Mapping[str, object] | None = None,
+        units: Mapping[str, str] | None = None,
+    ) -> MechanicalModel:
+        """The model of a ``sympy.physics.mechanics`` ``LagrangesMethod`` or ``KanesMethod`` whose equations
+        have been formed (``form_lagranges_equations()`` / ``kanes_equations(...)``).
+
+        The dynamicsymbols ``q(t)`` become the coordinates ``q``, their derivatives (and Kane's speeds ``u``,
+        which must be ``q'``) the velocities ``q_dot``, and the ``inputs`` (dynamicsymbols or Symbols
+        appearing linearly in the forcing) the inputs; see :mod:`servocon.model.mechanics`.  ``parameters`` maps
+        the remaining symbols (or their names) to default values.  Outputs written in dynamicsymbols are
+        turned into the model's symbols by :func:`servocon.model.mechanics.plain_symbols`.
+        """
+        from servocon.model.mechanics import equations_of_motion
+
+        eom = equations_of_motion(method, inputs)
+        return cls.from_matrices(
+            coordinates=eom.coordinates,
+            velocities=eom.velocities,
+            inputs=eom.inputs,
+            mass_matrix=eom.mass_matrix,
+            dynamic_forces=eom.dynamic_forces,
+            applied_forces=eom.applied_forces,
+            input_matrix=eom.input_matrix,
+            parameters={str(k): v for k, v in (parameters or {}).items()},
+            nominal_configuration=nominal_configuration,
+            name=name,
+            description=description,
+            parameter_bounds=parameter_bounds,
+            units=units,
+        )
+
+    @property
+    def n_coordinates(self) -> int:
+        """``f``, the number of degrees of freedom."""
+        return len(self.coordinates)
+
+    @property
+    def n_inputs(self) -> int:
+        """``m``, the number of inputs (and of servo-constraints)."""
+        return len(self.inputs)
+
+    @property
+    def coordinate_names(self) -> list[str]:
+        return [s.name for s in self.coordinates]
+
+    @property
+    def input_names(self) -> list[str]:
+        return [s.name for s in self.inputs]
+
+    @property
+    def parameter_names(self) -> list[str]:
+        return [s.name for s in self.parameters]
+
+    def parameter_values(self, overrides: Mapping[str, float] | None = None) -> dict[str, float]:
+        """The defaults with ``overrides`` applied; unknown names, and values that are not real finite
+        numbers within the parameter's bound (``parameter_bounds``), raise ModelError."""
+        values = {s.name: v for s, v in self.parameters.items()}
+        for key, value in (overrides or {}).items():
+            if key not in values:
+                valid = ", ".join(sorted(values)) or "(none)"
+                raise ModelError(f"Model '{self.name}' has no parameter '{key}'. Valid parameters: {valid}.")
+            values[key] = parameter_value(self.name, key, value, self.parameter_bounds.get(key, Bound()))
+        return values
+
+    def with_conditions(self, *conditions) -> MechanicalModel:
+        """The same model declaring physical validity conditions (:class:`servocon.model.conditions.Condition`,
+        ``expression > 0`` in q, v, u, the accelerations ``<coordinate>_ddot`` and the parameters) that every
+        computed motion must satisfy; they replace the model's conditions."""
+        from servocon.model.conditions import check_symbols
+
+        check_symbols(self, conditions)
+        return dataclasses.replace(self, conditions=tuple(conditions))
+
+    def __repr__(self) -> str:
+        return (
+            f"MechanicalModel({self.name!r}, f={self.n_coordinates}, m={self.n_inputs}, "
+            f"coordinates={self.coordinate_names}, inputs={self.input_names})"
+        )

@@ -1,0 +1,1 @@
+"""Model files: a servo-constraint problem written as YAML or TOML text, read without running any of it."""

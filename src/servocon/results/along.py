@@ -1,0 +1,163 @@
+"""Everything the post-processing of a solve needs from the model, at every row of a motion, in one compiled
+call: outputs ``Phi, H, h``, the terms ``M, k, g, B`` of eq. (1), the accelerations ``a = M^-1 (g - k + B u)``,
+the scaled decoupling matrix of :mod:`servocon.analysis.singularity` and the values of the model's conditions
+(:mod:`servocon.model.conditions`).
+
+Evaluated in numpy (batched LAPACK calls on 2 x 2 and 3 x 3 matrices, dominated by their per-matrix overhead)
+these cost ~15 ms for the crane's 4501 rows; the pointwise CasADi function mapped over the rows costs ~8 ms in
+CasADi's virtual machine and ~0.5 ms in machine code (:mod:`servocon.symbolic.jit`; 95 ns per row).  Inputs are bound
+to the callers' row-major arrays and every output is written, transposed, straight into a fresh row-major
+array: no conversion and no copy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from servocon.symbolic.jit import machine_code
+
+BLOCK = 1024  # rows per compiled call: the per-call overhead (~1 us) is then negligible; a map over all rows
+# of a function in machine code costs ~0.5 us per row in calls, four times the crane's row itself.
+
+
+def without_subnormals(x: np.ndarray) -> np.ndarray:
+    """``x`` with its subnormal numbers (below 2.2e-308, e.g. the velocities a BDF loop leaves at rest, ~1e-320)
+    replaced by zeros: each operation on one costs ~100 cycles on x86 (they made the crane's call 10x slower),
+    and a term changes by less than 1e-308 of its size."""
+    subnormal = (np.abs(x) < np.finfo(float).tiny) & (x != 0)
+    return np.where(subnormal, 0.0, x) if subnormal.any() else x
+
+
+class Rows:
+    """A pointwise CasADi function of ``(x_1, ..., x_n, p)`` evaluated at every row of arrays ``(N, n_i)``
+    with the same ``p``; each output (``rows x cols``) as a C-contiguous array ``(N, rows, cols)``.
+
+    The function is mapped over ``BLOCK`` rows (in machine code where cached or asked for) and called on
+    consecutive blocks of the caller's arrays; fewer than ``BLOCK`` rows go through a padded copy."""
+
+    def __init__(self, pointwise: ca.Function):
+        inputs = pointwise.sx_in()
+        outputs = pointwise.call(inputs)
+        self.shapes = [o.shape for o in outputs]
+        self.n_rows = len(inputs) - 1
+        # Transposed and dense: a mapped c x r output is c x (r N), column-major, i.e. row-major (N, r, c).
+        row = ca.Function(pointwise.name(), inputs, [ca.densify(o.T) for o in outputs], {"cse": True})
+        mapped = row.map(f"{pointwise.name()}_block", "serial", BLOCK, [self.n_rows], [])
+        arguments = mapped.mx_in()
+        self.block = ca.Function(mapped.name(), arguments, mapped.call(arguments))
+        self._buffers: dict[bool | None, tuple] = {}
+
+    def _buffer(self, jit: bool | None):
+        if jit is None and True in self._buffers:  # compiled since: machine code from now on
+            jit = True
+        if jit not in self._buffers:
+            function = machine_code(self.block, jit)
+            self._buffers[jit] = (function, *function.buffer())  # the function is kept alive with its buffer
+        return self._buffers[jit][1:]
+
+    @staticmethod
+    def _evaluate(buffer, evaluate, arguments, results) -> None:
+        for i, x in enumerate(arguments):
+            buffer.set_arg(i, memoryview(x.reshape(-1)))
+        for i, x in enumerate(results):
+            buffer.set_res(i, memoryview(x.reshape(-1)))
+        evaluate()
+
+    def __call__(self, *rows: np.ndarray, p: np.ndarray, jit: bool | None = None) -> list[np.ndarray]:
+        buffer, evaluate = self._buffer(jit)
+        N = rows[0].shape[0]
+        # Every bound array is held by a local until the last evaluation: the buffer keeps only pointers.
+        rows = [np.ascontiguousarray(x, dtype=float) for x in rows]
+        p = np.ascontiguousarray(p, dtype=float).reshape(-1)
+        buffer.set_arg(self.n_rows, memoryview(p))
+        results = [np.empty((N, r, c)) for r, c in self.shapes]
+        if N == 0:
+            return results
+        if N < BLOCK:  # one block, padded with copies of the last row
+            padded = [np.concatenate([x, np.repeat(x[-1:], BLOCK - N, axis=0)]) for x in rows]
+            tails = [np.empty((BLOCK, r, c)) for r, c in self.shapes]
+            self._evaluate(buffer, evaluate, padded, tails)
+            for result, tail in zip(results, tails, strict=True):
+                result[:] = tail[:N]
+            return results
+        # Whole blocks; the last one ends at row N and overlaps the one before (its rows are evaluated twice,
+        # to the same numbers), so that no row is copied.
+        for start in [*range(0, N - BLOCK, BLOCK), N - BLOCK]:
+            block = slice(start, start + BLOCK)
+            self._evaluate(buffer, evaluate, [x[block] for x in rows], [x[block] for x in results])
+        return results
+
+
+def _unit_rows(A):
+    norms = ca.sqrt(ca.sum2(A * A))
+    return A / ca.repmat(ca.if_else(norms > 0, norms, 1), 1, A.shape[1])
+
+
+def accelerations_and_decoupling(M, rhs, H, B):
+    """``a = M^-1 rhs`` and ``Y^ / (||H^|| ||M^^-1 B^||)`` (:func:`servocon.analysis.singularity.
+    decoupling_singular_values`: its singular values are the scaled ones) as CasADi expressions, with one
+    factorization of the scaled ``M^ = D M D`` (``a = D M^^-1 D rhs``).  NaN where a diagonal entry of ``M``
+    is not positive (then ``M`` is singular: the caller's numpy fallbacks report it)."""
+    d = ca.diag(M)
+    positive = ca.mmin(d) > 0
+    D = 1 / ca.sqrt(ca.if_else(d > 0, d, 1))
+    Hs = _unit_rows(H * ca.repmat(D.T, H.shape[0], 1))
+    Bs = _unit_rows((ca.repmat(D, 1, B.shape[1]) * B).T).T
+    Z = ca.solve(M * ca.mtimes(D, D.T), ca.horzcat(D * rhs, Bs))
+    X = Z[:, 1:]
+    scale = ca.norm_fro(Hs) * ca.norm_fro(X)
+    Y = ca.if_else(scale > 0, ca.mtimes(Hs, X) / ca.if_else(scale > 0, scale, 1), 0)
+    return ca.if_else(positive, D * Z[:, 0], np.nan), ca.if_else(positive, Y, np.nan)
+
+
+@dataclass(frozen=True)
+class MotionValues:
+    """The model along a motion (:func:`evaluate`): arrays with one row per time point."""
+
+    Phi: np.ndarray
+    H: np.ndarray
+    h: np.ndarray
+    A: np.ndarray
+    M: np.ndarray
+    k: np.ndarray
+    g: np.ndarray
+    B: np.ndarray
+    decoupling: np.ndarray  # scaled Y (N, outputs, inputs)
+    acceleration_residual: np.ndarray  # H a + h - y~''
+    conditions: np.ndarray | None  # (N, conditions), None for a model without conditions
+
+
+def _rows(problem) -> tuple[Rows, bool]:
+    """The evaluator of the problem's compiled model (with its model's conditions), built once."""
+    from servocon.model.conditions import compiled_conditions
+
+    compiled = problem.compiled
+    conditions = compiled_conditions(problem)
+    cache = compiled.__dict__.setdefault("_motion_rows", {})
+    key = id(conditions)
+    if key not in cache:
+        q, v, p = compiled.q, compiled.v, compiled.p
+        M, k, g, B = compiled.dynamics(q, v, p)
+        Phi, H, h = compiled.outputs(q, v, p)
+        u = ca.SX.sym("u", B.shape[1])
+        y = ca.SX.sym("y", Phi.shape[0])  # y~'' at the row's time
+        A, decoupling = accelerations_and_decoupling(M, g - k + ca.mtimes(B, u), H, B)
+        outputs = [Phi, H, h, A, M, k, g, B, decoupling, ca.mtimes(H, A) + h - y]
+        if conditions is not None:
+            outputs.append(conditions(q, v, u, A, p))
+        cache[key] = (conditions, Rows(ca.Function("motion_terms", [q, v, u, y, p], outputs)))
+    return cache[key][1], conditions is not None
+
+
+def evaluate(problem, Q, V, U, acceleration=None, jit: bool | None = None) -> MotionValues:
+    """:class:`MotionValues` at every row of ``(Q, V, U)``, with the acceleration residual against
+    ``acceleration`` (``y~''`` at the rows; where None, against zero); machine code where cached or ``jit``.
+    Give the rows :func:`without_subnormals`: the call is ~10x slower on a motion at rest otherwise."""
+    rows, has_conditions = _rows(problem)
+    if acceleration is None:
+        acceleration = np.zeros((Q.shape[0], problem.compiled.outputs.size1_out(0)))
+    values = rows(Q, V, U, acceleration, p=problem.parameter_vector, jit=jit)
+    return MotionValues(*values[:10], values[10] if has_conditions else None)

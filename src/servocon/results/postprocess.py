@@ -1,0 +1,147 @@
+"""From a computed motion ``(t, q, v, u)`` to a :class:`Result`: the model's terms along it, the
+servo-constraint residuals, the physical validity checks and the provenance.  Every route ends here."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from servocon.model.conditions import check_conditions
+from servocon.model.mass import solve_mass_matrix
+from servocon.results.along import Rows, evaluate, without_subnormals
+from servocon.results.result import Result, SolverStats
+from servocon.version import __version__
+
+# y~ and its derivatives evaluated once per grid, for the residuals (two) and the independent check (three).
+REFERENCE_LEVELS = 3
+
+
+class ModelTerms(tuple):
+    """``(M, k, g, B)`` of eq. (1) along a motion, with what the same compiled call gave: ``decoupling`` (the
+    scaled ``Y`` of :mod:`servocon.analysis.singularity`), ``conditions`` (the values of the model's conditions, None
+    without conditions), ``reference`` (``y~`` and its first :data:`REFERENCE_LEVELS` derivatives at the
+    motion's times) and ``residuals`` (position, velocity, acceleration), the last two None without times."""
+
+    def __new__(cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None):
+        terms = super().__new__(cls, (M, k, g, B))
+        terms.decoupling, terms.conditions, terms.reference, terms.residuals = (
+            decoupling,
+            conditions,
+            reference,
+            residuals,
+        )
+        return terms
+
+
+def _accelerations(problem, values, U, Q, t) -> tuple[np.ndarray, bool]:
+    """The compiled call's accelerations, with numpy's solve (and its ModelError naming a singular ``M``)
+    at finite rows where the compiled solve gave no finite value; and whether numpy solved any."""
+    A = values.A[..., 0]
+    if np.isfinite(A).all():
+        return A, False
+    rows = ~np.isfinite(A).all(axis=1) & np.isfinite(values.M).all(axis=(1, 2)) & np.isfinite(U).all(axis=1)
+    if not rows.any():
+        return A, False
+    rhs = values.g[rows] - values.k[rows] + values.B[rows] @ U[rows][..., None]
+    times = None if t is None else np.asarray(t)[rows]
+    A[rows] = solve_mass_matrix(problem, values.M[rows], rhs, Q[rows], times)[..., 0]
+    return A, True
+
+
+_PRESCRIBED: dict = {}  # (trajectory structure, order) -> Rows of its template
+
+
+def prescribed_motion(trajectory, t: np.ndarray, order: int, jit: bool | None) -> np.ndarray:
+    """``trajectory.derivatives(t, order)``; in machine code (the trajectory's template mapped over rows) when
+    ``jit`` and the trajectory has one: 0.05 ms instead of numpy's 0.7 ms on 6000 points, equal to rounding."""
+    template = trajectory.symbolic_template(order) if jit else None
+    if template is None:
+        return trajectory.derivatives(t, order)
+    key = (trajectory.structure, order)
+    if key not in _PRESCRIBED:
+        _PRESCRIBED[key] = Rows(template)
+    (stacked,) = _PRESCRIBED[key](np.asarray(t, dtype=float)[:, None], p=trajectory.data(), jit=True)
+    m = trajectory.n_outputs
+    return stacked[:, :, 0].reshape(len(t), order + 1, m).transpose(1, 0, 2)
+
+
+def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None):
+    """Outputs, constraint terms, accelerations and the terms ``(M, k, g, B)`` of eq. (1) at every row (times
+    ``t``), in one compiled call (machine code where cached or ``jit``): ``(Phi, H, h, A, terms)``, ``terms``
+    a :class:`ModelTerms` (with the residuals against the prescribed motion where ``t`` is given)."""
+    reference = None if t is None else prescribed_motion(problem.trajectory, t, REFERENCE_LEVELS, jit)
+    # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation; as
+    # zeros they change no term by more than 1e-308.
+    Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (Q, V, U))
+    values = evaluate(problem, Q, V, U, None if reference is None else reference[2], jit)
+    A, patched = _accelerations(problem, values, U, Q, t)
+    residuals = None
+    if reference is not None:
+        Phi, H = values.Phi[..., 0], values.H
+        # Position and velocity residuals as numpy rounds them (they are rounding-level for most routes, and
+        # the check's tracking error is their maximum); the acceleration residual from the compiled call.
+        acceleration = values.acceleration_residual[..., 0]
+        if patched:
+            acceleration = (H @ A[..., None])[..., 0] + values.h[..., 0] - reference[2]
+        residuals = (Phi - reference[0], (H @ V[..., None])[..., 0] - reference[1], acceleration)
+    terms = ModelTerms(
+        values.M, values.k, values.g, values.B, values.decoupling, values.conditions, reference, residuals
+    )
+    return values.Phi[..., 0], values.H, values.h[..., 0], A, terms
+
+
+def build_result(
+    problem, t, Q, V, U, stats: SolverStats, provenance: dict, batched=None, reference=None, terms=None
+) -> Result:
+    """A :class:`Result` with the servo-constraint residuals of the motion ``(t, Q, V, U)``; ``batched``
+    (``(Phi, H, h, A)``), ``reference`` (``trajectory.derivatives(t, 2)``) and ``terms`` (the
+    :class:`ModelTerms` of :func:`motion_terms`, with the residuals and condition values) where the caller
+    has them already."""
+    if batched is None:
+        Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t)
+    else:
+        Phi, H, h, A = batched
+    residuals = getattr(terms, "residuals", None)
+    if reference is None:
+        known = getattr(terms, "reference", None)
+        reference = known if known is not None else problem.trajectory.derivatives(t, 2)
+    elif residuals is not None:
+        residuals = None  # the caller's reference wins
+    d = reference
+    if residuals is None:
+        residuals = (Phi - d[0], (H @ V[..., None])[..., 0] - d[1], (H @ A[..., None])[..., 0] + h - d[2])
+    # The model's physical validity: raises or warns.
+    conditions = check_conditions(problem, t, Q, V, U, A, getattr(terms, "conditions", None))
+    if conditions:
+        provenance["conditions"] = conditions
+    return Result(
+        t=t,
+        q=Q,
+        v=V,
+        u=U,
+        y=Phi,
+        y_ref=d[0],
+        position_residual=residuals[0],
+        velocity_residual=residuals[1],
+        acceleration_residual=residuals[2],
+        coordinate_names=problem.model.coordinate_names,
+        input_names=problem.model.input_names,
+        output_names=problem.output_names,
+        stats=stats,
+        provenance=provenance,
+    )
+
+
+def provenance(problem, formulation: str, method: str | None, dt, t0: float, t_end: float, **details) -> dict:
+    """What produced a Result: model, parameters, formulation, method, step, times, version, and details."""
+    return {
+        "model": problem.name,
+        "parameters": dict(problem.parameters),
+        "formulation": formulation,
+        "method": method,
+        "dt": dt,
+        "t0": t0,
+        "t_end": t_end,
+        "maneuver_end": problem.trajectory.t_end,
+        "servocon": __version__,
+        **details,
+    }

@@ -1,0 +1,170 @@
+"""The result of an inverse-dynamics solution: states, inputs, residuals, provenance."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from servocon.solvers.base import SolverStats
+
+__all__ = ["Result", "SolverStats", "table_columns"]
+
+
+def table_columns(coordinate_names, input_names, output_names) -> list[str]:
+    """``t``, coordinates, ``<coordinate>_dot``, inputs, outputs: the columns of a Result's table (CSV header),
+    known before the solve."""
+    coordinates = [str(c) for c in coordinate_names]
+    return ["t", *coordinates, *(f"{c}_dot" for c in coordinates), *map(str, input_names), *map(str, output_names)]
+
+
+@dataclass(frozen=True, eq=False)
+class Result:
+    """States ``q(t)``, ``v(t)``, feedforward inputs ``u(t)`` realizing ``y~(t)``.
+
+    Arrays have one row per time point.  The residuals are those of the
+    servo-constraints at position level ``Phi(q) - y~`` (eq. 2), velocity
+    level ``H v - y~'`` (eq. 3) and acceleration level ``H a + h - y~''``
+    (eq. 4) with the accelerations ``a = M^-1 (g - k + B u)`` of eq. (1), so
+    the accuracy of every point is visible.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    y_ref: np.ndarray
+    position_residual: np.ndarray
+    velocity_residual: np.ndarray
+    acceleration_residual: np.ndarray
+    coordinate_names: list[str]
+    input_names: list[str]
+    output_names: list[str]
+    stats: SolverStats = field(default_factory=SolverStats)
+    provenance: dict[str, Any] = field(default_factory=dict)
+    # The independent a-posteriori check of this Result (servocon.verification.checks.Verification), or None where
+    # none was made.
+    verification: Any = None
+    # The unit of each column of :attr:`columns` (servocon.model.units.unit_of); empty where the model gives none.
+    units: dict[str, str] = field(default_factory=dict)
+
+    # -- tables ------------------------------------------------------------------
+    @property
+    def columns(self) -> list[str]:
+        """``t``, coordinates, ``<coordinate>_dot``, inputs, outputs: the CSV header."""
+        return table_columns(self.coordinate_names, self.input_names, self.output_names)
+
+    def as_array(self) -> np.ndarray:
+        """The table of :attr:`columns` as one array."""
+        return np.column_stack([self.t, self.q, self.v, self.u, self.y])
+
+    def to_dataframe(self):
+        """A pandas DataFrame with the columns of :attr:`columns`; ``frame.attrs["units"]`` holds their units."""
+        import pandas as pd
+
+        frame = pd.DataFrame(self.as_array(), columns=self.columns)
+        frame.attrs["units"] = dict(self.units)
+        return frame
+
+    def to_csv(self, path) -> None:
+        """Write the table to ``path`` as CSV whatever its extension, atomically (a partial file never appears);
+        units and provenance go into ``#`` comment lines after the header (see :meth:`save`)."""
+        from servocon.files.tables import write_table
+
+        write_table(path, self.columns, self.as_array(), self.units, self.provenance, suffix=".csv")
+
+    def save(self, path) -> None:
+        """Write the table, its units and provenance to ``path`` in the format of its extension.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            ``.csv`` (units and provenance in ``#`` comment lines after the header: read it with
+            ``pandas.read_csv(path, comment="#")``), ``.mat`` (MATLAB: one column vector per column, structs
+            ``units`` and ``provenance``), ``.nc`` (netCDF by xarray, dimension ``t``, units and provenance as
+            attributes) or ``.parquet``.  ``.nc`` and ``.parquet`` need the ``servocon[files]`` extra.
+
+        The file is replaced atomically; see :mod:`servocon.files.tables`.
+        """
+        from servocon.files.tables import write_table
+
+        write_table(path, self.columns, self.as_array(), self.units, self.provenance)
+
+    def plot(self, **kwargs):
+        """Figure of coordinates, velocities, inputs and outputs over time, managed by pyplot (``plt.show()``
+        shows it, Jupyter displays it); see :func:`servocon.results.plotting.plot_result` for the options."""
+        from servocon.results.plotting import plot_result
+
+        return plot_result(self, **kwargs)
+
+    # -- summaries -------------------------------------------------------------
+    def max_residuals(self) -> dict[str, float]:
+        """Largest absolute servo-constraint residual at each level."""
+        return {
+            "position": float(np.max(np.abs(self.position_residual))),
+            "velocity": float(np.max(np.abs(self.velocity_residual))),
+            "acceleration": float(np.max(np.abs(self.acceleration_residual))),
+        }
+
+    def __repr__(self) -> str:
+        p = self.provenance
+        res = self.max_residuals()
+        final = _named_values(self.coordinate_names, self.q)
+        inputs = _named_values(self.input_names, self.u)
+        return (
+            f"Result({p.get('model', '?')}: formulation={p.get('formulation', '?')}, method={p.get('method', '?')}, "
+            f"dt={p.get('dt', '?')}, {len(self.t)} points on [{self.t[0]:.6g}, {self.t[-1]:.6g}] s\n"
+            f"  final q: {final}\n  final u: {inputs}\n"
+            f"  max residuals: position {res['position']:.2e}, velocity {res['velocity']:.2e}, "
+            f"acceleration {res['acceleration']:.2e}\n"
+            f"  steps {self.stats.steps}, rejected {self.stats.rejected_steps}, {_newton_text(self)}, "
+            f"wall time {self.stats.wall_time:.3f} s"
+            + ("" if self.verification is None else f"\n  {self.verification}")
+            + ")"
+        )
+
+    def _repr_html_(self) -> str:
+        """A small HTML table for Jupyter: the run, the final values with units, the residuals."""
+        from servocon.results.display import html_table
+
+        p = self.provenance
+        run = [
+            ("model", p.get("model", "?")),
+            ("formulation, method", f"{p.get('formulation', '?')}, {p.get('method', '?')}"),
+            ("time", f"{len(self.t)} points on [{self.t[0]:.6g}, {self.t[-1]:.6g}] s, dt = {p.get('dt', '?')} s"),
+            *((f"max residual, {level}", f"{value:.2e}") for level, value in self.max_residuals().items()),
+            ("verification", "not made" if self.verification is None else str(self.verification)),
+        ]
+        final = [
+            (self._labelled(name), f"{value:.6g}")
+            for names, table in ((self.coordinate_names, self.q), (self.input_names, self.u))
+            for name, value in zip(names, _final_values(table), strict=True)
+        ]
+        return html_table("Result", run) + html_table("final values", final)
+
+    def _labelled(self, name: str) -> str:
+        unit = self.units.get(name, "")
+        return f"{name} [{unit}]" if unit else name
+
+
+def _final_values(table: np.ndarray) -> np.ndarray:
+    """The last row of ``table`` (rows x columns) with rounding noise relative to each column's largest
+    magnitude set to 0 (:func:`servocon.results.display.without_noise`)."""
+    from servocon.results.display import without_noise
+
+    table = np.asarray(table, dtype=float).reshape(len(table), -1)
+    return without_noise(table[-1], np.max(np.abs(table), axis=0))
+
+
+def _named_values(names, table) -> str:
+    return ", ".join(f"{n}={x:.6g}" for n, x in zip(names, _final_values(table), strict=True))
+
+
+def _newton_text(result: Result) -> str:
+    """What is known of the Newton iterations: a count, or that the compiled loop does not count them."""
+    stats = result.stats
+    if stats.newton_iterations == 0 and result.provenance.get("loop") == "machine code":
+        return f"Newton iterations not counted by the compiled loop, Jacobian evaluations {stats.jacobian_evaluations}"
+    return f"Newton iterations {stats.newton_iterations}"

@@ -1,0 +1,126 @@
+"""CasADi functions compiled to machine code once and cached in memory and on disk.
+
+The same machinery as the compiled BDF blocks (:mod:`servocon.solvers.compiled`: its flags, its cache
+directory ``$SERVOCON_CACHE`` or ``~/.cache/servocon`` and a key that holds the processor), for the smaller
+pointwise functions evaluated after a solve (model terms along the motion, the plant simulation of the
+check).  A function is compiled on request (``jit=True``) or taken from the cache when an earlier run
+compiled it (``jit=None``); otherwise it runs in CasADi's virtual machine.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import shutil
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+from servocon.symbolic.cache import cache_directory
+
+
+def compiler_available() -> bool:
+    return shutil.which(os.environ.get("CC", "gcc")) is not None
+
+
+# Machine code for this processor: -march=native vectorizes the dense matrix-vector products (measured
+# 15-20 % less time per step than -O2 on the paper's models, the same compile time at n = 20).  The
+# disk cache key holds the processor, so a cache shared between machines never runs foreign code.
+FLAGS = ["-O3", "-march=native"]
+
+
+def processor() -> str:
+    try:
+        with open("/proc/cpuinfo") as handle:
+            for line in handle:
+                if line.startswith(("model name", "flags")):
+                    return line
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def jit_options(scratch: str) -> dict:
+    return {
+        "jit": True,
+        "compiler": "shell",
+        "jit_options": {
+            "compiler": os.environ.get("CC", "gcc"),
+            "flags": FLAGS,
+            "verbose": False,
+            "directory": scratch + os.sep,
+        },
+        "jit_name": "bdf_block",
+        "jit_serialize": "embed",
+        "jit_temp_suffix": True,
+        "jit_cleanup": False,  # the scratch directory is removed by the caller
+    }
+
+
+# The BDF blocks' flags, without contracting a * b + c into fused multiply-adds: the machine code then rounds
+# exactly as CasADi's virtual machine does (every operation in double precision, in the same order), so a
+# Result does not depend on whether its terms were evaluated in machine code.
+EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
+
+_MEMORY: dict[str, ca.Function] = {}
+
+
+def _key(function: ca.Function) -> str:
+    text = f"{function.serialize()}|{EXACT_FLAGS}|{processor()}"
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _path(name: str, key: str) -> Path:
+    return cache_directory() / f"{name}-{key}.casadi"
+
+
+def _load(path: Path) -> ca.Function | None:
+    try:
+        return ca.Function.load(str(path))
+    except RuntimeError:
+        path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
+        return None
+
+
+def _compile(function: ca.Function, path: Path) -> ca.Function:
+    """``function`` in machine code, written to ``path`` (atomically) with the code embedded, and loaded
+    from there (the loaded copy needs no scratch files)."""
+    scratch = tempfile.mkdtemp(prefix="servocon-jit-")
+    try:
+        inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
+        options = jit_options(scratch)
+        options.update(jit_name=function.name(), jit_options={**options["jit_options"], "flags": EXACT_FLAGS})
+        compiled = ca.Function(function.name(), inputs, function.call(inputs), options)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
+            temporary = Path(handle.name)
+        try:
+            compiled.save(str(temporary))
+            os.replace(temporary, path)  # a reader never sees half a file
+        finally:
+            temporary.unlink(missing_ok=True)
+        del compiled  # before its scratch files go (CasADi removes them when the function is freed)
+        return ca.Function.load(str(path))
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def machine_code(function: ca.Function, jit: bool | None = None) -> ca.Function:
+    """``function`` as machine code where it is cached or ``jit`` is True (and a C compiler is there), else
+    ``function`` itself (CasADi's virtual machine).  The cache key is a hash of the serialized function, so
+    the same model with the same outputs finds its code again in the next run."""
+    if jit is False or not compiler_available():
+        return function
+    key = _key(function)
+    if key in _MEMORY:
+        return _MEMORY[key]
+    path = _path(function.name(), key)
+    loaded = _load(path) if path.exists() else None
+    if loaded is None:
+        if not jit:
+            return function
+        loaded = _compile(function, path)
+    _MEMORY[key] = loaded
+    return loaded

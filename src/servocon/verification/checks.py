@@ -1,0 +1,399 @@
+"""The independent check of a Result: does the returned motion satisfy the equations of motion and the
+servo-constraints to the accuracy the method promises?
+
+A scheme can satisfy its own discrete equations and still return inputs that are wrong by orders of magnitude
+(backward Euler on the index-9 chain: residuals <= 6e-4, F wrong by 354 N).  So the check shares nothing with
+the scheme but the model functions:
+
+- **equations of motion**: ``q' = v`` and ``M(q) v' + k(q, v) - g(q, v) - B(q) u = 0``, with ``q'`` and ``v'``
+  from quintic interpolating splines of the returned ``q`` and ``v``, built on each smooth piece of the motion
+  (the grid is split at the ends of the maneuver, where the inputs have kinks);
+- **tracking**: ``Phi(q) - y~`` and ``H v - y~'`` against the prescribed motion;
+- **plant**: for stable, marginal or absent internal dynamics, a forward simulation of eq. (1) driven by the
+  returned inputs (:mod:`servocon.verification.plant`), whose outputs are compared with ``y~``.
+
+Every defect is dimensionless (relative to the size of the terms it is a defect of), and every tolerance is
+derived from the method's order and step and from the check's own error (see :func:`tolerances`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import cache
+
+import numpy as np
+
+from servocon.results.along import without_subnormals
+from servocon.verification.plant import (
+    MAX_COORDINATES,
+    MAX_SUBSTEPS,
+    RK4_CONSTANT,
+    SIMULATION_CONSTANT,
+    UNIFORM_RTOL,
+    simulate_plant,
+    stride_for,
+    substeps_for,
+    uniform_grid,
+)
+from servocon.verification.tolerances import MAX_TOLERANCE, free_oscillation, method_tolerances
+
+__all__ = ["Verification", "verify"]
+
+DIFFERENCE_POINTS = 7  # finite differences of order 6 on uniform grids (error ~ dt^6 x^(7) / 140)
+SPLINE_DEGREE = 5  # quintic splines elsewhere: derivative error O(dt^5) on smooth pieces
+# The check's own error is estimated by differentiating the prescribed motion y~, y~', y~'' (known exactly) the
+# same way, on the same pieces, and taken as this multiple of the largest relative error found.  It is not
+# estimated from the returned data: noise in a wrong result would loosen its own tolerance.
+SPLINE_ERROR_FACTOR = 10.0
+# Index of the stepped system from which rounding is amplified like dt^-(index - 1) (solve.HIGH_INDEX).
+HIGH_INDEX_ADVICE = 5
+# Internal dynamics for which the open-loop plant is simulated by default.
+SIMULATED_INTERNAL_DYNAMICS = ("none", "stable", "marginal")
+REFERENCE_LEVELS = 3  # y~ .. y~'' are differentiated: the states of a flat problem are built from such levels
+# Relative noise the solvers leave in q and v: Newton stops at an increment of 1e-10 relative (README).
+CONVERGENCE_NOISE = 1e-10
+# Units-free floor of a per-coordinate scale, relative to the largest scale of its kind: a coordinate that does
+# not move (or feels no force) would otherwise divide by zero.  Mixing units here is only a floor.
+SCALE_FLOOR = 1e-3
+# Floor of the per-coordinate scales of the equations of motion, relative to the largest in mass-normalised
+# coordinates (see _mass_weighted_scales): a coordinate with terms below a tenth of the largest is measured
+# against that tenth.
+MASS_WEIGHTED_FLOOR = 0.1
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Outcome of :func:`verify`.  Defects are dimensionless maxima over the returned interval:
+
+    - ``equation_defect``: ``|M a + k - g - B u|_j`` over the force scale ``max_t (|M| |a| + |k| + |g| +
+      |B u|)_j`` of each coordinate (the size of the terms of its equation), and ``|q' - v|_j`` over
+      ``max_t |v_j|``, the larger of the two;
+    - ``tracking_error``: ``|Phi(q) - y~|`` over the range of ``y~``, and ``|H v - y~'|`` over ``max |y~'|``;
+    - ``simulation_error``: ``|y_plant - y~|`` over the range of ``y~`` when the plant, eq. (1), is driven by
+      the returned inputs from the returned initial state (None where not computed: see ``reasons``).
+
+    ``tolerance`` holds the bound of each; ``ok`` is True when every defect is within its bound.
+    """
+
+    ok: bool
+    equation_defect: float
+    tracking_error: float
+    simulation_error: float | None
+    tolerance: dict[str, float]
+    reasons: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    details: dict[str, float] = field(default_factory=dict)
+    # What to do when the check fails ("" when it passed).
+    advice: str = ""
+
+    def __str__(self) -> str:
+        simulation = "-" if self.simulation_error is None else f"{self.simulation_error:.1e}"
+        simulation_tol = self.tolerance.get("simulation")
+        simulation += "" if simulation_tol is None else f" (tol {simulation_tol:.1e})"
+        return (
+            f"verification {'ok' if self.ok else 'FAILED'}: equation defect {self.equation_defect:.1e} "
+            f"(tol {self.tolerance['equation']:.1e}), tracking {self.tracking_error:.1e} "
+            f"(tol {self.tolerance['tracking']:.1e}), simulation {simulation}, {self.seconds * 1e3:.1f} ms"
+        )
+
+
+def _pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
+    """Index ranges of the grid between the kinks, so that no derivative stencil straddles a kink of the inputs:
+    a grid point at a kink belongs to both sides; a kink between two grid points ends the left piece before it
+    and starts the right one after it."""
+    bounds = [(0, 0)]  # (last index of the left piece, first index of the right piece) at each cut
+    h = float(np.min(np.diff(t))) if t.size > 1 else 0.0
+    for kink in sorted(kinks):
+        i = int(np.searchsorted(t, kink))
+        if i >= t.size or i == 0:
+            continue
+        bounds.append((i, i) if abs(t[i] - kink) <= UNIFORM_RTOL * max(h, abs(kink)) else (i - 1, i))
+    bounds.append((t.size - 1, t.size - 1))
+    pieces = [slice(start, end + 1) for (_, start), (end, _) in zip(bounds[:-1], bounds[1:], strict=True)]
+    return [piece for piece in pieces if piece.stop - piece.start >= 1]
+
+
+@cache
+def _difference_weights(offsets: tuple[int, ...]) -> np.ndarray:
+    """Weights ``w`` with ``sum_j w_j x(o_j h) = h x'(0) + O(h^(n+1))`` for the ``n`` offsets ``o_j``."""
+    o = np.array(offsets, dtype=float)
+    return np.linalg.solve(o[None, :] ** np.arange(o.size)[:, None], np.eye(o.size)[1])
+
+
+def column_max(x: np.ndarray) -> np.ndarray:
+    """``np.max(x, axis=0)`` (the same numbers), over a transposed copy: numpy's reduction over the rows of a
+    narrow array costs ~10x the copy and a reduction along contiguous memory (90 vs 9 us at 4501 x 3)."""
+    x = np.asarray(x)
+    return np.ascontiguousarray(x.reshape(x.shape[0], -1).T).max(axis=1).reshape(x.shape[1:])
+
+
+def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
+    """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
+    within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
+    n, half, width = X.shape[0], DIFFERENCE_POINTS // 2, DIFFERENCE_POINTS
+    offsets = tuple(range(-half, half + 1))
+    central = _difference_weights(offsets)
+    # Accumulated in place, in the order of the stencil (the same sums as a running total, fewer temporaries).
+    derivative = central[0] * X[: n - 2 * half]
+    scratch = np.empty_like(derivative)
+    for w, o in zip(central[1:], offsets[1:], strict=True):
+        np.multiply(X[half + o : n - half + o], w, out=scratch)
+        derivative += scratch
+    head = [_difference_weights(tuple(range(-i, width - i))) @ X[:width] for i in range(half)]
+    tail = [_difference_weights(tuple(range(-(width - half + i), half - i))) @ X[n - width :] for i in range(half)]
+    return np.vstack([np.array(head), derivative, np.array(tail)]) / h
+
+
+def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray:
+    """``X'`` at the grid points, on each piece separately: finite differences of order 6 where the piece is a
+    uniform grid of at least 7 points, else an interpolating spline of degree 5 (lower on pieces too short)."""
+    derivative = np.zeros_like(X)
+    for piece in pieces:
+        tp = t[piece]
+        if tp.size < 2:
+            continue
+        if tp.size >= DIFFERENCE_POINTS and uniform_grid(tp):
+            derivative[piece] = _finite_difference(X[piece], (tp[-1] - tp[0]) / (tp.size - 1))
+            continue
+        # Imported here: scipy.interpolate (and the scipy.optimize it imports) took 0.2-0.4 s of a process's
+        # first solve, whose fixed-step grid is uniform and needs no spline.
+        from scipy.interpolate import make_interp_spline
+
+        degree = min(SPLINE_DEGREE, tp.size - 1)
+        derivative[piece] = make_interp_spline(tp, X[piece], k=degree, axis=0).derivative()(tp)
+    return derivative
+
+
+def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray) -> float:
+    """The spline differentiation's own relative error on this grid: the largest ``|D y~^(j) - y~^(j+1)|`` over
+    ``max |y~^(j+1)|`` for ``j < REFERENCE_LEVELS``, times ``SPLINE_ERROR_FACTOR`` (``reference``: y~ and its
+    derivatives up to ``REFERENCE_LEVELS`` on the grid)."""
+    levels = REFERENCE_LEVELS
+    derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
+    exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
+    scale = column_max(np.abs(exact))
+    moving = scale > 0
+    if not np.any(moving):
+        return 0.0
+    error = np.max(np.abs(derivative - exact)[:, moving] / scale[moving])
+    return SPLINE_ERROR_FACTOR * float(error)
+
+
+def _scales(values: np.ndarray) -> np.ndarray:
+    """Per-column maximum magnitude, floored at ``SCALE_FLOOR`` of the largest (and at the smallest normal)."""
+    scale = column_max(np.abs(values))
+    return np.maximum(scale, max(SCALE_FLOOR * float(scale.max(initial=0.0)), np.finfo(float).tiny))
+
+
+def _noise_gain() -> float:
+    """The largest sum of |weights| of the difference stencils: noise of size e in the data gives derivative
+    errors up to this times e / h (the one-sided stencil at the ends of a piece)."""
+    return float(np.abs(_difference_weights(tuple(range(DIFFERENCE_POINTS)))).sum())
+
+
+def _mass_weighted_scales(terms: np.ndarray, V: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-coordinate force and velocity scales, floored at ``MASS_WEIGHTED_FLOOR`` of the largest in
+    mass-normalised coordinates (force_j / sqrt(M_jj), velocity_j sqrt(M_jj): one unit for every coordinate).
+    A coordinate that barely moves (one the inputs do not excite) would otherwise measure the others' truncation
+    errors against its own near-zero terms."""
+    root = np.sqrt(column_max(np.abs(np.diagonal(M, axis1=1, axis2=2))))
+    force, velocity = column_max(np.abs(terms)), column_max(np.abs(V))
+    tiny = np.finfo(float).tiny
+    force_floor = MASS_WEIGHTED_FLOOR * root * np.max(force / np.maximum(root, tiny), initial=0.0)
+    velocity_floor = MASS_WEIGHTED_FLOOR * np.max(velocity * root, initial=0.0) / np.maximum(root, tiny)
+    return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
+
+
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None) -> dict[str, float]:
+    """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
+    differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
+    ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``derivative``:
+    ``(q', v')`` side by side where the caller differentiated them already."""
+    M, k, g, B = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
+    f = Q.shape[1]
+    if derivative is None:
+        derivative = _derivative(t, np.hstack([Q, V]), pieces)
+    dQ, dV = derivative[:, :f], np.ascontiguousarray(derivative[:, f : 2 * f])
+    inertia = (M @ dV[..., None])[..., 0]
+    actuation = (B @ U[..., None])[..., 0]
+    defect = inertia + k[..., 0] - g[..., 0] - actuation
+    # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
+    # terms cancel to a small net force must not magnify the truncation error of the accelerations.
+    magnitude = np.abs(M)
+    terms = (magnitude @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
+    force_scale, velocity_scale = _mass_weighted_scales(terms, V, M)
+    # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
+    amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
+    kinematic_noise = amplification * column_max(np.abs(Q)) / velocity_scale
+    forces = np.einsum("nij,j->ni", magnitude, column_max(np.abs(V)))  # |M| max|v|, row by row
+    dynamic_noise = amplification * column_max(forces) / force_scale
+    return {
+        "kinematic_defect": float(np.max(np.abs(dQ - V) / velocity_scale)),
+        "dynamic_defect": float(np.max(np.abs(defect) / force_scale)),
+        "noise": float(max(kinematic_noise.max(), dynamic_noise.max())),
+    }
+
+
+def _output_scales(reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The range of ``y~`` and the largest ``|y~'|`` of each output (floored like the other scales)."""
+    transposed = np.ascontiguousarray(reference[0].T)  # reductions along contiguous rows (see column_max)
+    position = np.ptp(transposed, axis=1)
+    position = np.where(position > 0, position, np.max(np.abs(transposed), axis=1))
+    floor = max(SCALE_FLOOR * float(position.max(initial=0.0)), np.finfo(float).tiny)
+    return np.maximum(position, floor), _scales(reference[1])
+
+
+def _tracking_errors(result, reference) -> tuple[float, float]:
+    position_scale, velocity_scale = _output_scales(reference)
+    position = np.max(np.abs(result.y - reference[0]) / position_scale)
+    velocity = np.max(np.abs(result.velocity_residual) / velocity_scale)
+    return float(position), float(velocity)
+
+
+def _all_finite(result) -> bool:
+    return all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u, result.y))
+
+
+def _advice(result, analysis, coarse: bool) -> str:
+    """What to try instead of the route that produced a failed ``result``."""
+    info = result.provenance
+    formulation, method = info.get("formulation"), info.get("method")
+    # The index of the system the method stepped (provenance), or of DAE (11) for the array routes.
+    high_index = int(info.get("index", analysis.index)) >= HIGH_INDEX_ADVICE
+    steps = []
+    if formulation not in ("flat", "reduced"):
+        steps.append(
+            "formulation='flat' (pointwise, exact)"
+            if analysis.flat
+            else "formulation='reduced' (hidden constraints exact)"
+        )
+        if method not in ("euler", "cvodes") and high_index:
+            steps.append("method='euler' (higher orders amplify rounding at this index)")
+    if coarse or not high_index:  # at a high index a smaller dt amplifies the rounding further
+        steps.append(f"a smaller dt (now {info.get('dt')} s)")
+    steps = steps or ["another formulation"]
+    return "Do not use these inputs. Try " + ", or ".join(steps) + "; see result.verification.reasons."
+
+
+def _simulation(problem, result, reference, limits, analysis, simulate):
+    """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``."""
+
+    if simulate is None:
+        simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
+        if not simulate:
+            why = (
+                f"the internal dynamics is {analysis.internal_dynamics}, so the open-loop plant diverges from any error"
+            )
+            return None, None, why
+    if not simulate:
+        return None, None, "not asked for"
+    return _simulation_error(problem, result, reference, limits)
+
+
+def verify(problem, result, simulate: bool | None = None, terms=None) -> Verification:
+    """Check ``result`` (a solution of ``problem``) independently of the scheme that produced it.
+
+    ``simulate``: run the forward simulation of the plant (default: where the internal dynamics is stable,
+    marginal or absent; an unstable one diverges from any error and is skipped).  ``terms``: the model's
+    ``(M, k, g, B)`` evaluated at the result's ``(q, v)``, where the caller has them (a model evaluation,
+    not a product of the scheme: they do not weaken the check).
+    """
+    start = time.perf_counter()
+    t = result.t
+    if not _all_finite(result):
+        tolerance = {"equation": 0.0, "tracking": 0.0}
+        return Verification(False, np.inf, np.inf, None, tolerance, ["the result has non-finite values"])
+    trajectory = problem.trajectory
+    reference = getattr(terms, "reference", None)  # as the solve evaluated it on this grid
+    if reference is None or reference.shape[:2] != (REFERENCE_LEVELS + 1, t.size):
+        reference = trajectory.derivatives(t, REFERENCE_LEVELS)
+    pieces = _pieces(t, [trajectory.t_start, trajectory.t_end])
+    # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
+    # change no defect: zeros instead.
+    Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
+    # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
+    # matrix products, whose rounding depends on the number of columns.
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms)
+    position, velocity = _tracking_errors(result, reference)
+    analysis = problem.analysis()
+    limits = method_tolerances(problem, analysis, result, reference)
+    # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
+    # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).
+    check_error = max(
+        _check_error(t, pieces, reference), _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS))
+    )
+    details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
+    details.update(limits.details)
+    equation_defect = max(defects["kinematic_defect"], defects["dynamic_defect"])
+    tracking = max(position, velocity)
+    bounds = {"equation": limits.equation + check_error + defects["noise"], "tracking": limits.tracking}
+    # A bound above MAX_TOLERANCE cannot tell a correct result from a wrong one: it is capped (a coarse step
+    # then fails only what is wrong by more than that).
+    tolerance = {name: min(bound, MAX_TOLERANCE) for name, bound in bounds.items()}
+    coarse = max(bounds.values()) > MAX_TOLERANCE
+    failures, notes = [], []
+    if coarse:
+        notes.append(
+            f"the step is coarse for the motion ({limits.description}): the bounds "
+            f"{', '.join(f'{b:.1e}' for b in bounds.values())} are capped at {MAX_TOLERANCE:g}"
+        )
+    if equation_defect > tolerance["equation"]:
+        which = "M a + k - g - B u" if defects["dynamic_defect"] >= defects["kinematic_defect"] else "q' - v"
+        failures.append(
+            f"the equations of motion are violated: |{which}| reaches {equation_defect:.2e} of its scale "
+            f"(tolerance {tolerance['equation']:.1e} for {limits.description})"
+        )
+    if tracking > tolerance["tracking"]:
+        failures.append(
+            f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
+            f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
+        )
+    simulated, bound, note = _simulation(problem, result, reference, limits, analysis, simulate)
+    if simulated is None:
+        notes.append(f"no forward simulation: {note}")
+    else:
+        tolerance["simulation"] = bound = min(bound, 2 * MAX_TOLERANCE)  # equation + tracking, each capped
+        details["simulation_substeps"] = float(note)
+        if not simulated <= bound:
+            failures.append(
+                f"the plant driven by these inputs misses the prescribed motion by {simulated:.2e} of the "
+                f"output range (tolerance {bound:.1e})"
+            )
+    seconds = time.perf_counter() - start
+    advice = _advice(result, analysis, coarse) if failures else ""
+    reasons = failures + notes
+    return Verification(
+        not failures, equation_defect, tracking, simulated, tolerance, reasons, seconds, details, advice
+    )
+
+
+def _simulation_error(problem, result, reference, limits) -> tuple[float | None, float, str | int]:
+    """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and the substeps used (or None and
+    why the simulation was skipped)."""
+    f = problem.n_coordinates
+    if f > MAX_COORDINATES:
+        return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
+    t = result.t
+    dt = float(np.max(np.diff(t)))
+    stride = stride_for(t, dt * max(limits.plant_omega, limits.omega))
+    substeps = substeps_for(stride * dt, limits.plant_omega)
+    if substeps > MAX_SUBSTEPS:
+        return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
+    trajectory = problem.trajectory
+    kinks = [trajectory.t_start, trajectory.t_end]
+    pieces = _pieces(t, kinks)
+    x0 = np.concatenate([result.q[0], result.v[0]])
+    # Machine code where it is cached, or where the solve's own loop ran as machine code (compiled="jit").
+    jit = True if result.provenance.get("loop") == "machine code" else None
+    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks, jit)
+    if not np.all(np.isfinite(Phi)):
+        return np.inf, 0.0, substeps
+    position_scale, _ = _output_scales(reference)
+    error = float(np.max(np.abs(Phi - reference[0][nodes[1:]]) / position_scale))
+    duration = float(t[-1] - t[0])
+    h = stride * dt / substeps
+    rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * duration)
+    growth = 1.0 + limits.omega * duration
+    bound = SIMULATION_CONSTANT * (limits.equation + limits.tracking) * growth + rk4
+    return error, bound, substeps
