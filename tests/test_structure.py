@@ -138,6 +138,87 @@ def test_no_import_circles():
     assert import_circles(import_graph()) == []
 
 
+# The stages of the package from the ground up: a folder (or top-level module) imports only from its own stage
+# or the stages below it.  The data flows model -> problem -> analysis -> routes/solvers -> results ->
+# verification -> files / CLI; the imports run the other way where a stage is a client of the stages it calls
+# (the problem's solve() calls the routes, the routes the solvers), so the solvers, which never see mechanics,
+# stand low, and the problem, the face of every analysis and solve, high.
+STAGES = [
+    {"exceptions", "version"},
+    {"checks"},
+    {"symbolic"},
+    {"solvers"},
+    {"model", "formulations", "files"},
+    {"results"},
+    {"analysis"},
+    {"verification"},
+    {"routes"},
+    {"problem"},
+    {"models"},
+    {"tracking", "sweeps"},
+    {"servocon"},  # the package's face: servocon/__init__.py
+    {"reproduce"},  # the paper's case studies, through the public face
+    {"cli"},
+]
+MAX_TOP_LEVEL_ENTRIES = 20
+
+
+def _folder(module: str) -> str:
+    """The top-level folder or module of the package that ``module`` belongs to (``servocon`` for the face)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else parts[0]
+
+
+def folder_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """``{folder: folders it imports}``, from the module graph."""
+    folders: dict[str, set[str]] = {_folder(name): set() for name in graph}
+    for name, targets in graph.items():
+        for target in targets:
+            if _folder(target) != _folder(name):
+                folders[_folder(name)].add(_folder(target))
+    return folders
+
+
+def test_no_circles_between_folders():
+    assert import_circles(folder_graph(import_graph())) == []
+
+
+def test_every_folder_has_a_stage_and_imports_only_its_own_or_lower_stages():
+    stage = {folder: level for level, folders in enumerate(STAGES) for folder in folders}
+    graph = folder_graph(import_graph())
+    assert set(graph) - set(stage) == set(), "a new top-level folder or module needs its place in STAGES"
+    climbs = sorted(
+        f"{folder} -> {target}"
+        for folder, targets in graph.items()
+        for target in targets
+        if stage[target] > stage[folder]
+    )
+    assert climbs == [], "imports that climb back up a stage"
+
+
+def test_the_package_top_level_has_at_most_20_entries():
+    entries = sorted(
+        path.name
+        for path in PACKAGE.iterdir()
+        if path.name != "__pycache__" and (path.suffix == ".py" or (path.is_dir() and any(path.glob("*.py"))))
+    )
+    assert len(entries) <= MAX_TOP_LEVEL_ENTRIES, entries
+
+
+def test_the_stage_checks_see_a_climb(tmp_path):
+    sources = {
+        "__init__.py": "",
+        "model/__init__.py": "",
+        "model/a.py": "from pkg.cli import main\n",
+        "cli/__init__.py": "",
+        "cli/main.py": "from pkg.model import a\n",
+    }
+    for name, text in sources.items():
+        (tmp_path / "pkg" / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / "pkg" / name).write_text(text)
+    assert import_circles(folder_graph(import_graph(tmp_path / "pkg"))) == [["cli", "model"]]
+
+
 def test_no_module_over_400_lines():
     lengths = {
         path.relative_to(PACKAGE.parent).as_posix(): len(path.read_text(encoding="utf-8").splitlines())
