@@ -314,13 +314,14 @@ def test_numeric_verdict_too_close_to_call_is_refused():
 @pytest.mark.parametrize("n", range(2, 15))
 def test_numeric_chain_verdicts_are_right_or_uncertain(n):
     """The derivative-array test alone: n = 11 and 13 give wrong verdicts ('not flat, 2 / 4 internal states'),
-    n = 12, 14 wrong orders; none of them may be certain.  Measured: certain for n <= 6, uncertain from 7."""
+    n = 12, 14 wrong orders; none of them may be certain.  Measured: certain for n <= 7, uncertain from 8 (the
+    consistent points are polished to the rounding floor of their equations, so n = 7 has the margins)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         a = analyze(servocon.load("chain", n=n), exact=False)
     right = (a.flat, a.flatness_order, a.index, a.internal_dynamics_dim) == (True, 2 * n, 2 * n + 1, 0)
     assert right or not a.certain
-    assert a.certain == (n <= 6)
+    assert a.certain == (n <= 7)
 
 
 # -- nonlinear models and the refusal -------------------------------------------------------------------------
@@ -354,8 +355,8 @@ def test_certain_is_in_the_json_of_the_cli():
 
 def test_uncertain_levels_without_an_index_are_not_called_unrealizable():
     """Stopping below the index with doubtful rank decisions: 'cannot tell', not 'cannot be realized'."""
-    with pytest.raises(UncertainAnalysisError, match="no index up to level 11.*array level 11 rank"):
-        analyze(servocon.load("chain", n=8), max_level=11, exact=False)  # the first doubtful level of n = 8
+    with pytest.raises(UncertainAnalysisError, match="no index up to level 13.*array level 13 rank"):
+        analyze(servocon.load("chain", n=8), max_level=13, exact=False)  # the first doubtful level of n = 8
 
 
 def test_exact_path_reports_an_index_beyond_max_level():

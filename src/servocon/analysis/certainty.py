@@ -21,7 +21,7 @@ The wrong verdicts (chains n >= 11) all have singular values within a factor 2 o
 sides (kept 1.0-1.1, dropped 0.5-0.99).  The bounds below therefore keep two decades on each side of the
 threshold (a gap of >= 1e4 between kept and dropped) and four decades above the rounding level seen.
 With them the derivative-array test alone (``analyze(..., exact=False)``) is certain on the chains up to
-n = 6 and refuses n = 7 ... 14 (right up to n = 10, wrong beyond); the shipped nonlinear models are
+n = 7 and refuses n = 8 ... 14 (right up to n = 10, wrong beyond); the shipped nonlinear models are
 certain.  Linear models do not depend on this: they are analysed exactly (:mod:`servocon.analysis.linear`).
 """
 
