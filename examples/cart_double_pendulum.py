@@ -16,7 +16,6 @@ import sympy as sp
 from sympy.physics import mechanics as me
 
 import servocon
-from servocon.model.mechanics import plain_symbols
 
 PARAMETERS = {"mc": 2.0, "m1": 1.0, "m2": 0.5, "l1": 0.6, "l2": 0.4, "g": 9.81, "d1": 0.05, "d2": 0.05}
 UNITS = {"x": "m", "phi1": "rad", "phi2": "rad", "F": "N", "mc": "kg", "m1": "kg", "m2": "kg", "l1": "m"}
@@ -87,7 +86,7 @@ def build_problem(kind: str = "lagrange") -> servocon.ServoConstraintProblem:
     )
     x = me.dynamicsymbols("x")
     trajectory = servocon.RestToRest([0.0], [1.0], duration=2.0, smoothness=4)
-    return servocon.ServoConstraintProblem(model, plain_symbols([x]), trajectory, output_names=["y_x"])
+    return servocon.ServoConstraintProblem(model, servocon.plain_symbols([x]), trajectory, output_names=["y_x"])
 
 
 def main(kind: str = "lagrange") -> None:

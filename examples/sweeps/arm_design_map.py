@@ -20,8 +20,6 @@ from pathlib import Path
 import numpy as np
 
 import servocon
-from servocon.files.atomic import save_figure_atomic
-from servocon.sweeps import plot_map
 
 LENGTH, MASS = 1.0, 2.0  # l1 (link 1) and m2 of the arm model
 
@@ -50,8 +48,8 @@ def main() -> None:
         counts = rows.groupby(["internal_dynamics", "ok"]).size().to_dict()
         print(f"kappa = {kappa:.3g}: {counts}")
         for metric in ("Y_start", "internal_dynamics"):
-            figure = plot_map(rows, "s2", "JC2", metric, managed=False, title=f"{metric}, kappa = {kappa:.3g}")
-            save_figure_atomic(figure, out / f"arm-{label}-{metric}.png", dpi=110)
+            figure = servocon.plot_map(rows, "s2", "JC2", metric, managed=False, title=f"{metric}, kappa = {kappa:.3g}")
+            figure.savefig(out / f"arm-{label}-{metric}.png", dpi=110)
     if not agree.all():
         raise SystemExit("the design map disagrees with eq. (24)")
 
