@@ -145,3 +145,66 @@ def test_from_matrices_matches_from_lagrangian():
         (direct.input_matrix, lagrange.input_matrix),
     ]:
         assert _equal(a, b)
+
+
+# -- load(name, parameters={...}, **options) -----------------------------------------------------------------
+
+# Two masses on a spring, a force on the first, the second the output; its parameters are named like options of
+# load: gravity, outputs, trajectory.
+CLASHING_MODEL = """\
+name: clashing
+coordinates:
+  x1: {unit: m}
+  x2: {unit: m}
+parameters:
+  m: {value: 1.0, unit: kg, bounds: positive}
+  gravity: {value: 9.81, unit: m/s^2}
+  outputs: {value: 2.0, unit: N/m, bounds: positive}
+  trajectory: {value: 0.5, unit: m}
+inputs:
+  F: {unit: N}
+kinetic_energy: m*(x1_dot**2 + x2_dot**2)/2
+potential_energy: outputs*(x2 - x1)**2/2 + m*gravity*(x1 + x2)
+generalized_forces:
+  x1: F
+outputs:
+  y: {expression: x2, unit: m}
+trajectory:
+  start: [0]
+  end: [trajectory]
+  duration: 2
+"""
+
+
+def test_load_takes_the_parameters_as_a_mapping_or_as_keywords():
+    as_mapping = servocon.load("crane2d", parameters={"mL": 110.0, "ds": 5.0})
+    as_keywords = servocon.load("crane2d", mL=110.0, ds=5.0)
+    assert as_mapping.parameters == as_keywords.parameters
+    assert as_mapping.parameters["mL"] == 110.0 and as_mapping.parameters["ds"] == 5.0
+    assert servocon.load("chain", parameters={"n": 3}).n_coordinates == 3  # structural parameters too
+    both = servocon.load("crane2d", parameters={"mL": 110.0}, ds=5.0)
+    assert (both.parameters["mL"], both.parameters["ds"]) == (110.0, 5.0)
+
+
+def test_load_sets_parameters_named_like_its_options(tmp_path):
+    path = tmp_path / "clashing.yaml"
+    path.write_text(CLASHING_MODEL, encoding="utf-8")
+    problem = servocon.load(path, parameters={"gravity": 1.62, "outputs": 4.0, "trajectory": 0.25})
+    assert problem.parameters == {"m": 1.0, "gravity": 1.62, "outputs": 4.0, "trajectory": 0.25}
+    assert problem.trajectory.end == pytest.approx([0.25])  # the maneuver written in a parameter follows it
+
+
+def test_load_names_the_parameters_mapping_where_a_keyword_clashes_with_an_option(tmp_path):
+    path = tmp_path / "clashing.yaml"
+    path.write_text(CLASHING_MODEL, encoding="utf-8")
+    with pytest.raises(servocon.ModelError, match=r"gravity applies to URDF robots only.*parameters=\{'gravity'"):
+        servocon.load(path, gravity=1.62)
+    with pytest.raises(servocon.ModelError, match=r"outputs applies to URDF robots only.*parameters=\{'outputs'"):
+        servocon.load("crane2d", outputs=["x"])
+
+
+def test_load_refuses_a_parameter_given_twice_and_parameters_that_are_no_mapping():
+    with pytest.raises(servocon.ModelError, match=r"'mL' both in parameters=\{...\} and as a keyword"):
+        servocon.load("crane2d", parameters={"mL": 110.0}, mL=120.0)
+    with pytest.raises(servocon.ModelError, match="parameters must be a mapping"):
+        servocon.load("crane2d", parameters=[("mL", 110.0)])

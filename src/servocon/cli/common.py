@@ -56,7 +56,7 @@ def load_model(model: str, settings: list[str] | None, robot: RobotOptions | Non
     from servocon.models import load
 
     robot = robot or RobotOptions()
-    return robot.with_maneuver(load(model, **parse_settings(settings), **robot.load_arguments(model)))
+    return robot.with_maneuver(load(model, parameters=parse_settings(settings), **robot.load_arguments(model)))
 
 
 def check_outputs(out: str | None, plot: str | None) -> None:
@@ -217,7 +217,7 @@ class RobotOptions:
     def sweep_source(self, model: str, settings: dict[str, float]) -> tuple[str, dict]:
         """What :func:`servocon.sweep` builds the problem from in every worker, ``(model, arguments of load)``;
         the maneuver of --start, --end and --tau goes along as a URDF robot's ``trajectory``."""
-        arguments = {**settings, **self.load_arguments(model)}
+        arguments = {"parameters": settings, **self.load_arguments(model)}
         if self.given_maneuver():
             from servocon.models import load
 

@@ -4,7 +4,8 @@ Each model is derived from its Lagrangian (never typed in as matrices), carries
 the paper's data as parameter defaults and its maneuver as default trajectory;
 the paper's three simulated case studies also default to its formulation
 (DAE 15), so that ``solve()`` with defaults reproduces the paper's runs.
-``load(NAME, **parameters)`` returns the :class:`ServoConstraintProblem`;
+``load(NAME, parameters={...})`` (or ``load(NAME, **parameters)`` where no name is an option of ``load``)
+returns the :class:`ServoConstraintProblem`;
 structural parameters (such as the number of masses ``n`` of ``chain``)
 select the model, the others override parameter values.
 """
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cache
 
@@ -206,17 +207,15 @@ def is_urdf_file(name) -> bool:
     return isinstance(name, str) and name not in _BUILTINS and name.lower().endswith(URDF_SUFFIX)
 
 
-def _urdf_problem(path, options: dict) -> ServoConstraintProblem:
-    """The problem of the URDF robot at ``path``: ``options`` named in URDF_OPTIONS go to
-    :func:`servocon.models.urdf.from_urdf`, the others are values of its parameters (the spring and damper constants
+def _urdf_problem(path, values: dict, options: dict) -> ServoConstraintProblem:
+    """The problem of the URDF robot at ``path``: ``options`` (named in URDF_OPTIONS) go to
+    :func:`servocon.models.urdf.from_urdf`, ``values`` are values of its parameters (the spring and damper constants
     ``c_<joint>``, ``d_<joint>``)."""
-    values = {key: value for key, value in options.items() if key not in URDF_OPTIONS}
-    options = {key: value for key, value in options.items() if key in URDF_OPTIONS}
     if options.get("outputs") is None:
         raise ModelError(
             f"a URDF model needs outputs: load('{path}', actuated=[...], outputs=['tool0.x', ...]) (on the command "
             "line --output), one per actuated joint: joint names, frame components link.x|y|z or expressions in "
-            "them. servocon.from_urdf without outputs gives the MechanicalModel."
+            "them. servocon.from_urdf without outputs takes the actuated joints as outputs."
         )
     from servocon.models.urdf import from_urdf
 
@@ -232,7 +231,26 @@ def _urdf_problem(path, options: dict) -> ServoConstraintProblem:
     return problem.with_parameters(**values) if values else problem
 
 
-def load(name, **parameters: float) -> ServoConstraintProblem:
+def _parameter_values(name, parameters, keywords: dict) -> dict:
+    """The parameter values of one call of :func:`load`: the mapping ``parameters`` and the keywords that are not
+    options of load (the short form ``load("crane2d", mL=110)``)."""
+    if parameters is None:
+        parameters = {}
+    if not isinstance(parameters, Mapping) or not all(isinstance(key, str) for key in parameters):
+        raise ModelError(
+            f"load's parameters must be a mapping of parameter names to values, e.g. parameters={{'mL': 110}}; "
+            f"got {parameters!r}."
+        )
+    twice = sorted(set(parameters) & set(keywords))
+    if twice:
+        raise ModelError(
+            f"load('{name}') got {', '.join(map(repr, twice))} both in parameters={{...}} and as a keyword: "
+            "give each parameter once."
+        )
+    return {**keywords, **parameters}
+
+
+def load(name, /, parameters: Mapping[str, float] | None = None, **options) -> ServoConstraintProblem:
     """The servo-constraint problem of a built-in model or of a model file, with parameters overridden.
 
     Parameters
@@ -256,12 +274,16 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
         cart-pendulum   M=1, m=0.5, L=1, g=9.81, a=0.9 (beyond the centre of percussion 2L/3: unstable)
         ==============  ====================================================================================
 
-    **parameters : float
-        New values of the model's parameters (SI units, e.g. ``d=0.5``); structural parameters (``n`` of
-        chain, flexible-joint and serial-arm, ``endpoint`` of flexible-joint) select the model itself.  The
+    parameters : dict, optional
+        New values of the model's parameters, ``{name: value}`` (SI units, e.g. ``{"d": 0.5}``); structural
+        parameters (``n`` of chain, flexible-joint and serial-arm, ``endpoint`` of flexible-joint) select the
+        model itself.  Any parameter name can be given here, also one that is an option of ``load``.  The
         problem's ``parameters`` attribute lists every parameter with its value, ``model.units`` their units.
-        For a URDF robot these are instead the keyword arguments of :func:`servocon.models.urdf.from_urdf`:
-        ``actuated`` or ``passive``, ``outputs`` (required), ``springs``, ``dampers``, ``gravity``, ``trajectory``.
+    **options
+        For a URDF robot the keyword arguments of :func:`servocon.models.urdf.from_urdf`: ``actuated`` or
+        ``passive``, ``outputs`` (required), ``springs``, ``dampers``, ``gravity``, ``trajectory``,
+        ``configuration``.  Any other keyword is a parameter value, as in ``load("crane2d", mL=110)``; a
+        parameter named like one of these options must be given in ``parameters``.
 
     Returns
     -------
@@ -270,8 +292,9 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
     Raises
     ------
     ModelError
-        For an unknown model or parameter, or a structural value out of range; for a URDF robot without
-        outputs, and whatever :func:`servocon.models.urdf.from_urdf` refuses.
+        For an unknown model or parameter, or a structural value out of range; for options of URDF robots
+        given to another model (naming ``parameters={...}`` for a parameter of that name), a parameter given
+        twice; for a URDF robot without outputs, and whatever :func:`servocon.models.urdf.from_urdf` refuses.
 
     Examples
     --------
@@ -279,14 +302,20 @@ def load(name, **parameters: float) -> ServoConstraintProblem:
     0.5
     >>> load("chain", n=8).n_coordinates
     8
+    >>> load("two-mass", parameters={"d": 0.5}).parameters["d"]
+    0.5
     """
+    robot_options = {key: value for key, value in options.items() if key in URDF_OPTIONS}
+    keywords = {key: value for key, value in options.items() if key not in URDF_OPTIONS}
+    parameters = _parameter_values(name, parameters, keywords)
     if is_urdf_file(name):
-        return _urdf_problem(name, parameters)
-    robot_options = [key for key in URDF_OPTIONS if key in parameters]
+        return _urdf_problem(name, parameters, robot_options)
     if robot_options:
+        given = list(robot_options)
         raise ModelError(
-            f"{', '.join(robot_options)} {'applies' if len(robot_options) == 1 else 'apply'} to URDF robots only "
-            f"(a path ending in {URDF_SUFFIX}); '{name}' is not one."
+            f"{', '.join(given)} {'applies' if len(given) == 1 else 'apply'} to URDF robots only "
+            f"(a path ending in {URDF_SUFFIX}); '{name}' is not one. To set a model parameter of that name, "
+            f"pass load('{name}', parameters={{'{given[0]}': ...}})."
         )
     if is_model_file(name):
         from servocon.models.files.problem import load_model_file
