@@ -133,7 +133,7 @@ def _close(actual, expected):
 )
 def test_dynamics_and_frames_agree_with_pinocchio(robot, spatial_urdf, chain12_urdf):
     path, actuated, tool = _robots(spatial_urdf, chain12_urdf)[robot]
-    model = from_urdf(path, actuated=actuated, dampers={})
+    model = from_urdf(path, actuated=actuated, dampers={}).model
     q, v = list(model.coordinates), list(model.velocities)
     names = model.coordinate_names
     # Evaluated through servocon's translation to CasADi, as every solve does (the expressions are graphs that
@@ -274,8 +274,20 @@ def test_missing_files_unknown_frames_and_massless_inertia_are_refused(tmp_path)
 def test_from_urdf_is_a_lazy_attribute_of_servocon():
     import servocon
 
-    model = servocon.from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"])
+    model = servocon.from_urdf(ROBOTS / "acrobot.urdf", actuated=["elbow"]).model
     assert (model.coordinate_names, model.input_names) == (["shoulder", "elbow"], ["tau_elbow"])
+
+
+def test_from_urdf_returns_a_problem_whose_outputs_default_to_the_actuated_joints():
+    import servocon
+
+    problem = from_urdf(ROBOTS / "elastic_arm3.urdf", passive=["j3"], springs={"j3": (10.0, 0.0)})
+    assert isinstance(problem, servocon.ServoConstraintProblem)
+    assert isinstance(problem.model, servocon.MechanicalModel)
+    assert problem.output_names == ["y_j1", "y_j2"] and problem.model.input_names == ["tau_j1", "tau_j2"]
+    # At rest at the nominal configuration; Y = (M^-1) of the actuated joints is positive definite: orthogonal.
+    np.testing.assert_array_equal(problem.trajectory.start, problem.model.nominal_configuration[:2])
+    assert problem.analyze().realization == "orthogonal"
 
 
 def test_a_urdf_model_solves_a_rest_to_rest_motion_and_passes_verification():
@@ -340,7 +352,7 @@ def test_joint_limits_that_exclude_zero_move_the_nominal_configuration(tmp_path)
     )
     path = tmp_path / "limited.urdf"
     path.write_text(text)
-    model = from_urdf(path, passive=["j3"], springs={"j3": (10.0, 0.0)})
+    model = from_urdf(path, passive=["j3"], springs={"j3": (10.0, 0.0)}).model
     assert model.nominal_configuration == (1.0, 0.0, 0.0)  # the middle of j1's limits, zero for the others
     path.write_text(text.replace('lower="0.5" upper="1.5"', 'lower="1.5" upper="0.5"'))
     with pytest.raises(ModelError, match=r"Joint 'j1' has the limits \[1.5, 0.5\]"):

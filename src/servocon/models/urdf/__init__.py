@@ -1,8 +1,8 @@
-"""Robots described in URDF as servocon models: :func:`from_urdf`.
+"""Robots described in URDF as servocon problems: :func:`from_urdf`.
 
 The file is read by yourdfpy (:mod:`servocon.models.urdf.tree`), the kinematic tree and the energies are built
 symbolically (:mod:`servocon.models.urdf.kinematics`) and handed to
-:meth:`servocon.MechanicalModel.from_lagrangian`, so the result is an ordinary servocon model.  See
+:meth:`servocon.MechanicalModel.from_matrices`, so the result is an ordinary servocon problem.  See
 docs/urdf.md for what is supported.
 """
 
@@ -72,7 +72,7 @@ def from_urdf(
     configuration: Mapping[str, float] | None = None,
     name: str | None = None,
 ):
-    """The servocon model of the robot in the URDF file ``path``.
+    """The servo-constraint problem of the robot in the URDF file ``path``.
 
     Parameters
     ----------
@@ -91,7 +91,8 @@ def from_urdf(
         The gravity vector in the root frame, m/s^2.
     outputs : list, optional
         One output per input: joint names, frame position components (``frame("tool0").x`` or ``tool0.x``)
-        or expressions in them (allow-list parser).  Without outputs the :class:`MechanicalModel` is returned.
+        or expressions in them (allow-list parser).  Default: the actuated joints (outputs ``y_<joint>``),
+        whose constraints every robot realizes orthogonally.
     trajectory : servocon.Trajectory, optional
         The outputs' motion; default: rest at the outputs' values at the nominal configuration for 1 s.
     configuration : dict, optional
@@ -105,7 +106,16 @@ def from_urdf(
 
     Returns
     -------
-    MechanicalModel, or ServoConstraintProblem when ``outputs`` are given.
+    ServoConstraintProblem
+        The robot's problem; its :attr:`~servocon.ServoConstraintProblem.model` is the
+        :class:`~servocon.MechanicalModel` of the robot.
+
+    Raises
+    ------
+    ModelError
+        For a file that cannot be read or holds what servocon does not support (naming the element), joints
+        that are not moving joints of the file, springs, dampers, gravity or a configuration that are no finite
+        numbers, outputs that name no joint or link.
     """
     tree = read_tree(path)
     moving = tree.moving_joints
@@ -171,9 +181,7 @@ def from_urdf(
         units=units,
     )
     model = model.with_conditions(*limit_conditions(moving, by_name_q))
-    if outputs is None:
-        return model
-    return problem_of(model, outputs, by_name_q, links, trajectory)
+    return problem_of(model, driven if outputs is None else outputs, by_name_q, links, trajectory)
 
 
 def _coordinate_unit(joint) -> str:
