@@ -65,8 +65,9 @@ def test_solve_writes_table_and_figure(tmp_path):
     assert "final q: xT=5, l=1.5, theta=" in result.output
     lines = csv.read_text().splitlines()
     assert lines[0] == "t,xT,l,theta,xT_dot,l_dot,theta_dot,F,Mw,x,z"
-    assert lines[1].startswith("# units: s,") and lines[2].startswith("# provenance: ")
-    assert len(lines) == 3 + 4501  # header, units and provenance lines, 0 ... 4.5 s at 1 ms
+    sidecar = json.loads((tmp_path / "c.csv.json").read_text())
+    assert sidecar["units"]["t"] == "s" and sidecar["provenance"]["model"] == "crane2d"
+    assert len(lines) == 1 + 4501  # the header line, 0 ... 4.5 s at 1 ms
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp files left
 

@@ -119,7 +119,7 @@ def test_atomic_write_leaves_no_temp_files(tmp_path, result):
     result.to_csv(path)
     result.to_csv(path)  # replacing an existing file
     write_text_atomic(tmp_path / "notes.txt", "a\nb\n")
-    assert sorted(os.listdir(tmp_path)) == ["notes.txt", "result.csv"]
+    assert sorted(os.listdir(tmp_path)) == ["notes.txt", "result.csv", "result.csv.json"]
     assert (tmp_path / "notes.txt").read_bytes() == b"a\nb\n"
 
 

@@ -1,6 +1,7 @@
 """Result files by extension: CSV with units, MATLAB .mat, netCDF .nc and Parquet round-trip the same numbers
 (exactly), units and provenance; writes are atomic; `servocon show` summarises and plots a saved result."""
 
+import json
 import os
 import sys
 
@@ -75,16 +76,18 @@ def test_netcdf3_through_scipy_where_no_netcdf4_library_is_installed(tmp_path, r
         assert dataset.attrs["model"] == "crane2d"
 
 
-def test_csv_carries_units_and_provenance_in_comment_lines(tmp_path, result):
+def test_csv_carries_units_and_provenance_in_its_sidecar(tmp_path, result):
     pd = pytest.importorskip("pandas")
     path = tmp_path / "result.csv"
     result.save(path)
     lines = path.read_text(encoding="utf-8").splitlines()
     assert lines[0].split(",") == result.columns
-    assert lines[1] == "# units: " + ",".join(UNITS[c] for c in result.columns)
-    assert lines[2].startswith('# provenance: {"model": "crane2d"')
-    # The documented readers: pandas with comment="#", numpy skipping the header (and "#" lines by itself).
-    frame = pd.read_csv(path, comment="#")
+    assert len(lines) == 1 + len(result.t)  # the header, then numbers only
+    sidecar = json.loads((tmp_path / "result.csv.json").read_text(encoding="utf-8"))
+    assert sidecar["units"] == UNITS and sidecar["columns"] == result.columns
+    assert sidecar["provenance"]["model"] == "crane2d"
+    # The documented readers: pandas without options, numpy skipping the header.
+    frame = pd.read_csv(path)
     assert list(frame.columns) == result.columns
     assert_array_equal(frame.to_numpy(), result.as_array())
     assert result.to_dataframe().attrs["units"] == UNITS

@@ -293,7 +293,8 @@ def show(
     ] = None,
 ) -> None:
     """Print the summary of a saved result: columns with units and ranges, time span, provenance."""
-    from servocon.files.tables import describe, read_table
+    from servocon.files.summary import describe
+    from servocon.files.tables import read_table
 
     if plot is not None:
         check_outputs(None, plot)

@@ -37,7 +37,16 @@ import numpy as np
 
 from servocon.files.output_paths import check_column_names, check_output_path
 
-__all__ = ["check_output_path", "save_figure_atomic", "scratch_directory", "write_csv", "write_text_atomic"]
+__all__ = [
+    "atomic_files",
+    "check_output_path",
+    "save_figure_atomic",
+    "scratch_directory",
+    "write_csv",
+    "write_text_atomic",
+]
+
+SCRATCH_PREFIX = ".servocon-scratch-"
 
 # The signals that end a run from outside and must not leave a temporary file behind.  SIGKILL cannot be caught.
 CLEANUP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
@@ -180,7 +189,7 @@ def scratch_directory(parent: str | os.PathLike[str]) -> Iterator[Path]:
     with _signals_blocked():
         _install_signal_handlers()
         try:
-            scratch = Path(tempfile.mkdtemp(dir=parent, prefix=".servocon-scratch-"))
+            scratch = Path(tempfile.mkdtemp(dir=parent, prefix=SCRATCH_PREFIX))
         except BaseException:
             _restore_signal_handlers()
             raise
@@ -193,6 +202,35 @@ def scratch_directory(parent: str | os.PathLike[str]) -> Iterator[Path]:
         with _registry_lock:
             _live_temporaries.discard(scratch)
         _restore_signal_handlers()
+
+
+@contextmanager
+def atomic_files(*paths: str | os.PathLike[str]) -> Iterator[list[Path]]:
+    """Temporary paths, one per target in ``paths`` (all in one directory), whose files replace the targets
+    when the block completes: only once every file is written, each is moved onto its target in turn.
+
+    The temporary files live in a :func:`scratch_directory` beside the targets, so an exception, SIGTERM or
+    SIGINT inside the block changes no target.  An OSError names the user's target, not the temporary file.
+    """
+    targets = [Path(p) for p in paths]
+    parent = targets[0].parent
+    by_temporary: dict[str, Path] = {}
+    try:
+        with scratch_directory(parent) as scratch:
+            temporaries = [scratch / target.name for target in targets]
+            by_temporary = {str(t): target for t, target in zip(temporaries, targets, strict=True)}
+            yield temporaries
+            for temporary, target in zip(temporaries, targets, strict=True):
+                os.chmod(temporary, _new_file_mode(target))
+                os.replace(temporary, target)
+    except OSError as exc:
+        name = str(exc.filename)
+        if exc.filename is None or not name.startswith(str(parent / SCRATCH_PREFIX)):
+            raise
+        renamed = _naming_target(exc, by_temporary.get(name, targets[0]))
+        if renamed is None:
+            raise
+        raise renamed from exc
 
 
 def _create_temporary(target: Path, mode: str, **open_kwargs: Any) -> IO[Any]:
@@ -219,8 +257,9 @@ def write_csv(
 ) -> None:
     """Write ``array`` to ``path`` as CSV: a header line of ``columns``, then one row per line.
 
-    ``comments`` are written after the header as lines ``# <comment>`` (units, provenance): numpy's
-    ``loadtxt`` skips them by itself, pandas with ``read_csv(path, comment="#")``.
+    ``comments`` are written after the header as lines ``# <comment>``: numpy's ``loadtxt`` skips them by
+    itself, pandas only with ``read_csv(path, comment="#")``.  servocon's own tables have none: their units
+    and provenance go to a sidecar file (:mod:`servocon.files.tables`).
 
     Values are written with 17 significant digits, so reading the file back
     (e.g. ``np.loadtxt(path, delimiter=",", skiprows=1)``) gives exactly the

@@ -3,9 +3,12 @@
 Every format holds the same table (the columns of :attr:`servocon.results.result.Result.columns`, one row per time
 point, every float exactly), the unit of each column and the provenance of the result:
 
-- ``.csv``: the header line, then ``# units: s,m,...`` (one unit per column) and ``# provenance: {json}``
-  comment lines, then the rows.  Read it with ``pandas.read_csv(path, comment="#")`` or
-  ``numpy.loadtxt(path, delimiter=",", skiprows=1)`` (numpy skips ``#`` lines itself).
+- ``.csv``: plain CSV, one header line of the column names, then one line of numbers per row, as
+  ``pandas.read_csv(path)``, ``numpy.genfromtxt(path, delimiter=",", names=True)``, spreadsheets and MATLAB's
+  ``readtable`` read it without options.  The units and the provenance go to the sidecar ``NAME.csv.json``
+  beside it (:func:`sidecar_path`): ``{"columns": [...], "units": {column: unit}, "provenance": {...}}``.
+  Both files are written in full before either replaces its predecessor.  Tables of older servocon versions,
+  with ``# units:`` and ``# provenance:`` comment lines after the header, are still read.
 - ``.mat`` (:func:`scipy.io.savemat`, MATLAB 5 format): one column vector per column name, a struct
   ``units`` (column -> unit text) and a struct ``provenance`` of strings and numbers.
 - ``.nc`` (xarray; the ``servocon[files]`` extra): one variable per column along the dimension ``t``, each
@@ -20,7 +23,6 @@ All files are written atomically (:mod:`servocon.files.atomic`).  :func:`read_ta
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 from collections.abc import Mapping, Sequence
@@ -31,13 +33,28 @@ from typing import Any
 import numpy as np
 
 from servocon.exceptions import OptionError
-from servocon.files.atomic import _atomic_file, _new_file_mode, scratch_directory, write_csv
+from servocon.files.atomic import (
+    _atomic_file,
+    _new_file_mode,
+    atomic_files,
+    scratch_directory,
+    write_csv,
+    write_text_atomic,
+)
 
-__all__ = ["FORMATS", "SavedTable", "check_format_available", "flat_provenance", "read_table", "write_table"]
+__all__ = [
+    "FORMATS",
+    "SavedTable",
+    "check_format_available",
+    "flat_provenance",
+    "read_table",
+    "sidecar_path",
+    "write_table",
+]
 
 #: Extension -> what the file is.
 FORMATS = {
-    ".csv": "CSV text, units and provenance in '#' comment lines",
+    ".csv": "CSV text, units and provenance in the sidecar NAME.csv.json",
     ".mat": "MATLAB 5 (scipy.io.savemat)",
     ".nc": "netCDF (xarray)",
     ".parquet": "Parquet (pyarrow)",
@@ -219,16 +236,42 @@ def _matlab_struct(value: Any) -> Any:
 
 
 # -- CSV ----------------------------------------------------------------------------------------------------
+def sidecar_path(path) -> Path:
+    """The sidecar of the CSV table ``path``, which holds its units and provenance: ``NAME.csv.json``."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.json")
+
+
 def _write_csv(path, columns, values, units, provenance) -> None:
-    comments = [f"units: {','.join(units[c] for c in columns)}", f"provenance: {json.dumps(provenance)}"]
-    write_csv(path, columns, values, comments=comments)
+    sidecar = {"columns": columns, "units": units, "provenance": provenance}
+    with atomic_files(path, sidecar_path(path)) as (table, description):
+        write_csv(table, columns, values)
+        write_text_atomic(description, json.dumps(sidecar, indent=2) + "\n")
 
 
 def _read_csv(path: Path) -> SavedTable:
+    with open(path, encoding="utf-8") as fh:
+        columns = fh.readline().strip().split(",")
+    values = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)  # skips the comment lines of older tables
+    sidecar = sidecar_path(path)
+    if sidecar.is_file():
+        try:
+            description = json.loads(sidecar.read_text(encoding="utf-8"))
+        except ValueError as exc:
+            raise OptionError(f"{sidecar} (the units and provenance of {path}) is not valid JSON: {exc}.") from exc
+        units, provenance = description.get("units", {}), description.get("provenance", {})
+    else:
+        units, provenance = _comment_lines(path, columns)
+    return SavedTable(path, columns, values, dict(units), dict(provenance))
+
+
+def _comment_lines(path: Path, columns: list[str]) -> tuple[dict[str, str], dict[str, Any]]:
+    """Units and provenance of a table of older servocon versions: ``# units:`` and ``# provenance:`` lines
+    after the header (none in a plain CSV without sidecar)."""
     units: dict[str, str] = {}
     provenance: dict[str, Any] = {}
     with open(path, encoding="utf-8") as fh:
-        columns = fh.readline().strip().split(",")
+        fh.readline()
         for line in fh:
             if not line.startswith("#"):
                 break
@@ -237,8 +280,7 @@ def _read_csv(path: Path) -> SavedTable:
                 units = dict(zip(columns, text.split(","), strict=False))
             elif key == "provenance":
                 provenance = json.loads(text)
-    values = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    return SavedTable(path, columns, values, units, provenance)
+    return units, provenance
 
 
 # -- MATLAB -------------------------------------------------------------------------------------------------
@@ -331,30 +373,3 @@ def _read_parquet(path: Path) -> SavedTable:
     columns = [str(c) for c in table.column_names]
     values = np.column_stack([table.column(c).to_numpy() for c in columns]).astype(float)
     return SavedTable(path, columns, values, dict(meta.get("units", {})), dict(meta.get("provenance", {})))
-
-
-def describe(saved: SavedTable) -> str:
-    """The summary ``servocon show`` prints: file, format, time span, columns with units, provenance."""
-    t = saved.column("t") if "t" in saved.columns else None
-    lines = [f"{saved.path}: {FORMATS[saved.path.suffix.lower()]}, {len(saved.values)} rows"]
-    if t is not None and len(t):
-        lines.append(f"time span: {t[0]:.6g} s to {t[-1]:.6g} s")
-    width = max(len(c) for c in saved.columns)
-    units = {name: f"[{saved.units.get(name, '') or '-'}]" for name in saved.columns}
-    unit_width = max(len(u) for u in units.values())
-    lines.append("columns:")
-    for j, name in enumerate(saved.columns):
-        column = saved.values[:, j]
-        span = f"{np.min(column):.6g} .. {np.max(column):.6g}" if len(column) else "empty"
-        lines.append(f"  {name:<{width}}  {units[name]:<{unit_width}}  {span}")
-    flat = flat_provenance(saved.provenance)
-    if flat:
-        lines.append("provenance:")
-        lines.extend(f"  {key}: {_shown(value)}" for key, value in flat.items())
-    return "\n".join(lines)
-
-
-def _shown(value: Any) -> str:
-    if isinstance(value, float) and math.isfinite(value):
-        return f"{value:.6g}"
-    return str(value)

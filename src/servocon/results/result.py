@@ -70,7 +70,7 @@ class Result:
 
     def to_csv(self, path) -> None:
         """Write the table to ``path`` as CSV whatever its extension, atomically (a partial file never appears);
-        units and provenance go into ``#`` comment lines after the header (see :meth:`save`)."""
+        units and provenance go to the sidecar ``path + ".json"`` (see :meth:`save`)."""
         from servocon.files.tables import write_table
 
         write_table(path, self.columns, self.as_array(), self.units, self.provenance, suffix=".csv")
@@ -81,8 +81,8 @@ class Result:
         Parameters
         ----------
         path : str or os.PathLike
-            ``.csv`` (units and provenance in ``#`` comment lines after the header: read it with
-            ``pandas.read_csv(path, comment="#")``), ``.mat`` (MATLAB: one column vector per column, structs
+            ``.csv`` (plain CSV, read by ``pandas.read_csv(path)``; units and provenance in the sidecar
+            ``NAME.csv.json``), ``.mat`` (MATLAB: one column vector per column, structs
             ``units`` and ``provenance``), ``.nc`` (netCDF by xarray, dimension ``t``, units and provenance as
             attributes) or ``.parquet``.  ``.nc`` and ``.parquet`` need the ``servocon[files]`` extra.
 

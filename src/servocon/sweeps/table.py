@@ -3,7 +3,8 @@
 The partial file (``.parquet`` or ``.csv``) is rewritten atomically (a temporary beside it, then
 ``os.replace``, :mod:`servocon.files.atomic`) as chunks finish, so whatever stops the sweep leaves a valid table of the
 points done.  A sweep given the same file again reads it, checks that its points are points of this sweep,
-and computes only the others.
+and computes only the others.  A ``.csv`` table is plain, as servocon's result tables are (docs/files.md): one
+header line of the column names, then one line per point, which ``pandas.read_csv(path)`` reads without options.
 """
 
 from __future__ import annotations
