@@ -1,7 +1,7 @@
 """``servocon reproduce``: the report's numbers against the paper's, the files it writes, and the HTML page as
 headless Chromium renders it.
 
-The paper's numbers are typed in here from the paper (Blajer, Seifried & Kołodziejczyk 2015) and NOTES.md,
+The paper's numbers are typed in here from the paper (Blajer, Seifried & Kołodziejczyk 2015) and docs/paper-notes.md,
 not taken from servocon.reproduce.paper, and are compared with the numbers *printed in the report*.
 """
 
@@ -22,7 +22,7 @@ from servocon.cli.app import app
 from servocon.exceptions import ServoconError
 from servocon.reproduce import browser, figures
 
-# Eq. (29): 10^3 Y at l = 3 m, theta = -10, 0, 10 deg, with F counted towards -x (NOTES.md: the printed signs
+# Eq. (29): 10^3 Y at l = 3 m, theta = -10, 0, 10 deg, with F counted towards -x (docs/paper-notes.md: the printed signs
 # depend on the senses of F and Mw, which the paper does not state; tests/test_analysis.py shows which).
 EQ_29 = {
     -10: [[-0.26681, 15.36501], [1.51316, -87.13928]],

@@ -44,7 +44,7 @@ def test_the_derived_numerator_is_the_papers_for_identical_homogeneous_links():
     numerator, (th1, th2, l1, m1, m2, s1, s2, J1, J2, kappa) = arm_numerator()
     m, l = sp.symbols("m l", positive=True)
     homogeneous = numerator.subs({l1: l, m2: m, s2: l / 2, J2: m * l**2 / 12})
-    paper = m * l**2 * (2 * (1 - kappa) - 3 * kappa * sp.cos(th2 - th1)) / 6  # NOTES.md on eqs. (24)-(25)
+    paper = m * l**2 * (2 * (1 - kappa) - 3 * kappa * sp.cos(th2 - th1)) / 6  # docs/paper-notes.md on eqs. (24)-(25)
     assert sp.simplify(sp.expand_trig(homogeneous - paper)) == 0
 
 

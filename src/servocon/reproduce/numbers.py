@@ -59,7 +59,7 @@ def eq_29() -> list[Comparison]:
     """10^3 Y of the crane at l = 3 m, theta = -10, 0, 10 deg.
 
     servocon counts F towards +x; the printed F column corresponds to F counted towards -x (the paper does not
-    state its senses; NOTES.md), so that column's sign is flipped before comparing.
+    state its senses; docs/paper-notes.md), so that column's sign is flipped before comparing.
     """
     crane = servocon.load("crane2d")
     flip_F = np.diag([-1.0, 1.0])

@@ -30,7 +30,7 @@ ARM_LIMIT_TOLERANCE_DEG = 0.5
 CRANE_TAU = 3.0
 CRANE_FINAL_Q = (5.0, 1.5, 0.0)
 CRANE_FINAL_V = (0.0, 0.0, 0.0)
-#: u_f = [0 N, m_L g] as printed; for a winch torque the static value is m_L g r_W (NOTES.md), 98.1 N m.
+#: u_f = [0 N, m_L g] as printed; for a winch torque the static value is m_L g r_W (docs/paper-notes.md), 98.1 N m.
 CRANE_FINAL_U = (0.0, 100.0 * 9.81 * 0.1)
 CRANE_FINAL_U_PRINTED = "[0 N, m_L g], a force: the winch torque holding the load is m_L g r_W"
 

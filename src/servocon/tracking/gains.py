@@ -5,7 +5,7 @@
 of the stabilised output (8) (``r = 2``: ``a_1 = alpha``, ``a_0 = beta``) and of the higher-order law (33).
 The gains are the coefficients of ``prod (s - p_i)``; a user asks for poles or a bandwidth, never for raw
 numbers only, and the error dynamics is checked to be asymptotically stable (every pole in the open left half
-plane, eq. (33) with the sign of NOTES.md).
+plane, eq. (33) with the sign of docs/paper-notes.md).
 """
 
 from __future__ import annotations
