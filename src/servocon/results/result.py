@@ -86,6 +86,8 @@ class Result:
             ``units`` and ``provenance``), ``.nc`` (netCDF by xarray, dimension ``t``, units and provenance as
             attributes) or ``.parquet``.  ``.nc`` and ``.parquet`` need the ``servocon[files]`` extra.
 
+        Notes
+        -----
         The file is replaced atomically; see :mod:`servocon.files.tables`.
         """
         from servocon.files.tables import write_table

@@ -99,6 +99,8 @@ def from_urdf(
         consistent states (choose one away from singular configurations of the outputs, such as a stretched
         arm); other joints are at 0, or in the middle of their limits where 0 is not strictly inside them.
 
+    Notes
+    -----
     The URDF's joint limits become conditions of the model (:class:`servocon.model.conditions.Condition`): a computed
     motion that leaves them raises :class:`servocon.exceptions.PhysicalValidityError` naming the joint, the
     limit and the first time; a prescribed motion of an output joint beyond them is refused before the solve.
