@@ -107,10 +107,26 @@ class Plan(ABC):
 
     # -- running ---------------------------------------------------------------------------------------
     def run(self, parameters=None, trajectory=None, initial_state=None, verify=None, progress=None) -> Result:
-        """Solve for the given data: ``parameters`` (a dict of some parameter values; the rest as prepared),
-        ``trajectory`` (another :class:`~servocon.model.trajectory.Trajectory` of the same outputs) and
-        ``initial_state`` (``(q0, v0)``, non-flat problems; default: rest).  ``verify``: check the result
-        independently (default: as prepared)."""
+        """Solve for the given data, compiling nothing.
+
+        Parameters
+        ----------
+        parameters : dict, optional
+            Some parameter values; the rest as prepared.
+        trajectory : Trajectory, optional
+            Another prescribed motion of the same outputs.
+        initial_state : tuple, optional
+            ``(q0, v0)`` for non-flat problems; default: the consistent start from rest.
+        verify : bool, optional
+            Check the result independently; default: as prepared.
+        progress : bool, optional
+            Show a progress bar; default: on a terminal for long runs.
+
+        Returns
+        -------
+        Result
+            The states, velocities and inputs with their residuals and provenance.
+        """
         return self.run_on(self.data_problem(parameters, trajectory), initial_state, verify, progress)
 
     def run_on(self, problem, initial_state=None, verify=None, progress=None) -> Result:
@@ -129,9 +145,25 @@ class Plan(ABC):
         return verified(problem, result, verify, terms)
 
     def run_many(self, parameter_sets=None, trajectories=None, summary: bool = True, verify=None) -> list:
-        """Many runs of this plan: ``parameter_sets`` (dicts) and/or ``trajectories`` (lists of equal length,
-        or one of them None).  With ``summary`` (default) each run gives a :class:`RunSummary` and a failed
-        run is a summary with its error; otherwise the Results (a failure raises)."""
+        """Many runs of this plan, batched where their data allow.
+
+        Parameters
+        ----------
+        parameter_sets : list of dict, optional
+            Parameter values of each run.
+        trajectories : list of Trajectory, optional
+            The prescribed motion of each run; of the length of ``parameter_sets`` where both are given.
+        summary : bool
+            Return a :class:`RunSummary` per run (a failed run is a summary with its error) rather than the
+            Results (where a failure raises).
+        verify : bool, optional
+            Check each result independently; default: as prepared.
+
+        Returns
+        -------
+        list
+            One :class:`RunSummary` or :class:`Result` per run, in order.
+        """
         sets, maneuvers = pair_runs(parameter_sets, trajectories)
         out = []
         for parameters, trajectory in zip(sets, maneuvers, strict=True):
