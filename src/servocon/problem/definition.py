@@ -153,40 +153,11 @@ class ServoConstraintProblem:
         return ServoConstraintProblem(**arguments)
 
     def with_parameters(self, **overrides: float) -> ServoConstraintProblem:
-        """The same problem with some parameter values changed (no recompilation).
-
-        Parameters
-        ----------
-        **overrides : float
-            New values of some of the model's parameters, by name (SI units).
-
-        Returns
-        -------
-        ServoConstraintProblem
-            A new problem sharing the compiled functions; this one is unchanged.
-
-        Raises
-        ------
-        ModelError
-            An unknown parameter name, or a value outside the parameter's bounds.
-        """
+        """The same problem with some parameter values changed (no recompilation)."""
         return self._replace(parameters={**self.parameters, **overrides})
 
     def with_trajectory(self, trajectory: Trajectory, default_t_end: float | None = None) -> ServoConstraintProblem:
-        """The same problem with another prescribed motion.
-
-        Parameters
-        ----------
-        trajectory : Trajectory
-            The new prescribed motion ``y~(t)`` of the same outputs.
-        default_t_end : float, optional
-            The end of a solve without ``t_end``; default: half the maneuver's duration after its end.
-
-        Returns
-        -------
-        ServoConstraintProblem
-            A new problem sharing the compiled functions; this one is unchanged.
-        """
+        """The same problem with another prescribed motion."""
         return self._replace(trajectory=trajectory, default_t_end=default_t_end)
 
     def _with_data(self, parameters=None, trajectory=None) -> ServoConstraintProblem:
@@ -296,18 +267,7 @@ class ServoConstraintProblem:
         return self._outputs(q, v)[2]
 
     def decoupling_matrix(self, q) -> np.ndarray:
-        """``Y(q) = H M^-1 B`` (eq. 9), m x m, as a numpy array.
-
-        Parameters
-        ----------
-        q : array_like
-            A configuration, one value per coordinate.
-
-        Returns
-        -------
-        numpy.ndarray
-            The decoupling matrix at ``q``, outputs by inputs.
-        """
+        """``Y(q) = H M^-1 B`` (eq. 9), m x m, as a numpy array."""
         q = self._q(q)
         M, _, _, B = self._dynamics(q)
         H = self.output_jacobian(q)
@@ -361,19 +321,7 @@ class ServoConstraintProblem:
 
     # -- analysis and solution ---------------------------------------------------
     def analyze(self, **options):
-        """Realization, index, flatness and internal dynamics of this problem.
-
-        Parameters
-        ----------
-        **options
-            Options of :func:`servocon.analysis.structure.analyze` (unknown keywords raise ``OptionError``).
-
-        Returns
-        -------
-        Analysis
-            The realization, ``p``, the index, flatness, the internal dynamics and the certainty of each
-            rank decision.
-        """
+        """Realization, index, flatness and internal dynamics: see :func:`servocon.analysis.structure.analyze`."""
         from servocon.analysis.structure import analyze
 
         check_keywords("analyze", options, analyze)
