@@ -300,7 +300,7 @@ def test_numeric_chain_verdicts_are_certain_and_right(n):
     assert (a.flat, a.flatness_order, a.index) == (True, 2 * n, 2 * n + 1)
 
 
-@pytest.mark.slow  # 7 s of CPU; test_uncertain_levels_without_an_index_are_not_called_unrealizable is the CI case
+@pytest.mark.slow  # test_uncertain_levels_without_an_index_are_not_called_unrealizable is the CI case
 def test_numeric_verdict_too_close_to_call_is_refused():
     """8 masses, derivative-array test only: right (flat, r = 16), but a kept singular value lies within 6x of what
     the point's residual could produce, so the verdict is not certain and solve() would refuse it."""

@@ -451,7 +451,7 @@ def test_flat_feedback_on_the_flat_urdf_chain_removes_an_offset_that_feedforward
 # -- the spatial test robot: the messy rationals of rpy origins and an unaligned axis -----------------------------
 
 
-# rpy origins, an unaligned axis and a prismatic joint through solve, verification and the exported C (6 s).
+# rpy origins, an unaligned axis and a prismatic joint through solve, verification and the exported C.
 @compiler
 def test_the_spatial_test_robot_solves_verifies_and_exports(tmp_path):
     from test_urdf import SPATIAL  # the robot of the Pinocchio cross-check (skips without Pinocchio)

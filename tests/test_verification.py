@@ -194,9 +194,9 @@ SHAPES = [(2, 1), (3, 1), (3, 2), (4, 1), (4, 2)]
 # Projection and coordinates are compared only while DAE (15)/(18) stays below the index at which rounding
 # dominates (solve.HIGH_INDEX = 5, i.e. DAE (11) of index <= 6).
 LOW_INDEX = 6
-# ~0.2-0.3 s per example (500 in 116 s; hypothesis also draws rejected ones).  Derandomized, so that CI runs
-# the examples that were measured, the same ones every time: the first 150 in the suite, all 500 as a slow
-# study (`pytest -m slow`), which keeps the suite well under its 10 minutes on 2 cores.
+# Each example is a whole solve and its verification.  Derandomized, so that CI runs the examples that were
+# measured, the same ones every time: the first 150 in the suite, all 500 as a slow study (`pytest -m slow`),
+# which keeps the suite well under its 10 minutes on 2 cores.
 PROPERTY_EXAMPLES = 500
 SUITE_EXAMPLES = 150
 

@@ -146,8 +146,8 @@ def _zero_polynomial(M, D, K, B, C) -> sp.Poly:
     R[:f, :f] = M * s**2 + D * s + K
     R[:f, f:] = -B
     R[f:, :f] = C
-    # Rows scaled to integer coefficients: fraction-free elimination over ZZ[s] is ~3x faster than over QQ[s]
-    # (the damped 20-mass chain: 2.5 s against 7 s).
+    # Rows scaled to integer coefficients: fraction-free elimination over ZZ[s] is about 3x faster than over
+    # QQ[s] (the damped 20-mass chain).
     rows = DomainMatrix.from_Matrix(R).convert_to(sp.QQ[s]).to_list()
     scales = [math.lcm(1, *(c.denominator for e in row for c in e.coeffs())) for row in rows]
     integer = DomainMatrix(

@@ -81,8 +81,8 @@ RANDOM_RANK_SAMPLES = 8
 # Where inside the maneuver the derivative-array test is made (fraction of tau).
 TEST_POINT_FRACTION = 0.4
 # Largest f, and largest size (sympy count_ops of H adj(M) B), for which
-# rank(Y) is also computed symbolically: the crane (122 operations) takes 0.3 s,
-# a 3-link arm (170) 3.5 s, a 4-link arm more than 20 minutes.
+# rank(Y) is also computed symbolically: sympy's rank grows steeply with the size (the crane has 122
+# operations, a 3-link arm 170; a 4-link arm does not finish in useful time).
 SYMBOLIC_RANK_MAX_DOF = 4
 SYMBOLIC_RANK_MAX_OPS = 150
 # Before H adj(M) B is formed: M written out as a tree (a robot's kinematics shares sub-expressions that
@@ -225,7 +225,7 @@ def _numerator_rank(H, M, B, parameters) -> int | None:
     would take too long."""
     numerator = H * M.adjugate() * B
     if sp.count_ops(numerator) > SYMBOLIC_RANK_MAX_OPS:
-        return None  # sympy's simplification-based rank takes minutes on larger trig matrices
+        return None  # sympy's simplification-based rank does not finish on larger trig matrices
     values = {s: sp.nsimplify(v) for s, v in parameters.items()}
     numerator = numerator.subs(values).applyfunc(sp.simplify)
     return int(numerator.rank(simplify=True))

@@ -39,9 +39,8 @@ last row of ``B`` is zero: no torque acts on the passive last link directly.
 Construction.  The matrices are built directly with
 :meth:`MechanicalModel.from_matrices`, NOT from the Lagrangian:
 ``from_lagrangian`` runs ``sp.simplify`` on every entry of ``M``, ``k``, ``g``
-and ``B``, whose cost grows like ``n^4`` for this chain (measured: 3 s at
-``n = 4``, 45 s at ``n = 8``, 99 s at ``n = 10``, 6 min at ``n = 14``;
-extrapolated ~25 min at ``n = 20`` and ~6 h at ``n = 40``).  The closed form
+and ``B``, whose cost grows like ``n^4`` for this chain (out of reach from
+about ``n = 10``).  The closed form
 above is exact for a planar chain of rods and keeps the model small: ``n^2``
 entries of ``M``, ``n (n - 1)`` terms of ``k``, each one product, with the
 ``n (n - 1)/2`` cosines and sines built once (no expand or simplify of large
@@ -102,14 +101,11 @@ array, started with zero higher derivatives) needs more and more iterations as
 ``n`` grows (4 at ``n = 20``, 16 at ``n = 30``) and does not converge at
 ``n = 40``; the rigid 90 deg turn analyses for every ``n = 2 ... 40``.
 
-Cost (measured on a loaded 2-core machine): ``build_model`` 0.02 s (n = 10),
-0.1 s (20), 0.3-0.8 s (40); the whole ``build`` with the CasADi compile
-0.65-1.8 s at n = 40.  ``analyze()`` dominates: 0.35 s (n = 10), 1.6 s (20),
-16 s (40) with single-threaded BLAS (several times more when BLAS threads
-oversubscribe the cores).  For ``n = 3, 4`` the analysis also computes
-``rank(Y)`` symbolically (``SYMBOLIC_RANK_MAX_DOF = 4``): ~3.5 s for n = 3, and for n = 4 it
-did not finish within 20 min (sympy's ``rank(simplify=True)`` of a 3 x 3
-trigonometric matrix).
+Cost: ``analyze()`` dominates the build and the compile, and grows with ``n``
+(benchmarks/scaling.py measures both).  For ``n = 3, 4`` the analysis also
+computes ``rank(Y)`` symbolically (``SYMBOLIC_RANK_MAX_DOF = 4``); beyond
+``n = 3`` sympy's ``rank(simplify=True)`` of the trigonometric matrix does not
+finish in useful time.
 """
 
 from __future__ import annotations

@@ -66,9 +66,9 @@ __all__ = [
     "step_scales",
 ]
 
-# Steps per compiled call: large enough that the call overhead vanishes
-# (~1 us per call against ~0.3-2 us per step), small enough that the last,
-# partly used block wastes little.
+# Steps per compiled call: large enough that the overhead of one call, about
+# the cost of one step, vanishes, small enough that the last, partly used
+# block wastes little.
 BLOCK = 1024
 # Steps unrolled per chunk: the carried inverse Jacobian (n^2 numbers) is
 # stored once per chunk, not once per step.

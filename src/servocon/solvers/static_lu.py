@@ -14,9 +14,9 @@ from scipy.linalg import lu_factor
 
 # The unrolled LU is used while a factorization, an inverse and two solves take at most this many
 # multiply-adds (StaticLU.count); beyond, building the straight-line code (in Python, at every solve: it
-# is part of the cache key) and compiling it cost more than it saves (serial-arm n = 10: 27,000, 0.7 s).
-# Measured on the crane (n = 11, 52 nonzeros, 1,100): a fresh Newton step took 0.36 us against 1.03 us
-# with the sparse QR, which refactorizes at every iteration.
+# is part of the cache key) and compiling it cost more than it saves (serial-arm n = 10: 27,000).  Below it
+# (the crane: n = 11, 52 nonzeros, 1,100) a fresh Newton step is several times faster than with the sparse
+# QR, which refactorizes at every iteration (benchmarks/results.md).
 LU_MAX_OPERATIONS = 5_000
 
 _FACTORIZATIONS: dict[tuple, StaticLU | None] = {}
@@ -126,8 +126,8 @@ class StaticLU:
     @classmethod
     def maybe(cls, sparsity: ca.Sparsity, pivots) -> StaticLU | None:
         """The LU, or None where it does not pay (too many operations: see LU_MAX_OPERATIONS) or this
-        row order has a structurally zero pivot.  Built once per pattern and row order (building the
-        crane's took 36 ms, most of a warm solve's setup)."""
+        row order has a structurally zero pivot.  Built once per pattern and row order: building it is most
+        of a warm solve's setup."""
         if pivots is None:
             return None
         key = (sparsity.size1(), tuple(sparsity.colind()), tuple(sparsity.row()), tuple(pivots))

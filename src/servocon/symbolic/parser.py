@@ -16,7 +16,7 @@ import sympy as sp
 
 from servocon.exceptions import ModelError
 
-# A page of formulas: far above the longest entry of any model, small enough to be read in milliseconds.
+# A page of formulas: far above the longest entry of any model, small enough that reading it is instant.
 MAX_TEXT_LENGTH = 10_000
 # Nesting of parentheses, signs and powers; keeps the parser's recursion far below Python's stack limit.
 MAX_DEPTH = 100
