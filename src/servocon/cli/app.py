@@ -25,6 +25,7 @@ from servocon.cli.common import (
 from servocon.cli.errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, reporting_errors
 from servocon.cli.sweep import sweep_command
 from servocon.cli.track import track_command
+from servocon.routes.options import SolveOptions
 
 
 class _PlainHelpGroup(TyperGroup):
@@ -167,7 +168,7 @@ def solve(
             "euler (flat takes none).",
         ),
     ] = None,
-    dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = 1e-3,
+    dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = SolveOptions.dt,
     t_end: Annotated[
         float | None,
         typer.Option(metavar="SECONDS", help="End time [s]; default: the model's, after the maneuver."),
@@ -237,7 +238,7 @@ def export_c(
     formulation: Annotated[
         str, typer.Option(metavar="NAME", help="projection (scheme 19) | coordinates (scheme 20).")
     ] = "projection",
-    dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = 1e-3,
+    dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = SolveOptions.dt,
     t_end: Annotated[float | None, typer.Option(metavar="SECONDS", help="End time of the harness's run [s].")] = None,
     robot: RobotOptions = None,
 ) -> None:

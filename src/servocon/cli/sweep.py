@@ -7,6 +7,7 @@ from typing import Annotated
 import typer
 
 from servocon.cli.common import ModelArgument, ProgressOption, RobotOptions, SetOption, robot_options
+from servocon.routes.options import SolveOptions
 
 GRID_HELP = (
     "A swept name and its values, NAME=START:STOP:COUNT (COUNT evenly spaced values; with --samples the range "
@@ -57,7 +58,7 @@ def sweep_command(
     scheduler: Annotated[
         str | None, typer.Option(help="Run on this Dask scheduler (tcp://HOST:PORT) instead; servocon[dask].")
     ] = None,
-    dt: Annotated[float, typer.Option(help="Time step of every solve, s.")] = 1e-3,
+    dt: Annotated[float, typer.Option(help="Time step of every solve, s.")] = SolveOptions.dt,
     t_end: Annotated[
         float | None, typer.Option(help="End of every run, s; default: the model's (the longest when tau is swept).")
     ] = None,

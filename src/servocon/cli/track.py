@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from servocon.cli.common import ModelArgument, ProgressOption, RobotOptions, SetOption, robot_options
+from servocon.routes.options import SolveOptions
 
 ControllerOption = Annotated[
     list[str] | None,
@@ -86,7 +87,7 @@ def track_command(
         typer.Option("--step", metavar="INPUT=VALUE[@T]", help="A step disturbance on an input from T [s] on."),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
-    dt: Annotated[float, typer.Option(help="Step of the feedforward solve [s].")] = 1e-3,
+    dt: Annotated[float, typer.Option(help="Step of the feedforward solve [s].")] = SolveOptions.dt,
     t_end: Annotated[float | None, typer.Option(help="End of the run [s]; default: the model's.")] = None,
     out: Annotated[
         str | None, typer.Option("--out", help="Write the closed-loop run here (.csv, .mat, .nc, .parquet).")

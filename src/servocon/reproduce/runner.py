@@ -5,7 +5,6 @@ from __future__ import annotations
 import datetime
 import os
 import platform
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -13,6 +12,7 @@ from pathlib import Path
 from servocon.files.atomic import check_output_path, save_figure_atomic, write_text_atomic
 from servocon.reproduce import cases, figures, numbers, report
 from servocon.reproduce.paper import PAPER_DT
+from servocon.results.progress import progress_bar
 from servocon.version import __version__
 
 DEFAULT_OUT = "servocon-reproduce"
@@ -66,14 +66,8 @@ class Reproduction:
 
 
 def _progress(enabled: bool | None, total: int):
-    """A tqdm bar over the steps of the reproduction (None when off; default: when stderr is a terminal)."""
-    if enabled is None:
-        enabled = sys.stderr.isatty()
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc="servocon reproduce", unit="step")
+    """The bar over the steps of the reproduction, or None (:func:`servocon.results.progress.progress_bar`)."""
+    return progress_bar(enabled, total, desc="servocon reproduce", unit="step")
 
 
 def _step(bar, description: str) -> None:

@@ -18,6 +18,7 @@ import sys
 import time
 import warnings
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,24 +29,7 @@ from servocon.model.conditions import check_prescribed_conditions
 from servocon.model.units import column_units
 from servocon.results.result import Result
 from servocon.routes import smoothness
-from servocon.routes.options import time_grid
-
-
-@dataclass(frozen=True)
-class SolveOptions:
-    """The options of a solve that a plan is built for (see :func:`servocon.routes.choose.solve`)."""
-
-    formulation: str
-    method: str | None
-    dt: float
-    t_end: float | None
-    partition: tuple[str, ...] | None
-    adaptive: bool
-    rtol: float
-    atol: float
-    newton: object
-    compiled: bool | str | None
-    verify: bool
+from servocon.routes.options import SolveOptions, time_grid
 
 
 @dataclass
@@ -83,7 +67,10 @@ class Plan(ABC):
         # dynamics (the chain: index 9 undamped, 6 with dampers), so runs with another pattern are prepared anew.
         self.pattern = zero_pattern(problem)
         self.parameter_names = [s.name for s in problem.model.parameters]
-        self.replan = None  # set by servocon.routes.choose: prepares the same options for another structure
+        # The options as asked ("auto" chooses again), and what prepares them for another structure (set by
+        # servocon.routes.choose, which this module cannot import).
+        self.requested: SolveOptions = options
+        self.replan: Callable[[object, SolveOptions], Plan] | None = None
         self.note = None  # why this plan was prepared for a run, in the provenance
 
     def on(self, problem) -> Plan:
@@ -103,6 +90,7 @@ class Plan(ABC):
         """This plan (sharing everything it built) with another default for ``run(verify=...)``."""
         other = copy.copy(self)
         other.options = dataclasses.replace(self.options, verify=verify)
+        other.requested = dataclasses.replace(self.requested, verify=verify)
         return other
 
     # -- running ---------------------------------------------------------------------------------------
@@ -176,7 +164,7 @@ class Plan(ABC):
         with the problem's plans), with a note in the provenance of its results."""
         if self.replan is None:
             raise OptionError("This plan cannot be prepared again for parameters of another structure.")
-        plan = self.replan(problem)
+        plan = self.replan(problem, self.requested)
         changes = [
             f"{name} {'= 0' if now else '!= 0'}"
             for name, before, now in zip(self.parameter_names, self.pattern, plan.pattern, strict=True)
@@ -191,7 +179,7 @@ class Plan(ABC):
     def _smoothness(self, problem):
         """The problem on a trajectory of the smoothness the method needs (where it is "auto"), and why."""
         solved, record = smoothness.for_solve(
-            problem, self.analysis, self.formulation, self.options.method, self.options.adaptive
+            problem, self.analysis, self.formulation, self.options.method, self.options.error_control.adaptive
         )
         check_smoothness(solved, self.analysis)
         return solved, record
@@ -317,21 +305,3 @@ def finite_or_raise(result: Result) -> None:
 
     if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")
-
-
-def progress_bar(enabled, t0, t_end, desc: str = "servocon solve"):
-    """A tqdm bar over the simulated time and its update function, or ``(None, None)``."""
-    if enabled is None:
-        enabled = sys.stderr.isatty()
-    if not enabled:
-        return None, None
-    from tqdm import tqdm
-
-    bar = tqdm(total=t_end - t0, unit="s", unit_scale=True, desc=desc, leave=False)
-    state = {"t": t0}
-
-    def update(t):
-        bar.update(t - state["t"])
-        state["t"] = t
-
-    return bar, update

@@ -31,7 +31,7 @@ from servocon.files.atomic import scratch_directory, write_text_atomic
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.model.trajectory import trajectory_expression
 from servocon.routes import smoothness
-from servocon.routes.options import check_partition, time_grid
+from servocon.routes.options import SolveOptions, check_partition, time_grid
 from servocon.solvers import compiled as blocks
 from servocon.solvers import system_block
 
@@ -125,7 +125,12 @@ int main(void) {{
 
 @keyword_options
 def export_c(
-    problem, directory, formulation: str = "projection", dt: float = 1e-3, t_end: float | None = None, partition=None
+    problem,
+    directory,
+    formulation: str = "projection",
+    dt: float = SolveOptions.dt,
+    t_end: float | None = None,
+    partition=None,
 ) -> list[Path]:
     """Write the C step function, a harness and a Makefile to ``directory``; return the paths."""
     if not isinstance(formulation, str) or formulation not in ("projection", "coordinates"):

@@ -8,26 +8,31 @@ the same structure, reuses everything built for the first.
 
 from __future__ import annotations
 
-import functools
+import dataclasses
+import inspect
 import warnings
+import weakref
+
+import numpy as np
 
 from servocon.analysis.certainty import require_certain
 from servocon.checks import check_initial_state, flag, keyword_options
 from servocon.exceptions import OptionError, RealizationError
-from servocon.formulations import BUILDERS
 from servocon.model.conditions import check_prescribed_conditions
 from servocon.results.result import Result
-from servocon.routes.base import Plan, SolveOptions, _caller_level, zero_pattern
+from servocon.routes.base import Plan, _caller_level, zero_pattern
 from servocon.routes.compiled_bdf import CompiledPlan
 from servocon.routes.cvodes import CvodesPlan
 from servocon.routes.derivative_array import DerivativeArrayPlan
-from servocon.routes.options import check_solve_options
+from servocon.routes.options import FORMULATIONS, METHODS, SolveOptions
 from servocon.routes.python_steps import PythonStepPlan
+from servocon.routes.stable_inversion.dichotomy import DEFAULT_TOLERANCE
 from servocon.routes.stable_inversion.plan import StableInversionPlan
+from servocon.solvers.error_control import ErrorControl
 from servocon.solvers.newton import NewtonOptions
 
-METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
-FORMULATIONS = [*BUILDERS, "flat", "reduced", "stable-inversion", "auto"]
+__all__ = ["FORMULATIONS", "METHODS", "prepare", "solve"]
+
 # "auto" uses DAE (15) while its index (that of DAE 11 minus two) is at most
 # this: BDF and Radau keep (or nearly keep) their orders there.
 AUTO_PROJECTION_MAX_INDEX = 2
@@ -42,82 +47,7 @@ AUTO_STABLE_INVERSION_NOTE = (
 MAX_PLANS = 32
 
 
-@keyword_options
-def prepare(
-    problem,
-    formulation: str | None = None,
-    method: str | None = None,
-    dt: float = 1e-3,
-    t_end: float | None = None,
-    partition=None,
-    adaptive: bool = False,
-    rtol: float = 1e-6,
-    atol: float = 1e-8,
-    newton: NewtonOptions | None = None,
-    compiled: bool | str | None = None,
-    trust_analysis: bool = False,
-    verify: bool = True,
-    pre: float | None = None,
-    post: float | None = None,
-    tolerance: float | None = None,
-) -> Plan:
-    """The plan of a solve: everything that does not depend on the data (parameter values, maneuver, initial
-    state), built once; ``plan.run(parameters=..., trajectory=..., initial_state=...)`` solves for data and
-    ``plan.run_many(...)`` for many.  The options are those of :func:`solve`.  Plans are kept per problem and
-    options: preparing again returns the same plan."""
-    check_solve_options(
-        problem, FORMULATIONS, METHODS, formulation=formulation, method=method, dt=dt, t_end=t_end,
-        partition=partition, initial_state=None, adaptive=adaptive, rtol=rtol, atol=atol, newton=newton,
-        progress=None, compiled=compiled,
-    )  # fmt: skip
-    inversion = check_stable_inversion_options(formulation or problem.default_formulation, pre, post, tolerance)
-    return _prepare(
-        problem, formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis,
-        verify, inversion,
-    )  # fmt: skip
-
-
-def _prepare(
-    problem, formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis, verify,
-    inversion=(None, None, None),
-) -> Plan:  # fmt: skip
-    """:func:`prepare` after the option checks."""
-    if verify is not True and verify is not False:
-        raise OptionError(f"verify must be True or False, got {verify!r}.")
-    requested = formulation  # "auto" and None choose again for another structure (see Plan.replan)
-    formulation = problem.default_formulation if formulation is None else formulation
-    partition = None if partition is None else tuple(partition)
-    key = (formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis,
-           zero_pattern(problem), inversion)  # fmt: skip
-    plans = problem._plans
-    if key in plans:
-        plan = plans[key]
-        if plan.options.verify != verify:  # the same plan with the other default, kept too
-            plan = plans.setdefault(("verify", verify, key), plan.with_verify(verify))
-        return plan.on(problem)  # built for a problem of this structure: this problem's data
-    analysis = problem.analysis()
-    require_certain(analysis, trust_analysis)
-    automatic = formulation == "auto"
-    if automatic:
-        formulation = _automatic_formulation(analysis, method)
-    options = SolveOptions(
-        formulation, method, float(dt), t_end, partition, adaptive, rtol, atol, newton, compiled, verify
-    )
-    plan = _plan(problem, analysis, options, inversion)
-    if automatic and formulation == "stable-inversion":
-        plan.note = AUTO_STABLE_INVERSION_NOTE
-    plan.replan = functools.partial(
-        _prepare, formulation=requested, method=method, dt=dt, t_end=t_end, partition=partition, adaptive=adaptive,
-        rtol=rtol, atol=atol, newton=newton, compiled=compiled, trust_analysis=trust_analysis, verify=verify,
-        inversion=inversion,
-    )  # fmt: skip
-    if len(plans) >= MAX_PLANS:
-        plans.pop(next(iter(plans)))
-    plans[key] = plan
-    return plan
-
-
-def _plan(problem, analysis, options: SolveOptions, inversion=(None, None, None)) -> Plan:
+def _plan(problem, analysis, options: SolveOptions) -> Plan:
     """The route for these options: stable inversion, the derivative array, CVODES, compiled blocks or the
     Python loop."""
     # Before a route solves anything at t0 (the compiled one takes its consistent start while it is built):
@@ -125,7 +55,7 @@ def _plan(problem, analysis, options: SolveOptions, inversion=(None, None, None)
     check_prescribed_conditions(problem)
     formulation, method = options.formulation, options.method
     if formulation == "stable-inversion":
-        if method is not None or options.adaptive or options.newton is not None or options.compiled:
+        if method is not None or options.error_control.adaptive or options.newton is not None or options.compiled:
             raise OptionError(
                 "formulation='stable-inversion' solves its boundary value problem by the trapezoidal rule and its "
                 "own sparse Newton: it takes no method, adaptive, newton or compiled option."
@@ -135,7 +65,7 @@ def _plan(problem, analysis, options: SolveOptions, inversion=(None, None, None)
                 "formulation='stable-inversion' solves on the maneuver extended by the pre- and post-actuation: give "
                 "pre= and post= (seconds before and after it) instead of t_end."
             )
-        return StableInversionPlan(problem, analysis, options, *inversion)
+        return StableInversionPlan(problem, analysis, options)
     if formulation in ("flat", "reduced"):
         return DerivativeArrayPlan(problem, analysis, options)
     if method == "cvodes":
@@ -147,7 +77,7 @@ def _plan(problem, analysis, options: SolveOptions, inversion=(None, None, None)
             f"Use formulation='projection' (DAE 15) or 'coordinates' (DAE 18)."
         )
     bdf = (method or "euler") == "euler" or (method or "").startswith("bdf")
-    compilable = bdf and not options.adaptive and options.newton is None
+    compilable = bdf and not options.error_control.adaptive and options.newton is None
     if options.compiled and not compilable:
         raise OptionError("compiled runs fixed-step BDF methods (euler, bdf2 ... bdf6) with the built-in Newton only.")
     python = PythonStepPlan(problem, analysis, options)
@@ -187,18 +117,18 @@ def solve(
     problem,
     formulation: str | None = None,
     method: str | None = None,
-    dt: float = 1e-3,
+    dt: float = SolveOptions.dt,
     t_end: float | None = None,
     partition=None,
     initial_state=None,
-    adaptive: bool = False,
-    rtol: float = 1e-6,
-    atol: float = 1e-8,
+    adaptive: bool = ErrorControl.adaptive,
+    rtol: float = ErrorControl.rtol,
+    atol: float = ErrorControl.atol,
     newton: NewtonOptions | None = None,
     progress: bool | None = None,
     compiled: bool | str | None = None,
-    trust_analysis: bool = False,
-    verify: bool = True,
+    trust_analysis: bool = SolveOptions.trust_analysis,
+    verify: bool = SolveOptions.verify,
     pre: float | None = None,
     post: float | None = None,
     tolerance: float | None = None,
@@ -232,7 +162,7 @@ def solve(
         ``"cvodes"`` (``formulation="ode"`` only: SUNDIALS CVODES with error
         control at ``rtol``/``atol``, output every ``dt``).
         ``flat`` takes no method: it is a pointwise solve.
-    dt : float, default 1e-3
+    dt : float, default {dt}
         the step (the initial step if ``adaptive``).
     t_end : float, optional
         end time; default: the problem's ``default_t_end``.
@@ -241,9 +171,9 @@ def solve(
         and ``coordinates``; chosen automatically if None.
     initial_state : (q0, v0), optional
         ``(q0, v0)`` of a non-flat problem's internal state; default: rest.
-    adaptive : bool, default False
+    adaptive : bool, default {adaptive}
         error-controlled steps (``method="radau"``).
-    rtol, atol : float, default 1e-6, 1e-8
+    rtol, atol : float, default {rtol}, {atol}
         tolerances on the differential components (adaptive steps, ``cvodes``).
     newton : NewtonOptions, optional
         :class:`~servocon.solvers.newton.NewtonOptions`.
@@ -254,10 +184,10 @@ def solve(
         methods; see :mod:`servocon.solvers.compiled`); ``False`` runs the
         Python loop; ``"jit"`` compiles the blocks to machine code.  A compiled
         step that fails is re-run by the Python loop, which reports where and why.
-    trust_analysis : bool, default False
+    trust_analysis : bool, default {trust_analysis}
         act on an analysis whose rank decisions were too close to call (``Analysis.certain`` is False);
         without it such a solve raises :class:`~servocon.exceptions.UncertainAnalysisError`.
-    verify : bool, default True
+    verify : bool, default {verify}
         check the Result independently of the scheme (:func:`servocon.verification.checks.verify`: equations of
         motion with independently computed derivatives, tracking, forward simulation of the plant) and store
         the outcome in ``result.verification``; a failed check warns with a
@@ -268,67 +198,133 @@ def solve(
         (post) zero-dynamics eigenvalues at the rests.
     tolerance : float, optional
         ``formulation="stable-inversion"``: how far the free internal modes may be from rest at the ends of
-        the extended interval, relative to their size during the maneuver; default 1e-8.
+        the extended interval, relative to their size during the maneuver; default {tolerance}.
 
     Returns
     -------
     Result
         States, velocities, inputs, outputs and residuals at every time point, with provenance and units.
     """
-    options = (formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled)
-    if not _validated(problem, options):
-        check_solve_options(
-            problem, FORMULATIONS, METHODS, formulation=formulation, method=method, dt=dt, t_end=t_end,
-            partition=partition, initial_state=initial_state, adaptive=adaptive, rtol=rtol, atol=atol,
-            newton=newton, progress=progress, compiled=compiled,
-        )  # fmt: skip
-        try:
-            problem.__dict__.setdefault("_validated", set()).add(_hashable(options))
-        except TypeError:
-            pass  # an unhashable option that passed the checks is checked again next time
-    else:
+    options = _checked_for_solve(
+        problem,
+        initial_state,
+        progress,
+        dict(
+            formulation=formulation,
+            method=method,
+            dt=dt,
+            t_end=t_end,
+            partition=partition,
+            adaptive=adaptive,
+            rtol=rtol,
+            atol=atol,
+            newton=newton,
+            compiled=compiled,
+            trust_analysis=trust_analysis,
+            verify=verify,
+            pre=pre,
+            post=post,
+            tolerance=tolerance,
+        ),
+    )
+    plan = _prepare(problem, options)
+    if plan.note == AUTO_STABLE_INVERSION_NOTE:
+        warnings.warn(f"'{problem.name}': {AUTO_STABLE_INVERSION_NOTE}.", UserWarning, stacklevel=_caller_level())
+    return plan.run_on(plan.adopt(problem), initial_state, options.verify, progress)
+
+
+def _short(number: float) -> str:
+    """``1e-3`` for 0.001: a default as the documentation writes it."""
+    return np.format_float_scientific(number, trim="-", exp_digits=1)
+
+
+# The documented defaults are the options' own.
+solve.__doc__ = solve.__doc__.format(
+    dt=_short(SolveOptions.dt),
+    adaptive=ErrorControl.adaptive,
+    rtol=_short(ErrorControl.rtol),
+    atol=_short(ErrorControl.atol),
+    trust_analysis=SolveOptions.trust_analysis,
+    verify=SolveOptions.verify,
+    tolerance=_short(DEFAULT_TOLERANCE),
+)
+
+# The keywords of solve that are the data of one run, not options of the plan.
+RUN_DATA = ("initial_state", "progress")
+
+
+def _takes_the_options_of_solve(function):
+    """``function(problem, **options)`` with the signature of :func:`solve` without the run's data: the options
+    are declared once, in ``solve``, and ``help`` and the keyword checks see every one of them."""
+    signature = inspect.signature(solve)
+    options = [p for p in signature.parameters.values() if p.name not in RUN_DATA]
+    function.__signature__ = signature.replace(parameters=options, return_annotation="Plan")
+    return function
+
+
+@keyword_options
+@_takes_the_options_of_solve
+def prepare(problem, **options) -> Plan:
+    """The plan of a solve: everything that does not depend on the data (parameter values, maneuver, initial
+    state), built once; ``plan.run(parameters=..., trajectory=..., initial_state=...)`` solves for data and
+    ``plan.run_many(...)`` for many.  The options are those of :func:`solve`.  Plans are kept per problem and
+    options: preparing again returns the same plan."""
+    return _prepare(problem, SolveOptions.from_keywords(problem, **options))
+
+
+def _prepare(problem, options: SolveOptions) -> Plan:
+    """The plan for checked ``options``: kept per problem structure and options, else built (and kept)."""
+    key = (dataclasses.replace(options, verify=True), zero_pattern(problem))  # run(verify=...) has its default
+    plans = problem._plans
+    if key in plans:
+        plan = plans[key]
+        if plan.options.verify != options.verify:  # the same plan with the other default, kept too
+            plan = plans.setdefault(("verify", options.verify, key), plan.with_verify(options.verify))
+        return plan.on(problem)  # built for a problem of this structure: this problem's data
+    analysis = problem.analysis()
+    require_certain(analysis, options.trust_analysis)
+    formulation = options.formulation
+    automatic = formulation == "auto"
+    if automatic:
+        formulation = _automatic_formulation(analysis, options.method)
+    plan = _plan(problem, analysis, dataclasses.replace(options, formulation=formulation))
+    if automatic and formulation == "stable-inversion":
+        plan.note = AUTO_STABLE_INVERSION_NOTE
+    # "auto" chooses again for another structure: the plan keeps the options as asked (see Plan.replan).
+    plan.requested, plan.replan = options, _prepare
+    if len(plans) >= MAX_PLANS:
+        plans.pop(next(iter(plans)))
+    plans[key] = plan
+    return plan
+
+
+# The checked options of each problem, by the keywords of the solve: a warm solve skips the checks.  Weak keys:
+# the entries go with their problem.
+_CHECKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _checked_for_solve(problem, initial_state, progress, keywords: dict) -> SolveOptions:
+    """:meth:`SolveOptions.from_keywords` for a solve, remembered per problem and keywords (the run's data are
+    checked on every call)."""
+    try:
+        key = _hashable(keywords)
+        options = _CHECKED.get(problem, {}).get(key)
+    except TypeError:  # an unhashable option that passes the checks is checked again next time
+        key = options = None
+    if options is not None:
         flag("progress", progress, allow_none=True)
         if initial_state is not None:
             check_initial_state(problem, initial_state)
-    inversion = check_stable_inversion_options(formulation or problem.default_formulation, pre, post, tolerance)
-    plan = _prepare(
-        problem, formulation, method, dt, t_end, partition, adaptive, rtol, atol, newton, compiled, trust_analysis,
-        verify, inversion,
-    )  # fmt: skip
-    if plan.note == AUTO_STABLE_INVERSION_NOTE:
-        warnings.warn(f"'{problem.name}': {AUTO_STABLE_INVERSION_NOTE}.", UserWarning, stacklevel=_caller_level())
-    return plan.run_on(plan.adopt(problem), initial_state, verify, progress)
+        return options
+    options = SolveOptions.from_keywords(problem, initial_state, progress, **keywords)
+    if key is not None:
+        _CHECKED.setdefault(problem, {})[key] = options
+    return options
 
 
-def _hashable(options: tuple):
-    """The options as a set key: exact types and values (``1`` and ``True`` are different options here)."""
-    return tuple((type(value).__name__, tuple(value) if isinstance(value, list) else value) for value in options)
-
-
-def _validated(problem, options: tuple) -> bool:
-    """These options were checked for this problem already (a warm solve skips the checks: ~1 ms)."""
-    try:
-        return _hashable(options) in problem.__dict__.get("_validated", ())
-    except TypeError:  # unhashable: not seen; the checks explain what is wrong with it
-        return False
-
-
-def check_stable_inversion_options(formulation, pre, post, tolerance) -> tuple:
-    """``(pre, post, tolerance)`` as floats (or None), after checking them; only stable inversion takes them."""
-    from servocon.checks import real
-
-    options = (("pre", pre), ("post", post), ("tolerance", tolerance))
-    given = {name: value for name, value in options if value is not None}
-    if given and formulation not in ("stable-inversion", "auto"):
-        raise OptionError(
-            f"{', '.join(given)} {'is an option' if len(given) == 1 else 'are options'} of "
-            f"formulation='stable-inversion' only; got formulation={formulation!r}."
-        )
-    pre = None if pre is None else real("pre", pre)
-    post = None if post is None else real("post", post)
-    for name, value in (("pre", pre), ("post", post)):
-        if value is not None and value < 0:
-            raise OptionError(f"{name} must be a time >= 0 [s], got {value!r}.")
-    if tolerance is not None and not 0 < real("tolerance", tolerance, positive=True) < 1:
-        raise OptionError(f"tolerance must be between 0 and 1 (e.g. 1e-8), got {tolerance!r}.")
-    return pre, post, None if tolerance is None else float(tolerance)
+def _hashable(keywords: dict) -> tuple:
+    """The keywords as a dict key: exact types and values (``1`` and ``True`` are different options here)."""
+    return tuple(
+        (name, type(value).__name__, tuple(value) if isinstance(value, list) else value)
+        for name, value in keywords.items()
+    )

@@ -19,7 +19,8 @@ from servocon.analysis.initial import at_rest
 from servocon.analysis.singularity import check_start
 from servocon.formulations.base import exogenous_function
 from servocon.model.conditions import compiled_conditions
-from servocon.routes.base import Plan, needed_rank, progress_bar
+from servocon.results.progress import time_bar
+from servocon.routes.base import Plan, needed_rank
 from servocon.routes.many import run_many_compiled
 from servocon.routes.stepping import FormulationCache, finish, warn_high_index
 from servocon.solvers import compiled as blocks
@@ -160,7 +161,7 @@ class CompiledPlan(Plan):
         if setup is None:
             return self.fallback._solve(problem, initial_state, progress, start)
         form, loop, block, history, times, data, (head_t, head_x) = setup
-        bar, update = progress_bar(progress, t0, t_end)
+        bar, update = time_bar(progress, t0, t_end)
         loop_start = time.perf_counter()
         try:
             run = blocks.run_blocks(

@@ -10,7 +10,8 @@ import numpy as np
 from servocon.analysis.singularity import check_along, check_start
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError
 from servocon.results.postprocess import build_result
-from servocon.routes.base import Plan, output_grid, progress_bar
+from servocon.results.progress import time_bar
+from servocon.routes.base import Plan, output_grid
 from servocon.solvers.base import SolverStats
 
 
@@ -32,7 +33,7 @@ class CvodesPlan(Plan):
     def _solve(self, problem, initial_state, progress, start):
         from servocon.routes.sundials import explain_cvodes_failure, integrate_ode, saddle_point_solution
 
-        analysis, options = self.analysis, self.options
+        analysis, options, control = self.analysis, self.options, self.options.error_control
         t0, t_end = self.time_span(problem)
         times = output_grid(t0, t_end, options.dt)
         init = self.initial_state(problem, t0, initial_state)
@@ -40,14 +41,14 @@ class CvodesPlan(Plan):
         x0 = np.concatenate([init.q, init.v])
         # CVODES integrates the whole grid in one call without callbacks: the bar shows that it runs and
         # completes when it returns (the integration itself took milliseconds in the models measured).
-        bar, update = progress_bar(progress, t0, t_end)
+        bar, update = time_bar(progress, t0, t_end)
         try:
-            X, cvodes = integrate_ode(problem, times, x0, options.rtol, options.atol)
+            X, cvodes = integrate_ode(problem, times, x0, control.rtol, control.atol)
             if update is not None:
                 update(t_end)
         except ConvergenceError as failure:
             explain_cvodes_failure(
-                problem, analysis.m, analysis.internal_dynamics, times, x0, options.rtol, options.atol, failure
+                problem, analysis.m, analysis.internal_dynamics, times, x0, control.rtol, control.atol, failure
             )
             raise
         finally:
@@ -71,7 +72,7 @@ class CvodesPlan(Plan):
             wall_time=time.perf_counter() - start,
         )
         info = self.provenance(
-            problem, "cvodes", t0, t_end, adaptive=True, rtol=options.rtol, atol=options.atol, index=1,
+            problem, "cvodes", t0, t_end, adaptive=True, rtol=control.rtol, atol=control.atol, index=1,
             integration_seconds=cvodes["integration_seconds"],
         )  # fmt: skip
         result = build_result(problem, times, Q, V, U, stats, info, (Phi[..., 0], H, h[..., 0], A), reference)

@@ -18,7 +18,8 @@ from servocon.analysis.singularity import check_along, check_start, explain_fail
 from servocon.exceptions import ConvergenceError, OptionError, RealizationError
 from servocon.formulations.base import exogenous_function
 from servocon.results.postprocess import build_result, motion_terms
-from servocon.routes.base import Plan, output_grid, progress_bar
+from servocon.results.progress import time_bar
+from servocon.routes.base import Plan, output_grid
 
 
 class DerivativeArrayPlan(Plan):
@@ -31,7 +32,7 @@ class DerivativeArrayPlan(Plan):
         name, method = options.formulation, options.method
         if name == "flat" and method is not None:
             raise OptionError("formulation='flat' is a pointwise solve of eq. (21) and takes no method.")
-        if options.adaptive:
+        if options.error_control.adaptive:
             raise OptionError(f"formulation='{name}' runs on a fixed grid; adaptive steps are not available.")
         method = method or "euler"
         if method == "euler":
@@ -61,7 +62,7 @@ class DerivativeArrayPlan(Plan):
         solver = DerivativeArraySolver(
             (F, z, Y), 2 * f + m, self.internal_dimension, exogenous_function(problem, self.level), z0, self.order
         )
-        bar, update = progress_bar(progress, t0, t_end)
+        bar, update = time_bar(progress, t0, t_end)
         try:
             X, stats = solver.run(times, progress=update)
         except ConvergenceError as failure:

@@ -1,5 +1,6 @@
-"""The options of a solve, checked before the analysis or any allocation: the route's names, tolerances, the
-partition, and the time grid (its step, its span, its number of steps) with the memory its arrays will take.
+"""The options of a solve (:class:`SolveOptions`), checked once before the analysis or any allocation: the
+route's names, tolerances, the partition, and the time grid (its step, its span, its number of steps) with the
+memory its arrays will take.
 A bad option raises :class:`~servocon.exceptions.OptionError`; a request too large for the limits or for the
 machine raises :class:`~servocon.exceptions.ResourceLimitError`, both naming the value and the fix.
 """
@@ -8,12 +9,16 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from servocon.checks import _items, check_initial_state, choice, flag, real
 from servocon.exceptions import OptionError, ResourceLimitError
-from servocon.solvers.newton import check_newton_options
+from servocon.formulations import BUILDERS
+from servocon.routes.stable_inversion.options import StableInversionOptions
+from servocon.solvers.error_control import ErrorControl
+from servocon.solvers.newton import NewtonOptions, check_newton_options
 
 # At most this many steps in one solve: 1e8 steps are ~40 s of the fastest compiled loop (0.4 us/step),
 # ~1.5 h of the Python loop, and ~100 GB of result arrays for the smallest model (~1 kB/step measured).
@@ -25,11 +30,6 @@ MAX_STEPS = 10**8
 # converges at 1.7e-9 tau; 1e-8 keeps a factor ~6 from the first failure.  Below it the differences of
 # states over a step are dominated by rounding, and t + dt loses the digits of dt.
 MIN_DT_RELATIVE = 1e-8
-
-
-# Error tolerances below ~100 ulps cannot be met in double precision (CVODES and the step control would
-# only shrink the step until they fail).
-MIN_TOLERANCE = 100 * np.finfo(float).eps
 
 
 # Doubles kept per step, beyond the state [q, v, u, a]: M (f x f), H and B (m x f each) of the batched
@@ -121,46 +121,132 @@ def time_grid(problem, t_end, dt, *, keep_history: bool = True, fixed_steps: boo
     return t0, t_end, steps
 
 
-def check_solve_options(
-    problem,
-    formulations,
-    methods,
-    *,
-    formulation,
-    method,
-    dt,
-    t_end,
-    partition,
-    initial_state,
-    adaptive,
-    rtol,
-    atol,
-    newton,
-    progress,
-    compiled,
-) -> None:
-    """Every option of :func:`servocon.routes.choose.solve`, checked before the analysis or any allocation."""
-    choice("formulation", formulation, formulations)
-    choice("method", method, methods)
-    adaptive = flag("adaptive", adaptive)
-    flag("progress", progress, allow_none=True)
-    if (
-        compiled is not None
-        and not isinstance(compiled, (bool, np.bool_))
-        and not (isinstance(compiled, str) and compiled == "jit")
-    ):
-        raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
-    real("atol", atol, positive=True)
-    if not MIN_TOLERANCE <= real("rtol", rtol, positive=True) < 1:
-        raise OptionError(
-            f"rtol = {rtol:g} must be from {MIN_TOLERANCE:.1e} (100 ulps: below, double precision cannot meet it) "
-            f"to less than 1 (a relative error of 100 %), e.g. 1e-6."
-        )
-    check_newton_options(newton)
-    check_partition(problem, partition)
-    if initial_state is not None:
-        check_initial_state(problem, initial_state)
-    time_grid(problem, t_end, dt, fixed_steps=not (adaptive and method == "radau"))
+METHODS = ["euler", "bdf2", "bdf3", "bdf4", "bdf5", "bdf6", "radau", "cvodes"]
+FORMULATIONS = [*BUILDERS, "flat", "reduced", "stable-inversion", "auto"]
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """The options of one solve, as :func:`servocon.routes.choose.solve` and ``prepare`` take them: one frozen
+    object, checked once, that the plan keeps and its route reads.  The field defaults are the defaults of
+    ``solve``; options of one method live in that method's own object.
+
+    Parameters
+    ----------
+    formulation : str, optional
+        The formulation asked for (``"auto"`` included); None: the problem's default.  A plan's own options
+        hold the formulation its route solves.
+    method : str, optional
+        The time-stepping method; None: the route's default.
+    dt : float
+        The step (the initial step of adaptive methods) and the output interval.
+    t_end : float, optional
+        The end time; None: the problem's default.
+    partition : tuple of str, optional
+        The actuated coordinates; None: chosen automatically.
+    error_control : ErrorControl
+        Fixed or error-controlled steps and their tolerances (:class:`~servocon.solvers.error_control.ErrorControl`).
+    newton : NewtonOptions, optional
+        The step Newton's options (:class:`~servocon.solvers.newton.NewtonOptions`).
+    compiled : bool or "jit", optional
+        Run fixed-step BDF in compiled blocks; None: where it serves.
+    trust_analysis : bool
+        Act on an analysis whose rank decisions were too close to call.
+    verify : bool
+        The default of ``run(verify=...)``: check every Result independently.
+    inversion : StableInversionOptions
+        The options of stable inversion (:class:`~servocon.routes.stable_inversion.options.StableInversionOptions`).
+    """
+
+    formulation: str | None = None
+    method: str | None = None
+    dt: float = 1e-3
+    t_end: float | None = None
+    partition: tuple[str, ...] | None = None
+    error_control: ErrorControl = field(default_factory=ErrorControl)
+    newton: NewtonOptions | None = None
+    compiled: bool | str | None = None
+    trust_analysis: bool = False
+    verify: bool = True
+    inversion: StableInversionOptions = field(default_factory=StableInversionOptions)
+
+    @classmethod
+    def from_keywords(cls, problem, initial_state=None, progress=None, **keywords) -> SolveOptions:
+        """The options of one call of ``solve(problem, **keywords)`` or ``prepare``, checked for ``problem``.
+
+        Parameters
+        ----------
+        problem : ServoConstraintProblem
+            The problem the options are for (its coordinates, inputs and time span).
+        initial_state, progress : optional
+            The run's data of a solve, checked with the options (in the order of ``solve``'s signature) but
+            not kept: a plan serves any of them.
+        **keywords
+            The keywords of :func:`~servocon.routes.choose.solve`; those of a method's own options
+            (``adaptive``, ``rtol``, ``atol``; ``pre``, ``post``, ``tolerance``) go into that object.
+
+        Returns
+        -------
+        SolveOptions
+            Checked, with ``dt`` a float, ``partition`` a tuple and the formulation resolved to the problem's
+            default where None.
+
+        Raises
+        ------
+        OptionError, ResourceLimitError
+            See :meth:`checked`.
+        """
+        nested = {}
+        for name, kind in (("error_control", ErrorControl), ("inversion", StableInversionOptions)):
+            nested[name] = kind(**{f.name: keywords.pop(f.name) for f in fields(kind) if f.name in keywords})
+        return cls(**keywords, **nested).checked(problem, initial_state, progress)
+
+    def checked(self, problem, initial_state=None, progress=None) -> SolveOptions:
+        """These options after checking every one of them for ``problem``, before the analysis or any allocation.
+
+        Parameters
+        ----------
+        problem : ServoConstraintProblem
+            The problem the options are for.
+        initial_state, progress : optional
+            A solve's run data, checked with the options.
+
+        Returns
+        -------
+        SolveOptions
+            These options with ``dt`` a float, ``partition`` a tuple, the stable-inversion options as floats
+            and the formulation resolved to the problem's default where None.
+
+        Raises
+        ------
+        OptionError
+            A bad option, naming its value and what it must be.
+        ResourceLimitError
+            A time grid too large for servocon's limits or for the memory available.
+        """
+        choice("formulation", self.formulation, FORMULATIONS)
+        choice("method", self.method, METHODS)
+        adaptive = self.error_control.check_adaptive()
+        flag("progress", progress, allow_none=True)
+        compiled = self.compiled
+        if (
+            compiled is not None
+            and not isinstance(compiled, (bool, np.bool_))
+            and not (isinstance(compiled, str) and compiled == "jit")
+        ):
+            raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
+        self.error_control.check_tolerances()
+        check_newton_options(self.newton)
+        check_partition(problem, self.partition)
+        if initial_state is not None:
+            check_initial_state(problem, initial_state)
+        time_grid(problem, self.t_end, self.dt, fixed_steps=not (adaptive and self.method == "radau"))
+        formulation = problem.default_formulation if self.formulation is None else self.formulation
+        inversion = self.inversion.checked(formulation)
+        if self.verify is not True and self.verify is not False:
+            raise OptionError(f"verify must be True or False, got {self.verify!r}.")
+        partition = None if self.partition is None else tuple(self.partition)
+        return replace(self, formulation=formulation, dt=float(self.dt), partition=partition, inversion=inversion)
 
 
 def check_partition(problem, partition) -> None:

@@ -11,7 +11,8 @@ from __future__ import annotations
 from servocon.analysis.initial import at_rest
 from servocon.analysis.singularity import check_start
 from servocon.exceptions import ConvergenceError
-from servocon.routes.base import Plan, needed_rank, progress_bar
+from servocon.results.progress import time_bar
+from servocon.routes.base import Plan, needed_rank
 from servocon.routes.stepping import (
     FormulationCache,
     explain_step_failure,
@@ -46,11 +47,12 @@ class PythonStepPlan(Plan):
         extra = {}
         if self.solver_class is BDF and initial_state is None and at_rest(problem, t0, analysis.index):
             extra["past"] = rest_history(x0, self.solver_options["order"])
+        control = options.error_control
         solver = self.solver_class(
-            form.system, t0, x0, t_end, options.dt, newton=options.newton, adaptive=options.adaptive,
-            rtol=options.rtol, atol=options.atol, **self.solver_options, **extra,
+            form.system, t0, x0, t_end, options.dt, newton=options.newton, adaptive=control.adaptive,
+            rtol=control.rtol, atol=control.atol, **self.solver_options, **extra,
         )  # fmt: skip
-        bar, update = progress_bar(progress, t0, t_end)
+        bar, update = time_bar(progress, t0, t_end)
         try:
             output = solver.run(progress=update)
         except ConvergenceError as failure:

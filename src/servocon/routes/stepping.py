@@ -82,10 +82,10 @@ def finish(plan, problem, form, output, start, t0, t_end):
     rank = needed_rank(plan.analysis, form.name)
     check_along(problem, t, Q, H, M, B, rank, form.actuated, decoupling=terms.decoupling)
     stats = dataclasses.replace(output.stats, wall_time=time.perf_counter() - start)  # setup included
-    options = plan.options
-    details = {"adaptive": options.adaptive, "index": form.system.index, "loop": output.compiled}
-    if options.adaptive:
-        details.update(rtol=options.rtol, atol=options.atol)
+    control = plan.options.error_control
+    details = {"adaptive": control.adaptive, "index": form.system.index, "loop": output.compiled}
+    if control.adaptive:
+        details.update(rtol=control.rtol, atol=control.atol)
     if form.actuated:
         details["partition"] = [problem.model.coordinate_names[i] for i in form.actuated]
     details.update(output.details)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from servocon.exceptions import ConvergenceError
+from servocon.solvers.error_control import ErrorControl
 from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.system import ImplicitSystem
 
@@ -78,9 +79,9 @@ class Solver(ABC):
         t_end: float,
         dt: float,
         newton: NewtonOptions | None = None,
-        adaptive: bool = False,
-        rtol: float = 1e-6,
-        atol: float = 1e-8,
+        adaptive: bool = ErrorControl.adaptive,
+        rtol: float = ErrorControl.rtol,
+        atol: float = ErrorControl.atol,
         max_steps: int = 10_000_000,
     ):
         if not (np.isfinite(dt) and dt > 0):

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 
 from servocon.exceptions import OptionError
+from servocon.results.progress import progress_bar
+from servocon.routes.options import SolveOptions
 from servocon.sweeps import executors, table, worker
 from servocon.sweeps.metrics import metric_columns, metric_set
 from servocon.sweeps.points import check_names, grid_points, sample_points
@@ -15,7 +15,6 @@ from servocon.sweeps.points import check_names, grid_points, sample_points
 # per-task overhead of a Dask scheduler (~1 ms) is small against its ~0.3 s of work; few enough that a sweep
 # of some hundred points still feeds two workers and that an interrupted task loses little.
 CHUNK = 128
-DEFAULT_DT = 1e-3  # the default step of problem.prepare
 
 
 def sweep(
@@ -92,7 +91,7 @@ def sweep(
     todo = [(i, [float(v) for v in values[i]]) for i in range(len(values)) if i not in done]
     chunks = [todo[k : k + chunk_size] for k in range(0, len(todo), chunk_size)]
     writer = table.PartialWriter(out, names, columns)
-    bar = _bar(progress, len(values), len(done))
+    bar = progress_bar(progress, len(values), initial=len(done), unit="point", desc="servocon sweep")
     try:
         for finished in executors.run_chunks(job, chunks, executor, workers):
             rows += finished
@@ -122,7 +121,7 @@ def _common_end(problem, names: list[str], values, options: dict) -> dict:
     durations = durations[np.isfinite(durations) & (durations > 0)]
     if durations.size == 0:
         return options
-    dt = float(options.get("dt", DEFAULT_DT))
+    dt = float(options.get("dt", SolveOptions.dt))
     t0 = float(problem.trajectory.t_start)
     options["t_end"] = t0 + dt * np.ceil(1.5 * float(durations.max()) / dt - 1e-9)
     return options
@@ -159,13 +158,3 @@ def _source(problem):
         f"problem must be a ServoConstraintProblem, a model name or file, (name, parameters) or a function "
         f"returning the problem; got {type(problem).__name__}."
     )
-
-
-def _bar(enabled, total: int, done: int):
-    if enabled is None:
-        enabled = sys.stderr.isatty()
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=done, unit="point", desc="servocon sweep")

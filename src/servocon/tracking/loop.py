@@ -13,8 +13,10 @@ from servocon.checks import keyword_options
 from servocon.exceptions import ConvergenceError, OptionError
 from servocon.model.units import column_units
 from servocon.results.postprocess import build_result, provenance
+from servocon.results.progress import time_bar
 from servocon.results.result import Result, SolverStats
-from servocon.routes.base import output_grid, progress_bar
+from servocon.routes.base import output_grid
+from servocon.routes.options import SolveOptions
 from servocon.tracking import controllers
 from servocon.tracking.design import check_admissible, choose_controller, design
 from servocon.tracking.jet import OutputJet, jet_scales
@@ -120,7 +122,7 @@ def track(
     integral: bool = False,
     rate: float | None = None,
     feedforward: Result | None = None,
-    dt: float = 1e-3,
+    dt: float = SolveOptions.dt,
     t_end: float | None = None,
     progress: bool | None = None,
 ) -> TrackingResult:
@@ -187,7 +189,7 @@ def track(
     law = _make_controller(name, problem, analysis, ff, dynamics)
     bound = plant.bind(problem, np.concatenate([ff.q[0], ff.v[0]]), t0, t1)
     scale = DIVERGENCE_FACTOR * max(float(np.max(np.abs(np.hstack([ff.q, ff.v])))), 1.0)
-    bar, update = progress_bar(progress, t0, t1, desc="servocon track")
+    bar, update = time_bar(progress, t0, t1, desc="servocon track")
     try:
         if sampled:
             times = output_grid(t0, t1, interval)

@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 
 from servocon.solvers.buffered import BufferedFunction
+from servocon.solvers.error_control import ErrorControl
 
 # Bound on the defect of a fixed-step solution of (check) order k, in units of (dt omega)^k:
 # ORDER_CONSTANT * ORDER_GROWTH^(k - 1).  Largest ratios measured on correct runs: the paper's (arm, crane2d,
@@ -139,7 +140,7 @@ def method_tolerances(problem, analysis, result, reference: np.ndarray) -> Limit
         description = "a pointwise solve (exact up to rounding)"
         return Limits(ROUNDING, ROUNDING, description, None, omega, omega_plant, details)
     if order is None:
-        rtol = float(info.get("rtol", 1e-6))
+        rtol = float(info.get("rtol", ErrorControl.rtol))
         equation = ADAPTIVE_EQUATION_CONSTANT * rtol + ROUNDING
         tracking = ADAPTIVE_TRACKING_CONSTANT * rtol * growth + ROUNDING
         return Limits(equation, tracking, f"error control at rtol = {rtol:g}", None, omega, omega_plant, details)

@@ -72,11 +72,12 @@ class StableInversionPlan(Plan):
 
     route = "stable-inversion"
 
-    def __init__(self, problem, analysis, options, pre=None, post=None, tolerance=None):
+    def __init__(self, problem, analysis, options):
         super().__init__(problem, analysis, options)
         self.method = METHOD
-        self.pre, self.post = pre, post
-        self.tolerance = DEFAULT_TOLERANCE if tolerance is None else tolerance
+        inversion = options.inversion
+        self.pre, self.post = inversion.pre, inversion.post
+        self.tolerance = DEFAULT_TOLERANCE if inversion.tolerance is None else inversion.tolerance
         start = self._rests(problem)[0]
         partition = choose_partition(problem, start[0], options.partition)
         self.form = BUILDERS["projection"](problem, analysis.index, partition)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from servocon.exceptions import ConvergenceError, RealizationError
 from servocon.model.units import with_unit
+from servocon.routes.options import SolveOptions
 
 # The causal inverse is tried on shorter spans until one succeeds: each try ends this fraction of the last.
 SHORTER = 0.8
@@ -11,7 +12,7 @@ SHORTER = 0.8
 MAX_TRIES = 25
 
 
-def causal_until_failure(problem, formulation: str = "projection", method: str = "euler", dt: float = 1e-3):
+def causal_until_failure(problem, formulation: str = "projection", method: str = "euler", dt: float = SolveOptions.dt):
     """The causal (forward-in-time) inverse of ``problem`` up to where it fails: ``(Result or None, message)``;
     the message is the error that stopped the full span (None where it did not fail)."""
     trajectory = problem.trajectory
