@@ -171,3 +171,84 @@ def test_analyze_and_solve_leave_the_problem_unchanged(name):
     problem.solve()
     assert problem.trajectory is trajectory
     assert _state(problem) == before
+
+
+# -- each default option is defined once -------------------------------------------------------------------
+
+_NOT_LITERAL = object()
+
+
+def _literal(node: ast.expr):
+    """The value of a literal default (``1e-3``, ``-1.0``, ``True``), else a marker that equals nothing."""
+    try:
+        return ast.literal_eval(node)
+    except ValueError:
+        return _NOT_LITERAL
+
+
+def literal_defaults(source: str) -> list[tuple[str, object, int]]:
+    """``(name, value, line)`` of every parameter and class-level field of ``source`` whose default is a
+    literal: ``def f(dt=1e-3)``, ``def f(*, dt=1e-3)``, ``dt: float = 1e-3`` and ``dt: float = field(default=1e-3)``
+    in a class body."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            arguments = node.args
+            positional = [*arguments.posonlyargs, *arguments.args]
+            pairs = list(zip(positional[len(positional) - len(arguments.defaults) :], arguments.defaults, strict=True))
+            pairs += [(a, d) for a, d in zip(arguments.kwonlyargs, arguments.kw_defaults, strict=True) if d is not None]
+            found += [(argument.arg, _literal(default), default.lineno) for argument, default in pairs]
+        elif isinstance(node, ast.ClassDef):
+            for statement in node.body:
+                if not (isinstance(statement, ast.AnnAssign) and isinstance(statement.target, ast.Name)):
+                    continue
+                value = statement.value
+                if isinstance(value, ast.Call) and getattr(value.func, "id", None) == "field":
+                    value = next((k.value for k in value.keywords if k.arg == "default"), None)
+                if value is not None:
+                    found.append((statement.target.id, _literal(value), statement.lineno))
+    return found
+
+
+def test_the_default_finder_sees_parameters_keywords_and_fields():
+    source = (
+        "from dataclasses import dataclass, field\n"
+        "def f(a, dt=1e-3, *, rtol=1e-6, atol=ATOL): pass\n"
+        "g = lambda verify=True: verify\n"
+        "@dataclass\nclass C:\n    dt: float = 0.001\n    rtol: float = field(default=1e-6)\n"
+        "    n: int = field(default_factory=int)\n"
+    )
+    found = [(name, value, line) for name, value, line in literal_defaults(source) if value is not _NOT_LITERAL]
+    assert sorted(found, key=str) == sorted(
+        [("dt", 1e-3, 2), ("rtol", 1e-6, 2), ("verify", True, 3), ("dt", 0.001, 6), ("rtol", 1e-6, 7)], key=str
+    )
+
+
+def _option_defaults(options_class) -> dict[str, object]:
+    """The literal defaults of the fields of ``options_class`` and of the options objects it holds (None, "not
+    given", is no default value)."""
+    import dataclasses
+
+    defaults = {}
+    for option in dataclasses.fields(options_class):
+        if option.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(option.default_factory):
+            defaults.update(_option_defaults(option.default_factory))
+        elif option.default is not dataclasses.MISSING and option.default is not None:
+            defaults[option.name] = option.default
+    return defaults
+
+
+def test_each_default_option_is_defined_once():
+    """The default of each option of a solve (``dt``, ``rtol``, ``atol``, ``adaptive``, ``trust_analysis``,
+    ``verify``) is written as a literal in one place, its options object: every other signature, the CLI and
+    the documentation read it from there."""
+    from servocon.routes.options import SolveOptions
+
+    defaults = _option_defaults(SolveOptions)
+    assert {"dt", "rtol", "atol", "adaptive", "trust_analysis", "verify"} <= set(defaults)
+    places: dict[str, list[str]] = {name: [] for name in defaults}
+    for path, _ in _modules().values():
+        for name, value, line in literal_defaults(path.read_text(encoding="utf-8")):
+            if name in defaults and type(value) is type(defaults[name]) and value == defaults[name]:
+                places[name].append(f"{path.relative_to(PACKAGE.parent).as_posix()}:{line}")
+    assert {name: where for name, where in places.items() if len(where) > 1} == {}

@@ -200,7 +200,7 @@ def solve(
             help="Solve even when the analysis is uncertain (its rank decisions too close to call); only when "
             "the structure is known otherwise.",
         ),
-    ] = False,
+    ] = SolveOptions.trust_analysis,
     robot: RobotOptions = None,
 ) -> None:
     """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t); the result is checked
