@@ -196,7 +196,7 @@ def test_stable_inversion_options_are_checked(arm):
 def test_a_maneuver_off_the_branch_of_equilibria_is_refused(arm, monkeypatch):
     # Where the static equilibria followed along the maneuver end (a branch that folds), there is no rest to
     # linearise at; the followed equilibria are replaced here by such a branch.
-    from servocon.routes import stable_inversion
+    from servocon.routes.stable_inversion import plan as stable_inversion
 
     plan = arm.prepare(formulation="stable-inversion", dt=4e-3)
     monkeypatch.setattr(stable_inversion, "equilibria_along_motion", lambda problem, samples: [None] * samples)
