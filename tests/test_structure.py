@@ -111,6 +111,12 @@ def test_the_circle_finder_finds_circles():
     assert sorted(import_circles(graph)) == [["a", "b", "c"], ["d", "e"]]
 
 
+def _write_package(folder: Path, sources: dict[str, str]) -> None:
+    for name, text in sources.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_text(text)
+
+
 def test_the_import_graph_sees_lazy_relative_and_type_checking_imports(tmp_path):
     sources = {
         "__init__.py": "from pkg.a import f\n",
@@ -120,9 +126,7 @@ def test_the_import_graph_sees_lazy_relative_and_type_checking_imports(tmp_path)
         "sub/c.py": "import numpy\nfrom .. import a\nfrom pkg.sub import d\n",
         "sub/d.py": "import pkg.a.f\n",
     }
-    for name, text in sources.items():
-        (tmp_path / "pkg" / name).parent.mkdir(parents=True, exist_ok=True)
-        (tmp_path / "pkg" / name).write_text(text)
+    _write_package(tmp_path / "pkg", sources)
     assert import_graph(tmp_path / "pkg") == {
         "pkg": {"pkg.a"},
         "pkg.a": {"pkg.b"},
@@ -213,9 +217,7 @@ def test_the_stage_checks_see_a_climb(tmp_path):
         "cli/__init__.py": "",
         "cli/main.py": "from pkg.model import a\n",
     }
-    for name, text in sources.items():
-        (tmp_path / "pkg" / name).parent.mkdir(parents=True, exist_ok=True)
-        (tmp_path / "pkg" / name).write_text(text)
+    _write_package(tmp_path / "pkg", sources)
     assert import_circles(folder_graph(import_graph(tmp_path / "pkg"))) == [["cli", "model"]]
 
 
