@@ -171,3 +171,101 @@ def test_analyze_and_solve_leave_the_problem_unchanged(name):
     problem.solve()
     assert problem.trajectory is trajectory
     assert _state(problem) == before
+
+
+# -- no object writes another's state -----------------------------------------------------------------------------
+# Methods of a dict that only read it: ``X.__dict__.get(k)`` (or ``vars(X).items()``) looks, it does not write.
+READING_METHODS = {"get", "items", "keys", "values", "copy"}
+# Functions that read a namespace given to them: ``dict(vars(X))`` copies it.
+READING_FUNCTIONS = {"dict", "list", "tuple", "set", "sorted", "len", "copy", "deepcopy"}
+
+
+def _is_self(node: ast.AST) -> bool:
+    return isinstance(node, ast.Name) and node.id == "self"
+
+
+def _foreign_namespace(node: ast.AST) -> bool:
+    """``X.__dict__`` or ``vars(X)`` with ``X`` not ``self``: the namespace of another object."""
+    if isinstance(node, ast.Attribute) and node.attr == "__dict__":
+        return not _is_self(node.value)
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "vars":
+        return len(node.args) == 1 and not _is_self(node.args[0])
+    return False
+
+
+def _reads_only(node: ast.AST, parent: ast.AST | None, grandparent: ast.AST | None) -> bool:
+    """Whether the namespace ``node`` is only read where it stands: a reading method called on it, a
+    membership test, a subscript that is loaded, or the argument of a copy (``dict(vars(x))``)."""
+    if isinstance(parent, ast.Attribute) and parent.value is node:
+        return parent.attr in READING_METHODS and isinstance(grandparent, ast.Call) and grandparent.func is parent
+    if isinstance(parent, ast.Compare):
+        return node is not parent.left and all(isinstance(op, ast.In | ast.NotIn) for op in parent.ops)
+    if isinstance(parent, ast.Subscript) and parent.value is node:
+        return isinstance(parent.ctx, ast.Load)
+    if isinstance(parent, ast.Call) and node in parent.args:
+        function = parent.func
+        name = function.id if isinstance(function, ast.Name) else getattr(function, "attr", None)
+        return name in READING_FUNCTIONS
+    return False  # bound to a name, returned, written through: it may be written
+
+
+def _foreign_setattr(node: ast.AST) -> bool:
+    """``object.__setattr__(X, ...)`` with ``X`` not ``self``."""
+    return (
+        isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Attribute)
+        and node.func.attr == "__setattr__"
+        and isinstance(node.func.value, ast.Name)
+        and node.func.value.id == "object"
+        and bool(node.args)
+        and not _is_self(node.args[0])
+    )
+
+
+def foreign_state_writes(package: Path = PACKAGE) -> list[str]:
+    """``"file:line: source"`` of every place in the package's modules that may write the state of another
+    object: its ``__dict__`` (or ``vars()``) used other than for reading, or ``object.__setattr__`` on it."""
+    offences = []
+    for path, _ in sorted(_modules(package).values()):
+        source = path.read_text(encoding="utf-8")
+        tree = ast.parse(source)
+        parents: dict[ast.AST, ast.AST] = {}
+        for node in ast.walk(tree):
+            for child in ast.iter_child_nodes(node):
+                parents[child] = node
+        for node in ast.walk(tree):
+            parent = parents.get(node)
+            grandparent = parents.get(parent) if parent is not None else None
+            if (_foreign_namespace(node) and not _reads_only(node, parent, grandparent)) or _foreign_setattr(node):
+                where = path.relative_to(package.parent).as_posix()
+                offences.append((where, node.lineno, ast.get_source_segment(source, node)))
+    return [f"{where}:{line}: {text}" for where, line, text in sorted(offences)]
+
+
+def test_the_state_write_finder_finds_writes(tmp_path):
+    source = (
+        "def f(problem, other, x):\n"
+        "    problem.__dict__.setdefault('_cache', {})\n"  # 2
+        "    other.__dict__.update(dict(x.__dict__))\n"  # 3: update writes; dict() only reads x.__dict__
+        "    other.__dict__['k'] = 1\n"  # 4
+        "    object.__setattr__(other, 'k', 1)\n"  # 5
+        "    vars(other)['k'] = 1\n"  # 6
+        "    cache = problem.__dict__\n"  # 7: a name for it, written through later perhaps
+        "    problem.compiled.__dict__.__setitem__('k', 1)\n"  # 8
+        "    helper(other.__dict__)\n"  # 9: given to a function that may write it
+        "    return problem.__dict__.get('_cache'), 'k' in other.__dict__, dict(vars(x))\n"
+        "class A:\n"
+        "    def g(self):\n"
+        "        self.__dict__.setdefault('_own', {})\n"
+        "        object.__setattr__(self, 'k', 1)\n"
+    )
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "__init__.py").write_text("")
+    (tmp_path / "pkg" / "m.py").write_text(source)
+    lines = [int(offence.split(":")[1]) for offence in foreign_state_writes(tmp_path / "pkg")]
+    assert lines == [2, 3, 4, 5, 6, 7, 8, 9]
+
+
+def test_no_object_writes_another_objects_state():
+    offences = "\n".join(foreign_state_writes())
+    assert not offences, f"Writes into another object's state (ask the owner's cache instead):\n{offences}"

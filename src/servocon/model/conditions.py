@@ -92,10 +92,9 @@ def compiled_conditions(problem) -> ca.Function | None:
     conditions = getattr(model, "conditions", ())
     if not conditions:
         return None
-    cache = problem.compiled.__dict__.setdefault("_conditions", {})
-    key = id(conditions)
-    if key not in cache:
-        c = problem.compiled
+    c = problem.compiled
+
+    def build():
         u, a = ca.SX.sym("u", model.n_inputs), ca.SX.sym("a", model.n_coordinates)
         symbols = {s: c.q[i] for i, s in enumerate(model.coordinates)}
         symbols.update({s: c.v[i] for i, s in enumerate(model.velocities)})
@@ -103,8 +102,10 @@ def compiled_conditions(problem) -> ca.Function | None:
         symbols.update({s: a[i] for i, s in enumerate(acceleration_symbols(model.coordinates))})
         symbols.update({s: c.p[i] for i, s in enumerate(model.parameters)})
         values = to_casadi(sp.Matrix([k.expression for k in conditions]), symbols)
-        cache[key] = (conditions, ca.Function("conditions", [c.q, c.v, u, a, c.p], [values]))
-    return cache[key][1]
+        return conditions, ca.Function("conditions", [c.q, c.v, u, a, c.p], [values])
+
+    # The conditions are kept with their function so that their id is not reused.
+    return c.functions.get(("conditions", id(conditions)), build)[1]
 
 
 def condition_values(problem, Q, V, U, A) -> np.ndarray:
@@ -118,13 +119,11 @@ def condition_values(problem, Q, V, U, A) -> np.ndarray:
     N = Q.shape[0]
     if function is None:
         return np.zeros((N, 0))
-    mapped = problem.compiled.__dict__.setdefault("_mapped_conditions", {})
-    if (function, N) not in mapped:
-        if len(mapped) >= MAPPED_CACHE:
-            mapped.pop(next(iter(mapped)))
-        mapped[(function, N)] = BufferedFunction(function.map(N))
+    mapped = problem.compiled.functions.get(
+        ("mapped conditions", function, N), lambda: BufferedFunction(function.map(N)), keep=MAPPED_CACHE
+    )
     P = np.broadcast_to(problem.parameter_vector[None, :], (N, problem.parameter_vector.size))
-    (values,) = mapped[(function, N)](Q.ravel(), V.ravel(), U.ravel(), A.ravel(), P.ravel())
+    (values,) = mapped(Q.ravel(), V.ravel(), U.ravel(), A.ravel(), P.ravel())
     return values.ravel(order="F").reshape(N, -1).copy()
 
 
@@ -165,10 +164,9 @@ def _output_conditions(problem) -> list[tuple[Condition, int, int, float]]:
     ``(condition, j, sign, offset)``: the prescribed motion fixes them.  Found once per compiled problem, by
     sympy: the problems derived by with_parameters and with_trajectory share it, the same model and outputs;
     their output matrices are copies, so it is not keyed by them."""
-    cache = problem.compiled.__dict__.setdefault("_output_conditions", {})
     conditions = getattr(problem.model, "conditions", ())
-    key = id(conditions)
-    if key not in cache:
+
+    def build():
         found = []
         # Only outputs small enough for sympy's comparison (a robot's tool position is a graph, no joint limit).
         small = [j for j, e in enumerate(problem.output_function) if small_as_tree([e], MATCH_MAX_NODES)]
@@ -176,8 +174,9 @@ def _output_conditions(problem) -> list[tuple[Condition, int, int, float]]:
             outputs = sp.Matrix([problem.output_function[j] for j in small])
             matches = _cached_matches(sp.Matrix([c.expression for c in conditions]), outputs)
             found = [(c, small[m[0]], m[1], m[2]) for c, m in zip(conditions, matches, strict=True) if m is not None]
-        cache[key] = (conditions, problem.output_function, found)
-    return cache[key][2]
+        return conditions, problem.output_function, found
+
+    return problem.compiled.functions.get(("output conditions", id(conditions)), build)[2]
 
 
 def _cached_matches(expressions: sp.Matrix, outputs: sp.Matrix) -> list[list | None]:
@@ -244,7 +243,7 @@ def check_prescribed_conditions(problem, samples: int = PRESCRIBED_SAMPLES) -> N
         return
     trajectory = problem.trajectory
     # A trajectory is never changed: a maneuver that met these conditions for these outputs meets them again.
-    passed = trajectory.__dict__.setdefault("_conditions_passed", {})
+    passed = trajectory.passed_checks
     key = (id(problem.model.conditions), id(problem.compiled))
     if passed.get(key) == (problem.model.conditions, problem.compiled):
         return

@@ -9,7 +9,7 @@ monomials, whose coefficients grow like ``C(2k, k)``.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from functools import cache
+from functools import cache, cached_property
 from math import comb, factorial
 
 import numpy as np
@@ -71,12 +71,24 @@ class Trajectory(ABC):
         :meth:`symbolic` without building them again in Python (~2.5 ms per call at m = 2)."""
         import casadi as ca
 
-        cache = self.__dict__.setdefault("_symbolic_functions", {})
+        cache = self._symbolic_functions
         if order not in cache:
             t = ca.SX.sym("t")
             values = self.symbolic(t, order)
             cache[order] = None if values is None else ca.Function("y_ref", [t], [ca.vertcat(*values)])
         return cache[order]
+
+    @cached_property
+    def _symbolic_functions(self) -> dict:
+        """:meth:`symbolic_function` by order."""
+        return {}
+
+    @cached_property
+    def passed_checks(self) -> dict:
+        """Checks of this maneuver that passed, by the key their checker gives them (a trajectory never changes:
+        a check that passed on it passes again, e.g. :func:`servocon.model.conditions.check_prescribed_conditions`
+        for one model's conditions and outputs)."""
+        return {}
 
     def __call__(self, t) -> np.ndarray:
         """``y~(t)``: shape ``(len(t), n_outputs)``, or ``(n_outputs,)`` for a scalar ``t``."""
@@ -240,11 +252,16 @@ class RestToRest(Trajectory):
     def symbolic_template(self, order: int):
         import casadi as ca
 
-        cache = self.__dict__.setdefault("_symbolic_templates", {})
+        cache = self._symbolic_templates
         if order not in cache:
             t, data = ca.SX.sym("t"), ca.SX.sym("trajectory", 2 * self.n_outputs + 2)
             cache[order] = ca.Function("y_ref", [t, data], [ca.vertcat(*self.symbolic(t, order, data))])
         return cache[order]
+
+    @cached_property
+    def _symbolic_templates(self) -> dict:
+        """:meth:`symbolic_template` by order."""
+        return {}
 
     def symbolic(self, t, order: int, data=None):
         """The sums of :meth:`derivatives` (the same clamping, mirroring of the value and rest masks) at

@@ -7,7 +7,7 @@ changing a parameter value never recompiles.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import casadi as ca
@@ -15,6 +15,7 @@ import numpy as np
 import sympy as sp
 
 from servocon.model.mechanical import MechanicalModel
+from servocon.symbolic.memory import MemoryCache
 from servocon.symbolic.to_casadi import to_casadi
 
 ALONG_CACHE = 8  # mapped evaluators kept per problem (one per number of rows)
@@ -27,7 +28,8 @@ class CompiledProblem:
     ``dynamics(q, v, p) -> (M, k, g, B)`` of eq. (1) and
     ``outputs(q, v, p) -> (Phi, H, h)`` of eqs. (2)-(4), with the SX symbols
     they were built from (call the functions on them, or on any SX or MX, to
-    build larger graphs).
+    build larger graphs).  ``functions`` keeps what other modules build from these functions (the plant's
+    right-hand side, the conditions, the tracking laws): they ask it, and the compiled problem stays as built.
     """
 
     q: ca.SX
@@ -35,6 +37,7 @@ class CompiledProblem:
     p: ca.SX
     dynamics: ca.Function
     outputs: ca.Function
+    functions: MemoryCache = field(default_factory=MemoryCache, init=False, repr=False, compare=False)
 
     @cached_property
     def derivative_array(self):

@@ -28,6 +28,7 @@ from servocon.solvers.newton import gauss_newton
 from servocon.symbolic.derivation import output_terms
 from servocon.symbolic.expressions import declared_symbols, parse_matrix
 from servocon.symbolic.graph import free_symbols, readable, small_as_tree
+from servocon.symbolic.memory import MemoryCache
 
 
 def _default_end(trajectory: Trajectory) -> float:
@@ -37,6 +38,9 @@ def _default_end(trajectory: Trajectory) -> float:
 
 # Outputs larger than this written out as trees are differentiated by CasADi, not sympy (see outputs_are_small).
 SYMBOLIC_OUTPUT_NODES = 5_000
+# What a view of a problem's data (ServoConstraintProblem._with_data) takes from it besides the compiled functions.
+_VIEW_FIELDS = ("model", "name", "default_formulation", "output_function", "output_names", "trajectory")
+_VIEW_FIELDS += ("default_t_end", "parameters", "parameter_vector", "_plans")
 
 
 class ServoConstraintProblem:
@@ -115,6 +119,8 @@ class ServoConstraintProblem:
         # Prepared solves (servocon.routes.choose.prepare), shared with the problems derived by with_parameters and
         # with_trajectory: the same structure with other data.
         self._plans = {} if _plans is None else _plans
+        # What solves build on this problem's own data (views at other smoothness, plans' views, checked options).
+        self.data_cache = MemoryCache()
         self._check_configuration(np.array(model.nominal_configuration, dtype=float) if f else np.zeros(0))
 
     @cached_property
@@ -137,20 +143,12 @@ class ServoConstraintProblem:
 
     # -- construction helpers -------------------------------------------------
     def _replace(self, **changes) -> ServoConstraintProblem:
-        arguments = {
-            "model": self.model,
-            "outputs": self.output_function,
-            "trajectory": self.trajectory,
-            "parameters": self.parameters,
-            "output_names": self.output_names,
-            "name": self.name,
-            "default_t_end": self.default_t_end,
-            "default_formulation": self.default_formulation,
-            "_compiled": self.compiled,
-            "_plans": self._plans,
-        }
-        arguments.update(changes)
-        return ServoConstraintProblem(**arguments)
+        """A new problem (checked as one) from this one's fields with ``changes``; it shares the compiled functions
+        and plans."""
+        arguments = {"model": self.model, "outputs": self.output_function, "trajectory": self.trajectory}
+        arguments |= {"parameters": self.parameters, "output_names": self.output_names, "name": self.name}
+        arguments |= {"default_t_end": self.default_t_end, "default_formulation": self.default_formulation}
+        return ServoConstraintProblem(**(arguments | changes), _compiled=self.compiled, _plans=self._plans)
 
     def with_parameters(self, **overrides: float) -> ServoConstraintProblem:
         """The same problem with some parameter values changed (no recompilation)."""
@@ -160,14 +158,15 @@ class ServoConstraintProblem:
         """The same problem with another prescribed motion."""
         return self._replace(trajectory=trajectory, default_t_end=default_t_end)
 
-    def _with_data(self, parameters=None, trajectory=None) -> ServoConstraintProblem:
+    def _with_data(self, parameters=None, trajectory=None, analysis=None) -> ServoConstraintProblem:
         """This problem with other parameter values (checked against the model's names and bounds) and/or
         another trajectory, made without the checks of a new problem at the nominal configuration (those of
-        :meth:`with_parameters`): for many runs of one plan, whose every run checks its start and its motion."""
+        :meth:`with_parameters`): for many runs of one plan, whose every run checks its start and its motion;
+        ``analysis``: that of its structure where the caller knows it.  The caches of its own data are its own."""
         view = object.__new__(ServoConstraintProblem)
-        kept = ("_smoothness_views", "_validated", "_plan_views")  # caches of this problem's own data
-        view.__dict__.update({k: v for k, v in self.__dict__.items() if k not in kept})
-        view._analysis, view._starts = None, {}
+        for name in _VIEW_FIELDS:
+            setattr(view, name, getattr(self, name))
+        view._compiled, view._analysis, view._starts, view.data_cache = self.compiled, analysis, {}, MemoryCache()
         if parameters:
             view.parameters = self.model.parameter_values({**self.parameters, **parameters})
             view.parameter_vector = np.array([view.parameters[s.name] for s in self.model.parameters], dtype=float)
@@ -181,16 +180,15 @@ class ServoConstraintProblem:
     def _with_smoothness(self, smoothness: int) -> ServoConstraintProblem:
         """This problem on its own maneuver at another smoothness, for a solve: it shares the compiled
         functions and the analysis (the same model and outputs on the same maneuver) and is kept per smoothness,
-        so that repeated solves reuse its consistent start and compiled trajectory (~1 ms to build)."""
-        views = self.__dict__.setdefault("_smoothness_views", {})
-        key = (id(self.trajectory), smoothness)
-        if key not in views:
-            # The same maneuver and data: the checks of a new problem would repeat this one's (0.8 ms per view).
-            view = self._with_data(trajectory=self.trajectory.with_smoothness(smoothness))
+        so that repeated solves reuse its consistent start and compiled trajectory."""
+
+        def build():
+            # The same maneuver and data: the checks of a new problem would repeat this one's.
+            view = self._with_data(trajectory=self.trajectory.with_smoothness(smoothness), analysis=self.analysis())
             view.default_t_end = self.default_t_end
-            view._analysis = self.analysis()
-            views[key] = (self.trajectory, view)  # the trajectory is kept so that its id is not reused
-        return views[key][1]
+            return self.trajectory, view  # the trajectory is kept so that its id is not reused
+
+        return self.data_cache.get(("smoothness view", id(self.trajectory), smoothness), build)[1]
 
     @property
     def compiled(self) -> CompiledProblem:

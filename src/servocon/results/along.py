@@ -136,9 +136,8 @@ def _rows(problem) -> tuple[Rows, bool]:
 
     compiled = problem.compiled
     conditions = compiled_conditions(problem)
-    cache = compiled.__dict__.setdefault("_motion_rows", {})
-    key = id(conditions)
-    if key not in cache:
+
+    def build():
         q, v, p = compiled.q, compiled.v, compiled.p
         M, k, g, B = compiled.dynamics(q, v, p)
         Phi, H, h = compiled.outputs(q, v, p)
@@ -148,8 +147,10 @@ def _rows(problem) -> tuple[Rows, bool]:
         outputs = [Phi, H, h, A, M, k, g, B, decoupling, ca.mtimes(H, A) + h - y]
         if conditions is not None:
             outputs.append(conditions(q, v, u, A, p))
-        cache[key] = (conditions, Rows(ca.Function("motion_terms", [q, v, u, y, p], outputs)))
-    return cache[key][1], conditions is not None
+        return conditions, Rows(ca.Function("motion_terms", [q, v, u, y, p], outputs))
+
+    # The conditions' function is kept with the rows so that its id is not reused.
+    return compiled.functions.get(("motion rows", id(conditions)), build)[1], conditions is not None
 
 
 def evaluate(problem, Q, V, U, acceleration=None, jit: bool | None = None) -> MotionValues:

@@ -29,6 +29,7 @@ from servocon.model.units import column_units
 from servocon.results.result import Result
 from servocon.routes import smoothness
 from servocon.routes.options import time_grid
+from servocon.symbolic.memory import MemoryCache
 
 
 @dataclass(frozen=True)
@@ -85,19 +86,20 @@ class Plan(ABC):
         self.parameter_names = [s.name for s in problem.model.parameters]
         self.replan = None  # set by servocon.routes.choose: prepares the same options for another structure
         self.note = None  # why this plan was prepared for a run, in the provenance
+        self.functions = MemoryCache()  # what its runs build from its functions (e.g. mapped over a batch)
 
     def on(self, problem) -> Plan:
         """This plan (sharing everything it built) with ``problem`` as its data: a problem of the same
         structure, e.g. one derived by ``with_parameters`` (derived problems share their plans)."""
         if problem is self.problem:
             return self
-        views = problem.__dict__.setdefault("_plan_views", {})  # one view per plan and problem
-        kept = views.get(id(self))
-        if kept is None or kept[0] is not self:
+
+        def view():
             other = copy.copy(self)
             other.problem = self.adopt(problem)
-            views[id(self)] = kept = (self, other)  # the plan is kept so that its id is not reused
-        return kept[1]
+            return self, other  # the plan is kept so that its id is not reused
+
+        return problem.data_cache.get(("plan view", id(self)), view)[1]  # one view per plan and problem
 
     def with_verify(self, verify: bool) -> Plan:
         """This plan (sharing everything it built) with another default for ``run(verify=...)``."""

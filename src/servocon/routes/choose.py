@@ -283,7 +283,7 @@ def solve(
             newton=newton, progress=progress, compiled=compiled,
         )  # fmt: skip
         try:
-            problem.__dict__.setdefault("_validated", set()).add(_hashable(options))
+            problem.data_cache.get(("checked options", _hashable(options)), lambda: True)
         except TypeError:
             pass  # an unhashable option that passed the checks is checked again next time
     else:
@@ -308,7 +308,7 @@ def _hashable(options: tuple):
 def _validated(problem, options: tuple) -> bool:
     """These options were checked for this problem already (a warm solve skips the checks: ~1 ms)."""
     try:
-        return _hashable(options) in problem.__dict__.get("_validated", ())
+        return ("checked options", _hashable(options)) in problem.data_cache
     except TypeError:  # unhashable: not seen; the checks explain what is wrong with it
         return False
 

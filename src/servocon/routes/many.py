@@ -61,7 +61,7 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
             if pattern != plan.pattern:  # another structure: the runs of its own plan, batched there
                 others.setdefault(pattern, (problem, []))[1].append(i)
                 continue
-            problem._analysis = plan.analysis
+            problem = problem._with_data(analysis=plan.analysis)  # the plan's structure: its analysis
             problem, _ = plan._smoothness(problem)
             check_prescribed_conditions(problem)
             t0, t_end = plan.time_span(problem)
@@ -169,7 +169,7 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
     ``|u|`` of each run, its state after its last step and whether a step failed or a validity condition
     (evaluated by the block) fails: such a run is re-run alone, which reports it as a single run would."""
     S, depth, n = history.shape
-    block = _mapped_block(loop, S)
+    block = loop.mapped(S, THREADS)
     w0 = np.array(loop.exogenous.map(S)((t0 + dt)[None, :], trajectories.T)).T
     H = np.ascontiguousarray(history.reshape(S, depth * n).T)
     J = np.array(loop.jacobian.map(S)(H, w0.T, np.full((1, S), 1.0 / dt), data.T)).reshape(n, S, n).transpose(1, 0, 2)
@@ -260,18 +260,7 @@ def _output_function(plan) -> ca.Function:
 
 def _mapped(plan, name: str, function: ca.Function, S: int):
     """``function.map(S)``, built once per plan and size."""
-    cache = plan.__dict__.setdefault("_mapped", {})
-    key = (name, S)
-    if key not in cache:
-        cache[key] = function.map(S)
-    return cache[key]
-
-
-def _mapped_block(loop, S: int) -> ca.Function:
-    cache = loop.__dict__.setdefault("_maps", {}) if hasattr(loop, "__dict__") else {}
-    if S not in cache:
-        cache[S] = loop.block.map(S, "thread", THREADS)
-    return cache[S]
+    return plan.functions.get(("mapped", name, S), lambda: function.map(S))
 
 
 __all__ = ["run_many_compiled"]

@@ -24,7 +24,7 @@ import hashlib
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
@@ -191,6 +191,14 @@ class CompiledLoop:
     exogenous: ca.Function | None
     pivots: tuple[int, ...] | None
     n_data: int
+    _maps: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def mapped(self, runs: int, threads: int) -> ca.Function:
+        """The block over ``runs`` runs side by side (CasADi ``map`` on ``threads`` threads), built once per
+        number of runs and threads."""
+        if (runs, threads) not in self._maps:
+            self._maps[(runs, threads)] = self.block.map(runs, "thread", threads)
+        return self._maps[(runs, threads)]
 
 
 def compiled_block(

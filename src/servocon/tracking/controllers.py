@@ -16,6 +16,7 @@ measured state ``x = (q, v)``.
 from __future__ import annotations
 
 import math
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -53,10 +54,17 @@ class Controller:
         self._times = np.asarray(times, dtype=float)
         self._references = self.problem.trajectory.derivatives(self._times, order)  # (order + 1, N, m)
 
+    @cached_property
+    def _outputs(self) -> BufferedFunction:
+        return BufferedFunction(self.problem.compiled.outputs)
+
+    @cached_property
+    def _reference_functions(self) -> dict:
+        """The trajectory's compiled closed form by order (None where it has none)."""
+        return {}
+
     def output(self, x: np.ndarray) -> np.ndarray:
         """``y = Phi(q)`` of the measured state."""
-        if not hasattr(self, "_outputs"):
-            self._outputs = BufferedFunction(self.problem.compiled.outputs)
         return self._outputs(x[: self.f], x[self.f :], self.problem.parameter_vector)[0][:, 0].copy()
 
     def reference(self, t: float, order: int) -> np.ndarray:
@@ -70,7 +78,7 @@ class Controller:
 
     def _reference_at(self, t: float, order: int) -> np.ndarray:
         """One point off the grid (a continuous loop): the trajectory's compiled closed form where it has one."""
-        cache = self.__dict__.setdefault("_reference_functions", {})
+        cache = self._reference_functions
         if order not in cache:
             function = self.problem.trajectory.symbolic_function(order)
             cache[order] = None if function is None else BufferedFunction(function)
@@ -97,8 +105,8 @@ class Feedforward(Controller):
 
 def _computed_input_law(compiled) -> ca.Function:
     """``(q, v, [y~; y~'; y~''], [a_0, a_1], p) -> u`` of law (12) with (8), in SX, built once per model."""
-    cache = compiled.__dict__.setdefault("_tracking", {})
-    if "computed_input" not in cache:
+
+    def build():
         m = compiled.dynamics.size2_out(3)
         q, v, p = compiled.q, compiled.v, compiled.p
         d, a = ca.SX.sym("reference", 3 * m), ca.SX.sym("gains", 2)
@@ -107,8 +115,9 @@ def _computed_input_law(compiled) -> ca.Function:
         stabilised = d[2 * m :] + a[1] * (d[m : 2 * m] - ca.mtimes(H, v)) + a[0] * (d[:m] - Phi)
         Y = ca.mtimes(H, ca.solve(M, B))
         u = ca.solve(Y, stabilised - h - ca.mtimes(H, ca.solve(M, g - k)))
-        cache["computed_input"] = ca.Function("computed_input", [q, v, d, a, p], [u])
-    return cache["computed_input"]
+        return ca.Function("computed_input", [q, v, d, a, p], [u])
+
+    return compiled.functions.get(("tracking computed input",), build)
 
 
 class ComputedInput(Controller):

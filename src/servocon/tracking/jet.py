@@ -38,9 +38,8 @@ STATE_WEIGHT = 1e-6
 def _jet_function(compiled, level: int) -> ca.Function:
     """``(w, q_measured, v_measured, reference jet, gains, p) -> (E, dE/dw)`` with ``w = (z, Y)``; built once
     per compiled model and level."""
-    cache = compiled.__dict__.setdefault("_tracking", {})
-    key = ("jet", level)
-    if key not in cache:
+
+    def build():
         F, z, Y, p = compiled.derivative_array.expression(level)
         f, m = compiled.q.numel(), compiled.dynamics.size2_out(3)
         qm, vm = ca.SX.sym("q_measured", f), ca.SX.sym("v_measured", f)
@@ -53,8 +52,9 @@ def _jet_function(compiled, level: int) -> ca.Function:
         # Dense outputs in machine code (compiled once per model and level, ~1.5 s for the crane, then cached
         # on disk): ~10x faster than CasADi's virtual machine, and this runs several times per sample.
         dense = ca.Function("output_jet", [w, qm, vm, R, a, p], [E, ca.densify(ca.jacobian(E, w))])
-        cache[key] = machine_code(dense, True)
-    return cache[key]
+        return machine_code(dense, True)
+
+    return compiled.functions.get(("tracking jet", level), build)
 
 
 def taylor_matrix(blocks: int, size: int, h: float) -> np.ndarray:

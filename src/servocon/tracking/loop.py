@@ -22,7 +22,7 @@ from servocon.tracking.metrics import tracking_metrics
 from servocon.tracking.plant import Plant
 from servocon.tracking.result import TrackingResult
 from servocon.tracking.state_feedback import StateFeedback
-from servocon.verification.simulate import input_interpolant
+from servocon.verification.plant import input_interpolant
 
 # The closed loop has diverged when a state leaves this many times the feedforward's largest excursion.
 DIVERGENCE_FACTOR = 1e3

@@ -1,5 +1,6 @@
 """The plant a controller acts on: eq. (1) with its own parameter values, an initial offset, input
-disturbances and measurement noise, integrated adaptively.
+disturbances and measurement noise, integrated adaptively by servocon's plant simulator
+(:mod:`servocon.verification.plant`).
 
 * Between the samples of a sampled controller the input is held (sample and hold) and the plant runs on
   CVODES (CasADi's SUNDIALS interface: variable-order BDF, so stiff plants cost no more than soft ones) with
@@ -15,13 +16,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from servocon.exceptions import ConvergenceError, OptionError
-from servocon.solvers.buffered import BufferedFunction
 from servocon.tracking.disturbances import BandLimitedNoise, Step, combined
+from servocon.verification.plant import integrate, sample_integrator
 
 __all__ = ["Plant", "Step", "BandLimitedNoise"]
 
@@ -93,37 +92,6 @@ def _state_vector(problem, values, what: str) -> np.ndarray:
     return out
 
 
-def plant_ode(compiled) -> tuple:
-    """``x' = [v; M^-1 (g - k + B u)]`` as SX ``(x, u, p, x')``, built once per compiled model."""
-    cache = compiled.__dict__.setdefault("_tracking", {})
-    if "ode" not in cache:
-        f, m = compiled.q.numel(), compiled.dynamics.size2_out(3)
-        x, u, p = ca.SX.sym("x", 2 * f), ca.SX.sym("u", m), ca.SX.sym("p", compiled.p.numel())
-        M, k, g, B = compiled.dynamics(x[:f], x[f:], p)
-        cache["ode"] = (x, u, p, ca.vertcat(x[f:], ca.solve(M, g - k + ca.mtimes(B, u))))
-    return cache["ode"]
-
-
-def _rhs(compiled) -> BufferedFunction:
-    cache = compiled.__dict__.setdefault("_tracking", {})
-    if "rhs" not in cache:
-        x, u, p, xdot = plant_ode(compiled)
-        cache["rhs"] = BufferedFunction(ca.Function("plant_rhs", [x, u, p], [xdot]))
-    return cache["rhs"]
-
-
-def _sample_integrator(compiled, h: float, rtol: float, atol: float) -> ca.Function:
-    """CVODES over one sample interval ``h`` with the input held: ``(x0, [u; p]) -> x(h)``; built once per
-    compiled model, interval and tolerances."""
-    cache = compiled.__dict__.setdefault("_tracking", {})
-    key = ("sample", h, rtol, atol)
-    if key not in cache:
-        x, u, p, xdot = plant_ode(compiled)
-        options = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
-        cache[key] = ca.integrator("plant", "cvodes", {"x": x, "p": ca.vertcat(u, p), "ode": xdot}, 0.0, h, options)
-    return cache[key]
-
-
 class BoundPlant:
     """A :class:`Plant` on a problem: its parameter vector, start, disturbance signal and noise generator."""
 
@@ -146,7 +114,7 @@ class BoundPlant:
 
     def sample_step(self, x: np.ndarray, u: np.ndarray, t: float, h: float) -> np.ndarray:
         """The state after ``h`` seconds from ``x`` at ``t`` with ``u`` held."""
-        integrator = _sample_integrator(self.problem.compiled, h, self.spec.rtol, self.spec.atol)
+        integrator = sample_integrator(self.problem.compiled, h, self.spec.rtol, self.spec.atol)
         held = u + self.disturbance(t + 0.5 * h)[0]
         try:
             x_next = integrator(x0=x, p=np.concatenate([held, self.problem.parameter_vector]))["xf"].full().ravel()
@@ -158,17 +126,15 @@ class BoundPlant:
 
     def run_continuous(self, law, times: np.ndarray) -> np.ndarray:
         """States at ``times`` with ``u = law(t, measured x)`` evaluated in the right-hand side."""
-        p = self.problem.parameter_vector
-        plant_rhs = _rhs(self.problem.compiled)
 
-        def rhs(t, x):
-            xdot = plant_rhs(x, law(t, x) + self.disturbance(t)[0], p)[0][:, 0].copy()
-            if not np.all(np.isfinite(xdot)):
-                raise ConvergenceError(
-                    f"The plant's accelerations are not finite at t = {t:.6g} s: its mass matrix is singular "
-                    "there or the closed loop diverged."
-                )
-            return xdot
+        def inputs(t, x):
+            return law(t, x) + self.disturbance(t)[0]
+
+        def not_finite(t, x):
+            raise ConvergenceError(
+                f"The plant's accelerations are not finite at t = {t:.6g} s: its mass matrix is singular "
+                "there or the closed loop diverged."
+            )
 
         edges = [times[0], *[t for t in self.jumps if times[0] < t < times[-1]], times[-1]]
         X, x = [], self.x0
@@ -176,8 +142,8 @@ class BoundPlant:
             last = b == times[-1]
             inside = times[(times >= a) & ((times < b) | last)]
             grid = inside if last else np.append(inside, b)  # b itself: the start of the next piece
-            solution = solve_ivp(
-                rhs, (a, b), x, method=self.spec.method, rtol=self.spec.rtol, atol=self.spec.atol, t_eval=grid
+            solution = integrate(
+                self.problem, inputs, (a, b), x, grid, self.spec.method, self.spec.rtol, self.spec.atol, not_finite
             )
             if not solution.success:
                 raise ConvergenceError(

@@ -16,8 +16,7 @@ from scipy.signal import place_poles
 from servocon.exceptions import RealizationError
 from servocon.solvers.buffered import BufferedFunction
 from servocon.tracking.controllers import Controller
-from servocon.tracking.plant import plant_ode
-from servocon.verification.simulate import input_interpolant
+from servocon.verification.plant import input_interpolant, plant_ode
 
 # The linearisation changes with the configuration on the time scale of the maneuver: a gain every 10 ms of
 # trajectory is ~600 placements for the arm's 21 s extended interval (~0.3 ms each).
@@ -38,14 +37,15 @@ def butterworth_poles(order: int, bandwidth: float) -> list[complex]:
 
 def _linearisation(compiled) -> BufferedFunction:
     """``(x, u, p) -> (A, B)`` of ``x' = f(x, u)``, built once per compiled model."""
-    cache = compiled.__dict__.setdefault("_tracking", {})
-    if "linearisation" not in cache:
+
+    def build():
         x, u, p, xdot = plant_ode(compiled)
         jac = ca.Function(
             "linearisation", [x, u, p], [ca.densify(ca.jacobian(xdot, x)), ca.densify(ca.jacobian(xdot, u))]
         )
-        cache["linearisation"] = BufferedFunction(jac)
-    return cache["linearisation"]
+        return BufferedFunction(jac)
+
+    return compiled.functions.get(("tracking linearisation",), build)
 
 
 class StateFeedback(Controller):

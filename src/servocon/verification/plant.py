@@ -1,21 +1,37 @@
-"""Forward simulation of the plant, eq. (1), driven by a Result's inputs, in compiled code: the last stage of
-:func:`servocon.verification.checks.verify`.
+"""The one forward simulator of the plant, eq. (1): ``M(q) v' = g - k + B(q) u``, ``q' = v``, driven by inputs.
 
-Classical RK4 on the Result's own grid: one RK4 step over every two intervals where the plant is slow (its
-midpoint is then a grid point, so the inputs are used exactly where they were computed), ``substeps`` per
-interval where it is fast, with ``u`` between grid points from cubic Lagrange polynomials on each smooth piece
-of the motion (error O(dt^4), as RK4's).  The steps run in blocks through CasADi's ``mapaccum`` (no Python
-inside a block); the step function is built once per compiled problem and number of substeps.  A Python
-right-hand side through ``solve_ivp`` costs ~30 us per call, more than the solve being checked.
+The right-hand side ``x' = [v; M^-1 (g - k + B u)]`` of the state ``x = (q, v)`` is defined once
+(:func:`plant_ode`, a CasADi function kept with the compiled problem), and every simulation of servocon runs
+it through one of three integrators, each the one its caller needs:
+
+* :func:`integrate`: scipy's ``solve_ivp`` with the inputs a Python function ``u(t, x)`` -- the inputs of a
+  Result (:func:`servocon.verification.simulate.simulate`) or a continuous control law (tracking);
+* :func:`sample_integrator`: CVODES over one sample interval with the input held (a sampled control loop);
+* :func:`simulate_plant`: classical RK4 in compiled blocks on a Result's own grid, the last stage of
+  :func:`servocon.verification.checks.verify`.
+
+The inputs between the points of a Result are a cubic spline through them (:func:`input_interpolant`), or,
+for the RK4 check, cubic Lagrange polynomials on each smooth piece of the motion (exact at the grid points).
+
+The RK4 check takes one step over every two intervals where the plant is slow (its midpoint is then a grid
+point, so the inputs are used exactly where they were computed), ``substeps`` per interval where it is fast,
+with ``u`` between grid points of error O(dt^4), as RK4's.  The steps run in blocks through CasADi's
+``mapaccum`` (no Python inside a block); the step function is built once per compiled problem and number of
+substeps: a Python right-hand side through ``solve_ivp`` would cost more than the solve being checked.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicSpline
 
+from servocon.model.mass import singular_mass_matrix
+from servocon.solvers.buffered import BufferedFunction
 from servocon.symbolic.jit import machine_code
 
 UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floating point)
@@ -43,45 +59,134 @@ MAX_STRIDE = 8
 RK4_CONSTANT = 1.0
 
 
+def plant_ode(compiled) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """The plant's right-hand side ``x' = [v; M^-1 (g - k + B u)]`` of eq. (1) as SX ``(x, u, p, x')``, with
+    ``x = (q, v)``; built once per compiled problem (``compiled``, a
+    :class:`~servocon.problem.compiled.CompiledProblem`)."""
+
+    def build():
+        f, m = compiled.q.numel(), compiled.dynamics.size2_out(3)
+        x, u, p = ca.SX.sym("x", 2 * f), ca.SX.sym("u", m), ca.SX.sym("p", compiled.p.numel())
+        M, k, g, B = compiled.dynamics(x[:f], x[f:], p)
+        return x, u, p, ca.vertcat(x[f:], ca.solve(M, g - k + ca.mtimes(B, u)))
+
+    return compiled.functions.get(("plant ode",), build)
+
+
+def plant_rhs(compiled) -> ca.Function:
+    """:func:`plant_ode` as the CasADi function ``plant_rhs(x, u, p) -> x'``, built once per compiled problem."""
+
+    def build():
+        x, u, p, xdot = plant_ode(compiled)
+        return ca.Function("plant_rhs", [x, u, p], [xdot])
+
+    return compiled.functions.get(("plant rhs",), build)
+
+
+def input_interpolant(result) -> Callable[[float], np.ndarray]:
+    """``u(t)`` between the points of a Result: a cubic spline, constant outside (``t`` a scalar or an array)."""
+    spline = CubicSpline(result.t, result.u, axis=0)
+    t0, t1 = result.t[0], result.t[-1]
+    return lambda t: spline(np.clip(t, t0, t1))
+
+
+def integrate(problem, inputs, t_span, x0, t_eval, method: str, rtol: float, atol: float, not_finite=None):
+    """The plant of ``problem`` from ``x0`` over ``t_span`` by scipy's ``solve_ivp``.
+
+    Parameters
+    ----------
+    problem : ServoConstraintProblem
+        The plant: its compiled model and parameter values.
+    inputs : callable
+        ``inputs(t, x) -> u`` at the integrator's time ``t`` and state ``x``.
+    t_span : tuple of float
+        ``(t0, t1)``.
+    x0 : numpy.ndarray
+        The state ``(q, v)`` at ``t0``.
+    t_eval : numpy.ndarray or None
+        The times of the returned states (None: the integrator's steps).
+    method, rtol, atol
+        ``solve_ivp``'s method and tolerances.
+    not_finite : callable, optional
+        ``not_finite(t, x)``, called where ``x'`` is not finite, to raise the caller's error; without it (or
+        where it returns) the value goes to the integrator as it is.
+
+    Returns
+    -------
+    scipy.integrate OdeResult
+        ``solve_ivp``'s solution; the caller checks its ``success``.
+    """
+    rhs_function = BufferedFunction(plant_rhs(problem.compiled))  # its own buffer: simulations may run side by side
+    p = problem.parameter_vector
+
+    def rhs(t, x):
+        xdot = rhs_function(x, inputs(t, x), p)[0][:, 0].copy()
+        if not_finite is not None and not np.all(np.isfinite(xdot)):
+            not_finite(t, x)
+        return xdot
+
+    return solve_ivp(rhs, t_span, x0, method=method, rtol=rtol, atol=atol, t_eval=t_eval)
+
+
+def singular_mass_check(problem) -> Callable[[float, np.ndarray], None]:
+    """``not_finite(t, x)`` for :func:`integrate`: a :class:`~servocon.exceptions.ModelError` naming the time and
+    configuration where the mass matrix is singular (the accelerations are then not determined)."""
+    f = problem.n_coordinates
+
+    def check(t, x):
+        q = x[:f]
+        M = np.array(problem.compiled.dynamics(q, x[f:], problem.parameter_vector)[0])
+        try:
+            np.linalg.solve(M, np.zeros(f))
+        except np.linalg.LinAlgError:
+            raise singular_mass_matrix(problem, M, q, float(t)) from None
+
+    return check
+
+
+def sample_integrator(compiled, h: float, rtol: float, atol: float) -> ca.Function:
+    """CVODES over one sample interval ``h`` with the input held: ``(x0, [u; p]) -> x(h)``; built once per
+    compiled problem, interval and tolerances."""
+
+    def build():
+        x, u, p, xdot = plant_ode(compiled)
+        options = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
+        return ca.integrator("plant", "cvodes", {"x": x, "p": ca.vertcat(u, p), "ode": xdot}, 0.0, h, options)
+
+    return compiled.functions.get(("plant sample", h, rtol, atol), build)
+
+
 def _step_block(compiled, substeps: int, jit: bool | None = None) -> ca.Function:
     """``(x, U, h, p) -> (x, Phi)`` after each of ``BLOCK`` steps; ``U`` holds ``2 substeps + 1`` input columns
     per step (at the substep points and midpoints).  Machine code where cached or ``jit``
     (:func:`servocon.symbolic.jit.machine_code`: it rounds as the virtual machine does)."""
-    cache = compiled.__dict__.setdefault("_verification", {})
-    key = ("plant", substeps)
-    if jit is None and (key, True) in cache:  # compiled since: machine code from now on
+    if jit is None and ("plant block", substeps, True) in compiled.functions:  # compiled since: machine code now
         jit = True
-    if (key, jit) not in cache:
-        cache[(key, jit)] = machine_code(_virtual_step_block(compiled, substeps), jit)
-    return cache[(key, jit)]
+    return compiled.functions.get(
+        ("plant block", substeps, jit), lambda: machine_code(_virtual_step_block(compiled, substeps), jit)
+    )
 
 
 def _virtual_step_block(compiled, substeps: int) -> ca.Function:
-    cache = compiled.__dict__.setdefault("_verification", {})
-    key = ("plant", substeps)
-    if key not in cache:
+    def build():
         f = compiled.q.numel()
         m = compiled.dynamics.size2_out(3)
         x, h, p = ca.SX.sym("x", 2 * f), ca.SX.sym("h"), ca.SX.sym("p", compiled.p.numel())
         U = ca.SX.sym("U", m, 2 * substeps + 1)
-
-        def rhs(state, u):
-            q, v = state[:f], state[f:]
-            M, k, g, B = compiled.dynamics(q, v, p)
-            return ca.vertcat(v, ca.solve(M, g - k + ca.mtimes(B, u)))
-
+        rhs = plant_rhs(compiled)
         state, dh = x, h / substeps
         for j in range(substeps):
             u0, um, u1 = U[:, 2 * j], U[:, 2 * j + 1], U[:, 2 * j + 2]
-            k1 = rhs(state, u0)
-            k2 = rhs(state + dh / 2 * k1, um)
-            k3 = rhs(state + dh / 2 * k2, um)
-            k4 = rhs(state + dh * k3, u1)
+            k1 = rhs(state, u0, p)
+            k2 = rhs(state + dh / 2 * k1, um, p)
+            k3 = rhs(state + dh / 2 * k2, um, p)
+            k4 = rhs(state + dh * k3, u1, p)
             state = state + dh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         Phi = compiled.outputs(state[:f], state[f:], p)[0]
         step = ca.Function("plant_step", [x, U, h, p], [state, Phi])
-        cache[key] = step.mapaccum("plant_block", BLOCK)
-    return cache[key]
+        return step.mapaccum("plant_block", BLOCK)
+
+    return compiled.functions.get(("virtual plant block", substeps), build)
 
 
 def uniform_grid(t: np.ndarray) -> bool:

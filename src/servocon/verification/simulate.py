@@ -1,4 +1,5 @@
-"""Forward simulation of the plant, eq. (1), driven by given inputs.
+"""Forward simulation of the plant, eq. (1), driven by given inputs, as a Result: the options and the Result
+around :func:`servocon.verification.plant.integrate`.
 
 Used to check a feedforward: the inputs ``u(t)`` computed by
 :func:`servocon.routes.choose.solve`, fed into the equations of motion from the
@@ -14,15 +15,12 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.interpolate import CubicSpline
 
 from servocon.checks import _items, _kind, check_initial_state, choice, keyword_options, real, real_vector
 from servocon.exceptions import ConvergenceError, OptionError
-from servocon.model.mass import solve_mass_matrix
 from servocon.results.postprocess import build_result, provenance
 from servocon.results.result import Result, SolverStats
-from servocon.solvers.buffered import BufferedFunction
+from servocon.verification.plant import input_interpolant, integrate, singular_mass_check
 
 # The integrators of scipy's solve_ivp.
 SIMULATION_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
@@ -45,13 +43,6 @@ def check_simulate_options(problem, *, inputs, t_span, initial_state, t_eval, me
         check_initial_state(problem, initial_state)
     if t_eval is not None:
         real_vector("t_eval", t_eval, None, OptionError)
-
-
-def input_interpolant(result: Result) -> Callable[[float], np.ndarray]:
-    """``u(t)`` between the points of a Result: a cubic spline, constant outside (``t`` a scalar or an array)."""
-    spline = CubicSpline(result.t, result.u, axis=0)
-    t0, t1 = result.t[0], result.t[-1]
-    return lambda t: spline(np.clip(t, t0, t1))
 
 
 def _followed_problem(problem, result: Result):
@@ -100,16 +91,9 @@ def simulate(
         if t_span is None or initial_state is None:
             raise OptionError("simulate() with an input function needs t_span and initial_state=(q0, v0).")
     q0, v0 = (np.asarray(x, dtype=float) for x in initial_state)
-    dynamics = BufferedFunction(problem.compiled.dynamics)
-    p = problem.parameter_vector
-
-    def rhs(t, x):
-        q, v = x[:f], x[f:]
-        M, k, g, B = dynamics(q, v, p)
-        return np.concatenate([v, solve_mass_matrix(problem, M, g[:, 0] - k[:, 0] + B @ u_of_t(t), q, t)])
-
     start = time.perf_counter()
-    solution = solve_ivp(rhs, t_span, np.concatenate([q0, v0]), method=method, rtol=rtol, atol=atol, t_eval=t_eval)
+    x0, check = np.concatenate([q0, v0]), singular_mass_check(problem)
+    solution = integrate(problem, lambda t, x: u_of_t(t), t_span, x0, t_eval, method, rtol, atol, check)
     if not solution.success:
         raise ConvergenceError(f"The forward simulation failed at t = {solution.t[-1]:.6g} s: {solution.message}")
     X = solution.y.T

@@ -67,15 +67,16 @@ class Limits:
 
 def _linearisation(compiled) -> ca.Function:
     """``(q, v, u, p) -> (M, dF/dq, dF/dv)`` with ``F = g - k + B u``, built once per compiled problem."""
-    cache = compiled.__dict__.setdefault("_verification", {})
-    if "linearisation" not in cache:
+
+    def build():
         q, v, p = compiled.q, compiled.v, compiled.p
         M, k, g, B = compiled.dynamics(q, v, p)
         u = ca.SX.sym("u", B.shape[1])
         F = g - k + ca.mtimes(B, u)
         function = ca.Function("linearisation", [q, v, u, p], [M, ca.jacobian(F, q), ca.jacobian(F, v)])
-        cache["linearisation"] = BufferedFunction(function)  # no conversions (~0.1 ms per call with them)
-    return cache["linearisation"]
+        return BufferedFunction(function)  # called without conversions of its arguments and results
+
+    return compiled.functions.get(("verification linearisation",), build)
 
 
 def plant_rate(problem, q0, v0, u0) -> float:
