@@ -1,8 +1,8 @@
 """The one forward simulator of the plant, eq. (1): ``M(q) v' = g - k + B(q) u``, ``q' = v``, driven by inputs.
 
-The right-hand side ``x' = [v; M^-1 (g - k + B u)]`` of the state ``x = (q, v)`` is defined once
-(:func:`plant_ode`, a CasADi function kept with the compiled problem), and every simulation of servocon runs
-it through one of three integrators, each the one its caller needs:
+The right-hand side ``x' = [v; M^-1 (g - k + B u)]`` of the state ``x = (q, v)`` is defined once, as CasADi
+expressions kept with the compiled problem (:func:`plant_ode`; :func:`plant_rhs` is the function of them), and
+every simulation of servocon runs it through one of three integrators, each the one its caller needs:
 
 * :func:`integrate`: scipy's ``solve_ivp`` with the inputs a Python function ``u(t, x)`` -- the inputs of a
   Result (:func:`servocon.verification.simulate.simulate`) or a continuous control law (tracking);
