@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import warnings
-import weakref
 
 import numpy as np
 
@@ -298,27 +297,22 @@ def _prepare(problem, options: SolveOptions) -> Plan:
     return plan
 
 
-# The checked options of each problem, by the keywords of the solve: a warm solve skips the checks.  Weak keys:
-# the entries go with their problem.
-_CHECKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def _checked_for_solve(problem, initial_state, progress, keywords: dict) -> SolveOptions:
-    """:meth:`SolveOptions.from_keywords` for a solve, remembered per problem and keywords (the run's data are
-    checked on every call)."""
+    """:meth:`SolveOptions.from_keywords` for a solve, remembered in the problem's own cache by the keywords of
+    the solve, so that a warm solve skips the checks (the run's data are checked on every call)."""
     try:
-        key = _hashable(keywords)
-        options = _CHECKED.get(problem, {}).get(key)
+        key = ("checked options", _hashable(keywords))
+        known = key in problem.data_cache
     except TypeError:  # an unhashable option that passes the checks is checked again next time
-        key = options = None
-    if options is not None:
+        key, known = None, False
+    if known:
         flag("progress", progress, allow_none=True)
         if initial_state is not None:
             check_initial_state(problem, initial_state)
-        return options
+        return problem.data_cache.get(key, None)
     options = SolveOptions.from_keywords(problem, initial_state, progress, **keywords)
     if key is not None:
-        _CHECKED.setdefault(problem, {})[key] = options
+        problem.data_cache.get(key, lambda: options)
     return options
 
 
