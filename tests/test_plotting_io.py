@@ -385,3 +385,33 @@ def test_crane2d_figure_labels_every_axis_with_its_unit(monkeypatch):
     assert [text.get_text() for text in legend.get_texts()] == ["prescribed y~", "end of maneuver (t = 3 s)"]
     residuals = plot_residuals(result, managed=False)
     assert residuals.axes[0].get_ylabel().startswith("position [m]")
+
+
+@pytest.mark.parametrize("kind", ["pipe", "link to a device", "dangling link"])
+def test_an_output_path_that_is_not_a_regular_file_is_refused_before_work(tmp_path, kind):
+    """An atomic write puts a new file in the target's place: over a pipe or a link to a device that would
+    replace what the user pointed at, so the path is refused when it is checked, before any solve."""
+    from servocon.exceptions import OutputPathError
+    from servocon.files.output_paths import check_output_path
+
+    target = tmp_path / "out.csv"
+    if kind == "pipe":
+        os.mkfifo(target)
+    elif kind == "link to a device":
+        target.symlink_to("/dev/null")
+    else:
+        target.symlink_to(tmp_path / "missing.csv")
+    with pytest.raises(OutputPathError, match="cannot write --out"):
+        check_output_path(target, "table", "--out")
+
+
+def test_a_link_to_a_regular_file_is_replaced_and_the_file_it_named_is_kept(tmp_path):
+    from servocon.files.output_paths import check_output_path
+
+    real = tmp_path / "real.csv"
+    real.write_text("kept\n")
+    link = tmp_path / "link.csv"
+    link.symlink_to(real)
+    assert check_output_path(link, "table", "--out") == link
+    servocon.load("two-mass").solve(t_end=0.2, verify=False).save(link)
+    assert not link.is_symlink() and real.read_text() == "kept\n"

@@ -3,14 +3,18 @@
 :func:`check_output_path` answers, without writing anything the user can see,
 whether servocon could write a table, a figure or a directory of files at a
 path: the name is not empty, its extension names a format servocon writes, its
-directory exists and accepts new files, and no directory stands where the file
-should go.  :func:`check_column_names` refuses names that would break a CSV
+directory exists and accepts new files, and nothing but a regular file stands
+where the file should go: an atomic write puts a new file in place of the
+target, which would take the place of a named pipe, a device or a link to one,
+so such a target is refused.  A link to a regular file is replaced by the new
+file, and the file it pointed to is left as it was.  :func:`check_column_names` refuses names that would break a CSV
 header.  The writers in :mod:`servocon.files.atomic` check again when they write.
 """
 
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
@@ -60,8 +64,36 @@ def check_output_path(path: str | os.PathLike[str], kind: str, option: str | Non
             f"cannot write {label} '{text}': it is an existing directory; give a file name inside it, e.g. "
             f"'{target / ('result' + target.suffix)}'."
         )
+    _check_not_special(target, text, label)
     _check_writable_directory(target.parent, target, label)
     return target
+
+
+def _check_not_special(target: Path, text: str, label: str) -> None:
+    """Refuse an existing target that is not a regular file (after links): a pipe, a device, a socket."""
+    try:
+        mode = os.stat(target).st_mode
+    except FileNotFoundError:
+        if target.is_symlink():
+            raise OutputPathError(
+                f"cannot write {label} '{text}': it is a link to '{os.readlink(target)}', which does not exist. "
+                f"Remove the link or choose another path."
+            ) from None
+        return
+    except OSError as exc:
+        raise OutputPathError(f"cannot write {label} '{text}': {exc.strerror}. Choose another path.") from exc
+    if not stat.S_ISREG(mode):
+        kind = (
+            "a named pipe"
+            if stat.S_ISFIFO(mode)
+            else "a device"
+            if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else ("a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+        )
+        raise OutputPathError(
+            f"cannot write {label} '{text}': it is {kind}{' (through a link)' if target.is_symlink() else ''}; "
+            f"servocon writes tables and figures as regular files. Choose another path."
+        )
 
 
 def check_column_names(columns: Iterable[str]) -> None:
