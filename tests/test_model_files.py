@@ -6,6 +6,7 @@ from __future__ import annotations
 import builtins
 import math
 import os
+import re
 import subprocess
 import sys
 import time
@@ -471,3 +472,155 @@ def test_the_example_in_the_docs_is_the_belt_drive_file(tmp_path):
         assert getattr(documented.model, attribute) == getattr(shipped.model, attribute), attribute
     assert documented.parameters == shipped.parameters
     assert repr(documented.trajectory) == repr(shipped.trajectory)
+
+
+# -- TOML refuses what YAML refuses -----------------------------------------------------------------------------
+TWO_MASS_YAML = """
+name: two-mass
+kinetic_energy: (m1*x1_dot**2 + m2*x2_dot**2)/2
+potential_energy: c*(x2 - x1 - l0)**2/2
+dissipation: d*(x2_dot - x1_dot)**2/2
+coordinates:
+  x1: {unit: m, nominal: 0}
+  x2: {unit: m, nominal: 0.5}
+parameters:
+  m1: {value: 1.0, unit: kg, bounds: positive}
+  m2: {value: 2.0, unit: kg, bounds: positive}
+  c: {value: 10.0, unit: N/m, bounds: positive}
+  d: {value: 0.0, unit: N s/m, bounds: nonnegative}
+  l0: {value: 0.5, unit: m, bounds: nonnegative}
+inputs:
+  F: {unit: N}
+generalized_forces:
+  x1: F
+outputs:
+  s: {expression: x2, unit: m}
+trajectory:
+  start: [0.5]
+  end: [3.0]
+  duration: 6
+  smoothness: 4
+solve:
+  formulation: projection
+  t_end: 10
+"""
+
+# Each refusal of the YAML path and its TOML twin: (id, YAML edit, TOML edit, what both messages say).  An edit
+# is (old, new) on TWO_MASS_YAML / TWO_MASS_TOML; None stands for the whole text given as new.  YAML's aliases
+# and tags have no TOML twin (TOML has neither), and a TOML document is always a table.
+TWINS = [
+    ("syntax", ("  start: [0.5]", "  start: [0.5"), ("start = [0.5]", "start = [0.5"), r"not valid (YAML|TOML)"),
+    ("duplicate-key", ("  x1: F", "  x1: F\n  x1: F"), ('x1 = "F"', 'x1 = "F"\nx1 = "F"'), r"appears twice|Cannot overwrite"),  # noqa: E501
+    ("number-as-key", ("  F: {unit: N}", "  '1': {unit: N}"), ('F = {unit = "N"}', '1 = {unit = "N"}'), r"key 'inputs\.1': '1' is not a usable name"),  # noqa: E501
+    ("nested-60", ("  start: [0.5]", "  start: " + "[" * 60 + "]" * 60), ("start = [0.5]", "start = " + "[" * 60 + "]" * 60), r"nested (deeper than 50|too deeply)"),  # noqa: E501
+    ("nested-10000", ("  start: [0.5]", "  start: " + "[" * 10_000 + "]" * 10_000), ("start = [0.5]", "start = " + "[" * 10_000 + "]" * 10_000), r"nested (deeper than 50|too deeply)"),  # noqa: E501
+    ("inline-tables-10000", ("  F: {unit: N}", "  F: " + "{a: " * 10_000 + "1" + "}" * 10_000), ('F = {unit = "N"}', "F = " + "{a = " * 10_000 + "1" + "}" * 10_000), r"nested (deeper than 50|too deeply)"),  # noqa: E501
+    ("integer-41-digits", ("  duration: 6", "  duration: " + "1" * 41), ("duration = 6", "duration = " + "1" * 41), r"an integer of 41 characters"),  # noqa: E501
+    ("integer-6000-digits", ("  duration: 6", "  duration: " + "1" * 6000), ("duration = 6", "duration = " + "1" * 6000), r"integer"),  # noqa: E501
+    ("nan-parameter", ("value: 1.0, unit: kg", "value: .nan, unit: kg"), ('value = 1.0, unit = "kg"', 'value = nan, unit = "kg"'), r"key 'parameters\.m1': the expression = nan is not a finite number"),  # noqa: E501
+    ("inf-duration", ("  duration: 6", "  duration: .inf"), ("duration = 6", "duration = inf"), r"key 'trajectory\.duration': the expression = inf is not a finite number"),  # noqa: E501
+    ("nan-start", ("  start: [0.5]", "  start: [.nan]"), ("start = [0.5]", "start = [nan]"), r"key 'trajectory\.start\.0': the expression = nan"),  # noqa: E501
+    ("nan-bound", ("bounds: positive}", "bounds: {low: .nan}}"), ('bounds = "positive"}', "bounds = {low = nan}}"), r"key 'parameters\.m1\.bounds': the bounds are empty"),  # noqa: E501
+    ("date-as-number", ("  duration: 6", "  duration: 2001-12-14"), ("duration = 6", "duration = 2001-12-14"), r"key 'trajectory\.duration': input should be a valid string"),  # noqa: E501
+    ("boolean-as-number", ("  duration: 6", "  duration: true"), ("duration = 6", "duration = true"), r"key 'trajectory\.duration': input should be a valid string"),  # noqa: E501
+    ("unknown-key", ("  smoothness: 4", "  smoothnes: 4"), ("smoothness = 4", "smoothnes = 4"), r"key 'trajectory\.smoothnes': unknown key"),  # noqa: E501
+    ("missing-key", ("kinetic_energy: (m1*x1_dot**2 + m2*x2_dot**2)/2\n", ""), ('kinetic_energy = "(m1*x1_dot**2 + m2*x2_dot**2)/2"\n', ""), r"the key 'kinetic_energy' is missing"),  # noqa: E501
+    ("undeclared-name", ("c*(x2 - x1 - l0)**2/2", "c*(x2 - x1 - l0)**2/2 + omega"), ("c*(x2 - x1 - l0)**2/2", "c*(x2 - x1 - l0)**2/2 + omega"), r"key 'potential_energy': the expression: unknown name 'omega'"),  # noqa: E501
+    ("code-in-expression", ("  x1: F", "  x1: \"__import__('os').system('true')\""), ('x1 = "F"', "x1 = \"__import__('os').system('true')\""), r"key 'generalized_forces\.x1'"),  # noqa: E501
+    ("huge-exponent", ("c*(x2 - x1 - l0)**2/2", "9**9**9**9"), ("c*(x2 - x1 - l0)**2/2", "9**9**9**9"), r"key 'potential_energy'.*too large"),  # noqa: E501
+    ("name-collision", ("  F: {unit: N}", "  x1_dot: {unit: N}"), ('F = {unit = "N"}', 'x1_dot = {unit = "N"}'), r"the name 'x1_dot' is also declared at coordinates\.x1"),  # noqa: E501
+    ("bad-bound", ("bounds: positive}", "bounds: big}"), ('bounds = "positive"}', 'bounds = "big"}'), r"key 'parameters\.m1\.bounds': input should be 'positive'"),  # noqa: E501
+    ("smoothness-0", ("  smoothness: 4", "  smoothness: 0"), ("smoothness = 4", "smoothness = 0"), r"key 'trajectory': smoothness must be a positive integer"),  # noqa: E501
+    ("empty", (None, "# nothing\n"), (None, "# nothing\n"), r"the file is empty|the key 'coordinates' is missing"),  # noqa: E501
+]  # fmt: skip
+
+
+def _edited(text: str, edit: tuple) -> str:
+    old, new = edit
+    if old is None:
+        return new
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+def test_the_two_mass_yaml_twin_is_the_toml_file(tmp_path):
+    (tmp_path / "m.yaml").write_text(TWO_MASS_YAML, encoding="utf-8")
+    (tmp_path / "m.toml").write_text(TWO_MASS_TOML, encoding="utf-8")
+    assert read_model_file(tmp_path / "m.yaml") == read_model_file(tmp_path / "m.toml")
+
+
+@pytest.mark.parametrize(("yaml_edit", "toml_edit", "pattern"), [t[1:] for t in TWINS], ids=[t[0] for t in TWINS])
+def test_toml_refuses_what_yaml_refuses(tmp_path, yaml_edit, toml_edit, pattern):
+    for suffix, base, edit in (("yaml", TWO_MASS_YAML, yaml_edit), ("toml", TWO_MASS_TOML, toml_edit)):
+        path = tmp_path / f"model.{suffix}"
+        path.write_text(_edited(base, edit), encoding="utf-8")
+        with pytest.raises(ModelFileError, match=pattern) as error:
+            load_model_file(path)
+        assert str(error.value).startswith(str(path))  # the message names the file
+
+
+# -- only regular files are read, and the cap binds the bytes read ------------------------------------------------
+def _not_regular_files(tmp_path) -> dict[str, Path]:
+    """A link to /dev/zero (endless bytes, stat says 0), a named pipe, a directory and a link to /dev/null."""
+    paths = {"link-to-dev-zero": tmp_path / "zero.yaml", "fifo": tmp_path / "pipe.yaml"}
+    paths["link-to-dev-zero"].symlink_to("/dev/zero")
+    os.mkfifo(paths["fifo"])
+    paths["directory"] = tmp_path / "folder.toml"
+    paths["directory"].mkdir()
+    paths["link-to-dev-null"] = tmp_path / "null.toml"
+    paths["link-to-dev-null"].symlink_to("/dev/null")
+    return paths
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="named pipes are a POSIX feature")
+def test_files_that_are_not_regular_are_refused_before_reading(tmp_path):
+    import threading
+
+    kinds = {
+        "link-to-dev-zero": "a character device",
+        "fifo": r"a named pipe \(FIFO\)",
+        "directory": "a directory",
+        "link-to-dev-null": "a character device",
+    }
+    outcome: dict[str, BaseException] = {}
+
+    def load_each():
+        for kind, path in _not_regular_files(tmp_path).items():
+            try:
+                load_model_file(path)
+            except BaseException as exc:  # noqa: BLE001 - recorded and checked below
+                outcome[kind] = exc
+
+    # In a thread: a reader that blocks on the pipe would hang the test; it is released below and the test fails.
+    reader = threading.Thread(target=load_each, daemon=True)
+    reader.start()
+    reader.join(timeout=60)  # generous: the refusals read nothing; only a blocked open of the pipe takes longer
+    if reader.is_alive():
+        os.close(os.open(tmp_path / "pipe.yaml", os.O_WRONLY | os.O_NONBLOCK))
+        pytest.fail("reading a named pipe blocked")
+    for kind, pattern in kinds.items():
+        assert isinstance(outcome[kind], ModelFileError), (kind, outcome[kind])
+        assert re.search(rf"the model file is {pattern}, not a regular file", str(outcome[kind])), outcome[kind]
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").is_file(), reason="needs Linux's /proc")
+def test_the_cap_binds_the_bytes_read_not_the_reported_size(tmp_path):
+    from servocon.files.reading import read_regular_file
+
+    # /proc files are regular and report 0 bytes, while a read returns their content (many lines for maps).
+    assert os.stat("/proc/self/maps").st_size == 0
+    with pytest.raises(ModelFileError, match=r"holds more than 100 bytes \(though the file system reports 0\)"):
+        read_regular_file("/proc/self/maps", 100, "model file", ModelFileError)
+    assert len(read_regular_file("/proc/self/maps", 10**7, "model file", ModelFileError)) > 100
+
+
+def test_the_servocon_command_refuses_a_named_pipe_with_the_model_file_code(tmp_path):
+    if not hasattr(os, "mkfifo"):
+        pytest.skip("named pipes are a POSIX feature")
+    pipe = tmp_path / "model.yaml"
+    os.mkfifo(pipe)
+    result = subprocess.run(
+        [sys.executable, "-m", "servocon.cli", "analyze", str(pipe)], capture_output=True, text=True, timeout=120
+    )  # the timeout only ends a blocked reader; the refusal reads nothing
+    assert result.returncode == 13, result.stderr
+    assert "is a named pipe (FIFO), not a regular file" in result.stderr

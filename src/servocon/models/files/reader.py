@@ -21,6 +21,7 @@ from pathlib import Path
 import yaml
 
 from servocon.exceptions import ModelFileError
+from servocon.files.reading import read_regular_file
 
 # A model file is a page of formulas; a megabyte is ~100x the largest one written so far.
 MAX_FILE_BYTES = 1_000_000
@@ -106,17 +107,14 @@ def read_file(path) -> FileContent:
 
 
 def read_text(path) -> str:
-    """The text of the model file at ``path``: at most :data:`MAX_FILE_BYTES` of UTF-8, or ModelFileError."""
+    """The text of the model file at ``path``: at most :data:`MAX_FILE_BYTES` of UTF-8, or ModelFileError.
+
+    Only regular files are read (a pipe, a device or a link to one is refused before a byte is read), and the
+    cap binds the bytes actually read (:func:`servocon.files.reading.read_regular_file`)."""
     path = Path(path)
     if path.suffix.lower() not in SUFFIXES:
         raise ModelFileError(f"{path}: a model file must end in {', '.join(SUFFIXES)}.")
-    try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise ModelFileError(f"{path}: the file has {size} bytes; model files are read up to {MAX_FILE_BYTES}.")
-        raw = path.read_bytes()[: MAX_FILE_BYTES + 1]
-    except OSError as exc:
-        raise ModelFileError(f"{path}: the model file cannot be read: {exc.strerror or exc}.") from exc
+    raw = read_regular_file(path, MAX_FILE_BYTES, "model file", ModelFileError)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -132,11 +130,49 @@ def parse_file_text(path, text: str) -> FileContent:
     """The data of a model file's ``text`` (YAML or TOML by the suffix of ``path``), or ModelFileError."""
     path = Path(path)
     if path.suffix.lower() in TOML_SUFFIXES:
-        try:
-            return FileContent(path, tomllib.loads(text))
-        except tomllib.TOMLDecodeError as exc:
-            raise ModelFileError(f"{path}: not valid TOML: {exc}.") from exc
+        return _read_toml(path, text)
     return _read_yaml(path, text)
+
+
+def _read_toml(path: Path, text: str) -> FileContent:
+    """The data of a TOML text, refused as the YAML path refuses: nesting deeper than :data:`MAX_NESTING`,
+    integers of more than :data:`MAX_INTEGER_DIGITS` characters (and, as TOML itself demands, beyond 64 bits).
+
+    tomllib parses nested arrays and inline tables recursively and converts integers with ``int()``: a file of
+    10^4 brackets ends in RecursionError, one of 5000 digits in Python's ValueError; both become ModelFileError
+    here, and what tomllib accepts is checked afterwards, key by key."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelFileError(f"{path}: not valid TOML: {exc}.") from None
+    except RecursionError:
+        raise ModelFileError(
+            f"{path}: arrays or inline tables are nested too deeply to be read (model files allow {MAX_NESTING} "
+            f"levels)."
+        ) from None
+    except ValueError as exc:  # int() of an integer of more than 4300 digits
+        raise ModelFileError(f"{path}: a value cannot be read: {exc}.") from None
+    content = FileContent(path, data)
+    _check_toml_values(content, data, (), 1)
+    return content
+
+
+def _check_toml_values(content: FileContent, value, location: tuple, depth: int) -> None:
+    if depth > MAX_NESTING:
+        raise content.error(location, f"arrays and tables are nested deeper than {MAX_NESTING} levels.")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _check_toml_values(content, item, (*location, key), depth + 1)
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            _check_toml_values(content, item, (*location, index), depth + 1)
+    elif isinstance(value, int) and not isinstance(value, bool):
+        if len(str(value)) > MAX_INTEGER_DIGITS or not -(2**63) <= value < 2**63:
+            raise content.error(
+                location,
+                f"an integer of {len(str(value))} characters (TOML integers are 64-bit; model files allow at most "
+                f"{MAX_INTEGER_DIGITS} characters).",
+            )
 
 
 def _read_yaml(path: Path, text: str) -> FileContent:
