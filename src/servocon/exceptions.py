@@ -62,6 +62,11 @@ class OutputPathError(ServoconError, OSError):
     directory stands where the file should go; refused before any work is done."""
 
 
+class ResultFileError(ServoconError, ValueError):
+    """A saved result table (or its ``.csv.json`` sidecar) cannot be read: missing, not a regular file, too
+    large, or not the CSV, JSON, MAT, netCDF or Parquet content its extension promises."""
+
+
 class ServoconWarning(UserWarning):
     """A warning about the physics or numerics of a problem (non-minimum phase, high index)."""
 

@@ -31,6 +31,7 @@ from servocon.exceptions import (
     PhysicalValidityError,
     RealizationError,
     ResourceLimitError,
+    ResultFileError,
     ServoconError,
     ServoconWarning,
     TrajectoryError,
@@ -42,6 +43,7 @@ __all__ = ["EXIT_CODES", "EXIT_CODES_HELP", "exit_code", "one_line", "reporting_
 EXIT_USAGE = 2  # the code click/typer give their own usage errors; option errors share it
 EXIT_VERIFICATION_FAILED = 11  # reserved for `servocon solve --strict` when the check of the result fails
 EXIT_FILE = 12
+EXIT_RESULT_FILE = 14  # a saved result table that cannot be read (`servocon show`)
 EXIT_SERVOCON_OTHER = 1  # a ServoconError subclass without a code of its own
 EXIT_BUG = 70  # EX_SOFTWARE of sysexits.h: an exception servocon did not mean to raise
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, what shells report for Ctrl-C
@@ -60,6 +62,7 @@ EXIT_CODES: dict[type[BaseException], tuple[int, str]] = {
     PhysicalValidityError: (9, "physically invalid motion"),
     UncertainAnalysisError: (10, "uncertain analysis"),
     OutputPathError: (EXIT_FILE, "file or operating-system error"),
+    ResultFileError: (EXIT_RESULT_FILE, "result file error"),
     OSError: (EXIT_FILE, "file or operating-system error"),
     ServoconError: (EXIT_SERVOCON_OTHER, "other servocon error"),
 }

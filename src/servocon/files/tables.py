@@ -26,7 +26,6 @@ import json
 import os
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +40,10 @@ from servocon.files.atomic import (
     write_csv,
     write_text_atomic,
 )
+from servocon.files.table_reading import FORMATS, RESERVED_MAT_NAMES, SavedTable, read_table, sidecar_path
+from servocon.files.table_reading import need_module as _need
+from servocon.files.table_reading import netcdf_engine as _netcdf_engine
+from servocon.files.table_reading import table_suffix as _suffix
 
 __all__ = [
     "FORMATS",
@@ -52,97 +55,7 @@ __all__ = [
     "write_table",
 ]
 
-#: Extension -> what the file is.
-FORMATS = {
-    ".csv": "CSV text, units and provenance in the sidecar NAME.csv.json",
-    ".mat": "MATLAB 5 (scipy.io.savemat)",
-    ".nc": "netCDF (xarray)",
-    ".parquet": "Parquet (pyarrow)",
-}
 _MATLAB_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}")
-_RESERVED_MAT_NAMES = ("units", "provenance")
-
-
-@dataclass
-class SavedTable:
-    """A result table read back from a file: its columns, values (rows x columns), units and provenance."""
-
-    path: Path
-    columns: list[str]
-    values: np.ndarray
-    units: dict[str, str] = field(default_factory=dict)
-    provenance: dict[str, Any] = field(default_factory=dict)
-
-    def column(self, name: str) -> np.ndarray:
-        return self.values[:, self.columns.index(name)]
-
-    def as_plotted(self) -> PlottedTable:
-        """The table split as a Result's (``t``, coordinates, their ``_dot``, inputs, outputs) for
-        :func:`servocon.results.plotting.plot_result`; the columns must be in the order servocon writes them."""
-        names = self.columns
-        coordinates = [c for c in names if f"{c}_dot" in names]
-        f = len(coordinates)
-        rest = len(names) - 1 - 2 * f
-        if names[:1] != ["t"] or rest < 0 or rest % 2 or names[1 : 1 + f] != coordinates:
-            raise OptionError(
-                f"{self.path} does not hold a servocon result table (t, coordinates, their _dot, inputs, outputs): "
-                f"its columns are {names}."
-            )
-        m = rest // 2
-        table = self.values
-        return PlottedTable(
-            t=table[:, 0],
-            q=table[:, 1 : 1 + f],
-            v=table[:, 1 + f : 1 + 2 * f],
-            u=table[:, 1 + 2 * f : 1 + 2 * f + m],
-            y=table[:, 1 + 2 * f + m :],
-            coordinate_names=coordinates,
-            input_names=names[1 + 2 * f : 1 + 2 * f + m],
-            output_names=names[1 + 2 * f + m :],
-            units=self.units,
-            provenance=self.provenance,
-        )
-
-
-@dataclass
-class PlottedTable:
-    """A saved table in the shape :func:`servocon.results.plotting.plot_result` reads (no prescribed ``y~`` saved)."""
-
-    t: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
-    u: np.ndarray
-    y: np.ndarray
-    coordinate_names: list[str]
-    input_names: list[str]
-    output_names: list[str]
-    units: dict[str, str]
-    provenance: dict[str, Any]
-    y_ref: None = None
-
-
-def _suffix(path) -> str:
-    suffix = Path(path).suffix.lower()
-    if suffix not in FORMATS:
-        found = f"extension '{Path(path).suffix}'" if Path(path).suffix else "no extension"
-        raise OptionError(
-            f"'{path}' has {found}; servocon writes result tables as {', '.join(FORMATS)}. Choose a file name "
-            f"with one of these extensions."
-        )
-    return suffix
-
-
-def _need(module: str, suffix: str):
-    """Import ``module`` for the ``suffix`` format, or explain which extra installs it."""
-    import importlib
-
-    try:
-        return importlib.import_module(module)
-    except ImportError as exc:
-        raise OptionError(
-            f"writing and reading {suffix} files needs the Python package '{module}', which is not installed: "
-            f"pip install 'servocon[files]' (or pip install {module}), or choose a .csv or .mat file."
-        ) from exc
 
 
 #: The packages each format needs beyond servocon's core dependencies.
@@ -174,15 +87,6 @@ def write_table(
     provenance = _plain(dict(provenance))
     writer = {".csv": _write_csv, ".mat": _write_mat, ".nc": _write_netcdf, ".parquet": _write_parquet}[suffix]
     writer(path, columns, values, units, provenance)
-
-
-def read_table(path) -> SavedTable:
-    """Read a file written by :func:`write_table` (any of its formats)."""
-    suffix = _suffix(path)
-    if not Path(path).is_file():
-        raise FileNotFoundError(2, "No such file", str(path))
-    reader = {".csv": _read_csv, ".mat": _read_mat, ".nc": _read_netcdf, ".parquet": _read_parquet}[suffix]
-    return reader(Path(path))
 
 
 # -- provenance as plain data ---------------------------------------------------------------------------------
@@ -236,12 +140,6 @@ def _matlab_struct(value: Any) -> Any:
 
 
 # -- CSV ----------------------------------------------------------------------------------------------------
-def sidecar_path(path) -> Path:
-    """The sidecar of the CSV table ``path``, which holds its units and provenance: ``NAME.csv.json``."""
-    path = Path(path)
-    return path.with_name(f"{path.name}.json")
-
-
 def _write_csv(path, columns, values, units, provenance) -> None:
     sidecar = {"columns": columns, "units": units, "provenance": provenance}
     with atomic_files(path, sidecar_path(path)) as (table, description):
@@ -249,45 +147,11 @@ def _write_csv(path, columns, values, units, provenance) -> None:
         write_text_atomic(description, json.dumps(sidecar, indent=2) + "\n")
 
 
-def _read_csv(path: Path) -> SavedTable:
-    with open(path, encoding="utf-8") as fh:
-        columns = fh.readline().strip().split(",")
-    values = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)  # skips the comment lines of older tables
-    sidecar = sidecar_path(path)
-    if sidecar.is_file():
-        try:
-            description = json.loads(sidecar.read_text(encoding="utf-8"))
-        except ValueError as exc:
-            raise OptionError(f"{sidecar} (the units and provenance of {path}) is not valid JSON: {exc}.") from exc
-        units, provenance = description.get("units", {}), description.get("provenance", {})
-    else:
-        units, provenance = _comment_lines(path, columns)
-    return SavedTable(path, columns, values, dict(units), dict(provenance))
-
-
-def _comment_lines(path: Path, columns: list[str]) -> tuple[dict[str, str], dict[str, Any]]:
-    """Units and provenance of a table of older servocon versions: ``# units:`` and ``# provenance:`` lines
-    after the header (none in a plain CSV without sidecar)."""
-    units: dict[str, str] = {}
-    provenance: dict[str, Any] = {}
-    with open(path, encoding="utf-8") as fh:
-        fh.readline()
-        for line in fh:
-            if not line.startswith("#"):
-                break
-            key, _, text = line[1:].strip().partition(": ")
-            if key == "units":
-                units = dict(zip(columns, text.split(","), strict=False))
-            elif key == "provenance":
-                provenance = json.loads(text)
-    return units, provenance
-
-
 # -- MATLAB -------------------------------------------------------------------------------------------------
 def _write_mat(path, columns, values, units, provenance) -> None:
     from scipy.io import savemat
 
-    bad = [c for c in columns if not _MATLAB_NAME.fullmatch(c) or c in _RESERVED_MAT_NAMES]
+    bad = [c for c in columns if not _MATLAB_NAME.fullmatch(c) or c in RESERVED_MAT_NAMES]
     if bad:
         raise OptionError(
             f"the columns {bad} cannot be MATLAB variable names (a letter, then letters, digits or '_', at most "
@@ -303,27 +167,7 @@ def _write_mat(path, columns, values, units, provenance) -> None:
         )
 
 
-def _read_mat(path: Path) -> SavedTable:
-    from scipy.io import loadmat
-
-    content = loadmat(path, simplify_cells=True)
-    columns = [k for k in content if not k.startswith("__") and k not in _RESERVED_MAT_NAMES]
-    values = np.column_stack([np.asarray(content[c], dtype=float).reshape(-1) for c in columns])
-    units = {str(k): str(v) if not isinstance(v, np.ndarray) else "" for k, v in content.get("units", {}).items()}
-    return SavedTable(path, columns, values, units, dict(content.get("provenance", {})))
-
-
 # -- netCDF -------------------------------------------------------------------------------------------------
-def _netcdf_engine() -> str:
-    """netCDF4 (HDF5-based netCDF-4) where installed, else h5netcdf, else scipy's netCDF-3 writer."""
-    import importlib.util
-
-    for module, engine in (("netCDF4", "netcdf4"), ("h5netcdf", "h5netcdf")):
-        if importlib.util.find_spec(module) is not None:
-            return engine
-    return "scipy"
-
-
 def _write_netcdf(path, columns, values, units, provenance) -> None:
     xr = _need("xarray", ".nc")
     target = Path(path)
@@ -340,20 +184,6 @@ def _write_netcdf(path, columns, values, units, provenance) -> None:
         os.replace(temporary, target)
 
 
-def _read_netcdf(path: Path) -> SavedTable:
-    xr = _need("xarray", ".nc")
-    with xr.open_dataset(path, engine=_netcdf_engine()) as dataset:
-        columns = ["t", *(str(name) for name in dataset.data_vars)]
-        values = np.column_stack([dataset["t"].values, *(dataset[c].values for c in columns[1:])])
-        units = {c: str(dataset[c].attrs.get("units", "")) for c in columns}
-        provenance = {k: _scalar(v) for k, v in dataset.attrs.items()}
-    return SavedTable(path, columns, values.astype(float), units, provenance)
-
-
-def _scalar(value: Any) -> Any:
-    return value.item() if isinstance(value, np.generic) else value
-
-
 # -- Parquet ------------------------------------------------------------------------------------------------
 def _write_parquet(path, columns, values, units, provenance) -> None:
     pa = _need("pyarrow", ".parquet")
@@ -364,12 +194,3 @@ def _write_parquet(path, columns, values, units, provenance) -> None:
     table = pa.Table.from_arrays([pa.array(values[:, j]) for j in range(len(columns))], schema=schema)
     with _atomic_file(path, "wb") as fh:
         parquet.write_table(table, fh)
-
-
-def _read_parquet(path: Path) -> SavedTable:
-    parquet = _need("pyarrow.parquet", ".parquet")
-    table = parquet.read_table(path)
-    meta = json.loads((table.schema.metadata or {}).get(b"servocon", b"{}"))
-    columns = [str(c) for c in table.column_names]
-    values = np.column_stack([table.column(c).to_numpy() for c in columns]).astype(float)
-    return SavedTable(path, columns, values, dict(meta.get("units", {})), dict(meta.get("provenance", {})))

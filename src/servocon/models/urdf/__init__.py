@@ -139,9 +139,6 @@ def from_urdf(
     gravity = np.asarray(gravity, dtype=float)
     if gravity.shape != (3,) or not np.all(np.isfinite(gravity)):
         raise ModelError(f"gravity must be 3 finite numbers (m/s^2), got {gravity.tolist()}.")
-    for link in tree.links.values():
-        if link.mass == 0 and np.any(link.inertia):
-            raise ModelError(f"Link '{link.name}' has zero mass but a nonzero inertia; give its mass.")
 
     q, v, by_name_q, by_name_v, links = _kinematics(tree)
     with sp.evaluate(False):

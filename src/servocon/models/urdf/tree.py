@@ -8,13 +8,18 @@ frame (``tool0``) is a frame of the parent.
 
 from __future__ import annotations
 
+import io
+import keyword
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from servocon.exceptions import ModelError
+from servocon.exceptions import ModelError, ServoconWarning
+from servocon.models.urdf.document import checked_document
+from servocon.symbolic.expressions import CONSTANTS, FUNCTIONS
 
 MOVING_JOINT_TYPES = ("revolute", "continuous", "prismatic")
 SUPPORTED_JOINT_TYPES = (*MOVING_JOINT_TYPES, "fixed")
@@ -57,39 +62,22 @@ class KinematicTree:
         return [j for j in self.joints if j.type in MOVING_JOINT_TYPES]
 
 
-def _refuse_entities(path: Path) -> None:
-    """Refuse XML entity declarations before yourdfpy reads the file: its lxml parser expands them, so a
-    "billion laughs" file would take the memory of the machine.  lxml reads the document here without
-    resolving entities, loading DTDs or using the network."""
-    from lxml import etree
-
-    parser = etree.XMLParser(resolve_entities=False, load_dtd=False, no_network=True, huge_tree=False)
-    try:
-        document = etree.parse(str(path), parser=parser)
-    except etree.XMLSyntaxError as exc:
-        raise ModelError(f"URDF file '{path}' is not well-formed XML: {exc}.") from exc
-    dtd = document.docinfo.internalDTD
-    entities = [] if dtd is None else [e.name for e in dtd.iterentities()]
-    if entities:
-        raise ModelError(
-            f"URDF file '{path}' declares the XML entities {', '.join(entities)} (<!ENTITY ...>); servocon does not "
-            f"expand entities (they can blow up to gigabytes). Write their text out."
-        )
-
-
 def _load(path: str | Path):
     try:
         import yourdfpy
     except ImportError as exc:  # pragma: no cover - depends on the installation
         raise ModelError(
-            "Reading URDF files needs yourdfpy: install servocon[robotics] (pip install 'servocon[robotics]')."
+            "Reading URDF files needs yourdfpy and defusedxml: install servocon[robotics] "
+            "(pip install 'servocon[robotics]')."
         ) from exc
     path = Path(path)
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         raise ModelError(f"URDF file '{path}' does not exist; give the path of a .urdf file.")
-    _refuse_entities(path)
+    data = checked_document(path)  # the bytes yourdfpy reads: checked, and read once (no second look at the path)
     try:
-        return yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False)
+        return yourdfpy.URDF.load(
+            io.BytesIO(data), build_scene_graph=False, load_meshes=False, load_collision_meshes=False
+        )
     except Exception as exc:  # yourdfpy raises lxml, ValueError and its own errors for malformed files
         raise ModelError(f"URDF file '{path}' could not be read: {exc}. Check that it is a well-formed URDF.") from exc
 
@@ -115,14 +103,59 @@ def _checked_joint(joint) -> TreeJoint:
     damping = 0.0
     if joint.dynamics is not None and joint.dynamics.damping is not None:
         damping = float(joint.dynamics.damping)
-    limits = None
-    if joint.type in ("revolute", "prismatic") and joint.limit is not None:
-        lower, upper = joint.limit.lower, joint.limit.upper
-        if lower is not None and upper is not None:
-            if not (np.isfinite(lower) and np.isfinite(upper) and lower <= upper):
-                raise ModelError(f"Joint '{joint.name}' has the limits [{lower}, {upper}]; give lower <= upper.")
-            limits = (float(lower), float(upper))
+    limits = _limits(joint) if joint.type in ("revolute", "prismatic") else None  # continuous: none (URDF)
     return TreeJoint(joint.name, joint.type, joint.parent, joint.child, origin, axis / norm, damping, limits)
+
+
+def _limits(joint) -> tuple[float, float] | None:
+    """``(lower, upper)`` of a revolute or prismatic joint, with the URDF specification's default 0 for a
+    missing ``lower`` or ``upper`` (said in a warning, never dropped); a joint whose range is empty or a point
+    is refused."""
+    if joint.limit is None:
+        return None
+    lower, upper = joint.limit.lower, joint.limit.upper
+    if lower is None or upper is None:
+        missing = " and ".join(side for side, value in (("lower", lower), ("upper", upper)) if value is None)
+        lower, upper = (0.0 if lower is None else lower), (0.0 if upper is None else upper)
+        warnings.warn(
+            f"Joint '{joint.name}' has a <limit> without {missing}; the URDF specification's default 0 is used: "
+            f"limits [{lower:g}, {upper:g}].",
+            ServoconWarning,
+            stacklevel=4,
+        )
+    if not lower < upper:
+        raise ModelError(
+            f"Joint '{joint.name}' has the limits [{lower:g}, {upper:g}] (URDF reads a missing lower or upper as 0); "
+            f"give lower < upper, or make the joint continuous (no limits) or fixed."
+        )
+    return float(lower), float(upper)
+
+
+# Principal moments of inertia are refused when negative, or when one exceeds the sum of the other two, by more
+# than this fraction of their sum: URDFs written with 6-7 significant digits (CAD exports) stay accepted.
+INERTIA_RELATIVE_TOLERANCE = 1e-6
+
+
+def _checked_inertia(name: str, mass: float, inertia: np.ndarray) -> None:
+    """The 3x3 inertia about the centre of mass is symmetric positive semidefinite, and its principal moments
+    obey the triangle inequalities (each at most the sum of the other two): else the link is no body."""
+    moments = np.linalg.eigvalsh(inertia)  # ascending; the tensor is symmetric by construction (ixy, ixz, iyz)
+    tolerance = INERTIA_RELATIVE_TOLERANCE * max(float(np.sum(np.abs(moments))), np.finfo(float).tiny)
+    if moments[0] < -tolerance:
+        raise ModelError(
+            f"Link '{name}' has an inertia tensor with the negative eigenvalue {moments[0]:.6g} (principal moments "
+            f"{', '.join(f'{m:.6g}' for m in moments)}): no body has it. Check ixx ... izz and the signs of "
+            f"ixy, ixz, iyz."
+        )
+    excess = moments[2] - moments[0] - moments[1]
+    if excess > tolerance:
+        raise ModelError(
+            f"Link '{name}' has the principal moments of inertia {', '.join(f'{m:.6g}' for m in moments)}: the "
+            f"largest exceeds the sum of the other two by {excess:.6g} (the triangle inequality of a body; smallest "
+            f"eigenvalue {moments[0]:.6g}). Check ixx ... izz."
+        )
+    if mass == 0 and np.any(inertia):
+        raise ModelError(f"Link '{name}' has zero mass but a nonzero inertia; give its mass.")
 
 
 def _checked_link(link) -> TreeLink:
@@ -135,13 +168,16 @@ def _checked_link(link) -> TreeLink:
     if inertial.inertia is None:
         raise ModelError(f"Link '{link.name}' has an <inertial> without <inertia>; give ixx ... izz.")
     origin = np.eye(4) if inertial.origin is None else np.asarray(inertial.origin, dtype=float)
-    return TreeLink(link.name, mass, origin, np.asarray(inertial.inertia, dtype=float))
+    inertia = np.asarray(inertial.inertia, dtype=float)
+    _checked_inertia(link.name, mass, inertia)
+    return TreeLink(link.name, mass, origin, inertia)
 
 
 def read_tree(path: str | Path) -> KinematicTree:
     """The kinematic tree of the URDF file ``path``; ModelError names the element for unsupported content."""
     robot = _load(path).robot
     joints = [_checked_joint(j) for j in robot.joints]
+    _refuse_colliding_names([j.name for j in joints if j.type in MOVING_JOINT_TYPES])
     links = {link.name: _checked_link(link) for link in robot.links}
     by_child: dict[str, TreeJoint] = {}
     for joint in joints:
@@ -174,6 +210,40 @@ def read_tree(path: str | Path) -> KinematicTree:
     tree = KinematicTree(roots[0], tuple(ordered), links)
     _refuse_massless_motion(tree)
     return tree
+
+
+# The names servocon makes of a moving joint's name: what each means (docs/urdf.md).
+GENERATED_NAMES = {
+    "{}": "the coordinate",
+    "{}_dot": "the velocity",
+    "{}_ddot": "the acceleration",
+    "tau_{}": "the input",
+    "c_{}": "the spring constant",
+    "d_{}": "the damper constant",
+    "y_{}": "the output",
+}
+
+
+def _refuse_colliding_names(names: list[str]) -> None:
+    """Refuse joint names that make the same name twice (``a_dot`` is joint a's velocity), or that the
+    expression parser reserves (``sin``, ``pi``, Python keywords)."""
+    reserved = set(FUNCTIONS) | set(CONSTANTS)
+    made: dict[str, tuple[str, str]] = {}
+    for joint in names:
+        if joint in reserved or keyword.iskeyword(joint):
+            raise ModelError(
+                f"Joint name '{joint}' is reserved in servocon's expressions (a function, a constant or a Python "
+                f"keyword); rename the joint."
+            )
+        for pattern, meaning in GENERATED_NAMES.items():
+            name = pattern.format(joint)
+            if name in made and made[name][0] != joint:
+                other, other_meaning = made[name]
+                raise ModelError(
+                    f"Joints '{other}' and '{joint}' both give the name '{name}' ({other_meaning} of joint "
+                    f"'{other}' and {meaning} of joint '{joint}'); rename one of the joints."
+                )
+            made.setdefault(name, (joint, meaning))
 
 
 def _refuse_massless_motion(tree: KinematicTree) -> None:
