@@ -15,7 +15,7 @@ pytest.importorskip(
 )
 pin = pytest.importorskip("pinocchio", reason="the cross-check needs Pinocchio (pip install 'servocon[robotics]')")
 
-from servocon import ModelError  # noqa: E402
+from servocon import ModelError, ServoconWarning  # noqa: E402
 from servocon.models.urdf import frame_positions, from_urdf  # noqa: E402
 from servocon.symbolic.to_casadi import to_casadi  # noqa: E402
 from servocon.verification.checks import verify  # noqa: E402
@@ -515,3 +515,95 @@ def test_load_sets_the_spring_and_damper_constants_of_a_urdf_robot():
     assert problem.parameters["c_j3"] == 30.0
     with pytest.raises(ModelError, match="has no parameter 'm1': its parameters are the spring and damper constants"):
         servocon.load(str(ROBOTS / "elastic_arm3.urdf"), passive=["j3"], outputs=["j1", "j2"], m1=2.0)
+
+
+# -- URDF content: refused naming the element, before yourdfpy reads it --------------------------------------------
+@pytest.mark.parametrize(
+    ("old", "new", "pattern"),
+    [
+        ('<origin xyz="0 0 -1" rpy="0 0 0"/>', '<origin xyz="0 nan -1" rpy="0 0 0"/>', r"joint 'elbow', <origin xyz=\"0 nan -1\">: xyz must be finite"),  # noqa: E501
+        ('<origin xyz="0 0 -1" rpy="0 0 0"/>', '<origin xyz="0 0 -1" rpy="0 inf 0"/>', r"joint 'elbow', <origin rpy=\"0 inf 0\">: rpy must be finite"),  # noqa: E501
+        ('<origin xyz="0 0 -1" rpy="0 0 0"/>', '<origin xyz="0 0" rpy="0 0 0"/>', r"joint 'elbow', <origin xyz=\"0 0\">: xyz must be 3 numbers"),  # noqa: E501
+        ('<axis xyz="0 1 0"/>', '<axis xyz="0 NaN 0"/>', r"joint 'shoulder', <axis xyz=\"0 NaN 0\">: xyz must be finite"),  # noqa: E501
+        ('<mass value="1.0"/>', '<mass value="nan"/>', r"link 'link1', <mass value=\"nan\">: value must be finite"),
+        ('<mass value="1.0"/>', '<mass value="heavy"/>', r"link 'link1', <mass value=\"heavy\">: value must be 1 number"),  # noqa: E501
+        ('ixx="0.08333333333333333"', 'ixx="-inf"', r"link 'link1', <inertia ixx=\"-inf\">: ixx must be finite"),
+    ],
+    ids=["origin-xyz-nan", "origin-rpy-inf", "origin-two-numbers", "axis-nan", "mass-nan", "mass-text", "inertia-inf"],
+)  # fmt: skip
+def test_numeric_attributes_that_are_not_finite_numbers_are_refused_naming_the_element(tmp_path, old, new, pattern):
+    with pytest.raises(ModelError, match=pattern):
+        from_urdf(_bad_urdf(tmp_path, old, new), actuated=["elbow"])
+
+
+def _cartpole_with(tmp_path, old: str, new: str) -> Path:
+    text = (ROBOTS / "cartpole.urdf").read_text()
+    assert old in text
+    path = tmp_path / "cart.urdf"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_limits_nan_and_one_sided_are_never_dropped(tmp_path):
+    limit = '<limit lower="-2" upper="2" effort="100" velocity="5"/>'
+    with pytest.raises(ModelError, match=r"<limit upper=\"nan\">: upper must be finite"):
+        from_urdf(_cartpole_with(tmp_path, limit, '<limit lower="-2" upper="nan" effort="100" velocity="5"/>'), passive=["pole"])  # noqa: E501
+    # URDF's default for a missing lower is 0: applied, said in a warning, and the limit binds.
+    one_sided = _cartpole_with(tmp_path, limit, '<limit upper="2" effort="100" velocity="5"/>')
+    with pytest.warns(ServoconWarning, match=r"without lower; the URDF specification's default 0 is used: limits \[0, 2\]"):  # noqa: E501
+        problem = from_urdf(one_sided, passive=["pole"])
+    names = [c.name for c in problem.model.conditions]
+    assert names == ["cart lower limit", "cart upper limit"], names
+    assert problem.model.nominal_configuration[0] == 1.0  # 0 is on the limit: the middle of [0, 2]
+    # Both missing: [0, 0], a joint that cannot move, is refused.
+    with pytest.raises(ModelError, match=r"Joint 'cart' has the limits \[0, 0\] \(URDF reads a missing lower or upper as 0\)"):  # noqa: E501
+        from_urdf(_cartpole_with(tmp_path, limit, '<limit effort="100" velocity="5"/>'), passive=["pole"])
+
+
+def _link1_inertia(tmp_path, ixx: str, iyy: str, izz: str, ixy: str = "0") -> Path:
+    inertia = '<inertia ixx="0.08333333333333333" ixy="0" ixz="0" iyy="0.08333333333333333" iyz="0" izz="0.001"/>'
+    return _bad_urdf(tmp_path, inertia, f'<inertia ixx="{ixx}" ixy="{ixy}" ixz="0" iyy="{iyy}" iyz="0" izz="{izz}"/>')
+
+
+def test_non_physical_inertia_is_refused_naming_the_link_and_the_eigenvalue(tmp_path):
+    with pytest.raises(ModelError, match=r"Link 'link1' has an inertia tensor with the negative eigenvalue -0\.5 "):
+        from_urdf(_link1_inertia(tmp_path, "-0.5", "1", "1"), actuated=["elbow"])
+    # Positive diagonal, indefinite tensor: the eigenvalues of [[1, 2], [2, 1]] are -1 and 3.
+    with pytest.raises(ModelError, match=r"Link 'link1' has an inertia tensor with the negative eigenvalue -1 "):
+        from_urdf(_link1_inertia(tmp_path, "1", "1", "1", ixy="2"), actuated=["elbow"])
+    # Positive definite but no body: 3 > 1 + 1 breaks the triangle inequality of the principal moments.
+    with pytest.raises(ModelError, match=r"Link 'link1' has the principal moments of inertia 1, 1, 3: the largest exceeds"):  # noqa: E501
+        from_urdf(_link1_inertia(tmp_path, "1", "1", "3"), actuated=["elbow"])
+    # A thin rod (the largest moment equal to the sum of the others, written to 7 digits) is a body.
+    from_urdf(_link1_inertia(tmp_path, "0.0833333", "0.0833334", "0.0000001"), actuated=["elbow"])
+
+
+def test_joint_names_that_collide_with_generated_names_are_refused_naming_both(tmp_path):
+    def renamed(old_new: dict[str, str]) -> Path:
+        text = (ROBOTS / "acrobot.urdf").read_text()
+        for old, new in old_new.items():
+            text = text.replace(f'joint name="{old}"', f'joint name="{new}"')
+        path = tmp_path / "renamed.urdf"
+        path.write_text(text)
+        return path
+
+    with pytest.raises(ModelError, match=r"Joints 'a' and 'a_dot' both give the name 'a_dot' \(the velocity of joint 'a' and the coordinate of joint 'a_dot'\)"):  # noqa: E501
+        from_urdf(renamed({"shoulder": "a", "elbow": "a_dot"}), actuated=["a_dot"])
+    with pytest.raises(ModelError, match=r"Joints 'tau_elbow' and 'elbow' both give the name 'tau_elbow' \(the coordinate of joint 'tau_elbow' and the input"):
+        from_urdf(renamed({"shoulder": "tau_elbow"}), actuated=["elbow"])
+    with pytest.raises(ModelError, match=r"Joint name 'sin' is reserved"):
+        from_urdf(renamed({"shoulder": "sin"}), actuated=["elbow"])
+
+
+def test_an_entity_used_in_an_attribute_is_refused_at_the_declaration_naming_it(tmp_path, monkeypatch):
+    import lxml.etree
+
+    text = (ROBOTS / "acrobot.urdf").read_text()
+    laughs = "".join(f'<!ENTITY e{i} "{f"&e{i - 1};" * 10 if i else "ha"}">' for i in range(9))
+    path = tmp_path / "laughs.urdf"
+    path.write_text(text.replace("<robot ", f"<!DOCTYPE robot [{laughs}]>\n<robot ", 1).replace('name="acrobot"', 'name="&e8;"'))  # noqa: E501
+    seen = []
+    monkeypatch.setattr(lxml.etree, "parse", lambda *a, **k: seen.append(a) or pytest.fail("lxml saw the file"))
+    with pytest.raises(ModelError, match=r"laughs\.urdf' declares the XML entities e0 \(<!ENTITY e0 \.\.\.>\)"):
+        from_urdf(path, actuated=["elbow"])
+    assert seen == []

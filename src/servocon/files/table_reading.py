@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import json
+import warnings
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -247,7 +248,8 @@ def _numeric_columns(path: Path, arrays: Mapping[str, Any], what: str) -> np.nda
 def _read_csv(path: Path, data: bytes) -> SavedTable:
     text = _text(path, data, "a CSV table")
     columns = text.split("\n", 1)[0].strip().split(",")
-    with _parsing(path, "a CSV table of numbers"):
+    with _parsing(path, "a CSV table of numbers"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "input contained no data": a table of no rows is one
         values = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)  # skips older comment lines
     if values.size == 0:
         values = np.empty((0, len(columns)))

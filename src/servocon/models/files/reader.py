@@ -176,7 +176,10 @@ def _check_toml_values(content: FileContent, value, location: tuple, depth: int)
 
 
 def _read_yaml(path: Path, text: str) -> FileContent:
-    loader = _RefusingLoader(text)
+    try:
+        loader = _RefusingLoader(text)  # PyYAML's reader refuses non-printable characters here
+    except yaml.YAMLError as exc:
+        raise ModelFileError(f"{path}: not valid YAML: {exc}.") from None
     try:
         node = loader.get_single_node()
         if node is None:
