@@ -121,11 +121,12 @@ from servocon.cli.app import app
 runner = CliRunner()
 FORMATS = [".csv", ".mat", ".nc", ".parquet"]
 HEADERS = {{".mat": b"MATLAB 5.0 MAT-file" + b" " * 97 + b"\\x00\\x01IM", ".nc": b"CDF\\x01", ".parquet": b"PAR1"}}
-cell = st.sampled_from(["0", "1.5", "nan", "inf", "-", "", "1e999", "x", "#", "1,2", " "]) | st.text({ALPHABET}, max_size=5)
+cell = st.sampled_from(["0", "1.5", "nan", "inf", "-", "", "1e999", "x", "#", "1,2", " "])
+cell = cell | st.text({ALPHABET}, max_size=5)
 csv_text = st.lists(st.lists(cell, min_size=1, max_size=4).map(",".join), min_size=0, max_size=6).map("\\n".join)
-json_value = st.recursive(st.none() | st.booleans() | st.floats() | st.text(max_size=5),
-                          lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
-                          max_leaves=8)
+def nested(inner):
+    return st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3)
+json_value = st.recursive(st.none() | st.booleans() | st.floats() | st.text(max_size=5), nested, max_leaves=8)
 sidecar = st.none() | json_value.map(json.dumps) | st.sampled_from(["{{", "[" * 5000, '{{"units": [1]}}',
                                                                     '{{"units": {{"t": 1}}}}', '{{"provenance": 3}}'])
 

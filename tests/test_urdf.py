@@ -547,16 +547,23 @@ def _cartpole_with(tmp_path, old: str, new: str) -> Path:
 def test_limits_nan_and_one_sided_are_never_dropped(tmp_path):
     limit = '<limit lower="-2" upper="2" effort="100" velocity="5"/>'
     with pytest.raises(ModelError, match=r"<limit upper=\"nan\">: upper must be finite"):
-        from_urdf(_cartpole_with(tmp_path, limit, '<limit lower="-2" upper="nan" effort="100" velocity="5"/>'), passive=["pole"])  # noqa: E501
+        from_urdf(
+            _cartpole_with(tmp_path, limit, '<limit lower="-2" upper="nan" effort="100" velocity="5"/>'),
+            passive=["pole"],
+        )  # noqa: E501
     # URDF's default for a missing lower is 0: applied, said in a warning, and the limit binds.
     one_sided = _cartpole_with(tmp_path, limit, '<limit upper="2" effort="100" velocity="5"/>')
-    with pytest.warns(ServoconWarning, match=r"without lower; the URDF specification's default 0 is used: limits \[0, 2\]"):  # noqa: E501
+    with pytest.warns(
+        ServoconWarning, match=r"without lower; the URDF specification's default 0 is used: limits \[0, 2\]"
+    ):  # noqa: E501
         problem = from_urdf(one_sided, passive=["pole"])
     names = [c.name for c in problem.model.conditions]
     assert names == ["cart lower limit", "cart upper limit"], names
     assert problem.model.nominal_configuration[0] == 1.0  # 0 is on the limit: the middle of [0, 2]
     # Both missing: [0, 0], a joint that cannot move, is refused.
-    with pytest.raises(ModelError, match=r"Joint 'cart' has the limits \[0, 0\] \(URDF reads a missing lower or upper as 0\)"):  # noqa: E501
+    with pytest.raises(
+        ModelError, match=r"Joint 'cart' has the limits \[0, 0\] \(URDF reads a missing lower or upper as 0\)"
+    ):  # noqa: E501
         from_urdf(_cartpole_with(tmp_path, limit, '<limit effort="100" velocity="5"/>'), passive=["pole"])
 
 
@@ -572,7 +579,9 @@ def test_non_physical_inertia_is_refused_naming_the_link_and_the_eigenvalue(tmp_
     with pytest.raises(ModelError, match=r"Link 'link1' has an inertia tensor with the negative eigenvalue -1 "):
         from_urdf(_link1_inertia(tmp_path, "1", "1", "1", ixy="2"), actuated=["elbow"])
     # Positive definite but no body: 3 > 1 + 1 breaks the triangle inequality of the principal moments.
-    with pytest.raises(ModelError, match=r"Link 'link1' has the principal moments of inertia 1, 1, 3: the largest exceeds"):  # noqa: E501
+    with pytest.raises(
+        ModelError, match=r"Link 'link1' has the principal moments of inertia 1, 1, 3: the largest exceeds"
+    ):  # noqa: E501
         from_urdf(_link1_inertia(tmp_path, "1", "1", "3"), actuated=["elbow"])
     # A thin rod (the largest moment equal to the sum of the others, written to 7 digits) is a body.
     from_urdf(_link1_inertia(tmp_path, "0.0833333", "0.0833334", "0.0000001"), actuated=["elbow"])
@@ -587,9 +596,15 @@ def test_joint_names_that_collide_with_generated_names_are_refused_naming_both(t
         path.write_text(text)
         return path
 
-    with pytest.raises(ModelError, match=r"Joints 'a' and 'a_dot' both give the name 'a_dot' \(the velocity of joint 'a' and the coordinate of joint 'a_dot'\)"):  # noqa: E501
+    with pytest.raises(
+        ModelError,
+        match=r"Joints 'a' and 'a_dot' both give the name 'a_dot' \(the velocity of joint 'a' and the coordinate of joint 'a_dot'\)",
+    ):  # noqa: E501
         from_urdf(renamed({"shoulder": "a", "elbow": "a_dot"}), actuated=["a_dot"])
-    with pytest.raises(ModelError, match=r"Joints 'tau_elbow' and 'elbow' both give the name 'tau_elbow' \(the coordinate of joint 'tau_elbow' and the input"):
+    with pytest.raises(
+        ModelError,
+        match=r"Joints 'tau_elbow' and 'elbow' both give the name 'tau_elbow' \(the coordinate of joint 'tau_elbow' and the input",
+    ):  # noqa: E501
         from_urdf(renamed({"shoulder": "tau_elbow"}), actuated=["elbow"])
     with pytest.raises(ModelError, match=r"Joint name 'sin' is reserved"):
         from_urdf(renamed({"shoulder": "sin"}), actuated=["elbow"])
@@ -601,7 +616,9 @@ def test_an_entity_used_in_an_attribute_is_refused_at_the_declaration_naming_it(
     text = (ROBOTS / "acrobot.urdf").read_text()
     laughs = "".join(f'<!ENTITY e{i} "{f"&e{i - 1};" * 10 if i else "ha"}">' for i in range(9))
     path = tmp_path / "laughs.urdf"
-    path.write_text(text.replace("<robot ", f"<!DOCTYPE robot [{laughs}]>\n<robot ", 1).replace('name="acrobot"', 'name="&e8;"'))  # noqa: E501
+    path.write_text(
+        text.replace("<robot ", f"<!DOCTYPE robot [{laughs}]>\n<robot ", 1).replace('name="acrobot"', 'name="&e8;"')
+    )  # noqa: E501
     seen = []
     monkeypatch.setattr(lxml.etree, "parse", lambda *a, **k: seen.append(a) or pytest.fail("lxml saw the file"))
     with pytest.raises(ModelError, match=r"laughs\.urdf' declares the XML entities e0 \(<!ENTITY e0 \.\.\.>\)"):
