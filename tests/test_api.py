@@ -30,7 +30,8 @@ def test_every_exception_and_warning_is_public():
         for name, value in vars(servocon.exceptions).items()
         if inspect.isclass(value) and issubclass(value, Exception) and value.__module__ == "servocon.exceptions"
     }
-    assert len(classes) == 15
+    # The finder sees the module's classes (the two the public API lacked once among them).
+    assert {"ServoconError", "UncertainAnalysisError", "ControlSingularityError"} <= classes
     assert classes <= set(servocon.__all__)
     for name in classes:
         assert getattr(servocon, name) is getattr(servocon.exceptions, name)

@@ -598,13 +598,15 @@ def test_joint_names_that_collide_with_generated_names_are_refused_naming_both(t
 
     with pytest.raises(
         ModelError,
-        match=r"Joints 'a' and 'a_dot' both give the name 'a_dot' \(the velocity of joint 'a' and the coordinate of joint 'a_dot'\)",
-    ):  # noqa: E501
+        match=r"Joints 'a' and 'a_dot' both give the name 'a_dot' \(the velocity of joint 'a' and the coordinate of "
+        r"joint 'a_dot'\)",
+    ):
         from_urdf(renamed({"shoulder": "a", "elbow": "a_dot"}), actuated=["a_dot"])
     with pytest.raises(
         ModelError,
-        match=r"Joints 'tau_elbow' and 'elbow' both give the name 'tau_elbow' \(the coordinate of joint 'tau_elbow' and the input",
-    ):  # noqa: E501
+        match=r"Joints 'tau_elbow' and 'elbow' both give the name 'tau_elbow' \(the coordinate of joint "
+        r"'tau_elbow' and the input",
+    ):
         from_urdf(renamed({"shoulder": "tau_elbow"}), actuated=["elbow"])
     with pytest.raises(ModelError, match=r"Joint name 'sin' is reserved"):
         from_urdf(renamed({"shoulder": "sin"}), actuated=["elbow"])
