@@ -58,7 +58,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import sympy as sp
 
-from servocon.analysis import certainty
+from servocon.analysis import along, certainty
+from servocon.analysis.along import STABILITY_RTOL, SPURIOUS_EIGENVALUE_GAP, Crossing  # noqa: F401 (their home)
 from servocon.analysis.array_ranks import derivative_array_test
 from servocon.analysis.linear import linear_structure
 from servocon.analysis.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
@@ -73,8 +74,6 @@ from servocon.exceptions import (
 from servocon.symbolic.graph import small_as_tree
 from servocon.symbolic.stored import cached_value
 
-# Relative tolerance for "on the imaginary axis" of zero-dynamics eigenvalues.
-STABILITY_RTOL = 1e-8
 # Configurations along the maneuver at which rank(Y) is sampled.
 RANK_SAMPLES_ALONG_MOTION = 9
 RANDOM_RANK_SAMPLES = 8
@@ -120,6 +119,10 @@ class Analysis:
     # The rest configuration (and inputs) at which the zero dynamics was linearised.
     rest_configuration: list[float] | None = None
     rest_inputs: list[float] | None = None
+    # The control singularities along the motion (servocon.analysis.along); solve() refuses them up front.
+    crossings: list[Crossing] = field(default_factory=list)
+    # The verdict on the internal dynamics where it was examined: "start", "end" and each crossing ("t = ... s").
+    stability_at: dict[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -164,6 +167,8 @@ class Analysis:
                 "linearised at rest at q",
                 "-" if self.rest_configuration is None else ", ".join(f"{x:.6g}" for x in _rest_shown(self)),
             ),
+            ("internal dynamics at", ", ".join(f"{k}: {v}" for k, v in self.stability_at.items()) or "-"),
+            ("control singularities", "; ".join(c.describe() for c in self.crossings) or "none along the motion"),
             ("certain", "yes" if self.certain else "NO: " + "; ".join(self.uncertainty)),
         ]
         return rows
@@ -176,25 +181,6 @@ def _rest_shown(analysis: Analysis) -> list[float]:
 
     q = analysis.rest_configuration
     return list(without_noise(q, max((abs(x) for x in q), default=0.0)))
-
-
-# An eigenvalue of the pencil this many times larger than every other is an infinite one that rounding made
-# finite (beta ~ 1e-8 alpha instead of 0): seen at 6.9e7 beside zeros of magnitude <= 2 on a random 5-dof system.
-SPURIOUS_EIGENVALUE_GAP = 1e4
-
-
-def _without_spurious_infinite(eigenvalues: np.ndarray, free: int) -> np.ndarray:
-    """The ``free`` eigenvalues of smallest magnitude where the pencil gave more and the surplus lies beyond
-    :data:`SPURIOUS_EIGENVALUE_GAP` times the rest (infinite eigenvalues perturbed by rounding); unchanged
-    otherwise (the analysis then notes the mismatch)."""
-    if free < 0 or eigenvalues.size <= free:
-        return eigenvalues
-    ordered = eigenvalues[np.argsort(np.abs(eigenvalues))]
-    kept, dropped = ordered[:free], ordered[free:]
-    largest_kept = float(np.max(np.abs(kept))) if kept.size else 1.0
-    if float(np.min(np.abs(dropped))) > SPURIOUS_EIGENVALUE_GAP * max(largest_kept, 1.0):
-        return kept
-    return eigenvalues
 
 
 def _realization(p: int, m: int) -> str:
@@ -273,18 +259,6 @@ def _decoupling_rank(problem, configurations) -> tuple[int, tuple[int, int], lis
     return p, (min(ranks), p), notes, max(g for r, g in zip(ranks, gaps, strict=True) if r == p)
 
 
-def _classify(eigenvalues: np.ndarray) -> str:
-    if eigenvalues.size == 0:
-        return "none"
-    scale = max(1.0, float(np.max(np.abs(eigenvalues))))
-    real = eigenvalues.real / scale
-    if np.any(real > STABILITY_RTOL):
-        return "unstable"
-    if np.all(real < -STABILITY_RTOL):
-        return "stable"
-    return "marginal"
-
-
 def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analysis:
     """Classify the servo-constraint problem (see the module docstring).
 
@@ -351,19 +325,22 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
         notes.append(f"flatness order r = {order} but index {index} != r + 1; the test point may be singular.")
     eigenvalues, eig_note = (linear.zeros, None) if linear is not None else zero_dynamics(problem, rest)
     if eigenvalues is None:
-        stability = "undetermined" if not flat else "none"
         eigenvalues = np.zeros(0)
         if not flat:
             notes.append(eig_note)
     else:
-        eigenvalues = _without_spurious_infinite(eigenvalues, free)
-        stability = _classify(eigenvalues) if not flat else "none"
+        eigenvalues = along.without_spurious_infinite(eigenvalues, free)
         if eigenvalues.size != free:
             notes.append(
                 f"the linearised zero dynamics has {eigenvalues.size} eigenvalues but the derivative array "
                 f"leaves {free} free states; the rest configuration may be singular."
             )
-    stability = linear.stability if linear is not None else stability  # exact on the imaginary axis
+    if linear is not None:  # constant Y (no crossings), one rest; exact on the imaginary axis
+        motion = along.AlongMotion((), {} if flat else {"start": linear.stability, "end": linear.stability}, ())
+    else:
+        motion = along.examine(problem, p, free, flat)
+    notes += [*motion.notes, *(f"control singularity along the motion: {c.describe()}." for c in motion.crossings)]
+    stability = motion.stability
     if doubts:
         notes.append(f"the analysis is uncertain (solve() refuses it): {'; '.join(certainty.summary(doubts))}.")
     if stability == "unstable":
@@ -394,6 +371,8 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
         rank_gaps={**rank_gaps, **gaps},
         rest_configuration=None if rest is None else [float(x) for x in rest[0]],
         rest_inputs=None if rest is None else [float(x) for x in rest[1]],
+        crossings=list(motion.crossings),
+        stability_at=motion.stability_at,
     )
     for note in notes:
         warnings.warn(note, ServoconWarning, stacklevel=2)

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from servocon.analysis.initial import at_rest, consistent_initial_state, rest_start
+from servocon.analysis.along import ADOPTED, route_key
+from servocon.analysis.initial import at_rest, consistent_initial_state, rest_start, static_equilibrium
 from servocon.exceptions import OptionError, ServoconError, TrajectoryError, VerificationWarning
 from servocon.model.conditions import check_prescribed_conditions
 from servocon.model.units import column_units
@@ -73,6 +74,9 @@ class Plan(ABC):
         self.requested: SolveOptions = options
         self.replan: Callable[[object, SolveOptions], Plan] | None = None
         self.note = None  # why this plan was prepared for a run, in the provenance
+        # The verdicts of the prepared values that the route rests on (servocon.analysis.along.route_key; set by
+        # servocon.routes.choose): a run whose own values give others is prepared anew, never answered here.
+        self.route_key: tuple | None = None
         self.functions = MemoryCache()  # what its runs build from its functions (e.g. mapped over a batch)
 
     def on(self, problem) -> Plan:
@@ -121,7 +125,7 @@ class Plan(ABC):
 
     def run_on(self, problem, initial_state=None, verify=None, progress=None) -> Result:
         """Solve ``problem`` (this plan's problem with other data: see :meth:`data_problem`)."""
-        if zero_pattern(problem) != self.pattern:
+        if zero_pattern(problem) != self.pattern or self._verdicts_differ(problem):
             return self._replanned(problem).run_on(problem, initial_state, verify, progress)
         start = time.perf_counter()
         problem, record = self._smoothness(problem)
@@ -191,7 +195,13 @@ class Plan(ABC):
         parameters have the plan's structure (see :func:`zero_pattern`)."""
         if problem is not self.problem and problem._analysis is None and zero_pattern(problem) == self.pattern:
             problem._analysis = self.analysis
+            problem.data_cache.get(ADOPTED, lambda: True)  # not its own: a new route is chosen on its own analysis
         return problem
+
+    def _verdicts_differ(self, problem) -> bool:
+        """Whether ``problem``'s own values give other verdicts than the route rests on (internal dynamics at the
+        rests and along the motion, a control singularity on the way)."""
+        return self.route_key is not None and route_key(problem, self.analysis) != self.route_key
 
     def _replanned(self, problem) -> Plan:
         """The plan of ``problem``, whose parameters change the structure: its own analysis and route (kept
@@ -204,10 +214,16 @@ class Plan(ABC):
             for name, before, now in zip(self.parameter_names, self.pattern, plan.pattern, strict=True)
             if before != now
         ]
-        plan.note = (
-            f"prepared for these parameters: {', '.join(changes)} can change the structure (index "
-            f"{self.analysis.index} there, {plan.analysis.index} here)"
-        )
+        if changes:
+            plan.note = (
+                f"prepared for these parameters: {', '.join(changes)} can change the structure (index "
+                f"{self.analysis.index} there, {plan.analysis.index} here)"
+            )
+        else:
+            plan.note = (
+                f"prepared for these parameter values: their internal dynamics is {plan.route_key[0]} (the other "
+                f"plan's values gave {self.route_key[0]})"
+            )
         return plan
 
     def _smoothness(self, problem):
@@ -226,15 +242,17 @@ class Plan(ABC):
     def initial_state(self, problem, t0: float, initial_state):
         """The consistent state at ``t0``: from ``initial_state`` (``(q0, v0)``), else from rest.  Routes that
         step from the state alone (:attr:`rest_starts`) take a start from rest as the static equilibrium, by
-        Newton from the prepared problem's (:func:`~servocon.analysis.initial.rest_start`): a new parameter set then
-        costs a few Newton iterations, not the search on the derivative array."""
+        Newton from the run's own static equilibrium (:func:`~servocon.analysis.initial.rest_start`): a new parameter
+        set then costs a few Newton iterations, not the search on the derivative array."""
         index = self.analysis.index
         if initial_state is not None:
             q, v = initial_state
             return consistent_initial_state(problem, t0, index, q, v)
         if self.rest_starts and at_rest(problem, t0, index):
-            guess = self.prepared.consistent_start(t0, index)  # computed once (per t0) for the prepared data
-            state = rest_start(problem, t0, guess.q, guess.u)
+            # From the run's own equilibrium (followed from the nominal configuration), never from another run's
+            # start: the state, to its last bit, depends on this run's data only.
+            guess = static_equilibrium(problem, problem.trajectory(t0))
+            state = None if guess is None else rest_start(problem, t0, *guess)
             if state is not None:
                 return state
         return problem.consistent_start(t0, index)

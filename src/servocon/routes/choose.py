@@ -14,6 +14,7 @@ import warnings
 
 import numpy as np
 
+from servocon.analysis.along import own_analysis, refuse_crossings, route_key
 from servocon.analysis.certainty import require_certain
 from servocon.checks import check_initial_state, flag, keyword_options
 from servocon.exceptions import OptionError, RealizationError
@@ -272,27 +273,36 @@ def prepare(problem, **options) -> Plan:
 
 
 def _prepare(problem, options: SolveOptions) -> Plan:
-    """The plan for checked ``options``: kept per problem structure and options, else built (and kept)."""
-    key = (dataclasses.replace(options, verify=True), zero_pattern(problem))  # run(verify=...) has its default
+    """The plan for checked ``options``: kept per problem structure, options and the verdicts of this problem's
+    own values that a route rests on (:func:`servocon.analysis.along.route_key`), else built (and kept)."""
+    base = (dataclasses.replace(options, verify=True), zero_pattern(problem))  # run(verify=...) has its default
     plans = problem._plans
+    structure = plans.get(("structure", base))  # the analysis of a problem of this structure, if one was made
+    if structure is None:
+        structure = own_analysis(problem)
+        plans[("structure", base)] = structure
+    key = (*base, route_key(problem, structure))
     if key in plans:
         plan = plans[key]
         if plan.options.verify != options.verify:  # the same plan with the other default, kept too
             plan = plans.setdefault(("verify", options.verify, key), plan.with_verify(options.verify))
-        return plan.on(problem)  # built for a problem of this structure: this problem's data
-    analysis = problem.analysis()
+        return plan.on(problem)  # built for a problem of this structure and these verdicts: this problem's data
+    analysis = own_analysis(problem)  # a new route rests on this problem's own analysis, never another's
     require_certain(analysis, options.trust_analysis)
     formulation = options.formulation
     automatic = formulation == "auto"
     if automatic:
         formulation = _automatic_formulation(analysis, options.method)
+    if formulation != "stable-inversion":  # stable inversion checks its own solution for Y = 0 (off the branch)
+        refuse_crossings(problem, analysis.crossings)
     plan = _plan(problem, analysis, dataclasses.replace(options, formulation=formulation))
     if automatic and formulation == "stable-inversion":
         plan.note = AUTO_STABLE_INVERSION_NOTE
     # "auto" chooses again for another structure: the plan keeps the options as asked (see Plan.replan).
     plan.requested, plan.replan = options, _prepare
+    plan.route_key = key[2]
     if len(plans) >= MAX_PLANS:
-        plans.pop(next(iter(plans)))
+        plans.pop(next(k for k in plans if k[0] != "structure"))
     plans[key] = plan
     return plan
 
