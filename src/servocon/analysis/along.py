@@ -165,7 +165,10 @@ def crossings(problem, p: int, equilibria: list) -> list[Crossing]:
         if any(t[i - 1] <= c.time <= t[i + 1] for c in found):
             continue  # the dip of a sign change already found
         best = scipy.optimize.minimize_scalar(
-            lambda x, i=i: abs(at(x, i - 1)[1]), bounds=(t[i - 1], t[i + 1]), method="bounded", options={"xatol": MINIMUM_RTOL * duration}
+            lambda x, i=i: abs(at(x, i - 1)[1]),
+            bounds=(t[i - 1], t[i + 1]),
+            method="bounded",
+            options={"xatol": MINIMUM_RTOL * duration},
         )
         q, value = at(float(best.x), i - 1)
         if q is not None and abs(value) <= RANK_RTOL:
@@ -196,10 +199,7 @@ def stability_note(stability_at: dict) -> str | None:
     if len(verdicts) <= 1:
         return None
     named = ", ".join(f"{verdict} at {where}" for where, verdict in stability_at.items() if verdict != "stable")
-    return (
-        f"the internal dynamics differs along the motion ({named}); the verdict is the worst one, "
-        f"{worst(verdicts)}."
-    )
+    return f"the internal dynamics differs along the motion ({named}); the verdict is the worst one, {worst(verdicts)}."
 
 
 @dataclass(frozen=True)

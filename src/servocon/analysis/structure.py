@@ -59,7 +59,7 @@ import numpy as np
 import sympy as sp
 
 from servocon.analysis import along, certainty
-from servocon.analysis.along import STABILITY_RTOL, SPURIOUS_EIGENVALUE_GAP, Crossing  # noqa: F401 (their home)
+from servocon.analysis.along import Crossing
 from servocon.analysis.array_ranks import derivative_array_test
 from servocon.analysis.linear import linear_structure
 from servocon.analysis.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
