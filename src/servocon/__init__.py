@@ -66,6 +66,9 @@ _LAZY = {
     "plot_stable_inversion": "servocon.routes.stable_inversion.plot",
     "read_table": "servocon.files.tables",
     "SavedTable": "servocon.files.tables",
+    "Waypoints": "servocon.model.waypoints",
+    "Expression": "servocon.model.expression",
+    "Samples": "servocon.model.samples",
 }
 
 __all__ = [
@@ -76,6 +79,9 @@ __all__ = [
     "plain_symbols",
     "Trajectory",
     "RestToRest",
+    "Waypoints",
+    "Expression",
+    "Samples",
     "Condition",
     "Bound",
     "POSITIVE",

@@ -56,6 +56,24 @@ class Trajectory(ABC):
         d = self.derivatives(np.array([float(t)]), max(int(order), 1))
         return bool(np.all(d[1:] == 0.0))
 
+    def bind(self, output_names, parameters) -> Trajectory:
+        """This trajectory for a problem with these output names and parameter values (``{name: value}``):
+        itself by default; an :class:`~servocon.model.expression.Expression` places outputs given by name and
+        takes the parameters it names.  Called by the problem it is given to, and again for new parameter
+        values.  Raises TrajectoryError where the problem has no such output or parameter."""
+        return self
+
+    def check_derivative_order(self, order: int, name: str = "the problem") -> None:
+        """Warn where ``y~^(order)``, the highest derivative a solve of problem ``name`` uses, is not meaningful
+        (:class:`~servocon.model.samples.Samples` with noise); nothing by default."""
+        return None
+
+    @property
+    def run_end(self) -> float:
+        """The default end of a solve: half the motion's duration after its end, long enough to show what the
+        internal dynamics does after a rest."""
+        return self.t_end + 0.5 * (self.t_end - self.t_start)
+
     def data(self) -> np.ndarray:
         """The numbers that :meth:`symbolic_template` takes (none by default)."""
         return np.zeros(0)

@@ -32,8 +32,9 @@ from servocon.symbolic.memory import MemoryCache
 
 
 def _default_end(trajectory: Trajectory) -> float:
-    """Half the maneuver's duration after its end: long enough to show what the internal dynamics does."""
-    return trajectory.t_end + 0.5 * (trajectory.t_end - trajectory.t_start)
+    """The trajectory's :attr:`~servocon.model.trajectory.Trajectory.run_end` (for a rest-to-rest maneuver half its
+    duration after its end: long enough to show what the internal dynamics does)."""
+    return trajectory.run_end
 
 
 # Outputs larger than this written out as trees are differentiated by CasADi, not sympy (see outputs_are_small).
@@ -97,6 +98,7 @@ class ServoConstraintProblem:
             )
         if not isinstance(trajectory, Trajectory):
             raise TrajectoryError(f"trajectory must be a servocon Trajectory, got {type(trajectory).__name__}.")
+        trajectory = trajectory.bind(self.output_names, model.parameter_values(parameters))
         if trajectory.n_outputs != m:
             raise TrajectoryError(
                 f"The trajectory has {trajectory.n_outputs} components; the problem has m = {m} outputs."
@@ -170,8 +172,12 @@ class ServoConstraintProblem:
         if parameters:
             view.parameters = self.model.parameter_values({**self.parameters, **parameters})
             view.parameter_vector = np.array([view.parameters[s.name] for s in self.model.parameters], dtype=float)
+            view.trajectory = view.trajectory.bind(view.output_names, view.parameters)
         if trajectory is not None:
-            if not isinstance(trajectory, Trajectory) or trajectory.n_outputs != self.n_inputs:
+            if not isinstance(trajectory, Trajectory):
+                return self._replace(trajectory=trajectory, parameters=view.parameters)  # its errors
+            trajectory = trajectory.bind(view.output_names, view.parameters)
+            if trajectory.n_outputs != self.n_inputs:
                 return self._replace(trajectory=trajectory, parameters=view.parameters)  # its errors
             view.trajectory = trajectory
             view.default_t_end = _default_end(trajectory)

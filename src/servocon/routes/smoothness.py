@@ -105,6 +105,8 @@ def for_solve(problem, analysis, formulation: str, method: str | None, adaptive:
     """
     trajectory = problem.trajectory
     need, why = required_smoothness(analysis, formulation, method, adaptive)
+    # The inputs depend on y~^(index - 1): a trajectory whose derivative of that order is noise says so.
+    trajectory.check_derivative_order(max(analysis.index - 1, 1), problem.name)
     if getattr(trajectory, "auto_smoothness", False) and hasattr(trajectory, "with_smoothness"):
         solved = problem._with_smoothness(need)
         return solved, {"value": need, "chosen": "auto", "reason": why}
