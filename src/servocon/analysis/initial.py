@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servocon.exceptions import ConvergenceError, ModelError
+from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
 from servocon.model.mass import solve_mass_matrix
 from servocon.solvers.newton import gauss_newton
 
@@ -179,6 +179,8 @@ def consistent_initial_state(problem, t0: float, index: int, q=None, v=None) -> 
     f, m = problem.n_coordinates, problem.n_inputs
     y0 = problem.trajectory(t0)
     user_given = q is not None or v is not None
+    if not user_given and not at_rest(problem, t0, index):
+        _refuse_moving_start(problem, t0)
     if q is None:
         # The branch connected to the nominal configuration; where it folds away, whichever equilibrium a
         # Newton search finds (the start only needs to be consistent, the analysis reports the branch).
@@ -257,6 +259,18 @@ def rest_newton(evaluate, z: np.ndarray) -> np.ndarray | None:
         if np.max(np.abs(dz) / (1 + np.abs(z))) <= REST_TOL:
             return z
     return None
+
+
+def _refuse_moving_start(problem, t0: float) -> None:
+    """A motion that does not rest at ``t0`` fixes the whole state there only on a flat problem (the flat
+    parametrisation); with internal dynamics the internal state at ``t0`` is free and must be given."""
+    analysis = problem.analysis()
+    if analysis.internal_dynamics_dim > 0:
+        raise TrajectoryError(
+            f"The prescribed motion of '{problem.name}' does not start at rest at t0 = {t0:g} s, and the problem "
+            f"has internal dynamics of dimension {analysis.internal_dynamics_dim}: the outputs do not determine "
+            f"its state there. Give initial_state=(q0, v0) to the solve, or start the motion at rest."
+        )
 
 
 def at_rest(problem, t0: float, index: int) -> bool:

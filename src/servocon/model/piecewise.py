@@ -134,6 +134,11 @@ class PiecewiseTrajectory(Trajectory):
     # pieces' own and the output rests only strictly outside.
     ends_at_rest = True
 
+    @property
+    def run_end(self) -> float:
+        # A fit of samples need not end at rest: a solve ends with the data.
+        return super().run_end if self.ends_at_rest else self.t_end
+
     def rests_at(self, t: float, order: int) -> bool:
         outside = t <= self.t_start or t >= self.t_end if self.ends_at_rest else t < self.t_start or t > self.t_end
         return bool(outside) or super().rests_at(t, order)
