@@ -32,9 +32,7 @@ from servocon.symbolic.memory import MemoryCache
 
 
 def _default_end(trajectory: Trajectory) -> float:
-    """The trajectory's :attr:`~servocon.model.trajectory.Trajectory.run_end` (for a rest-to-rest maneuver half its
-    duration after its end: long enough to show what the internal dynamics does)."""
-    return trajectory.run_end
+    return trajectory.run_end  # see Trajectory.run_end
 
 
 # Outputs larger than this written out as trees are differentiated by CasADi, not sympy (see outputs_are_small).
@@ -174,12 +172,10 @@ class ServoConstraintProblem:
             view.parameter_vector = np.array([view.parameters[s.name] for s in self.model.parameters], dtype=float)
             view.trajectory = view.trajectory.bind(view.output_names, view.parameters)
         if trajectory is not None:
-            if not isinstance(trajectory, Trajectory):
+            bound = trajectory.bind(view.output_names, view.parameters) if isinstance(trajectory, Trajectory) else None
+            if bound is None or bound.n_outputs != self.n_inputs:
                 return self._replace(trajectory=trajectory, parameters=view.parameters)  # its errors
-            trajectory = trajectory.bind(view.output_names, view.parameters)
-            if trajectory.n_outputs != self.n_inputs:
-                return self._replace(trajectory=trajectory, parameters=view.parameters)  # its errors
-            view.trajectory = trajectory
+            view.trajectory = bound
             view.default_t_end = _default_end(trajectory)
         return view
 
