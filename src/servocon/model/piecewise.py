@@ -81,6 +81,12 @@ def _short(value) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+# The SX form of the trajectory (:meth:`PiecewiseTrajectory.symbolic`: CVODES, tracking off the grid) selects the
+# interval by masks, one multiply-add per interval and coefficient: beyond this many intervals it would be larger
+# than the step it serves, and those users take y~ from numpy (the MX template has no such limit).
+MAX_MASKED_INTERVALS = 64
+
+
 class PiecewiseTrajectory(Trajectory):
     """A piecewise polynomial ``y~(t)`` of :attr:`breaks` and local coefficients :attr:`coefficients` (see the
     module docstring); subclasses build them and pass them to :meth:`_set_pieces`."""
@@ -151,13 +157,32 @@ class PiecewiseTrajectory(Trajectory):
         """``[breaks, coefficients.ravel()]``: what a compiled block takes of this trajectory."""
         return np.concatenate([self.breaks, self.coefficients.ravel()])
 
+    @property
+    def kinks(self) -> tuple[float, ...]:
+        # Between the breaks the pieces join with more than `smoothness` continuous derivatives (subclasses
+        # with interior stops add them); the ends are where the motion starts and stops.
+        return (self.t_start, self.t_end)
+
     def symbolic_template(self, order: int):
+        """``(t, data) -> [y~; ...; y~^(order)]`` as a CasADi MX function whose cost does not grow with the
+        number of intervals: the interval is found by a lookup on the breaks (``casadi.low``, a binary search in
+        compiled code), its coefficients are read by a symbolic index, then Horner's rule in ``tau = t - x_i``;
+        the clamping and the rest masks of :meth:`derivatives`."""
         import casadi as ca
 
         cache = self._symbolic_templates
         if order not in cache:
-            t, data = ca.SX.sym("t"), ca.SX.sym("trajectory", self.data().size)
-            cache[order] = ca.Function("y_ref", [t, data], [ca.vertcat(*self.symbolic(t, order, data))])
+            n, degree, m = len(self.breaks), self.degree, self.n_outputs
+            t, data = ca.MX.sym("t"), ca.MX.sym("trajectory", self.data().size)
+            x = data[:n]
+            clamped = ca.fmin(ca.fmax(t, x[0]), x[n - 1])
+            i = ca.low(x, clamped, {})  # x[i] <= clamped < x[i + 1], and the last interval at the right end
+            width = (degree + 1) * m
+            local = data[n + i * width + ca.DM(range(width))]  # c[i, :, :] (row-major: order, then output)
+            selected = [local[p * m : (p + 1) * m] for p in range(degree + 1)]
+            cache[order] = ca.Function(
+                "y_ref", [t, data], [ca.vertcat(*self._horner(t, clamped - x[i], selected, (x[0], x[n - 1]), order))]
+            )
         return cache[order]
 
     @cached_property
@@ -165,32 +190,17 @@ class PiecewiseTrajectory(Trajectory):
         """:meth:`symbolic_template` by order."""
         return {}
 
-    def symbolic(self, t, order: int, data=None):
-        """``[y~, ..., y~^(order)]`` at the CasADi symbol ``t`` as :meth:`derivatives` computes them: the time
-        clamped to the breaks, the coefficients of the interval that holds it selected by masks (one multiply-add
-        per interval and coefficient), then Horner's rule in ``tau = t - x_i``.  ``data``: :meth:`data` as a
-        CasADi symbol (default: this trajectory's numbers)."""
+    def _horner(self, t, tau, selected, ends, order: int) -> list:
+        """``[y~, ..., y~^(order)]`` from the coefficients ``selected[p]`` (m-vectors) of the interval that holds
+        ``t``, at ``tau = t - x_i`` (``ends``: the first and the last break, for the rest masks)."""
         import casadi as ca
 
-        n, degree, m = len(self.breaks), self.degree, self.n_outputs
-        data = ca.DM(self.data()) if data is None else data
-        x = [data[i] for i in range(n)]
-        c = data[n:]
-
-        def coefficient(i, p):  # c[i, p, :] as an m-vector
-            start = (i * (degree + 1) + p) * m
-            return c[start : start + m]
-
-        clamped = ca.fmin(ca.fmax(t, x[0]), x[-1])
+        degree, m = self.degree, self.n_outputs
+        first, last = ends
         if self.ends_at_rest:
-            inside = ca.logic_and(t > x[0], t < x[-1])
+            inside = ca.logic_and(t > first, t < last)
         else:
-            inside = ca.logic_and(t >= x[0], t <= x[-1])
-        masks = [ca.logic_and(clamped >= x[i], clamped < x[i + 1]) for i in range(n - 2)]
-        masks.append(clamped >= x[n - 2])  # the last interval includes its right end
-        start = sum(masks[i] * x[i] for i in range(n - 1))
-        tau = clamped - start
-        selected = [sum(masks[i] * coefficient(i, p) for i in range(n - 1)) for p in range(degree + 1)]
+            inside = ca.logic_and(t >= first, t <= last)
         values = []
         for j in range(order + 1):
             if j > degree:
@@ -204,3 +214,29 @@ class PiecewiseTrajectory(Trajectory):
                 value = ca.if_else(inside, value, 0.0)
             values.append(value)
         return values
+
+    def symbolic(self, t, order: int, data=None):
+        """``[y~, ..., y~^(order)]`` at the CasADi SX symbol ``t`` (SX has no lookup by a symbolic index): the time
+        clamped to the breaks, the coefficients of the interval that holds it selected by masks (one multiply-add
+        per interval and coefficient), then Horner's rule as in :meth:`symbolic_template`; None beyond
+        :data:`MAX_MASKED_INTERVALS` intervals.  ``data``: :meth:`data` as a CasADi symbol (default: this
+        trajectory's numbers)."""
+        import casadi as ca
+
+        n, degree, m = len(self.breaks), self.degree, self.n_outputs
+        if n - 1 > MAX_MASKED_INTERVALS:
+            return None
+        data = ca.DM(self.data()) if data is None else data
+        x = [data[i] for i in range(n)]
+        c = data[n:]
+
+        def coefficient(i, p):  # c[i, p, :] as an m-vector
+            start = (i * (degree + 1) + p) * m
+            return c[start : start + m]
+
+        clamped = ca.fmin(ca.fmax(t, x[0]), x[-1])
+        masks = [ca.logic_and(clamped >= x[i], clamped < x[i + 1]) for i in range(n - 2)]
+        masks.append(clamped >= x[n - 2])  # the last interval includes its right end
+        start = sum(masks[i] * x[i] for i in range(n - 1))
+        selected = [sum(masks[i] * coefficient(i, p) for i in range(n - 1)) for p in range(degree + 1)]
+        return self._horner(t, clamped - start, selected, (x[0], x[-1]), order)

@@ -31,10 +31,6 @@ from servocon.model.piecewise import (
 FITPACK_DEGREE = 5
 # Above this relative noise in the highest derivative a solve uses, its inputs are dominated by the noise.
 MEANINGLESS_NOISE = 0.1
-# Compiled templates select each interval's coefficients by masks (one multiply-add per interval and
-# coefficient): beyond this many intervals the template would be larger than the step it serves, and compiled
-# loops take y~ from numpy instead.
-MAX_TEMPLATE_INTERVALS = 64
 
 
 class Samples(PiecewiseTrajectory):
@@ -182,16 +178,6 @@ class Samples(PiecewiseTrajectory):
                 ServoconWarning,
                 stacklevel=5,
             )
-
-    def symbolic_template(self, order: int):
-        if len(self.breaks) - 1 > MAX_TEMPLATE_INTERVALS:
-            return None
-        return super().symbolic_template(order)
-
-    def symbolic(self, t, order: int, data=None):
-        if len(self.breaks) - 1 > MAX_TEMPLATE_INTERVALS:
-            return None
-        return super().symbolic(t, order, data)
 
     def __repr__(self) -> str:
         noise = None if self.noise is None else self.noise.tolist()

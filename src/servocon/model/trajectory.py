@@ -56,6 +56,13 @@ class Trajectory(ABC):
         d = self.derivatives(np.array([float(t)]), max(int(order), 1))
         return bool(np.all(d[1:] == 0.0))
 
+    @property
+    def kinks(self) -> tuple[float, ...]:
+        """The times where ``y~^(smoothness + 1)`` jumps (and with it the inputs' highest continuous derivative):
+        a fixed-step method loses its order there, and verification takes no difference stencil across them.
+        The start and the end of the motion by default (a rest-to-rest maneuver's kinks)."""
+        return (self.t_start, self.t_end)
+
     def bind(self, output_names, parameters) -> Trajectory:
         """This trajectory for a problem with these output names and parameter values (``{name: value}``):
         itself by default; an :class:`~servocon.model.expression.Expression` places outputs given by name and

@@ -95,6 +95,11 @@ class Waypoints(PiecewiseTrajectory):
         """The times at which the path rests (its ends and its stops)."""
         return self.times[self.stops]
 
+    @property
+    def kinks(self) -> tuple[float, ...]:
+        """The ends and the stops: there the path is only ``C^k`` (at the via points ``C^(2k)``)."""
+        return tuple(float(t) for t in self.stop_times)
+
     def rests_at(self, t: float, order: int) -> bool:
         at_stop = bool(np.any(self.stop_times == float(t))) and order <= self.smoothness
         return at_stop or super().rests_at(t, order)

@@ -39,7 +39,8 @@ class Rows:
     consecutive blocks of the caller's arrays; fewer than ``BLOCK`` rows go through a padded copy."""
 
     def __init__(self, pointwise: ca.Function):
-        inputs = pointwise.sx_in()
+        # MX where the function has no SX form (a piecewise trajectory's interval lookup, casadi.low)
+        inputs = pointwise.sx_in() if pointwise.is_a("SXFunction") else pointwise.mx_in()
         outputs = pointwise.call(inputs)
         self.shapes = [o.shape for o in outputs]
         self.n_rows = len(inputs) - 1

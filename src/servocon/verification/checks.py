@@ -7,7 +7,7 @@ the scheme but the model functions:
 
 - **equations of motion**: ``q' = v`` and ``M(q) v' + k(q, v) - g(q, v) - B(q) u = 0``, with ``q'`` and ``v'``
   from quintic interpolating splines of the returned ``q`` and ``v``, built on each smooth piece of the motion
-  (the grid is split at the ends of the maneuver, where the inputs have kinks);
+  (the grid is split at the trajectory's kinks, where the inputs' derivatives jump);
 - **tracking**: ``Phi(q) - y~`` and ``H v - y~'`` against the prescribed motion;
 - **plant**: for stable, marginal or absent internal dynamics, a forward simulation of eq. (1) driven by the
   returned inputs (:mod:`servocon.verification.plant`), whose outputs are compared with ``y~``.
@@ -308,7 +308,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     reference = getattr(terms, "reference", None)  # as the solve evaluated it on this grid
     if reference is None or reference.shape[:2] != (REFERENCE_LEVELS + 1, t.size):
         reference = trajectory.derivatives(t, REFERENCE_LEVELS)
-    pieces = _pieces(t, [trajectory.t_start, trajectory.t_end])
+    pieces = _pieces(t, list(trajectory.kinks))
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
     # change no defect: zeros instead.
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
@@ -381,7 +381,7 @@ def _simulation_error(problem, result, reference, limits) -> tuple[float | None,
     if substeps > MAX_SUBSTEPS:
         return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
     trajectory = problem.trajectory
-    kinks = [trajectory.t_start, trajectory.t_end]
+    kinks = list(trajectory.kinks)
     pieces = _pieces(t, kinks)
     x0 = np.concatenate([result.q[0], result.v[0]])
     # Machine code where it is cached, or where the solve's own loop ran as machine code (compiled="jit").
