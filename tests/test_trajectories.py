@@ -3,6 +3,10 @@ own properties, and through the routes, verification, plans and tracking."""
 
 from __future__ import annotations
 
+import io
+import shutil
+import subprocess
+
 import numpy as np
 import pytest
 import sympy as sp
@@ -277,3 +281,72 @@ def test_track_follows_a_waypoints_path(crane):
     # The exact plant with backward-Euler feedforward at dt = 10 ms: the O(dt) error of the scheme, 1e-3 of the
     # 5 m move, is left for the feedback.
     assert error <= 1e-3 * 5.0
+
+
+GENTLE = servocon.Waypoints([0.0, 2.0, 4.0], [[0.0, 4.0], [2.0, 3.0], [5.0, 1.5]])
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"formulation": "flat", "dt": 1e-3},  # pointwise: the step only sets the grid
+        {"formulation": "reduced", "dt": 1e-3},  # Newton on the derivative array, warm-started step to step
+        {"formulation": "projection", "method": "radau", "adaptive": True, "dt": DT},
+    ],
+    ids=["flat", "reduced", "radau-adaptive"],
+)
+def test_pointwise_and_adaptive_routes_verify_on_a_waypoints_path(crane, options):
+    result = crane.with_trajectory(GENTLE).solve(**options)
+    assert result.verification.ok, result.verification
+    assert np.max(np.abs(result.y[-1] - [5.0, 1.5])) <= 1e-6  # at rest at the last point (the route's tolerance)
+
+
+def test_adaptive_fixed_step_methods_are_refused_before_any_work(crane):
+    with pytest.raises(servocon.OptionError, match="adaptive=True needs method='radau'"):
+        crane.with_trajectory(GENTLE).solve(method="bdf3", adaptive=True, dt=DT)
+
+
+def test_kinks_are_the_ends_and_the_stops():
+    assert servocon.RestToRest([0.0], [1.0], duration=2.0, t0=1.0).kinks == (1.0, 3.0)
+    assert servocon.Waypoints(TIMES, POINTS, stops=[3]).kinks == (0.0, 3.0, 5.0)
+    t, y = _crane_samples(0.0)
+    assert servocon.Samples(t, y).kinks == (0.0, T_END)
+
+
+def test_samples_template_costs_the_same_for_any_number_of_intervals():
+    t, y = _crane_samples(0.0)
+    long, short = servocon.Samples(t, y, smoothness=2), servocon.Samples(t[::40], y[::40], smoothness=2)
+    assert len(long.breaks) - 1 > 300 and len(short.breaks) - 1 < 12
+    template = long.symbolic_template(3)
+    # The interval is a lookup and its coefficients an indexed read: the graph does not grow with the intervals.
+    assert template.n_instructions() == short.symbolic_template(3).n_instructions()
+    times = np.concatenate([np.linspace(-0.5, 4.5, 41), t[::37]])  # outside, inside and at the breaks
+    stacked = np.array(template.map(times.size)(times[None, :], long.data()[:, None])).T
+    # The same Horner sums on the same coefficients as scipy's PPoly: rounding of degree-5 polynomials.
+    reference = long.derivatives(times, 3)
+    scale = np.max(np.abs(reference), axis=1, keepdims=True)
+    assert np.all(np.abs(stacked.reshape(times.size, 4, 2).transpose(1, 0, 2) - reference) <= 1e-10 * scale)
+
+
+@pytest.mark.skipif(shutil.which("make") is None or shutil.which("cc") is None, reason="no C compiler")
+@pytest.mark.parametrize("kind", ["waypoints", "samples"])
+def test_exported_c_step_reproduces_the_solve_on_a_piecewise_path(crane, tmp_path, kind):
+    from servocon.routes.c_export import export_c
+
+    if kind == "waypoints":
+        trajectory = GENTLE
+    else:
+        t, y = _crane_samples(0.0)
+        trajectory = servocon.Samples(t, y)  # 400 intervals: the C looks its interval up
+    problem = crane.with_trajectory(trajectory)
+    export_c(problem, tmp_path, dt=DT)
+    subprocess.run(["make", "-s", "-C", str(tmp_path)], check=True, capture_output=True)
+    out = subprocess.run([str(tmp_path / "harness")], check=True, capture_output=True, text=True).stdout
+    table = np.loadtxt(io.StringIO(out), delimiter=",", skiprows=1)
+    reference = problem.solve(method="euler", dt=DT, compiled=False, verify=False)
+    f = problem.n_coordinates
+    assert table.shape[0] == reference.t.size
+    # The same scheme (19) in C and in Python: positions to rounding, inputs to the Newton solves' rounding
+    # amplified by the index-3 differences (eps dt^-2 |u|, ~1e-8 relative).
+    assert np.max(np.abs(table[:, 1 : 1 + f] - reference.q)) < 1e-10
+    assert np.max(np.abs(table[:, 1 + 2 * f :] - reference.u)) < 1e-6 * np.max(np.abs(reference.u))

@@ -51,11 +51,9 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
         system, 1, x0[None, :], dt, system.exogenous(np.array([problem.trajectory.t_start]))[0]
     )
     bdf_step = blocks.stateless_step_function(system, scaling.rows, scaling.columns)
-    t = ca.SX.sym("t")
-    exogenous = ca.Function("y_ref", [t], [ca.vertcat(*trajectory_expression(problem.trajectory, t, 2))])
     x_prev = ca.MX.sym("x_n", system.n)
     t_next = ca.MX.sym("t_next")
-    x_next, residual = bdf_step(x_prev, exogenous(t_next), 1.0 / dt)
+    x_next, residual = bdf_step(x_prev, _prescribed(problem.trajectory, t_next), 1.0 / dt)
     f, m = problem.n_coordinates, problem.n_inputs
     step = ca.Function(
         STEP_NAME,
@@ -65,6 +63,16 @@ def _step_function(problem, formulation: str, dt: float, partition) -> tuple[ca.
         ["x_next", "u_next", "residual"],
     )
     return step, form, x0
+
+
+def _prescribed(trajectory, t: ca.MX) -> ca.MX:
+    """``[y~; y~'; y~'']`` at the MX time ``t``: the trajectory's template on its own numbers where it has one
+    (a piecewise path's interval lookup exists only in MX), else its SX closed form."""
+    template = trajectory.symbolic_template(2)
+    if template is not None:
+        return template(t, ca.DM(trajectory.data()))
+    scalar = ca.SX.sym("t")
+    return ca.Function("y_ref", [scalar], [ca.vertcat(*trajectory_expression(trajectory, scalar, 2))])(t)
 
 
 def _c_text(text: str) -> str:

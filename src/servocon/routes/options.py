@@ -227,6 +227,12 @@ class SolveOptions:
         choice("formulation", self.formulation, FORMULATIONS)
         choice("method", self.method, METHODS)
         adaptive = self.error_control.check_adaptive()
+        if adaptive and self.method is not None and (self.method == "euler" or self.method.startswith("bdf")):
+            # Only Radau IIA carries an embedded error estimate (servocon.solvers.radau); refused before any work.
+            raise OptionError(
+                f"method={self.method!r} has fixed steps and no error estimate: adaptive=True needs method='radau' "
+                f"(or method='cvodes' on an orthogonal problem); or drop adaptive=True and choose dt."
+            )
         flag("progress", progress, allow_none=True)
         compiled = self.compiled
         if (
