@@ -11,6 +11,7 @@ from typer.core import TyperGroup
 
 from servocon.cli import errors as cli_errors
 from servocon.cli.common import (
+    ManeuverOptions,
     ModelArgument,
     ProgressOption,
     RobotOptions,
@@ -19,6 +20,7 @@ from servocon.cli.common import (
     check_outputs,
     fail,
     load_model,
+    maneuver_options,
     parse_settings,
     robot_options,
 )
@@ -131,14 +133,16 @@ def models(
 @app.command()
 @reporting_errors
 @robot_options
+@maneuver_options
 def analyze(
     model: ModelArgument,
     set_: SetOption = None,
     json: Annotated[bool, typer.Option("--json", help="Print the analysis as JSON.")] = False,
     robot: RobotOptions = None,
+    maneuver: ManeuverOptions = None,
 ) -> None:
     """Realization, index, flatness and internal dynamics of a servo-constraint problem."""
-    problem = load_model(model, set_, robot)
+    problem = load_model(model, set_, robot, maneuver)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the warnings are part of the printed analysis
         result = problem.analyze()
@@ -148,6 +152,7 @@ def analyze(
 @app.command()
 @reporting_errors
 @robot_options
+@maneuver_options
 def solve(
     model: ModelArgument,
     set_: SetOption = None,
@@ -202,11 +207,12 @@ def solve(
         ),
     ] = SolveOptions.trust_analysis,
     robot: RobotOptions = None,
+    maneuver: ManeuverOptions = None,
 ) -> None:
     """Solve the inverse dynamics: states q(t), v(t) and feedforward inputs u(t); the result is checked
     independently (equations of motion, tracking, forward simulation) and the check printed."""
     check_outputs(out, plot)
-    problem = load_model(model, set_, robot)
+    problem = load_model(model, set_, robot, maneuver, t_end)
     if out is not None:
         check_columns(problem)
     result = problem.solve(
@@ -231,6 +237,7 @@ def solve(
 @app.command("export-c")
 @reporting_errors
 @robot_options
+@maneuver_options
 def export_c(
     model: ModelArgument,
     out: Annotated[str, typer.Option("-o", "--out", metavar="DIRECTORY", help="Directory for the C files.")],
@@ -241,13 +248,14 @@ def export_c(
     dt: Annotated[float, typer.Option(metavar="SECONDS", help="Time step [s].")] = SolveOptions.dt,
     t_end: Annotated[float | None, typer.Option(metavar="SECONDS", help="End time of the harness's run [s].")] = None,
     robot: RobotOptions = None,
+    maneuver: ManeuverOptions = None,
 ) -> None:
     """Write a dependency-free C step function (state, time -> next state, input) and a test harness."""
     from servocon.files.output_paths import check_output_path
     from servocon.routes.c_export import export_c as export
 
     check_output_path(out, "directory", option="--out")
-    paths = export(load_model(model, set_, robot), out, formulation=formulation, dt=dt, t_end=t_end)
+    paths = export(load_model(model, set_, robot, maneuver, t_end), out, formulation=formulation, dt=dt, t_end=t_end)
     for path in paths:
         typer.echo(f"written {path}")
     typer.echo(f"build and run: make -C {out} && {out}/harness > run.csv")

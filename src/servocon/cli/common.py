@@ -51,12 +51,22 @@ def _float(option: str):
     return read
 
 
-def load_model(model: str, settings: list[str] | None, robot: RobotOptions | None = None):
-    """The problem of MODEL with --set (and for a URDF robot its options, see :class:`RobotOptions`)."""
+def load_model(
+    model: str,
+    settings: list[str] | None,
+    robot: RobotOptions | None = None,
+    maneuver: ManeuverOptions | None = None,
+    t_end: float | None = None,
+):
+    """The problem of MODEL with --set (and for a URDF robot its options, see :class:`RobotOptions`), on the
+    path of --waypoints, --samples or --expression (:class:`ManeuverOptions`; an expression ends at ``t_end``,
+    default the model's end of the run)."""
     from servocon.models import load
 
-    robot = robot or RobotOptions()
-    return robot.with_maneuver(load(model, parameters=parse_settings(settings), **robot.load_arguments(model)))
+    robot, maneuver = robot or RobotOptions(), maneuver or ManeuverOptions()
+    maneuver.check(robot)
+    problem = robot.with_maneuver(load(model, parameters=parse_settings(settings), **robot.load_arguments(model)))
+    return maneuver.apply(problem, t_end)
 
 
 def check_outputs(out: str | None, plot: str | None) -> None:
@@ -225,10 +235,86 @@ class RobotOptions:
         return model, arguments
 
 
+# The paths other than the model's own maneuver (docs/command-line.md, "Any path"), defined once for the commands
+# that solve: parameter name -> (flag, metavar, type, help).  They reach the command as one ManeuverOptions argument.
+_MANEUVER_OPTIONS = {
+    "waypoints": (
+        "--waypoints",
+        "FILE.csv",
+        str | None,
+        "Follow a path through waypoints: a CSV file with a column t and one column per output (by name); the path "
+        "passes through every row at its time and rests at the stops (--stops).",
+    ),
+    "stops": (
+        "--stops",
+        "ends|all|I,J,...",
+        str | None,
+        "With --waypoints: where the path rests: ends (default), all, or the rows' indices (0 is the first).",
+    ),
+    "samples": (
+        "--samples",
+        "FILE.csv",
+        str | None,
+        "Follow a sampled (measured or planned) path: a CSV file as for --waypoints, fitted by a smoothing spline of "
+        "the smoothness the solve needs.",
+    ),
+    "expression": (
+        "--expression",
+        "OUTPUT=TEXT",
+        _LIST,
+        "Follow a path given as an expression of time t (and the parameters), one per output, e.g. "
+        "--expression x='2*sin(pi*t/4)**6'; repeatable. It runs from t = 0 to the end of the run (--t-end, or the "
+        "model's).",
+    ),
+}
+
+
+@dataclass(frozen=True)
+class ManeuverOptions:
+    """The path options of one command as typed; at most one of --waypoints, --samples and --expression."""
+
+    waypoints: str | None = None
+    stops: str | None = None
+    samples: str | None = None
+    expression: list[str] | None = None
+
+    def given(self) -> list[str]:
+        """The flags of the paths that were given (not --stops)."""
+        return [_MANEUVER_OPTIONS[name][0] for name in ("waypoints", "samples", "expression") if getattr(self, name)]
+
+    def check(self, robot: RobotOptions) -> None:
+        """Refuse conflicting maneuver options before any work."""
+        given = self.given()
+        if len(given) > 1:
+            fail(f"{' and '.join(given)} exclude each other: give the path one way.")
+        if given and robot.given_maneuver():
+            fail(f"{given[0]} replaces the maneuver; --start, --end and --tau change the rest-to-rest one: give one.")
+        if self.stops is not None and self.waypoints is None:
+            fail("--stops applies to --waypoints (where a path through waypoints rests).")
+
+    def apply(self, problem, t_end: float | None = None):
+        """``problem`` on the path of these options (itself when none is given)."""
+        if not self.given():
+            return problem
+        from servocon.cli.maneuver import with_path
+
+        return with_path(problem, self, t_end)
+
+
 def robot_options(command):
     """Give ``command`` the URDF options: typer sees them as its parameters, ``command`` gets ``robot=``."""
+    return _with_options(command, _ROBOT_OPTIONS, RobotOptions, "robot")
+
+
+def maneuver_options(command):
+    """Give ``command`` the path options: typer sees them as its parameters, ``command`` gets ``maneuver=``."""
+    return _with_options(command, _MANEUVER_OPTIONS, ManeuverOptions, "maneuver")
+
+
+def _with_options(command, table: dict, options: type, keyword: str):
+    """``command`` with the options of ``table`` as typer parameters, handed to it as one ``options`` object."""
     signature = inspect.signature(command, eval_str=True)
-    kept = [parameter for parameter in signature.parameters.values() if parameter.name != "robot"]
+    kept = [parameter for parameter in signature.parameters.values() if parameter.name != keyword]
     added = [
         inspect.Parameter(
             name,
@@ -236,13 +322,13 @@ def robot_options(command):
             default=None,
             annotation=Annotated[kind, typer.Option(flag, metavar=metavar, help=text, show_default=False)],
         )
-        for name, (flag, metavar, kind, text) in _ROBOT_OPTIONS.items()
+        for name, (flag, metavar, kind, text) in table.items()
     ]
 
     @functools.wraps(command)
     def run(**kwargs):
-        robot = RobotOptions(**{name: kwargs.pop(name, None) for name in _ROBOT_OPTIONS})
-        return command(**kwargs, robot=robot)
+        given = options(**{name: kwargs.pop(name, None) for name in table})
+        return command(**kwargs, **{keyword: given})
 
     run.__signature__ = signature.replace(parameters=[*kept, *added])
     run.__annotations__ = {p.name: p.annotation for p in run.__signature__.parameters.values()}

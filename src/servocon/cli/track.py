@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from servocon.cli.common import ModelArgument, ProgressOption, RobotOptions, SetOption, robot_options
+from servocon.cli.common import (
+    ManeuverOptions,
+    ModelArgument,
+    ProgressOption,
+    RobotOptions,
+    SetOption,
+    maneuver_options,
+    robot_options,
+)
 from servocon.routes.options import SolveOptions
 
 ControllerOption = Annotated[
@@ -50,6 +58,7 @@ def _steps(items: list[str] | None) -> list:
 
 
 @robot_options
+@maneuver_options
 def track_command(
     model: ModelArgument,
     set_: SetOption = None,
@@ -97,6 +106,7 @@ def track_command(
     ] = None,
     progress: ProgressOption = None,
     robot: RobotOptions = None,
+    maneuver: ManeuverOptions = None,
 ) -> None:
     """Close the loop: feedforward plus feedback on a (perturbed) plant; print the tracking metrics."""
     from servocon.cli.common import check_outputs, load_model, parse_settings
@@ -105,7 +115,7 @@ def track_command(
     from servocon.tracking.loop import track
 
     check_outputs(out, plot)
-    problem = load_model(model, set_, robot)
+    problem = load_model(model, set_, robot, maneuver, t_end)
     the_plant = Plant(
         parameters=parse_settings(plant, "--plant"), offset=parse_settings(offset, "--offset"),
         disturbances=tuple(_steps(step)), noise=noise, seed=seed,

@@ -26,10 +26,13 @@ from servocon.model.bounds import FINITE, NONNEGATIVE, POSITIVE, Bound
 from servocon.model.conditions import Condition, acceleration_symbols
 from servocon.model.mechanical import MechanicalModel, make_symbols
 from servocon.model.trajectory import RestToRest
+from servocon.models.files.maneuver import check_motion, maneuver_trajectory, uses_parameters
 from servocon.models.files.reader import FileContent, parse_file_text, read_file, read_text
 from servocon.models.files.schema import SECTION_HELP, ModelFile, Parameter
+from servocon.models.files.values import number as _number
+from servocon.models.files.values import parsed as _parsed
 from servocon.problem.definition import ServoConstraintProblem
-from servocon.symbolic.expressions import CONSTANTS, FUNCTIONS, declared_symbols, parse_expression
+from servocon.symbolic.expressions import CONSTANTS, FUNCTIONS, declared_symbols
 
 __all__ = ["load_model_file", "read_model_file"]
 
@@ -74,9 +77,11 @@ def _validated(content: FileContent) -> ModelFile:
     if not isinstance(content.data, dict):
         raise content.error((), f"a model file is a mapping of keys, got {type(content.data).__name__}.")
     try:
-        return ModelFile.model_validate(content.data)
+        spec = ModelFile.model_validate(content.data)
     except ValidationError as exc:
         raise _schema_error(content, exc) from None
+    check_motion(content, spec)
+    return spec
 
 
 def _schema_error(content: FileContent, exc: ValidationError) -> ModelFileError:
@@ -144,26 +149,6 @@ def _names(content: FileContent, spec: ModelFile) -> None:
                         location, f"the name '{each}' is also declared at {'.'.join(seen[each])}; names must differ."
                     )
                 seen[each] = location
-
-
-def _parsed(content: FileContent, location: tuple, value, names) -> sp.Expr:
-    try:
-        return parse_expression(value, names, what="the expression")
-    except ModelFileError:
-        raise
-    except ModelError as exc:
-        raise content.error(location, str(exc)) from None
-
-
-def _number(content: FileContent, location: tuple, value, names=None, values=None) -> float:
-    """A constant, or an expression in the parameters ``names`` evaluated at ``values``, as a float."""
-    expression = _parsed(content, location, value, names or {})
-    if values:
-        expression = expression.subs({s: values[s.name] for s in expression.free_symbols})
-    number = float(expression) if expression.is_number and expression.is_real else math.nan
-    if not math.isfinite(number):
-        raise content.error(location, f"{value!r} must be a finite number (or a constant expression such as pi/2).")
-    return number
 
 
 def _bound(content: FileContent, location: tuple, bounds) -> Bound:
@@ -235,9 +220,13 @@ def _model(content: FileContent, spec: ModelFile) -> MechanicalModel:
 
 def _depends_on_parameters(spec: ModelFile) -> bool:
     """Whether the trajectory or the default end time is written in names (then --set changes them)."""
+    if isinstance(spec.solve.t_end, str):
+        return True
+    if spec.maneuver is not None:
+        return uses_parameters(spec)
     trajectory = spec.trajectory
     entries = [*_entries(trajectory.start), *_entries(trajectory.end), trajectory.duration, trajectory.t0]
-    return any(isinstance(e, str) for e in [*entries, spec.solve.t_end])
+    return any(isinstance(e, str) for e in entries)
 
 
 def _entries(vector) -> list:
@@ -264,6 +253,8 @@ def _vector(content: FileContent, spec: ModelFile, key: str, names, values) -> l
 
 
 def _trajectory(content: FileContent, spec: ModelFile, model: MechanicalModel, values: dict):
+    if spec.maneuver is not None:
+        return maneuver_trajectory(content, spec, model, values)
     names = declared_symbols(model.parameters)
     start, end = (_vector(content, spec, key, names, values) for key in ("start", "end"))
     duration = _number(content, ("trajectory", "duration"), spec.trajectory.duration, names, values)
@@ -301,5 +292,6 @@ def _problem(content: FileContent, spec: ModelFile) -> ServoConstraintProblem:
             default_formulation=spec.solve.formulation,
         )
     except (ModelError, TrajectoryError) as exc:
-        location = ("solve", "t_end") if isinstance(exc, TrajectoryError) else ("outputs",)
+        end = ("solve", "t_end") if spec.solve.t_end is not None or spec.maneuver is None else ("maneuver",)
+        location = end if isinstance(exc, TrajectoryError) else ("outputs",)
         raise content.error(location, str(exc)) from None

@@ -68,6 +68,25 @@ class Trajectory(Section):
     smoothness: StrictInt | Literal["auto"] = "auto"
 
 
+# A waypoint: its time t and one value per output, by the output's name.
+Waypoint = dict[StrictStr, Expression]
+Stops = Literal["ends", "all"] | list[StrictInt]
+
+
+class Maneuver(Section):
+    """Any prescribed motion: exactly one of ``waypoints``, ``expression`` and ``samples`` (checked with the
+    line by :mod:`servocon.models.files.maneuver`, which also checks that the other keys fit that kind)."""
+
+    waypoints: list[Waypoint] | None = None
+    stops: Stops | None = None
+    expression: Vector | None = None
+    t0: Expression | None = None
+    t_end: Expression | None = None
+    samples: Annotated[StrictStr, Field(min_length=1, max_length=1000)] | None = None
+    noise: Expression | None = None
+    smoothness: StrictInt | Literal["auto"] | None = None
+
+
 class Solve(Section):
     formulation: StrictStr = "auto"
     t_end: Expression | None = None
@@ -94,7 +113,8 @@ class ModelFile(Section):
     dissipation: Expression = 0
     generalized_forces: dict[StrictStr, Expression]
     outputs: dict[StrictStr, Output | StrictStr]
-    trajectory: Trajectory
+    trajectory: Trajectory | None = None
+    maneuver: Maneuver | None = None
     solve: Solve = Solve()
     conditions: list[Condition] = []
 
@@ -113,6 +133,9 @@ SECTION_HELP = {
     "description}",
     "trajectory": "{kind: rest-to-rest, start, end, duration, t0, smoothness}; start and end list one value per "
     "output (or map output names to values); smoothness is a positive integer or auto",
+    "maneuver": "instead of trajectory, one of: {waypoints: [{t, <output>: value, ...}, ...], stops (ends | all | "
+    "[indices]), smoothness}; {expression: {<output>: text in t}, t_end, t0}; {samples: FILE.csv (a column t and one "
+    "per output, relative to the model file), noise, smoothness}",
     "solve": "{formulation, t_end}: the defaults of solve()",
     "conditions": "a list of {name, expression, severity (error | warning), unit, meaning}: expression > 0 must "
     "hold along the motion",
