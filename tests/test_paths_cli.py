@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -219,3 +220,106 @@ def test_the_command_line_refuses_bad_paths_before_any_work(tmp_path, arguments,
     assert exit_code == code, message
     assert re.search(pattern, message), message
     assert not out.exists()  # refused before the solve
+
+
+# -- model files and the command line solve --------------------------------------------------------------------
+# The crane's load path of these tests, at rest at t = 0 and t = 6 s (sin^6 has five zero derivatives there).
+def _lift(t):
+    s = np.sin(np.pi * np.asarray(t) / 6) ** 6
+    return {"x": 2 * s, "z": 4 - 2 * s}
+
+
+def _follows(result, times, points) -> float:
+    """The largest distance of the solved outputs y = Phi(q) from ``points`` at ``times`` (on the time grid)."""
+    rows = [int(np.argmin(np.abs(result.t - t))) for t in times]
+    assert np.allclose(result.t[rows], times, atol=1e-9), "the times must be on the grid"
+    return float(np.max(np.abs(result.y[rows] - np.asarray(points))))
+
+
+def test_a_model_file_with_waypoints_solves_through_its_points(tmp_path):
+    problem = load_model_file(_crane_file(tmp_path, WAYPOINTS))
+    result = problem.solve(dt=0.01)
+    assert result.verification.ok, result.verification
+    # The position-level servo-constraint is solved by Newton to its tolerance: y = Phi(q) is the waypoint.
+    assert _follows(result, [0, 1.5, 3], [[0, 4], [2, 2.5], [5, 1.5]]) < 1e-9
+    assert np.max(np.abs(result.v[-1])) < 1e-9  # at rest after the last waypoint (a stop)
+
+
+def test_a_model_file_with_an_expression_of_time_solves_it(tmp_path):
+    path = _crane_file(tmp_path, EXPRESSION.replace("pi*t/6)**6", "pi*t/6)**6*mL/100"))
+    result = load_model_file(path, mL=110).solve(dt=0.01)
+    assert result.verification.ok, result.verification
+    times = np.arange(0, 3.01, 0.5)
+    lift = _lift(times)
+    # mL/100 = 1.1 with --set: the parameter follows the problem's value (1e-9: Newton's tolerance on y).
+    assert _follows(result, times, np.column_stack([1.1 * lift["x"], 4 - 1.1 * (4 - lift["z"])])) < 1e-9
+
+
+def test_a_model_file_with_samples_reads_its_table_next_to_it(tmp_path):
+    t = np.round(np.arange(0, 601) * 0.01, 2)
+    _table(tmp_path / "path.csv", t, _lift(t))
+    path = _crane_file(tmp_path, SAMPLES)
+    path.write_text(path.read_text().replace("t_end: 4.5", "t_end: 6"), encoding="utf-8")
+    result = load_model_file(path).solve(dt=0.01)
+    assert result.verification.ok, result.verification
+    # The interpolating spline passes through every sample; Newton solves y = Phi(q) to 1e-9.
+    rows = np.arange(0, 601, 50)
+    assert _follows(result, t[rows], np.column_stack([_lift(t[rows])["x"], _lift(t[rows])["z"]])) < 1e-9
+
+
+@pytest.mark.parametrize("kind", ["waypoints", "samples", "expression"])
+def test_the_command_line_solves_a_path_and_writes_its_table(tmp_path, kind):
+    t = np.round(np.arange(0, 601) * 0.01, 2) if kind == "samples" else np.array([0.0, 2.0, 4.0, 6.0])
+    lift = _lift(t) if kind == "samples" else {"x": [0, 1, 3, 4], "z": [4, 3, 2.5, 2]}
+    table = _table(tmp_path / "path.csv", t, lift)
+    options = {
+        "waypoints": ["--waypoints", str(table), "--stops", "all"],
+        "samples": ["--samples", str(table)],
+        "expression": ["--expression", "x=2*sin(pi*t/6)**6", "--expression", "z=4 - 2*sin(pi*t/6)**6"],
+    }[kind]
+    out = tmp_path / "run.csv"
+    code, message = _cli("solve", "crane2d", *options, "--dt", "0.01", "--t-end", "6", "--out", str(out))
+    assert code == 0, message
+    saved = pd.read_csv(out)
+    assert saved["t"].iloc[-1] == pytest.approx(6.0)
+    reference = _lift(saved["t"]) if kind != "waypoints" else None
+    if reference is not None:
+        # The table's outputs are the path (1e-9: Newton's tolerance on y; the spline through the samples).
+        assert np.max(np.abs(saved["x"] - reference["x"])) < 1e-9
+    else:
+        rows = [int(np.argmin(np.abs(saved["t"] - ti))) for ti in t]
+        assert np.max(np.abs(saved["x"].iloc[rows].to_numpy() - lift["x"])) < 1e-9
+        assert np.max(np.abs(saved["z"].iloc[rows].to_numpy() - lift["z"])) < 1e-9
+
+
+# -- the examples ----------------------------------------------------------------------------------------------
+def _example(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_crane_pick_and_place_example_clears_the_obstacle_and_ends_at_rest(tmp_path):
+    example = _example("crane_pick_and_place")
+    result = example.solve(dt=0.01)
+    assert result.verification.ok, result.verification
+    assert example.clearance(result) > 0.5  # the docstring's outcome: about 1.1 m above the obstacle
+    stations = np.array([s[1:] for s in example.STATIONS.values()])
+    assert _follows(result, [s[0] for s in example.STATIONS.values()], stations) < 1e-9
+    assert np.max(np.abs(result.v[-1])) < 1e-9  # at rest at station C
+    # At rest the inputs are static: F = 0, Mw = mL g rW (1e-9 relative: Newton's tolerance).
+    p = result.problem.parameters if hasattr(result, "problem") else {"mL": 100.0, "g": 9.81, "rW": 0.1}
+    np.testing.assert_allclose(result.u[-1], [0.0, p["mL"] * p["g"] * p["rW"]], rtol=1e-9, atol=1e-9)
+    example.plot(result, str(tmp_path / "figure.png"))
+    assert (tmp_path / "figure.png").stat().st_size > 0
+
+
+def test_the_two_mass_example_follows_its_sampled_path():
+    example = _example("two_mass_samples")
+    sampled, exact = example.solve(dt=0.01)
+    assert sampled.verification.ok, sampled.verification
+    assert example.force_difference(sampled, exact) < 1e-2  # the docstring's outcome (5.8e-3 at dt = 5 ms)
+    assert abs(sampled.u[-1, 0]) < 1e-6  # at rest after the table: F = 0 (the spring is relaxed)

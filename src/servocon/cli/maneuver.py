@@ -39,7 +39,10 @@ def with_path(problem, options, t_end: float | None = None):
     if options.expression:
         end = problem.default_t_end if t_end is None else t_end
         expressions = _expressions(problem, options.expression)
-        return problem.with_trajectory(servocon.Expression(expressions, t_end=end), default_t_end=end)
+        # The parameters stay symbols: the problem gives them their values (and --set, sweeps change only those).
+        used = sorted({s.name for e in expressions.values() for s in e.free_symbols} - {"t"})
+        trajectory = servocon.Expression(expressions, t_end=end, parameters=used)
+        return problem.with_trajectory(trajectory, default_t_end=end)
     if options.samples is not None:
         times, values = read_path_table(options.samples, outputs)
         return problem.with_trajectory(servocon.Samples(times, values))
@@ -59,7 +62,6 @@ def _expressions(problem, items: list[str]) -> dict:
     parameters = declared_symbols(problem.model.parameters)
     if "t" in parameters:
         raise OptionError("--expression: the model has a parameter named t, the time of an expression; rename it.")
-    values = {symbol: problem.parameters[name] for name, symbol in parameters.items()}
     expressions = {}
     for item in items:
         name, sep, text = item.partition("=")
@@ -74,7 +76,7 @@ def _expressions(problem, items: list[str]) -> dict:
             expression = parse_expression(text, {**parameters, "t": t}, what=f"--expression {name}")
         except ModelError as exc:
             raise OptionError(str(exc)) from None
-        expressions[name] = expression.subs(values)
+        expressions[name] = expression
     missing = [name for name in outputs if name not in expressions]
     if missing:
         raise OptionError(f"--expression gives no path for {', '.join(missing)}; give one expression per output.")

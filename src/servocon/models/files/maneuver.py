@@ -186,16 +186,17 @@ def _expression(content: FileContent, section, outputs: list[str], names, values
         raise content.error(where, "a maneuver by expression needs t_end, the end of the path [s].")
     t = sp.Symbol(TIME_COLUMN, real=True)
     with_time = {**names, TIME_COLUMN: t}
-    substitutions = {symbol: values[name] for name, symbol in names.items()}
     expressions = {
-        name: parsed(content, location, entry, with_time).subs(substitutions)
+        name: parsed(content, location, entry, with_time)
         for name, (location, entry) in zip(outputs, located, strict=True)
     }
+    # The parameters stay symbols: the problem gives them their values, and --set changes only those values.
+    used = sorted({s.name for e in expressions.values() for s in e.free_symbols} - {TIME_COLUMN})
     t0 = 0.0 if section.t0 is None else number(content, (SECTION, "t0"), section.t0, names, values)
     t_end = number(content, (SECTION, "t_end"), section.t_end, names, values)
     if not t_end > t0:
         raise content.error((SECTION, "t_end"), f"t_end = {t_end:g} s must be after t0 = {t0:g} s.")
-    return _built(content, "expression", expressions, t_end=t_end, t0=t0), t_end
+    return _built(content, "expression", expressions, t_end=t_end, t0=t0, parameters=used), t_end
 
 
 def _samples(content: FileContent, section, outputs: list[str], names, values):
@@ -214,9 +215,11 @@ def _samples(content: FileContent, section, outputs: list[str], names, values):
 
 def _built(content: FileContent, kind: str, *arguments, **options):
     """The trajectory of ``kind``; what its class still refuses is named at the maneuver."""
-    from servocon.model import paths
+    from servocon.model.expression import Expression
+    from servocon.model.samples import Samples
+    from servocon.model.waypoints import Waypoints
 
-    make = {"waypoints": paths.Waypoints, "expression": paths.Expression, "samples": paths.Samples}[kind]
+    make = {"waypoints": Waypoints, "expression": Expression, "samples": Samples}[kind]
     try:
         return make(*arguments, **options)
     except TrajectoryError as exc:
