@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+import servocon
 from servocon.cli.app import app
 from servocon.exceptions import ModelFileError, TrajectoryError
 from servocon.models.files.path_table import read_path_table
@@ -311,7 +312,7 @@ def test_the_crane_pick_and_place_example_clears_the_obstacle_and_ends_at_rest(t
     assert _follows(result, [s[0] for s in example.STATIONS.values()], stations) < 1e-9
     assert np.max(np.abs(result.v[-1])) < 1e-9  # at rest at station C
     # At rest the inputs are static: F = 0, Mw = mL g rW (1e-9 relative: Newton's tolerance).
-    p = result.problem.parameters if hasattr(result, "problem") else {"mL": 100.0, "g": 9.81, "rW": 0.1}
+    p = servocon.load("crane2d").parameters
     np.testing.assert_allclose(result.u[-1], [0.0, p["mL"] * p["g"] * p["rW"]], rtol=1e-9, atol=1e-9)
     example.plot(result, str(tmp_path / "figure.png"))
     assert (tmp_path / "figure.png").stat().st_size > 0
@@ -322,4 +323,4 @@ def test_the_two_mass_example_follows_its_sampled_path():
     sampled, exact = example.solve(dt=0.01)
     assert sampled.verification.ok, sampled.verification
     assert example.force_difference(sampled, exact) < 1e-2  # the docstring's outcome (5.8e-3 at dt = 5 ms)
-    assert abs(sampled.u[-1, 0]) < 1e-6  # at rest after the table: F = 0 (the spring is relaxed)
+    assert abs(sampled.u[-1, 0]) < 1e-9  # at rest after the table: F = 0 (the spring is relaxed)
