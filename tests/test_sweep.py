@@ -244,3 +244,123 @@ def test_verified_points_carry_the_verdict_of_the_independent_check():
     table = servocon.sweep("two-mass", grid={"d": [0.0, 10.0]}, verify=True, executor="serial")
     assert "verified" in table.columns and table["verified"].tolist() == [True, True]
     assert table["ok"].all()
+
+
+@pytest.mark.parametrize(
+    "grid, message",
+    [
+        ({"mL": ["90"]}, "real numbers"),
+        ({"mL": [True, False]}, "real numbers"),
+        ({"mL": [90.0, np.nan]}, "finite"),
+        ({"mL": [90.0, np.inf]}, "finite"),
+        ({"mL": [1j]}, "real numbers"),
+        ({"mL": np.zeros((2, 2))}, "one-dimensional"),
+        ({"mL": "90"}, "sequence of real numbers"),
+        ({"mL": []}, "non-empty"),
+        ({"mL": [90.0, 95.0, 90.0]}, "repeats 90"),
+        ({3: [1.0]}, "non-empty string"),
+    ],
+)
+def test_grid_values_are_checked_before_any_work(monkeypatch, grid, message):
+    from servocon.sweeps import worker
+
+    def no_work(*args):
+        raise AssertionError("the problem was built before the grid was checked")
+
+    monkeypatch.setattr(worker, "problem_of", no_work)
+    with pytest.raises(OptionError, match=message):
+        servocon.sweep("crane2d", grid=grid, executor="serial")
+
+
+def test_a_repeated_value_is_computed_twice_where_duplicates_are_meant():
+    table = servocon.sweep("crane2d", grid={"mL": [90.0, 90.0]}, metrics=["peak"], executor="serial", duplicates=True)
+    assert len(table) == 2 and table["ok"].all()
+    # the same point solved twice by the same plan: the same numbers to the last bit
+    assert table.drop(columns=TIMES).iloc[0].equals(table.drop(columns=TIMES).iloc[1])
+
+
+def test_a_sweep_too_large_is_refused_with_its_size_before_anything_is_allocated(monkeypatch):
+    from servocon.exceptions import ResourceLimitError
+    from servocon.sweeps import points
+
+    def no_product(*args):
+        raise AssertionError("the grid was expanded before its size was checked")
+
+    monkeypatch.setattr(points.itertools, "product", no_product)
+    # ranges of 1e9 values each: converting one of them would take 8 GB, so a refusal here allocated nothing
+    with pytest.raises(ResourceLimitError, match=r"1,000,000,000,000,000,000 points"):
+        servocon.sweep("crane2d", grid={"mL": range(10**9), "tau": range(10**9)}, executor="serial")
+    with pytest.raises(ResourceLimitError, match=r"2,000,000 points"):
+        servocon.sweep("crane2d", samples={"mL": (80.0, 120.0)}, count=2_000_000, executor="serial")
+    with pytest.raises(ResourceLimitError, match="GiB"):  # under the point cap, over the table's memory
+        points.check_size(points.MAX_POINTS, names=2, columns=10_000)
+
+
+def test_the_sweep_command_refuses_a_huge_grid_before_linspace_and_writes_nothing(tmp_path):
+    from servocon.cli.app import app
+
+    out = tmp_path / "huge.csv"
+    result = CliRunner().invoke(app, ["sweep", "crane2d", "--grid", "mL=80:120:10000000000", "--out", str(out)])
+    assert result.exit_code == 8, result.output  # ResourceLimitError's exit code
+    assert "10,000,000,000 points" in result.output and not out.exists()
+    twice = CliRunner().invoke(
+        app, ["sweep", "crane2d", "--grid", "mL=80:120:2", "--grid", "mL=1:2:2", "--out", str(out)]
+    )
+    assert twice.exit_code == 2 and "given twice" in twice.output
+
+
+def test_an_unknown_metric_is_refused_listing_the_known_ones():
+    from servocon.sweeps.metrics import ANALYSIS_METRICS, SOLVE_METRICS
+
+    with pytest.raises(OptionError, match="Unknown metric 'speed'") as refused:
+        servocon.sweep("crane2d", grid={"mL": [90.0]}, metrics=["peak", "speed"], executor="serial")
+    assert all(name in str(refused.value) for name in ANALYSIS_METRICS + SOLVE_METRICS)
+
+
+class _NotAScheduler:
+    """A TCP server on 127.0.0.1 that is not a Dask scheduler: it echoes what it gets, or answers every
+    message as a web server would.  Bounded: each connection times out, and the server stops on exit."""
+
+    def __init__(self, mode: str):
+        import socketserver
+        import threading
+
+        class Handler(socketserver.BaseRequestHandler):
+            def handle(self):
+                self.request.settimeout(2.0)
+                try:
+                    while data := self.request.recv(65536):
+                        self.request.sendall(data if mode == "echo" else b"HTTP/1.0 400 Bad Request\r\n\r\n")
+                except OSError:
+                    pass
+
+        self.server = socketserver.ThreadingTCPServer(("127.0.0.1", 0), Handler)
+        self.server.daemon_threads = True
+        self.thread = threading.Thread(target=self.server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
+
+    def __enter__(self) -> str:
+        self.thread.start()
+        return f"tcp://127.0.0.1:{self.server.server_address[1]}"
+
+    def __exit__(self, *exc):
+        self.server.shutdown()
+        self.server.server_close()
+        self.thread.join(timeout=5)
+
+
+@pytest.mark.parametrize("mode", ["echo", "http"])  # http: the length header read as 3 EiB of frames
+def test_a_scheduler_address_where_no_scheduler_answers_is_refused_and_leaves_no_table(tmp_path, monkeypatch, mode):
+    from servocon.cli.app import app
+    from servocon.sweeps import worker
+
+    out = tmp_path / "table.csv"
+    with _NotAScheduler(mode) as address:
+        monkeypatch.setattr(worker, "problem_of", lambda source: pytest.fail("work began before the handshake"))
+        with pytest.raises(OptionError, match=f"No Dask scheduler answers at '{address}'"):
+            servocon.sweep("crane2d", grid={"mL": [90.0]}, executor=address, out=out)
+        monkeypatch.undo()
+        result = CliRunner().invoke(
+            app, ["sweep", "crane2d", "--grid", "mL=80:90:2", "--scheduler", address, "--out", str(out)]
+        )
+    assert result.exit_code == 2 and address in result.output and "Unable to allocate" not in result.output
+    assert not out.exists()

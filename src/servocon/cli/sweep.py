@@ -32,6 +32,8 @@ def parse_grid(items: list[str]) -> dict[str, tuple[float, float, int | None]]:
             fail(f"--grid {name.strip()}: START and STOP must be numbers and COUNT an integer, got '{spec}'.")
         if count is not None and count < 1:
             fail(f"--grid {name.strip()}: COUNT must be at least 1, got {count}.")
+        if name.strip() in grid:
+            fail(f"--grid {name.strip()} is given twice: give each swept name once.")
         grid[name.strip()] = (start, stop, count)
     return grid
 
@@ -73,10 +75,13 @@ def sweep_command(
     robot: RobotOptions = None,
 ) -> None:
     """Solve the model at every point of a grid (or of samples); write one row per point."""
+    import math
+
     import numpy as np
 
     from servocon.cli.common import check_outputs, fail, parse_settings
     from servocon.sweeps import sweep
+    from servocon.sweeps.points import check_size
     from servocon.sweeps.table import check_format
 
     check_outputs(out, plot)
@@ -93,6 +98,7 @@ def sweep_command(
         missing = [name for name, (_, _, count) in ranges.items() if count is None]
         if missing:
             fail(f"--grid {missing[0]} needs START:STOP:COUNT (or give --samples N).")
+        check_size(math.prod(count for _, _, count in ranges.values()), len(ranges))  # before linspace allocates
         axes = {name: np.linspace(start, stop, count) for name, (start, stop, count) in ranges.items()}
         table = sweep(source, grid=axes, **options)
     else:

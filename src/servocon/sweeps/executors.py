@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import multiprocessing
 import os
 import sys
@@ -22,6 +23,11 @@ from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from servocon.exceptions import OptionError
 from servocon.sweeps import worker
 
+# Seconds to wait for a scheduler address to answer the handshake: a scheduler on a cluster answers within a
+# few seconds, and a wrong address should not hold the command for distributed's default of 30.
+CONNECT_TIMEOUT = 10
+
+START_ONE = "Start one (dask scheduler, or dask-jobqueue's cluster.scheduler_address) and pass its address."
 NOT_PICKLABLE = (
     "cannot be sent to other processes (a problem holds compiled CasADi functions that do not pickle). Pass "
     "the model's name or file, e.g. sweep('crane2d', ...), or a module-level function that returns the problem."
@@ -116,18 +122,63 @@ def _is_dask_client(executor) -> bool:
     return module.startswith("distributed") and hasattr(executor, "scatter")
 
 
-def _client(address: str):
+def check_executor(executor) -> None:
+    """Refuse an executor that cannot run chunks, before any work; a scheduler address must answer Dask's
+    handshake (:func:`check_scheduler`)."""
+    if isinstance(executor, str):
+        if executor not in ("serial", "processes"):
+            check_scheduler(executor)
+    elif not (executor is None or _is_dask_client(executor) or isinstance(executor, Executor)):
+        raise OptionError(
+            f"executor must be None, 'processes', 'serial', a concurrent.futures.Executor, a dask.distributed."
+            f"Client or a scheduler address, got {executor!r}."
+        )
+
+
+def check_scheduler(address: str) -> None:
+    """Connect to ``address`` through distributed's own comm layer and ask for its identity, as a Client
+    does first, each step bounded by :data:`CONNECT_TIMEOUT`; refuse the address unless a Dask scheduler
+    answers.  Whatever else listens there (any TCP server) makes distributed raise what it met, from a
+    closed stream to a reply whose first bytes read as a length of 3 EiB: each is refused naming the address,
+    and no Client is left behind to time out when the process ends."""
     try:
-        from distributed import Client
+        from distributed.comm import connect
     except ImportError as error:
         raise OptionError("A scheduler address needs Dask distributed: pip install 'servocon[dask]'.") from error
+
+    async def identity():
+        comm = await connect(address, timeout=CONNECT_TIMEOUT)
+        try:
+            await asyncio.wait_for(comm.write({"op": "identity", "reply": True}), CONNECT_TIMEOUT)
+            return await asyncio.wait_for(comm.read(), CONNECT_TIMEOUT)
+        finally:
+            comm.abort()
+
     try:
-        return Client(address, timeout=30)
-    except OSError as error:
+        answer = asyncio.run(identity())
+    except (OSError, TimeoutError) as error:  # refused, closed, timed out, no such host
         raise OptionError(
-            f"No Dask scheduler answers at '{address}' ({error}). Start one (dask scheduler, or dask-jobqueue's "
-            "cluster.scheduler_address) and pass its address."
+            f"No Dask scheduler answers at '{address}' ({type(error).__name__}: {error}). {START_ONE}"
         ) from error
+    except Exception as error:  # a peer that speaks another protocol: its bytes made distributed fail
+        raise OptionError(
+            f"No Dask scheduler answers at '{address}': something else listens there (its reply is not Dask's "
+            f"protocol; reading it raised {type(error).__name__}). {START_ONE}"
+        ) from error
+    if not isinstance(answer, dict) or answer.get("type") != "Scheduler":
+        kind = answer.get("type") if isinstance(answer, dict) else type(answer).__name__
+        raise OptionError(f"No Dask scheduler answers at '{address}': a {kind!r} answered instead. {START_ONE}")
+
+
+def _client(address: str):
+    """A Client of the scheduler at ``address`` (checked by :func:`check_scheduler` first)."""
+    from distributed import Client
+
+    check_scheduler(address)
+    try:
+        return Client(address, timeout=CONNECT_TIMEOUT)
+    except Exception as error:  # it answered the handshake a moment ago and no longer does
+        raise OptionError(f"The Dask scheduler at '{address}' stopped answering ({error}). {START_ONE}") from error
 
 
 def _dask(job, chunks: list, client, owned: bool) -> Iterator[list[dict]]:

@@ -9,28 +9,85 @@ sweep cut into chunks gives the same table whatever ran the chunks, and a partia
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 
-from servocon.exceptions import OptionError
+from servocon.checks import is_real, real_vector
+from servocon.exceptions import OptionError, ResourceLimitError
 from servocon.model.trajectory import RestToRest
 
 TRAJECTORY_NAMES = ("tau",)  # and start_<output>, end_<output>
 DESIGNS = ("lhs", "random")
+# The most points one sweep call computes: its rows are kept in memory as Python records until the table is
+# written, and a million solves are already days of work on one core; a larger study is several sweeps.
+MAX_POINTS = 1_000_000
+# The most memory the points and the rows of one sweep may take, and what a cell costs as a Python record
+# (a boxed float and its dictionary slot, ~100 bytes, rounded up for the text of an error).
+MAX_TABLE_BYTES = 2 * 2**30
+BYTES_PER_CELL = 128
+# Metric and status columns of a typical table (the defaults with two inputs), for the check before the
+# metrics are known to the caller.
+TYPICAL_COLUMNS = 8
 
 
-def grid_points(grid: dict) -> tuple[list[str], np.ndarray]:
-    """``(names, values)`` of the full grid: ``values[i]`` is point ``i``; ``grid`` maps names to sequences."""
+def grid_points(grid: dict, duplicates: bool = False) -> tuple[list[str], np.ndarray]:
+    """``(names, values)`` of the full grid: ``values[i]`` is point ``i``; ``grid`` maps names to sequences of
+    real, finite numbers (a value repeated within one name only with ``duplicates=True``)."""
     if not isinstance(grid, dict) or not grid:
         raise OptionError("grid must be a dict of names and values, e.g. {'kappa': [0.3, 0.5]}.")
-    names = list(grid)
-    axes = []
-    for name in names:
-        values = np.atleast_1d(np.asarray(grid[name], dtype=float))
-        if values.ndim != 1 or values.size == 0 or not np.all(np.isfinite(values)):
-            raise OptionError(f"grid['{name}'] must be a non-empty sequence of finite numbers.")
-        axes.append(values)
+    names = _names(grid)
+    sizes = [_size(name, grid[name]) for name in names]
+    check_size(math.prod(sizes), len(names))
+    axes = [_axis(name, grid[name], duplicates) for name in names]
     return names, np.array(list(itertools.product(*axes)), dtype=float).reshape(-1, len(names))
+
+
+def check_size(points: int, names: int, columns: int = TYPICAL_COLUMNS) -> None:
+    """Refuse a sweep of more than :data:`MAX_POINTS` points, or whose table would need more than
+    :data:`MAX_TABLE_BYTES`, before anything is allocated."""
+    cells = points * (1 + names + columns)
+    if points > MAX_POINTS or cells * BYTES_PER_CELL > MAX_TABLE_BYTES:
+        raise ResourceLimitError(
+            f"This sweep has {points:,} points; servocon sweeps at most {MAX_POINTS:,} points (a table of at "
+            f"most {MAX_TABLE_BYTES / 2**30:g} GiB) in one call, and this one would need about "
+            f"{cells * BYTES_PER_CELL / 2**30:.3g} GiB. Use fewer values, or cut the study into several sweeps "
+            "(each a range of one name, each with its own out=... file)."
+        )
+
+
+def _names(mapping: dict) -> list[str]:
+    names = list(mapping)
+    for name in names:
+        if not isinstance(name, str) or not name:
+            raise OptionError(f"A swept name must be a non-empty string (a parameter or maneuver datum), got {name!r}.")
+    return names
+
+
+def _size(name: str, values) -> int:
+    """The number of values of ``grid[name]``, without converting them (a range or an array of any size)."""
+    if isinstance(values, str | bytes | dict) or not hasattr(values, "__len__"):
+        if is_real(values):
+            return 1
+        kind = type(values).__name__
+        raise OptionError(f"grid['{name}'] must be a sequence of real numbers, got {values!r} ({kind}).")
+    if isinstance(values, np.ndarray) and values.ndim > 1:
+        raise OptionError(f"grid['{name}'] must be one-dimensional, got an array of shape {values.shape}.")
+    return len(values)
+
+
+def _axis(name: str, values, duplicates: bool) -> np.ndarray:
+    axis = real_vector(f"grid['{name}']", values if hasattr(values, "__len__") else [values], None, OptionError)
+    if axis.size == 0:
+        raise OptionError(f"grid['{name}'] must be a non-empty sequence of finite numbers.")
+    if not duplicates:
+        unique, counts = np.unique(axis, return_counts=True)
+        if np.any(counts > 1):
+            raise OptionError(
+                f"grid['{name}'] repeats {', '.join(f'{v:g}' for v in unique[counts > 1])}: every repeat solves the "
+                "same points again. Remove the repeats, or pass duplicates=True where they are meant."
+            )
+    return axis
 
 
 def sample_points(ranges: dict, count: int, seed: int, design: str = "lhs") -> tuple[list[str], np.ndarray]:
@@ -40,13 +97,19 @@ def sample_points(ranges: dict, count: int, seed: int, design: str = "lhs") -> t
         raise OptionError(f"design must be one of {', '.join(DESIGNS)}, got {design!r}.")
     if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
         raise OptionError(f"samples must be a positive number of points, got {count!r}.")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise OptionError(f"seed must be a non-negative whole number, got {seed!r}.")
     if not isinstance(ranges, dict) or not ranges:
         raise OptionError("samples need ranges: a dict of names and (low, high), e.g. {'tau': (1.5, 4.0)}.")
-    names = list(ranges)
+    names = _names(ranges)
+    check_size(int(count), len(names))
     low, high = np.zeros(len(names)), np.zeros(len(names))
     for i, name in enumerate(names):
-        bounds = np.asarray(ranges[name], dtype=float).ravel()
-        if bounds.size < 2 or not np.all(np.isfinite(bounds[:2])) or bounds[1] < bounds[0]:
+        try:
+            bounds = real_vector(f"the range of '{name}'", ranges[name], 2, OptionError)
+        except OptionError as error:
+            raise OptionError(f"{error} Give (low, high) with low <= high.") from None
+        if bounds[1] < bounds[0]:
             raise OptionError(f"the range of '{name}' must be (low, high) with low <= high, got {ranges[name]!r}.")
         low[i], high[i] = bounds[0], bounds[1]
     if design == "lhs":

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from servocon.checks import flag
 from servocon.exceptions import OptionError
 from servocon.results.progress import progress_bar
 from servocon.routes.options import SolveOptions
 from servocon.sweeps import executors, table, worker
 from servocon.sweeps.metrics import metric_columns, metric_set
-from servocon.sweeps.points import check_names, grid_points, sample_points
+from servocon.sweeps.points import check_names, check_size, grid_points, sample_points
 
 # Points per task: enough that a task is many runs through plan.run_many (batches of 32 there) and that the
 # per-task overhead of a Dask scheduler (~1 ms) is small against its ~0.3 s of work; few enough that a sweep
@@ -31,6 +32,7 @@ def sweep(
     out=None,
     progress: bool | None = None,
     verify: bool = False,
+    duplicates: bool = False,
     **prepare_options,
 ):
     """Solve ``problem`` at every point of a grid or of seeded samples; one row per point.
@@ -63,10 +65,23 @@ def sweep(
         A progress bar over the points (default: on a terminal).
     verify : bool
         Check every run independently (slower: each point then builds its Result).
+    duplicates : bool
+        Allow a value to appear more than once among one name's grid values (refused by default: a repeat
+        solves the same points again).
     **prepare_options
         Options of ``problem.prepare`` (formulation, method, dt, t_end, compiled, ...).  Where ``tau`` is
         swept and ``t_end`` not given, every point runs to the longest point's default end (its maneuver's
         end plus half its duration), so that every run stays on the batched machine-code route.
+
+    Raises
+    ------
+    OptionError
+        A grid value that is not a real finite number (or repeated, without ``duplicates``), an unknown name or
+        metric, an executor that is neither of the above, or a scheduler address where no Dask scheduler
+        answers; all before any point is solved.
+    ResourceLimitError
+        More than :data:`~servocon.sweeps.points.MAX_POINTS` points, or a table that would need more than
+        :data:`~servocon.sweeps.points.MAX_TABLE_BYTES`; refused before anything is allocated.
 
     Returns
     -------
@@ -75,13 +90,15 @@ def sweep(
         order (index ``point``).  ``attrs["computed"]``: the points computed by this call (the others were
         read from ``out``).
     """
-    names, values = _points(grid, samples, count, seed, design)
+    names, values = _points(grid, samples, count, seed, design, duplicates)
     check_chunk(chunk_size)
     table.check_format(out)
     chosen = metric_set(metrics, verify)
+    executors.check_executor(executor)  # a scheduler address must answer as one, before any work
     source = _source(problem)
     base = worker.problem_of(source)
     check_names(base, names)
+    check_size(len(values), len(names), len(metric_columns(chosen, base.model.input_names)))
     prepare_options = _common_end(base, names, values, dict(prepare_options))
     job = worker.Job(source, prepare_options, tuple(names), chosen, bool(verify), tuple(base.model.input_names))
     worker.prepared(job)  # the options checked here, once; forked workers inherit the plan
@@ -101,9 +118,9 @@ def sweep(
     finally:
         if bar is not None:
             bar.close()
-        if chunks:
-            result = writer.write(rows)  # the partial table of whatever finished, on any way out
-    if not chunks:
+        if chunks and rows:
+            result = writer.write(rows)  # the partial table of whatever finished, on any way out (none: no file)
+    if not (chunks and rows):
         result = table.frame(rows, names, columns)
     result = result.set_index("point")
     result.attrs["computed"] = len(todo)
@@ -132,13 +149,13 @@ def check_chunk(chunk_size) -> None:
         raise OptionError(f"chunk_size must be a positive number of points, got {chunk_size!r}.")
 
 
-def _points(grid, samples, count, seed, design):
+def _points(grid, samples, count, seed, design, duplicates):
     if (grid is None) == (samples is None):
         raise OptionError("Give either grid={name: values} or samples={name: (low, high)} with count=N.")
     if grid is not None:
         if count is not None:
             raise OptionError("count goes with samples=..., not with grid=... (a grid has all its points).")
-        return grid_points(grid)
+        return grid_points(grid, duplicates=flag("duplicates", duplicates))
     if count is None:
         raise OptionError("samples=... needs count=N, the number of points to draw.")
     return sample_points(samples, count, seed, design)
