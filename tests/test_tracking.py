@@ -218,7 +218,7 @@ def test_gains_are_the_coefficients_of_the_requested_poles():
         ({"poles": [-500.0, -600.0], "rate": 1000.0}, "too fast for the sample interval"),
         ({"plant": {"mass": 3}}, "Unknown plant option"),
         ({"plant": Plant(offset={"phi": 0.1})}, "Unknown state 'phi'"),
-        ({"plant": Plant(noise=-1.0)}, "non-negative"),
+        ({"plant": {"noise": -1.0}}, "non-negative"),  # a Plant itself refuses it when made (below)
         ({"plant": Plant(disturbances=(Step(1.0, input="Mw"),))}, "Unknown input 'Mw'"),
         ({"colour": "red"}, "unknown|unexpected"),
         ({"controller": "feedforward", "integral": True}, "no feedback"),
@@ -435,3 +435,60 @@ def test_auto_chooses_state_feedback_where_the_internal_dynamics_is_unstable_and
         servocon.track(problem, controller="state-feedback", integral=True)
     with pytest.raises(RealizationError, match="cannot be given the requested poles"):
         servocon.track(problem, controller="state-feedback", poles=[-1.0, -1.0, -1.0, -1.0], t_end=-7.0)
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        ({"controller": "state-feedback", "bandwidth": -1.0}, "bandwidth must be a positive number, got -1.0"),
+        ({"bandwidth": np.nan}, "bandwidth must be a finite number"),
+        ({"bandwidth": True}, "bandwidth must be a real number"),
+        ({"bandwidth": "3"}, "bandwidth must be a real number"),
+        ({"controller": "state-feedback", "poles": "-1,-2"}, "give a list of numbers"),
+        ({"poles": []}, "give a list of numbers"),
+        ({"poles": [-1.0, None]}, "every pole must be a number"),
+        ({"poles": [-1.0, np.inf]}, "every pole must be finite"),
+        ({"controller": 3}, "Unknown controller 3"),
+        ({"integral": "yes"}, "integral must be True or False"),
+        ({"rate": -5.0}, "sample rate as a positive number"),
+        ({"dt": 0.0}, "dt must be a positive number"),
+        ({"t_end": np.inf}, "t_end must be a finite number"),
+        ({"progress": 1}, "progress must be True, False or None"),
+        ({"feedforward": "ff.csv"}, "must be a servocon Result"),
+        ({"plant": {"parameters": {"mass": 3.0}}}, "Unknown plant parameter"),
+        ({"plant": {"offset": {"theta1": "a"}}}, "offset 'theta1' must be a real number"),
+    ],
+)
+def test_every_track_option_is_refused_before_the_analysis(arm, monkeypatch, options, match):
+    def no_work(*args, **kwargs):
+        raise AssertionError("the analysis ran before the options were checked")
+
+    monkeypatch.setattr(type(arm), "analyze", no_work)
+    with pytest.raises(OptionError, match=match):
+        servocon.track(arm, **options)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: Plant(seed=-1), "seed must be a whole number"),
+        (lambda: Plant(seed=1.5), "seed must be a whole number"),
+        (lambda: Plant(rtol=0.0), "rtol must be a positive number"),
+        (lambda: Plant(atol=2.0), "small positive tolerance"),
+        (lambda: Plant(method="euler"), "Unknown plant integration method 'euler'"),
+        (lambda: Plant(noise="loud"), "a number or a mapping"),
+        (lambda: Plant(noise={"x": -1.0}), "non-negative"),
+        (lambda: Plant(parameters=[1.0]), "a mapping of names to numbers"),
+        (lambda: Plant(parameters={"mL": np.nan}), "finite"),
+        (lambda: Plant(disturbances=(1.0,)), "must be servocon.tracking.Step"),
+        (lambda: Plant(disturbances="step"), "tuple of Step"),
+        (lambda: Step(np.inf), "Step magnitude must be a finite number"),
+        (lambda: Step(1.0, time="2"), "Step time must be a real number"),
+        (lambda: Step(1.0, input=3), "input is an input name"),
+        (lambda: BandLimitedNoise(-1.0), "rms = -1.0"),
+        (lambda: BandLimitedNoise(1.0, bandwidth=0.0), "bandwidth = 0.0 Hz"),
+    ],
+)
+def test_plant_fields_are_refused_when_the_plant_is_made(make, match):
+    with pytest.raises(OptionError, match=match):
+        make()

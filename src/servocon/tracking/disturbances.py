@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from servocon.checks import real
 from servocon.exceptions import OptionError
 
 # Band-limited noise is white noise at this many samples per period of its bandwidth, low-pass filtered
@@ -18,6 +19,11 @@ from servocon.exceptions import OptionError
 # an adaptive integrator meets no jumps.
 SAMPLES_PER_PERIOD = 20
 FILTER_ORDER = 4
+
+
+def _check_input_name(name) -> None:
+    if name is not None and not isinstance(name, str):
+        raise OptionError(f"A disturbance's input is an input name (or None for a model with one input), got {name!r}.")
 
 
 def _input_index(problem, name) -> int:
@@ -36,6 +42,11 @@ class Step:
     magnitude: float
     time: float = 0.0
     input: str | None = None
+
+    def __post_init__(self):
+        real("Step magnitude", self.magnitude)
+        real("Step time", self.time)
+        _check_input_name(self.input)
 
     def signal(self, problem, t0: float, t_end: float, rng: np.random.Generator):
         j, m = _input_index(problem, self.input), problem.n_inputs
@@ -58,11 +69,18 @@ class BandLimitedNoise:
     bandwidth: float = 5.0
     input: str | None = None
 
+    def __post_init__(self):
+        if real("BandLimitedNoise rms", self.rms) < 0:
+            raise OptionError(f"BandLimitedNoise rms = {self.rms!r}: give a non-negative size in the input's unit.")
+        try:
+            real("BandLimitedNoise bandwidth", self.bandwidth, positive=True)
+        except OptionError:
+            raise OptionError(f"BandLimitedNoise bandwidth = {self.bandwidth!r} Hz: give a positive rate.") from None
+        _check_input_name(self.input)
+
     def signal(self, problem, t0: float, t_end: float, rng: np.random.Generator):
         from scipy.signal import butter, sosfiltfilt  # 1.7 s to import: only where band-limited noise is asked for
 
-        if not (self.bandwidth > 0 and np.isfinite(self.bandwidth)):
-            raise OptionError(f"BandLimitedNoise bandwidth = {self.bandwidth!r} Hz: give a positive rate.")
         j, m = _input_index(problem, self.input), problem.n_inputs
         rate = SAMPLES_PER_PERIOD * self.bandwidth
         t = np.arange(t0, t_end + 2.0 / rate, 1.0 / rate)

@@ -21,6 +21,7 @@ from servocon.tracking import controllers
 from servocon.tracking.design import check_admissible, choose_controller, design
 from servocon.tracking.jet import OutputJet, jet_scales
 from servocon.tracking.metrics import tracking_metrics
+from servocon.tracking.options import check_track_options
 from servocon.tracking.plant import Plant
 from servocon.tracking.result import TrackingResult
 from servocon.tracking.state_feedback import StateFeedback
@@ -169,14 +170,24 @@ def track(
     -------
     TrackingResult
         The plant's motion with :attr:`~TrackingResult.metrics`.
+
+    Raises
+    ------
+    OptionError
+        An option or a field of the plant of the wrong type or out of range (a bandwidth that is not positive,
+        a pole that is not a finite number, an unknown state or input name, ...), before any work.
+    RealizationError
+        A controller the problem's structure does not admit (the message names one that it does).
+    ConvergenceError
+        The closed loop diverged, or the plant's integration failed.
     """
     start = time.perf_counter()
+    check_track_options(controller, poles, bandwidth, integral, rate, feedforward, dt, t_end, progress)
+    plant = Plant.coerce(plant)
+    plant.check_for(problem)
     analysis = problem.analyze()
     name = choose_controller(analysis) if controller == "auto" else controller
     check_admissible(name, analysis)
-    plant = Plant.coerce(plant)
-    if rate is not None and not (np.isfinite(rate) and rate > 0):
-        raise OptionError(f"rate = {rate!r}: give the controller's sample rate as a positive number of Hz.")
     # The feedforward covers the maneuver whatever the run's end: the jet's scales are its magnitudes.
     ff_end = None if t_end is None else max(float(t_end), problem.trajectory.t_end)
     ff = _feedforward(problem, analysis, feedforward, dt, ff_end, exact=name == "feedforward")

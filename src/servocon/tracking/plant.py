@@ -18,11 +18,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from servocon.checks import choice, integer, is_real, real
 from servocon.exceptions import ConvergenceError, OptionError
-from servocon.tracking.disturbances import BandLimitedNoise, Step, combined
+from servocon.tracking.disturbances import BandLimitedNoise, Step, _input_index, combined
 from servocon.verification.plant import integrate, sample_integrator
 
 __all__ = ["Plant", "Step", "BandLimitedNoise"]
+
+INTEGRATION_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")  # scipy.integrate.solve_ivp's
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,41 @@ class Plant:
     atol: float = 1e-11
     method: str = "DOP853"
 
+    def __post_init__(self):
+        """Every field of the right type and in range, when the plant is made (an OptionError otherwise)."""
+        _numbers("parameters", self.parameters)
+        _numbers("offset", self.offset)
+        _numbers("noise", self.noise, non_negative=True)
+        if isinstance(self.disturbances, str | bytes) or not isinstance(self.disturbances, tuple | list):
+            raise OptionError(
+                f"The plant's disturbances must be a tuple of Step or BandLimitedNoise, got {self.disturbances!r}."
+            )
+        for item in self.disturbances:
+            if not isinstance(item, Step | BandLimitedNoise):
+                raise OptionError(
+                    f"A disturbance must be servocon.tracking.Step or BandLimitedNoise, got {type(item).__name__}."
+                )
+        integer("The plant's seed", self.seed, 0, 2**63 - 1)
+        for name in ("rtol", "atol"):
+            value = real(f"The plant's {name}", getattr(self, name), positive=True)
+            if value >= 1.0:
+                raise OptionError(f"The plant's {name} = {value!r}: give a small positive tolerance, e.g. 1e-9.")
+        choice("plant integration method", self.method, INTEGRATION_METHODS, allow_none=False)
+
+    def check_for(self, problem) -> None:
+        """Refuse names this plant gives that ``problem`` does not have (parameters, states, inputs), before
+        any work."""
+        unknown = sorted(set(self.parameters) - set(problem.parameters))
+        if unknown:
+            raise OptionError(
+                f"Unknown plant parameter(s) {', '.join(unknown)} of '{problem.name}'; its parameters are "
+                f"{', '.join(problem.parameters)}."
+            )
+        _state_vector(problem, self.offset, "offset")
+        _state_vector(problem, self.noise, "noise")
+        for item in self.disturbances:
+            _input_index(problem, item.input)
+
     @classmethod
     def coerce(cls, plant) -> Plant:
         """``plant`` as a Plant: None (the model itself) or a mapping of the fields."""
@@ -75,6 +113,23 @@ class Plant:
 
     def bind(self, problem, x0: np.ndarray, t0: float, t_end: float) -> BoundPlant:
         return BoundPlant(self, problem, x0, t0, t_end)
+
+
+def _numbers(what: str, values, non_negative: bool = False) -> None:
+    """``values``: a real finite number (where a single value is allowed) or a mapping of names to them."""
+    if isinstance(values, Mapping):
+        items = values.items()
+    elif what == "noise" and is_real(values):
+        items = [("every state", values)]
+    else:
+        kind = "a number or a mapping of state names to numbers" if what == "noise" else "a mapping of names to numbers"
+        raise OptionError(f"The plant's {what} must be {kind}, got {values!r}.")
+    for name, value in items:
+        if not isinstance(name, str):
+            raise OptionError(f"The plant's {what}: names must be strings, got {name!r}.")
+        number = real(f"The plant's {what} {name!r}", value)
+        if non_negative and number < 0:
+            raise OptionError(f"The plant's {what} {name!r} = {value!r}: must be finite and non-negative.")
 
 
 def _state_vector(problem, values, what: str) -> np.ndarray:
