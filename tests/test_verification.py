@@ -336,3 +336,40 @@ def test_long_chain_beyond_double_precision_is_flagged():
     with pytest.warns(VerificationWarning, match="failed its independent check"):
         result = problem.solve()
     assert result.provenance["formulation"] == "flat" and not result.verification.ok
+
+
+@pytest.mark.parametrize("name", ["two-mass", "crane2d"])
+def test_a_maneuver_that_does_not_move_verifies_and_a_wrong_input_at_rest_is_still_caught(name):
+    """Start = end: the motion is a rest, every velocity is zero, and the check's scales of the coordinates
+    are their own sizes over the maneuver (a zero velocity as its own scale once gave a defect of 6.9e+294)."""
+    nominal = servocon.load(name)
+    trajectory = nominal.trajectory
+    still = nominal.with_trajectory(RestToRest(trajectory.start, trajectory.start, trajectory.duration))
+    result = still.solve(progress=False)
+    check = result.verification
+    assert check.ok, check.reasons
+    # A constant q differentiated by order-6 stencils leaves rounding only: ~eps |q| / dt over SCALE_FLOOR
+    # |q| / tau, i.e. 2e-16 * 50 (stencil gain) * 6 s / 1 ms / 1e-3 ~ 1e-7 at most.
+    assert check.equation_defect < 1e-6 and check.tracking_error < 1e-9
+    # The inputs of a rest balance the static forces: B u = k(q, 0) - g(q, 0) (two-mass: no force at all;
+    # crane: the winch holds the load's weight).
+    q0 = result.q[0]
+    rest = np.zeros_like(q0)
+    static = still.dynamic_forces(q0, rest) - still.applied_forces(q0, rest)
+    # Newton's tolerance on the rest (1e-10 relative) is the only error here.
+    assert np.allclose(still.input_matrix(q0) @ result.u[0], static, atol=1e-9 * max(1.0, np.abs(static).max()))
+    wrong = result.u + 0.01 * max(1.0, float(np.abs(result.u).max()))  # 1 % of the input's size, all along
+    assert not verify(still, dataclasses.replace(result, u=wrong, verification=None)).ok
+
+
+def test_an_output_at_rest_beside_a_moving_one_is_measured_in_its_own_units():
+    """The crane's rope length stays at its start while the trolley moves: the still output's velocity error
+    is measured against its own size over the maneuver, not against a thousandth of the trolley's speed."""
+    crane = servocon.load("crane2d")
+    trajectory = crane.trajectory
+    end = np.array(trajectory.end, dtype=float)
+    end[1] = trajectory.start[1]
+    result = crane.with_trajectory(RestToRest(trajectory.start, end, trajectory.duration)).solve(progress=False)
+    assert result.verification.ok, result.verification.reasons
+    # BE at dt = 1 ms: the tracking error is O(dt omega), well inside the bound of order 1 (10 dt omega).
+    assert result.verification.tracking_error < result.verification.tolerance["tracking"]

@@ -51,6 +51,9 @@ HIGH_INDEX_ADVICE = 5
 # Internal dynamics for which the open-loop plant is simulated by default.
 SIMULATED_INTERNAL_DYNAMICS = ("none", "stable", "marginal")
 REFERENCE_LEVELS = 3  # y~ .. y~'' are differentiated: the states of a flat problem are built from such levels
+# Points at which the whole maneuver is sampled for the sizes of y~ and its derivatives (the peaks of a
+# rest-to-rest polynomial are broad: 257 points find them to a fraction of a percent).
+MANEUVER_SAMPLES = 257
 # Relative noise the solvers leave in q and v: Newton stops at an increment of 1e-10 relative (README).
 CONVERGENCE_NOISE = 1e-10
 # Units-free floor of a per-coordinate scale, relative to the largest scale of its kind: a coordinate that does
@@ -165,14 +168,16 @@ def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray
     return derivative
 
 
-def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray) -> float:
+def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scales=None) -> float:
     """The spline differentiation's own relative error on this grid: the largest ``|D y~^(j) - y~^(j+1)|`` over
     ``max |y~^(j+1)|`` for ``j < REFERENCE_LEVELS``, times ``SPLINE_ERROR_FACTOR`` (``reference``: y~ and its
-    derivatives up to ``REFERENCE_LEVELS`` on the grid)."""
+    derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the whole
+    maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
     levels = REFERENCE_LEVELS
     derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
     exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
-    scale = column_max(np.abs(exact))
+    sizes = exact if scales is None else np.concatenate([exact, np.concatenate(list(scales[1 : levels + 1]), axis=1)])
+    scale = column_max(np.abs(sizes))
     moving = scale > 0
     if not np.any(moving):
         return 0.0
@@ -205,11 +210,25 @@ def _mass_weighted_scales(terms: np.ndarray, V: np.ndarray, M: np.ndarray) -> tu
     return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
 
 
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None) -> dict[str, float]:
+def _rest_floors(Q: np.ndarray, M: np.ndarray, duration: float) -> tuple[np.ndarray, np.ndarray]:
+    """Floors of the velocity and force scales for coordinates that do not move (a maneuver from a rest to
+    the same rest, a coordinate the inputs do not excite, or the first steps of a very short run): the speed
+    that moves a coordinate by ``SCALE_FLOOR`` of its size over the maneuver, ``SCALE_FLOOR |q| / tau``, and
+    the inertia of that motion, ``SCALE_FLOOR |M| |q| / tau^2``.  Each is in the coordinate's own units; without
+    them a velocity of zero is its own scale and the rounding of ``q'`` divides by the smallest normal number."""
+    size = column_max(np.abs(Q))
+    duration = duration if np.isfinite(duration) and duration > 0 else 1.0
+    velocity = SCALE_FLOOR * size / duration
+    force = SCALE_FLOOR * column_max(np.abs(M) @ size) / duration**2
+    return force, velocity
+
+
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, duration=None) -> dict[str, float]:
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``derivative``:
-    ``(q', v')`` side by side where the caller differentiated them already."""
+    ``(q', v')`` side by side where the caller differentiated them already; ``duration``: the maneuver's, for
+    the floors of the scales of coordinates that do not move (:func:`_rest_floors`)."""
     M, k, g, B = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     f = Q.shape[1]
     if derivative is None:
@@ -223,6 +242,8 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None) 
     magnitude = np.abs(M)
     terms = (magnitude @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
     force_scale, velocity_scale = _mass_weighted_scales(terms, V, M)
+    force_floor, velocity_floor = _rest_floors(Q, M, duration or float(t[-1] - t[0]))
+    force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
     amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
     kinematic_noise = amplification * column_max(np.abs(Q)) / velocity_scale
@@ -235,17 +256,34 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None) 
     }
 
 
-def _output_scales(reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The range of ``y~`` and the largest ``|y~'|`` of each output (floored like the other scales)."""
+def _output_scales(reference: np.ndarray, duration: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The range of ``y~`` and the largest ``|y~'|`` of each output (floored like the other scales).  An output
+    at rest (beside moving ones, or in a maneuver that does not move) is measured against its own size: its
+    position scale is ``max |y~|``, its velocity scale at least that over the maneuver's ``duration`` (not a
+    thousandth of another output's speed, in another output's units)."""
     transposed = np.ascontiguousarray(reference[0].T)  # reductions along contiguous rows (see column_max)
     position = np.ptp(transposed, axis=1)
     position = np.where(position > 0, position, np.max(np.abs(transposed), axis=1))
     floor = max(SCALE_FLOOR * float(position.max(initial=0.0)), np.finfo(float).tiny)
-    return np.maximum(position, floor), _scales(reference[1])
+    position = np.maximum(position, floor)
+    velocity = _scales(reference[1])
+    if duration is not None and np.isfinite(duration) and duration > 0:
+        velocity = np.maximum(velocity, position / duration)
+    return position, velocity
 
 
-def _tracking_errors(result, reference) -> tuple[float, float]:
-    position_scale, velocity_scale = _output_scales(reference)
+def maneuver_reference(trajectory, t: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(y~ and its derivatives, duration)`` over the whole maneuver and the run's grid ``t``, for the scales
+    of the check: a run that covers only part of the maneuver (a very short one) or only its rests must be
+    measured against the sizes of the motion, not against the few micrometres its window sees."""
+    start, end = float(trajectory.t_start), float(trajectory.t_end)
+    duration = end - start if end > start else float(t[-1] - t[0])
+    times = np.concatenate([np.linspace(start, end, MANEUVER_SAMPLES), t]) if end > start else t
+    return trajectory.derivatives(times, REFERENCE_LEVELS), duration
+
+
+def _tracking_errors(result, reference, scales=None) -> tuple[float, float]:
+    position_scale, velocity_scale = _output_scales(*(scales if scales is not None else (reference, None)))
     position = np.max(np.abs(result.y - reference[0]) / position_scale)
     velocity = np.max(np.abs(result.velocity_residual) / velocity_scale)
     return float(position), float(velocity)
@@ -276,7 +314,7 @@ def _advice(result, analysis, coarse: bool) -> str:
     return "Do not use these inputs. Try " + ", or ".join(steps) + "; see result.verification.reasons."
 
 
-def _simulation(problem, result, reference, limits, analysis, simulate):
+def _simulation(problem, result, reference, limits, analysis, simulate, scales=None):
     """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``."""
 
     if simulate is None:
@@ -288,7 +326,7 @@ def _simulation(problem, result, reference, limits, analysis, simulate):
             return None, None, why
     if not simulate:
         return None, None, "not asked for"
-    return _simulation_error(problem, result, reference, limits)
+    return _simulation_error(problem, result, reference, limits, scales)
 
 
 def verify(problem, result, simulate: bool | None = None, terms=None) -> Verification:
@@ -314,14 +352,16 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
     # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
     # matrix products, whose rounding depends on the number of columns.
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms)
-    position, velocity = _tracking_errors(result, reference)
+    scales = maneuver_reference(trajectory, t)
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1])
+    position, velocity = _tracking_errors(result, reference, scales)
     analysis = problem.analysis()
     limits = method_tolerances(problem, analysis, result, reference)
     # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
     # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).
     check_error = max(
-        _check_error(t, pieces, reference), _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS))
+        _check_error(t, pieces, reference, scales[0]),
+        _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS)),
     )
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
@@ -349,7 +389,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
-    simulated, bound, note = _simulation(problem, result, reference, limits, analysis, simulate)
+    simulated, bound, note = _simulation(problem, result, reference, limits, analysis, simulate, scales)
     if simulated is None:
         notes.append(f"no forward simulation: {note}")
     else:
@@ -368,7 +408,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     )
 
 
-def _simulation_error(problem, result, reference, limits) -> tuple[float | None, float, str | int]:
+def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[float | None, float, str | int]:
     """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and the substeps used (or None and
     why the simulation was skipped)."""
     f = problem.n_coordinates
@@ -389,7 +429,7 @@ def _simulation_error(problem, result, reference, limits) -> tuple[float | None,
     nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks, jit)
     if not np.all(np.isfinite(Phi)):
         return np.inf, 0.0, substeps
-    position_scale, _ = _output_scales(reference)
+    position_scale, _ = _output_scales(*(scales if scales is not None else (reference, None)))
     error = float(np.max(np.abs(Phi - reference[0][nodes[1:]]) / position_scale))
     duration = float(t[-1] - t[0])
     h = stride * dt / substeps
