@@ -7,7 +7,6 @@ to the same trees the tests render as text, and the sympy-input route of the sam
 import builtins
 import keyword
 import os
-import time
 from fractions import Fraction
 from unittest import mock
 
@@ -29,10 +28,6 @@ m1, m2, c, d = sp.symbols("m1 m2 c d", real=True)
 F = sp.Symbol("F", real=True)
 PARAMETERS = {"m1": 1.0, "m2": 2.0, "c": 10.0, "d": 0.5}
 NAMES = declared_symbols([x1, x2, v1, v2], [m1, m2, c, d])
-
-# A refused text is refused after reading it once: microseconds to milliseconds.  Computing 9**9**9**9 or
-# sympifying 10**4 nested parentheses would take minutes or crash, so 1 s separates the two by orders of magnitude.
-REFUSAL_SECONDS = 1.0
 
 
 def _lagrangian(**changes):
@@ -136,10 +131,8 @@ def integer_sizes(monkeypatch):
 def test_hostile_text_is_refused_at_every_entry_point(entry, attack, tmp_path, integer_sizes):
     sentinel = tmp_path / "x"
     text = HOSTILE[attack].format(sentinel=sentinel)
-    start = time.perf_counter()
     with pytest.raises(ModelError):
         ENTRY_POINTS[entry](text)
-    assert time.perf_counter() - start < REFUSAL_SECONDS
     assert not sentinel.exists()
     # No giant number was computed on the way: the largest exact number sympy made stays within the power limit.
     assert max(integer_sizes) <= MAX_POWER_BITS

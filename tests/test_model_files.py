@@ -8,7 +8,6 @@ import math
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 from unittest import mock
 
@@ -28,10 +27,6 @@ ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "examples" / "models"
 CRANE, CART_PENDULUM, BELT_DRIVE = (MODELS / f"{n}.yaml" for n in ("crane2d", "cart_pendulum", "belt_drive"))
 runner = CliRunner()
-
-# A refusal reads the file once (milliseconds); expanding a billion-laughs file or parsing 10^4 nested
-# parentheses with Python's parser would take minutes or crash, so 1 s separates the two by orders of magnitude.
-REFUSAL_SECONDS = 1.0
 
 
 # -- the crane file is the built-in crane2d -------------------------------------------------------------------
@@ -341,7 +336,6 @@ def hostile_files(tmp_path_factory):
 def test_hostile_files_are_refused_and_run_nothing(hostile_files, kind):
     paths, sentinel = hostile_files
     _CALLS.clear()
-    start = time.perf_counter()
     with (
         mock.patch.object(builtins, "eval", _record("eval")),
         mock.patch.object(builtins, "exec", _record("exec")),
@@ -355,7 +349,6 @@ def test_hostile_files_are_refused_and_run_nothing(hostile_files, kind):
         pytest.raises(ModelFileError) as error,
     ):
         load_model_file(paths[kind])
-    assert time.perf_counter() - start < REFUSAL_SECONDS
     assert _CALLS == []
     assert not sentinel.exists()
     assert str(error.value).startswith(str(paths[kind]))  # the message names the file

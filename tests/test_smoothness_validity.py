@@ -1,7 +1,6 @@
 """Trajectory smoothness chosen for the method; physical validity conditions declared by models."""
 
 import re
-import time
 import warnings
 
 import numpy as np
@@ -124,10 +123,17 @@ def test_analyze_and_solve_leave_the_trajectory_alone():
     view = problem._with_smoothness(5)
     assert view is problem._with_smoothness(5) and view.compiled is problem.compiled
     assert view.trajectory.smoothness == 5 and view.analysis() is problem.analysis()
-    start = time.perf_counter()
-    problem.with_trajectory(trajectory.with_smoothness(6))._replace()
-    # A new view costs about 1 ms (measured 1.05 ms for the two-mass system), against 20-350 ms for a warm solve.
-    assert time.perf_counter() - start < 0.05
+    # A new view builds nothing: it shares the compiled functions and plans (counted: no CompiledProblem is
+    # built, where a new one would derive and compile the model again).
+    from servocon.problem import compiled as compiled_module
+
+    def no_build(*args, **kwargs):
+        raise AssertionError("a view of another smoothness compiled the model again")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(compiled_module.CompiledProblem, "build", no_build)
+        other = problem.with_trajectory(trajectory.with_smoothness(6))._replace()
+        assert other.compiled is problem.compiled and other._plans is problem._plans
 
 
 @pytest.mark.parametrize(

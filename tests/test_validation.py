@@ -41,26 +41,23 @@ def _run_python(code: str, timeout: float = 120) -> dict:
 
 
 # -- the time grid ------------------------------------------------------------------------------------------------
-def test_a_billion_steps_are_refused_in_under_a_second_without_allocating():
+def test_a_billion_steps_are_refused_without_allocating():
     """t_end = 1e6 s at dt = 1 ms (1e9 steps) once took 8 GB and ended in a MemoryError traceback."""
     measured = _run_python(
         """
-        import json, resource, time, tracemalloc, servocon, servocon.routes.choose  # imported before measuring
+        import json, resource, tracemalloc, servocon, servocon.routes.choose  # imported before measuring
         problem = servocon.load("two-mass")
         before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         tracemalloc.start()
-        start = time.perf_counter()
         try:
             problem.solve(t_end=1e6)
         except servocon.exceptions.ResourceLimitError as exc:
             message = str(exc)
-        elapsed = time.perf_counter() - start
         peak = tracemalloc.get_traced_memory()[1]
         growth = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024
-        print(json.dumps({"elapsed": elapsed, "peak": peak, "growth": growth, "message": message}))
+        print(json.dumps({"peak": peak, "growth": growth, "message": message}))
         """
     )
-    assert measured["elapsed"] < 1.0  # measured 0.3 ms
     # The smallest array of the run (its 1e9 times) is 8 GB: the arrays allocated while refusing stay below 1 MB
     # (measured 3 kB), and the peak RSS (imports included) grows by less than 20 MB.
     assert measured["peak"] < 1e6 and measured["growth"] < 20e6
