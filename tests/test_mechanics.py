@@ -185,3 +185,22 @@ def test_kane_speeds_must_be_the_coordinate_derivatives():
     method.kanes_equations([me.Particle("p", P, m)], [(P, F * N.x)])
     with pytest.raises(ModelError, match=r"generalized speeds equal to the coordinate derivatives"):
         MechanicalModel.from_mechanics(method, inputs=[F], parameters={"m": 1})
+
+
+@pytest.mark.parametrize(
+    "kinetic, parameters, eigenvalue",
+    [
+        ("m1*x1_dot**2/2 + m2*x2_dot**2/2", {"m1": 1.0, "m2": -2.0}, "-2"),  # a negative mass
+        ("m1*x1_dot*x2_dot", {"m1": 1.0}, "-1"),  # indefinite: M = [[0, 1], [1, 0]], eigenvalues -1 and 1
+    ],
+)
+def test_a_kinetic_energy_that_is_not_positive_definite_is_named_with_its_eigenvalue(kinetic, parameters, eigenvalue):
+    from servocon.model.mechanical import make_symbols
+
+    (x1, x2), (v1, v2) = make_symbols(["x1", "x2"])
+    F = sp.Symbol("F", real=True)
+    with pytest.raises(ModelError, match=rf"kinetic energy is not positive definite.*eigenvalue {eigenvalue} "):
+        MechanicalModel.from_lagrangian(
+            [x1, x2], [v1, v2], [F], kinetic_energy=kinetic, potential_energy="(x2 - x1)**2",
+            input_forces=[F, 0], parameters=parameters,
+        )  # fmt: skip

@@ -14,6 +14,7 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
 import sympy as sp
 
 from servocon.exceptions import ModelError
@@ -266,7 +267,7 @@ class MechanicalModel:
             raise ModelError("Give input_forces: the generalized forces Q = B(q) u of the inputs, one per coordinate.")
         Q = _as_matrix(input_forces, len(q), 1, "input_forces", declared_symbols(q, v, u, p))
         M, k, g, B = lagrange_terms(T, V, D, Q, q, v, u)  # cached on disk: sympy's simplify is slow
-        return cls.from_matrices(
+        model = cls.from_matrices(
             coordinates=q,
             velocities=v,
             inputs=u,
@@ -281,6 +282,8 @@ class MechanicalModel:
             parameter_bounds=parameter_bounds,
             units=units,
         )
+        check_positive_kinetic_energy(model)
+        return model
 
     @classmethod
     def from_mechanics(
@@ -368,4 +371,31 @@ class MechanicalModel:
         return (
             f"MechanicalModel({self.name!r}, f={self.n_coordinates}, m={self.n_inputs}, "
             f"coordinates={self.coordinate_names}, inputs={self.input_names})"
+        )
+
+
+# An eigenvalue of M below -KINETIC_RTOL times its largest magnitude is negative beyond the rounding of the
+# evaluation (sympy's evalf at 15 digits); a zero one is a singular configuration, which the rank tests report.
+KINETIC_RTOL = 1e-12
+
+
+def check_positive_kinetic_energy(model) -> None:
+    """Refuse a kinetic energy ``T = v^T M(q) v / 2`` that is negative for some velocity at the model's nominal
+    configuration and parameter values (a negative mass or inertia, or a sign error in ``T``), naming the
+    eigenvalue of ``M`` and its direction, before the mass matrix is called singular somewhere later."""
+    values = dict(model.parameters) | dict(zip(model.coordinates, model.nominal_configuration, strict=True))
+    try:
+        M = np.array(model.mass_matrix.subs(values).evalf(), dtype=float)
+    except (TypeError, ValueError):
+        return  # M keeps symbols without values here: the problem's own checks see it numerically later
+    if not np.all(np.isfinite(M)):
+        return
+    eigenvalues, vectors = np.linalg.eigh(0.5 * (M + M.T))
+    scale = max(float(np.max(np.abs(eigenvalues), initial=0.0)), np.finfo(float).tiny)
+    if eigenvalues[0] < -KINETIC_RTOL * scale:
+        direction = ", ".join(f"{c:+.3g} {q}_dot" for c, q in zip(vectors[:, 0], model.coordinates, strict=True))
+        raise ModelError(
+            f"The kinetic energy is not positive definite: at the nominal configuration M has the eigenvalue "
+            f"{eigenvalues[0]:.6g} (largest {scale:.6g}), so T < 0 for the velocity {direction}. A kinetic energy "
+            "is positive for every motion: check the signs of the masses and inertias in kinetic_energy."
         )
