@@ -36,6 +36,13 @@ from servocon.verification.plant import (
     substeps_for,
     uniform_grid,
 )
+from servocon.verification.scales import (
+    column_max,
+    maneuver_reference,
+    mass_weighted_scales,
+    output_scales,
+    rest_floors,
+)
 from servocon.verification.tolerances import MAX_TOLERANCE, free_oscillation, method_tolerances
 
 __all__ = ["Verification", "verify"]
@@ -51,18 +58,8 @@ HIGH_INDEX_ADVICE = 5
 # Internal dynamics for which the open-loop plant is simulated by default.
 SIMULATED_INTERNAL_DYNAMICS = ("none", "stable", "marginal")
 REFERENCE_LEVELS = 3  # y~ .. y~'' are differentiated: the states of a flat problem are built from such levels
-# Points at which the whole maneuver is sampled for the sizes of y~ and its derivatives (the peaks of a
-# rest-to-rest polynomial are broad: 257 points find them to a fraction of a percent).
-MANEUVER_SAMPLES = 257
 # Relative noise the solvers leave in q and v: Newton stops at an increment of 1e-10 relative (README).
 CONVERGENCE_NOISE = 1e-10
-# Units-free floor of a per-coordinate scale, relative to the largest scale of its kind: a coordinate that does
-# not move (or feels no force) would otherwise divide by zero.  Mixing units here is only a floor.
-SCALE_FLOOR = 1e-3
-# Floor of the per-coordinate scales of the equations of motion, relative to the largest in mass-normalised
-# coordinates (see _mass_weighted_scales): a coordinate with terms below a tenth of the largest is measured
-# against that tenth.
-MASS_WEIGHTED_FLOOR = 0.1
 
 
 @dataclass(frozen=True)
@@ -124,13 +121,6 @@ def _difference_weights(offsets: tuple[int, ...]) -> np.ndarray:
     return np.linalg.solve(o[None, :] ** np.arange(o.size)[:, None], np.eye(o.size)[1])
 
 
-def column_max(x: np.ndarray) -> np.ndarray:
-    """``np.max(x, axis=0)`` (the same numbers), over a transposed copy: numpy's reduction over the rows of a
-    narrow array costs ~10x the copy and a reduction along contiguous memory (90 vs 9 us at 4501 x 3)."""
-    x = np.asarray(x)
-    return np.ascontiguousarray(x.reshape(x.shape[0], -1).T).max(axis=1).reshape(x.shape[1:])
-
-
 def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
     """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
     within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
@@ -185,42 +175,10 @@ def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scal
     return SPLINE_ERROR_FACTOR * float(error)
 
 
-def _scales(values: np.ndarray) -> np.ndarray:
-    """Per-column maximum magnitude, floored at ``SCALE_FLOOR`` of the largest (and at the smallest normal)."""
-    scale = column_max(np.abs(values))
-    return np.maximum(scale, max(SCALE_FLOOR * float(scale.max(initial=0.0)), np.finfo(float).tiny))
-
-
 def _noise_gain() -> float:
     """The largest sum of |weights| of the difference stencils: noise of size e in the data gives derivative
     errors up to this times e / h (the one-sided stencil at the ends of a piece)."""
     return float(np.abs(_difference_weights(tuple(range(DIFFERENCE_POINTS)))).sum())
-
-
-def _mass_weighted_scales(terms: np.ndarray, V: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-coordinate force and velocity scales, floored at ``MASS_WEIGHTED_FLOOR`` of the largest in
-    mass-normalised coordinates (force_j / sqrt(M_jj), velocity_j sqrt(M_jj): one unit for every coordinate).
-    A coordinate that barely moves (one the inputs do not excite) would otherwise measure the others' truncation
-    errors against its own near-zero terms."""
-    root = np.sqrt(column_max(np.abs(np.diagonal(M, axis1=1, axis2=2))))
-    force, velocity = column_max(np.abs(terms)), column_max(np.abs(V))
-    tiny = np.finfo(float).tiny
-    force_floor = MASS_WEIGHTED_FLOOR * root * np.max(force / np.maximum(root, tiny), initial=0.0)
-    velocity_floor = MASS_WEIGHTED_FLOOR * np.max(velocity * root, initial=0.0) / np.maximum(root, tiny)
-    return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
-
-
-def _rest_floors(Q: np.ndarray, M: np.ndarray, duration: float) -> tuple[np.ndarray, np.ndarray]:
-    """Floors of the velocity and force scales for coordinates that do not move (a maneuver from a rest to
-    the same rest, a coordinate the inputs do not excite, or the first steps of a very short run): the speed
-    that moves a coordinate by ``SCALE_FLOOR`` of its size over the maneuver, ``SCALE_FLOOR |q| / tau``, and
-    the inertia of that motion, ``SCALE_FLOOR |M| |q| / tau^2``.  Each is in the coordinate's own units; without
-    them a velocity of zero is its own scale and the rounding of ``q'`` divides by the smallest normal number."""
-    size = column_max(np.abs(Q))
-    duration = duration if np.isfinite(duration) and duration > 0 else 1.0
-    velocity = SCALE_FLOOR * size / duration
-    force = SCALE_FLOOR * column_max(np.abs(M) @ size) / duration**2
-    return force, velocity
 
 
 def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, duration=None) -> dict[str, float]:
@@ -228,7 +186,7 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, 
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``derivative``:
     ``(q', v')`` side by side where the caller differentiated them already; ``duration``: the maneuver's, for
-    the floors of the scales of coordinates that do not move (:func:`_rest_floors`)."""
+    the floors of the scales of coordinates that do not move (:func:`rest_floors`)."""
     M, k, g, B = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     f = Q.shape[1]
     if derivative is None:
@@ -241,8 +199,8 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, 
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.
     magnitude = np.abs(M)
     terms = (magnitude @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
-    force_scale, velocity_scale = _mass_weighted_scales(terms, V, M)
-    force_floor, velocity_floor = _rest_floors(Q, M, duration or float(t[-1] - t[0]))
+    force_scale, velocity_scale = mass_weighted_scales(terms, V, M)
+    force_floor, velocity_floor = rest_floors(Q, M, duration or float(t[-1] - t[0]))
     force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
     amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
@@ -256,34 +214,8 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, 
     }
 
 
-def _output_scales(reference: np.ndarray, duration: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The range of ``y~`` and the largest ``|y~'|`` of each output (floored like the other scales).  An output
-    at rest (beside moving ones, or in a maneuver that does not move) is measured against its own size: its
-    position scale is ``max |y~|``, its velocity scale at least that over the maneuver's ``duration`` (not a
-    thousandth of another output's speed, in another output's units)."""
-    transposed = np.ascontiguousarray(reference[0].T)  # reductions along contiguous rows (see column_max)
-    position = np.ptp(transposed, axis=1)
-    position = np.where(position > 0, position, np.max(np.abs(transposed), axis=1))
-    floor = max(SCALE_FLOOR * float(position.max(initial=0.0)), np.finfo(float).tiny)
-    position = np.maximum(position, floor)
-    velocity = _scales(reference[1])
-    if duration is not None and np.isfinite(duration) and duration > 0:
-        velocity = np.maximum(velocity, position / duration)
-    return position, velocity
-
-
-def maneuver_reference(trajectory, t: np.ndarray) -> tuple[np.ndarray, float]:
-    """``(y~ and its derivatives, duration)`` over the whole maneuver and the run's grid ``t``, for the scales
-    of the check: a run that covers only part of the maneuver (a very short one) or only its rests must be
-    measured against the sizes of the motion, not against the few micrometres its window sees."""
-    start, end = float(trajectory.t_start), float(trajectory.t_end)
-    duration = end - start if end > start else float(t[-1] - t[0])
-    times = np.concatenate([np.linspace(start, end, MANEUVER_SAMPLES), t]) if end > start else t
-    return trajectory.derivatives(times, REFERENCE_LEVELS), duration
-
-
 def _tracking_errors(result, reference, scales=None) -> tuple[float, float]:
-    position_scale, velocity_scale = _output_scales(*(scales if scales is not None else (reference, None)))
+    position_scale, velocity_scale = output_scales(*(scales if scales is not None else (reference, None)))
     position = np.max(np.abs(result.y - reference[0]) / position_scale)
     velocity = np.max(np.abs(result.velocity_residual) / velocity_scale)
     return float(position), float(velocity)
@@ -352,7 +284,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
     # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
     # matrix products, whose rounding depends on the number of columns.
-    scales = maneuver_reference(trajectory, t)
+    scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS)
     defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1])
     position, velocity = _tracking_errors(result, reference, scales)
     analysis = problem.analysis()
@@ -429,7 +361,7 @@ def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[
     nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks, jit)
     if not np.all(np.isfinite(Phi)):
         return np.inf, 0.0, substeps
-    position_scale, _ = _output_scales(*(scales if scales is not None else (reference, None)))
+    position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
     error = float(np.max(np.abs(Phi - reference[0][nodes[1:]]) / position_scale))
     duration = float(t[-1] - t[0])
     h = stride * dt / substeps

@@ -1,0 +1,83 @@
+"""The sizes the independent check measures defects against, each in the units of its own coordinate or output:
+the largest magnitude of a column, the floors for coordinates and outputs that do not move, and the sizes of the
+prescribed motion over the whole maneuver."""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Units-free floor of a per-coordinate scale, relative to the largest scale of its kind: a coordinate that does
+# not move (or feels no force) would otherwise divide by zero.  Mixing units here is only a floor.
+SCALE_FLOOR = 1e-3
+# Floor of the per-coordinate scales of the equations of motion, relative to the largest in mass-normalised
+# coordinates (see mass_weighted_scales): a coordinate with terms below a tenth of the largest is measured
+# against that tenth.
+MASS_WEIGHTED_FLOOR = 0.1
+# Points at which the whole maneuver is sampled for the sizes of y~ and its derivatives (the peaks of a
+# rest-to-rest polynomial are broad: 257 points find them to a fraction of a percent).
+MANEUVER_SAMPLES = 257
+
+
+def column_max(x: np.ndarray) -> np.ndarray:
+    """``np.max(x, axis=0)`` (the same numbers), over a transposed copy: numpy's reduction over the rows of a
+    narrow array costs ~10x the copy and a reduction along contiguous memory (90 vs 9 us at 4501 x 3)."""
+    x = np.asarray(x)
+    return np.ascontiguousarray(x.reshape(x.shape[0], -1).T).max(axis=1).reshape(x.shape[1:])
+
+
+def scales(values: np.ndarray) -> np.ndarray:
+    """Per-column maximum magnitude, floored at ``SCALE_FLOOR`` of the largest (and at the smallest normal)."""
+    scale = column_max(np.abs(values))
+    return np.maximum(scale, max(SCALE_FLOOR * float(scale.max(initial=0.0)), np.finfo(float).tiny))
+
+
+def mass_weighted_scales(terms: np.ndarray, V: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-coordinate force and velocity scales, floored at ``MASS_WEIGHTED_FLOOR`` of the largest in
+    mass-normalised coordinates (force_j / sqrt(M_jj), velocity_j sqrt(M_jj): one unit for every coordinate).
+    A coordinate that barely moves (one the inputs do not excite) would otherwise measure the others' truncation
+    errors against its own near-zero terms."""
+    root = np.sqrt(column_max(np.abs(np.diagonal(M, axis1=1, axis2=2))))
+    force, velocity = column_max(np.abs(terms)), column_max(np.abs(V))
+    tiny = np.finfo(float).tiny
+    force_floor = MASS_WEIGHTED_FLOOR * root * np.max(force / np.maximum(root, tiny), initial=0.0)
+    velocity_floor = MASS_WEIGHTED_FLOOR * np.max(velocity * root, initial=0.0) / np.maximum(root, tiny)
+    return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
+
+
+def rest_floors(Q: np.ndarray, M: np.ndarray, duration: float) -> tuple[np.ndarray, np.ndarray]:
+    """Floors of the velocity and force scales for coordinates that do not move (a maneuver from a rest to
+    the same rest, a coordinate the inputs do not excite, or the first steps of a very short run): the speed
+    that moves a coordinate by ``SCALE_FLOOR`` of its size over the maneuver, ``SCALE_FLOOR |q| / tau``, and
+    the inertia of that motion, ``SCALE_FLOOR |M| |q| / tau^2``.  Each is in the coordinate's own units; without
+    them a velocity of zero is its own scale and the rounding of ``q'`` divides by the smallest normal number."""
+    size = column_max(np.abs(Q))
+    duration = duration if np.isfinite(duration) and duration > 0 else 1.0
+    velocity = SCALE_FLOOR * size / duration
+    force = SCALE_FLOOR * column_max(np.abs(M) @ size) / duration**2
+    return force, velocity
+
+
+def output_scales(reference: np.ndarray, duration: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The range of ``y~`` and the largest ``|y~'|`` of each output (floored like the other scales).  An output
+    at rest (beside moving ones, or in a maneuver that does not move) is measured against its own size: its
+    position scale is ``max |y~|``, its velocity scale at least that over the maneuver's ``duration`` (not a
+    thousandth of another output's speed, in another output's units)."""
+    transposed = np.ascontiguousarray(reference[0].T)  # reductions along contiguous rows (see column_max)
+    position = np.ptp(transposed, axis=1)
+    position = np.where(position > 0, position, np.max(np.abs(transposed), axis=1))
+    floor = max(SCALE_FLOOR * float(position.max(initial=0.0)), np.finfo(float).tiny)
+    position = np.maximum(position, floor)
+    velocity = scales(reference[1])
+    if duration is not None and np.isfinite(duration) and duration > 0:
+        velocity = np.maximum(velocity, position / duration)
+    return position, velocity
+
+
+def maneuver_reference(trajectory, t: np.ndarray, levels: int) -> tuple[np.ndarray, float]:
+    """``(y~ and its derivatives up to levels, duration)`` over the whole maneuver and the grid ``t``, for the scales
+    of the check: a run that covers only part of the maneuver (a very short one) or only its rests must be
+    measured against the sizes of the motion, not against the few micrometres its window sees."""
+    start, end = float(trajectory.t_start), float(trajectory.t_end)
+    duration = end - start if end > start else float(t[-1] - t[0])
+    times = np.concatenate([np.linspace(start, end, MANEUVER_SAMPLES), t]) if end > start else t
+    return trajectory.derivatives(times, levels), duration
