@@ -120,13 +120,40 @@ def test_structure_and_model_names_are_checked(n, name):
 vectors = st.one_of(garbage, st.lists(numbers, min_size=2, max_size=2), st.lists(st.floats(-1e3, 1e3), min_size=2))
 
 
+def _real_vector(value, size: int) -> bool:
+    """``value`` is ``size`` real, finite numbers in a flat sequence (decided here, not by servocon)."""
+    if isinstance(value, str | bytes | dict) or (isinstance(value, np.ndarray) and value.ndim != 1):
+        return False
+    try:
+        items = list(value)
+    except TypeError:
+        return False
+    try:
+        return len(items) == size and all(is_real(x) and math.isfinite(float(x)) for x in items)
+    except OverflowError:  # ints beyond the float range
+        return False
+
+
+def _works_or_refuses(valid: bool, call, *args) -> None:
+    """A valid input must be answered; an invalid one must be refused with a ServoconError (never a silent
+    answer from a malformed vector, never a foreign error)."""
+    if valid:
+        call(*args)
+    else:
+        with pytest.raises(ServoconError):
+            call(*args)
+
+
 @FUZZ
 @given(q=vectors, v=vectors)
 def test_numeric_methods_take_real_vectors_or_raise_servocon_errors(q, v):
+    f = PROBLEM.n_coordinates
     for method in (PROBLEM.decoupling_matrix, PROBLEM.mass_matrix, PROBLEM.input_matrix, PROBLEM.output_jacobian):
-        _raises_servocon_error(method, q)
+        _works_or_refuses(_real_vector(q, f), method, q)
     for method in (PROBLEM.dynamic_forces, PROBLEM.applied_forces, PROBLEM.output_bias):
-        _raises_servocon_error(method, q, v)
+        _works_or_refuses(_real_vector(q, f) and _real_vector(v, f), method, q, v)
+    # A scalar output value and a missing guess are valid there, and a valid pair may not converge: works or
+    # refuses.
     _raises_servocon_error(PROBLEM.configuration_for_output, v, q)
 
 
