@@ -18,6 +18,7 @@ import sympy as sp
 
 from servocon.exceptions import ModelError
 from servocon.model.bounds import Bound, checked_bounds, parameter_value
+from servocon.model.energy import check_positive_kinetic_energy
 from servocon.symbolic.derivation import lagrange_terms
 from servocon.symbolic.expressions import declared_symbols, parse_expression, parse_matrix
 from servocon.symbolic.graph import free_symbols
@@ -266,7 +267,7 @@ class MechanicalModel:
             raise ModelError("Give input_forces: the generalized forces Q = B(q) u of the inputs, one per coordinate.")
         Q = _as_matrix(input_forces, len(q), 1, "input_forces", declared_symbols(q, v, u, p))
         M, k, g, B = lagrange_terms(T, V, D, Q, q, v, u)  # cached on disk: sympy's simplify is slow
-        return cls.from_matrices(
+        model = cls.from_matrices(
             coordinates=q,
             velocities=v,
             inputs=u,
@@ -281,6 +282,8 @@ class MechanicalModel:
             parameter_bounds=parameter_bounds,
             units=units,
         )
+        check_positive_kinetic_energy(model)
+        return model
 
     @classmethod
     def from_mechanics(

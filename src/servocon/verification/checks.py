@@ -36,6 +36,13 @@ from servocon.verification.plant import (
     substeps_for,
     uniform_grid,
 )
+from servocon.verification.scales import (
+    column_max,
+    maneuver_reference,
+    mass_weighted_scales,
+    output_scales,
+    rest_floors,
+)
 from servocon.verification.tolerances import MAX_TOLERANCE, free_oscillation, method_tolerances
 
 __all__ = ["Verification", "verify"]
@@ -53,13 +60,6 @@ SIMULATED_INTERNAL_DYNAMICS = ("none", "stable", "marginal")
 REFERENCE_LEVELS = 3  # y~ .. y~'' are differentiated: the states of a flat problem are built from such levels
 # Relative noise the solvers leave in q and v: Newton stops at an increment of 1e-10 relative (README).
 CONVERGENCE_NOISE = 1e-10
-# Units-free floor of a per-coordinate scale, relative to the largest scale of its kind: a coordinate that does
-# not move (or feels no force) would otherwise divide by zero.  Mixing units here is only a floor.
-SCALE_FLOOR = 1e-3
-# Floor of the per-coordinate scales of the equations of motion, relative to the largest in mass-normalised
-# coordinates (see _mass_weighted_scales): a coordinate with terms below a tenth of the largest is measured
-# against that tenth.
-MASS_WEIGHTED_FLOOR = 0.1
 
 
 @dataclass(frozen=True)
@@ -121,13 +121,6 @@ def _difference_weights(offsets: tuple[int, ...]) -> np.ndarray:
     return np.linalg.solve(o[None, :] ** np.arange(o.size)[:, None], np.eye(o.size)[1])
 
 
-def column_max(x: np.ndarray) -> np.ndarray:
-    """``np.max(x, axis=0)`` (the same numbers), over a transposed copy: numpy's reduction over the rows of a
-    narrow array costs ~10x the copy and a reduction along contiguous memory (90 vs 9 us at 4501 x 3)."""
-    x = np.asarray(x)
-    return np.ascontiguousarray(x.reshape(x.shape[0], -1).T).max(axis=1).reshape(x.shape[1:])
-
-
 def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
     """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
     within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
@@ -165,25 +158,21 @@ def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray
     return derivative
 
 
-def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray) -> float:
+def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scales=None) -> float:
     """The spline differentiation's own relative error on this grid: the largest ``|D y~^(j) - y~^(j+1)|`` over
     ``max |y~^(j+1)|`` for ``j < REFERENCE_LEVELS``, times ``SPLINE_ERROR_FACTOR`` (``reference``: y~ and its
-    derivatives up to ``REFERENCE_LEVELS`` on the grid)."""
+    derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the whole
+    maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
     levels = REFERENCE_LEVELS
     derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
     exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
-    scale = column_max(np.abs(exact))
+    sizes = exact if scales is None else np.concatenate([exact, np.concatenate(list(scales[1 : levels + 1]), axis=1)])
+    scale = column_max(np.abs(sizes))
     moving = scale > 0
     if not np.any(moving):
         return 0.0
     error = np.max(np.abs(derivative - exact)[:, moving] / scale[moving])
     return SPLINE_ERROR_FACTOR * float(error)
-
-
-def _scales(values: np.ndarray) -> np.ndarray:
-    """Per-column maximum magnitude, floored at ``SCALE_FLOOR`` of the largest (and at the smallest normal)."""
-    scale = column_max(np.abs(values))
-    return np.maximum(scale, max(SCALE_FLOOR * float(scale.max(initial=0.0)), np.finfo(float).tiny))
 
 
 def _noise_gain() -> float:
@@ -192,24 +181,12 @@ def _noise_gain() -> float:
     return float(np.abs(_difference_weights(tuple(range(DIFFERENCE_POINTS)))).sum())
 
 
-def _mass_weighted_scales(terms: np.ndarray, V: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-coordinate force and velocity scales, floored at ``MASS_WEIGHTED_FLOOR`` of the largest in
-    mass-normalised coordinates (force_j / sqrt(M_jj), velocity_j sqrt(M_jj): one unit for every coordinate).
-    A coordinate that barely moves (one the inputs do not excite) would otherwise measure the others' truncation
-    errors against its own near-zero terms."""
-    root = np.sqrt(column_max(np.abs(np.diagonal(M, axis1=1, axis2=2))))
-    force, velocity = column_max(np.abs(terms)), column_max(np.abs(V))
-    tiny = np.finfo(float).tiny
-    force_floor = MASS_WEIGHTED_FLOOR * root * np.max(force / np.maximum(root, tiny), initial=0.0)
-    velocity_floor = MASS_WEIGHTED_FLOOR * np.max(velocity * root, initial=0.0) / np.maximum(root, tiny)
-    return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
-
-
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None) -> dict[str, float]:
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, duration=None) -> dict[str, float]:
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``derivative``:
-    ``(q', v')`` side by side where the caller differentiated them already."""
+    ``(q', v')`` side by side where the caller differentiated them already; ``duration``: the maneuver's, for
+    the floors of the scales of coordinates that do not move (:func:`rest_floors`)."""
     M, k, g, B = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     f = Q.shape[1]
     if derivative is None:
@@ -222,7 +199,9 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None) 
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.
     magnitude = np.abs(M)
     terms = (magnitude @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
-    force_scale, velocity_scale = _mass_weighted_scales(terms, V, M)
+    force_scale, velocity_scale = mass_weighted_scales(terms, V, M)
+    force_floor, velocity_floor = rest_floors(Q, M, duration or float(t[-1] - t[0]))
+    force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
     amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
     kinematic_noise = amplification * column_max(np.abs(Q)) / velocity_scale
@@ -235,17 +214,8 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None) 
     }
 
 
-def _output_scales(reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The range of ``y~`` and the largest ``|y~'|`` of each output (floored like the other scales)."""
-    transposed = np.ascontiguousarray(reference[0].T)  # reductions along contiguous rows (see column_max)
-    position = np.ptp(transposed, axis=1)
-    position = np.where(position > 0, position, np.max(np.abs(transposed), axis=1))
-    floor = max(SCALE_FLOOR * float(position.max(initial=0.0)), np.finfo(float).tiny)
-    return np.maximum(position, floor), _scales(reference[1])
-
-
-def _tracking_errors(result, reference) -> tuple[float, float]:
-    position_scale, velocity_scale = _output_scales(reference)
+def _tracking_errors(result, reference, scales=None) -> tuple[float, float]:
+    position_scale, velocity_scale = output_scales(*(scales if scales is not None else (reference, None)))
     position = np.max(np.abs(result.y - reference[0]) / position_scale)
     velocity = np.max(np.abs(result.velocity_residual) / velocity_scale)
     return float(position), float(velocity)
@@ -276,7 +246,7 @@ def _advice(result, analysis, coarse: bool) -> str:
     return "Do not use these inputs. Try " + ", or ".join(steps) + "; see result.verification.reasons."
 
 
-def _simulation(problem, result, reference, limits, analysis, simulate):
+def _simulation(problem, result, reference, limits, analysis, simulate, scales=None):
     """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``."""
 
     if simulate is None:
@@ -288,7 +258,7 @@ def _simulation(problem, result, reference, limits, analysis, simulate):
             return None, None, why
     if not simulate:
         return None, None, "not asked for"
-    return _simulation_error(problem, result, reference, limits)
+    return _simulation_error(problem, result, reference, limits, scales)
 
 
 def verify(problem, result, simulate: bool | None = None, terms=None) -> Verification:
@@ -314,14 +284,16 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
     # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
     # matrix products, whose rounding depends on the number of columns.
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms)
-    position, velocity = _tracking_errors(result, reference)
+    scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS)
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1])
+    position, velocity = _tracking_errors(result, reference, scales)
     analysis = problem.analysis()
     limits = method_tolerances(problem, analysis, result, reference)
     # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
     # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).
     check_error = max(
-        _check_error(t, pieces, reference), _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS))
+        _check_error(t, pieces, reference, scales[0]),
+        _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS)),
     )
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
@@ -349,7 +321,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
-    simulated, bound, note = _simulation(problem, result, reference, limits, analysis, simulate)
+    simulated, bound, note = _simulation(problem, result, reference, limits, analysis, simulate, scales)
     if simulated is None:
         notes.append(f"no forward simulation: {note}")
     else:
@@ -368,7 +340,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     )
 
 
-def _simulation_error(problem, result, reference, limits) -> tuple[float | None, float, str | int]:
+def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[float | None, float, str | int]:
     """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and the substeps used (or None and
     why the simulation was skipped)."""
     f = problem.n_coordinates
@@ -389,7 +361,7 @@ def _simulation_error(problem, result, reference, limits) -> tuple[float | None,
     nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks, jit)
     if not np.all(np.isfinite(Phi)):
         return np.inf, 0.0, substeps
-    position_scale, _ = _output_scales(reference)
+    position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
     error = float(np.max(np.abs(Phi - reference[0][nodes[1:]]) / position_scale))
     duration = float(t[-1] - t[0])
     h = stride * dt / substeps
