@@ -41,8 +41,8 @@ from sympy.solvers.solveset import NonlinearError
 from servocon.exceptions import RealizationError
 from servocon.symbolic.graph import small_as_tree
 
-# Largest f + m for which the exact path runs: det R(s) of the 20-mass chain (21 x 21) takes ~0.3 s, growing like
-# (f + m)^4 or faster with the coefficient sizes; larger models fall back to the numeric path (and its certainty).
+# Largest f + m for which the exact path runs: det R(s) of the 20-mass chain (21 x 21) is still quick; the cost grows
+# like (f + m)^4 or faster with the coefficient sizes; larger models fall back to the numeric path (and its certainty).
 LINEAR_MAX_SIZE = 41
 # Digits of the zeros computed from the exact polynomial (each square-free factor separately, so multiple
 # zeros such as (d s + c)^(n-1) of a damped chain are exact in number and well conditioned in value).

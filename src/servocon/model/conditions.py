@@ -112,7 +112,7 @@ def condition_values(problem, Q, V, U, A) -> np.ndarray:
     """The values of the model's conditions at every row of ``(Q, V, U, A)``: shape ``(N, n_conditions)``.
 
     The mapped function is kept per ``N`` and called through a buffer, as ``CompiledProblem.along`` is (mapping
-    and converting took 18 ms for the crane's 4501 points, the buffered call 1 ms)."""
+    and converting at every call cost more than the call itself)."""
     from servocon.solvers.buffered import BufferedFunction
 
     function = compiled_conditions(problem)
@@ -180,7 +180,7 @@ def _output_conditions(problem) -> list[tuple[Condition, int, int, float]]:
 
 
 def _cached_matches(expressions: sp.Matrix, outputs: sp.Matrix) -> list[list | None]:
-    """:func:`_matching_outputs`, deterministic and slow (sympy's simplify, 0.6 s for the crane): kept on disk."""
+    """:func:`_matching_outputs`, deterministic and slow (sympy's simplify): kept on disk."""
 
     def valid(data) -> bool:
         return (
@@ -219,8 +219,8 @@ def _matching_outputs(expressions: sp.Matrix, outputs: sp.Matrix) -> list[list |
 
 def _constant(difference) -> float | None:
     """The value of ``difference`` where it is one number identically, else None: a cheap numeric screen at two
-    seeded points first (different values settle it; simplify took ~0.9 s for the crane's conditions, where none
-    is fixed by an output but the depth), then sympy's simplify."""
+    seeded points first (different values settle it; simplify is slow, and for the crane's conditions none is fixed
+    by an output but the depth), then sympy's simplify."""
     difference = sp.sympify(difference)
     symbols = sorted(difference.free_symbols, key=str)
     rng = np.random.default_rng(0)

@@ -93,7 +93,7 @@ class Trajectory(ABC):
     def symbolic_function(self, order: int):
         """``t -> [y~; y~'; ...; y~^(order)]`` (stacked) as a CasADi function, built once per order, or
         None where :meth:`symbolic` has no closed form.  Calling it on a symbol gives the expressions of
-        :meth:`symbolic` without building them again in Python (~2.5 ms per call at m = 2)."""
+        :meth:`symbolic` without building them again in Python."""
         import casadi as ca
 
         cache = self._symbolic_functions
@@ -134,7 +134,7 @@ def _powers(s: np.ndarray, N: int) -> np.ndarray:
 
 @cache
 def _profile_weights(smoothness: int) -> list[np.ndarray]:
-    """:attr:`RestToRest.profile_weights`, once per smoothness (0.2 ms each: many maneuvers share them)."""
+    """:attr:`RestToRest.profile_weights`, once per smoothness (many maneuvers share them)."""
     N = 2 * smoothness + 1
     b = (np.arange(N + 1) > smoothness).astype(float)
     weights = []
@@ -234,7 +234,7 @@ class RestToRest(Trajectory):
             raise TrajectoryError(f"order must be a non-negative integer, got {order!r}.")
         out = np.empty((order + 1, t.size, self.n_outputs))
         # The Bernstein sums directly, with the powers of s and 1 - s by repeated products: scipy's BPoly
-        # took 0.25 us per time point (its piecewise machinery), the per-step cost of a compiled step.
+        # costs as much per time point as a compiled step (its piecewise machinery).
         # s is clamped to [0, 1]: the first k derivatives of S vanish at both ends, so the rests need no
         # masks below order k + 1.  The value itself is evaluated from the nearer end: S is symmetric,
         # S(s) = 1 - S(1 - s), and y = end - (end - start) S(1 - s) is a sum of small positive terms,

@@ -27,8 +27,8 @@ from servocon.problem.definition import ServoConstraintProblem
 # machine of the tests; the solve of such a chain needs the level-2n derivative array, whose size grows
 # like n^2 and whose rounding grows with the index, so the study stops at the size that was measured.
 CHAIN_MAX_MASSES = 20
-# Largest flexible-joint arm: from_lagrangian's simplify grows steeply with n (measured load + compile:
-# 1.5 s at n = 2, 5.7 s at n = 3, 21 s at n = 4; n = 6 had not finished after 3.5 min).
+# Largest flexible-joint arm: from_lagrangian's simplify grows steeply with n (n = 6 did not finish in
+# useful time).
 FLEXIBLE_JOINT_MAX_LINKS = 4
 # Bound of the other structural parameters, which the models check themselves: enough to hold any of their
 # values, small enough that a value such as 1e30 is refused before it is turned into an int.

@@ -4,8 +4,8 @@ the scaled decoupling matrix of :mod:`servocon.analysis.singularity` and the val
 (:mod:`servocon.model.conditions`).
 
 Evaluated in numpy (batched LAPACK calls on 2 x 2 and 3 x 3 matrices, dominated by their per-matrix overhead)
-these cost ~15 ms for the crane's 4501 rows; the pointwise CasADi function mapped over the rows costs ~8 ms in
-CasADi's virtual machine and ~0.5 ms in machine code (:mod:`servocon.symbolic.jit`; 95 ns per row).  Inputs are bound
+these are slower than the pointwise CasADi function mapped over the rows, in CasADi's virtual machine and far
+more in machine code (:mod:`servocon.symbolic.jit`).  Inputs are bound
 to the callers' row-major arrays and every output is written, transposed, straight into a fresh row-major
 array: no conversion and no copy.
 """
@@ -19,8 +19,8 @@ import numpy as np
 
 from servocon.symbolic.jit import machine_code
 
-BLOCK = 1024  # rows per compiled call: the per-call overhead (~1 us) is then negligible; a map over all rows
-# of a function in machine code costs ~0.5 us per row in calls, four times the crane's row itself.
+BLOCK = 1024  # rows per compiled call: the per-call overhead is then negligible; a map over all rows
+# of a function in machine code costs more per row in calls than the crane's row itself.
 
 
 def without_subnormals(x: np.ndarray) -> np.ndarray:

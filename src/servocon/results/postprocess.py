@@ -52,7 +52,7 @@ _PRESCRIBED: dict = {}  # (trajectory structure, order) -> Rows of its template
 
 def prescribed_motion(trajectory, t: np.ndarray, order: int, jit: bool | None) -> np.ndarray:
     """``trajectory.derivatives(t, order)``; in machine code (the trajectory's template mapped over rows) when
-    ``jit`` and the trajectory has one: 0.05 ms instead of numpy's 0.7 ms on 6000 points, equal to rounding."""
+    ``jit`` and the trajectory has one: much faster than numpy, equal to rounding."""
     template = trajectory.symbolic_template(order) if jit else None
     if template is None:
         return trajectory.derivatives(t, order)

@@ -29,7 +29,7 @@ from servocon.solvers.bdf import BDF, bdf_coefficients
 from servocon.solvers.compiled_step import StepEquations, history_depth
 from servocon.solvers.static_lu import MAX_GROWTH, growth_factor
 
-# Steps from which compiling to machine code (0.5-2 s) pays off by default.
+# Steps from which compiling to machine code pays off by default (benchmarks/results.md).
 JIT_MIN_STEPS = 200_000
 # Data sets whose setup (start, scales, history) a plan keeps.
 KEPT_SETUPS = 8

@@ -40,7 +40,7 @@ class CvodesPlan(Plan):
         check_start(problem, analysis.m, t0, init.q)  # a singular Y at t0 would make CVODES fail with a NaN
         x0 = np.concatenate([init.q, init.v])
         # CVODES integrates the whole grid in one call without callbacks: the bar shows that it runs and
-        # completes when it returns (the integration itself took milliseconds in the models measured).
+        # completes when it returns (the integration itself is short in the models measured).
         bar, update = time_bar(progress, t0, t_end)
         try:
             X, cvodes = integrate_ode(problem, times, x0, control.rtol, control.atol)

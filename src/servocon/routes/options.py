@@ -20,8 +20,8 @@ from servocon.routes.stable_inversion.options import StableInversionOptions
 from servocon.solvers.error_control import ErrorControl
 from servocon.solvers.newton import NewtonOptions, check_newton_options
 
-# At most this many steps in one solve: 1e8 steps are ~40 s of the fastest compiled loop (0.4 us/step),
-# ~1.5 h of the Python loop, and ~100 GB of result arrays for the smallest model (~1 kB/step measured).
+# At most this many steps in one solve: 1e8 steps are a long run even for the fastest compiled loop, hours of
+# the Python loop, and ~100 GB of result arrays for the smallest model (~1 kB/step measured).
 MAX_STEPS = 10**8
 
 

@@ -7,9 +7,9 @@ an ODE.  The solve is part of one SX graph with the model and the
 trajectory (Bernstein form): CasADi eliminates it on the sparsity of the
 saddle-point matrix, and CVODES gets exact AD Jacobians of that graph.
 Measured on ``serial-arm`` (f = 20): the SX right-hand side costs 3,100
-operations and its Jacobian 9,300, and one CVODES run at rtol 1e-8 took
-2.5 ms; the same ODE with the solve as a numeric MX node (LU per call,
-Jacobian by AD through the solve) took 59-71 ms.  The expression grows like
+operations and its Jacobian 9,300, and a CVODES run on it is more than
+twenty times faster than on the same ODE with the solve as a numeric MX node
+(LU per call, Jacobian by AD through the solve).  The expression grows like
 a dense LU, O(f^3), which stays cheap for the model sizes servocon targets.
 CVODES (variable-order BDF, Newton with the exact Jacobian, local error
 control on all of ``q, v``) integrates it in one compiled call; ``u`` is
@@ -26,12 +26,12 @@ import numpy as np
 
 from servocon.exceptions import ControlSingularityError, ConvergenceError
 
-# ODE (13) of each problem, built once (1-4 ms at f = 3..20): problems are immutable, and the graph
+# ODE (13) of each problem, built once: problems are immutable, and the graph
 # serves every grid and tolerance.
 _GRAPHS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # CVODES steps allowed between two output points.  At a control singularity (Y -> 0) the step size falls
-# to ~1e-17 s and every further step is spent there: 10 million of them took 70 s on the arm (kappa = 0.5)
-# before the failure was reported; 100,000 (~1 s) are still far more than a smooth motion needs
+# to ~1e-17 s and every further step is spent there: 10 million of them on the arm (kappa = 0.5) kept the
+# failure from being reported for a long time; 100,000 are still far more than a smooth motion needs
 # between outputs (the arm's 12 s at rtol 1e-10 take 1,474 steps in all, even with one output interval).
 MAX_STEPS_PER_OUTPUT = 100_000
 

@@ -1,8 +1,8 @@
 """Calling CasADi functions from Python without conversion overhead.
 
 A CasADi ``Function`` called with numpy arrays converts every input and
-output (~45 us per call for a 10-unknown step function); evaluating through
-``Function.buffer()`` into preallocated numpy arrays costs well under 1 us.
+output, which costs far more than a small step function itself; evaluating
+through ``Function.buffer()`` into preallocated numpy arrays avoids that.
 The outputs are densified so the buffers hold full column-major matrices.
 """
 

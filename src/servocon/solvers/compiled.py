@@ -13,7 +13,7 @@ serves every parameter set, maneuver and start (:class:`CompiledLoop`).
 
 The chain is compiled to machine code with the system C compiler (CasADi ``jit``); without ``jit`` it
 runs in CasADi's virtual machine.  Inputs and outputs go through ``Function.buffer`` into preallocated
-arrays (converting numpy arrays to CasADi matrices cost ~1 us per step, more than the step).  Machine-code
+arrays (converting numpy arrays to CasADi matrices costs more than the step).  Machine-code
 blocks are cached in memory and on disk (``$SERVOCON_CACHE`` or ``~/.cache/servocon``), keyed by a hash of
 the serialized chunk (and ``w(t)``), so a second run of the same structure starts without compiling.
 """
@@ -282,7 +282,7 @@ _BUFFERED: dict[int, tuple] = {}
 
 
 def _buffered(loop: CompiledLoop) -> dict:
-    """The loop's Jacobian and exogenous template called through buffers (~0.1 ms of conversions per run),
+    """The loop's Jacobian and exogenous template called through buffers (no conversions per run),
     built once per loop."""
     key = id(loop.block)
     if key not in _BUFFERED or _BUFFERED[key][0] is not loop.block:

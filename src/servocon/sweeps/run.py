@@ -13,7 +13,7 @@ from servocon.sweeps.metrics import metric_columns, metric_set
 from servocon.sweeps.points import check_names, check_size, grid_points, sample_points
 
 # Points per task: enough that a task is many runs through plan.run_many (batches of 32 there) and that the
-# per-task overhead of a Dask scheduler (~1 ms) is small against its ~0.3 s of work; few enough that a sweep
+# per-task overhead of a Dask scheduler is small against its work; few enough that a sweep
 # of some hundred points still feeds two workers and that an interrupted task loses little.
 CHUNK = 128
 

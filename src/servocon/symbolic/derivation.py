@@ -1,7 +1,7 @@
 """The symbolic derivations of a servo-constraint problem, kept in the on-disk cache (:mod:`servocon.symbolic.cache`).
 
-sympy's simplification of the derived terms took most of the time of loading a model (crane2d: 0.7 s of
-Lagrange's equations, 0.3 s of the output Jacobian and bias); both are deterministic in their inputs, so a
+sympy's simplification of the derived terms (Lagrange's equations, the output Jacobian and bias) is most
+of the time of loading a model; both are deterministic in their inputs, so a
 model derived once is read back from the cache by every later process.
 """
 

@@ -79,7 +79,7 @@ class BandLimitedNoise:
         _check_input_name(self.input)
 
     def signal(self, problem, t0: float, t_end: float, rng: np.random.Generator):
-        from scipy.signal import butter, sosfiltfilt  # 1.7 s to import: only where band-limited noise is asked for
+        from scipy.signal import butter, sosfiltfilt  # slow to import: only where band-limited noise is asked for
 
         j, m = _input_index(problem, self.input), problem.n_inputs
         rate = SAMPLES_PER_PERIOD * self.bandwidth

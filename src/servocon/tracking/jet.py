@@ -49,8 +49,8 @@ def _jet_function(compiled, level: int) -> ca.Function:
             top -= a[j] * (R[j * m : (j + 1) * m] - Y[j * m : (j + 1) * m])
         E = ca.vertcat(F, z[:f] - qm, z[f : 2 * f] - vm, top)
         w = ca.vertcat(z, Y)
-        # Dense outputs in machine code (compiled once per model and level, ~1.5 s for the crane, then cached
-        # on disk): ~10x faster than CasADi's virtual machine, and this runs several times per sample.
+        # Dense outputs in machine code (compiled once per model and level, then cached on disk): about ten
+        # times faster than CasADi's virtual machine, and this runs several times per sample.
         dense = ca.Function("output_jet", [w, qm, vm, R, a, p], [E, ca.densify(ca.jacobian(E, w))])
         return machine_code(dense, True)
 

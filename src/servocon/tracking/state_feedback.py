@@ -19,7 +19,7 @@ from servocon.tracking.controllers import Controller
 from servocon.verification.plant import input_interpolant, plant_ode
 
 # The linearisation changes with the configuration on the time scale of the maneuver: a gain every 10 ms of
-# trajectory is ~600 placements for the arm's 21 s extended interval (~0.3 ms each).
+# trajectory is ~600 pole placements for the arm's 21 s extended interval, each a small eigenproblem.
 GAIN_INTERVAL = 0.01
 
 

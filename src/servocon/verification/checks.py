@@ -149,8 +149,8 @@ def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray
         if tp.size >= DIFFERENCE_POINTS and uniform_grid(tp):
             derivative[piece] = _finite_difference(X[piece], (tp[-1] - tp[0]) / (tp.size - 1))
             continue
-        # Imported here: scipy.interpolate (and the scipy.optimize it imports) took 0.2-0.4 s of a process's
-        # first solve, whose fixed-step grid is uniform and needs no spline.
+        # Imported here: scipy.interpolate (and the scipy.optimize it imports) are slow to import, and a
+        # process's first solve, whose fixed-step grid is uniform, needs no spline.
         from scipy.interpolate import make_interp_spline
 
         degree = min(SPLINE_DEGREE, tp.size - 1)

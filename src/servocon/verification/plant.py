@@ -35,7 +35,7 @@ from servocon.solvers.buffered import BufferedFunction
 from servocon.symbolic.jit import machine_code
 
 UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floating point)
-BLOCK = 512  # steps per compiled call: the per-call overhead (~50 us) is then negligible
+BLOCK = 512  # steps per compiled call: the per-call overhead is then negligible
 # Largest h * omega of one RK4 step: RK4's relative error per unit time is then ~(h omega)^4 / 120 <= 5e-4,
 # and it is stable (its stability limit on oscillations is h omega = 2.8).
 SUBSTEP_OMEGA = 0.5

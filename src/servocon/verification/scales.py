@@ -20,7 +20,7 @@ MANEUVER_SAMPLES = 257
 
 def column_max(x: np.ndarray) -> np.ndarray:
     """``np.max(x, axis=0)`` (the same numbers), over a transposed copy: numpy's reduction over the rows of a
-    narrow array costs ~10x the copy and a reduction along contiguous memory (90 vs 9 us at 4501 x 3)."""
+    narrow array costs about ten times the copy and a reduction along contiguous memory."""
     x = np.asarray(x)
     return np.ascontiguousarray(x.reshape(x.shape[0], -1).T).max(axis=1).reshape(x.shape[1:])
 

@@ -234,7 +234,7 @@ def _kinematics(tree: KinematicTree):
     """The coordinates and velocities of the tree's moving joints (lists, and by joint name) and the
     :class:`~servocon.models.urdf.dynamics.Body` of every link.  Built unevaluated: sympy's automatic evaluation asks
     assumptions (is_zero, ...) of every new sum and product, which walks the shared kinematics once per use
-    (4 s for 3 joints; minutes for 6).  CasADi removes the structural zeros when the model is compiled."""
+    and grows out of reach from a few joints.  CasADi removes the structural zeros when the model is compiled."""
     names = [j.name for j in tree.moving_joints]
     q, v = make_symbols(names)
     by_name_q, by_name_v = dict(zip(names, q, strict=True)), dict(zip(names, v, strict=True))
