@@ -172,3 +172,38 @@ def test_a_constant_Y_has_no_dips_to_refine():
         warnings.simplefilter("ignore")
         analysis = servocon.load("cart-pendulum").analyze()
     assert analysis.crossings == [] and set(analysis.stability_at) == {"start", "end"}
+
+
+def _structure(problem):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        analysis = problem.analyze()
+    return analysis.p, analysis.internal_dynamics_dim, analysis.flat
+
+
+@pytest.mark.parametrize(
+    "model, name, prepared, value",
+    [("cart-pendulum", "a", 0.5, 0.6), ("cart-pendulum", "a", 0.5, 0.9), ("cart-pendulum", "a", 0.9, 0.5),
+     ("crane2d", "mL", 100.0, 1000.0), ("arm", "kappa", 0.3, 0.45)],
+)  # fmt: skip
+def test_the_quick_check_of_other_values_gives_the_full_examinations_verdicts(model, name, prepared, value):
+    """A second way to the same verdicts: one batched Newton from the prepared values' samples (recheck) against
+    the continuation from the nominal configuration (examine), across the cart-pendulum's and the arm's change
+    of stability (marginal <-> unstable) and a tenfold load on the crane."""
+    import servocon
+    from servocon.analysis.along import examine, quick_route_key
+
+    base = servocon.load(model, **{name: prepared})
+    structure = _structure(base)
+    other = base.with_parameters(**{name: value})
+    quick = quick_route_key(other, *structure, examine(base, *structure))
+    assert quick is not None  # decided without the continuation: nothing along the motion to bracket
+    assert quick == examine(other, *structure).route_key
+
+
+def test_the_quick_check_leaves_a_sign_change_between_samples_to_the_examination(arm, analysis):
+    from servocon.analysis.along import examine, quick_route_key
+
+    structure = (analysis.p, analysis.internal_dynamics_dim, analysis.flat)
+    # Its own samples (followed exactly): det Y changes sign between two of them, so only brentq can say where.
+    assert quick_route_key(arm, *structure, examine(arm, *structure)) is None

@@ -23,11 +23,12 @@ the worst one seen, with the places where it is worse than stable named.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.optimize
 
+from servocon.analysis import recheck
 from servocon.analysis.initial import static_equilibrium
 from servocon.analysis.rest import equilibria_along_motion, zero_dynamics
 from servocon.analysis.singularity import RANK_RTOL, decoupling_singular_values
@@ -158,10 +159,7 @@ def crossings(problem, p: int, equilibria: list) -> list[Crossing]:
         q, value = at(when, i)
         if q is not None:
             found.append(Crossing(float(when), tuple(float(x) for x in q), "sign change", abs(value)))
-    a = np.abs(s)
-    # Local minima that dip (a value constant along the motion, as a cart's is, has none to refine).
-    lower = (a[1:-1] <= a[:-2]) & (a[1:-1] <= a[2:]) & (a[1:-1] < (1 - DIP_RTOL) * np.maximum(a[:-2], a[2:]))
-    for i in np.flatnonzero(lower) + 1:
+    for i in _dips(np.abs(s)):
         if any(t[i - 1] <= c.time <= t[i + 1] for c in found):
             continue  # the dip of a sign change already found
         best = scipy.optimize.minimize_scalar(
@@ -174,6 +172,13 @@ def crossings(problem, p: int, equilibria: list) -> list[Crossing]:
         if q is not None and abs(value) <= RANK_RTOL:
             found.append(Crossing(float(best.x), tuple(float(x) for x in q), "minimum", abs(value)))
     return sorted(found, key=lambda c: c.time)
+
+
+def _dips(a: np.ndarray) -> np.ndarray:
+    """The indices of the samples ``a`` (unsigned values) that are local minima and dip (a value constant along
+    the motion, as a cart's is, has none to refine)."""
+    lower = (a[1:-1] <= a[:-2]) & (a[1:-1] <= a[2:]) & (a[1:-1] < (1 - DIP_RTOL) * np.maximum(a[:-2], a[2:]))
+    return np.flatnonzero(lower) + 1
 
 
 def stability_along(problem, start, end, found: list[Crossing], free: int) -> tuple[dict, dict, list[str]]:
@@ -204,11 +209,14 @@ def stability_note(stability_at: dict) -> str | None:
 
 @dataclass(frozen=True)
 class AlongMotion:
-    """What :func:`examine` found: the crossings, the verdict at each examined point, and notes."""
+    """What :func:`examine` found: the crossings, the verdict at each examined point, and notes; ``samples``: the
+    static equilibria ``(q, u)`` (rows) at the :data:`ALONG_SAMPLES` times where all were found (they start the
+    quick check of other data, :func:`route_key`)."""
 
     crossings: tuple[Crossing, ...]
     stability_at: dict
     notes: tuple[str, ...]
+    samples: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def stability(self) -> str:
@@ -223,23 +231,57 @@ class AlongMotion:
 
 def examine(problem, p: int, free: int, flat: bool) -> AlongMotion:
     """The crossings along the motion and the internal dynamics at the rests and at them, for ``problem``'s own
-    parameter values and maneuver, given the structure ``p``, ``free`` (internal states) and ``flat``."""
+    parameter values and maneuver, given the structure ``p``, ``free`` (internal states) and ``flat``; kept in
+    the problem's data cache (the analysis and the route choice ask for the same)."""
+    return problem.data_cache.get(("along motion", p, free, flat), lambda: _examined(problem, p, free, flat))
+
+
+def _examined(problem, p: int, free: int, flat: bool) -> AlongMotion:
     equilibria = equilibria_along_motion(problem, ALONG_SAMPLES)
     found = tuple(crossings(problem, p, equilibria))
+    samples = None
+    if all(e is not None for e in equilibria):
+        samples = np.array([np.concatenate(e) for e in equilibria])
     if flat:
-        return AlongMotion(found, {}, ())
+        return AlongMotion(found, {}, (), samples)
     stability_at, _, notes = stability_along(problem, equilibria[0], equilibria[-1], list(found), free)
     note = stability_note(stability_at)
-    return AlongMotion(found, stability_at, (*notes, *([note] if note else [])))
+    return AlongMotion(found, stability_at, (*notes, *([note] if note else [])), samples)
 
 
-def route_key(problem, analysis) -> tuple[str, bool]:
+def route_key(problem, analysis, reference: AlongMotion | None = None) -> tuple[str, bool]:
     """:attr:`AlongMotion.route_key` of ``problem``'s own values on the structure of ``analysis`` (that of a
-    problem of the same model, outputs and zero pattern), kept in the problem's data cache."""
-    key = ("route key", analysis.p, analysis.internal_dynamics_dim, analysis.flat)
-    return problem.data_cache.get(
-        key, lambda: examine(problem, analysis.p, analysis.internal_dynamics_dim, analysis.flat).route_key
-    )
+    problem of the same model, outputs and zero pattern), kept in the problem's data cache: from the samples of
+    ``reference`` (the examination of other data of this structure) by :func:`quick_route_key` where that
+    decides, else by :func:`examine`."""
+    p, free, flat = analysis.p, analysis.internal_dynamics_dim, analysis.flat
+
+    def decided():
+        quick = None if reference is None else quick_route_key(problem, p, free, flat, reference)
+        return quick if quick is not None else examine(problem, p, free, flat).route_key
+
+    return problem.data_cache.get(("route key", p, free, flat), decided)
+
+
+def quick_route_key(problem, p: int, free: int, flat: bool, reference: AlongMotion) -> tuple[str, bool] | None:
+    """The route key of ``problem``'s own values from the samples of ``reference``
+    (:mod:`servocon.analysis.recheck`): the equilibria followed to these values by one batched Newton, ``Y``
+    along them in one call, the zero dynamics at the two rests; None where :func:`examine` must decide (a sample
+    not followed, a sign change or a dip between samples: a crossing may lie there)."""
+    if reference.samples is None:
+        return None
+    Z = recheck.followed_samples(problem, reference.samples)
+    if Z is None:
+        return None
+    f = problem.n_coordinates
+    if p > 0:
+        s = recheck.signed_values(problem, Z[:, :f], p, p == problem.n_inputs)
+        if not np.all(np.isfinite(s)) or np.any(s[:-1] * s[1:] < 0) or _dips(np.abs(s)).size:
+            return None
+    if flat:
+        return "none", False
+    rests = {"start": (Z[0, :f], Z[0, f:]), "end": (Z[-1, :f], Z[-1, f:])}
+    return worst(verdict_at(problem, rest, free)[0] for rest in rests.values()), False
 
 
 # The data-cache key that marks a problem whose analysis was adopted from a plan of another parameter set.

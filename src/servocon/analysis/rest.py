@@ -84,17 +84,10 @@ def zero_dynamics_pencil(problem, equilibrium) -> tuple[np.ndarray, np.ndarray]:
     """The pencil ``(A, E)`` of the motion linearised at the rest ``equilibrium = (q, u)`` with the outputs held,
     ``E z' = A z`` over ``z = (dq, dv, du)``: ``dq' = dv``, ``M dv' = dF/dq dq + dF/dv dv + B du`` (``F = g - k``)
     and ``H dq = 0``.  Its finite eigenvalues are the zero dynamics'."""
-    compiled = problem.compiled
     f, m = problem.n_coordinates, problem.n_inputs
-    p = problem.parameter_vector
-    q, v, pp = compiled.q, compiled.v, compiled.p
-    u = ca.SX.sym("u", m)
-    M, k, g, B = compiled.dynamics(q, v, pp)
-    _, H, _ = compiled.outputs(q, v, pp)
-    force = g - k + ca.mtimes(B, u)  # = M v' (eq. 1)
     q_e, u_e = equilibrium
-    linear = ca.Function("linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H])
-    dFq, dFv, Bn, Mn, Hn = (np.array(a) for a in linear(q_e, np.zeros(f), u_e, p))
+    linear = problem.compiled.functions.get(("linearised motion",), lambda: _linearised_motion(problem.compiled, m))
+    dFq, dFv, Bn, Mn, Hn = (np.array(a) for a in linear(q_e, np.zeros(f), u_e, problem.parameter_vector))
     n = 2 * f + m
     A = np.zeros((n, n))
     E = np.zeros((n, n))
@@ -104,3 +97,13 @@ def zero_dynamics_pencil(problem, equilibrium) -> tuple[np.ndarray, np.ndarray]:
     E[f : 2 * f, f : 2 * f] = Mn
     A[2 * f :, :f] = Hn
     return A, E
+
+
+def _linearised_motion(compiled, m: int) -> ca.Function:
+    """``(q, v, u, p) -> (dF/dq, dF/dv, B, M, H)`` with ``F = g - k + B u`` (built once per compiled problem)."""
+    q, v, pp = compiled.q, compiled.v, compiled.p
+    u = ca.SX.sym("u", m)
+    M, k, g, B = compiled.dynamics(q, v, pp)
+    _, H, _ = compiled.outputs(q, v, pp)
+    force = g - k + ca.mtimes(B, u)  # = M v' (eq. 1)
+    return ca.Function("linear", [q, v, u, pp], [ca.jacobian(force, q), ca.jacobian(force, v), B, M, H])

@@ -77,6 +77,9 @@ class Plan(ABC):
         # The verdicts of the prepared values that the route rests on (servocon.analysis.along.route_key; set by
         # servocon.routes.choose): a run whose own values give others is prepared anew, never answered here.
         self.route_key: tuple | None = None
+        # The examination along the motion of the values the plan was prepared on: its samples start the cheap
+        # check of each run's values (servocon.analysis.along.quick_route_key).
+        self.along = None
         self.functions = MemoryCache()  # what its runs build from its functions (e.g. mapped over a batch)
 
     def on(self, problem) -> Plan:
@@ -201,7 +204,7 @@ class Plan(ABC):
     def _verdicts_differ(self, problem) -> bool:
         """Whether ``problem``'s own values give other verdicts than the route rests on (internal dynamics at the
         rests and along the motion, a control singularity on the way)."""
-        return self.route_key is not None and route_key(problem, self.analysis) != self.route_key
+        return self.route_key is not None and route_key(problem, self.analysis, self.along) != self.route_key
 
     def _replanned(self, problem) -> Plan:
         """The plan of ``problem``, whose parameters change the structure: its own analysis and route (kept

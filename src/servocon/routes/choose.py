@@ -14,7 +14,7 @@ import warnings
 
 import numpy as np
 
-from servocon.analysis.along import own_analysis, refuse_crossings, route_key
+from servocon.analysis.along import examine, own_analysis, refuse_crossings, route_key
 from servocon.analysis.certainty import require_certain
 from servocon.checks import check_initial_state, flag, keyword_options
 from servocon.exceptions import OptionError, RealizationError
@@ -281,7 +281,9 @@ def _prepare(problem, options: SolveOptions) -> Plan:
     if structure is None:
         structure = own_analysis(problem)
         plans[("structure", base)] = structure
-    key = (*base, route_key(problem, structure))
+        # Its examination along the motion: the samples from which other values' verdicts are checked cheaply.
+        plans[("along", base)] = examine(problem, structure.p, structure.internal_dynamics_dim, structure.flat)
+    key = (*base, route_key(problem, structure, plans[("along", base)]))
     if key in plans:
         plan = plans[key]
         if plan.options.verify != options.verify:  # the same plan with the other default, kept too
@@ -301,8 +303,9 @@ def _prepare(problem, options: SolveOptions) -> Plan:
     # "auto" chooses again for another structure: the plan keeps the options as asked (see Plan.replan).
     plan.requested, plan.replan = options, _prepare
     plan.route_key = key[2]
+    plan.along = examine(problem, analysis.p, analysis.internal_dynamics_dim, analysis.flat)
     if len(plans) >= MAX_PLANS:
-        plans.pop(next(k for k in plans if k[0] != "structure"))
+        plans.pop(next(k for k in plans if k[0] not in ("structure", "along")))
     plans[key] = plan
     return plan
 
