@@ -110,3 +110,47 @@ def test_a_fresh_process_gives_what_this_process_gave(in_process, tmp_path):
     """The call whose answer used to depend on history (a = 0.5 after a = 0.9), first in a fresh process."""
     fresh = _fresh([0], tmp_path)
     assert all(_same(in_process[0][i], fresh[i]) for i in fresh)
+
+
+@pytest.mark.parametrize("prepared", [0.5, 0.9])
+def test_a_sweep_answers_each_point_as_its_single_solve(in_process, prepared):
+    """The sweep's plan is prepared at one side of the stability change (a = 0.5 marginal, 0.9 unstable); each
+    point is answered by the route of its own verdicts, with the peaks its single solve gives."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        table = servocon.sweep(
+            ("cart-pendulum", {"a": prepared}), grid={"a": [0.5, 0.6, 0.9]}, formulation="auto",
+            executor="serial", metrics=["peak"],
+        )  # fmt: skip
+    singles = {CALLS[i][2]: in_process[0][i] for i in range(3)}
+    for a, row in zip(table["a"], table.itertuples(), strict=True):
+        single = singles[a]
+        assert row.ok, row.error
+        peak = float(np.max(np.abs(single["u"])))
+        # The batched machine-code march and the single run step the same scheme from starts equal to rounding
+        # (each a Newton on the static equilibrium to 4 eps): the peaks agree to a few ulps of ~3 N.
+        assert abs(row.peak_F - peak) <= 1e-12 * peak, (a, row.peak_F, peak)
+
+
+def test_a_sweep_point_whose_own_route_refuses_is_refused_as_its_single_solve():
+    """Within t_end = 0.3 s the unstable a = 0.9 run (zero dynamics +-6.48 1/s) of the marginal plan (a = 0.5)
+    does not blow up, so the batch would answer it: only its own verdicts (unstable: stable inversion, which
+    takes no t_end) tell that the plan's route cannot."""
+    singles = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for a in (0.5, 0.9):
+            try:
+                singles[a] = servocon.load("cart-pendulum", a=a).solve(formulation="auto", t_end=0.3)
+            except servocon.ServoconError as error:
+                singles[a] = f"{type(error).__name__}: {error}"
+        table = servocon.sweep(
+            ("cart-pendulum", {"a": 0.5}), grid={"a": [0.5, 0.9]}, formulation="auto", t_end=0.3,
+            executor="serial", metrics=["peak"],
+        )  # fmt: skip
+    assert isinstance(singles[0.9], str) and "stable-inversion" in singles[0.9]
+    refused = table[table["a"] == 0.9].iloc[0]
+    assert not refused["ok"] and refused["error"] == singles[0.9]
+    answered = table[table["a"] == 0.5].iloc[0]
+    peak = float(np.max(np.abs(singles[0.5].u)))
+    assert abs(answered["peak_F"] - peak) <= 1e-12 * peak  # the same scheme from starts equal to rounding

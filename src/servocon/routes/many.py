@@ -6,7 +6,10 @@ start) are columns of the mapped block's inputs.  The starts from rest are found
 static equilibrium, from the prepared problem's start, as :meth:`Plan.initial_state` does for one run.  A run
 that does not fit the batch (another trajectory kind or length, a start not at rest, a partition or static-LU
 row order that does not serve its data, a failed step) is run on its own by :meth:`Plan.run`, which reports
-its errors; a failed run is a summary with its error, never a lost batch.
+its errors; a failed run is a summary with its error, never a lost batch.  A run whose own values give other
+verdicts than the plan rests on (:meth:`Plan._verdicts_differ`: the internal dynamics at the rests, a control
+singularity along the motion) is answered by the plan of those verdicts, as :meth:`Plan.run` answers it, or
+refused there with the reason in its summary's ``error``.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from servocon.analysis.along import route_key
 from servocon.analysis.initial import at_rest, rest_newton
 from servocon.exceptions import ServoconError
 from servocon.formulations.base import PARTITION_RTOL
@@ -60,6 +64,9 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
             pattern = zero_pattern(problem)
             if pattern != plan.pattern:  # another structure: the runs of its own plan, batched there
                 others.setdefault(pattern, (problem, []))[1].append(i)
+                continue
+            if plan._verdicts_differ(problem):  # other verdicts (stability, a crossing): the plan of its own
+                others.setdefault((pattern, route_key(problem, plan.analysis, plan.along)), (problem, []))[1].append(i)
                 continue
             problem = problem._with_data(analysis=plan.analysis)  # the plan's structure: its analysis
             problem, _ = plan._smoothness(problem)
