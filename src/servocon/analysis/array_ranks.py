@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servocon.exceptions import RealizationError
+from servocon.exceptions import RealizationError, UncertainAnalysisError
 from servocon.solvers.array import RankDecision, rank_decision
 from servocon.solvers.newton import gauss_newton, ruiz_scaling
 
@@ -28,6 +28,11 @@ CONSISTENCY_FLOOR = 1e-9
 # decisions (:mod:`servocon.analysis.certainty`) is judged against the point's residual, which must therefore sit at
 # the rounding floor of the equations rather than wherever the last BLAS kernel's rounding left it.
 CONSISTENCY_POLISH = 3
+# A Gauss-Newton stall with a larger row-scaled residual (the relative correction of the unknowns still needed)
+# is a failure of the arithmetic, not a least-squares minimum: a genuine inconsistency (outputs the inputs do
+# not reach) stalls at the size of the prescribed data in the rows' units, O(1); a correction 1/sqrt(eps) times
+# the unknowns cannot be computed from a Jacobian whose rounding is eps times its norm.
+RESOLVABLE_RESIDUAL = 1.0 / np.sqrt(np.finfo(float).eps)
 
 
 @dataclass
@@ -71,6 +76,14 @@ def derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level:
             acceptable=CONSISTENCY_FLOOR,
             polish=CONSISTENCY_POLISH,
         )
+        if not outcome.converged and not outcome.residual_norm <= RESOLVABLE_RESIDUAL:
+            raise UncertainAnalysisError(
+                f"The derivative-array test of '{problem.name}' cannot decide in double precision: Gauss-Newton for a "
+                f"consistent point at level {j} (t = {t_test:.4g} s) stopped with a scaled residual of "
+                f"{outcome.residual_norm:.3e}, a correction beyond what double precision resolves (not a least-"
+                f"squares minimum that would show the outputs unreachable). The model's terms span too many orders "
+                f"of magnitude: {_scales(problem, q_test)}. Express the model in units in which these are nearer 1."
+            )
         if not outcome.converged:
             raise RealizationError(
                 f"The servo-constraints of '{problem.name}' cannot be realized: the derivative array of DAE (11) "
@@ -88,3 +101,12 @@ def derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level:
             return j, flat_order, ranks.free_states, free_by_level, levels
         z = np.concatenate([outcome.x, np.zeros(n)])
     return None, flat_order, free_by_level[-1], free_by_level, levels
+
+
+def _scales(problem, q: np.ndarray) -> str:
+    """The sizes of the mass matrix and of the static forces at ``q``, for a message."""
+    M, k, g, B = problem._dynamics(q)
+    return (
+        f"|M| = {np.max(np.abs(M)):.1e}, static forces |g - k| = {np.max(np.abs(g - k)):.1e} and |B| = "
+        f"{np.max(np.abs(B)):.1e} at q = {np.round(q, 6).tolist()}"
+    )
