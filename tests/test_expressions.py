@@ -428,13 +428,23 @@ def _depth(tree) -> int:
     return 1 + max((_depth(child) for child in tree[1:] if isinstance(child, tuple)), default=0)
 
 
+def _not_finite_real(expected) -> bool:
+    """A subexpression of the reference has no finite real value.  sympy's assumptions evaluate constants with
+    mpmath, which overflows on towers such as cosh(cosh(200000)): the reference cannot decide those, and the
+    example is dropped rather than judged."""
+    try:
+        return any(a.is_finite is False or a.is_real is False for a in sp.preorder_traversal(expected))
+    except OverflowError:
+        assume(False)
+
+
 def _check_tree(tree, minimal):
     assume(_depth(tree) <= 12)  # 12 rendered levels stay below the parser's nesting limit of 100
     expected, division_by_zero = reference(tree)
     text = render(tree, minimal)
     # A constant subexpression without a finite real value (tan(atan2(1, 0)) = tan(pi/2) = zoo) is refused
     # like a division by zero.
-    if division_by_zero or any(a.is_finite is False or a.is_real is False for a in sp.preorder_traversal(expected)):
+    if division_by_zero or _not_finite_real(expected):
         with pytest.raises(ModelError, match="division by zero|not a finite real number"):
             parse_expression(text, NAMES)
         return None, expected
