@@ -77,8 +77,9 @@ def _whole(value) -> bool:
         return False
 
 
-def real_vector(name: str, value, size: int | None, error=ModelError) -> np.ndarray:
-    """``value`` as a float vector of real, finite entries (``size`` of them, unless None)."""
+def real_vector(name: str, value, size: int | None, error=ModelError, flat: bool = False) -> np.ndarray:
+    """``value`` as a float vector of real, finite entries (``size`` of them, unless None).  With ``flat``, a
+    nested value (a column, a pair of lists) is refused instead of read in row order."""
     what = f"{size} real numbers" if size is not None else "real numbers"
     try:
         array = np.asarray(value)
@@ -91,6 +92,8 @@ def real_vector(name: str, value, size: int | None, error=ModelError) -> np.ndar
             raise error(f"{name} must be finite, got {value!r} (beyond the double range).") from exc
     if array.dtype.kind not in "iuf":
         raise error(f"{name} must be {what}, got {value!r} (entries of type {array.dtype}).")
+    if flat and array.ndim > 1:
+        raise error(f"{name} must be a flat sequence of {what}, got {value!r} (shape {array.shape}).")
     array = array.astype(float).ravel()
     if size is not None and array.shape != (size,):
         raise error(f"{name} has {size} values; got {array.size}.")

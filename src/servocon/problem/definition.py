@@ -214,7 +214,7 @@ class ServoConstraintProblem:
 
     # -- numeric model -------------------------------------------------------------
     def _q(self, q) -> np.ndarray:
-        q = real_vector(f"A configuration of '{self.name}'", q, None)
+        q = real_vector(f"A configuration of '{self.name}'", q, None, flat=True)
         if q.shape != (self.n_coordinates,):
             raise ModelError(
                 f"A configuration of '{self.name}' has {self.n_coordinates} values "
@@ -223,19 +223,19 @@ class ServoConstraintProblem:
         return q
 
     def _v(self, v) -> np.ndarray:
-        if v is None:
-            return np.zeros(self.n_coordinates)
-        v = real_vector(f"A velocity of '{self.name}'", v, None)
+        v = real_vector(f"A velocity of '{self.name}'", v, None, flat=True)
         if v.shape != (self.n_coordinates,):
             raise ModelError(f"A velocity of '{self.name}' has {self.n_coordinates} values; got {v.size}.")
         return v
 
-    def _dynamics(self, q, v=None):
-        M, k, g, B = self.compiled.dynamics(self._q(q), self._v(v), self.parameter_vector)
+    def _dynamics(self, q, v=None):  # v = None: at rest, for the terms that do not depend on it
+        v = np.zeros(self.n_coordinates) if v is None else self._v(v)
+        M, k, g, B = self.compiled.dynamics(self._q(q), v, self.parameter_vector)
         return np.array(M), np.array(k).ravel(), np.array(g).ravel(), np.array(B)
 
     def _outputs(self, q, v=None):
-        Phi, H, h = self.compiled.outputs(self._q(q), self._v(v), self.parameter_vector)
+        v = np.zeros(self.n_coordinates) if v is None else self._v(v)
+        Phi, H, h = self.compiled.outputs(self._q(q), v, self.parameter_vector)
         return np.array(Phi).ravel(), np.array(H), np.array(h).ravel()
 
     def mass_matrix(self, q) -> np.ndarray:
@@ -244,11 +244,11 @@ class ServoConstraintProblem:
 
     def dynamic_forces(self, q, v) -> np.ndarray:
         """``k(q, v)`` of eq. (1): centrifugal, Coriolis and gyroscopic terms."""
-        return self._dynamics(q, v)[1]
+        return self._dynamics(q, self._v(v))[1]
 
     def applied_forces(self, q, v) -> np.ndarray:
         """``g(q, v)`` of eq. (1): springs, dampers, gravity."""
-        return self._dynamics(q, v)[2]
+        return self._dynamics(q, self._v(v))[2]
 
     def input_matrix(self, q) -> np.ndarray:
         """``B(q)`` of eq. (1)."""
@@ -264,7 +264,7 @@ class ServoConstraintProblem:
 
     def output_bias(self, q, v) -> np.ndarray:
         """``h(q, v) = H' v`` of eq. (4)."""
-        return self._outputs(q, v)[2]
+        return self._outputs(q, self._v(v))[2]
 
     def decoupling_matrix(self, q) -> np.ndarray:
         """``Y(q) = H M^-1 B`` (eq. 9), m x m, as a numpy array."""
