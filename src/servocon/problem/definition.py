@@ -228,13 +228,13 @@ class ServoConstraintProblem:
             raise ModelError(f"A velocity of '{self.name}' has {self.n_coordinates} values; got {v.size}.")
         return v
 
-    def _dynamics(self, q, v=None):  # v = None: at rest, for the terms that do not depend on it
-        v = np.zeros(self.n_coordinates) if v is None else self._v(v)
+    def _dynamics(self, q, v=None):  # v: checked by _v, or None (at rest) for the terms that do not depend on it
+        v = np.zeros(self.n_coordinates) if v is None else v
         M, k, g, B = self.compiled.dynamics(self._q(q), v, self.parameter_vector)
         return np.array(M), np.array(k).ravel(), np.array(g).ravel(), np.array(B)
 
     def _outputs(self, q, v=None):
-        v = np.zeros(self.n_coordinates) if v is None else self._v(v)
+        v = np.zeros(self.n_coordinates) if v is None else v
         Phi, H, h = self.compiled.outputs(self._q(q), v, self.parameter_vector)
         return np.array(Phi).ravel(), np.array(H), np.array(h).ravel()
 
