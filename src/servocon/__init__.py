@@ -42,6 +42,7 @@ from servocon.model.trajectory import RestToRest, Trajectory
 from servocon.models import available_models, load
 from servocon.problem.definition import ServoConstraintProblem
 from servocon.results.result import Result, SolverStats
+from servocon.routes.allocation import Allocation
 from servocon.routes.base import Plan, RunSummary
 from servocon.solvers.newton import NewtonOptions
 from servocon.version import __version__
@@ -97,6 +98,7 @@ __all__ = [
     "Plan",
     "RunSummary",
     "NewtonOptions",
+    "Allocation",
     "Result",
     "SolverStats",
     "simulate",

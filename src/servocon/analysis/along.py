@@ -59,7 +59,8 @@ SEVERITY = ("none", "stable", "marginal", "undetermined", "unstable")
 class Crossing:
     """A control singularity along the prescribed motion: at ``time`` [s] and ``configuration`` (the static
     equilibrium with the outputs at ``y~(time)``), ``det Y`` changes sign (``kind = "sign change"``) or singular
-    value ``p`` of ``Y`` touches zero (``kind = "minimum"``); ``value`` is that singular value there, scaled by the
+    value ``p`` of ``Y`` touches zero (``kind = "minimum"``), or (``kind = "kinematic"``, a fully specified
+    problem, :mod:`servocon.analysis.actuated`) ``H`` loses rank; ``value`` is that singular value there, scaled by the
     size of ``Y``'s factors."""
 
     time: float
@@ -70,6 +71,8 @@ class Crossing:
     def describe(self) -> str:
         q = ", ".join(f"{x:.6g}" for x in self.configuration)
         what = "det(H M^-1 B) changes sign" if self.kind == "sign change" else "rank(H M^-1 B) drops"
+        if self.kind == "kinematic":  # servocon.analysis.actuated: H itself, of a fully specified problem
+            what = "rank H < f (a kinematic singularity)"
         return f"{what} at t = {self.time:.9g} s (q = [{q}], scaled singular value {self.value:.1e})"
 
 

@@ -123,6 +123,13 @@ class Analysis:
     crossings: list[Crossing] = field(default_factory=list)
     # The verdict on the internal dynamics where it was examined: "start", "end" and each crossing ("t = ... s").
     stability_at: dict[str, str] = field(default_factory=dict)
+    # Table 1 of the paper: "underactuated", "fully actuated" or "overactuated" (servocon.analysis.actuated).
+    actuation: str = "underactuated"
+
+    @property
+    def fully_specified(self) -> bool:
+        """Whether the outputs fix the whole configuration (``m >= f``, ``f`` outputs): no internal dynamics."""
+        return self.actuation != "underactuated"
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -156,6 +163,7 @@ class Analysis:
                 "p = rank(H M^-1 B)",
                 f"{self.p}" + (f" (symbolic: {self.p_symbolic})" if self.p_symbolic is not None else ""),
             ),
+            ("actuation", self.actuation + (" (fully specified: q, v, u pointwise)" if self.fully_specified else "")),
             ("realization", self.realization),
             ("index of DAE (11)", self.index),
             ("differentially flat", "yes" if self.flat else "no"),
@@ -271,6 +279,13 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
     phase (unstable internal dynamics) and control singularities.
     """
     f, m = problem.n_coordinates, problem.n_inputs
+    if m >= f:  # f outputs fix the configuration: eqs. (4)-(7) pointwise, no derivative array
+        from servocon.analysis.actuated import actuated_analysis
+
+        analysis = Analysis(**actuated_analysis(problem))
+        for note in analysis.warnings:
+            warnings.warn(note, ServoconWarning, stacklevel=2)
+        return analysis
     notes: list[str] = []
     equilibria = equilibria_along_motion(problem, RANK_SAMPLES_ALONG_MOTION)
     configurations = _motion_configurations(problem, equilibria)

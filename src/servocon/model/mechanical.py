@@ -86,7 +86,8 @@ class MechanicalModel:
     applied_forces:
         ``g(q, v)``: springs, dampers, gravity (f x 1).
     input_matrix:
-        ``B(q)``, the control distribution matrix (f x m), ``m < f``.
+        ``B(q)``, the control distribution matrix (f x m); ``m < f`` underactuated, ``m = f`` fully actuated,
+        ``m > f`` overactuated (:attr:`actuation`).
     parameters:
         default value (SI) of every parameter symbol, by symbol.
     nominal_configuration:
@@ -137,9 +138,10 @@ class MechanicalModel:
     ) -> MechanicalModel:
         """Build a model from the matrices of eq. (1), validating them.
 
-        Raises :class:`ModelError` for wrong shapes, ``m >= f``, a mass matrix
+        Raises :class:`ModelError` for wrong shapes, a mass matrix
         that is not symmetric or depends on velocities, unknown symbols, or an
-        input matrix that depends on velocities.
+        input matrix that depends on velocities.  Any ``m >= 1`` is accepted: ``m = f`` (fully actuated)
+        and ``m > f`` (overactuated) models are solved pointwise (:attr:`actuation`).
         """
         q = _as_symbols(coordinates, "coordinates")
         f = len(q)
@@ -155,12 +157,6 @@ class MechanicalModel:
             raise ModelError(f"{len(v)} velocities given for {f} coordinates; give one velocity per coordinate.")
         if m == 0:
             raise ModelError("A model needs at least one input.")
-        if m >= f:
-            raise ModelError(
-                f"The model has m = {m} inputs and f = {f} coordinates; servocon is for underactuated "
-                f"systems (m < f). A fully actuated system needs no servo-constraint solver: "
-                f"use computed-torque inverse dynamics (eq. 7), or remove inputs."
-            )
         params = {_as_symbols([k], "parameters")[0]: val for k, val in (parameters or {}).items()}
         bounds = checked_bounds([s.name for s in params], parameter_bounds)
         params = {s: parameter_value(name, s.name, val, bounds.get(s.name, Bound())) for s, val in params.items()}
@@ -334,6 +330,19 @@ class MechanicalModel:
     def n_inputs(self) -> int:
         """``m``, the number of inputs (and of servo-constraints)."""
         return len(self.inputs)
+
+    @property
+    def actuation(self) -> str:
+        """``"underactuated"`` (m < f: m outputs, servo-constraints), ``"fully actuated"`` (m = f) or
+        ``"overactuated"`` (m > f: f outputs, the inputs allocated); Table 1 of the paper."""
+        m, f = self.n_inputs, self.n_coordinates
+        return "underactuated" if m < f else "fully actuated" if m == f else "overactuated"
+
+    @property
+    def n_outputs(self) -> int:
+        """How many outputs a problem of this model prescribes: ``m`` when underactuated, else ``f`` (every
+        coordinate is fixed by the outputs: the problem is fully specified)."""
+        return min(self.n_inputs, self.n_coordinates)
 
     @property
     def coordinate_names(self) -> list[str]:

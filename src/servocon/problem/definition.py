@@ -27,7 +27,7 @@ from servocon.results.result import table_columns
 from servocon.solvers.newton import gauss_newton
 from servocon.symbolic.derivation import output_terms
 from servocon.symbolic.expressions import declared_symbols, parse_matrix
-from servocon.symbolic.graph import free_symbols, readable, small_as_tree
+from servocon.symbolic.graph import free_symbols, small_as_tree
 from servocon.symbolic.memory import MemoryCache
 
 
@@ -70,10 +70,16 @@ class ServoConstraintProblem:
         Phi = parse_matrix(outputs, declared_symbols(model.coordinates, model.parameters), what="outputs")
         if Phi.shape[1] != 1 and Phi.shape[0] == 1:
             Phi = Phi.T
-        if Phi.shape != (m, 1):
+        n = model.n_outputs  # one output per input; f (the whole configuration) when m >= f
+        if Phi.shape != (n, 1):
             raise ModelError(
-                f"{Phi.shape[0] * Phi.shape[1]} outputs given for a model with m = {m} inputs; "
-                f"a servo-constraint problem needs exactly one output per input."
+                f"{Phi.shape[0] * Phi.shape[1]} outputs given for a model with m = {m} inputs and f = {f} "
+                + (
+                    "coordinates; a servo-constraint problem needs exactly one output per input."
+                    if m < f
+                    else f"coordinates ({model.actuation}): give f = {f} independent outputs, which fix the "
+                    "configuration (fewer would leave the motion open, more cannot all be prescribed)."
+                )
             )
         allowed = set(model.coordinates) | set(model.parameters)
         unknown = sorted(str(s) for s in free_symbols(Phi) - allowed)
@@ -83,9 +89,9 @@ class ServoConstraintProblem:
                 f"outputs y = Phi(q) may depend on the coordinates and parameters only."
             )
         self.output_function = Phi
-        self.output_names = list(output_names) if output_names else [f"y{i + 1}" for i in range(m)]
-        if len(self.output_names) != m:
-            raise ModelError(f"{len(self.output_names)} output names given for {m} outputs.")
+        self.output_names = list(output_names) if output_names else [f"y{i + 1}" for i in range(n)]
+        if len(self.output_names) != n:
+            raise ModelError(f"{len(self.output_names)} output names given for {n} outputs.")
         others = set(table_columns(model.coordinate_names, model.input_names, []))
         taken = [str(n) for i, n in enumerate(self.output_names) if str(n) in others or n in self.output_names[:i]]
         if taken:
@@ -97,10 +103,8 @@ class ServoConstraintProblem:
         if not isinstance(trajectory, Trajectory):
             raise TrajectoryError(f"trajectory must be a servocon Trajectory, got {type(trajectory).__name__}.")
         trajectory = trajectory.bind(self.output_names, model.parameter_values(parameters))
-        if trajectory.n_outputs != m:
-            raise TrajectoryError(
-                f"The trajectory has {trajectory.n_outputs} components; the problem has m = {m} outputs."
-            )
+        if trajectory.n_outputs != n:
+            raise TrajectoryError(f"The trajectory has {trajectory.n_outputs} components; the problem has {n} outputs.")
         self.trajectory = trajectory
         self.default_t_end = _default_end(trajectory)
         if default_t_end is not None:
@@ -173,7 +177,7 @@ class ServoConstraintProblem:
             view.trajectory = view.trajectory.bind(view.output_names, view.parameters)
         if trajectory is not None:
             bound = trajectory.bind(view.output_names, view.parameters) if isinstance(trajectory, Trajectory) else None
-            if bound is None or bound.n_outputs != self.n_inputs:
+            if bound is None or bound.n_outputs != self.n_outputs:
                 return self._replace(trajectory=trajectory, parameters=view.parameters)  # its errors
             view.trajectory = bound
             view.default_t_end = _default_end(trajectory)
@@ -211,6 +215,10 @@ class ServoConstraintProblem:
     @property
     def n_inputs(self) -> int:
         return self.model.n_inputs
+
+    @property
+    def n_outputs(self) -> int:
+        return self.model.n_outputs
 
     # -- numeric model -------------------------------------------------------------
     def _q(self, q) -> np.ndarray:
@@ -279,7 +287,7 @@ class ServoConstraintProblem:
 
         ``guess`` defaults to the model's nominal configuration.
         """
-        y = real_vector(f"The outputs y of '{self.name}'", y, self.n_inputs)
+        y = real_vector(f"The outputs y of '{self.name}'", y, self.n_outputs)
         q0 = self._q(self.model.nominal_configuration if guess is None else guess)
         outcome = gauss_newton(lambda q: self.output(q) - y, self.output_jacobian, q0)
         if not outcome.converged:
@@ -306,16 +314,22 @@ class ServoConstraintProblem:
                 f"(rank {rank_M} < f = {self.n_coordinates}). Every coordinate needs inertia: "
                 f"check the kinetic energy, the mass parameters, or choose a regular nominal configuration."
             )
-        rank_B = numerical_rank(scaled_input_matrix(B, M), scale=1.0)
-        if rank_B < self.n_inputs:
+        rank_B, full = numerical_rank(scaled_input_matrix(B, M), scale=1.0), self.n_outputs  # min(m, f)
+        if rank_B < full:
             raise ModelError(
-                f"The input matrix B has rank {rank_B} < m = {self.n_inputs} at q = {q.tolist()}: "
-                f"some inputs act in the same direction. Remove redundant inputs."
+                f"The input matrix B has rank {rank_B} < {full} = min(m, f) at q = {q.tolist()}: some inputs act "
+                f"in the same direction"
+                + (
+                    ". Remove redundant inputs."
+                    if full == self.n_inputs
+                    else ", and "
+                    "some coordinates are not driven at all. Drive every coordinate, or make the model underactuated."
+                )
             )
         rank_H = numerical_rank(scaled_output_jacobian(H, M), scale=1.0)
-        if rank_H < self.n_inputs:
+        if rank_H < full:
             raise ModelError(
-                f"The output Jacobian H = dPhi/dq has rank {rank_H} < m = {self.n_inputs} at "
+                f"The output Jacobian H = dPhi/dq has rank {rank_H} < {full} outputs at "
                 f"q = {q.tolist()}: the outputs are not independent. Choose independent outputs."
             )
 
@@ -382,19 +396,6 @@ class ServoConstraintProblem:
 
     def _repr_html_(self) -> str:
         """Coordinates, inputs, outputs and parameters with their units, as HTML tables for Jupyter."""
-        from servocon.model.units import model_units, with_unit
-        from servocon.results.display import html_table
+        from servocon.results.display import problem_html
 
-        units = model_units(self)
-        model = self.model
-        rows = [
-            ("coordinates", ", ".join(with_unit(c, units.get(str(c), "")) for c in model.coordinate_names)),
-            ("inputs", ", ".join(with_unit(u, units.get(str(u), "")) for u in model.input_names)),
-            (
-                "outputs",
-                ", ".join(f"{n} = {readable(e)}" for n, e in zip(self.output_names, self.output_function, strict=True)),
-            ),
-            ("trajectory", repr(self.trajectory)),
-        ]
-        parameters = [(with_unit(name, units.get(name, "")), f"{value:.6g}") for name, value in self.parameters.items()]
-        return html_table(f"ServoConstraintProblem '{self.name}'", rows) + html_table("parameters", parameters)
+        return problem_html(self)

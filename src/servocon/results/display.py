@@ -33,3 +33,20 @@ def html_table(title: str, rows: Iterable[tuple[object, object]]) -> str:
         for name, value in rows
     )
     return f"<table><caption style='text-align:left'><b>{html.escape(title)}</b></caption>{body}</table>"
+
+
+def problem_html(problem) -> str:
+    """A problem's coordinates, inputs, outputs and parameters with their units, as HTML tables for Jupyter."""
+    from servocon.model.units import model_units, with_unit
+    from servocon.symbolic.graph import readable
+
+    units = model_units(problem)
+    model, names = problem.model, problem.output_names
+    rows = [
+        ("coordinates", ", ".join(with_unit(c, units.get(str(c), "")) for c in model.coordinate_names)),
+        ("inputs", ", ".join(with_unit(u, units.get(str(u), "")) for u in model.input_names)),
+        ("outputs", ", ".join(f"{n} = {readable(e)}" for n, e in zip(names, problem.output_function, strict=True))),
+        ("trajectory", repr(problem.trajectory)),
+    ]
+    parameters = [(with_unit(name, units.get(name, "")), f"{value:.6g}") for name, value in problem.parameters.items()]
+    return html_table(f"ServoConstraintProblem '{problem.name}'", rows) + html_table("parameters", parameters)

@@ -20,6 +20,7 @@ from servocon.checks import check_initial_state, flag, keyword_options
 from servocon.exceptions import OptionError, RealizationError
 from servocon.model.conditions import check_prescribed_conditions
 from servocon.results.result import Result
+from servocon.routes.actuated import FullySpecifiedPlan
 from servocon.routes.base import Plan, _caller_level, zero_pattern
 from servocon.routes.compiled_bdf import CompiledPlan
 from servocon.routes.cvodes import CvodesPlan
@@ -132,6 +133,8 @@ def solve(
     pre: float | None = None,
     post: float | None = None,
     tolerance: float | None = None,
+    allocation=SolveOptions.allocation,
+    weights=SolveOptions.weights,
 ) -> Result:
     """Compute ``q(t)``, ``v(t)`` and the feedforward ``u(t)`` realizing the servo-constraints.
 
@@ -199,6 +202,13 @@ def solve(
     tolerance : float, optional
         ``formulation="stable-inversion"``: how far the free internal modes may be from rest at the ends of
         the extended interval, relative to their size during the maneuver; default {tolerance}.
+    allocation : str or Allocation, optional
+        an overactuated model (m > f, f outputs): how its inputs are chosen among the many that realize the
+        motion: ``"minimum-norm"`` (default; the least ``sum w_i u_i^2``, the pseudo-inverse solution) or a
+        :class:`~servocon.routes.allocation.Allocation` ``(weights=, bounds={{input: (lo, hi)}}, preferred=)``
+        solved at each point by :func:`scipy.optimize.lsq_linear`; see :mod:`servocon.routes.allocation`.
+    weights : dict, optional
+        ``allocation="minimum-norm"``: the weight ``w_i > 0`` of each input by name (default 1).
 
     Returns
     -------
@@ -225,6 +235,8 @@ def solve(
             pre=pre,
             post=post,
             tolerance=tolerance,
+            allocation=allocation,
+            weights=weights,
         ),
     )
     plan = _prepare(problem, options)
@@ -276,6 +288,8 @@ def _prepare(problem, options: SolveOptions) -> Plan:
     """The plan for checked ``options``: kept per problem structure, options and the verdicts of this problem's
     own values that a route rests on (:func:`servocon.analysis.along.route_key`), else built (and kept)."""
     base = (dataclasses.replace(options, verify=True), zero_pattern(problem))  # run(verify=...) has its default
+    if problem.n_inputs >= problem.n_coordinates:  # fully specified: pointwise, no verdicts along the motion
+        return _fully_specified(problem, options, base)
     plans = problem._plans
     structure = plans.get(("structure", base))  # the analysis of a problem of this structure, if one was made
     if structure is None:
@@ -308,6 +322,21 @@ def _prepare(problem, options: SolveOptions) -> Plan:
         plans.pop(next(k for k in plans if k[0] not in ("structure", "along")))
     plans[key] = plan
     return plan
+
+
+def _fully_specified(problem, options: SolveOptions, base: tuple) -> Plan:
+    """The pointwise plan of a fully specified problem (:mod:`servocon.routes.actuated`), kept per options: its
+    route needs no verdicts (no internal dynamics), and each run checks its own kinematic singularities."""
+    plans = problem._plans
+    key = ("fully specified", *base)
+    if key not in plans:
+        plan = FullySpecifiedPlan(problem, own_analysis(problem), dataclasses.replace(options, verify=True))
+        plan.requested, plan.replan = options, _prepare
+        plans[key] = plan
+    plan = plans[key]
+    if options.verify is not True:
+        plan = plans.setdefault(("verify", options.verify, key), plan.with_verify(options.verify))
+    return plan.on(problem)
 
 
 def _checked_for_solve(problem, initial_state, progress, keywords: dict) -> SolveOptions:

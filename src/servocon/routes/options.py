@@ -16,6 +16,7 @@ import numpy as np
 from servocon.checks import _items, check_initial_state, choice, flag, real
 from servocon.exceptions import OptionError, ResourceLimitError
 from servocon.formulations import BUILDERS
+from servocon.routes.allocation import Allocation, check_allocation
 from servocon.routes.stable_inversion.options import StableInversionOptions
 from servocon.solvers.error_control import ErrorControl
 from servocon.solvers.newton import NewtonOptions, check_newton_options
@@ -156,6 +157,11 @@ class SolveOptions:
         The default of ``run(verify=...)``: check every Result independently.
     inversion : StableInversionOptions
         The options of stable inversion (:class:`~servocon.routes.stable_inversion.options.StableInversionOptions`).
+    allocation : str or Allocation, optional
+        How an overactuated model's inputs are chosen (:mod:`servocon.routes.allocation`); checked, it is an
+        :class:`~servocon.routes.allocation.Allocation` of tuples (None where the inputs are unique).
+    weights : dict, optional
+        The weights of ``allocation="minimum-norm"`` by input name (folded into ``allocation`` when checked).
     """
 
     formulation: str | None = None
@@ -169,6 +175,8 @@ class SolveOptions:
     trust_analysis: bool = False
     verify: bool = True
     inversion: StableInversionOptions = field(default_factory=StableInversionOptions)
+    allocation: str | Allocation | None = None
+    weights: dict | None = None
 
     @classmethod
     def from_keywords(cls, problem, initial_state=None, progress=None, **keywords) -> SolveOptions:
@@ -252,7 +260,16 @@ class SolveOptions:
         if self.verify is not True and self.verify is not False:
             raise OptionError(f"verify must be True or False, got {self.verify!r}.")
         partition = None if self.partition is None else tuple(self.partition)
-        return replace(self, formulation=formulation, dt=float(self.dt), partition=partition, inversion=inversion)
+        allocation = check_allocation(problem, self.allocation, self.weights)
+        return replace(
+            self,
+            formulation=formulation,
+            dt=float(self.dt),
+            partition=partition,
+            inversion=inversion,
+            allocation=allocation,
+            weights=None,
+        )
 
 
 def check_partition(problem, partition) -> None:

@@ -10,7 +10,9 @@ the scheme but the model functions:
   (the grid is split at the trajectory's kinks, where the inputs' derivatives jump);
 - **tracking**: ``Phi(q) - y~`` and ``H v - y~'`` against the prescribed motion;
 - **plant**: for stable, marginal or absent internal dynamics, a forward simulation of eq. (1) driven by the
-  returned inputs (:mod:`servocon.verification.plant`), whose outputs are compared with ``y~``.
+  returned inputs (:mod:`servocon.verification.plant`), whose outputs are compared with ``y~``; not for fully
+  specified problems (``m >= f``, f outputs), whose tracking check already fixes ``q`` and ``v`` and whose
+  open-loop plant may be unstable on its own.
 
 Every defect is dimensionless (relative to the size of the terms it is a defect of), and every tolerance is
 derived from the method's order and step and from the check's own error (see :func:`tolerances`).
@@ -251,6 +253,14 @@ def _simulation(problem, result, reference, limits, analysis, simulate, scales=N
 
     if simulate is None:
         simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
+        if getattr(analysis, "fully_specified", False):
+            # The outputs fix q and v, so the tracking and equation checks cover the whole motion; the open-loop
+            # plant adds only its own instability (an arm above the horizontal: errors grow like exp(t sqrt(g/l))).
+            return (
+                None,
+                None,
+                "the outputs fix the configuration (fully specified): tracking and equations check it all",
+            )
         if not simulate:
             why = (
                 f"the internal dynamics is {analysis.internal_dynamics}, so the open-loop plant diverges from any error"
