@@ -24,9 +24,13 @@ from servocon.analysis.along import DIP_RTOL, MINIMUM_RTOL, TIME_RTOL, Crossing
 from servocon.analysis.singularity import SINGULARITY_RTOL, inertia_scales, scaled_output_jacobian
 from servocon.exceptions import ControlSingularityError
 
-# Newton on Phi(q) = y~ stops when the correction is below this, relative to 1 + |q| (a few ulps: the
-# configuration is then as exact as double precision gives it, so the inputs carry no discretisation error).
-IK_STEP_RTOL = 4 * np.finfo(float).eps
+# Newton on Phi(q) = y~ has converged when the correction is below this, relative to 1 + |q|: quadratic
+# convergence takes the next correction to rounding (~1e-16), and up to IK_POLISH more corrections are taken
+# while they shrink, so the configuration is as exact as double precision gives it and the inputs carry no
+# discretisation error.  (A test of the correction against a few ulps stagnates: near a singularity the
+# rounding of the correction is cond(H) eps.)
+IK_STEP_RTOL = 1e-9
+IK_POLISH = 3
 # ... or after this many iterations (continued from the previous point, Newton needs 2-4).
 IK_MAX_ITERATIONS = 50
 # Times at which the analysis follows the inverse kinematics along the maneuver (as along.ALONG_SAMPLES).
@@ -62,18 +66,22 @@ def inverse_kinematics(problem, y: np.ndarray, guess: np.ndarray) -> np.ndarray 
     """``q`` with ``Phi(q) = y`` by Newton's method from ``guess``; None where it does not converge (no
     configuration near ``guess`` has these outputs, or ``H`` is singular on the way)."""
     q = np.array(guess, dtype=float)
-    for _ in range(IK_MAX_ITERATIONS):
+    converged, size = None, np.inf
+    for _ in range(IK_MAX_ITERATIONS + IK_POLISH):
         Phi, H = _terms(problem, q)
         try:
             step = np.linalg.solve(H, y - Phi)
         except np.linalg.LinAlgError:
-            return None
-        if not np.all(np.isfinite(step)):
-            return None
+            return converged
+        previous, size = size, float(np.max(np.abs(step)))
+        if not np.isfinite(size) or (converged is not None and size >= previous):
+            return converged  # the corrections reached rounding
         q = q + step
-        if np.max(np.abs(step)) <= IK_STEP_RTOL * (1.0 + np.max(np.abs(q))):
-            return q
-    return None
+        if converged is not None or size <= IK_STEP_RTOL * (1.0 + np.max(np.abs(q))):
+            converged, polish = q, (polish + 1 if converged is not None else 0)
+            if polish >= IK_POLISH:
+                return converged
+    return converged
 
 
 def _value(problem, q: np.ndarray) -> float:
@@ -165,10 +173,6 @@ def actuated_analysis(problem) -> dict:
     notes = (
         [] if found.singularity is None else [f"the prescribed motion passes through {found.singularity.describe()}."]
     )
-    if m > f:
-        notes.append(
-            f"m = {m} inputs for f = {f} coordinates: the inputs are not unique; solve(allocation=...) chooses them."
-        )
     return dict(
         model=problem.name,
         f=f,
