@@ -357,3 +357,12 @@ def test_allocation_of_unique_inputs_and_options_that_do_not_apply_are_refused()
         arm_problem().prepare(formulation="projection")
     with pytest.raises(OptionError, match="takes no initial_state"):
         arm_problem().solve(dt=0.1, initial_state=([0.3, 1.0], [0.0, 0.0]))
+
+
+def test_an_overactuated_model_that_leaves_a_coordinate_undriven_is_refused():
+    # Three inputs that all push along (1, 2): y - 2 x is never driven, whatever the allocation.
+    model = servocon.MechanicalModel.from_matrices(
+        ["x", "y"], ["u1", "u2", "u3"], sp.eye(2), [0, 0], [0, 0], [[1, 2, 3], [2, 4, 6]]
+    )
+    with pytest.raises(ModelError, match=r"rank 1 < f = 2 .*drive every coordinate"):
+        servocon.ServoConstraintProblem(model, ["x", "y"], servocon.RestToRest([0, 0], [1, 1], 1.0))

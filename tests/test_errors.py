@@ -32,9 +32,11 @@ def test_wrong_shapes():
         _two_mass(B=[[1], [0], [0]])
 
 
-def test_not_underactuated():
-    with pytest.raises(ModelError, match="m = 2 inputs and f = 2 coordinates.*underactuated"):
-        MechanicalModel.from_matrices(q2, ["F1", "F2"], sp.eye(2), [0, 0], [0, 0], sp.eye(2))
+def test_fully_and_overactuated_models_are_accepted_and_named():
+    # m >= f is solved pointwise (tests/test_actuation.py); the model says which case of Table 1 it is.
+    full = MechanicalModel.from_matrices(q2, ["F1", "F2"], sp.eye(2), [0, 0], [0, 0], sp.eye(2))
+    over = MechanicalModel.from_matrices(q2, ["F1", "F2", "F3"], sp.eye(2), [0, 0], [0, 0], [[1, 0, 1], [0, 1, 1]])
+    assert (full.actuation, full.n_outputs, over.actuation, over.n_outputs) == ("fully actuated", 2, "overactuated", 2)
 
 
 def test_asymmetric_mass_matrix():

@@ -244,9 +244,12 @@ def test_a_missing_key_is_named(tmp_path):
 
 
 def test_model_errors_found_after_parsing_name_the_file(tmp_path):
-    # Three coordinates and three inputs: not underactuated.
+    # Three coordinates and three inputs: fully actuated, so the crane's two outputs are too few.
     text = _crane_with("  Mw: {unit: N m", "  M3: {unit: N}\n  Mw: {unit: N m")
-    with pytest.raises(ModelFileError, match=r"model\.yaml: The model has m = 3 inputs and f = 3 coordinates"):
+    with pytest.raises(
+        ModelFileError,
+        match=r"model\.yaml, line \d+, key 'outputs': 2 outputs given for a model with m = 3 inputs and f = 3",
+    ):
         load_model_file(_write(tmp_path, text))
 
 

@@ -66,7 +66,7 @@ def inverse_kinematics(problem, y: np.ndarray, guess: np.ndarray) -> np.ndarray 
     """``q`` with ``Phi(q) = y`` by Newton's method from ``guess``; None where it does not converge (no
     configuration near ``guess`` has these outputs, or ``H`` is singular on the way)."""
     q = np.array(guess, dtype=float)
-    converged, size = None, np.inf
+    converged, size, polish = None, np.inf, 0
     for _ in range(IK_MAX_ITERATIONS + IK_POLISH):
         Phi, H = _terms(problem, q)
         try:

@@ -345,6 +345,21 @@ class MechanicalModel:
         return min(self.n_inputs, self.n_coordinates)
 
     @property
+    def output_count(self) -> str:
+        """How many outputs a problem needs, as its messages say it: ``m = 2`` (one per input) or ``f = 3``."""
+        return f"m = {self.n_outputs}" if self.n_inputs < self.n_coordinates else f"f = {self.n_outputs}"
+
+    @property
+    def outputs_rule(self) -> str:
+        """Why a problem of this model needs :attr:`n_outputs` outputs, for the messages that refuse others."""
+        if self.actuation == "underactuated":
+            return "a servo-constraint problem needs exactly one output per input."
+        return (
+            f"({self.actuation}) give f = {self.n_coordinates} independent outputs, which fix the configuration "
+            f"(fewer would leave the motion open, more cannot all be prescribed)."
+        )
+
+    @property
     def coordinate_names(self) -> list[str]:
         return [s.name for s in self.coordinates]
 

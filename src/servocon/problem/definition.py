@@ -74,12 +74,7 @@ class ServoConstraintProblem:
         if Phi.shape != (n, 1):
             raise ModelError(
                 f"{Phi.shape[0] * Phi.shape[1]} outputs given for a model with m = {m} inputs and f = {f} "
-                + (
-                    "coordinates; a servo-constraint problem needs exactly one output per input."
-                    if m < f
-                    else f"coordinates ({model.actuation}): give f = {f} independent outputs, which fix the "
-                    "configuration (fewer would leave the motion open, more cannot all be prescribed)."
-                )
+                f"coordinates; {model.outputs_rule}"
             )
         allowed = set(model.coordinates) | set(model.parameters)
         unknown = sorted(str(s) for s in free_symbols(Phi) - allowed)
@@ -104,7 +99,9 @@ class ServoConstraintProblem:
             raise TrajectoryError(f"trajectory must be a servocon Trajectory, got {type(trajectory).__name__}.")
         trajectory = trajectory.bind(self.output_names, model.parameter_values(parameters))
         if trajectory.n_outputs != n:
-            raise TrajectoryError(f"The trajectory has {trajectory.n_outputs} components; the problem has {n} outputs.")
+            raise TrajectoryError(
+                f"The trajectory has {trajectory.n_outputs} components; the problem has {model.output_count} outputs."
+            )
         self.trajectory = trajectory
         self.default_t_end = _default_end(trajectory)
         if default_t_end is not None:
@@ -314,22 +311,17 @@ class ServoConstraintProblem:
                 f"(rank {rank_M} < f = {self.n_coordinates}). Every coordinate needs inertia: "
                 f"check the kinetic energy, the mass parameters, or choose a regular nominal configuration."
             )
-        rank_B, full = numerical_rank(scaled_input_matrix(B, M), scale=1.0), self.n_outputs  # min(m, f)
-        if rank_B < full:
+        rank_B, count = numerical_rank(scaled_input_matrix(B, M), scale=1.0), self.model.output_count
+        if rank_B < self.n_outputs:  # min(m, f): B drives every output direction
             raise ModelError(
-                f"The input matrix B has rank {rank_B} < {full} = min(m, f) at q = {q.tolist()}: some inputs act "
-                f"in the same direction"
-                + (
-                    ". Remove redundant inputs."
-                    if full == self.n_inputs
-                    else ", and "
-                    "some coordinates are not driven at all. Drive every coordinate, or make the model underactuated."
-                )
+                f"The input matrix B has rank {rank_B} < {count} at q = {q.tolist()}: some inputs act in the same "
+                f"direction. Remove redundant inputs"
+                + (", or drive every coordinate." if self.model.actuation != "underactuated" else ".")
             )
         rank_H = numerical_rank(scaled_output_jacobian(H, M), scale=1.0)
-        if rank_H < full:
+        if rank_H < self.n_outputs:
             raise ModelError(
-                f"The output Jacobian H = dPhi/dq has rank {rank_H} < {full} outputs at "
+                f"The output Jacobian H = dPhi/dq has rank {rank_H} < {count} at "
                 f"q = {q.tolist()}: the outputs are not independent. Choose independent outputs."
             )
 
