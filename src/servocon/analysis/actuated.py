@@ -35,6 +35,11 @@ IK_POLISH = 3
 IK_MAX_ITERATIONS = 50
 # Times at which the analysis follows the inverse kinematics along the maneuver (as along.ALONG_SAMPLES).
 KINEMATIC_SAMPLES = 33
+# What the analysis says of each kind of actuation besides its name (servocon.analysis.structure.Analysis).
+ACTUATION_NOTES = {
+    "fully actuated": " (fully specified: q, v, u pointwise from y~, y~', y~'')",
+    "overactuated": " (fully specified: q, v pointwise; the inputs not unique, chosen by solve(allocation=...))",
+}
 # Bisections of a step at whose end Newton found no configuration (2^-50 of a step: below a reported digit).
 FAILURE_BISECTIONS = 50
 

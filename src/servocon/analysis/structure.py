@@ -59,6 +59,7 @@ import numpy as np
 import sympy as sp
 
 from servocon.analysis import along, certainty
+from servocon.analysis.actuated import ACTUATION_NOTES, actuated_analysis
 from servocon.analysis.along import Crossing
 from servocon.analysis.array_ranks import derivative_array_test
 from servocon.analysis.linear import linear_structure
@@ -158,12 +159,12 @@ class Analysis:
         rows = [
             ("model", self.model),
             ("degrees of freedom f", self.f),
-            ("inputs / outputs m", self.m),
+            ("inputs / outputs m", f"{self.m} inputs, {self.f} outputs" if self.m > self.f else self.m),
             (
                 "p = rank(H M^-1 B)",
                 f"{self.p}" + (f" (symbolic: {self.p_symbolic})" if self.p_symbolic is not None else ""),
             ),
-            ("actuation", self.actuation + (" (fully specified: q, v, u pointwise)" if self.fully_specified else "")),
+            ("actuation", self.actuation + ACTUATION_NOTES.get(self.actuation, "")),
             ("realization", self.realization),
             ("index of DAE (11)", self.index),
             ("differentially flat", "yes" if self.flat else "no"),
@@ -280,8 +281,6 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
     """
     f, m = problem.n_coordinates, problem.n_inputs
     if m >= f:  # f outputs fix the configuration: eqs. (4)-(7) pointwise, no derivative array
-        from servocon.analysis.actuated import actuated_analysis
-
         analysis = Analysis(**actuated_analysis(problem))
         for note in analysis.warnings:
             warnings.warn(note, ServoconWarning, stacklevel=2)
