@@ -49,6 +49,7 @@ nav:
       - Models in Python: own-models.md
       - Model files: model-files.md
       - Robots from URDF files: urdf.md
+      - Fully actuated and overactuated systems: actuation.md
       - Prescribed motions: trajectories.md
   - How it works:
       - The analysis: analysis.md

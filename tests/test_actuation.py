@@ -366,3 +366,16 @@ def test_an_overactuated_model_that_leaves_a_coordinate_undriven_is_refused():
     )
     with pytest.raises(ModelError, match=r"rank 1 < f = 2 .*drive every coordinate"):
         servocon.ServoConstraintProblem(model, ["x", "y"], servocon.RestToRest([0, 0], [1, 1], 1.0))
+
+
+def test_the_actuation_example_does_what_it_says(capsys):
+    import runpy
+    from pathlib import Path
+
+    example = runpy.run_path(str(Path(__file__).resolve().parents[1] / "examples" / "actuation.py"))
+    example["main"]([])
+    out = capsys.readouterr().out
+    assert "fully actuated (fully specified" in out
+    assert out.count("verification ok") == 3
+    assert "push only:    least thrust 0.000 N" in out
+    assert "u1 = 20.5 (its upper bound)" in out
