@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.interpolate
 import scipy.optimize
 
 from servocon.analysis.along import DIP_RTOL, MINIMUM_RTOL, TIME_RTOL, Crossing
@@ -40,6 +41,11 @@ ACTUATION_NOTES = {
     "fully actuated": " (fully specified: q, v, u pointwise from y~, y~', y~'')",
     "overactuated": " (fully specified: q, v pointwise; the inputs not unique, chosen by solve(allocation=...))",
 }
+# Long grids are walked point by point at this many of their times, the rest predicted by a spline and
+# corrected by batched Newton (each point walked costs a few compiled calls; a batched iteration, one for all).
+WALKED_POINTS = 129
+# A batched correction larger than this (relative to 1 + |q|) means Newton left the walked branch: walk all.
+BRANCH_RTOL = 1e-2
 # Bisections of a step at whose end Newton found no configuration (2^-50 of a step: below a reported digit).
 FAILURE_BISECTIONS = 50
 
@@ -97,16 +103,36 @@ def _value(problem, q: np.ndarray) -> float:
 
 def follow(problem, times: np.ndarray, q0: np.ndarray) -> Kinematics:
     """The inverse kinematics at ``times`` (ascending), continued from ``q0`` (a guess at ``times[0]``), with the
-    first kinematic singularity on the way (module docstring); ``Q`` stops before it."""
-    trajectory = problem.trajectory
-    Y = trajectory(times)
+    first kinematic singularity on the way (module docstring); ``Q`` stops before it.
+
+    Long grids are walked point by point only at :data:`WALKED_POINTS` of their times; a cubic Hermite spline
+    through those configurations and velocities predicts the rest, which one batched Newton iteration per
+    step (all points in one compiled call) corrects.  Where it does not converge, or a correction leaves the
+    branch the walk followed (:data:`BRANCH_RTOL`), every point is walked."""
+    times = np.asarray(times, dtype=float)
+    if len(times) > WALKED_POINTS:
+        picked = np.unique(np.linspace(0, len(times) - 1, WALKED_POINTS).round().astype(int))
+        Qc, _, singular = _walk(problem, times[picked], q0)
+        if singular is not None:
+            return Kinematics(Qc, np.zeros(len(Qc)), singular)
+        batched = _batched(problem, times, times[picked], Qc)
+        if batched is not None:
+            return Kinematics(*batched, _refined(problem, times, *batched))
+    Q, s, singular = _walk(problem, times, q0)
+    return Kinematics(Q, s, singular if singular is not None else _refined(problem, times, Q, s))
+
+
+def _at(problem, time: float, start: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """The configuration at ``time`` by Newton from ``start``, and its signed kinematic value (NaN: none)."""
+    q = inverse_kinematics(problem, problem.trajectory(np.array([time]))[0], start)
+    return q, (np.nan if q is None else _value(problem, q))
+
+
+def _walk(problem, times: np.ndarray, q0: np.ndarray):
+    """``(Q, signed values, singularity)`` point by point, each Newton started from the linear extrapolation of
+    the last two; at a point without a regular configuration, the last time with one is bisected."""
+    Y = problem.trajectory(times)
     Q, values, guess = [], [], np.asarray(q0, dtype=float)
-    duration = max(float(times[-1] - times[0]), 1e-300)
-
-    def at(time: float, start: np.ndarray) -> tuple[np.ndarray | None, float]:
-        q = inverse_kinematics(problem, trajectory(np.array([time]))[0], start)
-        return q, (np.nan if q is None else _value(problem, q))
-
     for i, time in enumerate(times):
         if len(Q) >= 2:  # linear extrapolation: Newton starts within O(dt^2) of the next point
             guess = 2 * Q[-1] - Q[-2]
@@ -114,39 +140,76 @@ def follow(problem, times: np.ndarray, q0: np.ndarray) -> Kinematics:
         s = np.nan if q is None else _value(problem, q)
         if q is None or abs(s) <= SINGULARITY_RTOL:
             if i == 0:
-                return Kinematics(np.zeros((0, len(q0))), np.zeros(0), _crossing(time, guess if q is None else q, s))
+                return np.zeros((0, len(q0))), np.zeros(0), _crossing(time, guess if q is None else q, s)
             lo, hi, good = float(times[i - 1]), float(time), Q[-1]
             for _ in range(FAILURE_BISECTIONS):  # the last time with a regular configuration
                 middle = 0.5 * (lo + hi)
-                trial, value = at(middle, good)
+                trial, value = _at(problem, middle, good)
                 if trial is None or abs(value) <= SINGULARITY_RTOL:
                     hi = middle
                 else:
                     lo, good = middle, trial
-            return Kinematics(np.array(Q), np.array(values), _crossing(hi, good, abs(_value(problem, good))))
+            return np.array(Q), np.array(values), _crossing(hi, good, abs(_value(problem, good)))
         Q.append(q)
         values.append(s)
         guess = q
-    Q, s = np.array(Q), np.array(values)
+    return np.array(Q), np.array(values), None
+
+
+def _batched(problem, times, walked_times, walked):
+    """``(Q, signed values)`` at ``times`` by Newton on all points at once from the spline predictor through the
+    ``walked`` configurations; None where that does not converge or leaves their branch."""
+    p, trajectory = problem.parameter_vector, problem.trajectory
+    _, H, *_ = problem.compiled.along(walked, np.zeros_like(walked), p)
+    velocities = np.linalg.solve(H, trajectory.derivatives(walked_times, 1)[1][..., None])[..., 0]
+    Q = scipy.interpolate.CubicHermiteSpline(walked_times, walked, velocities)(times)
+    predicted, Y, zeros = Q.copy(), trajectory(times), np.zeros_like(Q)
+    scale = 1.0 + np.max(np.abs(walked), axis=0)
+    done = 0
+    for _ in range(IK_MAX_ITERATIONS):
+        Phi, H, _, M, *_ = problem.compiled.along(Q, zeros, p)
+        try:
+            step = np.linalg.solve(H, (Y - Phi[..., 0])[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(step)):
+            return None
+        Q = Q + step
+        done = done + 1 if done or np.all(np.abs(step) <= IK_STEP_RTOL * (1.0 + np.abs(Q))) else 0
+        if done > IK_POLISH:  # converged, then polished to rounding
+            break
+    else:
+        return None
+    # The walk's spacing bounds how far the spline may be off; a larger correction is another branch.
+    if np.max(np.abs(Q - predicted) / scale) > BRANCH_RTOL:
+        return None
+    return Q, kinematic_values(H, M)
+
+
+def _refined(problem, times, Q, s) -> Crossing | None:
+    """The first kinematic singularity between the points of a regular grid: a sign change of ``s`` (refined by
+    brentq) or a dip of ``|s|`` that reaches zero (by a bounded minimisation)."""
+    duration = max(float(times[-1] - times[0]), 1e-300)
     found = []
     for i in np.flatnonzero(s[:-1] * s[1:] < 0):
-        when = scipy.optimize.brentq(lambda x, i=i: at(x, Q[i])[1], times[i], times[i + 1], xtol=TIME_RTOL * duration)
-        found.append(_crossing(when, at(when, Q[i])[0], 0.0))
+        when = scipy.optimize.brentq(
+            lambda x, i=i: _at(problem, x, Q[i])[1], times[i], times[i + 1], xtol=TIME_RTOL * duration
+        )
+        found.append(_crossing(when, _at(problem, when, Q[i])[0], 0.0))
     a = np.abs(s)
     dips = np.flatnonzero(
         (a[1:-1] <= a[:-2]) & (a[1:-1] <= a[2:]) & (a[1:-1] < (1 - DIP_RTOL) * np.maximum(a[:-2], a[2:]))
     )
     for i in dips + 1:
         best = scipy.optimize.minimize_scalar(
-            lambda x, i=i: abs(at(x, Q[i - 1])[1]),
+            lambda x, i=i: abs(_at(problem, x, Q[i - 1])[1]),
             bounds=(times[i - 1], times[i + 1]),
             method="bounded",
             options={"xatol": MINIMUM_RTOL * duration},
         )
         if best.fun <= SINGULARITY_RTOL:
-            found.append(_crossing(float(best.x), at(float(best.x), Q[i - 1])[0], float(best.fun)))
-    first = min(found, key=lambda c: c.time, default=None)
-    return Kinematics(Q, s, first)
+            found.append(_crossing(float(best.x), _at(problem, float(best.x), Q[i - 1])[0], float(best.fun)))
+    return min(found, key=lambda c: c.time, default=None)
 
 
 def _crossing(time: float, q, value: float) -> Crossing:

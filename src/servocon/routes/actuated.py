@@ -83,8 +83,9 @@ class FullySpecifiedPlan(Plan):
                 ) from None
         U = minimum_norm(B, tau, self.allocation)
         if self.allocation.bounded:
+            active = None  # the previous point's active set: the next point's first guess
             for i in range(len(times)):
-                U[i], feasible = bounded(B[i], tau[i], self.allocation, U[i])
+                U[i], feasible, active = bounded(B[i], tau[i], self.allocation, U[i], active)
                 if not feasible:
                     self._refuse(problem, times, i, Q)
         if not np.all(np.isfinite(U)):
@@ -121,7 +122,7 @@ class FullySpecifiedPlan(Plan):
         kinematics = follow(problem, times, guess)
         refuse_singularity(problem, kinematics.singularity)
         _, B, tau = _forces(problem, times, kinematics.Q)
-        u, feasible = bounded(B[0], tau[0], self.allocation, minimum_norm(B, tau, self.allocation)[0])
+        u, feasible, _ = bounded(B[0], tau[0], self.allocation, minimum_norm(B, tau, self.allocation)[0])
         return feasible, u
 
 

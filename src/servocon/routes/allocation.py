@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -61,6 +62,12 @@ class Allocation:
                 )
         bounds = tuple((float(lo), float(hi)) for lo, hi in bounds)
         return Allocation(tuple(map(float, weights)), bounds, tuple(map(float, preferred)))
+
+    @functools.cached_property
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(lo, hi, weights, preferred)`` as arrays (checked allocations only), made once."""
+        lo, hi = np.array(self.bounds, dtype=float).T
+        return lo, hi, np.array(self.weights, dtype=float), np.array(self.preferred, dtype=float)
 
     @property
     def bounded(self) -> bool:
@@ -126,40 +133,72 @@ def check_allocation(problem, allocation, weights) -> Allocation | None:
 def minimum_norm(B: np.ndarray, tau: np.ndarray, allocation: Allocation) -> np.ndarray:
     """``u = p + S (B S)^+ (tau - B p)`` at every row (``S = W^-1/2``, ``p`` preferred): of all ``u`` with
     ``B u = tau`` the nearest ``p`` in the ``W`` norm."""
-    S, p = 1.0 / np.sqrt(np.array(allocation.weights)), np.array(allocation.preferred)
+    _, _, w, p = allocation.arrays
+    S = 1.0 / np.sqrt(w)
     rhs = tau - B @ p
     return p + S * (np.linalg.pinv(B * S) @ rhs[..., None])[..., 0]
 
 
-def bounded(B: np.ndarray, tau: np.ndarray, allocation: Allocation, start: np.ndarray) -> tuple[np.ndarray, bool]:
-    """``(u, feasible)`` at one point: the ``u`` nearest ``preferred`` (weighted) with ``B u = tau`` and the
-    bounds.  ``start`` is the unbounded :func:`minimum_norm` solution: where it keeps the bounds it is the
-    answer.  Else :func:`scipy.optimize.lsq_linear` minimises ``|E (B u - tau)|^2 + |W^1/2 (u - p)|^2`` with the
-    equation rows ``E`` weighted by :data:`EQUATION_WEIGHT` within the bounds, and the inputs it leaves strictly
-    inside them are then solved exactly from ``B u = tau`` (the others held at their bounds): the solution of
-    the equality-constrained problem wherever the active set is right.  ``feasible`` is False where the
-    equations cannot be met within the bounds."""
-    lo, hi = np.array(allocation.bounds).T
+def bounded(B, tau, allocation: Allocation, start, guess=None) -> tuple[np.ndarray, bool, np.ndarray | None]:
+    """``(u, feasible, active)`` at one point: the ``u`` nearest ``preferred`` (weighted) with ``B u = tau`` and the
+    bounds, and which inputs sit at a bound (-1 lower, +1 upper, 0 free).
+
+    ``start`` is the unbounded :func:`minimum_norm` solution: where it keeps the bounds it is the answer.  Next,
+    ``guess`` (the active set of the previous point along the motion) is tried: the solution with those inputs
+    at their bounds is accepted where it satisfies the optimality (KKT) conditions of the problem, which for
+    this convex problem prove it optimal (:func:`_with_active_set`).  Else :func:`scipy.optimize.lsq_linear`
+    minimises ``|E (B u - tau)|^2 + |W^1/2 (u - p)|^2`` with the equation rows ``E`` weighted by
+    :data:`EQUATION_WEIGHT` within the bounds, and its active set is solved again exactly the same way.
+    ``feasible`` is False where the equations cannot be met within the bounds."""
+    lo, hi, w, p = allocation.arrays
     if np.all(start >= lo) and np.all(start <= hi):
-        return start, True
-    w, p = np.array(allocation.weights), np.array(allocation.preferred)
+        return start, True, np.zeros(len(start), dtype=int)
+    if guess is not None and guess.any():
+        u = _with_active_set(B, tau, allocation, guess, optimal=True)
+        if u is not None:
+            return u, True, guess
     rows = np.linalg.norm(B, axis=1)
-    rows = np.where(rows > 0, rows, 1.0)
-    E = EQUATION_WEIGHT / rows
+    E = EQUATION_WEIGHT / np.where(rows > 0, rows, 1.0)
     A = np.vstack([E[:, None] * B, np.diag(np.sqrt(w))])
     b = np.concatenate([E * tau, np.sqrt(w) * p])
     u = scipy.optimize.lsq_linear(A, b, bounds=(lo, hi), method="bvls", tol=1e-15).x
     span = np.where(np.isfinite(hi - lo), hi - lo, 1.0 + np.abs(u))
-    free = (u > lo + ACTIVE_RTOL * span) & (u < hi - ACTIVE_RTOL * span)
-    if free.any():
-        polished = u.copy()
-        S = 1.0 / np.sqrt(w[free])
-        rhs = tau - B[:, ~free] @ u[~free] - B[:, free] @ p[free]
-        polished[free] = p[free] + S * (np.linalg.pinv(B[:, free] * S) @ rhs)
-        if np.all(polished >= lo) and np.all(polished <= hi):
-            u = polished
+    active = np.where(u <= lo + ACTIVE_RTOL * span, -1, np.where(u >= hi - ACTIVE_RTOL * span, 1, 0))
+    polished = _with_active_set(B, tau, allocation, active, optimal=False)
+    u = u if polished is None else polished
     scale = np.linalg.norm(tau) + np.linalg.norm(B) * np.linalg.norm(u)
-    return u, bool(np.linalg.norm(B @ u - tau) <= FEASIBLE_RTOL * max(scale, np.finfo(float).tiny))
+    feasible = bool(np.linalg.norm(B @ u - tau) <= FEASIBLE_RTOL * max(scale, np.finfo(float).tiny))
+    return u, feasible, active if feasible else None
+
+
+def _with_active_set(B, tau, allocation: Allocation, active: np.ndarray, optimal: bool) -> np.ndarray | None:
+    """The ``u`` with the inputs of ``active`` at their bounds and the others the nearest ``preferred`` with
+    ``B u = tau``; None where it breaks a bound or misses the equations, or (``optimal``) where a bound's
+    multiplier has the wrong sign (then another active set is optimal)."""
+    lo, hi, w, p = allocation.arrays
+    free = active == 0
+    u = np.where(active < 0, lo, np.where(active > 0, hi, 0.0))
+    if not free.any():
+        return None
+    S = 1.0 / np.sqrt(w[free])
+    rhs = tau - B[:, ~free] @ u[~free] - B[:, free] @ p[free]
+    u[free] = p[free] + S * (np.linalg.pinv(B[:, free] * S) @ rhs)
+    tolerance = ACTIVE_RTOL * (1.0 + np.abs(u))
+    if np.any(u < lo - tolerance) or np.any(u > hi + tolerance):
+        return None
+    scale = np.linalg.norm(tau) + np.linalg.norm(B) * np.linalg.norm(u)
+    if np.linalg.norm(B @ u - tau) > FEASIBLE_RTOL * max(scale, np.finfo(float).tiny):
+        return None
+    if optimal:
+        # Stationarity W (u - p) = B^T lambda + mu, mu = 0 on the free inputs, mu >= 0 at a lower bound and
+        # mu <= 0 at an upper one: lambda from the free inputs, then the signs of mu.
+        gradient = w * (u - p)
+        multipliers = np.linalg.lstsq(B[:, free].T, gradient[free], rcond=None)[0]
+        mu = gradient - B.T @ multipliers
+        slack = ACTIVE_RTOL * (1.0 + np.max(np.abs(gradient)))
+        if np.any(np.abs(mu[free]) > slack) or np.any(mu[active < 0] < -slack) or np.any(mu[active > 0] > slack):
+            return None
+    return np.clip(u, lo, hi)
 
 
 def at_bounds(u: np.ndarray, allocation: Allocation, names: list[str]) -> list[str]:
