@@ -63,7 +63,7 @@ def main(argv=None) -> None:
         "thrusters, minimum-norm": {"as run": {}},
     }
     seconds = {(case, mode): [] for case, by_mode in modes.items() for mode in by_mode}
-    for case, plan in plans.items():
+    for plan in plans.values():
         plan.run(verify=False)  # warm-up: compiled functions, mapped calls of this grid size
     for _ in range(args.repeats):
         for case, by_mode in modes.items():
