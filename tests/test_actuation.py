@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -370,7 +371,6 @@ def test_an_overactuated_model_that_leaves_a_coordinate_undriven_is_refused():
 
 def test_the_actuation_example_does_what_it_says(capsys):
     import runpy
-    from pathlib import Path
 
     example = runpy.run_path(str(Path(__file__).resolve().parents[1] / "examples" / "actuation.py"))
     example["main"]([])
@@ -379,3 +379,26 @@ def test_the_actuation_example_does_what_it_says(capsys):
     assert out.count("verification ok") == 3
     assert "push only:    least thrust 0.000 N" in out
     assert "u1 = 20.5 (its upper bound)" in out
+
+
+def test_the_command_line_solves_a_fully_actuated_urdf_unchanged(tmp_path):
+    """``servocon solve`` with every joint driven: the table has the torques the Python solve gives."""
+    pytest.importorskip("yourdfpy", reason="from_urdf reads URDF files with yourdfpy")
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from servocon.cli.app import app
+
+    robot = str(Path(__file__).resolve().parents[1] / "examples" / "robots" / "pendubot.urdf")
+    out = tmp_path / "pendubot.csv"
+    arguments = ["solve", robot, "--actuated", "shoulder,elbow", "--output", "tip.x", "--output", "tip.z"]
+    arguments += ["--configuration", "shoulder=-0.5,elbow=1.0", "--start", "0.6,-1.5", "--end", "-0.6,-1.5"]
+    result = CliRunner().invoke(app, [*arguments, "--tau", "2", "--dt", "0.01", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    table = pd.read_csv(out)
+    python = servocon.from_urdf(
+        robot, actuated=["shoulder", "elbow"], outputs=["tip.x", "tip.z"],
+        trajectory=servocon.RestToRest([0.6, -1.5], [-0.6, -1.5], 2.0), configuration={"shoulder": -0.5, "elbow": 1.0},
+    ).solve(dt=0.01)  # fmt: skip
+    # The same solve, written as text with 17 significant digits and read back.
+    assert np.allclose(table[["tau_shoulder", "tau_elbow"]].to_numpy(), python.u, rtol=1e-12, atol=1e-12)
