@@ -402,3 +402,17 @@ def test_the_command_line_solves_a_fully_actuated_urdf_unchanged(tmp_path):
     ).solve(dt=0.01)  # fmt: skip
     # The same solve, written as text with 17 significant digits and read back.
     assert np.allclose(table[["tau_shoulder", "tau_elbow"]].to_numpy(), python.u, rtol=1e-12, atol=1e-12)
+
+
+def test_the_independent_check_fails_wrong_inputs_of_a_fully_specified_solve():
+    """The check stays live without the plant simulation: 1 % more thrust on one thruster breaks the equations
+    of motion, a configuration moved by 1e-6 m breaks the tracking."""
+    import dataclasses
+
+    problem = thruster_problem()
+    result = problem.solve(dt=1e-2)
+    assert servocon.verify(problem, result).ok
+    U = result.u.copy()
+    U[:, 1] *= 1.01
+    assert not servocon.verify(problem, dataclasses.replace(result, u=U)).ok
+    assert not servocon.verify(problem, dataclasses.replace(result, q=result.q + 1e-6)).ok

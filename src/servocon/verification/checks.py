@@ -11,8 +11,8 @@ the scheme but the model functions:
 - **tracking**: ``Phi(q) - y~`` and ``H v - y~'`` against the prescribed motion;
 - **plant**: for stable, marginal or absent internal dynamics, a forward simulation of eq. (1) driven by the
   returned inputs (:mod:`servocon.verification.plant`), whose outputs are compared with ``y~``; not for fully
-  specified problems (``m >= f``, f outputs), whose tracking check already fixes ``q`` and ``v`` and whose
-  open-loop plant may be unstable on its own.
+  specified problems (``m >= f``, f outputs), whose open-loop plant may be unstable on its own: their outputs
+  ``Phi(q)`` and ``H v`` are evaluated by the model at the returned ``q, v`` instead (the outputs fix them).
 
 Every defect is dimensionless (relative to the size of the terms it is a defect of), and every tolerance is
 derived from the method's order and step and from the check's own error (see :func:`tolerances`).
@@ -216,10 +216,13 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, 
     }
 
 
-def _tracking_errors(result, reference, scales=None) -> tuple[float, float]:
+def _tracking_errors(result, reference, scales=None, recomputed=None) -> tuple[float, float]:
+    """Position and velocity tracking errors over their scales: from the Result's outputs and velocity residual,
+    or from ``recomputed`` ``(y, H v - y~')`` that the model gave at the returned ``q, v``."""
     position_scale, velocity_scale = output_scales(*(scales if scales is not None else (reference, None)))
-    position = np.max(np.abs(result.y - reference[0]) / position_scale)
-    velocity = np.max(np.abs(result.velocity_residual) / velocity_scale)
+    y, residual = recomputed if recomputed is not None else (result.y, result.velocity_residual)
+    position = np.max(np.abs(y - reference[0]) / position_scale)
+    velocity = np.max(np.abs(residual) / velocity_scale)
     return float(position), float(velocity)
 
 
@@ -296,8 +299,12 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     # matrix products, whose rounding depends on the number of columns.
     scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS)
     defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1])
-    position, velocity = _tracking_errors(result, reference, scales)
     analysis = problem.analysis()
+    recomputed = None
+    if getattr(analysis, "fully_specified", False):  # no plant simulation: the outputs from q and v, by the model
+        Phi, H, *_ = problem.compiled.along(Q, V, problem.parameter_vector)
+        recomputed = (Phi[..., 0], (H @ V[..., None])[..., 0] - reference[1])
+    position, velocity = _tracking_errors(result, reference, scales, recomputed)
     limits = method_tolerances(problem, analysis, result, reference)
     # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
     # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).

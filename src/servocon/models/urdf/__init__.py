@@ -81,7 +81,8 @@ def from_urdf(
         velocities ``<joint>_dot``), fixed joints are merged into their parent.
     actuated, passive : list of str
         Exactly one of them: the joints driven by an input ``tau_<joint>`` (torque or force along the axis),
-        or the joints that are not.
+        or the joints that are not; ``passive=[]`` drives every joint (a fully actuated robot, solved pointwise:
+        see ``docs/actuation.md``).
     springs : dict, optional
         ``{joint: (stiffness, rest)}``: potential energy ``stiffness (q - rest)^2 / 2``.
     dampers : dict, optional
