@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import shutil
 import subprocess
+import warnings
 
 import numpy as np
 import pytest
@@ -233,12 +234,38 @@ def test_noise_free_samples_give_the_exact_inputs(crane):
 def test_millimetre_noise_warns_with_the_amplification(crane):
     t, y = _crane_samples(1e-3)
     samples = servocon.Samples(t, y, noise=1e-3)
-    assert np.all(samples.fit_residual <= 1.1e-3)  # FITPACK's criterion: the RMS residual is the given noise
+    # C_p leaves the noise in the residual: its RMS is sigma sqrt(1 - dof / N), dof ~ 11 of 401 samples.
+    assert np.all(np.abs(samples.fit_residual / 1e-3 - 1) <= 0.1)
     with pytest.warns(ServoconWarning, match=r"amplified to [0-9.e+-]+ of the peak of y~\^\(4\)"):
         try:
             crane.with_trajectory(samples).solve(formulation="reduced", dt=DT, verify=False)
         except servocon.ServoconError:
             pass  # the inputs of such data may also fail to solve: the warning came first and said why
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_micrometre_noise_gives_the_inputs_within_five_percent(crane, seed):
+    """1 um noise at 100 Hz: the fit's noise in y~^(4) is about 1 % of its peak (noise_amplification, from the
+    linear smoother), the smoothing's bias there at most 6 % near the ends, and F, whose peak is mostly the
+    load's mL x'' with the mT-weighted y~^(4) term a fraction of it, about 0.5 %."""
+    t, y = _crane_samples(1e-6, seed)
+    samples = servocon.Samples(t, y, noise=1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ServoconWarning)  # 1 um is no reason to warn
+        result, exact = _flat_inputs(crane, samples)
+    assert np.all(samples.with_smoothness(4).noise_amplification(4) <= 0.02)
+    assert _relative(result.u[:, 0], exact[:, 0]) <= 0.05  # the issue's requirement, relative to the peak
+    assert _relative(result.u[:, 1], exact[:, 1]) <= 0.05
+
+
+def test_estimated_noise_is_the_true_noise():
+    t, y = _crane_samples(1e-4, seed=3)
+    samples = servocon.Samples(t, y, noise="estimate")
+    # GCV's residual variance has a relative standard deviation of about 1 / sqrt(2 (N - dof)) ~ 4 % for
+    # N = 401 samples: 15 % is more than three of them.
+    assert np.all(np.abs(samples.noise / 1e-4 - 1) <= 0.15)
+    with pytest.raises(TrajectoryError, match="'estimate'"):
+        servocon.Samples(t, y, noise="guess")
 
 
 def test_samples_from_csv_and_refusals(tmp_path):

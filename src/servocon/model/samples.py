@@ -2,10 +2,10 @@
 solve needs.
 
 High-index inverse dynamics differentiates the outputs ``index - 1`` times (the crane's inputs depend on
-``y~''''``), so noise in samples is amplified by the fit's derivative.  For a fit that is linear in the data
-(fixed knots, least squares) the noise of ``y~^(r)`` at time ``t`` has the standard deviation
-``sigma sqrt(d_r(t)^T (B^T B)^-1 d_r(t))`` with ``B`` the spline's design matrix at the sample times and ``d_r(t)``
-the ``r``-th derivatives of the basis at ``t``: :meth:`Samples.noise_amplification` reports its largest value
+``y~''''``), so noise in samples is amplified by the fit's derivative.  Noisy samples are fitted by the penalised
+smoothing spline of :mod:`servocon.model.smoothing`, which is linear in the data (coefficients ``c = S y``): the
+noise of ``y~^(r)`` at time ``t`` has the standard deviation ``sigma ||d_r(t)^T S||``, with ``d_r(t)`` the
+``r``-th derivatives of the basis at ``t``.  :meth:`Samples.noise_amplification` reports its largest value
 relative to the peak of ``|y~^(r)|``, and a solve warns where it makes the inputs meaningless.
 """
 
@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import BSpline, make_interp_spline, make_lsq_spline, make_splrep
+from scipy.interpolate import BSpline, make_interp_spline
 
 from servocon.exceptions import ServoconWarning, TrajectoryError
 from servocon.model.piecewise import (
@@ -25,12 +25,12 @@ from servocon.model.piecewise import (
     check_values,
     taylor_coefficients,
 )
+from servocon.model.smoothing import SmoothingFit
 
-# FITPACK chooses the knots of a smoothing spline up to degree 5; the fit of higher degree is the least-squares
-# spline on those knots.
-FITPACK_DEGREE = 5
-# Above this relative noise in the highest derivative a solve uses, its inputs are dominated by the noise.
-MEANINGLESS_NOISE = 0.1
+# A solve warns above this standard deviation of the noise in the highest derivative it uses, relative to that
+# derivative's peak: a run's largest error is about three standard deviations (the fit's noise decorrelates over
+# a few knot intervals, so a run holds dozens of nearly independent stretches), which then reaches 10 %.
+NOISE_WARNING = 0.03
 
 
 class Samples(PiecewiseTrajectory):
@@ -38,11 +38,15 @@ class Samples(PiecewiseTrajectory):
 
     Without ``noise`` the samples are taken as exact and the spline interpolates them (scipy's
     ``make_interp_spline``).  With ``noise`` (the standard deviation of the measurement noise, one number or one
-    per output) it is a smoothing spline: FITPACK (``make_splrep``) places the knots so that the mean squared
-    residual is ``noise**2``, and the spline of degree ``2k + 1`` on those knots is the least-squares fit
-    (``make_lsq_spline``).  :attr:`fit_residual` is the RMS residual of the fit; :meth:`noise_amplification`
+    per output, or ``"estimate"``) it is the smoothing spline of degree ``2k + 1`` that minimises
+    ``sum (y_i - y~(t_i))**2 + lam * integral (y~^(k+1))**2`` (see :mod:`servocon.model.smoothing`).  Its end
+    conditions touch only the derivatives above ``k``, so the derivative the inputs depend on is not forced to
+    zero at the ends.  ``lam`` is chosen per output by Mallows' ``C_p`` with the given noise, or by generalised
+    cross-validation with ``"estimate"`` (then :attr:`noise` holds the estimate).  :attr:`fit_residual` is the RMS
+    residual of the fit; :meth:`noise_amplification`
     estimates how the noise grows in a derivative, and a solve warns (:class:`~servocon.ServoconWarning`) with
-    that number where the noise in ``y~^(index - 1)`` exceeds 10 % of its peak.  The ends need not be at rest:
+    that number where the noise's standard deviation in ``y~^(index - 1)`` exceeds 3 % of its peak (the largest
+    error over a run is about three times it).  The ends need not be at rest:
     a solve starts from the fit's own state there; outside the samples the output holds its end values.
 
     Parameters
@@ -54,8 +58,9 @@ class Samples(PiecewiseTrajectory):
     smoothness : int or "auto", optional
         ``k``; "auto" (the default) lets each solve choose it (:mod:`servocon.routes.smoothness`), on a copy
         made by :meth:`with_smoothness`; the object itself evaluates as ``k = 4``.
-    noise : float or array_like, optional
-        Standard deviation of the noise in the samples (per output, or one for all), in the outputs' units.
+    noise : float, array_like or "estimate", optional
+        Standard deviation of the noise in the samples (per output, or one for all), in the outputs' units;
+        ``"estimate"`` estimates it from the data (GCV).  None (the default): exact samples, interpolated.
 
     Raises
     ------
@@ -77,25 +82,19 @@ class Samples(PiecewiseTrajectory):
                 f"least {degree + 1} samples or a lower smoothness."
             )
         self.sample_times, self.samples = times, values
-        self.noise = None if noise is None else _noise(noise, values.shape[1])
-        if self.noise is None or not np.any(self.noise > 0):
-            spline = make_interp_spline(times, values, k=degree)
+        self.noise_argument = _noise(noise, values.shape[1])
+        self.fit = None
+        noisy = self.noise_argument is not None and (isinstance(noise, str) or np.any(self.noise_argument > 0))
+        if noisy:
+            known = None if isinstance(self.noise_argument, str) else self.noise_argument
+            self.fit = SmoothingFit(times, values, k, known)
+            spline = self.fit.spline
         else:
-            spline = make_lsq_spline(times, values, self._knots(times, values, degree), k=degree)
+            spline = make_interp_spline(times, values, k=degree)
+        self.noise = None if self.fit is None else self.fit.noise
         self.spline = spline
         self.fit_residual = np.sqrt(np.mean((spline(times) - values) ** 2, axis=0))
         self._set_pieces(*_pieces(spline, times), k)
-
-    def _knots(self, times, values, degree) -> np.ndarray:
-        """FITPACK's knots of the smoothing fit of each output (residual ``N noise^2``), merged, with the ends
-        repeated for ``degree``."""
-        interior = set()
-        for column, sigma in zip(values.T, self.noise, strict=True):
-            if sigma > 0:
-                fit = make_splrep(times, column, k=FITPACK_DEGREE, s=times.size * sigma**2)
-                interior.update(fit.t[FITPACK_DEGREE + 1 : -FITPACK_DEGREE - 1].tolist())
-        inner = np.array(sorted(interior))
-        return np.concatenate([[times[0]] * (degree + 1), inner, [times[-1]] * (degree + 1)])
 
     @classmethod
     def from_csv(cls, path, outputs=None, smoothness="auto", noise=None) -> Samples:
@@ -147,47 +146,50 @@ class Samples(PiecewiseTrajectory):
 
     def with_smoothness(self, smoothness: int) -> Samples:
         """The same samples fitted with another smoothness ``k`` (degree ``2k + 1``)."""
-        copy = Samples(self.sample_times, self.samples, smoothness, self.noise)
+        copy = Samples(self.sample_times, self.samples, smoothness, self.noise_argument)
         copy.output_columns = self.output_columns
         return copy
 
     def noise_amplification(self, order: int) -> np.ndarray:
         """The largest standard deviation of the noise in ``y~^(order)`` over the samples, relative to the peak
         of ``|y~^(order)|``, per output (see the module docstring); zeros without ``noise``."""
-        if self.noise is None:
+        if self.fit is None:
             return np.zeros(self.n_outputs)
-        spline, times = self.spline, self.sample_times
-        basis = BSpline.design_matrix(times, spline.t, spline.k).toarray()
+        times = self.sample_times
         grid = np.linspace(times[0], times[-1], 4 * times.size)
-        derivative = _basis_derivatives(spline, grid, order)
-        # Rows of D (B^T B)^-1 D^T's diagonal, by least squares on B (no normal equations formed).
-        pseudo = np.linalg.pinv(basis)
-        gain = np.sqrt(np.sum((derivative @ pseudo) ** 2, axis=1)).max()
-        peak = np.max(np.abs(spline(grid, nu=order)), axis=0)
+        gain = self.fit.noise_gain(grid, order)
+        peak = np.max(np.abs(self.spline(grid, nu=order)), axis=0)
         return self.noise * gain / np.where(peak > 0, peak, np.inf)
 
     def check_derivative_order(self, order: int, name: str = "the problem") -> None:
         amplification = self.noise_amplification(order)
         worst = int(np.argmax(amplification))
-        if amplification[worst] > MEANINGLESS_NOISE:
+        if amplification[worst] > NOISE_WARNING:
             warnings.warn(
                 f"The samples' noise ({self.noise[worst]:.3g} in output {worst + 1}) is amplified to "
                 f"{amplification[worst]:.3g} of the peak of y~^({order}), the derivative the inputs of {name} "
-                f"depend on: the inputs are dominated by noise. Give more accurate samples or a larger noise= "
-                f"(a smoother fit), or filter the data before.",
+                f"depend on (a standard deviation; the largest error over a run is about three times it): the "
+                f"inputs carry that noise. Give more accurate or denser samples, or a larger noise= (a smoother "
+                f"fit).",
                 ServoconWarning,
                 stacklevel=5,
             )
 
     def __repr__(self) -> str:
-        noise = None if self.noise is None else self.noise.tolist()
+        noise = self.noise_argument if isinstance(self.noise_argument, str) else self.noise
+        noise = noise.tolist() if isinstance(noise, np.ndarray) else noise
         return (
             f"Samples({self.sample_times.size} samples of {self.n_outputs} outputs from {self.t_start:g} to "
             f"{self.t_end:g} s, smoothness={self.smoothness}, noise={noise})"
         )
 
 
-def _noise(noise, m: int) -> np.ndarray:
+def _noise(noise, m: int):
+    """None for exact samples, "estimate", or the noise as a non-negative finite float per output."""
+    if noise is None or (isinstance(noise, str) and noise == "estimate"):
+        return noise
+    if isinstance(noise, str):
+        raise TrajectoryError(f"noise must be a number per output or 'estimate', got {noise!r}.")
     try:
         sigma = np.broadcast_to(np.asarray(noise, dtype=float), (m,)).copy()
     except ValueError as exc:
@@ -203,10 +205,3 @@ def _pieces(spline: BSpline, times: np.ndarray):
         np.concatenate([[times[0]], spline.t[(spline.t > times[0]) & (spline.t < times[-1])], [times[-1]]])
     )
     return breaks, taylor_coefficients(spline, breaks)
-
-
-def _basis_derivatives(spline: BSpline, grid: np.ndarray, order: int) -> np.ndarray:
-    """The ``order``-th derivatives of the spline's basis functions at ``grid``, shape ``(len(grid), n_basis)``."""
-    n = len(spline.t) - spline.k - 1
-    identity = BSpline(spline.t, np.eye(n), spline.k)
-    return identity(grid, nu=order)
