@@ -117,7 +117,5 @@ def _best_weight(values, projected, s, u, noise: float | None) -> float:
 
     values_on_grid = [criterion(x) for x in LOG_LAM_GRID]
     start = float(LOG_LAM_GRID[int(np.argmin(values_on_grid))])
-    found = minimize_scalar(
-        criterion, bounds=(start - LOG_LAM_REFINE, start + LOG_LAM_REFINE), method="bounded"
-    )
+    found = minimize_scalar(criterion, bounds=(start - LOG_LAM_REFINE, start + LOG_LAM_REFINE), method="bounded")
     return float(found.x) if found.fun <= min(values_on_grid) else start
