@@ -5,9 +5,9 @@
 
 The trajectory is an input of the compiled step: its template (RestToRest's Bernstein form, the waypoints'
 interval lookup by ``casadi.low`` and Horner sums, the expression's symbolic derivatives) is part of the
-step's graph.  For each of the three paths, all over the same 4.5 s with backward Euler on DAE (15) at
+step's graph.  For each path, all over the same 4.5 s with backward Euler on DAE (15) at
 dt = 1 ms (4500 steps) and ``compiled="jit"``, one plan is prepared and warmed; then, in one process and
-interleaved (so the three share the machine's load), ``plan.run(verify=False)`` is timed N times.  The loop's
+interleaved (so they share the machine's load), ``plan.run(verify=False)`` is timed N times.  The loop's
 own seconds (servocon's compiled ``run_blocks``, clocked as in benchmarks/common.py) divided by the steps give
 the microseconds per step; the row is the median and the minimum of the N runs, and the ratios are against
 RestToRest in the same round (their median) and of the minima.  "Waypoints (2 points)" is RestToRest's own

@@ -286,19 +286,36 @@ def test_samples_from_csv_and_refusals(tmp_path):
 
 
 # -- every route on a Waypoints path -------------------------------------------------------------------------
+CRANE_PATH = servocon.Waypoints([0.0, 1.5, 3.0], [[0.0, 4.0], [2.0, 3.0], [5.0, 1.5]])
+# The damped arm (orthogonal realization, stable internal dynamics): the routes the crane has not.
+ARM_PATH = servocon.Waypoints([0.0, 2.5, 6.0], [[0.0], [1.2], [np.pi]])
+# At rest at the last point to Newton's tolerance; ODE (13) holds only the acceleration level, so its position
+# drifts like CVODES' rtol (1e-6) times the 6 s of motion.
 ROUTES = [
-    {"formulation": "projection", "method": "euler"},
-    {"formulation": "projection", "method": "bdf2", "compiled": "jit"},
-    {"formulation": "projection", "method": "radau"},
+    ("crane2d", {"formulation": "projection", "method": "euler"}, 1e-6),
+    ("crane2d", {"formulation": "projection", "method": "bdf2", "compiled": "jit"}, 1e-6),
+    ("crane2d", {"formulation": "projection", "method": "radau"}, 1e-6),
+    ("crane2d", {"formulation": "coordinates", "method": "euler"}, 1e-6),
+    ("arm", {"formulation": "ode", "method": "cvodes"}, 6e-6),
+    ("arm", {"formulation": "ode", "method": "bdf3"}, 1e-6),
+    ("arm", {"formulation": "index3", "method": "euler"}, 1e-6),
 ]
 
 
-@pytest.mark.parametrize("options", ROUTES, ids=lambda o: "-".join(str(v) for v in o.values()))
-def test_every_route_verifies_on_a_waypoints_path(crane, options):
-    problem = crane.with_trajectory(servocon.Waypoints([0.0, 1.5, 3.0], [[0.0, 4.0], [2.0, 3.0], [5.0, 1.5]]))
+@pytest.mark.parametrize(
+    ("model", "options", "at_rest"),
+    ROUTES,
+    ids=lambda o: "-".join(str(v) for v in o.values()) if isinstance(o, dict) else None,
+)
+def test_every_route_verifies_on_a_waypoints_path(crane, model, options, at_rest):
+    if model == "crane2d":
+        problem = crane.with_trajectory(CRANE_PATH)
+    else:
+        problem = servocon.load("arm", d=0.2).with_trajectory(ARM_PATH)
     result = problem.solve(dt=DT, **options)
-    assert result.verification.ok, result.verification
-    assert np.max(np.abs(result.y[-1] - [5.0, 1.5])) <= 1e-6
+    assert result.verification.ok, result.verification  # the equations of motion and a plant simulation
+    end = problem.trajectory.points[-1]
+    assert np.max(np.abs(result.y[-1] - end)) <= at_rest
 
 
 def test_track_follows_a_waypoints_path(crane):

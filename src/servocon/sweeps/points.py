@@ -1,7 +1,9 @@
 """The points of a sweep: a full grid or seeded samples over named quantities, and what each name sets.
 
-A name is a model parameter (``kappa``, ``mL``) or a datum of the problem's rest-to-rest maneuver: ``tau`` (its
-duration), ``start_<output>`` or ``end_<output>`` (an end point of an output, e.g. ``end_x``).  Points are
+A name is a model parameter (``kappa``, ``mL``) or a datum of the problem's maneuver.  Of a rest-to-rest maneuver:
+``tau`` (its duration), ``start_<output>`` or ``end_<output>`` (an end point of an output, e.g. ``end_x``).  Of a
+path through waypoints: ``t@<i>`` (the time of waypoint ``i``, 0 the first) and ``<output>@<i>`` (its coordinate,
+e.g. ``z@2``); ``@`` is in no parameter's or output's name, so these cannot be confused with one.  Points are
 numbered in a fixed order (the grid's first name varies slowest, as :func:`itertools.product`), so that a
 sweep cut into chunks gives the same table whatever ran the chunks, and a partial table can be resumed.
 """
@@ -16,6 +18,7 @@ import numpy as np
 from servocon.checks import is_real, real_vector
 from servocon.exceptions import OptionError, ResourceLimitError
 from servocon.model.trajectory import RestToRest
+from servocon.model.waypoints import Waypoints
 
 TRAJECTORY_NAMES = ("tau",)  # and start_<output>, end_<output>
 DESIGNS = ("lhs", "random")
@@ -133,15 +136,22 @@ def check_names(problem, names: list[str]) -> None:
                 f"'{name}' is not a parameter of '{problem.name}' nor a datum of its maneuver. Sweep one of: "
                 f"{', '.join(sorted(parameters))}; or {', '.join(sorted(maneuver))}."
             )
-    if any(name in maneuver for name in names) and not isinstance(problem.trajectory, RestToRest):
+    trajectory = problem.trajectory
+    if any(name in maneuver for name in names) and not isinstance(trajectory, RestToRest | Waypoints):
         raise OptionError(
-            f"'{problem.name}' has a {type(problem.trajectory).__name__} trajectory: only a RestToRest maneuver "
-            "has the data tau, start_<output>, end_<output> that a sweep can change."
+            f"'{problem.name}' has a {type(trajectory).__name__} trajectory: only a RestToRest maneuver (tau, "
+            "start_<output>, end_<output>) and a Waypoints path (t@<i>, <output>@<i>) have data a sweep can "
+            "change."
         )
 
 
 def maneuver_names(problem) -> set[str]:
+    """The names of the maneuver's data: a Waypoints path's times and coordinates, else the rest-to-rest
+    maneuver's."""
     outputs = problem.output_names
+    if isinstance(problem.trajectory, Waypoints):
+        indices = range(len(problem.trajectory.times))
+        return {*(f"t@{i}" for i in indices), *(f"{y}@{i}" for y in outputs for i in indices)}
     return {*TRAJECTORY_NAMES, *(f"start_{y}" for y in outputs), *(f"end_{y}" for y in outputs)}
 
 
@@ -154,10 +164,20 @@ def point_data(problem, names: list[str], values) -> tuple[dict, object]:
     if not changes:
         return parameters, None
     nominal = problem.trajectory
+    smoothness = "auto" if nominal.auto_smoothness else nominal.smoothness
+    if isinstance(nominal, Waypoints):
+        times, points = nominal.times.copy(), nominal.points.copy()
+        for name, value in changes.items():
+            label, _, index = name.rpartition("@")
+            if label == "t":
+                times[int(index)] = value
+            else:
+                points[int(index), problem.output_names.index(label)] = value
+        # Times that no longer increase are the Waypoints' own TrajectoryError: that point fails, with the reason.
+        return parameters, Waypoints(times, points, stops=list(nominal.stops), smoothness=smoothness)
     start, end = np.array(nominal.start, dtype=float), np.array(nominal.end, dtype=float)
     for i, output in enumerate(problem.output_names):
         start[i] = changes.get(f"start_{output}", start[i])
         end[i] = changes.get(f"end_{output}", end[i])
     duration = changes.get("tau", nominal.duration)
-    smoothness = "auto" if nominal.auto_smoothness else nominal.smoothness
     return parameters, RestToRest(start, end, duration, t0=nominal.t_start, smoothness=smoothness)

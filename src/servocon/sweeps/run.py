@@ -46,7 +46,8 @@ def sweep(
     grid : dict, optional
         Names and their values, ``{"kappa": [1/3, 0.5], "s2": np.linspace(0.1, 0.9, 9)}``: every
         combination (the first name varies slowest).  A name is a model parameter, ``tau`` (the duration of
-        the rest-to-rest maneuver), ``start_<output>`` or ``end_<output>``.
+        the rest-to-rest maneuver), ``start_<output>`` or ``end_<output>``; on a Waypoints path ``t@<i>`` (the
+        time of waypoint ``i``) or ``<output>@<i>`` (its coordinate, e.g. ``z@2``).
     samples, count, seed, design : optional
         Instead of a grid: ``count`` points in the box ``samples`` (names to ``(low, high)``), a Latin
         hypercube (``design="lhs"``) or uniform draws (``"random"``), reproducible from ``seed``.
@@ -132,7 +133,19 @@ def _common_end(problem, names: list[str], values, options: dict) -> dict:
     (the maneuver's end plus half its duration) rounded up to the step.  Each point's own default would end
     most runs off the step grid, which the machine-code route of ``run_many`` does not batch (such a run goes
     through the Python loop, ~100 times slower); after its maneuver a point only rests a little longer."""
-    if "tau" not in names or options.get("t_end") is not None:
+    if options.get("t_end") is not None:
+        return options
+    last = _last_waypoint_time(problem, names)
+    if last is not None:
+        # A path whose last waypoint moves ends where the latest point's does, plus the problem's rest after it.
+        times = values[:, names.index(last)]
+        times = times[np.isfinite(times)]
+        if times.size:
+            dt = float(options.get("dt", SolveOptions.dt))
+            after = float(problem.default_t_end) - float(problem.trajectory.t_end)
+            options["t_end"] = dt * np.ceil((float(times.max()) + max(after, 0.0)) / dt - 1e-9)
+        return options
+    if "tau" not in names:
         return options
     durations = values[:, names.index("tau")]
     durations = durations[np.isfinite(durations) & (durations > 0)]
@@ -142,6 +155,13 @@ def _common_end(problem, names: list[str], values, options: dict) -> dict:
     t0 = float(problem.trajectory.t_start)
     options["t_end"] = t0 + dt * np.ceil(1.5 * float(durations.max()) / dt - 1e-9)
     return options
+
+
+def _last_waypoint_time(problem, names: list[str]) -> str | None:
+    """The swept name of a Waypoints path's last time (``t@<n-1>``), if it is swept."""
+    times = getattr(problem.trajectory, "times", None)
+    name = None if times is None else f"t@{len(times) - 1}"
+    return name if name in names else None
 
 
 def check_chunk(chunk_size) -> None:

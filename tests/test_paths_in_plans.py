@@ -1,0 +1,120 @@
+"""Waypoints paths where plans take trajectories: ``plan.run_many``, ``servocon.sweep`` over a waypoint's
+coordinate and time, and stable inversion of a non-minimum-phase arm along a path with a stop.  References: the
+pointwise flat solve (no discretisation), single solves of paths built by hand, and an open-loop simulation of
+the plant driven by the computed inputs."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import servocon
+from servocon.routes.plans import compilations
+from servocon.verification.simulate import simulate
+
+DT = 0.01
+# Backward Euler's peak force against the exact one at dt = 10 ms: the scheme's O(dt) error, measured 1.0 to
+# 1.9 % on these paths (the peaks themselves differ by 2 to 4 %; their order is checked separately).
+RUN_MANY_RTOL = 0.03
+TIMES = [0.0, 1.5, 3.0]
+
+
+def crane_force_newton(path, t, p):
+    """The trolley force F along a load path from Newton's laws (the load hangs from the trolley at xT; see
+    tests/test_trajectories.py::crane_inputs_newton), from the path's own derivatives up to the fourth."""
+    d = path.derivatives(t, 4)  # (order, time, output)
+    x, z = d[:, :, 0], d[:, :, 1]
+    g, mT, mL = p["g"], p["mT"], p["mL"]
+    # xT = x + x'' z / (g - z''): differentiate u / c twice with u = x'' z and c = g - z''.
+    u = x[2] * z[0]
+    u1 = x[3] * z[0] + x[2] * z[1]
+    u2 = x[4] * z[0] + 2 * x[3] * z[1] + x[2] * z[2]
+    c, c1, c2 = g - z[2], -z[3], -z[4]
+    xT2 = x[2] + u2 / c - 2 * u1 * c1 / c**2 - u * c2 / c**2 + 2 * u * c1**2 / c**3
+    return mT * xT2 + mL * x[2]
+
+
+def crane_path(via_z: float = 3.0, via_t: float = 1.5, end_t: float = 3.0) -> servocon.Waypoints:
+    return servocon.Waypoints([0.0, via_t, end_t], [[0.0, 4.0], [2.0, via_z], [5.0, 1.5]])
+
+
+@pytest.fixture(scope="module")
+def crane():
+    return servocon.load("crane2d").with_trajectory(crane_path())
+
+
+def test_run_many_on_waypoint_paths_compiles_nothing_and_matches_newtons_laws(crane):
+    plan = crane.prepare(dt=DT, compiled="jit")
+    plan.run(verify=False)
+    paths = [crane_path(via_z=z) for z in (2.8, 3.0, 3.2)]
+    before = compilations()
+    summaries = plan.run_many(trajectories=paths, verify=False)
+    assert compilations() == before  # the same number of points: new data for the same block
+    assert all(s.ok for s in summaries), [s.error for s in summaries]
+    peaks = [s.peak_inputs["F"] for s in summaries]
+    # A higher via point (smaller z) needs more force, in the batch as by Newton's laws (546, 527, 514 N).
+    assert np.all(np.diff(peaks) < 0)
+    t = np.linspace(0.0, 3.0, 3001)
+    exact = [np.max(np.abs(crane_force_newton(path, t, crane.parameters))) for path in paths]
+    assert np.all(np.diff(exact) < 0)
+    for summary, reference in zip(summaries, exact, strict=True):
+        # Newton's laws on the path's exact derivatives; backward Euler's inputs carry its O(dt) error.
+        assert summary.peak_inputs["F"] == pytest.approx(reference, rel=RUN_MANY_RTOL)
+        assert summary.final_error <= 1e-6  # at rest at the last point
+
+
+def test_self_consistency_a_sweep_over_a_waypoint_coordinate_and_time_gives_the_single_solves(crane):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", servocon.ServoconWarning)
+        table = servocon.sweep(crane, grid={"z@1": [2.8, 3.2], "t@1": [1.3, 1.6]}, executor="serial", dt=DT)
+    assert table["ok"].all(), table["error"].tolist()
+    for _, row in table.iterrows():
+        # A path built by hand from the row's values, solved alone: the sweep set the point it names.
+        single = crane.with_trajectory(crane_path(via_z=row["z@1"], via_t=row["t@1"])).solve(dt=DT, verify=False)
+        # The same route and steps; the batch's Newton stops within 1e-10 relative of the single run's.
+        assert row["peak_F"] == pytest.approx(np.max(np.abs(single.u[:, 0])), rel=1e-8)
+
+
+def test_a_sweep_of_the_last_waypoint_time_runs_every_point_to_its_end(crane):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", servocon.ServoconWarning)
+        table = servocon.sweep(crane, grid={"t@2": [3.0, 4.0]}, executor="serial", dt=DT)
+        bad = servocon.sweep(crane, grid={"t@1": [3.5]}, executor="serial", dt=DT)
+    # Each run ends at rest at the last point, also the one whose path ends 1 s later than the prepared one.
+    assert table["ok"].all() and np.all(table["final_error"] <= 1e-6)
+    assert not bad["ok"].iloc[0] and "strictly increasing" in bad["error"].iloc[0]  # t@1 after t@2: that row
+
+
+def test_waypoint_names_of_a_sweep_are_checked():
+    rest = servocon.load("crane2d")
+    with pytest.raises(servocon.OptionError, match="'x@1' is not a parameter of 'crane2d' nor a datum"):
+        servocon.sweep(rest, grid={"x@1": [1.0]}, executor="serial")
+    with pytest.raises(servocon.OptionError, match="x@0, x@1, x@2"):
+        servocon.sweep(rest.with_trajectory(crane_path()), grid={"x@3": [1.0]}, executor="serial")
+
+
+def test_stable_inversion_of_a_waypoint_path_with_a_stop_drives_the_plant():
+    """The arm's end point (kappa = 0.5, unstable zero dynamics) through a stop at 90 deg: the stable inverse
+    pre-actuates before each move, and open loop the plant follows the path to the inverse's second-order error."""
+    arm = servocon.load("arm", kappa=0.5)
+    problem = arm.with_trajectory(servocon.Waypoints([0.0, 5.0, 10.0], [[0.0], [np.pi / 2], [np.pi]], stops=[1]))
+    errors = {}
+    for dt in (8e-3, 4e-3):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", servocon.ServoconWarning)
+            r = problem.solve(formulation="stable-inversion", dt=dt, pre=3.0, post=3.0)
+        assert r.verification.ok, r.verification
+        assert r.t[0] < -2.9 and r.t[-1] > 12.9
+        # beta stays clear of the 48.2 deg where Y = 0 (measured 26 deg); the ends rest to exp(-sqrt(6) 3 s) =
+        # 6.4e-4 of the internal motion (measured 4.5e-5 rad), within 1e-4.
+        assert np.degrees(np.max(np.abs(r.q[:, 1] - r.q[:, 0]))) < 40.0
+        assert np.max(np.abs(r.q[0])) < 1e-4 and np.max(np.abs(r.q[-1] - np.pi)) < 1e-4
+        i0, i1 = np.searchsorted(r.t, [-1e-9, 10.0 - 1e-9])
+        sim = simulate(problem, r, t_span=(r.t[i0], r.t[i1]), initial_state=(r.q[i0], r.v[i0]), t_eval=r.t[i0 : i1 + 1])
+        errors[dt] = np.max(np.abs(sim.position_residual))
+    # Undamped, the plant grows an error at most linearly, so what is left is the trapezoidal inverse's
+    # discretisation error: second order (measured 7.7e-6 rad at 8 ms, 1.9e-6 at 4 ms).
+    assert errors[4e-3] < 4e-6
+    assert errors[8e-3] / errors[4e-3] > 3.0
