@@ -118,3 +118,45 @@ def test_stable_inversion_of_a_waypoint_path_with_a_stop_drives_the_plant():
     # discretisation error: second order (measured 7.7e-6 rad at 8 ms, 1.9e-6 at 4 ms).
     assert errors[4e-3] < 4e-6
     assert errors[8e-3] / errors[4e-3] > 3.0
+
+
+# -- servocon sweep on a path ---------------------------------------------------------------------------------
+def _invoke(arguments):
+    from typer.testing import CliRunner
+
+    from servocon.cli.app import app
+
+    return CliRunner().invoke(app, ["sweep", "crane2d", *arguments, "--workers", "1", "--no-progress"])
+
+
+def test_the_sweep_command_sweeps_a_waypoint_of_a_path_file(tmp_path, crane):
+    import pandas as pd
+
+    path = tmp_path / "path.csv"
+    path.write_text("t,x,z\n0,0,4\n1.5,2,3\n3,5,1.5\n")
+    out = tmp_path / "via.csv"
+    result = _invoke(["--waypoints", str(path), "--grid", "z@1=2.8:3.2:2", "--dt", "0.01", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    table = pd.read_csv(out)
+    assert table["ok"].all() and table["z@1"].tolist() == [2.8, 3.2]
+    # The command's points are the library's: the same paths, the same peaks.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", servocon.ServoconWarning)
+        library = servocon.sweep(crane, grid={"z@1": [2.8, 3.2]}, executor="serial", dt=DT)
+    assert table["peak_F"].tolist() == pytest.approx(library["peak_F"].tolist(), rel=1e-12)
+    drawn = _invoke(
+        ["--expression", "x=5*sin(pi*t/6)**6", "--expression", "z=4-2*sin(pi*t/6)**6"]
+        + ["--grid", "mL=90:110", "--count", "2", "--dt", "0.01", "--out", str(tmp_path / "e.csv")]
+    )
+    assert drawn.exit_code == 0, drawn.output
+    assert len(pd.read_csv(tmp_path / "e.csv")) == 2
+
+
+def test_the_old_spelling_of_the_number_of_drawn_points_is_refused_with_the_new_one(tmp_path):
+    result = _invoke(["--grid", "mL=90:110", "--samples", "10", "--out", str(tmp_path / "t.csv")])
+    assert result.exit_code == 2
+    assert "--count 10" in result.output and not (tmp_path / "t.csv").exists()
+    both = _invoke(
+        ["--waypoints", "a.csv", "--expression", "x=t", "--grid", "mL=1:2:2", "--out", str(tmp_path / "u.csv")]
+    )
+    assert both.exit_code == 2 and "exclude each other" in both.output

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+
 from servocon.exceptions import ModelError, OptionError
 
 # The stops of --stops that are words; anything else is a list of row indices.
@@ -49,6 +52,30 @@ def with_path(problem, options, t_end: float | None = None):
     times, points = read_path_table(options.waypoints, outputs)
     stops = _stops(options.stops, len(times))
     return problem.with_trajectory(servocon.Waypoints(times, points, stops=stops))
+
+
+def path_source(source, options, t_end: float | None = None):
+    """What a sweep builds its problem from in every worker: ``source`` itself without a path option, else a
+    picklable function that loads ``source`` and puts it on the path of ``options``."""
+    if not options.given():
+        return source
+    return functools.partial(_on_path, source, options, t_end)
+
+
+def _on_path(source, options, t_end):
+    from servocon.sweeps.worker import problem_of
+
+    return options.apply(problem_of(source), t_end)
+
+
+def check_sampled_path(text: str | None) -> None:
+    """``servocon sweep --samples N`` meant N drawn points before --samples became the sampled path's file: a
+    whole number that names no file is refused with the new spelling."""
+    if text is not None and text.strip().isdigit() and not Path(text).exists():
+        raise OptionError(
+            f"--samples {text}: --samples is the CSV file of a sampled path; to draw {text.strip()} "
+            f"Latin-hypercube points in the --grid ranges, give --count {text.strip()}."
+        )
 
 
 def _expressions(problem, items: list[str]) -> dict:

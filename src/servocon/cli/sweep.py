@@ -6,17 +6,26 @@ from typing import Annotated
 
 import typer
 
-from servocon.cli.common import ModelArgument, ProgressOption, RobotOptions, SetOption, robot_options
+from servocon.cli.common import (
+    ManeuverOptions,
+    ModelArgument,
+    ProgressOption,
+    RobotOptions,
+    SetOption,
+    maneuver_options,
+    robot_options,
+)
 from servocon.routes.options import SolveOptions
 
 GRID_HELP = (
-    "A swept name and its values, NAME=START:STOP:COUNT (COUNT evenly spaced values; with --samples the range "
-    "START:STOP); NAME is a parameter, tau (the maneuver's duration), start_OUTPUT or end_OUTPUT. Repeatable."
+    "A swept name and its values, NAME=START:STOP:COUNT (COUNT evenly spaced values; with --count the range "
+    "START:STOP); NAME is a parameter, tau (the maneuver's duration), start_OUTPUT or end_OUTPUT, or on a "
+    "--waypoints path t@I (the time of row I) or OUTPUT@I (its coordinate). Repeatable."
 )
 
 
 def parse_grid(items: list[str]) -> dict[str, tuple[float, float, int | None]]:
-    """``NAME=START:STOP:COUNT`` (COUNT optional with --samples) as ``{name: (start, stop, count)}``."""
+    """``NAME=START:STOP:COUNT`` (COUNT optional with --count) as ``{name: (start, stop, count)}``."""
     from servocon.cli.common import fail
 
     grid = {}
@@ -39,15 +48,17 @@ def parse_grid(items: list[str]) -> dict[str, tuple[float, float, int | None]]:
 
 
 @robot_options
+@maneuver_options
 def sweep_command(
     model: ModelArgument,
     grid: Annotated[list[str], typer.Option("--grid", help=GRID_HELP)],
     out: Annotated[str, typer.Option("--out", help="The table (.parquet or .csv); an existing one is resumed.")],
     set_: SetOption = None,
-    samples: Annotated[
-        int | None, typer.Option(help="Draw this many Latin-hypercube points in the --grid ranges instead.")
+    count: Annotated[
+        int | None,
+        typer.Option("--count", help="Draw this many Latin-hypercube points in the --grid ranges instead."),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of --samples.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of --count.")] = 0,
     metric: Annotated[
         list[str] | None,
         typer.Option(
@@ -73,17 +84,22 @@ def sweep_command(
     ] = None,
     progress: ProgressOption = None,
     robot: RobotOptions = None,
+    maneuver: ManeuverOptions = None,
 ) -> None:
-    """Solve the model at every point of a grid (or of samples); write one row per point."""
+    """Solve the model at every point of a grid (or of drawn points); write one row per point; on the model's
+    maneuver or the path of --waypoints, --samples or --expression."""
     import math
 
     import numpy as np
 
     from servocon.cli.common import check_outputs, fail, parse_settings
+    from servocon.cli.maneuver import check_sampled_path, path_source
     from servocon.sweeps import sweep
     from servocon.sweeps.points import check_size
     from servocon.sweeps.table import check_format
 
+    check_sampled_path(maneuver.samples)
+    maneuver.check(robot)
     check_outputs(out, plot)
     check_format(out)
     if workers is not None and scheduler is not None:
@@ -93,17 +109,17 @@ def sweep_command(
         fail(f"--plot draws a map over two swept names; this sweep has {len(ranges)}.")
     options = dict(metrics=metric or None, verify=verify, dt=dt, t_end=t_end, out=out, progress=progress)
     options.update(executor=scheduler, workers=workers)
-    source = robot.sweep_source(model, parse_settings(set_))
-    if samples is None:
+    source = path_source(robot.sweep_source(model, parse_settings(set_)), maneuver, t_end)
+    if count is None:
         missing = [name for name, (_, _, count) in ranges.items() if count is None]
         if missing:
-            fail(f"--grid {missing[0]} needs START:STOP:COUNT (or give --samples N).")
+            fail(f"--grid {missing[0]} needs START:STOP:COUNT (or give --count N).")
         check_size(math.prod(count for _, _, count in ranges.values()), len(ranges))  # before linspace allocates
         axes = {name: np.linspace(start, stop, count) for name, (start, stop, count) in ranges.items()}
         table = sweep(source, grid=axes, **options)
     else:
         boxes = {name: (start, stop) for name, (start, stop, _) in ranges.items()}
-        table = sweep(source, samples=boxes, count=samples, seed=seed, **options)
+        table = sweep(source, samples=boxes, count=count, seed=seed, **options)
     failed = int((~table["ok"]).sum())
     typer.echo(
         f"{len(table)} points ({table.attrs['computed']} computed, {len(table) - table.attrs['computed']} resumed), "
