@@ -5,6 +5,7 @@ the plant driven by the computed inputs."""
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -160,3 +161,34 @@ def test_the_old_spelling_of_the_number_of_drawn_points_is_refused_with_the_new_
         ["--waypoints", "a.csv", "--expression", "x=t", "--grid", "mL=1:2:2", "--out", str(tmp_path / "u.csv")]
     )
     assert both.exit_code == 2 and "exclude each other" in both.output
+
+
+# -- the analysis of steep paths -------------------------------------------------------------------------------
+STEEP_TIMES = [0.0, 1.0, 1.8, 3.0, 4.2, 5.0]
+STEEP_POINTS = [[0.0, 4.0], [1.0, 3.0], [2.0, 2.8], [3.0, 3.5], [4.0, 2.0], [5.0, 2.5]]
+
+
+def test_a_steep_path_resting_at_every_point_is_analysed_as_the_crane_is():
+    """Resting at every waypoint makes each stretch a fast rest-to-rest move: at the test point (t = 2 s) the
+    load accelerates at 3.1 and 2.2 m/s^2, and the static guess of the state is far from the consistent one.
+    Every downward acceleration of the load stays below g, so the motion is possible and the verdict must be
+    the crane's own (Sect. 4.2: flat, index 5), not 'cannot be realized'."""
+    path = servocon.Waypoints(STEEP_TIMES, STEEP_POINTS, stops="all", smoothness=4)
+    z_acceleration = path.derivatives(np.linspace(0.0, 5.0, 5001), 2)[2, :, 1]
+    assert np.max(z_acceleration) < servocon.load("crane2d").parameters["g"]  # possible, if only just
+    analysis = servocon.load("crane2d").with_trajectory(path).analysis()
+    assert (analysis.realization, analysis.index, analysis.internal_dynamics) == ("mixed", 5, "none")
+
+
+def test_a_path_that_accelerates_the_load_downward_faster_than_gravity_is_refused_with_the_reason():
+    crane = servocon.load("crane2d")
+    path = servocon.Waypoints([0.0, 1.0], [[0.0, 1.5], [3.0, 4.0]], smoothness=4)  # 2.5 m down in 1 s
+    z_acceleration = path.derivatives(np.array([0.4]), 2)[2, 0, 1]  # at the analysis' test point, 0.4 of the move
+    with pytest.raises(servocon.TrajectoryError, match=r"too fast at t = 0\.4 s.*up to (\d+) % of its speed") as info:
+        crane.with_trajectory(path).analysis()
+    # The same path run s times as fast accelerates the load by s^2 z''; the state is singular where that
+    # reaches g (the trolley would be infinitely far to the side): s = sqrt(g / z''), 75 % here.  The
+    # continuation halves its steps down to 1/1024, and the message rounds to a percent.
+    reported = float(re.search(r"up to (\d+) %", str(info.value)).group(1))
+    assert reported == pytest.approx(100 * np.sqrt(crane.parameters["g"] / z_acceleration), abs=1.0)
+    assert "rope's tension falls to zero" in str(info.value)

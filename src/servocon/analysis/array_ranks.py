@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servocon.exceptions import RealizationError, UncertainAnalysisError
+from servocon.exceptions import RealizationError, TrajectoryError, UncertainAnalysisError
 from servocon.solvers.array import RankDecision, rank_decision
 from servocon.solvers.newton import gauss_newton, ruiz_scaling
 
@@ -33,6 +33,10 @@ CONSISTENCY_POLISH = 3
 # not reach) stalls at the size of the prescribed data in the rows' units, O(1); a correction 1/sqrt(eps) times
 # the unknowns cannot be computed from a Jacobian whose rounding is eps times its norm.
 RESOLVABLE_RESIDUAL = 1.0 / np.sqrt(np.finfo(float).eps)
+# The continuation in the motion's speed (see _consistent_point) when Gauss-Newton from the guess fails: its
+# first step, and the smallest step it halves to before it reports how far it came.
+SPEED_STEP = 1.0 / 8
+SPEED_STEP_MIN = 1.0 / 1024
 
 
 @dataclass
@@ -67,15 +71,21 @@ def derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level:
     flat_order = None
     for j in range(max_level + 1):
         residual, jacobian = array.functions(j)
-        Y = problem.trajectory.derivatives(t_test, j)[:, 0, :].ravel()
-        outcome = gauss_newton(
-            lambda zz, R=residual, Y=Y: np.array(R(zz, Y, p)).ravel(),
-            lambda zz, J=jacobian, Y=Y: np.array(J(zz, Y, p)),
-            z,
-            tol=CONSISTENCY_TOL,
-            acceptable=CONSISTENCY_FLOOR,
-            polish=CONSISTENCY_POLISH,
-        )
+        jet = problem.trajectory.derivatives(t_test, j)[:, 0, :]
+        Y = jet.ravel()
+        outcome, speed = _consistent_point(residual, jacobian, p, jet, z, n)
+        if not outcome.converged and speed > 0.0 and outcome.residual_norm <= RESOLVABLE_RESIDUAL:
+            raise TrajectoryError(
+                f"The prescribed motion of '{problem.name}' is too fast at t = {t_test:.4g} s: the derivative "
+                f"array of DAE (11) at level {j} has a consistent state there for the same path run slower, up to "
+                f"{100 * speed:.0f} % of its speed, and none was found beyond (the state runs into a singular "
+                f"configuration as the speed grows). The outputs are reachable; this path asks for accelerations "
+                f"the system cannot follow there. For a crane or any load hanging on a rope: the load would be "
+                f"accelerated downward (braked on its way up or pushed on its way down) at g or more, where the "
+                f"rope's tension falls to zero and the trolley would have to be infinitely far to the side. Slow "
+                f"the path near t = {t_test:.4g} s (more time between its waypoints, fewer stops) or make it "
+                f"gentler there."
+            )
         if not outcome.converged and not outcome.residual_norm <= RESOLVABLE_RESIDUAL:
             raise UncertainAnalysisError(
                 f"The derivative-array test of '{problem.name}' cannot decide in double precision: Gauss-Newton for a "
@@ -101,6 +111,53 @@ def derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level:
             return j, flat_order, ranks.free_states, free_by_level, levels
         z = np.concatenate([outcome.x, np.zeros(n)])
     return None, flat_order, free_by_level[-1], free_by_level, levels
+
+
+def _solve_at(residual, jacobian, p, Y: np.ndarray, z: np.ndarray):
+    return gauss_newton(
+        lambda zz: np.array(residual(zz, Y, p)).ravel(),
+        lambda zz: np.array(jacobian(zz, Y, p)),
+        z,
+        tol=CONSISTENCY_TOL,
+        acceptable=CONSISTENCY_FLOOR,
+        polish=CONSISTENCY_POLISH,
+    )
+
+
+def _consistent_point(residual, jacobian, p, jet: np.ndarray, z: np.ndarray, n: int):
+    """Gauss-Newton for a point of the array consistent with the outputs' ``jet`` (rows: derivative orders),
+    from ``z``; where that fails, by continuation in the motion's speed.
+
+    A guess from the static equilibria along the motion can be too far from the consistent point of a fast
+    motion (a crane whose load is braked hard swings its rope far from the vertical) for Gauss-Newton to reach
+    it.  Running the same motion ``s`` times as fast scales the ``i``-th derivative by ``s**i``; at ``s = 0``
+    the consistent point is the static equilibrium at the outputs' position, and each step in ``s`` starts
+    from the last one's point (the derivative unknowns scaled the same way).  Only a failure at full speed
+    after that is the outputs' inconsistency.
+    """
+    outcome = _solve_at(residual, jacobian, p, jet.ravel(), z)
+    if outcome.converged or not outcome.residual_norm <= RESOLVABLE_RESIDUAL:
+        return outcome, 1.0
+    orders = np.arange(jet.shape[0])[:, None]
+    start = z.copy()
+    start[n:] = 0.0  # at rest: every derivative unknown is zero
+    at_rest = _solve_at(residual, jacobian, p, (jet * (orders == 0)).ravel(), start)
+    if not at_rest.converged:
+        return outcome, 0.0  # not even the static state: the outputs' own inconsistency
+    point, reached, step = at_rest.x, 0.0, SPEED_STEP
+    while reached < 1.0 and step >= SPEED_STEP_MIN:
+        speed = min(1.0, reached + step)
+        blocks = point.reshape(-1, n)  # x, x', x'', ...: the i-th block scales like speed**i (a warm start)
+        ratio = speed / reached if reached > 0.0 else 1.0
+        guess = (blocks * ratio ** np.arange(blocks.shape[0])[:, None]).ravel()
+        trial = _solve_at(residual, jacobian, p, (jet * speed**orders).ravel(), guess)
+        if trial.converged:
+            point, reached = trial.x, speed
+            if reached == 1.0:
+                return trial, 1.0
+        else:
+            step /= 2
+    return outcome, reached
 
 
 def _scales(problem, q: np.ndarray) -> str:
