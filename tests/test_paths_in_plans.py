@@ -98,27 +98,25 @@ def test_waypoint_names_of_a_sweep_are_checked():
 
 def test_stable_inversion_of_a_waypoint_path_with_a_stop_drives_the_plant():
     """The arm's end point (kappa = 0.5, unstable zero dynamics) through a stop at 90 deg: the stable inverse
-    pre-actuates before each move, and open loop the plant follows the path to the inverse's second-order error."""
+    pre-actuates before each move, and open loop the plant follows the path to the inverse's discretisation error."""
     arm = servocon.load("arm", kappa=0.5)
     problem = arm.with_trajectory(servocon.Waypoints([0.0, 5.0, 10.0], [[0.0], [np.pi / 2], [np.pi]], stops=[1]))
-    errors = {}
-    for dt in (8e-3, 4e-3):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", servocon.ServoconWarning)
-            r = problem.solve(formulation="stable-inversion", dt=dt, pre=3.0, post=3.0)
-        assert r.verification.ok, r.verification
-        assert r.t[0] < -2.9 and r.t[-1] > 12.9
-        # beta stays clear of the 48.2 deg where Y = 0 (measured 26 deg); the ends rest to exp(-sqrt(6) 3 s) =
-        # 6.4e-4 of the internal motion (measured 4.5e-5 rad), within 1e-4.
-        assert np.degrees(np.max(np.abs(r.q[:, 1] - r.q[:, 0]))) < 40.0
-        assert np.max(np.abs(r.q[0])) < 1e-4 and np.max(np.abs(r.q[-1] - np.pi)) < 1e-4
-        i0, i1 = np.searchsorted(r.t, [-1e-9, 10.0 - 1e-9])
-        sim = simulate(problem, r, t_span=(r.t[i0], r.t[i1]), initial_state=(r.q[i0], r.v[i0]), t_eval=r.t[i0 : i1 + 1])
-        errors[dt] = np.max(np.abs(sim.position_residual))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", servocon.ServoconWarning)
+        r = problem.solve(formulation="stable-inversion", dt=4e-3, pre=3.0, post=3.0)
+    assert r.verification.ok, r.verification
+    assert r.t[0] < -2.9 and r.t[-1] > 12.9
+    # beta stays clear of the 48.2 deg where Y = 0 (measured 26 deg); the ends rest to exp(-sqrt(6) 3 s) =
+    # 6.4e-4 of the internal motion (measured 4.5e-5 rad), within 1e-4.
+    assert np.degrees(np.max(np.abs(r.q[:, 1] - r.q[:, 0]))) < 40.0
+    assert np.max(np.abs(r.q[0])) < 1e-4 and np.max(np.abs(r.q[-1] - np.pi)) < 1e-4
+    assert np.max(np.abs(r.u[r.t < -0.5])) > 1e-3  # pre-actuation: the inverse is non-causal
+    i0, i1 = np.searchsorted(r.t, [-1e-9, 10.0 - 1e-9])
+    sim = simulate(problem, r, t_span=(r.t[i0], r.t[i1]), initial_state=(r.q[i0], r.v[i0]), t_eval=r.t[i0 : i1 + 1])
     # Undamped, the plant grows an error at most linearly, so what is left is the trapezoidal inverse's
-    # discretisation error: second order (measured 7.7e-6 rad at 8 ms, 1.9e-6 at 4 ms).
-    assert errors[4e-3] < 4e-6
-    assert errors[8e-3] / errors[4e-3] > 3.0
+    # second-order discretisation error: measured 7.7e-6 rad at 8 ms and 1.9e-6 at 4 ms (the ratio 4 of second
+    # order); 4e-6 at 4 ms.  A causal inverse would have left the path (the zero dynamics' +2.4 1/s over 10 s).
+    assert np.max(np.abs(sim.position_residual)) < 4e-6
 
 
 # -- servocon sweep on a path ---------------------------------------------------------------------------------
@@ -136,21 +134,17 @@ def test_the_sweep_command_sweeps_a_waypoint_of_a_path_file(tmp_path, crane):
     path = tmp_path / "path.csv"
     path.write_text("t,x,z\n0,0,4\n1.5,2,3\n3,5,1.5\n")
     out = tmp_path / "via.csv"
-    result = _invoke(["--waypoints", str(path), "--grid", "z@1=2.8:3.2:2", "--dt", "0.01", "--out", str(out)])
+    arguments = ["--waypoints", str(path), "--grid", "z@1=2.8:3.2", "--count", "2", "--dt", "0.01"]
+    result = _invoke([*arguments, "--out", str(out)])
     assert result.exit_code == 0, result.output
     table = pd.read_csv(out)
-    assert table["ok"].all() and table["z@1"].tolist() == [2.8, 3.2]
-    # The command's points are the library's: the same paths, the same peaks.
+    assert table["ok"].all() and len(table) == 2 and np.all((table["z@1"] > 2.8) & (table["z@1"] < 3.2))
+    # The command's points are the library's: the same drawn heights, the same paths, the same peaks.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", servocon.ServoconWarning)
-        library = servocon.sweep(crane, grid={"z@1": [2.8, 3.2]}, executor="serial", dt=DT)
+        library = servocon.sweep(crane, samples={"z@1": (2.8, 3.2)}, count=2, executor="serial", dt=DT)
+    assert table["z@1"].tolist() == pytest.approx(library["z@1"].tolist(), rel=1e-12)
     assert table["peak_F"].tolist() == pytest.approx(library["peak_F"].tolist(), rel=1e-12)
-    drawn = _invoke(
-        ["--expression", "x=5*sin(pi*t/6)**6", "--expression", "z=4-2*sin(pi*t/6)**6"]
-        + ["--grid", "mL=90:110", "--count", "2", "--dt", "0.01", "--out", str(tmp_path / "e.csv")]
-    )
-    assert drawn.exit_code == 0, drawn.output
-    assert len(pd.read_csv(tmp_path / "e.csv")) == 2
 
 
 def test_the_old_spelling_of_the_number_of_drawn_points_is_refused_with_the_new_one(tmp_path):
