@@ -186,3 +186,21 @@ def test_a_path_that_accelerates_the_load_downward_faster_than_gravity_is_refuse
     reported = float(re.search(r"up to (\d+) %", str(info.value)).group(1))
     assert reported == pytest.approx(100 * np.sqrt(crane.parameters["g"] / z_acceleration), abs=1.0)
     assert "rope's tension falls to zero" in str(info.value)
+
+
+def test_an_expression_path_travels_to_the_sweeps_workers():
+    import pickle
+
+    from servocon.cli.common import ManeuverOptions
+    from servocon.cli.maneuver import path_source
+    from servocon.sweeps.worker import problem_of
+
+    options = ManeuverOptions(expression=["x=5*sin(pi*t/6)**6", "z=4-mL/50*sin(pi*t/6)**6"])
+    source = path_source(("crane2d", {"parameters": {"mL": 90.0}}), options, t_end=3.0)
+    # Local processes fork, Dask pickles: the source must survive pickling and build the same path.
+    problem = problem_of(pickle.loads(pickle.dumps(source)))
+    assert isinstance(problem.trajectory, servocon.Expression) and problem.default_t_end == 3.0
+    t = np.array([0.0, 1.5, 3.0])
+    expected = np.column_stack([5 * np.sin(np.pi * t / 6) ** 6, 4 - 90 / 50 * np.sin(np.pi * t / 6) ** 6])
+    assert np.max(np.abs(problem.trajectory(t) - expected)) <= 1e-12  # mL = 90 from the source's parameters
+    assert path_source("crane2d", ManeuverOptions(), None) == "crane2d"  # no path: the source itself
