@@ -1,8 +1,13 @@
 import os
 import warnings
 
-import pytest
-from hypothesis import settings
+# The suite solves small systems on every core at once (pytest-xdist): BLAS threads on top of that only wait
+# for each other (a 601 x 49 QR took 0.55 s with OpenBLAS's threads on a loaded 2-core machine, 3 ms without).
+# Set before anything imports numpy.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
 
 from servocon.exceptions import ServoconWarning
 
