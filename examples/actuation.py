@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """The two other cases of the paper's Table 1: a fully actuated arm and an overactuated point mass.
 
-    python examples/actuation.py [--plot actuation.png]
+    python examples/actuation.py [--plot actuation.png] [--dt 0.001]
 
 1. Fully actuated (m = f): the pendubot of examples/robots with both joints driven; its tip moves 1.2 m
    sideways in 2 s.  The tip's two coordinates fix both joint angles, so servocon solves eqs. (4)-(7) pointwise
@@ -64,22 +64,23 @@ def thrusters() -> servocon.ServoConstraintProblem:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--plot", help="write a figure of the torques and thrusts to this file")
+    parser.add_argument("--dt", type=float, default=1e-3, help="the output grid's step [s] (exact at any step)")
     args = parser.parse_args(argv)
 
     robot = arm()
     print(robot.analyze())
-    torques = robot.solve()
+    torques = robot.solve(dt=args.dt)
     print(f"arm: peak |tau| {np.max(np.abs(torques.u), axis=0).round(3).tolist()} N m; {torques.verification}")
 
     mass = thrusters()
     pushing_only = servocon.Allocation(bounds={name: (0.0, math.inf) for name in ("u1", "u2", "u3")})
-    free = mass.solve(allocation="minimum-norm")
-    bounded = mass.solve(allocation=pushing_only)
+    free = mass.solve(dt=args.dt, allocation="minimum-norm")
+    bounded = mass.solve(dt=args.dt, allocation=pushing_only)
     print(f"thrusters, minimum-norm: least thrust {free.u.min():.3f} N; {free.verification}")
     print(f"thrusters, push only:    least thrust {bounded.u.min():.3f} N; {bounded.verification}")
     capped = servocon.Allocation(bounds={"u1": (0.0, 20.5), "u2": (0.0, math.inf), "u3": (0.0, math.inf)})
     try:
-        mass.solve(allocation=capped)
+        mass.solve(dt=args.dt, allocation=capped)
     except servocon.RealizationError as refusal:
         print(f"thruster 1 capped at 20.5 N: {refusal}")
 

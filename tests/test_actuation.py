@@ -373,7 +373,7 @@ def test_the_actuation_example_does_what_it_says(capsys):
     import runpy
 
     example = runpy.run_path(str(Path(__file__).resolve().parents[1] / "examples" / "actuation.py"))
-    example["main"]([])
+    example["main"](["--dt", "0.01"])
     out = capsys.readouterr().out
     assert "fully actuated (fully specified" in out
     assert out.count("verification ok") == 3
