@@ -100,6 +100,8 @@ class MechanicalModel:
         given), name -> unit text such as ``"m"``, ``"rad"``, ``"N m"``, ``"kg m^2"`` (SI; ``"1"`` for
         dimensionless); a name that is missing has an unknown unit.  Velocities have the unit of their
         coordinate per second.
+    limits, rate_limits, velocity_limits:
+        actuator limits checked on every computed motion (:meth:`with_limits`).
     """
 
     name: str
@@ -117,6 +119,9 @@ class MechanicalModel:
     conditions: tuple = ()
     parameter_bounds: Mapping[str, Bound] = field(default_factory=dict)
     units: Mapping[str, str] = field(default_factory=dict)
+    limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    rate_limits: Mapping[str, float] = field(default_factory=dict)
+    velocity_limits: Mapping[str, float] = field(default_factory=dict)
 
     @classmethod
     def from_matrices(
@@ -134,6 +139,8 @@ class MechanicalModel:
         description: str = "",
         parameter_bounds: Mapping[str, object] | None = None,
         units: Mapping[str, str] | None = None,
+        limits: Mapping[str, tuple[float, float]] | None = None,
+        rate_limits: Mapping[str, float] | None = None,
     ) -> MechanicalModel:
         """Build a model from the matrices of eq. (1), validating them.
 
@@ -214,7 +221,7 @@ class MechanicalModel:
             description=description,
             parameter_bounds=bounds,
             units=_checked_units(units),
-        )
+        ).with_limits(limits, rate_limits)
 
     @classmethod
     def from_lagrangian(
@@ -232,6 +239,8 @@ class MechanicalModel:
         description: str = "",
         parameter_bounds: Mapping[str, object] | None = None,
         units: Mapping[str, str] | None = None,
+        limits: Mapping[str, tuple[float, float]] | None = None,
+        rate_limits: Mapping[str, float] | None = None,
     ) -> MechanicalModel:
         """Derive eq. (1) from Lagrange's equations of the second kind.
 
@@ -281,6 +290,7 @@ class MechanicalModel:
             description=description,
             parameter_bounds=parameter_bounds,
             units=units,
+            limits=limits, rate_limits=rate_limits,
         )
         check_positive_kinetic_energy(model)
         return model
@@ -296,6 +306,8 @@ class MechanicalModel:
         description: str = "",
         parameter_bounds: Mapping[str, object] | None = None,
         units: Mapping[str, str] | None = None,
+        limits: Mapping[str, tuple[float, float]] | None = None,
+        rate_limits: Mapping[str, float] | None = None,
     ) -> MechanicalModel:
         """The model of a ``sympy.physics.mechanics`` ``LagrangesMethod`` or ``KanesMethod`` whose equations
         have been formed (``form_lagranges_equations()`` / ``kanes_equations(...)``).
@@ -323,6 +335,7 @@ class MechanicalModel:
             description=description,
             parameter_bounds=parameter_bounds,
             units=units,
+            limits=limits, rate_limits=rate_limits,
         )
 
     @property
@@ -366,6 +379,18 @@ class MechanicalModel:
 
         check_symbols(self, conditions)
         return dataclasses.replace(self, conditions=tuple(conditions))
+
+    def with_limits(self, limits=None, rate_limits=None, velocity_limits=None) -> MechanicalModel:
+        """The same model with actuator limits (:mod:`servocon.model.limits`) added to its own: ``limits``
+        ``{input: (lo, hi)}``, ``rate_limits`` ``{input: r}`` (``|du/dt| <= r``), ``velocity_limits``
+        ``{coordinate: r}`` (``|q'| <= r``).  Unknown names, ``lo > hi`` and values that are not finite numbers
+        raise ModelError."""
+        from servocon.model.limits import checked_limits
+
+        new = checked_limits(self.name, self.input_names, self.coordinate_names, limits, rate_limits, velocity_limits)
+        old = (self.limits, self.rate_limits, self.velocity_limits)
+        merged = [{**before, **added} for before, added in zip(old, new, strict=True)]
+        return dataclasses.replace(self, limits=merged[0], rate_limits=merged[1], velocity_limits=merged[2])
 
     def __repr__(self) -> str:
         return (

@@ -20,6 +20,7 @@ from functools import cache
 
 from servocon.checks import integer
 from servocon.exceptions import ModelError
+from servocon.model.limits import with_limits
 from servocon.model.trajectory import RestToRest
 from servocon.problem.definition import ServoConstraintProblem
 
@@ -37,6 +38,8 @@ STRUCTURE_MAX = 10**6
 MODEL_FILE_SUFFIXES = (".yaml", ".yml", ".toml")
 URDF_SUFFIX = ".urdf"
 # The keyword arguments of load that go to servocon.models.urdf.from_urdf for a .urdf path (docs/urdf.md).
+# The keyword arguments of load that declare actuator limits (servocon.model.limits), for any kind of model.
+LIMIT_OPTIONS = ("limits", "rate_limits", "velocity_limits")
 URDF_OPTIONS = ("actuated", "passive", "springs", "dampers", "gravity", "outputs", "trajectory", "configuration")
 
 
@@ -282,8 +285,10 @@ def load(name, /, parameters: Mapping[str, float] | None = None, **options) -> S
     **options
         For a URDF robot the keyword arguments of :func:`servocon.models.urdf.from_urdf`: ``actuated`` or
         ``passive``, ``outputs`` (required), ``springs``, ``dampers``, ``gravity``, ``trajectory``,
-        ``configuration``.  Any other keyword is a parameter value, as in ``load("crane2d", mL=110)``; a
-        parameter named like one of these options must be given in ``parameters``.
+        ``configuration``.  For any model ``limits={input: (lo, hi)}``, ``rate_limits={input: r}`` and
+        ``velocity_limits={coordinate: r}``: actuator limits every solve checks (docs/limits.md).  Any other
+        keyword is a parameter value, as in ``load("crane2d", mL=110)``; a parameter named like one of these
+        options must be given in ``parameters``.
 
     Returns
     -------
@@ -305,6 +310,11 @@ def load(name, /, parameters: Mapping[str, float] | None = None, **options) -> S
     >>> load("two-mass", parameters={"d": 0.5}).parameters["d"]
     0.5
     """
+    limits = {key: options.pop(key) for key in LIMIT_OPTIONS if key in options}
+    return with_limits(_load(name, parameters, options), **limits)
+
+
+def _load(name, parameters, options: dict) -> ServoConstraintProblem:
     robot_options = {key: value for key, value in options.items() if key in URDF_OPTIONS}
     keywords = {key: value for key, value in options.items() if key not in URDF_OPTIONS}
     parameters = _parameter_values(name, parameters, keywords)

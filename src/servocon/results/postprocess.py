@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from servocon.model.conditions import check_conditions
+from servocon.model.limits import check_limits
 from servocon.model.mass import solve_mass_matrix
 from servocon.results.along import Rows, evaluate, without_subnormals
 from servocon.results.result import Result, SolverStats
@@ -113,6 +114,9 @@ def build_result(
     conditions = check_conditions(problem, t, Q, V, U, A, getattr(terms, "conditions", None))
     if conditions:
         provenance["conditions"] = conditions
+    limits = check_limits(problem, t, V, U)  # the actuator limits: warns
+    if limits:
+        provenance["limits"] = limits
     return Result(
         t=t,
         q=Q,

@@ -110,6 +110,27 @@ class Result:
             "acceleration": float(np.max(np.abs(self.acceleration_residual))),
         }
 
+    @property
+    def limits_ok(self) -> bool:
+        """Whether the motion stays within every actuator limit of its model (True for a model without limits;
+        see :mod:`servocon.model.limits`)."""
+        return all(record["first"] is None for record in self.provenance.get("limits", {}).values())
+
+    def check_limits(self) -> Result:
+        """This Result where it stays within its model's actuator limits; else :class:`PhysicalValidityError`
+        naming each exceeded limit, when it is first exceeded and by how much (the strict form of the warning
+        the solve gives).  Returns the Result, so that ``problem.solve().check_limits()`` reads as one call."""
+        from servocon.exceptions import PhysicalValidityError
+        from servocon.model.limits import violations
+
+        found = violations(self.provenance.get("limits", {}))
+        if found:
+            raise PhysicalValidityError(
+                f"The result of '{self.provenance.get('model', '?')}' exceeds its actuator limits: {'; '.join(found)}."
+                " Lengthen or soften the maneuver (servocon.fastest finds the shortest duration within the limits)."
+            )
+        return self
+
     def __repr__(self) -> str:
         p = self.provenance
         res = self.max_residuals()
