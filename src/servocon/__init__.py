@@ -59,6 +59,8 @@ _LAZY = {
     "compare": "servocon.tracking.compare",
     "sweep": "servocon.sweeps",
     "plot_map": "servocon.sweeps",
+    "fastest": "servocon.sweeps.fastest",
+    "Fastest": "servocon.sweeps.fastest",
     "from_urdf": "servocon.models.urdf",
     "simulate": "servocon.verification.simulate",
     "verify": "servocon.verification.checks",
@@ -114,6 +116,8 @@ __all__ = [
     "TrackingResult",
     "sweep",
     "plot_map",
+    "fastest",
+    "Fastest",
     # errors and warnings
     "ServoconError",
     "ModelError",

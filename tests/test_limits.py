@@ -1,0 +1,246 @@
+"""Actuator limits and the fastest maneuver within them, against the crane's closed form.
+
+The references are derived here, with sympy, from Newton's laws of the load and the trolley (not from servocon's
+equations): the load (mass mL at x, z, z downward) hangs on a rope of tension T at the angle theta from the
+vertical, ``mL x'' = -T sin(theta)``, ``mL z'' = mL g - T cos(theta)``; the trolley at ``xT = x - z tan(theta)``
+obeys ``mT xT'' = F + T sin(theta)``.  So ``tan(theta) = -x'' / (g - z'')``, ``T = mL sqrt(x''^2 + (g - z'')^2)``
+and ``F = mT xT'' + mL x''``.  The load moves on the rest-to-rest polynomial of the paper's eq. (26),
+``S = 126 s^5 - 420 s^6 + 540 s^7 - 315 s^8 + 70 s^9``, ``s = t / tau``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from functools import cache
+
+import numpy as np
+from numpy.polynomial import Polynomial
+import pytest
+import sympy as sp
+from scipy.optimize import bisect, brentq
+
+import servocon
+from servocon import ModelError, OptionError, PhysicalValidityError, PhysicalValidityWarning, RestToRest
+from servocon.routes.base import Plan
+
+PAPER = {"mT": 10.0, "mL": 100.0, "g": 9.81}  # the crane's data (the defaults of load("crane2d"), ds = dl = 0)
+DENSE = np.linspace(0.0, 1.0, 20001)  # s-grid of the closed forms: peaks to ~1e-8 relative (spacing^2)
+
+
+# The paper's eq. (26) and its derivatives, exact integer coefficients (numpy evaluates them in double).
+PROFILE = Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
+JET = 6  # derivatives of the load path that F' needs (x, x', ..., x^(5))
+
+
+@cache
+def crane_jet_functions():
+    """``(F, F', xT')`` as numpy functions of the load's jets ``(x, x', ..., x^(5))`` and ``(z, ...)``, derived by
+    sympy from the module docstring's laws: ``D`` is the total time derivative on the jet."""
+    X, Z = sp.symbols(f"x0:{JET}"), sp.symbols(f"z0:{JET}")
+    mT, mL, g = PAPER["mT"], PAPER["mL"], PAPER["g"]
+
+    def D(e):
+        return sum(sp.diff(e, a) * b for jet in (X, Z) for a, b in zip(jet[:-1], jet[1:], strict=True))
+
+    trolley = X[0] + Z[0] * X[2] / (g - Z[2])  # x - z tan(theta)
+    F = mT * D(D(trolley)) + mL * X[2]
+    return tuple(sp.lambdify([X, Z], e, "numpy") for e in (F, D(F), D(trolley)))
+
+
+def crane_closed_form(start: tuple, end: tuple):
+    """``(F, F', xT')`` as functions of ``(s, tau)`` for the load moving rest-to-rest from ``start`` to ``end`` in
+    ``tau`` seconds: ``x^(j) = (end - start) S^(j)(s) / tau^j``."""
+
+    def jets(s, tau):
+        S = [PROFILE.deriv(j)(s) / tau**j for j in range(JET)]
+        return [[a * (j == 0) + (b - a) * S[j] for j in range(JET)] for a, b in zip(start, end, strict=True)]
+
+    return tuple((lambda s, tau, f=f: f(*jets(s, tau))) for f in crane_jet_functions())
+
+
+def peak_force(tau: float, start=(0.0, 4.0), end=(5.0, 1.5)) -> float:
+    return float(np.max(np.abs(crane_closed_form(start, end)[0](DENSE, tau))))
+
+
+def paper_problem(**limits):
+    return servocon.load("crane2d", **limits)
+
+
+# -- limits on one solve ---------------------------------------------------------------------------------------
+def test_the_paper_maneuver_is_flagged_where_the_force_first_exceeds_100_newton():
+    F = crane_closed_form((0.0, 4.0), (5.0, 1.5))[0]
+    tau = 3.0
+    # The exact first crossing of |F| = 100 N: the first sign change on the dense grid, refined by brentq.
+    values = np.abs(F(DENSE, tau)) - 100.0
+    i = int(np.argmax(values > 0))
+    crossing = tau * brentq(lambda s: abs(F(s, tau)) - 100.0, DENSE[i - 1], DENSE[i])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        # The flat parametrisation (21) gives F to rounding, so the check alone decides the time it reports.
+        result = paper_problem(limits={"F": (-100, 100)}).solve(formulation="flat")
+    messages = [str(w.message) for w in caught if issubclass(w.category, PhysicalValidityWarning)]
+    assert len(messages) == 1 and "-100 <= F <= 100 N" in messages[0], messages
+    record = result.provenance["limits"]["F"]
+    dt = result.provenance["dt"]
+    # The first time point outside the band is the first grid point after the exact crossing: to one step.
+    assert crossing <= record["first"] + 1e-12 and record["first"] - crossing <= dt, (record["first"], crossing)
+    assert f"first at t = {record['first']:.6g} s" in messages[0]
+    # By how much: the exact peak minus the limit; the peak sampled on the 1 ms grid (F is flat at its peak:
+    # a sample within 0.5 ms of it is lower by ~F'' dt^2 / 8, below 1e-6 of the peak).
+    assert record["excess"] == pytest.approx(peak_force(tau) - 100.0, rel=1e-6)
+    assert not result.limits_ok
+    with pytest.raises(PhysicalValidityError, match=r"F outside \[-100, 100\] first at t = "):
+        result.check_limits()
+
+
+@pytest.mark.parametrize("factor, ok", [(1.01, True), (0.99, False)])
+def test_a_limit_just_above_the_exact_peak_passes_and_just_below_is_flagged(factor, ok):
+    # 1 % either side of the closed-form peak: beyond the scheme's error in F (~2e-3 of the peak).
+    peak = peak_force(3.0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = paper_problem(limits={"F": (-factor * peak, factor * peak)}).solve()
+    flagged = [w for w in caught if issubclass(w.category, PhysicalValidityWarning)]
+    assert result.limits_ok is ok and (not flagged) is ok
+    if ok:
+        assert result.check_limits() is result
+
+
+def test_rate_and_velocity_limits_against_the_closed_form():
+    _, dF, dxT = crane_closed_form((0.0, 4.0), (5.0, 1.5))
+    tau = 3.0
+    rate, speed = (float(np.max(np.abs(f(DENSE, tau)))) for f in (dF, dxT))
+    # 5 % either side: the rate is a difference quotient over 1 ms of a force accurate to ~2e-3.
+    limits = {"rate_limits": {"F": 1.05 * rate}, "velocity_limits": {"xT": 0.95 * speed}}
+    result = paper_problem(**limits).solve()
+    records = result.provenance["limits"]
+    assert records["rate of F"]["first"] is None and records["rate of F"]["kind"] == "input rate"
+    assert records["velocity of xT"]["first"] is not None
+    assert records["velocity of xT"]["excess"] == pytest.approx(0.05 * speed, rel=0.05)
+    assert paper_problem(rate_limits={"F": 0.95 * rate}).solve().provenance["limits"]["rate of F"]["first"] is not None
+
+
+# -- the fastest maneuver --------------------------------------------------------------------------------------
+def _counted(monkeypatch) -> list:
+    runs = []
+    original = Plan.run_on
+
+    def counting(self, *args, **kwargs):
+        runs.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(Plan, "run_on", counting)
+    return runs
+
+
+def test_fastest_paper_move_with_a_force_limit_agrees_with_the_closed_form(monkeypatch):
+    limit = 2000.0
+    # The test's own bisection on the exact peak force (it falls with the duration on this move).
+    exact = bisect(lambda tau: peak_force(tau) - limit, 1.0, 5.0, xtol=1e-9)
+    runs = _counted(monkeypatch)
+    found = servocon.fastest(paper_problem(), limits={"F": (-limit, limit)}, between=(1.0, 10.0))
+    # 0.5 %: the scheme's error in F (~2e-3, F ~ 1/tau^2 halves it in tau) plus the search's rtol 1e-3.
+    assert found.duration == pytest.approx(exact, rel=5e-3)
+    assert found.limiting == "F" and found.feasible[0][0] == found.duration and found.feasible[-1][1] == 10.0
+    assert len(runs) == found.runs <= 40
+    result = found.result
+    assert result.verification is not None and result.verification.ok and result.limits_ok
+    assert result.provenance["maneuver_end"] == pytest.approx(found.duration)
+    # It binds where the exact force peaks at that duration (the peak is flat: to 2 % of the maneuver).
+    s_peak = DENSE[np.argmax(np.abs(crane_closed_form((0.0, 4.0), (5.0, 1.5))[0](DENSE, exact)))]
+    assert found.time == pytest.approx(s_peak * exact, abs=0.02 * exact)
+
+
+def test_fastest_lowering_reports_the_cable_tension_binding_before_the_force():
+    # Lowering the load straight down by 2.5 m: the trolley never moves (F = 0), and the rope goes slack where
+    # the load would fall faster than g: T = mL (g - z''), z'' = 2.5 S''(s) / tau^2.
+    curvature = PROFILE.deriv(2)(DENSE)
+    exact = float(np.sqrt(2.5 * np.max(curvature) / PAPER["g"]))
+    problem = paper_problem().with_trajectory(RestToRest([0.0, 1.5], [0.0, 4.0], duration=3.0, smoothness=4))
+    found = servocon.fastest(problem, limits={"F": (-100, 100)}, between=(1.0, 10.0))
+    assert found.limiting == "cable tension"
+    assert found.duration == pytest.approx(exact, rel=5e-3)  # the search's rtol 1e-3 and the 1 ms grid
+    assert found.margins["F"] > 0.4  # F stays near 0: far from its limit
+    assert found.result.provenance["conditions"]["cable tension"]["minimum"] > 0
+    assert found.time == pytest.approx(DENSE[np.argmax(curvature)] * found.duration, abs=0.02 * exact)
+
+
+def test_fastest_reports_every_feasible_interval_and_what_limits_when_none(monkeypatch):
+    """The search's logic on a margin known in closed form (the runs replaced): feasible on [1.5, 2.5] and
+    [4, 10] of [1, 10]; then infeasible everywhere."""
+    from servocon.sweeps import fastest as module
+
+    def margin(tau):
+        return min(tau - 1.5, 2.5 - tau) if tau < 3.25 else (tau - 4.0) / 10
+
+    def fake_run(self, tau, verify):
+        self.runs += 1
+        return module._Point(tau, {"F": float(np.clip(margin(tau) - self.shift, -1, 1))}, {"F": 0.5}, verified=verify)
+
+    monkeypatch.setattr(module._Search, "run", fake_run)
+    monkeypatch.setattr(module._Search, "shift", 0.0, raising=False)
+    found = servocon.fastest(paper_problem(), limits={"F": (-1, 1)}, between=(1.0, 10.0), grid=20)
+    assert len(found.feasible) == 2
+    for (a, b), (lo, hi) in zip(found.feasible, [(1.5, 2.5), (4.0, 10.0)], strict=True):
+        assert a == pytest.approx(lo, rel=2e-3) and b == pytest.approx(hi, rel=2e-3) and a >= lo and b <= hi
+    assert found.duration == found.feasible[0][0] and found.limiting == "F" and found.runs <= 40
+    monkeypatch.setattr(module._Search, "shift", 1.0, raising=False)  # below 0 everywhere
+    nothing = servocon.fastest(paper_problem(), limits={"F": (-1, 1)}, between=(1.0, 10.0), grid=20)
+    assert nothing.duration is None and nothing.feasible == [] and nothing.limiting == "F"
+    assert "nothing feasible" in repr(nothing)
+
+
+# -- refusals --------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "limits, message",
+    [
+        ({"limits": {"G": (-1, 1)}}, "has no input G: limits are given by input name. Valid names: F, Mw"),
+        ({"rate_limits": {"xT": 5}}, "has no input xT: rate_limits"),
+        ({"velocity_limits": {"F": 5}}, "has no coordinate F: velocity_limits"),
+        ({"limits": {"F": (100, -100)}}, "lo = 100 > hi = -100"),
+        ({"limits": {"F": (-np.inf, 100)}}, "the lower limit of input 'F' must be a finite number"),
+        ({"limits": {"F": (-100, np.nan)}}, "the upper limit of input 'F' must be a finite number"),
+        ({"limits": {"F": ("-100", 100)}}, "must be a number, got '-100'"),
+        ({"limits": {"F": 100}}, r"must be a pair \(lo, hi\)"),
+        ({"rate_limits": {"F": np.inf}}, "must be a finite number"),
+        ({"rate_limits": {"F": -5}}, "must be positive"),
+    ],
+)
+def test_limits_for_unknown_names_reversed_or_non_finite_are_refused(limits, message):
+    with pytest.raises(ModelError, match=message):
+        paper_problem(**limits)
+
+
+def test_limits_on_the_model_constructors():
+    model = servocon.MechanicalModel.from_matrices(
+        ["x1", "x2"], ["F"], [[1, 0], [0, 1]], [0, 0], ["-(x1 - x2)", "x1 - x2"], [1, 0], limits={"F": (-2, 2)}
+    )
+    assert model.limits == {"F": (-2.0, 2.0)} and model.with_limits(rate_limits={"F": 3}).rate_limits == {"F": 3.0}
+    with pytest.raises(ModelError, match="lo = 2 > hi = -2"):
+        model.with_limits({"F": (2, -2)})
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda p: servocon.fastest(p), "has no actuator limits and no conditions"),
+        (lambda p: servocon.fastest(p, limits={"F": (-1, 1)}, between=(3, 2)), "tau_lo must be shorter"),
+        (lambda p: servocon.fastest(p, limits={"F": (-1, 1)}, between=(0, 2)), "tau_lo must be a positive"),
+        (lambda p: servocon.fastest(p, limits={"F": (-1, 1)}, t_end=5), "sets each run's t_end"),
+        (lambda p: servocon.fastest(p, limits={"F": (-1, 1)}, grid=2), "grid must be a whole number from 3"),
+        (lambda p: servocon.fastest(p, limits={"F": (-1, 1)}, rtol=0.7), "rtol = 0.7 is no refinement"),
+    ],
+)
+def test_fastest_refuses_bad_requests_before_any_run(call, message, monkeypatch):
+    runs = _counted(monkeypatch)
+    problem = servocon.load("two-mass")
+    with pytest.raises(OptionError, match=message):
+        call(problem)
+    assert runs == []
+
+
+def test_fastest_refuses_a_trajectory_it_cannot_scale():
+    problem = servocon.load("two-mass")
+    problem = problem.with_trajectory(servocon.Expression({"s": "0.5 + 0.1*t"}, t_end=2.0))
+    with pytest.raises(OptionError, match="scales a RestToRest move or a Waypoints path"):
+        servocon.fastest(problem, limits={"F": (-1, 1)})
