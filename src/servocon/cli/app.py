@@ -25,8 +25,10 @@ from servocon.cli.common import (
     robot_options,
 )
 from servocon.cli.errors import EXIT_CODES_HELP, EXIT_VERIFICATION_FAILED, reporting_errors
+from servocon.cli.limits import LimitOption, RateLimitOption, VelocityLimitOption, fastest_command, parsed_limits
 from servocon.cli.sweep import sweep_command
 from servocon.cli.track import track_command
+from servocon.model.limits import with_limits
 from servocon.routes.options import SolveOptions
 
 
@@ -196,8 +198,15 @@ def solve(
     progress: ProgressOption = None,
     strict: Annotated[
         bool,
-        typer.Option("--strict", help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check."),
+        typer.Option(
+            "--strict",
+            help=f"Exit with code {EXIT_VERIFICATION_FAILED} when the result fails its check, and as a physical "
+            "validity error when it exceeds an actuator limit.",
+        ),
     ] = False,
+    limit: LimitOption = None,
+    rate_limit: RateLimitOption = None,
+    velocity_limit: VelocityLimitOption = None,
     trust_analysis: Annotated[
         bool,
         typer.Option(
@@ -213,6 +222,7 @@ def solve(
     independently (equations of motion, tracking, forward simulation) and the check printed."""
     check_outputs(out, plot)
     problem = load_model(model, set_, robot, maneuver, t_end)
+    problem = with_limits(problem, **parsed_limits(limit, rate_limit, velocity_limit))
     if out is not None:
         check_columns(problem)
     result = problem.solve(
@@ -232,6 +242,8 @@ def solve(
     if strict and verification is not None and not verification.ok:
         typer.echo(f"servocon: error: {verification}: {'; '.join(verification.reasons)}", err=True)
         raise typer.Exit(code=EXIT_VERIFICATION_FAILED)
+    if strict:
+        result.check_limits()  # a PhysicalValidityError: one line and its exit code
 
 
 @app.command("export-c")
@@ -319,6 +331,7 @@ def show(
 
 app.command("track")(reporting_errors(track_command))
 app.command("sweep")(reporting_errors(sweep_command))
+app.command("fastest")(reporting_errors(fastest_command))
 
 
 def main() -> None:  # pragma: no cover - console entry point

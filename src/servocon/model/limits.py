@@ -105,7 +105,7 @@ def check_limits(problem, t, V, U) -> dict:
     """The model's limits along the motion ``(t, V, U)``: warns :class:`PhysicalValidityWarning` for each
     exceeded one (which quantity, when first, by how much) and returns ``{quantity: record}`` for the result's
     provenance, each record with ``kind``, ``lo``, ``hi``, ``margin`` (the smallest distance to the nearer
-    bound, negative where exceeded), ``at`` (when), ``first`` (the first time outside, or None) and ``excess``
+    bound, negative where exceeded), ``at`` (when), ``value`` (the quantity there), ``min`` and ``max`` (its range), ``first`` (the first time outside, or None) and ``excess``
     (the largest amount outside, 0 where within)."""
     model = problem.model
     bands = limit_bands(model) if getattr(model, "limits", None) is not None else []
@@ -122,6 +122,7 @@ def check_limits(problem, t, V, U) -> dict:
         worst = int(np.argmin(slack))
         outside = np.flatnonzero(~(slack >= 0))
         record = {"kind": kind, "lo": lo, "hi": hi, "margin": float(slack[worst]), "at": float(times[worst])}
+        record |= {"value": float(values[worst]), "min": float(np.min(values)), "max": float(np.max(values))}
         record |= {"first": float(times[outside[0]]) if outside.size else None, "excess": max(0.0, -record["margin"])}
         summary[quantity] = record
         if outside.size:

@@ -57,6 +57,9 @@ class Fastest:
         Every feasible interval of durations found, in order.
     runs : int
         The plan runs the search made.
+    evaluated : list of (float, dict, bool)
+        Every run of the search in order of duration: ``(tau, {quantity: value}, feasible)`` with ``(min, max)``
+        of each limited quantity over the run and the minimum of each condition (for plots).
     margins : dict
         ``{quantity: margin}`` at ``duration``, each normalised to its limit's range (negative: exceeded).
     note : str
@@ -72,6 +75,14 @@ class Fastest:
     runs: int = 0
     margins: dict = field(default_factory=dict)
     note: str = ""
+    evaluated: list = field(default_factory=list)
+
+    def plot(self, quantities=None, managed: bool = True):
+        """Each limited quantity and each varying condition against the duration, the limits and the fastest
+        duration marked (:func:`servocon.sweeps.fastest_plot.plot_fastest`); returns the figure."""
+        from servocon.sweeps.fastest_plot import plot_fastest
+
+        return plot_fastest(self, quantities, managed)
 
     def __repr__(self) -> str:
         intervals = ", ".join(f"[{a:.6g}, {b:.6g}]" for a, b in self.feasible) or "none"
@@ -95,6 +106,7 @@ class _Point:
     tau: float
     margins: dict  # quantity -> normalised margin, clipped to [-1, 1]
     times: dict  # quantity -> when its margin is smallest
+    values: dict = field(default_factory=dict)  # quantity -> (min, max) over the run (a limit's), or the minimum
     result: object = None
     error: str | None = None
     verified: bool = False
@@ -231,6 +243,7 @@ class _Search:
         self.plan, self.trajectory, self.conditions, self.max_runs = plan, trajectory, conditions, max_runs
         self.runs = 0
         self.scales: dict = {}
+        self.points: list[_Point] = []  # every run that gave a result
 
     def run(self, tau: float, verify: bool) -> _Point:
         self.runs += 1
@@ -242,20 +255,21 @@ class _Search:
                 result = self.plan.run_on(self._problem(tau), verify=verify)
             except ServoconError as error:
                 return _Point(tau, {}, {}, error=f"{type(error).__name__}: {error}")
-        margins, times = {}, {}
+        margins, times, values = {}, {}, {}
         for quantity, record in result.provenance.get("limits", {}).items():
             width = record["hi"] - record["lo"] if record["kind"] == "input" else record["hi"]
             margins[quantity] = record["margin"] / max(width, abs(record["hi"]), abs(record["lo"]), 1e-300)
-            times[quantity] = record["at"]
+            times[quantity], values[quantity] = record["at"], (record["min"], record["max"])
         if self.conditions:
             # A condition's margin relative to the largest magnitude of its minimum seen in the search (the
             # crane's tension: m_L g of slow moves); the scale shapes the refinement's steps, never a sign.
             for name, record in result.provenance.get("conditions", {}).items():
                 self.scales[name] = max(self.scales.get(name, 0.0), abs(record["minimum"]), 1e-300)
                 margins[name] = record["minimum"] / self.scales[name]
-                times[name] = record["at"]
+                times[name], values[name] = record["at"], record["minimum"]
         margins = {k: float(np.clip(v, -1.0, 1.0)) if math.isfinite(v) else FAILED for k, v in margins.items()}
-        point = _Point(tau, margins, times, result, verified=verify)
+        point = _Point(tau, margins, times, values, result, verified=verify)
+        self.points.append(point)
         if verify and result.verification is not None and not result.verification.ok:
             point.error = f"the independent check failed at tau = {tau:.6g} s: {'; '.join(result.verification.reasons)}"
         return point
@@ -299,6 +313,11 @@ class _Search:
         return best
 
     def answer(self, intervals, points) -> Fastest:
+        found = self._answer(intervals, points)
+        found.evaluated = [(p.tau, dict(p.values), p.ok) for p in sorted(self.points, key=lambda p: p.tau)]
+        return found
+
+    def _answer(self, intervals, points) -> Fastest:
         feasible = [(float(a.tau), float(b.tau)) for a, b, _ in intervals]
         if not intervals:
             least = max(points, key=lambda p: p.margin)
