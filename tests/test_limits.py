@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import warnings
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 from numpy.polynomial import Polynomial
@@ -138,10 +139,10 @@ def test_fastest_paper_move_with_a_force_limit_agrees_with_the_closed_form(monke
     # The test's own bisection on the exact peak force (it falls with the duration on this move).
     exact = bisect(lambda tau: peak_force(tau) - limit, 1.0, 5.0, xtol=1e-9)
     runs = _counted(monkeypatch)
-    found = servocon.fastest(paper_problem(), limits={"F": (-limit, limit)}, between=(1.0, 10.0))
+    found = servocon.fastest(paper_problem(), limits={"F": (-limit, limit)}, between=(1.2, 6.0), grid=8)
     # 0.5 %: the scheme's error in F (~2e-3, F ~ 1/tau^2 halves it in tau) plus the search's rtol 1e-3.
     assert found.duration == pytest.approx(exact, rel=5e-3)
-    assert found.limiting == "F" and found.feasible[0][0] == found.duration and found.feasible[-1][1] == 10.0
+    assert found.limiting == "F" and found.feasible[0][0] == found.duration and found.feasible[-1][1] == 6.0
     assert len(runs) == found.runs <= 40
     result = found.result
     assert result.verification is not None and result.verification.ok and result.limits_ok
@@ -157,7 +158,7 @@ def test_fastest_lowering_reports_the_cable_tension_binding_before_the_force():
     curvature = PROFILE.deriv(2)(DENSE)
     exact = float(np.sqrt(2.5 * np.max(curvature) / PAPER["g"]))
     problem = paper_problem().with_trajectory(RestToRest([0.0, 1.5], [0.0, 4.0], duration=3.0, smoothness=4))
-    found = servocon.fastest(problem, limits={"F": (-100, 100)}, between=(1.0, 10.0))
+    found = servocon.fastest(problem, limits={"F": (-100, 100)}, between=(1.2, 6.0), grid=6)
     assert found.limiting == "cable tension"
     assert found.duration == pytest.approx(exact, rel=5e-3)  # the search's rtol 1e-3 and the 1 ms grid
     assert found.margins["F"] > 0.4  # F stays near 0: far from its limit
@@ -244,3 +245,70 @@ def test_fastest_refuses_a_trajectory_it_cannot_scale():
     problem = problem.with_trajectory(servocon.Expression({"s": "0.5 + 0.1*t"}, t_end=2.0))
     with pytest.raises(OptionError, match="scales a RestToRest move or a Waypoints path"):
         servocon.fastest(problem, limits={"F": (-1, 1)})
+
+
+# -- model files and the command line --------------------------------------------------------------------------
+CRANE_FILE = Path(__file__).resolve().parents[1] / "examples" / "models" / "crane2d.yaml"
+
+
+def _crane_file(tmp_path, limits: str):
+    path = tmp_path / "crane.yaml"
+    path.write_text(CRANE_FILE.read_text(encoding="utf-8") + "\nlimits:\n" + limits, encoding="utf-8")
+    return path
+
+
+def test_a_model_file_declares_limits_in_yaml_and_toml(tmp_path):
+    path = _crane_file(tmp_path, "  F: {low: -100, high: 100, rate: 1.0e+6}\n  xT: {velocity: 10}\n")
+    model = servocon.load(str(path)).model
+    assert model.limits == {"F": (-100.0, 100.0)} and model.rate_limits == {"F": 1e6}
+    assert model.velocity_limits == {"xT": 10.0}
+    toml = tmp_path / "two_mass.toml"
+    toml.write_text(
+        'coordinates = {x1 = {}, x2 = {}}\ninputs = {F = {unit = "N"}}\nparameters = {m = 1, c = 10}\n'
+        'kinetic_energy = "m*x1_dot**2/2 + m*x2_dot**2/2"\npotential_energy = "c*(x2 - x1)**2/2"\n'
+        'generalized_forces = {x1 = "F"}\noutputs = {s = "x2"}\n'
+        "trajectory = {start = [0], end = [1], duration = 6, smoothness = 4}\n"
+        "[limits]\nF = {low = -0.5, high = 0.5}\n",
+        encoding="utf-8",
+    )
+    assert servocon.load(str(toml)).model.limits == {"F": (-0.5, 0.5)}
+
+
+@pytest.mark.parametrize(
+    "limits, message",
+    [
+        ("  G: {low: -1, high: 1}\n", r"key 'limits.G': 'G' is neither an input \(F, Mw\) nor a coordinate"),
+        ("  F: {low: -1}\n", "give both low and high for input 'F'"),
+        ("  F: {velocity: 3}\n", "give high or low or rate for 'F'"),
+        ("  xT: {low: -1, high: 1}\n", "give velocity for 'xT'"),
+        ("  F: {low: 100, high: -100}\n", "lo = 100 > hi = -100"),
+        ("  F: {low: -.inf, high: 100}\n", "must be a finite number"),
+        ("  F: {low: '-1', high: 1}\n", "limits.F.low"),
+    ],
+)
+def test_a_model_file_with_bad_limits_is_refused_with_its_line(tmp_path, limits, message):
+    with pytest.raises(servocon.ModelFileError, match=message):
+        servocon.load(str(_crane_file(tmp_path, limits)))
+
+
+def test_the_command_line_checks_limits_and_finds_the_fastest_duration(tmp_path):
+    from typer.testing import CliRunner
+
+    from servocon.cli.app import app
+
+    runner = CliRunner()
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", PhysicalValidityWarning)  # the suite quiets them (conftest)
+        solved = runner.invoke(app, ["solve", "crane2d", "--limit", "F=-100:100"])
+    assert solved.exit_code == 0 and "exceeds the limit -100 <= F <= 100 N first at t = " in solved.output
+    strict = runner.invoke(app, ["solve", "crane2d", "--limit", "F=-100:100", "--strict"])
+    assert strict.exit_code != 0 and "exceeds its actuator limits: F outside [-100, 100]" in strict.output
+    assert runner.invoke(app, ["solve", "crane2d", "--limit", "F=-1000:1000", "--strict"]).exit_code == 0
+    assert "expected LO:HI" in runner.invoke(app, ["solve", "crane2d", "--limit", "F=100"]).output
+    figure = tmp_path / "fastest.png"
+    found = runner.invoke(
+        app, ["fastest", "crane2d", "--limit", "F=-2000:2000", "--between", "1.8:2.2", "--grid", "3", "--plot", str(figure)]
+    )
+    assert found.exit_code == 0, found.output
+    assert "fastest duration: 1.9" in found.output and "limited by: F at t = " in found.output
+    assert figure.stat().st_size > 0

@@ -202,6 +202,7 @@ def _model(content: FileContent, spec: ModelFile) -> MechanicalModel:
         raise
     except ModelError as exc:
         raise content.error((), str(exc)) from None
+    model = _limits(content, spec, model)
     if not spec.conditions:
         return model
     names = declared_symbols(q, v, u, acceleration_symbols(spec.coordinates), p)
@@ -216,6 +217,34 @@ def _model(content: FileContent, spec: ModelFile) -> MechanicalModel:
         for i, c in enumerate(spec.conditions)
     ]
     return model.with_conditions(*conditions)
+
+
+def _limits(content: FileContent, spec: ModelFile, model: MechanicalModel) -> MechanicalModel:
+    """The model with the file's ``limits:`` (an input's low/high/rate, a coordinate's velocity), each checked
+    by :meth:`MechanicalModel.with_limits` with the line of its entry."""
+    for name, entry in spec.limits.items():
+        given = {key for key in ("low", "high", "rate", "velocity") if getattr(entry, key) is not None}
+        is_input = name in spec.inputs
+        allowed = {"low", "high", "rate"} if is_input else {"velocity"}
+        if name not in spec.inputs and name not in spec.coordinates:
+            message = f"'{name}' is neither an input ({', '.join(spec.inputs)}) nor a coordinate of the model."
+        elif not given or given - allowed:
+            what = "an input takes low and high, and rate" if is_input else "a coordinate takes velocity"
+            message = f"give {' or '.join(sorted(allowed))} for '{name}' ({what})."
+        elif is_input and len(given & {"low", "high"}) == 1:
+            message = f"give both low and high for input '{name}' (a one-sided limit is a large number)."
+        else:
+            message = None
+        if message:
+            raise content.error(("limits", name), message)
+        band = {name: (entry.low, entry.high)} if "low" in given else None
+        rate = {name: entry.rate} if entry.rate is not None else None
+        speed = {name: entry.velocity} if entry.velocity is not None else None
+        try:
+            model = model.with_limits(band, rate, speed)
+        except ModelError as exc:
+            raise content.error(("limits", name), str(exc)) from None
+    return model
 
 
 def _depends_on_parameters(spec: ModelFile) -> bool:

@@ -100,6 +100,18 @@ class Condition(Section):
     meaning: Text = ""
 
 
+Number = StrictFloat | StrictInt
+
+
+class Limit(Section):
+    """The limits of one input (``low``, ``high`` together, and ``rate``) or of one coordinate (``velocity``)."""
+
+    low: Number | None = None
+    high: Number | None = None
+    rate: Number | None = None
+    velocity: Number | None = None
+
+
 class ModelFile(Section):
     """A whole model file."""
 
@@ -117,6 +129,7 @@ class ModelFile(Section):
     maneuver: Maneuver | None = None
     solve: Solve = Solve()
     conditions: list[Condition] = []
+    limits: dict[StrictStr, Limit] = {}
 
 
 SECTION_HELP = {
@@ -139,6 +152,8 @@ SECTION_HELP = {
     "solve": "{formulation, t_end}: the defaults of solve()",
     "conditions": "a list of {name, expression, severity (error | warning), unit, meaning}: expression > 0 must "
     "hold along the motion",
+    "limits": "a mapping input name -> {low, high, rate} (low <= input <= high, |d input/dt| <= rate) or coordinate "
+    "name -> {velocity} (|d coordinate/dt| <= velocity): actuator limits checked on every result",
     "name": "text: the model's name (default: the file name)",
     "description": "text",
 }
