@@ -312,3 +312,32 @@ def test_the_command_line_checks_limits_and_finds_the_fastest_duration(tmp_path)
     assert found.exit_code == 0, found.output
     assert "fastest duration: 1.9" in found.output and "limited by: F at t = " in found.output
     assert figure.stat().st_size > 0
+
+
+def test_a_sweep_reports_limits_ok_as_the_closed_form_peak_decides():
+    # Durations 10 % or more away from where the exact peak crosses 500 N (tau = 2.94 s): the scheme's ~2e-3
+    # error in F cannot move a verdict.
+    taus = [2.5, 3.3, 4.0]
+    table = servocon.sweep(
+        paper_problem(limits={"F": (-500, 500)}), grid={"tau": taus}, metrics=["limits_ok"], workers=1
+    )
+    assert table["limits_ok"].tolist() == [peak_force(tau) <= 500 for tau in taus] == [False, True, True]
+
+
+def test_a_urdf_gives_its_effort_and_velocity_limits(tmp_path):
+    source = (Path(__file__).resolve().parents[1] / "examples" / "robots" / "cartpole.urdf").read_text()
+    tag = '<limit lower="-2" upper="2" effort="100" velocity="5"/>'
+    assert tag in source
+    path = tmp_path / "cartpole.urdf"
+    path.write_text(source.replace(tag, '<limit lower="-2" upper="2" effort="8" velocity="2.5"/>'), encoding="utf-8")
+    problem = servocon.from_urdf(path, actuated=["cart"]).with_trajectory(RestToRest([0.0], [1.5], duration=1.0))
+    assert problem.model.limits == {"tau_cart": (-8.0, 8.0)} and problem.model.velocity_limits == {"cart": 2.5}
+    result = problem.solve()
+    records = result.provenance["limits"]
+    # Self-consistency with the result's own columns: the check reports where they leave the bounds.
+    force, speed = np.abs(result.u[:, 0]), np.abs(result.v[:, 0])
+    assert records["tau_cart"]["first"] == result.t[np.argmax(force > 8)] and force.max() > 8
+    assert records["velocity of cart"]["first"] == result.t[np.argmax(speed > 2.5)] and speed.max() > 2.5
+    path.write_text(source.replace(tag, '<limit lower="-2" upper="2" effort="0" velocity="0"/>'), encoding="utf-8")
+    unlimited = servocon.from_urdf(path, actuated=["cart"]).model
+    assert unlimited.limits == {} and unlimited.velocity_limits == {}  # 0 reads as not given

@@ -53,7 +53,7 @@ def sweep_command(
         typer.Option(
             "--metric",
             help="A metric: realization, p, index, internal_dynamics, Y_start, peak, final_error, residual, "
-            "verified; repeatable (default: realization, p, internal_dynamics, peak, final_error).",
+            "verified, limits_ok; repeatable (default: realization, p, internal_dynamics, peak, final_error).",
         ),
     ] = None,
     workers: Annotated[int | None, typer.Option(help="Local worker processes (default: one per core).")] = None,

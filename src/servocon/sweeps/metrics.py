@@ -12,6 +12,8 @@ Built-in metrics (names for ``metrics=[...]``):
 * ``residual``: the largest servo-constraint residual ``max |Phi(q) - y~|`` over the whole run (needs full
   Results: every point then runs alone).
 * ``verified``: the independent check's verdict (only with ``verify=True``).
+* ``limits_ok``: whether the run stays within the model's actuator limits (:mod:`servocon.model.limits`; needs
+  full Results: every point then runs alone).
 
 Every table also has ``ok`` (the point solved, and its metrics could be computed), ``error`` (why not, as
 ``ErrorType: message``; empty when ok) and ``solve_time`` (seconds).  A user metric is a function of the
@@ -27,7 +29,7 @@ from dataclasses import dataclass
 from servocon.exceptions import OptionError
 
 ANALYSIS_METRICS = ("realization", "p", "index", "internal_dynamics", "Y_start")
-SOLVE_METRICS = ("peak", "final_error", "residual", "verified")
+SOLVE_METRICS = ("peak", "final_error", "residual", "verified", "limits_ok")
 DEFAULT_METRICS = ("realization", "p", "internal_dynamics", "peak", "final_error")
 STATUS_COLUMNS = ("ok", "error", "solve_time")
 INTEGER_COLUMNS = ("p", "index")
@@ -48,7 +50,7 @@ class MetricSet:
     @property
     def needs_results(self) -> bool:
         """Full Results (``plan.run`` per point) rather than ``plan.run_many`` summaries."""
-        return bool(self.user) or "residual" in self.builtin
+        return bool(self.user) or "residual" in self.builtin or "limits_ok" in self.builtin
 
 
 def metric_set(metrics, verify: bool) -> MetricSet:
@@ -128,6 +130,8 @@ def result_values(metrics: MetricSet, result) -> dict:
     values = {}
     if "residual" in metrics.builtin:
         values["residual"] = result.max_residuals()["position"]
+    if "limits_ok" in metrics.builtin:
+        values["limits_ok"] = result.limits_ok
     for name, function in metrics.user:
         try:
             values[name] = function(result)

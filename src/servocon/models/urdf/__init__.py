@@ -105,6 +105,9 @@ def from_urdf(
     The URDF's joint limits become conditions of the model (:class:`servocon.model.conditions.Condition`): a computed
     motion that leaves them raises :class:`servocon.exceptions.PhysicalValidityError` naming the joint, the
     limit and the first time; a prescribed motion of an output joint beyond them is refused before the solve.
+    A driven joint's ``<limit effort>`` becomes the limit ``-effort <= tau_<joint> <= effort`` of its input and
+    every joint's ``<limit velocity>`` the joint-velocity limit ``|<joint>_dot| <= velocity``
+    (:mod:`servocon.model.limits`: a result beyond them warns); an effort or velocity of 0 is read as not given.
 
     Returns
     -------
@@ -179,7 +182,10 @@ def from_urdf(
         description=f"URDF robot {Path(path).name}: actuated {', '.join(driven)}",
         units=units,
     )
-    model = model.with_conditions(*limit_conditions(moving, by_name_q))
+    model = model.with_conditions(*limit_conditions(moving, by_name_q)).with_limits(
+        {f"tau_{j.name}": (-j.effort, j.effort) for j in moving if j.name in driven and j.effort is not None},
+        velocity_limits={j.name: j.velocity for j in moving if j.velocity is not None},
+    )
     return problem_of(model, driven if outputs is None else outputs, by_name_q, links, trajectory)
 
 

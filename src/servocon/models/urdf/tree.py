@@ -39,6 +39,9 @@ class TreeJoint:
     axis: np.ndarray
     damping: float
     limits: tuple[float, float] | None = None  # <limit lower upper> of revolute and prismatic joints
+    # <limit effort velocity>: the drive's largest |force or torque| and the joint's largest |speed| (None: not given)
+    effort: float | None = None
+    velocity: float | None = None
 
 
 @dataclass(frozen=True)
@@ -104,7 +107,14 @@ def _checked_joint(joint) -> TreeJoint:
     if joint.dynamics is not None and joint.dynamics.damping is not None:
         damping = float(joint.dynamics.damping)
     limits = _limits(joint) if joint.type in ("revolute", "prismatic") else None  # continuous: none (URDF)
-    return TreeJoint(joint.name, joint.type, joint.parent, joint.child, origin, axis / norm, damping, limits)
+    # Effort and velocity of 0 (or absent) are read as "not given": hand-written URDFs put 0 there.
+    effort, velocity = (
+        None if joint.limit is None or getattr(joint.limit, key, None) in (None, 0) else float(getattr(joint.limit, key))
+        for key in ("effort", "velocity")
+    )
+    return TreeJoint(
+        joint.name, joint.type, joint.parent, joint.child, origin, axis / norm, damping, limits, effort, velocity
+    )
 
 
 def _limits(joint) -> tuple[float, float] | None:
