@@ -59,6 +59,7 @@ nav:
   - Studies:
       - Closing the loop: tracking.md
       - Design studies (sweeps): sweeps.md
+      - Actuator limits, the fastest maneuver: limits.md
       - The paper reproduced: reproduce.md
   - Reference:
       - API: api.md

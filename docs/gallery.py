@@ -46,6 +46,13 @@ def main(directory: Path) -> None:
         metrics=["Y_start"], executor="serial", dt=1e-2, progress=False,
     )  # fmt: skip
     save(plot_map(table, "s2", "JC2", "Y_start"), directory, "sweep-arm.png")
+    fastest_figure(directory)
+
+
+def fastest_figure(directory: Path) -> None:
+    """The crane's shortest move within |F| <= 2000 N and a taut rope (examples/crane_fastest.py)."""
+    found = servocon.fastest(servocon.load("crane2d"), limits={"F": (-2000, 2000)}, between=(1.0, 10.0), grid=16)
+    save(found.plot(["F", "cable tension"]), directory, "fastest-crane2d.png")
 
 
 if __name__ == "__main__":

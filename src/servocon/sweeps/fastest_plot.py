@@ -40,6 +40,10 @@ def plot_fastest(found, quantities=None, managed: bool = True):
             ax.plot(taus[~ok], column[~ok], "x", color="tab:red", ms=5, label="infeasible" if j == 0 else None)
         for bound in limits.get(name, (0.0,)):
             ax.axhline(bound, color="k", lw=0.8, ls="--")
+        if name in limits:  # runs far beyond the limits (near a singular duration) would flatten the rest
+            lo, hi = limits[name]
+            width = hi - lo or max(abs(hi), 1.0)
+            ax.set_ylim(max(np.min(values), lo - width / 2), min(np.max(values), hi + width / 2))
         if found.duration is not None:
             ax.axvline(found.duration, color="tab:blue", lw=1, label=f"fastest: {found.duration:.4g} s")
         ax.set_ylabel(f"{name}: smallest, largest" if name in limits else f"smallest {name}")
