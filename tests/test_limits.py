@@ -15,9 +15,9 @@ from functools import cache
 from pathlib import Path
 
 import numpy as np
-from numpy.polynomial import Polynomial
 import pytest
 import sympy as sp
+from numpy.polynomial import Polynomial
 from scipy.optimize import bisect, brentq
 
 import servocon
@@ -307,7 +307,8 @@ def test_the_command_line_checks_limits_and_finds_the_fastest_duration(tmp_path)
     assert "expected LO:HI" in runner.invoke(app, ["solve", "crane2d", "--limit", "F=100"]).output
     figure = tmp_path / "fastest.png"
     found = runner.invoke(
-        app, ["fastest", "crane2d", "--limit", "F=-2000:2000", "--between", "1.8:2.2", "--grid", "3", "--plot", str(figure)]
+        app,
+        ["fastest", "crane2d", "--limit", "F=-2000:2000", "--between", "1.8:2.2", "--grid", "3", "--plot", str(figure)],
     )
     assert found.exit_code == 0, found.output
     assert "fastest duration: 1.9" in found.output and "limited by: F at t = " in found.output

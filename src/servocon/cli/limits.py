@@ -59,7 +59,9 @@ def parsed_limits(limit, rate_limit, velocity_limit) -> dict:
     return {
         "limits": parse_settings(limit, "--limit", "INPUT=LO:HI", _band) if limit else None,
         "rate_limits": parse_settings(rate_limit, "--rate-limit", "INPUT=R") if rate_limit else None,
-        "velocity_limits": parse_settings(velocity_limit, "--velocity-limit", "COORDINATE=R") if velocity_limit else None,
+        "velocity_limits": parse_settings(velocity_limit, "--velocity-limit", "COORDINATE=R")
+        if velocity_limit
+        else None,
     }
 
 

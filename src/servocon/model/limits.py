@@ -71,8 +71,10 @@ def checked_limits(model: str, inputs, coordinates, limits=None, rate_limits=Non
                     raise ModelError(
                         f"Model '{model}': the limit of input '{name}' must be a pair (lo, hi), got {value!r}."
                     )
-                lo, hi = (_number(model, f"the {side} limit of input '{name}'", v) for side, v in zip(
-                    ("lower", "upper"), value, strict=True))
+                lo, hi = (
+                    _number(model, f"the {side} limit of input '{name}'", v)
+                    for side, v in zip(("lower", "upper"), value, strict=True)
+                )
                 if lo > hi:
                     raise ModelError(
                         f"Model '{model}': the limits of input '{name}' have lo = {lo:g} > hi = {hi:g}. Give them "
@@ -96,8 +98,9 @@ def limit_bands(model) -> list[tuple[str, str, int, float, float]]:
     inputs, coordinates = model.input_names, model.coordinate_names
     bands = [(name, "input", inputs.index(name), lo, hi) for name, (lo, hi) in model.limits.items()]
     bands += [(f"rate of {n}", "input rate", inputs.index(n), -r, r) for n, r in model.rate_limits.items()]
-    bands += [(f"velocity of {n}", "joint velocity", coordinates.index(n), -r, r) for n, r in
-              model.velocity_limits.items()]
+    bands += [
+        (f"velocity of {n}", "joint velocity", coordinates.index(n), -r, r) for n, r in model.velocity_limits.items()
+    ]
     return bands
 
 
@@ -105,8 +108,9 @@ def check_limits(problem, t, V, U) -> dict:
     """The model's limits along the motion ``(t, V, U)``: warns :class:`PhysicalValidityWarning` for each
     exceeded one (which quantity, when first, by how much) and returns ``{quantity: record}`` for the result's
     provenance, each record with ``kind``, ``lo``, ``hi``, ``margin`` (the smallest distance to the nearer
-    bound, negative where exceeded), ``at`` (when), ``value`` (the quantity there), ``min`` and ``max`` (its range), ``first`` (the first time outside, or None) and ``excess``
-    (the largest amount outside, 0 where within)."""
+    bound, negative where exceeded), ``at`` (when), ``value`` (the quantity there), ``min`` and ``max`` (its
+    range), ``first`` (the first time outside, or None) and ``excess`` (the largest amount outside, 0 where
+    within)."""
     model = problem.model
     bands = limit_bands(model) if getattr(model, "limits", None) is not None else []
     summary = {}
@@ -126,8 +130,11 @@ def check_limits(problem, t, V, U) -> dict:
         record |= {"first": float(times[outside[0]]) if outside.size else None, "excess": max(0.0, -record["margin"])}
         summary[quantity] = record
         if outside.size:
-            warnings.warn(_message(problem, quantity, record, values[outside[0]], times.size, outside.size),
-                          PhysicalValidityWarning, stacklevel=5)
+            warnings.warn(
+                _message(problem, quantity, record, values[outside[0]], times.size, outside.size),
+                PhysicalValidityWarning,
+                stacklevel=5,
+            )
     return summary
 
 

@@ -290,7 +290,8 @@ class MechanicalModel:
             description=description,
             parameter_bounds=parameter_bounds,
             units=units,
-            limits=limits, rate_limits=rate_limits,
+            limits=limits,
+            rate_limits=rate_limits,
         )
         check_positive_kinetic_energy(model)
         return model
@@ -335,7 +336,8 @@ class MechanicalModel:
             description=description,
             parameter_bounds=parameter_bounds,
             units=units,
-            limits=limits, rate_limits=rate_limits,
+            limits=limits,
+            rate_limits=rate_limits,
         )
 
     @property
@@ -381,15 +383,13 @@ class MechanicalModel:
         return dataclasses.replace(self, conditions=tuple(conditions))
 
     def with_limits(self, limits=None, rate_limits=None, velocity_limits=None) -> MechanicalModel:
-        """The same model with actuator limits (:mod:`servocon.model.limits`) added to its own: ``limits``
-        ``{input: (lo, hi)}``, ``rate_limits`` ``{input: r}`` (``|du/dt| <= r``), ``velocity_limits``
-        ``{coordinate: r}`` (``|q'| <= r``).  Unknown names, ``lo > hi`` and values that are not finite numbers
-        raise ModelError."""
+        """The same model with actuator limits (:mod:`servocon.model.limits`) added to its own: ``{input: (lo, hi)}``,
+        ``{input: r}`` (``|du/dt| <= r``), ``{coordinate: r}`` (``|q'| <= r``); raises ModelError for unknown names,
+        ``lo > hi`` and values that are not finite numbers."""
         from servocon.model.limits import checked_limits
 
         new = checked_limits(self.name, self.input_names, self.coordinate_names, limits, rate_limits, velocity_limits)
-        old = (self.limits, self.rate_limits, self.velocity_limits)
-        merged = [{**before, **added} for before, added in zip(old, new, strict=True)]
+        merged = [{**a, **b} for a, b in zip((self.limits, self.rate_limits, self.velocity_limits), new, strict=True)]
         return dataclasses.replace(self, limits=merged[0], rate_limits=merged[1], velocity_limits=merged[2])
 
     def __repr__(self) -> str:

@@ -33,8 +33,8 @@ GRID = 12  # durations of the coarse scan: spaced by (hi / lo)^(1/11), 1.32 for 
 RTOL = 1e-3  # the relative width to which each change of feasibility is refined
 MAX_RUNS = 40  # plan runs allowed in one search; the refinements stop there and report their brackets
 MAX_GRID = 1000  # a scan of more durations is a sweep (servocon.sweep), not a search
-FAILED = -1.0
-SOLVE_FAILED = "solve failed"  # the limiting "quantity" where the runs failed (Fastest.note says why)  # the margin of a run that raised (the normalised margins are clipped to [-1, 1])
+FAILED = -1.0  # the margin of a run that raised (the normalised margins are clipped to [-1, 1])
+SOLVE_FAILED = "solve failed"  # the limiting "quantity" where the runs failed (Fastest.note says why)
 
 
 @dataclass
@@ -88,8 +88,7 @@ class Fastest:
         intervals = ", ".join(f"[{a:.6g}, {b:.6g}]" for a, b in self.feasible) or "none"
         if self.duration is None:
             return (
-                f"Fastest(nothing feasible; {self.limiting} fails worst at t = {_text(self.time)} s; "
-                f"{self.runs} runs)"
+                f"Fastest(nothing feasible; {self.limiting} fails worst at t = {_text(self.time)} s; {self.runs} runs)"
             )
         return (
             f"Fastest(duration={self.duration:.6g} s, limiting={self.limiting!r} at t = {_text(self.time)} s, "
@@ -322,9 +321,7 @@ class _Search:
         if not intervals:
             least = max(points, key=lambda p: p.margin)
             time = least.times.get(least.worst)
-            return Fastest(
-                None, least.worst, time, least.result, [], self.runs, least.margins, least.error or ""
-            )
+            return Fastest(None, least.worst, time, least.result, [], self.runs, least.margins, least.error or "")
         first = intervals[0][0]
         if not first.verified and self.runs < self.max_runs:
             first = self.run(first.tau, verify=True)

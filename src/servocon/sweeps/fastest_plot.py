@@ -1,8 +1,8 @@
-"""The figure of a :func:`servocon.fastest` search: each limited quantity and each condition against the duration.
+"""The figure of a :func:`servocon.fastest` search: the limited quantities and the conditions against the duration.
 
 One panel per quantity: an input (or its rate, or a joint velocity), its smallest and largest value over each
-run, with the limits as horizontal lines; a condition's minimum over the run, with its zero line.  Feasible runs are dots,
-infeasible ones crosses; the fastest feasible duration is a vertical line in every panel.
+run, with the limits as horizontal lines; a condition's minimum over the run, with its zero line.  Feasible
+runs are dots, infeasible ones crosses; the fastest feasible duration is a vertical line in every panel.
 """
 
 from __future__ import annotations

@@ -108,10 +108,8 @@ def _checked_joint(joint) -> TreeJoint:
         damping = float(joint.dynamics.damping)
     limits = _limits(joint) if joint.type in ("revolute", "prismatic") else None  # continuous: none (URDF)
     # Effort and velocity of 0 (or absent) are read as "not given": hand-written URDFs put 0 there.
-    effort, velocity = (
-        None if joint.limit is None or getattr(joint.limit, key, None) in (None, 0) else float(getattr(joint.limit, key))
-        for key in ("effort", "velocity")
-    )
+    given = [None if joint.limit is None else getattr(joint.limit, key, None) for key in ("effort", "velocity")]
+    effort, velocity = (None if value in (None, 0) else float(value) for value in given)
     return TreeJoint(
         joint.name, joint.type, joint.parent, joint.child, origin, axis / norm, damping, limits, effort, velocity
     )
