@@ -43,14 +43,19 @@ VelocityLimitOption = Annotated[
 ]
 
 
-def _band(text: str, name: str) -> tuple[float, float]:
-    lo, sep, hi = text.partition(":")
+def _pair(text: str, usage: str) -> tuple[float, float]:
+    """``A:B`` as two floats; a usage error saying ``usage`` otherwise."""
+    first, sep, second = text.partition(":")
     try:
-        if not sep:
-            raise ValueError
-        return float(lo), float(hi)
+        if sep:
+            return float(first), float(second)
     except ValueError:
-        fail(f"--limit {name}: expected LO:HI (two numbers, e.g. {name}=-2000:2000), got '{text}'.")
+        pass
+    fail(f"{usage}, got '{text}'.")
+
+
+def _band(text: str, name: str) -> tuple[float, float]:
+    return _pair(text, f"--limit {name}: expected LO:HI (two numbers, e.g. {name}=-2000:2000)")
 
 
 def parsed_limits(limit, rate_limit, velocity_limit) -> dict:
@@ -66,15 +71,7 @@ def parsed_limits(limit, rate_limit, velocity_limit) -> dict:
 
 
 def _between(text: str | None):
-    if text is None:
-        return None
-    lo, sep, hi = text.partition(":")
-    try:
-        if not sep:
-            raise ValueError
-        return float(lo), float(hi)
-    except ValueError:
-        fail(f"--between expects TAU_LO:TAU_HI in seconds (e.g. 0.5:10), got '{text}'.")
+    return None if text is None else _pair(text, "--between expects TAU_LO:TAU_HI in seconds (e.g. 0.5:10)")
 
 
 @robot_options
