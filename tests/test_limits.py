@@ -342,3 +342,19 @@ def test_a_urdf_gives_its_effort_and_velocity_limits(tmp_path):
     path.write_text(source.replace(tag, '<limit lower="-2" upper="2" effort="0" velocity="0"/>'), encoding="utf-8")
     unlimited = servocon.from_urdf(path, actuated=["cart"]).model
     assert unlimited.limits == {} and unlimited.velocity_limits == {}  # 0 reads as not given
+
+
+def test_a_waypoint_path_is_scaled_in_time_with_its_points_and_stops():
+    from servocon.sweeps.fastest import scaled
+
+    path = servocon.Waypoints([1.0, 2.0, 4.0], [[0.0, 4.0], [2.0, 3.0], [5.0, 1.5]], stops="all", smoothness=4)
+    longer = scaled(path, 6.0)
+    np.testing.assert_array_equal(longer.times, [1.0, 3.0, 7.0])  # times from the start stretched by 6 / 3
+    np.testing.assert_array_equal(longer.points, path.points)
+    assert longer.stops == path.stops and longer.smoothness == 4
+    # y~ at the stretched times is y~ at the original ones; velocities shrink by the factor.
+    t = np.linspace(1.0, 4.0, 7)
+    np.testing.assert_allclose(longer(1.0 + 2.0 * (t - 1.0)), path(t), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        longer.derivatives(1.0 + 2.0 * (t - 1.0), 1)[1], path.derivatives(t, 1)[1] / 2, atol=1e-12
+    )

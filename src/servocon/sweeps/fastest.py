@@ -325,11 +325,14 @@ class _Search:
         first = intervals[0][0]
         if not first.verified and self.runs < self.max_runs:
             first = self.run(first.tau, verify=True)
-        below = getattr(first, "below", None)
-        # The quantity that fails just below the duration binds; at the search's lower end, the nearest to it.
-        limiting = below.worst if below is not None and below.margins else first.worst
+        below = first.below
+        # The quantity that fails just below the duration binds (or the failure of that run); at the search's
+        # lower end, the quantity nearest its limit.
+        limiting = below.worst if below is not None else first.worst
         time = first.times.get(limiting)
-        note = below.error or "" if below is not None else ""
+        note = (below.error or "") if below is not None else ""
+        if not first.ok:  # its verified run failed where the unverified one passed
+            note = f"the verified run at the shortest feasible duration found failed: {first.error}"
         return Fastest(float(first.tau), limiting, time, first.result, feasible, self.runs, first.margins, note)
 
 
