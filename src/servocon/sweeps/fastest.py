@@ -12,6 +12,11 @@ keeps bisection's guarantee) on the smallest normalised margin of the run, with 
 not be monotone in the duration (a shorter move can avoid a resonance that a longer one excites), so every
 feasible interval the grid sees is reported; an interval narrower than the grid's spacing can be missed, which
 a finer ``grid`` finds.
+
+Each duration runs through the one prepared plan (:meth:`~servocon.routes.base.Plan.run_on`) on a problem whose
+run ends on the plan's time grid, so that the compiled loop serves it.  ``plan.run_many``'s summaries keep only
+the peaks of ``|u|``; the search needs each run's records of the limits (both signs, rates, velocities) and of
+the conditions, so every run returns its Result.
 """
 
 from __future__ import annotations
