@@ -18,6 +18,21 @@ def _table(rows: list[tuple[str, ...]]) -> list[str]:
     return ["  " + "  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip() for row in rows]
 
 
+def _speed(model, name: str) -> str:
+    """The joint-velocity limit of coordinate ``name`` as text (empty where the model gives none)."""
+    return f"|velocity| <= {model.velocity_limits[name]:g}/s" if name in model.velocity_limits else ""
+
+
+def _input_limits(model, name: str) -> str:
+    """The actuator limits of input ``name`` as text (empty where the model gives none)."""
+    texts = []
+    if name in model.limits:
+        texts.append("limits [{:g}, {:g}]".format(*model.limits[name]))
+    if name in model.rate_limits:
+        texts.append(f"rate <= {model.rate_limits[name]:g}/s")
+    return "; ".join(texts)
+
+
 def describe(name, **parameters: float) -> str:
     """The model ``name`` (built-in or a model file) described in a few lines of text."""
     problem = load(name, **parameters)
@@ -32,10 +47,13 @@ def describe(name, **parameters: float) -> str:
     lines.append(f"coordinates (f = {model.n_coordinates}; velocities <name>_dot):")
     nominal = model.nominal_configuration or (0.0,) * model.n_coordinates
     lines += _table(
-        [(c, _unit(units, c), f"nominal {x:g}") for c, x in zip(model.coordinate_names, nominal, strict=True)]
+        [
+            (c, _unit(units, c), f"nominal {x:g}", _speed(model, c))
+            for c, x in zip(model.coordinate_names, nominal, strict=True)
+        ]
     )
     lines.append(f"inputs (m = {model.n_inputs}):")
-    lines += _table([(u, _unit(units, u)) for u in model.input_names])
+    lines += _table([(u, _unit(units, u), _input_limits(model, u)) for u in model.input_names])
     lines.append("outputs:")
     lines += _table(
         [(y, _unit(units, y), readable(e)) for y, e in zip(problem.output_names, problem.output_function, strict=True)]
