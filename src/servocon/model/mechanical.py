@@ -19,8 +19,9 @@ import sympy as sp
 from servocon.exceptions import ModelError
 from servocon.model.bounds import Bound, checked_bounds, parameter_value
 from servocon.model.energy import check_positive_kinetic_energy
+from servocon.model.entries import as_matrix, as_symbols, checked_units
 from servocon.symbolic.derivation import lagrange_terms
-from servocon.symbolic.expressions import declared_symbols, parse_expression, parse_matrix
+from servocon.symbolic.expressions import declared_symbols, parse_expression
 from servocon.symbolic.graph import free_symbols
 
 
@@ -33,42 +34,6 @@ def make_symbols(coordinates: Sequence[str]) -> tuple[list[sp.Symbol], list[sp.S
     """
     names = [str(c) for c in coordinates]
     return [sp.Symbol(n, real=True) for n in names], [sp.Symbol(f"{n}_dot", real=True) for n in names]
-
-
-def _as_symbols(items: Sequence[str | sp.Symbol], what: str) -> list[sp.Symbol]:
-    symbols = [sp.Symbol(i, real=True) if isinstance(i, str) else i for i in items]
-    for s in symbols:
-        if not isinstance(s, sp.Symbol):
-            raise ModelError(f"{what} must be names or sympy Symbols, got {s!r}.")
-    names = [s.name for s in symbols]
-    duplicates = sorted({n for n in names if names.count(n) > 1})
-    if duplicates:
-        raise ModelError(f"{what} names must be unique; repeated: {', '.join(duplicates)}.")
-    return symbols
-
-
-def _as_matrix(value, rows: int, cols: int, what: str, names: Mapping[str, sp.Symbol]) -> sp.Matrix:
-    """``value`` as a rows x cols matrix; text entries may use ``names`` (never sympified)."""
-    matrix = parse_matrix(value, names, what=what)
-    if cols == 1 and matrix.shape == (1, rows):
-        matrix = matrix.T
-    if matrix.shape != (rows, cols):
-        raise ModelError(
-            f"{what} has shape {matrix.shape[0]}x{matrix.shape[1]}; it must be {rows}x{cols} "
-            f"for a model with {rows} coordinates" + (f" and {cols} inputs." if what.startswith("B") else ".")
-        )
-    return matrix
-
-
-def _checked_units(units: Mapping[str, str] | None) -> dict[str, str]:
-    """``units`` as a name -> text dict; every value must be text.  Names that are not symbols of the model
-    are kept (the outputs' names), so that one table serves the whole problem."""
-    checked = {}
-    for key, unit in dict(units or {}).items():
-        if not isinstance(key, str) or not isinstance(unit, str):
-            raise ModelError(f"units must map names to unit text such as 'm' or 'N m', got {key!r}: {unit!r}.")
-        checked[key] = unit
-    return checked
 
 
 @dataclass(frozen=True)
@@ -101,6 +66,8 @@ class MechanicalModel:
         given), name -> unit text such as ``"m"``, ``"rad"``, ``"N m"``, ``"kg m^2"`` (SI; ``"1"`` for
         dimensionless); a name that is missing has an unknown unit.  Velocities have the unit of their
         coordinate per second.
+    limits, rate_limits, velocity_limits:
+        actuator limits checked on every computed motion (:meth:`with_limits`).
     """
 
     name: str
@@ -118,6 +85,9 @@ class MechanicalModel:
     conditions: tuple = ()
     parameter_bounds: Mapping[str, Bound] = field(default_factory=dict)
     units: Mapping[str, str] = field(default_factory=dict)
+    limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    rate_limits: Mapping[str, float] = field(default_factory=dict)
+    velocity_limits: Mapping[str, float] = field(default_factory=dict)
 
     @classmethod
     def from_matrices(
@@ -135,6 +105,8 @@ class MechanicalModel:
         description: str = "",
         parameter_bounds: Mapping[str, object] | None = None,
         units: Mapping[str, str] | None = None,
+        limits: Mapping[str, tuple[float, float]] | None = None,
+        rate_limits: Mapping[str, float] | None = None,
     ) -> MechanicalModel:
         """Build a model from the matrices of eq. (1), validating them.
 
@@ -143,13 +115,13 @@ class MechanicalModel:
         input matrix that depends on velocities.  Any ``m >= 1`` is accepted: ``m = f`` (fully actuated)
         and ``m > f`` (overactuated) models are solved pointwise (:attr:`actuation`).
         """
-        q = _as_symbols(coordinates, "coordinates")
+        q = as_symbols(coordinates, "coordinates")
         f = len(q)
         if velocities is None:
             v = make_symbols([s.name for s in q])[1]
         else:
-            v = _as_symbols(velocities, "velocities")
-        u = _as_symbols(inputs, "inputs")
+            v = as_symbols(velocities, "velocities")
+        u = as_symbols(inputs, "inputs")
         m = len(u)
         if f == 0:
             raise ModelError("A model needs at least one coordinate.")
@@ -157,14 +129,14 @@ class MechanicalModel:
             raise ModelError(f"{len(v)} velocities given for {f} coordinates; give one velocity per coordinate.")
         if m == 0:
             raise ModelError("A model needs at least one input.")
-        params = {_as_symbols([k], "parameters")[0]: val for k, val in (parameters or {}).items()}
+        params = {as_symbols([k], "parameters")[0]: val for k, val in (parameters or {}).items()}
         bounds = checked_bounds([s.name for s in params], parameter_bounds)
         params = {s: parameter_value(name, s.name, val, bounds.get(s.name, Bound())) for s, val in params.items()}
         names_q, names_qv = declared_symbols(q, params), declared_symbols(q, v, params)
-        M = _as_matrix(mass_matrix, f, f, "M (mass matrix)", names_q)
-        k = _as_matrix(dynamic_forces, f, 1, "k (dynamic forces)", names_qv)
-        g = _as_matrix(applied_forces, f, 1, "g (applied forces)", names_qv)
-        B = _as_matrix(input_matrix, f, m, "B (input matrix)", names_q)
+        M = as_matrix(mass_matrix, f, f, "M (mass matrix)", names_q)
+        k = as_matrix(dynamic_forces, f, 1, "k (dynamic forces)", names_qv)
+        g = as_matrix(applied_forces, f, 1, "g (applied forces)", names_qv)
+        B = as_matrix(input_matrix, f, m, "B (input matrix)", names_q)
 
         known_q = set(q) | set(params)
         known_qv = known_q | set(v)
@@ -209,8 +181,8 @@ class MechanicalModel:
             nominal_configuration=nominal,
             description=description,
             parameter_bounds=bounds,
-            units=_checked_units(units),
-        )
+            units=checked_units(units),
+        ).with_limits(limits, rate_limits)
 
     @classmethod
     def from_lagrangian(
@@ -228,6 +200,8 @@ class MechanicalModel:
         description: str = "",
         parameter_bounds: Mapping[str, object] | None = None,
         units: Mapping[str, str] | None = None,
+        limits: Mapping[str, tuple[float, float]] | None = None,
+        rate_limits: Mapping[str, float] | None = None,
     ) -> MechanicalModel:
         """Derive eq. (1) from Lagrange's equations of the second kind.
 
@@ -247,12 +221,12 @@ class MechanicalModel:
         coordinates, velocities and parameters; ``input_forces`` also in the
         inputs.
         """
-        q = _as_symbols(coordinates, "coordinates")
-        v = _as_symbols(velocities, "velocities")
-        u = _as_symbols(inputs, "inputs")
+        q = as_symbols(coordinates, "coordinates")
+        v = as_symbols(velocities, "velocities")
+        u = as_symbols(inputs, "inputs")
         if len(q) != len(v):
             raise ModelError(f"{len(v)} velocities given for {len(q)} coordinates; give one velocity per coordinate.")
-        p = _as_symbols(list(parameters or {}), "parameters")
+        p = as_symbols(list(parameters or {}), "parameters")
         names = declared_symbols(q, v, p)  # V may name velocities only to get the message below
         T = parse_expression(kinetic_energy, names, what="kinetic_energy")
         V = parse_expression(potential_energy, names, what="potential_energy")
@@ -261,7 +235,7 @@ class MechanicalModel:
             raise ModelError("The potential energy V may depend on the coordinates only, not on velocities.")
         if input_forces is None:
             raise ModelError("Give input_forces: the generalized forces Q = B(q) u of the inputs, one per coordinate.")
-        Q = _as_matrix(input_forces, len(q), 1, "input_forces", declared_symbols(q, v, u, p))
+        Q = as_matrix(input_forces, len(q), 1, "input_forces", declared_symbols(q, v, u, p))
         M, k, g, B = lagrange_terms(T, V, D, Q, q, v, u)  # cached on disk: sympy's simplify is slow
         model = cls.from_matrices(
             coordinates=q,
@@ -277,6 +251,8 @@ class MechanicalModel:
             description=description,
             parameter_bounds=parameter_bounds,
             units=units,
+            limits=limits,
+            rate_limits=rate_limits,
         )
         check_positive_kinetic_energy(model)
         return model
@@ -292,6 +268,8 @@ class MechanicalModel:
         description: str = "",
         parameter_bounds: Mapping[str, object] | None = None,
         units: Mapping[str, str] | None = None,
+        limits: Mapping[str, tuple[float, float]] | None = None,
+        rate_limits: Mapping[str, float] | None = None,
     ) -> MechanicalModel:
         """The model of a ``sympy.physics.mechanics`` ``LagrangesMethod`` or ``KanesMethod`` whose equations
         have been formed (``form_lagranges_equations()`` / ``kanes_equations(...)``).
@@ -319,6 +297,8 @@ class MechanicalModel:
             description=description,
             parameter_bounds=parameter_bounds,
             units=units,
+            limits=limits,
+            rate_limits=rate_limits,
         )
 
     @property
@@ -390,6 +370,16 @@ class MechanicalModel:
 
         check_symbols(self, conditions)
         return dataclasses.replace(self, conditions=tuple(conditions))
+
+    def with_limits(self, limits=None, rate_limits=None, velocity_limits=None) -> MechanicalModel:
+        """The same model with actuator limits (:mod:`servocon.model.limits`) added to its own: ``{input: (lo, hi)}``,
+        ``{input: r}`` (``|du/dt| <= r``), ``{coordinate: r}`` (``|q'| <= r``); raises ModelError for unknown names,
+        ``lo > hi`` and values that are not finite numbers."""
+        from servocon.model.limits import checked_limits
+
+        new = checked_limits(self.name, self.input_names, self.coordinate_names, limits, rate_limits, velocity_limits)
+        merged = [{**a, **b} for a, b in zip((self.limits, self.rate_limits, self.velocity_limits), new, strict=True)]
+        return dataclasses.replace(self, limits=merged[0], rate_limits=merged[1], velocity_limits=merged[2])
 
     def __repr__(self) -> str:
         return (
