@@ -56,6 +56,8 @@ class Rows:
             jit = True
         if jit not in self._buffers:
             function = machine_code(self.block, jit)
+            if jit == "auto" and function is self.block:  # compiling in the background: ask again next time
+                return (function, *function.buffer())[1:]
             self._buffers[jit] = (function, *function.buffer())  # the function is kept alive with its buffer
         return self._buffers[jit][1:]
 

@@ -59,7 +59,7 @@ def prescribed_motion(trajectory, t: np.ndarray, order: int, jit: bool | None) -
     key = (trajectory.structure, order)
     if key not in _PRESCRIBED:
         _PRESCRIBED[key] = Rows(template)
-    (stacked,) = _PRESCRIBED[key](np.asarray(t, dtype=float)[:, None], p=trajectory.data(), jit=True)
+    (stacked,) = _PRESCRIBED[key](np.asarray(t, dtype=float)[:, None], p=trajectory.data(), jit=jit)
     m = trajectory.n_outputs
     return stacked[:, :, 0].reshape(len(t), order + 1, m).transpose(1, 0, 2)
 

@@ -54,8 +54,10 @@ def _plan(problem, analysis, options: SolveOptions) -> Plan:
     # a prescribed motion outside the model's declared conditions is that error, not a singular M there.
     check_prescribed_conditions(problem)
     formulation, method = options.formulation, options.method
+    automatic = options.compiled in (None, "auto")
+    explicit = not automatic and bool(options.compiled)  # True or "jit": compiled blocks asked for
     if formulation == "stable-inversion":
-        if method is not None or options.error_control.adaptive or options.newton is not None or options.compiled:
+        if method is not None or options.error_control.adaptive or options.newton is not None or explicit:
             raise OptionError(
                 "formulation='stable-inversion' solves its boundary value problem by the trapezoidal rule and its "
                 "own sparse Newton: it takes no method, adaptive, newton or compiled option."
@@ -78,13 +80,13 @@ def _plan(problem, analysis, options: SolveOptions) -> Plan:
         )
     bdf = (method or "euler") == "euler" or (method or "").startswith("bdf")
     compilable = bdf and not options.error_control.adaptive and options.newton is None
-    if options.compiled and not compilable:
+    if explicit and not compilable:
         raise OptionError("compiled runs fixed-step BDF methods (euler, bdf2 ... bdf6) with the built-in Newton only.")
     python = PythonStepPlan(problem, analysis, options)
     # The compiled step tests convergence on the residual, which cannot see the dt^(index-1)-scaled
     # components of index >= 4 systems: those keep the Python loop.
-    automatic = options.compiled is None and compilable and _system_index(formulation, analysis) <= COMPILED_MAX_INDEX
-    if options.compiled or automatic:
+    automatic = automatic and compilable and _system_index(formulation, analysis) <= COMPILED_MAX_INDEX
+    if explicit or automatic:
         return CompiledPlan(problem, analysis, options, fallback=python)
     return python
 
@@ -126,7 +128,7 @@ def solve(
     atol: float = ErrorControl.atol,
     newton: NewtonOptions | None = None,
     progress: bool | None = None,
-    compiled: bool | str | None = None,
+    compiled: bool | str | None = SolveOptions.compiled,
     trust_analysis: bool = SolveOptions.trust_analysis,
     verify: bool = SolveOptions.verify,
     pre: float | None = None,
@@ -179,11 +181,12 @@ def solve(
         :class:`~servocon.solvers.newton.NewtonOptions`.
     progress : bool, optional
         show a progress bar; default: when standard error is a terminal.
-    compiled : bool or "jit", optional
-        run fixed-step BDF in compiled blocks of steps (default for BDF
-        methods; see :mod:`servocon.solvers.compiled`); ``False`` runs the
-        Python loop; ``"jit"`` compiles the blocks to machine code.  A compiled
-        step that fails is re-run by the Python loop, which reports where and why.
+    compiled : bool, "auto" or "jit", default "auto"
+        run fixed-step BDF in compiled blocks of steps (see :mod:`servocon.solvers.compiled`).  ``"auto"`` (None
+        means the same): where the method allows, in machine code where it is cached, else in CasADi's virtual
+        machine while the same block is compiled to machine code in a background process, which later runs
+        use; ``True``: the virtual machine only; ``"jit"``: machine code, compiled before the run; ``False``:
+        the Python loop.  A compiled step that fails is re-run by the Python loop, which reports where and why.
     trust_analysis : bool, default {trust_analysis}
         act on an analysis whose rank decisions were too close to call (``Analysis.certain`` is False);
         without it such a solve raises :class:`~servocon.exceptions.UncertainAnalysisError`.

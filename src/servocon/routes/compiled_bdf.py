@@ -11,12 +11,14 @@ fallback plan (the Python loop), which reports where and why.
 from __future__ import annotations
 
 import time
+import warnings
 
 import casadi as ca
 import numpy as np
 
 from servocon.analysis.initial import at_rest
 from servocon.analysis.singularity import check_start
+from servocon.exceptions import ServoconWarning
 from servocon.formulations.base import exogenous_function
 from servocon.model.conditions import compiled_conditions
 from servocon.results.progress import time_bar
@@ -47,8 +49,9 @@ class CompiledPlan(Plan):
         self.order = 1 if self.method == "euler" else int(self.method[3:])
         self.depth = history_depth(self.order)
         self.fallback = fallback
-        # True: CasADi's virtual machine; "jit": machine code; None: machine code when it pays or is cached.
-        self.jit = {"jit": True, True: False}.get(options.compiled)
+        # compiled=True: CasADi's virtual machine; "jit": machine code; "auto" (or None): machine code where it
+        # is cached or pays before the run, else the virtual machine while it is compiled in the background.
+        self.jit = True if options.compiled == "jit" else "auto" if options.compiled in (None, "auto") else False
         self.formulations = FormulationCache(problem, analysis, options.formulation, options.partition)
         self._equations: dict = {}  # partition -> (StepEquations, step Jacobian)
         self._loops: dict = {}  # (partition, trajectory structure) -> CompiledLoop
@@ -74,6 +77,10 @@ class CompiledPlan(Plan):
         """The block of this structure, built on first use or when its row order does not serve these data."""
         key = (form.actuated, trajectory.structure)
         loop = self._loops.get(key)
+        if loop is not None and not loop.machine_code and loop.pending is not None:
+            machine = blocks.upgraded(loop)  # compiled in the background since the last run
+            if machine is not None:
+                self._loops[key] = loop = machine
         if loop is not None:
             if loop.pivots is None or loop.pivots == pivots:
                 return loop, "reused"
@@ -87,8 +94,8 @@ class CompiledPlan(Plan):
         else:
             why = "built for this structure (formulation, partition, trajectory kind and smoothness)"
         jit = self.jit
-        if jit is None and steps >= JIT_MIN_STEPS:
-            jit = True
+        if jit == "auto" and steps >= JIT_MIN_STEPS:
+            jit = True  # the run's virtual-machine time would exceed the compile's
         exogenous = trajectory.symbolic_template(2)  # (t, trajectory data) -> w, or None: w given
         n_trajectory = exogenous.size1_in(1) if exogenous is not None else 0
         before = blocks.compilations()
@@ -98,6 +105,29 @@ class CompiledPlan(Plan):
             why += " (from the cache)"
         self._loops[key] = loop
         return loop, why
+
+    def _current(self, loop, block):
+        """``(loop, block)``, or the machine-code loop that a background compile has made of ``loop`` since."""
+        machine = blocks.upgraded(loop) if not loop.machine_code else None
+        if machine is None:
+            return loop, block
+        for key, kept in self._loops.items():
+            if kept is loop:
+                self._loops[key] = machine
+        for key, (problem, setup) in self._setups.items():
+            if setup is not None and setup[1] is loop:
+                self._setups[key] = (problem, (setup[0], machine, *setup[2:]))
+        return machine, "switched to machine code compiled in the background"
+
+    def _loop_reason(self, loop) -> str:
+        """Which loop ran and why, for the provenance."""
+        if self.jit is False:
+            return "compiled=True: CasADi's virtual machine"
+        if loop.note == blocks.NO_COMPILER:
+            warnings.warn(blocks.NO_COMPILER, ServoconWarning, stacklevel=6)
+        if loop.note:
+            return loop.note
+        return "compiled='jit': machine code" if self.jit is True else "machine code"
 
     # -- a run ------------------------------------------------------------------------------------------
     def _setup(self, problem, initial_state, t0, t_end):
@@ -161,6 +191,7 @@ class CompiledPlan(Plan):
         if setup is None:
             return self.fallback._solve(problem, initial_state, progress, start)
         form, loop, block, history, times, data, (head_t, head_x) = setup
+        loop, block = self._current(loop, block)
         bar, update = time_bar(progress, t0, t_end)
         loop_start = time.perf_counter()
         try:
@@ -195,7 +226,7 @@ class CompiledPlan(Plan):
                 wall_time=self.loop_seconds,
             ),  # compiled Newton iterations are not counted
             compiled="machine code" if loop.machine_code else "CasADi virtual machine",
-            details={"block": block},
+            details={"block": block, "loop_reason": self._loop_reason(loop)},
         )
         return finish(self, problem, form, output, start, t0, t_end)
 

@@ -148,8 +148,10 @@ class SolveOptions:
         Fixed or error-controlled steps and their tolerances (:class:`~servocon.solvers.error_control.ErrorControl`).
     newton : NewtonOptions, optional
         The step Newton's options (:class:`~servocon.solvers.newton.NewtonOptions`).
-    compiled : bool or "jit", optional
-        Run fixed-step BDF in compiled blocks; None: where it serves.
+    compiled : bool, "auto" or "jit"
+        Run fixed-step BDF in compiled blocks: ``"auto"`` (default, None the same) where it serves, in machine code
+        where it is cached, else in CasADi's virtual machine while machine code is compiled in the background;
+        ``True`` the virtual machine; ``"jit"`` machine code compiled first; ``False`` the Python loop.
     trust_analysis : bool
         Act on an analysis whose rank decisions were too close to call.
     verify : bool
@@ -165,7 +167,7 @@ class SolveOptions:
     partition: tuple[str, ...] | None = None
     error_control: ErrorControl = field(default_factory=ErrorControl)
     newton: NewtonOptions | None = None
-    compiled: bool | str | None = None
+    compiled: bool | str | None = "auto"
     trust_analysis: bool = False
     verify: bool = True
     inversion: StableInversionOptions = field(default_factory=StableInversionOptions)
@@ -238,9 +240,9 @@ class SolveOptions:
         if (
             compiled is not None
             and not isinstance(compiled, (bool, np.bool_))
-            and not (isinstance(compiled, str) and compiled == "jit")
+            and not (isinstance(compiled, str) and compiled in ("jit", "auto"))
         ):
-            raise OptionError(f"compiled must be None, True, False or 'jit', got {compiled!r}.")
+            raise OptionError(f"compiled must be 'auto' (or None), True, False or 'jit', got {compiled!r}.")
         self.error_control.check_tolerances()
         check_newton_options(self.newton)
         check_partition(problem, self.partition)

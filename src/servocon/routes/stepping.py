@@ -77,7 +77,10 @@ def finish(plan, problem, form, output, start, t0, t_end):
     """The Result of a time-stepping run (``output``: the solver's), with the singularity check along it."""
     t, X = output.t, output.x
     Q, V, U = form.split(X)
-    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t, jit=output.compiled == "machine code")
+    # After a machine-code loop, the terms in machine code too: compiled now where it was asked for
+    # (compiled="jit"), else in the background while the virtual machine evaluates them.
+    jit = output.compiled == "machine code" and ("auto" if getattr(plan, "jit", None) == "auto" else True)
+    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t, jit=jit)
     M, _, _, B = terms
     rank = needed_rank(plan.analysis, form.name)
     check_along(problem, t, Q, H, M, B, rank, form.actuated, decoupling=terms.decoupling)

@@ -41,10 +41,11 @@ from servocon.solvers.compiled_step import (
     stateless_step_function,
     step_function,
 )
-from servocon.solvers.newton import state_scale
 from servocon.solvers.static_lu import StaticLU, static_pivots
+from servocon.solvers.step_scaling import StepScaling, batch_scales, step_scales
+from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
-from servocon.symbolic.jit import FLAGS, compiler_available, jit_options, processor
+from servocon.symbolic.jit import EXACT_FLAGS, compiler_available, jit_options, processor
 
 __all__ = [
     "BLOCK",
@@ -58,6 +59,7 @@ __all__ = [
     "StepScaling",
     "compiled_block",
     "compilations",
+    "upgraded",
     "history_depth",
     "run_blocks",
     "static_pivots",
@@ -86,40 +88,6 @@ _BUILT = {"blocks": 0}
 def compilations() -> int:
     """The number of compiled blocks built in this process so far (cache hits excluded)."""
     return _BUILT["blocks"]
-
-
-@dataclass(frozen=True)
-class StepScaling:
-    """How the compiled loop scales its step equations and factorizes their Jacobian: row scales, column
-    scales (``x = columns * xi``) and the row order of the static-pivot LU (:func:`step_scales`)."""
-
-    rows: np.ndarray
-    columns: np.ndarray
-    pivots: tuple[int, ...] | None = None
-
-
-def step_scales(J: np.ndarray, history: np.ndarray) -> StepScaling:
-    """Row scales (inverse row max-norms of the unscaled step Jacobian ``J`` at the first step), column
-    scales (state magnitudes of ``history``) and the static LU row order (partial pivoting on the scaled
-    Jacobian)."""
-    rows, columns, scaled = batch_scales(np.asarray(J, dtype=float)[None], np.asarray(history)[None])
-    pivots = static_pivots(scaled[0]) if np.all(np.isfinite(scaled)) else None
-    return StepScaling(rows[0], columns[0], pivots)
-
-
-def batch_scales(J: np.ndarray, history: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(rows, columns, scaled J)`` of :func:`step_scales` for each of ``S`` runs (``J``: ``S x n x n``,
-    ``history``: ``S x depth x n``)."""
-    rows = np.max(np.abs(J), axis=2)
-    rows[rows == 0] = 1.0
-    # Powers of two: scaling is then exact in floating point.
-    rows = _power_of_two(1.0 / rows)
-    columns = _power_of_two(np.array([state_scale(*h) for h in history]))
-    return rows, columns, rows[:, :, None] * J * columns[:, None, :]
-
-
-def _power_of_two(x: np.ndarray) -> np.ndarray:
-    return np.exp2(np.round(np.log2(x)))
 
 
 def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None, conditions=None) -> ca.Function:
@@ -166,7 +134,7 @@ def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None, condit
 
 def _key(chunk: ca.Function, exogenous: ca.Function | None, jit: bool) -> str:
     text = chunk.serialize() + (exogenous.serialize() if exogenous is not None else "")
-    text += f"|{BLOCK}|{CHUNK}|{jit}|{FLAGS}|{processor() if jit else ''}"
+    text += f"|{BLOCK}|{CHUNK}|{jit}|{EXACT_FLAGS}|{processor() if jit else ''}"
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
@@ -191,6 +159,10 @@ class CompiledLoop:
     exogenous: ca.Function | None
     pivots: tuple[int, ...] | None
     n_data: int
+    # compiled="auto" on a virtual-machine block: the disk entry its machine code is being compiled to in the
+    # background (see upgraded), and what the background compile did or why there is none (the provenance).
+    pending: Path | None = None
+    note: str = ""
     _maps: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def mapped(self, runs: int, threads: int) -> ca.Function:
@@ -206,35 +178,45 @@ def compiled_block(
     pivots: tuple[int, ...] | None,
     exogenous: ca.Function | None = None,
     n_trajectory: int = 0,
-    jit: bool | None = True,
+    jit: bool | str | None = True,
     conditions: ca.Function | None = None,
 ) -> CompiledLoop:
     """The compiled loop of the step equations ``eq`` with the static LU's row order ``pivots``;
     ``exogenous``: ``(t, trajectory data) -> w``, evaluated in the block, of ``n_trajectory`` data;
     ``conditions``: ``(x, data) -> values`` evaluated at every step (the block's last output).
-    ``jit=None``: machine code if it is already cached, else the virtual machine."""
+    ``jit=None``: machine code if it is already cached, else the virtual machine; ``jit="auto"``: as None, and
+    a virtual-machine block is compiled to machine code in the background (:func:`upgraded` then has it)."""
     n, depth = eq.n, eq.depth
     jacobian = predictor_jacobian(eq)
     lu = StaticLU.maybe(eq.J.sparsity_out(0), pivots)
     chunk = _chunk(eq, jacobian, lu, conditions)
     pivots = pivots if lu is not None else None
 
-    def loop(block, machine_code):
-        return CompiledLoop(block, jacobian, machine_code, exogenous, pivots, eq.n_data)
+    auto = jit == "auto"
+    machine = _key(chunk, exogenous, True)
+    machine_path = cache_directory() / f"bdf-{machine}.casadi"
 
-    if jit is None:
-        machine = _key(chunk, exogenous, True)
-        jit = machine in _MEMORY or (cache_directory() / f"bdf-{machine}.casadi").exists()
+    def loop(block, machine_code, note=""):
+        if auto and not machine_code:  # the virtual machine now; machine code compiled in the background
+            if not compiler_available():
+                return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, None, NO_COMPILER)
+            started = background.start(block, machine_path, jit_options(""))
+            note = BACKGROUND_NOTES[started]
+            return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, machine_path, note)
+        return CompiledLoop(block, jacobian, machine_code, exogenous, pivots, eq.n_data, None, note)
+
+    if jit is None or auto:
+        jit = machine in _MEMORY or machine_path.exists()
     jit = bool(jit) and compiler_available()
     key = _key(chunk, exogenous, jit)
     if key in _MEMORY:
-        return loop(_MEMORY[key], jit)
+        return loop(_MEMORY[key], jit, "machine code from this process's memory" if jit else "")
     path = cache_directory() / f"bdf-{key}.casadi"
     if jit and path.exists():
         try:
             block = ca.Function.load(str(path))
             _MEMORY[key] = block
-            return loop(block, jit)
+            return loop(block, jit, "machine code from the disk cache")
         except RuntimeError:
             path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
     chunks = BLOCK // CHUNK
@@ -275,7 +257,36 @@ def compiled_block(
             shutil.rmtree(scratch, ignore_errors=True)
     _BUILT["blocks"] += 1
     _MEMORY[key] = block
-    return loop(block, jit)
+    return loop(block, jit, "machine code compiled for this run" if jit else "")
+
+
+# Why a compiled="auto" block runs in the virtual machine (the provenance's line).
+NO_COMPILER = "no C compiler found (set CC or install gcc): the blocks run in CasADi's virtual machine"
+BACKGROUND_NOTES = {
+    "started": "machine code is being compiled in the background; later runs switch to it",
+    "running": "machine code is being compiled in the background (by this or another process)",
+    "queued": "another background compile of this process is running; a later run starts this one",
+    "unwritable": "the cache directory cannot be written: no background compile",
+}
+
+
+def upgraded(loop: CompiledLoop) -> CompiledLoop | None:
+    """The machine-code loop of a ``compiled="auto"`` virtual-machine ``loop`` once its background compile has
+    written the disk entry (None before; a compile that was queued or stopped is started again)."""
+    if loop.pending is None:
+        return None
+    key = loop.pending.name[len("bdf-") : -len(".casadi")]
+    if key not in _MEMORY and loop.pending.exists():
+        try:
+            _MEMORY[key] = ca.Function.load(str(loop.pending))
+        except RuntimeError:
+            pass  # not loadable (another library version wrote it): compiled again below
+    if key not in _MEMORY:
+        if loop.pending not in background.running():
+            background.start(loop.block, loop.pending, jit_options(""))  # queued or interrupted: try again
+        return None
+    why = "machine code compiled in the background while earlier runs used the virtual machine"
+    return CompiledLoop(_MEMORY[key], loop.jacobian, True, loop.exogenous, loop.pivots, loop.n_data, None, why)
 
 
 _BUFFERED: dict[int, tuple] = {}

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import casadi as ca
 
+from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
 
 
@@ -29,6 +30,10 @@ def compiler_available() -> bool:
 # 15-20 % less time per step than -O2 on the paper's models, the same compile time at n = 20).  The
 # disk cache key holds the processor, so a cache shared between machines never runs foreign code.
 FLAGS = ["-O3", "-march=native"]
+# Without contracting a * b + c into fused multiply-adds: the machine code then rounds exactly as CasADi's
+# virtual machine does (every operation in double precision, in the same order), so a Result does not depend
+# on whether it was computed in machine code, in the virtual machine, or by code compiled in the background.
+EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
 
 
 def processor() -> str:
@@ -48,7 +53,7 @@ def jit_options(scratch: str) -> dict:
         "compiler": "shell",
         "jit_options": {
             "compiler": os.environ.get("CC", "gcc"),
-            "flags": FLAGS,
+            "flags": EXACT_FLAGS,
             "verbose": False,
             "directory": scratch + os.sep,
         },
@@ -58,11 +63,6 @@ def jit_options(scratch: str) -> dict:
         "jit_cleanup": False,  # the scratch directory is removed by the caller
     }
 
-
-# The BDF blocks' flags, without contracting a * b + c into fused multiply-adds: the machine code then rounds
-# exactly as CasADi's virtual machine does (every operation in double precision, in the same order), so a
-# Result does not depend on whether its terms were evaluated in machine code.
-EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
 
 _MEMORY: dict[str, ca.Function] = {}
 
@@ -91,7 +91,7 @@ def _compile(function: ca.Function, path: Path) -> ca.Function:
     try:
         inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
         options = jit_options(scratch)
-        options.update(jit_name=function.name(), jit_options={**options["jit_options"], "flags": EXACT_FLAGS})
+        options.update(jit_name=function.name())
         compiled = ca.Function(function.name(), inputs, function.call(inputs), options)
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
@@ -107,10 +107,11 @@ def _compile(function: ca.Function, path: Path) -> ca.Function:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def machine_code(function: ca.Function, jit: bool | None = None) -> ca.Function:
+def machine_code(function: ca.Function, jit: bool | str | None = None) -> ca.Function:
     """``function`` as machine code where it is cached or ``jit`` is True (and a C compiler is there), else
-    ``function`` itself (CasADi's virtual machine).  The cache key is a hash of the serialized function, so
-    the same model with the same outputs finds its code again in the next run."""
+    ``function`` itself (CasADi's virtual machine); ``jit="auto"``: as None, and compiled in the background
+    (:mod:`servocon.symbolic.background`) for later calls.  The cache key is a hash of the serialized function,
+    so the same model with the same outputs finds its code again in the next run."""
     if jit is False or not compiler_available():
         return function
     key = _key(function)
@@ -119,6 +120,11 @@ def machine_code(function: ca.Function, jit: bool | None = None) -> ca.Function:
     path = _path(function.name(), key)
     loaded = _load(path) if path.exists() else None
     if loaded is None:
+        if jit == "auto":
+            options = jit_options("")
+            options.update(jit_name=function.name())
+            background.start(function, path, options)
+            return function
         if not jit:
             return function
         loaded = _compile(function, path)

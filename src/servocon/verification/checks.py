@@ -356,8 +356,11 @@ def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[
     kinks = list(trajectory.kinks)
     pieces = _pieces(t, kinks)
     x0 = np.concatenate([result.q[0], result.v[0]])
-    # Machine code where it is cached, or where the solve's own loop ran as machine code (compiled="jit").
-    jit = True if result.provenance.get("loop") == "machine code" else None
+    # Machine code where it is cached; compiled now where the solve's own loop ran as machine code asked for
+    # (compiled="jit"), in the background where it ran as machine code by compiled="auto".
+    jit = None
+    if result.provenance.get("loop") == "machine code":
+        jit = True if str(result.provenance.get("loop_reason", "")).startswith("compiled='jit'") else "auto"
     nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks, jit)
     if not np.all(np.isfinite(Phi)):
         return np.inf, 0.0, substeps

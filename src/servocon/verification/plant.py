@@ -160,8 +160,18 @@ def _step_block(compiled, substeps: int, jit: bool | None = None) -> ca.Function
     """``(x, U, h, p) -> (x, Phi)`` after each of ``BLOCK`` steps; ``U`` holds ``2 substeps + 1`` input columns
     per step (at the substep points and midpoints).  Machine code where cached or ``jit``
     (:func:`servocon.symbolic.jit.machine_code`: it rounds as the virtual machine does)."""
-    if jit is None and ("plant block", substeps, True) in compiled.functions:  # compiled since: machine code now
+    if jit in (None, "auto") and ("plant block", substeps, True) in compiled.functions:  # compiled since
         jit = True
+    if jit == "auto":  # machine code once the background compile has written it; the virtual machine till then
+        virtual = compiled.functions.get(
+            ("plant block", substeps, None), lambda: _virtual_step_block(compiled, substeps)
+        )
+        function = machine_code(virtual, "auto")
+        return (
+            function
+            if function is virtual
+            else compiled.functions.get(("plant block", substeps, True), lambda: function)
+        )
     return compiled.functions.get(
         ("plant block", substeps, jit), lambda: machine_code(_virtual_step_block(compiled, substeps), jit)
     )

@@ -1,0 +1,193 @@
+"""Machine code built in the background while CasADi's virtual machine runs (``compiled="auto"``).
+
+A function that is not in the disk cache yet is saved as it is (its virtual-machine form, serialized) and a
+separate Python process compiles it with the system C compiler and writes the machine code to its cache
+entry.  A process, not a thread: the compile then neither holds this interpreter's lock nor slows the solve
+that asked for it beyond the processor it shares, it can be stopped by a signal, and it finishes (and serves
+the next run) even after the process that started it has exited.  The child runs at the lowest scheduling
+priority (``nice`` 19), so on a busy machine it takes only idle time.
+
+Sharing: the cache directory may be shared by many processes (sweep workers, Dask workers on one machine).
+A compile holds a lock file next to its entry, created exclusively, so two processes do not compile the same
+function; a lock whose process is gone, or that is older than ``STALE_LOCK_SECONDS``, is taken over.  The
+entry itself is written to a temporary file in the same directory and renamed (``os.replace``), so a reader
+sees the whole entry or none, and a compile stopped by SIGINT or SIGTERM leaves neither an entry nor its lock.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+
+# Background compiles this process runs at once: one keeps the second core of a 2-core machine for the
+# solves (a compile is single-threaded), and a test suite or sweep that meets many new blocks queues none.
+MAX_RUNNING = 1
+# A lock older than this is taken over even if its process seems alive (another machine's process, whose
+# id means nothing here): longer than any compile servocon starts in the background.
+STALE_LOCK_SECONDS = 1800.0
+
+# The child: load the virtual-machine form, compile it (the options come from servocon.symbolic.jit), save it
+# to a temporary file, check that it loads, rename it into place.  SIGINT and SIGTERM end it through the
+# ``finally`` (no partial entry, no lock left); only casadi is imported, so it starts quickly.
+_CHILD = r"""
+import json, os, shutil, signal, socket, sys, tempfile
+def _stop(number, frame):
+    raise SystemExit(128 + number)
+signal.signal(signal.SIGTERM, _stop)
+signal.signal(signal.SIGINT, _stop)
+os.nice(19)
+source, target, lock, options = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
+with open(lock, "w") as handle:
+    handle.write(f"{os.getpid()} {socket.gethostname()}\n")
+scratch = tempfile.mkdtemp(prefix="servocon-jit-")
+temporary = None
+try:
+    import casadi as ca
+    function = ca.Function.load(source)
+    inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
+    options["jit_options"]["directory"] = scratch + os.sep
+    with open(lock, "a") as handle:
+        handle.write("compiling\n")
+    compiled = ca.Function(function.name(), inputs, function.call(inputs), options)
+    descriptor, temporary = tempfile.mkstemp(dir=os.path.dirname(target), prefix=".jit-", suffix=".tmp")
+    os.close(descriptor)
+    compiled.save(temporary)
+    del compiled
+    ca.Function.load(temporary)
+    os.replace(temporary, target)
+finally:
+    if temporary is not None and os.path.exists(temporary):
+        os.unlink(temporary)
+    shutil.rmtree(scratch, ignore_errors=True)
+    for name in (source, lock):
+        try:
+            os.unlink(name)
+        except OSError:
+            pass
+"""
+
+_RUNNING: dict[Path, subprocess.Popen] = {}  # target -> the child compiling it
+
+
+def _lock_path(target: Path) -> Path:
+    return target.with_name(target.name + ".lock")
+
+
+def _reap() -> None:
+    for target, child in list(_RUNNING.items()):
+        if child.poll() is not None:
+            del _RUNNING[target]
+
+
+def running() -> dict[Path, subprocess.Popen]:
+    """The background compiles this process started that are still running, by the entry they write."""
+    _reap()
+    return dict(_RUNNING)
+
+
+def _lock_is_stale(lock: Path) -> bool:
+    try:
+        text = lock.read_text().split()
+        age = time.time() - lock.stat().st_mtime
+    except OSError:
+        return False  # gone meanwhile: not ours to remove
+    if age > STALE_LOCK_SECONDS:
+        return True
+    if len(text) >= 2 and text[1] == socket.gethostname():
+        try:
+            os.kill(int(text[0]), 0)
+        except ProcessLookupError:
+            return True  # its process has ended without removing it (killed by SIGKILL)
+        except (PermissionError, ValueError):
+            return False
+    return False
+
+
+def _take_lock(lock: Path) -> int | None:
+    for _ in range(2):
+        try:
+            return os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            if not _lock_is_stale(lock):
+                return None
+            lock.unlink(missing_ok=True)
+    return None
+
+
+def start(function: ca.Function, target: Path, options: dict) -> str:
+    """Compile ``function`` with CasADi ``options`` to the cache entry ``target`` in a background process.
+
+    Returns what happened, for the provenance: ``"started"``, ``"running"`` (this or another process compiles
+    it), ``"queued"`` (``MAX_RUNNING`` compiles of this process are running: a later run starts it) or
+    ``"unwritable"`` (the cache directory cannot be written: the virtual machine it is).
+    """
+    _reap()
+    if target in _RUNNING:
+        return "running"
+    if len(_RUNNING) >= MAX_RUNNING:
+        return "queued"
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        descriptor = _take_lock(_lock_path(target))
+    except OSError:
+        return "unwritable"
+    if descriptor is None:
+        return "running"
+    source = None
+    try:
+        os.write(descriptor, f"{os.getpid()} {socket.gethostname()}\n".encode())  # the child writes its own
+        os.close(descriptor)
+        descriptor = None
+        handle, name = tempfile.mkstemp(dir=target.parent, prefix=".vm-", suffix=".casadi")
+        os.close(handle)
+        source = Path(name)
+        function.save(str(source))
+        options = {**options, "jit_options": dict(options["jit_options"])}
+        child = subprocess.Popen(
+            [
+                sys.executable,
+                "-I",
+                "-c",
+                _CHILD,
+                str(source),
+                str(target),
+                str(_lock_path(target)),
+                json.dumps(options),
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,  # not stopped by the terminal's Ctrl-C of this process: it serves the next run
+        )
+    except (OSError, RuntimeError):
+        _lock_path(target).unlink(missing_ok=True)
+        if source is not None:
+            source.unlink(missing_ok=True)
+        return "unwritable"
+    finally:
+        if descriptor is not None:
+            os.close(descriptor)
+    _RUNNING[target] = child
+    return "started"
+
+
+def wait(timeout: float | None = None) -> bool:
+    """Wait for this process's background compiles (benchmarks, tests, a sweep that compiles up front);
+    True when all have finished within ``timeout`` seconds."""
+    deadline = None if timeout is None else time.monotonic() + timeout
+    for child in list(running().values()):
+        remaining = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+        try:
+            child.wait(remaining)
+        except subprocess.TimeoutExpired:
+            return False
+    _reap()
+    return True
