@@ -349,7 +349,8 @@ def test_result_table_and_provenance(tmp_path):
     assert "crane2d" in text and "max residuals" in text and "Newton iterations" in text
     assert r.stats.steps == 500 and r.stats.newton_iterations >= 500 and r.provenance["loop"] == "Python"
     fast = crane.solve(method="euler", t_end=0.5)
-    assert fast.provenance["loop"] == "CasADi virtual machine"
+    # compiled="auto": the virtual machine, or machine code where an earlier test's background compile finished
+    assert fast.provenance["loop"] in ("CasADi virtual machine", "machine code")
     # The compiled loop solves the same step equations to rounding (index-3 noise in the inputs).
     assert np.max(np.abs(fast.q - r.q)) < 1e-12 and np.max(np.abs(fast.u - r.u)) < 1e-6
     with warnings.catch_warnings():
