@@ -30,6 +30,7 @@ from servocon.solvers.base import SolverOutput, SolverStats
 from servocon.solvers.bdf import BDF, bdf_coefficients
 from servocon.solvers.compiled_step import StepEquations, history_depth
 from servocon.solvers.static_lu import MAX_GROWTH, growth_factor
+from servocon.symbolic.jit import compiler_available
 
 # Steps from which compiling to machine code pays off by default (benchmarks/results.md).
 JIT_MIN_STEPS = 200_000
@@ -123,8 +124,9 @@ class CompiledPlan(Plan):
         """Which loop ran and why, for the provenance."""
         if self.jit is False:
             return "compiled=True: CasADi's virtual machine"
-        if loop.note == blocks.NO_COMPILER:
+        if not loop.machine_code and not compiler_available():
             warnings.warn(blocks.NO_COMPILER, ServoconWarning, stacklevel=6)
+            return blocks.NO_COMPILER
         if loop.note:
             return loop.note
         return "compiled='jit': machine code" if self.jit is True else "machine code"
