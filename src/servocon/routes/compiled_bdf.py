@@ -23,9 +23,10 @@ from servocon.formulations.base import exogenous_function
 from servocon.model.conditions import compiled_conditions
 from servocon.results.progress import time_bar
 from servocon.routes.base import Plan, needed_rank
-from servocon.routes.many import run_many_compiled
+from servocon.routes.many import THREADS, run_many_compiled
 from servocon.routes.stepping import FormulationCache, finish, warn_high_index
 from servocon.solvers import compiled as blocks
+from servocon.solvers import compiled_auto
 from servocon.solvers.base import SolverOutput, SolverStats
 from servocon.solvers.bdf import BDF, bdf_coefficients
 from servocon.solvers.compiled_step import StepEquations, history_depth
@@ -34,6 +35,9 @@ from servocon.symbolic.jit import compiler_available
 
 # Steps from which compiling to machine code pays off by default (benchmarks/results.md).
 JIT_MIN_STEPS = 200_000
+# Seconds of compiling a block per byte of its serialized virtual-machine form: the crane's block (1.2 MB)
+# compiles in about 3.5 s on an idle core of the 2-core benchmark machine (benchmarks/auto.py).
+COMPILE_SECONDS_PER_BYTE = 3e-6
 # Data sets whose setup (start, scales, history) a plan keeps.
 KEPT_SETUPS = 8
 
@@ -79,7 +83,7 @@ class CompiledPlan(Plan):
         key = (form.actuated, trajectory.structure)
         loop = self._loops.get(key)
         if loop is not None and not loop.machine_code and loop.pending is not None:
-            machine = blocks.upgraded(loop)  # compiled in the background since the last run
+            machine = compiled_auto.upgraded(loop)  # compiled in the background since the last run
             if machine is not None:
                 self._loops[key] = loop = machine
         if loop is not None:
@@ -109,16 +113,64 @@ class CompiledPlan(Plan):
 
     def _current(self, loop, block):
         """``(loop, block)``, or the machine-code loop that a background compile has made of ``loop`` since."""
-        machine = blocks.upgraded(loop) if not loop.machine_code else None
+        machine = compiled_auto.upgraded(loop)
         if machine is None:
             return loop, block
+        self._replace(loop, machine)
+        return machine, "switched to machine code compiled in the background"
+
+    def _replace(self, loop, machine) -> None:
         for key, kept in self._loops.items():
             if kept is loop:
                 self._loops[key] = machine
         for key, (problem, setup) in self._setups.items():
             if setup is not None and setup[1] is loop:
                 self._setups[key] = (problem, (setup[0], machine, *setup[2:]))
-        return machine, "switched to machine code compiled in the background"
+
+    def refreshed(self, setup):
+        """A kept setup with the machine-code loop a background compile has made of its loop since."""
+        loop, block = self._current(setup[1], setup[2])
+        return (setup[0], loop, block, *setup[3:])
+
+    def compile_if_pays(self, runs: int, steps: int | None = None) -> str:
+        """``compiled="auto"``: compile the block to machine code now when ``runs`` runs of ``steps`` steps
+        (default: those of the prepared problem) would take longer in the virtual machine than the compile
+        is predicted to take; the decision, for the provenance ("" where there is nothing to decide).
+
+        The hook of every client that runs many maneuvers through one plan (``run_many``, sweeps, searches
+        over maneuvers): call it once with the job's size before the runs."""
+        setup = self._cached_setup(*self._nominal())
+        if self.jit != "auto" or setup is None or setup[1].machine_code or setup[1].pending is None:
+            return ""
+        form, loop, block, history, times, data, _ = self.refreshed(setup)
+        if loop.machine_code:
+            return compiled_auto.UPGRADED
+        steps = len(times) if steps is None else int(steps)
+        probe = times[: blocks.BLOCK]  # one block in the virtual machine: its time per step
+        started = time.perf_counter()
+        blocks.run_blocks(
+            loop,
+            history,
+            probe,
+            self.options.dt,
+            data,
+            self.problem.trajectory.data(),
+            exogenous_function(self.problem),
+        )
+        per_step = (time.perf_counter() - started) / len(probe)
+        predicted = runs * steps * per_step / THREADS
+        compile_seconds = len(loop.block.serialize()) * COMPILE_SECONDS_PER_BYTE
+        if predicted <= compile_seconds:
+            return (
+                f"the virtual machine: {runs} runs predicted {predicted:.2g} s there, "
+                f"the compile {compile_seconds:.2g} s"
+            )
+        self._replace(loop, compiled_auto.compiled_now(loop))
+        return f"{compiled_auto.COMPILED_NOW} ({predicted:.2g} s against {compile_seconds:.2g} s)"
+
+    def _nominal(self):
+        solved, _ = self._smoothness(self.problem)
+        return (solved, None, *self.time_span(solved))
 
     def _loop_reason(self, loop) -> str:
         """Which loop ran and why, for the provenance."""
@@ -235,6 +287,10 @@ class CompiledPlan(Plan):
     def run_many(self, parameter_sets=None, trajectories=None, summary: bool = True, verify=None) -> list:
         """As :meth:`Plan.run_many`; with summaries and without verification the runs go through the block
         mapped over batches of data sets (:mod:`servocon.routes.many`)."""
+        parameter_sets = None if parameter_sets is None else list(parameter_sets)
+        trajectories = None if trajectories is None else list(trajectories)
+        runs = len(parameter_sets if parameter_sets is not None else trajectories or [])
+        self.last_compile_decision = self.compile_if_pays(runs)  # what "auto" chose for this job
         if not summary:
             return super().run_many(parameter_sets, trajectories, summary, verify)
         return run_many_compiled(self, parameter_sets, trajectories, verify)

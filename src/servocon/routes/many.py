@@ -88,6 +88,9 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
         )
         (batchable if fits else alone).append(run)
     for start in range(0, len(batchable), BATCH):
+        nominal = (
+            plan.refreshed(nominal) if nominal is not None else None
+        )  # machine code once a background compile has finished
         alone += _run_batch(plan, nominal, batchable[start : start + BATCH], out)
     for run in alone:
         out[run.index] = _run_alone(plan, run, verify)

@@ -59,7 +59,6 @@ __all__ = [
     "StepScaling",
     "compiled_block",
     "compilations",
-    "upgraded",
     "history_depth",
     "run_blocks",
     "static_pivots",
@@ -185,7 +184,8 @@ def compiled_block(
     ``exogenous``: ``(t, trajectory data) -> w``, evaluated in the block, of ``n_trajectory`` data;
     ``conditions``: ``(x, data) -> values`` evaluated at every step (the block's last output).
     ``jit=None``: machine code if it is already cached, else the virtual machine; ``jit="auto"``: as None, and
-    a virtual-machine block is compiled to machine code in the background (:func:`upgraded` then has it)."""
+    a virtual-machine block is compiled to machine code in the background
+    (:func:`servocon.solvers.compiled_auto.upgraded` then has it)."""
     n, depth = eq.n, eq.depth
     jacobian = predictor_jacobian(eq)
     lu = StaticLU.maybe(eq.J.sparsity_out(0), pivots)
@@ -199,9 +199,9 @@ def compiled_block(
     def loop(block, machine_code, note=""):
         if auto and not machine_code:  # the virtual machine now; machine code compiled in the background
             if not compiler_available():
-                return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, None, NO_COMPILER)
+                return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, None, background.NO_COMPILER)
             started = background.start(block, machine_path, jit_options(""))
-            note = BACKGROUND_NOTES[started]
+            note = background.NOTES[started]
             return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, machine_path, note)
         return CompiledLoop(block, jacobian, machine_code, exogenous, pivots, eq.n_data, None, note)
 
@@ -258,35 +258,6 @@ def compiled_block(
     _BUILT["blocks"] += 1
     _MEMORY[key] = block
     return loop(block, jit, "machine code compiled for this run" if jit else "")
-
-
-# Why a compiled="auto" block runs in the virtual machine (the provenance's line).
-NO_COMPILER = "no C compiler found (set CC or install gcc): the blocks run in CasADi's virtual machine"
-BACKGROUND_NOTES = {
-    "started": "machine code is being compiled in the background; later runs switch to it",
-    "running": "machine code is being compiled in the background (by this or another process)",
-    "queued": "another background compile of this process is running; a later run starts this one",
-    "unwritable": "the cache directory cannot be written: no background compile",
-}
-
-
-def upgraded(loop: CompiledLoop) -> CompiledLoop | None:
-    """The machine-code loop of a ``compiled="auto"`` virtual-machine ``loop`` once its background compile has
-    written the disk entry (None before; a compile that was queued or stopped is started again)."""
-    if loop.pending is None:
-        return None
-    key = loop.pending.name[len("bdf-") : -len(".casadi")]
-    if key not in _MEMORY and loop.pending.exists():
-        try:
-            _MEMORY[key] = ca.Function.load(str(loop.pending))
-        except RuntimeError:
-            pass  # not loadable (another library version wrote it): compiled again below
-    if key not in _MEMORY:
-        if loop.pending not in background.running():
-            background.start(loop.block, loop.pending, jit_options(""))  # queued or interrupted: try again
-        return None
-    why = "machine code compiled in the background while earlier runs used the virtual machine"
-    return CompiledLoop(_MEMORY[key], loop.jacobian, True, loop.exogenous, loop.pivots, loop.n_data, None, why)
 
 
 _BUFFERED: dict[int, tuple] = {}

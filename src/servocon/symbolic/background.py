@@ -74,6 +74,15 @@ finally:
             pass
 """
 
+# Why a compiled="auto" function runs in the virtual machine, by what start() returned (the provenance's line).
+NOTES = {
+    "started": "machine code is being compiled in the background; later runs switch to it",
+    "running": "machine code is being compiled in the background (by this or another process)",
+    "queued": "another background compile of this process is running; a later run starts this one",
+    "unwritable": "the cache directory cannot be written: no background compile",
+}
+NO_COMPILER = "no C compiler found (set CC or install gcc): CasADi's virtual machine runs everything"
+
 _RUNNING: dict[Path, subprocess.Popen] = {}  # target -> the child compiling it
 
 
@@ -177,6 +186,19 @@ def start(function: ca.Function, target: Path, options: dict) -> str:
             os.close(descriptor)
     _RUNNING[target] = child
     return "started"
+
+
+def stop(target: Path) -> None:
+    """Stop this process's background compile of ``target`` (its child and compiler), which then leaves no
+    entry: for a compile that is needed now, at normal priority, in this process."""
+    child = running().get(target)
+    if child is not None:
+        try:
+            os.killpg(child.pid, 15)  # SIGTERM
+        except ProcessLookupError:
+            pass
+        child.wait()
+        _reap()
 
 
 def wait(timeout: float | None = None) -> bool:

@@ -84,7 +84,7 @@ def _load(path: Path) -> ca.Function | None:
         return None
 
 
-def _compile(function: ca.Function, path: Path) -> ca.Function:
+def compile_to(function: ca.Function, path: Path) -> ca.Function:
     """``function`` in machine code, written to ``path`` (atomically) with the code embedded, and loaded
     from there (the loaded copy needs no scratch files)."""
     scratch = tempfile.mkdtemp(prefix="servocon-jit-")
@@ -127,6 +127,6 @@ def machine_code(function: ca.Function, jit: bool | str | None = None) -> ca.Fun
             return function
         if not jit:
             return function
-        loaded = _compile(function, path)
+        loaded = compile_to(function, path)
     _MEMORY[key] = loaded
     return loaded
