@@ -86,7 +86,9 @@ def _check_three_loops(name, cache, monkeypatch):
         assert first.provenance["loop"] == "Python"
         return
     assert first.provenance["loop"] == "CasADi virtual machine" and _same_bits(virtual, first)
-    assert "background" in first.provenance["loop_reason"]
+    assert first.provenance["loop_reason"] == background.NOTES["first run"] and background.running() == {}
+    second = problem.solve(**_options(problem, name, "auto"))  # the block's second run starts the compile
+    assert second.provenance["loop"] == "CasADi virtual machine" and _same_bits(virtual, second)
     assert background.wait(COMPILE_TIMEOUT)
     later = problem.solve(**_options(problem, name, "auto"))
     assert later.provenance["loop"] == "machine code", later.provenance["loop_reason"]
@@ -158,8 +160,8 @@ def test_without_a_c_compiler_the_default_solves_in_the_virtual_machine_and_says
         warnings.simplefilter("always", ServoconWarning)
         result = problem.solve(method="euler", t_end=0.5, verify=False)
     assert result.provenance["loop"] == "CasADi virtual machine"
-    assert result.provenance["loop_reason"] == blocks.NO_COMPILER
-    assert [str(w.message) for w in caught if str(w.message) == blocks.NO_COMPILER] == [blocks.NO_COMPILER]
+    assert result.provenance["loop_reason"] == background.NO_COMPILER
+    assert [str(w.message) for w in caught if str(w.message) == background.NO_COMPILER] == [background.NO_COMPILER]
     assert background.running() == {}
     reference = problem.solve(method="euler", t_end=0.5, verify=False, compiled=False)
     # The same step equations to the same backward error (two-mass is linear: rounding only).

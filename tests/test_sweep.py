@@ -150,6 +150,7 @@ import servocon
 from servocon.sweeps import table
 
 table.WRITE_INTERVAL = 0.0  # every finished chunk on file, so that the kill finds some
+table.WRITE_SHARE = float("inf")  # however fast the points are (machine code from the cache) against a write
 def bomb(result):
     if result.provenance["parameters"]["mL"] > 100.0:
         os.kill(os.getpid(), signal.SIGKILL)  # no finally, no cleanup: as a killed job

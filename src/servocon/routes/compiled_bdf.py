@@ -31,6 +31,7 @@ from servocon.solvers.base import SolverOutput, SolverStats
 from servocon.solvers.bdf import BDF, bdf_coefficients
 from servocon.solvers.compiled_step import StepEquations, history_depth
 from servocon.solvers.static_lu import MAX_GROWTH, growth_factor
+from servocon.symbolic import background
 from servocon.symbolic.jit import compiler_available
 
 # Steps from which compiling to machine code pays off by default (benchmarks/results.md).
@@ -61,6 +62,7 @@ class CompiledPlan(Plan):
         self._equations: dict = {}  # partition -> (StepEquations, step Jacobian)
         self._loops: dict = {}  # (partition, trajectory structure) -> CompiledLoop
         self._setups: dict = {}  # (problem, t0, t_end) -> what _setup computed for those data
+        self._runs: dict = {}  # id of a virtual-machine block -> runs of it by this plan
         self.last_block = None  # what the last run did with its block, for the provenance
         # Build the block for the prepared data now: runs then only fill in data.
         solved, _ = self._smoothness(problem)
@@ -83,7 +85,7 @@ class CompiledPlan(Plan):
         key = (form.actuated, trajectory.structure)
         loop = self._loops.get(key)
         if loop is not None and not loop.machine_code and loop.pending is not None:
-            machine = compiled_auto.upgraded(loop)  # compiled in the background since the last run
+            machine = compiled_auto.upgraded(loop, start=False)  # compiled in the background since the last run
             if machine is not None:
                 self._loops[key] = loop = machine
         if loop is not None:
@@ -113,7 +115,9 @@ class CompiledPlan(Plan):
 
     def _current(self, loop, block):
         """``(loop, block)``, or the machine-code loop that a background compile has made of ``loop`` since."""
-        machine = compiled_auto.upgraded(loop)
+        runs = self._runs.get(id(loop.block), 0)  # the blocks are kept alive by the compiled loop's cache
+        self._runs[id(loop.block)] = runs + 1
+        machine = compiled_auto.upgraded(loop, start=runs > 0)  # the block's second run starts its compile
         if machine is None:
             return loop, block
         self._replace(loop, machine)
@@ -177,8 +181,8 @@ class CompiledPlan(Plan):
         if self.jit is False:
             return "compiled=True: CasADi's virtual machine"
         if not loop.machine_code and not compiler_available():
-            warnings.warn(blocks.NO_COMPILER, ServoconWarning, stacklevel=6)
-            return blocks.NO_COMPILER
+            warnings.warn(background.NO_COMPILER, ServoconWarning, stacklevel=6)
+            return background.NO_COMPILER
         if loop.note:
             return loop.note
         return "compiled='jit': machine code" if self.jit is True else "machine code"

@@ -200,7 +200,7 @@ def compiled_block(
         if auto and not machine_code:  # the virtual machine now; machine code compiled in the background
             if not compiler_available():
                 return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, None, background.NO_COMPILER)
-            started = background.start(block, machine_path, jit_options(""))
+            started = background.start_on_second_run(block, machine_path, jit_options(""))
             note = background.NOTES[started]
             return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, machine_path, note)
         return CompiledLoop(block, jacobian, machine_code, exogenous, pivots, eq.n_data, None, note)

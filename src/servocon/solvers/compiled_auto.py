@@ -23,9 +23,10 @@ def _machine(loop: blocks.CompiledLoop, why: str) -> blocks.CompiledLoop:
     return blocks.CompiledLoop(function, loop.jacobian, True, loop.exogenous, loop.pivots, loop.n_data, None, why)
 
 
-def upgraded(loop: blocks.CompiledLoop) -> blocks.CompiledLoop | None:
+def upgraded(loop: blocks.CompiledLoop, start: bool = True) -> blocks.CompiledLoop | None:
     """The machine-code loop of a ``compiled="auto"`` virtual-machine ``loop`` once its background compile has
-    written the disk entry (None before; a compile that was queued or stopped is started again)."""
+    written the disk entry (None before; with ``start``, a compile that was not started yet, was queued or
+    stopped is started now)."""
     if loop.machine_code or loop.pending is None:
         return None
     key = _key(loop)
@@ -35,7 +36,7 @@ def upgraded(loop: blocks.CompiledLoop) -> blocks.CompiledLoop | None:
         except RuntimeError:
             pass  # not loadable (another library version wrote it): compiled again below
     if key not in blocks._MEMORY:
-        if loop.pending not in background.running():
+        if start and loop.pending not in background.running():
             background.start(loop.block, loop.pending, jit_options(""))  # queued or interrupted: try again
         return None
     return _machine(loop, UPGRADED)

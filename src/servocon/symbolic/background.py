@@ -76,6 +76,7 @@ finally:
 
 # Why a compiled="auto" function runs in the virtual machine, by what start() returned (the provenance's line).
 NOTES = {
+    "first run": "the first run of this block: the virtual machine; a second run compiles it in the background",
     "started": "machine code is being compiled in the background; later runs switch to it",
     "running": "machine code is being compiled in the background (by this or another process)",
     "queued": "another background compile of this process is running; a later run starts this one",
@@ -186,6 +187,22 @@ def start(function: ca.Function, target: Path, options: dict) -> str:
             os.close(descriptor)
     _RUNNING[target] = child
     return "started"
+
+
+def start_on_second_run(function: ca.Function, target: Path, options: dict) -> str:
+    """:func:`start` where ``function`` has run before (in this or another process sharing the cache), else
+    ``"first run"``: a marker next to the entry remembers the first.  A block run once, as most blocks of a
+    test suite or of one-off solves are, then costs no compile; the second run of the same block, in the same
+    process or the next one (``servocon solve`` twice), starts it."""
+    marker = target.with_name(target.name + ".seen")
+    if marker.exists():
+        return start(function, target, options)
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.touch()
+    except OSError:
+        return "unwritable"
+    return "first run"
 
 
 def stop(target: Path) -> None:

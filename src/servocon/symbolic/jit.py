@@ -67,9 +67,19 @@ def jit_options(scratch: str) -> dict:
 _MEMORY: dict[str, ca.Function] = {}
 
 
+_KEYS: dict[int, tuple[ca.Function, str]] = {}  # id -> (function, key): serializing a large function costs
+
+
 def _key(function: ca.Function) -> str:
+    kept = _KEYS.get(id(function))
+    if kept is not None and kept[0] is function:
+        return kept[1]
     text = f"{function.serialize()}|{EXACT_FLAGS}|{processor()}"
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
+    key = hashlib.sha256(text.encode()).hexdigest()[:24]
+    if len(_KEYS) >= 256:  # bounded: the functions asked about repeatedly are few (a solve's post-processing)
+        _KEYS.clear()
+    _KEYS[id(function)] = (function, key)  # the function is kept so that its id is not reused
+    return key
 
 
 def _path(name: str, key: str) -> Path:
