@@ -30,7 +30,7 @@ PAPER_ROWS = [  # (model, t_end): two-mass with its default d = 0
 ]
 VARIANTS = [  # (key of the loop, method column)
     ("jit", 'machine code (`compiled="jit"`)'),
-    ("vm", "CasADi VM (`compiled=None`)"),
+    ("vm", "CasADi VM (`compiled=True`)"),
     ("python", "Python loop (`compiled=False`)"),
 ]
 
@@ -73,7 +73,7 @@ def _servocon_runs(bench, name, problem, kwargs, notes):
     python = repeat_solve(timer, problem, repeats, compiled=False, **kwargs)
     cache_files = list(blocks.cache_directory().glob("*")) if blocks.cache_directory().exists() else []
     log(f"{name}: servocon virtual machine (x{repeats}, disk cache holds {len(cache_files)} files)")
-    vm = repeat_solve(timer, problem, repeats, compiled=None, **kwargs)
+    vm = repeat_solve(timer, problem, repeats, compiled=True, **kwargs)
     log(f"{name}: servocon machine code, cold (empty cache) then x{repeats} warm in memory")
     _, cold_total, cold_loop = timer.solve(problem, compiled="jit", **kwargs)
     jit = repeat_solve(timer, problem, repeats, compiled="jit", **kwargs)

@@ -96,8 +96,8 @@ def header(bench, info, elapsed) -> list[str]:
         "fresh process loading the block from that cache, *memory* = later calls in the same process. "
         "*model build* = `servocon.load` + CasADi functions + `analysis()`, once per problem. *× n* = "
         "baseline µs/step / servocon µs/step of the row (> 1: servocon is faster). "
-        "The VM rows are measured before the machine-code block of the problem exists: once it is cached "
-        "(in memory or on disk), `compiled=None` (and `True`) run the machine code instead.",
+        "The VM rows use `compiled=True`, which runs CasADi's virtual machine whatever is cached; the default "
+        "`compiled=\"auto\"` runs machine code once it is cached (benchmarks/auto.py).",
         "",
     ]
 

@@ -47,7 +47,7 @@ def measure(bench) -> dict:
         n_rep = repeats if n <= 20 else min(repeats, 3)
         try:
             log(f"serial-arm n = {n}: virtual machine (x{n_rep})")
-            vm = repeat_solve(timer, problem, n_rep, compiled=None, **kwargs)
+            vm = repeat_solve(timer, problem, n_rep, compiled=True, **kwargs)
             log(f"serial-arm n = {n}: machine code, cold compile + x{n_rep} warm")
             _, cold_total, cold_loop = timer.solve(problem, compiled="jit", **kwargs)
             jit = repeat_solve(timer, problem, n_rep, compiled="jit", **kwargs)

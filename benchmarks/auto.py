@@ -1,0 +1,206 @@
+"""compiled="auto" on a fresh cache: what the default costs and gains, as ratios measured in the same run.
+
+    python benchmarks/auto.py [--out benchmarks/results-auto.md] [--repeats 5]
+
+Every measurement that needs a fresh cache runs in its own Python process with an empty ``SERVOCON_CACHE``.
+
+1. ``crane.solve()`` (the paper's crane, 3000 steps, the defaults) in one process: the first and second calls
+   against the same calls with ``compiled=True`` (CasADi's virtual machine only) in another fresh process;
+   then, after the background compile has finished, a warm call against the fsolve script of
+   ``benchmarks/baselines.py`` on the same 3000 steps, and the warm call without verification (the check's
+   share of a machine-code solve).
+2. ``plan.run_many`` of 1000 random crane maneuvers (``benchmarks/plans.py``'s draw) with the defaults, compile
+   included, against the same job in the virtual machine (``compiled=True``).
+3. ``servocon solve crane2d`` as a whole process on a warm cache against ``python -c "import servocon"``,
+   alternated, medians of wall and processor time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SRC = HERE.parent / "src"
+STEPS = 3000  # the crane's maneuver (tau = 3 s) at dt = 1 ms, as in benchmarks/results.md
+MANEUVERS = int(os.environ.get("AUTO_MANEUVERS", 1000))
+COMPILE_TIMEOUT = 600.0
+
+SOLVE_CHILD = r"""
+import json, sys, time
+import numpy as np
+import servocon
+from servocon.symbolic import background
+compiled, repeats = sys.argv[1], int(sys.argv[2])
+options = {} if compiled == "auto" else {"compiled": True}
+crane = servocon.load("crane2d")
+crane.analysis()
+out = {}
+for name in ("first", "second"):
+    started = time.perf_counter()
+    result = crane.solve(t_end=3.0, **options)
+    out[name] = time.perf_counter() - started
+    out[name + " loop"] = result.provenance["loop"]
+started = time.perf_counter()
+out["compile finished"] = background.wait(float(sys.argv[3]))
+out["waited"] = time.perf_counter() - started
+for verify in (True, False):
+    for _ in range(6):  # warm: the loop switched to machine code, the terms it computes after compiled too
+        crane.solve(t_end=3.0, verify=verify, **options)
+        background.wait(float(sys.argv[3]))
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        result = crane.solve(t_end=3.0, verify=verify, **options)
+        times.append(time.perf_counter() - started)
+    out[f"warm verify={verify}"] = float(np.median(times))
+    out[f"warm verify={verify} loop"] = result.provenance["loop"]
+if compiled == "auto":
+    sys.path.insert(0, sys.argv[4])
+    import baselines as bl
+    reference = crane.solve(t_end=3.0, verify=False)
+    actuated = [crane.model.coordinate_names.index(c) for c in reference.provenance["partition"]]
+    model = bl.model_for(crane)
+    runs = [bl.fsolve_euler(model, crane, actuated, 1e-3, len(reference.t) - 1, reference.q[0], reference.v[0],
+                            reference.u[0]) for _ in range(3)]
+    out["fsolve"] = float(np.median([run.loop for run in runs]))
+print(json.dumps(out))
+"""
+
+MANY_CHILD = r"""
+import json, sys, time
+import servocon
+sys.path.insert(0, sys.argv[2])
+from plans import draw_maneuvers
+compiled, count = sys.argv[1], int(sys.argv[3])
+crane = servocon.load("crane2d")
+started = time.perf_counter()
+plan = crane.prepare(**({} if compiled == "auto" else {"compiled": True}))
+prepared = time.perf_counter() - started
+sets, trajectories = draw_maneuvers(crane, count, 0)
+started = time.perf_counter()
+summaries = plan.run_many(sets, trajectories, verify=False)
+seconds = time.perf_counter() - started
+print(json.dumps({"prepare": prepared, "run_many": seconds, "rate": count / seconds,
+                  "failed": sum(s.error is not None for s in summaries),
+                  "decision": getattr(plan, "last_compile_decision", "")}))
+"""
+
+
+def _child(code: str, cache: Path, *arguments) -> dict:
+    environment = {**os.environ, "SERVOCON_CACHE": str(cache), "PYTHONPATH": str(SRC)}
+    done = subprocess.run(
+        [sys.executable, "-c", code, *map(str, arguments)], env=environment, capture_output=True, text=True, check=True
+    )
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _process_times(command: list[str], environment: dict) -> tuple[float, float]:
+    """Wall and processor seconds (user + system, the process and its children) of one run of ``command``."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    started = time.perf_counter()
+    subprocess.run(command, env=environment, capture_output=True, check=True)
+    wall = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def _cli(cache: Path, repeats: int) -> dict:
+    environment = {**os.environ, "SERVOCON_CACHE": str(cache), "PYTHONPATH": str(SRC)}
+    solve = [sys.executable, "-m", "servocon.cli", "solve", "crane2d"]
+    bare = [sys.executable, "-c", "import servocon"]
+    for _ in range(3):  # warm the cache: the second run compiles in the background, the third finds it
+        subprocess.run(solve, env=environment, capture_output=True, check=True)
+        _wait_for_compiles(cache)
+    pairs = [(_process_times(solve, environment), _process_times(bare, environment)) for _ in range(repeats)]
+    return {
+        "solve wall": statistics.median(a[0] for a, _ in pairs),
+        "import wall": statistics.median(b[0] for _, b in pairs),
+        "added wall": statistics.median(a[0] - b[0] for a, b in pairs),
+        "solve cpu": statistics.median(a[1] for a, _ in pairs),
+        "import cpu": statistics.median(b[1] for _, b in pairs),
+        "added cpu": statistics.median(a[1] - b[1] for a, b in pairs),
+    }
+
+
+def _wait_for_compiles(cache: Path) -> None:
+    deadline = time.monotonic() + COMPILE_TIMEOUT
+    while any(cache.glob("*.lock")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=HERE / "results-auto.md")
+    parser.add_argument("--repeats", type=int, default=5)
+    arguments = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="servocon-auto-") as work:
+        work = Path(work)
+        vm = _child(SOLVE_CHILD, work / "vm", "vm", arguments.repeats, COMPILE_TIMEOUT, HERE)
+        auto = _child(SOLVE_CHILD, work / "auto", "auto", arguments.repeats, COMPILE_TIMEOUT, HERE)
+        many_vm = _child(MANY_CHILD, work / "many-vm", "vm", HERE, MANEUVERS)
+        many = _child(MANY_CHILD, work / "many-auto", "auto", HERE, MANEUVERS)
+        cli = _cli(work / "cli", arguments.repeats)
+    share = 1.0 - auto["warm verify=False"] / auto["warm verify=True"]
+    lines = [
+        '# compiled="auto" on a fresh cache',
+        "",
+        f"Generated {time.strftime('%Y-%m-%dT%H:%M:%S')} by `python benchmarks/auto.py` (medians of "
+        f"{arguments.repeats}); CPU count {os.cpu_count()}, load average at the end "
+        f"{' / '.join(f'{x:.2f}' for x in os.getloadavg())}. The machine is shared: read the ratios.",
+        "",
+        "## crane.solve(t_end=3.0), 3000 steps, one process, fresh cache",
+        "",
+        "| call | auto (default) | compiled=True (VM) | auto / VM |",
+        "|---|---|---|---|",
+        f"| first | {auto['first']:.3f} s ({auto['first loop']}) | {vm['first']:.3f} s | "
+        f"{auto['first'] / vm['first']:.2f} |",
+        f"| second | {auto['second']:.3f} s ({auto['second loop']}) | {vm['second']:.3f} s | "
+        f"{auto['second'] / vm['second']:.2f} |",
+        f"| warm, after the background compile ({auto['waited']:.1f} s more) | {auto['warm verify=True']:.4f} s "
+        f"({auto['warm verify=True loop']}) | {vm['warm verify=True']:.4f} s | "
+        f"{auto['warm verify=True'] / vm['warm verify=True']:.3f} |",
+        f"| warm, verify=False | {auto['warm verify=False']:.4f} s | {vm['warm verify=False']:.4f} s | "
+        f"{auto['warm verify=False'] / vm['warm verify=False']:.3f} |",
+        "",
+        f"- fsolve script (benchmarks/baselines.py) on the same 3000 steps: {auto['fsolve']:.3f} s; "
+        f"warm default call / fsolve = 1/{auto['fsolve'] / auto['warm verify=True']:.0f} (target: 1/1000); without verification "
+        f"1/{auto['fsolve'] / auto['warm verify=False']:.0f}",
+        f"- the verification's share of the warm machine-code call: {share:.0%} (target: 20 %)",
+        "",
+        f"## plan.run_many of {MANEUVERS} random crane maneuvers, fresh cache, verify=False",
+        "",
+        "| loop | prepare | run_many (compile included) | maneuvers/s | failed | decision |",
+        "|---|---|---|---|---|---|",
+        f"| auto (default) | {many['prepare']:.2f} s | {many['run_many']:.2f} s | {many['rate']:.0f} | "
+        f"{many['failed']} | {many['decision']} |",
+        f"| compiled=True (VM) | {many_vm['prepare']:.2f} s | {many_vm['run_many']:.2f} s | {many_vm['rate']:.0f} | "
+        f"{many_vm['failed']} | |",
+        "",
+        '## `servocon solve crane2d` as a whole process, warm cache, against `python -c "import servocon"`',
+        "",
+        "| | solve | import | added by the solve (median of pairs) |",
+        "|---|---|---|---|",
+        f"| wall | {cli['solve wall']:.2f} s | {cli['import wall']:.2f} s | {cli['added wall']:.2f} s (target 0.5 s) |",
+        f"| processor (user + system) | {cli['solve cpu']:.2f} s | {cli['import cpu']:.2f} s | "
+        f"{cli['added cpu']:.2f} s |",
+        "",
+    ]
+    text = "\n".join(lines)
+    sys.path.insert(0, str(SRC))
+    from servocon.files.atomic import write_text_atomic
+
+    write_text_atomic(arguments.out, text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
