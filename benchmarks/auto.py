@@ -172,8 +172,8 @@ def main() -> None:
         f"{auto['warm verify=False'] / vm['warm verify=False']:.3f} |",
         "",
         f"- fsolve script (benchmarks/baselines.py) on the same 3000 steps: {auto['fsolve']:.3f} s; "
-        f"warm default call / fsolve = 1/{auto['fsolve'] / auto['warm verify=True']:.0f} (target: 1/1000); without verification "
-        f"1/{auto['fsolve'] / auto['warm verify=False']:.0f}",
+        f"warm default call / fsolve = 1/{auto['fsolve'] / auto['warm verify=True']:.0f} (target: 1/1000); "
+        f"without verification 1/{auto['fsolve'] / auto['warm verify=False']:.0f}",
         f"- the verification's share of the warm machine-code call: {share:.0%} (target: 20 %)",
         "",
         f"## plan.run_many of {MANEUVERS} random crane maneuvers, fresh cache, verify=False",
