@@ -141,6 +141,12 @@ class Plan(ABC):
         verify = self.options.verify if verify is None else verify
         return verified(problem, result, verify, terms)
 
+    def compile_if_pays(self, runs: int, steps: int | None = None) -> str:
+        """Compile to machine code before ``runs`` runs where that pays
+        (:class:`~servocon.routes.compiled_bdf.CompiledPlan` with ``compiled="auto"``); the decision, "" where
+        there is none to take (this route compiles nothing)."""
+        return ""
+
     def run_many(self, parameter_sets=None, trajectories=None, summary: bool = True, verify=None) -> list:
         """Many runs of this plan, batched where their data allow.
 
