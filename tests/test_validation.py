@@ -163,7 +163,7 @@ def test_memory_estimate_is_near_the_measured_peak():
         ({"atol": "small"}, "atol must be a real number"),
         ({"adaptive": "yes"}, "adaptive must be True or False, got 'yes'"),
         ({"progress": 1}, "progress must be True, False or None, got 1"),
-        ({"compiled": "fast"}, "compiled must be None, True, False or 'jit', got 'fast'"),
+        ({"compiled": "fast"}, "compiled must be 'auto' (or None), True, False or 'jit', got 'fast'"),
         ({"partition": "x2"}, "partition must be a list of 1 coordinate names out of x1, x2, got 'x2'"),
         ({"partition": ["x3"]}, "partition must name 1 distinct coordinates out of x1, x2; got ['x3']"),
         ({"initial_state": 5}, "initial_state must be a pair (q0, v0) of 2 numbers each, got 5"),
