@@ -71,7 +71,7 @@ if compiled == "auto":
     model = bl.model_for(crane)
     runs = [bl.fsolve_euler(model, crane, actuated, 1e-3, len(reference.t) - 1, reference.q[0], reference.v[0],
                             reference.u[0]) for _ in range(3)]
-    out["fsolve"] = float(np.median([run.loop for run in runs]))
+    out["fsolve"] = float(np.median([run.loop_time for run in runs]))
 print(json.dumps(out))
 """
 
@@ -98,8 +98,10 @@ print(json.dumps({"prepare": prepared, "run_many": seconds, "rate": count / seco
 def _child(code: str, cache: Path, *arguments) -> dict:
     environment = {**os.environ, "SERVOCON_CACHE": str(cache), "PYTHONPATH": str(SRC)}
     done = subprocess.run(
-        [sys.executable, "-c", code, *map(str, arguments)], env=environment, capture_output=True, text=True, check=True
+        [sys.executable, "-c", code, *map(str, arguments)], env=environment, capture_output=True, text=True
     )
+    if done.returncode != 0:
+        raise RuntimeError(f"a benchmark child failed:\n{done.stderr}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
