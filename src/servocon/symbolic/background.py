@@ -5,7 +5,7 @@ separate Python process compiles it with the system C compiler and writes the ma
 entry.  A process, not a thread: the compile then neither holds this interpreter's lock nor slows the solve
 that asked for it beyond the processor it shares, it can be stopped by a signal, and it finishes (and serves
 the next run) even after the process that started it has exited.  The child runs at the lowest scheduling
-priority (``nice`` 19), so on a busy machine it takes only idle time.
+priority (``nice`` 19, and ``SCHED_IDLE`` on Linux), so on a busy machine it takes only idle time.
 
 Sharing: the cache directory may be shared by many processes (sweep workers, Dask workers on one machine).
 A compile holds a lock file next to its entry, created exclusively, so two processes do not compile the same
@@ -44,6 +44,10 @@ def _stop(number, frame):
 signal.signal(signal.SIGTERM, _stop)
 signal.signal(signal.SIGINT, _stop)
 os.nice(19)
+try:  # idle time only, where the kernel offers it
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+except (AttributeError, OSError):
+    pass
 source, target, lock, options = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
 with open(lock, "w") as handle:
     handle.write(f"{os.getpid()} {socket.gethostname()}\n")
@@ -175,7 +179,10 @@ def start(function: ca.Function, target: Path, options: dict) -> str:
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
-            start_new_session=True,  # not stopped by the terminal's Ctrl-C of this process: it serves the next run
+            # A process group of its own: the terminal's Ctrl-C of this process does not stop it (it serves the
+            # next run).  Not a session of its own: where the kernel groups scheduling by session (autogroup),
+            # a new session would get a full share of the processor and its low priority would mean nothing.
+            process_group=0,
         )
     except (OSError, RuntimeError):
         _lock_path(target).unlink(missing_ok=True)
