@@ -31,7 +31,8 @@ class FullySpecifiedPlan(Plan):
 
     def __init__(self, problem, analysis, options):
         super().__init__(problem, analysis, options)
-        ignored = [n for n in ("method", "newton", "compiled", "partition") if getattr(options, n) is not None]
+        given = {n: getattr(options, n) for n in ("method", "newton", "compiled", "partition")}
+        ignored = [n for n, value in given.items() if value is not None and not (n == "compiled" and value == "auto")]
         if ignored or options.error_control.adaptive:
             raise OptionError(
                 f"'{problem.name}' is fully specified ({analysis.actuation}: its {analysis.f} outputs fix the "
