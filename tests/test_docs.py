@@ -152,10 +152,13 @@ def test_the_failure_modes_page_states_its_own_count():
     lines = (DOCS / "failure-modes.md").read_text(encoding="utf-8").splitlines()
     rows = [line for line in lines if line.startswith("| ") and "---" not in line]
     count = len([row for row in rows if not row.startswith("| bad input or scenario")])
-    quoted = []
+    quoted = {}
     for page in PAGES:
-        quoted += [int(n) for n in re.findall(r"(\d+) (?:rows|bad inputs|failure modes|cases)\b", page.read_text())]
-    assert quoted and all(n == count for n in quoted), (count, quoted)
+        found = re.findall(r"(\d+) (?:rows|bad inputs|failure modes|cases)\b", page.read_text(encoding="utf-8"))
+        quoted[page.name] = [int(n) for n in found]
+    # The page states its own count, and the README quotes it where it links the page.
+    assert quoted["failure-modes.md"] and quoted["README.md"], quoted
+    assert all(n == count for numbers in quoted.values() for n in numbers), (count, quoted)
 
 
 def test_placeholder_addresses_are_names_never_ip_addresses():
