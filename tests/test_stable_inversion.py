@@ -32,6 +32,29 @@ def arm_inverse(arm):
     return arm.solve(formulation="stable-inversion", dt=1e-3)
 
 
+def arm_zero_dynamics_eigenvalues(kappa: float, damping: float) -> list[float]:
+    """The zero dynamics of the arm at its rest, derived here from the Lagrangian of Sect. 4.1 with sympy (not
+    from servocon's model): with gamma = (1 - kappa) theta1 + kappa theta2 held at 0, theta1 = -kappa/(1 - kappa)
+    theta2, and the passive joint's equation (the row B does not reach), linearised at theta1 = theta2 = 0, is a
+    quadratic in the exponent lambda.  Its roots, sorted."""
+    l1, m2, s2, J2, c = 1, 2, sp.Rational(1, 2), sp.Rational(2, 12), 1  # the paper's links (arm.py's defaults)
+    t, lam = sp.symbols("t lambda")
+    theta1, theta2 = sp.Function("theta1")(t), sp.Function("theta2")(t)
+    w1, w2 = theta1.diff(t), theta2.diff(t)
+    # Link 2's kinetic energy (the only one that couples the joints), spring and damper on beta.
+    kinetic = m2 * (l1**2 * w1**2 + s2**2 * w2**2 + 2 * l1 * s2 * sp.cos(theta2 - theta1) * w1 * w2) / 2
+    kinetic += J2 * w2**2 / 2
+    potential, rayleigh = c * (theta2 - theta1) ** 2 / 2, sp.nsimplify(damping) * (w2 - w1) ** 2 / 2
+    lagrangian = kinetic - potential
+    passive = lagrangian.diff(w2).diff(t) - lagrangian.diff(theta2) + rayleigh.diff(w2)
+    # Linearise at the rest: theta = epsilon * exp(lambda t) with theta1 = ratio * theta2, first order in epsilon.
+    eps, ratio = sp.Symbol("epsilon"), -sp.nsimplify(kappa) / (1 - sp.nsimplify(kappa))
+    mode = sp.exp(lam * t)
+    linear = passive.subs({theta1: eps * ratio * mode, theta2: eps * mode}).doit()
+    characteristic = sp.simplify(sp.diff(linear, eps).subs(eps, 0) / mode)
+    return sorted(float(sp.re(root)) for root in sp.solve(characteristic, lam))
+
+
 # -- the arm, kappa = 0.5: the paper's 180 deg maneuver in 6 s ------------------------------------------------
 def test_the_causal_inverse_of_the_end_point_fails(arm):
     # The paper (Sect. 4.1): forward-in-time inversion "leads to unbounded control inputs"; servocon stops where
@@ -43,10 +66,14 @@ def test_the_causal_inverse_of_the_end_point_fails(arm):
 def test_the_stable_inverse_tracks_the_end_point_with_bounded_torque(arm_inverse):
     r = arm_inverse
     info = r.provenance
-    # ln(1e8) / 2.449 = 7.52 s of pre- and post-actuation (zero dynamics +-sqrt(6) at d = 0), on the 1 ms grid.
-    assert info["pre_actuation"] == pytest.approx(np.log(1e8) / np.sqrt(6), abs=1e-3)
-    assert info["post_actuation"] == pytest.approx(np.log(1e8) / np.sqrt(6), abs=1e-3)
-    assert sorted(z.real for z in info["eigenvalues_start"]) == pytest.approx([-np.sqrt(6), np.sqrt(6)], rel=1e-9)
+    # The zero dynamics at d = 0, derived: lambda^2 = 6, +-sqrt(6).  Pre- and post-actuation decay the free modes
+    # to 1e-8: ln(1e8) / sqrt(6) = 7.52 s, on the 1 ms grid (abs 1e-3: one step).
+    stable, unstable = arm_zero_dynamics_eigenvalues(END_POINT, 0.0)
+    assert [stable, unstable] == pytest.approx([-np.sqrt(6), np.sqrt(6)], rel=1e-12)
+    assert info["pre_actuation"] == pytest.approx(np.log(1e8) / unstable, abs=1e-3)
+    assert info["post_actuation"] == pytest.approx(np.log(1e8) / -stable, abs=1e-3)
+    # rel 1e-9: the eigenvalues of a 2x2 linearisation evaluated in double precision.
+    assert sorted(z.real for z in info["eigenvalues_start"]) == pytest.approx([stable, unstable], rel=1e-9)
     assert r.t[0] < -7.5 and r.t[-1] > 13.5
     # gamma at the grid points: the position constraint holds to Newton's tolerance (1e-6 rad asked).
     assert np.max(np.abs(r.position_residual)) <= 1e-6
@@ -67,14 +94,19 @@ def test_the_stable_inverse_tracks_the_end_point_with_bounded_torque(arm_inverse
 
 
 def test_the_damped_end_point_is_inverted_within_the_limit_of_eq_25(arm):
-    # d = 0.2 N m s/rad: zero dynamics -1.92 and +3.12 1/s, so T_pre = ln(1e8)/3.12 = 5.90 s and T_post =
-    # ln(1e8)/1.92 = 9.59 s.  Its inverse passes within 0.3 deg of the singular beta; Newton from the quasi-static
-    # guess fails there and the continuation in the amplitude of the maneuver finds it.
+    # d = 0.2 N m s/rad: the zero dynamics, derived, is lambda^2 - 6 d lambda - 6 = 0, lambda = 0.6 +- sqrt(6.36)
+    # = -1.92 and +3.12 1/s, so T_pre = ln(1e8)/3.12 = 5.90 s and T_post = ln(1e8)/1.92 = 9.59 s.  Its inverse
+    # passes within 0.3 deg of the singular beta; Newton from the quasi-static guess fails there and the
+    # continuation in the amplitude of the maneuver finds it.
+    stable, unstable = arm_zero_dynamics_eigenvalues(END_POINT, 0.2)
+    assert [stable, unstable] == pytest.approx([0.6 - np.sqrt(6.36), 0.6 + np.sqrt(6.36)], rel=1e-12)
     r = arm.with_parameters(d=0.2).solve(formulation="stable-inversion", dt=4e-3)
     info = r.provenance
-    assert sorted(z.real for z in info["eigenvalues_start"]) == pytest.approx([-1.92190404, 3.12190404], rel=1e-7)
-    assert info["pre_actuation"] == pytest.approx(np.log(1e8) / 3.12190404, abs=4e-3)
-    assert info["post_actuation"] == pytest.approx(np.log(1e8) / 1.92190404, abs=4e-3)
+    # rel 1e-9: the eigenvalues of a 2x2 linearisation evaluated in double precision.
+    assert sorted(z.real for z in info["eigenvalues_start"]) == pytest.approx([stable, unstable], rel=1e-9)
+    # abs 4e-3: the horizons are whole steps of the 4 ms grid.
+    assert info["pre_actuation"] == pytest.approx(np.log(1e8) / unstable, abs=4e-3)
+    assert info["post_actuation"] == pytest.approx(np.log(1e8) / -stable, abs=4e-3)
     beta = np.degrees(np.max(np.abs(r.q[:, 1] - r.q[:, 0])))
     assert 47.0 < beta < 48.2  # measured 47.96 deg; Y = 0 at 48.19 deg
     assert np.max(np.abs(r.q[0])) < 1e-7 and np.max(np.abs(r.q[-1] - np.pi)) < 1e-7
