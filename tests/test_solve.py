@@ -273,7 +273,9 @@ def test_round_trip_through_forward_simulation(name, params, bound):
     assert np.max(np.abs(sim.q - r.q)) < 10 * bound
 
 
-def test_adaptive_radau():
+def test_self_consistency_adaptive_radau_against_fixed_radau():
+    """Adaptive Radau against servocon's own fixed-step Radau: self-consistency (the two share the scheme and the
+    formulation); the fixed-step run's accuracy is shown by the convergence and plant tests."""
     arm = servocon.load("arm", d=0.2)
     reference = arm.solve(method="radau", dt=1e-3)  # error ~1e-10
     r = arm.solve(method="radau", adaptive=True, rtol=1e-8, atol=1e-10, dt=1e-3)

@@ -2,9 +2,11 @@
 closed forms, the plant driven by the computed inputs, stable inversion, the exported C, sweeps and tracking.
 
 ``servocon.from_urdf`` returns an ordinary ``ServoConstraintProblem``; nothing below knows where it came from.
-The references are independent of the route under test: Radau IIA at 1 ms (order 5 on DAE 15 of index 1, error
-~1e-10), the closed form of a flat two-mass chain written here, the equilibria of the example robots worked out
-by hand, scipy's DOP853 on the plant, and the Python solve for the C code.
+The comparisons of one route with another (every route against servocon's own Radau IIA at 1 ms, adaptive against
+fixed Radau, the C code against the Python solve) are self-consistency: they show that the routes agree, not that
+they are right.  What no one tuned: the closed form of a flat two-mass chain written here, the equilibria of the
+example robots worked out by hand, the convergence order of the fixed-step methods, and scipy's DOP853 on the
+plant driven by the computed inputs.
 """
 
 from __future__ import annotations
@@ -137,7 +139,7 @@ def references(elastic_arm, acrobot):
     return {"elastic_arm": (elastic_arm, _references(elastic_arm)), "acrobot": (acrobot, _references(acrobot))}
 
 
-# -- every route against Radau IIA --------------------------------------------------------------------------------
+# -- self-consistency: every route against servocon's Radau IIA --------------------------------------------------------
 
 # (formulation, method, options, bound on max |u - u_Radau| / max |u_Radau|).  Both robots are index 3 with
 # orthogonal realization: DAE (15) and (18) have index 1 and ODE (13) is an ODE, so every method keeps its order
@@ -168,7 +170,9 @@ ROUTES = [
         "-".join(map(str, value.values())) if isinstance(value, dict) else None if isinstance(value, str) else ""
     ),
 )
-def test_every_route_agrees_with_radau_and_passes_verification(references, robot, formulation, method, options, bound):
+def test_self_consistency_every_route_agrees_with_radau_and_passes_verification(
+    references, robot, formulation, method, options, bound
+):
     problem, reference = references[robot]
     r = problem.solve(formulation=formulation, method=method, t_end=T_END, **options)
     assert np.allclose(r.t, reference.t, atol=1e-12)  # every route reports on the 1 ms grid
@@ -201,7 +205,7 @@ def test_the_fixed_step_methods_converge_at_their_order_on_a_urdf_model(referenc
     assert np.log2(errors[0] / errors[1]) == pytest.approx(order, abs=0.25)
 
 
-def test_adaptive_radau_is_accurate_and_passes_verification(references):
+def test_self_consistency_adaptive_radau_agrees_with_fixed_radau_and_passes_verification(references):
     problem, reference = references["acrobot"]
     r = problem.solve(formulation="projection", method="radau", adaptive=True, rtol=1e-8, atol=1e-10, t_end=T_END)
     assert r.stats.steps < len(reference.t) / 5  # steps up to 0.12 s where the motion allows
