@@ -50,6 +50,8 @@ def check_output_path(path: str | os.PathLike[str], kind: str, option: str | Non
     if kind not in OUTPUT_KINDS:
         raise OptionError(f"kind must be one of {', '.join(OUTPUT_KINDS)}, got {kind!r}.")
     label = option or f"the {kind} path"
+    if not isinstance(path, str | os.PathLike) or isinstance(os.fspath(path), bytes):
+        raise OptionError(f"{label} must be a file path (str or pathlib.Path), got {path!r}.")
     text = os.fspath(path)
     if not str(text).strip():
         example = {"table": "result.csv", "figure": "result.png", "directory": "out"}[kind]

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from servocon.exceptions import OptionError
+from servocon.files.output_paths import CSV_FORBIDDEN
 
 ANALYSIS_METRICS = ("realization", "p", "index", "internal_dynamics", "Y_start")
 SOLVE_METRICS = ("peak", "final_error", "residual", "verified")
@@ -82,11 +83,28 @@ def metric_set(metrics, verify: bool) -> MetricSet:
     return MetricSet(tuple(builtin), tuple(user))
 
 
-def metric_columns(metrics: MetricSet, input_names) -> list[str]:
-    """The table's metric columns, in order (then the status columns)."""
+def metric_columns(metrics: MetricSet, input_names, swept=()) -> list[str]:
+    """The table's metric columns, in order (then the status columns).  A user metric whose name is empty or
+    is another column's (two lambdas are both '<lambda>', a swept name, 'ok', 'point') is an OptionError: the
+    table would hold one column twice and pandas would fail at the end of the sweep."""
     columns = []
     for name in metrics.builtin:
         columns += [f"peak_{u}" for u in input_names] if name == "peak" else [name]
+    taken = ["point", *swept, *columns, *STATUS_COLUMNS]
+    for name, _ in metrics.user:
+        if not name.strip():
+            raise OptionError("A metric's name is empty: pass {'name': function} to name its column.")
+        if any(character in name for character in CSV_FORBIDDEN):
+            raise OptionError(
+                f"The metric name {name!r} has a comma, quote or line break, which a CSV header cannot hold: "
+                "rename it, e.g. 'peak_tension'."
+            )
+        if name in taken:
+            raise OptionError(
+                f"Two columns of the sweep's table would be named '{name}': name each metric function once, "
+                "e.g. metrics={'tension': lambda r: ..., 'energy': lambda r: ...}."
+            )
+        taken.append(name)
     columns += [name for name, _ in metrics.user]
     return [*columns, *STATUS_COLUMNS]
 

@@ -71,13 +71,16 @@ def _size(name: str, values) -> int:
             return 1
         kind = type(values).__name__
         raise OptionError(f"grid['{name}'] must be a sequence of real numbers, got {values!r} ({kind}).")
+    if isinstance(values, np.ndarray) and values.ndim == 0:
+        return 1
     if isinstance(values, np.ndarray) and values.ndim > 1:
         raise OptionError(f"grid['{name}'] must be one-dimensional, got an array of shape {values.shape}.")
     return len(values)
 
 
 def _axis(name: str, values, duplicates: bool) -> np.ndarray:
-    axis = real_vector(f"grid['{name}']", values if hasattr(values, "__len__") else [values], None, OptionError)
+    listed = values if hasattr(values, "__len__") and np.ndim(values) > 0 else [values]
+    axis = real_vector(f"grid['{name}']", listed, None, OptionError, flat=True)  # a nested list is no axis
     if axis.size == 0:
         raise OptionError(f"grid['{name}'] must be a non-empty sequence of finite numbers.")
     if not duplicates:

@@ -92,17 +92,19 @@ def sweep(
     """
     names, values = _points(grid, samples, count, seed, design, duplicates)
     check_chunk(chunk_size)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise OptionError(f"workers must be a positive number of processes, got {workers!r}.")
     table.check_format(out)
-    chosen = metric_set(metrics, verify)
+    chosen = metric_set(metrics, flag("verify", verify))
     executors.check_executor(executor)  # a scheduler address must answer as one, before any work
     source = _source(problem)
     base = worker.problem_of(source)
     check_names(base, names)
-    check_size(len(values), len(names), len(metric_columns(chosen, base.model.input_names)))
+    columns = metric_columns(chosen, base.model.input_names, names)
+    check_size(len(values), len(names), len(columns))
     prepare_options = _common_end(base, names, values, dict(prepare_options))
     job = worker.Job(source, prepare_options, tuple(names), chosen, bool(verify), tuple(base.model.input_names))
     worker.prepared(job)  # the options checked here, once; forked workers inherit the plan
-    columns = metric_columns(chosen, base.model.input_names)
     rows = table.read_done(out, names, values)
     done = {int(row["point"]) for row in rows}
     todo = [(i, [float(v) for v in values[i]]) for i in range(len(values)) if i not in done]
