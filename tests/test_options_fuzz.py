@@ -14,6 +14,7 @@ from __future__ import annotations
 import sys
 
 import pytest
+
 from test_entry_fuzz import EXAMPLES, _assert_all_examples_passed, _run_child
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_AS is enforced on Linux")

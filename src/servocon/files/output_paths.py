@@ -21,7 +21,7 @@ from pathlib import Path
 
 from servocon.exceptions import ModelError, OptionError, OutputPathError
 
-__all__ = ["OUTPUT_KINDS", "TABLE_SUFFIXES", "check_column_names", "check_output_path", "figure_suffixes"]
+__all__ = ["OUTPUT_KINDS", "TABLE_SUFFIXES", "check_column_names", "check_output_path", "figure_suffixes", "file_path"]
 
 # The table formats servocon writes (servocon.files.tables: CSV, MATLAB, netCDF, Parquet).
 TABLE_SUFFIXES = (".csv", ".mat", ".nc", ".parquet")
@@ -37,6 +37,13 @@ def figure_suffixes() -> tuple[str, ...]:
     return tuple(sorted(f".{name}" for name in Figure().canvas.get_supported_filetypes()))
 
 
+def file_path(path, label: str) -> str:
+    """``path`` as text, or an OptionError naming ``label`` for what is not a path (an int, None, bytes)."""
+    if not isinstance(path, str | os.PathLike) or not isinstance(os.fspath(path), str):
+        raise OptionError(f"{label} must be a file path (str or pathlib.Path), got {path!r}.")
+    return os.fspath(path)
+
+
 def check_output_path(path: str | os.PathLike[str], kind: str, option: str | None = None) -> Path:
     """Refuse an output path servocon could not write; return it as a :class:`~pathlib.Path`.
 
@@ -50,9 +57,7 @@ def check_output_path(path: str | os.PathLike[str], kind: str, option: str | Non
     if kind not in OUTPUT_KINDS:
         raise OptionError(f"kind must be one of {', '.join(OUTPUT_KINDS)}, got {kind!r}.")
     label = option or f"the {kind} path"
-    if not isinstance(path, str | os.PathLike) or isinstance(os.fspath(path), bytes):
-        raise OptionError(f"{label} must be a file path (str or pathlib.Path), got {path!r}.")
-    text = os.fspath(path)
+    text = file_path(path, label)
     if not str(text).strip():
         example = {"table": "result.csv", "figure": "result.png", "directory": "out"}[kind]
         raise OptionError(f"{label} is empty: give the path of the {kind} to write, e.g. {example}.")

@@ -40,6 +40,7 @@ from servocon.files.atomic import (
     write_csv,
     write_text_atomic,
 )
+from servocon.files.output_paths import check_output_path, file_path
 from servocon.files.table_reading import FORMATS, RESERVED_MAT_NAMES, SavedTable, read_table, sidecar_path
 from servocon.files.table_reading import need_module as _need
 from servocon.files.table_reading import netcdf_engine as _netcdf_engine
@@ -80,6 +81,9 @@ def write_table(
 ) -> None:
     """Write a result table to ``path`` in the format of its extension (or of ``suffix``, e.g. ``".csv"``;
     see the module), atomically."""
+    path = file_path(path, "the table path")
+    if suffix is None:  # Result.save: the path checked as --out is, before anything is written
+        check_output_path(path, "table", "the table path")
     suffix = _suffix(path) if suffix is None else suffix
     columns = [str(c) for c in columns]
     values = np.asarray(values, dtype=float)

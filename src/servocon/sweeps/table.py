@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from servocon.exceptions import OptionError
-from servocon.files.output_paths import check_output_path
+from servocon.files.output_paths import check_output_path, file_path
 from servocon.sweeps.metrics import INTEGER_COLUMNS, TEXT_COLUMNS
 
 FORMATS = (".parquet", ".csv")
@@ -30,8 +30,7 @@ def check_format(path) -> None:
     written (a missing or read-only directory, a pipe or device in its place)."""
     if path is None:
         return
-    if not isinstance(path, str | os.PathLike) or isinstance(os.fspath(path), bytes):
-        raise OptionError(f"A sweep's out must be a file path (str or pathlib.Path), got {path!r}.")
+    file_path(path, "A sweep's out")
     if Path(path).suffix.lower() not in FORMATS:
         raise OptionError(f"A sweep's table is written as .parquet or .csv, got '{path}'.")
     check_output_path(path, "table", "the sweep's out")
