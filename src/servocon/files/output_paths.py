@@ -62,17 +62,23 @@ def check_output_path(path: str | os.PathLike[str], kind: str, option: str | Non
         example = {"table": "result.csv", "figure": "result.png", "directory": "out"}[kind]
         raise OptionError(f"{label} is empty: give the path of the {kind} to write, e.g. {example}.")
     target = Path(text)
-    if kind == "directory":
-        _check_directory_target(target, label)
-        return target
-    _check_suffix(target, kind, label)
-    if target.is_dir():
-        raise OutputPathError(
-            f"cannot write {label} '{text}': it is an existing directory; give a file name inside it, e.g. "
-            f"'{target / ('result' + target.suffix)}'."
-        )
-    _check_not_special(target, text, label)
-    _check_writable_directory(target.parent, target, label)
+    if kind != "directory":
+        _check_suffix(target, kind, label)
+    try:
+        if kind == "directory":
+            _check_directory_target(target, label)
+            return target
+        if target.is_dir():
+            raise OutputPathError(
+                f"cannot write {label} '{text}': it is an existing directory; give a file name inside it, e.g. "
+                f"'{target / ('result' + target.suffix)}'."
+            )
+        _check_not_special(target, text, label)
+        _check_writable_directory(target.parent, target, label)
+    except OutputPathError:
+        raise
+    except OSError as exc:  # what the system says of the path itself: a name too long, a loop of links, ...
+        raise OutputPathError(f"cannot write {label} '{text}': {exc.strerror}. Choose another path.") from exc
     return target
 
 
