@@ -10,6 +10,7 @@ import pytest
 from numpy.testing import assert_array_equal
 
 import servocon.files.atomic
+from servocon.exceptions import OptionError
 from servocon.files.atomic import save_figure_atomic, write_csv, write_text_atomic
 from servocon.results.plotting import RESIDUAL_FLOOR, plot_residuals, plot_result
 from servocon.results.result import Result, SolverStats
@@ -96,7 +97,7 @@ def test_dataframe_columns_equal_csv_header(tmp_path, result):
 
 
 def test_csv_rejects_column_count_mismatch(tmp_path):
-    with pytest.raises(ValueError, match="2 column names for an array with 3 columns"):
+    with pytest.raises(OptionError, match="2 column names for an array with 3 columns"):
         write_csv(tmp_path / "bad.csv", ["a", "b"], np.zeros((4, 3)))
     assert list(tmp_path.iterdir()) == []
 
@@ -107,7 +108,7 @@ def test_csv_rejects_names_that_break_the_header(tmp_path):
 
 
 def test_csv_rejects_non_table(tmp_path):
-    with pytest.raises(ValueError, match="2-D array"):
+    with pytest.raises(OptionError, match="2-D array"):
         write_csv(tmp_path / "bad.csv", ["a"], np.zeros(3))
 
 
@@ -257,12 +258,12 @@ def test_plot_result_without_provenance_has_no_title_or_marker():
 
 
 def test_plot_result_rejects_mismatched_labels_and_others(result):
-    with pytest.raises(ValueError, match="2 labels for 3 results"):
+    with pytest.raises(OptionError, match="2 labels for 3 results"):
         plot_result(result, others=[result, result], labels=["a", "b"])
     other = dataclasses.replace(result, coordinate_names=["x1", "x2", "x3"])
-    with pytest.raises(ValueError, match="same model"):
+    with pytest.raises(OptionError, match="same model"):
         plot_result(result, others=[other])
-    with pytest.raises(ValueError, match="max_columns must be at least 1"):
+    with pytest.raises(OptionError, match="max_columns must be at least 1"):
         plot_result(result, max_columns=0)
 
 

@@ -216,6 +216,6 @@ def test_show_refuses_a_missing_file_and_a_foreign_table(tmp_path):
 def test_csv_comments_must_be_single_lines(tmp_path):
     from servocon.files.atomic import write_csv
 
-    with pytest.raises(ValueError, match="single lines"):
+    with pytest.raises(OptionError, match="single lines"):
         write_csv(tmp_path / "x.csv", ["t"], np.zeros((1, 1)), comments=["a\nb"])
     assert list(tmp_path.iterdir()) == []

@@ -35,6 +35,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from servocon.exceptions import OptionError
 from servocon.files.output_paths import check_column_names, check_output_path
 
 __all__ = [
@@ -271,15 +272,15 @@ def write_csv(
     columns = [str(c) for c in columns]
     table = np.asarray(array, dtype=float)
     if table.ndim != 2:
-        raise ValueError(f"write_csv expects a 2-D array (rows x columns), got an array of shape {table.shape}.")
+        raise OptionError(f"write_csv expects a 2-D array (rows x columns), got an array of shape {table.shape}.")
     if len(columns) != table.shape[1]:
-        raise ValueError(
+        raise OptionError(
             f"write_csv got {len(columns)} column names for an array with {table.shape[1]} columns; names: {columns}."
         )
     check_column_names(columns)
     lines = [str(c) for c in comments]
     if any("\n" in line or "\r" in line for line in lines):
-        raise ValueError("write_csv comments must be single lines.")
+        raise OptionError("write_csv comments must be single lines.")
     header = "\n".join([",".join(columns), *(f"# {line}" for line in lines)])
     with _atomic_file(path, "w", encoding="utf-8", newline="") as fh:
         np.savetxt(fh, table, delimiter=",", header=header, comments="", fmt="%.17g")

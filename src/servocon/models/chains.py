@@ -9,6 +9,8 @@ internal dynamics remains.
 
 import sympy as sp
 
+from servocon.checks import integer
+from servocon.exceptions import ModelError
 from servocon.model.bounds import NONNEGATIVE, POSITIVE
 from servocon.model.mechanical import MechanicalModel, make_symbols
 
@@ -78,11 +80,10 @@ def three_mass(description: str) -> MechanicalModel:
 
 def uniform_chain(n: int) -> MechanicalModel:
     """``n`` equal masses ``m``, springs ``c`` and dampers ``d``."""
-    if int(n) != n or n < 2:
-        raise ValueError(f"a chain needs n >= 2 masses, got n = {n}")
+    n = integer("The number of masses n of a chain", n, 2, 10**6, ModelError)  # load() bounds it further
     m, c, d = sp.symbols("m c d", real=True)
     defaults = {"m": 1.0, "c": 10.0, "d": 0.0, "l0": 0.5}
-    return build_chain(int(n), [m] * n, [c] * (n - 1), [d] * (n - 1), defaults, "chain", CHAIN)
+    return build_chain(n, [m] * n, [c] * (n - 1), [d] * (n - 1), defaults, "chain", CHAIN)
 
 
 def last_mass(model: MechanicalModel):

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from servocon.exceptions import OptionError
 from servocon.model.units import with_unit
 
 if TYPE_CHECKING:
@@ -66,7 +67,7 @@ def _table(values: np.ndarray, n_rows: int, n_cols: int, what: str) -> np.ndarra
     if a.shape == (n_rows,) and n_cols == 1:
         return a.reshape(n_rows, 1)
     if a.shape != (n_rows, n_cols):
-        raise ValueError(f"{what} has shape {a.shape}, expected ({n_rows}, {n_cols}): one row per time point.")
+        raise OptionError(f"{what} has shape {a.shape}, expected ({n_rows}, {n_cols}): one row per time point.")
     return a
 
 
@@ -185,7 +186,7 @@ def plot_result(
     names = (list(result.coordinate_names), list(result.input_names))
     for k, other in enumerate(others, start=1):
         if (list(other.coordinate_names), list(other.input_names)) != names:
-            raise ValueError(
+            raise OptionError(
                 f"others[{k - 1}] has coordinates {list(other.coordinate_names)} and inputs "
                 f"{list(other.input_names)}, but result has {names[0]} and {names[1]}: "
                 "only Results of the same model can share a figure."
@@ -193,12 +194,12 @@ def plot_result(
     if labels is not None:
         labels = [str(label) for label in labels]
         if len(labels) != len(results):
-            raise ValueError(
+            raise OptionError(
                 f"got {len(labels)} labels for {len(results)} results: give one label for result "
                 "and one for each of others."
             )
     if int(max_columns) < 1:
-        raise ValueError(f"max_columns must be at least 1, got {max_columns}.")
+        raise OptionError(f"max_columns must be at least 1, got {max_columns}.")
 
     groups = _panels(result)
     ncols = min(int(max_columns), max(len(g) for g in groups))

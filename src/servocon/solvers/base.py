@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from servocon.exceptions import ConvergenceError
+from servocon.exceptions import ConvergenceError, OptionError
 from servocon.solvers.error_control import ErrorControl
 from servocon.solvers.newton import NewtonOptions
 from servocon.solvers.system import ImplicitSystem
@@ -85,11 +85,11 @@ class Solver(ABC):
         max_steps: int = 10_000_000,
     ):
         if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"The step dt must be a positive number, got {dt!r}.")
+            raise OptionError(f"The step dt must be a positive number, got {dt!r}.")
         if t_end <= t0:
-            raise ValueError(f"t_end = {t_end} must be after the start time {t0}.")
+            raise OptionError(f"t_end = {t_end} must be after the start time {t0}.")
         if adaptive and not self.supports_adaptive:
-            raise ValueError(f"Method '{self.name}' has no error estimate; use method='radau' for adaptive steps.")
+            raise OptionError(f"Method '{self.name}' has no error estimate; use method='radau' for adaptive steps.")
         self.system = system
         self.newton = newton or NewtonOptions()
         self.t0, self.t_end, self.dt = float(t0), float(t_end), float(dt)

@@ -21,6 +21,7 @@ from math import comb
 import casadi as ca
 import numpy as np
 
+from servocon.exceptions import OptionError
 from servocon.solvers.base import Solver, StepFailure
 from servocon.solvers.buffered import BufferedFunction
 from servocon.solvers.newton import newton_solve, state_scale
@@ -52,7 +53,7 @@ class BDF(Solver):
 
     def __init__(self, system, t0, x0, t_end, dt, order: int = 1, past=None, **kwargs):
         if order not in range(1, 7):
-            raise ValueError(f"BDF order must be 1 to 6 (BDF >= 7 is not zero-stable), got {order}.")
+            raise OptionError(f"BDF order must be 1 to 6 (BDF >= 7 is not zero-stable), got {order}.")
         self.order = order
         self.name = "euler" if order == 1 else f"bdf{order}"
         super().__init__(system, t0, x0, t_end, dt, **kwargs)

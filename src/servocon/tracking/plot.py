@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from servocon.exceptions import OptionError
 from servocon.model.units import with_unit
 
 
@@ -20,7 +21,7 @@ def plot_tracking(
     results = list(results)
     labels = list(labels) if labels is not None else [r.controller for r in results]
     if len(labels) != len(results):
-        raise ValueError(f"got {len(labels)} labels for {len(results)} runs.")
+        raise OptionError(f"got {len(labels)} labels for {len(results)} runs: give one label per run.")
     first = results[0]
     units = dict(first.units)
     outputs, inputs = list(first.output_names), list(first.input_names)
