@@ -172,7 +172,8 @@ plant_fields = {
     "parameters": st.dictionaries(name, number, max_size=2) | odd,
     "offset": st.dictionaries(st.sampled_from(["s", "s_dot", "x1", "x2", "x2_dot", "zzz", ""]), number,
                               max_size=2) | odd,
-    "disturbances": st.sampled_from([(), [Step("F", 0.1, 0.1)], (Step("F", 1.0, 0.0),), ("step",), "x", None]),
+    "disturbances": st.sampled_from([(), [Step(0.1, 0.1, "F")], (Step(1.0),), (Step(1.0, 0.0, "zzz"),),
+                                     (BandLimitedNoise(0.1),), ("step",), "x", None]),
     "noise": number | st.dictionaries(st.sampled_from(["x1", "x2", "zzz"]), number, max_size=2),
     "seed": st.sampled_from([0, 1, -1, 2**70, 1.5, "1"]),
     "rtol": number, "atol": number,
@@ -280,3 +281,77 @@ def test_output_paths_give_servocon_errors_only():
 def test_the_examples_are_counted():
     """Each child runs EXAMPLES examples: a strategy that filtered most of them away would fail the count."""
     assert EXAMPLES >= 200
+
+
+# -- what the fuzzing found, one by one (cheap: every request here is refused before any work) ------------------
+
+
+@pytest.fixture(scope="module")
+def two_mass():
+    import servocon
+
+    return servocon.load("two-mass")
+
+
+def test_sweep_requests_the_fuzzing_found_are_refused_before_work(two_mass, tmp_path):
+    import os
+
+    import numpy as np
+
+    import servocon
+    from servocon.exceptions import OptionError, OutputPathError
+
+    def sweep(**options):
+        options.setdefault("grid", {"m2": [1.0]})
+        return servocon.sweep(two_mass, executor="serial", progress=False, method="euler", dt=0.02, **options)
+
+    os.mkfifo(tmp_path / "pipe.csv")
+    with pytest.raises(OutputPathError, match="pipe"):  # the resume read blocked on the pipe before
+        sweep(out=tmp_path / "pipe.csv")
+    with pytest.raises(OutputPathError, match="does not exist"):  # was a FileNotFoundError of a scratch file
+        sweep(out=tmp_path / "missing" / "table.csv")
+    with pytest.raises(OptionError, match="file path"):
+        sweep(out=3)
+    with pytest.raises(OptionError, match="flat sequence"):  # a nested list was read in row order
+        sweep(grid={"m2": [[1.0, 2.0]]})
+    with pytest.raises(OptionError, match="named '<lambda>'"):  # pandas failed at the end of the sweep
+        sweep(metrics=[lambda r: 1.0, lambda r: 2.0])
+    for name in ("ok", "m2", "point"):
+        with pytest.raises(OptionError, match=f"named '{name}'"):
+            sweep(metrics={name: lambda r: 1.0})
+    with pytest.raises(OptionError, match="CSV header"):
+        sweep(metrics={"a,b": lambda r: 1.0})
+    with pytest.raises(OptionError, match="empty"):
+        sweep(metrics={" ": lambda r: 1.0})
+    with pytest.raises(OptionError, match="verify must be True or False"):  # 'yes' was taken as True
+        sweep(verify="yes")
+    with pytest.raises(OptionError, match="workers"):
+        sweep(workers=0)
+    assert sorted(os.listdir(tmp_path)) == ["pipe.csv"]
+    # A 0-d array is one value, as a plain number is.
+    table = sweep(grid={"m2": np.array(1.5)}, metrics=["peak"], t_end=0.1)
+    assert table["m2"].tolist() == [1.5] and table["ok"].all()
+
+
+def test_track_poles_and_output_paths_the_fuzzing_found_are_refused(two_mass, tmp_path):
+    import os
+
+    import numpy as np
+
+    import servocon
+    from servocon.exceptions import OptionError, OutputPathError
+
+    for poles in (np.array(-1.0), np.full((2, 2), -1.0), [[-1.0, -2.0]]):  # len() of a 0-d array failed
+        with pytest.raises(OptionError, match="flat list"):
+            servocon.track(two_mass, controller="flat-feedback", poles=poles, dt=0.02, t_end=0.1, progress=False)
+    with pytest.raises(OptionError, match="finite"):  # an int beyond the double range overflowed
+        servocon.track(two_mass, controller="flat-feedback", poles=[10**400], dt=0.02, t_end=0.1, progress=False)
+    result = two_mass.solve(method="euler", dt=0.02, t_end=0.1)
+    for path in (3, None, b"r.csv"):
+        with pytest.raises(OptionError, match="file path"):
+            result.save(path)
+    with pytest.raises(OutputPathError, match="does not exist"):
+        result.save(tmp_path / "missing" / "r.csv")
+    with pytest.raises(OutputPathError, match="too long"):  # an OSError of os.stat before
+        result.save(tmp_path / ("x" * 300 + ".csv"))
+    assert os.listdir(tmp_path) == []

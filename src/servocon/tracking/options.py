@@ -42,10 +42,16 @@ def check_track_options(controller, poles, bandwidth, integral, rate, feedforwar
 
 def check_poles(poles) -> None:
     """``poles``: a non-empty sequence of finite numbers (real, or complex in conjugate pairs)."""
-    if isinstance(poles, str | bytes | dict) or not hasattr(poles, "__len__") or len(poles) == 0:
+    if isinstance(poles, str | bytes | dict) or not hasattr(poles, "__len__") or np.ndim(poles) != 1:
+        raise OptionError(f"poles = {poles!r}: give a flat list of numbers, e.g. poles=[-2.0, -3.0].")
+    if len(poles) == 0:
         raise OptionError(f"poles = {poles!r}: give a list of numbers, e.g. poles=[-2.0, -3.0].")
     for pole in np.ravel(np.asarray(poles, dtype=object)):
         if isinstance(pole, bool | np.bool_) or not isinstance(pole, int | float | complex | np.number):
             raise OptionError(f"poles = {poles!r}: every pole must be a number, got {pole!r}.")
-        if not np.isfinite(complex(pole)):
+        try:
+            finite = np.isfinite(complex(pole))
+        except OverflowError:  # an int beyond the double range
+            finite = False
+        if not finite:
             raise OptionError(f"poles = {poles!r}: every pole must be finite.")
