@@ -11,11 +11,15 @@ refuse as uncertain, never claim another structure or that the outputs cannot be
 
 from __future__ import annotations
 
+import functools
 import warnings
 
+import numpy as np
 import pytest
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
 
-from servocon.exceptions import UncertainAnalysisError
+from servocon.exceptions import ModelError, UncertainAnalysisError
 from servocon.models.urdf import from_urdf
 from test_urdf import ROBOTS
 
@@ -62,3 +66,97 @@ def test_gravity_scaled_far_gives_the_right_structure_or_an_uncertain_refusal(sc
 @pytest.mark.parametrize("scale", [1e-200, 1e-100, 1e-10, 1e3, 1e100, 1e200, -1e300])
 def test_every_decade_of_gravity_gives_the_right_structure_or_an_uncertain_refusal(scale):
     assert _right_or_uncertain(scale) in ("right", "uncertain")
+
+
+# -- every parameter of the built-in models, by 10^k for k in [-300, 300] ----------------------------------------
+
+# The structure of these models holds for every positive value of their parameters (Y = H M^-1 B vanishes only on
+# a set of measure zero, which a power of ten does not hit): the unscaled analysis is the reference.  The
+# stability of the internal dynamics may change with one parameter (the arm's s2 against its inertia), so it is
+# asserted only where the scaling is a change of units (below).
+MODELS = ("two-mass", "crane2d", "arm", "cart-pendulum")
+RANK_VERDICTS = ("p", "realization", "index", "internal_dynamics_dim", "flat")
+
+
+@functools.cache
+def _problem(name: str):
+    import servocon
+
+    return servocon.load(name)
+
+
+@functools.cache
+def _reference(name: str) -> dict:
+    analysis = _problem(name).analyze()
+    assert analysis.certain
+    return {field: getattr(analysis, field) for field in (*RANK_VERDICTS, "internal_dynamics")}
+
+
+def _scaled_analysis(name: str, factors: dict):
+    """The analysis with each named parameter multiplied by its factor; ``None`` where servocon refuses the values
+    themselves (beyond its range, or inertias too far apart for its rank tests), the error where it refuses as
+    uncertain."""
+    base = _problem(name)
+    try:
+        problem = base.with_parameters(**{k: base.parameters[k] * factor for k, factor in factors.items()})
+    except ModelError as error:
+        assert "out of range" in str(error) or "must be" in str(error), error  # the values refused, named
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            return problem.analyze()
+        except UncertainAnalysisError as error:
+            return error
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.sampled_from(MODELS), st.data(), st.integers(-300, 300))
+def test_any_parameter_scaled_by_a_power_of_ten_gives_the_same_structure_or_uncertain(name, data, k):
+    parameter = data.draw(st.sampled_from(sorted(n for n, v in _problem(name).parameters.items() if v != 0)))
+    analysis = _scaled_analysis(name, {parameter: 10.0**k})
+    event(f"{name}: {type(analysis).__name__}")
+    if analysis is None or isinstance(analysis, UncertainAnalysisError):
+        return
+    found = {field: getattr(analysis, field) for field in RANK_VERDICTS}
+    if analysis.certain:  # a verdict marked certain is the unscaled one
+        assert found == {field: _reference(name)[field] for field in RANK_VERDICTS}, (parameter, k, found)
+
+
+@pytest.mark.slow
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(MODELS), st.data(), st.integers(-300, 300))
+def test_many_parameters_scaled_by_powers_of_ten_give_the_same_structure_or_uncertain(name, data, k):
+    test_any_parameter_scaled_by_a_power_of_ten_gives_the_same_structure_or_uncertain.hypothesis.inner_test(
+        name, data, k
+    )
+
+
+# A change of the mass unit by 10^k multiplies every mass, inertia, stiffness and damping by 10^k and leaves
+# lengths, gravity and time alone: the equations of motion are multiplied through by 10^k, so the structure, the
+# stability verdict and the zero-dynamics eigenvalues (in 1/s) are exactly those of the unscaled model.
+MASS_UNIT = {
+    "arm": ("m1", "m2", "JC1", "JC2", "c", "d"),
+    "cart-pendulum": ("M", "m"),
+    "two-mass": ("m1", "m2", "c", "d"),
+}
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.sampled_from(sorted(MASS_UNIT)), st.integers(-300, 300))
+def test_a_change_of_the_mass_unit_leaves_every_verdict_and_the_eigenvalues(name, k):
+    factors = {parameter: 10.0**k for parameter in MASS_UNIT[name] if _problem(name).parameters[parameter] != 0}
+    analysis = _scaled_analysis(name, factors)
+    event(f"{name}: {type(analysis).__name__}")
+    if analysis is None or isinstance(analysis, UncertainAnalysisError):
+        return
+    found = {field: getattr(analysis, field) for field in (*RANK_VERDICTS, "internal_dynamics")}
+    if analysis.certain:
+        assert found == _reference(name) or found["internal_dynamics"] == "undetermined", (k, found)
+        unscaled = sorted(_problem(name).analyze().zero_dynamics_eigenvalues, key=lambda z: (z.real, z.imag))
+        scaled = sorted(analysis.zero_dynamics_eigenvalues, key=lambda z: (z.real, z.imag))
+        if found["internal_dynamics"] != "undetermined":
+            # rel 1e-6: the same eigenvalue problem multiplied through by 10^k, solved in double precision.
+            assert np.allclose(
+                scaled, unscaled, rtol=1e-6, atol=1e-9 * max(1.0, np.max(np.abs(unscaled), initial=0))
+            ), k

@@ -33,6 +33,14 @@ CONSISTENCY_POLISH = 3
 # not reach) stalls at the size of the prescribed data in the rows' units, O(1); a correction 1/sqrt(eps) times
 # the unknowns cannot be computed from a Jacobian whose rounding is eps times its norm.
 RESOLVABLE_RESIDUAL = 1.0 / np.sqrt(np.finfo(float).eps)
+# A Gauss-Newton that stops short of a consistent point shows the outputs unreachable only at a least-squares
+# minimum: the scaled gradient J^T r there vanishes relative to |J| |r| (rounding leaves ~1e-16; an iteration
+# that merely stalled on badly scaled terms leaves orders more).
+STATIONARY_RTOL = 1e-8
+# ... and only where the model's terms (|M|, the static forces, |B|) lie within this ratio of each other: beyond
+# it the residual's own rounding (eps times the largest term) can pass for a minimum after one step (the
+# cart-pendulum with its bob 1e30 times heavier than the cart); the rank tests' own span (model.bounds).
+TERM_SPAN = 1e9
 
 
 @dataclass
@@ -84,6 +92,16 @@ def derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level:
                 f"squares minimum that would show the outputs unreachable). The model's terms span too many orders "
                 f"of magnitude: {_scales(problem, q_test)}. Express the model in units in which these are nearer 1."
             )
+        if not outcome.converged and not (
+            _stationary(np.array(jacobian(outcome.x, Y, p)), residual(outcome.x, Y, p)) and _resolvable(problem, q_test)
+        ):
+            raise UncertainAnalysisError(
+                f"The derivative-array test of '{problem.name}' cannot decide in double precision: Gauss-Newton for a "
+                f"consistent point at level {j} (t = {t_test:.4g} s) stalled with a scaled residual of "
+                f"{outcome.residual_norm:.3e} away from any least-squares minimum (which would show the outputs "
+                f"unreachable). The model's terms span too many orders of magnitude: {_scales(problem, q_test)}. "
+                f"Express the model in units in which these are nearer 1."
+            )
         if not outcome.converged:
             raise RealizationError(
                 f"The servo-constraints of '{problem.name}' cannot be realized: the derivative array of DAE (11) "
@@ -101,6 +119,24 @@ def derivative_array_test(problem, q_test: np.ndarray, t_test: float, max_level:
             return j, flat_order, ranks.free_states, free_by_level, levels
         z = np.concatenate([outcome.x, np.zeros(n)])
     return None, flat_order, free_by_level[-1], free_by_level, levels
+
+
+def _stationary(jacobian: np.ndarray, residual) -> bool:
+    """Whether the equilibrated least-squares problem is at a minimum: ``|Js^T rs| <= STATIONARY_RTOL |Js| |rs|``."""
+    r = np.array(residual, dtype=float).ravel()
+    rows, cols = ruiz_scaling(jacobian)
+    scaled_jacobian, scaled_residual = rows[:, None] * jacobian * cols[None, :], rows * r
+    gradient = scaled_jacobian.T @ scaled_residual
+    size = np.linalg.norm(scaled_jacobian, 2) * np.linalg.norm(scaled_residual)
+    return bool(np.linalg.norm(gradient) <= STATIONARY_RTOL * size)
+
+
+def _resolvable(problem, q: np.ndarray) -> bool:
+    """Whether the nonzero sizes of M, the static forces and B at ``q`` lie within :data:`TERM_SPAN`."""
+    M, k, g, B = problem._dynamics(q)
+    sizes = [float(np.max(np.abs(a))) for a in (M, g - k, B) if np.size(a)]
+    sizes = [size for size in sizes if size > 0]
+    return max(sizes) <= TERM_SPAN * min(sizes)
 
 
 def _scales(problem, q: np.ndarray) -> str:
