@@ -114,9 +114,13 @@ def verdict_at(problem, equilibrium, free: int) -> tuple[str, np.ndarray | None,
         return "undetermined", None, note
     eigenvalues = without_spurious_infinite(eigenvalues, free)
     if eigenvalues.size < free:  # finite zeros lost among the infinite ones (terms beyond double precision)
-        return "undetermined", eigenvalues, (
-            f"{eigenvalues.size} of the {free} zero-dynamics eigenvalues were told apart from the pencil's infinite "
-            "ones; the model's terms span too many orders of magnitude for the rest"
+        return (
+            "undetermined",
+            eigenvalues,
+            (
+                f"{eigenvalues.size} of the {free} zero-dynamics eigenvalues were told apart from the pencil's infinite "
+                "ones; the model's terms span too many orders of magnitude for the rest"
+            ),
         )
     return classify(eigenvalues), eigenvalues, None
 

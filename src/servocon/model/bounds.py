@@ -102,9 +102,59 @@ def _numeric_scalar(value) -> bool:
 
 
 # -- scale of the mass matrix -----------------------------------------------------------------------------------
+# Decimal digits of the exact check of a mass matrix that double precision calls singular: parameters of
+# 1e-300 .. 1e300 make determinants of relative size 1e-600, which this precision still resolves.
+EXACT_DIGITS = 700
+# Size of the largest mass matrix whose determinant is checked that way (symbolic work grows like f!).
+EXACT_MAX_COORDINATES = 6
+
+
 def check_mass_matrix_scale(problem, M: np.ndarray, q: np.ndarray, rank_rtol: float) -> None:
     """Refuse a mass matrix whose diagonal spans more than ``1 / rank_rtol`` (its rank test would call it
-    singular), naming the parameters of extreme size, before it is called singular."""
+    singular), or that is regular but too ill-conditioned for double precision (the crane with a trolley of
+    1e-299 kg), naming the parameters of extreme size, before it is called singular."""
+    _check_diagonal_span(problem, M, q, rank_rtol)
+    _check_regular_beyond_double(problem, M, q, rank_rtol)
+
+
+def _extremes(problem) -> str:
+    values = problem.parameters
+    extremes = sorted(values, key=lambda k: -abs(math.log10(abs(values[k]))) if values[k] else 0.0)[:3]
+    return ", ".join(f"{k} = {values[k]:g}" for k in extremes)
+
+
+def _check_regular_beyond_double(problem, M: np.ndarray, q: np.ndarray, rank_rtol: float) -> None:
+    """A mass matrix singular in double precision (after equilibration) whose exact determinant at these
+    parameter values is not zero: out of range, not singular."""
+    diagonal = np.abs(np.diag(M))
+    if M.shape[0] > EXACT_MAX_COORDINATES or not np.all(diagonal > 0) or not np.all(np.isfinite(M)):
+        return
+    inverse_root = 1 / np.sqrt(diagonal)
+    s = np.linalg.svd(M * inverse_root[:, None] * inverse_root[None, :], compute_uv=False)
+    if s[-1] > rank_rtol * s[0]:
+        return
+    import sympy as sp
+
+    model = problem.model
+    numbers = {**dict(problem.parameters), **{str(c): float(x) for c, x in zip(model.coordinates, q, strict=True)}}
+    symbols = model.mass_matrix.free_symbols
+    if any(str(symbol) not in numbers for symbol in symbols):
+        return  # a symbol without a value here: the rank test decides
+    values = {symbol: sp.Float(numbers[str(symbol)], EXACT_DIGITS) for symbol in symbols}
+    exact = model.mass_matrix.xreplace(values).evalf(EXACT_DIGITS)
+    determinant = abs(exact.det(method="berkowitz").evalf(EXACT_DIGITS))
+    size = sp.prod([abs(exact[i, i]) for i in range(exact.rows)])
+    if size == 0 or determinant <= sp.Float(10, EXACT_DIGITS) ** (20 - EXACT_DIGITS) * size:
+        return  # singular also exactly (to 680 digits): the rank test tells the truth
+    raise ModelError(
+        f"The parameter values of '{problem.name}' are out of range: the mass matrix M at q = {q.tolist()} is "
+        f"regular (its determinant is {float(determinant / size):.3g} times the product of its diagonal), but "
+        f"beyond what double precision resolves: servocon's rank tests would call it singular. The most extreme "
+        f"values: {_extremes(problem)}. Choose units that bring the parameters nearer each other."
+    )
+
+
+def _check_diagonal_span(problem, M: np.ndarray, q: np.ndarray, rank_rtol: float) -> None:
     diagonal = np.abs(np.diag(M))
     if diagonal.size < 2 or not np.all(diagonal > 0):
         return  # a zero on the diagonal is a true singularity: the rank test reports it
@@ -116,15 +166,13 @@ def check_mass_matrix_scale(problem, M: np.ndarray, q: np.ndarray, rank_rtol: fl
     s = np.linalg.svd(equilibrated, compute_uv=False)
     if s[-1] <= rank_rtol * s[0]:
         return  # singular also once the scales are taken out: the rank test tells the truth
-    values = problem.parameters
-    extremes = sorted(values, key=lambda k: -abs(math.log10(abs(values[k]))) if values[k] else 0.0)[:3]
     names = problem.model.coordinate_names
     raise ModelError(
         f"The parameter values of '{problem.name}' are out of range: the diagonal of the mass matrix M at "
         f"q = {q.tolist()} spans {diagonal.min():.3g} ({names[int(diagonal.argmin())]}) to {diagonal.max():.3g} "
         f"({names[int(diagonal.argmax())]}), a ratio of {spread:.3g}, beyond the {1 / rank_rtol:.0e} at which "
         f"servocon's rank tests can tell a regular matrix from a singular one. The most extreme values: "
-        f"{', '.join(f'{k} = {values[k]:g}' for k in extremes)}. Choose units that bring the inertias within "
+        f"{_extremes(problem)}. Choose units that bring the inertias within "
         f"~1e6 of each other."
     )
 
