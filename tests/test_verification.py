@@ -69,6 +69,26 @@ def test_maneuver_shorter_than_a_few_steps_is_flagged():
     assert result.verification.tracking_error > 1.0  # the position residual reaches 8.7e7
 
 
+def test_a_run_of_a_few_steps_from_rest_is_not_verified_and_not_called_wrong():
+    """The crane to t = 3 ms (3 steps of backward Euler): from rest, y~ grows like t^k, so on that window the ratio
+    of its derivatives is ~k / 3 ms = 1.3e3 1/s, not a rate of the motion (5.2 1/s over the maneuver).  Backward
+    Euler's velocity there is first-order wrong relative to the window's own tiny size (|q' - v| 0.42 of it) and,
+    as the scheme's error relative to the motion, tiny.  The check says it cannot tell, not "do not use these
+    inputs": the same steps are the start of the full run, which verifies."""
+    crane = servocon.load("crane2d")
+    short, full = crane.solve(t_end=0.003), crane.solve()
+    # Causal fixed steps: the short run is the full run's first steps, exactly (self-consistency).
+    assert np.array_equal(short.u, full.u[: short.t.size]) and np.array_equal(short.q, full.q[: short.t.size])
+    assert full.verification.ok, full.verification
+    check = short.verification
+    assert not check.ok
+    assert any("cannot tell the scheme's error from a wrong answer" in reason for reason in check.reasons)
+    assert check.advice.startswith("These inputs are not shown wrong") and "Do not use" not in check.advice
+    # A wrong input on the same short window is still not called fine: it is caught as a miss of the outputs.
+    wrong = dataclasses.replace(short, u=short.u * 1.5)
+    assert not verify(crane, wrong).ok
+
+
 def _cart_with_hanging_bob():
     """Cart (mass mc, force F) with a pendulum of length L and bob mass mb; output: the bob's abscissa."""
     (x, phi), (vx, vphi) = make_symbols(["x", "phi"])

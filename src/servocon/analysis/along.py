@@ -118,8 +118,8 @@ def verdict_at(problem, equilibrium, free: int) -> tuple[str, np.ndarray | None,
             "undetermined",
             eigenvalues,
             (
-                f"{eigenvalues.size} of the {free} zero-dynamics eigenvalues were told apart from the pencil's infinite "
-                "ones; the model's terms span too many orders of magnitude for the rest"
+                f"{eigenvalues.size} of the {free} zero-dynamics eigenvalues were told apart from the pencil's "
+                "infinite ones; the model's terms span too many orders of magnitude for the rest"
             ),
         )
     return classify(eigenvalues), eigenvalues, None

@@ -43,7 +43,7 @@ from servocon.verification.scales import (
     output_scales,
     rest_floors,
 )
-from servocon.verification.tolerances import MAX_TOLERANCE, free_oscillation, method_tolerances
+from servocon.verification.tolerances import MAX_TOLERANCE, free_oscillation, method_tolerances, short_window
 
 __all__ = ["Verification", "verify"]
 
@@ -334,6 +334,10 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             )
     seconds = time.perf_counter() - start
     advice = _advice(result, analysis, coarse) if failures else ""
+    window = short_window(limits, scales[0], t, trajectory) if failures else None
+    if window is not None:  # not verified, and not "do not use these inputs": the check cannot resolve the run
+        notes.insert(0, window)
+        advice = window[window.index("These inputs") :] + "."
     reasons = failures + notes
     return Verification(
         not failures, equation_defect, tracking, simulated, tolerance, reasons, seconds, details, advice

@@ -164,3 +164,25 @@ def free_oscillation(t: np.ndarray, analysis, levels: int) -> np.ndarray:
             signals[j, :, 0] = w**j * np.sin(w * t + j * np.pi / 2)
             signals[j, :, 1] = w**j * np.cos(w * t + j * np.pi / 2)
     return signals
+
+
+def short_window(limits: Limits, maneuver: np.ndarray, t: np.ndarray, trajectory) -> str | None:
+    """Why the check cannot confirm a run that ends early in its maneuver, or None.  Starting from rest, y~ grows
+    like a power of ``t - t0``: on a window of a few steps its derivatives' ratios (``limits.omega``) are ~k / the
+    window, not a rate of the motion, and the check would measure the scheme's error against the window's own
+    tiny size.  Such a run is not shown wrong (its values are those of the longer run), and not shown right."""
+    k = limits.order
+    if k is None or t[-1] >= float(trajectory.t_end) or t.size < 2:
+        return None
+    dt = float(np.max(np.diff(t)))
+    omega = max(trajectory_rate(maneuver), limits.plant_omega, RATE_FLOOR)  # over the whole maneuver
+    window_bound, maneuver_bound = order_constant(k) * (dt * limits.omega) ** k, order_constant(k) * (dt * omega) ** k
+    if window_bound <= MAX_TOLERANCE or maneuver_bound > MAX_TOLERANCE:
+        return None
+    return (
+        f"the run covers {t.size - 1} steps ({t[-1] - t[0]:.3g} s) of a maneuver to t = {float(trajectory.t_end):.6g} "
+        f"s: on that window the prescribed motion changes at {limits.omega:.3g} 1/s (over the whole maneuver at "
+        f"{omega:.3g} 1/s), which the step does not resolve, so the check cannot tell the scheme's error from a "
+        f"wrong answer. These inputs are not shown wrong: solve to t = {float(trajectory.t_end):.6g} s to have "
+        "them checked"
+    )
