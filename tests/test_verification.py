@@ -89,6 +89,25 @@ def test_a_run_of_a_few_steps_from_rest_is_not_verified_and_not_called_wrong():
     assert not verify(crane, wrong).ok
 
 
+def test_a_long_run_is_simulated_where_the_simulation_can_judge_and_checked_everywhere():
+    """The crane held for 400 s after its 3 s maneuver (40,000 steps of 10 ms).  Open loop, the trolley and the
+    load's swing integrate any state error for ever (the simulation's miss grew to 0.7 of the output range, over
+    its 0.2 cap, and failed the run); a simulation bound that grows like 1 + omega T judges the inputs only over a
+    span where it stays below the cap.  The run is simulated in spans of the maneuver and its rest, each from the
+    result's state at its start: a wrong input late in the hold is still caught."""
+    crane = servocon.load("crane2d")
+    run = crane.solve(dt=1e-2, t_end=400.0)
+    check = run.verification
+    assert check.ok, check
+    assert any("forward simulation runs in spans of up to 4.5 s" in reason for reason in check.reasons)
+    late = run.t > 300.0
+    u = run.u.copy()
+    # Half the peak trolley force, long after the maneuver: caught by the simulation of its span (0.38 of the
+    # output range in a run that ends with its rest; the equation defect, 0.09, stays under its capped 0.1).
+    u[late, 0] += 0.5 * np.max(np.abs(run.u[:, 0]))
+    assert not verify(crane, dataclasses.replace(run, u=u)).ok
+
+
 def _cart_with_hanging_bob():
     """Cart (mass mc, force F) with a pendulum of length L and bob mass mb; output: the bob's abscissa."""
     (x, phi), (vx, vphi) = make_symbols(["x", "phi"])

@@ -43,7 +43,13 @@ from servocon.verification.scales import (
     output_scales,
     rest_floors,
 )
-from servocon.verification.tolerances import MAX_TOLERANCE, free_oscillation, method_tolerances, short_window
+from servocon.verification.tolerances import (
+    MAX_TOLERANCE,
+    free_oscillation,
+    method_tolerances,
+    short_window,
+    simulation_horizon,
+)
 
 __all__ = ["Verification", "verify"]
 
@@ -326,7 +332,13 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
         notes.append(f"no forward simulation: {note}")
     else:
         tolerance["simulation"] = bound = min(bound, 2 * MAX_TOLERANCE)  # equation + tracking, each capped
-        details["simulation_substeps"] = float(note)
+        details["simulation_substeps"], longest = float(note[0]), note[1]
+        if longest < t[-1] - t[0]:
+            notes.append(
+                f"the forward simulation runs in spans of up to {longest:.6g} s, each from the result's state at "
+                "its start: over a longer span the open-loop plant's drift along its free modes (its bound grows "
+                "like 1 + omega T) could not tell right inputs from wrong ones"
+            )
         if not simulated <= bound:
             failures.append(
                 f"the plant driven by these inputs misses the prescribed motion by {simulated:.2e} of the "
@@ -344,9 +356,11 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     )
 
 
-def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[float | None, float, str | int]:
-    """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and the substeps used (or None and
-    why the simulation was skipped)."""
+def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[float | None, float, str | tuple]:
+    """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and ``(substeps, length of the longest
+    simulated span)`` (or None and why the simulation was skipped).  A long run is simulated in spans, each from
+    the result's own state at its start: over one span the drift along the plant's free modes stays within what
+    tells right inputs from wrong ones (:func:`simulation_horizon`), and every input is still simulated."""
     f = problem.n_coordinates
     if f > MAX_COORDINATES:
         return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
@@ -356,20 +370,27 @@ def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[
     substeps = substeps_for(stride * dt, limits.plant_omega)
     if substeps > MAX_SUBSTEPS:
         return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
-    trajectory = problem.trajectory
-    kinks = list(trajectory.kinks)
-    pieces = _pieces(t, kinks)
-    x0 = np.concatenate([result.q[0], result.v[0]])
+    h = stride * dt / substeps
+    per_unit = SIMULATION_CONSTANT * (limits.equation + limits.tracking) + RK4_CONSTANT * (h * limits.omega) ** 4
+    rest_end = float(problem.default_t_end or problem.trajectory.t_end)
+    span = simulation_horizon(limits, t, rest_end, 2 * MAX_TOLERANCE, per_unit)
+    kinks = list(problem.trajectory.kinks)
     # Machine code where it is cached, or where the solve's own loop ran as machine code (compiled="jit").
     jit = True if result.provenance.get("loop") == "machine code" else None
-    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks, jit)
-    if not np.all(np.isfinite(Phi)):
-        return np.inf, 0.0, substeps
     position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
-    error = float(np.max(np.abs(Phi - reference[0][nodes[1:]]) / position_scale))
-    duration = float(t[-1] - t[0])
-    h = stride * dt / substeps
-    rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * duration)
-    growth = 1.0 + limits.omega * duration
+    error, longest, first = 0.0, 0.0, 0
+    while first < t.size - 1:
+        last = min(first + span, t.size)  # the points first .. last - 1; the next span starts at the last one
+        piece = t[first:last]
+        x0 = np.concatenate([result.q[first], result.v[first]])
+        step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
+        nodes, Phi = simulate_plant(problem, piece, result.u[first:last], x0, _pieces(piece, kinks), step, substeps,
+                                    kinks, jit)  # fmt: skip
+        if not np.all(np.isfinite(Phi)):
+            return np.inf, 0.0, (substeps, float(piece[-1] - piece[0]))
+        error = max(error, float(np.max(np.abs(Phi - reference[0][first + nodes[1:]]) / position_scale)))
+        longest, first = max(longest, float(piece[-1] - piece[0])), last - 1
+    rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * longest)
+    growth = 1.0 + limits.omega * longest
     bound = SIMULATION_CONSTANT * (limits.equation + limits.tracking) * growth + rk4
-    return error, bound, substeps
+    return error, bound, (substeps, longest)

@@ -186,3 +186,15 @@ def short_window(limits: Limits, maneuver: np.ndarray, t: np.ndarray, trajectory
         f"wrong answer. These inputs are not shown wrong: solve to t = {float(trajectory.t_end):.6g} s to have "
         "them checked"
     )
+
+
+def simulation_horizon(limits: Limits, t: np.ndarray, rest_end: float, cap: float, per_unit_growth: float) -> int:
+    """How many points of ``t`` one span of the forward simulation covers.  Its bound grows like ``1 + omega T``
+    (an error in the state drifts along the plant's free modes: a trolley or a free rotation integrates a velocity
+    error for ever), so past the time where ``per_unit_growth (1 + omega T)`` exceeds ``cap`` a simulation could
+    not tell a right answer from a wrong one.  A span covers at least the maneuver and its rest (``rest_end``, the
+    problem's default end), and the whole run where the bound allows."""
+    omega = max(limits.omega, RATE_FLOOR)
+    reach = (cap / per_unit_growth - 1.0) / omega if per_unit_growth > 0 else np.inf
+    end = max(float(t[0]) + reach, rest_end)
+    return max(int(np.searchsorted(t, end, side="right")), 2)
