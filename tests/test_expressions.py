@@ -6,7 +6,9 @@ to the same trees the tests render as text, and the sympy-input route of the sam
 
 import builtins
 import keyword
+import math
 import os
+import re
 from fractions import Fraction
 from unittest import mock
 
@@ -438,8 +440,28 @@ def _not_finite_real(expected) -> bool:
         assume(False)
 
 
+def _overflowing_constant(tree) -> bool:
+    """A constant part of the tree whose value is beyond the double range (innermost first, so that a tower is
+    never evaluated past its first overflow).  The parser refuses such text; the refusal is tested by
+    test_constants_beyond_the_double_range_are_refused_at_parse_time, and the example is dropped here."""
+    if tree[0] in ("number", "name"):
+        return False
+    if any(_overflowing_constant(child) for child in tree[1:] if isinstance(child, tuple)):
+        return True
+    value = reference(tree)[0]
+    if value.free_symbols:
+        return False
+    try:
+        return math.isinf(float(value))
+    except OverflowError:
+        return True
+    except (TypeError, ValueError):  # complex or undefined: judged by the finite-real check
+        return False
+
+
 def _check_tree(tree, minimal):
     assume(_depth(tree) <= 12)  # 12 rendered levels stay below the parser's nesting limit of 100
+    assume(not _overflowing_constant(tree))
     expected, division_by_zero = reference(tree)
     text = render(tree, minimal)
     # A constant subexpression without a finite real value (tan(atan2(1, 0)) = tan(pi/2) = zoo) is refused
@@ -521,3 +543,22 @@ def test_an_infinity_times_a_symbol_is_refused_though_sympy_cannot_call_it_infin
     c = sp.Symbol("c", real=True)
     with pytest.raises(ModelError, match="'zoo\\*c' is not a finite real number"):
         parse_expression("tan(atan2(c, 0))", {"c": c})
+
+
+@pytest.mark.parametrize(
+    "text, overflowing",
+    [
+        ("cosh(cosh(200000))", "cosh(200000)"),  # a tower: refused at its first overflow, never given to mpmath
+        ("exp(exp(1000))", "exp(1000)"),
+        ("x * cosh(1000)", "cosh(1000)"),
+        ("10 * exp(709)", "10*exp(709)"),  # each factor within range, the product e^709 * 10 = 8.2e308 not
+    ],
+)
+def test_constants_beyond_the_double_range_are_refused_at_parse_time(text, overflowing):
+    # The reference is math's own overflow: cosh(710.5) is the first cosh beyond 1.8e308.
+    with pytest.raises(OverflowError):
+        math.cosh(1000.0)
+    with pytest.raises(ModelError, match=re.escape(overflowing) + ".*exceeds the range of double precision"):
+        parse_expression(text, {"x": sp.Symbol("x", real=True)})
+    # Just within range stays a number: 2 e^709 = 1.64e308 < 1.80e308.
+    assert float(parse_expression("2 * exp(709)", {})) == pytest.approx(2 * math.exp(709))

@@ -7,6 +7,7 @@ attributes by the text it reads.
 from __future__ import annotations
 
 import keyword
+import math
 import re
 import sys
 import unicodedata
@@ -15,6 +16,7 @@ from collections.abc import Mapping
 import sympy as sp
 
 from servocon.exceptions import ModelError
+from servocon.symbolic.graph import post_order
 
 # A page of formulas: far above the longest entry of any model, small enough that reading it is instant.
 MAX_TEXT_LENGTH = 10_000
@@ -51,6 +53,13 @@ FUNCTIONS: dict[str, tuple[object, int]] = {
 }
 """The functions text may call: name -> (sympy function, number of arguments)."""
 
+# The same functions in double precision, for the range check of constant arguments.
+DOUBLE_FUNCTIONS = {
+    "sin": math.sin, "cos": math.cos, "tan": math.tan, "asin": math.asin, "acos": math.acos, "atan": math.atan,
+    "sinh": math.sinh, "cosh": math.cosh, "tanh": math.tanh, "exp": math.exp, "log": math.log, "sqrt": math.sqrt,
+    "abs": abs, "atan2": math.atan2,
+}  # fmt: skip
+
 CONSTANTS = {"pi": sp.pi}
 """Named constants, used where no symbol of that name is declared."""
 
@@ -81,6 +90,16 @@ def _shorten(text: str, limit: int = 80) -> str:
 def _largest_bits(expr: sp.Expr) -> int:
     """Bits of the largest numerator or denominator among the exact numbers in ``expr``."""
     return max((max(r.p.bit_length(), r.q.bit_length()) for r in expr.atoms(sp.Rational)), default=0)
+
+
+def _double(expr: sp.Expr) -> float:
+    """``expr``'s value as a double (inf where it overflows), or 0.0 where it has none (complex, undefined)."""
+    try:
+        return float(expr)
+    except OverflowError:
+        return math.inf
+    except (TypeError, ValueError):
+        return 0.0
 
 
 def _brief(expr: sp.Expr) -> str:
@@ -199,6 +218,9 @@ class _Parser:
         for number in result.atoms(sp.Rational):
             if abs(number.p) > _FLOAT_MAX * number.q:
                 self.fail(0, f"{_brief(number)} exceeds the range of double precision (about 1.8e308)")
+        for node in post_order([result]):  # constant sums, products and powers of in-range parts: 10*exp(709)
+            if node.args and not node.free_symbols and math.isinf(_double(node)):
+                self.fail(0, f"the constant {_brief(node)} exceeds the range of double precision (about 1.8e308)")
         return result
 
     def expression(self) -> sp.Expr:
@@ -302,7 +324,23 @@ class _Parser:
             self.fail(
                 token.position, f"{token.text} takes {arity} argument{'s' if arity > 1 else ''}, got {len(arguments)}"
             )
+        self.check_constant_range(token, arguments)
         return self.checked(function(*arguments), token)
+
+    def check_constant_range(self, token: _Token, arguments: list) -> None:
+        """Refuse a function of constants whose value overflows a double (cosh(1000), cosh(cosh(200000))):
+        decided in double precision from the arguments, each already within range, innermost first, so a tower
+        is refused at its first overflow and never handed to mpmath."""
+        if any(argument.free_symbols for argument in arguments):
+            return
+        try:
+            values = [float(argument) for argument in arguments]
+            DOUBLE_FUNCTIONS[token.text](*values)
+        except OverflowError:
+            self.fail(token.position, f"the value of {token.text}({', '.join(map(str, arguments))}) exceeds the "
+                      "range of double precision (about 1.8e308)")  # fmt: skip
+        except (ValueError, TypeError, ZeroDivisionError):
+            return  # outside the real domain or complex: the finite-real check below says so
 
     def expect(self, op: str, opening: _Token) -> None:
         if not self.is_op(op):
