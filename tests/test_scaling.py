@@ -32,6 +32,11 @@ def _analysis(scale: float):
         ROBOTS / "elastic_arm3.urdf", actuated=["j1", "j2"], springs={"j3": (10.0, 0.0)},
         outputs=["tool0.x", "tool0.z"], configuration={"j2": 0.5}, gravity=(0.0, 0.0, -EARTH * scale),
     )  # fmt: skip
+    return _analysis_or_uncertain(problem)
+
+
+def _analysis_or_uncertain(problem):
+    """The problem's analysis, or the UncertainAnalysisError it refuses with."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
@@ -100,14 +105,10 @@ def _scaled_analysis(name: str, factors: dict):
     try:
         problem = base.with_parameters(**{k: base.parameters[k] * factor for k, factor in factors.items()})
     except ModelError as error:
-        assert "out of range" in str(error) or "must be" in str(error), error  # the values refused, named
+        # The values refused as such (beyond the range, overflowing M), never as a structure of the model.
+        assert any(words in str(error) for words in ("out of range", "must be", "not finite")), error
         return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            return problem.analyze()
-        except UncertainAnalysisError as error:
-            return error
+    return _analysis_or_uncertain(problem)
 
 
 @settings(max_examples=12, deadline=None)
