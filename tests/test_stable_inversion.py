@@ -3,6 +3,7 @@ problems, checked against references nobody tuned: the causal inverse of the sam
 classical frequency-domain stable inverse of a linear system (computed here by FFT from the system's matrices),
 the method's order under mesh refinement, and the plant driven open-loop by the result."""
 
+import re
 import warnings
 
 import numpy as np
@@ -55,12 +56,60 @@ def arm_zero_dynamics_eigenvalues(kappa: float, damping: float) -> list[float]:
     return sorted(float(sp.re(root)) for root in sp.solve(characteristic, lam))
 
 
+def arm_singular_beta(kappa: float) -> float:
+    """The relative angle beta = theta2 - theta1 [deg] at which Y = H M^-1 B of the arm vanishes (eq. 25), derived
+    here: with H = [1 - kappa, kappa] and B = [1, 0], Y = ((1 - kappa) M22 - kappa M21) / det M, and M21 =
+    m2 l1 s2 cos(beta), M22 = m2 s2^2 + JC2 (link 2's kinetic energy, the paper's links)."""
+    m2, l1, s2, J2, beta = 2, 1, sp.Rational(1, 2), sp.Rational(2, 12), sp.Symbol("beta", positive=True)
+    numerator = (1 - sp.nsimplify(kappa)) * (m2 * s2**2 + J2) - sp.nsimplify(kappa) * m2 * l1 * s2 * sp.cos(beta)
+    (root,) = [r for r in sp.solve(numerator, beta) if 0 < r < sp.pi / 2]
+    return float(sp.deg(root))
+
+
 # -- the arm, kappa = 0.5: the paper's 180 deg maneuver in 6 s ------------------------------------------------
+def arm_zero_dynamics_crossing(problem, kappa: float) -> float:
+    """The time [s] at which the arm's exact zero dynamics, driven by the prescribed gamma(t) from rest, reaches
+    the singularity of eq. (25): the passive joint's Lagrange equation (derived here with sympy) with theta1 =
+    (gamma - kappa theta2) / (1 - kappa), solved for theta2'' and integrated by scipy's DOP853 until its solution
+    ceases to exist."""
+    from scipy.integrate import solve_ivp
+
+    l1, m2, s2, J2, c = 1, 2, sp.Rational(1, 2), sp.Rational(2, 12), 1
+    t, k = sp.Symbol("t"), sp.nsimplify(kappa)
+    a1, a2, b1, b2 = sp.symbols("a1 a2 b1 b2")  # theta1, theta2 and their rates as independent variables
+    kinetic = m2 * (l1**2 * b1**2 + s2**2 * b2**2 + 2 * l1 * s2 * sp.cos(a2 - a1) * b1 * b2) / 2 + J2 * b2**2 / 2
+    lagrangian = kinetic - c * (a2 - a1) ** 2 / 2
+    gamma, theta2 = sp.Function("gamma")(t), sp.Function("theta2")(t)
+    theta1 = (gamma - k * theta2) / (1 - k)
+    along = {a1: theta1, a2: theta2, b1: theta1.diff(t), b2: theta2.diff(t)}
+    # The passive joint's Lagrange equation, then theta1 held to the output's constraint.
+    equation = lagrangian.diff(b2).subs(along).diff(t) - lagrangian.diff(a2).subs(along)
+    g0, g1, g2, q, v, acc = sp.symbols("g0 g1 g2 q v acc")
+    plain = equation.subs(theta2.diff(t, 2), acc).subs(theta2.diff(t), v).subs(theta2, q)
+    plain = plain.subs(gamma.diff(t, 2), g2).subs(gamma.diff(t), g1).subs(gamma, g0)
+    acceleration = sp.lambdify((g0, g1, g2, q, v), sp.solve(plain, acc)[0], "math")
+
+    def rates(time, x):
+        d = problem.trajectory.derivatives(np.array([time]), 2)[:, 0, 0]
+        return [x[1], acceleration(d[0], d[1], d[2], x[0], x[1])]
+
+    run = solve_ivp(rates, (0.0, 6.0), [0.0, 0.0], method="DOP853", rtol=1e-10, atol=1e-12)
+    # The coefficient of theta2'' is Y's numerator: where it vanishes the solution ceases to exist (its rate grows
+    # without bound and the integrator stops, status -1, at the time of the singularity).
+    assert run.status == -1 and abs(run.y[1, -1]) > 1e3, run.message
+    return float(run.t[-1])
+
+
 def test_the_causal_inverse_of_the_end_point_fails(arm):
     # The paper (Sect. 4.1): forward-in-time inversion "leads to unbounded control inputs"; servocon stops where
     # the internal motion has driven beta to the singular configuration of eq. (25).
-    with pytest.raises(ControlSingularityError, match="becomes singular at t = 1.1"):
+    with pytest.raises(ControlSingularityError, match="becomes singular at t = ") as failure:
         arm.solve(formulation="projection", method="euler")
+    reported = float(re.search(r"becomes singular at t = ([0-9.]+) s", str(failure.value)).group(1))
+    exact = arm_zero_dynamics_crossing(arm, END_POINT)
+    # Backward Euler (1 ms) follows the exact zero dynamics to first order and stops where Y has fallen to a few
+    # percent of its size, just short of the exact singularity (1.152 s): within 0.05 s of it (measured 1.148 s).
+    assert exact - 0.05 < reported <= exact + 1e-3, (reported, exact)
 
 
 def test_the_stable_inverse_tracks_the_end_point_with_bounded_torque(arm_inverse):
@@ -87,9 +136,11 @@ def test_the_stable_inverse_tracks_the_end_point_with_bounded_torque(arm_inverse
     assert np.max(np.abs(r.q[0])) < 1e-7 and np.max(np.abs(r.v[0])) < 1e-7
     assert np.max(np.abs(r.q[-1] - np.pi)) < 1e-7 and np.max(np.abs(r.v[-1])) < 1e-7
     assert max(info["boundary_residuals"]) < 1e-12
-    # beta = theta2 - theta1 stays inside the 48.2 deg of eq. (25) (Y changes sign there); measured 46.1 deg.
+    # beta = theta2 - theta1 stays inside the arccos(2/3) = 48.19 deg of eq. (25) (Y changes sign there); measured
+    # 46.1 deg.
+    assert arm_singular_beta(END_POINT) == pytest.approx(np.degrees(np.arccos(2 / 3)), rel=1e-12)
     beta = np.degrees(np.max(np.abs(r.q[:, 1] - r.q[:, 0])))
-    assert beta < 48.0
+    assert beta < arm_singular_beta(END_POINT)
     assert r.verification.ok
 
 
@@ -108,7 +159,7 @@ def test_the_damped_end_point_is_inverted_within_the_limit_of_eq_25(arm):
     assert info["pre_actuation"] == pytest.approx(np.log(1e8) / unstable, abs=4e-3)
     assert info["post_actuation"] == pytest.approx(np.log(1e8) / -stable, abs=4e-3)
     beta = np.degrees(np.max(np.abs(r.q[:, 1] - r.q[:, 0])))
-    assert 47.0 < beta < 48.2  # measured 47.96 deg; Y = 0 at 48.19 deg
+    assert 47.0 < beta < arm_singular_beta(END_POINT)  # measured 47.96 deg; Y = 0 at 48.19 deg (derived)
     assert np.max(np.abs(r.q[0])) < 1e-7 and np.max(np.abs(r.q[-1] - np.pi)) < 1e-7
     assert r.verification.ok
 
