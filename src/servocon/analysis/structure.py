@@ -320,6 +320,16 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
             f"does not determine the inputs up to level {max_level} (index > {max_level}). The inputs do not "
             f"influence the outputs; choose other outputs or inputs."
         )
+    if linear is None and p == m and (index, free) != (3, 2 * (f - m)):
+        # Y regular (orthogonal realization): every output has relative degree 2, so DAE (11) has index 3 and
+        # 2 (f - m) internal states (Sect. 3).  An array test that says otherwise decided a rank double precision
+        # could not resolve (the cart-pendulum with gravity * 1e6 gave "index 5, flat").
+        raise UncertainAnalysisError(
+            f"The derivative-array test of '{problem.name}' gives index {index} with {free} free states, but Y = "
+            f"H M^-1 B has full rank {m} (orthogonal realization), for which DAE (11) has index 3 and {2 * (f - m)} "
+            f"internal states: its rank decisions lie beyond double precision here. Express the model in units in "
+            f"which its terms are nearer 1."
+        )
     flat = free == 0
     if flat and order is not None and index != order + 1:
         notes.append(f"flatness order r = {order} but index {index} != r + 1; the test point may be singular.")

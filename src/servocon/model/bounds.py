@@ -127,12 +127,13 @@ def _check_regular_beyond_double(problem, M: np.ndarray, q: np.ndarray, rank_rto
     """A mass matrix singular in double precision (after equilibration) whose exact determinant at these
     parameter values is not zero: out of range, not singular."""
     diagonal = np.abs(np.diag(M))
-    if M.shape[0] > EXACT_MAX_COORDINATES or not np.all(diagonal > 0) or not np.all(np.isfinite(M)):
+    if M.shape[0] > EXACT_MAX_COORDINATES or not np.all(np.isfinite(M)):
         return
-    inverse_root = 1 / np.sqrt(diagonal)
-    s = np.linalg.svd(M * inverse_root[:, None] * inverse_root[None, :], compute_uv=False)
-    if s[-1] > rank_rtol * s[0]:
-        return
+    if np.all(diagonal > 0):  # else singular in double precision (a zero inertia, or one that underflowed)
+        inverse_root = 1 / np.sqrt(diagonal)
+        s = np.linalg.svd(M * inverse_root[:, None] * inverse_root[None, :], compute_uv=False)
+        if s[-1] > rank_rtol * s[0]:
+            return
     import sympy as sp
 
     model = problem.model

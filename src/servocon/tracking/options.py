@@ -42,7 +42,9 @@ def check_track_options(controller, poles, bandwidth, integral, rate, feedforwar
 
 def check_poles(poles) -> None:
     """``poles``: a non-empty sequence of finite numbers (real, or complex in conjugate pairs)."""
-    if isinstance(poles, str | bytes | dict) or not hasattr(poles, "__len__") or np.ndim(poles) != 1:
+    if isinstance(poles, str | bytes | dict) or not hasattr(poles, "__len__"):
+        raise OptionError(f"poles = {poles!r}: give a list of numbers, e.g. poles=[-2.0, -3.0].")
+    if np.ndim(poles) != 1:  # a 0-d array has no len(); a nested list would be read in row order
         raise OptionError(f"poles = {poles!r}: give a flat list of numbers, e.g. poles=[-2.0, -3.0].")
     if len(poles) == 0:
         raise OptionError(f"poles = {poles!r}: give a list of numbers, e.g. poles=[-2.0, -3.0].")
