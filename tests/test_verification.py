@@ -69,6 +69,45 @@ def test_maneuver_shorter_than_a_few_steps_is_flagged():
     assert result.verification.tracking_error > 1.0  # the position residual reaches 8.7e7
 
 
+def test_a_run_of_a_few_steps_from_rest_is_not_verified_and_not_called_wrong():
+    """The crane to t = 3 ms (3 steps of backward Euler): from rest, y~ grows like t^k, so on that window the ratio
+    of its derivatives is ~k / 3 ms = 1.3e3 1/s, not a rate of the motion (5.2 1/s over the maneuver).  Backward
+    Euler's velocity there is first-order wrong relative to the window's own tiny size (|q' - v| 0.42 of it) and,
+    as the scheme's error relative to the motion, tiny.  The check says it cannot tell, not "do not use these
+    inputs": the same steps are the start of the full run, which verifies."""
+    crane = servocon.load("crane2d")
+    short, full = crane.solve(t_end=0.003), crane.solve()
+    # Causal fixed steps: the short run is the full run's first steps, exactly (self-consistency).
+    assert np.array_equal(short.u, full.u[: short.t.size]) and np.array_equal(short.q, full.q[: short.t.size])
+    assert full.verification.ok, full.verification
+    check = short.verification
+    assert not check.ok
+    assert any("cannot tell the scheme's error from a wrong answer" in reason for reason in check.reasons)
+    assert check.advice.startswith("These inputs are not shown wrong") and "Do not use" not in check.advice
+    # A wrong input on the same short window is still not called fine: it is caught as a miss of the outputs.
+    wrong = dataclasses.replace(short, u=short.u * 1.5)
+    assert not verify(crane, wrong).ok
+
+
+def test_a_long_run_is_simulated_where_the_simulation_can_judge_and_checked_everywhere():
+    """The crane held for 400 s after its 3 s maneuver (40,000 steps of 10 ms).  Open loop, the trolley and the
+    load's swing integrate any state error for ever (the simulation's miss grew to 0.7 of the output range, over
+    its 0.2 cap, and failed the run); a simulation bound that grows like 1 + omega T judges the inputs only over a
+    span where it stays below the cap.  The run is simulated in spans of the maneuver and its rest, each from the
+    result's state at its start: a wrong input late in the hold is still caught."""
+    crane = servocon.load("crane2d")
+    run = crane.solve(dt=1e-2, t_end=400.0)
+    check = run.verification
+    assert check.ok, check
+    assert any("forward simulation runs in spans of up to 4.5 s" in reason for reason in check.reasons)
+    late = run.t > 300.0
+    u = run.u.copy()
+    # Half the peak trolley force, long after the maneuver: caught by the simulation of its span (0.38 of the
+    # output range in a run that ends with its rest; the equation defect, 0.09, stays under its capped 0.1).
+    u[late, 0] += 0.5 * np.max(np.abs(run.u[:, 0]))
+    assert not verify(crane, dataclasses.replace(run, u=u)).ok
+
+
 def _cart_with_hanging_bob():
     """Cart (mass mc, force F) with a pendulum of length L and bob mass mb; output: the bob's abscissa."""
     (x, phi), (vx, vphi) = make_symbols(["x", "phi"])
