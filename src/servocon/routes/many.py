@@ -149,21 +149,30 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
         return runs  # a row order that does not serve some run: each runs alone (and rebuilds if it must)
     data = np.concatenate([P, rows, columns], axis=1)
     steps = np.array([run.steps for run in runs])
-    peaks, final, failed = _march(loop, history, t0, steps, dt, data, trajectories, f, m)
+    starts = _start_records(plan, form, x0, t0, P)
+    extremes, final, failed = _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts)
     t_ends = np.array([run.t_end for run in runs])
     Phi = np.array(_mapped(plan, "outputs", _output_function(plan), S)(final[:, :f].T, P.T)).T
     reference = prescribed(t_ends)[:, :m]
     errors = np.max(np.abs(Phi - reference), axis=1)
-    names = plan.problem.model.input_names
+    model = plan.problem.model
+    names, coordinates = model.input_names, model.coordinate_names
+    conditions = [c.name for c in getattr(model, "conditions", ())] if starts[3] is not None else []
     rerun = []
     now = time.perf_counter()
     for j, run in enumerate(runs):
         if failed[j]:
             rerun.append(run)  # the Python loop re-runs it and reports where and why
             continue
+        lows, highs = extremes[0].named(names, j), extremes[1].named(names, j)
+        ranges = {n: (-lows[n][0], lows[n][1], *highs[n]) for n in names}
         out[run.index] = RunSummary(
             parameters=dict(run.parameters or {}),
-            peak_inputs={name: float(peak) for name, peak in zip(names, peaks[j], strict=True)},
+            peak_inputs={n: max(-low, high) for n, (low, _, high, _) in ranges.items()},
+            input_ranges=ranges,
+            peak_rates=extremes[2].named(names, j),
+            peak_velocities=extremes[3].named(coordinates, j),
+            condition_minima={n: (-v, t) for n, (v, t) in extremes[4].named(conditions, j).items()},
             final_error=float(errors[j]),
             verified=None,
             wall_time=(now - runs[0].started) / S,  # the batch's time, shared
@@ -171,10 +180,12 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
     return rerun
 
 
-def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
-    """The mapped block from ``history`` (``S x depth x n``) over ``steps`` steps of each run: the largest
-    ``|u|`` of each run, its state after its last step and whether a step failed or a validity condition
-    (evaluated by the block) fails: such a run is re-run alone, which reports it as a single run would."""
+def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
+    """The mapped block from ``history`` (``S x depth x n``) over ``steps`` steps of each run: the
+    :class:`_Largest` of each run's ``-u``, ``u``, ``|du/dt|``, ``|q'|`` and ``-conditions`` (from ``starts``,
+    those at ``t0``: :func:`_start_records`), its state after its last step and whether a step failed or a
+    validity condition (evaluated by the block) fails: such a run is re-run alone, which reports it as a single
+    run would."""
     S, depth, n = history.shape
     block = loop.mapped(S, THREADS)
     w0 = np.array(loop.exogenous.map(S)((t0 + dt)[None, :], trajectories.T)).T
@@ -183,7 +194,7 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
     try:
         J_inv = np.linalg.inv(J)
     except np.linalg.LinAlgError:
-        return np.zeros((S, m)), np.zeros((S, n)), np.ones(S, dtype=bool)
+        return None, np.zeros((S, n)), np.ones(S, dtype=bool)
     arguments = [
         np.asfortranarray(H),
         np.asfortranarray(np.tile(np.array([[0.0], [FRESH_AFTER_FAILURE]]), S)),
@@ -201,7 +212,10 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
         buffer.set_arg(i, memoryview(array.reshape(-1, order="F")))
     for i, array in enumerate(results):
         buffer.set_res(i, memoryview(array.reshape(-1, order="F")))
-    peaks = np.zeros((S, m))
+    U0, V0, C0 = starts[1], starts[2], starts[3]
+    extremes = [_Largest(-U0, t0), _Largest(U0, t0), _Largest(np.full_like(U0, -np.inf), t0)]
+    extremes += [_Largest(np.abs(V0), t0), _Largest(np.zeros((0, S)) if C0 is None else -C0, t0)]
+    previous = U0  # u at the step before each block's first (m, S)
     final = np.zeros((S, n))
     failed = np.zeros(S, dtype=bool)
     longest = int(steps.max())
@@ -210,21 +224,62 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m):
         arguments[4][...] = (t0[:, None] + dt * index[None, :]).reshape(1, -1)
         evaluate()
         if buffer.ret() != 0:
-            return peaks, final, np.ones(S, dtype=bool)
+            return extremes, final, np.ones(S, dtype=bool)
         X = results[4].reshape(n, S, blocks.BLOCK)  # columns: run-major, then steps
         errors = results[5].reshape(S, blocks.BLOCK)
         used = index[None, :] <= steps[:, None]  # (S, BLOCK): the steps within each run
         failed |= np.any(used & ~(errors <= blocks.FAILURE_RESIDUAL), axis=1)
-        U = np.abs(X[2 * f : 2 * f + m])  # (m, S, BLOCK)
-        peaks = np.maximum(peaks, np.max(np.where(used[None], U, 0.0), axis=2).T)
+        U, times = X[2 * f : 2 * f + m], t0[:, None] + dt * index[None, :]  # (m, S, BLOCK), (S, BLOCK)
+        rates = np.abs(np.diff(np.concatenate([previous[:, :, None], U], axis=2), axis=2)) / dt
+        previous = U[:, :, -1]
+        for tracker, values in zip(extremes[:4], (-U, U, rates, np.abs(X[f : 2 * f])), strict=True):
+            tracker.update(values, times, used)
         last = steps - 1 - first
         ends = (last >= 0) & (last < blocks.BLOCK)
         final[ends] = X[:, ends, last[ends]].T
         values = results[7].reshape(-1, S, blocks.BLOCK)  # the validity conditions at each step
         failed |= np.any(used[None] & ~(values > 0), axis=(0, 2))  # NaN violates too
+        if C0 is not None:
+            extremes[4].update(-values, times, used)
         for carried, result in zip(arguments[:4], results[:4], strict=True):
             carried[...] = result
-    return peaks, final, failed
+    return extremes, final, failed
+
+
+class _Largest:
+    """The running largest value of each quantity of each run (``value``, ``k x S``) and when (``time``)."""
+
+    def __init__(self, values: np.ndarray, t0: np.ndarray):
+        self.value = np.array(values, dtype=float)
+        self.time = np.broadcast_to(t0, self.value.shape).copy()
+
+    def update(self, values: np.ndarray, times: np.ndarray, used: np.ndarray) -> None:
+        """Take in ``values`` (``k x S x B``) at ``times`` (``S x B``), of which the steps ``used`` (``S x B``)."""
+        values = np.where(used[None], values, -np.inf)
+        at = np.argmax(values, axis=2)  # (k, S)
+        best = np.take_along_axis(values, at[:, :, None], axis=2)[:, :, 0]
+        larger = best > self.value
+        self.value = np.where(larger, best, self.value)
+        self.time = np.where(larger, np.take_along_axis(times, at.T, axis=1).T, self.time)
+
+    def named(self, names, j: int) -> dict:
+        """``{name: (value, time)}`` of run ``j``."""
+        return {name: (float(self.value[k, j]), float(self.time[k, j])) for k, name in enumerate(names)}
+
+
+def _start_records(plan, form, x0, t0, P):
+    """``(x0, U0, V0, C0)`` of the batch's starts: the inputs and velocities (``m x S``, ``f x S``) and the values
+    of the model's conditions (``k x S``, None where the block does not evaluate them) at ``t0``."""
+    f, m = form.f, form.m
+    function = compiled_conditions(plan.problem)
+    conditions = None
+    if function is not None and form.carries_accelerations:
+        mapped = _mapped(plan, "conditions", function, len(t0))
+        columns = x0.T
+        conditions = np.array(
+            mapped(columns[:f], columns[f : 2 * f], columns[2 * f : 2 * f + m], columns[2 * f + m : 3 * f + m], P.T)
+        )
+    return x0, x0[:, 2 * f : 2 * f + m].T, x0[:, f : 2 * f].T, conditions
 
 
 def _rest_starts(plan, runs, P, y0):
