@@ -151,6 +151,10 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
     steps = np.array([run.steps for run in runs])
     starts = _start_records(plan, form, x0, t0, P)
     extremes, final, failed = _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts)
+    if failed is None:  # the block failed as a whole (a run's step did): each half again, the failing runs alone
+        if S == 1:
+            return runs
+        return _run_batch(plan, nominal, runs[: S // 2], out) + _run_batch(plan, nominal, runs[S // 2 :], out)
     t_ends = np.array([run.t_end for run in runs])
     Phi = np.array(_mapped(plan, "outputs", _output_function(plan), S)(final[:, :f].T, P.T)).T
     reference = prescribed(t_ends)[:, :m]
@@ -185,7 +189,8 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
     :class:`_Largest` of each run's ``-u``, ``u``, ``|du/dt|``, ``|q'|`` and ``-conditions`` (from ``starts``,
     those at ``t0``: :func:`_start_records`), its state after its last step and whether a step failed or a
     validity condition (evaluated by the block) fails: such a run is re-run alone, which reports it as a single
-    run would."""
+    run would.  ``(None, None, None)`` where the block fails as a whole (CasADi reports one failure for all the
+    runs it maps)."""
     S, depth, n = history.shape
     block = loop.mapped(S, THREADS)
     w0 = np.array(loop.exogenous.map(S)((t0 + dt)[None, :], trajectories.T)).T
@@ -194,7 +199,7 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
     try:
         J_inv = np.linalg.inv(J)
     except np.linalg.LinAlgError:
-        return None, np.zeros((S, n)), np.ones(S, dtype=bool)
+        return None, None, None
     arguments = [
         np.asfortranarray(H),
         np.asfortranarray(np.tile(np.array([[0.0], [FRESH_AFTER_FAILURE]]), S)),
@@ -224,7 +229,7 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
         arguments[4][...] = (t0[:, None] + dt * index[None, :]).reshape(1, -1)
         evaluate()
         if buffer.ret() != 0:
-            return extremes, final, np.ones(S, dtype=bool)
+            return None, None, None
         X = results[4].reshape(n, S, blocks.BLOCK)  # columns: run-major, then steps
         errors = results[5].reshape(S, blocks.BLOCK)
         used = index[None, :] <= steps[:, None]  # (S, BLOCK): the steps within each run
