@@ -23,6 +23,7 @@ from scipy.optimize import bisect, brentq
 import servocon
 from servocon import ModelError, OptionError, PhysicalValidityError, PhysicalValidityWarning, RestToRest
 from servocon.routes.base import Plan
+from servocon.routes.compiled_bdf import CompiledPlan
 
 PAPER = {"mT": 10.0, "mL": 100.0, "g": 9.81}  # the crane's data (the defaults of load("crane2d"), ds = dl = 0)
 DENSE = np.linspace(0.0, 1.0, 20001)  # s-grid of the closed forms: peaks to ~1e-8 relative (spacing^2)
@@ -123,14 +124,29 @@ def test_rate_and_velocity_limits_against_the_closed_form():
 
 # -- the fastest maneuver --------------------------------------------------------------------------------------
 def _counted(monkeypatch) -> list:
-    runs = []
+    """Counts the plan runs: each ``run_on`` and each data set of a ``run_many`` (its runs alone not again)."""
+    runs, inside = [], []
     original = Plan.run_on
 
     def counting(self, *args, **kwargs):
-        runs.append(1)
+        if not inside:
+            runs.append(1)
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(Plan, "run_on", counting)
+    for plan_class in (Plan, CompiledPlan):
+        many = plan_class.run_many
+
+        def counting_many(self, parameter_sets=None, trajectories=None, *args, many=many, **kwargs):
+            if not inside:
+                runs.extend([1] * len(trajectories if trajectories is not None else parameter_sets))
+            inside.append(1)
+            try:
+                return many(self, parameter_sets, trajectories, *args, **kwargs)
+            finally:
+                inside.pop()
+
+        monkeypatch.setattr(plan_class, "run_many", counting_many)
     return runs
 
 
@@ -179,6 +195,7 @@ def test_fastest_reports_every_feasible_interval_and_what_limits_when_none(monke
         return module._Point(tau, {"F": float(np.clip(margin(tau) - self.shift, -1, 1))}, {"F": 0.5}, verified=verify)
 
     monkeypatch.setattr(module._Search, "run", fake_run)
+    monkeypatch.setattr(module._Search, "scan", lambda self, taus: [fake_run(self, tau, False) for tau in taus])
     monkeypatch.setattr(module._Search, "shift", 0.0, raising=False)
     found = servocon.fastest(paper_problem(), limits={"F": (-1, 1)}, between=(1.0, 10.0), grid=20)
     assert len(found.feasible) == 2

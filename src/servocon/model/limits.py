@@ -138,6 +138,23 @@ def check_limits(problem, t, V, U) -> dict:
     return summary
 
 
+def summary_limits(model, summary) -> dict:
+    """The records of :func:`check_limits` (``kind``, ``lo``, ``hi``, ``margin``, ``at``, ``min``, ``max``) from a
+    run's :class:`~servocon.routes.base.RunSummary`, which keeps each input's range and each rate's and joint
+    velocity's peak magnitude (then ``min, max = -peak, peak``), with their times; no warning."""
+    records = {}
+    for quantity, kind, _, lo, hi in limit_bands(model):
+        name = quantity.split(" of ", 1)[-1]
+        if kind == "input":
+            low, t_low, high, t_high = summary.input_ranges[name]
+        else:
+            peak, t_peak = (summary.peak_rates if kind == "input rate" else summary.peak_velocities)[name]
+            low, t_low, high, t_high = -peak, t_peak, peak, t_peak
+        margin, at = (hi - high, t_high) if hi - high <= low - lo else (low - lo, t_low)
+        records[quantity] = {"kind": kind, "lo": lo, "hi": hi, "margin": margin, "at": at, "min": low, "max": high}
+    return records
+
+
 def unit(model, quantity: str, kind: str) -> str:
     """The unit of a limited quantity, from the model's units (empty where unknown)."""
     name = quantity.split(" of ", 1)[-1]

@@ -13,10 +13,13 @@ not be monotone in the duration (a shorter move can avoid a resonance that a lon
 feasible interval the grid sees is reported; an interval narrower than the grid's spacing can be missed, which
 a finer ``grid`` finds.
 
-Each duration runs through the one prepared plan (:meth:`~servocon.routes.base.Plan.run_on`) on a problem whose
-run ends on the plan's time grid, so that the compiled loop serves it.  ``plan.run_many``'s summaries keep only
-the peaks of ``|u|``; the search needs each run's records of the limits (both signs, rates, velocities) and of
-the conditions, so every run returns its Result.
+The coarse scan is one :meth:`~servocon.routes.base.Plan.run_many` call on the scaled maneuvers, unverified
+(batched through the compiled loop where the plan has one); its :class:`~servocon.routes.base.RunSummary` keeps
+what the margins need (each input's range, each rate's and joint velocity's peak, each condition's minimum,
+with their times).  The scan's durations are rounded onto the plan's step (``1.5 tau`` a whole number of steps)
+so that every run ends on the plan's time grid.  The refinement runs each duration through the one prepared
+plan (:meth:`~servocon.routes.base.Plan.run_on`), verified, and judges the Result's own records of the limits
+and conditions.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from scipy.optimize import brentq
 
 from servocon.checks import integer, real
 from servocon.exceptions import OptionError, PhysicalValidityWarning, ServoconError, VerificationWarning
-from servocon.model.limits import with_limits
+from servocon.model.limits import summary_limits, with_limits
 from servocon.model.trajectory import RestToRest
 from servocon.model.waypoints import Waypoints
 
@@ -225,8 +228,7 @@ def fastest(
         raise OptionError(f"rtol = {rtol:g} is no refinement: give a relative width below 0.5, e.g. 1e-3.")
     max_runs = integer("max_runs", max_runs, grid, MAX_GRID * 100)
     search = _Search(problem.prepare(**solve_options), problem.trajectory, conditions, max_runs)
-    taus = np.geomspace(lo, hi, grid)
-    points = [search.run(tau, verify=False) for tau in taus]
+    points = search.scan(search.on_grid(np.geomspace(lo, hi, grid)))
     intervals = []
     for i, point in enumerate(points):
         if not point.ok or (i > 0 and points[i - 1].ok):
@@ -249,6 +251,29 @@ class _Search:
         self.scales: dict = {}
         self.points: list[_Point] = []  # every run that gave a result
 
+    def on_grid(self, taus) -> list[float]:
+        """``taus`` rounded so that each run (``1.5 tau``: the maneuver and half of it at rest) is a whole number
+        of the plan's steps, within the search's interval, without repeats."""
+        dt, lo, hi = self.plan.options.dt, taus[0], taus[-1]
+        rounded = [min(max(round(1.5 * tau / dt) * dt / 1.5, lo), hi) for tau in taus]
+        return sorted(set(rounded))
+
+    def scan(self, taus) -> list[_Point]:
+        """Unverified runs at the durations ``taus``, in one :meth:`~servocon.routes.base.Plan.run_many`."""
+        self.runs += len(taus)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", PhysicalValidityWarning)  # judged here, from the summaries
+            summaries = self.plan.run_many(trajectories=[scaled(self.trajectory, tau) for tau in taus], verify=False)
+        points = []
+        for tau, summary in zip(taus, summaries, strict=True):
+            if summary.error:
+                points.append(_Point(tau, {}, {}, error=summary.error))
+                continue
+            limits = summary_limits(self.plan.problem.model, summary)
+            conditions = {name: {"minimum": v, "at": t} for name, (v, t) in summary.condition_minima.items()}
+            points.append(self._point(tau, limits, conditions, None, verify=False))
+        return points
+
     def run(self, tau: float, verify: bool) -> _Point:
         self.runs += 1
         with warnings.catch_warnings():
@@ -259,23 +284,33 @@ class _Search:
                 result = self.plan.run_on(self._problem(tau), verify=verify)
             except ServoconError as error:
                 return _Point(tau, {}, {}, error=f"{type(error).__name__}: {error}")
+        limits, conditions = result.provenance.get("limits", {}), result.provenance.get("conditions", {})
+        point = self._point(tau, limits, conditions, result, verify)
+        if verify and result.verification is not None and not result.verification.ok:
+            point.error = f"the independent check failed at tau = {tau:.6g} s: {'; '.join(result.verification.reasons)}"
+        return point
+
+    def _point(self, tau: float, limits: dict, conditions: dict, result, verify: bool) -> _Point:
+        """The point of a run from its records of the limits (as :func:`~servocon.model.limits.check_limits`'s)
+        and of the conditions (``{name: {"minimum", "at"}}``)."""
         margins, times, values = {}, {}, {}
-        for quantity, record in result.provenance.get("limits", {}).items():
+        for quantity, record in limits.items():
             width = record["hi"] - record["lo"] if record["kind"] == "input" else record["hi"]
             margins[quantity] = record["margin"] / max(width, abs(record["hi"]), abs(record["lo"]), 1e-300)
-            times[quantity], values[quantity] = record["at"], (record["min"], record["max"])
+            times[quantity] = record["at"]
+            # An input's range; a rate's or velocity's peak magnitude (what a run's summary keeps of it).
+            span = (record["min"], record["max"])
+            values[quantity] = span if record["kind"] == "input" else max(-span[0], span[1])
         if self.conditions:
             # A condition's margin relative to the largest magnitude of its minimum seen in the search (the
             # crane's tension: m_L g of slow moves); the scale shapes the refinement's steps, never a sign.
-            for name, record in result.provenance.get("conditions", {}).items():
+            for name, record in conditions.items():
                 self.scales[name] = max(self.scales.get(name, 0.0), abs(record["minimum"]), 1e-300)
                 margins[name] = record["minimum"] / self.scales[name]
                 times[name], values[name] = record["at"], record["minimum"]
         margins = {k: float(np.clip(v, -1.0, 1.0)) if math.isfinite(v) else FAILED for k, v in margins.items()}
         point = _Point(tau, margins, times, values, result, verified=verify)
         self.points.append(point)
-        if verify and result.verification is not None and not result.verification.ok:
-            point.error = f"the independent check failed at tau = {tau:.6g} s: {'; '.join(result.verification.reasons)}"
         return point
 
     def _problem(self, tau: float):
@@ -325,6 +360,8 @@ class _Search:
         feasible = [(float(a.tau), float(b.tau)) for a, b, _ in intervals]
         if not intervals:
             least = max(points, key=lambda p: p.margin)
+            if least.result is None and least.error is None and self.runs < self.max_runs:
+                least = self.run(least.tau, verify=True)  # a scanned run keeps no Result: the one reported
             time = least.times.get(least.worst)
             return Fastest(None, least.worst, time, least.result, [], self.runs, least.margins, least.error or "")
         first = intervals[0][0]
