@@ -7,9 +7,10 @@ The crane's move between the paper's stations with ``|F| <= 2000 N`` and the cab
 durations 1 s to 10 s (12 grid points, refined to 0.1 %).  Interleaved in one process, after one warm-up of
 each (compiled once, started once): a *solve* of the paper's maneuver (``problem.solve()``, verified, the
 baseline) and a whole *fastest* search, each the median of N calls, with the number of plan runs the search
-made (counted here, around ``Plan.run_on``).  The search's cost should be about its number of runs times a
-solve (the ratio per run near 1; it is above 1 because the failing runs at the shortest durations cost more
-than a solve).  Writes the markdown table to ``--out`` atomically and prints it.
+made (its own count, which tests/test_limits.py checks against a count of the plan's runs).  The coarse scan
+is one batched ``run_many`` of unverified runs, the refinement verified runs one by one, so the search costs
+less than its number of runs times a solve (the ratio per run below 1) once the scan's runs are batched.
+Writes the markdown table to ``--out`` atomically and prints it.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from pathlib import Path
 
 import servocon
 from servocon.files.atomic import write_text_atomic
-from servocon.routes.base import Plan
 
 LIMITS = {"F": (-2000.0, 2000.0)}
 BETWEEN = (1.0, 10.0)
@@ -36,30 +36,18 @@ MAX_RUNS = 40  # what issue's target allows one search
 
 def measure(repeats: int) -> dict:
     crane = servocon.load("crane2d")
-    runs = []
-    original = Plan.run_on
-
-    def counted(self, *args, **kwargs):
-        runs.append(1)
-        return original(self, *args, **kwargs)
-
-    Plan.run_on = counted
-    try:
-        crane.solve()  # warm: analysed, compiled, started
+    crane.solve()  # warm: analysed, compiled, started
+    found = servocon.fastest(crane, limits=LIMITS, between=BETWEEN)
+    times = {"solve": [], "fastest": []}
+    counts = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        crane.solve()
+        times["solve"].append(time.perf_counter() - start)
+        start = time.perf_counter()
         found = servocon.fastest(crane, limits=LIMITS, between=BETWEEN)
-        times = {"solve": [], "fastest": []}
-        counts = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            crane.solve()
-            times["solve"].append(time.perf_counter() - start)
-            runs.clear()
-            start = time.perf_counter()
-            found = servocon.fastest(crane, limits=LIMITS, between=BETWEEN)
-            times["fastest"].append(time.perf_counter() - start)
-            counts.append(len(runs))
-    finally:
-        Plan.run_on = original
+        times["fastest"].append(time.perf_counter() - start)
+        counts.append(found.runs)
     solve, search = (statistics.median(times[k]) for k in ("solve", "fastest"))
     return {"solve": solve, "fastest": search, "runs": max(counts), "duration": found.duration, "found": found}
 

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import sympy as sp
 from numpy.polynomial import Polynomial
+from scipy.interpolate import make_interp_spline
 from scipy.optimize import bisect, brentq
 
 import servocon
@@ -166,6 +167,45 @@ def test_fastest_paper_move_with_a_force_limit_agrees_with_the_closed_form(monke
     # It binds where the exact force peaks at that duration (the peak is flat: to 2 % of the maneuver).
     s_peak = DENSE[np.argmax(np.abs(crane_closed_form((0.0, 4.0), (5.0, 1.5))[0](DENSE, exact)))]
     assert found.time == pytest.approx(s_peak * exact, abs=0.02 * exact)
+
+
+# A path of the load through a via point, at rest at its ends (the crane's stations), in 3 s before scaling.
+VIA_TIMES, VIA_POINTS = np.array([0.0, 1.2, 3.0]), np.array([[0.0, 4.0], [2.0, 2.0], [5.0, 1.5]])
+
+
+def via_path_margin(tau: float, limit: float) -> tuple[float, str]:
+    """The smallest normalised margin of the via path run in ``tau`` seconds, from the module docstring's laws
+    on the path's own derivatives (the test's own spline through the points: degree 9, its first four derivatives
+    zero at the ends), and which quantity it is: ``|F| <= limit`` or the tension ``T > 0`` (``g - z'' > 0``)."""
+    clamped = [(j, np.zeros(2)) for j in range(1, 5)]  # smoothness 4: degree 9, 4 derivatives zero at the ends
+    spline = make_interp_spline(VIA_TIMES, VIA_POINTS, k=9, bc_type=(clamped, clamped))
+    t = np.linspace(0.0, VIA_TIMES[-1], 30001)  # the path's own time; the run's is t tau / 3
+    speed = VIA_TIMES[-1] / tau
+    jets = [spline.derivative(j)(t) * speed**j if j else spline(t) for j in range(JET)]
+    X, Z = [jet[:, 0] for jet in jets], [jet[:, 1] for jet in jets]
+    force = crane_jet_functions()[0](X, Z)
+    margins = {"F": (limit - np.max(np.abs(force))) / limit, "cable tension": np.min(PAPER["g"] - Z[2]) / PAPER["g"]}
+    worst = min(margins, key=margins.get)
+    return float(margins[worst]), worst
+
+
+def test_fastest_scales_a_waypoint_path_and_agrees_with_the_closed_form_of_its_inputs(monkeypatch):
+    """End to end on a Waypoints path through a via point: the search (batched scan, verified refinement)
+    against the test's own bisection on the flat inputs of the test's own spline of the same path."""
+    limit = 2000.0
+    exact = brentq(lambda tau: via_path_margin(tau, limit)[0], 1.0, 6.0, xtol=1e-9)
+    binding = via_path_margin(exact * 0.99, limit)[1]  # what fails just below the exact duration
+    runs = _counted(monkeypatch)
+    path = servocon.Waypoints(VIA_TIMES, VIA_POINTS, smoothness=4)
+    problem = paper_problem().with_trajectory(path)
+    found = servocon.fastest(problem, limits={"F": (-limit, limit)}, between=(1.2, 8.0), grid=8)
+    # 0.5 %: the scheme's error in F at dt = 1 ms (~2e-3 relative, F ~ 1/tau^2 halves it in tau) plus the
+    # search's rtol 1e-3 (as on the rest-to-rest move).
+    assert found.duration == pytest.approx(exact, rel=5e-3)
+    assert found.limiting == binding
+    assert len(runs) == found.runs <= 40
+    assert found.result.verification is not None and found.result.verification.ok
+    assert found.result.provenance["maneuver_end"] == pytest.approx(found.duration)
 
 
 def test_fastest_lowering_reports_the_cable_tension_binding_before_the_force():

@@ -35,6 +35,9 @@ from servocon.solvers.static_lu import MAX_GROWTH, growth_factors
 # arrays stay in cache (crane: 32 x 11 x 1024 states, 2.9 MB per block).
 BATCH = 32
 THREADS = 2
+# The longest run of a batch over its shortest: the steps a batch spends on its finished runs are at most a
+# quarter of its work (a fastest scan's durations differ by ~1.3 from one to the next).
+LENGTH_SPREAD = 1.25
 
 
 @dataclass
@@ -87,8 +90,8 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
             and at_rest(problem, t0, plan.analysis.index)
         )
         (batchable if fits else alone).append(run)
-    for start in range(0, len(batchable), BATCH):
-        alone += _run_batch(plan, nominal, batchable[start : start + BATCH], out)
+    for batch in _by_length(batchable):
+        alone += _run_batch(plan, nominal, batch, out)
     for run in alone:
         out[run.index] = _run_alone(plan, run, verify)
     for problem, indices in others.values():
@@ -102,6 +105,17 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
         for i, summary in zip(indices, summaries, strict=True):
             out[i] = summary
     return out
+
+
+def _by_length(runs: list[_Run]) -> list[list[_Run]]:
+    """The runs in batches of at most :data:`BATCH` of similar numbers of steps: a batch marches every run
+    until its longest ends, so a batch's longest is at most :data:`LENGTH_SPREAD` times its shortest."""
+    batches: list[list[_Run]] = []
+    for run in sorted(runs, key=lambda r: r.steps):
+        if not batches or len(batches[-1]) == BATCH or run.steps > LENGTH_SPREAD * batches[-1][0].steps:
+            batches.append([])
+        batches[-1].append(run)
+    return batches
 
 
 def _nominal(plan):
