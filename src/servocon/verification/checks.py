@@ -160,12 +160,22 @@ def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray
     return derivative
 
 
-def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scales=None) -> float:
+def check_levels(index: int) -> int:
+    """How many levels of y~ the check's derivatives of ``(q, v)`` stand for at this index: ``v`` is built from
+    y~ up to ``y~^(index - 2)`` (the inputs from ``y~^(index - 1)``), so differentiating ``q`` and ``v`` is
+    differentiating y~ .. ``y~^(index - 2)``; at most :data:`REFERENCE_LEVELS`.
+
+    Differentiating a level the states do not contain would charge the check with a jump it never meets: a
+    rest-to-rest move of smoothness 2 (what a pointwise solve of index 3 needs, y~'' continuous) has a third
+    derivative that jumps at the ends, and its one-sided estimate there is off by its whole size."""
+    return min(REFERENCE_LEVELS, max(index - 1, 1))
+
+
+def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scales=None, levels=REFERENCE_LEVELS):
     """The spline differentiation's own relative error on this grid: the largest ``|D y~^(j) - y~^(j+1)|`` over
-    ``max |y~^(j+1)|`` for ``j < REFERENCE_LEVELS``, times ``SPLINE_ERROR_FACTOR`` (``reference``: y~ and its
-    derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the whole
-    maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
-    levels = REFERENCE_LEVELS
+    ``max |y~^(j+1)|`` for ``j < levels`` (:func:`check_levels`), times ``SPLINE_ERROR_FACTOR`` (``reference``:
+    y~ and its derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the
+    whole maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
     derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
     exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
     sizes = exact if scales is None else np.concatenate([exact, np.concatenate(list(scales[1 : levels + 1]), axis=1)])
@@ -308,9 +318,10 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     limits = method_tolerances(problem, analysis, result, reference)
     # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
     # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).
+    levels = check_levels(analysis.index)
     check_error = max(
-        _check_error(t, pieces, reference, scales[0]),
-        _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS)),
+        _check_error(t, pieces, reference, scales[0], levels),
+        _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS), levels=levels),
     )
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
