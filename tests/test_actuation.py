@@ -404,6 +404,31 @@ def test_the_command_line_solves_a_fully_actuated_urdf_unchanged(tmp_path):
     assert np.allclose(table[["tau_shoulder", "tau_elbow"]].to_numpy(), python.u, rtol=1e-12, atol=1e-12)
 
 
+def test_the_check_is_sharp_on_a_rest_to_rest_move_of_the_smoothness_a_pointwise_solve_chooses():
+    """A pointwise solve (index 3) needs y~'' continuous: "auto" chooses smoothness 2, whose third derivative
+    jumps at the ends.  The check differentiates only q and v (built from y~, y~'), so its own error estimate
+    stays at rounding there, its equation tolerance far below the 10 % cap, and 1 % more thrust on one
+    thruster is caught."""
+    import dataclasses
+
+    move = servocon.RestToRest([0.0, 0.0], [0.5, 0.25], 2.0)
+    problem = thruster_problem().with_trajectory(move)
+    result = problem.solve(dt=1e-2)
+    assert result.provenance["smoothness"]["value"] == 2
+    verification = result.verification
+    assert verification.ok
+    # Rounding: the 7-point differences of degree-5 polynomial pieces are exact up to ~1e-13 relative; 1e-9
+    # leaves four orders, far below the ~1 relative error the jump of y~''' at the ends would give.
+    assert verification.details["check_error"] < 1e-9
+    assert verification.tolerance["equation"] < 1e-5  # what a 1 % error (~1e-2 of the scale) must exceed
+    solved = problem.with_trajectory(move.with_smoothness(2))  # the maneuver the solve ran
+    assert servocon.verify(solved, result).ok
+    U = result.u.copy()
+    U[:, 1] *= 1.01
+    wrong = servocon.verify(solved, dataclasses.replace(result, u=U))
+    assert not wrong.ok and wrong.details["dynamic_defect"] > 1e-3
+
+
 def test_the_independent_check_fails_wrong_inputs_of_a_fully_specified_solve():
     """The check stays live without the plant simulation: 1 % more thrust on one thruster breaks the equations
     of motion, a configuration moved by 1e-6 m breaks the tracking."""
