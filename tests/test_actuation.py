@@ -441,3 +441,126 @@ def test_the_independent_check_fails_wrong_inputs_of_a_fully_specified_solve():
     U[:, 1] *= 1.01
     assert not servocon.verify(problem, dataclasses.replace(result, u=U)).ok
     assert not servocon.verify(problem, dataclasses.replace(result, q=result.q + 1e-6)).ok
+
+
+# -- the allocation from model files and the command line ------------------------------------------------------
+THRUSTER_FILE = """\
+name: thrusters
+coordinates: {x: {unit: m}, y: {unit: m}}
+inputs: {u1: {unit: N}, u2: {unit: N}, u3: {unit: N}}
+parameters: {m: 2.0, g0: 9.81}
+kinetic_energy: m*(x_dot**2 + y_dot**2)/2
+potential_energy: m*g0*y
+generalized_forces: {x: -sqrt(3)/2*u2 + sqrt(3)/2*u3, y: u1 - u2/2 - u3/2}
+outputs: {px: x, py: y}
+maneuver: {expression: {px: 0.5*(1 - cos(pi*t/2)), py: 0.25*(1 - cos(pi*t/2))}, t_end: 2.0}
+"""
+PUSH_ONLY = "allocation:\n  bounds: {u1: {low: 0, high: 40}, u2: {low: 0, high: 15}, u3: {low: 0}}\n"
+PUSH_ONLY += "  preferred: {u2: 2, u3: 2}\n"
+
+
+def bounded_reference(t):
+    """The nearest-preferred thrusts within the push-only bounds (u3 unbounded above), in closed form."""
+    lo, hi, preferred = np.zeros(3), np.array([40.0, 15.0, np.inf]), np.array([0.0, 2.0, 2.0])
+    return np.array([null_space_reference(tau, lo, hi, preferred) for tau in required_force(t)])
+
+
+def weighted_reference(t, weights):
+    """u = W^-1 B^T (B W^-1 B^T)^-1 tau, the weighted minimum-norm thrusts."""
+    Winv = np.diag(1 / np.asarray(weights))
+    return required_force(t) @ (Winv @ DIRECTIONS.T @ np.linalg.inv(DIRECTIONS @ Winv @ DIRECTIONS.T)).T
+
+
+def test_a_model_file_allocation_in_yaml_and_toml_equals_the_closed_form(tmp_path):
+    path = tmp_path / "thrusters.yaml"
+    path.write_text(THRUSTER_FILE + PUSH_ONLY, encoding="utf-8")
+    result = servocon.load(str(path)).solve(dt=2e-2)
+    reference = bounded_reference(result.t)
+    free = np.array(
+        [null_space_reference(tau, -np.inf, np.inf, np.array([0, 2.0, 2.0])) for tau in required_force(result.t)]
+    )
+    assert np.max(np.abs(free - reference)) > 0.1  # the bounds bind (a thruster would pull without them)
+    # 1e-10 of the ~20 N thrusts: the polished bounded solve to rounding (as in the lsq_linear test).
+    assert np.max(np.abs(result.u - reference)) <= 1e-10 * np.max(np.abs(reference))
+    # TOML, weights only: the weighted minimum norm; a solve's own allocation= overrides the file's.
+    toml = tmp_path / "thrusters.toml"
+    toml.write_text(
+        'name = "thrusters"\ncoordinates = {x = {}, y = {}}\ninputs = {u1 = {}, u2 = {}, u3 = {}}\n'
+        'parameters = {m = 2.0, g0 = 9.81}\nkinetic_energy = "m*(x_dot**2 + y_dot**2)/2"\n'
+        'potential_energy = "m*g0*y"\n'
+        'generalized_forces = {x = "-sqrt(3)/2*u2 + sqrt(3)/2*u3", y = "u1 - u2/2 - u3/2"}\n'
+        'outputs = {px = "x", py = "y"}\n'
+        'maneuver = {expression = {px = "0.5*(1 - cos(pi*t/2))", py = "0.25*(1 - cos(pi*t/2))"}, t_end = 2.0}\n'
+        "[allocation]\nweights = {u2 = 4}\n",
+        encoding="utf-8",
+    )
+    problem = servocon.load(str(toml))
+    weighted = problem.solve(dt=2e-2)
+    expected = weighted_reference(weighted.t, [1.0, 4.0, 1.0])
+    assert np.max(np.abs(weighted.u - expected)) <= 1e-12 * np.max(np.abs(expected))  # as the pseudo-inverse
+    plain = problem.solve(dt=2e-2, allocation="minimum-norm", weights={"u1": 1.0})
+    expected = weighted_reference(plain.t, [1.0, 1.0, 1.0])
+    assert np.max(np.abs(plain.u - expected)) <= 1e-12 * np.max(np.abs(expected))
+
+
+def test_the_command_line_chooses_the_allocation(tmp_path):
+    from typer.testing import CliRunner
+
+    from servocon.cli.app import app
+    from servocon.files.table_reading import read_table
+
+    path = tmp_path / "thrusters.yaml"
+    path.write_text(THRUSTER_FILE, encoding="utf-8")
+    runner = CliRunner()
+    out = tmp_path / "bounded.csv"
+    bounds = ["--bound", "u1=0:40", "--bound", "u2=0:15", "--bound", "u3=0:inf"]
+    preferred = ["--preferred", "u2=2", "--preferred", "u3=2"]
+    solved = runner.invoke(app, ["solve", str(path), "--dt", "0.02", *bounds, *preferred, "--out", str(out)])
+    assert solved.exit_code == 0, solved.output
+    table = read_table(out)
+    t, U = table.column("t"), np.column_stack([table.column(f"u{i}") for i in (1, 2, 3)])
+    # 1e-9: the table's 12 significant digits of ~20 N thrusts, above the solve's 1e-10.
+    assert np.max(np.abs(U - bounded_reference(t))) <= 1e-9 * np.max(np.abs(U))
+    out = tmp_path / "weighted.csv"
+    weighted = ["--allocation", "minimum-norm", "--weight", "u2=4"]
+    assert runner.invoke(app, ["solve", str(path), "--dt", "0.02", *weighted, "--out", str(out)]).exit_code == 0
+    table = read_table(out)
+    t, U = table.column("t"), np.column_stack([table.column(f"u{i}") for i in (1, 2, 3)])
+    assert np.max(np.abs(U - weighted_reference(t, [1.0, 4.0, 1.0]))) <= 1e-9 * np.max(np.abs(U))  # as above
+
+
+@pytest.mark.parametrize(
+    "section, message",
+    [
+        ("allocation:\n  weights: {u4: 1}\n", r"allocation.weights.u4.*unknown inputs u4; the inputs are u1, u2, u3"),
+        ("allocation:\n  weights: {u1: -1}\n", r"allocation.weights.u1.*must be a positive finite number"),
+        ("allocation:\n  bounds: {u1: {low: 5, high: 1}}\n", r"allocation.bounds.u1.*lo > hi"),
+        ("allocation:\n  preferred: {u1: .nan}\n", r"allocation.preferred.u1.*must be a finite number"),
+        ("allocation:\n  bounds: {u1: {lo: 0}}\n", r"allocation.bounds.u1"),
+    ],
+)
+def test_a_bad_model_file_allocation_is_refused_with_its_entry(tmp_path, section, message):
+    path = tmp_path / "thrusters.yaml"
+    path.write_text(THRUSTER_FILE + section, encoding="utf-8")
+    with pytest.raises(servocon.ModelFileError, match=message):
+        servocon.load(str(path))
+
+
+def test_an_allocation_where_the_inputs_are_unique_is_refused(tmp_path):
+    from typer.testing import CliRunner
+
+    from servocon.cli.app import app
+
+    model, _ = arm_model()
+    with pytest.raises(ModelError, match="its inputs are unique; an allocation is for an overactuated model"):
+        model.with_allocation(weights={"tau1": 2.0})
+    crane = Path(__file__).resolve().parents[1] / "examples" / "models" / "crane2d.yaml"
+    path = tmp_path / "crane.yaml"
+    path.write_text(crane.read_text(encoding="utf-8") + "\nallocation:\n  weights: {F: 2}\n", encoding="utf-8")
+    with pytest.raises(servocon.ModelFileError, match="key 'allocation'.*an allocation is for an overactuated"):
+        servocon.load(str(path))
+    runner = CliRunner()
+    refused = runner.invoke(app, ["solve", "crane2d", "--weight", "F=2"])
+    assert refused.exit_code != 0 and "its inputs are unique" in refused.output
+    assert "expected minimum-norm, got 'lsq'" in runner.invoke(app, ["solve", "crane2d", "--allocation", "lsq"]).output
+    assert "expected LO:HI" in runner.invoke(app, ["solve", "crane2d", "--bound", "F=1"]).output

@@ -10,6 +10,7 @@ import typer
 from typer.core import TyperGroup
 
 from servocon.cli import errors as cli_errors
+from servocon.cli.allocation import AllocationOption, BoundOption, PreferredOption, WeightOption, parsed_allocation
 from servocon.cli.common import (
     ManeuverOptions,
     ModelArgument,
@@ -207,6 +208,10 @@ def solve(
     limit: LimitOption = None,
     rate_limit: RateLimitOption = None,
     velocity_limit: VelocityLimitOption = None,
+    allocation: AllocationOption = None,
+    weight: WeightOption = None,
+    bound: BoundOption = None,
+    preferred: PreferredOption = None,
     trust_analysis: Annotated[
         bool,
         typer.Option(
@@ -223,11 +228,13 @@ def solve(
     check_outputs(out, plot)
     problem = load_model(model, set_, robot, maneuver, t_end)
     problem = with_limits(problem, **parsed_limits(limit, rate_limit, velocity_limit))
+    chosen = parsed_allocation(allocation, weight, bound, preferred)
     if out is not None:
         check_columns(problem)
     result = problem.solve(
-        formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress, trust_analysis=trust_analysis
-    )
+        formulation=formulation, method=method, dt=dt, t_end=t_end, progress=progress, trust_analysis=trust_analysis,
+        **chosen,
+    )  # fmt: skip
     if out is not None:
         result.save(out)
     if plot is not None:

@@ -41,6 +41,17 @@ def parse_settings(settings: list[str] | None, option: str = "--set", metavar: s
     return values
 
 
+def pair(text: str, usage: str) -> tuple[float, float]:
+    """``A:B`` as two floats; a usage error saying ``usage`` otherwise."""
+    first, sep, second = text.partition(":")
+    try:
+        if sep:
+            return float(first), float(second)
+    except ValueError:
+        pass
+    fail(f"{usage}, got '{text}'.")
+
+
 def _float(option: str):
     def read(text: str, name: str) -> float:
         try:

@@ -7,15 +7,16 @@ from typing import Annotated
 
 import typer
 
+from servocon.cli.allocation import AllocationOption, BoundOption, PreferredOption, WeightOption, parsed_allocation
 from servocon.cli.common import (
     ManeuverOptions,
     ModelArgument,
     RobotOptions,
     SetOption,
     check_outputs,
-    fail,
     load_model,
     maneuver_options,
+    pair,
     parse_settings,
     robot_options,
 )
@@ -43,19 +44,8 @@ VelocityLimitOption = Annotated[
 ]
 
 
-def _pair(text: str, usage: str) -> tuple[float, float]:
-    """``A:B`` as two floats; a usage error saying ``usage`` otherwise."""
-    first, sep, second = text.partition(":")
-    try:
-        if sep:
-            return float(first), float(second)
-    except ValueError:
-        pass
-    fail(f"{usage}, got '{text}'.")
-
-
 def _band(text: str, name: str) -> tuple[float, float]:
-    return _pair(text, f"--limit {name}: expected LO:HI (two numbers, e.g. {name}=-2000:2000)")
+    return pair(text, f"--limit {name}: expected LO:HI (two numbers, e.g. {name}=-2000:2000)")
 
 
 def parsed_limits(limit, rate_limit, velocity_limit) -> dict:
@@ -71,7 +61,7 @@ def parsed_limits(limit, rate_limit, velocity_limit) -> dict:
 
 
 def _between(text: str | None):
-    return None if text is None else _pair(text, "--between expects TAU_LO:TAU_HI in seconds (e.g. 0.5:10)")
+    return None if text is None else pair(text, "--between expects TAU_LO:TAU_HI in seconds (e.g. 0.5:10)")
 
 
 @robot_options
@@ -96,6 +86,10 @@ def fastest_command(
     ] = True,
     grid: Annotated[int, typer.Option(metavar="N", help="Durations of the coarse scan.")] = 12,
     set_: SetOption = None,
+    allocation: AllocationOption = None,
+    weight: WeightOption = None,
+    bound: BoundOption = None,
+    preferred: PreferredOption = None,
     plot: Annotated[
         str | None,
         typer.Option("--plot", metavar="FILE", help="Save the figure of the limited quantities against the duration."),
@@ -110,7 +104,8 @@ def fastest_command(
 
     check_outputs(None, plot)
     problem = with_limits(load_model(model, set_, robot, maneuver), **parsed_limits(limit, rate_limit, velocity_limit))
-    found = fastest(problem, conditions=conditions, between=_between(between), grid=grid)
+    chosen = parsed_allocation(allocation, weight, bound, preferred)
+    found = fastest(problem, conditions=conditions, between=_between(between), grid=grid, **chosen)
     if found.duration is None:
         typer.echo(f"no feasible duration in the interval; {found.limiting} fails worst", nl=False)
         typer.echo("" if found.time is None else f" (at t = {found.time:.6g} s)")

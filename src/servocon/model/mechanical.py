@@ -68,6 +68,8 @@ class MechanicalModel:
         coordinate per second.
     limits, rate_limits, velocity_limits:
         actuator limits checked on every computed motion (:meth:`with_limits`).
+    allocation:
+        how the solves of an overactuated model choose its inputs by default (:meth:`with_allocation`).
     """
 
     name: str
@@ -88,6 +90,7 @@ class MechanicalModel:
     limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     rate_limits: Mapping[str, float] = field(default_factory=dict)
     velocity_limits: Mapping[str, float] = field(default_factory=dict)
+    allocation: Mapping[str, Mapping] = field(default_factory=dict)
 
     @classmethod
     def from_matrices(
@@ -380,6 +383,15 @@ class MechanicalModel:
         new = checked_limits(self.name, self.input_names, self.coordinate_names, limits, rate_limits, velocity_limits)
         merged = [{**a, **b} for a, b in zip((self.limits, self.rate_limits, self.velocity_limits), new, strict=True)]
         return dataclasses.replace(self, limits=merged[0], rate_limits=merged[1], velocity_limits=merged[2])
+
+    def with_allocation(self, weights=None, bounds=None, preferred=None) -> MechanicalModel:
+        """This overactuated model (``m > f``) whose solves without ``allocation=`` choose the inputs by
+        :class:`servocon.Allocation` ``(weights, bounds, preferred)``, each by input name (checked by the solve)."""
+        if self.n_inputs <= self.n_coordinates:
+            why = f"m = {self.n_inputs} inputs for f = {self.n_coordinates} coordinates: its inputs are unique"
+            raise ModelError(f"Model '{self.name}' has {why}; an allocation is for an overactuated model (m > f).")
+        given = {"weights": weights, "bounds": bounds, "preferred": preferred}
+        return dataclasses.replace(self, allocation={k: dict(v) for k, v in given.items() if v is not None})
 
     def __repr__(self) -> str:
         return (

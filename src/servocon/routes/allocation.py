@@ -111,6 +111,8 @@ def check_allocation(problem, allocation, weights) -> Allocation | None:
     ``allocation``: None or ``"minimum-norm"`` (with ``weights``, a dict by input name) or an
     :class:`Allocation`."""
     m, f, names = problem.n_inputs, problem.n_coordinates, problem.model.input_names
+    if allocation is None and weights is None and getattr(problem.model, "allocation", None):
+        allocation = Allocation(**problem.model.allocation)  # the model's own (MechanicalModel.with_allocation)
     if m <= f:
         if allocation is not None or weights is not None:
             raise OptionError(

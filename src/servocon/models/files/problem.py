@@ -21,7 +21,7 @@ from pathlib import Path
 import sympy as sp
 from pydantic import ValidationError
 
-from servocon.exceptions import ModelError, ModelFileError, TrajectoryError
+from servocon.exceptions import ModelError, ModelFileError, OptionError, TrajectoryError
 from servocon.model.bounds import FINITE, NONNEGATIVE, POSITIVE, Bound
 from servocon.model.conditions import Condition, acceleration_symbols
 from servocon.model.mechanical import MechanicalModel, make_symbols
@@ -32,6 +32,7 @@ from servocon.models.files.schema import SECTION_HELP, ModelFile, Parameter
 from servocon.models.files.values import number as _number
 from servocon.models.files.values import parsed as _parsed
 from servocon.problem.definition import ServoConstraintProblem
+from servocon.routes.allocation import Allocation
 from servocon.symbolic.expressions import CONSTANTS, FUNCTIONS, declared_symbols
 
 __all__ = ["load_model_file", "read_model_file"]
@@ -202,7 +203,7 @@ def _model(content: FileContent, spec: ModelFile) -> MechanicalModel:
         raise
     except ModelError as exc:
         raise content.error((), str(exc)) from None
-    model = _limits(content, spec, model)
+    model = _allocation(content, spec, _limits(content, spec, model))
     if not spec.conditions:
         return model
     names = declared_symbols(q, v, u, acceleration_symbols(spec.coordinates), p)
@@ -244,6 +245,28 @@ def _limits(content: FileContent, spec: ModelFile, model: MechanicalModel) -> Me
             model = model.with_limits(band, rate, speed)
         except ModelError as exc:
             raise content.error(("limits", name), str(exc)) from None
+    return model
+
+
+def _allocation(content: FileContent, spec: ModelFile, model: MechanicalModel) -> MechanicalModel:
+    """The model with the file's ``allocation:`` (:meth:`MechanicalModel.with_allocation`), each entry checked as
+    a solve checks it (:meth:`servocon.Allocation.checked`), with the line of the entry that fails."""
+    section = spec.allocation
+    if section is None:
+        return model
+    bounds = {name: (-math.inf if b.low is None else b.low, math.inf if b.high is None else b.high)
+              for name, b in section.bounds.items()}  # fmt: skip
+    given = {"weights": section.weights, "bounds": bounds, "preferred": section.preferred}
+    try:
+        model = model.with_allocation(**{key: values or None for key, values in given.items()})
+    except ModelError as exc:
+        raise content.error(("allocation",), str(exc)) from None
+    for key, values in given.items():
+        for name, value in values.items():
+            try:
+                Allocation(**{key: {name: value}}).checked(model.input_names)
+            except OptionError as exc:
+                raise content.error(("allocation", key, name), str(exc)) from None
     return model
 
 

@@ -112,6 +112,21 @@ class Limit(Section):
     velocity: Number | None = None
 
 
+class Bounds(Section):
+    """An allocation's bounds on one input: ``low <= input <= high`` (either left out: unbounded that way)."""
+
+    low: Number | None = None
+    high: Number | None = None
+
+
+class AllocationSection(Section):
+    """How an overactuated model's solves choose the inputs (:class:`servocon.Allocation`), by input name."""
+
+    weights: dict[StrictStr, Number] = {}
+    bounds: dict[StrictStr, Bounds] = {}
+    preferred: dict[StrictStr, Number] = {}
+
+
 class ModelFile(Section):
     """A whole model file."""
 
@@ -130,6 +145,7 @@ class ModelFile(Section):
     solve: Solve = Solve()
     conditions: list[Condition] = []
     limits: dict[StrictStr, Limit] = {}
+    allocation: AllocationSection | None = None
 
 
 SECTION_HELP = {
@@ -154,6 +170,9 @@ SECTION_HELP = {
     "hold along the motion",
     "limits": "a mapping input name -> {low, high, rate} (low <= input <= high, |d input/dt| <= rate) or coordinate "
     "name -> {velocity} (|d coordinate/dt| <= velocity): actuator limits checked on every result",
+    "allocation": "{weights: {input: w}, bounds: {input: {low, high}}, preferred: {input: value}}: how the solves "
+    "of an overactuated model (more inputs than coordinates) choose its inputs, the least weighted distance to "
+    "preferred within the bounds",
     "name": "text: the model's name (default: the file name)",
     "description": "text",
 }
