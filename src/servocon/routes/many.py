@@ -91,6 +91,8 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
         )
         (batchable if fits else alone).append(run)
     for batch in _by_length(batchable):
+        # Machine code once a background compile has finished.
+        nominal = plan.refreshed(nominal) if nominal is not None else None
         alone += _run_batch(plan, nominal, batch, out)
     for run in alone:
         out[run.index] = _run_alone(plan, run, verify)

@@ -161,13 +161,9 @@ def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray
 
 
 def check_levels(index: int) -> int:
-    """How many levels of y~ the check's derivatives of ``(q, v)`` stand for at this index: ``v`` is built from
-    y~ up to ``y~^(index - 2)`` (the inputs from ``y~^(index - 1)``), so differentiating ``q`` and ``v`` is
-    differentiating y~ .. ``y~^(index - 2)``; at most :data:`REFERENCE_LEVELS`.
-
-    Differentiating a level the states do not contain would charge the check with a jump it never meets: a
-    rest-to-rest move of smoothness 2 (what a pointwise solve of index 3 needs, y~'' continuous) has a third
-    derivative that jumps at the ends, and its one-sided estimate there is off by its whole size."""
+    """The levels of y~ that differentiating ``(q, v)`` stands for: ``v`` is built from y~ .. ``y~^(index - 2)``
+    (at most :data:`REFERENCE_LEVELS`).  A level beyond would charge the check with a jump it never meets: the
+    third derivative of a smoothness-2 move (all a pointwise solve of index 3 needs) jumps at the ends."""
     return min(REFERENCE_LEVELS, max(index - 1, 1))
 
 
@@ -384,8 +380,11 @@ def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[
     kinks = list(trajectory.kinks)
     pieces = _pieces(t, kinks)
     x0 = np.concatenate([result.q[0], result.v[0]])
-    # Machine code where it is cached, or where the solve's own loop ran as machine code (compiled="jit").
-    jit = True if result.provenance.get("loop") == "machine code" else None
+    # Machine code where it is cached; compiled now where the solve's own loop ran as machine code asked for
+    # (compiled="jit"), in the background where it ran as machine code by compiled="auto".
+    jit = None
+    if result.provenance.get("loop") == "machine code":
+        jit = True if str(result.provenance.get("loop_reason", "")).startswith("compiled='jit'") else "auto"
     nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks, jit)
     if not np.all(np.isfinite(Phi)):
         return np.inf, 0.0, substeps
