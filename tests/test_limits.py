@@ -123,6 +123,49 @@ def test_rate_and_velocity_limits_against_the_closed_form():
     assert paper_problem(rate_limits={"F": 0.95 * rate}).solve().provenance["limits"]["rate of F"]["first"] is not None
 
 
+def test_run_many_summaries_keep_what_the_limits_need_as_the_closed_form_gives_it(monkeypatch):
+    """The batched run_many's summaries of three durations: each input's range, each rate's and velocity's peak
+    and the cable tension's minimum, with their times, against the closed form; and equal to the summaries of
+    the Results of single runs (self-consistency: the batch tracks them step by step as a Result records them)."""
+    import servocon.routes.many as many
+    from servocon.routes.base import summarize
+    from servocon.sweeps.fastest import scaled
+
+    alone = []
+    monkeypatch.setattr(many, "_run_alone", lambda *a: alone.append(1) or pytest.fail("a run went alone"))
+    crane = paper_problem()
+    plan = crane.prepare()
+    taus = [2.4, 3.0, 3.6]  # 1.5 tau a whole number of 1 ms steps: every run fits the batch
+    summaries = plan.run_many(trajectories=[scaled(crane.trajectory, tau) for tau in taus], verify=False)
+    F, dF, dxT = crane_closed_form((0.0, 4.0), (5.0, 1.5))
+    for tau, summary in zip(taus, summaries, strict=True):
+        assert summary.ok, summary.error
+        exact = F(DENSE, tau)
+        low, t_low, high, t_high = summary.input_ranges["F"]
+        # 5e-3 of the peak: the scheme's error in F (~2e-3); the times to 2 % of the move (flat extrema).
+        assert low == pytest.approx(np.min(exact), abs=5e-3 * np.max(np.abs(exact)))
+        assert high == pytest.approx(np.max(exact), abs=5e-3 * np.max(np.abs(exact)))
+        assert t_low == pytest.approx(DENSE[np.argmin(exact)] * tau, abs=0.02 * tau)
+        assert t_high == pytest.approx(DENSE[np.argmax(exact)] * tau, abs=0.02 * tau)
+        # The rate: a 1 ms difference quotient of a force accurate to ~2e-3 (5 %, as for the rate limits).
+        assert summary.peak_rates["F"][0] == pytest.approx(np.max(np.abs(dF(DENSE, tau))), rel=0.05)
+        assert summary.peak_velocities["xT"][0] == pytest.approx(np.max(np.abs(dxT(DENSE, tau))), rel=5e-3)
+        # The tension T = mL sqrt(x''^2 + (g - z'')^2) of the module docstring's laws, its minimum to 5e-3.
+        S2 = PROFILE.deriv(2)(DENSE) / tau**2
+        tension = PAPER["mL"] * np.hypot(5.0 * S2, PAPER["g"] + 2.5 * S2)
+        assert summary.condition_minima["cable tension"][0] == pytest.approx(np.min(tension), rel=5e-3)
+        single = summarize(plan.run(trajectory=scaled(crane.trajectory, tau), verify=False), None, 0.0)
+        for field in ("input_ranges", "peak_rates", "peak_velocities", "condition_minima", "peak_inputs"):
+            batch, alone_run = getattr(summary, field), getattr(single, field)
+            assert batch.keys() == alone_run.keys(), field
+            # The same steps: equal to the rounding of the states (~1e-13 of |u|); a rate divides a difference of
+            # two inputs by dt = 1 ms, which turns that into ~1e-13 |u| / (dt |u'|) ~ 1e-7 of the peak rate.
+            rtol = 1e-6 if field == "peak_rates" else 1e-9
+            for key in batch:
+                np.testing.assert_allclose(batch[key], alone_run[key], rtol=rtol, atol=1e-9, err_msg=f"{field} {key}")
+    assert alone == []
+
+
 # -- the fastest maneuver --------------------------------------------------------------------------------------
 def _counted(monkeypatch) -> list:
     """Counts the plan runs: each ``run_on`` and each data set of a ``run_many`` (its runs alone not again)."""

@@ -252,7 +252,7 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
         failed |= np.any(used & ~(errors <= blocks.FAILURE_RESIDUAL), axis=1)
         U, times = X[2 * f : 2 * f + m], t0[:, None] + dt * index[None, :]  # (m, S, BLOCK), (S, BLOCK)
         rates = np.abs(np.diff(np.concatenate([previous[:, :, None], U], axis=2), axis=2)) / dt
-        previous = U[:, :, -1]
+        previous = U[:, :, -1].copy()  # U is a view of the block's output, which the next call overwrites
         for tracker, values in zip(extremes[:4], (-U, U, rates, np.abs(X[f : 2 * f])), strict=True):
             tracker.update(values, times, used)
         last = steps - 1 - first
