@@ -8,8 +8,9 @@ durations 1 s to 10 s (12 grid points, refined to 0.1 %).  Interleaved in one pr
 each (compiled once, started once): a *solve* of the paper's maneuver (``problem.solve()``, verified, the
 baseline) and a whole *fastest* search, each the median of N calls, with the number of plan runs the search
 made (its own count, which tests/test_limits.py checks against a count of the plan's runs).  The coarse scan
-is one batched ``run_many`` of unverified runs, the refinement verified runs one by one, so the search costs
-less than its number of runs times a solve (the ratio per run below 1) once the scan's runs are batched.
+is one batched ``run_many`` of unverified runs and the refinement verified runs one by one.  The ratio per run
+stays above 1: the scan's runs at the shortest durations fail, and a failing run is run again alone, which
+costs more than a solve; and a batch of runs of one length costs about what the runs cost one by one here.
 Writes the markdown table to ``--out`` atomically and prints it.
 """
 
