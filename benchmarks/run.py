@@ -97,7 +97,7 @@ def header(bench, info, elapsed) -> list[str]:
         "*model build* = `servocon.load` + CasADi functions + `analysis()`, once per problem. *× n* = "
         "baseline µs/step / servocon µs/step of the row (> 1: servocon is faster). "
         "The VM rows use `compiled=True`, which runs CasADi's virtual machine whatever is cached; the default "
-        "`compiled=\"auto\"` runs machine code once it is cached (benchmarks/auto.py).",
+        '`compiled="auto"` runs machine code once it is cached (benchmarks/auto.py).',
         "",
     ]
 

@@ -18,11 +18,13 @@ import numpy as np
 import pytest
 import sympy as sp
 from numpy.polynomial import Polynomial
+from scipy.interpolate import make_interp_spline
 from scipy.optimize import bisect, brentq
 
 import servocon
 from servocon import ModelError, OptionError, PhysicalValidityError, PhysicalValidityWarning, RestToRest
 from servocon.routes.base import Plan
+from servocon.routes.compiled_bdf import CompiledPlan
 
 PAPER = {"mT": 10.0, "mL": 100.0, "g": 9.81}  # the crane's data (the defaults of load("crane2d"), ds = dl = 0)
 DENSE = np.linspace(0.0, 1.0, 20001)  # s-grid of the closed forms: peaks to ~1e-8 relative (spacing^2)
@@ -121,16 +123,74 @@ def test_rate_and_velocity_limits_against_the_closed_form():
     assert paper_problem(rate_limits={"F": 0.95 * rate}).solve().provenance["limits"]["rate of F"]["first"] is not None
 
 
+def test_run_many_summaries_keep_what_the_limits_need_as_the_closed_form_gives_it(monkeypatch):
+    """The batched run_many's summaries of three durations: each input's range, each rate's and velocity's peak
+    and the cable tension's minimum, with their times, against the closed form; and equal to the summaries of
+    the Results of single runs (self-consistency: the batch tracks them step by step as a Result records them)."""
+    import servocon.routes.many as many
+    from servocon.routes.base import summarize
+    from servocon.sweeps.fastest import scaled
+
+    alone = []
+    monkeypatch.setattr(many, "_run_alone", lambda *a: alone.append(1) or pytest.fail("a run went alone"))
+    crane = paper_problem()
+    plan = crane.prepare()
+    taus = [2.4, 3.0, 3.6]  # 1.5 tau a whole number of 1 ms steps: every run fits the batch
+    summaries = plan.run_many(trajectories=[scaled(crane.trajectory, tau) for tau in taus], verify=False)
+    F, dF, dxT = crane_closed_form((0.0, 4.0), (5.0, 1.5))
+    for tau, summary in zip(taus, summaries, strict=True):
+        assert summary.ok, summary.error
+        exact = F(DENSE, tau)
+        low, t_low, high, t_high = summary.input_ranges["F"]
+        # 5e-3 of the peak: the scheme's error in F (~2e-3); the times to 2 % of the move (flat extrema).
+        assert low == pytest.approx(np.min(exact), abs=5e-3 * np.max(np.abs(exact)))
+        assert high == pytest.approx(np.max(exact), abs=5e-3 * np.max(np.abs(exact)))
+        assert t_low == pytest.approx(DENSE[np.argmin(exact)] * tau, abs=0.02 * tau)
+        assert t_high == pytest.approx(DENSE[np.argmax(exact)] * tau, abs=0.02 * tau)
+        # The rate: a 1 ms difference quotient of a force accurate to ~2e-3 (5 %, as for the rate limits).
+        assert summary.peak_rates["F"][0] == pytest.approx(np.max(np.abs(dF(DENSE, tau))), rel=0.05)
+        assert summary.peak_velocities["xT"][0] == pytest.approx(np.max(np.abs(dxT(DENSE, tau))), rel=5e-3)
+        # The tension T = mL sqrt(x''^2 + (g - z'')^2) of the module docstring's laws, its minimum to 5e-3.
+        S2 = PROFILE.deriv(2)(DENSE) / tau**2
+        tension = PAPER["mL"] * np.hypot(5.0 * S2, PAPER["g"] + 2.5 * S2)
+        assert summary.condition_minima["cable tension"][0] == pytest.approx(np.min(tension), rel=5e-3)
+        single = summarize(plan.run(trajectory=scaled(crane.trajectory, tau), verify=False), None, 0.0)
+        for field in ("input_ranges", "peak_rates", "peak_velocities", "condition_minima", "peak_inputs"):
+            batch, alone_run = getattr(summary, field), getattr(single, field)
+            assert batch.keys() == alone_run.keys(), field
+            # The same steps: equal to the rounding of the states (~1e-13 of |u|); a rate divides a difference of
+            # two inputs by dt = 1 ms, which turns that into ~1e-13 |u| / (dt |u'|) ~ 1e-7 of the peak rate.
+            rtol = 1e-6 if field == "peak_rates" else 1e-9
+            for key in batch:
+                np.testing.assert_allclose(batch[key], alone_run[key], rtol=rtol, atol=1e-9, err_msg=f"{field} {key}")
+    assert alone == []
+
+
 # -- the fastest maneuver --------------------------------------------------------------------------------------
 def _counted(monkeypatch) -> list:
-    runs = []
+    """Counts the plan runs: each ``run_on`` and each data set of a ``run_many`` (its runs alone not again)."""
+    runs, inside = [], []
     original = Plan.run_on
 
     def counting(self, *args, **kwargs):
-        runs.append(1)
+        if not inside:
+            runs.append(1)
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(Plan, "run_on", counting)
+    for plan_class in (Plan, CompiledPlan):
+        many = plan_class.run_many
+
+        def counting_many(self, parameter_sets=None, trajectories=None, *args, many=many, **kwargs):
+            if not inside:
+                runs.extend([1] * len(trajectories if trajectories is not None else parameter_sets))
+            inside.append(1)
+            try:
+                return many(self, parameter_sets, trajectories, *args, **kwargs)
+            finally:
+                inside.pop()
+
+        monkeypatch.setattr(plan_class, "run_many", counting_many)
     return runs
 
 
@@ -150,6 +210,45 @@ def test_fastest_paper_move_with_a_force_limit_agrees_with_the_closed_form(monke
     # It binds where the exact force peaks at that duration (the peak is flat: to 2 % of the maneuver).
     s_peak = DENSE[np.argmax(np.abs(crane_closed_form((0.0, 4.0), (5.0, 1.5))[0](DENSE, exact)))]
     assert found.time == pytest.approx(s_peak * exact, abs=0.02 * exact)
+
+
+# A path of the load through a via point, at rest at its ends (the crane's stations), in 3 s before scaling.
+VIA_TIMES, VIA_POINTS = np.array([0.0, 1.2, 3.0]), np.array([[0.0, 4.0], [2.0, 2.0], [5.0, 1.5]])
+
+
+def via_path_margin(tau: float, limit: float) -> tuple[float, str]:
+    """The smallest normalised margin of the via path run in ``tau`` seconds, from the module docstring's laws
+    on the path's own derivatives (the test's own spline through the points: degree 9, its first four derivatives
+    zero at the ends), and which quantity it is: ``|F| <= limit`` or the tension ``T > 0`` (``g - z'' > 0``)."""
+    clamped = [(j, np.zeros(2)) for j in range(1, 5)]  # smoothness 4: degree 9, 4 derivatives zero at the ends
+    spline = make_interp_spline(VIA_TIMES, VIA_POINTS, k=9, bc_type=(clamped, clamped))
+    t = np.linspace(0.0, VIA_TIMES[-1], 30001)  # the path's own time; the run's is t tau / 3
+    speed = VIA_TIMES[-1] / tau
+    jets = [spline.derivative(j)(t) * speed**j if j else spline(t) for j in range(JET)]
+    X, Z = [jet[:, 0] for jet in jets], [jet[:, 1] for jet in jets]
+    force = crane_jet_functions()[0](X, Z)
+    margins = {"F": (limit - np.max(np.abs(force))) / limit, "cable tension": np.min(PAPER["g"] - Z[2]) / PAPER["g"]}
+    worst = min(margins, key=margins.get)
+    return float(margins[worst]), worst
+
+
+def test_fastest_scales_a_waypoint_path_and_agrees_with_the_closed_form_of_its_inputs(monkeypatch):
+    """End to end on a Waypoints path through a via point: the search (batched scan, verified refinement)
+    against the test's own bisection on the flat inputs of the test's own spline of the same path."""
+    limit = 2000.0
+    exact = brentq(lambda tau: via_path_margin(tau, limit)[0], 1.0, 6.0, xtol=1e-9)
+    binding = via_path_margin(exact * 0.99, limit)[1]  # what fails just below the exact duration
+    runs = _counted(monkeypatch)
+    path = servocon.Waypoints(VIA_TIMES, VIA_POINTS, smoothness=4)
+    problem = paper_problem().with_trajectory(path)
+    found = servocon.fastest(problem, limits={"F": (-limit, limit)}, between=(1.2, 8.0), grid=8)
+    # 0.5 %: the scheme's error in F at dt = 1 ms (~2e-3 relative, F ~ 1/tau^2 halves it in tau) plus the
+    # search's rtol 1e-3 (as on the rest-to-rest move).
+    assert found.duration == pytest.approx(exact, rel=5e-3)
+    assert found.limiting == binding
+    assert len(runs) == found.runs <= 40
+    assert found.result.verification is not None and found.result.verification.ok
+    assert found.result.provenance["maneuver_end"] == pytest.approx(found.duration)
 
 
 def test_fastest_lowering_reports_the_cable_tension_binding_before_the_force():
@@ -179,6 +278,7 @@ def test_fastest_reports_every_feasible_interval_and_what_limits_when_none(monke
         return module._Point(tau, {"F": float(np.clip(margin(tau) - self.shift, -1, 1))}, {"F": 0.5}, verified=verify)
 
     monkeypatch.setattr(module._Search, "run", fake_run)
+    monkeypatch.setattr(module._Search, "scan", lambda self, taus: [fake_run(self, tau, False) for tau in taus])
     monkeypatch.setattr(module._Search, "shift", 0.0, raising=False)
     found = servocon.fastest(paper_problem(), limits={"F": (-1, 1)}, between=(1.0, 10.0), grid=20)
     assert len(found.feasible) == 2
