@@ -268,6 +268,62 @@ def test_a_model_file_with_samples_reads_its_table_next_to_it(tmp_path):
     assert _follows(result, t[rows], np.column_stack([_lift(t[rows])["x"], _lift(t[rows])["z"]])) < 1e-9
 
 
+# Samples of the crane's lift with Gaussian noise of this standard deviation, for noise: estimate.
+NOISE = 1e-4
+# A two-mass model in TOML whose one output follows the same samples' x column.
+TWO_MASS_TOML = (
+    'coordinates = {x1 = {}, x2 = {}}\ninputs = {F = {unit = "N"}}\nparameters = {m = 1, c = 10}\n'
+    'kinetic_energy = "m*x1_dot**2/2 + m*x2_dot**2/2"\npotential_energy = "c*(x2 - x1)**2/2"\n'
+    'generalized_forces = {x1 = "F"}\noutputs = {x = "x2"}\n'
+)
+
+
+def _noisy_lift(tmp_path: Path, outputs=("x", "z")):
+    t = np.round(np.arange(0, 601) * 0.01, 2)
+    rng = np.random.default_rng(7)
+    lift = {name: _lift(t)[name] + rng.normal(0.0, NOISE, t.size) for name in outputs}
+    _table(tmp_path / "path.csv", t, lift)
+    return t, lift
+
+
+@pytest.mark.parametrize("suffix", ["yaml", "toml"])
+def test_a_model_file_estimates_the_noise_of_its_samples(tmp_path, suffix):
+    outputs = ["x", "z"] if suffix == "yaml" else ["x"]
+    t, lift = _noisy_lift(tmp_path, outputs)
+    if suffix == "yaml":
+        path = _crane_file(tmp_path, SAMPLES + "  noise: estimate\n")
+    else:
+        path = tmp_path / "model.toml"
+        path.write_text(TWO_MASS_TOML + '[maneuver]\nsamples = "path.csv"\nnoise = "estimate"\n', encoding="utf-8")
+    samples = load_model_file(path).trajectory
+    # The file's word is the library's argument: the same fit of the same table (self-consistency).
+    library = servocon.Samples(t, np.column_stack([lift[name] for name in outputs]), noise="estimate")
+    assert samples.noise.tolist() == library.noise.tolist()
+    # Against the noise actually drawn: GCV's variance estimate has a relative standard deviation of about
+    # 1 / sqrt(2 (N - dof)) ~ 3 % for N = 601 samples, so 15 % is more than four of them.
+    assert np.all(np.abs(samples.noise / NOISE - 1) <= 0.15), samples.noise
+
+
+@pytest.mark.parametrize(
+    ("noise", "pattern"),
+    [
+        ("estimat", r"(?s)unknown name 'estimat'.*\nOr write noise: estimate to estimate it from the samples\."),
+        ("-1.0e-3", r"the noise is a finite standard deviation >= 0, got -0\.001\."),
+        (".inf", r"the expression = inf is not a finite number"),
+        ("-mL/1000", r"the noise is a finite standard deviation >= 0, got -0\.1\."),
+        ("true", r"input should be 'estimate'; or input should be a valid string"),
+        ("[0.1, 0.2]", r"input should be 'estimate'"),
+    ],
+    ids=["misspelt-word", "negative", "infinite", "negative-expression", "boolean", "list"],
+)
+def test_a_bad_noise_of_samples_is_refused_at_its_key(tmp_path, noise, pattern):
+    _noisy_lift(tmp_path)
+    path = _crane_file(tmp_path, SAMPLES + f"  noise: {noise}\n")
+    with pytest.raises(ModelFileError, match=pattern) as error:
+        load_model_file(path)
+    assert str(error.value).startswith(f"{path}, line {_line_of(path, 'noise:')}, key 'maneuver.noise'")
+
+
 @pytest.mark.parametrize("kind", ["waypoints", "samples", "expression"])
 def test_the_command_line_solves_a_path_and_writes_its_table(tmp_path, kind):
     t = np.round(np.arange(0, 601) * 0.01, 2) if kind == "samples" else np.array([0.0, 2.0, 4.0, 6.0])

@@ -27,6 +27,9 @@ from servocon.model.piecewise import (
 )
 from servocon.model.smoothing import SmoothingFit
 
+# The noise argument that asks for the noise to be estimated from the data (generalised cross-validation).
+ESTIMATE = "estimate"
+
 # A solve warns above this standard deviation of the noise in the highest derivative it uses, relative to that
 # derivative's peak: a run's largest error is about three standard deviations (the fit's noise decorrelates over
 # a few knot intervals, so a run holds dozens of nearly independent stretches), which then reaches 10 %.
@@ -186,7 +189,7 @@ class Samples(PiecewiseTrajectory):
 
 def _noise(noise, m: int):
     """None for exact samples, "estimate", or the noise as a non-negative finite float per output."""
-    if noise is None or (isinstance(noise, str) and noise == "estimate"):
+    if noise is None or (isinstance(noise, str) and noise == ESTIMATE):
         return noise
     if isinstance(noise, str):
         raise TrajectoryError(f"noise must be a number per output or 'estimate', got {noise!r}.")

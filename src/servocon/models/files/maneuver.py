@@ -9,9 +9,12 @@ allow-list parser.
 
 from __future__ import annotations
 
+import math
+
 import sympy as sp
 
-from servocon.exceptions import TrajectoryError
+from servocon.exceptions import ModelFileError, TrajectoryError
+from servocon.model.samples import ESTIMATE
 from servocon.models.files.path_table import TIME_COLUMN, read_path_table
 from servocon.models.files.reader import FileContent
 from servocon.models.files.schema import ModelFile
@@ -95,7 +98,7 @@ def maneuver_trajectory(content: FileContent, spec: ModelFile, model, values: di
 def uses_parameters(spec: ModelFile) -> bool:
     """Whether a value of the maneuver is written in names (then ``--set`` changes the path)."""
     section = spec.maneuver
-    entries = [section.t0, section.t_end, section.noise]
+    entries = [section.t0, section.t_end, None if section.noise == ESTIMATE else section.noise]
     for row in section.waypoints or []:
         entries.extend(row.values())
     expression = section.expression or []
@@ -205,11 +208,17 @@ def _samples(content: FileContent, section, outputs: list[str], names, values):
         t, y = read_path_table(path, outputs)
     except TrajectoryError as exc:
         raise content.error((SECTION, "samples"), str(exc)) from None
-    noise = None
-    if section.noise is not None:
-        noise = number(content, (SECTION, "noise"), section.noise, names, values)
-        if noise < 0:
-            raise content.error((SECTION, "noise"), f"the noise is a standard deviation >= 0, got {noise:g}.")
+    noise = section.noise  # None (exact samples) or "estimate" pass as they are
+    if noise not in (None, ESTIMATE):
+        try:
+            noise = number(content, (SECTION, "noise"), section.noise, names, values)
+        except ModelFileError as exc:
+            if "unknown name" not in str(exc):
+                raise
+            # A word that is no parameter: most likely a misspelt "estimate"; name the one word that is no number.
+            raise ModelFileError(f"{exc}\nOr write noise: {ESTIMATE} to estimate it from the samples.") from None
+        if not (noise >= 0 and math.isfinite(noise)):
+            raise content.error((SECTION, "noise"), f"the noise is a finite standard deviation >= 0, got {noise:g}.")
     return _built(content, "samples", t, y, smoothness=section.smoothness or "auto", noise=noise)
 
 

@@ -83,7 +83,9 @@ class Maneuver(Section):
     t0: Expression | None = None
     t_end: Expression | None = None
     samples: Annotated[StrictStr, Field(min_length=1, max_length=1000)] | None = None
-    noise: Expression | None = None
+    # The standard deviation of the samples' noise (a number, or text in the parameters), or "estimate" (by
+    # generalised cross-validation, as Samples(noise="estimate")); the word is matched before any expression.
+    noise: Literal["estimate"] | Expression | None = None
     smoothness: StrictInt | Literal["auto"] | None = None
 
 
@@ -148,7 +150,7 @@ SECTION_HELP = {
     "output (or map output names to values); smoothness is a positive integer or auto",
     "maneuver": "instead of trajectory, one of: {waypoints: [{t, <output>: value, ...}, ...], stops (ends | all | "
     "[indices]), smoothness}; {expression: {<output>: text in t}, t_end, t0}; {samples: FILE.csv (a column t and one "
-    "per output, relative to the model file), noise, smoothness}",
+    "per output, relative to the model file), noise (a standard deviation >= 0, or estimate), smoothness}",
     "solve": "{formulation, t_end}: the defaults of solve()",
     "conditions": "a list of {name, expression, severity (error | warning), unit, meaning}: expression > 0 must "
     "hold along the motion",
