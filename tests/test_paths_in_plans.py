@@ -66,6 +66,16 @@ def test_run_many_on_waypoint_paths_compiles_nothing_and_matches_newtons_laws(cr
         assert summary.final_error <= 1e-6  # at rest at the last point
 
 
+def test_the_flat_parametrisation_of_a_waypoint_path_at_a_coarse_step_matches_newtons_laws(crane):
+    """At dt = 10 ms the predictor of each point is far off in the array's high derivatives, and simplified
+    Newton contracts linearly (0.08 per iteration at t = 0.22 s): it used to run out of its ten iterations at a
+    residual of 1e-7.  It now refactorises when the iterations left cannot reach the tolerance at that rate."""
+    r = crane.solve(formulation="flat", dt=DT, verify=False)
+    exact = crane_force_newton(crane.trajectory, r.t, crane.parameters)
+    # No discretisation error: the pointwise Newton solves eq. (21) to its 1e-11 increment test; measured 2.4e-14.
+    assert np.max(np.abs(r.u[:, 0] - exact)) <= 1e-9 * np.max(np.abs(exact))
+
+
 def test_self_consistency_a_sweep_over_a_waypoint_coordinate_and_time_gives_the_single_solves(crane):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", servocon.ServoconWarning)
