@@ -69,7 +69,7 @@ def test_run_many_on_waypoint_paths_compiles_nothing_and_matches_newtons_laws(cr
 def test_the_flat_parametrisation_of_a_waypoint_path_at_a_coarse_step_matches_newtons_laws(crane):
     """At dt = 10 ms the predictor of each point is far off in the array's high derivatives, and simplified
     Newton contracts linearly (0.08 per iteration at t = 0.22 s): it used to run out of its ten iterations at a
-    residual of 1e-7.  It now refactorises when the iterations left cannot reach the tolerance at that rate."""
+    residual of 1e-7.  Where simplified Newton fails, full Newton from the predictor now solves the point."""
     r = crane.solve(formulation="flat", dt=DT, verify=False)
     exact = crane_force_newton(crane.trajectory, r.t, crane.parameters)
     # No discretisation error: the pointwise Newton solves eq. (21) to its 1e-11 increment test; measured 2.4e-14.

@@ -58,15 +58,6 @@ NOISE_FLOOR = 1e-6
 STALL_BACKWARD_ERROR = 1e-13
 
 
-def _refactorise(rate: float, size: float, left: int) -> bool:
-    """Whether simplified Newton (the LU of an earlier iterate) must refactorise: its contraction is slower than
-    :data:`SLOW_RATE`, or at this rate the ``left`` iterations cannot bring the increment ``size`` to
-    :data:`NEWTON_RTOL` (the test of Hairer & Wanner's RADAU5: rate^left / (1 - rate) * size).  A large first
-    increment (a coarse step's predictor off in the high derivatives) converges linearly at a fast rate that is
-    still too slow for ten iterations: 0.08 per iteration from 1 reaches 1e-11 only after ten."""
-    return rate > SLOW_RATE or rate**left / (1.0 - rate) * size > NEWTON_RTOL
-
-
 def rank_threshold(shape: tuple[int, ...], scale: float) -> float:
     """Singular values (or pivots) above this count towards the rank of a matrix of ``shape`` and size ``scale``."""
     return RANK_EPS_UNITS * max(shape) * np.finfo(float).eps * scale
@@ -198,7 +189,9 @@ class DerivativeArraySolver:
         self._lu = None
 
     # -- Newton ---------------------------------------------------------------------
-    def _newton(self, z: np.ndarray, Yt, T, a0, b, reuse: bool) -> tuple[bool, np.ndarray, float]:
+    def _newton(self, z: np.ndarray, Yt, T, a0, b, reuse: bool, full: bool = False) -> tuple[bool, np.ndarray, float]:
+        """Newton on the square subsystem from ``z``: simplified (the LU kept while it contracts fast) unless
+        ``full`` (a fresh LU at every iterate); ``reuse`` keeps the LU of the previous point to start with."""
         S = self.columns
         T = (np.zeros((self.n, 1)) if T is None else T).ravel(order="F")
         rs, cs = self._row_scale, self._col_scale
@@ -206,7 +199,7 @@ class DerivativeArraySolver:
             self._lu = None
         G = None if self._lu is None else self._residual(z, Yt, T, a0, b)[0]  # else the first _system gives it
         previous = None
-        for iteration in range(MAX_ITERATIONS):
+        for _ in range(MAX_ITERATIONS):
             if self._lu is None:
                 G, J = self._system(z, Yt, T, a0, b)
                 self._terms = float(np.max(np.abs(J) @ np.abs(z[S])))  # size of the equations' terms
@@ -232,8 +225,8 @@ class DerivativeArraySolver:
                 # No more contraction at a tiny increment or residual: rounding noise amplified by
                 # the conditioning of high derivative arrays; the iterate is as good as it gets.
                 return True, z, float(np.max(np.abs(G)))
-            if previous is not None and _refactorise(size / previous, size, MAX_ITERATIONS - 1 - iteration):
-                self._lu = None  # too slow a contraction for the iterations left: refactorise at the iterate
+            if full or (previous is not None and size > SLOW_RATE * previous):
+                self._lu = None  # slow contraction (or full Newton): refactorise at the current iterate
             previous = size
         return False, z, float(np.max(np.abs(G))) if np.all(np.isfinite(G)) else float("inf")
 
@@ -273,6 +266,11 @@ class DerivativeArraySolver:
                     J = np.array(self._jacobian(z, Ys[i - 1])[0])
                 self._select(J, z, Ys[i - 1], T, a0)  # the subsystem may have become singular here
                 converged, z_new, residual = self._newton(z, Ys[i], T, a0, b, reuse=False)
+            if not converged:
+                # Last, full Newton from the guess: from a far guess (a coarse step) simplified Newton contracts
+                # only linearly, 0.08 per iteration on the crane's waypoint path at dt = 10 ms, and its ten
+                # iterations from an increment of 1 ended at 6e-11 against the 1e-11 asked (t = 0.22 s).
+                converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=False, full=True)
             if not converged:
                 failure = ConvergenceError(
                     f"Newton on the derivative array did not converge at t = {times[i]:.6g} s (residual "
