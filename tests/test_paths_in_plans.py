@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from servocon.routes.plans import compilations
 from servocon.verification.simulate import simulate
 
 DT = 0.01
+CRANE_FILE = Path(__file__).resolve().parents[1] / "examples" / "models" / "crane2d.yaml"
 # Backward Euler's peak force against the exact one at dt = 10 ms: the scheme's O(dt) error, measured 1.0 to
 # 1.9 % on these paths (the peaks themselves differ by 2 to 4 %; their order is checked separately).
 RUN_MANY_RTOL = 0.03
@@ -35,6 +37,23 @@ def crane_force_newton(path, t, p):
     c, c1, c2 = g - z[2], -z[3], -z[4]
     xT2 = x[2] + u2 / c - 2 * u1 * c1 / c**2 - u * c2 / c**2 + 2 * u * c1**2 / c**3
     return mT * xT2 + mL * x[2]
+
+
+class SympyJet:
+    """A load path's derivatives by sympy, as ``crane_force_newton`` reads them (not servocon's)."""
+
+    def __init__(self, outputs, t):
+        self.functions = [[sp_lambdify(t, output, k) for output in outputs] for k in range(5)]
+
+    def derivatives(self, times, order):
+        return np.array([[np.broadcast_to(f(times), times.shape) for f in row] for row in self.functions[: order + 1]])\
+            .transpose(0, 2, 1)
+
+
+def sp_lambdify(t, expression, k):
+    import sympy as sp
+
+    return sp.lambdify(t, sp.diff(expression, t, k), "numpy")
 
 
 def crane_path(via_z: float = 3.0, via_t: float = 1.5, end_t: float = 3.0) -> servocon.Waypoints:
@@ -131,11 +150,15 @@ def test_stable_inversion_of_a_waypoint_path_with_a_stop_drives_the_plant():
 
 # -- servocon sweep on a path ---------------------------------------------------------------------------------
 def _invoke(arguments):
+    return _invoke_on("crane2d", arguments)
+
+
+def _invoke_on(model: str, arguments):
     from typer.testing import CliRunner
 
     from servocon.cli.app import app
 
-    return CliRunner().invoke(app, ["sweep", "crane2d", *arguments, "--workers", "1", "--no-progress"])
+    return CliRunner().invoke(app, ["sweep", model, *arguments, "--workers", "1", "--no-progress"])
 
 
 def test_the_sweep_command_sweeps_a_waypoint_of_a_path_file(tmp_path, crane):
@@ -155,6 +178,43 @@ def test_the_sweep_command_sweeps_a_waypoint_of_a_path_file(tmp_path, crane):
         library = servocon.sweep(crane, samples={"z@1": (2.8, 3.2)}, count=2, executor="serial", dt=DT)
     assert table["z@1"].tolist() == pytest.approx(library["z@1"].tolist(), rel=1e-12)
     assert table["peak_F"].tolist() == pytest.approx(library["peak_F"].tolist(), rel=1e-12)
+
+
+def test_the_sweep_command_solves_an_expression_path_as_single_solves_and_newtons_laws(tmp_path):
+    """``servocon sweep --expression`` through to the solves: the expression's parameter mL is swept, so each row
+    has its own path (1.5 s of it, still accelerating: the peaks are no rest-to-rest values).  The model file asks for the flat parametrisation (no discretisation error), so a row can be
+    held to Newton's laws of the trolley and the load, derived here with sympy."""
+    import pandas as pd
+    import sympy as sp
+
+    model = tmp_path / "crane.yaml"
+    text = CRANE_FILE.read_text(encoding="utf-8")
+    assert "formulation: projection" in text, "the crane file's solve section moved"
+    model.write_text(text.replace("formulation: projection", "formulation: flat"), encoding="utf-8")
+    x, z = "5*sin(pi*t/6)**6", "4 - mL/50*sin(pi*t/6)**6"
+    out = tmp_path / "masses.csv"
+    arguments = ["--expression", f"x={x}", "--expression", f"z={z}", "--grid", "mL=80:120:2", "--t-end", "1.5"]
+    result = _invoke_on(str(model), [*arguments, "--dt", str(DT), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    table = pd.read_csv(out)
+    assert table["ok"].all() and table["mL"].tolist() == [80.0, 120.0], table
+    for _, row in table.iterrows():
+        mass = row["mL"]
+        path = servocon.Expression({"x": x, "z": z.replace("mL", f"{mass:g}")}, t_end=1.5)
+        single = servocon.load("crane2d", mL=mass).with_trajectory(path)
+        r = single.solve(formulation="flat", dt=DT, t_end=1.5, verify=False)
+        # Self-consistency: the row is the single solve of its path (the same pointwise Newton, which stops at
+        # increments of 1e-11 relative; the sweep's path keeps mL a symbol, so the last bits may differ).
+        assert row["peak_F"] == pytest.approx(np.max(np.abs(r.u[:, 0])), rel=1e-9)
+        assert row["peak_Mw"] == pytest.approx(np.max(np.abs(r.u[:, 1])), rel=1e-9)
+    # The heavier load against Newton's laws on the same grid, from derivatives of the path taken here by sympy.
+    mass = table["mL"].iloc[-1]
+    t = sp.Symbol("t")
+    load = [5 * sp.sin(sp.pi * t / 6) ** 6, 4 - sp.Rational(int(mass), 50) * sp.sin(sp.pi * t / 6) ** 6]
+    jet = SympyJet(load, t)
+    exact = crane_force_newton(jet, r.t, {**servocon.load("crane2d").parameters, "mL": mass})
+    # Pointwise solves of eq. (21) carry no discretisation error: rounding only (1e-11 increments).
+    assert table["peak_F"].iloc[-1] == pytest.approx(np.max(np.abs(exact)), rel=1e-9)
 
 
 def test_the_old_spelling_of_the_number_of_drawn_points_is_refused_with_the_new_one(tmp_path):
