@@ -46,8 +46,9 @@ class SympyJet:
         self.functions = [[sp_lambdify(t, output, k) for output in outputs] for k in range(5)]
 
     def derivatives(self, times, order):
-        return np.array([[np.broadcast_to(f(times), times.shape) for f in row] for row in self.functions[: order + 1]])\
-            .transpose(0, 2, 1)
+        return np.array(
+            [[np.broadcast_to(f(times), times.shape) for f in row] for row in self.functions[: order + 1]]
+        ).transpose(0, 2, 1)
 
 
 def sp_lambdify(t, expression, k):
@@ -182,8 +183,9 @@ def test_the_sweep_command_sweeps_a_waypoint_of_a_path_file(tmp_path, crane):
 
 def test_the_sweep_command_solves_an_expression_path_as_single_solves_and_newtons_laws(tmp_path):
     """``servocon sweep --expression`` through to the solves: the expression's parameter mL is swept, so each row
-    has its own path (1.5 s of it, still accelerating: the peaks are no rest-to-rest values).  The model file asks for the flat parametrisation (no discretisation error), so a row can be
-    held to Newton's laws of the trolley and the load, derived here with sympy."""
+    has its own path (1.5 s of it, still accelerating: the peaks are no rest-to-rest values).  The model file
+    asks for the flat parametrisation (no discretisation error), so a row can be held to Newton's laws of the
+    trolley and the load, with the path's derivatives taken by sympy."""
     import pandas as pd
     import sympy as sp
 
