@@ -20,13 +20,16 @@ Sections, one module each (``measure(bench)`` and ``render(data, bench)``):
 4. ``adaptive.py``: the adaptive orthogonal route (CVODES on ODE 13) against
    CasADi IDAS on the index-1 DAE, work-precision on serial-arm n = 3, 10, 20;
 5. ``plans.py``: prepare once, solve many (skipped, with a note in the report,
-   while servocon has no ``ServoConstraintProblem.prepare``).
+   while servocon has no ``ServoConstraintProblem.prepare``);
+6. ``trajectories.py``: µs/step of Waypoints and Expression paths against
+   RestToRest on the crane's machine-code loop (also a script of its own, which
+   writes ``results-trajectories.md``).
 
 ``common.py`` holds what they share.  This file is the command line and the order.
 
 Exit status 1 if a row is flagged (methods that solve the same scheme disagree
-by more than 1e-6 relative, a loop other than the requested one ran, or the
-adaptive route is slower than IDAS at equal accuracy).
+by more than 1e-6 relative, a loop other than the requested one ran, the
+adaptive route is slower than IDAS at equal accuracy, or a section failed).
 """
 
 from __future__ import annotations
@@ -50,14 +53,15 @@ import memory  # noqa: E402
 import paper  # noqa: E402
 import plans  # noqa: E402
 import scaling  # noqa: E402
+import trajectories  # noqa: E402
 from common import Bench, LoopTimer, build_problem, log, machine_info  # noqa: E402
 
 from servocon.files.atomic import write_text_atomic  # noqa: E402
 
 # The sections in the order they run (memory, in a fresh process, after the in-process ones) and in the order
 # of the report; each is a module with measure(bench) and render(data, bench), its results kept by name.
-RUN_ORDER = (paper, scaling, adaptive, memory, plans)
-REPORT_ORDER = (paper, scaling, memory, adaptive, plans)
+RUN_ORDER = (paper, scaling, adaptive, memory, plans, trajectories)
+REPORT_ORDER = (paper, scaling, memory, adaptive, plans, trajectories)
 CHILDREN = {"warm-jit": paper.disk_child, "memory": memory.child}  # fresh processes: run_child(spec, work)
 
 

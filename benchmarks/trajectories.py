@@ -13,6 +13,9 @@ the microseconds per step; the row is the median and the minimum of the N runs, 
 RestToRest in the same round (their median) and of the minima.  "Waypoints (2 points)" is RestToRest's own
 move as a waypoint path: the same motion, only the template differs.  Target: at most 1.2 x RestToRest.
 Writes the markdown table to ``--out`` atomically and prints it.
+
+It is also section 6 of ``benchmarks/run.py`` (``measure(bench)`` and ``render(data, bench)``), so that
+``results.md`` carries it; run alone, the same section is the whole of ``results-trajectories.md``.
 """
 
 from __future__ import annotations
@@ -40,6 +43,9 @@ from servocon.files.atomic import write_text_atomic  # noqa: E402
 OPTIONS = {"formulation": "projection", "method": "euler", "dt": 1e-3, "compiled": "jit"}
 T_END = 4.5
 TARGET = 1.2  # a general path: at most this times RestToRest's cost per step
+TITLE = "## 6. General paths: Waypoints and Expression against RestToRest, crane2d, machine code"
+ROUNDS = 41  # interleaved rounds (each about 0.1 s)
+QUICK_ROUNDS = 11  # with run.py --quick
 
 
 def paths() -> dict:
@@ -80,9 +86,27 @@ def template_cost(path, repeats: int) -> float:
     return best
 
 
-def measure(repeats: int) -> list[dict]:
+def measure(bench) -> dict:
+    """Section 6 of run.py: the rows, ``ROUNDS`` interleaved rounds (``QUICK_ROUNDS`` with --quick); a path
+    over the target is reported, not flagged (as section 5's targets); a loop other than machine code is."""
+    rounds = QUICK_ROUNDS if bench.quick else ROUNDS
+    try:
+        rows = measure_rows(rounds, bench.timer)
+    except Exception as exc:  # the report says what failed, the run goes on
+        bench.flags.append(f"section 6 (general paths) failed: {type(exc).__name__}: {exc}")
+        return {"failed": f"{type(exc).__name__}: {exc}"}
+    return {"rows": rows, "rounds": rounds}
+
+
+def render(data, bench) -> list[str]:
+    lines = ["", TITLE, ""]
+    if "failed" in data:
+        return lines + [f"Failed: {data['failed']} (flagged below)."]
+    return lines + section_lines(data["rows"], data["rounds"])
+
+
+def measure_rows(repeats: int, timer: LoopTimer) -> list[dict]:
     crane = servocon.load("crane2d")
-    timer = LoopTimer()
     plans = {}
     for name, path in paths().items():
         plan = crane.with_trajectory(path, default_t_end=T_END).prepare(t_end=T_END, **OPTIONS)
@@ -95,7 +119,8 @@ def measure(repeats: int) -> list[dict]:
         for name, plan in plans.items():
             timer.loop = 0.0
             result = plan.run(verify=False)
-            assert result.provenance.get("loop") == "machine code", result.provenance.get("loop")
+            if result.provenance.get("loop") != "machine code":
+                raise RuntimeError(f"{name} ran the loop {result.provenance.get('loop')!r}, not machine code")
             round_[name] = timer.loop / (result.t.size - 1) * 1e6
             steps = result.t.size - 1
         for name, value in round_.items():
@@ -116,11 +141,22 @@ def measure(repeats: int) -> list[dict]:
 
 
 def table(rows: list[dict], repeats: int) -> str:
+    """The standalone report: a title, the machine, and the section's lines."""
     lines = [
         "# Cost per step of general paths in the compiled loop",
         "",
         f"{datetime.date.today()}, {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
-        f"servocon {servocon.__version__}; crane2d, backward Euler on DAE (15), dt = 1 ms, {rows[0]['steps']} "
+        f"servocon {servocon.__version__}.",
+        "",
+    ]
+    return "\n".join(lines + section_lines(rows, repeats)) + "\n"
+
+
+def section_lines(rows: list[dict], repeats: int) -> list[str]:
+    """The section's text and table (the same in results.md and in results-trajectories.md)."""
+    met = max(min(r["ratio"], r["ratio_of_minima"]) for r in rows) <= TARGET
+    lines = [
+        f"crane2d, backward Euler on DAE (15), dt = 1 ms, {rows[0]['steps']} "
         f"steps, machine code; `plan.run(verify=False)` of a warmed plan, the loop's own time, medians of "
         f"{repeats} rounds, the paths interleaved in each round; the ratio is the median of each round's ratio "
         "to RestToRest.",
@@ -141,19 +177,22 @@ def table(rows: list[dict], repeats: int) -> str:
         "itself (the load only adds); the median of the rounds' ratios says how the paths compare under the "
         "same load.  *Template alone*: the path's template mapped over a block and compiled by itself, best of 7 "
         "(what the paths' steps differ by).",
+        "",
+        f"Target (every path within {TARGET:g} x RestToRest by the median of the rounds' ratios or by the "
+        f"minima): {'met' if met else 'not met in this run'}.",
     ]
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=41)
+    parser.add_argument("--repeats", type=int, default=ROUNDS)
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results-trajectories.md"))
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     with tempfile.TemporaryDirectory() as cache:
         os.environ["SERVOCON_CACHE"] = cache  # machine code compiled in this run, not found from earlier ones
-        rows = measure(args.repeats)
+        rows = measure_rows(args.repeats, LoopTimer())
     text = table(rows, args.repeats)
     write_text_atomic(Path(args.out), text)
     print(text)

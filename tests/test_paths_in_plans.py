@@ -96,6 +96,26 @@ def test_the_flat_parametrisation_of_a_waypoint_path_at_a_coarse_step_matches_ne
     assert np.max(np.abs(r.u[:, 0] - exact)) <= 1e-9 * np.max(np.abs(exact))
 
 
+def test_bdf2_on_a_waypoint_path_follows_the_smoothness_it_chose_to_second_order(crane):
+    """BDF2's peak force looked 17-24 % too high at dt = 10 ms against backward Euler's 1-2 %: it was compared
+    with the wrong path.  With smoothness "auto" each solve fits the spline its method needs (BDF2 on the crane:
+    C^5, degree 11; backward Euler: C^4, degree 9), a different motion through the same points; the result
+    names it in ``provenance["smoothness"]``, and against that path BDF2 has its order."""
+    errors = []
+    for dt in (DT, DT / 2):
+        r = crane.solve(method="bdf2", dt=dt, t_end=3.0, verify=False)
+        chosen = r.provenance["smoothness"]["value"]
+        assert chosen == 5 and r.provenance["smoothness"]["chosen"] == "auto"  # index 5 + order 2 - 2
+        exact = crane_force_newton(crane.trajectory.with_smoothness(chosen), r.t, crane.parameters)
+        errors.append(np.max(np.abs(r.u[:, 0] - exact)) / np.max(np.abs(exact)))
+    # Second order: measured 1.85e-3 and 4.6e-4 (ratio 4.0); 3e-3 at 10 ms and a ratio above 3.
+    assert errors[0] < 3e-3 and errors[0] / errors[1] > 3.0, errors
+    # The path of the object itself (C^4, what backward Euler follows) needs 18 % less peak force: the gap was
+    # the two paths, not the method.
+    k4 = crane_force_newton(crane.trajectory.with_smoothness(4), r.t, crane.parameters)
+    assert np.max(np.abs(exact)) / np.max(np.abs(k4)) == pytest.approx(1.185, abs=0.01)
+
+
 def test_self_consistency_a_sweep_over_a_waypoint_coordinate_and_time_gives_the_single_solves(crane):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", servocon.ServoconWarning)
@@ -133,7 +153,7 @@ def test_stable_inversion_of_a_waypoint_path_with_a_stop_drives_the_plant():
     problem = arm.with_trajectory(servocon.Waypoints([0.0, 5.0, 10.0], [[0.0], [np.pi / 2], [np.pi]], stops=[1]))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", servocon.ServoconWarning)
-        r = problem.solve(formulation="stable-inversion", dt=4e-3, pre=3.0, post=3.0)
+        r = problem.solve(formulation="stable-inversion", dt=8e-3, pre=3.0, post=3.0)
     assert r.verification.ok, r.verification
     assert r.t[0] < -2.9 and r.t[-1] > 12.9
     # beta stays clear of the 48.2 deg where Y = 0 (measured 26 deg); the ends rest to exp(-sqrt(6) 3 s) =
@@ -145,8 +165,10 @@ def test_stable_inversion_of_a_waypoint_path_with_a_stop_drives_the_plant():
     sim = simulate(problem, r, t_span=(r.t[i0], r.t[i1]), initial_state=(r.q[i0], r.v[i0]), t_eval=r.t[i0 : i1 + 1])
     # Undamped, the plant grows an error at most linearly, so what is left is the trapezoidal inverse's
     # second-order discretisation error: measured 7.7e-6 rad at 8 ms and 1.9e-6 at 4 ms (the ratio 4 of second
-    # order); 4e-6 at 4 ms.  A causal inverse would have left the path (the zero dynamics' +2.4 1/s over 10 s).
-    assert np.max(np.abs(sim.position_residual)) < 4e-6
+    # order); run at 8 ms (half the steps), held to twice the measured error, 1.6e-5, the margin the bound of
+    # 4e-6 at 4 ms had.  A causal inverse would have left the path (the zero dynamics' +2.4 1/s over 10 s:
+    # a factor 2.6e10).
+    assert np.max(np.abs(sim.position_residual)) < 1.6e-5
 
 
 # -- servocon sweep on a path ---------------------------------------------------------------------------------
