@@ -394,3 +394,34 @@ def test_exported_c_step_reproduces_the_solve_on_a_piecewise_path(crane, tmp_pat
     # amplified by the index-3 differences (eps dt^-2 |u|, ~1e-8 relative).
     assert np.max(np.abs(table[:, 1 : 1 + f] - reference.q)) < 1e-10
     assert np.max(np.abs(table[:, 1 + 2 * f :] - reference.u)) < 1e-6 * np.max(np.abs(reference.u))
+
+
+@pytest.mark.parametrize("kind", ["expression", "waypoints"])
+def test_the_mapped_template_compiles_without_warnings(tmp_path, monkeypatch, kind):
+    """The template mapped over a block, as the compiled loop maps it: its generated C must compile cleanly.  An
+    expression of t alone had an empty data input, and CasADi's map then passed the integer ``0+ i*0`` where
+    ``casadi_copy`` takes a pointer (gcc's -Wint-conversion)."""
+    import casadi as ca
+
+    path = {
+        "expression": servocon.Expression({"x": str(X_PATH), "z": str(Z_PATH)}, t_end=T_END),
+        "waypoints": CRANE_PATH,
+    }[kind]
+    template = path.symbolic_template(4)
+    times, data = ca.MX.sym("T", 1, 16), ca.MX.sym("trajectory", path.data().size)
+    block = ca.Function("template_block", [times, data], [template.map(16)(times, ca.repmat(data, 1, 16))])
+    monkeypatch.chdir(tmp_path)  # CasADi writes the generated C into the working directory
+    source = tmp_path / block.generate("template_block.c")
+    assert "casadi_copy(0," not in source.read_text()
+    compiler = shutil.which("gcc") or shutil.which("cc")
+    if compiler is None:
+        pytest.skip("no C compiler")
+    build = [compiler, "-c", "-Wall", "-Werror=int-conversion", str(source), "-o", str(tmp_path / "block.o")]
+    run = subprocess.run(build, capture_output=True, text=True)
+    assert run.returncode == 0 and "warning" not in run.stderr, run.stderr
+    # The same values as the path's own derivatives (the unused datum changes nothing).
+    grid = np.linspace(0.0, T_END, 16)
+    values = np.array(block(grid[None, :], path.data()), dtype=float)
+    assert np.max(np.abs(values.T.reshape(16, 5, 2).transpose(1, 0, 2) - path.derivatives(grid, 4))) <= 1e-12 * max(
+        1.0, np.max(np.abs(path.derivatives(grid, 4)))
+    )

@@ -14,6 +14,11 @@ from servocon.symbolic.expressions import parse_expression
 from servocon.symbolic.graph import free_symbols
 
 TIME = sp.Symbol("t", real=True)
+# The template's data input of an expression without parameters: one unused number, not an empty vector.  Mapped
+# over a block (the compiled loop, the inputs' post-processing), an empty input made CasADi's generated C call
+# casadi_copy(0, 0, 0+ i*0): an integer where a pointer belongs (gcc's -Wint-conversion; harmless, as it copies
+# nothing, but a compiler that treats the warning as an error refuses the block).
+DATA_SIZE_WITHOUT_PARAMETERS = 1
 """The symbol ``t`` of the expressions (text names ``t``; sympy expressions may use any real symbol named t)."""
 
 
@@ -149,7 +154,8 @@ class Expression(Trajectory):
         return {n: self._fixed.get(n, self._bound.get(n)) for n in self.parameter_names}
 
     def data(self) -> np.ndarray:
-        """The values of :attr:`parameter_names`, in that order: what a compiled block takes."""
+        """The values of :attr:`parameter_names`, in that order: what a compiled block takes; one unused 0 for
+        an expression of ``t`` alone (see :data:`DATA_SIZE_WITHOUT_PARAMETERS`)."""
         values = self.bound_values
         missing = [n for n, v in values.items() if v is None]
         if missing:
@@ -157,7 +163,7 @@ class Expression(Trajectory):
                 f"The expression's parameters {missing} have no values: give it to a problem "
                 f"(problem.with_trajectory(expression)) or give parameters={{name: value}}."
             )
-        return np.array([values[n] for n in self.parameter_names], dtype=float)
+        return np.array([values[n] for n in self.parameter_names] or [0.0], dtype=float)
 
     @property
     def structure(self) -> tuple:
@@ -186,7 +192,7 @@ class Expression(Trajectory):
 
         cache = self._symbolic_templates
         if order not in cache:
-            t, data = ca.SX.sym("t"), ca.SX.sym("trajectory", len(self.parameter_names))
+            t, data = ca.SX.sym("t"), ca.SX.sym("trajectory", len(self.parameter_names) or DATA_SIZE_WITHOUT_PARAMETERS)
             table = {TIME: t} | {s: data[i] for i, s in enumerate(self.parameter_symbols)}
             rows = [to_casadi(sp.Matrix(level), table) for level in self.derivative_expressions(order)]
             cache[order] = ca.Function("y_ref", [t, data], [ca.vertcat(*rows)])
