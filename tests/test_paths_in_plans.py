@@ -119,7 +119,9 @@ def test_bdf2_on_a_waypoint_path_follows_the_smoothness_it_chose_to_second_order
 def test_self_consistency_a_sweep_over_a_waypoint_coordinate_and_time_gives_the_single_solves(crane):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", servocon.ServoconWarning)
-        table = servocon.sweep(crane, grid={"z@1": [2.8, 3.2], "t@1": [1.3, 1.6]}, executor="serial", dt=DT)
+        # Two rows, each with a coordinate and a time other than the prepared path's (z = 3, t = 1.5).
+        table = servocon.sweep(crane, grid={"z@1": [2.8, 3.2], "t@1": [1.6]}, executor="serial", dt=DT)
+    assert len(table) == 2 and np.all(table["t@1"] == 1.6)
     assert table["ok"].all(), table["error"].tolist()
     for _, row in table.iterrows():
         # A path built by hand from the row's values, solved alone: the sweep set the point it names.
