@@ -189,7 +189,9 @@ class DerivativeArraySolver:
         self._lu = None
 
     # -- Newton ---------------------------------------------------------------------
-    def _newton(self, z: np.ndarray, Yt, T, a0, b, reuse: bool) -> tuple[bool, np.ndarray, float]:
+    def _newton(self, z: np.ndarray, Yt, T, a0, b, reuse: bool, full: bool = False) -> tuple[bool, np.ndarray, float]:
+        """Newton on the square subsystem from ``z``: simplified (the LU kept while it contracts fast) unless
+        ``full`` (a fresh LU at every iterate); ``reuse`` keeps the LU of the previous point to start with."""
         S = self.columns
         T = (np.zeros((self.n, 1)) if T is None else T).ravel(order="F")
         rs, cs = self._row_scale, self._col_scale
@@ -223,8 +225,8 @@ class DerivativeArraySolver:
                 # No more contraction at a tiny increment or residual: rounding noise amplified by
                 # the conditioning of high derivative arrays; the iterate is as good as it gets.
                 return True, z, float(np.max(np.abs(G)))
-            if previous is not None and size > SLOW_RATE * previous:
-                self._lu = None  # slow contraction: refactorise at the current iterate
+            if full or (previous is not None and size > SLOW_RATE * previous):
+                self._lu = None  # slow contraction (or full Newton): refactorise at the current iterate
             previous = size
         return False, z, float(np.max(np.abs(G))) if np.all(np.isfinite(G)) else float("inf")
 
@@ -264,6 +266,11 @@ class DerivativeArraySolver:
                     J = np.array(self._jacobian(z, Ys[i - 1])[0])
                 self._select(J, z, Ys[i - 1], T, a0)  # the subsystem may have become singular here
                 converged, z_new, residual = self._newton(z, Ys[i], T, a0, b, reuse=False)
+            if not converged:
+                # Last, full Newton from the guess: from a far guess (a coarse step) simplified Newton contracts
+                # only linearly, 0.08 per iteration on the crane's waypoint path at dt = 10 ms, and its ten
+                # iterations from an increment of 1 ended at 6e-11 against the 1e-11 asked (t = 0.22 s).
+                converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=False, full=True)
             if not converged:
                 failure = ConvergenceError(
                     f"Newton on the derivative array did not converge at t = {times[i]:.6g} s (residual "
