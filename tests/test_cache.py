@@ -11,7 +11,7 @@ import sympy as sp
 import servocon
 import servocon.symbolic.cache
 from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
-from servocon.analysis.structure import _symbolic_rank
+from servocon.analysis.symbolic_rank import symbolic_rank as _symbolic_rank
 from servocon.models import _base_problem
 from servocon.symbolic.stored import expression_from_srepr
 

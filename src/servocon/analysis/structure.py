@@ -56,7 +56,6 @@ import warnings
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-import sympy as sp
 
 from servocon.analysis import along, certainty
 from servocon.analysis.actuated import ACTUATION_NOTES, actuated_analysis
@@ -65,6 +64,7 @@ from servocon.analysis.array_ranks import derivative_array_test
 from servocon.analysis.linear import linear_structure
 from servocon.analysis.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
 from servocon.analysis.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
+from servocon.analysis.symbolic_rank import symbolic_rank
 from servocon.exceptions import (
     ConvergenceError,
     RealizationError,
@@ -72,22 +72,12 @@ from servocon.exceptions import (
     ServoconWarning,
     UncertainAnalysisError,
 )
-from servocon.symbolic.graph import small_as_tree
-from servocon.symbolic.stored import cached_value
 
 # Configurations along the maneuver at which rank(Y) is sampled.
 RANK_SAMPLES_ALONG_MOTION = 9
 RANDOM_RANK_SAMPLES = 8
 # Where inside the maneuver the derivative-array test is made (fraction of tau).
 TEST_POINT_FRACTION = 0.4
-# Largest f, and largest size (sympy count_ops of H adj(M) B), for which
-# rank(Y) is also computed symbolically: sympy's rank grows steeply with the size (the crane has 122
-# operations, a 3-link arm 170; a 4-link arm does not finish in useful time).
-SYMBOLIC_RANK_MAX_DOF = 4
-SYMBOLIC_RANK_MAX_OPS = 150
-# Before H adj(M) B is formed: M written out as a tree (a robot's kinematics shares sub-expressions that
-# sympy's algorithms walk once per use; the crane's and the arms' H and M have fewer than 200 nodes).
-SYMBOLIC_RANK_MAX_NODES = 2000
 
 
 @dataclass
@@ -198,34 +188,6 @@ def _realization(p: int, m: int) -> str:
     return "tangential" if p == 0 else "mixed"
 
 
-def _symbolic_rank(problem) -> int | None:
-    model = problem.model
-    if model.n_coordinates > SYMBOLIC_RANK_MAX_DOF:
-        return None
-    if not (problem.outputs_are_small and small_as_tree(model.mass_matrix, SYMBOLIC_RANK_MAX_NODES)):
-        return None  # too large to form H adj(M) B, or even to write it as the cache key (srepr)
-    H, M, B = problem.output_jacobian_symbolic, model.mass_matrix, model.input_matrix
-    # Deterministic in H, M, B and the default parameter values, and slow (sympy's simplify): kept on disk.
-    values = repr([(sp.srepr(s), float(v).hex()) for s, v in model.parameters.items()])
-
-    def valid(rank) -> bool:
-        return rank is None or (type(rank) is int and 0 <= rank <= model.n_inputs)
-
-    inputs = [H, M, B, values, str(SYMBOLIC_RANK_MAX_OPS)]
-    return cached_value("symbolic-rank", inputs, _numerator_rank, valid, H, M, B, model.parameters)
-
-
-def _numerator_rank(H, M, B, parameters) -> int | None:
-    """The rank of ``H adj(M) B`` with the parameters at their values, simplified by sympy; None where that
-    would take too long."""
-    numerator = H * M.adjugate() * B
-    if sp.count_ops(numerator) > SYMBOLIC_RANK_MAX_OPS:
-        return None  # sympy's simplification-based rank does not finish on larger trig matrices
-    values = {s: sp.nsimplify(v) for s, v in parameters.items()}
-    numerator = numerator.subs(values).applyfunc(sp.simplify)
-    return int(numerator.rank(simplify=True))
-
-
 def _motion_configurations(problem, equilibria) -> list[np.ndarray]:
     """Configurations with the outputs on the prescribed motion at the samples: the static equilibria
     followed along it where they exist (physical ones: a Gauss-Newton search for Phi(q) = y~ alone moves
@@ -296,7 +258,7 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
     rest_notes, rest_gaps = rest_singularity_notes(problem, p, rests)
     notes += rest_notes
     rank_gaps.update(rest_gaps)
-    p_symbolic = _symbolic_rank(problem)
+    p_symbolic = symbolic_rank(problem)
     if p_symbolic is not None and p_symbolic != p:
         notes.append(f"symbolic rank(H M^-1 B) = {p_symbolic} differs from the numerical rank {p} at the samples.")
     if 2 * m > f + p:

@@ -28,14 +28,6 @@ import numpy as np
 
 from servocon.results.along import without_subnormals
 from servocon.verification.plant import (
-    MAX_COORDINATES,
-    MAX_SUBSTEPS,
-    RK4_CONSTANT,
-    SIMULATION_CONSTANT,
-    UNIFORM_RTOL,
-    simulate_plant,
-    stride_for,
-    substeps_for,
     uniform_grid,
 )
 from servocon.verification.scales import (
@@ -45,12 +37,12 @@ from servocon.verification.scales import (
     output_scales,
     rest_floors,
 )
+from servocon.verification.simulation_check import grid_pieces, simulation_check
 from servocon.verification.tolerances import (
     MAX_TOLERANCE,
     free_oscillation,
     method_tolerances,
     short_window,
-    simulation_horizon,
 )
 
 __all__ = ["Verification", "verify"]
@@ -63,8 +55,6 @@ SPLINE_DEGREE = 5  # quintic splines elsewhere: derivative error O(dt^5) on smoo
 SPLINE_ERROR_FACTOR = 10.0
 # Index of the stepped system from which rounding is amplified like dt^-(index - 1) (solve.HIGH_INDEX).
 HIGH_INDEX_ADVICE = 5
-# Internal dynamics for which the open-loop plant is simulated by default.
-SIMULATED_INTERNAL_DYNAMICS = ("none", "stable", "marginal")
 REFERENCE_LEVELS = 3  # y~ .. y~'' are differentiated: the states of a flat problem are built from such levels
 # Relative noise the solvers leave in q and v: Newton stops at an increment of 1e-10 relative (README).
 CONVERGENCE_NOISE = 1e-10
@@ -104,22 +94,6 @@ class Verification:
             f"(tol {self.tolerance['equation']:.1e}), tracking {self.tracking_error:.1e} "
             f"(tol {self.tolerance['tracking']:.1e}), simulation {simulation}, {self.seconds * 1e3:.1f} ms"
         )
-
-
-def _pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
-    """Index ranges of the grid between the kinks, so that no derivative stencil straddles a kink of the inputs:
-    a grid point at a kink belongs to both sides; a kink between two grid points ends the left piece before it
-    and starts the right one after it."""
-    bounds = [(0, 0)]  # (last index of the left piece, first index of the right piece) at each cut
-    h = float(np.min(np.diff(t))) if t.size > 1 else 0.0
-    for kink in sorted(kinks):
-        i = int(np.searchsorted(t, kink))
-        if i >= t.size or i == 0:
-            continue
-        bounds.append((i, i) if abs(t[i] - kink) <= UNIFORM_RTOL * max(h, abs(kink)) else (i - 1, i))
-    bounds.append((t.size - 1, t.size - 1))
-    pieces = [slice(start, end + 1) for (_, start), (end, _) in zip(bounds[:-1], bounds[1:], strict=True)]
-    return [piece for piece in pieces if piece.stop - piece.start >= 1]
 
 
 @cache
@@ -263,29 +237,6 @@ def _advice(result, analysis, coarse: bool) -> str:
     return "Do not use these inputs. Try " + ", or ".join(steps) + "; see result.verification.reasons."
 
 
-def _simulation(problem, result, reference, limits, analysis, simulate, scales=None):
-    """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``."""
-
-    if simulate is None:
-        simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
-        if getattr(analysis, "fully_specified", False):
-            # The outputs fix q and v, so the tracking and equation checks cover the whole motion; the open-loop
-            # plant adds only its own instability (an arm above the horizontal: errors grow like exp(t sqrt(g/l))).
-            return (
-                None,
-                None,
-                "the outputs fix the configuration (fully specified): tracking and equations check it all",
-            )
-        if not simulate:
-            why = (
-                f"the internal dynamics is {analysis.internal_dynamics}, so the open-loop plant diverges from any error"
-            )
-            return None, None, why
-    if not simulate:
-        return None, None, "not asked for"
-    return _simulation_error(problem, result, reference, limits, scales)
-
-
 def verify(problem, result, simulate: bool | None = None, terms=None) -> Verification:
     """Check ``result`` (a solution of ``problem``) independently of the scheme that produced it.
 
@@ -303,7 +254,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     reference = getattr(terms, "reference", None)  # as the solve evaluated it on this grid
     if reference is None or reference.shape[:2] != (REFERENCE_LEVELS + 1, t.size):
         reference = trajectory.derivatives(t, REFERENCE_LEVELS)
-    pieces = _pieces(t, list(trajectory.kinks))
+    pieces = grid_pieces(t, list(trajectory.kinks))
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
     # change no defect: zeros instead.
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
@@ -351,7 +302,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
-    simulated, bound, note = _simulation(problem, result, reference, limits, analysis, simulate, scales)
+    simulated, bound, note = simulation_check(problem, result, reference, limits, analysis, simulate, scales)
     if simulated is None:
         notes.append(f"no forward simulation: {note}")
     else:
@@ -378,46 +329,3 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     return Verification(
         not failures, equation_defect, tracking, simulated, tolerance, reasons, seconds, details, advice
     )
-
-
-def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[float | None, float, str | tuple]:
-    """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and ``(substeps, length of the longest
-    simulated span)`` (or None and why the simulation was skipped).  A long run is simulated in spans, each from
-    the result's own state at its start: over one span the drift along the plant's free modes stays within what
-    tells right inputs from wrong ones (:func:`simulation_horizon`), and every input is still simulated."""
-    f = problem.n_coordinates
-    if f > MAX_COORDINATES:
-        return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
-    t = result.t
-    dt = float(np.max(np.diff(t)))
-    stride = stride_for(t, dt * max(limits.plant_omega, limits.omega))
-    substeps = substeps_for(stride * dt, limits.plant_omega)
-    if substeps > MAX_SUBSTEPS:
-        return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
-    h = stride * dt / substeps
-    per_unit = SIMULATION_CONSTANT * (limits.equation + limits.tracking) + RK4_CONSTANT * (h * limits.omega) ** 4
-    rest_end = float(problem.default_t_end or problem.trajectory.t_end)
-    span = simulation_horizon(limits, t, rest_end, 2 * MAX_TOLERANCE, per_unit)
-    kinks = list(problem.trajectory.kinks)
-    # Machine code where it is cached; compiled now where the solve's own loop ran as machine code asked for
-    # (compiled="jit"), in the background where it ran as machine code by compiled="auto".
-    jit = None
-    if result.provenance.get("loop") == "machine code":
-        jit = True if str(result.provenance.get("loop_reason", "")).startswith("compiled='jit'") else "auto"
-    position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
-    error, longest, first = 0.0, 0.0, 0
-    while first < t.size - 1:
-        last = min(first + span, t.size)  # the points first .. last - 1; the next span starts at the last one
-        piece = t[first:last]
-        x0 = np.concatenate([result.q[first], result.v[first]])
-        step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
-        nodes, Phi = simulate_plant(problem, piece, result.u[first:last], x0, _pieces(piece, kinks), step, substeps,
-                                    kinks, jit)  # fmt: skip
-        if not np.all(np.isfinite(Phi)):
-            return np.inf, 0.0, (substeps, float(piece[-1] - piece[0]))
-        error = max(error, float(np.max(np.abs(Phi - reference[0][first + nodes[1:]]) / position_scale)))
-        longest, first = max(longest, float(piece[-1] - piece[0])), last - 1
-    rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * longest)
-    growth = 1.0 + limits.omega * longest
-    bound = SIMULATION_CONSTANT * (limits.equation + limits.tracking) * growth + rk4
-    return error, bound, (substeps, longest)
