@@ -99,7 +99,9 @@ def test_new_data_compile_nothing_and_derived_problems_share_the_plan():
 
 
 def test_a_row_order_that_fails_for_new_data_rebuilds_the_block_and_says_why(monkeypatch):
-    plan = servocon.load("crane2d").prepare()
+    # A problem of its own (servocon.load's problems share plans, whose loops other tests add to) and the
+    # virtual machine only (a background compile finishing between the runs would swap the loop this test edits).
+    plan = fresh("crane2d").prepare(compiled=True)
     plan.run(verify=False)
     ((key, loop),) = plan._loops.items()
     # Data for which the block's static-LU row order would grow the entries without bound.
