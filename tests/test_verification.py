@@ -412,3 +412,20 @@ def test_an_output_at_rest_beside_a_moving_one_is_measured_in_its_own_units():
     assert result.verification.ok, result.verification.reasons
     # BE at dt = 1 ms: the tracking error is O(dt omega), well inside the bound of order 1 (10 dt omega).
     assert result.verification.tracking_error < result.verification.tolerance["tracking"]
+
+
+@pytest.mark.parametrize("method", ["euler", "bdf2"])
+def test_verify_checks_against_the_smoothness_the_solve_chose(method):
+    base = servocon.load("crane2d")
+    problem = base.with_trajectory(base.trajectory.with_smoothness("auto"))
+    result = problem.solve(method=method, dt=0.001)
+    """``servocon.verify(problem, result)`` judges the result against the y~ its solve followed: on a trajectory
+    of smoothness "auto" that is the smoothness the solve chose (BDF2 takes C^5 where the trajectory's nominal
+    smoothness is 4), recorded in the provenance; against the nominal one, BDF2's tracking error read 2e3 times
+    too large."""
+    assert result.provenance["smoothness"]["chosen"] == "auto"
+    again = servocon.verify(problem, result)
+    # The same check of the same numbers: only the model terms the solve passed in may round differently.
+    assert again.tracking_error == pytest.approx(result.verification.tracking_error, rel=1e-9)
+    assert again.equation_defect == pytest.approx(result.verification.equation_defect, rel=1e-9)
+    assert result.verification.ok and again.ok

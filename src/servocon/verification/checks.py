@@ -237,6 +237,16 @@ def _advice(result, analysis, coarse: bool) -> str:
     return "Do not use these inputs. Try " + ", or ".join(steps) + "; see result.verification.reasons."
 
 
+def followed_problem(problem, result):
+    """The problem with the trajectory ``result`` followed: a solve on an ``"auto"`` trajectory chooses its
+    smoothness (``result.provenance["smoothness"]``), and the simulation must be compared with that y~."""
+    value = (result.provenance.get("smoothness") or {}).get("value")
+    trajectory = problem.trajectory
+    if getattr(trajectory, "auto_smoothness", False) and value is not None and value != trajectory.smoothness:
+        return problem._with_smoothness(value)
+    return problem
+
+
 def verify(problem, result, simulate: bool | None = None, terms=None) -> Verification:
     """Check ``result`` (a solution of ``problem``) independently of the scheme that produced it.
 
@@ -246,6 +256,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     not a product of the scheme: they do not weaken the check).
     """
     start = time.perf_counter()
+    problem = followed_problem(problem, result)  # the y~ the solve followed, not the trajectory's nominal one
     t = result.t
     if not _all_finite(result):
         tolerance = {"equation": 0.0, "tracking": 0.0}

@@ -20,6 +20,7 @@ from servocon.checks import _items, _kind, check_initial_state, choice, keyword_
 from servocon.exceptions import ConvergenceError, OptionError
 from servocon.results.postprocess import build_result, provenance
 from servocon.results.result import Result, SolverStats
+from servocon.verification.checks import followed_problem
 from servocon.verification.plant import input_interpolant, integrate, singular_mass_check
 
 # The integrators of scipy's solve_ivp.
@@ -43,16 +44,6 @@ def check_simulate_options(problem, *, inputs, t_span, initial_state, t_eval, me
         check_initial_state(problem, initial_state)
     if t_eval is not None:
         real_vector("t_eval", t_eval, None, OptionError)
-
-
-def _followed_problem(problem, result: Result):
-    """The problem with the trajectory ``result`` followed: a solve on an ``"auto"`` trajectory chooses its
-    smoothness (``result.provenance["smoothness"]``), and the simulation must be compared with that y~."""
-    value = (result.provenance.get("smoothness") or {}).get("value")
-    trajectory = problem.trajectory
-    if getattr(trajectory, "auto_smoothness", False) and value is not None and value != trajectory.smoothness:
-        return problem._with_smoothness(value)
-    return problem
 
 
 @keyword_options
@@ -80,7 +71,7 @@ def simulate(
     )  # fmt: skip
     f = problem.n_coordinates
     if isinstance(inputs, Result):
-        problem = _followed_problem(problem, inputs)
+        problem = followed_problem(problem, inputs)
         u_of_t = input_interpolant(inputs)
         t_span = t_span or (inputs.t[0], inputs.t[-1])
         t_eval = inputs.t if t_eval is None else t_eval
