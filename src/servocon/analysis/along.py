@@ -287,6 +287,50 @@ def quick_route_key(problem, p: int, free: int, flat: bool, reference: AlongMoti
     return worst(verdict_at(problem, rest, free)[0] for rest in rests.values()), False
 
 
+def decide_route_keys(problems: list, analysis, reference: AlongMotion | None) -> None:
+    """:func:`route_key` of many ``problems`` (other data of ``analysis``'s structure, as a plan's runs), by
+    :func:`quick_route_key` over chunks of runs at once: one batched Newton and one mapped ``Y`` per chunk
+    (:func:`servocon.analysis.recheck.followed_samples_many`).  Each decided key is the one
+    :func:`quick_route_key` gives the run alone, kept in its data cache; runs the quick check does not decide
+    are left to :func:`route_key` (which then examines them)."""
+    if reference is None or reference.samples is None or not problems:
+        return
+    p, free, flat = analysis.p, analysis.internal_dynamics_dim, analysis.flat
+    key = ("route key", p, free, flat)
+    waiting = [problem for problem in problems if key not in problem.data_cache]
+    for first in range(0, len(waiting), recheck.CHUNK):
+        chunk = waiting[first : first + recheck.CHUNK]
+        padded = chunk + chunk[-1:] * (recheck.CHUNK - len(chunk))  # one map size for every chunk
+        try:
+            followed = recheck.followed_samples_many(padded, reference.samples)[: len(chunk)]
+        except np.linalg.LinAlgError:
+            continue  # a singular stacked solve: each run of the chunk is checked alone
+        done = [(problem, Z) for problem, Z in zip(chunk, followed, strict=True) if Z is not None]
+        if not done:
+            continue
+        f = chunk[0].n_coordinates
+        S = reference.samples.shape[0]
+        if p > 0:
+            Q = np.array([Z[:, :f] for _, Z in done] + [done[-1][1][:, :f]] * (recheck.CHUNK - len(done)))
+            values = recheck.signed_values_many(
+                [problem for problem, _ in done] + [done[-1][0]] * (recheck.CHUNK - len(done)),
+                Q.reshape(recheck.CHUNK, S, f),
+                p,
+                p == chunk[0].n_inputs,
+            )
+        for j, (problem, Z) in enumerate(done):
+            if p > 0:
+                s = values[j]
+                if not np.all(np.isfinite(s)) or np.any(s[:-1] * s[1:] < 0) or _dips(np.abs(s)).size:
+                    continue
+            if flat:
+                decided = ("none", False)
+            else:
+                rests = ((Z[0, :f], Z[0, f:]), (Z[-1, :f], Z[-1, f:]))
+                decided = (worst(verdict_at(problem, rest, free)[0] for rest in rests), False)
+            problem.data_cache.get(key, lambda decided=decided: decided)
+
+
 # The data-cache key that marks a problem whose analysis was adopted from a plan of another parameter set.
 ADOPTED = ("analysis adopted from a plan",)
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from servocon.analysis.initial import CORRECTOR_MAX_MOVE, CORRECTOR_RATIO, rest_newton
+from servocon.analysis.initial import CORRECTOR_MAX_MOVE, CORRECTOR_RATIO, REST_ITERATIONS, REST_TOL, rest_newton
 from servocon.analysis.singularity import decoupling_singular_values
 
 
@@ -34,8 +34,7 @@ def followed_samples(problem, samples: np.ndarray) -> np.ndarray | None:
     converge or leaves its guess's branch (module docstring)."""
     S, k = samples.shape
     f = problem.n_coordinates
-    traj = problem.trajectory
-    outputs = np.asarray(traj(np.linspace(traj.t_start, traj.t_end, S)), dtype=float).reshape(S, -1)
+    outputs = _sample_outputs(problem, S)
     residual, jacobian = _mapped(problem, S)
     P = np.broadcast_to(problem.parameter_vector[:, None], (problem.parameter_vector.size, S))
 
@@ -78,3 +77,77 @@ def _mapped(problem, S: int):
     compiled = problem.compiled
     residual, jacobian = compiled.static_equations
     return compiled.functions.get(("static equations mapped", S), lambda: (residual.map(S), jacobian.map(S)), keep=4)
+
+
+# -- many runs at once ---------------------------------------------------------------------------------------
+# Runs whose samples go through one mapped call: enough to share the call overhead, few enough that one size of
+# map serves every chunk (a short last chunk is padded with its last run).
+CHUNK = 32
+
+
+def followed_samples_many(problems: list, samples: np.ndarray) -> list:
+    """:func:`followed_samples` of each of ``problems`` (of one model and structure) from the same ``samples``,
+    by one batched Newton over all their rows.  Each run's rows iterate exactly as :func:`followed_samples`
+    iterates them alone (a run stops when its own increment is at rounding level; the mapped calls and the
+    stacked solves evaluate every row as the single-run calls do), so each entry is what
+    :func:`followed_samples` returns for that run, or None where that run is not followed.  Raises
+    ``np.linalg.LinAlgError`` where a stacked solve meets a singular matrix (the caller then asks run by run)."""
+    R, (S, k) = len(problems), samples.shape
+    f = problems[0].n_coordinates
+    outputs = np.concatenate([_sample_outputs(problem, S) for problem in problems])  # (R S, m)
+    P = np.repeat(np.array([problem.parameter_vector for problem in problems]), S, axis=0)
+    residual, jacobian = _mapped(problems[0], R * S)
+
+    def evaluate(z):
+        F = np.array(residual(z.T, outputs.T, P.T)).T
+        return F, np.array(jacobian(z.T, outputs.T, P.T)).reshape(k, R * S, k).transpose(1, 0, 2)
+
+    def per_run(rows: np.ndarray) -> np.ndarray:  # (R S,) -> (R,): every row of a run
+        return rows.reshape(R, S).all(axis=1)
+
+    start = np.tile(samples, (R, 1))
+    F, J = evaluate(start)
+    alive = per_run(np.all(np.isfinite(F), axis=1) & np.all(np.isfinite(J), axis=(1, 2)))
+    rows = np.repeat(alive, S)
+    predicted = start.copy()
+    predicted[rows] += np.linalg.solve(J[rows], -F[rows][..., None])[..., 0]
+    z, converged = predicted.copy(), np.zeros(R, dtype=bool)
+    for _ in range(REST_ITERATIONS):  # rest_newton, each run on its own rows
+        active = alive & ~converged
+        if not np.any(active):
+            break
+        rows = np.repeat(active, S)
+        F, J = evaluate(z)
+        dz = np.linalg.solve(J[rows], -F[rows][..., None])[..., 0]
+        z[rows] += dz
+        alive &= ~active | per_run(np.all(np.isfinite(z), axis=1))
+        small = np.ones(R * S, dtype=bool)
+        small[rows] = np.max(np.abs(dz) / (1 + np.abs(z[rows])), axis=1) <= REST_TOL
+        converged |= active & alive & per_run(small)
+    alive &= converged
+    move, correction = np.abs(predicted - start), np.abs(z - predicted)
+    for group in (slice(0, f), slice(f, None)):
+        floor = 1e-9 * (1 + np.abs(predicted[:, group]))
+        limit = CORRECTOR_RATIO * np.max(move[:, group], axis=1, initial=0.0)[:, None] + floor
+        alive &= ~np.any((correction[:, group] > limit).reshape(R, -1), axis=1)
+    alive &= ~np.any((np.abs(z[:, :f] - start[:, :f]) >= CORRECTOR_MAX_MOVE).reshape(R, -1), axis=1)
+    Z = z.reshape(R, S, k)
+    return [Z[r] if alive[r] else None for r in range(R)]
+
+
+def signed_values_many(problems: list, Q: np.ndarray, p: int, signed: bool) -> np.ndarray:
+    """:func:`signed_values` of each run (``Q``: ``R x S x f``, the rows of run ``r`` at ``problems[r]``'s
+    parameter values), in one mapped call; ``R x S``."""
+    R, S, f = Q.shape
+    P = np.repeat(np.array([problem.parameter_vector for problem in problems]), S, axis=0)
+    rows = Q.reshape(R * S, f)
+    _, H, _, M, _, _, B = problems[0].compiled.along(rows, np.zeros_like(rows), P)
+    values = decoupling_singular_values(H, M, B)
+    s = values.singular_values[:, p - 1]
+    return (s * values.det_sign if signed else s).reshape(R, S)
+
+
+def _sample_outputs(problem, S: int) -> np.ndarray:
+    """The prescribed outputs of ``problem`` at ``S`` equally spaced times of its motion (rows)."""
+    traj = problem.trajectory
+    return np.asarray(traj(np.linspace(traj.t_start, traj.t_end, S)), dtype=float).reshape(S, -1)

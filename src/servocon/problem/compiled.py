@@ -67,7 +67,7 @@ class CompiledProblem:
 
     def along(self, Q: np.ndarray, V: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:
         """``Phi, H, h, M, k, g, B`` at every row of ``Q, V`` (shape ``(N, f)``), each as an array ``(N, rows,
-        cols)``, in one compiled call.
+        cols)``, in one compiled call; ``p`` holds the parameter values of all rows, or of each (``(N, n_p)``).
 
         The mapped function is built once per ``N`` and evaluated through a buffer: building a map and
         converting its sparse outputs cost ~50 ms per result at f = 20, more than the integration itself.
@@ -82,7 +82,7 @@ class CompiledProblem:
             pointwise = ca.Function("along", [self.q, self.v, self.p], outputs)
             self._along[N] = (BufferedFunction(pointwise.map(N)), [o.shape for o in outputs])
         function, shapes = self._along[N]
-        P = np.broadcast_to(np.asarray(p, float)[None, :], (N, self.p.numel()))
+        P = np.broadcast_to(np.asarray(p, float).reshape(-1, self.p.numel()), (N, self.p.numel()))  # one or per row
         values = function(Q.ravel(), V.ravel(), P.ravel())
         # A mapped (r, c) output is r x (c N), column-major: row-major (N, c, r) on the same memory.
         return tuple(

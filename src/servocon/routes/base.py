@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from servocon.analysis.along import ADOPTED, route_key
+from servocon.analysis.along import ADOPTED, decide_route_keys, route_key
 from servocon.analysis.initial import at_rest, consistent_initial_state, rest_start, static_equilibrium
 from servocon.exceptions import OptionError, ServoconError, TrajectoryError, VerificationWarning
 from servocon.model.conditions import check_prescribed_conditions
@@ -211,6 +211,14 @@ class Plan(ABC):
         """Whether ``problem``'s own values give other verdicts than the route rests on (internal dynamics at the
         rests and along the motion, a control singularity on the way)."""
         return self.route_key is not None and route_key(problem, self.analysis, self.along) != self.route_key
+
+    def _decide_verdicts(self, problems: list) -> None:
+        """Decide :meth:`_verdicts_differ` for many runs' problems at once (those of this plan's structure), by
+        the batched quick check of :func:`~servocon.analysis.along.decide_route_keys`; what it leaves open
+        each run's own check decides."""
+        if self.route_key is not None:
+            same = [problem for problem in problems if zero_pattern(problem) == self.pattern]
+            decide_route_keys(same, self.analysis, self.along)
 
     def _replanned(self, problem) -> Plan:
         """The plan of ``problem``, whose parameters change the structure: its own analysis and route (kept

@@ -57,10 +57,14 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
     out: list = [None] * len(sets)
     nominal = plan._cached_setup(*_nominal(plan))
     alone, batchable, others = [], [], {}
+    problems = [_data_problem(plan, parameters, trajectory) for parameters, trajectory in zip(sets, maneuvers, strict=True)]
+    plan._decide_verdicts([problem for problem in problems if not isinstance(problem, ServoconError)])
     for i, (parameters, trajectory) in enumerate(zip(sets, maneuvers, strict=True)):
         started = time.perf_counter()
         try:
-            problem = plan.problem._with_data(parameters, trajectory)
+            problem = problems[i]
+            if isinstance(problem, ServoconError):
+                raise problem
             pattern = zero_pattern(problem)
             if pattern != plan.pattern:  # another structure: the runs of its own plan, batched there
                 others.setdefault(pattern, (problem, []))[1].append(i)
@@ -105,6 +109,14 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
         for i, summary in zip(indices, summaries, strict=True):
             out[i] = summary
     return out
+
+
+def _data_problem(plan, parameters, trajectory):
+    """The run's problem, or the error that refuses its data (reported in its summary)."""
+    try:
+        return plan.problem._with_data(parameters, trajectory)
+    except ServoconError as error:
+        return error
 
 
 def _nominal(plan):
