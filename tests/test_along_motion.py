@@ -207,3 +207,42 @@ def test_the_quick_check_leaves_a_sign_change_between_samples_to_the_examination
     structure = (analysis.p, analysis.internal_dynamics_dim, analysis.flat)
     # Its own samples (followed exactly): det Y changes sign between two of them, so only brentq can say where.
     assert quick_route_key(arm, *structure, examine(arm, *structure)) is None
+
+
+def test_the_batched_check_of_many_runs_gives_each_runs_examination_verdicts():
+    """run_many's check (decide_route_keys: one batched Newton and one mapped Y for a chunk of runs) against the
+    continuation from the nominal configuration of each run alone (examine), on cart-pendulums on both sides of
+    the change of stability (marginal <-> unstable), one chunk of runs."""
+    import servocon
+    from servocon.analysis.along import decide_route_keys, examine, quick_route_key
+
+    base = servocon.load("cart-pendulum", a=0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        analysis = base.analyze()
+    structure = (analysis.p, analysis.internal_dynamics_dim, analysis.flat)
+    reference = examine(base, *structure)
+    values = [0.3, 0.45, 0.5, 0.6, 0.9, 1.2, 5.0]
+    runs = [base.with_parameters(a=value) for value in values]
+    decide_route_keys(runs, analysis, reference)
+    key = ("route key", *structure)
+    decided = {value: run.data_cache.get(key, lambda: None) for value, run in zip(values, runs, strict=True)}
+    for value, run in zip(values, runs, strict=True):
+        alone = quick_route_key(base.with_parameters(a=value), *structure, reference)
+        assert decided[value] == alone  # exactly the single run's quick check, None where that is undecided
+        if alone is not None:
+            assert alone == examine(base.with_parameters(a=value), *structure).route_key
+    verdicts = {key[0] for key in decided.values() if key is not None}
+    assert len(verdicts) >= 2  # both sides of the change of stability are in the batch
+
+
+def test_the_batched_check_leaves_a_sign_change_between_samples_to_the_runs_own_check(arm, analysis):
+    """As the quick check of one run: where det Y changes sign between two samples, the batch decides nothing,
+    and the run's own check (route_key) examines it and finds the crossing."""
+    from servocon.analysis.along import decide_route_keys, examine, route_key
+
+    structure = (analysis.p, analysis.internal_dynamics_dim, analysis.flat)
+    run = arm.with_trajectory(arm.trajectory)  # the same data, nothing decided yet
+    decide_route_keys([run, run], analysis, examine(arm, *structure))
+    assert ("route key", *structure) not in run.data_cache
+    assert route_key(run, analysis, examine(arm, *structure))[1] is True  # the crossing, found by examine
