@@ -17,6 +17,7 @@ import numpy as np
 
 from servocon.exceptions import ConvergenceError, ModelError, TrajectoryError
 from servocon.model.mass import solve_mass_matrix
+from servocon.solvers.buffered import BufferedFunction
 from servocon.solvers.newton import gauss_newton
 
 # Largest accepted residual of a consistent initial state at each constraint
@@ -47,7 +48,7 @@ def static_equilibrium(problem, y: np.ndarray, q_guess=None, path=()) -> tuple[n
     (e.g. samples of the prescribed motion) to ``y``, by :func:`_continue`.  The result is reported as
     found (angles are not wrapped).
     """
-    residual, jacobian = problem.compiled.static_equations
+    residual, jacobian = _buffered_static_equations(problem)
     p = problem.parameter_vector
     q0 = problem._q(problem.model.nominal_configuration if q_guess is None else q_guess)
     z = np.concatenate([q0, _balancing_inputs(problem, q0)])
@@ -55,14 +56,27 @@ def static_equilibrium(problem, y: np.ndarray, q_guess=None, path=()) -> tuple[n
     f = problem.n_coordinates
     for target in outputs:
         z = _continue(
-            lambda zz, yy=target: np.array(residual(zz, yy, p)).ravel(),
-            lambda zz, yy=target: np.array(jacobian(zz, yy, p)),
+            lambda zz, yy=target: residual(zz, yy, p)[0].ravel(order="F").copy(),
+            lambda zz, yy=target: jacobian(zz, yy, p)[0].copy(),
             z,
             f,
         )
         if z is None:
             return None
     return z[:f], z[f:]
+
+
+def _buffered_static_equations(problem) -> tuple[BufferedFunction, BufferedFunction]:
+    """The static equations evaluated through buffers, kept with the compiled problem: a continuation calls
+    them some forty times per equilibrium, and converting CasADi's arguments and results cost more than the
+    evaluations (the same values: the same functions, dense)."""
+    compiled = problem.compiled
+
+    def build():
+        residual, jacobian = compiled.static_equations
+        return BufferedFunction(residual), BufferedFunction(jacobian)
+
+    return compiled.functions.get(("static equations buffered",), build)
 
 
 def nearest_equilibrium(problem, y: np.ndarray, q_guess) -> tuple[np.ndarray, np.ndarray] | None:
