@@ -27,7 +27,6 @@ from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
 from servocon.model.mass import singular_mass_matrix
@@ -124,6 +123,9 @@ def integrate(problem, inputs, t_span, x0, t_eval, method: str, rtol: float, ato
         if not_finite is not None and not np.all(np.isfinite(xdot)):
             not_finite(t, x)
         return xdot
+
+    # Imported here: scipy.integrate takes ~60 ms to import, and a solve's own check simulates in machine code.
+    from scipy.integrate import solve_ivp
 
     return solve_ivp(rhs, t_span, x0, method=method, rtol=rtol, atol=atol, t_eval=t_eval)
 
