@@ -227,7 +227,7 @@ def test_the_batched_check_of_many_runs_gives_each_runs_examination_verdicts():
     decide_route_keys(runs, analysis, reference)
     key = ("route key", *structure)
     decided = {value: run.data_cache.get(key, lambda: None) for value, run in zip(values, runs, strict=True)}
-    for value, run in zip(values, runs, strict=True):
+    for value in values:
         alone = quick_route_key(base.with_parameters(a=value), *structure, reference)
         assert decided[value] == alone  # exactly the single run's quick check, None where that is undecided
         if alone is not None:

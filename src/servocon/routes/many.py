@@ -57,7 +57,9 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
     out: list = [None] * len(sets)
     nominal = plan._cached_setup(*_nominal(plan))
     alone, batchable, others = [], [], {}
-    problems = [_data_problem(plan, parameters, trajectory) for parameters, trajectory in zip(sets, maneuvers, strict=True)]
+    problems = [
+        _data_problem(plan, parameters, trajectory) for parameters, trajectory in zip(sets, maneuvers, strict=True)
+    ]
     plan._decide_verdicts([problem for problem in problems if not isinstance(problem, ServoconError)])
     for i, (parameters, trajectory) in enumerate(zip(sets, maneuvers, strict=True)):
         started = time.perf_counter()
