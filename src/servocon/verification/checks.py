@@ -166,13 +166,13 @@ def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scal
     derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the whole
     maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
     levels = REFERENCE_LEVELS
-    derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
     exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
     sizes = exact if scales is None else np.concatenate([exact, np.concatenate(list(scales[1 : levels + 1]), axis=1)])
     scale = column_max(np.abs(sizes))
     moving = scale > 0
     if not np.any(moving):
-        return 0.0
+        return 0.0  # before differentiating: nothing moves (a model without an internal oscillation)
+    derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
     error = np.max(np.abs(derivative - exact)[:, moving] / scale[moving])
     return SPLINE_ERROR_FACTOR * float(error)
 
