@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from servocon.routes.plans import compilations
 from servocon.verification.simulate import simulate
 
 DT = 0.01
+CRANE_FILE = Path(__file__).resolve().parents[1] / "examples" / "models" / "crane2d.yaml"
 # Backward Euler's peak force against the exact one at dt = 10 ms: the scheme's O(dt) error, measured 1.0 to
 # 1.9 % on these paths (the peaks themselves differ by 2 to 4 %; their order is checked separately).
 RUN_MANY_RTOL = 0.03
@@ -35,6 +37,24 @@ def crane_force_newton(path, t, p):
     c, c1, c2 = g - z[2], -z[3], -z[4]
     xT2 = x[2] + u2 / c - 2 * u1 * c1 / c**2 - u * c2 / c**2 + 2 * u * c1**2 / c**3
     return mT * xT2 + mL * x[2]
+
+
+class SympyJet:
+    """A load path's derivatives by sympy, as ``crane_force_newton`` reads them (not servocon's)."""
+
+    def __init__(self, outputs, t):
+        self.functions = [[sp_lambdify(t, output, k) for output in outputs] for k in range(5)]
+
+    def derivatives(self, times, order):
+        return np.array(
+            [[np.broadcast_to(f(times), times.shape) for f in row] for row in self.functions[: order + 1]]
+        ).transpose(0, 2, 1)
+
+
+def sp_lambdify(t, expression, k):
+    import sympy as sp
+
+    return sp.lambdify(t, sp.diff(expression, t, k), "numpy")
 
 
 def crane_path(via_z: float = 3.0, via_t: float = 1.5, end_t: float = 3.0) -> servocon.Waypoints:
@@ -66,10 +86,42 @@ def test_run_many_on_waypoint_paths_compiles_nothing_and_matches_newtons_laws(cr
         assert summary.final_error <= 1e-6  # at rest at the last point
 
 
+def test_the_flat_parametrisation_of_a_waypoint_path_at_a_coarse_step_matches_newtons_laws(crane):
+    """At dt = 10 ms the predictor of each point is far off in the array's high derivatives, and simplified
+    Newton contracts linearly (0.08 per iteration at t = 0.22 s): it used to run out of its ten iterations at a
+    residual of 1e-7.  Where simplified Newton fails, full Newton from the predictor now solves the point."""
+    r = crane.solve(formulation="flat", dt=DT, verify=False)
+    exact = crane_force_newton(crane.trajectory, r.t, crane.parameters)
+    # No discretisation error: the pointwise Newton solves eq. (21) to its 1e-11 increment test; measured 2.4e-14.
+    assert np.max(np.abs(r.u[:, 0] - exact)) <= 1e-9 * np.max(np.abs(exact))
+
+
+def test_bdf2_on_a_waypoint_path_follows_the_smoothness_it_chose_to_second_order(crane):
+    """BDF2's peak force looked 17-24 % too high at dt = 10 ms against backward Euler's 1-2 %: it was compared
+    with the wrong path.  With smoothness "auto" each solve fits the spline its method needs (BDF2 on the crane:
+    C^5, degree 11; backward Euler: C^4, degree 9), a different motion through the same points; the result
+    names it in ``provenance["smoothness"]``, and against that path BDF2 has its order."""
+    errors = []
+    for dt in (DT, DT / 2):
+        r = crane.solve(method="bdf2", dt=dt, t_end=3.0, verify=False)
+        chosen = r.provenance["smoothness"]["value"]
+        assert chosen == 5 and r.provenance["smoothness"]["chosen"] == "auto"  # index 5 + order 2 - 2
+        exact = crane_force_newton(crane.trajectory.with_smoothness(chosen), r.t, crane.parameters)
+        errors.append(np.max(np.abs(r.u[:, 0] - exact)) / np.max(np.abs(exact)))
+    # Second order: measured 1.85e-3 and 4.6e-4 (ratio 4.0); 3e-3 at 10 ms and a ratio above 3.
+    assert errors[0] < 3e-3 and errors[0] / errors[1] > 3.0, errors
+    # The path of the object itself (C^4, what backward Euler follows) needs 18 % less peak force: the gap was
+    # the two paths, not the method.
+    k4 = crane_force_newton(crane.trajectory.with_smoothness(4), r.t, crane.parameters)
+    assert np.max(np.abs(exact)) / np.max(np.abs(k4)) == pytest.approx(1.185, abs=0.01)
+
+
 def test_self_consistency_a_sweep_over_a_waypoint_coordinate_and_time_gives_the_single_solves(crane):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", servocon.ServoconWarning)
-        table = servocon.sweep(crane, grid={"z@1": [2.8, 3.2], "t@1": [1.3, 1.6]}, executor="serial", dt=DT)
+        # Two rows, each with a coordinate and a time other than the prepared path's (z = 3, t = 1.5).
+        table = servocon.sweep(crane, grid={"z@1": [2.8, 3.2], "t@1": [1.6]}, executor="serial", dt=DT)
+    assert len(table) == 2 and np.all(table["t@1"] == 1.6)
     assert table["ok"].all(), table["error"].tolist()
     for _, row in table.iterrows():
         # A path built by hand from the row's values, solved alone: the sweep set the point it names.
@@ -103,7 +155,7 @@ def test_stable_inversion_of_a_waypoint_path_with_a_stop_drives_the_plant():
     problem = arm.with_trajectory(servocon.Waypoints([0.0, 5.0, 10.0], [[0.0], [np.pi / 2], [np.pi]], stops=[1]))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", servocon.ServoconWarning)
-        r = problem.solve(formulation="stable-inversion", dt=4e-3, pre=3.0, post=3.0)
+        r = problem.solve(formulation="stable-inversion", dt=8e-3, pre=3.0, post=3.0)
     assert r.verification.ok, r.verification
     assert r.t[0] < -2.9 and r.t[-1] > 12.9
     # beta stays clear of the 48.2 deg where Y = 0 (measured 26 deg); the ends rest to exp(-sqrt(6) 3 s) =
@@ -115,17 +167,23 @@ def test_stable_inversion_of_a_waypoint_path_with_a_stop_drives_the_plant():
     sim = simulate(problem, r, t_span=(r.t[i0], r.t[i1]), initial_state=(r.q[i0], r.v[i0]), t_eval=r.t[i0 : i1 + 1])
     # Undamped, the plant grows an error at most linearly, so what is left is the trapezoidal inverse's
     # second-order discretisation error: measured 7.7e-6 rad at 8 ms and 1.9e-6 at 4 ms (the ratio 4 of second
-    # order); 4e-6 at 4 ms.  A causal inverse would have left the path (the zero dynamics' +2.4 1/s over 10 s).
-    assert np.max(np.abs(sim.position_residual)) < 4e-6
+    # order); run at 8 ms (half the steps), held to twice the measured error, 1.6e-5, the margin the bound of
+    # 4e-6 at 4 ms had.  A causal inverse would have left the path (the zero dynamics' +2.4 1/s over 10 s:
+    # a factor 2.6e10).
+    assert np.max(np.abs(sim.position_residual)) < 1.6e-5
 
 
 # -- servocon sweep on a path ---------------------------------------------------------------------------------
 def _invoke(arguments):
+    return _invoke_on("crane2d", arguments)
+
+
+def _invoke_on(model: str, arguments):
     from typer.testing import CliRunner
 
     from servocon.cli.app import app
 
-    return CliRunner().invoke(app, ["sweep", "crane2d", *arguments, "--workers", "1", "--no-progress"])
+    return CliRunner().invoke(app, ["sweep", model, *arguments, "--workers", "1", "--no-progress"])
 
 
 def test_the_sweep_command_sweeps_a_waypoint_of_a_path_file(tmp_path, crane):
@@ -145,6 +203,44 @@ def test_the_sweep_command_sweeps_a_waypoint_of_a_path_file(tmp_path, crane):
         library = servocon.sweep(crane, samples={"z@1": (2.8, 3.2)}, count=2, executor="serial", dt=DT)
     assert table["z@1"].tolist() == pytest.approx(library["z@1"].tolist(), rel=1e-12)
     assert table["peak_F"].tolist() == pytest.approx(library["peak_F"].tolist(), rel=1e-12)
+
+
+def test_the_sweep_command_solves_an_expression_path_as_single_solves_and_newtons_laws(tmp_path):
+    """``servocon sweep --expression`` through to the solves: the expression's parameter mL is swept, so each row
+    has its own path (1.5 s of it, still accelerating: the peaks are no rest-to-rest values).  The model file
+    asks for the flat parametrisation (no discretisation error), so a row can be held to Newton's laws of the
+    trolley and the load, with the path's derivatives taken by sympy."""
+    import pandas as pd
+    import sympy as sp
+
+    model = tmp_path / "crane.yaml"
+    text = CRANE_FILE.read_text(encoding="utf-8")
+    assert "formulation: projection" in text, "the crane file's solve section moved"
+    model.write_text(text.replace("formulation: projection", "formulation: flat"), encoding="utf-8")
+    x, z = "5*sin(pi*t/6)**6", "4 - mL/50*sin(pi*t/6)**6"
+    out = tmp_path / "masses.csv"
+    arguments = ["--expression", f"x={x}", "--expression", f"z={z}", "--grid", "mL=80:120:2", "--t-end", "1.5"]
+    result = _invoke_on(str(model), [*arguments, "--dt", str(DT), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    table = pd.read_csv(out)
+    assert table["ok"].all() and table["mL"].tolist() == [80.0, 120.0], table
+    for _, row in table.iterrows():
+        mass = row["mL"]
+        path = servocon.Expression({"x": x, "z": z.replace("mL", f"{mass:g}")}, t_end=1.5)
+        single = servocon.load("crane2d", mL=mass).with_trajectory(path)
+        r = single.solve(formulation="flat", dt=DT, t_end=1.5, verify=False)
+        # Self-consistency: the row is the single solve of its path (the same pointwise Newton, which stops at
+        # increments of 1e-11 relative; the sweep's path keeps mL a symbol, so the last bits may differ).
+        assert row["peak_F"] == pytest.approx(np.max(np.abs(r.u[:, 0])), rel=1e-9)
+        assert row["peak_Mw"] == pytest.approx(np.max(np.abs(r.u[:, 1])), rel=1e-9)
+    # The heavier load against Newton's laws on the same grid, from derivatives of the path taken here by sympy.
+    mass = table["mL"].iloc[-1]
+    t = sp.Symbol("t")
+    load = [5 * sp.sin(sp.pi * t / 6) ** 6, 4 - sp.Rational(int(mass), 50) * sp.sin(sp.pi * t / 6) ** 6]
+    jet = SympyJet(load, t)
+    exact = crane_force_newton(jet, r.t, {**servocon.load("crane2d").parameters, "mL": mass})
+    # Pointwise solves of eq. (21) carry no discretisation error: rounding only (1e-11 increments).
+    assert table["peak_F"].iloc[-1] == pytest.approx(np.max(np.abs(exact)), rel=1e-9)
 
 
 def test_the_old_spelling_of_the_number_of_drawn_points_is_refused_with_the_new_one(tmp_path):

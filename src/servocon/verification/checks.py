@@ -45,7 +45,13 @@ from servocon.verification.scales import (
     output_scales,
     rest_floors,
 )
-from servocon.verification.tolerances import MAX_TOLERANCE, free_oscillation, method_tolerances
+from servocon.verification.tolerances import (
+    MAX_TOLERANCE,
+    free_oscillation,
+    method_tolerances,
+    short_window,
+    simulation_horizon,
+)
 
 __all__ = ["Verification", "verify"]
 
@@ -160,12 +166,18 @@ def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray
     return derivative
 
 
-def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scales=None) -> float:
+def check_levels(index: int) -> int:
+    """The levels of y~ that differentiating ``(q, v)`` stands for: ``v`` is built from y~ .. ``y~^(index - 2)``
+    (at most :data:`REFERENCE_LEVELS`).  A level beyond would charge the check with a jump it never meets: the
+    third derivative of a smoothness-2 move (all a pointwise solve of index 3 needs) jumps at the ends."""
+    return min(REFERENCE_LEVELS, max(index - 1, 1))
+
+
+def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scales=None, levels=REFERENCE_LEVELS):
     """The spline differentiation's own relative error on this grid: the largest ``|D y~^(j) - y~^(j+1)|`` over
-    ``max |y~^(j+1)|`` for ``j < REFERENCE_LEVELS``, times ``SPLINE_ERROR_FACTOR`` (``reference``: y~ and its
-    derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the whole
-    maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
-    levels = REFERENCE_LEVELS
+    ``max |y~^(j+1)|`` for ``j < levels`` (:func:`check_levels`), times ``SPLINE_ERROR_FACTOR`` (``reference``:
+    y~ and its derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the
+    whole maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
     exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
     sizes = exact if scales is None else np.concatenate([exact, np.concatenate(list(scales[1 : levels + 1]), axis=1)])
     scale = column_max(np.abs(sizes))
@@ -308,9 +320,10 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     limits = method_tolerances(problem, analysis, result, reference)
     # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
     # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).
+    levels = check_levels(analysis.index)
     check_error = max(
-        _check_error(t, pieces, reference, scales[0]),
-        _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS)),
+        _check_error(t, pieces, reference, scales[0], levels),
+        _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS), levels=levels),
     )
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
@@ -343,7 +356,13 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
         notes.append(f"no forward simulation: {note}")
     else:
         tolerance["simulation"] = bound = min(bound, 2 * MAX_TOLERANCE)  # equation + tracking, each capped
-        details["simulation_substeps"] = float(note)
+        details["simulation_substeps"], longest = float(note[0]), note[1]
+        if longest < t[-1] - t[0]:
+            notes.append(
+                f"the forward simulation runs in spans of up to {longest:.6g} s, each from the result's state at "
+                "its start: over a longer span the open-loop plant's drift along its free modes (its bound grows "
+                "like 1 + omega T) could not tell right inputs from wrong ones"
+            )
         if not simulated <= bound:
             failures.append(
                 f"the plant driven by these inputs misses the prescribed motion by {simulated:.2e} of the "
@@ -351,15 +370,21 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             )
     seconds = time.perf_counter() - start
     advice = _advice(result, analysis, coarse) if failures else ""
+    window = short_window(limits, scales[0], t, trajectory) if failures else None
+    if window is not None:  # not verified, and not "do not use these inputs": the check cannot resolve the run
+        notes.insert(0, window)
+        advice = window[window.index("These inputs") :] + "."
     reasons = failures + notes
     return Verification(
         not failures, equation_defect, tracking, simulated, tolerance, reasons, seconds, details, advice
     )
 
 
-def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[float | None, float, str | int]:
-    """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and the substeps used (or None and
-    why the simulation was skipped)."""
+def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[float | None, float, str | tuple]:
+    """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and ``(substeps, length of the longest
+    simulated span)`` (or None and why the simulation was skipped).  A long run is simulated in spans, each from
+    the result's own state at its start: over one span the drift along the plant's free modes stays within what
+    tells right inputs from wrong ones (:func:`simulation_horizon`), and every input is still simulated."""
     f = problem.n_coordinates
     if f > MAX_COORDINATES:
         return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
@@ -369,23 +394,30 @@ def _simulation_error(problem, result, reference, limits, scales=None) -> tuple[
     substeps = substeps_for(stride * dt, limits.plant_omega)
     if substeps > MAX_SUBSTEPS:
         return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
-    trajectory = problem.trajectory
-    kinks = list(trajectory.kinks)
-    pieces = _pieces(t, kinks)
-    x0 = np.concatenate([result.q[0], result.v[0]])
+    h = stride * dt / substeps
+    per_unit = SIMULATION_CONSTANT * (limits.equation + limits.tracking) + RK4_CONSTANT * (h * limits.omega) ** 4
+    rest_end = float(problem.default_t_end or problem.trajectory.t_end)
+    span = simulation_horizon(limits, t, rest_end, 2 * MAX_TOLERANCE, per_unit)
+    kinks = list(problem.trajectory.kinks)
     # Machine code where it is cached; compiled now where the solve's own loop ran as machine code asked for
     # (compiled="jit"), in the background where it ran as machine code by compiled="auto".
     jit = None
     if result.provenance.get("loop") == "machine code":
         jit = True if str(result.provenance.get("loop_reason", "")).startswith("compiled='jit'") else "auto"
-    nodes, Phi = simulate_plant(problem, t, result.u, x0, pieces, stride, substeps, kinks, jit)
-    if not np.all(np.isfinite(Phi)):
-        return np.inf, 0.0, substeps
     position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
-    error = float(np.max(np.abs(Phi - reference[0][nodes[1:]]) / position_scale))
-    duration = float(t[-1] - t[0])
-    h = stride * dt / substeps
-    rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * duration)
-    growth = 1.0 + limits.omega * duration
+    error, longest, first = 0.0, 0.0, 0
+    while first < t.size - 1:
+        last = min(first + span, t.size)  # the points first .. last - 1; the next span starts at the last one
+        piece = t[first:last]
+        x0 = np.concatenate([result.q[first], result.v[first]])
+        step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
+        nodes, Phi = simulate_plant(problem, piece, result.u[first:last], x0, _pieces(piece, kinks), step, substeps,
+                                    kinks, jit)  # fmt: skip
+        if not np.all(np.isfinite(Phi)):
+            return np.inf, 0.0, (substeps, float(piece[-1] - piece[0]))
+        error = max(error, float(np.max(np.abs(Phi - reference[0][first + nodes[1:]]) / position_scale)))
+        longest, first = max(longest, float(piece[-1] - piece[0])), last - 1
+    rk4 = RK4_CONSTANT * (h * limits.omega) ** 4 * (1.0 + limits.omega * longest)
+    growth = 1.0 + limits.omega * longest
     bound = SIMULATION_CONSTANT * (limits.equation + limits.tracking) * growth + rk4
-    return error, bound, substeps
+    return error, bound, (substeps, longest)

@@ -83,7 +83,9 @@ class Maneuver(Section):
     t0: Expression | None = None
     t_end: Expression | None = None
     samples: Annotated[StrictStr, Field(min_length=1, max_length=1000)] | None = None
-    noise: Expression | None = None
+    # The standard deviation of the samples' noise (a number, or text in the parameters), or "estimate" (by
+    # generalised cross-validation, as Samples(noise="estimate")); the word is matched before any expression.
+    noise: Literal["estimate"] | Expression | None = None
     smoothness: StrictInt | Literal["auto"] | None = None
 
 
@@ -112,6 +114,21 @@ class Limit(Section):
     velocity: Number | None = None
 
 
+class Bounds(Section):
+    """An allocation's bounds on one input: ``low <= input <= high`` (either left out: unbounded that way)."""
+
+    low: Number | None = None
+    high: Number | None = None
+
+
+class AllocationSection(Section):
+    """How an overactuated model's solves choose the inputs (:class:`servocon.Allocation`), by input name."""
+
+    weights: dict[StrictStr, Number] = {}
+    bounds: dict[StrictStr, Bounds] = {}
+    preferred: dict[StrictStr, Number] = {}
+
+
 class ModelFile(Section):
     """A whole model file."""
 
@@ -130,6 +147,7 @@ class ModelFile(Section):
     solve: Solve = Solve()
     conditions: list[Condition] = []
     limits: dict[StrictStr, Limit] = {}
+    allocation: AllocationSection | None = None
 
 
 SECTION_HELP = {
@@ -148,12 +166,15 @@ SECTION_HELP = {
     "output (or map output names to values); smoothness is a positive integer or auto",
     "maneuver": "instead of trajectory, one of: {waypoints: [{t, <output>: value, ...}, ...], stops (ends | all | "
     "[indices]), smoothness}; {expression: {<output>: text in t}, t_end, t0}; {samples: FILE.csv (a column t and one "
-    "per output, relative to the model file), noise, smoothness}",
+    "per output, relative to the model file), noise (a standard deviation >= 0, or estimate), smoothness}",
     "solve": "{formulation, t_end}: the defaults of solve()",
     "conditions": "a list of {name, expression, severity (error | warning), unit, meaning}: expression > 0 must "
     "hold along the motion",
     "limits": "a mapping input name -> {low, high, rate} (low <= input <= high, |d input/dt| <= rate) or coordinate "
     "name -> {velocity} (|d coordinate/dt| <= velocity): actuator limits checked on every result",
+    "allocation": "{weights: {input: w}, bounds: {input: {low, high}}, preferred: {input: value}}: how the solves "
+    "of an overactuated model (more inputs than coordinates) choose its inputs, the least weighted distance to "
+    "preferred within the bounds",
     "name": "text: the model's name (default: the file name)",
     "description": "text",
 }
