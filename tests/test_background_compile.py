@@ -44,6 +44,13 @@ def fresh_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("SERVOCON_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(blocks, "_MEMORY", {})
     monkeypatch.setattr(jit, "_MEMORY", {})
+    # These tests wait for the compiles they start: at idle priority those would wait for every other test that
+    # keeps the machine's cores busy (pytest-xdist), minutes on 2 cores.  What is tested here is what a compile
+    # leaves behind, not its priority.
+    monkeypatch.setattr(background, "LOW_PRIORITY", False)
+    # A compile an earlier test in this process left running (at idle priority) must not count against
+    # MAX_RUNNING here: it would queue this test's compile.
+    monkeypatch.setattr(background, "_RUNNING", {})
     return tmp_path / "cache"
 
 

@@ -128,7 +128,7 @@ def test_run_many_summaries_keep_what_the_limits_need_as_the_closed_form_gives_i
     and the cable tension's minimum, with their times, against the closed form; and equal to the summaries of
     the Results of single runs (self-consistency: the batch tracks them step by step as a Result records them)."""
     import servocon.routes.many as many
-    from servocon.routes.base import summarize
+    from servocon.routes.summary import summarize
     from servocon.sweeps.fastest import scaled
 
     alone = []

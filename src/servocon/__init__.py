@@ -43,7 +43,8 @@ from servocon.models import available_models, load
 from servocon.problem.definition import ServoConstraintProblem
 from servocon.results.result import Result, SolverStats
 from servocon.routes.allocation import Allocation
-from servocon.routes.base import Plan, RunSummary
+from servocon.routes.base import Plan
+from servocon.routes.summary import RunSummary
 from servocon.solvers.newton import NewtonOptions
 from servocon.version import __version__
 

@@ -140,7 +140,7 @@ def check_limits(problem, t, V, U) -> dict:
 
 def summary_limits(model, summary) -> dict:
     """The records of :func:`check_limits` (``kind``, ``lo``, ``hi``, ``margin``, ``at``, ``min``, ``max``) from a
-    run's :class:`~servocon.routes.base.RunSummary`, which keeps each input's range and each rate's and joint
+    run's :class:`~servocon.routes.summary.RunSummary`, which keeps each input's range and each rate's and joint
     velocity's peak magnitude (then ``min, max = -peak, peak``), with their times; no warning."""
     records = {}
     for quantity, kind, _, lo, hi in limit_bands(model):

@@ -82,7 +82,9 @@ class CompiledProblem:
             pointwise = ca.Function("along", [self.q, self.v, self.p], outputs)
             self._along[N] = (BufferedFunction(pointwise.map(N)), [o.shape for o in outputs])
         function, shapes = self._along[N]
-        P = np.broadcast_to(np.asarray(p, float).reshape(-1, self.p.numel()), (N, self.p.numel()))  # one or per row
+        n_p = self.p.numel()
+        values = np.asarray(p, float).reshape(-1, n_p) if n_p else np.zeros((1, 0))  # (reshape(-1, 0) is undefined)
+        P = np.broadcast_to(values, (N, n_p))  # one or per row
         values = function(Q.ravel(), V.ravel(), P.ravel())
         # A mapped (r, c) output is r x (c N), column-major: row-major (N, c, r) on the same memory.
         return tuple(

@@ -19,7 +19,6 @@ import time
 import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,35 +30,8 @@ from servocon.model.units import column_units
 from servocon.results.result import Result
 from servocon.routes import smoothness
 from servocon.routes.options import SolveOptions, time_grid
+from servocon.routes.summary import RunSummary, summarize
 from servocon.symbolic.memory import MemoryCache
-
-
-@dataclass
-class RunSummary:
-    """What :meth:`Plan.run_many` keeps of a run: the largest ``|u|`` of each input, the final tracking
-    error ``max |y - y~|`` at ``t_end``, the verification's verdict (None where not verified), the wall
-    time, the data of the run and, for a failed run, the error (then the other fields are empty).
-
-    What an actuator-limit check needs (:func:`servocon.fastest`), each over the run's time points ``t0 + i
-    dt`` with the time where it occurs: ``input_ranges`` ``{input: (min, t_min, max, t_max)}``; ``peak_rates``
-    ``{input: (max |du/dt|, t)}`` (the rate between consecutive points, at the later one, as
-    :func:`~servocon.model.limits.check_limits` takes it); ``peak_velocities`` ``{coordinate: (max |q'|, t)}``;
-    ``condition_minima`` ``{condition: (min, t)}`` of the model's conditions."""
-
-    parameters: dict
-    peak_inputs: dict = field(default_factory=dict)
-    input_ranges: dict = field(default_factory=dict)
-    peak_rates: dict = field(default_factory=dict)
-    peak_velocities: dict = field(default_factory=dict)
-    condition_minima: dict = field(default_factory=dict)
-    final_error: float = float("nan")
-    verified: bool | None = None
-    wall_time: float = 0.0
-    error: str | None = None
-
-    @property
-    def ok(self) -> bool:
-        return self.error is None
 
 
 class Plan(ABC):
@@ -167,15 +139,15 @@ class Plan(ABC):
         trajectories : list of Trajectory, optional
             The prescribed motion of each run; of the length of ``parameter_sets`` where both are given.
         summary : bool
-            Return a :class:`RunSummary` per run (a failed run is a summary with its error) rather than the
-            Results (where a failure raises).
+            Return a :class:`~servocon.routes.summary.RunSummary` per run (a failed run is a summary with its
+            error) rather than the Results (where a failure raises).
         verify : bool, optional
             Check each result independently; default: as prepared.
 
         Returns
         -------
         list
-            One :class:`RunSummary` or :class:`Result` per run, in order.
+            One :class:`~servocon.routes.summary.RunSummary` or :class:`Result` per run, in order.
         """
         sets, maneuvers = pair_runs(parameter_sets, trajectories)
         out = []
@@ -306,36 +278,6 @@ def pair_runs(parameter_sets, trajectories) -> tuple[list, list]:
         raise OptionError(f"{len(sets)} parameter sets but {len(maneuvers)} trajectories: give as many of each.")
     count = len(sets if sets is not None else maneuvers)
     return sets or [None] * count, maneuvers or [None] * count
-
-
-def summarize(result: Result, parameters, wall_time: float) -> RunSummary:
-    """The :class:`RunSummary` of a Result."""
-    t, U = result.t, result.u
-    peaks = np.max(np.abs(U), axis=0)
-    lows, highs = _largest(-U, t), _largest(U, t)
-    rates = np.abs(np.diff(U, axis=0)) / np.diff(t)[:, None]
-    verification = result.verification
-    return RunSummary(
-        parameters=dict(parameters or {}),
-        peak_inputs={name: float(peak) for name, peak in zip(result.input_names, peaks, strict=True)},
-        input_ranges={
-            name: (-low[0], low[1], *high) for name, low, high in zip(result.input_names, lows, highs, strict=True)
-        },
-        peak_rates=dict(zip(result.input_names, _largest(rates, t[1:]), strict=True)),
-        peak_velocities=dict(zip(result.coordinate_names, _largest(np.abs(result.v), t), strict=True)),
-        condition_minima={n: (r["minimum"], r["at"]) for n, r in result.provenance.get("conditions", {}).items()},
-        final_error=float(np.max(np.abs(result.position_residual[-1]))),
-        verified=None if verification is None else bool(verification.ok),
-        wall_time=wall_time,
-    )
-
-
-def _largest(values: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
-    """``(max, t at the max)`` of each column of ``values`` (rows: the times ``t``); ``(-inf, nan)`` for none."""
-    if values.shape[0] == 0:
-        return [(-np.inf, np.nan)] * values.shape[1]
-    rows = np.argmax(values, axis=0)
-    return [(float(values[i, j]), float(t[i])) for j, i in enumerate(rows)]
 
 
 def output_grid(t0: float, t_end: float, dt: float) -> np.ndarray:

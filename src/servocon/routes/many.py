@@ -25,7 +25,8 @@ from servocon.analysis.initial import at_rest, rest_newton
 from servocon.exceptions import ServoconError
 from servocon.formulations.base import PARTITION_RTOL
 from servocon.model.conditions import check_prescribed_conditions, compiled_conditions
-from servocon.routes.base import RunSummary, pair_runs, summarize, zero_pattern
+from servocon.routes.base import pair_runs, zero_pattern
+from servocon.routes.summary import RunSummary, summarize
 from servocon.solvers import compiled as blocks
 from servocon.solvers.bdf import bdf_coefficients
 from servocon.solvers.compiled_step import FRESH_AFTER_FAILURE

@@ -14,7 +14,7 @@ feasible interval the grid sees is reported; an interval narrower than the grid'
 a finer ``grid`` finds.
 
 The coarse scan is one :meth:`~servocon.routes.base.Plan.run_many` call on the scaled maneuvers, unverified
-(batched through the compiled loop where the plan has one); its :class:`~servocon.routes.base.RunSummary` keeps
+(batched through the compiled loop where the plan has one); its :class:`~servocon.routes.summary.RunSummary` keeps
 what the margins need (each input's range, each rate's and joint velocity's peak, each condition's minimum,
 with their times).  The scan's durations are rounded onto the plan's step (``1.5 tau`` a whole number of steps)
 so that every run ends on the plan's time grid.  The refinement runs each duration through the one prepared

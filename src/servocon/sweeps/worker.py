@@ -124,7 +124,7 @@ def _analyse(job: Job, problem, analyses: dict, row: dict, datum) -> None:
 
 
 def _run_alone(job: Job, plan, row: dict, parameters, trajectory) -> None:
-    from servocon.routes.base import summarize
+    from servocon.routes.summary import summarize
 
     start = time.perf_counter()
     try:

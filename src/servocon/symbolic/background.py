@@ -33,6 +33,9 @@ MAX_RUNNING = 1
 # A lock older than this is taken over even if its process seems alive (another machine's process, whose
 # id means nothing here): longer than any compile servocon starts in the background.
 STALE_LOCK_SECONDS = 1800.0
+# Compile on idle time only (nice 19, SCHED_IDLE): a background compile must not slow the solves beside it.
+# False runs it at normal priority, for a caller that waits for it (a test of the compile itself).
+LOW_PRIORITY = True
 
 # The child: load the virtual-machine form, compile it (the options come from servocon.symbolic.jit), save it
 # to a temporary file, check that it loads, rename it into place.  SIGINT and SIGTERM end it through the
@@ -43,11 +46,12 @@ def _stop(number, frame):
     raise SystemExit(128 + number)
 signal.signal(signal.SIGTERM, _stop)
 signal.signal(signal.SIGINT, _stop)
-os.nice(19)
-try:  # idle time only, where the kernel offers it
-    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-except (AttributeError, OSError):
-    pass
+if sys.argv[5] == "low":
+    os.nice(19)
+    try:  # idle time only, where the kernel offers it
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
 source, target, lock, options = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
 with open(lock, "w") as handle:
     handle.write(f"{os.getpid()} {socket.gethostname()}\n")
@@ -175,6 +179,7 @@ def start(function: ca.Function, target: Path, options: dict) -> str:
                 str(target),
                 str(_lock_path(target)),
                 json.dumps(options),
+                "low" if LOW_PRIORITY else "normal",
             ],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
