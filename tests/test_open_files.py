@@ -11,6 +11,7 @@ from numpy.testing import assert_array_equal
 from typer.testing import CliRunner
 
 from servocon.cli.app import app
+from servocon.exceptions import OutputPathError
 from servocon.files.atomic import write_csv
 from servocon.files.tables import read_table, sidecar_path
 from test_plotting_io import PROVENANCE, UNITS, make_result
@@ -85,9 +86,10 @@ def test_a_failed_write_keeps_the_previous_table_and_sidecar(tmp_path, result, m
 
 def test_a_missing_directory_names_the_table(tmp_path, result):
     target = tmp_path / "no" / "result.csv"
-    with pytest.raises(FileNotFoundError) as info:
+    with pytest.raises(OutputPathError) as info:  # refused before anything is written, naming path and directory
         result.save(target)
-    assert info.value.filename == str(target)
+    assert str(target) in str(info.value) and "does not exist" in str(info.value)
+    assert not target.parent.exists()
 
 
 def test_tables_of_older_versions_with_comment_lines_are_still_read(tmp_path, result):
