@@ -56,6 +56,15 @@ NOISE_FLOOR = 1e-6
 # ... or at a residual this small relative to the largest term of the equations
 # (at rest after a maneuver the increments of vanishing derivatives are all noise).
 STALL_BACKWARD_ERROR = 1e-13
+# Above that, an accepted point's residual must be one that rounding explains: at most this many units of
+# eps * cond * terms (cond of the equilibrated square system, terms the size of its equations' terms), the
+# residual of an iterate whose error is the LU's rounding amplified by cond.  A point that stalls above it is
+# no solution: the crane on a steep waypoint path stalled at residual 1e5 with cond 1e11..1e18 and ran away.
+FLOOR_UNITS = 100.0
+# A point accepted at NOISE_FLOOR claims that relative accuracy, so the rounding of its square system,
+# eps * cond, must stay below it: above this condition number the flat route chooses its subsystem anew, and
+# refuses where even the new one is that badly conditioned (the crane on a steep waypoint path reached 1e11..1e18).
+CONDITION_LIMIT = NOISE_FLOOR / np.finfo(float).eps
 
 
 def rank_threshold(shape: tuple[int, ...], scale: float) -> float:
@@ -150,6 +159,7 @@ class DerivativeArraySolver:
         self._a0 = ca.SX.sym("a0")
         self._b = ca.SX.sym("b", n)
         self.iterations = self.factorizations = 0
+        self.condition = float("nan")  # estimated at the last point accepted only as far as rounding explains
 
     # -- the square subsystem -----------------------------------------------------
     def _extra_rows(self) -> ca.SX:
@@ -186,6 +196,8 @@ class DerivativeArraySolver:
         # keeps every component accurate relative to its own size.
         _, Jsq = self._system(z, Yt, (np.zeros((self.n, 1)) if T is None else T).ravel(order="F"), a0, np.zeros(self.n))
         self._row_scale, self._col_scale = ruiz_scaling(np.array(Jsq))
+        self.condition = float(np.linalg.cond(self._row_scale[:, None] * np.array(Jsq) * self._col_scale[None, :]))
+        self._terms = float(np.max(np.abs(np.array(Jsq)) @ np.abs(z[self.columns])))
         self._lu = None
 
     # -- Newton ---------------------------------------------------------------------
@@ -203,7 +215,11 @@ class DerivativeArraySolver:
             if self._lu is None:
                 G, J = self._system(z, Yt, T, a0, b)
                 self._terms = float(np.max(np.abs(J) @ np.abs(z[S])))  # size of the equations' terms
-                self._lu = scipy.linalg.lu_factor(rs[:, None] * J * cs[None, :])
+                scaled = rs[:, None] * J * cs[None, :]
+                self._norm = float(np.max(np.sum(np.abs(scaled), axis=0)))  # 1-norm, for the condition estimate
+                self._lu = scipy.linalg.lu_factor(scaled)
+                rcond = scipy.linalg.lapack.dgecon(self._lu[0], self._norm, norm="1")[0]
+                self.condition = 1.0 / rcond if rcond > 0 else float("inf")
                 self.factorizations += 1
             # LAPACK's getrs directly: what lu_solve calls, without its wrappers' checks (a third of the
             # pointwise route's time on the 10,000 points of the chain).
@@ -218,17 +234,46 @@ class DerivativeArraySolver:
             # small relative to the largest terms while the small components still carry that
             # step's rounding (the 10-mass chain's x1 was off by 1e-5 after one step, exact after two).
             size = float(np.max(np.abs(dz) / state_scale(z[S])))
-            if size <= NEWTON_RTOL:
-                return True, z, float(np.max(np.abs(G)))
+            residual = float(np.max(np.abs(G)))
             stalled = previous is not None and size > 0.5 * previous
-            if stalled and (size <= NOISE_FLOOR or np.max(np.abs(G)) <= STALL_BACKWARD_ERROR * self._terms):
-                # No more contraction at a tiny increment or residual: rounding noise amplified by
-                # the conditioning of high derivative arrays; the iterate is as good as it gets.
-                return True, z, float(np.max(np.abs(G)))
+            if size <= NEWTON_RTOL or (stalled and (size <= NOISE_FLOOR or residual <= STALL_BACKWARD_ERROR * self._terms)):
+                # Converged, or no more contraction at a tiny increment or residual: rounding noise amplified
+                # by the conditioning of high derivative arrays -- if the residual is what rounding explains.
+                return self._explained(residual), z, residual
             if full or (previous is not None and size > SLOW_RATE * previous):
                 self._lu = None  # slow contraction (or full Newton): refactorise at the current iterate
             previous = size
         return False, z, float(np.max(np.abs(G))) if np.all(np.isfinite(G)) else float("inf")
+
+    def _explained(self, residual: float) -> bool:
+        """Whether ``residual`` is one that the rounding of the current LU explains (see FLOOR_UNITS); keeps the
+        estimated condition number for the message of a failure."""
+        if residual <= STALL_BACKWARD_ERROR * self._terms:
+            return True
+        return residual <= FLOOR_UNITS * np.finfo(float).eps * self.condition * self._terms
+
+    def _conditioning_message(self, t: float, residual: float) -> str:
+        return (
+            f"The derivative array's equation system is near singular at t = {t:.6g} s: condition number "
+            f"{self.condition:.1e} (rounding alone could reach {np.finfo(float).eps * self.condition:.1e} relative, "
+            f"above the {NOISE_FLOOR:.0e} the pointwise solve claims), residual {residual:.3e} against terms of "
+            f"size {self._terms:.1e}, also with its equations chosen anew there. The flat parametrisation cannot "
+            f"be trusted along this motion; use formulation='projection'."
+        )
+
+    def _failure_message(self, t: float, residual: float) -> str:
+        message = f"Newton on the derivative array did not converge at t = {t:.6g} s (residual {residual:.3e}"
+        if np.isfinite(residual) and np.isfinite(self.condition) and residual > STALL_BACKWARD_ERROR * self._terms:
+            explained = FLOOR_UNITS * np.finfo(float).eps * self.condition * self._terms
+            return (
+                f"{message}, where rounding explains {explained:.1e}: condition number {self.condition:.1e} of "
+                f"the equation system, terms of size {self._terms:.1e}). The derivative array is near singular "
+                f"along this motion and its pointwise solve cannot be trusted; use formulation='projection'."
+            )
+        return (
+            f"{message}). The trajectory may pass a singular configuration, or be too fast or not smooth enough "
+            f"for the problem's flatness order; formulation='projection' may still solve it."
+        )
 
     def run(self, times: np.ndarray, progress=None) -> tuple[np.ndarray, SolverStats]:
         """The states ``x`` at ``times`` (``times[0]`` is the time of ``z0``); ``progress(t)`` is called after
@@ -258,6 +303,9 @@ class DerivativeArraySolver:
                     T = tangent_basis(J, n, self.d, scales)
             # Predictor: linear extrapolation of the whole array point.
             guess = 2 * z - previous_z if previous_z is not None else z
+            if not self.d:
+                frozen = np.setdiff1d(np.arange(len(z)), self.columns)
+                guess[frozen] = z[frozen]
             converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=not self.d)
             if not converged:
                 if self.d:
@@ -272,14 +320,15 @@ class DerivativeArraySolver:
                 # iterations from an increment of 1 ended at 6e-11 against the 1e-11 asked (t = 0.22 s).
                 converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=False, full=True)
             if not converged:
-                failure = ConvergenceError(
-                    f"Newton on the derivative array did not converge at t = {times[i]:.6g} s (residual "
-                    f"{residual:.3e}). The trajectory may pass a singular configuration, or be too fast or not "
-                    f"smooth enough for the problem's flatness order."
-                )
+                failure = ConvergenceError(self._failure_message(times[i], residual))
                 # The accepted points before the failure, for the caller's diagnosis (a singular Y?).
                 failure.t_failed, failure.x_last = times[max(i - 2, 0) : i].copy(), X[max(i - 2, 0) : i].copy()
                 raise failure
+            if not self.d and self.condition > CONDITION_LIMIT:
+                # Rounding could exceed the accuracy the point claims: choose the subsystem anew at this point.
+                self._select(np.array(self._jacobian(z_new, Ys[i])[0]), z_new, Ys[i], T, a0)
+                if self.condition > CONDITION_LIMIT:
+                    raise ConvergenceError(self._conditioning_message(times[i], residual))
             previous_z, z = z, z_new
             X[i] = z[:n]
             if progress is not None:
