@@ -300,3 +300,33 @@ def test_an_expression_path_travels_to_the_sweeps_workers():
     expected = np.column_stack([5 * np.sin(np.pi * t / 6) ** 6, 4 - 90 / 50 * np.sin(np.pi * t / 6) ** 6])
     assert np.max(np.abs(problem.trajectory(t) - expected)) <= 1e-12  # mL = 90 from the source's parameters
     assert path_source("crane2d", ManeuverOptions(), None) == "crane2d"  # no path: the source itself
+
+
+# -- the flat route on a steep path ------------------------------------------------------------------------------
+def _steep_crane(smoothness):
+    """The three-point path resting at every point: the rope swings to 74 deg (the projection route's peak F is
+    3182 N).  Along it the flat route's equation system, chosen once at t = 0, became near singular (condition
+    number 1e11..1e18) and Newton ran away (residual inf at t = 1.777 s)."""
+    path = servocon.Waypoints(TIMES, [[0.0, 4.0], [2.0, 3.0], [5.0, 1.5]], stops="all", smoothness=smoothness)
+    return servocon.load("crane2d").with_trajectory(path)
+
+
+def test_the_flat_route_on_a_steep_path_resting_at_every_point_matches_newtons_laws():
+    crane = _steep_crane(4)
+    r = crane.solve(formulation="flat", dt=0.001, verify=False)
+    exact = crane_force_newton(crane.trajectory, r.t, crane.parameters)
+    # The route keeps the condition number of its square system below NOISE_FLOOR / eps (it chooses the system
+    # anew where it passes that), so rounding stays below 1e-6 relative; measured 4.9e-9 (it was a ConvergenceError).
+    assert np.max(np.abs(r.u[:, 0] - exact)) <= 1e-6 * np.max(np.abs(exact))
+    assert np.max(np.abs(exact)) == pytest.approx(3182.95, rel=1e-5)  # the motion is the steep one
+
+
+def test_the_flat_route_refuses_a_steep_path_whose_equation_system_stays_near_singular():
+    """At smoothness 6 the same path's flat solve returned F = 116688 N, which only the verification caught;
+    now it refuses at the time its equation system is near singular even when chosen anew, and says why."""
+    crane = _steep_crane(6)
+    with pytest.raises(servocon.ConvergenceError, match=r"near singular at t = ([\d.]+) s: condition number") as info:
+        crane.solve(formulation="flat", dt=0.001, verify=False)
+    t = float(re.search(r"at t = ([\d.]+) s", str(info.value)).group(1))
+    assert 0.0 < t < TIMES[-1]  # a time inside the path
+    assert "formulation='projection'" in str(info.value)
