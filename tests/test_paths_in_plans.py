@@ -322,8 +322,10 @@ def test_the_flat_route_on_a_steep_path_resting_at_every_point_matches_newtons_l
 
 
 def test_the_flat_route_refuses_a_steep_path_whose_equation_system_stays_near_singular():
-    """At smoothness 6 the same path's flat solve returned F = 116688 N, which only the verification caught;
-    now it refuses at the time its equation system is near singular even when chosen anew, and says why."""
+    """At smoothness 6 the same path brings the load's downward acceleration to 8.8 m/s^2, close to g: Newton's
+    laws ask F = 1.17e5 N near t = 2.47 s.  The flat solve's equation system reaches condition number 8.5e11 there
+    even when chosen anew (its rounding alone could reach 1e-4 relative), so the route refuses at that time and
+    says why, instead of returning inputs only the verification flagged."""
     crane = _steep_crane(6)
     with pytest.raises(servocon.ConvergenceError, match=r"near singular at t = ([\d.]+) s: condition number") as info:
         crane.solve(formulation="flat", dt=0.001, verify=False)
