@@ -58,8 +58,9 @@ NOISE_FLOOR = 1e-6
 STALL_BACKWARD_ERROR = 1e-13
 # Above that, an accepted point's residual must be one that rounding explains: at most this many units of
 # eps * cond * terms (cond of the equilibrated square system, terms the size of its equations' terms), the
-# residual of an iterate whose error is the LU's rounding amplified by cond.  A point that stalls above it is
-# no solution: the crane on a steep waypoint path stalled at residual 1e5 with cond 1e11..1e18 and ran away.
+# residual of an iterate whose error is the LU's rounding amplified by cond; a point stalled above it is no
+# solution.  (On its own this did not stop the crane on a steep waypoint path: there the unknowns the array
+# leaves free had drifted to 1e20, so cond * terms explained residuals of 1e5; CONDITION_LIMIT does.)
 FLOOR_UNITS = 100.0
 # A point accepted at NOISE_FLOOR claims that relative accuracy, so the rounding of its square system,
 # eps * cond, must stay below it: above this condition number the flat route chooses its subsystem anew, and
@@ -159,7 +160,7 @@ class DerivativeArraySolver:
         self._a0 = ca.SX.sym("a0")
         self._b = ca.SX.sym("b", n)
         self.iterations = self.factorizations = 0
-        self.condition = float("nan")  # estimated at the last point accepted only as far as rounding explains
+        self.condition = float("nan")  # of the equilibrated square system, at its last factorisation
 
     # -- the square subsystem -----------------------------------------------------
     def _extra_rows(self) -> ca.SX:
@@ -236,7 +237,8 @@ class DerivativeArraySolver:
             size = float(np.max(np.abs(dz) / state_scale(z[S])))
             residual = float(np.max(np.abs(G)))
             stalled = previous is not None and size > 0.5 * previous
-            if size <= NEWTON_RTOL or (stalled and (size <= NOISE_FLOOR or residual <= STALL_BACKWARD_ERROR * self._terms)):
+            floor = stalled and (size <= NOISE_FLOOR or residual <= STALL_BACKWARD_ERROR * self._terms)
+            if size <= NEWTON_RTOL or floor:
                 # Converged, or no more contraction at a tiny increment or residual: rounding noise amplified
                 # by the conditioning of high derivative arrays -- if the residual is what rounding explains.
                 return self._explained(residual), z, residual
@@ -246,8 +248,7 @@ class DerivativeArraySolver:
         return False, z, float(np.max(np.abs(G))) if np.all(np.isfinite(G)) else float("inf")
 
     def _explained(self, residual: float) -> bool:
-        """Whether ``residual`` is one that the rounding of the current LU explains (see FLOOR_UNITS); keeps the
-        estimated condition number for the message of a failure."""
+        """Whether ``residual`` is one that the rounding of the current LU explains (see FLOOR_UNITS)."""
         if residual <= STALL_BACKWARD_ERROR * self._terms:
             return True
         return residual <= FLOOR_UNITS * np.finfo(float).eps * self.condition * self._terms
@@ -301,7 +302,9 @@ class DerivativeArraySolver:
                 if i > 1:  # at i = 1, J and T are those of the start
                     J = np.array(self._jacobian(z, Ys[i - 1])[0])
                     T = tangent_basis(J, n, self.d, scales)
-            # Predictor: linear extrapolation of the whole array point.
+            # Predictor: linear extrapolation of the array point, except (flat) the unknowns left out of the
+            # square system: Newton never corrects them, and extrapolated they drifted without bound (1e20 on
+            # the crane's steep waypoint path), taking the conditioning of the system with them.
             guess = 2 * z - previous_z if previous_z is not None else z
             if not self.d:
                 frozen = np.setdiff1d(np.arange(len(z)), self.columns)
