@@ -160,6 +160,7 @@ class DerivativeArraySolver:
         self._a0 = ca.SX.sym("a0")
         self._b = ca.SX.sym("b", n)
         self.iterations = self.factorizations = 0
+        self._systems = {}  # (array rows, columns) -> the square system's functions
         self.condition = float("nan")  # of the equilibrated square system, at its last factorisation
 
     # -- the square subsystem -----------------------------------------------------
@@ -186,12 +187,18 @@ class DerivativeArraySolver:
         extra_rows = list(range(J.shape[0], J_all.shape[0]))
         rows = independent_columns(Je[:, columns].T, extra_rows, rank)
         array_rows = sorted(r for r in rows if r < J.shape[0])
-        self.columns = np.array(columns)
-        G = ca.vertcat(self._F[array_rows], self._extra_rows())
-        zS = self._z[self.columns.tolist()]
-        inputs = [self._z, self._Y, self._T, self._a0, self._b]
-        self._system = BufferedFunction(ca.Function("square", inputs, [G, ca.jacobian(G, zS)]))
-        self._residual = BufferedFunction(ca.Function("square_residual", inputs, [G]))
+        self.columns = np.array(sorted(columns))
+        self._frozen = np.setdiff1d(np.arange(J.shape[1]), self.columns)  # the unknowns Newton leaves as they are
+        key = (tuple(array_rows), tuple(self.columns))
+        if key not in self._systems:  # a path that passes the condition limit often returns to a subsystem
+            G = ca.vertcat(self._F[array_rows], self._extra_rows())
+            zS = self._z[self.columns.tolist()]
+            inputs = [self._z, self._Y, self._T, self._a0, self._b]
+            self._systems[key] = (
+                BufferedFunction(ca.Function("square", inputs, [G, ca.jacobian(G, zS)])),
+                BufferedFunction(ca.Function("square_residual", inputs, [G])),
+            )
+        self._system, self._residual = self._systems[key]
         # Equilibration of the square system, fixed while the subsystem is: the
         # unknowns range from positions to 2n-th derivatives, and a scaled LU
         # keeps every component accurate relative to its own size.
@@ -307,8 +314,7 @@ class DerivativeArraySolver:
             # the crane's steep waypoint path), taking the conditioning of the system with them.
             guess = 2 * z - previous_z if previous_z is not None else z
             if not self.d:
-                frozen = np.setdiff1d(np.arange(len(z)), self.columns)
-                guess[frozen] = z[frozen]
+                guess[self._frozen] = z[self._frozen]
             converged, z_new, residual = self._newton(guess, Ys[i], T, a0, b, reuse=not self.d)
             if not converged:
                 if self.d:
