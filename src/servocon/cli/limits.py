@@ -84,7 +84,9 @@ def fastest_command(
             "--conditions/--no-conditions", help="Whether the model's conditions (e.g. cable tension > 0) must hold."
         ),
     ] = True,
-    grid: Annotated[int, typer.Option(metavar="N", help="Durations of the coarse scan.")] = 12,
+    grid: Annotated[
+        int | None, typer.Option(metavar="N", help="Durations of the coarse scan (default: that of servocon.fastest).")
+    ] = None,
     set_: SetOption = None,
     allocation: AllocationOption = None,
     weight: WeightOption = None,
@@ -105,7 +107,8 @@ def fastest_command(
     check_outputs(None, plot)
     problem = with_limits(load_model(model, set_, robot, maneuver), **parsed_limits(limit, rate_limit, velocity_limit))
     chosen = parsed_allocation(allocation, weight, bound, preferred)
-    found = fastest(problem, conditions=conditions, between=_between(between), grid=grid, **chosen)
+    scan = {} if grid is None else {"grid": grid}  # the library's own default otherwise
+    found = fastest(problem, conditions=conditions, between=_between(between), **scan, **chosen)
     if found.duration is None:
         typer.echo(f"no feasible duration in the interval; {found.limiting} fails worst", nl=False)
         typer.echo("" if found.time is None else f" (at t = {found.time:.6g} s)")

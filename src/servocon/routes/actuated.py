@@ -9,6 +9,7 @@ when ``m = f``, else chosen by the allocation (:mod:`servocon.routes.allocation`
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -18,6 +19,7 @@ from servocon.exceptions import OptionError, RealizationError
 from servocon.results.postprocess import build_result, motion_terms
 from servocon.routes.allocation import at_bounds, bounded, minimum_norm
 from servocon.routes.base import Plan, output_grid
+from servocon.routes.options import SolveOptions
 from servocon.solvers.base import SolverStats
 
 # Bisections of a step at whose end the bounds first cannot be met (2^-50 of a step: below a reported digit).
@@ -31,8 +33,10 @@ class FullySpecifiedPlan(Plan):
 
     def __init__(self, problem, analysis, options):
         super().__init__(problem, analysis, options)
-        given = {n: getattr(options, n) for n in ("method", "newton", "compiled", "partition")}
-        ignored = [n for n, value in given.items() if value is not None and not (n == "compiled" and value == "auto")]
+        defaults = {f.name: f.default for f in dataclasses.fields(SolveOptions)}  # (None: not given, too)
+        ignored = [
+            n for n in ("method", "newton", "compiled", "partition") if getattr(options, n) not in (None, defaults[n])
+        ]
         if ignored or options.error_control.adaptive:
             raise OptionError(
                 f"'{problem.name}' is fully specified ({analysis.actuation}: its {analysis.f} outputs fix the "
