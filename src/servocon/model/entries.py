@@ -9,6 +9,7 @@ import sympy as sp
 
 from servocon.exceptions import ModelError
 from servocon.symbolic.expressions import parse_matrix
+from servocon.symbolic.graph import free_symbols
 
 
 def as_symbols(items: Sequence[str | sp.Symbol], what: str) -> list[sp.Symbol]:
@@ -45,3 +46,32 @@ def checked_units(units: Mapping[str, str] | None) -> dict[str, str]:
             raise ModelError(f"units must map names to unit text such as 'm' or 'N m', got {key!r}: {unit!r}.")
         checked[key] = unit
     return checked
+
+
+def check_model_matrices(M: sp.Matrix, k: sp.Matrix, g: sp.Matrix, B: sp.Matrix, q, v, params) -> None:
+    """Refuse matrices of eq. (1) with symbols the model does not declare (``M`` and ``B`` in the coordinates and
+    parameters, ``k`` and ``g`` also in the velocities), an asymmetric ``M`` and a zero ``B``."""
+    known_q = set(q) | set(params)
+    known_qv = known_q | set(v)
+    for matrix, allowed, what in (
+        (M, known_q, "M (mass matrix)"),
+        (k, known_qv, "k (dynamic forces)"),
+        (g, known_qv, "g (applied forces)"),
+        (B, known_q, "B (input matrix)"),
+    ):
+        unknown = sorted(str(s) for s in free_symbols(matrix) - allowed)
+        if unknown:
+            hint = (
+                " It may depend on the coordinates and parameters only."
+                if allowed is known_q
+                else " It may depend on coordinates, velocities and parameters."
+            )
+            raise ModelError(
+                f"{what} contains unknown symbols {', '.join(unknown)}.{hint} "
+                f"Declare physical constants as parameters with default values."
+            )
+    asymmetric = (M - M.T).applyfunc(sp.simplify)
+    if any(e != 0 for e in asymmetric):
+        raise ModelError("M (mass matrix) is not symmetric; M must equal its transpose.")
+    if all(e == 0 for e in B):
+        raise ModelError("B (input matrix) is zero: the inputs do not act on the system.")

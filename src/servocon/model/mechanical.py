@@ -18,11 +18,11 @@ import sympy as sp
 
 from servocon.exceptions import ModelError
 from servocon.model.bounds import Bound, checked_bounds, parameter_value
+from servocon.model.constraints import check_constraints_hold, checked_constraints
 from servocon.model.energy import check_positive_kinetic_energy
-from servocon.model.entries import as_matrix, as_symbols, checked_units
+from servocon.model.entries import as_matrix, as_symbols, check_model_matrices, checked_units
 from servocon.symbolic.derivation import lagrange_terms
 from servocon.symbolic.expressions import declared_symbols, parse_expression
-from servocon.symbolic.graph import free_symbols
 
 
 def make_symbols(coordinates: Sequence[str]) -> tuple[list[sp.Symbol], list[sp.Symbol]]:
@@ -70,6 +70,11 @@ class MechanicalModel:
         actuator limits checked on every computed motion (:meth:`with_limits`).
     allocation:
         how the solves of an overactuated model choose its inputs by default (:meth:`with_allocation`).
+    constraints, constraint_names:
+        passive holonomic constraints ``c(q) = 0`` (``n_c x 1``) and the name of each one's reaction
+        (:mod:`servocon.model.constraints`); the model has ``f = n - n_c`` degrees of freedom.
+    reactions:
+        the names of the inputs that are the constraints' reactions in the model that solves them (:meth:`augmented`).
     """
 
     name: str
@@ -91,6 +96,9 @@ class MechanicalModel:
     rate_limits: Mapping[str, float] = field(default_factory=dict)
     velocity_limits: Mapping[str, float] = field(default_factory=dict)
     allocation: Mapping[str, Mapping] = field(default_factory=dict)
+    constraints: sp.Matrix = field(default_factory=lambda: sp.zeros(0, 1))
+    constraint_names: tuple[str, ...] = ()
+    reactions: tuple[str, ...] = ()
 
     @classmethod
     def from_matrices(
@@ -110,13 +118,16 @@ class MechanicalModel:
         units: Mapping[str, str] | None = None,
         limits: Mapping[str, tuple[float, float]] | None = None,
         rate_limits: Mapping[str, float] | None = None,
+        constraints=None,
     ) -> MechanicalModel:
         """Build a model from the matrices of eq. (1), validating them.
 
         Raises :class:`ModelError` for wrong shapes, a mass matrix
         that is not symmetric or depends on velocities, unknown symbols, or an
         input matrix that depends on velocities.  Any ``m >= 1`` is accepted: ``m = f`` (fully actuated)
-        and ``m > f`` (overactuated) models are solved pointwise (:attr:`actuation`).
+        and ``m > f`` (overactuated) models are solved pointwise (:attr:`actuation`).  ``constraints``: passive
+        holonomic constraints ``c(q) = 0`` (a list, or ``{reaction name: expression}``), checked to hold near
+        the nominal configuration with independent gradients (:mod:`servocon.model.constraints`).
         """
         q = as_symbols(coordinates, "coordinates")
         f = len(q)
@@ -141,37 +152,16 @@ class MechanicalModel:
         g = as_matrix(applied_forces, f, 1, "g (applied forces)", names_qv)
         B = as_matrix(input_matrix, f, m, "B (input matrix)", names_q)
 
-        known_q = set(q) | set(params)
-        known_qv = known_q | set(v)
-        for matrix, allowed, what in (
-            (M, known_q, "M (mass matrix)"),
-            (k, known_qv, "k (dynamic forces)"),
-            (g, known_qv, "g (applied forces)"),
-            (B, known_q, "B (input matrix)"),
-        ):
-            unknown = sorted(str(s) for s in free_symbols(matrix) - allowed)
-            if unknown:
-                hint = (
-                    " It may depend on the coordinates and parameters only."
-                    if allowed is known_q
-                    else " It may depend on coordinates, velocities and parameters."
-                )
-                raise ModelError(
-                    f"{what} contains unknown symbols {', '.join(unknown)}.{hint} "
-                    f"Declare physical constants as parameters with default values."
-                )
-        asymmetric = (M - M.T).applyfunc(sp.simplify)
-        if any(e != 0 for e in asymmetric):
-            raise ModelError("M (mass matrix) is not symmetric; M must equal its transpose.")
-        if all(e == 0 for e in B):
-            raise ModelError("B (input matrix) is zero: the inputs do not act on the system.")
+        check_model_matrices(M, k, g, B, q, v, params)
+        taken = [s.name for s in (*q, *v, *u, *params)]
+        c, c_names = checked_constraints(constraints, q, v, params, taken)
         if nominal_configuration is None:
             nominal = (0.0,) * f
         else:
             nominal = tuple(float(x) for x in nominal_configuration)
             if len(nominal) != f:
                 raise ModelError(f"nominal_configuration has {len(nominal)} values; the model has {f} coordinates.")
-        return cls(
+        model = cls(
             name=name,
             coordinates=tuple(q),
             velocities=tuple(v),
@@ -185,7 +175,11 @@ class MechanicalModel:
             description=description,
             parameter_bounds=bounds,
             units=checked_units(units),
+            constraints=c,
+            constraint_names=c_names,
         ).with_limits(limits, rate_limits)
+        check_constraints_hold(model)
+        return model
 
     @classmethod
     def from_lagrangian(
@@ -205,6 +199,7 @@ class MechanicalModel:
         units: Mapping[str, str] | None = None,
         limits: Mapping[str, tuple[float, float]] | None = None,
         rate_limits: Mapping[str, float] | None = None,
+        constraints=None,
     ) -> MechanicalModel:
         """Derive eq. (1) from Lagrange's equations of the second kind.
 
@@ -256,81 +251,85 @@ class MechanicalModel:
             units=units,
             limits=limits,
             rate_limits=rate_limits,
+            constraints=constraints,
         )
         check_positive_kinetic_energy(model)
         return model
 
     @classmethod
-    def from_mechanics(
-        cls,
-        method,
-        inputs: Sequence,
-        parameters: Mapping | None = None,
-        nominal_configuration: Sequence[float] | None = None,
-        name: str = "model",
-        description: str = "",
-        parameter_bounds: Mapping[str, object] | None = None,
-        units: Mapping[str, str] | None = None,
-        limits: Mapping[str, tuple[float, float]] | None = None,
-        rate_limits: Mapping[str, float] | None = None,
-    ) -> MechanicalModel:
+    def from_mechanics(cls, method, inputs: Sequence, parameters: Mapping | None = None, **options) -> MechanicalModel:
         """The model of a ``sympy.physics.mechanics`` ``LagrangesMethod`` or ``KanesMethod`` whose equations
         have been formed (``form_lagranges_equations()`` / ``kanes_equations(...)``).
 
         The dynamicsymbols ``q(t)`` become the coordinates ``q``, their derivatives (and Kane's speeds ``u``,
         which must be ``q'``) the velocities ``q_dot``, and the ``inputs`` (dynamicsymbols or Symbols
         appearing linearly in the forcing) the inputs; see :mod:`servocon.model.mechanics`.  ``parameters`` maps
-        the remaining symbols (or their names) to default values.  Outputs written in dynamicsymbols are
-        turned into the model's symbols by :func:`servocon.model.mechanics.plain_symbols`.
+        the remaining symbols (or their names) to default values.  The other ``options`` are those of
+        :meth:`from_matrices` (``nominal_configuration``, ``name``, ``description``, ``parameter_bounds``,
+        ``units``, ``limits``, ``rate_limits``, ``constraints``).  Outputs written in dynamicsymbols are turned
+        into the model's symbols by :func:`servocon.model.mechanics.plain_symbols`.
         """
         from servocon.model.mechanics import equations_of_motion
 
         eom = equations_of_motion(method, inputs)
-        return cls.from_matrices(
-            coordinates=eom.coordinates,
-            velocities=eom.velocities,
-            inputs=eom.inputs,
-            mass_matrix=eom.mass_matrix,
-            dynamic_forces=eom.dynamic_forces,
-            applied_forces=eom.applied_forces,
-            input_matrix=eom.input_matrix,
-            parameters={str(k): v for k, v in (parameters or {}).items()},
-            nominal_configuration=nominal_configuration,
-            name=name,
-            description=description,
-            parameter_bounds=parameter_bounds,
-            units=units,
-            limits=limits,
-            rate_limits=rate_limits,
-        )
+        matrices = {k: getattr(eom, k) for k in ("coordinates", "velocities", "inputs", "mass_matrix")}
+        matrices |= {k: getattr(eom, k) for k in ("dynamic_forces", "applied_forces", "input_matrix")}
+        return cls.from_matrices(**matrices, parameters={str(k): v for k, v in (parameters or {}).items()}, **options)
 
     @property
     def n_coordinates(self) -> int:
-        """``f``, the number of degrees of freedom."""
+        """``n``, the number of coordinates: the degrees of freedom ``f`` of a model without constraints."""
         return len(self.coordinates)
 
     @property
+    def n_constraints(self) -> int:
+        """``n_c``, the number of passive constraints ``c(q) = 0``."""
+        return len(self.constraint_names)
+
+    @property
+    def n_degrees_of_freedom(self) -> int:
+        """``f = n - n_c``, the degrees of freedom."""
+        return self.n_coordinates - self.n_constraints
+
+    @property
     def n_inputs(self) -> int:
-        """``m``, the number of inputs (and of servo-constraints)."""
+        """The number of inputs: ``m`` (one per servo-constraint), and ``n_c`` more in an :meth:`augmented` model."""
         return len(self.inputs)
+
+    @property
+    def n_actuators(self) -> int:
+        """``m``, the number of inputs that are not reactions of the constraints."""
+        return self.n_inputs - len(self.reactions)
 
     @property
     def actuation(self) -> str:
         """``"underactuated"`` (m < f: m outputs, servo-constraints), ``"fully actuated"`` (m = f) or
         ``"overactuated"`` (m > f: f outputs, the inputs allocated); Table 1 of the paper."""
-        m, f = self.n_inputs, self.n_coordinates
+        m, f = self.n_actuators, self.n_degrees_of_freedom
         return "underactuated" if m < f else "fully actuated" if m == f else "overactuated"
 
     @property
     def n_outputs(self) -> int:
         """How many outputs a problem of this model prescribes: ``m`` when underactuated, else ``f`` (every
-        coordinate is fixed by the outputs: the problem is fully specified)."""
-        return min(self.n_inputs, self.n_coordinates)
+        degree of freedom is fixed by the outputs: the problem is fully specified)."""
+        return min(self.n_actuators, self.n_degrees_of_freedom)
 
     @property
     def output_count(self) -> str:
         """How many outputs a problem needs, as its messages say it: ``m = 2`` (one per input) or ``f = 3``."""
-        return f"m = {self.n_outputs}" if self.n_inputs < self.n_coordinates else f"f = {self.n_outputs}"
+        return f"m = {self.n_outputs}" if self.actuation == "underactuated" else f"f = {self.n_outputs}"
+
+    def augmented(self) -> MechanicalModel:
+        """The model that solves this one's constraints: the reactions ``lambda`` become inputs (named
+        :attr:`constraint_names`) with the input matrix ``[B, -C^T]``, ``C = dc/dq``, so that
+        ``M q'' + k + C^T lambda = g + B u`` is its eq. (1); the constraints stay, to be prescribed as
+        servo-constraints ``c(q) = 0`` (:class:`servocon.ServoConstraintProblem` does it).  Itself when it has no
+        constraints or is augmented already."""
+        if not self.n_constraints or self.reactions:
+            return self
+        lam = [sp.Symbol(name, real=True) for name in self.constraint_names]
+        B = self.input_matrix.row_join(-self.constraints.jacobian(self.coordinates).T)
+        return dataclasses.replace(self, inputs=(*self.inputs, *lam), input_matrix=B, reactions=self.constraint_names)
 
     @property
     def outputs_rule(self) -> str:
@@ -338,7 +337,7 @@ class MechanicalModel:
         if self.actuation == "underactuated":
             return "a servo-constraint problem needs exactly one output per input."
         return (
-            f"({self.actuation}) give f = {self.n_coordinates} independent outputs, which fix the configuration "
+            f"({self.actuation}) give f = {self.n_degrees_of_freedom} independent outputs, which fix the configuration "
             f"(fewer would leave the motion open, more cannot all be prescribed)."
         )
 
@@ -387,14 +386,15 @@ class MechanicalModel:
     def with_allocation(self, weights=None, bounds=None, preferred=None) -> MechanicalModel:
         """This overactuated model (``m > f``) whose solves without ``allocation=`` choose the inputs by
         :class:`servocon.Allocation` ``(weights, bounds, preferred)``, each by input name (checked by the solve)."""
-        if self.n_inputs <= self.n_coordinates:
-            why = f"m = {self.n_inputs} inputs for f = {self.n_coordinates} coordinates: its inputs are unique"
+        if self.actuation != "overactuated":
+            m, f = self.n_actuators, self.n_degrees_of_freedom
+            why = f"m = {m} inputs for f = {f} degrees of freedom: its inputs are unique"
             raise ModelError(f"Model '{self.name}' has {why}; an allocation is for an overactuated model (m > f).")
         given = {"weights": weights, "bounds": bounds, "preferred": preferred}
         return dataclasses.replace(self, allocation={k: dict(v) for k, v in given.items() if v is not None})
 
     def __repr__(self) -> str:
         return (
-            f"MechanicalModel({self.name!r}, f={self.n_coordinates}, m={self.n_inputs}, "
+            f"MechanicalModel({self.name!r}, f={self.n_degrees_of_freedom}, m={self.n_actuators}, "
             f"coordinates={self.coordinate_names}, inputs={self.input_names})"
         )
