@@ -365,3 +365,25 @@ def test_a_scheduler_address_where_no_scheduler_answers_is_refused_and_leaves_no
         )
     assert result.exit_code == 2 and address in result.output and "Unable to allocate" not in result.output
     assert not out.exists()
+
+
+def test_compiled_auto_decides_once_for_the_whole_sweep_before_any_chunk(monkeypatch):
+    """compiled="auto" weighs the sweep's points together (a chunk's own run_many would weigh only its own): the
+    decision is taken in the calling process with the number of points to compute, before the first chunk runs,
+    and the table says what it was."""
+    from servocon.routes.compiled_bdf import CompiledPlan
+
+    calls = []
+    original = CompiledPlan.compile_if_pays
+
+    def recorded(self, runs, steps=None):
+        decision = original(self, runs, steps)
+        calls.append((runs, decision))
+        return decision
+
+    monkeypatch.setattr(CompiledPlan, "compile_if_pays", recorded)
+    table = servocon.sweep("crane2d", grid={"mL": [80.0, 90.0, 100.0, 120.0]}, executor="serial", chunk_size=2)
+    assert table["ok"].all()
+    assert calls[0][0] == 4  # the whole sweep first; then each chunk of 2 asks again (and finds the same loop)
+    assert [runs for runs, _ in calls[1:]] == [2, 2]
+    assert table.attrs["compile"] == calls[0][1]

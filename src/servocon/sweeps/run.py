@@ -105,10 +105,14 @@ def sweep(
     check_size(len(values), len(names), len(columns))
     prepare_options = _common_end(base, names, values, dict(prepare_options))
     job = worker.Job(source, prepare_options, tuple(names), chosen, bool(verify), tuple(base.model.input_names))
-    worker.prepared(job)  # the options checked here, once; forked workers inherit the plan
+    plan = worker.prepared(job)[1]  # the options checked here, once; forked workers inherit the plan
     rows = table.read_done(out, names, values)
     done = {int(row["point"]) for row in rows}
     todo = [(i, [float(v) for v in values[i]]) for i in range(len(values)) if i not in done]
+    # One decision for the whole sweep, before any chunk: where the points' predicted virtual-machine time exceeds
+    # the compile's, machine code is built now, on disk for every worker (Dask's included) and in this process's
+    # plan for the forked ones; a chunk's own run_many would weigh only its own points.
+    decision = plan.compile_if_pays(len(todo)) if todo else ""
     chunks = [todo[k : k + chunk_size] for k in range(0, len(todo), chunk_size)]
     writer = table.PartialWriter(out, names, columns)
     bar = progress_bar(progress, len(values), initial=len(done), unit="point", desc="servocon sweep")
@@ -127,6 +131,7 @@ def sweep(
         result = table.frame(rows, names, columns)
     result = result.set_index("point")
     result.attrs["computed"] = len(todo)
+    result.attrs["compile"] = decision  # what compiled="auto" chose for the sweep ("" where nothing to choose)
     return result
 
 
