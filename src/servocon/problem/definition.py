@@ -327,8 +327,9 @@ class ServoConstraintProblem:
 
     # -- analysis and solution ---------------------------------------------------
     def analyze(self, **options):
-        """Realization, index, flatness and internal dynamics: see :func:`servocon.analysis.structure.analyze`."""
-        from servocon.analysis.structure import analyze
+        """Realization, index, flatness and internal dynamics: see :func:`servocon.analysis.structure.analyze`
+        (read back from the disk cache where this problem was analysed before, :mod:`servocon.analysis.cached`)."""
+        from servocon.analysis.cached import analyze
 
         check_keywords("analyze", options, analyze)
         if options.get("max_level") is not None:

@@ -10,6 +10,7 @@ written again; a directory that cannot be written only costs the time of computi
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import inspect
 import json
@@ -43,6 +44,20 @@ def entry_key(kind: str, parts: Sequence[str], compute: Callable) -> str:
         digest.update(text.encode("utf-8"))
         digest.update(b"\x00")  # a separator that none of the texts contains
     return digest.hexdigest()[:32]
+
+
+@functools.cache
+def package_digest() -> str:
+    """A hash of servocon's source files (their paths and contents), computed once per process: the key of an
+    entry whose value depends on much of servocon's code (the analysis), so that an edit of any of it within a
+    version never reads an entry it would no longer compute.  Installed without its sources, the version stands
+    for them (it is part of every key)."""
+    root = Path(__file__).resolve().parent.parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode("utf-8") + b"\x00")
+        digest.update(path.read_bytes() + b"\x00")
+    return digest.hexdigest()
 
 
 def _code(compute: Callable) -> str:
