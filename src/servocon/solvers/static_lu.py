@@ -8,9 +8,13 @@ run time: callers test the result (backward error) and fall back to a pivoting s
 
 from __future__ import annotations
 
+import json
+
 import casadi as ca
 import numpy as np
 from scipy.linalg import lu_factor
+
+from servocon.symbolic.cache import MISSING, cached, package_digest
 
 # The unrolled LU is used while a factorization, an inverse and two solves take at most this many
 # multiply-adds (StaticLU.count); beyond, building the straight-line code (in Python, at every solve: it
@@ -85,6 +89,32 @@ class StaticLU:
             "lu_inverse", [F], ca.cse([ca.horzcat(*(self._substitute(F, ca.DM.eye(n)[:, j]) for j in range(n)))])
         )
 
+    def _entry(self):
+        """The JSON data of the disk cache's entry: the index sets and the three functions, serialized; MISSING
+        unless the functions read back serialize to the same text (then the blocks built on them have the same
+        cache keys and round the same)."""
+        functions = [f.serialize() for f in (self.factor, self.solve, self.inverse)]
+        data = {"n": self.n, "lower": self._lower, "upper": self._upper, "pivots": self._pivots, "functions": functions}
+        back = StaticLU._from_entry(data)
+        exact = [f.serialize() for f in (back.factor, back.solve, back.inverse)] == functions
+        return data if exact else MISSING
+
+    @classmethod
+    def _from_entry(cls, data: dict) -> StaticLU:
+        """The factorization of :meth:`_entry`'s data; ValueError for data that is not one."""
+        try:
+            factor, solve, inverse = (ca.Function.deserialize(text) for text in data["functions"])
+        except (RuntimeError, TypeError) as exc:  # not the text of a CasADi function
+            raise ValueError(f"unreadable function: {exc}") from exc
+        lu = cls.__new__(cls)
+        lu.n, lu._lower, lu._upper, lu._pivots = data["n"], data["lower"], data["upper"], data["pivots"]
+        lu.size = sum(len(row) for row in lu._lower) + sum(len(row) for row in lu._upper)
+        lu.factor, lu.solve, lu.inverse = factor, solve, inverse
+        names = [f.name() for f in (factor, solve, inverse)]
+        if names != ["lu_factor", "lu_solve", "lu_inverse"] or factor.nnz_out(0) != lu.size or solve.nnz_in(0) != lu.size:
+            raise ValueError("not the functions of this factorization")
+        return lu
+
     def _substitute(self, F, b):
         n, position = self.n, 0
         lower = []
@@ -134,8 +164,33 @@ class StaticLU:
         if key not in _FACTORIZATIONS:
             operations = cls.count(sparsity, pivots)
             usable = operations is not None and operations <= LU_MAX_OPERATIONS
-            _FACTORIZATIONS[key] = cls(sparsity, pivots) if usable else None
+            _FACTORIZATIONS[key] = _stored(sparsity, pivots) if usable else None
         return _FACTORIZATIONS[key]
+
+
+def _stored(sparsity: ca.Sparsity, pivots) -> StaticLU:
+    """:func:`_built`, or the same read back from the disk cache (building the SX expressions in Python is most
+    of the setup of a warm solve in a new process).  The entry is keyed on the pattern, the row order,
+    servocon's sources and CasADi's version."""
+    pattern = [sparsity.size1(), sparsity.size2(), list(sparsity.colind()), list(sparsity.row()), list(pivots)]
+
+    def decode(data):
+        lu = StaticLU._from_entry(data)
+        if lu.n != sparsity.size1() or tuple(lu._pivots) != tuple(pivots):
+            raise ValueError("the factorization of another pattern")
+        return lu
+
+    return cached("static-lu", [json.dumps(pattern), package_digest()], _built, StaticLU._entry, decode, sparsity, pivots)
+
+
+def _built(sparsity: ca.Sparsity, pivots) -> StaticLU:
+    """``StaticLU(sparsity, pivots)`` as its disk entry reads back.  A deserialized function computes what the
+    original does (the same serialized text), but a block that calls it serializes differently, and the
+    serialization is the compiled block's cache key: every process uses the read-back form, whether it found
+    the entry or built it, so that they all find the same machine code."""
+    lu = StaticLU(sparsity, pivots)
+    data = lu._entry()
+    return lu if data is MISSING else StaticLU._from_entry(data)
 
 
 def static_pivots(J: np.ndarray) -> tuple[int, ...]:
