@@ -131,9 +131,14 @@ def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None, condit
     )
 
 
-def _key(chunk: ca.Function, exogenous: ca.Function | None, jit: bool) -> str:
-    text = chunk.serialize() + (exogenous.serialize() if exogenous is not None else "")
-    text += f"|{BLOCK}|{CHUNK}|{jit}|{EXACT_FLAGS}|{processor() if jit else ''}"
+def _serialized(chunk: ca.Function, exogenous: ca.Function | None) -> str:
+    """What a block's cache key hashes of its functions (serialized once: the machine-code key and the key of
+    the loop that runs are both made from it)."""
+    return chunk.serialize() + (exogenous.serialize() if exogenous is not None else "")
+
+
+def _key(serialized: str, jit: bool) -> str:
+    text = serialized + f"|{BLOCK}|{CHUNK}|{jit}|{EXACT_FLAGS}|{processor() if jit else ''}"
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
@@ -193,7 +198,8 @@ def compiled_block(
     pivots = pivots if lu is not None else None
 
     auto = jit == "auto"
-    machine = _key(chunk, exogenous, True)
+    serialized = _serialized(chunk, exogenous)
+    machine = _key(serialized, True)
     machine_path = cache_directory() / f"bdf-{machine}.casadi"
 
     def loop(block, machine_code, note=""):
@@ -208,7 +214,7 @@ def compiled_block(
     if jit is None or auto:
         jit = machine in _MEMORY or machine_path.exists()
     jit = bool(jit) and compiler_available()
-    key = _key(chunk, exogenous, jit)
+    key = _key(serialized, jit)
     if key in _MEMORY:
         return loop(_MEMORY[key], jit, "machine code from this process's memory" if jit else "")
     path = cache_directory() / f"bdf-{key}.casadi"

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import hashlib
+import types
 from collections.abc import Mapping
 from functools import cached_property
 
@@ -25,6 +26,9 @@ from sympy.core.function import AppliedUndef
 # Modules whose objects are encoded by their attributes: servocon's own (their code is part of the cache keys,
 # see servocon.symbolic.cache.package_digest) and scipy's interpolants (a spline is its knots and coefficients).
 _BY_ATTRIBUTES = ("servocon.", "scipy.interpolate.")
+# Libraries whose functions are encoded by name (the callers key their entries on these libraries' versions).
+_LIBRARIES = ("numpy", "scipy")
+_FUNCTIONS = (types.FunctionType, types.BuiltinFunctionType, np.ufunc)
 
 
 class Unencodable(TypeError):
@@ -91,6 +95,9 @@ class _Encoder:
             for item in dataclasses.fields(value):
                 self.write("field", item.name)
                 self.feed(getattr(value, item.name))
+        elif isinstance(value, _FUNCTIONS) and str(getattr(value, "__module__", "")).startswith(_LIBRARIES):
+            # A library's function (a spline's array namespace): named, its code fixed by the library's version.
+            self.write("function", f"{value.__module__}.{value.__qualname__}")
         elif type(value).__module__.startswith(_BY_ATTRIBUTES) and hasattr(value, "__dict__"):
             self._type(value)
             self._mapping(_attributes(value))
