@@ -33,11 +33,12 @@ from servocon.symbolic.jit import processor
 
 KIND = "analysis"
 _DECODE_ERRORS = (ValueError, TypeError, KeyError, IndexError)
+_SIGNATURE = inspect.signature(structure.analyze)  # its options, with their defaults, are part of the key
 
 
 @functools.wraps(structure.analyze)
 def analyze(problem, *arguments, **options) -> structure.Analysis:
-    bound = inspect.signature(structure.analyze).bind(problem, *arguments, **options)
+    bound = _SIGNATURE.bind(problem, *arguments, **options)
     bound.apply_defaults()
     key = _key(problem, {name: value for name, value in bound.arguments.items() if name != "problem"})
     if key is not None:
