@@ -1,6 +1,6 @@
 """compiled="auto" on a fresh cache: what the default costs and gains, as ratios measured in the same run.
 
-    python benchmarks/auto.py [--out benchmarks/results-auto.md] [--repeats 5]
+    python benchmarks/auto.py [--out benchmarks/results-auto.md] [--repeats 5] [--only cli] [--before SRC]
 
 Every measurement that needs a fresh cache runs in its own Python process with an empty ``SERVOCON_CACHE``.
 
@@ -11,8 +11,11 @@ Every measurement that needs a fresh cache runs in its own Python process with a
    share of a machine-code solve).
 2. ``plan.run_many`` of 1000 random crane maneuvers (``benchmarks/plans.py``'s draw) with the defaults, compile
    included, against the same job in the virtual machine (``compiled=True``).
-3. ``servocon solve crane2d`` as a whole process on a warm cache against ``python -c "import servocon"``,
-   alternated, medians of wall and processor time.
+3. ``servocon solve crane2d --out FILE`` as a whole process on a warm cache against ``python -c "import
+   servocon"``, alternated, medians of wall and processor time; with ``--before SRC`` (the ``src`` directory of
+   another version, e.g. from ``git archive``) the same pairs for that version too, alternated with this tree's
+   in the same run.  ``--only cli`` runs this section alone and replaces it in the results file, keeping the
+   others from their last run.
 """
 
 from __future__ import annotations
@@ -115,22 +118,55 @@ def _process_times(command: list[str], environment: dict) -> tuple[float, float]
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-def _cli(cache: Path, repeats: int) -> dict:
-    environment = {**os.environ, "SERVOCON_CACHE": str(cache), "PYTHONPATH": str(SRC)}
-    solve = [sys.executable, "-m", "servocon.cli", "solve", "crane2d"]
+def _cli(work: Path, repeats: int, trees: dict[str, Path]) -> dict:
+    """Per source tree (label -> ``src``): medians over ``repeats`` alternated pairs of ``servocon solve crane2d
+    --out FILE`` and ``python -c "import servocon"``, each tree with a warm cache of its own; the trees take turns
+    pair by pair, so that a drift of the machine's speed reaches them alike."""
+    runs = {}
+    for label, source in trees.items():
+        cache = work / f"cli-{label.replace(' ', '-')}"
+        environment = {**os.environ, "SERVOCON_CACHE": str(cache), "PYTHONPATH": str(source)}
+        solve = [sys.executable, "-m", "servocon.cli", "solve", "crane2d", "--out", f"{cache}.csv"]
+        for _ in range(3):  # warm the cache: the second run compiles in the background, the third finds it
+            subprocess.run(solve, env=environment, capture_output=True, check=True)
+            _wait_for_compiles(cache)
+        runs[label] = (solve, environment, [])
     bare = [sys.executable, "-c", "import servocon"]
-    for _ in range(3):  # warm the cache: the second run compiles in the background, the third finds it
-        subprocess.run(solve, env=environment, capture_output=True, check=True)
-        _wait_for_compiles(cache)
-    pairs = [(_process_times(solve, environment), _process_times(bare, environment)) for _ in range(repeats)]
-    return {
-        "solve wall": statistics.median(a[0] for a, _ in pairs),
-        "import wall": statistics.median(b[0] for _, b in pairs),
-        "added wall": statistics.median(a[0] - b[0] for a, b in pairs),
-        "solve cpu": statistics.median(a[1] for a, _ in pairs),
-        "import cpu": statistics.median(b[1] for _, b in pairs),
-        "added cpu": statistics.median(a[1] - b[1] for a, b in pairs),
-    }
+    for _ in range(repeats):
+        for solve, environment, pairs in runs.values():
+            pairs.append((_process_times(solve, environment), _process_times(bare, environment)))
+    results = {}
+    for label, (_, _, pairs) in runs.items():
+        results[label] = {
+            "solve wall": statistics.median(a[0] for a, _ in pairs),
+            "import wall": statistics.median(b[0] for _, b in pairs),
+            "added wall": statistics.median(a[0] - b[0] for a, b in pairs),
+            "solve cpu": statistics.median(a[1] for a, _ in pairs),
+            "import cpu": statistics.median(b[1] for _, b in pairs),
+            "added cpu": statistics.median(a[1] - b[1] for a, b in pairs),
+        }
+    return results
+
+
+def _cli_lines(cli: dict, repeats: int) -> list[str]:
+    """The results file's section of :func:`_cli`."""
+    bytecode = "not written (PYTHONDONTWRITEBYTECODE is set)" if sys.dont_write_bytecode else "written and used"
+    lines = [
+        '## `servocon solve crane2d --out FILE` as a whole process, warm cache, against `python -c "import servocon"`',
+        "",
+        f"Measured {time.strftime('%Y-%m-%dT%H:%M:%S')}, medians of {repeats} alternated pairs; load average at the "
+        f"end {' / '.join(f'{x:.2f}' for x in os.getloadavg())}; Python's bytecode cache {bytecode}.",
+        "",
+        "| source | solve wall | import wall | added wall (target 0.5 s) | solve processor | import processor | "
+        "added processor |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for label, c in cli.items():
+        lines.append(
+            f"| {label} | {c['solve wall']:.2f} s | {c['import wall']:.2f} s | {c['added wall']:.2f} s | "
+            f"{c['solve cpu']:.2f} s | {c['import cpu']:.2f} s | {c['added cpu']:.2f} s |"
+        )
+    return [*lines, ""]
 
 
 def _wait_for_compiles(cache: Path) -> None:
@@ -143,14 +179,28 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=HERE / "results-auto.md")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--only", choices=["cli"], help="run this section alone; the file keeps the others")
+    parser.add_argument("--before", type=Path, help="the src directory of another version, timed alongside")
     arguments = parser.parse_args()
+    trees = {"this version": SRC, **({"before": arguments.before.resolve()} if arguments.before else {})}
+    sys.path.insert(0, str(SRC))
+    from servocon.files.atomic import write_text_atomic
+
+    if arguments.only == "cli":
+        with tempfile.TemporaryDirectory(prefix="servocon-auto-") as work:
+            section = "\n".join(_cli_lines(_cli(Path(work), arguments.repeats, trees), arguments.repeats))
+        kept = arguments.out.read_text(encoding="utf-8") if arguments.out.exists() else ""
+        start = kept.find("## `servocon solve crane2d")
+        write_text_atomic(arguments.out, (kept[:start] if start >= 0 else kept) + section)
+        print(section)
+        return
     with tempfile.TemporaryDirectory(prefix="servocon-auto-") as work:
         work = Path(work)
         vm = _child(SOLVE_CHILD, work / "vm", "vm", arguments.repeats, COMPILE_TIMEOUT, HERE)
         auto = _child(SOLVE_CHILD, work / "auto", "auto", arguments.repeats, COMPILE_TIMEOUT, HERE)
         many_vm = _child(MANY_CHILD, work / "many-vm", "vm", HERE, MANEUVERS)
         many = _child(MANY_CHILD, work / "many-auto", "auto", HERE, MANEUVERS)
-        cli = _cli(work / "cli", arguments.repeats)
+        cli = _cli(work, arguments.repeats, trees)
     share = 1.0 - auto["warm verify=False"] / auto["warm verify=True"]
     lines = [
         '# compiled="auto" on a fresh cache',
@@ -187,19 +237,9 @@ def main() -> None:
         f"| compiled=True (VM) | {many_vm['prepare']:.2f} s | {many_vm['run_many']:.2f} s | {many_vm['rate']:.0f} | "
         f"{many_vm['failed']} | |",
         "",
-        '## `servocon solve crane2d` as a whole process, warm cache, against `python -c "import servocon"`',
-        "",
-        "| | solve | import | added by the solve (median of pairs) |",
-        "|---|---|---|---|",
-        f"| wall | {cli['solve wall']:.2f} s | {cli['import wall']:.2f} s | {cli['added wall']:.2f} s (target 0.5 s) |",
-        f"| processor (user + system) | {cli['solve cpu']:.2f} s | {cli['import cpu']:.2f} s | "
-        f"{cli['added cpu']:.2f} s |",
-        "",
+        *_cli_lines(cli, arguments.repeats),
     ]
     text = "\n".join(lines)
-    sys.path.insert(0, str(SRC))
-    from servocon.files.atomic import write_text_atomic
-
     write_text_atomic(arguments.out, text)
     print(text)
 

@@ -123,30 +123,26 @@ def test_a_solve_on_a_read_analysis_gives_the_same_result(cache, computed):
 def _two_mass_variants():
     """Problems that differ from the two-mass case in one input of its analysis each."""
     base = servocon.load("two-mass")
-    model = base.model
+    model, trajectory = base.model, base.trajectory
     x1, x2 = model.coordinates
     c = next(s for s in model.parameters if s.name == "c")
-    trajectory = base.trajectory
+
+    def problem(model=model, outputs=base.output_function, name=base.name):
+        return ServoConstraintProblem(model, outputs, trajectory, output_names=["s"], name=name)
+
     return {
         "a parameter value": base.with_parameters(c=11.0),
         "a parameter value in its last bit": base.with_parameters(c=np.nextafter(10.0, 11.0)),
         "the maneuver's end": base.with_trajectory(RestToRest([0.5], [2.0], duration=6.0, smoothness=4)),
         "the maneuver's duration": base.with_trajectory(RestToRest([0.5], [3.0], duration=5.0, smoothness=4)),
         "the maneuver's smoothness": base.with_trajectory(trajectory.with_smoothness(5)),
-        "the outputs": ServoConstraintProblem(model, [x1 + x2 / 2], trajectory, output_names=["s"], name=base.name),
-        "an equation of the model": ServoConstraintProblem(
-            dataclasses.replace(model, applied_forces=model.applied_forces - sp.Matrix([0, x2 / 100])),
-            base.output_function, trajectory, output_names=["s"], name=base.name,
-        ),  # fmt: skip
-        "a parameter's default": ServoConstraintProblem(
-            dataclasses.replace(model, parameters={**model.parameters, c: 12.0}),
-            base.output_function, trajectory, output_names=["s"], name=base.name,
-        ),  # fmt: skip
-        "the nominal configuration": ServoConstraintProblem(
-            dataclasses.replace(model, nominal_configuration=(0.0, 0.6)),
-            base.output_function, trajectory, output_names=["s"], name=base.name,
-        ),  # fmt: skip
-        "the name": ServoConstraintProblem(model, base.output_function, trajectory, output_names=["s"], name="other"),
+        "the outputs": problem(outputs=[x1 + x2 / 2]),
+        "an equation of the model": problem(
+            model=dataclasses.replace(model, applied_forces=model.applied_forces - sp.Matrix([0, x2 / 100]))
+        ),
+        "a parameter's default": problem(model=dataclasses.replace(model, parameters={**model.parameters, c: 12.0})),
+        "the nominal configuration": problem(model=dataclasses.replace(model, nominal_configuration=(0.0, 0.6))),
+        "the name": problem(name="other"),
     }
 
 

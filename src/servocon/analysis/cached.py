@@ -124,7 +124,9 @@ def _same_along(a: AlongMotion | None, b: AlongMotion | None) -> bool:
         return a is b
     if (a.samples is None) != (b.samples is None):
         return False
-    return a == b and (a.samples is None or (a.samples.shape == b.samples.shape and np.array_equal(a.samples, b.samples)))
+    return a == b and (
+        a.samples is None or (a.samples.shape == b.samples.shape and np.array_equal(a.samples, b.samples))
+    )
 
 
 def _plain(value):

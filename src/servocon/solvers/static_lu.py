@@ -111,7 +111,11 @@ class StaticLU:
         lu.size = sum(len(row) for row in lu._lower) + sum(len(row) for row in lu._upper)
         lu.factor, lu.solve, lu.inverse = factor, solve, inverse
         names = [f.name() for f in (factor, solve, inverse)]
-        if names != ["lu_factor", "lu_solve", "lu_inverse"] or factor.nnz_out(0) != lu.size or solve.nnz_in(0) != lu.size:
+        if (
+            names != ["lu_factor", "lu_solve", "lu_inverse"]
+            or factor.nnz_out(0) != lu.size
+            or solve.nnz_in(0) != lu.size
+        ):
             raise ValueError("not the functions of this factorization")
         return lu
 
@@ -180,7 +184,9 @@ def _stored(sparsity: ca.Sparsity, pivots) -> StaticLU:
             raise ValueError("the factorization of another pattern")
         return lu
 
-    return cached("static-lu", [json.dumps(pattern), package_digest()], _built, StaticLU._entry, decode, sparsity, pivots)
+    return cached(
+        "static-lu", [json.dumps(pattern), package_digest()], _built, StaticLU._entry, decode, sparsity, pivots
+    )
 
 
 def _built(sparsity: ca.Sparsity, pivots) -> StaticLU:

@@ -145,5 +145,7 @@ class _Encoder:
 def _attributes(value) -> dict:
     """``value``'s instance attributes without the values of its cached properties (derived from the others, and
     present only after first use)."""
-    derived = {name for klass in type(value).__mro__ for name, v in vars(klass).items() if isinstance(v, cached_property)}
+    derived = {
+        name for klass in type(value).__mro__ for name, v in vars(klass).items() if isinstance(v, cached_property)
+    }
     return {name: item for name, item in vars(value).items() if name not in derived}
