@@ -1,5 +1,6 @@
 """The analysis kept on disk: :func:`analyze` is :func:`servocon.analysis.structure.analyze`, whose result a new
-process reads back instead of computing it again (0.3-0.5 s of the crane's, a third of ``servocon solve``).
+process reads back instead of computing it again (the continuation along the motion and the derivative-array
+test were most of what a warm ``servocon solve`` added to the import of servocon).
 
 An entry (:mod:`servocon.symbolic.cache`: JSON, written atomically) is keyed on everything the analysis depends
 on: the model (every field: its equations, parameters with their defaults and bounds, nominal configuration),
