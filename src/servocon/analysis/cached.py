@@ -1,6 +1,7 @@
-"""The analysis kept on disk: :func:`analyze` is :func:`servocon.analysis.structure.analyze`, whose result a new
-process reads back instead of computing it again (the continuation along the motion and the derivative-array
-test were most of what a warm ``servocon solve`` added to the import of servocon).
+"""The analysis kept on disk: :func:`analyze` (what ``problem.analyze()`` calls) is
+:func:`servocon.analysis.structure.analyze`, whose result a new process reads back instead of computing it
+again (the continuation along the motion and the derivative-array test were most of what a warm ``servocon
+solve`` added to the import of servocon).
 
 An entry (:mod:`servocon.symbolic.cache`: JSON, written atomically) is keyed on everything the analysis depends
 on: the model (every field: its equations, parameters with their defaults and bounds, nominal configuration),
@@ -37,8 +38,11 @@ _DECODE_ERRORS = (ValueError, TypeError, KeyError, IndexError)
 _SIGNATURE = inspect.signature(structure.analyze)  # its options, with their defaults, are part of the key
 
 
-@functools.wraps(structure.analyze)
+# Its signature is that of structure.analyze (``__wrapped__``: the options that problem.analyze() checks).
+@functools.wraps(structure.analyze, assigned=("__name__", "__qualname__"))
 def analyze(problem, *arguments, **options) -> structure.Analysis:
+    """:func:`servocon.analysis.structure.analyze` ``(problem, *arguments, **options)``, read back from the disk
+    cache where an entry of the same inputs exists, else computed and stored (see the module docstring)."""
     bound = _SIGNATURE.bind(problem, *arguments, **options)
     bound.apply_defaults()
     key = _key(problem, {name: value for name, value in bound.arguments.items() if name != "problem"})
@@ -202,10 +206,3 @@ def _list(data, length: int | None = None) -> list:
     if not isinstance(data, list) or (length is not None and len(data) != length):
         raise ValueError("expected a list" + (f" of {length}" if length is not None else ""))
     return data
-
-
-analyze.__doc__ = (
-    f"{structure.analyze.__doc__.rstrip()}\n\n"
-    "    The result is kept in servocon's disk cache, keyed on every input it depends on, and read back by a later\n"
-    "    call on the same problem (in this process or another; see :mod:`servocon.analysis.cached`).\n"
-)
