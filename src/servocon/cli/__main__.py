@@ -1,7 +1,5 @@
 """``python -m servocon.cli``: the ``servocon`` command."""
 
-import sys
+from servocon.cli.app import run
 
-from servocon.cli.app import main
-
-sys.exit(main())
+run()

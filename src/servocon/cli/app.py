@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
+import os
 import sys
+import threading
 import warnings
 from typing import Annotated
 
@@ -345,5 +348,37 @@ def main() -> None:  # pragma: no cover - console entry point
     app(prog_name="servocon")
 
 
+def run() -> None:  # pragma: no cover - the process entry point (tests/test_cli_process.py runs it)
+    """The ``servocon`` command as a process (``python -m servocon.cli`` and the console script): the command,
+    then the end of the process without the interpreter's teardown of every module and object (CasADi's
+    functions, sympy's caches), a large share of a warm ``servocon solve`` that serves nothing: every file
+    servocon writes is complete and renamed into place before the command returns, and a background compile
+    is a process of its own that outlives this one by design."""
+    try:
+        main()
+    except SystemExit as done:
+        code = done.code
+    else:
+        code = 0
+    _end_process(code)
+
+
+def _end_process(code) -> None:
+    """Exit with ``code`` (as ``sys.exit`` reads it) after flushing the output and running the exit handlers;
+    where another non-daemon thread still runs, by the interpreter's ordinary exit, which waits for it."""
+    status = code if isinstance(code, int) else 0 if code is None else 1
+    if not isinstance(code, int | None):
+        print(code, file=sys.stderr)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: the output is lost, as the interpreter says by 120
+            status = status or 120
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        sys.exit(status)
+    atexit._run_exitfuncs()  # what the interpreter runs at exit before its teardown (e.g. logging's flush)
+    os._exit(status)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    run()
