@@ -219,19 +219,3 @@ def test_csv_comments_must_be_single_lines(tmp_path):
     with pytest.raises(OptionError, match="single lines"):
         write_csv(tmp_path / "x.csv", ["t"], np.zeros((1, 1)), comments=["a\nb"])
     assert list(tmp_path.iterdir()) == []
-
-
-@pytest.mark.parametrize("rows", [0, 1, 4095, 4096, 4097, 9000])  # around the writer's batches of rows
-def test_csv_rows_are_the_bytes_of_numpy_savetxt(tmp_path, rows):
-    import io
-
-    from servocon.files import atomic
-
-    rng = np.random.default_rng(rows)
-    table = rng.standard_normal((rows, 5)) * 10.0 ** rng.integers(-320, 300, (rows, 5))
-    special = [np.nan, np.inf, -np.inf, -0.0, 5e-324, np.finfo(float).max, 0.1, 1.0 / 3.0]
-    table.flat[: min(table.size, len(special))] = special[: table.size]
-    atomic.write_csv(tmp_path / "x.csv", list("abcde"), table, comments=["a comment"])
-    expected = io.StringIO()
-    np.savetxt(expected, table, delimiter=",", header="a,b,c,d,e\n# a comment", comments="", fmt="%.17g")
-    assert (tmp_path / "x.csv").read_bytes() == expected.getvalue().encode("utf-8")

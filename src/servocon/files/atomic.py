@@ -283,20 +283,7 @@ def write_csv(
         raise OptionError("write_csv comments must be single lines.")
     header = "\n".join([",".join(columns), *(f"# {line}" for line in lines)])
     with _atomic_file(path, "w", encoding="utf-8", newline="") as fh:
-        fh.write(header + "\n")
-        _write_rows(fh, table)
-
-
-# Rows formatted by one %-operation at a time: the bytes of np.savetxt(..., fmt="%.17g", delimiter=","), which
-# formats and writes row by row, in fewer Python steps (tests/test_result_files.py compares the two).
-CSV_ROWS_AT_ONCE = 4096
-
-
-def _write_rows(fh, table: np.ndarray) -> None:
-    line = ",".join(["%.17g"] * table.shape[1]) + "\n"
-    for start in range(0, table.shape[0], CSV_ROWS_AT_ONCE):
-        rows = table[start : start + CSV_ROWS_AT_ONCE]
-        fh.write((line * rows.shape[0]) % tuple(rows.ravel().tolist()))
+        np.savetxt(fh, table, delimiter=",", header=header, comments="", fmt="%.17g")
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
