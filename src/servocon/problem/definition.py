@@ -23,6 +23,7 @@ from servocon.model.mechanical import MechanicalModel
 from servocon.model.trajectory import Trajectory
 from servocon.problem import options_doc
 from servocon.problem.compiled import CompiledProblem
+from servocon.problem.constrained import with_passive_constraints
 from servocon.results.result import table_columns
 from servocon.solvers.newton import gauss_newton
 from servocon.symbolic.derivation import output_terms
@@ -64,17 +65,20 @@ class ServoConstraintProblem:
         _compiled: CompiledProblem | None = None,
         _plans: dict | None = None,
     ):
-        self.model = model
         self.name = name or model.name
-        m, f = model.n_inputs, model.n_coordinates
+        m, f = model.n_actuators, model.n_degrees_of_freedom
         Phi = parse_matrix(outputs, declared_symbols(model.coordinates, model.parameters), what="outputs")
         if Phi.shape[1] != 1 and Phi.shape[0] == 1:
             Phi = Phi.T
-        n = model.n_outputs  # one output per input; f (the whole configuration) when m >= f
+        given = Phi.shape[0] * Phi.shape[1]
+        # Passive constraints: the augmented model, outputs [Phi; c], trajectory [y~; 0] (servocon.problem.constrained).
+        model, Phi, output_names, trajectory = with_passive_constraints(model, Phi, output_names, trajectory)
+        self.model = model
+        n = self.n_outputs  # one output per input; f (the whole configuration) when m >= f; and one per constraint
         if Phi.shape != (n, 1):
             raise ModelError(
-                f"{Phi.shape[0] * Phi.shape[1]} outputs given for a model with m = {m} inputs and f = {f} "
-                f"coordinates; {model.outputs_rule}"
+                f"{given} outputs given for a model with m = {m} inputs and f = {f} degrees of freedom; "
+                f"{model.outputs_rule}"
             )
         allowed = set(model.coordinates) | set(model.parameters)
         unknown = sorted(str(s) for s in free_symbols(Phi) - allowed)
@@ -100,7 +104,8 @@ class ServoConstraintProblem:
         trajectory = trajectory.bind(self.output_names, model.parameter_values(parameters))
         if trajectory.n_outputs != n:
             raise TrajectoryError(
-                f"The trajectory has {trajectory.n_outputs} components; the problem has {model.output_count} outputs."
+                f"The trajectory has {trajectory.n_outputs - len(model.reactions)} components; the problem has "
+                f"{model.output_count} outputs."
             )
         self.trajectory = trajectory
         self.default_t_end = _default_end(trajectory)
@@ -215,7 +220,8 @@ class ServoConstraintProblem:
 
     @property
     def n_outputs(self) -> int:
-        return self.model.n_outputs
+        """The servo-constraints solved: the model's outputs, and ``c(q) = 0`` for each passive constraint."""
+        return self.model.n_outputs + len(self.model.reactions)
 
     # -- numeric model -------------------------------------------------------------
     def _q(self, q) -> np.ndarray:
