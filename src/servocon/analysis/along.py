@@ -266,7 +266,7 @@ def route_key(problem, analysis, reference: AlongMotion | None = None) -> tuple[
     problem of the same model, outputs and zero pattern), kept in the problem's data cache: from the samples of
     ``reference`` (the examination of other data of this structure) by :func:`quick_route_key` where that
     decides, else by :func:`examine`."""
-    p, free, flat = analysis.p, analysis.internal_dynamics_dim, analysis.flat
+    p, free, flat = analysis.solved_rank, analysis.internal_dynamics_dim, analysis.flat
 
     def decided():
         quick = None if reference is None else quick_route_key(problem, p, free, flat, reference)
@@ -304,7 +304,7 @@ def decide_route_keys(problems: list, analysis, reference: AlongMotion | None) -
     are left to :func:`route_key` (which then examines them)."""
     if reference is None or reference.samples is None or not problems:
         return
-    p, free, flat = analysis.p, analysis.internal_dynamics_dim, analysis.flat
+    p, free, flat = analysis.solved_rank, analysis.internal_dynamics_dim, analysis.flat
     key = ("route key", p, free, flat)
     waiting = [problem for problem in problems if key not in problem.data_cache]
     for first in range(0, len(waiting), recheck.CHUNK):

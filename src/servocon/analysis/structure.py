@@ -61,6 +61,7 @@ from servocon.analysis import along, certainty
 from servocon.analysis.actuated import ACTUATION_NOTES, actuated_analysis
 from servocon.analysis.along import Crossing
 from servocon.analysis.array_ranks import derivative_array_test
+from servocon.analysis.constrained import check_constraint_rank_along, constrained_rows, in_constrained_space
 from servocon.analysis.linear import linear_structure
 from servocon.analysis.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
 from servocon.analysis.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
@@ -116,6 +117,25 @@ class Analysis:
     stability_at: dict[str, str] = field(default_factory=dict)
     # Table 1 of the paper: "underactuated", "fully actuated" or "overactuated" (servocon.analysis.actuated).
     actuation: str = "underactuated"
+    # Passive constraints c(q) = 0: f, m and p above are those of the constrained system (f = n - n_c degrees of
+    # freedom, p = rank(H P M^-1 B)); the solved (augmented) system has n coordinates, m + n_c inputs and
+    # rank p + n_c (servocon.analysis.constrained).
+    n_constraints: int = 0
+
+    @property
+    def n(self) -> int:
+        """The number of coordinates, ``f + n_c``."""
+        return self.f + self.n_constraints
+
+    @property
+    def solved_inputs(self) -> int:
+        """The inputs of the system the solvers step: ``m`` and the ``n_c`` reactions."""
+        return self.m + self.n_constraints
+
+    @property
+    def solved_rank(self) -> int:
+        """``rank([H; C] M^-1 [B, -C^T]) = p + n_c``: the rank of Y of the system the solvers step."""
+        return self.p + self.n_constraints
 
     @property
     def fully_specified(self) -> bool:
@@ -148,10 +168,11 @@ class Analysis:
         eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in self.zero_dynamics_eigenvalues) or "-"
         rows = [
             ("model", self.model),
+            *constrained_rows(self),
             ("degrees of freedom f", self.f),
             ("inputs / outputs m", f"{self.m} inputs, {self.f} outputs" if self.m > self.f else self.m),
             (
-                "p = rank(H M^-1 B)",
+                "p = rank(H P M^-1 B)" if self.n_constraints else "p = rank(H M^-1 B)",
                 f"{self.p}" + (f" (symbolic: {self.p_symbolic})" if self.p_symbolic is not None else ""),
             ),
             ("actuation", self.actuation + ACTUATION_NOTES.get(self.actuation, "")),
@@ -180,12 +201,6 @@ def _rest_shown(analysis: Analysis) -> list[float]:
 
     q = analysis.rest_configuration
     return list(without_noise(q, max((abs(x) for x in q), default=0.0)))
-
-
-def _realization(p: int, m: int) -> str:
-    if p == m:
-        return "orthogonal"
-    return "tangential" if p == 0 else "mixed"
 
 
 def _motion_configurations(problem, equilibria) -> list[np.ndarray]:
@@ -241,15 +256,16 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
     realized by the inputs.  Emits :class:`ServoconWarning` for non-minimum
     phase (unstable internal dynamics) and control singularities.
     """
-    f, m = problem.n_coordinates, problem.n_inputs
+    f, m = problem.n_coordinates, problem.n_inputs  # of the solved system (augmented by passive constraints)
     if m >= f:  # f outputs fix the configuration: eqs. (4)-(7) pointwise, no derivative array
-        analysis = Analysis(**actuated_analysis(problem))
+        analysis = Analysis(**in_constrained_space(problem, actuated_analysis(problem)))
         for note in analysis.warnings:
             warnings.warn(note, ServoconWarning, stacklevel=2)
         return analysis
     notes: list[str] = []
     equilibria = equilibria_along_motion(problem, RANK_SAMPLES_ALONG_MOTION)
     configurations = _motion_configurations(problem, equilibria)
+    check_constraint_rank_along(problem, configurations)
     p, p_range, rank_notes, gap_Y = _decoupling_rank(problem, configurations)
     notes += rank_notes
     rank_gaps = {"Y": gap_Y}
@@ -261,12 +277,14 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
     p_symbolic = symbolic_rank(problem)
     if p_symbolic is not None and p_symbolic != p:
         notes.append(f"symbolic rank(H M^-1 B) = {p_symbolic} differs from the numerical rank {p} at the samples.")
-    if 2 * m > f + p:
+    if 2 * m > f + p:  # the same inequality in the constrained space: 2 (m - n_c) > (f - n_c) + (p - n_c)
+        n_c = problem.model.n_constraints
+        fc, mc, pc = f - n_c, m - n_c, p - n_c
         raise RealizationError(
-            f"The servo-constraints of '{problem.name}' cannot be realized: with f = {f}, m = {m} and "
-            f"p = rank(H M^-1 B) = {p}, the {m - p} tangentially realized outputs need at least as many "
-            f"unspecified directions (f - m = {f - m}), i.e. m <= (f + p)/2 (Sect. 3.3). Use fewer outputs, "
-            f"outputs the inputs act on directly, or more degrees of freedom."
+            f"The servo-constraints of '{problem.name}' cannot be realized: with f = {fc}, m = {mc} and "
+            f"p = rank(H {'P ' if n_c else ''}M^-1 B) = {pc}, the {mc - pc} tangentially realized outputs need at "
+            f"least as many unspecified directions (f - m = {fc - mc}), i.e. m <= (f + p)/2 (Sect. 3.3). Use fewer "
+            f"outputs, outputs the inputs act on directly, or more degrees of freedom."
         )
     traj = problem.trajectory
     t_test = traj.t_start + TEST_POINT_FRACTION * (traj.t_end - traj.t_start)
@@ -335,12 +353,11 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
             "forward integration (ODE 13 or DAEs 15/18) grows without bound; change the outputs (e.g. a point "
             "nearer the actuated joint) or the design of the system."
         )
-    analysis = Analysis(
+    fields = dict(
         model=problem.name,
         f=f,
         m=m,
         p=p,
-        realization=_realization(p, m),
         index=index,
         flat=flat,
         flatness_order=order if flat else None,
@@ -360,6 +377,7 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
         crossings=list(motion.crossings),
         stability_at=motion.stability_at,
     )
+    analysis = Analysis(**in_constrained_space(problem, fields))
     for note in notes:
         warnings.warn(note, ServoconWarning, stacklevel=2)
     return analysis

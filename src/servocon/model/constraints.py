@@ -137,31 +137,32 @@ def check_constraints_hold(model) -> None:
         c, C = np.array(values, dtype=float).reshape(n_c), np.array(gradients, dtype=float).reshape(n_c, -1)
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(C))):
             raise ModelError(
-                f"The constraints of '{model.name}' are not finite at q = {_configuration(model, q)}: give a "
+                f"The constraints of '{model.name}' are not finite at q = {configuration_text(model, q)}: give a "
                 "nominal_configuration inside their domain."
             )
         if np.linalg.norm(c) <= CONSISTENT_RTOL * max(1.0, float(np.linalg.norm(q))):
             break
         q = q - np.linalg.lstsq(C, c, rcond=None)[0]
     else:
-        rank = _rank(C)
+        rank = constraint_rank(C)
         raise ModelError(
             f"The constraints of '{model.name}' are inconsistent: no configuration near the nominal one satisfies "
-            f"c(q) = 0. Gauss-Newton from nominal_configuration ends at q = {_configuration(model, q)} with |c| = "
+            f"c(q) = 0. Gauss-Newton from nominal_configuration ends at q = {configuration_text(model, q)} with |c| = "
             f"{np.linalg.norm(c):.3g} (rank of C = dc/dq there: {rank} of n_c = {n_c}). Check the constraints "
             "for equations that contradict each other, or give a nominal_configuration near where they hold."
         )
-    rank = _rank(C)
+    rank = constraint_rank(C)
     if rank < n_c:
         dependent = _dependent(C, model.constraint_names)
         raise ModelError(
-            f"The constraints of '{model.name}' are redundant: at q = {_configuration(model, q)}, where they hold, "
+            f"The constraints of '{model.name}' are redundant: at q = {configuration_text(model, q)}, where they hold, "
             f"C = dc/dq has rank {rank} of n_c = {n_c}, so the reactions are not unique ('{dependent}' depends on "
             "the others). Remove the dependent constraints (a closed loop's equations often repeat one)."
         )
 
 
-def _rank(C: np.ndarray) -> int:
+def constraint_rank(C: np.ndarray) -> int:
+    """The rank of a constraint Jacobian ``C``: its singular values above CONSTRAINT_RANK_RTOL of the largest."""
     s = np.linalg.svd(C, compute_uv=False)
     return int(np.sum(s > CONSTRAINT_RANK_RTOL * max(float(s[0]) if s.size else 0.0, np.finfo(float).tiny)))
 
@@ -174,5 +175,5 @@ def _dependent(C: np.ndarray, names: Sequence[str]) -> str:
     return names[int(small[0])] if small.size else names[-1]
 
 
-def _configuration(model, q: np.ndarray) -> str:
+def configuration_text(model, q: np.ndarray) -> str:
     return ", ".join(f"{name}={value:.6g}" for name, value in zip(model.coordinate_names, q, strict=True))

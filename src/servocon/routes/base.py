@@ -289,7 +289,7 @@ def output_grid(t0: float, t_end: float, dt: float) -> np.ndarray:
 def needed_rank(analysis, formulation: str) -> int:
     """The rank of Y the route's structure is built on: m for ODE (13), else the analysed p (index and
     internal dynamics change where rank Y drops below it)."""
-    return analysis.m if formulation == "ode" else analysis.p
+    return analysis.solved_inputs if formulation == "ode" else analysis.solved_rank
 
 
 def check_smoothness(problem, analysis) -> None:

@@ -299,7 +299,7 @@ def _prepare(problem, options: SolveOptions) -> Plan:
         structure = own_analysis(problem)
         plans[("structure", base)] = structure
         # Its examination along the motion: the samples from which other values' verdicts are checked cheaply.
-        plans[("along", base)] = examine(problem, structure.p, structure.internal_dynamics_dim, structure.flat)
+        plans[("along", base)] = examine(problem, structure.solved_rank, structure.internal_dynamics_dim, structure.flat)
     key = (*base, route_key(problem, structure, plans[("along", base)]))
     if key in plans:
         plan = plans[key]
@@ -320,7 +320,7 @@ def _prepare(problem, options: SolveOptions) -> Plan:
     # "auto" chooses again for another structure: the plan keeps the options as asked (see Plan.replan).
     plan.requested, plan.replan = options, _prepare
     plan.route_key = key[2]
-    plan.along = examine(problem, analysis.p, analysis.internal_dynamics_dim, analysis.flat)
+    plan.along = examine(problem, analysis.solved_rank, analysis.internal_dynamics_dim, analysis.flat)
     if len(plans) >= MAX_PLANS:
         plans.pop(next(k for k in plans if k[0] not in ("structure", "along")))
     plans[key] = plan

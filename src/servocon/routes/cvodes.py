@@ -37,7 +37,7 @@ class CvodesPlan(Plan):
         t0, t_end = self.time_span(problem)
         times = output_grid(t0, t_end, options.dt)
         init = self.initial_state(problem, t0, initial_state)
-        check_start(problem, analysis.m, t0, init.q)  # a singular Y at t0 would make CVODES fail with a NaN
+        check_start(problem, analysis.solved_inputs, t0, init.q)  # a singular Y at t0 would make CVODES fail with a NaN
         x0 = np.concatenate([init.q, init.v])
         # CVODES integrates the whole grid in one call without callbacks: the bar shows that it runs and
         # completes when it returns (the integration itself is short in the models measured).
@@ -48,7 +48,7 @@ class CvodesPlan(Plan):
                 update(t_end)
         except ConvergenceError as failure:
             explain_cvodes_failure(
-                problem, analysis.m, analysis.internal_dynamics, times, x0, control.rtol, control.atol, failure
+                problem, analysis.solved_inputs, analysis.internal_dynamics, times, x0, control.rtol, control.atol, failure
             )
             raise
         finally:
@@ -58,7 +58,7 @@ class CvodesPlan(Plan):
         f = problem.n_coordinates
         Q, V = X[:, :f], X[:, f:]
         Phi, H, h, M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)
-        check_along(problem, times, Q, H, M, B, analysis.m, ())
+        check_along(problem, times, Q, H, M, B, analysis.solved_inputs, ())
         reference = problem.trajectory.derivatives(times, 2)
         A, U = saddle_point_solution(M, k, g, B, H, h, reference[2])
         if not all(np.all(np.isfinite(a)) for a in (Q, V, U)):

@@ -55,7 +55,7 @@ class DerivativeArrayPlan(Plan):
         F, z, Y, p = self.array
         F = ca.substitute(F, p, ca.DM(problem.parameter_vector))
         init = self.initial_state(problem, t0, initial_state)
-        check_start(problem, analysis.p, t0, init.q)
+        check_start(problem, analysis.solved_rank, t0, init.q)
         # The level-`level` array is a prefix (rows and unknowns) of the index-level one the initial state solved.
         z0 = init.array_point[: z.numel()]
         times = output_grid(t0, t_end, self.options.dt)
@@ -69,7 +69,7 @@ class DerivativeArrayPlan(Plan):
             if hasattr(failure, "x_last"):  # Y near singular where the pointwise Newton stopped?
                 times_last = np.concatenate([[t0], failure.t_failed])
                 Q_last = np.vstack([init.q, failure.x_last[:, :f]])
-                explain_failure(problem, analysis.p, times_last, Q_last, analysis.internal_dynamics, failure)
+                explain_failure(problem, analysis.solved_rank, times_last, Q_last, analysis.internal_dynamics, failure)
             raise
         finally:
             if bar is not None:
@@ -78,7 +78,7 @@ class DerivativeArrayPlan(Plan):
         Q, V, U = X[:, :f], X[:, f : 2 * f], X[:, 2 * f :]
         Phi, H, h, A, terms = motion_terms(problem, Q, V, U, times)
         # The array's structure needs rank Y = p.
-        check_along(problem, times, Q, H, terms[0], terms[3], analysis.p, (), decoupling=terms.decoupling)
+        check_along(problem, times, Q, H, terms[0], terms[3], analysis.solved_rank, (), decoupling=terms.decoupling)
         stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)
         info = self.provenance(
             problem,
