@@ -65,7 +65,8 @@ def build_problem(kappa: float = 1.0 / 3) -> ServoConstraintProblem:
     p1, p2 = model.coordinates[2], model.coordinates[5]
     k = sp.Symbol("kappa", real=True)
     trajectory = RestToRest([0.0], [math.pi], duration=6.0, smoothness=4)
-    return ServoConstraintProblem(model, [(1 - k) * p1 + k * p2], trajectory, output_names=["gamma"], default_t_end=12.0)
+    gamma = (1 - k) * p1 + k * p2
+    return ServoConstraintProblem(model, [gamma], trajectory, output_names=["gamma"], default_t_end=12.0)
 
 
 if __name__ == "__main__":

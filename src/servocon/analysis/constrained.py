@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from servocon.exceptions import ModelError
-from servocon.model.constraints import constraint_rank, configuration_text
+from servocon.model.constraints import configuration_text, constraint_rank
 
 
 def realization(p: int, m: int) -> str:

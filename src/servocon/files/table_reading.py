@@ -66,20 +66,31 @@ class SavedTable:
                 f"{self.path} does not hold a servocon result table (t, coordinates, their _dot, inputs, outputs): "
                 f"its columns are {names}."
             )
-        m = rest // 2
-        table = self.values
+        m = rest // 2  # inputs and reactions, as many as the outputs and constraints c(q) after them
+        n_c = len(_names(self.provenance.get("reactions", ())))  # the reactions of passive constraints
+        table, u, y = self.values, 1 + 2 * f, 1 + 2 * f + m
         return PlottedTable(
             t=table[:, 0],
             q=table[:, 1 : 1 + f],
-            v=table[:, 1 + f : 1 + 2 * f],
-            u=table[:, 1 + 2 * f : 1 + 2 * f + m],
-            y=table[:, 1 + 2 * f + m :],
+            v=table[:, 1 + f : u],
+            u=table[:, u : y - n_c],
+            reactions=table[:, y - n_c : y],
+            y=table[:, y:],
             coordinate_names=coordinates,
-            input_names=names[1 + 2 * f : 1 + 2 * f + m],
-            output_names=names[1 + 2 * f + m :],
+            input_names=names[u : y - n_c],
+            reaction_names=names[y - n_c : y],
+            output_names=names[y:],
             units=self.units,
             provenance=self.provenance,
         )
+
+
+def _names(value) -> list[str]:
+    """A list of names from the provenance of any format: a list (CSV's sidecar, Parquet) or the text
+    ``"a, b"`` (MAT and netCDF flatten lists)."""
+    if isinstance(value, str):
+        return [name.strip() for name in value.split(",") if name.strip()]
+    return [str(name) for name in np.atleast_1d(value).ravel()] if value is not None else []
 
 
 @dataclass
@@ -90,9 +101,11 @@ class PlottedTable:
     q: np.ndarray
     v: np.ndarray
     u: np.ndarray
+    reactions: np.ndarray
     y: np.ndarray
     coordinate_names: list[str]
     input_names: list[str]
+    reaction_names: list[str]
     output_names: list[str]
     units: dict[str, str]
     provenance: dict[str, Any]

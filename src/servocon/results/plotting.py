@@ -128,12 +128,14 @@ def _shared_unit(units: Mapping[str, str], names: Sequence[str]) -> str:
 
 
 def _panels(result) -> list[list[tuple[str, str, int]]]:
-    """Groups of panels ``(kind, name, column)``: coordinates, velocities, inputs, outputs (+ their error)."""
+    """Groups of panels ``(kind, name, column)``: coordinates, velocities, inputs, the reactions of passive
+    constraints, outputs (+ their error)."""
     coordinates = list(result.coordinate_names)
     groups = [
         [("q", c, j) for j, c in enumerate(coordinates)],
         [("v", f"{c}_dot", j) for j, c in enumerate(coordinates)],
         [("u", name, j) for j, name in enumerate(result.input_names)],
+        [("reactions", name, j) for j, name in enumerate(getattr(result, "reaction_names", ()))],
     ]
     outputs = list(result.output_names)
     if outputs and getattr(result, "y", None) is not None:
@@ -176,7 +178,8 @@ def plot_result(
     Notes
     -----
     The panels come in groups, each starting a new row: the coordinates ``q_i(t)``, the velocities
-    ``v_i(t)`` (``<coordinate>_dot``), the inputs ``u_j(t)`` and the outputs ``y_j(t)`` with the prescribed
+    ``v_i(t)`` (``<coordinate>_dot``), the inputs ``u_j(t)``, the reactions ``lambda_k(t)`` of a model's
+    passive constraints (where it has any) and the outputs ``y_j(t)`` with the prescribed
     ``y~_j(t)`` (dashed, black), followed by one panel of the tracking errors ``y - y~``.  Each y-axis is
     labelled with its name and unit (``xT [m]``) and the time axis ``t [s]`` at the bottom of each column.
     A dotted vertical line marks ``result.provenance["maneuver_end"]``; the figure legend explains it.
@@ -216,7 +219,7 @@ def plot_result(
     bottom = {c: max(r for r, cc, _ in places if cc == c) for c in range(ncols)}
     units = _units(result)
     f, m, n_out = len(names[0]), len(names[1]), len(result.output_names)
-    counts = {"q": f, "v": f, "u": m, "y": n_out}
+    counts = {"q": f, "v": f, "u": m, "y": n_out, "reactions": len(getattr(result, "reaction_names", ()))}
     first = None
     for r, c, (kind, name, j) in places:
         ax = fig.add_subplot(grid[r, c], sharex=first)

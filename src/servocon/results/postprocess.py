@@ -117,18 +117,23 @@ def build_result(
     limits = check_limits(problem, t, V, U)  # the actuator limits: warns
     if limits:
         provenance["limits"] = limits
+    n_u = problem.model.n_actuators  # the inputs the user applies; the reactions of passive constraints after them
+    if problem.model.reactions:
+        provenance["reactions"] = list(problem.model.reactions)  # how a saved table's columns split (table_reading)
     return Result(
         t=t,
         q=Q,
         v=V,
-        u=U,
+        u=U[:, :n_u],
+        reactions=U[:, n_u:],
+        reaction_names=list(problem.model.reactions),
         y=Phi,
         y_ref=d[0],
         position_residual=residuals[0],
         velocity_residual=residuals[1],
         acceleration_residual=residuals[2],
         coordinate_names=problem.model.coordinate_names,
-        input_names=problem.model.input_names,
+        input_names=problem.model.input_names[:n_u],
         output_names=problem.output_names,
         stats=stats,
         provenance=provenance,

@@ -49,16 +49,30 @@ class Result:
     verification: Any = None
     # The unit of each column of :attr:`columns` (servocon.model.units.unit_of); empty where the model gives none.
     units: dict[str, str] = field(default_factory=dict)
+    # The reactions lambda(t) of a model's passive constraints c(q) = 0 (M q'' + k + C^T lambda = g + B u), one
+    # column per constraint, named by reaction_names (the constraints' names); N x 0 for a model without any.
+    reactions: np.ndarray | None = None
+    reaction_names: list[str] = field(default_factory=list)
+
+    def __post_init__(self):
+        if self.reactions is None:  # a frozen dataclass sets its own derived field so
+            object.__setattr__(self, "reactions", np.zeros((len(self.t), 0)))
+
+    @property
+    def solved_inputs(self) -> np.ndarray:
+        """``[u, lambda]``: the inputs of the system the solve stepped (the actuators and the reactions), in the
+        order of the augmented model's inputs (:meth:`servocon.MechanicalModel.augmented`)."""
+        return np.column_stack([self.u, self.reactions]) if self.reaction_names else self.u
 
     # -- tables ------------------------------------------------------------------
     @property
     def columns(self) -> list[str]:
-        """``t``, coordinates, ``<coordinate>_dot``, inputs, outputs: the CSV header."""
-        return table_columns(self.coordinate_names, self.input_names, self.output_names)
+        """``t``, coordinates, ``<coordinate>_dot``, inputs, reactions, outputs: the CSV header."""
+        return table_columns(self.coordinate_names, [*self.input_names, *self.reaction_names], self.output_names)
 
     def as_array(self) -> np.ndarray:
         """The table of :attr:`columns` as one array."""
-        return np.column_stack([self.t, self.q, self.v, self.u, self.y])
+        return np.column_stack([self.t, self.q, self.v, self.u, self.reactions, self.y])
 
     def to_dataframe(self):
         """A pandas DataFrame with the columns of :attr:`columns`; ``frame.attrs["units"]`` holds their units."""
@@ -136,6 +150,8 @@ class Result:
         res = self.max_residuals()
         final = _named_values(self.coordinate_names, self.q)
         inputs = _named_values(self.input_names, self.u)
+        if self.reaction_names:
+            inputs += f"\n  final reactions: {_named_values(self.reaction_names, self.reactions)}"
         return (
             f"Result({p.get('model', '?')}: formulation={p.get('formulation', '?')}, method={p.get('method', '?')}, "
             f"dt={p.get('dt', '?')}, {len(self.t)} points on [{self.t[0]:.6g}, {self.t[-1]:.6g}] s\n"
@@ -162,7 +178,11 @@ class Result:
         ]
         final = [
             (self._labelled(name), f"{value:.6g}")
-            for names, table in ((self.coordinate_names, self.q), (self.input_names, self.u))
+            for names, table in (
+                (self.coordinate_names, self.q),
+                (self.input_names, self.u),
+                (self.reaction_names, self.reactions),
+            )
             for name, value in zip(names, _final_values(table), strict=True)
         ]
         return html_table("Result", run) + html_table("final values", final)

@@ -341,5 +341,5 @@ def finite_or_raise(result: Result) -> None:
     """Never hand out NaNs."""
     from servocon.exceptions import ConvergenceError
 
-    if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u)):
+    if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.solved_inputs)):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")

@@ -299,7 +299,8 @@ def _prepare(problem, options: SolveOptions) -> Plan:
         structure = own_analysis(problem)
         plans[("structure", base)] = structure
         # Its examination along the motion: the samples from which other values' verdicts are checked cheaply.
-        plans[("along", base)] = examine(problem, structure.solved_rank, structure.internal_dynamics_dim, structure.flat)
+        along = (structure.solved_rank, structure.internal_dynamics_dim, structure.flat)
+        plans[("along", base)] = examine(problem, *along)
     key = (*base, route_key(problem, structure, plans[("along", base)]))
     if key in plans:
         plan = plans[key]

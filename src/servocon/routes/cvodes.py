@@ -47,9 +47,8 @@ class CvodesPlan(Plan):
             if update is not None:
                 update(t_end)
         except ConvergenceError as failure:
-            explain_cvodes_failure(
-                problem, analysis.solved_inputs, analysis.internal_dynamics, times, x0, control.rtol, control.atol, failure
-            )
+            m, stability = analysis.solved_inputs, analysis.internal_dynamics
+            explain_cvodes_failure(problem, m, stability, times, x0, control.rtol, control.atol, failure)
             raise
         finally:
             if bar is not None:

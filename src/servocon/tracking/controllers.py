@@ -212,7 +212,7 @@ class DAEControl(JetController):
         q0 = feedforward.q[0]
         actuated = choose_partition(problem, q0, None)
         self.formulation = BUILDERS["projection"](problem, analysis.index, actuated)
-        scale = max(float(np.max(np.abs(feedforward.u))), 1.0)
+        scale = max(float(np.max(np.abs(feedforward.solved_inputs))), 1.0)
         self.step = _dae_step(self.formulation, 1e-12 * scale)
         self.x_guess = None
         self._propagators: dict[float, np.ndarray] = {}

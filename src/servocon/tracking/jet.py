@@ -166,7 +166,7 @@ def jet_scales(problem, feedforward, level: int, rate: float) -> np.ndarray:
         a = np.abs(np.asarray(a))
         return np.maximum(a.max(axis=0), tiny * max(a.max(), 1.0))
 
-    x = np.concatenate([base(feedforward.q), base(feedforward.v), base(feedforward.u)])
+    x = np.concatenate([base(feedforward.q), base(feedforward.v), base(feedforward.solved_inputs)])
     y = base(feedforward.y_ref)
     weights = [STATE_WEIGHT] * level + [1.0]
     return np.concatenate(

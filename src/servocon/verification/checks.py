@@ -213,7 +213,7 @@ def _tracking_errors(result, reference, scales=None, recomputed=None) -> tuple[f
 
 
 def _all_finite(result) -> bool:
-    return all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u, result.y))
+    return all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.solved_inputs, result.y))
 
 
 def _advice(result, analysis, coarse: bool) -> str:
@@ -268,7 +268,9 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     pieces = grid_pieces(t, list(trajectory.kinks))
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
     # change no defect: zeros instead.
-    Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
+    Q, V, U = (
+        without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.solved_inputs)
+    )
     # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
     # matrix products, whose rounding depends on the number of columns.
     scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS)

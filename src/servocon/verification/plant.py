@@ -84,7 +84,7 @@ def plant_rhs(compiled) -> ca.Function:
 
 def input_interpolant(result) -> Callable[[float], np.ndarray]:
     """``u(t)`` between the points of a Result: a cubic spline, constant outside (``t`` a scalar or an array)."""
-    spline = CubicSpline(result.t, result.u, axis=0)
+    spline = CubicSpline(result.t, result.solved_inputs, axis=0)
     t0, t1 = result.t[0], result.t[-1]
     return lambda t: spline(np.clip(t, t0, t1))
 

@@ -94,7 +94,8 @@ def simulation_error(problem, result, reference, limits, scales=None) -> tuple[f
         piece = t[first:last]
         x0 = np.concatenate([result.q[first], result.v[first]])
         step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
-        nodes, Phi = simulate_plant(problem, piece, result.u[first:last], x0, grid_pieces(piece, kinks), step, substeps,
+        U = result.solved_inputs[first:last]  # the reactions too: the plant of the solved system
+        nodes, Phi = simulate_plant(problem, piece, U, x0, grid_pieces(piece, kinks), step, substeps,
                                     kinks, jit)  # fmt: skip
         if not np.all(np.isfinite(Phi)):
             return np.inf, 0.0, (substeps, float(piece[-1] - piece[0]))

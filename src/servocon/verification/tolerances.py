@@ -129,7 +129,7 @@ def method_tolerances(problem, analysis, result, reference: np.ndarray) -> Limit
     """The bounds on the equation defect and the tracking error that ``result``'s route promises
     (``reference``: y~, y~', y~'', ... on the result's grid)."""
     info = result.provenance
-    omega_plant = plant_rate(problem, result.q[0], result.v[0], result.u[0])
+    omega_plant = plant_rate(problem, result.q[0], result.v[0], result.solved_inputs[0])
     omega = max(trajectory_rate(reference), omega_plant, RATE_FLOOR)
     duration = float(result.t[-1] - result.t[0])
     # ODE (13) meets only the acceleration-level servo-constraint: its position error is a global error, which
