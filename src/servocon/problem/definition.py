@@ -77,8 +77,8 @@ class ServoConstraintProblem:
         n = self.n_outputs  # one output per input; f (the whole configuration) when m >= f; and one per constraint
         if Phi.shape != (n, 1):
             raise ModelError(
-                f"{given} outputs given for a model with m = {m} inputs and f = {f} degrees of freedom; "
-                f"{model.outputs_rule}"
+                f"{given} outputs given for a model with m = {m} inputs and f = {f} "
+                f"{'degrees of freedom' if model.n_constraints else 'coordinates'}; {model.outputs_rule}"
             )
         allowed = set(model.coordinates) | set(model.parameters)
         unknown = sorted(str(s) for s in free_symbols(Phi) - allowed)
