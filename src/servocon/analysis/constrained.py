@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from servocon.exceptions import ModelError
-from servocon.model.constraints import configuration_text, constraint_rank
+from servocon.model.constraints import CONSTRAINT_RANK_RTOL, configuration_text
 
 
 def realization(p: int, m: int) -> str:
@@ -57,20 +57,27 @@ def constrained_rows(analysis) -> list[tuple[str, object]]:
     return [("coordinates n", analysis.n), ("passive constraints n_c", analysis.n_constraints)]
 
 
-def check_constraint_rank_along(problem, configurations) -> None:
-    """Refuse (ModelError) at the first of ``configurations`` (the analysis' samples of the prescribed motion,
-    at evenly spaced times over the maneuver) where ``C = dc/dq`` loses rank: the reactions are not unique
-    there and the constrained system has other degrees of freedom, naming the time, the configuration and the
-    rank."""
+def constraint_rank_check(problem):
+    """``check(t, q)``, which refuses (ModelError) the configuration ``q`` at time ``t`` of the prescribed motion
+    where ``C = dc/dq`` has lost rank, naming the time, the configuration and the rank: the reactions are not
+    unique there and the degrees of freedom change.  Called on the analysis' samples in their order, so that it
+    refuses at the first such sample, before a search for the next configuration starts from a singular one.
+    Nothing for a model without constraints."""
     model = problem.model
     n_c = len(model.reactions)
-    if not n_c or not configurations:
-        return
-    trajectory = problem.trajectory
-    times = np.linspace(trajectory.t_start, trajectory.t_end, len(configurations))
-    for t, q in zip(times, configurations, strict=True):
+    # Each constraint's gradient measured against its largest size at the samples so far: a rank relative to the
+    # largest singular value at one configuration cannot see a single gradient vanish (1e-16 has "rank 1").
+    sizes = np.zeros(n_c)
+
+    def check(t: float, q: np.ndarray) -> None:
+        if not n_c:
+            return
         C = problem.output_jacobian(q)[-n_c:]
-        rank = constraint_rank(C) if np.all(np.isfinite(C)) else 0
+        finite = bool(np.all(np.isfinite(C)))
+        if finite:
+            np.maximum(sizes, np.linalg.norm(C, axis=1), out=sizes)
+        scaled = C / np.where(sizes > 0, sizes, 1.0)[:, None]
+        rank = int(np.sum(np.linalg.svd(scaled, compute_uv=False) > CONSTRAINT_RANK_RTOL)) if finite else 0
         if rank < n_c:
             raise ModelError(
                 f"The constraints of '{problem.name}' lose rank along the prescribed motion: at t = {t:.6g} s, "
@@ -79,3 +86,5 @@ def check_constraint_rank_along(problem, configurations) -> None:
                 "change). Keep the motion away from that position, or write the model in coordinates in which "
                 "its constraints stay independent."
             )
+
+    return check

@@ -61,7 +61,7 @@ from servocon.analysis import along, certainty
 from servocon.analysis.actuated import ACTUATION_NOTES, actuated_analysis
 from servocon.analysis.along import Crossing
 from servocon.analysis.array_ranks import derivative_array_test
-from servocon.analysis.constrained import check_constraint_rank_along, constrained_rows, in_constrained_space
+from servocon.analysis.constrained import constrained_rows, constraint_rank_check, in_constrained_space
 from servocon.analysis.linear import linear_structure
 from servocon.analysis.rest import equilibria_along_motion, rest_equilibria, rest_singularity_notes, zero_dynamics
 from servocon.analysis.singularity import RANK_RTOL, decoupling_rank, mass_matrix_rank
@@ -211,8 +211,11 @@ def _motion_configurations(problem, equilibria) -> list[np.ndarray]:
     traj = problem.trajectory
     configurations = []
     guess = None
-    for y, equilibrium in zip(traj(np.linspace(traj.t_start, traj.t_end, len(equilibria))), equilibria, strict=True):
+    times = np.linspace(traj.t_start, traj.t_end, len(equilibria))
+    check = constraint_rank_check(problem)  # passive constraints: refused where C loses rank
+    for t, y, equilibrium in zip(times, traj(times), equilibria, strict=True):
         guess = equilibrium[0] if equilibrium is not None else problem.configuration_for_output(y, guess)
+        check(t, guess)
         configurations.append(guess)
     return configurations
 
@@ -265,7 +268,6 @@ def analyze(problem, max_level: int | None = None, exact: bool = True) -> Analys
     notes: list[str] = []
     equilibria = equilibria_along_motion(problem, RANK_SAMPLES_ALONG_MOTION)
     configurations = _motion_configurations(problem, equilibria)
-    check_constraint_rank_along(problem, configurations)
     p, p_range, rank_notes, gap_Y = _decoupling_rank(problem, configurations)
     notes += rank_notes
     rank_gaps = {"Y": gap_Y}

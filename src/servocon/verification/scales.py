@@ -57,11 +57,14 @@ def rest_floors(Q: np.ndarray, M: np.ndarray, duration: float) -> tuple[np.ndarr
     return force, velocity
 
 
-def output_scales(reference: np.ndarray, duration: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def output_scales(reference: np.ndarray, duration: float | None = None, held: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The range of ``y~`` and the largest ``|y~'|`` of each output (floored like the other scales).  An output
     at rest (beside moving ones, or in a maneuver that does not move) is measured against its own size: its
     position scale is ``max |y~|``, its velocity scale at least that over the maneuver's ``duration`` (not a
-    thousandth of another output's speed, in another output's units)."""
+    thousandth of another output's speed, in another output's units).  The last ``held`` outputs are passive
+    constraints ``c(q) = 0`` (:class:`servocon.model.held_constraints.HeldConstraints`), zero by definition: they
+    are measured against the largest scales of the other outputs, the size of the motion that could move them
+    (their own size, zero, would leave them a thousandth of that)."""
     transposed = np.ascontiguousarray(reference[0].T)  # reductions along contiguous rows (see column_max)
     position = np.ptp(transposed, axis=1)
     position = np.where(position > 0, position, np.max(np.abs(transposed), axis=1))
@@ -70,14 +73,17 @@ def output_scales(reference: np.ndarray, duration: float | None = None) -> tuple
     velocity = scales(reference[1])
     if duration is not None and np.isfinite(duration) and duration > 0:
         velocity = np.maximum(velocity, position / duration)
+    if 0 < held < position.size:
+        position[-held:], velocity[-held:] = position[:-held].max(), velocity[:-held].max()
     return position, velocity
 
 
-def maneuver_reference(trajectory, t: np.ndarray, levels: int) -> tuple[np.ndarray, float]:
-    """``(y~ and its derivatives up to levels, duration)`` over the whole maneuver and the grid ``t``, for the scales
+def maneuver_reference(trajectory, t: np.ndarray, levels: int) -> tuple[np.ndarray, float, int]:
+    """``(y~ and its derivatives up to levels, duration, held)`` over the whole maneuver and the grid ``t``
+    (``held``: the passive constraints among the outputs, the trajectory's last components), for the scales
     of the check: a run that covers only part of the maneuver (a very short one) or only its rests must be
     measured against the sizes of the motion, not against the few micrometres its window sees."""
     start, end = float(trajectory.t_start), float(trajectory.t_end)
     duration = end - start if end > start else float(t[-1] - t[0])
     times = np.concatenate([np.linspace(start, end, MANEUVER_SAMPLES), t]) if end > start else t
-    return trajectory.derivatives(times, levels), duration
+    return trajectory.derivatives(times, levels), duration, getattr(trajectory, "n_constraints", 0)
