@@ -132,6 +132,7 @@ def check_constraints_hold(model) -> None:
     p = np.array([float(v) for v in model.parameters.values()], dtype=float)
     q = np.array(model.nominal_configuration, dtype=float)
     n_c = model.n_constraints
+    best = None  # (|c|, q, C) nearest to c = 0 so far: what the refusal of an inconsistent set names
     for _ in range(CONSISTENCY_ITERATIONS):
         values, gradients = function(q, p)
         c, C = np.array(values, dtype=float).reshape(n_c), np.array(gradients, dtype=float).reshape(n_c, -1)
@@ -142,13 +143,16 @@ def check_constraints_hold(model) -> None:
             )
         if np.linalg.norm(c) <= CONSISTENT_RTOL * max(1.0, float(np.linalg.norm(q))):
             break
+        if best is None or np.linalg.norm(c) < best[0]:
+            best = (float(np.linalg.norm(c)), q, C)
         q = q - np.linalg.lstsq(C, c, rcond=None)[0]
     else:
+        size, q, C = best
         rank = constraint_rank(C)
         raise ModelError(
             f"The constraints of '{model.name}' are inconsistent: no configuration near the nominal one satisfies "
-            f"c(q) = 0. Gauss-Newton from nominal_configuration ends at q = {configuration_text(model, q)} with |c| = "
-            f"{np.linalg.norm(c):.3g} (rank of C = dc/dq there: {rank} of n_c = {n_c}). Check the constraints "
+            f"c(q) = 0. Gauss-Newton from nominal_configuration comes nearest at q = {configuration_text(model, q)} "
+            f"with |c| = {size:.3g} (rank of C = dc/dq there: {rank} of n_c = {n_c}). Check the constraints "
             "for equations that contradict each other, or give a nominal_configuration near where they hold."
         )
     rank = constraint_rank(C)

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import sympy as sp
 
+from servocon.exceptions import ModelError
 from servocon.model.held_constraints import hold_constraints
 from servocon.model.mechanical import MechanicalModel
 from servocon.model.trajectory import Trajectory
@@ -43,6 +44,13 @@ def with_passive_constraints(model: MechanicalModel, outputs: sp.Matrix, output_
     of another count are left for the problem's own checks to refuse."""
     if not model.n_constraints:
         return model, outputs, output_names, trajectory
+    if model.actuation == "overactuated":
+        raise ModelError(
+            f"'{model.name}' has passive constraints and is overactuated (m = {model.n_actuators} inputs for "
+            f"f = {model.n_degrees_of_freedom} degrees of freedom): servocon allocates the inputs of an overactuated "
+            "model by weights and bounds, which would treat the reactions as inputs to allocate. Remove inputs "
+            "until m <= f, or write the model in minimal coordinates (without constraints)."
+        )
     augmented, n_c = model.augmented(), model.n_constraints
     given = outputs.shape[0]
     held = given >= n_c and sp.Matrix(outputs[given - n_c :, 0]) == model.constraints
