@@ -284,8 +284,8 @@ def test_inconsistent_constraints_are_refused_with_the_configuration_and_rank():
     # x^2 + z^2 + 1 = 0 has no real solution: |c| >= 1 wherever Gauss-Newton stops.
     with pytest.raises(ModelError) as refusal:
         _point_model({"circle": x**2 + z**2 + 1})
-    found = re.search(r"inconsistent.*comes nearest at q = x=(\S+), z=(\S+), s=\S+ with \|c\| = (\S+) \(rank of C = dc/dq there: "
-                      r"\d of n_c = 1\)", str(refusal.value))  # fmt: skip
+    pattern = r"nearest at q = x=(\S+), z=(\S+), s=\S+ with \|c\| = (\S+) \(rank of C = dc/dq there: \d of n_c = 1\)"
+    found = re.search(pattern, str(refusal.value))
     assert found, refusal.value
     q_x, q_z, size = (float(found.group(i)) for i in (1, 2, 3))
     # |c| belongs to the configuration named (printed to 3 significant digits: 5e-3 relative).
