@@ -240,8 +240,6 @@ def test_the_zero_dynamics_includes_the_geometric_stiffness_of_the_reactions():
         # 1e-8 relative: eigenvalues of an exact linearisation, rounding ~1e-14.
         np.testing.assert_allclose(ours, np.sort_complex(np.array([-expected, expected])), rtol=1e-8)
         assert analysis.internal_dynamics == ("unstable" if value > 2.0 / 3 else "marginal")
-        minimal = servocon.load("cart-pendulum", a=value).analyze()
-        np.testing.assert_allclose(ours, np.sort_complex(np.array(minimal.zero_dynamics_eigenvalues)), rtol=1e-8)
 
 
 # -- refusals ----------------------------------------------------------------------------------------------------

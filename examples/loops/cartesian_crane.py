@@ -20,7 +20,7 @@ import servocon
 from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
 
 PARAMETERS = {"mT": 10.0, "mL": 100.0, "JW": 0.1, "rW": 0.1, "g": 9.81}
-UNITS = {"xT": "m", "l": "m", "x": "m", "z": "m", "F": "N", "Mw": "N m", "rope": "N"}
+UNITS = {"xT": "m", "l": "m", "x": "m", "z": "m", "F": "N", "Mw": "N m", "rope": "N", "c_rope": "m"}
 
 
 def build_model() -> MechanicalModel:

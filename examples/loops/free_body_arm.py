@@ -26,7 +26,7 @@ from servocon import MechanicalModel, RestToRest, ServoConstraintProblem
 from servocon.models import arm
 
 UNITS = {"x1": "m", "y1": "m", "phi1": "rad", "x2": "m", "y2": "m", "phi2": "rad", "T": "N m", "gamma": "rad"}
-UNITS |= {"Ox": "N", "Oy": "N", "Ax": "N", "Ay": "N"}
+UNITS |= {name: "N" for name in ("Ox", "Oy", "Ax", "Ay")} | {f"c_{name}": "m" for name in ("Ox", "Oy", "Ax", "Ay")}
 
 
 def build_model(kappa: float = 1.0 / 3) -> MechanicalModel:

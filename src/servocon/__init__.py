@@ -74,6 +74,7 @@ _LAZY = {
     "Waypoints": "servocon.model.waypoints",
     "Expression": "servocon.model.expression",
     "Samples": "servocon.model.samples",
+    "HeldConstraints": "servocon.model.held_constraints",
 }
 
 __all__ = [
@@ -87,6 +88,7 @@ __all__ = [
     "Waypoints",
     "Expression",
     "Samples",
+    "HeldConstraints",
     "Condition",
     "Bound",
     "POSITIVE",
