@@ -27,6 +27,7 @@ import sympy as sp
 import servocon
 from servocon.exceptions import ModelError
 from servocon.results.postprocess import motion_terms
+from servocon.routes.options import METHODS
 
 warnings.filterwarnings("ignore", category=servocon.ServoconWarning)
 
@@ -342,3 +343,43 @@ def test_stable_inversion_of_the_free_body_arm_equals_the_minimal_arm(arm_exampl
     # the torque, omega ~ 3: ~1e-6) differ between the coordinate sets; measured 3.5e-7.
     assert np.max(np.abs(result.u[:, 0] - minimal.u[:, 0])) < 1e-5 * np.max(np.abs(minimal.u))
     assert result.verification.ok and math.isclose(result.t[0], minimal.t[0])
+
+
+ROUTES = [
+    *((formulation, method) for formulation in ("projection", "coordinates", "index3") for method in METHODS[:-1]),
+    *(("reduced", method) for method in METHODS[:-2]),
+    *(("ode", method) for method in METHODS),
+    ("flat", None),
+    ("auto", None),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["crane", "arm"])
+def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its_refusal(case, crane, arm_example):
+    """Every formulation and method at dt = 10 ms on the constrained model and on the same system in minimal
+    coordinates: both refuse with the same error, or the constrained one refuses or flags its result where the
+    minimal one does (the crane's index-3 form at index 5), or both are verified and their inputs agree within
+    what their verification promises.  Slow: about 80 solves."""
+    problem, minimal = (crane, servocon.load("crane2d")) if case == "crane" else (
+        arm_example.build_problem(1.0 / 3), servocon.load("arm"))  # fmt: skip
+    compared = 0
+    for formulation, method in ROUTES:
+        options = {"formulation": formulation, "dt": 0.01} | ({"method": method} if method else {})
+        outcomes = []
+        for solved in (problem, minimal):
+            try:
+                outcomes.append(solved.solve(**options))
+            except servocon.ServoconError as error:
+                outcomes.append(type(error))
+        ours, reference = outcomes
+        if isinstance(reference, type):  # the minimal model refuses: ours refuses too, or fails its own check
+            assert ours is reference or (not isinstance(ours, type) and not ours.verification.ok), options
+            continue
+        assert not isinstance(ours, type), (options, ours)
+        if ours.verification.ok and reference.verification.ok:
+            bound = max(ours.verification.tolerance["equation"], reference.verification.tolerance["equation"])
+            difference = np.max(np.abs(ours.u - reference.u)) / np.max(np.abs(reference.u))
+            assert difference <= bound, (options, difference, bound)
+            compared += 1
+    assert compared >= 10
