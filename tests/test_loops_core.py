@@ -358,11 +358,18 @@ ROUTES = [
 @pytest.mark.parametrize("case", ["crane", "arm"])
 def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its_refusal(case, crane, arm_example):
     """Every formulation and method at dt = 10 ms on the constrained model and on the same system in minimal
-    coordinates: both refuse with the same error, or the constrained one refuses or flags its result where the
-    minimal one does (the crane's index-3 form at index 5), or both are verified and their inputs agree within
-    what their verification promises.  Slow: about 80 solves."""
-    problem, minimal = (crane, servocon.load("crane2d")) if case == "crane" else (
-        arm_example.build_problem(1.0 / 3), servocon.load("arm"))  # fmt: skip
+    coordinates.  The constrained model refuses only what the minimal one refuses (the same error) or cannot
+    solve (its result fails its check); where the minimal one's result passes its check, so does the
+    constrained one's; and the two differ by no more than the minimal one's own error against an accurate
+    solution (crane2d's flat one; the arm's ODE by Radau): the coordinates change a method's truncation error,
+    not its size.  Slow: about 80 solves."""
+    if case == "crane":
+        problem, minimal, accurate = crane, servocon.load("crane2d"), {"formulation": "flat"}
+    else:
+        problem, minimal = arm_example.build_problem(1.0 / 3), servocon.load("arm")
+        accurate = {"formulation": "ode", "method": "radau"}
+    reference = minimal.solve(dt=0.01, **accurate)
+    scale = np.max(np.abs(reference.u))
     compared = 0
     for formulation, method in ROUTES:
         options = {"formulation": formulation, "dt": 0.01} | ({"method": method} if method else {})
@@ -372,14 +379,38 @@ def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its
                 outcomes.append(solved.solve(**options))
             except servocon.ServoconError as error:
                 outcomes.append(type(error))
-        ours, reference = outcomes
-        if isinstance(reference, type):  # the minimal model refuses: ours refuses too, or fails its own check
-            assert ours is reference or (not isinstance(ours, type) and not ours.verification.ok), options
+        ours, theirs = outcomes
+        if isinstance(ours, type):
+            assert ours is theirs or (not isinstance(theirs, type) and not theirs.verification.ok), options
             continue
-        assert not isinstance(ours, type), (options, ours)
-        if ours.verification.ok and reference.verification.ok:
-            bound = max(ours.verification.tolerance["equation"], reference.verification.tolerance["equation"])
-            difference = np.max(np.abs(ours.u - reference.u)) / np.max(np.abs(reference.u))
-            assert difference <= bound, (options, difference, bound)
-            compared += 1
-    assert compared >= 10
+        if isinstance(theirs, type):
+            continue  # the constrained form solves what the minimal one cannot (the crane's index-3 form)
+        assert ours.verification.ok or not theirs.verification.ok, options
+        difference = np.max(np.abs(ours.u - theirs.u)) / scale
+        error = np.max(np.abs(theirs.u - reference.u)) / scale
+        # 1e-5 relative: where the minimal route is exact to rounding (flat, reduced, ODE) the two differ by the
+        # change of a BDF's truncation error with the coordinates (the arm's DAE 15 by BDF4: 2.6e-6).
+        assert difference <= error + 1e-5, (options, difference, error)
+        compared += 1
+    assert compared >= 20
+
+
+def test_plans_sweeps_and_c_export_take_a_constrained_problem(crane, tmp_path):
+    """run_many with other loads, a sweep of the maneuver's duration and end, and the C export: each on the
+    Cartesian crane as on crane2d (whose inputs are the reference)."""
+    minimal = servocon.load("crane2d")
+    options = {"formulation": "flat", "dt": 0.01}
+    runs = [crane.prepare(**options).run_many([{"mL": 50.0}]), minimal.prepare(**options).run_many([{"mL": 50.0}])]
+    assert list(runs[0][0].peak_inputs) == ["F", "Mw"]  # the actuators: a reaction is no input the user applies
+    # 1e-9 relative: pointwise Newton solutions of the same motion (as the flat solution's test).
+    for name, peak in runs[1][0].peak_inputs.items():
+        assert runs[0][0].peak_inputs[name] == pytest.approx(peak, rel=1e-9)
+    grid = {"tau": [3.0, 4.0], "end_xL": [4.0]}
+    ours = servocon.sweep(crane, grid=grid, executor="serial", **options)
+    theirs = servocon.sweep(minimal, grid={"tau": grid["tau"], "end_x": grid["end_xL"]}, executor="serial", **options)
+    assert ours["ok"].all() and theirs["ok"].all()
+    np.testing.assert_allclose(ours["peak_F"], theirs["peak_F"], rtol=1e-9)
+    from servocon.routes.c_export import export_c
+
+    written = export_c(crane, tmp_path, t_end=1.0)
+    assert {path.name for path in written} >= {"servocon_step.c", "main.c"}

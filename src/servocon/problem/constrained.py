@@ -22,6 +22,8 @@ from servocon.model.mechanical import MechanicalModel
 from servocon.model.trajectory import Trajectory
 from servocon.results.result import table_columns
 
+__all__ = ["constraint_output_names", "hold_constraints", "with_passive_constraints"]
+
 
 def constraint_output_names(model: MechanicalModel, output_names: Sequence[str]) -> list[str]:
     """The names of the outputs ``c(q)``: ``c_<constraint name>``, prefixed by more ``c_`` while taken."""

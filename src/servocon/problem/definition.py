@@ -23,7 +23,7 @@ from servocon.model.mechanical import MechanicalModel
 from servocon.model.trajectory import Trajectory
 from servocon.problem import options_doc
 from servocon.problem.compiled import CompiledProblem
-from servocon.problem.constrained import with_passive_constraints
+from servocon.problem.constrained import hold_constraints, with_passive_constraints
 from servocon.results.result import table_columns
 from servocon.solvers.newton import gauss_newton
 from servocon.symbolic.derivation import output_terms
@@ -178,7 +178,10 @@ class ServoConstraintProblem:
             view.parameter_vector = np.array([view.parameters[s.name] for s in self.model.parameters], dtype=float)
             view.trajectory = view.trajectory.bind(view.output_names, view.parameters)
         if trajectory is not None:
-            bound = trajectory.bind(view.output_names, view.parameters) if isinstance(trajectory, Trajectory) else None
+            held = (
+                hold_constraints(trajectory, len(self.model.reactions)) if isinstance(trajectory, Trajectory) else None
+            )
+            bound = None if held is None else held.bind(view.output_names, view.parameters)
             if bound is None or bound.n_outputs != self.n_outputs:
                 return self._replace(trajectory=trajectory, parameters=view.parameters)  # its errors
             view.trajectory = bound

@@ -135,7 +135,9 @@ class _Point:
 
 
 def scaled(trajectory, tau: float):
-    """The trajectory's maneuver in ``tau`` seconds (same start time, end points and smoothness setting)."""
+    """The trajectory's maneuver in ``tau`` seconds (same start time, end points and smoothness setting); of a
+    constrained problem's the user's maneuver (its problem holds the constraints again)."""
+    trajectory = getattr(trajectory, "prescribed", trajectory)  # servocon.model.held_constraints.HeldConstraints
     if isinstance(trajectory, RestToRest):
         smoothness = "auto" if trajectory.auto_smoothness else trajectory.smoothness
         return RestToRest(trajectory.start, trajectory.end, tau, trajectory.t_start, smoothness)

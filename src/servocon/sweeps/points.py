@@ -139,7 +139,7 @@ def check_names(problem, names: list[str]) -> None:
                 f"'{name}' is not a parameter of '{problem.name}' nor a datum of its maneuver. Sweep one of: "
                 f"{', '.join(sorted(parameters))}; or {', '.join(sorted(maneuver))}."
             )
-    trajectory = problem.trajectory
+    trajectory = _prescribed(problem)
     if any(name in maneuver for name in names) and not isinstance(trajectory, RestToRest | Waypoints):
         raise OptionError(
             f"'{problem.name}' has a {type(trajectory).__name__} trajectory: only a RestToRest maneuver (tau, "
@@ -148,12 +148,19 @@ def check_names(problem, names: list[str]) -> None:
         )
 
 
+def _prescribed(problem):
+    """The maneuver the user gave: a constrained problem's trajectory holds its constraints c(q) = 0 after it
+    (:class:`servocon.model.held_constraints.HeldConstraints`)."""
+    return getattr(problem.trajectory, "prescribed", problem.trajectory)
+
+
 def maneuver_names(problem) -> set[str]:
     """The names of the maneuver's data: a Waypoints path's times and coordinates, else the rest-to-rest
     maneuver's."""
-    outputs = problem.output_names
-    if isinstance(problem.trajectory, Waypoints):
-        indices = range(len(problem.trajectory.times))
+    trajectory = _prescribed(problem)
+    outputs = problem.output_names[: trajectory.n_outputs]  # not the constraints c(q) = 0 of a constrained one
+    if isinstance(trajectory, Waypoints):
+        indices = range(len(trajectory.times))
         return {*(f"t@{i}" for i in indices), *(f"{y}@{i}" for y in outputs for i in indices)}
     return {*TRAJECTORY_NAMES, *(f"start_{y}" for y in outputs), *(f"end_{y}" for y in outputs)}
 
@@ -166,7 +173,7 @@ def point_data(problem, names: list[str], values) -> tuple[dict, object]:
         (parameters if name in problem.parameters else changes)[name] = float(value)
     if not changes:
         return parameters, None
-    nominal = problem.trajectory
+    nominal = _prescribed(problem)
     smoothness = "auto" if nominal.auto_smoothness else nominal.smoothness
     if isinstance(nominal, Waypoints):
         times, points = nominal.times.copy(), nominal.points.copy()
@@ -179,7 +186,7 @@ def point_data(problem, names: list[str], values) -> tuple[dict, object]:
         # Times that no longer increase are the Waypoints' own TrajectoryError: that point fails, with the reason.
         return parameters, Waypoints(times, points, stops=list(nominal.stops), smoothness=smoothness)
     start, end = np.array(nominal.start, dtype=float), np.array(nominal.end, dtype=float)
-    for i, output in enumerate(problem.output_names):
+    for i, output in enumerate(problem.output_names[: nominal.n_outputs]):
         start[i] = changes.get(f"start_{output}", start[i])
         end[i] = changes.get(f"end_{output}", end[i])
     duration = changes.get("tau", nominal.duration)
