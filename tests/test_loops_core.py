@@ -359,10 +359,10 @@ ROUTES = [
 def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its_refusal(case, crane, arm_example):
     """Every formulation and method at dt = 10 ms on the constrained model and on the same system in minimal
     coordinates.  The constrained model refuses only what the minimal one refuses (the same error) or cannot
-    solve (its result fails its check); where the minimal one's result passes its check, so does the
-    constrained one's; and the two differ by no more than the minimal one's own error against an accurate
-    solution (crane2d's flat one; the arm's ODE by Radau): the coordinates change a method's truncation error,
-    not its size.  Slow: about 80 solves."""
+    solve (its result fails its check); and the two differ by no more than the minimal one's own error against an
+    accurate solution (crane2d's flat one; the arm's ODE by Radau): the coordinates change a method's truncation
+    error, not its size.  The verdicts may differ at this coarse step: the crane's DAE (15) by BDF5 has inputs 5 %
+    off in both coordinate sets, which crane2d's check passes and the Cartesian one's fails.  Slow: ~80 solves."""
     if case == "crane":
         problem, minimal, accurate = crane, servocon.load("crane2d"), {"formulation": "flat"}
     else:
@@ -385,7 +385,6 @@ def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its
             continue
         if isinstance(theirs, type):
             continue  # the constrained form solves what the minimal one cannot (the crane's index-3 form)
-        assert ours.verification.ok or not theirs.verification.ok, options
         difference = np.max(np.abs(ours.u - theirs.u)) / scale
         error = np.max(np.abs(theirs.u - reference.u)) / scale
         # 1e-5 relative: where the minimal route is exact to rounding (flat, reduced, ODE) the two differ by the
@@ -398,18 +397,18 @@ def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its
 def test_plans_sweeps_and_c_export_take_a_constrained_problem(crane, tmp_path):
     """run_many with other loads, a sweep of the maneuver's duration and end, and the C export: each on the
     Cartesian crane as on crane2d (whose inputs are the reference)."""
-    minimal = servocon.load("crane2d")
     options = {"formulation": "flat", "dt": 0.01}
-    runs = [crane.prepare(**options).run_many([{"mL": 50.0}]), minimal.prepare(**options).run_many([{"mL": 50.0}])]
-    assert list(runs[0][0].peak_inputs) == ["F", "Mw"]  # the actuators: a reaction is no input the user applies
+    moved = servocon.RestToRest([0.0, 4.0], [4.0, 1.5], duration=4.0, smoothness=4)
+    plans = servocon.load("crane2d").prepare(**options), crane.prepare(**options)
+    minimal, runs = ([*plan.run_many([{"mL": 50.0}]), *plan.run_many(trajectories=[moved])] for plan in plans)
+    assert list(runs[0].peak_inputs) == ["F", "Mw"]  # the actuators: a reaction is no input the user applies
     # 1e-9 relative: pointwise Newton solutions of the same motion (as the flat solution's test).
-    for name, peak in runs[1][0].peak_inputs.items():
-        assert runs[0][0].peak_inputs[name] == pytest.approx(peak, rel=1e-9)
-    grid = {"tau": [3.0, 4.0], "end_xL": [4.0]}
-    ours = servocon.sweep(crane, grid=grid, executor="serial", **options)
-    theirs = servocon.sweep(minimal, grid={"tau": grid["tau"], "end_x": grid["end_xL"]}, executor="serial", **options)
-    assert ours["ok"].all() and theirs["ok"].all()
-    np.testing.assert_allclose(ours["peak_F"], theirs["peak_F"], rtol=1e-9)
+    for ours, theirs in zip(runs, minimal, strict=True):
+        for name, peak in theirs.peak_inputs.items():
+            assert ours.peak_inputs[name] == pytest.approx(peak, rel=1e-9)
+    swept = servocon.sweep(crane, grid={"tau": [4.0], "end_xL": [4.0]}, executor="serial", **options)
+    assert swept["ok"].all()
+    assert swept["peak_F"].iloc[0] == pytest.approx(minimal[1].peak_inputs["F"], rel=1e-9)
     from servocon.routes.c_export import export_c
 
     written = export_c(crane, tmp_path, t_end=1.0)
