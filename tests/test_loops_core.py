@@ -387,9 +387,10 @@ def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its
             continue  # the constrained form solves what the minimal one cannot (the crane's index-3 form)
         difference = np.max(np.abs(ours.u - theirs.u)) / scale
         error = np.max(np.abs(theirs.u - reference.u)) / scale
-        # 1e-5 relative: where the minimal route is exact to rounding (flat, reduced, ODE) the two differ by the
-        # change of a BDF's truncation error with the coordinates (the arm's DAE 15 by BDF4: 2.6e-6).
-        assert difference <= error + 1e-5, (options, difference, error)
+        # The size of a method's truncation error changes with the coordinates by a small factor (measured: up to
+        # 2.4, the arm's DAE 15 by BDF3): 4 times the minimal one's error; 1e-5 relative where that is exact to
+        # rounding (flat, reduced, ODE) and the two differ by that change alone (the arm's DAE 15 by BDF4: 2.6e-6).
+        assert difference <= 4 * error + 1e-5, (options, difference, error)
         compared += 1
     assert compared >= 20
 

@@ -76,7 +76,8 @@ def _plan(problem, analysis, options: SolveOptions) -> Plan:
     if formulation == "ode" and analysis.realization != "orthogonal":
         raise RealizationError(
             f"formulation='ode' (eq. 13) needs orthogonal realization (rank Y = m), but '{problem.name}' has "
-            f"{analysis.realization} realization (p = {analysis.p} < m = {analysis.m}): Y = H M^-1 B is singular. "
+            f"{analysis.realization} realization (p = {analysis.p} < m = {analysis.m}): Y = H "
+            f"{'P ' if analysis.n_constraints else ''}M^-1 B is singular. "
             f"Use formulation='projection' (DAE 15) or 'coordinates' (DAE 18)."
         )
     bdf = (method or "euler") == "euler" or (method or "").startswith("bdf")
