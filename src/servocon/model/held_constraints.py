@@ -120,8 +120,10 @@ class HeldConstraints(Trajectory):
 
 
 def hold_constraints(trajectory: Trajectory, n_constraints: int) -> Trajectory:
-    """``trajectory`` with ``n_constraints`` zero components appended (itself when there are none, or when it
-    holds them already)."""
-    if not n_constraints or (isinstance(trajectory, HeldConstraints) and trajectory.n_constraints == n_constraints):
+    """``trajectory`` with ``n_constraints`` zero components appended (itself when there are none, when it holds
+    them already, or when it is no Trajectory: for its problem to refuse)."""
+    if not n_constraints or not isinstance(trajectory, Trajectory):
+        return trajectory
+    if isinstance(trajectory, HeldConstraints) and trajectory.n_constraints == n_constraints:
         return trajectory
     return HeldConstraints(trajectory, n_constraints)

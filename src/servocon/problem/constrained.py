@@ -19,7 +19,6 @@ import sympy as sp
 from servocon.exceptions import ModelError
 from servocon.model.held_constraints import hold_constraints
 from servocon.model.mechanical import MechanicalModel
-from servocon.model.trajectory import Trajectory
 from servocon.results.result import table_columns
 
 __all__ = ["constraint_output_names", "hold_constraints", "with_passive_constraints"]
@@ -65,6 +64,4 @@ def with_passive_constraints(model: MechanicalModel, outputs: sp.Matrix, output_
             names += constraint_output_names(augmented, names)
     else:
         return augmented, outputs, output_names, trajectory
-    if isinstance(trajectory, Trajectory):
-        trajectory = hold_constraints(trajectory, n_c)
-    return augmented, outputs, names, trajectory
+    return augmented, outputs, names, hold_constraints(trajectory, n_c)

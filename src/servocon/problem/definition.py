@@ -178,10 +178,8 @@ class ServoConstraintProblem:
             view.parameter_vector = np.array([view.parameters[s.name] for s in self.model.parameters], dtype=float)
             view.trajectory = view.trajectory.bind(view.output_names, view.parameters)
         if trajectory is not None:
-            held = (
-                hold_constraints(trajectory, len(self.model.reactions)) if isinstance(trajectory, Trajectory) else None
-            )
-            bound = None if held is None else held.bind(view.output_names, view.parameters)
+            held = hold_constraints(trajectory, len(self.model.reactions))  # [y~; 0] of a constrained problem
+            bound = held.bind(view.output_names, view.parameters) if isinstance(held, Trajectory) else None
             if bound is None or bound.n_outputs != self.n_outputs:
                 return self._replace(trajectory=trajectory, parameters=view.parameters)  # its errors
             view.trajectory = bound

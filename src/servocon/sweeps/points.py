@@ -158,7 +158,8 @@ def maneuver_names(problem) -> set[str]:
     """The names of the maneuver's data: a Waypoints path's times and coordinates, else the rest-to-rest
     maneuver's."""
     trajectory = _prescribed(problem)
-    outputs = problem.output_names[: trajectory.n_outputs]  # not the constraints c(q) = 0 of a constrained one
+    held = getattr(problem.trajectory, "n_constraints", 0)  # a constrained problem's outputs c(q) = 0: not swept
+    outputs = problem.output_names[: len(problem.output_names) - held]
     if isinstance(trajectory, Waypoints):
         indices = range(len(trajectory.times))
         return {*(f"t@{i}" for i in indices), *(f"{y}@{i}" for y in outputs for i in indices)}
