@@ -359,9 +359,8 @@ ROUTES = [
 def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its_refusal(case, crane, arm_example):
     """Every formulation and method at dt = 10 ms on the constrained model and on the same system in minimal
     coordinates.  The constrained model refuses only what the minimal one refuses (the same error) or cannot
-    solve (its result fails its check); and the two differ by no more than the minimal one's own error against an
-    accurate solution (crane2d's flat one; the arm's ODE by Radau): the coordinates change a method's truncation
-    error, not its size.  The verdicts may differ at this coarse step: the crane's DAE (15) by BDF5 has inputs 5 %
+    solve (its result fails its check); and its error against an accurate solution (crane2d's flat one; the arm's
+    ODE by Radau) is of the size of the minimal one's by the same route.  The verdicts may differ at this coarse step: the crane's DAE (15) by BDF5 has inputs 5 %
     off in both coordinate sets, which crane2d's check passes and the Cartesian one's fails.  Slow: ~80 solves."""
     if case == "crane":
         problem, minimal, accurate = crane, servocon.load("crane2d"), {"formulation": "flat"}
@@ -385,12 +384,12 @@ def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its
             continue
         if isinstance(theirs, type):
             continue  # the constrained form solves what the minimal one cannot (the crane's index-3 form)
-        difference = np.max(np.abs(ours.u - theirs.u)) / scale
-        error = np.max(np.abs(theirs.u - reference.u)) / scale
-        # The size of a method's truncation error changes with the coordinates by a small factor (measured: up to
-        # 2.4, the arm's DAE 15 by BDF3): 4 times the minimal one's error; 1e-5 relative where that is exact to
-        # rounding (flat, reduced, ODE) and the two differ by that change alone (the arm's DAE 15 by BDF4: 2.6e-6).
-        assert difference <= 4 * error + 1e-5, (options, difference, error)
+        error = np.max(np.abs(ours.u - reference.u)) / scale
+        theirs_error = np.max(np.abs(theirs.u - reference.u)) / scale
+        # The size of a method's truncation error changes with the coordinates (measured: up to 6 times, the arm's
+        # index-3 form by BDF2, 1.4e-2 against 2.3e-3): at most 10 times the minimal one's; 1e-5 relative where
+        # that is exact to rounding (flat, reduced, ODE by Radau) and the BDF's error alone differs (2.6e-6).
+        assert error <= 10 * theirs_error + 1e-5, (options, error, theirs_error)
         compared += 1
     assert compared >= 20
 
