@@ -360,8 +360,9 @@ def test_every_formulation_and_method_gives_the_minimal_coordinate_answer_or_its
     """Every formulation and method at dt = 10 ms on the constrained model and on the same system in minimal
     coordinates.  The constrained model refuses only what the minimal one refuses (the same error) or cannot
     solve (its result fails its check); and its error against an accurate solution (crane2d's flat one; the arm's
-    ODE by Radau) is of the size of the minimal one's by the same route.  The verdicts may differ at this coarse step: the crane's DAE (15) by BDF5 has inputs 5 %
-    off in both coordinate sets, which crane2d's check passes and the Cartesian one's fails.  Slow: ~80 solves."""
+    ODE by Radau) is of the size of the minimal one's by the same route.  The verdicts may differ at this coarse
+    step: the crane's DAE (15) by BDF5 has inputs 5 % off in both coordinate sets, which crane2d's check passes
+    and the Cartesian one's fails.  Slow: ~80 solves."""
     if case == "crane":
         problem, minimal, accurate = crane, servocon.load("crane2d"), {"formulation": "flat"}
     else:
