@@ -169,7 +169,7 @@ class BoundPlant:
 
     def sample_step(self, x: np.ndarray, u: np.ndarray, t: float, h: float) -> np.ndarray:
         """The state after ``h`` seconds from ``x`` at ``t`` with ``u`` held."""
-        integrator = sample_integrator(self.problem.compiled, h, self.spec.rtol, self.spec.atol)
+        integrator = sample_integrator(self.problem, h, self.spec.rtol, self.spec.atol)
         held = u + self.disturbance(t + 0.5 * h)[0]
         try:
             x_next = integrator(x0=x, p=np.concatenate([held, self.problem.parameter_vector]))["xf"].full().ravel()

@@ -32,6 +32,12 @@ from scipy.interpolate import CubicSpline
 from servocon.model.mass import singular_mass_matrix
 from servocon.solvers.buffered import BufferedFunction
 from servocon.symbolic.jit import machine_code
+from servocon.verification.constrained import (
+    constrained_dynamics,
+    integrate_constrained,
+    is_constrained,
+    project_start,
+)
 
 UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floating point)
 BLOCK = 512  # steps per compiled call: the per-call overhead is then negligible
@@ -113,8 +119,12 @@ def integrate(problem, inputs, t_span, x0, t_eval, method: str, rtol: float, ato
     Returns
     -------
     scipy.integrate OdeResult
-        ``solve_ivp``'s solution; the caller checks its ``success``.
+        ``solve_ivp``'s solution; the caller checks its ``success``.  For a model with passive constraints the
+        plant is :func:`~servocon.verification.constrained.integrate_constrained`'s (driven by the first ``m``
+        inputs, the actuators), and the solution has the plant's ``reactions`` too.
     """
+    if is_constrained(problem):  # driven by the actuators: the plant computes its reactions (and projects)
+        return integrate_constrained(problem, inputs, t_span, x0, t_eval, method, rtol, atol, not_finite)
     rhs_function = BufferedFunction(plant_rhs(problem.compiled))  # its own buffer: simulations may run side by side
     p = problem.parameter_vector
 
@@ -146,46 +156,60 @@ def singular_mass_check(problem) -> Callable[[float, np.ndarray], None]:
     return check
 
 
-def sample_integrator(compiled, h: float, rtol: float, atol: float) -> ca.Function:
+def sample_integrator(problem, h: float, rtol: float, atol: float) -> ca.Function:
     """CVODES over one sample interval ``h`` with the input held: ``(x0, [u; p]) -> x(h)``; built once per
-    compiled problem, interval and tolerances."""
+    compiled problem, interval and tolerances.  For a model with passive constraints ``u`` are the actuator inputs
+    and the state at the end of the sample is projected onto the constraints
+    (:mod:`servocon.verification.constrained`)."""
+    compiled, dynamics = problem.compiled, constrained_dynamics(problem)
 
     def build():
-        x, u, p, xdot = plant_ode(compiled)
+        if dynamics is None:
+            x, u, p, xdot = plant_ode(compiled)
+        else:
+            x, u = ca.SX.sym("x", 2 * dynamics.n), ca.SX.sym("u", dynamics.m)
+            p = ca.SX.sym("p", compiled.p.numel())
+            xdot = dynamics.xdot(x, u, p)
         options = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
-        return ca.integrator("plant", "cvodes", {"x": x, "p": ca.vertcat(u, p), "ode": xdot}, 0.0, h, options)
+        plant = ca.integrator("plant", "cvodes", {"x": x, "p": ca.vertcat(u, p), "ode": xdot}, 0.0, h, options)
+        if dynamics is None:
+            return plant
+        x0, held = ca.MX.sym("x0", x.numel()), ca.MX.sym("p", u.numel() + p.numel())
+        end = plant(x0=x0, p=held)["xf"]
+        projected = dynamics.project(end, held[u.numel() :])[0]
+        return ca.Function("constrained_plant", [x0, held], [projected], ["x0", "p"], ["xf"])
 
-    return compiled.functions.get(("plant sample", h, rtol, atol), build)
+    return compiled.functions.get(("plant sample", h, rtol, atol, dynamics is not None), build)
 
 
-def _step_block(compiled, substeps: int, jit: bool | None = None) -> ca.Function:
+def _step_block(compiled, substeps: int, jit: bool | None = None, dynamics=None) -> ca.Function:
     """``(x, U, h, p) -> (x, Phi)`` after each of ``BLOCK`` steps; ``U`` holds ``2 substeps + 1`` input columns
     per step (at the substep points and midpoints).  Machine code where cached or ``jit``
-    (:func:`servocon.symbolic.jit.machine_code`: it rounds as the virtual machine does)."""
-    if jit in (None, "auto") and ("plant block", substeps, True) in compiled.functions:  # compiled since
+    (:func:`servocon.symbolic.jit.machine_code`: it rounds as the virtual machine does).  With the ``dynamics``
+    of a constrained plant (:class:`~servocon.verification.constrained.ConstrainedDynamics`) ``U`` holds the
+    actuator inputs, each step ends with the projection onto the constraints, and ``Phi`` is followed by the
+    defect ``[c; C v]`` the projection removed."""
+    kind = "plant block" if dynamics is None else "constrained plant block"
+    if jit in (None, "auto") and (kind, substeps, True) in compiled.functions:  # compiled since
         jit = True
     if jit == "auto":  # machine code once the background compile has written it; the virtual machine till then
         virtual = compiled.functions.get(
-            ("plant block", substeps, None), lambda: _virtual_step_block(compiled, substeps)
+            (kind, substeps, None), lambda: _virtual_step_block(compiled, substeps, dynamics)
         )
         function = machine_code(virtual, "auto")
-        return (
-            function
-            if function is virtual
-            else compiled.functions.get(("plant block", substeps, True), lambda: function)
-        )
+        return function if function is virtual else compiled.functions.get((kind, substeps, True), lambda: function)
     return compiled.functions.get(
-        ("plant block", substeps, jit), lambda: machine_code(_virtual_step_block(compiled, substeps), jit)
+        (kind, substeps, jit), lambda: machine_code(_virtual_step_block(compiled, substeps, dynamics), jit)
     )
 
 
-def _virtual_step_block(compiled, substeps: int) -> ca.Function:
+def _virtual_step_block(compiled, substeps: int, dynamics=None) -> ca.Function:
     def build():
         f = compiled.q.numel()
-        m = compiled.dynamics.size2_out(3)
+        m = compiled.dynamics.size2_out(3) if dynamics is None else dynamics.m
         x, h, p = ca.SX.sym("x", 2 * f), ca.SX.sym("h"), ca.SX.sym("p", compiled.p.numel())
         U = ca.SX.sym("U", m, 2 * substeps + 1)
-        rhs = plant_rhs(compiled)
+        rhs = plant_rhs(compiled) if dynamics is None else dynamics.xdot
         state, dh = x, h / substeps
         for j in range(substeps):
             u0, um, u1 = U[:, 2 * j], U[:, 2 * j + 1], U[:, 2 * j + 2]
@@ -195,10 +219,14 @@ def _virtual_step_block(compiled, substeps: int) -> ca.Function:
             k4 = rhs(state + dh * k3, u1, p)
             state = state + dh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         Phi = compiled.outputs(state[:f], state[f:], p)[0]
+        if dynamics is not None:
+            state, defect = dynamics.project(state, p)
+            Phi = ca.vertcat(compiled.outputs(state[:f], state[f:], p)[0], defect)
         step = ca.Function("plant_step", [x, U, h, p], [state, Phi])
         return step.mapaccum("plant_block", BLOCK)
 
-    return compiled.functions.get(("virtual plant block", substeps), build)
+    key = "virtual plant block" if dynamics is None else "virtual constrained plant block"
+    return compiled.functions.get((key, substeps), build)
 
 
 def uniform_grid(t: np.ndarray) -> bool:
@@ -274,7 +302,14 @@ def simulate_plant(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Outputs ``Phi(q)`` of eq. (1) from ``x0`` driven by the inputs ``U`` on the grid ``t``, at the nodes
     ``t[::stride]`` (and ``t[-1]``): ``(node indices, outputs)``; the steps in machine code where cached or
-    ``jit``."""
+    ``jit``.  For a model with passive constraints the plant is the constrained one, driven by the first ``m``
+    columns of ``U`` (the actuators), started from ``x0`` projected onto the constraints and projected after each
+    step (:mod:`servocon.verification.constrained`); each row of outputs then ends with the ``2 n_c`` defects
+    ``[c; C v]`` the projection removed there."""
+    dynamics = constrained_dynamics(problem)
+    if dynamics is not None:
+        U = np.asarray(U, dtype=float)[:, : dynamics.m]
+        x0 = project_start(problem, x0, f"t = {t[0]:.6g} s")
     # Every piece's ends are nodes: no RK4 step spans a kink of the inputs by more than one grid interval.
     ends = [[piece.start, piece.stop - 1] for piece in pieces]
     nodes = np.unique(np.concatenate([np.arange(0, t.size, stride), np.ravel(ends), [t.size - 1]]).astype(int))
@@ -282,7 +317,7 @@ def simulate_plant(
     theta = np.arange(2 * substeps + 1) / (2 * substeps)
     times = np.minimum(t[nodes[:-1], None] + theta[None, :] * h[:, None], t[-1])
     inputs = _lagrange_inputs(t, U, pieces, times.ravel(), kinks).reshape(h.size, theta.size, U.shape[1])
-    block = _step_block(problem.compiled, substeps, jit)
+    block = _step_block(problem.compiled, substeps, jit, dynamics)
     padded = -(-h.size // BLOCK) * BLOCK
     steps = np.zeros(padded)
     steps[: h.size] = h
