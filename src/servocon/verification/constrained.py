@@ -159,6 +159,18 @@ def reactions_along(problem, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     return np.array(lam, dtype=float).T
 
 
+def constraint_defect(defect: np.ndarray, position_scale: np.ndarray, velocity_scale: np.ndarray) -> float:
+    """The largest defect ``[c; C v]`` (rows: simulation steps, ``2 n_c`` columns; none for a plant without
+    constraints) removed by the projection, relative to the scales of the outputs ``c(q)``: the last ``n_c`` of
+    the output scales (a problem's outputs end with its constraints).  Not finite where the defect is not."""
+    n_c = defect.shape[1] // 2
+    if not n_c or not defect.size:
+        return 0.0
+    scale = np.concatenate([position_scale[-n_c:], velocity_scale[-n_c:]])
+    relative = np.abs(defect) / scale
+    return float(np.max(relative)) if np.all(np.isfinite(relative)) else np.inf
+
+
 def drift_allowance(dynamics: ConstrainedDynamics, problem, x: np.ndarray, rtol: float, atol: float) -> np.ndarray:
     """``DRIFT_FACTOR`` times the integrator's error allowance for ``[c; C v]`` at ``x``: ``sum_j |C_ij| (atol +
     rtol |x_j|)`` per row, with ``C`` the Jacobian of the constraints there."""

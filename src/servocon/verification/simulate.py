@@ -90,6 +90,8 @@ def simulate(
     X = solution.y.T
     # The spline takes the whole grid at once; a user's function is called point by point.
     U = u_of_t(solution.t) if isinstance(inputs, Result) else np.array([u_of_t(t) for t in solution.t])
+    if getattr(solution, "reactions", None) is not None:  # a constrained plant: its own reactions, after the actuators
+        U = np.hstack([np.asarray(U).reshape(solution.t.size, -1)[:, : problem.model.n_actuators], solution.reactions])
     stats = SolverStats(steps=int(solution.t.size), wall_time=time.perf_counter() - start)
     info = provenance(problem, "forward simulation", method, None, t_span[0], t_span[1], rtol=rtol, atol=atol)
     return build_result(problem, solution.t, X[:, :f], X[:, f:], U, stats, info)
