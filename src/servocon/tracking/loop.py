@@ -212,6 +212,9 @@ def track(
     finally:
         if bar is not None:
             bar.close()
+    reactions = bound.reactions(times, X, U, interval if sampled else 0.0)
+    if reactions is not None:  # a constrained plant: the reactions it produced, not the controller's model's
+        U = np.hstack([U[:, : bound.m], reactions])
     f = problem.n_coordinates
     stats = SolverStats(steps=int(times.size), wall_time=time.perf_counter() - start)
     loop = f"sampled at {1 / interval:.6g} Hz, input held" if sampled else "continuous"

@@ -2,6 +2,12 @@
 disturbances and measurement noise, integrated adaptively by servocon's plant simulator
 (:mod:`servocon.verification.plant`).
 
+A model with passive constraints ``c(q) = 0`` is simulated as the constrained system
+(:mod:`servocon.verification.constrained`): the controller's inputs drive it through its actuators only, the
+plant computes the reactions itself and is projected back onto ``c(q) = 0``, ``C v = 0`` after each sample (and
+where an adaptive integration's drift reaches its tolerance); an initial offset is projected onto the
+constraints.
+
 * Between the samples of a sampled controller the input is held (sample and hold) and the plant runs on
   CVODES (CasADi's SUNDIALS interface: variable-order BDF, so stiff plants cost no more than soft ones) with
   the tolerances :attr:`Plant.rtol` and :attr:`Plant.atol`; an input disturbance is held with it, at its
@@ -21,6 +27,7 @@ import numpy as np
 from servocon.checks import choice, integer, is_real, real
 from servocon.exceptions import ConvergenceError, OptionError
 from servocon.tracking.disturbances import BandLimitedNoise, Step, _input_index, combined
+from servocon.verification.constrained import is_constrained, project_start, reactions_along
 from servocon.verification.plant import integrate, sample_integrator
 
 __all__ = ["Plant", "Step", "BandLimitedNoise"]
@@ -93,8 +100,15 @@ class Plant:
             )
         _state_vector(problem, self.offset, "offset")
         _state_vector(problem, self.noise, "noise")
+        reactions = getattr(problem.model, "reactions", ())
         for item in self.disturbances:
             _input_index(problem, item.input)
+            if item.input in reactions:
+                raise OptionError(
+                    f"A disturbance on '{item.input}': it is the reaction of a passive constraint, which the plant "
+                    "computes itself from the constraint. Disturb an actuator ("
+                    f"{', '.join(problem.model.input_names[: problem.model.n_actuators])}) instead."
+                )
 
     @classmethod
     def coerce(cls, plant) -> Plant:
@@ -154,6 +168,10 @@ class BoundPlant:
         self.spec = plant
         self.problem = problem.with_parameters(**dict(plant.parameters)) if plant.parameters else problem
         self.x0 = np.asarray(x0, dtype=float) + _state_vector(problem, plant.offset, "offset")
+        # A constrained plant starts on its constraints: an offset is projected onto them (in the metric M).
+        self.m = problem.model.n_actuators if is_constrained(problem) else problem.n_inputs
+        if is_constrained(problem):
+            self.x0 = project_start(self.problem, self.x0, "the start of the closed loop (with the plant's offset)")
         self.sigma = _state_vector(problem, plant.noise, "noise")
         self.rng = np.random.default_rng(plant.seed)
         self.disturbance, self.jumps = combined(tuple(plant.disturbances), problem, t0, t_end, self.rng)
@@ -167,10 +185,19 @@ class BoundPlant:
         """The measured state: ``x`` plus a fresh draw of the measurement noise."""
         return x + self.sigma * self.rng.standard_normal(x.size) if self.noisy else x
 
+    def reactions(self, times: np.ndarray, X: np.ndarray, U: np.ndarray, interval: float) -> np.ndarray | None:
+        """The reactions of a constrained plant at the states ``X`` under the inputs it got: the controller's
+        ``U`` plus the disturbance (held at its mid-interval value where the loop is sampled at ``interval``;
+        ``interval = 0``: continuous).  None for a plant without constraints."""
+        if not is_constrained(self.problem):
+            return None
+        applied = U + self.disturbance(np.asarray(times, dtype=float) + 0.5 * interval)
+        return reactions_along(self.problem, X, applied)
+
     def sample_step(self, x: np.ndarray, u: np.ndarray, t: float, h: float) -> np.ndarray:
         """The state after ``h`` seconds from ``x`` at ``t`` with ``u`` held."""
         integrator = sample_integrator(self.problem, h, self.spec.rtol, self.spec.atol)
-        held = u + self.disturbance(t + 0.5 * h)[0]
+        held = (u + self.disturbance(t + 0.5 * h)[0])[: self.m]  # a constrained plant: the actuators only
         try:
             x_next = integrator(x0=x, p=np.concatenate([held, self.problem.parameter_vector]))["xf"].full().ravel()
         except RuntimeError as exc:

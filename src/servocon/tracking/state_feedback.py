@@ -3,7 +3,10 @@
 It regulates the whole state, not the outputs, so it applies where the output controllers cannot: unstable
 internal dynamics, with the stable inverse (``formulation="stable-inversion"``) as the feedforward.  ``K(t)``
 places the requested ``2 f`` poles for the model linearised at the feedforward's state and input at ``t``
-(frozen time: scipy's ``place_poles``), recomputed every :data:`GAIN_INTERVAL` seconds of the trajectory.
+(frozen time: scipy's ``place_poles``), recomputed every :data:`GAIN_INTERVAL` seconds of the trajectory.  For a
+model with passive constraints the model is the constrained plant driven by its actuators
+(:mod:`servocon.verification.constrained`), linearised along the tangent space of ``c(q) = 0``, ``C v = 0``:
+``2 f = 2 (n - n_c)`` poles; the reactions are the plant's own.
 """
 
 from __future__ import annotations
@@ -11,11 +14,13 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 from scipy.interpolate import CubicSpline
+from scipy.linalg import null_space
 from scipy.signal import place_poles
 
 from servocon.exceptions import RealizationError
 from servocon.solvers.buffered import BufferedFunction
 from servocon.tracking.controllers import Controller
+from servocon.verification.constrained import constrained_dynamics
 from servocon.verification.plant import input_interpolant, plant_ode
 
 # The linearisation changes with the configuration on the time scale of the maneuver: a gain every 10 ms of
@@ -35,17 +40,27 @@ def butterworth_poles(order: int, bandwidth: float) -> list[complex]:
     return poles
 
 
-def _linearisation(compiled) -> BufferedFunction:
-    """``(x, u, p) -> (A, B)`` of ``x' = f(x, u)``, built once per compiled model."""
+def _linearisation(problem) -> BufferedFunction:
+    """``(x, u, p) -> (A, B, T)`` of ``x' = f(x, u)``, built once per compiled model; ``T`` is the Jacobian of
+    the constraints ``[c(q); C v]`` of a constrained plant (an empty matrix without constraints)."""
+    compiled, dynamics = problem.compiled, constrained_dynamics(problem)
 
     def build():
-        x, u, p, xdot = plant_ode(compiled)
+        if dynamics is None:
+            x, u, p, xdot = plant_ode(compiled)
+            constraints = ca.SX(0, x.numel())
+        else:  # the constrained plant, driven by its actuators (servocon.verification.constrained)
+            x, u = ca.SX.sym("x", 2 * dynamics.n), ca.SX.sym("u", dynamics.m)
+            p = ca.SX.sym("p", compiled.p.numel())
+            xdot, constraints = dynamics.xdot(x, u, p), ca.jacobian(dynamics.defect(x, p), x)
         jac = ca.Function(
-            "linearisation", [x, u, p], [ca.densify(ca.jacobian(xdot, x)), ca.densify(ca.jacobian(xdot, u))]
+            "linearisation",
+            [x, u, p],
+            [ca.densify(ca.jacobian(xdot, x)), ca.densify(ca.jacobian(xdot, u)), ca.densify(constraints)],
         )
         return BufferedFunction(jac)
 
-    return compiled.functions.get(("tracking linearisation",), build)
+    return compiled.functions.get(("tracking linearisation", dynamics is not None), build)
 
 
 class StateFeedback(Controller):
@@ -58,7 +73,9 @@ class StateFeedback(Controller):
         super().__init__(problem, feedforward, dynamics)
         self.u_of_t = input_interpolant(feedforward)
         self.state_of_t = CubicSpline(feedforward.t, np.hstack([feedforward.q, feedforward.v]), axis=0)
-        self.linearisation = _linearisation(problem.compiled)
+        self.linearisation = _linearisation(problem)
+        dynamics = constrained_dynamics(problem)
+        self.actuators = problem.n_inputs if dynamics is None else dynamics.m
         self._gains: dict[int, np.ndarray] = {}
 
     def gain(self, t: float) -> np.ndarray:
@@ -66,19 +83,30 @@ class StateFeedback(Controller):
         slot = int(np.floor((t - self.feedforward.t[0]) / GAIN_INTERVAL + 1e-9))
         if slot not in self._gains:
             at = self.feedforward.t[0] + slot * GAIN_INTERVAL
-            A, B = (
+            A, B, J = (
                 a.copy()
-                for a in self.linearisation(self.state_of_t(at), self.u_of_t(at), self.problem.parameter_vector)
+                for a in self.linearisation(
+                    self.state_of_t(at), self.u_of_t(at)[: self.actuators], self.problem.parameter_vector
+                )
             )
+            # A constrained plant moves on c(q) = 0, C v = 0: the poles are placed for its motion along the
+            # tangent space of those constraints (orthonormal basis T, invariant under A), K = K_T T^T.
+            T = null_space(J) if J.shape[0] else np.eye(A.shape[0])
+            if len(self.dynamics.poles) != T.shape[1]:
+                raise RealizationError(
+                    f"controller='state-feedback' places one pole per state of the plant's motion: {T.shape[1]} "
+                    f"(2 f), but {len(self.dynamics.poles)} were given. Give {T.shape[1]} poles or a bandwidth."
+                )
             try:
-                placed = place_poles(A, B, np.asarray(self.dynamics.poles))
+                placed = place_poles(T.T @ A @ T, T.T @ B, np.asarray(self.dynamics.poles))
             except ValueError as exc:
                 raise RealizationError(
                     f"The model linearised along the feedforward at t = {at:.6g} s cannot be given the requested "
                     f"poles ({exc}); it is not controllable there, or a pole is repeated more often than the "
                     "number of inputs. Give distinct poles (a bandwidth gives a Butterworth pattern)."
                 ) from None
-            self._gains[slot] = placed.gain_matrix
+            K = placed.gain_matrix @ T.T
+            self._gains[slot] = np.vstack([K, np.zeros((self.m - K.shape[0], K.shape[1]))])  # reactions: the plant's
         return self._gains[slot]
 
     def input(self, t, x, h):

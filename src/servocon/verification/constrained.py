@@ -43,6 +43,7 @@ import numpy as np
 from servocon.exceptions import ConvergenceError
 from servocon.model.constraints import constraint_functions
 from servocon.solvers.buffered import BufferedFunction
+from servocon.verification.scales import SCALE_FLOOR
 
 # Gauss-Newton steps of the projection of q onto c(q) = 0 after one integration step: the defect is then
 # O(h^5) (RK4) or at the integrator's tolerance, and each step squares it (quadratic convergence), so two reach
@@ -159,15 +160,24 @@ def reactions_along(problem, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     return np.array(lam, dtype=float).T
 
 
-def constraint_defect(defect: np.ndarray, position_scale: np.ndarray, velocity_scale: np.ndarray) -> float:
-    """The largest defect ``[c; C v]`` (rows: simulation steps, ``2 n_c`` columns; none for a plant without
-    constraints) removed by the projection, relative to the scales of the outputs ``c(q)``: the last ``n_c`` of
-    the output scales (a problem's outputs end with its constraints).  Not finite where the defect is not."""
+def constraint_defect(problem, result, defect: np.ndarray) -> float:
+    """The largest defect ``[c; C v]`` removed by the projection (rows: simulation steps, ``2 n_c`` columns; none
+    for a plant without constraints), relative to what the motion of ``result`` makes of each constraint: row
+    ``i`` of ``|C|`` times the range of each coordinate, and times the largest ``|v|`` of each (``C`` at the first
+    state; ranges floored at ``SCALE_FLOOR`` of the largest).  This is the relative local error of the integration
+    across the constraints, which the bound of the simulation covers.  Not finite where the defect is not."""
     n_c = defect.shape[1] // 2
     if not n_c or not defect.size:
         return 0.0
-    scale = np.concatenate([position_scale[-n_c:], velocity_scale[-n_c:]])
-    relative = np.abs(defect) / scale
+    n = problem.n_coordinates
+    _, C = constraint_functions_cached(problem)(result.q[0], problem.parameter_vector)
+    C = np.abs(np.array(C, dtype=float))
+    sizes = [np.ptp(result.q, axis=0), np.max(np.abs(result.v), axis=0)]
+    sizes = [
+        np.maximum(size, max(SCALE_FLOOR * float(np.max(size, initial=0.0)), np.finfo(float).tiny)) for size in sizes
+    ]
+    scale = np.concatenate([C @ sizes[0][:n], C @ sizes[1][:n]])
+    relative = np.abs(defect) / np.maximum(scale, np.finfo(float).tiny)
     return float(np.max(relative)) if np.all(np.isfinite(relative)) else np.inf
 
 

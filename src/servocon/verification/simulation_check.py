@@ -88,7 +88,7 @@ def simulation_error(problem, result, reference, limits, scales=None) -> tuple[f
     jit = None
     if result.provenance.get("loop") == "machine code":
         jit = True if str(result.provenance.get("loop_reason", "")).startswith("compiled='jit'") else "auto"
-    position_scale, velocity_scale = output_scales(*(scales if scales is not None else (reference, None)))
+    position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
     error, longest, first = 0.0, 0.0, 0
     while first < t.size - 1:
         last = min(first + span, t.size)  # the points first .. last - 1; the next span starts at the last one
@@ -97,10 +97,10 @@ def simulation_error(problem, result, reference, limits, scales=None) -> tuple[f
         step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
         nodes, Phi = simulate_plant(problem, piece, result.u[first:last], x0, grid_pieces(piece, kinks), step, substeps,
                                     kinks, jit)  # fmt: skip
-        # A constrained plant's rows end with the defects [c; C v] its projection removed: checked on the scales
-        # of the outputs c(q) (servocon.verification.constrained.constraint_defect).
+        # A constrained plant's rows end with the defects [c; C v] its projection removed: checked against what the
+        # motion makes of the constraints (servocon.verification.constrained.constraint_defect).
         Phi, defect = Phi[:, : reference.shape[2]], Phi[:, reference.shape[2] :]
-        error = max(error, constraint_defect(defect, position_scale, velocity_scale))
+        error = max(error, constraint_defect(problem, result, defect))
         if not np.all(np.isfinite(Phi)):
             return np.inf, 0.0, (substeps, float(piece[-1] - piece[0]))
         error = max(error, float(np.max(np.abs(Phi - reference[0][first + nodes[1:]]) / position_scale)))
