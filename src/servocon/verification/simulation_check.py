@@ -95,7 +95,8 @@ def simulation_error(problem, result, reference, limits, scales=None) -> tuple[f
         piece = t[first:last]
         x0 = np.concatenate([result.q[first], result.v[first]])
         step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
-        nodes, Phi = simulate_plant(problem, piece, result.u[first:last], x0, grid_pieces(piece, kinks), step, substeps,
+        U = result.solved_inputs[first:last]  # the reactions too: the plant of the solved system
+        nodes, Phi = simulate_plant(problem, piece, U, x0, grid_pieces(piece, kinks), step, substeps,
                                     kinks, jit)  # fmt: skip
         # A constrained plant's rows end with the defects [c; C v] its projection removed: checked against what the
         # motion makes of the constraints (servocon.verification.constrained.constraint_defect).
