@@ -179,7 +179,7 @@ def test_the_cartesian_crane_driven_by_crane2ds_inputs_moves_as_crane2d_with_its
     assert np.max(np.abs(moved.q[:, 0] - expected.q[:, 0])) < 1e-8  # the trolley too
     tension = crane_tension(minimal, np.hstack([expected.q, expected.v]), expected.u)
     # The rope force (about 1 kN) from states equal to 1e-10: measured 3e-8 N.
-    assert np.max(np.abs(moved.u[:, 2] - tension)) < 1e-9 * 1e3 * np.max(np.abs(tension))
+    assert np.max(np.abs(moved.reactions[:, 0] - tension)) < 1e-9 * 1e3 * np.max(np.abs(tension))
 
 
 def test_the_simulation_check_passes_the_cartesian_cranes_inputs_and_fails_wrong_ones(cranes):
@@ -190,7 +190,7 @@ def test_the_simulation_check_passes_the_cartesian_cranes_inputs_and_fails_wrong
     # The same RK4 check on crane2d's inputs: the same physical motion, so errors of the same size (RK4 error of
     # the same motion, here at rounding of the 1 ms grid's interpolated inputs).
     assert check.simulation_error <= 10 * max(reference.verification.simulation_error, 1e-9)
-    wrong = result.u.copy()
+    wrong = result.u.copy()  # the actuators' inputs (the reactions are result.reactions)
     wrong[:, 0] *= 1.01  # 1 % more trolley force: the load swings off the prescribed path
     spoiled = verify(cartesian, _with_inputs(result, wrong), simulate=True)
     assert not spoiled.ok and spoiled.simulation_error > spoiled.tolerance["simulation"]
@@ -213,4 +213,63 @@ def test_track_on_the_cartesian_crane_equals_track_on_crane2d(cranes):
     assert np.max(np.abs(a.error[:, 2])) < 1e-7  # c(q) = 0 along the plant's motion
     # The reported rope force is the heavier plant's own, crane2d's tension on its states (the inputs the same).
     tension = crane_tension(minimal.with_parameters(mL=110.0), np.hstack([b.q, b.v]), b.u)
-    assert np.max(np.abs(a.u[:, 2] - tension)) < 1e-6 * np.max(np.abs(tension))
+    assert np.max(np.abs(a.reactions[:, 0] - tension)) < 1e-6 * np.max(np.abs(tension))
+
+
+def test_an_offset_start_where_the_constraint_cannot_hold_is_refused(pendulum):
+    start = pendulum_start()
+    # The bob moved onto the pivot, where the rod's gradient (x, z) / |(x, z)| is not defined.
+    with pytest.raises(servocon.ConvergenceError, match="cannot be brought onto its constraints"):
+        Plant(offset={"x": -start[0], "z": -start[1]}).bind(pendulum, start, 0.0, 1.0)
+
+
+def test_state_feedback_on_the_cartesian_crane_places_the_requested_poles_for_crane2d(cranes):
+    """The gain of the constrained plant (Cartesian coordinates, poles placed on the tangent space of the rope
+    constraint), mapped to crane2d's state through the kinematics written here, gives crane2d's own linearisation
+    the requested closed-loop poles: the same physical loop in the other coordinate set."""
+    from servocon.tracking.design import design
+    from servocon.tracking.state_feedback import StateFeedback, _linearisation
+
+    cartesian, minimal, result, reference = cranes
+    analysis = cartesian.analyze()
+    assert analysis.f == 3
+    dynamics = design("state-feedback", analysis, cartesian.trajectory, None, 4.0, 0.01, False)
+    law = StateFeedback(cartesian, result, dynamics)
+    # At the start's rest (a gain time): there the frozen-time linearisations of one system in two coordinate sets
+    # are similar (away from a rest they differ by the derivative of the coordinate map along the motion).
+    t = 0.0
+    K = law.gain(t)[:2]  # the actuators' rows (the reactions' rows are zero: the plant computes them)
+    k = int(np.argmin(np.abs(reference.t - t)))
+    assert abs(reference.t[k] - t) < 1e-12
+    xT, l, th, vT, vl, w = sp.symbols("xT l theta vT vl w")
+    cartesian_state = sp.Matrix([xT, l, xT + l * sp.sin(th), l * sp.cos(th)])
+    velocity = cartesian_state.jacobian([xT, l, th]) * sp.Matrix([vT, vl, w])
+    mapping = sp.Matrix([*cartesian_state, *velocity]).jacobian([xT, l, th, vT, vl, w])
+    point = dict(zip([xT, l, th, vT, vl, w], [*reference.q[k], *reference.v[k]], strict=True))
+    J = np.array(mapping.subs(point), dtype=float)
+    x2d = np.concatenate([reference.q[k], reference.v[k]])
+    A, B, _ = (a.copy() for a in _linearisation(minimal)(x2d, reference.u[k], minimal.parameter_vector))
+    closed = np.sort_complex(np.linalg.eigvals(A - B @ K @ J))
+    requested = np.sort_complex(np.asarray(dynamics.poles, dtype=complex))
+    # Six poles of radius 4 1/s placed on a 6x6 system at the same rest (the flat solutions' inputs agree to
+    # 1e-12): the eigenvalues of a non-normal matrix move by up to the condition of its eigenvectors times the
+    # perturbation; 1e-6 of the radius leaves a factor 1e6 for that condition.
+    assert np.max(np.abs(closed - requested)) < 1e-6 * 4.0
+
+
+@pytest.mark.slow  # the output jet of each crane is compiled to machine code first: ~35 s on a loaded machine
+def test_flat_feedback_on_the_cartesian_crane_tracks_as_on_crane2d(cranes):
+    cartesian, minimal, result, reference = cranes
+    heavier = {"parameters": {"mL": 110.0}}
+    options = {"controller": "flat-feedback", "plant": heavier, "rate": 100.0, "progress": False}
+    a = servocon.track(cartesian, feedforward=result, **options)
+    b = servocon.track(minimal, feedforward=reference, **options)
+    assert a.controller == b.controller == "flat-feedback" and a.reaction_names == ["rope"]
+    # Law (33) of order 4 on the same flat outputs with the same poles: equal in exact arithmetic.  The laws'
+    # discrete dynamic extension is first order in the sample interval in each coordinate set (measured: the runs
+    # differ by 3.6e-7 of the error at 1 kHz, 8e-6 at 100 Hz, whatever the plant's rtol, 1e-9 or 1e-11).
+    size = np.max(np.abs(b.error))
+    assert size > 0.1  # the 10 % heavier load: errors of decimetres, which the feedback corrects
+    assert np.max(np.abs(a.error[:, :2] - b.error)) < 1e-4 * size
+    assert np.max(np.abs(a.u - b.u)) < 1e-4 * np.max(np.abs(b.u))
+    assert a.metrics["peak_rope"] > 1000.0  # the rope holds 110 kg and more while it accelerates

@@ -226,12 +226,13 @@ def track(
     base = build_result(bound.problem, times, X[:, :f], X[:, f:], U, stats, info)
     trajectory = problem.trajectory
     travel = np.abs(np.asarray(trajectory.derivatives(np.array([trajectory.t_end]), 0)[0, 0]) - base.y_ref[0])
+    names = [*base.input_names, *base.reaction_names]  # a constrained plant's reactions get their peaks too
     metrics = tracking_metrics(
-        times, base.y, base.y_ref, base.v, U, base.output_names, base.input_names, trajectory.t_end, travel
+        times, base.y, base.y_ref, base.v, base.solved_inputs, base.output_names, names, trajectory.t_end, travel
     )
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Result)}
     fields["units"] = column_units(bound.problem, base.columns)
     return TrackingResult(
-        **fields, metrics=metrics, controller=name, u_feedforward=input_interpolant(ff)(times),
+        **fields, metrics=metrics, controller=name, u_feedforward=input_interpolant(ff)(times)[:, : len(base.input_names)],
         disturbance=bound.disturbance(times), feedforward=ff,
     )  # fmt: skip

@@ -92,11 +92,6 @@ class StateFeedback(Controller):
             # A constrained plant moves on c(q) = 0, C v = 0: the poles are placed for its motion along the
             # tangent space of those constraints (orthonormal basis T, invariant under A), K = K_T T^T.
             T = null_space(J) if J.shape[0] else np.eye(A.shape[0])
-            if len(self.dynamics.poles) != T.shape[1]:
-                raise RealizationError(
-                    f"controller='state-feedback' places one pole per state of the plant's motion: {T.shape[1]} "
-                    f"(2 f), but {len(self.dynamics.poles)} were given. Give {T.shape[1]} poles or a bandwidth."
-                )
             try:
                 placed = place_poles(T.T @ A @ T, T.T @ B, np.asarray(self.dynamics.poles))
             except ValueError as exc:
