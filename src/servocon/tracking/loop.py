@@ -232,7 +232,8 @@ def track(
     )
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Result)}
     fields["units"] = column_units(bound.problem, base.columns)
+    u_feedforward = input_interpolant(ff)(times)[:, : len(base.input_names)]  # the actuators' (ff's lambda: its own)
     return TrackingResult(
-        **fields, metrics=metrics, controller=name, u_feedforward=input_interpolant(ff)(times)[:, : len(base.input_names)],
+        **fields, metrics=metrics, controller=name, u_feedforward=u_feedforward,
         disturbance=bound.disturbance(times), feedforward=ff,
     )  # fmt: skip

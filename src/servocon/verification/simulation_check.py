@@ -95,7 +95,7 @@ def simulation_error(problem, result, reference, limits, scales=None) -> tuple[f
         piece = t[first:last]
         x0 = np.concatenate([result.q[first], result.v[first]])
         step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
-        U = result.solved_inputs[first:last]  # the reactions too: the plant of the solved system
+        U = result.solved_inputs[first:last]  # [u, lambda]: a constrained plant takes u and computes its lambda
         nodes, Phi = simulate_plant(problem, piece, U, x0, grid_pieces(piece, kinks), step, substeps,
                                     kinks, jit)  # fmt: skip
         # A constrained plant's rows end with the defects [c; C v] its projection removed: checked against what the
