@@ -128,7 +128,7 @@ def test_the_sampled_plant_holds_the_input_over_each_sample_as_the_angle_equatio
         phi = solve_ivp(rhs, (0.0, h), phi, method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1]
         worst = max(worst, abs(x[0] - L * np.sin(phi[0])), abs(x[1] - L * np.cos(phi[0])))
         assert abs(np.hypot(x[0], x[1]) - L) < 1e-14  # projected after each sample: c(q) = 0 to rounding
-    # CVODES (BDF) at rtol 1e-10 over 300 samples, each restarted: measured in the 1e-9 m.
+    # CVODES (BDF) at rtol 1e-10 over 300 samples, each restarted: measured 5.1e-9 m.
     assert worst < 1e-7
 
 
@@ -178,7 +178,7 @@ def test_the_cartesian_crane_driven_by_crane2ds_inputs_moves_as_crane2d_with_its
     assert np.max(np.abs(moved.y[:, :2] - expected.y)) < 1e-8
     assert np.max(np.abs(moved.q[:, 0] - expected.q[:, 0])) < 1e-8  # the trolley too
     tension = crane_tension(minimal, np.hstack([expected.q, expected.v]), expected.u)
-    # The rope force (about 1 kN) from states equal to 1e-10: measured 3e-8 N.
+    # The rope force (about 1.3 kN) from states equal to 1e-10: measured 4.8e-8 N.
     assert np.max(np.abs(moved.reactions[:, 0] - tension)) < 1e-9 * 1e3 * np.max(np.abs(tension))
 
 
@@ -211,7 +211,8 @@ def test_track_on_the_cartesian_crane_equals_track_on_crane2d(cranes):
     assert np.max(np.abs(b.error)) > 1.0
     assert np.max(np.abs(a.error[:, :2] - b.error)) < 1e-7
     assert np.max(np.abs(a.error[:, 2])) < 1e-7  # c(q) = 0 along the plant's motion
-    # The reported rope force is the heavier plant's own, crane2d's tension on its states (the inputs the same).
+    # The reported rope force is the heavier plant's own, crane2d's tension on its states (the inputs the same):
+    # states equal to the plants' rtol 1e-9, measured 1.4e-6 N of 1.36 kN.
     tension = crane_tension(minimal.with_parameters(mL=110.0), np.hstack([b.q, b.v]), b.u)
     assert np.max(np.abs(a.reactions[:, 0] - tension)) < 1e-6 * np.max(np.abs(tension))
 
