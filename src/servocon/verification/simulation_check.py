@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from servocon.verification.constrained import constraint_defect
 from servocon.verification.plant import (
     MAX_COORDINATES,
     MAX_SUBSTEPS,
@@ -94,9 +95,13 @@ def simulation_error(problem, result, reference, limits, scales=None) -> tuple[f
         piece = t[first:last]
         x0 = np.concatenate([result.q[first], result.v[first]])
         step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
-        U = result.solved_inputs[first:last]  # the reactions too: the plant of the solved system
+        U = result.solved_inputs[first:last]  # [u, lambda]: a constrained plant takes u and computes its lambda
         nodes, Phi = simulate_plant(problem, piece, U, x0, grid_pieces(piece, kinks), step, substeps,
                                     kinks, jit)  # fmt: skip
+        # A constrained plant's rows end with the defects [c; C v] its projection removed: checked against what the
+        # motion makes of the constraints (servocon.verification.constrained.constraint_defect).
+        Phi, defect = Phi[:, : reference.shape[2]], Phi[:, reference.shape[2] :]
+        error = max(error, constraint_defect(problem, result, defect))
         if not np.all(np.isfinite(Phi)):
             return np.inf, 0.0, (substeps, float(piece[-1] - piece[0]))
         error = max(error, float(np.max(np.abs(Phi - reference[0][first + nodes[1:]]) / position_scale)))
