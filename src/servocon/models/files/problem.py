@@ -15,6 +15,7 @@ from __future__ import annotations
 import keyword
 import math
 import re
+import traceback
 from functools import lru_cache
 from pathlib import Path
 
@@ -22,6 +23,7 @@ import sympy as sp
 from pydantic import ValidationError
 
 from servocon.exceptions import ModelError, ModelFileError, OptionError, TrajectoryError
+from servocon.model import constraints as constraints_module
 from servocon.model.bounds import FINITE, NONNEGATIVE, POSITIVE, Bound
 from servocon.model.conditions import Condition, acceleration_symbols
 from servocon.model.mechanical import MechanicalModel, make_symbols
@@ -134,6 +136,7 @@ def _names(content: FileContent, spec: ModelFile) -> None:
     seen: dict[str, tuple] = {}
     groups = {"coordinates": spec.coordinates, "inputs": spec.inputs, "parameters": spec.parameters}
     groups["outputs"] = spec.outputs
+    groups["constraints"] = spec.constraints  # a constraint's name is its reaction's, an input of the solves
     for section, names in groups.items():
         for name in names:
             location = (section, name)
@@ -176,7 +179,8 @@ def _model(content: FileContent, spec: ModelFile) -> MechanicalModel:
         units[name] = entry.unit
     for section in (spec.coordinates, spec.inputs):
         units.update({name: entry.unit for name, entry in section.items() if entry is not None})
-    units.update({name: entry.unit for name, entry in spec.outputs.items() if not isinstance(entry, str)})
+    for section in (spec.outputs, spec.constraints):
+        units.update({name: entry.unit for name, entry in section.items() if hasattr(entry, "unit")})
     nominal = [
         _number(content, ("coordinates", name, "nominal"), entry.nominal if entry else 0)
         for name, entry in spec.coordinates.items()
@@ -193,16 +197,20 @@ def _model(content: FileContent, spec: ModelFile) -> MechanicalModel:
                 f"'{name}' is not a coordinate; the coordinates are {', '.join(spec.coordinates)}.",
             )
         forces[name] = _parsed(content, ("generalized_forces", name), value, declared_symbols(q, v, u, p))
+    constraints = {
+        name: _parsed(content, ("constraints", name), getattr(entry, "expression", entry), declared_symbols(q, p))
+        for name, entry in spec.constraints.items()
+    }
     try:
         model = MechanicalModel.from_lagrangian(
             q, v, u, T, V, D, list(forces.values()), parameters=values, nominal_configuration=nominal,
             name=spec.name or content.path.stem, description=spec.description, parameter_bounds=bounds,
-            units={name: unit for name, unit in units.items() if unit},
+            units={name: unit for name, unit in units.items() if unit}, constraints=constraints or None,
         )  # fmt: skip
     except ModelFileError:
         raise
     except ModelError as exc:
-        raise content.error((), str(exc)) from None
+        raise content.error(_constraint_location(spec, exc), str(exc)) from None
     model = _allocation(content, spec, _limits(content, spec, model))
     if not spec.conditions:
         return model
@@ -218,6 +226,17 @@ def _model(content: FileContent, spec: ModelFile) -> MechanicalModel:
         for i, c in enumerate(spec.conditions)
     ]
     return model.with_conditions(*conditions)
+
+
+def _constraint_location(spec: ModelFile, exc: ModelError) -> tuple:
+    """Where a model error belongs: the constraint it names, the constraints section when it was raised while
+    checking them (:mod:`servocon.model.constraints`: does the set hold, are the gradients independent), else
+    the whole file."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    if not any(Path(frame.filename) == Path(constraints_module.__file__) for frame in frames):
+        return ()
+    named = [name for name in spec.constraints if f"'{name}'" in str(exc)]
+    return ("constraints", named[0]) if len(named) == 1 else ("constraints",)
 
 
 def _limits(content: FileContent, spec: ModelFile, model: MechanicalModel) -> MechanicalModel:

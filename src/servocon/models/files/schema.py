@@ -56,6 +56,14 @@ class Output(Section):
     description: Text = ""
 
 
+class Constraint(Section):
+    """A passive constraint ``expression = 0`` in the coordinates and parameters; ``unit`` is its reaction's."""
+
+    expression: Expression
+    unit: Unit = ""
+    description: Text = ""
+
+
 Vector = list[Expression] | dict[StrictStr, Expression]
 
 
@@ -142,6 +150,7 @@ class ModelFile(Section):
     dissipation: Expression = 0
     generalized_forces: dict[StrictStr, Expression]
     outputs: dict[StrictStr, Output | StrictStr]
+    constraints: dict[StrictStr, Constraint | Expression] = {}
     trajectory: Trajectory | None = None
     maneuver: Maneuver | None = None
     solve: Solve = Solve()
@@ -162,6 +171,8 @@ SECTION_HELP = {
     "in coordinates, velocities, inputs and parameters; coordinates left out get 0)",
     "outputs": "a mapping output name -> an expression in the coordinates and parameters, or {expression, unit, "
     "description}",
+    "constraints": "a mapping constraint name -> an expression c(q) in the coordinates and parameters (the "
+    "constraint is c(q) = 0; its name is its reaction's), or {expression, unit (of the reaction), description}",
     "trajectory": "{kind: rest-to-rest, start, end, duration, t0, smoothness}; start and end list one value per "
     "output (or map output names to values); smoothness is a positive integer or auto",
     "maneuver": "instead of trajectory, one of: {waypoints: [{t, <output>: value, ...}, ...], stops (ends | all | "
