@@ -40,7 +40,17 @@ URDF_SUFFIX = ".urdf"
 # The keyword arguments of load that go to servocon.models.urdf.from_urdf for a .urdf path (docs/urdf.md).
 # The keyword arguments of load that declare actuator limits (servocon.model.limits), for any kind of model.
 LIMIT_OPTIONS = ("limits", "rate_limits", "velocity_limits")
-URDF_OPTIONS = ("actuated", "passive", "springs", "dampers", "gravity", "outputs", "trajectory", "configuration")
+URDF_OPTIONS = (
+    "actuated",
+    "passive",
+    "springs",
+    "dampers",
+    "gravity",
+    "outputs",
+    "trajectory",
+    "configuration",
+    "locked",
+)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from servocon.exceptions import ModelError
 from servocon.model.bounds import NONNEGATIVE
 from servocon.model.conditions import Condition
 from servocon.model.mechanical import MechanicalModel, make_symbols
+from servocon.models.urdf.coupling import checked_mimics, locked_tree, mimic_constraints, mimic_name
 from servocon.models.urdf.dynamics import bodies, rigid_body_terms
 from servocon.models.urdf.kinematics import exact
 from servocon.models.urdf.outputs import FRAME_COMPONENT, output_expressions
@@ -35,11 +36,20 @@ __all__ = ["from_urdf", "read_tree", "KinematicTree"]
 SMALL_MODEL_NODES = 20_000
 
 
-def _split(names: list[str], actuated, passive) -> list[str]:
-    """The actuated joints, in tree order, from exactly one of ``actuated`` and ``passive``."""
+def _split(names: list[str], actuated, passive, mimics) -> list[str]:
+    """The actuated joints, in tree order, from exactly one of ``actuated`` and ``passive``; a joint that mimics
+    another is never driven (its motion follows the other's: it is passive, listed or not)."""
     if (actuated is None) == (passive is None):
         raise ModelError("Give either actuated=[joint names] or passive=[joint names], not both and not neither.")
     given = list(actuated if actuated is not None else passive)
+    following = [j for j in given if j in mimics]
+    if actuated is not None and following:
+        joint = following[0]
+        raise ModelError(
+            f"actuated names joint '{joint}', which mimics '{mimics[joint][0]}': its motion follows that joint (a "
+            f"passive constraint) and takes no input of its own. Drive '{mimics[joint][0]}' instead."
+        )
+    names = [j for j in names if j not in mimics] + following  # mimics are passive; listing them is allowed
     unknown = [j for j in given if j not in names]
     if unknown:
         raise ModelError(
@@ -71,6 +81,7 @@ def from_urdf(
     trajectory=None,
     configuration: Mapping[str, float] | None = None,
     name: str | None = None,
+    locked: Mapping[str, float] | None = None,
 ):
     """The servo-constraint problem of the robot in the URDF file ``path``.
 
@@ -99,7 +110,13 @@ def from_urdf(
     configuration : dict, optional
         ``{joint: value}`` of the nominal configuration, the starting guess of servocon's searches for
         consistent states (choose one away from singular configurations of the outputs, such as a stretched
-        arm); other joints are at 0, or in the middle of their limits where 0 is not strictly inside them.
+        arm); other joints are at 0, or in the middle of their limits where 0 is not strictly inside them, and a
+        joint that mimics another at the value its mimic relation gives.
+    locked : dict, optional
+        ``{joint: value}``: joints fixed at a value, as Pinocchio's ``buildReducedModel`` fixes them: the joint's
+        coordinate is removed and its motion at that value becomes part of the fixed transform to its child.
+        The joints that mimic a locked joint are locked with it.  Values must be finite and within the joint's
+        limits, and at least one joint must stay free.
 
     Notes
     -----
@@ -109,6 +126,10 @@ def from_urdf(
     A driven joint's ``<limit effort>`` becomes the limit ``-effort <= tau_<joint> <= effort`` of its input and
     every joint's ``<limit velocity>`` the joint-velocity limit ``|<joint>_dot| <= velocity``
     (:mod:`servocon.model.limits`: a result beyond them warns); an effort or velocity of 0 is read as not given.
+
+    A joint with ``<mimic joint="J" multiplier="a" offset="b"/>`` keeps its coordinate, takes no input, and its
+    relation becomes the passive constraint ``q - (a q_J + b) = 0`` named ``mimic_<joint>``, whose reaction is
+    the force or torque coupling the two joints (:mod:`servocon.models.urdf.coupling`).
 
     Returns
     -------
@@ -124,11 +145,13 @@ def from_urdf(
         numbers, outputs that name no joint or link.
     """
     tree = read_tree(path)
+    tree, locked_values = locked_tree(tree, locked, checked_mimics(tree))
+    mimics = checked_mimics(tree)  # those of the joints that stay free
     moving = tree.moving_joints
     names = [j.name for j in moving]
     if not names:
         raise ModelError(f"URDF file '{path}' has no revolute, continuous or prismatic joint: nothing moves.")
-    driven = _split(names, actuated, passive)
+    driven = _split(names, actuated, passive, mimics)
     springs = _per_joint(springs, names, "springs")
     for joint, spec in springs.items():
         if not (
@@ -168,6 +191,10 @@ def from_urdf(
     units = dict(units_of)
     units.update({f"tau_{j.name}": ("N" if _coordinate_unit(j) == "m" else "N m") for j in moving if j.name in driven})
     units.update(parameter_units)
+    # A mimic's reaction acts on the mimic joint's coordinate: a force (prismatic) or a torque (revolute).
+    units.update(
+        {mimic_name(j.name): ("N" if _coordinate_unit(j) == "m" else "N m") for j in moving if j.name in mimics}
+    )
     model = MechanicalModel.from_matrices(
         coordinates=q,
         velocities=v,
@@ -178,10 +205,13 @@ def from_urdf(
         input_matrix=B,
         parameters=parameters,
         parameter_bounds={s.name: NONNEGATIVE for s in parameters},
-        nominal_configuration=nominal_configuration(moving, configuration or {}),
+        nominal_configuration=nominal_configuration(moving, configuration or {}, mimics),
         name=name or Path(path).stem,
-        description=f"URDF robot {Path(path).name}: actuated {', '.join(driven)}",
+        description=f"URDF robot {Path(path).name}: actuated {', '.join(driven)}"
+        + (f"; mimic joints {', '.join(mimics)}" if mimics else "")
+        + (f"; locked {', '.join(f'{j} = {value:g}' for j, value in locked_values.items())}" if locked_values else ""),
         units=units,
+        constraints=mimic_constraints(mimics, by_name_q) or None,
     )
     model = model.with_conditions(*limit_conditions(moving, by_name_q)).with_limits(
         {f"tau_{j.name}": (-j.effort, j.effort) for j in moving if j.name in driven and j.effort is not None},
@@ -200,10 +230,19 @@ def _per_unit(coordinate_unit: str, extra: str) -> str:
     return f"N{extra}/m" if coordinate_unit == "m" else f"N m{extra}/rad"
 
 
-def nominal_configuration(joints, given: Mapping[str, float]) -> list[float]:
+def nominal_configuration(joints, given: Mapping[str, float], mimics=None) -> list[float]:
     """The ``given`` joint values, else q = 0 where it is strictly inside the joint limits, else the middle of
-    the limits: the starting guess of servocon's searches for consistent states."""
+    the limits, and for a joint that mimics another the value of its relation (``mimics``, as
+    :func:`~servocon.models.urdf.coupling.checked_mimics` gives them): the starting guess of servocon's searches
+    for consistent states, on the mimic constraints."""
     given = _per_joint(given, [j.name for j in joints], "configuration")
+    mimics = mimics or {}
+    following = [j for j in given if j in mimics]
+    if following:
+        raise ModelError(
+            f"configuration gives joint '{following[0]}' a value, but it mimics '{mimics[following[0]][0]}': its "
+            f"value follows from that joint's. Give '{mimics[following[0]][0]}' a value instead."
+        )
     nominal = []
     for joint in joints:
         lower, upper = joint.limits or (-np.inf, np.inf)
@@ -217,7 +256,15 @@ def nominal_configuration(joints, given: Mapping[str, float]) -> list[float]:
             nominal.append(value)
         else:
             nominal.append(0.0 if lower < 0.0 < upper else (lower + upper) / 2)
-    return nominal
+    index = {joint.name: i for i, joint in enumerate(joints)}
+
+    def value_of(joint: str) -> float:  # a mimic of a mimic follows the joint at the end of its chain
+        if joint not in mimics:
+            return nominal[index[joint]]
+        followed, multiplier, offset = mimics[joint]
+        return multiplier * value_of(followed) + offset
+
+    return [value_of(joint.name) for joint in joints]
 
 
 def limit_conditions(joints, coordinates: Mapping[str, sp.Symbol]) -> list[Condition]:

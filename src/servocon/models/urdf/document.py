@@ -77,7 +77,23 @@ def checked_document(path: str | Path) -> bytes:
                 count = NUMERIC_ATTRIBUTES.get((element.tag, attribute))
                 if count is not None:
                     _check_numbers(path, owner, element, attribute, text, count)
+    for joint in root.iter("joint"):
+        _check_mimic(path, joint)
     return data
+
+
+def _check_mimic(path: Path, joint) -> None:
+    """A joint has at most one ``<mimic>``, and it names the joint it follows (``joint="..."``): the relation
+    ``q = multiplier q_joint + offset`` becomes a passive constraint (:mod:`servocon.models.urdf.coupling`)."""
+    mimics = joint.findall("mimic")
+    where = f"URDF file '{path}': joint '{joint.get('name', '?')}'"
+    if len(mimics) > 1:
+        raise ModelError(f"{where} has {len(mimics)} <mimic> elements; a joint mimics at most one other joint.")
+    if mimics and not (mimics[0].get("joint") or "").strip():
+        raise ModelError(
+            f'{where}: <mimic> has no joint attribute; write <mimic joint="NAME" multiplier="a" offset="b"/> with '
+            "the name of the joint it follows."
+        )
 
 
 def _check_numbers(path: Path, owner, element, attribute: str, text: str, count: int) -> None:

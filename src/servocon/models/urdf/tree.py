@@ -42,6 +42,8 @@ class TreeJoint:
     # <limit effort velocity>: the drive's largest |force or torque| and the joint's largest |speed| (None: not given)
     effort: float | None = None
     velocity: float | None = None
+    # <mimic joint multiplier offset>: (the joint mimicked, multiplier, offset), a passive constraint (docs/urdf.md)
+    mimic: tuple[str, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -91,8 +93,6 @@ def _checked_joint(joint) -> TreeJoint:
             f"Joint '{joint.name}' has type '{joint.type}'; servocon supports {', '.join(SUPPORTED_JOINT_TYPES)} "
             f"joints. Replace it by a chain of those joints or make it fixed."
         )
-    if joint.mimic is not None:
-        raise ModelError(f"Joint '{joint.name}' mimics '{joint.mimic.joint}'; mimic joints are not supported yet.")
     if joint.type in MOVING_JOINT_TYPES and not _IDENTIFIER.match(joint.name):
         raise ModelError(
             f"Joint name '{joint.name}' is not an identifier (letters, digits, _); servocon uses joint names as "
@@ -110,8 +110,9 @@ def _checked_joint(joint) -> TreeJoint:
     # Effort and velocity of 0 (or absent) are read as "not given": hand-written URDFs put 0 there.
     given = [None if joint.limit is None else getattr(joint.limit, key, None) for key in ("effort", "velocity")]
     effort, velocity = (None if value in (None, 0) else float(value) for value in given)
+    mimic = joint.mimic and (joint.mimic.joint, float(joint.mimic.multiplier), float(joint.mimic.offset))
     return TreeJoint(
-        joint.name, joint.type, joint.parent, joint.child, origin, axis / norm, damping, limits, effort, velocity
+        joint.name, joint.type, joint.parent, joint.child, origin, axis / norm, damping, limits, effort, velocity, mimic
     )
 
 
