@@ -99,19 +99,20 @@ def _locked_values(tree: KinematicTree, locked: Mapping, mimics) -> dict[str, fl
         if not (is_real(value) and math.isfinite(value)):
             raise ModelError(f"locked['{name}'] must be a finite number (the joint's value), got {value!r}.")
         values[name] = float(value)
+    why = dict.fromkeys(values, "")
     changed = True
     while changed:  # a joint that mimics a locked joint is locked with it (a mimic of a mimic: in turn)
         changed = False
         for joint, (followed, multiplier, offset) in mimics.items():
             if followed in values and joint not in values:
                 values[joint] = multiplier * values[followed] + offset
+                why[joint] = f" (it mimics '{followed}': {multiplier:g} * {values[followed]:g} + {offset:g})"
                 changed = True
     for name, value in values.items():
         limits = moving[name].limits
         if limits is not None and not limits[0] <= value <= limits[1]:
-            why = "" if name in locked else f" (it mimics a locked joint: {value:g} = multiplier * value + offset)"
             raise ModelError(
-                f"Joint '{name}' would be locked at {value:g}{why}, outside its URDF limits [{limits[0]:g}, "
+                f"Joint '{name}' would be locked at {value:g}{why[name]}, outside its URDF limits [{limits[0]:g}, "
                 f"{limits[1]:g}]; lock it at a value within them."
             )
     if len(values) == len(moving):
