@@ -6,9 +6,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import sympy as sp
 
+import servocon
 from servocon.exceptions import ModelFileError
 from servocon.models.files.problem import load_model_file
 
@@ -36,9 +38,39 @@ def test_the_cartesian_crane_file_has_the_rope_as_a_constraint_whose_reaction_is
     # The expression as written in the file, rebuilt here by hand: exactly the same sympy expression.
     assert sp.simplify(model.constraints[0] - (sp.sqrt((x - xT) ** 2 + z**2) - l)) == 0
     assert model.units["rope"] == "N"
-    # The inputs of the file are the actuators; the reaction is an input only of the augmented model.
-    assert model.input_names == ["F", "Mw"]
-    assert [s.name for s in model.augmented().inputs] == ["F", "Mw", "rope"]
+    # The problem solves the augmented model: the file's actuators, then the reaction.
+    assert model.input_names == ["F", "Mw", "rope"] and model.reactions == ("rope",)
+    assert model.n_actuators == 2
+
+
+def test_the_cartesian_crane_file_has_crane2ds_analysis_and_inputs_and_its_rope_force_is_newtons_tension():
+    """The same crane in two coordinate sets: the analysis of the file equals crane2d's, the flat solutions' F and
+    Mw agree, and the reaction is the rope tension that Newton's law for the load gives along the motion."""
+    cartesian, reference = load_model_file(CARTESIAN), servocon.load("crane2d")
+    a, b = cartesian.analyze(), reference.analyze()
+    assert (a.n, a.n_constraints, b.n_constraints) == (4, 1, 0)
+    for field in ("f", "m", "p", "realization", "index", "flat", "flatness_order", "internal_dynamics_dim"):
+        assert getattr(a, field) == getattr(b, field), field
+    assert a.internal_dynamics == b.internal_dynamics == "none"
+    result, expected = cartesian.solve(formulation="flat"), reference.solve(formulation="flat")
+    np.testing.assert_array_equal(result.t, expected.t)
+    # Both are the flat parametrisation's closed forms evaluated in double precision through different
+    # coordinates (the angle against the Cartesian position): agreement to 1e-9 of the largest input leaves
+    # room for rounding and for nothing else (measured: 1.4e-12).
+    scale = np.max(np.abs(expected.u), axis=0)
+    np.testing.assert_allclose(result.u / scale, expected.u / scale, rtol=0, atol=1e-9)
+    # Newton's law for the load in the x and z directions, with the prescribed (exact) accelerations of the
+    # outputs: mL z'' = mL g - lambda z / l and mL x'' = -lambda (x - xT) / l.
+    mL, g = 100.0, 9.81
+    trajectory = servocon.RestToRest([0.0, 4.0], [5.0, 1.5], duration=3.0, smoothness=4)
+    accelerations = trajectory.derivatives(result.t, 2)[2]
+    xT, l, x, z = result.q.T
+    tension = result.reactions[:, 0]
+    assert result.reaction_names == ["rope"] and result.units["rope"] == "N"
+    # 1e-9 of the load's weight: rounding of the solve, far from any modelling difference.
+    np.testing.assert_allclose(tension, mL * (g - accelerations[:, 1]) * l / z, rtol=0, atol=1e-9 * mL * g)
+    np.testing.assert_allclose(mL * accelerations[:, 0], -tension * (x - xT) / l, rtol=0, atol=1e-9 * mL * g)
+    assert tension[0] == pytest.approx(mL * g, rel=1e-12)  # at rest the rope carries the weight
 
 
 def test_a_constraint_may_be_written_as_bare_text_and_then_has_no_unit(tmp_path):
