@@ -14,7 +14,7 @@ pytest.importorskip(
 )
 pin = pytest.importorskip("pinocchio", reason="the cross-check needs Pinocchio (pip install 'servocon[robotics]')")
 
-from servocon import ModelError  # noqa: E402
+from servocon import ModelError, RestToRest  # noqa: E402
 from servocon.models.urdf import from_urdf  # noqa: E402
 from servocon.symbolic.to_casadi import to_casadi  # noqa: E402
 
@@ -165,6 +165,35 @@ def test_a_mimic_robot_equals_the_robot_with_the_relation_substituted_by_hand(co
         M_pin, effects_pin = _pinocchio_mass_and_effects(reference, data, q_pin, v_pin)
         _close(J.T @ M @ J, M_pin[np.ix_(order, order)])
         _close(J.T @ effects.ravel(), effects_pin[order])
+
+
+def test_the_solved_inputs_of_a_mimic_robot_are_the_inverse_dynamics_of_the_robot_reduced_by_hand(coupled):
+    """The free joints prescribed (fully actuated: solved pointwise), the inputs are J^T (M J a_r + k - g) of the
+    robot without mimics at q = J q_r + offset, and Pinocchio's RNEA of its mimic model; the reactions close each
+    mimic joint's own equation, M q'' + k - g + C^T lambda = B u."""
+    mimic_path, free_path = coupled
+    trajectory = RestToRest([0.0, 0.0, 0.0], [0.3, -0.2, 0.5], duration=1.0, smoothness=3)
+    result = from_urdf(mimic_path, passive=[], trajectory=trajectory).solve()
+    assert result.input_names == [f"tau_{j}" for j in FREE]
+    assert result.reaction_names == ["mimic_j2", "mimic_j4"]
+    J, offset = _reduction()
+    free_terms = _terms(from_urdf(free_path, passive=[]).model)
+    reference = pin.buildModelFromUrdf(str(mimic_path), mimic=True)
+    order = [reference.joints[reference.getJointId(n)].idx_v for n in FREE]
+    data = reference.createData()
+    jet = trajectory.derivatives(result.t, 2)  # (order, time, output): the free joints' values and rates
+    for i in range(0, len(result.t), 50):
+        q_r, v_r, a_r = jet[0][i], jet[1][i], jet[2][i]
+        M, effects, _, _ = (np.array(x) for x in free_terms(J @ q_r + offset, J @ v_r))
+        by_hand = J.T @ (M @ J @ a_r + effects.ravel())
+        _close(result.u[i], by_hand)
+        q_pin, v_pin, a_pin = (np.zeros(reference.nv) for _ in range(3))
+        q_pin[order], v_pin[order], a_pin[order] = q_r, v_r, a_r
+        _close(result.u[i], pin.rnea(reference, data, q_pin, v_pin, a_pin)[order])
+        # The mimic joints' rows: C = [[0.7, 1, 0, 0, 0], [0, 0, -2, 1, 0]] (from the relations by hand).
+        C = np.array([[0.7, 1, 0, 0, 0], [0, 0, -2.0, 1, 0]])
+        B = np.eye(5)[:, [0, 2, 4]]  # the inputs drive j1, j3, j5
+        _close(M @ J @ a_r + effects.ravel() + C.T @ result.reactions[i], B @ result.u[i])
 
 
 # A parallel gripper as the Franka Panda's hand: two prismatic fingers, the second mimicking the first.
