@@ -317,7 +317,8 @@ def problem_of(model: MechanicalModel, outputs, coordinates, frames, trajectory)
     problem = ServoConstraintProblem(model, Phi, trajectory or rest, output_names=names)
     if trajectory is not None:
         return problem
-    at_nominal = problem.output(model.nominal_configuration).tolist()
+    # The outputs' values only: a model with constraints (mimic joints) holds them as outputs after these.
+    at_nominal = problem.output(model.nominal_configuration)[: len(outputs)].tolist()
     return problem.with_trajectory(RestToRest(at_nominal, at_nominal, 1.0))
 
 
