@@ -127,7 +127,9 @@ def test_mimic_joints_become_constraints_and_take_no_input(coupled):
     model = from_urdf(coupled[0], passive=[]).model
     assert model.coordinate_names == ALL
     assert model.constraint_names == ("mimic_j2", "mimic_j4")
-    assert model.input_names == [f"tau_{j}" for j in FREE]  # passive=[] drives every joint that moves on its own
+    # passive=[] drives every joint that moves on its own; the problem's (augmented) model adds the reactions.
+    assert model.input_names == [*(f"tau_{j}" for j in FREE), "mimic_j2", "mimic_j4"]
+    assert model.reactions == ("mimic_j2", "mimic_j4") and model.n_actuators == 3
     assert (model.n_coordinates, model.n_constraints, model.n_degrees_of_freedom) == (5, 2, 3)
     assert model.units["mimic_j2"] == "N m" and model.units["mimic_j4"] == "N"
     # The nominal configuration satisfies the relations (j1 = j3 = 0: j2 = 0.2, j4 = -0.1).
@@ -244,13 +246,14 @@ PR2_GRIPPER = (
 def test_grippers_whose_fingers_mimic_each_other_load_as_written(tmp_path):
     panda = from_urdf(_write(tmp_path, _panda_hand(), "hand.urdf"), passive=[]).model
     assert panda.constraint_names == ("mimic_panda_finger_joint2",)
-    assert panda.input_names == ["tau_panda_joint7", "tau_panda_finger_joint1"]
+    assert panda.input_names[: panda.n_actuators] == ["tau_panda_joint7", "tau_panda_finger_joint1"]
     # The fingers' limits [0, 0.04] exclude 0 from their inside: both start in the middle, as the relation says.
     np.testing.assert_allclose(panda.nominal_configuration, [0.0, 0.02, 0.02], atol=1e-15)
 
     pr2 = from_urdf(_write(tmp_path, PR2_GRIPPER, "gripper.urdf"), actuated=["l_finger_joint"]).model
     assert pr2.constraint_names == ("mimic_r_finger_joint", "mimic_l_tip_joint", "mimic_r_tip_joint")
-    assert (pr2.n_coordinates, pr2.n_degrees_of_freedom, pr2.input_names) == (5, 2, ["tau_l_finger_joint"])
+    assert (pr2.n_coordinates, pr2.n_degrees_of_freedom) == (5, 2)
+    assert pr2.input_names[: pr2.n_actuators] == ["tau_l_finger_joint"]
     start = dict(zip(pr2.coordinate_names, pr2.nominal_configuration, strict=True))
     assert start["r_finger_joint"] == start["l_tip_joint"] == start["r_tip_joint"] == start["l_finger_joint"]
 
@@ -287,7 +290,7 @@ def test_a_mimic_joint_takes_no_input_and_no_configuration_of_its_own(coupled):
         from_urdf(coupled[0], passive=[], configuration={"j4": 0.3})
     # Listing a mimic joint as passive says what it is anyway.
     model = from_urdf(coupled[0], passive=["j2", "j5"]).model
-    assert model.input_names == ["tau_j1", "tau_j3"]
+    assert model.input_names[: model.n_actuators] == ["tau_j1", "tau_j3"]
 
 
 # -- locked joints: Pinocchio's buildReducedModel -----------------------------------------------------------------
