@@ -51,15 +51,17 @@ ALPHABET = "st.characters(codec='utf-8', exclude_characters='\\x00') | st.sample
 
 MODEL_FILES = f"""
 from test_model_files import TWO_MASS_TOML, TWO_MASS_YAML
+from test_model_files_constraints import CONSTRAINED_YAML
 from servocon.models.files.problem import load_model_file
 SPECIAL = ["nan", ".nan", "inf", "-.inf", "1e400", "1" * 60, "[" * 80, "{{a: " * 80, "*a", "&a x", "!!binary",
            "__import__('os')", "9**9**9**9", "x1_dot", "true", "2001-12-14", "'", '"', "", "\\\\"]
 
 @FUZZ
-@given(st.sampled_from(["yaml", "toml"]), st.data())
+@given(st.sampled_from(["yaml", "toml", "constrained"]), st.data())
 def case(kind, data):
     global count
-    base = TWO_MASS_YAML if kind == "yaml" else TWO_MASS_TOML
+    base = {{"yaml": TWO_MASS_YAML, "toml": TWO_MASS_TOML, "constrained": CONSTRAINED_YAML}}[kind]
+    kind = "toml" if kind == "toml" else "yaml"
     lines = base.splitlines()
     index = data.draw(st.integers(0, len(lines) - 1))
     line = lines[index]
@@ -84,8 +86,15 @@ URDF = f"""
 import re, warnings
 from servocon.models.urdf.tree import read_tree
 from servocon.models.urdf import from_urdf
-ROBOT = Path({str(ROOT / "examples" / "robots" / "acrobot.urdf")!r}).read_text()
-ATTRIBUTES = [(m.start(1), m.end(1)) for m in re.finditer(r'(?:xyz|rpy|value|i[xyz]{{2}})="([^"]*)"', ROBOT)]
+ACROBOT = Path({str(ROOT / "examples" / "robots" / "acrobot.urdf")!r}).read_text()
+# The acrobot with its elbow mimicking the shoulder: the <mimic> attributes (joint, multiplier, offset) fuzzed too.
+MIMIC = ACROBOT.replace('<axis xyz="0 1 0"/>\\n  </joint>\\n  <joint name="tip_joint"',
+                        '<axis xyz="0 1 0"/><mimic joint="shoulder" multiplier="0.5" offset="0.1"/>\\n  </joint>\\n'
+                        '  <joint name="tip_joint"', 1)
+assert MIMIC != ACROBOT
+ROBOTS = {{"acrobot": (ACROBOT, "elbow"), "mimic": (MIMIC, "shoulder")}}
+ATTRIBUTES = [(name, m.start(1), m.end(1)) for name, (text, _) in ROBOTS.items()
+              for m in re.finditer(r'(?:xyz|rpy|value|i[xyz]{{2}}|joint|multiplier|offset)="([^"]*)"', text)]
 SPECIAL = ["nan", "inf", "-inf", "1e308 1e308 1e308", "-1", "0", "1e-300", "1 2", "1 2 3 4", "0x10", "&e;", "",
            "1_0", "  3  ", "-0.5 1 1"]
 warnings.simplefilter("ignore")
@@ -94,17 +103,18 @@ warnings.simplefilter("ignore")
 @given(st.data())
 def case(data):
     global count
-    start, end = data.draw(st.sampled_from(ATTRIBUTES))
+    robot, start, end = data.draw(st.sampled_from(ATTRIBUTES))
+    text, actuated = ROBOTS[robot]
     numbers = st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=1, max_size=4).map(
         lambda xs: " ".join(repr(x) for x in xs))
     value = data.draw(st.sampled_from(SPECIAL) | numbers | st.text({ALPHABET}, max_size=12))
     value = value.replace("<", "&lt;").replace('"', "&quot;")
     path = WORK / "robot.urdf"
-    path.write_text(ROBOT[:start] + value + ROBOT[end:], encoding="utf-8")
+    path.write_text(text[:start] + value + text[end:], encoding="utf-8")
     try:
         read_tree(path)
         if data.draw(st.integers(0, 9)) == 0:  # the whole build, for a tenth of the trees that pass
-            from_urdf(path, actuated=["elbow"])
+            from_urdf(path, actuated=[actuated])
     except ServoconError:
         pass
     assert left_behind([path.name]) == [], left_behind([path.name])

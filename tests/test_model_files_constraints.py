@@ -18,6 +18,57 @@ ROOT = Path(__file__).resolve().parents[1]
 CARTESIAN = ROOT / "examples" / "models" / "crane_cartesian.yaml"
 
 
+# The two-mass oscillator with a third mass carried on a rigid rod of length 0.2 m from the second: a small
+# constrained file (three coordinates, one constraint) for the fuzzing of tests/test_entry_fuzz.py.
+CONSTRAINED_YAML = """
+name: rod
+kinetic_energy: (m1*x1_dot**2 + m2*x2_dot**2 + m3*x3_dot**2)/2
+potential_energy: c*(x2 - x1 - l0)**2/2
+coordinates:
+  x1: {unit: m, nominal: 0}
+  x2: {unit: m, nominal: 0.5}
+  x3: {unit: m, nominal: 0.7}
+parameters:
+  m1: {value: 1.0, unit: kg, bounds: positive}
+  m2: {value: 2.0, unit: kg, bounds: positive}
+  m3: {value: 0.5, unit: kg, bounds: positive}
+  c: {value: 10.0, unit: N/m, bounds: positive}
+  l0: {value: 0.5, unit: m, bounds: nonnegative}
+inputs:
+  F: {unit: N}
+generalized_forces:
+  x1: F
+constraints:
+  rod: {expression: x3 - x2 - 1/5, unit: N, description: the rod's force}
+outputs:
+  s: {expression: x3, unit: m}
+trajectory:
+  start: [0.7]
+  end: [3.0]
+  duration: 6
+  smoothness: 4
+"""
+
+
+def test_the_small_constrained_file_gives_the_closed_form_input_of_the_two_mass_system_with_the_rod(tmp_path):
+    """The rod makes x3 = x2 + 0.2: the two-mass oscillator with m2 + m3 at x2.  By hand, (m2 + m3) x2'' =
+    -c (x2 - x1 - l0) and m1 x1'' = F + c (x2 - x1 - l0) give F = (m1 + m2 + m3) s'' + m1 (m2 + m3) / c s''''
+    for the output s = x3 (a flat output of order 4), and the rod's force is m3 s''."""
+    problem = load_model_file(_write(tmp_path, CONSTRAINED_YAML))
+    analysis = problem.analyze()
+    assert (analysis.n, analysis.n_constraints, analysis.f, analysis.p) == (3, 1, 2, 0)  # tangential: F reaches s via c
+    assert (analysis.flat, analysis.flatness_order, analysis.internal_dynamics) == (True, 4, "none")
+    result = problem.solve(formulation="flat")
+    m1, m2, m3, c = 1.0, 2.0, 0.5, 10.0
+    jet = servocon.RestToRest([0.7], [3.0], duration=6.0, smoothness=4).derivatives(result.t, 4)[:, :, 0]
+    force = (m1 + m2 + m3) * jet[2] + m1 * (m2 + m3) / c * jet[4]
+    # The flat route evaluates the same closed form through the model's matrices: rounding only (1e-9 of the
+    # largest force).
+    np.testing.assert_allclose(result.u[:, 0], force, rtol=0, atol=1e-9 * np.max(np.abs(force)))
+    # The rod pulls the third mass along: m3 x3'' = -lambda (c = x3 - x2 - 1/5, so C = [0, -1, 1]).
+    np.testing.assert_allclose(-result.reactions[:, 0], m3 * jet[2], rtol=0, atol=1e-9 * np.max(np.abs(force)))
+
+
 def _write(tmp_path: Path, text: str, name: str = "model.yaml") -> Path:
     path = tmp_path / name
     path.write_text(text, encoding="utf-8")
