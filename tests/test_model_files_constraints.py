@@ -13,6 +13,7 @@ import sympy as sp
 import servocon
 from servocon.exceptions import ModelFileError
 from servocon.models.files.problem import load_model_file
+from test_model_files import _write
 
 ROOT = Path(__file__).resolve().parents[1]
 CARTESIAN = ROOT / "examples" / "models" / "crane_cartesian.yaml"
@@ -67,12 +68,6 @@ def test_the_small_constrained_file_gives_the_closed_form_input_of_the_two_mass_
     np.testing.assert_allclose(result.u[:, 0], force, rtol=0, atol=1e-9 * np.max(np.abs(force)))
     # The rod pulls the third mass along: m3 x3'' = -lambda (c = x3 - x2 - 1/5, so C = [0, -1, 1]).
     np.testing.assert_allclose(-result.reactions[:, 0], m3 * jet[2], rtol=0, atol=1e-9 * np.max(np.abs(force)))
-
-
-def _write(tmp_path: Path, text: str, name: str = "model.yaml") -> Path:
-    path = tmp_path / name
-    path.write_text(text, encoding="utf-8")
-    return path
 
 
 def _cartesian_with(old: str, new: str) -> str:

@@ -14,15 +14,11 @@ pytest.importorskip(
 )
 pin = pytest.importorskip("pinocchio", reason="the cross-check needs Pinocchio (pip install 'servocon[robotics]')")
 
+import servocon  # noqa: E402
 from servocon import ModelError, RestToRest  # noqa: E402
 from servocon.models.urdf import from_urdf  # noqa: E402
 from servocon.symbolic.to_casadi import to_casadi  # noqa: E402
-
-ROBOTS = Path(__file__).resolve().parents[1] / "examples" / "robots"
-# Both sides evaluate the same rigid-body dynamics in double precision in a few dozen operations on O(1)
-# numbers; 1e-12 of the largest entry leaves room for rounding, but not for any modelling difference.
-RTOL = 1e-12
-STATES = 100
+from test_urdf import ROBOTS, STATES, _close  # noqa: E402  (1e-12 of the largest entry: rounding only)
 
 _INERTIAL = (
     '<inertial><origin xyz="{c}" rpy="{r}"/><mass value="{m}"/>'
@@ -101,11 +97,6 @@ def _terms(model):
     M, k, g, c, C = (to_casadi(t, symbols) for t in terms)
     # k - g subtracted by CasADi: sympy would evaluate the difference of the two shared graphs as trees.
     return ca.Function("terms", [qx, vx], [M, k - g, c, C])
-
-
-def _close(actual, expected):
-    scale = max(1.0, float(np.max(np.abs(expected))))
-    np.testing.assert_allclose(actual, expected, rtol=RTOL, atol=RTOL * scale)
 
 
 def _pinocchio_mass_and_effects(model, data, q, v):
@@ -370,3 +361,9 @@ def test_a_locked_prismatic_joint_and_a_locked_joint_that_others_mimic_give_pino
 def test_bad_locks_are_refused(coupled, locked, pattern):
     with pytest.raises(ModelError, match=pattern):
         from_urdf(coupled[0], passive=[], locked=locked)
+
+
+def test_load_passes_locked_to_from_urdf(coupled):
+    problem = servocon.load(str(coupled[0]), passive=[], outputs=["j1", "j5"], locked={"j3": 0.3})
+    assert problem.model.coordinate_names == ["j1", "j2", "j5"]
+    assert problem.model.constraint_names == ("mimic_j2",)
