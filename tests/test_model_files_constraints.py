@@ -194,3 +194,12 @@ def test_constraints_that_are_not_a_mapping_are_refused_with_what_the_section_al
     )
     with pytest.raises(ModelFileError, match=r"key 'constraints': .*Allowed here: a mapping constraint name"):
         load_model_file(_write(tmp_path, text))
+
+
+def test_describe_counts_coordinates_constraints_and_degrees_of_freedom_of_a_constrained_file():
+    from servocon.models.describe import describe
+
+    text = describe(str(CARTESIAN))
+    assert "coordinates (n = 4, n_c = 1, f = 3; velocities <name>_dot):" in text
+    assert "inputs (m = 2; then the reactions rope):" in text
+    assert "  rope  [N]" in text

@@ -44,7 +44,10 @@ def describe(name, **parameters: float) -> str:
     if entry is not None and entry.structure:
         structure = ", ".join(f"{k} = {parameters.get(k, v)}" for k, v in entry.structure.items())
         lines.append(f"structure: {structure} (--set {'/'.join(entry.structure)}=... selects another)")
-    lines.append(f"coordinates (f = {model.n_coordinates}; velocities <name>_dot):")
+    counts = f"f = {model.n_coordinates}"
+    if model.n_constraints:  # passive constraints: n coordinates, n_c constraints, f = n - n_c degrees of freedom
+        counts = f"n = {model.n_coordinates}, n_c = {model.n_constraints}, f = {model.n_degrees_of_freedom}"
+    lines.append(f"coordinates ({counts}; velocities <name>_dot):")
     nominal = model.nominal_configuration or (0.0,) * model.n_coordinates
     lines += _table(
         [
@@ -52,7 +55,8 @@ def describe(name, **parameters: float) -> str:
             for c, x in zip(model.coordinate_names, nominal, strict=True)
         ]
     )
-    lines.append(f"inputs (m = {model.n_inputs}):")
+    reactions = f"; then the reactions {', '.join(model.reactions)}" if model.reactions else ""
+    lines.append(f"inputs (m = {model.n_actuators}{reactions}):")
     lines += _table([(u, _unit(units, u), _input_limits(model, u)) for u in model.input_names])
     lines.append("outputs:")
     lines += _table(
