@@ -1,0 +1,170 @@
+"""The closed-loop examples of examples/loops/ against references that do not use servocon's model.
+
+* The four-bar with the elastic coupler (examples/loops/four_bar.py): its equations of motion in the minimal
+  coordinates (theta1, theta4) are derived here from the geometry (the coupler angles in closed form, the
+  inertia and convective terms by the chain rule), not from the model's Lagrangian; the motor torque that makes
+  the tool follow its motion is then a scipy integration of the crank's equation.  servocon's analysis (in the
+  redundant link angles, with the loop closure) and its solve must agree with them.
+* The load on two trolleys (examples/loops/two_trolleys.py): its analysis as stated, a solve that verifies, and
+  the rope forces and inputs at rest against the statics of the load.
+"""
+
+from __future__ import annotations
+
+import math
+import runpy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sympy as sp
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+LOOPS = Path(__file__).resolve().parents[1] / "examples" / "loops"
+
+
+def _example(name: str) -> dict:
+    return runpy.run_path(str(LOOPS / f"{name}.py"))
+
+
+@pytest.fixture(scope="module")
+def four_bar():
+    return _example("four_bar")
+
+
+class MinimalFourBar:
+    """The four-bar in its minimal coordinates ``qm = (theta1, theta4)``, derived from the geometry alone.
+
+    The coupler angles follow from the triangle ``B-C-D`` (knee up) by the law of cosines:
+    ``theta2 = atan2(D - B) + acos((b1^2 + |D - B|^2 - b2^2) / (2 b1 |D - B|))`` and
+    ``theta3 = atan2(D - B) - acos((b2^2 + |D - B|^2 - b1^2) / (2 b2 |D - B|))``; sympy gives their gradients ``J_i`` and Hessians ``H_i`` in ``qm``.  Every body
+    point is ``r = r0 + sum_i L_i (cos theta_i, sin theta_i)``, so ``r' = Jr qm'`` with
+    ``Jr = sum_i L_i (-sin, cos)(theta_i) J_i`` and its convective acceleration ``sum_i L_i ((-sin, cos)
+    qm'^T H_i qm' - (cos, sin) (J_i qm')^2)``; the equations are ``M qm'' = Q - k`` with
+    ``M = sum m Jr^T Jr + I Ja^T Ja`` (Kane's form of Lagrange's equations).
+    """
+
+    def __init__(self, values: dict):
+        self.values = values
+        a, b1, b2, e, r = (values[name] for name in ("a", "b1", "b2", "e", "r"))
+        # theta2 and theta3 depend on the ground angles through the span D - B = (dx, dy) only.
+        dx, dy = sp.symbols("dx dy", real=True)
+        length2 = dx**2 + dy**2
+        # In the triangle B-C-D (sides b1, b2 and |D - B|) the angles at B and at D by the law of cosines; knee
+        # up, C lies to the left of B -> D: theta2 is the direction of D - B turned by +beta, theta3 (the
+        # direction from C to D) that direction turned by -delta.
+        direction = sp.atan2(dy, dx)
+        beta = sp.acos((b1**2 + length2 - b2**2) / (2 * b1 * sp.sqrt(length2)))
+        delta = sp.acos((b2**2 + length2 - b1**2) / (2 * b2 * sp.sqrt(length2)))
+        coupler = [direction + beta, direction - delta]
+        gradients = [[sp.diff(angle, z) for z in (dx, dy)] for angle in coupler]
+        hessians = [[[sp.diff(angle, z, y) for y in (dx, dy)] for z in (dx, dy)] for angle in coupler]
+        self._coupler = sp.lambdify([dx, dy], [coupler, gradients, hessians], modules="math", cse=True)
+        v = values
+        # The bodies: the four rods (centres) and the tool point.  arms[b, i]: the distance along link i on the
+        # way from the body's fixed point (A or E) to it, so r = r0 + sum_i arms[b, i] (cos, sin)(theta_i).
+        self.arms = np.array(
+            [[a / 2, 0, 0, 0], [a, b1 / 2, 0, 0], [a, b1, b2 / 2, 0], [0, 0, 0, r / 2], [0, 0, 0, v["s"]]]
+        )
+        self.masses = np.array([v["m1"], v["m2"], v["m3"], v["m4"], v["mP"]])
+        # Rods turn with their own link (inertia m L^2 / 12 about the centre); the tool is a point mass.
+        self.inertias = np.array([v["m1"] * a**2, v["m2"] * b1**2, v["m3"] * b2**2, v["m4"] * r**2, 0.0]) / 12
+        self.turning = [0, 1, 2, 3, 3]
+        # The rest angle of the spring: the bend at theta1 = 90 deg, theta4 = 100 deg (the example's nominal).
+        angles, _, _ = self.kinematics(math.pi / 2, math.radians(100.0))
+        self.bend0 = angles[2] - angles[1]
+
+    def kinematics(self, theta1: float, theta4: float):
+        """The four link angles, their gradients ``J`` (4 x 2) and Hessians (4 x 2 x 2) in ``qm``, by the chain
+        rule through the span ``z = D - B = (e + r cos theta4 - a cos theta1, r sin theta4 - a sin theta1)``."""
+        a, e, r = self.values["a"], self.values["e"], self.values["r"]
+        c1, s1, c4, s4 = math.cos(theta1), math.sin(theta1), math.cos(theta4), math.sin(theta4)
+        (theta2, theta3), gradients, hessians = self._coupler(e + r * c4 - a * c1, r * s4 - a * s1)
+        Jz = np.array([[a * s1, -r * s4], [-a * c1, r * c4]])  # dz/dqm
+        # Second derivatives of z: only the diagonal entries (d^2/dtheta1^2 and d^2/dtheta4^2) are nonzero.
+        Hz = np.zeros((2, 2, 2))
+        Hz[:, 0, 0], Hz[:, 1, 1] = (a * c1, a * s1), (-r * c4, -r * s4)
+        angles = np.array([theta1, theta2, theta3, theta4])
+        G, Hc = np.array(gradients), np.array(hessians)
+        J = np.vstack([[1.0, 0.0], G @ Jz, [0.0, 1.0]])
+        H = np.zeros((4, 2, 2))
+        H[1:3] = np.einsum("zq,izy,yr->iqr", Jz, Hc, Jz) + np.einsum("iz,zqr->iqr", G, Hz)
+        return angles, J, H
+
+    def terms(self, theta1: float, theta4: float, w: np.ndarray):
+        """``M`` (2 x 2) and ``Q - k`` (gravity, spring, damper and the convective terms; the motor torque
+        is the second generalised force, ``B = (0, 1)``)."""
+        angles, J, H = self.kinematics(theta1, theta4)
+        rates, convective = J @ w, np.einsum("x,ixy,y->i", w, H, w)
+        along = np.column_stack([np.cos(angles), np.sin(angles)])  # (cos, sin) of each link
+        across = np.column_stack([-along[:, 1], along[:, 0]])  # its derivative (-sin, cos)
+        Jr = np.einsum("bi,ix,iq->bxq", self.arms, across, J)  # each body point's r' = Jr qm'
+        conv = self.arms @ (across * convective[:, None] - along * rates[:, None] ** 2)
+        Ja = J[self.turning]  # the angle each rigid body turns with
+        M = np.einsum("b,bxq,bxr->qr", self.masses, Jr, Jr) + np.einsum("b,bq,br->qr", self.inertias, Ja, Ja)
+        rhs = -np.einsum("b,bxq,bx->q", self.masses, Jr, conv) - (self.inertias * convective[self.turning]) @ Ja
+        rhs -= self.values["g"] * self.masses @ Jr[:, 1, :]  # gravity along -y
+        bend = J[2] - J[1]
+        rhs -= self.values["k"] * (angles[2] - angles[1] - self.bend0) * bend + self.values["d"] * bend * (bend @ w)
+        return M, rhs
+
+    def crank_stiffness(self, theta1: float, theta4: float) -> tuple[float, float, float]:
+        """``(M11, D11, K11)`` of the crank's linearised equation at rest with ``theta4`` held:
+        ``K11 = d^2 V / dtheta1^2`` (gravity ``sum m g d^2 y / dtheta1^2`` with ``y = sum arms sin(theta_i)``,
+        so ``y_11 = sum arms (cos H_i,11 - sin J_i1^2)``; the spring), ``D11 = d g1^2``."""
+        angles, J, H = self.kinematics(theta1, theta4)
+        height = self.arms @ (np.cos(angles) * H[:, 0, 0] - np.sin(angles) * J[:, 0] ** 2)
+        g1 = J[2, 0] - J[1, 0]
+        bend = angles[2] - angles[1] - self.bend0
+        K11 = self.values["g"] * self.masses @ height + self.values["k"] * (g1**2 + bend * (H[2, 0, 0] - H[1, 0, 0]))
+        M, _ = self.terms(theta1, theta4, np.zeros(2))
+        return M[0, 0], self.values["d"] * g1**2, K11
+
+    def rest_crank(self, theta4: float, guess: float) -> float:
+        """The crank angle at rest with the rocker at ``theta4``: the crank's generalised force vanishes."""
+        return brentq(lambda th1: self.terms(th1, theta4, np.zeros(2))[1][0], guess - 0.3, guess + 0.3, xtol=1e-15)
+
+
+# Eq. (26): S = 126 s^5 - 420 s^6 + 540 s^7 - 315 s^8 + 70 s^9 (smoothness 4), and its derivatives.
+PROFILE = [np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])]
+PROFILE += [PROFILE[0].deriv(), PROFILE[0].deriv(2)]
+
+
+def _rest_to_rest(t, start, end, duration):
+    """``y, y', y''`` of the rest-to-rest motion of eq. (26) from ``start`` to ``end`` in ``duration``."""
+    s = min(max(t / duration, 0.0), 1.0)
+    h = end - start
+    return start + h * PROFILE[0](s), h * PROFILE[1](s) / duration, h * PROFILE[2](s) / duration**2
+
+
+def _minimal_torque(example, minimal: MinimalFourBar, times: np.ndarray) -> np.ndarray:
+    """The motor torque from the minimal equations: ``theta4(t)`` from the tool's motion
+    (``x = e + s cos theta4``), the crank's equation integrated from rest by DOP853, then the rocker's row."""
+    v = example["PARAMETERS"]
+    e, s = v["e"], v["s"]
+    start, end = example["tool_x"](example["ARM_START"]), example["tool_x"](example["ARM_END"])
+    duration = example["DURATION"]
+
+    def rocker(t):
+        y, dy, ddy = _rest_to_rest(t, start, end, duration)
+        th4 = math.acos((y - e) / s)
+        dth4 = -dy / (s * math.sin(th4))
+        return th4, dth4, -(ddy + s * math.cos(th4) * dth4**2) / (s * math.sin(th4))
+
+    def crank(t, x):
+        th4, dth4, ddth4 = rocker(t)
+        M, rhs = minimal.terms(x[0], th4, np.array([x[1], dth4]))
+        return [x[1], (rhs[0] - M[0, 1] * ddth4) / M[0, 0]]
+
+    theta1 = minimal.rest_crank(example["ARM_START"], math.pi / 2)
+    # rtol/atol 1e-12: DOP853's error (~1e-11 of the crank's swing) is 4 orders below the 1e-7 asked of servocon.
+    ode = solve_ivp(crank, (0.0, times[-1]), [theta1, 0.0], method="DOP853", rtol=1e-12, atol=1e-12, t_eval=times)
+    assert ode.success
+    torque = []
+    for t, th1, w1 in zip(times, ode.y[0], ode.y[1], strict=True):
+        th4, dth4, ddth4 = rocker(t)
+        M, rhs = minimal.terms(th1, th4, np.array([w1, dth4]))
+        ddth1 = (rhs[0] - M[0, 1] * ddth4) / M[0, 0]
+        torque.append(M[1, 0] * ddth1 + M[1, 1] * ddth4 - rhs[1])
+    return np.array(torque)
