@@ -158,8 +158,8 @@ def _minimal_torque(example, minimal: MinimalFourBar, times: np.ndarray) -> np.n
         return [x[1], (rhs[0] - M[0, 1] * ddth4) / M[0, 0]]
 
     theta1 = minimal.rest_crank(example["ARM_START"], math.pi / 2)
-    # rtol/atol 1e-12: DOP853's error (~1e-11 of the crank's swing) is 4 orders below the 1e-7 asked of servocon.
-    ode = solve_ivp(crank, (0.0, times[-1]), [theta1, 0.0], method="DOP853", rtol=1e-12, atol=1e-12, t_eval=times)
+    # rtol/atol 1e-10: DOP853's error (~1e-10 of the crank's swing) is 3 orders below the 1e-7 asked of servocon.
+    ode = solve_ivp(crank, (0.0, times[-1]), [theta1, 0.0], method="DOP853", rtol=1e-10, atol=1e-10, t_eval=times)
     assert ode.success
     torque = []
     for t, th1, w1 in zip(times, ode.y[0], ode.y[1], strict=True):
@@ -168,3 +168,125 @@ def _minimal_torque(example, minimal: MinimalFourBar, times: np.ndarray) -> np.n
         ddth1 = (rhs[0] - M[0, 1] * ddth4) / M[0, 0]
         torque.append(M[1, 0] * ddth1 + M[1, 1] * ddth4 - rhs[1])
     return np.array(torque)
+
+
+def _column(result, name: str) -> np.ndarray:
+    """The column ``name`` of a Result's table (an input, a reaction, a coordinate or an output)."""
+    return result.as_array()[:, result.columns.index(name)]
+
+
+@pytest.fixture(scope="module")
+def four_bar_problem(four_bar):
+    return four_bar["problem"]()
+
+
+@pytest.fixture(scope="module")
+def minimal(four_bar):
+    return MinimalFourBar(four_bar["PARAMETERS"])
+
+
+def test_four_bar_analysis_is_the_minimal_coordinates_one(four_bar, four_bar_problem, minimal):
+    """p, realization, index, flatness and the internal dynamics as derived in the example's docstring; the
+    zero-dynamics eigenvalues and the rest they are taken at equal the minimal coordinates' roots of
+    ``M11 s^2 + D11 s + K11`` (gravity, spring and damper of the crank with the rocker held)."""
+    analysis = four_bar_problem.analyze()
+    expected = four_bar["EXPECTED"]
+    model = four_bar_problem.model
+    assert (model.n_coordinates, model.n_constraints, model.n_degrees_of_freedom) == (
+        expected["n"],
+        expected["n_c"],
+        expected["f"],
+    )
+    for name in ("m", "p", "realization", "index", "flat", "internal_dynamics_dim", "internal_dynamics"):
+        assert getattr(analysis, name) == expected[name], name
+    # The analysis linearises at the end rest (the rocker at 110 deg); the crank's rest there from the minimal
+    # equations (brentq to 1e-15 rad).  1e-9 rad: both are Newton/bracketing solutions, exact to ~1e-14.
+    theta4 = four_bar["ARM_END"]
+    rest = minimal.rest_crank(theta4, analysis.rest_configuration[0])
+    assert analysis.rest_configuration[3] == pytest.approx(theta4, abs=1e-9)
+    assert analysis.rest_configuration[0] == pytest.approx(rest, abs=1e-9)
+    roots = sorted(np.roots(minimal.crank_stiffness(rest, theta4)), key=lambda z: z.imag)
+    found = sorted(analysis.zero_dynamics_eigenvalues, key=lambda z: z.imag)
+    # 1e-8 relative (the issue's bound): both are exact derivatives evaluated in double precision.
+    np.testing.assert_allclose(found, roots, rtol=1e-8)
+    # The start rest's eigenvalues as the docstring states them (to its 4 digits).
+    start = minimal.rest_crank(four_bar["ARM_START"], math.pi / 2)
+    at_start = sorted(np.roots(minimal.crank_stiffness(start, four_bar["ARM_START"])), key=lambda z: z.imag)
+    np.testing.assert_allclose(at_start, sorted(expected["start_eigenvalues"], key=lambda z: z.imag), rtol=1e-3)
+
+
+def test_four_bar_torque_matches_the_minimal_coordinates(four_bar, four_bar_problem, minimal):
+    """The motor torque of the redundant model (projection, BDF4 at dt = 1 ms) equals the one from the
+    minimal equations integrated by scipy to 1e-7 of its peak; the solve verifies."""
+    result = four_bar_problem.solve(formulation="projection", method="bdf4", dt=1e-3)
+    assert result.verification.ok
+    every = slice(0, None, 10)  # every 10 ms: the torque is smooth; fewer reference evaluations
+    reference = _minimal_torque(four_bar, minimal, result.t[every])
+    torque = _column(result, "tau")[every]
+    # 1e-7 (the issue's bound): BDF4's global error at dt = 1 ms measured 1.5e-9 of the peak torque, falling
+    # 16x when dt halves (4th order); the reference's own error is ~1e-10.
+    assert np.max(np.abs(torque - reference)) <= 1e-7 * np.max(np.abs(reference))
+    # The loop stayed closed: the gap at the pin D [m] at rounding (Newton's increments are below 1e-10 of the
+    # coordinates, and the links are < 1 m).
+    v = four_bar["PARAMETERS"]
+    th = result.q.T
+    gap_x = v["a"] * np.cos(th[0]) + v["b1"] * np.cos(th[1]) + v["b2"] * np.cos(th[2]) - v["e"] - v["r"] * np.cos(th[3])
+    gap_y = v["a"] * np.sin(th[0]) + v["b1"] * np.sin(th[1]) + v["b2"] * np.sin(th[2]) - v["r"] * np.sin(th[3])
+    c = np.hypot(gap_x, gap_y)
+    assert np.max(np.abs(c)) <= 1e-10
+
+
+@pytest.fixture(scope="module")
+def two_trolleys():
+    return _example("two_trolleys")
+
+
+@pytest.fixture(scope="module")
+def two_trolleys_problem(two_trolleys):
+    return two_trolleys["problem"]()
+
+
+def test_two_trolleys_analysis_as_stated(two_trolleys, two_trolleys_problem):
+    """Fully actuated (m = f = 4), p = 4, orthogonal, index 3, no internal dynamics (module docstring)."""
+    analysis = two_trolleys_problem.analyze()
+    expected = two_trolleys["EXPECTED"]
+    model = two_trolleys_problem.model
+    assert (model.n_coordinates, model.n_constraints, model.n_degrees_of_freedom) == (
+        expected["n"],
+        expected["n_c"],
+        expected["f"],
+    )
+    for name in ("m", "p", "actuation", "realization", "index", "internal_dynamics_dim", "internal_dynamics"):
+        assert getattr(analysis, name) == expected[name], name
+
+
+def _statics(load, trolleys, values) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rope tensions, trolley forces and winch torques holding the load at rest, by hand: the unit
+    vectors ``e_i = (x_i - x, -z) / l_i`` from the load to each trolley, ``T1 e1 + T2 e2 = (0, -mL g)``
+    (``z`` downward, gravity along +z), ``F_i = T_i (x_i - x) / l_i``, ``M_i = rW T_i``."""
+    x, z = load
+    ropes = np.array([[xi - x, -z] for xi in trolleys])
+    lengths = np.linalg.norm(ropes, axis=1)
+    tensions = np.linalg.solve((ropes / lengths[:, None]).T, [0.0, -values["mL"] * values["g"]])
+    forces = tensions * ropes[:, 0] / lengths
+    return tensions, forces, values["rW"] * tensions
+
+
+def test_two_trolleys_solve_verifies_with_the_static_rope_forces_at_rest(two_trolleys, two_trolleys_problem):
+    """The default solve verifies; at both rests the rope forces (the reactions) and the inputs equal the
+    statics of the load, and the ropes stay at their lengths throughout."""
+    result = two_trolleys_problem.solve()
+    assert result.verification.ok
+    values = two_trolleys["PARAMETERS"]
+    for row, outputs in ((0, two_trolleys["START"]), (-1, two_trolleys["END"])):
+        tensions, forces, torques = _statics(outputs[:2], outputs[2:], values)
+        found = [[_column(result, f"{kind}{i}")[row] for i in (1, 2)] for kind in ("rope", "F", "M")]
+        # 1e-9 relative: at rest the pointwise solve is exact algebra on y~ (its derivatives vanish exactly).
+        for value, reference in zip(found, (tensions, forces, torques), strict=True):
+            np.testing.assert_allclose(value, reference, rtol=1e-9)
+    # At the start the load hangs midway: T = mL g l / (2 z) (the docstring's 523.9 N).
+    assert _column(result, "rope1")[0] == pytest.approx(100 * 9.81 * math.hypot(1.5, 4.0) / 8.0, rel=1e-12)
+    # The ropes hold the load at their lengths along the motion (|c| at rounding of the 4-6 m coordinates).
+    q = {name: _column(result, name) for name in ("x1", "x2", "l1", "l2", "x", "z")}
+    for i in (1, 2):
+        assert np.max(np.abs(np.hypot(q["x"] - q[f"x{i}"], q["z"]) - q[f"l{i}"])) <= 1e-12

@@ -147,7 +147,7 @@ def problem(t_end: float = 2.0) -> servocon.ServoConstraintProblem:
     """The tool moved rest-to-rest from ``theta4`` = 100 deg to 110 deg in 1 s, solved to ``t_end``."""
     model = build_model()
     theta4, e, s = model.coordinates[3], *sp.symbols("e s", real=True)
-    motion = servocon.RestToRest([tool_x(ARM_START)], [tool_x(ARM_END)], duration=DURATION)
+    motion = servocon.RestToRest([tool_x(ARM_START)], [tool_x(ARM_END)], duration=DURATION, smoothness=4)
     return servocon.ServoConstraintProblem(
         model, [e + s * sp.cos(theta4)], motion, output_names=["x_tool"], default_t_end=t_end
     )
