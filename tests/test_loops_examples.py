@@ -228,12 +228,35 @@ def test_four_bar_torque_matches_the_minimal_coordinates(four_bar, four_bar_prob
     assert np.max(np.abs(torque - reference)) <= 1e-7 * np.max(np.abs(reference))
     # The loop stayed closed: the gap at the pin D [m] at rounding (Newton's increments are below 1e-10 of the
     # coordinates, and the links are < 1 m).
-    v = four_bar["PARAMETERS"]
-    th = result.q.T
-    gap_x = v["a"] * np.cos(th[0]) + v["b1"] * np.cos(th[1]) + v["b2"] * np.cos(th[2]) - v["e"] - v["r"] * np.cos(th[3])
-    gap_y = v["a"] * np.sin(th[0]) + v["b1"] * np.sin(th[1]) + v["b2"] * np.sin(th[2]) - v["r"] * np.sin(th[3])
-    c = np.hypot(gap_x, gap_y)
-    assert np.max(np.abs(c)) <= 1e-10
+    gap, _ = _loop_gap(four_bar["PARAMETERS"], result)
+    assert np.max(gap) <= 1e-10
+
+
+def _loop_gap(values, result) -> tuple[np.ndarray, np.ndarray]:
+    """``|c(q)|`` [m], the gap at the pin D where the loop closes, and ``|C v|`` [m/s], its rate, along
+    ``result``, from the geometry: ``c = a u(theta1) + b1 u(theta2) + b2 u(theta3) - (e, 0) - r u(theta4)``."""
+    lengths = np.array([values["a"], values["b1"], values["b2"], -values["r"]])
+    th, w = result.q.T, result.v.T
+    gap = np.hypot(lengths @ np.cos(th) - values["e"], lengths @ np.sin(th))
+    rate = np.hypot(lengths @ (-np.sin(th) * w), lengths @ (np.cos(th) * w))
+    return gap, rate
+
+
+def test_four_bar_loop_does_not_drift_in_20_s(four_bar):
+    """Over a 20 s swing, projection (DAE 15, stabilised) keeps the loop closed at the solver's tolerance, at
+    position and at velocity level (benchmarks/loops.py has the table of every form, the index-3 one beside)."""
+    swinging = four_bar["swinging"]()
+    # verify=False: this test is about the constraints (the verification's plant simulation of a constrained
+    # model is a separate part of servocon); dt = 2 ms: the drift of a stabilised form does not depend on dt.
+    result = swinging.solve(formulation="projection", method="bdf4", dt=2e-3, verify=False)
+    assert result.t[-1] == pytest.approx(20.0)
+    gap, rate = _loop_gap(four_bar["PARAMETERS"], result)
+    # Newton stops when its increments are below 1e-10 of the coordinates (~2 rad) and the links are < 1 m:
+    # 1e-10 m and 1e-10 m/s (rates ~1 rad/s) bound what a stabilised form may leave; measured ~1e-16 and ~1e-12.
+    assert np.max(gap) <= 1e-10
+    assert np.max(rate) <= 1e-10
+    # It does not creep either: the last two seconds are no worse than the first two, to rounding (1e-14 m).
+    assert np.max(gap[result.t >= 18.0]) <= np.max(gap[result.t <= 2.0]) + 1e-14
 
 
 @pytest.fixture(scope="module")

@@ -153,6 +153,14 @@ def problem(t_end: float = 2.0) -> servocon.ServoConstraintProblem:
     )
 
 
+def swinging(t_end: float = 20.0, period: float = 4.0) -> servocon.ServoConstraintProblem:
+    """The tool swung between the two positions for ``t_end`` seconds: ``x_tool = x0 + (x1 - x0)
+    sin^4(pi t / period)``, which starts at rest (its first three derivatives vanish at t = 0)."""
+    start, end = tool_x(ARM_START), tool_x(ARM_END)
+    motion = servocon.Expression([f"{start!r} + {end - start!r} * sin(pi * t / {period!r})**4"], t_end=t_end)
+    return problem(t_end).with_trajectory(motion, default_t_end=t_end)
+
+
 # What servocon's analysis must report (derived in the module docstring).
 EXPECTED = {
     "n": 4,
