@@ -50,6 +50,7 @@ nav:
       - Model files: model-files.md
       - Robots from URDF files: urdf.md
       - Fully actuated and overactuated systems: actuation.md
+      - Closed loops and coupled joints: loops.md
       - Prescribed motions: trajectories.md
   - How it works:
       - The analysis: analysis.md

@@ -52,7 +52,7 @@ DRIFT_FORMS = [
     ("ode", "cvodes"),
 ]
 SPEED_DT = 1e-3
-SPEED_FORMS = [("projection", "euler"), ("projection", "bdf4"), ("index3", "bdf4")]
+SPEED_FORMS = [("projection", "euler"), ("projection", "bdf4"), ("coordinates", "bdf4"), ("flat", None)]
 
 
 def _example(name: str) -> dict:
@@ -103,7 +103,9 @@ def drift_study() -> list[str]:
 def _plans(formulation: str, method: str):
     cartesian = _example("cartesian_crane")["build_problem"]()
     crane2d = servocon.load("crane2d")
-    options = {"formulation": formulation, "method": method, "dt": SPEED_DT, "verify": False}
+    options = {"formulation": formulation, "dt": SPEED_DT, "verify": False}
+    if method:
+        options["method"] = method
     return cartesian.prepare(**options), crane2d.prepare(**options)
 
 
@@ -118,8 +120,13 @@ def speed_study(repeats: int) -> list[str]:
         "|---|---|---|---|---|---|",
     ]
     for formulation, method in SPEED_FORMS:
-        plans = _plans(formulation, method)
-        results = [plan.run() for plan in plans]  # warm: the first run may finish a background compile
+        try:
+            plans = _plans(formulation, method)
+            results = [plan.run() for plan in plans]  # warm: the first run may finish a background compile
+        except servocon.ServoconError as error:
+            reason = str(error).split(". ")[0].replace("|", "/")
+            lines.append(f"| {formulation} | {method or '-'} | failed: {type(error).__name__}: {reason} | | | |")
+            continue
         times = [[], []]
         for _ in range(repeats):
             for i, plan in enumerate(plans):
@@ -129,15 +136,15 @@ def speed_study(repeats: int) -> list[str]:
         per_step = [np.median(t) / (len(r.t) - 1) * 1e6 for t, r in zip(times, results, strict=True)]
         loop = results[0].provenance.get("compiled", "-")
         lines.append(
-            f"| {formulation} | {method} | {per_step[0]:.1f} | {per_step[1]:.1f} | {per_step[0] / per_step[1]:.2f} "
-            f"| {loop} |"
+            f"| {formulation} | {method or '-'} | {per_step[0]:.1f} | {per_step[1]:.1f} | "
+            f"{per_step[0] / per_step[1]:.2f} | {loop} |"
         )
     return lines
 
 
 def one_process(model: str, runs: int) -> None:
-    """Prepare one plan (projection, backward Euler) and run it ``runs`` times: a whole process to time."""
-    plans = _plans("projection", "euler")
+    """Prepare one plan (projection, BDF4) and run it ``runs`` times: a whole process to time."""
+    plans = _plans("projection", "bdf4")
     plan = plans[0] if model == "cartesian" else plans[1]
     for _ in range(runs):
         plan.run()

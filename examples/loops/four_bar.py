@@ -180,5 +180,5 @@ EXPECTED = {
 if __name__ == "__main__":
     linkage = problem()
     print(linkage.analyze())
-    result = linkage.solve()
+    result = linkage.solve(formulation="projection", method="bdf4")
     print(result)
