@@ -8,9 +8,10 @@ step of the crane written in Cartesian coordinates (rope as a constraint) costs 
                                                                 # whole processes against --process crane2d)
 
 * Drift: the four-bar of examples/loops/four_bar.py swinging its tool for 20 s (``swinging()``), dt = 1 ms, in the
-  stabilised forms (projection DAE 15 and the coordinate DAE 18, which hold the passive constraints at position
-  and velocity level), the pure index-3 form (DAE 11: position level only) and the ODE (13) (acceleration level
-  only: its positions are integrated, nothing pulls them back).  For each: the largest |c(q)| [m] (the gap at the
+  stabilised forms (the coordinate DAE 18, which holds the passive constraints at position, velocity and
+  acceleration level, and projection DAE 15 at position and acceleration level), the pure index-3 form (DAE 11:
+  position level only) and the ODE (13) (acceleration level only: its positions are integrated, nothing pulls
+  them back).  For each: the largest |c(q)| [m] (the gap at the
   loop's pin) and |C v| [m/s] over the run, |c| at 20 s, and the wall time of the solve.
 * Speed: examples/loops/cartesian_crane.py (n = 4 coordinates, one rope constraint, inputs F, Mw and the rope
   force) against crane2d (n = 3, the rope angle as a coordinate) on the paper's maneuver (4.5 s at dt = 1 ms),
@@ -134,7 +135,7 @@ def speed_study(repeats: int) -> list[str]:
                 results[i] = plan.run()
                 times[i].append(time.perf_counter() - started)
         per_step = [np.median(t) / (len(r.t) - 1) * 1e6 for t, r in zip(times, results, strict=True)]
-        loop = results[0].provenance.get("compiled", "-")
+        loop = results[0].provenance.get("loop", "-")
         lines.append(
             f"| {formulation} | {method or '-'} | {per_step[0]:.1f} | {per_step[1]:.1f} | "
             f"{per_step[0] / per_step[1]:.2f} | {loop} |"

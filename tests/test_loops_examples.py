@@ -243,19 +243,22 @@ def _loop_gap(values, result) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_four_bar_loop_does_not_drift_in_20_s(four_bar):
-    """Over a 20 s swing, projection (DAE 15, stabilised) keeps the loop closed at the solver's tolerance, at
-    position and at velocity level (benchmarks/loops.py has the table of every form, the index-3 one beside)."""
+    """Over a 20 s swing, projection (DAE 15, which holds c(q) = 0 itself) keeps the loop closed at the solver's
+    tolerance, and its rate C v at the method's accuracy (benchmarks/loops.py has the table of every form, the
+    pure index-3 form and the ODE (13) beside it)."""
     swinging = four_bar["swinging"]()
     # verify=False: this test is about the constraints (the verification's plant simulation of a constrained
-    # model is a separate part of servocon); dt = 2 ms: the drift of a stabilised form does not depend on dt.
+    # model is a separate part of servocon).  dt = 2 ms keeps the test short.
     result = swinging.solve(formulation="projection", method="bdf4", dt=2e-3, verify=False)
     assert result.t[-1] == pytest.approx(20.0)
     gap, rate = _loop_gap(four_bar["PARAMETERS"], result)
-    # Newton stops when its increments are below 1e-10 of the coordinates (~2 rad) and the links are < 1 m:
-    # 1e-10 m and 1e-10 m/s (rates ~1 rad/s) bound what a stabilised form may leave; measured ~1e-16 and ~1e-12.
+    # Newton stops when its increments are below 1e-10 of the coordinates (~2 rad), and the links are < 1 m:
+    # 1e-10 m bounds what a form holding c(q) = 0 may leave, at any dt; measured ~2e-16.
     assert np.max(gap) <= 1e-10
-    assert np.max(rate) <= 1e-10
-    # It does not creep either: the last two seconds are no worse than the first two, to rounding (1e-14 m).
+    # C v = 0 is not an equation of DAE (15): it holds to BDF4's error, 1.2e-12 m/s at dt = 1 ms and 16x that
+    # at 2 ms (4th order); 1e-9 m/s leaves a factor ~50.
+    assert np.max(rate) <= 1e-9
+    # Nor does the gap creep: the last two seconds are no worse than the first two, to rounding (1e-14 m).
     assert np.max(gap[result.t >= 18.0]) <= np.max(gap[result.t <= 2.0]) + 1e-14
 
 
@@ -300,6 +303,7 @@ def test_two_trolleys_solve_verifies_with_the_static_rope_forces_at_rest(two_tro
     statics of the load, and the ropes stay at their lengths throughout."""
     result = two_trolleys_problem.solve()
     assert result.verification.ok
+    assert list(result.reaction_names) == ["rope1", "rope2"]
     values = two_trolleys["PARAMETERS"]
     for row, outputs in ((0, two_trolleys["START"]), (-1, two_trolleys["END"])):
         tensions, forces, torques = _statics(outputs[:2], outputs[2:], values)

@@ -102,21 +102,25 @@ def build_model() -> servocon.MechanicalModel:
     th1, th2, th3, th4 = q
     ground_e = sp.Matrix([e, 0])
     pin_b = a * unit(th1)
-    joint_c = pin_b + b1 * unit(th2)
-    # Centres of mass of the four rods and the tool point.
-    centres = [a / 2 * unit(th1), pin_b + b1 / 2 * unit(th2), joint_c + b2 / 2 * unit(th3), ground_e + r / 2 * unit(th4)]
-    masses, lengths = [m1, m2, m3, m4], [a, b1, b2, r]
-    tool = ground_e + s * unit(th4)
-    velocity = sp.Matrix(v)
+    # Each body point is a fixed pivot plus steps along links: {link: length}.  Its speed^2 is
+    # sum_ij L_i L_j theta_i' theta_j' cos(theta_i - theta_j), written so (sympy simplifies it quickly).
+    bodies = [  # (mass, steps to the centre or point, the link it turns with and its inertia, or None)
+        (m1, {0: a / 2}, (0, m1 * a**2 / 12)),
+        (m2, {0: a, 1: b1 / 2}, (1, m2 * b1**2 / 12)),
+        (m3, {0: a, 1: b1, 2: b2 / 2}, (2, m3 * b2**2 / 12)),
+        (m4, {3: r / 2}, (3, m4 * r**2 / 12)),
+        (mP, {3: s}, None),  # the tool, a point mass
+    ]
     kinetic = sp.Integer(0)
-    potential = sp.Integer(0)
-    for angle, rate, centre, mass, length in zip(q, v, centres, masses, lengths, strict=True):
-        speed = centre.jacobian(q) * velocity
-        kinetic += mass * speed.dot(speed) / 2 + mass * length**2 / 12 * rate**2 / 2
-        potential += mass * grav * centre[1]
-    tool_speed = tool.jacobian(q) * velocity
-    kinetic += mP * tool_speed.dot(tool_speed) / 2
-    potential += mP * grav * tool[1] + k / 2 * (th3 - th2 - phi0) ** 2
+    potential = k / 2 * (th3 - th2 - phi0) ** 2
+    for mass, steps, turning in bodies:
+        speed2 = sum(
+            Li * Lj * v[i] * v[j] * sp.cos(q[i] - q[j]) for i, Li in steps.items() for j, Lj in steps.items()
+        )
+        kinetic += mass * speed2 / 2
+        if turning is not None:
+            kinetic += turning[1] * v[turning[0]] ** 2 / 2
+        potential += mass * grav * sum(L * sp.sin(q[i]) for i, L in steps.items())  # height above A and E
     dissipation = d / 2 * (v[2] - v[1]) ** 2
     closure = pin_b + b1 * unit(th2) + b2 * unit(th3) - ground_e - r * unit(th4)
     nominal = nominal_configuration()
