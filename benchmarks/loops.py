@@ -53,7 +53,15 @@ DRIFT_FORMS = [
     ("ode", "cvodes"),
 ]
 SPEED_DT = 1e-3
-SPEED_FORMS = [("projection", "euler"), ("projection", "bdf4"), ("coordinates", "bdf4"), ("flat", None)]
+# (formulation, method, compiled): machine code ("jit", compiled before the runs) and the CasADi virtual machine
+# (True) for the fixed-step forms; the flat route has its own pointwise loop.
+SPEED_FORMS = [
+    ("projection", "euler", "jit"),
+    ("projection", "euler", True),
+    ("projection", "bdf4", "jit"),
+    ("coordinates", "bdf4", "jit"),
+    ("flat", None, None),
+]
 
 
 def _example(name: str) -> dict:
@@ -101,12 +109,12 @@ def drift_study() -> list[str]:
     return lines
 
 
-def _plans(formulation: str, method: str):
+def _plans(formulation: str, method: str | None, compiled=None):
     cartesian = _example("cartesian_crane")["build_problem"]()
     crane2d = servocon.load("crane2d")
     options = {"formulation": formulation, "dt": SPEED_DT, "verify": False}
     if method:
-        options["method"] = method
+        options |= {"method": method, "compiled": compiled}
     return cartesian.prepare(**options), crane2d.prepare(**options)
 
 
@@ -120,9 +128,9 @@ def speed_study(repeats: int) -> list[str]:
         "| formulation | method | Cartesian crane [µs/step] | crane2d [µs/step] | ratio | loop |",
         "|---|---|---|---|---|---|",
     ]
-    for formulation, method in SPEED_FORMS:
+    for formulation, method, compiled in SPEED_FORMS:
         try:
-            plans = _plans(formulation, method)
+            plans = _plans(formulation, method, compiled)
             results = [plan.run() for plan in plans]  # warm: the first run may finish a background compile
         except servocon.ServoconError as error:
             reason = str(error).split(". ")[0].replace("|", "/")
@@ -144,8 +152,8 @@ def speed_study(repeats: int) -> list[str]:
 
 
 def one_process(model: str, runs: int) -> None:
-    """Prepare one plan (projection, BDF4) and run it ``runs`` times: a whole process to time."""
-    plans = _plans("projection", "bdf4")
+    """Prepare one plan (projection, BDF4, machine code) and run it ``runs`` times: a whole process to time."""
+    plans = _plans("projection", "bdf4", "jit")
     plan = plans[0] if model == "cartesian" else plans[1]
     for _ in range(runs):
         plan.run()

@@ -38,10 +38,10 @@ class MinimalFourBar:
 
     The coupler angles follow from the triangle ``B-C-D`` (knee up) by the law of cosines:
     ``theta2 = atan2(D - B) + acos((b1^2 + |D - B|^2 - b2^2) / (2 b1 |D - B|))`` and
-    ``theta3 = atan2(D - B) - acos((b2^2 + |D - B|^2 - b1^2) / (2 b2 |D - B|))``; sympy gives their gradients ``J_i`` and Hessians ``H_i`` in ``qm``.  Every body
-    point is ``r = r0 + sum_i L_i (cos theta_i, sin theta_i)``, so ``r' = Jr qm'`` with
-    ``Jr = sum_i L_i (-sin, cos)(theta_i) J_i`` and its convective acceleration ``sum_i L_i ((-sin, cos)
-    qm'^T H_i qm' - (cos, sin) (J_i qm')^2)``; the equations are ``M qm'' = Q - k`` with
+    ``theta3 = atan2(D - B) - acos((b2^2 + |D - B|^2 - b1^2) / (2 b2 |D - B|))``; sympy gives their gradients
+    ``J_i`` and Hessians ``H_i`` in ``qm``.  Every body point is ``r = r0 + sum_i L_i (cos theta_i, sin theta_i)``,
+    so ``r' = Jr qm'`` with ``Jr = sum_i L_i (-sin, cos)(theta_i) J_i`` and its convective acceleration
+    ``sum_i L_i ((-sin, cos) qm'^T H_i qm' - (cos, sin) (J_i qm')^2)``; the equations are ``M qm'' = Q - k`` with
     ``M = sum m Jr^T Jr + I Ja^T Ja`` (Kane's form of Lagrange's equations).
     """
 
@@ -175,6 +175,18 @@ def _column(result, name: str) -> np.ndarray:
     return result.as_array()[:, result.columns.index(name)]
 
 
+def _analysis_as_stated(problem, expected: dict, also: tuple[str, ...]):
+    """The problem's analysis, after checking n, n_c, f of its model and the analysis' m, p, realization, index,
+    internal dynamics (and the fields ``also``) against an example's ``EXPECTED``."""
+    model = problem.model
+    counts = (model.n_coordinates, model.n_constraints, model.n_degrees_of_freedom)
+    assert counts == (expected["n"], expected["n_c"], expected["f"])
+    analysis = problem.analyze()
+    for name in ("m", "p", "realization", "index", "internal_dynamics_dim", "internal_dynamics", *also):
+        assert getattr(analysis, name) == expected[name], name
+    return analysis
+
+
 @pytest.fixture(scope="module")
 def four_bar_problem(four_bar):
     return four_bar["problem"]()
@@ -189,16 +201,8 @@ def test_four_bar_analysis_is_the_minimal_coordinates_one(four_bar, four_bar_pro
     """p, realization, index, flatness and the internal dynamics as derived in the example's docstring; the
     zero-dynamics eigenvalues and the rest they are taken at equal the minimal coordinates' roots of
     ``M11 s^2 + D11 s + K11`` (gravity, spring and damper of the crank with the rocker held)."""
-    analysis = four_bar_problem.analyze()
     expected = four_bar["EXPECTED"]
-    model = four_bar_problem.model
-    assert (model.n_coordinates, model.n_constraints, model.n_degrees_of_freedom) == (
-        expected["n"],
-        expected["n_c"],
-        expected["f"],
-    )
-    for name in ("m", "p", "realization", "index", "flat", "internal_dynamics_dim", "internal_dynamics"):
-        assert getattr(analysis, name) == expected[name], name
+    analysis = _analysis_as_stated(four_bar_problem, expected, ("flat",))
     # The analysis linearises at the end rest (the rocker at 110 deg); the crank's rest there from the minimal
     # equations (brentq to 1e-15 rad).  1e-9 rad: both are Newton/bracketing solutions, exact to ~1e-14.
     theta4 = four_bar["ARM_END"]
@@ -274,16 +278,7 @@ def two_trolleys_problem(two_trolleys):
 
 def test_two_trolleys_analysis_as_stated(two_trolleys, two_trolleys_problem):
     """Fully actuated (m = f = 4), p = 4, orthogonal, index 3, no internal dynamics (module docstring)."""
-    analysis = two_trolleys_problem.analyze()
-    expected = two_trolleys["EXPECTED"]
-    model = two_trolleys_problem.model
-    assert (model.n_coordinates, model.n_constraints, model.n_degrees_of_freedom) == (
-        expected["n"],
-        expected["n_c"],
-        expected["f"],
-    )
-    for name in ("m", "p", "actuation", "realization", "index", "internal_dynamics_dim", "internal_dynamics"):
-        assert getattr(analysis, name) == expected[name], name
+    _analysis_as_stated(two_trolleys_problem, two_trolleys["EXPECTED"], ("actuation",))
 
 
 def _statics(load, trolleys, values) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

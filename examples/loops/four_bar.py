@@ -114,9 +114,8 @@ def build_model() -> servocon.MechanicalModel:
     kinetic = sp.Integer(0)
     potential = k / 2 * (th3 - th2 - phi0) ** 2
     for mass, steps, turning in bodies:
-        speed2 = sum(
-            Li * Lj * v[i] * v[j] * sp.cos(q[i] - q[j]) for i, Li in steps.items() for j, Lj in steps.items()
-        )
+        pairs = [(i, Li, j, Lj) for i, Li in steps.items() for j, Lj in steps.items()]
+        speed2 = sum(Li * Lj * v[i] * v[j] * sp.cos(q[i] - q[j]) for i, Li, j, Lj in pairs)
         kinetic += mass * speed2 / 2
         if turning is not None:
             kinetic += turning[1] * v[turning[0]] ** 2 / 2
