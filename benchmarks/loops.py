@@ -16,7 +16,8 @@ step of the crane written in Cartesian coordinates (rope as a constraint) costs 
 * Speed: examples/loops/cartesian_crane.py (n = 4 coordinates, one rope constraint, inputs F, Mw and the rope
   force) against crane2d (n = 3, the rope angle as a coordinate) on the paper's maneuver (4.5 s at dt = 1 ms),
   the same formulation and method for both; each plan prepared once (compiled as servocon's default chooses),
-  then the two run in turn, A B A B ..., the median of N runs each; microseconds per step = run time / steps.
+  then the two run in turn, A B A B ..., the median of N runs each; microseconds per step = the run's CPU time
+  (``time.process_time``: on a shared machine, the wall time also counts the waits for a core) / steps.
 
 Writes the markdown atomically and prints it.
 """
@@ -109,13 +110,16 @@ def drift_study() -> list[str]:
     return lines
 
 
-def _plans(formulation: str, method: str | None, compiled=None):
-    cartesian = _example("cartesian_crane")["build_problem"]()
-    crane2d = servocon.load("crane2d")
+def _problem(model: str):
+    """The Cartesian crane or crane2d on the paper's maneuver."""
+    return _example("cartesian_crane")["build_problem"]() if model == "cartesian" else servocon.load("crane2d")
+
+
+def _plans(formulation: str, method: str | None, compiled=None, models=("cartesian", "crane2d")):
     options = {"formulation": formulation, "dt": SPEED_DT, "verify": False}
     if method:
         options |= {"method": method, "compiled": compiled}
-    return cartesian.prepare(**options), crane2d.prepare(**options)
+    return [_problem(model).prepare(**options) for model in models]
 
 
 def speed_study(repeats: int) -> list[str]:
@@ -123,7 +127,7 @@ def speed_study(repeats: int) -> list[str]:
         "## Cost per step: the Cartesian crane against crane2d",
         "",
         f"The paper's maneuver (4.5 s, dt = {SPEED_DT:g} s); both plans prepared once, then run in turn "
-        f"(A B A B ...), median of {repeats} runs each.",
+        f"(A B A B ...), median of {repeats} runs each; CPU time of the run (process time) per step.",
         "",
         "| formulation | method | Cartesian crane [µs/step] | crane2d [µs/step] | ratio | loop |",
         "|---|---|---|---|---|---|",
@@ -139,9 +143,9 @@ def speed_study(repeats: int) -> list[str]:
         times = [[], []]
         for _ in range(repeats):
             for i, plan in enumerate(plans):
-                started = time.perf_counter()
+                started = time.process_time()
                 results[i] = plan.run()
-                times[i].append(time.perf_counter() - started)
+                times[i].append(time.process_time() - started)
         per_step = [np.median(t) / (len(r.t) - 1) * 1e6 for t, r in zip(times, results, strict=True)]
         loop = results[0].provenance.get("loop", "-")
         lines.append(
@@ -153,8 +157,7 @@ def speed_study(repeats: int) -> list[str]:
 
 def one_process(model: str, runs: int) -> None:
     """Prepare one plan (projection, BDF4, machine code) and run it ``runs`` times: a whole process to time."""
-    plans = _plans("projection", "bdf4", "jit")
-    plan = plans[0] if model == "cartesian" else plans[1]
+    (plan,) = _plans("projection", "bdf4", "jit", models=(model,))
     for _ in range(runs):
         plan.run()
 

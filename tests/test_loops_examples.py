@@ -277,8 +277,9 @@ def two_trolleys_problem(two_trolleys):
 
 
 def test_two_trolleys_analysis_as_stated(two_trolleys, two_trolleys_problem):
-    """Fully actuated (m = f = 4), p = 4, orthogonal, index 3, no internal dynamics (module docstring)."""
-    _analysis_as_stated(two_trolleys_problem, two_trolleys["EXPECTED"], ("actuation",))
+    """Fully actuated (m = f = 4), p = 4, orthogonal, index 3, flat of order 2, no internal dynamics (module
+    docstring)."""
+    _analysis_as_stated(two_trolleys_problem, two_trolleys["EXPECTED"], ("actuation", "flat", "flatness_order"))
 
 
 def _statics(load, trolleys, values) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

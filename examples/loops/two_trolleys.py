@@ -21,7 +21,7 @@ Expected analysis.  Unlike the one-rope crane (``crane2d``, flat of order 4 with
 outputs), two taut ropes from two points hold the load in a rigid triangle: nothing swings.  The outputs fix
 the whole configuration (``x1``, ``x2`` and the load's position give ``l_i = |load - trolley i|``), so the
 model is **fully actuated** (``m = f = 4``): no internal dynamics, and the inputs follow pointwise from the
-outputs and their first two derivatives.  In the minimal coordinates ``(x1, x2, x, z)`` the input matrix has
+outputs and their first two derivatives (flat with the outputs as flat outputs, order 2).  In the minimal coordinates ``(x1, x2, x, z)`` the input matrix has
 the columns ``e_x1``, ``e_x2`` and ``-(1/rW) dl_i/d(x1, x2, x, z)``, with ``dl_i/d(x, z)`` the unit vector
 along rope ``i``: it has full rank 4 while the two ropes are not parallel, and so has ``Y = H M^-1 B``
 (``H = I``): ``p = 4``, orthogonal realization, index 3.
@@ -92,6 +92,8 @@ EXPECTED = {
     "actuation": "fully actuated",
     "realization": "orthogonal",
     "index": 3,
+    "flat": True,
+    "flatness_order": 2,
     "internal_dynamics_dim": 0,
     "internal_dynamics": "none",
 }
