@@ -221,7 +221,8 @@ def test_four_bar_analysis_is_the_minimal_coordinates_one(four_bar, four_bar_pro
 
 def test_four_bar_torque_matches_the_minimal_coordinates(four_bar, four_bar_problem, minimal):
     """The motor torque of the redundant model (projection, BDF4 at dt = 1 ms) equals the one from the
-    minimal equations integrated by scipy to 1e-7 of its peak; the solve verifies."""
+    minimal equations integrated by scipy to 1e-7 of its peak; the solve verifies; the loop stays closed; at
+    rest the reactions are the pin force of the free bodies' statics."""
     result = four_bar_problem.solve(formulation="projection", method="bdf4", dt=1e-3)
     assert result.verification.ok
     every = slice(0, None, 10)  # every 10 ms: the torque is smooth; fewer reference evaluations
@@ -234,6 +235,50 @@ def test_four_bar_torque_matches_the_minimal_coordinates(four_bar, four_bar_prob
     # coordinates, and the links are < 1 m).
     gap, _ = _loop_gap(four_bar["PARAMETERS"], result)
     assert np.max(gap) <= 1e-10
+    # At the start (rest) the pin force and the torque are the statics of the free bodies; 1e-9 relative: the
+    # start is a Newton solution of the equilibrium, exact to ~1e-14.
+    statics = _pin_statics(four_bar["PARAMETERS"], result.q[0], minimal.bend0)
+    found = [_column(result, name)[0] for name in ("pin_x", "pin_y", "tau")]
+    np.testing.assert_allclose(found, statics, rtol=1e-9, atol=1e-9 * np.max(np.abs(statics)))
+
+
+def _pin_statics(values, theta, bend0) -> np.ndarray:
+    """``(pin_x, pin_y, tau)`` holding the linkage at rest at the link angles ``theta``, by the moments of the
+    free bodies: the pin force ``lambda`` acts at D on the rocker and ``-lambda`` on the coupler (the closure is
+    c = D(coupler side) - D(rocker side), so ``-C^T lambda`` is the work of ``-lambda`` on the coupler's D).
+
+    * the coupler's half CD about C: spring ``-k (theta3 - theta2 - phi0)``, its weight, ``-lambda`` at D;
+    * crank and coupler together about A (the crank turns freely): their weights and ``-lambda`` at D;
+    * the rocker with the tool about E: ``tau``, their weights and ``lambda`` at D.
+    """
+    v = values
+    th1, th2, th3, th4 = theta
+
+    def u(angle):
+        return np.array([math.cos(angle), math.sin(angle)])
+
+    B, E = v["a"] * u(th1), np.array([v["e"], 0.0])
+    C = B + v["b1"] * u(th2)
+    D = C + v["b2"] * u(th3)
+    g = v["g"]
+
+    def cross(arm):  # the moment of a unit force along x and along y at the lever ``arm``
+        return np.array([-arm[1], arm[0]])
+
+    def weight(mass, at, about):  # the moment of the weight (0, -m g) at ``at`` about ``about``
+        return -mass * g * (at - about)[0]
+
+    centres = [v["a"] / 2 * u(th1), B + v["b1"] / 2 * u(th2), C + v["b2"] / 2 * u(th3)]
+    masses = [v["m1"], v["m2"], v["m3"]]
+    rows = np.zeros((3, 3))
+    rhs = np.zeros(3)
+    rows[0, :2] = -cross(D - C)
+    rhs[0] = -(-v["k"] * (th3 - th2 - bend0) + weight(v["m3"], centres[2], C))
+    rows[1, :2] = -cross(D)
+    rhs[1] = -sum(weight(m, c, np.zeros(2)) for m, c in zip(masses, centres, strict=True))
+    rows[2, :2], rows[2, 2] = cross(D - E), 1.0
+    rhs[2] = -(weight(v["m4"], E + v["r"] / 2 * u(th4), E) + weight(v["mP"], E + v["s"] * u(th4), E))
+    return np.linalg.solve(rows, rhs)
 
 
 def _loop_gap(values, result) -> tuple[np.ndarray, np.ndarray]:
