@@ -21,10 +21,11 @@ Expected analysis.  Unlike the one-rope crane (``crane2d``, flat of order 4 with
 outputs), two taut ropes from two points hold the load in a rigid triangle: nothing swings.  The outputs fix
 the whole configuration (``x1``, ``x2`` and the load's position give ``l_i = |load - trolley i|``), so the
 model is **fully actuated** (``m = f = 4``): no internal dynamics, and the inputs follow pointwise from the
-outputs and their first two derivatives (flat with the outputs as flat outputs, order 2).  In the minimal coordinates ``(x1, x2, x, z)`` the input matrix has
-the columns ``e_x1``, ``e_x2`` and ``-(1/rW) dl_i/d(x1, x2, x, z)``, with ``dl_i/d(x, z)`` the unit vector
-along rope ``i``: it has full rank 4 while the two ropes are not parallel, and so has ``Y = H M^-1 B``
-(``H = I``): ``p = 4``, orthogonal realization, index 3.
+outputs and their first two derivatives (flat with the outputs as flat outputs, order 2).  In the minimal
+coordinates ``(x1, x2, x, z)`` the input matrix has the columns ``e_x1``, ``e_x2`` and
+``-(1/rW) dl_i/d(x1, x2, x, z)``, with ``dl_i/d(x, z)`` the unit vector along rope ``i``: it has full rank 4
+while the two ropes are not parallel, and so has ``Y = H M^-1 B`` (``H = I``): ``p = 4``, orthogonal
+realization, index 3.
 
 At rest the load hangs in the ropes' static equilibrium: with the unit vectors ``e_i = (x_i - x, -z) / l_i`` from
 the load to trolley ``i``, ``T1 e1 + T2 e2 = (0, -mL g)``: the tensions ``T_i`` are a 2 x 2 linear solve; the
