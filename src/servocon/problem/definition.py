@@ -334,8 +334,7 @@ class ServoConstraintProblem:
 
     # -- analysis and solution ---------------------------------------------------
     def analyze(self, **options):
-        """Realization, index, flatness and internal dynamics: see :func:`servocon.analysis.structure.analyze`
-        (read back from the disk cache where this problem was analysed before, :mod:`servocon.analysis.cached`)."""
+        """Realization, index, flatness, internal dynamics (kept on disk): :func:`servocon.analysis.cached.analyze`."""
         from servocon.analysis.cached import analyze
 
         check_keywords("analyze", options, analyze)
