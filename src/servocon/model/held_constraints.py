@@ -69,7 +69,9 @@ class HeldConstraints(Trajectory):
             if inner is None:
                 cache[order] = None
             else:
-                t, data = ca.SX.sym("t"), ca.SX.sym("trajectory", inner.size1_in(1))
+                # The wrapped template's own kind of symbols: a piecewise one is MX (its interval lookup has no SX).
+                sym = ca.MX.sym if inner.is_a("MXFunction") else ca.SX.sym
+                t, data = sym("t"), sym("trajectory", inner.size1_in(1))
                 stacked = self._with_zeros(inner(t, data), order)
                 cache[order] = ca.Function("y_ref", [t, data], [stacked])
         return cache[order]
