@@ -27,9 +27,8 @@ from functools import cache
 import numpy as np
 
 from servocon.results.along import without_subnormals
-from servocon.verification.plant import (
-    uniform_grid,
-)
+from servocon.verification.defects import defect_maxima, loop_jit
+from servocon.verification.plant import uniform_grid
 from servocon.verification.scales import (
     column_max,
     maneuver_reference,
@@ -169,35 +168,33 @@ def _noise_gain() -> float:
     return float(np.abs(_difference_weights(tuple(range(DIFFERENCE_POINTS)))).sum())
 
 
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, duration=None) -> dict[str, float]:
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, duration=None, jit=None):
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``derivative``:
     ``(q', v')`` side by side where the caller differentiated them already; ``duration``: the maneuver's, for
-    the floors of the scales of coordinates that do not move (:func:`rest_floors`)."""
-    M, k, g, B = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
+    the floors of the scales of coordinates that do not move (:func:`rest_floors`); ``jit``: how the row-wise
+    pass runs (:func:`~servocon.verification.defects.defect_maxima`)."""
+    terms = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     f = Q.shape[1]
     if derivative is None:
         derivative = _derivative(t, np.hstack([Q, V]), pieces)
-    dQ, dV = derivative[:, :f], np.ascontiguousarray(derivative[:, f : 2 * f])
-    inertia = (M @ dV[..., None])[..., 0]
-    actuation = (B @ U[..., None])[..., 0]
-    defect = inertia + k[..., 0] - g[..., 0] - actuation
+    dQ, dV = (np.ascontiguousarray(derivative[:, j * f : (j + 1) * f]) for j in range(2))
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
-    # terms cancel to a small net force must not magnify the truncation error of the accelerations.
-    magnitude = np.abs(M)
-    terms = (magnitude @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
-    force_scale, velocity_scale = mass_weighted_scales(terms, V, M)
-    force_floor, velocity_floor = rest_floors(Q, M, duration or float(t[-1] - t[0]))
+    # terms cancel to a small net force must not magnify the truncation error of the accelerations.  The
+    # maxima over the rows of |defect| / scale are max |defect| / scale (division by a positive number is
+    # monotone in floating point): the pass returns the column maxima only.
+    peak = defect_maxima(terms, Q, V, U, dQ, dV, jit)
+    force_scale, velocity_scale = mass_weighted_scales(peak["terms"], peak["velocity"], peak["diagonal"])
+    force_floor, velocity_floor = rest_floors(peak["position"], peak["rest"], duration or float(t[-1] - t[0]))
     force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
     amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
-    kinematic_noise = amplification * column_max(np.abs(Q)) / velocity_scale
-    forces = np.einsum("nij,j->ni", magnitude, column_max(np.abs(V)))  # |M| max|v|, row by row
-    dynamic_noise = amplification * column_max(forces) / force_scale
+    kinematic_noise = amplification * peak["position"] / velocity_scale
+    dynamic_noise = amplification * peak["noise"] / force_scale  # |M| max|v|, row by row
     return {
-        "kinematic_defect": float(np.max(np.abs(dQ - V) / velocity_scale)),
-        "dynamic_defect": float(np.max(np.abs(defect) / force_scale)),
+        "kinematic_defect": float(np.max(peak["kinematic"] / velocity_scale)),
+        "dynamic_defect": float(np.max(peak["defect"] / force_scale)),
         "noise": float(max(kinematic_noise.max(), dynamic_noise.max())),
     }
 
@@ -272,7 +269,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
     # matrix products, whose rounding depends on the number of columns.
     scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS)
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1])
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1], jit=loop_jit(result))
     analysis = problem.analysis()
     recomputed = None
     if getattr(analysis, "fully_specified", False):  # no plant simulation: the outputs from q and v, by the model

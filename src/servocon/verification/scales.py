@@ -31,29 +31,31 @@ def scales(values: np.ndarray) -> np.ndarray:
     return np.maximum(scale, max(SCALE_FLOOR * float(scale.max(initial=0.0)), np.finfo(float).tiny))
 
 
-def mass_weighted_scales(terms: np.ndarray, V: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-coordinate force and velocity scales, floored at ``MASS_WEIGHTED_FLOOR`` of the largest in
-    mass-normalised coordinates (force_j / sqrt(M_jj), velocity_j sqrt(M_jj): one unit for every coordinate).
-    A coordinate that barely moves (one the inputs do not excite) would otherwise measure the others' truncation
-    errors against its own near-zero terms."""
-    root = np.sqrt(column_max(np.abs(np.diagonal(M, axis1=1, axis2=2))))
-    force, velocity = column_max(np.abs(terms)), column_max(np.abs(V))
+def mass_weighted_scales(
+    force: np.ndarray, velocity: np.ndarray, diagonal: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-coordinate force and velocity scales from the largest ``force`` (the size of the terms of each
+    equation), ``velocity`` (``|v_j|``) and ``diagonal`` (``|M_jj|``) over a run, floored at
+    ``MASS_WEIGHTED_FLOOR`` of the largest in mass-normalised coordinates (force_j / sqrt(M_jj), velocity_j
+    sqrt(M_jj): one unit for every coordinate).  A coordinate that barely moves (one the inputs do not excite)
+    would otherwise measure the others' truncation errors against its own near-zero terms."""
+    root = np.sqrt(diagonal)
     tiny = np.finfo(float).tiny
     force_floor = MASS_WEIGHTED_FLOOR * root * np.max(force / np.maximum(root, tiny), initial=0.0)
     velocity_floor = MASS_WEIGHTED_FLOOR * np.max(velocity * root, initial=0.0) / np.maximum(root, tiny)
     return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
 
 
-def rest_floors(Q: np.ndarray, M: np.ndarray, duration: float) -> tuple[np.ndarray, np.ndarray]:
+def rest_floors(size: np.ndarray, inertia: np.ndarray, duration: float) -> tuple[np.ndarray, np.ndarray]:
     """Floors of the velocity and force scales for coordinates that do not move (a maneuver from a rest to
     the same rest, a coordinate the inputs do not excite, or the first steps of a very short run): the speed
     that moves a coordinate by ``SCALE_FLOOR`` of its size over the maneuver, ``SCALE_FLOOR |q| / tau``, and
-    the inertia of that motion, ``SCALE_FLOOR |M| |q| / tau^2``.  Each is in the coordinate's own units; without
-    them a velocity of zero is its own scale and the rounding of ``q'`` divides by the smallest normal number."""
-    size = column_max(np.abs(Q))
+    the inertia of that motion, ``SCALE_FLOOR |M| |q| / tau^2``.  ``size``: the largest ``|q_j|``; ``inertia``:
+    the largest ``(|M| size)_j``, over the run.  Each is in the coordinate's own units; without them a velocity
+    of zero is its own scale and the rounding of ``q'`` divides by the smallest normal number."""
     duration = duration if np.isfinite(duration) and duration > 0 else 1.0
     velocity = SCALE_FLOOR * size / duration
-    force = SCALE_FLOOR * column_max(np.abs(M) @ size) / duration**2
+    force = SCALE_FLOOR * inertia / duration**2
     return force, velocity
 
 

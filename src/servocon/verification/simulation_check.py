@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from servocon.verification.defects import loop_jit
 from servocon.verification.plant import (
     MAX_COORDINATES,
     MAX_SUBSTEPS,
@@ -84,9 +85,7 @@ def simulation_error(problem, result, reference, limits, scales=None) -> tuple[f
     kinks = list(problem.trajectory.kinks)
     # Machine code where it is cached; compiled now where the solve's own loop ran as machine code asked for
     # (compiled="jit"), in the background where it ran as machine code by compiled="auto".
-    jit = None
-    if result.provenance.get("loop") == "machine code":
-        jit = True if str(result.provenance.get("loop_reason", "")).startswith("compiled='jit'") else "auto"
+    jit = loop_jit(result)
     position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
     error, longest, first = 0.0, 0.0, 0
     while first < t.size - 1:
