@@ -152,13 +152,15 @@ def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scal
     y~ and its derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the
     whole maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
     exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
-    sizes = exact if scales is None else np.concatenate([exact, np.concatenate(list(scales[1 : levels + 1]), axis=1)])
-    scale = column_max(np.abs(sizes))
+    scale = column_max(np.abs(exact))
+    if scales is not None:
+        scale = np.maximum(scale, column_max(np.abs(np.concatenate(list(scales[1 : levels + 1]), axis=1))))
     moving = scale > 0
     if not np.any(moving):
         return 0.0  # before differentiating: nothing moves (a model without an internal oscillation)
     derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
-    error = np.max(np.abs(derivative - exact)[:, moving] / scale[moving])
+    # max over rows of |error| / scale = (max over rows of |error|) / scale: the division is monotone.
+    error = np.max(column_max(np.abs(derivative - exact))[moving] / scale[moving])
     return SPLINE_ERROR_FACTOR * float(error)
 
 
@@ -268,7 +270,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
     # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
     # matrix products, whose rounding depends on the number of columns.
-    scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS)
+    scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS, reference)
     defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1], jit=loop_jit(result))
     analysis = problem.analysis()
     recomputed = None

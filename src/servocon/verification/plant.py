@@ -227,8 +227,12 @@ def _lagrange_inputs(
     the 4 grid nodes around each time within its smooth piece (exact at the nodes themselves)."""
     values = np.empty((times.size, U.shape[1]))
     at = np.clip(np.searchsorted(t, times), 0, t.size - 1)
+    below = np.maximum(at - 1, 0)  # the nearer of the two grid points around each time
+    at = np.where(np.abs(t[below] - times) < np.abs(t[at] - times), below, at)
     done = np.abs(t[at] - times) <= 1e-12 * np.maximum(np.abs(times), 1.0)  # at a grid point: its own input
     values[done] = U[at[done]]
+    if done.all():  # every time a grid point (a strided step's nodes and midpoints): nothing to interpolate
+        return values
     for piece in pieces:
         lo, hi = piece.start, piece.stop - 1
         a, b = _domain(t, piece, kinks)

@@ -75,11 +75,18 @@ def output_scales(reference: np.ndarray, duration: float | None = None) -> tuple
     return position, velocity
 
 
-def maneuver_reference(trajectory, t: np.ndarray, levels: int) -> tuple[np.ndarray, float]:
+def maneuver_reference(trajectory, t: np.ndarray, levels: int, on_grid: np.ndarray | None = None):
     """``(y~ and its derivatives up to levels, duration)`` over the whole maneuver and the grid ``t``, for the scales
     of the check: a run that covers only part of the maneuver (a very short one) or only its rests must be
-    measured against the sizes of the motion, not against the few micrometres its window sees."""
+    measured against the sizes of the motion, not against the few micrometres its window sees.  ``on_grid``:
+    y~ and its derivatives (at least ``levels``) at ``t`` where the caller has them (only the samples of the
+    maneuver are evaluated then)."""
     start, end = float(trajectory.t_start), float(trajectory.t_end)
     duration = end - start if end > start else float(t[-1] - t[0])
-    times = np.concatenate([np.linspace(start, end, MANEUVER_SAMPLES), t]) if end > start else t
-    return trajectory.derivatives(times, levels), duration
+    if on_grid is None:
+        times = np.concatenate([np.linspace(start, end, MANEUVER_SAMPLES), t]) if end > start else t
+        return trajectory.derivatives(times, levels), duration
+    if not end > start:
+        return on_grid[: levels + 1], duration
+    samples = trajectory.derivatives(np.linspace(start, end, MANEUVER_SAMPLES), levels)
+    return np.concatenate([samples, on_grid[: levels + 1]], axis=1), duration
