@@ -1,0 +1,108 @@
+"""The equation check's row-wise terms in one compiled pass (servocon.verification.defects) report what the
+numpy formulas report: the same verdicts and, to rounding, the same numbers, on correct results and on wrong
+ones, on the paper's three models."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import servocon
+from servocon.verification.checks import CONVERGENCE_NOISE, _derivative, _equation_defects, _noise_gain, verify
+from servocon.verification.scales import MASS_WEIGHTED_FLOOR, SCALE_FLOOR, maneuver_reference
+from servocon.verification.simulation_check import grid_pieces
+
+# The pass and numpy differ only in the order in which the products of a row are summed: a few ulps of the
+# row's terms, i.e. ~1e-16 of the scale each defect is divided by.  Defects are dimensionless: an absolute
+# 1e-13 of the scale (1000 ulps) and 1e-9 relative leave room for that and nothing else (the defects of
+# these runs are 1e-11 .. 0.2; the bugs the check exists for change them by orders of magnitude).
+ABSOLUTE, RELATIVE = 1e-13, 1e-9
+
+
+def _numpy_defects(problem, result) -> dict[str, float]:
+    """The dimensionless defects of ``q' = v`` and eq. (1) and the noise floor, by batched numpy products
+    of the model's ``M, k, g, B`` at every row (the check's formulas written out, row arrays throughout)."""
+    t, Q, V, U = result.t, result.q, result.v, result.u
+    f = Q.shape[1]
+    M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)[3:]
+    k, g = k[..., 0], g[..., 0]
+    derivative = _derivative(t, np.hstack([Q, V]), grid_pieces(t, list(problem.trajectory.kinks)))
+    dQ, dV = derivative[:, :f], derivative[:, f:]
+    actuation = np.einsum("nij,nj->ni", B, U)
+    defect = np.einsum("nij,nj->ni", M, dV) + k - g - actuation
+    terms = np.einsum("nij,nj->ni", np.abs(M), np.abs(dV)) + np.abs(k) + np.abs(g) + np.abs(actuation)
+    # Scales: the largest terms and speeds, floored in mass-normalised units and for coordinates at rest.
+    root = np.sqrt(np.abs(np.diagonal(M, axis1=1, axis2=2)).max(axis=0))
+    force, velocity = terms.max(axis=0), np.abs(V).max(axis=0)
+    force = np.maximum(force, MASS_WEIGHTED_FLOOR * root * np.max(force / root))
+    velocity = np.maximum(velocity, MASS_WEIGHTED_FLOOR * np.max(velocity * root) / root)
+    duration = maneuver_reference(problem.trajectory, t, 1)[1]
+    size = np.abs(Q).max(axis=0)
+    force = np.maximum(force, SCALE_FLOOR * np.einsum("nij,j->ni", np.abs(M), size).max(axis=0) / duration**2)
+    velocity = np.maximum(velocity, SCALE_FLOOR * size / duration)
+    amplification = CONVERGENCE_NOISE * _noise_gain() / np.min(np.diff(t))
+    noise = max(
+        np.max(amplification * size / velocity),
+        np.max(amplification * np.einsum("nij,j->ni", np.abs(M), np.abs(V).max(axis=0)).max(axis=0) / force),
+    )
+    return {
+        "kinematic_defect": float(np.max(np.abs(dQ - V) / velocity)),
+        "dynamic_defect": float(np.max(np.abs(defect) / force)),
+        "noise": float(noise),
+    }
+
+
+def _wrong(problem, result):
+    """A copy of ``result`` whose inputs are wrong: +1 % of max |u| over 50 ms of the maneuver on an exact
+    (flat) result, 50 % too large on a backward Euler one (its tolerance is 30x wider)."""
+    u = result.u.copy()
+    if result.provenance["formulation"] == "flat":
+        window = (result.t > 2.0) & (result.t < 2.05)
+        u[window] += 0.01 * np.max(np.abs(u))
+    else:
+        u *= 1.5
+    return dataclasses.replace(result, u=u, verification=None)
+
+
+@pytest.mark.parametrize(
+    "name, options",
+    [("crane2d", {"formulation": "flat"}), ("two-mass", {"formulation": "flat"}), ("arm", {"t_end": 4.0})],
+)
+def test_the_compiled_pass_reports_the_numpy_defects_and_verdicts(name, options):
+    problem = servocon.load(name)
+    result = problem.solve(**options)
+    wrong = _wrong(problem, result)
+    for candidate, check, expected in ((result, result.verification, True), (wrong, verify(problem, wrong), False)):
+        assert check.ok is expected, check.reasons
+        numpy = _numpy_defects(problem, candidate)
+        for key, value in numpy.items():
+            assert check.details[key] == pytest.approx(value, rel=RELATIVE, abs=ABSOLUTE), key
+        defect = max(numpy["kinematic_defect"], numpy["dynamic_defect"])
+        assert check.equation_defect == pytest.approx(defect, rel=RELATIVE, abs=ABSOLUTE)
+        if not expected:  # failed by the equations of motion, by orders of magnitude above rounding
+            assert check.equation_defect > check.tolerance["equation"] > 1e3 * ABSOLUTE
+
+
+def test_the_pass_in_machine_code_rounds_as_in_the_virtual_machine():
+    """Machine code (compiled without contracting products and sums) and CasADi's virtual machine give the
+    same numbers: the defects do not depend on where the solve's loop ran."""
+    problem = servocon.load("two-mass")
+    result = problem.solve(formulation="flat", t_end=3.0, verify=False)
+    t, Q, V, U = result.t, result.q, result.v, result.u
+    pieces = grid_pieces(t, list(problem.trajectory.kinks))
+    virtual = _equation_defects(problem, t, Q, V, U, pieces, jit=False)
+    machine = _equation_defects(problem, t, Q, V, U, pieces, jit=True)
+    assert machine == virtual
+
+
+def test_the_maneuver_sizes_from_the_grid_reference_are_those_of_the_trajectory():
+    """Self-consistency: the sizes built from y~ on the grid (the solve's, in machine code) and the maneuver's
+    samples equal those the trajectory evaluates itself (numpy), to rounding of y~ (1e-12 of its largest)."""
+    problem = servocon.load("crane2d")
+    t = np.linspace(0.0, 4.5, 4501)
+    on_grid = problem.trajectory.derivatives(t, 3) * (1 + 1e-15)  # as another evaluation would round them
+    reused, duration = maneuver_reference(problem.trajectory, t, 3, on_grid)
+    evaluated, expected_duration = maneuver_reference(problem.trajectory, t, 3)
+    assert duration == expected_duration and reused.shape == evaluated.shape
+    largest = np.abs(evaluated).max(axis=(1, 2))[:, None, None]
+    assert np.all(np.abs(reused - evaluated) <= 1e-12 * largest)
