@@ -9,7 +9,7 @@ import pytest
 
 import servocon
 from servocon.verification.checks import CONVERGENCE_NOISE, _derivative, _equation_defects, _noise_gain, verify
-from servocon.verification.scales import MASS_WEIGHTED_FLOOR, SCALE_FLOOR, maneuver_reference
+from servocon.verification.scales import MANEUVER_SAMPLES, MASS_WEIGHTED_FLOOR, SCALE_FLOOR, maneuver_reference
 from servocon.verification.simulation_check import grid_pieces
 
 # The pass and numpy differ only in the order in which the products of a row are summed: a few ulps of the
@@ -96,13 +96,19 @@ def test_the_pass_in_machine_code_rounds_as_in_the_virtual_machine():
 
 
 def test_the_maneuver_sizes_from_the_grid_reference_are_those_of_the_trajectory():
-    """Self-consistency: the sizes built from y~ on the grid (the solve's, in machine code) and the maneuver's
-    samples equal those the trajectory evaluates itself (numpy), to rounding of y~ (1e-12 of its largest)."""
+    """The envelope of y~ and three derivatives over the maneuver's samples and the grid, built from y~ on the
+    grid as the solve evaluated it, holds the smallest and largest values numpy finds over all those points, to
+    the rounding of y~ (1e-12 of its largest: another evaluation rounds differently)."""
     problem = servocon.load("crane2d")
+    trajectory = problem.trajectory
     t = np.linspace(0.0, 4.5, 4501)
-    on_grid = problem.trajectory.derivatives(t, 3) * (1 + 1e-15)  # as another evaluation would round them
-    reused, duration = maneuver_reference(problem.trajectory, t, 3, on_grid)
-    evaluated, expected_duration = maneuver_reference(problem.trajectory, t, 3)
-    assert duration == expected_duration and reused.shape == evaluated.shape
-    largest = np.abs(evaluated).max(axis=(1, 2))[:, None, None]
-    assert np.all(np.abs(reused - evaluated) <= 1e-12 * largest)
+    on_grid = trajectory.derivatives(t, 3) * (1 + 1e-15)  # as another evaluation would round them
+    reused, duration = maneuver_reference(trajectory, t, 3, on_grid)
+    evaluated, _ = maneuver_reference(trajectory, t, 3)
+    samples = np.linspace(trajectory.t_start, trajectory.t_end, MANEUVER_SAMPLES)
+    everything = trajectory.derivatives(np.concatenate([samples, t]), 3)
+    expected = np.stack([everything.min(axis=1), everything.max(axis=1)], axis=1)
+    assert duration == trajectory.t_end - trajectory.t_start
+    assert np.array_equal(evaluated, expected)  # the same numbers: minima and maxima do not round
+    largest = np.abs(expected).max(axis=(1, 2))[:, None, None]
+    assert np.all(np.abs(reused - expected) <= 1e-12 * largest)

@@ -206,8 +206,9 @@ def _tracking_errors(result, reference, scales=None, recomputed=None) -> tuple[f
     or from ``recomputed`` ``(y, H v - y~')`` that the model gave at the returned ``q, v``."""
     position_scale, velocity_scale = output_scales(*(scales if scales is not None else (reference, None)))
     y, residual = recomputed if recomputed is not None else (result.y, result.velocity_residual)
-    position = np.max(np.abs(y - reference[0]) / position_scale)
-    velocity = np.max(np.abs(residual) / velocity_scale)
+    # The largest of each column over its scale (the division is monotone: the same numbers as row by row).
+    position = np.max(column_max(np.abs(y - reference[0])) / position_scale)
+    velocity = np.max(column_max(np.abs(residual)) / velocity_scale)
     return float(position), float(velocity)
 
 

@@ -75,18 +75,27 @@ def output_scales(reference: np.ndarray, duration: float | None = None) -> tuple
     return position, velocity
 
 
+def envelope(values: np.ndarray) -> np.ndarray:
+    """``(levels, 2, m)``: the smallest and the largest value of each level and column of ``values`` (``(levels,
+    N, m)``).  Its largest magnitudes, ranges and maxima are those of ``values`` itself (the same numbers): the
+    check's sizes need no more of the motion."""
+    flat = np.ascontiguousarray(values.transpose(0, 2, 1))  # reductions along contiguous memory (see column_max)
+    return np.stack([flat.min(axis=2), flat.max(axis=2)], axis=1)
+
+
 def maneuver_reference(trajectory, t: np.ndarray, levels: int, on_grid: np.ndarray | None = None):
-    """``(y~ and its derivatives up to levels, duration)`` over the whole maneuver and the grid ``t``, for the scales
-    of the check: a run that covers only part of the maneuver (a very short one) or only its rests must be
-    measured against the sizes of the motion, not against the few micrometres its window sees.  ``on_grid``:
-    y~ and its derivatives (at least ``levels``) at ``t`` where the caller has them (only the samples of the
-    maneuver are evaluated then)."""
+    """``(envelope of y~ and its derivatives up to levels, duration)`` over the whole maneuver and the grid ``t``
+    (:func:`envelope`), for the scales of the check: a run that covers only part of the maneuver (a very short
+    one) or only its rests must be measured against the sizes of the motion, not against the few micrometres its
+    window sees.  ``on_grid``: y~ and its derivatives (at least ``levels``) at ``t`` where the caller has them
+    (only the samples of the maneuver are evaluated then)."""
     start, end = float(trajectory.t_start), float(trajectory.t_end)
     duration = end - start if end > start else float(t[-1] - t[0])
     if on_grid is None:
         times = np.concatenate([np.linspace(start, end, MANEUVER_SAMPLES), t]) if end > start else t
-        return trajectory.derivatives(times, levels), duration
+        return envelope(trajectory.derivatives(times, levels)), duration
+    grid = envelope(on_grid[: levels + 1])
     if not end > start:
-        return on_grid[: levels + 1], duration
-    samples = trajectory.derivatives(np.linspace(start, end, MANEUVER_SAMPLES), levels)
-    return np.concatenate([samples, on_grid[: levels + 1]], axis=1), duration
+        return grid, duration
+    samples = envelope(trajectory.derivatives(np.linspace(start, end, MANEUVER_SAMPLES), levels))
+    return np.stack([np.minimum(grid[:, 0], samples[:, 0]), np.maximum(grid[:, 1], samples[:, 1])], axis=1), duration
