@@ -31,6 +31,7 @@ from servocon.verification.defects import defect_maxima, loop_jit
 from servocon.verification.plant import uniform_grid
 from servocon.verification.scales import (
     column_max,
+    envelope,
     maneuver_reference,
     mass_weighted_scales,
     output_scales,
@@ -102,21 +103,35 @@ def _difference_weights(offsets: tuple[int, ...]) -> np.ndarray:
     return np.linalg.solve(o[None, :] ** np.arange(o.size)[:, None], np.eye(o.size)[1])
 
 
+@cache
+def _end_weights() -> tuple[np.ndarray, np.ndarray]:
+    """The one-sided stencils of the first and of the last ``DIFFERENCE_POINTS // 2`` points, as rows of two
+    matrices applied to the first and the last ``DIFFERENCE_POINTS`` values."""
+    half, width = DIFFERENCE_POINTS // 2, DIFFERENCE_POINTS
+    head = [_difference_weights(tuple(range(-i, width - i))) for i in range(half)]
+    tail = [_difference_weights(tuple(range(-(width - half + i), half - i))) for i in range(half)]
+    return np.array(head), np.array(tail)
+
+
 def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
     """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
     within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
     n, half, width = X.shape[0], DIFFERENCE_POINTS // 2, DIFFERENCE_POINTS
     offsets = tuple(range(-half, half + 1))
     central = _difference_weights(offsets)
+    derivative = np.empty(X.shape)
+    inner = derivative[half : n - half]
     # Accumulated in place, in the order of the stencil (the same sums as a running total, fewer temporaries).
-    derivative = central[0] * X[: n - 2 * half]
-    scratch = np.empty_like(derivative)
+    np.multiply(X[: n - 2 * half], central[0], out=inner)
+    scratch = np.empty_like(inner)
     for w, o in zip(central[1:], offsets[1:], strict=True):
         np.multiply(X[half + o : n - half + o], w, out=scratch)
-        derivative += scratch
-    head = [_difference_weights(tuple(range(-i, width - i))) @ X[:width] for i in range(half)]
-    tail = [_difference_weights(tuple(range(-(width - half + i), half - i))) @ X[n - width :] for i in range(half)]
-    return np.vstack([np.array(head), derivative, np.array(tail)]) / h
+        inner += scratch
+    head, tail = _end_weights()
+    for i in range(half):  # row by row: a stencil's rounding then does not depend on how many rows are stacked
+        derivative[i], derivative[n - half + i] = head[i] @ X[:width], tail[i] @ X[n - width :]
+    derivative /= h
+    return derivative
 
 
 def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray:
@@ -213,7 +228,9 @@ def _tracking_errors(result, reference, scales=None, recomputed=None) -> tuple[f
 
 
 def _all_finite(result) -> bool:
-    return all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u, result.y))
+    """Whether every value of ``q, v, u, y`` is finite: their smallest and largest are (a NaN makes both NaN, an
+    infinity one of them; two reductions and no temporary array)."""
+    return all(np.isfinite(np.min(a)) and np.isfinite(np.max(a)) for a in (result.q, result.v, result.u, result.y))
 
 
 def _advice(result, analysis, coarse: bool) -> str:
@@ -269,8 +286,6 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
     # change no defect: zeros instead.
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
-    # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
-    # matrix products, whose rounding depends on the number of columns.
     scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS, reference)
     defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1], jit=loop_jit(result))
     analysis = problem.analysis()
@@ -283,9 +298,14 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
     # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).
     levels = check_levels(analysis.index)
-    check_error = max(
-        _check_error(t, pieces, reference, scales[0], levels),
-        _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS), levels=levels),
+    # Both in one differentiation, side by side: the largest error over the columns is the larger of the two.
+    oscillation = free_oscillation(t, analysis, REFERENCE_LEVELS)
+    check_error = _check_error(
+        t,
+        pieces,
+        np.concatenate([reference, oscillation], axis=2),
+        np.concatenate([scales[0], envelope(oscillation)], axis=2),  # an oscillation's sizes are its own
+        levels,
     )
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
