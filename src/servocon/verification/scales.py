@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from servocon.results.postprocess import prescribed_motion
+
 # Units-free floor of a per-coordinate scale, relative to the largest scale of its kind: a coordinate that does
 # not move (or feels no force) would otherwise divide by zero.  Mixing units here is only a floor.
 SCALE_FLOOR = 1e-3
@@ -83,12 +85,13 @@ def envelope(values: np.ndarray) -> np.ndarray:
     return np.stack([flat.min(axis=2), flat.max(axis=2)], axis=1)
 
 
-def maneuver_reference(trajectory, t: np.ndarray, levels: int, on_grid: np.ndarray | None = None):
+def maneuver_reference(trajectory, t: np.ndarray, levels: int, on_grid: np.ndarray | None = None, jit=None):
     """``(envelope of y~ and its derivatives up to levels, duration)`` over the whole maneuver and the grid ``t``
     (:func:`envelope`), for the scales of the check: a run that covers only part of the maneuver (a very short
     one) or only its rests must be measured against the sizes of the motion, not against the few micrometres its
     window sees.  ``on_grid``: y~ and its derivatives (at least ``levels``) at ``t`` where the caller has them
-    (only the samples of the maneuver are evaluated then)."""
+    (only the samples of the maneuver are evaluated then, in machine code where ``jit``:
+    :func:`~servocon.results.postprocess.prescribed_motion`)."""
     start, end = float(trajectory.t_start), float(trajectory.t_end)
     duration = end - start if end > start else float(t[-1] - t[0])
     if on_grid is None:
@@ -97,5 +100,5 @@ def maneuver_reference(trajectory, t: np.ndarray, levels: int, on_grid: np.ndarr
     grid = envelope(on_grid[: levels + 1])
     if not end > start:
         return grid, duration
-    samples = envelope(trajectory.derivatives(np.linspace(start, end, MANEUVER_SAMPLES), levels))
+    samples = envelope(prescribed_motion(trajectory, np.linspace(start, end, MANEUVER_SAMPLES), levels, jit))
     return np.stack([np.minimum(grid[:, 0], samples[:, 0]), np.maximum(grid[:, 1], samples[:, 1])], axis=1), duration

@@ -41,8 +41,9 @@ def grid_pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
     return [piece for piece in pieces if piece.stop - piece.start >= 1]
 
 
-def simulation_check(problem, result, reference, limits, analysis, simulate, scales=None):
-    """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``."""
+def simulation_check(problem, result, reference, limits, analysis, simulate, scales=None, pieces=None):
+    """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``
+    (``pieces``: :func:`grid_pieces` of the result's grid, where the caller has them)."""
 
     if simulate is None:
         simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
@@ -61,10 +62,12 @@ def simulation_check(problem, result, reference, limits, analysis, simulate, sca
             return None, None, why
     if not simulate:
         return None, None, "not asked for"
-    return simulation_error(problem, result, reference, limits, scales)
+    return simulation_error(problem, result, reference, limits, scales, pieces)
 
 
-def simulation_error(problem, result, reference, limits, scales=None) -> tuple[float | None, float, str | tuple]:
+def simulation_error(
+    problem, result, reference, limits, scales=None, pieces=None
+) -> tuple[float | None, float, str | tuple]:
     """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and ``(substeps, length of the longest
     simulated span)`` (or None and why the simulation was skipped).  A long run is simulated in spans, each from
     the result's own state at its start: over one span the drift along the plant's free modes stays within what
@@ -92,9 +95,10 @@ def simulation_error(problem, result, reference, limits, scales=None) -> tuple[f
         last = min(first + span, t.size)  # the points first .. last - 1; the next span starts at the last one
         piece = t[first:last]
         x0 = np.concatenate([result.q[first], result.v[first]])
-        step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
-        nodes, Phi = simulate_plant(problem, piece, result.u[first:last], x0, grid_pieces(piece, kinks), step, substeps,
-                                    kinks, jit)  # fmt: skip
+        whole = first == 0 and last == t.size  # one span: the grid's own stride and pieces
+        step = stride if whole else stride_for(piece, dt * max(limits.plant_omega, limits.omega))
+        spans = pieces if whole and pieces is not None else grid_pieces(piece, kinks)
+        nodes, Phi = simulate_plant(problem, piece, result.u[first:last], x0, spans, step, substeps, kinks, jit)
         if not np.all(np.isfinite(Phi)):
             return np.inf, 0.0, (substeps, float(piece[-1] - piece[0]))
         error = max(error, float(np.max(np.abs(Phi - reference[0][first + nodes[1:]]) / position_scale)))
