@@ -1,97 +1,151 @@
 #!/usr/bin/env python
-"""Cost of the independent check of a Result (servocon.verification.checks) relative to the warm solve it checks.
+"""Cost of the independent check of a Result (servocon.verification.checks) relative to the warm machine-code
+solve it checks.
 
-    python benchmarks/verification.py [--repeats N] [--out benchmarks/verification.md]
+    python benchmarks/verification.py [--repeats N] [--rounds R] [--before SRC] [--out benchmarks/verification.md]
 
-The paper's models with backward Euler on DAE (15), dt = 1 ms, over the default run (the maneuver and half
-its length after it).  For each model, in the same process: the warm solve without the check
-(``verify=False``) with the default loop (``compiled=None``) and with machine code (``compiled="jit"``), and
-the check alone (``verify(problem, result)``), each the median of N repeats.  Writes the markdown table to
-``--out`` and prints it.
+The paper's models with backward Euler on DAE (15), dt = 1 ms, over the default run (the maneuver and half its
+length after it), the loop in machine code (``compiled="jit"``, compiled in a warm-up, as are the check's own
+compiled functions).  For each model, in one process: ``solve(verify=True)`` and ``solve(verify=False)``
+alternated N times, and the check alone (``verify(problem, result)``); the check's cost is the median over the
+pairs of ``T(verify=True) - T(verify=False)``, over the median ``T(verify=False)``.  Times are the process's
+processor time (user + system: the machine is shared, and a busy neighbour lengthens wall time, not this), wall
+time beside it.
+
+``--before SRC``: the same measurement of another source tree (e.g. the main branch's ``src``) in the same run,
+the two trees alternated process by process (``--rounds`` processes of each per model), so that before and
+after see the same machine; each figure is the median over the rounds.  Writes the markdown
+table to ``--out`` and prints it.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
-import time
-import warnings
+from pathlib import Path
 
+HERE = Path(__file__).resolve().parent
+SRC = HERE.parent / "src"
+MODELS = ["arm", "crane2d", "two-mass"]
+TARGET = 0.20  # the check may cost at most this fraction of a warm machine-code solve
+
+CHILD = r"""
+import json, statistics, sys, time, warnings
 import servocon
 from servocon.verification.checks import verify
-
-MODELS = ["arm", "crane2d", "two-mass"]
-TARGET = 0.20  # the check may cost at most this fraction of a warm solve
-
-
-def _median_seconds(function, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
-def measure(name: str, repeats: int) -> dict:
-    problem = servocon.load(name)
-    rows = {"model": name}
-    for label, compiled in (("default loop", None), ("machine code", "jit")):
-        result = problem.solve(compiled=compiled, verify=False)  # warm-up: builds, compiles, caches
-        verify(problem, result)
-        solve_time = _median_seconds(lambda c=compiled: problem.solve(compiled=c, verify=False), repeats)
-        rows[label] = solve_time
-    rows["verification"] = _median_seconds(lambda: verify(problem, result), repeats)
+warnings.simplefilter("ignore")
+name, repeats = sys.argv[1], int(sys.argv[2])
+problem = servocon.load(name)
+for check in (True, False, True):  # warm-up: the loop's block and the check's functions compiled and loaded
+    result = problem.solve(compiled="jit", verify=check)
+clocks = {"cpu": time.process_time, "wall": time.perf_counter}
+samples = {(clock, check): [] for clock in clocks for check in (True, False)}
+for _ in range(repeats):
+    for check in (True, False):
+        marks = {clock: read() for clock, read in clocks.items()}
+        result = problem.solve(compiled="jit", verify=check)
+        for clock, read in clocks.items():
+            samples[(clock, check)].append(read() - marks[clock])
+alone = []
+for _ in range(repeats):
+    started = time.process_time()
     check = verify(problem, result)
-    rows["steps"] = result.stats.steps
-    rows["simulated"] = check.simulation_error is not None
-    rows["ok"] = check.ok
-    return rows
+    alone.append(time.process_time() - started)
+out = {"steps": int(result.stats.steps), "loop": result.provenance.get("loop"), "ok": bool(check.ok),
+       "simulated": check.simulation_error is not None, "verify alone": statistics.median(alone)}
+for clock in clocks:
+    out[f"{clock} solve"] = statistics.median(samples[(clock, False)])
+    out[f"{clock} verified"] = statistics.median(samples[(clock, True)])
+    out[f"{clock} check"] = statistics.median(a - b for a, b in zip(samples[(clock, True)], samples[(clock, False)]))
+print(json.dumps(out))
+"""
 
 
-def table(rows: list[dict], repeats: int) -> str:
+def measure(source: Path, name: str, repeats: int, cache: Path) -> dict:
+    """One model's times in a fresh process running the servocon of ``source`` (its own compile cache)."""
+    environment = {**os.environ, "PYTHONPATH": str(source), "SERVOCON_CACHE": str(cache)}
+    done = subprocess.run(
+        [sys.executable, "-c", CHILD, name, str(repeats)], env=environment, capture_output=True, text=True
+    )
+    if done.returncode != 0:
+        raise RuntimeError(f"the benchmark of {name} with {source} failed:\n{done.stderr}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def rows_of(label: str, results: dict) -> list[str]:
+    lines = []
+    for name, r in results.items():
+        share = r["share"]
+        lines.append(
+            f"| {name} | {label} | {r['steps']} | {r['cpu solve'] * 1e3:.2f} | {r['cpu verified'] * 1e3:.2f} | "
+            f"{r['cpu check'] * 1e3:.2f} | **{share:.0%}** | {r['wall check'] / r['wall solve']:.0%} | "
+            f"{r['verify alone'] * 1e3:.2f} | {'yes' if r['simulated'] else 'no'} | {'yes' if r['ok'] else 'NO'} |"
+        )
+    return lines
+
+
+def table(after: dict, before: dict | None, repeats: int, rounds: int, before_source: str | None) -> str:
     lines = [
         "# Cost of the verification",
         "",
-        f"{datetime.date.today()}, {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
-        f"servocon {servocon.__version__}; medians of {repeats} repeats in one process; backward Euler on DAE (15), "
-        "dt = 1 ms, default run.  The check: equations of motion with finite-difference derivatives, tracking, "
-        "and the compiled RK4 simulation of the plant over the whole returned interval.",
+        f"{datetime.date.today()}, {platform.machine()}, Python {platform.python_version()}, {os.cpu_count()} "
+        f"processors, load average at the end {' / '.join(f'{x:.2f}' for x in os.getloadavg())}; generated by "
+        f"`python benchmarks/verification.py{' --before ' + before_source if before_source else ''}`.  Backward "
+        "Euler on DAE (15), dt = 1 ms, default run, the loop in machine code (warm); medians of "
+        f"{repeats} alternated pairs `solve(verify=True)`, `solve(verify=False)` in one process per model, and "
+        f"the median of {rounds} such processes per model and tree, the trees alternated.  The "
+        "check: equations of motion with finite-difference derivatives, tracking, and the compiled RK4 simulation "
+        "of the plant over the whole returned interval.",
         "",
-        "| model | steps | warm solve, default loop [ms] | warm solve, machine code [ms] | verification [ms] "
-        "| / default | / machine code | simulated | ok |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| model | servocon | steps | solve, verify=False [ms cpu] | solve, verify=True [ms cpu] | check [ms cpu] "
+        "| check / solve (cpu) | check / solve (wall) | verify() alone [ms cpu] | simulated | ok |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
-        v = r["verification"]
-        lines.append(
-            f"| {r['model']} | {r['steps']} | {r['default loop'] * 1e3:.1f} | {r['machine code'] * 1e3:.1f} | "
-            f"{v * 1e3:.1f} | {v / r['default loop']:.0%} | {v / r['machine code']:.0%} | "
-            f"{'yes' if r['simulated'] else 'no'} | {'yes' if r['ok'] else 'NO'} |"
-        )
-    lines += ["", f"Target: at most {TARGET:.0%} of a warm solve."]
+    if before is not None:
+        lines += rows_of("before", before)
+    lines += rows_of("this tree" if before is not None else "", after)
+    lines += ["", f"Target: the check at most {TARGET:.0%} of a warm machine-code solve."]
     return "\n".join(lines) + "\n"
+
+
+def combined(runs: list[dict]) -> dict:
+    """The median over rounds of each figure (the verdicts of the last round)."""
+    out = dict(runs[-1])
+    for key, value in runs[0].items():
+        if isinstance(value, float):
+            out[key] = statistics.median(run[key] for run in runs)
+    out["share"] = statistics.median(run["cpu check"] / run["cpu solve"] for run in runs)
+    return out
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "verification.md"))
+    parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--before", default=None, help="another servocon source tree, measured in the same run")
+    parser.add_argument("--out", default=str(HERE / "verification.md"))
     args = parser.parse_args()
-    warnings.simplefilter("ignore")
-    with tempfile.TemporaryDirectory() as cache:
-        os.environ["SERVOCON_CACHE"] = cache  # machine code compiled in this run, not found from earlier ones
-        rows = [measure(name, args.repeats) for name in MODELS]
-    text = table(rows, args.repeats)
-    temporary = args.out + ".tmp"
-    with open(temporary, "w") as handle:
-        handle.write(text)
-    os.replace(temporary, args.out)
+    trees = {"after": SRC} | ({"before": Path(args.before)} if args.before else {})
+    runs: dict[tuple[str, str], list[dict]] = {}
+    with tempfile.TemporaryDirectory(prefix="servocon-verification-") as work:
+        for name in MODELS:
+            for _ in range(args.rounds):  # the trees alternate round by round: both see the same machine
+                for tree, source in trees.items():
+                    runs.setdefault((tree, name), []).append(measure(source, name, args.repeats, Path(work) / tree))
+    after = {name: combined(runs[("after", name)]) for name in MODELS}
+    before = {name: combined(runs[("before", name)]) for name in MODELS} if args.before else None
+    text = table(after, before, args.repeats, args.rounds, args.before)
+    sys.path.insert(0, str(SRC))
+    from servocon.files.atomic import write_text_atomic
+
+    write_text_atomic(args.out, text)
     print(text)
     return 0
 

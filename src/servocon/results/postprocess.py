@@ -20,15 +20,18 @@ class ModelTerms(tuple):
     """``(M, k, g, B)`` of eq. (1) along a motion, with what the same compiled call gave: ``decoupling`` (the
     scaled ``Y`` of :mod:`servocon.analysis.singularity`), ``conditions`` (the values of the model's conditions, None
     without conditions), ``reference`` (``y~`` and its first :data:`REFERENCE_LEVELS` derivatives at the
-    motion's times) and ``residuals`` (position, velocity, acceleration), the last two None without times."""
+    motion's times) and ``residuals`` (position, velocity, acceleration), the last two None without times;
+    ``jit``: where the call ran (:func:`~servocon.symbolic.jit.machine_code`'s argument), for the check's own
+    compiled functions to run alike."""
 
-    def __new__(cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None):
+    def __new__(cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None, jit=None):
         terms = super().__new__(cls, (M, k, g, B))
-        terms.decoupling, terms.conditions, terms.reference, terms.residuals = (
+        terms.decoupling, terms.conditions, terms.reference, terms.residuals, terms.jit = (
             decoupling,
             conditions,
             reference,
             residuals,
+            jit,
         )
         return terms
 
@@ -85,7 +88,7 @@ def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None):
             acceleration = (H @ A[..., None])[..., 0] + values.h[..., 0] - reference[2]
         residuals = (Phi - reference[0], (H @ V[..., None])[..., 0] - reference[1], acceleration)
     terms = ModelTerms(
-        values.M, values.k, values.g, values.B, values.decoupling, values.conditions, reference, residuals
+        values.M, values.k, values.g, values.B, values.decoupling, values.conditions, reference, residuals, jit
     )
     return values.Phi[..., 0], values.H, values.h[..., 0], A, terms
 

@@ -286,7 +286,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
     # change no defect: zeros instead.
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
-    jit = loop_jit(result)
+    jit = loop_jit(result, terms)
     scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS, reference, jit)
     defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1], jit=jit)
     analysis = problem.analysis()
@@ -334,7 +334,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
-    simulated, bound, note = simulation_check(problem, result, reference, limits, analysis, simulate, scales, pieces)
+    simulated, bound, note = simulation_check(problem, result, reference, limits, analysis, simulate, scales, pieces, jit)
     if simulated is None:
         notes.append(f"no forward simulation: {note}")
     else:

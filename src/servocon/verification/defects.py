@@ -69,10 +69,14 @@ def defect_maxima(terms, Q, V, U, dQ, dV, jit: bool | str | None = None) -> dict
     return {**dict(zip(names, maxima, strict=True)), "position": position, "velocity": velocity}
 
 
-def loop_jit(result) -> bool | str | None:
-    """How the check's compiled functions run after ``result``'s solve: machine code now where its loop ran as
-    machine code asked for (``compiled="jit"``), compiled in the background where ``compiled="auto"`` chose it,
-    else machine code only where cached (None)."""
-    if result.provenance.get("loop") != "machine code":
+def loop_jit(result, terms=None) -> bool | str | None:
+    """How the check's compiled functions run after ``result``'s solve: as the solve's own post-processing ran
+    (``terms.jit`` of :class:`~servocon.results.postprocess.ModelTerms`: machine code compiled now after a
+    ``compiled="jit"`` loop, in the background after a machine-code loop that ``compiled="auto"`` chose); without
+    them, in the background after a machine-code loop; else machine code only where cached (None)."""
+    mode = getattr(terms, "jit", None)
+    if mode in (True, "auto"):
+        return mode
+    if mode is False or result.provenance.get("loop") != "machine code":
         return None
     return True if str(result.provenance.get("loop_reason", "")).startswith("compiled='jit'") else "auto"

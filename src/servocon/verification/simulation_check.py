@@ -41,9 +41,10 @@ def grid_pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
     return [piece for piece in pieces if piece.stop - piece.start >= 1]
 
 
-def simulation_check(problem, result, reference, limits, analysis, simulate, scales=None, pieces=None):
+def simulation_check(problem, result, reference, limits, analysis, simulate, scales=None, pieces=None, jit=None):
     """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``
-    (``pieces``: :func:`grid_pieces` of the result's grid, where the caller has them)."""
+    (``pieces``: :func:`grid_pieces` of the result's grid, where the caller has them; ``jit``: how the plant's
+    steps run, :func:`~servocon.verification.defects.loop_jit` of the result where None)."""
 
     if simulate is None:
         simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
@@ -62,11 +63,11 @@ def simulation_check(problem, result, reference, limits, analysis, simulate, sca
             return None, None, why
     if not simulate:
         return None, None, "not asked for"
-    return simulation_error(problem, result, reference, limits, scales, pieces)
+    return simulation_error(problem, result, reference, limits, scales, pieces, jit)
 
 
 def simulation_error(
-    problem, result, reference, limits, scales=None, pieces=None
+    problem, result, reference, limits, scales=None, pieces=None, jit=None
 ) -> tuple[float | None, float, str | tuple]:
     """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and ``(substeps, length of the longest
     simulated span)`` (or None and why the simulation was skipped).  A long run is simulated in spans, each from
@@ -88,7 +89,7 @@ def simulation_error(
     kinks = list(problem.trajectory.kinks)
     # Machine code where it is cached; compiled now where the solve's own loop ran as machine code asked for
     # (compiled="jit"), in the background where it ran as machine code by compiled="auto".
-    jit = loop_jit(result)
+    jit = loop_jit(result) if jit is None else jit
     position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
     error, longest, first = 0.0, 0.0, 0
     while first < t.size - 1:
