@@ -1,6 +1,6 @@
 """compiled="auto" on a fresh cache: what the default costs and gains, as ratios measured in the same run.
 
-    python benchmarks/auto.py [--out benchmarks/results-auto.md] [--repeats 5]
+    python benchmarks/auto.py [--out benchmarks/results-auto.md] [--repeats 5] [--before SRC]
 
 Every measurement that needs a fresh cache runs in its own Python process with an empty ``SERVOCON_CACHE``.
 
@@ -13,6 +13,9 @@ Every measurement that needs a fresh cache runs in its own Python process with a
    included, against the same job in the virtual machine (``compiled=True``).
 3. ``servocon solve crane2d`` as a whole process on a warm cache against ``python -c "import servocon"``,
    alternated, medians of wall and processor time.
+
+``--before SRC`` also runs the crane's calls of 1. with another source tree (e.g. the main branch's ``src``) in
+the same run, for before/after figures of the warm call.
 """
 
 from __future__ import annotations
@@ -95,8 +98,8 @@ print(json.dumps({"prepare": prepared, "run_many": seconds, "rate": count / seco
 """
 
 
-def _child(code: str, cache: Path, *arguments) -> dict:
-    environment = {**os.environ, "SERVOCON_CACHE": str(cache), "PYTHONPATH": str(SRC)}
+def _child(code: str, cache: Path, *arguments, source: Path = SRC) -> dict:
+    environment = {**os.environ, "SERVOCON_CACHE": str(cache), "PYTHONPATH": str(source)}
     done = subprocess.run(
         [sys.executable, "-c", code, *map(str, arguments)], env=environment, capture_output=True, text=True
     )
@@ -139,15 +142,35 @@ def _wait_for_compiles(cache: Path) -> None:
         time.sleep(0.2)
 
 
+def _before_lines(before: dict | None, source: Path | None) -> list[str]:
+    """The warm default call of the ``--before`` tree, measured in the same run (nothing without it)."""
+    if before is None:
+        return []
+    return [
+        f"- the same warm calls with the servocon of `{source}` (before), in this run: "
+        f"{before['warm verify=True']:.4f} s verified ({before['warm verify=True loop']}), "
+        f"{before['warm verify=False']:.4f} s with verify=False; fsolve ({before['fsolve']:.3f} s) / warm default "
+        f"call = {before['fsolve'] / before['warm verify=True']:.0f}; the verification's share "
+        f"{1.0 - before['warm verify=False'] / before['warm verify=True']:.0%}",
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=HERE / "results-auto.md")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--before", type=Path, default=None, help="another servocon source tree: its warm default call, same run"
+    )
     arguments = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="servocon-auto-") as work:
         work = Path(work)
         vm = _child(SOLVE_CHILD, work / "vm", "vm", arguments.repeats, COMPILE_TIMEOUT, HERE)
         auto = _child(SOLVE_CHILD, work / "auto", "auto", arguments.repeats, COMPILE_TIMEOUT, HERE)
+        before = None
+        if arguments.before is not None:
+            before = _child(SOLVE_CHILD, work / "before", "auto", arguments.repeats, COMPILE_TIMEOUT, HERE,
+                            source=arguments.before)  # fmt: skip
         many_vm = _child(MANY_CHILD, work / "many-vm", "vm", HERE, MANEUVERS)
         many = _child(MANY_CHILD, work / "many-auto", "auto", HERE, MANEUVERS)
         cli = _cli(work / "cli", arguments.repeats)
@@ -176,7 +199,9 @@ def main() -> None:
         f"- fsolve script (benchmarks/baselines.py) on the same 3000 steps: {auto['fsolve']:.3f} s; "
         f"warm default call / fsolve = 1/{auto['fsolve'] / auto['warm verify=True']:.0f} (target: 1/1000); "
         f"without verification 1/{auto['fsolve'] / auto['warm verify=False']:.0f}",
-        f"- the verification's share of the warm machine-code call: {share:.0%} (target: 20 %)",
+        f"- the verification's share of the warm machine-code call: {share:.0%} (target: 20 %); the check costs "
+        f"{auto['warm verify=True'] / auto['warm verify=False'] - 1:.0%} of the warm call without it",
+        *_before_lines(before, arguments.before),
         "",
         f"## plan.run_many of {MANEUVERS} random crane maneuvers, fresh cache, verify=False",
         "",
