@@ -149,8 +149,8 @@ def _before_lines(before: dict | None, source: Path | None) -> list[str]:
     return [
         f"- the same warm calls with the servocon of `{source}` (before), in this run: "
         f"{before['warm verify=True']:.4f} s verified ({before['warm verify=True loop']}), "
-        f"{before['warm verify=False']:.4f} s with verify=False; fsolve ({before['fsolve']:.3f} s) / warm default "
-        f"call = {before['fsolve'] / before['warm verify=True']:.0f}; the verification's share "
+        f"{before['warm verify=False']:.4f} s with verify=False; warm default call / fsolve ({before['fsolve']:.3f} "
+        f"s) = 1/{before['fsolve'] / before['warm verify=True']:.0f}; the verification's share "
         f"{1.0 - before['warm verify=False'] / before['warm verify=True']:.0%}",
     ]
 
