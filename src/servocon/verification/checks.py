@@ -334,7 +334,9 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
-    simulated, bound, note = simulation_check(problem, result, reference, limits, analysis, simulate, scales, pieces, jit)
+    simulated, bound, note = simulation_check(
+        problem, result, reference, limits, analysis, simulate, scales, pieces, jit
+    )
     if simulated is None:
         notes.append(f"no forward simulation: {note}")
     else:
