@@ -16,6 +16,9 @@ Every measurement that needs a fresh cache runs in its own Python process with a
    another version, e.g. from ``git archive``) the same pairs for that version too, alternated with this tree's
    in the same run.  ``--only cli`` runs this section alone and replaces it in the results file, keeping the
    others from their last run.
+
+``--before SRC`` also runs the crane's calls of 1. with that source tree in the same run, for before/after figures
+of the warm call.
 """
 
 from __future__ import annotations
@@ -98,8 +101,8 @@ print(json.dumps({"prepare": prepared, "run_many": seconds, "rate": count / seco
 """
 
 
-def _child(code: str, cache: Path, *arguments) -> dict:
-    environment = {**os.environ, "SERVOCON_CACHE": str(cache), "PYTHONPATH": str(SRC)}
+def _child(code: str, cache: Path, *arguments, source: Path = SRC) -> dict:
+    environment = {**os.environ, "SERVOCON_CACHE": str(cache), "PYTHONPATH": str(source)}
     done = subprocess.run(
         [sys.executable, "-c", code, *map(str, arguments)], env=environment, capture_output=True, text=True
     )
@@ -175,6 +178,19 @@ def _wait_for_compiles(cache: Path) -> None:
         time.sleep(0.2)
 
 
+def _before_lines(before: dict | None, source: Path | None) -> list[str]:
+    """The warm default call of the ``--before`` tree, measured in the same run (nothing without it)."""
+    if before is None:
+        return []
+    return [
+        f"- the same warm calls with the servocon of `{source}` (before), in this run: "
+        f"{before['warm verify=True']:.4f} s verified ({before['warm verify=True loop']}), "
+        f"{before['warm verify=False']:.4f} s with verify=False; warm default call / fsolve ({before['fsolve']:.3f} "
+        f"s) = 1/{before['fsolve'] / before['warm verify=True']:.0f}; the verification's share "
+        f"{1.0 - before['warm verify=False'] / before['warm verify=True']:.0%}",
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=HERE / "results-auto.md")
@@ -198,6 +214,10 @@ def main() -> None:
         work = Path(work)
         vm = _child(SOLVE_CHILD, work / "vm", "vm", arguments.repeats, COMPILE_TIMEOUT, HERE)
         auto = _child(SOLVE_CHILD, work / "auto", "auto", arguments.repeats, COMPILE_TIMEOUT, HERE)
+        before = None
+        if arguments.before is not None:
+            before = _child(SOLVE_CHILD, work / "before", "auto", arguments.repeats, COMPILE_TIMEOUT, HERE,
+                            source=arguments.before)  # fmt: skip
         many_vm = _child(MANY_CHILD, work / "many-vm", "vm", HERE, MANEUVERS)
         many = _child(MANY_CHILD, work / "many-auto", "auto", HERE, MANEUVERS)
         cli = _cli(work, arguments.repeats, trees)
@@ -226,7 +246,9 @@ def main() -> None:
         f"- fsolve script (benchmarks/baselines.py) on the same 3000 steps: {auto['fsolve']:.3f} s; "
         f"warm default call / fsolve = 1/{auto['fsolve'] / auto['warm verify=True']:.0f} (target: 1/1000); "
         f"without verification 1/{auto['fsolve'] / auto['warm verify=False']:.0f}",
-        f"- the verification's share of the warm machine-code call: {share:.0%} (target: 20 %)",
+        f"- the verification's share of the warm machine-code call: {share:.0%} (target: 20 %); the check costs "
+        f"{auto['warm verify=True'] / auto['warm verify=False'] - 1:.0%} of the warm call without it",
+        *_before_lines(before, arguments.before),
         "",
         f"## plan.run_many of {MANEUVERS} random crane maneuvers, fresh cache, verify=False",
         "",
