@@ -367,3 +367,25 @@ def test_load_passes_locked_to_from_urdf(coupled):
     problem = servocon.load(str(coupled[0]), passive=[], outputs=["j1", "j5"], locked={"j3": 0.3})
     assert problem.model.coordinate_names == ["j1", "j2", "j5"]
     assert problem.model.constraint_names == ("mimic_j2",)
+
+
+def test_the_command_lines_maneuver_options_move_a_mimic_robot(coupled, tmp_path):
+    """--end and --tau take one value per output the user names (not the constraints' c(q) = 0, which the problem
+    holds at zero), and the rest-to-rest maneuver they change is the one inside the constrained problem's."""
+    from typer.testing import CliRunner
+
+    from servocon.cli.app import app
+
+    out = tmp_path / "coupled.csv"
+    arguments = ["solve", str(coupled[0]), "--actuated", "j1,j3,j5", "--output", "j1,j3,j5"]
+    arguments += ["--end", "0.3,0.2,-0.1", "--tau", "1", "--t-end", "1.5", "--out", str(out)]
+    run = CliRunner().invoke(app, arguments)
+    assert run.exit_code == 0, run.output
+    header, *rows = [line.split(",") for line in out.read_text().splitlines()]
+    final = dict(zip(header, map(float, rows[-1]), strict=True))
+    # The outputs reach --end; the mimics follow by their relations (j2 = -0.7 j1 + 0.2, j4 = 2 j3 - 0.1).
+    for joint, value in {"j1": 0.3, "j3": 0.2, "j5": -0.1}.items():
+        assert final[joint] == pytest.approx(value, abs=1e-12)  # the flat route's pointwise Newton, to rounding
+    assert final["j2"] == pytest.approx(-0.7 * 0.3 + 0.2, abs=1e-12)
+    assert final["j4"] == pytest.approx(2.0 * 0.2 - 0.1, abs=1e-12)
+    assert "mimic_j2" in header and "c_mimic_j2" in header

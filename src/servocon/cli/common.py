@@ -222,9 +222,10 @@ class RobotOptions:
         from servocon.model.trajectory import RestToRest
         from servocon.sweeps.points import point_data
 
-        if not isinstance(problem.trajectory, RestToRest):
+        # A constrained problem holds its constraints' zeros beside the user's maneuver (HeldConstraints.prescribed).
+        if not isinstance(getattr(problem.trajectory, "prescribed", problem.trajectory), RestToRest):
             fail(f"--start, --end and --tau change a rest-to-rest maneuver; '{problem.name}' has another trajectory.")
-        outputs = problem.output_names
+        outputs = problem.output_names[: problem.n_outputs - len(problem.model.reactions)]  # not the c(q) = 0
         changes = {}
         for flag, text in (("start", self.start), ("end", self.end if self.end is not None else self.start)):
             if text is not None:
