@@ -103,12 +103,12 @@ def test_the_maneuver_sizes_from_the_grid_reference_are_those_of_the_trajectory(
     trajectory = problem.trajectory
     t = np.linspace(0.0, 4.5, 4501)
     on_grid = trajectory.derivatives(t, 3) * (1 + 1e-15)  # as another evaluation would round them
-    reused, duration = maneuver_reference(trajectory, t, 3, on_grid)
-    evaluated, _ = maneuver_reference(trajectory, t, 3)
+    reused, duration, held = maneuver_reference(trajectory, t, 3, on_grid)
+    evaluated, *_ = maneuver_reference(trajectory, t, 3)
     samples = np.linspace(trajectory.t_start, trajectory.t_end, MANEUVER_SAMPLES)
     everything = trajectory.derivatives(np.concatenate([samples, t]), 3)
     expected = np.stack([everything.min(axis=1), everything.max(axis=1)], axis=1)
-    assert duration == trajectory.t_end - trajectory.t_start
+    assert duration == trajectory.t_end - trajectory.t_start and held == 0  # crane2d has no passive constraints
     assert np.array_equal(evaluated, expected)  # the same numbers: minima and maxima do not round
     largest = np.abs(expected).max(axis=(1, 2))[:, None, None]
     assert np.all(np.abs(reused - expected) <= 1e-12 * largest)
