@@ -74,10 +74,29 @@ class Symbols:
     Phi: ca.SX
     H: ca.SX
     h: ca.SX
+    # ``(q, v, a, p) -> M a + k - g`` of a kinematic tree (CompiledProblem.inverse_dynamics), or None.  Called here
+    # on SX, its per-link functions are inlined: recursive Newton-Euler, a third of the operations of M a + k - g
+    # from the matrices for a 6-joint chain (a quarter at 12), and the step Jacobian shrinks alike.
+    inverse_dynamics: ca.Function | None = None
+    mass_times: ca.Function | None = None  # (q, x) -> M x, with inverse_dynamics
+
+    def inertial_forces(self, acceleration) -> ca.SX:
+        """``M a + k - g`` at ``acceleration``, by the tree's inverse dynamics where the model has one."""
+        if self.inverse_dynamics is None:
+            return ca.mtimes(self.M, acceleration) + self.k - self.g
+        return self.inverse_dynamics(self.q, self.v, acceleration, self.p)
 
     def equations_of_motion_residual(self, acceleration) -> ca.SX:
         """``M a + k - g - B u`` (eq. 1)."""
-        return ca.mtimes(self.M, acceleration) + self.k - self.g - ca.mtimes(self.B, self.u)
+        if self.inverse_dynamics is None:  # (the expression of the matrices, in its order of operations)
+            return ca.mtimes(self.M, acceleration) + self.k - self.g - ca.mtimes(self.B, self.u)
+        return self.inertial_forces(acceleration) - ca.mtimes(self.B, self.u)
+
+    def mass_times_difference(self, b, c) -> ca.SX:
+        """``M (b - c)``, by the tree's recursion where the model has one."""
+        if self.mass_times is None:
+            return ca.mtimes(self.M, b - c)
+        return self.mass_times(self.q, b - c)
 
     def acceleration_constraint(self) -> ca.SX:
         """``H a + h - y~''`` (eq. 15_3)."""
@@ -94,7 +113,8 @@ def make_symbols(problem) -> Symbols:
     p = ca.SX.sym("p", problem.parameter_vector.size)
     M, k, g, B = compiled.dynamics(q, v, p)
     Phi, H, h = compiled.outputs(q, v, p)
-    return Symbols(q, v, u, a, p, qd, vd, ud, ad, y, yd, ydd, M, k, g, B, Phi, H, h)
+    tree = (getattr(compiled, "inverse_dynamics", None), getattr(compiled, "mass_times", None))
+    return Symbols(q, v, u, a, p, qd, vd, ud, ad, y, yd, ydd, M, k, g, B, Phi, H, h, *tree)
 
 
 def exogenous_function(problem, order: int = 2):

@@ -22,7 +22,7 @@ def build(problem, index: int, partition) -> Formulation:
     s = make_symbols(problem)
     f, m = problem.n_coordinates, problem.n_inputs
     act, una = list(partition), unactuated(f, partition)
-    w = ca.mtimes(s.M, s.vd - s.a)
+    w = s.mass_times_difference(s.vd, s.a)
     Ha, Hu = s.H[:, act], s.H[:, una]
     # G^T w = w_u - H_u^T H_a^-T w_a
     tangential = w[una] - ca.mtimes(Hu.T, ca.solve(Ha.T, w[act]))

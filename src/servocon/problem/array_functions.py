@@ -57,7 +57,11 @@ class DerivativeArray:
             q, v, u = x[:f], x[f : 2 * f], x[2 * f :]
             M, k, g, B = self._compiled.dynamics(q, v, self._p)
             Phi, _, _ = self._compiled.outputs(q, v, self._p)
-            F0 = ca.vertcat(xd[:f] - v, ca.mtimes(M, xd[f : 2 * f]) + k - g - ca.mtimes(B, u), Phi - self._y_sym(0))
+            tree = getattr(self._compiled, "inverse_dynamics", None)
+            # A kinematic tree's M v' + k - g by its recursion (inlined): its time derivatives, formed by AD at every
+            # level, stay as small as the recursion (linear in the links; the matrices' grow like their square).
+            forces = ca.mtimes(M, xd[f : 2 * f]) + k - g if tree is None else tree(q, v, xd[f : 2 * f], self._p)
+            F0 = ca.vertcat(xd[:f] - v, forces - ca.mtimes(B, u), Phi - self._y_sym(0))
             self._blocks.append(F0)
         while len(self._blocks) <= j:
             i = len(self._blocks) - 1  # differentiate block i, a function of x^(0..i+1), y^(0..i)

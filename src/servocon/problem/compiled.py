@@ -28,7 +28,10 @@ class CompiledProblem:
     ``dynamics(q, v, p) -> (M, k, g, B)`` of eq. (1) and
     ``outputs(q, v, p) -> (Phi, H, h)`` of eqs. (2)-(4), with the SX symbols
     they were built from (call the functions on them, or on any SX or MX, to
-    build larger graphs).  ``functions`` keeps what other modules build from these functions (the plant's
+    build larger graphs).  ``inverse_dynamics(q, v, a, p) -> M a + k - g``, where the model has one (a
+    kinematic tree: :mod:`servocon.models.urdf.recursive`), is the same equation of motion from per-link
+    functions, and ``mass_times(q, x) -> M x``; the formulations use them in place of the matrices, so that a
+    compiled step grows linearly with the number of links.  ``functions`` keeps what other modules build from these functions (the plant's
     right-hand side, the conditions, the tracking laws): they ask it, and the compiled problem stays as built.
     """
 
@@ -37,6 +40,8 @@ class CompiledProblem:
     p: ca.SX
     dynamics: ca.Function
     outputs: ca.Function
+    inverse_dynamics: ca.Function | None = None
+    mass_times: ca.Function | None = None  # (q, x) -> M x, with inverse_dynamics
     functions: MemoryCache = field(default_factory=MemoryCache, init=False, repr=False, compare=False)
 
     @cached_property

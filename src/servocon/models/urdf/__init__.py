@@ -25,6 +25,7 @@ from servocon.model.mechanical import MechanicalModel, make_symbols
 from servocon.models.urdf.dynamics import bodies, rigid_body_terms
 from servocon.models.urdf.kinematics import exact
 from servocon.models.urdf.outputs import FRAME_COMPONENT, output_expressions
+from servocon.models.urdf.recursive import with_tree_dynamics
 from servocon.models.urdf.tree import KinematicTree, read_tree
 from servocon.symbolic.graph import evaluated, small_as_tree
 
@@ -151,16 +152,18 @@ def from_urdf(
         # Small (planar) robots in sympy's usual form: readable, and open to its symbolic analysis.
         M, k, applied = (matrix.applyfunc(evaluated) for matrix in (M, k, applied))
     parameters, parameter_units = {}, {}
+    joint_forces = sp.zeros(len(names), 1)  # the springs' and dampers' part of applied (see with_tree_dynamics)
     for joint, (stiffness, rest) in springs.items():
         c = sp.Symbol(f"c_{joint}", real=True)
         parameters[c], parameter_units[c.name] = float(stiffness), _per_unit(units_of[joint], "")
-        applied[names.index(joint)] += -c * (by_name_q[joint] - exact(rest))
+        joint_forces[names.index(joint)] += -c * (by_name_q[joint] - exact(rest))
     for joint, damping in dampers.items():
         if damping == 0 and joint not in explicit_dampers:
             continue
         d = sp.Symbol(f"d_{joint}", real=True)
         parameters[d], parameter_units[d.name] = float(damping), _per_unit(units_of[joint], " s")
-        applied[names.index(joint)] += -d * by_name_v[joint]
+        joint_forces[names.index(joint)] += -d * by_name_v[joint]
+    applied += joint_forces
     inputs = [sp.Symbol(f"tau_{j}", real=True) for j in driven]
     B = sp.zeros(len(names), len(driven))
     for column, joint in enumerate(driven):
@@ -187,7 +190,8 @@ def from_urdf(
         {f"tau_{j.name}": (-j.effort, j.effort) for j in moving if j.name in driven and j.effort is not None},
         velocity_limits={j.name: j.velocity for j in moving if j.velocity is not None},
     )
-    return problem_of(model, driven if outputs is None else outputs, by_name_q, links, trajectory)
+    problem = problem_of(model, driven if outputs is None else outputs, by_name_q, links, trajectory)
+    return with_tree_dynamics(problem, tree, gravity, joint_forces)
 
 
 def _coordinate_unit(joint) -> str:

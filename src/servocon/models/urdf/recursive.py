@@ -1,17 +1,13 @@
-"""Recursive Newton-Euler inverse dynamics of a kinematic tree, as CasADi functions called once per link.
+"""Recursive Newton-Euler inverse dynamics of a kinematic tree, from one small CasADi function per link.
 
 ``tree_inverse_dynamics(tree, names, gravity)`` is ``(q, v, a) -> M(q) a + k(q, v) - Q_gravity(q)``: the joint
-forces of eq. (1) without the springs and dampers.  It is an MX function that calls, for every joint, one small
-SX function of the joint's type (revolute, prismatic or fixed; the link's numbers are an input, so every joint
-of a type calls the same function) for the forward pass of the link's motion and its d'Alembert wrench, and
-one for the backward pass that carries a link's wrench to its parent.  The generated C therefore holds a few
-small functions whatever the number of joints, and the calls grow linearly with it.
-
-Its Jacobian (with respect to ``q``, ``v`` and ``a``; the ``a`` block is ``M``) is chained by hand from the
-Jacobians of the same per-link functions: a forward sweep carries the derivatives of each link's motion, the
-backward sweep those of the wrenches.  CasADi uses it for every derivative of a call (``custom_jacobian``),
-so no function is differentiated in many directions at once.  Called on SX (the Python loop, the analysis),
-the MX function is inlined and differentiated by CasADi as usual.
+forces of eq. (1) without the springs and dampers.  It is an MX function that calls, for every joint, the SX
+function of the joint's type (revolute, prismatic or fixed; the link's numbers are an input, so all joints of a
+type call the same function) for the forward pass of the link's motion and its d'Alembert wrench, and one for
+the backward pass that carries a link's wrench to its parent.  The formulations call it on SX, which inlines
+it: an expression whose size grows linearly with the number of joints, where ``M a + k`` from the matrices grows
+like its square and more (a 6-joint chain: 1,900 operations against 5,900, a 12-joint one 4,300 against
+17,400), and the step Jacobian that CasADi derives from it shrinks alike (benchmarks/results-urdf.md).
 
 Quantities of a link are in its own frame (the URDF child frame, whose origin is on the joint axis): angular
 velocity ``w``, angular acceleration ``dw`` and the acceleration ``a`` of the origin; gravity enters as the
@@ -20,6 +16,7 @@ root's acceleration ``-g`` (Featherstone, *Rigid Body Dynamics Algorithms*, 2008
 
 from __future__ import annotations
 
+import dataclasses
 from functools import cache
 
 import casadi as ca
@@ -30,7 +27,7 @@ from servocon.models.urdf.tree import KinematicTree
 # A joint's numbers: origin rotation (9, column-major) and translation (3) in the parent frame, unit axis (3) in
 # the joint frame, the child link's mass (1), centre of mass (3) and inertia about it (9) in the link frame.
 JOINT_NUMBERS = 28
-MOTION, FRAME, WRENCH = 9, 12, 6  # (w, dw, a), (rotation to the parent, origin in the parent), (force, moment)
+MOTION = 9  # (w, dw, a)
 
 
 def _cross(a, b):
@@ -48,9 +45,8 @@ def _rotation(axis, angle):
 
 @cache
 def forward_piece(kind: str) -> ca.Function:
-    """``(numbers, parent motion, q, qd, qdd) -> (motion, frame, wrench, Jacobian)`` of a joint of ``kind``;
-    the Jacobian (27 x 12) is that of ``(motion, frame, wrench)`` with respect to ``(parent motion, q, qd,
-    qdd)``.  The wrench is the link's d'Alembert force and its moment about the link origin."""
+    """``(numbers, parent motion, q, qd, qdd) -> (motion, frame, wrench)`` of a joint of ``kind``: the link's
+    motion, its frame in the parent's, and its d'Alembert force and moment about the link origin."""
     numbers, parent = ca.SX.sym("numbers", JOINT_NUMBERS), ca.SX.sym("parent", MOTION)
     q, qd, qdd = ca.SX.sym("q"), ca.SX.sym("qd"), ca.SX.sym("qdd")
     R0, p0, axis = ca.reshape(numbers[0:9], 3, 3), numbers[9:12], numbers[12:15]
@@ -72,24 +68,19 @@ def forward_piece(kind: str) -> ca.Function:
     a_centre = a_link + _cross(dw_link, centre) + _cross(w_link, _cross(w_link, centre))
     force = mass * a_centre
     moment = ca.mtimes(inertia, dw_link) + _cross(w_link, ca.mtimes(inertia, w_link)) + _cross(centre, force)
-    outputs = ca.vertcat(w_link, dw_link, a_link, ca.vec(rotation), origin, force, moment)
-    jacobian = ca.jacobian(outputs, ca.vertcat(parent, q, qd, qdd))
-    return ca.Function(
-        f"{kind}_link",
-        [numbers, parent, q, qd, qdd],
-        [outputs[:MOTION], outputs[MOTION : MOTION + FRAME], outputs[MOTION + FRAME :], jacobian],
-    )
+    motion, frame = ca.vertcat(w_link, dw_link, a_link), ca.vertcat(ca.vec(rotation), origin)
+    return ca.Function(f"{kind}_link", [numbers, parent, q, qd, qdd], [motion, frame, ca.vertcat(force, moment)])
 
 
 @cache
 def backward_piece() -> ca.Function:
-    """``(frame, wrench) -> (wrench in the parent, Jacobian 6 x 18)``: a link's wrench (about its origin, in its
-    frame) as the parent sees it (about the parent's origin, in the parent frame)."""
-    frame, wrench = ca.SX.sym("frame", FRAME), ca.SX.sym("wrench", WRENCH)
+    """``(frame, wrench) -> wrench in the parent``: a link's wrench (about its origin, in its frame) as the parent
+    sees it (about the parent's origin, in the parent frame)."""
+    frame, wrench = ca.SX.sym("frame", 12), ca.SX.sym("wrench", 6)
     rotation, origin = ca.reshape(frame[0:9], 3, 3), frame[9:12]
     force = ca.mtimes(rotation, wrench[0:3])
     moved = ca.vertcat(force, ca.mtimes(rotation, wrench[3:6]) + _cross(origin, force))
-    return ca.Function("link_to_parent", [frame, wrench], [moved, ca.jacobian(moved, ca.vertcat(frame, wrench))])
+    return ca.Function("link_to_parent", [frame, wrench], [moved])
 
 
 def joint_numbers(tree: KinematicTree, joint) -> np.ndarray:
@@ -103,65 +94,65 @@ def joint_numbers(tree: KinematicTree, joint) -> np.ndarray:
     )
 
 
-def _sweeps(tree: KinematicTree, names: list[str], gravity, q, v, a, with_jacobian: bool):
-    """The joint forces (n) and, ``with_jacobian``, their Jacobian (n x 3n) with respect to ``(q, v, a)``."""
+def tree_inverse_dynamics(tree: KinematicTree, names: list[str], gravity) -> ca.Function:
+    """``(q, v, a) -> M a + k - Q_gravity`` of ``tree`` with the moving joints ``names`` (the coordinates' order)
+    and ``gravity`` (3 numbers, world; zero gravity and ``v = 0`` give ``M a``)."""
     n = len(names)
+    q, v, a = ca.MX.sym("q", n), ca.MX.sym("v", n), ca.MX.sym("a", n)
     index = {name: i for i, name in enumerate(names)}
     motion = {tree.root: ca.MX(ca.DM(np.concatenate([np.zeros(6), -np.asarray(gravity, dtype=float)])))}
-    d_motion = {tree.root: ca.MX(MOTION, 3 * n)}
-    frames, d_frames, wrenches, d_wrenches = {}, {}, {}, {}
-    for joint in tree.joints:
+    frames, wrenches = {}, {}
+    for joint in _massive(tree):
         kind = "revolute" if joint.type == "continuous" else joint.type
         i = index.get(joint.name)
         local = (q[i], v[i], a[i]) if i is not None else (0.0, 0.0, 0.0)
-        child, parent = joint.child, joint.parent
-        motion[child], frames[child], wrenches[child], jacobian = forward_piece(kind)(
-            ca.DM(joint_numbers(tree, joint)), motion[parent], *local
+        motion[joint.child], frames[joint.child], wrenches[joint.child] = forward_piece(kind)(
+            ca.DM(joint_numbers(tree, joint)), motion[joint.parent], *local
         )
-        if with_jacobian:
-            d_all = ca.mtimes(jacobian[:, :MOTION], d_motion[parent])
-            if i is not None:
-                select = ca.DM.zeros(3, 3 * n)
-                for row, column in enumerate((i, n + i, 2 * n + i)):
-                    select[row, column] = 1.0
-                d_all += ca.mtimes(jacobian[:, MOTION:], select)
-            d_motion[child] = d_all[:MOTION, :]
-            d_frames[child], d_wrenches[child] = d_all[MOTION : MOTION + FRAME, :], d_all[MOTION + FRAME :, :]
-    forces, d_forces = [None] * n, [None] * n
-    for joint in reversed(tree.joints):  # children before parents: each link's wrench is complete
+    forces = [ca.MX(0)] * n
+    for joint in reversed(_massive(tree)):  # children before parents: each link's wrench is complete
         child, parent = joint.child, joint.parent
-        i = index.get(joint.name)
-        if i is not None:
+        if joint.name in index:
             part = slice(0, 3) if joint.type == "prismatic" else slice(3, 6)  # force or moment along the axis
-            axis = ca.DM(joint.axis).T
-            forces[i] = ca.mtimes(axis, wrenches[child][part])
-            if with_jacobian:
-                d_forces[i] = ca.mtimes(axis, d_wrenches[child][part, :])
-        if parent == tree.root:
-            continue
-        moved, jacobian = backward_piece()(frames[child], wrenches[child])
-        wrenches[parent] = wrenches[parent] + moved
-        if with_jacobian:
-            d_wrenches[parent] = (
-                d_wrenches[parent]
-                + ca.mtimes(jacobian[:, :FRAME], d_frames[child])
-                + ca.mtimes(jacobian[:, FRAME:], d_wrenches[child])
-            )
-    tau = ca.vertcat(*forces)
-    return (tau, ca.vertcat(*d_forces)) if with_jacobian else (tau, None)
+            forces[index[joint.name]] = ca.mtimes(ca.DM(joint.axis).T, wrenches[child][part])
+        if parent != tree.root:
+            wrenches[parent] = wrenches[parent] + backward_piece()(frames[child], wrenches[child])
+    return ca.Function("tree_inverse_dynamics", [q, v, a], [ca.vertcat(*forces)], ["q", "v", "a"], ["tau"])
 
 
-def tree_inverse_dynamics(tree: KinematicTree, names: list[str], gravity) -> ca.Function:
-    """``(q, v, a) -> M a + k - Q_gravity`` of ``tree`` with the moving joints ``names`` (the coordinates' order)
-    and ``gravity`` (3 numbers, world); its Jacobian is the hand-chained one (see the module's docstring)."""
-    n = len(names)
-    q, v, a = ca.MX.sym("q", n), ca.MX.sym("v", n), ca.MX.sym("a", n)
-    tau, _ = _sweeps(tree, names, gravity, q, v, a, with_jacobian=False)
-    q_, v_, a_ = ca.MX.sym("q", n), ca.MX.sym("v", n), ca.MX.sym("a", n)
-    _, jacobian = _sweeps(tree, names, gravity, q_, v_, a_, with_jacobian=True)
-    blocks = [ca.densify(jacobian[:, k * n : (k + 1) * n]) for k in range(3)]
-    custom = ca.Function("jac_tree_inverse_dynamics", [q_, v_, a_, ca.MX.sym("out", n)], blocks)
-    # jac_penalty 0: every derivative of a call goes through this Jacobian (times the seeds), never through
-    # forward sweeps of the per-link functions in many directions (C that grows with them).
-    options = {"custom_jacobian": custom, "jac_penalty": 0, "never_inline": True}
-    return ca.Function("tree_inverse_dynamics", [q, v, a], [tau], ["q", "v", "a"], ["tau"], options)
+def _massive(tree: KinematicTree) -> list:
+    """The joints whose child link carries mass, itself or beyond it (the others move nothing that weighs)."""
+    subtree_mass = {name: link.mass for name, link in tree.links.items()}
+    for joint in reversed(tree.joints):
+        subtree_mass[joint.parent] += subtree_mass[joint.child]
+    return [joint for joint in tree.joints if subtree_mass[joint.child] > 0]
+
+
+def with_tree_dynamics(problem, tree: KinematicTree, gravity, joint_forces):
+    """``problem`` (of the robot ``tree``) whose compiled functions carry ``inverse_dynamics(q, v, a, p) = M a + k
+    - g`` (:func:`tree_inverse_dynamics` minus ``joint_forces``, the sympy vector of the springs' and dampers'
+    generalized forces: the part of ``g`` beside gravity) and ``mass_times(q, x) = M x``."""
+    from servocon.problem.definition import ServoConstraintProblem
+    from servocon.symbolic.to_casadi import to_casadi
+
+    compiled, model = problem.compiled, problem.model
+    names = [str(s) for s in model.coordinates]
+    symbols = {s: compiled.q[i] for i, s in enumerate(model.coordinates)}
+    symbols.update({s: compiled.v[i] for i, s in enumerate(model.velocities)})
+    symbols.update({s: compiled.p[i] for i, s in enumerate(model.parameters)})
+    joint = ca.Function("joint_forces", [compiled.q, compiled.v, compiled.p], [to_casadi(joint_forces, symbols)])
+    rigid, inertia = tree_inverse_dynamics(tree, names, gravity), tree_inverse_dynamics(tree, names, (0, 0, 0))
+    q, v, a, p = (ca.MX.sym(name, s.numel()) for name, s in zip("qvap", (compiled.q, compiled.v, compiled.v, compiled.p)))
+    inverse_dynamics = ca.Function("inverse_dynamics", [q, v, a, p], [rigid(q, v, a) - joint(q, v, p)])
+    mass_times = ca.Function("mass_times", [q, a], [inertia(q, ca.DM.zeros(len(names)), a)])
+    return ServoConstraintProblem(
+        model,
+        problem.output_function,
+        problem.trajectory,
+        parameters=problem.parameters,
+        output_names=problem.output_names,
+        name=problem.name,
+        default_t_end=problem.default_t_end,
+        default_formulation=problem.default_formulation,
+        _compiled=dataclasses.replace(compiled, inverse_dynamics=inverse_dynamics, mass_times=mass_times),
+    )
