@@ -45,7 +45,7 @@ from servocon.solvers.static_lu import StaticLU, static_pivots
 from servocon.solvers.step_scaling import StepScaling, batch_scales, step_scales
 from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
-from servocon.symbolic.jit import EXACT_FLAGS, compiler_available, jit_options, processor
+from servocon.symbolic.jit import compiler_available, flag_rule, jit_options, processor
 
 __all__ = [
     "BLOCK",
@@ -133,7 +133,7 @@ def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None, condit
 
 def _key(chunk: ca.Function, exogenous: ca.Function | None, jit: bool) -> str:
     text = chunk.serialize() + (exogenous.serialize() if exogenous is not None else "")
-    text += f"|{BLOCK}|{CHUNK}|{jit}|{EXACT_FLAGS}|{processor() if jit else ''}"
+    text += f"|{BLOCK}|{CHUNK}|{jit}|{flag_rule()}|{processor() if jit else ''}"
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
@@ -200,7 +200,7 @@ def compiled_block(
         if auto and not machine_code:  # the virtual machine now; machine code compiled in the background
             if not compiler_available():
                 return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, None, background.NO_COMPILER)
-            started = background.start_on_second_run(block, machine_path, jit_options(""))
+            started = background.start_on_second_run(block, machine_path, jit_options("", block))
             note = background.NOTES[started]
             return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, machine_path, note)
         return CompiledLoop(block, jacobian, machine_code, exogenous, pivots, eq.n_data, None, note)
@@ -239,8 +239,9 @@ def compiled_block(
     try:
         # CasADi writes the generated C and the object files to the working directory
         # unless told otherwise: keep them in a scratch directory that is removed.
-        block = ca.Function("bdf_block", inputs, outputs, jit_options(scratch) if jit else {})
+        block = ca.Function("bdf_block", inputs, outputs)  # the virtual machine's; its size chooses the flags
         if jit:
+            block = ca.Function("bdf_block", inputs, outputs, jit_options(scratch, block))
             # Serialize with the machine code embedded, then load that copy: it no longer
             # needs the scratch files, and the disk cache holds the same bytes.
             path.parent.mkdir(parents=True, exist_ok=True)

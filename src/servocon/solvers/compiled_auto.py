@@ -37,7 +37,7 @@ def upgraded(loop: blocks.CompiledLoop, start: bool = True) -> blocks.CompiledLo
             pass  # not loadable (another library version wrote it): compiled again below
     if key not in blocks._MEMORY:
         if start and loop.pending not in background.running():
-            background.start(loop.block, loop.pending, jit_options(""))  # queued or interrupted: try again
+            background.start(loop.block, loop.pending, jit_options("", loop.block))  # queued or interrupted: again
         return None
     return _machine(loop, UPGRADED)
 

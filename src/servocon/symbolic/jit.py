@@ -34,6 +34,12 @@ FLAGS = ["-O3", "-march=native"]
 # virtual machine does (every operation in double precision, in the same order), so a Result does not depend
 # on whether it was computed in machine code, in the virtual machine, or by code compiled in the background.
 EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
+# Functions whose serialized form exceeds this many bytes are compiled at -O1 (LARGE_FLAGS): gcc's time grows
+# faster than the size of one large function, and -O3 buys such functions little.  A 6-joint URDF chain's block
+# (3 MB): ready in 14 s at -O1 against 41 s at -O3, at the same 26.5 us per step (benchmarks/
+# results-urdf-compile.md, one loaded run); the paper's models' blocks (0.8-1.2 MB) keep -O3's vectorized products.
+LARGE_FUNCTION_BYTES = 2_000_000
+LARGE_FLAGS = ["-O1", "-march=native", "-ffp-contract=off"]  # the same rounding: no contraction, no fast-math
 
 
 def processor() -> str:
@@ -47,13 +53,28 @@ def processor() -> str:
     return platform.processor() or platform.machine()
 
 
-def jit_options(scratch: str) -> dict:
+def flag_rule() -> str:
+    """The text of the rule that chooses the flags, for the cache keys (another rule compiles afresh)."""
+    return f"{EXACT_FLAGS}|{LARGE_FUNCTION_BYTES}|{LARGE_FLAGS}"
+
+
+def exact_flags(function: ca.Function | None = None) -> list[str]:
+    """The compiler flags of ``function``: EXACT_FLAGS, or LARGE_FLAGS where its serialized form exceeds
+    LARGE_FUNCTION_BYTES."""
+    if function is not None and len(function.serialize()) > LARGE_FUNCTION_BYTES:
+        return list(LARGE_FLAGS)
+    return list(EXACT_FLAGS)
+
+
+def jit_options(scratch: str, function: ca.Function | None = None) -> dict:
+    """CasADi's options that compile a function with the system C compiler in ``scratch``; ``function`` (the one
+    to compile, or the one it is built from) chooses the flags (:func:`exact_flags`)."""
     return {
         "jit": True,
         "compiler": "shell",
         "jit_options": {
             "compiler": os.environ.get("CC", "gcc"),
-            "flags": EXACT_FLAGS,
+            "flags": exact_flags(function),
             "verbose": False,
             "directory": scratch + os.sep,
         },
@@ -74,7 +95,7 @@ def _key(function: ca.Function) -> str:
     kept = _KEYS.get(id(function))
     if kept is not None and kept[0] is function:
         return kept[1]
-    text = f"{function.serialize()}|{EXACT_FLAGS}|{processor()}"
+    text = f"{function.serialize()}|{flag_rule()}|{processor()}"
     key = hashlib.sha256(text.encode()).hexdigest()[:24]
     if len(_KEYS) >= 256:  # bounded: the functions asked about repeatedly are few (a solve's post-processing)
         _KEYS.clear()
@@ -100,7 +121,7 @@ def compile_to(function: ca.Function, path: Path) -> ca.Function:
     scratch = tempfile.mkdtemp(prefix="servocon-jit-")
     try:
         inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
-        options = jit_options(scratch)
+        options = jit_options(scratch, function)
         options.update(jit_name=function.name())
         compiled = ca.Function(function.name(), inputs, function.call(inputs), options)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -131,7 +152,7 @@ def machine_code(function: ca.Function, jit: bool | str | None = None) -> ca.Fun
     loaded = _load(path) if path.exists() else None
     if loaded is None:
         if jit == "auto":
-            options = jit_options("")
+            options = jit_options("", function)
             options.update(jit_name=function.name())
             background.start(function, path, options)
             return function
