@@ -4,6 +4,9 @@ joints, and the virtual machine, machine code (at -O1) and background code bitwi
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -12,13 +15,12 @@ pytest.importorskip(
 )
 pin = pytest.importorskip("pinocchio", reason="the cross-check needs Pinocchio (pip install 'servocon[robotics]')")
 
-from test_background_compile import COMPILE_TIMEOUT, _same_bits, fresh_cache  # noqa: E402, F401
-from test_urdf import ROBOTS, SPATIAL, _chain, _close, _pinocchio_order, _pinocchio_state  # noqa: E402
-
 from servocon import RestToRest  # noqa: E402
 from servocon.models.urdf import from_urdf, read_tree  # noqa: E402
 from servocon.models.urdf.recursive import tree_inverse_dynamics  # noqa: E402
 from servocon.symbolic import background, jit  # noqa: E402
+from test_background_compile import COMPILE_TIMEOUT, _same_bits, fresh_cache  # noqa: E402, F401
+from test_urdf import ROBOTS, SPATIAL, _chain, _close, _pinocchio_order, _pinocchio_state  # noqa: E402
 
 GRAVITY = (0.0, 0.0, -9.81)  # Pinocchio's default
 POINTS = 20
@@ -111,8 +113,9 @@ def test_the_equations_of_motion_grow_linearly_with_the_joints(tmp_path):
     assert operations[12] < matrices[12] / 3, (operations, matrices)
 
 
+@pytest.mark.usefixtures("fresh_cache")  # an empty cache (test_background_compile): a compile really happens
 def test_a_urdf_robots_loop_agrees_bitwise_in_the_virtual_machine_machine_code_at_o1_and_background_code(
-    tmp_path, fresh_cache, monkeypatch
+    tmp_path, monkeypatch
 ):
     """The compiled loop of a URDF chain (recursive Newton-Euler inlined) run by CasADi's virtual machine, by
     machine code compiled at -O1 (the flags of large functions, here forced for a small one) and by code
@@ -128,7 +131,7 @@ def test_a_urdf_robots_loop_agrees_bitwise_in_the_virtual_machine_machine_code_a
     assert virtual.provenance["loop"] == "CasADi virtual machine"
     machine = problem.solve(compiled="jit", **options)
     assert machine.provenance["loop"] == "machine code" and _same_bits(virtual, machine)
-    monkeypatch.setenv("SERVOCON_CACHE", str(fresh_cache.parent / "background"))
+    monkeypatch.setenv("SERVOCON_CACHE", str(Path(os.environ["SERVOCON_CACHE"]).parent / "background"))
     monkeypatch.setattr("servocon.solvers.compiled._MEMORY", {})
     fresh = _chain_problem(tmp_path, 2)
     for _ in range(2):  # the block's second run starts its compile

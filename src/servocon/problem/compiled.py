@@ -31,7 +31,8 @@ class CompiledProblem:
     build larger graphs).  ``inverse_dynamics(q, v, a, p) -> M a + k - g``, where the model has one (a
     kinematic tree: :mod:`servocon.models.urdf.recursive`), is the same equation of motion from per-link
     functions, and ``mass_times(q, x) -> M x``; the formulations use them in place of the matrices, so that a
-    compiled step grows linearly with the number of links.  ``functions`` keeps what other modules build from these functions (the plant's
+    compiled step grows linearly with the number of links.  ``functions`` keeps what other modules build from
+    these functions (the plant's
     right-hand side, the conditions, the tracking laws): they ask it, and the compiled problem stays as built.
     """
 

@@ -142,7 +142,8 @@ def with_tree_dynamics(problem, tree: KinematicTree, gravity, joint_forces):
     symbols.update({s: compiled.p[i] for i, s in enumerate(model.parameters)})
     joint = ca.Function("joint_forces", [compiled.q, compiled.v, compiled.p], [to_casadi(joint_forces, symbols)])
     rigid, inertia = tree_inverse_dynamics(tree, names, gravity), tree_inverse_dynamics(tree, names, (0, 0, 0))
-    q, v, a, p = (ca.MX.sym(name, s.numel()) for name, s in zip("qvap", (compiled.q, compiled.v, compiled.v, compiled.p)))
+    f = compiled.q.numel()
+    q, v, a, p = ca.MX.sym("q", f), ca.MX.sym("v", f), ca.MX.sym("a", f), ca.MX.sym("p", compiled.p.numel())
     inverse_dynamics = ca.Function("inverse_dynamics", [q, v, a, p], [rigid(q, v, a) - joint(q, v, p)])
     mass_times = ca.Function("mass_times", [q, a], [inertia(q, ca.DM.zeros(len(names)), a)])
     return ServoConstraintProblem(
