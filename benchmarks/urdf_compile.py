@@ -20,8 +20,8 @@ Python process with a fresh, empty SERVOCON_CACHE, which reports:
 
 Variants: ``tree`` (servocon's default for URDF: recursive Newton-Euler from per-link functions) and
 ``matrices`` (the same model with M, k, g written out, as servocon built it before).  Flags: ``auto`` (servocon's
-rule: ``-O3 -march=native``, ``-O1`` for functions above ``servocon.symbolic.jit.LARGE_FUNCTION_BYTES``), or one
-level for every function (``O3``, ``O2``, ``O1``), all with ``-ffp-contract=off``.  Writes the markdown atomically.
+rule: ``-O3 -march=native``, ``-Og`` for functions above ``servocon.symbolic.jit.LARGE_FUNCTION_BYTES``), or one
+level for every function (``O3``, ``O2``, ``O1``, ``Og``), all with ``-ffp-contract=off``.  Writes the markdown atomically.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ from servocon.models.urdf import from_urdf
 from servocon.problem.definition import ServoConstraintProblem
 n, variant, level = {n}, {variant!r}, {level!r}
 if level != "auto":  # one optimisation level for every function (-march=native, -ffp-contract=off stay)
-    jit.EXACT_FLAGS = jit.LARGE_FLAGS = [f"-{{level}}" if flag in ("-O3", "-O1") else flag for flag in jit.EXACT_FLAGS]
+    jit.EXACT_FLAGS = jit.LARGE_FLAGS = [f"-{{level}}" if flag.startswith("-O") else flag for flag in jit.EXACT_FLAGS]
 spec = importlib.util.spec_from_file_location("chain", {chain!r})
 chain = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(chain)
@@ -140,7 +140,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[6, 12])
     parser.add_argument("--variants", nargs="+", default=["tree", "matrices"], choices=["tree", "matrices"])
-    parser.add_argument("--flags", nargs="+", default=["auto", "O3"], choices=["auto", "O3", "O2", "O1"])
+    parser.add_argument("--flags", nargs="+", default=["auto", "O3"], choices=["auto", "O3", "O2", "O1", "Og"])
     parser.add_argument("--out", type=Path, default=HERE / "results-urdf-compile.md")
     args = parser.parse_args()
     load = " ".join(f"{x:.1f}" for x in os.getloadavg())

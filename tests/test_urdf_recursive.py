@@ -1,6 +1,6 @@
 """Recursive Newton-Euler of URDF trees (servocon.models.urdf.recursive) against Pinocchio, and the compiled loop
 built on it: the same equations of motion as the matrices, a step expression that grows linearly with the
-joints, and the virtual machine, machine code (at -O1) and background code bitwise equal."""
+joints, and the virtual machine, machine code (with the flags of large functions) and background code bitwise equal."""
 
 from __future__ import annotations
 
@@ -114,11 +114,11 @@ def test_the_equations_of_motion_grow_linearly_with_the_joints(tmp_path):
 
 
 @pytest.mark.usefixtures("fresh_cache")  # an empty cache (test_background_compile): a compile really happens
-def test_a_urdf_robots_loop_agrees_bitwise_in_the_virtual_machine_machine_code_at_o1_and_background_code(
+def test_a_urdf_robots_loop_agrees_bitwise_in_the_virtual_machine_large_function_machine_code_and_background(
     tmp_path, monkeypatch
 ):
     """The compiled loop of a URDF chain (recursive Newton-Euler inlined) run by CasADi's virtual machine, by
-    machine code compiled at -O1 (the flags of large functions, here forced for a small one) and by code
+    machine code compiled with the flags of large functions (-Og; here forced for a small one) and by code
     compiled in the background gives the same bits of q, v, u: -ffp-contract=off keeps every operation's
     rounding at any optimisation level."""
     monkeypatch.setattr(jit, "LARGE_FUNCTION_BYTES", 0)

@@ -34,12 +34,14 @@ FLAGS = ["-O3", "-march=native"]
 # virtual machine does (every operation in double precision, in the same order), so a Result does not depend
 # on whether it was computed in machine code, in the virtual machine, or by code compiled in the background.
 EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
-# Functions whose serialized form exceeds this many bytes are compiled at -O1 (LARGE_FLAGS): gcc's time grows
-# faster than the size of one large function, and -O3 buys such functions little.  A 6-joint URDF chain's block
-# (3 MB): ready in 14 s at -O1 against 41 s at -O3, at the same 26.5 us per step (benchmarks/
-# results-urdf-compile.md, one loaded run); the paper's models' blocks (0.8-1.2 MB) keep -O3's vectorized products.
+# Functions whose serialized form exceeds this many bytes are compiled with LARGE_FLAGS: gcc's time grows faster
+# than the size of one large function, and -O3 buys such straight-line code little.  A 12-joint URDF chain's
+# step Jacobian alone (930 kB of C): 43 s at -Og against 88 s at -O1 in one loaded run, evaluated in 20-24 against
+# 19-35 us; a 6-joint chain's block (3 MB serialized) is ready in 12.7 s at -O1 against 26.3 s at -O3 at the same
+# 19-21 us per step (benchmarks/results-urdf-compile.md).  The paper's models' blocks (0.8-1.2 MB) keep -O3's
+# vectorized products.
 LARGE_FUNCTION_BYTES = 2_000_000
-LARGE_FLAGS = ["-O1", "-march=native", "-ffp-contract=off"]  # the same rounding: no contraction, no fast-math
+LARGE_FLAGS = ["-Og", "-march=native", "-ffp-contract=off"]  # the same rounding: no contraction, no fast-math
 
 
 def processor() -> str:
