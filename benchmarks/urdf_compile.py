@@ -21,7 +21,8 @@ Python process with a fresh, empty SERVOCON_CACHE, which reports:
 Variants: ``tree`` (servocon's default for URDF: recursive Newton-Euler from per-link functions) and
 ``matrices`` (the same model with M, k, g written out, as servocon built it before).  Flags: ``auto`` (servocon's
 rule: ``-O3 -march=native``, ``-Og`` for functions above ``servocon.symbolic.jit.LARGE_FUNCTION_BYTES``), or one
-level for every function (``O3``, ``O2``, ``O1``, ``Og``), all with ``-ffp-contract=off``.  Writes the markdown atomically.
+level for every function (``O3``, ``O2``, ``O1``, ``Og``), all with ``-ffp-contract=off``.  Writes the markdown
+atomically.
 """
 
 from __future__ import annotations
