@@ -30,15 +30,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
+
+from urdf_size import CHAIN, run_fresh
 
 from servocon.files.atomic import write_text_atomic
 
 HERE = Path(__file__).resolve().parent
-CHAIN = HERE.parent / "examples" / "robots" / "chain.py"
 STUDY = """
 import dataclasses, importlib.util, json, time, timeit, warnings
 import numpy as np, casadi as ca
@@ -99,17 +97,7 @@ print(json.dumps({{
 
 
 def study(n: int, variant: str, level: str) -> dict:
-    with tempfile.TemporaryDirectory() as scratch:
-        environment = {**os.environ, "SERVOCON_CACHE": str(Path(scratch) / "cache")}
-        output = subprocess.run(
-            [sys.executable, "-c", STUDY.format(n=n, variant=variant, level=level, chain=str(CHAIN))],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=scratch,
-            env=environment,
-        )
-    return json.loads(output.stdout.strip().splitlines()[-1])
+    return run_fresh(STUDY.format(n=n, variant=variant, level=level, chain=str(CHAIN)))
 
 
 def markdown(rows: list[dict], load: str) -> str:

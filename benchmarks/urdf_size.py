@@ -78,18 +78,19 @@ print(json.dumps({{
 """
 
 
-def study(n: int, repeats: int) -> dict:
+def run_fresh(code: str) -> dict:
+    """The JSON of the last line that ``code`` prints, run by a fresh Python process in a scratch directory with
+    a fresh, empty SERVOCON_CACHE (nothing compiled before)."""
     with tempfile.TemporaryDirectory() as scratch:
         environment = {**os.environ, "SERVOCON_CACHE": str(Path(scratch) / "cache")}
         output = subprocess.run(
-            [sys.executable, "-c", STUDY.format(n=n, repeats=repeats, chain=str(CHAIN))],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=scratch,
-            env=environment,
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=scratch, env=environment
         )
     return json.loads(output.stdout.strip().splitlines()[-1])
+
+
+def study(n: int, repeats: int) -> dict:
+    return run_fresh(STUDY.format(n=n, repeats=repeats, chain=str(CHAIN)))
 
 
 def markdown(rows: list[dict], repeats: int) -> str:
