@@ -11,10 +11,10 @@ Python process with a fresh, empty SERVOCON_CACHE, which reports:
 
 * ``analysis``: ``problem.analyze()`` (before any compile);
 * ``ready``: ``problem.prepare(compiled="jit")``, the CasADi functions of the loop and their machine code;
-* the loop's microseconds per step (best of 5 warm runs, the loop alone, ``plan.loop_seconds``) and the
+* the loop's microseconds per step (best of 7 warm runs, the loop alone, ``plan.loop_seconds``) and the
   whole ``plan.run()``'s (verification included);
-* Pinocchio in the same process: one ``crba`` + ``rnea`` + ``computeFrameJacobian`` (of ``tool0``) call from
-  Python, best of 5 x 2000, and the ratio loop step / that call;
+* Pinocchio in the same process, timed in turn with the runs: one ``crba`` + ``rnea`` + ``computeFrameJacobian``
+  (of ``tool0``) call from Python, best of 7 x 2000, and the ratio loop step / that call;
 * whether the virtual machine's loop (``compiled=True``) gives bitwise the q, v, u of the machine code;
 * the operations of the step residual and of its Jacobian, and of the Jacobian after ``casadi.cse``.
 
@@ -32,7 +32,7 @@ import json
 import os
 from pathlib import Path
 
-from urdf_size import CHAIN, run_fresh
+from urdf_size import CHAIN, CHAIN_FILE, run_fresh
 
 from servocon.files.atomic import write_text_atomic
 
@@ -48,12 +48,7 @@ from servocon.problem.definition import ServoConstraintProblem
 n, variant, level = {n}, {variant!r}, {level!r}
 if level != "auto":  # one optimisation level for every function (-march=native, -ffp-contract=off stay)
     jit.EXACT_FLAGS = jit.LARGE_FLAGS = [f"-{{level}}" if flag.startswith("-O") else flag for flag in jit.EXACT_FLAGS]
-spec = importlib.util.spec_from_file_location("chain", {chain!r})
-chain = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(chain)
-path = "chain.urdf"
-open(path, "w").write(chain.chain_urdf(n))
-outputs = [f"j{{i}}" for i in range(1, n + 1) if i != 2]
+{chain_file}
 problem = from_urdf(path, passive=["j2"], springs={{"j2": (20.0, 0.0)}}, dampers={{"j2": 0.5}}, outputs=outputs,
                     trajectory=RestToRest([0.0] * (n - 1), [0.3] * (n - 1), 2.0))
 if variant == "matrices":
@@ -65,17 +60,6 @@ problem.analyze()
 analysed = time.perf_counter()
 plan = problem.prepare(t_end=3.0, compiled="jit")
 ready = time.perf_counter()
-loop = run = np.inf
-for _ in range(5):
-    t0 = time.perf_counter()
-    result = plan.run()
-    run, loop = min(run, time.perf_counter() - t0), min(loop, plan.loop_seconds)
-steps = len(result.t) - 1
-vm = problem.prepare(t_end=3.0, compiled=True).run()
-bitwise = all(np.array_equal(getattr(result, k), getattr(vm, k)) for k in ("q", "v", "u"))
-(eq, _), = plan._equations.values()
-xi, p = ca.SX.sym("xi", eq.n), ca.SX.sym("p", eq.G.size1_in(1))
-cse = ca.Function("cse", [xi, p], [ca.cse(eq.J(xi, p))]).n_instructions()
 import pinocchio as pin
 model = pin.buildModelFromUrdf(path)
 data = model.createData()
@@ -85,7 +69,20 @@ def pinocchio_call():
     pin.crba(model, data, q)
     pin.rnea(model, data, q, v, a)
     pin.computeFrameJacobian(model, data, q, frame)
-pinocchio_us = min(timeit.repeat(pinocchio_call, number=2000, repeat=5)) / 2000 * 1e6
+# The loop and Pinocchio in turn, so that both see the same load: the best of each over the same minutes.
+loop = run = pinocchio = np.inf
+for _ in range(7):
+    t0 = time.perf_counter()
+    result = plan.run()
+    run, loop = min(run, time.perf_counter() - t0), min(loop, plan.loop_seconds)
+    pinocchio = min(pinocchio, timeit.timeit(pinocchio_call, number=2000) / 2000)
+steps = len(result.t) - 1
+pinocchio_us = 1e6 * pinocchio
+vm = problem.prepare(t_end=3.0, compiled=True).run()
+bitwise = all(np.array_equal(getattr(result, k), getattr(vm, k)) for k in ("q", "v", "u"))
+(eq, _), = plan._equations.values()
+xi, p = ca.SX.sym("xi", eq.n), ca.SX.sym("p", eq.G.size1_in(1))
+cse = ca.Function("cse", [xi, p], [ca.cse(eq.J(xi, p))]).n_instructions()
 loop_us = 1e6 * loop / steps
 print(json.dumps({{
     "n": n, "variant": variant, "flags": level, "analysis": analysed - start, "ready": ready - analysed,
@@ -97,7 +94,7 @@ print(json.dumps({{
 
 
 def study(n: int, variant: str, level: str) -> dict:
-    return run_fresh(STUDY.format(n=n, variant=variant, level=level, chain=str(CHAIN)))
+    return run_fresh(STUDY.format(n=n, variant=variant, level=level, chain_file=CHAIN_FILE.format(chain=str(CHAIN))))
 
 
 def markdown(rows: list[dict], load: str) -> str:
@@ -106,9 +103,10 @@ def markdown(rows: list[dict], load: str) -> str:
         "",
         "`python benchmarks/urdf_compile.py`: the chains of `examples/robots/chain.py` as in the size study",
         "(3000 steps at dt = 1 ms). Each row in a fresh process with an empty cache. ready = `prepare(compiled=",
-        "'jit')` after the analysis: the loop's CasADi functions and their machine code. Loop µs/step: best of 5",
+        "'jit')` after the analysis: the loop's CasADi functions and their machine code. Loop µs/step: best of 7",
         "warm runs, the compiled loop alone; Pinocchio: one CRBA + RNEA + frame Jacobian call from Python in the",
-        "same process; ratio = loop step / Pinocchio call. bitwise: the virtual machine's q, v, u equal the",
+        "same process, timed in turn with the runs; ratio = loop step / Pinocchio call. bitwise: the virtual",
+        "machine's q, v, u equal the",
         f"machine code's. Load average when the study started: {load}.",
         "",
         "| joints | variant | flags | analysis (s) | ready (s) | loop µs/step | run µs/step | Pinocchio µs "

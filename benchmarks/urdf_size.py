@@ -26,6 +26,15 @@ from servocon.files.atomic import write_text_atomic
 
 HERE = Path(__file__).resolve().parent
 CHAIN = HERE.parent / "examples" / "robots" / "chain.py"
+# The part of a study's code that writes the n-joint chain to chain.urdf and names its outputs (format: chain=).
+CHAIN_FILE = """
+spec = importlib.util.spec_from_file_location("chain", {chain!r})
+chain = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(chain)
+path = "chain.urdf"
+open(path, "w").write(chain.chain_urdf(n))
+outputs = [f"j{{i}}" for i in range(1, n + 1) if i != 2]
+"""
 STUDY = """
 import importlib.util, json, time, warnings
 import numpy as np
@@ -34,13 +43,7 @@ import servocon, yourdfpy
 from servocon import RestToRest
 from servocon.models.urdf import from_urdf
 n, repeats = {n}, {repeats}
-spec = importlib.util.spec_from_file_location("chain", {chain!r})
-chain = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(chain)
-path = "chain.urdf"
-open(path, "w").write(chain.chain_urdf(n))
-outputs = [f"j{{i}}" for i in range(1, n + 1) if i != 2]
-start = time.perf_counter()
+{chain_file}start = time.perf_counter()
 problem = from_urdf(path, passive=["j2"], springs={{"j2": (20.0, 0.0)}}, dampers={{"j2": 0.5}}, outputs=outputs,
                     trajectory=RestToRest([0.0] * (n - 1), [0.3] * (n - 1), 2.0))
 built = time.perf_counter()
@@ -90,7 +93,7 @@ def run_fresh(code: str) -> dict:
 
 
 def study(n: int, repeats: int) -> dict:
-    return run_fresh(STUDY.format(n=n, repeats=repeats, chain=str(CHAIN)))
+    return run_fresh(STUDY.format(n=n, repeats=repeats, chain_file=CHAIN_FILE.format(chain=str(CHAIN))))
 
 
 def markdown(rows: list[dict], repeats: int) -> str:
