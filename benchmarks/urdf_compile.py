@@ -20,7 +20,7 @@ Python process with a fresh, empty SERVOCON_CACHE, which reports:
 
 Variants: ``tree`` (servocon's default for URDF: recursive Newton-Euler from per-link functions) and
 ``matrices`` (the same model with M, k, g written out, as servocon built it before).  Flags: ``auto`` (servocon's
-rule: ``-O3 -march=native``, ``-Og`` for functions above ``servocon.symbolic.jit.LARGE_FUNCTION_BYTES``), or one
+rule: ``-O3 -march=native``, lower levels for large functions: ``servocon.symbolic.jit.FLAG_LEVELS``), or one
 level for every function (``O3``, ``O2``, ``O1``, ``Og``), all with ``-ffp-contract=off``.  Writes the markdown
 atomically.
 """
@@ -47,7 +47,7 @@ from servocon.models.urdf import from_urdf
 from servocon.problem.definition import ServoConstraintProblem
 n, variant, level = {n}, {variant!r}, {level!r}
 if level != "auto":  # one optimisation level for every function (-march=native, -ffp-contract=off stay)
-    jit.EXACT_FLAGS = jit.LARGE_FLAGS = [f"-{{level}}" if flag.startswith("-O") else flag for flag in jit.EXACT_FLAGS]
+    jit.EXACT_FLAGS, jit.FLAG_LEVELS = [f"-{{level}}", *jit.EXACT_FLAGS[1:]], ()
 {chain_file}
 problem = from_urdf(path, passive=["j2"], springs={{"j2": (20.0, 0.0)}}, dampers={{"j2": 0.5}}, outputs=outputs,
                     trajectory=RestToRest([0.0] * (n - 1), [0.3] * (n - 1), 2.0))

@@ -121,12 +121,12 @@ def test_a_urdf_robots_loop_agrees_bitwise_in_the_virtual_machine_large_function
     machine code compiled with the flags of large functions (-Og; here forced for a small one) and by code
     compiled in the background gives the same bits of q, v, u: -ffp-contract=off keeps every operation's
     rounding at any optimisation level."""
-    monkeypatch.setattr(jit, "LARGE_FUNCTION_BYTES", 0)
+    monkeypatch.setattr(jit, "FLAG_LEVELS", ((0, "-Og"),))
     problem = _chain_problem(tmp_path, 2)
     options = {"method": "euler", "t_end": 0.3, "verify": False}
     plan = problem.prepare(compiled=True, **options)
     block = next(iter(plan._loops.values())).block  # the virtual machine's, whose size chooses the flags
-    assert jit.exact_flags(block) == jit.LARGE_FLAGS and "-ffp-contract=off" in jit.LARGE_FLAGS
+    assert jit.exact_flags(block) == ["-Og", "-march=native", "-ffp-contract=off"]
     virtual = plan.run()
     assert virtual.provenance["loop"] == "CasADi virtual machine"
     machine = problem.solve(compiled="jit", **options)

@@ -34,14 +34,14 @@ FLAGS = ["-O3", "-march=native"]
 # virtual machine does (every operation in double precision, in the same order), so a Result does not depend
 # on whether it was computed in machine code, in the virtual machine, or by code compiled in the background.
 EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
-# Functions whose serialized form exceeds this many bytes are compiled with LARGE_FLAGS: gcc's time grows faster
-# than the size of one large function, and -O3 buys such straight-line code little.  A 12-joint URDF chain's
-# step Jacobian alone (930 kB of C): 43 s at -Og against 88 s at -O1 in one loaded run, evaluated in 20-24 against
-# 19-35 us; a 6-joint chain's block (3 MB serialized) is ready in 12.7 s at -O1 against 26.3 s at -O3 at the same
-# 19-21 us per step (benchmarks/results-urdf-compile.md).  The paper's models' blocks (0.8-1.2 MB) keep -O3's
-# vectorized products.
-LARGE_FUNCTION_BYTES = 2_000_000
-LARGE_FLAGS = ["-Og", "-march=native", "-ffp-contract=off"]  # the same rounding: no contraction, no fast-math
+# Larger functions are compiled at lower levels: gcc's time grows faster than the size of one large function, and
+# -O3 buys large straight-line code less.  (serialized bytes above which, flags), measured on the URDF chains of
+# benchmarks/urdf_compile.py in one process each, the levels in turn: a 6-joint chain's block (3 MB) is ready in
+# 4.4 s at -O2 against 5.1 s at -O3 and steps in 5.1 against 4.6 us (-O1: 3.4 s, 8.2 us; -Og: 2x the -O3 step);
+# a 12-joint chain's (8.5 MB) is ready in 19 s at -Og against 27 s at -O3, its steps 36 against 16 us.  The paper's
+# models' blocks (0.8-1.2 MB) keep -O3's vectorized products.  Every level keeps -ffp-contract=off and no
+# fast-math: the same rounding, so machine code of any level gives the virtual machine's bits.
+FLAG_LEVELS = ((2_000_000, "-O2"), (6_000_000, "-Og"))
 
 
 def processor() -> str:
@@ -57,15 +57,20 @@ def processor() -> str:
 
 def flag_rule() -> str:
     """The text of the rule that chooses the flags, for the cache keys (another rule compiles afresh)."""
-    return f"{EXACT_FLAGS}|{LARGE_FUNCTION_BYTES}|{LARGE_FLAGS}"
+    return f"{EXACT_FLAGS}|{FLAG_LEVELS}"
 
 
 def exact_flags(function: ca.Function | None = None) -> list[str]:
-    """The compiler flags of ``function``: EXACT_FLAGS, or LARGE_FLAGS where its serialized form exceeds
-    LARGE_FUNCTION_BYTES."""
-    if function is not None and len(function.serialize()) > LARGE_FUNCTION_BYTES:
-        return list(LARGE_FLAGS)
-    return list(EXACT_FLAGS)
+    """The compiler flags of ``function``: EXACT_FLAGS with the optimisation level of its serialized size
+    (:data:`FLAG_LEVELS`)."""
+    flags = list(EXACT_FLAGS)
+    if function is None:
+        return flags
+    size = len(function.serialize())
+    for threshold, level in FLAG_LEVELS:
+        if size > threshold:
+            flags[0] = level  # EXACT_FLAGS starts with its level
+    return flags
 
 
 def jit_options(scratch: str, function: ca.Function | None = None) -> dict:
