@@ -137,6 +137,10 @@ def with_tree_dynamics(problem, tree: KinematicTree, gravity, joint_forces):
 
     compiled, model = problem.compiled, problem.model
     names = [str(s) for s in model.coordinates]
+    if names != [j.name for j in tree.moving_joints]:
+        # Joints that are no coordinates (held at a value, or following another joint) are not in the recursion
+        # (it would hold them at 0): such a model keeps the equations of motion of its matrices.
+        return problem
     symbols = {s: compiled.q[i] for i, s in enumerate(model.coordinates)}
     symbols.update({s: compiled.v[i] for i, s in enumerate(model.velocities)})
     symbols.update({s: compiled.p[i] for i, s in enumerate(model.parameters)})
