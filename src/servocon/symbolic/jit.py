@@ -35,7 +35,7 @@ FLAGS = ["-O3", "-march=native"]
 # on whether it was computed in machine code, in the virtual machine, or by code compiled in the background.
 EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
 # Larger functions are compiled at lower levels: gcc's time grows faster than the size of one large function, and
-# -O3 buys large straight-line code less.  (serialized bytes above which, flags), measured on the URDF chains of
+# -O3 buys large straight-line code less.  (serialized bytes above which, level), measured on the URDF chains of
 # benchmarks/urdf_compile.py in one process each, the levels in turn: a 6-joint chain's block (3 MB) is ready in
 # 4.4 s at -O2 against 5.1 s at -O3 and steps in 5.1 against 4.6 us (-O1: 3.4 s, 8.2 us; -Og: 2x the -O3 step);
 # a 12-joint chain's (8.5 MB) is ready in 19 s at -Og against 27 s at -O3, its steps 36 against 16 us.  The paper's
