@@ -20,15 +20,18 @@ class ModelTerms(tuple):
     """``(M, k, g, B)`` of eq. (1) along a motion, with what the same compiled call gave: ``decoupling`` (the
     scaled ``Y`` of :mod:`servocon.analysis.singularity`), ``conditions`` (the values of the model's conditions, None
     without conditions), ``reference`` (``y~`` and its first :data:`REFERENCE_LEVELS` derivatives at the
-    motion's times) and ``residuals`` (position, velocity, acceleration), the last two None without times."""
+    motion's times) and ``residuals`` (position, velocity, acceleration), the last two None without times;
+    ``jit``: where the call ran (:func:`~servocon.symbolic.jit.machine_code`'s argument), for the check's own
+    compiled functions to run alike."""
 
-    def __new__(cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None):
+    def __new__(cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None, jit=None):
         terms = super().__new__(cls, (M, k, g, B))
-        terms.decoupling, terms.conditions, terms.reference, terms.residuals = (
+        terms.decoupling, terms.conditions, terms.reference, terms.residuals, terms.jit = (
             decoupling,
             conditions,
             reference,
             residuals,
+            jit,
         )
         return terms
 
@@ -85,7 +88,7 @@ def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None):
             acceleration = (H @ A[..., None])[..., 0] + values.h[..., 0] - reference[2]
         residuals = (Phi - reference[0], (H @ V[..., None])[..., 0] - reference[1], acceleration)
     terms = ModelTerms(
-        values.M, values.k, values.g, values.B, values.decoupling, values.conditions, reference, residuals
+        values.M, values.k, values.g, values.B, values.decoupling, values.conditions, reference, residuals, jit
     )
     return values.Phi[..., 0], values.H, values.h[..., 0], A, terms
 
@@ -117,18 +120,23 @@ def build_result(
     limits = check_limits(problem, t, V, U)  # the actuator limits: warns
     if limits:
         provenance["limits"] = limits
+    n_u = problem.model.n_actuators  # the inputs the user applies; the reactions of passive constraints after them
+    if problem.model.reactions:
+        provenance["reactions"] = list(problem.model.reactions)  # how a saved table's columns split (table_reading)
     return Result(
         t=t,
         q=Q,
         v=V,
-        u=U,
+        u=U[:, :n_u],
+        reactions=U[:, n_u:],
+        reaction_names=list(problem.model.reactions),
         y=Phi,
         y_ref=d[0],
         position_residual=residuals[0],
         velocity_residual=residuals[1],
         acceleration_residual=residuals[2],
         coordinate_names=problem.model.coordinate_names,
-        input_names=problem.model.input_names,
+        input_names=problem.model.input_names[:n_u],
         output_names=problem.output_names,
         stats=stats,
         provenance=provenance,

@@ -76,7 +76,8 @@ def _plan(problem, analysis, options: SolveOptions) -> Plan:
     if formulation == "ode" and analysis.realization != "orthogonal":
         raise RealizationError(
             f"formulation='ode' (eq. 13) needs orthogonal realization (rank Y = m), but '{problem.name}' has "
-            f"{analysis.realization} realization (p = {analysis.p} < m = {analysis.m}): Y = H M^-1 B is singular. "
+            f"{analysis.realization} realization (p = {analysis.p} < m = {analysis.m}): Y = H "
+            f"{'P ' if analysis.n_constraints else ''}M^-1 B is singular. "
             f"Use formulation='projection' (DAE 15) or 'coordinates' (DAE 18)."
         )
     bdf = (method or "euler") == "euler" or (method or "").startswith("bdf")
@@ -299,7 +300,8 @@ def _prepare(problem, options: SolveOptions) -> Plan:
         structure = own_analysis(problem)
         plans[("structure", base)] = structure
         # Its examination along the motion: the samples from which other values' verdicts are checked cheaply.
-        plans[("along", base)] = examine(problem, structure.p, structure.internal_dynamics_dim, structure.flat)
+        along = (structure.solved_rank, structure.internal_dynamics_dim, structure.flat)
+        plans[("along", base)] = examine(problem, *along)
     key = (*base, route_key(problem, structure, plans[("along", base)]))
     if key in plans:
         plan = plans[key]
@@ -320,7 +322,7 @@ def _prepare(problem, options: SolveOptions) -> Plan:
     # "auto" chooses again for another structure: the plan keeps the options as asked (see Plan.replan).
     plan.requested, plan.replan = options, _prepare
     plan.route_key = key[2]
-    plan.along = examine(problem, analysis.p, analysis.internal_dynamics_dim, analysis.flat)
+    plan.along = examine(problem, analysis.solved_rank, analysis.internal_dynamics_dim, analysis.flat)
     if len(plans) >= MAX_PLANS:
         plans.pop(next(k for k in plans if k[0] not in ("structure", "along")))
     plans[key] = plan

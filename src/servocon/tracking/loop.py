@@ -212,6 +212,9 @@ def track(
     finally:
         if bar is not None:
             bar.close()
+    reactions = bound.reactions(times, X, U, interval if sampled else 0.0)
+    if reactions is not None:  # a constrained plant: the reactions it produced, not the controller's model's
+        U = np.hstack([U[:, : bound.m], reactions])
     f = problem.n_coordinates
     stats = SolverStats(steps=int(times.size), wall_time=time.perf_counter() - start)
     loop = f"sampled at {1 / interval:.6g} Hz, input held" if sampled else "continuous"
@@ -223,12 +226,14 @@ def track(
     base = build_result(bound.problem, times, X[:, :f], X[:, f:], U, stats, info)
     trajectory = problem.trajectory
     travel = np.abs(np.asarray(trajectory.derivatives(np.array([trajectory.t_end]), 0)[0, 0]) - base.y_ref[0])
+    names = [*base.input_names, *base.reaction_names]  # a constrained plant's reactions get their peaks too
     metrics = tracking_metrics(
-        times, base.y, base.y_ref, base.v, U, base.output_names, base.input_names, trajectory.t_end, travel
+        times, base.y, base.y_ref, base.v, base.solved_inputs, base.output_names, names, trajectory.t_end, travel
     )
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Result)}
     fields["units"] = column_units(bound.problem, base.columns)
+    u_feedforward = input_interpolant(ff)(times)[:, : len(base.input_names)]  # the actuators' (ff's lambda: its own)
     return TrackingResult(
-        **fields, metrics=metrics, controller=name, u_feedforward=input_interpolant(ff)(times),
+        **fields, metrics=metrics, controller=name, u_feedforward=u_feedforward,
         disturbance=bound.disturbance(times), feedforward=ff,
     )  # fmt: skip

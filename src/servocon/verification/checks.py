@@ -27,11 +27,11 @@ from functools import cache
 import numpy as np
 
 from servocon.results.along import without_subnormals
-from servocon.verification.plant import (
-    uniform_grid,
-)
+from servocon.verification.defects import defect_maxima, loop_jit
+from servocon.verification.plant import uniform_grid
 from servocon.verification.scales import (
     column_max,
+    envelope,
     maneuver_reference,
     mass_weighted_scales,
     output_scales,
@@ -103,21 +103,35 @@ def _difference_weights(offsets: tuple[int, ...]) -> np.ndarray:
     return np.linalg.solve(o[None, :] ** np.arange(o.size)[:, None], np.eye(o.size)[1])
 
 
+@cache
+def _end_weights() -> tuple[np.ndarray, np.ndarray]:
+    """The one-sided stencils of the first and of the last ``DIFFERENCE_POINTS // 2`` points, as rows of two
+    matrices applied to the first and the last ``DIFFERENCE_POINTS`` values."""
+    half, width = DIFFERENCE_POINTS // 2, DIFFERENCE_POINTS
+    head = [_difference_weights(tuple(range(-i, width - i))) for i in range(half)]
+    tail = [_difference_weights(tuple(range(-(width - half + i), half - i))) for i in range(half)]
+    return np.array(head), np.array(tail)
+
+
 def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
     """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
     within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
     n, half, width = X.shape[0], DIFFERENCE_POINTS // 2, DIFFERENCE_POINTS
     offsets = tuple(range(-half, half + 1))
     central = _difference_weights(offsets)
+    derivative = np.empty(X.shape)
+    inner = derivative[half : n - half]
     # Accumulated in place, in the order of the stencil (the same sums as a running total, fewer temporaries).
-    derivative = central[0] * X[: n - 2 * half]
-    scratch = np.empty_like(derivative)
+    np.multiply(X[: n - 2 * half], central[0], out=inner)
+    scratch = np.empty_like(inner)
     for w, o in zip(central[1:], offsets[1:], strict=True):
         np.multiply(X[half + o : n - half + o], w, out=scratch)
-        derivative += scratch
-    head = [_difference_weights(tuple(range(-i, width - i))) @ X[:width] for i in range(half)]
-    tail = [_difference_weights(tuple(range(-(width - half + i), half - i))) @ X[n - width :] for i in range(half)]
-    return np.vstack([np.array(head), derivative, np.array(tail)]) / h
+        inner += scratch
+    head, tail = _end_weights()
+    for i in range(half):  # row by row: a stencil's rounding then does not depend on how many rows are stacked
+        derivative[i], derivative[n - half + i] = head[i] @ X[:width], tail[i] @ X[n - width :]
+    derivative /= h
+    return derivative
 
 
 def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray:
@@ -153,13 +167,15 @@ def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scal
     y~ and its derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the
     whole maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
     exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
-    sizes = exact if scales is None else np.concatenate([exact, np.concatenate(list(scales[1 : levels + 1]), axis=1)])
-    scale = column_max(np.abs(sizes))
+    scale = column_max(np.abs(exact))
+    if scales is not None:
+        scale = np.maximum(scale, column_max(np.abs(np.concatenate(list(scales[1 : levels + 1]), axis=1))))
     moving = scale > 0
     if not np.any(moving):
         return 0.0  # before differentiating: nothing moves (a model without an internal oscillation)
     derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
-    error = np.max(np.abs(derivative - exact)[:, moving] / scale[moving])
+    # max over rows of |error| / scale = (max over rows of |error|) / scale: the division is monotone.
+    error = np.max(column_max(np.abs(derivative - exact))[moving] / scale[moving])
     return SPLINE_ERROR_FACTOR * float(error)
 
 
@@ -169,35 +185,33 @@ def _noise_gain() -> float:
     return float(np.abs(_difference_weights(tuple(range(DIFFERENCE_POINTS)))).sum())
 
 
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, duration=None) -> dict[str, float]:
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, duration=None, jit=None):
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``derivative``:
     ``(q', v')`` side by side where the caller differentiated them already; ``duration``: the maneuver's, for
-    the floors of the scales of coordinates that do not move (:func:`rest_floors`)."""
-    M, k, g, B = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
+    the floors of the scales of coordinates that do not move (:func:`rest_floors`); ``jit``: how the row-wise
+    pass runs (:func:`~servocon.verification.defects.defect_maxima`)."""
+    terms = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     f = Q.shape[1]
     if derivative is None:
         derivative = _derivative(t, np.hstack([Q, V]), pieces)
-    dQ, dV = derivative[:, :f], np.ascontiguousarray(derivative[:, f : 2 * f])
-    inertia = (M @ dV[..., None])[..., 0]
-    actuation = (B @ U[..., None])[..., 0]
-    defect = inertia + k[..., 0] - g[..., 0] - actuation
+    dQ, dV = (np.ascontiguousarray(derivative[:, j * f : (j + 1) * f]) for j in range(2))
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
-    # terms cancel to a small net force must not magnify the truncation error of the accelerations.
-    magnitude = np.abs(M)
-    terms = (magnitude @ np.abs(dV)[..., None])[..., 0] + np.abs(k[..., 0]) + np.abs(g[..., 0]) + np.abs(actuation)
-    force_scale, velocity_scale = mass_weighted_scales(terms, V, M)
-    force_floor, velocity_floor = rest_floors(Q, M, duration or float(t[-1] - t[0]))
+    # terms cancel to a small net force must not magnify the truncation error of the accelerations.  The
+    # maxima over the rows of |defect| / scale are max |defect| / scale (division by a positive number is
+    # monotone in floating point): the pass returns the column maxima only.
+    peak = defect_maxima(terms, Q, V, U, dQ, dV, jit)
+    force_scale, velocity_scale = mass_weighted_scales(peak["terms"], peak["velocity"], peak["diagonal"])
+    force_floor, velocity_floor = rest_floors(peak["position"], peak["rest"], duration or float(t[-1] - t[0]))
     force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
     amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
-    kinematic_noise = amplification * column_max(np.abs(Q)) / velocity_scale
-    forces = np.einsum("nij,j->ni", magnitude, column_max(np.abs(V)))  # |M| max|v|, row by row
-    dynamic_noise = amplification * column_max(forces) / force_scale
+    kinematic_noise = amplification * peak["position"] / velocity_scale
+    dynamic_noise = amplification * peak["noise"] / force_scale  # |M| max|v|, row by row
     return {
-        "kinematic_defect": float(np.max(np.abs(dQ - V) / velocity_scale)),
-        "dynamic_defect": float(np.max(np.abs(defect) / force_scale)),
+        "kinematic_defect": float(np.max(peak["kinematic"] / velocity_scale)),
+        "dynamic_defect": float(np.max(peak["defect"] / force_scale)),
         "noise": float(max(kinematic_noise.max(), dynamic_noise.max())),
     }
 
@@ -207,13 +221,16 @@ def _tracking_errors(result, reference, scales=None, recomputed=None) -> tuple[f
     or from ``recomputed`` ``(y, H v - y~')`` that the model gave at the returned ``q, v``."""
     position_scale, velocity_scale = output_scales(*(scales if scales is not None else (reference, None)))
     y, residual = recomputed if recomputed is not None else (result.y, result.velocity_residual)
-    position = np.max(np.abs(y - reference[0]) / position_scale)
-    velocity = np.max(np.abs(residual) / velocity_scale)
+    # The largest of each column over its scale (the division is monotone: the same numbers as row by row).
+    position = np.max(column_max(np.abs(y - reference[0])) / position_scale)
+    velocity = np.max(column_max(np.abs(residual)) / velocity_scale)
     return float(position), float(velocity)
 
 
 def _all_finite(result) -> bool:
-    return all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.u, result.y))
+    """Whether every value of ``q, v, u, y`` is finite: their smallest and largest are (a NaN makes both NaN, an
+    infinity one of them; two reductions and no temporary array)."""
+    return all(np.isfinite(np.min(a)) and np.isfinite(np.max(a)) for a in (result.q, result.v, result.u, result.y))
 
 
 def _advice(result, analysis, coarse: bool) -> str:
@@ -268,11 +285,11 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     pieces = grid_pieces(t, list(trajectory.kinks))
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
     # change no defect: zeros instead.
-    Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (result.q, result.v, result.u))
-    # The finite differences of (q, v) and of y~ stay separate calls: the stencils at the ends of a piece are
-    # matrix products, whose rounding depends on the number of columns.
-    scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS)
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1])
+    solved = (result.q, result.v, result.solved_inputs)  # [u, lambda] of a constrained model
+    Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in solved)
+    jit = loop_jit(result, terms)
+    scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS, reference, jit)
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1], jit=jit)
     analysis = problem.analysis()
     recomputed = None
     if getattr(analysis, "fully_specified", False):  # no plant simulation: the outputs from q and v, by the model
@@ -283,9 +300,14 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
     # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).
     levels = check_levels(analysis.index)
-    check_error = max(
-        _check_error(t, pieces, reference, scales[0], levels),
-        _check_error(t, pieces, free_oscillation(t, analysis, REFERENCE_LEVELS), levels=levels),
+    # Both in one differentiation, side by side: the largest error over the columns is the larger of the two.
+    oscillation = free_oscillation(t, analysis, REFERENCE_LEVELS)
+    check_error = _check_error(
+        t,
+        pieces,
+        np.concatenate([reference, oscillation], axis=2),
+        np.concatenate([scales[0], envelope(oscillation)], axis=2),  # an oscillation's sizes are its own
+        levels,
     )
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
@@ -313,7 +335,9 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
-    simulated, bound, note = simulation_check(problem, result, reference, limits, analysis, simulate, scales)
+    simulated, bound, note = simulation_check(
+        problem, result, reference, limits, analysis, simulate, scales, pieces, jit
+    )
     if simulated is None:
         notes.append(f"no forward simulation: {note}")
     else:

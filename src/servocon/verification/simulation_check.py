@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from servocon.verification.constrained import constraint_defect
+from servocon.verification.defects import loop_jit
 from servocon.verification.plant import (
     MAX_COORDINATES,
     MAX_SUBSTEPS,
@@ -40,8 +42,10 @@ def grid_pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
     return [piece for piece in pieces if piece.stop - piece.start >= 1]
 
 
-def simulation_check(problem, result, reference, limits, analysis, simulate, scales=None):
-    """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``."""
+def simulation_check(problem, result, reference, limits, analysis, simulate, scales=None, pieces=None, jit=None):
+    """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``
+    (``pieces``: :func:`grid_pieces` of the result's grid, where the caller has them; ``jit``: how the plant's
+    steps run, :func:`~servocon.verification.defects.loop_jit` of the result where None)."""
 
     if simulate is None:
         simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
@@ -60,10 +64,12 @@ def simulation_check(problem, result, reference, limits, analysis, simulate, sca
             return None, None, why
     if not simulate:
         return None, None, "not asked for"
-    return simulation_error(problem, result, reference, limits, scales)
+    return simulation_error(problem, result, reference, limits, scales, pieces, jit)
 
 
-def simulation_error(problem, result, reference, limits, scales=None) -> tuple[float | None, float, str | tuple]:
+def simulation_error(
+    problem, result, reference, limits, scales=None, pieces=None, jit=None
+) -> tuple[float | None, float, str | tuple]:
     """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and ``(substeps, length of the longest
     simulated span)`` (or None and why the simulation was skipped).  A long run is simulated in spans, each from
     the result's own state at its start: over one span the drift along the plant's free modes stays within what
@@ -84,18 +90,22 @@ def simulation_error(problem, result, reference, limits, scales=None) -> tuple[f
     kinks = list(problem.trajectory.kinks)
     # Machine code where it is cached; compiled now where the solve's own loop ran as machine code asked for
     # (compiled="jit"), in the background where it ran as machine code by compiled="auto".
-    jit = None
-    if result.provenance.get("loop") == "machine code":
-        jit = True if str(result.provenance.get("loop_reason", "")).startswith("compiled='jit'") else "auto"
+    jit = loop_jit(result) if jit is None else jit
     position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
     error, longest, first = 0.0, 0.0, 0
     while first < t.size - 1:
         last = min(first + span, t.size)  # the points first .. last - 1; the next span starts at the last one
         piece = t[first:last]
         x0 = np.concatenate([result.q[first], result.v[first]])
-        step = stride_for(piece, dt * max(limits.plant_omega, limits.omega))
-        nodes, Phi = simulate_plant(problem, piece, result.u[first:last], x0, grid_pieces(piece, kinks), step, substeps,
-                                    kinks, jit)  # fmt: skip
+        whole = first == 0 and last == t.size  # one span: the grid's own stride and pieces
+        step = stride if whole else stride_for(piece, dt * max(limits.plant_omega, limits.omega))
+        spans = pieces if whole and pieces is not None else grid_pieces(piece, kinks)
+        U = result.solved_inputs[first:last]  # [u, lambda]: a constrained plant takes u and computes its lambda
+        nodes, Phi = simulate_plant(problem, piece, U, x0, spans, step, substeps, kinks, jit)
+        # A constrained plant's rows end with the defects [c; C v] its projection removed: checked against what the
+        # motion makes of the constraints (servocon.verification.constrained.constraint_defect).
+        Phi, defect = Phi[:, : reference.shape[2]], Phi[:, reference.shape[2] :]
+        error = max(error, constraint_defect(problem, result, defect))
         if not np.all(np.isfinite(Phi)):
             return np.inf, 0.0, (substeps, float(piece[-1] - piece[0]))
         error = max(error, float(np.max(np.abs(Phi - reference[0][first + nodes[1:]]) / position_scale)))
