@@ -34,6 +34,14 @@ FLAGS = ["-O3", "-march=native"]
 # virtual machine does (every operation in double precision, in the same order), so a Result does not depend
 # on whether it was computed in machine code, in the virtual machine, or by code compiled in the background.
 EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
+# Larger functions are compiled at lower levels: gcc's time grows faster than the size of one large function, and
+# -O3 buys large straight-line code less.  (serialized bytes above which, level), measured on the URDF chains of
+# benchmarks/urdf_compile.py in one process each, the levels in turn: a 6-joint chain's block (3 MB) is ready in
+# 4.4 s at -O2 against 5.1 s at -O3 and steps in 5.1 against 4.6 us (-O1: 3.4 s, 8.2 us; -Og: 2x the -O3 step);
+# a 12-joint chain's (8.5 MB) is ready in 19 s at -Og against 27 s at -O3, its steps 36 against 16 us.  The paper's
+# models' blocks (0.8-1.2 MB) keep -O3's vectorized products.  Every level keeps -ffp-contract=off and no
+# fast-math: the same rounding, so machine code of any level gives the virtual machine's bits.
+FLAG_LEVELS = ((2_000_000, "-O2"), (6_000_000, "-Og"))
 
 
 def processor() -> str:
@@ -47,13 +55,33 @@ def processor() -> str:
     return platform.processor() or platform.machine()
 
 
-def jit_options(scratch: str) -> dict:
+def flag_rule() -> str:
+    """The text of the rule that chooses the flags, for the cache keys (another rule compiles afresh)."""
+    return f"{EXACT_FLAGS}|{FLAG_LEVELS}"
+
+
+def exact_flags(function: ca.Function | None = None) -> list[str]:
+    """The compiler flags of ``function``: EXACT_FLAGS with the optimisation level of its serialized size
+    (:data:`FLAG_LEVELS`)."""
+    flags = list(EXACT_FLAGS)
+    if function is None:
+        return flags
+    size = len(function.serialize())
+    for threshold, level in FLAG_LEVELS:
+        if size > threshold:
+            flags[0] = level  # EXACT_FLAGS starts with its level
+    return flags
+
+
+def jit_options(scratch: str, function: ca.Function | None = None) -> dict:
+    """CasADi's options that compile a function with the system C compiler in ``scratch``; ``function`` (the one
+    to compile, or the one it is built from) chooses the flags (:func:`exact_flags`)."""
     return {
         "jit": True,
         "compiler": "shell",
         "jit_options": {
             "compiler": os.environ.get("CC", "gcc"),
-            "flags": EXACT_FLAGS,
+            "flags": exact_flags(function),
             "verbose": False,
             "directory": scratch + os.sep,
         },
@@ -74,7 +102,7 @@ def _key(function: ca.Function) -> str:
     kept = _KEYS.get(id(function))
     if kept is not None and kept[0] is function:
         return kept[1]
-    text = f"{function.serialize()}|{EXACT_FLAGS}|{processor()}"
+    text = f"{function.serialize()}|{flag_rule()}|{processor()}"
     key = hashlib.sha256(text.encode()).hexdigest()[:24]
     if len(_KEYS) >= 256:  # bounded: the functions asked about repeatedly are few (a solve's post-processing)
         _KEYS.clear()
@@ -100,7 +128,7 @@ def compile_to(function: ca.Function, path: Path) -> ca.Function:
     scratch = tempfile.mkdtemp(prefix="servocon-jit-")
     try:
         inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
-        options = jit_options(scratch)
+        options = jit_options(scratch, function)
         options.update(jit_name=function.name())
         compiled = ca.Function(function.name(), inputs, function.call(inputs), options)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -131,7 +159,7 @@ def machine_code(function: ca.Function, jit: bool | str | None = None) -> ca.Fun
     loaded = _load(path) if path.exists() else None
     if loaded is None:
         if jit == "auto":
-            options = jit_options("")
+            options = jit_options("", function)
             options.update(jit_name=function.name())
             background.start(function, path, options)
             return function
