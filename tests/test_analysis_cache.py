@@ -108,6 +108,31 @@ def test_the_analysis_read_back_equals_a_fresh_one_in_every_field(cache, compute
         assert kept == reference and np.array_equal(kept.samples, reference.samples)
 
 
+def test_a_constrained_problems_examination_comes_back_under_the_key_its_routes_ask_for(cache, computed):
+    """With passive constraints the solvers step a system of rank p + n_c: the examination along the motion is
+    kept (and read back) under that structure, the one the route choice asks the data cache for."""
+    import importlib.util
+    from pathlib import Path
+
+    from servocon.analysis.along import examination_key, structure_of
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "loops" / "cartesian_crane.py"
+    spec = importlib.util.spec_from_file_location("cartesian_crane", path)
+    crane = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(crane)
+    _quiet_analysis(crane.build_problem())
+    assert len(computed) == 1 and len(_entries(cache)) == 1
+    again = crane.build_problem()
+    read = _quiet_analysis(again)
+    assert len(computed) == 1  # read back
+    assert read.solved_rank == read.p + 1  # the rope's reaction
+    key = examination_key(*structure_of(read))
+    assert key in again.data_cache
+    reference = examine(crane.build_problem(), *structure_of(read))
+    kept = again.data_cache.get(key, lambda: None)
+    assert kept == reference and np.array_equal(kept.samples, reference.samples)
+
+
 def test_a_solve_on_a_read_analysis_gives_the_same_result(cache, computed):
     options = {"compiled": False, "t_end": 2.0}  # the Python loop (nothing compiled), part of the maneuver
     reference = servocon.load("two-mass").solve(**options)  # analysed here (and stored)

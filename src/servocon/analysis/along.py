@@ -241,11 +241,22 @@ class AlongMotion:
         return self.stability, bool(self.crossings)
 
 
+def structure_of(analysis) -> tuple[int, int, bool]:
+    """``(p, free, flat)`` of the system the solvers step, on which :func:`examine` works: the rank of its ``Y``
+    (``p + n_c`` with passive constraints), the internal states and flatness."""
+    return analysis.solved_rank, analysis.internal_dynamics_dim, analysis.flat
+
+
+def examination_key(p: int, free: int, flat: bool) -> tuple:
+    """The key under which :func:`examine` keeps its examination in a problem's data cache."""
+    return ("along motion", p, free, flat)
+
+
 def examine(problem, p: int, free: int, flat: bool) -> AlongMotion:
     """The crossings along the motion and the internal dynamics at the rests and at them, for ``problem``'s own
     parameter values and maneuver, given the structure ``p``, ``free`` (internal states) and ``flat``; kept in
     the problem's data cache (the analysis and the route choice ask for the same)."""
-    return problem.data_cache.get(("along motion", p, free, flat), lambda: _examined(problem, p, free, flat))
+    return problem.data_cache.get(examination_key(p, free, flat), lambda: _examined(problem, p, free, flat))
 
 
 def _examined(problem, p: int, free: int, flat: bool) -> AlongMotion:
@@ -266,7 +277,7 @@ def route_key(problem, analysis, reference: AlongMotion | None = None) -> tuple[
     problem of the same model, outputs and zero pattern), kept in the problem's data cache: from the samples of
     ``reference`` (the examination of other data of this structure) by :func:`quick_route_key` where that
     decides, else by :func:`examine`."""
-    p, free, flat = analysis.solved_rank, analysis.internal_dynamics_dim, analysis.flat
+    p, free, flat = structure_of(analysis)
 
     def decided():
         quick = None if reference is None else quick_route_key(problem, p, free, flat, reference)
@@ -304,7 +315,7 @@ def decide_route_keys(problems: list, analysis, reference: AlongMotion | None) -
     are left to :func:`route_key` (which then examines them)."""
     if reference is None or reference.samples is None or not problems:
         return
-    p, free, flat = analysis.solved_rank, analysis.internal_dynamics_dim, analysis.flat
+    p, free, flat = structure_of(analysis)
     key = ("route key", p, free, flat)
     waiting = [problem for problem in problems if key not in problem.data_cache]
     for first in range(0, len(waiting), recheck.CHUNK):

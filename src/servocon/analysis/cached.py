@@ -27,7 +27,7 @@ import warnings
 import numpy as np
 
 from servocon.analysis import structure
-from servocon.analysis.along import AlongMotion
+from servocon.analysis.along import AlongMotion, examination_key, structure_of
 from servocon.exceptions import ServoconWarning
 from servocon.symbolic.cache import MISSING, entry_key, package_digest, read_entry, write_entry
 from servocon.symbolic.fingerprint import Unencodable, fingerprint
@@ -67,8 +67,9 @@ def _absent():
 
 
 def _along_key(analysis: structure.Analysis) -> tuple:
-    """The key under which :func:`servocon.analysis.along.examine` keeps its examination for this structure."""
-    return ("along motion", analysis.p, analysis.internal_dynamics_dim, analysis.flat)
+    """The key under which :func:`servocon.analysis.along.examine` keeps its examination for this structure
+    (that of the solved system: with passive constraints its rank is ``p + n_c``, not ``p``)."""
+    return examination_key(*structure_of(analysis))
 
 
 def _key(problem, options: dict) -> str | None:

@@ -14,7 +14,7 @@ import warnings
 
 import numpy as np
 
-from servocon.analysis.along import examine, own_analysis, refuse_crossings, route_key
+from servocon.analysis.along import examine, own_analysis, refuse_crossings, route_key, structure_of
 from servocon.analysis.certainty import require_certain
 from servocon.checks import check_initial_state, flag, keyword_options
 from servocon.exceptions import OptionError, RealizationError
@@ -300,8 +300,7 @@ def _prepare(problem, options: SolveOptions) -> Plan:
         structure = own_analysis(problem)
         plans[("structure", base)] = structure
         # Its examination along the motion: the samples from which other values' verdicts are checked cheaply.
-        along = (structure.solved_rank, structure.internal_dynamics_dim, structure.flat)
-        plans[("along", base)] = examine(problem, *along)
+        plans[("along", base)] = examine(problem, *structure_of(structure))
     key = (*base, route_key(problem, structure, plans[("along", base)]))
     if key in plans:
         plan = plans[key]
@@ -322,7 +321,7 @@ def _prepare(problem, options: SolveOptions) -> Plan:
     # "auto" chooses again for another structure: the plan keeps the options as asked (see Plan.replan).
     plan.requested, plan.replan = options, _prepare
     plan.route_key = key[2]
-    plan.along = examine(problem, analysis.solved_rank, analysis.internal_dynamics_dim, analysis.flat)
+    plan.along = examine(problem, *structure_of(analysis))
     if len(plans) >= MAX_PLANS:
         plans.pop(next(k for k in plans if k[0] not in ("structure", "along")))
     plans[key] = plan
