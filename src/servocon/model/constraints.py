@@ -24,14 +24,14 @@ import numpy as np
 import sympy as sp
 
 from servocon.exceptions import ModelError
+from servocon.solvers.newton import gauss_newton
 from servocon.symbolic.expressions import declared_symbols, parse_expression
 from servocon.symbolic.graph import free_symbols
 from servocon.symbolic.to_casadi import to_casadi
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
-# Gauss-Newton onto c(q) = 0 from the nominal configuration: |c| below this (relative to the size of the
-# configuration, at least 1) is a solution to rounding; a consistent set converges quadratically in a few steps.
-CONSISTENT_RTOL = 1e-10
+# Gauss-Newton iterations onto c(q) = 0 from the nominal configuration: a consistent set converges
+# quadratically in a few; an inconsistent one stagnates (servocon.solvers.newton.gauss_newton stops there).
 CONSISTENCY_ITERATIONS = 50
 # A singular value of C below this, relative to its largest, makes a constraint depend on the others to rounding
 # (C is evaluated in double precision from exact expressions; a true rank drop is exact, a near one at 1e-9
@@ -130,30 +130,30 @@ def check_constraints_hold(model) -> None:
         return
     function = constraint_functions(model)
     p = np.array([float(v) for v in model.parameters.values()], dtype=float)
-    q = np.array(model.nominal_configuration, dtype=float)
     n_c = model.n_constraints
-    best = None  # (|c|, q, C) nearest to c = 0 so far: what the refusal of an inconsistent set names
-    for _ in range(CONSISTENCY_ITERATIONS):
+
+    def terms(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         values, gradients = function(q, p)
-        c, C = np.array(values, dtype=float).reshape(n_c), np.array(gradients, dtype=float).reshape(n_c, -1)
-        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(C))):
-            raise ModelError(
-                f"The constraints of '{model.name}' are not finite at q = {configuration_text(model, q)}: give a "
-                "nominal_configuration inside their domain."
-            )
-        if np.linalg.norm(c) <= CONSISTENT_RTOL * max(1.0, float(np.linalg.norm(q))):
-            break
-        if best is None or np.linalg.norm(c) < best[0]:
-            best = (float(np.linalg.norm(c)), q, C)
-        q = q - np.linalg.lstsq(C, c, rcond=None)[0]
-    else:
-        size, q, C = best
-        rank = constraint_rank(C)
+        return np.array(values, dtype=float).reshape(n_c), np.array(gradients, dtype=float).reshape(n_c, -1)
+
+    q = np.array(model.nominal_configuration, dtype=float)
+    if not all(np.all(np.isfinite(x)) for x in terms(q)):
+        raise ModelError(
+            f"The constraints of '{model.name}' are not finite at q = {configuration_text(model, q)}: give a "
+            "nominal_configuration inside their domain."
+        )
+    # Minimum-norm steps dq = -C^+ c, each one reducing |c|: where it stagnates is the configuration nearest to
+    # c = 0 that the refusal of an inconsistent set names.
+    outcome = gauss_newton(lambda x: terms(x)[0], lambda x: terms(x)[1], q, max_iterations=CONSISTENCY_ITERATIONS)
+    q = outcome.x
+    c, C = terms(q)
+    if not outcome.converged:
         raise ModelError(
             f"The constraints of '{model.name}' are inconsistent: no configuration near the nominal one satisfies "
             f"c(q) = 0. Gauss-Newton from nominal_configuration comes nearest at q = {configuration_text(model, q)} "
-            f"with |c| = {size:.3g} (rank of C = dc/dq there: {rank} of n_c = {n_c}). Check the constraints "
-            "for equations that contradict each other, or give a nominal_configuration near where they hold."
+            f"with |c| = {np.linalg.norm(c):.3g} (rank of C = dc/dq there: {constraint_rank(C)} of n_c = {n_c}). "
+            "Check the constraints for equations that contradict each other, or give a nominal_configuration near "
+            "where they hold."
         )
     rank = constraint_rank(C)
     if rank < n_c:
