@@ -9,10 +9,10 @@ wrong place.  The constrained plant takes ``u`` and solves, at every evaluation,
     [ M   C^T ] [ a      ]   [ g - k + B_u u  ]
     [ C   0   ] [ lambda ] = [ -(C v)_q v     ],        q' = v,  v' = a,
 
-with ``C = dc/dq`` from :func:`servocon.model.constraints.constraint_functions` and ``M, k, g, B`` from the
-problem's compiled dynamics (``B_u``: its first ``m`` columns, the actuators; an augmented model's last
-``n_c`` columns are ``-C^T``).  Along the exact flow ``c'' = 0``, so ``c`` and ``C v`` stay at their initial
-values; a numerical integration lets them drift (linearly in ``C v``, quadratically in ``c``).
+with ``c`` and ``C = dc/dq`` from the problem's compiled outputs (the constraints are its last ``n_c`` outputs,
+held at zero) and ``M, k, g, B`` from its compiled dynamics (``B_u``: its first ``m`` columns, the actuators; an
+augmented model's last ``n_c`` columns are ``-C^T``).  Along the exact flow ``c'' = 0``, so ``c`` and ``C v``
+stay at their initial values; a numerical integration lets them drift (linearly in ``C v``, quadratically in ``c``).
 
 **Stabilisation: projection, not Baumgarte.**  After each step of a fixed-step integration (the verification's
 RK4, each sample of a sampled loop) and wherever an adaptive integration's drift reaches a small multiple of its
@@ -41,7 +41,6 @@ import casadi as ca
 import numpy as np
 
 from servocon.exceptions import ConvergenceError
-from servocon.model.constraints import constraint_functions
 from servocon.solvers.buffered import BufferedFunction
 from servocon.verification.scales import SCALE_FLOOR
 
@@ -99,8 +98,14 @@ def _kkt(M, C):
 
 def _build(model, compiled) -> ConstrainedDynamics:
     n, n_c, m = compiled.q.numel(), model.n_constraints, model.n_actuators
-    constraints = constraint_functions(model)
     x, u, p = ca.SX.sym("x", 2 * n), ca.SX.sym("u", m), ca.SX.sym("p", compiled.p.numel())
+
+    def constraints(q, p):
+        """``c(q)`` and ``C = dc/dq``: the problem's last ``n_c`` outputs and their rows of ``H`` (which does not
+        depend on ``v``)."""
+        Phi, H, _ = compiled.outputs(q, ca.SX.zeros(n), p)
+        return Phi[-n_c:], H[-n_c:, :]
+
     q, v = x[:n], x[n:]
     M, k, g, B = compiled.dynamics(q, v, p)
     _, C = constraints(q, p)
@@ -170,8 +175,7 @@ def constraint_defect(problem, result, defect: np.ndarray) -> float:
     if not n_c or not defect.size:
         return 0.0
     n = problem.n_coordinates
-    _, C = constraint_functions_cached(problem)(result.q[0], problem.parameter_vector)
-    C = np.abs(np.array(C, dtype=float))
+    C = np.abs(constraint_jacobian(problem, result.q[0]))
     sizes = [np.ptp(result.q, axis=0), np.max(np.abs(result.v), axis=0)]
     sizes = [
         np.maximum(size, max(SCALE_FLOOR * float(np.max(size, initial=0.0)), np.finfo(float).tiny)) for size in sizes
@@ -185,16 +189,15 @@ def drift_allowance(dynamics: ConstrainedDynamics, problem, x: np.ndarray, rtol:
     """``DRIFT_FACTOR`` times the integrator's error allowance for ``[c; C v]`` at ``x``: ``sum_j |C_ij| (atol +
     rtol |x_j|)`` per row, with ``C`` the Jacobian of the constraints there."""
     n = dynamics.n
-    _, C = constraint_functions_cached(problem)(x[:n], problem.parameter_vector)
-    C = np.abs(np.array(C, dtype=float))
+    C = np.abs(constraint_jacobian(problem, x[:n]))
     weights = atol + rtol * np.abs(x)
     return DRIFT_FACTOR * np.concatenate([C @ weights[:n], C @ weights[n:]])
 
 
-def constraint_functions_cached(problem) -> ca.Function:
-    """:func:`~servocon.model.constraints.constraint_functions` of ``problem``'s model, once per compiled problem."""
-    model = problem.model
-    return problem.compiled.functions.get(("constraint functions",), lambda: constraint_functions(model))
+def constraint_jacobian(problem, q: np.ndarray) -> np.ndarray:
+    """``C(q) = dc/dq``: the rows of the output Jacobian ``H`` that belong to the passive constraints (the
+    problem's last ``n_c`` outputs)."""
+    return problem.output_jacobian(q)[-len(problem.model.reactions) :]
 
 
 def integrate_constrained(problem, inputs, t_span, x0, t_eval, method, rtol, atol, not_finite=None):
