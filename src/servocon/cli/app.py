@@ -14,6 +14,7 @@ from typer.core import TyperGroup
 
 from servocon.cli import errors as cli_errors
 from servocon.cli.allocation import AllocationOption, BoundOption, PreferredOption, WeightOption, parsed_allocation
+from servocon.cli.cache import cache_command
 from servocon.cli.common import (
     ManeuverOptions,
     ModelArgument,
@@ -342,6 +343,7 @@ def show(
 app.command("track")(reporting_errors(track_command))
 app.command("sweep")(reporting_errors(sweep_command))
 app.command("fastest")(reporting_errors(fastest_command))
+app.command("cache")(reporting_errors(cache_command))
 
 
 def main() -> None:  # pragma: no cover - console entry point

@@ -129,6 +129,12 @@ def _lock_is_stale(lock: Path) -> bool:
     return False
 
 
+def compile_in_progress(target: Path) -> bool:
+    """Whether a compile of the entry ``target`` holds its lock (a live process, in this one or another)."""
+    lock = _lock_path(Path(target))
+    return lock.exists() and not _lock_is_stale(lock)
+
+
 def _take_lock(lock: Path) -> int | None:
     for _ in range(2):
         try:
