@@ -42,6 +42,14 @@ EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
 # models' blocks (0.8-1.2 MB) keep -O3's vectorized products.  Every level keeps -ffp-contract=off and no
 # fast-math: the same rounding, so machine code of any level gives the virtual machine's bits.
 FLAG_LEVELS = ((2_000_000, "-O2"), (6_000_000, "-Og"))
+# At -O3 (the functions below the first level's size), calls within the generated file bind locally: CasADi's C
+# defines its helpers (casadi_fabs, casadi_fmax, casadi_copy, casadi_norm_inf) and every called function with
+# default visibility, so in a shared object each call went through the PLT and none was inlined; the helpers
+# took ~40 % of a crane step's profile.  Measured in one process per model, the blocks compiled both ways and
+# run alternately (load 5-7 on 2 cores): crane 1.32 -> 0.95 us/step, two-mass 0.54 -> 0.33, arm 0.92 -> 1.18
+# (its larger step inlines worse), and the whole warm call 17-25 % shorter on crane and two-mass, 10-25 % on the
+# arm; the compile takes 1.5-2x as long.  Inlining changes no operation: the bits are the same (a test).
+LOCAL_CALLS = ["-fno-semantic-interposition"]
 
 
 def processor() -> str:
@@ -57,20 +65,18 @@ def processor() -> str:
 
 def flag_rule() -> str:
     """The text of the rule that chooses the flags, for the cache keys (another rule compiles afresh)."""
-    return f"{EXACT_FLAGS}|{FLAG_LEVELS}"
+    return f"{EXACT_FLAGS}|{FLAG_LEVELS}|{LOCAL_CALLS}"
 
 
 def exact_flags(function: ca.Function | None = None) -> list[str]:
     """The compiler flags of ``function``: EXACT_FLAGS with the optimisation level of its serialized size
     (:data:`FLAG_LEVELS`)."""
     flags = list(EXACT_FLAGS)
-    if function is None:
-        return flags
-    size = len(function.serialize())
+    size = 0 if function is None else len(function.serialize())
     for threshold, level in FLAG_LEVELS:
         if size > threshold:
             flags[0] = level  # EXACT_FLAGS starts with its level
-    return flags
+    return flags if flags[0] != EXACT_FLAGS[0] else [*flags, *LOCAL_CALLS]
 
 
 def jit_options(scratch: str, function: ca.Function | None = None) -> dict:
