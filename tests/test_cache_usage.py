@@ -9,11 +9,21 @@ import subprocess
 import sys
 import time
 
+import casadi as ca
 import pytest
 from typer.testing import CliRunner
 
 from servocon.cli.app import app
-from servocon.symbolic.cache_usage import cache_entries, cache_summary, clear_cache, parse_size, prune_cache
+from servocon.exceptions import OptionError
+from servocon.symbolic import jit
+from servocon.symbolic.cache_usage import (
+    cache_entries,
+    cache_summary,
+    clear_cache,
+    make_room,
+    parse_size,
+    prune_cache,
+)
 
 DAY = 86400.0
 
@@ -77,6 +87,36 @@ def test_a_dead_writers_temporary_file_is_removed_and_a_fresh_one_kept(cache):
     os.utime(old, (time.time() - 2 * 3600, time.time() - 2 * 3600))  # older than STALE_TEMPORARY_SECONDS
     prune_cache(10**9, cache)
     assert not old.exists() and fresh.exists()
+
+
+def test_a_background_compiles_source_is_no_entry_and_goes_once_stale(cache):
+    source = cache / ".vm-abc123.casadi"  # what servocon.symbolic.background saves for its child
+    source.write_text("function")
+    assert source not in [e.path for e in cache_entries(cache)]
+    clear_cache(cache)
+    assert source.exists()  # its compile may be running
+    os.utime(source, (time.time() - 2 * 3600, time.time() - 2 * 3600))
+    clear_cache(cache)
+    assert not source.exists()
+
+
+def test_the_size_kept_comes_from_the_environment_and_a_bad_one_is_refused(cache, monkeypatch):
+    monkeypatch.setenv("SERVOCON_CACHE_MAX_SIZE", "5k")  # 5120 bytes of 10,000: the two oldest (5000) go
+    assert [e.kind for e in make_room(cache)] == ["bdf", "analysis"]
+    monkeypatch.setenv("SERVOCON_CACHE_MAX_SIZE", "lots")
+    with pytest.raises(OptionError, match="SERVOCON_CACHE_MAX_SIZE: 'lots' is not a size.*unset it"):
+        make_room(cache)
+
+
+def test_a_compile_makes_room_for_its_entry(cache, monkeypatch):
+    """Machine code written to a full cache first removes the oldest entries (servocon.symbolic.jit.compile_to;
+    the step blocks and background compiles call the same make_room)."""
+    monkeypatch.setenv("SERVOCON_CACHE_MAX_SIZE", "6k")  # 10,000 bytes before: the oldest (4000) must go
+    x = ca.SX.sym("x")
+    path = cache / "tiny-0123456789abcdef0123.casadi"
+    compiled = jit.compile_to(ca.Function("tiny", [x], [2 * x]), path)
+    assert float(compiled(3.0)) == 6.0 and path.exists()
+    assert [e.kind for e in cache_entries(cache)] == ["analysis", "bdf", "motion_terms_block", "tiny"]
 
 
 def test_a_missing_cache_directory_is_empty(tmp_path):

@@ -45,6 +45,7 @@ from servocon.solvers.static_lu import StaticLU, static_pivots
 from servocon.solvers.step_scaling import StepScaling, batch_scales, step_scales
 from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
+from servocon.symbolic.cache_usage import make_room
 from servocon.symbolic.jit import compiler_available, flag_rule, jit_options, processor
 
 __all__ = [
@@ -207,6 +208,8 @@ def compiled_block(
             if not compiler_available():
                 return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, None, background.NO_COMPILER)
             started = background.start_on_second_run(block, machine_path, jit_options("", block))
+            if started == "started":
+                make_room(machine_path.parent)
             note = background.NOTES[started]
             return CompiledLoop(block, jacobian, False, exogenous, pivots, eq.n_data, machine_path, note)
         return CompiledLoop(block, jacobian, machine_code, exogenous, pivots, eq.n_data, None, note)
@@ -247,6 +250,7 @@ def compiled_block(
         # unless told otherwise: keep them in a scratch directory that is removed.
         block = ca.Function("bdf_block", inputs, outputs)  # the virtual machine's; its size chooses the flags
         if jit:
+            make_room(path.parent)
             block = ca.Function("bdf_block", inputs, outputs, jit_options(scratch, block))
             # Serialize with the machine code embedded, then load that copy: it no longer
             # needs the scratch files, and the disk cache holds the same bytes.

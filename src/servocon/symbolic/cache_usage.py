@@ -5,6 +5,9 @@ analysis steps (``*.json``).  Nothing evicts them on its own, so a user who solv
 (robots of every size, sweeps over model files) sees the directory grow; :func:`prune_cache` removes the entries
 used least recently until the cache fits a size, :func:`clear_cache` removes them all.
 
+A compile first makes room (:func:`make_room`): the cache is kept within ``$SERVOCON_CACHE_MAX_SIZE`` (default
+:data:`DEFAULT_MAX_SIZE`), the entries used least recently going first.
+
 Removing is safe while other processes use the cache: a process that has an entry open keeps reading it (POSIX
 unlink), one that finds it gone computes it again, and an entry whose compile is running (its lock is held by a
 live process, :func:`~servocon.symbolic.background.compile_in_progress`) is never touched.  A temporary file of
@@ -19,11 +22,17 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from servocon.exceptions import OptionError
 from servocon.symbolic.background import compile_in_progress
 from servocon.symbolic.cache import cache_directory
 
-# An atomic write renames its temporary file within seconds; one this old belongs to a process that died.
+# An atomic write renames its temporary file within seconds, and a background compile removes its source when
+# it ends; one this old belongs to a process that died.
 STALE_TEMPORARY_SECONDS = 3600.0
+# The size a cache is kept within: a few hundred robots' machine code (a 12-joint chain's block is ~10 MB).
+DEFAULT_MAX_SIZE = "2G"
+MAX_SIZE_VARIABLE = "SERVOCON_CACHE_MAX_SIZE"
+TEMPORARY_PATTERNS = ("*.tmp", ".vm-*.casadi")
 ENTRY_SUFFIXES = (".casadi", ".json")
 # Files that live beside an entry: a compile's lock and the marker of a block's first run (background).
 COMPANION_SUFFIXES = (".lock", ".seen")
@@ -59,7 +68,8 @@ def cache_entries(directory: Path | None = None) -> list[CacheEntry]:
     directory = cache_directory() if directory is None else Path(directory)
     entries = []
     try:
-        paths = [path for path in directory.iterdir() if path.suffix in ENTRY_SUFFIXES]
+        # Hidden files are not entries: a background compile's source (.vm-*), removed when it ends.
+        paths = [p for p in directory.iterdir() if p.suffix in ENTRY_SUFFIXES and not p.name.startswith(".")]
     except OSError:  # no cache yet, or not a directory: nothing in it
         return []
     for path in paths:
@@ -108,6 +118,21 @@ def clear_cache(directory: Path | None = None) -> list[CacheEntry]:
     return prune_cache(0, directory)
 
 
+def max_size() -> int:
+    """The size in bytes the cache is kept within: ``$SERVOCON_CACHE_MAX_SIZE`` or :data:`DEFAULT_MAX_SIZE`;
+    OptionError for a value that is no size."""
+    text = os.environ.get(MAX_SIZE_VARIABLE, "").strip() or DEFAULT_MAX_SIZE
+    try:
+        return parse_size(text)
+    except ValueError as exc:
+        raise OptionError(f"{MAX_SIZE_VARIABLE}: {exc}; set it to a size such as 500M, or unset it") from None
+
+
+def make_room(directory: Path | None = None) -> list[CacheEntry]:
+    """Keep the cache within :func:`max_size` before a new entry is written (see :func:`prune_cache`)."""
+    return prune_cache(max_size(), directory)
+
+
 def _remove(entry: CacheEntry) -> bool:
     if compile_in_progress(entry.path):
         return False
@@ -120,7 +145,7 @@ def _remove(entry: CacheEntry) -> bool:
 def _remove_stale_temporaries(directory: Path) -> None:
     now = time.time()
     try:
-        temporaries = list(directory.glob("*.tmp"))
+        temporaries = [path for pattern in TEMPORARY_PATTERNS for path in directory.glob(pattern)]
     except OSError:
         return
     for path in temporaries:
@@ -142,4 +167,13 @@ def _size(path: Path) -> int:
         return 0
 
 
-__all__ = ["CacheEntry", "cache_entries", "cache_summary", "clear_cache", "parse_size", "prune_cache"]
+__all__ = [
+    "CacheEntry",
+    "cache_entries",
+    "cache_summary",
+    "clear_cache",
+    "make_room",
+    "max_size",
+    "parse_size",
+    "prune_cache",
+]

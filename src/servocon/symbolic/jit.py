@@ -20,6 +20,7 @@ import casadi as ca
 
 from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
+from servocon.symbolic.cache_usage import make_room
 
 
 def compiler_available() -> bool:
@@ -131,6 +132,7 @@ def _load(path: Path) -> ca.Function | None:
 def compile_to(function: ca.Function, path: Path) -> ca.Function:
     """``function`` in machine code, written to ``path`` (atomically) with the code embedded, and loaded
     from there (the loaded copy needs no scratch files)."""
+    make_room(path.parent)
     scratch = tempfile.mkdtemp(prefix="servocon-jit-")
     try:
         inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
@@ -167,7 +169,8 @@ def machine_code(function: ca.Function, jit: bool | str | None = None) -> ca.Fun
         if jit == "auto":
             options = jit_options("", function)
             options.update(jit_name=function.name())
-            background.start(function, path, options)
+            if background.start(function, path, options) == "started":
+                make_room(path.parent)
             return function
         if not jit:
             return function
