@@ -47,6 +47,16 @@ import servocon
 from servocon.symbolic import background
 compiled, repeats = sys.argv[1], int(sys.argv[2])
 options = {} if compiled == "auto" else {"compiled": True}
+import servocon.solvers.compiled as blocks
+loops = []  # the time-stepping loop's own seconds per call (blocks.run_blocks), for the loop's share
+run_blocks = blocks.run_blocks
+def timed_run_blocks(*args, **kwargs):
+    started = time.perf_counter()
+    try:
+        return run_blocks(*args, **kwargs)
+    finally:
+        loops.append(time.perf_counter() - started)
+blocks.run_blocks = timed_run_blocks
 crane = servocon.load("crane2d")
 crane.analysis()
 out = {}
@@ -63,11 +73,13 @@ for verify in (True, False):
         crane.solve(t_end=3.0, verify=verify, **options)
         background.wait(float(sys.argv[3]))
     times = []
+    del loops[:]
     for _ in range(repeats):
         started = time.perf_counter()
         result = crane.solve(t_end=3.0, verify=verify, **options)
         times.append(time.perf_counter() - started)
     out[f"warm verify={verify}"] = float(np.median(times))
+    out[f"warm verify={verify} loop seconds"] = float(np.median(loops)) if loops else float("nan")
     out[f"warm verify={verify} loop"] = result.provenance["loop"]
 if compiled == "auto":
     sys.path.insert(0, sys.argv[4])
@@ -246,6 +258,9 @@ def main() -> None:
         f"- fsolve script (benchmarks/baselines.py) on the same 3000 steps: {auto['fsolve']:.3f} s; "
         f"warm default call / fsolve = 1/{auto['fsolve'] / auto['warm verify=True']:.0f} (target: 1/1000); "
         f"without verification 1/{auto['fsolve'] / auto['warm verify=False']:.0f}",
+        f"- the time-stepping loop alone (machine code, run_blocks) takes {auto['warm verify=False loop seconds']:.4f}"
+        f" s of the warm call = 1/{auto['fsolve'] / auto['warm verify=False loop seconds']:.0f} of fsolve: the "
+        f"ratio's ceiling, before the post-processing and the check",
         f"- the verification's share of the warm machine-code call: {share:.0%} (target: 20 %); the check costs "
         f"{auto['warm verify=True'] / auto['warm verify=False'] - 1:.0%} of the warm call without it",
         *_before_lines(before, arguments.before),
