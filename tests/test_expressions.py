@@ -448,12 +448,18 @@ def _overflowing_constant(tree) -> bool:
         return False
     if any(_overflowing_constant(child) for child in tree[1:] if isinstance(child, tuple)):
         return True
-    value = reference(tree)[0]
+    values = [reference(tree)[0]]
+    if tree[0] in ("sqrt", "log"):  # rendered f(x**2 + 1): the square is a constant part of the text too
+        values.append(reference(tree[1])[0] ** sp.Integer(2) + 1)
+    return any(_beyond_double(value) for value in values)
+
+
+def _beyond_double(value) -> bool:
     if value.free_symbols:
         return False
     try:
         return math.isinf(float(value))
-    except OverflowError:
+    except (OverflowError, ZeroDivisionError):  # ZeroDivisionError: 1/log(1 + 1e-24), zero at double precision
         return True
     except (TypeError, ValueError):  # complex or undefined: judged by the finite-real check
         return False
@@ -490,6 +496,15 @@ def test_minimally_parenthesized_trees_follow_pythons_precedence(tree):
     parsed, expected = _check_tree(tree, minimal=True)
     if parsed is not None:
         assert parsed == expected or sp.expand(parsed - expected) == 0, (render(tree, True), parsed, expected)
+
+
+@pytest.mark.parametrize("text", ["1/log(1e-24 + 1)", "x1 * log((1e4**-3)**2 + 1)**-1"])
+def test_a_constant_divided_by_a_part_zero_in_double_precision_is_refused(text):
+    """1 + 1e-24 is exact in sympy but 1.0 in double precision: the model's code would divide by log(1) = 0.
+    (sympy's own float() of such a constant raised mpmath's bare ZeroDivisionError.)"""
+    with pytest.raises(ModelError, match="divides by a part that is zero in double precision"):
+        parse_expression(text, NAMES)
+    assert parse_expression("1/log(1e-3 + 1)", NAMES) == 1 / sp.log(sp.Rational(1001, 1000))  # a finite one stays
 
 
 def test_division_by_literal_zero_is_refused_everywhere():

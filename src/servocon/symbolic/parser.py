@@ -92,12 +92,16 @@ def _largest_bits(expr: sp.Expr) -> int:
     return max((max(r.p.bit_length(), r.q.bit_length()) for r in expr.atoms(sp.Rational)), default=0)
 
 
-def _double(expr: sp.Expr) -> float:
-    """``expr``'s value as a double (inf where it overflows), or 0.0 where it has none (complex, undefined)."""
+def _double(expr: sp.Expr) -> float | None:
+    """``expr``'s value as a double (inf where it overflows), 0.0 where it has none (complex, undefined), None
+    where evaluating it divides by a part that is zero at double precision: ``1/log(1 + 1e-24)``, whose
+    ``1 + 1e-24`` rounds to 1 (mpmath raises ZeroDivisionError; the model's code would compute inf)."""
     try:
         return float(expr)
     except OverflowError:
         return math.inf
+    except ZeroDivisionError:
+        return None
     except (TypeError, ValueError):
         return 0.0
 
@@ -219,7 +223,13 @@ class _Parser:
             if abs(number.p) > _FLOAT_MAX * number.q:
                 self.fail(0, f"{_brief(number)} exceeds the range of double precision (about 1.8e308)")
         for node in post_order([result]):  # constant sums, products and powers of in-range parts: 10*exp(709)
-            if node.args and not node.free_symbols and math.isinf(_double(node)):
+            if not node.args or node.free_symbols:
+                continue
+            value = _double(node)
+            if value is None:
+                self.fail(0, f"the constant {_brief(node)} divides by a part that is zero in double precision "
+                          "(a sum such as 1 + 1e-24 rounds to 1); write the constant's value instead")  # fmt: skip
+            if math.isinf(value):
                 self.fail(0, f"the constant {_brief(node)} exceeds the range of double precision (about 1.8e308)")
         return result
 
