@@ -45,9 +45,15 @@ import servocon.symbolic.jit as jit
 from servocon import RestToRest
 from servocon.models.urdf import from_urdf
 from servocon.problem.definition import ServoConstraintProblem
-n, variant, level = {n}, {variant!r}, {level!r}
+n, variant, level, split = {n}, {variant!r}, {level!r}, {split!r}
 if level != "auto":  # one optimisation level for every function (-march=native, -ffp-contract=off stay)
     jit.EXACT_FLAGS, jit.FLAG_LEVELS = [f"-{{level}}", *jit.EXACT_FLAGS[1:]], ()
+if split == "none":  # no function is cut into pieces
+    jit.SPLIT_LINES = 10**9
+elif split != "auto":  # the pieces at this level
+    jit.SPLIT_LEVEL = split
+if level != "auto":  # and the rest of a cut file at the one level
+    jit.SPLIT_REST = level
 {chain_file}
 problem = from_urdf(path, passive=["j2"], springs={{"j2": (20.0, 0.0)}}, dampers={{"j2": 0.5}}, outputs=outputs,
                     trajectory=RestToRest([0.0] * (n - 1), [0.3] * (n - 1), 2.0))
@@ -85,7 +91,7 @@ xi, p = ca.SX.sym("xi", eq.n), ca.SX.sym("p", eq.G.size1_in(1))
 cse = ca.Function("cse", [xi, p], [ca.cse(eq.J(xi, p))]).n_instructions()
 loop_us = 1e6 * loop / steps
 print(json.dumps({{
-    "n": n, "variant": variant, "flags": level, "analysis": analysed - start, "ready": ready - analysed,
+    "n": n, "variant": variant, "flags": level, "split": split, "analysis": analysed - start, "ready": ready - analysed,
     "loop_us": loop_us, "run_us": 1e6 * run / steps, "pinocchio_us": pinocchio_us, "ratio": loop_us / pinocchio_us,
     "bitwise": bitwise, "residual_ops": eq.G.n_instructions(), "jacobian_ops": eq.J.n_instructions(),
     "jacobian_cse_ops": cse, "loop": result.provenance.get("loop", ""), "verified": bool(result.verification.ok),
@@ -93,8 +99,9 @@ print(json.dumps({{
 """
 
 
-def study(n: int, variant: str, level: str) -> dict:
-    return run_fresh(STUDY.format(n=n, variant=variant, level=level, chain_file=CHAIN_FILE.format(chain=str(CHAIN))))
+def study(n: int, variant: str, level: str, split: str) -> dict:
+    chain_file = CHAIN_FILE.format(chain=str(CHAIN))
+    return run_fresh(STUDY.format(n=n, variant=variant, level=level, split=split, chain_file=chain_file))
 
 
 def markdown(rows: list[dict], load: str) -> str:
@@ -109,13 +116,13 @@ def markdown(rows: list[dict], load: str) -> str:
         "machine's q, v, u equal the",
         f"machine code's. Load average when the study started: {load}.",
         "",
-        "| joints | variant | flags | analysis (s) | ready (s) | loop µs/step | run µs/step | Pinocchio µs "
+        "| joints | variant | flags | pieces | analysis (s) | ready (s) | loop µs/step | run µs/step | Pinocchio µs "
         "| ratio | bitwise | residual ops | Jacobian ops | Jacobian ops after CSE | verified |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['n']} | {r['variant']} | {r['flags']} | {r['analysis']:.2f} | {r['ready']:.2f} "
+            f"| {r['n']} | {r['variant']} | {r['flags']} | {r['split']} | {r['analysis']:.2f} | {r['ready']:.2f} "
             f"| {r['loop_us']:.1f} | {r['run_us']:.0f} | {r['pinocchio_us']:.1f} | {r['ratio']:.1f} "
             f"| {'yes' if r['bitwise'] else 'no'} | {r['residual_ops']} | {r['jacobian_ops']} "
             f"| {r['jacobian_cse_ops']} | {'yes' if r['verified'] else 'no'} |"
@@ -128,6 +135,7 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[6, 12])
     parser.add_argument("--variants", nargs="+", default=["tree", "matrices"], choices=["tree", "matrices"])
     parser.add_argument("--flags", nargs="+", default=["auto", "O3"], choices=["auto", "O3", "O2", "O1", "Og"])
+    parser.add_argument("--split", nargs="+", default=["auto"], choices=["auto", "none", "O3", "O2", "O1", "Og"])
     parser.add_argument("--out", type=Path, default=HERE / "results-urdf-compile.md")
     args = parser.parse_args()
     load = " ".join(f"{x:.1f}" for x in os.getloadavg())
@@ -135,8 +143,9 @@ def main() -> None:
     for n in args.sizes:
         for variant in args.variants:
             for level in args.flags:
-                rows.append(study(n, variant, level))
-                print(json.dumps(rows[-1]), flush=True)
+                for split in args.split:
+                    rows.append(study(n, variant, level, split))
+                    print(json.dumps(rows[-1]), flush=True)
     text = markdown(rows, load)
     write_text_atomic(args.out, text)
     print(text)

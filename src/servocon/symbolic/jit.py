@@ -12,7 +12,9 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
+import shlex
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -34,6 +36,11 @@ FLAGS = ["-O3", "-march=native"]
 # virtual machine does (every operation in double precision, in the same order), so a Result does not depend
 # on whether it was computed in machine code, in the virtual machine, or by code compiled in the background.
 EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
+# gcc's vectorizer may still fuse an add-subtract pair into one FMA instruction (vfmsubadd231pd, seen at -O3
+# -march=native on a 500-statement piece of a Jacobian: rounding differed from the virtual machine in the last
+# bit): on x86 no FMA instructions at all.
+if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
+    EXACT_FLAGS.append("-mno-fma")
 # Larger functions are compiled at lower levels: gcc's time grows faster than the size of one large function, and
 # -O3 buys large straight-line code less.  (serialized bytes above which, level), measured on the URDF chains of
 # benchmarks/urdf_compile.py in one process each, the levels in turn: a 6-joint chain's block (3 MB) is ready in
@@ -42,6 +49,14 @@ EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
 # models' blocks (0.8-1.2 MB) keep -O3's vectorized products.  Every level keeps -ffp-contract=off and no
 # fast-math: the same rounding, so machine code of any level gives the virtual machine's bits.
 FLAG_LEVELS = ((2_000_000, "-O2"), (6_000_000, "-Og"))
+# The generated C is compiled by servocon.symbolic.split_compile, which cuts every straight-line function longer
+# than SPLIT_LINES statements (the step's residual and Jacobian of a large model) into segments of that size,
+# compiled at SPLIT_LEVEL in SPLIT_JOBS parallel translation units beside the rest of the file: gcc's time
+# then grows with the size of the file, not with the square of its largest function.
+SPLIT_LINES = 500
+SPLIT_LEVEL = "O3"
+SPLIT_REST = "O3"  # the rest of a file that was cut: small, so FLAG_LEVELS' lower levels are not needed there
+SPLIT_JOBS = max(1, min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1, 4))
 
 
 def processor() -> str:
@@ -57,7 +72,7 @@ def processor() -> str:
 
 def flag_rule() -> str:
     """The text of the rule that chooses the flags, for the cache keys (another rule compiles afresh)."""
-    return f"{EXACT_FLAGS}|{FLAG_LEVELS}"
+    return f"{EXACT_FLAGS}|{FLAG_LEVELS}|split {SPLIT_LINES} {SPLIT_LEVEL} {SPLIT_REST}"
 
 
 def exact_flags(function: ca.Function | None = None) -> list[str]:
@@ -73,6 +88,15 @@ def exact_flags(function: ca.Function | None = None) -> list[str]:
     return flags
 
 
+def compiler_command() -> str:
+    """The shell command CasADi compiles generated C with: the system compiler (``$CC`` or gcc) called through
+    :mod:`servocon.symbolic.split_compile`, which compiles large functions in parallel pieces."""
+    driver = Path(__file__).with_name("split_compile.py")
+    words = [sys.executable, str(driver), f"--jobs={SPLIT_JOBS}", f"--lines={SPLIT_LINES}", f"--level={SPLIT_LEVEL}",
+             f"--rest={SPLIT_REST}"]
+    return " ".join(shlex.quote(word) for word in [*words, "--", *shlex.split(os.environ.get("CC", "gcc"))])
+
+
 def jit_options(scratch: str, function: ca.Function | None = None) -> dict:
     """CasADi's options that compile a function with the system C compiler in ``scratch``; ``function`` (the one
     to compile, or the one it is built from) chooses the flags (:func:`exact_flags`)."""
@@ -80,7 +104,7 @@ def jit_options(scratch: str, function: ca.Function | None = None) -> dict:
         "jit": True,
         "compiler": "shell",
         "jit_options": {
-            "compiler": os.environ.get("CC", "gcc"),
+            "compiler": compiler_command(),
             "flags": exact_flags(function),
             "verbose": False,
             "directory": scratch + os.sep,
