@@ -38,7 +38,7 @@ from servocon.files.atomic import write_text_atomic
 
 HERE = Path(__file__).resolve().parent
 STUDY = """
-import dataclasses, importlib.util, json, time, timeit, warnings
+import dataclasses, importlib.util, json, os, time, timeit, warnings
 import numpy as np, casadi as ca
 warnings.simplefilter("ignore")
 import servocon.symbolic.jit as jit
@@ -63,9 +63,10 @@ if variant == "matrices":
                                      output_names=problem.output_names, _compiled=compiled)
 start = time.perf_counter()
 problem.analyze()
-analysed = time.perf_counter()
+analysed, cpu0 = time.perf_counter(), os.times()
 plan = problem.prepare(t_end=3.0, compiled="jit")
-ready = time.perf_counter()
+ready, cpu1 = time.perf_counter(), os.times()
+ready_cpu = sum(cpu1[:4]) - sum(cpu0[:4])  # this process and the compilers it ran
 import pinocchio as pin
 model = pin.buildModelFromUrdf(path)
 data = model.createData()
@@ -91,7 +92,8 @@ xi, p = ca.SX.sym("xi", eq.n), ca.SX.sym("p", eq.G.size1_in(1))
 cse = ca.Function("cse", [xi, p], [ca.cse(eq.J(xi, p))]).n_instructions()
 loop_us = 1e6 * loop / steps
 print(json.dumps({{
-    "n": n, "variant": variant, "flags": level, "split": split, "analysis": analysed - start, "ready": ready - analysed,
+    "n": n, "variant": variant, "flags": level, "split": split, "analysis": analysed - start,
+    "ready": ready - analysed, "ready_cpu": ready_cpu,
     "loop_us": loop_us, "run_us": 1e6 * run / steps, "pinocchio_us": pinocchio_us, "ratio": loop_us / pinocchio_us,
     "bitwise": bitwise, "residual_ops": eq.G.n_instructions(), "jacobian_ops": eq.J.n_instructions(),
     "jacobian_cse_ops": cse, "loop": result.provenance.get("loop", ""), "verified": bool(result.verification.ok),
@@ -116,13 +118,14 @@ def markdown(rows: list[dict], load: str) -> str:
         "machine's q, v, u equal the",
         f"machine code's. Load average when the study started: {load}.",
         "",
-        "| joints | variant | flags | pieces | analysis (s) | ready (s) | loop µs/step | run µs/step | Pinocchio µs "
-        "| ratio | bitwise | residual ops | Jacobian ops | Jacobian ops after CSE | verified |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| joints | variant | flags | pieces | analysis (s) | ready (s) | ready CPU (s) | loop µs/step | run µs/step "
+        "| Pinocchio µs | ratio | bitwise | residual ops | Jacobian ops | Jacobian ops after CSE | verified |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['n']} | {r['variant']} | {r['flags']} | {r['split']} | {r['analysis']:.2f} | {r['ready']:.2f} "
+            f"| {r['ready_cpu']:.1f} "
             f"| {r['loop_us']:.1f} | {r['run_us']:.0f} | {r['pinocchio_us']:.1f} | {r['ratio']:.1f} "
             f"| {'yes' if r['bitwise'] else 'no'} | {r['residual_ops']} | {r['jacobian_ops']} "
             f"| {r['jacobian_cse_ops']} | {'yes' if r['verified'] else 'no'} |"

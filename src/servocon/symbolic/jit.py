@@ -41,21 +41,25 @@ EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
 # bit): on x86 no FMA instructions at all.
 if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
     EXACT_FLAGS.append("-mno-fma")
-# Larger functions are compiled at lower levels: gcc's time grows faster than the size of one large function, and
-# -O3 buys large straight-line code less.  (serialized bytes above which, level), measured on the URDF chains of
-# benchmarks/urdf_compile.py in one process each, the levels in turn: a 6-joint chain's block (3 MB) is ready in
-# 4.4 s at -O2 against 5.1 s at -O3 and steps in 5.1 against 4.6 us (-O1: 3.4 s, 8.2 us; -Og: 2x the -O3 step);
-# a 12-joint chain's (8.5 MB) is ready in 19 s at -Og against 27 s at -O3, its steps 36 against 16 us.  The paper's
-# models' blocks (0.8-1.2 MB) keep -O3's vectorized products.  Every level keeps -ffp-contract=off and no
-# fast-math: the same rounding, so machine code of any level gives the virtual machine's bits.
+# Larger functions are compiled at lower levels where split_compile (below) finds nothing to cut: gcc's time grows
+# faster than the size of one large function.  (serialized bytes above which, level), measured on the URDF
+# chains of benchmarks/urdf_compile.py before the cutting: a 6-joint chain's block (3 MB) was ready in 4.4 s at
+# -O2 against 5.1 s at -O3; a 12-joint chain's (8.5 MB) in 19 s at -Og against 27 s at -O3.  The paper's models'
+# blocks (0.8-1.2 MB) keep -O3's vectorized products.  Every level keeps -ffp-contract=off and no fast-math: the
+# same rounding, so machine code of any level gives the virtual machine's bits.
 FLAG_LEVELS = ((2_000_000, "-O2"), (6_000_000, "-Og"))
 # The generated C is compiled by servocon.symbolic.split_compile, which cuts every straight-line function longer
-# than SPLIT_LINES statements (the step's residual and Jacobian of a large model) into segments of that size,
-# compiled at SPLIT_LEVEL in SPLIT_JOBS parallel translation units beside the rest of the file: gcc's time
-# then grows with the size of the file, not with the square of its largest function.
+# than SPLIT_LINES statements (the step's residual and Jacobian of a large model) into pieces of that size,
+# compiled at SPLIT_LEVEL in SPLIT_JOBS parallel translation units beside the rest of the file (at SPLIT_REST):
+# gcc's time then grows with the size of the file, not faster than the size of its largest function.  Measured
+# on the 12-joint chain in one run (benchmarks/results-urdf-compile.md): ready in 8.4 s with the pieces at -Og,
+# 13.5 s at -O1, 16.2 s at -O3, against 22.3 s uncut; the loop's step 19.2, 17.7, 18.5 against 37.3 us.  -Og:
+# the Jacobian, most of the pieces, is evaluated on one step in ten; the residual's pieces cost little at -Og,
+# and the rest of the file (Newton, the dense products, the LU) keeps -O3.
 SPLIT_LINES = 500
-SPLIT_LEVEL = "O3"
+SPLIT_LEVEL = "Og"
 SPLIT_REST = "O3"  # the rest of a file that was cut: small, so FLAG_LEVELS' lower levels are not needed there
+# Compilers at once: the processors this process may use, at most 4 (the pieces of one file are few).
 SPLIT_JOBS = max(1, min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1, 4))
 
 
@@ -92,8 +96,14 @@ def compiler_command() -> str:
     """The shell command CasADi compiles generated C with: the system compiler (``$CC`` or gcc) called through
     :mod:`servocon.symbolic.split_compile`, which compiles large functions in parallel pieces."""
     driver = Path(__file__).with_name("split_compile.py")
-    words = [sys.executable, str(driver), f"--jobs={SPLIT_JOBS}", f"--lines={SPLIT_LINES}", f"--level={SPLIT_LEVEL}",
-             f"--rest={SPLIT_REST}"]
+    words = [
+        sys.executable,
+        str(driver),
+        f"--jobs={SPLIT_JOBS}",
+        f"--lines={SPLIT_LINES}",
+        f"--level={SPLIT_LEVEL}",
+        f"--rest={SPLIT_REST}",
+    ]
     return " ".join(shlex.quote(word) for word in [*words, "--", *shlex.split(os.environ.get("CC", "gcc"))])
 
 

@@ -1,21 +1,22 @@
 """A C compiler command for CasADi's ``shell`` JIT that compiles a large generated file in parallel pieces.
 
-    python split_compile.py --jobs 2 --lines 500 --level O3 [--rest O3] -- gcc FLAGS... SOURCE.c -o OBJECT.o
+    python split_compile.py --jobs 2 --lines 500 --level Og [--rest O3] -- gcc FLAGS... SOURCE.c -o OBJECT.o
 
 CasADi writes a compiled loop as one C file.  The step's Jacobian is one straight-line function of tens of
 thousands of statements (``a0123=(a0045*a0067);``), and gcc's register allocation takes time that grows faster
 than the size of one function: a 39,000-statement Jacobian took 30 s at ``-O3`` and 18 s at ``-Og``, most of
-it in the register allocator (``-ftime-report``).  This command cuts every such function into segments of
-about ``--lines`` statements (at ``--level``), each a function of its own that loads the variables it needs from an array in
-the caller's frame and stores those that later segments read (a liveness pass over the straight-line code),
-puts the segments into ``--jobs`` translation units besides the rest of the file (at ``--rest``, or as the
-flags say), compiles them at the same time, and joins the objects into the one object CasADi links (``-r``).
+it in the register allocator (``-ftime-report``).  This command cuts every such function into pieces of about
+``--lines`` statements, each a function of its own (compiled at ``--level``) that loads the variables it reads
+from an array in the caller's frame and stores those that later pieces read (a liveness pass over the
+straight-line code).  The pieces go into ``--jobs`` translation units beside the rest of the file (compiled at
+``--rest``, or as the flags say), all compiled at the same time, and the objects are joined (``-r``) into the
+one object that CasADi links.
 
-Every statement is compiled as CasADi wrote it, in the same order, and values cross segments through
-memory as doubles: with the caller's ``-ffp-contract=off`` the machine code rounds exactly as the uncut
-function does.  A function with anything but the plain statements (calls, loops, branches beyond the
-conditional expressions of ``if_else``) is left whole, and a file with nothing to cut is compiled as it is.
-This file runs as a script in the compiler's place (it imports only the standard library).
+Every statement is compiled as CasADi wrote it, in the same order, and values cross pieces through memory as
+doubles: with the caller's ``-ffp-contract=off`` the machine code rounds exactly as the uncut function does.  A
+function with anything but plain statements (calls other than the math library's and CasADi's scalar helpers,
+loops, branches beyond conditional expressions) is left whole, and a file with nothing to cut is compiled as it
+is.  This file runs as a script in the compiler's place; it imports only the standard library.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import shlex
 import subprocess
 import sys
 import tempfile
@@ -40,11 +40,10 @@ IDENTIFIER = re.compile(r"[A-Za-z_]\w*")
 # CasADi's scalar helpers (casadi_sq, casadi_fmin, ...): defined in the file, copied (static) into the pieces.
 HELPER = re.compile(r"^casadi_real (casadi_\w+)\(casadi_real x(, casadi_real y)?\) \{")
 # What a statement may name besides its variables: the inputs and the math library (CasADi's scalar operations).
-ALLOWED = {
-    "if", "arg", "res", "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "asinh",
-    "acosh", "atanh", "exp", "log", "log1p", "expm1", "sqrt", "fabs", "pow", "floor", "ceil", "fmin", "fmax",
-    "fmod", "erf", "copysign", "hypot", "e",
-}
+ALLOWED = set(
+    "if arg res sin cos tan asin acos atan atan2 sinh cosh tanh asinh acosh atanh exp log log1p expm1 sqrt fabs "
+    "pow floor ceil fmin fmax fmod erf copysign hypot e".split()
+)
 
 
 def _helpers(text: list[str]) -> dict[str, str]:
@@ -121,9 +120,9 @@ def _piece(name: str, part: list[str], loads: set[int], stores: set[int], width:
     return "\n".join([*text, "}", ""])
 
 
-def split(source: str, lines: int, jobs: int) -> tuple[str, list[str]] | None:
-    """``source`` with its large straight-line functions calling their segments, and the translation units
-    (``jobs`` of them) that define the segments; None if there is nothing to cut."""
+def split(source: str, lines: int, units: int) -> tuple[str, list[str]] | None:
+    """``source`` with its large straight-line functions calling their pieces, and at most ``units``
+    translation units that define the pieces; None if there is nothing to cut."""
     text = source.split("\n")
     prelude = [line for line in text if line.startswith(("#define casadi_real ", "#define casadi_int "))]
     helpers = _helpers(text)
@@ -150,55 +149,74 @@ def split(source: str, lines: int, jobs: int) -> tuple[str, list[str]] | None:
     if not pieces:
         return None
     head = "\n".join(["#include <math.h>", *prelude, *helpers.values(), ""])
-    units = [head + "".join(pieces[j::jobs]) for j in range(min(jobs, len(pieces)))]
-    return "\n".join(out), units
+    count = min(units, len(pieces))
+    return "\n".join(out), [head + "".join(pieces[j::count]) for j in range(count)]
+
+
+def _compile_all(commands: list[list[str]], jobs: int) -> bool:
+    """Runs the compiler ``commands``, at most ``jobs`` at once, in order; True if all of them succeeded."""
+    running, ok = [], True
+    for command in commands:
+        while len(running) >= jobs:
+            finished = next((child for child in running if child.poll() is not None), None)
+            if finished is None:
+                running[0].wait()
+                continue
+            running.remove(finished)
+            ok &= finished.returncode == 0
+        running.append(subprocess.Popen(command))
+    return all([child.wait() == 0 for child in running]) and ok
+
+
+def compile_cut(command: list[str], lines: int, level: str, rest_level: str, jobs: int) -> int | None:
+    """Compiles the file of the compiler ``command`` (``... SOURCE.c -o OBJECT``) in pieces; its exit status,
+    or None where there is nothing to cut (or the pieces failed: the caller then runs ``command`` itself)."""
+    sources = [k for k, word in enumerate(command) if word.endswith((".c", ".cpp"))]
+    if len(sources) != 1 or "-o" not in command[:-1]:
+        return None
+    output = command.index("-o")
+    source, target = command[sources[0]], command[output + 1]
+    with open(source) as handle:
+        # Three units per compiler: the pool balances them against the rest of the file, which runs first.
+        cut = split(handle.read(), lines, 3 * jobs)
+    if cut is None:
+        return None
+    flags = [word for k, word in enumerate(command) if k not in (sources[0], output, output + 1)]
+
+    def at(optimisation):
+        return [f"-{optimisation}" if re.fullmatch(r"-O\w*", w) else w for w in flags] if optimisation else flags
+
+    main_unit, units = cut
+    directory = tempfile.mkdtemp(prefix="split-", dir=os.path.dirname(os.path.abspath(target)))
+    try:
+        commands, objects = [], []
+        for k, unit in enumerate([main_unit, *units]):
+            path, obj = os.path.join(directory, f"unit{k}.c"), os.path.join(directory, f"unit{k}.o")
+            with open(path, "w") as handle:
+                handle.write(unit)
+            commands.append([*at(rest_level if k == 0 else level), path, "-o", obj])
+            objects.append(obj)
+        if not _compile_all(commands, max(jobs, 1)):
+            return None
+        joined = subprocess.call([command[0], "-r", "-nostdlib", "-o", target, *objects])
+        return joined if joined == 0 else None
+    finally:
+        for name in os.listdir(directory):
+            os.unlink(os.path.join(directory, name))
+        os.rmdir(directory)
 
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--lines", type=int, default=2500)
-    parser.add_argument("--level", default="O2", help="the optimisation level of the segments (O2: -O2)")
+    parser.add_argument("--jobs", type=int, default=2, help="compilers at once")
+    parser.add_argument("--lines", type=int, default=500, help="statements per piece")
+    parser.add_argument("--level", default="Og", help="the optimisation level of the pieces (Og: -Og)")
     parser.add_argument("--rest", default="", help="the level of the rest of a file that was cut (default: as given)")
     parser.add_argument("command", nargs=argparse.REMAINDER)
     options = parser.parse_args(argv)
     command = options.command[1:] if options.command[:1] == ["--"] else options.command
-    sources = [k for k, word in enumerate(command) if word.endswith((".c", ".cpp"))]
-    if len(sources) != 1 or "-o" not in command:
-        return subprocess.call(command)
-    source, target = command[sources[0]], command[command.index("-o") + 1]
-    with open(source) as handle:
-        cut = split(handle.read(), options.lines, options.jobs)
-    if cut is None:
-        return subprocess.call(command)
-    main_unit, units = cut
-    directory = tempfile.mkdtemp(prefix="split-", dir=os.path.dirname(os.path.abspath(target)))
-    rest = [w for k, w in enumerate(command) if k not in (sources[0], command.index("-o"), command.index("-o") + 1)]
-    def at(level):
-        return [f"-{level}" if re.fullmatch(r"-O\w*", w) else w for w in rest] if level else rest
-
-    piece_flags = at(options.level)
-    rest = at(options.rest)
-    jobs = []
-    for k, (unit, flags) in enumerate([(main_unit, rest)] + [(u, piece_flags) for u in units]):
-        path = os.path.join(directory, f"unit{k}.c")
-        with open(path, "w") as handle:
-            handle.write(unit)
-        jobs.append([*flags, path, "-o", os.path.join(directory, f"unit{k}.o")])
-    running, failed = [], False
-    for job in jobs:  # at most --jobs compilers at once
-        while len(running) >= max(options.jobs, 1):
-            failed |= running.pop(0).wait() != 0
-        running.append(subprocess.Popen(job))
-    failed |= any(child.wait() != 0 for child in running)
-    if failed:
-        return 1
-    objects = [job[-1] for job in jobs]
-    joined = subprocess.call([command[0], "-r", "-nostdlib", "-o", target, *objects])
-    for path in os.listdir(directory):
-        os.unlink(os.path.join(directory, path))
-    os.rmdir(directory)
-    return joined
+    status = compile_cut(command, options.lines, options.level, options.rest, options.jobs)
+    return subprocess.call(command) if status is None else status  # uncut, as CasADi would have compiled it
 
 
 if __name__ == "__main__":
