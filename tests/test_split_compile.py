@@ -74,7 +74,7 @@ def test_pieces_round_as_the_virtual_machine(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("level", ["O0", "O3"])
 def test_levels_of_the_pieces_change_no_bit(tmp_path, monkeypatch, level):
-    """-O3 vectorizes the pieces (where gcc once fused an add-subtract pair into an FMA instruction)."""
+    """At -O0 and at -O3 (vectorized) the pieces give the same bits."""
     monkeypatch.setattr(jit, "SPLIT_LINES", 200)
     monkeypatch.setattr(jit, "SPLIT_LEVEL", level)
     x = ca.SX.sym("x", 6)

@@ -118,15 +118,17 @@ def test_a_urdf_robots_loop_agrees_bitwise_in_the_virtual_machine_large_function
     tmp_path, monkeypatch
 ):
     """The compiled loop of a URDF chain (recursive Newton-Euler inlined) run by CasADi's virtual machine, by
-    machine code compiled with the flags of large functions (-Og; here forced for a small one) and by code
+    machine code compiled with the flags of large functions (-Og; here forced for a small one) and its long
+    functions cut into pieces (servocon.symbolic.split_compile; here pieces of 50 statements) and by code
     compiled in the background gives the same bits of q, v, u: -ffp-contract=off keeps every operation's
-    rounding at any optimisation level."""
+    rounding at any optimisation level, and the pieces compute as the whole function does."""
     monkeypatch.setattr(jit, "FLAG_LEVELS", ((0, "-Og"),))
+    monkeypatch.setattr(jit, "SPLIT_LINES", 50)
     problem = _chain_problem(tmp_path, 2)
     options = {"method": "euler", "t_end": 0.3, "verify": False}
     plan = problem.prepare(compiled=True, **options)
     block = next(iter(plan._loops.values())).block  # the virtual machine's, whose size chooses the flags
-    assert jit.exact_flags(block) == ["-Og", "-march=native", "-ffp-contract=off"]
+    assert jit.exact_flags(block)[0] == "-Og" and "-ffp-contract=off" in jit.exact_flags(block)
     virtual = plan.run()
     assert virtual.provenance["loop"] == "CasADi virtual machine"
     machine = problem.solve(compiled="jit", **options)
