@@ -49,7 +49,7 @@ n, variant, level, split = {n}, {variant!r}, {level!r}, {split!r}
 if level != "auto":  # one optimisation level for every function (-march=native, -ffp-contract=off stay)
     jit.EXACT_FLAGS, jit.FLAG_LEVELS = [f"-{{level}}", *jit.EXACT_FLAGS[1:]], ()
 if split == "none":  # no function is cut into pieces
-    jit.SPLIT_LINES = 10**9
+    jit.SPLIT_LINES = jit.SPLIT_LONGER = 10**9
 elif split != "auto":  # the pieces at this level
     jit.SPLIT_LEVEL = split
 if level != "auto":  # and the rest of a cut file at the one level

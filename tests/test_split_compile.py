@@ -61,10 +61,13 @@ def _bitwise(function: ca.Function, compiled: ca.Function, rng) -> None:
 
 def test_pieces_round_as_the_virtual_machine(tmp_path, monkeypatch):
     monkeypatch.setattr(jit, "SPLIT_LINES", 40)  # small pieces: every function here is cut many times
+    monkeypatch.setattr(jit, "SPLIT_LONGER", 0)
     x = ca.SX.sym("x", 3)
     expressions = ca.vertcat(*_every_operation(x), _tangled(x, 1500, seed=1))
     function = ca.Function("tangled", [x], [expressions])
-    cut = split_compile.split(_generated(function, tmp_path), 40, 6)
+    source = _generated(function, tmp_path)
+    assert split_compile.split(source, 40, 6, longer=10**6) is None  # only longer functions are cut
+    cut = split_compile.split(source, 40, 6)
     assert cut is not None and len(cut[1]) == 6  # it was cut, into as many units as asked
     # About 1,400 statements in pieces of 40: some 35 pieces, each called in turn.
     assert len(re.findall(r"servocon_casadi_f0_part\d+\(arg, res, x\);", cut[0])) >= 30
@@ -76,6 +79,7 @@ def test_pieces_round_as_the_virtual_machine(tmp_path, monkeypatch):
 def test_levels_of_the_pieces_change_no_bit(tmp_path, monkeypatch, level):
     """At -O0 and at -O3 (vectorized) the pieces give the same bits."""
     monkeypatch.setattr(jit, "SPLIT_LINES", 200)
+    monkeypatch.setattr(jit, "SPLIT_LONGER", 0)
     monkeypatch.setattr(jit, "SPLIT_LEVEL", level)
     x = ca.SX.sym("x", 6)
     function = ca.Function("tangled", [x], [_tangled(x, 3000, seed=2)])

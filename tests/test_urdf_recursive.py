@@ -124,6 +124,7 @@ def test_a_urdf_robots_loop_agrees_bitwise_in_the_virtual_machine_large_function
     rounding at any optimisation level, and the pieces compute as the whole function does."""
     monkeypatch.setattr(jit, "FLAG_LEVELS", ((0, "-Og"),))
     monkeypatch.setattr(jit, "SPLIT_LINES", 50)
+    monkeypatch.setattr(jit, "SPLIT_LONGER", 0)
     problem = _chain_problem(tmp_path, 2)
     options = {"method": "euler", "t_end": 0.3, "verify": False}
     plan = problem.prepare(compiled=True, **options)

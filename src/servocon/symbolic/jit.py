@@ -57,6 +57,9 @@ FLAG_LEVELS = ((2_000_000, "-O2"), (6_000_000, "-Og"))
 # the Jacobian, most of the pieces, is evaluated on one step in ten; the residual's pieces cost little at -Og,
 # and the rest of the file (Newton, the dense products, the LU) keeps -O3.
 SPLIT_LINES = 500
+# Only functions of more statements are cut: a smaller one (the 6- and 12-joint chains' step residuals, 2,000 and
+# 4,600 statements, evaluated at every Newton iteration) stays whole at SPLIT_REST, where it runs fastest.
+SPLIT_LONGER = 5000
 SPLIT_LEVEL = "Og"
 SPLIT_REST = "O3"  # the rest of a file that was cut: small, so FLAG_LEVELS' lower levels are not needed there
 # Compilers at once: the processors this process may use, at most 4 (the pieces of one file are few).
@@ -76,7 +79,7 @@ def processor() -> str:
 
 def flag_rule() -> str:
     """The text of the rule that chooses the flags, for the cache keys (another rule compiles afresh)."""
-    return f"{EXACT_FLAGS}|{FLAG_LEVELS}|split {SPLIT_LINES} {SPLIT_LEVEL} {SPLIT_REST}"
+    return f"{EXACT_FLAGS}|{FLAG_LEVELS}|split {SPLIT_LINES} {SPLIT_LONGER} {SPLIT_LEVEL} {SPLIT_REST}"
 
 
 def exact_flags(function: ca.Function | None = None) -> list[str]:
@@ -101,6 +104,7 @@ def compiler_command() -> str:
         str(driver),
         f"--jobs={SPLIT_JOBS}",
         f"--lines={SPLIT_LINES}",
+        f"--longer={SPLIT_LONGER}",
         f"--level={SPLIT_LEVEL}",
         f"--rest={SPLIT_REST}",
     ]

@@ -1,11 +1,12 @@
 """A C compiler command for CasADi's ``shell`` JIT that compiles a large generated file in parallel pieces.
 
-    python split_compile.py --jobs 2 --lines 500 --level Og [--rest O3] -- gcc FLAGS... SOURCE.c -o OBJECT.o
+    python split_compile.py --jobs 2 --lines 500 --longer 5000 --level Og [--rest O3] -- gcc FLAGS... SOURCE.c -o OUT.o
 
 CasADi writes a compiled loop as one C file.  The step's Jacobian is one straight-line function of tens of
 thousands of statements (``a0123=(a0045*a0067);``), and gcc's register allocation takes time that grows faster
 than the size of one function: a 39,000-statement Jacobian took 30 s at ``-O3`` and 18 s at ``-Og``, most of
-it in the register allocator (``-ftime-report``).  This command cuts every such function into pieces of about
+it in the register allocator (``-ftime-report``).  This command cuts every such function (of more than
+``--longer`` statements) into pieces of about
 ``--lines`` statements, each a function of its own (compiled at ``--level``) that loads the variables it reads
 from an array in the caller's frame and stores those that later pieces read (a liveness pass over the
 straight-line code).  The pieces go into ``--jobs`` translation units beside the rest of the file (compiled at
@@ -120,9 +121,10 @@ def _piece(name: str, part: list[str], loads: set[int], stores: set[int], width:
     return "\n".join([*text, "}", ""])
 
 
-def split(source: str, lines: int, units: int) -> tuple[str, list[str]] | None:
-    """``source`` with its large straight-line functions calling their pieces, and at most ``units``
-    translation units that define the pieces; None if there is nothing to cut."""
+def split(source: str, lines: int, units: int, longer: int = 0) -> tuple[str, list[str]] | None:
+    """``source`` with its straight-line functions of more than ``longer`` statements (and more than ``lines``)
+    calling their pieces of about ``lines`` statements, and at most ``units`` translation units that define the
+    pieces; None if there is nothing to cut."""
     text = source.split("\n")
     prelude = [line for line in text if line.startswith(("#define casadi_real ", "#define casadi_int "))]
     helpers = _helpers(text)
@@ -131,7 +133,7 @@ def split(source: str, lines: int, units: int) -> tuple[str, list[str]] | None:
         header = HEADER.match(text[i])
         end = text.index("}", i) if header else -1
         statements = _statements(text[i + 1 : end], set(helpers)) if header else None
-        if statements is None or len(statements) <= lines:
+        if statements is None or len(statements) <= max(lines, longer):
             out.append(text[i])
             i += 1
             continue
@@ -168,7 +170,7 @@ def _compile_all(commands: list[list[str]], jobs: int) -> bool:
     return all([child.wait() == 0 for child in running]) and ok
 
 
-def compile_cut(command: list[str], lines: int, level: str, rest_level: str, jobs: int) -> int | None:
+def compile_cut(command: list[str], lines: int, longer: int, level: str, rest_level: str, jobs: int) -> int | None:
     """Compiles the file of the compiler ``command`` (``... SOURCE.c -o OBJECT``) in pieces; its exit status,
     or None where there is nothing to cut (or the pieces failed: the caller then runs ``command`` itself)."""
     sources = [k for k, word in enumerate(command) if word.endswith((".c", ".cpp"))]
@@ -178,7 +180,7 @@ def compile_cut(command: list[str], lines: int, level: str, rest_level: str, job
     source, target = command[sources[0]], command[output + 1]
     with open(source) as handle:
         # Three units per compiler: the pool balances them against the rest of the file, which runs first.
-        cut = split(handle.read(), lines, 3 * jobs)
+        cut = split(handle.read(), lines, 3 * jobs, longer)
     if cut is None:
         return None
     flags = [word for k, word in enumerate(command) if k not in (sources[0], output, output + 1)]
@@ -208,14 +210,16 @@ def compile_cut(command: list[str], lines: int, level: str, rest_level: str, job
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--jobs", type=int, default=2, help="compilers at once")
-    parser.add_argument("--lines", type=int, default=500, help="statements per piece")
-    parser.add_argument("--level", default="Og", help="the optimisation level of the pieces (Og: -Og)")
+    # servocon.symbolic.jit passes them all (its SPLIT_* settings).
+    parser.add_argument("--jobs", type=int, required=True, help="compilers at once")
+    parser.add_argument("--lines", type=int, required=True, help="statements per piece")
+    parser.add_argument("--longer", type=int, required=True, help="cut functions of more statements only")
+    parser.add_argument("--level", required=True, help="the optimisation level of the pieces (Og: -Og)")
     parser.add_argument("--rest", default="", help="the level of the rest of a file that was cut (default: as given)")
     parser.add_argument("command", nargs=argparse.REMAINDER)
     options = parser.parse_args(argv)
     command = options.command[1:] if options.command[:1] == ["--"] else options.command
-    status = compile_cut(command, options.lines, options.level, options.rest, options.jobs)
+    status = compile_cut(command, options.lines, options.longer, options.level, options.rest, options.jobs)
     return subprocess.call(command) if status is None else status  # uncut, as CasADi would have compiled it
 
 
