@@ -12,7 +12,9 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
+import shlex
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -35,13 +37,17 @@ FLAGS = ["-O3", "-march=native"]
 # virtual machine does (every operation in double precision, in the same order), so a Result does not depend
 # on whether it was computed in machine code, in the virtual machine, or by code compiled in the background.
 EXACT_FLAGS = [*FLAGS, "-ffp-contract=off"]
-# Larger functions are compiled at lower levels: gcc's time grows faster than the size of one large function, and
-# -O3 buys large straight-line code less.  (serialized bytes above which, level), measured on the URDF chains of
-# benchmarks/urdf_compile.py in one process each, the levels in turn: a 6-joint chain's block (3 MB) is ready in
-# 4.4 s at -O2 against 5.1 s at -O3 and steps in 5.1 against 4.6 us (-O1: 3.4 s, 8.2 us; -Og: 2x the -O3 step);
-# a 12-joint chain's (8.5 MB) is ready in 19 s at -Og against 27 s at -O3, its steps 36 against 16 us.  The paper's
-# models' blocks (0.8-1.2 MB) keep -O3's vectorized products.  Every level keeps -ffp-contract=off and no
-# fast-math: the same rounding, so machine code of any level gives the virtual machine's bits.
+# gcc's vectorizer may still fuse an add-subtract pair into one FMA instruction (vfmsubadd231pd, seen at -O3
+# -march=native on a 500-statement piece of a Jacobian: rounding differed from the virtual machine in the last
+# bit): on x86 no FMA instructions at all.
+if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
+    EXACT_FLAGS.append("-mno-fma")
+# Larger functions are compiled at lower levels where split_compile (below) finds nothing to cut: gcc's time grows
+# faster than the size of one large function.  (serialized bytes above which, level), measured on the URDF
+# chains of benchmarks/urdf_compile.py before the cutting: a 6-joint chain's block (3 MB) was ready in 4.4 s at
+# -O2 against 5.1 s at -O3; a 12-joint chain's (8.5 MB) in 19 s at -Og against 27 s at -O3.  The paper's models'
+# blocks (0.8-1.2 MB) keep -O3's vectorized products.  Every level keeps -ffp-contract=off and no fast-math: the
+# same rounding, so machine code of any level gives the virtual machine's bits.
 FLAG_LEVELS = ((2_000_000, "-O2"), (6_000_000, "-Og"))
 # At -O3 (the functions below the first level's size), calls within the generated file bind locally: CasADi's C
 # defines its helpers (casadi_fabs, casadi_fmax, casadi_copy, casadi_norm_inf) and every called function with
@@ -51,6 +57,22 @@ FLAG_LEVELS = ((2_000_000, "-O2"), (6_000_000, "-Og"))
 # (its larger step inlines worse), and the whole warm call 17-25 % shorter on crane and two-mass, 10-25 % on the
 # arm; the compile takes 1.5-2x as long.  Inlining changes no operation: the bits are the same (a test).
 LOCAL_CALLS = ["-fno-semantic-interposition"]
+# The generated C is compiled by servocon.symbolic.split_compile, which cuts every straight-line function longer
+# than SPLIT_LINES statements (the step's residual and Jacobian of a large model) into pieces of that size,
+# compiled at SPLIT_LEVEL in SPLIT_JOBS parallel translation units beside the rest of the file (at SPLIT_REST):
+# gcc's time then grows with the size of the file, not faster than the size of its largest function.  Measured
+# on the 12-joint chain in one run (benchmarks/results-urdf-compile.md): ready in 8.4 s with the pieces at -Og,
+# 13.5 s at -O1, 16.2 s at -O3, against 22.3 s uncut; the loop's step 19.2, 17.7, 18.5 against 37.3 us.  -Og:
+# the Jacobian, most of the pieces, is evaluated on one step in ten; the residual's pieces cost little at -Og,
+# and the rest of the file (Newton, the dense products, the LU) keeps -O3.
+SPLIT_LINES = 500
+# Only functions of more statements are cut: a smaller one (the 6- and 12-joint chains' step residuals, 2,000 and
+# 4,600 statements, evaluated at every Newton iteration) stays whole at SPLIT_REST, where it runs fastest.
+SPLIT_LONGER = 5000
+SPLIT_LEVEL = "Og"
+SPLIT_REST = "O3"  # the rest of a file that was cut: small, so FLAG_LEVELS' lower levels are not needed there
+# Compilers at once: the processors this process may use, at most 4 (the pieces of one file are few).
+SPLIT_JOBS = max(1, min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1, 4))
 
 
 def processor() -> str:
@@ -66,7 +88,7 @@ def processor() -> str:
 
 def flag_rule() -> str:
     """The text of the rule that chooses the flags, for the cache keys (another rule compiles afresh)."""
-    return f"{EXACT_FLAGS}|{FLAG_LEVELS}|{LOCAL_CALLS}"
+    return f"{EXACT_FLAGS}|{FLAG_LEVELS}|{LOCAL_CALLS}|split {SPLIT_LINES} {SPLIT_LONGER} {SPLIT_LEVEL} {SPLIT_REST}"
 
 
 def exact_flags(function: ca.Function | None = None) -> list[str]:
@@ -80,6 +102,22 @@ def exact_flags(function: ca.Function | None = None) -> list[str]:
     return flags if flags[0] != EXACT_FLAGS[0] else [*flags, *LOCAL_CALLS]
 
 
+def compiler_command() -> str:
+    """The shell command CasADi compiles generated C with: the system compiler (``$CC`` or gcc) called through
+    :mod:`servocon.symbolic.split_compile`, which compiles large functions in parallel pieces."""
+    driver = Path(__file__).with_name("split_compile.py")
+    words = [
+        sys.executable,
+        str(driver),
+        f"--jobs={SPLIT_JOBS}",
+        f"--lines={SPLIT_LINES}",
+        f"--longer={SPLIT_LONGER}",
+        f"--level={SPLIT_LEVEL}",
+        f"--rest={SPLIT_REST}",
+    ]
+    return " ".join(shlex.quote(word) for word in [*words, "--", *shlex.split(os.environ.get("CC", "gcc"))])
+
+
 def jit_options(scratch: str, function: ca.Function | None = None) -> dict:
     """CasADi's options that compile a function with the system C compiler in ``scratch``; ``function`` (the one
     to compile, or the one it is built from) chooses the flags (:func:`exact_flags`)."""
@@ -87,7 +125,7 @@ def jit_options(scratch: str, function: ca.Function | None = None) -> dict:
         "jit": True,
         "compiler": "shell",
         "jit_options": {
-            "compiler": os.environ.get("CC", "gcc"),
+            "compiler": compiler_command(),
             "flags": exact_flags(function),
             "verbose": False,
             "directory": scratch + os.sep,
