@@ -268,15 +268,18 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
         U, times = X[2 * f : 2 * f + m], t0[:, None] + dt * index[None, :]  # (m, S, BLOCK), (S, BLOCK)
         rates = np.abs(np.diff(np.concatenate([previous[:, :, None], U], axis=2), axis=2)) / dt
         previous = U[:, :, -1].copy()  # U is a view of the block's output, which the next call overwrites
-        for tracker, values in zip(extremes[:4], (-U, U, rates, np.abs(X[f : 2 * f])), strict=True):
-            tracker.update(values, times, used)
+        whole = bool(used.all())  # every run goes on past this block: nothing to mask
+        extremes[0].update(U, times, used, whole, sign=-1.0)
+        extremes[1].update(U, times, used, whole)
+        extremes[2].update(rates, times, used, whole)
+        extremes[3].update(np.abs(X[f : 2 * f]), times, used, whole)
         last = steps - 1 - first
         ends = (last >= 0) & (last < blocks.BLOCK)
         final[ends] = X[:, ends, last[ends]].T
         values = results[7].reshape(-1, S, blocks.BLOCK)  # the validity conditions at each step
         failed |= np.any(used[None] & ~(values > 0), axis=(0, 2))  # NaN violates too
         if C0 is not None:
-            extremes[4].update(-values, times, used)
+            extremes[4].update(values, times, used, whole, sign=-1.0)
         for carried, result in zip(arguments[:4], results[:4], strict=True):
             carried[...] = result
     return extremes, final, failed
@@ -289,11 +292,15 @@ class _Largest:
         self.value = np.array(values, dtype=float)
         self.time = np.broadcast_to(t0, self.value.shape).copy()
 
-    def update(self, values: np.ndarray, times: np.ndarray, used: np.ndarray) -> None:
-        """Take in ``values`` (``k x S x B``) at ``times`` (``S x B``), of which the steps ``used`` (``S x B``)."""
-        values = np.where(used[None], values, -np.inf)
-        at = np.argmax(values, axis=2)  # (k, S)
-        best = np.take_along_axis(values, at[:, :, None], axis=2)[:, :, 0]
+    def update(self, values: np.ndarray, times: np.ndarray, used: np.ndarray, whole: bool, sign: float = 1.0) -> None:
+        """Take in ``sign * values`` (``values``: ``k x S x B``; ``sign``: 1 or -1) at ``times`` (``S x B``), of which
+        the steps ``used`` (``S x B``; ``whole``: all of them).  For ``sign = -1`` the smallest of ``values`` is
+        found (the first, as ``argmax`` of ``-values`` finds it) and negated: the same numbers without the negated
+        copy of a block's outputs."""
+        if not whole:
+            values = np.where(used[None], values, -sign * np.inf)
+        at = np.argmax(values, axis=2) if sign > 0 else np.argmin(values, axis=2)  # (k, S)
+        best = sign * np.take_along_axis(values, at[:, :, None], axis=2)[:, :, 0]
         larger = best > self.value
         self.value = np.where(larger, best, self.value)
         self.time = np.where(larger, np.take_along_axis(times, at.T, axis=1).T, self.time)
