@@ -376,8 +376,8 @@ def test_compiled_auto_decides_once_for_the_whole_sweep_before_any_chunk(monkeyp
     calls = []
     original = CompiledPlan.compile_if_pays
 
-    def recorded(self, runs, steps=None):
-        decision = original(self, runs, steps)
+    def recorded(self, runs, steps=None, **options):
+        decision = original(self, runs, steps, **options)
         calls.append((runs, decision))
         return decision
 

@@ -136,10 +136,12 @@ class CompiledPlan(Plan):
         loop, block = self._current(setup[1], setup[2])
         return (setup[0], loop, block, *setup[3:])
 
-    def compile_if_pays(self, runs: int, steps: int | None = None) -> str:
+    def compile_if_pays(self, runs: int, steps: int | None = None, beside: bool = False) -> str:
         """``compiled="auto"``: compile the block to machine code now when ``runs`` runs of ``steps`` steps
         (default: those of the prepared problem) would take longer in the virtual machine than the compile
-        is predicted to take; the decision, for the provenance ("" where there is nothing to decide).
+        is predicted to take; the decision, for the provenance ("" where there is nothing to decide).  With
+        ``beside``, the compile is only started (in a thread, :func:`~servocon.solvers.compiled_auto.compile_beside`)
+        for a job that runs in the virtual machine until it is ready (:meth:`run_many`).
 
         The hook of every client that runs many maneuvers through one plan (``run_many``, sweeps, searches
         over maneuvers): call it once with the job's size before the runs."""
@@ -169,6 +171,9 @@ class CompiledPlan(Plan):
                 f"the virtual machine: {runs} runs predicted {predicted:.2g} s there, "
                 f"the compile {compile_seconds:.2g} s"
             )
+        if beside:
+            compiled_auto.compile_beside(loop)
+            return f"{compiled_auto.COMPILED_BESIDE} ({predicted:.2g} s against {compile_seconds:.2g} s)"
         self._replace(loop, compiled_auto.compiled_now(loop))
         return f"{compiled_auto.COMPILED_NOW} ({predicted:.2g} s against {compile_seconds:.2g} s)"
 
@@ -294,7 +299,8 @@ class CompiledPlan(Plan):
         parameter_sets = None if parameter_sets is None else list(parameter_sets)
         trajectories = None if trajectories is None else list(trajectories)
         runs = len(parameter_sets if parameter_sets is not None else trajectories or [])
-        self.last_compile_decision = self.compile_if_pays(runs)  # what "auto" chose for this job
+        # What "auto" chose for this job; the batched route runs in the virtual machine beside the compile.
+        self.last_compile_decision = self.compile_if_pays(runs, beside=summary)
         if not summary:
             return super().run_many(parameter_sets, trajectories, summary, verify)
         return run_many_compiled(self, parameter_sets, trajectories, verify)
