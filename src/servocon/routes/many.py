@@ -28,6 +28,7 @@ from servocon.model.conditions import check_prescribed_conditions, compiled_cond
 from servocon.routes.base import pair_runs, zero_pattern
 from servocon.routes.summary import RunSummary, summarize
 from servocon.solvers import compiled as blocks
+from servocon.solvers import compiled_auto
 from servocon.solvers.bdf import bdf_coefficients
 from servocon.solvers.compiled_step import FRESH_AFTER_FAILURE
 from servocon.solvers.static_lu import MAX_GROWTH, growth_factors
@@ -36,6 +37,10 @@ from servocon.solvers.static_lu import MAX_GROWTH, growth_factors
 # arrays stay in cache (crane: 32 x 11 x 1024 states, 2.9 MB per block).
 BATCH = 32
 THREADS = 2
+# Runs per mapped call in the virtual machine while the job's machine code is compiled beside it
+# (compiled_auto.compile_beside), on one thread (the compiler has the other core): a crane run takes ~60 ms
+# there, so the job switches to machine code at most ~0.25 s after it is ready.
+BATCH_BESIDE = 4
 # The longest run of a batch over its shortest: the steps a batch spends on its finished runs are at most a
 # quarter of its work (a fastest scan's durations differ by ~1.3 from one to the next).
 LENGTH_SPREAD = 1.25
@@ -97,9 +102,7 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
             and at_rest(problem, t0, plan.analysis.index)
         )
         (batchable if fits else alone).append(run)
-    for batch in _by_length(batchable):
-        # Machine code once a background compile has finished.
-        nominal = plan.refreshed(nominal) if nominal is not None else None
+    for nominal, batch in _by_length(plan, nominal, batchable):
         alone += _run_batch(plan, nominal, batch, out)
     for run in alone:
         out[run.index] = _run_alone(plan, run, verify)
@@ -124,15 +127,22 @@ def _data_problem(plan, parameters, trajectory):
         return error
 
 
-def _by_length(runs: list[_Run]) -> list[list[_Run]]:
-    """The runs in batches of at most :data:`BATCH` of similar numbers of steps: a batch marches every run
-    until its longest ends, so a batch's longest is at most :data:`LENGTH_SPREAD` times its shortest."""
-    batches: list[list[_Run]] = []
-    for run in sorted(runs, key=lambda r: r.steps):
-        if not batches or len(batches[-1]) == BATCH or run.steps > LENGTH_SPREAD * batches[-1][0].steps:
-            batches.append([])
-        batches[-1].append(run)
-    return batches
+def _by_length(plan, nominal, runs: list[_Run]):
+    """``(setup, batch)``: the runs, shortest first, in batches of similar numbers of steps (a batch marches
+    every run until its longest ends, so a batch's longest is at most :data:`LENGTH_SPREAD` times its
+    shortest), each with the plan's setup as it is when the batch starts (machine code once a compile has
+    finished).  A batch holds :data:`BATCH` runs, or :data:`BATCH_BESIDE` while the machine code is being
+    compiled beside the job."""
+    queue = sorted(runs, key=lambda r: r.steps)
+    first = 0
+    while first < len(queue):
+        nominal = plan.refreshed(nominal)
+        size = BATCH_BESIDE if compiled_auto.compiling_beside(nominal[1]) else BATCH
+        last = first + 1
+        while last < min(first + size, len(queue)) and queue[last].steps <= LENGTH_SPREAD * queue[first].steps:
+            last += 1
+        yield nominal, queue[first:last]
+        first = last
 
 
 def _nominal(plan):
@@ -223,7 +233,7 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
     run would.  ``(None, None, None)`` where the block fails as a whole (CasADi reports one failure for all the
     runs it maps)."""
     S, depth, n = history.shape
-    block = loop.mapped(S, THREADS)
+    block = loop.mapped(S, 1 if compiled_auto.compiling_beside(loop) else THREADS)
     w0 = np.array(loop.exogenous.map(S)((t0 + dt)[None, :], trajectories.T)).T
     H = np.ascontiguousarray(history.reshape(S, depth * n).T)
     J = np.array(loop.jacobian.map(S)(H, w0.T, np.full((1, S), 1.0 / dt), data.T)).reshape(n, S, n).transpose(1, 0, 2)
