@@ -1,7 +1,7 @@
-"""``plan.run_many`` with ``compiled="auto"`` on a fresh cache: the job's machine code is compiled beside its first
-runs (which take the virtual machine meanwhile) where the job's predicted virtual-machine time exceeds the
-predicted compile, and not where it does not.  The virtual machine and the machine code round alike, so the
-summaries do not depend on when the switch came."""
+"""``plan.run_many`` with ``compiled="auto"`` on a fresh cache: where the job's predicted virtual-machine time
+exceeds the predicted compile, the job's machine code is compiled in a thread while the job prepares its runs
+(starts, scales), and marches them; where it does not, the job stays in the virtual machine.  The virtual
+machine and the machine code round alike, so the summaries are the virtual machine's either way."""
 
 from __future__ import annotations
 
@@ -65,9 +65,8 @@ def test_self_consistency_run_many_compiled_beside_its_runs_gives_the_virtual_ma
     plan = _problem().prepare(t_end=3.0)
     first = plan.run_many(sets, ends, verify=False)
     assert plan.last_compile_decision.startswith(compiled_auto.COMPILED_BESIDE)
-    (thread,) = compiled_auto._BESIDE.values()  # the job did not wait for it
-    thread.join(300.0)  # a crane block compiles in ~3 s on an idle core; a loaded 2-core machine takes longer
-    assert not thread.is_alive()
+    (thread,) = compiled_auto._BESIDE.values()
+    assert not thread.is_alive()  # the job waited for its compile before it marched
     again = plan.run_many(sets, ends, verify=False)  # now all in machine code
     assert plan.last_compile_decision == compiled_auto.UPGRADED
     reference = _problem().prepare(t_end=3.0, compiled=True).run_many(sets, ends, verify=False)  # the VM only

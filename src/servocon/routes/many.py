@@ -26,7 +26,7 @@ from servocon.exceptions import ServoconError
 from servocon.formulations.base import PARTITION_RTOL
 from servocon.model.conditions import check_prescribed_conditions, compiled_conditions
 from servocon.routes.base import pair_runs, zero_pattern
-from servocon.routes.summary import RunSummary, summarize
+from servocon.routes.summary import RunningLargest, RunSummary, summarize
 from servocon.solvers import compiled as blocks
 from servocon.solvers import compiled_auto
 from servocon.solvers.bdf import bdf_coefficients
@@ -37,10 +37,6 @@ from servocon.solvers.static_lu import MAX_GROWTH, growth_factors
 # arrays stay in cache (crane: 32 x 11 x 1024 states, 2.9 MB per block).
 BATCH = 32
 THREADS = 2
-# Runs per mapped call in the virtual machine while the job's machine code is compiled beside it
-# (compiled_auto.compile_beside), on one thread (the compiler has the other core): a crane run takes ~60 ms
-# there, so the job switches to machine code at most ~0.25 s after it is ready.
-BATCH_BESIDE = 4
 # The longest run of a batch over its shortest: the steps a batch spends on its finished runs are at most a
 # quarter of its work (a fastest scan's durations differ by ~1.3 from one to the next).
 LENGTH_SPREAD = 1.25
@@ -102,8 +98,16 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
             and at_rest(problem, t0, plan.analysis.index)
         )
         (batchable if fits else alone).append(run)
-    for nominal, batch in _by_length(plan, nominal, batchable):
-        alone += _run_batch(plan, nominal, batch, out)
+    batches = _by_length(batchable)
+    # Every batch's start, scales and history first: beside the compile where compiled="auto" compiles the job's
+    # block now (compiled_auto.compile_beside), whose machine code then marches them all.  A batch in the
+    # virtual machine meanwhile would buy little: a crane step takes ~10x as long there as in machine code.
+    prepared = [_prepare_batch(plan, nominal, batch) for batch in batches]
+    if nominal is not None:
+        compiled_auto.wait_beside(nominal[1])
+    for batch, ready in zip(batches, prepared, strict=True):
+        nominal = plan.refreshed(nominal)  # machine code once a compile has finished
+        alone += batch if ready is None else _run_batch(plan, nominal, batch, out, ready)
     for run in alone:
         out[run.index] = _run_alone(plan, run, verify)
     for problem, indices in others.values():
@@ -127,22 +131,15 @@ def _data_problem(plan, parameters, trajectory):
         return error
 
 
-def _by_length(plan, nominal, runs: list[_Run]):
-    """``(setup, batch)``: the runs, shortest first, in batches of similar numbers of steps (a batch marches
-    every run until its longest ends, so a batch's longest is at most :data:`LENGTH_SPREAD` times its
-    shortest), each with the plan's setup as it is when the batch starts (machine code once a compile has
-    finished).  A batch holds :data:`BATCH` runs, or :data:`BATCH_BESIDE` while the machine code is being
-    compiled beside the job."""
-    queue = sorted(runs, key=lambda r: r.steps)
-    first = 0
-    while first < len(queue):
-        nominal = plan.refreshed(nominal)
-        size = BATCH_BESIDE if compiled_auto.compiling_beside(nominal[1]) else BATCH
-        last = first + 1
-        while last < min(first + size, len(queue)) and queue[last].steps <= LENGTH_SPREAD * queue[first].steps:
-            last += 1
-        yield nominal, queue[first:last]
-        first = last
+def _by_length(runs: list[_Run]) -> list[list[_Run]]:
+    """The runs in batches of at most :data:`BATCH` of similar numbers of steps: a batch marches every run
+    until its longest ends, so a batch's longest is at most :data:`LENGTH_SPREAD` times its shortest."""
+    batches: list[list[_Run]] = []
+    for run in sorted(runs, key=lambda r: r.steps):
+        if not batches or len(batches[-1]) == BATCH or run.steps > LENGTH_SPREAD * batches[-1][0].steps:
+            batches.append([])
+        batches[-1].append(run)
+    return batches
 
 
 def _nominal(plan):
@@ -159,27 +156,46 @@ def _run_alone(plan, run: _Run, verify) -> RunSummary:
     return summarize(result, run.parameters, time.perf_counter() - run.started)
 
 
-def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
-    """Run ``runs`` through the mapped block; returns the runs that must run alone."""
+@dataclass
+class _Batch:
+    """What a batch's march starts from (:func:`_prepare_batch`): the runs' parameters ``P``, trajectory data,
+    start times, history, block data (parameters and scales), numbers of steps, start records
+    (:func:`_start_records`) and the seconds it took to find them."""
+
+    P: np.ndarray
+    trajectories: np.ndarray
+    t0: np.ndarray
+    history: np.ndarray
+    data: np.ndarray
+    steps: np.ndarray
+    starts: tuple
+    seconds: float
+
+
+def _prescribed(plan, loop, trajectories, times):
+    """``y~, y~', y~''`` of every run of a batch (its ``trajectories``' data), each at its own time."""
+    exogenous = _mapped(plan, "exogenous", loop.exogenous, len(times))
+    return np.array(exogenous(times[None, :], trajectories.T)).T
+
+
+def _prepare_batch(plan, nominal, runs: list[_Run]) -> _Batch | None:
+    """The starts from rest of ``runs``, their history and the block's data, or None where a start is not found
+    or the plan's partition or static-LU row order does not serve a run (then each runs alone)."""
+    started = time.perf_counter()
     form, loop, _, _, _, _, _ = nominal
     S, n, depth, dt, order = len(runs), form.system.n, plan.depth, plan.options.dt, plan.order
     f, m = form.f, form.m
     P = np.array([run.problem.parameter_vector for run in runs])
     trajectories = np.array([run.problem.trajectory.data() for run in runs])
     t0 = np.array([run.t0 for run in runs])
-    exogenous = _mapped(plan, "exogenous", loop.exogenous, S)
-
-    def prescribed(times):  # y~, y~', y~'' of every run, each at its own time
-        return np.array(exogenous(times[None, :], trajectories.T)).T
-
-    start = _rest_starts(plan, runs, P, prescribed(t0)[:, :m])
+    start = _rest_starts(plan, runs, P, _prescribed(plan, loop, trajectories, t0)[:, :m])
     if start is None:
-        return runs
+        return None
     Q0, U0 = start
     x0 = np.array([form.assemble(q, np.zeros(f), u, np.zeros(f)) for q, u in zip(Q0, U0, strict=True)])
     if not _partition_serves(plan, form, runs, Q0, P):
-        return runs
-    w1 = prescribed(t0 + dt)
+        return None
+    w1 = _prescribed(plan, loop, trajectories, t0 + dt)
     alpha0 = float(bdf_coefficients(order)[0])
     _, step_jacobian = plan._step_equations(form)
     J = _mapped(plan, "jacobian", step_jacobian, S)(x0.T, np.full((1, S), alpha0 / dt), w1.T, P.T)
@@ -187,24 +203,36 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
     history = np.repeat(x0[:, None, :], depth, axis=1)  # at rest before t0
     rows, columns, scaled = blocks.batch_scales(J, history)
     if loop.pivots is not None and not np.all(growth_factors(scaled, loop.pivots) <= MAX_GROWTH):
-        return runs  # a row order that does not serve some run: each runs alone (and rebuilds if it must)
+        return None  # a row order that does not serve some run: each runs alone (and rebuilds if it must)
     data = np.concatenate([P, rows, columns], axis=1)
     steps = np.array([run.steps for run in runs])
     starts = _start_records(plan, form, x0, t0, P)
-    extremes, final, failed = _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts)
+    return _Batch(P, trajectories, t0, history, data, steps, starts, time.perf_counter() - started)
+
+
+def _run_batch(plan, nominal, runs: list[_Run], out: list, batch: _Batch | None = None) -> list[_Run]:
+    """Run ``runs`` through the mapped block from ``batch`` (prepared now where None); returns the runs that must
+    run alone."""
+    batch = _prepare_batch(plan, nominal, runs) if batch is None else batch
+    if batch is None:
+        return runs
+    started = time.perf_counter()
+    form, loop, _, _, _, _, _ = nominal
+    S, f, m, P, starts = len(runs), form.f, form.m, batch.P, batch.starts
+    extremes, final, failed = _march(loop, batch, plan.options.dt, f, m)
     if failed is None:  # the block failed as a whole (a run's step did): each half again, the failing runs alone
         if S == 1:
             return runs
         return _run_batch(plan, nominal, runs[: S // 2], out) + _run_batch(plan, nominal, runs[S // 2 :], out)
     t_ends = np.array([run.t_end for run in runs])
     Phi = np.array(_mapped(plan, "outputs", _output_function(plan), S)(final[:, :f].T, P.T)).T
-    reference = prescribed(t_ends)[:, :m]
+    reference = _prescribed(plan, loop, batch.trajectories, t_ends)[:, :m]
     errors = np.max(np.abs(Phi - reference), axis=1)
     model = plan.problem.model
     names, coordinates = model.input_names, model.coordinate_names
     conditions = [c.name for c in getattr(model, "conditions", ())] if starts[3] is not None else []
     rerun = []
-    now = time.perf_counter()
+    seconds = batch.seconds + time.perf_counter() - started
     for j, run in enumerate(runs):
         if failed[j]:
             rerun.append(run)  # the Python loop re-runs it and reports where and why
@@ -220,20 +248,22 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
             condition_minima={n: (-v, t) for n, (v, t) in extremes[4].named(conditions, j).items()},
             final_error=float(errors[j]),
             verified=None,
-            wall_time=(now - runs[0].started) / S,  # the batch's time, shared
+            wall_time=seconds / S,  # the batch's time (its start and its march), shared
         )
     return rerun
 
 
-def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
-    """The mapped block from ``history`` (``S x depth x n``) over ``steps`` steps of each run: the
-    :class:`_Largest` of each run's ``-u``, ``u``, ``|du/dt|``, ``|q'|`` and ``-conditions`` (from ``starts``,
-    those at ``t0``: :func:`_start_records`), its state after its last step and whether a step failed or a
+def _march(loop, batch: _Batch, dt, f, m):
+    """The mapped block from the batch's ``history`` (``S x depth x n``) over its ``steps`` steps of each run: the
+    :class:`RunningLargest` of each run's ``-u``, ``u``, ``|du/dt|``, ``|q'|`` and ``-conditions`` (from its
+    ``starts``, those at ``t0``: :func:`_start_records`), its state after its last step and whether a step failed or a
     validity condition (evaluated by the block) fails: such a run is re-run alone, which reports it as a single
     run would.  ``(None, None, None)`` where the block fails as a whole (CasADi reports one failure for all the
     runs it maps)."""
+    history, t0, steps, data = batch.history, batch.t0, batch.steps, batch.data
+    trajectories, starts = batch.trajectories, batch.starts
     S, depth, n = history.shape
-    block = loop.mapped(S, 1 if compiled_auto.compiling_beside(loop) else THREADS)
+    block = loop.mapped(S, THREADS)
     w0 = np.array(loop.exogenous.map(S)((t0 + dt)[None, :], trajectories.T)).T
     H = np.ascontiguousarray(history.reshape(S, depth * n).T)
     J = np.array(loop.jacobian.map(S)(H, w0.T, np.full((1, S), 1.0 / dt), data.T)).reshape(n, S, n).transpose(1, 0, 2)
@@ -259,8 +289,8 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
     for i, array in enumerate(results):
         buffer.set_res(i, memoryview(array.reshape(-1, order="F")))
     U0, V0, C0 = starts[1], starts[2], starts[3]
-    extremes = [_Largest(-U0, t0), _Largest(U0, t0), _Largest(np.full_like(U0, -np.inf), t0)]
-    extremes += [_Largest(np.abs(V0), t0), _Largest(np.zeros((0, S)) if C0 is None else -C0, t0)]
+    extremes = [RunningLargest(-U0, t0), RunningLargest(U0, t0), RunningLargest(np.full_like(U0, -np.inf), t0)]
+    extremes += [RunningLargest(np.abs(V0), t0), RunningLargest(np.zeros((0, S)) if C0 is None else -C0, t0)]
     previous = U0  # u at the step before each block's first (m, S)
     final = np.zeros((S, n))
     failed = np.zeros(S, dtype=bool)
@@ -293,31 +323,6 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
         for carried, result in zip(arguments[:4], results[:4], strict=True):
             carried[...] = result
     return extremes, final, failed
-
-
-class _Largest:
-    """The running largest value of each quantity of each run (``value``, ``k x S``) and when (``time``)."""
-
-    def __init__(self, values: np.ndarray, t0: np.ndarray):
-        self.value = np.array(values, dtype=float)
-        self.time = np.broadcast_to(t0, self.value.shape).copy()
-
-    def update(self, values: np.ndarray, times: np.ndarray, used: np.ndarray, whole: bool, sign: float = 1.0) -> None:
-        """Take in ``sign * values`` (``values``: ``k x S x B``; ``sign``: 1 or -1) at ``times`` (``S x B``), of which
-        the steps ``used`` (``S x B``; ``whole``: all of them).  For ``sign = -1`` the smallest of ``values`` is
-        found (the first, as ``argmax`` of ``-values`` finds it) and negated: the same numbers without the negated
-        copy of a block's outputs."""
-        if not whole:
-            values = np.where(used[None], values, -sign * np.inf)
-        at = np.argmax(values, axis=2) if sign > 0 else np.argmin(values, axis=2)  # (k, S)
-        best = sign * np.take_along_axis(values, at[:, :, None], axis=2)[:, :, 0]
-        larger = best > self.value
-        self.value = np.where(larger, best, self.value)
-        self.time = np.where(larger, np.take_along_axis(times, at.T, axis=1).T, self.time)
-
-    def named(self, names, j: int) -> dict:
-        """``{name: (value, time)}`` of run ``j``."""
-        return {name: (float(self.value[k, j]), float(self.time[k, j])) for k, name in enumerate(names)}
 
 
 def _start_records(plan, form, x0, t0, P):

@@ -66,3 +66,29 @@ def _largest(values: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
         return [(-np.inf, np.nan)] * values.shape[1]
     rows = np.argmax(values, axis=0)
     return [(float(values[i, j]), float(t[i])) for j, i in enumerate(rows)]
+
+
+class RunningLargest:
+    """The running largest value of each quantity of each run of a batch (``value``, ``k x S``) and when
+    (``time``), block by block (:mod:`servocon.routes.many`)."""
+
+    def __init__(self, values: np.ndarray, t0: np.ndarray):
+        self.value = np.array(values, dtype=float)
+        self.time = np.broadcast_to(t0, self.value.shape).copy()
+
+    def update(self, values: np.ndarray, times: np.ndarray, used: np.ndarray, whole: bool, sign: float = 1.0) -> None:
+        """Take in ``sign * values`` (``values``: ``k x S x B``; ``sign``: 1 or -1) at ``times`` (``S x B``), of which
+        the steps ``used`` (``S x B``; ``whole``: all of them).  For ``sign = -1`` the smallest of ``values`` is
+        found (the first, as ``argmax`` of ``-values`` finds it) and negated: the same numbers without the negated
+        copy of a block's outputs."""
+        if not whole:
+            values = np.where(used[None], values, -sign * np.inf)
+        at = np.argmax(values, axis=2) if sign > 0 else np.argmin(values, axis=2)  # (k, S)
+        best = sign * np.take_along_axis(values, at[:, :, None], axis=2)[:, :, 0]
+        larger = best > self.value
+        self.value = np.where(larger, best, self.value)
+        self.time = np.where(larger, np.take_along_axis(times, at.T, axis=1).T, self.time)
+
+    def named(self, names, j: int) -> dict:
+        """``{name: (value, time)}`` of run ``j``."""
+        return {name: (float(self.value[k, j]), float(self.time[k, j])) for k, name in enumerate(names)}

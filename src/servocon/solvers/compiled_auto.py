@@ -85,7 +85,7 @@ def _forget(loop: blocks.CompiledLoop) -> blocks.CompiledLoop:
 def compile_beside(loop: blocks.CompiledLoop) -> None:
     """Start compiling a ``compiled="auto"`` virtual-machine ``loop`` to machine code in a thread of this process
     at normal priority (this process's low-priority background compile of it is stopped first), for a job that
-    runs its first runs in the virtual machine meanwhile: :func:`upgraded` has the machine code once it is
+    prepares its runs meanwhile (and then :func:`wait_beside`): :func:`upgraded` has the machine code once it is
     written (atomically, as every cache entry).  The thread is not a daemon: an interrupted job waits for the
     compile to finish, so no compiler is left writing into a removed scratch directory."""
     if loop.machine_code or loop.pending is None or compiling_beside(loop) or upgraded(loop, start=False):
@@ -102,3 +102,9 @@ def compile_beside(loop: blocks.CompiledLoop) -> None:
     thread = threading.Thread(target=compile_block, name=f"servocon-compile-{key}")
     _BESIDE[key] = thread
     thread.start()
+
+
+def wait_beside(loop: blocks.CompiledLoop) -> None:
+    """Wait for this process's compile of ``loop`` beside a job (:func:`compile_beside`), if one is running."""
+    if compiling_beside(loop):
+        _BESIDE[_key(loop)].join()
