@@ -67,8 +67,9 @@ def test_self_consistency_run_many_compiled_beside_its_runs_gives_the_virtual_ma
     assert plan.last_compile_decision.startswith(compiled_auto.COMPILED_BESIDE)
     (thread,) = compiled_auto._BESIDE.values()
     assert not thread.is_alive()  # the job waited for its compile before it marched
-    again = plan.run_many(sets, ends, verify=False)  # now all in machine code
-    assert plan.last_compile_decision == compiled_auto.UPGRADED
+    again = plan.run_many(sets, ends, verify=False)
+    assert plan.last_compile_decision == ""  # the plan's loop is machine code now: nothing left to decide
+    assert plan.run(sets[0], ends[0], verify=False).provenance["loop"] == "machine code"
     reference = _problem().prepare(t_end=3.0, compiled=True).run_many(sets, ends, verify=False)  # the VM only
     assert all(s.ok for s in reference)
     # Bitwise: the machine code is compiled without fused multiply-adds (servocon.symbolic.jit), so it rounds as

@@ -10,6 +10,10 @@ its errors; a failed run is a summary with its error, never a lost batch.  A run
 verdicts than the plan rests on (:meth:`Plan._verdicts_differ`: the internal dynamics at the rests, a control
 singularity along the motion) is answered by the plan of those verdicts, as :meth:`Plan.run` answers it, or
 refused there with the reason in its summary's ``error``.
+
+Every batch is prepared (its starts, scales and history) before any marches: where ``compiled="auto"`` compiles
+the job's block now (:meth:`~servocon.routes.compiled_bdf.CompiledPlan.compile_if_pays` with ``beside``), the
+preparation runs beside the compile, and the batches march in its machine code.
 """
 
 from __future__ import annotations

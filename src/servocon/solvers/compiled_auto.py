@@ -16,7 +16,7 @@ from servocon.symbolic.jit import compile_to, jit_options
 UPGRADED = "machine code compiled in the background while earlier runs used the virtual machine"
 COMPILED_NOW = "machine code compiled before the job: its predicted virtual-machine time exceeds the compile's"
 COMPILED_BESIDE = (
-    "machine code compiled at the job's start, beside its first runs in the virtual machine: the job's predicted "
+    "machine code compiled at the job's start, beside the preparation of its runs: the job's predicted "
     "virtual-machine time exceeds the compile's"
 )
 
