@@ -1,6 +1,6 @@
 """compiled="auto" on a fresh cache: what the default costs and gains, as ratios measured in the same run.
 
-    python benchmarks/auto.py [--out benchmarks/results-auto.md] [--repeats 5] [--only cli] [--before SRC]
+    python benchmarks/auto.py [--out benchmarks/results-auto.md] [--repeats 5] [--only cli|many] [--before SRC]
 
 Every measurement that needs a fresh cache runs in its own Python process with an empty ``SERVOCON_CACHE``.
 
@@ -9,8 +9,11 @@ Every measurement that needs a fresh cache runs in its own Python process with a
    then, after the background compile has finished, a warm call against the fsolve script of
    ``benchmarks/baselines.py`` on the same 3000 steps, and the warm call without verification (the check's
    share of a machine-code solve).
-2. ``plan.run_many`` of 1000 random crane maneuvers (``benchmarks/plans.py``'s draw) with the defaults, compile
-   included, against the same job in the virtual machine (``compiled=True``).
+2. ``plan.run_many`` of 1000 random crane maneuvers (``benchmarks/plans.py``'s draw; ``AUTO_MANEUVERS`` sets the
+   number) with the defaults, compile included, each job in a process of its own with a fresh cache, against the
+   same job in the virtual machine (``compiled=True``); with ``--before SRC`` the default job of that version too,
+   alternated with this tree's (``MANY_REPEATS`` pairs, medians of wall and processor time, the compiler's
+   included).  ``--only many`` runs this section alone and replaces it in the results file.
 3. ``servocon solve crane2d --out FILE`` as a whole process on a warm cache against ``python -c "import
    servocon"``, alternated, medians of wall and processor time; with ``--before SRC`` (the ``src`` directory of
    another version, e.g. from ``git archive``) the same pairs for that version too, alternated with this tree's
@@ -93,8 +96,10 @@ if compiled == "auto":
 print(json.dumps(out))
 """
 
+MANY_REPEATS = int(os.environ.get("MANY_REPEATS", 3))
+
 MANY_CHILD = r"""
-import json, sys, time
+import json, resource, sys, time
 import servocon
 sys.path.insert(0, sys.argv[2])
 from plans import draw_maneuvers
@@ -107,7 +112,9 @@ sets, trajectories = draw_maneuvers(crane, count, 0)
 started = time.perf_counter()
 summaries = plan.run_many(sets, trajectories, verify=False)
 seconds = time.perf_counter() - started
-print(json.dumps({"prepare": prepared, "run_many": seconds, "rate": count / seconds,
+usage = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+cpu = sum(u.ru_utime + u.ru_stime for u in usage)  # this process's threads and the compiler it ran
+print(json.dumps({"prepare": prepared, "run_many": seconds, "rate": count / seconds, "cpu": cpu,
                   "failed": sum(s.error is not None for s in summaries),
                   "decision": getattr(plan, "last_compile_decision", "")}))
 """
@@ -184,6 +191,64 @@ def _cli_lines(cli: dict, repeats: int) -> list[str]:
     return [*lines, ""]
 
 
+def _many(work: Path, trees: dict[str, Path]) -> dict:
+    """Per source tree: the fresh-cache default job of :data:`MANY_CHILD`, the trees in turn for
+    :data:`MANY_REPEATS` rounds (medians), and the virtual-machine job of this tree once."""
+    jobs: dict[str, list] = {label: [] for label in trees}
+    for round_ in range(MANY_REPEATS):
+        for label, source in trees.items():
+            cache = work / f"many-{label.replace(' ', '-')}-{round_}"
+            jobs[label].append(_child(MANY_CHILD, cache, "auto", HERE, MANEUVERS, source=source))
+    results = {}
+    for label, runs in jobs.items():
+        middle = sorted(runs, key=lambda r: r["run_many"])[len(runs) // 2]
+        results[label] = {
+            **middle,
+            "cpu": statistics.median(r["cpu"] for r in runs),
+            "walls": [r["run_many"] for r in runs],
+        }
+    results["vm"] = _child(MANY_CHILD, work / "many-vm", "vm", HERE, MANEUVERS)
+    return results
+
+
+def _many_lines(many: dict, before: Path | None) -> list[str]:
+    """The results file's section of :func:`_many`."""
+    lines = [
+        f"## plan.run_many of {MANEUVERS} random crane maneuvers, fresh cache, verify=False",
+        "",
+        f"Measured {time.strftime('%Y-%m-%dT%H:%M:%S')}; each job a process with a fresh cache; the default jobs "
+        f"of the trees in turn, {MANY_REPEATS} rounds, the median job; load average at the end "
+        f"{' / '.join(f'{x:.2f}' for x in os.getloadavg())}.",
+        "",
+        "| source, loop | prepare | run_many (compile included) | each round | maneuvers/s | processor (median) "
+        "| failed | decision |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, m in many.items():
+        name = "this version, compiled=True (VM)" if label == "vm" else f"{label}, auto (default)"
+        rounds = ", ".join(f"{w:.2f}" for w in m.get("walls", [m["run_many"]]))
+        lines.append(
+            f"| {name} | {m['prepare']:.2f} s | {m['run_many']:.2f} s | {rounds} s | {m['rate']:.0f} | "
+            f"{m['cpu']:.2f} s | {m['failed']} | {m['decision']} |"
+        )
+    if before is not None:
+        lines += ["", f'"before": the servocon of `{before}`, timed in turn with this one.']
+    return [*lines, ""]
+
+
+def _replace_section(path: Path, heading: str, section: str) -> None:
+    """``section`` in place of the results file's section that starts with ``heading`` (appended if none)."""
+    from servocon.files.atomic import write_text_atomic
+
+    kept = path.read_text(encoding="utf-8") if path.exists() else ""
+    start = kept.find(heading)
+    if start < 0:
+        write_text_atomic(path, kept + section)
+        return
+    end = kept.find("\n## ", start + 1)
+    write_text_atomic(path, kept[:start] + section + (kept[end + 1 :] if end >= 0 else ""))
+
+
 def _wait_for_compiles(cache: Path) -> None:
     deadline = time.monotonic() + COMPILE_TIMEOUT
     while any(cache.glob("*.lock")) and time.monotonic() < deadline:
@@ -207,19 +272,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=HERE / "results-auto.md")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--only", choices=["cli"], help="run this section alone; the file keeps the others")
+    parser.add_argument("--only", choices=["cli", "many"], help="run this section alone; the file keeps the others")
     parser.add_argument("--before", type=Path, help="the src directory of another version, timed alongside")
     arguments = parser.parse_args()
     trees = {"this version": SRC, **({"before": arguments.before.resolve()} if arguments.before else {})}
     sys.path.insert(0, str(SRC))
     from servocon.files.atomic import write_text_atomic
 
-    if arguments.only == "cli":
+    if arguments.only is not None:
         with tempfile.TemporaryDirectory(prefix="servocon-auto-") as work:
-            section = "\n".join(_cli_lines(_cli(Path(work), arguments.repeats, trees), arguments.repeats))
-        kept = arguments.out.read_text(encoding="utf-8") if arguments.out.exists() else ""
-        start = kept.find("## `servocon solve crane2d")
-        write_text_atomic(arguments.out, (kept[:start] if start >= 0 else kept) + section)
+            if arguments.only == "cli":
+                heading = "## `servocon solve crane2d"
+                section = "\n".join(_cli_lines(_cli(Path(work), arguments.repeats, trees), arguments.repeats))
+            else:
+                heading = "## plan.run_many of"
+                section = "\n".join(_many_lines(_many(Path(work), trees), arguments.before))
+        _replace_section(arguments.out, heading, section)
         print(section)
         return
     with tempfile.TemporaryDirectory(prefix="servocon-auto-") as work:
@@ -230,8 +298,7 @@ def main() -> None:
         if arguments.before is not None:
             before = _child(SOLVE_CHILD, work / "before", "auto", arguments.repeats, COMPILE_TIMEOUT, HERE,
                             source=arguments.before)  # fmt: skip
-        many_vm = _child(MANY_CHILD, work / "many-vm", "vm", HERE, MANEUVERS)
-        many = _child(MANY_CHILD, work / "many-auto", "auto", HERE, MANEUVERS)
+        many = _many(work, trees)
         cli = _cli(work, arguments.repeats, trees)
     share = 1.0 - auto["warm verify=False"] / auto["warm verify=True"]
     lines = [
@@ -265,15 +332,7 @@ def main() -> None:
         f"{auto['warm verify=True'] / auto['warm verify=False'] - 1:.0%} of the warm call without it",
         *_before_lines(before, arguments.before),
         "",
-        f"## plan.run_many of {MANEUVERS} random crane maneuvers, fresh cache, verify=False",
-        "",
-        "| loop | prepare | run_many (compile included) | maneuvers/s | failed | decision |",
-        "|---|---|---|---|---|---|",
-        f"| auto (default) | {many['prepare']:.2f} s | {many['run_many']:.2f} s | {many['rate']:.0f} | "
-        f"{many['failed']} | {many['decision']} |",
-        f"| compiled=True (VM) | {many_vm['prepare']:.2f} s | {many_vm['run_many']:.2f} s | {many_vm['rate']:.0f} | "
-        f"{many_vm['failed']} | |",
-        "",
+        *_many_lines(many, arguments.before),
         *_cli_lines(cli, arguments.repeats),
     ]
     text = "\n".join(lines)
