@@ -220,8 +220,8 @@ def _many_lines(many: dict, before: Path | None) -> list[str]:
         f"of the trees in turn, {MANY_REPEATS} rounds, the median job; load average at the end "
         f"{' / '.join(f'{x:.2f}' for x in os.getloadavg())}.",
         "",
-        "| source, loop | prepare | run_many (compile included) | each round | maneuvers/s | processor (median) "
-        "| failed | decision |",
+        "| source, loop | prepare | run_many (compile included) | each round | maneuvers/s | "
+        "processor, whole process (median) | failed | decision |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for label, m in many.items():
@@ -246,7 +246,7 @@ def _replace_section(path: Path, heading: str, section: str) -> None:
         write_text_atomic(path, kept + section)
         return
     end = kept.find("\n## ", start + 1)
-    write_text_atomic(path, kept[:start] + section + (kept[end + 1 :] if end >= 0 else ""))
+    write_text_atomic(path, kept[:start] + section + (f"\n{kept[end + 1 :]}" if end >= 0 else ""))
 
 
 def _wait_for_compiles(cache: Path) -> None:
