@@ -13,22 +13,17 @@ import pytest
 import servocon
 from servocon import RestToRest
 from servocon.routes import compiled_bdf
-from servocon.solvers import compiled as blocks
 from servocon.solvers import compiled_auto
-from servocon.symbolic import background, jit
+from test_background_compile import fresh_cache  # noqa: F401 (the fixture that this file's fixture extends)
 
 RUNS = 6
 
 
 @pytest.fixture
-def fresh_cache(tmp_path, monkeypatch):
-    """An empty disk cache and empty in-memory caches of machine code, so a compile really happens."""
-    monkeypatch.setenv("SERVOCON_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setattr(blocks, "_MEMORY", {})
-    monkeypatch.setattr(jit, "_MEMORY", {})
-    monkeypatch.setattr(background, "_RUNNING", {})
+def empty_caches(fresh_cache, monkeypatch):  # noqa: F811 (the imported fixture, by name)
+    """The background-compile tests' empty caches, and no compile beside a job left by an earlier test."""
     monkeypatch.setattr(compiled_auto, "_BESIDE", {})
-    return tmp_path / "cache"
+    return fresh_cache
 
 
 def _problem():
@@ -57,7 +52,7 @@ def _without_times(summaries):
 
 
 def test_self_consistency_run_many_compiled_beside_its_runs_gives_the_virtual_machines_summaries(
-    fresh_cache, monkeypatch
+    empty_caches, monkeypatch
 ):
     # A compile predicted to cost nothing: this small job's virtual-machine time exceeds it, as a large job's does.
     monkeypatch.setattr(compiled_bdf, "COMPILE_SECONDS_PER_BYTE", 0.0)
@@ -76,10 +71,10 @@ def test_self_consistency_run_many_compiled_beside_its_runs_gives_the_virtual_ma
     # the virtual machine does, whichever runs took which.
     assert _without_times(first) == _without_times(reference)
     assert _without_times(again) == _without_times(reference)
-    assert list(fresh_cache.glob("bdf-*.casadi"))  # the job's compile serves the next process too
+    assert list(empty_caches.glob("bdf-*.casadi"))  # the job's compile serves the next process too
 
 
-def test_a_job_shorter_than_the_compile_stays_in_the_virtual_machine(fresh_cache, monkeypatch):
+def test_a_job_shorter_than_the_compile_stays_in_the_virtual_machine(empty_caches, monkeypatch):
     monkeypatch.setattr(compiled_bdf, "COMPILE_SECONDS_PER_BYTE", 1.0)  # a compile predicted to take days
     sets, ends = _job()
     plan = _problem().prepare(t_end=3.0)
