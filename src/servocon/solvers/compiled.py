@@ -70,8 +70,10 @@ __all__ = [
 
 # Steps per compiled call: large enough that the overhead of one call, about
 # the cost of one step, vanishes, small enough that the last, partly used
-# block wastes little.
-BLOCK = 1024
+# block wastes little.  The crane's default 4500 steps compute 4608 at 512
+# (5120 at 1024: its loop took 7-9 % longer, benchmarks/auto.py's run_many 5 %);
+# a block boundary is a chunk boundary, so the steps are the same bits.
+BLOCK = 512
 # Steps unrolled per chunk: the carried inverse Jacobian (n^2 numbers) is
 # stored once per chunk, not once per step.
 CHUNK = 32
