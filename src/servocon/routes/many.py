@@ -38,7 +38,7 @@ from servocon.solvers.compiled_step import FRESH_AFTER_FAILURE
 from servocon.solvers.static_lu import MAX_GROWTH, growth_factors
 
 # Runs per mapped call: enough to share the call overhead and feed two threads, few enough that a batch's
-# arrays stay in cache (crane: 32 x 11 x 1024 states, 2.9 MB per block).
+# arrays stay in cache (crane: 32 x 11 x 512 states, 1.4 MB per block).
 BATCH = 32
 THREADS = 2
 # The longest run of a batch over its shortest: the steps a batch spends on its finished runs are at most a
