@@ -10,6 +10,10 @@ its errors; a failed run is a summary with its error, never a lost batch.  A run
 verdicts than the plan rests on (:meth:`Plan._verdicts_differ`: the internal dynamics at the rests, a control
 singularity along the motion) is answered by the plan of those verdicts, as :meth:`Plan.run` answers it, or
 refused there with the reason in its summary's ``error``.
+
+Every batch is prepared (its starts, scales and history) before any marches: where ``compiled="auto"`` compiles
+the job's block now (:meth:`~servocon.routes.compiled_bdf.CompiledPlan.compile_if_pays` with ``beside``), the
+preparation runs beside the compile, and the batches march in its machine code.
 """
 
 from __future__ import annotations
@@ -26,14 +30,15 @@ from servocon.exceptions import ServoconError
 from servocon.formulations.base import PARTITION_RTOL
 from servocon.model.conditions import check_prescribed_conditions, compiled_conditions
 from servocon.routes.base import pair_runs, zero_pattern
-from servocon.routes.summary import RunSummary, summarize
+from servocon.routes.summary import RunningLargest, RunSummary, summarize
 from servocon.solvers import compiled as blocks
+from servocon.solvers import compiled_auto
 from servocon.solvers.bdf import bdf_coefficients
 from servocon.solvers.compiled_step import FRESH_AFTER_FAILURE
 from servocon.solvers.static_lu import MAX_GROWTH, growth_factors
 
 # Runs per mapped call: enough to share the call overhead and feed two threads, few enough that a batch's
-# arrays stay in cache (crane: 32 x 11 x 1024 states, 2.9 MB per block).
+# arrays stay in cache (crane: 32 x 11 x 512 states, 1.4 MB per block).
 BATCH = 32
 THREADS = 2
 # The longest run of a batch over its shortest: the steps a batch spends on its finished runs are at most a
@@ -97,10 +102,16 @@ def run_many_compiled(plan, parameter_sets, trajectories, verify) -> list:
             and at_rest(problem, t0, plan.analysis.index)
         )
         (batchable if fits else alone).append(run)
-    for batch in _by_length(batchable):
-        # Machine code once a background compile has finished.
-        nominal = plan.refreshed(nominal) if nominal is not None else None
-        alone += _run_batch(plan, nominal, batch, out)
+    batches = _by_length(batchable)
+    # Every batch's start, scales and history first: beside the compile where compiled="auto" compiles the job's
+    # block now (compiled_auto.compile_beside), whose machine code then marches them all.  A batch in the
+    # virtual machine meanwhile would buy little: a crane step takes ~10x as long there as in machine code.
+    prepared = [_prepare_batch(plan, nominal, batch) for batch in batches]
+    if nominal is not None:
+        compiled_auto.wait_beside(nominal[1])
+    for batch, ready in zip(batches, prepared, strict=True):
+        nominal = plan.refreshed(nominal)  # machine code once a compile has finished
+        alone += batch if ready is None else _run_batch(plan, nominal, batch, out, ready)
     for run in alone:
         out[run.index] = _run_alone(plan, run, verify)
     for problem, indices in others.values():
@@ -149,27 +160,46 @@ def _run_alone(plan, run: _Run, verify) -> RunSummary:
     return summarize(result, run.parameters, time.perf_counter() - run.started)
 
 
-def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
-    """Run ``runs`` through the mapped block; returns the runs that must run alone."""
+@dataclass
+class _Batch:
+    """What a batch's march starts from (:func:`_prepare_batch`): the runs' parameters ``P``, trajectory data,
+    start times, history, block data (parameters and scales), numbers of steps, start records
+    (:func:`_start_records`) and the seconds it took to find them."""
+
+    P: np.ndarray
+    trajectories: np.ndarray
+    t0: np.ndarray
+    history: np.ndarray
+    data: np.ndarray
+    steps: np.ndarray
+    starts: tuple
+    seconds: float
+
+
+def _prescribed(plan, loop, trajectories, times):
+    """``y~, y~', y~''`` of every run of a batch (its ``trajectories``' data), each at its own time."""
+    exogenous = _mapped(plan, "exogenous", loop.exogenous, len(times))
+    return np.array(exogenous(times[None, :], trajectories.T)).T
+
+
+def _prepare_batch(plan, nominal, runs: list[_Run]) -> _Batch | None:
+    """The starts from rest of ``runs``, their history and the block's data, or None where a start is not found
+    or the plan's partition or static-LU row order does not serve a run (then each runs alone)."""
+    started = time.perf_counter()
     form, loop, _, _, _, _, _ = nominal
     S, n, depth, dt, order = len(runs), form.system.n, plan.depth, plan.options.dt, plan.order
     f, m = form.f, form.m
     P = np.array([run.problem.parameter_vector for run in runs])
     trajectories = np.array([run.problem.trajectory.data() for run in runs])
     t0 = np.array([run.t0 for run in runs])
-    exogenous = _mapped(plan, "exogenous", loop.exogenous, S)
-
-    def prescribed(times):  # y~, y~', y~'' of every run, each at its own time
-        return np.array(exogenous(times[None, :], trajectories.T)).T
-
-    start = _rest_starts(plan, runs, P, prescribed(t0)[:, :m])
+    start = _rest_starts(plan, runs, P, _prescribed(plan, loop, trajectories, t0)[:, :m])
     if start is None:
-        return runs
+        return None
     Q0, U0 = start
     x0 = np.array([form.assemble(q, np.zeros(f), u, np.zeros(f)) for q, u in zip(Q0, U0, strict=True)])
     if not _partition_serves(plan, form, runs, Q0, P):
-        return runs
-    w1 = prescribed(t0 + dt)
+        return None
+    w1 = _prescribed(plan, loop, trajectories, t0 + dt)
     alpha0 = float(bdf_coefficients(order)[0])
     _, step_jacobian = plan._step_equations(form)
     J = _mapped(plan, "jacobian", step_jacobian, S)(x0.T, np.full((1, S), alpha0 / dt), w1.T, P.T)
@@ -177,24 +207,36 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
     history = np.repeat(x0[:, None, :], depth, axis=1)  # at rest before t0
     rows, columns, scaled = blocks.batch_scales(J, history)
     if loop.pivots is not None and not np.all(growth_factors(scaled, loop.pivots) <= MAX_GROWTH):
-        return runs  # a row order that does not serve some run: each runs alone (and rebuilds if it must)
+        return None  # a row order that does not serve some run: each runs alone (and rebuilds if it must)
     data = np.concatenate([P, rows, columns], axis=1)
     steps = np.array([run.steps for run in runs])
     starts = _start_records(plan, form, x0, t0, P)
-    extremes, final, failed = _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts)
+    return _Batch(P, trajectories, t0, history, data, steps, starts, time.perf_counter() - started)
+
+
+def _run_batch(plan, nominal, runs: list[_Run], out: list, batch: _Batch | None = None) -> list[_Run]:
+    """Run ``runs`` through the mapped block from ``batch`` (prepared now where None); returns the runs that must
+    run alone."""
+    batch = _prepare_batch(plan, nominal, runs) if batch is None else batch
+    if batch is None:
+        return runs
+    started = time.perf_counter()
+    form, loop, _, _, _, _, _ = nominal
+    S, f, m, P, starts = len(runs), form.f, form.m, batch.P, batch.starts
+    extremes, final, failed = _march(loop, batch, plan.options.dt, f, m)
     if failed is None:  # the block failed as a whole (a run's step did): each half again, the failing runs alone
         if S == 1:
             return runs
         return _run_batch(plan, nominal, runs[: S // 2], out) + _run_batch(plan, nominal, runs[S // 2 :], out)
     t_ends = np.array([run.t_end for run in runs])
     Phi = np.array(_mapped(plan, "outputs", _output_function(plan), S)(final[:, :f].T, P.T)).T
-    reference = prescribed(t_ends)[:, :m]
+    reference = _prescribed(plan, loop, batch.trajectories, t_ends)[:, :m]
     errors = np.max(np.abs(Phi - reference), axis=1)
     model = plan.problem.model
     names, coordinates = model.input_names, model.coordinate_names
     conditions = [c.name for c in getattr(model, "conditions", ())] if starts[3] is not None else []
     rerun = []
-    now = time.perf_counter()
+    seconds = batch.seconds + time.perf_counter() - started
     for j, run in enumerate(runs):
         if failed[j]:
             rerun.append(run)  # the Python loop re-runs it and reports where and why
@@ -210,18 +252,20 @@ def _run_batch(plan, nominal, runs: list[_Run], out: list) -> list[_Run]:
             condition_minima={n: (-v, t) for n, (v, t) in extremes[4].named(conditions, j).items()},
             final_error=float(errors[j]),
             verified=None,
-            wall_time=(now - runs[0].started) / S,  # the batch's time, shared
+            wall_time=seconds / S,  # the batch's time (its start and its march), shared
         )
     return rerun
 
 
-def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
-    """The mapped block from ``history`` (``S x depth x n``) over ``steps`` steps of each run: the
-    :class:`_Largest` of each run's ``-u``, ``u``, ``|du/dt|``, ``|q'|`` and ``-conditions`` (from ``starts``,
-    those at ``t0``: :func:`_start_records`), its state after its last step and whether a step failed or a
+def _march(loop, batch: _Batch, dt, f, m):
+    """The mapped block from the batch's ``history`` (``S x depth x n``) over its ``steps`` steps of each run: the
+    :class:`RunningLargest` of each run's ``-u``, ``u``, ``|du/dt|``, ``|q'|`` and ``-conditions`` (from its
+    ``starts``, those at ``t0``: :func:`_start_records`), its state after its last step and whether a step failed or a
     validity condition (evaluated by the block) fails: such a run is re-run alone, which reports it as a single
     run would.  ``(None, None, None)`` where the block fails as a whole (CasADi reports one failure for all the
     runs it maps)."""
+    history, t0, steps, data = batch.history, batch.t0, batch.steps, batch.data
+    trajectories, starts = batch.trajectories, batch.starts
     S, depth, n = history.shape
     block = loop.mapped(S, THREADS)
     w0 = np.array(loop.exogenous.map(S)((t0 + dt)[None, :], trajectories.T)).T
@@ -249,8 +293,8 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
     for i, array in enumerate(results):
         buffer.set_res(i, memoryview(array.reshape(-1, order="F")))
     U0, V0, C0 = starts[1], starts[2], starts[3]
-    extremes = [_Largest(-U0, t0), _Largest(U0, t0), _Largest(np.full_like(U0, -np.inf), t0)]
-    extremes += [_Largest(np.abs(V0), t0), _Largest(np.zeros((0, S)) if C0 is None else -C0, t0)]
+    extremes = [RunningLargest(-U0, t0), RunningLargest(U0, t0), RunningLargest(np.full_like(U0, -np.inf), t0)]
+    extremes += [RunningLargest(np.abs(V0), t0), RunningLargest(np.zeros((0, S)) if C0 is None else -C0, t0)]
     previous = U0  # u at the step before each block's first (m, S)
     final = np.zeros((S, n))
     failed = np.zeros(S, dtype=bool)
@@ -268,39 +312,21 @@ def _march(loop, history, t0, steps, dt, data, trajectories, f, m, starts):
         U, times = X[2 * f : 2 * f + m], t0[:, None] + dt * index[None, :]  # (m, S, BLOCK), (S, BLOCK)
         rates = np.abs(np.diff(np.concatenate([previous[:, :, None], U], axis=2), axis=2)) / dt
         previous = U[:, :, -1].copy()  # U is a view of the block's output, which the next call overwrites
-        for tracker, values in zip(extremes[:4], (-U, U, rates, np.abs(X[f : 2 * f])), strict=True):
-            tracker.update(values, times, used)
+        whole = bool(used.all())  # every run goes on past this block: nothing to mask
+        extremes[0].update(U, times, used, whole, sign=-1.0)
+        extremes[1].update(U, times, used, whole)
+        extremes[2].update(rates, times, used, whole)
+        extremes[3].update(np.abs(X[f : 2 * f]), times, used, whole)
         last = steps - 1 - first
         ends = (last >= 0) & (last < blocks.BLOCK)
         final[ends] = X[:, ends, last[ends]].T
         values = results[7].reshape(-1, S, blocks.BLOCK)  # the validity conditions at each step
         failed |= np.any(used[None] & ~(values > 0), axis=(0, 2))  # NaN violates too
         if C0 is not None:
-            extremes[4].update(-values, times, used)
+            extremes[4].update(values, times, used, whole, sign=-1.0)
         for carried, result in zip(arguments[:4], results[:4], strict=True):
             carried[...] = result
     return extremes, final, failed
-
-
-class _Largest:
-    """The running largest value of each quantity of each run (``value``, ``k x S``) and when (``time``)."""
-
-    def __init__(self, values: np.ndarray, t0: np.ndarray):
-        self.value = np.array(values, dtype=float)
-        self.time = np.broadcast_to(t0, self.value.shape).copy()
-
-    def update(self, values: np.ndarray, times: np.ndarray, used: np.ndarray) -> None:
-        """Take in ``values`` (``k x S x B``) at ``times`` (``S x B``), of which the steps ``used`` (``S x B``)."""
-        values = np.where(used[None], values, -np.inf)
-        at = np.argmax(values, axis=2)  # (k, S)
-        best = np.take_along_axis(values, at[:, :, None], axis=2)[:, :, 0]
-        larger = best > self.value
-        self.value = np.where(larger, best, self.value)
-        self.time = np.where(larger, np.take_along_axis(times, at.T, axis=1).T, self.time)
-
-    def named(self, names, j: int) -> dict:
-        """``{name: (value, time)}`` of run ``j``."""
-        return {name: (float(self.value[k, j]), float(self.time[k, j])) for k, name in enumerate(names)}
 
 
 def _start_records(plan, form, x0, t0, P):
