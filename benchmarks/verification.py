@@ -46,9 +46,16 @@ from servocon.symbolic import background
 name, repeats, compiled = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 compiled = None if compiled == "auto" else compiled
 problem = servocon.load(name)
-for check in (True, False) * 3:  # warm-up: the loop's block and the check's functions compiled and loaded
-    result = problem.solve(compiled=compiled, verify=check)
-    background.wait(600.0)  # compiled="auto": the background compiles finished
+# Warm-up: the loop's block and the check's functions compiled and loaded.  compiled="auto" compiles one
+# function at a time in the background and starts the next one on a later call (a block's first run compiles
+# nothing): rounds until one starts no compile.
+for round in range(20):
+    for check in (True, False):
+        result = problem.solve(compiled=compiled, verify=check)
+    started = bool(background.running())
+    background.wait(600.0)
+    if round >= 2 and not started:
+        break
 clocks = {"cpu": time.process_time, "wall": time.perf_counter}
 samples = {(clock, check): [] for clock in clocks for check in (True, False)}
 for _ in range(repeats):
