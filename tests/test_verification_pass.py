@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 import servocon
-from servocon.verification.checks import CONVERGENCE_NOISE, _derivative, _equation_defects, _noise_gain, verify
+from servocon.verification.checks import CONVERGENCE_NOISE, _equation_defects, verify
+from servocon.verification.differences import derivative as differentiate
+from servocon.verification.differences import noise_gain
 from servocon.verification.scales import MANEUVER_SAMPLES, MASS_WEIGHTED_FLOOR, SCALE_FLOOR, maneuver_reference
 from servocon.verification.simulation_check import grid_pieces
 
@@ -26,7 +28,7 @@ def _numpy_defects(problem, result) -> dict[str, float]:
     f = Q.shape[1]
     M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     k, g = k[..., 0], g[..., 0]
-    derivative = _derivative(t, np.hstack([Q, V]), grid_pieces(t, list(problem.trajectory.kinks)))
+    derivative = differentiate(t, np.hstack([Q, V]), grid_pieces(t, list(problem.trajectory.kinks)))
     dQ, dV = derivative[:, :f], derivative[:, f:]
     actuation = np.einsum("nij,nj->ni", B, U)
     defect = np.einsum("nij,nj->ni", M, dV) + k - g - actuation
@@ -40,7 +42,7 @@ def _numpy_defects(problem, result) -> dict[str, float]:
     size = np.abs(Q).max(axis=0)
     force = np.maximum(force, SCALE_FLOOR * np.einsum("nij,j->ni", np.abs(M), size).max(axis=0) / duration**2)
     velocity = np.maximum(velocity, SCALE_FLOOR * size / duration)
-    amplification = CONVERGENCE_NOISE * _noise_gain() / np.min(np.diff(t))
+    amplification = CONVERGENCE_NOISE * noise_gain() / np.min(np.diff(t))
     noise = max(
         np.max(amplification * size / velocity),
         np.max(amplification * np.einsum("nij,j->ni", np.abs(M), np.abs(V).max(axis=0)).max(axis=0) / force),

@@ -22,40 +22,21 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from functools import cache
 
 import numpy as np
 
 from servocon.results.along import without_subnormals
 from servocon.verification.defects import defect_maxima, loop_jit
-from servocon.verification.plant import uniform_grid
-from servocon.verification.scales import (
-    column_max,
-    envelope,
-    maneuver_reference,
-    mass_weighted_scales,
-    output_scales,
-    rest_floors,
-)
-from servocon.verification.simulation_check import grid_pieces, simulation_check
-from servocon.verification.tolerances import (
-    MAX_TOLERANCE,
-    free_oscillation,
-    method_tolerances,
-    short_window,
-)
+from servocon.verification.differences import noise_gain, stencils
+from servocon.verification.grid import REFERENCE_LEVELS, grid_reference
+from servocon.verification.scales import column_max, mass_weighted_scales, output_scales, rest_floors
+from servocon.verification.simulation_check import simulation_check
+from servocon.verification.tolerances import MAX_TOLERANCE, method_tolerances, short_window
 
 __all__ = ["Verification", "verify"]
 
-DIFFERENCE_POINTS = 7  # finite differences of order 6 on uniform grids (error ~ dt^6 x^(7) / 140)
-SPLINE_DEGREE = 5  # quintic splines elsewhere: derivative error O(dt^5) on smooth pieces
-# The check's own error is estimated by differentiating the prescribed motion y~, y~', y~'' (known exactly) the
-# same way, on the same pieces, and taken as this multiple of the largest relative error found.  It is not
-# estimated from the returned data: noise in a wrong result would loosen its own tolerance.
-SPLINE_ERROR_FACTOR = 10.0
 # Index of the stepped system from which rounding is amplified like dt^-(index - 1) (solve.HIGH_INDEX).
 HIGH_INDEX_ADVICE = 5
-REFERENCE_LEVELS = 3  # y~ .. y~'' are differentiated: the states of a flat problem are built from such levels
 # Relative noise the solvers leave in q and v: Newton stops at an increment of 1e-10 relative (README).
 CONVERGENCE_NOISE = 1e-10
 
@@ -96,117 +77,24 @@ class Verification:
         )
 
 
-@cache
-def _difference_weights(offsets: tuple[int, ...]) -> np.ndarray:
-    """Weights ``w`` with ``sum_j w_j x(o_j h) = h x'(0) + O(h^(n+1))`` for the ``n`` offsets ``o_j``."""
-    o = np.array(offsets, dtype=float)
-    return np.linalg.solve(o[None, :] ** np.arange(o.size)[:, None], np.eye(o.size)[1])
-
-
-@cache
-def _end_weights() -> tuple[np.ndarray, np.ndarray]:
-    """The one-sided stencils of the first and of the last ``DIFFERENCE_POINTS // 2`` points, as rows of two
-    matrices applied to the first and the last ``DIFFERENCE_POINTS`` values."""
-    half, width = DIFFERENCE_POINTS // 2, DIFFERENCE_POINTS
-    head = [_difference_weights(tuple(range(-i, width - i))) for i in range(half)]
-    tail = [_difference_weights(tuple(range(-(width - half + i), half - i))) for i in range(half)]
-    return np.array(head), np.array(tail)
-
-
-def _finite_difference(X: np.ndarray, h: float) -> np.ndarray:
-    """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
-    within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
-    n, half, width = X.shape[0], DIFFERENCE_POINTS // 2, DIFFERENCE_POINTS
-    offsets = tuple(range(-half, half + 1))
-    central = _difference_weights(offsets)
-    derivative = np.empty(X.shape)
-    inner = derivative[half : n - half]
-    # Accumulated in place, in the order of the stencil (the same sums as a running total, fewer temporaries).
-    np.multiply(X[: n - 2 * half], central[0], out=inner)
-    scratch = np.empty_like(inner)
-    for w, o in zip(central[1:], offsets[1:], strict=True):
-        np.multiply(X[half + o : n - half + o], w, out=scratch)
-        inner += scratch
-    head, tail = _end_weights()
-    for i in range(half):  # row by row: a stencil's rounding then does not depend on how many rows are stacked
-        derivative[i], derivative[n - half + i] = head[i] @ X[:width], tail[i] @ X[n - width :]
-    derivative /= h
-    return derivative
-
-
-def _derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray:
-    """``X'`` at the grid points, on each piece separately: finite differences of order 6 where the piece is a
-    uniform grid of at least 7 points, else an interpolating spline of degree 5 (lower on pieces too short)."""
-    derivative = np.zeros_like(X)
-    for piece in pieces:
-        tp = t[piece]
-        if tp.size < 2:
-            continue
-        if tp.size >= DIFFERENCE_POINTS and uniform_grid(tp):
-            derivative[piece] = _finite_difference(X[piece], (tp[-1] - tp[0]) / (tp.size - 1))
-            continue
-        # Imported here: scipy.interpolate (and the scipy.optimize it imports) are slow to import, and a
-        # process's first solve, whose fixed-step grid is uniform, needs no spline.
-        from scipy.interpolate import make_interp_spline
-
-        degree = min(SPLINE_DEGREE, tp.size - 1)
-        derivative[piece] = make_interp_spline(tp, X[piece], k=degree, axis=0).derivative()(tp)
-    return derivative
-
-
-def check_levels(index: int) -> int:
-    """The levels of y~ that differentiating ``(q, v)`` stands for: ``v`` is built from y~ .. ``y~^(index - 2)``
-    (at most :data:`REFERENCE_LEVELS`).  A level beyond would charge the check with a jump it never meets: the
-    third derivative of a smoothness-2 move (all a pointwise solve of index 3 needs) jumps at the ends."""
-    return min(REFERENCE_LEVELS, max(index - 1, 1))
-
-
-def _check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scales=None, levels=REFERENCE_LEVELS):
-    """The spline differentiation's own relative error on this grid: the largest ``|D y~^(j) - y~^(j+1)|`` over
-    ``max |y~^(j+1)|`` for ``j < levels`` (:func:`check_levels`), times ``SPLINE_ERROR_FACTOR`` (``reference``:
-    y~ and its derivatives up to ``REFERENCE_LEVELS`` on the grid; ``scales``: y~ and its derivatives over the
-    whole maneuver, whose maxima are the sizes, where the run sees only a part of it)."""
-    exact = np.concatenate(list(reference[1 : levels + 1]), axis=1)
-    scale = column_max(np.abs(exact))
-    if scales is not None:
-        scale = np.maximum(scale, column_max(np.abs(np.concatenate(list(scales[1 : levels + 1]), axis=1))))
-    moving = scale > 0
-    if not np.any(moving):
-        return 0.0  # before differentiating: nothing moves (a model without an internal oscillation)
-    derivative = _derivative(t, np.concatenate(list(reference[:levels]), axis=1), pieces)
-    # max over rows of |error| / scale = (max over rows of |error|) / scale: the division is monotone.
-    error = np.max(column_max(np.abs(derivative - exact))[moving] / scale[moving])
-    return SPLINE_ERROR_FACTOR * float(error)
-
-
-def _noise_gain() -> float:
-    """The largest sum of |weights| of the difference stencils: noise of size e in the data gives derivative
-    errors up to this times e / h (the one-sided stencil at the ends of a piece)."""
-    return float(np.abs(_difference_weights(tuple(range(DIFFERENCE_POINTS)))).sum())
-
-
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, derivative=None, duration=None, jit=None):
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None, grid=None):
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
-    ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``derivative``:
-    ``(q', v')`` side by side where the caller differentiated them already; ``duration``: the maneuver's, for
-    the floors of the scales of coordinates that do not move (:func:`rest_floors`); ``jit``: how the row-wise
-    pass runs (:func:`~servocon.verification.defects.defect_maxima`)."""
+    ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``duration``: the
+    maneuver's, for the floors of the scales of coordinates that do not move (:func:`rest_floors`); ``jit``: how
+    the row-wise pass runs (:func:`~servocon.verification.defects.defect_maxima`); ``grid``: the
+    :class:`~servocon.verification.differences.Stencils` of ``t`` and ``pieces`` where the caller has them."""
     terms = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
-    f = Q.shape[1]
-    if derivative is None:
-        derivative = _derivative(t, np.hstack([Q, V]), pieces)
-    dQ, dV = (np.ascontiguousarray(derivative[:, j * f : (j + 1) * f]) for j in range(2))
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.  The
     # maxima over the rows of |defect| / scale are max |defect| / scale (division by a positive number is
     # monotone in floating point): the pass returns the column maxima only.
-    peak = defect_maxima(terms, Q, V, U, dQ, dV, jit)
+    peak = defect_maxima(terms, t, Q, V, U, grid if grid is not None else stencils(t, pieces), jit)
     force_scale, velocity_scale = mass_weighted_scales(peak["terms"], peak["velocity"], peak["diagonal"])
     force_floor, velocity_floor = rest_floors(peak["position"], peak["rest"], duration or float(t[-1] - t[0]))
     force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
-    amplification = CONVERGENCE_NOISE * _noise_gain() / float(np.min(np.diff(t)))
+    amplification = CONVERGENCE_NOISE * noise_gain() / float(np.min(np.diff(t)))
     kinematic_noise = amplification * peak["position"] / velocity_scale
     dynamic_noise = amplification * peak["noise"] / force_scale  # |M| max|v|, row by row
     return {
@@ -282,33 +170,22 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     reference = getattr(terms, "reference", None)  # as the solve evaluated it on this grid
     if reference is None or reference.shape[:2] != (REFERENCE_LEVELS + 1, t.size):
         reference = trajectory.derivatives(t, REFERENCE_LEVELS)
-    pieces = grid_pieces(t, list(trajectory.kinks))
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
     # change no defect: zeros instead.
     solved = (result.q, result.v, result.solved_inputs)  # [u, lambda] of a constrained model
     Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in solved)
     jit = loop_jit(result, terms)
-    scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS, reference, jit)
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, duration=scales[1], jit=jit)
     analysis = problem.analysis()
+    # The grid's pieces and stencils, the sizes of y~ and the check's own error: kept per grid.
+    grid = grid_reference(problem, t, reference, analysis, jit)
+    pieces, scales, check_error = grid.pieces, grid.scales, grid.check_error
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit, grid.stencils)
     recomputed = None
     if getattr(analysis, "fully_specified", False):  # no plant simulation: the outputs from q and v, by the model
         Phi, H, *_ = problem.compiled.along(Q, V, problem.parameter_vector)
         recomputed = (Phi[..., 0], (H @ V[..., None])[..., 0] - reference[1])
     position, velocity = _tracking_errors(result, reference, scales, recomputed)
     limits = method_tolerances(problem, analysis, result, reference)
-    # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
-    # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).
-    levels = check_levels(analysis.index)
-    # Both in one differentiation, side by side: the largest error over the columns is the larger of the two.
-    oscillation = free_oscillation(t, analysis, REFERENCE_LEVELS)
-    check_error = _check_error(
-        t,
-        pieces,
-        np.concatenate([reference, oscillation], axis=2),
-        np.concatenate([scales[0], envelope(oscillation)], axis=2),  # an oscillation's sizes are its own
-        levels,
-    )
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
     equation_defect = max(defects["kinematic_defect"], defects["dynamic_defect"])

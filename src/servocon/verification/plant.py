@@ -40,7 +40,9 @@ from servocon.verification.constrained import (
 )
 
 UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floating point)
-BLOCK = 512  # steps per compiled call: the per-call overhead is then negligible
+# Steps per compiled call: the per-call overhead (~5 us) is then small against the block's steps, and the last
+# block's padding (steps of length 0) at most this many steps (with 512 the crane's 563 steps ran as 1024).
+BLOCK = 128
 # Largest h * omega of one RK4 step: RK4's relative error per unit time is then ~(h omega)^4 / 120 <= 5e-4,
 # and it is stable (its stability limit on oscillations is h omega = 2.8).
 SUBSTEP_OMEGA = 0.5
@@ -249,11 +251,15 @@ def _domain(t: np.ndarray, piece: slice, kinks: list[float]) -> tuple[float, flo
 
 
 def _lagrange_inputs(
-    t: np.ndarray, U: np.ndarray, pieces: list[slice], times: np.ndarray, kinks: list[float] = ()
+    t: np.ndarray, U: np.ndarray, pieces: list[slice], times: np.ndarray, kinks: list[float] = (), grid_points=None
 ) -> np.ndarray:
     """``u`` at ``times`` (sorted, within ``t``), shape ``(len(times), m)``: cubic Lagrange interpolation on
-    the 4 grid nodes around each time within its smooth piece (exact at the nodes themselves)."""
+    the 4 grid nodes around each time within its smooth piece (exact at the nodes themselves).  ``grid_points``:
+    the indices of the grid points the caller expects the times to be (a strided step's nodes and midpoints), or
+    None; where every time is its grid point the inputs there are returned without a search."""
     values = np.empty((times.size, U.shape[1]))
+    if grid_points is not None and np.all(np.abs(t[grid_points] - times) <= 1e-12 * np.maximum(np.abs(times), 1.0)):
+        return U[grid_points]  # every time the grid point the caller named (as the nearest-point test below finds)
     at = np.clip(np.searchsorted(t, times), 0, t.size - 1)
     below = np.maximum(at - 1, 0)  # the nearer of the two grid points around each time
     at = np.where(np.abs(t[below] - times) < np.abs(t[at] - times), below, at)
@@ -315,12 +321,20 @@ def simulate_plant(
         U = np.asarray(U, dtype=float)[:, : dynamics.m]
         x0 = project_start(problem, x0, f"t = {t[0]:.6g} s")
     # Every piece's ends are nodes: no RK4 step spans a kink of the inputs by more than one grid interval.
-    ends = [[piece.start, piece.stop - 1] for piece in pieces]
-    nodes = np.unique(np.concatenate([np.arange(0, t.size, stride), np.ravel(ends), [t.size - 1]]).astype(int))
+    is_node = np.zeros(t.size, dtype=bool)  # sorted and unique without a sort
+    is_node[::stride] = is_node[-1] = True
+    for piece in pieces:
+        is_node[piece.start] = is_node[piece.stop - 1] = True
+    nodes = np.flatnonzero(is_node)
     h = np.diff(t[nodes])
     theta = np.arange(2 * substeps + 1) / (2 * substeps)
     times = np.minimum(t[nodes[:-1], None] + theta[None, :] * h[:, None], t[-1])
-    inputs = _lagrange_inputs(t, U, pieces, times.ravel(), kinks).reshape(h.size, theta.size, U.shape[1])
+    # Where a step spans an even number of intervals with one substep, its midpoint is a grid point too.
+    span = np.diff(nodes)
+    grid_points = None
+    if substeps == 1 and np.all(span % 2 == 0):
+        grid_points = np.stack([nodes[:-1], nodes[:-1] + span // 2, nodes[1:]], axis=1).ravel()
+    inputs = _lagrange_inputs(t, U, pieces, times.ravel(), kinks, grid_points).reshape(h.size, theta.size, U.shape[1])
     block = _step_block(problem.compiled, substeps, jit, dynamics)
     padded = -(-h.size // BLOCK) * BLOCK
     steps = np.zeros(padded)

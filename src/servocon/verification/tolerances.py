@@ -153,11 +153,18 @@ def method_tolerances(problem, analysis, result, reference: np.ndarray) -> Limit
     return Limits(bound + ROUNDING, bound * growth + ROUNDING, description, k, omega, omega_plant, details)
 
 
+def oscillation_rate(analysis) -> float:
+    """The fastest oscillation [1/s] of the internal dynamics (the largest imaginary part of its eigenvalues), 0
+    without one."""
+    rates = [abs(complex(z).imag) for z in getattr(analysis, "zero_dynamics_eigenvalues", None) or ()]
+    return max((r for r in rates if np.isfinite(r)), default=0.0)
+
+
 def free_oscillation(t: np.ndarray, analysis, levels: int) -> np.ndarray:
     """``sin(w t)``, ``cos(w t)`` and their derivatives up to ``levels`` on the grid (shaped like a reference y~,
-    y~', ...), at the fastest oscillation ``w`` of the internal dynamics; zeros without one."""
-    rates = [abs(complex(z).imag) for z in getattr(analysis, "zero_dynamics_eigenvalues", None) or ()]
-    w = max((r for r in rates if np.isfinite(r)), default=0.0)
+    y~', ...), at the fastest oscillation ``w`` of the internal dynamics (:func:`oscillation_rate`); zeros
+    without one."""
+    w = oscillation_rate(analysis)
     signals = np.zeros((levels + 1, t.size, 2))
     if w > 0:
         for j in range(levels + 1):  # d^j/dt^j sin(w t) = w^j sin(w t + j pi/2), and cos likewise
