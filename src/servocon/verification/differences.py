@@ -2,7 +2,7 @@
 pieces of its grid, interpolating splines of degree 5 elsewhere, never across a kink of the trajectory.
 
 The central 7-point stencil of a row whose neighbours lie in its piece is applied in the compiled pass of
-:mod:`servocon.verification.defects` (a weighted sum of seven shifted views of the motion, no temporaries);
+:mod:`servocon.verification.defects` (a weighted sum over a window of the motion's rows, no temporaries);
 :class:`Stencils` says which rows those are, and :func:`edge_derivatives` gives the other rows' derivatives
 (the one-sided stencils within 3 points of a piece's ends, and the splines of non-uniform or short pieces),
 so that every row gets the derivative :func:`derivative` gives it.
@@ -104,36 +104,32 @@ def derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Stencils:
-    """How :func:`derivative` differentiates each row of a grid, split for the compiled pass: ``interior``
-    (``(N, 1)``, 1.0 where the row's central stencil lies within its uniform piece), ``step`` (``(N, 1)``, that
-    piece's step there, 1.0 elsewhere), and the pieces whose other rows :func:`edge_derivatives` fills: ``edges``
-    (``(piece, h)`` of the uniform pieces) and ``splines`` (the others, of at least 2 points), in the order of
-    the pieces (a grid point at a kink belongs to two pieces: the later one gives its derivative, as in
-    :func:`derivative`)."""
+    """How :func:`derivative` differentiates each row of a grid, split for the compiled pass: ``step`` (``(N,
+    1)``), the step of the row's uniform piece where the row's central stencil lies within that piece, 0 where
+    it does not; and the pieces whose other rows :func:`edge_derivatives` fills, each as ``(piece, h)`` (``h``
+    None where the piece is not uniform: a spline), in the order of the pieces (a grid point at a kink belongs to
+    two pieces: the later one gives its derivative, as in :func:`derivative`)."""
 
-    interior: np.ndarray
     step: np.ndarray
     pieces: tuple[tuple[slice, float | None], ...]
 
 
 def stencils(t: np.ndarray, pieces: list[slice]) -> Stencils:
     """The :class:`Stencils` of the grid ``t`` and its smooth ``pieces``."""
-    interior, step = np.zeros((t.size, 1)), np.ones((t.size, 1))
+    step = np.zeros((t.size, 1))
     kept = []
     for piece in pieces:
         tp = t[piece]
         if tp.size < 2:
             continue
-        rows = np.arange(piece.start, piece.stop)
-        interior[rows], step[rows] = 0.0, 1.0  # a later piece gives its own rows' derivatives
+        step[piece] = 0.0  # a later piece gives its own rows' derivatives
         if tp.size >= DIFFERENCE_POINTS and uniform_grid(tp):
             h = (tp[-1] - tp[0]) / (tp.size - 1)
-            inner = slice(piece.start + HALF, piece.stop - HALF)
-            interior[inner], step[inner] = 1.0, h
+            step[piece.start + HALF : piece.stop - HALF] = h
             kept.append((piece, h))
         else:
             kept.append((piece, None))
-    return Stencils(interior, step, tuple(kept))
+    return Stencils(step, tuple(kept))
 
 
 def edge_derivatives(t: np.ndarray, X: np.ndarray, grid: Stencils) -> np.ndarray:
