@@ -27,7 +27,7 @@ import numpy as np
 
 from servocon.results.along import without_subnormals
 from servocon.verification.defects import defect_maxima, loop_jit
-from servocon.verification.differences import noise_gain, stencils
+from servocon.verification.differences import derivative, noise_gain
 from servocon.verification.grid import REFERENCE_LEVELS, grid_reference
 from servocon.verification.scales import column_max, mass_weighted_scales, output_scales, rest_floors
 from servocon.verification.simulation_check import simulation_check
@@ -77,19 +77,23 @@ class Verification:
         )
 
 
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None, grid=None):
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None):
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``duration``: the
     maneuver's, for the floors of the scales of coordinates that do not move (:func:`rest_floors`); ``jit``: how
-    the row-wise pass runs (:func:`~servocon.verification.defects.defect_maxima`); ``grid``: the
-    :class:`~servocon.verification.differences.Stencils` of ``t`` and ``pieces`` where the caller has them."""
+    the row-wise pass runs (:func:`~servocon.verification.defects.defect_maxima`)."""
     terms = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
+    f = Q.shape[1]
+    motion = np.empty((Q.shape[0], 2 * f))
+    motion[:, :f], motion[:, f:] = Q, V
+    differentiated = derivative(t, motion, pieces)
+    dQ, dV = (np.ascontiguousarray(differentiated[:, j * f : (j + 1) * f]) for j in range(2))
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.  The
     # maxima over the rows of |defect| / scale are max |defect| / scale (division by a positive number is
     # monotone in floating point): the pass returns the column maxima only.
-    peak = defect_maxima(terms, t, Q, V, U, grid if grid is not None else stencils(t, pieces), jit)
+    peak = defect_maxima(terms, Q, V, U, dQ, dV, jit)
     force_scale, velocity_scale = mass_weighted_scales(peak["terms"], peak["velocity"], peak["diagonal"])
     force_floor, velocity_floor = rest_floors(peak["position"], peak["rest"], duration or float(t[-1] - t[0]))
     force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
@@ -115,10 +119,10 @@ def _tracking_errors(result, reference, scales=None, recomputed=None) -> tuple[f
     return float(position), float(velocity)
 
 
-def _all_finite(result) -> bool:
-    """Whether every value of ``q, v, u, y`` is finite: their smallest and largest are (a NaN makes both NaN, an
-    infinity one of them; two reductions and no temporary array)."""
-    return all(np.isfinite(np.min(a)) and np.isfinite(np.max(a)) for a in (result.q, result.v, result.u, result.y))
+def _all_finite(*arrays: np.ndarray) -> bool:
+    """Whether every value of the ``arrays`` is finite: their smallest and largest are (a NaN makes both NaN, an
+    infinity one of them; two reductions and no temporary array, fast on contiguous arrays)."""
+    return all(np.isfinite(np.min(a)) and np.isfinite(np.max(a)) for a in arrays)
 
 
 def _advice(result, analysis, coarse: bool) -> str:
@@ -163,7 +167,9 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     start = time.perf_counter()
     problem = followed_problem(problem, result)  # the y~ the solve followed, not the trajectory's nominal one
     t = result.t
-    if not _all_finite(result):
+    solved = (result.q, result.v, result.solved_inputs)  # [u, lambda] of a constrained model
+    Q, V, U = (np.ascontiguousarray(x, dtype=float) for x in solved)  # a Result's q and v are column views
+    if not _all_finite(Q, V, U, result.y):
         tolerance = {"equation": 0.0, "tracking": 0.0}
         return Verification(False, np.inf, np.inf, None, tolerance, ["the result has non-finite values"])
     trajectory = problem.trajectory
@@ -172,20 +178,19 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
         reference = trajectory.derivatives(t, REFERENCE_LEVELS)
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
     # change no defect: zeros instead.
-    solved = (result.q, result.v, result.solved_inputs)  # [u, lambda] of a constrained model
-    Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in solved)
+    Q, V, U = (without_subnormals(x) for x in (Q, V, U))
     jit = loop_jit(result, terms)
     analysis = problem.analysis()
-    # The grid's pieces and stencils, the sizes of y~ and the check's own error: kept per grid.
+    # The grid's pieces, the sizes of y~ and the check's own error: kept per grid (verification/grid.py).
     grid = grid_reference(problem, t, reference, analysis, jit)
     pieces, scales, check_error = grid.pieces, grid.scales, grid.check_error
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit, grid.stencils)
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit)
     recomputed = None
     if getattr(analysis, "fully_specified", False):  # no plant simulation: the outputs from q and v, by the model
         Phi, H, *_ = problem.compiled.along(Q, V, problem.parameter_vector)
         recomputed = (Phi[..., 0], (H @ V[..., None])[..., 0] - reference[1])
     position, velocity = _tracking_errors(result, reference, scales, recomputed)
-    limits = method_tolerances(problem, analysis, result, reference)
+    limits = method_tolerances(problem, analysis, result, reference, grid.rate)
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
     equation_defect = max(defects["kinematic_defect"], defects["dynamic_defect"])

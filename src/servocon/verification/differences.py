@@ -1,16 +1,8 @@
 """The derivatives the independent check takes of a returned motion: finite differences of order 6 on the uniform
-pieces of its grid, interpolating splines of degree 5 elsewhere, never across a kink of the trajectory.
-
-The central 7-point stencil of a row whose neighbours lie in its piece is applied in the compiled pass of
-:mod:`servocon.verification.defects` (a weighted sum over a window of the motion's rows, no temporaries);
-:class:`Stencils` says which rows those are, and :func:`edge_derivatives` gives the other rows' derivatives
-(the one-sided stencils within 3 points of a piece's ends, and the splines of non-uniform or short pieces),
-so that every row gets the derivative :func:`derivative` gives it.
-"""
+pieces of its grid, interpolating splines of degree 5 elsewhere, never across a kink of the trajectory."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
@@ -99,46 +91,4 @@ def derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray:
             result[piece] = finite_difference(X[piece], (tp[-1] - tp[0]) / (tp.size - 1))
         else:
             result[piece] = _spline_derivative(tp, X[piece])
-    return result
-
-
-@dataclass(frozen=True)
-class Stencils:
-    """How :func:`derivative` differentiates each row of a grid, split for the compiled pass: ``step`` (``(N,
-    1)``), the step of the row's uniform piece where the row's central stencil lies within that piece, 0 where
-    it does not; and the pieces whose other rows :func:`edge_derivatives` fills, each as ``(piece, h)`` (``h``
-    None where the piece is not uniform: a spline), in the order of the pieces (a grid point at a kink belongs to
-    two pieces: the later one gives its derivative, as in :func:`derivative`)."""
-
-    step: np.ndarray
-    pieces: tuple[tuple[slice, float | None], ...]
-
-
-def stencils(t: np.ndarray, pieces: list[slice]) -> Stencils:
-    """The :class:`Stencils` of the grid ``t`` and its smooth ``pieces``."""
-    step = np.zeros((t.size, 1))
-    kept = []
-    for piece in pieces:
-        tp = t[piece]
-        if tp.size < 2:
-            continue
-        step[piece] = 0.0  # a later piece gives its own rows' derivatives
-        if tp.size >= DIFFERENCE_POINTS and uniform_grid(tp):
-            h = (tp[-1] - tp[0]) / (tp.size - 1)
-            step[piece.start + HALF : piece.stop - HALF] = h
-            kept.append((piece, h))
-        else:
-            kept.append((piece, None))
-    return Stencils(step, tuple(kept))
-
-
-def edge_derivatives(t: np.ndarray, X: np.ndarray, grid: Stencils) -> np.ndarray:
-    """``X'`` at the rows the central stencil does not serve (the others are zero here; the pass computes them):
-    the one-sided stencils near the ends of the uniform pieces and the splines of the other pieces."""
-    result = np.zeros_like(X)
-    for piece, h in grid.pieces:
-        if h is None:
-            result[piece] = _spline_derivative(t[piece], X[piece])
-        else:
-            _edges(X[piece], h, result[piece])
     return result

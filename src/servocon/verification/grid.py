@@ -1,5 +1,5 @@
-"""What the independent check knows of a grid before it looks at a result: the grid's smooth pieces and
-stencils, the sizes of the prescribed motion, and the check's own differentiation error.
+"""What the independent check knows of a grid before it looks at a result: the grid's smooth pieces, the sizes
+of the prescribed motion, and the check's own differentiation error.
 
 All of it depends on the trajectory followed, the grid ``t``, the prescribed motion there and the problem's
 internal oscillation, not on the returned ``q, v, u``: it is computed once per grid and kept with the problem
@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servocon.verification.differences import Stencils, derivative, stencils
+from servocon.verification.differences import derivative
 from servocon.verification.scales import column_max, envelope, maneuver_reference
 from servocon.verification.simulation_check import grid_pieces
-from servocon.verification.tolerances import free_oscillation, oscillation_rate
+from servocon.verification.tolerances import free_oscillation, oscillation_rate, trajectory_rate
 
 REFERENCE_LEVELS = 3  # y~ .. y~'' are differentiated: the states of a flat problem are built from such levels
 # The check's own error is estimated by differentiating the prescribed motion y~, y~', y~'' (known exactly) the
@@ -54,17 +54,17 @@ def check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scale
 
 @dataclass(frozen=True)
 class GridReference:
-    """The check's view of one grid ``t`` of a problem: its ``pieces`` (:func:`grid_pieces`) and ``stencils``,
-    the prescribed motion's ``scales`` (:func:`maneuver_reference`) and the differentiation's ``check_error``
-    (:func:`check_error`, on y~ and on the internal oscillation), with the ``trajectory``, ``t`` and ``reference``
-    (y~ and its derivatives on ``t``) they were computed from."""
+    """The check's view of one grid ``t`` of a problem: its ``pieces`` (:func:`grid_pieces`), the prescribed
+    motion's ``scales`` (:func:`maneuver_reference`) and ``rate`` (:func:`trajectory_rate`), the
+    differentiation's ``check_error`` (:func:`check_error`, on y~ and on the internal oscillation), with the
+    ``trajectory``, ``t`` and ``reference`` (y~ and its derivatives on ``t``) they were computed from."""
 
     trajectory: object
     t: np.ndarray
     reference: np.ndarray
     pieces: list[slice]
-    stencils: Stencils
     scales: tuple
+    rate: float
     check_error: float
 
 
@@ -82,7 +82,7 @@ def _computed(trajectory, t, reference, analysis, levels: int, jit) -> GridRefer
         np.concatenate([scales[0], envelope(oscillation)], axis=2),  # an oscillation's sizes are its own
         levels,
     )
-    return GridReference(trajectory, t.copy(), reference.copy(), pieces, stencils(t, pieces), scales, error)
+    return GridReference(trajectory, t.copy(), reference.copy(), pieces, scales, trajectory_rate(reference), error)
 
 
 def grid_reference(problem, t: np.ndarray, reference: np.ndarray, analysis, jit=None) -> GridReference:

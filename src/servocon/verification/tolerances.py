@@ -125,12 +125,13 @@ def effective_order(order: int, smoothness: int | None, index: int) -> int:
     return max(1, min(order, 1 + smoothness - (index - 1)))
 
 
-def method_tolerances(problem, analysis, result, reference: np.ndarray) -> Limits:
+def method_tolerances(problem, analysis, result, reference: np.ndarray, rate: float | None = None) -> Limits:
     """The bounds on the equation defect and the tracking error that ``result``'s route promises
-    (``reference``: y~, y~', y~'', ... on the result's grid)."""
+    (``reference``: y~, y~', y~'', ... on the result's grid; ``rate``: its :func:`trajectory_rate` where the
+    caller has it)."""
     info = result.provenance
     omega_plant = plant_rate(problem, result.q[0], result.v[0], result.solved_inputs[0])
-    omega = max(trajectory_rate(reference), omega_plant, RATE_FLOOR)
+    omega = max(trajectory_rate(reference) if rate is None else rate, omega_plant, RATE_FLOOR)
     duration = float(result.t[-1] - result.t[0])
     # ODE (13) meets only the acceleration-level servo-constraint: its position error is a global error, which
     # can grow like omega T.  The DAEs and derivative arrays meet the position level to Newton's tolerance.
