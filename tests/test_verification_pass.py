@@ -11,6 +11,8 @@ import servocon
 from servocon.verification.checks import CONVERGENCE_NOISE, _equation_defects, verify
 from servocon.verification.differences import derivative as differentiate
 from servocon.verification.differences import noise_gain
+from servocon.verification.grid import grid_reference
+from servocon.verification.plant import _lagrange_inputs
 from servocon.verification.scales import MANEUVER_SAMPLES, MASS_WEIGHTED_FLOOR, SCALE_FLOOR, maneuver_reference
 from servocon.verification.simulation_check import grid_pieces
 
@@ -114,3 +116,51 @@ def test_the_maneuver_sizes_from_the_grid_reference_are_those_of_the_trajectory(
     assert np.array_equal(evaluated, expected)  # the same numbers: minima and maxima do not round
     largest = np.abs(expected).max(axis=(1, 2))[:, None, None]
     assert np.all(np.abs(reused - expected) <= 1e-12 * largest)
+
+
+def _numbers(check) -> tuple:
+    """Everything a Verification reports but its run time."""
+    return (check.ok, check.equation_defect, check.tracking_error, check.simulation_error, check.tolerance,
+            check.reasons, check.details, check.advice)  # fmt: skip
+
+
+def test_self_consistency_the_grid_a_problem_keeps_gives_the_numbers_of_a_fresh_check():
+    """The grid's pieces, the sizes of y~ and the check's own error are kept per problem and grid: a second check
+    of a result (the kept grid) and a check by a fresh problem (nothing kept) give the first check's numbers,
+    for a right and a wrong result alike; a grid whose y~ differs in any value is computed afresh."""
+    problem = servocon.load("crane2d")
+    result = problem.solve(t_end=3.5, verify=False)
+    wrong = _wrong(problem, result)
+    for candidate in (result, wrong):
+        first = verify(problem, candidate)
+        assert _numbers(verify(problem, candidate)) == _numbers(first)
+        assert _numbers(verify(servocon.load("crane2d"), candidate)) == _numbers(first)
+    assert not verify(problem, wrong).ok  # the kept grid does not excuse a wrong result
+    t, analysis = result.t, problem.analysis()
+    reference = problem.trajectory.derivatives(t, 3)
+    kept = grid_reference(problem, t, reference, analysis)
+    assert grid_reference(problem, t, reference.copy(), analysis) is kept  # equal values: the kept grid
+    changed = reference.copy()
+    changed[2, 1000, 0] *= 1 + 1e-9  # one value of y~'' on the same grid
+    other = grid_reference(problem, t, changed, analysis)
+    assert other is not kept and other.reference[2, 1000, 0] == changed[2, 1000, 0]
+
+
+def test_self_consistency_the_rk4_check_takes_grid_point_inputs_as_the_search_finds_them():
+    """The inputs at a strided RK4 step's nodes and midpoints, taken from the grid points it names, are the
+    inputs the nearest-point search and interpolation find (the same numbers); where the odd points of the grid
+    are moved by ~1e-10 (a grid uniform to 1e-9), the midpoint 49 of the step 48 .. 50 (50 ends a piece) is no
+    grid point, and the search and the interpolation run as before."""
+    rng = np.random.default_rng(27)
+    for jitter in (0.0, 1e-10):
+        t = np.linspace(0.0, 1.0, 101) + jitter * rng.standard_normal(101) * (np.arange(101) % 2)
+        U = rng.standard_normal((101, 2))
+        pieces = [slice(0, 51), slice(50, 101)]
+        nodes = np.arange(0, 101, 4)
+        nodes = np.union1d(nodes, [50, 100])
+        points = np.stack([nodes[:-1], (nodes[:-1] + nodes[1:]) // 2, nodes[1:]], axis=1)
+        times = np.stack([t[nodes[:-1]], t[nodes[:-1]] + 0.5 * np.diff(t[nodes]), t[nodes[1:]]], axis=1).ravel()
+        searched = _lagrange_inputs(t, U, pieces, times, [0.5])
+        named = _lagrange_inputs(t, U, pieces, times, [0.5], points.ravel())
+        assert np.array_equal(named, searched)
+        assert np.array_equal(named, U[points.ravel()]) == (jitter == 0.0)
