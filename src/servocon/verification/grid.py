@@ -91,7 +91,7 @@ def grid_reference(problem, t: np.ndarray, reference: np.ndarray, analysis, jit=
     prescribed motion differ in any value from the kept one's.  ``jit``: how the maneuver's samples are
     evaluated (:func:`maneuver_reference`)."""
     trajectory, levels = problem.trajectory, check_levels(analysis.index)
-    if t.size < 2:  # nothing worth keeping
+    if t.size < 2 or getattr(problem, "data_cache", None) is None:  # nothing worth keeping, or nowhere to keep it
         return _computed(trajectory, t, reference, analysis, levels, jit)
     w = oscillation_rate(analysis)
     key = ("verification grid", id(trajectory), t.size, float(t[0]), float(t[-1]), levels, w, bool(jit))

@@ -46,6 +46,7 @@ REDUCED_CHECK_ORDER = 1
 MAX_TOLERANCE = 0.1
 # Smallest rate accepted for omega: a problem with no dynamics would give omega = 0.
 RATE_FLOOR = 1e-300
+PLANT_RATES_KEPT = 16  # initial states whose plant rate a problem keeps
 
 
 def order_constant(k: int) -> float:
@@ -83,9 +84,18 @@ def _linearisation(compiled) -> ca.Function:
 def plant_rate(problem, q0, v0, u0) -> float:
     """The plant's fastest free frequency [1/s] linearised at ``(q0, v0, u0)``: ``sqrt|lambda|`` of
     ``M^-1 dF/dq`` (the damping rates are left out: a damper slows a motion, it does not make it faster)."""
-    M, Fq, _ = _linearisation(problem.compiled)(q0, v0, u0, problem.parameter_vector)
-    rates = np.sqrt(np.abs(np.linalg.eigvals(np.linalg.solve(M, Fq))))
-    return float(np.max(rates[np.isfinite(rates)], initial=0.0))
+    state = [np.ascontiguousarray(x, dtype=float) for x in (q0, v0, u0, problem.parameter_vector)]
+
+    def computed() -> float:
+        M, Fq, _ = _linearisation(problem.compiled)(*state)
+        rates = np.sqrt(np.abs(np.linalg.eigvals(np.linalg.solve(M, Fq))))
+        return float(np.max(rates[np.isfinite(rates)], initial=0.0))
+
+    # Kept per state (a plan's runs from one start check against the same rate): the key is the state's values.
+    kept = getattr(problem, "data_cache", None)
+    if kept is None:
+        return computed()
+    return kept.get(("verification plant rate", *(x.tobytes() for x in state)), computed, keep=PLANT_RATES_KEPT)
 
 
 def trajectory_rate(reference: np.ndarray) -> float:
