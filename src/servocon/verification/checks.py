@@ -77,17 +77,18 @@ class Verification:
         )
 
 
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None):
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None, uniform=None):
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``duration``: the
     maneuver's, for the floors of the scales of coordinates that do not move (:func:`rest_floors`); ``jit``: how
-    the row-wise pass runs (:func:`~servocon.verification.defects.defect_maxima`)."""
+    the row-wise pass runs (:func:`~servocon.verification.defects.defect_maxima`); ``uniform``: whether each
+    piece is a uniform grid, where the caller knows."""
     terms = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     f = Q.shape[1]
     motion = np.empty((Q.shape[0], 2 * f))
     motion[:, :f], motion[:, f:] = Q, V
-    differentiated = derivative(t, motion, pieces)
+    differentiated = derivative(t, motion, pieces, uniform)
     dQ, dV = (np.ascontiguousarray(differentiated[:, j * f : (j + 1) * f]) for j in range(2))
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.  The
@@ -184,7 +185,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     # The grid's pieces, the sizes of y~ and the check's own error: kept per grid (verification/grid.py).
     grid = grid_reference(problem, t, reference, analysis, jit)
     pieces, scales, check_error = grid.pieces, grid.scales, grid.check_error
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit)
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit, grid.uniform)
     recomputed = None
     if getattr(analysis, "fully_specified", False):  # no plant simulation: the outputs from q and v, by the model
         Phi, H, *_ = problem.compiled.along(Q, V, problem.parameter_vector)
@@ -218,7 +219,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
     simulated, bound, note = simulation_check(
-        problem, result, reference, limits, analysis, simulate, scales, pieces, jit
+        problem, result, reference, limits, analysis, simulate, scales, pieces, jit, grid.whole_uniform
     )
     if simulated is None:
         notes.append(f"no forward simulation: {note}")

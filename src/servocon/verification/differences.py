@@ -79,15 +79,17 @@ def _spline_derivative(tp: np.ndarray, X: np.ndarray) -> np.ndarray:
     return make_interp_spline(tp, X, k=degree, axis=0).derivative()(tp)
 
 
-def derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice]) -> np.ndarray:
+def derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice], uniform=None) -> np.ndarray:
     """``X'`` at the grid points, on each piece separately: finite differences of order 6 where the piece is a
-    uniform grid of at least 7 points, else an interpolating spline of degree 5 (lower on pieces too short)."""
+    uniform grid of at least 7 points, else an interpolating spline of degree 5 (lower on pieces too short).
+    ``uniform``: whether each piece is a uniform grid (:func:`~servocon.verification.plant.uniform_grid`), where
+    the caller knows."""
     result = np.zeros_like(X)
-    for piece in pieces:
+    for i, piece in enumerate(pieces):
         tp = t[piece]
         if tp.size < 2:
             continue
-        if tp.size >= DIFFERENCE_POINTS and uniform_grid(tp):
+        if tp.size >= DIFFERENCE_POINTS and (uniform_grid(tp) if uniform is None else uniform[i]):
             result[piece] = finite_difference(X[piece], (tp[-1] - tp[0]) / (tp.size - 1))
         else:
             result[piece] = _spline_derivative(tp, X[piece])

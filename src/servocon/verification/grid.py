@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from servocon.verification.differences import derivative
+from servocon.verification.plant import uniform_grid
 from servocon.verification.scales import column_max, envelope, maneuver_reference
 from servocon.verification.simulation_check import grid_pieces
 from servocon.verification.tolerances import free_oscillation, oscillation_rate, trajectory_rate
@@ -56,8 +57,9 @@ def check_error(t: np.ndarray, pieces: list[slice], reference: np.ndarray, scale
 class GridReference:
     """The check's view of one grid ``t`` of a problem: its ``pieces`` (:func:`grid_pieces`), the prescribed
     motion's ``scales`` (:func:`maneuver_reference`) and ``rate`` (:func:`trajectory_rate`), the
-    differentiation's ``check_error`` (:func:`check_error`, on y~ and on the internal oscillation), with the
-    ``trajectory``, ``t`` and ``reference`` (y~ and its derivatives on ``t``) they were computed from."""
+    differentiation's ``check_error`` (:func:`check_error`, on y~ and on the internal oscillation), whether each
+    piece and the whole grid are ``uniform`` (:func:`uniform_grid`), with the ``trajectory``, ``t`` and
+    ``reference`` (y~ and its derivatives on ``t``) they were computed from."""
 
     trajectory: object
     t: np.ndarray
@@ -66,10 +68,13 @@ class GridReference:
     scales: tuple
     rate: float
     check_error: float
+    uniform: tuple[bool, ...]
+    whole_uniform: bool
 
 
 def _computed(trajectory, t, reference, analysis, levels: int, jit) -> GridReference:
     pieces = grid_pieces(t, list(trajectory.kinks))
+    uniform = tuple(uniform_grid(t[piece]) for piece in pieces)
     scales = maneuver_reference(trajectory, t, REFERENCE_LEVELS, reference, jit)
     # The coordinates also carry the internal dynamics' own oscillation, which y~ does not: the check's error on
     # it counts too (on an adaptive grid with steps of 0.1 s it is the larger one).  Both in one differentiation,
@@ -82,7 +87,17 @@ def _computed(trajectory, t, reference, analysis, levels: int, jit) -> GridRefer
         np.concatenate([scales[0], envelope(oscillation)], axis=2),  # an oscillation's sizes are its own
         levels,
     )
-    return GridReference(trajectory, t.copy(), reference.copy(), pieces, scales, trajectory_rate(reference), error)
+    return GridReference(
+        trajectory,
+        t.copy(),
+        reference.copy(),
+        pieces,
+        scales,
+        trajectory_rate(reference),
+        error,
+        uniform,
+        uniform_grid(t),
+    )
 
 
 def grid_reference(problem, t: np.ndarray, reference: np.ndarray, analysis, jit=None) -> GridReference:

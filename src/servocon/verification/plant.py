@@ -292,10 +292,11 @@ def _lagrange_inputs(
     return values
 
 
-def stride_for(t: np.ndarray, dt_omega: float) -> int:
+def stride_for(t: np.ndarray, dt_omega: float, uniform: bool | None = None) -> int:
     """Grid intervals per RK4 step: the largest even number up to MAX_STRIDE with ``h omega <= STRIDE_OMEGA``
-    on a uniform grid (the midpoints are then grid points: the inputs are used where they were computed), else 1."""
-    if not uniform_grid(t) or t.size < 3:
+    on a uniform grid (the midpoints are then grid points: the inputs are used where they were computed), else 1
+    (``uniform``: :func:`uniform_grid` of ``t``, where the caller knows)."""
+    if not (uniform_grid(t) if uniform is None else uniform) or t.size < 3:
         return 1
     stride = min(MAX_STRIDE, int(STRIDE_OMEGA / max(dt_omega, np.finfo(float).tiny)))
     stride -= stride % 2

@@ -42,10 +42,13 @@ def grid_pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
     return [piece for piece in pieces if piece.stop - piece.start >= 1]
 
 
-def simulation_check(problem, result, reference, limits, analysis, simulate, scales=None, pieces=None, jit=None):
+def simulation_check(
+    problem, result, reference, limits, analysis, simulate, scales=None, pieces=None, jit=None, uniform=None
+):
     """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``
-    (``pieces``: :func:`grid_pieces` of the result's grid, where the caller has them; ``jit``: how the plant's
-    steps run, :func:`~servocon.verification.defects.loop_jit` of the result where None)."""
+    (``pieces``: :func:`grid_pieces` of the result's grid, and ``uniform``: whether it is a uniform grid, where
+    the caller has them; ``jit``: how the plant's steps run, :func:`~servocon.verification.defects.loop_jit` of
+    the result where None)."""
 
     if simulate is None:
         simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
@@ -64,11 +67,11 @@ def simulation_check(problem, result, reference, limits, analysis, simulate, sca
             return None, None, why
     if not simulate:
         return None, None, "not asked for"
-    return simulation_error(problem, result, reference, limits, scales, pieces, jit)
+    return simulation_error(problem, result, reference, limits, scales, pieces, jit, uniform)
 
 
 def simulation_error(
-    problem, result, reference, limits, scales=None, pieces=None, jit=None
+    problem, result, reference, limits, scales=None, pieces=None, jit=None, uniform=None
 ) -> tuple[float | None, float, str | tuple]:
     """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and ``(substeps, length of the longest
     simulated span)`` (or None and why the simulation was skipped).  A long run is simulated in spans, each from
@@ -79,7 +82,7 @@ def simulation_error(
         return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
     t = result.t
     dt = float(np.max(np.diff(t)))
-    stride = stride_for(t, dt * max(limits.plant_omega, limits.omega))
+    stride = stride_for(t, dt * max(limits.plant_omega, limits.omega), uniform)
     substeps = substeps_for(stride * dt, limits.plant_omega)
     if substeps > MAX_SUBSTEPS:
         return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
