@@ -6,7 +6,8 @@ solve it checks.
 
 The paper's models with backward Euler on DAE (15), dt = 1 ms, over the default run (the maneuver and half its
 length after it), the loop in machine code (``--compiled jit``, the default, or ``auto``: compiled in a warm-up,
-as are the check's own compiled functions, background compiles waited for).  For each model, in one process:
+as are the check's own compiled functions, background compiles waited for; ``auto`` compiles one function at a
+time, so the warm-up runs rounds of solves until a round starts no compile).  For each model, in one process:
 ``solve(verify=True)`` and ``solve(verify=False)`` alternated N times, and the check alone (``verify(problem,
 result)``, which also evaluates the model along the result); the check's cost is the median over the pairs of
 ``T(verify=True) - T(verify=False)``, over the median ``T(verify=False)``.  Times are the process's
