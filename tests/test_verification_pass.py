@@ -12,7 +12,7 @@ from servocon.verification.checks import CONVERGENCE_NOISE, _equation_defects, v
 from servocon.verification.differences import derivative as differentiate
 from servocon.verification.differences import noise_gain
 from servocon.verification.grid import grid_reference
-from servocon.verification.plant import _lagrange_inputs
+from servocon.verification.plant import _lagrange_inputs, step_schedule
 from servocon.verification.scales import MANEUVER_SAMPLES, MASS_WEIGHTED_FLOOR, SCALE_FLOOR, maneuver_reference
 from servocon.verification.simulation_check import grid_pieces
 
@@ -147,20 +147,18 @@ def test_self_consistency_the_grid_a_problem_keeps_gives_the_numbers_of_a_fresh_
 
 
 def test_self_consistency_the_rk4_check_takes_grid_point_inputs_as_the_search_finds_them():
-    """The inputs at a strided RK4 step's nodes and midpoints, taken from the grid points it names, are the
-    inputs the nearest-point search and interpolation find (the same numbers); where the odd points of the grid
-    are moved by ~1e-10 (a grid uniform to 1e-9), the midpoint 49 of the step 48 .. 50 (50 ends a piece) is no
-    grid point, and the search and the interpolation run as before."""
+    """The inputs at a strided RK4 step's nodes and midpoints, taken from the grid points its schedule names, are
+    the inputs the nearest-point search and interpolation find at those times (the same numbers); where the odd
+    points of the grid are moved by ~1e-10 (a grid uniform to 1e-9), the midpoint 49 of the step 48 .. 50 (50
+    ends a piece) is no grid point, the schedule names none, and the search and the interpolation run."""
     rng = np.random.default_rng(27)
     for jitter in (0.0, 1e-10):
         t = np.linspace(0.0, 1.0, 101) + jitter * rng.standard_normal(101) * (np.arange(101) % 2)
         U = rng.standard_normal((101, 2))
         pieces = [slice(0, 51), slice(50, 101)]
-        nodes = np.arange(0, 101, 4)
-        nodes = np.union1d(nodes, [50, 100])
-        points = np.stack([nodes[:-1], (nodes[:-1] + nodes[1:]) // 2, nodes[1:]], axis=1)
-        times = np.stack([t[nodes[:-1]], t[nodes[:-1]] + 0.5 * np.diff(t[nodes]), t[nodes[1:]]], axis=1).ravel()
-        searched = _lagrange_inputs(t, U, pieces, times, [0.5])
-        named = _lagrange_inputs(t, U, pieces, times, [0.5], points.ravel())
-        assert np.array_equal(named, searched)
-        assert np.array_equal(named, U[points.ravel()]) == (jitter == 0.0)
+        nodes, h, theta, times, points = step_schedule(t, pieces, 4, 1)
+        assert np.array_equal(nodes, np.union1d(np.arange(0, 101, 4), [50, 100])) and theta.size == 3
+        if jitter == 0.0:
+            assert np.array_equal(U[points], _lagrange_inputs(t, U, pieces, times, [0.5]))
+        else:
+            assert points is None

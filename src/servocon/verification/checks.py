@@ -219,7 +219,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
         )
     simulated, bound, note = simulation_check(
-        problem, result, reference, limits, analysis, simulate, scales, pieces, jit, grid.whole_uniform
+        problem, result, reference, limits, analysis, simulate, scales, pieces, jit, grid
     )
     if simulated is None:
         notes.append(f"no forward simulation: {note}")

@@ -10,7 +10,7 @@ computed from: it gives the numbers a fresh computation gives.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,8 +58,9 @@ class GridReference:
     """The check's view of one grid ``t`` of a problem: its ``pieces`` (:func:`grid_pieces`), the prescribed
     motion's ``scales`` (:func:`maneuver_reference`) and ``rate`` (:func:`trajectory_rate`), the
     differentiation's ``check_error`` (:func:`check_error`, on y~ and on the internal oscillation), whether each
-    piece and the whole grid are ``uniform`` (:func:`uniform_grid`), with the ``trajectory``, ``t`` and
-    ``reference`` (y~ and its derivatives on ``t``) they were computed from."""
+    piece and the whole grid are ``uniform`` (:func:`uniform_grid`) and the RK4 check's ``schedules`` (filled as
+    the simulation asks), with the ``trajectory``, ``t`` and ``reference`` (y~ and its derivatives on ``t``)
+    they were computed from."""
 
     trajectory: object
     t: np.ndarray
@@ -70,6 +71,7 @@ class GridReference:
     check_error: float
     uniform: tuple[bool, ...]
     whole_uniform: bool
+    schedules: dict = field(default_factory=dict)  # the RK4 check's steps on spans of the grid
 
 
 def _computed(trajectory, t, reference, analysis, levels: int, jit) -> GridReference:

@@ -40,6 +40,7 @@ from servocon.verification.constrained import (
 )
 
 UNIFORM_RTOL = 1e-9  # steps equal to this are a uniform grid (t0 + i dt in floating point)
+GRID_POINT_RTOL = 1e-12  # a time this close to a grid point (relative, at least 1 s) is that point
 # Steps per compiled call: the per-call overhead (~5 us) is then small against the block's steps, and the last
 # block's padding (steps of length 0) at most this many steps (with 512 the crane's 563 steps ran as 1024).
 BLOCK = 128
@@ -251,19 +252,15 @@ def _domain(t: np.ndarray, piece: slice, kinks: list[float]) -> tuple[float, flo
 
 
 def _lagrange_inputs(
-    t: np.ndarray, U: np.ndarray, pieces: list[slice], times: np.ndarray, kinks: list[float] = (), grid_points=None
+    t: np.ndarray, U: np.ndarray, pieces: list[slice], times: np.ndarray, kinks: list[float] = ()
 ) -> np.ndarray:
     """``u`` at ``times`` (sorted, within ``t``), shape ``(len(times), m)``: cubic Lagrange interpolation on
-    the 4 grid nodes around each time within its smooth piece (exact at the nodes themselves).  ``grid_points``:
-    the indices of the grid points the caller expects the times to be (a strided step's nodes and midpoints), or
-    None; where every time is its grid point the inputs there are returned without a search."""
+    the 4 grid nodes around each time within its smooth piece (exact at the nodes themselves)."""
     values = np.empty((times.size, U.shape[1]))
-    if grid_points is not None and np.all(np.abs(t[grid_points] - times) <= 1e-12 * np.maximum(np.abs(times), 1.0)):
-        return U[grid_points]  # every time the grid point the caller named (as the nearest-point test below finds)
     at = np.clip(np.searchsorted(t, times), 0, t.size - 1)
     below = np.maximum(at - 1, 0)  # the nearer of the two grid points around each time
     at = np.where(np.abs(t[below] - times) < np.abs(t[at] - times), below, at)
-    done = np.abs(t[at] - times) <= 1e-12 * np.maximum(np.abs(times), 1.0)  # at a grid point: its own input
+    done = np.abs(t[at] - times) <= GRID_POINT_RTOL * np.maximum(np.abs(times), 1.0)  # a grid point: its own input
     values[done] = U[at[done]]
     if done.all():  # every time a grid point (a strided step's nodes and midpoints): nothing to interpolate
         return values
@@ -308,19 +305,10 @@ def substeps_for(dt: float, omega: float) -> int:
     return max(1, math.ceil(dt * omega / SUBSTEP_OMEGA))
 
 
-def simulate_plant(
-    problem, t, U, x0, pieces, stride: int, substeps: int, kinks=(), jit: bool | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Outputs ``Phi(q)`` of eq. (1) from ``x0`` driven by the inputs ``U`` on the grid ``t``, at the nodes
-    ``t[::stride]`` (and ``t[-1]``): ``(node indices, outputs)``; the steps in machine code where cached or
-    ``jit``.  For a model with passive constraints the plant is the constrained one, driven by the first ``m``
-    columns of ``U`` (the actuators), started from ``x0`` projected onto the constraints and projected after each
-    step (:mod:`servocon.verification.constrained`); each row of outputs then ends with the ``2 n_c`` defects
-    ``[c; C v]`` the projection removed there."""
-    dynamics = constrained_dynamics(problem)
-    if dynamics is not None:
-        U = np.asarray(U, dtype=float)[:, : dynamics.m]
-        x0 = project_start(problem, x0, f"t = {t[0]:.6g} s")
+def step_schedule(t: np.ndarray, pieces: list[slice], stride: int, substeps: int):
+    """The RK4 check's steps on the grid ``t``: ``(nodes, h, theta, times, grid_points)``, the node indices, the
+    steps' lengths, the fractions of a step at which the inputs are needed, those times, and the indices of the
+    grid points they are (None where one of them is no grid point)."""
     # Every piece's ends are nodes: no RK4 step spans a kink of the inputs by more than one grid interval.
     is_node = np.zeros(t.size, dtype=bool)  # sorted and unique without a sort
     is_node[::stride] = is_node[-1] = True
@@ -329,13 +317,36 @@ def simulate_plant(
     nodes = np.flatnonzero(is_node)
     h = np.diff(t[nodes])
     theta = np.arange(2 * substeps + 1) / (2 * substeps)
-    times = np.minimum(t[nodes[:-1], None] + theta[None, :] * h[:, None], t[-1])
-    # Where a step spans an even number of intervals with one substep, its midpoint is a grid point too.
+    times = np.minimum(t[nodes[:-1], None] + theta[None, :] * h[:, None], t[-1]).ravel()
+    # Where a step spans an even number of intervals with one substep, its midpoint may be a grid point too.
     span = np.diff(nodes)
     grid_points = None
     if substeps == 1 and np.all(span % 2 == 0):
         grid_points = np.stack([nodes[:-1], nodes[:-1] + span // 2, nodes[1:]], axis=1).ravel()
-    inputs = _lagrange_inputs(t, U, pieces, times.ravel(), kinks, grid_points).reshape(h.size, theta.size, U.shape[1])
+        if not np.all(np.abs(t[grid_points] - times) <= GRID_POINT_RTOL * np.maximum(np.abs(times), 1.0)):
+            grid_points = None
+    return nodes, h, theta, times, grid_points
+
+
+def simulate_plant(
+    problem, t, U, x0, pieces, stride: int, substeps: int, kinks=(), jit: bool | None = None, schedule=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Outputs ``Phi(q)`` of eq. (1) from ``x0`` driven by the inputs ``U`` on the grid ``t``, at the nodes
+    ``t[::stride]`` (and ``t[-1]``): ``(node indices, outputs)``; the steps in machine code where cached or
+    ``jit``.  For a model with passive constraints the plant is the constrained one, driven by the first ``m``
+    columns of ``U`` (the actuators), started from ``x0`` projected onto the constraints and projected after each
+    step (:mod:`servocon.verification.constrained`); each row of outputs then ends with the ``2 n_c`` defects
+    ``[c; C v]`` the projection removed there.  ``schedule``: :func:`step_schedule` of ``(t, pieces, stride,
+    substeps)`` where the caller kept it."""
+    dynamics = constrained_dynamics(problem)
+    if dynamics is not None:
+        U = np.asarray(U, dtype=float)[:, : dynamics.m]
+        x0 = project_start(problem, x0, f"t = {t[0]:.6g} s")
+    nodes, h, theta, times, grid_points = schedule or step_schedule(t, pieces, stride, substeps)
+    if grid_points is not None:  # every time a grid point: its own input (as the search below would find)
+        inputs = U[grid_points].reshape(h.size, theta.size, U.shape[1])
+    else:
+        inputs = _lagrange_inputs(t, U, pieces, times, kinks).reshape(h.size, theta.size, U.shape[1])
     block = _step_block(problem.compiled, substeps, jit, dynamics)
     padded = -(-h.size // BLOCK) * BLOCK
     steps = np.zeros(padded)

@@ -16,6 +16,7 @@ from servocon.verification.plant import (
     SIMULATION_CONSTANT,
     UNIFORM_RTOL,
     simulate_plant,
+    step_schedule,
     stride_for,
     substeps_for,
 )
@@ -43,12 +44,13 @@ def grid_pieces(t: np.ndarray, kinks: list[float]) -> list[slice]:
 
 
 def simulation_check(
-    problem, result, reference, limits, analysis, simulate, scales=None, pieces=None, jit=None, uniform=None
+    problem, result, reference, limits, analysis, simulate, scales=None, pieces=None, jit=None, grid=None
 ):
     """``(error, bound, note)`` of the forward simulation of the plant, or ``(None, None, why not)``
-    (``pieces``: :func:`grid_pieces` of the result's grid, and ``uniform``: whether it is a uniform grid, where
-    the caller has them; ``jit``: how the plant's steps run, :func:`~servocon.verification.defects.loop_jit` of
-    the result where None)."""
+    (``pieces``: :func:`grid_pieces` of the result's grid, where the caller has them; ``jit``: how the plant's
+    steps run, :func:`~servocon.verification.defects.loop_jit` of the result where None; ``grid``: the result's
+    :class:`~servocon.verification.grid.GridReference`, whose uniformity it asks and where it keeps the RK4
+    steps' schedules)."""
 
     if simulate is None:
         simulate = analysis.internal_dynamics in SIMULATED_INTERNAL_DYNAMICS
@@ -67,11 +69,11 @@ def simulation_check(
             return None, None, why
     if not simulate:
         return None, None, "not asked for"
-    return simulation_error(problem, result, reference, limits, scales, pieces, jit, uniform)
+    return simulation_error(problem, result, reference, limits, scales, pieces, jit, grid)
 
 
 def simulation_error(
-    problem, result, reference, limits, scales=None, pieces=None, jit=None, uniform=None
+    problem, result, reference, limits, scales=None, pieces=None, jit=None, grid=None
 ) -> tuple[float | None, float, str | tuple]:
     """The largest ``|Phi(q_plant) - y~|`` over the output range, its bound, and ``(substeps, length of the longest
     simulated span)`` (or None and why the simulation was skipped).  A long run is simulated in spans, each from
@@ -82,7 +84,7 @@ def simulation_error(
         return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
     t = result.t
     dt = float(np.max(np.diff(t)))
-    stride = stride_for(t, dt * max(limits.plant_omega, limits.omega), uniform)
+    stride = stride_for(t, dt * max(limits.plant_omega, limits.omega), None if grid is None else grid.whole_uniform)
     substeps = substeps_for(stride * dt, limits.plant_omega)
     if substeps > MAX_SUBSTEPS:
         return None, 0.0, f"the plant's rate {limits.plant_omega:.3g} 1/s needs {substeps} RK4 substeps at dt = {dt:g}"
@@ -104,7 +106,13 @@ def simulation_error(
         step = stride if whole else stride_for(piece, dt * max(limits.plant_omega, limits.omega))
         spans = pieces if whole and pieces is not None else grid_pieces(piece, kinks)
         U = result.solved_inputs[first:last]  # [u, lambda]: a constrained plant takes u and computes its lambda
-        nodes, Phi = simulate_plant(problem, piece, U, x0, spans, step, substeps, kinks, jit)
+        schedule = None
+        if grid is not None:  # the same grid, pieces and steps: the schedule kept with the grid
+            key = (first, last, step, substeps)
+            if key not in grid.schedules:
+                grid.schedules[key] = step_schedule(piece, spans, step, substeps)
+            schedule = grid.schedules[key]
+        nodes, Phi = simulate_plant(problem, piece, U, x0, spans, step, substeps, kinks, jit, schedule)
         # A constrained plant's rows end with the defects [c; C v] its projection removed: checked against what the
         # motion makes of the constraints (servocon.verification.constrained.constraint_defect).
         Phi, defect = Phi[:, : reference.shape[2]], Phi[:, reference.shape[2] :]
