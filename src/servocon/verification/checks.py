@@ -77,29 +77,28 @@ class Verification:
         )
 
 
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None, uniform=None):
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None, grid=None):
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``duration``: the
     maneuver's, for the floors of the scales of coordinates that do not move (:func:`rest_floors`); ``jit``: how
-    the row-wise pass runs (:func:`~servocon.verification.defects.defect_maxima`); ``uniform``: whether each
-    piece is a uniform grid, where the caller knows."""
+    the row-wise pass runs (:func:`~servocon.verification.defects.defect_maxima`); ``grid``: the
+    :class:`~servocon.verification.grid.GridReference` of ``t``, where the caller has it."""
     terms = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     f = Q.shape[1]
     motion = np.empty((Q.shape[0], 2 * f))
     motion[:, :f], motion[:, f:] = Q, V
-    differentiated = derivative(t, motion, pieces, uniform)
-    dQ, dV = (np.ascontiguousarray(differentiated[:, j * f : (j + 1) * f]) for j in range(2))
+    differentiated = derivative(t, motion, pieces, None if grid is None else grid.uniform)
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.  The
     # maxima over the rows of |defect| / scale are max |defect| / scale (division by a positive number is
     # monotone in floating point): the pass returns the column maxima only.
-    peak = defect_maxima(terms, Q, V, U, dQ, dV, jit)
+    peak = defect_maxima(terms, motion, U, differentiated, jit)
     force_scale, velocity_scale = mass_weighted_scales(peak["terms"], peak["velocity"], peak["diagonal"])
     force_floor, velocity_floor = rest_floors(peak["position"], peak["rest"], duration or float(t[-1] - t[0]))
     force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
     # Noise of CONVERGENCE_NOISE relative in q and v, differentiated on the finest step.
-    amplification = CONVERGENCE_NOISE * noise_gain() / float(np.min(np.diff(t)))
+    amplification = CONVERGENCE_NOISE * noise_gain() / (float(np.min(np.diff(t))) if grid is None else grid.min_step)
     kinematic_noise = amplification * peak["position"] / velocity_scale
     dynamic_noise = amplification * peak["noise"] / force_scale  # |M| max|v|, row by row
     return {
@@ -185,7 +184,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     # The grid's pieces, the sizes of y~ and the check's own error: kept per grid (verification/grid.py).
     grid = grid_reference(problem, t, reference, analysis, jit)
     pieces, scales, check_error = grid.pieces, grid.scales, grid.check_error
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit, grid.uniform)
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit, grid)
     recomputed = None
     if getattr(analysis, "fully_specified", False):  # no plant simulation: the outputs from q and v, by the model
         Phi, H, *_ = problem.compiled.along(Q, V, problem.parameter_vector)

@@ -31,7 +31,9 @@ def _pass(f: int, m: int) -> Rows:
     if (f, m) not in _PASSES:
         M_rows, k, g, B_rows = (ca.SX.sym(name, size) for name, size in (("M", f * f), ("k", f), ("g", f),
                                                                            ("B", f * m)))  # fmt: skip
-        dq, dv, v, u = ca.SX.sym("dq", f), ca.SX.sym("dv", f), ca.SX.sym("v", f), ca.SX.sym("u", m)
+        # [q, v] and [q', v'] side by side, as the caller holds them (no copies of their halves).
+        motion, derivative, u = ca.SX.sym("qv", 2 * f), ca.SX.sym("dqdv", 2 * f), ca.SX.sym("u", m)
+        v, dq, dv = motion[f:], derivative[:f], derivative[f:]
         sizes = ca.SX.sym("sizes", 2 * f)  # max |q_j| and max |v_j| over the run
         # The callers' (N, f, f) row-major matrices: each row of the flat array is M^T column-major.
         M, B = ca.reshape(M_rows, f, f).T, ca.reshape(B_rows, m, f).T
@@ -48,21 +50,22 @@ def _pass(f: int, m: int) -> Rows:
             ca.mtimes(magnitude, sizes[:f]),
             ca.mtimes(magnitude, sizes[f:]),
         )
-        pointwise = ca.Function("check_defects", [M_rows, k, g, B_rows, dq, dv, v, u, sizes], [row])
+        pointwise = ca.Function("check_defects", [M_rows, k, g, B_rows, derivative, motion, u, sizes], [row])
         _PASSES[(f, m)] = Rows(pointwise)
     return _PASSES[(f, m)]
 
 
-def defect_maxima(terms, Q, V, U, dQ, dV, jit: bool | str | None = None) -> dict[str, np.ndarray]:
+def defect_maxima(terms, motion, U, derivative, jit: bool | str | None = None) -> dict[str, np.ndarray]:
     """Per coordinate, the maxima over all rows of the pass's columns: ``defect`` (``|M v' + k - g - B u|``),
     ``terms`` (``|M| |v'| + |k| + |g| + |B u|``), ``kinematic`` (``|q' - v|``), ``diagonal`` (``|M_jj|``),
     ``rest`` (``|M| max|q|``) and ``noise`` (``|M| max|v|``), with ``position`` and ``velocity``, the largest
     ``|q_j|`` and ``|v_j|``.  ``terms``: ``(M, k, g, B)`` at the rows, ``(N, f, f)``, ``(N, f, 1)``, ``(N, f, 1)``,
-    ``(N, f, m)``; ``jit`` as for :class:`~servocon.results.along.Rows`."""
+    ``(N, f, m)``; ``motion``: ``[q, v]`` and ``derivative``: ``[q', v']`` at the rows, ``(N, 2 f)`` each; ``jit``
+    as for :class:`~servocon.results.along.Rows`."""
     M, k, g, B = terms
-    N, f = Q.shape
-    position, velocity = column_max(np.abs(Q)), column_max(np.abs(V))
-    rows = [x.reshape(N, -1) for x in (M, k, g, B)] + [dQ, dV, V, U]
+    N, f = motion.shape[0], motion.shape[1] // 2
+    position, velocity = np.split(column_max(np.abs(motion)), 2)
+    rows = [x.reshape(N, -1) for x in (M, k, g, B)] + [derivative, motion, U]
     (values,) = _pass(f, U.shape[1])(*rows, p=np.concatenate([position, velocity]), jit=jit)
     maxima = column_max(values[:, :, 0]).reshape(DEFECT_TERMS, f)
     names = ("defect", "terms", "kinematic", "diagonal", "rest", "noise")

@@ -58,9 +58,9 @@ class GridReference:
     """The check's view of one grid ``t`` of a problem: its ``pieces`` (:func:`grid_pieces`), the prescribed
     motion's ``scales`` (:func:`maneuver_reference`) and ``rate`` (:func:`trajectory_rate`), the
     differentiation's ``check_error`` (:func:`check_error`, on y~ and on the internal oscillation), whether each
-    piece and the whole grid are ``uniform`` (:func:`uniform_grid`) and the RK4 check's ``schedules`` (filled as
-    the simulation asks), with the ``trajectory``, ``t`` and ``reference`` (y~ and its derivatives on ``t``)
-    they were computed from."""
+    piece and the whole grid are ``uniform`` (:func:`uniform_grid`), its smallest step ``min_step`` and the RK4
+    check's ``schedules`` (filled as the simulation asks), with the ``trajectory``, ``t`` and ``reference`` (y~
+    and its derivatives on ``t``) they were computed from."""
 
     trajectory: object
     t: np.ndarray
@@ -71,6 +71,7 @@ class GridReference:
     check_error: float
     uniform: tuple[bool, ...]
     whole_uniform: bool
+    min_step: float
     schedules: dict = field(default_factory=dict)  # the RK4 check's steps on spans of the grid
 
 
@@ -99,6 +100,7 @@ def _computed(trajectory, t, reference, analysis, levels: int, jit) -> GridRefer
         error,
         uniform,
         uniform_grid(t),
+        float(np.min(np.diff(t))),  # as the noise floor asks it (a grid of one point has none: ValueError)
     )
 
 
