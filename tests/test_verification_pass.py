@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import servocon
+from servocon.results.postprocess import ModelTerms, motion_terms
 from servocon.verification.checks import CONVERGENCE_NOISE, _equation_defects, verify
 from servocon.verification.differences import derivative as differentiate
 from servocon.verification.differences import noise_gain
@@ -162,3 +163,18 @@ def test_self_consistency_the_rk4_check_takes_grid_point_inputs_as_the_search_fi
             assert np.array_equal(U[points], _lagrange_inputs(t, U, pieces, times, [0.5]))
         else:
             assert points is None
+
+
+def test_a_nan_in_the_model_terms_fails_the_check():
+    """One NaN in the model's M along a finite motion (as a model function undefined at a returned configuration
+    gives) makes the equation defect NaN, which is not within any bound: the check fails and says where."""
+    problem = servocon.load("crane2d")
+    result = problem.solve(t_end=3.5, verify=False)
+    *_, terms = motion_terms(problem, result.q, result.v, result.solved_inputs, result.t)
+    M = terms[0].copy()
+    M[1000, 0, 0] = np.nan
+    broken = ModelTerms(M, *terms[1:4], terms.decoupling, terms.conditions, terms.reference, terms.residuals)
+    check = verify(problem, result, terms=broken)
+    assert np.isnan(check.equation_defect) and not check.ok
+    assert "equations of motion" in check.reasons[0]
+    assert verify(problem, result, terms=terms).ok  # the same terms without the NaN pass

@@ -206,13 +206,14 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
             f"the step is coarse for the motion ({limits.description}): the bounds "
             f"{', '.join(f'{b:.1e}' for b in bounds.values())} are capped at {MAX_TOLERANCE:g}"
         )
-    if equation_defect > tolerance["equation"]:
+    # "not within", not "above": a NaN defect (a model term undefined along the motion) fails the check.
+    if not equation_defect <= tolerance["equation"]:
         which = "M a + k - g - B u" if defects["dynamic_defect"] >= defects["kinematic_defect"] else "q' - v"
         failures.append(
             f"the equations of motion are violated: |{which}| reaches {equation_defect:.2e} of its scale "
             f"(tolerance {tolerance['equation']:.1e} for {limits.description})"
         )
-    if tracking > tolerance["tracking"]:
+    if not tracking <= tolerance["tracking"]:
         failures.append(
             f"the outputs miss the prescribed motion: position {position:.2e} of the output range, velocity "
             f"{velocity:.2e} of max |y~'| (tolerance {tolerance['tracking']:.1e})"
