@@ -6,7 +6,8 @@ solve it checks.
 
 The paper's models with backward Euler on DAE (15), dt = 1 ms, over the default run (the maneuver and half its
 length after it), the loop in machine code (``--compiled jit``, the default, or ``auto``: compiled in a warm-up,
-as are the check's own compiled functions, background compiles waited for).  For each model, in one process:
+as are the check's own compiled functions, background compiles waited for; ``auto`` compiles one function at a
+time, so the warm-up runs rounds of solves until a round starts no compile).  For each model, in one process:
 ``solve(verify=True)`` and ``solve(verify=False)`` alternated N times, and the check alone (``verify(problem,
 result)``, which also evaluates the model along the result); the check's cost is the median over the pairs of
 ``T(verify=True) - T(verify=False)``, over the median ``T(verify=False)``.  Times are the process's
@@ -46,9 +47,16 @@ from servocon.symbolic import background
 name, repeats, compiled = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 compiled = None if compiled == "auto" else compiled
 problem = servocon.load(name)
-for check in (True, False) * 3:  # warm-up: the loop's block and the check's functions compiled and loaded
-    result = problem.solve(compiled=compiled, verify=check)
-    background.wait(600.0)  # compiled="auto": the background compiles finished
+# Warm-up: the loop's block and the check's functions compiled and loaded.  compiled="auto" compiles one
+# function at a time in the background and starts the next one on a later call (a block's first run compiles
+# nothing): rounds until one starts no compile.
+for round in range(20):
+    for check in (True, False):
+        result = problem.solve(compiled=compiled, verify=check)
+    started = bool(background.running())
+    background.wait(600.0)
+    if round >= 2 and not started:
+        break
 clocks = {"cpu": time.process_time, "wall": time.perf_counter}
 samples = {(clock, check): [] for clock in clocks for check in (True, False)}
 for _ in range(repeats):

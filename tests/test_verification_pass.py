@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 import servocon
-from servocon.verification.checks import CONVERGENCE_NOISE, _derivative, _equation_defects, _noise_gain, verify
+from servocon.results.postprocess import ModelTerms, motion_terms
+from servocon.verification.checks import CONVERGENCE_NOISE, _equation_defects, verify
+from servocon.verification.differences import derivative as differentiate
+from servocon.verification.differences import noise_gain
+from servocon.verification.grid import grid_reference
+from servocon.verification.plant import _lagrange_inputs, step_schedule
 from servocon.verification.scales import MANEUVER_SAMPLES, MASS_WEIGHTED_FLOOR, SCALE_FLOOR, maneuver_reference
 from servocon.verification.simulation_check import grid_pieces
 
@@ -26,7 +31,7 @@ def _numpy_defects(problem, result) -> dict[str, float]:
     f = Q.shape[1]
     M, k, g, B = problem.compiled.along(Q, V, problem.parameter_vector)[3:]
     k, g = k[..., 0], g[..., 0]
-    derivative = _derivative(t, np.hstack([Q, V]), grid_pieces(t, list(problem.trajectory.kinks)))
+    derivative = differentiate(t, np.hstack([Q, V]), grid_pieces(t, list(problem.trajectory.kinks)))
     dQ, dV = derivative[:, :f], derivative[:, f:]
     actuation = np.einsum("nij,nj->ni", B, U)
     defect = np.einsum("nij,nj->ni", M, dV) + k - g - actuation
@@ -40,7 +45,7 @@ def _numpy_defects(problem, result) -> dict[str, float]:
     size = np.abs(Q).max(axis=0)
     force = np.maximum(force, SCALE_FLOOR * np.einsum("nij,j->ni", np.abs(M), size).max(axis=0) / duration**2)
     velocity = np.maximum(velocity, SCALE_FLOOR * size / duration)
-    amplification = CONVERGENCE_NOISE * _noise_gain() / np.min(np.diff(t))
+    amplification = CONVERGENCE_NOISE * noise_gain() / np.min(np.diff(t))
     noise = max(
         np.max(amplification * size / velocity),
         np.max(amplification * np.einsum("nij,j->ni", np.abs(M), np.abs(V).max(axis=0)).max(axis=0) / force),
@@ -112,3 +117,64 @@ def test_the_maneuver_sizes_from_the_grid_reference_are_those_of_the_trajectory(
     assert np.array_equal(evaluated, expected)  # the same numbers: minima and maxima do not round
     largest = np.abs(expected).max(axis=(1, 2))[:, None, None]
     assert np.all(np.abs(reused - expected) <= 1e-12 * largest)
+
+
+def _numbers(check) -> tuple:
+    """Everything a Verification reports but its run time."""
+    return (check.ok, check.equation_defect, check.tracking_error, check.simulation_error, check.tolerance,
+            check.reasons, check.details, check.advice)  # fmt: skip
+
+
+def test_self_consistency_the_grid_a_problem_keeps_gives_the_numbers_of_a_fresh_check():
+    """The grid's pieces, the sizes of y~ and the check's own error are kept per problem and grid: a second check
+    of a result (the kept grid) and a check by a fresh problem (nothing kept) give the first check's numbers,
+    for a right and a wrong result alike; a grid whose y~ differs in any value is computed afresh."""
+    problem = servocon.load("crane2d")
+    result = problem.solve(t_end=3.5, verify=False)
+    wrong = _wrong(problem, result)
+    for candidate in (result, wrong):
+        first = verify(problem, candidate)
+        assert _numbers(verify(problem, candidate)) == _numbers(first)
+        assert _numbers(verify(servocon.load("crane2d"), candidate)) == _numbers(first)
+    assert not verify(problem, wrong).ok  # the kept grid does not excuse a wrong result
+    t, analysis = result.t, problem.analysis()
+    reference = problem.trajectory.derivatives(t, 3)
+    kept = grid_reference(problem, t, reference, analysis)
+    assert grid_reference(problem, t, reference.copy(), analysis) is kept  # equal values: the kept grid
+    changed = reference.copy()
+    changed[2, 1000, 0] *= 1 + 1e-9  # one value of y~'' on the same grid
+    other = grid_reference(problem, t, changed, analysis)
+    assert other is not kept and other.reference[2, 1000, 0] == changed[2, 1000, 0]
+
+
+def test_self_consistency_the_rk4_check_takes_grid_point_inputs_as_the_search_finds_them():
+    """The inputs at a strided RK4 step's nodes and midpoints, taken from the grid points its schedule names, are
+    the inputs the nearest-point search and interpolation find at those times (the same numbers); where the odd
+    points of the grid are moved by ~1e-10 (a grid uniform to 1e-9), the midpoint 49 of the step 48 .. 50 (50
+    ends a piece) is no grid point, the schedule names none, and the search and the interpolation run."""
+    rng = np.random.default_rng(27)
+    for jitter in (0.0, 1e-10):
+        t = np.linspace(0.0, 1.0, 101) + jitter * rng.standard_normal(101) * (np.arange(101) % 2)
+        U = rng.standard_normal((101, 2))
+        pieces = [slice(0, 51), slice(50, 101)]
+        nodes, h, theta, times, points = step_schedule(t, pieces, 4, 1)
+        assert np.array_equal(nodes, np.union1d(np.arange(0, 101, 4), [50, 100])) and theta.size == 3
+        if jitter == 0.0:
+            assert np.array_equal(U[points], _lagrange_inputs(t, U, pieces, times, [0.5]))
+        else:
+            assert points is None
+
+
+def test_a_nan_in_the_model_terms_fails_the_check():
+    """One NaN in the model's M along a finite motion (as a model function undefined at a returned configuration
+    gives) makes the equation defect NaN, which is not within any bound: the check fails and says where."""
+    problem = servocon.load("crane2d")
+    result = problem.solve(t_end=3.5, verify=False)
+    *_, terms = motion_terms(problem, result.q, result.v, result.solved_inputs, result.t)
+    M = terms[0].copy()
+    M[1000, 0, 0] = np.nan
+    broken = ModelTerms(M, *terms[1:4], terms.decoupling, terms.conditions, terms.reference, terms.residuals)
+    check = verify(problem, result, terms=broken)
+    assert np.isnan(check.equation_defect) and not check.ok
+    assert "equations of motion" in check.reasons[0]
+    assert verify(problem, result, terms=terms).ok  # the same terms without the NaN pass

@@ -46,6 +46,7 @@ REDUCED_CHECK_ORDER = 1
 MAX_TOLERANCE = 0.1
 # Smallest rate accepted for omega: a problem with no dynamics would give omega = 0.
 RATE_FLOOR = 1e-300
+PLANT_RATES_KEPT = 16  # initial states whose plant rate a problem keeps
 
 
 def order_constant(k: int) -> float:
@@ -83,9 +84,18 @@ def _linearisation(compiled) -> ca.Function:
 def plant_rate(problem, q0, v0, u0) -> float:
     """The plant's fastest free frequency [1/s] linearised at ``(q0, v0, u0)``: ``sqrt|lambda|`` of
     ``M^-1 dF/dq`` (the damping rates are left out: a damper slows a motion, it does not make it faster)."""
-    M, Fq, _ = _linearisation(problem.compiled)(q0, v0, u0, problem.parameter_vector)
-    rates = np.sqrt(np.abs(np.linalg.eigvals(np.linalg.solve(M, Fq))))
-    return float(np.max(rates[np.isfinite(rates)], initial=0.0))
+    state = [np.ascontiguousarray(x, dtype=float) for x in (q0, v0, u0, problem.parameter_vector)]
+
+    def computed() -> float:
+        M, Fq, _ = _linearisation(problem.compiled)(*state)
+        rates = np.sqrt(np.abs(np.linalg.eigvals(np.linalg.solve(M, Fq))))
+        return float(np.max(rates[np.isfinite(rates)], initial=0.0))
+
+    # Kept per state (a plan's runs from one start check against the same rate): the key is the state's values.
+    kept = getattr(problem, "data_cache", None)
+    if kept is None:
+        return computed()
+    return kept.get(("verification plant rate", *(x.tobytes() for x in state)), computed, keep=PLANT_RATES_KEPT)
 
 
 def trajectory_rate(reference: np.ndarray) -> float:
@@ -125,12 +135,13 @@ def effective_order(order: int, smoothness: int | None, index: int) -> int:
     return max(1, min(order, 1 + smoothness - (index - 1)))
 
 
-def method_tolerances(problem, analysis, result, reference: np.ndarray) -> Limits:
+def method_tolerances(problem, analysis, result, reference: np.ndarray, rate: float | None = None) -> Limits:
     """The bounds on the equation defect and the tracking error that ``result``'s route promises
-    (``reference``: y~, y~', y~'', ... on the result's grid)."""
+    (``reference``: y~, y~', y~'', ... on the result's grid; ``rate``: its :func:`trajectory_rate` where the
+    caller has it)."""
     info = result.provenance
     omega_plant = plant_rate(problem, result.q[0], result.v[0], result.solved_inputs[0])
-    omega = max(trajectory_rate(reference), omega_plant, RATE_FLOOR)
+    omega = max(trajectory_rate(reference) if rate is None else rate, omega_plant, RATE_FLOOR)
     duration = float(result.t[-1] - result.t[0])
     # ODE (13) meets only the acceleration-level servo-constraint: its position error is a global error, which
     # can grow like omega T.  The DAEs and derivative arrays meet the position level to Newton's tolerance.
@@ -153,11 +164,18 @@ def method_tolerances(problem, analysis, result, reference: np.ndarray) -> Limit
     return Limits(bound + ROUNDING, bound * growth + ROUNDING, description, k, omega, omega_plant, details)
 
 
+def oscillation_rate(analysis) -> float:
+    """The fastest oscillation [1/s] of the internal dynamics (the largest imaginary part of its eigenvalues), 0
+    without one."""
+    rates = [abs(complex(z).imag) for z in getattr(analysis, "zero_dynamics_eigenvalues", None) or ()]
+    return max((r for r in rates if np.isfinite(r)), default=0.0)
+
+
 def free_oscillation(t: np.ndarray, analysis, levels: int) -> np.ndarray:
     """``sin(w t)``, ``cos(w t)`` and their derivatives up to ``levels`` on the grid (shaped like a reference y~,
-    y~', ...), at the fastest oscillation ``w`` of the internal dynamics; zeros without one."""
-    rates = [abs(complex(z).imag) for z in getattr(analysis, "zero_dynamics_eigenvalues", None) or ()]
-    w = max((r for r in rates if np.isfinite(r)), default=0.0)
+    y~', ...), at the fastest oscillation ``w`` of the internal dynamics (:func:`oscillation_rate`); zeros
+    without one."""
+    w = oscillation_rate(analysis)
     signals = np.zeros((levels + 1, t.size, 2))
     if w > 0:
         for j in range(levels + 1):  # d^j/dt^j sin(w t) = w^j sin(w t + j pi/2), and cos likewise
