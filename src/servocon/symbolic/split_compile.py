@@ -80,18 +80,21 @@ def _statements(body: list[str], names: set[str]) -> list[str] | None:
 def _segments(statements: list[str], lines: int) -> list[tuple[list[str], set[int], set[int]]]:
     """``statements`` cut into pieces of about ``lines``: each with the variables it loads (live where it
     starts and read in it) and those it stores (written in it and live where it ends)."""
-    live_after = [set() for _ in statements]
+    count = -(-len(statements) // lines)
+    size = -(-len(statements) // count)
+    # The live sets are kept only where a piece ends (a copy at every statement cost more than the cutting).
+    ends = {min(start + size, len(statements)) - 1 for start in range(0, len(statements), size)}
+    live_after: dict[int, set[int]] = {}
     live: set[int] = set()
     for k in range(len(statements) - 1, -1, -1):
-        live_after[k] = set(live)
+        if k in ends:
+            live_after[k] = set(live)
         line = statements[k]
         assigned = ASSIGNMENT.match(line)
         right = assigned.group(2) if assigned else line
         if assigned:
             live.discard(int(assigned.group(1)))
         live.update(int(v) for v in VARIABLE.findall(right))
-    count = -(-len(statements) // lines)
-    size = -(-len(statements) // count)
     pieces = []
     for start in range(0, len(statements), size):
         part = statements[start : start + size]
@@ -132,7 +135,9 @@ def split(source: str, lines: int, units: int, longer: int = 0) -> tuple[str, li
     while i < len(text):
         header = HEADER.match(text[i])
         end = text.index("}", i) if header else -1
-        statements = _statements(text[i + 1 : end], set(helpers)) if header else None
+        # A body of no more lines than the threshold has no more statements: left whole without reading it.
+        long_enough = header is not None and end - i - 1 > max(lines, longer)
+        statements = _statements(text[i + 1 : end], set(helpers)) if long_enough else None
         if statements is None or len(statements) <= max(lines, longer):
             out.append(text[i])
             i += 1
