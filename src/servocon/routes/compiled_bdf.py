@@ -36,9 +36,10 @@ from servocon.symbolic.jit import compiler_available
 
 # Steps from which compiling to machine code pays off by default (benchmarks/results.md).
 JIT_MIN_STEPS = 200_000
-# Seconds of compiling a block per byte of its serialized virtual-machine form: the crane's block (1.2 MB)
-# compiles in about 3.5 s on an idle core of the 2-core benchmark machine (benchmarks/auto.py).
-COMPILE_SECONDS_PER_BYTE = 3e-6
+# Seconds of compiling a block per byte of its serialized virtual-machine form: the crane's block (1.26 MB)
+# compiles in 5.5-6.8 s of processor time at -O3 with its calls bound locally (jit.LOCAL_CALLS; 3.4-4.4 s
+# without), gcc alone, on the 2-core benchmark machine.
+COMPILE_SECONDS_PER_BYTE = 4.8e-6
 # Data sets whose setup (start, scales, history) a plan keeps.
 KEPT_SETUPS = 8
 
