@@ -47,6 +47,7 @@ from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
 from servocon.symbolic.cache_usage import make_room
 from servocon.symbolic.jit import compiler_available, flag_rule, jit_options, processor
+from servocon.symbolic.libraries import load_compiled
 
 __all__ = [
     "BLOCK",
@@ -225,7 +226,7 @@ def compiled_block(
     path = cache_directory() / f"bdf-{key}.casadi"
     if jit and path.exists():
         try:
-            block = ca.Function.load(str(path))
+            block = load_compiled(path)
             _MEMORY[key] = block
             return loop(block, jit, "machine code from the disk cache")
         except RuntimeError:

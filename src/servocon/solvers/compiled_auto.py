@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import threading
 
-import casadi as ca
-
 from servocon.solvers import compiled as blocks
 from servocon.symbolic import background
 from servocon.symbolic.jit import compile_to, jit_options
+from servocon.symbolic.libraries import load_compiled
 
 UPGRADED = "machine code compiled in the background while earlier runs used the virtual machine"
 COMPILED_NOW = "machine code compiled before the job: its predicted virtual-machine time exceeds the compile's"
@@ -51,7 +50,7 @@ def upgraded(loop: blocks.CompiledLoop, start: bool = True) -> blocks.CompiledLo
     key = _key(loop)
     if key not in blocks._MEMORY and loop.pending.exists():
         try:
-            blocks._MEMORY[key] = ca.Function.load(str(loop.pending))
+            blocks._MEMORY[key] = load_compiled(loop.pending)
         except RuntimeError:
             pass  # not loadable (another library version wrote it): compiled again below
     if key not in blocks._MEMORY:

@@ -25,6 +25,7 @@ from pathlib import Path
 from servocon.exceptions import OptionError
 from servocon.symbolic.background import compile_in_progress
 from servocon.symbolic.cache import cache_directory
+from servocon.symbolic.libraries import remove_library, remove_stale_libraries
 
 # An atomic write renames its temporary file within seconds, and a background compile removes its source when
 # it ends; one this old belongs to a process that died.
@@ -136,6 +137,7 @@ def make_room(directory: Path | None = None) -> list[CacheEntry]:
 def _remove(entry: CacheEntry) -> bool:
     if compile_in_progress(entry.path):
         return False
+    remove_library(entry.path)  # where its machine code is loaded into, found from the entry itself
     entry.path.unlink(missing_ok=True)
     for suffix in COMPANION_SUFFIXES:
         _companion(entry.path, suffix).unlink(missing_ok=True)  # a lock here is stale: its compile has ended
@@ -143,6 +145,7 @@ def _remove(entry: CacheEntry) -> bool:
 
 
 def _remove_stale_temporaries(directory: Path) -> None:
+    remove_stale_libraries()
     now = time.time()
     try:
         temporaries = [path for pattern in TEMPORARY_PATTERNS for path in directory.glob(pattern)]

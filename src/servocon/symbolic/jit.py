@@ -23,6 +23,7 @@ import casadi as ca
 from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
 from servocon.symbolic.cache_usage import make_room
+from servocon.symbolic.libraries import load_compiled
 
 
 def compiler_available() -> bool:
@@ -161,7 +162,7 @@ def _path(name: str, key: str) -> Path:
 
 def _load(path: Path) -> ca.Function | None:
     try:
-        return ca.Function.load(str(path))
+        return load_compiled(path)
     except RuntimeError:
         path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
         return None
