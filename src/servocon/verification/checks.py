@@ -77,23 +77,31 @@ class Verification:
         )
 
 
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None, grid=None):
+def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None, grid=None, motion=None):
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``duration``: the
     maneuver's, for the floors of the scales of coordinates that do not move (:func:`rest_floors`); ``jit``: how
     the row-wise pass runs (:func:`~servocon.verification.defects.defect_maxima`); ``grid``: the
-    :class:`~servocon.verification.grid.GridReference` of ``t``, where the caller has it."""
-    terms = terms[:4] if terms is not None else problem.compiled.along(Q, V, problem.parameter_vector)[3:]
-    f = Q.shape[1]
-    motion = np.empty((Q.shape[0], 2 * f))
-    motion[:, :f], motion[:, f:] = Q, V
+    :class:`~servocon.verification.grid.GridReference` of ``t``, where the caller has it; ``motion``: ``([q, v]``
+    as one C-contiguous array, the column maxima of its magnitudes``)`` where the caller has them
+    (:func:`_motion`)."""
+    if motion is None:
+        f = Q.shape[1]
+        motion = np.empty((Q.shape[0], 2 * f))
+        motion[:, :f], motion[:, f:] = Q, V
+        motion = (motion, None)
+    motion, sizes = motion
+    f = motion.shape[1] // 2
+    if terms is None:
+        terms = problem.compiled.along(motion[:, :f], motion[:, f:], problem.parameter_vector)[3:]
+    terms = terms[:4]
     differentiated = derivative(t, motion, pieces, None if grid is None else grid.uniform)
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.  The
     # maxima over the rows of |defect| / scale are max |defect| / scale (division by a positive number is
     # monotone in floating point): the pass returns the column maxima only.
-    peak = defect_maxima(terms, motion, U, differentiated, jit)
+    peak = defect_maxima(terms, motion, U, differentiated, jit, sizes)
     force_scale, velocity_scale = mass_weighted_scales(peak["terms"], peak["velocity"], peak["diagonal"])
     force_floor, velocity_floor = rest_floors(peak["position"], peak["rest"], duration or float(t[-1] - t[0]))
     force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
@@ -108,15 +116,52 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, ji
     }
 
 
-def _tracking_errors(result, reference, scales=None, recomputed=None) -> tuple[float, float]:
+def _tracking_errors(result, reference, scales=None, recomputed=None, output=None) -> tuple[float, float]:
     """Position and velocity tracking errors over their scales: from the Result's outputs and velocity residual,
-    or from ``recomputed`` ``(y, H v - y~')`` that the model gave at the returned ``q, v``."""
-    position_scale, velocity_scale = output_scales(*(scales if scales is not None else (reference, None)))
+    or from ``recomputed`` ``(y, H v - y~')`` that the model gave at the returned ``q, v``; ``output``: the
+    :func:`output_scales` of ``scales``, where the caller has them."""
+    if output is None:
+        output = output_scales(*(scales if scales is not None else (reference, None)))
+    position_scale, velocity_scale = output
     y, residual = recomputed if recomputed is not None else (result.y, result.velocity_residual)
     # The largest of each column over its scale (the division is monotone: the same numbers as row by row).
     position = np.max(column_max(np.abs(y - reference[0])) / position_scale)
     velocity = np.max(column_max(np.abs(residual)) / velocity_scale)
     return float(position), float(velocity)
+
+
+def _side_by_side(q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+    """``[q, v]`` as one view where ``v``'s columns follow ``q``'s in one array (a Result's ``q`` and ``v`` are
+    column views of its loop's state array), else None."""
+    f = q.shape[1]
+    if q.dtype != float or v.dtype != float or q.strides != v.strides or q.strides[1] != q.itemsize:
+        return None
+    if v.__array_interface__["data"][0] != q.__array_interface__["data"][0] + f * q.itemsize:
+        return None
+    return np.lib.stride_tricks.as_strided(q, shape=(q.shape[0], 2 * f), strides=q.strides, writeable=False)
+
+
+def _motion(result) -> tuple[np.ndarray, np.ndarray]:
+    """``[q, v]`` of ``result`` as one C-contiguous array of the check's own (one copy), with its subnormal
+    numbers zero (:func:`~servocon.results.along.without_subnormals`), and the column maxima of its magnitudes
+    (``max |q_j|``, ``max |v_j|``: NaN where a column has one)."""
+    q, v = result.q, result.v
+    f = q.shape[1]
+    motion = np.empty((q.shape[0], 2 * f))
+    joined = _side_by_side(q, v)
+    if joined is not None:
+        motion[:] = joined
+    else:
+        motion[:, :f], motion[:, f:] = q, v
+    magnitude = np.abs(motion)
+    # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
+    # change no defect: zeros instead, in the check's own copy.
+    small = magnitude < np.finfo(float).tiny
+    if small.any():
+        subnormal = small & (motion != 0)
+        if subnormal.any():
+            motion[subnormal] = magnitude[subnormal] = 0.0
+    return motion, column_max(magnitude)
 
 
 def _all_finite(*arrays: np.ndarray) -> bool:
@@ -167,30 +212,31 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     start = time.perf_counter()
     problem = followed_problem(problem, result)  # the y~ the solve followed, not the trajectory's nominal one
     t = result.t
-    solved = (result.q, result.v, result.solved_inputs)  # [u, lambda] of a constrained model
-    Q, V, U = (np.ascontiguousarray(x, dtype=float) for x in solved)  # a Result's q and v are column views
-    if not _all_finite(Q, V, U, result.y):
+    motion, sizes = _motion(result)
+    # [u, lambda] of a constrained model; a Result's u is a column view
+    U = np.ascontiguousarray(result.solved_inputs, dtype=float)
+    if not (np.all(np.isfinite(sizes)) and _all_finite(U, result.y)):
         tolerance = {"equation": 0.0, "tracking": 0.0}
         return Verification(False, np.inf, np.inf, None, tolerance, ["the result has non-finite values"])
     trajectory = problem.trajectory
     reference = getattr(terms, "reference", None)  # as the solve evaluated it on this grid
     if reference is None or reference.shape[:2] != (REFERENCE_LEVELS + 1, t.size):
         reference = trajectory.derivatives(t, REFERENCE_LEVELS)
-    # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
-    # change no defect: zeros instead.
-    Q, V, U = (without_subnormals(x) for x in (Q, V, U))
+    U = without_subnormals(U)  # as the motion's (see _motion)
+    f = motion.shape[1] // 2
+    Q, V = motion[:, :f], motion[:, f:]
     jit = loop_jit(result, terms)
     analysis = problem.analysis()
     # The grid's pieces, the sizes of y~ and the check's own error: kept per grid (verification/grid.py).
     grid = grid_reference(problem, t, reference, analysis, jit)
     pieces, scales, check_error = grid.pieces, grid.scales, grid.check_error
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit, grid)
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit, grid, (motion, sizes))
     recomputed = None
     if getattr(analysis, "fully_specified", False):  # no plant simulation: the outputs from q and v, by the model
         Phi, H, *_ = problem.compiled.along(Q, V, problem.parameter_vector)
         recomputed = (Phi[..., 0], (H @ V[..., None])[..., 0] - reference[1])
-    position, velocity = _tracking_errors(result, reference, scales, recomputed)
-    limits = method_tolerances(problem, analysis, result, reference, grid.rate)
+    position, velocity = _tracking_errors(result, reference, scales, recomputed, grid.output_scales)
+    limits = method_tolerances(problem, analysis, result, reference, grid.rate, grid.max_step)
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)
     equation_defect = max(defects["kinematic_defect"], defects["dynamic_defect"])

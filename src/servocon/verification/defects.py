@@ -55,16 +55,18 @@ def _pass(f: int, m: int) -> Rows:
     return _PASSES[(f, m)]
 
 
-def defect_maxima(terms, motion, U, derivative, jit: bool | str | None = None) -> dict[str, np.ndarray]:
+def defect_maxima(terms, motion, U, derivative, jit: bool | str | None = None, sizes=None) -> dict[str, np.ndarray]:
     """Per coordinate, the maxima over all rows of the pass's columns: ``defect`` (``|M v' + k - g - B u|``),
     ``terms`` (``|M| |v'| + |k| + |g| + |B u|``), ``kinematic`` (``|q' - v|``), ``diagonal`` (``|M_jj|``),
     ``rest`` (``|M| max|q|``) and ``noise`` (``|M| max|v|``), with ``position`` and ``velocity``, the largest
     ``|q_j|`` and ``|v_j|``.  ``terms``: ``(M, k, g, B)`` at the rows, ``(N, f, f)``, ``(N, f, 1)``, ``(N, f, 1)``,
     ``(N, f, m)``; ``motion``: ``[q, v]`` and ``derivative``: ``[q', v']`` at the rows, ``(N, 2 f)`` each; ``jit``
-    as for :class:`~servocon.results.along.Rows`."""
+    as for :class:`~servocon.results.along.Rows`; ``sizes``: the column maxima of ``|motion|``, where the caller
+    has them."""
     M, k, g, B = terms
     N, f = motion.shape[0], motion.shape[1] // 2
-    position, velocity = np.split(column_max(np.abs(motion)), 2)
+    sizes = column_max(np.abs(motion)) if sizes is None else sizes
+    position, velocity = sizes[:f], sizes[f:]
     rows = [x.reshape(N, -1) for x in (M, k, g, B)] + [derivative, motion, U]
     (values,) = _pass(f, U.shape[1])(*rows, p=np.concatenate([position, velocity]), jit=jit)
     maxima = column_max(values[:, :, 0]).reshape(DEFECT_TERMS, f)

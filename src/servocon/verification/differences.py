@@ -36,6 +36,7 @@ def _end_weights() -> tuple[np.ndarray, np.ndarray]:
     return np.array(head), np.array(tail)
 
 
+@cache
 def noise_gain() -> float:
     """The largest sum of |weights| of the difference stencils: noise of size e in the data gives derivative
     errors up to this times e / h (the one-sided stencil at the ends of a piece)."""
@@ -46,25 +47,35 @@ def _edges(X: np.ndarray, h: float, out: np.ndarray) -> None:
     """The one-sided stencils' rows of ``X'`` (the first and last ``HALF`` of a piece of at least 7 points)."""
     n, width = X.shape[0], DIFFERENCE_POINTS
     head, tail = _end_weights()
-    for i in range(HALF):  # row by row: a stencil's rounding then does not depend on how many rows are stacked
-        out[i], out[n - HALF + i] = head[i] @ X[:width] / h, tail[i] @ X[n - width :] / h
+    # One product per end, of the same shapes for every piece of a given width: the same rounding every time.
+    np.divide(head @ X[:width], h, out=out[:HALF])
+    np.divide(tail @ X[n - width :], h, out=out[n - HALF :])
 
 
-def finite_difference(X: np.ndarray, h: float) -> np.ndarray:
-    """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
-    within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``."""
-    n = X.shape[0]
-    offsets = tuple(range(-HALF, HALF + 1))
+@cache
+def _antisymmetric_weights() -> tuple[float, ...]:
+    """The central stencil's weights of the offsets ``1 .. HALF``, as ``(w_o - w_-o) / 2``: a first derivative's
+    stencil is antisymmetric (``w_0 = 0``, ``w_-o = -w_o``; the solved weights are so to ~1e-15)."""
     central = central_weights()
-    derivative = np.empty(X.shape)
+    return tuple((central[HALF + o] - central[HALF - o]) / 2 for o in range(1, HALF + 1))
+
+
+def finite_difference(X: np.ndarray, h: float, out: np.ndarray | None = None) -> np.ndarray:
+    """``X'`` on a uniform grid of step ``h`` by finite differences of order 6 (7-point stencils, one-sided
+    within 3 points of the ends); needs ``len(X) >= DIFFERENCE_POINTS``.  ``out``: where to write it (an array
+    shaped like ``X``)."""
+    n = X.shape[0]
+    derivative = np.empty(X.shape) if out is None else out
     inner = derivative[HALF : n - HALF]
-    # Accumulated in place, in the order of the stencil (the same sums as a running total, fewer temporaries),
-    # then divided by h: the compiled pass sums and divides in the same order (the same numbers).
-    np.multiply(X[: n - 2 * HALF], central[0], out=inner)
+    # The antisymmetric stencil as sum_o w_o (x_{i+o} - x_{i-o}): three differences and products instead of
+    # seven products and six sums (the numbers differ from the seven-term sum in rounding only).
     scratch = np.empty_like(inner)
-    for w, o in zip(central[1:], offsets[1:], strict=True):
-        np.multiply(X[HALF + o : n - HALF + o], w, out=scratch)
-        inner += scratch
+    for o, w in enumerate(_antisymmetric_weights(), start=1):
+        target = inner if o == 1 else scratch
+        np.subtract(X[HALF + o : n - HALF + o], X[HALF - o : n - HALF - o], out=target)
+        target *= w
+        if o > 1:
+            inner += scratch
     inner /= h
     _edges(X, h, derivative)
     return derivative
@@ -90,7 +101,7 @@ def derivative(t: np.ndarray, X: np.ndarray, pieces: list[slice], uniform=None) 
         if tp.size < 2:
             continue
         if tp.size >= DIFFERENCE_POINTS and (uniform_grid(tp) if uniform is None else uniform[i]):
-            result[piece] = finite_difference(X[piece], (tp[-1] - tp[0]) / (tp.size - 1))
+            finite_difference(X[piece], (tp[-1] - tp[0]) / (tp.size - 1), result[piece])
         else:
             result[piece] = _spline_derivative(tp, X[piece])
     return result

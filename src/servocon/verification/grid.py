@@ -16,7 +16,7 @@ import numpy as np
 
 from servocon.verification.differences import derivative
 from servocon.verification.plant import uniform_grid
-from servocon.verification.scales import column_max, envelope, maneuver_reference
+from servocon.verification.scales import column_max, envelope, maneuver_reference, output_scales
 from servocon.verification.simulation_check import grid_pieces
 from servocon.verification.tolerances import free_oscillation, oscillation_rate, trajectory_rate
 
@@ -58,9 +58,10 @@ class GridReference:
     """The check's view of one grid ``t`` of a problem: its ``pieces`` (:func:`grid_pieces`), the prescribed
     motion's ``scales`` (:func:`maneuver_reference`) and ``rate`` (:func:`trajectory_rate`), the
     differentiation's ``check_error`` (:func:`check_error`, on y~ and on the internal oscillation), whether each
-    piece and the whole grid are ``uniform`` (:func:`uniform_grid`), its smallest step ``min_step`` and the RK4
-    check's ``schedules`` (filled as the simulation asks), with the ``trajectory``, ``t`` and ``reference`` (y~
-    and its derivatives on ``t``) they were computed from."""
+    piece and the whole grid are ``uniform`` (:func:`uniform_grid`), its smallest and largest steps ``min_step``
+    and ``max_step``, the outputs' ``output_scales`` (:func:`~servocon.verification.scales.output_scales` of the
+    ``scales``) and the RK4 check's ``schedules`` (filled as the simulation asks), with the ``trajectory``,
+    ``t`` and ``reference`` (y~ and its derivatives on ``t``) they were computed from."""
 
     trajectory: object
     t: np.ndarray
@@ -72,6 +73,8 @@ class GridReference:
     uniform: tuple[bool, ...]
     whole_uniform: bool
     min_step: float
+    max_step: float
+    output_scales: tuple  # output_scales(*scales): the position and velocity scales of the outputs
     schedules: dict = field(default_factory=dict)  # the RK4 check's steps on spans of the grid
 
 
@@ -90,6 +93,10 @@ def _computed(trajectory, t, reference, analysis, levels: int, jit) -> GridRefer
         np.concatenate([scales[0], envelope(oscillation)], axis=2),  # an oscillation's sizes are its own
         levels,
     )
+    steps = np.diff(t)
+    outputs = output_scales(*scales)
+    for scale in outputs:  # shared by every check on this grid
+        scale.setflags(write=False)
     return GridReference(
         trajectory,
         t.copy(),
@@ -100,7 +107,9 @@ def _computed(trajectory, t, reference, analysis, levels: int, jit) -> GridRefer
         error,
         uniform,
         uniform_grid(t),
-        float(np.min(np.diff(t))),  # as the noise floor asks it (a grid of one point has none: ValueError)
+        float(np.min(steps)),  # as the noise floor asks it (a grid of one point has none: ValueError)
+        float(np.max(steps)),  # as the bounds and the simulation ask it
+        outputs,
     )
 
 

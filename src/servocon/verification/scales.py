@@ -20,11 +20,26 @@ MASS_WEIGHTED_FLOOR = 0.1
 MANEUVER_SAMPLES = 257
 
 
+# Rows folded into one row of a column maximum's wide view (see column_max).
+WIDE_ROWS = 64
+
+
 def column_max(x: np.ndarray) -> np.ndarray:
-    """``np.max(x, axis=0)`` (the same numbers), over a transposed copy: numpy's reduction over the rows of a
-    narrow array costs about ten times the copy and a reduction along contiguous memory."""
+    """``np.max(x, axis=0)`` (the same numbers: a maximum does not round, and a NaN is kept).  numpy's
+    reduction over the rows of a narrow array costs about ten times a reduction along contiguous memory: a
+    contiguous ``x`` of ``c`` columns is reduced as ``WIDE_ROWS * c`` columns (each ``WIDE_ROWS``-th row side by
+    side), then over those ``WIDE_ROWS`` rows; another over a transposed copy."""
     x = np.asarray(x)
-    return np.ascontiguousarray(x.reshape(x.shape[0], -1).T).max(axis=1).reshape(x.shape[1:])
+    n = x.shape[0]
+    flat = x.reshape(n, -1)
+    if flat.flags.c_contiguous and n >= 2 * WIDE_ROWS:
+        whole = n - n % WIDE_ROWS
+        wide = flat[:whole].reshape(whole // WIDE_ROWS, -1).max(axis=0)
+        largest = wide.reshape(WIDE_ROWS, -1).max(axis=0)
+        if whole < n:
+            largest = np.maximum(largest, flat[whole:].max(axis=0))
+        return largest.reshape(x.shape[1:])
+    return np.ascontiguousarray(flat.T).max(axis=1).reshape(x.shape[1:])
 
 
 def scales(values: np.ndarray) -> np.ndarray:

@@ -83,7 +83,7 @@ def simulation_error(
     if f > MAX_COORDINATES:
         return None, 0.0, f"f = {f} > {MAX_COORDINATES} coordinates (the compiled RK4 step would be too large)"
     t = result.t
-    dt = float(np.max(np.diff(t)))
+    dt = float(np.max(np.diff(t))) if grid is None else grid.max_step
     stride = stride_for(t, dt * max(limits.plant_omega, limits.omega), None if grid is None else grid.whole_uniform)
     substeps = substeps_for(stride * dt, limits.plant_omega)
     if substeps > MAX_SUBSTEPS:
@@ -96,7 +96,10 @@ def simulation_error(
     # Machine code where it is cached; compiled now where the solve's own loop ran as machine code asked for
     # (compiled="jit"), in the background where it ran as machine code by compiled="auto".
     jit = loop_jit(result) if jit is None else jit
-    position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
+    if grid is not None:
+        position_scale = grid.output_scales[0]
+    else:
+        position_scale, _ = output_scales(*(scales if scales is not None else (reference, None)))
     error, longest, first = 0.0, 0.0, 0
     while first < t.size - 1:
         last = min(first + span, t.size)  # the points first .. last - 1; the next span starts at the last one

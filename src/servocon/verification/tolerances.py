@@ -135,10 +135,12 @@ def effective_order(order: int, smoothness: int | None, index: int) -> int:
     return max(1, min(order, 1 + smoothness - (index - 1)))
 
 
-def method_tolerances(problem, analysis, result, reference: np.ndarray, rate: float | None = None) -> Limits:
+def method_tolerances(
+    problem, analysis, result, reference: np.ndarray, rate: float | None = None, dt: float | None = None
+) -> Limits:
     """The bounds on the equation defect and the tracking error that ``result``'s route promises
-    (``reference``: y~, y~', y~'', ... on the result's grid; ``rate``: its :func:`trajectory_rate` where the
-    caller has it)."""
+    (``reference``: y~, y~', y~'', ... on the result's grid; ``rate``: its :func:`trajectory_rate` and ``dt``:
+    the grid's largest step, where the caller has them)."""
     info = result.provenance
     omega_plant = plant_rate(problem, result.q[0], result.v[0], result.solved_inputs[0])
     omega = max(trajectory_rate(reference) if rate is None else rate, omega_plant, RATE_FLOOR)
@@ -156,7 +158,8 @@ def method_tolerances(problem, analysis, result, reference: np.ndarray, rate: fl
         equation = ADAPTIVE_EQUATION_CONSTANT * rtol + ROUNDING
         tracking = ADAPTIVE_TRACKING_CONSTANT * rtol * growth + ROUNDING
         return Limits(equation, tracking, f"error control at rtol = {rtol:g}", None, omega, omega_plant, details)
-    dt = float(np.max(np.diff(result.t))) if result.t.size > 1 else float(info.get("dt", 0.0))
+    if dt is None:
+        dt = float(np.max(np.diff(result.t))) if result.t.size > 1 else float(info.get("dt", 0.0))
     k = effective_order(order, problem.trajectory.smoothness, analysis.index)
     bound = order_constant(k) * (dt * omega) ** k
     details.update(order=float(k), dt_omega=dt * omega)
