@@ -87,10 +87,18 @@ class Rows:
                 result[:] = tail[:N]
             return results
         # Whole blocks; the last one ends at row N and overlaps the one before (its rows are evaluated twice,
-        # to the same numbers), so that no row is copied.
+        # to the same numbers), so that no row is copied.  Each block's arguments are slices of one memoryview
+        # of each whole array (no numpy slice, reshape and view per argument and block).
+        arrays = [(memoryview(x.reshape(-1)), x.size // N) for x in (*rows, *results)]
+        set_arg, set_res, n_rows = buffer.set_arg, buffer.set_res, len(rows)
         for start in [*range(0, N - BLOCK, BLOCK), N - BLOCK]:
-            block = slice(start, start + BLOCK)
-            self._evaluate(buffer, evaluate, [x[block] for x in rows], [x[block] for x in results])
+            for i, (view, width) in enumerate(arrays):
+                bound = view[start * width : (start + BLOCK) * width]
+                if i < n_rows:
+                    set_arg(i, bound)
+                else:
+                    set_res(i - n_rows, bound)
+            evaluate()
         return results
 
 

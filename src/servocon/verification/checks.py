@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from servocon.results.along import without_subnormals
 from servocon.verification.defects import defect_maxima, loop_jit
 from servocon.verification.differences import derivative, noise_gain
 from servocon.verification.grid import REFERENCE_LEVELS, grid_reference
@@ -131,14 +130,22 @@ def _tracking_errors(result, reference, scales=None, recomputed=None, output=Non
 
 
 def _side_by_side(q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
-    """``[q, v]`` as one view where ``v``'s columns follow ``q``'s in one array (a Result's ``q`` and ``v`` are
-    column views of its loop's state array), else None."""
+    """The rows of ``[q, v]`` as one array of ``2 f`` doubles per item where ``v``'s columns follow ``q``'s in one
+    array (a Result's ``q`` and ``v`` are column views of its loop's state array), else None.  Copied item by
+    item, the rows are one strided copy of 16 f bytes each: numpy copies a narrow 2-d array row by row, one
+    inner loop of ``2 f`` numbers per row, at twice the time."""
     f = q.shape[1]
     if q.dtype != float or v.dtype != float or q.strides != v.strides or q.strides[1] != q.itemsize:
         return None
-    if v.__array_interface__["data"][0] != q.__array_interface__["data"][0] + f * q.itemsize:
+    start = q.__array_interface__["data"][0]
+    if v.__array_interface__["data"][0] != start + f * q.itemsize or not isinstance(q.base, np.ndarray):
         return None
-    return np.lib.stride_tricks.as_strided(q, shape=(q.shape[0], 2 * f), strides=q.strides, writeable=False)
+    base = q.base
+    offset = start - base.__array_interface__["data"][0]
+    if offset < 0 or offset + (q.shape[0] - 1) * q.strides[0] + 2 * f * q.itemsize > base.nbytes:
+        return None
+    row = np.dtype((np.void, 2 * f * q.itemsize))
+    return np.ndarray((q.shape[0],), dtype=row, buffer=base, offset=offset, strides=(q.strides[0],))
 
 
 def _motion(result) -> tuple[np.ndarray, np.ndarray]:
@@ -146,22 +153,36 @@ def _motion(result) -> tuple[np.ndarray, np.ndarray]:
     numbers zero (:func:`~servocon.results.along.without_subnormals`), and the column maxima of its magnitudes
     (``max |q_j|``, ``max |v_j|``: NaN where a column has one)."""
     q, v = result.q, result.v
-    f = q.shape[1]
-    motion = np.empty((q.shape[0], 2 * f))
-    joined = _side_by_side(q, v)
-    if joined is not None:
-        motion[:] = joined
+    N, f = q.shape
+    motion = np.empty((N, 2 * f))
+    rows = _side_by_side(q, v) if N else None
+    if rows is not None:
+        motion.view(rows.dtype).reshape(N)[...] = rows
     else:
         motion[:, :f], motion[:, f:] = q, v
     magnitude = np.abs(motion)
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
-    # change no defect: zeros instead, in the check's own copy.
+    # change no defect: zeros instead, in the check's own copy (a zero's sign does not matter: every defect is
+    # a magnitude).  A column's largest magnitude is then zero where it was subnormal, and unchanged otherwise.
+    tiny = np.finfo(float).tiny
+    small = magnitude < tiny
+    sizes = column_max(magnitude)
+    if small.any():
+        np.putmask(motion, small, 0.0)
+        sizes[sizes < tiny] = 0.0
+    return motion, sizes
+
+
+def _inputs(result) -> tuple[np.ndarray, float]:
+    """``[u, lambda]`` of ``result`` (a constrained model's reactions after its inputs) as a C-contiguous array
+    with its subnormal numbers zero (as the motion's, :func:`_motion`; a copy where it changes: the Result's own
+    arrays are never written), and its largest magnitude (NaN where it has one)."""
+    U = np.ascontiguousarray(result.solved_inputs, dtype=float)  # a Result's u is a column view
+    magnitude = np.abs(U)
     small = magnitude < np.finfo(float).tiny
     if small.any():
-        subnormal = small & (motion != 0)
-        if subnormal.any():
-            motion[subnormal] = magnitude[subnormal] = 0.0
-    return motion, column_max(magnitude)
+        U = np.where(small, 0.0, U)
+    return U, float(np.max(magnitude)) if U.size else 0.0
 
 
 def _all_finite(*arrays: np.ndarray) -> bool:
@@ -213,16 +234,14 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     problem = followed_problem(problem, result)  # the y~ the solve followed, not the trajectory's nominal one
     t = result.t
     motion, sizes = _motion(result)
-    # [u, lambda] of a constrained model; a Result's u is a column view
-    U = np.ascontiguousarray(result.solved_inputs, dtype=float)
-    if not (np.all(np.isfinite(sizes)) and _all_finite(U, result.y)):
+    U, largest_input = _inputs(result)
+    if not (np.all(np.isfinite(sizes)) and np.isfinite(largest_input) and _all_finite(result.y)):
         tolerance = {"equation": 0.0, "tracking": 0.0}
         return Verification(False, np.inf, np.inf, None, tolerance, ["the result has non-finite values"])
     trajectory = problem.trajectory
     reference = getattr(terms, "reference", None)  # as the solve evaluated it on this grid
     if reference is None or reference.shape[:2] != (REFERENCE_LEVELS + 1, t.size):
         reference = trajectory.derivatives(t, REFERENCE_LEVELS)
-    U = without_subnormals(U)  # as the motion's (see _motion)
     f = motion.shape[1] // 2
     Q, V = motion[:, :f], motion[:, f:]
     jit = loop_jit(result, terms)

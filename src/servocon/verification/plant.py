@@ -339,14 +339,11 @@ def simulate_plant(
     ``[c; C v]`` the projection removed there.  ``schedule``: :func:`step_schedule` of ``(t, pieces, stride,
     substeps)`` where the caller kept it."""
     dynamics = constrained_dynamics(problem)
+    U = np.asarray(U, dtype=float)
     if dynamics is not None:
-        U = np.asarray(U, dtype=float)[:, : dynamics.m]
+        U = U[:, : dynamics.m]
         x0 = project_start(problem, x0, f"t = {t[0]:.6g} s")
     nodes, h, theta, times, grid_points = schedule or step_schedule(t, pieces, stride, substeps)
-    if grid_points is not None:  # every time a grid point: its own input (as the search below would find)
-        inputs = U[grid_points].reshape(h.size, theta.size, U.shape[1])
-    else:
-        inputs = _lagrange_inputs(t, U, pieces, times, kinks).reshape(h.size, theta.size, U.shape[1])
     block = _step_block(problem.compiled, substeps, jit, dynamics)
     padded = -(-h.size // BLOCK) * BLOCK
     steps = np.zeros(padded)
@@ -354,8 +351,11 @@ def simulate_plant(
     m = U.shape[1]
     # Inputs as the block reads them: m x (columns of all steps), column-major, i.e. row-major (steps, columns, m).
     stacked = np.empty((padded, theta.size, m))
-    stacked[: h.size] = inputs
-    stacked[h.size :] = inputs[-1]  # h = 0 there: the state does not move
+    if grid_points is not None:  # every time a grid point: its own input (as the search below would find)
+        np.take(U, grid_points, axis=0, out=stacked[: h.size].reshape(-1, m))
+    else:
+        stacked[: h.size] = _lagrange_inputs(t, U, pieces, times, kinks).reshape(h.size, theta.size, m)
+    stacked[h.size :] = stacked[h.size - 1]  # h = 0 there: the state does not move
     P = np.asfortranarray(np.repeat(problem.parameter_vector[:, None], BLOCK, axis=1))
     n, k = block.size1_out(0), block.size1_out(1)
     x = np.array(x0, dtype=float)
@@ -365,10 +365,13 @@ def simulate_plant(
     buffer.set_arg(0, memoryview(x))
     buffer.set_arg(3, memoryview(P.reshape(-1, order="F")))
     buffer.set_res(0, memoryview(X.reshape(-1)))
+    # Each block's arrays are slices of one memoryview of each (no numpy slice and view per block).
+    inputs, lengths, results = (memoryview(a.reshape(-1)) for a in (stacked, steps, outputs))
+    per_step = theta.size * m
     for start in range(0, padded, BLOCK):
-        buffer.set_arg(1, memoryview(stacked[start : start + BLOCK].reshape(-1)))
-        buffer.set_arg(2, memoryview(steps[start : start + BLOCK]))
-        buffer.set_res(1, memoryview(outputs[start : start + BLOCK].reshape(-1)))
+        buffer.set_arg(1, inputs[start * per_step : (start + BLOCK) * per_step])
+        buffer.set_arg(2, lengths[start : start + BLOCK])
+        buffer.set_res(1, results[start * k : (start + BLOCK) * k])
         evaluate()
         x[:] = X[-1]
     return nodes, outputs[: h.size]
