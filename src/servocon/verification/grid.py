@@ -100,7 +100,7 @@ def _computed(trajectory, t, reference, analysis, levels: int, jit) -> GridRefer
     return GridReference(
         trajectory,
         t.copy(),
-        reference.copy(),
+        reference.copy(order="K"),  # in the caller's memory order: the next comparison runs along memory
         pieces,
         scales,
         trajectory_rate(reference),
