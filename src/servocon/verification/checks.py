@@ -28,7 +28,7 @@ import numpy as np
 from servocon.verification.defects import defect_maxima, loop_jit
 from servocon.verification.differences import derivative, noise_gain
 from servocon.verification.grid import REFERENCE_LEVELS, grid_reference
-from servocon.verification.scales import column_max, mass_weighted_scales, output_scales, rest_floors
+from servocon.verification.scales import TINY, column_max, mass_weighted_scales, output_scales, rest_floors
 from servocon.verification.simulation_check import simulation_check
 from servocon.verification.tolerances import MAX_TOLERANCE, method_tolerances, short_window
 
@@ -129,23 +129,33 @@ def _tracking_errors(result, reference, scales=None, recomputed=None, output=Non
     return float(position), float(velocity)
 
 
-def _side_by_side(q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
-    """The rows of ``[q, v]`` as one array of ``2 f`` doubles per item where ``v``'s columns follow ``q``'s in one
-    array (a Result's ``q`` and ``v`` are column views of its loop's state array), else None.  Copied item by
-    item, the rows are one strided copy of 16 f bytes each: numpy copies a narrow 2-d array row by row, one
-    inner loop of ``2 f`` numbers per row, at twice the time."""
-    f = q.shape[1]
-    if q.dtype != float or v.dtype != float or q.strides != v.strides or q.strides[1] != q.itemsize:
+def _row_items(x: np.ndarray, width: int) -> np.ndarray | None:
+    """The first ``width`` doubles of each row of ``x`` (a view of a row-major array, its rows' values adjacent)
+    as one item per row, where they lie so in ``x``'s base array, else None.  Copied item by item, such rows are
+    one strided copy of ``8 width`` bytes each: numpy copies a narrow 2-d array row by row, one inner loop of
+    ``width`` numbers per row, at about twice the time (a Result's ``q``, ``v`` and ``u`` are column views of its
+    loop's state array)."""
+    base = x.base
+    if x.dtype != float or x.ndim != 2 or not x.shape[0] or x.strides[1] != x.itemsize:
         return None
-    start = q.__array_interface__["data"][0]
-    if v.__array_interface__["data"][0] != start + f * q.itemsize or not isinstance(q.base, np.ndarray):
+    if not isinstance(base, np.ndarray) or not base.flags.c_contiguous:
         return None
-    base = q.base
-    offset = start - base.__array_interface__["data"][0]
-    if offset < 0 or offset + (q.shape[0] - 1) * q.strides[0] + 2 * f * q.itemsize > base.nbytes:
+    offset = x.__array_interface__["data"][0] - base.__array_interface__["data"][0]
+    if offset < 0 or offset + (x.shape[0] - 1) * x.strides[0] + width * x.itemsize > base.nbytes:
         return None
-    row = np.dtype((np.void, 2 * f * q.itemsize))
-    return np.ndarray((q.shape[0],), dtype=row, buffer=base, offset=offset, strides=(q.strides[0],))
+    item = np.dtype((np.void, width * x.itemsize))
+    return np.ndarray((x.shape[0],), dtype=item, buffer=base, offset=offset, strides=(x.strides[0],))
+
+
+def _copy_rows(x: np.ndarray, out: np.ndarray, width: int | None = None) -> bool:
+    """Copy the first ``width`` columns' worth of each row of ``x`` (default: its own columns) into the
+    C-contiguous ``out`` item by item (:func:`_row_items`); False where ``x``'s rows do not lie so."""
+    width = x.shape[1] if width is None else width
+    items = _row_items(x, width)
+    if items is None:
+        return False
+    out.view(items.dtype).reshape(out.shape[0])[...] = items
+    return True
 
 
 def _motion(result) -> tuple[np.ndarray, np.ndarray]:
@@ -155,33 +165,35 @@ def _motion(result) -> tuple[np.ndarray, np.ndarray]:
     q, v = result.q, result.v
     N, f = q.shape
     motion = np.empty((N, 2 * f))
-    rows = _side_by_side(q, v) if N else None
-    if rows is not None:
-        motion.view(rows.dtype).reshape(N)[...] = rows
-    else:
+    # One copy where v's columns follow q's in one array (a Result's q and v are column views of it).
+    adjacent = q.strides == v.strides and (
+        v.__array_interface__["data"][0] == q.__array_interface__["data"][0] + f * q.itemsize
+    )
+    if not (adjacent and q.base is v.base and _copy_rows(q, motion, 2 * f)):
         motion[:, :f], motion[:, f:] = q, v
     magnitude = np.abs(motion)
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
     # change no defect: zeros instead, in the check's own copy (a zero's sign does not matter: every defect is
     # a magnitude).  A column's largest magnitude is then zero where it was subnormal, and unchanged otherwise.
-    tiny = np.finfo(float).tiny
-    small = magnitude < tiny
+    small = magnitude < TINY
     sizes = column_max(magnitude)
     if small.any():
         np.putmask(motion, small, 0.0)
-        sizes[sizes < tiny] = 0.0
+        sizes[sizes < TINY] = 0.0
     return motion, sizes
 
 
 def _inputs(result) -> tuple[np.ndarray, float]:
     """``[u, lambda]`` of ``result`` (a constrained model's reactions after its inputs) as a C-contiguous array
-    with its subnormal numbers zero (as the motion's, :func:`_motion`; a copy where it changes: the Result's own
-    arrays are never written), and its largest magnitude (NaN where it has one)."""
-    U = np.ascontiguousarray(result.solved_inputs, dtype=float)  # a Result's u is a column view
+    of the check's own, with its subnormal numbers zero (as the motion's, :func:`_motion`), and its largest
+    magnitude (NaN where it has one)."""
+    solved = result.solved_inputs
+    U = np.empty(solved.shape)
+    if solved.ndim != 2 or not _copy_rows(solved, U):
+        U[...] = solved
     magnitude = np.abs(U)
-    small = magnitude < np.finfo(float).tiny
-    if small.any():
-        U = np.where(small, 0.0, U)
+    if U.size and (magnitude < TINY).any():
+        np.putmask(U, magnitude < TINY, 0.0)
     return U, float(np.max(magnitude)) if U.size else 0.0
 
 

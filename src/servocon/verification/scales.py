@@ -20,6 +20,7 @@ MASS_WEIGHTED_FLOOR = 0.1
 MANEUVER_SAMPLES = 257
 
 
+TINY = np.finfo(float).tiny  # the smallest normal number (np.finfo is a lookup per call)
 # Rows folded into one row of a column maximum's wide view (see column_max).
 WIDE_ROWS = 64
 
@@ -45,7 +46,7 @@ def column_max(x: np.ndarray) -> np.ndarray:
 def scales(values: np.ndarray) -> np.ndarray:
     """Per-column maximum magnitude, floored at ``SCALE_FLOOR`` of the largest (and at the smallest normal)."""
     scale = column_max(np.abs(values))
-    return np.maximum(scale, max(SCALE_FLOOR * float(scale.max(initial=0.0)), np.finfo(float).tiny))
+    return np.maximum(scale, max(SCALE_FLOOR * float(scale.max(initial=0.0)), TINY))
 
 
 def mass_weighted_scales(
@@ -57,7 +58,7 @@ def mass_weighted_scales(
     sqrt(M_jj): one unit for every coordinate).  A coordinate that barely moves (one the inputs do not excite)
     would otherwise measure the others' truncation errors against its own near-zero terms."""
     root = np.sqrt(diagonal)
-    tiny = np.finfo(float).tiny
+    tiny = TINY
     force_floor = MASS_WEIGHTED_FLOOR * root * np.max(force / np.maximum(root, tiny), initial=0.0)
     velocity_floor = MASS_WEIGHTED_FLOOR * np.max(velocity * root, initial=0.0) / np.maximum(root, tiny)
     return np.maximum(np.maximum(force, force_floor), tiny), np.maximum(np.maximum(velocity, velocity_floor), tiny)
@@ -87,7 +88,7 @@ def output_scales(reference: np.ndarray, duration: float | None = None, held: in
     transposed = np.ascontiguousarray(reference[0].T)  # reductions along contiguous rows (see column_max)
     position = np.ptp(transposed, axis=1)
     position = np.where(position > 0, position, np.max(np.abs(transposed), axis=1))
-    floor = max(SCALE_FLOOR * float(position.max(initial=0.0)), np.finfo(float).tiny)
+    floor = max(SCALE_FLOOR * float(position.max(initial=0.0)), TINY)
     position = np.maximum(position, floor)
     velocity = scales(reference[1])
     if duration is not None and np.isfinite(duration) and duration > 0:
