@@ -65,13 +65,16 @@ LOCAL_CALLS = ["-fno-semantic-interposition"]
 # on the 12-joint chain in one run (benchmarks/results-urdf-compile.md): ready in 8.4 s with the pieces at -Og,
 # 13.5 s at -O1, 16.2 s at -O3, against 22.3 s uncut; the loop's step 19.2, 17.7, 18.5 against 37.3 us.  -Og:
 # the Jacobian, most of the pieces, is evaluated on one step in ten; the residual's pieces cost little at -Og,
-# and the rest of the file (Newton, the dense products, the LU) keeps -O3.
+# and the rest of the file (Newton, the dense products, the LU) is compiled at -O2 (below).
 SPLIT_LINES = 500
 # Only functions of more statements are cut: a smaller one (the 6- and 12-joint chains' step residuals, 2,000 and
-# 4,600 statements, evaluated at every Newton iteration) stays whole at SPLIT_REST, where it runs fastest.
+# 4,600 statements, evaluated at every Newton iteration) stays whole, where it runs fastest.
 SPLIT_LONGER = 5000
 SPLIT_LEVEL = "Og"
-SPLIT_REST = "O3"  # the rest of a file that was cut: small, so FLAG_LEVELS' lower levels are not needed there
+# The rest of a file that was cut, the step residual in it.  The 6-joint chain, fresh processes alternated (load
+# 1): ready in 4.36-4.46 s at -O2 against 4.74-5.24 s at -O3, the loop's step 7.9-8.0 against 7.5-8.0 us (the
+# rest compiles on one core while the pieces share the other, so its level sets when the block is ready).
+SPLIT_REST = "O2"
 # Compilers at once: the processors this process may use, at most 4 (the pieces of one file are few).
 SPLIT_JOBS = max(1, min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1, 4))
 
