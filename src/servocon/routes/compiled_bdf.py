@@ -142,7 +142,7 @@ class CompiledPlan(Plan):
         (default: those of the prepared problem) would take longer in the virtual machine than the compile
         is predicted to take; the decision, for the provenance ("" where there is nothing to decide).  With
         ``beside``, the compile is only started (in a thread, :func:`~servocon.solvers.compiled_auto.compile_beside`)
-        for a job that runs in the virtual machine until it is ready (:meth:`run_many`).
+        for a job that prepares its runs meanwhile and then waits for it (:meth:`run_many`).
 
         The hook of every client that runs many maneuvers through one plan (``run_many``, sweeps, searches
         over maneuvers): call it once with the job's size before the runs."""
@@ -300,7 +300,8 @@ class CompiledPlan(Plan):
         parameter_sets = None if parameter_sets is None else list(parameter_sets)
         trajectories = None if trajectories is None else list(trajectories)
         runs = len(parameter_sets if parameter_sets is not None else trajectories or [])
-        # What "auto" chose for this job; the batched route runs in the virtual machine beside the compile.
+        # What "auto" chose for this job; the batched route prepares its runs beside the compile, then marches them in
+        # its machine code.
         self.last_compile_decision = self.compile_if_pays(runs, beside=summary)
         if not summary:
             return super().run_many(parameter_sets, trajectories, summary, verify)
