@@ -21,6 +21,7 @@ from servocon.exceptions import ServoconWarning
 from servocon.routes.choose import COMPILED_MAX_INDEX
 from servocon.solvers import compiled as blocks
 from servocon.symbolic import background, jit
+from servocon.symbolic.libraries import load_compiled
 
 # Every shipped model, with the formulation its compiled loop runs (projection DAE 15; index <= 3 there) and a
 # short span: the agreement is per operation, so a few hundred steps test it as well as the whole maneuver.
@@ -127,7 +128,7 @@ def _wait_until_compiling(lock, child) -> None:
 
 def test_a_compile_stopped_by_a_signal_leaves_no_entry_and_the_next_run_compiles_again(fresh_cache):
     function = _slow_function()
-    target = fresh_cache / "slow-entry.casadi"
+    target = fresh_cache / "slow-entry.so"
     lock = target.with_name(target.name + ".lock")
     for number in (signal.SIGINT, signal.SIGTERM):
         assert background.start(function, target, jit.jit_options("")) == "started"
@@ -141,14 +142,14 @@ def test_a_compile_stopped_by_a_signal_leaves_no_entry_and_the_next_run_compiles
     assert background.start(function, target, jit.jit_options("")) == "started"
     assert background.wait(COMPILE_TIMEOUT)
     assert sorted(p.name for p in fresh_cache.iterdir()) == [target.name]
-    compiled = ca.Function.load(str(target))
+    compiled = load_compiled(target, function.name())  # the library defines the function by its name
     x = np.linspace(-1.0, 1.0, 40)
     assert np.array_equal(np.array(compiled(x)), np.array(function(x)))
 
 
 def test_a_lock_held_by_a_live_process_is_respected_and_a_dead_ones_is_taken_over(fresh_cache):
     function = ca.Function("small", [x := ca.SX.sym("x")], [2 * x])
-    target = fresh_cache / "small-entry.casadi"
+    target = fresh_cache / "small-entry.so"
     lock = target.with_name(target.name + ".lock")
     fresh_cache.mkdir(parents=True)
     lock.write_text(f"{os.getpid()} {os.uname().nodename}\n")  # this process is alive: another compile runs

@@ -47,7 +47,7 @@ def _live_lock(path):
 def cache(tmp_path):
     _entry(tmp_path, "bdf-" + "a" * 24 + ".casadi", 4000, age_days=30, companions=(".seen",))
     _entry(tmp_path, "analysis-" + "b" * 32 + ".json", 1000, age_days=20)
-    _entry(tmp_path, "bdf-" + "c" * 24 + ".casadi", 3000, age_days=10)
+    _entry(tmp_path, "bdf-" + "c" * 24 + ".so", 3000, age_days=10)
     _entry(tmp_path, "motion_terms_block-" + "d" * 24 + ".casadi", 2000, age_days=1)
     return tmp_path
 
@@ -113,7 +113,7 @@ def test_a_compile_makes_room_for_its_entry(cache, monkeypatch):
     the step blocks and background compiles call the same make_room)."""
     monkeypatch.setenv("SERVOCON_CACHE_MAX_SIZE", "6k")  # 10,000 bytes before: the oldest (4000) must go
     x = ca.SX.sym("x")
-    path = cache / "tiny-0123456789abcdef0123.casadi"
+    path = cache / "tiny-0123456789abcdef0123.so"
     compiled = jit.compile_to(ca.Function("tiny", [x], [2 * x]), path)
     assert float(compiled(3.0)) == 6.0 and path.exists()
     assert [e.kind for e in cache_entries(cache)] == ["analysis", "bdf", "motion_terms_block", "tiny"]

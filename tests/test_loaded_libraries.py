@@ -1,73 +1,85 @@
-"""Loading machine code from the disk cache leaves nothing behind in the temporary folder but the library that
-other processes may be opening, and that goes with its entry or once stale (servocon.symbolic.libraries)."""
+"""Machine code in the disk cache is the compiled shared library itself (servocon.symbolic.libraries): a load
+maps it from the cache and writes nothing anywhere, a partial or foreign file is compiled again, and the scratch
+directories of killed compiles go once stale."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 import time
 
 import casadi as ca
+import numpy as np
 import pytest
 
 from servocon.symbolic import jit
-from servocon.symbolic.cache_usage import clear_cache
 from servocon.symbolic.libraries import (
     SCRATCH_PREFIX,
     STALE_LIBRARY_SECONDS,
-    embedded_library,
-    remove_library,
+    compiled_library,
+    load_compiled,
     remove_stale_libraries,
 )
 
 needs_compiler = pytest.mark.skipif(not jit.compiler_available(), reason="no C compiler")
 
 
-def _load_in_a_new_process(path, how: str) -> None:
-    load = {
-        "servocon": "from servocon.symbolic.libraries import load_compiled; f = load_compiled(path)",
-        "casadi": "import casadi; f = casadi.Function.load(str(path))",
-    }[how]
-    code = f"from pathlib import Path; path = Path({str(path)!r}); {load}; assert float(f(2.0)) != 0"
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
-
-
-@pytest.fixture
-def entry(tmp_path):
-    x = ca.SX.sym("x")
-    path = tmp_path / "cache" / ("tiny_block-" + "e" * 24 + ".casadi")
-    jit.compile_to(ca.Function("tiny_block", [x], [ca.sin(x) * x]), path)
-    yield path
-    remove_library(path)
+def _tiny() -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    return ca.Function("tiny_block", [x], [ca.sin(x) * x + ca.exp(-x)])
 
 
 @needs_compiler
-def test_a_load_leaves_only_the_library_and_a_cleared_cache_takes_it_along(entry):
-    library = embedded_library(entry)
-    assert library is not None and library.parent.name.startswith(SCRATCH_PREFIX)
-    # CasADi's own load leaves an empty placeholder source beside the library, at every load ...
-    _load_in_a_new_process(entry, "casadi")
-    assert [p.suffix for p in library.parent.iterdir()].count(".c") == 1
-    # ... servocon's load removes every such placeholder and keeps the library.
-    _load_in_a_new_process(entry, "servocon")
-    _load_in_a_new_process(entry, "servocon")
-    assert sorted(p.name for p in library.parent.iterdir()) == [library.name]
-    assert clear_cache(entry.parent) and not entry.exists()
-    assert not library.parent.exists()
+def test_an_entry_is_a_library_that_loads_in_a_new_process_writing_nothing(tmp_path):
+    entry = tmp_path / "cache" / ("tiny_block-" + "e" * 24 + ".so")
+    function = _tiny()
+    compiled = jit.compile_to(function, entry)
+    assert entry.read_bytes()[:4] == b"\x7fELF"  # the shared library, not a serialized function
+    assert sorted(p.name for p in entry.parent.iterdir()) == [entry.name]  # no temporary file left
+    x = np.linspace(-2.0, 2.0, 3)
+    assert np.array_equal(np.array(compiled(x)), np.array(function(x)))
+    # Another process loads it with its temporary folder empty: nothing is written there (nor to the cache).
+    scratch = tmp_path / "temporary"
+    scratch.mkdir()
+    code = (
+        "import json, sys, numpy as np; from pathlib import Path; from servocon.symbolic.libraries import "
+        "load_compiled; f = load_compiled(Path(sys.argv[1]), 'tiny_block'); "
+        "print(json.dumps(np.array(f([-2.0, 0.0, 2.0])).ravel().tolist()))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(entry)], env={**os.environ, "TMPDIR": str(scratch)},
+        capture_output=True, text=True, check=True, timeout=120,
+    )  # fmt: skip
+    assert json.loads(done.stdout) == np.array(function(x)).ravel().tolist()  # JSON keeps every bit of a double
+    assert list(scratch.iterdir()) == []
+    assert sorted(p.name for p in entry.parent.iterdir()) == [entry.name]
 
 
 @needs_compiler
-def test_only_machine_code_has_a_library(entry, tmp_path):
-    x = ca.SX.sym("x")
-    virtual = tmp_path / "virtual.casadi"
-    ca.Function("plain", [x], [2 * x]).save(str(virtual))
-    garbage = tmp_path / "garbage.casadi"
-    garbage.write_bytes(b"not a function")
-    assert embedded_library(virtual) is None
-    assert embedded_library(garbage) is None
-    assert embedded_library(tmp_path / "missing.casadi") is None
-    assert embedded_library(entry).name.endswith(".so")
+def test_a_partial_or_foreign_entry_is_compiled_again(tmp_path, monkeypatch):
+    monkeypatch.setenv("SERVOCON_CACHE", str(tmp_path))
+    function = _tiny()
+    entry = jit._path(function.name(), jit._key(function))
+    entry.write_bytes(b"\x7fELF half a library")
+    with pytest.raises(RuntimeError):
+        load_compiled(entry, function.name())
+    compiled = jit.machine_code(function, jit=True)  # the broken entry is removed and compiled again
+    assert entry.read_bytes()[:4] == b"\x7fELF" and entry.stat().st_size > 1000
+    x = np.array([0.5, 1.0, 1.5])
+    assert np.array_equal(np.array(compiled(x)), np.array(function(x)))
+    jit._MEMORY.clear()
+
+
+def test_a_compile_leaves_exactly_one_library_or_says_so(tmp_path):
+    with pytest.raises(RuntimeError, match="left 0 shared libraries"):
+        compiled_library(tmp_path)
+    (tmp_path / "a.so").write_bytes(b"\0")
+    assert compiled_library(tmp_path) == tmp_path / "a.so"
+    (tmp_path / "b.so").write_bytes(b"\0")
+    with pytest.raises(RuntimeError, match="left 2 shared libraries"):
+        compiled_library(tmp_path)
 
 
 def test_directories_untouched_for_an_hour_go_and_the_others_stay(tmp_path):

@@ -71,7 +71,7 @@ def test_self_consistency_run_many_compiled_beside_its_runs_gives_the_virtual_ma
     # the virtual machine does, whichever runs took which.
     assert _without_times(first) == _without_times(reference)
     assert _without_times(again) == _without_times(reference)
-    assert list(empty_caches.glob("bdf-*.casadi"))  # the job's compile serves the next process too
+    assert list(empty_caches.glob("bdf-*.so"))  # the job's compile serves the next process too
 
 
 def test_a_job_shorter_than_the_compile_stays_in_the_virtual_machine(empty_caches, monkeypatch):

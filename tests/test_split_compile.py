@@ -71,7 +71,7 @@ def test_pieces_round_as_the_virtual_machine(tmp_path, monkeypatch):
     assert cut is not None and len(cut[1]) == 6  # it was cut, into as many units as asked
     # About 1,400 statements in pieces of 40: some 35 pieces, each called in turn.
     assert len(re.findall(r"servocon_casadi_f0_part\d+\(arg, res, x\);", cut[0])) >= 30
-    compiled = jit.compile_to(function, tmp_path / "tangled.casadi")
+    compiled = jit.compile_to(function, tmp_path / "tangled.so")
     _bitwise(function, compiled, np.random.default_rng(0))
 
 
@@ -87,7 +87,7 @@ def test_levels_of_the_pieces_change_no_bit(tmp_path, monkeypatch, level):
         len(re.findall(r"_part\d+\(arg, res, x\);", split_compile.split(_generated(function, tmp_path), 200, 2)[0]))
         >= 5
     )
-    compiled = jit.compile_to(function, tmp_path / f"tangled-{level}.casadi")
+    compiled = jit.compile_to(function, tmp_path / f"tangled-{level}.so")
     _bitwise(function, compiled, np.random.default_rng(1))
 
 

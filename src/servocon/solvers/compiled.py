@@ -21,7 +21,6 @@ the serialized chunk (and ``w(t)``), so a second run of the same structure start
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -47,7 +46,7 @@ from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
 from servocon.symbolic.cache_usage import make_room
 from servocon.symbolic.jit import compiler_available, flag_rule, jit_options, processor
-from servocon.symbolic.libraries import load_compiled
+from servocon.symbolic.libraries import SUFFIX, load_compiled, store_library
 
 __all__ = [
     "BLOCK",
@@ -78,6 +77,8 @@ BLOCK = 512
 # Steps unrolled per chunk: the carried inverse Jacobian (n^2 numbers) is
 # stored once per chunk, not once per step.
 CHUNK = 32
+# The block's function name: its library defines it by this name, and is loaded by it (symbolic.libraries).
+BLOCK_NAME = "bdf_block"
 # A step whose backward error after Newton exceeds this has failed: the Python
 # loop takes over and reports it.
 FAILURE_RESIDUAL = 1e-10
@@ -204,7 +205,7 @@ def compiled_block(
     auto = jit == "auto"
     serialized = _serialized(chunk, exogenous)
     machine = _key(serialized, True)
-    machine_path = cache_directory() / f"bdf-{machine}.casadi"
+    machine_path = cache_directory() / f"bdf-{machine}{SUFFIX}"
 
     def loop(block, machine_code, note=""):
         if auto and not machine_code:  # the virtual machine now; machine code compiled in the background
@@ -223,10 +224,10 @@ def compiled_block(
     key = _key(serialized, jit)
     if key in _MEMORY:
         return loop(_MEMORY[key], jit, "machine code from this process's memory" if jit else "")
-    path = cache_directory() / f"bdf-{key}.casadi"
+    path = cache_directory() / f"bdf-{key}{SUFFIX}"
     if jit and path.exists():
         try:
-            block = load_compiled(path)
+            block = load_compiled(path, BLOCK_NAME)
             _MEMORY[key] = block
             return loop(block, jit, "machine code from the disk cache")
         except RuntimeError:
@@ -251,21 +252,14 @@ def compiled_block(
     try:
         # CasADi writes the generated C and the object files to the working directory
         # unless told otherwise: keep them in a scratch directory that is removed.
-        block = ca.Function("bdf_block", inputs, outputs)  # the virtual machine's; its size chooses the flags
+        block = ca.Function(BLOCK_NAME, inputs, outputs)  # the virtual machine's; its size chooses the flags
         if jit:
             make_room(path.parent)
-            block = ca.Function("bdf_block", inputs, outputs, jit_options(scratch, block))
-            # Serialize with the machine code embedded, then load that copy: it no longer
-            # needs the scratch files, and the disk cache holds the same bytes.
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
-                temporary = Path(handle.name)
-            try:
-                block.save(str(temporary))
-                os.replace(temporary, path)  # atomic: a reader never sees half a file
-            finally:
-                temporary.unlink(missing_ok=True)
-            block = ca.Function.load(str(path))
+            compiled = ca.Function(BLOCK_NAME, inputs, outputs, jit_options(scratch, block))
+            # The library goes to the disk cache and is loaded from there: the scratch files can go.
+            store_library(scratch, path)
+            del compiled
+            block = load_compiled(path, BLOCK_NAME)
     finally:
         if scratch is not None:
             shutil.rmtree(scratch, ignore_errors=True)

@@ -25,7 +25,7 @@ _BESIDE: dict[str, threading.Thread] = {}
 
 
 def _key(loop: blocks.CompiledLoop) -> str:
-    return loop.pending.name[len("bdf-") : -len(".casadi")]
+    return loop.pending.stem[len("bdf-") :]
 
 
 def _machine(loop: blocks.CompiledLoop, why: str) -> blocks.CompiledLoop:
@@ -50,7 +50,7 @@ def upgraded(loop: blocks.CompiledLoop, start: bool = True) -> blocks.CompiledLo
     key = _key(loop)
     if key not in blocks._MEMORY and loop.pending.exists():
         try:
-            blocks._MEMORY[key] = load_compiled(loop.pending)
+            blocks._MEMORY[key] = load_compiled(loop.pending, blocks.BLOCK_NAME)
         except RuntimeError:
             pass  # not loadable (another library version wrote it): compiled again below
     if key not in blocks._MEMORY:

@@ -37,9 +37,10 @@ STALE_LOCK_SECONDS = 1800.0
 # False runs it at normal priority, for a caller that waits for it (a test of the compile itself).
 LOW_PRIORITY = True
 
-# The child: load the virtual-machine form, compile it (the options come from servocon.symbolic.jit), save it
-# to a temporary file, check that it loads, rename it into place.  SIGINT and SIGTERM end it through the
-# ``finally`` (no partial entry, no lock left); only casadi is imported, so it starts quickly.
+# The child: load the virtual-machine form, compile it (the options come from servocon.symbolic.jit), copy the
+# shared library to a temporary file, check that it loads, rename it into place (the entry's form:
+# servocon.symbolic.libraries).  SIGINT and SIGTERM end it through the ``finally`` (no partial entry, no lock
+# left); only casadi is imported, so it starts quickly.
 _CHILD = r"""
 import json, os, shutil, signal, socket, sys, tempfile
 def _stop(number, frame):
@@ -65,11 +66,12 @@ try:
     with open(lock, "a") as handle:
         handle.write("compiling\n")
     compiled = ca.Function(function.name(), inputs, function.call(inputs), options)
+    (library,) = [name for name in os.listdir(scratch) if name.endswith(".so")]
     descriptor, temporary = tempfile.mkstemp(dir=os.path.dirname(target), prefix=".jit-", suffix=".tmp")
     os.close(descriptor)
-    compiled.save(temporary)
+    shutil.copyfile(os.path.join(scratch, library), temporary)
     del compiled
-    ca.Function.load(temporary)
+    ca.external(function.name(), temporary)  # the library defines the function by its name
     os.replace(temporary, target)
 finally:
     if temporary is not None and os.path.exists(temporary):

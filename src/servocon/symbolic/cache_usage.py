@@ -1,9 +1,10 @@
 """What servocon's disk cache (:func:`~servocon.symbolic.cache.cache_directory`) holds, and room made in it.
 
-Every entry is a value servocon can compute again: machine code (``*.casadi``) and the results of symbolic and
-analysis steps (``*.json``).  Nothing evicts them on its own, so a user who solves many different structures
-(robots of every size, sweeps over model files) sees the directory grow; :func:`prune_cache` removes the entries
-used least recently until the cache fits a size, :func:`clear_cache` removes them all.
+Every entry is a value servocon can compute again: machine code (``*.so``; ``*.casadi`` from servocon's earlier
+versions) and the results of symbolic and analysis steps (``*.json``).  Nothing evicts them on its own, so a user
+who solves many different structures (robots of every size, sweeps over model files) sees the directory grow;
+:func:`prune_cache` removes the entries used least recently until the cache fits a size, :func:`clear_cache`
+removes them all.
 
 A compile first makes room (:func:`make_room`): the cache is kept within ``$SERVOCON_CACHE_MAX_SIZE`` (default
 :data:`DEFAULT_MAX_SIZE`), the entries used least recently going first.
@@ -25,7 +26,7 @@ from pathlib import Path
 from servocon.exceptions import OptionError
 from servocon.symbolic.background import compile_in_progress
 from servocon.symbolic.cache import cache_directory
-from servocon.symbolic.libraries import remove_library, remove_stale_libraries
+from servocon.symbolic.libraries import remove_stale_libraries
 
 # An atomic write renames its temporary file within seconds, and a background compile removes its source when
 # it ends; one this old belongs to a process that died.
@@ -34,7 +35,8 @@ STALE_TEMPORARY_SECONDS = 3600.0
 DEFAULT_MAX_SIZE = "2G"
 MAX_SIZE_VARIABLE = "SERVOCON_CACHE_MAX_SIZE"
 TEMPORARY_PATTERNS = ("*.tmp", ".vm-*.casadi")
-ENTRY_SUFFIXES = (".casadi", ".json")
+# ".casadi": machine code as servocon's earlier versions stored it, listed so that it is pruned like the rest.
+ENTRY_SUFFIXES = (".so", ".casadi", ".json")
 # Files that live beside an entry: a compile's lock and the marker of a block's first run (background).
 COMPANION_SUFFIXES = (".lock", ".seen")
 _KIND = re.compile(r"^(?P<kind>.+?)-[0-9a-f]{16,}$")
@@ -137,7 +139,6 @@ def make_room(directory: Path | None = None) -> list[CacheEntry]:
 def _remove(entry: CacheEntry) -> bool:
     if compile_in_progress(entry.path):
         return False
-    remove_library(entry.path)  # where its machine code is loaded into, found from the entry itself
     entry.path.unlink(missing_ok=True)
     for suffix in COMPANION_SUFFIXES:
         _companion(entry.path, suffix).unlink(missing_ok=True)  # a lock here is stale: its compile has ended

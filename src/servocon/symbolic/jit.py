@@ -23,7 +23,7 @@ import casadi as ca
 from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
 from servocon.symbolic.cache_usage import make_room
-from servocon.symbolic.libraries import load_compiled
+from servocon.symbolic.libraries import SUFFIX, load_compiled, store_library
 
 
 def compiler_available() -> bool:
@@ -134,10 +134,9 @@ def jit_options(scratch: str, function: ca.Function | None = None) -> dict:
             "verbose": False,
             "directory": scratch + os.sep,
         },
-        "jit_name": "bdf_block",
-        "jit_serialize": "embed",
+        "jit_name": "bdf_block",  # the generated files' name (the library defines the function by its own name)
         "jit_temp_suffix": True,
-        "jit_cleanup": False,  # the scratch directory is removed by the caller
+        "jit_cleanup": False,  # the library is copied to the cache, then the scratch directory is removed
     }
 
 
@@ -160,20 +159,20 @@ def _key(function: ca.Function) -> str:
 
 
 def _path(name: str, key: str) -> Path:
-    return cache_directory() / f"{name}-{key}.casadi"
+    return cache_directory() / f"{name}-{key}{SUFFIX}"
 
 
-def _load(path: Path) -> ca.Function | None:
+def _load(path: Path, name: str) -> ca.Function | None:
     try:
-        return load_compiled(path)
+        return load_compiled(path, name)
     except RuntimeError:
         path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
         return None
 
 
 def compile_to(function: ca.Function, path: Path) -> ca.Function:
-    """``function`` in machine code, written to ``path`` (atomically) with the code embedded, and loaded
-    from there (the loaded copy needs no scratch files)."""
+    """``function`` in machine code: its shared library written to the cache entry ``path`` (atomically) and
+    loaded from there (:mod:`servocon.symbolic.libraries`)."""
     make_room(path.parent)
     scratch = tempfile.mkdtemp(prefix="servocon-jit-")
     try:
@@ -181,16 +180,9 @@ def compile_to(function: ca.Function, path: Path) -> ca.Function:
         options = jit_options(scratch, function)
         options.update(jit_name=function.name())
         compiled = ca.Function(function.name(), inputs, function.call(inputs), options)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
-            temporary = Path(handle.name)
-        try:
-            compiled.save(str(temporary))
-            os.replace(temporary, path)  # a reader never sees half a file
-        finally:
-            temporary.unlink(missing_ok=True)
-        del compiled  # before its scratch files go (CasADi removes them when the function is freed)
-        return ca.Function.load(str(path))
+        store_library(scratch, path)
+        del compiled  # before its scratch files go
+        return load_compiled(path, function.name())
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
@@ -206,7 +198,7 @@ def machine_code(function: ca.Function, jit: bool | str | None = None) -> ca.Fun
     if key in _MEMORY:
         return _MEMORY[key]
     path = _path(function.name(), key)
-    loaded = _load(path) if path.exists() else None
+    loaded = _load(path, function.name()) if path.exists() else None
     if loaded is None:
         if jit == "auto":
             options = jit_options("", function)
