@@ -31,6 +31,52 @@ def without_subnormals(x: np.ndarray) -> np.ndarray:
     return np.where(subnormal, 0.0, x) if subnormal.any() else x
 
 
+def _row_items(x: np.ndarray, width: int) -> np.ndarray | None:
+    """The first ``width`` doubles of each row of ``x`` (a view of a row-major array, its rows' values adjacent)
+    as one item per row, where they lie so in ``x``'s base array, else None.  Copied item by item, such rows are
+    one strided copy of ``8 width`` bytes each: numpy copies a narrow 2-d array row by row, one inner loop of
+    ``width`` numbers per row, at about twice the time (a Result's ``q``, ``v`` and ``u`` are column views of its
+    loop's state array)."""
+    base = x.base
+    if x.dtype != float or x.ndim != 2 or not x.shape[0] or x.strides[1] != x.itemsize:
+        return None
+    if not isinstance(base, np.ndarray) or not base.flags.c_contiguous:
+        return None
+    offset = x.__array_interface__["data"][0] - base.__array_interface__["data"][0]
+    if offset < 0 or offset + (x.shape[0] - 1) * x.strides[0] + width * x.itemsize > base.nbytes:
+        return None
+    item = np.dtype((np.void, width * x.itemsize))
+    return np.ndarray((x.shape[0],), dtype=item, buffer=base, offset=offset, strides=(x.strides[0],))
+
+
+def copy_rows(x: np.ndarray, out: np.ndarray, width: int | None = None) -> bool:
+    """Copy the first ``width`` columns' worth of each row of ``x`` (default: its own columns) into the
+    C-contiguous ``out`` item by item (:func:`_row_items`); False where ``x``'s rows do not lie so."""
+    width = x.shape[1] if width is None else width
+    items = _row_items(x, width)
+    if items is None:
+        return False
+    out.view(items.dtype).reshape(out.shape[0])[...] = items
+    return True
+
+
+def joined_motion(Q: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """``[q, v]`` as one C-contiguous array ``(N, 2 f)`` of its own, its subnormal numbers zero (as
+    :func:`without_subnormals`; a zero's sign does not matter to any term): one copy where ``V``'s columns follow
+    ``Q``'s in one array (a loop's state array, whose column views a Result's ``q`` and ``v`` are)."""
+    N, f = Q.shape
+    motion = np.empty((N, 2 * f))
+    adjacent = Q.strides == V.strides and (
+        V.__array_interface__["data"][0] == Q.__array_interface__["data"][0] + f * Q.itemsize
+    )
+    if not (adjacent and Q.base is not None and Q.base is V.base and copy_rows(Q, motion, 2 * f)):
+        motion[:, :f], motion[:, f:] = Q, V
+    small = np.abs(motion) < np.finfo(float).tiny
+    if small.any():
+        np.putmask(motion, small, 0.0)
+    return motion
+
+
 class Rows:
     """A pointwise CasADi function of ``(x_1, ..., x_n, p)`` evaluated at every row of arrays ``(N, n_i)``
     with the same ``p``; each output (``rows x cols``) as a C-contiguous array ``(N, rows, cols)``.
@@ -150,6 +196,7 @@ def _rows(problem) -> tuple[Rows, bool]:
 
     def build():
         q, v, p = compiled.q, compiled.v, compiled.p
+        motion = ca.vertcat(q, v)  # one input: the rows of joined_motion
         M, k, g, B = compiled.dynamics(q, v, p)
         Phi, H, h = compiled.outputs(q, v, p)
         u = ca.SX.sym("u", B.shape[1])
@@ -158,18 +205,19 @@ def _rows(problem) -> tuple[Rows, bool]:
         outputs = [Phi, H, h, A, M, k, g, B, decoupling, ca.mtimes(H, A) + h - y]
         if conditions is not None:
             outputs.append(conditions(q, v, u, A, p))
-        return conditions, Rows(ca.Function("motion_terms", [q, v, u, y, p], outputs))
+        return conditions, Rows(ca.Function("motion_terms", [motion, u, y, p], outputs))
 
     # The conditions' function is kept with the rows so that its id is not reused.
     return compiled.functions.get(("motion rows", id(conditions)), build)[1], conditions is not None
 
 
-def evaluate(problem, Q, V, U, acceleration=None, jit: bool | None = None) -> MotionValues:
-    """:class:`MotionValues` at every row of ``(Q, V, U)``, with the acceleration residual against
-    ``acceleration`` (``y~''`` at the rows; where None, against zero); machine code where cached or ``jit``.
-    Give the rows :func:`without_subnormals`: the call is ~10x slower on a motion at rest otherwise."""
+def evaluate(problem, motion, U, acceleration=None, jit: bool | None = None) -> MotionValues:
+    """:class:`MotionValues` at every row of ``(motion, U)`` (``motion``: ``[q, v]`` per row, as
+    :func:`joined_motion` gives it), with the acceleration residual against ``acceleration`` (``y~''`` at the
+    rows; where None, against zero); machine code where cached or ``jit``.  Give the rows
+    :func:`without_subnormals`: the call is ~10x slower on a motion at rest otherwise."""
     rows, has_conditions = _rows(problem)
     if acceleration is None:
-        acceleration = np.zeros((Q.shape[0], problem.compiled.outputs.size1_out(0)))
-    values = rows(Q, V, U, acceleration, p=problem.parameter_vector, jit=jit)
+        acceleration = np.zeros((motion.shape[0], problem.compiled.outputs.size1_out(0)))
+    values = rows(motion, U, acceleration, p=problem.parameter_vector, jit=jit)
     return MotionValues(*values[:10], values[10] if has_conditions else None)

@@ -8,7 +8,7 @@ import numpy as np
 from servocon.model.conditions import check_conditions
 from servocon.model.limits import check_limits
 from servocon.model.mass import solve_mass_matrix
-from servocon.results.along import Rows, evaluate, without_subnormals
+from servocon.results.along import Rows, evaluate, joined_motion, without_subnormals
 from servocon.results.result import Result, SolverStats
 from servocon.version import __version__
 
@@ -22,17 +22,16 @@ class ModelTerms(tuple):
     without conditions), ``reference`` (``y~`` and its first :data:`REFERENCE_LEVELS` derivatives at the
     motion's times) and ``residuals`` (position, velocity, acceleration), the last two None without times;
     ``jit``: where the call ran (:func:`~servocon.symbolic.jit.machine_code`'s argument), for the check's own
-    compiled functions to run alike."""
+    compiled functions to run alike; ``motion``: ``(q, v, [q, v])``, the arrays the terms were evaluated at and
+    their :func:`~servocon.results.along.joined_motion` (the check reads the returned ``q, v`` from it where
+    they are these very arrays)."""
 
-    def __new__(cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None, jit=None):
+    def __new__(
+        cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None, jit=None, motion=None
+    ):
         terms = super().__new__(cls, (M, k, g, B))
-        terms.decoupling, terms.conditions, terms.reference, terms.residuals, terms.jit = (
-            decoupling,
-            conditions,
-            reference,
-            residuals,
-            jit,
-        )
+        terms.decoupling, terms.conditions, terms.reference = decoupling, conditions, reference
+        terms.residuals, terms.jit, terms.motion = residuals, jit, motion
         return terms
 
 
@@ -75,21 +74,28 @@ def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None):
     reference = None if t is None else prescribed_motion(problem.trajectory, t, REFERENCE_LEVELS, jit)
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation; as
     # zeros they change no term by more than 1e-308.
-    Q, V, U = (without_subnormals(np.ascontiguousarray(x, dtype=float)) for x in (Q, V, U))
-    values = evaluate(problem, Q, V, U, None if reference is None else reference[2], jit)
+    given = (Q, V)
+    motion = joined_motion(np.asarray(Q, dtype=float), np.asarray(V, dtype=float))
+    f = motion.shape[1] // 2
+    Q, V = motion[:, :f], motion[:, f:]
+    U = without_subnormals(np.ascontiguousarray(U, dtype=float))
+    values = evaluate(problem, motion, U, None if reference is None else reference[2], jit)
     A, patched = _accelerations(problem, values, U, Q, t)
     residuals = None
     if reference is not None:
         Phi, H = values.Phi[..., 0], values.H
         # Position and velocity residuals as numpy rounds them (they are rounding-level for most routes, and
         # the check's tracking error is their maximum); the acceleration residual from the compiled call.
+        # H v by einsum: matmul over a stack of small matrices pays a call per matrix (crane, 4501 rows of
+        # 2 x 3: 0.43 against 0.18 ms); the two differ in rounding only.
         acceleration = values.acceleration_residual[..., 0]
         if patched:
             acceleration = (H @ A[..., None])[..., 0] + values.h[..., 0] - reference[2]
-        residuals = (Phi - reference[0], (H @ V[..., None])[..., 0] - reference[1], acceleration)
+        residuals = (Phi - reference[0], np.einsum("nij,nj->ni", H, V) - reference[1], acceleration)
     terms = ModelTerms(
-        values.M, values.k, values.g, values.B, values.decoupling, values.conditions, reference, residuals, jit
-    )
+        values.M, values.k, values.g, values.B, values.decoupling, values.conditions, reference, residuals, jit,
+        (*given, motion),
+    )  # fmt: skip
     return values.Phi[..., 0], values.H, values.h[..., 0], A, terms
 
 

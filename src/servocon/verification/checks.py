@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from servocon.results.along import copy_rows, joined_motion
 from servocon.verification.defects import defect_maxima, loop_jit
 from servocon.verification.differences import derivative, noise_gain
 from servocon.verification.grid import REFERENCE_LEVELS, grid_reference
@@ -129,58 +130,20 @@ def _tracking_errors(result, reference, scales=None, recomputed=None, output=Non
     return float(position), float(velocity)
 
 
-def _row_items(x: np.ndarray, width: int) -> np.ndarray | None:
-    """The first ``width`` doubles of each row of ``x`` (a view of a row-major array, its rows' values adjacent)
-    as one item per row, where they lie so in ``x``'s base array, else None.  Copied item by item, such rows are
-    one strided copy of ``8 width`` bytes each: numpy copies a narrow 2-d array row by row, one inner loop of
-    ``width`` numbers per row, at about twice the time (a Result's ``q``, ``v`` and ``u`` are column views of its
-    loop's state array)."""
-    base = x.base
-    if x.dtype != float or x.ndim != 2 or not x.shape[0] or x.strides[1] != x.itemsize:
-        return None
-    if not isinstance(base, np.ndarray) or not base.flags.c_contiguous:
-        return None
-    offset = x.__array_interface__["data"][0] - base.__array_interface__["data"][0]
-    if offset < 0 or offset + (x.shape[0] - 1) * x.strides[0] + width * x.itemsize > base.nbytes:
-        return None
-    item = np.dtype((np.void, width * x.itemsize))
-    return np.ndarray((x.shape[0],), dtype=item, buffer=base, offset=offset, strides=(x.strides[0],))
-
-
-def _copy_rows(x: np.ndarray, out: np.ndarray, width: int | None = None) -> bool:
-    """Copy the first ``width`` columns' worth of each row of ``x`` (default: its own columns) into the
-    C-contiguous ``out`` item by item (:func:`_row_items`); False where ``x``'s rows do not lie so."""
-    width = x.shape[1] if width is None else width
-    items = _row_items(x, width)
-    if items is None:
-        return False
-    out.view(items.dtype).reshape(out.shape[0])[...] = items
-    return True
-
-
-def _motion(result) -> tuple[np.ndarray, np.ndarray]:
-    """``[q, v]`` of ``result`` as one C-contiguous array of the check's own (one copy), with its subnormal
-    numbers zero (:func:`~servocon.results.along.without_subnormals`), and the column maxima of its magnitudes
-    (``max |q_j|``, ``max |v_j|``: NaN where a column has one)."""
-    q, v = result.q, result.v
-    N, f = q.shape
-    motion = np.empty((N, 2 * f))
-    # One copy where v's columns follow q's in one array (a Result's q and v are column views of it).
-    adjacent = q.strides == v.strides and (
-        v.__array_interface__["data"][0] == q.__array_interface__["data"][0] + f * q.itemsize
-    )
-    if not (adjacent and q.base is v.base and _copy_rows(q, motion, 2 * f)):
-        motion[:, :f], motion[:, f:] = q, v
-    magnitude = np.abs(motion)
+def _motion(result, terms=None) -> tuple[np.ndarray, np.ndarray]:
+    """``[q, v]`` of ``result`` as one C-contiguous array with its subnormal numbers zero
+    (:func:`~servocon.results.along.joined_motion`), and the column maxima of its magnitudes (``max |q_j|``,
+    ``max |v_j|``: NaN where a column has one).  The array the solve's post-processing joined where ``terms``
+    (its :class:`~servocon.results.postprocess.ModelTerms`) were evaluated at the result's own ``q`` and ``v``
+    arrays (a model evaluation's input, not a product of the scheme), else a copy of the check's own."""
+    kept = getattr(terms, "motion", None)
+    if kept is not None and kept[0] is result.q and kept[1] is result.v:
+        motion = kept[2]
+    else:
+        motion = joined_motion(result.q, result.v)
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation and
-    # change no defect: zeros instead, in the check's own copy (a zero's sign does not matter: every defect is
-    # a magnitude).  A column's largest magnitude is then zero where it was subnormal, and unchanged otherwise.
-    small = magnitude < TINY
-    sizes = column_max(magnitude)
-    if small.any():
-        np.putmask(motion, small, 0.0)
-        sizes[sizes < TINY] = 0.0
-    return motion, sizes
+    # change no defect: they are zeros here, and a column's largest magnitude is zero where it was subnormal.
+    return motion, column_max(np.abs(motion))
 
 
 def _inputs(result) -> tuple[np.ndarray, float]:
@@ -189,7 +152,7 @@ def _inputs(result) -> tuple[np.ndarray, float]:
     magnitude (NaN where it has one)."""
     solved = result.solved_inputs
     U = np.empty(solved.shape)
-    if solved.ndim != 2 or not _copy_rows(solved, U):
+    if solved.ndim != 2 or not copy_rows(solved, U):
         U[...] = solved
     magnitude = np.abs(U)
     if U.size and (magnitude < TINY).any():
@@ -245,7 +208,7 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     start = time.perf_counter()
     problem = followed_problem(problem, result)  # the y~ the solve followed, not the trajectory's nominal one
     t = result.t
-    motion, sizes = _motion(result)
+    motion, sizes = _motion(result, terms)
     U, largest_input = _inputs(result)
     if not (np.all(np.isfinite(sizes)) and np.isfinite(largest_input) and _all_finite(result.y)):
         tolerance = {"equation": 0.0, "tracking": 0.0}
