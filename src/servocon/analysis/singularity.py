@@ -182,8 +182,8 @@ def singular_crossing(t: np.ndarray, signed: np.ndarray, tol: float) -> tuple[in
 
 
 # Along a motion, the scaled singular values come from the scaled Y the compiled call evaluated with the model:
-# closed forms for vectors and 2 x 2 matrices, LAPACK's SVD of that Y otherwise; each is within eps ||Y|| of
-# the singular value, as the SVD of decoupling_singular_values is.  Rows below this floor (and non-finite
+# closed forms for vectors and 2 x 2 matrices, LAPACK's SVD of that Y otherwise; each is within a few eps ||Y||
+# of the singular value, as the SVD of decoupling_singular_values is.  Rows below this floor (and non-finite
 # ones) are computed by decoupling_singular_values itself, so that every value near a threshold, and every
 # value a message reports, is the one the check always computed.
 SCREEN_FLOOR = 1e-6
@@ -191,8 +191,12 @@ SCREEN_FLOOR = 1e-6
 
 def _two_by_two(a, b, c, d, index: int) -> np.ndarray:
     """Singular value ``index`` of the 2 x 2 matrices ``[[a, b], [c, d]]`` (arrays): the largest from the
-    sums of squares, the smallest as ``|det|`` over the largest."""
-    largest = 0.5 * (np.hypot(a + d, c - b) + np.hypot(a - d, b + c))
+    sums of squares, the smallest as ``|det|`` over the largest.  Square roots of sums of squares, not
+    ``hypot`` (a third of the time, two roundings more).  Where the squares underflow both values are zero,
+    and where they overflow the smallest is zero: such rows fall below :data:`SCREEN_FLOOR` and the caller
+    computes them exactly, as every row near a threshold; an overflowing largest value is infinite, far from
+    any threshold."""
+    largest = 0.5 * (np.sqrt((a + d) ** 2 + (c - b) ** 2) + np.sqrt((a - d) ** 2 + (b + c) ** 2))
     if index == 0:
         return largest
     return np.abs(a * d - b * c) / np.where(largest > 0, largest, 1.0)
