@@ -191,9 +191,7 @@ def _drawn_system(case):
     return f, m, matrices
 
 
-@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(systems)
-def test_exact_structure_matches_the_transfer_function(case):
+def _check_exact_structure(case):
     f, m, matrices = _drawn_system(case)
     reference = transfer_reference(*matrices)
     problem = linear_problem(*matrices)
@@ -210,6 +208,21 @@ def test_exact_structure_matches_the_transfer_function(case):
     if m == 1:
         assert structure.infinite_zero_orders == (reference.max_order,)
     assert_zeros_match(structure.zeros, reference.zero_polynomial, ZERO_POLY_RTOL)
+
+
+# Each example is an exact analysis and its reference (~0.07 s): 100 in the suite, all 500 as a slow study
+# (`pytest -m slow`), which keeps the suite within its budget on 2 cores.
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(systems)
+def test_exact_structure_matches_the_transfer_function(case):
+    _check_exact_structure(case)
+
+
+@pytest.mark.slow
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(systems)
+def test_five_hundred_exact_structures_match_the_transfer_function(case):
+    _check_exact_structure(case)
 
 
 # Zero-dynamics eigenvalues of the numeric path (generalized eigenvalues of the linearised pencil, double

@@ -48,12 +48,11 @@ def test_the_derived_numerator_is_the_papers_for_identical_homogeneous_links():
     assert sp.simplify(sp.expand_trig(homogeneous - paper)) == 0
 
 
-def test_arm_design_map_agrees_with_the_sign_of_eq_24_point_by_point():
-    """Over (s2/l, J_C2/(m l^2)) for kappa = 1/3 and 0.5: the sign of Y at rest at the start of the maneuver
-    (theta1 = theta2 = 0: gamma = 0 with the spring relaxed) against the derived numerator."""
+def _check_arm_design_map(ratios, inertias):
+    """Over (s2/l, J_C2/(m l^2)) = ``ratios`` x ``inertias`` for kappa = 1/3 and 0.5: the sign of Y at rest at the
+    start of the maneuver (theta1 = theta2 = 0: gamma = 0 with the spring relaxed) against the derived numerator."""
     numerator, (th1, th2, l1, m1, m2, s1, s2, J1, J2, kappa) = arm_numerator()
     sign_at_rest = sp.lambdify((s2, J2, kappa), numerator.subs({th1: 0, th2: 0, l1: 1.0, m2: 2.0}))
-    ratios, inertias = np.linspace(0.1, 0.9, 5), np.array([0.01, 0.05, 0.1, 0.2])  # s2/l, J_C2/(m l^2)
     table = servocon.sweep(
         "arm",
         grid={"kappa": [1 / 3, 0.5], "s2": ratios * 1.0, "JC2": inertias * 2.0},  # l = 1 m, m = 2 kg
@@ -61,7 +60,7 @@ def test_arm_design_map_agrees_with_the_sign_of_eq_24_point_by_point():
         executor="serial",
         dt=2e-3,
     )
-    assert len(table) == 40
+    assert len(table) == 2 * len(ratios) * len(inertias)
     expected = np.sign([sign_at_rest(r.s2, r.JC2, r.kappa) for r in table.itertuples()])
     # The grid keeps away from Y = 0 (the smallest |numerator| is 0.01 m^2 kg, Y_start is exact to rounding).
     assert np.min(np.abs([sign_at_rest(r.s2, r.JC2, r.kappa) for r in table.itertuples()])) > 5e-3
@@ -70,6 +69,17 @@ def test_arm_design_map_agrees_with_the_sign_of_eq_24_point_by_point():
     assert set(table["realization"]) == {"orthogonal"}  # Y != 0 at every point: p = m = 1
     paper_arm = table[(table.kappa < 0.4) & np.isclose(table.s2, 0.5) & np.isclose(table.JC2, 0.2)]
     assert paper_arm["internal_dynamics"].tolist() == ["marginal"]  # d = 0: bounded, not settling (Sect. 4.1)
+
+
+def test_arm_design_map_agrees_with_the_sign_of_eq_24_point_by_point():
+    # 12 of the 40 points of the full map (~0.55 s a point): both signs of the numerator for both kappa (at
+    # kappa = 1/3, -0.04 and +0.08 m^2 kg at s2/l = 0.1), the paper's arm (0.5, 0.1), |numerator| >= 0.01.
+    _check_arm_design_map(np.array([0.1, 0.5, 0.9]), np.array([0.01, 0.1]))
+
+
+@pytest.mark.slow
+def test_the_full_arm_design_map_agrees_with_the_sign_of_eq_24_point_by_point():
+    _check_arm_design_map(np.linspace(0.1, 0.9, 5), np.array([0.01, 0.05, 0.1, 0.2]))  # s2/l, J_C2/(m l^2)
 
 
 def test_the_same_table_on_one_and_two_processes_threads_and_a_dask_local_cluster():

@@ -79,15 +79,26 @@ def test_every_controller_tracks_a_perfect_model_to_the_integration_accuracy(mod
     assert np.all(np.isfinite(result.u))
 
 
-def test_the_sampled_loop_converges_at_first_order_in_the_sample_interval(crane):
+def _assert_first_order_in_the_sample_interval(crane, rates):
     # Sample and hold delays the input by about h / 2: the error of a perfect-model run is O(h).
     errors = [
         max(servocon.track(crane, controller="flat-feedback", rate=rate, t_end=3.0).metrics[k] for k in
             ("max_error_x", "max_error_z"))
-        for rate in (500.0, 1000.0, 2000.0)
+        for rate in rates
     ]  # fmt: skip
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert np.all((orders > 0.8) & (orders < 1.3)), (errors, orders)
+
+
+def test_the_sampled_loop_converges_at_first_order_in_the_sample_interval(crane):
+    # The run costs its number of samples: 250 to 1000 Hz is half the samples of 500 to 2000 Hz.  The O(h) holds
+    # there already (measured orders 1.01 and 1.00, errors 3.6e-4, 1.8e-4, 9.0e-5), so the bounds stay.
+    _assert_first_order_in_the_sample_interval(crane, (250.0, 500.0, 1000.0))
+
+
+@pytest.mark.slow
+def test_the_sampled_loop_converges_at_first_order_up_to_two_kilohertz(crane):
+    _assert_first_order_in_the_sample_interval(crane, (500.0, 1000.0, 2000.0))
 
 
 # -- the crane with a heavier load and an offset ----------------------------------------------------------
@@ -430,11 +441,14 @@ def test_state_feedback_keeps_the_stable_inverse_of_the_arm_end_point_under_a_pe
 
 def test_auto_chooses_state_feedback_where_the_internal_dynamics_is_unstable_and_refuses_what_cannot_work():
     problem = servocon.load("arm", kappa=0.5)
-    assert servocon.track(problem, t_end=-7.0).controller == "state-feedback"
+    auto = servocon.track(problem, t_end=-7.0)  # no feedforward given: track solves the stable inverse (~6 s)
+    assert auto.controller == "state-feedback"
     with pytest.raises(OptionError, match="no integral action"):
         servocon.track(problem, controller="state-feedback", integral=True)
+    # The poles are refused after the feedforward is solved: given the one of the run above, it is not solved again.
     with pytest.raises(RealizationError, match="cannot be given the requested poles"):
-        servocon.track(problem, controller="state-feedback", poles=[-1.0, -1.0, -1.0, -1.0], t_end=-7.0)
+        poles = [-1.0, -1.0, -1.0, -1.0]
+        servocon.track(problem, controller="state-feedback", poles=poles, t_end=-7.0, feedforward=auto.feedforward)
 
 
 @pytest.mark.parametrize(

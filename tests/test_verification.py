@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 import sympy as sp
-from hypothesis import HealthCheck, assume, example, given, settings
+from hypothesis import HealthCheck, Phase, assume, example, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -233,11 +233,12 @@ SHAPES = [(2, 1), (3, 1), (3, 2), (4, 1), (4, 2)]
 # Projection and coordinates are compared only while DAE (15)/(18) stays below the index at which rounding
 # dominates (solve.HIGH_INDEX = 5, i.e. DAE (11) of index <= 6).
 LOW_INDEX = 6
-# Each example is a whole solve and its verification.  Derandomized, so that CI runs the examples that were
-# measured, the same ones every time: the first 150 in the suite, all 500 as a slow study (`pytest -m slow`),
-# which keeps the suite well under its 10 minutes on 2 cores.
+# Each example is a whole solve and its verification (~0.8 s).  Derandomized, so that CI runs the same examples
+# every time: in the suite, SHAPE_EXAMPLES of each shape, one test per shape (so that the workers share them);
+# 500 of all shapes together as a slow study (`pytest -m slow`).  This keeps the suite well under its 10
+# minutes on 2 cores.
 PROPERTY_EXAMPLES = 500
-SUITE_EXAMPLES = 150
+SHAPE_EXAMPLES = 12
 
 
 def _integer_matrix(draw, shape, low=-2, high=2):
@@ -245,10 +246,11 @@ def _integer_matrix(draw, shape, low=-2, high=2):
 
 
 @st.composite
-def linear_systems(draw):
+def linear_systems(draw, shapes=tuple(SHAPES)):
     """M = A A^T + I, K = S S^T + I (SPD), D = R R^T (PSD, zero in about half the cases), B and C of full
-    rank, y = C q; integer entries keep the symbolic rank test of the analysis fast."""
-    f, m = draw(st.sampled_from(SHAPES))
+    rank, y = C q, with (f, m) drawn from ``shapes``; integer entries keep the symbolic rank test of the
+    analysis fast."""
+    f, m = draw(st.sampled_from(shapes))
     A, S = (_integer_matrix(draw, (f * f, 1)).reshape(f, f) for _ in range(2))
     R = _integer_matrix(draw, (f * f, 1), -1, 1).reshape(f, f) * draw(st.integers(0, 1))
     B = _integer_matrix(draw, (f * m, 1)).reshape(f, m)
@@ -335,11 +337,18 @@ UNDAMPED = (
 )
 
 
-@settings(max_examples=SUITE_EXAMPLES, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@pytest.mark.parametrize("shape", SHAPES, ids=[f"f{f}-m{m}" for f, m in SHAPES])
+@settings(max_examples=SHAPE_EXAMPLES, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_random_linear_systems_pass_and_formulations_agree(shape, data):
+    _check_linear_system(data.draw(linear_systems((shape,)), label="system"))
+
+
+@settings(phases=[Phase.explicit], deadline=None)
 @example(DECOUPLED)
 @example(UNDAMPED)
 @given(linear_systems())
-def test_random_linear_systems_pass_and_formulations_agree(system):
+def test_linear_systems_that_failed_earlier_versions_pass_and_formulations_agree(system):
     _check_linear_system(system)
 
 
