@@ -30,8 +30,16 @@ def _quiet_physics_warnings():
 def _session_compile_cache(tmp_path_factory):
     """Machine-code blocks go to a cache of this test session, not the user's ``~/.cache/servocon``:
     whether a solve finds a block cached (``compiled=None`` then runs machine code) must not depend on
-    what ran on the machine before."""
+    what ran on the machine before.  The session's workers (pytest-xdist) share it, as sweep and Dask workers
+    share a cache (atomic writes, a lock per compile): a model derived or a block compiled on one worker is
+    not derived or compiled again on the other.  Tests of the cache itself use caches of their own."""
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # base is the worker's folder in the session's
+        directory = base.parent / "servocon-cache"
+        directory.mkdir(exist_ok=True)
+    else:
+        directory = tmp_path_factory.mktemp("servocon-cache")
     patch = pytest.MonkeyPatch()
-    patch.setenv("SERVOCON_CACHE", str(tmp_path_factory.mktemp("servocon-cache")))
+    patch.setenv("SERVOCON_CACHE", str(directory))
     yield
     patch.undo()
