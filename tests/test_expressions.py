@@ -415,7 +415,10 @@ def reference(tree):
     values, flags = zip(*(reference(child) for child in tree[1:]), strict=True)
     bad = any(flags)
     if kind in ONE_ARGUMENT:
-        return SYMPY_FUNCTION[kind](values[0]), bad
+        # A function value with an infinity in it (tan(atan2(c, 0)) = zoo*c) is refused by the parser even where
+        # a later operation hides it from the whole ((zoo*c)**0 = 1): the text has no finite real value there.
+        value = SYMPY_FUNCTION[kind](values[0])
+        return value, bad or value.has(sp.zoo, sp.oo, -sp.oo, sp.nan)
     a, b = values
     if kind == "atan2":
         if bad:  # a child divides by zero: the parser refuses the text, and sympy's atan2(0, zoo) raises TypeError

@@ -103,11 +103,13 @@ def time_grid(problem, t_end, dt, *, keep_history: bool = True, fixed_steps: boo
             f"dt = {dt:g} s is longer than the time span t_end - t0 = {span:g} s: not even one step fits. "
             f"Use dt <= {span:g} s, or a later t_end."
         )
-    steps = math.ceil(span / dt - 1e-9)
-    if fixed_steps and steps > MAX_STEPS:
+    # The count as a float until it is known to be small: span / dt overflows to inf (t_end = 1e300, dt = 1e-300),
+    # and an integer count beyond the double range cannot be printed in the message.
+    ratio = span / dt - 1e-9
+    if fixed_steps and not ratio <= MAX_STEPS:
         raise ResourceLimitError(
-            f"t_end - t0 = {span:g} s with dt = {dt:g} s is {steps:.3g} steps, more than servocon's limit of "
-            f"{MAX_STEPS:.0e} ({steps * bytes_per_step(problem.n_coordinates, problem.n_inputs):.3g} bytes of "
+            f"t_end - t0 = {span:g} s with dt = {dt:g} s is {ratio:.3g} steps, more than servocon's limit of "
+            f"{MAX_STEPS:.0e} ({ratio * bytes_per_step(problem.n_coordinates, problem.n_inputs):.3g} bytes of "
             f"arrays). Use dt >= {span / MAX_STEPS:.3g} s or a shorter t_end."
         )
     scale = max(problem.trajectory.t_end - t0, abs(t0), abs(t_end))
@@ -117,6 +119,9 @@ def time_grid(problem, t_end, dt, *, keep_history: bool = True, fixed_steps: boo
             f"duration or the times themselves): the change of the states over such a step is lost in "
             f"rounding, and Newton stagnates without converging. Use dt >= {MIN_DT_RELATIVE * scale:.3g} s."
         )
+    if not math.isfinite(ratio):  # adaptive steps over a span beyond the double range
+        raise OptionError(f"t_end - t0 = {span:g} s is not a finite time span: give times within the double range.")
+    steps = math.ceil(ratio)
     if fixed_steps and keep_history:
         check_memory(steps, problem.n_coordinates, problem.n_inputs, dt, span)
     return t0, t_end, steps
