@@ -102,6 +102,21 @@ def test_time_grid_options(two_mass, options, error, words):
     assert words in str(caught.value)
 
 
+def test_step_counts_beyond_the_double_range_are_refused_with_their_count(two_mass, tmp_path):
+    """span / dt beyond the double range (inf), or an integer count too large to print as a float, was an
+    OverflowError; it is the limit's ResourceLimitError, with the count, in the solve and before an export."""
+    from servocon.routes.c_export import export_c
+
+    for t_end, dt, count in ((133757.0, 1e-300, "1.34e+305 steps"), (1e300, 5e-324, "inf steps")):
+        with pytest.raises(ResourceLimitError, match=count.replace("+", r"\+")):
+            validation.time_grid(two_mass, t_end, dt)
+    with pytest.raises(ResourceLimitError, match=r"1.34e\+305 steps"):
+        two_mass.solve(t_end=133757.0, dt=1e-300)
+    with pytest.raises(ResourceLimitError, match=r"1.34e\+305 steps"):
+        export_c(two_mass, tmp_path / "out", t_end=133757.0, dt=1e-300)
+    assert not (tmp_path / "out").exists()
+
+
 def test_smallest_step_sits_above_where_newton_stagnates(two_mass, monkeypatch):
     """The bound is measured: 1.1 x MIN_DT_RELATIVE x tau still solves; without the bound, 1.7e-10 tau (dt = 1e-9 s
     for tau = 6 s) ends in a Newton failure at rounding, the misleading error the bound replaces."""
