@@ -21,8 +21,6 @@ the serialized chunk (and ``w(t)``), so a second run of the same structure start
 from __future__ import annotations
 
 import hashlib
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,8 +43,8 @@ from servocon.solvers.step_scaling import StepScaling, batch_scales, step_scales
 from servocon.symbolic import background
 from servocon.symbolic.cache import cache_directory
 from servocon.symbolic.cache_usage import make_room
-from servocon.symbolic.jit import compiler_available, flag_rule, jit_options, processor
-from servocon.symbolic.libraries import SUFFIX, load_compiled, store_library
+from servocon.symbolic.jit import compile_to, compiler_available, flag_rule, jit_options, processor
+from servocon.symbolic.libraries import SUFFIX, load_compiled
 
 __all__ = [
     "BLOCK",
@@ -248,21 +246,9 @@ def compiled_block(
     )
     outputs = [Hs[:, -1], freshs[:, -1], J_invs[:, -n:], J_abss[:, -n:], X, E, K, C]
     inputs = [H, fresh, J_inv, J_abs, W, inv_dt, data, trajectory]
-    scratch = tempfile.mkdtemp(prefix="servocon-jit-") if jit else None
-    try:
-        # CasADi writes the generated C and the object files to the working directory
-        # unless told otherwise: keep them in a scratch directory that is removed.
-        block = ca.Function(BLOCK_NAME, inputs, outputs)  # the virtual machine's; its size chooses the flags
-        if jit:
-            make_room(path.parent)
-            compiled = ca.Function(BLOCK_NAME, inputs, outputs, jit_options(scratch, block))
-            # The library goes to the disk cache and is loaded from there: the scratch files can go.
-            store_library(scratch, path)
-            del compiled
-            block = load_compiled(path, BLOCK_NAME)
-    finally:
-        if scratch is not None:
-            shutil.rmtree(scratch, ignore_errors=True)
+    block = ca.Function(BLOCK_NAME, inputs, outputs)  # the virtual machine's; its size chooses the flags
+    if jit:  # as every compile of a block: its library to the disk cache, loaded from there
+        block = compile_to(block, path)
     _BUILT["blocks"] += 1
     _MEMORY[key] = block
     return loop(block, jit, "machine code compiled for this run" if jit else "")
