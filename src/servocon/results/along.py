@@ -12,6 +12,7 @@ array: no conversion and no copy.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import casadi as ca
@@ -95,17 +96,20 @@ class Rows:
         mapped = row.map(f"{pointwise.name()}_block", "serial", BLOCK, [self.n_rows], [])
         arguments = mapped.mx_in()
         self.block = ca.Function(mapped.name(), arguments, mapped.call(arguments))
-        self._buffers: dict[bool | None, tuple] = {}
+        # A buffer holds the pointers bound to it and its function's work memory: each thread has its own (two
+        # threads running one plan bound and evaluated one shared buffer, and crashed the process).
+        self._local = threading.local()
 
     def _buffer(self, jit: bool | None):
-        if jit is None and True in self._buffers:  # compiled since: machine code from now on
+        buffers = self._local.__dict__.setdefault("buffers", {})
+        if jit is None and True in buffers:  # compiled since: machine code from now on
             jit = True
-        if jit not in self._buffers:
+        if jit not in buffers:
             function = machine_code(self.block, jit)
             if jit == "auto" and function is self.block:  # compiling in the background: ask again next time
                 return (function, *function.buffer())[1:]
-            self._buffers[jit] = (function, *function.buffer())  # the function is kept alive with its buffer
-        return self._buffers[jit][1:]
+            buffers[jit] = (function, *function.buffer())  # the function is kept alive with its buffer
+        return buffers[jit][1:]
 
     @staticmethod
     def _evaluate(buffer, evaluate, arguments, results) -> None:

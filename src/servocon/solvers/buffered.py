@@ -8,6 +8,8 @@ The outputs are densified so the buffers hold full column-major matrices.
 
 from __future__ import annotations
 
+import threading
+
 import casadi as ca
 import numpy as np
 
@@ -16,8 +18,10 @@ class BufferedFunction:
     """``f(*inputs) -> tuple of numpy arrays`` through a CasADi function buffer.
 
     The returned arrays are 2-D (column vectors have shape ``(n, 1)``) and
-    are reused by the next call: copy what you keep.  Inputs are 1-D arrays
-    (or scalars) with the function's input sizes.
+    are reused by the next call in the same thread: copy what you keep.
+    Inputs are 1-D arrays (or scalars) with the function's input sizes.
+    Each thread has its own buffer and arrays (a buffer is not safe to share:
+    two threads evaluating one corrupt each other's results and memory).
     """
 
     def __init__(self, function: ca.Function):
@@ -27,16 +31,27 @@ class BufferedFunction:
             inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
             outputs = function.call(inputs)
             dense = ca.Function(function.name() + "_dense", inputs, [ca.densify(o) for o in outputs])
-        self._inputs = [np.zeros(dense.numel_in(i)) for i in range(dense.n_in())]
-        self._outputs = [np.zeros((dense.size1_out(i), dense.size2_out(i)), order="F") for i in range(dense.n_out())]
-        self._buffer, self._eval = dense.buffer()
-        for i, array in enumerate(self._inputs):
-            self._buffer.set_arg(i, memoryview(array))
-        for i, array in enumerate(self._outputs):
-            self._buffer.set_res(i, memoryview(array.reshape(-1, order="F")))
+        self._dense = dense
+        self._local = threading.local()
+
+    def _bound(self) -> tuple[list[np.ndarray], tuple[np.ndarray, ...], object]:
+        """This thread's input arrays, output arrays and evaluation, bound once."""
+        bound = getattr(self._local, "bound", None)
+        if bound is None:
+            dense = self._dense
+            inputs = [np.zeros(dense.numel_in(i)) for i in range(dense.n_in())]
+            outputs = [np.zeros((dense.size1_out(i), dense.size2_out(i)), order="F") for i in range(dense.n_out())]
+            buffer, evaluate = dense.buffer()
+            for i, array in enumerate(inputs):
+                buffer.set_arg(i, memoryview(array))
+            for i, array in enumerate(outputs):
+                buffer.set_res(i, memoryview(array.reshape(-1, order="F")))
+            bound = self._local.bound = (inputs, tuple(outputs), evaluate, buffer)  # the buffer kept alive
+        return bound[:3]
 
     def __call__(self, *args) -> tuple[np.ndarray, ...]:
-        for array, value in zip(self._inputs, args, strict=True):
+        inputs, outputs, evaluate = self._bound()
+        for array, value in zip(inputs, args, strict=True):
             array[:] = value
-        self._eval()
-        return tuple(self._outputs)
+        evaluate()
+        return outputs
