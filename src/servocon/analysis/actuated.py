@@ -18,8 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.interpolate
-import scipy.optimize
 
 from servocon.analysis.along import DIP_RTOL, MINIMUM_RTOL, TIME_RTOL, Crossing
 from servocon.analysis.singularity import SINGULARITY_RTOL, inertia_scales, scaled_output_jacobian
@@ -159,6 +157,8 @@ def _walk(problem, times: np.ndarray, q0: np.ndarray):
 def _batched(problem, times, walked_times, walked):
     """``(Q, signed values)`` at ``times`` by Newton on all points at once from the spline predictor through the
     ``walked`` configurations; None where that does not converge or leaves their branch."""
+    import scipy.interpolate  # here: it imports scipy.optimize, ~0.5 s that most solves never need
+
     p, trajectory = problem.parameter_vector, problem.trajectory
     _, H, *_ = problem.compiled.along(walked, np.zeros_like(walked), p)
     velocities = np.linalg.solve(H, trajectory.derivatives(walked_times, 1)[1][..., None])[..., 0]
@@ -189,6 +189,8 @@ def _batched(problem, times, walked_times, walked):
 def _refined(problem, times, Q, s) -> Crossing | None:
     """The first kinematic singularity between the points of a regular grid: a sign change of ``s`` (refined by
     brentq) or a dip of ``|s|`` that reaches zero (by a bounded minimisation)."""
+    import scipy.optimize  # here: slow to import, and most motions have no singularity to refine
+
     duration = max(float(times[-1] - times[0]), 1e-300)
     found = []
     for i in np.flatnonzero(s[:-1] * s[1:] < 0):

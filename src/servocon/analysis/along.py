@@ -26,7 +26,6 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.optimize
 
 from servocon.analysis import recheck
 from servocon.analysis.initial import static_equilibrium
@@ -164,6 +163,8 @@ def crossings(problem, p: int, equilibria: list) -> list[Crossing]:
         if equilibrium is None:
             return None, np.nan
         return equilibrium[0], _signed_value(problem, equilibrium[0], p, signed)
+
+    import scipy.optimize  # here: ~0.5 s to import (with scipy.linalg), and most solves cross nothing
 
     found: list[Crossing] = []
     for i in np.flatnonzero(s[:-1] * s[1:] < 0):

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from servocon.analysis.initial import static_equilibrium
 from servocon.analysis.singularity import (
@@ -73,6 +72,8 @@ def zero_dynamics(problem, equilibrium) -> tuple[np.ndarray | None, str | None]:
             f"branch the motion starts on (it folds or ends on the way); the stability of the internal dynamics "
             f"is undetermined."
         )
+    import scipy.linalg  # here: ~0.35 s to import, and a solve whose analysis is cached needs none of it
+
     A, E = zero_dynamics_pencil(problem, equilibrium)
     alpha_beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
     alpha, beta = alpha_beta

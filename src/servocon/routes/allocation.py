@@ -19,7 +19,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 
 from servocon.checks import is_real
 from servocon.exceptions import OptionError
@@ -163,6 +162,8 @@ def bounded(B, tau, allocation: Allocation, start, guess=None) -> tuple[np.ndarr
     E = EQUATION_WEIGHT / np.where(rows > 0, rows, 1.0)
     A = np.vstack([E[:, None] * B, np.diag(np.sqrt(w))])
     b = np.concatenate([E * tau, np.sqrt(w) * p])
+    import scipy.optimize  # here: slow to import, and only a bounded allocation that is not exact needs it
+
     u = scipy.optimize.lsq_linear(A, b, bounds=(lo, hi), method="bvls", tol=1e-15).x
     span = np.where(np.isfinite(hi - lo), hi - lo, 1.0 + np.abs(u))
     active = np.where(u <= lo + ACTIVE_RTOL * span, -1, np.where(u >= hi - ACTIVE_RTOL * span, 1, 0))

@@ -28,8 +28,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
-import scipy.linalg.lapack
 
 from servocon.exceptions import ConvergenceError
 from servocon.solvers.base import SolverStats
@@ -119,6 +117,8 @@ def independent_columns(A: np.ndarray, forced: list[int], rank: int) -> list[int
         residual = A[:, rest] - Q @ (Q.T @ A[:, rest])
     else:
         residual = A[:, rest]
+    import scipy.linalg  # here, as in the functions below: ~0.35 s to import, and only array routes need it
+
     _, _, pivots = scipy.linalg.qr(residual, mode="economic", pivoting=True)
     return list(forced) + [rest[j] for j in pivots[: rank - len(forced)]]
 
@@ -131,6 +131,8 @@ def tangent_basis(J: np.ndarray, n: int, d: int, scales: tuple[np.ndarray, np.nd
     nearby ``J``: positive row and column scales leave the null space as it is, and 10 Ruiz sweeps per
     step were ~40 % of a solve).
     """
+    import scipy.linalg
+
     rows, cols = scales
     Q, R, _ = scipy.linalg.qr((rows[:, None] * J * cols[None, :]).T, pivoting=True)
     diagonal = np.abs(np.diag(R))
@@ -212,6 +214,8 @@ class DerivativeArraySolver:
     def _newton(self, z: np.ndarray, Yt, T, a0, b, reuse: bool, full: bool = False) -> tuple[bool, np.ndarray, float]:
         """Newton on the square subsystem from ``z``: simplified (the LU kept while it contracts fast) unless
         ``full`` (a fresh LU at every iterate); ``reuse`` keeps the LU of the previous point to start with."""
+        import scipy.linalg.lapack
+
         S = self.columns
         T = (np.zeros((self.n, 1)) if T is None else T).ravel(order="F")
         rs, cs = self._row_scale, self._col_scale

@@ -12,7 +12,6 @@ import json
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import lu_factor
 
 from servocon.symbolic.cache import MISSING, cached, package_digest
 
@@ -200,10 +199,32 @@ def _built(sparsity: ca.Sparsity, pivots) -> StaticLU:
 
 
 def static_pivots(J: np.ndarray) -> tuple[int, ...]:
-    """The row order of LU with partial pivoting of ``J`` (``J[order] = L U``)."""
+    """The row order of LU with partial pivoting of ``J`` (``J[order] = L U``), kept on disk under the exact
+    bits of ``J``: a plan's first solve in a new process then imports no scipy.linalg (~0.3 s of a warm
+    ``servocon solve``).  The key holds scipy's version and the processor, whose LAPACK kernels could break a
+    near-tie of two pivots otherwise."""
+    from importlib.metadata import version
+
+    from servocon.symbolic.jit import processor
+
+    J = np.ascontiguousarray(J, dtype=float)
     n = J.shape[0]
+
+    def decode(data) -> tuple[int, ...]:
+        order = tuple(int(i) for i in data)
+        if sorted(order) != list(range(n)):
+            raise ValueError("not a row order of this matrix")
+        return order
+
+    parts = [repr(J.shape), J.tobytes().hex(), f"scipy {version('scipy')}", processor()]
+    return cached("pivots", parts, _partial_pivoting, list, decode, J)
+
+
+def _partial_pivoting(J: np.ndarray) -> tuple[int, ...]:
+    from scipy.linalg import lu_factor  # here: ~0.35 s to import, and a kept row order needs none of it
+
     _, swaps = lu_factor(J, check_finite=False)
-    order = list(range(n))
+    order = list(range(J.shape[0]))
     for i, j in enumerate(swaps):
         order[i], order[j] = order[j], order[i]
     return tuple(order)

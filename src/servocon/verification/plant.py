@@ -27,7 +27,6 @@ from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from servocon.model.mass import singular_mass_matrix
 from servocon.solvers.buffered import BufferedFunction
@@ -93,6 +92,8 @@ def plant_rhs(compiled) -> ca.Function:
 
 def input_interpolant(result) -> Callable[[float], np.ndarray]:
     """``u(t)`` between the points of a Result: a cubic spline, constant outside (``t`` a scalar or an array)."""
+    from scipy.interpolate import CubicSpline  # here: it imports scipy.optimize, ~0.5 s a solve's check never needs
+
     spline = CubicSpline(result.t, result.solved_inputs, axis=0)
     t0, t1 = result.t[0], result.t[-1]
     return lambda t: spline(np.clip(t, t0, t1))

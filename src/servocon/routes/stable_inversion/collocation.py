@@ -19,8 +19,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.sparse
-import scipy.sparse.linalg
 
 from servocon.exceptions import ConvergenceError
 from servocon.solvers.buffered import BufferedFunction
@@ -184,12 +182,16 @@ class TrapezoidSystem:
                 bc.end_rows.ravel(),
             ]
         )
+        import scipy.sparse  # here, as in solve: slow to import, and only a stable inversion needs it
+
         J = scipy.sparse.csc_matrix((data, (self.rows, self.cols)), shape=(self.size, self.size))
         return r, J
 
     def solve(self, X: np.ndarray, max_iterations: int = MAX_ITERATIONS) -> Solution:
         """Newton from ``X`` with backtracking on ``|r|``; a :class:`ConvergenceError` names where the residual
         is worst when it does not converge in ``max_iterations``."""
+        import scipy.sparse.linalg
+
         n = self.disc.n
         scale = np.maximum(1.0, np.max(np.abs(X), axis=0))
         r, J = self.evaluate(X)

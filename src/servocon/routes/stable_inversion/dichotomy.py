@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from servocon.analysis.rest import zero_dynamics_pencil
 from servocon.exceptions import RealizationError
@@ -53,6 +52,8 @@ def split_modes(problem, equilibrium, free: int | None = None) -> Dichotomy:
     """The stable and unstable modes of the zero dynamics at the rest ``equilibrium = (q, u)`` and their rows;
     ``free``: the number of internal states (the analysis's), to drop infinite eigenvalues made finite by
     rounding.  Raises :class:`RealizationError` for eigenvalues on the imaginary axis."""
+    import scipy.linalg  # here: ~0.35 s to import, and only a stable inversion needs it
+
     A, E = zero_dynamics_pencil(problem, equilibrium)
     (alpha, beta), left = scipy.linalg.eig(A, E, left=True, right=False, homogeneous_eigvals=True)
     finite = np.abs(beta) > FINITE_RTOL * np.maximum(np.abs(alpha), 1.0)
