@@ -55,14 +55,22 @@ def test_the_kept_row_order_is_lapacks_and_a_broken_entry_is_found_again(tmp_pat
     monkeypatch.setenv("SERVOCON_CACHE", str(tmp_path))
     J = np.random.default_rng(n).standard_normal((n, n))
     expected = _pivots_of_lapack(J)
-    assert static_lu.static_pivots(J) == expected  # computed and stored
+    assert static_lu.kept_pivots(J) == expected  # computed and stored
     (entry,) = tmp_path.glob("pivots-*.json")
-    assert static_lu.static_pivots(J) == expected  # read back
+    assert static_lu.kept_pivots(J) == expected  # read back
     for broken in ('{"key": "other", "value": [0]}', "not json", json.dumps({"key": "", "value": [0] * n})):
         entry.write_text(broken.replace('""', json.dumps(entry.stem.split("-", 1)[1])))
-        assert static_lu.static_pivots(J) == expected
+        assert static_lu.kept_pivots(J) == expected
     # Another matrix, however close, has an entry of its own.
     K = J.copy()
     K[0, 0] = np.nextafter(K[0, 0], np.inf)
-    assert static_lu.static_pivots(K) == _pivots_of_lapack(K)
+    assert static_lu.kept_pivots(K) == _pivots_of_lapack(K)
     assert len(list(tmp_path.glob("pivots-*.json"))) == 2
+    # After a process's first few, the orders are factored, not stored: a sweep writes no entry per run.
+    monkeypatch.setattr(static_lu, "_kept_calls", static_lu.KEPT_PER_PROCESS)
+    L = np.random.default_rng(n + 100).standard_normal((n, n))
+    assert static_lu.static_pivots(L) == _pivots_of_lapack(L)
+    assert len(list(tmp_path.glob("pivots-*.json"))) == 2
+    monkeypatch.setattr(static_lu, "_kept_calls", 0)
+    assert static_lu.static_pivots(L) == _pivots_of_lapack(L)
+    assert len(list(tmp_path.glob("pivots-*.json"))) == 3

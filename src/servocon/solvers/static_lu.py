@@ -198,11 +198,27 @@ def _built(sparsity: ca.Sparsity, pivots) -> StaticLU:
     return lu if data is MISSING else StaticLU._from_entry(data)
 
 
+# A process keeps the row orders of its first few matrices on disk (a solve's own and its defaults'); the rest are
+# factored (a sweep then writes no entry per run).
+KEPT_PER_PROCESS = 4
+_kept_calls = 0
+
+
 def static_pivots(J: np.ndarray) -> tuple[int, ...]:
-    """The row order of LU with partial pivoting of ``J`` (``J[order] = L U``), kept on disk under the exact
-    bits of ``J``: a plan's first solve in a new process then imports no scipy.linalg (~0.3 s of a warm
-    ``servocon solve``).  The key holds scipy's version and the processor, whose LAPACK kernels could break a
-    near-tie of two pivots otherwise."""
+    """The row order of LU with partial pivoting of ``J`` (``J[order] = L U``).  A process's first
+    :data:`KEPT_PER_PROCESS` matrices have theirs read from the disk (:func:`kept_pivots`): the first solve
+    of a warm ``servocon solve`` then imports no scipy.linalg (~0.3 s).  Later ones are factored (~20 us,
+    scipy.linalg imported by then)."""
+    global _kept_calls
+    if _kept_calls < KEPT_PER_PROCESS:
+        _kept_calls += 1
+        return kept_pivots(J)
+    return _partial_pivoting(np.ascontiguousarray(J, dtype=float))
+
+
+def kept_pivots(J: np.ndarray) -> tuple[int, ...]:
+    """:func:`static_pivots` of ``J``, kept on disk under the exact bits of ``J``, scipy's version and the
+    processor (whose LAPACK kernels could break a near-tie of two pivots otherwise)."""
     from importlib.metadata import version
 
     from servocon.symbolic.jit import processor
