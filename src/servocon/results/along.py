@@ -101,7 +101,9 @@ class Rows:
         self._local = threading.local()
 
     def _buffer(self, jit: bool | None):
-        buffers = self._local.__dict__.setdefault("buffers", {})
+        buffers = getattr(self._local, "buffers", None)
+        if buffers is None:  # this thread's first call
+            buffers = self._local.buffers = {}
         if jit is None and True in buffers:  # compiled since: machine code from now on
             jit = True
         if jit not in buffers:
