@@ -434,11 +434,19 @@ def _depth(tree) -> int:
 
 
 def _not_finite_real(expected) -> bool:
-    """A subexpression of the reference has no finite real value.  sympy's assumptions evaluate constants with
-    mpmath, which overflows on towers such as cosh(cosh(200000)): the reference cannot decide those, and the
-    example is dropped rather than judged."""
+    """A subexpression of the reference has no finite real value.  A constant one is judged by its value, not by
+    the parts sympy writes it with: atan2(1, tan(sin(1))) is -I*log((tan(sin(1)) + I)/sqrt(...)), real although
+    I is not.  sympy's assumptions and evalf evaluate constants with mpmath, which overflows on towers such as
+    cosh(cosh(200000)): the reference cannot decide those, and the example is dropped rather than judged."""
+
+    def judged(a) -> bool:
+        if not a.free_symbols:
+            value = a.evalf(30, chop=True)
+            return value.has(sp.zoo, sp.oo, -sp.oo, sp.nan) or value.is_real is not True
+        return a.is_finite is False or a.is_real is False or any(judged(b) for b in a.args)
+
     try:
-        return any(a.is_finite is False or a.is_real is False for a in sp.preorder_traversal(expected))
+        return judged(expected)
     except OverflowError:
         assume(False)
 
@@ -454,7 +462,9 @@ def _overflowing_constant(tree) -> bool:
     values = [reference(tree)[0]]
     if tree[0] in ("sqrt", "log"):  # rendered f(x**2 + 1): the square is a constant part of the text too
         values.append(reference(tree[1])[0] ** sp.Integer(2) + 1)
-    return any(_beyond_double(value) for value in values)
+    # The parser checks the constants of sympy's form of each operation, which can hold a larger one than the
+    # text: atan2(3, sinh(237)**-3) is atan(3*sinh(237)**3), 2.3e308.
+    return any(_beyond_double(part) for value in values for part in sp.preorder_traversal(value))
 
 
 def _beyond_double(value) -> bool:
