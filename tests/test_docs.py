@@ -1,8 +1,12 @@
 """The README and docs/ stand alone: every code block runs by itself, the API page lists every public name.
 
-Every fenced block names its language.  ``python`` blocks run as scripts in a fresh interpreter, ``bash``
+Every fenced block names its language.  ``python`` blocks run as scripts in a process of their own, ``bash``
 blocks in a fresh shell, each in its own temporary working directory (with ``examples/`` linked in, so the
-paths the docs use resolve); ``yaml`` blocks that are model files are loaded.  ``text`` blocks are output,
+paths the docs use resolve); ``yaml`` blocks that are model files are loaded.  The process of a Python block
+is forked from an interpreter that has run ``import servocon`` and nothing else (``_ForkServer``): the block
+gets fresh globals, its own working directory, ``sys.argv`` and ``sys.path[0]`` as ``python block.py`` gives
+them, and exits through the interpreter's own shutdown; it is spared only the 1.5-3 s import, paid once per
+worker instead of once per block.  ``text`` blocks are output,
 synopses and formulas, and other languages (``toml`` excerpts, ``c``) are shown, not run.  A block right
 after ``<!-- not run: REASON -->`` is skipped with that reason (a cluster, the whole test suite, minutes
 of study).
@@ -12,6 +16,7 @@ from __future__ import annotations
 
 import importlib
 import ipaddress
+import json
 import os
 import re
 import subprocess
@@ -81,6 +86,92 @@ def _environment() -> dict[str, str]:
     return env
 
 
+# The fork server: it imports servocon, then forks one child per request.  The child leaves the loop, points
+# stdin at /dev/null and stdout/stderr at the block's files, and runs the script as ``python SCRIPT`` would, at
+# the top level, so that an uncaught exception, sys.exit and the interpreter's shutdown (threads joined, atexit
+# run, buffers flushed) give the exit status they give there.  The server answers each request with it.
+_SERVER = r"""
+import json, os, signal, sys, time
+import servocon  # the only thing the children inherit beyond a fresh interpreter's state
+
+request = None
+while True:
+    line = sys.stdin.readline()
+    if not line:
+        sys.exit(0)
+    request = json.loads(line)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:
+        break
+    deadline = time.monotonic() + request["timeout"]
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            code = os.waitstatus_to_exitcode(status)
+            break
+        if time.monotonic() > deadline:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            code = "timeout"
+            break
+        time.sleep(0.005)
+    sys.stdout.write(json.dumps({"returncode": code}) + "\n")
+    sys.stdout.flush()
+
+os.chdir(request["cwd"])
+for fd, path, mode in ((0, os.devnull, os.O_RDONLY), (1, request["stdout"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
+                       (2, request["stderr"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC)):
+    opened = os.open(path, mode, 0o644)
+    os.dup2(opened, fd)
+    os.close(opened)
+sys.stdin = open(0, closefd=False)
+sys.stdout = open(1, "w", closefd=False)
+sys.stderr = open(2, "w", closefd=False)
+sys.argv = [request["script"]]
+sys.path[0] = os.path.dirname(request["script"])
+del json, signal, time, line, pid, servocon
+import runpy
+runpy.run_path(request["script"], run_name="__main__")
+"""
+
+
+class _ForkServer:
+    """One interpreter per test process that has imported servocon, forking a process for each Python block."""
+
+    def __init__(self):
+        self.process = subprocess.Popen(
+            [sys.executable, "-c", _SERVER], env=_environment(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+
+    def run(self, script: Path, cwd: Path) -> subprocess.CompletedProcess:
+        out, err = cwd.parent / f"{cwd.name}.stdout", cwd.parent / f"{cwd.name}.stderr"  # not in the block's folder
+        request = {"script": str(script), "cwd": str(cwd), "stdout": str(out), "stderr": str(err), "timeout": TIMEOUT}
+        self.process.stdin.write(json.dumps(request) + "\n")
+        self.process.stdin.flush()
+        answer = self.process.stdout.readline()
+        assert answer, f"the fork server ended (status {self.process.poll()})"
+        code = json.loads(answer)["returncode"]
+        assert code != "timeout", f"{script} ran longer than {TIMEOUT} s"
+        stdout, stderr = (path.read_text(encoding="utf-8", errors="replace") for path in (out, err))
+        out.unlink()
+        err.unlink()
+        return subprocess.CompletedProcess([str(script)], code, stdout, stderr)
+
+    def close(self):
+        self.process.stdin.close()
+        self.process.wait(timeout=60)
+
+
+@pytest.fixture(scope="module")
+def fork_server():
+    server = _ForkServer()
+    yield server
+    server.close()
+
+
 def _workdir(tmp_path: Path) -> Path:
     (tmp_path / "examples").symlink_to(ROOT / "examples", target_is_directory=True)
     return tmp_path
@@ -93,23 +184,25 @@ def test_every_block_names_its_language():
 
 
 @pytest.mark.parametrize("block", RUNNABLE, ids=[block.id for block in RUNNABLE])
-def test_block_runs_standalone(block: Block, tmp_path: Path):
+def test_block_runs_standalone(block: Block, tmp_path: Path, request):
     if block.skip:
         pytest.skip(block.skip)
     cwd = _workdir(tmp_path)
-    if block.language == "yaml":
-        if "kinetic_energy:" not in block.code:
-            pytest.skip("a fragment of a model file, not a whole one")
-        path = cwd / "model.yaml"
-        path.write_text(block.code, encoding="utf-8")
-        command = [sys.executable, "-c", f"import servocon; print(servocon.load({str(path)!r}).analyze())"]
-    elif block.language == "python":
-        script = cwd / "block.py"
-        script.write_text(block.code, encoding="utf-8")
-        command = [sys.executable, str(script)]
-    else:
+    if block.language == "bash":
         command = ["bash", "-euo", "pipefail", "-c", block.code]
-    done = subprocess.run(command, cwd=cwd, env=_environment(), capture_output=True, text=True, timeout=TIMEOUT)
+        done = subprocess.run(command, cwd=cwd, env=_environment(), capture_output=True, text=True, timeout=TIMEOUT)
+    else:
+        if block.language == "yaml":
+            if "kinetic_energy:" not in block.code:
+                pytest.skip("a fragment of a model file, not a whole one")
+            path = cwd / "model.yaml"
+            path.write_text(block.code, encoding="utf-8")
+            code = f"import servocon\nprint(servocon.load({str(path)!r}).analyze())\n"
+        else:
+            code = block.code
+        script = cwd / "block.py"
+        script.write_text(code, encoding="utf-8")
+        done = request.getfixturevalue("fork_server").run(script, cwd)
     assert done.returncode == 0, f"{block.id} failed ({done.returncode}):\n{block.code}\n{done.stdout}\n{done.stderr}"
 
 
