@@ -91,9 +91,10 @@ def _assert_first_order_in_the_sample_interval(crane, rates):
 
 
 def test_the_sampled_loop_converges_at_first_order_in_the_sample_interval(crane):
-    # The run costs its number of samples: 250 to 1000 Hz is half the samples of 500 to 2000 Hz.  The O(h) holds
-    # there already (measured orders 1.01 and 1.00, errors 3.6e-4, 1.8e-4, 9.0e-5), so the bounds stay.
-    _assert_first_order_in_the_sample_interval(crane, (250.0, 500.0, 1000.0))
+    # The run costs its number of samples: 125 to 500 Hz is a quarter of the samples of 500 to 2000 Hz.  The O(h)
+    # holds there already, h omega <= 8 ms * 2.1 1/s = 0.017 at the default bandwidth (measured orders 1.02 and
+    # 1.01, errors 7.4e-4, 3.6e-4, 1.8e-4; at 250-1000 Hz 1.01 and 1.00), so the bounds stay.
+    _assert_first_order_in_the_sample_interval(crane, (125.0, 250.0, 500.0))
 
 
 @pytest.mark.slow
@@ -106,11 +107,18 @@ def test_the_sampled_loop_converges_at_first_order_up_to_two_kilohertz(crane):
 
 @pytest.fixture(scope="module")
 def perturbed_crane_runs(crane):
+    # The test reads the errors at the end of the maneuver (3 s), not of the default run (4.5 s): the loop is
+    # causal, so a run to 3 s is the first 3001 samples of the longer one (the same end errors to the last bit
+    # with feedback, to 1e-11 open loop, whose plant is integrated over the whole run) at 2/3 of the cost.
     plant = Plant(parameters={"mL": 110.0}, offset={"xT": 0.05})
     feedforward = crane.solve(formulation="flat", progress=False)
-    runs = {"feedforward": servocon.track(crane, controller="feedforward", plant=plant, feedforward=feedforward)}
+    end = crane.trajectory.t_end
+    runs = {"feedforward": servocon.track(crane, controller="feedforward", plant=plant, feedforward=feedforward,
+                                          t_end=end)}  # fmt: skip
     for name in ("flat-feedback", "dae"):
-        runs[name] = servocon.track(crane, controller=name, plant=plant, bandwidth=10.0, feedforward=feedforward)
+        runs[name] = servocon.track(
+            crane, controller=name, plant=plant, bandwidth=10.0, feedforward=feedforward, t_end=end
+        )
     return runs
 
 
@@ -142,7 +150,11 @@ def test_the_crane_error_decays_with_the_requested_poles(crane, controller):
 
 def test_two_mass_order_four_error_dynamics_match_the_requested_poles(two_mass):
     poles = [-1.0, -1.5, -2.0, -2.5]
-    result = servocon.track(two_mass, controller="flat-feedback", poles=poles, plant=Plant(offset={"x1": 0.05}))
+    # The fit reads the first 6 s only: the causal loop run to 6 s gives those samples to the last bit, at 3/5
+    # of the default 10 s run's cost.
+    result = servocon.track(
+        two_mass, controller="flat-feedback", poles=poles, plant=Plant(offset={"x1": 0.05}), t_end=6.0
+    )
     window = result.t <= 6.0
     fitted_roots = np.sort(
         np.roots(fitted_characteristic_polynomial(result.t[window], result.error[window, 0], 4, 0.1))
@@ -197,8 +209,9 @@ def test_a_step_disturbance_is_rejected_by_feedback_but_not_by_feedforward(arm):
 
 def test_seeded_noise_is_reproducible(two_mass):
     plant = Plant(noise=1e-4, seed=7, disturbances=(BandLimitedNoise(0.1, bandwidth=2.0),))
-    a = servocon.track(two_mass, controller="flat-feedback", plant=plant, t_end=3.0)
-    b = servocon.track(two_mass, controller="flat-feedback", plant=plant, t_end=3.0)
+    # 1 s is 1000 samples, each with a draw of the measurement noise, and 2 periods of the disturbance's band.
+    a = servocon.track(two_mass, controller="flat-feedback", plant=plant, t_end=1.0)
+    b = servocon.track(two_mass, controller="flat-feedback", plant=plant, t_end=1.0)
     assert np.array_equal(a.q, b.q) and np.array_equal(a.u, b.u)
 
 
@@ -291,12 +304,13 @@ def test_track_command_runs_a_perturbed_crane_and_writes_the_run(tmp_path):
     from servocon.cli.app import app
 
     out, fig = tmp_path / "run.csv", tmp_path / "run.png"
-    args = ["track", "crane2d", "--plant", "mL=110", "--offset", "xT=0.05", "--bandwidth", "10", "--t-end", "3"]
+    # 1 s of the loop (1000 samples): the command's options, table and figure, not the loop's accuracy (above).
+    args = ["track", "crane2d", "--plant", "mL=110", "--offset", "xT=0.05", "--bandwidth", "10", "--t-end", "1"]
     result = CliRunner().invoke(app, [*args, "--out", str(out), "--plot", str(fig), "--no-progress"])
     assert result.exit_code == 0, result.output
     assert "controller=flat-feedback" in result.output and "tracking error: x: max" in result.output
     table = pd.read_csv(out, comment="#")
-    assert {"t", "xT", "F", "x", "z"} <= set(table.columns) and table["t"].iloc[-1] == pytest.approx(3.0)
+    assert {"t", "xT", "F", "x", "z"} <= set(table.columns) and table["t"].iloc[-1] == pytest.approx(1.0)
     assert fig.stat().st_size > 10_000
 
 
