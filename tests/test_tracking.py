@@ -432,9 +432,19 @@ def test_a_run_past_its_given_feedforward_is_refused(arm):
 
 
 @pytest.fixture(scope="module")
-def arm_end_point_runs():
+def arm_end_point_auto():
+    """The arm's end point tracked with controller="auto" and no feedforward: track solves the stable inverse
+    itself (~5 s), as ``problem.solve(formulation="stable-inversion")`` with the same default dt."""
     problem = servocon.load("arm", kappa=0.5)
-    feedforward = problem.solve(formulation="stable-inversion", progress=False)
+    return problem, servocon.track(problem, t_end=-7.0)
+
+
+@pytest.fixture(scope="module")
+def arm_end_point_runs(arm_end_point_auto):
+    # The stable inverse the auto run solved is problem.solve(formulation="stable-inversion", progress=False)
+    # bit for bit (checked: t, q, v, u and the provenance equal): it is not solved a second time.
+    problem, auto = arm_end_point_auto
+    feedforward = auto.feedforward
     plant = Plant(offset={"theta2": 0.01})
     runs = {name: servocon.track(problem, controller=name, plant=plant, feedforward=feedforward)
             for name in ("feedforward", "state-feedback")}  # fmt: skip
@@ -453,10 +463,12 @@ def test_state_feedback_keeps_the_stable_inverse_of_the_arm_end_point_under_a_pe
     assert closed["peak_T"] < 5.0  # bounded: the stable inverse peaks at 3.1 N m
 
 
-def test_auto_chooses_state_feedback_where_the_internal_dynamics_is_unstable_and_refuses_what_cannot_work():
-    problem = servocon.load("arm", kappa=0.5)
-    auto = servocon.track(problem, t_end=-7.0)  # no feedforward given: track solves the stable inverse (~6 s)
+def test_auto_chooses_state_feedback_where_the_internal_dynamics_is_unstable_and_refuses_what_cannot_work(
+    arm_end_point_auto,
+):
+    problem, auto = arm_end_point_auto  # no feedforward given: track solved the stable inverse
     assert auto.controller == "state-feedback"
+    assert auto.feedforward.provenance["formulation"] == "stable-inversion"
     with pytest.raises(OptionError, match="no integral action"):
         servocon.track(problem, controller="state-feedback", integral=True)
     # The poles are refused after the feedforward is solved: given the one of the run above, it is not solved again.
