@@ -349,15 +349,18 @@ def test_track_command_errors_are_one_line(args, code, text):
 
 def test_integral_action_removes_the_steady_error_of_a_wrong_load_mass(crane):
     plant = Plant(parameters={"mL": 110.0})
+    # Sampled at 500 Hz, not the default 1 kHz: half the samples; h |pole| = 0.02 is still small (the discrete loop
+    # decays as the continuous one: measured at 6 s 7.1e-8 with the integral, 3.9e-8 at 1 kHz, 4.5e-7 at
+    # 250 Hz; 0.0535 without it at every rate).
     runs = {
         integral: servocon.track(
-            crane, controller="flat-feedback", plant=plant, bandwidth=10.0, integral=integral, t_end=6.0
+            crane, controller="flat-feedback", plant=plant, bandwidth=10.0, integral=integral, t_end=6.0, rate=500.0
         )
         for integral in (False, True)
     }
     # Without it the law (33) settles where a_0 e balances a_2 times the acceleration the model believes
     # (the cable force of 110 kg on 100 kg): centimetres.  With it the integral takes that up: a 5-fold pole
-    # at -10 1/s leaves ~1e-6 of the 5 cm 3 s after the maneuver (measured 8.4e-8).
+    # at -10 1/s leaves ~1e-6 of the 5 cm 3 s after the maneuver (measured 7.1e-8).
     assert runs[False].metrics["final_error_z"] > 0.01
     assert runs[True].metrics["final_error_z"] < 1e-6
     assert "integral action" in runs[True].provenance["error_dynamics"]
