@@ -32,6 +32,17 @@ def without_subnormals(x: np.ndarray) -> np.ndarray:
     return np.where(subnormal, 0.0, x) if subnormal.any() else x
 
 
+def zero_subnormals(x: np.ndarray) -> np.ndarray:
+    """Sets the subnormal numbers of ``x`` (an array of the caller's own) to zero, in place, as
+    :func:`without_subnormals` (a zero's sign does not matter to any term); returns ``|x|`` as it was, for the
+    caller's maxima."""
+    magnitude = np.abs(x)
+    small = magnitude < np.finfo(float).tiny
+    if small.any():
+        np.putmask(x, small, 0.0)
+    return magnitude
+
+
 def _row_items(x: np.ndarray, width: int) -> np.ndarray | None:
     """The first ``width`` doubles of each row of ``x`` (a view of a row-major array, its rows' values adjacent)
     as one item per row, where they lie so in ``x``'s base array, else None.  Copied item by item, such rows are
@@ -62,9 +73,9 @@ def copy_rows(x: np.ndarray, out: np.ndarray, width: int | None = None) -> bool:
 
 
 def joined_motion(Q: np.ndarray, V: np.ndarray) -> np.ndarray:
-    """``[q, v]`` as one C-contiguous array ``(N, 2 f)`` of its own, its subnormal numbers zero (as
-    :func:`without_subnormals`; a zero's sign does not matter to any term): one copy where ``V``'s columns follow
-    ``Q``'s in one array (a loop's state array, whose column views a Result's ``q`` and ``v`` are)."""
+    """``[q, v]`` as one C-contiguous array ``(N, 2 f)`` of its own, its subnormal numbers zero
+    (:func:`zero_subnormals`): one copy where ``V``'s columns follow ``Q``'s in one array (a loop's state array,
+    whose column views a Result's ``q`` and ``v`` are)."""
     N, f = Q.shape
     motion = np.empty((N, 2 * f))
     adjacent = Q.strides == V.strides and (
@@ -72,9 +83,7 @@ def joined_motion(Q: np.ndarray, V: np.ndarray) -> np.ndarray:
     )
     if not (adjacent and Q.base is not None and Q.base is V.base and copy_rows(Q, motion, 2 * f)):
         motion[:, :f], motion[:, f:] = Q, V
-    small = np.abs(motion) < np.finfo(float).tiny
-    if small.any():
-        np.putmask(motion, small, 0.0)
+    zero_subnormals(motion)
     return motion
 
 
@@ -109,7 +118,7 @@ class Rows:
         if jit not in buffers:
             function = machine_code(self.block, jit)
             if jit == "auto" and function is self.block:  # compiling in the background: ask again next time
-                return (function, *function.buffer())[1:]
+                return function.buffer()
             buffers[jit] = (function, *function.buffer())  # the function is kept alive with its buffer
         return buffers[jit][1:]
 

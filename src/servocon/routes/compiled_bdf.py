@@ -223,7 +223,7 @@ class CompiledPlan(Plan):
         w1 = exogenous_function(problem)(times[:1])[0]
         alpha0 = float(bdf_coefficients(k)[0])
         J = np.array(jacobian(history[0], alpha0 / dt, w1, problem.parameter_vector))
-        scaling = blocks.step_scales(J, history)
+        scaling = blocks.step_scales(J, history, pivots=False)  # the row order below
         scaled = scaling.rows[:, None] * J * scaling.columns[None, :]
         # The row order is chosen at the model's default parameter values (the run's start and step): a plan
         # run with new parameters then uses the block a fresh problem with those parameters would build, and
@@ -231,7 +231,9 @@ class CompiledPlan(Plan):
         defaults = np.array([float(v) for v in problem.model.parameters.values()])
         J_defaults = np.array(jacobian(history[0], alpha0 / dt, w1, defaults))
         pivots = blocks.step_scales(J_defaults, history).pivots if np.all(np.isfinite(J_defaults)) else None
-        loop, block = self._loop(form, trajectory, eq, pivots or scaling.pivots, scaled, steps)
+        if pivots is None and np.all(np.isfinite(scaled)):  # the run's own, only where the defaults give none
+            pivots = blocks.static_pivots(scaled)
+        loop, block = self._loop(form, trajectory, eq, pivots, scaled, steps)
         data = np.concatenate([problem.parameter_vector, scaling.rows, scaling.columns])
         return form, loop, block, history, times, data, (head_t, head_x)
 

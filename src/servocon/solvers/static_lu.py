@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from servocon.symbolic.cache import MISSING, cached, package_digest
+from servocon.symbolic.jit import processor
 
 # The unrolled LU is used while a factorization, an inverse and two solves take at most this many
 # multiply-adds (StaticLU.count); beyond, building the straight-line code (in Python, at every solve: it
@@ -219,9 +220,7 @@ def static_pivots(J: np.ndarray) -> tuple[int, ...]:
 def kept_pivots(J: np.ndarray) -> tuple[int, ...]:
     """:func:`static_pivots` of ``J``, kept on disk under the exact bits of ``J``, scipy's version and the
     processor (whose LAPACK kernels could break a near-tie of two pivots otherwise)."""
-    from importlib.metadata import version
-
-    from servocon.symbolic.jit import processor
+    import scipy  # the package alone (~10 ms), for its version, as the analysis's key reads it
 
     J = np.ascontiguousarray(J, dtype=float)
     n = J.shape[0]
@@ -232,7 +231,7 @@ def kept_pivots(J: np.ndarray) -> tuple[int, ...]:
             raise ValueError("not a row order of this matrix")
         return order
 
-    parts = [repr(J.shape), J.tobytes().hex(), f"scipy {version('scipy')}", processor()]
+    parts = [repr(J.shape), J.tobytes().hex(), f"scipy {scipy.__version__}", processor()]
     return cached("pivots", parts, _partial_pivoting, list, decode, J)
 
 

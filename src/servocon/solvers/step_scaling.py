@@ -21,13 +21,13 @@ class StepScaling:
     pivots: tuple[int, ...] | None = None
 
 
-def step_scales(J: np.ndarray, history: np.ndarray) -> StepScaling:
+def step_scales(J: np.ndarray, history: np.ndarray, pivots: bool = True) -> StepScaling:
     """Row scales (inverse row max-norms of the unscaled step Jacobian ``J`` at the first step), column
-    scales (state magnitudes of ``history``) and the static LU row order (partial pivoting on the scaled
-    Jacobian)."""
+    scales (state magnitudes of ``history``) and, with ``pivots``, the static LU row order (partial pivoting
+    on the scaled Jacobian; None where it has a non-finite entry)."""
     rows, columns, scaled = batch_scales(np.asarray(J, dtype=float)[None], np.asarray(history)[None])
-    pivots = static_pivots(scaled[0]) if np.all(np.isfinite(scaled)) else None
-    return StepScaling(rows[0], columns[0], pivots)
+    order = static_pivots(scaled[0]) if pivots and np.all(np.isfinite(scaled)) else None
+    return StepScaling(rows[0], columns[0], order)
 
 
 def batch_scales(J: np.ndarray, history: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -25,11 +25,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from servocon.results.along import copy_rows, joined_motion
+from servocon.results.along import copy_rows, joined_motion, zero_subnormals
 from servocon.verification.defects import defect_maxima, loop_jit
 from servocon.verification.differences import derivative, noise_gain
 from servocon.verification.grid import REFERENCE_LEVELS, grid_reference
-from servocon.verification.scales import TINY, column_max, mass_weighted_scales, output_scales, rest_floors
+from servocon.verification.scales import column_max, mass_weighted_scales, output_scales, rest_floors
 from servocon.verification.simulation_check import simulation_check
 from servocon.verification.tolerances import MAX_TOLERANCE, method_tolerances, short_window
 
@@ -154,9 +154,7 @@ def _inputs(result) -> tuple[np.ndarray, float]:
     U = np.empty(solved.shape)
     if solved.ndim != 2 or not copy_rows(solved, U):
         U[...] = solved
-    magnitude = np.abs(U)
-    if U.size and (magnitude < TINY).any():
-        np.putmask(U, magnitude < TINY, 0.0)
+    magnitude = zero_subnormals(U)
     return U, float(np.max(magnitude)) if U.size else 0.0
 
 
