@@ -178,3 +178,55 @@ def test_a_nan_in_the_model_terms_fails_the_check():
     assert np.isnan(check.equation_defect) and not check.ok
     assert "equations of motion" in check.reasons[0]
     assert verify(problem, result, terms=terms).ok  # the same terms without the NaN pass
+
+
+def _cartesian_crane():
+    """The crane in Cartesian coordinates with its rope as a passive constraint (reactions after the inputs)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "loops" / "cartesian_crane.py"
+    spec = importlib.util.spec_from_file_location("cartesian_crane", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.build_problem()
+
+
+@pytest.mark.parametrize(
+    "name, options",
+    [
+        ("crane2d", {}),
+        ("two-mass", {"t_end": 6.0}),
+        ("arm", {"t_end": 4.0, "compiled": False}),
+        ("three-mass", {"method": "bdf2", "t_end": 5.0}),
+        ("cartesian crane", {"formulation": "flat"}),
+    ],
+)
+def test_the_check_riding_on_the_solves_own_pass_reports_the_numbers_of_its_own_pass(name, options, monkeypatch):
+    """A checked time-stepping solve evaluates the check's row terms in its own pass over the motion
+    (servocon.verification.riding): the same expression of the same values as the check's own pass, so the
+    same Verification, bit for bit, on a right result; a result whose inputs are other arrays than the pass
+    read (a wrong copy) is checked by the check's own pass, and fails."""
+    from servocon.routes import base
+    from servocon.verification.riding import applies
+
+    seen = {}
+    checked = base.verified
+
+    def spy(problem, result, verify, terms):
+        seen.update(problem=problem, result=result, terms=terms)
+        return checked(problem, result, verify, terms)
+
+    monkeypatch.setattr(base, "verified", spy)
+    problem = _cartesian_crane() if name == "cartesian crane" else servocon.load(name)
+    result = problem.solve(**options)
+    followed, terms = seen["problem"], seen["terms"]
+    assert terms.check is not None and applies(terms.check, followed, result, terms)
+    own = ModelTerms(*terms, terms.decoupling, terms.conditions, terms.reference, terms.residuals, terms.jit,
+                     terms.motion, terms.inputs, None)  # fmt: skip
+    assert result.verification.ok
+    assert _numbers(result.verification) == _numbers(verify(followed, result, terms=own))
+    wrong = _wrong(followed, result)
+    assert not applies(terms.check, followed, wrong, terms)
+    assert _numbers(verify(followed, wrong, terms=terms)) == _numbers(verify(followed, wrong, terms=own))
+    assert not verify(followed, wrong, terms=terms).ok

@@ -200,18 +200,27 @@ class MotionValues:
     decoupling: np.ndarray  # scaled Y (N, outputs, inputs)
     acceleration_residual: np.ndarray  # H a + h - y~''
     conditions: np.ndarray | None  # (N, conditions), None for a model without conditions
+    check: np.ndarray | None = None  # (N, columns) of the check's row terms, where evaluate was given them
 
 
-def _rows(problem) -> tuple[Rows, bool]:
-    """The evaluator of the problem's compiled model (with its model's conditions), built once."""
+def _rows(problem, check_row=None) -> tuple[Rows, bool]:
+    """The evaluator of the problem's compiled model (with its model's conditions), built once; with
+    ``check_row`` (a function of ``(M, k, g, B, [q, v], [q', v'], u, sizes)`` giving a CasADi column), also that
+    column at every row, from two more inputs: ``[q', v']`` per row and ``sizes`` after the parameters."""
     from servocon.model.conditions import compiled_conditions
 
     compiled = problem.compiled
     conditions = compiled_conditions(problem)
 
     def build():
-        q, v, p = compiled.q, compiled.v, compiled.p
+        q, v = compiled.q, compiled.v
         motion = ca.vertcat(q, v)  # one input: the rows of joined_motion
+        if check_row is None:
+            p = parameters = compiled.p
+        else:  # the parameters, then the sizes: one shared input
+            f, n_p = q.numel(), compiled.p.numel()
+            parameters = ca.SX.sym("p_sizes", n_p + 2 * f)
+            p = parameters[:n_p]
         M, k, g, B = compiled.dynamics(q, v, p)
         Phi, H, h = compiled.outputs(q, v, p)
         u = ca.SX.sym("u", B.shape[1])
@@ -220,19 +229,35 @@ def _rows(problem) -> tuple[Rows, bool]:
         outputs = [Phi, H, h, A, M, k, g, B, decoupling, ca.mtimes(H, A) + h - y]
         if conditions is not None:
             outputs.append(conditions(q, v, u, A, p))
-        return conditions, Rows(ca.Function("motion_terms", [motion, u, y, p], outputs))
+        inputs = [motion, u, y]
+        if check_row is not None:
+            derivative = ca.SX.sym("dqdv", 2 * f)
+            outputs.append(check_row(M, k, g, B, motion, derivative, u, parameters[n_p:]))
+            inputs.append(derivative)
+        name = "motion_terms" if check_row is None else "motion_terms_checked"
+        return conditions, Rows(ca.Function(name, [*inputs, parameters], outputs))
 
     # The conditions' function is kept with the rows so that its id is not reused.
-    return compiled.functions.get(("motion rows", id(conditions)), build)[1], conditions is not None
+    key = ("motion rows", id(conditions)) if check_row is None else ("checked motion rows", id(conditions), check_row)
+    return compiled.functions.get(key, build)[1], conditions is not None
 
 
-def evaluate(problem, motion, U, acceleration=None, jit: bool | None = None) -> MotionValues:
+def evaluate(problem, motion, U, acceleration=None, jit: bool | None = None, check=None) -> MotionValues:
     """:class:`MotionValues` at every row of ``(motion, U)`` (``motion``: ``[q, v]`` per row, as
     :func:`joined_motion` gives it), with the acceleration residual against ``acceleration`` (``y~''`` at the
     rows; where None, against zero); machine code where cached or ``jit``.  Give the rows
-    :func:`without_subnormals`: the call is ~10x slower on a motion at rest otherwise."""
-    rows, has_conditions = _rows(problem)
+    :func:`without_subnormals`: the call is ~10x slower on a motion at rest otherwise.  ``check``: the
+    independent check's row terms to evaluate in the same pass (an object with ``row``, the column's function
+    as :func:`_rows` takes it, ``derivative``, ``[q', v']`` at the rows, and ``sizes``, ``max |q_j|`` and
+    ``max |v_j|``); their values are then :attr:`MotionValues.check`."""
+    rows, has_conditions = _rows(problem, None if check is None else check.row)
     if acceleration is None:
         acceleration = np.zeros((motion.shape[0], problem.compiled.outputs.size1_out(0)))
-    values = rows(motion, U, acceleration, p=problem.parameter_vector, jit=jit)
-    return MotionValues(*values[:10], values[10] if has_conditions else None)
+    if check is None:
+        values = rows(motion, U, acceleration, p=problem.parameter_vector, jit=jit)
+    else:
+        p = np.concatenate([problem.parameter_vector, check.sizes])
+        values = rows(motion, U, acceleration, check.derivative, p=p, jit=jit)
+    return MotionValues(
+        *values[:10], values[10] if has_conditions else None, values[-1][:, :, 0] if check is not None else None
+    )

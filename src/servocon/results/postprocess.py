@@ -24,14 +24,19 @@ class ModelTerms(tuple):
     ``jit``: where the call ran (:func:`~servocon.symbolic.jit.machine_code`'s argument), for the check's own
     compiled functions to run alike; ``motion``: ``(q, v, [q, v])``, the arrays the terms were evaluated at and
     their :func:`~servocon.results.along.joined_motion` (the check reads the returned ``q, v`` from it where
-    they are these very arrays)."""
+    they are these very arrays); ``inputs``: ``(U, [U])``, the inputs the terms were evaluated at as the caller
+    gave them, and the C-contiguous copy the call read (subnormal numbers zero);
+    ``check``: the independent check's row terms where the call evaluated them too (what ``motion_terms``'s
+    ``check`` made of their values), else None."""
 
     def __new__(
-        cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None, jit=None, motion=None
-    ):
+        cls, M, k, g, B, decoupling=None, conditions=None, reference=None, residuals=None, jit=None, motion=None,
+        inputs=None, check=None,
+    ):  # fmt: skip
         terms = super().__new__(cls, (M, k, g, B))
         terms.decoupling, terms.conditions, terms.reference = decoupling, conditions, reference
         terms.residuals, terms.jit, terms.motion = residuals, jit, motion
+        terms.inputs, terms.check = inputs, check
         return terms
 
 
@@ -67,19 +72,25 @@ def prescribed_motion(trajectory, t: np.ndarray, order: int, jit: bool | None) -
     return stacked[:, :, 0].reshape(len(t), order + 1, m).transpose(1, 0, 2)
 
 
-def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None):
+def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None, check=None):
     """Outputs, constraint terms, accelerations and the terms ``(M, k, g, B)`` of eq. (1) at every row (times
     ``t``), in one compiled call (machine code where cached or ``jit``): ``(Phi, H, h, A, terms)``, ``terms``
-    a :class:`ModelTerms` (with the residuals against the prescribed motion where ``t`` is given)."""
+    a :class:`ModelTerms` (with the residuals against the prescribed motion where ``t`` is given).
+
+    ``check``: where the independent check will follow, a function of ``(problem, t, [q, v], reference, jit)``
+    (:func:`servocon.verification.riding.riding_check`) that gives the check's row terms to evaluate in the same
+    call (as :func:`~servocon.results.along.evaluate` takes them, with a method ``evaluated(values)`` that keeps
+    their values), or None where it cannot; needs ``t``."""
     reference = None if t is None else prescribed_motion(problem.trajectory, t, REFERENCE_LEVELS, jit)
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation; as
     # zeros they change no term by more than 1e-308.
-    given = (Q, V)
+    given, given_inputs = (Q, V), U
     motion = joined_motion(np.asarray(Q, dtype=float), np.asarray(V, dtype=float))
     f = motion.shape[1] // 2
     Q, V = motion[:, :f], motion[:, f:]
     U = without_subnormals(np.ascontiguousarray(U, dtype=float))
-    values = evaluate(problem, motion, U, None if reference is None else reference[2], jit)
+    riding = None if check is None or reference is None else check(problem, t, motion, reference, jit)
+    values = evaluate(problem, motion, U, None if reference is None else reference[2], jit, riding)
     A, patched = _accelerations(problem, values, U, Q, t)
     residuals = None
     if reference is not None:
@@ -94,7 +105,7 @@ def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None):
         residuals = (Phi - reference[0], np.einsum("nij,nj->ni", H, V) - reference[1], acceleration)
     terms = ModelTerms(
         values.M, values.k, values.g, values.B, values.decoupling, values.conditions, reference, residuals, jit,
-        (*given, motion),
+        (*given, motion), (given_inputs, U), None if riding is None else riding.evaluated(values.check),
     )  # fmt: skip
     return values.Phi[..., 0], values.H, values.h[..., 0], A, terms
 

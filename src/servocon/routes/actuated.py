@@ -18,7 +18,7 @@ from servocon.analysis.actuated import follow, refuse_singularity
 from servocon.exceptions import OptionError, RealizationError
 from servocon.results.postprocess import build_result, motion_terms
 from servocon.routes.allocation import at_bounds, bounded, minimum_norm
-from servocon.routes.base import Plan, output_grid
+from servocon.routes.base import Plan, output_grid, riding
 from servocon.routes.options import SolveOptions
 from servocon.solvers.base import SolverStats
 
@@ -52,7 +52,7 @@ class FullySpecifiedPlan(Plan):
         self.formulation = "flat"
         self.allocation = options.allocation
 
-    def _solve(self, problem, initial_state, progress, start):
+    def _solve(self, problem, initial_state, progress, start, check=False):
         if initial_state is not None:
             raise OptionError(
                 f"'{problem.name}' is fully specified: its outputs fix q and v at every time, so it takes no "
@@ -66,7 +66,7 @@ class FullySpecifiedPlan(Plan):
         Q = kinematics.Q
         V, B, tau = _forces(problem, times, Q)
         U = self._inputs(problem, times, Q, B, tau)
-        Phi, H, h, A, terms = motion_terms(problem, Q, V, U, times)
+        Phi, H, h, A, terms = motion_terms(problem, Q, V, U, times, check=riding(check))
         stats = SolverStats(steps=len(times) - 1, wall_time=time.perf_counter() - start)
         details = {"index": 3, "internal_dynamics_dim": 0, "actuation": problem.model.actuation}
         if self.allocation is not None:

@@ -115,12 +115,12 @@ class Plan(ABC):
         start = time.perf_counter()
         problem, record = self._smoothness(problem)
         check_prescribed_conditions(problem)  # conditions that the outputs fix, on y~ before any work
-        result, terms = self._solve(problem, initial_state, progress, start)
+        verify = self.options.verify if verify is None else verify
+        result, terms = self._solve(problem, initial_state, progress, start, check=verify is True)
         result = dataclasses.replace(result, units=column_units(problem, result.columns))
         result.provenance["smoothness"] = record
         if self.note:
             result.provenance["plan"] = self.note
-        verify = self.options.verify if verify is None else verify
         return verified(problem, result, verify, terms)
 
     def compile_if_pays(self, runs: int, steps: int | None = None) -> str:
@@ -165,8 +165,9 @@ class Plan(ABC):
         return out
 
     @abstractmethod
-    def _solve(self, problem, initial_state, progress, start: float) -> tuple[Result, tuple]:
-        """The Result for ``problem`` and the model's terms ``(M, k, g, B)`` along it."""
+    def _solve(self, problem, initial_state, progress, start: float, check: bool = False) -> tuple[Result, tuple]:
+        """The Result for ``problem`` and the model's terms ``(M, k, g, B)`` along it; ``check``: the independent
+        check follows, and the route may evaluate its row terms with its own (``stepping.finish``)."""
 
     # -- data -------------------------------------------------------------------------------------------
     def data_problem(self, parameters=None, trajectory=None):
@@ -306,6 +307,17 @@ def check_smoothness(problem, analysis) -> None:
             f"trajectory with at least {required} continuous derivatives, e.g. RestToRest(..., "
             f"smoothness={required}) or smoothness='auto'."
         )
+
+
+def riding(check: bool):
+    """What :func:`~servocon.results.postprocess.motion_terms` takes as ``check`` to evaluate the independent
+    check's row terms with a route's own (:mod:`servocon.verification.riding`) where the check follows, else
+    None."""
+    if not check:
+        return None
+    from servocon.verification.riding import riding_check
+
+    return riding_check
 
 
 def verified(problem, result: Result, verify: bool, terms) -> Result:

@@ -251,11 +251,11 @@ class CompiledPlan(Plan):
         self._setups[key] = (problem, setup)  # the problem is kept so that its id is not reused
         return setup
 
-    def _solve(self, problem, initial_state, progress, start):
+    def _solve(self, problem, initial_state, progress, start, check=False):
         t0, t_end = self.time_span(problem)
         setup = self._cached_setup(problem, initial_state, t0, t_end)
         if setup is None:
-            return self.fallback._solve(problem, initial_state, progress, start)
+            return self.fallback._solve(problem, initial_state, progress, start, check)
         form, loop, block, history, times, data, (head_t, head_x) = setup
         loop, block = self._current(loop, block)
         bar, update = time_bar(progress, t0, t_end)
@@ -277,7 +277,7 @@ class CompiledPlan(Plan):
         self.loop_seconds = time.perf_counter() - loop_start
         if not np.all(run.errors <= blocks.FAILURE_RESIDUAL):
             failed = int(np.argmax(~(run.errors <= blocks.FAILURE_RESIDUAL)))
-            result, terms = self.fallback._solve(problem, initial_state, progress, start)
+            result, terms = self.fallback._solve(problem, initial_state, progress, start, check)
             result.provenance["compiled"] = (
                 f"a compiled step failed at t = {times[failed]:.6g} s (backward error {run.errors[failed]:.1e}); "
                 f"the Python loop re-ran the solve"
@@ -294,7 +294,7 @@ class CompiledPlan(Plan):
             compiled="machine code" if loop.machine_code else "CasADi virtual machine",
             details={"block": block, "loop_reason": self._loop_reason(loop)},
         )
-        return finish(self, problem, form, output, start, t0, t_end)
+        return finish(self, problem, form, output, start, t0, t_end, check)
 
     def run_many(self, parameter_sets=None, trajectories=None, summary: bool = True, verify=None) -> list:
         """As :meth:`Plan.run_many`; with summaries and without verification the runs go through the block

@@ -30,7 +30,7 @@ class CvodesPlan(Plan):
                 f"{analysis.realization} realization. Use formulation='projection' or 'flat'."
             )
 
-    def _solve(self, problem, initial_state, progress, start):
+    def _solve(self, problem, initial_state, progress, start, check=False):
         from servocon.routes.sundials import explain_cvodes_failure, integrate_ode, saddle_point_solution
 
         analysis, options, control = self.analysis, self.options, self.options.error_control

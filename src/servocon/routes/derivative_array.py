@@ -19,7 +19,7 @@ from servocon.exceptions import ConvergenceError, OptionError, RealizationError
 from servocon.formulations.base import exogenous_function
 from servocon.results.postprocess import build_result, motion_terms
 from servocon.results.progress import time_bar
-from servocon.routes.base import Plan, output_grid
+from servocon.routes.base import Plan, output_grid, riding
 
 
 class DerivativeArrayPlan(Plan):
@@ -46,7 +46,7 @@ class DerivativeArrayPlan(Plan):
         self.internal_dimension = analysis.internal_dynamics_dim if name == "reduced" else 0
         self.array = problem.compiled.derivative_array.expression(self.level)  # (F, z, Y, p)
 
-    def _solve(self, problem, initial_state, progress, start):
+    def _solve(self, problem, initial_state, progress, start, check=False):
         from servocon.solvers.array import DerivativeArraySolver
 
         analysis = self.analysis
@@ -76,7 +76,7 @@ class DerivativeArrayPlan(Plan):
                 bar.close()
         self.loop_seconds = stats.wall_time
         Q, V, U = X[:, :f], X[:, f : 2 * f], X[:, 2 * f :]
-        Phi, H, h, A, terms = motion_terms(problem, Q, V, U, times)
+        Phi, H, h, A, terms = motion_terms(problem, Q, V, U, times, check=riding(check))
         # The array's structure needs rank Y = p.
         check_along(problem, times, Q, H, terms[0], terms[3], analysis.solved_rank, (), decoupling=terms.decoupling)
         stats = dataclasses.replace(stats, wall_time=time.perf_counter() - start)

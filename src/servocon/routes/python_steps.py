@@ -36,7 +36,7 @@ class PythonStepPlan(Plan):
         self.solver_class, self.solver_options = solver_class(self.method)
         self.formulations = FormulationCache(problem, analysis, options.formulation, options.partition)
 
-    def _solve(self, problem, initial_state, progress, start):
+    def _solve(self, problem, initial_state, progress, start, check=False):
         options, analysis = self.options, self.analysis
         t0, t_end = self.time_span(problem)
         init = self.initial_state(problem, t0, initial_state)
@@ -62,5 +62,5 @@ class PythonStepPlan(Plan):
             if bar is not None:
                 bar.close()
         self.loop_seconds = output.stats.wall_time
-        result, terms = finish(self, problem, form, output, start, t0, t_end)
+        result, terms = finish(self, problem, form, output, start, t0, t_end, check)
         return result, terms

@@ -14,7 +14,7 @@ from servocon.exceptions import OptionError, ServoconWarning
 from servocon.formulations import BUILDERS, choose_partition
 from servocon.model.mass import singular_mass_matrix
 from servocon.results.postprocess import build_result, motion_terms
-from servocon.routes.base import finite_or_raise, needed_rank
+from servocon.routes.base import finite_or_raise, needed_rank, riding
 from servocon.solvers.bdf import BDF
 from servocon.solvers.radau import RadauIIA
 
@@ -73,14 +73,16 @@ def warn_high_index(problem, form) -> None:
         )
 
 
-def finish(plan, problem, form, output, start, t0, t_end):
-    """The Result of a time-stepping run (``output``: the solver's), with the singularity check along it."""
+def finish(plan, problem, form, output, start, t0, t_end, check: bool = False):
+    """The Result of a time-stepping run (``output``: the solver's), with the singularity check along it;
+    ``check``: the independent check will follow, and its row terms are evaluated with the solve's own
+    (:mod:`servocon.verification.riding`)."""
     t, X = output.t, output.x
     Q, V, U = form.split(X)
     # After a machine-code loop, the terms in machine code too: compiled now where it was asked for
     # (compiled="jit"), else in the background while the virtual machine evaluates them.
     jit = output.compiled == "machine code" and ("auto" if getattr(plan, "jit", None) == "auto" else True)
-    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t, jit=jit)
+    Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t, jit=jit, check=riding(check))
     M, _, _, B = terms
     rank = needed_rank(plan.analysis, form.name)
     check_along(problem, t, Q, H, M, B, rank, form.actuated, decoupling=terms.decoupling)

@@ -29,6 +29,7 @@ from servocon.results.along import copy_rows, joined_motion, zero_subnormals
 from servocon.verification.defects import defect_maxima, loop_jit
 from servocon.verification.differences import derivative, noise_gain
 from servocon.verification.grid import REFERENCE_LEVELS, grid_reference
+from servocon.verification.riding import applies
 from servocon.verification.scales import column_max, mass_weighted_scales, output_scales, rest_floors
 from servocon.verification.simulation_check import simulation_check
 from servocon.verification.tolerances import MAX_TOLERANCE, method_tolerances, short_window
@@ -77,7 +78,9 @@ class Verification:
         )
 
 
-def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None, grid=None, motion=None):
+def _equation_defects(
+    problem, t, Q, V, U, pieces, terms=None, duration=None, jit=None, grid=None, motion=None, peak=None
+):
     """Dimensionless defects of ``q' = v`` and of eq. (1), with derivatives of the returned ``q, v`` from finite
     differences or splines, and the part of them that the solvers' convergence tolerance alone can cause.
     ``terms``: ``(M, k, g, B)`` at the returned ``(q, v)`` where the solve has them already; ``duration``: the
@@ -85,7 +88,8 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, ji
     the row-wise pass runs (:func:`~servocon.verification.defects.defect_maxima`); ``grid``: the
     :class:`~servocon.verification.grid.GridReference` of ``t``, where the caller has it; ``motion``: ``([q, v]``
     as one C-contiguous array, the column maxima of its magnitudes``)`` where the caller has them
-    (:func:`_motion`)."""
+    (:func:`_motion`); ``peak``: the row terms' maxima (:func:`~servocon.verification.defects.defect_maxima`)
+    where the solve's own pass evaluated them (:mod:`servocon.verification.riding`)."""
     if motion is None:
         f = Q.shape[1]
         motion = np.empty((Q.shape[0], 2 * f))
@@ -93,15 +97,15 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, ji
         motion = (motion, None)
     motion, sizes = motion
     f = motion.shape[1] // 2
-    if terms is None:
-        terms = problem.compiled.along(motion[:, :f], motion[:, f:], problem.parameter_vector)[3:]
-    terms = terms[:4]
-    differentiated = derivative(t, motion, pieces, None if grid is None else grid.uniform)
     # Each row relative to the size of its terms (a componentwise backward error): a coordinate whose inertial
     # terms cancel to a small net force must not magnify the truncation error of the accelerations.  The
     # maxima over the rows of |defect| / scale are max |defect| / scale (division by a positive number is
     # monotone in floating point): the pass returns the column maxima only.
-    peak = defect_maxima(terms, motion, U, differentiated, jit, sizes)
+    if peak is None:
+        if terms is None:
+            terms = problem.compiled.along(motion[:, :f], motion[:, f:], problem.parameter_vector)[3:]
+        differentiated = derivative(t, motion, pieces, None if grid is None else grid.uniform)
+        peak = defect_maxima(terms[:4], motion, U, differentiated, jit, sizes)
     force_scale, velocity_scale = mass_weighted_scales(peak["terms"], peak["velocity"], peak["diagonal"])
     force_floor, velocity_floor = rest_floors(peak["position"], peak["rest"], duration or float(t[-1] - t[0]))
     force_scale, velocity_scale = np.maximum(force_scale, force_floor), np.maximum(velocity_scale, velocity_floor)
@@ -116,16 +120,21 @@ def _equation_defects(problem, t, Q, V, U, pieces, terms=None, duration=None, ji
     }
 
 
-def _tracking_errors(result, reference, scales=None, recomputed=None, output=None) -> tuple[float, float]:
+def _tracking_errors(
+    result, reference, scales=None, recomputed=None, output=None, difference=None
+) -> tuple[float, float]:
     """Position and velocity tracking errors over their scales: from the Result's outputs and velocity residual,
     or from ``recomputed`` ``(y, H v - y~')`` that the model gave at the returned ``q, v``; ``output``: the
-    :func:`output_scales` of ``scales``, where the caller has them."""
+    :func:`output_scales` of ``scales``, where the caller has them; ``difference``: ``y - y~`` of the Result's
+    outputs against ``reference``, where the caller knows it is computed already."""
     if output is None:
         output = output_scales(*(scales if scales is not None else (reference, None)))
     position_scale, velocity_scale = output
     y, residual = recomputed if recomputed is not None else (result.y, result.velocity_residual)
+    if recomputed is not None or difference is None:
+        difference = y - reference[0]
     # The largest of each column over its scale (the division is monotone: the same numbers as row by row).
-    position = np.max(column_max(np.abs(y - reference[0])) / position_scale)
+    position = np.max(column_max(np.abs(difference)) / position_scale)
     velocity = np.max(column_max(np.abs(residual)) / velocity_scale)
     return float(position), float(velocity)
 
@@ -206,9 +215,17 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     start = time.perf_counter()
     problem = followed_problem(problem, result)  # the y~ the solve followed, not the trajectory's nominal one
     t = result.t
-    motion, sizes = _motion(result, terms)
-    U, largest_input = _inputs(result)
-    if not (np.all(np.isfinite(sizes)) and np.isfinite(largest_input) and _all_finite(result.y)):
+    riding = getattr(terms, "check", None)
+    riding = riding if applies(riding, problem, result, terms) else None
+    if riding is None:
+        motion, sizes = _motion(result, terms)
+        U, largest_input = _inputs(result)
+        finite = np.isfinite(largest_input)
+    else:  # the row terms are evaluated: the motion and inputs are read, not copied
+        motion, sizes, U = terms.motion[2], riding.sizes, None
+        read = terms.inputs[1]  # the result's inputs, as the pass read them (riding.applies)
+        finite = not read.size or _all_finite(read)
+    if not (np.all(np.isfinite(sizes)) and finite and _all_finite(result.y)):
         tolerance = {"equation": 0.0, "tracking": 0.0}
         return Verification(False, np.inf, np.inf, None, tolerance, ["the result has non-finite values"])
     trajectory = problem.trajectory
@@ -220,14 +237,20 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
     jit = loop_jit(result, terms)
     analysis = problem.analysis()
     # The grid's pieces, the sizes of y~ and the check's own error: kept per grid (verification/grid.py).
-    grid = grid_reference(problem, t, reference, analysis, jit)
+    grid = grid_reference(problem, t, reference, analysis, jit) if riding is None else riding.grid
     pieces, scales, check_error = grid.pieces, grid.scales, grid.check_error
-    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit, grid, (motion, sizes))
+    peak = None if riding is None else riding.maxima
+    defects = _equation_defects(problem, t, Q, V, U, pieces, terms, scales[1], jit, grid, (motion, sizes), peak)
     recomputed = None
     if getattr(analysis, "fully_specified", False):  # no plant simulation: the outputs from q and v, by the model
         Phi, H, *_ = problem.compiled.along(Q, V, problem.parameter_vector)
         recomputed = (Phi[..., 0], (H @ V[..., None])[..., 0] - reference[1])
-    position, velocity = _tracking_errors(result, reference, scales, recomputed, grid.output_scales)
+    # Where the solve's residuals are the Result's own, against this very y~: its position residual is y - y~.
+    residuals = getattr(terms, "residuals", None)
+    difference = None
+    if riding is not None and residuals is not None and residuals[0] is result.position_residual:
+        difference = result.position_residual if reference is terms.reference else None
+    position, velocity = _tracking_errors(result, reference, scales, recomputed, grid.output_scales, difference)
     limits = method_tolerances(problem, analysis, result, reference, grid.rate, grid.max_step)
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
     details.update(limits.details)

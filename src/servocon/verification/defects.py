@@ -26,6 +26,28 @@ DEFECT_TERMS = 6  # blocks of f columns in a row of the pass (see defect_maxima)
 _PASSES: dict[tuple[int, int], Rows] = {}
 
 
+def defect_row(M, k, g, B, motion, derivative, u, sizes):
+    """The check's terms at one row, as one CasADi column of ``DEFECT_TERMS`` blocks of ``f``: ``|M v' + k - g -
+    B u|``, ``|M| |v'| + |k| + |g| + |B u|``, ``|q' - v|``, ``|diag M|``, ``|M| max|q|`` and ``|M| max|v|``, from the
+    model's ``M, k, g, B`` there, ``motion`` (``[q, v]``), ``derivative`` (``[q', v']``), ``u`` and ``sizes``
+    (``max |q_j|`` and ``max |v_j|`` over the run)."""
+    f = M.shape[0]
+    v, dq, dv = motion[f:], derivative[:f], derivative[f:]
+    magnitude, actuation = ca.fabs(M), ca.mtimes(B, u)
+    # The additions in the order of the numpy expressions they replace (the same rounding where the products
+    # round alike).
+    defect = ca.mtimes(M, dv) + k - g - actuation
+    terms = ca.mtimes(magnitude, ca.fabs(dv)) + ca.fabs(k) + ca.fabs(g) + ca.fabs(actuation)
+    return ca.vertcat(
+        ca.fabs(defect),
+        terms,
+        ca.fabs(dq - v),
+        ca.fabs(ca.diag(M)),
+        ca.mtimes(magnitude, sizes[:f]),
+        ca.mtimes(magnitude, sizes[f:]),
+    )
+
+
 def _pass(f: int, m: int) -> Rows:
     """The pointwise function of the check's equation terms for ``f`` coordinates and ``m`` inputs, mapped."""
     if (f, m) not in _PASSES:
@@ -33,23 +55,10 @@ def _pass(f: int, m: int) -> Rows:
                                                                            ("B", f * m)))  # fmt: skip
         # [q, v] and [q', v'] side by side, as the caller holds them (no copies of their halves).
         motion, derivative, u = ca.SX.sym("qv", 2 * f), ca.SX.sym("dqdv", 2 * f), ca.SX.sym("u", m)
-        v, dq, dv = motion[f:], derivative[:f], derivative[f:]
         sizes = ca.SX.sym("sizes", 2 * f)  # max |q_j| and max |v_j| over the run
         # The callers' (N, f, f) row-major matrices: each row of the flat array is M^T column-major.
         M, B = ca.reshape(M_rows, f, f).T, ca.reshape(B_rows, m, f).T
-        magnitude, actuation = ca.fabs(M), ca.mtimes(B, u)
-        # The additions in the order of the numpy expressions they replace (the same rounding where the
-        # products round alike).
-        defect = ca.mtimes(M, dv) + k - g - actuation
-        terms = ca.mtimes(magnitude, ca.fabs(dv)) + ca.fabs(k) + ca.fabs(g) + ca.fabs(actuation)
-        row = ca.vertcat(
-            ca.fabs(defect),
-            terms,
-            ca.fabs(dq - v),
-            ca.fabs(ca.diag(M)),
-            ca.mtimes(magnitude, sizes[:f]),
-            ca.mtimes(magnitude, sizes[f:]),
-        )
+        row = defect_row(M, k, g, B, motion, derivative, u, sizes)
         pointwise = ca.Function("check_defects", [M_rows, k, g, B_rows, derivative, motion, u, sizes], [row])
         _PASSES[(f, m)] = Rows(pointwise)
     return _PASSES[(f, m)]
@@ -69,9 +78,16 @@ def defect_maxima(terms, motion, U, derivative, jit: bool | str | None = None, s
     position, velocity = sizes[:f], sizes[f:]
     rows = [x.reshape(N, -1) for x in (M, k, g, B)] + [derivative, motion, U]
     (values,) = _pass(f, U.shape[1])(*rows, p=np.concatenate([position, velocity]), jit=jit)
-    maxima = column_max(values[:, :, 0]).reshape(DEFECT_TERMS, f)
+    return defect_maxima_of(values[:, :, 0], sizes)
+
+
+def defect_maxima_of(values: np.ndarray, sizes: np.ndarray) -> dict[str, np.ndarray]:
+    """What :func:`defect_maxima` reports, from the pass's ``values`` (one :func:`defect_row` per row, ``(N,
+    DEFECT_TERMS f)``) and the ``sizes`` of the motion (``max |q_j|``, ``max |v_j|``)."""
+    f = sizes.size // 2
+    maxima = column_max(values).reshape(DEFECT_TERMS, f)
     names = ("defect", "terms", "kinematic", "diagonal", "rest", "noise")
-    return {**dict(zip(names, maxima, strict=True)), "position": position, "velocity": velocity}
+    return {**dict(zip(names, maxima, strict=True)), "position": sizes[:f], "velocity": sizes[f:]}
 
 
 def loop_jit(result, terms=None) -> bool | str | None:

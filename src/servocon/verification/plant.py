@@ -23,6 +23,7 @@ substeps: a Python right-hand side through ``solve_ivp`` would cost more than th
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 
 import casadi as ca
@@ -207,6 +208,26 @@ def _step_block(compiled, substeps: int, jit: bool | None = None, dynamics=None)
     )
 
 
+_BOUND = threading.local()
+BOUND_KEPT = 8  # step blocks whose buffers a thread keeps (a plant, constrained or not, at a few substep counts)
+
+
+def _bound(block: ca.Function):
+    """This thread's buffer of ``block`` (its evaluation and work memory) with the sizes of its two outputs: made
+    once per thread, not per simulation (a buffer costs ~40 us to make; one shared by two threads would mix
+    their arrays).  Every argument and result is bound again before each evaluation."""
+    kept = getattr(_BOUND, "buffers", None)
+    if kept is None:
+        kept = _BOUND.buffers = {}
+    entry = kept.get(id(block))
+    if entry is None or entry[0] is not block:
+        if len(kept) >= BOUND_KEPT:
+            kept.pop(next(iter(kept)))
+        # The block is kept with its buffer: its id is then not reused while the entry lives.
+        entry = kept[id(block)] = (block, *block.buffer(), block.size1_out(0), block.size1_out(1))
+    return entry[1:]
+
+
 def _virtual_step_block(compiled, substeps: int, dynamics=None) -> ca.Function:
     def build():
         f = compiled.q.numel()
@@ -357,14 +378,15 @@ def simulate_plant(
     else:
         stacked[: h.size] = _lagrange_inputs(t, U, pieces, times, kinks).reshape(h.size, theta.size, m)
     stacked[h.size :] = stacked[h.size - 1]  # h = 0 there: the state does not move
-    P = np.asfortranarray(np.repeat(problem.parameter_vector[:, None], BLOCK, axis=1))
-    n, k = block.size1_out(0), block.size1_out(1)
+    # The parameters of every step of a block, (n_p, BLOCK) column-major: the same vector in each column.
+    P = np.empty((BLOCK, problem.parameter_vector.size))
+    P[...] = problem.parameter_vector
+    buffer, evaluate, n, k = _bound(block)
     x = np.array(x0, dtype=float)
     X, outputs = np.zeros((BLOCK, n)), np.zeros((padded, k))
-    # Bound once to numpy arrays (column-major matrices are row-major arrays of their columns): no conversions.
-    buffer, evaluate = block.buffer()
+    # Bound to numpy arrays (column-major matrices are row-major arrays of their columns): no conversions.
     buffer.set_arg(0, memoryview(x))
-    buffer.set_arg(3, memoryview(P.reshape(-1, order="F")))
+    buffer.set_arg(3, memoryview(P.reshape(-1)))
     buffer.set_res(0, memoryview(X.reshape(-1)))
     # Each block's arrays are slices of one memoryview of each (no numpy slice and view per block).
     inputs, lengths, results = (memoryview(a.reshape(-1)) for a in (stacked, steps, outputs))

@@ -23,7 +23,7 @@ from servocon.exceptions import ControlSingularityError, ConvergenceError, Model
 from servocon.formulations import BUILDERS
 from servocon.formulations.base import choose_partition, exogenous_function
 from servocon.results.postprocess import build_result, motion_terms
-from servocon.routes.base import Plan, finite_or_raise, needed_rank
+from servocon.routes.base import Plan, finite_or_raise, needed_rank, riding
 from servocon.routes.stable_inversion import collocation
 from servocon.routes.stable_inversion.dichotomy import DEFAULT_TOLERANCE, horizon, split_modes
 from servocon.solvers.base import SolverStats
@@ -94,7 +94,7 @@ class StableInversionPlan(Plan):
             )
         return equilibria[0], equilibria[-1], equilibria
 
-    def _solve(self, problem, initial_state, progress, start):
+    def _solve(self, problem, initial_state, progress, start, check=False):
         if initial_state is not None:
             raise OptionError(
                 "formulation='stable-inversion' computes the initial state itself (the pre-actuation puts the "
@@ -141,7 +141,7 @@ class StableInversionPlan(Plan):
                 f"this maneuver probably needs the control singularity.{limit_note(problem)}"
             ) from error
         Q, V, U = form.split(solution.X)
-        result, terms = self._result(problem, t, Q, V, U, solution, start)
+        result, terms = self._result(problem, t, Q, V, U, solution, start, check)
         result.provenance.update(
             pre_actuation=float(t0 - t[0]),
             post_actuation=float(t[-1] - tf),
@@ -213,8 +213,8 @@ class StableInversionPlan(Plan):
         A = np.gradient(V, t, axis=0)
         return np.hstack([Q, V, U, A])
 
-    def _result(self, problem, t, Q, V, U, solution, start):
-        Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t)
+    def _result(self, problem, t, Q, V, U, solution, start, check=False):
+        Phi, H, h, A, terms = motion_terms(problem, Q, V, U, t, check=riding(check))
         M, _, _, B = terms
         try:
             check_along(problem, t, Q, H, M, B, needed_rank(self.analysis, "projection"), self.form.actuated,
