@@ -34,12 +34,13 @@ def without_subnormals(x: np.ndarray) -> np.ndarray:
 
 def zero_subnormals(x: np.ndarray) -> np.ndarray:
     """Sets the subnormal numbers of ``x`` (an array of the caller's own) to zero, in place, as
-    :func:`without_subnormals` (a zero's sign does not matter to any term); returns ``|x|`` as it was, for the
-    caller's maxima."""
+    :func:`without_subnormals` (a zero's sign does not matter to any term); returns ``|x|`` as it is then, for
+    the caller's maxima."""
     magnitude = np.abs(x)
     small = magnitude < np.finfo(float).tiny
     if small.any():
         np.putmask(x, small, 0.0)
+        np.putmask(magnitude, small, 0.0)
     return magnitude
 
 
@@ -72,10 +73,11 @@ def copy_rows(x: np.ndarray, out: np.ndarray, width: int | None = None) -> bool:
     return True
 
 
-def joined_motion(Q: np.ndarray, V: np.ndarray) -> np.ndarray:
+def joined_motion(Q: np.ndarray, V: np.ndarray, magnitude: bool = False):
     """``[q, v]`` as one C-contiguous array ``(N, 2 f)`` of its own, its subnormal numbers zero
     (:func:`zero_subnormals`): one copy where ``V``'s columns follow ``Q``'s in one array (a loop's state array,
-    whose column views a Result's ``q`` and ``v`` are)."""
+    whose column views a Result's ``q`` and ``v`` are).  ``magnitude``: also its ``|[q, v]|``, as
+    ``(motion, magnitude)``."""
     N, f = Q.shape
     motion = np.empty((N, 2 * f))
     adjacent = Q.strides == V.strides and (
@@ -83,8 +85,8 @@ def joined_motion(Q: np.ndarray, V: np.ndarray) -> np.ndarray:
     )
     if not (adjacent and Q.base is not None and Q.base is V.base and copy_rows(Q, motion, 2 * f)):
         motion[:, :f], motion[:, f:] = Q, V
-    zero_subnormals(motion)
-    return motion
+    magnitudes = zero_subnormals(motion)
+    return (motion, magnitudes) if magnitude else motion
 
 
 class Rows:

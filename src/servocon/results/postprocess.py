@@ -77,7 +77,8 @@ def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None, check=None):
     ``t``), in one compiled call (machine code where cached or ``jit``): ``(Phi, H, h, A, terms)``, ``terms``
     a :class:`ModelTerms` (with the residuals against the prescribed motion where ``t`` is given).
 
-    ``check``: where the independent check will follow, a function of ``(problem, t, [q, v], reference, jit)``
+    ``check``: where the independent check will follow, a function of ``(problem, t, [q, v], |[q, v]|,
+    reference, jit)``
     (:func:`servocon.verification.riding.riding_check`) that gives the check's row terms to evaluate in the same
     call (as :func:`~servocon.results.along.evaluate` takes them, with a method ``evaluated(values)`` that keeps
     their values), or None where it cannot; needs ``t``."""
@@ -85,11 +86,11 @@ def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None, check=None):
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation; as
     # zeros they change no term by more than 1e-308.
     given, given_inputs = (Q, V), U
-    motion = joined_motion(np.asarray(Q, dtype=float), np.asarray(V, dtype=float))
+    motion, magnitude = joined_motion(np.asarray(Q, dtype=float), np.asarray(V, dtype=float), magnitude=True)
     f = motion.shape[1] // 2
     Q, V = motion[:, :f], motion[:, f:]
     U = without_subnormals(np.ascontiguousarray(U, dtype=float))
-    riding = None if check is None or reference is None else check(problem, t, motion, reference, jit)
+    riding = None if check is None or reference is None else check(problem, t, motion, magnitude, reference, jit)
     values = evaluate(problem, motion, U, None if reference is None else reference[2], jit, riding)
     A, patched = _accelerations(problem, values, U, Q, t)
     residuals = None

@@ -50,17 +50,18 @@ class RidingCheck:
         return replace(self, maxima=defect_maxima_of(values, self.sizes))
 
 
-def riding_check(problem, t: np.ndarray, motion: np.ndarray, reference: np.ndarray, jit) -> RidingCheck | None:
+def riding_check(problem, t, motion, magnitude, reference, jit) -> RidingCheck | None:
     """The :class:`RidingCheck` of the motion ``[q, v]`` (``motion``, subnormal numbers zero, as the pass takes
-    it) on the grid ``t`` with the prescribed motion ``reference`` there (y~ and its derivatives), after a loop
-    whose post-processing runs with ``jit``; None where the check would not take one (a grid of one point)."""
+    it, and ``magnitude``, its ``|[q, v]|``) on the grid ``t`` with the prescribed motion ``reference`` there (y~
+    and its derivatives), after a loop whose post-processing runs with ``jit``; None where the check would not
+    take one (a grid of one point)."""
     if t.size < 2:
         return None
     # The check's functions run as the post-processing's did (defects.loop_jit: machine code compiled now or in
     # the background, else where cached); applies() confirms it against the result's provenance.
     jit = jit if jit in (True, "auto") else None
     grid = grid_reference(problem, t, reference, problem.analysis(), jit)
-    return RidingCheck(t, grid, derivative(t, motion, grid.pieces, grid.uniform), column_max(np.abs(motion)), jit)
+    return RidingCheck(t, grid, derivative(t, motion, grid.pieces, grid.uniform), column_max(magnitude), jit)
 
 
 def applies(riding, problem, result, terms) -> bool:
