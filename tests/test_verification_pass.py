@@ -230,3 +230,23 @@ def test_the_check_riding_on_the_solves_own_pass_reports_the_numbers_of_its_own_
     assert not applies(terms.check, followed, wrong, terms)
     assert _numbers(verify(followed, wrong, terms=terms)) == _numbers(verify(followed, wrong, terms=own))
     assert not verify(followed, wrong, terms=terms).ok
+
+
+def test_a_non_finite_input_is_refused_whether_read_from_the_terms_or_from_the_result():
+    """finite_or_raise reads the joined motion and contiguous inputs of the terms only where they were evaluated
+    at the Result's own arrays; a NaN in an input is refused either way, and terms of other arrays are not read."""
+    from servocon.exceptions import ConvergenceError
+    from servocon.routes.base import finite_or_raise
+
+    problem = servocon.load("crane2d")
+    result = problem.solve(t_end=1.0, verify=False)
+    Q, V, U = result.q.copy(), result.v.copy(), result.u.copy()
+    U[500, 1] = np.nan
+    bad = dataclasses.replace(result, q=Q, v=V, u=U)
+    own = motion_terms(problem, Q, V, U, result.t)[4]
+    other = motion_terms(problem, result.q, result.v, result.u, result.t)[4]
+    assert own.evaluated_at(bad) and other.evaluated_at(result) and not other.evaluated_at(bad)
+    for terms in (own, other, None):
+        with pytest.raises(ConvergenceError, match="non-finite"):
+            finite_or_raise(bad, terms)
+    finite_or_raise(result, other)

@@ -39,31 +39,43 @@ def velocity_unit(unit: str) -> str:
 
 def unit_of(problem, column: str) -> str:
     """The unit of the result column ``column`` of ``problem`` (``""`` where it is not known)."""
-    column = str(column)
-    if column == "t":
-        return "s"
-    units = model_units(problem)
-    model = problem.model
-    coordinates = [str(c) for c in model.coordinate_names]
-    if column in coordinates or column in map(str, model.input_names):
-        return units.get(column, "")
-    if column.endswith("_dot") and column[: -len("_dot")] in coordinates:
-        unit = units.get(column[: -len("_dot")], "")
-        return velocity_unit(unit) if unit else ""
-    names = [str(n) for n in problem.output_names]
-    if column in names:
-        given = getattr(problem, "output_units", None) or {}
-        if column in given:
-            return str(given[column])
-        if column in units:  # models may declare their outputs' units with the others
-            return units[column]
-        return _expression_unit(problem.output_function[names.index(column)], units)
-    return units.get(column, "")
+    return _units_of(problem)(column)
 
 
 def column_units(problem, columns) -> dict[str, str]:
     """``{column: unit}`` for ``columns`` (see :func:`unit_of`)."""
-    return {str(c): unit_of(problem, c) for c in columns}
+    unit = _units_of(problem)  # what every column asks of the problem, read once
+    return {str(c): unit(c) for c in columns}
+
+
+def _units_of(problem):
+    """The function of a column name that :func:`unit_of` is, with the problem's units, coordinate, input and
+    output names read once."""
+    units = model_units(problem)
+    model = problem.model
+    coordinates = {str(c) for c in model.coordinate_names}
+    inputs = {str(c) for c in model.input_names}
+    names = [str(n) for n in problem.output_names]
+    given = getattr(problem, "output_units", None) or {}
+
+    def unit(column) -> str:
+        column = str(column)
+        if column == "t":
+            return "s"
+        if column in coordinates or column in inputs:
+            return units.get(column, "")
+        if column.endswith("_dot") and column[: -len("_dot")] in coordinates:
+            unit = units.get(column[: -len("_dot")], "")
+            return velocity_unit(unit) if unit else ""
+        if column in names:
+            if column in given:
+                return str(given[column])
+            if column in units:  # models may declare their outputs' units with the others
+                return units[column]
+            return _expression_unit(problem.output_function[names.index(column)], units)
+        return units.get(column, "")
+
+    return unit
 
 
 def with_unit(name: str, unit: str) -> str:

@@ -73,6 +73,20 @@ def copy_rows(x: np.ndarray, out: np.ndarray, width: int | None = None) -> bool:
     return True
 
 
+def same_view(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether ``a`` and ``b`` are the same numbers in the same memory: the same address, shape, strides and
+    type (two views of one array; a copy is another array, even with equal values)."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.size == 0 or b.size == 0:
+        return a.shape == b.shape
+    return (
+        a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
+        and a.shape == b.shape
+        and a.strides == b.strides
+        and a.dtype == b.dtype
+    )
+
+
 def joined_motion(Q: np.ndarray, V: np.ndarray, magnitude: bool = False):
     """``[q, v]`` as one C-contiguous array ``(N, 2 f)`` of its own, its subnormal numbers zero
     (:func:`zero_subnormals`): one copy where ``V``'s columns follow ``Q``'s in one array (a loop's state array,

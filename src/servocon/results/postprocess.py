@@ -8,7 +8,7 @@ import numpy as np
 from servocon.model.conditions import check_conditions
 from servocon.model.limits import check_limits
 from servocon.model.mass import solve_mass_matrix
-from servocon.results.along import Rows, evaluate, joined_motion, without_subnormals
+from servocon.results.along import Rows, evaluate, joined_motion, same_view, without_subnormals
 from servocon.results.result import Result, SolverStats
 from servocon.version import __version__
 
@@ -38,6 +38,17 @@ class ModelTerms(tuple):
         terms.residuals, terms.jit, terms.motion = residuals, jit, motion
         terms.inputs, terms.check = inputs, check
         return terms
+
+    def evaluated_at(self, result) -> bool:
+        """Whether these terms were evaluated at ``result``'s own arrays: its ``q`` and ``v`` are the very arrays
+        given (:attr:`motion`), its inputs and reactions views of the very ``U`` given (:attr:`inputs`), so that
+        the joined motion and the contiguous inputs hold the Result's numbers."""
+        if self.motion is None or self.inputs is None:
+            return False
+        if self.motion[0] is not result.q or self.motion[1] is not result.v:
+            return False
+        given, n_u = self.inputs[0], result.u.shape[1]
+        return same_view(result.u, given[:, :n_u]) and same_view(result.reactions, given[:, n_u:])
 
 
 def _accelerations(problem, values, U, Q, t) -> tuple[np.ndarray, bool]:

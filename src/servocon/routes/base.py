@@ -349,9 +349,14 @@ def _caller_level() -> int:
     return level
 
 
-def finite_or_raise(result: Result) -> None:
-    """Never hand out NaNs."""
+def finite_or_raise(result: Result, terms=None) -> None:
+    """Never hand out NaNs.  ``terms``: the :class:`~servocon.results.postprocess.ModelTerms` along the result,
+    whose joined motion and contiguous inputs hold its numbers where they were evaluated at its own arrays (read
+    along memory: ~10x faster than the Result's column views)."""
     from servocon.exceptions import ConvergenceError
 
-    if not all(np.all(np.isfinite(a)) for a in (result.q, result.v, result.solved_inputs)):
+    arrays = (result.q, result.v, result.solved_inputs)
+    if terms is not None and terms.evaluated_at(result):
+        arrays = (terms.motion[2], terms.inputs[1])
+    if not all(np.all(np.isfinite(a)) for a in arrays):
         raise ConvergenceError("The solution contains non-finite values; reduce dt.")

@@ -96,7 +96,7 @@ def finish(plan, problem, form, output, start, t0, t_end, check: bool = False):
     details.update(output.details)
     info = plan.provenance(problem, plan.method, t0, t_end, **details)
     result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A), terms=terms)
-    finite_or_raise(result)
+    finite_or_raise(result, terms)
     return result, terms
 
 

@@ -146,7 +146,7 @@ def _motion(result, terms=None) -> tuple[np.ndarray, np.ndarray]:
     (its :class:`~servocon.results.postprocess.ModelTerms`) were evaluated at the result's own ``q`` and ``v``
     arrays (a model evaluation's input, not a product of the scheme), else a copy of the check's own."""
     kept = getattr(terms, "motion", None)
-    if kept is not None and kept[0] is result.q and kept[1] is result.v:
+    if kept is not None and kept[0] is result.q and kept[1] is result.v:  # the joined motion of these q, v
         motion = kept[2]
     else:
         motion = joined_motion(result.q, result.v)

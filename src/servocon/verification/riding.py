@@ -69,28 +69,7 @@ def applies(riding, problem, result, terms) -> bool:
     the pass ran at the result's own ``t``, ``q``, ``v`` and inputs, on the grid of the trajectory followed, and
     the check's functions would run as the pass's grid was prepared (:func:`~servocon.verification.defects.
     loop_jit`)."""
-    if riding is None or riding.maxima is None:
-        return False
-    kept, inputs = getattr(terms, "motion", None), getattr(terms, "inputs", None)
-    if kept is None or kept[0] is not result.q or kept[1] is not result.v or inputs is None:
-        return False
-    inputs = inputs[0]
-    n_u = result.u.shape[1]
-    if not (_same_view(result.u, inputs[:, :n_u]) and _same_view(result.reactions, inputs[:, n_u:])):
+    if riding is None or riding.maxima is None or not terms.evaluated_at(result):
         return False
     same_grid = riding.t is result.t and riding.grid.trajectory is problem.trajectory
     return same_grid and riding.jit == loop_jit(result, terms)
-
-
-def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether ``a`` and ``b`` are the same numbers in the same memory: the same address, shape, strides and
-    type (two views of one array; a copy is another array, even with equal values)."""
-    a, b = np.asarray(a), np.asarray(b)
-    if a.size == 0 or b.size == 0:
-        return a.shape == b.shape
-    return (
-        a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
-        and a.shape == b.shape
-        and a.strides == b.strides
-        and a.dtype == b.dtype
-    )

@@ -234,5 +234,5 @@ class StableInversionPlan(Plan):
         }
         info = self.provenance(problem, self.method, float(t[0]), float(t[-1]), **details)
         result = build_result(problem, t, Q, V, U, stats, info, batched=(Phi, H, h, A), terms=terms)
-        finite_or_raise(result)
+        finite_or_raise(result, terms)
         return result, terms
