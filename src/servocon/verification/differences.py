@@ -67,16 +67,16 @@ def finite_difference(X: np.ndarray, h: float, out: np.ndarray | None = None) ->
     n = X.shape[0]
     derivative = np.empty(X.shape) if out is None else out
     inner = derivative[HALF : n - HALF]
-    # The antisymmetric stencil as sum_o w_o (x_{i+o} - x_{i-o}): three differences and products instead of
-    # seven products and six sums (the numbers differ from the seven-term sum in rounding only).
+    # The antisymmetric stencil as sum_o (w_o / h) (x_{i+o} - x_{i-o}): three differences and products instead
+    # of seven products and six sums, and no pass of its own for the division (the numbers differ from the
+    # seven-term sum over h in rounding only).
     scratch = np.empty_like(inner)
     for o, w in enumerate(_antisymmetric_weights(), start=1):
         target = inner if o == 1 else scratch
         np.subtract(X[HALF + o : n - HALF + o], X[HALF - o : n - HALF - o], out=target)
-        target *= w
+        target *= w / h
         if o > 1:
             inner += scratch
-    inner /= h
     _edges(X, h, derivative)
     return derivative
 
