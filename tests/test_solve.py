@@ -327,6 +327,32 @@ def test_bad_options():
         servocon.load("two-mass").solve(partition=["x1"])
 
 
+def test_a_call_shaped_as_one_that_bound_is_not_bound_again_and_a_bad_one_is_always_refused():
+    """keyword_options remembers the shapes of calls that bound (positional count, keyword names), the only
+    things binding depends on; a call of another shape is bound, and one that does not bind is refused each
+    time, before the function runs."""
+    from servocon.checks import keyword_options
+
+    calls = []
+
+    @keyword_options
+    def f(a, b=1, *, c=2):
+        calls.append((a, b, c))
+        return a
+
+    assert f(1, c=3) == 1 and f(2, c=4) == 2 and f(3, 4) == 3
+    for _ in range(2):
+        with pytest.raises(OptionError, match="unexpected keyword argument 'd'"):
+            f(1, d=2)
+        with pytest.raises(OptionError, match="too many positional"):
+            f(1, 2, 3)
+        with pytest.raises(OptionError, match="missing a required argument"):
+            f()
+        with pytest.raises(OptionError, match="multiple values"):
+            f(1, a=2)
+    assert calls == [(1, 1, 3), (2, 1, 4), (3, 4, 2)]
+
+
 def test_newton_failure_names_time_and_residual():
     strict = NewtonOptions(max_iterations=1, rtol=0.0, backward_error=0.0)  # cannot be met
     with pytest.raises(ConvergenceError, match=r"Newton did not converge at t = 0\.01 s .*residual .*equation '"):

@@ -102,17 +102,27 @@ def real_vector(name: str, value, size: int | None, error=ModelError, flat: bool
     return array
 
 
+SHAPES_KEPT = 64  # call shapes (positional count, keyword names) a checked function remembers as binding
+
+
 def keyword_options(function):
     """Refuse unknown keywords (and surplus positional arguments) of ``function`` with an OptionError that
     lists the valid names, instead of Python's TypeError."""
     signature = inspect.signature(function)
+    # Whether arguments bind depends only on how many are positional and which names the keywords have: a call
+    # shaped as one that bound is not bound again (binding a signature of ~30 parameters costs ~50 us).
+    shapes_bound: set[tuple[int, frozenset]] = set()
 
     @functools.wraps(function)
     def checked(*args, **kwargs):
-        try:
-            signature.bind(*args, **kwargs)
-        except TypeError as exc:
-            raise OptionError(f"{function.__name__}(): {exc}. {valid_names(signature)}") from None
+        shape = (len(args), frozenset(kwargs))
+        if shape not in shapes_bound:
+            try:
+                signature.bind(*args, **kwargs)
+            except TypeError as exc:
+                raise OptionError(f"{function.__name__}(): {exc}. {valid_names(signature)}") from None
+            if len(shapes_bound) < SHAPES_KEPT:
+                shapes_bound.add(shape)
         return function(*args, **kwargs)
 
     return checked
