@@ -30,7 +30,7 @@ CHILD_TIMEOUT = 60  # seconds; a child blocked forever would otherwise hang the 
 
 # -- signals during a write ----------------------------------------------------------------------------
 
-# The child writes through servocon's atomic writer with np.savetxt replaced by a writer that puts a partial
+# The child writes through servocon's atomic writer with its row writer replaced by one that puts a partial
 # row into the temporary file, says "writing" and then blocks on its stdin: the signal arrives mid-write for
 # certain.  argv: target path, SIGINT disposition ("python" handler, "default", "ignore"), entry ("io", "cli").
 CHILD = r"""
@@ -42,14 +42,15 @@ signal.signal(signal.SIGINT, sigint)
 if disposition == "ignore":
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
-def blocking_savetxt(fh, table, **kwargs):
-    fh.write("t,x\n0.5,")
+def blocking_rows(fh, table):
+    fh.write("0.5,")
     fh.flush()
     print("writing", flush=True)
     sys.stdin.readline()  # the parent's signal arrives here
     fh.write("1\n")
 
-np.savetxt = blocking_savetxt
+import servocon.files.atomic
+servocon.files.atomic._write_rows = blocking_rows
 if entry == "export-c":  # block after CasADi has written the C files into the scratch directory
     import casadi as ca
     generate = ca.CodeGenerator.generate

@@ -74,11 +74,11 @@ def test_a_failed_write_keeps_the_previous_table_and_sidecar(tmp_path, result, m
     result.save(path)
     before = {name: (tmp_path / name).read_bytes() for name in os.listdir(tmp_path)}
 
-    def broken_savetxt(fh, *args, **kwargs):
-        fh.write("t,xT\n0.5,")
+    def broken_rows(fh, table):
+        fh.write("0.5,")
         raise RuntimeError("disk on fire")
 
-    monkeypatch.setattr(servocon.files.atomic.np, "savetxt", broken_savetxt)
+    monkeypatch.setattr(servocon.files.atomic, "_write_rows", broken_rows)
     with pytest.raises(RuntimeError, match="disk on fire"):
         make_result(scale=2.0).save(path)
     assert {name: (tmp_path / name).read_bytes() for name in os.listdir(tmp_path)} == before

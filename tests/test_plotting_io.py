@@ -87,6 +87,26 @@ def test_csv_round_trips_awkward_floats(tmp_path):
     assert_array_equal(np.loadtxt(path, skiprows=1, delimiter=",", ndmin=2), values)
 
 
+@pytest.mark.parametrize("at_once", [servocon.files.atomic._CSV_VALUES_AT_ONCE, 1, 25])
+@pytest.mark.parametrize("rows", [0, 1, 7, 400])
+def test_csv_text_is_that_of_numpy_savetxt(tmp_path, monkeypatch, at_once, rows):
+    """write_csv formats blocks of rows at once; the file holds the bytes np.savetxt writes row by row, on
+    awkward values and with comments, whatever the blocks' size (1 value at once: a row per block)."""
+    monkeypatch.setattr(servocon.files.atomic, "_CSV_VALUES_AT_ONCE", at_once)
+    awkward = [np.nan, np.inf, -np.inf, -0.0, 0.0, 5e-324, -(2.0**-1074) * 3, 2.2250738585072014e-308, 1 / 3]
+    awkward += [1.7976931348623157e308, -1e-300, 1e16, 123456789012345678.0, 0.1, np.pi * 1e-17]
+    generator = np.random.default_rng(7)
+    values = generator.standard_normal((rows, 11)) * 10.0 ** generator.integers(-30, 30, (rows, 11))
+    values.ravel()[: min(values.size, len(awkward))] = awkward[: values.size]
+    columns = [f"c{i}" for i in range(values.shape[1])]
+    path, expected = tmp_path / "written.csv", tmp_path / "savetxt.csv"
+    write_csv(path, columns, values, comments=["one comment", "another"])
+    with open(expected, "w", encoding="utf-8", newline="") as fh:
+        header = "\n".join([",".join(columns), "# one comment", "# another"])
+        np.savetxt(fh, values, delimiter=",", header=header, comments="", fmt="%.17g")
+    assert path.read_bytes() == expected.read_bytes()
+
+
 def test_dataframe_columns_equal_csv_header(tmp_path, result):
     path = tmp_path / "result.csv"
     result.to_csv(path)
@@ -128,11 +148,11 @@ def test_failed_csv_write_keeps_previous_file(tmp_path, result, monkeypatch):
     path = tmp_path / "result.csv"
     path.write_text("previous,content\n1,2\n", encoding="utf-8")
 
-    def broken_savetxt(fh, *args, **kwargs):
-        fh.write("t,xT\n0.5,")  # a partial row, as if the process died mid-write
+    def broken_rows(fh, table):
+        fh.write("0.5,")  # a partial row, as if the process died mid-write
         raise RuntimeError("disk on fire")
 
-    monkeypatch.setattr(servocon.files.atomic.np, "savetxt", broken_savetxt)
+    monkeypatch.setattr(servocon.files.atomic, "_write_rows", broken_rows)
     with pytest.raises(RuntimeError, match="disk on fire"):
         result.to_csv(path)
     assert path.read_text(encoding="utf-8") == "previous,content\n1,2\n"

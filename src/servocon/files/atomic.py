@@ -283,7 +283,26 @@ def write_csv(
         raise OptionError("write_csv comments must be single lines.")
     header = "\n".join([",".join(columns), *(f"# {line}" for line in lines)])
     with _atomic_file(path, "w", encoding="utf-8", newline="") as fh:
-        np.savetxt(fh, table, delimiter=",", header=header, comments="", fmt="%.17g")
+        if header:
+            fh.write(header + "\n")
+        _write_rows(fh, table)
+
+
+# Values formatted by one % operation in _write_rows: about 2 MB of Python floats and 1.5 MB of text at once,
+# whatever the table's size.
+_CSV_VALUES_AT_ONCE = 65536
+
+
+def _write_rows(fh: IO[str], table: np.ndarray) -> None:
+    """The rows of the 2-D float ``table`` as ``np.savetxt(fh, table, delimiter=",", fmt="%.17g")`` writes them
+    (the same text), a block of rows per % operation: savetxt formats and writes row by row in Python, which
+    took about as long as the rest of writing a solve's table."""
+    n_rows, n_columns = table.shape
+    row = ",".join(["%.17g"] * n_columns) + "\n"
+    rows_at_once = max(1, _CSV_VALUES_AT_ONCE // max(n_columns, 1))
+    for start in range(0, n_rows, rows_at_once):
+        block = table[start : start + rows_at_once]
+        fh.write((row * len(block)) % tuple(block.ravel().tolist()))
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
