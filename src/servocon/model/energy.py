@@ -17,7 +17,9 @@ def check_positive_kinetic_energy(model) -> None:
     eigenvalue of ``M`` and its direction, before the mass matrix is called singular somewhere later."""
     values = dict(model.parameters) | dict(zip(model.coordinates, model.nominal_configuration, strict=True))
     try:
-        M = np.array(model.mass_matrix.subs(values).evalf(), dtype=float)
+        # xreplace: the symbols replaced at once, where subs sorts them, and rebuilds and compares every
+        # expression once per symbol (it took a tenth of building the crane's model).
+        M = np.array(model.mass_matrix.xreplace(values).evalf(), dtype=float)
     except (TypeError, ValueError):
         return  # M keeps symbols without values here: the problem's own checks see it numerically later
     if not np.all(np.isfinite(M)):
