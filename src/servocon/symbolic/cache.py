@@ -37,8 +37,8 @@ def _library_versions() -> str:
 def entry_key(kind: str, parts: Sequence[str], compute: Callable) -> str:
     """The name of an entry: a hash of its kind, of ``parts`` (the inputs that determine it, as text), of the
     servocon, CasADi and sympy versions (sympy's simplification may change between its versions) and of the
-    source of ``compute``, the function that computes it (so that an edit of it within a version never reads
-    an entry it would no longer compute)."""
+    code of ``compute``, the function that computes it: the source file that defines it (so that an edit of it
+    within a version never reads an entry it would no longer compute), see :func:`_code`."""
     digest = hashlib.sha256()
     for text in (kind, _library_versions(), _code(compute), *parts):
         digest.update(text.encode("utf-8"))
@@ -61,10 +61,20 @@ def package_digest() -> str:
 
 
 def _code(compute: Callable) -> str:
+    """What stands for the code of ``compute`` in a key: a hash of the source file that defines it, with the
+    function's name and first line in it (an edit of the function, or of anything else in its file, changes
+    it).  Hashing the file takes a fraction of the time ``inspect.getsource`` took to find the function's lines
+    in it (it tokenizes them).  Installed without its sources, the bytecode stands for them."""
     try:
-        return inspect.getsource(compute)
-    except (OSError, TypeError):  # installed without its sources: the bytecode stands for them
-        return marshal.dumps(compute.__code__).hex()
+        function = inspect.unwrap(compute)  # a decorated function's own code, as inspect.getsource reads it
+        path = inspect.getsourcefile(function)
+        if path is not None:
+            digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+            first_line = getattr(getattr(function, "__code__", None), "co_firstlineno", None)
+            return f"{digest}|{function.__qualname__}|{first_line}"
+    except (OSError, TypeError):
+        pass
+    return marshal.dumps(compute.__code__).hex()
 
 
 def _path(kind: str, key: str) -> Path:
