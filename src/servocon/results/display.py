@@ -3,7 +3,6 @@ problem) and numbers without rounding noise."""
 
 from __future__ import annotations
 
-import html
 from collections.abc import Iterable
 
 import numpy as np
@@ -27,6 +26,8 @@ def without_noise(values, scale) -> np.ndarray:
 
 def html_table(title: str, rows: Iterable[tuple[object, object]]) -> str:
     """A two-column table ``name | value`` under a bold caption; every cell escaped."""
+    import html  # here: the text summaries (a solve's printed result) need no HTML
+
     body = "".join(
         f"<tr><th style='text-align:left'>{html.escape(str(name))}</th>"
         f"<td style='text-align:left'>{html.escape(str(value))}</td></tr>"
