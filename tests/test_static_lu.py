@@ -73,3 +73,31 @@ def test_compiled_loop_falls_back_to_qr_where_the_static_pivot_vanishes():
     run = blocks.run_blocks(loop, history, times, dt, data, np.zeros(0), exogenous)
     assert np.all(run.errors <= blocks.FAILURE_RESIDUAL)
     assert np.max(np.abs(run.x - exact(times))) < 1e-12
+
+
+def test_a_blocks_cache_key_is_made_of_what_the_block_is_built_from():
+    """A compiled block is found on disk by a key of its inputs, without building it: step equations built
+    twice the same way give the same key and the same block (serialized); other equations, another row order
+    or validity conditions give another key."""
+    from servocon.solvers.compiled_step import StepEquations, history_depth, predictor_jacobian
+
+    def equations(mass):
+        def residual(x, xdot, w, p):
+            return ca.vertcat(xdot[0] - x[1], mass * xdot[1] + p[0] * x[0] - w[0])
+
+        return StepEquations.build(residual, 2, 1, 1, order=1, depth=history_depth(1))
+
+    x, data = ca.SX.sym("x", 2), ca.SX.sym("data", 5)
+    conditions = ca.Function("conditions", [x, data], [x[0]])
+
+    def key(eq, pivots=(1, 0), condition=None):
+        return blocks._key(blocks._built_from(eq, pivots, None, 0, condition), True)
+
+    def chunk(eq, pivots=(1, 0)):
+        lu = blocks.StaticLU.maybe(eq.J.sparsity_out(0), pivots)
+        return blocks._chunk(eq, predictor_jacobian(eq), lu).serialize()
+
+    first, again = equations(1.0), equations(1.0)
+    assert key(first) == key(again) and chunk(first) == chunk(again)
+    others = [key(equations(2.0)), key(first, pivots=(0, 1)), key(first, condition=conditions), key(first)]
+    assert len(set(others)) == len(others)

@@ -15,13 +15,15 @@ The chain is compiled to machine code with the system C compiler (CasADi ``jit``
 runs in CasADi's virtual machine.  Inputs and outputs go through ``Function.buffer`` into preallocated
 arrays (converting numpy arrays to CasADi matrices costs more than the step).  Machine-code
 blocks are cached in memory and on disk (``$SERVOCON_CACHE`` or ``~/.cache/servocon``), keyed by a hash of
-the serialized chunk (and ``w(t)``), so a second run of the same structure starts without compiling.
+what the block is built from (the serialized step equations, the LU's row order, ``w(t)``, the conditions) and
+of the code that builds it (servocon's source files and version, CasADi's version), so a second run of the same
+structure starts without compiling, or building the block.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import casadi as ca
@@ -41,10 +43,11 @@ from servocon.solvers.compiled_step import (
 from servocon.solvers.static_lu import StaticLU, static_pivots
 from servocon.solvers.step_scaling import StepScaling, batch_scales, step_scales
 from servocon.symbolic import background
-from servocon.symbolic.cache import cache_directory
+from servocon.symbolic.cache import cache_directory, package_digest
 from servocon.symbolic.cache_usage import make_room
 from servocon.symbolic.jit import compile_to, compiler_available, flag_rule, jit_options, processor
 from servocon.symbolic.libraries import SUFFIX, load_compiled
+from servocon.version import __version__
 
 __all__ = [
     "BLOCK",
@@ -134,14 +137,35 @@ def _chunk(eq: StepEquations, jacobian: ca.Function, lu: StaticLU | None, condit
     )
 
 
-def _serialized(chunk: ca.Function, exogenous: ca.Function | None) -> str:
-    """What a block's cache key hashes of its functions (serialized once: the machine-code key and the key of
-    the loop that runs are both made from it)."""
-    return chunk.serialize() + (exogenous.serialize() if exogenous is not None else "")
+def _built_from(
+    eq: StepEquations,
+    pivots: tuple[int, ...] | None,
+    exogenous: ca.Function | None,
+    n_trajectory: int,
+    conditions: ca.Function | None,
+) -> str:
+    """What a block's cache keys hash (made once: the machine-code key and the key of the loop that runs are both
+    made from it): everything the block is built from -- every field of the step equations (their functions
+    serialized), the static LU's row order, ``w(t)``, the size of the trajectory's data, the validity
+    conditions -- and the code that builds it from them: servocon's source files (:func:`_chunk`, the steps of
+    :mod:`servocon.solvers.compiled_step`, the static LU), servocon's and CasADi's versions.  The same inputs
+    give the same block, so its machine code is found without building the block (its unrolled chunk took
+    most of a warm ``servocon solve``'s setup) and serializing it."""
+    parts = [f"servocon {__version__}|casadi {ca.__version__}", package_digest(), repr(pivots), repr(n_trajectory)]
+    for item in fields(eq):
+        value = getattr(eq, item.name)
+        if isinstance(value, ca.Function):
+            parts.append(f"{item.name}={value.serialize()}")
+        elif type(value) is int:
+            parts.append(f"{item.name}={value}")
+        else:  # a new kind of field: say how it enters the key
+            raise TypeError(f"a block's cache key has no text for the step equations' {item.name}")
+    parts.extend("" if function is None else function.serialize() for function in (exogenous, conditions))
+    return "\x00".join(parts)  # a separator that no part contains
 
 
-def _key(serialized: str, jit: bool) -> str:
-    text = serialized + f"|{BLOCK}|{CHUNK}|{jit}|{flag_rule()}|{processor() if jit else ''}"
+def _key(built_from: str, jit: bool) -> str:
+    text = built_from + f"|{BLOCK}|{CHUNK}|{jit}|{flag_rule()}|{processor() if jit else ''}"
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
@@ -197,12 +221,11 @@ def compiled_block(
     n, depth = eq.n, eq.depth
     jacobian = predictor_jacobian(eq)
     lu = StaticLU.maybe(eq.J.sparsity_out(0), pivots)
-    chunk = _chunk(eq, jacobian, lu, conditions)
     pivots = pivots if lu is not None else None
 
     auto = jit == "auto"
-    serialized = _serialized(chunk, exogenous)
-    machine = _key(serialized, True)
+    built_from = _built_from(eq, pivots, exogenous, n_trajectory, conditions)
+    machine = _key(built_from, True)
     machine_path = cache_directory() / f"bdf-{machine}{SUFFIX}"
 
     def loop(block, machine_code, note=""):
@@ -219,7 +242,7 @@ def compiled_block(
     if jit is None or auto:
         jit = machine in _MEMORY or machine_path.exists()
     jit = bool(jit) and compiler_available()
-    key = _key(serialized, jit)
+    key = _key(built_from, jit)
     if key in _MEMORY:
         return loop(_MEMORY[key], jit, "machine code from this process's memory" if jit else "")
     path = cache_directory() / f"bdf-{key}{SUFFIX}"
@@ -230,6 +253,7 @@ def compiled_block(
             return loop(block, jit, "machine code from the disk cache")
         except RuntimeError:
             path.unlink(missing_ok=True)  # a stale or partial file: rebuild it
+    chunk = _chunk(eq, jacobian, lu, conditions)
     chunks = BLOCK // CHUNK
     chain = chunk.mapaccum("bdf_chain", chunks, [0, 1, 2, 3], [0, 1, 2, 3])
     H, fresh, inv_dt = ca.MX.sym("H", n * depth), ca.MX.sym("fresh", 2), ca.MX.sym("inv_dt")

@@ -191,9 +191,9 @@ def _stored(sparsity: ca.Sparsity, pivots) -> StaticLU:
 
 def _built(sparsity: ca.Sparsity, pivots) -> StaticLU:
     """``StaticLU(sparsity, pivots)`` as its disk entry reads back.  A deserialized function computes what the
-    original does (the same serialized text), but a block that calls it serializes differently, and the
-    serialization is the compiled block's cache key: every process uses the read-back form, whether it found
-    the entry or built it, so that they all find the same machine code."""
+    original does (the same serialized text), but a block that calls it is another graph: every process uses
+    the read-back form, whether it found the entry or built it, so that the compiled block of the same inputs
+    (what its cache key is made of, :mod:`servocon.solvers.compiled`) is the same graph in all of them."""
     lu = StaticLU(sparsity, pivots)
     data = lu._entry()
     return lu if data is MISSING else StaticLU._from_entry(data)
