@@ -24,7 +24,8 @@ from servocon.version import __version__
 
 
 def cache_directory() -> Path:
-    return Path(os.environ.get("SERVOCON_CACHE", Path.home() / ".cache" / "servocon"))
+    configured = os.environ.get("SERVOCON_CACHE")  # the home directory is looked up only where it is needed
+    return Path(configured) if configured is not None else Path.home() / ".cache" / "servocon"
 
 
 def _library_versions() -> str:
