@@ -163,3 +163,35 @@ def test_an_unwritable_cache_only_costs_time(tmp_path, monkeypatch):
         assert servocon.load("two-mass").analyze().realization == "tangential"
     finally:
         _base_problem.cache_clear()
+
+
+def test_the_package_digest_hashes_every_source_file_by_its_path_and_bytes():
+    """The digest that keys entries depending on much of servocon's code: every ``*.py`` file under the
+    package, in sorted order, its relative path and its bytes."""
+    import hashlib
+    from pathlib import Path
+
+    root = Path(servocon.symbolic.cache.__file__).resolve().parent.parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode("utf-8") + b"\x00")
+        digest.update(path.read_bytes() + b"\x00")
+    assert servocon.symbolic.cache.package_digest() == digest.hexdigest()
+
+
+def test_an_entrys_key_changes_with_the_file_of_its_function(tmp_path, monkeypatch):
+    """The key stands for the function's code by its source file: an edit of the file changes the key."""
+    import importlib
+    import sys
+
+    source = tmp_path / "computing_module.py"
+    source.write_text("def compute():\n    return 1\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = importlib.import_module("computing_module")
+    try:
+        before = servocon.symbolic.cache.entry_key("kind", ["part"], module.compute)
+        assert servocon.symbolic.cache.entry_key("kind", ["part"], module.compute) == before
+        source.write_text("def compute():\n    return 2\n", encoding="utf-8")
+        assert servocon.symbolic.cache.entry_key("kind", ["part"], module.compute) != before
+    finally:
+        sys.modules.pop("computing_module", None)

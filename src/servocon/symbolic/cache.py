@@ -54,10 +54,18 @@ def package_digest() -> str:
     version never reads an entry it would no longer compute.  Installed without its sources, the version stands
     for them (it is part of every key)."""
     root = Path(__file__).resolve().parent.parent
+    # os.walk and plain strings, in the order and with the bytes of sorted(root.rglob("*.py")) (the same digest):
+    # pathlib's objects per file took half of the time.
+    files = []
+    for directory, _, names in os.walk(root):
+        relative = os.path.relpath(directory, root)
+        parts = () if relative == os.curdir else tuple(relative.split(os.sep))
+        files.extend((*parts, name) for name in names if name.endswith(".py"))
     digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        digest.update(path.relative_to(root).as_posix().encode("utf-8") + b"\x00")
-        digest.update(path.read_bytes() + b"\x00")
+    for parts in sorted(files):
+        digest.update("/".join(parts).encode("utf-8") + b"\x00")
+        with open(os.path.join(root, *parts), "rb") as handle:
+            digest.update(handle.read() + b"\x00")
     return digest.hexdigest()
 
 
