@@ -24,7 +24,8 @@ from servocon.version import __version__
 
 
 def cache_directory() -> Path:
-    return Path(os.environ.get("SERVOCON_CACHE", Path.home() / ".cache" / "servocon"))
+    configured = os.environ.get("SERVOCON_CACHE")  # the home directory is looked up only where it is needed
+    return Path(configured) if configured is not None else Path.home() / ".cache" / "servocon"
 
 
 def _library_versions() -> str:
@@ -37,8 +38,8 @@ def _library_versions() -> str:
 def entry_key(kind: str, parts: Sequence[str], compute: Callable) -> str:
     """The name of an entry: a hash of its kind, of ``parts`` (the inputs that determine it, as text), of the
     servocon, CasADi and sympy versions (sympy's simplification may change between its versions) and of the
-    source of ``compute``, the function that computes it (so that an edit of it within a version never reads
-    an entry it would no longer compute)."""
+    code of ``compute``, the function that computes it: the source file that defines it (so that an edit of it
+    within a version never reads an entry it would no longer compute), see :func:`_code`."""
     digest = hashlib.sha256()
     for text in (kind, _library_versions(), _code(compute), *parts):
         digest.update(text.encode("utf-8"))
@@ -53,18 +54,36 @@ def package_digest() -> str:
     version never reads an entry it would no longer compute.  Installed without its sources, the version stands
     for them (it is part of every key)."""
     root = Path(__file__).resolve().parent.parent
+    # os.walk and plain strings, in the order and with the bytes of sorted(root.rglob("*.py")) (the same digest):
+    # pathlib's objects per file took half of the time.
+    files = []
+    for directory, _, names in os.walk(root):
+        relative = os.path.relpath(directory, root)
+        parts = () if relative == os.curdir else tuple(relative.split(os.sep))
+        files.extend((*parts, name) for name in names if name.endswith(".py"))
     digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        digest.update(path.relative_to(root).as_posix().encode("utf-8") + b"\x00")
-        digest.update(path.read_bytes() + b"\x00")
+    for parts in sorted(files):
+        digest.update("/".join(parts).encode("utf-8") + b"\x00")
+        with open(os.path.join(root, *parts), "rb") as handle:
+            digest.update(handle.read() + b"\x00")
     return digest.hexdigest()
 
 
 def _code(compute: Callable) -> str:
+    """What stands for the code of ``compute`` in a key: a hash of the source file that defines it, with the
+    function's name and first line in it (an edit of the function, or of anything else in its file, changes
+    it).  Hashing the file takes a fraction of the time ``inspect.getsource`` took to find the function's lines
+    in it (it tokenizes them).  Installed without its sources, the bytecode stands for them."""
     try:
-        return inspect.getsource(compute)
-    except (OSError, TypeError):  # installed without its sources: the bytecode stands for them
-        return marshal.dumps(compute.__code__).hex()
+        function = inspect.unwrap(compute)  # a decorated function's own code, as inspect.getsource reads it
+        path = inspect.getsourcefile(function)
+        if path is not None:
+            digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+            first_line = getattr(getattr(function, "__code__", None), "co_firstlineno", None)
+            return f"{digest}|{function.__qualname__}|{first_line}"
+    except (OSError, TypeError):
+        pass
+    return marshal.dumps(compute.__code__).hex()
 
 
 def _path(kind: str, key: str) -> Path:
