@@ -4,6 +4,7 @@ tuned: the integration accuracy on a perfect model, the error dynamics fitted to
 
 import warnings
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -100,6 +101,46 @@ def test_the_sampled_loop_converges_at_first_order_in_the_sample_interval(crane)
 @pytest.mark.slow
 def test_the_sampled_loop_converges_at_first_order_up_to_two_kilohertz(crane):
     _assert_first_order_in_the_sample_interval(crane, (500.0, 1000.0, 2000.0))
+
+
+class _PlainFunction:
+    """A CasADi function called as a user would, with numpy arrays converted to DM and back: what the closed
+    loop's function buffers (servocon.solvers.buffered) must reproduce to the last bit."""
+
+    def __init__(self, function):
+        self.function = function
+
+    def __call__(self, *args):
+        f = self.function
+        inputs = [ca.DM.zeros(f.sparsity_in(i)) if f.numel_in(i) == 0 else ca.DM(np.reshape(a, f.size_in(i)))
+                  for i, a in enumerate(args)]  # fmt: skip
+        # In the buffers' column-major layout: numpy's reductions and products sum in an order that follows it.
+        return tuple(np.asfortranarray(out.full()) for out in f.call(inputs))
+
+
+@pytest.mark.parametrize("controller", ["flat-feedback", "dae", "computed-input"])
+def test_the_buffered_sampled_loop_gives_the_bits_of_plain_calls(crane, arm, monkeypatch, controller):
+    """The sampled loop calls the plant's CVODES step, the DAE controller's Newton step, the output jet and the
+    laws through function buffers (no conversion per call): the same runs with every call converted are equal to
+    the last bit, with measurement noise, an offset, a disturbance and a wrong load mass in the loop."""
+    import servocon.tracking.controllers as controllers_module
+    import servocon.tracking.jet as jet_module
+    import servocon.tracking.plant as plant_module
+
+    problem = arm if controller == "computed-input" else crane
+    model = problem.model
+    plant = Plant(parameters={"mL": 110.0} if problem is crane else {}, offset={model.coordinate_names[0]: 0.02},
+                  noise=1e-4, seed=3, disturbances=(Step(0.5, time=0.1, input=model.input_names[0]),))  # fmt: skip
+    # One feedforward for both: a solve may run machine code once its background compile has finished.
+    feedforward = problem.solve(progress=False)
+    options = {"controller": controller, "plant": plant, "rate": 500.0, "t_end": 0.3, "feedforward": feedforward}
+    buffered = servocon.track(problem, **options)
+    for module in (controllers_module, jet_module, plant_module):
+        monkeypatch.setattr(module, "BufferedFunction", _PlainFunction)
+    plain = servocon.track(problem, **options)
+    assert buffered.t.size == plain.t.size == 151
+    for name in ("q", "v", "u", "y"):
+        assert np.array_equal(getattr(buffered, name), getattr(plain, name)), name
 
 
 # -- the crane with a heavier load and an offset ----------------------------------------------------------

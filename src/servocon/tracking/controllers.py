@@ -213,7 +213,9 @@ class DAEControl(JetController):
         actuated = choose_partition(problem, q0, None)
         self.formulation = BUILDERS["projection"](problem, analysis.index, actuated)
         scale = max(float(np.max(np.abs(feedforward.solved_inputs))), 1.0)
-        self.step = _dae_step(self.formulation, 1e-12 * scale)
+        # Through a function buffer: the same Newton solve without converting its inputs and output (a quarter of
+        # the cost of a DM call); a failure raises RuntimeError as the call does.
+        self.step = BufferedFunction(_dae_step(self.formulation, 1e-12 * scale))
         self.x_guess = None
         self._propagators: dict[float, np.ndarray] = {}
 
@@ -245,7 +247,7 @@ class DAEControl(JetController):
             self.x_guess = x_now
         data = np.concatenate([x_now, self._command(t, h), [h], self.problem.parameter_vector])
         try:
-            x_next = self.step(self.x_guess, data).full().ravel()
+            x_next = self.step(self.x_guess, data)[0][:, 0].copy()
         except RuntimeError as exc:
             raise ConvergenceError(
                 f"The DAE (15) step of the controller did not converge at t = {t:.6g} s: {exc}. The measured "

@@ -133,9 +133,10 @@ class OutputJet:
                 norms = np.linalg.norm(J * scales[None, :], axis=1)
                 row_scale = 1.0 / np.maximum(norms, np.finfo(float).tiny)
             residual = row_scale * E[:, 0]
-            if not np.all(np.isfinite(residual)):
+            size = np.abs(residual).max()  # NaN where any entry is NaN, inf where any is inf
+            if not math.isfinite(size):
                 break
-            if np.max(np.abs(residual)) <= JET_TOLERANCE:
+            if size <= JET_TOLERANCE:
                 self.w = w
                 self.iterations += iteration
                 return
@@ -143,7 +144,6 @@ class OutputJet:
                 break
             # Normal equations square the condition number: where they stop converging (an ill-conditioned
             # jet, far from the prediction), the steps are taken by the SVD from then on.
-            size = np.max(np.abs(residual))
             accurate = accurate or size > 0.5 * last
             last = size
             w = w + scales * minimum_norm_step(row_scale[:, None] * J * scales[None, :], residual, accurate)

@@ -103,7 +103,7 @@ def _run_sampled(plant, controller, times, bound, update):
         h = times[k + 1] - t
         U[k] = controller.input(t, plant.measure(x), h)
         x = plant.sample_step(x, U[k], t, h)
-        if np.any(np.abs(x) > bound):
+        if (np.abs(x) > bound).any():
             raise ConvergenceError(
                 f"The closed loop diverged at t = {times[k + 1]:.6g} s: a state left {DIVERGENCE_FACTOR:g} times the "
                 "feedforward's largest excursion. Use slower poles, a higher rate or a smaller perturbation."

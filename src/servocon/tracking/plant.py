@@ -26,6 +26,7 @@ import numpy as np
 
 from servocon.checks import choice, integer, is_real, real
 from servocon.exceptions import ConvergenceError, OptionError
+from servocon.solvers.buffered import BufferedFunction
 from servocon.tracking.disturbances import BandLimitedNoise, Step, _input_index, combined
 from servocon.verification.constrained import is_constrained, project_start, reactions_along
 from servocon.verification.plant import integrate, sample_integrator
@@ -173,13 +174,15 @@ class BoundPlant:
         if is_constrained(problem):
             self.x0 = project_start(self.problem, self.x0, "the start of the closed loop (with the plant's offset)")
         self.sigma = _state_vector(problem, plant.noise, "noise")
+        self._noisy = bool(np.any(self.sigma > 0))  # read at every sample
         self.rng = np.random.default_rng(plant.seed)
         self.disturbance, self.jumps = combined(tuple(plant.disturbances), problem, t0, t_end, self.rng)
         self.f = problem.n_coordinates
+        self._steps: dict[float, tuple] = {}  # sample interval -> (buffered integrator, its x0 and p slots)
 
     @property
     def noisy(self) -> bool:
-        return bool(np.any(self.sigma > 0))
+        return self._noisy
 
     def measure(self, x: np.ndarray) -> np.ndarray:
         """The measured state: ``x`` plus a fresh draw of the measurement noise."""
@@ -194,15 +197,29 @@ class BoundPlant:
         applied = U + self.disturbance(np.asarray(times, dtype=float) + 0.5 * interval)
         return reactions_along(self.problem, X, applied)
 
+    def _sample_integrator(self, h: float) -> tuple:
+        """The plant's integrator over ``h`` through a function buffer (the same CasADi function, called without
+        converting its inputs and outputs: a third of a sample's cost), with the positions of ``x0`` and ``p``
+        among its inputs and of ``xf`` among its outputs; built once per interval."""
+        step = self._steps.get(h)
+        if step is None:
+            integrator = sample_integrator(self.problem, h, self.spec.rtol, self.spec.atol)
+            names = integrator.name_in()
+            at = (names.index("x0"), names.index("p"), len(names), integrator.name_out().index("xf"))
+            step = self._steps[h] = (BufferedFunction(integrator), *at)
+        return step
+
     def sample_step(self, x: np.ndarray, u: np.ndarray, t: float, h: float) -> np.ndarray:
         """The state after ``h`` seconds from ``x`` at ``t`` with ``u`` held."""
-        integrator = sample_integrator(self.problem, h, self.spec.rtol, self.spec.atol)
+        integrator, at_x, at_p, n_in, at_xf = self._sample_integrator(h)
         held = (u + self.disturbance(t + 0.5 * h)[0])[: self.m]  # a constrained plant: the actuators only
+        arguments = [0.0] * n_in
+        arguments[at_x], arguments[at_p] = x, np.concatenate([held, self.problem.parameter_vector])
         try:
-            x_next = integrator(x0=x, p=np.concatenate([held, self.problem.parameter_vector]))["xf"].full().ravel()
+            x_next = integrator(*arguments)[at_xf][:, 0].copy()
         except RuntimeError as exc:
             raise ConvergenceError(f"The plant's integration failed at t = {t:.6g} s: {exc}") from None
-        if not np.all(np.isfinite(x_next)):
+        if not np.isfinite(x_next).all():
             raise ConvergenceError(f"The plant's state is not finite at t = {t + h:.6g} s: the closed loop diverged.")
         return x_next
 
