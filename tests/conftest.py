@@ -1,4 +1,5 @@
 import os
+import signal
 import warnings
 
 # The suite solves small systems on every core at once (pytest-xdist): BLAS threads on top of that only wait
@@ -43,3 +44,14 @@ def _session_compile_cache(tmp_path_factory):
     patch.setenv("SERVOCON_CACHE", str(directory))
     yield
     patch.undo()
+    # A background compile (compiled="auto", a block's second run) still running now writes into this session's
+    # cache, which no later session reads: it is stopped (SIGTERM to its process group, as background.stop does:
+    # the child and its compiler; it leaves no entry and no lock), not left to take the machine's idle time for
+    # minutes after the suite.  Not waited for: at idle priority on a busy machine its exit may take a while.
+    from servocon.symbolic import background
+
+    for child in background.running().values():
+        try:
+            os.killpg(child.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
