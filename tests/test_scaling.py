@@ -16,7 +16,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import event, given, settings
+from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 
 from servocon.exceptions import ModelError, UncertainAnalysisError
@@ -145,6 +145,10 @@ MASS_UNIT = {
 
 @settings(max_examples=10, deadline=None)
 @given(st.sampled_from(sorted(MASS_UNIT)), st.integers(-300, 300))
+# Masses 1e11 times the arm's: an unbalanced pencil put 2.3e-4 on its imaginary-axis pair ('unstable', marked
+# certain) until each of its rows was scaled to its largest entry.
+@example("arm", 11)
+@example("arm", -5)
 def test_a_change_of_the_mass_unit_leaves_every_verdict_and_the_eigenvalues(name, k):
     factors = {parameter: 10.0**k for parameter in MASS_UNIT[name] if _problem(name).parameters[parameter] != 0}
     analysis = _scaled_analysis(name, factors)
@@ -154,10 +158,15 @@ def test_a_change_of_the_mass_unit_leaves_every_verdict_and_the_eigenvalues(name
     found = {field: getattr(analysis, field) for field in (*RANK_VERDICTS, "internal_dynamics")}
     if analysis.certain:
         assert found == _reference(name) or found["internal_dynamics"] == "undetermined", (k, found)
-        unscaled = sorted(_problem(name).analyze().zero_dynamics_eigenvalues, key=lambda z: (z.real, z.imag))
-        scaled = sorted(analysis.zero_dynamics_eigenvalues, key=lambda z: (z.real, z.imag))
+        unscaled = np.asarray(_problem(name).analyze().zero_dynamics_eigenvalues, dtype=complex)
+        scaled = np.asarray(analysis.zero_dynamics_eigenvalues, dtype=complex)
         if found["internal_dynamics"] != "undetermined":
-            # rel 1e-6: the same eigenvalue problem multiplied through by 10^k, solved in double precision.
-            assert np.allclose(
-                scaled, unscaled, rtol=1e-6, atol=1e-9 * max(1.0, np.max(np.abs(unscaled), initial=0))
-            ), k
+            # rel 1e-6: the same eigenvalue problem multiplied through by 10^k, solved in double precision.  Each
+            # eigenvalue against the nearest of the other set, both ways (a sort would pair a conjugate pair's
+            # members by the rounding of their real parts).
+            tolerance = 1e-6 * np.abs(unscaled) + 1e-9 * max(1.0, np.max(np.abs(unscaled), initial=0))
+            assert scaled.size == unscaled.size, (k, scaled, unscaled)
+            if unscaled.size:
+                distance = np.abs(scaled[:, None] - unscaled[None, :])
+                assert np.all(distance.min(axis=0) <= tolerance), (k, scaled, unscaled)
+                assert np.all(distance.min(axis=1) <= tolerance.max()), (k, scaled, unscaled)

@@ -75,6 +75,13 @@ def zero_dynamics(problem, equilibrium) -> tuple[np.ndarray | None, str | None]:
     import scipy.linalg  # here: ~0.35 s to import, and a solve whose analysis is cached needs none of it
 
     A, E = zero_dynamics_pencil(problem, equilibrium)
+    # Each row of the pencil over its largest entry: the equations of motion carry the model's mass unit, the
+    # kinematic and output rows do not, and QZ's backward error is relative to the whole pencil (masses 1e11 kg
+    # put 1e-4 on the arm's imaginary-axis pair).  A row scaling multiplies E z' = A z through: the same
+    # eigenvalues.
+    size = np.maximum(np.max(np.abs(A), axis=1), np.max(np.abs(E), axis=1))
+    scale = 1.0 / np.where(size > 0, size, 1.0)
+    A, E = A * scale[:, None], E * scale[:, None]
     alpha_beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
     alpha, beta = alpha_beta
     finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
