@@ -89,10 +89,9 @@ def motion_terms(problem, Q, V, U, t=None, jit: bool | None = None, check=None):
     a :class:`ModelTerms` (with the residuals against the prescribed motion where ``t`` is given).
 
     ``check``: where the independent check will follow, a function of ``(problem, t, [q, v], |[q, v]|,
-    reference, jit)``
-    (:func:`servocon.verification.riding.riding_check`) that gives the check's row terms to evaluate in the same
-    call (as :func:`~servocon.results.along.evaluate` takes them, with a method ``evaluated(values)`` that keeps
-    their values), or None where it cannot; needs ``t``."""
+    reference, jit)`` (:func:`servocon.verification.riding.riding_check`) that gives the check's row terms to
+    evaluate in the same call (as :func:`~servocon.results.along.evaluate` takes them, with a method
+    ``evaluated(values)`` that keeps their values), or None where it cannot; needs ``t``."""
     reference = None if t is None else prescribed_motion(problem.trajectory, t, REFERENCE_LEVELS, jit)
     # Subnormal numbers (the ~1e-320 velocities a BDF loop leaves at rest) cost ~100 cycles per operation; as
     # zeros they change no term by more than 1e-308.

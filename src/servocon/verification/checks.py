@@ -146,7 +146,7 @@ def _motion(result, terms=None) -> tuple[np.ndarray, np.ndarray]:
     (its :class:`~servocon.results.postprocess.ModelTerms`) were evaluated at the result's own ``q`` and ``v``
     arrays (a model evaluation's input, not a product of the scheme), else a copy of the check's own."""
     kept = getattr(terms, "motion", None)
-    if kept is not None and kept[0] is result.q and kept[1] is result.v:  # the joined motion of these q, v
+    if kept is not None and kept[0] is result.q and kept[1] is result.v:
         motion = kept[2]
     else:
         motion = joined_motion(result.q, result.v)
@@ -247,9 +247,8 @@ def verify(problem, result, simulate: bool | None = None, terms=None) -> Verific
         recomputed = (Phi[..., 0], (H @ V[..., None])[..., 0] - reference[1])
     # Where the solve's residuals are the Result's own, against this very y~: its position residual is y - y~.
     residuals = getattr(terms, "residuals", None)
-    difference = None
-    if riding is not None and residuals is not None and residuals[0] is result.position_residual:
-        difference = result.position_residual if reference is terms.reference else None
+    own = residuals is not None and residuals[0] is result.position_residual and reference is terms.reference
+    difference = result.position_residual if own else None
     position, velocity = _tracking_errors(result, reference, scales, recomputed, grid.output_scales, difference)
     limits = method_tolerances(problem, analysis, result, reference, grid.rate, grid.max_step)
     details = {**defects, "position_error": position, "velocity_error": velocity, "check_error": check_error}
